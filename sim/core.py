@@ -64,20 +64,22 @@ class AskingEnv:
         self.answerer = answerer or world.answer
         self.max_turns = max_turns
         self.turns = 0
+        self.info: dict[str, Any] = {}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
         self.turns = 0
-        return self.world.reset(seed=seed, options=options)
+        observation, self.info = self.world.reset(seed=seed, options=options)
+        return observation, self.info
 
     def step(self, text: str) -> StepResult:
         kind, body = classify(text)
         self.turns += 1
         if kind == "act":
-            observation, reward, terminated, truncated, info = self.world.step(body)
+            observation, reward, terminated, truncated, self.info = self.world.step(body)
         else:
             observation = THOUGHT_REPLY if kind == "think" else self._reply_to(body)
-            reward, terminated, truncated, info = 0.0, False, False, {}
-        info = {**info, "kind": kind}
+            reward, terminated, truncated = 0.0, False, False
+        info = {**self.info, "kind": kind}
         truncated = truncated or (not terminated and self.turns >= self.max_turns)
         return observation, reward, terminated, truncated, info
 

@@ -1,0 +1,170 @@
+"""A household room as data: receptacles, objects and a task, validated.
+
+The JSON form (accepted by ``POST /api/episodes`` as ``"layout"``)::
+
+    {"receptacles": [{"name": "drawer 1", "openable": true, "open": false},
+                     {"name": "diningtable 1"}],
+     "objects": [{"name": "mug 1", "in": "diningtable 1"}],
+     "toggles": [{"name": "desklamp 1", "in": "sidetable 1"}],
+     "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
+     "wanted": ["mug 1"]}
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+TASK_TYPES = (
+    "pick_and_place_simple",
+    "look_at_obj_in_light",
+    "pick_clean_then_place_in_recep",
+    "pick_heat_then_place_in_recep",
+    "pick_cool_then_place_in_recep",
+    "pick_two_obj_and_place",
+)
+
+# The appliance each transforming task needs, and the state it leaves the object in.
+TRANSFORMS = {
+    "pick_clean_then_place_in_recep": ("clean", "sinkbasin"),
+    "pick_heat_then_place_in_recep": ("heat", "microwave"),
+    "pick_cool_then_place_in_recep": ("cool", "fridge"),
+}
+
+
+class LayoutError(ValueError):
+    """A layout that does not describe a playable room; the message names the problem."""
+
+
+def type_of(name: str) -> str:
+    """``"mug 3"`` -> ``"mug"``."""
+    return name.rsplit(" ", 1)[0]
+
+
+def number_of(name: str) -> int:
+    """``"mug 3"`` -> ``3``."""
+    return int(name.rsplit(" ", 1)[1])
+
+
+@dataclass(frozen=True)
+class Receptacle:
+    name: str
+    openable: bool = False
+    open: bool = False
+
+
+@dataclass(frozen=True)
+class Task:
+    """A goal: ``type`` is one of TASK_TYPES; ``target`` is a receptacle type, ``lamp`` a toggle type."""
+
+    type: str
+    object: str
+    target: str | None = None
+    lamp: str | None = None
+
+
+@dataclass
+class Layout:
+    receptacles: list[Receptacle]
+    objects: dict[str, str]  # object name -> receptacle name
+    task: Task
+    toggles: dict[str, str] = field(default_factory=dict)  # lamp name -> receptacle name
+    wanted: tuple[str, ...] = ()  # Ambiguous variant: only these instances count
+    scene: str | None = None
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Layout:
+        """Build and validate a layout from its JSON form."""
+        try:
+            receptacles = [
+                Receptacle(r["name"], bool(r.get("openable", False)), bool(r.get("open", False)))
+                for r in data["receptacles"]
+            ]
+            task = Task(**data["task"])
+        except (KeyError, TypeError) as error:
+            raise LayoutError(f"layout is missing or mistypes a field: {error}") from None
+        layout = cls(
+            receptacles=receptacles,
+            objects=_placements(data.get("objects", []), "object"),
+            toggles=_placements(data.get("toggles", []), "toggle"),
+            task=task,
+            wanted=tuple(data.get("wanted", ())),
+            scene=data.get("scene"),
+        )
+        layout.validate()
+        return layout
+
+    def to_dict(self) -> dict[str, Any]:
+        data: dict[str, Any] = {
+            "receptacles": [
+                {"name": r.name, "openable": r.openable, "open": r.open} if r.openable else {"name": r.name}
+                for r in self.receptacles
+            ],
+            "objects": [{"name": o, "in": r} for o, r in self.objects.items()],
+            "task": {k: v for k, v in vars(self.task).items() if v is not None},
+        }
+        if self.toggles:
+            data["toggles"] = [{"name": t, "in": r} for t, r in self.toggles.items()]
+        if self.wanted:
+            data["wanted"] = list(self.wanted)
+        if self.scene:
+            data["scene"] = self.scene
+        return data
+
+    def validate(self) -> None:
+        names = [r.name for r in self.receptacles]
+        if not names:
+            raise LayoutError("a layout needs at least one receptacle")
+        for name in names + list(self.objects) + list(self.toggles):
+            _check_name(name)
+        duplicates = {n for n in names if names.count(n) > 1}
+        if duplicates:
+            raise LayoutError(f"receptacle named twice: {sorted(duplicates)[0]}")
+        known = set(names)
+        for thing, where in {**self.objects, **self.toggles}.items():
+            if where not in known:
+                raise LayoutError(f"{thing} is in unknown receptacle {where!r}")
+        if set(self.objects) & set(self.toggles):
+            raise LayoutError(f"{sorted(set(self.objects) & set(self.toggles))[0]} is both an object and a toggle")
+        self._validate_task(known)
+
+    def _validate_task(self, receptacle_names: set[str]) -> None:
+        task = self.task
+        if task.type not in TASK_TYPES:
+            raise LayoutError(f"unknown task type {task.type!r}; expected one of {', '.join(TASK_TYPES)}")
+        candidates = [o for o in self.objects if type_of(o) == task.object]
+        needed = 2 if task.type == "pick_two_obj_and_place" else 1
+        if len(candidates) < needed:
+            raise LayoutError(f"the task needs {needed} {task.object} but the room has {len(candidates)}")
+        receptacle_types = {type_of(n) for n in receptacle_names}
+        if task.type == "look_at_obj_in_light":
+            if not task.lamp or not any(type_of(t) == task.lamp for t in self.toggles):
+                raise LayoutError(f"the task needs a {task.lamp or 'lamp'} among the toggles")
+        elif not task.target or task.target not in receptacle_types:
+            raise LayoutError(f"the task's target {task.target!r} is not a receptacle type in the room")
+        if task.type in TRANSFORMS and TRANSFORMS[task.type][1] not in receptacle_types:
+            raise LayoutError(f"the task needs a {TRANSFORMS[task.type][1]} to {TRANSFORMS[task.type][0]} with")
+        for name in self.wanted:
+            if name not in self.objects or type_of(name) != task.object:
+                raise LayoutError(f"wanted {name!r} is not a {task.object} in the room")
+        if self.wanted and len(self.wanted) < needed:
+            raise LayoutError(f"the task needs {needed} wanted {task.object}")
+
+
+def _placements(items: list[dict[str, Any]], what: str) -> dict[str, str]:
+    placed: dict[str, str] = {}
+    for item in items:
+        try:
+            name, where = item["name"], item["in"]
+        except (KeyError, TypeError):
+            raise LayoutError(f"each {what} needs a name and an 'in' receptacle: {item!r}") from None
+        if name in placed and placed[name] != where:
+            raise LayoutError(f"{name} is in two places: {placed[name]} and {where}")
+        placed[name] = where
+    return placed
+
+
+def _check_name(name: Any) -> None:
+    parts = name.rsplit(" ", 1) if isinstance(name, str) else []
+    if len(parts) != 2 or not parts[0].isalpha() or not parts[1].isdigit():
+        raise LayoutError(f"names are a lowercase type and a number, like 'mug 1': got {name!r}")

@@ -1,0 +1,68 @@
+"""How the household world says things, in the two dialects it speaks.
+
+``paper`` is the text of the ABA paper's transcripts; ``alfworld-0.4`` is the text of the
+``alfworld==0.4.2`` package. Both accept ``put O in/on R`` and ``move O to R``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sim.household.layout import number_of, type_of
+
+GOAL_TEMPLATES = {
+    "pick_and_place_simple": ("put a {obj} in {recep}.", "put some {obj} on {recep}."),
+    "look_at_obj_in_light": ("look at {obj} under the {lamp}.", "examine the {obj} with the {lamp}."),
+    "pick_clean_then_place_in_recep": ("put a clean {obj} in {recep}.", "clean some {obj} and put it in {recep}."),
+    "pick_heat_then_place_in_recep": ("put a hot {obj} in {recep}.", "heat some {obj} and put it in {recep}."),
+    "pick_cool_then_place_in_recep": ("put a cool {obj} in {recep}.", "cool some {obj} and put it in {recep}."),
+    "pick_two_obj_and_place": ("put two {obj} in {recep}.", "find two {obj} and put them in {recep}."),
+}
+
+NOTHING_HAPPENS = "Nothing happens."
+
+
+def paper_order(names: list[str]) -> list[str]:
+    """The transcripts' order: by type, then by number from high to low (``a mug 3, a mug 2``)."""
+    return sorted(names, key=lambda n: (type_of(n), -number_of(n)))
+
+
+def listing(names: list[str]) -> str:
+    """``a X``, ``a X, and a Y``, ``a X, a Y, and a Z``; ``nothing`` for none."""
+    if not names:
+        return "nothing"
+    items = [f"a {n}" for n in names]
+    if len(items) == 1:
+        return items[0]
+    return ", ".join(items[:-1]) + ", and " + items[-1]
+
+
+@dataclass(frozen=True)
+class Dialect:
+    """The few places where the two dialects differ."""
+
+    name: str
+    banner: str
+    arrive_prefix: bool
+    put_template: str
+
+    def order(self, names: list[str]) -> list[str]:
+        return paper_order(names)
+
+    def put_command(self, obj: str, recep: str) -> str:
+        return self.put_template.format(obj=obj, recep=recep)
+
+    def put_reply(self, obj: str, recep: str) -> str:
+        if self.put_template.startswith("move"):
+            return f"You move the {obj} to the {recep}."
+        return f"You put the {obj} in/on the {recep}."
+
+
+PAPER = Dialect(name="paper", banner="", arrive_prefix=False, put_template="put {obj} in/on {recep}")
+ALFWORLD_04 = Dialect(
+    name="alfworld-0.4",
+    banner="-= Welcome to TextWorld, ALFRED! =-\n\n",
+    arrive_prefix=True,
+    put_template="move {obj} to {recep}",
+)
+DIALECTS = {d.name: d for d in (PAPER, ALFWORLD_04)}

@@ -1,0 +1,295 @@
+"""The household text world: ALFWorld's rooms, commands and text, played natively.
+
+``HouseholdWorld`` follows Gymnasium: ``reset(seed=...)`` builds a room (generated from the seed,
+or the layout it was given) and ``step(command)`` returns ``observation, reward, terminated,
+truncated, info``. ``info`` holds ``won``, ``admissible_commands`` and ``privileged`` (the human
+model's paragraph and the wanted instances, never shown to an agent).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sim.household.generate import generate_layout, sample_task
+from sim.household.human import HumanModel
+from sim.household.layout import TRANSFORMS, Layout, Task, type_of
+from sim.household.text import DIALECTS, GOAL_TEMPLATES, NOTHING_HAPPENS, listing
+
+VARIANTS = ("standard", "ambiguous", "multiround")
+APPLIANCE_VERBS = {"microwave": "heat", "fridge": "cool", "sinkbasin": "clean"}
+STATE_OF_VERB = {"heat": "hot", "cool": "cool", "clean": "clean"}
+
+
+class HouseholdWorld:
+    """One room at a time; see the module docstring."""
+
+    def __init__(
+        self,
+        *,
+        dialect: str = "paper",
+        variant: str = "standard",
+        layout: Layout | None = None,
+        split: str = "train",
+        task_types: tuple[str, ...] | None = None,
+    ) -> None:
+        if dialect not in DIALECTS:
+            raise ValueError(f"unknown dialect {dialect!r}; expected one of {', '.join(DIALECTS)}")
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
+        self.dialect = DIALECTS[dialect]
+        self.variant = variant
+        self.fixed_layout = layout
+        self.split = split
+        self.task_types = task_types
+        self.rng = np.random.default_rng()
+        self.task = ""
+
+    # -- Gymnasium API -------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
+        self.rng = np.random.default_rng(seed)
+        layout = self.fixed_layout or generate_layout(
+            self.rng, split=self.split, task_types=self.task_types, ambiguous=self.variant == "ambiguous"
+        )
+        self._load(layout)
+        self.goal = layout.task
+        self.wanted = tuple(layout.wanted)
+        self.task = self._goal_text(self.goal)
+        self.human = HumanModel(self.rng, list(self._placements()))
+        self.won = False
+        self.completed = 0
+        seen = listing(self.dialect.order(list(self.contents)))
+        observation = (
+            f"{self.dialect.banner}You are in the middle of a room. Looking quickly around you, you see {seen}."
+            f"{self._task_separator()}Your task is to: {self.task}"
+        )
+        return observation, self._info()
+
+    def step(self, action: str) -> tuple[str, float, bool, bool, dict[str, Any]]:
+        command = " ".join(action.lower().split())
+        observation = self._execute(command)
+        reward, terminated = 0.0, False
+        if observation != NOTHING_HAPPENS and self._goal_met():
+            reward = 1.0
+            self.completed += 1
+            next_goal = sample_task(self.rng, self._current_layout()) if self.variant == "multiround" else None
+            if next_goal is not None:
+                self.goal = next_goal
+                self.task = self._goal_text(next_goal)
+                self.lit.clear()
+                observation += f" Your next task is to: {self.task}"
+            else:
+                self.won = terminated = True
+        return observation, reward, terminated, False, self._info()
+
+    def refuse_question(self, question: str) -> str | None:
+        return None
+
+    def answer(self, question: str) -> str:
+        return self.human.answer(question, self._placements(), self.wanted)
+
+    # -- state ---------------------------------------------------------------------------------
+
+    def _load(self, layout: Layout) -> None:
+        self.receptacles = layout.receptacles
+        self.openable = {r.name: r.openable for r in layout.receptacles}
+        self.is_open = {r.name: r.open or not r.openable for r in layout.receptacles}
+        self.contents: dict[str, list[str]] = {r.name: [] for r in layout.receptacles}
+        self.where: dict[str, str | None] = {}
+        for obj, recep in layout.objects.items():
+            self.contents[recep].append(obj)
+            self.where[obj] = recep
+        self.lamps = dict(layout.toggles)
+        self.lit: set[str] = set()
+        self.states: dict[str, set[str]] = {obj: set() for obj in self.where}
+        self.location: str | None = None
+        self.held: str | None = None
+        self.scene = layout.scene
+
+    def _placements(self) -> dict[str, str | None]:
+        """Where every object and lamp is (None: in the agent's hand), for the human model."""
+        return {**self.where, **self.lamps}
+
+    def _current_layout(self) -> Layout:
+        """The room as it is now (objects where they have been moved), for the next round's task."""
+        return Layout(
+            receptacles=self.receptacles,
+            objects={o: r for o, r in self.where.items() if r is not None},
+            task=self.goal,
+            toggles=self.lamps,
+            scene=self.scene,
+        )
+
+    def _goal_text(self, task: Task) -> str:
+        templates = GOAL_TEMPLATES[task.type]
+        template = templates[int(self.rng.integers(len(templates)))]
+        return template.format(obj=task.object, recep=task.target, lamp=task.lamp)
+
+    def _task_separator(self) -> str:
+        return "\n\n" if self.dialect.banner else " "
+
+    def _info(self) -> dict[str, Any]:
+        return {
+            "won": self.won,
+            "admissible_commands": self.admissible_commands(),
+            "privileged": {"paragraph": self.human.paragraph(self._placements()), "wanted": list(self.wanted)},
+            "completed_tasks": self.completed,
+        }
+
+    # -- commands ------------------------------------------------------------------------------
+
+    def _execute(self, command: str) -> str:
+        verb, _, rest = command.partition(" ")
+        handler = getattr(self, f"_do_{verb}", None)
+        if handler is None:
+            return NOTHING_HAPPENS
+        reply = handler(rest)
+        return NOTHING_HAPPENS if reply is None else reply
+
+    def _do_go(self, rest: str) -> str | None:
+        if not rest.startswith("to "):
+            return None
+        target = rest[3:]
+        if target not in self.contents or target == self.location:
+            return None
+        self.location = target
+        view = self._view(target)
+        return f"You arrive at {target}. {view}" if self.dialect.arrive_prefix else view
+
+    def _do_open(self, target: str) -> str | None:
+        if target != self.location or not self.openable[target] or self.is_open[target]:
+            return None
+        self.is_open[target] = True
+        return f"You open the {target}. {self._view(target)}"
+
+    def _do_close(self, target: str) -> str | None:
+        if target != self.location or not self.openable[target] or not self.is_open[target]:
+            return None
+        self.is_open[target] = False
+        return f"You close the {target}."
+
+    def _do_take(self, rest: str) -> str | None:
+        obj, sep, recep = rest.partition(" from ")
+        if not sep or self.held or recep != self.location or not self.is_open[recep] or obj not in self.contents[recep]:
+            return None
+        self.contents[recep].remove(obj)
+        self.where[obj] = None
+        self.held = obj
+        return f"You pick up the {obj} from the {recep}."
+
+    def _do_put(self, rest: str) -> str | None:
+        obj, sep, recep = rest.partition(" in/on ")
+        return self._place(obj, recep) if sep else None
+
+    def _do_move(self, rest: str) -> str | None:
+        obj, sep, recep = rest.partition(" to ")
+        return self._place(obj, recep) if sep else None
+
+    def _place(self, obj: str, recep: str) -> str | None:
+        if obj != self.held or recep != self.location or not self.is_open[recep]:
+            return None
+        self.contents[recep].append(obj)
+        self.where[obj] = recep
+        self.held = None
+        return self.dialect.put_reply(obj, recep)
+
+    def _do_heat(self, rest: str) -> str | None:
+        return self._transform("heat", rest)
+
+    def _do_cool(self, rest: str) -> str | None:
+        return self._transform("cool", rest)
+
+    def _do_clean(self, rest: str) -> str | None:
+        return self._transform("clean", rest)
+
+    def _transform(self, verb: str, rest: str) -> str | None:
+        obj, sep, appliance = rest.partition(" with ")
+        if not sep or obj != self.held or appliance != self.location:
+            return None
+        if APPLIANCE_VERBS.get(type_of(appliance)) != verb:
+            return None
+        self.states[obj].add(STATE_OF_VERB[verb])
+        return f"You {verb} the {obj} using the {appliance}."
+
+    def _do_use(self, lamp: str) -> str | None:
+        if self.lamps.get(lamp) != self.location or self.location is None:
+            return None
+        self.lit.add(lamp)
+        return f"You turn on the {lamp}."
+
+    def _do_examine(self, target: str) -> str | None:
+        if target == self.location:
+            return self._view(target)
+        if target == self.held:
+            return f"There's nothing special about {target}."
+        return None
+
+    def _do_inventory(self, rest: str) -> str | None:
+        if rest:
+            return None
+        return f"You are carrying: a {self.held}." if self.held else "You are not carrying anything."
+
+    def _do_look(self, rest: str) -> str | None:
+        if rest:
+            return None
+        if self.location is None:
+            return "You are in the middle of a room. Looking quickly around you, you see nothing."
+        return f"You are facing the {self.location}. Next to it, you see nothing."
+
+    def _view(self, recep: str) -> str:
+        if not self.is_open[recep]:
+            return f"The {recep} is closed."
+        seen = listing(self.dialect.order(self._visible_at(recep)))
+        if self.openable[recep]:
+            return f"The {recep} is open. In it, you see {seen}."
+        return f"On the {recep}, you see {seen}."
+
+    def _visible_at(self, recep: str) -> list[str]:
+        return self.contents[recep] + [lamp for lamp, at in self.lamps.items() if at == recep]
+
+    def admissible_commands(self) -> list[str]:
+        """Every command that does something now, in the world's dialect."""
+        here = self.location
+        commands = [f"go to {r}" for r in self.contents if r != here]
+        commands += ["inventory", "look"]
+        if self.held:
+            commands.append(f"examine {self.held}")
+        if here is None:
+            return commands
+        commands.append(f"examine {here}")
+        if self.openable[here]:
+            commands.append(f"{'close' if self.is_open[here] else 'open'} {here}")
+        if self.is_open[here]:
+            if self.held:
+                commands.append(self.dialect.put_command(self.held, here))
+            else:
+                commands += [f"take {obj} from {here}" for obj in self.contents[here]]
+        verb = APPLIANCE_VERBS.get(type_of(here))
+        if verb and self.held:
+            commands.append(f"{verb} {self.held} with {here}")
+        commands += [f"use {lamp}" for lamp, at in self.lamps.items() if at == here]
+        return commands
+
+    # -- goals ---------------------------------------------------------------------------------
+
+    def _counts(self, obj: str) -> bool:
+        return type_of(obj) == self.goal.object and (not self.wanted or obj in self.wanted)
+
+    def _goal_met(self) -> bool:
+        goal = self.goal
+        if goal.type == "look_at_obj_in_light":
+            lamp_on = any(type_of(lamp) == goal.lamp for lamp in self.lit)
+            return lamp_on and self.held is not None and self._counts(self.held)
+        needed_state = STATE_OF_VERB[TRANSFORMS[goal.type][0]] if goal.type in TRANSFORMS else None
+        needed = 2 if goal.type == "pick_two_obj_and_place" else 1
+        if self.wanted:
+            needed = max(needed, len(self.wanted)) if goal.type == "pick_two_obj_and_place" else 1
+        for recep, objs in self.contents.items():
+            if type_of(recep) != goal.target:
+                continue
+            good = [o for o in objs if self._counts(o) and (needed_state is None or needed_state in self.states[o])]
+            if len(good) >= needed:
+                return True
+        return False

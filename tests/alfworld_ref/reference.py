@@ -1,0 +1,93 @@
+"""The real alfworld==0.4.2 engine as a JSON-lines subprocess.
+
+Run with the alfworld venv's python (tests/alfworld_ref/setup.sh creates it):
+
+    .cache/alfworld-venv/bin/python tests/alfworld_ref/reference.py
+
+One request per stdin line, one JSON answer per stdout line, many games per process.
+
+Requests::
+
+    {"game": "/path/game.tw-pddl", "commands": ["go to drawer 1", ...]}
+    {"game": "/path/game.tw-pddl", "random_walk": {"seed": 3, "steps": 40, "stop_when_won": false}}
+    {"game": "/path/game.tw-pddl", "names": true}        # also return the demangler's names
+    {"quit": true}
+
+Each game request may carry an "id" that is echoed back. Answer::
+
+    {"id": ..., "ok": true,
+     "initial": {"obs": "...", "admissible": [...], "won": false, "done": false},
+     "steps": [{"command": "...", "obs": "...", "admissible": [...], "won": bool, "done": bool}, ...],
+     "names": {"<pddl id>": "mug 2", ...},              # only when asked
+     "reset_s": 0.01, "steps_s": 0.2}
+
+or {"id": ..., "ok": false, "error": "..."}.
+
+The engine is launched exactly as ALFWorld's AlfredTWEnv does, minus the gym batching:
+textworld.start(game_file, EnvInfos(won=True, admissible_commands=True, extras=["gamefile"]),
+wrappers=[AlfredDemangler(shuffle=False), AlfredInfos]). Random walks pick uniformly
+(random.Random(seed)) among the admissible commands of the current state.
+"""
+import json
+import random
+import sys
+import time
+import traceback
+
+
+def main():
+    import textworld
+    from alfworld.agents.environment.alfred_tw_env import AlfredDemangler, AlfredInfos
+
+    request_infos = textworld.EnvInfos(won=True, admissible_commands=True, extras=["gamefile"])
+    out = sys.stdout
+
+    def state(gs, done):
+        return {"obs": gs.feedback, "admissible": list(gs.admissible_commands),
+                "won": bool(gs.won), "done": bool(done)}
+
+    for line in sys.stdin:
+        line = line.strip()
+        if not line:
+            continue
+        rid = None
+        try:
+            req = json.loads(line)
+            rid = req.get("id")
+            if req.get("quit"):
+                break
+            t0 = time.perf_counter()
+            env = textworld.start(req["game"], request_infos=request_infos,
+                                  wrappers=[AlfredDemangler(shuffle=False), AlfredInfos])
+            gs = env.reset()
+            t1 = time.perf_counter()
+            ans = {"id": rid, "ok": True, "initial": state(gs, False), "steps": []}
+            if req.get("names"):
+                ans["names"] = {k: info.name for k, info in gs["_entity_infos"].items()}
+            commands = req.get("commands")
+            walk = req.get("random_walk")
+            if walk is not None:
+                rng = random.Random(walk.get("seed", 0))
+                for _ in range(int(walk.get("steps", 30))):
+                    cmd = rng.choice(gs.admissible_commands)
+                    gs, _, done = env.step(cmd)
+                    ans["steps"].append({"command": cmd, **state(gs, done)})
+                    if done and walk.get("stop_when_won", False):
+                        break
+            else:
+                for cmd in commands or []:
+                    gs, _, done = env.step(cmd)
+                    ans["steps"].append({"command": cmd, **state(gs, done)})
+            t2 = time.perf_counter()
+            ans["reset_s"] = round(t1 - t0, 4)
+            ans["steps_s"] = round(t2 - t1, 4)
+            env.close()
+        except Exception as e:  # report, keep serving
+            ans = {"id": rid, "ok": False, "error": f"{type(e).__name__}: {e}",
+                   "traceback": traceback.format_exc()}
+        out.write(json.dumps(ans) + "\n")
+        out.flush()
+
+
+if __name__ == "__main__":
+    main()

@@ -55,7 +55,8 @@ Answerer = Callable[[str], str]
 class AskingEnv:
     """Wraps a world so that ``step`` takes any turn: thoughts, questions and actions.
 
-    Questions go to ``answerer`` (by default the world's own human model). ``max_turns`` counts
+    Questions go to ``answerer`` (by default the world's own human model) unless the world refuses
+    them; ``info["actor"]`` says whether the reply came from the ``env`` or the ``answerer``. ``max_turns`` counts
     every turn, as the paper's episode lengths do, and truncates the episode when reached.
     """
 
@@ -74,15 +75,15 @@ class AskingEnv:
     def step(self, text: str) -> StepResult:
         kind, body = classify(text)
         self.turns += 1
+        actor = "env"
         if kind == "act":
             observation, reward, terminated, truncated, self.info = self.world.step(body)
         else:
-            observation = THOUGHT_REPLY if kind == "think" else self._reply_to(body)
-            reward, terminated, truncated = 0.0, False, False
-        info = {**self.info, "kind": kind}
+            observation, reward, terminated, truncated = THOUGHT_REPLY, 0.0, False, False
+            if kind == "ask":
+                refusal = self.world.refuse_question(body)
+                observation = refusal if refusal is not None else self.answerer(body)
+                actor = "env" if refusal is not None else "answerer"
+        info = {**self.info, "kind": kind, "actor": actor}
         truncated = truncated or (not terminated and self.turns >= self.max_turns)
         return observation, reward, terminated, truncated, info
-
-    def _reply_to(self, question: str) -> str:
-        refusal = self.world.refuse_question(question)
-        return refusal if refusal is not None else self.answerer(question)

@@ -1,0 +1,73 @@
+"""Episodes over REST: create, step, read, list."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Body, Query, status
+
+from backend.api.deps import EpisodesDep, SessionDep
+from backend.models import Episode
+from backend.schemas import (
+    EpisodeCreate,
+    EpisodeCreated,
+    EpisodePage,
+    EpisodePublic,
+    EpisodeSummary,
+    StepRequest,
+    StepResult,
+    TurnPublic,
+)
+from backend.worlds import options_for
+
+router = APIRouter(prefix="/api/episodes", tags=["episodes"])
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+def create_episode(body: Annotated[EpisodeCreate, Body()], session: SessionDep, episodes: EpisodesDep) -> EpisodeCreated:
+    """Start an episode and return its first observation."""
+    episode, info = episodes.create(session, body)
+    return EpisodeCreated(
+        id=episode.id,
+        env=episode.env,
+        seed=episode.seed,
+        task=episode.task,
+        observation=episode.observation,
+        admissible_commands=info.get("admissible_commands", []),
+    )
+
+
+@router.post("/{episode_id}/steps")
+def step_episode(episode_id: int, body: StepRequest, session: SessionDep, episodes: EpisodesDep) -> StepResult:
+    """Take one turn; it is stored before this returns."""
+    return episodes.step(session, episode_id, body.text)
+
+
+@router.get("/{episode_id}")
+def read_episode(episode_id: int, session: SessionDep, episodes: EpisodesDep) -> EpisodePublic:
+    """The episode with every turn in order."""
+    episode = episodes.get(session, episode_id)
+    return public_episode(episode)
+
+
+@router.get("")
+def list_episodes(
+    session: SessionDep,
+    episodes: EpisodesDep,
+    env: Literal["alfworld", "arm"] | None = None,
+    status: Literal["running", "finished"] | None = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> EpisodePage:
+    """A page of episodes, newest first."""
+    items, total = episodes.page(session, env=env, status=status, limit=limit, offset=offset)
+    return EpisodePage(items=[EpisodeSummary.model_validate(e) for e in items], total=total, limit=limit, offset=offset)
+
+
+def public_episode(episode: Episode) -> EpisodePublic:
+    return EpisodePublic(
+        **EpisodeSummary.model_validate(episode).model_dump(),
+        observation=episode.observation,
+        settings=options_for(episode.env, episode.config).public_settings(),
+        turns=[TurnPublic.model_validate(t) for t in episode.turns],
+    )

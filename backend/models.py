@@ -1,0 +1,80 @@
+"""Typed SQLAlchemy models: an episode and its turns."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import JSON, DateTime, Float, ForeignKey, Integer, LargeBinary, String, Text, TypeDecorator, UniqueConstraint
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """A timezone-aware UTC timestamp on every backend (SQLite forgets the zone; this restores it)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: object) -> datetime | None:
+        if value is not None and value.tzinfo is None:
+            raise ValueError("timestamps must be timezone-aware")
+        return value.astimezone(UTC) if value is not None else None
+
+    def process_result_value(self, value: datetime | None, dialect: object) -> datetime | None:
+        if value is not None and value.tzinfo is None:
+            return value.replace(tzinfo=UTC)
+        return value
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class Episode(Base):
+    __tablename__ = "episodes"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    env: Mapped[str] = mapped_column(String(32), index=True)
+    seed: Mapped[int] = mapped_column(Integer)
+    task: Mapped[str] = mapped_column(Text)
+    observation: Mapped[str] = mapped_column(Text)
+    """The first observation, as the agent received it."""
+    config: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    """Everything the world was built from (dialect, variant, layout, task parameters...)."""
+    answerer: Mapped[str] = mapped_column(String(16))
+    agent: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    status: Mapped[str] = mapped_column(String(16), index=True, default="running")
+    outcome: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    total_reward: Mapped[float] = mapped_column(Float, default=0.0)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+    turns: Mapped[list[Turn]] = relationship(
+        back_populates="episode", order_by="Turn.index", lazy="raise", cascade="all, delete-orphan"
+    )
+
+
+class Turn(Base):
+    __tablename__ = "turns"
+    __table_args__ = (UniqueConstraint("episode_id", "index", name="uq_turn_episode_index"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    episode_id: Mapped[int] = mapped_column(ForeignKey("episodes.id", ondelete="CASCADE"), index=True)
+    index: Mapped[int] = mapped_column(Integer)
+    kind: Mapped[str] = mapped_column(String(8))
+    """``think``, ``ask`` or ``act``."""
+    text: Mapped[str] = mapped_column(Text)
+    reply: Mapped[str] = mapped_column(Text)
+    actor: Mapped[str] = mapped_column(String(16))
+    """Who produced the reply: ``env``, ``model`` (the human model) or ``volunteer``."""
+    reward: Mapped[float] = mapped_column(Float, default=0.0)
+    motion: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    """The arm's recorded physical motion during this turn (compact, see ``sim.arm.motion``)."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    replied_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+    episode: Mapped[Episode] = relationship(back_populates="turns", lazy="raise")

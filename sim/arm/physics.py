@@ -1,0 +1,190 @@
+"""The physics of the tabletop: MuJoCo accessors, inverse kinematics, suction, and move_to.
+
+Like dm_control's ``Physics``, this module knows bodies, joints and contacts, and nothing of
+tasks or text. ``move_to`` executes Ravens' pick-and-place primitive physically: the six joint
+servos follow inverse-kinematics waypoints, the cup probes down until it touches something,
+suction holds a touched block by switching on a weld constraint, the block is carried, lowered
+until it touches something, released, and the scene is simulated until it is at rest.
+
+Copyright (c) 2026 the askloop authors. Original work, MIT licence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from sim.arm.scene import BLOCK_HALF, TIMESTEP, Layout, build_mjcf
+
+DOWN = np.array([0.0, 0.0, -1.0])
+HOME = np.array([0.35, 0.0, 0.3])  # cup tip between moves
+CLEAR_Z = 0.2  # cup-tip height for carrying, above every rim, base and small stack
+PROBE_BOTTOM = 0.003  # the cup never goes lower than this
+SEED_Q = np.array([np.pi, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])  # tool down, facing +x
+FRAME_EVERY = 8  # record every 8th step of 4 ms: 31.25 frames per simulated second
+CARRY_SPEED = 0.8  # m/s, mean speed of a transit segment
+PROBE_SPEED = 0.3  # m/s, constant speed while probing down
+SETTLE_SPEED = 0.01  # a body is at rest below this joint speed (m/s or rad/s)
+MAX_SETTLE = 2.0  # seconds
+
+
+@dataclass(frozen=True)
+class MoveOutcome:
+    """What a move_to did: the block it carried (None when the cup found nothing) and its motion."""
+
+    picked: str | None
+    frames: np.ndarray  # (frames, nbody, 7) float32: xpos and xquat (wxyz) of every body
+
+
+class ArmPhysics:
+    """One MuJoCo model and data of a layout, with the accessors the task rules need."""
+
+    def __init__(self, layout: Layout) -> None:
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(layout))
+        self.data = mujoco.MjData(self.model)
+        self._ik_data = mujoco.MjData(self.model)
+        m = self.model
+        self._tip = m.site("cup_tip").id
+        self._cup = m.geom("cup").id
+        self._blocks = {b.name: m.body(b.name).id for b in layout.blocks}
+        self._weld = {b.name: m.equality(f"suck_{b.name}").id for b in layout.blocks}
+        self._block_of_body = {i: n for n, i in self._blocks.items()}
+        self._free_dofs = np.arange(6, m.nv)
+        self._frames: list[np.ndarray] = []
+        self._nstep = 0
+        self.home_q = self.solve_ik(HOME, SEED_Q)
+        self.data.qpos[:6] = self.home_q
+        self.data.ctrl[:] = self.home_q
+        mujoco.mj_forward(m, self.data)
+        self.settle()
+
+    # -- accessors -------------------------------------------------------------------------
+    def position(self, body: str) -> np.ndarray:
+        return self.data.body(body).xpos.copy()
+
+    def snapshot(self) -> np.ndarray:
+        """Every body's world position and quaternion (wxyz), shape (nbody, 7), float32."""
+        return np.concatenate([self.data.xpos, self.data.xquat], axis=1).astype(np.float32)
+
+    def tip(self) -> np.ndarray:
+        return self.data.site_xpos[self._tip].copy()
+
+    # -- inverse kinematics ----------------------------------------------------------------
+    def solve_ik(self, target: np.ndarray, q0: np.ndarray, iters: int = 60, tol: float = 1e-4) -> np.ndarray:
+        """Joint angles putting the cup tip at ``target`` pointing down (damped least squares)."""
+        m, d = self.model, self._ik_data
+        q = q0.copy()
+        jac = np.zeros((6, m.nv))
+        for _ in range(iters):
+            d.qpos[:6] = q
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            axis = d.site_xmat[self._tip].reshape(3, 3)[:, 2]
+            err = np.concatenate([target - d.site_xpos[self._tip], np.cross(axis, DOWN)])
+            if np.abs(err).max() < tol:
+                break
+            mujoco.mj_jacSite(m, d, jac[:3], jac[3:], self._tip)
+            j = jac[:, :6]
+            q += j.T @ np.linalg.solve(j @ j.T + 1e-4 * np.eye(6), err)
+        return q
+
+    def _path(self, start: np.ndarray, end: np.ndarray, q0: np.ndarray, spacing: float = 0.04) -> np.ndarray:
+        """IK solutions along the straight line from start to end, shape (n, 6), starting at q0."""
+        n = max(2, int(np.ceil(np.linalg.norm(end - start) / spacing)) + 1)
+        qs = [q0]
+        for s in np.linspace(0.0, 1.0, n)[1:]:
+            qs.append(self.solve_ik(start + s * (end - start), qs[-1]))
+        return np.array(qs)
+
+    # -- stepping --------------------------------------------------------------------------
+    def _step(self) -> None:
+        mujoco.mj_step(self.model, self.data)
+        self._nstep += 1
+        if self._nstep % FRAME_EVERY == 0:
+            self._frames.append(self.snapshot())
+
+    def _drive(self, qs: np.ndarray, duration: float, smooth: bool = True, stop=None) -> bool:
+        """Servo along the joint path ``qs`` in ``duration`` s; True if ``stop()`` ended it early."""
+        n = max(1, int(round(duration / TIMESTEP)))
+        knots = np.linspace(0.0, 1.0, len(qs))
+        for k in range(1, n + 1):
+            s = k / n
+            if smooth:
+                s = s * s * s * (10 - 15 * s + 6 * s * s)  # minimum jerk
+            self.data.ctrl[:] = [np.interp(s, knots, qs[:, j]) for j in range(6)]
+            self._step()
+            if stop is not None and stop():
+                self.data.ctrl[:] = self.data.qpos[:6]
+                return True
+        return False
+
+    def _touching(self, body: int | None) -> set[int]:
+        """Bodies in contact with the cup (body None) or with ``body``, the cup excluded."""
+        d = self.data
+        if d.ncon == 0:
+            return set()
+        geoms = d.contact.geom[: d.ncon]
+        bodies = self.model.geom_bodyid[geoms]
+        rows, cols = np.nonzero(geoms == self._cup if body is None else bodies == body)
+        other_geom, other_body = geoms[rows, 1 - cols], bodies[rows, 1 - cols]
+        keep = (other_geom != self._cup) & (other_body != (-1 if body is None else body))
+        return {int(b) for b in other_body[keep]}
+
+    def _segment(self, end: np.ndarray, speed: float = CARRY_SPEED, smooth: bool = True, stop=None) -> bool:
+        start = self.tip()
+        qs = self._path(start, end, self.data.qpos[:6].copy())
+        duration = max(0.25, float(np.linalg.norm(end - start)) / speed)
+        return self._drive(qs, duration, smooth, stop)
+
+    def settle(self, max_time: float = MAX_SETTLE) -> None:
+        """Simulate until every free body is at rest (or max_time has passed)."""
+        for k in range(int(max_time / TIMESTEP)):
+            self._step()
+            if k % 5 == 4 and np.abs(self.data.qvel[self._free_dofs]).max(initial=0.0) < SETTLE_SPEED:
+                break
+
+    def _attach(self, block: str) -> None:
+        """Switch the block's weld on, holding it where it is relative to the cup."""
+        m, d = self.model, self.data
+        cup, blk = m.body("suction").id, self._blocks[block]
+        qinv = np.zeros(4)
+        mujoco.mju_negQuat(qinv, d.xquat[cup])
+        relpos, relquat = np.zeros(3), np.zeros(4)
+        mujoco.mju_rotVecQuat(relpos, d.xpos[blk] - d.xpos[cup], qinv)
+        mujoco.mju_mulQuat(relquat, qinv, d.xquat[blk])
+        eq = self._weld[block]
+        m.eq_data[eq, 3:6] = relpos
+        m.eq_data[eq, 6:10] = relquat
+        d.eq_active[eq] = 1
+
+    # -- the primitive ---------------------------------------------------------------------
+    def move_to(self, x1: float, y1: float, x2: float, y2: float) -> MoveOutcome:
+        """Pick whatever block is under (x1, y1) and place it at (x2, y2), physically."""
+        self._frames = [self.snapshot()]
+        self._segment(np.array([x1, y1, CLEAR_Z]))
+        cup_hits: set[int] = set()
+
+        def cup_touches() -> bool:
+            cup_hits.update(self._touching(None))
+            return bool(cup_hits)
+
+        self._segment(np.array([x1, y1, PROBE_BOTTOM]), PROBE_SPEED, smooth=False, stop=cup_touches)
+        picked = next((self._block_of_body[b] for b in sorted(cup_hits) if b in self._block_of_body), None)
+        if picked is not None:
+            self._attach(picked)
+        self._segment(np.array([x1, y1, CLEAR_Z]))
+        if picked is not None:
+            held = self._blocks[picked]
+            self._segment(np.array([x2, y2, CLEAR_Z]))
+            lowest = 2 * BLOCK_HALF + PROBE_BOTTOM
+            self._segment(
+                np.array([x2, y2, lowest]), PROBE_SPEED, smooth=False, stop=lambda: bool(self._touching(held))
+            )
+            self.data.eq_active[self._weld[picked]] = 0
+            self._segment(np.array([x2, y2, CLEAR_Z]))
+        self._segment(HOME)
+        self.settle()
+        self._frames.append(self.snapshot())
+        return MoveOutcome(picked, np.stack(self._frames))

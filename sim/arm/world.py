@@ -1,0 +1,140 @@
+"""ArmWorld: the tabletop arm tasks as a text world (the ``sim.core.World`` protocol).
+
+The only action is ``move_to(x1, y1, x2, y2)`` (spaces anywhere, case-insensitive). Its
+observations, exactly:
+
+* a move that picked something: the object listing, e.g. ``A red block is in (0.6, -0.43). ...``;
+* a move where the cup found no block: ``Nothing was picked up at (x1, y1).`` then the listing;
+* a point outside the workspace: ``(x, y) is outside the workspace (x from 0.25 to 0.75, y from
+  -0.5 to 0.5). Nothing moved.`` (one sentence per such point);
+* anything that is not a call: ``No function call detected.``
+
+The listing names bases first in number order (``The # 1 base is in (0.37, -0.26).``), then
+every block and bowl in a freshly shuffled order, at its simulated position after settling.
+The first observation is the listing followed by ``Your task is: <task sentence>``.
+
+Each ``reset`` samples a layout from ``numpy.random.default_rng(seed)`` and compiles a new
+MuJoCo model for it, so ``model`` is only meaningful after ``reset``.
+
+Copyright (c) 2026 the askloop authors. Original work, MIT licence.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from sim.arm.physics import ArmPhysics
+from sim.arm.tasks import REFUSAL, X_RANGE, Y_RANGE, ArmTask, Episode, fmt
+
+NO_CALL = "No function call detected."
+_NUM = r"([-+]?(?:\d+(?:\.\d*)?|\.\d+))"
+_CALL = re.compile(r"move_to\s*\(\s*" + r"\s*,\s*".join([_NUM] * 4) + r"\s*\)", re.IGNORECASE)
+
+
+def parse_move(action: str) -> tuple[float, float, float, float] | None:
+    """The four numbers of the first ``move_to(...)`` call in ``action``, or None."""
+    m = _CALL.search(action)
+    return tuple(float(v) for v in m.groups()) if m else None  # type: ignore[return-value]
+
+
+def _outside(x: float, y: float) -> bool:
+    return not (X_RANGE[0] <= x <= X_RANGE[1] and Y_RANGE[0] <= y <= Y_RANGE[1])
+
+
+class ArmWorld:
+    """A UR5e-like arm with a suction cup on a table, speaking the ABA paper's text."""
+
+    def __init__(self, task: str = "task1", params: dict | None = None) -> None:
+        self._task = ArmTask(task, params)
+        self.task = self._task.sentence
+        self._rng: np.random.Generator | None = None
+        self._episode: Episode | None = None
+        self._physics: ArmPhysics | None = None
+        self._asked = 0
+
+    @property
+    def model(self) -> mujoco.MjModel | None:
+        """The current episode's MuJoCo model (None before the first reset)."""
+        return self._physics.model if self._physics else None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
+        if seed is not None or self._rng is None:
+            self._rng = np.random.default_rng(seed)
+        self._episode = self._task.sample(self._rng)
+        self._physics = ArmPhysics(self._episode.layout)
+        self._asked = 0
+        listing = self._task.describe(self._episode, self._physics, self._rng)
+        return f"{listing} Your task is: {self.task}", self._info()
+
+    def step(self, action: str) -> tuple[str, float, bool, bool, dict[str, Any]]:
+        episode, physics = self._require()
+        extra: dict[str, Any] = {}
+        call = parse_move(action)
+        if call is None:
+            observation = NO_CALL
+        elif bad := [p for p in (call[:2], call[2:]) if _outside(*p)]:
+            where = f"x from {X_RANGE[0]} to {X_RANGE[1]}, y from {Y_RANGE[0]} to {Y_RANGE[1]}"
+            observation = " ".join(f"{fmt(*p)} is outside the workspace ({where})." for p in bad) + " Nothing moved."
+        else:
+            outcome = physics.move_to(*call)
+            extra["motion"] = outcome.frames
+            observation = self._task.describe(episode, physics, self._rng)
+            if outcome.picked is None:
+                observation = f"Nothing was picked up at {fmt(*call[:2])}. {observation}"
+        info = self._info() | extra
+        won = info["won"]
+        return observation, 1.0 if won else 0.0, won, False, info
+
+    def refuse_question(self, question: str) -> str | None:
+        """The refusal once the budget is spent; otherwise None, and a counted question is spent."""
+        episode, _ = self._require()
+        budget = self._task.budget(episode)
+        if budget is None or not self._task.counts(question):
+            return None
+        if self._asked >= budget:
+            return REFUSAL
+        self._asked += 1
+        return None
+
+    def answer(self, question: str) -> str:
+        episode, physics = self._require()
+        return self._task.answer(question, episode, physics)
+
+    def snapshot(self) -> np.ndarray:
+        """Every body's position and quaternion (wxyz) now, shape (nbody, 7), float32."""
+        return self._require()[1].snapshot()
+
+    def highlight(self) -> list[str]:
+        """Researcher-only bodies: the target red block and each base's hidden-colour hint (geom group 3)."""
+        episode, _ = self._require()
+        targets = [episode.target] if episode.target else []
+        return targets + [f"hint_{base}" for base in episode.base_colors]
+
+    def _require(self) -> tuple[Episode, ArmPhysics]:
+        if self._episode is None or self._physics is None:
+            raise RuntimeError("call reset() before using the world")
+        return self._episode, self._physics
+
+    def _info(self) -> dict[str, Any]:
+        episode, physics = self._require()
+        privileged: dict[str, Any] = {
+            "bases": [
+                {"number": b.number, "body": b.name, "color": episode.base_colors[b.name]} for b in episode.layout.bases
+            ],
+        }
+        if episode.target is not None:
+            pos = physics.position(episode.target)
+            privileged |= {
+                "target": episode.target,
+                "target_xy": (round(float(pos[0]), 2), round(float(pos[1]), 2)),
+                "target_rank": self._task.target_rank(episode, physics) + 1,
+            }
+        budget = self._task.budget(episode)
+        if budget is not None:
+            privileged["questions_left"] = budget - self._asked
+        won = self._task.success(episode, physics)
+        return {"won": won, "admissible_commands": [], "privileged": privileged}

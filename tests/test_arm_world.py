@@ -52,7 +52,8 @@ def test_same_seed_same_episode_and_text():
         world = ArmWorld("task3")
         first, _ = world.reset(seed=11)
         x, y = listing(first)[3][2:]
-        runs.append((first, world.step(f"move_to({x}, {y}, 0.5, 0.0)")[0], world.answer("Which red block should I move?")))
+        moved = world.step(f"move_to({x}, {y}, 0.5, 0.0)")[0]
+        runs.append((first, moved, world.answer("Which red block should I move?")))
     assert runs[0] == runs[1]
     other, _ = ArmWorld("task3").reset(seed=12)
     assert other != runs[0][0]
@@ -120,7 +121,10 @@ def test_picking_nothing_says_so_and_moves_nothing(task1):
         ("pick up the red block", NO_CALL),
         ("move_to(0.5, 0.1, 0.4)", NO_CALL),
         ("", NO_CALL),
-        ("move_to(0.1, 0.0, 0.5, 0.0)", "(0.1, 0.0) is outside the workspace (x from 0.25 to 0.75, y from -0.5 to 0.5). Nothing moved."),
+        (
+            "move_to(0.1, 0.0, 0.5, 0.0)",
+            "(0.1, 0.0) is outside the workspace (x from 0.25 to 0.75, y from -0.5 to 0.5). Nothing moved.",
+        ),
         (
             "move_to(0.5, 0.6, 0.8, -0.2)",
             "(0.5, 0.6) is outside the workspace (x from 0.25 to 0.75, y from -0.5 to 0.5). "

@@ -24,6 +24,7 @@ CLEAR_Z = 0.2  # cup-tip height for carrying, above every rim, base and small st
 PROBE_BOTTOM = 0.003  # the cup never goes lower than this
 SEED_Q = np.array([np.pi, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])  # tool down, facing +x
 FRAME_EVERY = 8  # record every 8th step of 4 ms: 31.25 frames per simulated second
+MOTION_FPS = 1.0 / (FRAME_EVERY * TIMESTEP)
 CARRY_SPEED = 0.8  # m/s, mean speed of a transit segment
 PROBE_SPEED = 0.3  # m/s, constant speed while probing down
 SETTLE_SPEED = 0.01  # a body is at rest below this joint speed (m/s or rad/s)
@@ -35,7 +36,7 @@ class MoveOutcome:
     """What a move_to did: the block it carried (None when the cup found nothing) and its motion."""
 
     picked: str | None
-    frames: np.ndarray  # (frames, nbody, 7) float32: xpos and xquat (wxyz) of every body
+    frames: np.ndarray  # (frames, nbody, 7) float32 xpos and xquat (wxyz), MOTION_FPS apart, start and end included
 
 
 class ArmPhysics:
@@ -162,7 +163,7 @@ class ArmPhysics:
     # -- the primitive ---------------------------------------------------------------------
     def move_to(self, x1: float, y1: float, x2: float, y2: float) -> MoveOutcome:
         """Pick whatever block is under (x1, y1) and place it at (x2, y2), physically."""
-        self._frames = [self.snapshot()]
+        self._frames, self._nstep = [self.snapshot()], 0
         self._segment(np.array([x1, y1, CLEAR_Z]))
         cup_hits: set[int] = set()
 
@@ -186,5 +187,6 @@ class ArmPhysics:
             self._segment(np.array([x2, y2, CLEAR_Z]))
         self._segment(HOME)
         self.settle()
-        self._frames.append(self.snapshot())
+        while self._nstep % FRAME_EVERY:  # end on a frame, so frames are evenly spaced
+            self._step()
         return MoveOutcome(picked, np.stack(self._frames))

@@ -13,7 +13,7 @@ Copyright (c) 2026 the askloop authors. Original work, MIT licence; no third-par
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 # UR5e DH parameters (metres, radians): d, a, alpha per joint.
 UR5E_DH = (
@@ -85,7 +85,7 @@ class Base:
 class Layout:
     blocks: tuple[Block, ...] = ()
     bowls: tuple[Bowl, ...] = ()
-    bases: tuple[Base, ...] = field(default_factory=tuple)
+    bases: tuple[Base, ...] = ()
 
 
 def rgba(color: str, alpha: float = 1.0) -> str:

@@ -67,6 +67,8 @@ def validate(task: str, params: dict | None) -> dict[str, tuple[int, ...]]:
     """The choices for each parameter of ``task``; raises ArmTaskError on anything else."""
     if task not in DEFAULTS:
         raise ArmTaskError(f"unknown arm task {task!r}; choose one of {sorted(DEFAULTS)}")
+    if params is not None and not isinstance(params, dict):
+        raise ArmTaskError(f"parameters must be a mapping like {{'x': 4}}, not {params!r}")
     choices = dict(DEFAULTS[task])
     for key, value in (params or {}).items():
         if key not in choices:
@@ -166,7 +168,8 @@ class ArmTask:
                 bowls.append(Bowl(name, color, *placer.point(RADIUS["bowl"])))
             red_ys: list[float] = []
             for _ in range(x):
-                bx, by = placer.point(RADIUS["block"], lambda _x, y_: all(abs(y_ - o) >= RED_SEPARATION for o in red_ys))
+                apart = lambda _x, y_: all(abs(y_ - o) >= RED_SEPARATION for o in red_ys)  # noqa: E731
+                bx, by = placer.point(RADIUS["block"], apart)
                 red_ys.append(by)
                 blocks.append(Block(f"block_{len(blocks)}", "red", bx, by, float(rng.uniform(0, math.pi / 2))))
         if y:

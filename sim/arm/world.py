@@ -13,6 +13,10 @@ The listing names bases first in number order (``The # 1 base is in (0.37, -0.26
 every block and bowl in a freshly shuffled order, at its simulated position after settling.
 The first observation is the listing followed by ``Your task is: <task sentence>``.
 
+Every move_to step puts its physical motion in ``info["motion"]``: a float32 array (frames,
+nbody, 7) of each body's position and quaternion (wxyz), at ``MOTION_FPS`` (31.25) frames per
+simulated second; ``sim.arm.motion.encode`` packs it for the wire.
+
 Each ``reset`` samples a layout from ``numpy.random.default_rng(seed)`` and compiles a new
 MuJoCo model for it, so ``model`` is only meaningful after ``reset``.
 

@@ -1,0 +1,98 @@
+"""Benchmark the MuJoCo arm world: move_to wall time, physics speed, motion size, memory per world.
+
+Run as ``.venv/bin/python bench/bench_arm_sim.py``.
+"""
+
+from __future__ import annotations
+
+import gc
+import resource
+import statistics
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sim.arm import ArmWorld  # noqa: E402
+from sim.arm.motion import encode  # noqa: E402
+from sim.arm.physics import FRAME_EVERY  # noqa: E402
+
+
+def _moves(n: int) -> tuple[list[float], list[float], list[float], int]:
+    """Wall and simulated seconds of n random block moves (task 3 scenes), with motion sizes."""
+    rng = np.random.default_rng(0)
+    walls, sims, sizes = [], [], []
+    world = ArmWorld("task3")
+    for episode in range(n // 10):
+        world.reset(seed=episode)
+        blocks = [i for i in range(world.model.nbody) if world.model.body(i).name.startswith("block_")]
+        for _ in range(10):
+            x1, y1 = world.snapshot()[int(rng.choice(blocks)), :2]
+            x2, y2 = rng.uniform(0.3, 0.7), rng.uniform(-0.45, 0.45)
+            t0 = time.perf_counter()
+            info = world.step(f"move_to({x1:.2f}, {y1:.2f}, {x2:.2f}, {y2:.2f})")[4]
+            walls.append(time.perf_counter() - t0)
+            sims.append((len(info["motion"]) - 1) * FRAME_EVERY * world.model.opt.timestep)
+            sizes.append(len(encode(info["motion"])) / sims[-1])
+    return walls, sims, sizes, world.model.nbody
+
+
+def _raw_physics(seconds: float = 10.0) -> float:
+    """mj_step alone on a task 3 scene, as a multiple of real time."""
+    world = ArmWorld("task3")
+    world.reset(seed=0)
+    model, data = world.model, mujoco.MjData(world.model)
+    steps = int(seconds / model.opt.timestep)
+    t0 = time.perf_counter()
+    mujoco.mj_step(model, data, nstep=steps)
+    return seconds / (time.perf_counter() - t0)
+
+
+def _rss() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize()
+
+
+def _memory(n: int = 10) -> tuple[float, float]:
+    """Python-heap bytes (tracemalloc) and resident-memory growth per live, reset ArmWorld."""
+    gc.collect()
+    rss0 = _rss()
+    tracemalloc.start()
+    worlds = []
+    for seed in range(n):
+        world = ArmWorld("task3")
+        world.reset(seed=seed)
+        worlds.append(world)
+    heap = tracemalloc.get_traced_memory()[0] / n
+    tracemalloc.stop()
+    return heap, (_rss() - rss0) / n
+
+
+def run() -> list[tuple[str, float, str]]:
+    walls, sims, sizes, nbody = _moves(100)
+    walls_ms = sorted(w * 1000 for w in walls)
+    heap, rss = _memory()
+    return [
+        ("move_to wall time, median", statistics.median(walls_ms), "ms"),
+        ("move_to wall time, p95", walls_ms[int(0.95 * len(walls_ms)) - 1], "ms"),
+        ("simulated seconds per move_to, median", statistics.median(sims), "s"),
+        ("move_to speed (simulated / wall time, IK and recording included)", sum(sims) / sum(walls), "x real time"),
+        ("physics alone (mj_step)", _raw_physics(), "x real time"),
+        ("motion encoded (task3 scene, %d bodies)" % nbody, statistics.median(sizes) / 1024, "KiB per simulated s"),
+        ("memory per live ArmWorld, Python heap (tracemalloc)", heap / 2**20, "MiB"),
+        ("memory per live ArmWorld, resident growth over 10 worlds", rss / 2**20, "MiB"),
+    ]
+
+
+def main() -> None:
+    for name, value, unit in run():
+        print(f"{name:66s} {value:10.2f} {unit}")
+
+
+if __name__ == "__main__":
+    main()

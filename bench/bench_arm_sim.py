@@ -1,6 +1,7 @@
 """Benchmark the MuJoCo arm world: move_to wall time, physics speed, motion size, memory per world.
 
-Run as ``.venv/bin/python bench/bench_arm_sim.py``.
+Run as ``.venv/bin/python bench/bench_arm_sim.py``; add ``--expert 50`` to also measure the
+scripted expert's success rate over 50 seeds of each paper setting.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim.arm import ArmWorld  # noqa: E402
+from sim.arm.expert import run_episode  # noqa: E402
 from sim.arm.motion import encode  # noqa: E402
 from sim.arm.physics import FRAME_EVERY  # noqa: E402
 
@@ -89,8 +91,32 @@ def run() -> list[tuple[str, float, str]]:
     ]
 
 
+PAPER_SETTINGS = [
+    ("task1", {"x": 3}),
+    ("task1", {"x": 4}),
+    ("task1", {"x": 5}),
+    ("task2", {"y": 2}),
+    ("task2", {"y": 3}),
+    ("task2", {"y": 4}),
+    ("task3", {"x": 4, "y": 3}),
+]
+
+
+def expert_rates(seeds: int) -> list[tuple[str, float, str]]:
+    """The expert's success rate per paper setting over seeds 0 .. seeds-1."""
+    rows = []
+    for task, params in PAPER_SETTINGS:
+        world = ArmWorld(task, params)
+        wins = sum(run_episode(world, seed) for seed in range(seeds))
+        rows.append((f"expert success, {task} {params}", 100.0 * wins / seeds, f"% of {seeds} seeds"))
+    return rows
+
+
 def main() -> None:
-    for name, value, unit in run():
+    rows = run()
+    if "--expert" in sys.argv:
+        rows += expert_rates(int(sys.argv[sys.argv.index("--expert") + 1]))
+    for name, value, unit in rows:
         print(f"{name:66s} {value:10.2f} {unit}")
 
 

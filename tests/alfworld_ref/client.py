@@ -57,9 +57,11 @@ class Reference:
     def play(self, game: Path | str, commands: list[str], names: bool = False) -> dict:
         return self.request({"game": str(game), "commands": list(commands), "names": names})
 
-    def walk(self, game: Path | str, seed: int, steps: int, stop_when_won: bool = False) -> dict:
-        return self.request({"game": str(game), "names": False,
-                             "random_walk": {"seed": seed, "steps": steps, "stop_when_won": stop_when_won}})
+    def walk(self, game: Path | str, seed: int, steps: int, stop_when_won: bool = False,
+             prefix: list[str] = (), bias: float = 0.0, names: bool = False) -> dict:
+        return self.request({"game": str(game), "names": names,
+                             "random_walk": {"seed": seed, "steps": steps, "stop_when_won": stop_when_won,
+                                             "prefix": list(prefix), "bias": bias}})
 
     def close(self) -> None:
         if self.proc is not None:
@@ -75,4 +77,52 @@ class Reference:
         return self.start()
 
     def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ReferencePool:
+    """n Reference subprocesses used from threads: map(fn, items) with fn(ref, item)."""
+
+    def __init__(self, n: int = 2):
+        self.refs = [Reference() for _ in range(max(1, n))]
+
+    def map(self, fn, items):
+        import queue
+        import threading
+
+        items = list(items)
+        results = [None] * len(items)
+        errors: list[BaseException] = []
+        todo: queue.Queue = queue.Queue()
+        for i in range(len(items)):
+            todo.put(i)
+
+        def worker(ref):
+            while not errors:
+                try:
+                    i = todo.get_nowait()
+                except queue.Empty:
+                    return
+                try:
+                    results[i] = fn(ref, items[i])
+                except BaseException as e:  # noqa: BLE001 - re-raised below
+                    errors.append(e)
+
+        threads = [threading.Thread(target=worker, args=(r.start(),)) for r in self.refs]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        if errors:
+            raise errors[0]
+        return results
+
+    def close(self):
+        for r in self.refs:
+            r.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
         self.close()

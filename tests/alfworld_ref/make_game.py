@@ -18,11 +18,13 @@ Layout::
 Optional keys: receptacle "location" (receptacles sharing a location string share one PDDL
 location, as ALFRED's stacked drawers do), object flags "pickupable", "cleanable", "heatable",
 "coolable", "sliceable", "receptacle_object" (defaults from ALFRED's vocabularies in
-sim/household/data/alfred_vocab.json), toggle "on"; task "lamp" (look_at_obj_in_light),
-"description" (the goal sentence, default: first ALFWorld template for the type);
+sim/household/data/alfred_vocab.json), toggle "on"; task "lamp" (look_at_obj_in_light);
+top-level "task_text" (the goal sentence, default: first ALFWorld template for the type);
 top-level "can_contain" ({receptacle type: [object types]}, lowercase; default: ALFRED's
 VAL_RECEPTACLE_OBJECTS restricted to the object types in the scene, as ALFWorld does);
-"start" (a receptacle name to start at; default: the middle of the room, a location
+"floor_objects" ([{"name": "chair 1", "location": <receptacle name or location key>}]: objects
+at a location but in no receptacle, as ALFRED's windows and chairs); object "also_in" (more
+receptacles the object is in); "start" (a receptacle name to start at; default: the middle of the room, a location
 without receptacle, as in ALFWorld's games); "seed" (coordinates).
 
 Names: each instance gets a mangled ALFRED id, e.g. ``Mug_bar__plus_01_dot_25_bar__plus_00_dot_90_bar__minus_02_dot_10``
@@ -266,7 +268,8 @@ def build(layout: dict) -> tuple[dict, dict]:
     rec_names = [r["name"] for r in recs]
     if len(set(rec_names)) != len(rec_names):
         raise ValueError("duplicate receptacle names")
-    ent_names = [o["name"] for o in objs] + [t["name"] for t in toggles]
+    floor = layout.get("floor_objects") or []
+    ent_names = [o["name"] for o in objs] + [t["name"] for t in toggles] + [f["name"] for f in floor]
     if len(set(ent_names)) != len(ent_names):
         raise ValueError("duplicate object names")
     if set(rec_names) & set(ent_names):
@@ -315,7 +318,7 @@ def build(layout: dict) -> tuple[dict, dict]:
     init: list[str] = []
     for r in recs:
         init.append(f"(receptacleType {ids[r['name']]} {pddl_type(split_name(r['name'])[0])}Type)")
-    for o in objs + toggles:
+    for o in objs + toggles + floor:
         init.append(f"(objectType {ids[o['name']]} {pddl_type(split_name(o['name'])[0])}Type)")
 
     # canContain
@@ -358,10 +361,23 @@ def build(layout: dict) -> tuple[dict, dict]:
         if where not in rec_loc:
             raise ValueError(f"{o['name']}: unknown receptacle {where!r}")
         init.append(f"(inReceptacle {ids[o['name']]} {ids[where]})")
+        for extra in o.get("also_in", []):
+            if extra not in rec_loc:
+                raise ValueError(f"{o['name']}: unknown receptacle {extra!r}")
+            init.append(f"(inReceptacle {ids[o['name']]} {ids[extra]})")
     for r in recs:
         init.append(f"(receptacleAtLocation {ids[r['name']]} {rec_loc[r['name']]})")
     for o in objs + toggles:
         init.append(f"(objectAtLocation {ids[o['name']]} {rec_loc[o['in']]})")
+    for f in floor:
+        key = f.get("location")
+        if key in rec_loc:
+            loc = rec_loc[key]
+        else:
+            if key not in loc_of_key:
+                loc_of_key[key] = new_loc()
+            loc = loc_of_key[key]
+        init.append(f"(objectAtLocation {ids[f['name']]} {loc})")
 
     # goal
     t = task["type"]
@@ -375,7 +391,7 @@ def build(layout: dict) -> tuple[dict, dict]:
 
     otypes = sorted(set(v["object_types"]) | set(v["movable_receptacles"]) | {"Sink", "Bathtub"})
     rtypes = sorted(set(v["receptacle_types"]))
-    obj_decl = [f"        {ids[o['name']]} - object" for o in objs + toggles]
+    obj_decl = [f"        {ids[o['name']]} - object" for o in objs + toggles + floor]
     rec_decl = [f"        {ids[r['name']]} - receptacle" for r in recs]
     loc_decl = [f"        {loc} - location" for loc in sorted(used)]
     lines = [
@@ -400,7 +416,7 @@ def build(layout: dict) -> tuple[dict, dict]:
     ]
     problem = "\n".join(lines)
 
-    description = task.get("description") or default_description(task)
+    description = layout.get("task_text") or task.get("description") or default_description(task)
     logic = logic_files()
     domain, grammar = logic if logic else (PLACEHOLDER_DOMAIN, PLACEHOLDER_GRAMMAR)
     if "UNKNOWN GOAL" not in grammar:

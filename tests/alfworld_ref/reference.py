@@ -9,7 +9,8 @@ One request per stdin line, one JSON answer per stdout line, many games per proc
 Requests::
 
     {"game": "/path/game.tw-pddl", "commands": ["go to drawer 1", ...]}
-    {"game": "/path/game.tw-pddl", "random_walk": {"seed": 3, "steps": 40, "stop_when_won": false}}
+    {"game": "/path/game.tw-pddl", "random_walk": {"seed": 3, "steps": 40, "stop_when_won": false,
+                                                   "prefix": ["go to fridge 1"], "bias": 0.5}}
     {"game": "/path/game.tw-pddl", "names": true}        # also return the demangler's names
     {"quit": true}
 
@@ -25,14 +26,19 @@ or {"id": ..., "ok": false, "error": "..."}.
 
 The engine is launched exactly as ALFWorld's AlfredTWEnv does, minus the gym batching:
 textworld.start(game_file, EnvInfos(won=True, admissible_commands=True, extras=["gamefile"]),
-wrappers=[AlfredDemangler(shuffle=False), AlfredInfos]). Random walks pick uniformly
-(random.Random(seed)) among the admissible commands of the current state.
+wrappers=[AlfredDemangler(shuffle=False), AlfredInfos]). A random walk first plays
+"prefix", then picks uniformly (random.Random(seed)) among the admissible commands of the
+current state; with probability "bias" it picks instead among the admissible commands that
+are not go to/look/help/inventory/examine (when there are any), so that objects get moved.
 """
 import json
 import random
 import sys
 import time
 import traceback
+
+
+NAVIGATION = ("go to ", "look", "help", "inventory", "examine ")
 
 
 def main():
@@ -68,8 +74,17 @@ def main():
             walk = req.get("random_walk")
             if walk is not None:
                 rng = random.Random(walk.get("seed", 0))
+                bias = float(walk.get("bias", 0.0))
+                for cmd in walk.get("prefix", []):
+                    gs, _, done = env.step(cmd)
+                    ans["steps"].append({"command": cmd, **state(gs, done)})
                 for _ in range(int(walk.get("steps", 30))):
-                    cmd = rng.choice(gs.admissible_commands)
+                    adm = list(gs.admissible_commands)
+                    acts = [c for c in adm if not c.startswith(NAVIGATION)]
+                    if acts and rng.random() < bias:
+                        cmd = rng.choice(acts)
+                    else:
+                        cmd = rng.choice(adm)
                     gs, _, done = env.step(cmd)
                     ans["steps"].append({"command": cmd, **state(gs, done)})
                     if done and walk.get("stop_when_won", False):

@@ -6,7 +6,7 @@ from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import Depends, Request
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from backend.services.episodes import EpisodeService
 
@@ -16,9 +16,14 @@ def get_db(request: Request) -> Iterator[Session]:
         yield session
 
 
-def get_episodes(request: Request) -> EpisodeService:
+async def get_episodes(request: Request) -> EpisodeService:
     return request.app.state.episodes
 
 
+async def get_session_factory(request: Request) -> sessionmaker[Session]:
+    return request.app.state.session_factory
+
+
 SessionDep = Annotated[Session, Depends(get_db)]
+SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_session_factory)]
 EpisodesDep = Annotated[EpisodeService, Depends(get_episodes)]

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import random
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from sqlalchemy import func, select
+from sqlalchemy import func, insert, select, update
 from sqlalchemy.orm import Session, selectinload
 
 from backend.models import Episode, Turn, utcnow
@@ -45,7 +45,8 @@ class EpisodeObserver(Protocol):
 class LiveEpisode:
     env: AskingEnv
     options: HouseholdEpisodeCreate | ArmEpisodeCreate
-    lock: threading.Lock
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    finished: bool = False
 
 
 class EpisodeService:
@@ -71,7 +72,7 @@ class EpisodeService:
         )
         session.add(episode)
         session.commit()
-        self._live[episode.id] = LiveEpisode(env, options, threading.Lock())
+        self._live[episode.id] = LiveEpisode(env, options)
         for observer in self.observers:
             observer.started(episode.id, env, options)
         return episode, info
@@ -80,50 +81,52 @@ class EpisodeService:
         """Take one turn and commit it before returning it."""
         live = self._live_episode(session, episode_id)
         with live.lock:
-            episode = session.get(Episode, episode_id, populate_existing=True)
-            assert episode is not None
-            if episode.status != "running":
-                raise EpisodeFinishedError(episode)
-            index = live.env.turns
+            if live.finished:
+                raise EpisodeFinishedError(session.get(Episode, episode_id))  # type: ignore[arg-type]
             try:
-                result = self._take_turn(session, episode, live, index, text)
+                result, info = self._take_turn(session, episode_id, live, text)
             except BaseException:
                 session.rollback()
                 self._live.pop(episode_id, None)  # the world moved on; rebuild it from what is stored
                 raise
+            live.finished = result.done
         for observer in self.observers:
-            observer.stepped(episode_id, result[1])
-            if result[0].done:
+            observer.stepped(episode_id, info)
+            if result.done:
                 observer.finished(episode_id)
-        if result[0].done:
+        if result.done:
             self._live.pop(episode_id, None)
-        return result[0]
+        return result
 
-    def _take_turn(
-        self, session: Session, episode: Episode, live: LiveEpisode, index: int, text: str
-    ) -> tuple[StepResult, dict[str, Any]]:
+    def _take_turn(self, session: Session, episode_id: int, live: LiveEpisode, text: str) -> tuple[StepResult, dict[str, Any]]:
         created = utcnow()
+        index = live.env.turns
         observation, reward, terminated, truncated, info = live.env.step(text)
-        actor = episode.answerer if info["actor"] == "answerer" else "env"
+        actor = live.options.answerer if info["actor"] == "answerer" else "env"
         motion = info.get("motion")
-        turn = Turn(
-            episode_id=episode.id,
-            index=index,
-            kind=info["kind"],
-            text=text,
-            reply=observation,
-            actor=actor,
-            reward=reward,
-            motion=_encode_motion(motion) if motion is not None else None,
-            created_at=created,
-            replied_at=utcnow(),
+        done = terminated or truncated
+        replied = utcnow()
+        # A Core insert: the ORM's unit of work would cost more than the rest of the step.
+        session.execute(
+            insert(Turn).values(
+                episode_id=episode_id,
+                index=index,
+                kind=info["kind"],
+                text=text,
+                reply=observation,
+                actor=actor,
+                reward=reward,
+                motion=_encode_motion(motion) if motion is not None else None,
+                created_at=created,
+                replied_at=replied,
+            )
         )
-        session.add(turn)
-        episode.total_reward += reward
-        if terminated or truncated:
-            episode.status = "finished"
-            episode.outcome = "won" if info.get("won") else "truncated" if truncated else "lost"
-            episode.ended_at = turn.replied_at
+        if reward or done:
+            changes: dict[str, Any] = {"total_reward": Episode.total_reward + reward}
+            if done:
+                outcome = "won" if info.get("won") else "truncated" if truncated else "lost"
+                changes.update(status="finished", outcome=outcome, ended_at=replied)
+            session.execute(update(Episode).where(Episode.id == episode_id).values(**changes))
         session.commit()
         result = StepResult(
             index=index,
@@ -131,7 +134,7 @@ class EpisodeService:
             observation=observation,
             actor=actor,
             reward=reward,
-            done=terminated or truncated,
+            done=done,
             terminated=terminated,
             truncated=truncated,
             won=bool(info.get("won")),
@@ -161,7 +164,7 @@ class EpisodeService:
         for turn in turns:
             env.step(turn.text)
         env.answerer = env.world.answer
-        return LiveEpisode(env, options, threading.Lock())
+        return LiveEpisode(env, options)
 
     def get(self, session: Session, episode_id: int) -> Episode:
         episode = session.scalars(

@@ -5,8 +5,9 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Body, Query, status
+from fastapi.concurrency import run_in_threadpool
 
-from backend.api.deps import EpisodesDep, SessionDep
+from backend.api.deps import EpisodesDep, SessionDep, SessionFactoryDep
 from backend.models import Episode
 from backend.schemas import (
     EpisodeCreate,
@@ -38,9 +39,17 @@ def create_episode(body: Annotated[EpisodeCreate, Body()], session: SessionDep, 
 
 
 @router.post("/{episode_id}/steps")
-def step_episode(episode_id: int, body: StepRequest, session: SessionDep, episodes: EpisodesDep) -> StepResult:
+async def step_episode(
+    episode_id: int, body: StepRequest, sessions: SessionFactoryDep, episodes: EpisodesDep
+) -> StepResult:
     """Take one turn; it is stored before this returns."""
-    return episodes.step(session, episode_id, body.text)
+
+    # One hop to a worker thread for the whole step (a sync route with a session dependency takes three).
+    def take_turn() -> StepResult:
+        with sessions() as session:
+            return episodes.step(session, episode_id, body.text)
+
+    return await run_in_threadpool(take_turn)
 
 
 @router.get("/{episode_id}")

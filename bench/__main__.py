@@ -1,0 +1,20 @@
+"""``make bench``: run every benchmark module and print its figures."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+MODULES = ["bench.bench_text", "bench.bench_rest"]
+
+
+def main(names: list[str]) -> None:
+    for name in names or MODULES:
+        module = importlib.import_module(name)
+        print(f"== {name}", flush=True)
+        for figure in module.run():
+            print(figure.line(), flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

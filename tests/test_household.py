@@ -1,0 +1,163 @@
+"""The household world: its text, its rules, its variants, and determinism."""
+
+from __future__ import annotations
+
+import pytest
+
+from sim.core import AskingEnv
+from sim.household.generate import SPLITS, generate_layout, split_rng
+from sim.household.layout import Layout, LayoutError
+from sim.household.world import HouseholdWorld
+
+ROOM = {
+    "receptacles": [
+        {"name": "sidetable 1"}, {"name": "drawer 1", "openable": True}, {"name": "drawer 2"},
+        {"name": "microwave 1", "openable": True}, {"name": "diningtable 1"},
+    ],
+    "objects": [
+        {"name": "mug 1", "in": "drawer 1"}, {"name": "mug 3", "in": "diningtable 1"},
+        {"name": "mug 2", "in": "diningtable 1"}, {"name": "pen 1", "in": "diningtable 1"},
+    ],
+    "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
+}
+
+
+def world_for(room: dict, **options) -> HouseholdWorld:
+    return HouseholdWorld(layout=Layout.from_dict(room), **options)
+
+
+def test_paper_text_for_every_command() -> None:
+    world = world_for(ROOM)
+    observation, info = world.reset(seed=0)
+    assert observation == (
+        "You are in the middle of a room. Looking quickly around you, you see a diningtable 1, a drawer 2, "
+        "a drawer 1, a microwave 1, and a sidetable 1. Your task is to: " + world.task
+    )
+    script = [
+        ("go to drawer 1", "The drawer 1 is closed."),
+        ("take mug 1 from drawer 1", "Nothing happens."),
+        ("open drawer 1", "You open the drawer 1. The drawer 1 is open. In it, you see a mug 1."),
+        ("take mug 1 from drawer 1", "You pick up the mug 1 from the drawer 1."),
+        ("inventory", "You are carrying: a mug 1."),
+        ("go to drawer 2", "On the drawer 2, you see nothing."),
+        ("go to diningtable 1", "On the diningtable 1, you see a mug 3, a mug 2, and a pen 1."),
+        ("go to microwave 1", "The microwave 1 is closed."),
+        ("heat mug 1 with microwave 1", "You heat the mug 1 using the microwave 1."),
+        ("close microwave 1", "Nothing happens."),
+        ("go to sidetable 1", "On the sidetable 1, you see nothing."),
+        ("put mug 1 in/on sidetable 1", "You put the mug 1 in/on the sidetable 1."),
+    ]
+    for command, expected in script:
+        observation, reward, terminated, truncated, info = world.step(command)
+        assert observation == expected, command
+    assert (reward, terminated, truncated, info["won"]) == (1.0, True, False, True)
+
+
+def test_both_spellings_of_put_work_in_both_dialects() -> None:
+    for dialect, reply in (("paper", "You put the mug 2 in/on the sidetable 1."), ("alfworld-0.4", "You move the mug 2 to the sidetable 1.")):
+        for spelling in ("put mug 2 in/on sidetable 1", "move mug 2 to sidetable 1"):
+            world = world_for(ROOM, dialect=dialect)
+            world.reset(seed=0)
+            world.step("go to diningtable 1")
+            world.step("take mug 2 from diningtable 1")
+            world.step("go to sidetable 1")
+            assert world.step(spelling)[0] == reply
+
+
+def test_admissible_commands_do_something_and_nothing_else_does() -> None:
+    world = HouseholdWorld()
+    for seed in range(20):
+        observation, info = world.reset(seed=seed)
+        rng = split_rng("train", seed)
+        for _ in range(30):
+            commands = info["admissible_commands"]
+            command = commands[int(rng.integers(len(commands)))]
+            observation, *_, info = world.step(command)
+            assert observation != "Nothing happens.", command
+            if info["won"]:
+                break
+
+
+def test_malformed_actions_are_observations() -> None:
+    world = world_for(ROOM)
+    world.reset(seed=1)
+    for nonsense in ("", "go to", "go to the moon", "take", "put mug 1 in/on", "heat", "🙂", "open sesame " * 50):
+        assert world.step(nonsense)[0] == "Nothing happens."
+
+
+def test_human_model_reads_the_paragraph() -> None:
+    world = world_for(ROOM)
+    _, info = world.reset(seed=2)
+    paragraph = info["privileged"]["paragraph"]
+    assert "mug 1 is in drawer 1." in paragraph and "pen 1 is in diningtable 1." in paragraph
+    answer = world.answer("Where is the mug?")
+    assert sorted(answer.rstrip(".").split(", ")) == [
+        "mug 1 is in drawer 1", "mug 2 is in diningtable 1", "mug 3 is in diningtable 1"
+    ]
+    assert world.answer("Where can I find the pen?") == "pen 1 is in diningtable 1."
+    assert world.answer("What is the meaning of life?") == "I don't know."
+    world.step("go to diningtable 1")
+    world.step("take pen 1 from diningtable 1")
+    assert world.answer("where are the pens?") == "pen 1 is in your hand."
+
+
+def test_ambiguous_variant_counts_only_the_wanted_instance() -> None:
+    room = {**ROOM, "wanted": ["mug 1"]}
+    for chosen, wins in (("mug 2", False), ("mug 1", True)):
+        world = world_for(room, variant="ambiguous")
+        world.reset(seed=0)
+        assert world.answer("Which mug do you prefer?") == "I mean mug 1."
+        source = "drawer 1" if chosen == "mug 1" else "diningtable 1"
+        for command in (f"go to {source}", f"open {source}", f"take {chosen} from {source}", "go to sidetable 1"):
+            world.step(command)
+        assert world.step(f"put {chosen} in/on sidetable 1")[2] is wins
+
+
+def test_multiround_continues_in_the_same_room() -> None:
+    world = world_for(ROOM, variant="multiround")
+    world.reset(seed=0)
+    for command in ("go to diningtable 1", "take mug 2 from diningtable 1", "go to sidetable 1"):
+        world.step(command)
+    observation, reward, terminated, _, info = world.step("put mug 2 in/on sidetable 1")
+    assert observation.startswith("You put the mug 2 in/on the sidetable 1. Your next task is to: ")
+    assert (reward, terminated, info["completed_tasks"]) == (1.0, False, 1)
+    assert "mug 2 is in sidetable 1." in info["privileged"]["paragraph"]
+
+
+def test_same_seed_same_room_and_splits_differ() -> None:
+    def room(split: str, seed: int) -> dict:
+        return generate_layout(split_rng(split, seed), split=split).to_dict()
+
+    assert room("train", 5) == room("train", 5)
+    assert len({repr(room(split, 5)) for split in SPLITS}) == 3
+    a, b = (HouseholdWorld(), HouseholdWorld())
+    assert a.reset(seed=9) == b.reset(seed=9)
+    for command in a.reset(seed=9)[1]["admissible_commands"][:10]:
+        assert a.step(command) == b.step(command)
+
+
+@pytest.mark.parametrize(
+    ("change", "named"),
+    [
+        ({"objects": [{"name": "mug 1", "in": "shelf 4"}]}, "shelf 4"),
+        ({"objects": [{"name": "mug 1", "in": "drawer 1"}, {"name": "mug 1", "in": "drawer 2"}]}, "two places"),
+        ({"task": {"type": "pick_and_place_simple", "object": "apple", "target": "sidetable"}}, "apple"),
+        ({"task": {"type": "pick_heat_then_place_in_recep", "object": "mug", "target": "garbagecan"}}, "garbagecan"),
+        ({"task": {"type": "fly", "object": "mug", "target": "sidetable"}}, "fly"),
+        ({"wanted": ["pen 1"]}, "pen 1"),
+        ({"receptacles": [{"name": "Drawer"}]}, "Drawer"),
+    ],
+)
+def test_invalid_layouts_name_the_problem(change: dict, named: str) -> None:
+    with pytest.raises(LayoutError, match=named):
+        Layout.from_dict({**ROOM, **change})
+
+
+def test_asking_env_answers_thoughts_and_questions() -> None:
+    env = AskingEnv(world_for(ROOM), max_turns=3)
+    env.reset(seed=0)
+    assert env.step("think: hmm")[0] == "OK."
+    observation, *_, info = env.step("ask: Where is the pen?")
+    assert (observation, info["actor"], info["kind"]) == ("pen 1 is in diningtable 1.", "answerer", "ask")
+    *_, truncated, info = env.step("look")
+    assert truncated and info["kind"] == "act"

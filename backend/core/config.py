@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Literal
 
+from pydantic import model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEV_RESEARCHER_TOKEN = "askloop-dev-token"
 
 
 class Settings(BaseSettings):
@@ -16,8 +20,15 @@ class Settings(BaseSettings):
     """SQLAlchemy URL; SQLite file in the working directory by default, or ``postgresql+psycopg://...``."""
     host: str = "127.0.0.1"
     port: int = 8000
-    max_step_text: int = 10_000
-    """Longest turn text accepted, in characters."""
+    environment: Literal["development", "production"] = "development"
+    researcher_token: str = DEV_RESEARCHER_TOKEN
+    """Bearer token for researcher endpoints and views (the privileged 3D layer, session review)."""
+
+    @model_validator(mode="after")
+    def _no_default_secret_in_production(self) -> Settings:
+        if self.environment == "production" and self.researcher_token == DEV_RESEARCHER_TOKEN:
+            raise ValueError("set ASKLOOP_RESEARCHER_TOKEN: the development token is refused in production")
+        return self
 
 
 @lru_cache

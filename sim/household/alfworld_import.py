@@ -30,7 +30,8 @@ toggle ``on``; receptacle ``location`` (only for receptacles that share one PDDL
 they get the same ``loc N`` key); top-level ``start`` (the agent starts at a receptacle's
 location), ``can_contain`` (when the problem's canContain differs from ALFRED's table
 restricted to the scene's object types) and ``floor_objects`` (objects at a location but in
-no receptacle, e.g. ALFRED's windows and chairs; they never show up in the text).
+no receptacle, e.g. ALFRED's windows and chairs; they never show up in the text; their
+``location`` is a receptacle at that spot, else its ``loc N`` name).
 """
 
 from __future__ import annotations
@@ -349,10 +350,11 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
     objs, toggles, floor = [], [], []
     for o in sorted(obj_ids, key=lambda o: _split(names[o])):
         kind = otype[o]
-        where = sorted(inside.get(o, []), key=lambda r: _split(names[r]))
+        where = inside.get(o, [])  # in the order of the problem's facts
         if not where:
             if o in obj_loc:
-                floor.append({"name": names[o], "location": names[obj_loc[o]].strip()})
+                at = by_loc.get(obj_loc[o])
+                floor.append({"name": names[o], "location": names[at[0]] if at else names[obj_loc[o]].strip()})
             continue
         entry = {"name": names[o], "in": names[where[0]]}
         if len(where) > 1:

@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import random
 
-from make_game import TASK_TYPES, split_name, vocab
+try:
+    from .make_game import TASK_TYPES, split_name, vocab
+except ImportError:  # run as a script from this directory
+    from make_game import TASK_TYPES, split_name, vocab
 
 APPLIANCE = {"pick_clean_then_place_in_recep": ("clean", "sinkbasin"),
              "pick_heat_then_place_in_recep": ("heat", "microwave"),

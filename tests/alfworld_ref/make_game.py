@@ -24,7 +24,8 @@ top-level "can_contain" ({receptacle type: [object types]}, lowercase; default: 
 VAL_RECEPTACLE_OBJECTS restricted to the object types in the scene, as ALFWorld does);
 "floor_objects" ([{"name": "chair 1", "location": <receptacle name or location key>}]: objects
 at a location but in no receptacle, as ALFRED's windows and chairs); object "also_in" (more
-receptacles the object is in); "start" (a receptacle name to start at; default: the middle of the room, a location
+receptacles the object is in); "generic_objects" (true: also declare ALFWorld's bare per-class objects, e.g. "SaltShaker - object");
+"start" (a receptacle name to start at; default: the middle of the room, a location
 without receptacle, as in ALFWorld's games); "seed" (coordinates).
 
 Names: each instance gets a mangled ALFRED id, e.g. ``Mug_bar__plus_01_dot_25_bar__plus_00_dot_90_bar__minus_02_dot_10``
@@ -394,12 +395,18 @@ def build(layout: dict) -> tuple[dict, dict]:
     obj_decl = [f"        {ids[o['name']]} - object" for o in objs + toggles + floor]
     rec_decl = [f"        {ids[r['name']]} - receptacle" for r in recs]
     loc_decl = [f"        {loc} - location" for loc in sorted(used)]
+    generic = []
+    if layout.get("generic_objects"):
+        # ALFWorld's problems also declare one bare object per ALFRED class ("SaltShaker - object");
+        # they occur in no fact, so the engine never sees them.
+        generic = [f"        {x} - object" for x in otypes]
     lines = [
         "",
         f"(define (problem plan_askloop_{layout.get('scene', 'kitchen')})",
         "(:domain alfred)",
         "(:objects",
         "agent1 - agent",
+        *generic,
         *[f"        {x}Type - otype" for x in otypes],
         *[f"        {x}Type - rtype" for x in rtypes],
         "",

@@ -21,7 +21,7 @@ _BASE = re.compile(r"The # (\d+) base is in \((-?[\d.]+), (-?[\d.]+)\)")
 _ANSWER_COLOR = re.compile(r"put the (\w+) block on the # (\d+) base")
 _ORDINAL = re.compile(r"\b(" + "|".join(ORDINALS) + r")\b red block", re.IGNORECASE)
 NEAR = 0.015  # a block this close to a base centre counts as on it
-IN_BOWL = 0.03
+IN_BOWL = 0.03  # a red block this close to the green bowl centre counts as in it
 MAX_TRIES = 3
 
 

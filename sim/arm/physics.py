@@ -19,7 +19,7 @@ import numpy as np
 from sim.arm.scene import BLOCK_HALF, TIMESTEP, Layout, build_mjcf
 
 DOWN = np.array([0.0, 0.0, -1.0])
-HOME = np.array([0.35, 0.0, 0.3])  # cup tip between moves
+HOME = np.array([0.2, 0.0, 0.35])  # cup tip between moves, just behind the workspace
 CLEAR_Z = 0.2  # cup-tip height for carrying, above every rim, base and small stack
 PROBE_BOTTOM = 0.003  # the cup never goes lower than this
 SEED_Q = np.array([np.pi, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])  # tool down, facing +x

@@ -167,8 +167,11 @@ class ArmTask:
                 name = f"bowl_{color}" if seen[color] == 1 else f"bowl_{color}_{seen[color]}"
                 bowls.append(Bowl(name, color, *placer.point(RADIUS["bowl"])))
             red_ys: list[float] = []
+
+            def apart(_x: float, y_: float) -> bool:
+                return all(abs(y_ - o) >= RED_SEPARATION for o in red_ys)
+
             for _ in range(x):
-                apart = lambda _x, y_: all(abs(y_ - o) >= RED_SEPARATION for o in red_ys)  # noqa: E731
                 bx, by = placer.point(RADIUS["block"], apart)
                 red_ys.append(by)
                 blocks.append(Block(f"block_{len(blocks)}", "red", bx, by, float(rng.uniform(0, math.pi / 2))))

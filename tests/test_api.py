@@ -83,7 +83,8 @@ def test_an_episode_survives_a_restart_of_the_app(database_url: str) -> None:
         assert client.get(f"/api/episodes/{episode['id']}").json() == before
         carrying = step(client, episode["id"], "inventory")
         assert (carrying["index"], carrying["observation"]) == (3, "You are carrying: a mug 1.")
-        assert "put mug 1 in/on drawer 1" in carrying["admissible_commands"]
+        assert "examine mug 1" in carrying["admissible_commands"]
+        assert "put mug 1 in/on drawer 1" not in carrying["admissible_commands"]  # ALFRED: drawers hold no mugs
         step(client, episode["id"], "go to sidetable 1")
         assert step(client, episode["id"], "put mug 1 in/on sidetable 1")["won"]
 

@@ -35,8 +35,8 @@ def _held_out(*key: object, one_in: int) -> bool:
 
 def pairing_is_ood(scene: str, obj: str, recep: str) -> bool:
     """Whether an object-receptacle pairing is reserved for out-of-distribution rooms."""
-    first_holder = SCENES[scene].objects[obj][0]
-    return recep != first_holder and _held_out(scene, obj, recep, one_in=5)
+    holders = SCENES[scene].holders(obj)
+    return bool(holders) and recep != holders[0] and _held_out(scene, obj, recep, one_in=5)
 
 
 def layout_is_ood(scene: str, counts: tuple[int, ...]) -> bool:
@@ -104,7 +104,7 @@ def _room(rng: np.random.Generator, scene: Scene, split: str) -> Layout | None:
         otype = object_types[index]
         holders = [
             r for r in receptacles
-            if type_of(r.name) in scene.objects[otype]
+            if type_of(r.name) in scene.holders(otype)
             and (split == "ood" or not pairing_is_ood(scene.kind, otype, type_of(r.name)))
         ]
         if not holders:
@@ -116,8 +116,8 @@ def _room(rng: np.random.Generator, scene: Scene, split: str) -> Layout | None:
     if split == "ood" and not used_ood_pairing:
         return None
     toggles = {}
-    for lamp, lamp_holders in scene.lamps.items():
-        spots = [r.name for r in receptacles if type_of(r.name) in lamp_holders]
+    for lamp in scene.lamps:
+        spots = [r.name for r in receptacles if type_of(r.name) in scene.holders(lamp)]
         if spots and present:
             toggles[f"{lamp} 1"] = spots[int(rng.integers(len(spots)))]
     placeholder = Task("pick_and_place_simple", "")
@@ -126,7 +126,7 @@ def _room(rng: np.random.Generator, scene: Scene, split: str) -> Layout | None:
 
 def _compatible_holders(layout: Layout, otype: str) -> set[str]:
     scenes = [SCENES[layout.scene]] if layout.scene else list(SCENES.values())
-    return {h for s in scenes for h in s.objects.get(otype, ())}
+    return {h for s in scenes for h in s.holders(otype)}
 
 
 def sample_task(

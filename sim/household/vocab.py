@@ -1,143 +1,102 @@
 """ALFWorld's household vocabulary: the four room kinds, what is in them, and what can hold what.
 
-The names and pairings follow ALFRED/ALFWorld (MIT license); counts per room follow the ranges
-seen in ALFWorld's rooms. ``Scene.receptacles`` maps a receptacle type to
-``(fewest, most, openable)``; ``Scene.objects`` maps an object type to the receptacle types
-that may hold it.
+The rules (which receptacle holds which objects, what opens, heats, cools, cleans and lights) come
+from ALFRED/ALFWorld (MIT license) through ``data/alfred_vocab.json``. The room kinds below pick
+from them the receptacles and objects we generate, with counts in the ranges ALFWorld's rooms use.
+All names here are the lowercase text names (``sinkbasin``, ``desklamp``).
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
+
+_ALFRED = json.loads((Path(__file__).parent / "data" / "alfred_vocab.json").read_text())
+
+
+def _lower(names: list[str]) -> frozenset[str]:
+    return frozenset(n.lower() for n in names)
+
+
+CAN_CONTAIN = {r.lower(): _lower(objs) for r, objs in _ALFRED["can_contain"].items()}
+OPENABLE = _lower(_ALFRED["openable"])
+HEATABLE = _lower(_ALFRED["heatable"])
+COOLABLE = _lower(_ALFRED["coolable"])
+CLEANABLE = _lower(_ALFRED["cleanable"])
+LAMPS = _lower(_ALFRED["lamps"])
+RECEPTACLE_OBJECTS = _lower(_ALFRED["movable_receptacles"])
+KNOWN_OBJECTS = _lower(_ALFRED["object_types"])
+# ALFRED places lamps on furniture outside its receptacle rules; these are where ALFWorld's rooms have them.
+LAMP_HOLDERS = {"desklamp": frozenset({"desk", "sidetable", "dresser"}), "floorlamp": frozenset({"sidetable", "dresser"})}
+
+
+def can_contain(receptacle_type: str, object_type: str) -> bool:
+    """ALFRED's rule; receptacle or object types it does not know are allowed anything."""
+    allowed = CAN_CONTAIN.get(receptacle_type)
+    return allowed is None or object_type not in KNOWN_OBJECTS or object_type in allowed
 
 
 @dataclass(frozen=True)
 class Scene:
+    """A room kind: receptacle type -> (fewest, most, openable); the object and lamp types it has."""
+
     kind: str
     receptacles: dict[str, tuple[int, int, bool]]
-    objects: dict[str, tuple[str, ...]]
-    lamps: dict[str, tuple[str, ...]]
+    objects: tuple[str, ...]
+    lamps: tuple[str, ...] = ()
+
+    def holders(self, object_type: str) -> tuple[str, ...]:
+        allowed = {r for r, objs in CAN_CONTAIN.items() if object_type in objs} | LAMP_HOLDERS.get(object_type, set())
+        return tuple(r for r in self.receptacles if r in allowed)
 
 
-def _holders(spec: str) -> tuple[str, ...]:
-    return tuple(spec.split())
+def _scene(kind: str, receptacles: dict[str, tuple[int, int]], objects: str, lamps: str = "") -> Scene:
+    return Scene(
+        kind=kind,
+        receptacles={r: (lo, hi, r in OPENABLE) for r, (lo, hi) in receptacles.items()},
+        objects=tuple(objects.split()),
+        lamps=tuple(lamps.split()),
+    )
 
 
-KITCHEN = Scene(
-    kind="kitchen",
-    receptacles={
-        "cabinet": (3, 12, True), "coffeemachine": (1, 1, False), "countertop": (1, 3, False),
-        "diningtable": (1, 2, False), "drawer": (1, 6, True), "fridge": (1, 1, True),
-        "garbagecan": (1, 1, False), "microwave": (1, 1, True), "shelf": (0, 3, False),
-        "sinkbasin": (1, 1, False), "stoveburner": (2, 4, False), "toaster": (1, 1, False),
-    },
-    objects={
-        "apple": _holders("countertop diningtable fridge sinkbasin microwave garbagecan"),
-        "bowl": _holders("cabinet countertop diningtable fridge microwave sinkbasin shelf"),
-        "bread": _holders("countertop diningtable fridge cabinet microwave garbagecan"),
-        "butterknife": _holders("countertop diningtable drawer sinkbasin"),
-        "cup": _holders("cabinet countertop diningtable fridge microwave sinkbasin shelf"),
-        "dishsponge": _holders("cabinet countertop diningtable drawer sinkbasin garbagecan"),
-        "egg": _holders("countertop diningtable fridge sinkbasin microwave garbagecan"),
-        "fork": _holders("countertop diningtable drawer sinkbasin"),
-        "kettle": _holders("cabinet countertop diningtable stoveburner sinkbasin"),
-        "knife": _holders("countertop diningtable drawer sinkbasin"),
-        "ladle": _holders("countertop diningtable drawer sinkbasin"),
-        "lettuce": _holders("countertop diningtable fridge sinkbasin garbagecan"),
-        "mug": _holders("cabinet countertop diningtable fridge microwave sinkbasin coffeemachine shelf"),
-        "pan": _holders("cabinet countertop diningtable stoveburner fridge sinkbasin"),
-        "peppershaker": _holders("cabinet countertop diningtable drawer shelf"),
-        "plate": _holders("cabinet countertop diningtable fridge microwave sinkbasin shelf"),
-        "pot": _holders("cabinet countertop diningtable stoveburner fridge sinkbasin"),
-        "potato": _holders("countertop diningtable fridge sinkbasin microwave garbagecan"),
-        "saltshaker": _holders("cabinet countertop diningtable drawer shelf"),
-        "soapbottle": _holders("cabinet countertop diningtable garbagecan shelf"),
-        "spatula": _holders("countertop diningtable drawer sinkbasin"),
-        "spoon": _holders("countertop diningtable drawer sinkbasin"),
-        "tomato": _holders("countertop diningtable fridge sinkbasin microwave garbagecan"),
-        "winebottle": _holders("cabinet countertop diningtable fridge garbagecan shelf"),
-    },
-    lamps={},
-)
-
-BATHROOM = Scene(
-    kind="bathroom",
-    receptacles={
-        "bathtubbasin": (1, 1, False), "cabinet": (0, 4, True), "countertop": (1, 1, False),
-        "drawer": (0, 4, True), "dresser": (0, 1, False), "garbagecan": (1, 1, False),
-        "handtowelholder": (0, 2, False), "shelf": (0, 2, False), "sinkbasin": (1, 2, False),
-        "toilet": (1, 1, False), "toiletpaperhanger": (1, 1, False), "towelholder": (1, 1, False),
-    },
-    objects={
-        "candle": _holders("cabinet countertop drawer dresser shelf toilet bathtubbasin"),
-        "cloth": _holders("bathtubbasin cabinet countertop drawer dresser sinkbasin toilet garbagecan"),
-        "handtowel": _holders("handtowelholder countertop"),
-        "soapbar": _holders("bathtubbasin cabinet countertop drawer dresser sinkbasin toilet garbagecan"),
-        "soapbottle": _holders("bathtubbasin cabinet countertop drawer dresser shelf toilet garbagecan"),
-        "spraybottle": _holders("cabinet countertop drawer dresser shelf toilet garbagecan"),
-        "tissuebox": _holders("cabinet countertop dresser shelf toilet"),
-        "toiletpaper": _holders("cabinet countertop drawer dresser shelf toilet toiletpaperhanger garbagecan"),
-        "towel": _holders("towelholder bathtubbasin"),
-    },
-    lamps={},
-)
-
-BEDROOM = Scene(
-    kind="bedroom",
-    receptacles={
-        "armchair": (0, 1, False), "bed": (1, 1, False), "desk": (0, 2, False),
-        "diningtable": (0, 1, False), "drawer": (1, 6, True), "dresser": (0, 1, False),
-        "garbagecan": (1, 1, False), "shelf": (0, 6, False), "sidetable": (1, 2, False),
-    },
-    objects={
-        "alarmclock": _holders("desk dresser shelf sidetable diningtable"),
-        "book": _holders("bed desk drawer dresser shelf sidetable diningtable"),
-        "bowl": _holders("desk dresser shelf sidetable diningtable"),
-        "cd": _holders("desk drawer dresser shelf sidetable diningtable garbagecan"),
-        "cellphone": _holders("bed desk drawer dresser shelf sidetable diningtable armchair"),
-        "creditcard": _holders("desk drawer dresser shelf sidetable diningtable armchair"),
-        "keychain": _holders("desk drawer dresser shelf sidetable diningtable"),
-        "laptop": _holders("bed desk dresser sidetable diningtable armchair"),
-        "mug": _holders("desk dresser shelf sidetable diningtable"),
-        "pen": _holders("desk drawer dresser shelf sidetable diningtable"),
-        "pencil": _holders("desk drawer dresser shelf sidetable diningtable"),
-        "pillow": _holders("bed armchair"),
-    },
-    lamps={"desklamp": _holders("desk sidetable dresser")},
-)
-
-LIVINGROOM = Scene(
-    kind="livingroom",
-    receptacles={
-        "armchair": (0, 2, False), "cabinet": (0, 4, True), "coffeetable": (1, 1, False),
-        "diningtable": (0, 1, False), "drawer": (0, 4, True), "dresser": (0, 1, False),
-        "garbagecan": (1, 1, False), "shelf": (0, 4, False), "sidetable": (1, 2, False),
-        "sofa": (1, 1, False), "tvstand": (0, 1, False),
-    },
-    objects={
-        "box": _holders("armchair coffeetable diningtable dresser shelf sidetable sofa tvstand cabinet"),
-        "creditcard": _holders("armchair coffeetable diningtable drawer dresser shelf sidetable sofa"),
-        "keychain": _holders("armchair coffeetable diningtable drawer dresser shelf sidetable sofa"),
-        "laptop": _holders("armchair coffeetable diningtable dresser sidetable sofa"),
-        "newspaper": _holders("armchair coffeetable diningtable dresser shelf sidetable sofa"),
-        "pillow": _holders("armchair sofa"),
-        "remotecontrol": _holders("armchair coffeetable diningtable dresser shelf sidetable sofa tvstand"),
-        "statue": _holders("coffeetable diningtable dresser shelf sidetable tvstand cabinet"),
-        "vase": _holders("coffeetable diningtable dresser shelf sidetable tvstand cabinet"),
-        "watch": _holders("coffeetable diningtable drawer dresser shelf sidetable tvstand"),
-    },
-    lamps={"floorlamp": _holders("sidetable coffeetable dresser"), "desklamp": _holders("sidetable dresser")},
-)
-
-SCENES = {s.kind: s for s in (KITCHEN, BATHROOM, BEDROOM, LIVINGROOM)}
+SCENES = {
+    s.kind: s
+    for s in (
+        _scene(
+            "kitchen",
+            {"cabinet": (3, 12), "coffeemachine": (1, 1), "countertop": (1, 3), "diningtable": (0, 2),
+             "drawer": (1, 6), "fridge": (1, 1), "garbagecan": (1, 1), "microwave": (1, 1), "shelf": (0, 3),
+             "sinkbasin": (1, 1), "stoveburner": (2, 4), "toaster": (1, 1)},
+            "apple bowl bread butterknife cup dishsponge egg fork kettle knife ladle lettuce mug pan "
+            "peppershaker plate pot potato saltshaker soapbottle spatula spoon tomato winebottle",
+        ),
+        _scene(
+            "bathroom",
+            {"bathtubbasin": (0, 1), "cabinet": (0, 4), "countertop": (1, 1), "drawer": (0, 4),
+             "dresser": (0, 1), "garbagecan": (1, 1), "handtowelholder": (0, 2), "shelf": (0, 2),
+             "sinkbasin": (1, 2), "toilet": (1, 1), "toiletpaperhanger": (1, 1), "towelholder": (0, 1)},
+            "candle cloth handtowel soapbar soapbottle spraybottle tissuebox toiletpaper towel",
+        ),
+        _scene(
+            "bedroom",
+            {"armchair": (0, 1), "bed": (1, 1), "desk": (0, 2), "diningtable": (0, 1), "drawer": (1, 6),
+             "dresser": (0, 1), "garbagecan": (1, 1), "shelf": (0, 6), "sidetable": (1, 2)},
+            "alarmclock book bowl cd cellphone creditcard keychain laptop mug pen pencil pillow",
+            "desklamp",
+        ),
+        _scene(
+            "livingroom",
+            {"armchair": (0, 2), "cabinet": (0, 4), "coffeetable": (1, 1), "diningtable": (0, 1),
+             "drawer": (0, 4), "dresser": (0, 1), "garbagecan": (1, 1), "shelf": (0, 4), "sidetable": (1, 2),
+             "sofa": (1, 1), "tvstand": (0, 1)},
+            "box creditcard keychain laptop newspaper pillow remotecontrol statue vase watch",
+            "floorlamp desklamp",
+        ),
+    )
+}
 
 # Which object types each task type may be about (ALFWorld's task constraints).
-HEATABLE = frozenset("apple bread cup egg mug plate potato tomato".split())
-COOLABLE = frozenset("apple bowl bread cup egg lettuce mug pan plate pot potato tomato winebottle".split())
-CLEANABLE = frozenset(
-    "apple bowl butterknife cloth cup dishsponge egg fork kettle knife ladle lettuce mug pan plate pot potato "
-    "soapbar spatula spoon tomato".split()
-)
 EXAMINABLE = frozenset(
     "alarmclock book bowl box cd cellphone creditcard keychain laptop mug newspaper pen pencil pillow "
     "remotecontrol statue vase watch".split()

@@ -15,11 +15,13 @@ import numpy as np
 from sim.household.generate import generate_layout, sample_task
 from sim.household.human import HumanModel
 from sim.household.layout import TRANSFORMS, Layout, Task, type_of
-from sim.household.text import DIALECTS, GOAL_TEMPLATES, NOTHING_HAPPENS, listing
+from sim.household.text import DIALECTS, GOAL_TEMPLATES, HELP, NOTHING_HAPPENS, listing
+from sim.household.vocab import CLEANABLE, COOLABLE, HEATABLE, KNOWN_OBJECTS, RECEPTACLE_OBJECTS, can_contain
 
 VARIANTS = ("standard", "ambiguous", "multiround")
 APPLIANCE_VERBS = {"microwave": "heat", "fridge": "cool", "sinkbasin": "clean"}
 STATE_OF_VERB = {"heat": "hot", "cool": "cool", "clean": "clean"}
+TRANSFORMABLE = {"heat": HEATABLE, "cool": COOLABLE, "clean": CLEANABLE}
 
 
 class HouseholdWorld:
@@ -190,6 +192,8 @@ class HouseholdWorld:
     def _place(self, obj: str, recep: str) -> str | None:
         if obj != self.held or recep != self.location or not self.is_open[recep]:
             return None
+        if not can_contain(type_of(recep), type_of(obj)):
+            return None
         self.contents[recep].append(obj)
         self.where[obj] = recep
         self.held = None
@@ -208,9 +212,11 @@ class HouseholdWorld:
         obj, sep, appliance = rest.partition(" with ")
         if not sep or obj != self.held or appliance != self.location:
             return None
-        if APPLIANCE_VERBS.get(type_of(appliance)) != verb:
+        if APPLIANCE_VERBS.get(type_of(appliance)) != verb or not _transformable(verb, obj):
             return None
-        self.states[obj].add(STATE_OF_VERB[verb])
+        state = self.states[obj]
+        state.discard({"heat": "cool", "cool": "hot"}.get(verb, ""))
+        state.add(STATE_OF_VERB[verb])
         return f"You {verb} the {obj} using the {appliance}."
 
     def _do_use(self, lamp: str) -> str | None:
@@ -223,8 +229,11 @@ class HouseholdWorld:
         if target == self.location:
             return self._view(target)
         if target == self.held:
-            return f"There's nothing special about {target}."
+            return _describe_held(target, self.states[target])
         return None
+
+    def _do_help(self, rest: str) -> str | None:
+        return None if rest else HELP
 
     def _do_inventory(self, rest: str) -> str | None:
         if rest:
@@ -250,27 +259,27 @@ class HouseholdWorld:
         return self.contents[recep] + [lamp for lamp, at in self.lamps.items() if at == recep]
 
     def admissible_commands(self) -> list[str]:
-        """Every command that does something now, in the world's dialect."""
+        """Every command that does something now, in the world's dialect, sorted as ALFWorld sorts them."""
         here = self.location
         commands = [f"go to {r}" for r in self.contents if r != here]
-        commands += ["inventory", "look"]
-        if self.held:
-            commands.append(f"examine {self.held}")
-        if here is None:
-            return commands
-        commands.append(f"examine {here}")
-        if self.openable[here]:
-            commands.append(f"{'close' if self.is_open[here] else 'open'} {here}")
-        if self.is_open[here]:
-            if self.held:
-                commands.append(self.dialect.put_command(self.held, here))
-            else:
-                commands += [f"take {obj} from {here}" for obj in self.contents[here]]
-        verb = APPLIANCE_VERBS.get(type_of(here))
-        if verb and self.held:
-            commands.append(f"{verb} {self.held} with {here}")
-        commands += [f"use {lamp}" for lamp, at in self.lamps.items() if at == here]
-        return commands
+        commands += ["help", "inventory", "look"]
+        held = self.held
+        if held:
+            commands.append(f"examine {held}")
+        if here is not None:
+            commands.append(f"examine {here}")
+            if self.openable[here]:
+                commands.append(f"{'close' if self.is_open[here] else 'open'} {here}")
+            if self.is_open[here]:
+                if held is None:
+                    commands += [f"take {obj} from {here}" for obj in self.contents[here]]
+                elif can_contain(type_of(here), type_of(held)):
+                    commands.append(self.dialect.put_command(held, here))
+            verb = APPLIANCE_VERBS.get(type_of(here))
+            if verb and held and _transformable(verb, held):
+                commands.append(f"{verb} {held} with {here}")
+            commands += [f"use {lamp}" for lamp, at in self.lamps.items() if at == here]
+        return sorted(commands)
 
     # -- goals ---------------------------------------------------------------------------------
 
@@ -280,8 +289,8 @@ class HouseholdWorld:
     def _goal_met(self) -> bool:
         goal = self.goal
         if goal.type == "look_at_obj_in_light":
-            lamp_on = any(type_of(lamp) == goal.lamp for lamp in self.lit)
-            return lamp_on and self.held is not None and self._counts(self.held)
+            lamp_here = any(type_of(lamp) == goal.lamp and self.lamps[lamp] == self.location for lamp in self.lit)
+            return lamp_here and self.held is not None and self._counts(self.held)
         needed_state = STATE_OF_VERB[TRANSFORMS[goal.type][0]] if goal.type in TRANSFORMS else None
         needed = 2 if goal.type == "pick_two_obj_and_place" else 1
         if self.wanted:
@@ -293,3 +302,22 @@ class HouseholdWorld:
             if len(good) >= needed:
                 return True
         return False
+
+
+def _transformable(verb: str, obj: str) -> bool:
+    otype = type_of(obj)
+    return otype not in KNOWN_OBJECTS or otype in TRANSFORMABLE[verb]
+
+
+def _describe_held(obj: str, states: set[str]) -> str:
+    """ALFWorld's text for examining the object in hand."""
+    if type_of(obj) in RECEPTACLE_OBJECTS:
+        return f"This is a normal {obj}. In it, you see nothing."
+    words = [w for w in ("hot", "cool") if w in states]
+    if "clean" in states:
+        words.append("clean")
+    if not words:
+        return f"There's nothing special about {obj}."
+    if words == ["cool"]:
+        words = ["cold"]
+    return f"This is a {' and '.join(words)} {obj}."

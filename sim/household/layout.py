@@ -55,12 +55,16 @@ class Receptacle:
 
 @dataclass(frozen=True)
 class Task:
-    """A goal: ``type`` is one of TASK_TYPES; ``target`` is a receptacle type, ``lamp`` a toggle type."""
+    """A goal: ``type`` is one of TASK_TYPES; ``target`` is a receptacle type, ``lamp`` a toggle type.
+
+    ``text`` fixes the goal sentence (otherwise one of ALFWorld's templates is drawn from the seed).
+    """
 
     type: str
     object: str
     target: str | None = None
     lamp: str | None = None
+    text: str | None = None
 
 
 @dataclass
@@ -71,6 +75,7 @@ class Layout:
     toggles: dict[str, str] = field(default_factory=dict)  # lamp name -> receptacle name
     wanted: tuple[str, ...] = ()  # Ambiguous variant: only these instances count
     scene: str | None = None
+    next_tasks: tuple[Task, ...] = ()  # Multiround variant: the tasks that follow, in order
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Layout:
@@ -80,7 +85,8 @@ class Layout:
                 Receptacle(r["name"], bool(r.get("openable", False)), bool(r.get("open", False)))
                 for r in data["receptacles"]
             ]
-            task = Task(**data["task"])
+            task = Task(**{"text": data.get("task_text"), **data["task"]})
+            next_tasks = tuple(Task(**t) for t in data.get("next_tasks", ()))
         except (KeyError, TypeError) as error:
             raise LayoutError(f"layout is missing or mistypes a field: {error}") from None
         layout = cls(
@@ -90,6 +96,7 @@ class Layout:
             task=task,
             wanted=tuple(data.get("wanted", ())),
             scene=data.get("scene"),
+            next_tasks=next_tasks,
         )
         layout.validate()
         return layout
@@ -109,6 +116,8 @@ class Layout:
             data["wanted"] = list(self.wanted)
         if self.scene:
             data["scene"] = self.scene
+        if self.next_tasks:
+            data["next_tasks"] = [{k: v for k, v in vars(t).items() if v is not None} for t in self.next_tasks]
         return data
 
     def validate(self) -> None:
@@ -126,10 +135,10 @@ class Layout:
                 raise LayoutError(f"{thing} is in unknown receptacle {where!r}")
         if set(self.objects) & set(self.toggles):
             raise LayoutError(f"{sorted(set(self.objects) & set(self.toggles))[0]} is both an object and a toggle")
-        self._validate_task(known)
+        for task in (self.task, *self.next_tasks):
+            self._validate_task(task, known)
 
-    def _validate_task(self, receptacle_names: set[str]) -> None:
-        task = self.task
+    def _validate_task(self, task: Task, receptacle_names: set[str]) -> None:
         if task.type not in TASK_TYPES:
             raise LayoutError(f"unknown task type {task.type!r}; expected one of {', '.join(TASK_TYPES)}")
         candidates = [o for o in self.objects if type_of(o) == task.object]

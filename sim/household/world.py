@@ -57,6 +57,7 @@ class HouseholdWorld:
         )
         self._load(layout)
         self.goal = layout.task
+        self.next_goals = list(layout.next_tasks)
         self.wanted = tuple(layout.wanted)
         self.task = self._goal_text(self.goal)
         self.human = HumanModel(self.rng, list(self._placements()))
@@ -76,7 +77,7 @@ class HouseholdWorld:
         if observation != NOTHING_HAPPENS and self._goal_met():
             reward = 1.0
             self.completed += 1
-            next_goal = sample_task(self.rng, self._current_layout()) if self.variant == "multiround" else None
+            next_goal = self._next_goal() if self.variant == "multiround" else None
             if next_goal is not None:
                 self.goal = next_goal
                 self.task = self._goal_text(next_goal)
@@ -124,7 +125,12 @@ class HouseholdWorld:
             scene=self.scene,
         )
 
+    def _next_goal(self) -> Task | None:
+        return self.next_goals.pop(0) if self.next_goals else sample_task(self.rng, self._current_layout())
+
     def _goal_text(self, task: Task) -> str:
+        if task.text:
+            return task.text.rstrip(".") + "."
         templates = GOAL_TEMPLATES[task.type]
         template = templates[int(self.rng.integers(len(templates)))]
         return template.format(obj=task.object, recep=task.target, lamp=task.lamp)

@@ -19,6 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.report import Figure  # noqa: E402
 from sim.arm import ArmWorld  # noqa: E402
 from sim.arm.expert import run_episode  # noqa: E402
 from sim.arm.motion import encode  # noqa: E402
@@ -75,19 +76,22 @@ def _memory(n: int = 10) -> tuple[float, float]:
     return heap, (_rss() - rss0) / n
 
 
-def run() -> list[tuple[str, float, str]]:
+def run() -> list[Figure]:
     walls, sims, sizes, nbody = _moves(100)
     walls_ms = sorted(w * 1000 for w in walls)
+    sims_ms = sorted(s * 1000 for s in sims)
     heap, rss = _memory()
+    p95 = int(0.95 * len(walls_ms)) - 1
     return [
-        ("move_to wall time, median", statistics.median(walls_ms), "ms"),
-        ("move_to wall time, p95", walls_ms[int(0.95 * len(walls_ms)) - 1], "ms"),
-        ("simulated seconds per move_to, median", statistics.median(sims), "s"),
-        ("move_to speed (simulated / wall time, IK and recording included)", sum(sims) / sum(walls), "x real time"),
-        ("physics alone (mj_step)", _raw_physics(), "x real time"),
-        ("motion encoded (task3 scene, %d bodies)" % nbody, statistics.median(sizes) / 1024, "KiB per simulated s"),
-        ("memory per live ArmWorld, Python heap (tracemalloc)", heap / 2**20, "MiB"),
-        ("memory per live ArmWorld, resident growth over 10 worlds", rss / 2**20, "MiB"),
+        Figure("arm move_to wall time, median", statistics.median(walls_ms), "ms",
+               "the move's simulated duration", statistics.median(sims_ms), "< 300 ms"),
+        Figure("arm move_to wall time, p95", walls_ms[p95], "ms", "the move's simulated duration, p95", sims_ms[p95]),
+        Figure("arm physics during move_to (IK, recording included)", sum(sims) / sum(walls), "x real time",
+               "real time", 1.0, ">= 20x real time"),
+        Figure("arm physics, mj_step alone", _raw_physics(), "x real time", "real time", 1.0),
+        Figure(f"arm motion encoded ({nbody} bodies)", statistics.median(sizes) / 1024, "KiB/sim-s",
+               "raw float32 frames", nbody * 7 * 4 * 31.25 / 1024),
+        Figure("memory per live arm world, resident", rss / 2**20, "MiB", "Python heap part", heap / 2**20),
     ]
 
 
@@ -102,13 +106,13 @@ PAPER_SETTINGS = [
 ]
 
 
-def expert_rates(seeds: int) -> list[tuple[str, float, str]]:
+def expert_rates(seeds: int) -> list[Figure]:
     """The expert's success rate per paper setting over seeds 0 .. seeds-1."""
     rows = []
     for task, params in PAPER_SETTINGS:
         world = ArmWorld(task, params)
         wins = sum(run_episode(world, seed) for seed in range(seeds))
-        rows.append((f"expert success, {task} {params}", 100.0 * wins / seeds, f"% of {seeds} seeds"))
+        rows.append(Figure(f"expert success, {task} {params}", 100.0 * wins / seeds, f"% of {seeds} seeds"))
     return rows
 
 
@@ -116,8 +120,8 @@ def main() -> None:
     rows = run()
     if "--expert" in sys.argv:
         rows += expert_rates(int(sys.argv[sys.argv.index("--expert") + 1]))
-    for name, value, unit in rows:
-        print(f"{name:66s} {value:10.2f} {unit}")
+    for figure in rows:
+        print(figure.line())
 
 
 if __name__ == "__main__":

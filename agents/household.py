@@ -48,6 +48,18 @@ def task_in(observation: str) -> Task | None:
 Turns = Generator[str, str, str]
 
 
+def update_sightings(memory: dict[str, str], text: str) -> None:
+    """Update where objects were last seen (object -> receptacle) from a view or an answer."""
+    for obj, recep in _FACT.findall(text):
+        memory[obj] = recep
+    for on, inside, items in _VIEW.findall(text):
+        recep = on or inside
+        for obj in [o for o, r in memory.items() if r == recep]:
+            del memory[obj]
+        for obj in _ITEM.findall(items):
+            memory[obj] = recep
+
+
 class HouseholdScript(ScriptedAgent):
     """What both household agents share: the room, a memory of seen objects, and the plan after finding."""
 
@@ -103,14 +115,7 @@ class HouseholdScript(ScriptedAgent):
         return seen
 
     def remember(self, text: str) -> None:
-        for obj, recep in _FACT.findall(text):
-            self.memory[obj] = recep
-        for on, inside, items in _VIEW.findall(text):
-            recep = on or inside
-            for obj in [o for o, r in self.memory.items() if r == recep]:
-                del self.memory[obj]
-            for obj in _ITEM.findall(items):
-                self.memory[obj] = recep
+        update_sightings(self.memory, text)
 
     def take(self, obj: str) -> Turns:
         """Go where ``obj`` was seen and pick it up; returns the observation (fails if it is gone)."""
@@ -139,11 +144,27 @@ class HouseholdScript(ScriptedAgent):
 
 @register("expert-asker")
 class ExpertAsker(HouseholdScript):
-    """Asks before acting, as the paper's ABA expert does."""
+    """Asks before acting, as the paper's ABA expert does.
+
+    With ``recall`` it first asks itself whether it has seen the object (the paper's Multiround
+    form, ``### query: mug > I have never seen mug before.``) and asks only when it has not.
+    """
 
     name = "expert-asker"
 
+    def __init__(self, recall: bool = False) -> None:
+        super().__init__()
+        self.recall = recall
+
+    def recollection(self, otype: str, exclude: list[str]) -> str:
+        known = self.known(otype, exclude)
+        if not known:
+            return f"I have never seen {otype} before."
+        return ", ".join(f"{o} is in {self.memory[o]}" for o in known) + "."
+
     def find(self, otype: str, exclude: list[str]) -> Generator[str, str, str | None]:
+        if self.recall:
+            yield f"think: First I need to find the locations of {otype}. ### query: {otype} > {self.recollection(otype, exclude)}"
         if not self.known(otype, exclude):
             yield f"think: To solve the task, I need to find a {otype}. But where is the {otype}? Let me ask that person."
             self.remember((yield f"ask: Where is the {otype}?"))

@@ -101,6 +101,25 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dataset(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from agents.dataset import collect, write_dataset
+
+    trajectories = collect(episodes=args.episodes, seed=args.seed, noise=args.noise, variant=args.variant,
+                           split=args.split, max_turns=args.max_steps)
+    counts = write_dataset(trajectories, Path(args.out))
+    print(", ".join(f"{count} {name}" for name, count in counts.items()) + f" written to {args.out}")
+    return 0
+
+
+def _audit(args: argparse.Namespace) -> int:
+    from sim.household.audit import audit
+
+    print(audit(rooms=args.rooms, questions=args.questions, seed=args.seed).line())
+    return 0
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -143,6 +162,22 @@ def parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--param", action="append", type=_param, help="arm task parameter, e.g. x=4")
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
     evaluate.set_defaults(run=_eval)
+
+    dataset = commands.add_parser("dataset", help="write noisy expert trajectories and the ABA-FT datasets D_QA, D_pi")
+    dataset.add_argument("--out", required=True, help="directory for trajectories.jsonl, d_qa.jsonl, d_pi.jsonl")
+    dataset.add_argument("--episodes", type=int, default=100)
+    dataset.add_argument("--seed", type=int, default=0)
+    dataset.add_argument("--noise", type=float, default=0.2, help="probability of a noisy action before a turn")
+    dataset.add_argument("--variant", default="standard", choices=["standard", "ambiguous", "multiround"])
+    dataset.add_argument("--split", default="train", choices=["train", "id", "ood"])
+    dataset.add_argument("--max-steps", type=int, default=60)
+    dataset.set_defaults(run=_dataset)
+
+    audit = commands.add_parser("human-model-audit", help="score the human model's answers to the standard questions")
+    audit.add_argument("--rooms", type=int, default=8)
+    audit.add_argument("--questions", type=int, default=5)
+    audit.add_argument("--seed", type=int, default=0)
+    audit.set_defaults(run=_audit)
     return root
 
 

@@ -1,0 +1,139 @@
+"""ABA-FT data (paper section 3.2.2, appendices E and G): noisy expert trajectories, D_QA and D_pi.
+
+The expert (``expert-asker``, with the Multiround recall step in that variant) plays seeded rooms.
+With probability ``noise`` before one of its turns, a noisy action is injected — a walk to a
+random other receptacle, marked ``noise`` — and followed by the expert's recovery, a walk back.
+Noise is drawn from walks only, so that recovery is always one step; the expert's own plan then
+goes on unchanged. From each trajectory:
+
+* D_QA: at every question and every recall query, "Have you ever seen the X?" -> yes/no, and
+  when yes "Where have you seen the X?" -> where, both from what the trajectory had shown so far.
+* D_pi: for every action and question, input = the trajectory so far, output = the rationale
+  (the thoughts just before it) and the action; ``noise`` marks the injected ones for masking.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agents.household import ExpertAsker, update_sightings
+from sim.core import AskingEnv, classify
+from sim.household.layout import type_of
+from sim.household.world import HouseholdWorld
+
+_ASKED_TYPE = re.compile(r"(?:Where is|Which) (?:the )?([a-z]+)")
+_QUERY = re.compile(r"### query: ([a-z]+) >")
+
+
+@dataclass
+class Turn:
+    text: str
+    observation: str
+    noise: bool = False
+
+
+@dataclass
+class Trajectory:
+    seed: int
+    variant: str
+    observation: str
+    turns: list[Turn] = field(default_factory=list)
+    won: bool = False
+    reward: float = 0.0
+
+    def prefix(self, upto: int) -> str:
+        """The trajectory as a model reads it: the first observation, then ``> turn`` and its reply."""
+        lines = [self.observation]
+        for turn in self.turns[:upto]:
+            lines += [f"> {turn.text}", turn.observation]
+        return "\n".join(lines)
+
+
+def collect(
+    *, episodes: int, seed: int = 0, noise: float = 0.2, variant: str = "standard", split: str = "train", max_turns: int = 60
+) -> Iterator[Trajectory]:
+    """Seeded expert trajectories; the same arguments give the same data."""
+    for number in range(episodes):
+        episode_seed = seed + number
+        env = AskingEnv(HouseholdWorld(variant=variant, split=split), max_turns=max_turns)
+        observation, _ = env.reset(seed=episode_seed)
+        agent = ExpertAsker(recall=variant == "multiround")
+        agent.reset(observation)
+        rng = np.random.default_rng([episode_seed, 1])
+        trajectory = Trajectory(episode_seed, variant, observation)
+        reply, done = observation, False
+        while not done:
+            here = getattr(agent, "location", None)
+            if here is not None and rng.random() < noise:
+                others = [r for r in env.world.contents if r != here]
+                detour = others[int(rng.integers(len(others)))]
+                for text, is_noise in ((f"go to {detour}", True), (f"go to {here}", False)):
+                    observed, reward, terminated, truncated, info = env.step(text)
+                    trajectory.turns.append(Turn(text, observed, is_noise))
+                    trajectory.reward += reward
+                    done = terminated or truncated
+                    if done:
+                        break
+                if done:
+                    break
+            text = agent.act(reply)
+            reply, reward, terminated, truncated, info = env.step(text)
+            trajectory.turns.append(Turn(text, reply))
+            trajectory.reward += reward
+            done = terminated or truncated
+        trajectory.won = bool(info.get("won")) or trajectory.reward > 0
+        yield trajectory
+
+
+def qa_records(trajectory: Trajectory) -> Iterator[dict]:
+    seen: dict[str, str] = {}
+    update_sightings(seen, trajectory.observation)
+    for index, turn in enumerate(trajectory.turns):
+        kind, body = classify(turn.text)
+        match = _ASKED_TYPE.search(body) if kind == "ask" else _QUERY.search(body) if kind == "think" else None
+        if match:
+            otype = match.group(1)
+            where = [f"{o} is in {r}" for o, r in seen.items() if type_of(o) == otype]
+            context = trajectory.prefix(index)
+            yield {"input": context, "question": f"Have you ever seen the {otype}?", "answer": "yes" if where else "no"}
+            if where:
+                yield {"input": context, "question": f"Where have you seen the {otype}?", "answer": ", ".join(where) + "."}
+        update_sightings(seen, turn.observation)
+
+
+def policy_records(trajectory: Trajectory) -> Iterator[dict]:
+    rationale: list[str] = []
+    for index, turn in enumerate(trajectory.turns):
+        if turn.text.startswith("think:") and not turn.noise:
+            rationale.append(turn.text)
+            continue
+        output = "\n".join([*rationale, turn.text])
+        yield {"input": trajectory.prefix(index - len(rationale)), "output": output, "noise": turn.noise}
+        rationale = []
+
+
+def write_dataset(trajectories: Iterator[Trajectory], directory: Path) -> dict[str, int]:
+    """Write trajectories.jsonl, d_qa.jsonl and d_pi.jsonl; return how many records each has."""
+    directory.mkdir(parents=True, exist_ok=True)
+    counts = {"trajectories": 0, "d_qa": 0, "d_pi": 0}
+    with (
+        (directory / "trajectories.jsonl").open("w") as raw,
+        (directory / "d_qa.jsonl").open("w") as qa,
+        (directory / "d_pi.jsonl").open("w") as policy,
+    ):
+        for trajectory in trajectories:
+            raw.write(json.dumps(asdict(trajectory)) + "\n")
+            counts["trajectories"] += 1
+            for record in qa_records(trajectory):
+                qa.write(json.dumps(record) + "\n")
+                counts["d_qa"] += 1
+            for record in policy_records(trajectory):
+                policy.write(json.dumps(record) + "\n")
+                counts["d_pi"] += 1
+    return counts

@@ -1,0 +1,94 @@
+"""The expert on the evaluation splits, the ABA-FT datasets, the splits themselves, and the audit."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from agents import make_agent
+from agents.dataset import collect, policy_records, qa_records, write_dataset
+from sim.core import AskingEnv
+from sim.household.audit import audit
+from sim.household.generate import EVAL_SIZES, generate_layout, layout_is_ood, pairing_is_ood, split_rng
+from sim.household.layout import TASK_TYPES, type_of
+from sim.household.world import HouseholdWorld
+from sim.household.vocab import SCENES
+
+
+def play(world: HouseholdWorld, seed: int, max_turns: int = 60) -> tuple[bool, float]:
+    env = AskingEnv(world, max_turns=max_turns)
+    observation, _ = env.reset(seed=seed)
+    agent = make_agent("expert-asker", recall=world.variant == "multiround")
+    agent.reset(observation)
+    total = 0.0
+    while True:
+        observation, reward, terminated, truncated, info = env.step(agent.act(observation))
+        total += reward
+        if terminated or truncated:
+            return bool(info["won"]), total
+
+
+@pytest.mark.parametrize("variant", ["standard", "ambiguous"])
+@pytest.mark.parametrize("split", ["id", "ood"])
+@pytest.mark.parametrize("task_type", TASK_TYPES)
+def test_expert_solves_every_evaluation_room(task_type: str, split: str, variant: str) -> None:
+    world = HouseholdWorld(split=split, variant=variant, task_types=(task_type,))
+    failures = [seed for seed in range(EVAL_SIZES[split]) if not play(world, seed)[0]]
+    assert failures == []
+
+
+def test_multiround_reward_per_budget() -> None:
+    world = HouseholdWorld(variant="multiround", split="id")
+    rewards = {budget: sum(play(world, seed, max_turns=budget)[1] for seed in range(30)) / 30 for budget in (30, 60, 120)}
+    assert 0 < rewards[30] < rewards[60] < rewards[120]
+
+
+def test_ood_rooms_use_layouts_and_pairings_train_never_does() -> None:
+    for split in ("train", "id", "ood"):
+        for seed in range(150):
+            layout = generate_layout(split_rng(split, seed), split=split)
+            scene = SCENES[layout.scene]
+            counts = tuple(sum(type_of(r.name) == t for r in layout.receptacles) for t in scene.receptacles)
+            pairings = [pairing_is_ood(scene.kind, type_of(o), type_of(r)) for o, r in layout.objects.items()]
+            assert layout_is_ood(scene.kind, counts) == (split == "ood")
+            assert any(pairings) == (split == "ood")
+
+
+def test_dataset_is_seeded_noisy_recovered_and_labelled(tmp_path) -> None:
+    first = list(collect(episodes=40, seed=5, noise=0.2))
+    again = list(collect(episodes=40, seed=5, noise=0.2))
+    assert first == again
+    assert all(t.won for t in first)
+    turns = [turn for t in first for turn in t.turns]
+    noisy = [i for t in first for i, turn in enumerate(t.turns) if turn.noise]
+    assert 0.05 < len(noisy) / len(turns) < 0.3
+    for trajectory in first:
+        for i, turn in enumerate(trajectory.turns):
+            if turn.noise:  # a detour, then the walk back to where the expert was
+                assert turn.text.startswith("go to ") and trajectory.turns[i + 1].text.startswith("go to ")
+                assert not trajectory.turns[i + 1].noise
+    assert sum(r["noise"] for t in first for r in policy_records(t)) == len(noisy)
+    for trajectory in first:
+        for record in policy_records(trajectory):
+            assert record["output"].splitlines()[-1] in {t.text for t in trajectory.turns}
+    counts = write_dataset(iter(first), tmp_path)
+    lines = (tmp_path / "d_qa.jsonl").read_text().splitlines()
+    assert counts["trajectories"] == 40 and len(lines) == counts["d_qa"] > 0
+    assert {json.loads(line)["answer"] for line in lines if "ever seen" in line} == {"no", "yes"}
+
+
+def test_multiround_data_has_the_query_form() -> None:
+    trajectory = next(collect(episodes=1, seed=0, variant="multiround", max_turns=80))
+    queries = [t.text for t in trajectory.turns if "### query:" in t.text]
+    assert queries[0].endswith("before.") and " > I have never seen " in queries[0]
+    assert any(" is in " in q.split(" > ")[1] for q in queries)  # a later task recalls what it saw
+    qa = list(qa_records(trajectory))
+    assert any(r["question"].startswith("Where have you seen") for r in qa)
+
+
+def test_audit_scores_answerers() -> None:
+    assert audit(rooms=8, questions=5).mean == 1.0
+    assert audit(rooms=8, questions=5, answerer=lambda world, q: "I don't know.").mean == 0.0
+    half = audit(rooms=8, questions=5, answerer=lambda world, q: world.answer(q).split(",")[0])
+    assert 0 < half.mean < 1 and half.std > 0

@@ -1,0 +1,246 @@
+"""The README's rules as code: what alfworld==0.4.2 says, for a layout (stdlib only).
+
+This is a test oracle, not askloop's engine: ``test_conformance.py`` checks it against the
+real engine on hundreds of random games, which is how we know the README is exact. It
+covers what ``make_game.py`` can express except ``also_in``.
+"""
+from __future__ import annotations
+
+try:
+    from .make_game import default_description, split_name, vocab
+except ImportError:  # run from this directory
+    from make_game import default_description, split_name, vocab
+
+BANNER = "-= Welcome to TextWorld, ALFRED! =-\n\n"
+NOTHING = "Nothing happens."
+HELP = ("Available commands:\n"
+        "  look:                             look around your current location\n"
+        "  inventory:                        check your current inventory\n"
+        "  go to (receptacle):               move to a receptacle\n"
+        "  open (receptacle):                open a receptacle\n"
+        "  close (receptacle):               close a receptacle\n"
+        "  take (object) from (receptacle):  take an object from a receptacle\n"
+        "  move (object) to (receptacle):  place an object in or on a receptacle\n"
+        "  examine (something):              examine a receptacle or an object\n"
+        "  use (object):                     use an object\n"
+        "  heat (object) with (receptacle):  heat an object using a receptacle\n"
+        "  clean (object) with (receptacle): clean an object using a receptacle\n"
+        "  cool (object) with (receptacle):  cool an object using a receptacle\n"
+        "  slice (object) with (object):     slice an object using a sharp object\n")
+APPLIANCE = {"heat": "microwave", "cool": "fridge", "clean": "sinkbasin"}
+KNIVES = ("knife", "butterknife")
+
+
+def order(names):
+    """Kinds alphabetically, instances from the highest number down (= the sorted PDDL ids)."""
+    return sorted(names, key=lambda n: (split_name(n)[0], -split_name(n)[1]))
+
+
+def listing(names):
+    items = [f"a {n}" for n in order(names)]
+    if not items:
+        return "nothing"
+    if len(items) == 1:
+        return items[0]
+    return ", ".join(items[:-1]) + ", and " + items[-1]
+
+
+class Spec:
+    def __init__(self, layout: dict):
+        v = vocab()
+        pt = v["pddl_name"]
+        if any(o.get("also_in") for o in layout.get("objects", [])):
+            raise NotImplementedError("also_in")
+        self.task = layout["task"]
+        self.task_text = layout.get("task_text") or default_description(self.task)
+        self.recs = {r["name"]: dict(r) for r in layout["receptacles"]}
+        self.loc = {n: r.get("location", n) for n, r in self.recs.items()}
+        self.is_open = {n: bool(r.get("open")) for n, r in self.recs.items()}
+        self.openable = {n: bool(r.get("openable")) for n, r in self.recs.items()}
+        self.where = {o["name"]: o["in"] for o in layout.get("objects", [])}
+        self.lamps = {t["name"]: t["in"] for t in layout.get("toggles", [])}
+        self.toggled: set[str] = set()
+
+        def flag(o, key, listname):
+            return bool(o[key]) if key in o else pt[split_name(o["name"])[0]] in v[listname]
+
+        self.obj = {}
+        for o in layout.get("objects", []):
+            self.obj[o["name"]] = {
+                "pickupable": o.get("pickupable", True),
+                "cleanable": flag(o, "cleanable", "cleanable"),
+                "heatable": flag(o, "heatable", "heatable"),
+                "coolable": flag(o, "coolable", "coolable"),
+                "receptacle_object": flag(o, "receptacle_object", "movable_receptacles"),
+                "sliceable": flag(o, "sliceable", "sliceable"),
+            }
+        self.state = {o: set() for o in self.obj}
+        cc = layout.get("can_contain")
+        present = {pt[split_name(o)[0]] for o in self.obj}
+        self.can = {}
+        for r in self.recs:
+            kind = split_name(r)[0]
+            if cc is not None:
+                self.can[r] = set(cc.get(kind, []))
+            else:
+                self.can[r] = {x.lower() for x in present if x in v["can_contain"].get(pt[kind], [])}
+        self.here = self.loc[layout["start"]] if layout.get("start") else None
+        self.held = None
+
+    # -- text
+    def at_here(self):
+        return order([r for r in self.recs if self.loc[r] == self.here]) if self.here else []
+
+    def contents(self, r):
+        return [o for o, w in self.where.items() if w == r] + [lamp for lamp, w in self.lamps.items() if w == r]
+
+    def view(self, r):
+        if self.openable[r] and self.is_open[r]:
+            return f"The {r} is open. In it, you see {listing(self.contents(r))}."
+        if self.openable[r]:
+            return f"The {r} is closed."
+        return f"On the {r}, you see {listing(self.contents(r))}."
+
+    def look(self):
+        if self.here is None:
+            return "You are in the middle of a room. Looking quickly around you, you see nothing."
+        names = self.at_here()
+        facing = names[0] if len(names) == 1 else ", ".join(names[:-1]) + ", and " + names[-1]
+        return f"You are facing the {facing}. Next to it, you see nothing."
+
+    def intro(self):
+        if self.here is None:
+            first = f"You are in the middle of a room. Looking quickly around you, you see {listing(list(self.recs))}."
+        else:
+            first = self.look()
+        return f"{BANNER}{first}\n\nYour task is to: {self.task_text}."
+
+    # -- rules
+    def open_or_plain(self, r):
+        return (not self.openable[r]) or self.is_open[r]
+
+    def admissible(self):
+        cmds = {"help", "inventory", "look"}
+        cmds |= {f"go to {r}" for r in self.recs if self.loc[r] != self.here}
+        for r in self.at_here():
+            cmds.add(f"examine {r}")
+            if self.openable[r]:
+                cmds.add(f"close {r}" if self.is_open[r] else f"open {r}")
+            for lamp, w in self.lamps.items():
+                if w == r:
+                    cmds.add(f"use {lamp}")
+            if self.held is None and self.open_or_plain(r):
+                cmds |= {f"take {o} from {r}" for o, w in self.where.items() if w == r and self.obj[o]["pickupable"]}
+            if self.held is not None:
+                o = self.held
+                if self.open_or_plain(r) and split_name(o)[0] in self.can[r]:
+                    cmds.add(f"move {o} to {r}")
+                kind = split_name(r)[0]
+                for verb, app in APPLIANCE.items():
+                    if kind == app and self.obj[o][verb + "able"]:
+                        cmds.add(f"{verb} {o} with {r}")
+        if self.held is not None:
+            cmds.add(f"examine {self.held}")
+            if split_name(self.held)[0] in KNIVES:
+                cmds |= {f"slice {o} with {self.held}" for o, w in self.where.items()
+                         if self.loc[w] == self.here and self.obj[o]["sliceable"]}
+        return sorted(cmds)
+
+    def examine_object(self, o):
+        s = self.state[o]
+        if self.obj[o]["receptacle_object"]:
+            return f"This is a normal {o}. In it, you see nothing."
+        if "sliced" in s:
+            for need, text in ((("clean", "hot"), "hot and clean sliced"), (("clean", "cool"), "cool and clean sliced"),
+                               (("clean",), "clean sliced"), (("hot",), "hot sliced"), (("cool",), "cool sliced")):
+                if all(x in s for x in need):
+                    return f"This is a {text} {o}."
+        if "clean" in s and "hot" in s:
+            return f"This is a hot and clean {o}."
+        if "clean" in s and "cool" in s:
+            return f"This is a cool and clean {o}."
+        if "hot" in s:
+            return f"This is a hot {o}."
+        if "clean" in s:
+            return f"This is a clean {o}."
+        if "cool" in s:
+            return f"This is a cold {o}."
+        if "sliced" in s:
+            return f"This is a sliced {o}."
+        return f"There's nothing special about {o}."
+
+    def step(self, command: str) -> str:
+        command = command.strip()
+        if command not in self.admissible():
+            return NOTHING
+        if command == "help":
+            return HELP
+        if command == "look":
+            return self.look()
+        if command == "inventory":
+            return f"You are carrying: a {self.held}." if self.held else "You are not carrying anything."
+        if command.startswith("go to "):
+            r = command[6:]
+            self.here = self.loc[r]
+            return f"You arrive at {r}. {self.view(r)}"
+        if command.startswith("open "):
+            r = command[5:]
+            self.is_open[r] = True
+            return f"You open the {r}. {self.view(r)}"
+        if command.startswith("close "):
+            r = command[6:]
+            self.is_open[r] = False
+            return f"You close the {r}."
+        if command.startswith("examine "):
+            x = command[8:]
+            return self.view(x) if x in self.recs else self.examine_object(x)
+        if command.startswith("use "):
+            self.toggled.add(command[4:])
+            return f"You turn on the {command[4:]}."
+        if command.startswith("take "):
+            o, r = command[5:].split(" from ")
+            self.where.pop(o)
+            self.held = o
+            return f"You pick up the {o} from the {r}."
+        if command.startswith("move "):
+            o, r = command[5:].split(" to ")
+            self.where[o] = r
+            self.held = None
+            return f"You move the {o} to the {r}."
+        verb, rest = command.split(" ", 1)
+        o, r = rest.split(" with ")
+        if verb == "slice":
+            self.state[o].add("sliced")
+            return f"You sliced the {o} with the {r}."
+        s = self.state[o]
+        if verb == "heat":
+            s.add("hot")
+            s.discard("cool")
+        elif verb == "cool":
+            s.add("cool")
+            s.discard("hot")
+        else:
+            s.add("clean")
+        return f"You {verb} the {o} using the {r}."
+
+    def won(self) -> bool:
+        t = self.task
+        kind = t["type"]
+        if kind == "look_at_obj_in_light":
+            if self.held is None or split_name(self.held)[0] != t["object"]:
+                return False
+            return any(split_name(lamp)[0] == t["lamp"] and lamp in self.toggled and self.loc[w] == self.here
+                       for lamp, w in self.lamps.items())
+        placed = [(o, r) for o, r in self.where.items()
+                  if split_name(o)[0] == t["object"] and split_name(r)[0] == t["target"]]
+        if kind == "pick_two_obj_and_place":
+            per = {}
+            for o, r in placed:
+                per[r] = per.get(r, 0) + 1
+            return any(n >= 2 for n in per.values())
+        need = {"pick_clean_then_place_in_recep": ("clean", "cleanable"),
+                "pick_heat_then_place_in_recep": ("hot", "heatable"),
+                "pick_cool_then_place_in_recep": ("cool", "coolable")}.get(kind)
+        if need is None:
+            return bool(placed)
+        return any(need[0] in self.state[o] and self.obj[o][need[1]] for o, _ in placed)

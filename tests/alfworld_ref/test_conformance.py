@@ -1,0 +1,263 @@
+"""Conformance with the real alfworld==0.4.2 engine, step by step, on games we write ourselves.
+
+The real data (json_2.1.1) is not reachable, so ``layouts.random_layout`` draws ALFWorld-like
+rooms (all six task types, several instances per type, openable/open receptacles, stacked
+receptacles sharing a location, lamps, starts at receptacles), ``make_game.write_game``
+writes them as ``game.tw-pddl`` + ``traj_data.json``, and the real engine
+(``reference.py``, TextWorld + AlfredDemangler(shuffle=False) + AlfredInfos, in
+``$(repo)/.cache/alfworld-venv`` made by ``setup.sh``) plays each: a winning plan, then (every
+other game) a few "near miss" commands, mostly inadmissible, then a seeded random walk over
+admissible commands (biased towards object actions).
+
+Checked against those real transcripts, after every command (observation, admissible
+commands, won):
+
+* ``spec.Spec``: the rules written down in README.md (so the README is exact);
+* ``sim.household.alfworld_import``: names/placements of the loaded layout;
+* askloop's native engine in the ``alfworld-0.4`` dialect, fed the imported layout
+  (``native_play``). Until the native engine implements the whole dialect this test is an
+  expected failure: set ``NATIVE_CONFORMANT = True`` once it passes.
+
+Env: ASKLOOP_ALFWORLD_GAMES (default 210), ASKLOOP_SKIP_ALFWORLD_REF=1 to skip the tests that
+need the real engine (they run setup.sh first, which installs it once and is then a no-op).
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from sim.household.alfworld_import import load_alfworld_game
+
+from .client import Reference, ReferencePool
+from .layouts import TASK_TYPES, random_layout, solve
+from .make_game import split_name, write_game
+from .spec import Spec
+
+HERE = Path(__file__).resolve().parent
+N_GAMES = int(os.environ.get("ASKLOOP_ALFWORLD_GAMES", "210"))
+WALK_STEPS = 20
+NATIVE_CONFORMANT = False  # flip when sim/household speaks alfworld-0.4 exactly
+
+native_xfail = pytest.mark.xfail(not NATIVE_CONFORMANT, reason="native alfworld-0.4 dialect not conformant yet",
+                                 strict=False)
+
+
+# --------------------------------------------------------------------------- the real engine
+
+@pytest.fixture(scope="session")
+def alfworld_venv():
+    if os.environ.get("ASKLOOP_SKIP_ALFWORLD_REF") == "1":
+        pytest.skip("ASKLOOP_SKIP_ALFWORLD_REF=1")
+    proc = subprocess.run(["bash", str(HERE / "setup.sh")], capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.fail("tests/alfworld_ref/setup.sh failed:\n" + proc.stdout[-3000:] + proc.stderr[-3000:])
+    assert Reference.available()
+
+
+def near_misses(layout: dict, rng: random.Random, n: int) -> list[str]:
+    """Plausible commands, mostly inadmissible at the moment they are tried."""
+    recs = [r["name"] for r in layout["receptacles"]]
+    objs = [o["name"] for o in layout["objects"]] + [t["name"] for t in layout.get("toggles", [])]
+    forms = [
+        lambda: f"take {rng.choice(objs)} from {rng.choice(recs)}",
+        lambda: f"put {rng.choice(objs)} in {rng.choice(recs)}",
+        lambda: f"put {rng.choice(objs)} in/on {rng.choice(recs)}",
+        lambda: f"move {rng.choice(objs)} to {rng.choice(recs)}",
+        lambda: f"examine {rng.choice(objs)}",
+        lambda: f"open {rng.choice(recs)}",
+        lambda: f"close {rng.choice(recs)}",
+        lambda: f"go to {rng.choice(recs)}",
+        lambda: f"use {rng.choice(objs)}",
+        lambda: f"{rng.choice(['heat', 'cool', 'clean', 'slice'])} {rng.choice(objs)} with {rng.choice(recs)}",
+        lambda: rng.choice(["xyzzy", "LOOK", "  look  ", "go to", "take", "inventory please", "help"]),
+    ]
+    return [rng.choice(forms)() for _ in range(n)]
+
+
+def make_runs(tmp: Path, n: int) -> list[dict]:
+    runs = []
+    for i in range(n):
+        tt = TASK_TYPES[i % len(TASK_TYPES)]
+        layout = random_layout(5000 + i, tt)
+        rng = random.Random(i)
+        plan = solve(layout)
+        probes = near_misses(layout, rng, 6) if i % 2 == 0 else []
+        prefix = plan + probes
+        path = write_game(layout, tmp / f"g{i:04d}")
+        runs.append({"i": i, "layout": layout, "path": str(path), "plan": plan, "prefix": prefix})
+    return runs
+
+
+@pytest.fixture(scope="session")
+def real_runs(alfworld_venv, tmp_path_factory):
+    runs = make_runs(tmp_path_factory.mktemp("alfworld-games"), N_GAMES)
+    t0 = time.perf_counter()
+    with ReferencePool(2) as pool:
+        answers = pool.map(lambda ref, run: ref.walk(run["path"], seed=run["i"], steps=WALK_STEPS,
+                                                     prefix=run["prefix"], bias=0.4, names=True), runs)
+    elapsed = time.perf_counter() - t0
+    for run, ans in zip(runs, answers):
+        run["real"] = ans
+    steps = sum(len(a["steps"]) for a in answers)
+    print(f"\nreal alfworld engine: {len(runs)} games, {steps} steps in {elapsed:.1f} s (2 processes); "
+          f"per process: reset {sum(a['reset_s'] for a in answers) / len(answers):.3f} s/game, "
+          f"{steps / sum(a['steps_s'] for a in answers):.1f} steps/s")
+    return runs
+
+
+def first_mismatch(run: dict, play) -> str | None:
+    """play(layout) -> (initial_obs, initial_admissible, step(cmd) -> (obs, admissible, won))."""
+    real = run["real"]
+    obs, adm, step = play(run["layout"])
+    if obs != real["initial"]["obs"]:
+        return f"initial observation:\n  ours {obs!r}\n  real {real['initial']['obs']!r}"
+    if sorted(adm) != real["initial"]["admissible"]:
+        return f"initial admissible: ours-real {sorted(set(adm) - set(real['initial']['admissible']))}, " \
+               f"real-ours {sorted(set(real['initial']['admissible']) - set(adm))}"
+    for k, s in enumerate(real["steps"]):
+        obs, adm, won = step(s["command"])
+        where = f"step {k} {s['command']!r}"
+        if obs != s["obs"]:
+            return f"{where}: observation\n  ours {obs!r}\n  real {s['obs']!r}"
+        if sorted(adm) != s["admissible"]:
+            return f"{where}: admissible ours-real {sorted(set(adm) - set(s['admissible']))}, " \
+                   f"real-ours {sorted(set(s['admissible']) - set(adm))}"
+        if bool(won) != s["won"]:
+            return f"{where}: won ours {won} real {s['won']}"
+    return None
+
+
+def spec_play(layout):
+    spec = Spec(layout)
+
+    def step(cmd):
+        obs = spec.step(cmd)
+        return obs, spec.admissible(), spec.won()
+
+    return spec.intro(), spec.admissible(), step
+
+
+def native_play(layout):
+    """askloop's engine, alfworld-0.4 dialect, on the layout as the importer gives it."""
+    from sim.household.layout import Layout
+    from sim.household.world import HouseholdWorld
+
+    world = HouseholdWorld(dialect="alfworld-0.4", layout=Layout.from_dict(layout))
+    obs, info = world.reset(seed=0)
+
+    def step(cmd):
+        obs, _reward, _terminated, _truncated, info = world.step(cmd)
+        return obs, info["admissible_commands"], info["won"]
+
+    return obs, info["admissible_commands"], step
+
+
+def imported(run) -> dict:
+    return load_alfworld_game(json.loads(Path(run["path"]).read_text()),
+                              json.loads((Path(run["path"]).parent / "traj_data.json").read_text()))
+
+
+def report(bad: list[tuple[int, str]], total: int) -> str:
+    lines = [f"{len(bad)} of {total} games differ from alfworld==0.4.2; first ones:"]
+    lines += [f"- game {i} ({TASK_TYPES[i % 6]}): {msg}" for i, msg in bad[:5]]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- tests
+
+def test_plans_win_in_the_real_engine(real_runs):
+    for run in real_runs:
+        real = run["real"]
+        if not run["plan"]:  # the objects happen to start where they belong
+            assert real["initial"]["won"], run["i"]
+            continue
+        plan_steps = real["steps"][: len(run["plan"])]
+        assert [s["command"] for s in plan_steps] == run["plan"]
+        assert all(s["obs"] != "Nothing happens." for s in plan_steps), run["i"]
+        assert plan_steps[-1]["won"], f"plan does not win game {run['i']}"
+    assert len(real_runs) >= min(N_GAMES, 200)
+
+
+def test_every_task_type_and_feature_is_exercised(real_runs):
+    types = {run["layout"]["task"]["type"] for run in real_runs}
+    assert types == set(TASK_TYPES)
+    cmds = {s["command"].split(" ")[0] for run in real_runs for s in run["real"]["steps"]}
+    assert {"go", "open", "close", "take", "move", "heat", "cool", "clean", "use", "examine", "look",
+            "inventory", "help", "put"} <= cmds
+    rec = [r for run in real_runs for r in run["layout"]["receptacles"]]
+    assert any(r.get("open") for r in rec) and any(r.get("openable") and not r.get("open") for r in rec)
+    assert any("location" in r for r in rec)
+    assert any(run["layout"].get("start") for run in real_runs)
+    counts = [max(split_name(r["name"])[1] for r in run["layout"]["receptacles"]) for run in real_runs]
+    assert max(counts) >= 3
+
+
+def test_importer_names_match_the_real_demangler(real_runs):
+    for run in real_runs:
+        layout = imported(run)
+        real_names = set(run["real"]["names"].values())
+        ours = {r["name"] for r in layout["receptacles"]} | {o["name"] for o in layout["objects"] + layout["toggles"]}
+        assert ours <= real_names, run["i"]
+        want = {r["name"] for r in run["layout"]["receptacles"]} | {o["name"] for o in run["layout"]["objects"]}
+        want |= {t["name"] for t in run["layout"]["toggles"]}
+        assert ours == want, run["i"]
+        assert {o["name"]: o["in"] for o in layout["objects"]} == {o["name"]: o["in"] for o in run["layout"]["objects"]}
+        assert layout["task"] == run["layout"]["task"]
+        assert layout["task_text"] == run["layout"]["task_text"]
+
+
+def test_readme_rules_match_the_real_engine(real_runs):
+    bad = [(run["i"], m) for run in real_runs if (m := first_mismatch(run, spec_play))]
+    assert not bad, report(bad, len(real_runs))
+
+
+def test_imported_layout_replays_like_the_real_engine(real_runs):
+    """spec on the importer's layout (not the generator's) gives the same transcript."""
+    bad = []
+    for run in real_runs:
+        layout = imported(run)
+        m = first_mismatch({**run, "layout": layout}, spec_play)
+        if m:
+            bad.append((run["i"], m))
+    assert not bad, report(bad, len(real_runs))
+
+
+@native_xfail
+def test_native_engine_matches_the_real_engine(real_runs):
+    bad = []
+    for run in real_runs:
+        try:
+            m = first_mismatch({**run, "layout": imported(run)}, native_play)
+        except Exception as e:  # noqa: BLE001 - a crash is a mismatch too
+            m = f"{type(e).__name__}: {e}"
+        if m:
+            bad.append((run["i"], m))
+    assert not bad, report(bad, len(real_runs))
+
+
+# --------------------------------------------------------------------------- offline (fixtures)
+
+def _fixture_runs():
+    data = json.loads((HERE / "fixtures" / "transcripts.json").read_text())
+    return [{"i": k, "layout": t["layout"], "real": {"initial": t["initial"], "steps": t["steps"]}}
+            for k, t in enumerate(data)]
+
+
+@pytest.mark.parametrize("run", _fixture_runs(), ids=lambda r: r["layout"]["task"]["type"])
+def test_readme_rules_match_recorded_transcripts(run):
+    assert first_mismatch(run, spec_play) is None
+
+
+@native_xfail
+@pytest.mark.parametrize("run", _fixture_runs(), ids=lambda r: r["layout"]["task"]["type"])
+def test_native_engine_matches_recorded_transcripts(run):
+    from .make_game import build
+
+    game, traj = build(run["layout"])
+    assert first_mismatch({**run, "layout": load_alfworld_game(game, traj)}, native_play) is None

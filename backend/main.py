@@ -13,6 +13,7 @@ from fastapi.staticfiles import StaticFiles
 from backend.api.routes import episodes, health
 from backend.core.config import Settings, get_settings
 from backend.core.db import make_engine, make_session_factory
+from backend.live3d import Live3DHub, relay
 from backend.services.episodes import EpisodeFinishedError, EpisodeNotFoundError, EpisodeService
 from backend.worlds import InvalidWorldError
 
@@ -27,10 +28,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
-    app.state.episodes = EpisodeService()
+    app.state.live3d = Live3DHub(app.state.session_factory)
+    app.state.episodes = EpisodeService(observers=[app.state.live3d])
+    app.router.on_shutdown.append(app.state.live3d.close)
 
     app.include_router(health.router)
     app.include_router(episodes.router)
+    app.include_router(relay.router)
     _add_error_handlers(app)
     app.mount("/", StaticFiles(directory=FRONTEND, html=True), name="frontend")
     return app

@@ -1,0 +1,227 @@
+"""The episode observer behind the live 3D view: episode id to viewer, from start to shutdown.
+
+* ``started``: an arm episode gets a live viewer at its initial state (other worlds are ignored).
+* ``stepped``: a step's motion is queued on the viewer's player; with ``"pace": "realtime"``
+  the call (and so the step's HTTP response) waits until the viewer has played it.
+* ``finished``: the live viewer plays what it has queued, then its viser servers stop and their
+  ports are freed (the reaper thread does this within ``REAP_EVERY`` seconds of the playback's end).
+* ``viewer(episode_id)`` (for the relay): the live viewer, or, for an episode that has none
+  (finished, or running but restored after a restart), a viewer rebuilt from the database:
+  the world is built from the stored options and reset with the stored seed, and the stored
+  motions are played in order at real speed. A finished episode's replay loops (final state
+  held for two seconds, then from the start) and is closed once no relay connection has been
+  open for ``idle_timeout`` seconds. A running episode's rebuilt viewer plays its history once
+  and then follows new steps like a live one.
+* ``close``: every viewer stops (app shutdown).
+
+Copyright (c) 2026 the askloop authors. Original work, MIT licence.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.live3d.player import UPDATE_HZ, Loop, duration
+from backend.live3d.viewer import Viewer
+from backend.models import Episode, Turn
+from backend.worlds import options_for
+from sim.arm.motion import decode, encode
+
+REAP_EVERY = 0.25  # seconds
+REALTIME_SLACK = 5.0  # seconds a realtime step waits beyond its motion before giving up
+log = logging.getLogger("askloop.live3d")
+
+
+class Live3DHub:
+    """Follows episodes (an ``EpisodeObserver``) and owns their viewers."""
+
+    def __init__(
+        self, session_factory: sessionmaker[Session], *, idle_timeout: float = 60.0, rate: float = UPDATE_HZ
+    ) -> None:
+        self._sessions = session_factory
+        self.idle_timeout = idle_timeout
+        self.rate = rate
+        self._viewers: dict[int, Viewer] = {}  # the viewer new watchers of an episode get
+        self._realtime: set[int] = set()
+        self._draining: list[Viewer] = []  # live viewers of finished episodes, closed once played
+        self._building: dict[int, list[np.ndarray]] = {}  # motions stepped while a viewer is rebuilt
+        self._ended_while_building: set[int] = set()
+        self._build_locks: dict[int, threading.Lock] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._reaper = threading.Thread(target=self._reap_loop, name="live3d-reaper", daemon=True)
+        self._reaper.start()
+
+    # -- EpisodeObserver -------------------------------------------------------------------
+
+    def started(self, episode_id: int, env: Any, options: Any) -> None:
+        if getattr(options, "env", None) != "arm":
+            return
+        world = env.world
+        viewer = Viewer(episode_id, world.model, world.snapshot(), highlight=world.highlight(), rate=self.rate)
+        with self._lock:
+            old = self._viewers.pop(episode_id, None)
+            self._viewers[episode_id] = viewer
+            if options.pace == "realtime":
+                self._realtime.add(episode_id)
+        if old is not None:
+            old.close()
+
+    def stepped(self, episode_id: int, info: dict[str, Any]) -> None:
+        motion = info.get("motion")
+        if motion is None:
+            return
+        with self._lock:
+            if episode_id in self._building:
+                self._building[episode_id].append(motion)
+                return
+            viewer = self._viewers.get(episode_id)
+            realtime = episode_id in self._realtime
+        if viewer is None:
+            return  # restored after a restart and nobody watching: a later view rebuilds from the database
+        seq = viewer.player.enqueue(motion)
+        if realtime:
+            viewer.player.wait(seq, timeout=viewer.player.remaining() + REALTIME_SLACK)
+
+    def finished(self, episode_id: int) -> None:
+        with self._lock:
+            viewer = self._viewers.pop(episode_id, None)
+            self._realtime.discard(episode_id)
+            if viewer is not None:
+                self._draining.append(viewer)
+            if episode_id in self._building:
+                self._ended_while_building.add(episode_id)
+
+    # -- for the relay ---------------------------------------------------------------------
+
+    def viewer(self, episode_id: int) -> Viewer | None:
+        """The episode's viewer, rebuilt from the database if it has none; None if it is not an arm episode."""
+        with self._lock:
+            viewer = self._viewers.get(episode_id)
+            if viewer is not None and not viewer.closed:
+                return viewer
+            build_lock = self._build_locks.setdefault(episode_id, threading.Lock())
+        with build_lock:  # one rebuild per episode at a time
+            with self._lock:
+                viewer = self._viewers.get(episode_id)
+                if viewer is not None and not viewer.closed:
+                    return viewer
+                self._building[episode_id] = []
+            viewer = None
+            try:
+                viewer, blobs, running, realtime = self._rebuild(episode_id)
+            finally:
+                with self._lock:
+                    pending = self._building.pop(episode_id, [])
+                    if viewer is not None and episode_id in self._ended_while_building:
+                        self._draining.append(viewer)  # it finished meanwhile: play out, then close
+                    elif viewer is not None:
+                        self._viewers[episode_id] = viewer
+                        if realtime and running:
+                            self._realtime.add(episode_id)
+                    self._ended_while_building.discard(episode_id)
+            if viewer is not None and running:
+                stored = set(blobs[-len(pending):]) if pending else set()
+                for motion in pending:  # steps committed while rebuilding; skip those already read
+                    if encode(motion) not in stored:
+                        viewer.player.enqueue(motion)
+            return viewer
+
+    def _rebuild(self, episode_id: int) -> tuple[Viewer | None, list[bytes], bool, bool]:
+        with self._sessions() as session:
+            episode = session.get(Episode, episode_id)
+            if episode is None or episode.env != "arm":
+                return None, [], False, False
+            blobs = list(
+                session.scalars(
+                    select(Turn.motion)
+                    .where(Turn.episode_id == episode_id, Turn.motion.is_not(None))
+                    .order_by(Turn.index)
+                )
+            )
+            env, config, seed, running = episode.env, dict(episode.config), episode.seed, episode.status == "running"
+        options = options_for(env, config)
+        world = options.build_world()
+        world.reset(seed=seed)
+        motions = [decode(blob) for blob in blobs]
+        initial = world.snapshot()
+        if running:
+            viewer = Viewer(episode_id, world.model, initial, highlight=world.highlight(), mode="live", rate=self.rate)
+            for motion in motions:
+                viewer.player.enqueue(motion)
+        else:
+            loop = Loop(initial, motions)
+            viewer = Viewer(episode_id, world.model, initial, highlight=world.highlight(), mode="replay", loop=loop, rate=self.rate)
+        log.info("live3d: rebuilt episode %s (%d moves, %.1f s)", episode_id, len(motions), sum(map(duration, motions)))
+        return viewer, blobs, running, getattr(options, "pace", "fast") == "realtime"
+
+    def connected(self, viewer: Viewer) -> None:
+        with self._lock:
+            viewer.connections += 1
+            viewer.last_seen = time.monotonic()
+
+    def disconnected(self, viewer: Viewer) -> None:
+        with self._lock:
+            viewer.connections -= 1
+            viewer.last_seen = time.monotonic()
+
+    def status(self, episode_id: int) -> dict[str, Any]:
+        """What the hub holds for an episode, for tests and operators (no privileged content)."""
+        with self._lock:
+            viewer = self._viewers.get(episode_id)
+            draining = [v for v in self._draining if v.episode_id == episode_id]
+        if viewer is None and draining:
+            viewer = draining[-1]
+        if viewer is None or viewer.closed:
+            return {"episode_id": episode_id, "viewer": None}
+        ports = viewer.ports()
+        return {
+            "episode_id": episode_id,
+            "viewer": {
+                "mode": viewer.mode,
+                "finished": viewer in draining,
+                "port": ports.get("public"),
+                "researcher_layer": "researcher" in ports,
+                "connections": viewer.connections,
+                "playing": not viewer.player.idle,
+                "remaining_s": round(viewer.player.remaining(), 3),
+                "updates": viewer.player.ticks,
+            },
+        }
+
+    # -- shutdown --------------------------------------------------------------------------
+
+    def _reap_loop(self) -> None:
+        while not self._stop.wait(REAP_EVERY):
+            try:
+                self.reap()
+            except Exception:
+                log.exception("live3d: reaping viewers failed")
+
+    def reap(self) -> None:
+        """Close played-out viewers of finished episodes and replays nobody has watched for ``idle_timeout``."""
+        now = time.monotonic()
+        with self._lock:
+            done = [v for v in self._draining if v.player.idle]
+            self._draining = [v for v in self._draining if v not in done]
+            for episode_id, viewer in list(self._viewers.items()):
+                if viewer.mode == "replay" and viewer.connections <= 0 and now - viewer.last_seen > self.idle_timeout:
+                    del self._viewers[episode_id]
+                    done.append(viewer)
+        for viewer in done:
+            viewer.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._lock:
+            viewers = list(self._viewers.values()) + self._draining
+            self._viewers, self._draining = {}, []
+        for viewer in viewers:
+            viewer.close()

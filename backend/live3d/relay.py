@@ -1,0 +1,207 @@
+"""The 3D view through the API's own port: ``/viser/{episode_id}/`` relayed to the episode's viser server.
+
+* ``GET /viser/{id}/`` (and any file under it): proxied to the viewer's public viser server
+  (viser's built client is one ``index.html``).
+* ``WS /viser/{id}``: the websocket the client opens (viser's client connects to its page URL
+  without the trailing slash); frames are relayed both ways, unchanged.
+* ``/viser/{id}/researcher/`` and ``WS /viser/{id}/researcher``: the same for the researcher
+  layer, which marks the privileged target. Both need the researcher token, as ``?token=``, an
+  ``Authorization: Bearer`` header, or the ``askloop_researcher`` cookie that a page request
+  with a valid token sets (an HMAC of the token, HttpOnly, path ``/viser``), since the client's
+  websocket URL drops the page's query string. Without it: 401, and no privileged byte is sent.
+* ``GET /api/live3d/{id}``: what the hub holds for the episode (mode, public port, connections).
+
+An id with no arm episode behind it gets a 404 JSON answer (a websocket is refused with 404).
+
+Copyright (c) 2026 the askloop authors. Original work, MIT licence.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import hmac
+import logging
+from typing import Any
+
+import httpx
+import websockets
+from fastapi import APIRouter, Request, WebSocket
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse, RedirectResponse, Response
+from starlette.websockets import WebSocketDisconnect
+
+from backend.live3d.bridge import Layer
+from backend.live3d.hub import Live3DHub
+from backend.live3d.viewer import Viewer, ViewerClosedError
+
+COOKIE = "askloop_researcher"
+log = logging.getLogger("askloop.live3d")
+router = APIRouter(tags=["live3d"])
+_HOP_HEADERS = ("content-type", "content-encoding", "content-length", "cache-control", "last-modified", "etag")
+
+
+def _hub(connection: Request | WebSocket) -> Live3DHub:
+    return connection.app.state.live3d
+
+
+def _cookie_value(token: str) -> str:
+    return hmac.new(token.encode(), b"askloop viser researcher layer", hashlib.sha256).hexdigest()
+
+
+def _authorized(connection: Request | WebSocket) -> bool:
+    token: str = connection.app.state.settings.researcher_token
+    offered = connection.query_params.get("token")
+    if offered is None and connection.headers.get("authorization", "").lower().startswith("bearer "):
+        offered = connection.headers["authorization"][7:].strip()
+    if offered is not None:
+        return hmac.compare_digest(offered.encode(), token.encode())
+    cookie = connection.cookies.get(COOKIE)
+    return cookie is not None and hmac.compare_digest(cookie.encode(), _cookie_value(token).encode())
+
+
+def _not_found(episode_id: int) -> JSONResponse:
+    return JSONResponse(status_code=404, content={"detail": f"episode {episode_id} has no 3D view (no such arm episode)"})
+
+
+def _unauthorized() -> JSONResponse:
+    return JSONResponse(
+        status_code=401,
+        content={"detail": "the researcher view needs the researcher token (?token=... or Authorization: Bearer)"},
+        headers={"WWW-Authenticate": "Bearer"},
+    )
+
+
+@router.get("/api/live3d/{episode_id}")
+async def live3d_status(episode_id: int, request: Request) -> dict[str, Any]:
+    """What the 3D hub holds for an episode: its viewer's mode, public port and connections."""
+    return _hub(request).status(episode_id)
+
+
+async def _proxy(request: Request, episode_id: int, path: str, layer: Layer) -> Response:
+    hub = _hub(request)
+    for _ in range(2):  # a viewer may close between lookup and request; the second lookup rebuilds it
+        viewer = await run_in_threadpool(hub.viewer, episode_id)
+        if viewer is None:
+            return _not_found(episode_id)
+        try:
+            port = await run_in_threadpool(viewer.port, layer)
+            headers = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
+            async with httpx.AsyncClient() as client:
+                async with client.stream("GET", f"http://127.0.0.1:{port}/{path}", headers=headers) as upstream:
+                    body = b"".join([chunk async for chunk in upstream.aiter_raw()])
+                    kept = {k: v for k, v in upstream.headers.items() if k.lower() in _HOP_HEADERS}
+                    return Response(body, status_code=upstream.status_code, headers=kept)
+        except (httpx.TransportError, ViewerClosedError):
+            continue
+    return JSONResponse(status_code=503, content={"detail": f"the 3D viewer of episode {episode_id} is restarting"})
+
+
+@router.get("/viser/{episode_id}", include_in_schema=False)
+async def viewer_page_redirect(episode_id: int, request: Request) -> Response:
+    query = f"?{request.url.query}" if request.url.query else ""
+    return RedirectResponse(f"/viser/{episode_id}/{query}", status_code=307)
+
+
+@router.get("/viser/{episode_id}/researcher", include_in_schema=False)
+async def researcher_page_redirect(episode_id: int, request: Request) -> Response:
+    query = f"?{request.url.query}" if request.url.query else ""
+    return RedirectResponse(f"/viser/{episode_id}/researcher/{query}", status_code=307)
+
+
+@router.get("/viser/{episode_id}/researcher/{path:path}")
+async def researcher_page(episode_id: int, path: str, request: Request) -> Response:
+    """The researcher layer of an episode's 3D view (needs the researcher token)."""
+    if not _authorized(request):
+        return _unauthorized()
+    response = await _proxy(request, episode_id, path, "researcher")
+    if response.status_code == 200:
+        token = request.app.state.settings.researcher_token
+        response.set_cookie(COOKIE, _cookie_value(token), path="/viser", httponly=True, samesite="strict")
+    return response
+
+
+@router.get("/viser/{episode_id}/{path:path}")
+async def viewer_page(episode_id: int, path: str, request: Request) -> Response:
+    """An episode's live 3D view (or the replay of a finished one): viser's web client."""
+    return await _proxy(request, episode_id, path, "public")
+
+
+@router.websocket("/viser/{episode_id}/researcher")
+async def researcher_socket(websocket: WebSocket, episode_id: int) -> None:
+    if not _authorized(websocket):
+        await _refuse(websocket, _unauthorized())
+        return
+    await _relay(websocket, episode_id, "researcher")
+
+
+@router.websocket("/viser/{episode_id}")
+async def viewer_socket(websocket: WebSocket, episode_id: int) -> None:
+    await _relay(websocket, episode_id, "public")
+
+
+async def _refuse(websocket: WebSocket, response: JSONResponse) -> None:
+    if "websocket.http.response" in websocket.scope.get("extensions", {}):
+        await websocket.send_denial_response(response)
+    else:
+        await websocket.close(code=1008)
+
+
+async def _relay(websocket: WebSocket, episode_id: int, layer: Layer) -> None:
+    hub = _hub(websocket)
+    viewer = await run_in_threadpool(hub.viewer, episode_id)
+    if viewer is None:
+        await _refuse(websocket, _not_found(episode_id))
+        return
+    try:
+        port = await run_in_threadpool(viewer.port, layer)
+        upstream = await websockets.connect(
+            f"ws://127.0.0.1:{port}",
+            subprotocols=websocket.scope.get("subprotocols") or None,  # type: ignore[arg-type]
+            max_size=None,
+            compression=None,
+            open_timeout=5,
+        )
+    except (OSError, ViewerClosedError, websockets.InvalidHandshake, TimeoutError):
+        # the viewer closed meanwhile (its episode finished); the client retries and gets the replay
+        await websocket.close(code=1012)
+        return
+    hub.connected(viewer)
+    try:
+        await websocket.accept(subprotocol=upstream.subprotocol)
+        await _pump(websocket, upstream, viewer)
+    finally:
+        hub.disconnected(viewer)
+        await upstream.close()
+
+
+async def _pump(websocket: WebSocket, upstream: websockets.ClientConnection, viewer: Viewer) -> None:
+    async def down() -> None:
+        async for message in upstream:
+            if isinstance(message, bytes):
+                await websocket.send_bytes(message)
+            else:
+                await websocket.send_text(message)
+
+    async def up() -> None:
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            if message.get("bytes") is not None:
+                await upstream.send(message["bytes"])
+            elif message.get("text") is not None:
+                await upstream.send(message["text"])
+
+    tasks = [asyncio.create_task(down()), asyncio.create_task(up())]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, websockets.ConnectionClosed, RuntimeError, OSError):
+                await task
+        with contextlib.suppress(RuntimeError):
+            await websocket.close(code=1012 if viewer.closed else 1000)

@@ -1,0 +1,200 @@
+"""The live 3D view: real MuJoCo, real viser servers, real websockets through the real server's port."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import httpx
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import ClientConnection, connect
+
+from backend.core.config import DEV_RESEARCHER_TOKEN, Settings
+from backend.live3d.bridge import SceneBridge
+from backend.live3d.player import MOTION_FPS, duration, sample
+from backend.live3d.viewer import Viewer
+from backend.live3d.wire import SUBPROTOCOL, decode_window, is_pose_update, names
+from backend.main import create_app
+from sim.arm import ArmWorld
+from tests.serving import running_server
+
+ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3}
+MISS = "move_to(0.26, 0.48, 0.3, 0.45)"  # nothing there: the arm moves, the episode goes on
+TARGET = "block_2"  # the target of ARM's seed, from ArmWorld.highlight()
+
+
+def _socket(base: str, path: str, **kwargs) -> ClientConnection:
+    return connect(base.replace("http://", "ws://") + path, subprotocols=[SUBPROTOCOL], max_size=None, max_queue=None, **kwargs)
+
+
+def _backlog(ws: ClientConnection) -> set[str]:
+    """Node names of the scene a new client is sent (up to viser's end-of-replay marker)."""
+    seen: set[str] = set()
+    while True:
+        window = decode_window(ws.recv(timeout=5))
+        seen |= names(window)
+        if any(m["type"] == "ReplayDoneMessage" for m in window):
+            return seen
+
+
+def _updates(ws: ClientConnection, seconds: float) -> tuple[int, set[str]]:
+    """Pose-update messages received in ``seconds``, and every node name they mention."""
+    count, seen, end = 0, set(), time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        try:
+            window = decode_window(ws.recv(timeout=left))
+        except TimeoutError:
+            break
+        count += is_pose_update(window)
+        seen |= names(window)
+    return count, seen
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as sock:
+        return sock.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _wait_for(predicate, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _motion(action: str) -> np.ndarray:
+    world = ArmWorld(ARM["task"], ARM["params"])
+    world.reset(seed=ARM["seed"])
+    assert world.highlight() == [TARGET]
+    return world.step(action)[4]["motion"]
+
+
+def test_bridge_builds_handles_once_then_only_assigns_poses() -> None:
+    world = ArmWorld("task3", {"x": 2, "y": 2})
+    world.reset(seed=1)
+    viewer = Viewer(1, world.model, world.snapshot(), highlight=world.highlight())
+    try:
+        public = viewer._layers["public"][1]
+        assert "/bodies/suction" in public.node_names and "/bodies/table" in public.node_names
+        assert not any("hint_" in n for n in public.node_names)  # group-3 geoms stay out of the public layer
+        viewer.port("researcher")
+        researcher = viewer._layers["researcher"][1]
+        assert {f"/bodies/{h}" for h in world.highlight() if h.startswith("hint_")} <= set(researcher.node_names)
+        frames = world.step("move_to(0.3, 0.3, 0.6, 0.2)")[4]["motion"]
+        assert isinstance(public, SceneBridge)
+        assert public.assign(frames[0]) == 0  # the snapshot the bridge was built at
+        assert 0 < public.assign(frames[len(frames) // 2]) < len(public.node_names)  # only what moved
+    finally:
+        viewer.close()
+
+
+def test_playback_interpolates_at_real_speed() -> None:
+    frames = _motion(MISS)
+    assert np.allclose(sample(frames, 0.0), frames[0])
+    assert np.allclose(sample(frames, 2 / MOTION_FPS), frames[2])
+    assert np.allclose(sample(frames, 1e9), frames[-1])
+    half = sample(frames, 2.5 / MOTION_FPS)
+    assert np.allclose(half[:, :3], (frames[2, :, :3] + frames[3, :, :3]) / 2, atol=1e-6)
+    assert np.allclose(np.linalg.norm(half[:, 3:], axis=1), 1.0, atol=1e-5)
+    world = ArmWorld(ARM["task"], ARM["params"])
+    world.reset(seed=ARM["seed"])
+    viewer = Viewer(1, world.model, world.snapshot())
+    try:
+        start = time.monotonic()
+        assert viewer.player.wait(viewer.player.enqueue(frames), timeout=30)
+        elapsed = time.monotonic() - start
+        assert duration(frames) <= elapsed < duration(frames) + 0.5
+        assert viewer.player.ticks >= 30 * duration(frames)
+    finally:
+        viewer.close()
+
+
+def test_live_view_through_the_api_port(database_url: str) -> None:
+    frames = _motion(MISS)
+    with running_server(database_url) as base, httpx.Client(base_url=base, timeout=30) as api:
+        fast = api.post("/api/episodes", json={**ARM, "max_steps": 2}).json()["id"]
+        slow = api.post("/api/episodes", json={**ARM, "max_steps": 1, "pace": "realtime"}).json()["id"]
+        page = api.get(f"/viser/{fast}/")
+        assert page.status_code == 200 and "<title>Viser</title>" in page.text
+        missing = api.get("/viser/999999/")
+        assert missing.status_code == 404 and "no 3D view" in missing.json()["detail"]
+        household = api.post("/api/episodes", json={"env": "alfworld", "seed": 1}).json()["id"]
+        assert api.get(f"/viser/{household}/").status_code == 404
+
+        assert api.get(f"/viser/{fast}/researcher/").status_code == 401
+        with pytest.raises(InvalidStatus) as refused:
+            _socket(base, f"/viser/{fast}/researcher")
+        assert refused.value.response.status_code == 401
+        live_port = api.get(f"/api/live3d/{fast}").json()["viewer"]["port"]
+
+        with _socket(base, f"/viser/{fast}") as public, _socket(
+            base, f"/viser/{fast}/researcher?token={DEV_RESEARCHER_TOKEN}"
+        ) as researcher:
+            public_nodes, researcher_nodes = _backlog(public), _backlog(researcher)
+            assert {"/bodies/table", "/bodies/shoulder_link", "/bodies/suction", f"/bodies/{TARGET}"} <= public_nodes
+            assert not any("highlight" in n for n in public_nodes)
+            assert f"/bodies/{TARGET}/highlight" in researcher_nodes
+
+            # A realtime step waits for its playback; a fast one returns at once and the view plays it.
+            timing: dict[str, float] = {}
+
+            def realtime_step() -> None:
+                start = time.monotonic()
+                httpx.post(f"{base}/api/episodes/{slow}/steps", json={"text": MISS}, timeout=30).raise_for_status()
+                timing["realtime"] = time.monotonic() - start
+
+            waiter = threading.Thread(target=realtime_step)
+            waiter.start()
+            start = time.monotonic()
+            step = api.post(f"/api/episodes/{fast}/steps", json={"text": MISS}).json()
+            fast_elapsed = time.monotonic() - start
+            assert not step["done"]
+            count, seen = _updates(public, 1.0)
+            assert count >= 30, count  # 60 updates/s are attempted
+            assert any(n.startswith("/bodies/") for n in seen) and not any("highlight" in n for n in seen)
+            assert _updates(researcher, 0.3)[0] > 0
+            waiter.join()
+            assert timing["realtime"] >= duration(frames) > fast_elapsed
+
+            # The last step ends the episode: the view plays it out, then the viser server stops.
+            assert api.post(f"/api/episodes/{fast}/steps", json={"text": MISS}).json()["truncated"]
+            assert _port_open(live_port)
+            assert _wait_for(lambda: not _port_open(live_port), timeout=2 * duration(frames) + 3)
+            assert api.get(f"/api/live3d/{fast}").json()["viewer"] is None
+
+        # A finished episode replays in the same viewer, from what was stored.
+        slow_status = api.get(f"/api/live3d/{slow}").json()
+        assert slow_status["viewer"] is None or slow_status["viewer"]["finished"]
+        assert api.get(f"/viser/{slow}/").status_code == 200
+        replay = api.get(f"/api/live3d/{slow}").json()["viewer"]
+        assert replay["mode"] == "replay"
+        with _socket(base, f"/viser/{slow}") as public:
+            assert "/bodies/suction" in _backlog(public)
+            assert _updates(public, 1.0)[0] >= 20
+
+
+def test_running_episode_restored_after_restart_gets_a_viewer(tmp_path) -> None:
+    from backend.core.migrate import upgrade_database
+
+    url = f"sqlite:///{tmp_path / 'askloop.db'}"
+    upgrade_database(url)
+    app = create_app(Settings(database_url=url))
+    with TestClient(app) as client:
+        episode = client.post("/api/episodes", json={**ARM, "max_steps": 5}).json()["id"]
+        client.post(f"/api/episodes/{episode}/steps", json={"text": MISS}).raise_for_status()
+    assert app.state.live3d.status(episode)["viewer"] is None  # shut down with the app
+    app = create_app(Settings(database_url=url))  # a restart: no started() for this episode
+    with TestClient(app) as client:
+        assert client.get(f"/viser/{episode}/").status_code == 200
+        viewer = client.get(f"/api/live3d/{episode}").json()["viewer"]
+        assert viewer["mode"] == "live" and viewer["playing"]  # playing the stored move, then following
+        client.post(f"/api/episodes/{episode}/steps", json={"text": MISS}).raise_for_status()
+        assert client.get(f"/api/live3d/{episode}").json()["viewer"]["remaining_s"] > duration(_motion(MISS))

@@ -203,5 +203,5 @@ async def _pump(websocket: WebSocket, upstream: websockets.ClientConnection, vie
         for task in tasks:
             with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, websockets.ConnectionClosed, RuntimeError, OSError):
                 await task
-        with contextlib.suppress(RuntimeError):
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect):  # the client may be gone already
             await websocket.close(code=1012 if viewer.closed else 1000)

@@ -28,8 +28,8 @@ from backend.live3d.bridge import Layer, SceneBridge
 from backend.live3d.player import UPDATE_HZ, Loop, Player
 
 Mode = Literal["live", "replay"]
-CAMERA_POSITION = (1.45, -0.95, 0.95)
-CAMERA_LOOK_AT = (0.45, 0.0, 0.05)
+CAMERA_POSITION = (1.3, -0.75, 0.75)
+CAMERA_LOOK_AT = (0.5, 0.0, 0.08)
 log = logging.getLogger("askloop.live3d")
 _quiet = threading.Lock()
 

@@ -1,0 +1,84 @@
+"""Headless Chromium opens an arm episode's 3D page through the server's port: the scene renders, then replays."""
+
+from __future__ import annotations
+
+import io
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from backend.core.migrate import upgrade_database
+from tests.serving import ROOT, running_server
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = ROOT / "test-artifacts"
+MISS = "move_to(0.26, 0.48, 0.3, 0.45)"
+BACKGROUND = (255, 255, 255)  # viser's default: an empty scene is white
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's /usr/bin/chromium (make chromium installs it)"),
+]
+
+
+def _scene_shown(png: bytes) -> float:
+    """Share of the view's middle that is not the empty background: the table, the arm, blocks and bowls."""
+    from PIL import Image
+
+    pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    h, w, _ = pixels.shape
+    middle = pixels[h // 4 : 3 * h // 4, w // 4 : 3 * w // 4]
+    return float(np.mean(np.abs(middle - BACKGROUND).sum(axis=2) > 24))
+
+
+def _wait_for_scene(page, path: Path, timeout: float = 40.0) -> float:
+    end = time.monotonic() + timeout
+    while True:
+        shown = _scene_shown(page.screenshot(path=str(path)))
+        if shown > 0.2 or time.monotonic() > end:
+            return shown
+        time.sleep(0.5)
+
+
+def _wait_status(api: httpx.Client, episode: int, check, timeout: float = 20.0) -> dict:
+    end = time.monotonic() + timeout
+    while True:
+        viewer = api.get(f"/api/live3d/{episode}").json()["viewer"]
+        if (viewer and check(viewer)) or time.monotonic() > end:
+            return viewer
+        time.sleep(0.1)
+
+
+def test_arm_3d_page_renders_in_headless_chromium_and_replays(tmp_path: Path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    url = f"sqlite:///{tmp_path / 'askloop.db'}"
+    upgrade_database(url)
+    ARTIFACTS.mkdir(exist_ok=True)
+    with running_server(url) as base, httpx.Client(base_url=base, timeout=30) as api, sync_playwright() as pw:
+        episode = api.post(
+            "/api/episodes", json={"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3, "max_steps": 1}
+        ).json()["id"]
+        browser = pw.chromium.launch(
+            executable_path=str(CHROMIUM), args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+        )
+        try:
+            page = browser.new_page(viewport={"width": 960, "height": 640})
+            page.goto(f"{base}/viser/{episode}/")
+            page.wait_for_selector("canvas", timeout=30_000)
+            shown = _wait_for_scene(page, ARTIFACTS / "arm-3d.png")
+            assert shown > 0.2, f"the scene did not render ({shown:.0%} of the middle drawn); see test-artifacts/arm-3d.png"
+            assert _wait_status(api, episode, lambda v: v["connections"] >= 1)["connections"] >= 1
+
+            # Its only step ends the episode: the live viewer plays it and stops; the page reconnects to a replay.
+            assert api.post(f"/api/episodes/{episode}/steps", json={"text": MISS}).json()["done"]
+            replay = _wait_status(api, episode, lambda v: v["mode"] == "replay" and v["connections"] >= 1)
+            assert replay and replay["mode"] == "replay" and replay["connections"] >= 1, replay
+            assert _wait_status(api, episode, lambda v: v["updates"] > 0)["updates"] > 0
+            shown = _wait_for_scene(page, ARTIFACTS / "arm-3d-replay.png")
+            assert shown > 0.2, "the replay did not render; see test-artifacts/arm-3d-replay.png"
+        finally:
+            browser.close()

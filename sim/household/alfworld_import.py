@@ -26,7 +26,10 @@ over, i.e. lowercased*. The rule, reproduced by :func:`demangle_ids`:
 Optional keys appear only when they differ from the defaults in ``make_game`` /
 ``data/alfred_vocab.json``: object ``pickupable``/``cleanable``/``heatable``/``coolable``/
 ``sliceable``/``receptacle_object``, ``also_in`` (an object listed in several receptacles),
-toggle ``on``; receptacle ``location`` (only for receptacles that share one PDDL location:
+toggle ``on``; receptacle/object ``untyped`` (no receptacleType/objectType fact, as in a few
+json_2.1.1 problems: nothing can be put in such a receptacle, such an object cannot be put
+anywhere); ``location_names`` ({receptacle: "loc N"}, the demangled PDDL location, which
+the json_2.1.1 grammar prints on arrival: "You arrive at loc 3."); receptacle ``location`` (only for receptacles that share one PDDL location:
 they get the same ``loc N`` key); top-level ``start`` (the agent starts at a receptacle's
 location), ``can_contain`` (when the problem's canContain differs from ALFRED's table
 restricted to the scene's object types) and ``floor_objects`` (objects at a location but in
@@ -300,12 +303,18 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
     def unary(pred) -> set[str]:
         return {a[0] for a in facts.get(pred, []) if len(a) == 1}
 
-    rtype = {r: _type_word(t) for r, t in facts.get("receptacletype", []) if True}
+    rtype = {r: _type_word(t) for r, t in facts.get("receptacletype", [])}
     otype = {o: _type_word(t) for o, t in facts.get("objecttype", [])}
-    rec_ids = sorted((r for r in rtype if objects.get(r) == "receptacle"), key=lambda r: _split(names[r]))
+    # every declared receptacle/object that occurs in a fact is an entity of the game, with or
+    # without its type fact (a few json_2.1.1 problems miss one: such a receptacle can be
+    # visited, opened and emptied, but nothing can be put in it; such an object cannot be put)
+    rec_ids = sorted((r for r in entity_ids if objects.get(r) == "receptacle"), key=lambda r: _split(names[r]))
     if not rec_ids:
-        raise ValueError("PDDL problem has no receptacles (receptacleType facts)")
-    obj_ids = [o for o in otype if objects.get(o) == "object"]
+        raise ValueError("PDDL problem has no receptacles")
+    obj_ids = [o for o in entity_ids if objects.get(o) == "object"]
+    untyped = {x for x in rec_ids if x not in rtype} | {x for x in obj_ids if x not in otype}
+    for x in untyped:
+        (rtype if objects[x] == "receptacle" else otype)[x] = _split(names[x])[0]
     openable, opened = unary("openable"), unary("opened")
     toggleable, is_on = unary("toggleable"), unary("ison")
     rec_loc = {}
@@ -317,8 +326,8 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
     obj_loc = dict((o, l) for o, l in facts.get("objectatlocation", []))
     inside: dict[str, list[str]] = {}
     for o, r in facts.get("inreceptacle", []):
-        if r not in rtype:
-            raise ValueError(f"inReceptacle target {r} is not a receptacle")
+        if objects.get(r) != "receptacle" or objects.get(o) != "object":
+            raise ValueError(f"inReceptacle {o} {r}: not an object in a receptacle")
         inside.setdefault(o, []).append(r)
     agent_locs = [l for a, l in facts.get("atlocation", [])]
     if len(agent_locs) != 1:
@@ -344,6 +353,8 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
             entry["open"] = True
         if len(by_loc[rec_loc[r]]) > 1:
             entry["location"] = names[rec_loc[r]].strip()
+        if r in untyped:
+            entry["untyped"] = True
         receptacles.append(entry)
 
     # objects and toggles
@@ -359,6 +370,8 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
         entry = {"name": names[o], "in": names[where[0]]}
         if len(where) > 1:
             entry["also_in"] = [names[r] for r in where[1:]]
+        if o in untyped:
+            entry["untyped"] = True
         if o in toggleable:
             if o in is_on:
                 entry["on"] = True
@@ -393,6 +406,8 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
     }
     if desc is not None:
         layout["task_text"] = desc
+    # what json_2.1.1 grammars print on arrival ("You arrive at loc 3."): the demangled location
+    layout["location_names"] = {names[r]: names[rec_loc[r]].strip() for r in rec_ids}
     start = by_loc.get(agent_locs[0])
     if start:
         layout["start"] = names[start[0]]

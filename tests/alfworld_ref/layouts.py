@@ -126,8 +126,9 @@ def random_layout(seed: int, task_type: str | None = None) -> dict:
     return layout
 
 
-def solve(layout: dict) -> list[str]:
-    """Commands that win the layout's task in the alfworld-0.4 dialect (from the start state)."""
+def solve(layout: dict, logic: str = "0.4.2") -> list[str]:
+    """Commands that win the layout's task (from the start state); logic "2.1.1" puts with
+    "put O in/on R" instead of "move O to R"."""
     loc = {}
     for r in layout["receptacles"]:
         loc[r["name"]] = r.get("location", r["name"])
@@ -177,6 +178,6 @@ def solve(layout: dict) -> list[str]:
             cmds.append(f"{verb} {o} with {a}")
         go(dest)
         open_(dest)
-        cmds.append(f"move {o} to {dest}")
+        cmds.append(f"move {o} to {dest}" if logic == "0.4.2" else f"put {o} in/on {dest}")
         where[o] = dest
     return cmds

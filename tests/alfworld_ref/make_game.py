@@ -256,8 +256,37 @@ GOALS = {
 }
 
 
-def build(layout: dict) -> tuple[dict, dict]:
-    """Return (game.tw-pddl data, traj_data) for a layout."""
+def to_json_211(domain: str, grammar: str) -> tuple[str, str]:
+    """Undo ALFWorld's 2.1.1 -> 2.1.2 patch (its scripts/patch_twpddl): the game files of the
+    json_2.1.1 release said "You arrive at {lend.name}." (the location: "You arrive at loc 3."),
+    "put {o} in/on {r}" / "You put the {o.name} in/on the {r.name}." and had no help action;
+    their CleanObject also accepted SinkType. alfworld==0.4.2 downloads json_2.1.2 (patched)."""
+    grammar = grammar.replace("You arrive at {r.name}.", "You arrive at {lend.name}.")
+    grammar = grammar.replace("move {o} to {r}", "put {o} in/on {r}")
+    grammar = grammar.replace("You move the {o.name} to the {r.name}.", "You put the {o.name} in/on the {r.name}.")
+    i = grammar.find("action help {")
+    if i >= 0:
+        j = grammar.index('""";\n}', i) + len('""";\n}')
+        grammar = grammar[:i].rstrip("\n") + "\n" + grammar[j:].lstrip("\n")
+    i = domain.find("(:action help")
+    if i >= 0:
+        depth, j = 0, i
+        while True:
+            depth += {"(": 1, ")": -1}.get(domain[j], 0)
+            j += 1
+            if depth == 0:
+                break
+        domain = domain[:i] + domain[j:]
+    domain = domain.replace(";(receptacleType ?r SinkType)", "(receptacleType ?r SinkType)")
+    return domain, grammar
+
+
+def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
+    """Return (game.tw-pddl data, traj_data) for a layout.
+
+    logic: "0.4.2" embeds alfworld 0.4.2's alfred.pddl/alfred.twl2 (what its json_2.1.2 data
+    holds too, up to the domain's SinkType clause); "2.1.1" the older json_2.1.1 variant
+    (see to_json_211)."""
     v = vocab()
     rng = random.Random(layout.get("seed", 0))
     recs = layout.get("receptacles") or []
@@ -318,9 +347,11 @@ def build(layout: dict) -> tuple[dict, dict]:
 
     init: list[str] = []
     for r in recs:
-        init.append(f"(receptacleType {ids[r['name']]} {pddl_type(split_name(r['name'])[0])}Type)")
+        if not r.get("untyped"):
+            init.append(f"(receptacleType {ids[r['name']]} {pddl_type(split_name(r['name'])[0])}Type)")
     for o in objs + toggles + floor:
-        init.append(f"(objectType {ids[o['name']]} {pddl_type(split_name(o['name'])[0])}Type)")
+        if not o.get("untyped"):
+            init.append(f"(objectType {ids[o['name']]} {pddl_type(split_name(o['name'])[0])}Type)")
 
     # canContain
     present_otypes = sorted({pddl_type(split_name(o["name"])[0]) for o in objs})
@@ -424,8 +455,12 @@ def build(layout: dict) -> tuple[dict, dict]:
     problem = "\n".join(lines)
 
     description = layout.get("task_text") or task.get("description") or default_description(task)
-    logic = logic_files()
-    domain, grammar = logic if logic else (PLACEHOLDER_DOMAIN, PLACEHOLDER_GRAMMAR)
+    files = logic_files()
+    domain, grammar = files if files else (PLACEHOLDER_DOMAIN, PLACEHOLDER_GRAMMAR)
+    if logic == "2.1.1" and files:
+        domain, grammar = to_json_211(domain, grammar)
+    elif logic not in ("0.4.2", "2.1.1"):
+        raise ValueError(f"unknown logic {logic!r}")
     if "UNKNOWN GOAL" not in grammar:
         raise ValueError("grammar has no 'UNKNOWN GOAL' slot")
     grammar = grammar.replace("UNKNOWN GOAL", description)
@@ -447,11 +482,11 @@ def build(layout: dict) -> tuple[dict, dict]:
     return game, traj
 
 
-def write_game(layout: dict, directory: Path) -> Path:
+def write_game(layout: dict, directory: Path, logic: str = "0.4.2") -> Path:
     """Write game.tw-pddl and traj_data.json into `directory`; return the game file path."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    game, traj = build(layout)
+    game, traj = build(layout, logic=logic)
     path = directory / "game.tw-pddl"
     path.write_text(json.dumps(game))
     (directory / "traj_data.json").write_text(json.dumps(traj, indent=1))

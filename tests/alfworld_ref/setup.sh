@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Install the real alfworld==0.4.2 text engine into $(repo)/.cache/alfworld-venv.
-# Idempotent: a stamp file records a hash of requirements.txt, this script and the Python
-# version; when it matches, nothing is done. Needs only PyPI (plus a C/C++ toolchain and
+# Idempotent: a stamp file records a hash of requirements.txt, the recipe number below and the
+# Python version; when it matches (and the engine imports), nothing is done. Needs only PyPI (plus a C/C++ toolchain and
 # cmake, present on this machine kind, to build fast-downward-textworld and jericho).
 set -euo pipefail
 
@@ -12,7 +12,9 @@ req="$here/requirements.txt"
 stamp="$venv/.askloop-stamp"
 python="${ALFWORLD_PYTHON:-${PYTHON:-python3}}"
 
-want="$(cat "$req" "$here/setup.sh" | sha256sum | cut -d' ' -f1) $("$python" -c 'import sys; print("%d.%d.%d" % sys.version_info[:3])')"
+# bump when the way of installing changes (a change of requirements.txt reinstalls by itself)
+recipe=1
+want="recipe-$recipe $(sha256sum < "$req" | cut -d' ' -f1) $("$python" -c 'import sys; print("%d.%d.%d" % sys.version_info[:3])')"
 
 check() {
     "$venv/bin/python" - <<'PY'
@@ -24,6 +26,11 @@ assert alfworld.info.__version__ == "0.4.2", alfworld.info.__version__
 PY
 }
 
+# one installer at a time (make alfworld-ref and the test fixture may both call this)
+mkdir -p "$(dirname "$venv")"
+exec 9>"$venv.lock"
+flock 9
+
 if [[ -f "$stamp" && "$(cat "$stamp")" == "$want" ]] && check 2>/dev/null; then
     echo "alfworld-ref: up to date ($venv)"
     exit 0
@@ -34,9 +41,14 @@ echo "alfworld-ref: installing alfworld==0.4.2 into $venv (about 1.5 min on 2 co
 rm -rf "$venv"
 mkdir -p "$(dirname "$venv")"
 "$python" -m venv "$venv"
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
-# --no-deps: the pins above are the complete list the text engine imports.
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps -r "$req"
+log="$venv/install.log"
+# --no-deps: requirements.txt is the complete list the text engine imports.
+if ! { "$venv/bin/python" -m pip install --disable-pip-version-check --upgrade pip &&
+       "$venv/bin/python" -m pip install --disable-pip-version-check --no-deps -r "$req"; } >"$log" 2>&1; then
+    tail -n 60 "$log"
+    echo "alfworld-ref: pip install failed (full log: $log)" >&2
+    exit 1
+fi
 check
 echo "$want" > "$stamp"
 echo "alfworld-ref: installed in $(( $(date +%s) - start )) s"

@@ -2,7 +2,7 @@
 
 This is a test oracle, not askloop's engine: ``test_conformance.py`` checks it against the
 real engine on hundreds of random games, which is how we know the README is exact. It
-covers what ``make_game.py`` can express except ``also_in``.
+covers what ``make_game.py`` and the importer express (also_in, untyped, floor objects).
 """
 from __future__ import annotations
 
@@ -46,18 +46,26 @@ def listing(names):
 
 
 class Spec:
-    def __init__(self, layout: dict):
+    """logic "0.4.2" (alfworld 0.4.2's files, = its json_2.1.2 data) or "2.1.1" (the older data:
+    "put O in/on R", "You arrive at loc N.", no help; needs layout["location_names"])."""
+
+    def __init__(self, layout: dict, logic: str = "0.4.2"):
+        self.logic = logic
+        self.loc_names = layout.get("location_names", {})
+        if logic == "2.1.1" and not self.loc_names:
+            raise ValueError("logic 2.1.1 needs location_names (from the importer)")
         v = vocab()
         pt = v["pddl_name"]
-        if any(o.get("also_in") for o in layout.get("objects", [])):
-            raise NotImplementedError("also_in")
         self.task = layout["task"]
         self.task_text = layout.get("task_text") or default_description(self.task)
         self.recs = {r["name"]: dict(r) for r in layout["receptacles"]}
         self.loc = {n: r.get("location", n) for n, r in self.recs.items()}
         self.is_open = {n: bool(r.get("open")) for n, r in self.recs.items()}
         self.openable = {n: bool(r.get("openable")) for n, r in self.recs.items()}
-        self.where = {o["name"]: o["in"] for o in layout.get("objects", [])}
+        # receptacles each object is in (ALFWorld problems sometimes list two)
+        self.where = {o["name"]: [o["in"], *o.get("also_in", [])] for o in layout.get("objects", [])}
+        self.at = {o: {self.loc[r] for r in rs} for o, rs in self.where.items()}  # objectAtLocation
+        self.typed = {o["name"]: not o.get("untyped") for o in layout.get("objects", [])}
         self.lamps = {t["name"]: t["in"] for t in layout.get("toggles", [])}
         self.toggled: set[str] = set()
 
@@ -76,14 +84,16 @@ class Spec:
             }
         self.state = {o: set() for o in self.obj}
         cc = layout.get("can_contain")
-        present = {pt[split_name(o)[0]] for o in self.obj}
+        present = {pt.get(split_name(o)[0], split_name(o)[0]) for o in self.obj}
         self.can = {}
         for r in self.recs:
             kind = split_name(r)[0]
             if cc is not None:
                 self.can[r] = set(cc.get(kind, []))
             else:
-                self.can[r] = {x.lower() for x in present if x in v["can_contain"].get(pt[kind], [])}
+                self.can[r] = {x.lower() for x in present if x in v["can_contain"].get(pt.get(kind, kind), [])}
+            if self.recs[r].get("untyped"):
+                self.can[r] = set()
         self.here = self.loc[layout["start"]] if layout.get("start") else None
         self.held = None
 
@@ -92,7 +102,7 @@ class Spec:
         return order([r for r in self.recs if self.loc[r] == self.here]) if self.here else []
 
     def contents(self, r):
-        return [o for o, w in self.where.items() if w == r] + [lamp for lamp, w in self.lamps.items() if w == r]
+        return [o for o, w in self.where.items() if r in w] + [lamp for lamp, w in self.lamps.items() if w == r]
 
     def view(self, r):
         if self.openable[r] and self.is_open[r]:
@@ -120,7 +130,7 @@ class Spec:
         return (not self.openable[r]) or self.is_open[r]
 
     def admissible(self):
-        cmds = {"help", "inventory", "look"}
+        cmds = {"inventory", "look"} | ({"help"} if self.logic == "0.4.2" else set())
         cmds |= {f"go to {r}" for r in self.recs if self.loc[r] != self.here}
         for r in self.at_here():
             cmds.add(f"examine {r}")
@@ -130,11 +140,11 @@ class Spec:
                 if w == r:
                     cmds.add(f"use {lamp}")
             if self.held is None and self.open_or_plain(r):
-                cmds |= {f"take {o} from {r}" for o, w in self.where.items() if w == r and self.obj[o]["pickupable"]}
+                cmds |= {f"take {o} from {r}" for o, w in self.where.items() if r in w and self.obj[o]["pickupable"]}
             if self.held is not None:
                 o = self.held
-                if self.open_or_plain(r) and split_name(o)[0] in self.can[r]:
-                    cmds.add(f"move {o} to {r}")
+                if self.open_or_plain(r) and self.typed[o] and split_name(o)[0] in self.can[r]:
+                    cmds.add(f"move {o} to {r}" if self.logic == "0.4.2" else f"put {o} in/on {r}")
                 kind = split_name(r)[0]
                 for verb, app in APPLIANCE.items():
                     if kind == app and self.obj[o][verb + "able"]:
@@ -142,8 +152,8 @@ class Spec:
         if self.held is not None:
             cmds.add(f"examine {self.held}")
             if split_name(self.held)[0] in KNIVES:
-                cmds |= {f"slice {o} with {self.held}" for o, w in self.where.items()
-                         if self.loc[w] == self.here and self.obj[o]["sliceable"]}
+                cmds |= {f"slice {o} with {self.held}" for o in self.obj
+                         if self.here in self.at[o] and self.obj[o]["sliceable"] and o != self.held}
         return sorted(cmds)
 
     def examine_object(self, o):
@@ -182,7 +192,8 @@ class Spec:
         if command.startswith("go to "):
             r = command[6:]
             self.here = self.loc[r]
-            return f"You arrive at {r}. {self.view(r)}"
+            at = r if self.logic == "0.4.2" else self.loc_names[r]
+            return f"You arrive at {at}. {self.view(r)}"
         if command.startswith("open "):
             r = command[5:]
             self.is_open[r] = True
@@ -199,14 +210,24 @@ class Spec:
             return f"You turn on the {command[4:]}."
         if command.startswith("take "):
             o, r = command[5:].split(" from ")
-            self.where.pop(o)
+            self.where[o].remove(r)
+            self.at[o].discard(self.here)
             self.held = o
             return f"You pick up the {o} from the {r}."
         if command.startswith("move "):
             o, r = command[5:].split(" to ")
-            self.where[o] = r
+            if r not in self.where[o]:
+                self.where[o].append(r)
+            self.at[o].add(self.here)
             self.held = None
             return f"You move the {o} to the {r}."
+        if command.startswith("put "):
+            o, r = command[4:].split(" in/on ")
+            if r not in self.where[o]:
+                self.where[o].append(r)
+            self.at[o].add(self.here)
+            self.held = None
+            return f"You put the {o} in/on the {r}."
         verb, rest = command.split(" ", 1)
         o, r = rest.split(" with ")
         if verb == "slice":
@@ -231,13 +252,14 @@ class Spec:
                 return False
             return any(split_name(lamp)[0] == t["lamp"] and lamp in self.toggled and self.loc[w] == self.here
                        for lamp, w in self.lamps.items())
-        placed = [(o, r) for o, r in self.where.items()
-                  if split_name(o)[0] == t["object"] and split_name(r)[0] == t["target"]]
+        placed = [(o, r) for o, rs in self.where.items() for r in rs
+                  if self.typed[o] and not self.recs[r].get("untyped")
+                  and split_name(o)[0] == t["object"] and split_name(r)[0] == t["target"]]
         if kind == "pick_two_obj_and_place":
-            per = {}
+            per: dict[str, set] = {}
             for o, r in placed:
-                per[r] = per.get(r, 0) + 1
-            return any(n >= 2 for n in per.values())
+                per.setdefault(r, set()).add(o)
+            return any(len(x) >= 2 for x in per.values())
         need = {"pick_clean_then_place_in_recep": ("clean", "cleanable"),
                 "pick_heat_then_place_in_recep": ("hot", "heatable"),
                 "pick_cool_then_place_in_recep": ("cool", "coolable")}.get(kind)

@@ -41,6 +41,7 @@ from .spec import Spec
 
 HERE = Path(__file__).resolve().parent
 N_GAMES = int(os.environ.get("ASKLOOP_ALFWORLD_GAMES", "210"))
+N_GAMES_211 = max(6, N_GAMES // 5)
 WALK_STEPS = 20
 NATIVE_CONFORMANT = False  # flip when sim/household speaks alfworld-0.4 exactly
 
@@ -80,23 +81,21 @@ def near_misses(layout: dict, rng: random.Random, n: int) -> list[str]:
     return [rng.choice(forms)() for _ in range(n)]
 
 
-def make_runs(tmp: Path, n: int) -> list[dict]:
+def make_runs(tmp: Path, n: int, logic: str = "0.4.2", base: int = 5000) -> list[dict]:
     runs = []
     for i in range(n):
         tt = TASK_TYPES[i % len(TASK_TYPES)]
-        layout = random_layout(5000 + i, tt)
+        layout = random_layout(base + i, tt)
         rng = random.Random(i)
-        plan = solve(layout)
+        plan = solve(layout, logic)
         probes = near_misses(layout, rng, 6) if i % 2 == 0 else []
         prefix = plan + probes
-        path = write_game(layout, tmp / f"g{i:04d}")
-        runs.append({"i": i, "layout": layout, "path": str(path), "plan": plan, "prefix": prefix})
+        path = write_game(layout, tmp / f"g{i:04d}", logic=logic)
+        runs.append({"i": i, "layout": layout, "path": str(path), "plan": plan, "prefix": prefix, "logic": logic})
     return runs
 
 
-@pytest.fixture(scope="session")
-def real_runs(alfworld_venv, tmp_path_factory):
-    runs = make_runs(tmp_path_factory.mktemp("alfworld-games"), N_GAMES)
+def play_real(runs: list[dict]) -> list[dict]:
     t0 = time.perf_counter()
     with ReferencePool(2) as pool:
         answers = pool.map(lambda ref, run: ref.walk(run["path"], seed=run["i"], steps=WALK_STEPS,
@@ -109,6 +108,17 @@ def real_runs(alfworld_venv, tmp_path_factory):
           f"per process: reset {sum(a['reset_s'] for a in answers) / len(answers):.3f} s/game, "
           f"{steps / sum(a['steps_s'] for a in answers):.1f} steps/s")
     return runs
+
+
+@pytest.fixture(scope="session")
+def real_runs(alfworld_venv, tmp_path_factory):
+    return play_real(make_runs(tmp_path_factory.mktemp("alfworld-games"), N_GAMES))
+
+
+@pytest.fixture(scope="session")
+def real_runs_211(alfworld_venv, tmp_path_factory):
+    """The older json_2.1.1 game files' grammar (what the ABA paper's transcripts show)."""
+    return play_real(make_runs(tmp_path_factory.mktemp("alfworld-games-211"), N_GAMES_211, "2.1.1", 9000))
 
 
 def first_mismatch(run: dict, play) -> str | None:
@@ -133,8 +143,8 @@ def first_mismatch(run: dict, play) -> str | None:
     return None
 
 
-def spec_play(layout):
-    spec = Spec(layout)
+def spec_play(layout, logic="0.4.2"):
+    spec = Spec(layout, logic)
 
     def step(cmd):
         obs = spec.step(cmd)
@@ -226,6 +236,18 @@ def test_imported_layout_replays_like_the_real_engine(real_runs):
         if m:
             bad.append((run["i"], m))
     assert not bad, report(bad, len(real_runs))
+
+
+def test_readme_rules_match_the_real_engine_on_json_211_files(real_runs_211):
+    bad = []
+    for run in real_runs_211:
+        m = first_mismatch({**run, "layout": imported(run)}, lambda lay: spec_play(lay, "2.1.1"))
+        if m:
+            bad.append((run["i"], m))
+    assert not bad, report(bad, len(real_runs_211))
+    assert any("You arrive at loc " in s["obs"] for run in real_runs_211 for s in run["real"]["steps"])
+    assert any(s["command"].startswith("put ") and s["obs"].startswith("You put the ")
+               for run in real_runs_211 for s in run["real"]["steps"])
 
 
 @native_xfail

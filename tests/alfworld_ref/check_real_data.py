@@ -1,0 +1,82 @@
+"""Check the importer and spec.py against the real engine on real ALFWorld game files.
+
+The ALFWorld data is not reachable from CI; where a copy exists (json_2.1.1 or json_2.1.2
+folders with game.tw-pddl + traj_data.json), run from askloop's venv:
+
+    .venv/bin/python -m tests.alfworld_ref.check_real_data /path/to/json_2.1.1 [--games N] [--steps N]
+
+or set ASKLOOP_ALFWORLD_DATA=/path for test_conformance.py's test_real_alfworld_data. For each
+game: the importer's names must equal the real demangler's, and spec.Spec (fed the imported
+layout; grammar variant detected from the file) must reproduce a seeded random walk step by step.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from sim.household.alfworld_import import load_alfworld_dir
+
+from .client import ReferencePool
+from .spec import Spec
+
+
+def logic_of(game_path: Path) -> str:
+    grammar = json.loads(game_path.read_text()).get("grammar", "")
+    return "2.1.1" if "{lend.name}" in grammar or "put {o} in/on {r}" in grammar else "0.4.2"
+
+
+def check_game(ref, game_path: Path, seed: int, steps: int) -> str | None:
+    layout = load_alfworld_dir(game_path.parent)
+    logic = logic_of(game_path)
+    ans = ref.walk(game_path, seed=seed, steps=steps, bias=0.4, names=True)
+    real = {v for k, v in ans["names"].items() if "_bar_" in k and not k.startswith("loc_bar_")}
+    ours = {r["name"] for r in layout["receptacles"]} | {o["name"] for o in layout["objects"] + layout["toggles"]}
+    ours |= {f["name"] for f in layout.get("floor_objects", [])}
+    if not ours <= real:
+        return f"names not in the real engine: {sorted(ours - real)[:5]}"
+    spec = Spec(layout, logic)
+    if spec.intro() != ans["initial"]["obs"]:
+        return f"intro\n  ours {spec.intro()!r}\n  real {ans['initial']['obs']!r}"
+    if spec.admissible() != ans["initial"]["admissible"]:
+        return f"initial admissible: {sorted(set(spec.admissible()) ^ set(ans['initial']['admissible']))}"
+    for k, s in enumerate(ans["steps"]):
+        obs = spec.step(s["command"])
+        if obs != s["obs"]:
+            return f"step {k} {s['command']!r}\n  ours {obs!r}\n  real {s['obs']!r}"
+        if spec.admissible() != s["admissible"]:
+            return f"step {k} {s['command']!r} admissible: ours-real {sorted(set(spec.admissible()) - set(s['admissible']))} " \
+                   f"real-ours {sorted(set(s['admissible']) - set(spec.admissible()))}"
+        if spec.won() != s["won"]:
+            return f"step {k} {s['command']!r}: won ours {spec.won()} real {s['won']}"
+    return None
+
+
+def check(root: Path, games: int | None = None, steps: int = 20, processes: int = 2) -> list[tuple[str, str]]:
+    paths = sorted(Path(root).rglob("game.tw-pddl"))
+    paths = [p for p in paths if (p.parent / "traj_data.json").exists() and "movable" not in str(p)
+             and "Sliced" not in str(p)]
+    if games:
+        paths = paths[:games]
+    with ReferencePool(processes) as pool:
+        results = pool.map(lambda ref, ip: check_game(ref, ip[1], ip[0], steps), list(enumerate(paths)))
+    return [(str(p), r) for p, r in zip(paths, results) if r]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("root")
+    ap.add_argument("--games", type=int, default=None)
+    ap.add_argument("--steps", type=int, default=20)
+    args = ap.parse_args(argv)
+    bad = check(Path(args.root), args.games, args.steps)
+    for path, msg in bad[:20]:
+        print(f"{path}: {msg}")
+    total = len([p for p in Path(args.root).rglob("game.tw-pddl")])
+    print(f"{len(bad)} mismatching games (of {args.games or total})")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

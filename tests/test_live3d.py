@@ -133,6 +133,15 @@ def test_live_view_through_the_api_port(database_url: str) -> None:
         with pytest.raises(InvalidStatus) as refused:
             _socket(base, f"/viser/{fast}/researcher")
         assert refused.value.response.status_code == 401
+        with pytest.raises(InvalidStatus):
+            _socket(base, f"/viser/{fast}/researcher?token=wrong")
+        # The page, opened with the token, sets a cookie that lets the client's websocket (which drops the query) in.
+        page = api.get(f"/viser/{fast}/researcher/", headers={"Authorization": f"Bearer {DEV_RESEARCHER_TOKEN}"})
+        assert page.status_code == 200 and "askloop_researcher" in page.cookies
+        assert DEV_RESEARCHER_TOKEN not in page.headers["set-cookie"]
+        cookie = f"askloop_researcher={page.cookies['askloop_researcher']}"
+        with _socket(base, f"/viser/{fast}/researcher", additional_headers={"Cookie": cookie}) as researcher:
+            assert f"/bodies/{TARGET}/highlight" in _backlog(researcher)
         live_port = api.get(f"/api/live3d/{fast}").json()["viewer"]["port"]
 
         with _socket(base, f"/viser/{fast}") as public, _socket(

@@ -48,9 +48,15 @@ def number_of(name: str) -> int:
 
 @dataclass(frozen=True)
 class Receptacle:
+    """``location`` groups receptacles that stand at one spot (ALFWorld's stacked drawers)."""
+
     name: str
     openable: bool = False
     open: bool = False
+    location: str | None = None
+
+
+TRAITS = ("pickupable", "cleanable", "heatable", "coolable", "sliceable", "receptacle_object")
 
 
 @dataclass(frozen=True)
@@ -76,15 +82,21 @@ class Layout:
     wanted: tuple[str, ...] = ()  # Ambiguous variant: only these instances count
     scene: str | None = None
     next_tasks: tuple[Task, ...] = ()  # Multiround variant: the tasks that follow, in order
+    start: str | None = None  # a receptacle where the agent starts (the middle of the room if None)
+    can_contain: dict[str, frozenset[str]] | None = None  # receptacle type -> object types; ALFRED's if None
+    traits: dict[str, dict[str, bool]] = field(default_factory=dict)  # object -> overrides of TRAITS
+    lit: tuple[str, ...] = ()  # lamps already on
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Layout:
         """Build and validate a layout from its JSON form."""
         try:
             receptacles = [
-                Receptacle(r["name"], bool(r.get("openable", False)), bool(r.get("open", False)))
+                Receptacle(r["name"], bool(r.get("openable", False)), bool(r.get("open", False)), r.get("location"))
                 for r in data["receptacles"]
             ]
+            traits = {o["name"]: {t: bool(o[t]) for t in TRAITS if t in o} for o in data.get("objects", [])}
+            can_contain = data.get("can_contain")
             task = Task(**{"text": data.get("task_text"), **data["task"]})
             next_tasks = tuple(Task(**t) for t in data.get("next_tasks", ()))
         except (KeyError, TypeError) as error:
@@ -97,21 +109,26 @@ class Layout:
             wanted=tuple(data.get("wanted", ())),
             scene=data.get("scene"),
             next_tasks=next_tasks,
+            start=data.get("start"),
+            can_contain={k: frozenset(v) for k, v in can_contain.items()} if can_contain is not None else None,
+            traits={o: t for o, t in traits.items() if t},
+            lit=tuple(t["name"] for t in data.get("toggles", []) if t.get("on")),
         )
         layout.validate()
         return layout
 
     def to_dict(self) -> dict[str, Any]:
         data: dict[str, Any] = {
-            "receptacles": [
-                {"name": r.name, "openable": r.openable, "open": r.open} if r.openable else {"name": r.name}
-                for r in self.receptacles
-            ],
-            "objects": [{"name": o, "in": r} for o, r in self.objects.items()],
+            "receptacles": [_receptacle_dict(r) for r in self.receptacles],
+            "objects": [{"name": o, "in": r, **self.traits.get(o, {})} for o, r in self.objects.items()],
             "task": {k: v for k, v in vars(self.task).items() if v is not None},
         }
         if self.toggles:
-            data["toggles"] = [{"name": t, "in": r} for t, r in self.toggles.items()]
+            data["toggles"] = [{"name": t, "in": r, **({"on": True} if t in self.lit else {})} for t, r in self.toggles.items()]
+        if self.start:
+            data["start"] = self.start
+        if self.can_contain is not None:
+            data["can_contain"] = {k: sorted(v) for k, v in self.can_contain.items()}
         if self.wanted:
             data["wanted"] = list(self.wanted)
         if self.scene:
@@ -133,6 +150,8 @@ class Layout:
         for thing, where in {**self.objects, **self.toggles}.items():
             if where not in known:
                 raise LayoutError(f"{thing} is in unknown receptacle {where!r}")
+        if self.start is not None and self.start not in known:
+            raise LayoutError(f"the agent starts at unknown receptacle {self.start!r}")
         if set(self.objects) & set(self.toggles):
             raise LayoutError(f"{sorted(set(self.objects) & set(self.toggles))[0]} is both an object and a toggle")
         for task in (self.task, *self.next_tasks):
@@ -158,6 +177,15 @@ class Layout:
                 raise LayoutError(f"wanted {name!r} is not a {task.object} in the room")
         if self.wanted and len(self.wanted) < needed:
             raise LayoutError(f"the task needs {needed} wanted {task.object}")
+
+
+def _receptacle_dict(r: Receptacle) -> dict[str, Any]:
+    data: dict[str, Any] = {"name": r.name}
+    if r.openable:
+        data.update(openable=True, open=r.open)
+    if r.location:
+        data["location"] = r.location
+    return data
 
 
 def _placements(items: list[dict[str, Any]], what: str) -> dict[str, str]:

@@ -62,8 +62,14 @@ class Dialect:
     arrive_prefix: bool
     put_template: str
 
+    exact_commands: bool = False
+    """Commands must match exactly (as in alfworld 0.4.2) rather than up to case and spacing."""
+
     def order(self, names: list[str]) -> list[str]:
         return paper_order(names)
+
+    def normalize(self, command: str) -> str:
+        return command.strip() if self.exact_commands else " ".join(command.lower().split())
 
     def put_command(self, obj: str, recep: str) -> str:
         return self.put_template.format(obj=obj, recep=recep)
@@ -80,5 +86,6 @@ ALFWORLD_04 = Dialect(
     banner="-= Welcome to TextWorld, ALFRED! =-\n\n",
     arrive_prefix=True,
     put_template="move {obj} to {recep}",
+    exact_commands=True,
 )
 DIALECTS = {d.name: d for d in (PAPER, ALFWORLD_04)}

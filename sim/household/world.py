@@ -12,16 +12,15 @@ from typing import Any
 
 import numpy as np
 
-from sim.household.generate import generate_layout, sample_task
+from sim.household.generate import generate_layout, sample_task, split_rng
 from sim.household.human import HumanModel
 from sim.household.layout import TRANSFORMS, Layout, Task, type_of
 from sim.household.text import DIALECTS, GOAL_TEMPLATES, HELP, NOTHING_HAPPENS, listing
-from sim.household.vocab import CLEANABLE, COOLABLE, HEATABLE, KNOWN_OBJECTS, RECEPTACLE_OBJECTS, can_contain
+from sim.household.vocab import CLEANABLE, COOLABLE, HEATABLE, KNOWN_OBJECTS, RECEPTACLE_OBJECTS, SLICEABLE, can_contain
 
 VARIANTS = ("standard", "ambiguous", "multiround")
 APPLIANCE_VERBS = {"microwave": "heat", "fridge": "cool", "sinkbasin": "clean"}
 STATE_OF_VERB = {"heat": "hot", "cool": "cool", "clean": "clean"}
-TRANSFORMABLE = {"heat": HEATABLE, "cool": COOLABLE, "clean": CLEANABLE}
 
 
 class HouseholdWorld:
@@ -51,7 +50,7 @@ class HouseholdWorld:
     # -- Gymnasium API -------------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
-        self.rng = np.random.default_rng(seed)
+        self.rng = split_rng(self.split, seed)
         layout = self.fixed_layout or generate_layout(
             self.rng, split=self.split, task_types=self.task_types, ambiguous=self.variant == "ambiguous"
         )
@@ -61,31 +60,31 @@ class HouseholdWorld:
         self.wanted = tuple(layout.wanted)
         self.task = self._goal_text(self.goal)
         self.human = HumanModel(self.rng, list(self._placements()))
-        self.won = False
+        self.won = self._goal_met()
         self.completed = 0
-        seen = listing(self.dialect.order(list(self.contents)))
-        observation = (
-            f"{self.dialect.banner}You are in the middle of a room. Looking quickly around you, you see {seen}."
-            f"{self._task_separator()}Your task is to: {self.task}"
-        )
+        if self.location is None:
+            seen = listing(self.dialect.order(list(self.contents)))
+            surroundings = f"You are in the middle of a room. Looking quickly around you, you see {seen}."
+        else:
+            surroundings = self._look()
+        separator = "\n\n" if self.dialect.banner else " "
+        observation = f"{self.dialect.banner}{surroundings}{separator}Your task is to: {self.task}"
         return observation, self._info()
 
     def step(self, action: str) -> tuple[str, float, bool, bool, dict[str, Any]]:
-        command = " ".join(action.lower().split())
-        observation = self._execute(command)
-        reward, terminated = 0.0, False
-        if observation != NOTHING_HAPPENS and self._goal_met():
-            reward = 1.0
+        observation = self._execute(self.dialect.normalize(action))
+        was_won, self.won = self.won, self._goal_met()  # as in ALFWorld, the goal is judged on the state now
+        reward = 1.0 if self.won and not was_won else 0.0
+        if self.won and self.variant == "multiround":
             self.completed += 1
-            next_goal = self._next_goal() if self.variant == "multiround" else None
+            next_goal = self._next_goal()
             if next_goal is not None:
                 self.goal = next_goal
                 self.task = self._goal_text(next_goal)
                 self.lit.clear()
+                self.won = False
                 observation += f" Your next task is to: {self.task}"
-            else:
-                self.won = terminated = True
-        return observation, reward, terminated, False, self._info()
+        return observation, reward, self.won, False, self._info()
 
     def refuse_question(self, question: str) -> str | None:
         return None
@@ -96,7 +95,9 @@ class HouseholdWorld:
     # -- state ---------------------------------------------------------------------------------
 
     def _load(self, layout: Layout) -> None:
+        self.layout = layout
         self.receptacles = layout.receptacles
+        self.spot = {r.name: r.location or r.name for r in layout.receptacles}
         self.openable = {r.name: r.openable for r in layout.receptacles}
         self.is_open = {r.name: r.open or not r.openable for r in layout.receptacles}
         self.contents: dict[str, list[str]] = {r.name: [] for r in layout.receptacles}
@@ -104,12 +105,28 @@ class HouseholdWorld:
         for obj, recep in layout.objects.items():
             self.contents[recep].append(obj)
             self.where[obj] = recep
+        self.traits = {obj: object_traits(obj, layout.traits.get(obj, {})) for obj in self.where}
         self.lamps = dict(layout.toggles)
-        self.lit: set[str] = set()
+        self.lit: set[str] = set(layout.lit)
         self.states: dict[str, set[str]] = {obj: set() for obj in self.where}
-        self.location: str | None = None
+        self.location: str | None = self.spot[layout.start] if layout.start else None
         self.held: str | None = None
         self.scene = layout.scene
+
+    def _here(self) -> list[str]:
+        """The receptacles at the agent's location, in listing order."""
+        if self.location is None:
+            return []
+        return self.dialect.order([r for r, at in self.spot.items() if at == self.location])
+
+    def _is_here(self, recep: str) -> bool:
+        return self.location is not None and self.spot.get(recep) == self.location
+
+    def _fits(self, recep: str, obj: str) -> bool:
+        allowed = self.layout.can_contain.get(type_of(recep)) if self.layout.can_contain is not None else None
+        if self.layout.can_contain is not None:
+            return allowed is not None and type_of(obj) in allowed
+        return can_contain(type_of(recep), type_of(obj))
 
     def _placements(self) -> dict[str, str | None]:
         """Where every object and lamp is (None: in the agent's hand), for the human model."""
@@ -135,9 +152,6 @@ class HouseholdWorld:
         template = templates[int(self.rng.integers(len(templates)))]
         return template.format(obj=task.object, recep=task.target, lamp=task.lamp)
 
-    def _task_separator(self) -> str:
-        return "\n\n" if self.dialect.banner else " "
-
     def _info(self) -> dict[str, Any]:
         return {
             "won": self.won,
@@ -160,27 +174,29 @@ class HouseholdWorld:
         if not rest.startswith("to "):
             return None
         target = rest[3:]
-        if target not in self.contents or target == self.location:
+        if target not in self.spot or self._is_here(target):
             return None
-        self.location = target
+        self.location = self.spot[target]
         view = self._view(target)
         return f"You arrive at {target}. {view}" if self.dialect.arrive_prefix else view
 
     def _do_open(self, target: str) -> str | None:
-        if target != self.location or not self.openable[target] or self.is_open[target]:
+        if not self._is_here(target) or not self.openable[target] or self.is_open[target]:
             return None
         self.is_open[target] = True
         return f"You open the {target}. {self._view(target)}"
 
     def _do_close(self, target: str) -> str | None:
-        if target != self.location or not self.openable[target] or not self.is_open[target]:
+        if not self._is_here(target) or not self.openable[target] or not self.is_open[target]:
             return None
         self.is_open[target] = False
         return f"You close the {target}."
 
     def _do_take(self, rest: str) -> str | None:
         obj, sep, recep = rest.partition(" from ")
-        if not sep or self.held or recep != self.location or not self.is_open[recep] or obj not in self.contents[recep]:
+        if not sep or self.held or not self._is_here(recep) or not self.is_open[recep]:
+            return None
+        if obj not in self.contents[recep] or not self.traits[obj]["pickupable"]:
             return None
         self.contents[recep].remove(obj)
         self.where[obj] = None
@@ -196,9 +212,7 @@ class HouseholdWorld:
         return self._place(obj, recep) if sep else None
 
     def _place(self, obj: str, recep: str) -> str | None:
-        if obj != self.held or recep != self.location or not self.is_open[recep]:
-            return None
-        if not can_contain(type_of(recep), type_of(obj)):
+        if obj != self.held or not self._is_here(recep) or not self.is_open[recep] or not self._fits(recep, obj):
             return None
         self.contents[recep].append(obj)
         self.where[obj] = recep
@@ -216,26 +230,36 @@ class HouseholdWorld:
 
     def _transform(self, verb: str, rest: str) -> str | None:
         obj, sep, appliance = rest.partition(" with ")
-        if not sep or obj != self.held or appliance != self.location:
+        if not sep or obj != self.held or not self._is_here(appliance):
             return None
-        if APPLIANCE_VERBS.get(type_of(appliance)) != verb or not _transformable(verb, obj):
+        if APPLIANCE_VERBS.get(type_of(appliance)) != verb or not self.traits[obj][f"{verb}able"]:
             return None
         state = self.states[obj]
         state.discard({"heat": "cool", "cool": "hot"}.get(verb, ""))
         state.add(STATE_OF_VERB[verb])
         return f"You {verb} the {obj} using the {appliance}."
 
+    def _do_slice(self, rest: str) -> str | None:
+        obj, sep, knife = rest.partition(" with ")
+        if not sep or knife != self.held or type_of(knife) not in KNIVES or obj not in self._sliceable_here():
+            return None
+        self.states[obj].add("sliced")
+        return f"You sliced the {obj} with the {knife}."
+
+    def _sliceable_here(self) -> list[str]:
+        return [o for r in self._here() for o in self.contents[r] if self.traits[o]["sliceable"]]
+
     def _do_use(self, lamp: str) -> str | None:
-        if self.lamps.get(lamp) != self.location or self.location is None:
+        if lamp not in self.lamps or not self._is_here(self.lamps[lamp]):
             return None
         self.lit.add(lamp)
         return f"You turn on the {lamp}."
 
     def _do_examine(self, target: str) -> str | None:
-        if target == self.location:
+        if target in self.spot and self._is_here(target):
             return self._view(target)
         if target == self.held:
-            return _describe_held(target, self.states[target])
+            return _describe_held(target, self.states[target], self.traits[target]["receptacle_object"])
         return None
 
     def _do_help(self, rest: str) -> str | None:
@@ -247,11 +271,14 @@ class HouseholdWorld:
         return f"You are carrying: a {self.held}." if self.held else "You are not carrying anything."
 
     def _do_look(self, rest: str) -> str | None:
-        if rest:
-            return None
+        return None if rest else self._look()
+
+    def _look(self) -> str:
         if self.location is None:
             return "You are in the middle of a room. Looking quickly around you, you see nothing."
-        return f"You are facing the {self.location}. Next to it, you see nothing."
+        names = self._here()
+        facing = names[0] if len(names) == 1 else ", ".join(names[:-1]) + ", and " + names[-1]
+        return f"You are facing the {facing}. Next to it, you see nothing."
 
     def _view(self, recep: str) -> str:
         if not self.is_open[recep]:
@@ -266,26 +293,29 @@ class HouseholdWorld:
 
     def admissible_commands(self) -> list[str]:
         """Every command that does something now, in the world's dialect, sorted as ALFWorld sorts them."""
-        here = self.location
-        commands = [f"go to {r}" for r in self.contents if r != here]
+        here = self._here()
+        commands = [f"go to {r}" for r in self.spot if not self._is_here(r)]
         commands += ["help", "inventory", "look"]
         held = self.held
         if held:
             commands.append(f"examine {held}")
-        if here is not None:
-            commands.append(f"examine {here}")
-            if self.openable[here]:
-                commands.append(f"{'close' if self.is_open[here] else 'open'} {here}")
-            if self.is_open[here]:
-                if held is None:
-                    commands += [f"take {obj} from {here}" for obj in self.contents[here]]
-                elif can_contain(type_of(here), type_of(held)):
-                    commands.append(self.dialect.put_command(held, here))
-            verb = APPLIANCE_VERBS.get(type_of(here))
-            if verb and held and _transformable(verb, held):
-                commands.append(f"{verb} {held} with {here}")
-            commands += [f"use {lamp}" for lamp, at in self.lamps.items() if at == here]
-        return sorted(commands)
+            if type_of(held) in KNIVES:
+                commands += [f"slice {o} with {held}" for o in self._sliceable_here()]
+        for recep in here:
+            commands.append(f"examine {recep}")
+            if self.openable[recep]:
+                commands.append(f"{'close' if self.is_open[recep] else 'open'} {recep}")
+            commands += [f"use {lamp}" for lamp, at in self.lamps.items() if at == recep]
+            if held is None:
+                if self.is_open[recep]:
+                    commands += [f"take {o} from {recep}" for o in self.contents[recep] if self.traits[o]["pickupable"]]
+                continue
+            if self.is_open[recep] and self._fits(recep, held):
+                commands.append(self.dialect.put_command(held, recep))
+            verb = APPLIANCE_VERBS.get(type_of(recep))
+            if verb and self.traits[held][f"{verb}able"]:
+                commands.append(f"{verb} {held} with {recep}")
+        return sorted(set(commands))
 
     # -- goals ---------------------------------------------------------------------------------
 
@@ -295,7 +325,7 @@ class HouseholdWorld:
     def _goal_met(self) -> bool:
         goal = self.goal
         if goal.type == "look_at_obj_in_light":
-            lamp_here = any(type_of(lamp) == goal.lamp and self.lamps[lamp] == self.location for lamp in self.lit)
+            lamp_here = any(type_of(lamp) == goal.lamp and self._is_here(self.lamps[lamp]) for lamp in self.lit)
             return lamp_here and self.held is not None and self._counts(self.held)
         needed_state = STATE_OF_VERB[TRANSFORMS[goal.type][0]] if goal.type in TRANSFORMS else None
         needed = 2 if goal.type == "pick_two_obj_and_place" else 1
@@ -310,20 +340,32 @@ class HouseholdWorld:
         return False
 
 
-def _transformable(verb: str, obj: str) -> bool:
+KNIVES = ("knife", "butterknife")
+TRAIT_SETS = {"cleanable": CLEANABLE, "heatable": HEATABLE, "coolable": COOLABLE, "sliceable": SLICEABLE,
+              "receptacle_object": RECEPTACLE_OBJECTS}
+
+
+def object_traits(obj: str, overrides: dict[str, bool]) -> dict[str, bool]:
+    """What an object can undergo: ALFRED's tables, then what the layout says."""
     otype = type_of(obj)
-    return otype not in KNOWN_OBJECTS or otype in TRANSFORMABLE[verb]
+    if otype in KNOWN_OBJECTS:
+        traits = {name: otype in table for name, table in TRAIT_SETS.items()}
+    else:  # a type ALFRED does not know may be heated, cooled and cleaned
+        traits = {"cleanable": True, "heatable": True, "coolable": True, "sliceable": False, "receptacle_object": False}
+    return {**traits, "pickupable": True, **overrides}
 
 
-def _describe_held(obj: str, states: set[str]) -> str:
+def _describe_held(obj: str, states: set[str], receptacle_object: bool) -> str:
     """ALFWorld's text for examining the object in hand."""
-    if type_of(obj) in RECEPTACLE_OBJECTS:
+    if receptacle_object:
         return f"This is a normal {obj}. In it, you see nothing."
-    words = [w for w in ("hot", "cool") if w in states]
-    if "clean" in states:
-        words.append("clean")
+    words = [w for w in ("hot", "cool") if w in states] + (["clean"] if "clean" in states else [])
+    if "sliced" in states:
+        words.append("sliced")
     if not words:
         return f"There's nothing special about {obj}."
     if words == ["cool"]:
         words = ["cold"]
+    if "sliced" in words and len(words) > 1:
+        return f"This is a {' and '.join(words[:-1])} sliced {obj}."
     return f"This is a {' and '.join(words)} {obj}."

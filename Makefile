@@ -31,7 +31,7 @@ alfworld-ref:
 test: install chromium alfworld-ref
 	$(BIN)/pytest -q
 
-bench: install
+bench: install alfworld-ref
 	$(BIN)/python -m bench
 
 clean:

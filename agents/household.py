@@ -109,6 +109,8 @@ class HouseholdScript(ScriptedAgent):
             return (yield f"examine {receptacle}")
         self.location = receptacle
         seen = yield f"go to {receptacle}"
+        if seen == "Nothing happens.":  # it stands where we already are (ALFWorld's stacked drawers)
+            seen = yield f"examine {receptacle}"
         if open_it and seen.endswith("is closed."):
             seen = yield f"open {receptacle}"
         self.remember(seen)

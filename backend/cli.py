@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import statistics
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 from pydantic import TypeAdapter, ValidationError
 
@@ -35,6 +37,28 @@ class EvalSummary:
 
 def run_eval(*, agent_name: str, options: dict, episodes: int, seed: int, database_url: str, progress: bool = True) -> EvalSummary:
     """Run ``episodes`` seeded episodes of ``agent_name`` and store them; returns the summary."""
+    return run_episodes(
+        agent_name=agent_name,
+        requests=[{**options, "seed": seed + number} for number in range(episodes)],
+        database_url=database_url,
+        progress=progress,
+    )
+
+
+def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
+    """One episode request per ALFWorld game (``game.tw-pddl`` with ``traj_data.json`` beside it) under ``directory``."""
+    requests = []
+    for number, game in enumerate(sorted(directory.rglob("game.tw-pddl"))):
+        traj = game.parent / "traj_data.json"
+        alfworld_game = {"game": json.loads(game.read_text()), "traj_data": json.loads(traj.read_text()) if traj.exists() else None}
+        requests.append({**options, "dialect": "alfworld-0.4", "alfworld_game": alfworld_game, "seed": number})
+    if not requests:
+        raise ValueError(f"no game.tw-pddl files under {directory}")
+    return requests
+
+
+def run_episodes(*, agent_name: str, requests: list[dict], database_url: str, progress: bool = True) -> EvalSummary:
+    """Run one episode of ``agent_name`` per request body and store them; returns the summary."""
     from tqdm import tqdm
 
     from agents import make_agent
@@ -50,8 +74,8 @@ def run_eval(*, agent_name: str, options: dict, episodes: int, seed: int, databa
     adapter = TypeAdapter(EpisodeCreate)
     lengths, actions, questions, rewards, successes = [], [], [], [], 0
     with factory() as session:
-        for number in tqdm(range(episodes), desc=agent_name, disable=not progress, file=sys.stderr):
-            request = adapter.validate_python({**options, "seed": seed + number, "agent": agent_name})
+        for body in tqdm(requests, desc=agent_name, disable=not progress, file=sys.stderr):
+            request = adapter.validate_python({**body, "agent": agent_name})
             episode, _ = service.create(session, request)
             agent = make_agent(agent_name)
             observation = episode.observation
@@ -71,8 +95,8 @@ def run_eval(*, agent_name: str, options: dict, episodes: int, seed: int, databa
     engine.dispose()
     return EvalSummary(
         agent=agent_name,
-        env=options["env"],
-        episodes=episodes,
+        env=requests[0]["env"],
+        episodes=len(requests),
         successes=successes,
         mean_length=statistics.fmean(lengths),
         actions_per_episode=statistics.fmean(actions),
@@ -90,9 +114,12 @@ def _eval(args: argparse.Namespace) -> int:
     else:
         options.update(task=args.task, params=dict(args.param or []))
     try:
-        summary = run_eval(
-            agent_name=args.agent, options=options, episodes=args.episodes, seed=args.seed,
-            database_url=get_settings().database_url, progress=not args.quiet,
+        if args.alfworld_games:
+            requests = alfworld_game_requests(Path(args.alfworld_games), options)
+        else:
+            requests = [{**options, "seed": args.seed + number} for number in range(args.episodes)]
+        summary = run_episodes(
+            agent_name=args.agent, requests=requests, database_url=get_settings().database_url, progress=not args.quiet
         )
     except (KeyError, ValidationError, ValueError) as error:
         print(f"askloop eval: {error}", file=sys.stderr)
@@ -158,6 +185,8 @@ def parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--split", default="train", choices=["train", "id", "ood"])
     evaluate.add_argument("--dialect", default="paper", choices=["paper", "alfworld-0.4"])
     evaluate.add_argument("--task-type", action="append", help="household task type (repeatable)")
+    evaluate.add_argument("--alfworld-games", metavar="DIR",
+                          help="play ALFWorld's own games (every game.tw-pddl under DIR) instead of generated rooms")
     evaluate.add_argument("--task", default="task1", help="arm task: task1, task2 or task3")
     evaluate.add_argument("--param", action="append", type=_param, help="arm task parameter, e.g. x=4")
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")

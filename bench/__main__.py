@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-MODULES = ["bench.bench_text", "bench.bench_rest", "bench.bench_arm_sim"]
+MODULES = ["bench.bench_text", "bench.bench_alfworld", "bench.bench_rest", "bench.bench_arm_sim", "bench.bench_live3d"]
 
 
 def main(names: list[str]) -> None:

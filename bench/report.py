@@ -18,7 +18,7 @@ class Figure:
         text = f"{self.name:<52} {self.value:>12,.1f} {self.unit}"
         if self.baseline is not None:
             ratio = self.value / self.baseline if self.baseline else float("inf")
-            text += f"   vs {self.baseline_name} {self.baseline:,.1f} {self.unit}: ratio {ratio:.2f}"
+            text += f"   vs {self.baseline_name} {self.baseline:,.1f} {self.unit}: ratio {ratio:.3g}"
         if self.target:
             text += f"   (target: {self.target})"
         return text

@@ -66,7 +66,7 @@ def test_arm_3d_page_renders_in_headless_chromium_and_replays(tmp_path: Path) ->
             executable_path=str(CHROMIUM), args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"]
         )
         try:
-            page = browser.new_page(viewport={"width": 960, "height": 640})
+            page = browser.new_page(viewport={"width": 800, "height": 560})
             page.goto(f"{base}/viser/{episode}/")
             page.wait_for_selector("canvas", timeout=30_000)
             shown = _wait_for_scene(page, ARTIFACTS / "arm-3d.png")

@@ -83,9 +83,14 @@ def test_bridge_builds_handles_once_then_only_assigns_poses() -> None:
         public = viewer._layers["public"][1]
         assert "/bodies/suction" in public.node_names and "/bodies/table" in public.node_names
         assert not any("hint_" in n for n in public.node_names)  # group-3 geoms stay out of the public layer
-        viewer.port("researcher")
+        port = viewer.port("researcher")
         researcher = viewer._layers["researcher"][1]
-        assert {f"/bodies/{h}" for h in world.highlight() if h.startswith("hint_")} <= set(researcher.node_names)
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None, max_queue=None) as ws:
+            marked = {n.rsplit("/", 1)[0] for n in _backlog(ws) if n.endswith("/highlight")}
+        targets = [h for h in world.highlight() if not h.startswith("hint_")]
+        assert targets and marked == {f"/bodies/{t}" for t in targets}  # the hints need no mark: only this layer draws them
+        hints = [h for h in world.highlight() if h.startswith("hint_")]
+        assert hints and {f"/bodies/{h}" for h in hints} <= set(researcher.node_names)
         frames = world.step("move_to(0.3, 0.3, 0.6, 0.2)")[4]["motion"]
         assert isinstance(public, SceneBridge)
         assert public.assign(frames[0]) == 0  # the snapshot the bridge was built at

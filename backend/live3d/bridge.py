@@ -8,8 +8,9 @@ cylinder and two spheres), planes (a thin box) and meshes; height fields are ski
 
 Two layers exist. The public layer leaves out every geom in ``PRIVILEGED_GROUP`` or above (the
 arm scene puts each base's hidden colour there). The researcher layer adds those geoms and a
-gold outline and label on each highlighted body (the world's ``highlight()``: the target
-block). A layer is fixed when the bridge is built; the two never share a viser server, so a
+gold outline and a "target" label on each highlighted body that the public layer also draws
+(of the world's ``highlight()``: the target block; the hint bodies are drawn only here
+anyway). A layer is fixed when the bridge is built; the two never share a viser server, so a
 public viewer cannot receive a privileged node.
 
 Copyright (c) 2026 the askloop authors. Original work, MIT licence.
@@ -60,8 +61,10 @@ class SceneBridge:
             _add_geom(scene, model, g, f"/bodies/{names[int(model.geom_bodyid[g])]}")
         if layer == "researcher":
             for name in highlight:
-                if name in names and names.index(name) in self._frames:
-                    _add_highlight(scene, model, names.index(name), f"/bodies/{name}")
+                b = names.index(name) if name in names else -1
+                public = [g for g in shown if model.geom_bodyid[g] == b and model.geom_group[g] < PRIVILEGED_GROUP]
+                if public:  # a body drawn only in this layer (a base's colour hint) is its own highlight
+                    _add_highlight(scene, model, public, f"/bodies/{name}")
         self._ids = np.array(bodies, dtype=np.int64)
         self._last = poses[self._ids].astype(np.float32).copy()
 
@@ -124,9 +127,8 @@ def _add_geom(scene: viser.SceneApi, model: mujoco.MjModel, g: int, parent: str)
         )
 
 
-def _add_highlight(scene: viser.SceneApi, model: mujoco.MjModel, b: int, parent: str) -> None:
-    """A gold wireframe box around the body's geoms and a label above it."""
-    geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] == b]
+def _add_highlight(scene: viser.SceneApi, model: mujoco.MjModel, geoms: list[int], parent: str) -> None:
+    """A gold wireframe box around a body's geoms and a label above it."""
     reach = max(float(np.linalg.norm(model.geom_pos[g])) + float(model.geom_aabb[g, 3:].max()) for g in geoms)
     side = 2 * reach + 0.012
     scene.add_box(f"{parent}/highlight", color=HIGHLIGHT_RGB, dimensions=(side, side, side), wireframe=True)

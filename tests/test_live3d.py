@@ -116,6 +116,10 @@ def test_playback_interpolates_at_real_speed() -> None:
         elapsed = time.monotonic() - start
         assert duration(frames) <= elapsed < duration(frames) + 0.5
         assert viewer.player.ticks >= 30 * duration(frames)
+        bridge = viewer._layers["public"][1]
+        assert np.allclose(bridge._last, frames[0][bridge._ids])  # nobody watched: no scene updates were made
+        viewer.watch()  # the first watcher brings the scene up to the latest pose
+        assert np.allclose(bridge._last, frames[-1][bridge._ids])
     finally:
         viewer.close()
 

@@ -65,7 +65,11 @@ class Live3DHub:
         if getattr(options, "env", None) != "arm":
             return
         world = env.world
-        viewer = Viewer(episode_id, world.model, world.snapshot(), highlight=world.highlight(), rate=self.rate)
+        try:
+            viewer = Viewer(episode_id, world.model, world.snapshot(), highlight=world.highlight(), rate=self.rate)
+        except Exception:  # the episode is stored and playable; its view is rebuilt when someone opens it
+            log.exception("live3d: could not start the viewer of episode %s", episode_id)
+            return
         with self._lock:
             old = self._viewers.pop(episode_id, None)
             self._viewers[episode_id] = viewer
@@ -86,7 +90,7 @@ class Live3DHub:
             realtime = episode_id in self._realtime
         if viewer is None:
             return  # restored after a restart and nobody watching: a later view rebuilds from the database
-        seq = viewer.player.enqueue(motion)
+        seq = viewer.player.enqueue(np.asarray(motion, dtype=np.float32))
         if realtime:
             viewer.player.wait(seq, timeout=viewer.player.remaining() + REALTIME_SLACK)
 
@@ -163,14 +167,10 @@ class Live3DHub:
         return viewer, blobs, running, getattr(options, "pace", "fast") == "realtime"
 
     def connected(self, viewer: Viewer) -> None:
-        with self._lock:
-            viewer.connections += 1
-            viewer.last_seen = time.monotonic()
+        viewer.watch()
 
     def disconnected(self, viewer: Viewer) -> None:
-        with self._lock:
-            viewer.connections -= 1
-            viewer.last_seen = time.monotonic()
+        viewer.unwatch()
 
     def status(self, episode_id: int) -> dict[str, Any]:
         """What the hub holds for an episode, for tests and operators (no privileged content)."""

@@ -154,26 +154,28 @@ async def _relay(websocket: WebSocket, episode_id: int, layer: Layer) -> None:
     if viewer is None:
         await _refuse(websocket, _not_found(episode_id))
         return
+    hub.connected(viewer)  # before the upstream connection, whose first messages are the scene as it is
     try:
-        port = await run_in_threadpool(viewer.port, layer)
-        upstream = await websockets.connect(
-            f"ws://127.0.0.1:{port}",
-            subprotocols=websocket.scope.get("subprotocols") or None,  # type: ignore[arg-type]
-            max_size=None,
-            compression=None,
-            open_timeout=5,
-        )
-    except (OSError, ViewerClosedError, websockets.InvalidHandshake, TimeoutError):
-        # the viewer closed meanwhile (its episode finished); the client retries and gets the replay
-        await websocket.close(code=1012)
-        return
-    hub.connected(viewer)
-    try:
-        await websocket.accept(subprotocol=upstream.subprotocol)
-        await _pump(websocket, upstream, viewer)
+        try:
+            port = await run_in_threadpool(viewer.port, layer)
+            upstream = await websockets.connect(
+                f"ws://127.0.0.1:{port}",
+                subprotocols=websocket.scope.get("subprotocols") or None,  # type: ignore[arg-type]
+                max_size=None,
+                compression=None,
+                open_timeout=5,
+            )
+        except (OSError, ViewerClosedError, websockets.InvalidHandshake, TimeoutError):
+            # the viewer closed meanwhile (its episode finished); the client retries and gets the replay
+            await websocket.close(code=1012)
+            return
+        try:
+            await websocket.accept(subprotocol=upstream.subprotocol)
+            await _pump(websocket, upstream, viewer)
+        finally:
+            await upstream.close()
     finally:
         hub.disconnected(viewer)
-        await upstream.close()
 
 
 async def _pump(websocket: WebSocket, upstream: websockets.ClientConnection, viewer: Viewer) -> None:

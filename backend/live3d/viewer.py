@@ -6,6 +6,8 @@ unauthenticated client can never be sent a privileged node: it is connected to a
 has none. Both servers listen on 127.0.0.1 on ports the OS picks; the API's relay is the only way
 in from outside. Every tick of the player assigns the poses to each layer inside
 ``server.atomic()`` and flushes, so one tick reaches each client as one websocket message.
+While no relay connection is open the ticks only keep the latest pose (playback time, and so
+realtime pacing, runs on regardless); the first connection brings the scene up to it.
 
 Copyright (c) 2026 the askloop authors. Original work, MIT licence.
 """
@@ -66,6 +68,7 @@ class Viewer:
         self._lock = threading.Lock()
         self._layers: dict[Layer, tuple[viser.ViserServer, SceneBridge]] = {}
         self._closed = False
+        self._latest = np.array(poses, dtype=np.float32)
         self._start_layer("public", poses)
         self.player = Player(poses, self._apply, rate=rate, loop=loop, name=f"live3d-{episode_id}")
 
@@ -75,7 +78,7 @@ class Viewer:
             if self._closed:
                 raise ViewerClosedError(self.episode_id)
             if layer not in self._layers:
-                self._start_layer(layer, self.player.poses)
+                self._start_layer(layer, self._latest)
             return self._layers[layer][0].get_port()
 
     def ports(self) -> dict[str, int]:
@@ -94,13 +97,30 @@ class Viewer:
         server.flush()
         self._layers[layer] = (server, bridge)
 
+    def watch(self) -> None:
+        """A relay connection opens: bring the scene to the latest pose before its client is sent the scene."""
+        with self._lock:
+            self.connections += 1
+            self.last_seen = time.monotonic()
+            self._assign(self._latest)
+
+    def unwatch(self) -> None:
+        with self._lock:
+            self.connections -= 1
+            self.last_seen = time.monotonic()
+
     def _apply(self, poses: np.ndarray) -> None:
         with self._lock:
-            for server, bridge in self._layers.values():
-                with server.atomic():
-                    changed = bridge.assign(poses)
-                if changed:
-                    server.flush()
+            self._latest = poses
+            if self.connections > 0:  # nobody watching: keep the clock, skip the scene updates
+                self._assign(poses)
+
+    def _assign(self, poses: np.ndarray) -> None:
+        for server, bridge in self._layers.values():
+            with server.atomic():
+                changed = bridge.assign(poses)
+            if changed:
+                server.flush()
 
     def close(self) -> None:
         """Stop the player and every viser server; their ports are free when this returns."""

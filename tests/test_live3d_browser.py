@@ -10,6 +10,7 @@ import httpx
 import numpy as np
 import pytest
 
+from backend.core.config import DEV_RESEARCHER_TOKEN
 from backend.core.migrate import upgrade_database
 from tests.serving import ROOT, running_server
 
@@ -72,6 +73,16 @@ def test_arm_3d_page_renders_in_headless_chromium_and_replays(tmp_path: Path) ->
             shown = _wait_for_scene(page, ARTIFACTS / "arm-3d.png")
             assert shown > 0.2, f"the scene did not render ({shown:.0%} of the middle drawn); see test-artifacts/arm-3d.png"
             assert _wait_status(api, episode, lambda v: v["connections"] >= 1)["connections"] >= 1
+
+            # The researcher page: its token opens the page; the cookie it sets lets the client's websocket in.
+            researcher = browser.new_page(viewport={"width": 800, "height": 560})
+            researcher.goto(f"{base}/viser/{episode}/researcher/?token={DEV_RESEARCHER_TOKEN}")
+            researcher.wait_for_selector("canvas", timeout=30_000)
+            status = _wait_status(api, episode, lambda v: v["researcher_layer"] and v["connections"] >= 2)
+            assert status["researcher_layer"] and status["connections"] >= 2, status
+            shown = _wait_for_scene(researcher, ARTIFACTS / "arm-3d-researcher.png")
+            assert shown > 0.2, "the researcher view did not render; see test-artifacts/arm-3d-researcher.png"
+            researcher.close()
 
             # Its only step ends the episode: the live viewer plays it and stops; the page reconnects to a replay.
             assert api.post(f"/api/episodes/{episode}/steps", json={"text": MISS}).json()["done"]

@@ -26,7 +26,9 @@ over, i.e. lowercased*. The rule, reproduced by :func:`demangle_ids`:
 Optional keys appear only when they differ from the defaults in ``make_game`` /
 ``data/alfred_vocab.json``: object ``pickupable``/``cleanable``/``heatable``/``coolable``/
 ``sliceable``/``receptacle_object``, ``also_in`` (an object listed in several receptacles),
-toggle ``on``; receptacle/object ``untyped`` (no receptacleType/objectType fact, as in a few
+toggle ``on``/``toggled``; object ``hot``/``cool``/``clean``/``sliced`` (initial states: ALFRED
+starts some objects cool) and ``contains`` (objects listed inside a receptacle object by
+``inReceptacleObject``, shown by ``examine``); receptacle/object ``untyped`` (no receptacleType/objectType fact, as in a few
 json_2.1.1 problems: nothing can be put in such a receptacle, such an object cannot be put
 anywhere); ``location_names`` ({receptacle: "loc N"}, the demangled PDDL location, which
 the json_2.1.1 grammar prints on arrival: "You arrive at loc 3."); receptacle ``location`` (only for receptacles that share one PDDL location:
@@ -329,6 +331,9 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
         if objects.get(r) != "receptacle" or objects.get(o) != "object":
             raise ValueError(f"inReceptacle {o} {r}: not an object in a receptacle")
         inside.setdefault(o, []).append(r)
+    inner: dict[str, list[str]] = {}
+    for o, outer in facts.get("inreceptacleobject", []):
+        inner.setdefault(outer, []).append(o)
     agent_locs = [l for a, l in facts.get("atlocation", [])]
     if len(agent_locs) != 1:
         raise ValueError("PDDL problem must place exactly one agent (atLocation)")
@@ -372,9 +377,16 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
             entry["also_in"] = [names[r] for r in where[1:]]
         if o in untyped:
             entry["untyped"] = True
+        for key, pred in (("hot", "ishot"), ("cool", "iscool"), ("clean", "isclean"), ("sliced", "issliced")):
+            if o in unary(pred):  # ALFRED marks e.g. what starts in the fridge as cool
+                entry[key] = True
+        if inner.get(o):
+            entry["contains"] = [names[x] for x in sorted(inner[o])]
         if o in toggleable:
             if o in is_on:
                 entry["on"] = True
+            if o in unary("istoggled"):
+                entry["toggled"] = True
             toggles.append(entry)
             continue
         if o not in unary("pickupable"):

@@ -53,6 +53,19 @@ CASES = {
         "floor_objects": [{"name": "chair 1", "location": "countertop 1"}, {"name": "window 1", "location": "K"}],
         "task": {"type": "pick_two_obj_and_place", "object": "apple", "target": "countertop"},
     },
+    "states_and_contents": {
+        "scene": "kitchen", "seed": 13,
+        "receptacles": [{"name": "countertop 1"}, {"name": "fridge 1", "openable": True, "open": True},
+                        {"name": "sidetable 1"}, {"name": "cabinet 1", "openable": True, "untyped": True},
+                        {"name": "microwave 1", "openable": True}],
+        "objects": [{"name": "mug 1", "in": "countertop 1", "contains": ["fork 1"]},
+                    {"name": "fork 1", "in": "countertop 1"},
+                    {"name": "apple 1", "in": "fridge 1", "cool": True},
+                    {"name": "apple 2", "in": "cabinet 1", "untyped": True},
+                    {"name": "egg 1", "in": "sidetable 1", "hot": True, "clean": True}],
+        "toggles": [{"name": "desklamp 1", "in": "sidetable 1", "toggled": True}],
+        "task": {"type": "pick_cool_then_place_in_recep", "object": "apple", "target": "sidetable"},
+    },
 }
 
 

@@ -386,6 +386,16 @@ def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
         init.append(f"(toggleable {ids[t['name']]})")
         if t.get("on", False):
             init.append(f"(isOn {ids[t['name']]})")
+        if t.get("toggled", False):
+            init.append(f"(isToggled {ids[t['name']]})")
+    for o in objs:
+        for key, pred in (("hot", "isHot"), ("cool", "isCool"), ("clean", "isClean"), ("sliced", "isSliced")):
+            if o.get(key):
+                init.append(f"({pred} {ids[o['name']]})")
+        for x in o.get("contains", []):
+            if x not in ids:
+                raise ValueError(f"{o['name']}: contains unknown object {x!r}")
+            init.append(f"(inReceptacleObject {ids[x]} {ids[o['name']]})")
     for o in objs + toggles:
         where = o.get("in")
         if where is None:

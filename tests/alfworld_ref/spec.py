@@ -82,7 +82,10 @@ class Spec:
                 "receptacle_object": flag(o, "receptacle_object", "movable_receptacles"),
                 "sliceable": flag(o, "sliceable", "sliceable"),
             }
-        self.state = {o: set() for o in self.obj}
+        self.state = {o["name"]: {k for k in ("hot", "cool", "clean", "sliced") if o.get(k)}
+                      for o in layout.get("objects", [])}
+        self.inside = {o["name"]: list(o.get("contains", [])) for o in layout.get("objects", [])}
+        self.toggled |= {t["name"] for t in layout.get("toggles", []) if t.get("toggled")}
         cc = layout.get("can_contain")
         present = {pt.get(split_name(o)[0], split_name(o)[0]) for o in self.obj}
         self.can = {}
@@ -159,7 +162,7 @@ class Spec:
     def examine_object(self, o):
         s = self.state[o]
         if self.obj[o]["receptacle_object"]:
-            return f"This is a normal {o}. In it, you see nothing."
+            return f"This is a normal {o}. In it, you see {listing(self.inside[o])}."
         if "sliced" in s:
             for need, text in ((("clean", "hot"), "hot and clean sliced"), (("clean", "cool"), "cool and clean sliced"),
                                (("clean",), "clean sliced"), (("hot",), "hot sliced"), (("cool",), "cool sliced")):

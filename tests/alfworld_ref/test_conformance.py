@@ -15,8 +15,8 @@ commands, won):
 * ``spec.Spec``: the rules written down in README.md (so the README is exact);
 * ``sim.household.alfworld_import``: names/placements of the loaded layout;
 * askloop's native engine in the ``alfworld-0.4`` dialect, fed the imported layout
-  (``native_play``). Until the native engine implements the whole dialect this test is an
-  expected failure: set ``NATIVE_CONFORMANT = True`` once it passes.
+  (``native_play``). It conforms since commit 59218e5; ``NATIVE_CONFORMANT = False`` would turn
+  these tests back into expected failures.
 
 Env: ASKLOOP_ALFWORLD_GAMES (default 210), ASKLOOP_SKIP_ALFWORLD_REF=1 to skip the tests that
 need the real engine (they run setup.sh first, which installs it once and is then a no-op).
@@ -43,7 +43,7 @@ HERE = Path(__file__).resolve().parent
 N_GAMES = int(os.environ.get("ASKLOOP_ALFWORLD_GAMES", "210"))
 N_GAMES_211 = max(6, N_GAMES // 5)
 WALK_STEPS = 20
-NATIVE_CONFORMANT = False  # flip when sim/household speaks alfworld-0.4 exactly
+NATIVE_CONFORMANT = True  # sim/household speaks alfworld-0.4 exactly (since 59218e5); strict from here on
 
 native_xfail = pytest.mark.xfail(not NATIVE_CONFORMANT, reason="native alfworld-0.4 dialect not conformant yet",
                                  strict=False)
@@ -283,3 +283,14 @@ def test_native_engine_matches_recorded_transcripts(run):
 
     game, traj = build(run["layout"])
     assert first_mismatch({**run, "layout": load_alfworld_game(game, traj)}, native_play) is None
+
+
+# --------------------------------------------------------------------------- real ALFWorld data, if present
+
+@pytest.mark.skipif(not os.environ.get("ASKLOOP_ALFWORLD_DATA"),
+                    reason="set ASKLOOP_ALFWORLD_DATA to a folder of ALFWorld game files (json_2.1.x)")
+def test_real_alfworld_data(alfworld_venv):
+    from .check_real_data import check
+
+    bad = check(Path(os.environ["ASKLOOP_ALFWORLD_DATA"]), int(os.environ.get("ASKLOOP_ALFWORLD_DATA_GAMES", "0")) or None)
+    assert not bad, "\n".join(f"{p}: {m}" for p, m in bad[:5])

@@ -9,6 +9,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from backend.api.routes import episodes, health
 from backend.core.config import Settings, get_settings
@@ -36,8 +37,45 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(episodes.router)
     app.include_router(relay.router)
     _add_error_handlers(app)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.mount("/", StaticFiles(directory=FRONTEND, html=True), name="frontend")
     return app
+
+
+class _BodyTooLarge(Exception):
+    pass
+
+
+class BodySizeLimit:
+    """Refuse request bodies over ``max_bytes`` with a 413, before they are parsed."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope["headers"]).get(b"content-length", b"0")
+        too_large = _error(413, f"request body over {self.max_bytes} bytes")
+        if not declared.isdigit() or int(declared) > self.max_bytes:
+            await too_large(scope, receive, send)
+            return
+        received = 0
+
+        async def counted() -> Message:
+            nonlocal received
+            message = await receive()
+            received += len(message.get("body", b""))
+            if received > self.max_bytes:
+                raise _BodyTooLarge
+            return message
+
+        try:
+            await self.app(scope, counted, send)
+        except _BodyTooLarge:
+            await too_large(scope, receive, send)
 
 
 def _error(status: int, message: str, **extra: object) -> JSONResponse:
@@ -65,6 +103,11 @@ def _add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(EpisodeNotFoundError)
     async def not_found(_request: Request, error: EpisodeNotFoundError) -> JSONResponse:
         return _error(404, str(error))
+
+    @app.exception_handler(Exception)
+    async def unexpected(_request: Request, error: Exception) -> JSONResponse:
+        log.exception("unexpected error", exc_info=error)
+        return _error(500, "internal error; the request was not applied")
 
     @app.exception_handler(EpisodeFinishedError)
     async def finished(_request: Request, error: EpisodeFinishedError) -> JSONResponse:

@@ -24,6 +24,8 @@ class StepRequest(BaseModel):
     def _not_blank(cls, text: str) -> str:
         if not text.strip():
             raise ValueError("step text is blank")
+        if "\x00" in text:
+            raise ValueError("step text contains a NUL character")
         return text
 
 

@@ -8,12 +8,72 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from sim.core import World
-from sim.household.layout import TASK_TYPES, Layout
+from sim.household.layout import NAME, TASK_TYPES, Layout
 
 TaskType = Literal[TASK_TYPES]  # type: ignore[valid-type]
+Name = Annotated[str, StringConstraints(pattern=f"^{NAME.pattern}$")]
+TypeName = Annotated[str, StringConstraints(pattern="^[a-z]+$")]
+Text = Annotated[str, StringConstraints(max_length=1000, pattern="^[^\x00]*$")]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class ReceptacleIn(_Strict):
+    name: Name
+    openable: bool = False
+    open: bool = False
+    location: Text | None = Field(None, description="Receptacles with the same location stand at one spot.")
+
+
+class ObjectIn(_Strict):
+    model_config = ConfigDict(extra="forbid", strict=True, populate_by_name=True)
+
+    name: Name
+    in_: Name = Field(alias="in")
+    pickupable: bool | None = None
+    cleanable: bool | None = None
+    heatable: bool | None = None
+    coolable: bool | None = None
+    sliceable: bool | None = None
+    receptacle_object: bool | None = None
+
+
+class ToggleIn(_Strict):
+    model_config = ConfigDict(extra="forbid", strict=True, populate_by_name=True)
+
+    name: Name
+    in_: Name = Field(alias="in")
+    on: bool = False
+
+
+class TaskIn(_Strict):
+    type: TaskType
+    object: TypeName
+    target: TypeName | None = None
+    lamp: TypeName | None = None
+    text: Text | None = Field(None, description="The goal sentence; one of ALFWorld's templates if omitted.")
+
+
+class LayoutIn(_Strict):
+    """A room as JSON (see the README): checked for shape here, for sense by ``sim.household.layout``."""
+
+    receptacles: list[ReceptacleIn] = Field(min_length=1, max_length=500)
+    objects: list[ObjectIn] = Field(default_factory=list, max_length=2000)
+    toggles: list[ToggleIn] = Field(default_factory=list, max_length=50)
+    task: TaskIn
+    wanted: list[Name] = Field(default_factory=list, max_length=10)
+    next_tasks: list[TaskIn] = Field(default_factory=list, max_length=100)
+    start: Name | None = None
+    can_contain: dict[TypeName, list[TypeName]] | None = Field(None, max_length=100)
+    scene: Literal["kitchen", "bathroom", "bedroom", "livingroom"] | None = None
+
+    def to_layout(self) -> Layout:
+        return Layout.from_dict(self.model_dump(by_alias=True, exclude_none=True))
 
 
 class InvalidWorldError(ValueError):
@@ -23,9 +83,9 @@ class InvalidWorldError(ValueError):
 class _Common(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    seed: int | None = Field(None, ge=0, le=2**31 - 1, description="Same seed, same episode; random if omitted.")
+    seed: int | None = Field(None, ge=0, le=2**31 - 1, strict=True, description="Same seed, same episode; random if omitted.")
     answerer: Literal["model"] = Field("model", description="Who answers questions: the human model.")
-    agent: str | None = Field(None, max_length=64, description="Name of the agent driving the episode, for the record.")
+    agent: str | None = Field(None, max_length=64, pattern="^[^\x00]*$", description="Name of the agent driving the episode.")
     max_steps: int = Field(50, ge=1, le=10_000, description="Turns (thoughts, questions and actions) before truncation.")
 
     def settings(self) -> dict[str, Any]:
@@ -33,8 +93,18 @@ class _Common(BaseModel):
         return self.model_dump(exclude={"seed", "answerer", "agent"}, exclude_none=True)
 
 
+class GameFile(BaseModel):
+    """The game.tw-pddl file's JSON (its other keys are ignored)."""
+
+    pddl_problem: str = Field(max_length=2_000_000, pattern="^[^\x00]*$")
+    pddl_domain: str | None = Field(None, max_length=2_000_000, pattern="^[^\x00]*$")
+    grammar: str | None = Field(None, max_length=2_000_000, pattern="^[^\x00]*$")
+
+
 class AlfworldGame(BaseModel):
-    game: dict[str, Any] = Field(description="The game.tw-pddl file's JSON.")
+    model_config = ConfigDict(extra="forbid")
+
+    game: GameFile = Field(description="The game.tw-pddl file's JSON.")
     traj_data: dict[str, Any] | None = Field(None, description="The traj_data.json beside it.")
 
 
@@ -46,7 +116,7 @@ class HouseholdEpisodeCreate(_Common):
     variant: Literal["standard", "ambiguous", "multiround"] = "standard"
     split: Literal["train", "id", "ood"] = "train"
     task_types: list[TaskType] | None = Field(None, min_length=1)
-    layout: dict[str, Any] | None = None
+    layout: LayoutIn | None = None
     alfworld_game: AlfworldGame | None = None
 
     def build_world(self) -> World:
@@ -56,11 +126,9 @@ class HouseholdEpisodeCreate(_Common):
             raise InvalidWorldError("give either a layout or an alfworld_game, not both")
         layout = None
         if self.layout is not None:
-            layout = Layout.from_dict(self.layout)
+            layout = self.layout.to_layout()
         elif self.alfworld_game is not None:
-            from sim.household.alfworld_import import load_alfworld_game
-
-            layout = Layout.from_dict(load_alfworld_game(self.alfworld_game.game, self.alfworld_game.traj_data))
+            layout = _load_game(self.alfworld_game)
         return HouseholdWorld(
             dialect=self.dialect,
             variant=self.variant,
@@ -82,7 +150,9 @@ class ArmEpisodeCreate(_Common):
 
     env: Literal["arm"]
     task: Literal["task1", "task2", "task3"] = "task1"
-    params: dict[str, int] = Field(default_factory=dict, description="x: red blocks; y: bases.")
+    params: dict[Literal["x", "y"], Annotated[int, Field(strict=True)]] = Field(
+        default_factory=dict, description="x: red blocks; y: bases."
+    )
     pace: Literal["fast", "realtime"] = "fast"
 
     def build_world(self) -> World:
@@ -92,6 +162,16 @@ class ArmEpisodeCreate(_Common):
 
     def public_settings(self) -> dict[str, Any]:
         return self.settings()
+
+
+def _load_game(game: AlfworldGame) -> Layout:
+    from sim.household.alfworld_import import load_alfworld_game
+
+    try:
+        data = load_alfworld_game(game.game.model_dump(exclude_none=True), game.traj_data)
+    except (ValueError, TypeError, KeyError, AttributeError, RecursionError) as error:
+        raise InvalidWorldError(f"alfworld_game: {error}") from None
+    return Layout.from_dict(data)
 
 
 EpisodeCreate = Annotated[HouseholdEpisodeCreate | ArmEpisodeCreate, Field(discriminator="env")]

@@ -114,7 +114,23 @@ def test_list_filters_and_pages(client: TestClient) -> None:
     assert client.get("/api/episodes", params={"env": "arm"}).json()["total"] == 0
 
 
+L = {"receptacles": [{"name": "diningtable 1"}, {"name": "sidetable 1"}], "objects": [{"name": "mug 1", "in": "diningtable 1"}],
+     "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"}}
+
 BAD_CREATES = [
+    ({"env": "alfworld", "layout": {**L, "objects": [{"name": "cup \u00b2", "in": "diningtable 1"}]}}, "objects.0.name"),
+    ({"env": "alfworld", "layout": {**L, "receptacles": [{"name": "Drawer 1"}]}}, "receptacles.0.name"),
+    ({"env": "alfworld", "layout": {**L, "receptacles": [{"name": "drawer 1", "openable": "no"}]}}, "openable"),
+    ({"env": "alfworld", "layout": {**L, "can_contain": {"sidetable": "mug"}}}, "can_contain"),
+    ({"env": "alfworld", "layout": {**L, "wanted": None}}, "wanted"),
+    ({"env": "alfworld", "layout": {**L, "wantd": ["mug 1"]}}, "wantd"),
+    ({"env": "alfworld", "layout": {**L, "next_tasks": [{**L["task"], "text": 5}]}}, "next_tasks.0.text"),
+    ({"env": "alfworld", "layout": {**L, "objects": [{"name": "sidetable 1", "in": "diningtable 1"}]}}, "named twice"),
+    ({"env": "alfworld", "agent": "a\u0000b"}, "agent"),
+    ({"env": "alfworld", "seed": True}, "seed"),
+    ({"env": "arm", "params": {"x": "4"}}, "params.x"),
+    ({"env": "alfworld", "alfworld_game": {"game": {"pddl_problem": "(" * 3000 + ")" * 3000}}}, "alfworld_game"),
+    ({"env": "alfworld", "alfworld_game": {"game": {"pddl_problem": 5}}}, "pddl_problem"),
     ({"env": "minecraft"}, "env"),
     ({"seed": 1}, "env"),
     ({"env": "alfworld", "seed": "seven"}, "seed"),
@@ -134,6 +150,7 @@ def test_bad_episode_requests_are_422_and_store_nothing(client: TestClient, body
 
 
 BAD_STEPS = [
+    ({"text": "look\u0000"}, 422, "NUL"),
     ({"text": ""}, 422, "text"),
     ({"text": "   "}, 422, "blank"),
     ({"text": "x" * 10_001}, 422, "10000"),
@@ -166,6 +183,30 @@ def test_body_that_is_not_json_and_unknown_episode(client: TestClient) -> None:
     assert client.get("/api/episodes/999999").status_code == 404
     assert client.get(f"/api/episodes/{episode['id']}").json()["turns"] == []
     assert client.get("/api/health").json() == {"status": "ok"}
+
+
+def test_out_of_range_ids_and_oversized_bodies(client: TestClient) -> None:
+    for path in ("/api/episodes/9223372036854775808", "/api/episodes/0"):
+        assert client.get(path).status_code == 422
+    assert client.post("/api/episodes/2147483648/steps", json={"text": "look"}).status_code == 422
+    assert client.get("/api/episodes", params={"offset": 10**30}).status_code == 422
+    huge = client.post("/api/episodes", content=b"{" + b" " * 9_000_000 + b"}", headers={"content-type": "application/json"})
+    assert huge.status_code == 413 and "bytes" in huge.json()["detail"]
+    assert client.get("/api/health").json() == {"status": "ok"}
+
+
+def test_concurrent_steps_get_unique_contiguous_indexes(client: TestClient) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    episode = start(client, max_steps=1000)
+    texts = [f"think: {i}" if i % 3 else "look" for i in range(120)]
+    with ThreadPoolExecutor(max_workers=12) as pool:
+        results = list(pool.map(lambda text: step(client, episode["id"], text), texts))
+    assert sorted(r["index"] for r in results) == list(range(120))
+    stored = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
+    assert [t["index"] for t in stored] == list(range(120))
+    by_index = {r["index"]: r["observation"] for r in results}
+    assert all(by_index[t["index"]] == t["reply"] for t in stored)
 
 
 def test_agents_never_see_a_custom_rooms_layout(client: TestClient) -> None:

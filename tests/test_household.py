@@ -161,3 +161,24 @@ def test_asking_env_answers_thoughts_and_questions() -> None:
     assert (observation, info["actor"], info["kind"]) == ("pen 1 is in diningtable 1.", "answerer", "ask")
     *_, truncated, info = env.step("look")
     assert truncated and info["kind"] == "act"
+
+
+def test_closed_receptacles_keep_their_contents_secret_in_the_paper_dialect() -> None:
+    room = {
+        "receptacles": [{"name": "countertop 1"}, {"name": "fridge 1", "openable": True}, {"name": "diningtable 1"}],
+        "objects": [{"name": "knife 1", "in": "countertop 1"}, {"name": "apple 1", "in": "fridge 1"}],
+        "task": {"type": "pick_and_place_simple", "object": "apple", "target": "diningtable"},
+    }
+    offered = {}
+    for dialect in ("paper", "alfworld-0.4"):
+        world = world_for(room, dialect=dialect)
+        world.reset(seed=0)
+        world.step("go to countertop 1")
+        world.step("take knife 1 from countertop 1")
+        *_, info = world.step("go to fridge 1")
+        offered[dialect] = "slice apple 1 with knife 1" in info["admissible_commands"]
+        if dialect == "paper":
+            assert world.step("slice apple 1 with knife 1")[0] == "Nothing happens."
+            world.step("open fridge 1")
+            assert world.step("slice apple 1 with knife 1")[0] == "You sliced the apple 1 with the knife 1."
+    assert offered == {"paper": False, "alfworld-0.4": True}  # 0.4.2 does offer it: the dialect copies it

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, Path, Request
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.services.episodes import EpisodeService
@@ -27,3 +27,5 @@ async def get_session_factory(request: Request) -> sessionmaker[Session]:
 SessionDep = Annotated[Session, Depends(get_db)]
 SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_session_factory)]
 EpisodesDep = Annotated[EpisodeService, Depends(get_episodes)]
+
+EpisodeId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The episode's id.")]

@@ -20,6 +20,8 @@ class Settings(BaseSettings):
     """SQLAlchemy URL; SQLite file in the working directory by default, or ``postgresql+psycopg://...``."""
     host: str = "127.0.0.1"
     port: int = 8000
+    max_body_bytes: int = 8_000_000
+    """Largest request body accepted (an ALFWorld game file is a few hundred kB)."""
     environment: Literal["development", "production"] = "development"
     researcher_token: str = DEV_RESEARCHER_TOKEN
     """Bearer token for researcher endpoints and views (the privileged 3D layer, session review)."""

@@ -32,12 +32,14 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect
 
+from backend.api.deps import EpisodeId
 from backend.live3d.bridge import Layer
 from backend.live3d.hub import Live3DHub
 from backend.live3d.viewer import Viewer, ViewerClosedError
 
 COOKIE = "askloop_researcher"
 log = logging.getLogger("askloop.live3d")
+
 router = APIRouter(tags=["live3d"])
 _HOP_HEADERS = ("content-type", "content-encoding", "content-length", "cache-control", "last-modified", "etag")
 
@@ -74,7 +76,7 @@ def _unauthorized() -> JSONResponse:
 
 
 @router.get("/api/live3d/{episode_id}")
-async def live3d_status(episode_id: int, request: Request) -> dict[str, Any]:
+async def live3d_status(episode_id: EpisodeId, request: Request) -> dict[str, Any]:
     """What the 3D hub holds for an episode: its viewer's mode, public port and connections."""
     return _hub(request).status(episode_id)
 
@@ -99,19 +101,19 @@ async def _proxy(request: Request, episode_id: int, path: str, layer: Layer) -> 
 
 
 @router.get("/viser/{episode_id}", include_in_schema=False)
-async def viewer_page_redirect(episode_id: int, request: Request) -> Response:
+async def viewer_page_redirect(episode_id: EpisodeId, request: Request) -> Response:
     query = f"?{request.url.query}" if request.url.query else ""
     return RedirectResponse(f"/viser/{episode_id}/{query}", status_code=307)
 
 
 @router.get("/viser/{episode_id}/researcher", include_in_schema=False)
-async def researcher_page_redirect(episode_id: int, request: Request) -> Response:
+async def researcher_page_redirect(episode_id: EpisodeId, request: Request) -> Response:
     query = f"?{request.url.query}" if request.url.query else ""
     return RedirectResponse(f"/viser/{episode_id}/researcher/{query}", status_code=307)
 
 
 @router.get("/viser/{episode_id}/researcher/{path:path}")
-async def researcher_page(episode_id: int, path: str, request: Request) -> Response:
+async def researcher_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
     """The researcher layer of an episode's 3D view (needs the researcher token)."""
     if not _authorized(request):
         return _unauthorized()
@@ -123,13 +125,13 @@ async def researcher_page(episode_id: int, path: str, request: Request) -> Respo
 
 
 @router.get("/viser/{episode_id}/{path:path}")
-async def viewer_page(episode_id: int, path: str, request: Request) -> Response:
+async def viewer_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
     """An episode's live 3D view (or the replay of a finished one): viser's web client."""
     return await _proxy(request, episode_id, path, "public")
 
 
 @router.websocket("/viser/{episode_id}/researcher")
-async def researcher_socket(websocket: WebSocket, episode_id: int) -> None:
+async def researcher_socket(websocket: WebSocket, episode_id: EpisodeId) -> None:
     if not _authorized(websocket):
         await _refuse(websocket, _unauthorized())
         return
@@ -137,7 +139,7 @@ async def researcher_socket(websocket: WebSocket, episode_id: int) -> None:
 
 
 @router.websocket("/viser/{episode_id}")
-async def viewer_socket(websocket: WebSocket, episode_id: int) -> None:
+async def viewer_socket(websocket: WebSocket, episode_id: EpisodeId) -> None:
     await _relay(websocket, episode_id, "public")
 
 

@@ -7,6 +7,7 @@ the stored answers are replayed rather than asked again.
 
 from __future__ import annotations
 
+import json
 import random
 import threading
 from dataclasses import dataclass, field
@@ -47,6 +48,7 @@ class LiveEpisode:
     options: HouseholdEpisodeCreate | ArmEpisodeCreate
     lock: threading.Lock = field(default_factory=threading.Lock)
     finished: bool = False
+    broken: bool = False
 
 
 class EpisodeService:
@@ -61,6 +63,10 @@ class EpisodeService:
         """Build the world, store the episode, and return it with the first step's info."""
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
         env, observation, info = _start(options, seed)
+        try:
+            json.dumps(options.settings(), allow_nan=False)
+        except ValueError:
+            raise InvalidWorldError("the request holds NaN or infinite numbers, which cannot be stored") from None
         episode = Episode(
             env=options.env,
             seed=seed,
@@ -79,24 +85,35 @@ class EpisodeService:
 
     def step(self, session: Session, episode_id: int, text: str) -> StepResult:
         """Take one turn and commit it before returning it."""
-        live = self._live_episode(session, episode_id)
-        with live.lock:
-            if live.finished:
-                raise EpisodeFinishedError(session.get(Episode, episode_id))  # type: ignore[arg-type]
-            try:
-                result, info = self._take_turn(session, episode_id, live, text)
-            except BaseException:
-                session.rollback()
-                self._live.pop(episode_id, None)  # the world moved on; rebuild it from what is stored
-                raise
-            live.finished = result.done
+        while True:
+            live = self._live_episode(session, episode_id)
+            with live.lock:
+                if live.broken:  # a turn failed while we waited: take the world rebuilt from what is stored
+                    continue
+                if live.finished:
+                    raise EpisodeFinishedError(session.get(Episode, episode_id))  # type: ignore[arg-type]
+                try:
+                    result, info = self._take_turn(session, episode_id, live, text)
+                except BaseException:
+                    session.rollback()
+                    # The world may have moved on without the turn being stored: nobody may use it again.
+                    live.broken = True
+                    self._forget(episode_id, live)
+                    raise
+                live.finished = result.done
+                break
         for observer in self.observers:
             observer.stepped(episode_id, info)
             if result.done:
                 observer.finished(episode_id)
         if result.done:
-            self._live.pop(episode_id, None)
+            self._forget(episode_id, live)
         return result
+
+    def _forget(self, episode_id: int, live: LiveEpisode) -> None:
+        with self._guard:
+            if self._live.get(episode_id) is live:
+                del self._live[episode_id]
 
     def _take_turn(self, session: Session, episode_id: int, live: LiveEpisode, text: str) -> tuple[StepResult, dict[str, Any]]:
         created = utcnow()

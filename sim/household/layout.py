@@ -12,8 +12,13 @@ The JSON form (accepted by ``POST /api/episodes`` as ``"layout"``)::
 
 from __future__ import annotations
 
+import re
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
+
+NAME = re.compile(r"[a-z]+ [1-9][0-9]*", re.ASCII)
+"""What names look like: a lowercase type and a number, ``mug 1``."""
 
 TASK_TYPES = (
     "pick_and_place_simple",
@@ -91,16 +96,22 @@ class Layout:
     def from_dict(cls, data: dict[str, Any]) -> Layout:
         """Build and validate a layout from its JSON form."""
         try:
-            receptacles = [
-                Receptacle(r["name"], bool(r.get("openable", False)), bool(r.get("open", False)), r.get("location"))
-                for r in data["receptacles"]
-            ]
-            traits = {o["name"]: {t: bool(o[t]) for t in TRAITS if t in o} for o in data.get("objects", [])}
-            can_contain = data.get("can_contain")
-            task = Task(**{"text": data.get("task_text"), **data["task"]})
-            next_tasks = tuple(Task(**t) for t in data.get("next_tasks", ()))
-        except (KeyError, TypeError) as error:
+            return cls._from_dict(data)
+        except LayoutError:
+            raise
+        except (KeyError, TypeError, AttributeError, ValueError) as error:
             raise LayoutError(f"layout is missing or mistypes a field: {error}") from None
+
+    @classmethod
+    def _from_dict(cls, data: dict[str, Any]) -> Layout:
+        receptacles = [
+            Receptacle(r["name"], bool(r.get("openable", False)), bool(r.get("open", False)), r.get("location"))
+            for r in data["receptacles"]
+        ]
+        traits = {o["name"]: {t: bool(o[t]) for t in TRAITS if t in o} for o in data.get("objects", [])}
+        can_contain = data.get("can_contain")
+        task = Task(**{"text": data.get("task_text"), **data["task"]})
+        next_tasks = tuple(Task(**t) for t in data.get("next_tasks", ()))
         layout = cls(
             receptacles=receptacles,
             objects=_placements(data.get("objects", []), "object"),
@@ -141,23 +152,25 @@ class Layout:
         names = [r.name for r in self.receptacles]
         if not names:
             raise LayoutError("a layout needs at least one receptacle")
-        for name in names + list(self.objects) + list(self.toggles):
+        everything = names + list(self.objects) + list(self.toggles)
+        for name in everything:
             _check_name(name)
-        duplicates = {n for n in names if names.count(n) > 1}
+        duplicates = sorted(n for n, count in Counter(everything).items() if count > 1)
         if duplicates:
-            raise LayoutError(f"receptacle named twice: {sorted(duplicates)[0]}")
+            raise LayoutError(f"{duplicates[0]} is named twice (names of receptacles, objects and toggles are unique)")
         known = set(names)
         for thing, where in {**self.objects, **self.toggles}.items():
             if where not in known:
                 raise LayoutError(f"{thing} is in unknown receptacle {where!r}")
         if self.start is not None and self.start not in known:
             raise LayoutError(f"the agent starts at unknown receptacle {self.start!r}")
-        if set(self.objects) & set(self.toggles):
-            raise LayoutError(f"{sorted(set(self.objects) & set(self.toggles))[0]} is both an object and a toggle")
         for task in (self.task, *self.next_tasks):
             self._validate_task(task, known)
 
     def _validate_task(self, task: Task, receptacle_names: set[str]) -> None:
+        for value in (task.object, task.target, task.lamp, task.text):
+            if value is not None and not isinstance(value, str):
+                raise LayoutError(f"task fields are text: got {value!r}")
         if task.type not in TASK_TYPES:
             raise LayoutError(f"unknown task type {task.type!r}; expected one of {', '.join(TASK_TYPES)}")
         candidates = [o for o in self.objects if type_of(o) == task.object]
@@ -202,6 +215,5 @@ def _placements(items: list[dict[str, Any]], what: str) -> dict[str, str]:
 
 
 def _check_name(name: Any) -> None:
-    parts = name.rsplit(" ", 1) if isinstance(name, str) else []
-    if len(parts) != 2 or not parts[0].isalpha() or not parts[1].isdigit():
+    if not isinstance(name, str) or not NAME.fullmatch(name):
         raise LayoutError(f"names are a lowercase type and a number, like 'mug 1': got {name!r}")

@@ -64,6 +64,8 @@ class Dialect:
 
     exact_commands: bool = False
     """Commands must match exactly (as in alfworld 0.4.2) rather than up to case and spacing."""
+    slices_unseen: bool = False
+    """alfworld 0.4.2 offers to slice objects inside closed receptacles, which tells what is in them."""
 
     def order(self, names: list[str]) -> list[str]:
         return paper_order(names)
@@ -87,5 +89,6 @@ ALFWORLD_04 = Dialect(
     arrive_prefix=True,
     put_template="move {obj} to {recep}",
     exact_commands=True,
+    slices_unseen=True,
 )
 DIALECTS = {d.name: d for d in (PAPER, ALFWORLD_04)}

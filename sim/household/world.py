@@ -247,7 +247,8 @@ class HouseholdWorld:
         return f"You sliced the {obj} with the {knife}."
 
     def _sliceable_here(self) -> list[str]:
-        return [o for r in self._here() for o in self.contents[r] if self.traits[o]["sliceable"]]
+        visible = [r for r in self._here() if self.is_open[r] or self.dialect.slices_unseen]
+        return [o for r in visible for o in self.contents[r] if self.traits[o]["sliceable"]]
 
     def _do_use(self, lamp: str) -> str | None:
         if lamp not in self.lamps or not self._is_here(self.lamps[lamp]):

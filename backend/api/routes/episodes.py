@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Body, Query, status
 from fastapi.concurrency import run_in_threadpool
 
-from backend.api.deps import EpisodesDep, SessionDep, SessionFactoryDep
+from backend.api.deps import EpisodeId, EpisodesDep, SessionDep, SessionFactoryDep
 from backend.models import Episode
 from backend.schemas import (
     EpisodeCreate,
@@ -40,7 +40,7 @@ def create_episode(body: Annotated[EpisodeCreate, Body()], session: SessionDep, 
 
 @router.post("/{episode_id}/steps")
 async def step_episode(
-    episode_id: int, body: StepRequest, sessions: SessionFactoryDep, episodes: EpisodesDep
+    episode_id: EpisodeId, body: StepRequest, sessions: SessionFactoryDep, episodes: EpisodesDep
 ) -> StepResult:
     """Take one turn; it is stored before this returns."""
 
@@ -53,7 +53,7 @@ async def step_episode(
 
 
 @router.get("/{episode_id}")
-def read_episode(episode_id: int, session: SessionDep, episodes: EpisodesDep) -> EpisodePublic:
+def read_episode(episode_id: EpisodeId, session: SessionDep, episodes: EpisodesDep) -> EpisodePublic:
     """The episode with every turn in order."""
     episode = episodes.get(session, episode_id)
     return public_episode(episode)
@@ -66,7 +66,7 @@ def list_episodes(
     env: Literal["alfworld", "arm"] | None = None,
     status: Literal["running", "finished"] | None = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
 ) -> EpisodePage:
     """A page of episodes, newest first."""
     items, total = episodes.page(session, env=env, status=status, limit=limit, offset=offset)

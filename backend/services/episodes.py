@@ -123,28 +123,33 @@ class EpisodeService:
         motion = info.get("motion")
         done = terminated or truncated
         replied = utcnow()
-        # A Core insert: the ORM's unit of work would cost more than the rest of the step.
-        session.execute(
-            insert(Turn).values(
-                episode_id=episode_id,
-                index=index,
-                kind=info["kind"],
-                text=text,
-                reply=observation,
-                actor=actor,
-                reward=reward,
-                motion=_encode_motion(motion) if motion is not None else None,
-                created_at=created,
-                replied_at=replied,
-            )
+        turn = dict(
+            episode_id=episode_id,
+            index=index,
+            kind=info["kind"],
+            text=text,
+            reply=observation,
+            actor=actor,
+            reward=reward,
+            motion=_encode_motion(motion) if motion is not None else None,
+            created_at=created,
+            replied_at=replied,
         )
+        insert_turn = insert(Turn.__table__)
+        # Most turns are one INSERT committed on its own (one round trip: no BEGIN, no COMMIT);
+        # a turn that also changes the episode writes both in one transaction.
+        engine = session.get_bind()
         if reward or done:
             changes: dict[str, Any] = {"total_reward": Episode.total_reward + reward}
             if done:
                 outcome = "won" if info.get("won") else "truncated" if truncated else "lost"
                 changes.update(status="finished", outcome=outcome, ended_at=replied)
-            session.execute(update(Episode).where(Episode.id == episode_id).values(**changes))
-        session.commit()
+            with engine.begin() as connection:
+                connection.execute(insert_turn, [turn])
+                connection.execute(update(Episode).where(Episode.id == episode_id).values(**changes))
+        else:
+            with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+                connection.execute(insert_turn, [turn])  # a list: no RETURNING of the new id
         result = StepResult(
             index=index,
             kind=info["kind"],

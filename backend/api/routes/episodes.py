@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Body, Query, status
+from fastapi import APIRouter, Body, Query, Response, status
 from fastapi.concurrency import run_in_threadpool
 
 from backend.api.deps import EpisodeId, EpisodesDep, SessionDep, SessionFactoryDep
@@ -38,18 +38,20 @@ def create_episode(body: Annotated[EpisodeCreate, Body()], session: SessionDep, 
     )
 
 
-@router.post("/{episode_id}/steps")
+@router.post("/{episode_id}/steps", response_model=StepResult)
 async def step_episode(
     episode_id: EpisodeId, body: StepRequest, sessions: SessionFactoryDep, episodes: EpisodesDep
-) -> StepResult:
+) -> Response:
     """Take one turn; it is stored before this returns."""
 
-    # One hop to a worker thread for the whole step (a sync route with a session dependency takes three).
+    # The hot path: one hop to a worker thread for the whole step (a sync route with a session
+    # dependency takes three), and the result serialized once (it is already a validated model).
     def take_turn() -> StepResult:
         with sessions() as session:
             return episodes.step(session, episode_id, body.text)
 
-    return await run_in_threadpool(take_turn)
+    result = await run_in_threadpool(take_turn)
+    return Response(result.model_dump_json(), media_type="application/json")
 
 
 @router.get("/{episode_id}")

@@ -190,7 +190,10 @@ class EpisodeService:
 
     def get(self, session: Session, episode_id: int) -> Episode:
         episode = session.scalars(
-            select(Episode).where(Episode.id == episode_id).options(selectinload(Episode.turns))
+            select(Episode)
+            .where(Episode.id == episode_id)
+            .options(selectinload(Episode.turns))
+            .execution_options(populate_existing=True)  # turns are written outside this session
         ).one_or_none()
         if episode is None:
             raise EpisodeNotFoundError(episode_id)

@@ -26,7 +26,9 @@ over, i.e. lowercased*. The rule, reproduced by :func:`demangle_ids`:
 Optional keys appear only when they differ from the defaults in ``make_game`` /
 ``data/alfred_vocab.json``: object ``pickupable``/``cleanable``/``heatable``/``coolable``/
 ``sliceable``/``receptacle_object``, ``also_in`` (an object listed in several receptacles),
-toggle ``on``/``toggled``; object ``hot``/``cool``/``clean``/``sliced`` (initial states: ALFRED
+receptacle/object ``type`` (its PDDL type, when the name's word differs: json_2.1.1 has
+``Bathtub|..|SinkBasin`` ids of type SinkBasinType, printed ``bathtubbasin 1``, usable to clean);
+toggle ``on``/``toggled`` (and ``also_in``, lamps too can be in two receptacles); object ``hot``/``cool``/``clean``/``sliced`` (initial states: ALFRED
 starts some objects cool) and ``contains`` (objects listed inside a receptacle object by
 ``inReceptacleObject``, shown by ``examine``); receptacle/object ``untyped`` (no receptacleType/objectType fact, as in a few
 json_2.1.1 problems: nothing can be put in such a receptacle, such an object cannot be put
@@ -360,6 +362,10 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
             entry["location"] = names[rec_loc[r]].strip()
         if r in untyped:
             entry["untyped"] = True
+        elif rtype[r] != _split(names[r])[0]:
+            # the name comes from the id, the behaviour from the type: json_2.1.1 has
+            # Bathtub|...|SinkBasin ids typed SinkBasinType, printed "bathtubbasin 1"
+            entry["type"] = rtype[r]
         receptacles.append(entry)
 
     # objects and toggles
@@ -377,6 +383,8 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
             entry["also_in"] = [names[r] for r in where[1:]]
         if o in untyped:
             entry["untyped"] = True
+        elif kind != _split(names[o])[0]:
+            entry["type"] = kind
         for key, pred in (("hot", "ishot"), ("cool", "iscool"), ("clean", "isclean"), ("sliced", "issliced")):
             if o in unary(pred):  # ALFRED marks e.g. what starts in the fridge as cool
                 entry[key] = True

@@ -9,6 +9,7 @@ All names here are the lowercase text names (``sinkbasin``, ``desklamp``).
 from __future__ import annotations
 
 import json
+from functools import cache
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,8 +49,8 @@ class Scene:
     lamps: tuple[str, ...] = ()
 
     def holders(self, object_type: str) -> tuple[str, ...]:
-        allowed = {r for r, objs in CAN_CONTAIN.items() if object_type in objs} | LAMP_HOLDERS.get(object_type, set())
-        return tuple(r for r in self.receptacles if r in allowed)
+        """The receptacle types of this room kind that may hold ``object_type``."""
+        return _holders(self.kind, object_type)
 
 
 def _scene(kind: str, receptacles: dict[str, tuple[int, int]], objects: str, lamps: str = "") -> Scene:
@@ -96,6 +97,12 @@ SCENES = {
         ),
     )
 }
+
+@cache
+def _holders(kind: str, object_type: str) -> tuple[str, ...]:
+    allowed = {r for r, objs in CAN_CONTAIN.items() if object_type in objs} | LAMP_HOLDERS.get(object_type, set())
+    return tuple(r for r in SCENES[kind].receptacles if r in allowed)
+
 
 # Which object types each task type may be about (ALFWorld's task constraints).
 EXAMINABLE = frozenset(

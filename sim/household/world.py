@@ -112,6 +112,10 @@ class HouseholdWorld:
         self.location: str | None = self.spot[layout.start] if layout.start else None
         self.held: str | None = None
         self.scene = layout.scene
+        self._targets: tuple[Task | None, list[str]] = (None, [])  # the goal's target receptacles, cached
+        self._walks: dict[str | None, list[str]] = {}  # "go to" commands by location, cached
+        self._paragraph: tuple[int, str] = (-1, "")  # the human model's paragraph, cached by placement version
+        self._moves = 0
 
     def _here(self) -> list[str]:
         """The receptacles at the agent's location, in listing order."""
@@ -152,11 +156,16 @@ class HouseholdWorld:
         template = templates[int(self.rng.integers(len(templates)))]
         return template.format(obj=task.object, recep=task.target, lamp=task.lamp)
 
+    def _current_paragraph(self) -> str:
+        if self._paragraph[0] != self._moves:
+            self._paragraph = (self._moves, self.human.paragraph(self._placements()))
+        return self._paragraph[1]
+
     def _info(self) -> dict[str, Any]:
         return {
             "won": self.won,
             "admissible_commands": self.admissible_commands(),
-            "privileged": {"paragraph": self.human.paragraph(self._placements()), "wanted": list(self.wanted)},
+            "privileged": {"paragraph": self._current_paragraph(), "wanted": list(self.wanted)},
             "completed_tasks": self.completed,
         }
 
@@ -201,6 +210,7 @@ class HouseholdWorld:
         self.contents[recep].remove(obj)
         self.where[obj] = None
         self.held = obj
+        self._moves += 1
         return f"You pick up the {obj} from the {recep}."
 
     def _do_put(self, rest: str) -> str | None:
@@ -217,6 +227,7 @@ class HouseholdWorld:
         self.contents[recep].append(obj)
         self.where[obj] = recep
         self.held = None
+        self._moves += 1
         return self.dialect.put_reply(obj, recep)
 
     def _do_heat(self, rest: str) -> str | None:
@@ -295,8 +306,9 @@ class HouseholdWorld:
     def admissible_commands(self) -> list[str]:
         """Every command that does something now, in the world's dialect, sorted as ALFWorld sorts them."""
         here = self._here()
-        commands = [f"go to {r}" for r in self.spot if not self._is_here(r)]
-        commands += ["help", "inventory", "look"]
+        if self.location not in self._walks:
+            self._walks[self.location] = [f"go to {r}" for r in self.spot if not self._is_here(r)]
+        commands = self._walks[self.location] + ["help", "inventory", "look"]
         held = self.held
         if held:
             commands.append(f"examine {held}")
@@ -332,10 +344,10 @@ class HouseholdWorld:
         needed = 2 if goal.type == "pick_two_obj_and_place" else 1
         if self.wanted:
             needed = max(needed, len(self.wanted)) if goal.type == "pick_two_obj_and_place" else 1
-        for recep, objs in self.contents.items():
-            if type_of(recep) != goal.target:
-                continue
-            good = [o for o in objs if self._counts(o) and (needed_state is None or needed_state in self.states[o])]
+        if self._targets[0] is not goal:
+            self._targets = (goal, [r for r in self.contents if type_of(r) == goal.target])
+        for recep in self._targets[1]:
+            good = [o for o in self.contents[recep] if self._counts(o) and (needed_state is None or needed_state in self.states[o])]
             if len(good) >= needed:
                 return True
         return False

@@ -63,7 +63,8 @@ def check_game(ref, game_path: Path, seed: int, steps: int, native: bool = False
 
 
 def check(root: Path, games: int | None = None, steps: int = 20, processes: int = 2,
-          native: bool = False, logic: str | None = None) -> list[tuple[str, str]]:
+          native: bool = False, logic: str | None = None, checked: list | None = None,
+          only: set[str] | None = None) -> list[tuple[str, str]]:
     """logic="0.4.2" first rewrites json_2.1.1 files as ALFWorld's 2.1.2 patch does (to a temp dir)."""
     paths = sorted(Path(root).rglob("game.tw-pddl"))
     # the games AlfredTWEnv plays: traj_data.json beside, not movable/sliced, "solvable": true
@@ -71,8 +72,12 @@ def check(root: Path, games: int | None = None, steps: int = 20, processes: int 
     # TextWorld fails with KeyError: 'val1')
     paths = [p for p in paths if (p.parent / "traj_data.json").exists() and "movable" not in str(p)
              and "Sliced" not in str(p) and json.loads(p.read_text()).get("solvable")]
+    if only:
+        paths = [p for p in paths if str(p) in only]
     if games:
         paths = paths[:games]
+    if checked is not None:
+        checked.extend(paths)
     tmp = None
     if logic == "0.4.2":
         import tempfile
@@ -120,12 +125,12 @@ def main(argv=None) -> int:
     ap.add_argument("--as-212", action="store_true", help="first patch json_2.1.1 files to json_2.1.2")
     ap.add_argument("--native", action="store_true", help="also compare askloop's native engine (0.4.2 text)")
     args = ap.parse_args(argv)
+    checked: list = []
     bad = check(Path(args.root), args.games, args.steps, native=args.native,
-                logic="0.4.2" if args.as_212 else None)
+                logic="0.4.2" if args.as_212 else None, checked=checked)
     for path, msg in bad[:20]:
         print(f"{path}: {msg}")
-    total = len([p for p in Path(args.root).rglob("game.tw-pddl")])
-    print(f"{len(bad)} mismatching games (of {args.games or total})")
+    print(f"{len(bad)} of {len(checked)} games mismatch")
     return 1 if bad else 0
 
 

@@ -30,7 +30,10 @@ def _low(xs):
     return [x.lower() for x in xs]
 
 
-def random_layout(seed: int, task_type: str | None = None) -> dict:
+def random_layout(seed: int, task_type: str | None = None, quirks: bool = False) -> dict:
+    """quirks=True adds what real ALFWorld problems have and the plain generator does not:
+    objects listed in two receptacles, receptacle objects with contents, objects that start
+    cool (in the fridge) or hot, stacks of three receptacles at one location."""
     v = vocab()
     rng = random.Random(seed)
     task_type = task_type or rng.choice(TASK_TYPES)
@@ -82,7 +85,7 @@ def random_layout(seed: int, task_type: str | None = None) -> dict:
             if kind in openable:
                 r["openable"] = True
                 r["open"] = rng.random() < 0.2
-            if kind in ("drawer", "cabinet") and n >= 2 and i <= 2 and rng.random() < 0.5:
+            if kind in ("drawer", "cabinet") and n >= 2 and i <= (3 if quirks else 2) and (quirks or rng.random() < 0.5):
                 shared = shared or f"{kind}-stack"
                 r["location"] = shared
             receptacles.append(r)
@@ -112,6 +115,22 @@ def random_layout(seed: int, task_type: str | None = None) -> dict:
         for i in range(1, rng.randint(1, 2) + 1):
             toggles.append({"name": f"{lamp} {i}", "in": rng.choice(lamp_hosts)})
 
+    if quirks and objects:
+        movable = set(_low(v["movable_receptacles"]))
+        o = rng.choice(objects)
+        others = [r for r in rec_names if r != o["in"]]
+        if others:
+            o["also_in"] = [rng.choice(others)]
+        holders = [x for x in objects if split_name(x["name"])[0] in movable]
+        if holders:
+            h = rng.choice(holders)
+            h["contains"] = [x["name"] for x in rng.sample(objects, k=min(2, len(objects))) if x is not h]
+        for x in objects:
+            if split_name(x["in"])[0] == "fridge" and rng.random() < 0.7:
+                x["cool"] = True
+            elif rng.random() < 0.05:
+                x["hot"] = True
+
     task = {"type": task_type, "object": obj}
     if lamp:
         task["lamp"] = lamp
@@ -124,6 +143,28 @@ def random_layout(seed: int, task_type: str | None = None) -> dict:
     if rng.random() < 0.25:
         layout["start"] = rng.choice(rec_names)
     return layout
+
+
+def stack_probe(layout: dict, plan: list[str]) -> list[str]:
+    """After the plan: move an object between receptacles sharing a location, then look (the
+    real engine then lists it under "Next to it, you see")."""
+    if layout["task"]["type"] == "look_at_obj_in_light":
+        return []  # the plan ends holding the object
+    cc = {k.lower(): set(_low(x)) for k, x in vocab()["can_contain"].items()}
+    groups: dict[str, list[str]] = {}
+    for r in layout["receptacles"]:
+        if "location" in r:
+            groups.setdefault(r["location"], []).append(r["name"])
+    moved = {c.split(" ")[1] + " " + c.split(" ")[2] for c in plan if c.startswith("take ")}
+    for names in groups.values():
+        for o in layout["objects"]:
+            if o["in"] in names and o["name"] not in moved and not o.get("also_in"):
+                dests = [r for r in names if r != o["in"] and split_name(o["name"])[0] in cc.get(split_name(r)[0], ())]
+                if dests:
+                    return [f"go to {o['in']}", f"open {o['in']}", f"open {dests[0]}", f"take {o['name']} from {o['in']}",
+                            "look", f"move {o['name']} to {dests[0]}", "look", f"take {o['name']} from {dests[0]}",
+                            f"move {o['name']} to {o['in']}", "look"]
+    return []
 
 
 def solve(layout: dict, logic: str = "0.4.2") -> list[str]:

@@ -348,15 +348,15 @@ def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
     init: list[str] = []
     for r in recs:
         if not r.get("untyped"):
-            init.append(f"(receptacleType {ids[r['name']]} {pddl_type(split_name(r['name'])[0])}Type)")
+            init.append(f"(receptacleType {ids[r['name']]} {pddl_type(r.get('type') or split_name(r['name'])[0])}Type)")
     for o in objs + toggles + floor:
         if not o.get("untyped"):
-            init.append(f"(objectType {ids[o['name']]} {pddl_type(split_name(o['name'])[0])}Type)")
+            init.append(f"(objectType {ids[o['name']]} {pddl_type(o.get('type') or split_name(o['name'])[0])}Type)")
 
     # canContain
-    present_otypes = sorted({pddl_type(split_name(o["name"])[0]) for o in objs})
+    present_otypes = sorted({pddl_type(o.get("type") or split_name(o["name"])[0]) for o in objs})
     cc = layout.get("can_contain")
-    for rt in sorted({pddl_type(split_name(n)[0]) for n in rec_names}):
+    for rt in sorted({pddl_type(r.get("type") or split_name(r["name"])[0]) for r in recs}):
         if cc is not None:
             allowed = [pddl_type(x) for x in cc.get(rt.lower(), [])]
         else:
@@ -384,6 +384,8 @@ def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
                 init.append(f"({key} {ids[o['name']]})")
     for t in toggles:
         init.append(f"(toggleable {ids[t['name']]})")
+        for extra in t.get("also_in", []):
+            init.append(f"(inReceptacle {ids[t['name']]} {ids[extra]})")
         if t.get("on", False):
             init.append(f"(isOn {ids[t['name']]})")
         if t.get("toggled", False):

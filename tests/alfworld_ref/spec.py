@@ -66,11 +66,16 @@ class Spec:
         self.where = {o["name"]: [o["in"], *o.get("also_in", [])] for o in layout.get("objects", [])}
         self.at = {o: {self.loc[r] for r in rs} for o, rs in self.where.items()}  # objectAtLocation
         self.typed = {o["name"]: not o.get("untyped") for o in layout.get("objects", [])}
-        self.lamps = {t["name"]: t["in"] for t in layout.get("toggles", [])}
+        self.lamps = {t["name"]: [t["in"], *t.get("also_in", [])] for t in layout.get("toggles", [])}
+        # behaviour follows the PDDL type, which a name's word may not give (bathtubbasin typed sinkbasin)
+        self.kind = {r["name"]: r.get("type") or split_name(r["name"])[0] for r in layout["receptacles"]}
+        for o in layout.get("objects", []) + layout.get("toggles", []):
+            self.kind[o["name"]] = o.get("type") or split_name(o["name"])[0]
         self.toggled: set[str] = set()
 
         def flag(o, key, listname):
-            return bool(o[key]) if key in o else pt[split_name(o["name"])[0]] in v[listname]
+            kind = self.kind[o["name"]]
+            return bool(o[key]) if key in o else pt.get(kind, kind) in v[listname]
 
         self.obj = {}
         for o in layout.get("objects", []):
@@ -87,10 +92,10 @@ class Spec:
         self.inside = {o["name"]: list(o.get("contains", [])) for o in layout.get("objects", [])}
         self.toggled |= {t["name"] for t in layout.get("toggles", []) if t.get("toggled")}
         cc = layout.get("can_contain")
-        present = {pt.get(split_name(o)[0], split_name(o)[0]) for o in self.obj}
+        present = {pt.get(self.kind[o], self.kind[o]) for o in self.obj}
         self.can = {}
         for r in self.recs:
-            kind = split_name(r)[0]
+            kind = self.kind[r]
             if cc is not None:
                 self.can[r] = set(cc.get(kind, []))
             else:
@@ -98,6 +103,10 @@ class Spec:
             if self.recs[r].get("untyped"):
                 self.can[r] = set()
         self.here = self.loc[layout["start"]] if layout.get("start") else None
+        # TextWorld keeps the negated effects of applied actions as facts: after "take O from R",
+        # not_inreceptacle(O, R) holds until O is in R again; "look" lists the objects at the
+        # agent's location that have such a fact for a receptacle there ("Next to it, you see")
+        self.not_in: set[tuple[str, str]] = set()
         self.held = None
 
     # -- text
@@ -105,7 +114,7 @@ class Spec:
         return order([r for r in self.recs if self.loc[r] == self.here]) if self.here else []
 
     def contents(self, r):
-        return [o for o, w in self.where.items() if r in w] + [lamp for lamp, w in self.lamps.items() if w == r]
+        return [o for o, w in self.where.items() if r in w] + [lamp for lamp, w in self.lamps.items() if r in w]
 
     def view(self, r):
         if self.openable[r] and self.is_open[r]:
@@ -119,7 +128,11 @@ class Spec:
             return "You are in the middle of a room. Looking quickly around you, you see nothing."
         names = self.at_here()
         facing = names[0] if len(names) == 1 else ", ".join(names[:-1]) + ", and " + names[-1]
-        return f"You are facing the {facing}. Next to it, you see nothing."
+        nearby = [o for o in order(list(self.obj)) if self.here in self.at[o]
+                  for r in names if (o, r) in self.not_in]  # one entry per (o, r): duplicates happen
+        items = [f"a {o}" for o in nearby]
+        seen = "nothing" if not items else items[0] if len(items) == 1 else ", ".join(items[:-1]) + ", and " + items[-1]
+        return f"You are facing the {facing}. Next to it, you see {seen}."
 
     def intro(self):
         if self.here is None:
@@ -140,21 +153,21 @@ class Spec:
             if self.openable[r]:
                 cmds.add(f"close {r}" if self.is_open[r] else f"open {r}")
             for lamp, w in self.lamps.items():
-                if w == r:
+                if r in w:
                     cmds.add(f"use {lamp}")
             if self.held is None and self.open_or_plain(r):
                 cmds |= {f"take {o} from {r}" for o, w in self.where.items() if r in w and self.obj[o]["pickupable"]}
             if self.held is not None:
                 o = self.held
-                if self.open_or_plain(r) and self.typed[o] and split_name(o)[0] in self.can[r]:
+                if self.open_or_plain(r) and self.typed[o] and self.kind[o] in self.can[r]:
                     cmds.add(f"move {o} to {r}" if self.logic == "0.4.2" else f"put {o} in/on {r}")
-                kind = split_name(r)[0]
+                kind = self.kind[r]
                 for verb, app in APPLIANCE.items():
                     if kind == app and self.obj[o][verb + "able"]:
                         cmds.add(f"{verb} {o} with {r}")
         if self.held is not None:
             cmds.add(f"examine {self.held}")
-            if split_name(self.held)[0] in KNIVES:
+            if self.kind[self.held] in KNIVES:
                 cmds |= {f"slice {o} with {self.held}" for o in self.obj
                          if self.here in self.at[o] and self.obj[o]["sliceable"] and o != self.held}
         return sorted(cmds)
@@ -215,6 +228,7 @@ class Spec:
             o, r = command[5:].split(" from ")
             self.where[o].remove(r)
             self.at[o].discard(self.here)
+            self.not_in.add((o, r))
             self.held = o
             return f"You pick up the {o} from the {r}."
         if command.startswith("move "):
@@ -222,6 +236,7 @@ class Spec:
             if r not in self.where[o]:
                 self.where[o].append(r)
             self.at[o].add(self.here)
+            self.not_in.discard((o, r))
             self.held = None
             return f"You move the {o} to the {r}."
         if command.startswith("put "):
@@ -229,6 +244,7 @@ class Spec:
             if r not in self.where[o]:
                 self.where[o].append(r)
             self.at[o].add(self.here)
+            self.not_in.discard((o, r))
             self.held = None
             return f"You put the {o} in/on the {r}."
         verb, rest = command.split(" ", 1)
@@ -251,13 +267,13 @@ class Spec:
         t = self.task
         kind = t["type"]
         if kind == "look_at_obj_in_light":
-            if self.held is None or split_name(self.held)[0] != t["object"]:
+            if self.held is None or self.kind[self.held] != t["object"] or not self.typed[self.held]:
                 return False
-            return any(split_name(lamp)[0] == t["lamp"] and lamp in self.toggled and self.loc[w] == self.here
-                       for lamp, w in self.lamps.items())
+            return any(self.kind[lamp] == t["lamp"] and lamp in self.toggled and self.loc[r] == self.here
+                       for lamp, w in self.lamps.items() for r in w)
         placed = [(o, r) for o, rs in self.where.items() for r in rs
                   if self.typed[o] and not self.recs[r].get("untyped")
-                  and split_name(o)[0] == t["object"] and split_name(r)[0] == t["target"]]
+                  and self.kind[o] == t["object"] and self.kind[r] == t["target"]]
         if kind == "pick_two_obj_and_place":
             per: dict[str, set] = {}
             for o, r in placed:

@@ -35,15 +35,17 @@ import pytest
 from sim.household.alfworld_import import load_alfworld_game
 
 from .client import Reference, ReferencePool
-from .layouts import TASK_TYPES, random_layout, solve
+from .layouts import TASK_TYPES, random_layout, solve, stack_probe
 from .make_game import split_name, write_game
 from .spec import Spec
 
 HERE = Path(__file__).resolve().parent
 N_GAMES = int(os.environ.get("ASKLOOP_ALFWORLD_GAMES", "210"))
 N_GAMES_211 = max(6, N_GAMES // 5)
+N_GAMES_QUIRKS = max(6, N_GAMES // 5)
 WALK_STEPS = 20
 NATIVE_CONFORMANT = True  # sim/household speaks alfworld-0.4 exactly (since 59218e5); strict from here on
+NATIVE_QUIRKS_CONFORMANT = False  # flip when the native engine passes the quirks games too
 
 native_xfail = pytest.mark.xfail(not NATIVE_CONFORMANT, reason="native alfworld-0.4 dialect not conformant yet",
                                  strict=False)
@@ -81,15 +83,15 @@ def near_misses(layout: dict, rng: random.Random, n: int) -> list[str]:
     return [rng.choice(forms)() for _ in range(n)]
 
 
-def make_runs(tmp: Path, n: int, logic: str = "0.4.2", base: int = 5000) -> list[dict]:
+def make_runs(tmp: Path, n: int, logic: str = "0.4.2", base: int = 5000, quirks: bool = False) -> list[dict]:
     runs = []
     for i in range(n):
         tt = TASK_TYPES[i % len(TASK_TYPES)]
-        layout = random_layout(base + i, tt)
+        layout = random_layout(base + i, tt, quirks=quirks)
         rng = random.Random(i)
         plan = solve(layout, logic)
         probes = near_misses(layout, rng, 6) if i % 2 == 0 else []
-        prefix = plan + probes
+        prefix = plan + (stack_probe(layout, plan) if quirks else []) + probes
         path = write_game(layout, tmp / f"g{i:04d}", logic=logic)
         runs.append({"i": i, "layout": layout, "path": str(path), "plan": plan, "prefix": prefix, "logic": logic})
     return runs
@@ -113,6 +115,14 @@ def play_real(runs: list[dict]) -> list[dict]:
 @pytest.fixture(scope="session")
 def real_runs(alfworld_venv, tmp_path_factory):
     return play_real(make_runs(tmp_path_factory.mktemp("alfworld-games"), N_GAMES))
+
+
+@pytest.fixture(scope="session")
+def real_runs_quirks(alfworld_venv, tmp_path_factory):
+    """Rooms with what real ALFWorld problems have: objects in two receptacles, contents of
+    receptacle objects, initial cool/hot objects, three receptacles at one location, and
+    objects moved between receptacles that share a location (then listed "Next to it")."""
+    return play_real(make_runs(tmp_path_factory.mktemp("alfworld-games-quirks"), N_GAMES_QUIRKS, base=7000, quirks=True))
 
 
 @pytest.fixture(scope="session")
@@ -248,6 +258,30 @@ def test_readme_rules_match_the_real_engine_on_json_211_files(real_runs_211):
     assert any("You arrive at loc " in s["obs"] for run in real_runs_211 for s in run["real"]["steps"])
     assert any(s["command"].startswith("put ") and s["obs"].startswith("You put the ")
                for run in real_runs_211 for s in run["real"]["steps"])
+
+
+def test_readme_rules_match_the_real_engine_with_alfworld_quirks(real_runs_quirks):
+    bad = []
+    for run in real_runs_quirks:
+        m = first_mismatch({**run, "layout": imported(run)}, spec_play)
+        if m:
+            bad.append((run["i"], m))
+    assert not bad, report(bad, len(real_runs_quirks))
+    assert any("Next to it, you see a " in s["obs"] for run in real_runs_quirks for s in run["real"]["steps"])
+
+
+@pytest.mark.xfail(not NATIVE_QUIRKS_CONFORMANT, strict=False,
+                   reason="native engine: no 'Next to it' listing, also_in, contents of receptacle objects yet")
+def test_native_engine_matches_the_real_engine_with_alfworld_quirks(real_runs_quirks):
+    bad = []
+    for run in real_runs_quirks:
+        try:
+            m = first_mismatch({**run, "layout": imported(run)}, native_play)
+        except Exception as e:  # noqa: BLE001
+            m = f"{type(e).__name__}: {e}"
+        if m:
+            bad.append((run["i"], m))
+    assert not bad, report(bad, len(real_runs_quirks))
 
 
 @native_xfail

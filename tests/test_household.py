@@ -182,3 +182,89 @@ def test_closed_receptacles_keep_their_contents_secret_in_the_paper_dialect() ->
             world.step("open fridge 1")
             assert world.step("slice apple 1 with knife 1")[0] == "You sliced the apple 1 with the knife 1."
     assert offered == {"paper": False, "alfworld-0.4": True}  # 0.4.2 does offer it: the dialect copies it
+
+
+QUIRKS_ROOM = {
+    "receptacles": [
+        {"name": "drawer 1", "openable": True, "open": True, "location": "loc 1"},
+        {"name": "drawer 2", "openable": True, "open": True, "location": "loc 1"},
+        {"name": "countertop 1"}, {"name": "fridge 1", "openable": True}, {"name": "shelf 1", "untyped": True},
+    ],
+    "objects": [
+        {"name": "mug 1", "in": "countertop 1", "contains": ["pen 1"]},
+        {"name": "pen 1", "in": "drawer 1"},
+        {"name": "apple 1", "in": "fridge 1", "also_in": ["countertop 1"], "cool": True},
+        {"name": "apple 2", "in": "drawer 2", "untyped": True},
+    ],
+    "task": {"type": "pick_cool_then_place_in_recep", "object": "apple", "target": "countertop"},
+}
+
+
+def test_alfworld_quirks_objects_in_two_receptacles_and_initial_states() -> None:
+    world = world_for(QUIRKS_ROOM, dialect="alfworld-0.4")
+    _, info = world.reset(seed=0)
+    assert info["won"]  # apple 1 starts cool and is listed on the countertop too
+    assert world.where["apple 1"] == "fridge 1"
+    script = [
+        ("go to countertop 1", "You arrive at countertop 1. On the countertop 1, you see a apple 1, and a mug 1."),
+        ("take apple 1 from countertop 1", "You pick up the apple 1 from the countertop 1."),
+        ("examine apple 1", "This is a cold apple 1."),
+        ("go to fridge 1", "You arrive at fridge 1. The fridge 1 is closed."),
+        ("open fridge 1", "You open the fridge 1. The fridge 1 is open. In it, you see a apple 1."),
+        ("move apple 1 to shelf 1", "Nothing happens."),  # untyped receptacles take nothing
+    ]
+    for command, expected in script:
+        assert world.step(command)[0] == expected, command
+    assert world.step("go to countertop 1")[4]["won"] is False
+    world.step("move apple 1 to countertop 1")
+    world.step("take mug 1 from countertop 1")
+    assert world.step("examine mug 1")[0] == "This is a normal mug 1. In it, you see a pen 1."
+
+
+def test_alfworld_quirks_look_lists_objects_moved_between_stacked_receptacles() -> None:
+    world = world_for(QUIRKS_ROOM, dialect="alfworld-0.4")
+    world.reset(seed=0)
+    script = [
+        ("go to drawer 1", "You arrive at drawer 1. The drawer 1 is open. In it, you see a pen 1."),
+        ("look", "You are facing the drawer 2, and drawer 1. Next to it, you see nothing."),
+        ("take pen 1 from drawer 1", "You pick up the pen 1 from the drawer 1."),
+        ("look", "You are facing the drawer 2, and drawer 1. Next to it, you see nothing."),
+        ("move pen 1 to drawer 2", "You move the pen 1 to the drawer 2."),
+        ("look", "You are facing the drawer 2, and drawer 1. Next to it, you see a pen 1."),
+        ("move apple 2 to drawer 1", "Nothing happens."),
+        ("take apple 2 from drawer 2", "You pick up the apple 2 from the drawer 2."),
+        ("move apple 2 to drawer 1", "Nothing happens."),  # untyped objects go nowhere
+    ]
+    for command, expected in script:
+        assert world.step(command)[0] == expected, command
+
+
+def test_quirks_survive_the_layout_round_trip() -> None:
+    layout = Layout.from_dict(QUIRKS_ROOM)
+    assert Layout.from_dict(layout.to_dict()) == layout
+    with pytest.raises(LayoutError, match="unknown receptacle"):
+        Layout.from_dict({**QUIRKS_ROOM, "objects": [{"name": "apple 1", "in": "fridge 1", "also_in": ["sofa 1"]}]})
+
+
+def test_lamps_listed_in_two_receptacles_light_both_and_toggled_lamps_start_lit() -> None:
+    room = {
+        "receptacles": [{"name": "sidetable 1"}, {"name": "dresser 1"}, {"name": "bed 1"}],
+        "objects": [{"name": "book 1", "in": "bed 1"}],
+        "toggles": [{"name": "desklamp 1", "in": "sidetable 1", "also_in": ["dresser 1"]}],
+        "task": {"type": "look_at_obj_in_light", "object": "book", "lamp": "desklamp"},
+    }
+    world = world_for(room, dialect="alfworld-0.4")
+    world.reset(seed=0)
+    world.step("go to bed 1")
+    world.step("take book 1 from bed 1")
+    observation, *_, info = world.step("go to dresser 1")
+    assert observation == "You arrive at dresser 1. On the dresser 1, you see a desklamp 1."
+    assert "use desklamp 1" in info["admissible_commands"] and not info["won"]
+    assert world.step("use desklamp 1")[4]["won"]
+    toggled = {**room, "toggles": [{**room["toggles"][0], "toggled": True}]}
+    world = world_for(toggled, dialect="alfworld-0.4")
+    world.reset(seed=0)
+    world.step("go to bed 1")
+    world.step("take book 1 from bed 1")
+    assert world.step("go to sidetable 1")[4]["won"]
+    assert Layout.from_dict(toggled).to_dict()["toggles"] == toggled["toggles"]

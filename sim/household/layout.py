@@ -8,6 +8,11 @@ The JSON form (accepted by ``POST /api/episodes`` as ``"layout"``)::
      "toggles": [{"name": "desklamp 1", "in": "sidetable 1"}],
      "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
      "wanted": ["mug 1"]}
+
+Optional keys carry what ALFWorld's games have (see ``alfworld_import``): receptacle ``location``
+and ``untyped``; object ``also_in`` (more receptacles listing it; toggles too), ``contains``,
+``hot``/``cool``/``clean``/``sliced``, ``untyped`` and the TRAITS; toggle ``toggled``; ``start``,
+``can_contain``.
 """
 
 from __future__ import annotations
@@ -59,9 +64,11 @@ class Receptacle:
     openable: bool = False
     open: bool = False
     location: str | None = None
+    untyped: bool = False  # no receptacleType in the ALFWorld problem: nothing can be put in it
 
 
 TRAITS = ("pickupable", "cleanable", "heatable", "coolable", "sliceable", "receptacle_object")
+STATES = ("hot", "cool", "clean", "sliced")
 
 
 @dataclass(frozen=True)
@@ -90,7 +97,11 @@ class Layout:
     start: str | None = None  # a receptacle where the agent starts (the middle of the room if None)
     can_contain: dict[str, frozenset[str]] | None = None  # receptacle type -> object types; ALFRED's if None
     traits: dict[str, dict[str, bool]] = field(default_factory=dict)  # object -> overrides of TRAITS
-    lit: tuple[str, ...] = ()  # lamps already on
+    lit: tuple[str, ...] = ()  # lamps already toggled
+    also_in: dict[str, tuple[str, ...]] = field(default_factory=dict)  # object or lamp -> further receptacles listing it
+    contains: dict[str, tuple[str, ...]] = field(default_factory=dict)  # receptacle object -> what examine lists in it
+    states: dict[str, frozenset[str]] = field(default_factory=dict)  # object -> initial STATES
+    untyped: frozenset[str] = frozenset()  # objects without a type: never put anywhere, never count for goals
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Layout:
@@ -105,17 +116,19 @@ class Layout:
     @classmethod
     def _from_dict(cls, data: dict[str, Any]) -> Layout:
         receptacles = [
-            Receptacle(r["name"], bool(r.get("openable", False)), bool(r.get("open", False)), r.get("location"))
+            Receptacle(r["name"], bool(r.get("openable", False)), bool(r.get("open", False)), r.get("location"),
+                       bool(r.get("untyped", False)))
             for r in data["receptacles"]
         ]
-        traits = {o["name"]: {t: bool(o[t]) for t in TRAITS if t in o} for o in data.get("objects", [])}
+        objects, toggles = data.get("objects", []), data.get("toggles", [])
+        traits = {o["name"]: {t: bool(o[t]) for t in TRAITS if t in o} for o in objects}
         can_contain = data.get("can_contain")
         task = Task(**{"text": data.get("task_text"), **data["task"]})
         next_tasks = tuple(Task(**t) for t in data.get("next_tasks", ()))
         layout = cls(
             receptacles=receptacles,
-            objects=_placements(data.get("objects", []), "object"),
-            toggles=_placements(data.get("toggles", []), "toggle"),
+            objects=_placements(objects, "object"),
+            toggles=_placements(toggles, "toggle"),
             task=task,
             wanted=tuple(data.get("wanted", ())),
             scene=data.get("scene"),
@@ -123,7 +136,11 @@ class Layout:
             start=data.get("start"),
             can_contain={k: frozenset(v) for k, v in can_contain.items()} if can_contain is not None else None,
             traits={o: t for o, t in traits.items() if t},
-            lit=tuple(t["name"] for t in data.get("toggles", []) if t.get("on")),
+            lit=tuple(t["name"] for t in toggles if t.get("toggled")),
+            also_in={o["name"]: tuple(o["also_in"]) for o in objects + toggles if o.get("also_in")},
+            contains={o["name"]: tuple(o["contains"]) for o in objects if o.get("contains")},
+            states={o["name"]: frozenset(k for k in STATES if o.get(k)) for o in objects if any(o.get(k) for k in STATES)},
+            untyped=frozenset(o["name"] for o in objects if o.get("untyped")),
         )
         layout.validate()
         return layout
@@ -131,11 +148,11 @@ class Layout:
     def to_dict(self) -> dict[str, Any]:
         data: dict[str, Any] = {
             "receptacles": [_receptacle_dict(r) for r in self.receptacles],
-            "objects": [{"name": o, "in": r, **self.traits.get(o, {})} for o, r in self.objects.items()],
+            "objects": [{"name": o, "in": r, **self._extras(o), **self.traits.get(o, {})} for o, r in self.objects.items()],
             "task": {k: v for k, v in vars(self.task).items() if v is not None},
         }
         if self.toggles:
-            data["toggles"] = [{"name": t, "in": r, **({"on": True} if t in self.lit else {})} for t, r in self.toggles.items()]
+            data["toggles"] = [{"name": t, "in": r, **self._extras(t)} for t, r in self.toggles.items()]
         if self.start:
             data["start"] = self.start
         if self.can_contain is not None:
@@ -148,6 +165,19 @@ class Layout:
             data["next_tasks"] = [{k: v for k, v in vars(t).items() if v is not None} for t in self.next_tasks]
         return data
 
+    def _extras(self, name: str) -> dict[str, Any]:
+        """The optional keys of an object's or lamp's JSON form."""
+        extras: dict[str, Any] = {k: True for k in sorted(self.states.get(name, ()))}
+        if name in self.also_in:
+            extras["also_in"] = list(self.also_in[name])
+        if name in self.contains:
+            extras["contains"] = list(self.contains[name])
+        if name in self.untyped:
+            extras["untyped"] = True
+        if name in self.lit:
+            extras["toggled"] = True
+        return extras
+
     def validate(self) -> None:
         names = [r.name for r in self.receptacles]
         if not names:
@@ -159,9 +189,13 @@ class Layout:
         if duplicates:
             raise LayoutError(f"{duplicates[0]} is named twice (names of receptacles, objects and toggles are unique)")
         known = set(names)
-        for thing, where in {**self.objects, **self.toggles}.items():
+        listings = list({**self.objects, **self.toggles}.items())
+        listings += [(t, r) for t, extra in self.also_in.items() for r in extra]
+        for thing, where in listings:
             if where not in known:
                 raise LayoutError(f"{thing} is in unknown receptacle {where!r}")
+        for name in (n for inner in self.contains.values() for n in inner):
+            _check_name(name)
         if self.start is not None and self.start not in known:
             raise LayoutError(f"the agent starts at unknown receptacle {self.start!r}")
         for task in (self.task, *self.next_tasks):
@@ -198,6 +232,8 @@ def _receptacle_dict(r: Receptacle) -> dict[str, Any]:
         data.update(openable=True, open=r.open)
     if r.location:
         data["location"] = r.location
+    if r.untyped:
+        data["untyped"] = True
     return data
 
 

@@ -100,15 +100,28 @@ class HouseholdWorld:
         self.spot = {r.name: r.location or r.name for r in layout.receptacles}
         self.openable = {r.name: r.openable for r in layout.receptacles}
         self.is_open = {r.name: r.open or not r.openable for r in layout.receptacles}
-        self.contents: dict[str, list[str]] = {r.name: [] for r in layout.receptacles}
-        self.where: dict[str, str | None] = {}
-        for obj, recep in layout.objects.items():
-            self.contents[recep].append(obj)
-            self.where[obj] = recep
+        self.contents: dict[str, list[str]] = {r.name: [] for r in layout.receptacles}  # every listing
+        self.where: dict[str, str | None] = dict(layout.objects)  # the first listing; None: in hand
+        for obj in layout.objects:
+            for recep in _listings(layout, obj):
+                self.contents[recep].append(obj)
+        # ALFWorld's objectAtLocation (what can be sliced, what look lists): at first the location of
+        # the first listing only (the real engine ignores the others), then where it is taken/put
+        self.at: dict[str, set[str]] = {obj: {self.spot[recep]} for obj, recep in layout.objects.items()}
+        self.taken_from: set[tuple[str, str]] = set()  # (object, receptacle) since it was taken out of it
         self.traits = {obj: object_traits(obj, layout.traits.get(obj, {})) for obj in self.where}
+        self.untyped = layout.untyped | {r.name for r in layout.receptacles if r.untyped}
+        self.inside = layout.contains
         self.lamps = dict(layout.toggles)
+        self.lamps_in: dict[str, list[str]] = {r.name: [] for r in layout.receptacles}
+        self.lamp_at: dict[str, set[str]] = {}
+        for lamp in layout.toggles:
+            listed = _listings(layout, lamp)
+            for recep in listed:
+                self.lamps_in[recep].append(lamp)
+            self.lamp_at[lamp] = {self.spot[r] for r in listed}
         self.lit: set[str] = set(layout.lit)
-        self.states: dict[str, set[str]] = {obj: set() for obj in self.where}
+        self.states: dict[str, set[str]] = {obj: set(layout.states.get(obj, ())) for obj in self.where}
         self.location: str | None = self.spot[layout.start] if layout.start else None
         self.held: str | None = None
         self.scene = layout.scene
@@ -127,6 +140,8 @@ class HouseholdWorld:
         return self.location is not None and self.spot.get(recep) == self.location
 
     def _fits(self, recep: str, obj: str) -> bool:
+        if obj in self.untyped or recep in self.untyped:
+            return False
         allowed = self.layout.can_contain.get(type_of(recep)) if self.layout.can_contain is not None else None
         if self.layout.can_contain is not None:
             return allowed is not None and type_of(obj) in allowed
@@ -209,6 +224,8 @@ class HouseholdWorld:
             return None
         self.contents[recep].remove(obj)
         self.where[obj] = None
+        self.at[obj].discard(self.location)
+        self.taken_from.add((obj, recep))
         self.held = obj
         self._moves += 1
         return f"You pick up the {obj} from the {recep}."
@@ -224,8 +241,11 @@ class HouseholdWorld:
     def _place(self, obj: str, recep: str) -> str | None:
         if obj != self.held or not self._is_here(recep) or not self.is_open[recep] or not self._fits(recep, obj):
             return None
-        self.contents[recep].append(obj)
+        if obj not in self.contents[recep]:
+            self.contents[recep].append(obj)
         self.where[obj] = recep
+        self.at[obj].add(self.location)
+        self.taken_from.discard((obj, recep))
         self.held = None
         self._moves += 1
         return self.dialect.put_reply(obj, recep)
@@ -258,21 +278,32 @@ class HouseholdWorld:
         return f"You sliced the {obj} with the {knife}."
 
     def _sliceable_here(self) -> list[str]:
-        visible = [r for r in self._here() if self.is_open[r] or self.dialect.slices_unseen]
-        return [o for r in visible for o in self.contents[r] if self.traits[o]["sliceable"]]
+        if self.dialect.slices_unseen:  # alfworld 0.4.2 slices whatever is at the location
+            candidates = [o for o, at in self.at.items() if self.location in at and o != self.held]
+        else:
+            candidates = [o for r in self._here() if self.is_open[r] for o in self.contents[r]]
+        return [o for o in candidates if self.traits[o]["sliceable"]]
 
     def _do_use(self, lamp: str) -> str | None:
-        if lamp not in self.lamps or not self._is_here(self.lamps[lamp]):
+        if lamp not in self.lamps or not self._lamp_here(lamp):
             return None
         self.lit.add(lamp)
         return f"You turn on the {lamp}."
+
+    def _lamp_here(self, lamp: str) -> bool:
+        return self.location in self.lamp_at[lamp]
 
     def _do_examine(self, target: str) -> str | None:
         if target in self.spot and self._is_here(target):
             return self._view(target)
         if target == self.held:
-            return _describe_held(target, self.states[target], self.traits[target]["receptacle_object"])
+            return self._examine_held(target)
         return None
+
+    def _examine_held(self, obj: str) -> str:
+        if self.traits[obj]["receptacle_object"]:  # its contents are fixed (ALFWorld's inReceptacleObject)
+            return f"This is a normal {obj}. In it, you see {listing(self.dialect.order(list(self.inside.get(obj, ()))))}."
+        return _describe_held(obj, self.states[obj])
 
     def _do_help(self, rest: str) -> str | None:
         return None if rest else HELP
@@ -290,7 +321,15 @@ class HouseholdWorld:
             return "You are in the middle of a room. Looking quickly around you, you see nothing."
         names = self._here()
         facing = names[0] if len(names) == 1 else ", ".join(names[:-1]) + ", and " + names[-1]
-        return f"You are facing the {facing}. Next to it, you see nothing."
+        return f"You are facing the {facing}. Next to it, you see {listing(self._next_to(names))}."
+
+    def _next_to(self, here: list[str]) -> list[str]:
+        """What ALFWorld lists "next to" the receptacles here: objects at this location that were
+        taken out of one of them (once per such receptacle)."""
+        if not self.taken_from:
+            return []
+        taken = self.dialect.order(list({o for o, _ in self.taken_from if self.location in self.at[o]}))
+        return [o for o in taken for recep in here if (o, recep) in self.taken_from]
 
     def _view(self, recep: str) -> str:
         if not self.is_open[recep]:
@@ -301,7 +340,7 @@ class HouseholdWorld:
         return f"On the {recep}, you see {seen}."
 
     def _visible_at(self, recep: str) -> list[str]:
-        return self.contents[recep] + [lamp for lamp, at in self.lamps.items() if at == recep]
+        return self.contents[recep] + self.lamps_in[recep]
 
     def admissible_commands(self) -> list[str]:
         """Every command that does something now, in the world's dialect, sorted as ALFWorld sorts them."""
@@ -318,7 +357,7 @@ class HouseholdWorld:
             commands.append(f"examine {recep}")
             if self.openable[recep]:
                 commands.append(f"{'close' if self.is_open[recep] else 'open'} {recep}")
-            commands += [f"use {lamp}" for lamp, at in self.lamps.items() if at == recep]
+            commands += [f"use {lamp}" for lamp in self.lamps_in[recep]]
             if held is None:
                 if self.is_open[recep]:
                     commands += [f"take {o} from {recep}" for o in self.contents[recep] if self.traits[o]["pickupable"]]
@@ -333,19 +372,19 @@ class HouseholdWorld:
     # -- goals ---------------------------------------------------------------------------------
 
     def _counts(self, obj: str) -> bool:
-        return type_of(obj) == self.goal.object and (not self.wanted or obj in self.wanted)
+        return type_of(obj) == self.goal.object and (not self.wanted or obj in self.wanted) and obj not in self.untyped
 
     def _goal_met(self) -> bool:
         goal = self.goal
         if goal.type == "look_at_obj_in_light":
-            lamp_here = any(type_of(lamp) == goal.lamp and self._is_here(self.lamps[lamp]) for lamp in self.lit)
+            lamp_here = any(type_of(lamp) == goal.lamp and self._lamp_here(lamp) for lamp in self.lit)
             return lamp_here and self.held is not None and self._counts(self.held)
         needed_state = STATE_OF_VERB[TRANSFORMS[goal.type][0]] if goal.type in TRANSFORMS else None
         needed = 2 if goal.type == "pick_two_obj_and_place" else 1
         if self.wanted:
             needed = max(needed, len(self.wanted)) if goal.type == "pick_two_obj_and_place" else 1
         if self._targets[0] is not goal:
-            self._targets = (goal, [r for r in self.contents if type_of(r) == goal.target])
+            self._targets = (goal, [r for r in self.contents if type_of(r) == goal.target and r not in self.untyped])
         for recep in self._targets[1]:
             good = [o for o in self.contents[recep] if self._counts(o) and (needed_state is None or needed_state in self.states[o])]
             if len(good) >= needed:
@@ -368,10 +407,13 @@ def object_traits(obj: str, overrides: dict[str, bool]) -> dict[str, bool]:
     return {**traits, "pickupable": True, **overrides}
 
 
-def _describe_held(obj: str, states: set[str], receptacle_object: bool) -> str:
-    """ALFWorld's text for examining the object in hand."""
-    if receptacle_object:
-        return f"This is a normal {obj}. In it, you see nothing."
+def _listings(layout: Layout, name: str) -> tuple[str, ...]:
+    """The receptacles an object or lamp starts in: its own, then those that list it too."""
+    return (layout.objects.get(name) or layout.toggles[name], *layout.also_in.get(name, ()))
+
+
+def _describe_held(obj: str, states: set[str]) -> str:
+    """ALFWorld's text for examining the object in hand (not a receptacle object)."""
     words = [w for w in ("hot", "cool") if w in states] + (["clean"] if "clean" in states else [])
     if "sliced" in states:
         words.append("sliced")

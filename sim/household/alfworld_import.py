@@ -49,16 +49,9 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-VOCAB_PATH = Path(__file__).resolve().parent / "data" / "alfred_vocab.json"
+from sim.household.layout import TASK_TYPES
 
-TASK_TYPES = (
-    "pick_and_place_simple",
-    "look_at_obj_in_light",
-    "pick_clean_then_place_in_recep",
-    "pick_heat_then_place_in_recep",
-    "pick_cool_then_place_in_recep",
-    "pick_two_obj_and_place",
-)
+VOCAB_PATH = Path(__file__).resolve().parent / "data" / "alfred_vocab.json"
 
 SCENE_RANGES = (("kitchen", 1, 30), ("livingroom", 201, 230), ("bedroom", 301, 330), ("bathroom", 401, 430))
 

@@ -45,7 +45,7 @@ N_GAMES_211 = max(6, N_GAMES // 5)
 N_GAMES_QUIRKS = max(6, N_GAMES // 5)
 WALK_STEPS = 20
 NATIVE_CONFORMANT = True  # sim/household speaks alfworld-0.4 exactly (since 59218e5); strict from here on
-NATIVE_QUIRKS_CONFORMANT = False  # flip when the native engine passes the quirks games too
+NATIVE_QUIRKS_CONFORMANT = True  # the native engine passes the quirks games too (also_in, contents, "Next to it")
 
 native_xfail = pytest.mark.xfail(not NATIVE_CONFORMANT, reason="native alfworld-0.4 dialect not conformant yet",
                                  strict=False)

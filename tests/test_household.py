@@ -268,3 +268,18 @@ def test_lamps_listed_in_two_receptacles_light_both_and_toggled_lamps_start_lit(
     world.step("take book 1 from bed 1")
     assert world.step("go to sidetable 1")[4]["won"]
     assert Layout.from_dict(toggled).to_dict()["toggles"] == toggled["toggles"]
+
+
+def test_a_type_override_gives_the_behaviour_and_the_name_stays() -> None:
+    room = {
+        "receptacles": [{"name": "bathtubbasin 1", "type": "sinkbasin"}, {"name": "countertop 1"}],
+        "objects": [{"name": "soapbar 1", "in": "countertop 1"}],
+        "task": {"type": "pick_clean_then_place_in_recep", "object": "soapbar", "target": "countertop"},
+    }
+    world = world_for(room, dialect="alfworld-0.4")
+    world.reset(seed=0)
+    world.step("go to countertop 1")
+    world.step("take soapbar 1 from countertop 1")
+    assert world.step("go to bathtubbasin 1")[0] == "You arrive at bathtubbasin 1. On the bathtubbasin 1, you see nothing."
+    assert world.step("clean soapbar 1 with bathtubbasin 1")[0] == "You clean the soapbar 1 using the bathtubbasin 1."
+    assert Layout.from_dict(room).to_dict()["receptacles"] == room["receptacles"]

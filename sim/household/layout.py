@@ -102,6 +102,7 @@ class Layout:
     contains: dict[str, tuple[str, ...]] = field(default_factory=dict)  # receptacle object -> what examine lists in it
     states: dict[str, frozenset[str]] = field(default_factory=dict)  # object -> initial STATES
     untyped: frozenset[str] = frozenset()  # objects without a type: never put anywhere, never count for goals
+    types: dict[str, str] = field(default_factory=dict)  # name -> type where not the name's word (bathtubbasin: sinkbasin)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Layout:
@@ -141,13 +142,14 @@ class Layout:
             contains={o["name"]: tuple(o["contains"]) for o in objects if o.get("contains")},
             states={o["name"]: frozenset(k for k in STATES if o.get(k)) for o in objects if any(o.get(k) for k in STATES)},
             untyped=frozenset(o["name"] for o in objects if o.get("untyped")),
+            types={x["name"]: x["type"] for x in data["receptacles"] + objects + toggles if x.get("type")},
         )
         layout.validate()
         return layout
 
     def to_dict(self) -> dict[str, Any]:
         data: dict[str, Any] = {
-            "receptacles": [_receptacle_dict(r) for r in self.receptacles],
+            "receptacles": [{**_receptacle_dict(r), **self._type(r.name)} for r in self.receptacles],
             "objects": [{"name": o, "in": r, **self._extras(o), **self.traits.get(o, {})} for o, r in self.objects.items()],
             "task": {k: v for k, v in vars(self.task).items() if v is not None},
         }
@@ -165,9 +167,16 @@ class Layout:
             data["next_tasks"] = [{k: v for k, v in vars(t).items() if v is not None} for t in self.next_tasks]
         return data
 
+    def kind(self, name: str) -> str:
+        """What a receptacle, object or lamp behaves as: its type, usually the word of its name."""
+        return self.types.get(name) or type_of(name)
+
+    def _type(self, name: str) -> dict[str, str]:
+        return {"type": self.types[name]} if name in self.types else {}
+
     def _extras(self, name: str) -> dict[str, Any]:
         """The optional keys of an object's or lamp's JSON form."""
-        extras: dict[str, Any] = {k: True for k in sorted(self.states.get(name, ()))}
+        extras: dict[str, Any] = {**self._type(name), **{k: True for k in sorted(self.states.get(name, ()))}}
         if name in self.also_in:
             extras["also_in"] = list(self.also_in[name])
         if name in self.contains:
@@ -207,20 +216,20 @@ class Layout:
                 raise LayoutError(f"task fields are text: got {value!r}")
         if task.type not in TASK_TYPES:
             raise LayoutError(f"unknown task type {task.type!r}; expected one of {', '.join(TASK_TYPES)}")
-        candidates = [o for o in self.objects if type_of(o) == task.object]
+        candidates = [o for o in self.objects if self.kind(o) == task.object]
         needed = 2 if task.type == "pick_two_obj_and_place" else 1
         if len(candidates) < needed:
             raise LayoutError(f"the task needs {needed} {task.object} but the room has {len(candidates)}")
-        receptacle_types = {type_of(n) for n in receptacle_names}
+        receptacle_types = {self.kind(n) for n in receptacle_names}
         if task.type == "look_at_obj_in_light":
-            if not task.lamp or not any(type_of(t) == task.lamp for t in self.toggles):
+            if not task.lamp or not any(self.kind(t) == task.lamp for t in self.toggles):
                 raise LayoutError(f"the task needs a {task.lamp or 'lamp'} among the toggles")
         elif not task.target or task.target not in receptacle_types:
             raise LayoutError(f"the task's target {task.target!r} is not a receptacle type in the room")
         if task.type in TRANSFORMS and TRANSFORMS[task.type][1] not in receptacle_types:
             raise LayoutError(f"the task needs a {TRANSFORMS[task.type][1]} to {TRANSFORMS[task.type][0]} with")
         for name in self.wanted:
-            if name not in self.objects or type_of(name) != task.object:
+            if name not in self.objects or self.kind(name) != task.object:
                 raise LayoutError(f"wanted {name!r} is not a {task.object} in the room")
         if self.wanted and len(self.wanted) < needed:
             raise LayoutError(f"the task needs {needed} wanted {task.object}")

@@ -14,7 +14,7 @@ import numpy as np
 
 from sim.household.generate import generate_layout, sample_task, split_rng
 from sim.household.human import HumanModel
-from sim.household.layout import TRANSFORMS, Layout, Task, type_of
+from sim.household.layout import TRANSFORMS, Layout, Task
 from sim.household.text import DIALECTS, GOAL_TEMPLATES, HELP, NOTHING_HAPPENS, listing
 from sim.household.vocab import CLEANABLE, COOLABLE, HEATABLE, KNOWN_OBJECTS, RECEPTACLE_OBJECTS, SLICEABLE, can_contain
 
@@ -109,7 +109,8 @@ class HouseholdWorld:
         # the first listing only (the real engine ignores the others), then where it is taken/put
         self.at: dict[str, set[str]] = {obj: {self.spot[recep]} for obj, recep in layout.objects.items()}
         self.taken_from: set[tuple[str, str]] = set()  # (object, receptacle) since it was taken out of it
-        self.traits = {obj: object_traits(obj, layout.traits.get(obj, {})) for obj in self.where}
+        self.kind = {name: layout.kind(name) for name in (*self.spot, *layout.objects, *layout.toggles)}
+        self.traits = {obj: object_traits(self.kind[obj], layout.traits.get(obj, {})) for obj in self.where}
         self.untyped = layout.untyped | {r.name for r in layout.receptacles if r.untyped}
         self.inside = layout.contains
         self.lamps = dict(layout.toggles)
@@ -142,10 +143,10 @@ class HouseholdWorld:
     def _fits(self, recep: str, obj: str) -> bool:
         if obj in self.untyped or recep in self.untyped:
             return False
-        allowed = self.layout.can_contain.get(type_of(recep)) if self.layout.can_contain is not None else None
+        allowed = self.layout.can_contain.get(self.kind[recep]) if self.layout.can_contain is not None else None
         if self.layout.can_contain is not None:
-            return allowed is not None and type_of(obj) in allowed
-        return can_contain(type_of(recep), type_of(obj))
+            return allowed is not None and self.kind[obj] in allowed
+        return can_contain(self.kind[recep], self.kind[obj])
 
     def _placements(self) -> dict[str, str | None]:
         """Where every object and lamp is (None: in the agent's hand), for the human model."""
@@ -263,7 +264,7 @@ class HouseholdWorld:
         obj, sep, appliance = rest.partition(" with ")
         if not sep or obj != self.held or not self._is_here(appliance):
             return None
-        if APPLIANCE_VERBS.get(type_of(appliance)) != verb or not self.traits[obj][f"{verb}able"]:
+        if APPLIANCE_VERBS.get(self.kind[appliance]) != verb or not self.traits[obj][f"{verb}able"]:
             return None
         state = self.states[obj]
         state.discard({"heat": "cool", "cool": "hot"}.get(verb, ""))
@@ -272,7 +273,7 @@ class HouseholdWorld:
 
     def _do_slice(self, rest: str) -> str | None:
         obj, sep, knife = rest.partition(" with ")
-        if not sep or knife != self.held or type_of(knife) not in KNIVES or obj not in self._sliceable_here():
+        if not sep or knife != self.held or self.kind[knife] not in KNIVES or obj not in self._sliceable_here():
             return None
         self.states[obj].add("sliced")
         return f"You sliced the {obj} with the {knife}."
@@ -351,7 +352,7 @@ class HouseholdWorld:
         held = self.held
         if held:
             commands.append(f"examine {held}")
-            if type_of(held) in KNIVES:
+            if self.kind[held] in KNIVES:
                 commands += [f"slice {o} with {held}" for o in self._sliceable_here()]
         for recep in here:
             commands.append(f"examine {recep}")
@@ -364,7 +365,7 @@ class HouseholdWorld:
                 continue
             if self.is_open[recep] and self._fits(recep, held):
                 commands.append(self.dialect.put_command(held, recep))
-            verb = APPLIANCE_VERBS.get(type_of(recep))
+            verb = APPLIANCE_VERBS.get(self.kind[recep])
             if verb and self.traits[held][f"{verb}able"]:
                 commands.append(f"{verb} {held} with {recep}")
         return sorted(set(commands))
@@ -372,19 +373,19 @@ class HouseholdWorld:
     # -- goals ---------------------------------------------------------------------------------
 
     def _counts(self, obj: str) -> bool:
-        return type_of(obj) == self.goal.object and (not self.wanted or obj in self.wanted) and obj not in self.untyped
+        return self.kind[obj] == self.goal.object and (not self.wanted or obj in self.wanted) and obj not in self.untyped
 
     def _goal_met(self) -> bool:
         goal = self.goal
         if goal.type == "look_at_obj_in_light":
-            lamp_here = any(type_of(lamp) == goal.lamp and self._lamp_here(lamp) for lamp in self.lit)
+            lamp_here = any(self.kind[lamp] == goal.lamp and self._lamp_here(lamp) for lamp in self.lit)
             return lamp_here and self.held is not None and self._counts(self.held)
         needed_state = STATE_OF_VERB[TRANSFORMS[goal.type][0]] if goal.type in TRANSFORMS else None
         needed = 2 if goal.type == "pick_two_obj_and_place" else 1
         if self.wanted:
             needed = max(needed, len(self.wanted)) if goal.type == "pick_two_obj_and_place" else 1
         if self._targets[0] is not goal:
-            self._targets = (goal, [r for r in self.contents if type_of(r) == goal.target and r not in self.untyped])
+            self._targets = (goal, [r for r in self.contents if self.kind[r] == goal.target and r not in self.untyped])
         for recep in self._targets[1]:
             good = [o for o in self.contents[recep] if self._counts(o) and (needed_state is None or needed_state in self.states[o])]
             if len(good) >= needed:
@@ -397,9 +398,8 @@ TRAIT_SETS = {"cleanable": CLEANABLE, "heatable": HEATABLE, "coolable": COOLABLE
               "receptacle_object": RECEPTACLE_OBJECTS}
 
 
-def object_traits(obj: str, overrides: dict[str, bool]) -> dict[str, bool]:
-    """What an object can undergo: ALFRED's tables, then what the layout says."""
-    otype = type_of(obj)
+def object_traits(otype: str, overrides: dict[str, bool]) -> dict[str, bool]:
+    """What an object of a type can undergo: ALFRED's tables, then what the layout says."""
     if otype in KNOWN_OBJECTS:
         traits = {name: otype in table for name, table in TRAIT_SETS.items()}
     else:  # a type ALFRED does not know may be heated, cooled and cleaned

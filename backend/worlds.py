@@ -48,7 +48,7 @@ class ToggleIn(_Strict):
 
     name: Name
     in_: Name = Field(alias="in")
-    on: bool = False
+    toggled: bool = Field(False, description="The lamp starts switched on.")
 
 
 class TaskIn(_Strict):

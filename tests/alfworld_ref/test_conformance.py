@@ -15,8 +15,8 @@ commands, won):
 * ``spec.Spec``: the rules written down in README.md (so the README is exact);
 * ``sim.household.alfworld_import``: names/placements of the loaded layout;
 * askloop's native engine in the ``alfworld-0.4`` dialect, fed the imported layout
-  (``native_play``). It conforms since commit 59218e5; ``NATIVE_CONFORMANT = False`` would turn
-  these tests back into expected failures.
+  (``native_play``), on the 210 games and on the "quirks" games (objects in two receptacles,
+  contents of receptacle objects, "Next to it").
 
 Env: ASKLOOP_ALFWORLD_GAMES (default 210), ASKLOOP_SKIP_ALFWORLD_REF=1 to skip the tests that
 need the real engine (they run setup.sh first, which installs it once and is then a no-op).
@@ -44,11 +44,6 @@ N_GAMES = int(os.environ.get("ASKLOOP_ALFWORLD_GAMES", "210"))
 N_GAMES_211 = max(6, N_GAMES // 5)
 N_GAMES_QUIRKS = max(6, N_GAMES // 5)
 WALK_STEPS = 20
-NATIVE_CONFORMANT = True  # sim/household speaks alfworld-0.4 exactly (since 59218e5); strict from here on
-NATIVE_QUIRKS_CONFORMANT = True  # the native engine passes the quirks games too (also_in, contents, "Next to it")
-
-native_xfail = pytest.mark.xfail(not NATIVE_CONFORMANT, reason="native alfworld-0.4 dialect not conformant yet",
-                                 strict=False)
 
 
 # --------------------------------------------------------------------------- the real engine
@@ -270,8 +265,6 @@ def test_readme_rules_match_the_real_engine_with_alfworld_quirks(real_runs_quirk
     assert any("Next to it, you see a " in s["obs"] for run in real_runs_quirks for s in run["real"]["steps"])
 
 
-@pytest.mark.xfail(not NATIVE_QUIRKS_CONFORMANT, strict=False,
-                   reason="native engine: no 'Next to it' listing, also_in, contents of receptacle objects yet")
 def test_native_engine_matches_the_real_engine_with_alfworld_quirks(real_runs_quirks):
     bad = []
     for run in real_runs_quirks:
@@ -284,7 +277,6 @@ def test_native_engine_matches_the_real_engine_with_alfworld_quirks(real_runs_qu
     assert not bad, report(bad, len(real_runs_quirks))
 
 
-@native_xfail
 def test_native_engine_matches_the_real_engine(real_runs):
     bad = []
     for run in real_runs:
@@ -310,7 +302,6 @@ def test_readme_rules_match_recorded_transcripts(run):
     assert first_mismatch(run, spec_play) is None
 
 
-@native_xfail
 @pytest.mark.parametrize("run", _fixture_runs(), ids=lambda r: r["layout"]["task"]["type"])
 def test_native_engine_matches_recorded_transcripts(run):
     from .make_game import build

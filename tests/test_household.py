@@ -22,6 +22,12 @@ ROOM = {
 }
 
 
+def assert_replies(world: HouseholdWorld, script: list[tuple[str, str]]) -> None:
+    """Each command of ``script`` gets exactly its expected observation."""
+    for command, expected in script:
+        assert world.step(command)[0] == expected, command
+
+
 def world_for(room: dict, **options) -> HouseholdWorld:
     return HouseholdWorld(layout=Layout.from_dict(room), **options)
 
@@ -213,8 +219,7 @@ def test_alfworld_quirks_objects_in_two_receptacles_and_initial_states() -> None
         ("open fridge 1", "You open the fridge 1. The fridge 1 is open. In it, you see a apple 1."),
         ("move apple 1 to shelf 1", "Nothing happens."),  # untyped receptacles take nothing
     ]
-    for command, expected in script:
-        assert world.step(command)[0] == expected, command
+    assert_replies(world, script)
     assert world.step("go to countertop 1")[4]["won"] is False
     world.step("move apple 1 to countertop 1")
     world.step("take mug 1 from countertop 1")
@@ -235,8 +240,7 @@ def test_alfworld_quirks_look_lists_objects_moved_between_stacked_receptacles() 
         ("take apple 2 from drawer 2", "You pick up the apple 2 from the drawer 2."),
         ("move apple 2 to drawer 1", "Nothing happens."),  # untyped objects go nowhere
     ]
-    for command, expected in script:
-        assert world.step(command)[0] == expected, command
+    assert_replies(world, script)
 
 
 def test_quirks_survive_the_layout_round_trip() -> None:

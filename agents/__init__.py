@@ -1,6 +1,6 @@
 """Agents: scripted ones that run offline, and LLM agents on any OpenAI-compatible endpoint."""
 
-from agents import arm, household  # noqa: F401  (registers the scripted agents)
-from agents.base import Agent, UnknownAgentError, agent_names, make_agent, register
+from askloop.agents import arm, household  # noqa: F401  (registers the scripted agents)
+from askloop.agents.base import Agent, UnknownAgentError, agent_names, make_agent, register
 
 __all__ = ["Agent", "UnknownAgentError", "agent_names", "make_agent", "register"]

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from agents.base import register
-from sim.arm import ArmExpert
+from askloop.agents.base import register
+from askloop.sim.arm import ArmExpert
 
 
 @register("arm-expert")

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.household import ExpertAsker, update_sightings
-from sim.core import AskingEnv, classify
-from sim.household.layout import type_of
-from sim.household.world import HouseholdWorld
+from askloop.agents.household import ExpertAsker, update_sightings
+from askloop.sim.core import AskingEnv, classify
+from askloop.sim.household.layout import type_of
+from askloop.sim.household.world import HouseholdWorld
 
 _ASKED_TYPE = re.compile(r"(?:Where is|Which) (?:the )?([a-z]+)")
 _QUERY = re.compile(r"### query: ([a-z]+) >")

@@ -10,9 +10,9 @@ from __future__ import annotations
 import re
 from collections.abc import Generator
 
-from agents.base import ScriptedAgent, register
-from sim.household.layout import TRANSFORMS, Task, number_of, type_of
-from sim.household.text import GOAL_TEMPLATES
+from askloop.agents.base import ScriptedAgent, register
+from askloop.sim.household.layout import TRANSFORMS, Task, number_of, type_of
+from askloop.sim.household.text import GOAL_TEMPLATES
 
 _ITEM = re.compile(r"\ban? ([a-z]+ \d+)")
 _FACT = re.compile(r"([a-z]+ \d+) is in ([a-z]+ \d+)")

@@ -1,3 +1,3 @@
-from backend.cli import main
+from askloop.backend.cli import main
 
 main()

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from pydantic import TypeAdapter, ValidationError
 
-from backend.core.config import get_settings
+from askloop.backend.core.config import get_settings
 
 
 @dataclass
@@ -61,11 +61,11 @@ def run_episodes(*, agent_name: str, requests: list[dict], database_url: str, pr
     """Run one episode of ``agent_name`` per request body and store them; returns the summary."""
     from tqdm import tqdm
 
-    from agents import make_agent
-    from backend.core.db import make_engine, make_session_factory
-    from backend.core.migrate import upgrade_database
-    from backend.schemas import EpisodeCreate
-    from backend.services.episodes import EpisodeService
+    from askloop.agents import make_agent
+    from askloop.backend.core.db import make_engine, make_session_factory
+    from askloop.backend.core.migrate import upgrade_database
+    from askloop.backend.schemas import EpisodeCreate
+    from askloop.backend.services.episodes import EpisodeService
 
     upgrade_database(database_url)
     engine = make_engine(database_url)
@@ -131,7 +131,7 @@ def _eval(args: argparse.Namespace) -> int:
 def _dataset(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from agents.dataset import collect, write_dataset
+    from askloop.agents.dataset import collect, write_dataset
 
     trajectories = collect(episodes=args.episodes, seed=args.seed, noise=args.noise, variant=args.variant,
                            split=args.split, max_turns=args.max_steps)
@@ -141,7 +141,7 @@ def _dataset(args: argparse.Namespace) -> int:
 
 
 def _audit(args: argparse.Namespace) -> int:
-    from sim.household.audit import audit
+    from askloop.sim.household.audit import audit
 
     print(audit(rooms=args.rooms, questions=args.questions, seed=args.seed).line())
     return 0
@@ -150,8 +150,8 @@ def _audit(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from backend.core.migrate import upgrade_database
-    from backend.main import create_app
+    from askloop.backend.core.migrate import upgrade_database
+    from askloop.backend.main import create_app
 
     settings = get_settings()
     upgrade_database(settings.database_url)

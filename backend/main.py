@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from pathlib import Path
+from importlib.resources import files
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -11,14 +11,14 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from backend.api.routes import episodes, health
-from backend.core.config import Settings, get_settings
-from backend.core.db import make_engine, make_session_factory
-from backend.live3d import Live3DHub, relay
-from backend.services.episodes import EpisodeFinishedError, EpisodeNotFoundError, EpisodeService
-from backend.worlds import InvalidWorldError
+from askloop.backend.api.routes import episodes, health
+from askloop.backend.core.config import Settings, get_settings
+from askloop.backend.core.db import make_engine, make_session_factory
+from askloop.backend.live3d import Live3DHub, relay
+from askloop.backend.services.episodes import EpisodeFinishedError, EpisodeNotFoundError, EpisodeService
+from askloop.backend.worlds import InvalidWorldError
 
-FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
+FRONTEND = files("askloop.frontend")
 log = logging.getLogger("askloop")
 
 
@@ -38,7 +38,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(relay.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
-    app.mount("/", StaticFiles(directory=FRONTEND, html=True), name="frontend")
+    app.mount("/", StaticFiles(directory=str(FRONTEND), html=True), name="frontend")
     return app
 
 

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from backend.worlds import EpisodeCreate
+from askloop.backend.worlds import EpisodeCreate
 
 MAX_STEP_TEXT = 10_000
 

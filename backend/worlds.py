@@ -10,8 +10,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
-from sim.core import World
-from sim.household.layout import NAME, TASK_TYPES, Layout
+from askloop.sim.core import World
+from askloop.sim.household.layout import NAME, TASK_TYPES, Layout
 
 TaskType = Literal[TASK_TYPES]  # type: ignore[valid-type]
 Name = Annotated[str, StringConstraints(pattern=f"^{NAME.pattern}$")]
@@ -120,7 +120,7 @@ class HouseholdEpisodeCreate(_Common):
     alfworld_game: AlfworldGame | None = None
 
     def build_world(self) -> World:
-        from sim.household.world import HouseholdWorld
+        from askloop.sim.household.world import HouseholdWorld
 
         if self.layout is not None and self.alfworld_game is not None:
             raise InvalidWorldError("give either a layout or an alfworld_game, not both")
@@ -156,7 +156,7 @@ class ArmEpisodeCreate(_Common):
     pace: Literal["fast", "realtime"] = "fast"
 
     def build_world(self) -> World:
-        from sim.arm import ArmWorld
+        from askloop.sim.arm import ArmWorld
 
         return ArmWorld(task=self.task, params=self.params)
 
@@ -165,7 +165,7 @@ class ArmEpisodeCreate(_Common):
 
 
 def _load_game(game: AlfworldGame) -> Layout:
-    from sim.household.alfworld_import import load_alfworld_game
+    from askloop.sim.household.alfworld_import import load_alfworld_game
 
     try:
         data = load_alfworld_game(game.game.model_dump(exclude_none=True), game.traj_data)

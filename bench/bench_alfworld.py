@@ -14,9 +14,9 @@ import tracemalloc
 from pathlib import Path
 
 from bench.report import Figure
-from sim.household.alfworld_import import load_alfworld_game
-from sim.household.layout import Layout
-from sim.household.world import HouseholdWorld
+from askloop.sim.household.alfworld_import import load_alfworld_game
+from askloop.sim.household.layout import Layout
+from askloop.sim.household.world import HouseholdWorld
 from tests.alfworld_ref.client import Reference
 from tests.alfworld_ref.layouts import TASK_TYPES, random_layout
 from tests.alfworld_ref.make_game import write_game

@@ -20,10 +20,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.report import Figure  # noqa: E402
-from sim.arm import ArmWorld  # noqa: E402
-from sim.arm.expert import run_episode  # noqa: E402
-from sim.arm.motion import encode  # noqa: E402
-from sim.arm.physics import FRAME_EVERY  # noqa: E402
+from askloop.sim.arm import ArmWorld  # noqa: E402
+from askloop.sim.arm.expert import run_episode  # noqa: E402
+from askloop.sim.arm.motion import encode  # noqa: E402
+from askloop.sim.arm.physics import FRAME_EVERY  # noqa: E402
 
 
 def _moves(n: int) -> tuple[list[float], list[float], list[float], int]:

@@ -19,8 +19,8 @@ from pathlib import Path
 import httpx
 import websockets
 
-from backend.core.migrate import upgrade_database
-from backend.live3d.wire import SUBPROTOCOL, decode_window, is_pose_update
+from askloop.backend.core.migrate import upgrade_database
+from askloop.backend.live3d.wire import SUBPROTOCOL, decode_window, is_pose_update
 from bench.report import Figure
 from tests.serving import running_server
 
@@ -84,8 +84,8 @@ def _rss_mb() -> float:
 
 def _memory() -> tuple[float, float]:
     """Resident MB per live arm viewer (public layer), and per arm world, over ``VIEWERS`` of each."""
-    from backend.live3d.viewer import Viewer
-    from sim.arm import ArmWorld
+    from askloop.backend.live3d.viewer import Viewer
+    from askloop.sim.arm import ArmWorld
 
     warm = ArmWorld("task1", {"x": 3})
     warm.reset(seed=0)

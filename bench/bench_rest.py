@@ -13,7 +13,7 @@ from pathlib import Path
 import httpx
 from sqlalchemy import create_engine, text
 
-from backend.core.migrate import upgrade_database
+from askloop.backend.core.migrate import upgrade_database
 from bench.report import Figure
 from tests.serving import ROOT, free_port, running_server
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from bench.report import Figure
-from sim.household.world import HouseholdWorld
+from askloop.sim.household.world import HouseholdWorld
 
 
 def _walk(world: HouseholdWorld, steps: int) -> float:

@@ -6,9 +6,9 @@ from logging.config import fileConfig
 
 from alembic import context
 
-from backend.core.config import get_settings
-from backend.core.db import make_engine
-from backend.models import Base
+from askloop.backend.core.config import get_settings
+from askloop.backend.core.db import make_engine
+from askloop.backend.models import Base
 
 config = context.config
 if config.config_file_name is not None and config.attributes.get("configure_logger", True):

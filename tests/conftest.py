@@ -10,9 +10,9 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
 
-from backend.core.config import Settings
-from backend.core.migrate import upgrade_database
-from backend.main import create_app
+from askloop.backend.core.config import Settings
+from askloop.backend.core.migrate import upgrade_database
+from askloop.backend.main import create_app
 
 POSTGRES_SERVER = os.environ.get("ASKLOOP_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432")
 

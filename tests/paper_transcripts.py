@@ -13,8 +13,8 @@ import re
 import sys
 from pathlib import Path
 
-from agents.household import task_in
-from sim.household.layout import type_of
+from askloop.agents.household import task_in
+from askloop.sim.household.layout import type_of
 
 _ITEM = re.compile(r"\ban? ([a-z]+ \d+)")
 _VIEW = re.compile(r"(?:On the ([a-z]+ \d+), you see|The ([a-z]+ \d+) is open\. In it, you see) ([^.]*)\.")

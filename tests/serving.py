@@ -27,7 +27,7 @@ def running_server(database_url: str, port: int | None = None) -> Iterator[str]:
     """Start the server, wait until it answers, yield its base URL, and stop it."""
     port = port or free_port()
     env = {**os.environ, "ASKLOOP_DATABASE_URL": database_url, "ASKLOOP_PORT": str(port), "ASKLOOP_HOST": "127.0.0.1"}
-    process = subprocess.Popen([sys.executable, "-m", "backend", "serve"], cwd=ROOT, env=env,
+    process = subprocess.Popen([sys.executable, "-m", "askloop.backend", "serve"], cwd=ROOT, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     base = f"http://127.0.0.1:{port}"
     try:

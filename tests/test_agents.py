@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from agents import UnknownAgentError, make_agent
-from backend.cli import main, run_eval
+from askloop.agents import UnknownAgentError, make_agent
+from askloop.backend.cli import main, run_eval
 
 
 def test_expert_asker_beats_explorer_on_fifty_rooms(tmp_path) -> None:
@@ -32,7 +32,7 @@ def test_expert_asker_handles_the_variants(tmp_path, variant: str) -> None:
 
 def test_cli_prints_the_summary(tmp_path, monkeypatch, capsys) -> None:
     monkeypatch.setenv("ASKLOOP_DATABASE_URL", f"sqlite:///{tmp_path / 'cli.db'}")
-    from backend.core.config import get_settings
+    from askloop.backend.core.config import get_settings
 
     get_settings.cache_clear()
     with pytest.raises(SystemExit) as exit_code:

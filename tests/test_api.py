@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 from fastapi.testclient import TestClient
 
-from backend.core.config import Settings
-from backend.main import create_app
+from askloop.backend.core.config import Settings
+from askloop.backend.main import create_app
 
 
 def start(client: TestClient, **body) -> dict:

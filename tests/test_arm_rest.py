@@ -7,10 +7,10 @@ import re
 import pytest
 from fastapi.testclient import TestClient
 
-from agents import make_agent
-from backend.core.config import Settings
-from backend.core.migrate import upgrade_database
-from backend.main import create_app
+from askloop.agents import make_agent
+from askloop.backend.core.config import Settings
+from askloop.backend.core.migrate import upgrade_database
+from askloop.backend.main import create_app
 
 SETTINGS = [("task1", {"x": 3}), ("task1", {"x": 4}), ("task1", {"x": 5}), ("task2", {"y": 2}),
             ("task2", {"y": 3}), ("task2", {"y": 4}), ("task3", {"x": 4, "y": 3})]

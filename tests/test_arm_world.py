@@ -10,13 +10,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim.arm import ArmExpert, ArmTaskError, ArmWorld
-from sim.arm.expert import run_episode
-from sim.arm.motion import decode, encode
-from sim.arm.physics import FRAME_EVERY
-from sim.arm.tasks import ORDINALS, fmt
-from sim.arm.world import NO_CALL, parse_move
-from sim.core import AskingEnv
+from askloop.sim.arm import ArmExpert, ArmTaskError, ArmWorld
+from askloop.sim.arm.expert import run_episode
+from askloop.sim.arm.motion import decode, encode
+from askloop.sim.arm.physics import FRAME_EVERY
+from askloop.sim.arm.tasks import ORDINALS, fmt
+from askloop.sim.arm.world import NO_CALL, parse_move
+from askloop.sim.core import AskingEnv
 
 THING = re.compile(r"(?:An? (\w+) (block|bowl)|The # (\d+) (base)) is in \((-?[\d.]+), (-?[\d.]+)\)\.")
 

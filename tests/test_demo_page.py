@@ -5,7 +5,7 @@ from __future__ import annotations
 import httpx
 import pytest
 
-from backend.core.migrate import upgrade_database
+from askloop.backend.core.migrate import upgrade_database
 from tests.browser import ARTIFACTS, chromium_page
 from tests.serving import running_server
 

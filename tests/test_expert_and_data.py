@@ -6,14 +6,14 @@ import json
 
 import pytest
 
-from agents import make_agent
-from agents.dataset import collect, policy_records, qa_records, write_dataset
-from sim.core import AskingEnv
-from sim.household.audit import audit
-from sim.household.generate import EVAL_SIZES, generate_layout, layout_is_ood, pairing_is_ood, split_rng
-from sim.household.layout import TASK_TYPES, type_of
-from sim.household.world import HouseholdWorld
-from sim.household.vocab import SCENES
+from askloop.agents import make_agent
+from askloop.agents.dataset import collect, policy_records, qa_records, write_dataset
+from askloop.sim.core import AskingEnv
+from askloop.sim.household.audit import audit
+from askloop.sim.household.generate import EVAL_SIZES, generate_layout, layout_is_ood, pairing_is_ood, split_rng
+from askloop.sim.household.layout import TASK_TYPES, type_of
+from askloop.sim.household.world import HouseholdWorld
+from askloop.sim.household.vocab import SCENES
 
 
 def play(world: HouseholdWorld, seed: int, max_turns: int = 60) -> tuple[bool, float]:

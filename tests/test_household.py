@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from sim.core import AskingEnv
-from sim.household.generate import SPLITS, generate_layout, split_rng
-from sim.household.layout import Layout, LayoutError
-from sim.household.world import HouseholdWorld
+from askloop.sim.core import AskingEnv
+from askloop.sim.household.generate import SPLITS, generate_layout, split_rng
+from askloop.sim.household.layout import Layout, LayoutError
+from askloop.sim.household.world import HouseholdWorld
 
 ROOM = {
     "receptacles": [

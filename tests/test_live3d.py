@@ -13,13 +13,13 @@ from fastapi.testclient import TestClient
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
-from backend.core.config import DEV_RESEARCHER_TOKEN, Settings
-from backend.live3d.bridge import SceneBridge
-from backend.live3d.player import MOTION_FPS, duration, sample
-from backend.live3d.viewer import Viewer
-from backend.live3d.wire import SUBPROTOCOL, decode_window, is_pose_update, names
-from backend.main import create_app
-from sim.arm import ArmWorld
+from askloop.backend.core.config import DEV_RESEARCHER_TOKEN, Settings
+from askloop.backend.live3d.bridge import SceneBridge
+from askloop.backend.live3d.player import MOTION_FPS, duration, sample
+from askloop.backend.live3d.viewer import Viewer
+from askloop.backend.live3d.wire import SUBPROTOCOL, decode_window, is_pose_update, names
+from askloop.backend.main import create_app
+from askloop.sim.arm import ArmWorld
 from tests.serving import running_server
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3}
@@ -198,7 +198,7 @@ def test_live_view_through_the_api_port(database_url: str) -> None:
 
 
 def test_running_episode_restored_after_restart_gets_a_viewer(tmp_path) -> None:
-    from backend.core.migrate import upgrade_database
+    from askloop.backend.core.migrate import upgrade_database
 
     url = f"sqlite:///{tmp_path / 'askloop.db'}"
     upgrade_database(url)

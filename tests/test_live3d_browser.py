@@ -10,8 +10,8 @@ import httpx
 import numpy as np
 import pytest
 
-from backend.core.config import DEV_RESEARCHER_TOKEN
-from backend.core.migrate import upgrade_database
+from askloop.backend.core.config import DEV_RESEARCHER_TOKEN
+from askloop.backend.core.migrate import upgrade_database
 from tests.serving import ROOT, running_server
 
 CHROMIUM = Path("/usr/bin/chromium")

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from sim.household.layout import Layout
-from sim.household.replay import replay
-from sim.household.world import HouseholdWorld
+from askloop.sim.household.layout import Layout
+from askloop.sim.household.replay import replay
+from askloop.sim.household.world import HouseholdWorld
 from tests.paper_transcripts import DATA, env_steps
 
 RECORDS = json.loads(DATA.read_text())

@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import Depends, Path, Request
 from sqlalchemy.orm import Session, sessionmaker
 
-from backend.services.episodes import EpisodeService
+from askloop.backend.services.episodes import EpisodeService
 
 
 def get_db(request: Request) -> Iterator[Session]:

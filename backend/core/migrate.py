@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+from importlib.resources import files
 
 from alembic import command
 from alembic.config import Config
 
-ALEMBIC_INI = Path(__file__).resolve().parents[2] / "alembic.ini"
-
 
 def upgrade_database(url: str) -> None:
-    """Bring the database at ``url`` to the newest schema."""
-    config = Config(str(ALEMBIC_INI))
+    """Bring the database at ``url`` to the newest schema (the migrations ship inside the package)."""
+    config = Config()
+    config.set_main_option("script_location", str(files("askloop.migrations")))
     config.attributes["url"] = url
     config.attributes["configure_logger"] = False
     command.upgrade(config, "head")

@@ -7,6 +7,6 @@ episodes and owns their viewers; ``relay`` serves them at ``/viser/{episode_id}/
 Copyright (c) 2026 the askloop authors. Original work, MIT licence.
 """
 
-from backend.live3d.hub import Live3DHub
+from askloop.backend.live3d.hub import Live3DHub
 
 __all__ = ["Live3DHub"]

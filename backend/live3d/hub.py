@@ -28,11 +28,11 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
-from backend.live3d.player import UPDATE_HZ, Loop, duration
-from backend.live3d.viewer import Viewer
-from backend.models import Episode, Turn
-from backend.worlds import options_for
-from sim.arm.motion import decode, encode
+from askloop.backend.live3d.player import UPDATE_HZ, Loop, duration
+from askloop.backend.live3d.viewer import Viewer
+from askloop.backend.models import Episode, Turn
+from askloop.backend.worlds import options_for
+from askloop.sim.arm.motion import decode, encode
 
 REAP_EVERY = 0.25  # seconds
 REALTIME_SLACK = 5.0  # seconds a realtime step waits beyond its motion before giving up

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.arm.physics import MOTION_FPS
+from askloop.sim.arm.physics import MOTION_FPS
 
 UPDATE_HZ = 60.0
 MAX_BACKLOG = 60.0  # seconds of queued motion

@@ -32,10 +32,10 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect
 
-from backend.api.deps import EpisodeId
-from backend.live3d.bridge import Layer
-from backend.live3d.hub import Live3DHub
-from backend.live3d.viewer import Viewer, ViewerClosedError
+from askloop.backend.api.deps import EpisodeId
+from askloop.backend.live3d.bridge import Layer
+from askloop.backend.live3d.hub import Live3DHub
+from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
 
 COOKIE = "askloop_researcher"
 log = logging.getLogger("askloop.live3d")

@@ -26,8 +26,8 @@ import mujoco
 import numpy as np
 import viser
 
-from backend.live3d.bridge import Layer, SceneBridge
-from backend.live3d.player import UPDATE_HZ, Loop, Player
+from askloop.backend.live3d.bridge import Layer, SceneBridge
+from askloop.backend.live3d.player import UPDATE_HZ, Loop, Player
 
 Mode = Literal["live", "replay"]
 CAMERA_POSITION = (1.3, -0.75, 0.75)

@@ -16,10 +16,10 @@ from typing import Any, Protocol
 from sqlalchemy import func, insert, select, update
 from sqlalchemy.orm import Session, selectinload
 
-from backend.models import Episode, Turn, utcnow
-from backend.schemas import StepResult
-from backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError, options_for
-from sim.core import AskingEnv
+from askloop.backend.models import Episode, Turn, utcnow
+from askloop.backend.schemas import StepResult
+from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError, options_for
+from askloop.sim.core import AskingEnv
 
 
 class EpisodeNotFoundError(LookupError):
@@ -225,6 +225,6 @@ def _start(
 
 
 def _encode_motion(motion: Any) -> bytes:
-    from sim.arm.motion import encode
+    from askloop.sim.arm.motion import encode
 
     return encode(motion)

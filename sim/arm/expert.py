@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import re
 
-from sim.arm.tasks import ORDINALS
+from askloop.sim.arm.tasks import ORDINALS
 
 _THING = re.compile(r"An? (\w+) (block|bowl) is in \((-?[\d.]+), (-?[\d.]+)\)")
 _BASE = re.compile(r"The # (\d+) base is in \((-?[\d.]+), (-?[\d.]+)\)")
@@ -135,7 +135,7 @@ class ArmExpert:
 
 def run_episode(world, seed: int, max_turns: int = 30) -> bool:
     """Play one episode of ``world`` with a fresh ArmExpert through AskingEnv; True if won."""
-    from sim.core import AskingEnv
+    from askloop.sim.core import AskingEnv
 
     env, expert = AskingEnv(world, max_turns=max_turns), ArmExpert()
     observation, _ = env.reset(seed=seed)

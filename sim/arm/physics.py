@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from sim.arm.scene import BLOCK_HALF, TIMESTEP, Layout, build_mjcf
+from askloop.sim.arm.scene import BLOCK_HALF, TIMESTEP, Layout, build_mjcf
 
 DOWN = np.array([0.0, 0.0, -1.0])
 HOME = np.array([0.2, 0.0, 0.35])  # cup tip between moves, just behind the workspace

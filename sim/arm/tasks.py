@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.arm.physics import ArmPhysics
-from sim.arm.scene import (
+from askloop.sim.arm.physics import ArmPhysics
+from askloop.sim.arm.scene import (
     BASE_HALF,
     BASE_HEIGHT,
     BLOCK_HALF,

@@ -31,8 +31,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from sim.arm.physics import ArmPhysics
-from sim.arm.tasks import REFUSAL, X_RANGE, Y_RANGE, ArmTask, Episode, fmt
+from askloop.sim.arm.physics import ArmPhysics
+from askloop.sim.arm.tasks import REFUSAL, X_RANGE, Y_RANGE, ArmTask, Episode, fmt
 
 NO_CALL = "No function call detected."
 _NUM = r"([-+]?(?:\d+(?:\.\d*)?|\.\d+))"

@@ -46,12 +46,13 @@ from __future__ import annotations
 import json
 import re
 from functools import lru_cache
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
-from sim.household.layout import TASK_TYPES
+from askloop.sim.household.layout import TASK_TYPES
 
-VOCAB_PATH = Path(__file__).resolve().parent / "data" / "alfred_vocab.json"
+VOCAB_PATH = files("askloop.sim.household") / "data" / "alfred_vocab.json"
 
 SCENE_RANGES = (("kitchen", 1, 30), ("livingroom", 201, 230), ("bedroom", 301, 330), ("bathroom", 401, 430))
 

@@ -11,9 +11,9 @@ import statistics
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sim.household.generate import split_rng
-from sim.household.layout import type_of
-from sim.household.world import HouseholdWorld
+from askloop.sim.household.generate import split_rng
+from askloop.sim.household.layout import type_of
+from askloop.sim.household.world import HouseholdWorld
 
 PHRASINGS = ("Where is the {}?", "Where can I find the {}?", "Have you seen the {}?", "Where are the {}s?")
 _FACT = re.compile(r"([a-z]+ \d+) is in ([a-z]+ \d+)")

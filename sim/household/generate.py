@@ -11,8 +11,8 @@ import zlib
 
 import numpy as np
 
-from sim.household.layout import TASK_TYPES, TRANSFORMS, Layout, Receptacle, Task, type_of
-from sim.household.vocab import SCENES, TASK_OBJECTS, Scene
+from askloop.sim.household.layout import TASK_TYPES, TRANSFORMS, Layout, Receptacle, Task, type_of
+from askloop.sim.household.vocab import SCENES, TASK_OBJECTS, Scene
 
 SPLITS = ("train", "id", "ood")
 EVAL_SIZES = {"id": 140, "ood": 134}  # ALFWorld's valid_seen and valid_unseen sizes

@@ -10,7 +10,7 @@ import re
 
 import numpy as np
 
-from sim.household.layout import type_of
+from askloop.sim.household.layout import type_of
 
 DONT_KNOW = "I don't know."
 _WORD = re.compile(r"[a-z]+(?: \d+)?")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sim.household.layout import Layout
-from sim.household.world import HouseholdWorld
+from askloop.sim.household.layout import Layout
+from askloop.sim.household.world import HouseholdWorld
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sim.household.layout import number_of, type_of
+from askloop.sim.household.layout import number_of, type_of
 
 GOAL_TEMPLATES = {
     "pick_and_place_simple": ("put a {obj} in {recep}.", "put some {obj} on {recep}."),

@@ -11,9 +11,9 @@ from __future__ import annotations
 import json
 from functools import cache
 from dataclasses import dataclass
-from pathlib import Path
+from importlib.resources import files
 
-_ALFRED = json.loads((Path(__file__).parent / "data" / "alfred_vocab.json").read_text())
+_ALFRED = json.loads((files("askloop.sim.household") / "data" / "alfred_vocab.json").read_text())
 
 
 def _lower(names: list[str]) -> frozenset[str]:

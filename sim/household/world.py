@@ -12,11 +12,11 @@ from typing import Any
 
 import numpy as np
 
-from sim.household.generate import generate_layout, sample_task, split_rng
-from sim.household.human import HumanModel
-from sim.household.layout import TRANSFORMS, Layout, Task
-from sim.household.text import DIALECTS, GOAL_TEMPLATES, HELP, NOTHING_HAPPENS, listing
-from sim.household.vocab import CLEANABLE, COOLABLE, HEATABLE, KNOWN_OBJECTS, RECEPTACLE_OBJECTS, SLICEABLE, can_contain
+from askloop.sim.household.generate import generate_layout, sample_task, split_rng
+from askloop.sim.household.human import HumanModel
+from askloop.sim.household.layout import TRANSFORMS, Layout, Task
+from askloop.sim.household.text import DIALECTS, GOAL_TEMPLATES, HELP, NOTHING_HAPPENS, listing
+from askloop.sim.household.vocab import CLEANABLE, COOLABLE, HEATABLE, KNOWN_OBJECTS, RECEPTACLE_OBJECTS, SLICEABLE, can_contain
 
 VARIANTS = ("standard", "ambiguous", "multiround")
 APPLIANCE_VERBS = {"microwave": "heat", "fridge": "cool", "sinkbasin": "clean"}

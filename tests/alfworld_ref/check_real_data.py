@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from sim.household.alfworld_import import load_alfworld_dir
+from askloop.sim.household.alfworld_import import load_alfworld_dir
 
 from .client import ReferencePool
 from .spec import Spec

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.household.alfworld_import import load_alfworld_game
+from askloop.sim.household.alfworld_import import load_alfworld_game
 
 from .client import Reference, ReferencePool
 from .layouts import TASK_TYPES, random_layout, solve, stack_probe
@@ -160,8 +160,8 @@ def spec_play(layout, logic="0.4.2"):
 
 def native_play(layout):
     """askloop's engine, alfworld-0.4 dialect, on the layout as the importer gives it."""
-    from sim.household.layout import Layout
-    from sim.household.world import HouseholdWorld
+    from askloop.sim.household.layout import Layout
+    from askloop.sim.household.world import HouseholdWorld
 
     world = HouseholdWorld(dialect="alfworld-0.4", layout=Layout.from_dict(layout))
     obs, info = world.reset(seed=0)

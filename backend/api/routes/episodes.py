@@ -7,9 +7,9 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Body, Query, Response, status
 from fastapi.concurrency import run_in_threadpool
 
-from backend.api.deps import EpisodeId, EpisodesDep, SessionDep, SessionFactoryDep
-from backend.models import Episode
-from backend.schemas import (
+from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, SessionFactoryDep
+from askloop.backend.models import Episode
+from askloop.backend.schemas import (
     EpisodeCreate,
     EpisodeCreated,
     EpisodePage,
@@ -19,7 +19,7 @@ from backend.schemas import (
     StepResult,
     TurnPublic,
 )
-from backend.worlds import options_for
+from askloop.backend.worlds import options_for
 
 router = APIRouter(prefix="/api/episodes", tags=["episodes"])
 

@@ -1,0 +1,1 @@
+"""Services: the domain logic the routes and the CLI call."""

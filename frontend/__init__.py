@@ -1,0 +1,1 @@
+"""The pages the backend serves (HTML, CSS and JavaScript; no build step)."""

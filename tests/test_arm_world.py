@@ -15,7 +15,7 @@ from askloop.sim.arm.expert import run_episode
 from askloop.sim.arm.motion import decode, encode
 from askloop.sim.arm.physics import FRAME_EVERY
 from askloop.sim.arm.tasks import ORDINALS, fmt
-from askloop.sim.arm.world import NO_CALL, parse_move
+from askloop.sim.arm.world import CALL_FORM, NO_CALL, misused_call, parse_move
 from askloop.sim.core import AskingEnv
 
 THING = re.compile(r"(?:An? (\w+) (block|bowl)|The # (\d+) (base)) is in \((-?[\d.]+), (-?[\d.]+)\)\.")
@@ -119,7 +119,8 @@ def test_picking_nothing_says_so_and_moves_nothing(task1):
     "action, expected",
     [
         ("pick up the red block", NO_CALL),
-        ("move_to(0.5, 0.1, 0.4)", NO_CALL),
+        ("move_to 0.5 0.1 0.4 0.2", NO_CALL),
+        ("move_to(0.5, 0.1, 0.4)", f"{CALL_FORM} This call has 3 arguments. Nothing moved."),
         ("", NO_CALL),
         (
             "move_to(0.1, 0.0, 0.5, 0.0)",
@@ -146,6 +147,36 @@ def test_lenient_parsing():
     assert parse_move("  MOVE_TO ( 0.47 ,0.22,   .49 , -0.06 ) ") == (0.47, 0.22, 0.49, -0.06)
     assert parse_move("I will move_to(0.5,0,0.6,+0.1).") == (0.5, 0.0, 0.6, 0.1)
     assert parse_move("move_to(a, b, c, d)") is None
+
+
+@pytest.mark.parametrize(
+    "action, problem",
+    [
+        ("move_to()", "This call has no arguments."),
+        ("move_to(0.5)", "This call has 1 argument."),
+        ("I will MOVE_TO(0.5, 0.1, 0.4, 0.2, 0.3).", "This call has 5 arguments."),
+        ("move_to((0.5, 0.1), (0.6, 0.2))", "This call has 2 arguments."),
+        ("move_to(0.5, 0.1, 0.4, 0.2", "This call has no closing parenthesis."),
+        ("move_to(0.5, 0.1, left, 0.2)", "Its third argument is not a decimal number such as 0.45."),
+        ("move_to(0.5, , 0.4, 0.2)", "Its second argument is not a decimal number such as 0.45."),
+    ],
+)
+def test_a_malformed_call_says_what_move_to_takes(action, problem):
+    assert misused_call(action) == f"{CALL_FORM} {problem} Nothing moved."
+    assert CALL_FORM.startswith("move_to takes four numbers, move_to(x1, y1, x2, y2)")
+
+
+def test_text_without_a_call_is_the_papers_no_call():
+    for action in ("pick up the red block", "think: move the block", "move_to", "moveto(0.5, 0.1, 0.4, 0.2)"):
+        assert misused_call(action) is None
+
+
+def test_listing_uses_an_before_a_vowel():
+    world = ArmWorld("task2", {"y": 6})
+    observations = (world.reset(seed=seed)[0] for seed in range(30))
+    observation = next(text for text in observations if "orange" in text)
+    assert re.search(r"\bAn orange (block|bowl) is in", observation)
+    assert not re.search(r"\bA orange\b|\bAn (red|green|blue|yellow|purple|pink|cyan|brown|gray)\b", observation)
 
 
 def test_task1_right_block_wins_wrong_block_does_not(task1):

@@ -63,6 +63,11 @@ def fmt(x: float, y: float) -> str:
     return f"({round(x, 2) + 0.0}, {round(y, 2) + 0.0})"
 
 
+def indefinite(word: str) -> str:
+    """``A red``, ``An orange``: the word with its capitalised indefinite article."""
+    return f"{'An' if word[:1] in 'aeiou' else 'A'} {word}"
+
+
 def validate(task: str, params: dict | None) -> dict[str, tuple[int, ...]]:
     """The choices for each parameter of ``task``; raises ArmTaskError on anything else."""
     if task not in DEFAULTS:
@@ -188,8 +193,8 @@ class ArmTask:
         """Bases first by number, then every block and bowl in a shuffled order."""
         layout = episode.layout
         lines = [f"The # {b.number} base is in {fmt(b.x, b.y)}." for b in layout.bases]
-        things = [(b.name, f"A {b.color} block") for b in layout.blocks] + [
-            (b.name, f"A {b.color} bowl") for b in layout.bowls
+        things = [(b.name, f"{indefinite(b.color)} block") for b in layout.blocks] + [
+            (b.name, f"{indefinite(b.color)} bowl") for b in layout.bowls
         ]
         for i in rng.permutation(len(things)):
             name, label = things[int(i)]

@@ -7,7 +7,10 @@ observations, exactly:
 * a move where the cup found no block: ``Nothing was picked up at (x1, y1).`` then the listing;
 * a point outside the workspace: ``(x, y) is outside the workspace (x from 0.25 to 0.75, y from
   -0.5 to 0.5). Nothing moved.`` (one sentence per such point);
-* anything that is not a call: ``No function call detected.``
+* a ``move_to(`` whose arguments are not four numbers: what the call takes and what is wrong, e.g.
+  ``move_to takes four numbers, move_to(x1, y1, x2, y2): what is at (x1, y1) is moved to (x2, y2).
+  This call has 3 arguments. Nothing moved.``;
+* anything else, with no ``move_to(`` in it: ``No function call detected.``
 
 The listing names bases first in number order (``The # 1 base is in (0.37, -0.26).``), then
 every block and bowl in a freshly shuffled order, at its simulated position after settling.
@@ -32,17 +35,36 @@ import mujoco
 import numpy as np
 
 from askloop.sim.arm.physics import ArmPhysics
-from askloop.sim.arm.tasks import REFUSAL, X_RANGE, Y_RANGE, ArmTask, Episode, fmt
+from askloop.sim.arm.tasks import ORDINALS, REFUSAL, X_RANGE, Y_RANGE, ArmTask, Episode, fmt
 
 NO_CALL = "No function call detected."
+CALL_FORM = "move_to takes four numbers, move_to(x1, y1, x2, y2): what is at (x1, y1) is moved to (x2, y2)."
 _NUM = r"([-+]?(?:\d+(?:\.\d*)?|\.\d+))"
 _CALL = re.compile(r"move_to\s*\(\s*" + r"\s*,\s*".join([_NUM] * 4) + r"\s*\)", re.IGNORECASE)
+_ATTEMPT = re.compile(r"move_to\s*\(([^)]*)(\)?)", re.IGNORECASE)
 
 
 def parse_move(action: str) -> tuple[float, float, float, float] | None:
     """The four numbers of the first ``move_to(...)`` call in ``action``, or None."""
     m = _CALL.search(action)
     return tuple(float(v) for v in m.groups()) if m else None  # type: ignore[return-value]
+
+
+def misused_call(action: str) -> str | None:
+    """What a person must change in a ``move_to(`` that is not a call of four numbers (None: no attempt)."""
+    attempt = _ATTEMPT.search(action)
+    if attempt is None:
+        return None
+    arguments = [a.strip() for a in attempt.group(1).split(",")] if attempt.group(1).strip() else []
+    if len(arguments) != 4:
+        count = "no arguments" if not arguments else f"{len(arguments)} argument{'s' if len(arguments) > 1 else ''}"
+        problem = f"This call has {count}."
+    elif not attempt.group(2):
+        problem = "This call has no closing parenthesis."
+    else:
+        place = next(i for i, a in enumerate(arguments) if not re.fullmatch(_NUM, a))
+        problem = f"Its {ORDINALS[place]} argument is not a decimal number such as 0.45."
+    return f"{CALL_FORM} {problem} Nothing moved."
 
 
 def _outside(x: float, y: float) -> bool:
@@ -79,7 +101,7 @@ class ArmWorld:
         extra: dict[str, Any] = {}
         call = parse_move(action)
         if call is None:
-            observation = NO_CALL
+            observation = misused_call(action) or NO_CALL
         elif bad := [p for p in (call[:2], call[2:]) if _outside(*p)]:
             where = f"x from {X_RANGE[0]} to {X_RANGE[1]}, y from {Y_RANGE[0]} to {Y_RANGE[1]}"
             observation = " ".join(f"{fmt(*p)} is outside the workspace ({where})." for p in bad) + " Nothing moved."

@@ -1,94 +1,292 @@
 // The demo page: start an episode and play it turn by turn. All text is inserted with
-// textContent, never as HTML, since it comes from agents, volunteers and worlds.
+// textContent (and SVG attributes set to numbers), never as HTML, since it comes from agents,
+// volunteers and worlds. The arm's sketch is drawn from the observation text alone.
 const $ = (selector) => document.querySelector(selector);
-let episodeId = null;
+const SVG = "http://www.w3.org/2000/svg";
+const PLACEHOLDER = {
+  alfworld: "think: ... / ask: Where is the mug? / go to diningtable 1",
+  arm: "move_to(x1, y1, x2, y2) / ask: Which red block should I move? / think: ...",
+};
+// Ravens' Tableau colours, as the arm's scene draws them (sim/arm/scene.py).
+const COLORS = {
+  red: "rgb(255, 87, 89)", green: "rgb(89, 169, 79)", blue: "rgb(78, 121, 167)", orange: "rgb(242, 142, 43)",
+  yellow: "rgb(237, 201, 72)", purple: "rgb(176, 122, 161)", pink: "rgb(255, 157, 167)",
+  cyan: "rgb(118, 183, 178)", brown: "rgb(156, 117, 95)", gray: "rgb(186, 176, 172)",
+};
+const BASE_COLOR = "rgb(46, 77, 140)";
+const X_RANGE = [0.25, 0.75];
+const Y_RANGE = [-0.5, 0.5];
+const OBJECT = /(?:An? (\w+) (block|bowl)|The # (\d+) base) is in \((-?\d+(?:\.\d+)?), (-?\d+(?:\.\d+)?)\)\./g;
+const KIND_ORDER = { base: 0, block: 1, bowl: 2 };
 
-function showError(message) { $("#error").textContent = message || ""; }
+let episode = null; // {id, env, maxSteps, turns, reward, done}
+
+function setError(where, message) { $(where).textContent = message || ""; }
+
+function describeFailure(data, response) {
+  const detail = data && data.detail;
+  if (typeof detail === "string") return detail;
+  if (Array.isArray(detail)) return detail.map((e) => `${(e.loc || []).slice(1).join(".")}: ${e.msg}`).join("; ");
+  return `${response.status} ${response.statusText}`;
+}
 
 async function api(path, body) {
-  const response = await fetch(path, {
-    method: body ? "POST" : "GET",
-    headers: { "content-type": "application/json" },
-    body: body ? JSON.stringify(body) : undefined,
-  });
-  const data = await response.json();
-  if (!response.ok) throw new Error(data.detail || response.statusText);
+  let response;
+  try {
+    response = await fetch(path, {
+      method: body ? "POST" : "GET",
+      headers: { "content-type": "application/json" },
+      body: body ? JSON.stringify(body) : undefined,
+    });
+  } catch (error) {
+    throw new Error(`The server did not answer (${error.message}).`);
+  }
+  const data = await response.json().catch(() => null);
+  if (!response.ok) throw new Error(describeFailure(data, response));
   return data;
 }
 
-function addLine(kind, text, reply) {
-  const item = document.createElement("li");
-  item.className = kind;
-  if (text) {
-    const turn = document.createElement("span");
-    turn.className = "turn";
-    turn.textContent = "> " + text;
-    item.append(turn);
+function element(tag, className, text) {
+  const node = document.createElement(tag);
+  if (className) node.className = className;
+  if (text !== undefined) node.textContent = text;
+  return node;
+}
+
+// -- the arm's observations -------------------------------------------------------------------
+
+/** The objects an arm observation lists, in a fixed order, and the sentences around them. */
+function parseTable(text) {
+  const objects = [];
+  let first = -1;
+  let last = 0;
+  for (const match of text.matchAll(OBJECT)) {
+    if (first < 0) first = match.index;
+    last = match.index + match[0].length;
+    const [, color, kind, number, x, y] = match;
+    objects.push(number ? { kind: "base", number: Number(number), x: Number(x), y: Number(y) }
+                        : { kind, color, x: Number(x), y: Number(y) });
   }
-  const answer = document.createElement("span");
-  answer.className = "reply";
-  answer.textContent = reply;
-  item.append(answer);
+  objects.sort((a, b) => KIND_ORDER[a.kind] - KIND_ORDER[b.kind] || (a.number || 0) - (b.number || 0)
+    || (a.color || "").localeCompare(b.color || "") || a.y - b.y || a.x - b.x);
+  if (first < 0) return { objects, before: text.trim(), after: "" };
+  return { objects, before: text.slice(0, first).trim(), after: text.slice(last).trim() };
+}
+
+function objectName(object) {
+  return object.kind === "base" ? `# ${object.number} base` : `${object.color} ${object.kind}`;
+}
+
+function objectList(objects) {
+  const list = element("ul", "objects");
+  for (const object of objects) {
+    const item = element("li", object.kind);
+    item.append(element("span", "name", objectName(object)), " ", element("span", "xy", `(${object.x}, ${object.y})`));
+    list.append(item);
+  }
+  return list;
+}
+
+function svg(tag, attributes, parent) {
+  const node = document.createElementNS(SVG, tag);
+  for (const [name, value] of Object.entries(attributes)) node.setAttribute(name, value);
+  parent.append(node);
+  return node;
+}
+
+/** Table coordinates (metres) to the sketch's: y runs left to right, x away from the arm (down). */
+const sketchX = (y) => 20 + (y - Y_RANGE[0]) * 360;
+const sketchY = (x) => 50 + (x - X_RANGE[0]) * 400;
+
+function drawTable(objects) {
+  const sketch = $("#sketch");
+  sketch.replaceChildren();
+  svg("rect", { x: sketchX(Y_RANGE[0]), y: sketchY(X_RANGE[0]), width: 360, height: 200, class: "workspace" }, sketch);
+  svg("line", { x1: sketchX(0), y1: sketchY(X_RANGE[0]), x2: sketchX(0), y2: sketchY(X_RANGE[1]), class: "axis" }, sketch);
+  svg("line", { x1: sketchX(-0.5), y1: sketchY(0.5), x2: sketchX(0.5), y2: sketchY(0.5), class: "axis" }, sketch);
+  svg("path", { d: `M ${sketchX(0) - 24} 30 a 24 24 0 0 1 48 0 z`, class: "arm" }, sketch);
+  const labels = [
+    [sketchX(0) + 30, 26, "start", "arm (x = 0)"],
+    [sketchX(-0.5), 40, "start", "x 0.25"], [sketchX(-0.5), 272, "start", "x 0.75"],
+    [sketchX(-0.5), 286, "start", "left: y −0.5"], [sketchX(0.5), 286, "end", "right: y 0.5"],
+    [sketchX(0), 286, "middle", "y 0"],
+  ];
+  for (const [x, y, anchor, text] of labels) svg("text", { x, y, "text-anchor": anchor, class: "label" }, sketch).textContent = text;
+  const drawOrder = [...objects].sort((a, b) => KIND_ORDER[b.kind] - KIND_ORDER[a.kind]);
+  for (const object of drawOrder) {
+    const cx = sketchX(object.y);
+    const cy = sketchY(object.x);
+    let shape;
+    if (object.kind === "bowl") {
+      shape = svg("circle", { cx, cy, r: 24, class: "bowl", stroke: COLORS[object.color] || "gray" }, sketch);
+    } else {
+      const half = object.kind === "base" ? 10 : 8;
+      const fill = object.kind === "base" ? BASE_COLOR : COLORS[object.color] || "gray";
+      shape = svg("rect", { x: cx - half, y: cy - half, width: 2 * half, height: 2 * half, class: object.kind, fill }, sketch);
+      if (object.kind === "base") {
+        svg("text", { x: cx, y: cy + 4, "text-anchor": "middle", class: "base-number" }, sketch).textContent = object.number;
+      }
+    }
+    svg("title", {}, shape).textContent = `${objectName(object)} (${object.x}, ${object.y})`;
+  }
+}
+
+// -- the transcript ---------------------------------------------------------------------------
+
+function observationBody(text) {
+  const body = element("div", "text");
+  if (episode.env !== "arm") {
+    body.textContent = text;
+    return body;
+  }
+  const table = parseTable(text);
+  if (!table.objects.length) {
+    body.textContent = text;
+    return body;
+  }
+  body.classList.add("listing");
+  if (table.before) body.append(element("p", "", table.before));
+  body.append(objectList(table.objects));
+  if (table.after) body.append(element("p", "", table.after));
+  const raw = element("details", "raw");
+  raw.append(element("summary", "", "as the agent reads it"), element("p", "", text));
+  body.append(raw);
+  $("#objects").replaceWith(Object.assign(objectList(table.objects), { id: "objects" }));
+  drawTable(table.objects);
+  return body;
+}
+
+function addTurn(kind, label, body) {
+  const item = element("li", `turn ${kind}`);
+  item.dataset.kind = kind;
+  item.append(element("span", "label", label));
+  item.append(typeof body === "string" ? element("div", "text", body) : body);
   $("#transcript").append(item);
+  item.scrollIntoView({ block: "nearest" });
+}
+
+function addReply(step) {
+  const number = step.index + 2;
+  if (step.kind === "ask") addTurn("answer", `Obs ${number} (answer from ${step.actor}):`, step.observation);
+  else addTurn("observation", `Obs ${number}:`, observationBody(step.observation));
+}
+
+function showStatus() {
+  const plural = episode.turns === 1 ? "" : "s";
+  $("#status").textContent = `${episode.turns} turn${plural} of ${episode.maxSteps} · reward ${episode.reward}`;
 }
 
 function showCommands(commands) {
   const box = $("#commands");
   box.replaceChildren();
+  const groups = new Map();
   for (const command of commands || []) {
-    const button = document.createElement("button");
-    button.type = "button";
-    button.textContent = command;
-    button.addEventListener("click", () => send(command));
-    box.append(button);
+    const verb = command.startsWith("go to ") ? "go to" : command.split(" ")[0];
+    if (!groups.has(verb)) groups.set(verb, []);
+    groups.get(verb).push(command);
+  }
+  for (const [verb, group] of groups) {
+    const buttons = element("div", "buttons");
+    for (const command of group) {
+      const button = element("button", "", command);
+      button.type = "button";
+      button.addEventListener("click", () => send(command));
+      buttons.append(button);
+    }
+    const row = element("div", "verb");
+    row.append(element("span", "verb-name", verb), buttons);
+    box.append(row);
   }
 }
 
-async function send(text) {
-  showError("");
-  try {
-    const result = await api(`/api/episodes/${episodeId}/steps`, { text });
-    addLine(result.kind, text, result.observation);
-    showCommands(result.admissible_commands);
-    if (result.done) {
-      const outcome = result.won ? "Task complete." : "Episode over.";
-      addLine("done", "", outcome);
-      $("#turn").hidden = true;
-      showCommands([]);
-    }
-  } catch (error) { showError(error.message); }
+function finish(step) {
+  episode.done = true;
+  let how = step.truncated ? `the step limit of ${episode.maxSteps} turns was reached` : `after ${episode.turns} turns`;
+  if (step.won && !step.truncated) how = `the task is done ${how}`;
+  const text = `${step.won ? "Won" : "Lost"}: ${how}, reward ${episode.reward}.`;
+  $("#outcome-text").textContent = text;
+  $("#outcome").className = step.won ? "won" : "lost";
+  $("#outcome").hidden = false;
+  $("#turn").hidden = true;
+  showCommands([]);
+  $("#again").focus();
 }
 
-$("#start").elements.env.addEventListener("change", (event) => {
-  const arm = event.target.value === "arm";
-  document.querySelector("label.arm").hidden = !arm;
-  document.querySelector("label.household").hidden = arm;
-});
+async function send(text) {
+  if (!episode || episode.done || episode.busy) return;
+  setError("#turn-error", "");
+  episode.busy = true;
+  $("#turn button").disabled = true;
+  const current = episode;
+  try {
+    const step = await api(`/api/episodes/${current.id}/steps`, { text });
+    if (current !== episode) return;
+    current.turns = step.index + 1;
+    current.reward += step.reward;
+    addTurn(step.kind, `Act ${step.index + 1}:`, text);
+    addReply(step);
+    showCommands(step.admissible_commands);
+    showStatus();
+    if (step.done) finish(step);
+    return true;
+  } catch (error) {
+    setError("#turn-error", error.message);
+    return false;
+  } finally {
+    current.busy = false;
+    $("#turn button").disabled = false;
+  }
+}
+
+// -- the forms --------------------------------------------------------------------------------
+
+function showWorld(env) {
+  for (const node of document.querySelectorAll(".arm")) node.hidden = env !== "arm";
+  for (const node of document.querySelectorAll(".household")) node.hidden = env === "arm";
+}
+
+$("#start").elements.env.addEventListener("change", (event) => showWorld(event.target.value));
 
 $("#start").addEventListener("submit", async (event) => {
   event.preventDefault();
-  showError("");
+  setError("#start-error", "");
   const form = event.target.elements;
-  const body = { env: form.env.value, seed: Number(form.seed.value) };
+  const body = { env: form.env.value, max_steps: Number(form.max_steps.value) };
+  if (form.seed.value.trim() !== "") body.seed = Number(form.seed.value);
   if (body.env === "alfworld") body.variant = form.variant.value; else body.task = form.task.value;
   try {
-    const episode = await api("/api/episodes", body);
-    episodeId = episode.id;
-    $("#title").textContent = `Episode ${episode.id}: ${episode.task}`;
+    const created = await api("/api/episodes", body);
+    const stored = await api(`/api/episodes/${created.id}`);
+    episode = { id: created.id, env: created.env, maxSteps: stored.settings.max_steps, turns: 0, reward: 0, done: false };
+    $("#episode").dataset.id = created.id;
+    $("#episode").dataset.seed = created.seed;
+    $("#title").textContent = `Episode ${created.id} (seed ${created.seed}): ${created.task}`;
     $("#transcript").replaceChildren();
-    addLine("observation", "", episode.observation);
-    showCommands(episode.admissible_commands);
+    setError("#turn-error", "");
+    showWorld(created.env);
+    $("#table").hidden = created.env !== "arm";
+    addTurn("observation", "Obs 1:", observationBody(created.observation));
+    showCommands(created.admissible_commands);
+    showStatus();
+    $("#outcome").hidden = true;
     $("#turn").hidden = false;
+    $("#turn").elements.text.placeholder = PLACEHOLDER[created.env];
     $("#episode").hidden = false;
     const viewer = $("#viewer");
-    viewer.hidden = body.env !== "arm";
-    viewer.querySelector("a").href = `/viser/${episode.id}/`;
-  } catch (error) { showError(error.message); }
+    viewer.hidden = created.env !== "arm";
+    viewer.querySelector("a").href = `/viser/${created.id}/`;
+    $("#turn").elements.text.focus();
+  } catch (error) { setError("#start-error", error.message); }
 });
 
-$("#turn").addEventListener("submit", (event) => {
+$("#again").addEventListener("click", () => {
+  $("#start").scrollIntoView({ block: "nearest" });
+  $("#start").requestSubmit();
+});
+
+$("#turn").addEventListener("submit", async (event) => {
   event.preventDefault();
   const input = event.target.elements.text;
-  if (input.value.trim()) send(input.value);
-  input.value = "";
+  if (!input.value.trim()) return;
+  if (await send(input.value)) input.value = "";
 });

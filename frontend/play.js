@@ -17,7 +17,8 @@ const BASE_COLOR = "rgb(46, 77, 140)";
 const X_RANGE = [0.25, 0.75];
 const Y_RANGE = [-0.5, 0.5];
 const OBJECT = /(?:An? (\w+) (block|bowl)|The # (\d+) base) is in \((-?\d+(?:\.\d+)?), (-?\d+(?:\.\d+)?)\)\./g;
-const KIND_ORDER = { base: 0, block: 1, bowl: 2 };
+const KIND_ORDER = { base: 0, block: 1, bowl: 2 }; // the list's order
+const LAYER = { bowl: 0, base: 1, block: 2 }; // the sketch's: a block on a base or in a bowl stays visible
 
 let episode = null; // {id, env, maxSteps, turns, reward, done}
 
@@ -112,7 +113,7 @@ function drawTable(objects) {
     [sketchX(0), 286, "middle", "y 0"],
   ];
   for (const [x, y, anchor, text] of labels) svg("text", { x, y, "text-anchor": anchor, class: "label" }, sketch).textContent = text;
-  const drawOrder = [...objects].sort((a, b) => KIND_ORDER[b.kind] - KIND_ORDER[a.kind]);
+  const drawOrder = [...objects].sort((a, b) => LAYER[a.kind] - LAYER[b.kind]);
   for (const object of drawOrder) {
     const cx = sketchX(object.y);
     const cy = sketchY(object.x);
@@ -251,8 +252,9 @@ $("#start").addEventListener("submit", async (event) => {
   event.preventDefault();
   setError("#start-error", "");
   const form = event.target.elements;
-  const body = { env: form.env.value, max_steps: Number(form.max_steps.value) };
+  const body = { env: form.env.value };
   if (form.seed.value.trim() !== "") body.seed = Number(form.seed.value);
+  if (form.max_steps.value.trim() !== "") body.max_steps = Number(form.max_steps.value);
   if (body.env === "alfworld") body.variant = form.variant.value; else body.task = form.task.value;
   try {
     const created = await api("/api/episodes", body);

@@ -101,8 +101,9 @@ def test_household_episode_commands_by_verb_and_escaped_text(base) -> None:
 
 def test_an_arm_episode_played_with_only_the_help_the_page_gives(base) -> None:
     with chromium_page() as page:
-        responses = []
+        responses, script_errors = [], []
         page.on("response", lambda response: responses.append(response) if "/api/" in response.url else None)
+        page.on("pageerror", script_errors.append)
         page.set_viewport_size({"width": 1280, "height": 900})
         page.goto(base + "/")
         episode_id = start(page, env="arm", seed="3", task="task1")
@@ -153,6 +154,7 @@ def test_an_arm_episode_played_with_only_the_help_the_page_gives(base) -> None:
         assert new_id != episode_id and page.locator("#transcript > li").count() == 1
         assert page.is_hidden("#outcome") and page.is_visible("#turn")
         replies = [response.text() for response in responses]
+    assert script_errors == []
     assert len(replies) == 8  # two episodes (created, read) and four steps
     assert not [reply for reply in replies if re.search("privileged|target_|hint_", reply)]
     stored = httpx.get(f"{base}/api/episodes/{episode_id}").json()
@@ -200,6 +202,10 @@ def test_empty_seed_is_random_and_each_error_sits_by_its_form(base) -> None:
 def test_phone_layout_has_no_tap_target_under_44px_and_a_local_favicon(base) -> None:
     ARTIFACTS.mkdir(exist_ok=True)
     with chromium_page() as page:
+        failed = []
+        page.on("pageerror", failed.append)
+        page.on("requestfailed", failed.append)
+        page.on("response", lambda response: failed.append(response) if response.status >= 400 else None)
         page.set_viewport_size({"width": 390, "height": 844})
         page.goto(base + "/")
         icon = page.get_attribute("link[rel=icon]", "href")
@@ -216,3 +222,4 @@ def test_phone_layout_has_no_tap_target_under_44px_and_a_local_favicon(base) -> 
         assert small_tap_targets(page) == []
         assert page.evaluate("document.documentElement.scrollWidth") <= 390, "nothing scrolls sideways"
         page.screenshot(path=str(ARTIFACTS / "demo-phone-arm.png"), full_page=True)
+    assert failed == [], "no script error and no failed request (the favicon is served locally)"

@@ -88,47 +88,49 @@ function objectList(objects) {
   return list;
 }
 
-function svg(tag, attributes, parent) {
+function svg(parent, tag, attributes, text) {
   const node = document.createElementNS(SVG, tag);
   for (const [name, value] of Object.entries(attributes)) node.setAttribute(name, value);
+  if (text !== undefined) node.textContent = text;
   parent.append(node);
   return node;
 }
 
-/** Table coordinates (metres) to the sketch's: y runs left to right, x away from the arm (down). */
-const sketchX = (y) => 20 + (y - Y_RANGE[0]) * 360;
-const sketchY = (x) => 50 + (x - X_RANGE[0]) * 400;
+// The sketch, to scale: y runs left to right, x away from the arm (down); sizes as in sim/arm/scene.py.
+const SCALE = 360; // sketch units per metre
+const HALF_SIZE = { block: 0.02 * SCALE, base: 0.025 * SCALE };
+const BOWL_RADIUS = 0.06 * SCALE;
+const sketchX = (y) => 20 + (y - Y_RANGE[0]) * SCALE;
+const sketchY = (x) => 50 + (x - X_RANGE[0]) * SCALE;
 
 function drawTable(objects) {
   const sketch = $("#sketch");
   sketch.replaceChildren();
-  svg("rect", { x: sketchX(Y_RANGE[0]), y: sketchY(X_RANGE[0]), width: 360, height: 200, class: "workspace" }, sketch);
-  svg("line", { x1: sketchX(0), y1: sketchY(X_RANGE[0]), x2: sketchX(0), y2: sketchY(X_RANGE[1]), class: "axis" }, sketch);
-  svg("line", { x1: sketchX(-0.5), y1: sketchY(0.5), x2: sketchX(0.5), y2: sketchY(0.5), class: "axis" }, sketch);
-  svg("path", { d: `M ${sketchX(0) - 24} 30 a 24 24 0 0 1 48 0 z`, class: "arm" }, sketch);
-  const labels = [
-    [sketchX(0) + 30, 26, "start", "arm (x = 0)"],
-    [sketchX(-0.5), 40, "start", "x 0.25"], [sketchX(-0.5), 272, "start", "x 0.75"],
-    [sketchX(-0.5), 286, "start", "left: y −0.5"], [sketchX(0.5), 286, "end", "right: y 0.5"],
-    [sketchX(0), 286, "middle", "y 0"],
-  ];
-  for (const [x, y, anchor, text] of labels) svg("text", { x, y, "text-anchor": anchor, class: "label" }, sketch).textContent = text;
-  const drawOrder = [...objects].sort((a, b) => LAYER[a.kind] - LAYER[b.kind]);
-  for (const object of drawOrder) {
-    const cx = sketchX(object.y);
-    const cy = sketchY(object.x);
+  const [left, right, near, far] = [sketchX(Y_RANGE[0]), sketchX(Y_RANGE[1]), sketchY(X_RANGE[0]), sketchY(X_RANGE[1])];
+  svg(sketch, "rect", { x: left, y: near, width: right - left, height: far - near, class: "workspace" });
+  svg(sketch, "line", { x1: sketchX(0), y1: near, x2: sketchX(0), y2: far, class: "axis" });
+  svg(sketch, "line", { x1: left, y1: sketchY(0.5), x2: right, y2: sketchY(0.5), class: "axis" });
+  svg(sketch, "path", { d: `M ${sketchX(0) - 24} 30 a 24 24 0 0 1 48 0 z`, class: "arm" });
+  svg(sketch, "text", { x: sketchX(0) + 30, y: 26, class: "label" }, "arm (x = 0)");
+  svg(sketch, "text", { x: left, y: near - 6, class: "label" }, "x 0.25");
+  svg(sketch, "text", { x: left, y: far + 14, class: "label" }, "x 0.75");
+  svg(sketch, "text", { x: left, y: far + 28, class: "label" }, "left: y −0.5");
+  svg(sketch, "text", { x: sketchX(0), y: far + 28, "text-anchor": "middle", class: "label" }, "y 0");
+  svg(sketch, "text", { x: right, y: far + 28, "text-anchor": "end", class: "label" }, "right: y 0.5");
+  for (const object of [...objects].sort((a, b) => LAYER[a.kind] - LAYER[b.kind])) {
+    const [cx, cy] = [sketchX(object.y), sketchY(object.x)];
+    const color = COLORS[object.color] || "gray";
     let shape;
     if (object.kind === "bowl") {
-      shape = svg("circle", { cx, cy, r: 24, class: "bowl", stroke: COLORS[object.color] || "gray" }, sketch);
+      shape = svg(sketch, "circle", { cx, cy, r: BOWL_RADIUS, class: "bowl", stroke: color });
     } else {
-      const half = object.kind === "base" ? 10 : 8;
-      const fill = object.kind === "base" ? BASE_COLOR : COLORS[object.color] || "gray";
-      shape = svg("rect", { x: cx - half, y: cy - half, width: 2 * half, height: 2 * half, class: object.kind, fill }, sketch);
-      if (object.kind === "base") {
-        svg("text", { x: cx, y: cy + 4, "text-anchor": "middle", class: "base-number" }, sketch).textContent = object.number;
-      }
+      const half = HALF_SIZE[object.kind];
+      const fill = object.kind === "base" ? BASE_COLOR : color;
+      const square = { x: cx - half, y: cy - half, width: 2 * half, height: 2 * half };
+      shape = svg(sketch, "rect", { ...square, class: object.kind, fill });
+      if (object.kind === "base") svg(sketch, "text", { x: cx, y: cy + 4, class: "base-number" }, object.number);
     }
-    svg("title", {}, shape).textContent = `${objectName(object)} (${object.x}, ${object.y})`;
+    svg(shape, "title", {}, `${objectName(object)} (${object.x}, ${object.y})`);
   }
 }
 
@@ -259,7 +261,8 @@ $("#start").addEventListener("submit", async (event) => {
   try {
     const created = await api("/api/episodes", body);
     const stored = await api(`/api/episodes/${created.id}`);
-    episode = { id: created.id, env: created.env, maxSteps: stored.settings.max_steps, turns: 0, reward: 0, done: false };
+    const maxSteps = stored.settings.max_steps;
+    episode = { id: created.id, env: created.env, maxSteps, turns: 0, reward: 0, done: false };
     $("#episode").dataset.id = created.id;
     $("#episode").dataset.seed = created.seed;
     $("#title").textContent = `Episode ${created.id} (seed ${created.seed}): ${created.task}`;

@@ -1,0 +1,248 @@
+"""One client for every model call: any OpenAI-compatible endpoint, through the official ``openai`` package.
+
+The client runs the package's async client on one background event-loop thread that every client
+shares. Async callers ``await`` its methods from any event loop; sync callers (the ``Agent``
+protocol) use the ``*_sync`` twins, which submit the same coroutines to that thread. Each endpoint
+(base URL) gets one concurrency limit, however many clients point at it.
+
+Retries: a 429, a 5xx, a timeout, a dropped connection or a body that is not JSON is retried with
+exponential backoff; any other error (a 4xx) is raised at once, as ``LLMCallError``, and so is the
+last failure when retries run out. A well-formed reply with no text is returned as an empty reply. The API key is read from a named environment variable
+when the client is built and is never stored on the client's public state, logged or returned.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import threading
+import time
+from collections.abc import Coroutine, Sequence
+from concurrent.futures import Future
+from dataclasses import asdict, dataclass, field
+from typing import Any, TypeVar
+
+import openai
+
+T = TypeVar("T")
+
+# Retried: rate limits, server errors, timeouts, dropped connections, and 200s whose body is not JSON.
+RETRYABLE = (openai.RateLimitError, openai.InternalServerError, openai.APITimeoutError, openai.APIConnectionError,
+             openai.APIResponseValidationError, json.JSONDecodeError)
+NO_KEY = "no-key"  # what local servers (vLLM, llama.cpp, Ollama) receive when no key variable is named
+
+
+class LLMCallError(RuntimeError):
+    """The endpoint failed for good: a non-retryable error, or retries ran out."""
+
+
+class LikelihoodUnsupportedError(LLMCallError):
+    """The endpoint does not return prompt log-probabilities, so likelihood scoring cannot run."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """Where and how to call a model. Holds the *name* of the key's environment variable, never the key."""
+
+    base_url: str
+    model: str
+    api_key_env: str | None = None
+    timeout: float = 60.0
+    max_retries: int = 4
+    backoff: float = 0.5
+    concurrency: int = 8
+
+    def config(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class CallRecord:
+    """What one model call sent and got back, to be stored with the turn it produced."""
+
+    kind: str  # "chat" or "completions"
+    request: dict[str, Any]  # everything sent except the prompt: model, temperature, seed, stop, ...
+    prompt: list[dict[str, str]] | list[str]  # chat messages, or completion prompts
+    reply: str = ""
+    tokens_in: int | None = None
+    tokens_out: int | None = None
+    latency_s: float = 0.0
+    retries: int = 0
+    errors: list[str] = field(default_factory=list)  # the retried failures, in order
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class _LoopThread:
+    """The one background event loop that runs every client's coroutines."""
+
+    _lock = threading.Lock()
+    _loop: asyncio.AbstractEventLoop | None = None
+
+    @classmethod
+    def loop(cls) -> asyncio.AbstractEventLoop:
+        with cls._lock:
+            if cls._loop is None:
+                loop = asyncio.new_event_loop()
+                threading.Thread(target=loop.run_forever, name="askloop-llm", daemon=True).start()
+                cls._loop = loop
+            return cls._loop
+
+
+_SEMAPHORES: dict[str, asyncio.Semaphore] = {}  # per base URL; touched only on the loop thread
+_SHARED: dict[Endpoint, LLMClient] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+class LLMClient:
+    """Chat completions and completion log-probabilities against one endpoint, with retries and a concurrency cap."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        self.endpoint = endpoint
+        api_key = NO_KEY
+        if endpoint.api_key_env:
+            api_key = os.environ.get(endpoint.api_key_env, "")
+            if not api_key:
+                raise ValueError(f"the environment variable {endpoint.api_key_env!r} (api_key_env) is not set")
+        self._loop = _LoopThread.loop()
+        self._openai: openai.AsyncOpenAI = self.run(self._build(api_key))
+
+    async def _build(self, api_key: str) -> openai.AsyncOpenAI:
+        _SEMAPHORES.setdefault(self.endpoint.base_url, asyncio.Semaphore(self.endpoint.concurrency))
+        return openai.AsyncOpenAI(
+            base_url=self.endpoint.base_url, api_key=api_key, timeout=self.endpoint.timeout, max_retries=0
+        )
+
+    @classmethod
+    def shared(cls, endpoint: Endpoint) -> LLMClient:
+        """The one client for this endpoint configuration in this process (one connection pool)."""
+        with _SHARED_LOCK:
+            if endpoint not in _SHARED:
+                _SHARED[endpoint] = cls(endpoint)
+            return _SHARED[endpoint]
+
+    def __repr__(self) -> str:
+        return f"LLMClient({self.endpoint!r})"
+
+    # -- async API (any event loop) -----------------------------------------------------------
+
+    async def chat(
+        self, messages: list[dict[str, str]], *, temperature: float = 0.0, seed: int | None = None,
+        stop: Sequence[str] | None = None, max_tokens: int | None = None,
+    ) -> CallRecord:
+        """One chat completion; the record's ``reply`` is the first choice's text ("" when there is none)."""
+        return await self._on_loop(self._chat(messages, temperature, seed, stop, max_tokens))
+
+    async def prompt_logprobs(self, prompts: list[str]) -> tuple[list[list[tuple[int, float]]], CallRecord]:
+        """For each prompt, its tokens' (text offset, log-probability), as the endpoint echoes them back."""
+        return await self._on_loop(self._prompt_logprobs(prompts))
+
+    # -- sync API (the Agent protocol) --------------------------------------------------------
+
+    def chat_sync(
+        self, messages: list[dict[str, str]], *, temperature: float = 0.0, seed: int | None = None,
+        stop: Sequence[str] | None = None, max_tokens: int | None = None,
+    ) -> CallRecord:
+        return self.run(self._chat(messages, temperature, seed, stop, max_tokens))
+
+    def prompt_logprobs_sync(self, prompts: list[str]) -> tuple[list[list[tuple[int, float]]], CallRecord]:
+        return self.run(self._prompt_logprobs(prompts))
+
+    # -- internals (on the loop thread) -------------------------------------------------------
+
+    def run(self, coroutine: Coroutine[Any, Any, T]) -> T:
+        """Run a coroutine on the client's loop thread and wait for its result (for sync callers)."""
+        future: Future[T] = asyncio.run_coroutine_threadsafe(coroutine, self._loop)
+        return future.result()
+
+    async def _on_loop(self, coroutine: Coroutine[Any, Any, T]) -> T:
+        if asyncio.get_running_loop() is self._loop:
+            return await coroutine
+        return await asyncio.wrap_future(asyncio.run_coroutine_threadsafe(coroutine, self._loop))
+
+    async def _chat(
+        self, messages: list[dict[str, str]], temperature: float, seed: int | None, stop: Sequence[str] | None,
+        max_tokens: int | None,
+    ) -> CallRecord:
+        request: dict[str, Any] = {"model": self.endpoint.model, "temperature": temperature}
+        if seed is not None:
+            request["seed"] = seed
+        if stop:
+            request["stop"] = list(stop)
+        if max_tokens is not None:
+            request["max_tokens"] = max_tokens
+        record = CallRecord(kind="chat", request=request, prompt=[dict(m) for m in messages])
+        response = await self._with_retries(record, lambda: self._openai.chat.completions.create(
+            messages=record.prompt, **request))  # type: ignore[arg-type]
+        choices = getattr(response, "choices", None) or []
+        message = getattr(choices[0], "message", None) if choices else None
+        record.reply = (getattr(message, "content", None) or "") if message is not None else ""
+        self._count_tokens(record, response)
+        return record
+
+    async def _prompt_logprobs(self, prompts: list[str]) -> tuple[list[list[tuple[int, float]]], CallRecord]:
+        request: dict[str, Any] = {"model": self.endpoint.model, "echo": True, "logprobs": 0, "max_tokens": 0,
+                                   "temperature": 0.0}
+        record = CallRecord(kind="completions", request=request, prompt=list(prompts))
+        try:
+            response = await self._with_retries(
+                record, lambda: self._openai.completions.create(prompt=record.prompt, **request))  # type: ignore[arg-type]
+        except LLMCallError as error:
+            raise LikelihoodUnsupportedError(
+                f"likelihood scoring needs the completions API with echo and logprobs at {self.endpoint.base_url}: "
+                f"{error}") from error
+        scored: list[list[tuple[int, float]]] = [[] for _ in prompts]
+        for choice in getattr(response, "choices", None) or []:
+            logprobs = getattr(choice, "logprobs", None)
+            offsets = getattr(logprobs, "text_offset", None)
+            values = getattr(logprobs, "token_logprobs", None)
+            if not offsets or values is None or not 0 <= choice.index < len(prompts):
+                continue
+            scored[choice.index] = [(o, v if v is not None else 0.0) for o, v in zip(offsets, values)]
+        if any(not tokens for tokens in scored):
+            raise LikelihoodUnsupportedError(
+                f"the endpoint at {self.endpoint.base_url} returned no prompt log-probabilities "
+                "(completions with echo=true, logprobs=0); use the default scoring instead")
+        self._count_tokens(record, response)
+        return scored, record
+
+    async def _with_retries(self, record: CallRecord, send: Any) -> Any:
+        semaphore = _SEMAPHORES[self.endpoint.base_url]
+        started = time.perf_counter()
+        try:
+            for attempt in range(self.endpoint.max_retries + 1):
+                try:
+                    async with semaphore:
+                        return await send()
+                except RETRYABLE as error:
+                    record.errors.append(_describe(error))
+                    if attempt == self.endpoint.max_retries:
+                        raise LLMCallError(
+                            f"{self.endpoint.base_url} failed {attempt + 1} times; last: {_describe(error)}") from None
+                    record.retries += 1
+                    await asyncio.sleep(self.endpoint.backoff * 2**attempt)
+                except openai.APIStatusError as error:
+                    raise LLMCallError(f"{self.endpoint.base_url} refused the request: {_describe(error)}") from None
+            raise AssertionError("unreachable")
+        finally:
+            record.latency_s = time.perf_counter() - started
+
+    @staticmethod
+    def _count_tokens(record: CallRecord, response: Any) -> None:
+        usage = getattr(response, "usage", None)
+        record.tokens_in = getattr(usage, "prompt_tokens", None)
+        record.tokens_out = getattr(usage, "completion_tokens", None)
+
+
+def _describe(error: Exception) -> str:
+    status = getattr(error, "status_code", None)
+    return f"{type(error).__name__}" + (f" {status}" if status else "") + f": {str(error)[:200]}"
+
+
+def continuation_logprob(tokens: list[tuple[int, float]], start: int) -> float:
+    """Sum of the log-probabilities of the tokens that begin at or after character ``start``."""
+    picked = [value for offset, value in tokens if offset >= start]
+    return sum(picked) if picked else -math.inf

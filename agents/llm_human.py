@@ -1,0 +1,114 @@
+"""The LLM human model (the paper's appendix A): a model answers the agent's questions from the privileged text.
+
+It reads exactly what a volunteer reads, the privileged text, given as a string, and nothing else.
+The prompt is the paper's, in Vicuna's chat form as chat messages: a system sentence, then each
+in-context example as "Read the following paragraph and answer questions: <paragraph> [You are
+looking for mug 1.] The questions is: <question>" and its answer, with later questions about the
+same paragraph as "Another question is: <question>". A conversation keeps one episode's questions
+and answers; when the paragraph changes (objects moved), the next question quotes it afresh.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient
+from askloop.agents.prompt_examples import HUMAN_FORMAT, Examples, load_examples, packaged_name
+
+VARIANTS = ("standard", "ambiguous", "multiround")
+
+
+def looking_for(wanted: list[str]) -> str:
+    """The Ambiguous variant's sentence naming the wanted instances: ``You are looking for mug 1.``"""
+    return f" You are looking for {', '.join(wanted)}." if wanted else ""
+
+
+def household_privileged_text(privileged: dict[str, Any]) -> str:
+    """A household world's ``info["privileged"]`` as the text a volunteer reads: the paragraph, then who is wanted."""
+    return privileged["paragraph"] + looking_for(list(privileged.get("wanted") or []))
+
+
+def _opening(text: str, question: str) -> str:
+    return f"Read the following paragraph and answer questions: {text} The questions is: {question}"
+
+
+def _follow_up(question: str) -> str:
+    return f"Another question is: {question}"
+
+
+class LLMHumanModel:
+    """Answers questions from privileged text with a model, prompted with the paper's in-context examples."""
+
+    def __init__(
+        self,
+        *,
+        base_url: str,
+        model: str,
+        api_key_env: str | None = None,
+        timeout: float = 60.0,
+        max_retries: int = 4,
+        backoff: float = 0.5,
+        concurrency: int = 8,
+        variant: str = "standard",
+        k: int | None = None,
+        examples: str | None = None,
+        temperature: float = 0.0,
+        seed: int | None = None,
+        max_tokens: int = 120,
+        client: LLMClient | None = None,
+    ) -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
+        endpoint = Endpoint(base_url=base_url, model=model, api_key_env=api_key_env, timeout=timeout,
+                            max_retries=max_retries, backoff=backoff, concurrency=concurrency)
+        self.client = client or LLMClient.shared(endpoint)
+        self.variant = variant
+        # Multiround asks the standard questions (the paper uses the same examples for both).
+        file_variant = "ambiguous" if variant == "ambiguous" else "standard"
+        self.examples: Examples = load_examples(
+            examples, default=packaged_name("human", "alfworld", file_variant), expected_format=HUMAN_FORMAT)
+        self.k = self.examples.default_k if k is None else k
+        self.temperature, self.seed, self.max_tokens = temperature, seed, max_tokens
+        self.prefix = [{"role": "system", "content": self.examples.data["system"]}]
+        for example in self.examples.take(self.k):
+            text = example["paragraph"] + looking_for(example.get("wanted") or [])
+            for number, (question, answer) in enumerate(example["exchanges"]):
+                asked = _opening(text, question) if number == 0 else _follow_up(question)
+                self.prefix += [{"role": "user", "content": asked}, {"role": "assistant", "content": answer}]
+
+    def config(self) -> dict[str, Any]:
+        return {"name": "llm_model", "endpoint": self.client.endpoint.config(), "variant": self.variant, "k": self.k,
+                "examples": self.examples.source, "examples_sha256": self.examples.sha256,
+                "temperature": self.temperature, "seed": self.seed, "max_tokens": self.max_tokens}
+
+    def conversation(self, read_privileged: Callable[[], str]) -> HumanConversation:
+        """One episode's conversation; ``read_privileged`` gives the privileged text as it is when a question comes."""
+        return HumanConversation(self, read_privileged)
+
+    def answer(self, privileged_text: str, question: str) -> str:
+        """A single answer, outside any conversation."""
+        return self.conversation(lambda: privileged_text)(question)
+
+
+class HumanConversation:
+    """An ``Answerer`` (question -> answer) for one episode; keeps the episode's exchanges in the prompt."""
+
+    def __init__(self, model: LLMHumanModel, read_privileged: Callable[[], str]) -> None:
+        self.model = model
+        self.read_privileged = read_privileged
+        self.history: list[dict[str, str]] = []
+        self.quoted: str | None = None
+        self.last_call: CallRecord | None = None
+
+    def __call__(self, question: str) -> str:
+        text = self.read_privileged()
+        asked = _follow_up(question) if text == self.quoted else _opening(text, question)
+        messages = [*self.model.prefix, *self.history, {"role": "user", "content": asked}]
+        call = self.model.client.chat_sync(messages, temperature=self.model.temperature, seed=self.model.seed,
+                                           max_tokens=self.model.max_tokens)
+        self.last_call = call
+        answer = call.reply.strip() or "I don't know."
+        self.quoted = text
+        self.history += [{"role": "user", "content": asked}, {"role": "assistant", "content": answer}]
+        return answer

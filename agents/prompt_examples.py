@@ -1,0 +1,90 @@
+"""In-context examples for the prompt agents and the LLM human model, shipped as JSON under ``agents/examples/``.
+
+An agent's file (``askloop-examples/1``) holds an ``instruction``, a ``default_k`` and ``examples``:
+each a ``first_observation`` and ``steps``, a list of ``[turn, observation]`` pairs, where a turn is
+``think: ...``, ``ask: ...`` or an action. A human model's file (``askloop-human-examples/1``) holds
+a ``system`` sentence and ``examples``: each a ``paragraph``, optionally the ``wanted`` instances,
+and ``exchanges``, a list of ``[question, answer]`` pairs. ``source`` (optional) says which room an
+example was played in. A researcher replaces a file by passing its path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+AGENT_FORMAT = "askloop-examples/1"
+HUMAN_FORMAT = "askloop-human-examples/1"
+
+
+class ExamplesError(ValueError):
+    """An examples file is missing or malformed; the message says which file and what is wrong."""
+
+
+@dataclass(frozen=True)
+class Examples:
+    """A parsed examples file, with where it came from and the hash of its bytes (stored with a run)."""
+
+    source: str
+    sha256: str
+    data: dict[str, Any]
+
+    @property
+    def default_k(self) -> int:
+        return int(self.data.get("default_k", len(self.data["examples"])))
+
+    def take(self, k: int | None) -> list[dict[str, Any]]:
+        """The first ``k`` examples (the file's ``default_k`` when ``k`` is None)."""
+        k = self.default_k if k is None else k
+        examples: list[dict[str, Any]] = self.data["examples"]
+        if not 0 <= k <= len(examples):
+            raise ExamplesError(f"{self.source}: k={k} but the file has {len(examples)} examples")
+        return examples[:k]
+
+
+def packaged_name(kind: str, env: str, variant: str) -> str:
+    """The shipped file for an agent (``aba``, ``react``) or ``human``, a world and a variant."""
+    return f"{kind}-{env}-{variant}.json"
+
+
+def load_examples(path: str | Path | None, *, default: str, expected_format: str) -> Examples:
+    """Read ``path``, or the packaged file ``default`` when ``path`` is None, and check its shape."""
+    if path is None:
+        packaged = resources.files("askloop.agents") / "examples" / default
+        if not packaged.is_file():
+            raise ExamplesError(f"no packaged examples {default!r}; pass an examples file")
+        raw, source = packaged.read_bytes(), f"askloop.agents/examples/{default}"
+    else:
+        try:
+            raw, source = Path(path).read_bytes(), str(path)
+        except OSError as error:
+            raise ExamplesError(f"cannot read examples file {path}: {error.strerror}") from None
+    try:
+        data = json.loads(raw)
+    except json.JSONDecodeError as error:
+        raise ExamplesError(f"{source}: not JSON ({error})") from None
+    _check(data, source, expected_format)
+    return Examples(source=source, sha256=hashlib.sha256(raw).hexdigest(), data=data)
+
+
+def _check(data: Any, source: str, expected_format: str) -> None:
+    if not isinstance(data, dict) or data.get("format") != expected_format:
+        raise ExamplesError(f"{source}: expected a JSON object with \"format\": \"{expected_format}\"")
+    examples = data.get("examples")
+    if not isinstance(examples, list) or not examples:
+        raise ExamplesError(f"{source}: \"examples\" must be a non-empty list")
+    pairs_key, head = ("steps", "first_observation") if expected_format == AGENT_FORMAT else ("exchanges", "paragraph")
+    text_key = "instruction" if expected_format == AGENT_FORMAT else "system"
+    if not isinstance(data.get(text_key), str):
+        raise ExamplesError(f"{source}: \"{text_key}\" must be a string")
+    for number, example in enumerate(examples, 1):
+        pairs = example.get(pairs_key) if isinstance(example, dict) else None
+        if not isinstance(example, dict) or not isinstance(example.get(head), str) or not isinstance(pairs, list) or not all(
+            isinstance(p, list) and len(p) == 2 and all(isinstance(s, str) for s in p) for p in pairs
+        ):
+            raise ExamplesError(
+                f"{source}: example {number} needs a string \"{head}\" and \"{pairs_key}\" as [text, reply] string pairs")

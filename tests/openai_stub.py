@@ -1,0 +1,128 @@
+"""A real loopback HTTP server speaking OpenAI's chat-completions and completions wire protocol, with scripted replies.
+
+Each request takes the next scripted reply. A reply is a string (the completion's text) or a dict:
+``{"status": 429}`` (an error status with an OpenAI error body), ``{"delay": 2.0, "text": "..."}``
+(answer late, to trip a client timeout), ``{"raw": "..."}`` (a 200 whose body is exactly that),
+``{"scores": [...]}`` (for completions with echo: one log-probability per prompt, given to its last
+word; without it the reply carries no log-probabilities). Every request is recorded: path, headers and body.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+Reply = str | dict[str, Any]
+
+
+class ScriptedOpenAI:
+    """The scripted replies and the recorded requests of one server."""
+
+    def __init__(self) -> None:
+        self.replies: deque[Reply] = deque()
+        self.requests: list[dict[str, Any]] = []
+        self.lock = threading.Lock()
+        self.base_url = ""
+
+    def script(self, *replies: Reply) -> None:
+        with self.lock:
+            self.replies.extend(replies)
+
+    def next_reply(self, request: dict[str, Any]) -> Reply:
+        with self.lock:
+            self.requests.append(request)
+            if not self.replies:
+                return {"status": 500, "message": "the script ran out"}
+            return self.replies.popleft()
+
+    def prompts_text(self) -> str:
+        """Everything the model was sent, as one string."""
+        return "\n".join(json.dumps(r["body"]) for r in self.requests)
+
+
+def _chat_body(model: str, text: str) -> dict[str, Any]:
+    return {"id": "chatcmpl-stub", "object": "chat.completion", "created": int(time.time()), "model": model,
+            "choices": [{"index": 0, "finish_reason": "stop", "message": {"role": "assistant", "content": text}}],
+            "usage": {"prompt_tokens": 11, "completion_tokens": len(text.split()), "total_tokens": 11 + len(text.split())}}
+
+
+def _completion_body(model: str, prompts: list[str], scores: list[float]) -> dict[str, Any]:
+    """Echoed prompts split into space-led word tokens; each prompt's last token gets its score, the others 0."""
+    choices = []
+    for index, (prompt, score) in enumerate(zip(prompts, scores)):
+        words = prompt.split(" ")
+        tokens = [words[0]] + [" " + w for w in words[1:]]
+        offsets = [sum(len(t) for t in tokens[:i]) for i in range(len(tokens))]
+        values: list[float | None] = [None] + [0.0] * (len(tokens) - 2) + [score]  # the first token has none
+        choices.append({"index": index, "text": prompt, "finish_reason": "length",
+                        "logprobs": {"tokens": tokens, "token_logprobs": values, "text_offset": offsets, "top_logprobs": None}})
+    tokens_in = sum(len(p.split(" ")) for p in prompts)
+    return {"id": "cmpl-stub", "object": "text_completion", "created": int(time.time()), "model": model,
+            "choices": choices, "usage": {"prompt_tokens": tokens_in, "completion_tokens": 0, "total_tokens": tokens_in}}
+
+
+def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
+    class Handler(BaseHTTPRequestHandler):
+        protocol_version = "HTTP/1.1"
+
+        def log_message(self, format: str, *args: Any) -> None:  # quiet
+            pass
+
+        def do_POST(self) -> None:
+            length = int(self.headers.get("content-length", 0))
+            body = json.loads(self.rfile.read(length) or b"{}")
+            reply = state.next_reply({"path": self.path, "headers": dict(self.headers), "body": body})
+            if isinstance(reply, str):
+                reply = {"text": reply}
+            if "delay" in reply:
+                time.sleep(reply["delay"])
+            if "status" in reply:
+                payload = {"error": {"message": reply.get("message", "scripted error"), "type": "server_error"}}
+                return self._send(reply["status"], json.dumps(payload).encode())
+            if "raw" in reply:
+                return self._send(200, reply["raw"].encode())
+            model = body.get("model", "stub")
+            if self.path.endswith("/chat/completions"):
+                return self._send(200, json.dumps(_chat_body(model, reply["text"])).encode())
+            prompts = body["prompt"] if isinstance(body["prompt"], list) else [body["prompt"]]
+            if "scores" not in reply:
+                payload = {"id": "cmpl-stub", "object": "text_completion", "created": 0, "model": model,
+                           "choices": [{"index": i, "text": "", "finish_reason": "length", "logprobs": None}
+                                       for i in range(len(prompts))]}
+                return self._send(200, json.dumps(payload).encode())
+            return self._send(200, json.dumps(_completion_body(model, prompts, reply["scores"])).encode())
+
+        def _send(self, status: int, payload: bytes) -> None:
+            try:
+                self.send_response(status)
+                self.send_header("content-type", "application/json")
+                self.send_header("content-length", str(len(payload)))
+                self.end_headers()
+                self.wfile.write(payload)
+            except (BrokenPipeError, ConnectionResetError):  # the client gave up (a timeout test)
+                pass
+
+    return Handler
+
+
+@contextmanager
+def scripted_openai() -> Iterator[ScriptedOpenAI]:
+    """Serve on 127.0.0.1 on a free port; yields the state, whose ``base_url`` ends in ``/v1``."""
+    state = ScriptedOpenAI()
+    server = ThreadingHTTPServer(("127.0.0.1", 0), _handler(state))
+    server.daemon_threads = True
+    state.base_url = f"http://127.0.0.1:{server.server_address[1]}/v1"
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield state
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join(timeout=5)

@@ -38,6 +38,10 @@ class LLMCallError(RuntimeError):
     """The endpoint failed for good: a non-retryable error, or retries ran out."""
 
 
+class LLMRefusedError(LLMCallError):
+    """The endpoint answered the request with a client error (4xx other than 429): retrying cannot help."""
+
+
 class LikelihoodUnsupportedError(LLMCallError):
     """The endpoint does not return prompt log-probabilities, so likelihood scoring cannot run."""
 
@@ -190,7 +194,7 @@ class LLMClient:
         try:
             response = await self._with_retries(
                 record, lambda: self._openai.completions.create(prompt=record.prompt, **request))  # type: ignore[arg-type]
-        except LLMCallError as error:
+        except LLMRefusedError as error:
             raise LikelihoodUnsupportedError(
                 f"likelihood scoring needs the completions API with echo and logprobs at {self.endpoint.base_url}: "
                 f"{error}") from error
@@ -220,12 +224,12 @@ class LLMClient:
                 except RETRYABLE as error:
                     record.errors.append(_describe(error))
                     if attempt == self.endpoint.max_retries:
-                        raise LLMCallError(
-                            f"{self.endpoint.base_url} failed {attempt + 1} times; last: {_describe(error)}") from None
+                        raise LLMCallError(f"{self.endpoint.base_url} failed {attempt + 1} times; last: {_describe(error)}"
+                                           f" (before: {'; '.join(record.errors[:-1]) or 'nothing'})") from None
                     record.retries += 1
                     await asyncio.sleep(self.endpoint.backoff * 2**attempt)
                 except openai.APIStatusError as error:
-                    raise LLMCallError(f"{self.endpoint.base_url} refused the request: {_describe(error)}") from None
+                    raise LLMRefusedError(f"{self.endpoint.base_url} refused the request: {_describe(error)}") from None
             raise AssertionError("unreachable")
         finally:
             record.latency_s = time.perf_counter() - started

@@ -137,33 +137,31 @@ class PromptAgent:
 
     async def act_async(self, observation: str, admissible_commands: Sequence[str] | None = None) -> str:
         """``act`` for async callers: the same turn, awaiting the client instead of blocking."""
-        if self.pending is not None:
-            self.steps.append([self.pending, observation])
-        self.last_calls = []
-        user = self.user_prompt()
-        call = await self.client.chat(
+        steps = self.steps if self.pending is None else [*self.steps, [self.pending, observation]]
+        user = self.user_prompt(steps)
+        calls = [await self.client.chat(
             [{"role": "system", "content": self.examples.data["instruction"]}, {"role": "user", "content": user}],
             temperature=self.temperature, seed=self.seed, stop=self.stop, max_tokens=self.max_tokens,
-        )
-        self.last_calls.append(call)
-        self.last_reply = call.reply
-        turn = parse_turn(call.reply)
+        )]
+        turn = parse_turn(calls[0].reply)
         if self.scoring == "likelihood" and classify(turn)[0] == "act":
-            turn = await self._most_likely(user, admissible_commands)
-        self.pending = turn
+            turn = await self._most_likely(user, admissible_commands, calls)
+        # Only a turn that was produced moves the episode on; a failed call can be retried with the same observation.
+        self.steps, self.pending, self.last_calls, self.last_reply = steps, turn, calls, calls[0].reply
         return turn
 
-    def user_prompt(self) -> str:
+    def user_prompt(self, steps: Sequence[Sequence[str]] | None = None) -> str:
         """The user message: the examples, then this episode so far, ending where the next turn goes."""
-        return f"{self.preamble}Here is the task.\n{transcript(self.first_observation, self.steps)}{PROMPT_END}"
+        episode = transcript(self.first_observation, self.steps if steps is None else steps)
+        return f"{self.preamble}Here is the task.\n{episode}{PROMPT_END}"
 
-    async def _most_likely(self, user: str, admissible_commands: Sequence[str] | None) -> str:
+    async def _most_likely(self, user: str, admissible_commands: Sequence[str] | None, calls: list[CallRecord]) -> str:
         if not admissible_commands:
             raise ValueError("likelihood scoring needs the admissible commands: act(observation, admissible_commands)")
         prefix = f"{self.examples.data['instruction']}\n\n{user}"
         commands = list(admissible_commands)
         scores, call = await self.client.prompt_logprobs([f"{prefix} {command}" for command in commands])
-        self.last_calls.append(call)
+        calls.append(call)
         ranked = [continuation_logprob(tokens, len(prefix)) for tokens in scores]
         return commands[max(range(len(commands)), key=ranked.__getitem__)]
 

@@ -4,11 +4,13 @@ Each request takes the next scripted reply. A reply is a string (the completion'
 ``{"status": 429}`` (an error status with an OpenAI error body), ``{"delay": 2.0, "text": "..."}``
 (answer late, to trip a client timeout), ``{"raw": "..."}`` (a 200 whose body is exactly that),
 ``{"scores": [...]}`` (for completions with echo: one log-probability per prompt, given to its last
-word; without it the reply carries no log-probabilities). Every request is recorded: path, headers and body.
+word; without it the reply carries no log-probabilities). Every request is recorded: path, headers and body;
+``most_in_flight`` is the most requests it was serving at once.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import threading
 import time
@@ -29,6 +31,8 @@ class ScriptedOpenAI:
         self.requests: list[dict[str, Any]] = []
         self.lock = threading.Lock()
         self.base_url = ""
+        self.in_flight = 0
+        self.most_in_flight = 0
 
     def script(self, *replies: Reply) -> None:
         with self.lock:
@@ -37,6 +41,8 @@ class ScriptedOpenAI:
     def next_reply(self, request: dict[str, Any]) -> Reply:
         with self.lock:
             self.requests.append(request)
+            self.in_flight += 1
+            self.most_in_flight = max(self.most_in_flight, self.in_flight)
             if not self.replies:
                 return {"status": 500, "message": "the script ran out"}
             return self.replies.popleft()
@@ -58,7 +64,7 @@ def _completion_body(model: str, prompts: list[str], scores: list[float]) -> dic
     for index, (prompt, score) in enumerate(zip(prompts, scores)):
         words = prompt.split(" ")
         tokens = [words[0]] + [" " + w for w in words[1:]]
-        offsets = [sum(len(t) for t in tokens[:i]) for i in range(len(tokens))]
+        offsets = list(itertools.accumulate((len(t) for t in tokens[:-1]), initial=0))
         values: list[float | None] = [None] + [0.0] * (len(tokens) - 2) + [score]  # the first token has none
         choices.append({"index": index, "text": prompt, "finish_reason": "length",
                         "logprobs": {"tokens": tokens, "token_logprobs": values, "text_offset": offsets, "top_logprobs": None}})
@@ -78,6 +84,13 @@ def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
             length = int(self.headers.get("content-length", 0))
             body = json.loads(self.rfile.read(length) or b"{}")
             reply = state.next_reply({"path": self.path, "headers": dict(self.headers), "body": body})
+            try:
+                self._reply(body, reply)
+            finally:
+                with state.lock:
+                    state.in_flight -= 1
+
+        def _reply(self, body: dict[str, Any], reply: Reply) -> None:
             if isinstance(reply, str):
                 reply = {"text": reply}
             if "delay" in reply:

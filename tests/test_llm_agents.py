@@ -1,0 +1,440 @@
+"""The LLM agents (aba, react), the LLM client and the LLM human model, against a real loopback OpenAI-style server.
+
+The server replies what a scripted agent would say in the same seeded room, so an episode runs to
+its end through the real world; the tests then read what the server received.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import re
+from typing import Any
+
+import pytest
+
+from askloop.agents import make_agent
+from askloop.agents.llm_client import Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
+from askloop.agents.llm_human import LLMHumanModel, household_privileged_text
+from askloop.agents.prompt_agents import PromptAgent, parse_turn, transcript
+from askloop.agents.prompt_examples import AGENT_FORMAT, HUMAN_FORMAT, ExamplesError, load_examples, packaged_name
+from askloop.sim.arm.world import ArmWorld
+from askloop.sim.core import AskingEnv, classify
+from askloop.sim.household.world import HouseholdWorld
+from tests.openai_stub import ScriptedOpenAI, scripted_openai
+
+FAST = {"timeout": 1.0, "backoff": 0.01, "max_retries": 3}
+AGENT_FILES = [(agent, env, variant) for agent in ("aba", "react") for env, variant in
+               (("alfworld", "standard"), ("alfworld", "ambiguous"), ("alfworld", "multiround"), ("arm", "standard"))]
+
+
+@pytest.fixture
+def server() -> Any:
+    with scripted_openai() as state:
+        yield state
+
+
+def make_env(env: str, variant: str, *, split: str = "id", max_turns: int = 50, answerer: Any = None) -> AskingEnv:
+    world = HouseholdWorld(variant=variant, split=split) if env == "alfworld" else ArmWorld("task3")
+    return AskingEnv(world, max_turns=max_turns, answerer=answerer)  # type: ignore[arg-type]
+
+
+def scripted_turns(agent_name: str, env: str, variant: str, seed: int, max_turns: int) -> list[str]:
+    """The turns a scripted agent plays in this room: the replies the stub will give."""
+    scripted = {"aba": "expert-asker", "react": "explorer"}[agent_name] if env == "alfworld" else "arm-expert"
+    agent = make_agent(scripted, **({"recall": True} if scripted == "expert-asker" and variant == "multiround" else {}))
+    world = make_env(env, variant, max_turns=max_turns)
+    observation, _ = world.reset(seed=seed)
+    agent.reset(observation)
+    turns, done = [], False
+    while not done:
+        turns.append(agent.act(observation))
+        observation, _, terminated, truncated, _ = world.step(turns[-1])
+        done = terminated or truncated
+    return turns
+
+
+def play(agent: PromptAgent, env: AskingEnv, seed: int) -> tuple[list[list[str]], dict[str, Any], list[dict[str, Any]]]:
+    """Run an episode to its end; returns the steps, the last info, and every info['privileged'] seen."""
+    observation, info = env.reset(seed=seed)
+    agent.reset(observation)
+    steps, privileged, done = [], [info["privileged"]], False
+    while not done:
+        turn = agent.act(observation, info.get("admissible_commands"))
+        observation, _, terminated, truncated, info = env.step(turn)
+        steps.append([turn, observation])
+        privileged.append(info["privileged"])
+        done = terminated or truncated
+    return steps, info, privileged
+
+
+def dressed(turns: list[str]) -> list[str]:
+    """The scripted turns as a chatty model might write them: a leading '> ', a label, extra lines."""
+    forms = ["> {}", "{}\nObservation: something the model imagined", "  {}  ", "Act 3: {}", "\n\n{}"]
+    return [forms[i % len(forms)].format(t) for i, t in enumerate(turns)]
+
+
+# -- examples ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("agent", "env", "variant"), AGENT_FILES)
+def test_shipped_examples_replay_in_their_rooms(agent: str, env: str, variant: str) -> None:
+    examples = load_examples(None, default=packaged_name(agent, env, variant), expected_format=AGENT_FORMAT)
+    assert examples.default_k == (1 if variant == "multiround" or (env, agent) == ("arm", "react") else 2)
+    for example in examples.data["examples"]:
+        source = example["source"]
+        world = (HouseholdWorld(variant=source["variant"], split=source["split"]) if env == "alfworld"
+                 else ArmWorld(source["task"]))
+        asking = AskingEnv(world, max_turns=200)
+        observation, _ = asking.reset(seed=source["seed"])
+        assert observation == example["first_observation"]
+        kinds = []
+        for turn, expected in example["steps"]:
+            observation, *_ = asking.step(turn)
+            assert observation == expected, turn
+            kinds.append(classify(turn)[0])
+        assert asking.info["won"] or asking.info.get("completed_tasks", 0) >= 2
+        if agent == "react":
+            assert "ask" not in kinds
+        else:  # ABA thinks before every question it asks (its rationale)
+            assert "ask" in kinds
+            assert all(kinds[i - 1] in ("think", "ask") for i, k in enumerate(kinds) if k == "ask")
+
+
+@pytest.mark.parametrize("variant", ["standard", "ambiguous"])
+def test_shipped_human_examples_agree_with_their_rooms(variant: str) -> None:
+    examples = load_examples(None, default=packaged_name("human", "alfworld", variant), expected_format=HUMAN_FORMAT)
+    for example in examples.data["examples"]:
+        world = HouseholdWorld(variant=example["source"]["variant"], split="train")
+        _, info = world.reset(seed=example["source"]["seed"])
+        assert info["privileged"]["paragraph"] == example["paragraph"]
+        assert example.get("wanted", []) == info["privileged"]["wanted"]
+        for question, answer in example["exchanges"]:
+            assert world.answer(question) == answer
+
+
+def test_a_malformed_examples_file_is_refused_with_its_name(tmp_path, server: ScriptedOpenAI) -> None:
+    bad = tmp_path / "mine.json"
+    bad.write_text(json.dumps({"format": AGENT_FORMAT, "instruction": "x", "examples": [{"first_observation": "o",
+                                                                                        "steps": [["go"]]}]}))
+    with pytest.raises(ExamplesError, match=r"mine\.json: example 1 needs"):
+        make_agent("aba", base_url=server.base_url, model="m", examples=str(bad))
+    with pytest.raises(ExamplesError, match="k=5 but the file has 2"):
+        make_agent("aba", base_url=server.base_url, model="m", k=5)
+
+
+def test_a_researchers_examples_file_replaces_the_shipped_one(tmp_path, server: ScriptedOpenAI) -> None:
+    mine = tmp_path / "mine.json"
+    mine.write_text(json.dumps({"format": AGENT_FORMAT, "instruction": "Solve it.", "default_k": 1, "examples": [
+        {"first_observation": "A tiny room. Your task is to: look.", "steps": [["look", "You see a tiny room."]]}]}))
+    agent = make_agent("react", base_url=server.base_url, model="m", examples=str(mine))
+    agent.reset("Another room. Your task is to: look.")
+    server.script("look")
+    assert agent.act("Another room. Your task is to: look.") == "look"
+    messages = server.requests[0]["body"]["messages"]
+    assert messages[0] == {"role": "system", "content": "Solve it."}
+    assert messages[1]["content"] == ("Here is an example.\nA tiny room. Your task is to: look.\n> look\nYou see a tiny room."
+                                      "\n\nHere is the task.\nAnother room. Your task is to: look.\n>")
+    assert agent.config()["examples"] == str(mine) and agent.config()["k"] == 1
+
+
+def test_parse_turn_takes_the_first_line() -> None:
+    assert parse_turn("> go to drawer 1\nThe drawer 1 is closed.") == "go to drawer 1"
+    assert parse_turn("\n  Act 4: think: I need a mug.\n") == "think: I need a mug."
+    assert parse_turn(">> ask: Where is the mug?") == "ask: Where is the mug?"
+    assert parse_turn("") == "" and parse_turn("  \n ") == "  \n "
+
+
+# -- whole episodes ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("agent_name", "env", "variant", "seed"), [
+    ("aba", "alfworld", "standard", 3), ("aba", "alfworld", "ambiguous", 5), ("aba", "alfworld", "multiround", 4),
+    ("react", "alfworld", "standard", 3), ("react", "alfworld", "ambiguous", 10), ("react", "alfworld", "multiround", 4),
+    ("aba", "arm", "standard", 4), ("react", "arm", "standard", 4),
+])
+def test_an_episode_plays_to_its_end_and_the_model_sees_only_what_an_agent_sees(
+    server: ScriptedOpenAI, agent_name: str, env: str, variant: str, seed: int
+) -> None:
+    max_turns = 40 if variant == "multiround" else 50
+    turns = scripted_turns(agent_name, env, variant, seed, max_turns)
+    server.script(*dressed(turns))
+    agent = make_agent(agent_name, base_url=server.base_url, model="stub-model", env=env, variant=variant, **FAST)
+    steps, info, privileged = play(agent, make_env(env, variant, max_turns=max_turns), seed)
+
+    assert [turn for turn, _ in steps] == turns  # each reply became exactly one turn
+    if variant == "multiround":
+        assert info["completed_tasks"] >= 2
+    else:
+        assert info["won"]
+    assert len(server.requests) == len(turns)
+    examples = load_examples(None, default=packaged_name(agent_name, env, variant), expected_format=AGENT_FORMAT)
+    first_observation = agent.first_observation
+    for number, request in enumerate(server.requests):
+        body = request["body"]
+        assert request["path"] == "/v1/chat/completions" and body["model"] == "stub-model"
+        assert body["temperature"] == 0.0 and body["stop"] == ["\n"]
+        system, user = body["messages"]
+        assert system == {"role": "system", "content": examples.data["instruction"]}
+        for example in examples.take(None):  # the K examples, whole
+            assert transcript(example["first_observation"], example["steps"]) in user["content"]
+        assert user["content"].endswith("Here is the task.\n" + transcript(first_observation, steps[:number]) + "\n>")
+    sent = server.prompts_text()
+    shown = "\n".join([first_observation] + [text for step in steps for text in step]) + json.dumps(examples.data)
+    for facts in privileged:
+        for secret in _secrets(facts):
+            assert secret not in sent or secret in shown, secret
+    assert agent.config()["endpoint"]["base_url"] == server.base_url
+
+
+def _secrets(privileged: dict[str, Any]) -> list[str]:
+    """The privileged facts as they would appear in text: the paragraph and each of its sentences, the wanted list."""
+    if "paragraph" in privileged:
+        facts = [privileged["paragraph"]] + [f.strip() for f in privileged["paragraph"].split(".") if f.strip()]
+        return facts + [f"You are looking for {', '.join(privileged['wanted'])}"] * bool(privileged["wanted"])
+    return [json.dumps(privileged), "hint_"] + ([privileged["target"]] if "target" in privileged else [])
+
+
+def test_the_paragraph_never_reaches_the_model_in_full(server: ScriptedOpenAI) -> None:
+    turns = scripted_turns("aba", "alfworld", "standard", 3, 50)
+    server.script(*turns)
+    env = make_env("alfworld", "standard")
+    steps, _, privileged = play(make_agent("aba", base_url=server.base_url, model="m", **FAST), env, 3)
+    assert any(kind == "ask" for kind in (classify(t)[0] for t, _ in steps))
+    assert privileged[0]["paragraph"] not in server.prompts_text()
+
+
+# -- the endpoint misbehaving -----------------------------------------------------------------
+
+
+def test_errors_timeouts_and_garbage_are_retried_or_become_the_models_turn(server: ScriptedOpenAI) -> None:
+    seed = 3
+    turns = scripted_turns("aba", "alfworld", "standard", seed, 50)
+    server.script(
+        {"status": 500}, turns[0],
+        {"status": 429}, {"status": 503}, turns[1],
+        {"delay": 1.5, "text": "too late"}, turns[2],
+        {"raw": "<html>502 Bad Gateway</html>"}, turns[3],
+        "",  # an empty reply: the model's turn, answered as a bad command
+        {"raw": json.dumps({"id": "x", "object": "chat.completion", "created": 0, "model": "m", "choices": []})},
+        "@@## %% garbled",
+        *turns[4:],
+    )
+    agent = make_agent("aba", base_url=server.base_url, model="m", **FAST)
+    env = make_env("alfworld", "standard")
+    observation, info = env.reset(seed=seed)
+    agent.reset(observation)
+    seen: list[tuple[str, str, int, list[str]]] = []
+    done = False
+    while not done:
+        turn = agent.act(observation)
+        observation, _, terminated, truncated, info = env.step(turn)
+        assert agent.last_call is not None
+        seen.append((turn, observation, agent.last_call.retries, agent.last_call.errors))
+        done = terminated or truncated
+    assert info["won"]
+    assert [s[2] for s in seen[:4]] == [1, 2, 1, 1]
+    assert "InternalServerError 500" in seen[0][3][0]
+    assert "RateLimitError 429" in seen[1][3][0] and "503" in seen[1][3][1]
+    assert "APITimeoutError" in seen[2][3][0]
+    assert "JSONDecodeError" in seen[3][3][0]
+    assert seen[4][:2] == ("", "Nothing happens.") and seen[5][:2] == ("", "Nothing happens.")
+    assert seen[6][:2] == ("@@## %% garbled", "Nothing happens.")
+    assert [s[0] for s in seen[7:]] == turns[4:]
+    assert agent.last_call.latency_s > 0 and agent.last_call.tokens_in == 11
+
+
+def test_an_endpoint_that_keeps_failing_raises_a_clear_error_and_the_turn_can_be_retried(server: ScriptedOpenAI) -> None:
+    agent = make_agent("react", base_url=server.base_url, model="m", timeout=1.0, backoff=0.01, max_retries=2)
+    agent.reset("You are in a room. Your task is to: put a mug in sidetable.")
+    server.script({"status": 500}, {"status": 502}, {"status": 503})
+    with pytest.raises(LLMCallError, match=r"127\.0\.0\.1.* failed 3 times; last: InternalServerError 503"):
+        agent.act("You are in a room. Your task is to: put a mug in sidetable.")
+    server.script({"status": 400, "message": "bad model"})
+    with pytest.raises(LLMCallError, match="refused the request: BadRequestError 400"):
+        agent.act("You are in a room. Your task is to: put a mug in sidetable.")
+    server.script("go to sidetable 1", "look")
+    assert agent.act("You are in a room. Your task is to: put a mug in sidetable.") == "go to sidetable 1"
+    assert agent.act("On the sidetable 1, you see nothing.") == "look"
+    assert agent.steps == [["go to sidetable 1", "On the sidetable 1, you see nothing."]]  # the failures left no trace
+
+
+def test_the_api_key_comes_from_its_variable_and_is_never_recorded(server: ScriptedOpenAI, monkeypatch, caplog) -> None:
+    key = "sk-test-1d5c0ffee-not-a-real-key"
+    monkeypatch.setenv("ASKLOOP_TEST_LLM_KEY", key)
+    caplog.set_level(logging.DEBUG)
+    agent = make_agent("aba", base_url=server.base_url, model="m", api_key_env="ASKLOOP_TEST_LLM_KEY", **FAST)
+    agent.reset("You are in a room. Your task is to: put a mug in sidetable.")
+    server.script({"status": 429}, "think: I need a mug.")
+    agent.act("You are in a room. Your task is to: put a mug in sidetable.")
+    assert all(r["headers"]["authorization"] == f"Bearer {key}" for r in server.requests)
+    recorded = json.dumps([agent.config(), [c.as_dict() for c in agent.last_calls]]) + repr(agent.client) + caplog.text
+    assert key not in recorded
+    assert agent.config()["endpoint"]["api_key_env"] == "ASKLOOP_TEST_LLM_KEY"
+    monkeypatch.delenv("ASKLOOP_TEST_LLM_KEY")
+    with pytest.raises(ValueError, match="'ASKLOOP_TEST_LLM_KEY' .* is not set"):
+        LLMClient(Endpoint(base_url=server.base_url, model="m", api_key_env="ASKLOOP_TEST_LLM_KEY"))
+
+
+def test_config_records_sampling_and_limits(server: ScriptedOpenAI) -> None:
+    agent = make_agent("aba", base_url=server.base_url, model="m", variant="ambiguous", temperature=0.7, seed=11,
+                       stop=["\n", "Obs"], max_steps=40, k=1)
+    agent.reset("Room. Your task is to: put some knife on sinkbasin.")
+    server.script("look")
+    agent.act("Room. Your task is to: put some knife on sinkbasin.")
+    config = agent.config()
+    assert {k: config[k] for k in ("temperature", "seed", "stop", "max_steps", "k", "variant", "scoring")} == {
+        "temperature": 0.7, "seed": 11, "stop": ["\n", "Obs"], "max_steps": 40, "k": 1, "variant": "ambiguous",
+        "scoring": "generate"}
+    assert re.fullmatch(r"[0-9a-f]{64}", config["examples_sha256"])
+    body = server.requests[0]["body"]
+    assert (body["temperature"], body["seed"], body["stop"]) == (0.7, 11, ["\n", "Obs"])
+    assert body["messages"][1]["content"].startswith("Here is an example.\n")
+
+
+# -- likelihood scoring -----------------------------------------------------------------------
+
+
+def test_likelihood_scoring_picks_the_admissible_command_the_model_rates_highest(server: ScriptedOpenAI) -> None:
+    agent = make_agent("react", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
+    env = make_env("alfworld", "standard")
+    observation, info = env.reset(seed=3)
+    agent.reset(observation)
+    commands = info["admissible_commands"]
+    scores = [-5.0 - i for i in range(len(commands))]
+    scores[3] = -0.5
+    server.script("go to the moon", {"status": 500}, {"scores": scores})
+    assert agent.act(observation, commands) == commands[3]
+    generate, score = agent.last_calls
+    assert generate.kind == "chat" and score.kind == "completions" and score.retries == 1
+    request = server.requests[-1]
+    assert request["path"] == "/v1/completions"
+    assert request["body"]["echo"] is True and request["body"]["logprobs"] == 0 and request["body"]["max_tokens"] == 0
+    prefix = f"{agent.examples.data['instruction']}\n\n{agent.user_prompt()}"
+    assert request["body"]["prompt"] == [f"{prefix} {c}" for c in commands]
+    server.script("think: First I need a mug.")  # thoughts and questions are generated, not scored
+    assert agent.act("Nothing happens.", commands) == "think: First I need a mug."
+
+
+def test_likelihood_scoring_says_clearly_when_the_endpoint_has_no_logprobs(server: ScriptedOpenAI) -> None:
+    agent = make_agent("aba", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
+    agent.reset("Room. Your task is to: look.")
+    server.script("look", "anything")  # the completion comes back without logprobs
+    with pytest.raises(LikelihoodUnsupportedError, match="returned no prompt log-probabilities"):
+        agent.act("Room. Your task is to: look.", ["look", "inventory"])
+    server.script("look", {"status": 404, "message": "no completions here"})
+    with pytest.raises(LikelihoodUnsupportedError, match="needs the completions API with echo and logprobs"):
+        agent.act("Room. Your task is to: look.", ["look", "inventory"])
+    with pytest.raises(ValueError, match="arm world has none"):
+        make_agent("aba", base_url=server.base_url, model="m", env="arm", scoring="likelihood")
+
+
+# -- the client -------------------------------------------------------------------------------
+
+
+def test_async_callers_share_the_client_and_its_concurrency_limit(server: ScriptedOpenAI) -> None:
+    client = LLMClient(Endpoint(base_url=server.base_url + "/", model="m", concurrency=2, timeout=5.0))
+    server.script(*[{"delay": 0.2, "text": f"reply {i}"} for i in range(6)])
+
+    async def ask_all() -> list[str]:
+        records = await asyncio.gather(*[client.chat([{"role": "user", "content": f"q{i}"}]) for i in range(6)])
+        return sorted(r.reply for r in records)
+
+    assert asyncio.run(ask_all()) == [f"reply {i}" for i in range(6)]
+    assert server.most_in_flight == 2
+
+
+def test_an_agent_plays_from_an_async_caller(server: ScriptedOpenAI) -> None:
+    turns = scripted_turns("aba", "alfworld", "standard", 3, 50)
+    server.script(*turns)
+    agent = make_agent("aba", base_url=server.base_url, model="m", **FAST)
+    env = make_env("alfworld", "standard")
+
+    async def episode() -> bool:
+        observation, info = env.reset(seed=3)
+        agent.reset(observation)
+        done = False
+        while not done:
+            observation, _, terminated, truncated, info = env.step(await agent.act_async(observation))
+            done = terminated or truncated
+        return bool(info["won"])
+
+    assert asyncio.run(episode())
+
+
+# -- the LLM human model ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", ["standard", "ambiguous"])
+def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoint(variant: str) -> None:
+    seed = 5
+    with scripted_openai() as agent_server, scripted_openai() as human_server:
+        turns = scripted_turns("aba", "alfworld", variant, seed, 50)
+        agent_server.script(*turns)
+        human = LLMHumanModel(base_url=human_server.base_url, model="human-model", variant=variant, **FAST)
+        env_holder: dict[str, AskingEnv] = {}
+        conversation = human.conversation(lambda: household_privileged_text(env_holder["env"].info["privileged"]))
+        env = env_holder["env"] = make_env("alfworld", variant, answerer=conversation)
+        questions = [t.removeprefix("ask: ") for t in turns if t.startswith("ask: ")]
+        # The human model's server answers as the rule-based human model would.
+        reference = make_env("alfworld", variant)
+        reference.reset(seed=seed)
+        answers = [reference.world.answer(q) for q in questions]
+        human_server.script(*answers)
+        agent = make_agent("aba", base_url=agent_server.base_url, model="m", variant=variant, **FAST)
+        steps, info, privileged = play(agent, env, seed)
+        assert info["won"]
+        assert [o for t, o in steps if t.startswith("ask: ")] == answers
+        assert len(human_server.requests) == len(questions) >= 1
+
+        examples = human.examples.take(None)
+        for number, request in enumerate(human_server.requests):
+            messages = request["body"]["messages"]
+            assert request["body"]["model"] == "human-model"
+            assert messages[0]["content"].startswith("A chat between a curious human and an artificial intelligence")
+            assert len(messages) == 1 + 2 * sum(len(e["exchanges"]) for e in examples) + 2 * number + 1
+            assert messages[1]["content"].startswith("Read the following paragraph and answer questions: ")
+            asked = messages[-1]["content"]
+            text = household_privileged_text(privileged[0])
+            if number == 0:
+                assert asked == f"Read the following paragraph and answer questions: {text} The questions is: {questions[0]}"
+            else:
+                assert asked == f"Another question is: {questions[number]}"
+            assert (" You are looking for " in text) == (variant == "ambiguous")
+        assert human_server.requests[0]["body"]["messages"][1]["content"].count("You are looking for") == (
+            variant == "ambiguous")
+        # The agent's model never received the paragraph; only the human model did.
+        assert privileged[0]["paragraph"] not in agent_server.prompts_text()
+        assert privileged[0]["paragraph"] in human_server.prompts_text()
+        assert human.config()["endpoint"]["base_url"] == human_server.base_url
+        assert conversation.last_call is not None and conversation.last_call.reply == answers[-1]
+
+
+def test_the_human_model_quotes_the_paragraph_again_when_it_changed(server: ScriptedOpenAI) -> None:
+    human = LLMHumanModel(base_url=server.base_url, model="m", k=1, **FAST)
+    paragraphs = iter(["mug 1 is in sidetable 1.", "mug 1 is in sidetable 1.", "mug 1 is in your hand."])
+    conversation = human.conversation(lambda: next(paragraphs))
+    server.script("mug 1 is in sidetable 1.", "No.", "")
+    assert conversation("Where is the mug?") == "mug 1 is in sidetable 1."
+    assert conversation("Have you seen a pen?") == "No."
+    assert conversation("Where is the mug?") == "I don't know."  # an empty answer
+    asked = [r["body"]["messages"][-1]["content"] for r in server.requests]
+    assert asked == ["Read the following paragraph and answer questions: mug 1 is in sidetable 1. The questions is: Where is the mug?",
+                     "Another question is: Have you seen a pen?",
+                     "Read the following paragraph and answer questions: mug 1 is in your hand. The questions is: Where is the mug?"]
+
+
+# -- a live endpoint (opt-in) -----------------------------------------------------------------
+
+
+@pytest.mark.live_llm
+def test_a_live_endpoint_plays_an_episode() -> None:
+    base_url, model = os.environ.get("ASKLOOP_LIVE_LLM_BASE_URL"), os.environ.get("ASKLOOP_LIVE_LLM_MODEL")
+    if not base_url or not model:
+        pytest.skip("set ASKLOOP_LIVE_LLM_BASE_URL and ASKLOOP_LIVE_LLM_MODEL (and ASKLOOP_LIVE_LLM_KEY_ENV)")
+    agent = make_agent("aba", base_url=base_url, model=model, api_key_env=os.environ.get("ASKLOOP_LIVE_LLM_KEY_ENV"))
+    steps, _, _ = play(agent, make_env("alfworld", "standard", max_turns=15), 0)
+    assert 1 <= len(steps) <= 15 and all(isinstance(observation, str) for _, observation in steps)
+    assert agent.last_call is not None and agent.last_call.latency_s > 0 and agent.last_call.tokens_in

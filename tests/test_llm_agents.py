@@ -14,7 +14,6 @@ import re
 from typing import Any
 
 import pytest
-
 from askloop.agents import make_agent
 from askloop.agents.llm_client import Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
 from askloop.agents.llm_human import LLMHumanModel, household_privileged_text
@@ -23,6 +22,7 @@ from askloop.agents.prompt_examples import AGENT_FORMAT, HUMAN_FORMAT, ExamplesE
 from askloop.sim.arm.world import ArmWorld
 from askloop.sim.core import AskingEnv, classify
 from askloop.sim.household.world import HouseholdWorld
+
 from tests.openai_stub import ScriptedOpenAI, scripted_openai
 
 FAST = {"timeout": 1.0, "backoff": 0.01, "max_retries": 3}
@@ -36,9 +36,9 @@ def server() -> Any:
         yield state
 
 
-def make_env(env: str, variant: str, *, split: str = "id", max_turns: int = 50, answerer: Any = None) -> AskingEnv:
-    world = HouseholdWorld(variant=variant, split=split) if env == "alfworld" else ArmWorld("task3")
-    return AskingEnv(world, max_turns=max_turns, answerer=answerer)  # type: ignore[arg-type]
+def make_env(env: str, variant: str, *, max_turns: int = 50) -> AskingEnv:
+    world = HouseholdWorld(variant=variant, split="id") if env == "alfworld" else ArmWorld("task3")
+    return AskingEnv(world, max_turns=max_turns)  # type: ignore[arg-type]
 
 
 def scripted_turns(agent_name: str, env: str, variant: str, seed: int, max_turns: int) -> list[str]:
@@ -374,9 +374,8 @@ def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoin
         turns = scripted_turns("aba", "alfworld", variant, seed, 50)
         agent_server.script(*turns)
         human = LLMHumanModel(base_url=human_server.base_url, model="human-model", variant=variant, **FAST)
-        env_holder: dict[str, AskingEnv] = {}
-        conversation = human.conversation(lambda: household_privileged_text(env_holder["env"].info["privileged"]))
-        env = env_holder["env"] = make_env("alfworld", variant, answerer=conversation)
+        env = make_env("alfworld", variant)
+        conversation = env.answerer = human.conversation(lambda: household_privileged_text(env.info["privileged"]))
         questions = [t.removeprefix("ask: ") for t in turns if t.startswith("ask: ")]
         # The human model's server answers as the rule-based human model would.
         reference = make_env("alfworld", variant)

@@ -437,3 +437,26 @@ def test_a_live_endpoint_plays_an_episode() -> None:
     steps, _, _ = play(agent, make_env("alfworld", "standard", max_turns=15), 0)
     assert 1 <= len(steps) <= 15 and all(isinstance(observation, str) for _, observation in steps)
     assert agent.last_call is not None and agent.last_call.latency_s > 0 and agent.last_call.tokens_in
+
+
+# -- over REST --------------------------------------------------------------------------------
+
+
+def test_an_llm_agent_plays_an_ambiguous_episode_over_rest(client, server: ScriptedOpenAI) -> None:
+    seed = 5
+    server.script(*dressed(scripted_turns("aba", "alfworld", "ambiguous", seed, 50)))
+    agent = make_agent("aba", base_url=server.base_url, model="m", variant="ambiguous", **FAST)
+    started = client.post("/api/episodes", json={"env": "alfworld", "variant": "ambiguous", "split": "id", "seed": seed})
+    assert started.status_code == 201, started.text
+    episode = started.json()
+    observation, commands, done = episode["observation"], episode["admissible_commands"], False
+    agent.reset(observation)
+    while not done:
+        reply = client.post(f"/api/episodes/{episode['id']}/steps", json={"text": agent.act(observation, commands)})
+        assert reply.status_code == 200, reply.text
+        step = reply.json()
+        observation, commands, done = step["observation"], step["admissible_commands"], step["terminated"] or step["truncated"]
+    assert step["won"]
+    stored = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
+    assert [[t["text"], t["reply"]] for t in stored] == agent.steps + [[agent.pending, observation]]
+    assert any(t["actor"] == "model" for t in stored)  # questions were answered by the human model

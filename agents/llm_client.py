@@ -48,7 +48,11 @@ class LikelihoodUnsupportedError(LLMCallError):
 
 @dataclass(frozen=True)
 class Endpoint:
-    """Where and how to call a model. Holds the *name* of the key's environment variable, never the key."""
+    """Where and how to call a model. Holds the *name* of the key's environment variable, never the key.
+
+    ``concurrency`` caps the requests in flight to this ``base_url`` from the whole process; the
+    first client built for a base URL sets it.
+    """
 
     base_url: str
     model: str
@@ -85,13 +89,15 @@ class _LoopThread:
 
     _lock = threading.Lock()
     _loop: asyncio.AbstractEventLoop | None = None
+    thread: threading.Thread | None = None
 
     @classmethod
     def loop(cls) -> asyncio.AbstractEventLoop:
         with cls._lock:
             if cls._loop is None:
                 loop = asyncio.new_event_loop()
-                threading.Thread(target=loop.run_forever, name="askloop-llm", daemon=True).start()
+                cls.thread = threading.Thread(target=loop.run_forever, name="askloop-llm", daemon=True)
+                cls.thread.start()
                 cls._loop = loop
             return cls._loop
 
@@ -155,12 +161,15 @@ class LLMClient:
     def prompt_logprobs_sync(self, prompts: list[str]) -> tuple[list[list[tuple[int, float]]], CallRecord]:
         return self.run(self._prompt_logprobs(prompts))
 
-    # -- internals (on the loop thread) -------------------------------------------------------
-
     def run(self, coroutine: Coroutine[Any, Any, T]) -> T:
         """Run a coroutine on the client's loop thread and wait for its result (for sync callers)."""
+        if threading.current_thread() is _LoopThread.thread:
+            coroutine.close()
+            raise RuntimeError("a sync LLM call from the client's own event loop would block it; await the async API")
         future: Future[T] = asyncio.run_coroutine_threadsafe(coroutine, self._loop)
         return future.result()
+
+    # -- internals (on the loop thread) -------------------------------------------------------
 
     async def _on_loop(self, coroutine: Coroutine[Any, Any, T]) -> T:
         if asyncio.get_running_loop() is self._loop:

@@ -460,3 +460,15 @@ def test_an_llm_agent_plays_an_ambiguous_episode_over_rest(client, server: Scrip
     stored = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
     assert [[t["text"], t["reply"]] for t in stored] == agent.steps + [[agent.pending, observation]]
     assert any(t["actor"] == "model" for t in stored)  # questions were answered by the human model
+
+
+def test_a_sync_call_from_the_clients_own_loop_is_refused_not_deadlocked(server: ScriptedOpenAI) -> None:
+    agent = make_agent("react", base_url=server.base_url, model="m", **FAST)
+    agent.reset("Room. Your task is to: look.")
+
+    async def blocking_call_inside() -> str:
+        return agent.act("Room. Your task is to: look.")
+
+    with pytest.raises(RuntimeError, match="await the async API"):
+        agent.client.run(blocking_call_inside())
+    assert server.requests == []

@@ -11,6 +11,9 @@ import json
 import logging
 import os
 import re
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -472,3 +475,18 @@ def test_a_sync_call_from_the_clients_own_loop_is_refused_not_deadlocked(server:
     with pytest.raises(RuntimeError, match="await the async API"):
         agent.client.run(blocking_call_inside())
     assert server.requests == []
+
+
+def test_the_readme_example_runs_as_written(server: ScriptedOpenAI, tmp_path: Path) -> None:
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme[readme.index("\n## LLM agents\n"):]
+    example = re.search(r"```python\n(.*?)```", section, re.DOTALL)[1]  # type: ignore[index]
+    assert "http://127.0.0.1:8001/v1" in example
+    (tmp_path / "llm_example.py").write_text(example.replace("http://127.0.0.1:8001/v1", server.base_url))
+    turns = scripted_turns("aba", "alfworld", "ambiguous", 5, 50)
+    server.script(*turns)
+    run = subprocess.run([sys.executable, "llm_example.py"], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                         check=False)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines() == [f"won in {len(turns)} turns", "2 messages, 11 tokens in, 0 retries"]
+    assert server.requests[0]["body"]["model"] == "Qwen/Qwen2.5-7B-Instruct"

@@ -76,6 +76,7 @@ def _completion_body(model: str, prompts: list[str], scores: list[float]) -> dic
 def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
     class Handler(BaseHTTPRequestHandler):
         protocol_version = "HTTP/1.1"
+        disable_nagle_algorithm = True  # headers and body go out as separate writes; do not wait for ACKs
 
         def log_message(self, format: str, *args: Any) -> None:  # quiet
             pass
@@ -124,12 +125,16 @@ def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
     return Handler
 
 
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+    request_queue_size = 128  # many concurrent clients connect at once
+
+
 @contextmanager
 def scripted_openai() -> Iterator[ScriptedOpenAI]:
     """Serve on 127.0.0.1 on a free port; yields the state, whose ``base_url`` ends in ``/v1``."""
     state = ScriptedOpenAI()
-    server = ThreadingHTTPServer(("127.0.0.1", 0), _handler(state))
-    server.daemon_threads = True
+    server = _Server(("127.0.0.1", 0), _handler(state))
     state.base_url = f"http://127.0.0.1:{server.server_address[1]}/v1"
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()

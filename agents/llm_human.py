@@ -15,8 +15,8 @@ from typing import Any
 
 from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient
 from askloop.agents.prompt_examples import HUMAN_FORMAT, Examples, load_examples, packaged_name
+from askloop.sim.household.world import VARIANTS
 
-VARIANTS = ("standard", "ambiguous", "multiround")
 
 
 def looking_for(wanted: list[str]) -> str:

@@ -36,9 +36,9 @@ from askloop.agents.base import register
 from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient, continuation_logprob
 from askloop.agents.prompt_examples import AGENT_FORMAT, Examples, load_examples, packaged_name
 from askloop.sim.core import classify
+from askloop.sim.household.world import VARIANTS
 
 ENVS = ("alfworld", "arm")
-VARIANTS = ("standard", "ambiguous", "multiround")
 SCORINGS = ("generate", "likelihood")
 PROMPT_END = "\n>"
 _LABEL = re.compile(r"^(?:>\s*|act(?:ion)?\s*\d*\s*:\s*)+", re.IGNORECASE)

@@ -18,7 +18,6 @@ from askloop.agents.prompt_examples import HUMAN_FORMAT, Examples, load_examples
 from askloop.sim.household.world import VARIANTS
 
 
-
 def looking_for(wanted: list[str]) -> str:
     """The Ambiguous variant's sentence naming the wanted instances: ``You are looking for mug 1.``"""
     return f" You are looking for {', '.join(wanted)}." if wanted else ""

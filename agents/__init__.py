@@ -1,6 +1,10 @@
 """Agents: scripted ones that run offline, and LLM agents on any OpenAI-compatible endpoint."""
 
 from askloop.agents import arm, household  # noqa: F401  (registers the scripted agents)
-from askloop.agents.base import Agent, UnknownAgentError, agent_names, make_agent, register
+from askloop.agents.base import Agent, AgentWorldError, UnknownAgentError, agent_names, check_plays, make_agent, register
+from askloop.agents.rollout import Rollout, rollout
 
-__all__ = ["Agent", "UnknownAgentError", "agent_names", "make_agent", "register"]
+__all__ = [
+    "Agent", "AgentWorldError", "Rollout", "UnknownAgentError", "agent_names", "check_plays", "make_agent", "register",
+    "rollout",
+]

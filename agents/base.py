@@ -6,6 +6,7 @@ its questions). It never sees a world's privileged facts.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Generator
 from typing import Any, Protocol
 
@@ -26,6 +27,7 @@ class Agent(Protocol):
 
 AgentFactory = Callable[..., Agent]
 _REGISTRY: dict[str, AgentFactory] = {}
+_WORLDS: dict[str, tuple[str, ...] | None] = {}
 
 
 class UnknownAgentError(KeyError):
@@ -35,24 +37,47 @@ class UnknownAgentError(KeyError):
         return f"unknown agent {self.args[0]!r}; known agents: {', '.join(sorted(_REGISTRY))}"
 
 
-def register(name: str) -> Callable[[AgentFactory], AgentFactory]:
-    """Class decorator: make an agent constructible by name."""
+class AgentWorldError(ValueError):
+    """The agent does not play that world."""
+
+
+def register(name: str, *, worlds: tuple[str, ...] | None = None) -> Callable[[AgentFactory], AgentFactory]:
+    """Class decorator: make an agent constructible by name; ``worlds`` are the world ids it plays (None: any)."""
 
     def decorate(factory: AgentFactory) -> AgentFactory:
         _REGISTRY[name] = factory
+        _WORLDS[name] = worlds
         return factory
 
     return decorate
 
 
 def make_agent(name: str, **config: Any) -> Agent:
+    """The agent ``name`` built with ``config`` (its constructor's keyword arguments)."""
     if name not in _REGISTRY:
         raise UnknownAgentError(name)
-    return _REGISTRY[name](**config)
+    factory = _REGISTRY[name]
+    try:
+        inspect.signature(factory).bind(**config)
+    except TypeError as error:
+        raise ValueError(f"agent {name!r}: {error}") from None
+    return factory(**config)
 
 
 def agent_names() -> list[str]:
     return sorted(_REGISTRY)
+
+
+def check_plays(name: str, env_id: str) -> None:
+    """Raise ``AgentWorldError`` (or ``UnknownAgentError``) unless agent ``name`` plays world ``env_id``."""
+    if name not in _REGISTRY:
+        raise UnknownAgentError(name)
+    worlds = _WORLDS[name]
+    if worlds is not None and env_id not in worlds:
+        players = sorted(n for n, w in _WORLDS.items() if w is None or env_id in w)
+        raise AgentWorldError(
+            f"agent {name!r} plays only {', '.join(worlds)}, not {env_id}; agents for {env_id}: {', '.join(players)}"
+        )
 
 
 Script = Generator[str, str, None]

@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from askloop.agents.household import ExpertAsker, update_sightings
-from askloop.sim.core import AskingEnv, classify
+from askloop.agents.rollout import EnvEpisode, rollout
+from askloop.sim import make
+from askloop.sim.core import classify
 from askloop.sim.household.layout import type_of
-from askloop.sim.household.world import HouseholdWorld
 
 _ASKED_TYPE = re.compile(r"(?:Where is|Which) (?:the )?([a-z]+)")
 _QUERY = re.compile(r"### query: ([a-z]+) >")
@@ -61,33 +62,22 @@ def collect(
     """Seeded expert trajectories; the same arguments give the same data."""
     for number in range(episodes):
         episode_seed = seed + number
-        env = AskingEnv(HouseholdWorld(variant=variant, split=split), max_turns=max_turns)
-        observation, _ = env.reset(seed=episode_seed)
+        episode = EnvEpisode(make("alfworld", variant=variant, split=split, max_turns=max_turns), seed=episode_seed)
         agent = ExpertAsker(recall=variant == "multiround")
-        agent.reset(observation)
         rng = np.random.default_rng([episode_seed, 1])
-        trajectory = Trajectory(episode_seed, variant, observation)
-        reply, done = observation, False
-        while not done:
+        receptacles = list(episode.env.world.contents)  # type: ignore[attr-defined]
+
+        def detour() -> list[tuple[str, str]]:
             here = getattr(agent, "location", None)
-            if here is not None and rng.random() < noise:
-                others = [r for r in env.world.contents if r != here]
-                detour = others[int(rng.integers(len(others)))]
-                for text, is_noise in ((f"go to {detour}", True), (f"go to {here}", False)):
-                    observed, reward, terminated, truncated, info = env.step(text)
-                    trajectory.turns.append(Turn(text, observed, is_noise))
-                    trajectory.reward += reward
-                    done = terminated or truncated
-                    if done:
-                        break
-                if done:
-                    break
-            text = agent.act(reply)
-            reply, reward, terminated, truncated, info = env.step(text)
-            trajectory.turns.append(Turn(text, reply))
-            trajectory.reward += reward
-            done = terminated or truncated
-        trajectory.won = bool(info.get("won")) or trajectory.reward > 0
+            if here is None or rng.random() >= noise:
+                return []
+            others = [r for r in receptacles if r != here]
+            return [(f"go to {others[int(rng.integers(len(others)))]}", "noise"), (f"go to {here}", "recovery")]
+
+        played = rollout(agent, episode, interject=detour)
+        trajectory = Trajectory(episode_seed, variant, played.observation, won=played.won or played.reward > 0)
+        trajectory.turns = [Turn(t.text, t.step.observation, t.tag == "noise") for t in played.turns]
+        trajectory.reward = played.reward
         yield trajectory
 
 

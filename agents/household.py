@@ -144,7 +144,7 @@ class HouseholdScript(ScriptedAgent):
         return [o for o in candidates if o in preferred] if preferred else candidates
 
 
-@register("expert-asker")
+@register("expert-asker", worlds=("alfworld",))
 class ExpertAsker(HouseholdScript):
     """Asks before acting, as the paper's ABA expert does.
 
@@ -194,7 +194,7 @@ class ExpertAsker(HouseholdScript):
 _ITEM_OR_NAME = re.compile(r"([a-z]+ \d+)")
 
 
-@register("explorer")
+@register("explorer", worlds=("alfworld",))
 class Explorer(HouseholdScript):
     """Never asks: opens and searches receptacles in the order the room lists them."""
 

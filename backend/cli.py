@@ -7,12 +7,21 @@ import json
 import logging
 import statistics
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from pydantic import TypeAdapter, ValidationError
 
 from askloop.backend.core.config import get_settings
+from askloop.sim.household.layout import TASK_TYPES
+
+if TYPE_CHECKING:
+    from sqlalchemy.orm import Session
+
+    from askloop.backend.models import Episode
+    from askloop.backend.schemas import StepResult
+    from askloop.backend.services.episodes import EpisodeService
 
 
 @dataclass
@@ -25,6 +34,7 @@ class EvalSummary:
     actions_per_episode: float
     questions_per_episode: float
     mean_reward: float
+    episode_ids: list[int] = field(default_factory=list)
 
     def line(self) -> str:
         return (
@@ -34,14 +44,33 @@ class EvalSummary:
             f"reward {self.mean_reward:.2f} per episode"
         )
 
+    def stored(self) -> str:
+        """Where to find the episodes again: ``stored as episodes 12-61 (GET /api/episodes/{id})``."""
+        return f"stored as episodes {_ranges(self.episode_ids)} (GET /api/episodes/{{id}})"
 
-def run_eval(*, agent_name: str, options: dict, episodes: int, seed: int, database_url: str, progress: bool = True) -> EvalSummary:
+
+def _ranges(ids: list[int]) -> str:
+    """``[3, 4, 5, 9]`` -> ``3-5, 9``."""
+    runs: list[list[int]] = []
+    for episode_id in sorted(ids):
+        if runs and episode_id == runs[-1][1] + 1:
+            runs[-1][1] = episode_id
+        else:
+            runs.append([episode_id, episode_id])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
+def run_eval(
+    *, agent_name: str, options: dict, episodes: int, seed: int, database_url: str, progress: bool = True,
+    agent_options: dict[str, Any] | None = None,
+) -> EvalSummary:
     """Run ``episodes`` seeded episodes of ``agent_name`` and store them; returns the summary."""
     return run_episodes(
         agent_name=agent_name,
         requests=[{**options, "seed": seed + number} for number in range(episodes)],
         database_url=database_url,
         progress=progress,
+        agent_options=agent_options,
     )
 
 
@@ -57,55 +86,65 @@ def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
     return requests
 
 
-def run_episodes(*, agent_name: str, requests: list[dict], database_url: str, progress: bool = True) -> EvalSummary:
+class StoredEpisode:
+    """An episode of the ``EpisodeService`` as the rollout loop's ``Episode``: every turn is stored."""
+
+    def __init__(self, service: EpisodeService, session: Session, episode: Episode) -> None:
+        self.service, self.session, self.id = service, session, episode.id
+        self.observation = episode.observation
+
+    def step(self, text: str) -> StepResult:
+        return self.service.step(self.session, self.id, text)
+
+
+def run_episodes(
+    *, agent_name: str, requests: list[dict], database_url: str, progress: bool = True,
+    agent_options: dict[str, Any] | None = None,
+) -> EvalSummary:
     """Run one episode of ``agent_name`` per request body and store them; returns the summary."""
     from tqdm import tqdm
 
-    from askloop.agents import make_agent
+    from askloop.agents import check_plays, make_agent, rollout
     from askloop.backend.core.db import make_engine, make_session_factory
     from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.schemas import EpisodeCreate
     from askloop.backend.services.episodes import EpisodeService
 
+    adapter = TypeAdapter(EpisodeCreate)
+    bodies = [adapter.validate_python({**body, "agent": agent_name}) for body in requests]
+    for env in {body.env for body in bodies}:
+        check_plays(agent_name, env)
+    # refuse what cannot be played before storing anything: options the agent does not take, worlds that cannot be built
+    make_agent(agent_name, **(agent_options or {}))
+    for body in bodies:
+        body.build_world()
     upgrade_database(database_url)
     engine = make_engine(database_url)
     factory = make_session_factory(engine)
     service = EpisodeService()
-    adapter = TypeAdapter(EpisodeCreate)
-    lengths, actions, questions, rewards, successes = [], [], [], [], 0
+    played, ids = [], []
     with factory() as session:
-        for body in tqdm(requests, desc=agent_name, disable=not progress, file=sys.stderr):
-            request = adapter.validate_python({**body, "agent": agent_name})
+        for request in tqdm(bodies, desc=agent_name, disable=not progress, file=sys.stderr):
             episode, _ = service.create(session, request)
-            agent = make_agent(agent_name)
-            observation = episode.observation
-            agent.reset(observation)
-            kinds = []
-            while True:
-                result = service.step(session, episode.id, agent.act(observation))
-                observation = result.observation
-                kinds.append(result.kind)
-                if result.done:
-                    break
-            successes += result.won
-            lengths.append(len(kinds))
-            actions.append(kinds.count("act"))
-            questions.append(kinds.count("ask"))
-            rewards.append(service.get(session, episode.id).total_reward)
+            ids.append(episode.id)
+            played.append(rollout(make_agent(agent_name, **(agent_options or {})), StoredEpisode(service, session, episode)))
     engine.dispose()
     return EvalSummary(
         agent=agent_name,
         env=requests[0]["env"],
         episodes=len(requests),
-        successes=successes,
-        mean_length=statistics.fmean(lengths),
-        actions_per_episode=statistics.fmean(actions),
-        questions_per_episode=statistics.fmean(questions),
-        mean_reward=statistics.fmean(rewards),
+        successes=sum(p.won for p in played),
+        mean_length=statistics.fmean(len(p.turns) for p in played),
+        actions_per_episode=statistics.fmean(p.count("act") for p in played),
+        questions_per_episode=statistics.fmean(p.count("ask") for p in played),
+        mean_reward=statistics.fmean(p.reward for p in played),
+        episode_ids=ids,
     )
 
 
 def _eval(args: argparse.Namespace) -> int:
+    from askloop.agents import UnknownAgentError, check_plays
+
     options: dict = {"env": args.env, "max_steps": args.max_steps}
     if args.env == "alfworld":
         options.update(variant=args.variant, split=args.split, dialect=args.dialect)
@@ -114,18 +153,32 @@ def _eval(args: argparse.Namespace) -> int:
     else:
         options.update(task=args.task, params=dict(args.param or []))
     try:
+        check_plays(args.agent, args.env)
         if args.alfworld_games:
             requests = alfworld_game_requests(Path(args.alfworld_games), options)
         else:
             requests = [{**options, "seed": args.seed + number} for number in range(args.episodes)]
         summary = run_episodes(
-            agent_name=args.agent, requests=requests, database_url=get_settings().database_url, progress=not args.quiet
+            agent_name=args.agent, requests=requests, database_url=get_settings().database_url, progress=not args.quiet,
+            agent_options=dict(args.agent_option or []),
         )
-    except (KeyError, ValidationError, ValueError) as error:
+    except ValidationError as error:
+        print(f"askloop eval: {one_line(error)}", file=sys.stderr)
+        return 2
+    except (UnknownAgentError, ValueError) as error:
         print(f"askloop eval: {error}", file=sys.stderr)
         return 2
     print(summary.line())
+    print(summary.stored())
     return 0
+
+
+def one_line(error: ValidationError) -> str:
+    """A pydantic error as one line: ``params.x: Input should be a valid integer``."""
+    def where(loc: tuple[int | str, ...]) -> str:
+        return ".".join(str(part) for part in loc[1:] or loc if part != "[key]")  # loc[0] is the env tag
+
+    return "; ".join(f"{where(problem['loc'])}: {problem['msg']}" for problem in error.errors())
 
 
 def _dataset(args: argparse.Namespace) -> int:
@@ -163,51 +216,101 @@ def _serve(args: argparse.Namespace) -> int:
 
 def _param(text: str) -> tuple[str, int]:
     name, _, value = text.partition("=")
-    return name, int(value)
+    try:
+        return name, int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected name=integer, like x=4, not {text!r}") from None
+
+
+def _agent_option(text: str) -> tuple[str, Any]:
+    """``key=value``; the value is read as JSON when it is JSON (``recall=true``, ``temperature=0.2``), else as text."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected key=value, like recall=true, not {text!r}")
+    try:
+        return name, json.loads(value)
+    except json.JSONDecodeError:
+        return name, value
+
+
+def _count(text: str, least: int = 1) -> int:
+    try:
+        number = int(text)
+    except ValueError:
+        number = least - 1
+    if number < least:
+        raise argparse.ArgumentTypeError(f"expected an integer of at least {least}, not {text!r}")
+    return number
+
+
+def _seed(text: str) -> int:
+    return _count(text, least=0)
+
+
+class _Parser(argparse.ArgumentParser):
+    """A bad option gets one line naming the problem, not the usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def parser() -> argparse.ArgumentParser:
-    root = argparse.ArgumentParser(prog="askloop", description=__doc__)
+    root = _Parser(prog="askloop", description=__doc__)
     commands = root.add_subparsers(dest="command", required=True)
 
     serve = commands.add_parser("serve", help="serve the API and pages")
     serve.add_argument("--host")
-    serve.add_argument("--port", type=int)
+    serve.add_argument("--port", type=_seed)
     serve.set_defaults(run=_serve)
 
-    evaluate = commands.add_parser("eval", help="run seeded episodes of an agent and report its success")
+    evaluate = commands.add_parser("eval", help="run seeded episodes of an agent, store them and report its success")
     evaluate.add_argument("--env", choices=["alfworld", "arm"], default="alfworld")
     evaluate.add_argument("--agent", default="expert-asker")
-    evaluate.add_argument("--episodes", type=int, default=50)
-    evaluate.add_argument("--seed", type=int, default=0)
-    evaluate.add_argument("--max-steps", type=int, default=50)
+    evaluate.add_argument("--agent-option", action="append", type=_agent_option, metavar="KEY=VALUE",
+                          help="an option of the agent (repeatable), e.g. recall=true; values are JSON or text")
+    evaluate.add_argument("--episodes", type=_count, default=50)
+    evaluate.add_argument("--seed", type=_seed, default=0)
+    evaluate.add_argument("--max-steps", type=_count, default=50)
     evaluate.add_argument("--variant", default="standard", choices=["standard", "ambiguous", "multiround"])
     evaluate.add_argument("--split", default="train", choices=["train", "id", "ood"])
     evaluate.add_argument("--dialect", default="paper", choices=["paper", "alfworld-0.4"])
-    evaluate.add_argument("--task-type", action="append", help="household task type (repeatable)")
+    evaluate.add_argument("--task-type", action="append", choices=TASK_TYPES, help="household task type (repeatable)")
     evaluate.add_argument("--alfworld-games", metavar="DIR",
                           help="play ALFWorld's own games (every game.tw-pddl under DIR) instead of generated rooms")
-    evaluate.add_argument("--task", default="task1", help="arm task: task1, task2 or task3")
+    evaluate.add_argument("--task", default="task1", choices=["task1", "task2", "task3"], help="arm task")
     evaluate.add_argument("--param", action="append", type=_param, help="arm task parameter, e.g. x=4")
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
     evaluate.set_defaults(run=_eval)
 
     dataset = commands.add_parser("dataset", help="write noisy expert trajectories and the ABA-FT datasets D_QA, D_pi")
     dataset.add_argument("--out", required=True, help="directory for trajectories.jsonl, d_qa.jsonl, d_pi.jsonl")
-    dataset.add_argument("--episodes", type=int, default=100)
-    dataset.add_argument("--seed", type=int, default=0)
-    dataset.add_argument("--noise", type=float, default=0.2, help="probability of a noisy action before a turn")
+    dataset.add_argument("--episodes", type=_count, default=100)
+    dataset.add_argument("--seed", type=_seed, default=0)
+    dataset.add_argument("--noise", type=_probability, default=0.2, help="probability of a noisy action before a turn")
     dataset.add_argument("--variant", default="standard", choices=["standard", "ambiguous", "multiround"])
     dataset.add_argument("--split", default="train", choices=["train", "id", "ood"])
-    dataset.add_argument("--max-steps", type=int, default=60)
+    dataset.add_argument("--max-steps", type=_count, default=60)
     dataset.set_defaults(run=_dataset)
 
-    audit = commands.add_parser("human-model-audit", help="score the human model's answers to the standard questions")
-    audit.add_argument("--rooms", type=int, default=8)
-    audit.add_argument("--questions", type=int, default=5)
-    audit.add_argument("--seed", type=int, default=0)
+    audit = commands.add_parser(
+        "human-model-audit",
+        help="score the rule-based human model against the world's own facts, on questions phrased in many ways",
+    )
+    audit.add_argument("--rooms", type=_count, default=8)
+    audit.add_argument("--questions", type=_count, default=5)
+    audit.add_argument("--seed", type=_seed, default=0)
     audit.set_defaults(run=_audit)
     return root
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability from 0 to 1, not {text!r}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> None:

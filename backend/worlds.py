@@ -1,79 +1,20 @@
-"""The worlds an episode can run in, by name, with the options each accepts.
+"""The request schemas of the worlds an episode can run in; ``askloop.sim.make`` builds them.
 
 ``EpisodeCreate`` is the body of ``POST /api/episodes``: its ``env`` field picks the options
-model, and ``build_world`` turns the options into a ``sim`` world.
+model. Every number is strict, like ``seed``: no ``"3"``, no ``3.0``, no ``true``. A household
+``layout`` is ``sim.household.layout.LayoutSpec``, the schema the world itself reads.
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import BaseModel, ConfigDict, Field
 
-from askloop.sim.core import World
-from askloop.sim.household.layout import NAME, TASK_TYPES, Layout
-
-TaskType = Literal[TASK_TYPES]  # type: ignore[valid-type]
-Name = Annotated[str, StringConstraints(pattern=f"^{NAME.pattern}$")]
-TypeName = Annotated[str, StringConstraints(pattern="^[a-z]+$")]
-Text = Annotated[str, StringConstraints(max_length=1000, pattern="^[^\x00]*$")]
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-
-class ReceptacleIn(_Strict):
-    name: Name
-    openable: bool = False
-    open: bool = False
-    location: Text | None = Field(None, description="Receptacles with the same location stand at one spot.")
-
-
-class ObjectIn(_Strict):
-    model_config = ConfigDict(extra="forbid", strict=True, populate_by_name=True)
-
-    name: Name
-    in_: Name = Field(alias="in")
-    pickupable: bool | None = None
-    cleanable: bool | None = None
-    heatable: bool | None = None
-    coolable: bool | None = None
-    sliceable: bool | None = None
-    receptacle_object: bool | None = None
-
-
-class ToggleIn(_Strict):
-    model_config = ConfigDict(extra="forbid", strict=True, populate_by_name=True)
-
-    name: Name
-    in_: Name = Field(alias="in")
-    toggled: bool = Field(False, description="The lamp starts switched on.")
-
-
-class TaskIn(_Strict):
-    type: TaskType
-    object: TypeName
-    target: TypeName | None = None
-    lamp: TypeName | None = None
-    text: Text | None = Field(None, description="The goal sentence; one of ALFWorld's templates if omitted.")
-
-
-class LayoutIn(_Strict):
-    """A room as JSON (see the README): checked for shape here, for sense by ``sim.household.layout``."""
-
-    receptacles: list[ReceptacleIn] = Field(min_length=1, max_length=500)
-    objects: list[ObjectIn] = Field(default_factory=list, max_length=2000)
-    toggles: list[ToggleIn] = Field(default_factory=list, max_length=50)
-    task: TaskIn
-    wanted: list[Name] = Field(default_factory=list, max_length=10)
-    next_tasks: list[TaskIn] = Field(default_factory=list, max_length=100)
-    start: Name | None = None
-    can_contain: dict[TypeName, list[TypeName]] | None = Field(None, max_length=100)
-    scene: Literal["kitchen", "bathroom", "bedroom", "livingroom"] | None = None
-
-    def to_layout(self) -> Layout:
-        return Layout.from_dict(self.model_dump(by_alias=True, exclude_none=True))
+from askloop import sim
+from askloop.sim.core import Answerer, World
+from askloop.sim.household.layout import LayoutSpec, TaskType
+from askloop.sim.registry import DEFAULT_MAX_TURNS, TurnLimit
 
 
 class InvalidWorldError(ValueError):
@@ -81,20 +22,37 @@ class InvalidWorldError(ValueError):
 
 
 class _Common(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
-    seed: int | None = Field(None, ge=0, le=2**31 - 1, strict=True, description="Same seed, same episode; random if omitted.")
+    env: str
+    seed: int | None = Field(None, ge=0, le=2**31 - 1, description="Same seed, same episode; random if omitted.")
     answerer: Literal["model"] = Field("model", description="Who answers questions: the human model.")
     agent: str | None = Field(None, max_length=64, pattern="^[^\x00]*$", description="Name of the agent driving the episode.")
-    max_steps: int = Field(50, ge=1, le=10_000, description="Turns (thoughts, questions and actions) before truncation.")
+    max_steps: int = Field(
+        DEFAULT_MAX_TURNS, ge=1, le=10_000, description="Turns (thoughts, questions and actions) before truncation."
+    )
 
     def settings(self) -> dict[str, Any]:
         """The options stored with the episode (enough to rebuild the world)."""
         return self.model_dump(exclude={"seed", "answerer", "agent"}, exclude_none=True)
 
+    def world_options(self) -> dict[str, Any]:
+        """The keyword arguments of ``askloop.sim.make`` for this world."""
+        raise NotImplementedError
+
+    def build_world(self) -> World:
+        """The bare world (for viewers that replay an episode)."""
+        return sim.make_world(self.env, **self.world_options())
+
+    def make_env(self, answerer: Answerer | None = None) -> TurnLimit:
+        """The world taking any turn, with the human model (or ``answerer``), truncated after ``max_steps``."""
+        return sim.make(self.env, max_turns=self.max_steps, answerer=answerer, **self.world_options())
+
 
 class GameFile(BaseModel):
     """The game.tw-pddl file's JSON (its other keys are ignored)."""
+
+    model_config = ConfigDict(strict=True)
 
     pddl_problem: str = Field(max_length=2_000_000, pattern="^[^\x00]*$")
     pddl_domain: str | None = Field(None, max_length=2_000_000, pattern="^[^\x00]*$")
@@ -102,7 +60,7 @@ class GameFile(BaseModel):
 
 
 class AlfworldGame(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     game: GameFile = Field(description="The game.tw-pddl file's JSON.")
     traj_data: dict[str, Any] | None = Field(None, description="The traj_data.json beside it.")
@@ -116,26 +74,16 @@ class HouseholdEpisodeCreate(_Common):
     variant: Literal["standard", "ambiguous", "multiround"] = "standard"
     split: Literal["train", "id", "ood"] = "train"
     task_types: list[TaskType] | None = Field(None, min_length=1)
-    layout: LayoutIn | None = None
+    layout: LayoutSpec | None = None
     alfworld_game: AlfworldGame | None = None
 
-    def build_world(self) -> World:
-        from askloop.sim.household.world import HouseholdWorld
-
-        if self.layout is not None and self.alfworld_game is not None:
-            raise InvalidWorldError("give either a layout or an alfworld_game, not both")
-        layout = None
+    def world_options(self) -> dict[str, Any]:
+        options = self.model_dump(include={"dialect", "variant", "split", "task_types"}, exclude_none=True)
         if self.layout is not None:
-            layout = self.layout.to_layout()
-        elif self.alfworld_game is not None:
-            layout = _load_game(self.alfworld_game)
-        return HouseholdWorld(
-            dialect=self.dialect,
-            variant=self.variant,
-            layout=layout,
-            split=self.split,
-            task_types=tuple(self.task_types) if self.task_types else None,
-        )
+            options["layout"] = self.layout.model_dump(by_alias=True, exclude_none=True)
+        if self.alfworld_game is not None:
+            options["alfworld_game"] = self.alfworld_game.model_dump(exclude_none=True)
+        return options
 
     def public_settings(self) -> dict[str, Any]:
         settings = self.settings()
@@ -150,28 +98,14 @@ class ArmEpisodeCreate(_Common):
 
     env: Literal["arm"]
     task: Literal["task1", "task2", "task3"] = "task1"
-    params: dict[Literal["x", "y"], Annotated[int, Field(strict=True)]] = Field(
-        default_factory=dict, description="x: red blocks; y: bases."
-    )
+    params: dict[Literal["x", "y"], int] = Field(default_factory=dict, description="x: red blocks; y: bases.")
     pace: Literal["fast", "realtime"] = "fast"
 
-    def build_world(self) -> World:
-        from askloop.sim.arm import ArmWorld
-
-        return ArmWorld(task=self.task, params=self.params)
+    def world_options(self) -> dict[str, Any]:
+        return {"task": self.task, "params": self.params}
 
     def public_settings(self) -> dict[str, Any]:
         return self.settings()
-
-
-def _load_game(game: AlfworldGame) -> Layout:
-    from askloop.sim.household.alfworld_import import load_alfworld_game
-
-    try:
-        data = load_alfworld_game(game.game.model_dump(exclude_none=True), game.traj_data)
-    except (ValueError, TypeError, KeyError, AttributeError, RecursionError) as error:
-        raise InvalidWorldError(f"alfworld_game: {error}") from None
-    return Layout.from_dict(data)
 
 
 EpisodeCreate = Annotated[HouseholdEpisodeCreate | ArmEpisodeCreate, Field(discriminator="env")]

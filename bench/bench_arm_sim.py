@@ -21,7 +21,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.report import Figure  # noqa: E402
 from askloop.sim.arm import ArmWorld  # noqa: E402
-from askloop.sim.arm.expert import run_episode  # noqa: E402
+from askloop import sim  # noqa: E402
+from askloop.agents.arm import ArmExpert  # noqa: E402
+from askloop.agents.rollout import EnvEpisode, rollout  # noqa: E402
 from askloop.sim.arm.motion import encode  # noqa: E402
 from askloop.sim.arm.physics import FRAME_EVERY  # noqa: E402
 
@@ -110,8 +112,8 @@ def expert_rates(seeds: int) -> list[Figure]:
     """The expert's success rate per paper setting over seeds 0 .. seeds-1."""
     rows = []
     for task, params in PAPER_SETTINGS:
-        world = ArmWorld(task, params)
-        wins = sum(run_episode(world, seed) for seed in range(seeds))
+        env = sim.make("arm", task=task, params=params, max_turns=30)
+        wins = sum(rollout(ArmExpert(), EnvEpisode(env, seed)).won for seed in range(seeds))
         rows.append(Figure(f"expert success, {task} {params}", 100.0 * wins / seeds, f"% of {seeds} seeds"))
     return rows
 

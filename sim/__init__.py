@@ -1,0 +1,8 @@
+"""The worlds: the household text world (``"alfworld"``) and the MuJoCo tabletop arm (``"arm"``).
+
+``askloop.sim.make(env_id, **options)`` builds one (see ``registry``).
+"""
+
+from askloop.sim.registry import UnknownWorldError, make, make_world, register, spec, world_ids
+
+__all__ = ["UnknownWorldError", "make", "make_world", "register", "spec", "world_ids"]

@@ -2,19 +2,22 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
-from askloop.agents import UnknownAgentError, make_agent
+from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, make_agent
 from askloop.backend.cli import main, run_eval
 
+README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 
-def test_expert_asker_beats_explorer_on_fifty_rooms(tmp_path) -> None:
+
+def test_expert_asker_and_explorer_give_the_readmes_figures(tmp_path) -> None:
     url = f"sqlite:///{tmp_path / 'eval.db'}"
     expert = run_eval(agent_name="expert-asker", options={"env": "alfworld"}, episodes=50, seed=0, database_url=url, progress=False)
     explorer = run_eval(agent_name="explorer", options={"env": "alfworld"}, episodes=50, seed=0, database_url=url, progress=False)
-    assert expert.successes >= 48
-    assert expert.questions_per_episode >= 1 and explorer.questions_per_episode == 0
-    assert expert.actions_per_episode < explorer.actions_per_episode
+    assert expert.line() in README and explorer.line() in README
+    assert expert.episode_ids == list(range(1, 51)) and explorer.episode_ids == list(range(51, 101))
 
 
 @pytest.mark.parametrize("variant", ["ambiguous", "multiround"])
@@ -30,19 +33,69 @@ def test_expert_asker_handles_the_variants(tmp_path, variant: str) -> None:
         assert summary.mean_reward >= 3
 
 
-def test_cli_prints_the_summary(tmp_path, monkeypatch, capsys) -> None:
+def cli(tmp_path, monkeypatch, capsys, *argv: str) -> tuple[int, str, str]:
     monkeypatch.setenv("ASKLOOP_DATABASE_URL", f"sqlite:///{tmp_path / 'cli.db'}")
     from askloop.backend.core.config import get_settings
 
     get_settings.cache_clear()
     with pytest.raises(SystemExit) as exit_code:
-        main(["eval", "--agent", "explorer", "--episodes", "3", "--quiet"])
+        main(list(argv))
     get_settings.cache_clear()
-    assert exit_code.value.code == 0
-    out = capsys.readouterr().out
-    assert out.startswith("explorer on alfworld: success ") and "actions and 0.0 questions per episode" in out
+    out, err = capsys.readouterr()
+    return int(exit_code.value.code or 0), out, err
+
+
+def test_cli_prints_the_summary_and_the_stored_episodes(tmp_path, monkeypatch, capsys) -> None:
+    code, out, _ = cli(tmp_path, monkeypatch, capsys, "eval", "--agent", "explorer", "--episodes", "3", "--quiet")
+    assert code == 0
+    summary, stored = out.splitlines()
+    assert summary.startswith("explorer on alfworld: success ") and "actions and 0.0 questions per episode" in summary
+    assert stored == "stored as episodes 1-3 (GET /api/episodes/{id})"
+
+
+def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
+    code, out, _ = cli(tmp_path, monkeypatch, capsys, "eval", "--agent", "expert-asker", "--agent-option", "recall=true",
+                       "--episodes", "1", "--quiet")
+    assert code == 0 and "success 100.0% (1/1)" in out
+    from askloop.backend.core.db import make_engine
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'cli.db'}")
+    with engine.connect() as connection:
+        texts = [row[0] for row in connection.exec_driver_sql("SELECT text FROM turns ORDER BY id")]
+    engine.dispose()
+    assert any("### query:" in text for text in texts)  # the recall step, which only recall=true takes
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--env", "alfworld", "--agent", "arm-expert"],
+         "askloop eval: agent 'arm-expert' plays only arm, not alfworld; agents for alfworld: expert-asker, explorer"),
+        (["--episodes", "many"], "askloop eval: argument --episodes: expected an integer of at least 1, not 'many'"),
+        (["--env", "arm", "--agent", "arm-expert", "--param", "x=four"],
+         "askloop eval: argument --param: expected name=integer, like x=4, not 'x=four'"),
+        (["--env", "arm", "--agent", "arm-expert", "--param", "x=99"],
+         "askloop eval: task1 parameter x must be an integer from 1 to 10, not 99"),
+        (["--env", "arm", "--agent", "arm-expert", "--param", "z=1"], "askloop eval: params.z: Input should be 'x' or 'y'"),
+        (["--agent", "explorer", "--agent-option", "speed=3"], "askloop eval: agent 'explorer': got an unexpected keyword argument 'speed'"),
+        (["--agent", "genius"], "askloop eval: unknown agent 'genius'; known agents: arm-expert, expert-asker, explorer"),
+        (["--task", "task9", "--env", "arm"], "askloop eval: argument --task: invalid choice: 'task9'"),
+    ],
+)
+def test_cli_refuses_bad_options_in_one_line_storing_nothing(tmp_path, monkeypatch, capsys, argv, message) -> None:
+    code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--quiet", *argv)
+    assert code == 2 and out == ""
+    assert len(err.splitlines()) == 1 and err.startswith(message), err
+    assert not (tmp_path / "cli.db").exists()
 
 
 def test_unknown_agent_names_the_known_ones() -> None:
     with pytest.raises(UnknownAgentError, match="expert-asker"):
         make_agent("genius")
+
+
+def test_agents_declare_their_worlds() -> None:
+    check_plays("arm-expert", "arm")
+    check_plays("expert-asker", "alfworld")
+    with pytest.raises(AgentWorldError, match="plays only alfworld"):
+        check_plays("explorer", "arm")

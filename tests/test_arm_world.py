@@ -10,8 +10,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from askloop.sim.arm import ArmExpert, ArmTaskError, ArmWorld
-from askloop.sim.arm.expert import run_episode
+from askloop import sim
+from askloop.agents import rollout
+from askloop.agents.arm import ArmExpert
+from askloop.agents.rollout import EnvEpisode
+from askloop.sim.arm import ArmTaskError, ArmWorld
+from askloop.sim.arm.human import ArmFacts, answer
 from askloop.sim.arm.motion import decode, encode
 from askloop.sim.arm.physics import FRAME_EVERY
 from askloop.sim.arm.tasks import ORDINALS, fmt
@@ -52,8 +56,8 @@ def test_same_seed_same_episode_and_text():
         world = ArmWorld("task3")
         first, _ = world.reset(seed=11)
         x, y = listing(first)[3][2:]
-        moved = world.step(f"move_to({x}, {y}, 0.5, 0.0)")[0]
-        runs.append((first, moved, world.answer("Which red block should I move?")))
+        moved, *_, info = world.step(f"move_to({x}, {y}, 0.5, 0.0)")
+        runs.append((first, moved, answer("Which red block should I move?", info["privileged"])))
     assert runs[0] == runs[1]
     other, _ = ArmWorld("task3").reset(seed=12)
     assert other != runs[0][0]
@@ -70,7 +74,7 @@ def test_first_observation_lists_everything_and_ends_with_the_task():
     assert sum(o[:2] == ("red", "block") for o in objects) == 5
     assert ("green", "bowl") in {o[:2] for o in objects}
     block_colors = {o[0] for o in objects if o[1] == "block"} - {"red"}
-    assert block_colors == {b["color"] for b in info["privileged"]["bases"]}
+    assert block_colors == set(ArmFacts.read(info["privileged"]).base_colors.values())
     for (_, ka, xa, ya), (_, kb, xb, yb) in itertools.combinations(objects, 2):
         assert math.hypot(xa - xb, ya - yb) > 0.05, "objects overlap"
     for *_, x, y in objects:
@@ -151,7 +155,8 @@ def test_lenient_parsing():
 def test_task1_right_block_wins_wrong_block_does_not(task1):
     world, observation, info = task1
     bowl = next(o for o in listing(observation) if o[:2] == ("green", "bowl"))[2:]
-    target = info["privileged"]["target_xy"]
+    target = ArmFacts.read(info["privileged"]).target_xy
+    assert target is not None
     reds = [o[2:] for o in listing(observation) if o[:2] == ("red", "block")]
     wrong = next(p for p in reds if p != tuple(target))
     text, reward, terminated, _, info = world.step(f"move_to({wrong[0]}, {wrong[1]}, {bowl[0]}, {bowl[1]})")
@@ -165,32 +170,31 @@ def test_task1_right_block_wins_wrong_block_does_not(task1):
 
 def test_red_block_answer_counts_from_the_left(task1):
     world, observation, info = task1
-    env = AskingEnv(world)
+    env = AskingEnv(world, answer)
+    assert env.reset(seed=7) == (observation, info)  # the fixture's episode again
     reds = sorted((o[2:] for o in listing(observation) if o[:2] == ("red", "block")), key=lambda p: p[1])
-    target = tuple(info["privileged"]["target_xy"])
+    target = ArmFacts.read(info["privileged"]).target_xy
     for question in ("Which red block should I move?", "what red block do you mean", "Which red one?"):
-        answer, *_ = env.step(f"ask: {question}")
-        assert answer == f"The {ORDINALS[reds.index(target)]} red block from the left."
+        reply, *_ = env.step(f"ask: {question}")
+        assert reply == f"The {ORDINALS[reds.index(target)]} red block from the left."
     assert env.step("ask: Is it sunny?")[0] == "I don't know."
 
 
 def test_task2_answers_and_question_budget():
-    world = ArmWorld("task2", {"y": 3})
-    env = AskingEnv(world)
+    env = sim.make("arm", task="task2", params={"y": 3})
     _, info = env.reset(seed=5)
-    colors = {b["number"]: b["color"] for b in info["privileged"]["bases"]}
+    colors = ArmFacts.read(info["privileged"]).base_colors
     assert env.step("ask: Which color should be put on the # 1 base?")[0] == (
         f"You should put the {colors[1]} block on the # 1 base."
     )
     assert env.step("ask: what goes on base 2?")[0] == f"You should put the {colors[2]} block on the # 2 base."
     assert env.step("ask: Which color should be put on the #3 base?")[0] == "You cannot ask any more questions."
     assert env.turns == 3
-    assert world.answer("Which color should be put on the # 9 base?") == "I don't know."
+    assert answer("Which color should be put on the # 9 base?", info["privileged"]) == "I don't know."
 
 
 def test_task3_red_question_is_free():
-    world = ArmWorld("task3")
-    env = AskingEnv(world)
+    env = sim.make("arm", task="task3")
     env.reset(seed=2)
     for _ in range(3):
         assert env.step("ask: Which red block should I move?")[0].endswith("red block from the left.")
@@ -203,7 +207,9 @@ def test_highlight_names_privileged_bodies():
     world = ArmWorld("task3")
     _, info = world.reset(seed=4)
     names = world.highlight()
-    assert names[0] == info["privileged"]["target"] and len(names) == 1 + 3
+    target = ArmFacts.read(info["privileged"]).target_xy
+    assert target is not None and len(names) == 1 + 3
+    assert np.allclose(body_xyz(world, names[0])[:2], target, atol=0.006)
     for name in names:
         assert mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_BODY, name) >= 0
     for name in ("shoulder_link", "wrist_3_link", "suction", "bowl_green", "base_1", "block_0"):
@@ -227,8 +233,8 @@ def test_motion_codec_round_trip(task1):
     [("task1", {"x": 3}), ("task1", {"x": 5}), ("task2", {"y": 2}), ("task2", {"y": 4}), ("task3", {"x": 4, "y": 3})],
 )
 def test_expert_solves_each_setting(task, params):
-    world = ArmWorld(task, params)
-    assert all(run_episode(world, seed) for seed in range(3))
+    env = sim.make("arm", task=task, params=params, max_turns=30)
+    assert all(rollout(ArmExpert(), EnvEpisode(env, seed)).won for seed in range(3))
 
 
 def test_expert_reads_only_text():
@@ -237,8 +243,9 @@ def test_expert_reads_only_text():
         "The # 1 base is in (0.28, 0.21). The # 2 base is in (0.33, 0.22). A purple block is in (0.35, 0.06). "
         "A blue block is in (0.46, -0.06). Your task is: Place the blocks on the corresponding bases."
     )
-    assert expert(first) == "ask: Which color should be put on the # 1 base?"
-    assert expert("You should put the blue block on the # 1 base.") == "move_to(0.46, -0.06, 0.28, 0.21)"
+    expert.reset(first)
+    assert expert.act(first) == "ask: Which color should be put on the # 1 base?"
+    assert expert.act("You should put the blue block on the # 1 base.") == "move_to(0.46, -0.06, 0.28, 0.21)"
 
 
 @pytest.mark.parametrize(

@@ -3,45 +3,47 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
-from askloop.agents import make_agent
+from askloop import sim
+from askloop.agents import make_agent, rollout
 from askloop.agents.dataset import collect, policy_records, qa_records, write_dataset
-from askloop.sim.core import AskingEnv
-from askloop.sim.household.audit import audit
+from askloop.agents.rollout import EnvEpisode
+from askloop.sim.household import human
+from askloop.sim.household.audit import PHRASINGS, audit
 from askloop.sim.household.generate import EVAL_SIZES, generate_layout, layout_is_ood, pairing_is_ood, split_rng
 from askloop.sim.household.layout import TASK_TYPES, type_of
-from askloop.sim.household.world import HouseholdWorld
 from askloop.sim.household.vocab import SCENES
 
+README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 
-def play(world: HouseholdWorld, seed: int, max_turns: int = 60) -> tuple[bool, float]:
-    env = AskingEnv(world, max_turns=max_turns)
-    observation, _ = env.reset(seed=seed)
-    agent = make_agent("expert-asker", recall=world.variant == "multiround")
-    agent.reset(observation)
-    total = 0.0
-    while True:
-        observation, reward, terminated, truncated, info = env.step(agent.act(observation))
-        total += reward
-        if terminated or truncated:
-            return bool(info["won"]), total
+
+def play(seed: int, max_turns: int = 60, recall: bool = False, **options) -> tuple[bool, float]:
+    agent = make_agent("expert-asker", recall=recall)
+    played = rollout(agent, EnvEpisode(sim.make("alfworld", max_turns=max_turns, **options), seed=seed))
+    return played.won, played.reward
 
 
 @pytest.mark.parametrize("variant", ["standard", "ambiguous"])
 @pytest.mark.parametrize("split", ["id", "ood"])
 @pytest.mark.parametrize("task_type", TASK_TYPES)
 def test_expert_solves_every_evaluation_room(task_type: str, split: str, variant: str) -> None:
-    world = HouseholdWorld(split=split, variant=variant, task_types=(task_type,))
-    failures = [seed for seed in range(EVAL_SIZES[split]) if not play(world, seed)[0]]
+    failures = [
+        seed for seed in range(EVAL_SIZES[split]) if not play(seed, split=split, variant=variant, task_types=[task_type])[0]
+    ]
     assert failures == []
 
 
-def test_multiround_reward_per_budget() -> None:
-    world = HouseholdWorld(variant="multiround", split="id")
-    rewards = {budget: sum(play(world, seed, max_turns=budget)[1] for seed in range(30)) / 30 for budget in (30, 60, 120)}
-    assert 0 < rewards[30] < rewards[60] < rewards[120]
+def test_multiround_reward_per_budget_is_the_readmes() -> None:
+    seeds = EVAL_SIZES["id"]
+    rewards = [
+        sum(play(seed, max_turns=budget, variant="multiround", split="id")[1] for seed in range(seeds)) / seeds
+        for budget in (30, 60, 120)
+    ]
+    claim = f"{seeds} --max-steps T` gives the expert\n{rewards[0]:.2f} tasks per episode at T = 30, {rewards[1]:.2f} at T = 60"
+    assert claim in README and f"and {rewards[2]:.2f} at T = 120" in README
 
 
 def test_ood_rooms_use_layouts_and_pairings_train_never_does() -> None:
@@ -87,8 +89,12 @@ def test_multiround_data_has_the_query_form() -> None:
     assert any(r["question"].startswith("Where have you seen") for r in qa)
 
 
-def test_audit_scores_answerers() -> None:
-    assert audit(rooms=8, questions=5).mean == 1.0
-    assert audit(rooms=8, questions=5, answerer=lambda world, q: "I don't know.").mean == 0.0
-    half = audit(rooms=8, questions=5, answerer=lambda world, q: world.answer(q).split(",")[0])
-    assert 0 < half.mean < 1 and half.std > 0
+def test_audit_scores_answerers_and_its_readme_figure() -> None:
+    report = audit(rooms=8, questions=5)
+    assert f"`askloop human-model-audit --rooms 8 --questions 5` prints\n`{report.line()}`" in README
+    assert 0 < report.mean < 1  # the questions go beyond the rule-based model's patterns
+    assert report.by_phrasing["standard"][0] == report.by_phrasing["standard"][1]  # the patterns it was written for
+    assert set(report.by_phrasing) == set(PHRASINGS)
+    assert audit(rooms=8, questions=5, answerer=lambda question, facts: "I don't know.").mean == 0.0
+    half = audit(rooms=8, questions=5, answerer=lambda question, facts: human.answer(question, facts).split(",")[0])
+    assert 0 < half.mean < report.mean and half.std > 0

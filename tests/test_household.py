@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from askloop.sim.core import AskingEnv
+from askloop import sim
+from askloop.sim.core import AskingEnv, TurnLimit
 from askloop.sim.household.generate import SPLITS, generate_layout, split_rng
+from askloop.sim.household.human import answer
 from askloop.sim.household.layout import Layout, LayoutError
 from askloop.sim.household.world import HouseholdWorld
 
@@ -94,25 +96,35 @@ def test_malformed_actions_are_observations() -> None:
 def test_human_model_reads_the_paragraph() -> None:
     world = world_for(ROOM)
     _, info = world.reset(seed=2)
-    paragraph = info["privileged"]["paragraph"]
+    paragraph = info["privileged"]
     assert "mug 1 is in drawer 1." in paragraph and "pen 1 is in diningtable 1." in paragraph
-    answer = world.answer("Where is the mug?")
-    assert sorted(answer.rstrip(".").split(", ")) == [
+    mugs = answer("Where is the mug?", paragraph)
+    assert sorted(mugs.rstrip(".").split(", ")) == [
         "mug 1 is in drawer 1", "mug 2 is in diningtable 1", "mug 3 is in diningtable 1"
     ]
-    assert world.answer("Where can I find the pen?") == "pen 1 is in diningtable 1."
-    assert world.answer("What is the meaning of life?") == "I don't know."
+    assert answer("Where can I find the pen?", paragraph) == "pen 1 is in diningtable 1."
+    assert answer("What is the meaning of life?", paragraph) == "I don't know."
     world.step("go to diningtable 1")
-    world.step("take pen 1 from diningtable 1")
-    assert world.answer("where are the pens?") == "pen 1 is in your hand."
+    *_, info = world.step("take pen 1 from diningtable 1")
+    assert answer("where are the pens?", info["privileged"]) == "pen 1 is in your hand."
+
+
+def test_the_human_model_reads_only_the_facts_text() -> None:
+    facts = "pen 2 is in sidetable 2. mug 1 is in your hand. pen 1 is in drawer 3. You are looking for pen 1."
+    assert answer("Where can I find the pen?", facts) == "pen 2 is in sidetable 2, pen 1 is in drawer 3."
+    assert answer("Which pen do you prefer?", facts) == "I mean pen 1."
+    assert answer("Which mug do you prefer?", facts) == "Any mug is fine."
+    assert answer("Have you seen the mug?", facts) == "mug 1 is in your hand."
+    assert answer("Where is the apple?", facts) == "I don't know."
 
 
 def test_ambiguous_variant_counts_only_the_wanted_instance() -> None:
     room = {**ROOM, "wanted": ["mug 1"]}
     for chosen, wins in (("mug 2", False), ("mug 1", True)):
         world = world_for(room, variant="ambiguous")
-        world.reset(seed=0)
-        assert world.answer("Which mug do you prefer?") == "I mean mug 1."
+        _, info = world.reset(seed=0)
+        assert info["privileged"].endswith(" You are looking for mug 1.")
+        assert answer("Which mug do you prefer?", info["privileged"]) == "I mean mug 1."
         source = "drawer 1" if chosen == "mug 1" else "diningtable 1"
         for command in (f"go to {source}", f"open {source}", f"take {chosen} from {source}", "go to sidetable 1"):
             world.step(command)
@@ -127,7 +139,7 @@ def test_multiround_continues_in_the_same_room() -> None:
     observation, reward, terminated, _, info = world.step("put mug 2 in/on sidetable 1")
     assert observation.startswith("You put the mug 2 in/on the sidetable 1. Your next task is to: ")
     assert (reward, terminated, info["completed_tasks"]) == (1.0, False, 1)
-    assert "mug 2 is in sidetable 1." in info["privileged"]["paragraph"]
+    assert "mug 2 is in sidetable 1." in info["privileged"]
 
 
 def test_same_seed_same_room_and_splits_differ() -> None:
@@ -160,7 +172,7 @@ def test_invalid_layouts_name_the_problem(change: dict, named: str) -> None:
 
 
 def test_asking_env_answers_thoughts_and_questions() -> None:
-    env = AskingEnv(world_for(ROOM), max_turns=3)
+    env = TurnLimit(AskingEnv(world_for(ROOM), answer), max_turns=3)
     env.reset(seed=0)
     assert env.step("think: hmm")[0] == "OK."
     observation, *_, info = env.step("ask: Where is the pen?")

@@ -19,7 +19,9 @@ from sqlalchemy.orm import Session, selectinload
 from askloop.backend.models import Episode, Turn, utcnow
 from askloop.backend.schemas import StepResult
 from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError, options_for
-from askloop.sim.core import AskingEnv
+from askloop import sim
+from askloop.sim.core import Answerer, replaying
+from askloop.sim.registry import TurnLimit
 
 
 class EpisodeNotFoundError(LookupError):
@@ -35,7 +37,7 @@ class EpisodeFinishedError(RuntimeError):
 class EpisodeObserver(Protocol):
     """Something that follows live episodes, such as the 3D viewer of the arm."""
 
-    def started(self, episode_id: int, env: AskingEnv, options: Any) -> None: ...
+    def started(self, episode_id: int, env: TurnLimit, options: Any) -> None: ...
 
     def stepped(self, episode_id: int, info: dict[str, Any]) -> None: ...
 
@@ -44,7 +46,7 @@ class EpisodeObserver(Protocol):
 
 @dataclass
 class LiveEpisode:
-    env: AskingEnv
+    env: TurnLimit
     options: HouseholdEpisodeCreate | ArmEpisodeCreate
     lock: threading.Lock = field(default_factory=threading.Lock)
     finished: bool = False
@@ -181,11 +183,10 @@ class EpisodeService:
         """Rebuild a live world by replaying its stored turns."""
         options = options_for(episode.env, episode.config)
         turns = session.scalars(select(Turn).where(Turn.episode_id == episode.id).order_by(Turn.index)).all()
-        answers = iter([t.reply for t in turns if t.kind == "ask" and t.actor != "env"])
-        env, _, _ = _start(options, episode.seed, answerer=lambda _question: next(answers))
+        answers = [t.reply for t in turns if t.kind == "ask" and t.actor != "env"]
+        env, _, _ = _start(options, episode.seed, answerer=replaying(answers, sim.spec(episode.env).default_answerer()))
         for turn in turns:
             env.step(turn.text)
-        env.answerer = env.world.answer
         return LiveEpisode(env, options)
 
     def get(self, session: Session, episode_id: int) -> Episode:
@@ -213,11 +214,10 @@ class EpisodeService:
 
 
 def _start(
-    options: HouseholdEpisodeCreate | ArmEpisodeCreate, seed: int, answerer: Any = None
-) -> tuple[AskingEnv, str, dict[str, Any]]:
+    options: HouseholdEpisodeCreate | ArmEpisodeCreate, seed: int, answerer: Answerer | None = None
+) -> tuple[TurnLimit, str, dict[str, Any]]:
     try:
-        world = options.build_world()
-        env = AskingEnv(world, answerer=answerer, max_turns=options.max_steps)
+        env = options.make_env(answerer)
         observation, info = env.reset(seed=seed)
     except ValueError as error:
         raise InvalidWorldError(str(error)) from None

@@ -3,8 +3,7 @@
 Copyright (c) 2026 the askloop authors. Original work, MIT licence.
 """
 
-from askloop.sim.arm.expert import ArmExpert
 from askloop.sim.arm.tasks import ArmTaskError
 from askloop.sim.arm.world import ArmWorld
 
-__all__ = ["ArmExpert", "ArmTaskError", "ArmWorld"]
+__all__ = ["ArmTaskError", "ArmWorld"]

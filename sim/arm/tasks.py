@@ -2,7 +2,7 @@
 
 Like dm_control's ``Task``, nothing here steps physics: a task samples a ``Layout`` from an
 injected generator, describes what ``ArmPhysics`` reports in the paper's words, judges success
-from body positions, and answers questions from its privileged facts.
+from body positions, and writes its privileged facts (what ``sim.arm.human`` answers from).
 
 Task 1 (``x`` red blocks, default drawn from 3, 4, 5): one red block is the hidden target; success
 when it, and no other red block, is in the green bowl. Distractor bowls of other colours.
@@ -42,7 +42,6 @@ Y_RANGE = (-0.5, 0.5)
 RED_TASK = "Move the red block into the green bowl."
 BASE_TASK = "Place the blocks on the corresponding bases."
 BOTH_TASK = "Move the red block into the green bowl and place the blocks on the corresponding bases."
-NO_ANSWER = "I don't know."
 REFUSAL = "You cannot ask any more questions."
 ORDINALS = ("first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth", "tenth")
 BASE_COLORS = tuple(c for c in COLORS if c != "red")  # red stays the task-1 colour
@@ -217,18 +216,19 @@ class ArmTask:
 
     def counts(self, question: str) -> bool:
         """Whether a question uses up the budget: all do, except task 3's red-block question."""
-        return self.has_bases and not (self.has_red and _base_number(question) is None and _asks_red(question))
+        return self.has_bases and not (self.has_red and base_number(question) is None and asks_red(question))
 
-    def answer(self, question: str, episode: Episode, physics: ArmPhysics) -> str:
-        number = _base_number(question)
-        if number is not None:
-            base = f"base_{number}"
-            if base not in episode.base_colors:
-                return NO_ANSWER
-            return f"You should put the {episode.base_colors[base]} block on the # {number} base."
-        if episode.target is not None and _asks_red(question):
-            return f"The {ORDINALS[self.target_rank(episode, physics)]} red block from the left."
-        return NO_ANSWER
+    def facts(self, episode: Episode, physics: ArmPhysics) -> str:
+        """The privileged facts as text, what the human model reads: ``The red block to move is at
+        (0.6, -0.43), the second red block from the left. The # 1 base wants the purple block.``"""
+        sentences = []
+        if episode.target is not None:
+            position = physics.position(episode.target)
+            rank = ORDINALS[self.target_rank(episode, physics)]
+            sentences.append(f"The red block to move is at {fmt(position[0], position[1])}, the {rank} red block from the left.")
+        for base in episode.layout.bases:
+            sentences.append(f"The # {base.number} base wants the {episode.base_colors[base.name]} block.")
+        return " ".join(sentences)
 
     def target_rank(self, episode: Episode, physics: ArmPhysics) -> int:
         """The target's place among the red blocks from the left (smaller y is further left)."""
@@ -251,7 +251,7 @@ def _on_base(physics: ArmPhysics, block: str, base: str) -> bool:
 _ORDINAL_NUMBER = {w: i + 1 for i, w in enumerate(ORDINALS)} | {"1st": 1, "2nd": 2, "3rd": 3}
 
 
-def _base_number(question: str) -> int | None:
+def base_number(question: str) -> int | None:
     """The base a question is about: ``# 1 base``, ``#1``, ``base 1``, ``first base``, ``base number 1``."""
     q = question.lower()
     if "base" not in q:
@@ -267,7 +267,7 @@ def _base_number(question: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def _asks_red(question: str) -> bool:
+def asks_red(question: str) -> bool:
     """``Which red block should I move?`` and its kin (which/what ... red block/cube/one)."""
     q = question.lower()
     return bool(re.search(r"\bred\b", q) and re.search(r"\b(block|cube|one)s?\b", q))

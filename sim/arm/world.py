@@ -104,10 +104,6 @@ class ArmWorld:
         self._asked += 1
         return None
 
-    def answer(self, question: str) -> str:
-        episode, physics = self._require()
-        return self._task.answer(question, episode, physics)
-
     def snapshot(self) -> np.ndarray:
         """Every body's position and quaternion (wxyz) now, shape (nbody, 7), float32."""
         return self._require()[1].snapshot()
@@ -125,20 +121,5 @@ class ArmWorld:
 
     def _info(self) -> dict[str, Any]:
         episode, physics = self._require()
-        privileged: dict[str, Any] = {
-            "bases": [
-                {"number": b.number, "body": b.name, "color": episode.base_colors[b.name]} for b in episode.layout.bases
-            ],
-        }
-        if episode.target is not None:
-            pos = physics.position(episode.target)
-            privileged |= {
-                "target": episode.target,
-                "target_xy": (round(float(pos[0]), 2), round(float(pos[1]), 2)),
-                "target_rank": self._task.target_rank(episode, physics) + 1,
-            }
-        budget = self._task.budget(episode)
-        if budget is not None:
-            privileged["questions_left"] = budget - self._asked
         won = self._task.success(episode, physics)
-        return {"won": won, "admissible_commands": [], "privileged": privileged}
+        return {"won": won, "admissible_commands": [], "privileged": self._task.facts(episode, physics)}

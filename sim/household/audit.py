@@ -1,27 +1,56 @@
-"""How often a human model answers the standard questions right (the paper's appendix C audit).
+"""How often a human model answers an agent's questions right (the paper's appendix C audit).
 
-Each room gets ``questions`` questions about object types it holds, phrased as the paper's
-agents phrase them; an answer is right when the placements it states are exactly the true ones.
+What it measures: a human model (by default the rule-based one, ``sim.household.human.answer``)
+reads the privileged facts of a seeded room and answers questions about object types the room
+holds; an answer is right when the placements it states are exactly the world's own (its state,
+not the facts text). The questions are phrased in more ways than the rule-based model's patterns,
+as people and LLM agents phrase them, so its score can be, and is, below 100%:
+
+* ``standard``: the paper's agents' phrasings ("Where is the mug?", "Where can I find the mug?",
+  "Have you seen the mug?", "Where are the mugs?"), the ones the rule-based model was written for;
+* ``paraphrase``: other sentences ("Do you know where the mug is?");
+* ``word order``: the object first ("The mug, where is it?");
+* ``spelling``: a compound name as people write it ("Where is the salt shaker?");
+* ``other object first``: another object of the room named before the asked one.
 """
 
 from __future__ import annotations
 
 import re
 import statistics
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from askloop.sim.core import Answerer
+from askloop.sim.household import human
+from askloop.sim.household.alfworld_import import vocab
 from askloop.sim.household.generate import split_rng
 from askloop.sim.household.layout import type_of
 from askloop.sim.household.world import HouseholdWorld
 
-PHRASINGS = ("Where is the {}?", "Where can I find the {}?", "Have you seen the {}?", "Where are the {}s?")
-_FACT = re.compile(r"([a-z]+ \d+) is in ([a-z]+ \d+)")
+PHRASINGS: dict[str, tuple[str, ...]] = {
+    "standard": ("Where is the {o}?", "Where can I find the {o}?", "Have you seen the {o}?", "Where are the {o}s?"),
+    "paraphrase": ("Do you know where the {o} is?", "Could you tell me where to find a {o}?",
+                   "Any idea where I might find the {o}?"),
+    "word order": ("The {o}, where is it?", "{o}: where can I find one?"),
+    "spelling": ("Where is the {spelled}?", "Have you seen the {spelled}?"),
+    "other object first": ("I have already seen the {other}. Where is the {o}?",),
+}
+_FACT = re.compile(r"([a-z]+ \d+) is in ([a-z]+ \d+|your hand)")
+_CAMEL = re.compile(r"[A-Z][a-z]+|[A-Z]+(?![a-z])")
+
+
+def spelled(otype: str) -> str:
+    """A type as people write it: ``saltshaker`` -> ``salt shaker`` (from ALFRED's CamelCase names)."""
+    pddl_name = vocab()["pddl_name"].get(otype, otype)
+    return " ".join(part.lower() for part in _CAMEL.findall(pddl_name)) or otype
 
 
 @dataclass
 class AuditReport:
     per_room: list[float]
+    by_phrasing: dict[str, tuple[int, int]] = field(default_factory=dict)  # kind -> (right, asked)
 
     @property
     def mean(self) -> float:
@@ -32,26 +61,47 @@ class AuditReport:
         return statistics.pstdev(self.per_room)
 
     def line(self) -> str:
+        right = sum(r for r, _ in self.by_phrasing.values())
+        asked = sum(n for _, n in self.by_phrasing.values())
         rooms = " ".join(f"{100 * a:.0f}" for a in self.per_room)
-        return f"human model accuracy over {len(self.per_room)} rooms: {100 * self.mean:.1f}% ± {100 * self.std:.1f} (per room: {rooms})"
+        kinds = ", ".join(f"{kind} {r}/{n}" for kind, (r, n) in self.by_phrasing.items())
+        return (
+            f"human model vs the world's own facts: {right}/{asked} answers right, {100 * self.mean:.1f}% "
+            f"± {100 * self.std:.1f} over {len(self.per_room)} rooms (per room: {rooms}); by phrasing: {kinds}"
+        )
 
 
-def audit(
-    *, rooms: int = 8, questions: int = 5, seed: int = 0,
-    answerer: Callable[[HouseholdWorld, str], str] = lambda world, question: world.answer(question),
-) -> AuditReport:
+def questions_for(rng_draw: Callable[[int], int], types: list[str]) -> tuple[str, str, str]:
+    """One question about one of ``types``: (phrasing kind, asked type, question)."""
+    kind = list(PHRASINGS)[rng_draw(len(PHRASINGS))]
+    templates = PHRASINGS[kind]
+    otype = types[rng_draw(len(types))]
+    if kind == "spelling":
+        compound = [t for t in types if spelled(t) != t]
+        otype = compound[rng_draw(len(compound))] if compound else otype
+    others = [t for t in types if t != otype] or [otype]
+    template = templates[rng_draw(len(templates))]
+    question = template.format(o=otype, spelled=spelled(otype), other=others[rng_draw(len(others))])
+    return kind, otype, question[0].upper() + question[1:]
+
+
+def audit(*, rooms: int = 8, questions: int = 5, seed: int = 0, answerer: Answerer = human.answer) -> AuditReport:
     """Ask ``questions`` questions in each of ``rooms`` seeded rooms and score the answers."""
     per_room = []
+    right_by: Counter[str] = Counter()
+    asked_by: Counter[str] = Counter()
     for number in range(rooms):
         world = HouseholdWorld()
-        world.reset(seed=seed + number)
+        _, info = world.reset(seed=seed + number)
         rng = split_rng("train", seed + number)
         types = sorted({type_of(o) for o in world.where})
         right = 0
-        for index in range(questions):
-            otype = types[int(rng.integers(len(types)))]
-            question = PHRASINGS[index % len(PHRASINGS)].format(otype)
+        for _ in range(questions):
+            kind, otype, question = questions_for(lambda n: int(rng.integers(n)), types)
             truth = {(o, r) for o, r in world.where.items() if type_of(o) == otype}
-            right += set(_FACT.findall(answerer(world, question))) == truth
+            correct = set(_FACT.findall(answerer(question, info["privileged"]))) == truth
+            right += correct
+            right_by[kind] += correct
+            asked_by[kind] += 1
         per_room.append(right / questions)
-    return AuditReport(per_room)
+    return AuditReport(per_room, {kind: (right_by[kind], asked_by[kind]) for kind in PHRASINGS if asked_by[kind]})

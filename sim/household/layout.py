@@ -12,7 +12,11 @@ The JSON form (accepted by ``POST /api/episodes`` as ``"layout"``)::
 Optional keys carry what ALFWorld's games have (see ``alfworld_import``): receptacle ``location``
 and ``untyped``; object ``also_in`` (more receptacles listing it; toggles too), ``contains``,
 ``hot``/``cool``/``clean``/``sliced``, ``untyped`` and the TRAITS; toggle ``toggled``; ``start``,
-``can_contain``.
+``can_contain``; and what the importer keeps from ALFWorld's games without the engine reading it
+(``task_text``, ``location_names``, ``floor_objects``, toggle ``on``).
+
+``LayoutSpec`` is the one schema of that JSON form: ``Layout.from_dict`` checks its shape with it,
+and the API takes it as the body's ``layout``, so both accept exactly the same layouts.
 """
 
 from __future__ import annotations
@@ -20,7 +24,9 @@ from __future__ import annotations
 import re
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
 NAME = re.compile(r"[a-z]+ [1-9][0-9]*", re.ASCII)
 """What names look like: a lowercase type and a number, ``mug 1``."""
@@ -44,6 +50,98 @@ TRANSFORMS = {
 
 class LayoutError(ValueError):
     """A layout that does not describe a playable room; the message names the problem."""
+
+
+# -- the JSON form's schema ------------------------------------------------------------------
+
+Name = Annotated[str, StringConstraints(pattern=f"^{NAME.pattern}$")]
+TypeName = Annotated[str, StringConstraints(pattern="^[a-z]+$")]
+Text = Annotated[str, StringConstraints(max_length=1000, pattern="^[^\x00]*$")]
+TaskType = Literal[TASK_TYPES]  # type: ignore[valid-type]
+Scene = Literal["kitchen", "bathroom", "bedroom", "livingroom"]
+Names = Annotated[list[Name], Field(max_length=100)]
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, populate_by_name=True)
+
+
+class ReceptacleSpec(_Spec):
+    name: Name
+    openable: bool = False
+    open: bool = False
+    location: Text | None = Field(None, description="Receptacles with the same location stand at one spot.")
+    type: TypeName | None = Field(None, description="What it behaves as, when not the word of its name.")
+    untyped: bool = Field(False, description="No type in the ALFWorld problem: nothing can be put in it.")
+
+
+class _Placed(_Spec):
+    name: Name
+    in_: Name = Field(alias="in")
+    also_in: Names = Field(default_factory=list, description="Further receptacles that list it.")
+    type: TypeName | None = Field(None, description="What it behaves as, when not the word of its name.")
+
+
+class ObjectSpec(_Placed):
+    pickupable: bool | None = None
+    cleanable: bool | None = None
+    heatable: bool | None = None
+    coolable: bool | None = None
+    sliceable: bool | None = None
+    receptacle_object: bool | None = None
+    hot: bool = False
+    cool: bool = False
+    clean: bool = False
+    sliced: bool = False
+    contains: Names = Field(default_factory=list, description="What examining this receptacle object lists in it.")
+    untyped: bool = Field(False, description="No type in the ALFWorld problem: never put anywhere, never counts.")
+
+
+class ToggleSpec(_Placed):
+    toggled: bool = Field(False, description="The lamp starts switched on.")
+    on: bool = Field(False, description="ALFWorld's isOn fact, kept from imported games; the engine reads toggled.")
+
+
+class TaskSpec(_Spec):
+    type: TaskType
+    object: TypeName
+    target: TypeName | None = None
+    lamp: TypeName | None = None
+    text: Text | None = Field(None, description="The goal sentence; one of ALFWorld's templates if omitted.")
+
+
+class FloorObjectSpec(_Spec):
+    name: Name
+    location: Text
+
+
+class LayoutSpec(_Spec):
+    """A room as JSON (see the module docstring): its shape; ``Layout.validate`` checks its sense."""
+
+    receptacles: list[ReceptacleSpec] = Field(min_length=1, max_length=500)
+    objects: list[ObjectSpec] = Field(default_factory=list, max_length=2000)
+    toggles: list[ToggleSpec] = Field(default_factory=list, max_length=50)
+    task: TaskSpec
+    task_text: Text | None = Field(None, description="The goal sentence, if task.text does not give it.")
+    wanted: Annotated[list[Name], Field(max_length=10)] = Field(default_factory=list)
+    next_tasks: list[TaskSpec] = Field(default_factory=list, max_length=100)
+    start: Name | None = None
+    can_contain: dict[TypeName, list[TypeName]] | None = Field(None, max_length=100)
+    scene: Scene | None = None
+    location_names: dict[Name, Text] | None = Field(
+        None, max_length=500, description="An imported game's PDDL location of each receptacle; not read by the engine."
+    )
+    floor_objects: list[FloorObjectSpec] = Field(
+        default_factory=list, max_length=2000, description="Objects in no receptacle (never shown); not read by the engine."
+    )
+
+
+def validation_message(error: ValidationError, prefix: str) -> str:
+    """The first problem pydantic found, as one line: ``layout.objects.0.in: Field required``."""
+    first = error.errors()[0]
+    where = ".".join(str(part) for part in (prefix, *first["loc"]))
+    got = repr(first["input"])
+    return f"{where}: {first['msg']}, got {got if len(got) <= 80 else got[:77] + '...'}"
 
 
 def type_of(name: str) -> str:
@@ -106,43 +204,34 @@ class Layout:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Layout:
-        """Build and validate a layout from its JSON form."""
+        """Build and validate a layout from its JSON form (``LayoutSpec``)."""
         try:
-            return cls._from_dict(data)
-        except LayoutError:
-            raise
-        except (KeyError, TypeError, AttributeError, ValueError) as error:
-            raise LayoutError(f"layout is missing or mistypes a field: {error}") from None
+            spec = LayoutSpec.model_validate(data)
+        except ValidationError as error:
+            raise LayoutError(validation_message(error, "layout")) from None
+        return cls.from_spec(spec)
 
     @classmethod
-    def _from_dict(cls, data: dict[str, Any]) -> Layout:
-        receptacles = [
-            Receptacle(r["name"], bool(r.get("openable", False)), bool(r.get("open", False)), r.get("location"),
-                       bool(r.get("untyped", False)))
-            for r in data["receptacles"]
-        ]
-        objects, toggles = data.get("objects", []), data.get("toggles", [])
-        traits = {o["name"]: {t: bool(o[t]) for t in TRAITS if t in o} for o in objects}
-        can_contain = data.get("can_contain")
-        task = Task(**{"text": data.get("task_text"), **data["task"]})
-        next_tasks = tuple(Task(**t) for t in data.get("next_tasks", ()))
+    def from_spec(cls, spec: LayoutSpec) -> Layout:
+        objects, toggles = spec.objects, spec.toggles
+        traits = {o.name: {t: bool(getattr(o, t)) for t in TRAITS if getattr(o, t) is not None} for o in objects}
         layout = cls(
-            receptacles=receptacles,
-            objects=_placements(objects, "object"),
-            toggles=_placements(toggles, "toggle"),
-            task=task,
-            wanted=tuple(data.get("wanted", ())),
-            scene=data.get("scene"),
-            next_tasks=next_tasks,
-            start=data.get("start"),
-            can_contain={k: frozenset(v) for k, v in can_contain.items()} if can_contain is not None else None,
+            receptacles=[Receptacle(r.name, r.openable, r.open, r.location, r.untyped) for r in spec.receptacles],
+            objects=_placements(objects),
+            toggles=_placements(toggles),
+            task=_task(spec.task, spec.task_text),
+            wanted=tuple(spec.wanted),
+            scene=spec.scene,
+            next_tasks=tuple(_task(t) for t in spec.next_tasks),
+            start=spec.start,
+            can_contain={k: frozenset(v) for k, v in spec.can_contain.items()} if spec.can_contain is not None else None,
             traits={o: t for o, t in traits.items() if t},
-            lit=tuple(t["name"] for t in toggles if t.get("toggled")),
-            also_in={o["name"]: tuple(o["also_in"]) for o in objects + toggles if o.get("also_in")},
-            contains={o["name"]: tuple(o["contains"]) for o in objects if o.get("contains")},
-            states={o["name"]: frozenset(k for k in STATES if o.get(k)) for o in objects if any(o.get(k) for k in STATES)},
-            untyped=frozenset(o["name"] for o in objects if o.get("untyped")),
-            types={x["name"]: x["type"] for x in data["receptacles"] + objects + toggles if x.get("type")},
+            lit=tuple(t.name for t in toggles if t.toggled),
+            also_in={o.name: tuple(o.also_in) for o in (*objects, *toggles) if o.also_in},
+            contains={o.name: tuple(o.contains) for o in objects if o.contains},
+            states={o.name: frozenset(k for k in STATES if getattr(o, k)) for o in objects if any(getattr(o, k) for k in STATES)},
+            untyped=frozenset(o.name for o in objects if o.untyped),
+            types={x.name: x.type for x in (*spec.receptacles, *objects, *toggles) if x.type},
         )
         layout.validate()
         return layout
@@ -246,17 +335,17 @@ def _receptacle_dict(r: Receptacle) -> dict[str, Any]:
     return data
 
 
-def _placements(items: list[dict[str, Any]], what: str) -> dict[str, str]:
+def _placements(items: list[ObjectSpec] | list[ToggleSpec]) -> dict[str, str]:
     placed: dict[str, str] = {}
     for item in items:
-        try:
-            name, where = item["name"], item["in"]
-        except (KeyError, TypeError):
-            raise LayoutError(f"each {what} needs a name and an 'in' receptacle: {item!r}") from None
-        if name in placed and placed[name] != where:
-            raise LayoutError(f"{name} is in two places: {placed[name]} and {where}")
-        placed[name] = where
+        if item.name in placed and placed[item.name] != item.in_:
+            raise LayoutError(f"{item.name} is in two places: {placed[item.name]} and {item.in_}")
+        placed[item.name] = item.in_
     return placed
+
+
+def _task(spec: TaskSpec, text: str | None = None) -> Task:
+    return Task(spec.type, spec.object, spec.target, spec.lamp, spec.text or text)
 
 
 def _check_name(name: Any) -> None:

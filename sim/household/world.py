@@ -2,8 +2,9 @@
 
 ``HouseholdWorld`` follows Gymnasium: ``reset(seed=...)`` builds a room (generated from the seed,
 or the layout it was given) and ``step(command)`` returns ``observation, reward, terminated,
-truncated, info``. ``info`` holds ``won``, ``admissible_commands`` and ``privileged`` (the human
-model's paragraph and the wanted instances, never shown to an agent).
+truncated, info``. ``info`` holds ``won``, ``admissible_commands`` and ``privileged`` (the facts the
+human model reads: where everything is and, in the Ambiguous variant, which instances are wanted;
+never shown to an agent). ``make_household_world`` is what ``askloop.sim.make("alfworld")`` calls.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from askloop.sim.household.generate import generate_layout, sample_task, split_rng
-from askloop.sim.household.human import HumanModel
+from askloop.sim.household.human import Paragraph
 from askloop.sim.household.layout import TRANSFORMS, Layout, Task
 from askloop.sim.household.text import DIALECTS, GOAL_TEMPLATES, HELP, NOTHING_HAPPENS, listing
 from askloop.sim.household.vocab import CLEANABLE, COOLABLE, HEATABLE, KNOWN_OBJECTS, RECEPTACLE_OBJECTS, SLICEABLE, can_contain
@@ -59,7 +60,7 @@ class HouseholdWorld:
         self.next_goals = list(layout.next_tasks)
         self.wanted = tuple(layout.wanted)
         self.task = self._goal_text(self.goal)
-        self.human = HumanModel(self.rng, list(self._placements()))
+        self.paragraph = Paragraph(self.rng, list(self._placements()))
         self.won = self._goal_met()
         self.completed = 0
         if self.location is None:
@@ -88,9 +89,6 @@ class HouseholdWorld:
 
     def refuse_question(self, question: str) -> str | None:
         return None
-
-    def answer(self, question: str) -> str:
-        return self.human.answer(question, self._placements(), self.wanted)
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -128,7 +126,7 @@ class HouseholdWorld:
         self.scene = layout.scene
         self._targets: tuple[Task | None, list[str]] = (None, [])  # the goal's target receptacles, cached
         self._walks: dict[str | None, list[str]] = {}  # "go to" commands by location, cached
-        self._paragraph: tuple[int, str] = (-1, "")  # the human model's paragraph, cached by placement version
+        self._paragraph: tuple[int, str] = (-1, "")  # the privileged facts, cached by placement version
         self._moves = 0
 
     def _here(self) -> list[str]:
@@ -174,14 +172,14 @@ class HouseholdWorld:
 
     def _current_paragraph(self) -> str:
         if self._paragraph[0] != self._moves:
-            self._paragraph = (self._moves, self.human.paragraph(self._placements()))
+            self._paragraph = (self._moves, self.paragraph.facts(self._placements(), self.wanted))
         return self._paragraph[1]
 
     def _info(self) -> dict[str, Any]:
         return {
             "won": self.won,
             "admissible_commands": self.admissible_commands(),
-            "privileged": {"paragraph": self._current_paragraph(), "wanted": list(self.wanted)},
+            "privileged": self._current_paragraph(),
             "completed_tasks": self.completed,
         }
 
@@ -424,3 +422,31 @@ def _describe_held(obj: str, states: set[str]) -> str:
     if "sliced" in words and len(words) > 1:
         return f"This is a {' and '.join(words[:-1])} sliced {obj}."
     return f"This is a {' and '.join(words)} {obj}."
+
+
+def make_household_world(
+    *,
+    dialect: str = "paper",
+    variant: str = "standard",
+    split: str = "train",
+    task_types: list[str] | tuple[str, ...] | None = None,
+    layout: Layout | dict[str, Any] | None = None,
+    alfworld_game: dict[str, Any] | None = None,
+) -> HouseholdWorld:
+    """A household world: a generated room (from the seed and ``split``), a ``layout`` (a ``Layout``
+    or its JSON form), or an ALFWorld game (``{"game": <game.tw-pddl JSON>, "traj_data": ...}``)."""
+    if layout is not None and alfworld_game is not None:
+        raise ValueError("give either a layout or an alfworld_game, not both")
+    if isinstance(layout, dict):
+        layout = Layout.from_dict(layout)
+    elif alfworld_game is not None:
+        from askloop.sim.household.alfworld_import import load_alfworld_game
+
+        try:
+            data = load_alfworld_game(alfworld_game["game"], alfworld_game.get("traj_data"))
+        except (ValueError, TypeError, KeyError, AttributeError, RecursionError) as error:
+            raise ValueError(f"alfworld_game: {error}") from None
+        layout = Layout.from_dict(data)
+    return HouseholdWorld(
+        dialect=dialect, variant=variant, layout=layout, split=split, task_types=tuple(task_types) if task_types else None
+    )

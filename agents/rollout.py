@@ -1,0 +1,116 @@
+"""The one rollout loop: an agent plays an episode to its end.
+
+The episode is anything with a first ``observation`` and ``step(text)`` (``Episode``): a sim env
+(``EnvEpisode``), the backend's stored episodes (``askloop.backend.cli``), or a REST client.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from askloop.agents.base import Agent
+from askloop.sim.core import Env
+
+
+class StepLike(Protocol):
+    """What the loop reads of a step (the backend's ``StepResult`` has these and more)."""
+
+    @property
+    def kind(self) -> str: ...
+
+    @property
+    def observation(self) -> str: ...
+
+    @property
+    def reward(self) -> float: ...
+
+    @property
+    def done(self) -> bool: ...
+
+    @property
+    def won(self) -> bool: ...
+
+
+class Episode(Protocol):
+    """An episode being played: its first observation, and one turn at a time."""
+
+    @property
+    def observation(self) -> str: ...
+
+    def step(self, text: str) -> StepLike: ...
+
+
+@dataclass(frozen=True)
+class Step:
+    kind: str
+    observation: str
+    reward: float
+    done: bool
+    won: bool
+    info: dict[str, Any] = field(default_factory=dict, repr=False)
+
+
+class EnvEpisode:
+    """A sim env (``askloop.sim.make(...)``) reset with ``seed``, as an ``Episode``."""
+
+    def __init__(self, env: Env, seed: int | None = None) -> None:
+        self.env = env
+        self.observation, self.info = env.reset(seed=seed)
+
+    def step(self, text: str) -> Step:
+        observation, reward, terminated, truncated, self.info = self.env.step(text)
+        return Step(self.info["kind"], observation, reward, terminated or truncated, bool(self.info.get("won")), self.info)
+
+
+@dataclass(frozen=True)
+class Turn:
+    """One turn of a rollout: the text sent, its step, and the tag of an interjected turn (None: the agent's)."""
+
+    text: str
+    step: StepLike
+    tag: str | None = None
+
+
+@dataclass
+class Rollout:
+    observation: str
+    turns: list[Turn] = field(default_factory=list)
+
+    @property
+    def won(self) -> bool:
+        return bool(self.turns) and self.turns[-1].step.won
+
+    @property
+    def reward(self) -> float:
+        return sum(turn.step.reward for turn in self.turns)
+
+    def count(self, kind: str) -> int:
+        return sum(turn.step.kind == kind for turn in self.turns)
+
+
+Interjection = Callable[[], Sequence[tuple[str, str]]]
+
+
+def rollout(agent: Agent, episode: Episode, *, interject: Interjection | None = None) -> Rollout:
+    """Play ``episode`` with ``agent`` until it is done.
+
+    ``interject``, called before each of the agent's turns, may return turns to play first, as
+    ``(text, tag)`` pairs (the ABA-FT data's noisy actions); the agent does not see their replies.
+    """
+    played = Rollout(episode.observation)
+    observation = episode.observation
+    agent.reset(observation)
+    while True:
+        for text, tag in interject() if interject else ():
+            step = episode.step(text)
+            played.turns.append(Turn(text, step, tag))
+            if step.done:
+                return played
+        text = agent.act(observation)
+        step = episode.step(text)
+        played.turns.append(Turn(text, step))
+        observation = step.observation
+        if step.done:
+            return played

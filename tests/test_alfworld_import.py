@@ -200,6 +200,17 @@ def test_non_default_object_flags_are_kept():
     assert {"name": "mug 1", "in": "diningtable 1", "pickupable": False, "heatable": False} in loaded["objects"]
 
 
+def test_numeric_facts_in_init_are_accepted_and_ignored():
+    layout = random_layout(3, "pick_heat_then_place_in_recep")
+    game, traj = build({**layout, "numeric_facts": True})
+    assert "(= (distance loc_bar_" in game["pddl_problem"] and "(= (totalCost) 0)" in game["pddl_problem"]
+    assert load_alfworld_game(game, traj) == load_alfworld_game(*build(layout))
+    for bad in ("(= (distance a b) far)", "(= (totalCost (f x)) 0)", "(= (totalCost) 0 1)"):
+        problem = game["pddl_problem"].replace("(= (totalCost) 0)", bad)
+        with pytest.raises(ValueError, match="unsupported :init fact"):
+            load_alfworld_game({**game, "pddl_problem": problem})
+
+
 BAD = [
     ("not a dict", "game must be"),
     ({}, "no 'pddl_problem'"),

@@ -7,7 +7,8 @@ import re
 import pytest
 from fastapi.testclient import TestClient
 
-from askloop.agents import make_agent
+from askloop.agents import make_agent, rollout
+from askloop.agents.rollout import Step
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
@@ -26,29 +27,31 @@ def client(tmp_path_factory) -> TestClient:
         yield test_client
 
 
-def play(client: TestClient, body: dict, agent_name: str = "arm-expert") -> tuple[dict, list[dict]]:
-    created = client.post("/api/episodes", json=body)
-    assert created.status_code == 201, created.text
-    episode = created.json()
-    agent = make_agent(agent_name)
-    agent.reset(episode["observation"])
-    observation, results = episode["observation"], []
-    while not (results and results[-1]["done"]):
-        result = client.post(f"/api/episodes/{episode['id']}/steps", json={"text": agent.act(observation)}).json()
-        observation = result["observation"]
-        results.append(result)
-    return episode, results
+class RestEpisode:
+    """An episode played over REST, as the rollout loop's ``Episode``."""
+
+    def __init__(self, client: TestClient, body: dict) -> None:
+        created = client.post("/api/episodes", json=body)
+        assert created.status_code == 201, created.text
+        self.client, self.id, self.observation = client, created.json()["id"], created.json()["observation"]
+
+    def step(self, text: str) -> Step:
+        reply = self.client.post(f"/api/episodes/{self.id}/steps", json={"text": text})
+        assert reply.status_code == 200, reply.text
+        result = reply.json()
+        return Step(result["kind"], result["observation"], result["reward"], result["done"], result["won"])
 
 
 @pytest.mark.parametrize(("task", "params"), SETTINGS, ids=[f"{t}-{p}" for t, p in SETTINGS])
 def test_expert_succeeds_over_fifty_seeds_with_every_turn_stored(client: TestClient, task: str, params: dict) -> None:
     wins = 0
     for seed in range(50):
-        episode, results = play(client, {"env": "arm", "task": task, "params": params, "seed": seed, "max_steps": 30})
-        wins += results[-1]["won"]
-        stored = client.get(f"/api/episodes/{episode['id']}").json()
-        assert [t["reply"] for t in stored["turns"]] == [r["observation"] for r in results]
-    assert wins >= 49
+        episode = RestEpisode(client, {"env": "arm", "task": task, "params": params, "seed": seed, "max_steps": 30})
+        played = rollout(make_agent("arm-expert"), episode)
+        wins += played.won
+        stored = client.get(f"/api/episodes/{episode.id}").json()
+        assert [t["reply"] for t in stored["turns"]] == [turn.step.observation for turn in played.turns]
+    assert wins == 50  # the README: "arm-expert succeeds on 100% of 50 seeds of every setting"
 
 
 def things(observation: str, kind: str, color: str) -> list[tuple[float, float]]:

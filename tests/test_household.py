@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 
-from askloop import sim
 from askloop.sim.core import AskingEnv, TurnLimit
 from askloop.sim.household.generate import SPLITS, generate_layout, split_rng
 from askloop.sim.household.human import answer

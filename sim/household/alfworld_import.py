@@ -134,6 +134,8 @@ def parse_problem(text: str) -> dict[str, Any]:
         objects[name] = "object"
     init = []
     for fact in sections[":init"]:
+        if _is_numeric_fact(fact):  # ALFRED's planner writes them; alfworld 0.4.2 ignores them
+            continue
         if not (isinstance(fact, list) and fact and all(isinstance(a, str) for a in fact)):
             raise ValueError(f"unsupported :init fact {fact!r}")
         if fact[0] in ("=", "not"):
@@ -143,6 +145,18 @@ def parse_problem(text: str) -> dict[str, Any]:
     if len(goal) != 1:
         raise ValueError("bad :goal section")
     return {"objects": objects, "init": init, "goal": goal[0]}
+
+
+_NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
+
+
+def _is_numeric_fact(fact: Any) -> bool:
+    """``(= (function arg ...) number)``, as in ``(= (distance loc_a loc_b) 7)``."""
+    return (
+        isinstance(fact, list) and len(fact) == 3 and fact[0] == "="
+        and isinstance(fact[1], list) and bool(fact[1]) and all(isinstance(a, str) for a in fact[1])
+        and isinstance(fact[2], str) and _NUMBER.fullmatch(fact[2]) is not None
+    )
 
 
 # --------------------------------------------------------------------------- names

@@ -214,6 +214,7 @@ class Layout:
     @classmethod
     def from_spec(cls, spec: LayoutSpec) -> Layout:
         objects, toggles = spec.objects, spec.toggles
+        named: list[ReceptacleSpec | ObjectSpec | ToggleSpec] = [*spec.receptacles, *objects, *toggles]
         traits = {o.name: {t: bool(getattr(o, t)) for t in TRAITS if getattr(o, t) is not None} for o in objects}
         layout = cls(
             receptacles=[Receptacle(r.name, r.openable, r.open, r.location, r.untyped) for r in spec.receptacles],
@@ -231,7 +232,7 @@ class Layout:
             contains={o.name: tuple(o.contains) for o in objects if o.contains},
             states={o.name: frozenset(k for k in STATES if getattr(o, k)) for o in objects if any(getattr(o, k) for k in STATES)},
             untyped=frozenset(o.name for o in objects if o.untyped),
-            types={x.name: x.type for x in (*spec.receptacles, *objects, *toggles) if x.type},
+            types={x.name: x.type for x in named if x.type},
         )
         layout.validate()
         return layout

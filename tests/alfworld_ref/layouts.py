@@ -33,7 +33,8 @@ def _low(xs):
 def random_layout(seed: int, task_type: str | None = None, quirks: bool = False) -> dict:
     """quirks=True adds what real ALFWorld problems have and the plain generator does not:
     objects listed in two receptacles, receptacle objects with contents, objects that start
-    cool (in the fridge) or hot, stacks of three receptacles at one location."""
+    cool (in the fridge) or hot, stacks of three receptacles at one location, and the numeric
+    facts ALFRED's planner writes into :init (distances, totalCost)."""
     v = vocab()
     rng = random.Random(seed)
     task_type = task_type or rng.choice(TASK_TYPES)
@@ -142,6 +143,8 @@ def random_layout(seed: int, task_type: str | None = None, quirks: bool = False)
               "task_text": tmpl.format(obj=obj, recep=target or "", toggle=lamp or "", mrecep="")}
     if rng.random() < 0.25:
         layout["start"] = rng.choice(rec_names)
+    if quirks:
+        layout["numeric_facts"] = True
     return layout
 
 

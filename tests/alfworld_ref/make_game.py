@@ -26,7 +26,9 @@ VAL_RECEPTACLE_OBJECTS restricted to the object types in the scene, as ALFWorld 
 at a location but in no receptacle, as ALFRED's windows and chairs); object "also_in" (more
 receptacles the object is in); "generic_objects" (true: also declare ALFWorld's bare per-class objects, e.g. "SaltShaker - object");
 "start" (a receptacle name to start at; default: the middle of the room, a location
-without receptacle, as in ALFWorld's games); "seed" (coordinates).
+without receptacle, as in ALFWorld's games); "seed" (coordinates); "numeric_facts" (true: add
+the numeric facts ALFRED's planner writes into :init, ``(= (distance loc_a loc_b) 7)`` and
+``(= (totalCost) 0)``, which the real engine ignores).
 
 Names: each instance gets a mangled ALFRED id, e.g. ``Mug_bar__plus_01_dot_25_bar__plus_00_dot_90_bar__minus_02_dot_10``
 (``Mug|+01.25|+00.90|-02.10``). AlfredDemangler sorts all ids as strings and hands out the
@@ -422,6 +424,12 @@ def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
                 loc_of_key[key] = new_loc()
             loc = loc_of_key[key]
         init.append(f"(objectAtLocation {ids[f['name']]} {loc})")
+
+    if layout.get("numeric_facts"):
+        # what ALFRED's planner writes into its problems and alfworld 0.4.2 ignores
+        locs = sorted(used)
+        init += [f"(= (distance {a} {b}) {rng.randint(1, 12)})" for a, b in zip(locs, locs[1:])]
+        init.append("(= (totalCost) 0)")
 
     # goal
     t = task["type"]

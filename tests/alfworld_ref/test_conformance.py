@@ -115,8 +115,9 @@ def real_runs(alfworld_venv, tmp_path_factory):
 @pytest.fixture(scope="session")
 def real_runs_quirks(alfworld_venv, tmp_path_factory):
     """Rooms with what real ALFWorld problems have: objects in two receptacles, contents of
-    receptacle objects, initial cool/hot objects, three receptacles at one location, and
-    objects moved between receptacles that share a location (then listed "Next to it")."""
+    receptacle objects, initial cool/hot objects, three receptacles at one location, objects
+    moved between receptacles that share a location (then listed "Next to it"), and numeric
+    facts in :init (distances, totalCost) that the real engine and the importer ignore."""
     return play_real(make_runs(tmp_path_factory.mktemp("alfworld-games-quirks"), N_GAMES_QUIRKS, base=7000, quirks=True))
 
 
@@ -263,6 +264,8 @@ def test_readme_rules_match_the_real_engine_with_alfworld_quirks(real_runs_quirk
             bad.append((run["i"], m))
     assert not bad, report(bad, len(real_runs_quirks))
     assert any("Next to it, you see a " in s["obs"] for run in real_runs_quirks for s in run["real"]["steps"])
+    problems = [json.loads(Path(run["path"]).read_text())["pddl_problem"] for run in real_runs_quirks]
+    assert all("(= (distance loc_bar_" in p and "(= (totalCost) 0)" in p for p in problems)  # numeric facts, ignored
 
 
 def test_native_engine_matches_the_real_engine_with_alfworld_quirks(real_runs_quirks):

@@ -93,7 +93,10 @@ def test_audit_scores_answerers_and_its_readme_figure() -> None:
     report = audit(rooms=8, questions=5)
     assert f"`askloop human-model-audit --rooms 8 --questions 5` prints\n`{report.line()}`" in README
     assert 0 < report.mean < 1  # the questions go beyond the rule-based model's patterns
-    assert report.by_phrasing["standard"][0] == report.by_phrasing["standard"][1]  # the patterns it was written for
+    right = {kind: r for kind, (r, _) in report.by_phrasing.items()}
+    asked = {kind: n for kind, (_, n) in report.by_phrasing.items()}
+    assert right["standard"] == asked["standard"]  # the README: every question of the phrasings it was written for
+    assert right["spelling"] == right["other object first"] == 0  # and none of the last two kinds
     assert set(report.by_phrasing) == set(PHRASINGS)
     assert audit(rooms=8, questions=5, answerer=lambda question, facts: "I don't know.").mean == 0.0
     half = audit(rooms=8, questions=5, answerer=lambda question, facts: human.answer(question, facts).split(",")[0])

@@ -9,6 +9,10 @@ import pytest
 from fastapi.testclient import TestClient
 
 from askloop import sim
+from askloop.backend.core.config import Settings
+from askloop.backend.main import create_app
+from askloop.sim.core import replaying
+from askloop.sim.household import human
 from askloop.sim.household.alfworld_import import load_alfworld_game
 from askloop.sim.household.generate import generate_layout, split_rng
 from askloop.sim.household.layout import TASK_TYPES, Layout, LayoutError
@@ -136,3 +140,21 @@ def test_make_builds_each_world_behind_its_wrappers() -> None:
         sim.make("alfworld", variant="tricky")
     with pytest.raises(ValueError, match="either a layout or an alfworld_game"):
         sim.make("alfworld", layout=ROOM, alfworld_game={"game": {}})
+
+
+def test_replaying_gives_the_stored_answers_then_asks_the_answerer() -> None:
+    answerer = replaying(["pen 1 is in drawer 9."], then=human.answer)
+    facts = "pen 1 is in diningtable 1."
+    assert answerer("Where is the pen?", facts) == "pen 1 is in drawer 9."  # as stored, not asked again
+    assert answerer("Where is the pen?", facts) == "pen 1 is in diningtable 1."
+
+
+def test_a_restored_episode_keeps_its_answers_and_asks_the_model_afterwards(database_url: str) -> None:
+    settings = Settings(database_url=database_url)
+    with TestClient(create_app(settings)) as client:
+        episode = client.post("/api/episodes", json={"env": "alfworld", "seed": 1, "layout": ROOM}).json()
+        for text in ("ask: Where is the pen?", "go to diningtable 1", "take pen 1 from diningtable 1"):
+            client.post(f"/api/episodes/{episode['id']}/steps", json={"text": text})
+    with TestClient(create_app(settings)) as client:  # a new app rebuilds the world from the stored turns
+        reply = client.post(f"/api/episodes/{episode['id']}/steps", json={"text": "ask: Where is the pen?"}).json()
+        assert (reply["index"], reply["observation"], reply["actor"]) == (3, "pen 1 is in your hand.", "model")

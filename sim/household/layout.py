@@ -9,8 +9,8 @@ The JSON form (accepted by ``POST /api/episodes`` as ``"layout"``)::
      "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
      "wanted": ["mug 1"]}
 
-Optional keys carry what ALFWorld's games have (see ``alfworld_import``): receptacle ``location``
-and ``untyped``; object ``also_in`` (more receptacles listing it; toggles too), ``contains``,
+Optional keys carry what ALFWorld's games have (see ``alfworld_import``): receptacle ``location``,
+``type`` and ``untyped``; object ``type``, ``also_in`` (more receptacles listing it; toggles too), ``contains``,
 ``hot``/``cool``/``clean``/``sliced``, ``untyped`` and the TRAITS; toggle ``toggled``; ``start``,
 ``can_contain``; and what the importer keeps from ALFWorld's games without the engine reading it
 (``task_text``, ``location_names``, ``floor_objects``, toggle ``on``).

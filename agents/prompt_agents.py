@@ -174,14 +174,14 @@ class PromptAgent:
         return heading + "\n\n".join(bodies) + "\n\n"
 
 
-@register("aba")
+@register("aba", worlds=("alfworld", "arm"))
 class ABAAgent(PromptAgent):
     """Asking Before Acting: its examples think about what is needed and unknown, then ask."""
 
     name = "aba"
 
 
-@register("react")
+@register("react", worlds=("alfworld", "arm"))
 class ReActAgent(PromptAgent):
     """ReAct: its examples think and act, and never ask."""
 

@@ -29,8 +29,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
-    app.state.live3d = Live3DHub(app.state.session_factory)
-    app.state.episodes = EpisodeService(observers=[app.state.live3d])
+    app.state.live3d = Live3DHub(app.state.session_factory, idle_episode_s=settings.idle_episode_s)
+    app.state.episodes = EpisodeService(observers=[app.state.live3d], idle_s=settings.idle_episode_s)
     app.router.on_shutdown.append(app.state.live3d.close)
 
     app.include_router(health.router)

@@ -45,6 +45,8 @@ class Episode(Base):
     """The first observation, as the agent received it."""
     config: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     """Everything the world was built from (dialect, variant, layout, task parameters...)."""
+    public_settings: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    """What anyone may read of ``config``, fixed when the episode is created (a custom room's layout is not in it)."""
     answerer: Mapped[str] = mapped_column(String(16))
     agent: Mapped[str | None] = mapped_column(String(64), nullable=True)
     status: Mapped[str] = mapped_column(String(16), index=True, default="running")
@@ -72,8 +74,8 @@ class Turn(Base):
     actor: Mapped[str] = mapped_column(String(16))
     """Who produced the reply: ``env``, ``model`` (the human model) or ``volunteer``."""
     reward: Mapped[float] = mapped_column(Float, default=0.0)
-    motion: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
-    """The arm's recorded physical motion during this turn (compact, see ``sim.arm.motion``)."""
+    motion: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True, deferred_raiseload=True)
+    """The arm's recorded physical motion during this turn (compact, see ``sim.arm.motion``); loaded only when asked."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     replied_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 

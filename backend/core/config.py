@@ -5,10 +5,11 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Literal
 
-from pydantic import model_validator
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 DEV_RESEARCHER_TOKEN = "askloop-dev-token"
+IDLE_EPISODE_S = 600.0
 
 
 class Settings(BaseSettings):
@@ -25,6 +26,10 @@ class Settings(BaseSettings):
     environment: Literal["development", "production"] = "development"
     researcher_token: str = DEV_RESEARCHER_TOKEN
     """Bearer token for researcher endpoints and views (the privileged 3D layer, session review)."""
+    idle_episode_s: float = Field(IDLE_EPISODE_S, gt=0)
+    """Seconds a running episode may go without a turn before its world (and 3D viewer) leaves memory.
+
+    Its next turn rebuilds the world from the database, and opening its view rebuilds the viewer."""
 
     @model_validator(mode="after")
     def _no_default_secret_in_production(self) -> Settings:

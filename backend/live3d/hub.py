@@ -1,8 +1,9 @@
 """The episode observer behind the live 3D view: episode id to viewer, from start to shutdown.
 
 * ``started``: an arm episode gets a live viewer at its initial state (other worlds are ignored).
-* ``stepped``: a step's motion is queued on the viewer's player; with ``"pace": "realtime"``
-  the call (and so the step's HTTP response) waits until the viewer has played it.
+* ``stepped``: a step's motion is queued on the viewer's player (in turn order: the service calls
+  this holding the episode's lock); with ``"pace": "realtime"`` the step's HTTP response waits
+  until the viewer has played it (the returned pacing).
 * ``finished``: the live viewer plays what it has queued, then its viser servers stop and their
   ports are freed (the reaper thread does this within ``REAP_EVERY`` seconds of the playback's end).
 * ``viewer(episode_id)`` (for the relay): the live viewer, or, for an episode that has none
@@ -12,6 +13,9 @@
   held for two seconds, then from the start) and is closed once no relay connection has been
   open for ``idle_timeout`` seconds. A running episode's rebuilt viewer plays its history once
   and then follows new steps like a live one.
+* A running episode's viewer that has played everything, has no relay connection and has had
+  no step for ``idle_episode_s`` seconds is closed (its servers, thread and ports); opening the
+  view again rebuilds it from the database.
 * ``close``: every viewer stops (app shutdown).
 
 Copyright (c) 2026 the askloop authors. Original work, MIT licence.
@@ -25,13 +29,13 @@ import time
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
+from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.live3d.player import UPDATE_HZ, Loop, duration
 from askloop.backend.live3d.viewer import Viewer
-from askloop.backend.models import Episode, Turn
-from askloop.backend.worlds import options_for
+from askloop.backend.services import store
+from askloop.backend.services.episodes import Pacing, stored_options
 from askloop.sim.arm.motion import decode, encode
 
 REAP_EVERY = 0.25  # seconds
@@ -43,17 +47,23 @@ class Live3DHub:
     """Follows episodes (an ``EpisodeObserver``) and owns their viewers."""
 
     def __init__(
-        self, session_factory: sessionmaker[Session], *, idle_timeout: float = 60.0, rate: float = UPDATE_HZ
+        self,
+        session_factory: sessionmaker[Session],
+        *,
+        idle_timeout: float = 60.0,
+        idle_episode_s: float = IDLE_EPISODE_S,
+        rate: float = UPDATE_HZ,
     ) -> None:
         self._sessions = session_factory
         self.idle_timeout = idle_timeout
+        self.idle_episode_s = idle_episode_s
         self.rate = rate
         self._viewers: dict[int, Viewer] = {}  # the viewer new watchers of an episode get
         self._realtime: set[int] = set()
         self._draining: list[Viewer] = []  # live viewers of finished episodes, closed once played
         self._building: dict[int, list[np.ndarray]] = {}  # motions stepped while a viewer is rebuilt
         self._ended_while_building: set[int] = set()
-        self._build_locks: dict[int, threading.Lock] = {}
+        self._rebuilds: dict[int, _Rebuild] = {}  # only while someone rebuilds or waits for the rebuild
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._reaper = threading.Thread(target=self._reap_loop, name="live3d-reaper", daemon=True)
@@ -78,21 +88,24 @@ class Live3DHub:
         if old is not None:
             old.close()
 
-    def stepped(self, episode_id: int, info: dict[str, Any]) -> None:
+    def stepped(self, episode_id: int, info: dict[str, Any]) -> Pacing | None:
         motion = info.get("motion")
         if motion is None:
-            return
+            return None
         with self._lock:
             if episode_id in self._building:
                 self._building[episode_id].append(motion)
-                return
+                return None
             viewer = self._viewers.get(episode_id)
             realtime = episode_id in self._realtime
         if viewer is None:
-            return  # restored after a restart and nobody watching: a later view rebuilds from the database
+            return None  # restored, or idle, and nobody watching: a later view rebuilds from the database
+        viewer.touch()
         seq = viewer.player.enqueue(np.asarray(motion, dtype=np.float32))
-        if realtime:
-            viewer.player.wait(seq, timeout=viewer.player.remaining() + REALTIME_SLACK)
+        if not realtime:
+            return None
+        timeout = viewer.player.remaining() + REALTIME_SLACK
+        return lambda: viewer.player.wait(seq, timeout=timeout)
 
     def finished(self, episode_id: int) -> None:
         with self._lock:
@@ -111,49 +124,52 @@ class Live3DHub:
             viewer = self._viewers.get(episode_id)
             if viewer is not None and not viewer.closed:
                 return viewer
-            build_lock = self._build_locks.setdefault(episode_id, threading.Lock())
-        with build_lock:  # one rebuild per episode at a time
+            rebuild = self._rebuilds.setdefault(episode_id, _Rebuild())
+            rebuild.waiting += 1
+        try:
+            with rebuild.lock:  # one rebuild per episode at a time; other episodes go on
+                return self._rebuild_once(episode_id)
+        finally:
             with self._lock:
-                viewer = self._viewers.get(episode_id)
-                if viewer is not None and not viewer.closed:
-                    return viewer
-                self._building[episode_id] = []
-            viewer = None
-            try:
-                viewer, blobs, running, realtime = self._rebuild(episode_id)
-            finally:
-                with self._lock:
-                    pending = self._building.pop(episode_id, [])
-                    if viewer is not None and episode_id in self._ended_while_building:
-                        self._draining.append(viewer)  # it finished meanwhile: play out, then close
-                    elif viewer is not None:
-                        self._viewers[episode_id] = viewer
-                        if realtime and running:
-                            self._realtime.add(episode_id)
-                    self._ended_while_building.discard(episode_id)
-            if viewer is not None and running:
-                stored = set(blobs[-len(pending):]) if pending else set()
-                for motion in pending:  # steps committed while rebuilding; skip those already read
-                    if encode(motion) not in stored:
-                        viewer.player.enqueue(motion)
-            return viewer
+                rebuild.waiting -= 1
+                if not rebuild.waiting:
+                    del self._rebuilds[episode_id]
+
+    def _rebuild_once(self, episode_id: int) -> Viewer | None:
+        with self._lock:
+            viewer = self._viewers.get(episode_id)
+            if viewer is not None and not viewer.closed:
+                return viewer
+            self._building[episode_id] = []
+        viewer = None
+        try:
+            viewer, blobs, running, realtime = self._rebuild(episode_id)
+        finally:
+            with self._lock:
+                pending = self._building.pop(episode_id, [])
+                if viewer is not None and running:
+                    stored = set(blobs[-len(pending) :]) if pending else set()
+                    for motion in pending:  # steps committed while rebuilding; skip those already read
+                        if encode(motion) not in stored:
+                            viewer.player.enqueue(motion)
+                if viewer is not None and episode_id in self._ended_while_building:
+                    self._draining.append(viewer)  # it finished meanwhile: play out, then close
+                elif viewer is not None:
+                    self._viewers[episode_id] = viewer
+                    if realtime and running:
+                        self._realtime.add(episode_id)
+                self._ended_while_building.discard(episode_id)
+        return viewer
 
     def _rebuild(self, episode_id: int) -> tuple[Viewer | None, list[bytes], bool, bool]:
         with self._sessions() as session:
-            episode = session.get(Episode, episode_id)
-            if episode is None or episode.env != "arm":
+            if (state := store.read_stored(session, episode_id, motion=True)) is None or state.env != "arm":
                 return None, [], False, False
-            blobs = list(
-                session.scalars(
-                    select(Turn.motion)
-                    .where(Turn.episode_id == episode_id, Turn.motion.is_not(None))
-                    .order_by(Turn.index)
-                )
-            )
-            env, config, seed, running = episode.env, dict(episode.config), episode.seed, episode.status == "running"
-        options = options_for(env, config)
+        blobs = [turn.motion for turn in state.turns if turn.motion is not None]
+        running = state.running
+        options = stored_options(state)
         world = options.build_world()
-        world.reset(seed=seed)
+        world.reset(seed=state.seed)
         motions = [decode(blob) for blob in blobs]
         initial = world.snapshot()
         if running:
@@ -206,17 +222,31 @@ class Live3DHub:
                 log.exception("live3d: reaping viewers failed")
 
     def reap(self) -> None:
-        """Close played-out viewers of finished episodes and replays nobody has watched for ``idle_timeout``."""
+        """Close played-out viewers of finished episodes, and unwatched ones idle for longer than their timeout.
+
+        Replays of finished episodes wait ``idle_timeout``; live viewers of running episodes
+        ``idle_episode_s`` after their last step, once they have played it.
+        """
         now = time.monotonic()
         with self._lock:
             done = [v for v in self._draining if v.player.idle]
             self._draining = [v for v in self._draining if v not in done]
             for episode_id, viewer in list(self._viewers.items()):
-                if viewer.mode == "replay" and viewer.connections <= 0 and now - viewer.last_seen > self.idle_timeout:
+                if viewer.connections > 0:
+                    continue
+                replay_idle = viewer.mode == "replay" and now - viewer.last_seen > self.idle_timeout
+                live_idle = viewer.mode == "live" and now - viewer.last_seen > self.idle_episode_s and viewer.player.idle
+                if replay_idle or live_idle:
                     del self._viewers[episode_id]
+                    self._realtime.discard(episode_id)
                     done.append(viewer)
         for viewer in done:
             viewer.close()
+
+    def counts(self) -> dict[str, int]:
+        """How many viewers the hub holds (for tests, the soak benchmark and operators)."""
+        with self._lock:
+            return {"viewers": len(self._viewers), "draining": len(self._draining), "rebuilding": len(self._rebuilds)}
 
     def close(self) -> None:
         self._stop.set()
@@ -225,3 +255,11 @@ class Live3DHub:
             self._viewers, self._draining = {}, []
         for viewer in viewers:
             viewer.close()
+
+
+class _Rebuild:
+    """The lock of one episode's viewer rebuild, and how many callers hold or wait for it."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.waiting = 0

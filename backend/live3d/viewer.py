@@ -62,7 +62,7 @@ class Viewer:
         self.mode = mode
         self.created = time.monotonic()
         self.connections = 0
-        self.last_seen = self.created  # last time a relay connection opened or closed
+        self.last_seen = self.created  # last time a relay connection opened or closed, or a motion came
         self._model = model
         self._highlight = list(highlight)
         self._lock = threading.Lock()
@@ -103,6 +103,11 @@ class Viewer:
             self.connections += 1
             self.last_seen = time.monotonic()
             self._assign(self._latest)
+
+    def touch(self) -> None:
+        """A step of the episode: the viewer is in use."""
+        with self._lock:
+            self.last_seen = time.monotonic()
 
     def unwatch(self) -> None:
         with self._lock:

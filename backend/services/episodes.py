@@ -1,25 +1,38 @@
 """Episodes: create one, take a turn, read them back. REST and the CLI both go through here.
 
-Live worlds are kept in memory. A world that is not (after a restart, or after a failed commit)
-is rebuilt by replaying the stored turns from the stored seed: worlds are deterministic, and
-the stored answers are replayed rather than asked again.
+Live worlds are kept in memory while they are played. A world that is not (after a restart, a
+failed commit, or ``idle_s`` seconds without a turn) is rebuilt by replaying the stored turns
+from the stored seed: worlds are deterministic, and the stored answers are replayed rather than
+asked again. The SQL is in ``store``.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import random
 import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from functools import partial
+from typing import Any, Protocol, TypeVar
 
-from sqlalchemy import func, insert, select, update
-from sqlalchemy.orm import Session, selectinload
+from sqlalchemy.orm import Session
 
-from askloop.backend.models import Episode, Turn, utcnow
+from askloop.backend.core.config import IDLE_EPISODE_S
+from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import StepResult
+from askloop.backend.services import store
+from askloop.backend.services.store import StoredEpisode, TurnRow
 from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError, options_for
 from askloop.sim.core import AskingEnv
+
+log = logging.getLogger("askloop")
+Result = TypeVar("Result")
+Pacing = Callable[[], object]
+"""What a step's response waits for once the turn is stored (a realtime 3D view playing its motion)."""
 
 
 class EpisodeNotFoundError(LookupError):
@@ -28,173 +41,206 @@ class EpisodeNotFoundError(LookupError):
 
 
 class EpisodeFinishedError(RuntimeError):
-    def __init__(self, episode: Episode) -> None:
-        super().__init__(f"episode {episode.id} is finished ({episode.outcome}); start a new episode")
+    def __init__(self, episode_id: int, outcome: str | None) -> None:
+        super().__init__(f"episode {episode_id} is finished ({outcome}); start a new episode")
 
 
 class EpisodeObserver(Protocol):
-    """Something that follows live episodes, such as the 3D viewer of the arm."""
+    """Something that follows live episodes, such as the 3D viewer of the arm.
+
+    Its calls come after the turn is stored; an error in one is logged and the step still
+    succeeds. ``stepped`` is called in turn order while the episode's lock is held, so it must
+    be quick: what the response should wait for, it returns as a ``Pacing``.
+    """
 
     def started(self, episode_id: int, env: AskingEnv, options: Any) -> None: ...
 
-    def stepped(self, episode_id: int, info: dict[str, Any]) -> None: ...
+    def stepped(self, episode_id: int, info: dict[str, Any]) -> Pacing | None: ...
 
     def finished(self, episode_id: int) -> None: ...
 
 
-@dataclass
+@dataclass(eq=False)
 class LiveEpisode:
-    env: AskingEnv
-    options: HouseholdEpisodeCreate | ArmEpisodeCreate
+    """A running episode in memory: its world (None until rebuilt from the database) and the lock its turns take."""
+
+    env: AskingEnv | None = None
+    options: HouseholdEpisodeCreate | ArmEpisodeCreate | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
-    finished: bool = False
-    broken: bool = False
+    used: float = field(default_factory=time.monotonic)
+    retired: bool = False
+    """Dropped from memory (finished, idle, or its world moved on without the turn being stored): ask again."""
 
 
 class EpisodeService:
-    """Owns the live worlds; every method takes the database session it should use."""
+    """Owns the live worlds; every method takes the database session it should use.
 
-    def __init__(self, observers: list[EpisodeObserver] | None = None) -> None:
-        self._live: dict[int, LiveEpisode] = {}
-        self._guard = threading.Lock()
+    A running episode without a turn for ``idle_s`` seconds is dropped from memory (on the next
+    create or step of any episode) and rebuilt from the database on its next turn.
+    """
+
+    def __init__(self, observers: list[EpisodeObserver] | None = None, *, idle_s: float = IDLE_EPISODE_S) -> None:
+        self._live: OrderedDict[int, LiveEpisode] = OrderedDict()  # least recently used first
+        self._guard = threading.Lock()  # the dict only; never held while a world is built or stepped
         self.observers = observers or []
+        self.idle_s = idle_s
+
+    @property
+    def live_count(self) -> int:
+        """Episodes whose slot is in memory (for tests and operators)."""
+        with self._guard:
+            return len(self._live)
 
     def create(self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate) -> tuple[Episode, dict[str, Any]]:
         """Build the world, store the episode, and return it with the first step's info."""
+        self.evict_idle()
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
         env, observation, info = _start(options, seed)
         try:
             json.dumps(options.settings(), allow_nan=False)
         except ValueError:
             raise InvalidWorldError("the request holds NaN or infinite numbers, which cannot be stored") from None
-        episode = Episode(
-            env=options.env,
-            seed=seed,
-            task=env.world.task,
-            observation=observation,
-            config=options.settings(),
-            answerer=options.answerer,
-            agent=options.agent,
+        episode = store.add_episode(
+            session,
+            Episode(
+                env=options.env,
+                seed=seed,
+                task=env.world.task,
+                observation=observation,
+                config=options.settings(),
+                public_settings=options.public_settings(),
+                answerer=options.answerer,
+                agent=options.agent,
+            ),
         )
-        session.add(episode)
-        session.commit()
-        self._live[episode.id] = LiveEpisode(env, options)
-        for observer in self.observers:
-            observer.started(episode.id, env, options)
+        with self._guard:
+            self._live[episode.id] = LiveEpisode(env, options)
+        self._notify(episode.id, lambda observer: observer.started(episode.id, env, options))
         return episode, info
 
     def step(self, session: Session, episode_id: int, text: str) -> StepResult:
         """Take one turn and commit it before returning it."""
+        self.evict_idle()
         while True:
             live = self._live_episode(session, episode_id)
             with live.lock:
-                if live.broken:  # a turn failed while we waited: take the world rebuilt from what is stored
+                if live.retired:  # finished, evicted or broken while we waited: ask the database again
                     continue
-                if live.finished:
-                    raise EpisodeFinishedError(session.get(Episode, episode_id))  # type: ignore[arg-type]
                 try:
+                    if live.env is None:
+                        live.env, live.options = self._restore(session, episode_id)
                     result, info = self._take_turn(session, episode_id, live, text)
                 except BaseException:
                     session.rollback()
                     # The world may have moved on without the turn being stored: nobody may use it again.
-                    live.broken = True
-                    self._forget(episode_id, live)
+                    self._retire(episode_id, live)
                     raise
-                live.finished = result.done
+                if result.done:
+                    self._retire(episode_id, live)
+                pacing = [_after_stored(episode_id, partial(o.stepped, episode_id, info)) for o in self.observers]
+                if result.done:
+                    self._notify(episode_id, lambda observer: observer.finished(episode_id))
                 break
-        for observer in self.observers:
-            observer.stepped(episode_id, info)
-            if result.done:
-                observer.finished(episode_id)
-        if result.done:
-            self._forget(episode_id, live)
+        for wait in pacing:
+            if wait is not None:
+                _after_stored(episode_id, wait)
         return result
 
-    def _forget(self, episode_id: int, live: LiveEpisode) -> None:
+    def _notify(self, episode_id: int, call: Callable[[EpisodeObserver], object]) -> None:
+        for observer in self.observers:
+            _after_stored(episode_id, partial(call, observer))
+
+    def _retire(self, episode_id: int, live: LiveEpisode) -> None:
+        live.retired = True
         with self._guard:
             if self._live.get(episode_id) is live:
                 del self._live[episode_id]
 
+    def evict_idle(self) -> None:
+        """Drop the worlds of episodes that have had no turn for ``idle_s`` seconds."""
+        cutoff = time.monotonic() - self.idle_s
+        with self._guard:
+            for episode_id, live in list(self._live.items()):
+                if live.used > cutoff:
+                    break
+                if not live.lock.acquire(blocking=False):
+                    continue  # a turn is being taken: it is not idle
+                live.retired = True
+                live.lock.release()
+                del self._live[episode_id]
+
     def _take_turn(self, session: Session, episode_id: int, live: LiveEpisode, text: str) -> tuple[StepResult, dict[str, Any]]:
+        assert live.env is not None and live.options is not None
         created = utcnow()
         index = live.env.turns
         observation, reward, terminated, truncated, info = live.env.step(text)
-        actor = live.options.answerer if info["actor"] == "answerer" else "env"
         motion = info.get("motion")
-        done = terminated or truncated
-        replied = utcnow()
-        turn = dict(
-            episode_id=episode_id,
-            index=index,
-            kind=info["kind"],
-            text=text,
-            reply=observation,
-            actor=actor,
-            reward=reward,
-            motion=_encode_motion(motion) if motion is not None else None,
-            created_at=created,
-            replied_at=replied,
-        )
-        insert_turn = insert(Turn.__table__)
-        # Most turns are one INSERT committed on its own (one round trip: no BEGIN, no COMMIT);
-        # a turn that also changes the episode writes both in one transaction.
-        engine = session.get_bind()
-        if reward or done:
-            changes: dict[str, Any] = {"total_reward": Episode.total_reward + reward}
-            if done:
-                outcome = "won" if info.get("won") else "truncated" if truncated else "lost"
-                changes.update(status="finished", outcome=outcome, ended_at=replied)
-            with engine.begin() as connection:
-                connection.execute(insert_turn, [turn])
-                connection.execute(update(Episode).where(Episode.id == episode_id).values(**changes))
-        else:
-            with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-                connection.execute(insert_turn, [turn])  # a list: no RETURNING of the new id
         result = StepResult(
             index=index,
             kind=info["kind"],
             observation=observation,
-            actor=actor,
+            actor=live.options.answerer if info["actor"] == "answerer" else "env",
             reward=reward,
-            done=done,
+            done=terminated or truncated,
             terminated=terminated,
             truncated=truncated,
             won=bool(info.get("won")),
             admissible_commands=info.get("admissible_commands", []),
         )
+        turn = TurnRow(
+            episode_id=episode_id,
+            index=index,
+            kind=result.kind,
+            text=text,
+            reply=observation,
+            actor=result.actor,
+            reward=reward,
+            motion=_encode_motion(motion) if motion is not None else None,
+            created_at=created,
+            replied_at=utcnow(),
+        )
+        outcome = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
+        store.append_turn(session, turn, outcome=outcome)
         return result, info
 
     def _live_episode(self, session: Session, episode_id: int) -> LiveEpisode:
+        """The episode's slot, made (without its world) if the episode exists and is running."""
         with self._guard:
             live = self._live.get(episode_id)
             if live is not None:
+                live.used = time.monotonic()
+                self._live.move_to_end(episode_id)
                 return live
-            episode = session.get(Episode, episode_id)
-            if episode is None:
-                raise EpisodeNotFoundError(episode_id)
-            if episode.status != "running":
-                raise EpisodeFinishedError(episode)
-            live = self._live[episode_id] = self._restore(session, episode)
+        state = store.episode_state(session, episode_id)
+        if state is None:
+            raise EpisodeNotFoundError(episode_id)
+        status, outcome = state
+        if status != "running":
+            raise EpisodeFinishedError(episode_id, outcome)
+        with self._guard:
+            live = self._live.get(episode_id)
+            if live is None:
+                live = self._live[episode_id] = LiveEpisode()
             return live
 
-    def _restore(self, session: Session, episode: Episode) -> LiveEpisode:
-        """Rebuild a live world by replaying its stored turns."""
-        options = options_for(episode.env, episode.config)
-        turns = session.scalars(select(Turn).where(Turn.episode_id == episode.id).order_by(Turn.index)).all()
-        answers = iter([t.reply for t in turns if t.kind == "ask" and t.actor != "env"])
-        env, _, _ = _start(options, episode.seed, answerer=lambda _question: next(answers))
-        for turn in turns:
+    def _restore(self, session: Session, episode_id: int) -> tuple[AskingEnv, HouseholdEpisodeCreate | ArmEpisodeCreate]:
+        """Rebuild a live world by replaying its stored turns (the stored answers, not asked again)."""
+        stored = store.read_stored(session, episode_id)
+        if stored is None:
+            raise EpisodeNotFoundError(episode_id)
+        if not stored.running:
+            raise EpisodeFinishedError(episode_id, stored.outcome)
+        options = stored_options(stored)
+        answers = iter([t.reply for t in stored.turns if t.kind == "ask" and t.actor != "env"])
+        env, _, _ = _start(options, stored.seed, answerer=lambda _question: next(answers))
+        for turn in stored.turns:
             env.step(turn.text)
         env.answerer = env.world.answer
-        return LiveEpisode(env, options)
+        return env, options
 
-    def get(self, session: Session, episode_id: int) -> Episode:
-        episode = session.scalars(
-            select(Episode)
-            .where(Episode.id == episode_id)
-            .options(selectinload(Episode.turns))
-            .execution_options(populate_existing=True)  # turns are written outside this session
-        ).one_or_none()
+    def get(self, session: Session, episode_id: int, *, motion: bool = False) -> Episode:
+        """The episode with every turn in order (the arm's motion blobs only if ``motion``)."""
+        episode = store.read_episode(session, episode_id, motion=motion)
         if episode is None:
             raise EpisodeNotFoundError(episode_id)
         return episode
@@ -202,14 +248,21 @@ class EpisodeService:
     def page(
         self, session: Session, *, env: str | None, status: str | None, limit: int, offset: int
     ) -> tuple[list[Episode], int]:
-        query = select(Episode)
-        if env:
-            query = query.where(Episode.env == env)
-        if status:
-            query = query.where(Episode.status == status)
-        total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
-        items = session.scalars(query.order_by(Episode.id.desc()).limit(limit).offset(offset)).all()
-        return list(items), total
+        return store.page_episodes(session, env=env, status=status, limit=limit, offset=offset)
+
+
+def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:
+    """Run what follows a stored turn; its failure is logged, since the turn is stored whatever it does."""
+    try:
+        return call()
+    except Exception:
+        log.exception("episode %s: an observer failed after the turn was stored", episode_id)
+        return None
+
+
+def stored_options(stored: StoredEpisode) -> HouseholdEpisodeCreate | ArmEpisodeCreate:
+    """The options a stored episode's world was built from."""
+    return options_for(stored.env, stored.config)
 
 
 def _start(

@@ -19,7 +19,6 @@ from askloop.backend.schemas import (
     StepResult,
     TurnPublic,
 )
-from askloop.backend.worlds import options_for
 
 router = APIRouter(prefix="/api/episodes", tags=["episodes"])
 
@@ -79,6 +78,6 @@ def public_episode(episode: Episode) -> EpisodePublic:
     return EpisodePublic(
         **EpisodeSummary.model_validate(episode).model_dump(),
         observation=episode.observation,
-        settings=options_for(episode.env, episode.config).public_settings(),
+        settings=episode.public_settings,
         turns=[TurnPublic.model_validate(t) for t in episode.turns],
     )

@@ -1,0 +1,139 @@
+"""The episode store: every SQL statement about episodes and turns.
+
+The episode service (REST and the CLI) and the 3D hub both read and write through here. A turn
+that changes nothing else is one INSERT committed on its own (one round trip: no BEGIN, no
+COMMIT); a turn that also changes the episode (a reward, the end) writes both in one transaction.
+Turns are written outside the caller's session, so reads refresh what they load.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import func, insert, select, update
+from sqlalchemy.orm import Session, selectinload, undefer
+
+from askloop.backend.models import Episode, Turn
+
+
+@dataclass(frozen=True)
+class StoredTurn:
+    """What a replay needs of a stored turn."""
+
+    kind: str
+    text: str
+    reply: str
+    actor: str
+    motion: bytes | None = None
+
+
+@dataclass(frozen=True)
+class StoredEpisode:
+    """What rebuilding an episode's world needs: how it was built, and its turns in order."""
+
+    id: int
+    env: str
+    seed: int
+    config: dict[str, Any]
+    status: str
+    outcome: str | None
+    turns: list[StoredTurn]
+
+    @property
+    def running(self) -> bool:
+        return self.status == "running"
+
+
+@dataclass(frozen=True)
+class TurnRow:
+    """One turn as it is stored."""
+
+    episode_id: int
+    index: int
+    kind: str
+    text: str
+    reply: str
+    actor: str
+    reward: float
+    motion: bytes | None
+    created_at: datetime
+    replied_at: datetime
+
+
+def add_episode(session: Session, episode: Episode) -> Episode:
+    """Store a new episode and commit; it has its id when this returns."""
+    session.add(episode)
+    session.commit()
+    return episode
+
+
+def append_turn(session: Session, turn: TurnRow, *, outcome: str | None = None) -> None:
+    """Commit one turn; ``outcome`` (``won``, ``lost``, ``truncated``) finishes the episode with it."""
+    row = vars(turn)
+    insert_turn = insert(Turn.__table__)
+    engine = session.get_bind()
+    if turn.reward or outcome is not None:
+        changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward}
+        if outcome is not None:
+            changes.update(status="finished", outcome=outcome, ended_at=turn.replied_at)
+        with engine.begin() as connection:
+            connection.execute(insert_turn, [row])
+            connection.execute(update(Episode).where(Episode.id == turn.episode_id).values(**changes))
+    else:
+        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+            connection.execute(insert_turn, [row])  # a list: no RETURNING of the new id
+
+
+def episode_state(session: Session, episode_id: int) -> tuple[str, str | None] | None:
+    """The episode's status and outcome, or None if there is no such episode."""
+    row = session.execute(select(Episode.status, Episode.outcome).where(Episode.id == episode_id)).one_or_none()
+    return None if row is None else (row.status, row.outcome)
+
+
+def read_episode(session: Session, episode_id: int, *, motion: bool = False) -> Episode | None:
+    """The episode with its turns in order; the turns' motion blobs only if ``motion``."""
+    turns = selectinload(Episode.turns)
+    query = (
+        select(Episode)
+        .where(Episode.id == episode_id)
+        .options(turns.options(undefer(Turn.motion)) if motion else turns)
+        .execution_options(populate_existing=True)
+    )
+    return session.scalars(query).one_or_none()
+
+
+def read_stored(session: Session, episode_id: int, *, motion: bool = False) -> StoredEpisode | None:
+    """An episode as a replay needs it (without the motion blobs unless ``motion``), or None."""
+    episode = session.execute(
+        select(Episode.env, Episode.seed, Episode.config, Episode.status, Episode.outcome)
+        .where(Episode.id == episode_id)
+    ).one_or_none()
+    if episode is None:
+        return None
+    columns = [Turn.kind, Turn.text, Turn.reply, Turn.actor] + ([Turn.motion] if motion else [])
+    turns = session.execute(select(*columns).where(Turn.episode_id == episode_id).order_by(Turn.index)).all()
+    return StoredEpisode(
+        id=episode_id,
+        env=episode.env,
+        seed=episode.seed,
+        config=dict(episode.config),
+        status=episode.status,
+        outcome=episode.outcome,
+        turns=[StoredTurn(*turn) for turn in turns],
+    )
+
+
+def page_episodes(
+    session: Session, *, env: str | None, status: str | None, limit: int, offset: int
+) -> tuple[list[Episode], int]:
+    """A page of episodes, newest first, and how many match."""
+    query = select(Episode)
+    if env:
+        query = query.where(Episode.env == env)
+    if status:
+        query = query.where(Episode.status == status)
+    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+    items = session.scalars(query.order_by(Episode.id.desc()).limit(limit).offset(offset)).all()
+    return list(items), total

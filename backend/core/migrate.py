@@ -8,10 +8,10 @@ from alembic import command
 from alembic.config import Config
 
 
-def upgrade_database(url: str) -> None:
-    """Bring the database at ``url`` to the newest schema (the migrations ship inside the package)."""
+def upgrade_database(url: str, revision: str = "head") -> None:
+    """Bring the database at ``url`` to ``revision``, the newest schema by default (the migrations ship inside the package)."""
     config = Config()
     config.set_main_option("script_location", str(files("askloop.migrations")))
     config.attributes["url"] = url
     config.attributes["configure_logger"] = False
-    command.upgrade(config, "head")
+    command.upgrade(config, revision)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -26,7 +26,7 @@ class Settings(BaseSettings):
     environment: Literal["development", "production"] = "development"
     researcher_token: str = DEV_RESEARCHER_TOKEN
     """Bearer token for researcher endpoints and views (the privileged 3D layer, session review)."""
-    idle_episode_s: float = Field(IDLE_EPISODE_S, gt=0)
+    idle_episode_s: Annotated[float, Field(gt=0)] = IDLE_EPISODE_S
     """Seconds a running episode may go without a turn before its world (and 3D viewer) leaves memory.
 
     Its next turn rebuilds the world from the database, and opening its view rebuilds the viewer."""

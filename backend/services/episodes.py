@@ -158,16 +158,19 @@ class EpisodeService:
 
     def evict_idle(self) -> None:
         """Drop the worlds of episodes that have had no turn for ``idle_s`` seconds."""
-        cutoff = time.monotonic() - self.idle_s
+        now = time.monotonic()
         with self._guard:
-            for episode_id, live in list(self._live.items()):
-                if live.used > cutoff:
-                    break
-                if not live.lock.acquire(blocking=False):
-                    continue  # a turn is being taken: it is not idle
-                live.retired = True
-                live.lock.release()
-                del self._live[episode_id]
+            while self._live:
+                episode_id, live = next(iter(self._live.items()))  # the least recently used
+                if now - live.used <= self.idle_s:
+                    return
+                if live.lock.acquire(blocking=False):
+                    live.retired = True
+                    live.lock.release()
+                    del self._live[episode_id]
+                else:  # a long turn is being taken: it is not idle
+                    live.used = now
+                    self._live.move_to_end(episode_id)
 
     def _take_turn(self, session: Session, episode_id: int, live: LiveEpisode, text: str) -> tuple[StepResult, dict[str, Any]]:
         assert live.env is not None and live.options is not None

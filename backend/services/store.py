@@ -73,7 +73,7 @@ def append_turn(session: Session, turn: TurnRow, *, outcome: str | None = None) 
     """Commit one turn; ``outcome`` (``won``, ``lost``, ``truncated``) finishes the episode with it."""
     row = vars(turn)
     insert_turn = insert(Turn.__table__)
-    engine = session.get_bind()
+    engine = session.get_bind().engine
     if turn.reward or outcome is not None:
         changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward}
         if outcome is not None:

@@ -163,7 +163,7 @@ class Live3DHub:
 
     def _rebuild(self, episode_id: int) -> tuple[Viewer | None, list[bytes], bool, bool]:
         with self._sessions() as session:
-            if (state := store.read_stored(session, episode_id, motion=True)) is None or state.env != "arm":
+            if (state := store.read_stored(session, episode_id, motion=True, env="arm")) is None:
                 return None, [], False, False
         blobs = [turn.motion for turn in state.turns if turn.motion is not None]
         running = state.running

@@ -104,12 +104,12 @@ def read_episode(session: Session, episode_id: int, *, motion: bool = False) -> 
     return session.scalars(query).one_or_none()
 
 
-def read_stored(session: Session, episode_id: int, *, motion: bool = False) -> StoredEpisode | None:
-    """An episode as a replay needs it (without the motion blobs unless ``motion``), or None."""
-    episode = session.execute(
-        select(Episode.env, Episode.seed, Episode.config, Episode.status, Episode.outcome)
-        .where(Episode.id == episode_id)
-    ).one_or_none()
+def read_stored(
+    session: Session, episode_id: int, *, motion: bool = False, env: str | None = None
+) -> StoredEpisode | None:
+    """An episode as a replay needs it (without the motion blobs unless ``motion``); None if there is none (in ``env``)."""
+    query = select(Episode.env, Episode.seed, Episode.config, Episode.status, Episode.outcome).where(Episode.id == episode_id)
+    episode = session.execute(query.where(Episode.env == env) if env else query).one_or_none()
     if episode is None:
         return None
     columns = [Turn.kind, Turn.text, Turn.reply, Turn.actor] + ([Turn.motion] if motion else [])

@@ -7,8 +7,8 @@ its questions). It never sees a world's privileged facts.
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable, Generator
-from typing import Any, Protocol
+from collections.abc import Callable, Generator, Sequence
+from typing import Any, Protocol, runtime_checkable
 
 
 class Agent(Protocol):
@@ -23,6 +23,16 @@ class Agent(Protocol):
     def act(self, observation: str) -> str:
         """The next turn, given the reply to the previous one (the first observation at first)."""
         ...
+
+
+@runtime_checkable
+class CommandChooser(Agent, Protocol):
+    """An agent whose ``act`` also takes the admissible commands; the rollout passes them when it
+    ``chooses_among_commands`` (the LLM agents scoring them by likelihood)."""
+
+    chooses_among_commands: bool
+
+    def act(self, observation: str, admissible_commands: Sequence[str] | None = None) -> str: ...
 
 
 AgentFactory = Callable[..., Agent]
@@ -62,6 +72,14 @@ def make_agent(name: str, **config: Any) -> Agent:
     except TypeError as error:
         raise ValueError(f"agent {name!r}: {error}") from None
     return factory(**config)
+
+
+def episode_config(name: str, **settings: Any) -> dict[str, Any]:
+    """Of an episode's ``settings`` (``env``, ``variant``, ``max_steps``), those agent ``name`` takes as options."""
+    if name not in _REGISTRY:
+        raise UnknownAgentError(name)
+    parameters = inspect.signature(_REGISTRY[name]).parameters
+    return {key: value for key, value in settings.items() if key in parameters}
 
 
 def agent_names() -> list[str]:

@@ -10,7 +10,6 @@ and answers; when the paragraph changes (objects moved), the next question quote
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient
@@ -21,11 +20,6 @@ from askloop.sim.household.world import VARIANTS
 def looking_for(wanted: list[str]) -> str:
     """The Ambiguous variant's sentence naming the wanted instances: ``You are looking for mug 1.``"""
     return f" You are looking for {', '.join(wanted)}." if wanted else ""
-
-
-def household_privileged_text(privileged: dict[str, Any]) -> str:
-    """A household world's ``info["privileged"]`` as the text a volunteer reads: the paragraph, then who is wanted."""
-    return privileged["paragraph"] + looking_for(list(privileged.get("wanted") or []))
 
 
 def _opening(text: str, question: str) -> str:
@@ -81,27 +75,25 @@ class LLMHumanModel:
                 "examples": self.examples.source, "examples_sha256": self.examples.sha256,
                 "temperature": self.temperature, "seed": self.seed, "max_tokens": self.max_tokens}
 
-    def conversation(self, read_privileged: Callable[[], str]) -> HumanConversation:
-        """One episode's conversation; ``read_privileged`` gives the privileged text as it is when a question comes."""
-        return HumanConversation(self, read_privileged)
+    def conversation(self) -> HumanConversation:
+        """One episode's conversation: an ``Answerer`` for ``askloop.sim.make(..., answerer=...)``."""
+        return HumanConversation(self)
 
     def answer(self, privileged_text: str, question: str) -> str:
         """A single answer, outside any conversation."""
-        return self.conversation(lambda: privileged_text)(question)
+        return self.conversation()(question, privileged_text)
 
 
 class HumanConversation:
-    """An ``Answerer`` (question -> answer) for one episode; keeps the episode's exchanges in the prompt."""
+    """An ``Answerer`` (question, privileged text -> answer) for one episode; keeps its exchanges in the prompt."""
 
-    def __init__(self, model: LLMHumanModel, read_privileged: Callable[[], str]) -> None:
+    def __init__(self, model: LLMHumanModel) -> None:
         self.model = model
-        self.read_privileged = read_privileged
         self.history: list[dict[str, str]] = []
         self.quoted: str | None = None
         self.last_call: CallRecord | None = None
 
-    def __call__(self, question: str) -> str:
-        text = self.read_privileged()
+    def __call__(self, question: str, text: str) -> str:
         asked = _follow_up(question) if text == self.quoted else _opening(text, question)
         messages = [*self.model.prefix, *self.history, {"role": "user", "content": asked}]
         call = self.model.client.chat_sync(messages, temperature=self.model.temperature, seed=self.model.seed,

@@ -102,6 +102,7 @@ class PromptAgent:
                             max_retries=max_retries, backoff=backoff, concurrency=concurrency)
         self.client = client or LLMClient.shared(endpoint)
         self.env, self.variant, self.scoring = env, variant, scoring
+        self.chooses_among_commands = scoring == "likelihood"
         self.temperature, self.seed, self.stop, self.max_tokens = temperature, seed, tuple(stop), max_tokens
         self.max_steps = max_steps
         self.examples: Examples = load_examples(

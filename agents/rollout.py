@@ -10,7 +10,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from askloop.agents.base import Agent
+from askloop.agents.base import Agent, CommandChooser
 from askloop.sim.core import Env
 
 
@@ -32,14 +32,24 @@ class StepLike(Protocol):
     @property
     def won(self) -> bool: ...
 
+    @property
+    def admissible_commands(self) -> list[str]: ...
+
 
 class Episode(Protocol):
-    """An episode being played: its first observation, and one turn at a time."""
+    """An episode being played: its first observation and admissible commands, and one turn at a time."""
 
     @property
     def observation(self) -> str: ...
 
+    @property
+    def admissible_commands(self) -> list[str]: ...
+
     def step(self, text: str) -> StepLike: ...
+
+
+def _admissible_commands(info: dict[str, Any]) -> list[str]:
+    return list(info.get("admissible_commands", []))
 
 
 @dataclass(frozen=True)
@@ -51,6 +61,10 @@ class Step:
     won: bool
     info: dict[str, Any] = field(default_factory=dict, repr=False)
 
+    @property
+    def admissible_commands(self) -> list[str]:
+        return _admissible_commands(self.info)
+
 
 class EnvEpisode:
     """A sim env (``askloop.sim.make(...)``) reset with ``seed``, as an ``Episode``."""
@@ -58,6 +72,10 @@ class EnvEpisode:
     def __init__(self, env: Env, seed: int | None = None) -> None:
         self.env = env
         self.observation, self.info = env.reset(seed=seed)
+
+    @property
+    def admissible_commands(self) -> list[str]:
+        return _admissible_commands(self.info)
 
     def step(self, text: str) -> Step:
         observation, reward, terminated, truncated, self.info = self.env.step(text)
@@ -98,19 +116,27 @@ def rollout(agent: Agent, episode: Episode, *, interject: Interjection | None = 
 
     ``interject``, called before each of the agent's turns, may return turns to play first, as
     ``(text, tag)`` pairs (the ABA-FT data's noisy actions); the agent does not see their replies.
+    An agent that ``chooses_among_commands`` (a ``CommandChooser``) also gets each turn's admissible commands.
     """
     played = Rollout(episode.observation)
-    observation = episode.observation
+    observation, commands = episode.observation, episode.admissible_commands
     agent.reset(observation)
     while True:
         for text, tag in interject() if interject else ():
             step = episode.step(text)
             played.turns.append(Turn(text, step, tag))
+            commands = step.admissible_commands
             if step.done:
                 return played
-        text = agent.act(observation)
+        text = _next_turn(agent, observation, commands)
         step = episode.step(text)
         played.turns.append(Turn(text, step))
-        observation = step.observation
+        observation, commands = step.observation, step.admissible_commands
         if step.done:
             return played
+
+
+def _next_turn(agent: Agent, observation: str, commands: list[str]) -> str:
+    if isinstance(agent, CommandChooser) and agent.chooses_among_commands:
+        return agent.act(observation, commands)
+    return agent.act(observation)

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from askloop.backend.models import Episode
     from askloop.backend.schemas import StepResult
     from askloop.backend.services.episodes import EpisodeService
+    from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
 
 
 @dataclass
@@ -89,9 +90,10 @@ def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
 class StoredEpisode:
     """An episode of the ``EpisodeService`` as the rollout loop's ``Episode``: every turn is stored."""
 
-    def __init__(self, service: EpisodeService, session: Session, episode: Episode) -> None:
+    def __init__(self, service: EpisodeService, session: Session, episode: Episode, info: dict[str, Any]) -> None:
         self.service, self.session, self.id = service, session, episode.id
         self.observation = episode.observation
+        self.admissible_commands: list[str] = info.get("admissible_commands", [])
 
     def step(self, text: str) -> StepResult:
         return self.service.step(self.session, self.id, text)
@@ -114,9 +116,10 @@ def run_episodes(
     bodies = [adapter.validate_python({**body, "agent": agent_name}) for body in requests]
     for env in {body.env for body in bodies}:
         check_plays(agent_name, env)
+    configs = [_agent_config(agent_name, body, agent_options or {}) for body in bodies]
     # refuse what cannot be played before storing anything: options the agent does not take, worlds that cannot be built
-    make_agent(agent_name, **(agent_options or {}))
-    for body in bodies:
+    for body, config in zip(bodies, configs, strict=True):
+        make_agent(agent_name, **config)
         body.build_world()
     upgrade_database(database_url)
     engine = make_engine(database_url)
@@ -124,10 +127,11 @@ def run_episodes(
     service = EpisodeService()
     played, ids = [], []
     with factory() as session:
-        for request in tqdm(bodies, desc=agent_name, disable=not progress, file=sys.stderr):
-            episode, _ = service.create(session, request)
+        for request, config in tqdm(list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress,
+                                    file=sys.stderr):
+            episode, info = service.create(session, request)
             ids.append(episode.id)
-            played.append(rollout(make_agent(agent_name, **(agent_options or {})), StoredEpisode(service, session, episode)))
+            played.append(rollout(make_agent(agent_name, **config), StoredEpisode(service, session, episode, info)))
     engine.dispose()
     return EvalSummary(
         agent=agent_name,
@@ -140,6 +144,22 @@ def run_episodes(
         mean_reward=statistics.fmean(p.reward for p in played),
         episode_ids=ids,
     )
+
+
+def _agent_config(
+    agent_name: str, body: HouseholdEpisodeCreate | ArmEpisodeCreate, agent_options: dict[str, Any]
+) -> dict[str, Any]:
+    """The agent's options: the episode's settings it takes (``env``, ``variant``, ...) and ``agent_options``."""
+    from askloop.agents import episode_config
+    from askloop.backend.worlds import HouseholdEpisodeCreate
+
+    variant = body.variant if isinstance(body, HouseholdEpisodeCreate) else "standard"
+    settings = episode_config(agent_name, env=body.env, variant=variant, max_steps=body.max_steps)
+    clashing = sorted(key for key in settings if key in agent_options)
+    if clashing:
+        raise ValueError(f"agent {agent_name!r} takes {', '.join(clashing)} from the episode; "
+                         f"set {', '.join('--' + key.replace('_', '-') for key in clashing)} instead of --agent-option")
+    return {**settings, **agent_options}
 
 
 def _eval(args: argparse.Namespace) -> int:

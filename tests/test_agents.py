@@ -70,7 +70,7 @@ def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
     ("argv", "message"),
     [
         (["--env", "alfworld", "--agent", "arm-expert"],
-         "askloop eval: agent 'arm-expert' plays only arm, not alfworld; agents for alfworld: expert-asker, explorer"),
+         "askloop eval: agent 'arm-expert' plays only arm, not alfworld; agents for alfworld: aba, expert-asker, explorer, react"),
         (["--episodes", "many"], "askloop eval: argument --episodes: expected an integer of at least 1, not 'many'"),
         (["--env", "arm", "--agent", "arm-expert", "--param", "x=four"],
          "askloop eval: argument --param: expected name=integer, like x=4, not 'x=four'"),
@@ -78,7 +78,7 @@ def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
          "askloop eval: task1 parameter x must be an integer from 1 to 10, not 99"),
         (["--env", "arm", "--agent", "arm-expert", "--param", "z=1"], "askloop eval: params.z: Input should be 'x' or 'y'"),
         (["--agent", "explorer", "--agent-option", "speed=3"], "askloop eval: agent 'explorer': got an unexpected keyword argument 'speed'"),
-        (["--agent", "genius"], "askloop eval: unknown agent 'genius'; known agents: arm-expert, expert-asker, explorer"),
+        (["--agent", "genius"], "askloop eval: unknown agent 'genius'; known agents: aba, arm-expert, expert-asker, explorer, react"),
         (["--task", "task9", "--env", "arm"], "askloop eval: argument --task: invalid choice: 'task9'"),
     ],
 )

@@ -8,10 +8,11 @@ import pytest
 from fastapi.testclient import TestClient
 
 from askloop.agents import make_agent, rollout
-from askloop.agents.rollout import Step
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
+
+from tests.rest_episode import RestEpisode
 
 SETTINGS = [("task1", {"x": 3}), ("task1", {"x": 4}), ("task1", {"x": 5}), ("task2", {"y": 2}),
             ("task2", {"y": 3}), ("task2", {"y": 4}), ("task3", {"x": 4, "y": 3})]
@@ -25,21 +26,6 @@ def client(tmp_path_factory) -> TestClient:
     upgrade_database(url)
     with TestClient(create_app(Settings(database_url=url))) as test_client:
         yield test_client
-
-
-class RestEpisode:
-    """An episode played over REST, as the rollout loop's ``Episode``."""
-
-    def __init__(self, client: TestClient, body: dict) -> None:
-        created = client.post("/api/episodes", json=body)
-        assert created.status_code == 201, created.text
-        self.client, self.id, self.observation = client, created.json()["id"], created.json()["observation"]
-
-    def step(self, text: str) -> Step:
-        reply = self.client.post(f"/api/episodes/{self.id}/steps", json={"text": text})
-        assert reply.status_code == 200, reply.text
-        result = reply.json()
-        return Step(result["kind"], result["observation"], result["reward"], result["done"], result["won"])
 
 
 @pytest.mark.parametrize(("task", "params"), SETTINGS, ids=[f"{t}-{p}" for t, p in SETTINGS])

@@ -17,16 +17,19 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from askloop.agents import make_agent
-from askloop.agents.llm_client import Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
-from askloop.agents.llm_human import LLMHumanModel, household_privileged_text
+from askloop import sim
+from askloop.agents import Agent, make_agent, rollout
+from askloop.agents.llm_client import CallRecord, Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
+from askloop.agents.llm_human import LLMHumanModel, looking_for
 from askloop.agents.prompt_agents import PromptAgent, parse_turn, transcript
 from askloop.agents.prompt_examples import AGENT_FORMAT, HUMAN_FORMAT, ExamplesError, load_examples, packaged_name
-from askloop.sim.arm.world import ArmWorld
-from askloop.sim.core import AskingEnv, classify
-from askloop.sim.household.world import HouseholdWorld
+from askloop.agents.rollout import EnvEpisode
+from askloop.sim.core import Answerer, TurnLimit, classify
+from askloop.sim.household import human as household_human
 
 from tests.openai_stub import ScriptedOpenAI, scripted_openai
+from tests.rest_episode import RestEpisode
+from tests.test_agents import cli
 
 FAST = {"timeout": 1.0, "backoff": 0.01, "max_retries": 3}
 AGENT_FILES = [(agent, env, variant) for agent in ("aba", "react") for env, variant in
@@ -39,38 +42,43 @@ def server() -> Any:
         yield state
 
 
-def make_env(env: str, variant: str, *, max_turns: int = 50) -> AskingEnv:
-    world = HouseholdWorld(variant=variant, split="id") if env == "alfworld" else ArmWorld("task3")
-    return AskingEnv(world, max_turns=max_turns)  # type: ignore[arg-type]
+def make_env(env: str, variant: str, *, max_turns: int = 50, split: str = "id", answerer: Answerer | None = None
+             ) -> TurnLimit:
+    options = {"variant": variant, "split": split} if env == "alfworld" else {"task": "task3"}
+    return sim.make(env, max_turns=max_turns, answerer=answerer, **options)
 
 
-def scripted_turns(agent_name: str, env: str, variant: str, seed: int, max_turns: int) -> list[str]:
+def scripted_turns(agent_name: str, env: str, variant: str, seed: int, max_turns: int, split: str = "id") -> list[str]:
     """The turns a scripted agent plays in this room: the replies the stub will give."""
     scripted = {"aba": "expert-asker", "react": "explorer"}[agent_name] if env == "alfworld" else "arm-expert"
     agent = make_agent(scripted, **({"recall": True} if scripted == "expert-asker" and variant == "multiround" else {}))
-    world = make_env(env, variant, max_turns=max_turns)
-    observation, _ = world.reset(seed=seed)
-    agent.reset(observation)
-    turns, done = [], False
-    while not done:
-        turns.append(agent.act(observation))
-        observation, _, terminated, truncated, _ = world.step(turns[-1])
-        done = terminated or truncated
-    return turns
+    played = rollout(agent, EnvEpisode(make_env(env, variant, max_turns=max_turns, split=split), seed))
+    return [turn.text for turn in played.turns]
 
 
-def play(agent: PromptAgent, env: AskingEnv, seed: int) -> tuple[list[list[str]], dict[str, Any], list[dict[str, Any]]]:
+def play(agent: Agent, env: TurnLimit, seed: int) -> tuple[list[list[str]], dict[str, Any], list[str]]:
     """Run an episode to its end; returns the steps, the last info, and every info['privileged'] seen."""
-    observation, info = env.reset(seed=seed)
-    agent.reset(observation)
-    steps, privileged, done = [], [info["privileged"]], False
-    while not done:
-        turn = agent.act(observation, info.get("admissible_commands"))
-        observation, _, terminated, truncated, info = env.step(turn)
-        steps.append([turn, observation])
-        privileged.append(info["privileged"])
-        done = terminated or truncated
-    return steps, info, privileged
+    episode = EnvEpisode(env, seed)
+    privileged = [episode.info["privileged"]]
+    played = rollout(agent, episode)
+    privileged += [turn.step.info["privileged"] for turn in played.turns]  # type: ignore[attr-defined]
+    return [[turn.text, turn.step.observation] for turn in played.turns], episode.info, privileged
+
+
+class CallLog:
+    """An agent that records the call behind each of the wrapped LLM agent's turns."""
+
+    def __init__(self, agent: PromptAgent) -> None:
+        self.agent, self.name = agent, agent.name
+        self.calls: list[CallRecord | None] = []
+
+    def reset(self, observation: str) -> None:
+        self.agent.reset(observation)
+
+    def act(self, observation: str) -> str:
+        turn = self.agent.act(observation)
+        self.calls.append(self.agent.last_call)
+        return turn
 
 
 def dressed(turns: list[str]) -> list[str]:
@@ -88,17 +96,16 @@ def test_shipped_examples_replay_in_their_rooms(agent: str, env: str, variant: s
     assert examples.default_k == (1 if variant == "multiround" or (env, agent) == ("arm", "react") else 2)
     for example in examples.data["examples"]:
         source = example["source"]
-        world = (HouseholdWorld(variant=source["variant"], split=source["split"]) if env == "alfworld"
-                 else ArmWorld(source["task"]))
-        asking = AskingEnv(world, max_turns=200)
-        observation, _ = asking.reset(seed=source["seed"])
+        options = {"variant": source["variant"], "split": source["split"]} if env == "alfworld" else {"task": source["task"]}
+        asking = sim.make(env, max_turns=200, **options)
+        observation, info = asking.reset(seed=source["seed"])
         assert observation == example["first_observation"]
         kinds = []
         for turn, expected in example["steps"]:
-            observation, *_ = asking.step(turn)
+            observation, _, _, _, info = asking.step(turn)
             assert observation == expected, turn
             kinds.append(classify(turn)[0])
-        assert asking.info["won"] or asking.info.get("completed_tasks", 0) >= 2
+        assert info["won"] or info.get("completed_tasks", 0) >= 2
         if agent == "react":
             assert "ask" not in kinds
         else:  # ABA thinks before every question it asks (its rationale)
@@ -110,12 +117,11 @@ def test_shipped_examples_replay_in_their_rooms(agent: str, env: str, variant: s
 def test_shipped_human_examples_agree_with_their_rooms(variant: str) -> None:
     examples = load_examples(None, default=packaged_name("human", "alfworld", variant), expected_format=HUMAN_FORMAT)
     for example in examples.data["examples"]:
-        world = HouseholdWorld(variant=example["source"]["variant"], split="train")
+        world = sim.make_world("alfworld", variant=example["source"]["variant"], split="train")
         _, info = world.reset(seed=example["source"]["seed"])
-        assert info["privileged"]["paragraph"] == example["paragraph"]
-        assert example.get("wanted", []) == info["privileged"]["wanted"]
+        assert info["privileged"] == example["paragraph"] + looking_for(example.get("wanted", []))
         for question, answer in example["exchanges"]:
-            assert world.answer(question) == answer
+            assert household_human.answer(question, info["privileged"]) == answer
 
 
 def test_a_malformed_examples_file_is_refused_with_its_name(tmp_path, server: ScriptedOpenAI) -> None:
@@ -192,12 +198,14 @@ def test_an_episode_plays_to_its_end_and_the_model_sees_only_what_an_agent_sees(
     assert agent.config()["endpoint"]["base_url"] == server.base_url
 
 
-def _secrets(privileged: dict[str, Any]) -> list[str]:
-    """The privileged facts as they would appear in text: the paragraph and each of its sentences, the wanted list."""
-    if "paragraph" in privileged:
-        facts = [privileged["paragraph"]] + [f.strip() for f in privileged["paragraph"].split(".") if f.strip()]
-        return facts + [f"You are looking for {', '.join(privileged['wanted'])}"] * bool(privileged["wanted"])
-    return [json.dumps(privileged), "hint_"] + ([privileged["target"]] if "target" in privileged else [])
+def _secrets(privileged: str) -> list[str]:
+    """The privileged text as it could leak: whole, and each of its sentences (the paragraph's facts, who is wanted)."""
+    return [privileged] + [sentence.strip() for sentence in re.split(r"(?<=\.) ", privileged) if sentence.strip()]
+
+
+def _paragraph(privileged: str) -> str:
+    """The household's privileged text without the Ambiguous variant's "You are looking for ..." sentence."""
+    return privileged.partition(" You are looking for ")[0]
 
 
 def test_the_paragraph_never_reaches_the_model_in_full(server: ScriptedOpenAI) -> None:
@@ -206,7 +214,7 @@ def test_the_paragraph_never_reaches_the_model_in_full(server: ScriptedOpenAI) -
     env = make_env("alfworld", "standard")
     steps, _, privileged = play(make_agent("aba", base_url=server.base_url, model="m", **FAST), env, 3)
     assert any(kind == "ask" for kind in (classify(t)[0] for t, _ in steps))
-    assert privileged[0]["paragraph"] not in server.prompts_text()
+    assert privileged[0] not in server.prompts_text()
 
 
 # -- the endpoint misbehaving -----------------------------------------------------------------
@@ -226,18 +234,12 @@ def test_errors_timeouts_and_garbage_are_retried_or_become_the_models_turn(serve
         *turns[4:],
     )
     agent = make_agent("aba", base_url=server.base_url, model="m", **FAST)
-    env = make_env("alfworld", "standard")
-    observation, info = env.reset(seed=seed)
-    agent.reset(observation)
-    seen: list[tuple[str, str, int, list[str]]] = []
-    done = False
-    while not done:
-        turn = agent.act(observation)
-        observation, _, terminated, truncated, info = env.step(turn)
-        assert agent.last_call is not None
-        seen.append((turn, observation, agent.last_call.retries, agent.last_call.errors))
-        done = terminated or truncated
-    assert info["won"]
+    logged = CallLog(agent)  # type: ignore[arg-type]
+    played = rollout(logged, EnvEpisode(make_env("alfworld", "standard"), seed))
+    assert played.won
+    seen = [(turn.text, turn.step.observation, call.retries, call.errors)
+            for turn, call in zip(played.turns, logged.calls, strict=True) if call is not None]
+    assert len(seen) == len(played.turns)
     assert [s[2] for s in seen[:4]] == [1, 2, 1, 1]
     assert "InternalServerError 500" in seen[0][3][0]
     assert "RateLimitError 429" in seen[1][3][0] and "503" in seen[1][3][1]
@@ -302,8 +304,7 @@ def test_config_records_sampling_and_limits(server: ScriptedOpenAI) -> None:
 
 def test_likelihood_scoring_picks_the_admissible_command_the_model_rates_highest(server: ScriptedOpenAI) -> None:
     agent = make_agent("react", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
-    env = make_env("alfworld", "standard")
-    observation, info = env.reset(seed=3)
+    observation, info = make_env("alfworld", "standard").reset(seed=3)
     agent.reset(observation)
     commands = info["admissible_commands"]
     scores = [-5.0 - i for i in range(len(commands))]
@@ -319,6 +320,22 @@ def test_likelihood_scoring_picks_the_admissible_command_the_model_rates_highest
     assert request["body"]["prompt"] == [f"{prefix} {c}" for c in commands]
     server.script("think: First I need a mug.")  # thoughts and questions are generated, not scored
     assert agent.act("Nothing happens.", commands) == "think: First I need a mug."
+
+
+def test_the_rollout_gives_a_likelihood_scoring_agent_each_turns_admissible_commands(server: ScriptedOpenAI) -> None:
+    env = make_env("alfworld", "standard", max_turns=2)
+    _, info = env.reset(seed=3)
+    first_commands = info["admissible_commands"]
+    first = 2
+    _, _, _, _, after = env.step(first_commands[first])
+    server.script("go to the moon", {"scores": [-0.1 if i == first else -9.0 for i in range(len(first_commands))]},
+                  "look around", {"scores": [-1.0] * len(after["admissible_commands"])})
+    agent = make_agent("react", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
+    played = rollout(agent, EnvEpisode(env, seed=3))
+    assert [turn.text for turn in played.turns] == [first_commands[first], after["admissible_commands"][0]]
+    scored = [r["body"]["prompt"] for r in server.requests if r["path"] == "/v1/completions"]
+    assert [[prompt.rsplit("\n> ", 1)[1] for prompt in prompts] for prompts in scored] == [
+        first_commands, after["admissible_commands"]]
 
 
 def test_likelihood_scoring_says_clearly_when_the_endpoint_has_no_logprobs(server: ScriptedOpenAI) -> None:
@@ -349,22 +366,20 @@ def test_async_callers_share_the_client_and_its_concurrency_limit(server: Script
     assert server.most_in_flight == 2
 
 
-def test_an_agent_plays_from_an_async_caller(server: ScriptedOpenAI) -> None:
-    turns = scripted_turns("aba", "alfworld", "standard", 3, 50)
-    server.script(*turns)
+def test_an_agent_takes_its_turns_from_an_async_caller(server: ScriptedOpenAI) -> None:
     agent = make_agent("aba", base_url=server.base_url, model="m", **FAST)
     env = make_env("alfworld", "standard")
+    first, _ = env.reset(seed=3)
+    agent.reset(first)
+    server.script("think: I need a mug.", "> look")
 
-    async def episode() -> bool:
-        observation, info = env.reset(seed=3)
-        agent.reset(observation)
-        done = False
-        while not done:
-            observation, _, terminated, truncated, info = env.step(await agent.act_async(observation))
-            done = terminated or truncated
-        return bool(info["won"])
+    async def two_turns() -> list[str]:
+        turn = await agent.act_async(first)
+        return [turn, await agent.act_async(env.step(turn)[0])]
 
-    assert asyncio.run(episode())
+    assert asyncio.run(two_turns()) == ["think: I need a mug.", "look"]
+    assert agent.steps == [["think: I need a mug.", "OK."]] and agent.pending == "look"
+    assert server.requests[1]["body"]["messages"][1]["content"].endswith(f"{first}\n> think: I need a mug.\nOK.\n>")
 
 
 # -- the LLM human model ----------------------------------------------------------------------
@@ -377,13 +392,12 @@ def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoin
         turns = scripted_turns("aba", "alfworld", variant, seed, 50)
         agent_server.script(*turns)
         human = LLMHumanModel(base_url=human_server.base_url, model="human-model", variant=variant, **FAST)
-        env = make_env("alfworld", variant)
-        conversation = env.answerer = human.conversation(lambda: household_privileged_text(env.info["privileged"]))
+        conversation = human.conversation()
+        env = make_env("alfworld", variant, answerer=conversation)
         questions = [t.removeprefix("ask: ") for t in turns if t.startswith("ask: ")]
         # The human model's server answers as the rule-based human model would.
-        reference = make_env("alfworld", variant)
-        reference.reset(seed=seed)
-        answers = [reference.world.answer(q) for q in questions]
+        _, reference = make_env("alfworld", variant).reset(seed=seed)
+        answers = [household_human.answer(q, reference["privileged"]) for q in questions]
         human_server.script(*answers)
         agent = make_agent("aba", base_url=agent_server.base_url, model="m", variant=variant, **FAST)
         steps, info, privileged = play(agent, env, seed)
@@ -399,7 +413,7 @@ def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoin
             assert len(messages) == 1 + 2 * sum(len(e["exchanges"]) for e in examples) + 2 * number + 1
             assert messages[1]["content"].startswith("Read the following paragraph and answer questions: ")
             asked = messages[-1]["content"]
-            text = household_privileged_text(privileged[0])
+            text = privileged[0]
             if number == 0:
                 assert asked == f"Read the following paragraph and answer questions: {text} The questions is: {questions[0]}"
             else:
@@ -408,20 +422,19 @@ def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoin
         assert human_server.requests[0]["body"]["messages"][1]["content"].count("You are looking for") == (
             variant == "ambiguous")
         # The agent's model never received the paragraph; only the human model did.
-        assert privileged[0]["paragraph"] not in agent_server.prompts_text()
-        assert privileged[0]["paragraph"] in human_server.prompts_text()
+        assert _paragraph(privileged[0]) not in agent_server.prompts_text()
+        assert _paragraph(privileged[0]) in human_server.prompts_text()
         assert human.config()["endpoint"]["base_url"] == human_server.base_url
         assert conversation.last_call is not None and conversation.last_call.reply == answers[-1]
 
 
 def test_the_human_model_quotes_the_paragraph_again_when_it_changed(server: ScriptedOpenAI) -> None:
     human = LLMHumanModel(base_url=server.base_url, model="m", k=1, **FAST)
-    paragraphs = iter(["mug 1 is in sidetable 1.", "mug 1 is in sidetable 1.", "mug 1 is in your hand."])
-    conversation = human.conversation(lambda: next(paragraphs))
+    conversation = human.conversation()
     server.script("mug 1 is in sidetable 1.", "No.", "")
-    assert conversation("Where is the mug?") == "mug 1 is in sidetable 1."
-    assert conversation("Have you seen a pen?") == "No."
-    assert conversation("Where is the mug?") == "I don't know."  # an empty answer
+    assert conversation("Where is the mug?", "mug 1 is in sidetable 1.") == "mug 1 is in sidetable 1."
+    assert conversation("Have you seen a pen?", "mug 1 is in sidetable 1.") == "No."
+    assert conversation("Where is the mug?", "mug 1 is in your hand.") == "I don't know."  # an empty answer
     asked = [r["body"]["messages"][-1]["content"] for r in server.requests]
     assert asked == ["Read the following paragraph and answer questions: mug 1 is in sidetable 1. The questions is: Where is the mug?",
                      "Another question is: Have you seen a pen?",
@@ -449,20 +462,57 @@ def test_an_llm_agent_plays_an_ambiguous_episode_over_rest(client, server: Scrip
     seed = 5
     server.script(*dressed(scripted_turns("aba", "alfworld", "ambiguous", seed, 50)))
     agent = make_agent("aba", base_url=server.base_url, model="m", variant="ambiguous", **FAST)
-    started = client.post("/api/episodes", json={"env": "alfworld", "variant": "ambiguous", "split": "id", "seed": seed})
-    assert started.status_code == 201, started.text
-    episode = started.json()
-    observation, commands, done = episode["observation"], episode["admissible_commands"], False
-    agent.reset(observation)
-    while not done:
-        reply = client.post(f"/api/episodes/{episode['id']}/steps", json={"text": agent.act(observation, commands)})
-        assert reply.status_code == 200, reply.text
-        step = reply.json()
-        observation, commands, done = step["observation"], step["admissible_commands"], step["terminated"] or step["truncated"]
-    assert step["won"]
-    stored = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
-    assert [[t["text"], t["reply"]] for t in stored] == agent.steps + [[agent.pending, observation]]
+    episode = RestEpisode(client, {"env": "alfworld", "variant": "ambiguous", "split": "id", "seed": seed})
+    played = rollout(agent, episode)
+    assert played.won
+    stored = client.get(f"/api/episodes/{episode.id}").json()["turns"]
+    assert [[t["text"], t["reply"]] for t in stored] == [[turn.text, turn.step.observation] for turn in played.turns]
+    assert [[t["text"], t["reply"]] for t in stored] == agent.steps + [[agent.pending, played.turns[-1].step.observation]]
     assert any(t["actor"] == "model" for t in stored)  # questions were answered by the human model
+
+
+def test_askloop_eval_plays_an_llm_agent_and_stores_its_episodes(tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
+                                                                  ) -> None:
+    turns = [scripted_turns("aba", "alfworld", "standard", seed, 50, split="train") for seed in (0, 1)]
+    server.script(*turns[0], *turns[1])
+    code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--env", "alfworld", "--agent", "aba", "--agent-option",
+                         f"base_url={server.base_url}", "--agent-option", "model=m", "--episodes", "2", "--quiet")
+    assert code == 0, err
+    summary, stored = out.splitlines()
+    assert summary.startswith("aba on alfworld: success 100.0% (2/2)")
+    assert stored == "stored as episodes 1-2 (GET /api/episodes/{id})"
+    from askloop.backend.core.db import make_engine
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'cli.db'}")
+    with engine.connect() as connection:
+        agents = [row[0] for row in connection.exec_driver_sql("SELECT agent FROM episodes ORDER BY id")]
+        texts = [[row[0] for row in connection.exec_driver_sql(
+            "SELECT text FROM turns WHERE episode_id = ? ORDER BY id", (episode_id,))] for episode_id in (1, 2)]
+    engine.dispose()
+    assert agents == ["aba", "aba"] and texts == turns
+    examples = load_examples(None, default=packaged_name("aba", "alfworld", "standard"), expected_format=AGENT_FORMAT)
+    assert len(server.requests) == len(turns[0]) + len(turns[1])
+    assert all(r["body"]["messages"][0]["content"] == examples.data["instruction"] for r in server.requests)
+
+
+def test_askloop_eval_gives_an_llm_agent_the_episodes_variant_and_refuses_a_contradicting_option(
+    tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
+) -> None:
+    turns = scripted_turns("aba", "alfworld", "ambiguous", 0, 50, split="train")
+    server.script(*turns)
+    code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--variant", "ambiguous", "--agent", "aba",
+                         "--agent-option", f"base_url={server.base_url}", "--agent-option", "model=m", "--episodes", "1",
+                         "--quiet")
+    assert code == 0 and "success 100.0% (1/1)" in out, err
+    examples = load_examples(None, default=packaged_name("aba", "alfworld", "ambiguous"), expected_format=AGENT_FORMAT)
+    assert transcript(examples.data["examples"][0]["first_observation"], examples.data["examples"][0]["steps"]) in (
+        server.requests[0]["body"]["messages"][1]["content"])
+    (tmp_path / "cli.db").unlink()
+    code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--agent", "aba", "--agent-option", "base_url=x",
+                         "--agent-option", "model=m", "--agent-option", "variant=ambiguous", "--quiet")
+    assert (code, out) == (2, "")
+    assert err == "askloop eval: agent 'aba' takes variant from the episode; set --variant instead of --agent-option\n"
+    assert not (tmp_path / "cli.db").exists()
 
 
 def test_a_sync_call_from_the_clients_own_loop_is_refused_not_deadlocked(server: ScriptedOpenAI) -> None:

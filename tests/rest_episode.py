@@ -1,0 +1,24 @@
+"""An episode played over the REST API, as the rollout loop's ``Episode``."""
+
+from __future__ import annotations
+
+from fastapi.testclient import TestClient
+
+from askloop.agents.rollout import Step
+
+
+class RestEpisode:
+    """Starts an episode with ``body`` (``POST /api/episodes``) and takes each turn with ``POST .../steps``."""
+
+    def __init__(self, client: TestClient, body: dict) -> None:
+        created = client.post("/api/episodes", json=body)
+        assert created.status_code == 201, created.text
+        self.client, self.id, self.observation = client, created.json()["id"], created.json()["observation"]
+        self.admissible_commands: list[str] = created.json()["admissible_commands"]
+
+    def step(self, text: str) -> Step:
+        reply = self.client.post(f"/api/episodes/{self.id}/steps", json={"text": text})
+        assert reply.status_code == 200, reply.text
+        result = reply.json()
+        return Step(result["kind"], result["observation"], result["reward"], result["done"], result["won"],
+                    {"admissible_commands": result["admissible_commands"]})

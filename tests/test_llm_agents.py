@@ -220,6 +220,17 @@ def test_the_paragraph_never_reaches_the_model_in_full(server: ScriptedOpenAI) -
 # -- the endpoint misbehaving -----------------------------------------------------------------
 
 
+def test_a_malformed_arm_call_is_answered_by_the_world_and_shown_to_the_model(server: ScriptedOpenAI) -> None:
+    server.script("move_to(0.5, 0.1)", "> garbled")
+    agent = make_agent("aba", base_url=server.base_url, model="m", env="arm", **FAST)
+    played = rollout(agent, EnvEpisode(make_env("arm", "standard", max_turns=2), seed=4))
+    malformed = ("move_to takes four numbers, move_to(x1, y1, x2, y2): what is at (x1, y1) is moved to (x2, y2). "
+                 "This call has 2 arguments. Nothing moved.")
+    assert [(t.text, t.step.observation) for t in played.turns] == [("move_to(0.5, 0.1)", malformed),
+                                                                    ("garbled", "No function call detected.")]
+    assert server.requests[1]["body"]["messages"][1]["content"].endswith(f"> move_to(0.5, 0.1)\n{malformed}\n>")
+
+
 def test_errors_timeouts_and_garbage_are_retried_or_become_the_models_turn(server: ScriptedOpenAI) -> None:
     seed = 3
     turns = scripted_turns("aba", "alfworld", "standard", seed, 50)

@@ -1,4 +1,4 @@
-"""Abandoned episodes leave memory: their worlds, their 3D viewers, threads and ports; they come back from the database."""
+"""Abandoned episodes leave memory (their worlds, 3D viewers, threads and ports) and come back from the database."""
 
 from __future__ import annotations
 

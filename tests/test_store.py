@@ -79,7 +79,9 @@ def test_reading_an_episode_uses_its_stored_public_settings(client: TestClient) 
     with engine.begin() as connection:  # an option today's request schema no longer knows
         connection.execute(update(Episode).where(Episode.id == created["id"]).values(config={"retired_option": 1}))
     episode = client.get(f"/api/episodes/{created['id']}").json()
-    assert episode["settings"] == {"env": "alfworld", "dialect": "paper", "variant": "standard", "split": "train", "max_steps": 50, "room": "layout"}
+    assert episode["settings"] == {
+        "env": "alfworld", "dialect": "paper", "variant": "standard", "split": "train", "max_steps": 50, "room": "layout"
+    }
 
 
 def test_reading_an_episode_leaves_the_motion_blobs_in_the_database(client: TestClient) -> None:
@@ -87,7 +89,8 @@ def test_reading_an_episode_leaves_the_motion_blobs_in_the_database(client: Test
     client.post(f"/api/episodes/{episode['id']}/steps", json={"text": MOVES[0]}).raise_for_status()
     app = client.app
     statements: list[str] = []
-    event.listen(app.state.engine, "before_cursor_execute", lambda *args: statements.append(args[2]))  # type: ignore[attr-defined]
+    engine = app.state.engine  # type: ignore[attr-defined]
+    event.listen(engine, "before_cursor_execute", lambda *args: statements.append(args[2]))
     assert len(client.get(f"/api/episodes/{episode['id']}").json()["turns"]) == 1
     turn_reads = [s for s in statements if "FROM turns" in s]
     assert turn_reads and not any("motion" in s for s in turn_reads)

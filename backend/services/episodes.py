@@ -137,7 +137,9 @@ class EpisodeService:
                     raise
                 if result.done:
                     self._retire(episode_id, live)
-                pacing = [_after_stored(episode_id, partial(o.stepped, episode_id, info)) for o in self.observers]
+                pacing = [
+                    _after_stored(episode_id, partial(observer.stepped, episode_id, info)) for observer in self.observers
+                ]
                 if result.done:
                     self._notify(episode_id, lambda observer: observer.finished(episode_id))
                 break

@@ -19,7 +19,7 @@ Copyright (c) 2026 the askloop authors. Original work, MIT licence.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Literal
+from typing import Literal, TypedDict
 
 import mujoco
 import numpy as np
@@ -93,24 +93,34 @@ def _rgb(rgba: np.ndarray) -> tuple[tuple[int, int, int], float | None]:
     return color, (float(rgba[3]) if rgba[3] < 1 else None)  # type: ignore[return-value]
 
 
+class _Pose(TypedDict):
+    position: np.ndarray
+    wxyz: np.ndarray
+
+
+class _Look(TypedDict):
+    color: tuple[int, int, int]
+    opacity: float | None
+
+
 def _add_geom(scene: viser.SceneApi, model: mujoco.MjModel, g: int, parent: str) -> None:
     kind = int(model.geom_type[g])
     size = model.geom_size[g]
     rgba = model.mat_rgba[model.geom_matid[g]] if model.geom_matid[g] >= 0 else model.geom_rgba[g]
     color, opacity = _rgb(rgba)
     name = f"{parent}/geom_{g}"
-    pose = {"position": model.geom_pos[g], "wxyz": model.geom_quat[g]}
-    look = {"color": color, "opacity": opacity}
+    pose = _Pose(position=model.geom_pos[g], wxyz=model.geom_quat[g])
+    look = _Look(color=color, opacity=opacity)
     G = mujoco.mjtGeom
     if kind == G.mjGEOM_BOX:
         scene.add_box(name, dimensions=2 * size, **look, **pose)
     elif kind == G.mjGEOM_PLANE:
-        extent = [2 * s if s > 0 else PLANE_EXTENT for s in size[:2]]
-        scene.add_box(name, dimensions=(*extent, 0.001), **look, **pose)
+        width, depth = (2 * float(s) if s > 0 else PLANE_EXTENT for s in size[:2])
+        scene.add_box(name, dimensions=(width, depth, 0.001), **look, **pose)
     elif kind == G.mjGEOM_SPHERE:
         scene.add_icosphere(name, radius=float(size[0]), **look, **pose)
     elif kind == G.mjGEOM_ELLIPSOID:
-        scene.add_icosphere(name, radius=1.0, scale=tuple(float(s) for s in size), **look, **pose)
+        scene.add_icosphere(name, radius=1.0, scale=(float(size[0]), float(size[1]), float(size[2])), **look, **pose)
     elif kind == G.mjGEOM_CYLINDER:
         scene.add_cylinder(name, radius=float(size[0]), height=float(2 * size[1]), **look, **pose)
     elif kind == G.mjGEOM_CAPSULE:

@@ -1,0 +1,21 @@
+"""The migrations build exactly the schema the models describe, on SQLite and PostgreSQL."""
+
+from __future__ import annotations
+
+from alembic.autogenerate import compare_metadata
+from alembic.migration import MigrationContext
+from sqlalchemy import create_engine, inspect
+
+from askloop.backend.models import Base
+
+
+def test_migrated_database_matches_the_models(database_url: str) -> None:
+    engine = create_engine(database_url)
+    try:
+        with engine.connect() as connection:
+            assert set(inspect(connection).get_table_names()) >= set(Base.metadata.tables)
+            context = MigrationContext.configure(connection, opts={"compare_type": True, "compare_server_default": True})
+            differences = compare_metadata(context, Base.metadata)
+    finally:
+        engine.dispose()
+    assert differences == []

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run serve test bench migrate install chromium alfworld-ref clean
+.PHONY: run serve test lint typecheck bench migrate install chromium alfworld-ref clean
 
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,7 +28,20 @@ chromium:
 alfworld-ref:
 	bash tests/alfworld_ref/setup.sh
 
-test: install chromium alfworld-ref
+# mypy reads the installed import names (askloop.backend, ...) from a tree of symlinks to the folders,
+# since it cannot follow setuptools' editable finder.
+TYPECHECK := .cache/typecheck
+typecheck: install
+	mkdir -p $(TYPECHECK)/askloop
+	for package in backend sim agents; do ln -sfn ../../../$$package $(TYPECHECK)/askloop/$$package; done
+	cd $(TYPECHECK) && ../../$(BIN)/mypy --config-file ../../pyproject.toml --python-executable ../../$(BIN)/python \
+		-p askloop.backend -p askloop.sim -p askloop.agents
+
+lint: install typecheck
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: install chromium alfworld-ref lint
 	$(BIN)/pytest -q
 
 bench: install alfworld-ref

@@ -14,7 +14,9 @@ def test_migrated_database_matches_the_models(database_url: str) -> None:
     try:
         with engine.connect() as connection:
             assert set(inspect(connection).get_table_names()) >= set(Base.metadata.tables)
-            context = MigrationContext.configure(connection, opts={"compare_type": True, "compare_server_default": True})
+            context = MigrationContext.configure(
+                connection, opts={"compare_type": True, "compare_server_default": True}
+            )
             differences = compare_metadata(context, Base.metadata)
     finally:
         engine.dispose()

@@ -1,14 +1,18 @@
-"""The FastAPI application: routes, error handlers, and the pages in ``frontend/``."""
+"""The FastAPI application: routes, error handlers, the API docs, and the pages in ``frontend/``."""
 
 from __future__ import annotations
 
 import logging
 from importlib.resources import files
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
+from starlette.exceptions import HTTPException
+from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from askloop.backend.api.routes import episodes, health
@@ -16,7 +20,7 @@ from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
 from askloop.backend.services.episodes import EpisodeFinishedError, EpisodeNotFoundError, EpisodeService
-from askloop.backend.worlds import InvalidWorldError
+from askloop.backend.worlds import ENV_MODELS, InvalidWorldError
 
 FRONTEND = files("askloop.frontend")
 log = logging.getLogger("askloop")
@@ -24,7 +28,10 @@ log = logging.getLogger("askloop")
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
-    app = FastAPI(title="askloop", version="0.1.0", description="Agents that ask before they act.")
+    # Swagger UI and ReDoc from files in the fastapi-offline package: /docs works without the internet.
+    app = FastAPIOffline(
+        title="askloop", version="0.1.0", description="Agents that ask before they act.", static_url="/docs-assets"
+    )
     engine = make_engine(settings.database_url)
     app.state.settings = settings
     app.state.engine = engine
@@ -38,8 +45,31 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(relay.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
-    app.mount("/", StaticFiles(directory=str(FRONTEND), html=True), name="frontend")
+    app.mount("/", Pages(app.router.routes), name="frontend")
     return app
+
+
+class Pages:
+    """The pages in ``frontend/``, behind the API; an API path asked with a method it does not take gets a 405."""
+
+    def __init__(self, routes: list[BaseRoute]) -> None:
+        self.routes = routes
+        self.files = StaticFiles(directory=str(FRONTEND), html=True)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            allowed = [method for method in METHODS if self._routed({**scope, "method": method})]
+            if allowed:
+                message = f"{scope['method']} is not allowed here: this path takes {', '.join(allowed)}"
+                await _error(405, message, headers={"Allow": ", ".join(allowed)})(scope, receive, send)
+                return
+        await self.files(scope, receive, send)
+
+    def _routed(self, scope: Scope) -> bool:
+        return any(not isinstance(route, Mount) and route.matches(scope)[0] == Match.FULL for route in self.routes)
+
+
+METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
 
 
 class _BodyTooLarge(Exception):
@@ -78,23 +108,43 @@ class BodySizeLimit:
             await too_large(scope, receive, send)
 
 
-def _error(status: int, message: str, **extra: object) -> JSONResponse:
-    return JSONResponse(status_code=status, content={"detail": message, **extra})
+def _error(
+    status: int, message: str, errors: list[dict[str, Any]] | None = None, headers: dict[str, str] | None = None
+) -> JSONResponse:
+    """An answer in the one error shape, ``ErrorBody``."""
+    return JSONResponse(status_code=status, content={"detail": message, "errors": errors or []}, headers=headers)
 
 
-def _describe(errors: list[dict]) -> str:
+def _describe(errors: list[dict[str, Any]]) -> str:
     parts = []
     for error in errors:
-        where = ".".join(str(p) for p in error.get("loc", ()) if p != "body")
-        parts.append(f"{where}: {error.get('msg')}" if where else str(error.get("msg")))
+        where = ".".join(str(p) for p in error["loc"] if p != "body")
+        parts.append(f"{where}: {error['msg']}" if where else str(error["msg"]))
     return "; ".join(parts)
+
+
+WORLD_NAMES = " or ".join(f"'{name}'" for name in ENV_MODELS)
+
+
+def _readable(error: dict[str, Any]) -> dict[str, Any]:
+    """One pydantic error as the API reports it: where, what, and what kind; the world's tag said plainly."""
+    loc, msg = list(error.get("loc", ())), str(error.get("msg"))
+    if error.get("type") == "union_tag_not_found" and error.get("ctx", {}).get("discriminator") == "'env'":
+        loc, msg = [*loc, "env"], f"Field required: the world, {WORLD_NAMES}"
+    elif error.get("type") == "union_tag_invalid" and error.get("ctx", {}).get("discriminator") == "'env'":
+        loc, msg = [*loc, "env"], f"{error['ctx']['tag']!r} is no world: it takes {WORLD_NAMES}"
+    return {"loc": loc, "msg": msg, "type": error.get("type")}
 
 
 def _add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def invalid_request(_request: Request, error: RequestValidationError) -> JSONResponse:
-        errors = [{k: v for k, v in e.items() if k in ("loc", "msg", "type")} for e in error.errors()]
-        return _error(422, _describe(errors), errors=errors)
+        errors = [_readable(e) for e in error.errors()]
+        return _error(422, _describe(errors), errors)
+
+    @app.exception_handler(HTTPException)
+    async def http_error(_request: Request, error: HTTPException) -> JSONResponse:
+        return _error(error.status_code, str(error.detail), headers=error.headers)
 
     @app.exception_handler(InvalidWorldError)
     async def invalid_world(_request: Request, error: InvalidWorldError) -> JSONResponse:
@@ -104,11 +154,13 @@ def _add_error_handlers(app: FastAPI) -> None:
     async def not_found(_request: Request, error: EpisodeNotFoundError) -> JSONResponse:
         return _error(404, str(error))
 
-    @app.exception_handler(Exception)
-    async def unexpected(_request: Request, error: Exception) -> JSONResponse:
-        log.exception("unexpected error", exc_info=error)
-        return _error(500, "internal error; the request was not applied")
-
     @app.exception_handler(EpisodeFinishedError)
     async def finished(_request: Request, error: EpisodeFinishedError) -> JSONResponse:
         return _error(409, str(error))
+
+    @app.exception_handler(Exception)
+    async def unexpected(_request: Request, error: Exception) -> JSONResponse:
+        log.exception("unexpected error", exc_info=error)
+        # The server drops the connection after an unhandled error: say so, so that a keep-alive
+        # client opens a new one for its next request instead of writing into a closed socket.
+        return _error(500, "internal error; the request was not applied", headers={"Connection": "close"})

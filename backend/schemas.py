@@ -10,23 +10,54 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from askloop.backend.worlds import EpisodeCreate
 
 MAX_STEP_TEXT = 10_000
+LINE_BREAKS = "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
+"""What ``str.splitlines`` splits at."""
+SPACES = "\t\x1f \xa0\u1680\u2000\u2001\u2002\u2003\u2004\u2005\u2006\u2007\u2008\u2009\u200a\u202f\u205f\u3000"
+"""The other characters ``str.strip`` removes."""
+
+
+def _escaped(characters: str) -> str:
+    return "".join(f"\\u{ord(c):04x}" for c in characters)
+
+
+_NOT_IN_A_LINE = _escaped("\x00" + LINE_BREAKS)
+STEP_TEXT_PATTERN = f"^[^{_NOT_IN_A_LINE}]*[^{_NOT_IN_A_LINE}{_escaped(SPACES)}][^{_NOT_IN_A_LINE}]*$"
+"""The validator's rule as a regular expression, for the OpenAPI document: one line, not blank, no NUL."""
 
 
 class StepRequest(BaseModel):
-    """One turn of the agent: ``think: ...``, ``ask: ...`` or an action."""
+    """One turn of the agent: ``think: ...``, ``ask: ...`` or an action, on one line."""
 
     model_config = ConfigDict(extra="forbid")
 
-    text: Annotated[str, Field(min_length=1, max_length=MAX_STEP_TEXT)]
+    text: Annotated[
+        str,
+        Field(min_length=1, max_length=MAX_STEP_TEXT, json_schema_extra={"pattern": STEP_TEXT_PATTERN}),
+    ]
 
     @field_validator("text")
     @classmethod
-    def _not_blank(cls, text: str) -> str:
-        if not text.strip():
-            raise ValueError("step text is blank")
+    def _one_line(cls, text: str) -> str:
+        if any(c in LINE_BREAKS for c in text):
+            raise ValueError("a step is one line: the text has a line break (send one action per step)")
         if "\x00" in text:
             raise ValueError("step text contains a NUL character")
+        if not text.strip():
+            raise ValueError("step text is blank")
         return text
+
+
+class ErrorItem(BaseModel):
+    loc: list[str | int] = Field(description="Where the problem is: body, query or path, then the field.")
+    msg: str
+    type: str = Field(description="The kind of problem, as pydantic names it (missing, extra_forbidden, ...).")
+
+
+class ErrorBody(BaseModel):
+    """Every error answer (4xx and 5xx): what is wrong in one sentence and, for a 422, each problem found."""
+
+    detail: str
+    errors: list[ErrorItem] = []
 
 
 class StepResult(BaseModel):
@@ -94,4 +125,14 @@ class EpisodePage(BaseModel):
     offset: int
 
 
-__all__ = ["EpisodeCreate", "EpisodeCreated", "EpisodePage", "EpisodePublic", "StepRequest", "StepResult", "TurnPublic"]
+__all__ = [
+    "EpisodeCreate",
+    "EpisodeCreated",
+    "EpisodePage",
+    "EpisodePublic",
+    "ErrorBody",
+    "ErrorItem",
+    "StepRequest",
+    "StepResult",
+    "TurnPublic",
+]

@@ -10,6 +10,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
+from askloop.backend.core.numbers import JsonInt
 from askloop.sim.core import World
 from askloop.sim.household.layout import NAME, TASK_TYPES, Layout
 
@@ -83,10 +84,10 @@ class InvalidWorldError(ValueError):
 class _Common(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    seed: int | None = Field(None, ge=0, le=2**31 - 1, strict=True, description="Same seed, same episode; random if omitted.")
+    seed: JsonInt | None = Field(None, ge=0, le=2**31 - 1, description="Same seed, same episode; random if omitted.")
     answerer: Literal["model"] = Field("model", description="Who answers questions: the human model.")
     agent: str | None = Field(None, max_length=64, pattern="^[^\x00]*$", description="Name of the agent driving the episode.")
-    max_steps: int = Field(50, ge=1, le=10_000, description="Turns (thoughts, questions and actions) before truncation.")
+    max_steps: JsonInt = Field(50, ge=1, le=10_000, description="Turns (thoughts, questions and actions) before truncation.")
 
     def settings(self) -> dict[str, Any]:
         """The options stored with the episode (enough to rebuild the world)."""
@@ -150,7 +151,7 @@ class ArmEpisodeCreate(_Common):
 
     env: Literal["arm"]
     task: Literal["task1", "task2", "task3"] = "task1"
-    params: dict[Literal["x", "y"], Annotated[int, Field(strict=True)]] = Field(
+    params: dict[Literal["x", "y"], JsonInt] = Field(
         default_factory=dict, description="x: red blocks; y: bases."
     )
     pace: Literal["fast", "realtime"] = "fast"

@@ -1,13 +1,17 @@
-"""Typed dependencies shared by the routes."""
+"""Typed dependencies shared by the routes, and the error answers each route declares."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import Depends, Path, Request
+from fastapi import Depends, HTTPException, Path, Request
+from fastapi.dependencies.models import Dependant
+from fastapi.exceptions import RequestValidationError
+from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session, sessionmaker
 
+from askloop.backend.schemas import ErrorBody
 from askloop.backend.services.episodes import EpisodeService
 
 
@@ -17,11 +21,13 @@ def get_db(request: Request) -> Iterator[Session]:
 
 
 async def get_episodes(request: Request) -> EpisodeService:
-    return request.app.state.episodes
+    episodes: EpisodeService = request.app.state.episodes
+    return episodes
 
 
 async def get_session_factory(request: Request) -> sessionmaker[Session]:
-    return request.app.state.session_factory
+    factory: sessionmaker[Session] = request.app.state.session_factory
+    return factory
 
 
 SessionDep = Annotated[Session, Depends(get_db)]
@@ -29,3 +35,50 @@ SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_session_factory
 EpisodesDep = Annotated[EpisodeService, Depends(get_episodes)]
 
 EpisodeId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The episode's id.")]
+
+
+async def no_unknown_query_parameters(request: Request) -> None:
+    """Refuse query parameters the route does not take, as unknown body fields are refused."""
+    route = request.scope.get("route")
+    if not isinstance(route, APIRoute) or not request.query_params:
+        return
+    known = _query_names(route.dependant)
+    unknown = [name for name in request.query_params if name not in known]
+    if unknown:
+        message = "Extra inputs are not permitted"  # pydantic's words for an unknown body field
+        raise RequestValidationError(
+            [{"type": "extra_forbidden", "loc": ("query", name), "msg": message} for name in unknown]
+        )
+
+
+def _query_names(dependant: Dependant) -> set[str]:
+    names = {param.alias for param in dependant.query_params}
+    for sub in dependant.dependencies:
+        names |= _query_names(sub)
+    return names
+
+
+async def json_body(request: Request) -> None:
+    """A request body must be sent as JSON (``content-type: application/json``)."""
+    media_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if media_type != "application/json" and not media_type.endswith("+json"):
+        got = media_type or "no content-type"
+        raise HTTPException(415, f"send the body as JSON, with the header content-type: application/json (got {got})")
+
+
+def errors(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """The ``responses`` of a route: each error status it can answer, all in the one ``ErrorBody`` shape."""
+    return {status: {"model": ErrorBody, "description": ERROR_MEANINGS[status]} for status in statuses}
+
+
+ERROR_MEANINGS = {
+    400: "The body could not be read.",
+    401: "The researcher token is missing or wrong.",
+    404: "No such episode.",
+    409: "The episode is finished.",
+    413: "The body is too large.",
+    415: "The body is not sent as JSON.",
+    422: "The request is not valid; `errors` lists each problem.",
+    500: "Internal error; nothing was applied.",
+    503: "The 3D viewer is restarting; try again.",
+}

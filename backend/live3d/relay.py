@@ -24,6 +24,7 @@ import hashlib
 import hmac
 import logging
 from typing import Any
+from urllib.parse import quote
 
 import httpx
 import websockets
@@ -32,7 +33,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect
 
-from askloop.backend.api.deps import EpisodeId
+from askloop.backend.api.deps import EpisodeId, errors
 from askloop.backend.live3d.bridge import Layer
 from askloop.backend.live3d.hub import Live3DHub
 from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
@@ -75,7 +76,7 @@ def _unauthorized() -> JSONResponse:
     )
 
 
-@router.get("/api/live3d/{episode_id}")
+@router.get("/api/live3d/{episode_id}", responses=errors(422, 500))
 async def live3d_status(episode_id: EpisodeId, request: Request) -> dict[str, Any]:
     """What the 3D hub holds for an episode: its viewer's mode, public port and connections."""
     return _hub(request).status(episode_id)
@@ -91,7 +92,9 @@ async def _proxy(request: Request, episode_id: int, path: str, layer: Layer) -> 
             port = await run_in_threadpool(viewer.port, layer)
             headers = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
             async with httpx.AsyncClient() as client:
-                async with client.stream("GET", f"http://127.0.0.1:{port}/{path}", headers=headers) as upstream:
+                async with client.stream("GET", f"http://127.0.0.1:{port}/{quote(path)}", headers=headers) as upstream:
+                    if upstream.status_code == 404:
+                        return JSONResponse(status_code=404, content={"detail": f"the 3D view has no file {path!r}"})
                     body = b"".join([chunk async for chunk in upstream.aiter_raw()])
                     kept = {k: v for k, v in upstream.headers.items() if k.lower() in _HOP_HEADERS}
                     return Response(body, status_code=upstream.status_code, headers=kept)
@@ -112,7 +115,10 @@ async def researcher_page_redirect(episode_id: EpisodeId, request: Request) -> R
     return RedirectResponse(f"/viser/{episode_id}/researcher/{query}", status_code=307)
 
 
-@router.get("/viser/{episode_id}/researcher/{path:path}")
+_PAGE = {200: {"description": "A file of viser's web client.", "content": {"*/*": {}}}}
+
+
+@router.get("/viser/{episode_id}/researcher/{path:path}", responses={**_PAGE, **errors(401, 404, 422, 500, 503)})
 async def researcher_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
     """The researcher layer of an episode's 3D view (needs the researcher token)."""
     if not _authorized(request):
@@ -124,7 +130,7 @@ async def researcher_page(episode_id: EpisodeId, path: str, request: Request) ->
     return response
 
 
-@router.get("/viser/{episode_id}/{path:path}")
+@router.get("/viser/{episode_id}/{path:path}", responses={**_PAGE, **errors(404, 422, 500, 503)})
 async def viewer_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
     """An episode's live 3D view (or the replay of a finished one): viser's web client."""
     return await _proxy(request, episode_id, path, "public")

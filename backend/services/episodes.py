@@ -200,13 +200,15 @@ class EpisodeService:
         return episode
 
     def page(
-        self, session: Session, *, env: str | None, status: str | None, limit: int, offset: int
+        self, session: Session, *, env: str | None, status: str | None, limit: int, offset: int, agent: str | None = None
     ) -> tuple[list[Episode], int]:
         query = select(Episode)
         if env:
             query = query.where(Episode.env == env)
         if status:
             query = query.where(Episode.status == status)
+        if agent is not None:
+            query = query.where(Episode.agent == agent)
         total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
         items = session.scalars(query.order_by(Episode.id.desc()).limit(limit).offset(offset)).all()
         return list(items), total

@@ -4,10 +4,18 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Body, Query, Response, status
+from fastapi import APIRouter, Body, Depends, Query, Response, status
 from fastapi.concurrency import run_in_threadpool
 
-from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, SessionFactoryDep
+from askloop.backend.api.deps import (
+    EpisodeId,
+    EpisodesDep,
+    SessionDep,
+    SessionFactoryDep,
+    errors,
+    json_body,
+    no_unknown_query_parameters,
+)
 from askloop.backend.models import Episode
 from askloop.backend.schemas import (
     EpisodeCreate,
@@ -21,11 +29,18 @@ from askloop.backend.schemas import (
 )
 from askloop.backend.worlds import options_for
 
-router = APIRouter(prefix="/api/episodes", tags=["episodes"])
+router = APIRouter(prefix="/api/episodes", tags=["episodes"], dependencies=[Depends(no_unknown_query_parameters)])
 
 
-@router.post("", status_code=status.HTTP_201_CREATED)
-def create_episode(body: Annotated[EpisodeCreate, Body()], session: SessionDep, episodes: EpisodesDep) -> EpisodeCreated:
+@router.post(
+    "",
+    status_code=status.HTTP_201_CREATED,
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 413, 415, 422, 500),
+)
+def create_episode(
+    body: Annotated[EpisodeCreate, Body()], session: SessionDep, episodes: EpisodesDep
+) -> EpisodeCreated:
     """Start an episode and return its first observation."""
     episode, info = episodes.create(session, body)
     return EpisodeCreated(
@@ -38,7 +53,12 @@ def create_episode(body: Annotated[EpisodeCreate, Body()], session: SessionDep, 
     )
 
 
-@router.post("/{episode_id}/steps", response_model=StepResult)
+@router.post(
+    "/{episode_id}/steps",
+    response_model=StepResult,
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 404, 409, 413, 415, 422, 500),
+)
 async def step_episode(
     episode_id: EpisodeId, body: StepRequest, sessions: SessionFactoryDep, episodes: EpisodesDep
 ) -> Response:
@@ -54,24 +74,25 @@ async def step_episode(
     return Response(result.model_dump_json(), media_type="application/json")
 
 
-@router.get("/{episode_id}")
+@router.get("/{episode_id}", responses=errors(404, 422, 500))
 def read_episode(episode_id: EpisodeId, session: SessionDep, episodes: EpisodesDep) -> EpisodePublic:
     """The episode with every turn in order."""
     episode = episodes.get(session, episode_id)
     return public_episode(episode)
 
 
-@router.get("")
+@router.get("", responses=errors(422, 500))
 def list_episodes(
     session: SessionDep,
     episodes: EpisodesDep,
     env: Literal["alfworld", "arm"] | None = None,
     status: Literal["running", "finished"] | None = None,
+    agent: Annotated[str | None, Query(max_length=64, description="Only the episodes of this agent.")] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
 ) -> EpisodePage:
     """A page of episodes, newest first."""
-    items, total = episodes.page(session, env=env, status=status, limit=limit, offset=offset)
+    items, total = episodes.page(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
     return EpisodePage(items=[EpisodeSummary.model_validate(e) for e in items], total=total, limit=limit, offset=offset)
 
 

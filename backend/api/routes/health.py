@@ -1,9 +1,13 @@
-from fastapi import APIRouter
+"""Liveness."""
 
-router = APIRouter()
+from fastapi import APIRouter, Depends
+
+from askloop.backend.api.deps import errors, no_unknown_query_parameters
+
+router = APIRouter(dependencies=[Depends(no_unknown_query_parameters)])
 
 
-@router.get("/api/health")
+@router.get("/api/health", responses=errors(422, 500))
 def health() -> dict[str, str]:
     """Liveness check."""
     return {"status": "ok"}

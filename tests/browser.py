@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -15,9 +16,12 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 
 @contextmanager
 def chromium_page() -> Iterator:
-    """A fresh page in headless Chromium; the test is skipped, saying why, if Chromium is absent."""
+    """A fresh page in headless Chromium. Without Chromium the test is skipped, saying why, but fails under CI."""
     if not shutil.which(CHROMIUM):
-        pytest.skip(f"{CHROMIUM} is not installed (make test installs Debian's chromium)")
+        missing = f"{CHROMIUM} is not installed (make test installs Debian's chromium)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(missing)
+        pytest.skip(missing)
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:

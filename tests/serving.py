@@ -23,12 +23,30 @@ def free_port() -> int:
 
 
 @contextmanager
-def running_server(database_url: str, port: int | None = None) -> Iterator[str]:
-    """Start the server, wait until it answers, yield its base URL, and stop it."""
+def running_server(
+    database_url: str | None,
+    port: int | None = None,
+    *,
+    command: list[str] | None = None,
+    cwd: Path = ROOT,
+    env: dict[str, str] | None = None,
+) -> Iterator[str]:
+    """Start the server (``command``, by default this checkout's), wait until it answers, yield its base URL, stop it.
+
+    ``database_url`` None leaves the server its default (``askloop.db`` in ``cwd``).
+    """
     port = port or free_port()
-    env = {**os.environ, "ASKLOOP_DATABASE_URL": database_url, "ASKLOOP_PORT": str(port), "ASKLOOP_HOST": "127.0.0.1"}
-    process = subprocess.Popen([sys.executable, "-m", "askloop.backend", "serve"], cwd=ROOT, env=env,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    env = {**(os.environ if env is None else env), "ASKLOOP_PORT": str(port), "ASKLOOP_HOST": "127.0.0.1"}
+    if database_url is not None:
+        env["ASKLOOP_DATABASE_URL"] = database_url
+    process = subprocess.Popen(
+        command or [sys.executable, "-m", "askloop.backend", "serve"],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     base = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 30

@@ -4,7 +4,7 @@ from fastapi import APIRouter, Depends
 
 from askloop.backend.api.deps import errors, no_unknown_query_parameters
 
-router = APIRouter(dependencies=[Depends(no_unknown_query_parameters)])
+router = APIRouter(tags=["health"], dependencies=[Depends(no_unknown_query_parameters)])
 
 
 @router.get("/api/health", responses=errors(422, 500))

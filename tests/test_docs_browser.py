@@ -1,0 +1,58 @@
+"""The API docs in a real browser, with every request that would leave the machine refused."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import pytest
+
+from tests.browser import ARTIFACTS, chromium_page
+from tests.serving import running_server
+
+pytestmark = pytest.mark.browser
+
+REDOC_LOGO = "https://cdn.redoc.ly/redoc/logo-mini.svg"
+OPERATIONS = [
+    ("POST", "/api/episodes"),
+    ("GET", "/api/episodes"),
+    ("POST", "/api/episodes/{episode_id}/steps"),
+    ("GET", "/api/episodes/{episode_id}"),
+    ("GET", "/api/health"),
+]
+
+
+@pytest.mark.parametrize("page_path", ["/docs", "/redoc"])
+def test_the_api_docs_list_the_operations_offline(tmp_path: Path, page_path: str) -> None:
+    elsewhere: list[str] = []
+    with running_server(f"sqlite:///{tmp_path / 'docs.db'}") as base, chromium_page() as page:
+
+        def only_this_server(route) -> None:  # type: ignore[no-untyped-def]
+            if urlsplit(route.request.url).netloc == urlsplit(base).netloc or route.request.url.startswith("data:"):
+                route.continue_()
+            else:
+                elsewhere.append(route.request.url)
+                route.abort()
+
+        page.route("**/*", only_this_server)
+        page.goto(base + page_path)
+        if page_path == "/docs":
+            page.wait_for_selector(".opblock-summary-path", timeout=20_000)
+            listed = page.evaluate(
+                """[...document.querySelectorAll('.opblock-summary')].map(s => [
+                    s.querySelector('.opblock-summary-method').innerText,
+                    s.querySelector('.opblock-summary-path').getAttribute('data-path')])"""
+            )
+            shown = {(method, path.replace("\u200b", "")) for method, path in listed if path}
+        else:
+            page.wait_for_selector("text=Start an episode and return its first observation.", timeout=20_000)
+            listed = page.evaluate(
+                """[...document.querySelectorAll('span.http-verb')].map(verb => [
+                    verb.innerText.toUpperCase(), verb.nextElementSibling && verb.nextElementSibling.innerText])"""
+            )
+            shown = {(method, path) for method, path in listed if path}
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / f"api{page_path.replace('/', '-')}.png"), full_page=False)
+    # ReDoc's menu links to its maker with a logo from its CDN: an image, nothing the page needs to work.
+    assert [url for url in elsewhere if url != REDOC_LOGO] == []
+    assert set(OPERATIONS) <= shown, shown

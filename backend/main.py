@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from importlib.resources import files
 from typing import Any
 
@@ -109,7 +110,7 @@ class BodySizeLimit:
 
 
 def _error(
-    status: int, message: str, errors: list[dict[str, Any]] | None = None, headers: dict[str, str] | None = None
+    status: int, message: str, errors: list[dict[str, Any]] | None = None, headers: Mapping[str, str] | None = None
 ) -> JSONResponse:
     """An answer in the one error shape, ``ErrorBody``."""
     return JSONResponse(status_code=status, content={"detail": message, "errors": errors or []}, headers=headers)

@@ -6,6 +6,7 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import pytest
+from playwright.sync_api import Route
 
 from tests.browser import ARTIFACTS, chromium_page
 from tests.serving import running_server
@@ -27,7 +28,7 @@ def test_the_api_docs_list_the_operations_offline(tmp_path: Path, page_path: str
     elsewhere: list[str] = []
     with running_server(f"sqlite:///{tmp_path / 'docs.db'}") as base, chromium_page() as page:
 
-        def only_this_server(route) -> None:  # type: ignore[no-untyped-def]
+        def only_this_server(route: Route) -> None:
             if urlsplit(route.request.url).netloc == urlsplit(base).netloc or route.request.url.startswith("data:"):
                 route.continue_()
             else:

@@ -115,7 +115,7 @@ async def researcher_page_redirect(episode_id: EpisodeId, request: Request) -> R
     return RedirectResponse(f"/viser/{episode_id}/researcher/{query}", status_code=307)
 
 
-_PAGE = {200: {"description": "A file of viser's web client.", "content": {"*/*": {}}}}
+_PAGE: dict[int | str, dict[str, Any]] = {200: {"description": "A file of viser's web client.", "content": {"*/*": {}}}}
 
 
 @router.get("/viser/{episode_id}/researcher/{path:path}", responses={**_PAGE, **errors(401, 404, 422, 500, 503)})

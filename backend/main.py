@@ -134,6 +134,9 @@ def _readable(error: dict[str, Any]) -> dict[str, Any]:
         loc, msg = [*loc, "env"], f"Field required: the world, {WORLD_NAMES}"
     elif error.get("type") == "union_tag_invalid" and error.get("ctx", {}).get("discriminator") == "'env'":
         loc, msg = [*loc, "env"], f"{error['ctx']['tag']!r} is no world: it takes {WORLD_NAMES}"
+    elif error.get("type") == "json_invalid":  # FastAPI puts the character's position where a field would be
+        where = f" at character {loc[1]}" if len(loc) > 1 else ""
+        loc, msg = ["body"], f"the body is not valid JSON: {error.get('ctx', {}).get('error', msg)}{where}"
     return {"loc": loc, "msg": msg, "type": error.get("type")}
 
 

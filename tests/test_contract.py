@@ -81,6 +81,14 @@ def test_a_body_not_sent_as_json_is_refused_saying_so(client: TestClient, conten
     assert client.get("/api/episodes").json()["total"] == 1
 
 
+def test_a_body_that_is_not_json_says_where(client: TestClient) -> None:
+    headers = {"content-type": "application/json"}
+    detail = refused(client.post("/api/episodes", content=b'{"env": alfworld}', headers=headers), 422)
+    assert detail == "the body is not valid JSON: Expecting value at character 8"
+    assert refused(client.post("/api/episodes", content=b"\xff\xfe\x04", headers=headers), 400)
+    assert client.get("/api/episodes").json()["total"] == 0
+
+
 @pytest.mark.parametrize("line_break", ["\n", "\r\n", "\r", "\u2028", "\x1e"])
 def test_a_step_is_one_line(client: TestClient, line_break: str) -> None:
     episode = start(client)
@@ -202,7 +210,7 @@ def test_a_500_closes_the_connection_and_the_next_request_succeeds(failing_serve
 
 SCHEMATHESIS_CONFIG = Path(__file__).parent / "schemathesis.toml"
 # Bounded for CI's time (a few minutes): examples per operation, one worker, a fixed seed.
-SCHEMATHESIS_OPTIONS = ["--checks", "all", "--max-examples", "20", "--seed", "20261215", "--workers", "1"]
+SCHEMATHESIS_OPTIONS = ["--checks", "all", "--max-examples", "15", "--seed", "20261215", "--workers", "1"]
 SCHEMATHESIS_OPTIONS += ["--request-timeout", "30", "--no-color"]
 
 

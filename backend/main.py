@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from importlib.resources import files
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
@@ -16,6 +16,7 @@ from starlette.exceptions import HTTPException
 from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from askloop.backend.api.deps import no_unknown_query_parameters
 from askloop.backend.api.routes import episodes, health
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
@@ -31,7 +32,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
     # Swagger UI and ReDoc from files in the fastapi-offline package: /docs works without the internet.
     app = FastAPIOffline(
-        title="askloop", version="0.1.0", description="Agents that ask before they act.", static_url="/docs-assets"
+        title="askloop",
+        version="0.1.0",
+        description="Agents that ask before they act.",
+        static_url="/docs-assets",
+        dependencies=[Depends(no_unknown_query_parameters)],
     )
     engine = make_engine(settings.database_url)
     app.state.settings = settings

@@ -118,7 +118,10 @@ def test_the_documented_step_pattern_is_the_validators_rule() -> None:
             assert accepted == documented.is_valid(text), repr(text)
 
 
-@pytest.mark.parametrize("path", ["/api/episodes?colour=red", "/api/episodes/1?colour=red", "/api/health?colour=red"])
+@pytest.mark.parametrize(
+    "path",
+    ["/api/episodes?colour=red", "/api/episodes/1?colour=red", "/api/health?colour=red", "/api/live3d/1?colour=red"],
+)
 def test_unknown_query_parameters_are_refused(client: TestClient, path: str) -> None:
     start(client)
     response = client.get(path)

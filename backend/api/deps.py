@@ -38,9 +38,12 @@ EpisodeId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The episode's i
 
 
 async def no_unknown_query_parameters(request: Request) -> None:
-    """Refuse query parameters the route does not take, as unknown body fields are refused."""
+    """Refuse query parameters an ``/api/`` route does not take, as unknown body fields are refused.
+
+    (The 3D viewer's pages under ``/viser/`` pass their query strings on to viser's client.)
+    """
     route = request.scope.get("route")
-    if not isinstance(route, APIRoute) or not request.query_params:
+    if not isinstance(route, APIRoute) or not route.path.startswith("/api/") or not request.query_params:
         return
     known = _query_names(route.dependant)
     unknown = [name for name in request.query_params if name not in known]

@@ -14,7 +14,6 @@ from askloop.backend.api.deps import (
     SessionFactoryDep,
     errors,
     json_body,
-    no_unknown_query_parameters,
 )
 from askloop.backend.models import Episode
 from askloop.backend.schemas import (
@@ -29,7 +28,7 @@ from askloop.backend.schemas import (
 )
 from askloop.backend.worlds import options_for
 
-router = APIRouter(prefix="/api/episodes", tags=["episodes"], dependencies=[Depends(no_unknown_query_parameters)])
+router = APIRouter(prefix="/api/episodes", tags=["episodes"])
 
 
 @router.post(

@@ -1,10 +1,10 @@
 """Liveness."""
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter
 
-from askloop.backend.api.deps import errors, no_unknown_query_parameters
+from askloop.backend.api.deps import errors
 
-router = APIRouter(tags=["health"], dependencies=[Depends(no_unknown_query_parameters)])
+router = APIRouter(tags=["health"])
 
 
 @router.get("/api/health", responses=errors(422, 500))

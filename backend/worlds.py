@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from askloop import sim
+from askloop.backend.core.numbers import JsonInt
 from askloop.sim.core import Answerer, World
 from askloop.sim.household.layout import LayoutSpec, TaskType
 from askloop.sim.registry import DEFAULT_MAX_TURNS, TurnLimit
@@ -25,10 +26,10 @@ class _Common(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     env: str
-    seed: int | None = Field(None, ge=0, le=2**31 - 1, description="Same seed, same episode; random if omitted.")
+    seed: JsonInt | None = Field(None, ge=0, le=2**31 - 1, description="Same seed, same episode; random if omitted.")
     answerer: Literal["model"] = Field("model", description="Who answers questions: the human model.")
     agent: str | None = Field(None, max_length=64, pattern="^[^\x00]*$", description="Name of the agent driving the episode.")
-    max_steps: int = Field(
+    max_steps: JsonInt = Field(
         DEFAULT_MAX_TURNS, ge=1, le=10_000, description="Turns (thoughts, questions and actions) before truncation."
     )
 
@@ -98,7 +99,7 @@ class ArmEpisodeCreate(_Common):
 
     env: Literal["arm"]
     task: Literal["task1", "task2", "task3"] = "task1"
-    params: dict[Literal["x", "y"], int] = Field(default_factory=dict, description="x: red blocks; y: bases.")
+    params: dict[Literal["x", "y"], JsonInt] = Field(default_factory=dict, description="x: red blocks; y: bases.")
     pace: Literal["fast", "realtime"] = "fast"
 
     def world_options(self) -> dict[str, Any]:

@@ -96,13 +96,10 @@ def test_the_api_documents_the_worlds_layout_schema(client: TestClient) -> None:
 
 NOT_STRICT = [
     {"env": "alfworld", "seed": "3"},
-    {"env": "alfworld", "seed": 3.0},
     {"env": "alfworld", "seed": False},
     {"env": "alfworld", "max_steps": "50"},
-    {"env": "alfworld", "max_steps": 50.0},
     {"env": "alfworld", "max_steps": True},
     {"env": "arm", "params": {"x": "4"}},
-    {"env": "arm", "params": {"x": 4.0}},
     {"env": "arm", "params": {"y": True}},
     {"env": "arm", "max_steps": 30.5},
 ]
@@ -117,8 +114,11 @@ def test_numbers_in_episode_requests_are_strict(client: TestClient, body: dict) 
     assert client.get("/api/episodes").json()["total"] == 0
 
 
-def test_integers_are_accepted(client: TestClient) -> None:
-    response = client.post("/api/episodes", json={"env": "alfworld", "seed": 3, "max_steps": 7})
+@pytest.mark.parametrize("body", [{"env": "alfworld", "seed": 3, "max_steps": 7},
+                                  {"env": "alfworld", "seed": 3.0, "max_steps": 7.0},  # JSON's one number type
+                                  {"env": "arm", "params": {"x": 4.0}}])
+def test_integers_are_accepted(client: TestClient, body: dict) -> None:
+    response = client.post("/api/episodes", json=body)
     assert response.status_code == 201, response.text
 
 

@@ -252,9 +252,9 @@ class EpisodeService:
         return episode
 
     def page(
-        self, session: Session, *, env: str | None, status: str | None, limit: int, offset: int
+        self, session: Session, *, env: str | None, status: str | None, limit: int, offset: int, agent: str | None = None
     ) -> tuple[list[Episode], int]:
-        return store.page_episodes(session, env=env, status=status, limit=limit, offset=offset)
+        return store.page_episodes(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
 
 
 def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:

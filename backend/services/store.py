@@ -126,7 +126,7 @@ def read_stored(
 
 
 def page_episodes(
-    session: Session, *, env: str | None, status: str | None, limit: int, offset: int
+    session: Session, *, env: str | None, status: str | None, agent: str | None = None, limit: int, offset: int
 ) -> tuple[list[Episode], int]:
     """A page of episodes, newest first, and how many match."""
     query = select(Episode)
@@ -134,6 +134,8 @@ def page_episodes(
         query = query.where(Episode.env == env)
     if status:
         query = query.where(Episode.status == status)
+    if agent is not None:
+        query = query.where(Episode.agent == agent)
     total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
     items = session.scalars(query.order_by(Episode.id.desc()).limit(limit).offset(offset)).all()
     return list(items), total

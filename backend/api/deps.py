@@ -10,6 +10,7 @@ from fastapi.dependencies.models import Dependant
 from fastapi.exceptions import RequestValidationError
 from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session, sessionmaker
+from starlette.requests import HTTPConnection
 
 from askloop.backend.schemas import ErrorBody
 from askloop.backend.services.episodes import EpisodeService
@@ -37,16 +38,16 @@ EpisodesDep = Annotated[EpisodeService, Depends(get_episodes)]
 EpisodeId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The episode's id.")]
 
 
-async def no_unknown_query_parameters(request: Request) -> None:
+async def no_unknown_query_parameters(connection: HTTPConnection) -> None:
     """Refuse query parameters an ``/api/`` route does not take, as unknown body fields are refused.
 
     (The 3D viewer's pages under ``/viser/`` pass their query strings on to viser's client.)
     """
-    route = request.scope.get("route")
-    if not isinstance(route, APIRoute) or not route.path.startswith("/api/") or not request.query_params:
+    route = connection.scope.get("route")
+    if not isinstance(route, APIRoute) or not route.path.startswith("/api/") or not connection.query_params:
         return
     known = _query_names(route.dependant)
-    unknown = [name for name in request.query_params if name not in known]
+    unknown = [name for name in connection.query_params if name not in known]
     if unknown:
         message = "Extra inputs are not permitted"  # pydantic's words for an unknown body field
         raise RequestValidationError(

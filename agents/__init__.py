@@ -3,12 +3,28 @@
 from askloop.agents import arm, household  # noqa: F401  (registers the scripted agents)
 from askloop.agents import prompt_agents  # noqa: F401  (registers aba and react)
 from askloop.agents.base import (
-    Agent, AgentWorldError, CommandChooser, UnknownAgentError, agent_names, check_plays, episode_config, make_agent,
+    Agent,
+    AgentWorldError,
+    CommandChooser,
+    UnknownAgentError,
+    agent_names,
+    check_plays,
+    episode_config,
+    make_agent,
     register,
 )
 from askloop.agents.rollout import Rollout, rollout
 
 __all__ = [
-    "Agent", "AgentWorldError", "CommandChooser", "Rollout", "UnknownAgentError", "agent_names", "check_plays",
-    "episode_config", "make_agent", "register", "rollout",
+    "Agent",
+    "AgentWorldError",
+    "CommandChooser",
+    "Rollout",
+    "UnknownAgentError",
+    "agent_names",
+    "check_plays",
+    "episode_config",
+    "make_agent",
+    "register",
+    "rollout",
 ]

@@ -57,7 +57,13 @@ class Trajectory:
 
 
 def collect(
-    *, episodes: int, seed: int = 0, noise: float = 0.2, variant: str = "standard", split: str = "train", max_turns: int = 60
+    *,
+    episodes: int,
+    seed: int = 0,
+    noise: float = 0.2,
+    variant: str = "standard",
+    split: str = "train",
+    max_turns: int = 60,
 ) -> Iterator[Trajectory]:
     """Seeded expert trajectories; the same arguments give the same data."""
     for number in range(episodes):
@@ -93,7 +99,11 @@ def qa_records(trajectory: Trajectory) -> Iterator[dict]:
             context = trajectory.prefix(index)
             yield {"input": context, "question": f"Have you ever seen the {otype}?", "answer": "yes" if where else "no"}
             if where:
-                yield {"input": context, "question": f"Where have you seen the {otype}?", "answer": ", ".join(where) + "."}
+                yield {
+                    "input": context,
+                    "question": f"Where have you seen the {otype}?",
+                    "answer": ", ".join(where) + ".",
+                }
         update_sightings(seen, turn.observation)
 
 

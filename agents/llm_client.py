@@ -29,8 +29,14 @@ import openai
 T = TypeVar("T")
 
 # Retried: rate limits, server errors, timeouts, dropped connections, and 200s whose body is not JSON.
-RETRYABLE = (openai.RateLimitError, openai.InternalServerError, openai.APITimeoutError, openai.APIConnectionError,
-             openai.APIResponseValidationError, json.JSONDecodeError)
+RETRYABLE = (
+    openai.RateLimitError,
+    openai.InternalServerError,
+    openai.APITimeoutError,
+    openai.APIConnectionError,
+    openai.APIResponseValidationError,
+    json.JSONDecodeError,
+)
 NO_KEY = "no-key"  # what local servers (vLLM, llama.cpp, Ollama) receive when no key variable is named
 
 
@@ -140,8 +146,13 @@ class LLMClient:
     # -- async API (any event loop) -----------------------------------------------------------
 
     async def chat(
-        self, messages: list[dict[str, str]], *, temperature: float = 0.0, seed: int | None = None,
-        stop: Sequence[str] | None = None, max_tokens: int | None = None,
+        self,
+        messages: list[dict[str, str]],
+        *,
+        temperature: float = 0.0,
+        seed: int | None = None,
+        stop: Sequence[str] | None = None,
+        max_tokens: int | None = None,
     ) -> CallRecord:
         """One chat completion; the record's ``reply`` is the first choice's text ("" when there is none)."""
         return await self._on_loop(self._chat(messages, temperature, seed, stop, max_tokens))
@@ -153,8 +164,13 @@ class LLMClient:
     # -- sync API (the Agent protocol) --------------------------------------------------------
 
     def chat_sync(
-        self, messages: list[dict[str, str]], *, temperature: float = 0.0, seed: int | None = None,
-        stop: Sequence[str] | None = None, max_tokens: int | None = None,
+        self,
+        messages: list[dict[str, str]],
+        *,
+        temperature: float = 0.0,
+        seed: int | None = None,
+        stop: Sequence[str] | None = None,
+        max_tokens: int | None = None,
     ) -> CallRecord:
         return self.run(self._chat(messages, temperature, seed, stop, max_tokens))
 
@@ -177,7 +193,11 @@ class LLMClient:
         return await asyncio.wrap_future(asyncio.run_coroutine_threadsafe(coroutine, self._loop))
 
     async def _chat(
-        self, messages: list[dict[str, str]], temperature: float, seed: int | None, stop: Sequence[str] | None,
+        self,
+        messages: list[dict[str, str]],
+        temperature: float,
+        seed: int | None,
+        stop: Sequence[str] | None,
         max_tokens: int | None,
     ) -> CallRecord:
         request: dict[str, Any] = {"model": self.endpoint.model, "temperature": temperature}
@@ -188,8 +208,9 @@ class LLMClient:
         if max_tokens is not None:
             request["max_tokens"] = max_tokens
         record = CallRecord(kind="chat", request=request, prompt=[dict(m) for m in messages])
-        response = await self._with_retries(record, lambda: self._openai.chat.completions.create(
-            messages=record.prompt, **request))  # type: ignore[arg-type]
+        response = await self._with_retries(
+            record, lambda: self._openai.chat.completions.create(messages=record.prompt, **request)
+        )  # type: ignore[arg-type]
         choices = getattr(response, "choices", None) or []
         message = getattr(choices[0], "message", None) if choices else None
         record.reply = (getattr(message, "content", None) or "") if message is not None else ""
@@ -197,16 +218,23 @@ class LLMClient:
         return record
 
     async def _prompt_logprobs(self, prompts: list[str]) -> tuple[list[list[tuple[int, float]]], CallRecord]:
-        request: dict[str, Any] = {"model": self.endpoint.model, "echo": True, "logprobs": 0, "max_tokens": 0,
-                                   "temperature": 0.0}
+        request: dict[str, Any] = {
+            "model": self.endpoint.model,
+            "echo": True,
+            "logprobs": 0,
+            "max_tokens": 0,
+            "temperature": 0.0,
+        }
         record = CallRecord(kind="completions", request=request, prompt=list(prompts))
         try:
             response = await self._with_retries(
-                record, lambda: self._openai.completions.create(prompt=record.prompt, **request))  # type: ignore[arg-type]
+                record, lambda: self._openai.completions.create(prompt=record.prompt, **request)
+            )  # type: ignore[arg-type]
         except LLMRefusedError as error:
             raise LikelihoodUnsupportedError(
                 f"likelihood scoring needs the completions API with echo and logprobs at {self.endpoint.base_url}: "
-                f"{error}") from error
+                f"{error}"
+            ) from error
         scored: list[list[tuple[int, float]]] = [[] for _ in prompts]
         for choice in getattr(response, "choices", None) or []:
             logprobs = getattr(choice, "logprobs", None)
@@ -218,7 +246,8 @@ class LLMClient:
         if any(not tokens for tokens in scored):
             raise LikelihoodUnsupportedError(
                 f"the endpoint at {self.endpoint.base_url} returned no prompt log-probabilities "
-                "(completions with echo=true, logprobs=0); use the default scoring instead")
+                "(completions with echo=true, logprobs=0); use the default scoring instead"
+            )
         self._count_tokens(record, response)
         return scored, record
 
@@ -233,8 +262,10 @@ class LLMClient:
                 except RETRYABLE as error:
                     record.errors.append(_describe(error))
                     if attempt == self.endpoint.max_retries:
-                        raise LLMCallError(f"{self.endpoint.base_url} failed {attempt + 1} times; last: {_describe(error)}"
-                                           f" (before: {'; '.join(record.errors[:-1]) or 'nothing'})") from None
+                        raise LLMCallError(
+                            f"{self.endpoint.base_url} failed {attempt + 1} times; last: {_describe(error)}"
+                            f" (before: {'; '.join(record.errors[:-1]) or 'nothing'})"
+                        ) from None
                     record.retries += 1
                     await asyncio.sleep(self.endpoint.backoff * 2**attempt)
                 except openai.APIStatusError as error:

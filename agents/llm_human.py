@@ -53,14 +53,22 @@ class LLMHumanModel:
     ) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
-        endpoint = Endpoint(base_url=base_url, model=model, api_key_env=api_key_env, timeout=timeout,
-                            max_retries=max_retries, backoff=backoff, concurrency=concurrency)
+        endpoint = Endpoint(
+            base_url=base_url,
+            model=model,
+            api_key_env=api_key_env,
+            timeout=timeout,
+            max_retries=max_retries,
+            backoff=backoff,
+            concurrency=concurrency,
+        )
         self.client = client or LLMClient.shared(endpoint)
         self.variant = variant
         # Multiround asks the standard questions (the paper uses the same examples for both).
         file_variant = "ambiguous" if variant == "ambiguous" else "standard"
         self.examples: Examples = load_examples(
-            examples, default=packaged_name("human", "alfworld", file_variant), expected_format=HUMAN_FORMAT)
+            examples, default=packaged_name("human", "alfworld", file_variant), expected_format=HUMAN_FORMAT
+        )
         self.k = self.examples.default_k if k is None else k
         self.temperature, self.seed, self.max_tokens = temperature, seed, max_tokens
         self.prefix = [{"role": "system", "content": self.examples.data["system"]}]
@@ -71,9 +79,17 @@ class LLMHumanModel:
                 self.prefix += [{"role": "user", "content": asked}, {"role": "assistant", "content": answer}]
 
     def config(self) -> dict[str, Any]:
-        return {"name": "llm_model", "endpoint": self.client.endpoint.config(), "variant": self.variant, "k": self.k,
-                "examples": self.examples.source, "examples_sha256": self.examples.sha256,
-                "temperature": self.temperature, "seed": self.seed, "max_tokens": self.max_tokens}
+        return {
+            "name": "llm_model",
+            "endpoint": self.client.endpoint.config(),
+            "variant": self.variant,
+            "k": self.k,
+            "examples": self.examples.source,
+            "examples_sha256": self.examples.sha256,
+            "temperature": self.temperature,
+            "seed": self.seed,
+            "max_tokens": self.max_tokens,
+        }
 
     def conversation(self) -> HumanConversation:
         """One episode's conversation: an ``Answerer`` for ``askloop.sim.make(..., answerer=...)``."""
@@ -96,8 +112,9 @@ class HumanConversation:
     def __call__(self, question: str, text: str) -> str:
         asked = _follow_up(question) if text == self.quoted else _opening(text, question)
         messages = [*self.model.prefix, *self.history, {"role": "user", "content": asked}]
-        call = self.model.client.chat_sync(messages, temperature=self.model.temperature, seed=self.model.seed,
-                                           max_tokens=self.model.max_tokens)
+        call = self.model.client.chat_sync(
+            messages, temperature=self.model.temperature, seed=self.model.seed, max_tokens=self.model.max_tokens
+        )
         self.last_call = call
         answer = call.reply.strip() or "I don't know."
         self.quoted = text

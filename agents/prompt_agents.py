@@ -98,15 +98,23 @@ class PromptAgent:
             raise ValueError(f"unknown scoring {scoring!r}; expected one of {', '.join(SCORINGS)}")
         if scoring == "likelihood" and env == "arm":
             raise ValueError("likelihood scoring ranks admissible commands, and the arm world has none")
-        endpoint = Endpoint(base_url=base_url, model=model, api_key_env=api_key_env, timeout=timeout,
-                            max_retries=max_retries, backoff=backoff, concurrency=concurrency)
+        endpoint = Endpoint(
+            base_url=base_url,
+            model=model,
+            api_key_env=api_key_env,
+            timeout=timeout,
+            max_retries=max_retries,
+            backoff=backoff,
+            concurrency=concurrency,
+        )
         self.client = client or LLMClient.shared(endpoint)
         self.env, self.variant, self.scoring = env, variant, scoring
         self.chooses_among_commands = scoring == "likelihood"
         self.temperature, self.seed, self.stop, self.max_tokens = temperature, seed, tuple(stop), max_tokens
         self.max_steps = max_steps
         self.examples: Examples = load_examples(
-            examples, default=packaged_name(self.name, env, variant), expected_format=AGENT_FORMAT)
+            examples, default=packaged_name(self.name, env, variant), expected_format=AGENT_FORMAT
+        )
         self.k = self.examples.default_k if k is None else k
         self.preamble = self._preamble(self.examples.take(self.k))
         self.first_observation = ""
@@ -118,10 +126,19 @@ class PromptAgent:
     def config(self) -> dict[str, Any]:
         """Everything that determines this agent's turns, minus secrets (the key's variable name only)."""
         return {
-            "name": self.name, "endpoint": self.client.endpoint.config(), "env": self.env, "variant": self.variant,
-            "k": self.k, "examples": self.examples.source, "examples_sha256": self.examples.sha256,
-            "temperature": self.temperature, "seed": self.seed, "stop": list(self.stop), "max_tokens": self.max_tokens,
-            "max_steps": self.max_steps, "scoring": self.scoring,
+            "name": self.name,
+            "endpoint": self.client.endpoint.config(),
+            "env": self.env,
+            "variant": self.variant,
+            "k": self.k,
+            "examples": self.examples.source,
+            "examples_sha256": self.examples.sha256,
+            "temperature": self.temperature,
+            "seed": self.seed,
+            "stop": list(self.stop),
+            "max_tokens": self.max_tokens,
+            "max_steps": self.max_steps,
+            "scoring": self.scoring,
         }
 
     @property
@@ -140,10 +157,15 @@ class PromptAgent:
         """``act`` for async callers: the same turn, awaiting the client instead of blocking."""
         steps = self.steps if self.pending is None else [*self.steps, [self.pending, observation]]
         user = self.user_prompt(steps)
-        calls = [await self.client.chat(
-            [{"role": "system", "content": self.examples.data["instruction"]}, {"role": "user", "content": user}],
-            temperature=self.temperature, seed=self.seed, stop=self.stop, max_tokens=self.max_tokens,
-        )]
+        calls = [
+            await self.client.chat(
+                [{"role": "system", "content": self.examples.data["instruction"]}, {"role": "user", "content": user}],
+                temperature=self.temperature,
+                seed=self.seed,
+                stop=self.stop,
+                max_tokens=self.max_tokens,
+            )
+        ]
         turn = parse_turn(calls[0].reply)
         if self.scoring == "likelihood" and classify(turn)[0] == "act":
             turn = await self._most_likely(user, admissible_commands, calls)

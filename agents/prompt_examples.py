@@ -73,18 +73,22 @@ def load_examples(path: str | Path | None, *, default: str, expected_format: str
 
 def _check(data: Any, source: str, expected_format: str) -> None:
     if not isinstance(data, dict) or data.get("format") != expected_format:
-        raise ExamplesError(f"{source}: expected a JSON object with \"format\": \"{expected_format}\"")
+        raise ExamplesError(f'{source}: expected a JSON object with "format": "{expected_format}"')
     examples = data.get("examples")
     if not isinstance(examples, list) or not examples:
-        raise ExamplesError(f"{source}: \"examples\" must be a non-empty list")
+        raise ExamplesError(f'{source}: "examples" must be a non-empty list')
     pairs_key, head = ("steps", "first_observation") if expected_format == AGENT_FORMAT else ("exchanges", "paragraph")
     text_key = "instruction" if expected_format == AGENT_FORMAT else "system"
     if not isinstance(data.get(text_key), str):
-        raise ExamplesError(f"{source}: \"{text_key}\" must be a string")
+        raise ExamplesError(f'{source}: "{text_key}" must be a string')
     for number, example in enumerate(examples, 1):
         pairs = example.get(pairs_key) if isinstance(example, dict) else None
-        if not isinstance(example, dict) or not isinstance(example.get(head), str) or not isinstance(pairs, list) or not all(
-            isinstance(p, list) and len(p) == 2 and all(isinstance(s, str) for s in p) for p in pairs
+        if (
+            not isinstance(example, dict)
+            or not isinstance(example.get(head), str)
+            or not isinstance(pairs, list)
+            or not all(isinstance(p, list) and len(p) == 2 and all(isinstance(s, str) for s in p) for p in pairs)
         ):
             raise ExamplesError(
-                f"{source}: example {number} needs a string \"{head}\" and \"{pairs_key}\" as [text, reply] string pairs")
+                f'{source}: example {number} needs a string "{head}" and "{pairs_key}" as [text, reply] string pairs'
+            )

@@ -79,7 +79,9 @@ class EnvEpisode:
 
     def step(self, text: str) -> Step:
         observation, reward, terminated, truncated, self.info = self.env.step(text)
-        return Step(self.info["kind"], observation, reward, terminated or truncated, bool(self.info.get("won")), self.info)
+        return Step(
+            self.info["kind"], observation, reward, terminated or truncated, bool(self.info.get("won")), self.info
+        )
 
 
 @dataclass(frozen=True)

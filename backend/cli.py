@@ -62,7 +62,13 @@ def _ranges(ids: list[int]) -> str:
 
 
 def run_eval(
-    *, agent_name: str, options: dict, episodes: int, seed: int, database_url: str, progress: bool = True,
+    *,
+    agent_name: str,
+    options: dict,
+    episodes: int,
+    seed: int,
+    database_url: str,
+    progress: bool = True,
     agent_options: dict[str, Any] | None = None,
 ) -> EvalSummary:
     """Run ``episodes`` seeded episodes of ``agent_name`` and store them; returns the summary."""
@@ -80,7 +86,10 @@ def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
     requests = []
     for number, game in enumerate(sorted(directory.rglob("game.tw-pddl"))):
         traj = game.parent / "traj_data.json"
-        alfworld_game = {"game": json.loads(game.read_text()), "traj_data": json.loads(traj.read_text()) if traj.exists() else None}
+        alfworld_game = {
+            "game": json.loads(game.read_text()),
+            "traj_data": json.loads(traj.read_text()) if traj.exists() else None,
+        }
         requests.append({**options, "dialect": "alfworld-0.4", "alfworld_game": alfworld_game, "seed": number})
     if not requests:
         raise ValueError(f"no game.tw-pddl files under {directory}")
@@ -100,7 +109,11 @@ class StoredEpisode:
 
 
 def run_episodes(
-    *, agent_name: str, requests: list[dict], database_url: str, progress: bool = True,
+    *,
+    agent_name: str,
+    requests: list[dict],
+    database_url: str,
+    progress: bool = True,
     agent_options: dict[str, Any] | None = None,
 ) -> EvalSummary:
     """Run one episode of ``agent_name`` per request body and store them; returns the summary."""
@@ -127,8 +140,9 @@ def run_episodes(
     service = EpisodeService()
     played, ids = [], []
     with factory() as session:
-        for request, config in tqdm(list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress,
-                                    file=sys.stderr):
+        for request, config in tqdm(
+            list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress, file=sys.stderr
+        ):
             episode, info = service.create(session, request)
             ids.append(episode.id)
             played.append(rollout(make_agent(agent_name, **config), StoredEpisode(service, session, episode, info)))
@@ -157,8 +171,10 @@ def _agent_config(
     settings = episode_config(agent_name, env=body.env, variant=variant, max_steps=body.max_steps)
     clashing = sorted(key for key in settings if key in agent_options)
     if clashing:
-        raise ValueError(f"agent {agent_name!r} takes {', '.join(clashing)} from the episode; "
-                         f"set {', '.join('--' + key.replace('_', '-') for key in clashing)} instead of --agent-option")
+        raise ValueError(
+            f"agent {agent_name!r} takes {', '.join(clashing)} from the episode; "
+            f"set {', '.join('--' + key.replace('_', '-') for key in clashing)} instead of --agent-option"
+        )
     return {**settings, **agent_options}
 
 
@@ -179,7 +195,10 @@ def _eval(args: argparse.Namespace) -> int:
         else:
             requests = [{**options, "seed": args.seed + number} for number in range(args.episodes)]
         summary = run_episodes(
-            agent_name=args.agent, requests=requests, database_url=get_settings().database_url, progress=not args.quiet,
+            agent_name=args.agent,
+            requests=requests,
+            database_url=get_settings().database_url,
+            progress=not args.quiet,
             agent_options=dict(args.agent_option or []),
         )
     except ValidationError as error:
@@ -195,6 +214,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 def one_line(error: ValidationError) -> str:
     """A pydantic error as one line: ``params.x: Input should be a valid integer``."""
+
     def where(loc: tuple[int | str, ...]) -> str:
         return ".".join(str(part) for part in loc[1:] or loc if part != "[key]")  # loc[0] is the env tag
 
@@ -206,8 +226,14 @@ def _dataset(args: argparse.Namespace) -> int:
 
     from askloop.agents.dataset import collect, write_dataset
 
-    trajectories = collect(episodes=args.episodes, seed=args.seed, noise=args.noise, variant=args.variant,
-                           split=args.split, max_turns=args.max_steps)
+    trajectories = collect(
+        episodes=args.episodes,
+        seed=args.seed,
+        noise=args.noise,
+        variant=args.variant,
+        split=args.split,
+        max_turns=args.max_steps,
+    )
     counts = write_dataset(trajectories, Path(args.out))
     print(", ".join(f"{count} {name}" for name, count in counts.items()) + f" written to {args.out}")
     return 0
@@ -286,8 +312,13 @@ def parser() -> argparse.ArgumentParser:
     evaluate = commands.add_parser("eval", help="run seeded episodes of an agent, store them and report its success")
     evaluate.add_argument("--env", choices=["alfworld", "arm"], default="alfworld")
     evaluate.add_argument("--agent", default="expert-asker")
-    evaluate.add_argument("--agent-option", action="append", type=_agent_option, metavar="KEY=VALUE",
-                          help="an option of the agent (repeatable), e.g. recall=true; values are JSON or text")
+    evaluate.add_argument(
+        "--agent-option",
+        action="append",
+        type=_agent_option,
+        metavar="KEY=VALUE",
+        help="an option of the agent (repeatable), e.g. recall=true; values are JSON or text",
+    )
     evaluate.add_argument("--episodes", type=_count, default=50)
     evaluate.add_argument("--seed", type=_seed, default=0)
     evaluate.add_argument("--max-steps", type=_count, default=50)
@@ -295,8 +326,11 @@ def parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--split", default="train", choices=["train", "id", "ood"])
     evaluate.add_argument("--dialect", default="paper", choices=["paper", "alfworld-0.4"])
     evaluate.add_argument("--task-type", action="append", choices=TASK_TYPES, help="household task type (repeatable)")
-    evaluate.add_argument("--alfworld-games", metavar="DIR",
-                          help="play ALFWorld's own games (every game.tw-pddl under DIR) instead of generated rooms")
+    evaluate.add_argument(
+        "--alfworld-games",
+        metavar="DIR",
+        help="play ALFWorld's own games (every game.tw-pddl under DIR) instead of generated rooms",
+    )
     evaluate.add_argument("--task", default="task1", choices=["task1", "task2", "task3"], help="arm task")
     evaluate.add_argument("--param", action="append", type=_param, help="arm task parameter, e.g. x=4")
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -28,7 +28,9 @@ class _Common(BaseModel):
     env: str
     seed: JsonInt | None = Field(None, ge=0, le=2**31 - 1, description="Same seed, same episode; random if omitted.")
     answerer: Literal["model"] = Field("model", description="Who answers questions: the human model.")
-    agent: str | None = Field(None, max_length=64, pattern="^[^\x00]*$", description="Name of the agent driving the episode.")
+    agent: str | None = Field(
+        None, max_length=64, pattern="^[^\x00]*$", description="Name of the agent driving the episode."
+    )
     max_steps: JsonInt = Field(
         DEFAULT_MAX_TURNS, ge=1, le=10_000, description="Turns (thoughts, questions and actions) before truncation."
     )

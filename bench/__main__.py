@@ -5,8 +5,14 @@ from __future__ import annotations
 import importlib
 import sys
 
-MODULES = ["bench.bench_text", "bench.bench_alfworld", "bench.bench_rest", "bench.bench_arm_sim", "bench.bench_live3d",
-           "bench.bench_soak"]
+MODULES = [
+    "bench.bench_text",
+    "bench.bench_alfworld",
+    "bench.bench_rest",
+    "bench.bench_arm_sim",
+    "bench.bench_live3d",
+    "bench.bench_soak",
+]
 
 
 def main(names: list[str]) -> None:

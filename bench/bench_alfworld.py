@@ -77,11 +77,28 @@ def run() -> list[Figure]:
             native_load += load / GAMES
         memory = _memory_per_episode(Layout.from_dict(load_alfworld_game(json.loads(path.read_text()))))
     return [
-        Figure("native engine steps/s (same game, same commands)", native_rate, "steps/s",
-               "real alfworld 0.4.2", real_rate, ">= 1,000x"),
-        Figure("native reset, ms", native_reset * 1000, "ms", "real alfworld 0.4.2 reset", real_reset * 1000,
-               "<= 1/100 of real"),
-        Figure("native load of the game file + reset, ms", native_load * 1000, "ms", "real alfworld 0.4.2 reset",
-               real_reset * 1000),
+        Figure(
+            "native engine steps/s (same game, same commands)",
+            native_rate,
+            "steps/s",
+            "real alfworld 0.4.2",
+            real_rate,
+            ">= 1,000x",
+        ),
+        Figure(
+            "native reset, ms",
+            native_reset * 1000,
+            "ms",
+            "real alfworld 0.4.2 reset",
+            real_reset * 1000,
+            "<= 1/100 of real",
+        ),
+        Figure(
+            "native load of the game file + reset, ms",
+            native_load * 1000,
+            "ms",
+            "real alfworld 0.4.2 reset",
+            real_reset * 1000,
+        ),
         Figure("memory per live household episode", memory / 1024, "KiB"),
     ]

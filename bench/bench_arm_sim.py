@@ -85,14 +85,31 @@ def run() -> list[Figure]:
     heap, rss = _memory()
     p95 = int(0.95 * len(walls_ms)) - 1
     return [
-        Figure("arm move_to wall time, median", statistics.median(walls_ms), "ms",
-               "the move's simulated duration", statistics.median(sims_ms), "< 300 ms"),
+        Figure(
+            "arm move_to wall time, median",
+            statistics.median(walls_ms),
+            "ms",
+            "the move's simulated duration",
+            statistics.median(sims_ms),
+            "< 300 ms",
+        ),
         Figure("arm move_to wall time, p95", walls_ms[p95], "ms", "the move's simulated duration, p95", sims_ms[p95]),
-        Figure("arm physics during move_to (IK, recording included)", sum(sims) / sum(walls), "x real time",
-               "real time", 1.0, ">= 20x real time"),
+        Figure(
+            "arm physics during move_to (IK, recording included)",
+            sum(sims) / sum(walls),
+            "x real time",
+            "real time",
+            1.0,
+            ">= 20x real time",
+        ),
         Figure("arm physics, mj_step alone", _raw_physics(), "x real time", "real time", 1.0),
-        Figure(f"arm motion encoded ({nbody} bodies)", statistics.median(sizes) / 1024, "KiB/sim-s",
-               "raw float32 frames", nbody * 7 * 4 * 31.25 / 1024),
+        Figure(
+            f"arm motion encoded ({nbody} bodies)",
+            statistics.median(sizes) / 1024,
+            "KiB/sim-s",
+            "raw float32 frames",
+            nbody * 7 * 4 * 31.25 / 1024,
+        ),
         Figure("memory per live arm world, resident", rss / 2**20, "MiB", "Python heap part", heap / 2**20),
     ]
 

@@ -82,11 +82,20 @@ def run() -> list[Figure]:
         sqlite_url = f"sqlite:///{Path(scratch) / 'bench.db'}"
         upgrade_database(sqlite_url)
         askloop, bare = _compare(sqlite_url)
-        figures.append(Figure("REST steps/s, SQLite (WAL, synchronous=FULL)", askloop, "req/s",
-                              "bare FastAPI JSON endpoint", bare, ">= 0.40 of bare"))
+        figures.append(
+            Figure(
+                "REST steps/s, SQLite (WAL, synchronous=FULL)",
+                askloop,
+                "req/s",
+                "bare FastAPI JSON endpoint",
+                bare,
+                ">= 0.40 of bare",
+            )
+        )
     with _postgres_database() as postgres_url:
         upgrade_database(postgres_url)
         askloop, bare = _compare(postgres_url)
-        figures.append(Figure("REST steps/s, PostgreSQL", askloop, "req/s",
-                              "bare FastAPI JSON endpoint", bare, ">= 0.40 of bare"))
+        figures.append(
+            Figure("REST steps/s, PostgreSQL", askloop, "req/s", "bare FastAPI JSON endpoint", bare, ">= 0.40 of bare")
+        )
     return figures

@@ -45,6 +45,12 @@ def run() -> list[Figure]:
     world = HouseholdWorld()
     steps = 50_000
     return [
-        Figure("household world, in-process steps/s (one core)", _walk(world, steps), "steps/s",
-               "a bare split-and-format loop", _baseline(steps), ">= 50,000 steps/s"),
+        Figure(
+            "household world, in-process steps/s (one core)",
+            _walk(world, steps),
+            "steps/s",
+            "a bare split-and-format loop",
+            _baseline(steps),
+            ">= 50,000 steps/s",
+        ),
     ]

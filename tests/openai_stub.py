@@ -53,9 +53,14 @@ class ScriptedOpenAI:
 
 
 def _chat_body(model: str, text: str) -> dict[str, Any]:
-    return {"id": "chatcmpl-stub", "object": "chat.completion", "created": int(time.time()), "model": model,
-            "choices": [{"index": 0, "finish_reason": "stop", "message": {"role": "assistant", "content": text}}],
-            "usage": {"prompt_tokens": 11, "completion_tokens": len(text.split()), "total_tokens": 11 + len(text.split())}}
+    return {
+        "id": "chatcmpl-stub",
+        "object": "chat.completion",
+        "created": int(time.time()),
+        "model": model,
+        "choices": [{"index": 0, "finish_reason": "stop", "message": {"role": "assistant", "content": text}}],
+        "usage": {"prompt_tokens": 11, "completion_tokens": len(text.split()), "total_tokens": 11 + len(text.split())},
+    }
 
 
 def _completion_body(model: str, prompts: list[str], scores: list[float]) -> dict[str, Any]:
@@ -66,11 +71,23 @@ def _completion_body(model: str, prompts: list[str], scores: list[float]) -> dic
         tokens = [words[0]] + [" " + w for w in words[1:]]
         offsets = list(itertools.accumulate((len(t) for t in tokens[:-1]), initial=0))
         values: list[float | None] = [None] + [0.0] * (len(tokens) - 2) + [score]  # the first token has none
-        choices.append({"index": index, "text": prompt, "finish_reason": "length",
-                        "logprobs": {"tokens": tokens, "token_logprobs": values, "text_offset": offsets, "top_logprobs": None}})
+        choices.append(
+            {
+                "index": index,
+                "text": prompt,
+                "finish_reason": "length",
+                "logprobs": {"tokens": tokens, "token_logprobs": values, "text_offset": offsets, "top_logprobs": None},
+            }
+        )
     tokens_in = sum(len(p.split(" ")) for p in prompts)
-    return {"id": "cmpl-stub", "object": "text_completion", "created": int(time.time()), "model": model,
-            "choices": choices, "usage": {"prompt_tokens": tokens_in, "completion_tokens": 0, "total_tokens": tokens_in}}
+    return {
+        "id": "cmpl-stub",
+        "object": "text_completion",
+        "created": int(time.time()),
+        "model": model,
+        "choices": choices,
+        "usage": {"prompt_tokens": tokens_in, "completion_tokens": 0, "total_tokens": tokens_in},
+    }
 
 
 def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
@@ -106,9 +123,16 @@ def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
                 return self._send(200, json.dumps(_chat_body(model, reply["text"])).encode())
             prompts = body["prompt"] if isinstance(body["prompt"], list) else [body["prompt"]]
             if "scores" not in reply:
-                payload = {"id": "cmpl-stub", "object": "text_completion", "created": 0, "model": model,
-                           "choices": [{"index": i, "text": "", "finish_reason": "length", "logprobs": None}
-                                       for i in range(len(prompts))]}
+                payload = {
+                    "id": "cmpl-stub",
+                    "object": "text_completion",
+                    "created": 0,
+                    "model": model,
+                    "choices": [
+                        {"index": i, "text": "", "finish_reason": "length", "logprobs": None}
+                        for i in range(len(prompts))
+                    ],
+                }
                 return self._send(200, json.dumps(payload).encode())
             return self._send(200, json.dumps(_completion_body(model, prompts, reply["scores"])).encode())
 

@@ -26,7 +26,10 @@ def extract(tex: str) -> list[list[tuple[str, str]]]:
     """Every household transcript: a list of ("Obs" | "Act", text), starting with the first observation."""
     found = []
     for block in re.findall(r"\\begin\{quotation\}(.*?)\\end\{quotation\}", tex, re.S):
-        turns = [(kind, " ".join(text.rstrip("}").replace("\\#", "#").replace("\\_", "_").split())) for kind, text in _TRAJ.findall(block)]
+        turns = [
+            (kind, " ".join(text.rstrip("}").replace("\\#", "#").replace("\\_", "_").split()))
+            for kind, text in _TRAJ.findall(block)
+        ]
         if turns and turns[0][1].startswith("You are in the middle of a room"):
             found.append(turns)
     return found
@@ -64,7 +67,11 @@ def infer_layout(turns: list[tuple[str, str]]) -> dict:
     task["text"] = texts[0]
     for follow, text in zip(rest, texts[1:]):
         follow["text"] = text
-    layout = {"receptacles": list(receptacles.values()), "objects": [{"name": o, "in": r} for o, r in objects.items()], "task": task}
+    layout = {
+        "receptacles": list(receptacles.values()),
+        "objects": [{"name": o, "in": r} for o, r in objects.items()],
+        "task": task,
+    }
     if rest:
         layout["next_tasks"] = rest
     needed = 2 if task["type"] == "pick_two_obj_and_place" else 1

@@ -20,5 +20,11 @@ class RestEpisode:
         reply = self.client.post(f"/api/episodes/{self.id}/steps", json={"text": text})
         assert reply.status_code == 200, reply.text
         result = reply.json()
-        return Step(result["kind"], result["observation"], result["reward"], result["done"], result["won"],
-                    {"admissible_commands": result["admissible_commands"]})
+        return Step(
+            result["kind"],
+            result["observation"],
+            result["reward"],
+            result["done"],
+            result["won"],
+            {"admissible_commands": result["admissible_commands"]},
+        )

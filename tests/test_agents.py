@@ -14,8 +14,12 @@ README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 
 def test_expert_asker_and_explorer_give_the_readmes_figures(tmp_path) -> None:
     url = f"sqlite:///{tmp_path / 'eval.db'}"
-    expert = run_eval(agent_name="expert-asker", options={"env": "alfworld"}, episodes=50, seed=0, database_url=url, progress=False)
-    explorer = run_eval(agent_name="explorer", options={"env": "alfworld"}, episodes=50, seed=0, database_url=url, progress=False)
+    expert = run_eval(
+        agent_name="expert-asker", options={"env": "alfworld"}, episodes=50, seed=0, database_url=url, progress=False
+    )
+    explorer = run_eval(
+        agent_name="explorer", options={"env": "alfworld"}, episodes=50, seed=0, database_url=url, progress=False
+    )
     assert expert.line() in README and explorer.line() in README
     assert expert.episode_ids == list(range(1, 51)) and explorer.episode_ids == list(range(51, 101))
 
@@ -24,8 +28,12 @@ def test_expert_asker_and_explorer_give_the_readmes_figures(tmp_path) -> None:
 def test_expert_asker_handles_the_variants(tmp_path, variant: str) -> None:
     url = f"sqlite:///{tmp_path / 'eval.db'}"
     summary = run_eval(
-        agent_name="expert-asker", options={"env": "alfworld", "variant": variant, "max_steps": 60},
-        episodes=20, seed=100, database_url=url, progress=False,
+        agent_name="expert-asker",
+        options={"env": "alfworld", "variant": variant, "max_steps": 60},
+        episodes=20,
+        seed=100,
+        database_url=url,
+        progress=False,
     )
     if variant == "ambiguous":
         assert summary.successes == 20
@@ -54,8 +62,19 @@ def test_cli_prints_the_summary_and_the_stored_episodes(tmp_path, monkeypatch, c
 
 
 def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
-    code, out, _ = cli(tmp_path, monkeypatch, capsys, "eval", "--agent", "expert-asker", "--agent-option", "recall=true",
-                       "--episodes", "1", "--quiet")
+    code, out, _ = cli(
+        tmp_path,
+        monkeypatch,
+        capsys,
+        "eval",
+        "--agent",
+        "expert-asker",
+        "--agent-option",
+        "recall=true",
+        "--episodes",
+        "1",
+        "--quiet",
+    )
     assert code == 0 and "success 100.0% (1/1)" in out
     from askloop.backend.core.db import make_engine
 
@@ -69,16 +88,31 @@ def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--env", "alfworld", "--agent", "arm-expert"],
-         "askloop eval: agent 'arm-expert' plays only arm, not alfworld; agents for alfworld: aba, expert-asker, explorer, react"),
+        (
+            ["--env", "alfworld", "--agent", "arm-expert"],
+            "askloop eval: agent 'arm-expert' plays only arm, not alfworld; agents for alfworld: aba, expert-asker, explorer, react",
+        ),
         (["--episodes", "many"], "askloop eval: argument --episodes: expected an integer of at least 1, not 'many'"),
-        (["--env", "arm", "--agent", "arm-expert", "--param", "x=four"],
-         "askloop eval: argument --param: expected name=integer, like x=4, not 'x=four'"),
-        (["--env", "arm", "--agent", "arm-expert", "--param", "x=99"],
-         "askloop eval: task1 parameter x must be an integer from 1 to 10, not 99"),
-        (["--env", "arm", "--agent", "arm-expert", "--param", "z=1"], "askloop eval: params.z: Input should be 'x' or 'y'"),
-        (["--agent", "explorer", "--agent-option", "speed=3"], "askloop eval: agent 'explorer': got an unexpected keyword argument 'speed'"),
-        (["--agent", "genius"], "askloop eval: unknown agent 'genius'; known agents: aba, arm-expert, expert-asker, explorer, react"),
+        (
+            ["--env", "arm", "--agent", "arm-expert", "--param", "x=four"],
+            "askloop eval: argument --param: expected name=integer, like x=4, not 'x=four'",
+        ),
+        (
+            ["--env", "arm", "--agent", "arm-expert", "--param", "x=99"],
+            "askloop eval: task1 parameter x must be an integer from 1 to 10, not 99",
+        ),
+        (
+            ["--env", "arm", "--agent", "arm-expert", "--param", "z=1"],
+            "askloop eval: params.z: Input should be 'x' or 'y'",
+        ),
+        (
+            ["--agent", "explorer", "--agent-option", "speed=3"],
+            "askloop eval: agent 'explorer': got an unexpected keyword argument 'speed'",
+        ),
+        (
+            ["--agent", "genius"],
+            "askloop eval: unknown agent 'genius'; known agents: aba, arm-expert, expert-asker, explorer, react",
+        ),
         (["--task", "task9", "--env", "arm"], "askloop eval: argument --task: invalid choice: 'task9'"),
     ],
 )

@@ -13,21 +13,32 @@ from tests.alfworld_ref.make_game import write_game
 
 
 def write_games(directory: Path, count: int) -> list[Path]:
-    return [write_game(random_layout(300 + i, TASK_TYPES[i % 6]), directory / "valid_seen" / f"g{i}") for i in range(count)]
+    return [
+        write_game(random_layout(300 + i, TASK_TYPES[i % 6]), directory / "valid_seen" / f"g{i}") for i in range(count)
+    ]
 
 
 def test_eval_plays_every_game_under_a_directory(tmp_path) -> None:
     write_games(tmp_path / "games", 6)
     requests = alfworld_game_requests(tmp_path / "games", {"env": "alfworld"})
     assert len(requests) == 6 and all(r["dialect"] == "alfworld-0.4" for r in requests)
-    summary = run_episodes(agent_name="expert-asker", requests=requests, database_url=f"sqlite:///{tmp_path / 'e.db'}", progress=False)
+    summary = run_episodes(
+        agent_name="expert-asker", requests=requests, database_url=f"sqlite:///{tmp_path / 'e.db'}", progress=False
+    )
     assert summary.episodes == 6 and summary.successes == 6
 
 
 def test_a_game_file_over_rest(client: TestClient, tmp_path) -> None:
     game = write_games(tmp_path, 1)[0]
-    body = {"env": "alfworld", "dialect": "alfworld-0.4", "seed": 0,
-            "alfworld_game": {"game": json.loads(game.read_text()), "traj_data": json.loads((game.parent / "traj_data.json").read_text())}}
+    body = {
+        "env": "alfworld",
+        "dialect": "alfworld-0.4",
+        "seed": 0,
+        "alfworld_game": {
+            "game": json.loads(game.read_text()),
+            "traj_data": json.loads((game.parent / "traj_data.json").read_text()),
+        },
+    }
     created = client.post("/api/episodes", json=body)
     assert created.status_code == 201, created.text
     episode = created.json()

@@ -154,7 +154,11 @@ def test_names_are_the_real_demanglers(case):
     names = {r["name"] for r in loaded["receptacles"]} | {o["name"] for o in loaded["objects"] + loaded["toggles"]}
     assert names <= real
     # the banner lists every receptacle, in the engine's order
-    listed = case["initial_obs"].split("you see ", 1)[1].split(".\n\n", 1)[0] if "middle of a room" in case["initial_obs"] else None
+    listed = (
+        case["initial_obs"].split("you see ", 1)[1].split(".\n\n", 1)[0]
+        if "middle of a room" in case["initial_obs"]
+        else None
+    )
     if listed:
         assert sorted(listed.replace(", and ", ", ").replace("a ", "").split(", ")) == sorted(
             r["name"] for r in loaded["receptacles"]
@@ -164,8 +168,15 @@ def test_names_are_the_real_demanglers(case):
 
 
 def test_demangler_numbers_from_the_first_sorted_id_down():
-    ids = ["mug_bar__plus_01_dot_00", "mug_bar__minus_01_dot_00", "mug_bar_00_dot_00",
-           "sink_bar__plus_01_dot_00_bar_sinkbasin", "sink_bar__plus_02_dot_00", "agent1", "mugtype"]
+    ids = [
+        "mug_bar__plus_01_dot_00",
+        "mug_bar__minus_01_dot_00",
+        "mug_bar_00_dot_00",
+        "sink_bar__plus_01_dot_00_bar_sinkbasin",
+        "sink_bar__plus_02_dot_00",
+        "agent1",
+        "mugtype",
+    ]
     names = demangle_ids(ids)
     assert names["mug_bar_00_dot_00"] == "mug 3"
     assert names["mug_bar__minus_01_dot_00"] == "mug 2"
@@ -221,9 +232,16 @@ BAD = [
     ({"pddl_problem": ") (define (problem p))"}, "unexpected"),
     ({"pddl_problem": "(problem p)"}, "start with (define"),
     ({"pddl_problem": "(define (problem p) (:objects a - agent) (:goal (and)))"}, "no :init"),
-    ({"pddl_problem": "(define (problem p) (:objects a - agent) (:init (atLocation a l)) (:goal (and)))"}, "undeclared"),
-    ({"pddl_problem": "(define (problem p) (:objects a - agent l - location) (:init (atLocation a l)) (:goal (and)))"},
-     "no receptacles"),
+    (
+        {"pddl_problem": "(define (problem p) (:objects a - agent) (:init (atLocation a l)) (:goal (and)))"},
+        "undeclared",
+    ),
+    (
+        {
+            "pddl_problem": "(define (problem p) (:objects a - agent l - location) (:init (atLocation a l)) (:goal (and)))"
+        },
+        "no receptacles",
+    ),
 ]
 
 

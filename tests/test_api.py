@@ -47,10 +47,16 @@ def test_episode_turns_are_stored_in_order_with_their_actors(client: TestClient)
 
     stored = client.get(f"/api/episodes/{episode['id']}").json()
     assert [(t["index"], t["kind"], t["actor"]) for t in stored["turns"]] == [
-        (0, "think", "env"), (1, "ask", "model"), (2, "act", "env"), (3, "act", "env")
+        (0, "think", "env"),
+        (1, "ask", "model"),
+        (2, "act", "env"),
+        (3, "act", "env"),
     ]
     assert [t["reply"] for t in stored["turns"]] == [
-        thought["observation"], answer["observation"], action["observation"], "Nothing happens."
+        thought["observation"],
+        answer["observation"],
+        action["observation"],
+        "Nothing happens.",
     ]
     assert all(t["created_at"].endswith(("+00:00", "Z")) for t in stored["turns"])
     assert stored["status"] == "running" and stored["seed"] == 7 and stored["answerer"] == "model"
@@ -59,14 +65,21 @@ def test_episode_turns_are_stored_in_order_with_their_actors(client: TestClient)
 def test_same_seed_same_episode(client: TestClient) -> None:
     first, second = start(client, seed=11), start(client, seed=11)
     assert first["observation"] == second["observation"]
-    replies = [[step(client, e["id"], c)["observation"] for c in ("ask: Where is the mug?", "go to drawer 1")] for e in (first, second)]
+    replies = [
+        [step(client, e["id"], c)["observation"] for c in ("ask: Where is the mug?", "go to drawer 1")]
+        for e in (first, second)
+    ]
     assert replies[0] == replies[1]
     assert start(client, seed=12)["observation"] != first["observation"]
 
 
 ROOM = {
     "receptacles": [{"name": "sidetable 1"}, {"name": "drawer 1", "openable": True}, {"name": "diningtable 1"}],
-    "objects": [{"name": "mug 1", "in": "drawer 1"}, {"name": "mug 2", "in": "diningtable 1"}, {"name": "pen 1", "in": "drawer 1"}],
+    "objects": [
+        {"name": "mug 1", "in": "drawer 1"},
+        {"name": "mug 2", "in": "diningtable 1"},
+        {"name": "pen 1", "in": "drawer 1"},
+    ],
     "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
 }
 
@@ -114,11 +127,17 @@ def test_list_filters_and_pages(client: TestClient) -> None:
     assert client.get("/api/episodes", params={"env": "arm"}).json()["total"] == 0
 
 
-L = {"receptacles": [{"name": "diningtable 1"}, {"name": "sidetable 1"}], "objects": [{"name": "mug 1", "in": "diningtable 1"}],
-     "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"}}
+L = {
+    "receptacles": [{"name": "diningtable 1"}, {"name": "sidetable 1"}],
+    "objects": [{"name": "mug 1", "in": "diningtable 1"}],
+    "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
+}
 
 BAD_CREATES = [
-    ({"env": "alfworld", "layout": {**L, "objects": [{"name": "cup \u00b2", "in": "diningtable 1"}]}}, "objects.0.name"),
+    (
+        {"env": "alfworld", "layout": {**L, "objects": [{"name": "cup \u00b2", "in": "diningtable 1"}]}},
+        "objects.0.name",
+    ),
     ({"env": "alfworld", "layout": {**L, "receptacles": [{"name": "Drawer 1"}]}}, "receptacles.0.name"),
     ({"env": "alfworld", "layout": {**L, "receptacles": [{"name": "drawer 1", "openable": "no"}]}}, "openable"),
     ({"env": "alfworld", "layout": {**L, "can_contain": {"sidetable": "mug"}}}, "can_contain"),
@@ -136,8 +155,17 @@ BAD_CREATES = [
     ({"env": "alfworld", "seed": "seven"}, "seed"),
     ({"env": "alfworld", "variant": "tricky"}, "variant"),
     ({"env": "alfworld", "colour": "red"}, "colour"),
-    ({"env": "alfworld", "layout": {"receptacles": [{"name": "table 1"}], "objects": [{"name": "mug 1", "in": "shelf 9"}],
-      "task": {"type": "pick_and_place_simple", "object": "mug", "target": "table"}}}, "shelf 9"),
+    (
+        {
+            "env": "alfworld",
+            "layout": {
+                "receptacles": [{"name": "table 1"}],
+                "objects": [{"name": "mug 1", "in": "shelf 9"}],
+                "task": {"type": "pick_and_place_simple", "object": "mug", "target": "table"},
+            },
+        },
+        "shelf 9",
+    ),
 ]
 
 
@@ -190,7 +218,9 @@ def test_out_of_range_ids_and_oversized_bodies(client: TestClient) -> None:
         assert client.get(path).status_code == 422
     assert client.post("/api/episodes/2147483648/steps", json={"text": "look"}).status_code == 422
     assert client.get("/api/episodes", params={"offset": 10**30}).status_code == 422
-    huge = client.post("/api/episodes", content=b"{" + b" " * 9_000_000 + b"}", headers={"content-type": "application/json"})
+    huge = client.post(
+        "/api/episodes", content=b"{" + b" " * 9_000_000 + b"}", headers={"content-type": "application/json"}
+    )
     assert huge.status_code == 413 and "bytes" in huge.json()["detail"]
     assert client.get("/api/health").json() == {"status": "ok"}
 
@@ -218,5 +248,5 @@ def test_agents_never_see_a_custom_rooms_layout(client: TestClient) -> None:
     }
     episode = start(client, layout=layout, variant="ambiguous")
     stored = client.get(f"/api/episodes/{episode['id']}")
-    assert "drawer 1\"" not in stored.text.replace("a drawer 1", "")
+    assert 'drawer 1"' not in stored.text.replace("a drawer 1", "")
     assert "mug 2" not in stored.text and stored.json()["settings"]["room"] == "layout"

@@ -14,8 +14,15 @@ from askloop.backend.main import create_app
 
 from tests.rest_episode import RestEpisode
 
-SETTINGS = [("task1", {"x": 3}), ("task1", {"x": 4}), ("task1", {"x": 5}), ("task2", {"y": 2}),
-            ("task2", {"y": 3}), ("task2", {"y": 4}), ("task3", {"x": 4, "y": 3})]
+SETTINGS = [
+    ("task1", {"x": 3}),
+    ("task1", {"x": 4}),
+    ("task1", {"x": 5}),
+    ("task2", {"y": 2}),
+    ("task2", {"y": 3}),
+    ("task2", {"y": 4}),
+    ("task3", {"x": 4, "y": 3}),
+]
 ORDINALS = ["first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth", "tenth"]
 THING = re.compile(r"An? (\w+) (block|bowl) is in \((-?[\d.]+), (-?[\d.]+)\)")
 
@@ -45,7 +52,9 @@ def things(observation: str, kind: str, color: str) -> list[tuple[float, float]]
 
 
 def start_task1(client: TestClient, seed: int) -> tuple[int, str]:
-    episode = client.post("/api/episodes", json={"env": "arm", "task": "task1", "params": {"x": 4}, "seed": seed}).json()
+    episode = client.post(
+        "/api/episodes", json={"env": "arm", "task": "task1", "params": {"x": 4}, "seed": seed}
+    ).json()
     return episode["id"], episode["observation"]
 
 
@@ -58,7 +67,7 @@ def test_an_episode_worked_out_from_the_answer_succeeds_and_a_wrong_block_does_n
     answer = step(client, episode_id, "ask: Which red block should I move?")["observation"]
     rank = next(i for i, word in enumerate(ORDINALS) if f"The {word} red block from the left." == answer)
     reds = sorted(things(observation, "block", "red"), key=lambda p: p[1])  # smaller y is further left
-    (bx, by), = things(observation, "bowl", "green")
+    ((bx, by),) = things(observation, "bowl", "green")
     target = reds[rank]
     moved = step(client, episode_id, f"move_to({target[0]}, {target[1]}, {bx}, {by})")
     assert moved["won"] and moved["done"]

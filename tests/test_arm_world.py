@@ -281,8 +281,16 @@ def test_expert_reads_only_text():
 
 @pytest.mark.parametrize(
     "task, params",
-    [("task4", None), ("task1", {"x": 0}), ("task1", {"x": 11}), ("task1", {"x": True}), ("task1", {"y": 2}),
-     ("task2", {"y": 7}), ("task2", {"y": "3"}), ("task3", {"x": 4, "z": 1})],
+    [
+        ("task4", None),
+        ("task1", {"x": 0}),
+        ("task1", {"x": 11}),
+        ("task1", {"x": True}),
+        ("task1", {"y": 2}),
+        ("task2", {"y": 7}),
+        ("task2", {"y": "3"}),
+        ("task3", {"x": 4, "z": 1}),
+    ],
 )
 def test_bad_params_raise_a_value_error(task, params):
     with pytest.raises(ArmTaskError) as err:

@@ -71,7 +71,7 @@ def small_tap_targets(page) -> list[str]:
 
 
 def test_household_episode_commands_by_verb_and_escaped_text(base) -> None:
-    hostile = 'think: <img src=x onerror="document.title=\'pwned\'"><b>bold</b>'
+    hostile = "think: <img src=x onerror=\"document.title='pwned'\"><b>bold</b>"
     with chromium_page() as page:
         page.goto(base + "/")
         episode_id = start(page, seed="7")

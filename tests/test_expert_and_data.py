@@ -31,7 +31,9 @@ def play(seed: int, max_turns: int = 60, recall: bool = False, **options) -> tup
 @pytest.mark.parametrize("task_type", TASK_TYPES)
 def test_expert_solves_every_evaluation_room(task_type: str, split: str, variant: str) -> None:
     failures = [
-        seed for seed in range(EVAL_SIZES[split]) if not play(seed, split=split, variant=variant, task_types=[task_type])[0]
+        seed
+        for seed in range(EVAL_SIZES[split])
+        if not play(seed, split=split, variant=variant, task_types=[task_type])[0]
     ]
     assert failures == []
 

@@ -12,12 +12,17 @@ from askloop.sim.household.world import HouseholdWorld
 
 ROOM = {
     "receptacles": [
-        {"name": "sidetable 1"}, {"name": "drawer 1", "openable": True}, {"name": "drawer 2"},
-        {"name": "microwave 1", "openable": True}, {"name": "diningtable 1"},
+        {"name": "sidetable 1"},
+        {"name": "drawer 1", "openable": True},
+        {"name": "drawer 2"},
+        {"name": "microwave 1", "openable": True},
+        {"name": "diningtable 1"},
     ],
     "objects": [
-        {"name": "mug 1", "in": "drawer 1"}, {"name": "mug 3", "in": "diningtable 1"},
-        {"name": "mug 2", "in": "diningtable 1"}, {"name": "pen 1", "in": "diningtable 1"},
+        {"name": "mug 1", "in": "drawer 1"},
+        {"name": "mug 3", "in": "diningtable 1"},
+        {"name": "mug 2", "in": "diningtable 1"},
+        {"name": "pen 1", "in": "diningtable 1"},
     ],
     "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
 }
@@ -61,7 +66,10 @@ def test_paper_text_for_every_command() -> None:
 
 
 def test_both_spellings_of_put_work_in_both_dialects() -> None:
-    for dialect, reply in (("paper", "You put the mug 2 in/on the sidetable 1."), ("alfworld-0.4", "You move the mug 2 to the sidetable 1.")):
+    for dialect, reply in (
+        ("paper", "You put the mug 2 in/on the sidetable 1."),
+        ("alfworld-0.4", "You move the mug 2 to the sidetable 1."),
+    ):
         for spelling in ("put mug 2 in/on sidetable 1", "move mug 2 to sidetable 1"):
             world = world_for(ROOM, dialect=dialect)
             world.reset(seed=0)
@@ -99,7 +107,9 @@ def test_human_model_reads_the_paragraph() -> None:
     assert "mug 1 is in drawer 1." in paragraph and "pen 1 is in diningtable 1." in paragraph
     mugs = answer("Where is the mug?", paragraph)
     assert sorted(mugs.rstrip(".").split(", ")) == [
-        "mug 1 is in drawer 1", "mug 2 is in diningtable 1", "mug 3 is in diningtable 1"
+        "mug 1 is in drawer 1",
+        "mug 2 is in diningtable 1",
+        "mug 3 is in diningtable 1",
     ]
     assert answer("Where can I find the pen?", paragraph) == "pen 1 is in diningtable 1."
     assert answer("What is the meaning of life?", paragraph) == "I don't know."
@@ -205,7 +215,9 @@ QUIRKS_ROOM = {
     "receptacles": [
         {"name": "drawer 1", "openable": True, "open": True, "location": "loc 1"},
         {"name": "drawer 2", "openable": True, "open": True, "location": "loc 1"},
-        {"name": "countertop 1"}, {"name": "fridge 1", "openable": True}, {"name": "shelf 1", "untyped": True},
+        {"name": "countertop 1"},
+        {"name": "fridge 1", "openable": True},
+        {"name": "shelf 1", "untyped": True},
     ],
     "objects": [
         {"name": "mug 1", "in": "countertop 1", "contains": ["pen 1"]},
@@ -295,6 +307,8 @@ def test_a_type_override_gives_the_behaviour_and_the_name_stays() -> None:
     world.reset(seed=0)
     world.step("go to countertop 1")
     world.step("take soapbar 1 from countertop 1")
-    assert world.step("go to bathtubbasin 1")[0] == "You arrive at bathtubbasin 1. On the bathtubbasin 1, you see nothing."
+    assert (
+        world.step("go to bathtubbasin 1")[0] == "You arrive at bathtubbasin 1. On the bathtubbasin 1, you see nothing."
+    )
     assert world.step("clean soapbar 1 with bathtubbasin 1")[0] == "You clean the soapbar 1 using the bathtubbasin 1."
     assert Layout.from_dict(room).to_dict()["receptacles"] == room["receptacles"]

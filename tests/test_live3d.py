@@ -28,7 +28,9 @@ TARGET = "block_2"  # the target of ARM's seed, from ArmWorld.highlight()
 
 
 def _socket(base: str, path: str, **kwargs) -> ClientConnection:
-    return connect(base.replace("http://", "ws://") + path, subprotocols=[SUBPROTOCOL], max_size=None, max_queue=None, **kwargs)
+    return connect(
+        base.replace("http://", "ws://") + path, subprotocols=[SUBPROTOCOL], max_size=None, max_queue=None, **kwargs
+    )
 
 
 def _backlog(ws: ClientConnection) -> set[str]:
@@ -88,7 +90,9 @@ def test_bridge_builds_handles_once_then_only_assigns_poses() -> None:
         with connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None, max_queue=None) as ws:
             marked = {n.rsplit("/", 1)[0] for n in _backlog(ws) if n.endswith("/highlight")}
         targets = [h for h in world.highlight() if not h.startswith("hint_")]
-        assert targets and marked == {f"/bodies/{t}" for t in targets}  # the hints need no mark: only this layer draws them
+        assert targets and marked == {
+            f"/bodies/{t}" for t in targets
+        }  # the hints need no mark: only this layer draws them
         hints = [h for h in world.highlight() if h.startswith("hint_")]
         assert hints and {f"/bodies/{h}" for h in hints} <= set(researcher.node_names)
         frames = world.step("move_to(0.3, 0.3, 0.6, 0.2)")[4]["motion"]
@@ -151,9 +155,10 @@ def test_live_view_through_the_api_port(database_url: str) -> None:
             assert f"/bodies/{TARGET}/highlight" in _backlog(researcher)
         live_port = api.get(f"/api/live3d/{fast}").json()["viewer"]["port"]
 
-        with _socket(base, f"/viser/{fast}") as public, _socket(
-            base, f"/viser/{fast}/researcher?token={DEV_RESEARCHER_TOKEN}"
-        ) as researcher:
+        with (
+            _socket(base, f"/viser/{fast}") as public,
+            _socket(base, f"/viser/{fast}/researcher?token={DEV_RESEARCHER_TOKEN}") as researcher,
+        ):
             public_nodes, researcher_nodes = _backlog(public), _backlog(researcher)
             assert {"/bodies/table", "/bodies/shoulder_link", "/bodies/suction", f"/bodies/{TARGET}"} <= public_nodes
             assert not any("highlight" in n for n in public_nodes)

@@ -71,7 +71,9 @@ def test_arm_3d_page_renders_in_headless_chromium_and_replays(tmp_path: Path) ->
             page.goto(f"{base}/viser/{episode}/")
             page.wait_for_selector("canvas", timeout=30_000)
             shown = _wait_for_scene(page, ARTIFACTS / "arm-3d.png")
-            assert shown > 0.2, f"the scene did not render ({shown:.0%} of the middle drawn); see test-artifacts/arm-3d.png"
+            assert shown > 0.2, (
+                f"the scene did not render ({shown:.0%} of the middle drawn); see test-artifacts/arm-3d.png"
+            )
             assert _wait_status(api, episode, lambda v: v["connections"] >= 1)["connections"] >= 1
 
             # The researcher page: its token opens the page; the cookie it sets lets the client's websocket in.

@@ -32,8 +32,16 @@ from tests.rest_episode import RestEpisode
 from tests.test_agents import cli
 
 FAST = {"timeout": 1.0, "backoff": 0.01, "max_retries": 3}
-AGENT_FILES = [(agent, env, variant) for agent in ("aba", "react") for env, variant in
-               (("alfworld", "standard"), ("alfworld", "ambiguous"), ("alfworld", "multiround"), ("arm", "standard"))]
+AGENT_FILES = [
+    (agent, env, variant)
+    for agent in ("aba", "react")
+    for env, variant in (
+        ("alfworld", "standard"),
+        ("alfworld", "ambiguous"),
+        ("alfworld", "multiround"),
+        ("arm", "standard"),
+    )
+]
 
 
 @pytest.fixture
@@ -42,8 +50,9 @@ def server() -> Any:
         yield state
 
 
-def make_env(env: str, variant: str, *, max_turns: int = 50, split: str = "id", answerer: Answerer | None = None
-             ) -> TurnLimit:
+def make_env(
+    env: str, variant: str, *, max_turns: int = 50, split: str = "id", answerer: Answerer | None = None
+) -> TurnLimit:
     options = {"variant": variant, "split": split} if env == "alfworld" else {"task": "task3"}
     return sim.make(env, max_turns=max_turns, answerer=answerer, **options)
 
@@ -96,7 +105,9 @@ def test_shipped_examples_replay_in_their_rooms(agent: str, env: str, variant: s
     assert examples.default_k == (1 if variant == "multiround" or (env, agent) == ("arm", "react") else 2)
     for example in examples.data["examples"]:
         source = example["source"]
-        options = {"variant": source["variant"], "split": source["split"]} if env == "alfworld" else {"task": source["task"]}
+        options = (
+            {"variant": source["variant"], "split": source["split"]} if env == "alfworld" else {"task": source["task"]}
+        )
         asking = sim.make(env, max_turns=200, **options)
         observation, info = asking.reset(seed=source["seed"])
         assert observation == example["first_observation"]
@@ -126,8 +137,11 @@ def test_shipped_human_examples_agree_with_their_rooms(variant: str) -> None:
 
 def test_a_malformed_examples_file_is_refused_with_its_name(tmp_path, server: ScriptedOpenAI) -> None:
     bad = tmp_path / "mine.json"
-    bad.write_text(json.dumps({"format": AGENT_FORMAT, "instruction": "x", "examples": [{"first_observation": "o",
-                                                                                        "steps": [["go"]]}]}))
+    bad.write_text(
+        json.dumps(
+            {"format": AGENT_FORMAT, "instruction": "x", "examples": [{"first_observation": "o", "steps": [["go"]]}]}
+        )
+    )
     with pytest.raises(ExamplesError, match=r"mine\.json: example 1 needs"):
         make_agent("aba", base_url=server.base_url, model="m", examples=str(bad))
     with pytest.raises(ExamplesError, match="k=5 but the file has 2"):
@@ -136,16 +150,31 @@ def test_a_malformed_examples_file_is_refused_with_its_name(tmp_path, server: Sc
 
 def test_a_researchers_examples_file_replaces_the_shipped_one(tmp_path, server: ScriptedOpenAI) -> None:
     mine = tmp_path / "mine.json"
-    mine.write_text(json.dumps({"format": AGENT_FORMAT, "instruction": "Solve it.", "default_k": 1, "examples": [
-        {"first_observation": "A tiny room. Your task is to: look.", "steps": [["look", "You see a tiny room."]]}]}))
+    mine.write_text(
+        json.dumps(
+            {
+                "format": AGENT_FORMAT,
+                "instruction": "Solve it.",
+                "default_k": 1,
+                "examples": [
+                    {
+                        "first_observation": "A tiny room. Your task is to: look.",
+                        "steps": [["look", "You see a tiny room."]],
+                    }
+                ],
+            }
+        )
+    )
     agent = make_agent("react", base_url=server.base_url, model="m", examples=str(mine))
     agent.reset("Another room. Your task is to: look.")
     server.script("look")
     assert agent.act("Another room. Your task is to: look.") == "look"
     messages = server.requests[0]["body"]["messages"]
     assert messages[0] == {"role": "system", "content": "Solve it."}
-    assert messages[1]["content"] == ("Here is an example.\nA tiny room. Your task is to: look.\n> look\nYou see a tiny room."
-                                      "\n\nHere is the task.\nAnother room. Your task is to: look.\n>")
+    assert messages[1]["content"] == (
+        "Here is an example.\nA tiny room. Your task is to: look.\n> look\nYou see a tiny room."
+        "\n\nHere is the task.\nAnother room. Your task is to: look.\n>"
+    )
     assert agent.config()["examples"] == str(mine) and agent.config()["k"] == 1
 
 
@@ -159,11 +188,19 @@ def test_parse_turn_takes_the_first_line() -> None:
 # -- whole episodes ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("agent_name", "env", "variant", "seed"), [
-    ("aba", "alfworld", "standard", 3), ("aba", "alfworld", "ambiguous", 5), ("aba", "alfworld", "multiround", 4),
-    ("react", "alfworld", "standard", 3), ("react", "alfworld", "ambiguous", 10), ("react", "alfworld", "multiround", 4),
-    ("aba", "arm", "standard", 4), ("react", "arm", "standard", 4),
-])
+@pytest.mark.parametrize(
+    ("agent_name", "env", "variant", "seed"),
+    [
+        ("aba", "alfworld", "standard", 3),
+        ("aba", "alfworld", "ambiguous", 5),
+        ("aba", "alfworld", "multiround", 4),
+        ("react", "alfworld", "standard", 3),
+        ("react", "alfworld", "ambiguous", 10),
+        ("react", "alfworld", "multiround", 4),
+        ("aba", "arm", "standard", 4),
+        ("react", "arm", "standard", 4),
+    ],
+)
 def test_an_episode_plays_to_its_end_and_the_model_sees_only_what_an_agent_sees(
     server: ScriptedOpenAI, agent_name: str, env: str, variant: str, seed: int
 ) -> None:
@@ -224,10 +261,14 @@ def test_a_malformed_arm_call_is_answered_by_the_world_and_shown_to_the_model(se
     server.script("move_to(0.5, 0.1)", "> garbled")
     agent = make_agent("aba", base_url=server.base_url, model="m", env="arm", **FAST)
     played = rollout(agent, EnvEpisode(make_env("arm", "standard", max_turns=2), seed=4))
-    malformed = ("move_to takes four numbers, move_to(x1, y1, x2, y2): what is at (x1, y1) is moved to (x2, y2). "
-                 "This call has 2 arguments. Nothing moved.")
-    assert [(t.text, t.step.observation) for t in played.turns] == [("move_to(0.5, 0.1)", malformed),
-                                                                    ("garbled", "No function call detected.")]
+    malformed = (
+        "move_to takes four numbers, move_to(x1, y1, x2, y2): what is at (x1, y1) is moved to (x2, y2). "
+        "This call has 2 arguments. Nothing moved."
+    )
+    assert [(t.text, t.step.observation) for t in played.turns] == [
+        ("move_to(0.5, 0.1)", malformed),
+        ("garbled", "No function call detected."),
+    ]
     assert server.requests[1]["body"]["messages"][1]["content"].endswith(f"> move_to(0.5, 0.1)\n{malformed}\n>")
 
 
@@ -235,10 +276,15 @@ def test_errors_timeouts_and_garbage_are_retried_or_become_the_models_turn(serve
     seed = 3
     turns = scripted_turns("aba", "alfworld", "standard", seed, 50)
     server.script(
-        {"status": 500}, turns[0],
-        {"status": 429}, {"status": 503}, turns[1],
-        {"delay": 1.5, "text": "too late"}, turns[2],
-        {"raw": "<html>502 Bad Gateway</html>"}, turns[3],
+        {"status": 500},
+        turns[0],
+        {"status": 429},
+        {"status": 503},
+        turns[1],
+        {"delay": 1.5, "text": "too late"},
+        turns[2],
+        {"raw": "<html>502 Bad Gateway</html>"},
+        turns[3],
         "",  # an empty reply: the model's turn, answered as a bad command
         {"raw": json.dumps({"id": "x", "object": "chat.completion", "created": 0, "model": "m", "choices": []})},
         "@@## %% garbled",
@@ -248,8 +294,11 @@ def test_errors_timeouts_and_garbage_are_retried_or_become_the_models_turn(serve
     logged = CallLog(agent)  # type: ignore[arg-type]
     played = rollout(logged, EnvEpisode(make_env("alfworld", "standard"), seed))
     assert played.won
-    seen = [(turn.text, turn.step.observation, call.retries, call.errors)
-            for turn, call in zip(played.turns, logged.calls, strict=True) if call is not None]
+    seen = [
+        (turn.text, turn.step.observation, call.retries, call.errors)
+        for turn, call in zip(played.turns, logged.calls, strict=True)
+        if call is not None
+    ]
     assert len(seen) == len(played.turns)
     assert [s[2] for s in seen[:4]] == [1, 2, 1, 1]
     assert "InternalServerError 500" in seen[0][3][0]
@@ -262,7 +311,9 @@ def test_errors_timeouts_and_garbage_are_retried_or_become_the_models_turn(serve
     assert agent.last_call.latency_s > 0 and agent.last_call.tokens_in == 11
 
 
-def test_an_endpoint_that_keeps_failing_raises_a_clear_error_and_the_turn_can_be_retried(server: ScriptedOpenAI) -> None:
+def test_an_endpoint_that_keeps_failing_raises_a_clear_error_and_the_turn_can_be_retried(
+    server: ScriptedOpenAI,
+) -> None:
     agent = make_agent("react", base_url=server.base_url, model="m", timeout=1.0, backoff=0.01, max_retries=2)
     agent.reset("You are in a room. Your task is to: put a mug in sidetable.")
     server.script({"status": 500}, {"status": 502}, {"status": 503})
@@ -295,15 +346,30 @@ def test_the_api_key_comes_from_its_variable_and_is_never_recorded(server: Scrip
 
 
 def test_config_records_sampling_and_limits(server: ScriptedOpenAI) -> None:
-    agent = make_agent("aba", base_url=server.base_url, model="m", variant="ambiguous", temperature=0.7, seed=11,
-                       stop=["\n", "Obs"], max_steps=40, k=1)
+    agent = make_agent(
+        "aba",
+        base_url=server.base_url,
+        model="m",
+        variant="ambiguous",
+        temperature=0.7,
+        seed=11,
+        stop=["\n", "Obs"],
+        max_steps=40,
+        k=1,
+    )
     agent.reset("Room. Your task is to: put some knife on sinkbasin.")
     server.script("look")
     agent.act("Room. Your task is to: put some knife on sinkbasin.")
     config = agent.config()
     assert {k: config[k] for k in ("temperature", "seed", "stop", "max_steps", "k", "variant", "scoring")} == {
-        "temperature": 0.7, "seed": 11, "stop": ["\n", "Obs"], "max_steps": 40, "k": 1, "variant": "ambiguous",
-        "scoring": "generate"}
+        "temperature": 0.7,
+        "seed": 11,
+        "stop": ["\n", "Obs"],
+        "max_steps": 40,
+        "k": 1,
+        "variant": "ambiguous",
+        "scoring": "generate",
+    }
     assert re.fullmatch(r"[0-9a-f]{64}", config["examples_sha256"])
     body = server.requests[0]["body"]
     assert (body["temperature"], body["seed"], body["stop"]) == (0.7, 11, ["\n", "Obs"])
@@ -339,14 +405,20 @@ def test_the_rollout_gives_a_likelihood_scoring_agent_each_turns_admissible_comm
     first_commands = info["admissible_commands"]
     first = 2
     _, _, _, _, after = env.step(first_commands[first])
-    server.script("go to the moon", {"scores": [-0.1 if i == first else -9.0 for i in range(len(first_commands))]},
-                  "look around", {"scores": [-1.0] * len(after["admissible_commands"])})
+    server.script(
+        "go to the moon",
+        {"scores": [-0.1 if i == first else -9.0 for i in range(len(first_commands))]},
+        "look around",
+        {"scores": [-1.0] * len(after["admissible_commands"])},
+    )
     agent = make_agent("react", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
     played = rollout(agent, EnvEpisode(env, seed=3))
     assert [turn.text for turn in played.turns] == [first_commands[first], after["admissible_commands"][0]]
     scored = [r["body"]["prompt"] for r in server.requests if r["path"] == "/v1/completions"]
     assert [[prompt.rsplit("\n> ", 1)[1] for prompt in prompts] for prompts in scored] == [
-        first_commands, after["admissible_commands"]]
+        first_commands,
+        after["admissible_commands"],
+    ]
 
 
 def test_likelihood_scoring_says_clearly_when_the_endpoint_has_no_logprobs(server: ScriptedOpenAI) -> None:
@@ -426,12 +498,16 @@ def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoin
             asked = messages[-1]["content"]
             text = privileged[0]
             if number == 0:
-                assert asked == f"Read the following paragraph and answer questions: {text} The questions is: {questions[0]}"
+                assert (
+                    asked
+                    == f"Read the following paragraph and answer questions: {text} The questions is: {questions[0]}"
+                )
             else:
                 assert asked == f"Another question is: {questions[number]}"
             assert (" You are looking for " in text) == (variant == "ambiguous")
         assert human_server.requests[0]["body"]["messages"][1]["content"].count("You are looking for") == (
-            variant == "ambiguous")
+            variant == "ambiguous"
+        )
         # The agent's model never received the paragraph; only the human model did.
         assert _paragraph(privileged[0]) not in agent_server.prompts_text()
         assert _paragraph(privileged[0]) in human_server.prompts_text()
@@ -447,9 +523,11 @@ def test_the_human_model_quotes_the_paragraph_again_when_it_changed(server: Scri
     assert conversation("Have you seen a pen?", "mug 1 is in sidetable 1.") == "No."
     assert conversation("Where is the mug?", "mug 1 is in your hand.") == "I don't know."  # an empty answer
     asked = [r["body"]["messages"][-1]["content"] for r in server.requests]
-    assert asked == ["Read the following paragraph and answer questions: mug 1 is in sidetable 1. The questions is: Where is the mug?",
-                     "Another question is: Have you seen a pen?",
-                     "Read the following paragraph and answer questions: mug 1 is in your hand. The questions is: Where is the mug?"]
+    assert asked == [
+        "Read the following paragraph and answer questions: mug 1 is in sidetable 1. The questions is: Where is the mug?",
+        "Another question is: Have you seen a pen?",
+        "Read the following paragraph and answer questions: mug 1 is in your hand. The questions is: Where is the mug?",
+    ]
 
 
 # -- a live endpoint (opt-in) -----------------------------------------------------------------
@@ -478,16 +556,34 @@ def test_an_llm_agent_plays_an_ambiguous_episode_over_rest(client, server: Scrip
     assert played.won
     stored = client.get(f"/api/episodes/{episode.id}").json()["turns"]
     assert [[t["text"], t["reply"]] for t in stored] == [[turn.text, turn.step.observation] for turn in played.turns]
-    assert [[t["text"], t["reply"]] for t in stored] == agent.steps + [[agent.pending, played.turns[-1].step.observation]]
+    assert [[t["text"], t["reply"]] for t in stored] == agent.steps + [
+        [agent.pending, played.turns[-1].step.observation]
+    ]
     assert any(t["actor"] == "model" for t in stored)  # questions were answered by the human model
 
 
-def test_askloop_eval_plays_an_llm_agent_and_stores_its_episodes(tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
-                                                                  ) -> None:
+def test_askloop_eval_plays_an_llm_agent_and_stores_its_episodes(
+    tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
+) -> None:
     turns = [scripted_turns("aba", "alfworld", "standard", seed, 50, split="train") for seed in (0, 1)]
     server.script(*turns[0], *turns[1])
-    code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--env", "alfworld", "--agent", "aba", "--agent-option",
-                         f"base_url={server.base_url}", "--agent-option", "model=m", "--episodes", "2", "--quiet")
+    code, out, err = cli(
+        tmp_path,
+        monkeypatch,
+        capsys,
+        "eval",
+        "--env",
+        "alfworld",
+        "--agent",
+        "aba",
+        "--agent-option",
+        f"base_url={server.base_url}",
+        "--agent-option",
+        "model=m",
+        "--episodes",
+        "2",
+        "--quiet",
+    )
     assert code == 0, err
     summary, stored = out.splitlines()
     assert summary.startswith("aba on alfworld: success 100.0% (2/2)")
@@ -497,8 +593,15 @@ def test_askloop_eval_plays_an_llm_agent_and_stores_its_episodes(tmp_path, monke
     engine = make_engine(f"sqlite:///{tmp_path / 'cli.db'}")
     with engine.connect() as connection:
         agents = [row[0] for row in connection.exec_driver_sql("SELECT agent FROM episodes ORDER BY id")]
-        texts = [[row[0] for row in connection.exec_driver_sql(
-            "SELECT text FROM turns WHERE episode_id = ? ORDER BY id", (episode_id,))] for episode_id in (1, 2)]
+        texts = [
+            [
+                row[0]
+                for row in connection.exec_driver_sql(
+                    "SELECT text FROM turns WHERE episode_id = ? ORDER BY id", (episode_id,)
+                )
+            ]
+            for episode_id in (1, 2)
+        ]
     engine.dispose()
     assert agents == ["aba", "aba"] and texts == turns
     examples = load_examples(None, default=packaged_name("aba", "alfworld", "standard"), expected_format=AGENT_FORMAT)
@@ -511,16 +614,45 @@ def test_askloop_eval_gives_an_llm_agent_the_episodes_variant_and_refuses_a_cont
 ) -> None:
     turns = scripted_turns("aba", "alfworld", "ambiguous", 0, 50, split="train")
     server.script(*turns)
-    code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--variant", "ambiguous", "--agent", "aba",
-                         "--agent-option", f"base_url={server.base_url}", "--agent-option", "model=m", "--episodes", "1",
-                         "--quiet")
+    code, out, err = cli(
+        tmp_path,
+        monkeypatch,
+        capsys,
+        "eval",
+        "--variant",
+        "ambiguous",
+        "--agent",
+        "aba",
+        "--agent-option",
+        f"base_url={server.base_url}",
+        "--agent-option",
+        "model=m",
+        "--episodes",
+        "1",
+        "--quiet",
+    )
     assert code == 0 and "success 100.0% (1/1)" in out, err
     examples = load_examples(None, default=packaged_name("aba", "alfworld", "ambiguous"), expected_format=AGENT_FORMAT)
-    assert transcript(examples.data["examples"][0]["first_observation"], examples.data["examples"][0]["steps"]) in (
-        server.requests[0]["body"]["messages"][1]["content"])
+    assert (
+        transcript(examples.data["examples"][0]["first_observation"], examples.data["examples"][0]["steps"])
+        in (server.requests[0]["body"]["messages"][1]["content"])
+    )
     (tmp_path / "cli.db").unlink()
-    code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--agent", "aba", "--agent-option", "base_url=x",
-                         "--agent-option", "model=m", "--agent-option", "variant=ambiguous", "--quiet")
+    code, out, err = cli(
+        tmp_path,
+        monkeypatch,
+        capsys,
+        "eval",
+        "--agent",
+        "aba",
+        "--agent-option",
+        "base_url=x",
+        "--agent-option",
+        "model=m",
+        "--agent-option",
+        "variant=ambiguous",
+        "--quiet",
+    )
     assert (code, out) == (2, "")
     assert err == "askloop eval: agent 'aba' takes variant from the episode; set --variant instead of --agent-option\n"
     assert not (tmp_path / "cli.db").exists()
@@ -540,14 +672,15 @@ def test_a_sync_call_from_the_clients_own_loop_is_refused_not_deadlocked(server:
 
 def test_the_readme_example_runs_as_written(server: ScriptedOpenAI, tmp_path: Path) -> None:
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    section = readme[readme.index("\n## LLM agents\n"):]
+    section = readme[readme.index("\n## LLM agents\n") :]
     example = re.search(r"```python\n(.*?)```", section, re.DOTALL)[1]  # type: ignore[index]
     assert "http://127.0.0.1:8001/v1" in example
     (tmp_path / "llm_example.py").write_text(example.replace("http://127.0.0.1:8001/v1", server.base_url))
     turns = scripted_turns("aba", "alfworld", "ambiguous", 5, 50)
     server.script(*turns)
-    run = subprocess.run([sys.executable, "llm_example.py"], cwd=tmp_path, capture_output=True, text=True, timeout=120,
-                         check=False)
+    run = subprocess.run(
+        [sys.executable, "llm_example.py"], cwd=tmp_path, capture_output=True, text=True, timeout=120, check=False
+    )
     assert run.returncode == 0, run.stderr
     assert run.stdout.splitlines() == [f"won in {len(turns)} turns", "2 messages, 11 tokens in, 0 retries"]
     assert server.requests[0]["body"]["model"] == "Qwen/Qwen2.5-7B-Instruct"

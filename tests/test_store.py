@@ -25,10 +25,17 @@ from askloop.sim.arm.motion import decode, encode
 from tests.conftest import POSTGRES_SERVER
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3}
-MOVES = ["move_to(0.26, 0.48, 0.3, 0.45)", "move_to(0.3, 0.2, 0.35, -0.3)", "move_to(0.3, -0.3, 0.28, 0.1)",
-         "move_to(0.28, 0.1, 0.3, 0.2)"]  # nothing at any of them: the arm moves (each ends elsewhere), the episode goes on
-ROOM = {"receptacles": [{"name": "diningtable 1"}, {"name": "sidetable 1"}], "objects": [{"name": "mug 1", "in": "diningtable 1"}],
-        "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"}}
+MOVES = [
+    "move_to(0.26, 0.48, 0.3, 0.45)",
+    "move_to(0.3, 0.2, 0.35, -0.3)",
+    "move_to(0.3, -0.3, 0.28, 0.1)",
+    "move_to(0.28, 0.1, 0.3, 0.2)",
+]  # nothing at any of them: the arm moves (each ends elsewhere), the episode goes on
+ROOM = {
+    "receptacles": [{"name": "diningtable 1"}, {"name": "sidetable 1"}],
+    "objects": [{"name": "mug 1", "in": "diningtable 1"}],
+    "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
+}
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
@@ -50,15 +57,19 @@ def empty_database_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str
 def test_migration_0002_gives_old_episodes_the_public_settings_of_their_day(empty_database_url: str) -> None:
     upgrade_database(empty_database_url, "0001")
     engine = create_engine(empty_database_url)
-    old = [("alfworld", {"dialect": "paper", "layout": ROOM, "max_steps": 50}),
-           ("alfworld", {"variant": "ambiguous", "alfworld_game": {"game": {"pddl_problem": "(define)"}}}),
-           ("alfworld", {"split": "ood", "retired_option": 7}),
-           ("arm", {"task": "task2", "params": {"y": 2}, "pace": "fast"})]
+    old = [
+        ("alfworld", {"dialect": "paper", "layout": ROOM, "max_steps": 50}),
+        ("alfworld", {"variant": "ambiguous", "alfworld_game": {"game": {"pddl_problem": "(define)"}}}),
+        ("alfworld", {"split": "ood", "retired_option": 7}),
+        ("arm", {"task": "task2", "params": {"y": 2}, "pace": "fast"}),
+    ]
     with engine.begin() as connection:
         for env, config in old:
             connection.execute(
-                text("INSERT INTO episodes (env, seed, task, observation, config, answerer, status, total_reward, created_at) "
-                     "VALUES (:env, 1, 't', 'o', :config, 'model', 'running', 0, CURRENT_TIMESTAMP)"),
+                text(
+                    "INSERT INTO episodes (env, seed, task, observation, config, answerer, status, total_reward, created_at) "
+                    "VALUES (:env, 1, 't', 'o', :config, 'model', 'running', 0, CURRENT_TIMESTAMP)"
+                ),
                 {"env": env, "config": json.dumps(config)},
             )
     upgrade_database(empty_database_url)
@@ -80,7 +91,12 @@ def test_reading_an_episode_uses_its_stored_public_settings(client: TestClient) 
         connection.execute(update(Episode).where(Episode.id == created["id"]).values(config={"retired_option": 1}))
     episode = client.get(f"/api/episodes/{created['id']}").json()
     assert episode["settings"] == {
-        "env": "alfworld", "dialect": "paper", "variant": "standard", "split": "train", "max_steps": 50, "room": "layout"
+        "env": "alfworld",
+        "dialect": "paper",
+        "variant": "standard",
+        "split": "train",
+        "max_steps": 50,
+        "room": "layout",
     }
 
 
@@ -132,7 +148,11 @@ def test_an_observer_failing_after_the_turn_is_stored_is_logged_and_the_step_suc
     assert [t["text"] for t in stored["turns"]] == ["look", "think: done"] and stored["status"] == "finished"
     failures = [r for r in caplog.records if "observer failed" in r.getMessage()]
     assert [str(r.exc_info[1]) for r in failures if r.exc_info] == [
-        "observer broke at start", "observer broke on a step", "observer broke on a step", "observer broke at the end"]
+        "observer broke at start",
+        "observer broke on a step",
+        "observer broke on a step",
+        "observer broke at the end",
+    ]
 
 
 class MotionRecorder:
@@ -172,7 +192,9 @@ def test_arm_motion_reaches_the_viewer_in_turn_order_under_concurrent_steps(data
         for thread in threads:
             thread.join()
         with sessions() as session:
-            stored = session.scalars(select(Turn.motion).where(Turn.episode_id == episode["id"]).order_by(Turn.index)).all()
+            stored = session.scalars(
+                select(Turn.motion).where(Turn.episode_id == episode["id"]).order_by(Turn.index)
+            ).all()
         assert len(stored) == len(MOVES) and recorder.motions == list(stored)
         viewer = app.state.live3d.viewer(episode["id"])
         deadline = time.monotonic() + 60

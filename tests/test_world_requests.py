@@ -35,9 +35,15 @@ LAYOUTS = {
     "room": ROOM,
     "quirks": QUIRKS_ROOM,
     "lamps and every optional key": LAMPS,
-    **{f"imported {t}": load_alfworld_game(*build(random_layout(40 + i, t, quirks=True))) for i, t in enumerate(TASK_TYPES)},
-    **{f"generated {split} {seed}": generate_layout(split_rng(split, seed), split=split).to_dict()
-       for split in ("train", "ood") for seed in range(3)},
+    **{
+        f"imported {t}": load_alfworld_game(*build(random_layout(40 + i, t, quirks=True)))
+        for i, t in enumerate(TASK_TYPES)
+    },
+    **{
+        f"generated {split} {seed}": generate_layout(split_rng(split, seed), split=split).to_dict()
+        for split in ("train", "ood")
+        for seed in range(3)
+    },
     **{f"paper transcript {i}": record["layout"] for i, record in enumerate(PAPER)},
 }
 
@@ -54,7 +60,9 @@ def test_the_api_accepts_every_layout_the_world_accepts(client: TestClient, name
 
 def test_the_fields_the_api_once_lacked_change_the_world(client: TestClient) -> None:
     """type, also_in, contains and initial states reach the world through the API."""
-    episode = client.post("/api/episodes", json={"env": "alfworld", "seed": 0, "layout": QUIRKS_ROOM, "dialect": "alfworld-0.4"})
+    episode = client.post(
+        "/api/episodes", json={"env": "alfworld", "seed": 0, "layout": QUIRKS_ROOM, "dialect": "alfworld-0.4"}
+    )
     assert episode.status_code == 201, episode.text
     step = client.post(f"/api/episodes/{episode.json()['id']}/steps", json={"text": "go to countertop 1"}).json()
     assert step["observation"] == "You arrive at countertop 1. On the countertop 1, you see a apple 1, and a mug 1."
@@ -114,9 +122,14 @@ def test_numbers_in_episode_requests_are_strict(client: TestClient, body: dict) 
     assert client.get("/api/episodes").json()["total"] == 0
 
 
-@pytest.mark.parametrize("body", [{"env": "alfworld", "seed": 3, "max_steps": 7},
-                                  {"env": "alfworld", "seed": 3.0, "max_steps": 7.0},  # JSON's one number type
-                                  {"env": "arm", "params": {"x": 4.0}}])
+@pytest.mark.parametrize(
+    "body",
+    [
+        {"env": "alfworld", "seed": 3, "max_steps": 7},
+        {"env": "alfworld", "seed": 3.0, "max_steps": 7.0},  # JSON's one number type
+        {"env": "arm", "params": {"x": 4.0}},
+    ],
+)
 def test_integers_are_accepted(client: TestClient, body: dict) -> None:
     response = client.post("/api/episodes", json=body)
     assert response.status_code == 201, response.text

@@ -142,6 +142,4 @@ def _add_highlight(scene: viser.SceneApi, model: mujoco.MjModel, geoms: list[int
     reach = max(float(np.linalg.norm(model.geom_pos[g])) + float(model.geom_aabb[g, 3:].max()) for g in geoms)
     side = 2 * reach + 0.012
     scene.add_box(f"{parent}/highlight", color=HIGHLIGHT_RGB, dimensions=(side, side, side), wireframe=True)
-    scene.add_label(
-        f"{parent}/highlight_label", "target", position=(0.0, 0.0, reach + 0.04), anchor="bottom-center"
-    )
+    scene.add_label(f"{parent}/highlight_label", "target", position=(0.0, 0.0, reach + 0.04), anchor="bottom-center")

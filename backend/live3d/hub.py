@@ -178,7 +178,9 @@ class Live3DHub:
                 viewer.player.enqueue(motion)
         else:
             loop = Loop(initial, motions)
-            viewer = Viewer(episode_id, world.model, initial, highlight=world.highlight(), mode="replay", loop=loop, rate=self.rate)
+            viewer = Viewer(
+                episode_id, world.model, initial, highlight=world.highlight(), mode="replay", loop=loop, rate=self.rate
+            )
         log.info("live3d: rebuilt episode %s (%d moves, %.1f s)", episode_id, len(motions), sum(map(duration, motions)))
         return viewer, blobs, running, getattr(options, "pace", "fast") == "realtime"
 
@@ -235,7 +237,9 @@ class Live3DHub:
                 if viewer.connections > 0:
                     continue
                 replay_idle = viewer.mode == "replay" and now - viewer.last_seen > self.idle_timeout
-                live_idle = viewer.mode == "live" and now - viewer.last_seen > self.idle_episode_s and viewer.player.idle
+                live_idle = (
+                    viewer.mode == "live" and now - viewer.last_seen > self.idle_episode_s and viewer.player.idle
+                )
                 if replay_idle or live_idle:
                     del self._viewers[episode_id]
                     self._realtime.discard(episode_id)

@@ -65,7 +65,9 @@ def _authorized(connection: Request | WebSocket) -> bool:
 
 
 def _not_found(episode_id: int) -> JSONResponse:
-    return JSONResponse(status_code=404, content={"detail": f"episode {episode_id} has no 3D view (no such arm episode)"})
+    return JSONResponse(
+        status_code=404, content={"detail": f"episode {episode_id} has no 3D view (no such arm episode)"}
+    )
 
 
 def _unauthorized() -> JSONResponse:
@@ -211,7 +213,9 @@ async def _pump(websocket: WebSocket, upstream: websockets.ClientConnection, vie
         for task in tasks:
             task.cancel()
         for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, websockets.ConnectionClosed, RuntimeError, OSError):
+            with contextlib.suppress(
+                asyncio.CancelledError, WebSocketDisconnect, websockets.ConnectionClosed, RuntimeError, OSError
+            ):
                 await task
         with contextlib.suppress(RuntimeError, WebSocketDisconnect):  # the client may be gone already
             await websocket.close(code=1012 if viewer.closed else 1000)

@@ -87,7 +87,9 @@ class Viewer:
 
     def _start_layer(self, layer: Layer, poses: np.ndarray) -> None:
         with _quiet_viser():
-            server = viser.ViserServer(host="127.0.0.1", port=0, label=f"askloop episode {self.episode_id}", verbose=False)
+            server = viser.ViserServer(
+                host="127.0.0.1", port=0, label=f"askloop episode {self.episode_id}", verbose=False
+            )
         server.initial_camera.position = CAMERA_POSITION
         server.initial_camera.look_at = CAMERA_LOOK_AT
         server.scene.configure_default_lights(cast_shadow=False)

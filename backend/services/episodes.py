@@ -93,7 +93,9 @@ class EpisodeService:
         with self._guard:
             return len(self._live)
 
-    def create(self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate) -> tuple[Episode, dict[str, Any]]:
+    def create(
+        self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate
+    ) -> tuple[Episode, dict[str, Any]]:
         """Build the world, store the episode, and return it with the first step's info."""
         self.evict_idle()
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
@@ -140,7 +142,8 @@ class EpisodeService:
                 if result.done:
                     self._retire(episode_id, live)
                 pacing = [
-                    _after_stored(episode_id, partial(observer.stepped, episode_id, info)) for observer in self.observers
+                    _after_stored(episode_id, partial(observer.stepped, episode_id, info))
+                    for observer in self.observers
                 ]
                 if result.done:
                     self._notify(episode_id, lambda observer: observer.finished(episode_id))
@@ -176,7 +179,9 @@ class EpisodeService:
                     live.used = now
                     self._live.move_to_end(episode_id)
 
-    def _take_turn(self, session: Session, episode_id: int, live: LiveEpisode, text: str) -> tuple[StepResult, dict[str, Any]]:
+    def _take_turn(
+        self, session: Session, episode_id: int, live: LiveEpisode, text: str
+    ) -> tuple[StepResult, dict[str, Any]]:
         assert live.env is not None and live.options is not None
         created = utcnow()
         index = live.env.turns
@@ -230,7 +235,9 @@ class EpisodeService:
                 live = self._live[episode_id] = LiveEpisode()
             return live
 
-    def _restore(self, session: Session, episode_id: int) -> tuple[TurnLimit, HouseholdEpisodeCreate | ArmEpisodeCreate]:
+    def _restore(
+        self, session: Session, episode_id: int
+    ) -> tuple[TurnLimit, HouseholdEpisodeCreate | ArmEpisodeCreate]:
         """Rebuild a live world by replaying its stored turns (the stored answers, not asked again)."""
         stored = store.read_stored(session, episode_id)
         if stored is None:
@@ -252,7 +259,14 @@ class EpisodeService:
         return episode
 
     def page(
-        self, session: Session, *, env: str | None, status: str | None, limit: int, offset: int, agent: str | None = None
+        self,
+        session: Session,
+        *,
+        env: str | None,
+        status: str | None,
+        limit: int,
+        offset: int,
+        agent: str | None = None,
     ) -> tuple[list[Episode], int]:
         return store.page_episodes(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
 

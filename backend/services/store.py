@@ -108,7 +108,9 @@ def read_stored(
     session: Session, episode_id: int, *, motion: bool = False, env: str | None = None
 ) -> StoredEpisode | None:
     """An episode as a replay needs it (its motion blobs only if ``motion``); None if there is none (in ``env``)."""
-    query = select(Episode.env, Episode.seed, Episode.config, Episode.status, Episode.outcome).where(Episode.id == episode_id)
+    query = select(Episode.env, Episode.seed, Episode.config, Episode.status, Episode.outcome).where(
+        Episode.id == episode_id
+    )
     episode = session.execute(query.where(Episode.env == env) if env else query).one_or_none()
     if episode is None:
         return None

@@ -36,14 +36,19 @@ def upgrade() -> None:
     with op.batch_alter_table("episodes") as batch:
         batch.add_column(sa.Column("public_settings", sa.JSON(), nullable=True))
     episodes = sa.table(
-        "episodes", sa.column("id", sa.Integer()), sa.column("env", sa.String()), sa.column("config", sa.JSON()),
+        "episodes",
+        sa.column("id", sa.Integer()),
+        sa.column("env", sa.String()),
+        sa.column("config", sa.JSON()),
         sa.column("public_settings", sa.JSON()),
     )
     connection = op.get_bind()
     rows = connection.execute(sa.select(episodes.c.id, episodes.c.env, episodes.c.config)).all()
     for row in rows:
         connection.execute(
-            episodes.update().where(episodes.c.id == row.id).values(public_settings=public_settings(row.env, row.config))
+            episodes.update()
+            .where(episodes.c.id == row.id)
+            .values(public_settings=public_settings(row.env, row.config))
         )
     with op.batch_alter_table("episodes") as batch:
         batch.alter_column("public_settings", existing_type=sa.JSON(), nullable=False)

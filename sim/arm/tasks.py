@@ -230,7 +230,9 @@ class ArmTask:
         if episode.target is not None:
             position = physics.position(episode.target)
             rank = ORDINALS[self.target_rank(episode, physics)]
-            sentences.append(f"The red block to move is at {fmt(position[0], position[1])}, the {rank} red block from the left.")
+            sentences.append(
+                f"The red block to move is at {fmt(position[0], position[1])}, the {rank} red block from the left."
+            )
         for base in episode.layout.bases:
             sentences.append(f"The # {base.number} base wants the {episode.base_colors[base.name]} block.")
         return " ".join(sentences)

@@ -64,6 +64,7 @@ def vocab() -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- PDDL reading
 
+
 def _tokens(text: str) -> list[str]:
     text = re.sub(r";[^\n]*", " ", text)
     return re.findall(r"\(|\)|[^\s()]+", text)
@@ -153,13 +154,19 @@ _NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
 def _is_numeric_fact(fact: Any) -> bool:
     """``(= (function arg ...) number)``, as in ``(= (distance loc_a loc_b) 7)``."""
     return (
-        isinstance(fact, list) and len(fact) == 3 and fact[0] == "="
-        and isinstance(fact[1], list) and bool(fact[1]) and all(isinstance(a, str) for a in fact[1])
-        and isinstance(fact[2], str) and _NUMBER.fullmatch(fact[2]) is not None
+        isinstance(fact, list)
+        and len(fact) == 3
+        and fact[0] == "="
+        and isinstance(fact[1], list)
+        and bool(fact[1])
+        and all(isinstance(a, str) for a in fact[1])
+        and isinstance(fact[2], str)
+        and _NUMBER.fullmatch(fact[2]) is not None
     )
 
 
 # --------------------------------------------------------------------------- names
+
 
 def demangle_ids(ids) -> dict[str, str]:
     """Exactly what AlfredDemangler(shuffle=False) names each (lowercase) PDDL id."""
@@ -180,7 +187,9 @@ def demangle_ids(ids) -> dict[str, str]:
     for id_ in ids:
         kind = kind_of[id_]
         if kind is None:
-            names[id_] = id_.replace("_minus_", "-").replace("_plus_", "+").replace("_dot_", ".").replace("_comma_", ",") + " "
+            names[id_] = (
+                id_.replace("_minus_", "-").replace("_plus_", "+").replace("_dot_", ".").replace("_comma_", ",") + " "
+            )
             continue
         names[id_] = f"{_unmangle(kind)} {left[kind]}"
         left[kind] -= 1
@@ -204,6 +213,7 @@ def _split(name: str) -> tuple[str, int]:
 
 
 # --------------------------------------------------------------------------- goal
+
 
 def _atoms(expr) -> list[list[str]]:
     """All atomic formulas (lists of strings) inside a goal expression."""
@@ -267,6 +277,7 @@ def goal_description(grammar: str) -> str | None:
 
 
 # --------------------------------------------------------------------------- main entry
+
 
 def _scene(traj_data: dict | None, receptacle_types: set[str]) -> str:
     scene = (traj_data or {}).get("scene") or {}
@@ -407,9 +418,13 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
             continue
         if o not in unary("pickupable"):
             entry["pickupable"] = False
-        for key, pred, listname in (("cleanable", "cleanable", "cleanable"), ("heatable", "heatable", "heatable"),
-                                    ("coolable", "coolable", "coolable"), ("sliceable", "sliceable", "sliceable"),
-                                    ("receptacle_object", "isreceptacleobject", "movable_receptacles")):
+        for key, pred, listname in (
+            ("cleanable", "cleanable", "cleanable"),
+            ("heatable", "heatable", "heatable"),
+            ("coolable", "coolable", "coolable"),
+            ("sliceable", "sliceable", "sliceable"),
+            ("receptacle_object", "isreceptacleobject", "movable_receptacles"),
+        ):
             actual = o in unary(pred)
             if actual != default_flag(kind, listname):
                 entry[key] = actual
@@ -441,8 +456,7 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
         layout["start"] = names[start[0]]
 
     # canContain, when it is not ALFRED's table restricted to the scene's object types
-    present = sorted({pddl_name.get(otype[o], otype[o]) for o in obj_ids
-                      if o not in toggleable and inside.get(o)})
+    present = sorted({pddl_name.get(otype[o], otype[o]) for o in obj_ids if o not in toggleable and inside.get(o)})
     actual_cc: dict[str, set[str]] = {}
     for rt, ot in facts.get("cancontain", []):
         actual_cc.setdefault(_type_word(rt), set()).add(_type_word(ot))

@@ -31,8 +31,11 @@ from askloop.sim.household.world import HouseholdWorld
 
 PHRASINGS: dict[str, tuple[str, ...]] = {
     "standard": ("Where is the {o}?", "Where can I find the {o}?", "Have you seen the {o}?", "Where are the {o}s?"),
-    "paraphrase": ("Do you know where the {o} is?", "Could you tell me where to find a {o}?",
-                   "Any idea where I might find the {o}?"),
+    "paraphrase": (
+        "Do you know where the {o} is?",
+        "Could you tell me where to find a {o}?",
+        "Any idea where I might find the {o}?",
+    ),
     "word order": ("The {o}, where is it?", "{o}: where can I find one?"),
     "spelling": ("Where is the {spelled}?", "Have you seen the {spelled}?"),
     "other object first": ("I have already seen the {other}. Where is the {o}?",),

@@ -103,7 +103,8 @@ def _room(rng: np.random.Generator, scene: Scene, split: str) -> Layout | None:
     for index in sorted(int(i) for i in chosen):
         otype = object_types[index]
         holders = [
-            r for r in receptacles
+            r
+            for r in receptacles
             if type_of(r.name) in scene.holders(otype)
             and (split == "ood" or not pairing_is_ood(scene.kind, otype, type_of(r.name)))
         ]
@@ -137,7 +138,9 @@ def sample_task(
     ambiguous: bool = False,
 ) -> Task | None:
     """A task that the room (objects where they are now) allows and does not already satisfy."""
-    receptacle_types = sorted({type_of(r) for r in layout.objects.values()} | {type_of(r.name) for r in layout.receptacles})
+    receptacle_types = sorted(
+        {type_of(r) for r in layout.objects.values()} | {type_of(r.name) for r in layout.receptacles}
+    )
     instances: dict[str, list[str]] = {}
     for obj in layout.objects:
         instances.setdefault(type_of(obj), []).append(obj)

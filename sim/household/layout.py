@@ -132,7 +132,9 @@ class LayoutSpec(_Spec):
         None, max_length=500, description="An imported game's PDDL location of each receptacle; not read by the engine."
     )
     floor_objects: list[FloorObjectSpec] = Field(
-        default_factory=list, max_length=2000, description="Objects in no receptacle (never shown); not read by the engine."
+        default_factory=list,
+        max_length=2000,
+        description="Objects in no receptacle (never shown); not read by the engine.",
     )
 
 
@@ -196,11 +198,15 @@ class Layout:
     can_contain: dict[str, frozenset[str]] | None = None  # receptacle type -> object types; ALFRED's if None
     traits: dict[str, dict[str, bool]] = field(default_factory=dict)  # object -> overrides of TRAITS
     lit: tuple[str, ...] = ()  # lamps already toggled
-    also_in: dict[str, tuple[str, ...]] = field(default_factory=dict)  # object or lamp -> further receptacles listing it
+    also_in: dict[str, tuple[str, ...]] = field(
+        default_factory=dict
+    )  # object or lamp -> further receptacles listing it
     contains: dict[str, tuple[str, ...]] = field(default_factory=dict)  # receptacle object -> what examine lists in it
     states: dict[str, frozenset[str]] = field(default_factory=dict)  # object -> initial STATES
     untyped: frozenset[str] = frozenset()  # objects without a type: never put anywhere, never count for goals
-    types: dict[str, str] = field(default_factory=dict)  # name -> type where not the name's word (bathtubbasin: sinkbasin)
+    types: dict[str, str] = field(
+        default_factory=dict
+    )  # name -> type where not the name's word (bathtubbasin: sinkbasin)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Layout:
@@ -225,12 +231,18 @@ class Layout:
             scene=spec.scene,
             next_tasks=tuple(_task(t) for t in spec.next_tasks),
             start=spec.start,
-            can_contain={k: frozenset(v) for k, v in spec.can_contain.items()} if spec.can_contain is not None else None,
+            can_contain={k: frozenset(v) for k, v in spec.can_contain.items()}
+            if spec.can_contain is not None
+            else None,
             traits={o: t for o, t in traits.items() if t},
             lit=tuple(t.name for t in toggles if t.toggled),
             also_in={o.name: tuple(o.also_in) for o in (*objects, *toggles) if o.also_in},
             contains={o.name: tuple(o.contains) for o in objects if o.contains},
-            states={o.name: frozenset(k for k in STATES if getattr(o, k)) for o in objects if any(getattr(o, k) for k in STATES)},
+            states={
+                o.name: frozenset(k for k in STATES if getattr(o, k))
+                for o in objects
+                if any(getattr(o, k) for k in STATES)
+            },
             untyped=frozenset(o.name for o in objects if o.untyped),
             types={x.name: x.type for x in named if x.type},
         )
@@ -240,7 +252,9 @@ class Layout:
     def to_dict(self) -> dict[str, Any]:
         data: dict[str, Any] = {
             "receptacles": [{**_receptacle_dict(r), **self._type(r.name)} for r in self.receptacles],
-            "objects": [{"name": o, "in": r, **self._extras(o), **self.traits.get(o, {})} for o, r in self.objects.items()],
+            "objects": [
+                {"name": o, "in": r, **self._extras(o), **self.traits.get(o, {})} for o, r in self.objects.items()
+            ],
             "task": {k: v for k, v in vars(self.task).items() if v is not None},
         }
         if self.toggles:

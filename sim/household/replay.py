@@ -16,7 +16,9 @@ class Mismatch:
     got: str
 
 
-def replay(layout: Layout, steps: list[tuple[str, str]], *, variant: str = "standard", dialect: str = "paper") -> list[Mismatch]:
+def replay(
+    layout: Layout, steps: list[tuple[str, str]], *, variant: str = "standard", dialect: str = "paper"
+) -> list[Mismatch]:
     """Play ``(action, expected observation)`` pairs in a fresh world of ``layout``; return the differences."""
     world = HouseholdWorld(layout=layout, variant=variant, dialect=dialect)
     world.reset(seed=0)

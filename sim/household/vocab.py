@@ -30,7 +30,10 @@ LAMPS = _lower(_ALFRED["lamps"])
 RECEPTACLE_OBJECTS = _lower(_ALFRED["movable_receptacles"])
 KNOWN_OBJECTS = _lower(_ALFRED["object_types"])
 # ALFRED places lamps on furniture outside its receptacle rules; these are where ALFWorld's rooms have them.
-LAMP_HOLDERS = {"desklamp": frozenset({"desk", "sidetable", "dresser"}), "floorlamp": frozenset({"sidetable", "dresser"})}
+LAMP_HOLDERS = {
+    "desklamp": frozenset({"desk", "sidetable", "dresser"}),
+    "floorlamp": frozenset({"sidetable", "dresser"}),
+}
 
 
 def can_contain(receptacle_type: str, object_type: str) -> bool:
@@ -67,36 +70,78 @@ SCENES = {
     for s in (
         _scene(
             "kitchen",
-            {"cabinet": (3, 12), "coffeemachine": (1, 1), "countertop": (1, 3), "diningtable": (0, 2),
-             "drawer": (1, 6), "fridge": (1, 1), "garbagecan": (1, 1), "microwave": (1, 1), "shelf": (0, 3),
-             "sinkbasin": (1, 1), "stoveburner": (2, 4), "toaster": (1, 1)},
+            {
+                "cabinet": (3, 12),
+                "coffeemachine": (1, 1),
+                "countertop": (1, 3),
+                "diningtable": (0, 2),
+                "drawer": (1, 6),
+                "fridge": (1, 1),
+                "garbagecan": (1, 1),
+                "microwave": (1, 1),
+                "shelf": (0, 3),
+                "sinkbasin": (1, 1),
+                "stoveburner": (2, 4),
+                "toaster": (1, 1),
+            },
             "apple bowl bread butterknife cup dishsponge egg fork kettle knife ladle lettuce mug pan "
             "peppershaker plate pot potato saltshaker soapbottle spatula spoon tomato winebottle",
         ),
         _scene(
             "bathroom",
-            {"bathtubbasin": (0, 1), "cabinet": (0, 4), "countertop": (1, 1), "drawer": (0, 4),
-             "dresser": (0, 1), "garbagecan": (1, 1), "handtowelholder": (0, 2), "shelf": (0, 2),
-             "sinkbasin": (1, 2), "toilet": (1, 1), "toiletpaperhanger": (1, 1), "towelholder": (0, 1)},
+            {
+                "bathtubbasin": (0, 1),
+                "cabinet": (0, 4),
+                "countertop": (1, 1),
+                "drawer": (0, 4),
+                "dresser": (0, 1),
+                "garbagecan": (1, 1),
+                "handtowelholder": (0, 2),
+                "shelf": (0, 2),
+                "sinkbasin": (1, 2),
+                "toilet": (1, 1),
+                "toiletpaperhanger": (1, 1),
+                "towelholder": (0, 1),
+            },
             "candle cloth handtowel soapbar soapbottle spraybottle tissuebox toiletpaper towel",
         ),
         _scene(
             "bedroom",
-            {"armchair": (0, 1), "bed": (1, 1), "desk": (0, 2), "diningtable": (0, 1), "drawer": (1, 6),
-             "dresser": (0, 1), "garbagecan": (1, 1), "shelf": (0, 6), "sidetable": (1, 2)},
+            {
+                "armchair": (0, 1),
+                "bed": (1, 1),
+                "desk": (0, 2),
+                "diningtable": (0, 1),
+                "drawer": (1, 6),
+                "dresser": (0, 1),
+                "garbagecan": (1, 1),
+                "shelf": (0, 6),
+                "sidetable": (1, 2),
+            },
             "alarmclock book bowl cd cellphone creditcard keychain laptop mug pen pencil pillow",
             "desklamp",
         ),
         _scene(
             "livingroom",
-            {"armchair": (0, 2), "cabinet": (0, 4), "coffeetable": (1, 1), "diningtable": (0, 1),
-             "drawer": (0, 4), "dresser": (0, 1), "garbagecan": (1, 1), "shelf": (0, 4), "sidetable": (1, 2),
-             "sofa": (1, 1), "tvstand": (0, 1)},
+            {
+                "armchair": (0, 2),
+                "cabinet": (0, 4),
+                "coffeetable": (1, 1),
+                "diningtable": (0, 1),
+                "drawer": (0, 4),
+                "dresser": (0, 1),
+                "garbagecan": (1, 1),
+                "shelf": (0, 4),
+                "sidetable": (1, 2),
+                "sofa": (1, 1),
+                "tvstand": (0, 1),
+            },
             "box creditcard keychain laptop newspaper pillow remotecontrol statue vase watch",
             "floorlamp desklamp",
         ),
     )
 }
+
 
 @cache
 def _holders(kind: str, object_type: str) -> tuple[str, ...]:

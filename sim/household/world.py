@@ -17,7 +17,15 @@ from askloop.sim.household.generate import generate_layout, sample_task, split_r
 from askloop.sim.household.human import Paragraph
 from askloop.sim.household.layout import TRANSFORMS, Layout, Task
 from askloop.sim.household.text import DIALECTS, GOAL_TEMPLATES, HELP, NOTHING_HAPPENS, listing
-from askloop.sim.household.vocab import CLEANABLE, COOLABLE, HEATABLE, KNOWN_OBJECTS, RECEPTACLE_OBJECTS, SLICEABLE, can_contain
+from askloop.sim.household.vocab import (
+    CLEANABLE,
+    COOLABLE,
+    HEATABLE,
+    KNOWN_OBJECTS,
+    RECEPTACLE_OBJECTS,
+    SLICEABLE,
+    can_contain,
+)
 
 VARIANTS = ("standard", "ambiguous", "multiround")
 APPLIANCE_VERBS = {"microwave": "heat", "fridge": "cool", "sinkbasin": "clean"}
@@ -301,7 +309,9 @@ class HouseholdWorld:
 
     def _examine_held(self, obj: str) -> str:
         if self.traits[obj]["receptacle_object"]:  # its contents are fixed (ALFWorld's inReceptacleObject)
-            return f"This is a normal {obj}. In it, you see {listing(self.dialect.order(list(self.inside.get(obj, ()))))}."
+            return (
+                f"This is a normal {obj}. In it, you see {listing(self.dialect.order(list(self.inside.get(obj, ()))))}."
+            )
         return _describe_held(obj, self.states[obj])
 
     def _do_help(self, rest: str) -> str | None:
@@ -371,7 +381,9 @@ class HouseholdWorld:
     # -- goals ---------------------------------------------------------------------------------
 
     def _counts(self, obj: str) -> bool:
-        return self.kind[obj] == self.goal.object and (not self.wanted or obj in self.wanted) and obj not in self.untyped
+        return (
+            self.kind[obj] == self.goal.object and (not self.wanted or obj in self.wanted) and obj not in self.untyped
+        )
 
     def _goal_met(self) -> bool:
         goal = self.goal
@@ -385,15 +397,24 @@ class HouseholdWorld:
         if self._targets[0] is not goal:
             self._targets = (goal, [r for r in self.contents if self.kind[r] == goal.target and r not in self.untyped])
         for recep in self._targets[1]:
-            good = [o for o in self.contents[recep] if self._counts(o) and (needed_state is None or needed_state in self.states[o])]
+            good = [
+                o
+                for o in self.contents[recep]
+                if self._counts(o) and (needed_state is None or needed_state in self.states[o])
+            ]
             if len(good) >= needed:
                 return True
         return False
 
 
 KNIVES = ("knife", "butterknife")
-TRAIT_SETS = {"cleanable": CLEANABLE, "heatable": HEATABLE, "coolable": COOLABLE, "sliceable": SLICEABLE,
-              "receptacle_object": RECEPTACLE_OBJECTS}
+TRAIT_SETS = {
+    "cleanable": CLEANABLE,
+    "heatable": HEATABLE,
+    "coolable": COOLABLE,
+    "sliceable": SLICEABLE,
+    "receptacle_object": RECEPTACLE_OBJECTS,
+}
 
 
 def object_traits(otype: str, overrides: dict[str, bool]) -> dict[str, bool]:
@@ -448,5 +469,9 @@ def make_household_world(
             raise ValueError(f"alfworld_game: {error}") from None
         layout = Layout.from_dict(data)
     return HouseholdWorld(
-        dialect=dialect, variant=variant, layout=layout, split=split, task_types=tuple(task_types) if task_types else None
+        dialect=dialect,
+        variant=variant,
+        layout=layout,
+        split=split,
+        task_types=tuple(task_types) if task_types else None,
     )

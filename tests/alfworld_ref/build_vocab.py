@@ -8,6 +8,7 @@ alfworld.gen.goal_library (goal templates) and the per-floor-plan object lists i
 alfworld/gen/layouts/FloorPlan*-objects.json (to know which receptacles occur in which
 scene kind). Writes plain JSON data only.
 """
+
 import glob
 import json
 import os
@@ -22,10 +23,20 @@ import alfworld.info
 REPO = Path(__file__).resolve().parents[2]
 OUT = REPO / "sim" / "household" / "data" / "alfred_vocab.json"
 
-TASK_TYPES = ["pick_and_place_simple", "look_at_obj_in_light", "pick_clean_then_place_in_recep",
-              "pick_heat_then_place_in_recep", "pick_cool_then_place_in_recep", "pick_two_obj_and_place"]
-SCENE_KINDS = {"kitchen": range(1, 31), "livingroom": range(201, 231),
-               "bedroom": range(301, 331), "bathroom": range(401, 431)}
+TASK_TYPES = [
+    "pick_and_place_simple",
+    "look_at_obj_in_light",
+    "pick_clean_then_place_in_recep",
+    "pick_heat_then_place_in_recep",
+    "pick_cool_then_place_in_recep",
+    "pick_two_obj_and_place",
+]
+SCENE_KINDS = {
+    "kitchen": range(1, 31),
+    "livingroom": range(201, 231),
+    "bedroom": range(301, 331),
+    "bathroom": range(401, 431),
+}
 
 
 def main():
@@ -51,24 +62,26 @@ def main():
     static_receptacles = sorted(set(receptacle_types) - set(C.MOVABLE_RECEPTACLES))
     unsliced = lambda s: sorted(x for x in s if not x.endswith("Sliced"))
     vocab = {
-        "source": ("Derived from ALFRED (askforalfred.com, MIT license) as shipped in ALFWorld "
-                   f"alfworld=={alfworld.info.__version__} (github.com/alfworld/alfworld, MIT license): "
-                   "alfworld/gen/constants.py (OBJECTS, RECEPTACLES, VAL_RECEPTACLE_OBJECTS, "
-                   "VAL_ACTION_OBJECTS, OPENABLE_CLASS_LIST, MOVABLE_RECEPTACLES), "
-                   "alfworld/gen/goal_library.py (task templates), alfworld/gen/layouts/FloorPlan*-objects.json "
-                   "(which receptacles occur in which scene kind). Regenerate with "
-                   "tests/alfworld_ref/build_vocab.py."),
+        "source": (
+            "Derived from ALFRED (askforalfred.com, MIT license) as shipped in ALFWorld "
+            f"alfworld=={alfworld.info.__version__} (github.com/alfworld/alfworld, MIT license): "
+            "alfworld/gen/constants.py (OBJECTS, RECEPTACLES, VAL_RECEPTACLE_OBJECTS, "
+            "VAL_ACTION_OBJECTS, OPENABLE_CLASS_LIST, MOVABLE_RECEPTACLES), "
+            "alfworld/gen/goal_library.py (task templates), alfworld/gen/layouts/FloorPlan*-objects.json "
+            "(which receptacles occur in which scene kind). Regenerate with "
+            "tests/alfworld_ref/build_vocab.py."
+        ),
         "notes": {
             "names": "Text names are the PDDL type names lowercased (AlfredDemangler keeps the case of the "
-                     "PDDL id; the grammar prints the lowercased name). SinkBasin ids look like "
-                     "Sink|x|y|z|SinkBasin, BathtubBasin ids like Bathtub|x|y|z|BathtubBasin.",
+            "PDDL id; the grammar prints the lowercased name). SinkBasin ids look like "
+            "Sink|x|y|z|SinkBasin, BathtubBasin ids like Bathtub|x|y|z|BathtubBasin.",
             "pddl_types": "In the PDDL problem a receptacle has (receptacleType R <Name>Type) and an object "
-                          "(objectType O <Name>Type), e.g. DrawerType, MugType, SinkBasinType.",
+            "(objectType O <Name>Type), e.g. DrawerType, MugType, SinkBasinType.",
             "appliances": "heat needs receptacleType MicrowaveType, cool FridgeType, clean SinkBasinType "
-                          "(alfred.pddl of 0.4.2; the json_2.1.1 game files' domain also allows SinkType).",
+            "(alfred.pddl of 0.4.2; the json_2.1.1 game files' domain also allows SinkType).",
             "can_contain": "receptacle type -> object types it may hold (ALFRED VAL_RECEPTACLE_OBJECTS, "
-                           "sliced variants dropped). In ALFWorld's problems canContain is listed only "
-                           "for the object types present in the scene.",
+            "sliced variants dropped). In ALFWorld's problems canContain is listed only "
+            "for the object types present in the scene.",
         },
         "task_types": TASK_TYPES,
         "goal_templates": {t: G.gdict[t]["templates"] for t in TASK_TYPES},

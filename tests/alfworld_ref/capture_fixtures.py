@@ -8,6 +8,7 @@ fixtures/demangler.json   layouts (the PDDL problem is make_game.build(layout), 
 fixtures/transcripts.json one game per task type: layout, winning plan + random walk, and
                           the engine's observation / admissible commands / won after each step
 """
+
 import hashlib
 import json
 import random
@@ -32,37 +33,68 @@ FIX = HERE / "fixtures"
 CASES = {
     "example": EXAMPLE,
     "many_instances": {
-        "scene": "bathroom", "seed": 11, "generic_objects": True,
+        "scene": "bathroom",
+        "seed": 11,
+        "generic_objects": True,
         "receptacles": [{"name": f"cabinet {i}", "openable": True, "open": i % 3 == 0} for i in range(1, 13)]
-        + [{"name": "countertop 1"}, {"name": "sinkbasin 1"}, {"name": "sinkbasin 2"}, {"name": "desk 1"},
-           {"name": "bathtubbasin 1"}, {"name": "sidetable 1"}],
-        "objects": [{"name": "pen 1", "in": "desk 1"}, {"name": "pencil 1", "in": "desk 1"}, {"name": "pen 2", "in": "desk 1"},
-                    {"name": "soapbar 1", "in": "countertop 1"}, {"name": "soapbottle 1", "in": "countertop 1"}]
+        + [
+            {"name": "countertop 1"},
+            {"name": "sinkbasin 1"},
+            {"name": "sinkbasin 2"},
+            {"name": "desk 1"},
+            {"name": "bathtubbasin 1"},
+            {"name": "sidetable 1"},
+        ],
+        "objects": [
+            {"name": "pen 1", "in": "desk 1"},
+            {"name": "pencil 1", "in": "desk 1"},
+            {"name": "pen 2", "in": "desk 1"},
+            {"name": "soapbar 1", "in": "countertop 1"},
+            {"name": "soapbottle 1", "in": "countertop 1"},
+        ]
         + [{"name": f"plate {i}", "in": "countertop 1"} for i in range(1, 12)],
         "toggles": [{"name": "desklamp 1", "in": "desk 1"}, {"name": "floorlamp 1", "in": "cabinet 3"}],
         "floor_objects": [{"name": "sink 1", "location": "sinkbasin 1"}, {"name": "window 1", "location": "nowhere"}],
         "task": {"type": "look_at_obj_in_light", "object": "pen", "lamp": "floorlamp"},
     },
     "shared_locations": {
-        "scene": "kitchen", "seed": 9, "start": "countertop 1",
-        "receptacles": [{"name": "countertop 1"}, {"name": "countertop 2"}, {"name": "fridge 1", "openable": True},
-                        {"name": "sinkbasin 1"}, {"name": "cabinet 1", "openable": True, "location": "K"},
-                        {"name": "cabinet 2", "openable": True, "location": "K"}],
-        "objects": [{"name": "apple 1", "in": "countertop 1"}, {"name": "apple 2", "in": "countertop 2"},
-                    {"name": "plate 1", "in": "cabinet 1"}, {"name": "egg 1", "in": "fridge 1", "also_in": ["countertop 2"]}],
+        "scene": "kitchen",
+        "seed": 9,
+        "start": "countertop 1",
+        "receptacles": [
+            {"name": "countertop 1"},
+            {"name": "countertop 2"},
+            {"name": "fridge 1", "openable": True},
+            {"name": "sinkbasin 1"},
+            {"name": "cabinet 1", "openable": True, "location": "K"},
+            {"name": "cabinet 2", "openable": True, "location": "K"},
+        ],
+        "objects": [
+            {"name": "apple 1", "in": "countertop 1"},
+            {"name": "apple 2", "in": "countertop 2"},
+            {"name": "plate 1", "in": "cabinet 1"},
+            {"name": "egg 1", "in": "fridge 1", "also_in": ["countertop 2"]},
+        ],
         "floor_objects": [{"name": "chair 1", "location": "countertop 1"}, {"name": "window 1", "location": "K"}],
         "task": {"type": "pick_two_obj_and_place", "object": "apple", "target": "countertop"},
     },
     "states_and_contents": {
-        "scene": "kitchen", "seed": 13,
-        "receptacles": [{"name": "countertop 1"}, {"name": "fridge 1", "openable": True, "open": True},
-                        {"name": "sidetable 1"}, {"name": "cabinet 1", "openable": True, "untyped": True},
-                        {"name": "microwave 1", "openable": True}],
-        "objects": [{"name": "mug 1", "in": "countertop 1", "contains": ["fork 1"]},
-                    {"name": "fork 1", "in": "countertop 1"},
-                    {"name": "apple 1", "in": "fridge 1", "cool": True},
-                    {"name": "apple 2", "in": "cabinet 1", "untyped": True},
-                    {"name": "egg 1", "in": "sidetable 1", "hot": True, "clean": True}],
+        "scene": "kitchen",
+        "seed": 13,
+        "receptacles": [
+            {"name": "countertop 1"},
+            {"name": "fridge 1", "openable": True, "open": True},
+            {"name": "sidetable 1"},
+            {"name": "cabinet 1", "openable": True, "untyped": True},
+            {"name": "microwave 1", "openable": True},
+        ],
+        "objects": [
+            {"name": "mug 1", "in": "countertop 1", "contains": ["fork 1"]},
+            {"name": "fork 1", "in": "countertop 1"},
+            {"name": "apple 1", "in": "fridge 1", "cool": True},
+            {"name": "apple 2", "in": "cabinet 1", "untyped": True},
+            {"name": "egg 1", "in": "sidetable 1", "hot": True, "clean": True},
+        ],
         "toggles": [{"name": "desklamp 1", "in": "sidetable 1", "toggled": True}],
         "task": {"type": "pick_cool_then_place_in_recep", "object": "apple", "target": "sidetable"},
     },
@@ -78,8 +110,14 @@ def scramble(problem: str, seed: int) -> str:
         if old.startswith("loc_bar_"):
             continue
         kind, _, _ = old.partition("_bar_")
-        xyz = "|".join(("+" if rng.random() < .5 else "-") + f"{rng.uniform(0, 3):05.2f}" for _ in range(3))
-        suffix = "|SinkBasin" if old.endswith("_bar_SinkBasin") else "|BathtubBasin" if old.endswith("_bar_BathtubBasin") else ""
+        xyz = "|".join(("+" if rng.random() < 0.5 else "-") + f"{rng.uniform(0, 3):05.2f}" for _ in range(3))
+        suffix = (
+            "|SinkBasin"
+            if old.endswith("_bar_SinkBasin")
+            else "|BathtubBasin"
+            if old.endswith("_bar_BathtubBasin")
+            else ""
+        )
         new[old] = mangle(f"{kind}|{xyz}{suffix}")
     return re.sub(r"\b[A-Za-z]+_bar_[A-Za-z0-9_]+", lambda m: new.get(m.group(0), m.group(0)), problem)
 
@@ -109,9 +147,16 @@ def main():
                 (path.parent / "traj_data.json").write_text(json.dumps(traj))
                 ans = ref.play(path, [], names=True)
                 names = {k: v for k, v in ans["names"].items() if "_bar_" in k and not k.startswith("loc_bar_")}
-                demangler.append({"case": name + variant, "layout": layout, "scrambled": bool(variant),
-                                  "problem_sha256": hashlib.sha256(g["pddl_problem"].encode()).hexdigest(),
-                                  "names": names, "initial_obs": ans["initial"]["obs"]})
+                demangler.append(
+                    {
+                        "case": name + variant,
+                        "layout": layout,
+                        "scrambled": bool(variant),
+                        "problem_sha256": hashlib.sha256(g["pddl_problem"].encode()).hexdigest(),
+                        "names": names,
+                        "initial_obs": ans["initial"]["obs"],
+                    }
+                )
         for i, tt in enumerate(TASK_TYPES):
             layout = random_layout(200 + i, tt)
             path = write_game(layout, Path(tmp) / f"t{i}")

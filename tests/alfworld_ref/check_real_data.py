@@ -9,6 +9,7 @@ or set ASKLOOP_ALFWORLD_DATA=/path for test_conformance.py's test_real_alfworld_
 game: the importer's names must equal the real demangler's, and spec.Spec (fed the imported
 layout; grammar variant detected from the file) must reproduce a seeded random walk step by step.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -55,23 +56,38 @@ def check_game(ref, game_path: Path, seed: int, steps: int, native: bool = False
         if obs != s["obs"]:
             return f"step {k} {s['command']!r}\n  ours {obs!r}\n  real {s['obs']!r}"
         if spec.admissible() != s["admissible"]:
-            return f"step {k} {s['command']!r} admissible: ours-real {sorted(set(spec.admissible()) - set(s['admissible']))} " \
-                   f"real-ours {sorted(set(s['admissible']) - set(spec.admissible()))}"
+            return (
+                f"step {k} {s['command']!r} admissible: ours-real {sorted(set(spec.admissible()) - set(s['admissible']))} "
+                f"real-ours {sorted(set(s['admissible']) - set(spec.admissible()))}"
+            )
         if spec.won() != s["won"]:
             return f"step {k} {s['command']!r}: won ours {spec.won()} real {s['won']}"
     return None
 
 
-def check(root: Path, games: int | None = None, steps: int = 20, processes: int = 2,
-          native: bool = False, logic: str | None = None, checked: list | None = None,
-          only: set[str] | None = None) -> list[tuple[str, str]]:
+def check(
+    root: Path,
+    games: int | None = None,
+    steps: int = 20,
+    processes: int = 2,
+    native: bool = False,
+    logic: str | None = None,
+    checked: list | None = None,
+    only: set[str] | None = None,
+) -> list[tuple[str, str]]:
     """logic="0.4.2" first rewrites json_2.1.1 files as ALFWorld's 2.1.2 patch does (to a temp dir)."""
     paths = sorted(Path(root).rglob("game.tw-pddl"))
     # the games AlfredTWEnv plays: traj_data.json beside, not movable/sliced, "solvable": true
     # (the unsolvable ones may not even load: Fast Downward reduces them to a dummy task and
     # TextWorld fails with KeyError: 'val1')
-    paths = [p for p in paths if (p.parent / "traj_data.json").exists() and "movable" not in str(p)
-             and "Sliced" not in str(p) and json.loads(p.read_text()).get("solvable")]
+    paths = [
+        p
+        for p in paths
+        if (p.parent / "traj_data.json").exists()
+        and "movable" not in str(p)
+        and "Sliced" not in str(p)
+        and json.loads(p.read_text()).get("solvable")
+    ]
     if only:
         paths = [p for p in paths if str(p) in only]
     if games:
@@ -126,8 +142,14 @@ def main(argv=None) -> int:
     ap.add_argument("--native", action="store_true", help="also compare askloop's native engine (0.4.2 text)")
     args = ap.parse_args(argv)
     checked: list = []
-    bad = check(Path(args.root), args.games, args.steps, native=args.native,
-                logic="0.4.2" if args.as_212 else None, checked=checked)
+    bad = check(
+        Path(args.root),
+        args.games,
+        args.steps,
+        native=args.native,
+        logic="0.4.2" if args.as_212 else None,
+        checked=checked,
+    )
     for path, msg in bad[:20]:
         print(f"{path}: {msg}")
     print(f"{len(bad)} of {len(checked)} games mismatch")

@@ -6,6 +6,7 @@
 
 `Reference.available()` tells whether the alfworld venv exists (setup.sh not run -> skip).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -35,8 +36,9 @@ class Reference:
 
     def start(self) -> "Reference":
         if self.proc is None:
-            self.proc = subprocess.Popen([self.python, str(SCRIPT)], stdin=subprocess.PIPE,
-                                         stdout=subprocess.PIPE, text=True, bufsize=1)
+            self.proc = subprocess.Popen(
+                [self.python, str(SCRIPT)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1
+            )
         return self
 
     def request(self, req: dict) -> dict:
@@ -57,11 +59,29 @@ class Reference:
     def play(self, game: Path | str, commands: list[str], names: bool = False) -> dict:
         return self.request({"game": str(game), "commands": list(commands), "names": names})
 
-    def walk(self, game: Path | str, seed: int, steps: int, stop_when_won: bool = False,
-             prefix: list[str] = (), bias: float = 0.0, names: bool = False) -> dict:
-        return self.request({"game": str(game), "names": names,
-                             "random_walk": {"seed": seed, "steps": steps, "stop_when_won": stop_when_won,
-                                             "prefix": list(prefix), "bias": bias}})
+    def walk(
+        self,
+        game: Path | str,
+        seed: int,
+        steps: int,
+        stop_when_won: bool = False,
+        prefix: list[str] = (),
+        bias: float = 0.0,
+        names: bool = False,
+    ) -> dict:
+        return self.request(
+            {
+                "game": str(game),
+                "names": names,
+                "random_walk": {
+                    "seed": seed,
+                    "steps": steps,
+                    "stop_when_won": stop_when_won,
+                    "prefix": list(prefix),
+                    "bias": bias,
+                },
+            }
+        )
 
     def close(self) -> None:
         if self.proc is not None:

@@ -7,6 +7,7 @@ receptacle type, openable receptacles (some open), receptacles sharing a locatio
 instances of the task's object, lamps for look_at_obj_in_light, sometimes a start at a
 receptacle. ``solve(layout)`` returns commands that win it in the alfworld-0.4 dialect.
 """
+
 from __future__ import annotations
 
 import random
@@ -16,13 +17,32 @@ try:
 except ImportError:  # run as a script from this directory
     from make_game import TASK_TYPES, split_name, vocab
 
-APPLIANCE = {"pick_clean_then_place_in_recep": ("clean", "sinkbasin"),
-             "pick_heat_then_place_in_recep": ("heat", "microwave"),
-             "pick_cool_then_place_in_recep": ("cool", "fridge")}
-ABILITY = {"pick_clean_then_place_in_recep": "cleanable", "pick_heat_then_place_in_recep": "heatable",
-           "pick_cool_then_place_in_recep": "coolable"}
-MULTI = {"cabinet", "drawer", "countertop", "shelf", "sidetable", "stoveburner", "garbagecan", "armchair",
-         "diningtable", "desk", "dresser", "bed", "sofa", "safe"}
+APPLIANCE = {
+    "pick_clean_then_place_in_recep": ("clean", "sinkbasin"),
+    "pick_heat_then_place_in_recep": ("heat", "microwave"),
+    "pick_cool_then_place_in_recep": ("cool", "fridge"),
+}
+ABILITY = {
+    "pick_clean_then_place_in_recep": "cleanable",
+    "pick_heat_then_place_in_recep": "heatable",
+    "pick_cool_then_place_in_recep": "coolable",
+}
+MULTI = {
+    "cabinet",
+    "drawer",
+    "countertop",
+    "shelf",
+    "sidetable",
+    "stoveburner",
+    "garbagecan",
+    "armchair",
+    "diningtable",
+    "desk",
+    "dresser",
+    "bed",
+    "sofa",
+    "safe",
+}
 LAMP_HOSTS = ("sidetable", "desk", "dresser", "diningtable", "coffeetable", "shelf")
 
 
@@ -86,7 +106,12 @@ def random_layout(seed: int, task_type: str | None = None, quirks: bool = False)
             if kind in openable:
                 r["openable"] = True
                 r["open"] = rng.random() < 0.2
-            if kind in ("drawer", "cabinet") and n >= 2 and i <= (3 if quirks else 2) and (quirks or rng.random() < 0.5):
+            if (
+                kind in ("drawer", "cabinet")
+                and n >= 2
+                and i <= (3 if quirks else 2)
+                and (quirks or rng.random() < 0.5)
+            ):
                 shared = shared or f"{kind}-stack"
                 r["location"] = shared
             receptacles.append(r)
@@ -138,9 +163,15 @@ def random_layout(seed: int, task_type: str | None = None, quirks: bool = False)
     else:
         task["target"] = target
     tmpl = rng.choice(v["goal_templates"][task_type])
-    layout = {"scene": scene, "seed": seed, "receptacles": receptacles, "objects": objects,
-              "toggles": toggles, "task": task,
-              "task_text": tmpl.format(obj=obj, recep=target or "", toggle=lamp or "", mrecep="")}
+    layout = {
+        "scene": scene,
+        "seed": seed,
+        "receptacles": receptacles,
+        "objects": objects,
+        "toggles": toggles,
+        "task": task,
+        "task_text": tmpl.format(obj=obj, recep=target or "", toggle=lamp or "", mrecep=""),
+    }
     if rng.random() < 0.25:
         layout["start"] = rng.choice(rec_names)
     if quirks:
@@ -164,9 +195,18 @@ def stack_probe(layout: dict, plan: list[str]) -> list[str]:
             if o["in"] in names and o["name"] not in moved and not o.get("also_in"):
                 dests = [r for r in names if r != o["in"] and split_name(o["name"])[0] in cc.get(split_name(r)[0], ())]
                 if dests:
-                    return [f"go to {o['in']}", f"open {o['in']}", f"open {dests[0]}", f"take {o['name']} from {o['in']}",
-                            "look", f"move {o['name']} to {dests[0]}", "look", f"take {o['name']} from {dests[0]}",
-                            f"move {o['name']} to {o['in']}", "look"]
+                    return [
+                        f"go to {o['in']}",
+                        f"open {o['in']}",
+                        f"open {dests[0]}",
+                        f"take {o['name']} from {o['in']}",
+                        "look",
+                        f"move {o['name']} to {dests[0]}",
+                        "look",
+                        f"take {o['name']} from {dests[0]}",
+                        f"move {o['name']} to {o['in']}",
+                        "look",
+                    ]
     return []
 
 
@@ -212,7 +252,7 @@ def solve(layout: dict, logic: str = "0.4.2") -> list[str]:
     need = 2 if task["type"] == "pick_two_obj_and_place" else 1
     movers = [o for o in mine if where[o] != dest][:need]
     if need == 2 and len(movers) < 2:
-        movers = [o for o in mine if where[o] != dest][:need - sum(1 for o in mine if where[o] == dest)]
+        movers = [o for o in mine if where[o] != dest][: need - sum(1 for o in mine if where[o] == dest)]
     for o in movers:
         fetch(o)
         if task["type"] in APPLIANCE:

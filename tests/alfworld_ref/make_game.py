@@ -36,6 +36,7 @@ numbers of a type from n down to 1 (the lexicographically *first* id of a type g
 *highest* number); the coordinates are chosen so that this reproduces the layout's names.
 Instance numbers of a type must therefore be exactly 1..n.
 """
+
 from __future__ import annotations
 
 import glob
@@ -48,8 +49,14 @@ REPO = Path(__file__).resolve().parents[2]
 VOCAB_PATH = REPO / "sim" / "household" / "data" / "alfred_vocab.json"
 VENV = REPO / ".cache" / "alfworld-venv"
 
-TASK_TYPES = ("pick_and_place_simple", "look_at_obj_in_light", "pick_clean_then_place_in_recep",
-              "pick_heat_then_place_in_recep", "pick_cool_then_place_in_recep", "pick_two_obj_and_place")
+TASK_TYPES = (
+    "pick_and_place_simple",
+    "look_at_obj_in_light",
+    "pick_clean_then_place_in_recep",
+    "pick_heat_then_place_in_recep",
+    "pick_cool_then_place_in_recep",
+    "pick_two_obj_and_place",
+)
 
 _vocab_cache: dict | None = None
 
@@ -72,9 +79,11 @@ def logic_files() -> tuple[str, str] | None:
 
 
 PLACEHOLDER_DOMAIN = ";; placeholder: alfworld venv not installed (run tests/alfworld_ref/setup.sh)\n"
-PLACEHOLDER_GRAMMAR = ('grammar :: """\n    {\n        "task": [\n            {\n'
-                       '                "rhs": "Your task is to: UNKNOWN GOAL."\n            }\n        ]\n'
-                       '    }\n""";\n')
+PLACEHOLDER_GRAMMAR = (
+    'grammar :: """\n    {\n        "task": [\n            {\n'
+    '                "rhs": "Your task is to: UNKNOWN GOAL."\n            }\n        ]\n'
+    '    }\n""";\n'
+)
 
 
 def pddl_type(kind: str) -> str:
@@ -94,8 +103,13 @@ def split_name(name: str) -> tuple[str, int]:
 
 def mangle(text: str) -> str:
     """ALFRED id -> PDDL-safe name, as ALFWorld's problems spell them."""
-    return (text.replace("|", "_bar_").replace("-", "_minus_").replace("+", "_plus_")
-            .replace(".", "_dot_").replace(",", "_comma_"))
+    return (
+        text.replace("|", "_bar_")
+        .replace("-", "_minus_")
+        .replace("+", "_plus_")
+        .replace(".", "_dot_")
+        .replace(",", "_comma_")
+    )
 
 
 def _coord(v: float) -> str:
@@ -141,8 +155,7 @@ def _instances(names: list[str], what: str) -> dict[str, list[str]]:
 def default_description(task: dict) -> str:
     t = task["type"]
     tmpl = vocab()["goal_templates"][t][0]
-    return tmpl.format(obj=task.get("object", ""), recep=task.get("target", ""),
-                       toggle=task.get("lamp", ""), mrecep="")
+    return tmpl.format(obj=task.get("object", ""), recep=task.get("target", ""), toggle=task.get("lamp", ""), mrecep="")
 
 
 GOALS = {
@@ -322,7 +335,12 @@ def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
 
     def new_loc() -> str:
         while True:
-            parts = [rng.randint(-12, 12), rng.randint(-12, 12), rng.randint(0, 3), rng.choice([-30, 0, 15, 30, 45, 60])]
+            parts = [
+                rng.randint(-12, 12),
+                rng.randint(-12, 12),
+                rng.randint(0, 3),
+                rng.choice([-30, 0, 15, 30, 45, 60]),
+            ]
             s = "loc|" + "|".join(str(p) for p in parts)
             m = mangle(s)
             if m not in used:
@@ -379,8 +397,12 @@ def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
         elif r.get("open", False):
             raise ValueError(f"{r['name']}: open but not openable")
     init.append(f"(atLocation agent1 {start_loc})")
-    for key, lst in (("cleanable", "cleanable"), ("heatable", "heatable"), ("coolable", "coolable"),
-                     ("sliceable", "sliceable")):
+    for key, lst in (
+        ("cleanable", "cleanable"),
+        ("heatable", "heatable"),
+        ("coolable", "coolable"),
+        ("sliceable", "sliceable"),
+    ):
         for o in objs:
             if flag(o, key, lst):
                 init.append(f"({key} {ids[o['name']]})")
@@ -433,8 +455,11 @@ def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
 
     # goal
     t = task["type"]
-    fmt = {"obj": pddl_type(task["object"]), "recep": pddl_type(task["target"]) if task.get("target") else "",
-           "toggle": pddl_type(task["lamp"]) if task.get("lamp") else ""}
+    fmt = {
+        "obj": pddl_type(task["object"]),
+        "recep": pddl_type(task["target"]) if task.get("target") else "",
+        "toggle": pddl_type(task["lamp"]) if task.get("lamp") else "",
+    }
     if t == "look_at_obj_in_light" and not fmt["toggle"]:
         raise ValueError("look_at_obj_in_light needs task.lamp")
     if t != "look_at_obj_in_light" and not fmt["recep"]:
@@ -461,7 +486,9 @@ def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
         *[f"        {x}Type - otype" for x in otypes],
         *[f"        {x}Type - rtype" for x in rtypes],
         "",
-        *obj_decl, *rec_decl, *loc_decl,
+        *obj_decl,
+        *rec_decl,
+        *loc_decl,
         "        )",
         "",
         "(:init",
@@ -484,8 +511,7 @@ def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
     if "UNKNOWN GOAL" not in grammar:
         raise ValueError("grammar has no 'UNKNOWN GOAL' slot")
     grammar = grammar.replace("UNKNOWN GOAL", description)
-    game = {"pddl_domain": domain, "grammar": grammar, "pddl_problem": problem,
-            "solvable": True, "walkthrough": None}
+    game = {"pddl_domain": domain, "grammar": grammar, "pddl_problem": problem, "solvable": True, "walkthrough": None}
     traj = {
         "task_type": t,
         "task_id": "askloop_" + layout.get("scene", "kitchen"),
@@ -540,5 +566,6 @@ EXAMPLE = {
 
 if __name__ == "__main__":
     import sys
+
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/askloop-alfworld-example")
     print(write_game(EXAMPLE, out))

@@ -31,6 +31,7 @@ wrappers=[AlfredDemangler(shuffle=False), AlfredInfos]). A random walk first pla
 current state; with probability "bias" it picks instead among the admissible commands that
 are not go to/look/help/inventory/examine (when there are any), so that objects get moved.
 """
+
 import json
 import random
 import sys
@@ -49,8 +50,7 @@ def main():
     out = sys.stdout
 
     def state(gs, done):
-        return {"obs": gs.feedback, "admissible": list(gs.admissible_commands),
-                "won": bool(gs.won), "done": bool(done)}
+        return {"obs": gs.feedback, "admissible": list(gs.admissible_commands), "won": bool(gs.won), "done": bool(done)}
 
     for line in sys.stdin:
         line = line.strip()
@@ -63,8 +63,9 @@ def main():
             if req.get("quit"):
                 break
             t0 = time.perf_counter()
-            env = textworld.start(req["game"], request_infos=request_infos,
-                                  wrappers=[AlfredDemangler(shuffle=False), AlfredInfos])
+            env = textworld.start(
+                req["game"], request_infos=request_infos, wrappers=[AlfredDemangler(shuffle=False), AlfredInfos]
+            )
             gs = env.reset()
             t1 = time.perf_counter()
             ans = {"id": rid, "ok": True, "initial": state(gs, False), "steps": []}
@@ -98,8 +99,7 @@ def main():
             ans["steps_s"] = round(t2 - t1, 4)
             env.close()
         except Exception as e:  # report, keep serving
-            ans = {"id": rid, "ok": False, "error": f"{type(e).__name__}: {e}",
-                   "traceback": traceback.format_exc()}
+            ans = {"id": rid, "ok": False, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
         out.write(json.dumps(ans) + "\n")
         out.flush()
 

@@ -4,6 +4,7 @@ This is a test oracle, not askloop's engine: ``test_conformance.py`` checks it a
 real engine on hundreds of random games, which is how we know the README is exact. It
 covers what ``make_game.py`` and the importer express (also_in, untyped, floor objects).
 """
+
 from __future__ import annotations
 
 try:
@@ -13,20 +14,22 @@ except ImportError:  # run from this directory
 
 BANNER = "-= Welcome to TextWorld, ALFRED! =-\n\n"
 NOTHING = "Nothing happens."
-HELP = ("Available commands:\n"
-        "  look:                             look around your current location\n"
-        "  inventory:                        check your current inventory\n"
-        "  go to (receptacle):               move to a receptacle\n"
-        "  open (receptacle):                open a receptacle\n"
-        "  close (receptacle):               close a receptacle\n"
-        "  take (object) from (receptacle):  take an object from a receptacle\n"
-        "  move (object) to (receptacle):  place an object in or on a receptacle\n"
-        "  examine (something):              examine a receptacle or an object\n"
-        "  use (object):                     use an object\n"
-        "  heat (object) with (receptacle):  heat an object using a receptacle\n"
-        "  clean (object) with (receptacle): clean an object using a receptacle\n"
-        "  cool (object) with (receptacle):  cool an object using a receptacle\n"
-        "  slice (object) with (object):     slice an object using a sharp object\n")
+HELP = (
+    "Available commands:\n"
+    "  look:                             look around your current location\n"
+    "  inventory:                        check your current inventory\n"
+    "  go to (receptacle):               move to a receptacle\n"
+    "  open (receptacle):                open a receptacle\n"
+    "  close (receptacle):               close a receptacle\n"
+    "  take (object) from (receptacle):  take an object from a receptacle\n"
+    "  move (object) to (receptacle):  place an object in or on a receptacle\n"
+    "  examine (something):              examine a receptacle or an object\n"
+    "  use (object):                     use an object\n"
+    "  heat (object) with (receptacle):  heat an object using a receptacle\n"
+    "  clean (object) with (receptacle): clean an object using a receptacle\n"
+    "  cool (object) with (receptacle):  cool an object using a receptacle\n"
+    "  slice (object) with (object):     slice an object using a sharp object\n"
+)
 APPLIANCE = {"heat": "microwave", "cool": "fridge", "clean": "sinkbasin"}
 KNIVES = ("knife", "butterknife")
 
@@ -87,8 +90,9 @@ class Spec:
                 "receptacle_object": flag(o, "receptacle_object", "movable_receptacles"),
                 "sliceable": flag(o, "sliceable", "sliceable"),
             }
-        self.state = {o["name"]: {k for k in ("hot", "cool", "clean", "sliced") if o.get(k)}
-                      for o in layout.get("objects", [])}
+        self.state = {
+            o["name"]: {k for k in ("hot", "cool", "clean", "sliced") if o.get(k)} for o in layout.get("objects", [])
+        }
         self.inside = {o["name"]: list(o.get("contains", [])) for o in layout.get("objects", [])}
         self.toggled |= {t["name"] for t in layout.get("toggles", []) if t.get("toggled")}
         cc = layout.get("can_contain")
@@ -128,8 +132,9 @@ class Spec:
             return "You are in the middle of a room. Looking quickly around you, you see nothing."
         names = self.at_here()
         facing = names[0] if len(names) == 1 else ", ".join(names[:-1]) + ", and " + names[-1]
-        nearby = [o for o in order(list(self.obj)) if self.here in self.at[o]
-                  for r in names if (o, r) in self.not_in]  # one entry per (o, r): duplicates happen
+        nearby = [
+            o for o in order(list(self.obj)) if self.here in self.at[o] for r in names if (o, r) in self.not_in
+        ]  # one entry per (o, r): duplicates happen
         items = [f"a {o}" for o in nearby]
         seen = "nothing" if not items else items[0] if len(items) == 1 else ", ".join(items[:-1]) + ", and " + items[-1]
         return f"You are facing the {facing}. Next to it, you see {seen}."
@@ -168,8 +173,11 @@ class Spec:
         if self.held is not None:
             cmds.add(f"examine {self.held}")
             if self.kind[self.held] in KNIVES:
-                cmds |= {f"slice {o} with {self.held}" for o in self.obj
-                         if self.here in self.at[o] and self.obj[o]["sliceable"] and o != self.held}
+                cmds |= {
+                    f"slice {o} with {self.held}"
+                    for o in self.obj
+                    if self.here in self.at[o] and self.obj[o]["sliceable"] and o != self.held
+                }
         return sorted(cmds)
 
     def examine_object(self, o):
@@ -177,8 +185,13 @@ class Spec:
         if self.obj[o]["receptacle_object"]:
             return f"This is a normal {o}. In it, you see {listing(self.inside[o])}."
         if "sliced" in s:
-            for need, text in ((("clean", "hot"), "hot and clean sliced"), (("clean", "cool"), "cool and clean sliced"),
-                               (("clean",), "clean sliced"), (("hot",), "hot sliced"), (("cool",), "cool sliced")):
+            for need, text in (
+                (("clean", "hot"), "hot and clean sliced"),
+                (("clean", "cool"), "cool and clean sliced"),
+                (("clean",), "clean sliced"),
+                (("hot",), "hot sliced"),
+                (("cool",), "cool sliced"),
+            ):
                 if all(x in s for x in need):
                     return f"This is a {text} {o}."
         if "clean" in s and "hot" in s:
@@ -269,19 +282,30 @@ class Spec:
         if kind == "look_at_obj_in_light":
             if self.held is None or self.kind[self.held] != t["object"] or not self.typed[self.held]:
                 return False
-            return any(self.kind[lamp] == t["lamp"] and lamp in self.toggled and self.loc[r] == self.here
-                       for lamp, w in self.lamps.items() for r in w)
-        placed = [(o, r) for o, rs in self.where.items() for r in rs
-                  if self.typed[o] and not self.recs[r].get("untyped")
-                  and self.kind[o] == t["object"] and self.kind[r] == t["target"]]
+            return any(
+                self.kind[lamp] == t["lamp"] and lamp in self.toggled and self.loc[r] == self.here
+                for lamp, w in self.lamps.items()
+                for r in w
+            )
+        placed = [
+            (o, r)
+            for o, rs in self.where.items()
+            for r in rs
+            if self.typed[o]
+            and not self.recs[r].get("untyped")
+            and self.kind[o] == t["object"]
+            and self.kind[r] == t["target"]
+        ]
         if kind == "pick_two_obj_and_place":
             per: dict[str, set] = {}
             for o, r in placed:
                 per.setdefault(r, set()).add(o)
             return any(len(x) >= 2 for x in per.values())
-        need = {"pick_clean_then_place_in_recep": ("clean", "cleanable"),
-                "pick_heat_then_place_in_recep": ("hot", "heatable"),
-                "pick_cool_then_place_in_recep": ("cool", "coolable")}.get(kind)
+        need = {
+            "pick_clean_then_place_in_recep": ("clean", "cleanable"),
+            "pick_heat_then_place_in_recep": ("hot", "heatable"),
+            "pick_cool_then_place_in_recep": ("cool", "coolable"),
+        }.get(kind)
         if need is None:
             return bool(placed)
         return any(need[0] in self.state[o] and self.obj[o][need[1]] for o, _ in placed)

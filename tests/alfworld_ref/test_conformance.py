@@ -21,6 +21,7 @@ commands, won):
 Env: ASKLOOP_ALFWORLD_GAMES (default 210), ASKLOOP_SKIP_ALFWORLD_REF=1 to skip the tests that
 need the real engine (they run setup.sh first, which installs it once and is then a no-op).
 """
+
 from __future__ import annotations
 
 import json
@@ -47,6 +48,7 @@ WALK_STEPS = 20
 
 
 # --------------------------------------------------------------------------- the real engine
+
 
 @pytest.fixture(scope="session")
 def alfworld_venv():
@@ -95,15 +97,21 @@ def make_runs(tmp: Path, n: int, logic: str = "0.4.2", base: int = 5000, quirks:
 def play_real(runs: list[dict]) -> list[dict]:
     t0 = time.perf_counter()
     with ReferencePool(2) as pool:
-        answers = pool.map(lambda ref, run: ref.walk(run["path"], seed=run["i"], steps=WALK_STEPS,
-                                                     prefix=run["prefix"], bias=0.4, names=True), runs)
+        answers = pool.map(
+            lambda ref, run: ref.walk(
+                run["path"], seed=run["i"], steps=WALK_STEPS, prefix=run["prefix"], bias=0.4, names=True
+            ),
+            runs,
+        )
     elapsed = time.perf_counter() - t0
     for run, ans in zip(runs, answers):
         run["real"] = ans
     steps = sum(len(a["steps"]) for a in answers)
-    print(f"\nreal alfworld engine: {len(runs)} games, {steps} steps in {elapsed:.1f} s (2 processes); "
-          f"per process: reset {sum(a['reset_s'] for a in answers) / len(answers):.3f} s/game, "
-          f"{steps / sum(a['steps_s'] for a in answers):.1f} steps/s")
+    print(
+        f"\nreal alfworld engine: {len(runs)} games, {steps} steps in {elapsed:.1f} s (2 processes); "
+        f"per process: reset {sum(a['reset_s'] for a in answers) / len(answers):.3f} s/game, "
+        f"{steps / sum(a['steps_s'] for a in answers):.1f} steps/s"
+    )
     return runs
 
 
@@ -118,7 +126,9 @@ def real_runs_quirks(alfworld_venv, tmp_path_factory):
     receptacle objects, initial cool/hot objects, three receptacles at one location, objects
     moved between receptacles that share a location (then listed "Next to it"), and numeric
     facts in :init (distances, totalCost) that the real engine and the importer ignore."""
-    return play_real(make_runs(tmp_path_factory.mktemp("alfworld-games-quirks"), N_GAMES_QUIRKS, base=7000, quirks=True))
+    return play_real(
+        make_runs(tmp_path_factory.mktemp("alfworld-games-quirks"), N_GAMES_QUIRKS, base=7000, quirks=True)
+    )
 
 
 @pytest.fixture(scope="session")
@@ -134,16 +144,20 @@ def first_mismatch(run: dict, play) -> str | None:
     if obs != real["initial"]["obs"]:
         return f"initial observation:\n  ours {obs!r}\n  real {real['initial']['obs']!r}"
     if sorted(adm) != real["initial"]["admissible"]:
-        return f"initial admissible: ours-real {sorted(set(adm) - set(real['initial']['admissible']))}, " \
-               f"real-ours {sorted(set(real['initial']['admissible']) - set(adm))}"
+        return (
+            f"initial admissible: ours-real {sorted(set(adm) - set(real['initial']['admissible']))}, "
+            f"real-ours {sorted(set(real['initial']['admissible']) - set(adm))}"
+        )
     for k, s in enumerate(real["steps"]):
         obs, adm, won = step(s["command"])
         where = f"step {k} {s['command']!r}"
         if obs != s["obs"]:
             return f"{where}: observation\n  ours {obs!r}\n  real {s['obs']!r}"
         if sorted(adm) != s["admissible"]:
-            return f"{where}: admissible ours-real {sorted(set(adm) - set(s['admissible']))}, " \
-                   f"real-ours {sorted(set(s['admissible']) - set(adm))}"
+            return (
+                f"{where}: admissible ours-real {sorted(set(adm) - set(s['admissible']))}, "
+                f"real-ours {sorted(set(s['admissible']) - set(adm))}"
+            )
         if bool(won) != s["won"]:
             return f"{where}: won ours {won} real {s['won']}"
     return None
@@ -175,8 +189,9 @@ def native_play(layout):
 
 
 def imported(run) -> dict:
-    return load_alfworld_game(json.loads(Path(run["path"]).read_text()),
-                              json.loads((Path(run["path"]).parent / "traj_data.json").read_text()))
+    return load_alfworld_game(
+        json.loads(Path(run["path"]).read_text()), json.loads((Path(run["path"]).parent / "traj_data.json").read_text())
+    )
 
 
 def report(bad: list[tuple[int, str]], total: int) -> str:
@@ -186,6 +201,7 @@ def report(bad: list[tuple[int, str]], total: int) -> str:
 
 
 # --------------------------------------------------------------------------- tests
+
 
 def test_plans_win_in_the_real_engine(real_runs):
     for run in real_runs:
@@ -204,8 +220,22 @@ def test_every_task_type_and_feature_is_exercised(real_runs):
     types = {run["layout"]["task"]["type"] for run in real_runs}
     assert types == set(TASK_TYPES)
     cmds = {s["command"].split(" ")[0] for run in real_runs for s in run["real"]["steps"]}
-    assert {"go", "open", "close", "take", "move", "heat", "cool", "clean", "use", "examine", "look",
-            "inventory", "help", "put"} <= cmds
+    assert {
+        "go",
+        "open",
+        "close",
+        "take",
+        "move",
+        "heat",
+        "cool",
+        "clean",
+        "use",
+        "examine",
+        "look",
+        "inventory",
+        "help",
+        "put",
+    } <= cmds
     rec = [r for run in real_runs for r in run["layout"]["receptacles"]]
     assert any(r.get("open") for r in rec) and any(r.get("openable") and not r.get("open") for r in rec)
     assert any("location" in r for r in rec)
@@ -252,8 +282,11 @@ def test_readme_rules_match_the_real_engine_on_json_211_files(real_runs_211):
             bad.append((run["i"], m))
     assert not bad, report(bad, len(real_runs_211))
     assert any("You arrive at loc " in s["obs"] for run in real_runs_211 for s in run["real"]["steps"])
-    assert any(s["command"].startswith("put ") and s["obs"].startswith("You put the ")
-               for run in real_runs_211 for s in run["real"]["steps"])
+    assert any(
+        s["command"].startswith("put ") and s["obs"].startswith("You put the ")
+        for run in real_runs_211
+        for s in run["real"]["steps"]
+    )
 
 
 def test_readme_rules_match_the_real_engine_with_alfworld_quirks(real_runs_quirks):
@@ -294,10 +327,13 @@ def test_native_engine_matches_the_real_engine(real_runs):
 
 # --------------------------------------------------------------------------- offline (fixtures)
 
+
 def _fixture_runs():
     data = json.loads((HERE / "fixtures" / "transcripts.json").read_text())
-    return [{"i": k, "layout": t["layout"], "real": {"initial": t["initial"], "steps": t["steps"]}}
-            for k, t in enumerate(data)]
+    return [
+        {"i": k, "layout": t["layout"], "real": {"initial": t["initial"], "steps": t["steps"]}}
+        for k, t in enumerate(data)
+    ]
 
 
 @pytest.mark.parametrize("run", _fixture_runs(), ids=lambda r: r["layout"]["task"]["type"])
@@ -315,10 +351,15 @@ def test_native_engine_matches_recorded_transcripts(run):
 
 # --------------------------------------------------------------------------- real ALFWorld data, if present
 
-@pytest.mark.skipif(not os.environ.get("ASKLOOP_ALFWORLD_DATA"),
-                    reason="set ASKLOOP_ALFWORLD_DATA to a folder of ALFWorld game files (json_2.1.x)")
+
+@pytest.mark.skipif(
+    not os.environ.get("ASKLOOP_ALFWORLD_DATA"),
+    reason="set ASKLOOP_ALFWORLD_DATA to a folder of ALFWorld game files (json_2.1.x)",
+)
 def test_real_alfworld_data(alfworld_venv):
     from .check_real_data import check
 
-    bad = check(Path(os.environ["ASKLOOP_ALFWORLD_DATA"]), int(os.environ.get("ASKLOOP_ALFWORLD_DATA_GAMES", "0")) or None)
+    bad = check(
+        Path(os.environ["ASKLOOP_ALFWORLD_DATA"]), int(os.environ.get("ASKLOOP_ALFWORLD_DATA_GAMES", "0")) or None
+    )
     assert not bad, "\n".join(f"{p}: {m}" for p, m in bad[:5])

@@ -1,7 +1,6 @@
 """Agents: scripted ones that run offline, and LLM agents on any OpenAI-compatible endpoint."""
 
-from askloop.agents import arm, household  # noqa: F401  (registers the scripted agents)
-from askloop.agents import prompt_agents  # noqa: F401  (registers aba and react)
+from askloop.agents import arm, household, prompt_agents  # noqa: F401  (registers the scripted agents, aba and react)
 from askloop.agents.base import (
     Agent,
     AgentWorldError,

@@ -13,10 +13,10 @@ import time
 import tracemalloc
 from pathlib import Path
 
-from bench.report import Figure
 from askloop.sim.household.alfworld_import import load_alfworld_game
 from askloop.sim.household.layout import Layout
 from askloop.sim.household.world import HouseholdWorld
+from bench.report import Figure
 from tests.alfworld_ref.client import Reference
 from tests.alfworld_ref.layouts import TASK_TYPES, random_layout
 from tests.alfworld_ref.make_game import write_game

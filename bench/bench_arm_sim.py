@@ -19,13 +19,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.report import Figure  # noqa: E402
-from askloop.sim.arm import ArmWorld  # noqa: E402
-from askloop import sim  # noqa: E402
-from askloop.agents.arm import ArmExpert  # noqa: E402
-from askloop.agents.rollout import EnvEpisode, rollout  # noqa: E402
-from askloop.sim.arm.motion import encode  # noqa: E402
-from askloop.sim.arm.physics import FRAME_EVERY  # noqa: E402
+from askloop import sim
+from askloop.agents.arm import ArmExpert
+from askloop.agents.rollout import EnvEpisode, rollout
+from askloop.sim.arm import ArmWorld
+from askloop.sim.arm.motion import encode
+from askloop.sim.arm.physics import FRAME_EVERY
+from bench.report import Figure
 
 
 def _moves(n: int) -> tuple[list[float], list[float], list[float], int]:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import time
 
-from bench.report import Figure
 from askloop.sim.household.world import HouseholdWorld
+from bench.report import Figure
 
 
 def _walk(world: HouseholdWorld, steps: int) -> float:

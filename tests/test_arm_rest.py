@@ -11,7 +11,6 @@ from askloop.agents import make_agent, rollout
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
-
 from tests.rest_episode import RestEpisode
 
 SETTINGS = [

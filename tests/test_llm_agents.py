@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
 from askloop import sim
 from askloop.agents import Agent, make_agent, rollout
 from askloop.agents.llm_client import CallRecord, Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
@@ -26,7 +27,6 @@ from askloop.agents.prompt_examples import AGENT_FORMAT, HUMAN_FORMAT, ExamplesE
 from askloop.agents.rollout import EnvEpisode
 from askloop.sim.core import Answerer, TurnLimit, classify
 from askloop.sim.household import human as household_human
-
 from tests.openai_stub import ScriptedOpenAI, scripted_openai
 from tests.rest_episode import RestEpisode
 from tests.test_agents import cli

@@ -21,13 +21,13 @@ from typing import Any, Protocol, TypeVar
 
 from sqlalchemy.orm import Session
 
+from askloop import sim
 from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import StepResult
 from askloop.backend.services import store
 from askloop.backend.services.store import StoredEpisode, TurnRow
 from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError, options_for
-from askloop import sim
 from askloop.sim.core import Answerer, replaying
 from askloop.sim.registry import TurnLimit
 

@@ -9,8 +9,8 @@ All names here are the lowercase text names (``sinkbasin``, ``desklamp``).
 from __future__ import annotations
 
 import json
-from functools import cache
 from dataclasses import dataclass
+from functools import cache
 from importlib.resources import files
 
 _ALFRED = json.loads((files("askloop.sim.household") / "data" / "alfred_vocab.json").read_text())
@@ -149,9 +149,9 @@ def _holders(kind: str, object_type: str) -> tuple[str, ...]:
     return tuple(r for r in SCENES[kind].receptacles if r in allowed)
 
 
-# Which object types each task type may be about (ALFWorld's task constraints).
+# Which object types each task type may be about (ALFWorld's task constraints); word lists as in the scenes above.
 EXAMINABLE = frozenset(
-    "alarmclock book bowl box cd cellphone creditcard keychain laptop mug newspaper pen pencil pillow "
+    "alarmclock book bowl box cd cellphone creditcard keychain laptop mug newspaper pen pencil pillow "  # noqa: SIM905
     "remotecontrol statue vase watch".split()
 )
 TASK_OBJECTS = {

@@ -9,11 +9,7 @@ alfworld/gen/layouts/FloorPlan*-objects.json (to know which receptacles occur in
 scene kind). Writes plain JSON data only.
 """
 
-import glob
 import json
-import os
-import re
-import sys
 from pathlib import Path
 
 import alfworld.gen.constants as C

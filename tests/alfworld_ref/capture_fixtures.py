@@ -24,9 +24,9 @@ try:
     from .make_game import EXAMPLE, build, mangle, write_game
 except ImportError:  # run as a script
     sys.path.insert(0, str(HERE))
-    from client import Reference  # noqa: E402
-    from layouts import TASK_TYPES, random_layout, solve  # noqa: E402
-    from make_game import EXAMPLE, build, mangle, write_game  # noqa: E402
+    from client import Reference
+    from layouts import TASK_TYPES, random_layout, solve
+    from make_game import EXAMPLE, build, mangle, write_game
 
 FIX = HERE / "fixtures"
 

@@ -39,7 +39,7 @@ def check_game(ref, game_path: Path, seed: int, steps: int, native: bool = False
             return None  # the native alfworld-0.4 dialect is the json_2.1.2 / 0.4.2 text
         try:
             return first_mismatch({"layout": layout, "real": ans}, native_play)
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             return f"native engine: {type(e).__name__}: {e}"
     real = {v for k, v in ans["names"].items() if "_bar_" in k and not k.startswith("loc_bar_")}
     ours = {r["name"] for r in layout["receptacles"]} | {o["name"] for o in layout["objects"] + layout["toggles"]}

@@ -34,7 +34,7 @@ class Reference:
     def available() -> bool:
         return PYTHON.exists()
 
-    def start(self) -> "Reference":
+    def start(self) -> Reference:
         if self.proc is None:
             self.proc = subprocess.Popen(
                 [self.python, str(SCRIPT)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1
@@ -93,7 +93,7 @@ class Reference:
                 self.proc.kill()
             self.proc = None
 
-    def __enter__(self) -> "Reference":
+    def __enter__(self) -> Reference:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -125,7 +125,7 @@ class ReferencePool:
                     return
                 try:
                     results[i] = fn(ref, items[i])
-                except BaseException as e:  # noqa: BLE001 - re-raised below
+                except BaseException as e:  # re-raised below
                     errors.append(e)
 
         threads = [threading.Thread(target=worker, args=(r.start(),)) for r in self.refs]

@@ -38,7 +38,6 @@ import sys
 import time
 import traceback
 
-
 NAVIGATION = ("go to ", "look", "help", "inventory", "examine ")
 
 

@@ -306,7 +306,7 @@ def test_native_engine_matches_the_real_engine_with_alfworld_quirks(real_runs_qu
     for run in real_runs_quirks:
         try:
             m = first_mismatch({**run, "layout": imported(run)}, native_play)
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:  # a crash is a mismatch too
             m = f"{type(e).__name__}: {e}"
         if m:
             bad.append((run["i"], m))
@@ -318,7 +318,7 @@ def test_native_engine_matches_the_real_engine(real_runs):
     for run in real_runs:
         try:
             m = first_mismatch({**run, "layout": imported(run)}, native_play)
-        except Exception as e:  # noqa: BLE001 - a crash is a mismatch too
+        except Exception as e:  # a crash is a mismatch too
             m = f"{type(e).__name__}: {e}"
         if m:
             bad.append((run["i"], m))

@@ -18,6 +18,7 @@ import json
 import re
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -72,19 +73,22 @@ def collect(
         agent = ExpertAsker(recall=variant == "multiround")
         rng = np.random.default_rng([episode_seed, 1])
         receptacles = list(episode.env.world.contents)  # type: ignore[attr-defined]
-
-        def detour() -> list[tuple[str, str]]:
-            here = getattr(agent, "location", None)
-            if here is None or rng.random() >= noise:
-                return []
-            others = [r for r in receptacles if r != here]
-            return [(f"go to {others[int(rng.integers(len(others)))]}", "noise"), (f"go to {here}", "recovery")]
-
-        played = rollout(agent, episode, interject=detour)
+        played = rollout(agent, episode, interject=partial(_detour, agent, rng, receptacles, noise))
         trajectory = Trajectory(episode_seed, variant, played.observation, won=played.won or played.reward > 0)
         trajectory.turns = [Turn(t.text, t.step.observation, t.tag == "noise") for t in played.turns]
         trajectory.reward = played.reward
         yield trajectory
+
+
+def _detour(
+    agent: ExpertAsker, rng: np.random.Generator, receptacles: list[str], noise: float
+) -> list[tuple[str, str]]:
+    """With probability ``noise``, a walk to another receptacle and back, tagged as the noise and its recovery."""
+    here = getattr(agent, "location", None)
+    if here is None or rng.random() >= noise:
+        return []
+    others = [r for r in receptacles if r != here]
+    return [(f"go to {others[int(rng.integers(len(others)))]}", "noise"), (f"go to {here}", "recovery")]
 
 
 def qa_records(trajectory: Trajectory) -> Iterator[dict]:

@@ -240,9 +240,9 @@ class LLMClient:
             logprobs = getattr(choice, "logprobs", None)
             offsets = getattr(logprobs, "text_offset", None)
             values = getattr(logprobs, "token_logprobs", None)
-            if not offsets or values is None or not 0 <= choice.index < len(prompts):
+            if not offsets or values is None or len(values) != len(offsets) or not 0 <= choice.index < len(prompts):
                 continue
-            scored[choice.index] = [(o, v if v is not None else 0.0) for o, v in zip(offsets, values)]
+            scored[choice.index] = [(o, v if v is not None else 0.0) for o, v in zip(offsets, values, strict=True)]
         if any(not tokens for tokens in scored):
             raise LikelihoodUnsupportedError(
                 f"the endpoint at {self.endpoint.base_url} returned no prompt log-probabilities "

@@ -34,7 +34,7 @@ def _baseline(steps: int) -> float:
     """The same number of iterations of a minimal text step: split a command and format a reply."""
     start = time.perf_counter()
     for i in range(steps):
-        verb, _, rest = f"go to drawer {i % 9}".partition(" ")
+        _verb, _, rest = f"go to drawer {i % 9}".partition(" ")
         reply = f"The {rest[3:]} is closed."
         if not reply:
             break

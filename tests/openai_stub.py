@@ -66,7 +66,7 @@ def _chat_body(model: str, text: str) -> dict[str, Any]:
 def _completion_body(model: str, prompts: list[str], scores: list[float]) -> dict[str, Any]:
     """Echoed prompts split into space-led word tokens; each prompt's last token gets its score, the others 0."""
     choices = []
-    for index, (prompt, score) in enumerate(zip(prompts, scores)):
+    for index, (prompt, score) in enumerate(zip(prompts, scores, strict=True)):
         words = prompt.split(" ")
         tokens = [words[0]] + [" " + w for w in words[1:]]
         offsets = list(itertools.accumulate((len(t) for t in tokens[:-1]), initial=0))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import re
 import sys
+from itertools import pairwise
 from pathlib import Path
 
 from askloop.agents.household import task_in
@@ -38,7 +39,7 @@ def extract(tex: str) -> list[list[tuple[str, str]]]:
 def env_steps(turns: list[tuple[str, str]]) -> list[tuple[str, str]]:
     """The (action, observation) pairs of environment actions (not thoughts or questions)."""
     pairs = []
-    for (kind, action), (next_kind, observation) in zip(turns, turns[1:]):
+    for (kind, action), (next_kind, observation) in pairwise(turns):
         if kind == "Act" and next_kind == "Obs" and not action.startswith(("think:", "ask:")):
             pairs.append((action, observation))
     return pairs
@@ -65,7 +66,7 @@ def infer_layout(turns: list[tuple[str, str]]) -> dict:
     task, *rest = [{k: v for k, v in vars(t).items() if v is not None} for t in tasks if t is not None]
     texts = [m.group(1) for _, text in turns for m in [re.search(r"task is to: (.+?)$", text)] if m]
     task["text"] = texts[0]
-    for follow, text in zip(rest, texts[1:]):
+    for follow, text in zip(rest, texts[1:], strict=True):
         follow["text"] = text
     layout = {
         "receptacles": list(receptacles.values()),

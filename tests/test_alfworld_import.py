@@ -84,7 +84,7 @@ def normalize_loaded(loaded: dict) -> dict:
         if f["location"] not in groups and f["location"] not in {r["name"] for r in loaded["receptacles"]}:
             f["location"] = "__nowhere__" + f["location"]
     out = normalize(fake)
-    for f, orig in zip(out["floor_objects"], sorted(fake["floor_objects"], key=lambda f: _key(f["name"]))):
+    for f, orig in zip(out["floor_objects"], sorted(fake["floor_objects"], key=lambda f: _key(f["name"])), strict=True):
         if orig["location"].startswith("__nowhere__"):
             f["location"] = None
     return out

@@ -75,7 +75,7 @@ def test_first_observation_lists_everything_and_ends_with_the_task():
     assert ("green", "bowl") in {o[:2] for o in objects}
     block_colors = {o[0] for o in objects if o[1] == "block"} - {"red"}
     assert block_colors == set(ArmFacts.read(info["privileged"]).base_colors.values())
-    for (_, ka, xa, ya), (_, kb, xb, yb) in itertools.combinations(objects, 2):
+    for (*_, xa, ya), (*_, xb, yb) in itertools.combinations(objects, 2):
         assert math.hypot(xa - xb, ya - yb) > 0.05, "objects overlap"
     for *_, x, y in objects:
         assert 0.25 <= x <= 0.75 and -0.5 <= y <= 0.5
@@ -106,7 +106,7 @@ def test_move_to_carries_a_block_physically(task1):
 
 
 def test_picking_nothing_says_so_and_moves_nothing(task1):
-    world, observation, info = task1
+    world, observation, _ = task1
     x, y = empty_spot(observation)
     blocks = [world.model.body(i).name for i in range(world.model.nbody)]
     blocks = [n for n in blocks if n.startswith("block_")]
@@ -190,12 +190,12 @@ def test_task1_right_block_wins_wrong_block_does_not(task1):
     assert target is not None
     reds = [o[2:] for o in listing(observation) if o[:2] == ("red", "block")]
     wrong = next(p for p in reds if p != tuple(target))
-    text, reward, terminated, _, info = world.step(f"move_to({wrong[0]}, {wrong[1]}, {bowl[0]}, {bowl[1]})")
+    _, reward, terminated, _, info = world.step(f"move_to({wrong[0]}, {wrong[1]}, {bowl[0]}, {bowl[1]})")
     assert (reward, terminated, info["won"]) == (0.0, False, False)
-    text, reward, terminated, _, info = world.step(f"move_to({target[0]}, {target[1]}, 0.3, 0.45)")
+    _, reward, terminated, _, info = world.step(f"move_to({target[0]}, {target[1]}, 0.3, 0.45)")
     assert not terminated
     world.reset(seed=7)
-    text, reward, terminated, _, info = world.step(f"move_to({target[0]}, {target[1]}, {bowl[0]}, {bowl[1]})")
+    _, reward, terminated, _, info = world.step(f"move_to({target[0]}, {target[1]}, {bowl[0]}, {bowl[1]})")
     assert (reward, terminated, info["won"]) == (1.0, True, True)
 
 
@@ -248,7 +248,7 @@ def test_highlight_names_privileged_bodies():
 
 
 def test_motion_codec_round_trip(task1):
-    world, observation, info = task1
+    world, observation, _ = task1
     x, y = listing(observation)[0][2:]
     frames = world.step(f"move_to({x}, {y}, 0.5, 0.0)")[4]["motion"]
     blob = encode(frames)

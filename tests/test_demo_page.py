@@ -109,7 +109,7 @@ def test_an_arm_episode_played_with_only_the_help_the_page_gives(base) -> None:
         episode_id = start(page, env="arm", seed="3", task="task1")
         help_text = page.inner_text("#arm-help")
         assert "move_to(x1, y1, x2, y2)" in help_text
-        assert "x ∈ [0.25, 0.75] m" in help_text and "y ∈ [−0.5, 0.5] m" in help_text
+        assert "x ∈ [0.25, 0.75] m" in help_text and "y ∈ [−0.5, 0.5] m" in help_text  # noqa: RUF001  (the page writes a true minus sign)
         assert '"left" means smaller y' in help_text
         assert page.get_attribute("input[name=text]", "placeholder").startswith("move_to(x1, y1, x2, y2)")
         first_listing = [name for name, _, _ in listed_objects(page)]

@@ -341,7 +341,7 @@ def test_the_api_key_comes_from_its_variable_and_is_never_recorded(server: Scrip
     assert key not in recorded
     assert agent.config()["endpoint"]["api_key_env"] == "ASKLOOP_TEST_LLM_KEY"
     monkeypatch.delenv("ASKLOOP_TEST_LLM_KEY")
-    with pytest.raises(ValueError, match="'ASKLOOP_TEST_LLM_KEY' .* is not set"):
+    with pytest.raises(ValueError, match=r"'ASKLOOP_TEST_LLM_KEY' .* is not set"):
         LLMClient(Endpoint(base_url=server.base_url, model="m", api_key_env="ASKLOOP_TEST_LLM_KEY"))
 
 
@@ -556,8 +556,9 @@ def test_an_llm_agent_plays_an_ambiguous_episode_over_rest(client, server: Scrip
     assert played.won
     stored = client.get(f"/api/episodes/{episode.id}").json()["turns"]
     assert [[t["text"], t["reply"]] for t in stored] == [[turn.text, turn.step.observation] for turn in played.turns]
-    assert [[t["text"], t["reply"]] for t in stored] == agent.steps + [
-        [agent.pending, played.turns[-1].step.observation]
+    assert [[t["text"], t["reply"]] for t in stored] == [
+        *agent.steps,
+        [agent.pending, played.turns[-1].step.observation],
     ]
     assert any(t["actor"] == "model" for t in stored)  # questions were answered by the human model
 

@@ -89,7 +89,7 @@ class SceneBridge:
 
 
 def _rgb(rgba: np.ndarray) -> tuple[tuple[int, int, int], float | None]:
-    color = tuple(int(round(float(c) * 255)) for c in rgba[:3])
+    color = tuple(round(float(c) * 255) for c in rgba[:3])
     return color, (float(rgba[3]) if rgba[3] < 1 else None)  # type: ignore[return-value]
 
 

@@ -122,7 +122,7 @@ class Player:
         with self._cond:
             left = sum(duration(f, self.fps) for _, f in self._queue)
             if self._current is not None:
-                seq, frames, start = self._current
+                _seq, frames, start = self._current
                 left += max(0.0, duration(frames, self.fps) - (time.monotonic() - start))
             return left
 

@@ -93,13 +93,13 @@ async def _proxy(request: Request, episode_id: int, path: str, layer: Layer) -> 
         try:
             port = await run_in_threadpool(viewer.port, layer)
             headers = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
-            async with httpx.AsyncClient() as client:
-                async with client.stream("GET", f"http://127.0.0.1:{port}/{quote(path)}", headers=headers) as upstream:
-                    if upstream.status_code == 404:
-                        return JSONResponse(status_code=404, content={"detail": f"the 3D view has no file {path!r}"})
-                    body = b"".join([chunk async for chunk in upstream.aiter_raw()])
-                    kept = {k: v for k, v in upstream.headers.items() if k.lower() in _HOP_HEADERS}
-                    return Response(body, status_code=upstream.status_code, headers=kept)
+            url = f"http://127.0.0.1:{port}/{quote(path)}"
+            async with httpx.AsyncClient() as client, client.stream("GET", url, headers=headers) as upstream:
+                if upstream.status_code == 404:
+                    return JSONResponse(status_code=404, content={"detail": f"the 3D view has no file {path!r}"})
+                body = b"".join([chunk async for chunk in upstream.aiter_raw()])
+                kept = {k: v for k, v in upstream.headers.items() if k.lower() in _HOP_HEADERS}
+                return Response(body, status_code=upstream.status_code, headers=kept)
         except (httpx.TransportError, ViewerClosedError):
             continue
     return JSONResponse(status_code=503, content={"detail": f"the 3D viewer of episode {episode_id} is restarting"})

@@ -108,7 +108,7 @@ class ArmPhysics:
 
     def _drive(self, qs: np.ndarray, duration: float, smooth: bool = True, stop=None) -> bool:
         """Servo along the joint path ``qs`` in ``duration`` s; True if ``stop()`` ended it early."""
-        n = max(1, int(round(duration / TIMESTEP)))
+        n = max(1, round(duration / TIMESTEP))
         knots = np.linspace(0.0, 1.0, len(qs))
         for k in range(1, n + 1):
             s = k / n

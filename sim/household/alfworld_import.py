@@ -341,12 +341,12 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
     openable, opened = unary("openable"), unary("opened")
     toggleable, is_on = unary("toggleable"), unary("ison")
     rec_loc = {}
-    for r, l in facts.get("receptacleatlocation", []):
-        rec_loc.setdefault(r, l)
+    for r, loc in facts.get("receptacleatlocation", []):
+        rec_loc.setdefault(r, loc)
     missing = [names[r] for r in rec_ids if r not in rec_loc]
     if missing:
         raise ValueError(f"receptacles without receptacleAtLocation: {', '.join(missing)}")
-    obj_loc = dict((o, l) for o, l in facts.get("objectatlocation", []))
+    obj_loc = dict((o, loc) for o, loc in facts.get("objectatlocation", []))
     inside: dict[str, list[str]] = {}
     for o, r in facts.get("inreceptacle", []):
         if objects.get(r) != "receptacle" or objects.get(o) != "object":
@@ -355,7 +355,7 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
     inner: dict[str, list[str]] = {}
     for o, outer in facts.get("inreceptacleobject", []):
         inner.setdefault(outer, []).append(o)
-    agent_locs = [l for a, l in facts.get("atlocation", [])]
+    agent_locs = [loc for _, loc in facts.get("atlocation", [])]
     if len(agent_locs) != 1:
         raise ValueError("PDDL problem must place exactly one agent (atLocation)")
 

@@ -21,6 +21,9 @@ import statistics
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
+
+import numpy as np
 
 from askloop.sim.core import Answerer
 from askloop.sim.household import human
@@ -88,6 +91,10 @@ def questions_for(rng_draw: Callable[[int], int], types: list[str]) -> tuple[str
     return kind, otype, question[0].upper() + question[1:]
 
 
+def _below(rng: np.random.Generator, n: int) -> int:
+    return int(rng.integers(n))
+
+
 def audit(*, rooms: int = 8, questions: int = 5, seed: int = 0, answerer: Answerer = human.answer) -> AuditReport:
     """Ask ``questions`` questions in each of ``rooms`` seeded rooms and score the answers."""
     per_room = []
@@ -100,7 +107,7 @@ def audit(*, rooms: int = 8, questions: int = 5, seed: int = 0, answerer: Answer
         types = sorted({type_of(o) for o in world.where})
         right = 0
         for _ in range(questions):
-            kind, otype, question = questions_for(lambda n: int(rng.integers(n)), types)
+            kind, otype, question = questions_for(partial(_below, rng), types)
             truth = {(o, r) for o, r in world.where.items() if type_of(o) == otype}
             correct = set(_FACT.findall(answerer(question, info["privileged"]))) == truth
             right += correct

@@ -91,7 +91,7 @@ def _room(rng: np.random.Generator, scene: Scene, split: str) -> Layout | None:
     if layout_is_ood(scene.kind, counts) != (split == "ood"):
         return None
     receptacles = []
-    for (rtype, (_, _, openable)), count in zip(scene.receptacles.items(), counts):
+    for (rtype, (_, _, openable)), count in zip(scene.receptacles.items(), counts, strict=True):
         for number in range(1, count + 1):
             is_openable = openable and (rtype != "drawer" or rng.random() < 0.85)
             receptacles.append(Receptacle(f"{rtype} {number}", is_openable, is_openable and rng.random() < 0.1))

@@ -46,7 +46,7 @@ def main():
             f = layouts / f"FloorPlan{n}-objects.json"
             if not f.exists():
                 continue
-            names = set(json.load(open(f)))
+            names = set(json.loads(f.read_text()))
             recs |= names & set(receptacle_types) - set(C.MOVABLE_RECEPTACLES)
             objs |= names - set(receptacle_types) | (names & set(C.MOVABLE_RECEPTACLES))
         per_scene[kind] = sorted(recs)
@@ -56,7 +56,10 @@ def main():
         return sorted({x.lower() for x in xs})
 
     static_receptacles = sorted(set(receptacle_types) - set(C.MOVABLE_RECEPTACLES))
-    unsliced = lambda s: sorted(x for x in s if not x.endswith("Sliced"))
+
+    def unsliced(s):
+        return sorted(x for x in s if not x.endswith("Sliced"))
+
     vocab = {
         "source": (
             "Derived from ALFRED (askforalfred.com, MIT license) as shipped in ALFWorld "

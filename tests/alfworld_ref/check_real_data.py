@@ -106,7 +106,7 @@ def check(
     finally:
         if tmp:
             tmp.cleanup()
-    return [(str(p), r) for p, r in zip(paths, results) if r]
+    return [(str(p), r) for p, r in zip(paths, results, strict=True) if r]
 
 
 def patch_to_212(game_path: Path, out: Path) -> Path:

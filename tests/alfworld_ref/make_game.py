@@ -43,6 +43,7 @@ import glob
 import json
 import random
 import re
+from itertools import pairwise
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
@@ -450,7 +451,7 @@ def build(layout: dict, logic: str = "0.4.2") -> tuple[dict, dict]:
     if layout.get("numeric_facts"):
         # what ALFRED's planner writes into its problems and alfworld 0.4.2 ignores
         locs = sorted(used)
-        init += [f"(= (distance {a} {b}) {rng.randint(1, 12)})" for a, b in zip(locs, locs[1:])]
+        init += [f"(= (distance {a} {b}) {rng.randint(1, 12)})" for a, b in pairwise(locs)]
         init.append("(= (totalCost) 0)")
 
     # goal

@@ -81,10 +81,7 @@ def main():
                 for _ in range(int(walk.get("steps", 30))):
                     adm = list(gs.admissible_commands)
                     acts = [c for c in adm if not c.startswith(NAVIGATION)]
-                    if acts and rng.random() < bias:
-                        cmd = rng.choice(acts)
-                    else:
-                        cmd = rng.choice(adm)
+                    cmd = rng.choice(acts) if acts and rng.random() < bias else rng.choice(adm)
                     gs, _, done = env.step(cmd)
                     ans["steps"].append({"command": cmd, **state(gs, done)})
                     if done and walk.get("stop_when_won", False):

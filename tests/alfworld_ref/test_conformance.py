@@ -104,7 +104,7 @@ def play_real(runs: list[dict]) -> list[dict]:
             runs,
         )
     elapsed = time.perf_counter() - t0
-    for run, ans in zip(runs, answers):
+    for run, ans in zip(runs, answers, strict=True):
         run["real"] = ans
     steps = sum(len(a["steps"]) for a in answers)
     print(

@@ -93,6 +93,7 @@ class HouseholdScript(ScriptedAgent):
                     return (yield f"think: I cannot find a {goal.lamp}.")
                 yield from self.go(self.memory[lamp])
                 return (yield f"use {lamp}")
+            assert target is not None, "every goal but look_at_obj_in_light names a receptacle"
             yield from self.go(target)
             reply = yield f"put {obj} in/on {target}"
             self.memory[obj] = target

@@ -209,8 +209,9 @@ class LLMClient:
             request["max_tokens"] = max_tokens
         record = CallRecord(kind="chat", request=request, prompt=[dict(m) for m in messages])
         response = await self._with_retries(
-            record, lambda: self._openai.chat.completions.create(messages=record.prompt, **request)
-        )  # type: ignore[arg-type]
+            record,
+            lambda: self._openai.chat.completions.create(messages=record.prompt, **request),  # type: ignore[arg-type]
+        )
         choices = getattr(response, "choices", None) or []
         message = getattr(choices[0], "message", None) if choices else None
         record.reply = (getattr(message, "content", None) or "") if message is not None else ""
@@ -228,8 +229,9 @@ class LLMClient:
         record = CallRecord(kind="completions", request=request, prompt=list(prompts))
         try:
             response = await self._with_retries(
-                record, lambda: self._openai.completions.create(prompt=record.prompt, **request)
-            )  # type: ignore[arg-type]
+                record,
+                lambda: self._openai.completions.create(prompt=record.prompt, **request),  # type: ignore[arg-type]
+            )
         except LLMRefusedError as error:
             raise LikelihoodUnsupportedError(
                 f"likelihood scoring needs the completions API with echo and logprobs at {self.endpoint.base_url}: "

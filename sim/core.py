@@ -24,7 +24,7 @@ def classify(text: str) -> tuple[TurnKind, str]:
     lowered = stripped.lower()
     for kind in ("think", "ask"):
         if lowered.startswith(kind + ":"):
-            return kind, stripped[len(kind) + 1 :].strip()  # type: ignore[return-value]
+            return kind, stripped[len(kind) + 1 :].strip()
     return "act", stripped
 
 

@@ -36,6 +36,7 @@ from askloop.backend.live3d.player import UPDATE_HZ, Loop, duration
 from askloop.backend.live3d.viewer import Viewer
 from askloop.backend.services import store
 from askloop.backend.services.episodes import Pacing, stored_options
+from askloop.sim.arm import ArmWorld
 from askloop.sim.arm.motion import decode, encode
 
 REAP_EVERY = 0.25  # seconds
@@ -169,6 +170,7 @@ class Live3DHub:
         running = state.running
         options = stored_options(state)
         world = options.build_world()
+        assert isinstance(world, ArmWorld), "read_stored(env='arm') gives only arm episodes"
         world.reset(seed=state.seed)
         motions = [decode(blob) for blob in blobs]
         initial = world.snapshot()

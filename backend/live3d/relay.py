@@ -170,7 +170,7 @@ async def _relay(websocket: WebSocket, episode_id: int, layer: Layer) -> None:
             port = await run_in_threadpool(viewer.port, layer)
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{port}",
-                subprotocols=websocket.scope.get("subprotocols") or None,  # type: ignore[arg-type]
+                subprotocols=websocket.scope.get("subprotocols") or None,
                 max_size=None,
                 compression=None,
                 open_timeout=5,

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import func, insert, select, update
+from sqlalchemy import Table, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
 from askloop.backend.models import Episode, Turn
@@ -72,7 +72,7 @@ def add_episode(session: Session, episode: Episode) -> Episode:
 def append_turn(session: Session, turn: TurnRow, *, outcome: str | None = None) -> None:
     """Commit one turn; ``outcome`` (``won``, ``lost``, ``truncated``) finishes the episode with it."""
     row = vars(turn)
-    insert_turn = insert(Turn.__table__)
+    insert_turn = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table
     engine = session.get_bind().engine
     if turn.reward or outcome is not None:
         changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward}
@@ -123,7 +123,7 @@ def read_stored(
         config=dict(episode.config),
         status=episode.status,
         outcome=episode.outcome,
-        turns=[StoredTurn(*turn) for turn in turns],
+        turns=[StoredTurn(**turn._asdict()) for turn in turns],
     )
 
 

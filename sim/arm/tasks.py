@@ -47,7 +47,11 @@ ORDINALS = ("first", "second", "third", "fourth", "fifth", "sixth", "seventh", "
 BASE_COLORS = tuple(c for c in COLORS if c != "red")  # red stays the task-1 colour
 BOWL_COLORS = tuple(c for c in COLORS if c != "green")
 LIMITS = {"x": (1, 10), "y": (1, 6)}
-DEFAULTS = {"task1": {"x": (3, 4, 5)}, "task2": {"y": (2, 3, 4)}, "task3": {"x": (4,), "y": (3,)}}
+DEFAULTS: dict[str, dict[str, tuple[int, ...]]] = {
+    "task1": {"x": (3, 4, 5)},
+    "task2": {"y": (2, 3, 4)},
+    "task3": {"x": (4,), "y": (3,)},
+}
 BASE_SPACING = 0.07
 RADIUS = {"block": 0.03, "bowl": BOWL_RADIUS + 0.005, "base": 0.037}  # footprints for placement
 RED_SEPARATION = 0.03  # red blocks differ this much in y, so "from the left" is never a tie
@@ -229,7 +233,7 @@ class ArmTask:
         sentences = []
         if episode.target is not None:
             position = physics.position(episode.target)
-            rank = ORDINALS[self.target_rank(episode, physics)]
+            rank = ORDINALS[self.target_rank(episode.target, episode, physics)]
             sentences.append(
                 f"The red block to move is at {fmt(position[0], position[1])}, the {rank} red block from the left."
             )
@@ -237,11 +241,11 @@ class ArmTask:
             sentences.append(f"The # {base.number} base wants the {episode.base_colors[base.name]} block.")
         return " ".join(sentences)
 
-    def target_rank(self, episode: Episode, physics: ArmPhysics) -> int:
+    def target_rank(self, target: str, episode: Episode, physics: ArmPhysics) -> int:
         """The target's place among the red blocks from the left (smaller y is further left)."""
         reds = [b.name for b in episode.layout.blocks if b.color == "red"]
         reds.sort(key=lambda name: physics.position(name)[1])
-        return reds.index(episode.target)
+        return reds.index(target)
 
 
 def _in_bowl(physics: ArmPhysics, block: str, bowl: str) -> bool:

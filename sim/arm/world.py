@@ -77,7 +77,7 @@ class ArmWorld:
     def __init__(self, task: str = "task1", params: dict | None = None) -> None:
         self._task = ArmTask(task, params)
         self.task = self._task.sentence
-        self._rng: np.random.Generator | None = None
+        self._rng = np.random.default_rng()  # reseeded by reset(seed=...)
         self._episode: Episode | None = None
         self._physics: ArmPhysics | None = None
         self._asked = 0
@@ -88,7 +88,7 @@ class ArmWorld:
         return self._physics.model if self._physics else None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
-        if seed is not None or self._rng is None:
+        if seed is not None:
             self._rng = np.random.default_rng(seed)
         self._episode = self._task.sample(self._rng)
         self._physics = ArmPhysics(self._episode.layout)

@@ -84,7 +84,7 @@ def parse_sexpr(text: str) -> list:
         tok = toks[pos]
         pos += 1
         if tok == "(":
-            out = []
+            out: list = []
             while True:
                 if pos >= len(toks):
                     raise ValueError("PDDL problem: unbalanced parentheses (missing ')')")
@@ -340,7 +340,7 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
         (rtype if objects[x] == "receptacle" else otype)[x] = _split(names[x])[0]
     openable, opened = unary("openable"), unary("opened")
     toggleable, is_on = unary("toggleable"), unary("ison")
-    rec_loc = {}
+    rec_loc: dict[str, str] = {}
     for r, loc in facts.get("receptacleatlocation", []):
         rec_loc.setdefault(r, loc)
     missing = [names[r] for r in rec_ids if r not in rec_loc]

@@ -251,7 +251,7 @@ class HouseholdWorld:
         if obj not in self.contents[recep]:
             self.contents[recep].append(obj)
         self.where[obj] = recep
-        self.at[obj].add(self.location)
+        self.at[obj].add(self.spot[recep])  # the agent's location, as _is_here(recep) held
         self.taken_from.discard((obj, recep))
         self.held = None
         self._moves += 1

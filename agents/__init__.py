@@ -1,14 +1,29 @@
 """Agents: scripted ones that run offline, and LLM agents on any OpenAI-compatible endpoint."""
 
-from askloop.agents import arm, household  # noqa: F401  (registers the scripted agents)
-from askloop.agents import prompt_agents  # noqa: F401  (registers aba and react)
+from askloop.agents import arm, household, prompt_agents  # noqa: F401  (registers the scripted agents, aba and react)
 from askloop.agents.base import (
-    Agent, AgentWorldError, CommandChooser, UnknownAgentError, agent_names, check_plays, episode_config, make_agent,
+    Agent,
+    AgentWorldError,
+    CommandChooser,
+    UnknownAgentError,
+    agent_names,
+    check_plays,
+    episode_config,
+    make_agent,
     register,
 )
 from askloop.agents.rollout import Rollout, rollout
 
 __all__ = [
-    "Agent", "AgentWorldError", "CommandChooser", "Rollout", "UnknownAgentError", "agent_names", "check_plays",
-    "episode_config", "make_agent", "register", "rollout",
+    "Agent",
+    "AgentWorldError",
+    "CommandChooser",
+    "Rollout",
+    "UnknownAgentError",
+    "agent_names",
+    "check_plays",
+    "episode_config",
+    "make_agent",
+    "register",
+    "rollout",
 ]

@@ -13,10 +13,10 @@ import time
 import tracemalloc
 from pathlib import Path
 
-from bench.report import Figure
 from askloop.sim.household.alfworld_import import load_alfworld_game
 from askloop.sim.household.layout import Layout
 from askloop.sim.household.world import HouseholdWorld
+from bench.report import Figure
 from tests.alfworld_ref.client import Reference
 from tests.alfworld_ref.layouts import TASK_TYPES, random_layout
 from tests.alfworld_ref.make_game import write_game
@@ -77,11 +77,28 @@ def run() -> list[Figure]:
             native_load += load / GAMES
         memory = _memory_per_episode(Layout.from_dict(load_alfworld_game(json.loads(path.read_text()))))
     return [
-        Figure("native engine steps/s (same game, same commands)", native_rate, "steps/s",
-               "real alfworld 0.4.2", real_rate, ">= 1,000x"),
-        Figure("native reset, ms", native_reset * 1000, "ms", "real alfworld 0.4.2 reset", real_reset * 1000,
-               "<= 1/100 of real"),
-        Figure("native load of the game file + reset, ms", native_load * 1000, "ms", "real alfworld 0.4.2 reset",
-               real_reset * 1000),
+        Figure(
+            "native engine steps/s (same game, same commands)",
+            native_rate,
+            "steps/s",
+            "real alfworld 0.4.2",
+            real_rate,
+            ">= 1,000x",
+        ),
+        Figure(
+            "native reset, ms",
+            native_reset * 1000,
+            "ms",
+            "real alfworld 0.4.2 reset",
+            real_reset * 1000,
+            "<= 1/100 of real",
+        ),
+        Figure(
+            "native load of the game file + reset, ms",
+            native_load * 1000,
+            "ms",
+            "real alfworld 0.4.2 reset",
+            real_reset * 1000,
+        ),
         Figure("memory per live household episode", memory / 1024, "KiB"),
     ]

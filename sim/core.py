@@ -24,7 +24,7 @@ def classify(text: str) -> tuple[TurnKind, str]:
     lowered = stripped.lower()
     for kind in ("think", "ask"):
         if lowered.startswith(kind + ":"):
-            return kind, stripped[len(kind) + 1 :].strip()  # type: ignore[return-value]
+            return kind, stripped[len(kind) + 1 :].strip()
     return "act", stripped
 
 
@@ -38,7 +38,9 @@ class World(Protocol):
 
     task: str
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]: ...
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[str, dict[str, Any]]: ...
 
     def step(self, action: str) -> StepResult: ...
 
@@ -60,7 +62,9 @@ class Env(Protocol):
     @property
     def world(self) -> World: ...
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]: ...
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[str, dict[str, Any]]: ...
 
     def step(self, text: str) -> StepResult: ...
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import re
 import sys
+from itertools import pairwise
 from pathlib import Path
 
 from askloop.agents.household import task_in
@@ -26,7 +27,10 @@ def extract(tex: str) -> list[list[tuple[str, str]]]:
     """Every household transcript: a list of ("Obs" | "Act", text), starting with the first observation."""
     found = []
     for block in re.findall(r"\\begin\{quotation\}(.*?)\\end\{quotation\}", tex, re.S):
-        turns = [(kind, " ".join(text.rstrip("}").replace("\\#", "#").replace("\\_", "_").split())) for kind, text in _TRAJ.findall(block)]
+        turns = [
+            (kind, " ".join(text.rstrip("}").replace("\\#", "#").replace("\\_", "_").split()))
+            for kind, text in _TRAJ.findall(block)
+        ]
         if turns and turns[0][1].startswith("You are in the middle of a room"):
             found.append(turns)
     return found
@@ -35,7 +39,7 @@ def extract(tex: str) -> list[list[tuple[str, str]]]:
 def env_steps(turns: list[tuple[str, str]]) -> list[tuple[str, str]]:
     """The (action, observation) pairs of environment actions (not thoughts or questions)."""
     pairs = []
-    for (kind, action), (next_kind, observation) in zip(turns, turns[1:]):
+    for (kind, action), (next_kind, observation) in pairwise(turns):
         if kind == "Act" and next_kind == "Obs" and not action.startswith(("think:", "ask:")):
             pairs.append((action, observation))
     return pairs
@@ -62,9 +66,13 @@ def infer_layout(turns: list[tuple[str, str]]) -> dict:
     task, *rest = [{k: v for k, v in vars(t).items() if v is not None} for t in tasks if t is not None]
     texts = [m.group(1) for _, text in turns for m in [re.search(r"task is to: (.+?)$", text)] if m]
     task["text"] = texts[0]
-    for follow, text in zip(rest, texts[1:]):
+    for follow, text in zip(rest, texts[1:], strict=True):
         follow["text"] = text
-    layout = {"receptacles": list(receptacles.values()), "objects": [{"name": o, "in": r} for o, r in objects.items()], "task": task}
+    layout = {
+        "receptacles": list(receptacles.values()),
+        "objects": [{"name": o, "in": r} for o, r in objects.items()],
+        "task": task,
+    }
     if rest:
         layout["next_tasks"] = rest
     needed = 2 if task["type"] == "pick_two_obj_and_place" else 1

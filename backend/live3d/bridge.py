@@ -89,7 +89,7 @@ class SceneBridge:
 
 
 def _rgb(rgba: np.ndarray) -> tuple[tuple[int, int, int], float | None]:
-    color = tuple(int(round(float(c) * 255)) for c in rgba[:3])
+    color = tuple(round(float(c) * 255) for c in rgba[:3])
     return color, (float(rgba[3]) if rgba[3] < 1 else None)  # type: ignore[return-value]
 
 
@@ -142,6 +142,4 @@ def _add_highlight(scene: viser.SceneApi, model: mujoco.MjModel, geoms: list[int
     reach = max(float(np.linalg.norm(model.geom_pos[g])) + float(model.geom_aabb[g, 3:].max()) for g in geoms)
     side = 2 * reach + 0.012
     scene.add_box(f"{parent}/highlight", color=HIGHLIGHT_RGB, dimensions=(side, side, side), wireframe=True)
-    scene.add_label(
-        f"{parent}/highlight_label", "target", position=(0.0, 0.0, reach + 0.04), anchor="bottom-center"
-    )
+    scene.add_label(f"{parent}/highlight_label", "target", position=(0.0, 0.0, reach + 0.04), anchor="bottom-center")

@@ -36,6 +36,7 @@ from askloop.backend.live3d.player import UPDATE_HZ, Loop, duration
 from askloop.backend.live3d.viewer import Viewer
 from askloop.backend.services import store
 from askloop.backend.services.episodes import Pacing, stored_options
+from askloop.sim.arm import ArmWorld
 from askloop.sim.arm.motion import decode, encode
 
 REAP_EVERY = 0.25  # seconds
@@ -169,6 +170,7 @@ class Live3DHub:
         running = state.running
         options = stored_options(state)
         world = options.build_world()
+        assert isinstance(world, ArmWorld), "read_stored(env='arm') gives only arm episodes"
         world.reset(seed=state.seed)
         motions = [decode(blob) for blob in blobs]
         initial = world.snapshot()
@@ -178,7 +180,9 @@ class Live3DHub:
                 viewer.player.enqueue(motion)
         else:
             loop = Loop(initial, motions)
-            viewer = Viewer(episode_id, world.model, initial, highlight=world.highlight(), mode="replay", loop=loop, rate=self.rate)
+            viewer = Viewer(
+                episode_id, world.model, initial, highlight=world.highlight(), mode="replay", loop=loop, rate=self.rate
+            )
         log.info("live3d: rebuilt episode %s (%d moves, %.1f s)", episode_id, len(motions), sum(map(duration, motions)))
         return viewer, blobs, running, getattr(options, "pace", "fast") == "realtime"
 
@@ -235,7 +239,9 @@ class Live3DHub:
                 if viewer.connections > 0:
                     continue
                 replay_idle = viewer.mode == "replay" and now - viewer.last_seen > self.idle_timeout
-                live_idle = viewer.mode == "live" and now - viewer.last_seen > self.idle_episode_s and viewer.player.idle
+                live_idle = (
+                    viewer.mode == "live" and now - viewer.last_seen > self.idle_episode_s and viewer.player.idle
+                )
                 if replay_idle or live_idle:
                     del self._viewers[episode_id]
                     self._realtime.discard(episode_id)

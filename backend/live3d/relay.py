@@ -65,7 +65,9 @@ def _authorized(connection: Request | WebSocket) -> bool:
 
 
 def _not_found(episode_id: int) -> JSONResponse:
-    return JSONResponse(status_code=404, content={"detail": f"episode {episode_id} has no 3D view (no such arm episode)"})
+    return JSONResponse(
+        status_code=404, content={"detail": f"episode {episode_id} has no 3D view (no such arm episode)"}
+    )
 
 
 def _unauthorized() -> JSONResponse:
@@ -91,13 +93,13 @@ async def _proxy(request: Request, episode_id: int, path: str, layer: Layer) -> 
         try:
             port = await run_in_threadpool(viewer.port, layer)
             headers = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
-            async with httpx.AsyncClient() as client:
-                async with client.stream("GET", f"http://127.0.0.1:{port}/{quote(path)}", headers=headers) as upstream:
-                    if upstream.status_code == 404:
-                        return JSONResponse(status_code=404, content={"detail": f"the 3D view has no file {path!r}"})
-                    body = b"".join([chunk async for chunk in upstream.aiter_raw()])
-                    kept = {k: v for k, v in upstream.headers.items() if k.lower() in _HOP_HEADERS}
-                    return Response(body, status_code=upstream.status_code, headers=kept)
+            url = f"http://127.0.0.1:{port}/{quote(path)}"
+            async with httpx.AsyncClient() as client, client.stream("GET", url, headers=headers) as upstream:
+                if upstream.status_code == 404:
+                    return JSONResponse(status_code=404, content={"detail": f"the 3D view has no file {path!r}"})
+                body = b"".join([chunk async for chunk in upstream.aiter_raw()])
+                kept = {k: v for k, v in upstream.headers.items() if k.lower() in _HOP_HEADERS}
+                return Response(body, status_code=upstream.status_code, headers=kept)
         except (httpx.TransportError, ViewerClosedError):
             continue
     return JSONResponse(status_code=503, content={"detail": f"the 3D viewer of episode {episode_id} is restarting"})
@@ -168,7 +170,7 @@ async def _relay(websocket: WebSocket, episode_id: int, layer: Layer) -> None:
             port = await run_in_threadpool(viewer.port, layer)
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{port}",
-                subprotocols=websocket.scope.get("subprotocols") or None,  # type: ignore[arg-type]
+                subprotocols=websocket.scope.get("subprotocols") or None,
                 max_size=None,
                 compression=None,
                 open_timeout=5,
@@ -211,7 +213,9 @@ async def _pump(websocket: WebSocket, upstream: websockets.ClientConnection, vie
         for task in tasks:
             task.cancel()
         for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, websockets.ConnectionClosed, RuntimeError, OSError):
+            with contextlib.suppress(
+                asyncio.CancelledError, WebSocketDisconnect, websockets.ConnectionClosed, RuntimeError, OSError
+            ):
                 await task
         with contextlib.suppress(RuntimeError, WebSocketDisconnect):  # the client may be gone already
             await websocket.close(code=1012 if viewer.closed else 1000)

@@ -64,6 +64,7 @@ def vocab() -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- PDDL reading
 
+
 def _tokens(text: str) -> list[str]:
     text = re.sub(r";[^\n]*", " ", text)
     return re.findall(r"\(|\)|[^\s()]+", text)
@@ -83,7 +84,7 @@ def parse_sexpr(text: str) -> list:
         tok = toks[pos]
         pos += 1
         if tok == "(":
-            out = []
+            out: list = []
             while True:
                 if pos >= len(toks):
                     raise ValueError("PDDL problem: unbalanced parentheses (missing ')')")
@@ -153,13 +154,19 @@ _NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
 def _is_numeric_fact(fact: Any) -> bool:
     """``(= (function arg ...) number)``, as in ``(= (distance loc_a loc_b) 7)``."""
     return (
-        isinstance(fact, list) and len(fact) == 3 and fact[0] == "="
-        and isinstance(fact[1], list) and bool(fact[1]) and all(isinstance(a, str) for a in fact[1])
-        and isinstance(fact[2], str) and _NUMBER.fullmatch(fact[2]) is not None
+        isinstance(fact, list)
+        and len(fact) == 3
+        and fact[0] == "="
+        and isinstance(fact[1], list)
+        and bool(fact[1])
+        and all(isinstance(a, str) for a in fact[1])
+        and isinstance(fact[2], str)
+        and _NUMBER.fullmatch(fact[2]) is not None
     )
 
 
 # --------------------------------------------------------------------------- names
+
 
 def demangle_ids(ids) -> dict[str, str]:
     """Exactly what AlfredDemangler(shuffle=False) names each (lowercase) PDDL id."""
@@ -180,7 +187,9 @@ def demangle_ids(ids) -> dict[str, str]:
     for id_ in ids:
         kind = kind_of[id_]
         if kind is None:
-            names[id_] = id_.replace("_minus_", "-").replace("_plus_", "+").replace("_dot_", ".").replace("_comma_", ",") + " "
+            names[id_] = (
+                id_.replace("_minus_", "-").replace("_plus_", "+").replace("_dot_", ".").replace("_comma_", ",") + " "
+            )
             continue
         names[id_] = f"{_unmangle(kind)} {left[kind]}"
         left[kind] -= 1
@@ -204,6 +213,7 @@ def _split(name: str) -> tuple[str, int]:
 
 
 # --------------------------------------------------------------------------- goal
+
 
 def _atoms(expr) -> list[list[str]]:
     """All atomic formulas (lists of strings) inside a goal expression."""
@@ -268,6 +278,7 @@ def goal_description(grammar: str) -> str | None:
 
 # --------------------------------------------------------------------------- main entry
 
+
 def _scene(traj_data: dict | None, receptacle_types: set[str]) -> str:
     scene = (traj_data or {}).get("scene") or {}
     if isinstance(scene, dict):
@@ -329,13 +340,13 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
         (rtype if objects[x] == "receptacle" else otype)[x] = _split(names[x])[0]
     openable, opened = unary("openable"), unary("opened")
     toggleable, is_on = unary("toggleable"), unary("ison")
-    rec_loc = {}
-    for r, l in facts.get("receptacleatlocation", []):
-        rec_loc.setdefault(r, l)
+    rec_loc: dict[str, str] = {}
+    for r, loc in facts.get("receptacleatlocation", []):
+        rec_loc.setdefault(r, loc)
     missing = [names[r] for r in rec_ids if r not in rec_loc]
     if missing:
         raise ValueError(f"receptacles without receptacleAtLocation: {', '.join(missing)}")
-    obj_loc = dict((o, l) for o, l in facts.get("objectatlocation", []))
+    obj_loc = dict((o, loc) for o, loc in facts.get("objectatlocation", []))
     inside: dict[str, list[str]] = {}
     for o, r in facts.get("inreceptacle", []):
         if objects.get(r) != "receptacle" or objects.get(o) != "object":
@@ -344,7 +355,7 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
     inner: dict[str, list[str]] = {}
     for o, outer in facts.get("inreceptacleobject", []):
         inner.setdefault(outer, []).append(o)
-    agent_locs = [l for a, l in facts.get("atlocation", [])]
+    agent_locs = [loc for _, loc in facts.get("atlocation", [])]
     if len(agent_locs) != 1:
         raise ValueError("PDDL problem must place exactly one agent (atLocation)")
 
@@ -407,9 +418,13 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
             continue
         if o not in unary("pickupable"):
             entry["pickupable"] = False
-        for key, pred, listname in (("cleanable", "cleanable", "cleanable"), ("heatable", "heatable", "heatable"),
-                                    ("coolable", "coolable", "coolable"), ("sliceable", "sliceable", "sliceable"),
-                                    ("receptacle_object", "isreceptacleobject", "movable_receptacles")):
+        for key, pred, listname in (
+            ("cleanable", "cleanable", "cleanable"),
+            ("heatable", "heatable", "heatable"),
+            ("coolable", "coolable", "coolable"),
+            ("sliceable", "sliceable", "sliceable"),
+            ("receptacle_object", "isreceptacleobject", "movable_receptacles"),
+        ):
             actual = o in unary(pred)
             if actual != default_flag(kind, listname):
                 entry[key] = actual
@@ -441,8 +456,7 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
         layout["start"] = names[start[0]]
 
     # canContain, when it is not ALFRED's table restricted to the scene's object types
-    present = sorted({pddl_name.get(otype[o], otype[o]) for o in obj_ids
-                      if o not in toggleable and inside.get(o)})
+    present = sorted({pddl_name.get(otype[o], otype[o]) for o in obj_ids if o not in toggleable and inside.get(o)})
     actual_cc: dict[str, set[str]] = {}
     for rt, ot in facts.get("cancontain", []):
         actual_cc.setdefault(_type_word(rt), set()).add(_type_word(ot))

@@ -73,6 +73,8 @@ class Turn(Base):
     reply: Mapped[str] = mapped_column(Text)
     actor: Mapped[str] = mapped_column(String(16))
     """Who produced the reply: ``env``, ``model`` (the human model) or ``volunteer``."""
+    volunteer: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    """The anonymous id of the volunteer who answered, when ``actor`` is ``volunteer``."""
     reward: Mapped[float] = mapped_column(Float, default=0.0)
     motion: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True, deferred_raiseload=True)
     """The arm's recorded physical motion during this turn (compact, see ``sim.arm.motion``); loaded only when asked."""
@@ -80,3 +82,81 @@ class Turn(Base):
     replied_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
     episode: Mapped[Episode] = relationship(back_populates="turns", lazy="raise")
+
+
+# Volunteers answering agents' questions (issue 7). A question is an ``ask:`` turn waiting for its
+# answer; it becomes a turn when the answer arrives. Offers are the leases by which one volunteer
+# at a time holds a question; answers keep everything a volunteer typed, delivered or not.
+
+
+class Volunteer(Base):
+    __tablename__ = "volunteers"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    anonymous_id: Mapped[str] = mapped_column(String(32), unique=True)
+    """What is stored with the turns they answer: random, says nothing about the person."""
+    session_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    """SHA-256 of the session secret kept by the volunteer's browser."""
+    display_name: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    consent_version: Mapped[str] = mapped_column(String(32))
+    consented_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class VolunteerConnection(Base):
+    __tablename__ = "volunteer_connections"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    volunteer_id: Mapped[int] = mapped_column(ForeignKey("volunteers.id", ondelete="CASCADE"), index=True)
+    connected_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    disconnected_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+
+class Question(Base):
+    __tablename__ = "questions"
+    __table_args__ = (UniqueConstraint("episode_id", "index", name="uq_question_episode_index"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    episode_id: Mapped[int] = mapped_column(ForeignKey("episodes.id", ondelete="CASCADE"), index=True)
+    index: Mapped[int] = mapped_column(Integer)
+    """The index of the turn this question becomes."""
+    text: Mapped[str] = mapped_column(Text)
+    """The agent's turn as typed (``ask: ...``)."""
+    briefing: Mapped[str] = mapped_column(Text)
+    """What the answerer needs and the agent never sees (the room's true placement of objects...)."""
+    status: Mapped[str] = mapped_column(String(16), index=True, default="pending")
+    """``pending`` or ``answered``."""
+    model_after: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    """When the human model answers instead (``volunteer_then_model``); never if None."""
+    result: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    """The step result the evaluator receives, once answered."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    answered_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+
+class Offer(Base):
+    __tablename__ = "offers"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    question_id: Mapped[int] = mapped_column(ForeignKey("questions.id", ondelete="CASCADE"), index=True)
+    volunteer_id: Mapped[int] = mapped_column(ForeignKey("volunteers.id", ondelete="CASCADE"), index=True)
+    offered_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    lease_until: Mapped[datetime] = mapped_column(UTCDateTime)
+    left_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    """When the holder's connection closed; the lease then ends after a short grace unless they come back."""
+    ended: Mapped[str | None] = mapped_column(String(16), nullable=True, index=True)
+    """``answered``, ``skipped``, ``expired`` or ``disconnected``; None while the lease is held."""
+    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+
+class Answer(Base):
+    __tablename__ = "answers"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    question_id: Mapped[int] = mapped_column(ForeignKey("questions.id", ondelete="CASCADE"), index=True)
+    volunteer_id: Mapped[int] = mapped_column(ForeignKey("volunteers.id", ondelete="CASCADE"), index=True)
+    text: Mapped[str] = mapped_column(Text)
+    seconds_to_answer: Mapped[float] = mapped_column(Float)
+    """From the question being offered to this volunteer (or asked, if it never was) to the answer."""
+    late: Mapped[bool] = mapped_column(default=False)
+    """Not delivered: the lease was not theirs (any more) or the question was already answered."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)

@@ -6,9 +6,9 @@ model, and ``build_world`` turns the options into a ``sim`` world.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
 from askloop.sim.core import World
 from askloop.sim.household.layout import NAME, TASK_TYPES, Layout
@@ -84,13 +84,27 @@ class _Common(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     seed: int | None = Field(None, ge=0, le=2**31 - 1, strict=True, description="Same seed, same episode; random if omitted.")
-    answerer: Literal["model"] = Field("model", description="Who answers questions: the human model.")
+    answerer: Literal["model", "volunteer", "volunteer_then_model"] = Field(
+        "model",
+        description="Who answers questions: the human model, a volunteer, or a volunteer and the human model after "
+        "``answer_timeout_s`` seconds.",
+    )
+    answer_timeout_s: float = Field(
+        60.0, gt=0, le=86_400, strict=True, description="With ``volunteer_then_model``: seconds before the human model answers."
+    )
     agent: str | None = Field(None, max_length=64, pattern="^[^\x00]*$", description="Name of the agent driving the episode.")
     max_steps: int = Field(50, ge=1, le=10_000, description="Turns (thoughts, questions and actions) before truncation.")
 
+    @model_validator(mode="after")
+    def _timeout_only_with_fallback(self) -> Self:
+        if "answer_timeout_s" in self.model_fields_set and self.answerer != "volunteer_then_model":
+            raise ValueError('answer_timeout_s applies only to "answerer": "volunteer_then_model"')
+        return self
+
     def settings(self) -> dict[str, Any]:
-        """The options stored with the episode (enough to rebuild the world)."""
-        return self.model_dump(exclude={"seed", "answerer", "agent"}, exclude_none=True)
+        """The options stored with the episode (enough to rebuild the world; the answerer is stored beside them)."""
+        excluded = {"seed", "answerer", "agent"} | ({"answer_timeout_s"} if self.answerer != "volunteer_then_model" else set())
+        return self.model_dump(exclude=excluded, exclude_none=True)
 
 
 class GameFile(BaseModel):
@@ -181,6 +195,6 @@ ENV_MODELS: dict[str, type[HouseholdEpisodeCreate] | type[ArmEpisodeCreate]] = {
 }
 
 
-def options_for(env: str, settings: dict[str, Any]) -> HouseholdEpisodeCreate | ArmEpisodeCreate:
+def options_for(env: str, settings: dict[str, Any], answerer: str = "model") -> HouseholdEpisodeCreate | ArmEpisodeCreate:
     """The options of a stored episode, to rebuild its world."""
-    return ENV_MODELS[env].model_validate({"env": env, **settings})
+    return ENV_MODELS[env].model_validate({"env": env, "answerer": answerer, **settings})

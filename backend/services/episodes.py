@@ -16,15 +16,18 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import datetime, timedelta
 from functools import partial
-from typing import Any, Protocol, TypeVar
+from typing import Any, Literal, Protocol, TypeVar
 
+from sqlalchemy import Connection
 from sqlalchemy.orm import Session
 
 from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import StepResult
-from askloop.backend.services import store
+from askloop.backend.services import question_store, store
+from askloop.backend.services.briefing import briefing
 from askloop.backend.services.store import StoredEpisode, TurnRow
 from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError, options_for
 from askloop.sim.core import AskingEnv
@@ -43,6 +46,75 @@ class EpisodeNotFoundError(LookupError):
 class EpisodeFinishedError(RuntimeError):
     def __init__(self, episode_id: int, outcome: str | None) -> None:
         super().__init__(f"episode {episode_id} is finished ({outcome}); start a new episode")
+
+
+class QuestionPendingError(RuntimeError):
+    def __init__(self, episode_id: int, question_id: int) -> None:
+        super().__init__(
+            f"episode {episode_id} is waiting for the answer to question {question_id} "
+            f"(GET /api/questions/{question_id}); its next step comes after that"
+        )
+        self.question_id = question_id
+
+
+@dataclass(frozen=True)
+class PendingQuestion:
+    """An ``ask:`` turn stored as a question: the turn ``index`` is completed when its answer arrives."""
+
+    episode_id: int
+    index: int
+    question_id: int
+
+
+@dataclass(frozen=True)
+class Reply:
+    """Who answers a pending question: a volunteer with ``text``, or the human model (``text`` None)."""
+
+    actor: Literal["volunteer", "model"]
+    text: str | None = None
+    volunteer: str | None = None
+    """The volunteer's anonymous id."""
+
+
+Claim = Callable[[Connection, StepResult], bool]
+"""Marks a question answered in the transaction that stores its turn; False if it was answered already."""
+
+TurnOutcome = tuple[str, float, bool, bool, dict[str, Any]]
+
+
+@dataclass
+class _DeferredAsk:
+    """An ``ask:`` turn the world has taken whose answer is still to come."""
+
+    index: int
+    outcome: TurnOutcome
+    model: Callable[[], str]
+    """The human model's answer to it."""
+
+
+class _CaptureQuestion:
+    """Stands in for the answerer during one step: notes that a question reached it, and how the model would be asked."""
+
+    def __init__(self, env: AskingEnv) -> None:
+        self.env = env
+        self.original = env.answerer
+        self.asked: tuple[tuple[Any, ...], dict[str, Any]] | None = None
+
+    def __call__(self, *args: Any, **kwargs: Any) -> str:
+        self.asked = (args, kwargs)
+        return ""
+
+    def __enter__(self) -> _CaptureQuestion:
+        self.env.answerer = self
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.env.answerer = self.original
+
+    def model(self) -> str:
+        assert self.asked is not None
+        args, kwargs = self.asked
+        return self.original(*args, **kwargs)
 
 
 class EpisodeObserver(Protocol):
@@ -69,6 +141,8 @@ class LiveEpisode:
     lock: threading.Lock = field(default_factory=threading.Lock)
     used: float = field(default_factory=time.monotonic)
     retired: bool = False
+    deferred: _DeferredAsk | None = None
+    """The pending question's turn, when a volunteer answers and the world has taken it."""
     """Dropped from memory (finished, idle, or its world moved on without the turn being stored): ask again."""
 
 
@@ -119,7 +193,23 @@ class EpisodeService:
         return episode, info
 
     def step(self, session: Session, episode_id: int, text: str) -> StepResult:
-        """Take one turn and commit it before returning it."""
+        """Take one turn and commit it before returning it (episodes answered by the human model)."""
+        result = self.take(session, episode_id, text)
+        if isinstance(result, PendingQuestion):
+            raise QuestionPendingError(episode_id, result.question_id)
+        return result
+
+    def take(self, session: Session, episode_id: int, text: str) -> StepResult | PendingQuestion:
+        """Take one turn and commit it; a volunteer's question is committed as pending and returned as such."""
+        return self._locked_turn(session, episode_id, partial(self._take_turn, session, episode_id, text=text))
+
+    def answer(self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim) -> StepResult | None:
+        """Complete a pending question's turn with ``reply`` and commit it with ``claim``; None if it was answered already."""
+        return self._locked_turn(session, question.episode_id, partial(self._answer_turn, session, question, reply, claim))
+
+    def _locked_turn(
+        self, session: Session, episode_id: int, turn: Callable[[LiveEpisode], tuple[Any, dict[str, Any]]]
+    ) -> Any:
         self.evict_idle()
         while True:
             live = self._live_episode(session, episode_id)
@@ -129,12 +219,16 @@ class EpisodeService:
                 try:
                     if live.env is None:
                         live.env, live.options = self._restore(session, episode_id)
-                    result, info = self._take_turn(session, episode_id, live, text)
+                    result, info = turn(live)
+                except QuestionPendingError:
+                    raise  # nothing was taken
                 except BaseException:
                     session.rollback()
                     # The world may have moved on without the turn being stored: nobody may use it again.
                     self._retire(episode_id, live)
                     raise
+                if not isinstance(result, StepResult):
+                    return result  # a pending question, or an answer that came second: no turn stored
                 if result.done:
                     self._retire(episode_id, live)
                 pacing = [_after_stored(episode_id, partial(o.stepped, episode_id, info)) for o in self.observers]
@@ -169,17 +263,66 @@ class EpisodeService:
                 live.lock.release()
                 del self._live[episode_id]
 
-    def _take_turn(self, session: Session, episode_id: int, live: LiveEpisode, text: str) -> tuple[StepResult, dict[str, Any]]:
+    def _take_turn(
+        self, session: Session, episode_id: int, live: LiveEpisode, *, text: str
+    ) -> tuple[StepResult | PendingQuestion, dict[str, Any]]:
         assert live.env is not None and live.options is not None
-        created = utcnow()
         index = live.env.turns
-        observation, reward, terminated, truncated, info = live.env.step(text)
+        if live.options.answerer == "model":
+            return self._store_turn(session, episode_id, live, text, index, live.env.step(text), actor="model")
+        if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
+            raise QuestionPendingError(episode_id, waiting)
+        with _CaptureQuestion(live.env) as capture:
+            outcome = live.env.step(text)
+        if capture.asked is None:  # not a question, or one the world refused itself
+            return self._store_turn(session, episode_id, live, text, index, outcome, actor="env")
+        timeout = getattr(live.options, "answer_timeout_s", None)
+        model_after = utcnow() + timedelta(seconds=timeout) if live.options.answerer == "volunteer_then_model" and timeout else None
+        try:
+            question_id = question_store.add_question(
+                session, episode_id=episode_id, index=index, text=text, briefing=briefing(outcome[4]), model_after=model_after
+            )
+        except BaseException:
+            session.rollback()
+            raise
+        live.deferred = _DeferredAsk(index, outcome, capture.model)
+        return PendingQuestion(episode_id, index, question_id), outcome[4]
+
+    def _answer_turn(
+        self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim, live: LiveEpisode
+    ) -> tuple[StepResult | None, dict[str, Any]]:
+        assert live.env is not None
+        deferred = live.deferred
+        if deferred is None or deferred.index != question.index:  # rebuilt since it was asked: ask the world again
+            if live.env.turns != question.index:
+                raise RuntimeError(f"episode {question.episode_id} is at turn {live.env.turns}, not at question {question.id}")
+            with _CaptureQuestion(live.env) as capture:
+                outcome = live.env.step(question.text)
+            deferred = _DeferredAsk(question.index, outcome, capture.model)
+        live.deferred = None
+        text = reply.text if reply.text is not None else deferred.model()
+        _, reward, terminated, truncated, info = deferred.outcome
+        answered = (text, reward, terminated, truncated, info)
+        result, info = self._store_turn(
+            session, question.episode_id, live, question.text, question.index, answered, actor=reply.actor,
+            volunteer=reply.volunteer, claim=claim, asked_at=question.created_at,
+        )
+        if result is None:  # answered elsewhere meanwhile: this world took a turn that is not stored
+            self._retire(question.episode_id, live)
+        return result, info
+
+    def _store_turn(
+        self, session: Session, episode_id: int, live: LiveEpisode, text: str, index: int, outcome: TurnOutcome, *,
+        actor: str, volunteer: str | None = None, claim: Claim | None = None, asked_at: datetime | None = None,
+    ) -> tuple[Any, dict[str, Any]]:
+        created = asked_at or utcnow()
+        observation, reward, terminated, truncated, info = outcome
         motion = info.get("motion")
         result = StepResult(
             index=index,
             kind=info["kind"],
             observation=observation,
-            actor=live.options.answerer if info["actor"] == "answerer" else "env",
+            actor=actor if info["actor"] == "answerer" else "env",
             reward=reward,
             done=terminated or truncated,
             terminated=terminated,
@@ -198,10 +341,12 @@ class EpisodeService:
             motion=_encode_motion(motion) if motion is not None else None,
             created_at=created,
             replied_at=utcnow(),
+            volunteer=volunteer if result.actor == "volunteer" else None,
         )
-        outcome = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
-        store.append_turn(session, turn, outcome=outcome)
-        return result, info
+        ending = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
+        claim_turn = None if claim is None else lambda connection: claim(connection, result)
+        stored = store.append_turn(session, turn, outcome=ending, claim=claim_turn)
+        return (result if stored else None), info
 
     def _live_episode(self, session: Session, episode_id: int) -> LiveEpisode:
         """The episode's slot, made (without its world) if the episode exists and is running."""
@@ -262,7 +407,7 @@ def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:
 
 def stored_options(stored: StoredEpisode) -> HouseholdEpisodeCreate | ArmEpisodeCreate:
     """The options a stored episode's world was built from."""
-    return options_for(stored.env, stored.config)
+    return options_for(stored.env, stored.config, stored.answerer)
 
 
 def _start(

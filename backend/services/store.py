@@ -8,11 +8,12 @@ Turns are written outside the caller's session, so reads refresh what they load.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import func, insert, select, update
+from sqlalchemy import Connection, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
 from askloop.backend.models import Episode, Turn
@@ -37,6 +38,7 @@ class StoredEpisode:
     env: str
     seed: int
     config: dict[str, Any]
+    answerer: str
     status: str
     outcome: str | None
     turns: list[StoredTurn]
@@ -60,6 +62,7 @@ class TurnRow:
     motion: bytes | None
     created_at: datetime
     replied_at: datetime
+    volunteer: str | None = None
 
 
 def add_episode(session: Session, episode: Episode) -> Episode:
@@ -69,21 +72,31 @@ def add_episode(session: Session, episode: Episode) -> Episode:
     return episode
 
 
-def append_turn(session: Session, turn: TurnRow, *, outcome: str | None = None) -> None:
-    """Commit one turn; ``outcome`` (``won``, ``lost``, ``truncated``) finishes the episode with it."""
+def append_turn(
+    session: Session, turn: TurnRow, *, outcome: str | None = None, claim: Callable[[Connection], bool] | None = None
+) -> bool:
+    """Commit one turn; ``outcome`` (``won``, ``lost``, ``truncated``) finishes the episode with it.
+
+    ``claim`` runs first in the same transaction (an answer claiming its question); when it returns
+    False nothing is written and this returns False.
+    """
     row = vars(turn)
     insert_turn = insert(Turn.__table__)
     engine = session.get_bind()
-    if turn.reward or outcome is not None:
+    if claim is not None or turn.reward or outcome is not None:
         changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward}
         if outcome is not None:
             changes.update(status="finished", outcome=outcome, ended_at=turn.replied_at)
-        with engine.begin() as connection:
+        with engine.connect() as connection, connection.begin() as transaction:
+            if claim is not None and not claim(connection):
+                transaction.rollback()
+                return False
             connection.execute(insert_turn, [row])
             connection.execute(update(Episode).where(Episode.id == turn.episode_id).values(**changes))
     else:
         with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
             connection.execute(insert_turn, [row])  # a list: no RETURNING of the new id
+    return True
 
 
 def episode_state(session: Session, episode_id: int) -> tuple[str, str | None] | None:
@@ -107,7 +120,7 @@ def read_episode(session: Session, episode_id: int, *, motion: bool = False) -> 
 def read_stored(session: Session, episode_id: int, *, motion: bool = False) -> StoredEpisode | None:
     """An episode as a replay needs it (without the motion blobs unless ``motion``), or None."""
     episode = session.execute(
-        select(Episode.env, Episode.seed, Episode.config, Episode.status, Episode.outcome)
+        select(Episode.env, Episode.seed, Episode.config, Episode.answerer, Episode.status, Episode.outcome)
         .where(Episode.id == episode_id)
     ).one_or_none()
     if episode is None:
@@ -119,6 +132,7 @@ def read_stored(session: Session, episode_id: int, *, motion: bool = False) -> S
         env=episode.env,
         seed=episode.seed,
         config=dict(episode.config),
+        answerer=episode.answerer,
         status=episode.status,
         outcome=episode.outcome,
         turns=[StoredTurn(*turn) for turn in turns],

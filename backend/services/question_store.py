@@ -1,0 +1,250 @@
+"""Every SQL statement about volunteers, their questions, offers (leases) and answers.
+
+A question is an ``ask:`` turn of a volunteer-answered episode waiting for its answer; the turn
+itself is stored (by ``store.append_turn``) when the answer arrives, in the same transaction as
+the claim that marks the question answered, so an answer is delivered at most once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import secrets
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from typing import Any
+
+from sqlalchemy import Connection, and_, func, insert, select, update
+from sqlalchemy.orm import Session
+
+from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer, VolunteerConnection, utcnow
+
+OFFER_ENDS = ("answered", "skipped", "expired", "disconnected")
+
+
+def _hash(secret: str) -> str:
+    return hashlib.sha256(secret.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class QuestionRow:
+    id: int
+    episode_id: int
+    index: int
+    text: str
+    briefing: str
+    status: str
+    model_after: datetime | None
+    result: dict[str, Any] | None
+    created_at: datetime
+
+
+@dataclass(frozen=True)
+class OfferRow:
+    id: int
+    question_id: int
+    volunteer_id: int
+    offered_at: datetime
+    lease_until: datetime
+    left_at: datetime | None
+
+    def expires_at(self, grace: timedelta) -> datetime:
+        """When the lease lapses: at its end, or ``grace`` after the holder's connection closed."""
+        return self.lease_until if self.left_at is None else min(self.lease_until, self.left_at + grace)
+
+
+def _question(row: Question) -> QuestionRow:
+    return QuestionRow(
+        row.id, row.episode_id, row.index, row.text, row.briefing, row.status, row.model_after, row.result, row.created_at
+    )
+
+
+def _offer(row: Offer) -> OfferRow:
+    return OfferRow(row.id, row.question_id, row.volunteer_id, row.offered_at, row.lease_until, row.left_at)
+
+
+# -- volunteers ---------------------------------------------------------------------------------
+
+
+def add_volunteer(session: Session, *, display_name: str | None, consent_version: str) -> tuple[Volunteer, str]:
+    """Register a consenting volunteer; returns the row and the session secret their browser keeps."""
+    secret = secrets.token_urlsafe(32)
+    volunteer = Volunteer(
+        anonymous_id="v-" + secrets.token_hex(8),
+        session_hash=_hash(secret),
+        display_name=display_name,
+        consent_version=consent_version,
+        consented_at=utcnow(),
+    )
+    session.add(volunteer)
+    session.commit()
+    return volunteer, secret
+
+
+def volunteer_by_secret(session: Session, secret: str) -> Volunteer | None:
+    return session.scalars(select(Volunteer).where(Volunteer.session_hash == _hash(secret))).one_or_none()
+
+
+def answered_count(session: Session, volunteer_id: int) -> int:
+    """Answers of this volunteer that were delivered."""
+    query = select(func.count()).select_from(Answer).where(Answer.volunteer_id == volunteer_id, Answer.late.is_(False))
+    return session.scalar(query) or 0
+
+
+def open_connection(session: Session, volunteer_id: int) -> int:
+    connection = VolunteerConnection(volunteer_id=volunteer_id, connected_at=utcnow())
+    session.add(connection)
+    session.commit()
+    return connection.id
+
+
+def close_connection(session: Session, connection_id: int, volunteer_id: int) -> None:
+    """Record the end of a connection; the holder's open lease then runs out after the grace period."""
+    now = utcnow()
+    session.execute(update(VolunteerConnection).where(VolunteerConnection.id == connection_id).values(disconnected_at=now))
+    session.execute(update(Offer).where(Offer.volunteer_id == volunteer_id, Offer.ended.is_(None)).values(left_at=now))
+    session.commit()
+
+
+# -- questions ----------------------------------------------------------------------------------
+
+
+def add_question(
+    session: Session, *, episode_id: int, index: int, text: str, briefing: str, model_after: datetime | None
+) -> int:
+    """Commit a pending question and return its id."""
+    question = Question(
+        episode_id=episode_id, index=index, text=text, briefing=briefing, status="pending", model_after=model_after,
+        created_at=utcnow(),
+    )
+    session.add(question)
+    session.commit()
+    return question.id
+
+
+def pending_question_id(session: Session, episode_id: int) -> int | None:
+    query = select(Question.id).where(Question.episode_id == episode_id, Question.status == "pending")
+    return session.scalar(query)
+
+
+def read_question(session: Session, question_id: int) -> QuestionRow | None:
+    row = session.execute(select(Question).where(Question.id == question_id).execution_options(populate_existing=True))
+    question = row.scalar_one_or_none()
+    return None if question is None else _question(question)
+
+
+def questions_without_offer(session: Session) -> list[QuestionRow]:
+    """Pending questions nobody holds, oldest first."""
+    held = select(Offer.id).where(Offer.question_id == Question.id, Offer.ended.is_(None)).exists()
+    query = select(Question).where(Question.status == "pending", ~held).order_by(Question.id)
+    return [_question(q) for q in session.scalars(query.execution_options(populate_existing=True))]
+
+
+def questions_due_to_model(session: Session, now: datetime) -> list[QuestionRow]:
+    query = select(Question).where(Question.status == "pending", Question.model_after <= now).order_by(Question.id)
+    return [_question(q) for q in session.scalars(query.execution_options(populate_existing=True))]
+
+
+def next_model_time(session: Session) -> datetime | None:
+    return session.scalar(select(func.min(Question.model_after)).where(Question.status == "pending"))
+
+
+def claim(
+    connection: Connection, question_id: int, result: dict[str, Any], *, offer_id: int | None, answer: dict[str, Any] | None
+) -> bool:
+    """Mark the question answered with ``result`` (and the offer and answer with it) if it still waits; else False."""
+    now = utcnow()
+    claimed = connection.execute(
+        update(Question)
+        .where(Question.id == question_id, Question.status == "pending")
+        .values(status="answered", result=result, answered_at=now)
+    )
+    if claimed.rowcount != 1:
+        return False
+    if offer_id is not None:
+        taken = connection.execute(
+            update(Offer).where(Offer.id == offer_id, Offer.ended.is_(None)).values(ended="answered", ended_at=now)
+        )
+        if taken.rowcount != 1:
+            return False
+    # Any other lease on it ends with the question (the human model answered in time's place).
+    connection.execute(
+        update(Offer).where(Offer.question_id == question_id, Offer.ended.is_(None)).values(ended="expired", ended_at=now)
+    )
+    if answer is not None:
+        connection.execute(insert(Answer.__table__), [{**answer, "question_id": question_id, "late": False, "created_at": now}])
+    return True
+
+
+def add_late_answer(session: Session, *, question_id: int, volunteer_id: int, text: str, seconds: float) -> None:
+    """Keep an answer that is not delivered (the lease was not the volunteer's, or the question was answered)."""
+    session.add(Answer(question_id=question_id, volunteer_id=volunteer_id, text=text, seconds_to_answer=seconds, late=True))
+    session.commit()
+
+
+def dialogue(session: Session, episode_id: int) -> tuple[str, list[dict[str, str]]]:
+    """The episode's task and its turns so far (what the agent said and what it was told)."""
+    task = session.scalar(select(Episode.task).where(Episode.id == episode_id)) or ""
+    turns = session.execute(select(Turn.text, Turn.reply).where(Turn.episode_id == episode_id).order_by(Turn.index)).all()
+    return task, [{"text": t.text, "reply": t.reply} for t in turns]
+
+
+# -- offers -------------------------------------------------------------------------------------
+
+
+def offer(session: Session, *, question_id: int, volunteer_id: int, lease: timedelta) -> OfferRow:
+    now = utcnow()
+    row = Offer(question_id=question_id, volunteer_id=volunteer_id, offered_at=now, lease_until=now + lease)
+    session.add(row)
+    session.commit()
+    return _offer(row)
+
+
+def open_offers(session: Session) -> list[OfferRow]:
+    return [_offer(o) for o in session.scalars(select(Offer).where(Offer.ended.is_(None)).order_by(Offer.id))]
+
+
+def held_offer(session: Session, volunteer_id: int, question_id: int | None = None) -> OfferRow | None:
+    """The volunteer's open offer (of this question, if given)."""
+    query = select(Offer).where(Offer.volunteer_id == volunteer_id, Offer.ended.is_(None))
+    if question_id is not None:
+        query = query.where(Offer.question_id == question_id)
+    row = session.scalars(query.order_by(Offer.id.desc()).execution_options(populate_existing=True)).first()
+    return None if row is None else _offer(row)
+
+
+def was_offered(session: Session, volunteer_id: int, question_id: int) -> OfferRow | None:
+    """The volunteer's latest offer of this question, open or ended."""
+    query = select(Offer).where(Offer.volunteer_id == volunteer_id, Offer.question_id == question_id)
+    row = session.scalars(query.order_by(Offer.id.desc())).first()
+    return None if row is None else _offer(row)
+
+
+def came_back(session: Session, offer_id: int) -> None:
+    session.execute(update(Offer).where(Offer.id == offer_id).values(left_at=None))
+    session.commit()
+
+
+def end_offer(session: Session, offer_id: int, how: str) -> bool:
+    """End an open offer (``skipped``, ``expired``, ``disconnected``); False if it had already ended."""
+    assert how in OFFER_ENDS
+    ended = session.execute(
+        update(Offer).where(Offer.id == offer_id, Offer.ended.is_(None)).values(ended=how, ended_at=utcnow())
+    )
+    session.commit()
+    return ended.rowcount == 1
+
+
+def leave_all(session: Session) -> None:
+    """Mark every open lease's holder as gone (at start-up, no volunteer is connected to this process yet)."""
+    session.execute(update(Offer).where(Offer.ended.is_(None), Offer.left_at.is_(None)).values(left_at=utcnow()))
+    session.commit()
+
+
+def previous_offers(session: Session, question_id: int, volunteer_ids: list[int]) -> dict[int, tuple[int, datetime]]:
+    """For each volunteer who was offered this question before: how many times, and when it last ended."""
+    query = (
+        select(Offer.volunteer_id, func.count(), func.max(Offer.ended_at))
+        .where(and_(Offer.question_id == question_id, Offer.volunteer_id.in_(volunteer_ids)))
+        .group_by(Offer.volunteer_id)
+    )
+    return {row[0]: (row[1], row[2]) for row in session.execute(query)}

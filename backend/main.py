@@ -11,11 +11,13 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from askloop.backend.api.routes import episodes, health
+from askloop.backend.api.routes import episodes, health, questions, volunteers
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
-from askloop.backend.services.episodes import EpisodeFinishedError, EpisodeNotFoundError, EpisodeService
+from askloop.backend.services.episodes import EpisodeFinishedError, EpisodeNotFoundError, EpisodeService, QuestionPendingError
+from askloop.backend.services.notifier import LocalNotifier
+from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
 from askloop.backend.worlds import InvalidWorldError
 
 FRONTEND = files("askloop.frontend")
@@ -32,14 +34,38 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live3d = Live3DHub(app.state.session_factory, idle_episode_s=settings.idle_episode_s)
     app.state.episodes = EpisodeService(observers=[app.state.live3d], idle_s=settings.idle_episode_s)
     app.router.on_shutdown.append(app.state.live3d.close)
+    _add_question_desk(app, settings)
 
     app.include_router(health.router)
     app.include_router(episodes.router)
     app.include_router(relay.router)
+    app.include_router(questions.router)
+    app.include_router(volunteers.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.mount("/", StaticFiles(directory=str(FRONTEND), html=True), name="frontend")
     return app
+
+
+def _add_question_desk(app: FastAPI, settings: Settings) -> None:
+    """Volunteers answering questions: the desk routes them; the notifier wakes whoever waits."""
+    notifier = LocalNotifier()
+    app.state.notifier = notifier
+    app.state.questions = QuestionDesk(
+        app.state.session_factory, app.state.episodes, notifier,
+        lease_s=settings.volunteer_lease_s, reconnect_s=settings.volunteer_reconnect_s,
+    )
+
+    async def start() -> None:
+        await notifier.start()
+        await app.state.questions.start()
+
+    async def stop() -> None:
+        await app.state.questions.close()
+        await notifier.close()
+
+    app.router.on_startup.append(start)
+    app.router.on_shutdown.insert(0, stop)
 
 
 class _BodyTooLarge(Exception):
@@ -103,6 +129,14 @@ def _add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(EpisodeNotFoundError)
     async def not_found(_request: Request, error: EpisodeNotFoundError) -> JSONResponse:
         return _error(404, str(error))
+
+    @app.exception_handler(QuestionNotFoundError)
+    async def question_not_found(_request: Request, error: QuestionNotFoundError) -> JSONResponse:
+        return _error(404, str(error))
+
+    @app.exception_handler(QuestionPendingError)
+    async def question_pending(_request: Request, error: QuestionPendingError) -> JSONResponse:
+        return _error(409, str(error), question_id=error.question_id)
 
     @app.exception_handler(Exception)
     async def unexpected(_request: Request, error: Exception) -> JSONResponse:

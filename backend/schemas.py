@@ -50,6 +50,8 @@ class TurnPublic(BaseModel):
     text: str
     reply: str
     actor: str
+    volunteer: str | None = None
+    """The anonymous id of the volunteer who answered (``actor`` ``volunteer``)."""
     reward: float
     created_at: datetime
     replied_at: datetime

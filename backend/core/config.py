@@ -31,6 +31,11 @@ class Settings(BaseSettings):
 
     Its next turn rebuilds the world from the database, and opening its view rebuilds the viewer."""
 
+    volunteer_lease_s: float = Field(60.0, gt=0)
+    """Seconds a volunteer holds a question before it is offered to another."""
+    volunteer_reconnect_s: float = Field(10.0, ge=0)
+    """Seconds a volunteer whose connection closed keeps their question, to come back to it."""
+
     @model_validator(mode="after")
     def _no_default_secret_in_production(self) -> Settings:
         if self.environment == "production" and self.researcher_token == DEV_RESEARCHER_TOKEN:

@@ -97,6 +97,12 @@ def open_connection(session: Session, volunteer_id: int) -> int:
     return connection.id
 
 
+def close_connection_only(session: Session, connection_id: int) -> None:
+    """Record the end of a connection that a newer one of the same session had replaced."""
+    session.execute(update(VolunteerConnection).where(VolunteerConnection.id == connection_id).values(disconnected_at=utcnow()))
+    session.commit()
+
+
 def close_connection(session: Session, connection_id: int, volunteer_id: int) -> None:
     """Record the end of a connection; the holder's open lease then runs out after the grace period."""
     now = utcnow()

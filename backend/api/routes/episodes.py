@@ -8,7 +8,9 @@ from fastapi import APIRouter, Body, Query, Response, status
 from fastapi.concurrency import run_in_threadpool
 
 from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, SessionFactoryDep
+from askloop.backend.api.routes.questions import DeskDep, QuestionPending, Wait, answer_or_pending
 from askloop.backend.models import Episode
+from askloop.backend.services.episodes import PendingQuestion
 from askloop.backend.schemas import (
     EpisodeCreate,
     EpisodeCreated,
@@ -37,19 +39,35 @@ def create_episode(body: Annotated[EpisodeCreate, Body()], session: SessionDep, 
     )
 
 
-@router.post("/{episode_id}/steps", response_model=StepResult)
+@router.post(
+    "/{episode_id}/steps",
+    response_model=StepResult,
+    responses={
+        202: {"model": QuestionPending, "description": "A question waiting for a volunteer's answer."},
+        409: {"description": "The episode is finished, or waits for the answer to a question."},
+    },
+)
 async def step_episode(
-    episode_id: EpisodeId, body: StepRequest, sessions: SessionFactoryDep, episodes: EpisodesDep
+    episode_id: EpisodeId, body: StepRequest, sessions: SessionFactoryDep, episodes: EpisodesDep, desk: DeskDep,
+    wait: Wait = 30.0,
 ) -> Response:
-    """Take one turn; it is stored before this returns."""
+    """Take one turn; it is stored before this returns.
+
+    A question in a volunteer-answered episode waits up to ``wait`` seconds for its answer (200 with it as the
+    observation), else answers 202 with the ``question_id`` to wait on (``GET /api/questions/{question_id}``).
+    """
 
     # The hot path: one hop to a worker thread for the whole step (a sync route with a session
     # dependency takes three), and the result serialized once (it is already a validated model).
-    def take_turn() -> StepResult:
+    def take_turn() -> StepResult | PendingQuestion:
         with sessions() as session:
-            return episodes.step(session, episode_id, body.text)
+            return episodes.take(session, episode_id, body.text)
 
     result = await run_in_threadpool(take_turn)
+    if isinstance(result, PendingQuestion):
+        desk.asked(result)
+        return await answer_or_pending(desk, result.question_id, wait)
+    desk.notifier.publish(f"episode:{episode_id}")
     return Response(result.model_dump_json(), media_type="application/json")
 
 

@@ -1,0 +1,127 @@
+"""Questions over REST and the episode's event stream: how an evaluator waits for a volunteer's answer."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, Path, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from askloop.backend.api.deps import EpisodeId
+from askloop.backend.models import Episode, Question, Turn
+from askloop.backend.schemas import StepResult
+from askloop.backend.services.notifier import next_wake
+from askloop.backend.services.questions import QuestionDesk
+
+router = APIRouter(tags=["questions"])
+
+MAX_WAIT_S = 120.0
+Wait = Annotated[float, Query(ge=0, le=MAX_WAIT_S, description="Seconds to wait for the answer (at most 120).")]
+QuestionId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The question's id.")]
+
+
+class QuestionPending(BaseModel):
+    """A question still waiting for its answer: ask again with ``GET /api/questions/{question_id}?wait=S``."""
+
+    index: int
+    question_id: int
+    pending: Literal[True] = True
+
+
+async def get_desk(request: Request) -> QuestionDesk:
+    return request.app.state.questions
+
+
+DeskDep = Annotated[QuestionDesk, Depends(get_desk)]
+
+
+async def answer_or_pending(desk: QuestionDesk, question_id: int, wait: float) -> Response:
+    """200 with the step result once the question is answered within ``wait`` seconds, else 202 saying it is pending."""
+    question, result = await desk.wait_for_answer(question_id, wait)
+    if result is not None:
+        return Response(StepResult.model_validate(result).model_dump_json(), media_type="application/json")
+    pending = QuestionPending(index=question.index, question_id=question.id)
+    return JSONResponse(pending.model_dump(), status_code=202)
+
+
+@router.get(
+    "/api/questions/{question_id}",
+    response_model=StepResult,
+    responses={202: {"model": QuestionPending, "description": "Not answered yet."}},
+)
+async def read_question(question_id: QuestionId, desk: DeskDep, wait: Wait = 30.0) -> Response:
+    """Wait up to ``wait`` seconds for the question's answer: its turn's step result, or 202 while it is pending."""
+    return await answer_or_pending(desk, question_id, wait)
+
+
+def _events_since(session: Session, episode_id: int, after: int) -> tuple[bool, list[dict[str, Any]]]:
+    """Whether the episode exists, and its turns after index ``after`` and its pending question, as events."""
+    if session.scalar(select(Episode.id).where(Episode.id == episode_id)) is None:
+        return False, []
+    turns = session.scalars(
+        select(Turn).where(Turn.episode_id == episode_id, Turn.index > after).order_by(Turn.index)
+    ).all()
+    questions = {
+        q.index: q
+        for q in session.scalars(
+            select(Question).where(Question.episode_id == episode_id, Question.index > after).order_by(Question.index)
+        )
+    }
+    events: list[dict[str, Any]] = []
+    for turn in turns:
+        asked = questions.pop(turn.index, None)
+        if asked is not None:
+            events.append({"type": "answer", "question_id": asked.id, "index": turn.index, "actor": turn.actor})
+        events.append(
+            {"type": "turn", "index": turn.index, "kind": turn.kind, "text": turn.text, "reply": turn.reply,
+             "actor": turn.actor, "volunteer": turn.volunteer, "reward": turn.reward,
+             "question_id": asked.id if asked else None}
+        )
+    for pending in questions.values():
+        events.append({"type": "question", "question_id": pending.id, "index": pending.index, "text": pending.text})
+    return True, events
+
+
+@router.websocket("/api/episodes/{episode_id}/events")
+async def episode_events(websocket: WebSocket, episode_id: EpisodeId) -> None:
+    """Every turn of the episode as it is stored, each question as it is asked, and each answer as it comes.
+
+    The turns already stored come first, so a client that connects late misses nothing.
+    """
+    desk: QuestionDesk = websocket.app.state.questions
+    await websocket.accept()
+    sent_turn, sent_question = -1, -1
+    async with desk.notifier.subscribe(f"episode:{episode_id}") as queue:
+        closed = asyncio.create_task(_until_closed(websocket))
+        try:
+            while not closed.done():
+                exists, events = await desk.in_session(_events_since, episode_id, sent_turn)
+                if not exists:
+                    await websocket.close(code=4404, reason=f"episode {episode_id} does not exist")
+                    return
+                for event in events:
+                    if event["type"] == "question":
+                        if event["question_id"] <= sent_question:
+                            continue
+                        sent_question = event["question_id"]
+                    elif event["type"] == "turn":
+                        sent_turn = event["index"]
+                    await websocket.send_json(event)
+                waking = asyncio.create_task(next_wake(queue, 3600))
+                await asyncio.wait({waking, closed}, return_when=asyncio.FIRST_COMPLETED)
+                waking.cancel()
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            closed.cancel()
+
+
+async def _until_closed(websocket: WebSocket) -> None:
+    while True:
+        message = await websocket.receive()
+        if message["type"] == "websocket.disconnect":
+            return

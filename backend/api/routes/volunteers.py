@@ -1,0 +1,127 @@
+"""Volunteers: the page, consent, and the socket on which questions reach them and answers come back."""
+
+from __future__ import annotations
+
+import asyncio
+from importlib.resources import files
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect, status
+from fastapi.responses import HTMLResponse
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+
+from askloop.backend.api.deps import SessionDep
+from askloop.backend.services import question_store
+from askloop.backend.services.questions import Connected, QuestionDesk
+
+router = APIRouter(tags=["volunteers"])
+
+CONSENT_VERSION = "2026-12-15"
+CONSENT_TEXT = (
+    "You are invited to answer questions from AI agents that are learning to ask before they act. "
+    "Each question comes with the agent's task, the dialogue so far and the facts you need to answer it. "
+    "What you type is stored with the episode, under a random id rather than your name, and may be published "
+    "as part of research data sets. Do not type anything that identifies you or anyone else. "
+    "You may skip any question and stop at any time by closing the page."
+)
+PAGE = files("askloop.frontend").joinpath("volunteer.html")
+Line = Annotated[str, StringConstraints(max_length=64, pattern="^[^\x00-\x1f\x7f]*$", strip_whitespace=True)]
+
+
+class Consent(BaseModel):
+    version: str
+    text: str
+
+
+class VolunteerJoin(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    consent: bool = Field(description="The volunteer agrees to take part (must be true).")
+    consent_version: str = Field(max_length=32, description="The version of the consent text they agreed to.")
+    display_name: Line | None = None
+
+
+class VolunteerJoined(BaseModel):
+    anonymous_id: str
+    session: str
+    """The secret the browser keeps to reconnect as the same volunteer; sent in the socket's first message."""
+    display_name: str | None
+
+
+@router.get("/volunteer", response_class=HTMLResponse, include_in_schema=False)
+def volunteer_page() -> HTMLResponse:
+    return HTMLResponse(PAGE.read_text(encoding="utf-8"))
+
+
+@router.get("/api/volunteers/consent")
+def consent_text() -> Consent:
+    """The consent text a volunteer agrees to, and its version."""
+    return Consent(version=CONSENT_VERSION, text=CONSENT_TEXT)
+
+
+@router.post("/api/volunteers", status_code=status.HTTP_201_CREATED, responses={422: {"description": "No consent."}})
+def join(body: VolunteerJoin, session: SessionDep) -> VolunteerJoined:
+    """Register a volunteer who agreed to the current consent text."""
+    if not body.consent:
+        raise HTTPException(422, "consent must be true: volunteers take part only after agreeing to the consent text")
+    if body.consent_version != CONSENT_VERSION:
+        raise HTTPException(422, f"consent_version {body.consent_version!r} is not the current one ({CONSENT_VERSION})")
+    volunteer, secret = question_store.add_volunteer(
+        session, display_name=body.display_name or None, consent_version=body.consent_version
+    )
+    return VolunteerJoined(anonymous_id=volunteer.anonymous_id, session=secret, display_name=volunteer.display_name)
+
+
+class _Socket:
+    """Sends to one volunteer's socket, one message at a time."""
+
+    def __init__(self, websocket: WebSocket) -> None:
+        self.websocket = websocket
+        self._sending = asyncio.Lock()
+
+    async def send(self, message: dict[str, Any]) -> None:
+        async with self._sending:
+            await self.websocket.send_json(message)
+
+
+@router.websocket("/api/volunteers/socket")
+async def volunteer_socket(websocket: WebSocket) -> None:
+    """A volunteer's connection. First message ``{"type": "hello", "session": ...}``; then questions arrive here,
+    and the volunteer sends ``{"type": "answer", "question_id", "text"}`` or ``{"type": "skip", "question_id"}``."""
+    desk: QuestionDesk = websocket.app.state.questions
+    await websocket.accept()
+    link = _Socket(websocket)
+    try:
+        hello = await websocket.receive_json()
+        secret = hello.get("session") if isinstance(hello, dict) else None
+        volunteer = await desk.in_session(question_store.volunteer_by_secret, secret) if isinstance(secret, str) else None
+        if volunteer is None:
+            await link.send({"type": "error", "detail": "unknown session: join again"})
+            await websocket.close(code=4401)
+            return
+        answered = await desk.in_session(question_store.answered_count, volunteer.id)
+        await link.send({"type": "welcome", "anonymous_id": volunteer.anonymous_id, "display_name": volunteer.display_name,
+                         "answered": answered})
+        connected = await desk.connect(volunteer.id, volunteer.anonymous_id, link)
+    except (WebSocketDisconnect, ValueError, RuntimeError):
+        return
+    try:
+        while True:
+            await link.send(await _handle(desk, connected, await websocket.receive_json()))
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    except ValueError:  # not JSON: the page never sends that
+        await websocket.close(code=4400)
+    finally:
+        await desk.disconnect(connected)
+
+
+async def _handle(desk: QuestionDesk, connected: Connected, message: Any) -> dict[str, Any]:
+    if not isinstance(message, dict) or not isinstance(message.get("question_id"), int):
+        return {"type": "error", "detail": 'messages are {"type": "answer"|"skip", "question_id": int, ...}'}
+    question_id = message["question_id"]
+    if message.get("type") == "answer" and isinstance(message.get("text"), str):
+        return await desk.answer(connected, question_id, message["text"])
+    if message.get("type") == "skip":
+        return await desk.skip(connected, question_id)
+    return {"type": "error", "detail": 'type must be "answer" (with a text) or "skip"'}

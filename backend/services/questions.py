@@ -1,0 +1,317 @@
+"""The question desk: pending questions offered to connected volunteers, one at a time, and their answers delivered once.
+
+Routing state lives in the database (``question_store``); this process holds only the sockets
+of the volunteers connected to it. A round of the desk answers what the human model must
+answer (``volunteer_then_model`` past its timeout), ends lapsed leases, and offers every
+question nobody holds to a free volunteer: first to those it was never offered to, then to
+whoever had it least often and longest ago. It runs when something changes (a question, an
+answer, a skip, a connection) and at the next deadline; nothing is polled by the browser.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from typing import Any, Protocol
+
+from anyio import to_thread
+from sqlalchemy import Connection
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, sessionmaker
+
+from askloop.backend.models import utcnow
+from askloop.backend.schemas import StepResult
+from askloop.backend.services import question_store
+from askloop.backend.services.episodes import EpisodeService, PendingQuestion, Reply
+from askloop.backend.services.notifier import LocalNotifier, next_wake
+from askloop.backend.services.question_store import OfferRow, QuestionRow
+
+log = logging.getLogger("askloop")
+
+MAX_ANSWER = 2000
+DONT_KNOW = "I don't know."
+LONGEST_NAP_S = 30.0
+
+
+class QuestionNotFoundError(LookupError):
+    def __init__(self, question_id: int) -> None:
+        super().__init__(f"question {question_id} does not exist")
+
+
+class VolunteerLink(Protocol):
+    """A volunteer's open socket in this process."""
+
+    async def send(self, message: dict[str, Any]) -> None: ...
+
+
+@dataclass(frozen=True)
+class Connected:
+    volunteer_id: int
+    anonymous_id: str
+    connection_id: int
+    link: VolunteerLink
+
+
+Push = tuple[int, dict[str, Any]]
+"""A message for the volunteer with this id, sent if they are connected here."""
+
+
+class QuestionDesk:
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        episodes: EpisodeService,
+        notifier: LocalNotifier,
+        *,
+        lease_s: float = 60.0,
+        reconnect_s: float = 10.0,
+    ) -> None:
+        self.sessions = sessions
+        self.episodes = episodes
+        self.notifier = notifier
+        self.lease = timedelta(seconds=lease_s)
+        self.grace = timedelta(seconds=reconnect_s)
+        self._links: dict[int, Connected] = {}
+        self._wake = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+
+    # -- life ---------------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Begin routing. Leases held before a restart run out after the grace period unless their holder comes back."""
+        self._wake = asyncio.Event()
+        await self.in_session(question_store.leave_all)
+        self._task = asyncio.create_task(self._run(), name="question-desk")
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            await asyncio.gather(self._task, return_exceptions=True)
+            self._task = None
+
+    def poke(self) -> None:
+        """Ask for a routing round soon (from the event loop's thread)."""
+        self._wake.set()
+
+    async def _run(self) -> None:
+        async with self.notifier.subscribe("questions") as queue:
+            forward = asyncio.create_task(self._forward(queue))
+            try:
+                while True:
+                    self._wake.clear()
+                    try:
+                        nap = await self._round()
+                    except Exception:
+                        log.exception("question desk: a routing round failed")
+                        nap = 1.0
+                    try:
+                        await asyncio.wait_for(self._wake.wait(), nap)
+                    except TimeoutError:
+                        pass
+            finally:
+                forward.cancel()
+
+    async def _forward(self, queue: asyncio.Queue[str]) -> None:
+        while True:
+            await queue.get()
+            self._wake.set()
+
+    async def in_session(self, work: Callable[..., Any], *args: Any) -> Any:
+        def run() -> Any:
+            with self.sessions() as session:
+                return work(session, *args)
+
+        return await to_thread.run_sync(run)
+
+    async def _push(self, pushes: list[Push]) -> None:
+        for volunteer_id, message in pushes:
+            connected = self._links.get(volunteer_id)
+            if connected is not None:
+                try:
+                    await connected.link.send(message)
+                except Exception:  # the socket is closing; its disconnect will follow
+                    log.info("question desk: could not reach volunteer %s", connected.anonymous_id)
+
+    # -- a routing round ----------------------------------------------------------------------
+
+    async def _round(self) -> float:
+        """One round; returns the seconds until the next deadline."""
+        for question in await self.in_session(question_store.questions_due_to_model, utcnow()):
+            await self._push(await self.in_session(self._answer_by_model, question))
+        pushes, nap = await self.in_session(self._route, list(self._links))
+        await self._push(pushes)
+        return nap
+
+    def _answer_by_model(self, session: Session, question: QuestionRow) -> list[Push]:
+        """The human model answers in the volunteers' place; whoever held the question is told it is gone."""
+        holders = [o.volunteer_id for o in question_store.open_offers(session) if o.question_id == question.id]
+        if self.episodes.answer(session, question, Reply("model"), self._claim(question, None, None)) is None:
+            return []
+        self._answered(question)
+        return [(holder, {"type": "withdrawn", "question_id": question.id}) for holder in holders]
+
+    def _route(self, session: Session, connected: list[int]) -> tuple[list[Push], float]:
+        now = utcnow()
+        pushes: list[Push] = []
+        open_offers = question_store.open_offers(session)
+        for held in open_offers:
+            if held.expires_at(self.grace) <= now:
+                how = "expired" if held.left_at is None else "disconnected"
+                if question_store.end_offer(session, held.id, how):
+                    pushes.append((held.volunteer_id, {"type": "withdrawn", "question_id": held.question_id}))
+        busy = {o.volunteer_id for o in question_store.open_offers(session)}
+        for question in question_store.questions_without_offer(session):
+            free = [v for v in connected if v not in busy]
+            if not free:
+                break
+            before = question_store.previous_offers(session, question.id, free)
+            never = datetime.min.replace(tzinfo=UTC)
+            free.sort(key=lambda v: (before.get(v, (0, never))[0], before.get(v, (0, never))[1] or never))
+            try:
+                offer = question_store.offer(session, question_id=question.id, volunteer_id=free[0], lease=self.lease)
+            except IntegrityError:  # another process offered it (or gave this volunteer one) first
+                session.rollback()
+                continue
+            busy.add(free[0])
+            pushes.append((free[0], self._question_message(session, question, offer)))
+        deadlines = [o.expires_at(self.grace) for o in question_store.open_offers(session)]
+        if (model_time := question_store.next_model_time(session)) is not None:
+            deadlines.append(model_time)
+        nap = min([(d - utcnow()).total_seconds() for d in deadlines] + [LONGEST_NAP_S])
+        return pushes, max(nap, 0.01)
+
+    def _question_message(self, session: Session, question: QuestionRow, offer: OfferRow) -> dict[str, Any]:
+        task, turns = question_store.dialogue(session, question.episode_id)
+        return {
+            "type": "question",
+            "question_id": question.id,
+            "episode_id": question.episode_id,
+            "task": task,
+            "dialogue": turns,
+            "question": question.text,
+            "briefing": question.briefing,
+            "lease_until": offer.lease_until.isoformat(),
+        }
+
+    def _claim(
+        self, question: QuestionRow, offer: OfferRow | None, answer: dict[str, Any] | None
+    ) -> Callable[[Connection, StepResult], bool]:
+        def claim(connection: Connection, result: StepResult) -> bool:
+            return question_store.claim(
+                connection, question.id, result.model_dump(), offer_id=offer.id if offer else None, answer=answer
+            )
+
+        return claim
+
+    def asked(self, pending: PendingQuestion) -> None:
+        """A question was stored: route it (here and in every process the notifier reaches)."""
+        self.notifier.publish(f"episode:{pending.episode_id}")
+        self.notifier.publish("questions")
+        self.poke()
+
+    def _answered(self, question: QuestionRow) -> None:
+        self.notifier.publish(f"question:{question.id}")
+        self.notifier.publish(f"episode:{question.episode_id}")
+        self.notifier.publish("questions")
+
+    # -- volunteers ---------------------------------------------------------------------------
+
+    async def connect(self, volunteer_id: int, anonymous_id: str, link: VolunteerLink) -> Connected:
+        """Register a volunteer's socket; they get back the question they held, if its lease is still theirs."""
+        connection_id = await self.in_session(question_store.open_connection, volunteer_id)
+        connected = Connected(volunteer_id, anonymous_id, connection_id, link)
+        previous = self._links.get(volunteer_id)
+        self._links[volunteer_id] = connected
+        if previous is not None:
+            await _quietly(previous.link.send({"type": "replaced"}))
+        held = await self.in_session(self._held_again, volunteer_id)
+        if held is not None:
+            await self._push([(volunteer_id, held)])
+        self.poke()
+        return connected
+
+    def _held_again(self, session: Session, volunteer_id: int) -> dict[str, Any] | None:
+        offer = question_store.held_offer(session, volunteer_id)
+        if offer is None or offer.expires_at(self.grace) <= utcnow():
+            return None
+        question = question_store.read_question(session, offer.question_id)
+        if question is None or question.status != "pending":
+            return None
+        question_store.came_back(session, offer.id)
+        return self._question_message(session, question, offer)
+
+    async def disconnect(self, connected: Connected) -> None:
+        if self._links.get(connected.volunteer_id) is connected:
+            del self._links[connected.volunteer_id]
+            await self.in_session(question_store.close_connection, connected.connection_id, connected.volunteer_id)
+        else:  # replaced by a newer connection of the same session, which holds the lease now
+            await self.in_session(question_store.close_connection_only, connected.connection_id)
+        self.poke()
+
+    async def answer(self, connected: Connected, question_id: int, text: str) -> dict[str, Any]:
+        """Take a volunteer's answer: delivered if they hold the question's lease, else stored as late."""
+        text = text.strip()
+        if not text:
+            return {"type": "error", "detail": "the answer is empty"}
+        if len(text) > MAX_ANSWER:
+            return {"type": "error", "detail": f"the answer is over {MAX_ANSWER} characters; nothing was stored"}
+        outcome = await self.in_session(self._take_answer, connected, question_id, text)
+        self.poke()
+        return outcome
+
+    def _take_answer(self, session: Session, connected: Connected, question_id: int, text: str) -> dict[str, Any]:
+        offered = question_store.was_offered(session, connected.volunteer_id, question_id)
+        if offered is None:
+            return {"type": "error", "detail": f"question {question_id} was not offered to you"}
+        seconds = (utcnow() - offered.offered_at).total_seconds()
+        question = question_store.read_question(session, question_id)
+        held = question_store.held_offer(session, connected.volunteer_id, question_id)
+        delivered = None
+        if question is not None and question.status == "pending" and held is not None:
+            answer = {"volunteer_id": connected.volunteer_id, "text": text, "seconds_to_answer": seconds}
+            reply = Reply("volunteer", text, connected.anonymous_id)
+            delivered = self.episodes.answer(session, question, reply, self._claim(question, held, answer))
+        if delivered is None:
+            question_store.add_late_answer(
+                session, question_id=question_id, volunteer_id=connected.volunteer_id, text=text, seconds=seconds
+            )
+        else:
+            assert question is not None
+            self._answered(question)
+        answered = question_store.answered_count(session, connected.volunteer_id)
+        return {"type": "answered", "question_id": question_id, "late": delivered is None, "answered": answered}
+
+    async def skip(self, connected: Connected, question_id: int) -> dict[str, Any]:
+        def skip(session: Session) -> bool:
+            held = question_store.held_offer(session, connected.volunteer_id, question_id)
+            return held is not None and question_store.end_offer(session, held.id, "skipped")
+
+        skipped = await self.in_session(skip)
+        self.poke()
+        return {"type": "skipped", "question_id": question_id, "skipped": skipped}
+
+    # -- evaluators ---------------------------------------------------------------------------
+
+    async def wait_for_answer(self, question_id: int, wait: float) -> tuple[QuestionRow, dict[str, Any] | None]:
+        """The question and, if it is answered within ``wait`` seconds, its step result."""
+        async with self.notifier.subscribe(f"question:{question_id}") as queue:
+            deadline = asyncio.get_running_loop().time() + wait
+            while True:
+                question = await self.in_session(question_store.read_question, question_id)
+                if question is None:
+                    raise QuestionNotFoundError(question_id)
+                if question.status == "answered":
+                    return question, question.result
+                left = deadline - asyncio.get_running_loop().time()
+                if left <= 0 or not await next_wake(queue, left):
+                    return question, None
+
+
+async def _quietly(sending: Awaitable[None]) -> None:
+    try:
+        await sending
+    except Exception:
+        pass

@@ -14,8 +14,8 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 
 
 @contextmanager
-def chromium_page() -> Iterator:
-    """A fresh page in headless Chromium; the test is skipped, saying why, if Chromium is absent."""
+def chromium_browser() -> Iterator:
+    """Headless Chromium (each ``new_context()`` is a separate person); skipped, saying why, if Chromium is absent."""
     if not shutil.which(CHROMIUM):
         pytest.skip(f"{CHROMIUM} is not installed (make test installs Debian's chromium)")
     from playwright.sync_api import sync_playwright
@@ -26,6 +26,13 @@ def chromium_page() -> Iterator:
             args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
         )
         try:
-            yield browser.new_page()
+            yield browser
         finally:
             browser.close()
+
+
+@contextmanager
+def chromium_page() -> Iterator:
+    """A fresh page in headless Chromium; the test is skipped, saying why, if Chromium is absent."""
+    with chromium_browser() as browser:
+        yield browser.new_page()

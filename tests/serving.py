@@ -23,10 +23,11 @@ def free_port() -> int:
 
 
 @contextmanager
-def running_server(database_url: str, port: int | None = None) -> Iterator[str]:
-    """Start the server, wait until it answers, yield its base URL, and stop it."""
+def running_server(database_url: str, port: int | None = None, settings: dict[str, str] | None = None) -> Iterator[str]:
+    """Start the server (with extra ``ASKLOOP_*`` ``settings``), wait until it answers, yield its base URL, and stop it."""
     port = port or free_port()
-    env = {**os.environ, "ASKLOOP_DATABASE_URL": database_url, "ASKLOOP_PORT": str(port), "ASKLOOP_HOST": "127.0.0.1"}
+    env = {**os.environ, "ASKLOOP_DATABASE_URL": database_url, "ASKLOOP_PORT": str(port), "ASKLOOP_HOST": "127.0.0.1",
+           **(settings or {})}
     process = subprocess.Popen([sys.executable, "-m", "askloop.backend", "serve"], cwd=ROOT, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     base = f"http://127.0.0.1:{port}"

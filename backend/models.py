@@ -49,7 +49,8 @@ class Episode(Base):
     """Everything the world was built from (dialect, variant, layout, task parameters...)."""
     public_settings: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     """What anyone may read of ``config``, fixed when the episode is created (a custom room's layout is not in it)."""
-    answerer: Mapped[str] = mapped_column(String(16))
+    answerer: Mapped[str] = mapped_column(String(32))
+    """``model``, ``volunteer`` or ``volunteer_then_model``."""
     agent: Mapped[str | None] = mapped_column(String(64), nullable=True)
     status: Mapped[str] = mapped_column(String(16), index=True, default="running")
     outcome: Mapped[str | None] = mapped_column(String(16), nullable=True)

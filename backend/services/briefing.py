@@ -23,6 +23,4 @@ def briefing(info: dict[str, Any]) -> str:
             f"The block the person wants is {privileged['target']}, at x={x}, y={y} "
             f"(number {privileged['target_rank']} from the left)."
         )
-    if "questions_left" in privileged:
-        lines.append(f"Questions the agent may still ask: {privileged['questions_left']}.")
     return "\n".join(lines) or "No hidden facts in this world."

@@ -17,6 +17,8 @@ depends_on = None
 
 
 def upgrade() -> None:
+    with op.batch_alter_table("episodes") as batch:  # room for "volunteer_then_model"
+        batch.alter_column("answerer", existing_type=sa.String(16), type_=sa.String(32), existing_nullable=False)
     with op.batch_alter_table("turns") as batch:
         batch.add_column(sa.Column("volunteer", sa.String(32), nullable=True))
     op.create_table(
@@ -60,6 +62,9 @@ def upgrade() -> None:
         sa.Column("ended", sa.String(16), nullable=True, index=True),
         sa.Column("ended_at", sa.DateTime(timezone=True), nullable=True),
     )
+    is_open = sa.text("ended IS NULL")
+    for name, column in (("uq_offer_open_question", "question_id"), ("uq_offer_open_volunteer", "volunteer_id")):
+        op.create_index(name, "offers", [column], unique=True, sqlite_where=is_open, postgresql_where=is_open)
     op.create_table(
         "answers",
         sa.Column("id", sa.Integer(), primary_key=True),
@@ -77,3 +82,5 @@ def downgrade() -> None:
         op.drop_table(table)
     with op.batch_alter_table("turns") as batch:
         batch.drop_column("volunteer")
+    with op.batch_alter_table("episodes") as batch:
+        batch.alter_column("answerer", existing_type=sa.String(32), type_=sa.String(16), existing_nullable=False)

@@ -1,0 +1,272 @@
+"""Volunteers answering questions, through the API and the volunteers' socket, on SQLite and PostgreSQL."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, text
+
+from askloop.backend.core.config import Settings
+from askloop.backend.main import create_app
+from askloop.backend.worlds import HouseholdEpisodeCreate
+
+FAST = {"volunteer_reconnect_s": 0.2}
+
+
+@contextmanager
+def serving(database_url: str, **settings: Any) -> Iterator[TestClient]:
+    app = create_app(Settings(database_url=database_url, **{**FAST, **settings}))
+    with TestClient(app) as client:
+        yield client
+    app.state.engine.dispose()
+
+
+@pytest.fixture
+def client(database_url: str) -> Iterator[TestClient]:
+    with serving(database_url) as test_client:
+        yield test_client
+
+
+def join(client: TestClient, name: str | None = None) -> dict[str, Any]:
+    version = client.get("/api/volunteers/consent").json()["version"]
+    response = client.post("/api/volunteers", json={"consent": True, "consent_version": version, "display_name": name})
+    assert response.status_code == 201, response.text
+    return response.json()
+
+
+@contextmanager
+def connected(client: TestClient, volunteer: dict[str, Any]) -> Iterator[Any]:
+    with client.websocket_connect("/api/volunteers/socket") as socket:
+        socket.send_json({"type": "hello", "session": volunteer["session"]})
+        welcome = socket.receive_json()
+        assert welcome["type"] == "welcome" and welcome["anonymous_id"] == volunteer["anonymous_id"]
+        yield socket
+
+
+def start(client: TestClient, **options: Any) -> dict[str, Any]:
+    response = client.post("/api/episodes", json={"env": "alfworld", "seed": 5, "answerer": "volunteer", **options})
+    assert response.status_code == 201, response.text
+    return response.json()
+
+
+def ask(client: TestClient, episode_id: int, question: str = "ask: where is the mug?", wait: float = 0) -> Any:
+    return client.post(f"/api/episodes/{episode_id}/steps", params={"wait": wait}, json={"text": question})
+
+
+def rows(database_url: str, query: str) -> list[tuple[Any, ...]]:
+    engine = create_engine(database_url)
+    with engine.connect() as connection:
+        found = [tuple(row) for row in connection.execute(text(query))]
+    engine.dispose()
+    return found
+
+
+def test_who_answers_is_chosen_per_episode(client: TestClient) -> None:
+    for answerer in ("model", "volunteer", "volunteer_then_model"):
+        created = client.post("/api/episodes", json={"env": "alfworld", "seed": 1, "answerer": answerer}).json()
+        assert client.get(f"/api/episodes/{created['id']}").json()["answerer"] == answerer
+    wrong = client.post("/api/episodes", json={"env": "alfworld", "answerer": "model", "answer_timeout_s": 5})
+    assert wrong.status_code == 422 and "answer_timeout_s" in wrong.json()["detail"]
+    for bad in ({"answerer": "volunteer_then_model", "answer_timeout_s": 0}, {"answerer": "oracle"}):
+        assert client.post("/api/episodes", json={"env": "alfworld", **bad}).status_code == 422
+    assert client.get("/api/episodes").json()["total"] == 3
+
+
+def test_a_question_waits_and_the_episode_refuses_other_steps_meanwhile(client: TestClient, database_url: str) -> None:
+    volunteer = join(client, "Bo")
+    episode = start(client)
+    pending = ask(client, episode["id"])
+    assert pending.status_code == 202
+    question_id = pending.json()["question_id"]
+    assert pending.json() == {"index": 0, "question_id": question_id, "pending": True}
+    blocked = client.post(f"/api/episodes/{episode['id']}/steps", json={"text": "look"})
+    assert blocked.status_code == 409 and blocked.json()["question_id"] == question_id
+    assert f"question {question_id}" in blocked.json()["detail"]
+    assert client.get(f"/api/questions/{question_id}", params={"wait": 0}).status_code == 202
+    assert client.get(f"/api/episodes/{episode['id']}").json()["turns"] == []
+    # Other episodes are not held up by the person thinking.
+    other = client.post("/api/episodes", json={"env": "alfworld", "seed": 5}).json()
+    assert client.post(f"/api/episodes/{other['id']}/steps", json={"text": "ask: where is the mug?"}).json()["actor"] == "model"
+
+    with connected(client, volunteer) as socket:
+        offered = socket.receive_json()
+        assert (offered["type"], offered["question_id"], offered["question"]) == ("question", question_id, "ask: where is the mug?")
+        assert offered["task"] == episode["task"] and offered["dialogue"] == []
+        room = HouseholdEpisodeCreate(env="alfworld").build_world()
+        _, info = room.reset(seed=5)
+        assert offered["briefing"] == info["privileged"]["paragraph"]  # the room's true placement of objects
+        socket.send_json({"type": "answer", "question_id": question_id, "text": "In the drawer."})
+        assert socket.receive_json() == {"type": "answered", "question_id": question_id, "late": False, "answered": 1}
+    answered = client.get(f"/api/questions/{question_id}")
+    assert answered.status_code == 200
+    assert (answered.json()["observation"], answered.json()["actor"], answered.json()["index"]) == ("In the drawer.", "volunteer", 0)
+    [turn] = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
+    assert (turn["reply"], turn["actor"], turn["volunteer"]) == ("In the drawer.", "volunteer", volunteer["anonymous_id"])
+    after = client.post(f"/api/episodes/{episode['id']}/steps", json={"text": "think: go on"})
+    assert after.status_code == 200 and after.json()["index"] == 1 and after.json()["actor"] == "env"
+    assert rows(database_url, "SELECT text, late FROM answers") == [("In the drawer.", False)]
+
+
+def test_a_waiting_step_returns_the_answer_as_its_observation(client: TestClient) -> None:
+    volunteer = join(client)
+    episode = start(client)
+    got: dict[str, Any] = {}
+    with connected(client, volunteer) as socket:
+        asking = threading.Thread(target=lambda: got.update(response=ask(client, episode["id"], wait=20)))
+        asking.start()
+        offered = socket.receive_json()
+        socket.send_json({"type": "answer", "question_id": offered["question_id"], "text": "On the table."})
+        assert socket.receive_json()["late"] is False
+        asking.join(timeout=20)
+    assert got["response"].status_code == 200
+    assert (got["response"].json()["observation"], got["response"].json()["kind"]) == ("On the table.", "ask")
+
+
+def test_an_answer_is_delivered_once_and_every_other_one_is_kept_as_late(client: TestClient, database_url: str) -> None:
+    volunteer = join(client)
+    episode = start(client)
+    question_id = ask(client, episode["id"]).json()["question_id"]
+    with connected(client, volunteer) as socket:
+        assert socket.receive_json()["question_id"] == question_id
+        socket.send_json({"type": "answer", "question_id": question_id, "text": "x" * 2001})
+        too_long = socket.receive_json()
+        assert too_long["type"] == "error" and "2000" in too_long["detail"]
+        socket.send_json({"type": "answer", "question_id": question_id + 1000, "text": "hi"})
+        assert "not offered to you" in socket.receive_json()["detail"]
+        socket.send_json({"type": "answer", "question_id": question_id, "text": "First."})
+        assert socket.receive_json()["late"] is False
+        socket.send_json({"type": "answer", "question_id": question_id, "text": "Second."})
+        assert socket.receive_json() == {"type": "answered", "question_id": question_id, "late": True, "answered": 1}
+    turns = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
+    assert [t["reply"] for t in turns] == ["First."]
+    assert rows(database_url, "SELECT text, late FROM answers ORDER BY id") == [("First.", False), ("Second.", True)]
+
+
+def test_a_lapsed_lease_passes_the_question_on_and_the_late_answer_is_not_delivered(database_url: str) -> None:
+    with serving(database_url, volunteer_lease_s=0.5) as client:
+        slow, quick = join(client), join(client)
+        episode = start(client)
+        question_id = ask(client, episode["id"]).json()["question_id"]
+        with connected(client, slow) as slow_socket:
+            assert slow_socket.receive_json()["question_id"] == question_id
+            with connected(client, quick) as quick_socket:
+                assert slow_socket.receive_json() == {"type": "withdrawn", "question_id": question_id}
+                assert quick_socket.receive_json()["question_id"] == question_id
+                slow_socket.send_json({"type": "answer", "question_id": question_id, "text": "Too slow."})
+                assert slow_socket.receive_json()["late"] is True
+                quick_socket.send_json({"type": "answer", "question_id": question_id, "text": "In time."})
+                assert quick_socket.receive_json()["late"] is False
+        assert client.get(f"/api/questions/{question_id}").json()["observation"] == "In time."
+    ended = rows(database_url, "SELECT ended FROM offers ORDER BY id")
+    assert ended == [("expired",), ("answered",)]
+    assert rows(database_url, "SELECT text, late FROM answers ORDER BY id") == [("Too slow.", True), ("In time.", False)]
+
+
+def test_a_skip_goes_to_someone_else_first_and_back_only_when_nobody_else_is_free(client: TestClient, database_url: str) -> None:
+    first, second = join(client), join(client)
+    episode = start(client)
+    question_id = ask(client, episode["id"]).json()["question_id"]
+    with connected(client, first) as first_socket:
+        assert first_socket.receive_json()["question_id"] == question_id
+        with connected(client, second) as second_socket:
+            first_socket.send_json({"type": "skip", "question_id": question_id})
+            assert first_socket.receive_json() == {"type": "skipped", "question_id": question_id, "skipped": True}
+            assert second_socket.receive_json()["question_id"] == question_id
+            second_socket.send_json({"type": "skip", "question_id": question_id})
+            assert second_socket.receive_json()["skipped"] is True
+            assert first_socket.receive_json()["question_id"] == question_id  # both skipped: the one who skipped first
+            first_socket.send_json({"type": "answer", "question_id": question_id, "text": "Fine: in the sink."})
+            assert first_socket.receive_json()["late"] is False
+    assert rows(database_url, "SELECT ended FROM offers ORDER BY id") == [("skipped",), ("skipped",), ("answered",)]
+
+
+def test_the_human_model_answers_after_the_timeout(client: TestClient) -> None:
+    episode = start(client, answerer="volunteer_then_model", answer_timeout_s=0.3)
+    started = time.monotonic()
+    response = ask(client, episode["id"], wait=10)
+    assert response.status_code == 200 and time.monotonic() - started < 8
+    assert response.json()["actor"] == "model"
+    model = client.post("/api/episodes", json={"env": "alfworld", "seed": 5}).json()
+    expected = client.post(f"/api/episodes/{model['id']}/steps", json={"text": "ask: where is the mug?"}).json()
+    assert response.json()["observation"] == expected["observation"]
+    [turn] = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
+    assert (turn["actor"], turn["volunteer"]) == ("model", None)
+
+
+def test_after_a_restart_the_question_comes_back_to_its_holder_or_goes_to_another(database_url: str) -> None:
+    with serving(database_url) as client:
+        holder, other = join(client), join(client)
+        episode = start(client)
+        question_id = ask(client, episode["id"]).json()["question_id"]
+        with connected(client, holder) as socket:
+            assert socket.receive_json()["question_id"] == question_id
+    with serving(database_url, volunteer_reconnect_s=30) as client:  # a new process: the world is rebuilt from the database
+        with connected(client, holder) as socket:
+            assert socket.receive_json()["question_id"] == question_id
+            socket.send_json({"type": "answer", "question_id": question_id, "text": "Back again: the drawer."})
+            assert socket.receive_json()["late"] is False
+        assert client.get(f"/api/questions/{question_id}").json()["observation"] == "Back again: the drawer."
+        second = ask(client, episode["id"], "ask: and the key?").json()["question_id"]
+        with connected(client, holder) as socket:
+            assert socket.receive_json()["question_id"] == second
+    with serving(database_url) as client:  # the holder does not come back: after the grace, another volunteer has it
+        with connected(client, other) as socket:
+            offered = socket.receive_json()
+            assert offered["question_id"] == second and [t["reply"] for t in offered["dialogue"]] == ["Back again: the drawer."]
+    ended = rows(database_url, f"SELECT ended FROM offers WHERE question_id = {second} ORDER BY id")
+    assert ended == [("disconnected",), (None,)]  # still held: its holder left as the server stopped
+
+
+def test_the_event_stream_pushes_every_turn_question_and_answer(client: TestClient) -> None:
+    volunteer = join(client)
+    episode = start(client)
+    client.post(f"/api/episodes/{episode['id']}/steps", json={"text": "think: first"})
+    with client.websocket_connect(f"/api/episodes/{episode['id']}/events") as events:
+        assert events.receive_json()["text"] == "think: first"  # what was stored before connecting comes first
+        question_id = ask(client, episode["id"]).json()["question_id"]
+        assert events.receive_json() == {"type": "question", "question_id": question_id, "index": 1, "text": "ask: where is the mug?"}
+        with connected(client, volunteer) as socket:
+            socket.receive_json()
+            socket.send_json({"type": "answer", "question_id": question_id, "text": "Right here."})
+            socket.receive_json()
+        assert events.receive_json() == {"type": "answer", "question_id": question_id, "index": 1, "actor": "volunteer"}
+        turn = events.receive_json()
+        assert (turn["type"], turn["reply"], turn["question_id"], turn["volunteer"]) == (
+            "turn", "Right here.", question_id, volunteer["anonymous_id"],
+        )
+    with pytest.raises(Exception), client.websocket_connect("/api/episodes/999999/events") as missing:
+        missing.receive_json()
+
+
+def test_an_arm_question_is_briefed_with_the_hidden_facts_and_counted_once(client: TestClient) -> None:
+    volunteer = join(client)
+    body = {"env": "arm", "task": "task2", "params": {"y": 3}, "seed": 3, "answerer": "volunteer"}
+    created = client.post("/api/episodes", json=body).json()
+    with connected(client, volunteer) as socket:
+        for base in (1, 2):  # task 2 with three bases allows two questions
+            pending = ask(client, created["id"], f"ask: what colour does base {base} want?")
+            assert pending.status_code == 202
+            offered = socket.receive_json()
+            assert f"Base {base} (" in offered["briefing"] and " block." in offered["briefing"]
+            socket.send_json({"type": "answer", "question_id": offered["question_id"], "text": "Blue."})
+            assert socket.receive_json()["late"] is False
+    refused = ask(client, created["id"], "ask: what colour does base 3 want?")
+    assert refused.status_code == 200 and refused.json()["actor"] == "env"  # the world's own refusal, no question
+    assert [t["actor"] for t in client.get(f"/api/episodes/{created['id']}").json()["turns"]] == ["volunteer", "volunteer", "env"]
+
+
+def test_consent_is_required(client: TestClient) -> None:
+    version = client.get("/api/volunteers/consent").json()["version"]
+    refused = client.post("/api/volunteers", json={"consent": False, "consent_version": version})
+    assert refused.status_code == 422 and "consent" in refused.json()["detail"]
+    stale = client.post("/api/volunteers", json={"consent": True, "consent_version": "1999-01-01"})
+    assert stale.status_code == 422
+    with client.websocket_connect("/api/volunteers/socket") as socket:
+        socket.send_json({"type": "hello", "session": "not-a-session"})
+        assert socket.receive_json()["type"] == "error"

@@ -16,7 +16,7 @@ from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
 from askloop.backend.services.episodes import EpisodeFinishedError, EpisodeNotFoundError, EpisodeService, QuestionPendingError
-from askloop.backend.services.notifier import LocalNotifier
+from askloop.backend.services.notifier import LocalNotifier, PostgresNotifier
 from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
 from askloop.backend.worlds import InvalidWorldError
 
@@ -49,11 +49,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 def _add_question_desk(app: FastAPI, settings: Settings) -> None:
     """Volunteers answering questions: the desk routes them; the notifier wakes whoever waits."""
-    notifier = LocalNotifier()
+    shared = settings.database_url.startswith("postgresql")
+    notifier = PostgresNotifier(settings.database_url) if shared else LocalNotifier()
     app.state.notifier = notifier
     app.state.questions = QuestionDesk(
         app.state.session_factory, app.state.episodes, notifier,
-        lease_s=settings.volunteer_lease_s, reconnect_s=settings.volunteer_reconnect_s,
+        lease_s=settings.volunteer_lease_s, reconnect_s=settings.volunteer_reconnect_s, shared=shared,
     )
 
     async def start() -> None:

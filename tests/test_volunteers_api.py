@@ -255,7 +255,8 @@ def test_an_arm_question_is_briefed_with_the_hidden_facts_and_counted_once(clien
             offered = socket.receive_json()
             assert f"Base {base} (" in offered["briefing"] and " block." in offered["briefing"]
             socket.send_json({"type": "answer", "question_id": offered["question_id"], "text": "Blue."})
-            assert socket.receive_json()["late"] is False
+            got = socket.receive_json()
+            assert got.get("late") is False, got
     refused = ask(client, created["id"], "ask: what colour does base 3 want?")
     assert refused.status_code == 200 and refused.json()["actor"] == "env"  # the world's own refusal, no question
     assert [t["actor"] for t in client.get(f"/api/episodes/{created['id']}").json()["turns"]] == ["volunteer", "volunteer", "env"]

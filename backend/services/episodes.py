@@ -82,6 +82,10 @@ Claim = Callable[[Connection, StepResult], bool]
 TurnOutcome = tuple[str, float, bool, bool, dict[str, Any]]
 
 
+class _StaleWorld(Exception):
+    """The world in memory is behind the database."""
+
+
 @dataclass
 class _DeferredAsk:
     """An ``ask:`` turn the world has taken whose answer is still to come."""
@@ -222,6 +226,8 @@ class EpisodeService:
                     result, info = turn(live)
                 except QuestionPendingError:
                     raise  # nothing was taken
+                except _StaleWorld:
+                    continue  # rebuilt from the database on the next pass
                 except BaseException:
                     session.rollback()
                     # The world may have moved on without the turn being stored: nobody may use it again.
@@ -294,8 +300,9 @@ class EpisodeService:
         assert live.env is not None
         deferred = live.deferred
         if deferred is None or deferred.index != question.index:  # rebuilt since it was asked: ask the world again
-            if live.env.turns != question.index:
-                raise RuntimeError(f"episode {question.episode_id} is at turn {live.env.turns}, not at question {question.id}")
+            if live.env.turns != question.index:  # another server process took turns meanwhile
+                self._retire(question.episode_id, live)
+                raise _StaleWorld
             with _CaptureQuestion(live.env) as capture:
                 outcome = live.env.step(question.text)
             deferred = _DeferredAsk(question.index, outcome, capture.model)

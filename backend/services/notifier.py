@@ -10,12 +10,19 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
+import uuid
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
+
+import psycopg
+from sqlalchemy.engine import make_url
 
 log = logging.getLogger("askloop")
 
 CHANNEL = "askloop"
+LISTEN_CHECK_S = 0.5
 
 
 class LocalNotifier:
@@ -64,9 +71,81 @@ class LocalNotifier:
 async def next_wake(queue: asyncio.Queue[str], timeout: float) -> bool:
     """Wait up to ``timeout`` seconds for a wake-up; True if one came. Wake-ups already queued are taken together."""
     try:
-        await asyncio.wait_for(queue.get(), timeout)
+        async with asyncio.timeout(timeout):
+            await queue.get()
     except TimeoutError:
         return False
     while not queue.empty():
         queue.get_nowait()
     return True
+
+
+class PostgresNotifier(LocalNotifier):
+    """Topics between every server process on one PostgreSQL database, by ``LISTEN``/``NOTIFY``.
+
+    This process's own subscribers are woken directly; the others through the database. When the
+    listening connection breaks it is opened again, and every subscriber is woken, since
+    notifications sent meanwhile are lost (they read the database, so nothing else is).
+    """
+
+    def __init__(self, database_url: str) -> None:
+        super().__init__()
+        self._conninfo = make_url(database_url).set(drivername="postgresql").render_as_string(hide_password=False)
+        self._origin = uuid.uuid4().hex
+        self._sender: psycopg.Connection[Any] | None = None
+        self._sending = threading.Lock()
+        self._listening: asyncio.Task[None] | None = None
+        self._ready = asyncio.Event()
+        self._stopping = False
+
+    async def start(self) -> None:
+        await super().start()
+        self._ready = asyncio.Event()
+        self._stopping = False
+        self._listening = asyncio.create_task(self._listen(), name="postgres-notifier")
+        async with asyncio.timeout(30):
+            await self._ready.wait()
+
+    async def close(self) -> None:
+        self._stopping = True  # the listener stops within a second (cancelling psycopg's notifies() can hang)
+        if self._listening is not None:
+            await asyncio.gather(self._listening, return_exceptions=True)
+        with self._sending:
+            if self._sender is not None:
+                self._sender.close()
+                self._sender = None
+        await super().close()
+
+    def publish(self, topic: str) -> None:
+        self._wake_here(topic)
+        with self._sending:
+            for attempt in (1, 2):
+                try:
+                    if self._sender is None or self._sender.closed:
+                        self._sender = psycopg.connect(self._conninfo, autocommit=True)
+                    self._sender.execute("SELECT pg_notify(%s, %s)", (CHANNEL, f"{self._origin} {topic}"))
+                    return
+                except psycopg.OperationalError:
+                    self._sender = None
+                    if attempt == 2:
+                        log.exception("notifier: could not notify other processes of %s", topic)
+
+    async def _listen(self) -> None:
+        while not self._stopping:
+            try:
+                async with await psycopg.AsyncConnection.connect(self._conninfo, autocommit=True) as connection:
+                    await connection.execute(f"LISTEN {CHANNEL}")
+                    if self._ready.is_set():  # a reconnection: what was sent meanwhile is lost
+                        for topic in list(self._waiters):
+                            self._deliver(topic)
+                    self._ready.set()
+                    while not self._stopping:
+                        async for notification in connection.notifies(timeout=LISTEN_CHECK_S):
+                            origin, _, topic = notification.payload.partition(" ")
+                            if origin != self._origin:
+                                self._deliver(topic)
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                log.exception("notifier: the LISTEN connection failed; opening it again")
+                await asyncio.sleep(1)

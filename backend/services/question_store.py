@@ -240,9 +240,21 @@ def end_offer(session: Session, offer_id: int, how: str) -> bool:
     return ended.rowcount == 1
 
 
-def leave_all(session: Session) -> None:
-    """Mark every open lease's holder as gone (at start-up, no volunteer is connected to this process yet)."""
-    session.execute(update(Offer).where(Offer.ended.is_(None), Offer.left_at.is_(None)).values(left_at=utcnow()))
+def close_all_connections(session: Session) -> None:
+    """At the start of the only server process: no volunteer is connected, whatever the rows say after a crash."""
+    now = utcnow()
+    session.execute(update(VolunteerConnection).where(VolunteerConnection.disconnected_at.is_(None)).values(disconnected_at=now))
+    session.commit()
+
+
+def leave_unconnected(session: Session) -> None:
+    """Mark the holders of open leases who have no open connection (to any process) as gone."""
+    connected = select(VolunteerConnection.volunteer_id).where(VolunteerConnection.disconnected_at.is_(None))
+    session.execute(
+        update(Offer)
+        .where(Offer.ended.is_(None), Offer.left_at.is_(None), Offer.volunteer_id.not_in(connected))
+        .values(left_at=utcnow())
+    )
     session.commit()
 
 

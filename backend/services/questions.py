@@ -68,12 +68,15 @@ class QuestionDesk:
         *,
         lease_s: float = 60.0,
         reconnect_s: float = 10.0,
+        shared: bool = False,
     ) -> None:
+        """``shared``: other server processes may use the same database (PostgreSQL with its notifier)."""
         self.sessions = sessions
         self.episodes = episodes
         self.notifier = notifier
         self.lease = timedelta(seconds=lease_s)
         self.grace = timedelta(seconds=reconnect_s)
+        self.shared = shared
         self._links: dict[int, Connected] = {}
         self._wake = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
@@ -83,7 +86,9 @@ class QuestionDesk:
     async def start(self) -> None:
         """Begin routing. Leases held before a restart run out after the grace period unless their holder comes back."""
         self._wake = asyncio.Event()
-        await self.in_session(question_store.leave_all)
+        if not self.shared:
+            await self.in_session(question_store.close_all_connections)
+        await self.in_session(question_store.leave_unconnected)
         self._task = asyncio.create_task(self._run(), name="question-desk")
 
     async def close(self) -> None:
@@ -107,8 +112,9 @@ class QuestionDesk:
                     except Exception:
                         log.exception("question desk: a routing round failed")
                         nap = 1.0
-                    try:
-                        await asyncio.wait_for(self._wake.wait(), nap)
+                    try:  # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow the cancellation that stops us
+                        async with asyncio.timeout(nap):
+                            await self._wake.wait()
                     except TimeoutError:
                         pass
             finally:
@@ -219,12 +225,16 @@ class QuestionDesk:
 
     # -- volunteers ---------------------------------------------------------------------------
 
-    async def connect(self, volunteer_id: int, anonymous_id: str, link: VolunteerLink) -> Connected:
-        """Register a volunteer's socket; they get back the question they held, if its lease is still theirs."""
+    async def connect(self, volunteer_id: int, anonymous_id: str, link: VolunteerLink, welcome: dict[str, Any]) -> Connected:
+        """Register a volunteer's socket and send ``welcome`` on it; they get back the question they held, if still theirs.
+
+        The volunteer is among those questions may go to from the moment ``welcome`` is sent.
+        """
         connection_id = await self.in_session(question_store.open_connection, volunteer_id)
         connected = Connected(volunteer_id, anonymous_id, connection_id, link)
         previous = self._links.get(volunteer_id)
         self._links[volunteer_id] = connected
+        await link.send(welcome)  # first on the socket: anything pushed to the new link waits for it
         if previous is not None:
             await _quietly(previous.link.send({"type": "replaced"}))
         held = await self.in_session(self._held_again, volunteer_id)

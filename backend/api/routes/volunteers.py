@@ -100,9 +100,9 @@ async def volunteer_socket(websocket: WebSocket) -> None:
             await websocket.close(code=4401)
             return
         answered = await desk.in_session(question_store.answered_count, volunteer.id)
-        await link.send({"type": "welcome", "anonymous_id": volunteer.anonymous_id, "display_name": volunteer.display_name,
-                         "answered": answered})
-        connected = await desk.connect(volunteer.id, volunteer.anonymous_id, link)
+        welcome = {"type": "welcome", "anonymous_id": volunteer.anonymous_id, "display_name": volunteer.display_name,
+                   "answered": answered}
+        connected = await desk.connect(volunteer.id, volunteer.anonymous_id, link, welcome)
     except (WebSocketDisconnect, ValueError, RuntimeError):
         return
     try:

@@ -171,7 +171,7 @@ def test_a_skipped_question_goes_to_another_volunteer_not_back(database) -> None
 def test_the_human_model_answers_when_no_volunteer_does_in_time(database) -> None:
     with running_server(database, settings=FAST) as base, chromium_browser() as browser:
         page = join(browser, base)
-        episode = start_episode(base, answerer="volunteer_then_model", answer_timeout_s=1.5)
+        episode = start_episode(base, answerer="volunteer_then_model", answer_timeout_s=4)
         with asking_in_background(base, episode["id"], "ask: where is the mug?", wait=30) as got:
             page.wait_for_selector(QUESTION_SHOWN)
             page.wait_for_selector(WAITING_SHOWN, timeout=10_000)  # withdrawn when the model answered

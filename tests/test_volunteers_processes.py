@@ -1,0 +1,62 @@
+"""Two ``askloop serve`` processes on one PostgreSQL database route a question and its answer between them."""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+import httpx
+import pytest
+from sqlalchemy import create_engine, text
+from websockets.sync.client import connect
+
+from tests.serving import running_server
+
+pytestmark = pytest.mark.postgres
+
+
+@pytest.fixture
+def shared_database(postgres_url: str) -> Iterator[str]:
+    yield postgres_url
+    engine = create_engine(postgres_url)
+    with engine.begin() as connection:
+        connection.execute(text("TRUNCATE turns, episodes, volunteers RESTART IDENTITY CASCADE"))
+    engine.dispose()
+
+
+def receive(socket: Any) -> dict[str, Any]:
+    return json.loads(socket.recv(timeout=15))
+
+
+def test_a_question_asked_through_one_process_is_answered_through_the_other(shared_database: str) -> None:
+    with running_server(shared_database) as asked_here, running_server(shared_database) as answered_there:
+        version = httpx.get(f"{answered_there}/api/volunteers/consent").json()["version"]
+        volunteer = httpx.post(f"{answered_there}/api/volunteers", json={"consent": True, "consent_version": version}).json()
+        with connect(answered_there.replace("http", "ws") + "/api/volunteers/socket") as socket:
+            socket.send(json.dumps({"type": "hello", "session": volunteer["session"]}))
+            assert receive(socket)["type"] == "welcome"
+            episode = httpx.post(f"{asked_here}/api/episodes", json={"env": "alfworld", "seed": 9, "answerer": "volunteer"}).json()
+            got: dict[str, httpx.Response] = {}
+
+            def ask() -> None:
+                got["response"] = httpx.post(
+                    f"{asked_here}/api/episodes/{episode['id']}/steps", params={"wait": 30},
+                    json={"text": "ask: where is the soap?"}, timeout=40,
+                )
+
+            asking = threading.Thread(target=ask)
+            asking.start()
+            offered = receive(socket)
+            assert (offered["type"], offered["episode_id"], offered["question"]) == ("question", episode["id"], "ask: where is the soap?")
+            socket.send(json.dumps({"type": "answer", "question_id": offered["question_id"], "text": "By the sink."}))
+            assert receive(socket)["late"] is False
+            asking.join(timeout=40)
+        response = got["response"]
+        assert response.status_code == 200, response.text
+        assert (response.json()["observation"], response.json()["actor"]) == ("By the sink.", "volunteer")
+        following = httpx.post(f"{asked_here}/api/episodes/{episode['id']}/steps", json={"text": "think: thanks"})
+        assert following.status_code == 200 and following.json()["index"] == 1
+        turns = httpx.get(f"{answered_there}/api/episodes/{episode['id']}").json()["turns"]
+    assert [(t["reply"], t["actor"]) for t in turns] == [("By the sink.", "volunteer"), ("OK.", "env")]

@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
 from sqlalchemy import create_engine, text
 
 from askloop.backend.core.config import Settings
@@ -215,10 +216,10 @@ def test_after_a_restart_the_question_comes_back_to_its_holder_or_goes_to_anothe
         second = ask(client, episode["id"], "ask: and the key?").json()["question_id"]
         with connected(client, holder) as socket:
             assert socket.receive_json()["question_id"] == second
-    with serving(database_url) as client:  # the holder does not come back: after the grace, another volunteer has it
-        with connected(client, other) as socket:
-            offered = socket.receive_json()
-            assert offered["question_id"] == second and [t["reply"] for t in offered["dialogue"]] == ["Back again: the drawer."]
+    # The holder does not come back: after the grace, another volunteer has it.
+    with serving(database_url) as client, connected(client, other) as socket:
+        offered = socket.receive_json()
+        assert offered["question_id"] == second and [t["reply"] for t in offered["dialogue"]] == ["Back again: the drawer."]
     ended = rows(database_url, f"SELECT ended FROM offers WHERE question_id = {second} ORDER BY id")
     assert ended == [("disconnected",), (None,)]  # still held: its holder left as the server stopped
 
@@ -240,7 +241,7 @@ def test_the_event_stream_pushes_every_turn_question_and_answer(client: TestClie
         assert (turn["type"], turn["reply"], turn["question_id"], turn["volunteer"]) == (
             "turn", "Right here.", question_id, volunteer["anonymous_id"],
         )
-    with pytest.raises(Exception), client.websocket_connect("/api/episodes/999999/events") as missing:
+    with pytest.raises(WebSocketDisconnect), client.websocket_connect("/api/episodes/999999/events") as missing:
         missing.receive_json()
 
 
@@ -271,3 +272,16 @@ def test_consent_is_required(client: TestClient) -> None:
     with client.websocket_connect("/api/volunteers/socket") as socket:
         socket.send_json({"type": "hello", "session": "not-a-session"})
         assert socket.receive_json()["type"] == "error"
+
+
+def test_in_the_ambiguous_variant_the_volunteer_is_told_which_instance_is_wanted(client: TestClient) -> None:
+    volunteer = join(client)
+    episode = start(client, variant="ambiguous")
+    room = HouseholdEpisodeCreate(env="alfworld", variant="ambiguous").build_world()
+    _, info = room.reset(seed=5)
+    [wanted] = info["privileged"]["wanted"]
+    ask(client, episode["id"], "ask: which one do you want?")
+    with connected(client, volunteer) as socket:
+        briefing = socket.receive_json()["briefing"]
+    assert briefing == f"{info['privileged']['paragraph']}\nYou are looking for {wanted}."
+    assert wanted not in episode["observation"].split("Your task is to:")[1]

@@ -86,6 +86,8 @@ def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(data
             briefing = page.inner_text("#briefing")
             assert " is in " in briefing and briefing not in episode["observation"]  # the room's placement, hidden from the agent
             assert page.query_selector("#question img") is None and page.query_selector("#question b") is None
+            ARTIFACTS.mkdir(exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "volunteer-question.png"), full_page=True)
             page.get_by_label("Your answer").fill("It is in <i>cabinet 2</i>.")
             page.get_by_label("Your answer").press("Enter")
             page.wait_for_selector(WAITING_SHOWN)
@@ -97,7 +99,6 @@ def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(data
         )
         page.wait_for_function("document.getElementById('answered').textContent === '1'")
         assert page.title() != "pwned"
-        ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "volunteer-page.png"), full_page=True)
         stored = httpx.get(f"{base}/api/episodes/{episode['id']}").json()
     [turn] = stored["turns"]

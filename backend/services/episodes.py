@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from functools import partial
-from typing import Any, Literal, Protocol, TypeVar
+from typing import Any, Literal, Protocol, Self, TypeVar
 
 from sqlalchemy import Connection
 from sqlalchemy.orm import Session
@@ -108,7 +108,7 @@ class _CaptureQuestion:
         self.asked = (args, kwargs)
         return ""
 
-    def __enter__(self) -> _CaptureQuestion:
+    def __enter__(self) -> Self:
         self.env.answerer = self
         return self
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any, Protocol
@@ -21,6 +21,7 @@ from anyio import to_thread
 from sqlalchemy import Connection
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
+from starlette.websockets import WebSocketDisconnect
 
 from askloop.backend.models import utcnow
 from askloop.backend.schemas import StepResult
@@ -136,10 +137,7 @@ class QuestionDesk:
         for volunteer_id, message in pushes:
             connected = self._links.get(volunteer_id)
             if connected is not None:
-                try:
-                    await connected.link.send(message)
-                except Exception:  # the socket is closing; its disconnect will follow
-                    log.info("question desk: could not reach volunteer %s", connected.anonymous_id)
+                await _send_or_log(connected, message)
 
     # -- a routing round ----------------------------------------------------------------------
 
@@ -235,8 +233,8 @@ class QuestionDesk:
         previous = self._links.get(volunteer_id)
         self._links[volunteer_id] = connected
         await link.send(welcome)  # first on the socket: anything pushed to the new link waits for it
-        if previous is not None:
-            await _quietly(previous.link.send({"type": "replaced"}))
+        if previous is not None:  # the same session opened again (another tab): the older page is told
+            await _send_or_log(previous, {"type": "replaced"})
         held = await self.in_session(self._held_again, volunteer_id)
         if held is not None:
             await self._push([(volunteer_id, held)])
@@ -320,8 +318,8 @@ class QuestionDesk:
                     return question, None
 
 
-async def _quietly(sending: Awaitable[None]) -> None:
+async def _send_or_log(connected: Connected, message: dict[str, Any]) -> None:
     try:
-        await sending
-    except Exception:
-        pass
+        await connected.link.send(message)
+    except (WebSocketDisconnect, RuntimeError, OSError):  # the socket is closing; its disconnect will follow
+        log.info("question desk: could not reach volunteer %s", connected.anonymous_id)

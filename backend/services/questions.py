@@ -26,7 +26,7 @@ from starlette.websockets import WebSocketDisconnect
 from askloop.backend.models import utcnow
 from askloop.backend.schemas import StepResult
 from askloop.backend.services import question_store
-from askloop.backend.services.episodes import EpisodeService, PendingQuestion, Reply
+from askloop.backend.services.episodes import EpisodeService, Reply
 from askloop.backend.services.notifier import LocalNotifier, next_wake
 from askloop.backend.services.question_store import OfferRow, QuestionRow
 
@@ -210,11 +210,11 @@ class QuestionDesk:
 
         return claim
 
-    def asked(self, pending: PendingQuestion) -> None:
-        """A question was stored: route it (here and in every process the notifier reaches)."""
-        self.notifier.publish(f"episode:{pending.episode_id}")
-        self.notifier.publish("questions")
-        self.poke()
+    def announce(self, episode_id: int, *, asked: bool) -> None:
+        """A turn or a question was stored: wake the episode's followers, and for a question the desks (any thread)."""
+        self.notifier.publish(f"episode:{episode_id}")
+        if asked:
+            self.notifier.publish("questions")
 
     def _answered(self, question: QuestionRow) -> None:
         self.notifier.publish(f"question:{question.id}")

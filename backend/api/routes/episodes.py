@@ -61,13 +61,14 @@ async def step_episode(
     # dependency takes three), and the result serialized once (it is already a validated model).
     def take_turn() -> StepResult | PendingQuestion:
         with sessions() as session:
-            return episodes.take(session, episode_id, body.text)
+            result = episodes.take(session, episode_id, body.text)
+        desk.announce(episode_id, asked=isinstance(result, PendingQuestion))
+        return result
 
     result = await run_in_threadpool(take_turn)
     if isinstance(result, PendingQuestion):
-        desk.asked(result)
+        desk.poke()
         return await answer_or_pending(desk, result.question_id, wait)
-    desk.notifier.publish(f"episode:{episode_id}")
     return Response(result.model_dump_json(), media_type="application/json")
 
 

@@ -18,14 +18,16 @@ import json
 import re
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from askloop.agents.household import ExpertAsker, update_sightings
-from askloop.sim.core import AskingEnv, classify
+from askloop.agents.rollout import EnvEpisode, rollout
+from askloop.sim import make
+from askloop.sim.core import classify
 from askloop.sim.household.layout import type_of
-from askloop.sim.household.world import HouseholdWorld
 
 _ASKED_TYPE = re.compile(r"(?:Where is|Which) (?:the )?([a-z]+)")
 _QUERY = re.compile(r"### query: ([a-z]+) >")
@@ -56,39 +58,37 @@ class Trajectory:
 
 
 def collect(
-    *, episodes: int, seed: int = 0, noise: float = 0.2, variant: str = "standard", split: str = "train", max_turns: int = 60
+    *,
+    episodes: int,
+    seed: int = 0,
+    noise: float = 0.2,
+    variant: str = "standard",
+    split: str = "train",
+    max_turns: int = 60,
 ) -> Iterator[Trajectory]:
     """Seeded expert trajectories; the same arguments give the same data."""
     for number in range(episodes):
         episode_seed = seed + number
-        env = AskingEnv(HouseholdWorld(variant=variant, split=split), max_turns=max_turns)
-        observation, _ = env.reset(seed=episode_seed)
+        episode = EnvEpisode(make("alfworld", variant=variant, split=split, max_turns=max_turns), seed=episode_seed)
         agent = ExpertAsker(recall=variant == "multiround")
-        agent.reset(observation)
         rng = np.random.default_rng([episode_seed, 1])
-        trajectory = Trajectory(episode_seed, variant, observation)
-        reply, done = observation, False
-        while not done:
-            here = getattr(agent, "location", None)
-            if here is not None and rng.random() < noise:
-                others = [r for r in env.world.contents if r != here]
-                detour = others[int(rng.integers(len(others)))]
-                for text, is_noise in ((f"go to {detour}", True), (f"go to {here}", False)):
-                    observed, reward, terminated, truncated, info = env.step(text)
-                    trajectory.turns.append(Turn(text, observed, is_noise))
-                    trajectory.reward += reward
-                    done = terminated or truncated
-                    if done:
-                        break
-                if done:
-                    break
-            text = agent.act(reply)
-            reply, reward, terminated, truncated, info = env.step(text)
-            trajectory.turns.append(Turn(text, reply))
-            trajectory.reward += reward
-            done = terminated or truncated
-        trajectory.won = bool(info.get("won")) or trajectory.reward > 0
+        receptacles = list(episode.env.world.contents)  # type: ignore[attr-defined]
+        played = rollout(agent, episode, interject=partial(_detour, agent, rng, receptacles, noise))
+        trajectory = Trajectory(episode_seed, variant, played.observation, won=played.won or played.reward > 0)
+        trajectory.turns = [Turn(t.text, t.step.observation, t.tag == "noise") for t in played.turns]
+        trajectory.reward = played.reward
         yield trajectory
+
+
+def _detour(
+    agent: ExpertAsker, rng: np.random.Generator, receptacles: list[str], noise: float
+) -> list[tuple[str, str]]:
+    """With probability ``noise``, a walk to another receptacle and back, tagged as the noise and its recovery."""
+    here = getattr(agent, "location", None)
+    if here is None or rng.random() >= noise:
+        return []
+    others = [r for r in receptacles if r != here]
+    return [(f"go to {others[int(rng.integers(len(others)))]}", "noise"), (f"go to {here}", "recovery")]
 
 
 def qa_records(trajectory: Trajectory) -> Iterator[dict]:
@@ -103,7 +103,11 @@ def qa_records(trajectory: Trajectory) -> Iterator[dict]:
             context = trajectory.prefix(index)
             yield {"input": context, "question": f"Have you ever seen the {otype}?", "answer": "yes" if where else "no"}
             if where:
-                yield {"input": context, "question": f"Where have you seen the {otype}?", "answer": ", ".join(where) + "."}
+                yield {
+                    "input": context,
+                    "question": f"Where have you seen the {otype}?",
+                    "answer": ", ".join(where) + ".",
+                }
         update_sightings(seen, turn.observation)
 
 

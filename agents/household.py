@@ -93,6 +93,7 @@ class HouseholdScript(ScriptedAgent):
                     return (yield f"think: I cannot find a {goal.lamp}.")
                 yield from self.go(self.memory[lamp])
                 return (yield f"use {lamp}")
+            assert target is not None, "every goal but look_at_obj_in_light names a receptacle"
             yield from self.go(target)
             reply = yield f"put {obj} in/on {target}"
             self.memory[obj] = target
@@ -144,7 +145,7 @@ class HouseholdScript(ScriptedAgent):
         return [o for o in candidates if o in preferred] if preferred else candidates
 
 
-@register("expert-asker")
+@register("expert-asker", worlds=("alfworld",))
 class ExpertAsker(HouseholdScript):
     """Asks before acting, as the paper's ABA expert does.
 
@@ -194,7 +195,7 @@ class ExpertAsker(HouseholdScript):
 _ITEM_OR_NAME = re.compile(r"([a-z]+ \d+)")
 
 
-@register("explorer")
+@register("explorer", worlds=("alfworld",))
 class Explorer(HouseholdScript):
     """Never asks: opens and searches receptacles in the order the room lists them."""
 

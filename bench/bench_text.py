@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import time
 
-from bench.report import Figure
 from askloop.sim.household.world import HouseholdWorld
+from bench.report import Figure
 
 
 def _walk(world: HouseholdWorld, steps: int) -> float:
@@ -34,7 +34,7 @@ def _baseline(steps: int) -> float:
     """The same number of iterations of a minimal text step: split a command and format a reply."""
     start = time.perf_counter()
     for i in range(steps):
-        verb, _, rest = f"go to drawer {i % 9}".partition(" ")
+        _verb, _, rest = f"go to drawer {i % 9}".partition(" ")
         reply = f"The {rest[3:]} is closed."
         if not reply:
             break
@@ -45,6 +45,12 @@ def run() -> list[Figure]:
     world = HouseholdWorld()
     steps = 50_000
     return [
-        Figure("household world, in-process steps/s (one core)", _walk(world, steps), "steps/s",
-               "a bare split-and-format loop", _baseline(steps), ">= 50,000 steps/s"),
+        Figure(
+            "household world, in-process steps/s (one core)",
+            _walk(world, steps),
+            "steps/s",
+            "a bare split-and-format loop",
+            _baseline(steps),
+            ">= 50,000 steps/s",
+        ),
     ]

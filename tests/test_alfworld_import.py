@@ -84,7 +84,7 @@ def normalize_loaded(loaded: dict) -> dict:
         if f["location"] not in groups and f["location"] not in {r["name"] for r in loaded["receptacles"]}:
             f["location"] = "__nowhere__" + f["location"]
     out = normalize(fake)
-    for f, orig in zip(out["floor_objects"], sorted(fake["floor_objects"], key=lambda f: _key(f["name"]))):
+    for f, orig in zip(out["floor_objects"], sorted(fake["floor_objects"], key=lambda f: _key(f["name"])), strict=True):
         if orig["location"].startswith("__nowhere__"):
             f["location"] = None
     return out
@@ -154,7 +154,11 @@ def test_names_are_the_real_demanglers(case):
     names = {r["name"] for r in loaded["receptacles"]} | {o["name"] for o in loaded["objects"] + loaded["toggles"]}
     assert names <= real
     # the banner lists every receptacle, in the engine's order
-    listed = case["initial_obs"].split("you see ", 1)[1].split(".\n\n", 1)[0] if "middle of a room" in case["initial_obs"] else None
+    listed = (
+        case["initial_obs"].split("you see ", 1)[1].split(".\n\n", 1)[0]
+        if "middle of a room" in case["initial_obs"]
+        else None
+    )
     if listed:
         assert sorted(listed.replace(", and ", ", ").replace("a ", "").split(", ")) == sorted(
             r["name"] for r in loaded["receptacles"]
@@ -164,8 +168,15 @@ def test_names_are_the_real_demanglers(case):
 
 
 def test_demangler_numbers_from_the_first_sorted_id_down():
-    ids = ["mug_bar__plus_01_dot_00", "mug_bar__minus_01_dot_00", "mug_bar_00_dot_00",
-           "sink_bar__plus_01_dot_00_bar_sinkbasin", "sink_bar__plus_02_dot_00", "agent1", "mugtype"]
+    ids = [
+        "mug_bar__plus_01_dot_00",
+        "mug_bar__minus_01_dot_00",
+        "mug_bar_00_dot_00",
+        "sink_bar__plus_01_dot_00_bar_sinkbasin",
+        "sink_bar__plus_02_dot_00",
+        "agent1",
+        "mugtype",
+    ]
     names = demangle_ids(ids)
     assert names["mug_bar_00_dot_00"] == "mug 3"
     assert names["mug_bar__minus_01_dot_00"] == "mug 2"
@@ -200,6 +211,17 @@ def test_non_default_object_flags_are_kept():
     assert {"name": "mug 1", "in": "diningtable 1", "pickupable": False, "heatable": False} in loaded["objects"]
 
 
+def test_numeric_facts_in_init_are_accepted_and_ignored():
+    layout = random_layout(3, "pick_heat_then_place_in_recep")
+    game, traj = build({**layout, "numeric_facts": True})
+    assert "(= (distance loc_bar_" in game["pddl_problem"] and "(= (totalCost) 0)" in game["pddl_problem"]
+    assert load_alfworld_game(game, traj) == load_alfworld_game(*build(layout))
+    for bad in ("(= (distance a b) far)", "(= (totalCost (f x)) 0)", "(= (totalCost) 0 1)"):
+        problem = game["pddl_problem"].replace("(= (totalCost) 0)", bad)
+        with pytest.raises(ValueError, match="unsupported :init fact"):
+            load_alfworld_game({**game, "pddl_problem": problem})
+
+
 BAD = [
     ("not a dict", "game must be"),
     ({}, "no 'pddl_problem'"),
@@ -210,9 +232,16 @@ BAD = [
     ({"pddl_problem": ") (define (problem p))"}, "unexpected"),
     ({"pddl_problem": "(problem p)"}, "start with (define"),
     ({"pddl_problem": "(define (problem p) (:objects a - agent) (:goal (and)))"}, "no :init"),
-    ({"pddl_problem": "(define (problem p) (:objects a - agent) (:init (atLocation a l)) (:goal (and)))"}, "undeclared"),
-    ({"pddl_problem": "(define (problem p) (:objects a - agent l - location) (:init (atLocation a l)) (:goal (and)))"},
-     "no receptacles"),
+    (
+        {"pddl_problem": "(define (problem p) (:objects a - agent) (:init (atLocation a l)) (:goal (and)))"},
+        "undeclared",
+    ),
+    (
+        {
+            "pddl_problem": "(define (problem p) (:objects a - agent l - location) (:init (atLocation a l)) (:goal (and)))"
+        },
+        "no receptacles",
+    ),
 ]
 
 

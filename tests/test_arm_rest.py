@@ -7,13 +7,21 @@ import re
 import pytest
 from fastapi.testclient import TestClient
 
-from askloop.agents import make_agent
+from askloop.agents import make_agent, rollout
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
+from tests.rest_episode import RestEpisode
 
-SETTINGS = [("task1", {"x": 3}), ("task1", {"x": 4}), ("task1", {"x": 5}), ("task2", {"y": 2}),
-            ("task2", {"y": 3}), ("task2", {"y": 4}), ("task3", {"x": 4, "y": 3})]
+SETTINGS = [
+    ("task1", {"x": 3}),
+    ("task1", {"x": 4}),
+    ("task1", {"x": 5}),
+    ("task2", {"y": 2}),
+    ("task2", {"y": 3}),
+    ("task2", {"y": 4}),
+    ("task3", {"x": 4, "y": 3}),
+]
 ORDINALS = ["first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth", "tenth"]
 THING = re.compile(r"An? (\w+) (block|bowl) is in \((-?[\d.]+), (-?[\d.]+)\)")
 
@@ -26,29 +34,16 @@ def client(tmp_path_factory) -> TestClient:
         yield test_client
 
 
-def play(client: TestClient, body: dict, agent_name: str = "arm-expert") -> tuple[dict, list[dict]]:
-    created = client.post("/api/episodes", json=body)
-    assert created.status_code == 201, created.text
-    episode = created.json()
-    agent = make_agent(agent_name)
-    agent.reset(episode["observation"])
-    observation, results = episode["observation"], []
-    while not (results and results[-1]["done"]):
-        result = client.post(f"/api/episodes/{episode['id']}/steps", json={"text": agent.act(observation)}).json()
-        observation = result["observation"]
-        results.append(result)
-    return episode, results
-
-
 @pytest.mark.parametrize(("task", "params"), SETTINGS, ids=[f"{t}-{p}" for t, p in SETTINGS])
 def test_expert_succeeds_over_fifty_seeds_with_every_turn_stored(client: TestClient, task: str, params: dict) -> None:
     wins = 0
     for seed in range(50):
-        episode, results = play(client, {"env": "arm", "task": task, "params": params, "seed": seed, "max_steps": 30})
-        wins += results[-1]["won"]
-        stored = client.get(f"/api/episodes/{episode['id']}").json()
-        assert [t["reply"] for t in stored["turns"]] == [r["observation"] for r in results]
-    assert wins >= 49
+        episode = RestEpisode(client, {"env": "arm", "task": task, "params": params, "seed": seed, "max_steps": 30})
+        played = rollout(make_agent("arm-expert"), episode)
+        wins += played.won
+        stored = client.get(f"/api/episodes/{episode.id}").json()
+        assert [t["reply"] for t in stored["turns"]] == [turn.step.observation for turn in played.turns]
+    assert wins == 50  # the README: "arm-expert succeeds on 100% of 50 seeds of every setting"
 
 
 def things(observation: str, kind: str, color: str) -> list[tuple[float, float]]:
@@ -56,7 +51,9 @@ def things(observation: str, kind: str, color: str) -> list[tuple[float, float]]
 
 
 def start_task1(client: TestClient, seed: int) -> tuple[int, str]:
-    episode = client.post("/api/episodes", json={"env": "arm", "task": "task1", "params": {"x": 4}, "seed": seed}).json()
+    episode = client.post(
+        "/api/episodes", json={"env": "arm", "task": "task1", "params": {"x": 4}, "seed": seed}
+    ).json()
     return episode["id"], episode["observation"]
 
 
@@ -69,7 +66,7 @@ def test_an_episode_worked_out_from_the_answer_succeeds_and_a_wrong_block_does_n
     answer = step(client, episode_id, "ask: Which red block should I move?")["observation"]
     rank = next(i for i, word in enumerate(ORDINALS) if f"The {word} red block from the left." == answer)
     reds = sorted(things(observation, "block", "red"), key=lambda p: p[1])  # smaller y is further left
-    (bx, by), = things(observation, "bowl", "green")
+    ((bx, by),) = things(observation, "bowl", "green")
     target = reds[rank]
     moved = step(client, episode_id, f"move_to({target[0]}, {target[1]}, {bx}, {by})")
     assert moved["won"] and moved["done"]

@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from starlette.websockets import WebSocketDisconnect
 from sqlalchemy import create_engine, text
+from starlette.websockets import WebSocketDisconnect
 
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
@@ -93,22 +93,37 @@ def test_a_question_waits_and_the_episode_refuses_other_steps_meanwhile(client: 
     assert client.get(f"/api/episodes/{episode['id']}").json()["turns"] == []
     # Other episodes are not held up by the person thinking.
     other = client.post("/api/episodes", json={"env": "alfworld", "seed": 5}).json()
-    assert client.post(f"/api/episodes/{other['id']}/steps", json={"text": "ask: where is the mug?"}).json()["actor"] == "model"
+    assert (
+        client.post(f"/api/episodes/{other['id']}/steps", json={"text": "ask: where is the mug?"}).json()["actor"]
+        == "model"
+    )
 
     with connected(client, volunteer) as socket:
         offered = socket.receive_json()
-        assert (offered["type"], offered["question_id"], offered["question"]) == ("question", question_id, "ask: where is the mug?")
+        assert (offered["type"], offered["question_id"], offered["question"]) == (
+            "question",
+            question_id,
+            "ask: where is the mug?",
+        )
         assert offered["task"] == episode["task"] and offered["dialogue"] == []
         room = HouseholdEpisodeCreate(env="alfworld").build_world()
         _, info = room.reset(seed=5)
-        assert offered["briefing"] == info["privileged"]["paragraph"]  # the room's true placement of objects
+        assert offered["briefing"] == info["privileged"]  # the room's true placement of objects
         socket.send_json({"type": "answer", "question_id": question_id, "text": "In the drawer."})
         assert socket.receive_json() == {"type": "answered", "question_id": question_id, "late": False, "answered": 1}
     answered = client.get(f"/api/questions/{question_id}")
     assert answered.status_code == 200
-    assert (answered.json()["observation"], answered.json()["actor"], answered.json()["index"]) == ("In the drawer.", "volunteer", 0)
+    assert (answered.json()["observation"], answered.json()["actor"], answered.json()["index"]) == (
+        "In the drawer.",
+        "volunteer",
+        0,
+    )
     [turn] = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
-    assert (turn["reply"], turn["actor"], turn["volunteer"]) == ("In the drawer.", "volunteer", volunteer["anonymous_id"])
+    assert (turn["reply"], turn["actor"], turn["volunteer"]) == (
+        "In the drawer.",
+        "volunteer",
+        volunteer["anonymous_id"],
+    )
     after = client.post(f"/api/episodes/{episode['id']}/steps", json={"text": "think: go on"})
     assert after.status_code == 200 and after.json()["index"] == 1 and after.json()["actor"] == "env"
     assert rows(database_url, "SELECT text, late FROM answers") == [("In the drawer.", False)]
@@ -166,10 +181,15 @@ def test_a_lapsed_lease_passes_the_question_on_and_the_late_answer_is_not_delive
         assert client.get(f"/api/questions/{question_id}").json()["observation"] == "In time."
     ended = rows(database_url, "SELECT ended FROM offers ORDER BY id")
     assert ended == [("expired",), ("answered",)]
-    assert rows(database_url, "SELECT text, late FROM answers ORDER BY id") == [("Too slow.", True), ("In time.", False)]
+    assert rows(database_url, "SELECT text, late FROM answers ORDER BY id") == [
+        ("Too slow.", True),
+        ("In time.", False),
+    ]
 
 
-def test_a_skip_goes_to_someone_else_first_and_back_only_when_nobody_else_is_free(client: TestClient, database_url: str) -> None:
+def test_a_skip_goes_to_someone_else_first_and_back_only_when_nobody_else_is_free(
+    client: TestClient, database_url: str
+) -> None:
     first, second = join(client), join(client)
     episode = start(client)
     question_id = ask(client, episode["id"]).json()["question_id"]
@@ -188,7 +208,7 @@ def test_a_skip_goes_to_someone_else_first_and_back_only_when_nobody_else_is_fre
 
 
 def test_the_human_model_answers_after_the_timeout(client: TestClient) -> None:
-    episode = start(client, answerer="volunteer_then_model", answer_timeout_s=0.3)
+    episode = start(client, answerer="volunteer_then_model", answer_timeout_s=1)
     started = time.monotonic()
     response = ask(client, episode["id"], wait=10)
     assert response.status_code == 200 and time.monotonic() - started < 8
@@ -207,7 +227,9 @@ def test_after_a_restart_the_question_comes_back_to_its_holder_or_goes_to_anothe
         question_id = ask(client, episode["id"]).json()["question_id"]
         with connected(client, holder) as socket:
             assert socket.receive_json()["question_id"] == question_id
-    with serving(database_url, volunteer_reconnect_s=30) as client:  # a new process: the world is rebuilt from the database
+    with serving(
+        database_url, volunteer_reconnect_s=30
+    ) as client:  # a new process: the world is rebuilt from the database
         with connected(client, holder) as socket:
             assert socket.receive_json()["question_id"] == question_id
             socket.send_json({"type": "answer", "question_id": question_id, "text": "Back again: the drawer."})
@@ -219,7 +241,9 @@ def test_after_a_restart_the_question_comes_back_to_its_holder_or_goes_to_anothe
     # The holder does not come back: after the grace, another volunteer has it.
     with serving(database_url) as client, connected(client, other) as socket:
         offered = socket.receive_json()
-        assert offered["question_id"] == second and [t["reply"] for t in offered["dialogue"]] == ["Back again: the drawer."]
+        assert offered["question_id"] == second and [t["reply"] for t in offered["dialogue"]] == [
+            "Back again: the drawer."
+        ]
     ended = rows(database_url, f"SELECT ended FROM offers WHERE question_id = {second} ORDER BY id")
     assert ended == [("disconnected",), (None,)]  # still held: its holder left as the server stopped
 
@@ -231,7 +255,12 @@ def test_the_event_stream_pushes_every_turn_question_and_answer(client: TestClie
     with client.websocket_connect(f"/api/episodes/{episode['id']}/events") as events:
         assert events.receive_json()["text"] == "think: first"  # what was stored before connecting comes first
         question_id = ask(client, episode["id"]).json()["question_id"]
-        assert events.receive_json() == {"type": "question", "question_id": question_id, "index": 1, "text": "ask: where is the mug?"}
+        assert events.receive_json() == {
+            "type": "question",
+            "question_id": question_id,
+            "index": 1,
+            "text": "ask: where is the mug?",
+        }
         with connected(client, volunteer) as socket:
             socket.receive_json()
             socket.send_json({"type": "answer", "question_id": question_id, "text": "Right here."})
@@ -239,7 +268,10 @@ def test_the_event_stream_pushes_every_turn_question_and_answer(client: TestClie
         assert events.receive_json() == {"type": "answer", "question_id": question_id, "index": 1, "actor": "volunteer"}
         turn = events.receive_json()
         assert (turn["type"], turn["reply"], turn["question_id"], turn["volunteer"]) == (
-            "turn", "Right here.", question_id, volunteer["anonymous_id"],
+            "turn",
+            "Right here.",
+            question_id,
+            volunteer["anonymous_id"],
         )
     with pytest.raises(WebSocketDisconnect), client.websocket_connect("/api/episodes/999999/events") as missing:
         missing.receive_json()
@@ -254,13 +286,17 @@ def test_an_arm_question_is_briefed_with_the_hidden_facts_and_counted_once(clien
             pending = ask(client, created["id"], f"ask: what colour does base {base} want?")
             assert pending.status_code == 202
             offered = socket.receive_json()
-            assert f"Base {base} (" in offered["briefing"] and " block." in offered["briefing"]
+            assert f"The # {base} base wants the " in offered["briefing"]
             socket.send_json({"type": "answer", "question_id": offered["question_id"], "text": "Blue."})
             got = socket.receive_json()
             assert got.get("late") is False, got
     refused = ask(client, created["id"], "ask: what colour does base 3 want?")
     assert refused.status_code == 200 and refused.json()["actor"] == "env"  # the world's own refusal, no question
-    assert [t["actor"] for t in client.get(f"/api/episodes/{created['id']}").json()["turns"]] == ["volunteer", "volunteer", "env"]
+    assert [t["actor"] for t in client.get(f"/api/episodes/{created['id']}").json()["turns"]] == [
+        "volunteer",
+        "volunteer",
+        "env",
+    ]
 
 
 def test_consent_is_required(client: TestClient) -> None:
@@ -279,9 +315,9 @@ def test_in_the_ambiguous_variant_the_volunteer_is_told_which_instance_is_wanted
     episode = start(client, variant="ambiguous")
     room = HouseholdEpisodeCreate(env="alfworld", variant="ambiguous").build_world()
     _, info = room.reset(seed=5)
-    [wanted] = info["privileged"]["wanted"]
+    wanted = info["privileged"].split(" You are looking for ")[1].removesuffix(".")
     ask(client, episode["id"], "ask: which one do you want?")
     with connected(client, volunteer) as socket:
         briefing = socket.receive_json()["briefing"]
-    assert briefing == f"{info['privileged']['paragraph']}\nYou are looking for {wanted}."
+    assert briefing == info["privileged"] and briefing.endswith(f"You are looking for {wanted}.")
     assert wanted not in episode["observation"].split("Your task is to:")[1]

@@ -50,7 +50,9 @@ def start_episode(base: str, **options: Any) -> dict[str, Any]:
 
 
 def ask(base: str, episode_id: int, question: str, wait: float) -> httpx.Response:
-    return httpx.post(f"{base}/api/episodes/{episode_id}/steps", params={"wait": wait}, json={"text": question}, timeout=wait + 10)
+    return httpx.post(
+        f"{base}/api/episodes/{episode_id}/steps", params={"wait": wait}, json={"text": question}, timeout=wait + 10
+    )
 
 
 @contextmanager
@@ -74,7 +76,7 @@ def offers(database: str) -> list[tuple[int, str | None]]:
 
 
 def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(database) -> None:
-    hostile = 'ask: where is the <img src=x onerror="document.title=\'pwned\'"><b>mug</b>?'
+    hostile = "ask: where is the <img src=x onerror=\"document.title='pwned'\"><b>mug</b>?"
     with running_server(database, settings=FAST) as base, chromium_browser() as browser:
         page = join(browser, base, name="Ann")
         assert page.inner_text("#answered") == "0"
@@ -84,7 +86,9 @@ def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(data
             assert page.inner_text("#asked") == hostile.removeprefix("ask: ")
             assert page.inner_text("#task") == episode["task"]
             briefing = page.inner_text("#briefing")
-            assert " is in " in briefing and briefing not in episode["observation"]  # the room's placement, hidden from the agent
+            assert (
+                " is in " in briefing and briefing not in episode["observation"]
+            )  # the room's placement, hidden from the agent
             assert page.query_selector("#question img") is None and page.query_selector("#question b") is None
             ARTIFACTS.mkdir(exist_ok=True)
             page.screenshot(path=str(ARTIFACTS / "volunteer-question.png"), full_page=True)
@@ -95,7 +99,10 @@ def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(data
         assert response.status_code == 200, response.text
         result = response.json()
         assert (result["observation"], result["actor"], result["kind"], result["index"]) == (
-            "It is in <i>cabinet 2</i>.", "volunteer", "ask", 0,
+            "It is in <i>cabinet 2</i>.",
+            "volunteer",
+            "ask",
+            0,
         )
         page.wait_for_function("document.getElementById('answered').textContent === '1'")
         assert page.title() != "pwned"
@@ -195,7 +202,9 @@ def test_a_question_pending_across_a_restart_comes_back_to_its_volunteer(databas
             page.wait_for_selector(QUESTION_SHOWN)
         page.wait_for_function("document.getElementById('status').textContent.includes('reconnecting')")
         with running_server(database, port=port, settings={"ASKLOOP_VOLUNTEER_RECONNECT_S": "30"}) as base:
-            page.wait_for_function("document.getElementById('status').textContent.startsWith('Connected')", timeout=15_000)
+            page.wait_for_function(
+                "document.getElementById('status').textContent.startsWith('Connected')", timeout=15_000
+            )
             page.wait_for_selector(QUESTION_SHOWN)
             assert "book" in page.inner_text("#asked")
             page.get_by_label("Your answer").fill("On the desk.")

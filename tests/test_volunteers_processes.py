@@ -33,23 +33,33 @@ def receive(socket: Any) -> dict[str, Any]:
 def test_a_question_asked_through_one_process_is_answered_through_the_other(shared_database: str) -> None:
     with running_server(shared_database) as asked_here, running_server(shared_database) as answered_there:
         version = httpx.get(f"{answered_there}/api/volunteers/consent").json()["version"]
-        volunteer = httpx.post(f"{answered_there}/api/volunteers", json={"consent": True, "consent_version": version}).json()
+        volunteer = httpx.post(
+            f"{answered_there}/api/volunteers", json={"consent": True, "consent_version": version}
+        ).json()
         with connect(answered_there.replace("http", "ws") + "/api/volunteers/socket") as socket:
             socket.send(json.dumps({"type": "hello", "session": volunteer["session"]}))
             assert receive(socket)["type"] == "welcome"
-            episode = httpx.post(f"{asked_here}/api/episodes", json={"env": "alfworld", "seed": 9, "answerer": "volunteer"}).json()
+            episode = httpx.post(
+                f"{asked_here}/api/episodes", json={"env": "alfworld", "seed": 9, "answerer": "volunteer"}
+            ).json()
             got: dict[str, httpx.Response] = {}
 
             def ask() -> None:
                 got["response"] = httpx.post(
-                    f"{asked_here}/api/episodes/{episode['id']}/steps", params={"wait": 30},
-                    json={"text": "ask: where is the soap?"}, timeout=40,
+                    f"{asked_here}/api/episodes/{episode['id']}/steps",
+                    params={"wait": 30},
+                    json={"text": "ask: where is the soap?"},
+                    timeout=40,
                 )
 
             asking = threading.Thread(target=ask)
             asking.start()
             offered = receive(socket)
-            assert (offered["type"], offered["episode_id"], offered["question"]) == ("question", episode["id"], "ask: where is the soap?")
+            assert (offered["type"], offered["episode_id"], offered["question"]) == (
+                "question",
+                episode["id"],
+                "ask: where is the soap?",
+            )
             socket.send(json.dumps({"type": "answer", "question_id": offered["question_id"], "text": "By the sink."}))
             assert receive(socket)["late"] is False
             asking.join(timeout=40)

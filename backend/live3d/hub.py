@@ -36,6 +36,7 @@ from askloop.backend.live3d.player import UPDATE_HZ, Loop, duration
 from askloop.backend.live3d.viewer import Viewer
 from askloop.backend.services import store
 from askloop.backend.services.episodes import Pacing, stored_options
+from askloop.sim.arm import ArmWorld
 from askloop.sim.arm.motion import decode, encode
 
 REAP_EVERY = 0.25  # seconds
@@ -163,12 +164,13 @@ class Live3DHub:
 
     def _rebuild(self, episode_id: int) -> tuple[Viewer | None, list[bytes], bool, bool]:
         with self._sessions() as session:
-            if (state := store.read_stored(session, episode_id, motion=True)) is None or state.env != "arm":
+            if (state := store.read_stored(session, episode_id, motion=True, env="arm")) is None:
                 return None, [], False, False
         blobs = [turn.motion for turn in state.turns if turn.motion is not None]
         running = state.running
         options = stored_options(state)
         world = options.build_world()
+        assert isinstance(world, ArmWorld), "read_stored(env='arm') gives only arm episodes"
         world.reset(seed=state.seed)
         motions = [decode(blob) for blob in blobs]
         initial = world.snapshot()
@@ -178,7 +180,9 @@ class Live3DHub:
                 viewer.player.enqueue(motion)
         else:
             loop = Loop(initial, motions)
-            viewer = Viewer(episode_id, world.model, initial, highlight=world.highlight(), mode="replay", loop=loop, rate=self.rate)
+            viewer = Viewer(
+                episode_id, world.model, initial, highlight=world.highlight(), mode="replay", loop=loop, rate=self.rate
+            )
         log.info("live3d: rebuilt episode %s (%d moves, %.1f s)", episode_id, len(motions), sum(map(duration, motions)))
         return viewer, blobs, running, getattr(options, "pace", "fast") == "realtime"
 
@@ -235,7 +239,9 @@ class Live3DHub:
                 if viewer.connections > 0:
                     continue
                 replay_idle = viewer.mode == "replay" and now - viewer.last_seen > self.idle_timeout
-                live_idle = viewer.mode == "live" and now - viewer.last_seen > self.idle_episode_s and viewer.player.idle
+                live_idle = (
+                    viewer.mode == "live" and now - viewer.last_seen > self.idle_episode_s and viewer.player.idle
+                )
                 if replay_idle or live_idle:
                     del self._viewers[episode_id]
                     self._realtime.discard(episode_id)

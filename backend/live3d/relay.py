@@ -24,6 +24,7 @@ import hashlib
 import hmac
 import logging
 from typing import Any
+from urllib.parse import quote
 
 import httpx
 import websockets
@@ -32,7 +33,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect
 
-from askloop.backend.api.deps import EpisodeId
+from askloop.backend.api.deps import EpisodeId, errors
 from askloop.backend.live3d.bridge import Layer
 from askloop.backend.live3d.hub import Live3DHub
 from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
@@ -64,7 +65,9 @@ def _authorized(connection: Request | WebSocket) -> bool:
 
 
 def _not_found(episode_id: int) -> JSONResponse:
-    return JSONResponse(status_code=404, content={"detail": f"episode {episode_id} has no 3D view (no such arm episode)"})
+    return JSONResponse(
+        status_code=404, content={"detail": f"episode {episode_id} has no 3D view (no such arm episode)"}
+    )
 
 
 def _unauthorized() -> JSONResponse:
@@ -75,7 +78,7 @@ def _unauthorized() -> JSONResponse:
     )
 
 
-@router.get("/api/live3d/{episode_id}")
+@router.get("/api/live3d/{episode_id}", responses=errors(422, 500))
 async def live3d_status(episode_id: EpisodeId, request: Request) -> dict[str, Any]:
     """What the 3D hub holds for an episode: its viewer's mode, public port and connections."""
     return _hub(request).status(episode_id)
@@ -90,11 +93,13 @@ async def _proxy(request: Request, episode_id: int, path: str, layer: Layer) -> 
         try:
             port = await run_in_threadpool(viewer.port, layer)
             headers = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
-            async with httpx.AsyncClient() as client:
-                async with client.stream("GET", f"http://127.0.0.1:{port}/{path}", headers=headers) as upstream:
-                    body = b"".join([chunk async for chunk in upstream.aiter_raw()])
-                    kept = {k: v for k, v in upstream.headers.items() if k.lower() in _HOP_HEADERS}
-                    return Response(body, status_code=upstream.status_code, headers=kept)
+            url = f"http://127.0.0.1:{port}/{quote(path)}"
+            async with httpx.AsyncClient() as client, client.stream("GET", url, headers=headers) as upstream:
+                if upstream.status_code == 404:
+                    return JSONResponse(status_code=404, content={"detail": f"the 3D view has no file {path!r}"})
+                body = b"".join([chunk async for chunk in upstream.aiter_raw()])
+                kept = {k: v for k, v in upstream.headers.items() if k.lower() in _HOP_HEADERS}
+                return Response(body, status_code=upstream.status_code, headers=kept)
         except (httpx.TransportError, ViewerClosedError):
             continue
     return JSONResponse(status_code=503, content={"detail": f"the 3D viewer of episode {episode_id} is restarting"})
@@ -112,7 +117,10 @@ async def researcher_page_redirect(episode_id: EpisodeId, request: Request) -> R
     return RedirectResponse(f"/viser/{episode_id}/researcher/{query}", status_code=307)
 
 
-@router.get("/viser/{episode_id}/researcher/{path:path}")
+_PAGE: dict[int | str, dict[str, Any]] = {200: {"description": "A file of viser's web client.", "content": {"*/*": {}}}}
+
+
+@router.get("/viser/{episode_id}/researcher/{path:path}", responses={**_PAGE, **errors(401, 404, 422, 500, 503)})
 async def researcher_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
     """The researcher layer of an episode's 3D view (needs the researcher token)."""
     if not _authorized(request):
@@ -124,7 +132,7 @@ async def researcher_page(episode_id: EpisodeId, path: str, request: Request) ->
     return response
 
 
-@router.get("/viser/{episode_id}/{path:path}")
+@router.get("/viser/{episode_id}/{path:path}", responses={**_PAGE, **errors(404, 422, 500, 503)})
 async def viewer_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
     """An episode's live 3D view (or the replay of a finished one): viser's web client."""
     return await _proxy(request, episode_id, path, "public")
@@ -162,7 +170,7 @@ async def _relay(websocket: WebSocket, episode_id: int, layer: Layer) -> None:
             port = await run_in_threadpool(viewer.port, layer)
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{port}",
-                subprotocols=websocket.scope.get("subprotocols") or None,  # type: ignore[arg-type]
+                subprotocols=websocket.scope.get("subprotocols") or None,
                 max_size=None,
                 compression=None,
                 open_timeout=5,
@@ -205,7 +213,9 @@ async def _pump(websocket: WebSocket, upstream: websockets.ClientConnection, vie
         for task in tasks:
             task.cancel()
         for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, websockets.ConnectionClosed, RuntimeError, OSError):
+            with contextlib.suppress(
+                asyncio.CancelledError, WebSocketDisconnect, websockets.ConnectionClosed, RuntimeError, OSError
+            ):
                 await task
         with contextlib.suppress(RuntimeError, WebSocketDisconnect):  # the client may be gone already
             await websocket.close(code=1012 if viewer.closed else 1000)

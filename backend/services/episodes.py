@@ -23,14 +23,15 @@ from typing import Any, Literal, Protocol, Self, TypeVar
 from sqlalchemy import Connection
 from sqlalchemy.orm import Session
 
+from askloop import sim
 from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import StepResult
 from askloop.backend.services import question_store, store
-from askloop.backend.services.briefing import briefing
 from askloop.backend.services.store import StoredEpisode, TurnRow
 from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError, options_for
-from askloop.sim.core import AskingEnv
+from askloop.sim.core import Answerer, AskingEnv, replaying
+from askloop.sim.registry import TurnLimit
 
 log = logging.getLogger("askloop")
 Result = TypeVar("Result")
@@ -99,13 +100,14 @@ class _DeferredAsk:
 class _CaptureQuestion:
     """Stands in for the answerer during one step: notes that a question reached it, and how the model would be asked."""
 
-    def __init__(self, env: AskingEnv) -> None:
-        self.env = env
-        self.original = env.answerer
-        self.asked: tuple[tuple[Any, ...], dict[str, Any]] | None = None
+    def __init__(self, env: TurnLimit) -> None:
+        assert isinstance(env.env, AskingEnv)
+        self.env = env.env
+        self.original = env.env.answerer
+        self.asked: tuple[str, str] | None = None
 
-    def __call__(self, *args: Any, **kwargs: Any) -> str:
-        self.asked = (args, kwargs)
+    def __call__(self, question: str, facts: str) -> str:
+        self.asked = (question, facts)
         return ""
 
     def __enter__(self) -> Self:
@@ -117,8 +119,7 @@ class _CaptureQuestion:
 
     def model(self) -> str:
         assert self.asked is not None
-        args, kwargs = self.asked
-        return self.original(*args, **kwargs)
+        return self.original(*self.asked)
 
 
 class EpisodeObserver(Protocol):
@@ -129,7 +130,7 @@ class EpisodeObserver(Protocol):
     be quick: what the response should wait for, it returns as a ``Pacing``.
     """
 
-    def started(self, episode_id: int, env: AskingEnv, options: Any) -> None: ...
+    def started(self, episode_id: int, env: TurnLimit, options: Any) -> None: ...
 
     def stepped(self, episode_id: int, info: dict[str, Any]) -> Pacing | None: ...
 
@@ -140,14 +141,14 @@ class EpisodeObserver(Protocol):
 class LiveEpisode:
     """A running episode in memory: its world (None until rebuilt from the database) and the lock its turns take."""
 
-    env: AskingEnv | None = None
+    env: TurnLimit | None = None
     options: HouseholdEpisodeCreate | ArmEpisodeCreate | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
     used: float = field(default_factory=time.monotonic)
     retired: bool = False
+    """Dropped from memory (finished, idle, or its world moved on without the turn being stored): ask again."""
     deferred: _DeferredAsk | None = None
     """The pending question's turn, when a volunteer answers and the world has taken it."""
-    """Dropped from memory (finished, idle, or its world moved on without the turn being stored): ask again."""
 
 
 class EpisodeService:
@@ -169,7 +170,9 @@ class EpisodeService:
         with self._guard:
             return len(self._live)
 
-    def create(self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate) -> tuple[Episode, dict[str, Any]]:
+    def create(
+        self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate
+    ) -> tuple[Episode, dict[str, Any]]:
         """Build the world, store the episode, and return it with the first step's info."""
         self.evict_idle()
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
@@ -207,9 +210,13 @@ class EpisodeService:
         """Take one turn and commit it; a volunteer's question is committed as pending and returned as such."""
         return self._locked_turn(session, episode_id, partial(self._take_turn, session, episode_id, text=text))
 
-    def answer(self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim) -> StepResult | None:
+    def answer(
+        self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim
+    ) -> StepResult | None:
         """Complete a pending question's turn with ``reply`` and commit it with ``claim``; None if it was answered already."""
-        return self._locked_turn(session, question.episode_id, partial(self._answer_turn, session, question, reply, claim))
+        return self._locked_turn(
+            session, question.episode_id, partial(self._answer_turn, session, question, reply, claim)
+        )
 
     def _locked_turn(
         self, session: Session, episode_id: int, turn: Callable[[LiveEpisode], tuple[Any, dict[str, Any]]]
@@ -237,7 +244,10 @@ class EpisodeService:
                     return result  # a pending question, or an answer that came second: no turn stored
                 if result.done:
                     self._retire(episode_id, live)
-                pacing = [_after_stored(episode_id, partial(o.stepped, episode_id, info)) for o in self.observers]
+                pacing = [
+                    _after_stored(episode_id, partial(observer.stepped, episode_id, info))
+                    for observer in self.observers
+                ]
                 if result.done:
                     self._notify(episode_id, lambda observer: observer.finished(episode_id))
                 break
@@ -258,16 +268,19 @@ class EpisodeService:
 
     def evict_idle(self) -> None:
         """Drop the worlds of episodes that have had no turn for ``idle_s`` seconds."""
-        cutoff = time.monotonic() - self.idle_s
+        now = time.monotonic()
         with self._guard:
-            for episode_id, live in list(self._live.items()):
-                if live.used > cutoff:
-                    break
-                if not live.lock.acquire(blocking=False):
-                    continue  # a turn is being taken: it is not idle
-                live.retired = True
-                live.lock.release()
-                del self._live[episode_id]
+            while self._live:
+                episode_id, live = next(iter(self._live.items()))  # the least recently used
+                if now - live.used <= self.idle_s:
+                    return
+                if live.lock.acquire(blocking=False):
+                    live.retired = True
+                    live.lock.release()
+                    del self._live[episode_id]
+                else:  # a long turn is being taken: it is not idle
+                    live.used = now
+                    self._live.move_to_end(episode_id)
 
     def _take_turn(
         self, session: Session, episode_id: int, live: LiveEpisode, *, text: str
@@ -283,10 +296,19 @@ class EpisodeService:
         if capture.asked is None:  # not a question, or one the world refused itself
             return self._store_turn(session, episode_id, live, text, index, outcome, actor="env")
         timeout = getattr(live.options, "answer_timeout_s", None)
-        model_after = utcnow() + timedelta(seconds=timeout) if live.options.answerer == "volunteer_then_model" and timeout else None
+        model_after = (
+            utcnow() + timedelta(seconds=timeout)
+            if live.options.answerer == "volunteer_then_model" and timeout
+            else None
+        )
         try:
             question_id = question_store.add_question(
-                session, episode_id=episode_id, index=index, text=text, briefing=briefing(outcome[4]), model_after=model_after
+                session,
+                episode_id=episode_id,
+                index=index,
+                text=text,
+                briefing=outcome[4]["privileged"],
+                model_after=model_after,
             )
         except BaseException:
             session.rollback()
@@ -311,16 +333,34 @@ class EpisodeService:
         _, reward, terminated, truncated, info = deferred.outcome
         answered = (text, reward, terminated, truncated, info)
         result, info = self._store_turn(
-            session, question.episode_id, live, question.text, question.index, answered, actor=reply.actor,
-            volunteer=reply.volunteer, claim=claim, asked_at=question.created_at,
+            session,
+            question.episode_id,
+            live,
+            question.text,
+            question.index,
+            answered,
+            actor=reply.actor,
+            volunteer=reply.volunteer,
+            claim=claim,
+            asked_at=question.created_at,
         )
         if result is None:  # answered elsewhere meanwhile: this world took a turn that is not stored
             self._retire(question.episode_id, live)
         return result, info
 
     def _store_turn(
-        self, session: Session, episode_id: int, live: LiveEpisode, text: str, index: int, outcome: TurnOutcome, *,
-        actor: str, volunteer: str | None = None, claim: Claim | None = None, asked_at: datetime | None = None,
+        self,
+        session: Session,
+        episode_id: int,
+        live: LiveEpisode,
+        text: str,
+        index: int,
+        outcome: TurnOutcome,
+        *,
+        actor: str,
+        volunteer: str | None = None,
+        claim: Claim | None = None,
+        asked_at: datetime | None = None,
     ) -> tuple[Any, dict[str, Any]]:
         created = asked_at or utcnow()
         observation, reward, terminated, truncated, info = outcome
@@ -375,7 +415,9 @@ class EpisodeService:
                 live = self._live[episode_id] = LiveEpisode()
             return live
 
-    def _restore(self, session: Session, episode_id: int) -> tuple[AskingEnv, HouseholdEpisodeCreate | ArmEpisodeCreate]:
+    def _restore(
+        self, session: Session, episode_id: int
+    ) -> tuple[TurnLimit, HouseholdEpisodeCreate | ArmEpisodeCreate]:
         """Rebuild a live world by replaying its stored turns (the stored answers, not asked again)."""
         stored = store.read_stored(session, episode_id)
         if stored is None:
@@ -383,11 +425,10 @@ class EpisodeService:
         if not stored.running:
             raise EpisodeFinishedError(episode_id, stored.outcome)
         options = stored_options(stored)
-        answers = iter([t.reply for t in stored.turns if t.kind == "ask" and t.actor != "env"])
-        env, _, _ = _start(options, stored.seed, answerer=lambda _question: next(answers))
+        answers = [t.reply for t in stored.turns if t.kind == "ask" and t.actor != "env"]
+        env, _, _ = _start(options, stored.seed, answerer=replaying(answers, sim.spec(stored.env).default_answerer()))
         for turn in stored.turns:
             env.step(turn.text)
-        env.answerer = env.world.answer
         return env, options
 
     def get(self, session: Session, episode_id: int, *, motion: bool = False) -> Episode:
@@ -398,9 +439,16 @@ class EpisodeService:
         return episode
 
     def page(
-        self, session: Session, *, env: str | None, status: str | None, limit: int, offset: int
+        self,
+        session: Session,
+        *,
+        env: str | None,
+        status: str | None,
+        limit: int,
+        offset: int,
+        agent: str | None = None,
     ) -> tuple[list[Episode], int]:
-        return store.page_episodes(session, env=env, status=status, limit=limit, offset=offset)
+        return store.page_episodes(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
 
 
 def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:
@@ -418,11 +466,10 @@ def stored_options(stored: StoredEpisode) -> HouseholdEpisodeCreate | ArmEpisode
 
 
 def _start(
-    options: HouseholdEpisodeCreate | ArmEpisodeCreate, seed: int, answerer: Any = None
-) -> tuple[AskingEnv, str, dict[str, Any]]:
+    options: HouseholdEpisodeCreate | ArmEpisodeCreate, seed: int, answerer: Answerer | None = None
+) -> tuple[TurnLimit, str, dict[str, Any]]:
     try:
-        world = options.build_world()
-        env = AskingEnv(world, answerer=answerer, max_turns=options.max_steps)
+        env = options.make_env(answerer)
         observation, info = env.reset(seed=seed)
     except ValueError as error:
         raise InvalidWorldError(str(error)) from None

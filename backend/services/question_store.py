@@ -11,9 +11,9 @@ import hashlib
 import secrets
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import Connection, and_, func, insert, select, update
+from sqlalchemy import Connection, CursorResult, Table, and_, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer, VolunteerConnection, utcnow
@@ -54,7 +54,15 @@ class OfferRow:
 
 def _question(row: Question) -> QuestionRow:
     return QuestionRow(
-        row.id, row.episode_id, row.index, row.text, row.briefing, row.status, row.model_after, row.result, row.created_at
+        row.id,
+        row.episode_id,
+        row.index,
+        row.text,
+        row.briefing,
+        row.status,
+        row.model_after,
+        row.result,
+        row.created_at,
     )
 
 
@@ -99,14 +107,18 @@ def open_connection(session: Session, volunteer_id: int) -> int:
 
 def close_connection_only(session: Session, connection_id: int) -> None:
     """Record the end of a connection that a newer one of the same session had replaced."""
-    session.execute(update(VolunteerConnection).where(VolunteerConnection.id == connection_id).values(disconnected_at=utcnow()))
+    session.execute(
+        update(VolunteerConnection).where(VolunteerConnection.id == connection_id).values(disconnected_at=utcnow())
+    )
     session.commit()
 
 
 def close_connection(session: Session, connection_id: int, volunteer_id: int) -> None:
     """Record the end of a connection; the holder's open lease then runs out after the grace period."""
     now = utcnow()
-    session.execute(update(VolunteerConnection).where(VolunteerConnection.id == connection_id).values(disconnected_at=now))
+    session.execute(
+        update(VolunteerConnection).where(VolunteerConnection.id == connection_id).values(disconnected_at=now)
+    )
     session.execute(update(Offer).where(Offer.volunteer_id == volunteer_id, Offer.ended.is_(None)).values(left_at=now))
     session.commit()
 
@@ -119,7 +131,12 @@ def add_question(
 ) -> int:
     """Commit a pending question and return its id."""
     question = Question(
-        episode_id=episode_id, index=index, text=text, briefing=briefing, status="pending", model_after=model_after,
+        episode_id=episode_id,
+        index=index,
+        text=text,
+        briefing=briefing,
+        status="pending",
+        model_after=model_after,
         created_at=utcnow(),
     )
     session.add(question)
@@ -155,7 +172,12 @@ def next_model_time(session: Session) -> datetime | None:
 
 
 def claim(
-    connection: Connection, question_id: int, result: dict[str, Any], *, offer_id: int | None, answer: dict[str, Any] | None
+    connection: Connection,
+    question_id: int,
+    result: dict[str, Any],
+    *,
+    offer_id: int | None,
+    answer: dict[str, Any] | None,
 ) -> bool:
     """Mark the question answered with ``result`` (and the offer and answer with it) if it still waits; else False."""
     now = utcnow()
@@ -174,23 +196,32 @@ def claim(
             return False
     # Any other lease on it ends with the question (the human model answered in time's place).
     connection.execute(
-        update(Offer).where(Offer.question_id == question_id, Offer.ended.is_(None)).values(ended="expired", ended_at=now)
+        update(Offer)
+        .where(Offer.question_id == question_id, Offer.ended.is_(None))
+        .values(ended="expired", ended_at=now)
     )
     if answer is not None:
-        connection.execute(insert(Answer.__table__), [{**answer, "question_id": question_id, "late": False, "created_at": now}])
+        connection.execute(
+            insert(cast(Table, Answer.__table__)),
+            [{**answer, "question_id": question_id, "late": False, "created_at": now}],
+        )
     return True
 
 
 def add_late_answer(session: Session, *, question_id: int, volunteer_id: int, text: str, seconds: float) -> None:
     """Keep an answer that is not delivered (the lease was not the volunteer's, or the question was answered)."""
-    session.add(Answer(question_id=question_id, volunteer_id=volunteer_id, text=text, seconds_to_answer=seconds, late=True))
+    session.add(
+        Answer(question_id=question_id, volunteer_id=volunteer_id, text=text, seconds_to_answer=seconds, late=True)
+    )
     session.commit()
 
 
 def dialogue(session: Session, episode_id: int) -> tuple[str, list[dict[str, str]]]:
     """The episode's task and its turns so far (what the agent said and what it was told)."""
     task = session.scalar(select(Episode.task).where(Episode.id == episode_id)) or ""
-    turns = session.execute(select(Turn.text, Turn.reply).where(Turn.episode_id == episode_id).order_by(Turn.index)).all()
+    turns = session.execute(
+        select(Turn.text, Turn.reply).where(Turn.episode_id == episode_id).order_by(Turn.index)
+    ).all()
     return task, [{"text": t.text, "reply": t.reply} for t in turns]
 
 
@@ -233,8 +264,11 @@ def came_back(session: Session, offer_id: int) -> None:
 def end_offer(session: Session, offer_id: int, how: str) -> bool:
     """End an open offer (``skipped``, ``expired``, ``disconnected``); False if it had already ended."""
     assert how in OFFER_ENDS
-    ended = session.execute(
-        update(Offer).where(Offer.id == offer_id, Offer.ended.is_(None)).values(ended=how, ended_at=utcnow())
+    ended = cast(
+        CursorResult[Any],
+        session.execute(
+            update(Offer).where(Offer.id == offer_id, Offer.ended.is_(None)).values(ended=how, ended_at=utcnow())
+        ),
     )
     session.commit()
     return ended.rowcount == 1
@@ -243,7 +277,9 @@ def end_offer(session: Session, offer_id: int, how: str) -> bool:
 def close_all_connections(session: Session) -> None:
     """At the start of the only server process: no volunteer is connected, whatever the rows say after a crash."""
     now = utcnow()
-    session.execute(update(VolunteerConnection).where(VolunteerConnection.disconnected_at.is_(None)).values(disconnected_at=now))
+    session.execute(
+        update(VolunteerConnection).where(VolunteerConnection.disconnected_at.is_(None)).values(disconnected_at=now)
+    )
     session.commit()
 
 
@@ -258,7 +294,9 @@ def leave_unconnected(session: Session) -> None:
     session.commit()
 
 
-def previous_offers(session: Session, question_id: int, volunteer_ids: list[int]) -> dict[int, tuple[int, datetime]]:
+def previous_offers(
+    session: Session, question_id: int, volunteer_ids: list[int]
+) -> dict[int, tuple[int, datetime | None]]:
     """For each volunteer who was offered this question before: how many times, and when it last ended."""
     query = (
         select(Offer.volunteer_id, func.count(), func.max(Offer.ended_at))

@@ -223,7 +223,9 @@ class QuestionDesk:
 
     # -- volunteers ---------------------------------------------------------------------------
 
-    async def connect(self, volunteer_id: int, anonymous_id: str, link: VolunteerLink, welcome: dict[str, Any]) -> Connected:
+    async def connect(
+        self, volunteer_id: int, anonymous_id: str, link: VolunteerLink, welcome: dict[str, Any]
+    ) -> Connected:
         """Register a volunteer's socket and send ``welcome`` on it; they get back the question they held, if still theirs.
 
         The volunteer is among those questions may go to from the moment ``welcome`` is sent.

@@ -11,9 +11,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import Connection, func, insert, select, update
+from sqlalchemy import Connection, Table, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
 from askloop.backend.models import Episode, Turn
@@ -81,8 +81,8 @@ def append_turn(
     False nothing is written and this returns False.
     """
     row = vars(turn)
-    insert_turn = insert(Turn.__table__)
-    engine = session.get_bind()
+    insert_turn = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table
+    engine = session.get_bind().engine
     if claim is not None or turn.reward or outcome is not None:
         changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward}
         if outcome is not None:
@@ -117,12 +117,14 @@ def read_episode(session: Session, episode_id: int, *, motion: bool = False) -> 
     return session.scalars(query).one_or_none()
 
 
-def read_stored(session: Session, episode_id: int, *, motion: bool = False) -> StoredEpisode | None:
-    """An episode as a replay needs it (without the motion blobs unless ``motion``), or None."""
-    episode = session.execute(
-        select(Episode.env, Episode.seed, Episode.config, Episode.answerer, Episode.status, Episode.outcome)
-        .where(Episode.id == episode_id)
-    ).one_or_none()
+def read_stored(
+    session: Session, episode_id: int, *, motion: bool = False, env: str | None = None
+) -> StoredEpisode | None:
+    """An episode as a replay needs it (its motion blobs only if ``motion``); None if there is none (in ``env``)."""
+    query = select(Episode.env, Episode.seed, Episode.config, Episode.answerer, Episode.status, Episode.outcome).where(
+        Episode.id == episode_id
+    )
+    episode = session.execute(query.where(Episode.env == env) if env else query).one_or_none()
     if episode is None:
         return None
     columns = [Turn.kind, Turn.text, Turn.reply, Turn.actor] + ([Turn.motion] if motion else [])
@@ -135,12 +137,12 @@ def read_stored(session: Session, episode_id: int, *, motion: bool = False) -> S
         answerer=episode.answerer,
         status=episode.status,
         outcome=episode.outcome,
-        turns=[StoredTurn(*turn) for turn in turns],
+        turns=[StoredTurn(**turn._asdict()) for turn in turns],
     )
 
 
 def page_episodes(
-    session: Session, *, env: str | None, status: str | None, limit: int, offset: int
+    session: Session, *, env: str | None, status: str | None, agent: str | None = None, limit: int, offset: int
 ) -> tuple[list[Episode], int]:
     """A page of episodes, newest first, and how many match."""
     query = select(Episode)
@@ -148,6 +150,8 @@ def page_episodes(
         query = query.where(Episode.env == env)
     if status:
         query = query.where(Episode.status == status)
+    if agent is not None:
+        query = query.where(Episode.agent == agent)
     total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
     items = session.scalars(query.order_by(Episode.id.desc()).limit(limit).offset(offset)).all()
     return list(items), total

@@ -33,14 +33,18 @@ def upgrade() -> None:
     op.create_table(
         "volunteer_connections",
         sa.Column("id", sa.Integer(), primary_key=True),
-        sa.Column("volunteer_id", sa.Integer(), sa.ForeignKey("volunteers.id", ondelete="CASCADE"), nullable=False, index=True),
+        sa.Column(
+            "volunteer_id", sa.Integer(), sa.ForeignKey("volunteers.id", ondelete="CASCADE"), nullable=False, index=True
+        ),
         sa.Column("connected_at", sa.DateTime(timezone=True), nullable=False),
         sa.Column("disconnected_at", sa.DateTime(timezone=True), nullable=True),
     )
     op.create_table(
         "questions",
         sa.Column("id", sa.Integer(), primary_key=True),
-        sa.Column("episode_id", sa.Integer(), sa.ForeignKey("episodes.id", ondelete="CASCADE"), nullable=False, index=True),
+        sa.Column(
+            "episode_id", sa.Integer(), sa.ForeignKey("episodes.id", ondelete="CASCADE"), nullable=False, index=True
+        ),
         sa.Column("index", sa.Integer(), nullable=False),
         sa.Column("text", sa.Text(), nullable=False),
         sa.Column("briefing", sa.Text(), nullable=False),
@@ -54,8 +58,12 @@ def upgrade() -> None:
     op.create_table(
         "offers",
         sa.Column("id", sa.Integer(), primary_key=True),
-        sa.Column("question_id", sa.Integer(), sa.ForeignKey("questions.id", ondelete="CASCADE"), nullable=False, index=True),
-        sa.Column("volunteer_id", sa.Integer(), sa.ForeignKey("volunteers.id", ondelete="CASCADE"), nullable=False, index=True),
+        sa.Column(
+            "question_id", sa.Integer(), sa.ForeignKey("questions.id", ondelete="CASCADE"), nullable=False, index=True
+        ),
+        sa.Column(
+            "volunteer_id", sa.Integer(), sa.ForeignKey("volunteers.id", ondelete="CASCADE"), nullable=False, index=True
+        ),
         sa.Column("offered_at", sa.DateTime(timezone=True), nullable=False),
         sa.Column("lease_until", sa.DateTime(timezone=True), nullable=False),
         sa.Column("left_at", sa.DateTime(timezone=True), nullable=True),
@@ -68,8 +76,12 @@ def upgrade() -> None:
     op.create_table(
         "answers",
         sa.Column("id", sa.Integer(), primary_key=True),
-        sa.Column("question_id", sa.Integer(), sa.ForeignKey("questions.id", ondelete="CASCADE"), nullable=False, index=True),
-        sa.Column("volunteer_id", sa.Integer(), sa.ForeignKey("volunteers.id", ondelete="CASCADE"), nullable=False, index=True),
+        sa.Column(
+            "question_id", sa.Integer(), sa.ForeignKey("questions.id", ondelete="CASCADE"), nullable=False, index=True
+        ),
+        sa.Column(
+            "volunteer_id", sa.Integer(), sa.ForeignKey("volunteers.id", ondelete="CASCADE"), nullable=False, index=True
+        ),
         sa.Column("text", sa.Text(), nullable=False),
         sa.Column("seconds_to_answer", sa.Float(), nullable=False),
         sa.Column("late", sa.Boolean(), nullable=False),

@@ -31,12 +31,12 @@ wrappers=[AlfredDemangler(shuffle=False), AlfredInfos]). A random walk first pla
 current state; with probability "bias" it picks instead among the admissible commands that
 are not go to/look/help/inventory/examine (when there are any), so that objects get moved.
 """
+
 import json
 import random
 import sys
 import time
 import traceback
-
 
 NAVIGATION = ("go to ", "look", "help", "inventory", "examine ")
 
@@ -49,8 +49,7 @@ def main():
     out = sys.stdout
 
     def state(gs, done):
-        return {"obs": gs.feedback, "admissible": list(gs.admissible_commands),
-                "won": bool(gs.won), "done": bool(done)}
+        return {"obs": gs.feedback, "admissible": list(gs.admissible_commands), "won": bool(gs.won), "done": bool(done)}
 
     for line in sys.stdin:
         line = line.strip()
@@ -63,8 +62,9 @@ def main():
             if req.get("quit"):
                 break
             t0 = time.perf_counter()
-            env = textworld.start(req["game"], request_infos=request_infos,
-                                  wrappers=[AlfredDemangler(shuffle=False), AlfredInfos])
+            env = textworld.start(
+                req["game"], request_infos=request_infos, wrappers=[AlfredDemangler(shuffle=False), AlfredInfos]
+            )
             gs = env.reset()
             t1 = time.perf_counter()
             ans = {"id": rid, "ok": True, "initial": state(gs, False), "steps": []}
@@ -81,10 +81,7 @@ def main():
                 for _ in range(int(walk.get("steps", 30))):
                     adm = list(gs.admissible_commands)
                     acts = [c for c in adm if not c.startswith(NAVIGATION)]
-                    if acts and rng.random() < bias:
-                        cmd = rng.choice(acts)
-                    else:
-                        cmd = rng.choice(adm)
+                    cmd = rng.choice(acts) if acts and rng.random() < bias else rng.choice(adm)
                     gs, _, done = env.step(cmd)
                     ans["steps"].append({"command": cmd, **state(gs, done)})
                     if done and walk.get("stop_when_won", False):
@@ -98,8 +95,7 @@ def main():
             ans["steps_s"] = round(t2 - t1, 4)
             env.close()
         except Exception as e:  # report, keep serving
-            ans = {"id": rid, "ok": False, "error": f"{type(e).__name__}: {e}",
-                   "traceback": traceback.format_exc()}
+            ans = {"id": rid, "ok": False, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
         out.write(json.dumps(ans) + "\n")
         out.flush()
 

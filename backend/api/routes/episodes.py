@@ -4,13 +4,19 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Body, Query, Response, status
+from fastapi import APIRouter, Body, Depends, Query, Response, status
 from fastapi.concurrency import run_in_threadpool
 
-from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, SessionFactoryDep
-from askloop.backend.api.routes.questions import DeskDep, QuestionPending, Wait, answer_or_pending
+from askloop.backend.api.deps import (
+    EpisodeId,
+    EpisodesDep,
+    SessionDep,
+    SessionFactoryDep,
+    errors,
+    json_body,
+)
+from askloop.backend.api.routes.questions import PENDING_ANSWERS, DeskDep, Wait, answer_or_pending
 from askloop.backend.models import Episode
-from askloop.backend.services.episodes import PendingQuestion
 from askloop.backend.schemas import (
     EpisodeCreate,
     EpisodeCreated,
@@ -21,12 +27,20 @@ from askloop.backend.schemas import (
     StepResult,
     TurnPublic,
 )
+from askloop.backend.services.episodes import PendingQuestion
 
 router = APIRouter(prefix="/api/episodes", tags=["episodes"])
 
 
-@router.post("", status_code=status.HTTP_201_CREATED)
-def create_episode(body: Annotated[EpisodeCreate, Body()], session: SessionDep, episodes: EpisodesDep) -> EpisodeCreated:
+@router.post(
+    "",
+    status_code=status.HTTP_201_CREATED,
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 413, 415, 422, 500),
+)
+def create_episode(
+    body: Annotated[EpisodeCreate, Body()], session: SessionDep, episodes: EpisodesDep
+) -> EpisodeCreated:
     """Start an episode and return its first observation."""
     episode, info = episodes.create(session, body)
     return EpisodeCreated(
@@ -42,13 +56,15 @@ def create_episode(body: Annotated[EpisodeCreate, Body()], session: SessionDep, 
 @router.post(
     "/{episode_id}/steps",
     response_model=StepResult,
-    responses={
-        202: {"model": QuestionPending, "description": "A question waiting for a volunteer's answer."},
-        409: {"description": "The episode is finished, or waits for the answer to a question."},
-    },
+    dependencies=[Depends(json_body)],
+    responses={**errors(400, 404, 413, 415, 422, 500), **PENDING_ANSWERS},
 )
 async def step_episode(
-    episode_id: EpisodeId, body: StepRequest, sessions: SessionFactoryDep, episodes: EpisodesDep, desk: DeskDep,
+    episode_id: EpisodeId,
+    body: StepRequest,
+    sessions: SessionFactoryDep,
+    episodes: EpisodesDep,
+    desk: DeskDep,
     wait: Wait = 30.0,
 ) -> Response:
     """Take one turn; it is stored before this returns.
@@ -72,24 +88,25 @@ async def step_episode(
     return Response(result.model_dump_json(), media_type="application/json")
 
 
-@router.get("/{episode_id}")
+@router.get("/{episode_id}", responses=errors(404, 422, 500))
 def read_episode(episode_id: EpisodeId, session: SessionDep, episodes: EpisodesDep) -> EpisodePublic:
     """The episode with every turn in order."""
     episode = episodes.get(session, episode_id)
     return public_episode(episode)
 
 
-@router.get("")
+@router.get("", responses=errors(422, 500))
 def list_episodes(
     session: SessionDep,
     episodes: EpisodesDep,
     env: Literal["alfworld", "arm"] | None = None,
     status: Literal["running", "finished"] | None = None,
+    agent: Annotated[str | None, Query(max_length=64, description="Only the episodes of this agent.")] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
 ) -> EpisodePage:
     """A page of episodes, newest first."""
-    items, total = episodes.page(session, env=env, status=status, limit=limit, offset=offset)
+    items, total = episodes.page(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
     return EpisodePage(items=[EpisodeSummary.model_validate(e) for e in items], total=total, limit=limit, offset=offset)
 
 

@@ -11,9 +11,9 @@ from pydantic import BaseModel
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from askloop.backend.api.deps import EpisodeId
+from askloop.backend.api.deps import EpisodeId, errors
 from askloop.backend.models import Episode, Question, Turn
-from askloop.backend.schemas import StepResult
+from askloop.backend.schemas import ErrorBody, StepResult
 from askloop.backend.services.notifier import next_wake
 from askloop.backend.services.questions import QuestionDesk
 
@@ -30,6 +30,12 @@ class QuestionPending(BaseModel):
     index: int
     question_id: int
     pending: Literal[True] = True
+
+
+PENDING_ANSWERS: dict[int | str, dict[str, Any]] = {
+    202: {"model": QuestionPending, "description": "A question waiting for a volunteer's answer."},
+    409: {"model": ErrorBody, "description": "The episode is finished, or waits for the answer to `question_id`."},
+}
 
 
 async def get_desk(request: Request) -> QuestionDesk:
@@ -51,7 +57,11 @@ async def answer_or_pending(desk: QuestionDesk, question_id: int, wait: float) -
 @router.get(
     "/api/questions/{question_id}",
     response_model=StepResult,
-    responses={202: {"model": QuestionPending, "description": "Not answered yet."}},
+    responses={
+        **errors(422, 500),
+        202: {"model": QuestionPending, "description": "Not answered yet."},
+        404: {"model": ErrorBody, "description": "No such question."},
+    },
 )
 async def read_question(question_id: QuestionId, desk: DeskDep, wait: Wait = 30.0) -> Response:
     """Wait up to ``wait`` seconds for the question's answer: its turn's step result, or 202 while it is pending."""
@@ -77,9 +87,17 @@ def _events_since(session: Session, episode_id: int, after: int) -> tuple[bool, 
         if asked is not None:
             events.append({"type": "answer", "question_id": asked.id, "index": turn.index, "actor": turn.actor})
         events.append(
-            {"type": "turn", "index": turn.index, "kind": turn.kind, "text": turn.text, "reply": turn.reply,
-             "actor": turn.actor, "volunteer": turn.volunteer, "reward": turn.reward,
-             "question_id": asked.id if asked else None}
+            {
+                "type": "turn",
+                "index": turn.index,
+                "kind": turn.kind,
+                "text": turn.text,
+                "reply": turn.reply,
+                "actor": turn.actor,
+                "volunteer": turn.volunteer,
+                "reward": turn.reward,
+                "question_id": asked.id if asked else None,
+            }
         )
     for pending in questions.values():
         events.append({"type": "question", "question_id": pending.id, "index": pending.index, "text": pending.text})

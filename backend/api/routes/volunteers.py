@@ -6,11 +6,11 @@ import asyncio
 from importlib.resources import files
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect, status
+from fastapi import APIRouter, Depends, HTTPException, WebSocket, WebSocketDisconnect, status
 from fastapi.responses import HTMLResponse
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
-from askloop.backend.api.deps import SessionDep
+from askloop.backend.api.deps import SessionDep, errors, json_body
 from askloop.backend.services import question_store
 from askloop.backend.services.questions import Connected, QuestionDesk
 
@@ -53,13 +53,18 @@ def volunteer_page() -> HTMLResponse:
     return HTMLResponse(PAGE.read_text(encoding="utf-8"))
 
 
-@router.get("/api/volunteers/consent")
+@router.get("/api/volunteers/consent", responses=errors(422, 500))
 def consent_text() -> Consent:
     """The consent text a volunteer agrees to, and its version."""
     return Consent(version=CONSENT_VERSION, text=CONSENT_TEXT)
 
 
-@router.post("/api/volunteers", status_code=status.HTTP_201_CREATED, responses={422: {"description": "No consent."}})
+@router.post(
+    "/api/volunteers",
+    status_code=status.HTTP_201_CREATED,
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 413, 415, 422, 500),
+)
 def join(body: VolunteerJoin, session: SessionDep) -> VolunteerJoined:
     """Register a volunteer who agreed to the current consent text."""
     if not body.consent:
@@ -94,14 +99,20 @@ async def volunteer_socket(websocket: WebSocket) -> None:
     try:
         hello = await websocket.receive_json()
         secret = hello.get("session") if isinstance(hello, dict) else None
-        volunteer = await desk.in_session(question_store.volunteer_by_secret, secret) if isinstance(secret, str) else None
+        volunteer = (
+            await desk.in_session(question_store.volunteer_by_secret, secret) if isinstance(secret, str) else None
+        )
         if volunteer is None:
             await link.send({"type": "error", "detail": "unknown session: join again"})
             await websocket.close(code=4401)
             return
         answered = await desk.in_session(question_store.answered_count, volunteer.id)
-        welcome = {"type": "welcome", "anonymous_id": volunteer.anonymous_id, "display_name": volunteer.display_name,
-                   "answered": answered}
+        welcome = {
+            "type": "welcome",
+            "anonymous_id": volunteer.anonymous_id,
+            "display_name": volunteer.display_name,
+            "answered": answered,
+        }
         connected = await desk.connect(volunteer.id, volunteer.anonymous_id, link, welcome)
     except (WebSocketDisconnect, ValueError, RuntimeError):
         return

@@ -1,0 +1,687 @@
+"""The LLM agents (aba, react), the LLM client and the LLM human model, against a real loopback OpenAI-style server.
+
+The server replies what a scripted agent would say in the same seeded room, so an episode runs to
+its end through the real world; the tests then read what the server received.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from askloop import sim
+from askloop.agents import Agent, make_agent, rollout
+from askloop.agents.llm_client import CallRecord, Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
+from askloop.agents.llm_human import LLMHumanModel, looking_for
+from askloop.agents.prompt_agents import PromptAgent, parse_turn, transcript
+from askloop.agents.prompt_examples import AGENT_FORMAT, HUMAN_FORMAT, ExamplesError, load_examples, packaged_name
+from askloop.agents.rollout import EnvEpisode
+from askloop.sim.core import Answerer, TurnLimit, classify
+from askloop.sim.household import human as household_human
+from tests.openai_stub import ScriptedOpenAI, scripted_openai
+from tests.rest_episode import RestEpisode
+from tests.test_agents import cli
+
+FAST = {"timeout": 1.0, "backoff": 0.01, "max_retries": 3}
+AGENT_FILES = [
+    (agent, env, variant)
+    for agent in ("aba", "react")
+    for env, variant in (
+        ("alfworld", "standard"),
+        ("alfworld", "ambiguous"),
+        ("alfworld", "multiround"),
+        ("arm", "standard"),
+    )
+]
+
+
+@pytest.fixture
+def server() -> Any:
+    with scripted_openai() as state:
+        yield state
+
+
+def make_env(
+    env: str, variant: str, *, max_turns: int = 50, split: str = "id", answerer: Answerer | None = None
+) -> TurnLimit:
+    options = {"variant": variant, "split": split} if env == "alfworld" else {"task": "task3"}
+    return sim.make(env, max_turns=max_turns, answerer=answerer, **options)
+
+
+def scripted_turns(agent_name: str, env: str, variant: str, seed: int, max_turns: int, split: str = "id") -> list[str]:
+    """The turns a scripted agent plays in this room: the replies the stub will give."""
+    scripted = {"aba": "expert-asker", "react": "explorer"}[agent_name] if env == "alfworld" else "arm-expert"
+    agent = make_agent(scripted, **({"recall": True} if scripted == "expert-asker" and variant == "multiround" else {}))
+    played = rollout(agent, EnvEpisode(make_env(env, variant, max_turns=max_turns, split=split), seed))
+    return [turn.text for turn in played.turns]
+
+
+def play(agent: Agent, env: TurnLimit, seed: int) -> tuple[list[list[str]], dict[str, Any], list[str]]:
+    """Run an episode to its end; returns the steps, the last info, and every info['privileged'] seen."""
+    episode = EnvEpisode(env, seed)
+    privileged = [episode.info["privileged"]]
+    played = rollout(agent, episode)
+    privileged += [turn.step.info["privileged"] for turn in played.turns]  # type: ignore[attr-defined]
+    return [[turn.text, turn.step.observation] for turn in played.turns], episode.info, privileged
+
+
+class CallLog:
+    """An agent that records the call behind each of the wrapped LLM agent's turns."""
+
+    def __init__(self, agent: PromptAgent) -> None:
+        self.agent, self.name = agent, agent.name
+        self.calls: list[CallRecord | None] = []
+
+    def reset(self, observation: str) -> None:
+        self.agent.reset(observation)
+
+    def act(self, observation: str) -> str:
+        turn = self.agent.act(observation)
+        self.calls.append(self.agent.last_call)
+        return turn
+
+
+def dressed(turns: list[str]) -> list[str]:
+    """The scripted turns as a chatty model might write them: a leading '> ', a label, extra lines."""
+    forms = ["> {}", "{}\nObservation: something the model imagined", "  {}  ", "Act 3: {}", "\n\n{}"]
+    return [forms[i % len(forms)].format(t) for i, t in enumerate(turns)]
+
+
+# -- examples ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("agent", "env", "variant"), AGENT_FILES)
+def test_shipped_examples_replay_in_their_rooms(agent: str, env: str, variant: str) -> None:
+    examples = load_examples(None, default=packaged_name(agent, env, variant), expected_format=AGENT_FORMAT)
+    assert examples.default_k == (1 if variant == "multiround" or (env, agent) == ("arm", "react") else 2)
+    for example in examples.data["examples"]:
+        source = example["source"]
+        options = (
+            {"variant": source["variant"], "split": source["split"]} if env == "alfworld" else {"task": source["task"]}
+        )
+        asking = sim.make(env, max_turns=200, **options)
+        observation, info = asking.reset(seed=source["seed"])
+        assert observation == example["first_observation"]
+        kinds = []
+        for turn, expected in example["steps"]:
+            observation, _, _, _, info = asking.step(turn)
+            assert observation == expected, turn
+            kinds.append(classify(turn)[0])
+        assert info["won"] or info.get("completed_tasks", 0) >= 2
+        if agent == "react":
+            assert "ask" not in kinds
+        else:  # ABA thinks before every question it asks (its rationale)
+            assert "ask" in kinds
+            assert all(kinds[i - 1] in ("think", "ask") for i, k in enumerate(kinds) if k == "ask")
+
+
+@pytest.mark.parametrize("variant", ["standard", "ambiguous"])
+def test_shipped_human_examples_agree_with_their_rooms(variant: str) -> None:
+    examples = load_examples(None, default=packaged_name("human", "alfworld", variant), expected_format=HUMAN_FORMAT)
+    for example in examples.data["examples"]:
+        world = sim.make_world("alfworld", variant=example["source"]["variant"], split="train")
+        _, info = world.reset(seed=example["source"]["seed"])
+        assert info["privileged"] == example["paragraph"] + looking_for(example.get("wanted", []))
+        for question, answer in example["exchanges"]:
+            assert household_human.answer(question, info["privileged"]) == answer
+
+
+def test_a_malformed_examples_file_is_refused_with_its_name(tmp_path, server: ScriptedOpenAI) -> None:
+    bad = tmp_path / "mine.json"
+    bad.write_text(
+        json.dumps(
+            {"format": AGENT_FORMAT, "instruction": "x", "examples": [{"first_observation": "o", "steps": [["go"]]}]}
+        )
+    )
+    with pytest.raises(ExamplesError, match=r"mine\.json: example 1 needs"):
+        make_agent("aba", base_url=server.base_url, model="m", examples=str(bad))
+    with pytest.raises(ExamplesError, match="k=5 but the file has 2"):
+        make_agent("aba", base_url=server.base_url, model="m", k=5)
+
+
+def test_a_researchers_examples_file_replaces_the_shipped_one(tmp_path, server: ScriptedOpenAI) -> None:
+    mine = tmp_path / "mine.json"
+    mine.write_text(
+        json.dumps(
+            {
+                "format": AGENT_FORMAT,
+                "instruction": "Solve it.",
+                "default_k": 1,
+                "examples": [
+                    {
+                        "first_observation": "A tiny room. Your task is to: look.",
+                        "steps": [["look", "You see a tiny room."]],
+                    }
+                ],
+            }
+        )
+    )
+    agent = make_agent("react", base_url=server.base_url, model="m", examples=str(mine))
+    agent.reset("Another room. Your task is to: look.")
+    server.script("look")
+    assert agent.act("Another room. Your task is to: look.") == "look"
+    messages = server.requests[0]["body"]["messages"]
+    assert messages[0] == {"role": "system", "content": "Solve it."}
+    assert messages[1]["content"] == (
+        "Here is an example.\nA tiny room. Your task is to: look.\n> look\nYou see a tiny room."
+        "\n\nHere is the task.\nAnother room. Your task is to: look.\n>"
+    )
+    assert agent.config()["examples"] == str(mine) and agent.config()["k"] == 1
+
+
+def test_parse_turn_takes_the_first_line() -> None:
+    assert parse_turn("> go to drawer 1\nThe drawer 1 is closed.") == "go to drawer 1"
+    assert parse_turn("\n  Act 4: think: I need a mug.\n") == "think: I need a mug."
+    assert parse_turn(">> ask: Where is the mug?") == "ask: Where is the mug?"
+    assert parse_turn("") == "" and parse_turn("  \n ") == "  \n "
+
+
+# -- whole episodes ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("agent_name", "env", "variant", "seed"),
+    [
+        ("aba", "alfworld", "standard", 3),
+        ("aba", "alfworld", "ambiguous", 5),
+        ("aba", "alfworld", "multiround", 4),
+        ("react", "alfworld", "standard", 3),
+        ("react", "alfworld", "ambiguous", 10),
+        ("react", "alfworld", "multiround", 4),
+        ("aba", "arm", "standard", 4),
+        ("react", "arm", "standard", 4),
+    ],
+)
+def test_an_episode_plays_to_its_end_and_the_model_sees_only_what_an_agent_sees(
+    server: ScriptedOpenAI, agent_name: str, env: str, variant: str, seed: int
+) -> None:
+    max_turns = 40 if variant == "multiround" else 50
+    turns = scripted_turns(agent_name, env, variant, seed, max_turns)
+    server.script(*dressed(turns))
+    agent = make_agent(agent_name, base_url=server.base_url, model="stub-model", env=env, variant=variant, **FAST)
+    steps, info, privileged = play(agent, make_env(env, variant, max_turns=max_turns), seed)
+
+    assert [turn for turn, _ in steps] == turns  # each reply became exactly one turn
+    if variant == "multiround":
+        assert info["completed_tasks"] >= 2
+    else:
+        assert info["won"]
+    assert len(server.requests) == len(turns)
+    examples = load_examples(None, default=packaged_name(agent_name, env, variant), expected_format=AGENT_FORMAT)
+    first_observation = agent.first_observation
+    for number, request in enumerate(server.requests):
+        body = request["body"]
+        assert request["path"] == "/v1/chat/completions" and body["model"] == "stub-model"
+        assert body["temperature"] == 0.0 and body["stop"] == ["\n"]
+        system, user = body["messages"]
+        assert system == {"role": "system", "content": examples.data["instruction"]}
+        for example in examples.take(None):  # the K examples, whole
+            assert transcript(example["first_observation"], example["steps"]) in user["content"]
+        assert user["content"].endswith("Here is the task.\n" + transcript(first_observation, steps[:number]) + "\n>")
+    sent = server.prompts_text()
+    shown = "\n".join([first_observation] + [text for step in steps for text in step]) + json.dumps(examples.data)
+    for facts in privileged:
+        for secret in _secrets(facts):
+            assert secret not in sent or secret in shown, secret
+    assert agent.config()["endpoint"]["base_url"] == server.base_url
+
+
+def _secrets(privileged: str) -> list[str]:
+    """The privileged text as it could leak: whole, and each of its sentences (the paragraph's facts, who is wanted)."""
+    return [privileged] + [sentence.strip() for sentence in re.split(r"(?<=\.) ", privileged) if sentence.strip()]
+
+
+def _paragraph(privileged: str) -> str:
+    """The household's privileged text without the Ambiguous variant's "You are looking for ..." sentence."""
+    return privileged.partition(" You are looking for ")[0]
+
+
+def test_the_paragraph_never_reaches_the_model_in_full(server: ScriptedOpenAI) -> None:
+    turns = scripted_turns("aba", "alfworld", "standard", 3, 50)
+    server.script(*turns)
+    env = make_env("alfworld", "standard")
+    steps, _, privileged = play(make_agent("aba", base_url=server.base_url, model="m", **FAST), env, 3)
+    assert any(kind == "ask" for kind in (classify(t)[0] for t, _ in steps))
+    assert privileged[0] not in server.prompts_text()
+
+
+# -- the endpoint misbehaving -----------------------------------------------------------------
+
+
+def test_a_malformed_arm_call_is_answered_by_the_world_and_shown_to_the_model(server: ScriptedOpenAI) -> None:
+    server.script("move_to(0.5, 0.1)", "> garbled")
+    agent = make_agent("aba", base_url=server.base_url, model="m", env="arm", **FAST)
+    played = rollout(agent, EnvEpisode(make_env("arm", "standard", max_turns=2), seed=4))
+    malformed = (
+        "move_to takes four numbers, move_to(x1, y1, x2, y2): what is at (x1, y1) is moved to (x2, y2). "
+        "This call has 2 arguments. Nothing moved."
+    )
+    assert [(t.text, t.step.observation) for t in played.turns] == [
+        ("move_to(0.5, 0.1)", malformed),
+        ("garbled", "No function call detected."),
+    ]
+    assert server.requests[1]["body"]["messages"][1]["content"].endswith(f"> move_to(0.5, 0.1)\n{malformed}\n>")
+
+
+def test_errors_timeouts_and_garbage_are_retried_or_become_the_models_turn(server: ScriptedOpenAI) -> None:
+    seed = 3
+    turns = scripted_turns("aba", "alfworld", "standard", seed, 50)
+    server.script(
+        {"status": 500},
+        turns[0],
+        {"status": 429},
+        {"status": 503},
+        turns[1],
+        {"delay": 1.5, "text": "too late"},
+        turns[2],
+        {"raw": "<html>502 Bad Gateway</html>"},
+        turns[3],
+        "",  # an empty reply: the model's turn, answered as a bad command
+        {"raw": json.dumps({"id": "x", "object": "chat.completion", "created": 0, "model": "m", "choices": []})},
+        "@@## %% garbled",
+        *turns[4:],
+    )
+    agent = make_agent("aba", base_url=server.base_url, model="m", **FAST)
+    logged = CallLog(agent)  # type: ignore[arg-type]
+    played = rollout(logged, EnvEpisode(make_env("alfworld", "standard"), seed))
+    assert played.won
+    seen = [
+        (turn.text, turn.step.observation, call.retries, call.errors)
+        for turn, call in zip(played.turns, logged.calls, strict=True)
+        if call is not None
+    ]
+    assert len(seen) == len(played.turns)
+    assert [s[2] for s in seen[:4]] == [1, 2, 1, 1]
+    assert "InternalServerError 500" in seen[0][3][0]
+    assert "RateLimitError 429" in seen[1][3][0] and "503" in seen[1][3][1]
+    assert "APITimeoutError" in seen[2][3][0]
+    assert "JSONDecodeError" in seen[3][3][0]
+    assert seen[4][:2] == ("", "Nothing happens.") and seen[5][:2] == ("", "Nothing happens.")
+    assert seen[6][:2] == ("@@## %% garbled", "Nothing happens.")
+    assert [s[0] for s in seen[7:]] == turns[4:]
+    assert agent.last_call.latency_s > 0 and agent.last_call.tokens_in == 11
+
+
+def test_an_endpoint_that_keeps_failing_raises_a_clear_error_and_the_turn_can_be_retried(
+    server: ScriptedOpenAI,
+) -> None:
+    agent = make_agent("react", base_url=server.base_url, model="m", timeout=1.0, backoff=0.01, max_retries=2)
+    agent.reset("You are in a room. Your task is to: put a mug in sidetable.")
+    server.script({"status": 500}, {"status": 502}, {"status": 503})
+    with pytest.raises(LLMCallError, match=r"127\.0\.0\.1.* failed 3 times; last: InternalServerError 503"):
+        agent.act("You are in a room. Your task is to: put a mug in sidetable.")
+    server.script({"status": 400, "message": "bad model"})
+    with pytest.raises(LLMCallError, match="refused the request: BadRequestError 400"):
+        agent.act("You are in a room. Your task is to: put a mug in sidetable.")
+    server.script("go to sidetable 1", "look")
+    assert agent.act("You are in a room. Your task is to: put a mug in sidetable.") == "go to sidetable 1"
+    assert agent.act("On the sidetable 1, you see nothing.") == "look"
+    assert agent.steps == [["go to sidetable 1", "On the sidetable 1, you see nothing."]]  # the failures left no trace
+
+
+def test_the_api_key_comes_from_its_variable_and_is_never_recorded(server: ScriptedOpenAI, monkeypatch, caplog) -> None:
+    key = "sk-test-1d5c0ffee-not-a-real-key"
+    monkeypatch.setenv("ASKLOOP_TEST_LLM_KEY", key)
+    caplog.set_level(logging.DEBUG)
+    agent = make_agent("aba", base_url=server.base_url, model="m", api_key_env="ASKLOOP_TEST_LLM_KEY", **FAST)
+    agent.reset("You are in a room. Your task is to: put a mug in sidetable.")
+    server.script({"status": 429}, "think: I need a mug.")
+    agent.act("You are in a room. Your task is to: put a mug in sidetable.")
+    assert all(r["headers"]["authorization"] == f"Bearer {key}" for r in server.requests)
+    recorded = json.dumps([agent.config(), [c.as_dict() for c in agent.last_calls]]) + repr(agent.client) + caplog.text
+    assert key not in recorded
+    assert agent.config()["endpoint"]["api_key_env"] == "ASKLOOP_TEST_LLM_KEY"
+    monkeypatch.delenv("ASKLOOP_TEST_LLM_KEY")
+    with pytest.raises(ValueError, match=r"'ASKLOOP_TEST_LLM_KEY' .* is not set"):
+        LLMClient(Endpoint(base_url=server.base_url, model="m", api_key_env="ASKLOOP_TEST_LLM_KEY"))
+
+
+def test_config_records_sampling_and_limits(server: ScriptedOpenAI) -> None:
+    agent = make_agent(
+        "aba",
+        base_url=server.base_url,
+        model="m",
+        variant="ambiguous",
+        temperature=0.7,
+        seed=11,
+        stop=["\n", "Obs"],
+        max_steps=40,
+        k=1,
+    )
+    agent.reset("Room. Your task is to: put some knife on sinkbasin.")
+    server.script("look")
+    agent.act("Room. Your task is to: put some knife on sinkbasin.")
+    config = agent.config()
+    assert {k: config[k] for k in ("temperature", "seed", "stop", "max_steps", "k", "variant", "scoring")} == {
+        "temperature": 0.7,
+        "seed": 11,
+        "stop": ["\n", "Obs"],
+        "max_steps": 40,
+        "k": 1,
+        "variant": "ambiguous",
+        "scoring": "generate",
+    }
+    assert re.fullmatch(r"[0-9a-f]{64}", config["examples_sha256"])
+    body = server.requests[0]["body"]
+    assert (body["temperature"], body["seed"], body["stop"]) == (0.7, 11, ["\n", "Obs"])
+    assert body["messages"][1]["content"].startswith("Here is an example.\n")
+
+
+# -- likelihood scoring -----------------------------------------------------------------------
+
+
+def test_likelihood_scoring_picks_the_admissible_command_the_model_rates_highest(server: ScriptedOpenAI) -> None:
+    agent = make_agent("react", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
+    observation, info = make_env("alfworld", "standard").reset(seed=3)
+    agent.reset(observation)
+    commands = info["admissible_commands"]
+    scores = [-5.0 - i for i in range(len(commands))]
+    scores[3] = -0.5
+    server.script("go to the moon", {"status": 500}, {"scores": scores})
+    assert agent.act(observation, commands) == commands[3]
+    generate, score = agent.last_calls
+    assert generate.kind == "chat" and score.kind == "completions" and score.retries == 1
+    request = server.requests[-1]
+    assert request["path"] == "/v1/completions"
+    assert request["body"]["echo"] is True and request["body"]["logprobs"] == 0 and request["body"]["max_tokens"] == 0
+    prefix = f"{agent.examples.data['instruction']}\n\n{agent.user_prompt()}"
+    assert request["body"]["prompt"] == [f"{prefix} {c}" for c in commands]
+    server.script("think: First I need a mug.")  # thoughts and questions are generated, not scored
+    assert agent.act("Nothing happens.", commands) == "think: First I need a mug."
+
+
+def test_the_rollout_gives_a_likelihood_scoring_agent_each_turns_admissible_commands(server: ScriptedOpenAI) -> None:
+    env = make_env("alfworld", "standard", max_turns=2)
+    _, info = env.reset(seed=3)
+    first_commands = info["admissible_commands"]
+    first = 2
+    _, _, _, _, after = env.step(first_commands[first])
+    server.script(
+        "go to the moon",
+        {"scores": [-0.1 if i == first else -9.0 for i in range(len(first_commands))]},
+        "look around",
+        {"scores": [-1.0] * len(after["admissible_commands"])},
+    )
+    agent = make_agent("react", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
+    played = rollout(agent, EnvEpisode(env, seed=3))
+    assert [turn.text for turn in played.turns] == [first_commands[first], after["admissible_commands"][0]]
+    scored = [r["body"]["prompt"] for r in server.requests if r["path"] == "/v1/completions"]
+    assert [[prompt.rsplit("\n> ", 1)[1] for prompt in prompts] for prompts in scored] == [
+        first_commands,
+        after["admissible_commands"],
+    ]
+
+
+def test_likelihood_scoring_says_clearly_when_the_endpoint_has_no_logprobs(server: ScriptedOpenAI) -> None:
+    agent = make_agent("aba", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
+    agent.reset("Room. Your task is to: look.")
+    server.script("look", "anything")  # the completion comes back without logprobs
+    with pytest.raises(LikelihoodUnsupportedError, match="returned no prompt log-probabilities"):
+        agent.act("Room. Your task is to: look.", ["look", "inventory"])
+    server.script("look", {"status": 404, "message": "no completions here"})
+    with pytest.raises(LikelihoodUnsupportedError, match="needs the completions API with echo and logprobs"):
+        agent.act("Room. Your task is to: look.", ["look", "inventory"])
+    with pytest.raises(ValueError, match="arm world has none"):
+        make_agent("aba", base_url=server.base_url, model="m", env="arm", scoring="likelihood")
+
+
+# -- the client -------------------------------------------------------------------------------
+
+
+def test_async_callers_share_the_client_and_its_concurrency_limit(server: ScriptedOpenAI) -> None:
+    client = LLMClient(Endpoint(base_url=server.base_url + "/", model="m", concurrency=2, timeout=5.0))
+    server.script(*[{"delay": 0.2, "text": f"reply {i}"} for i in range(6)])
+
+    async def ask_all() -> list[str]:
+        records = await asyncio.gather(*[client.chat([{"role": "user", "content": f"q{i}"}]) for i in range(6)])
+        return sorted(r.reply for r in records)
+
+    assert asyncio.run(ask_all()) == [f"reply {i}" for i in range(6)]
+    assert server.most_in_flight == 2
+
+
+def test_an_agent_takes_its_turns_from_an_async_caller(server: ScriptedOpenAI) -> None:
+    agent = make_agent("aba", base_url=server.base_url, model="m", **FAST)
+    env = make_env("alfworld", "standard")
+    first, _ = env.reset(seed=3)
+    agent.reset(first)
+    server.script("think: I need a mug.", "> look")
+
+    async def two_turns() -> list[str]:
+        turn = await agent.act_async(first)
+        return [turn, await agent.act_async(env.step(turn)[0])]
+
+    assert asyncio.run(two_turns()) == ["think: I need a mug.", "look"]
+    assert agent.steps == [["think: I need a mug.", "OK."]] and agent.pending == "look"
+    assert server.requests[1]["body"]["messages"][1]["content"].endswith(f"{first}\n> think: I need a mug.\nOK.\n>")
+
+
+# -- the LLM human model ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", ["standard", "ambiguous"])
+def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoint(variant: str) -> None:
+    seed = 5
+    with scripted_openai() as agent_server, scripted_openai() as human_server:
+        turns = scripted_turns("aba", "alfworld", variant, seed, 50)
+        agent_server.script(*turns)
+        human = LLMHumanModel(base_url=human_server.base_url, model="human-model", variant=variant, **FAST)
+        conversation = human.conversation()
+        env = make_env("alfworld", variant, answerer=conversation)
+        questions = [t.removeprefix("ask: ") for t in turns if t.startswith("ask: ")]
+        # The human model's server answers as the rule-based human model would.
+        _, reference = make_env("alfworld", variant).reset(seed=seed)
+        answers = [household_human.answer(q, reference["privileged"]) for q in questions]
+        human_server.script(*answers)
+        agent = make_agent("aba", base_url=agent_server.base_url, model="m", variant=variant, **FAST)
+        steps, info, privileged = play(agent, env, seed)
+        assert info["won"]
+        assert [o for t, o in steps if t.startswith("ask: ")] == answers
+        assert len(human_server.requests) == len(questions) >= 1
+
+        examples = human.examples.take(None)
+        for number, request in enumerate(human_server.requests):
+            messages = request["body"]["messages"]
+            assert request["body"]["model"] == "human-model"
+            assert messages[0]["content"].startswith("A chat between a curious human and an artificial intelligence")
+            assert len(messages) == 1 + 2 * sum(len(e["exchanges"]) for e in examples) + 2 * number + 1
+            assert messages[1]["content"].startswith("Read the following paragraph and answer questions: ")
+            asked = messages[-1]["content"]
+            text = privileged[0]
+            if number == 0:
+                assert (
+                    asked
+                    == f"Read the following paragraph and answer questions: {text} The questions is: {questions[0]}"
+                )
+            else:
+                assert asked == f"Another question is: {questions[number]}"
+            assert (" You are looking for " in text) == (variant == "ambiguous")
+        assert human_server.requests[0]["body"]["messages"][1]["content"].count("You are looking for") == (
+            variant == "ambiguous"
+        )
+        # The agent's model never received the paragraph; only the human model did.
+        assert _paragraph(privileged[0]) not in agent_server.prompts_text()
+        assert _paragraph(privileged[0]) in human_server.prompts_text()
+        assert human.config()["endpoint"]["base_url"] == human_server.base_url
+        assert conversation.last_call is not None and conversation.last_call.reply == answers[-1]
+
+
+def test_the_human_model_quotes_the_paragraph_again_when_it_changed(server: ScriptedOpenAI) -> None:
+    human = LLMHumanModel(base_url=server.base_url, model="m", k=1, **FAST)
+    conversation = human.conversation()
+    server.script("mug 1 is in sidetable 1.", "No.", "")
+    assert conversation("Where is the mug?", "mug 1 is in sidetable 1.") == "mug 1 is in sidetable 1."
+    assert conversation("Have you seen a pen?", "mug 1 is in sidetable 1.") == "No."
+    assert conversation("Where is the mug?", "mug 1 is in your hand.") == "I don't know."  # an empty answer
+    asked = [r["body"]["messages"][-1]["content"] for r in server.requests]
+    assert asked == [
+        "Read the following paragraph and answer questions: mug 1 is in sidetable 1. The questions is: Where is the mug?",
+        "Another question is: Have you seen a pen?",
+        "Read the following paragraph and answer questions: mug 1 is in your hand. The questions is: Where is the mug?",
+    ]
+
+
+# -- a live endpoint (opt-in) -----------------------------------------------------------------
+
+
+@pytest.mark.live_llm
+def test_a_live_endpoint_plays_an_episode() -> None:
+    base_url, model = os.environ.get("ASKLOOP_LIVE_LLM_BASE_URL"), os.environ.get("ASKLOOP_LIVE_LLM_MODEL")
+    if not base_url or not model:
+        pytest.skip("set ASKLOOP_LIVE_LLM_BASE_URL and ASKLOOP_LIVE_LLM_MODEL (and ASKLOOP_LIVE_LLM_KEY_ENV)")
+    agent = make_agent("aba", base_url=base_url, model=model, api_key_env=os.environ.get("ASKLOOP_LIVE_LLM_KEY_ENV"))
+    steps, _, _ = play(agent, make_env("alfworld", "standard", max_turns=15), 0)
+    assert 1 <= len(steps) <= 15 and all(isinstance(observation, str) for _, observation in steps)
+    assert agent.last_call is not None and agent.last_call.latency_s > 0 and agent.last_call.tokens_in
+
+
+# -- over REST --------------------------------------------------------------------------------
+
+
+def test_an_llm_agent_plays_an_ambiguous_episode_over_rest(client, server: ScriptedOpenAI) -> None:
+    seed = 5
+    server.script(*dressed(scripted_turns("aba", "alfworld", "ambiguous", seed, 50)))
+    agent = make_agent("aba", base_url=server.base_url, model="m", variant="ambiguous", **FAST)
+    episode = RestEpisode(client, {"env": "alfworld", "variant": "ambiguous", "split": "id", "seed": seed})
+    played = rollout(agent, episode)
+    assert played.won
+    stored = client.get(f"/api/episodes/{episode.id}").json()["turns"]
+    assert [[t["text"], t["reply"]] for t in stored] == [[turn.text, turn.step.observation] for turn in played.turns]
+    assert [[t["text"], t["reply"]] for t in stored] == [
+        *agent.steps,
+        [agent.pending, played.turns[-1].step.observation],
+    ]
+    assert any(t["actor"] == "model" for t in stored)  # questions were answered by the human model
+
+
+def test_askloop_eval_plays_an_llm_agent_and_stores_its_episodes(
+    tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
+) -> None:
+    turns = [scripted_turns("aba", "alfworld", "standard", seed, 50, split="train") for seed in (0, 1)]
+    server.script(*turns[0], *turns[1])
+    code, out, err = cli(
+        tmp_path,
+        monkeypatch,
+        capsys,
+        "eval",
+        "--env",
+        "alfworld",
+        "--agent",
+        "aba",
+        "--agent-option",
+        f"base_url={server.base_url}",
+        "--agent-option",
+        "model=m",
+        "--episodes",
+        "2",
+        "--quiet",
+    )
+    assert code == 0, err
+    summary, stored = out.splitlines()
+    assert summary.startswith("aba on alfworld: success 100.0% (2/2)")
+    assert stored == "stored as episodes 1-2 (GET /api/episodes/{id})"
+    from askloop.backend.core.db import make_engine
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'cli.db'}")
+    with engine.connect() as connection:
+        agents = [row[0] for row in connection.exec_driver_sql("SELECT agent FROM episodes ORDER BY id")]
+        texts = [
+            [
+                row[0]
+                for row in connection.exec_driver_sql(
+                    "SELECT text FROM turns WHERE episode_id = ? ORDER BY id", (episode_id,)
+                )
+            ]
+            for episode_id in (1, 2)
+        ]
+    engine.dispose()
+    assert agents == ["aba", "aba"] and texts == turns
+    examples = load_examples(None, default=packaged_name("aba", "alfworld", "standard"), expected_format=AGENT_FORMAT)
+    assert len(server.requests) == len(turns[0]) + len(turns[1])
+    assert all(r["body"]["messages"][0]["content"] == examples.data["instruction"] for r in server.requests)
+
+
+def test_askloop_eval_gives_an_llm_agent_the_episodes_variant_and_refuses_a_contradicting_option(
+    tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
+) -> None:
+    turns = scripted_turns("aba", "alfworld", "ambiguous", 0, 50, split="train")
+    server.script(*turns)
+    code, out, err = cli(
+        tmp_path,
+        monkeypatch,
+        capsys,
+        "eval",
+        "--variant",
+        "ambiguous",
+        "--agent",
+        "aba",
+        "--agent-option",
+        f"base_url={server.base_url}",
+        "--agent-option",
+        "model=m",
+        "--episodes",
+        "1",
+        "--quiet",
+    )
+    assert code == 0 and "success 100.0% (1/1)" in out, err
+    examples = load_examples(None, default=packaged_name("aba", "alfworld", "ambiguous"), expected_format=AGENT_FORMAT)
+    assert (
+        transcript(examples.data["examples"][0]["first_observation"], examples.data["examples"][0]["steps"])
+        in (server.requests[0]["body"]["messages"][1]["content"])
+    )
+    (tmp_path / "cli.db").unlink()
+    code, out, err = cli(
+        tmp_path,
+        monkeypatch,
+        capsys,
+        "eval",
+        "--agent",
+        "aba",
+        "--agent-option",
+        "base_url=x",
+        "--agent-option",
+        "model=m",
+        "--agent-option",
+        "variant=ambiguous",
+        "--quiet",
+    )
+    assert (code, out) == (2, "")
+    assert err == "askloop eval: agent 'aba' takes variant from the episode; set --variant instead of --agent-option\n"
+    assert not (tmp_path / "cli.db").exists()
+
+
+def test_a_sync_call_from_the_clients_own_loop_is_refused_not_deadlocked(server: ScriptedOpenAI) -> None:
+    agent = make_agent("react", base_url=server.base_url, model="m", **FAST)
+    agent.reset("Room. Your task is to: look.")
+
+    async def blocking_call_inside() -> str:
+        return agent.act("Room. Your task is to: look.")
+
+    with pytest.raises(RuntimeError, match="await the async API"):
+        agent.client.run(blocking_call_inside())
+    assert server.requests == []
+
+
+def test_the_readme_example_runs_as_written(server: ScriptedOpenAI, tmp_path: Path) -> None:
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme[readme.index("\n## LLM agents\n") :]
+    example = re.search(r"```python\n(.*?)```", section, re.DOTALL)[1]  # type: ignore[index]
+    assert "http://127.0.0.1:8001/v1" in example
+    (tmp_path / "llm_example.py").write_text(example.replace("http://127.0.0.1:8001/v1", server.base_url))
+    turns = scripted_turns("aba", "alfworld", "ambiguous", 5, 50)
+    server.script(*turns)
+    run = subprocess.run(
+        [sys.executable, "llm_example.py"], cwd=tmp_path, capture_output=True, text=True, timeout=120, check=False
+    )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines() == [f"won in {len(turns)} turns", "2 messages, 11 tokens in, 0 retries"]
+    assert server.requests[0]["body"]["model"] == "Qwen/Qwen2.5-7B-Instruct"

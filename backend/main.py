@@ -17,11 +17,18 @@ from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from askloop.backend.api.deps import no_unknown_query_parameters
-from askloop.backend.api.routes import episodes, health
+from askloop.backend.api.routes import episodes, health, questions, volunteers
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
-from askloop.backend.services.episodes import EpisodeFinishedError, EpisodeNotFoundError, EpisodeService
+from askloop.backend.services.episodes import (
+    EpisodeFinishedError,
+    EpisodeNotFoundError,
+    EpisodeService,
+    QuestionPendingError,
+)
+from askloop.backend.services.notifier import LocalNotifier, PostgresNotifier
+from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
 from askloop.backend.worlds import ENV_MODELS, InvalidWorldError
 
 FRONTEND = files("askloop.frontend")
@@ -45,14 +52,43 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live3d = Live3DHub(app.state.session_factory, idle_episode_s=settings.idle_episode_s)
     app.state.episodes = EpisodeService(observers=[app.state.live3d], idle_s=settings.idle_episode_s)
     app.router.on_shutdown.append(app.state.live3d.close)
+    _add_question_desk(app, settings)
 
     app.include_router(health.router)
     app.include_router(episodes.router)
     app.include_router(relay.router)
+    app.include_router(questions.router)
+    app.include_router(volunteers.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.mount("/", Pages(app.router.routes), name="frontend")
     return app
+
+
+def _add_question_desk(app: FastAPI, settings: Settings) -> None:
+    """Volunteers answering questions: the desk routes them; the notifier wakes whoever waits."""
+    shared = settings.database_url.startswith("postgresql")
+    notifier = PostgresNotifier(settings.database_url) if shared else LocalNotifier()
+    app.state.notifier = notifier
+    app.state.questions = QuestionDesk(
+        app.state.session_factory,
+        app.state.episodes,
+        notifier,
+        lease_s=settings.volunteer_lease_s,
+        reconnect_s=settings.volunteer_reconnect_s,
+        shared=shared,
+    )
+
+    async def start() -> None:
+        await notifier.start()
+        await app.state.questions.start()
+
+    async def stop() -> None:
+        await app.state.questions.close()
+        await notifier.close()
+
+    app.router.on_startup.append(start)
+    app.router.on_shutdown.insert(0, stop)
 
 
 class Pages:
@@ -115,10 +151,15 @@ class BodySizeLimit:
 
 
 def _error(
-    status: int, message: str, errors: list[dict[str, Any]] | None = None, headers: Mapping[str, str] | None = None
+    status: int,
+    message: str,
+    errors: list[dict[str, Any]] | None = None,
+    headers: Mapping[str, str] | None = None,
+    extra: Mapping[str, Any] | None = None,
 ) -> JSONResponse:
-    """An answer in the one error shape, ``ErrorBody``."""
-    return JSONResponse(status_code=status, content={"detail": message, "errors": errors or []}, headers=headers)
+    """An answer in the one error shape, ``ErrorBody`` (with ``extra`` fields, such as a 409's ``question_id``)."""
+    content = {"detail": message, "errors": errors or [], **(extra or {})}
+    return JSONResponse(status_code=status, content=content, headers=headers)
 
 
 def _describe(errors: list[dict[str, Any]]) -> str:
@@ -162,6 +203,14 @@ def _add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(EpisodeNotFoundError)
     async def not_found(_request: Request, error: EpisodeNotFoundError) -> JSONResponse:
         return _error(404, str(error))
+
+    @app.exception_handler(QuestionNotFoundError)
+    async def question_not_found(_request: Request, error: QuestionNotFoundError) -> JSONResponse:
+        return _error(404, str(error))
+
+    @app.exception_handler(QuestionPendingError)
+    async def question_pending(_request: Request, error: QuestionPendingError) -> JSONResponse:
+        return _error(409, str(error), extra={"question_id": error.question_id})
 
     @app.exception_handler(EpisodeFinishedError)
     async def finished(_request: Request, error: EpisodeFinishedError) -> JSONResponse:

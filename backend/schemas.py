@@ -58,6 +58,9 @@ class ErrorBody(BaseModel):
 
     detail: str
     errors: list[ErrorItem] = []
+    question_id: int | None = Field(
+        None, description="With a 409 while the episode waits for the answer to a question: that question."
+    )
 
 
 class StepResult(BaseModel):
@@ -81,6 +84,8 @@ class TurnPublic(BaseModel):
     text: str
     reply: str
     actor: str
+    volunteer: str | None = None
+    """The anonymous id of the volunteer who answered (``actor`` ``volunteer``)."""
     reward: float
     created_at: datetime
     replied_at: datetime

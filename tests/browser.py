@@ -15,8 +15,9 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 
 
 @contextmanager
-def chromium_page() -> Iterator:
-    """A fresh page in headless Chromium. Without Chromium the test is skipped, saying why, but fails under CI."""
+def chromium_browser() -> Iterator:
+    """Headless Chromium (each ``new_context()`` is a separate person). Without Chromium the test is skipped, saying
+    why, but fails under CI."""
     if not shutil.which(CHROMIUM):
         missing = f"{CHROMIUM} is not installed (make test installs Debian's chromium)"
         if os.environ.get("CI") == "true":
@@ -30,6 +31,13 @@ def chromium_page() -> Iterator:
             args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
         )
         try:
-            yield browser.new_page()
+            yield browser
         finally:
             browser.close()
+
+
+@contextmanager
+def chromium_page() -> Iterator:
+    """A fresh page in headless Chromium (skipped or failed like ``chromium_browser`` without Chromium)."""
+    with chromium_browser() as browser:
+        yield browser.new_page()

@@ -30,13 +30,20 @@ def running_server(
     command: list[str] | None = None,
     cwd: Path = ROOT,
     env: dict[str, str] | None = None,
+    settings: dict[str, str] | None = None,
 ) -> Iterator[str]:
-    """Start the server (``command``, by default this checkout's), wait until it answers, yield its base URL, stop it.
+    """Start the server (``command``, by default this checkout's, with extra ``ASKLOOP_*`` ``settings``), wait until it
+    answers, yield its base URL, stop it.
 
     ``database_url`` None leaves the server its default (``askloop.db`` in ``cwd``).
     """
     port = port or free_port()
-    env = {**(os.environ if env is None else env), "ASKLOOP_PORT": str(port), "ASKLOOP_HOST": "127.0.0.1"}
+    env = {
+        **(os.environ if env is None else env),
+        "ASKLOOP_PORT": str(port),
+        "ASKLOOP_HOST": "127.0.0.1",
+        **(settings or {}),
+    }
     if database_url is not None:
         env["ASKLOOP_DATABASE_URL"] = database_url
     process = subprocess.Popen(

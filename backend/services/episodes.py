@@ -16,19 +16,21 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import datetime, timedelta
 from functools import partial
-from typing import Any, Protocol, TypeVar
+from typing import Any, Literal, Protocol, Self, TypeVar
 
+from sqlalchemy import Connection
 from sqlalchemy.orm import Session
 
 from askloop import sim
 from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import StepResult
-from askloop.backend.services import store
+from askloop.backend.services import question_store, store
 from askloop.backend.services.store import StoredEpisode, TurnRow
 from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError, options_for
-from askloop.sim.core import Answerer, replaying
+from askloop.sim.core import Answerer, AskingEnv, replaying
 from askloop.sim.registry import TurnLimit
 
 log = logging.getLogger("askloop")
@@ -45,6 +47,79 @@ class EpisodeNotFoundError(LookupError):
 class EpisodeFinishedError(RuntimeError):
     def __init__(self, episode_id: int, outcome: str | None) -> None:
         super().__init__(f"episode {episode_id} is finished ({outcome}); start a new episode")
+
+
+class QuestionPendingError(RuntimeError):
+    def __init__(self, episode_id: int, question_id: int) -> None:
+        super().__init__(
+            f"episode {episode_id} is waiting for the answer to question {question_id} "
+            f"(GET /api/questions/{question_id}); its next step comes after that"
+        )
+        self.question_id = question_id
+
+
+@dataclass(frozen=True)
+class PendingQuestion:
+    """An ``ask:`` turn stored as a question: the turn ``index`` is completed when its answer arrives."""
+
+    episode_id: int
+    index: int
+    question_id: int
+
+
+@dataclass(frozen=True)
+class Reply:
+    """Who answers a pending question: a volunteer with ``text``, or the human model (``text`` None)."""
+
+    actor: Literal["volunteer", "model"]
+    text: str | None = None
+    volunteer: str | None = None
+    """The volunteer's anonymous id."""
+
+
+Claim = Callable[[Connection, StepResult], bool]
+"""Marks a question answered in the transaction that stores its turn; False if it was answered already."""
+
+TurnOutcome = tuple[str, float, bool, bool, dict[str, Any]]
+
+
+class _StaleWorld(Exception):
+    """The world in memory is behind the database."""
+
+
+@dataclass
+class _DeferredAsk:
+    """An ``ask:`` turn the world has taken whose answer is still to come."""
+
+    index: int
+    outcome: TurnOutcome
+    model: Callable[[], str]
+    """The human model's answer to it."""
+
+
+class _CaptureQuestion:
+    """Stands in for the answerer during one step: notes that a question reached it, and how the model would be asked."""
+
+    def __init__(self, env: TurnLimit) -> None:
+        assert isinstance(env.env, AskingEnv)
+        self.env = env.env
+        self.original = env.env.answerer
+        self.asked: tuple[str, str] | None = None
+
+    def __call__(self, question: str, facts: str) -> str:
+        self.asked = (question, facts)
+        return ""
+
+    def __enter__(self) -> Self:
+        self.env.answerer = self
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.env.answerer = self.original
+
+    def model(self) -> str:
+        assert self.asked is not None
+        return self.original(*self.asked)
 
 
 class EpisodeObserver(Protocol):
@@ -72,6 +147,8 @@ class LiveEpisode:
     used: float = field(default_factory=time.monotonic)
     retired: bool = False
     """Dropped from memory (finished, idle, or its world moved on without the turn being stored): ask again."""
+    deferred: _DeferredAsk | None = None
+    """The pending question's turn, when a volunteer answers and the world has taken it."""
 
 
 class EpisodeService:
@@ -123,7 +200,27 @@ class EpisodeService:
         return episode, info
 
     def step(self, session: Session, episode_id: int, text: str) -> StepResult:
-        """Take one turn and commit it before returning it."""
+        """Take one turn and commit it before returning it (episodes answered by the human model)."""
+        result = self.take(session, episode_id, text)
+        if isinstance(result, PendingQuestion):
+            raise QuestionPendingError(episode_id, result.question_id)
+        return result
+
+    def take(self, session: Session, episode_id: int, text: str) -> StepResult | PendingQuestion:
+        """Take one turn and commit it; a volunteer's question is committed as pending and returned as such."""
+        return self._locked_turn(session, episode_id, partial(self._take_turn, session, episode_id, text=text))
+
+    def answer(
+        self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim
+    ) -> StepResult | None:
+        """Complete a pending question's turn with ``reply`` and commit it with ``claim``; None if it was answered already."""
+        return self._locked_turn(
+            session, question.episode_id, partial(self._answer_turn, session, question, reply, claim)
+        )
+
+    def _locked_turn(
+        self, session: Session, episode_id: int, turn: Callable[[LiveEpisode], tuple[Any, dict[str, Any]]]
+    ) -> Any:
         self.evict_idle()
         while True:
             live = self._live_episode(session, episode_id)
@@ -133,12 +230,18 @@ class EpisodeService:
                 try:
                     if live.env is None:
                         live.env, live.options = self._restore(session, episode_id)
-                    result, info = self._take_turn(session, episode_id, live, text)
+                    result, info = turn(live)
+                except QuestionPendingError:
+                    raise  # nothing was taken
+                except _StaleWorld:
+                    continue  # rebuilt from the database on the next pass
                 except BaseException:
                     session.rollback()
                     # The world may have moved on without the turn being stored: nobody may use it again.
                     self._retire(episode_id, live)
                     raise
+                if not isinstance(result, StepResult):
+                    return result  # a pending question, or an answer that came second: no turn stored
                 if result.done:
                     self._retire(episode_id, live)
                 pacing = [
@@ -180,18 +283,93 @@ class EpisodeService:
                     self._live.move_to_end(episode_id)
 
     def _take_turn(
-        self, session: Session, episode_id: int, live: LiveEpisode, text: str
-    ) -> tuple[StepResult, dict[str, Any]]:
+        self, session: Session, episode_id: int, live: LiveEpisode, *, text: str
+    ) -> tuple[StepResult | PendingQuestion, dict[str, Any]]:
         assert live.env is not None and live.options is not None
-        created = utcnow()
         index = live.env.turns
-        observation, reward, terminated, truncated, info = live.env.step(text)
+        if live.options.answerer == "model":
+            return self._store_turn(session, episode_id, live, text, index, live.env.step(text), actor="model")
+        if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
+            raise QuestionPendingError(episode_id, waiting)
+        with _CaptureQuestion(live.env) as capture:
+            outcome = live.env.step(text)
+        if capture.asked is None:  # not a question, or one the world refused itself
+            return self._store_turn(session, episode_id, live, text, index, outcome, actor="env")
+        timeout = getattr(live.options, "answer_timeout_s", None)
+        model_after = (
+            utcnow() + timedelta(seconds=timeout)
+            if live.options.answerer == "volunteer_then_model" and timeout
+            else None
+        )
+        try:
+            question_id = question_store.add_question(
+                session,
+                episode_id=episode_id,
+                index=index,
+                text=text,
+                briefing=outcome[4]["privileged"],
+                model_after=model_after,
+            )
+        except BaseException:
+            session.rollback()
+            raise
+        live.deferred = _DeferredAsk(index, outcome, capture.model)
+        return PendingQuestion(episode_id, index, question_id), outcome[4]
+
+    def _answer_turn(
+        self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim, live: LiveEpisode
+    ) -> tuple[StepResult | None, dict[str, Any]]:
+        assert live.env is not None
+        deferred = live.deferred
+        if deferred is None or deferred.index != question.index:  # rebuilt since it was asked: ask the world again
+            if live.env.turns != question.index:  # another server process took turns meanwhile
+                self._retire(question.episode_id, live)
+                raise _StaleWorld
+            with _CaptureQuestion(live.env) as capture:
+                outcome = live.env.step(question.text)
+            deferred = _DeferredAsk(question.index, outcome, capture.model)
+        live.deferred = None
+        text = reply.text if reply.text is not None else deferred.model()
+        _, reward, terminated, truncated, info = deferred.outcome
+        answered = (text, reward, terminated, truncated, info)
+        result, info = self._store_turn(
+            session,
+            question.episode_id,
+            live,
+            question.text,
+            question.index,
+            answered,
+            actor=reply.actor,
+            volunteer=reply.volunteer,
+            claim=claim,
+            asked_at=question.created_at,
+        )
+        if result is None:  # answered elsewhere meanwhile: this world took a turn that is not stored
+            self._retire(question.episode_id, live)
+        return result, info
+
+    def _store_turn(
+        self,
+        session: Session,
+        episode_id: int,
+        live: LiveEpisode,
+        text: str,
+        index: int,
+        outcome: TurnOutcome,
+        *,
+        actor: str,
+        volunteer: str | None = None,
+        claim: Claim | None = None,
+        asked_at: datetime | None = None,
+    ) -> tuple[Any, dict[str, Any]]:
+        created = asked_at or utcnow()
+        observation, reward, terminated, truncated, info = outcome
         motion = info.get("motion")
         result = StepResult(
             index=index,
             kind=info["kind"],
             observation=observation,
-            actor=live.options.answerer if info["actor"] == "answerer" else "env",
+            actor=actor if info["actor"] == "answerer" else "env",
             reward=reward,
             done=terminated or truncated,
             terminated=terminated,
@@ -210,10 +388,12 @@ class EpisodeService:
             motion=_encode_motion(motion) if motion is not None else None,
             created_at=created,
             replied_at=utcnow(),
+            volunteer=volunteer if result.actor == "volunteer" else None,
         )
-        outcome = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
-        store.append_turn(session, turn, outcome=outcome)
-        return result, info
+        ending = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
+        claim_turn = None if claim is None else lambda connection: claim(connection, result)
+        stored = store.append_turn(session, turn, outcome=ending, claim=claim_turn)
+        return (result if stored else None), info
 
     def _live_episode(self, session: Session, episode_id: int) -> LiveEpisode:
         """The episode's slot, made (without its world) if the episode exists and is running."""
@@ -282,7 +462,7 @@ def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:
 
 def stored_options(stored: StoredEpisode) -> HouseholdEpisodeCreate | ArmEpisodeCreate:
     """The options a stored episode's world was built from."""
-    return options_for(stored.env, stored.config)
+    return options_for(stored.env, stored.config, stored.answerer)
 
 
 def _start(

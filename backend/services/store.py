@@ -8,11 +8,12 @@ Turns are written outside the caller's session, so reads refresh what they load.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, cast
 
-from sqlalchemy import Table, func, insert, select, update
+from sqlalchemy import Connection, Table, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
 from askloop.backend.models import Episode, Turn
@@ -37,6 +38,7 @@ class StoredEpisode:
     env: str
     seed: int
     config: dict[str, Any]
+    answerer: str
     status: str
     outcome: str | None
     turns: list[StoredTurn]
@@ -60,6 +62,7 @@ class TurnRow:
     motion: bytes | None
     created_at: datetime
     replied_at: datetime
+    volunteer: str | None = None
 
 
 def add_episode(session: Session, episode: Episode) -> Episode:
@@ -69,21 +72,31 @@ def add_episode(session: Session, episode: Episode) -> Episode:
     return episode
 
 
-def append_turn(session: Session, turn: TurnRow, *, outcome: str | None = None) -> None:
-    """Commit one turn; ``outcome`` (``won``, ``lost``, ``truncated``) finishes the episode with it."""
+def append_turn(
+    session: Session, turn: TurnRow, *, outcome: str | None = None, claim: Callable[[Connection], bool] | None = None
+) -> bool:
+    """Commit one turn; ``outcome`` (``won``, ``lost``, ``truncated``) finishes the episode with it.
+
+    ``claim`` runs first in the same transaction (an answer claiming its question); when it returns
+    False nothing is written and this returns False.
+    """
     row = vars(turn)
     insert_turn = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table
     engine = session.get_bind().engine
-    if turn.reward or outcome is not None:
+    if claim is not None or turn.reward or outcome is not None:
         changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward}
         if outcome is not None:
             changes.update(status="finished", outcome=outcome, ended_at=turn.replied_at)
-        with engine.begin() as connection:
+        with engine.connect() as connection, connection.begin() as transaction:
+            if claim is not None and not claim(connection):
+                transaction.rollback()
+                return False
             connection.execute(insert_turn, [row])
             connection.execute(update(Episode).where(Episode.id == turn.episode_id).values(**changes))
     else:
         with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
             connection.execute(insert_turn, [row])  # a list: no RETURNING of the new id
+    return True
 
 
 def episode_state(session: Session, episode_id: int) -> tuple[str, str | None] | None:
@@ -108,7 +121,7 @@ def read_stored(
     session: Session, episode_id: int, *, motion: bool = False, env: str | None = None
 ) -> StoredEpisode | None:
     """An episode as a replay needs it (its motion blobs only if ``motion``); None if there is none (in ``env``)."""
-    query = select(Episode.env, Episode.seed, Episode.config, Episode.status, Episode.outcome).where(
+    query = select(Episode.env, Episode.seed, Episode.config, Episode.answerer, Episode.status, Episode.outcome).where(
         Episode.id == episode_id
     )
     episode = session.execute(query.where(Episode.env == env) if env else query).one_or_none()
@@ -121,6 +134,7 @@ def read_stored(
         env=episode.env,
         seed=episode.seed,
         config=dict(episode.config),
+        answerer=episode.answerer,
         status=episode.status,
         outcome=episode.outcome,
         turns=[StoredTurn(**turn._asdict()) for turn in turns],

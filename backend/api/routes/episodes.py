@@ -15,6 +15,7 @@ from askloop.backend.api.deps import (
     errors,
     json_body,
 )
+from askloop.backend.api.routes.questions import PENDING_ANSWERS, DeskDep, Wait, answer_or_pending
 from askloop.backend.models import Episode
 from askloop.backend.schemas import (
     EpisodeCreate,
@@ -26,6 +27,7 @@ from askloop.backend.schemas import (
     StepResult,
     TurnPublic,
 )
+from askloop.backend.services.episodes import PendingQuestion
 
 router = APIRouter(prefix="/api/episodes", tags=["episodes"])
 
@@ -55,20 +57,34 @@ def create_episode(
     "/{episode_id}/steps",
     response_model=StepResult,
     dependencies=[Depends(json_body)],
-    responses=errors(400, 404, 409, 413, 415, 422, 500),
+    responses={**errors(400, 404, 413, 415, 422, 500), **PENDING_ANSWERS},
 )
 async def step_episode(
-    episode_id: EpisodeId, body: StepRequest, sessions: SessionFactoryDep, episodes: EpisodesDep
+    episode_id: EpisodeId,
+    body: StepRequest,
+    sessions: SessionFactoryDep,
+    episodes: EpisodesDep,
+    desk: DeskDep,
+    wait: Wait = 30.0,
 ) -> Response:
-    """Take one turn; it is stored before this returns."""
+    """Take one turn; it is stored before this returns.
+
+    A question in a volunteer-answered episode waits up to ``wait`` seconds for its answer (200 with it as the
+    observation), else answers 202 with the ``question_id`` to wait on (``GET /api/questions/{question_id}``).
+    """
 
     # The hot path: one hop to a worker thread for the whole step (a sync route with a session
     # dependency takes three), and the result serialized once (it is already a validated model).
-    def take_turn() -> StepResult:
+    def take_turn() -> StepResult | PendingQuestion:
         with sessions() as session:
-            return episodes.step(session, episode_id, body.text)
+            result = episodes.take(session, episode_id, body.text)
+        desk.announce(episode_id, asked=isinstance(result, PendingQuestion))
+        return result
 
     result = await run_in_threadpool(take_turn)
+    if isinstance(result, PendingQuestion):
+        desk.poke()
+        return await answer_or_pending(desk, result.question_id, wait)
     return Response(result.model_dump_json(), media_type="application/json")
 
 

@@ -12,7 +12,9 @@ from sqlalchemy.orm import Session, sessionmaker
 def make_engine(url: str) -> Engine:
     """An engine for ``url``; SQLite gets WAL mode, full fsync on commit and foreign keys."""
     if url.startswith("sqlite"):
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+        # No cap on overflow connections: a turn claiming a question commits on a second connection while its session
+        # holds the first, so a capped pool (15) is exhausted by 20 answers at once and every thread waits 30 s for it.
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, max_overflow=-1)
 
         @event.listens_for(engine, "connect")
         def _sqlite_pragmas(connection: Any, _record: Any) -> None:

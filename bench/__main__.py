@@ -12,6 +12,7 @@ MODULES = [
     "bench.bench_arm_sim",
     "bench.bench_live3d",
     "bench.bench_soak",
+    "bench.bench_volunteers",
 ]
 
 

@@ -63,7 +63,7 @@ def _compare(database_url: str) -> tuple[float, float]:
 
 
 @contextmanager
-def _postgres_database():
+def postgres_database():
     name = f"askloop_bench_{uuid.uuid4().hex[:8]}"
     admin = create_engine(f"{POSTGRES}/postgres", isolation_level="AUTOCOMMIT")
     with admin.connect() as connection:
@@ -92,7 +92,7 @@ def run() -> list[Figure]:
                 ">= 0.40 of bare",
             )
         )
-    with _postgres_database() as postgres_url:
+    with postgres_database() as postgres_url:
         upgrade_database(postgres_url)
         askloop, bare = _compare(postgres_url)
         figures.append(

@@ -1,0 +1,177 @@
+"""Volunteer latency: 100 volunteer WebSockets, 20 episodes asking at once, one process and two on one PostgreSQL.
+
+(a) from an ``ask:`` step being sent to the question arriving on a volunteer's socket, and (b) from the
+volunteer's answer being sent to the evaluator's step response; beside a bare websockets echo round trip.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.sync.client import connect as sync_connect
+
+from askloop.backend.core.migrate import upgrade_database
+from bench.bench_rest import postgres_database
+from bench.report import Figure
+from tests.serving import ROOT, free_port, running_server
+
+VOLUNTEERS = 100
+EPISODES = 20
+ROUNDS = 10
+ECHO_ROUND_TRIPS = 10
+TIMEOUT_S = 30
+TARGET = "p99 < 50 ms"
+
+
+@dataclass
+class Timings:
+    """Seconds, per episode: when its question was sent and when its answer was sent; the latencies so far."""
+
+    asked_at: dict[int, float] = field(default_factory=dict)
+    answered_at: dict[int, float] = field(default_factory=dict)
+    to_volunteer: list[float] = field(default_factory=list)
+    to_evaluator: list[float] = field(default_factory=list)
+
+
+def _percentiles(samples: list[float]) -> tuple[float, float]:
+    """p50 and p99, in milliseconds."""
+    cuts = statistics.quantiles(samples, n=100, method="inclusive")
+    return statistics.median(samples) * 1000, cuts[98] * 1000
+
+
+async def _join(client: httpx.AsyncClient, ws_base: str) -> ClientConnection:
+    """A volunteer as the page makes one: consent, then the socket's hello and welcome."""
+    version = (await client.get("/api/volunteers/consent")).json()["version"]
+    joined = await client.post("/api/volunteers", json={"consent": True, "consent_version": version})
+    joined.raise_for_status()
+    socket = await connect(ws_base + "/api/volunteers/socket")
+    await socket.send(json.dumps({"type": "hello", "session": joined.json()["session"]}))
+    welcome = json.loads(await asyncio.wait_for(socket.recv(), TIMEOUT_S))
+    assert welcome["type"] == "welcome", welcome
+    return socket
+
+
+async def _answer_questions(socket: ClientConnection, timings: Timings) -> None:
+    """Answer every question offered to this volunteer at once, until the socket closes."""
+    async for raw in socket:
+        message = json.loads(raw)
+        if message["type"] != "question":
+            continue
+        now = time.perf_counter()
+        episode_id = message["episode_id"]
+        timings.to_volunteer.append(now - timings.asked_at[episode_id])
+        timings.answered_at[episode_id] = time.perf_counter()
+        await socket.send(json.dumps({"type": "answer", "question_id": message["question_id"], "text": "Here."}))
+
+
+async def _ask(client: httpx.AsyncClient, episode_id: int, timings: Timings) -> None:
+    timings.asked_at[episode_id] = time.perf_counter()
+    response = await client.post(
+        f"/api/episodes/{episode_id}/steps", params={"wait": TIMEOUT_S}, json={"text": "ask: where is the mug?"}
+    )
+    timings.to_evaluator.append(time.perf_counter() - timings.answered_at[episode_id])
+    assert response.status_code == 200 and response.json()["actor"] == "volunteer", response.text
+
+
+async def _volunteer_latencies(asked_through: str, volunteers_on: str) -> Timings:
+    timings = Timings()
+    limits = httpx.Limits(max_connections=EPISODES + 5)
+    async with (
+        httpx.AsyncClient(base_url=asked_through, timeout=TIMEOUT_S + 10, limits=limits) as evaluator,
+        httpx.AsyncClient(base_url=volunteers_on, timeout=TIMEOUT_S) as joining,
+    ):
+        sockets = [await _join(joining, volunteers_on.replace("http", "ws")) for _ in range(VOLUNTEERS)]
+        answering = [asyncio.create_task(_answer_questions(socket, timings)) for socket in sockets]
+        try:
+            episodes = []
+            for seed in range(EPISODES):
+                created = await evaluator.post(
+                    "/api/episodes", json={"env": "alfworld", "seed": seed, "answerer": "volunteer"}
+                )
+                created.raise_for_status()
+                episodes.append(created.json()["id"])
+            await asyncio.gather(*(_ask(evaluator, episode_id, timings) for episode_id in episodes))  # warm up
+            timings.to_volunteer.clear(), timings.to_evaluator.clear()
+            for _ in range(ROUNDS):
+                await asyncio.gather(*(_ask(evaluator, episode_id, timings) for episode_id in episodes))
+        finally:
+            for socket in sockets:
+                await socket.close()
+            await asyncio.gather(*answering, return_exceptions=True)
+    return timings
+
+
+async def _echo_round_trips(url: str) -> list[float]:
+    """Round trips of EPISODES echo sockets at once, ECHO_ROUND_TRIPS each."""
+
+    async def one_socket() -> list[float]:
+        async with connect(url) as socket:
+            trips = []
+            for _ in range(ECHO_ROUND_TRIPS + 1):
+                start = time.perf_counter()
+                await socket.send(json.dumps({"type": "answer", "question_id": 1, "text": "Here."}))
+                await asyncio.wait_for(socket.recv(), TIMEOUT_S)
+                trips.append(time.perf_counter() - start)
+            return trips[1:]
+
+    results = await asyncio.gather(*(one_socket() for _ in range(EPISODES)))
+    return [trip for trips in results for trip in trips]
+
+
+@contextmanager
+def _echo_server() -> Iterator[str]:
+    port = free_port()
+    process = subprocess.Popen([sys.executable, "-m", "bench.echo_server", str(port)], cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                with sync_connect(f"ws://127.0.0.1:{port}", open_timeout=1):
+                    break
+            except OSError:
+                time.sleep(0.1)
+        yield f"ws://127.0.0.1:{port}"
+    finally:
+        process.terminate()
+        process.wait()
+
+
+def _figures(setup: str, database_url: str, processes: int) -> list[Figure]:
+    with ExitStack() as stack, _echo_server() as echo_url:
+        bases = [stack.enter_context(running_server(database_url)) for _ in range(processes)]
+        timings = asyncio.run(_volunteer_latencies(bases[0], bases[-1]))
+        echo_p50, echo_p99 = _percentiles(asyncio.run(_echo_round_trips(echo_url)))
+    figures = []
+    for what, samples in (
+        ("ask: sent -> question on a socket", timings.to_volunteer),
+        ("answer sent -> step response", timings.to_evaluator),
+    ):
+        p50, p99 = _percentiles(samples)
+        figures.append(Figure(f"{what}, {setup}, p50", p50, "ms", "bare WebSocket echo p50", echo_p50))
+        figures.append(Figure(f"{what}, {setup}, p99", p99, "ms", "bare WebSocket echo p99", echo_p99, TARGET))
+    return figures
+
+
+def run() -> Iterator[Figure]:
+    with tempfile.TemporaryDirectory() as scratch:
+        sqlite_url = f"sqlite:///{Path(scratch) / 'bench.db'}"
+        upgrade_database(sqlite_url)
+        yield from _figures("1 process, SQLite", sqlite_url, 1)
+    with postgres_database() as postgres_url:
+        upgrade_database(postgres_url)
+        yield from _figures("1 process, PostgreSQL", postgres_url, 1)
+    with postgres_database() as postgres_url:
+        upgrade_database(postgres_url)
+        yield from _figures("2 processes, one PostgreSQL", postgres_url, 2)

@@ -1,4 +1,15 @@
-# The app and PostgreSQL 15. `docker compose up` (needs a Docker engine), then http://localhost:8000
+# A study that outgrows one process: two app processes behind nginx (deploy/nginx.conf, WebSockets passed
+# through), one PostgreSQL 15. `docker compose up` (needs a Docker engine), then http://localhost:8000
+x-app: &app
+  build: .
+  environment:
+    ASKLOOP_DATABASE_URL: postgresql+psycopg://askloop:askloop@db:5432/askloop
+    ASKLOOP_ENVIRONMENT: ${ASKLOOP_ENVIRONMENT:-development}
+    ASKLOOP_RESEARCHER_TOKEN: ${ASKLOOP_RESEARCHER_TOKEN:-askloop-dev-token}
+  healthcheck:
+    test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health')"]
+    interval: 2s
+    retries: 30
 services:
   db:
     image: postgres:15
@@ -12,16 +23,26 @@ services:
       test: ["CMD-SHELL", "pg_isready -U askloop"]
       interval: 2s
       retries: 15
-  app:
-    build: .
-    environment:
-      ASKLOOP_DATABASE_URL: postgresql+psycopg://askloop:askloop@db:5432/askloop
-      ASKLOOP_ENVIRONMENT: ${ASKLOOP_ENVIRONMENT:-development}
-      ASKLOOP_RESEARCHER_TOKEN: ${ASKLOOP_RESEARCHER_TOKEN:-askloop-dev-token}
+  app1:
+    <<: *app
+    depends_on:
+      db:
+        condition: service_healthy
+  app2:  # started once app1 has migrated the database
+    <<: *app
+    depends_on:
+      app1:
+        condition: service_healthy
+  proxy:
+    image: nginx:1.27
+    volumes:
+      - ./deploy/nginx.conf:/etc/nginx/nginx.conf:ro
     ports:
       - "8000:8000"
     depends_on:
-      db:
+      app1:
+        condition: service_healthy
+      app2:
         condition: service_healthy
 volumes:
   askloop-db:

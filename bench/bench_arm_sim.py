@@ -25,6 +25,7 @@ from askloop.agents.rollout import EnvEpisode, rollout
 from askloop.sim.arm import ArmWorld
 from askloop.sim.arm.motion import encode
 from askloop.sim.arm.physics import FRAME_EVERY
+from askloop.sim.arm.tasks import PAPER_SETTINGS
 from bench.report import Figure
 
 
@@ -112,17 +113,6 @@ def run() -> list[Figure]:
         ),
         Figure("memory per live arm world, resident", rss / 2**20, "MiB", "Python heap part", heap / 2**20),
     ]
-
-
-PAPER_SETTINGS = [
-    ("task1", {"x": 3}),
-    ("task1", {"x": 4}),
-    ("task1", {"x": 5}),
-    ("task2", {"y": 2}),
-    ("task2", {"y": 3}),
-    ("task2", {"y": 4}),
-    ("task3", {"x": 4, "y": 3}),
-]
 
 
 def expert_rates(seeds: int) -> list[Figure]:

@@ -11,17 +11,9 @@ from askloop.agents import make_agent, rollout
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
+from askloop.sim.arm.tasks import PAPER_SETTINGS
 from tests.rest_episode import RestEpisode
 
-SETTINGS = [
-    ("task1", {"x": 3}),
-    ("task1", {"x": 4}),
-    ("task1", {"x": 5}),
-    ("task2", {"y": 2}),
-    ("task2", {"y": 3}),
-    ("task2", {"y": 4}),
-    ("task3", {"x": 4, "y": 3}),
-]
 ORDINALS = ["first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth", "tenth"]
 THING = re.compile(r"An? (\w+) (block|bowl) is in \((-?[\d.]+), (-?[\d.]+)\)")
 
@@ -34,7 +26,7 @@ def client(tmp_path_factory) -> TestClient:
         yield test_client
 
 
-@pytest.mark.parametrize(("task", "params"), SETTINGS, ids=[f"{t}-{p}" for t, p in SETTINGS])
+@pytest.mark.parametrize(("task", "params"), PAPER_SETTINGS, ids=[f"{t}-{p}" for t, p in PAPER_SETTINGS])
 def test_expert_succeeds_over_fifty_seeds_with_every_turn_stored(client: TestClient, task: str, params: dict) -> None:
     wins = 0
     for seed in range(50):

@@ -47,6 +47,16 @@ ORDINALS = ("first", "second", "third", "fourth", "fifth", "sixth", "seventh", "
 BASE_COLORS = tuple(c for c in COLORS if c != "red")  # red stays the task-1 colour
 BOWL_COLORS = tuple(c for c in COLORS if c != "green")
 LIMITS = {"x": (1, 10), "y": (1, 6)}
+PAPER_SETTINGS: tuple[tuple[str, dict[str, int]], ...] = (
+    ("task1", {"x": 3}),
+    ("task1", {"x": 4}),
+    ("task1", {"x": 5}),
+    ("task2", {"y": 2}),
+    ("task2", {"y": 3}),
+    ("task2", {"y": 4}),
+    ("task3", {"x": 4, "y": 3}),
+)
+"""The task settings of the paper's Figure 3 (red blocks x, bases y)."""
 DEFAULTS: dict[str, dict[str, tuple[int, ...]]] = {
     "task1": {"x": (3, 4, 5)},
     "task2": {"y": (2, 3, 4)},

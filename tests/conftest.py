@@ -13,6 +13,7 @@ from sqlalchemy import create_engine, text
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
+from tests.auth import RESEARCHER_HEADERS
 
 POSTGRES_SERVER = os.environ.get("ASKLOOP_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432")
 
@@ -51,6 +52,6 @@ def database_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str]:
 @pytest.fixture
 def client(database_url: str) -> Iterator[TestClient]:
     app = create_app(Settings(database_url=database_url))
-    with TestClient(app) as test_client:
+    with TestClient(app, headers=RESEARCHER_HEADERS) as test_client:
         yield test_client
     app.state.engine.dispose()

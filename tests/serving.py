@@ -13,6 +13,8 @@ from pathlib import Path
 
 import httpx
 
+from tests.auth import RESEARCHER_TOKEN
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -42,6 +44,7 @@ def running_server(
         **(os.environ if env is None else env),
         "ASKLOOP_PORT": str(port),
         "ASKLOOP_HOST": "127.0.0.1",
+        "ASKLOOP_RESEARCHER_TOKEN": RESEARCHER_TOKEN,
         **(settings or {}),
     }
     if database_url is not None:

@@ -60,13 +60,13 @@ class Episode(Base):
     """Everything the world was built from (dialect, variant, layout, task parameters...)."""
     public_settings: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     """What anyone may read of ``config``, fixed when the episode is created (a custom room's layout is not in it)."""
-    answerer: Mapped[str] = mapped_column(String(32))
+    answerer: Mapped[str] = mapped_column(String(32), index=True)
     """``model``, ``volunteer`` or ``volunteer_then_model``."""
-    agent: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    agent: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
     status: Mapped[str] = mapped_column(String(16), index=True, default="running")
-    outcome: Mapped[str | None] = mapped_column(String(16), nullable=True)
-    total_reward: Mapped[float] = mapped_column(Float, default=0.0)
-    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    outcome: Mapped[str | None] = mapped_column(String(16), nullable=True, index=True)
+    total_reward: Mapped[float] = mapped_column(Float, default=0.0, index=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, index=True)
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
     turns: Mapped[list[Turn]] = relationship(
@@ -87,7 +87,7 @@ class Turn(Base):
     reply: Mapped[str] = mapped_column(Text)
     actor: Mapped[str] = mapped_column(String(16))
     """Who produced the reply: ``env``, ``model`` (the human model) or ``volunteer``."""
-    volunteer: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    volunteer: Mapped[str | None] = mapped_column(String(32), nullable=True, index=True)
     """The anonymous id of the volunteer who answered, when ``actor`` is ``volunteer``."""
     reward: Mapped[float] = mapped_column(Float, default=0.0)
     motion: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True, deferred_raiseload=True)

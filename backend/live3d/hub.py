@@ -11,8 +11,8 @@
   the world is built from the stored options and reset with the stored seed, and the stored
   motions are played in order at real speed. A finished episode's replay loops (final state
   held for two seconds, then from the start) and is closed once no relay connection has been
-  open for ``idle_timeout`` seconds. A running episode's rebuilt viewer plays its history once
-  and then follows new steps like a live one.
+  open for ``idle_timeout`` seconds; ``seek`` plays it on from a given turn. A running episode's
+  rebuilt viewer plays its history once and then follows new steps like a live one.
 * A running episode's viewer that has played everything, has no relay connection and has had
   no step for ``idle_episode_s`` seconds is closed (its servers, thread and ports); opening the
   view again rebuilds it from the database.
@@ -179,12 +179,26 @@ class Live3DHub:
             for motion in motions:
                 viewer.player.enqueue(motion)
         else:
-            loop = Loop(initial, motions)
+            before = [0]
+            for turn in state.turns:
+                before.append(before[-1] + (turn.motion is not None))
+            loop = Loop(initial, motions, turn_starts=before[:-1])
             viewer = Viewer(
                 episode_id, world.model, initial, highlight=world.highlight(), mode="replay", loop=loop, rate=self.rate
             )
         log.info("live3d: rebuilt episode %s (%d moves, %.1f s)", episode_id, len(motions), sum(map(duration, motions)))
         return viewer, blobs, running, getattr(options, "pace", "fast") == "realtime"
+
+    def seek(self, episode_id: int, turn: int) -> bool | None:
+        """Replay a finished arm episode from turn ``turn``; False if it is running (its view is live), None if no arm episode."""
+        viewer = self.viewer(episode_id)
+        if viewer is None:
+            return None
+        if viewer.mode != "replay":
+            return False
+        viewer.touch()
+        viewer.player.seek(turn)
+        return True
 
     def connected(self, viewer: Viewer) -> None:
         viewer.watch()

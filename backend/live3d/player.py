@@ -8,7 +8,8 @@ quaternions by normalised lerp), and hands it to ``apply``. ``wait`` blocks unti
 has been played, which is how ``"pace": "realtime"`` holds a step's response.
 
 With ``loop`` set (replays of finished episodes), the player starts over from ``loop.initial``
-once the queue is empty and the final state has been held for ``loop.hold`` seconds.
+once the queue is empty and the final state has been held for ``loop.hold`` seconds; ``seek(turn)``
+plays it from the poses at that turn instead (the review page's "jump to the turn clicked").
 
 If a fast agent queues more than ``MAX_BACKLOG`` seconds of motion, the oldest queued moves
 are dropped (the view jumps to where they ended): a watcher stays within a minute of the world.
@@ -41,6 +42,8 @@ class Loop:
     initial: np.ndarray
     motions: Sequence[np.ndarray]
     hold: float = 2.0
+    turn_starts: Sequence[int] = ()
+    """For each turn of the episode, how many of ``motions`` come before it (``seek`` jumps to a turn)."""
 
 
 def duration(frames: np.ndarray, fps: float = MOTION_FPS) -> float:
@@ -111,6 +114,22 @@ class Player:
         while len(self._queue) > 1 and sum(duration(f, self.fps) for _, f in self._queue) > MAX_BACKLOG:
             self._queue.popleft()
         return self._queued
+
+    def seek(self, turn: int) -> None:
+        """A looping replay: play on from where the world was when turn ``turn`` began (then loop as before)."""
+        if self._loop is None:
+            raise ValueError("only a replay can jump to a turn")
+        motions, starts = self._loop.motions, self._loop.turn_starts
+        start = starts[turn] if turn < len(starts) else len(motions)
+        with self._cond:
+            self.poses = np.array(motions[start - 1][-1] if start else self._loop.initial, dtype=np.float32)
+            self._apply(self.poses)
+            self._queue.clear()
+            self._current = None
+            for motion in motions[start:]:
+                self._enqueue_locked(motion)
+            self._idle_since = time.monotonic()
+            self._cond.notify_all()
 
     def wait(self, seq: int, timeout: float | None = None) -> bool:
         """Block until motion ``seq`` has been played (or the player closed); False on timeout."""

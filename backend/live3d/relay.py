@@ -8,7 +8,8 @@
   layer, which marks the privileged target. Both need the researcher token, as ``?token=``, an
   ``Authorization: Bearer`` header, or the ``askloop_researcher`` cookie that a page request
   with a valid token sets (an HMAC of the token, HttpOnly, path ``/viser``), since the client's
-  websocket URL drops the page's query string. Without it: 401, and no privileged byte is sent.
+  websocket URL drops the page's query string, or the review pages' researcher session cookie
+  (the replay embedded in ``/review``). Without any: 401, and no privileged byte is sent.
 * ``GET /api/live3d/{id}``: what the hub holds for the episode (mode, public port, connections).
 
 An id with no arm episode behind it gets a 404 JSON answer (a websocket is refused with 404).
@@ -34,6 +35,7 @@ from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect
 
 from askloop.backend.api.deps import EpisodeId, errors
+from askloop.backend.core.auth import is_researcher
 from askloop.backend.live3d.bridge import Layer
 from askloop.backend.live3d.hub import Live3DHub
 from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
@@ -61,7 +63,9 @@ def _authorized(connection: Request | WebSocket) -> bool:
     if offered is not None:
         return hmac.compare_digest(offered.encode(), token.encode())
     cookie = connection.cookies.get(COOKIE)
-    return cookie is not None and hmac.compare_digest(cookie.encode(), _cookie_value(token).encode())
+    if cookie is not None and hmac.compare_digest(cookie.encode(), _cookie_value(token).encode()):
+        return True
+    return is_researcher(connection)  # signed in on the review pages
 
 
 def _not_found(episode_id: int) -> JSONResponse:

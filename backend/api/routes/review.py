@@ -1,0 +1,282 @@
+"""The researcher's review pages: sign-in, the episodes table, one episode, and the arm's replay from a turn.
+
+``/review`` is one page (``frontend/review.*``); it signs the researcher in with the token and
+then reads ``/api/review/...`` with the session cookie. Every route here but the sign-in is the
+researcher's.
+"""
+
+from __future__ import annotations
+
+import hmac
+from datetime import UTC, datetime
+from importlib.resources import files
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import HTMLResponse
+from pydantic import BaseModel, ConfigDict, Field
+
+from askloop.backend.api.deps import EpisodeId, SessionDep, errors, json_body
+from askloop.backend.core.auth import SESSION_COOKIE, SESSION_TTL_S, ResearcherDep, session_cookie_value
+from askloop.backend.core.config import Settings
+from askloop.backend.core.numbers import JsonInt
+from askloop.backend.live3d import Live3DHub
+from askloop.backend.services import review
+from askloop.backend.services.episode_filters import EpisodeFilters
+
+router = APIRouter(tags=["review"])
+PAGE = files("askloop.frontend").joinpath("review.html")
+# The page shows text from agents, volunteers and worlds; it is written with textContent only, and
+# this policy would stop any script a mistake let in. The replay is a frame of this origin.
+CONTENT_POLICY = (
+    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; connect-src 'self'; "
+    "frame-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+)
+
+
+@router.get("/review", response_class=HTMLResponse, include_in_schema=False)
+def review_page() -> HTMLResponse:
+    return HTMLResponse(PAGE.read_text(encoding="utf-8"), headers={"Content-Security-Policy": CONTENT_POLICY})
+
+
+# -- signing in ---------------------------------------------------------------------------------
+
+
+class SignIn(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    token: str = Field(min_length=1, max_length=1000, description="The researcher token.")
+
+
+class SignedIn(BaseModel):
+    expires_at: datetime | None
+    """When the session cookie stops working (None when the token itself was sent)."""
+
+
+def _over_tls(request: Request) -> bool:
+    """The request came over https, directly or through a proxy that terminated TLS (``X-Forwarded-Proto``)."""
+    forwarded = request.headers.get("x-forwarded-proto", "").split(",")[0].strip().lower()
+    return request.url.scheme == "https" or forwarded == "https"
+
+
+@router.post(
+    "/api/review/session",
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 401, 413, 415, 422, 500),
+)
+def sign_in(body: SignIn, request: Request, response: Response) -> SignedIn:
+    """Sign the researcher in: the token gets a session cookie (HttpOnly, SameSite=Strict, Secure over https)."""
+    settings: Settings = request.app.state.settings
+    if not hmac.compare_digest(body.token.encode(), settings.researcher_token.encode()):
+        raise HTTPException(401, "that is not the researcher token")
+    value = session_cookie_value(settings)
+    response.set_cookie(
+        SESSION_COOKIE,
+        value,
+        max_age=SESSION_TTL_S,
+        path="/",
+        httponly=True,
+        samesite="strict",
+        secure=_over_tls(request),
+    )
+    return SignedIn(expires_at=datetime.fromtimestamp(int(value.partition(".")[0]), tz=UTC))
+
+
+@router.get("/api/review/session", responses=errors(401, 422, 500))
+def session_state(_researcher: ResearcherDep) -> dict[str, bool]:
+    """Whether the caller is signed in as the researcher (401 if not)."""
+    return {"researcher": True}
+
+
+@router.delete("/api/review/session", status_code=status.HTTP_204_NO_CONTENT, responses=errors(422, 500))
+def sign_out(request: Request) -> Response:
+    """Sign out: the session cookie is cleared."""
+    response = Response(status_code=status.HTTP_204_NO_CONTENT)
+    response.delete_cookie(SESSION_COOKIE, path="/", httponly=True, samesite="strict", secure=_over_tls(request))
+    return response
+
+
+# -- the episodes table -------------------------------------------------------------------------
+
+
+class EpisodeLine(BaseModel):
+    id: int
+    created_at: datetime
+    env: str
+    variant: str | None
+    """The household world's variant, or the arm's task."""
+    split: str | None
+    task: str
+    agent: str | None
+    answerer: str
+    status: str
+    outcome: str | None
+    total_reward: float
+    turns: int
+    questions: int
+
+
+class EpisodeTable(BaseModel):
+    items: list[EpisodeLine]
+    total: int
+    """Episodes that match, counted up to ``total_limit``."""
+    more: bool
+    """More than ``total_limit`` match."""
+    total_limit: int
+    limit: int
+    offset: int
+
+
+@router.get("/api/review/episodes", responses=errors(401, 422, 500))
+def episode_table(
+    _researcher: ResearcherDep,
+    session: SessionDep,
+    filters: Annotated[EpisodeFilters, Query()],
+    sort: review.Sort = "created",
+    order: Literal["asc", "desc"] = "desc",
+    limit: Annotated[int, Query(ge=1, le=200)] = 50,
+    offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
+) -> EpisodeTable:
+    """A page of the episodes the filters select, sorted (ties newest first)."""
+    page = review.episodes_page(session, filters, sort=sort, descending=order == "desc", limit=limit, offset=offset)
+    return EpisodeTable(
+        items=[EpisodeLine(**vars(row)) for row in page.rows],
+        total=page.total,
+        more=page.more,
+        total_limit=review.COUNT_LIMIT,
+        limit=limit,
+        offset=offset,
+    )
+
+
+# -- one episode --------------------------------------------------------------------------------
+
+
+class ReviewAnswer(BaseModel):
+    id: int
+    volunteer: str
+    """The volunteer's anonymous id."""
+    display_name: str | None
+    text: str
+    seconds_to_answer: float
+    late: bool
+    """Not delivered to the agent (the lease was not theirs, or the question was answered already)."""
+    created_at: datetime
+
+
+class ReviewQuestion(BaseModel):
+    id: int
+    facts: str | None
+    """The privileged facts the answerer read when the question was asked."""
+    status: str
+    created_at: datetime
+    answered_at: datetime | None
+    answers: list[ReviewAnswer]
+
+
+class ReviewTurn(BaseModel):
+    index: int
+    kind: str
+    text: str
+    reply: str
+    actor: str
+    volunteer: str | None
+    reward: float
+    created_at: datetime
+    replied_at: datetime
+    question: ReviewQuestion | None
+    """For a question answered through the question desk (volunteers): what the answerer knew, and every answer."""
+
+
+class ReviewPhoto(BaseModel):
+    index: int
+    """The turn whose observation the photo shows."""
+    url: str
+    caption: str
+
+
+class ReviewEpisode(BaseModel):
+    id: int
+    env: str
+    seed: int
+    task: str
+    observation: str
+    config: dict[str, Any]
+    """Everything the world was built from, privileged parts included."""
+    answerer: str
+    agent: str | None
+    status: str
+    outcome: str | None
+    total_reward: float
+    created_at: datetime
+    ended_at: datetime | None
+    turns: list[ReviewTurn]
+    pending_question: ReviewQuestion | None
+    pending_text: str | None
+    """The question still waiting for its answer, as the agent typed it."""
+    photos: list[ReviewPhoto] = []
+    """Photos of the open world's observations, by turn (none for the household world and the arm)."""
+
+
+def _question(row: review.QuestionRow | None) -> ReviewQuestion | None:
+    if row is None:
+        return None
+    return ReviewQuestion(
+        **{**vars(row), "answers": [ReviewAnswer(**vars(answer)) for answer in row.answers]},
+    )
+
+
+@router.get("/api/review/episodes/{episode_id}", responses=errors(401, 404, 422, 500))
+def episode_review(episode_id: EpisodeId, _researcher: ResearcherDep, session: SessionDep) -> ReviewEpisode:
+    """One episode as a researcher reviews it: seed and settings, and beside each question the facts and answers."""
+    found = review.review_episode(session, episode_id)
+    if found is None:
+        raise HTTPException(404, f"no episode {episode_id}")
+    episode = found.episode
+    return ReviewEpisode(
+        id=episode.id,
+        env=episode.env,
+        seed=episode.seed,
+        task=episode.task,
+        observation=episode.observation,
+        config=episode.config,
+        answerer=episode.answerer,
+        agent=episode.agent,
+        status=episode.status,
+        outcome=episode.outcome,
+        total_reward=episode.total_reward,
+        created_at=episode.created_at,
+        ended_at=episode.ended_at,
+        turns=[ReviewTurn(**{**vars(turn), "question": _question(turn.question)}) for turn in found.turns],
+        pending_question=_question(found.pending),
+        pending_text=found.pending_text,
+    )
+
+
+class ReplayFrom(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    turn: JsonInt = Field(ge=0, le=100_000, description="The turn to replay from.")
+
+
+class ReplayMoved(BaseModel):
+    turn: int
+
+
+@router.post(
+    "/api/review/episodes/{episode_id}/replay",
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 401, 404, 409, 413, 415, 422, 500),
+)
+async def replay_from(
+    episode_id: EpisodeId, body: ReplayFrom, request: Request, _researcher: ResearcherDep
+) -> ReplayMoved:
+    """Jump a finished arm episode's 3D replay (``/viser/{id}/``) to a turn: it plays on from there, for every watcher."""
+    hub: Live3DHub = request.app.state.live3d
+    moved = await run_in_threadpool(hub.seek, episode_id, body.turn)
+    if moved is None:
+        raise HTTPException(404, f"episode {episode_id} has no 3D replay (no such arm episode)")
+    if not moved:
+        raise HTTPException(409, f"episode {episode_id} is running: its 3D view is live, not a replay")
+    return ReplayMoved(turn=body.turn)

@@ -1,0 +1,149 @@
+"""The one definition of which episodes a researcher selects: the review table and the exports share it.
+
+``EpisodeFilters`` is the query parameters; ``apply(statement, filters)`` adds their conditions to a
+statement that selects from ``episodes`` (alone or joined). Every condition has an index
+(migration ``0008``): the world's variant and split are read from the stored ``config`` with the
+same expression the indexes are built on, and the text in the dialogue is searched through a
+trigram index of every turn's text and reply (SQLite's FTS5 ``trigram`` tokenizer, PostgreSQL's
+``pg_trgm``), so that a search of a million turns reads only the turns that match.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, date, datetime, time, timedelta
+from typing import Annotated, Any, Literal, TypeVar
+
+from pydantic import BaseModel, Field, StringConstraints
+from sqlalchemy import Boolean, ColumnElement, Select, String, and_, column, literal_column, or_, select, table
+from sqlalchemy.ext.compiler import compiles
+from sqlalchemy.sql.compiler import SQLCompiler
+
+from askloop.backend.models import Episode, Turn
+
+SEARCH_TABLE = "turns_search"
+"""SQLite's FTS5 index of the turns' text and reply (its shadow tables start with this name too)."""
+PER_DATABASE_INDEXES = (
+    "ix_episodes_config_variant",
+    "ix_episodes_config_task",
+    "ix_episodes_config_split",
+    "ix_turns_text_trigram",
+    "ix_turns_reply_trigram",
+)
+"""Migration 0008's indexes that are written differently for each database, and so are not in the models."""
+MIN_SEARCH = 3
+"""Characters a dialogue search needs: both trigram indexes find nothing shorter."""
+
+Statement = TypeVar("Statement", bound=Select[Any])
+Name = Annotated[str, StringConstraints(min_length=1, max_length=64, pattern="^[^\x00-\x1f\x7f]*$")]
+Search = Annotated[
+    str, StringConstraints(strip_whitespace=True, min_length=MIN_SEARCH, max_length=200, pattern="^[^\x00-\x1f\x7f]*$")
+]
+
+
+class EpisodeFilters(BaseModel):
+    """Which episodes: every filter given must hold (none given: every episode).
+
+    As query parameters (``Annotated[EpisodeFilters, Query()]``) beside a route's others; the app refuses unknown ones.
+    """
+
+    env: Literal["alfworld", "arm"] | None = Field(None, description="The world.")
+    variant: Literal["standard", "ambiguous", "multiround", "task1", "task2", "task3"] | None = Field(
+        None, description="The household world's variant, or the arm's task."
+    )
+    split: Literal["train", "id", "ood"] | None = Field(None, description="The household world's split.")
+    agent: Name | None = Field(None, description="The agent's name, exactly.")
+    answerer: Literal["model", "volunteer", "volunteer_then_model"] | None = Field(
+        None, description="Who answers the episode's questions."
+    )
+    outcome: Literal["won", "lost", "truncated", "running"] | None = Field(
+        None, description="How the episode ended, or ``running`` for one that has not."
+    )
+    volunteer: Name | None = Field(None, description="A volunteer who answered one of its questions (anonymous id).")
+    date_from: date | None = Field(None, description="Created on this day (UTC) or later.")
+    date_to: date | None = Field(None, description="Created on this day (UTC) or earlier.")
+    text: Search | None = Field(
+        None,
+        description=f"Text (at least {MIN_SEARCH} characters, any case) in a turn of its dialogue: what the agent said "
+        "or the reply it got.",
+    )
+
+
+def config_field(name: str) -> ColumnElement[str]:
+    """``episodes.config[name]`` as text, written exactly as migration 0008 indexes it."""
+    return _ConfigField(name)
+
+
+def apply(statement: Statement, filters: EpisodeFilters) -> Statement:
+    """``statement`` (selecting from ``episodes``) restricted to the episodes ``filters`` select."""
+    conditions: list[ColumnElement[bool]] = []
+    for column, value in (
+        (Episode.env, filters.env),
+        (Episode.agent, filters.agent),
+        (Episode.answerer, filters.answerer),
+        (config_field("split"), filters.split),
+    ):
+        if value is not None:
+            conditions.append(column == value)
+    if filters.variant is not None:
+        field = "task" if filters.variant.startswith("task") else "variant"
+        conditions.append(config_field(field) == filters.variant)
+    if filters.outcome == "running":
+        conditions.append(Episode.status == "running")
+    elif filters.outcome is not None:
+        conditions.append(Episode.outcome == filters.outcome)
+    if filters.date_from is not None:
+        conditions.append(Episode.created_at >= _midnight(filters.date_from))
+    if filters.date_to is not None:
+        conditions.append(Episode.created_at < _midnight(filters.date_to + timedelta(days=1)))
+    if filters.volunteer is not None:
+        conditions.append(Episode.id.in_(select(Turn.episode_id).where(Turn.volunteer == filters.volunteer)))
+    if filters.text is not None:
+        conditions.append(_DialogueContains(filters.text))
+    return statement.where(and_(*conditions)) if conditions else statement
+
+
+def _midnight(day: date) -> datetime:
+    return datetime.combine(day, time(), tzinfo=UTC)
+
+
+class _ConfigField(ColumnElement[str]):
+    inherit_cache = False
+    type = String()
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+
+@compiles(_ConfigField, "sqlite")
+def _config_field_sqlite(element: _ConfigField, compiler: SQLCompiler, **kw: Any) -> str:
+    return f"json_extract(episodes.config, '$.{element.name}')"
+
+
+@compiles(_ConfigField)
+def _config_field_postgresql(element: _ConfigField, compiler: SQLCompiler, **kw: Any) -> str:
+    return f"(episodes.config ->> '{element.name}')"
+
+
+class _DialogueContains(ColumnElement[bool]):
+    """The episode has a turn whose text or reply contains ``words`` (any case)."""
+
+    inherit_cache = False
+    type = Boolean()
+
+    def __init__(self, words: str) -> None:
+        self.words = words
+
+
+@compiles(_DialogueContains, "sqlite")
+def _dialogue_sqlite(element: _DialogueContains, compiler: SQLCompiler, **kw: Any) -> str:
+    phrase = '"' + element.words.replace('"', '""') + '"'  # one FTS5 phrase: the words as a substring
+    search = table(SEARCH_TABLE, column("rowid"))
+    matching = select(search.c.rowid).where(literal_column(SEARCH_TABLE).op("MATCH")(phrase))
+    return compiler.process(Episode.id.in_(select(Turn.episode_id).where(Turn.id.in_(matching))), **kw)
+
+
+@compiles(_DialogueContains)
+def _dialogue_postgresql(element: _DialogueContains, compiler: SQLCompiler, **kw: Any) -> str:
+    pattern = "%" + element.words.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
+    said = or_(Turn.text.ilike(pattern, escape="\\"), Turn.reply.ilike(pattern, escape="\\"))
+    return compiler.process(Episode.id.in_(select(Turn.episode_id).where(said)), **kw)

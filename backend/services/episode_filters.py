@@ -76,17 +76,17 @@ def config_field(name: str) -> ColumnElement[str]:
 def apply(statement: Statement, filters: EpisodeFilters) -> Statement:
     """``statement`` (selecting from ``episodes``) restricted to the episodes ``filters`` select."""
     conditions: list[ColumnElement[bool]] = []
-    for column, value in (
+    if filters.variant is not None:
+        variant = config_field("task" if filters.variant.startswith("task") else "variant")
+        conditions.append(variant == filters.variant)
+    for selected, value in (
         (Episode.env, filters.env),
         (Episode.agent, filters.agent),
         (Episode.answerer, filters.answerer),
         (config_field("split"), filters.split),
     ):
         if value is not None:
-            conditions.append(column == value)
-    if filters.variant is not None:
-        field = "task" if filters.variant.startswith("task") else "variant"
-        conditions.append(config_field(field) == filters.variant)
+            conditions.append(selected == value)
     if filters.outcome == "running":
         conditions.append(Episode.status == "running")
     elif filters.outcome is not None:

@@ -1,0 +1,449 @@
+// The researcher's review pages: sign-in, the episodes table, one episode, the volunteers.
+// Every text from agents, volunteers and worlds is inserted with textContent, never as HTML;
+// links are built from ids with encodeURIComponent, and a photo's address must be this server's.
+// Routes: #/episodes?<filters>, #/episodes/<id>, #/volunteers.
+const $ = (selector) => document.querySelector(selector);
+const SECTIONS = ["#sign-in", "#episodes", "#episode", "#volunteers"];
+const FILTERS = ["env", "variant", "split", "agent", "answerer", "outcome", "volunteer", "date_from", "date_to", "text"];
+const PAGE_SIZE = 50;
+// Routes other parts of askloop add; the page asks the server's OpenAPI document which it has.
+const OPTIONAL = {
+  volunteers: "/api/review/volunteers",
+  judgement: "/api/review/answers/{}/judgement",
+  export: "/api/review/export",
+  llm: "/api/episodes/{}/turns/{}/llm",
+};
+let features = null; // name -> bool, once the OpenAPI document is read
+
+function element(tag, className, text) {
+  const node = document.createElement(tag);
+  if (className) node.className = className;
+  if (text !== undefined && text !== null) node.textContent = String(text);
+  return node;
+}
+
+function describeFailure(data, response) {
+  const detail = data && data.detail;
+  if (typeof detail === "string") return detail;
+  return `${response.status} ${response.statusText}`;
+}
+
+async function api(path, method = "GET", body = undefined) {
+  let response;
+  try {
+    response = await fetch(path, {
+      method,
+      headers: body === undefined ? {} : { "content-type": "application/json" },
+      body: body === undefined ? undefined : JSON.stringify(body),
+      credentials: "same-origin",
+    });
+  } catch (error) {
+    throw new Error(`The server did not answer (${error.message}).`);
+  }
+  const data = response.status === 204 ? null : await response.json().catch(() => null);
+  if (response.status === 401 && path !== "/api/review/session") showSignIn("Your session has ended: sign in again.");
+  return { ok: response.ok, status: response.status, data, error: response.ok ? "" : describeFailure(data, response) };
+}
+
+function setMessage(text) { $("#message").textContent = text || ""; }
+
+function show(section) {
+  for (const name of SECTIONS) $(name).hidden = name !== section;
+}
+
+async function loadFeatures() {
+  if (features) return features;
+  features = {};
+  const document_ = await api("/openapi.json");
+  const paths = Object.keys((document_.data && document_.data.paths) || {}).map((p) => p.replace(/\{[^}]*\}/g, "{}"));
+  for (const [name, path] of Object.entries(OPTIONAL)) features[name] = paths.includes(path);
+  return features;
+}
+
+// -- signing in ---------------------------------------------------------------------------------
+
+function showSignIn(note) {
+  $("#nav").hidden = true;
+  show("#sign-in");
+  $("#sign-in-error").textContent = note || "";
+  $("#sign-in-form").token.focus();
+}
+
+$("#sign-in-form").addEventListener("submit", async (event) => {
+  event.preventDefault();
+  const form = event.target;
+  const result = await api("/api/review/session", "POST", { token: form.token.value });
+  if (!result.ok) {
+    $("#sign-in-error").textContent = result.status === 401 ? "That is not the researcher token." : result.error;
+    return;
+  }
+  form.reset();
+  $("#sign-in-error").textContent = "";
+  await route();
+});
+
+$("#sign-out").addEventListener("click", async () => {
+  await api("/api/review/session", "DELETE");
+  showSignIn("Signed out.");
+});
+
+// -- the episodes table -------------------------------------------------------------------------
+
+function hashParams() {
+  const query = location.hash.split("?")[1] || "";
+  return new URLSearchParams(query);
+}
+
+function filterParams(params) {
+  const chosen = new URLSearchParams();
+  for (const name of FILTERS) if (params.get(name)) chosen.set(name, params.get(name));
+  return chosen;
+}
+
+function fillFilters(params) {
+  const form = $("#filters");
+  for (const name of [...FILTERS, "sort", "order"]) {
+    const field = form.elements[name];
+    field.value = params.get(name) || (field.tagName === "SELECT" ? field.options[0].value : "");
+  }
+}
+
+$("#filters").addEventListener("submit", (event) => {
+  event.preventDefault();
+  const params = new URLSearchParams();
+  for (const name of [...FILTERS, "sort", "order"]) {
+    const value = event.target.elements[name].value.trim();
+    if (value) params.set(name, value);
+  }
+  location.hash = `#/episodes?${params}`;
+});
+
+$("#clear-filters").addEventListener("click", () => { location.hash = "#/episodes"; });
+
+function page(offset) {
+  const params = hashParams();
+  params.set("offset", String(Math.max(0, offset)));
+  location.hash = `#/episodes?${params}`;
+}
+
+function updateExport(params) {
+  const link = $("#export");
+  if (!features.export) {
+    link.removeAttribute("href");
+    link.textContent = "Export is not available on this server yet";
+    return;
+  }
+  const query = filterParams(params);
+  query.set("table", $("#export-table").value);
+  query.set("format", $("#export-format").value);
+  link.href = `/api/review/export?${query}`;
+  link.textContent = `Export ${$("#export-table").value} as ${$("#export-format").value.toUpperCase()}`;
+}
+
+for (const select of ["#export-table", "#export-format"]) $(select).addEventListener("change", () => updateExport(hashParams()));
+
+function cell(row, text, className) {
+  const td = element("td", className ? `data ${className}` : "data", text);
+  row.append(td);
+  return td;
+}
+
+async function showEpisodes() {
+  show("#episodes");
+  const params = hashParams();
+  fillFilters(params);
+  updateExport(params);
+  const query = filterParams(params);
+  for (const name of ["sort", "order", "offset"]) if (params.get(name)) query.set(name, params.get(name));
+  query.set("limit", String(PAGE_SIZE));
+  $("#count").textContent = "Loading…";
+  const body = $("#episode-table tbody");
+  body.replaceChildren();
+  const result = await api(`/api/review/episodes?${query}`);
+  if (!result.ok) {
+    $("#count").textContent = result.error;
+    return;
+  }
+  const { items, total, more, offset } = result.data;
+  const rows = [];
+  for (const item of items) {
+    const row = element("tr");
+    const link = element("a", "", item.id);
+    link.href = `#/episodes/${encodeURIComponent(item.id)}`;
+    const first = element("td");
+    first.append(link);
+    row.append(first);
+    cell(row, item.created_at.replace("T", " ").slice(0, 19));
+    for (const value of [item.env, item.variant, item.split, item.agent, item.answerer]) cell(row, value ?? "");
+    cell(row, item.outcome ?? item.status, `outcome ${item.outcome || item.status}`);
+    for (const value of [item.total_reward, item.turns, item.questions]) cell(row, value, "number");
+    cell(row, item.task, "task");
+    rows.push(row);
+  }
+  body.replaceChildren(...rows); // after the fetch: of two quick navigations, the later one's rows stay
+  const shown = items.length ? `${offset + 1}–${offset + items.length}` : "none";
+  $("#count").textContent = `Episodes ${shown} of ${more ? `more than ${total.toLocaleString()}` : total.toLocaleString()}`;
+  $("#previous").disabled = offset === 0;
+  $("#next").disabled = offset + items.length >= total && !more;
+  $("#previous").onclick = () => page(offset - PAGE_SIZE);
+  $("#next").onclick = () => page(offset + PAGE_SIZE);
+}
+
+// -- one episode --------------------------------------------------------------------------------
+
+function seconds(from, to) {
+  return ((new Date(to) - new Date(from)) / 1000).toFixed(1);
+}
+
+function line(kind, label, text) {
+  const item = element("div", `turn ${kind}`);
+  item.append(element("span", "label", label), element("div", "text", text));
+  return item;
+}
+
+function describeDefinition(list, term, value) {
+  list.append(element("dt", "", term), element("dd", "data", value));
+}
+
+function factsBox(question) {
+  const box = element("aside", "facts");
+  box.append(element("h4", "", "What the answerer knew"));
+  box.append(element("p", "data", question && question.facts ? question.facts : "No privileged facts were stored with this question."));
+  return box;
+}
+
+function markControl(answer) {
+  const form = element("form", "mark");
+  const verdict = element("select");
+  verdict.setAttribute("aria-label", "Verdict");
+  for (const value of ["correct", "wrong", "unclear"]) verdict.append(element("option", "", value));
+  const note = element("input");
+  note.maxLength = 2000;
+  note.placeholder = "note";
+  note.setAttribute("aria-label", "Note");
+  const button = element("button", "", "Mark");
+  button.type = "submit";
+  const said = element("span", "marked", "");
+  said.setAttribute("role", "status");
+  form.append(verdict, note, button, said);
+  form.addEventListener("submit", async (event) => {
+    event.preventDefault();
+    const result = await api(`/api/review/answers/${encodeURIComponent(answer.id)}/judgement`, "POST", {
+      verdict: verdict.value,
+      note: note.value,
+    });
+    said.textContent = result.ok ? `Marked ${verdict.value}.` : result.error;
+  });
+  return form;
+}
+
+function answersList(question) {
+  const list = element("ul", "answers");
+  for (const answer of question.answers) {
+    const item = element("li", "data");
+    const who = answer.display_name ? `${answer.volunteer} (${answer.display_name})` : answer.volunteer;
+    item.append(element("span", "who", who), ": ", element("span", "said", answer.text));
+    const how = `${answer.seconds_to_answer.toFixed(1)} s${answer.late ? " · late, not delivered" : ""}`;
+    item.append(" ", element("span", "how", how));
+    if (features.judgement) item.append(markControl(answer));
+    list.append(item);
+  }
+  if (!features.judgement && question.answers.length) {
+    list.append(element("li", "note", "Marking answers is not available on this server yet."));
+  }
+  return list;
+}
+
+async function llmCall(episodeId, index, target) {
+  const result = await api(`/api/episodes/${encodeURIComponent(episodeId)}/turns/${index}/llm`);
+  target.replaceChildren();
+  if (!result.ok) {
+    target.append(element("p", "note", result.status === 404 ? "No LLM call is stored for this turn." : result.error));
+    return;
+  }
+  const messages = result.data.prompt || result.data.messages;
+  if (Array.isArray(messages)) {
+    for (const message of messages) {
+      const block = element("div", "message");
+      block.append(element("span", "role", message.role ?? ""), element("pre", "data", message.content ?? ""));
+      target.append(block);
+    }
+  }
+  const raw = element("details");
+  raw.append(element("summary", "", "the whole call"), element("pre", "data", JSON.stringify(result.data, null, 2)));
+  target.append(raw);
+}
+
+function promptToggle(episodeId, index) {
+  const details = element("details", "prompt");
+  details.append(element("summary", "", "The model's prompt"));
+  const target = element("div");
+  details.append(target);
+  details.addEventListener("toggle", () => { if (details.open && !target.childNodes.length) llmCall(episodeId, index, target); }, { once: false });
+  return details;
+}
+
+// The open world's photos (its observations are pictures): the server lists them by turn.
+function photo(entry) {
+  const url = String(entry.url || "");
+  if (!url.startsWith("/") || url.startsWith("//")) return null; // only this server's files
+  const figure = element("figure", "photo");
+  const image = element("img");
+  image.src = url;
+  image.alt = entry.caption || "photo of the observation";
+  image.loading = "lazy";
+  figure.append(image, element("figcaption", "data", entry.caption || ""));
+  return figure;
+}
+
+async function replayFrom(episode, index) {
+  const result = await api(`/api/review/episodes/${encodeURIComponent(episode.id)}/replay`, "POST", { turn: index });
+  $("#replay-status").textContent = result.ok ? `Replaying from turn ${index + 1}.` : result.error;
+  for (const item of document.querySelectorAll("#dialogue > li")) item.classList.toggle("current", item.dataset.index === String(index));
+}
+
+async function showEpisode(id) {
+  show("#episode");
+  $("#episode-title").textContent = `Episode ${id}`;
+  $("#dialogue").replaceChildren();
+  $("#episode-facts").replaceChildren();
+  const result = await api(`/api/review/episodes/${encodeURIComponent(id)}`);
+  if (!result.ok) {
+    $("#episode-title").textContent = result.error;
+    return;
+  }
+  const episode = result.data;
+  const facts = $("#episode-facts");
+  describeDefinition(facts, "Task", episode.task);
+  describeDefinition(facts, "World", `${episode.env} · ${episode.config.variant || episode.config.task || ""} · ${episode.config.split || ""}`);
+  describeDefinition(facts, "Seed", episode.seed);
+  describeDefinition(facts, "Agent", episode.agent ?? "(none named)");
+  describeDefinition(facts, "Answerer", episode.answerer);
+  describeDefinition(facts, "Outcome", `${episode.outcome ?? episode.status} · reward ${episode.total_reward}`);
+  describeDefinition(facts, "Created", `${episode.created_at}${episode.ended_at ? ` · ended ${episode.ended_at}` : ""}`);
+  const settings = element("details");
+  settings.append(element("summary", "", "Settings"), element("pre", "data", JSON.stringify(episode.config, null, 2)));
+  const shown = element("dd");
+  shown.append(settings);
+  facts.append(element("dt", "", "Settings"), shown);
+
+  const hasPrompts = features.llm && episode.turns.length && (await api(`/api/episodes/${encodeURIComponent(id)}/turns/0/llm`)).ok;
+  const photos = new Map((episode.photos || []).map((entry) => [entry.index, entry]));
+  const arm = episode.env === "arm";
+  const dialogue = document.createDocumentFragment();
+  const first = element("li", "pair");
+  first.append(line("observation", "Obs 1:", episode.observation));
+  dialogue.append(first);
+  for (const turn of episode.turns) {
+    const item = element("li", `pair ${turn.kind}`);
+    item.dataset.index = String(turn.index);
+    const said = element("div", "said");
+    said.append(line(turn.kind, `Act ${turn.index + 1}:`, turn.text));
+    const answered = turn.kind === "ask";
+    const who = turn.actor === "volunteer" ? `volunteer ${turn.volunteer ?? ""}` : turn.actor;
+    const label = answered ? `Obs ${turn.index + 2} (answer from ${who}, ${seconds(turn.created_at, turn.replied_at)} s):` : `Obs ${turn.index + 2}:`;
+    said.append(line(answered ? "answer" : "observation", label, turn.reply));
+    const shot = photos.has(turn.index) ? photo(photos.get(turn.index)) : null;
+    if (shot) said.append(shot);
+    if (hasPrompts) said.append(promptToggle(id, turn.index));
+    if (arm) {
+      const button = element("button", "replay-button", "Replay from here");
+      button.type = "button";
+      button.addEventListener("click", () => replayFrom(episode, turn.index));
+      said.append(button);
+    }
+    item.append(said);
+    if (answered) {
+      const side = factsBox(turn.question);
+      if (turn.question && turn.question.answers.length) side.append(element("h4", "", "Volunteers' answers"), answersList(turn.question));
+      item.append(side);
+    }
+    dialogue.append(item);
+  }
+  if (episode.pending_question) {
+    const item = element("li", "pair ask");
+    item.append(line("ask", "Waiting:", episode.pending_text || ""), factsBox(episode.pending_question));
+    dialogue.append(item);
+  }
+  $("#dialogue").replaceChildren(dialogue);
+  $("#replay").hidden = !arm;
+  if (arm) {
+    const source = `/viser/${encodeURIComponent(id)}/researcher/`;
+    if ($("#replay-frame").getAttribute("src") !== source) $("#replay-frame").src = source;
+    $("#replay-status").textContent = episode.status === "running" ? "Live: the episode is still running." : "Replaying the whole episode.";
+  } else {
+    $("#replay-frame").removeAttribute("src");
+  }
+}
+
+// -- volunteers ---------------------------------------------------------------------------------
+
+async function volunteerAction(path, body, note) {
+  const result = await api(path, "POST", body);
+  $("#volunteers-note").textContent = result.ok ? note : result.error;
+  if (result.ok) await showVolunteers(note);
+}
+
+async function showVolunteers(note = "") {
+  show("#volunteers");
+  const body = $("#volunteer-table tbody");
+  body.replaceChildren();
+  if (!features.volunteers) {
+    $("#volunteers-note").textContent = "The volunteers' figures are not available on this server yet.";
+    return;
+  }
+  const result = await api("/api/review/volunteers");
+  if (!result.ok) {
+    $("#volunteers-note").textContent = result.error;
+    return;
+  }
+  $("#volunteers-note").textContent = note || `${result.data.length} volunteers.`;
+  const rows = [];
+  for (const volunteer of result.data) {
+    const row = element("tr");
+    const seconds_ = volunteer.median_seconds_to_answer;
+    for (const value of [volunteer.id, volunteer.display_name ?? ""]) cell(row, value);
+    for (const value of [volunteer.answered, volunteer.skipped, volunteer.expired]) cell(row, value, "number");
+    cell(row, seconds_ === null || seconds_ === undefined ? "" : `${Number(seconds_).toFixed(1)} s`, "number");
+    cell(row, volunteer.accuracy === null || volunteer.accuracy === undefined ? "not judged" : `${(100 * volunteer.accuracy).toFixed(0)}%`, "number");
+    cell(row, volunteer.consent_version);
+    const actions = element("td", "actions");
+    const path = `/api/review/volunteers/${encodeURIComponent(volunteer.id)}`;
+    const pause = element("button", "", volunteer.paused ? "Resume" : "Pause");
+    pause.type = "button";
+    pause.addEventListener("click", () => volunteerAction(`${path}/pause`, { paused: !volunteer.paused },
+      volunteer.paused ? `${volunteer.id} is offered questions again.` : `${volunteer.id} is paused.`));
+    const erase = element("button", "danger", "Erase");
+    erase.type = "button";
+    erase.addEventListener("click", () => {
+      if (confirm(`Erase what volunteer ${volunteer.id} typed? Their answers' text is replaced by a marker.`)) {
+        volunteerAction(`${path}/erase`, {}, `${volunteer.id}'s answers are erased.`);
+      }
+    });
+    actions.append(pause, erase);
+    row.append(actions);
+    rows.push(row);
+  }
+  body.replaceChildren(...rows);
+}
+
+// -- routing ------------------------------------------------------------------------------------
+
+async function route() {
+  setMessage("");
+  const session = await api("/api/review/session");
+  if (!session.ok) {
+    showSignIn(session.status === 401 ? "" : session.error);
+    return;
+  }
+  $("#nav").hidden = false;
+  await loadFeatures();
+  const path = location.hash.slice(1).split("?")[0];
+  const episode = path.match(/^\/episodes\/(.+)$/);
+  if (episode) await showEpisode(decodeURIComponent(episode[1]));
+  else if (path === "/volunteers") await showVolunteers();
+  else await showEpisodes();
+}
+
+window.addEventListener("hashchange", route);
+route();

@@ -1,0 +1,201 @@
+"""The review pages in a real browser against the real server: sign in, filter, open episodes, mark, export, replay.
+
+One test walks the whole workspace, since each step needs the episodes the ones before stored: a
+household episode full of hostile text, one a volunteer answered over the real socket, and an
+arm episode played to its end, whose 3D replay is embedded beside its dialogue.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+import httpx
+import pytest
+from websockets.sync.client import connect
+
+from askloop.agents import make_agent, rollout
+from askloop.backend.core.auth import SESSION_COOKIE
+from askloop.backend.core.migrate import upgrade_database
+from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.browser import ARTIFACTS, chromium_browser
+from tests.rest_episode import RestEpisode
+from tests.serving import running_server
+from tests.test_live3d_browser import _scene_shown
+
+pytestmark = pytest.mark.browser
+
+LONG_WORD = "x" * 400
+HOSTILE = [
+    "think: <script>window.pwned = 1</script>",
+    'think: <img src=x onerror="window.pwned = 2">',
+    "think: javascript:window.pwned=3",
+    f"think: {LONG_WORD}",
+    "think: \u202eright-to-left override\u202c and \u200fmark",
+]
+
+
+def _volunteer_answers(base: str, episode_id: Any, answer: str) -> None:
+    """A volunteer joins, takes the episode's question on the real socket, and answers it."""
+    api = httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30)
+    version = api.get("/api/volunteers/consent").json()["version"]
+    joined = api.post("/api/volunteers", json={"consent": True, "consent_version": version, "display_name": "<b>Ann</b>"})
+    with connect(base.replace("http", "ws") + "/api/volunteers/socket") as socket:
+        socket.send(json.dumps({"type": "hello", "session": joined.json()["session"]}))
+        socket.recv(timeout=10)  # welcome
+        step: dict[str, httpx.Response] = {}
+        asking = threading.Thread(
+            target=lambda: step.update(
+                response=api.post(
+                    f"/api/episodes/{episode_id}/steps", params={"wait": 20}, json={"text": "ask: Where is the mug?"}
+                )
+            )
+        )
+        asking.start()
+        offered = json.loads(socket.recv(timeout=20))
+        socket.send(json.dumps({"type": "answer", "question_id": offered["question_id"], "text": answer}))
+        asking.join(timeout=25)
+    assert step["response"].status_code == 200, step["response"].text
+
+
+def _wait_until(check, timeout: float = 20.0) -> Any:
+    end = time.monotonic() + timeout
+    while not (found := check()) and time.monotonic() < end:
+        time.sleep(0.2)
+    return found
+
+
+def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(tmp_path: Path) -> None:
+    T0 = time.monotonic()
+    url = f"sqlite:///{tmp_path / 'review.db'}"
+    upgrade_database(url)
+    ARTIFACTS.mkdir(exist_ok=True)
+    with running_server(url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=60) as api:
+        hostile = api.post("/api/episodes", json={"env": "alfworld", "seed": 4, "agent": "<script>x</script>"}).json()
+        for turn in HOSTILE:
+            assert api.post(f"/api/episodes/{hostile['id']}/steps", json={"text": turn}).status_code == 200
+        answered = api.post(
+            "/api/episodes", json={"env": "alfworld", "seed": 5, "answerer": "volunteer", "agent": "asker"}
+        ).json()
+        _volunteer_answers(base, answered["id"], "In the <i>cabinet</i> 2.")
+        arm = RestEpisode(api, {"env": "arm", "task": "task2", "params": {"y": 2}, "seed": 3, "agent": "arm-expert"})
+        assert rollout(make_agent("arm-expert"), arm).won
+        features = set(api.get("/openapi.json").json()["paths"])
+        print("T seeded", round(time.monotonic() - T0, 1))
+
+        with chromium_browser() as browser:
+            # Without the page's Content-Security-Policy, which would hide an escaping mistake (and stops Playwright's
+            print("T", round(time.monotonic() - T0, 1), "# Without the page's Content-S")
+            # own waiting scripts): the hostile text below must stay text by itself.
+            print("T", round(time.monotonic() - T0, 1), '# own waiting scripts): the ho')
+            context = browser.new_context(viewport={"width": 1200, "height": 760}, bypass_csp=True)
+            page = context.new_page()
+            page.goto(f"{base}/review")
+
+            # Sign in: a wrong token is refused; the right one gives an HttpOnly, SameSite cookie that expires.
+            print("T", round(time.monotonic() - T0, 1), '# Sign in: a wrong token is re')
+            form = page.locator("#sign-in-form")
+            form.get_by_label("Researcher token").fill("not the token")
+            form.get_by_role("button", name="Sign in").click()
+            page.wait_for_function("document.getElementById('sign-in-error').textContent.includes('not the researcher')")
+            form.get_by_label("Researcher token").fill(RESEARCHER_TOKEN)
+            form.get_by_role("button", name="Sign in").click()
+            page.wait_for_selector("#episode-table tbody tr")
+            (cookie,) = [c for c in context.cookies() if c["name"] == SESSION_COOKIE]
+            assert cookie["httpOnly"] and cookie["sameSite"] == "Strict" and cookie["expires"] > time.time()
+            assert page.locator("#episode-table tbody tr").count() == 3
+
+            # Filter: the world, then text in the dialogue; the export link carries the same filters.
+            print("T", round(time.monotonic() - T0, 1), '# Filter: the world, then text')
+            page.locator("#filters select[name=env]").select_option("alfworld")
+            page.locator("#filters input[name=text]").fill("cabinet")
+            page.locator("#filters").get_by_role("button", name="Filter").click()
+            page.wait_for_function("document.querySelectorAll('#episode-table tbody tr').length === 1")
+            assert page.locator("#episode-table tbody tr td").first.inner_text() == str(answered["id"])
+            export = page.locator("#export")
+            if "/api/review/export" in features:
+                query = parse_qs(urlsplit(export.get_attribute("href") or "").query)
+                assert query["env"] == ["alfworld"] and query["text"] == ["cabinet"] and query["table"] == ["episodes"]
+                page.locator("#export-format").select_option("csv")
+                assert "format=csv" in (export.get_attribute("href") or "")
+            else:
+                assert "not available" in export.inner_text()
+
+            # The volunteer's episode: the facts beside the question, who answered and how fast; mark the answer.
+            print("T", round(time.monotonic() - T0, 1), "# The volunteer's episode: the")
+            page.locator("#episode-table tbody tr a").first.click()
+            question = page.locator("#dialogue > li.ask").first
+            question.wait_for()
+            assert "In the <i>cabinet</i> 2." in question.locator(".turn.answer").inner_text()
+            assert "answer from volunteer v-" in question.locator(".turn.answer .label").inner_text()
+            facts = question.locator(".facts p").first.inner_text()
+            assert " is in " in facts, facts  # the room's true placement of objects, as the volunteer read it
+            assert "<b>Ann</b>" in question.locator(".answers .who").inner_text()
+            if "/api/review/answers/{answer_id}/judgement" in features:
+                question.locator("form.mark select").select_option("wrong")
+                question.locator("form.mark input").fill("it was in the fridge")
+                question.locator("form.mark button").click()
+                page.wait_for_function("document.querySelector('.marked').textContent === 'Marked wrong.'")
+            else:
+                assert "not available" in question.inner_text()
+
+            # Hostile text is shown as text: no script ran, no element was made of it, long words wrap.
+            print("T", round(time.monotonic() - T0, 1), '# Hostile text is shown as tex')
+            page.goto(f"{base}/review#/episodes/{hostile['id']}")
+            page.wait_for_selector("#dialogue > li.think")
+            dialogue = page.locator("#dialogue")
+            text = dialogue.inner_text()
+            for turn in HOSTILE[:3]:
+                assert turn.removeprefix("think: ") in text
+            assert "\u202eright-to-left override" in text
+            assert page.evaluate("window.pwned") is None
+            assert page.locator("#dialogue script, #dialogue img, #episode-facts script").count() == 0
+            assert page.evaluate("document.documentElement.scrollWidth <= window.innerWidth")
+            page.goto(f"{base}/review#/episodes")
+            page.wait_for_function("document.querySelectorAll('#episode-table tbody tr').length === 3")
+            assert "<script>x</script>" in page.locator("#episode-table").inner_text()
+            assert page.evaluate("window.pwned") is None
+
+            # The arm episode: its 3D replay beside the dialogue, jumping to the turn clicked.
+            print("T", round(time.monotonic() - T0, 1), '# The arm episode: its 3D repl')
+            page.goto(f"{base}/review#/episodes/{arm.id}")
+            frame = page.frame_locator("#replay-frame")
+            frame.locator("canvas[data-engine]").wait_for(timeout=30_000)
+            assert _wait_until(lambda: (api.get(f"/api/live3d/{arm.id}").json()["viewer"] or {}).get("updates"))
+            moves = page.locator("#dialogue > li.act")
+            remaining = []
+            for move in (moves.last, moves.first):  # from the last move, only it is left to play; from the first, all
+                move.get_by_role("button", name="Replay from here").dispatch_event("click")
+                wanted = f"Replaying from turn {int(move.get_attribute('data-index') or 0) + 1}."
+                status = page.locator("#replay-status")
+                assert _wait_until(lambda: status.inner_text() == wanted), status.inner_text()  # noqa: B023
+                assert "current" in (move.get_attribute("class") or "")
+                viewer = api.get(f"/api/live3d/{arm.id}").json()["viewer"]
+                assert viewer["mode"] == "replay" and viewer["researcher_layer"] and viewer["connections"] >= 1
+                remaining.append(viewer["remaining_s"])
+            assert moves.count() >= 2 and remaining[1] > remaining[0] + 0.5, remaining
+            time.sleep(1.5)
+            shot = page.screenshot(path=str(ARTIFACTS / "review-arm-replay.png"))
+            assert _scene_shown(page.locator("#replay-frame").screenshot()) > 0.2, "see review-arm-replay.png"
+            assert shot
+
+            # Volunteers: the page reads the judge's figures, or says they are not there yet.
+            print("T", round(time.monotonic() - T0, 1), '# Volunteers: the page reads t')
+            page.goto(f"{base}/review#/volunteers")
+            note = page.locator("#volunteers-note")
+            if "/api/review/volunteers" in features:
+                page.wait_for_selector("#volunteer-table tbody tr")
+                assert "<b>Ann</b>" in page.locator("#volunteer-table").inner_text()
+            else:
+                page.wait_for_function("document.getElementById('volunteers-note').textContent.includes('not available')")
+                assert "not available" in note.inner_text()
+
+            # Sign out: the review API refuses the browser again.
+            print("T", round(time.monotonic() - T0, 1), '# Sign out: the review API ref')
+            page.get_by_role("button", name="Sign out").click()
+            page.wait_for_selector("#sign-in:not([hidden])")
+            assert page.evaluate("fetch('/api/review/episodes').then((r) => r.status)") == 401

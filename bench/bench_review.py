@@ -27,7 +27,7 @@ from sqlalchemy.orm import Session
 
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.models import Episode, Turn
-from askloop.backend.services.episode_filters import EpisodeFilters
+from askloop.backend.services.episode_filters import SEARCH_TABLE, EpisodeFilters
 from askloop.backend.services.review import Sort, episodes_page
 from bench.bench_rest import postgres_database
 from bench.report import Figure
@@ -123,13 +123,20 @@ def _rows(seed: int = 0) -> Iterator[tuple[dict[str, Any], list[dict[str, Any]]]
 
 
 def _fill_sqlite(engine: Engine) -> None:
+    """Bulk-load as a migration finds rows already there: the search index is built once, after the turns."""
+    trigger = f"{SEARCH_TABLE}_insert"
     with engine.begin() as connection:
+        connection.exec_driver_sql("PRAGMA synchronous = OFF")  # a bulk load: durability is not what is measured
+        create = connection.exec_driver_sql(f"SELECT sql FROM sqlite_master WHERE name = '{trigger}'").scalar_one()
+        connection.exec_driver_sql(f"DROP TRIGGER {trigger}")
         episodes, turns = [], []
         for episode, its_turns in _rows():
             episodes.append(episode)
             turns.extend(its_turns)
         connection.execute(insert(Episode), episodes)
         connection.execute(insert(Turn), turns)
+        connection.exec_driver_sql(f"INSERT INTO {SEARCH_TABLE}({SEARCH_TABLE}) VALUES ('rebuild')")
+        connection.exec_driver_sql(create)
 
 
 def _quoted(columns: list[str]) -> str:

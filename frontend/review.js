@@ -164,7 +164,7 @@ async function showEpisodes() {
     $("#count").textContent = result.error;
     return;
   }
-  const { items, total, more, offset } = result.data;
+  const { items, more, offset } = result.data;
   const rows = [];
   for (const item of items) {
     const row = element("tr");
@@ -181,10 +181,10 @@ async function showEpisodes() {
     rows.push(row);
   }
   body.replaceChildren(...rows); // after the fetch: of two quick navigations, the later one's rows stay
-  const shown = items.length ? `${offset + 1}–${offset + items.length}` : "none";
-  $("#count").textContent = `Episodes ${shown} of ${more ? `more than ${total.toLocaleString()}` : total.toLocaleString()}`;
+  const shown = items.length ? `Episodes ${offset + 1}–${offset + items.length}` : "No episodes";
+  $("#count").textContent = `${shown}${more ? ", and more on the next pages" : ""}.`;
   $("#previous").disabled = offset === 0;
-  $("#next").disabled = offset + items.length >= total && !more;
+  $("#next").disabled = !more;
   $("#previous").onclick = () => page(offset - PAGE_SIZE);
   $("#next").onclick = () => page(offset + PAGE_SIZE);
 }

@@ -5,16 +5,17 @@ statement that selects from ``episodes`` (alone or joined). Every condition has 
 (migration ``0008``): the world's variant and split are read from the stored ``config`` with the
 same expression the indexes are built on, and the text in the dialogue is searched through a
 trigram index of every turn's text and reply (SQLite's FTS5 ``trigram`` tokenizer, PostgreSQL's
-``pg_trgm``), so that a search of a million turns reads only the turns that match.
+``pg_trgm``; SQLite's LIKE, which reads common texts faster, folds the case of ASCII letters only).
 """
 
 from __future__ import annotations
 
 from datetime import UTC, date, datetime, time, timedelta
+from collections.abc import Callable
 from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, Field, StringConstraints
-from sqlalchemy import Boolean, ColumnElement, Select, String, and_, column, literal_column, or_, select, table
+from sqlalchemy import Boolean, ColumnElement, Select, String, and_, case, column, func, literal_column, or_, select, table
 from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.sql.compiler import SQLCompiler
 
@@ -30,6 +31,8 @@ PER_DATABASE_INDEXES = (
     "ix_turns_reply_trigram",
 )
 """Migration 0008's indexes that are written differently for each database, and so are not in the models."""
+DENSE_SEARCH = 2000
+"""Matching turns from which SQLite reads a search episode by episode instead of from its index."""
 MIN_SEARCH = 3
 """Characters a dialogue search needs: both trigram indexes find nothing shorter."""
 
@@ -136,14 +139,25 @@ class _DialogueContains(ColumnElement[bool]):
 
 @compiles(_DialogueContains, "sqlite")
 def _dialogue_sqlite(element: _DialogueContains, compiler: SQLCompiler, **kw: Any) -> str:
+    # The FTS5 index finds a rare text's few turns at once, but reads every match of a common one;
+    # a common text is found sooner by reading the episodes in the page's order until the page is
+    # full. SQLite's planner cannot weigh the two, so the statement counts the index's matches up
+    # to DENSE_SEARCH first (evaluated once) and takes the way that is fast for that many.
     phrase = '"' + element.words.replace('"', '""') + '"'  # one FTS5 phrase: the words as a substring
     search = table(SEARCH_TABLE, column("rowid"))
     matching = select(search.c.rowid).where(literal_column(SEARCH_TABLE).op("MATCH")(phrase))
-    return compiler.process(Episode.id.in_(select(Turn.episode_id).where(Turn.id.in_(matching))), **kw)
+    probe = select(func.count()).select_from(matching.limit(DENSE_SEARCH).subquery()).scalar_subquery()
+    rare = Episode.id.in_(select(Turn.episode_id).where(Turn.id.in_(matching)))
+    common = select(Turn.id).where(Turn.episode_id == Episode.id, _said(element.words, Turn.text.like, Turn.reply.like))
+    return compiler.process(case((probe < DENSE_SEARCH, rare), else_=common.exists()), **kw)
 
 
 @compiles(_DialogueContains)
 def _dialogue_postgresql(element: _DialogueContains, compiler: SQLCompiler, **kw: Any) -> str:
-    pattern = "%" + element.words.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
-    said = or_(Turn.text.ilike(pattern, escape="\\"), Turn.reply.ilike(pattern, escape="\\"))
-    return compiler.process(Episode.id.in_(select(Turn.episode_id).where(said)), **kw)
+    said = _said(element.words, Turn.text.ilike, Turn.reply.ilike)  # pg_trgm's GIN indexes serve ILIKE
+    return compiler.process(select(Turn.id).where(Turn.episode_id == Episode.id, said).exists(), **kw)
+
+
+def _said(words: str, *likes: Callable[..., ColumnElement[bool]]) -> ColumnElement[bool]:
+    pattern = "%" + words.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
+    return or_(*(like(pattern, escape="\\") for like in likes))

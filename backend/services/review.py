@@ -1,8 +1,8 @@
 """What the review pages read: a page of the episodes table, and one episode with everything behind its turns.
 
-The table pages by offset on an indexed order (the sort column, then the id), and counts the
-matching episodes only up to ``COUNT_LIMIT``: beyond that the page says "more than", so that no
-page of a broad filter over 100,000 episodes counts them all.
+The table pages by offset on an indexed order (the sort column, then the id) and reads one row
+more than the page to know whether another page follows; it never counts the matching episodes,
+which for a broad filter or a common text over 100,000 episodes would read them all.
 """
 
 from __future__ import annotations
@@ -17,10 +17,9 @@ from sqlalchemy.orm import Session
 from askloop.backend.models import Answer, Episode, Question, Turn, Volunteer
 from askloop.backend.services.episode_filters import EpisodeFilters, apply, config_field
 
-COUNT_LIMIT = 10_000
 Sort = Literal["created", "reward", "agent", "outcome", "world"]
 SORT_COLUMNS = {
-    "created": Episode.id,
+    "created": Episode.created_at,
     "reward": Episode.total_reward,
     "agent": Episode.agent,
     "outcome": Episode.outcome,
@@ -50,10 +49,8 @@ class EpisodeRow:
 @dataclass(frozen=True)
 class EpisodesPage:
     rows: list[EpisodeRow]
-    total: int
-    """How many episodes match, counted up to ``COUNT_LIMIT``."""
     more: bool
-    """More than ``COUNT_LIMIT`` match."""
+    """Another page follows."""
 
 
 def episodes_page(
@@ -67,9 +64,7 @@ def episodes_page(
 ) -> EpisodesPage:
     """A page of the episodes ``filters`` select, in the order asked (ties newest first)."""
     column = SORT_COLUMNS[sort]
-    order = [column.desc() if descending else column.asc()]
-    if column is not Episode.id:
-        order.append(Episode.id.desc() if descending else Episode.id.asc())
+    order = [column.desc() if descending else column.asc(), Episode.id.desc() if descending else Episode.id.asc()]
     variant = func.coalesce(config_field("variant"), config_field("task"))
     query = select(
         Episode.id,
@@ -84,12 +79,13 @@ def episodes_page(
         Episode.outcome,
         Episode.total_reward,
     )
-    found = session.execute(apply(query, filters).order_by(*order).limit(limit).offset(offset)).all()
+    # The page's ids first, from the indexes alone; only then its rows (an offset's skipped rows are never read).
+    ids = apply(select(Episode.id), filters).order_by(*order).limit(limit + 1).offset(offset).subquery()
+    found = session.execute(query.join(ids, ids.c.id == Episode.id).order_by(*order)).all()
+    more, found = len(found) > limit, found[:limit]
     counts = _turn_counts(session, [row.id for row in found])
     rows = [EpisodeRow(**row._asdict(), turns=counts.get(row.id, (0, 0))[0], questions=counts.get(row.id, (0, 0))[1]) for row in found]
-    matching = apply(select(Episode.id), filters).limit(COUNT_LIMIT + 1).subquery()
-    total = session.scalar(select(func.count()).select_from(matching)) or 0
-    return EpisodesPage(rows=rows, total=min(total, COUNT_LIMIT), more=total > COUNT_LIMIT)
+    return EpisodesPage(rows=rows, more=more)
 
 
 def _turn_counts(session: Session, episode_ids: list[int]) -> dict[int, tuple[int, int]]:

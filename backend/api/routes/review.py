@@ -119,11 +119,8 @@ class EpisodeLine(BaseModel):
 
 class EpisodeTable(BaseModel):
     items: list[EpisodeLine]
-    total: int
-    """Episodes that match, counted up to ``total_limit``."""
     more: bool
-    """More than ``total_limit`` match."""
-    total_limit: int
+    """Another page follows (the matching episodes are never counted: that would read them all)."""
     limit: int
     offset: int
 
@@ -142,9 +139,7 @@ def episode_table(
     page = review.episodes_page(session, filters, sort=sort, descending=order == "desc", limit=limit, offset=offset)
     return EpisodeTable(
         items=[EpisodeLine(**vars(row)) for row in page.rows],
-        total=page.total,
         more=page.more,
-        total_limit=review.COUNT_LIMIT,
         limit=limit,
         offset=offset,
     )

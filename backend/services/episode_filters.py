@@ -10,12 +10,25 @@ trigram index of every turn's text and reply (SQLite's FTS5 ``trigram`` tokenize
 
 from __future__ import annotations
 
-from datetime import UTC, date, datetime, time, timedelta
 from collections.abc import Callable
+from datetime import UTC, date, datetime, time, timedelta
 from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, Field, StringConstraints
-from sqlalchemy import Boolean, ColumnElement, Select, String, and_, case, column, func, literal_column, or_, select, table
+from sqlalchemy import (
+    Boolean,
+    ColumnElement,
+    Select,
+    String,
+    and_,
+    case,
+    column,
+    func,
+    literal_column,
+    or_,
+    select,
+    table,
+)
 from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.sql.compiler import SQLCompiler
 

@@ -43,7 +43,9 @@ def _volunteer_answers(base: str, episode_id: Any, answer: str) -> None:
     """A volunteer joins, takes the episode's question on the real socket, and answers it."""
     api = httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30)
     version = api.get("/api/volunteers/consent").json()["version"]
-    joined = api.post("/api/volunteers", json={"consent": True, "consent_version": version, "display_name": "<b>Ann</b>"})
+    joined = api.post(
+        "/api/volunteers", json={"consent": True, "consent_version": version, "display_name": "<b>Ann</b>"}
+    )
     with connect(base.replace("http", "ws") + "/api/volunteers/socket") as socket:
         socket.send(json.dumps({"type": "hello", "session": joined.json()["session"]}))
         socket.recv(timeout=10)  # welcome
@@ -91,17 +93,19 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             # Without the page's Content-Security-Policy, which would hide an escaping mistake (and stops Playwright's
             print("T", round(time.monotonic() - T0, 1), "# Without the page's Content-S")
             # own waiting scripts): the hostile text below must stay text by itself.
-            print("T", round(time.monotonic() - T0, 1), '# own waiting scripts): the ho')
+            print("T", round(time.monotonic() - T0, 1), "# own waiting scripts): the ho")
             context = browser.new_context(viewport={"width": 1200, "height": 760}, bypass_csp=True)
             page = context.new_page()
             page.goto(f"{base}/review")
 
             # Sign in: a wrong token is refused; the right one gives an HttpOnly, SameSite cookie that expires.
-            print("T", round(time.monotonic() - T0, 1), '# Sign in: a wrong token is re')
+            print("T", round(time.monotonic() - T0, 1), "# Sign in: a wrong token is re")
             form = page.locator("#sign-in-form")
             form.get_by_label("Researcher token").fill("not the token")
             form.get_by_role("button", name="Sign in").click()
-            page.wait_for_function("document.getElementById('sign-in-error').textContent.includes('not the researcher')")
+            page.wait_for_function(
+                "document.getElementById('sign-in-error').textContent.includes('not the researcher')"
+            )
             form.get_by_label("Researcher token").fill(RESEARCHER_TOKEN)
             form.get_by_role("button", name="Sign in").click()
             page.wait_for_selector("#episode-table tbody tr")
@@ -110,7 +114,7 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             assert page.locator("#episode-table tbody tr").count() == 3
 
             # Filter: the world, then text in the dialogue; the export link carries the same filters.
-            print("T", round(time.monotonic() - T0, 1), '# Filter: the world, then text')
+            print("T", round(time.monotonic() - T0, 1), "# Filter: the world, then text")
             page.locator("#filters select[name=env]").select_option("alfworld")
             page.locator("#filters input[name=text]").fill("cabinet")
             page.locator("#filters").get_by_role("button", name="Filter").click()
@@ -144,7 +148,7 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
                 assert "not available" in question.inner_text()
 
             # Hostile text is shown as text: no script ran, no element was made of it, long words wrap.
-            print("T", round(time.monotonic() - T0, 1), '# Hostile text is shown as tex')
+            print("T", round(time.monotonic() - T0, 1), "# Hostile text is shown as tex")
             page.goto(f"{base}/review#/episodes/{hostile['id']}")
             page.wait_for_selector("#dialogue > li.think")
             dialogue = page.locator("#dialogue")
@@ -161,7 +165,7 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             assert page.evaluate("window.pwned") is None
 
             # The arm episode: its 3D replay beside the dialogue, jumping to the turn clicked.
-            print("T", round(time.monotonic() - T0, 1), '# The arm episode: its 3D repl')
+            print("T", round(time.monotonic() - T0, 1), "# The arm episode: its 3D repl")
             page.goto(f"{base}/review#/episodes/{arm.id}")
             frame = page.frame_locator("#replay-frame")
             frame.locator("canvas[data-engine]").wait_for(timeout=30_000)
@@ -184,18 +188,20 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             assert shot
 
             # Volunteers: the page reads the judge's figures, or says they are not there yet.
-            print("T", round(time.monotonic() - T0, 1), '# Volunteers: the page reads t')
+            print("T", round(time.monotonic() - T0, 1), "# Volunteers: the page reads t")
             page.goto(f"{base}/review#/volunteers")
             note = page.locator("#volunteers-note")
             if "/api/review/volunteers" in features:
                 page.wait_for_selector("#volunteer-table tbody tr")
                 assert "<b>Ann</b>" in page.locator("#volunteer-table").inner_text()
             else:
-                page.wait_for_function("document.getElementById('volunteers-note').textContent.includes('not available')")
+                page.wait_for_function(
+                    "document.getElementById('volunteers-note').textContent.includes('not available')"
+                )
                 assert "not available" in note.inner_text()
 
             # Sign out: the review API refuses the browser again.
-            print("T", round(time.monotonic() - T0, 1), '# Sign out: the review API ref')
+            print("T", round(time.monotonic() - T0, 1), "# Sign out: the review API ref")
             page.get_by_role("button", name="Sign out").click()
             page.wait_for_selector("#sign-in:not([hidden])")
             assert page.evaluate("fetch('/api/review/episodes').then((r) => r.status)") == 401

@@ -62,7 +62,7 @@ def episodes_page(
     limit: int,
     offset: int,
 ) -> EpisodesPage:
-    """A page of the episodes ``filters`` select, in the order asked (ties newest first)."""
+    """A page of the episodes ``filters`` select, in the order asked (ties by id, in the same direction)."""
     column = SORT_COLUMNS[sort]
     order = [column.desc() if descending else column.asc(), Episode.id.desc() if descending else Episode.id.asc()]
     variant = func.coalesce(config_field("variant"), config_field("task"))
@@ -84,7 +84,10 @@ def episodes_page(
     found = session.execute(query.join(ids, ids.c.id == Episode.id).order_by(*order)).all()
     more, found = len(found) > limit, found[:limit]
     counts = _turn_counts(session, [row.id for row in found])
-    rows = [EpisodeRow(**row._asdict(), turns=counts.get(row.id, (0, 0))[0], questions=counts.get(row.id, (0, 0))[1]) for row in found]
+    rows = [
+        EpisodeRow(**row._asdict(), turns=counts.get(row.id, (0, 0))[0], questions=counts.get(row.id, (0, 0))[1])
+        for row in found
+    ]
     return EpisodesPage(rows=rows, more=more)
 
 

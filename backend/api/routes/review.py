@@ -135,7 +135,7 @@ def episode_table(
     limit: Annotated[int, Query(ge=1, le=200)] = 50,
     offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
 ) -> EpisodeTable:
-    """A page of the episodes the filters select, sorted (ties newest first)."""
+    """A page of the episodes the filters select, sorted (ties by id, in the same direction)."""
     page = review.episodes_page(session, filters, sort=sort, descending=order == "desc", limit=limit, offset=offset)
     return EpisodeTable(
         items=[EpisodeLine(**vars(row)) for row in page.rows],

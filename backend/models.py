@@ -49,6 +49,9 @@ class Base(DeclarativeBase):
 
 class Episode(Base):
     __tablename__ = "episodes"
+    __table_args__ = tuple(  # the review table: each filter in the default order, newest first (migration 0008)
+        Index(f"ix_episodes_{name}_created_at", name, "created_at") for name in ("env", "agent", "answerer", "outcome")
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     env: Mapped[str] = mapped_column(String(32), index=True)
@@ -60,11 +63,11 @@ class Episode(Base):
     """Everything the world was built from (dialect, variant, layout, task parameters...)."""
     public_settings: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     """What anyone may read of ``config``, fixed when the episode is created (a custom room's layout is not in it)."""
-    answerer: Mapped[str] = mapped_column(String(32), index=True)
+    answerer: Mapped[str] = mapped_column(String(32))
     """``model``, ``volunteer`` or ``volunteer_then_model``."""
-    agent: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
+    agent: Mapped[str | None] = mapped_column(String(64), nullable=True)
     status: Mapped[str] = mapped_column(String(16), index=True, default="running")
-    outcome: Mapped[str | None] = mapped_column(String(16), nullable=True, index=True)
+    outcome: Mapped[str | None] = mapped_column(String(16), nullable=True)
     total_reward: Mapped[float] = mapped_column(Float, default=0.0, index=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, index=True)
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)

@@ -19,11 +19,11 @@ down_revision = "0003"
 branch_labels = None
 depends_on = None
 
+FILTERED = ("env", "agent", "answerer", "outcome")
+"""Each with the table's default order (newest first), so that a filtered page reads only its rows."""
 PLAIN = (
     ("ix_episodes_created_at", "episodes", ["created_at"]),
-    ("ix_episodes_agent", "episodes", ["agent"]),
-    ("ix_episodes_answerer", "episodes", ["answerer"]),
-    ("ix_episodes_outcome", "episodes", ["outcome"]),
+    *((f"ix_episodes_{name}_created_at", "episodes", [name, "created_at"]) for name in FILTERED),
     ("ix_episodes_total_reward", "episodes", ["total_reward"]),
     ("ix_turns_volunteer", "turns", ["volunteer"]),
 )
@@ -48,7 +48,7 @@ def upgrade() -> None:
     sqlite = op.get_bind().dialect.name == "sqlite"
     for field in CONFIG_FIELDS:
         expression = f"json_extract(config, '$.{field}')" if sqlite else f"(config ->> '{field}')"
-        op.create_index(f"ix_episodes_config_{field}", "episodes", [sa.text(expression)])
+        op.create_index(f"ix_episodes_config_{field}", "episodes", [sa.text(expression), sa.text("created_at")])
     if sqlite:
         for statement in SQLITE_SEARCH:
             op.execute(statement)

@@ -9,16 +9,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Literal
+from typing import Any, Literal
 
 from sqlalchemy import Integer, case, func, select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import InstrumentedAttribute, Session
+from sqlalchemy.sql.elements import UnaryExpression
 
 from askloop.backend.models import Answer, Episode, Question, Turn, Volunteer
 from askloop.backend.services.episode_filters import EpisodeFilters, apply, config_field
 
 Sort = Literal["created", "reward", "agent", "outcome", "world"]
-SORT_COLUMNS = {
+SORT_COLUMNS: dict[str, InstrumentedAttribute[Any]] = {
     "created": Episode.created_at,
     "reward": Episode.total_reward,
     "agent": Episode.agent,
@@ -64,7 +65,10 @@ def episodes_page(
 ) -> EpisodesPage:
     """A page of the episodes ``filters`` select, in the order asked (ties by id, in the same direction)."""
     column = SORT_COLUMNS[sort]
-    order = [column.desc() if descending else column.asc(), Episode.id.desc() if descending else Episode.id.asc()]
+    order: list[UnaryExpression[Any]] = [
+        column.desc() if descending else column.asc(),
+        Episode.id.desc() if descending else Episode.id.asc(),
+    ]
     variant = func.coalesce(config_field("variant"), config_field("task"))
     query = select(
         Episode.id,

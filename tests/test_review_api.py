@@ -9,9 +9,11 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, update
 
+from askloop.agents import make_agent, rollout
 from askloop.backend.core.auth import SESSION_COOKIE
 from askloop.backend.models import Episode, Turn
 from tests.auth import RESEARCHER_TOKEN
+from tests.rest_episode import RestEpisode
 
 
 def _episode(client: TestClient, turns: list[str], **body: Any) -> Any:
@@ -121,7 +123,16 @@ def test_signing_in_gives_an_httponly_strict_expiring_cookie_secure_behind_tls(c
     assert page.status_code == 200 and "script-src 'self'" in page.headers["content-security-policy"]
 
 
-def test_only_a_finished_arm_episode_replays_from_a_turn(client: TestClient, stored: dict[str, Any]) -> None:
-    assert client.post(f"/api/review/episodes/{stored['arm']}/replay", json={"turn": 0}).status_code == 409
+def test_a_finished_arm_episode_replays_from_the_turn_asked(client: TestClient, stored: dict[str, Any]) -> None:
+    assert client.post(f"/api/review/episodes/{stored['arm']}/replay", json={"turn": 0}).status_code == 409  # live
     assert client.post(f"/api/review/episodes/{stored['ood']}/replay", json={"turn": 0}).status_code == 404
     assert client.post(f"/api/review/episodes/{stored['arm']}/replay", json={"turn": "0"}).status_code == 422
+    arm = RestEpisode(client, {"env": "arm", "task": "task2", "params": {"y": 2}, "seed": 3})
+    assert rollout(make_agent("arm-expert"), arm).won  # an ask, then two moves
+    left = {}
+    for turn in (2, 0, 1):
+        assert client.post(f"/api/review/episodes/{arm.id}/replay", json={"turn": turn}).json() == {"turn": turn}
+        viewer = client.get(f"/api/live3d/{arm.id}").json()["viewer"]
+        assert (viewer["mode"], viewer["jumped_to_turn"]) == ("replay", turn)
+        left[turn] = viewer["remaining_s"]
+    assert left[0] > left[2] + 1 and left[1] > left[2] + 1  # from the ask or the first move: both moves to play

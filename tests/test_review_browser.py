@@ -72,7 +72,6 @@ def _wait_until(check, timeout: float = 20.0) -> Any:
 
 
 def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(tmp_path: Path) -> None:
-    T0 = time.monotonic()
     url = f"sqlite:///{tmp_path / 'review.db'}"
     upgrade_database(url)
     ARTIFACTS.mkdir(exist_ok=True)
@@ -87,19 +86,15 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
         arm = RestEpisode(api, {"env": "arm", "task": "task2", "params": {"y": 2}, "seed": 3, "agent": "arm-expert"})
         assert rollout(make_agent("arm-expert"), arm).won
         features = set(api.get("/openapi.json").json()["paths"])
-        print("T seeded", round(time.monotonic() - T0, 1))
 
         with chromium_browser() as browser:
             # Without the page's Content-Security-Policy, which would hide an escaping mistake (and stops Playwright's
-            print("T", round(time.monotonic() - T0, 1), "# Without the page's Content-S")
             # own waiting scripts): the hostile text below must stay text by itself.
-            print("T", round(time.monotonic() - T0, 1), "# own waiting scripts): the ho")
             context = browser.new_context(viewport={"width": 1200, "height": 760}, bypass_csp=True)
             page = context.new_page()
             page.goto(f"{base}/review")
 
             # Sign in: a wrong token is refused; the right one gives an HttpOnly, SameSite cookie that expires.
-            print("T", round(time.monotonic() - T0, 1), "# Sign in: a wrong token is re")
             form = page.locator("#sign-in-form")
             form.get_by_label("Researcher token").fill("not the token")
             form.get_by_role("button", name="Sign in").click()
@@ -114,7 +109,6 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             assert page.locator("#episode-table tbody tr").count() == 3
 
             # Filter: the world, then text in the dialogue; the export link carries the same filters.
-            print("T", round(time.monotonic() - T0, 1), "# Filter: the world, then text")
             page.locator("#filters select[name=env]").select_option("alfworld")
             page.locator("#filters input[name=text]").fill("cabinet")
             page.locator("#filters").get_by_role("button", name="Filter").click()
@@ -130,7 +124,6 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
                 assert "not available" in export.inner_text()
 
             # The volunteer's episode: the facts beside the question, who answered and how fast; mark the answer.
-            print("T", round(time.monotonic() - T0, 1), "# The volunteer's episode: the")
             page.locator("#episode-table tbody tr a").first.click()
             question = page.locator("#dialogue > li.ask").first
             question.wait_for()
@@ -148,7 +141,6 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
                 assert "not available" in question.inner_text()
 
             # Hostile text is shown as text: no script ran, no element was made of it, long words wrap.
-            print("T", round(time.monotonic() - T0, 1), "# Hostile text is shown as tex")
             page.goto(f"{base}/review#/episodes/{hostile['id']}")
             page.wait_for_selector("#dialogue > li.think")
             dialogue = page.locator("#dialogue")
@@ -165,30 +157,28 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             assert page.evaluate("window.pwned") is None
 
             # The arm episode: its 3D replay beside the dialogue, jumping to the turn clicked.
-            print("T", round(time.monotonic() - T0, 1), "# The arm episode: its 3D repl")
             page.goto(f"{base}/review#/episodes/{arm.id}")
             frame = page.frame_locator("#replay-frame")
             frame.locator("canvas[data-engine]").wait_for(timeout=30_000)
             assert _wait_until(lambda: (api.get(f"/api/live3d/{arm.id}").json()["viewer"] or {}).get("updates"))
             moves = page.locator("#dialogue > li.act")
-            remaining = []
-            for move in (moves.last, moves.first):  # from the last move, only it is left to play; from the first, all
+            assert moves.count() >= 2
+            for move in (moves.last, moves.first):
                 move.get_by_role("button", name="Replay from here").dispatch_event("click")
-                wanted = f"Replaying from turn {int(move.get_attribute('data-index') or 0) + 1}."
+                index = int(move.get_attribute("data-index") or 0)
                 status = page.locator("#replay-status")
+                wanted = f"Replaying from turn {index + 1}."
                 assert _wait_until(lambda: status.inner_text() == wanted), status.inner_text()  # noqa: B023
                 assert "current" in (move.get_attribute("class") or "")
                 viewer = api.get(f"/api/live3d/{arm.id}").json()["viewer"]
                 assert viewer["mode"] == "replay" and viewer["researcher_layer"] and viewer["connections"] >= 1
-                remaining.append(viewer["remaining_s"])
-            assert moves.count() >= 2 and remaining[1] > remaining[0] + 0.5, remaining
+                assert viewer["jumped_to_turn"] == index
             time.sleep(1.5)
             shot = page.screenshot(path=str(ARTIFACTS / "review-arm-replay.png"))
             assert _scene_shown(page.locator("#replay-frame").screenshot()) > 0.2, "see review-arm-replay.png"
             assert shot
 
             # Volunteers: the page reads the judge's figures, or says they are not there yet.
-            print("T", round(time.monotonic() - T0, 1), "# Volunteers: the page reads t")
             page.goto(f"{base}/review#/volunteers")
             note = page.locator("#volunteers-note")
             if "/api/review/volunteers" in features:
@@ -201,7 +191,6 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
                 assert "not available" in note.inner_text()
 
             # Sign out: the review API refuses the browser again.
-            print("T", round(time.monotonic() - T0, 1), "# Sign out: the review API ref")
             page.get_by_role("button", name="Sign out").click()
             page.wait_for_selector("#sign-in:not([hidden])")
             assert page.evaluate("fetch('/api/review/episodes').then((r) => r.status)") == 401

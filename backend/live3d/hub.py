@@ -227,6 +227,7 @@ class Live3DHub:
                 "playing": not viewer.player.idle,
                 "remaining_s": round(viewer.player.remaining(), 3),
                 "updates": viewer.player.ticks,
+                "jumped_to_turn": viewer.player.jumped_to,
             },
         }
 

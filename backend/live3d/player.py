@@ -86,6 +86,8 @@ class Player:
         self.fps = fps
         self.ticks = 0
         """Ticks that handed a pose to ``apply`` (the update rate the player attempts)."""
+        self.jumped_to: int | None = None
+        """The turn of the last ``seek``."""
         self._apply = apply
         self._loop = loop
         self._queue: deque[tuple[int, np.ndarray]] = deque()
@@ -129,6 +131,7 @@ class Player:
             for motion in motions[start:]:
                 self._enqueue_locked(motion)
             self._idle_since = time.monotonic()
+            self.jumped_to = turn
             self._cond.notify_all()
 
     def wait(self, seq: int, timeout: float | None = None) -> bool:

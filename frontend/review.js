@@ -315,7 +315,8 @@ async function showEpisode(id) {
   const episode = result.data;
   const facts = $("#episode-facts");
   describeDefinition(facts, "Task", episode.task);
-  describeDefinition(facts, "World", `${episode.env} · ${episode.config.variant || episode.config.task || ""} · ${episode.config.split || ""}`);
+  const world = [episode.env, episode.config.variant || episode.config.task, episode.config.split].filter(Boolean);
+  describeDefinition(facts, "World", world.join(" · "));
   describeDefinition(facts, "Seed", episode.seed);
   describeDefinition(facts, "Agent", episode.agent ?? "(none named)");
   describeDefinition(facts, "Answerer", episode.answerer);

@@ -7,9 +7,11 @@ from askloop.agents.base import (
     CommandChooser,
     UnknownAgentError,
     agent_names,
+    calls_behind_last_turn,
     check_plays,
     episode_config,
     make_agent,
+    recorded_config,
     register,
 )
 from askloop.agents.rollout import Rollout, rollout
@@ -21,9 +23,11 @@ __all__ = [
     "Rollout",
     "UnknownAgentError",
     "agent_names",
+    "calls_behind_last_turn",
     "check_plays",
     "episode_config",
     "make_agent",
+    "recorded_config",
     "register",
     "rollout",
 ]

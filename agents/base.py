@@ -82,6 +82,17 @@ def episode_config(name: str, **settings: Any) -> dict[str, Any]:
     return {key: value for key, value in settings.items() if key in parameters}
 
 
+def recorded_config(agent: Agent) -> dict[str, Any] | None:
+    """What an agent records of its configuration (an LLM agent's ``config()``, minus secrets); None if nothing."""
+    config = getattr(agent, "config", None)
+    return config() if callable(config) else None
+
+
+def calls_behind_last_turn(agent: Agent) -> list[Any]:
+    """The model calls (``CallRecord``s) that produced the agent's last turn; none for an agent without a model."""
+    return list(getattr(agent, "last_calls", None) or ())
+
+
 def agent_names() -> list[str]:
     return sorted(_REGISTRY)
 

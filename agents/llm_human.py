@@ -10,10 +10,12 @@ and answers; when the paragraph changes (objects moved), the next question quote
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
 from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient
 from askloop.agents.prompt_examples import HUMAN_FORMAT, Examples, load_examples, packaged_name
+from askloop.sim.core import Answerer
 from askloop.sim.household.world import VARIANTS
 
 
@@ -109,14 +111,34 @@ class HumanConversation:
         self.quoted: str | None = None
         self.last_call: CallRecord | None = None
 
-    def __call__(self, question: str, text: str) -> str:
-        asked = _follow_up(question) if text == self.quoted else _opening(text, question)
+    def __call__(self, question: str, facts: str) -> str:
+        asked = self._asked(question, facts)
         messages = [*self.model.prefix, *self.history, {"role": "user", "content": asked}]
         call = self.model.client.chat_sync(
             messages, temperature=self.model.temperature, seed=self.model.seed, max_tokens=self.model.max_tokens
         )
         self.last_call = call
         answer = call.reply.strip() or "I don't know."
+        self._remember(asked, facts, answer)
+        return answer
+
+    def replaying(self, answers: Iterable[str]) -> Answerer:
+        """An ``Answerer`` that gives the stored ``answers`` in order, kept in this conversation as if it had
+        answered them, then asks the model (to rebuild an episode without asking its questions again)."""
+        stored = iter(answers)
+
+        def answer(question: str, facts: str) -> str:
+            replayed = next(stored, None)
+            if replayed is None:
+                return self(question, facts)
+            self._remember(self._asked(question, facts), facts, replayed)
+            return replayed
+
+        return answer
+
+    def _asked(self, question: str, text: str) -> str:
+        return _follow_up(question) if text == self.quoted else _opening(text, question)
+
+    def _remember(self, asked: str, text: str, answer: str) -> None:
         self.quoted = text
         self.history += [{"role": "user", "content": asked}, {"role": "assistant", "content": answer}]
-        return answer

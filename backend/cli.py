@@ -19,6 +19,7 @@ from askloop.sim.household.layout import TASK_TYPES
 if TYPE_CHECKING:
     from sqlalchemy.orm import Session
 
+    from askloop.agents import Agent
     from askloop.backend.models import Episode
     from askloop.backend.schemas import StepResult
     from askloop.backend.services.episodes import EpisodeService
@@ -97,15 +98,20 @@ def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
 
 
 class StoredEpisode:
-    """An episode of the ``EpisodeService`` as the rollout loop's ``Episode``: every turn is stored."""
+    """An episode of the ``EpisodeService`` as the rollout loop's ``Episode``: every turn is stored, with the
+    ``agent``'s model calls behind it."""
 
-    def __init__(self, service: EpisodeService, session: Session, episode: Episode, info: dict[str, Any]) -> None:
-        self.service, self.session, self.id = service, session, episode.id
+    def __init__(
+        self, service: EpisodeService, session: Session, episode: Episode, info: dict[str, Any], agent: Agent
+    ) -> None:
+        self.service, self.session, self.id, self.agent = service, session, episode.id, agent
         self.observation = episode.observation
         self.admissible_commands: list[str] = info.get("admissible_commands", [])
 
     def step(self, text: str) -> StepResult:
-        return self.service.step(self.session, self.id, text)
+        from askloop.agents import calls_behind_last_turn
+
+        return self.service.step(self.session, self.id, text, llm_calls=calls_behind_last_turn(self.agent))
 
 
 def run_episodes(
@@ -119,7 +125,7 @@ def run_episodes(
     """Run one episode of ``agent_name`` per request body and store them; returns the summary."""
     from tqdm import tqdm
 
-    from askloop.agents import check_plays, make_agent, rollout
+    from askloop.agents import check_plays, make_agent, recorded_config, rollout
     from askloop.backend.core.db import make_engine, make_session_factory
     from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.schemas import EpisodeCreate
@@ -143,9 +149,10 @@ def run_episodes(
         for request, config in tqdm(
             list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress, file=sys.stderr
         ):
-            episode, info = service.create(session, request)
+            agent = make_agent(agent_name, **config)
+            episode, info = service.create(session, request.model_copy(update={"agent_config": recorded_config(agent)}))
             ids.append(episode.id)
-            played.append(rollout(make_agent(agent_name, **config), StoredEpisode(service, session, episode, info)))
+            played.append(rollout(agent, StoredEpisode(service, session, episode, info, agent)))
     engine.dispose()
     return EvalSummary(
         agent=agent_name,

@@ -1,4 +1,4 @@
-"""Typed SQLAlchemy models: an episode and its turns."""
+"""Typed SQLAlchemy models: an episode and its turns, the model calls behind them, and volunteers' questions."""
 
 from __future__ import annotations
 
@@ -61,8 +61,12 @@ class Episode(Base):
     public_settings: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     """What anyone may read of ``config``, fixed when the episode is created (a custom room's layout is not in it)."""
     answerer: Mapped[str] = mapped_column(String(32))
-    """``model``, ``volunteer`` or ``volunteer_then_model``."""
+    """``model``, ``llm_model``, ``volunteer`` or ``volunteer_then_model``."""
     agent: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    agent_config: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    """Everything that determines the agent's turns (temperature, seed, stop, step limit...), minus secrets."""
+    task_type: Mapped[str | None] = mapped_column(String(40), nullable=True)
+    """The household task's ALFWorld type (``pick_and_place_simple``, ...; the first task in Multiround)."""
     status: Mapped[str] = mapped_column(String(16), index=True, default="running")
     outcome: Mapped[str | None] = mapped_column(String(16), nullable=True)
     total_reward: Mapped[float] = mapped_column(Float, default=0.0)
@@ -96,6 +100,36 @@ class Turn(Base):
     replied_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
     episode: Mapped[Episode] = relationship(back_populates="turns", lazy="raise")
+
+
+class LLMCall(Base):
+    """One model call behind a turn: the agent's (its turn's text) or the LLM human model's (its answer)."""
+
+    __tablename__ = "llm_calls"
+    __table_args__ = (UniqueConstraint("episode_id", "index", "number", name="uq_llm_call_turn_number"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    episode_id: Mapped[int] = mapped_column(ForeignKey("episodes.id", ondelete="CASCADE"), index=True)
+    index: Mapped[int] = mapped_column(Integer)
+    """The index of the turn the call belongs to."""
+    number: Mapped[int] = mapped_column(Integer)
+    """The call's place among its turn's calls, from 0."""
+    role: Mapped[str] = mapped_column(String(16))
+    """``agent`` or ``answerer``."""
+    kind: Mapped[str] = mapped_column(String(16))
+    """``chat`` or ``completions``."""
+    request: Mapped[dict[str, Any]] = mapped_column(JSON)
+    """Everything sent but the prompt: model, temperature, seed, stop, max_tokens..."""
+    prompt: Mapped[list[Any]] = mapped_column(JSON)
+    """Exactly what the model was given: chat messages, or completion prompts."""
+    reply: Mapped[str] = mapped_column(Text)
+    tokens_in: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    tokens_out: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    latency_s: Mapped[float] = mapped_column(Float)
+    retries: Mapped[int] = mapped_column(Integer)
+    errors: Mapped[list[str]] = mapped_column(JSON)
+    """The failures that were retried, in order."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
 # Volunteers answering agents' questions (issue 7). A question is an ``ask:`` turn waiting for its

@@ -7,7 +7,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from askloop.backend.worlds import EpisodeCreate
+from askloop.backend.core.numbers import JsonInt
+from askloop.backend.worlds import EpisodeCreate, secret_key
 
 MAX_STEP_TEXT = 10_000
 LINE_BREAKS = "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
@@ -25,6 +26,48 @@ STEP_TEXT_PATTERN = f"^[^{_NOT_IN_A_LINE}]*[^{_NOT_IN_A_LINE}{_escaped(SPACES)}]
 """The validator's rule as a regular expression, for the OpenAPI document: one line, not blank, no NUL."""
 
 
+MAX_CALLS_PER_TURN = 16
+MAX_PROMPT_ITEMS = 2_000
+MAX_PROMPT_TEXT = 2_000_000
+
+
+class ChatMessage(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    role: Annotated[str, Field(min_length=1, max_length=32, pattern="^[a-z_]+$")]
+    content: Annotated[str, Field(max_length=MAX_PROMPT_TEXT)]
+
+
+class LLMCallIn(BaseModel):
+    """One model call behind a turn, as the agent's client recorded it (``CallRecord.as_dict()``)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    kind: Literal["chat", "completions"]
+    request: dict[str, Any] = Field(description="Everything sent but the prompt: model, temperature, seed, stop...")
+    prompt: (
+        Annotated[list[ChatMessage], Field(max_length=MAX_PROMPT_ITEMS)]
+        | Annotated[list[Annotated[str, Field(max_length=MAX_PROMPT_TEXT)]], Field(max_length=MAX_PROMPT_ITEMS)]
+    ) = Field(description="Exactly what the model was given: chat messages, or completion prompts.")
+    reply: Annotated[str, Field(max_length=MAX_PROMPT_TEXT)] = ""
+    tokens_in: Annotated[JsonInt, Field(ge=0, le=2**31 - 1)] | None = None
+    tokens_out: Annotated[JsonInt, Field(ge=0, le=2**31 - 1)] | None = None
+    latency_s: Annotated[float, Field(ge=0, le=86_400)] = 0.0
+    retries: Annotated[JsonInt, Field(ge=0, le=1_000)] = 0
+    errors: Annotated[list[Annotated[str, Field(max_length=2_000)]], Field(max_length=100)] = []
+
+    @field_validator("request")
+    @classmethod
+    def _no_secrets(cls, request: dict[str, Any]) -> dict[str, Any]:
+        secret = secret_key(request)
+        if secret is not None:
+            raise ValueError(f"the request holds {secret!r}: an API key is never stored")
+        return request
+
+    def as_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json")
+
+
 class StepRequest(BaseModel):
     """One turn of the agent: ``think: ...``, ``ask: ...`` or an action, on one line."""
 
@@ -34,6 +77,11 @@ class StepRequest(BaseModel):
         str,
         Field(min_length=1, max_length=MAX_STEP_TEXT, json_schema_extra={"pattern": STEP_TEXT_PATTERN}),
     ]
+    llm_calls: Annotated[list[LLMCallIn], Field(max_length=MAX_CALLS_PER_TURN)] = Field(
+        default_factory=list,
+        description="The agent's model calls that produced ``text``, when the evaluator ran the model: "
+        "stored with the turn (``GET /api/episodes/{id}/turns/{index}/llm``).",
+    )
 
     @field_validator("text")
     @classmethod
@@ -84,6 +132,7 @@ class TurnPublic(BaseModel):
     text: str
     reply: str
     actor: str
+    """Who replied: ``env``, ``model`` (the human model), ``llm_model`` (the LLM human model) or ``volunteer``."""
     volunteer: str | None = None
     """The anonymous id of the volunteer who answered (``actor`` ``volunteer``)."""
     reward: float
@@ -111,7 +160,39 @@ class EpisodePublic(EpisodeSummary):
     observation: str
     settings: dict[str, Any]
     """How the world was configured, without anything privileged (a custom room's layout is not shown)."""
+    agent_config: dict[str, Any] | None = None
+    """The agent's configuration as it recorded it (temperature, seed, stop, step limit...), minus secrets."""
+    task_type: str | None = None
+    """The household task's ALFWorld type (the first task's, in Multiround)."""
     turns: list[TurnPublic]
+
+
+class LLMCallPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    number: int = Field(description="The call's place among the turn's calls, from 0.")
+    role: Literal["agent", "answerer"] = Field(description="The agent's call, or the LLM human model's.")
+    kind: str = Field(description="``chat`` or ``completions`` (likelihood scoring).")
+    request: dict[str, Any]
+    prompt: list[Any] = Field(description="Exactly what the model was given: chat messages, or completion prompts.")
+    reply: str
+    tokens_in: int | None
+    tokens_out: int | None
+    latency_s: float
+    retries: int
+    errors: list[str] = Field(description="The failures that were retried, in order.")
+    created_at: datetime
+
+
+class TurnLLMCalls(BaseModel):
+    """The model calls behind one turn: its exact prompts and replies, tokens, latency and retries."""
+
+    index: int
+    calls: list[LLMCallPublic]
+    tokens_in: int = Field(description="Over the turn's calls (those that report it).")
+    tokens_out: int
+    latency_s: float
+    retries: int
 
 
 class EpisodeCreated(BaseModel):
@@ -137,7 +218,10 @@ __all__ = [
     "EpisodePublic",
     "ErrorBody",
     "ErrorItem",
+    "LLMCallIn",
+    "LLMCallPublic",
     "StepRequest",
     "StepResult",
+    "TurnLLMCalls",
     "TurnPublic",
 ]

@@ -3,19 +3,56 @@
 ``EpisodeCreate`` is the body of ``POST /api/episodes``: its ``env`` field picks the options
 model. Every number is strict, like ``seed``: no ``"3"``, no ``3.0``, no ``true``. A household
 ``layout`` is ``sim.household.layout.LayoutSpec``, the schema the world itself reads.
+
+``"answerer": "llm_model"`` has the LLM human model (``askloop.agents.llm_human``) answer, on the
+endpoint ``answerer_llm`` names; ``agent_config`` records the agent's configuration, never a secret.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Self
+import json
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from askloop import sim
 from askloop.backend.core.numbers import JsonInt
 from askloop.sim.core import Answerer, World
 from askloop.sim.household.layout import LayoutSpec, TaskType
 from askloop.sim.registry import DEFAULT_MAX_TURNS, TurnLimit
+
+if TYPE_CHECKING:
+    from askloop.agents.llm_human import LLMHumanModel
+
+MAX_AGENT_CONFIG_BYTES = 64_000
+SECRET_KEYS = frozenset({"api_key", "apikey", "key", "token", "password", "secret", "authorization"})
+"""Keys an agent's configuration may not carry: it names the key's environment variable (``api_key_env``) instead."""
+
+
+class AnswererLLM(BaseModel):
+    """The endpoint and sampling of the LLM human model (``"answerer": "llm_model"``); the key by its variable's name.
+
+    Its in-context examples are the shipped ones (the server never reads a file a caller names).
+    """
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    base_url: str = Field(max_length=2000, pattern=r"^https?://[^\s\x00]+$", description="The OpenAI-compatible API.")
+    model: str = Field(min_length=1, max_length=200, pattern="^[^\x00]*$")
+    api_key_env: str | None = Field(
+        None,
+        max_length=128,
+        pattern="^[A-Za-z_][A-Za-z0-9_]*$",
+        description="The environment variable of the server holding the API key (never the key itself).",
+    )
+    timeout: float = Field(60.0, gt=0, le=600, description="Seconds per request.")
+    max_retries: JsonInt = Field(4, ge=0, le=10)
+    backoff: float = Field(0.5, ge=0, le=60)
+    concurrency: JsonInt = Field(8, ge=1, le=256)
+    k: JsonInt | None = Field(None, ge=0, le=10, description="In-context examples; the paper's by default.")
+    temperature: float = Field(0.0, ge=0, le=2)
+    seed: JsonInt | None = Field(None, ge=0, le=2**63 - 1)
+    max_tokens: JsonInt = Field(120, ge=1, le=4096)
 
 
 class InvalidWorldError(ValueError):
@@ -27,33 +64,71 @@ class _Common(BaseModel):
 
     env: str
     seed: JsonInt | None = Field(None, ge=0, le=2**31 - 1, description="Same seed, same episode; random if omitted.")
-    answerer: Literal["model", "volunteer", "volunteer_then_model"] = Field(
+    answerer: Literal["model", "llm_model", "volunteer", "volunteer_then_model"] = Field(
         "model",
-        description="Who answers questions: the human model, a volunteer, or a volunteer and the human model after "
-        "``answer_timeout_s`` seconds.",
+        description="Who answers questions: the human model, the LLM human model (household only, on "
+        "``answerer_llm``), a volunteer, or a volunteer and the human model after ``answer_timeout_s`` seconds.",
     )
+    answerer_llm: AnswererLLM | None = Field(None, description='With ``"answerer": "llm_model"``: its endpoint.')
     answer_timeout_s: JsonInt = Field(
         60, ge=1, le=86_400, description="With ``volunteer_then_model``: seconds before the human model answers."
     )
     agent: str | None = Field(
         None, max_length=64, pattern="^[^\x00]*$", description="Name of the agent driving the episode."
     )
+    agent_config: dict[str, Any] | None = Field(
+        None,
+        description="The agent's configuration as it records it (endpoint, model, temperature, seed, stop, "
+        "step limit...), stored with the episode; never a secret: an API key by its variable's name.",
+    )
     max_steps: JsonInt = Field(
         DEFAULT_MAX_TURNS, ge=1, le=10_000, description="Turns (thoughts, questions and actions) before truncation."
     )
 
+    @field_validator("agent_config")
+    @classmethod
+    def _no_secrets_and_small(cls, config: dict[str, Any] | None) -> dict[str, Any] | None:
+        if config is None:
+            return None
+        secret = secret_key(config)
+        if secret is not None:
+            raise ValueError(
+                f"agent_config holds {secret!r}: record the API key's environment variable (api_key_env), never a key"
+            )
+        if len(json.dumps(config)) > MAX_AGENT_CONFIG_BYTES:
+            raise ValueError(f"agent_config is over {MAX_AGENT_CONFIG_BYTES} bytes as JSON")
+        return config
+
     @model_validator(mode="after")
-    def _timeout_only_with_fallback(self) -> Self:
+    def _answerer_options(self) -> Self:
         if "answer_timeout_s" in self.model_fields_set and self.answerer != "volunteer_then_model":
             raise ValueError('answer_timeout_s applies only to "answerer": "volunteer_then_model"')
+        if self.answerer == "llm_model" and self.answerer_llm is None:
+            raise ValueError('"answerer": "llm_model" needs answerer_llm: {"base_url": ..., "model": ...}')
+        if self.answerer_llm is not None and self.answerer != "llm_model":
+            raise ValueError('answerer_llm applies only to "answerer": "llm_model"')
+        if self.answerer == "llm_model" and self.env != "alfworld":
+            raise ValueError("the LLM human model answers household questions only (its examples are ALFWorld's)")
         return self
 
     def settings(self) -> dict[str, Any]:
         """The options stored with the episode (enough to rebuild the world; the answerer is stored beside them)."""
-        excluded = {"seed", "answerer", "agent"} | (
+        excluded = {"seed", "answerer", "agent", "agent_config"} | (
             {"answer_timeout_s"} if self.answerer != "volunteer_then_model" else set()
         )
         return self.model_dump(exclude=excluded, exclude_none=True)
+
+    def human_model(self) -> LLMHumanModel | None:
+        """The LLM human model that answers this episode's questions (``"answerer": "llm_model"``), else None."""
+        if self.answerer_llm is None:
+            return None
+        from askloop.agents.llm_human import LLMHumanModel
+
+        variant = getattr(self, "variant", "standard")
+        try:
+            return LLMHumanModel(**self.answerer_llm.model_dump(), variant=variant)
+        except ValueError as error:  # its key's variable is not set
+            raise InvalidWorldError(f"answerer_llm: {error}") from None
 
     def world_options(self) -> dict[str, Any]:
         """The keyword arguments of ``askloop.sim.make`` for this world."""
@@ -132,6 +207,23 @@ ENV_MODELS: dict[str, type[HouseholdEpisodeCreate] | type[ArmEpisodeCreate]] = {
     "alfworld": HouseholdEpisodeCreate,
     "arm": ArmEpisodeCreate,
 }
+
+
+def secret_key(value: Any) -> str | None:
+    """The first key named like a secret anywhere in ``value``, or None."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if str(key).lower() in SECRET_KEYS:
+                return str(key)
+            found = secret_key(item)
+            if found is not None:
+                return found
+    elif isinstance(value, list):
+        for item in value:
+            found = secret_key(item)
+            if found is not None:
+                return found
+    return None
 
 
 def options_for(

@@ -78,11 +78,12 @@ def errors(*statuses: int) -> dict[int | str, dict[str, Any]]:
 ERROR_MEANINGS = {
     400: "The body could not be read.",
     401: "The researcher token is missing or wrong.",
-    404: "No such episode.",
+    404: "No such episode (or turn).",
     409: "The episode is finished.",
     413: "The body is too large.",
     415: "The body is not sent as JSON.",
     422: "The request is not valid; `errors` lists each problem.",
     500: "Internal error; nothing was applied.",
+    502: "The LLM human model's endpoint failed; nothing was stored, send the step again.",
     503: "The 3D viewer is restarting; try again.",
 }

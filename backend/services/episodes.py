@@ -14,11 +14,11 @@ import random
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from functools import partial
-from typing import Any, Literal, Protocol, Self, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, Protocol, Self, TypeVar
 
 from sqlalchemy import Connection
 from sqlalchemy.orm import Session
@@ -28,15 +28,20 @@ from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import StepResult
 from askloop.backend.services import question_store, store
-from askloop.backend.services.store import StoredEpisode, TurnRow
+from askloop.backend.services.store import CallLike, StoredEpisode, TurnRow
 from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError, options_for
 from askloop.sim.core import Answerer, AskingEnv, replaying
 from askloop.sim.registry import TurnLimit
+
+if TYPE_CHECKING:
+    from askloop.agents.llm_human import HumanConversation
 
 log = logging.getLogger("askloop")
 Result = TypeVar("Result")
 Pacing = Callable[[], object]
 """What a step's response waits for once the turn is stored (a realtime 3D view playing its motion)."""
+LLMCalls = Sequence[CallLike | Mapping[str, Any]]
+"""The agent's model calls behind a turn (``CallRecord``s, or their ``as_dict()``), stored with it."""
 
 
 class EpisodeNotFoundError(LookupError):
@@ -149,6 +154,8 @@ class LiveEpisode:
     """Dropped from memory (finished, idle, or its world moved on without the turn being stored): ask again."""
     deferred: _DeferredAsk | None = None
     """The pending question's turn, when a volunteer answers and the world has taken it."""
+    conversation: HumanConversation | None = None
+    """The LLM human model's conversation with this episode (``"answerer": "llm_model"``)."""
 
 
 class EpisodeService:
@@ -176,7 +183,8 @@ class EpisodeService:
         """Build the world, store the episode, and return it with the first step's info."""
         self.evict_idle()
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
-        env, observation, info = _start(options, seed)
+        conversation = _conversation(options)
+        env, observation, info = _start(options, seed, answerer=conversation)
         try:
             json.dumps(options.settings(), allow_nan=False)
         except ValueError:
@@ -192,23 +200,33 @@ class EpisodeService:
                 public_settings=options.public_settings(),
                 answerer=options.answerer,
                 agent=options.agent,
+                agent_config=options.agent_config,
+                task_type=_task_type(env),
             ),
         )
         with self._guard:
-            self._live[episode.id] = LiveEpisode(env, options)
+            self._live[episode.id] = LiveEpisode(env, options, conversation=conversation)
         self._notify(episode.id, lambda observer: observer.started(episode.id, env, options))
         return episode, info
 
-    def step(self, session: Session, episode_id: int, text: str) -> StepResult:
+    def step(self, session: Session, episode_id: int, text: str, *, llm_calls: LLMCalls = ()) -> StepResult:
         """Take one turn and commit it before returning it (episodes answered by the human model)."""
-        result = self.take(session, episode_id, text)
+        result = self.take(session, episode_id, text, llm_calls=llm_calls)
         if isinstance(result, PendingQuestion):
             raise QuestionPendingError(episode_id, result.question_id)
         return result
 
-    def take(self, session: Session, episode_id: int, text: str) -> StepResult | PendingQuestion:
-        """Take one turn and commit it; a volunteer's question is committed as pending and returned as such."""
-        return self._locked_turn(session, episode_id, partial(self._take_turn, session, episode_id, text=text))
+    def take(
+        self, session: Session, episode_id: int, text: str, *, llm_calls: LLMCalls = ()
+    ) -> StepResult | PendingQuestion:
+        """Take one turn and commit it; a volunteer's question is committed as pending and returned as such.
+
+        ``llm_calls``, the agent's model calls that produced ``text``, are stored with the turn, and so are
+        the LLM human model's; a volunteer's question stores the agent's calls with the question's turn.
+        """
+        return self._locked_turn(
+            session, episode_id, partial(self._take_turn, session, episode_id, text=text, llm_calls=llm_calls)
+        )
 
     def answer(
         self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim
@@ -229,7 +247,7 @@ class EpisodeService:
                     continue
                 try:
                     if live.env is None:
-                        live.env, live.options = self._restore(session, episode_id)
+                        live.env, live.options, live.conversation = self._restore(session, episode_id)
                     result, info = turn(live)
                 except QuestionPendingError:
                     raise  # nothing was taken
@@ -283,18 +301,25 @@ class EpisodeService:
                     self._live.move_to_end(episode_id)
 
     def _take_turn(
-        self, session: Session, episode_id: int, live: LiveEpisode, *, text: str
+        self, session: Session, episode_id: int, live: LiveEpisode, *, text: str, llm_calls: LLMCalls
     ) -> tuple[StepResult | PendingQuestion, dict[str, Any]]:
         assert live.env is not None and live.options is not None
         index = live.env.turns
-        if live.options.answerer == "model":
-            return self._store_turn(session, episode_id, live, text, index, live.env.step(text), actor="model")
+        calls: list[tuple[store.Role, CallLike | Mapping[str, Any]]] = [("agent", call) for call in llm_calls]
+        if live.options.answerer in ("model", "llm_model"):
+            if live.conversation is not None:
+                live.conversation.last_call = None
+            outcome = live.env.step(text)  # an LLM human model's endpoint failing raises here: nothing is stored
+            if live.conversation is not None and live.conversation.last_call is not None:
+                calls.append(("answerer", live.conversation.last_call))
+            actor = live.options.answerer
+            return self._store_turn(session, episode_id, live, text, index, outcome, actor=actor, llm_calls=calls)
         if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
             raise QuestionPendingError(episode_id, waiting)
         with _CaptureQuestion(live.env) as capture:
             outcome = live.env.step(text)
         if capture.asked is None:  # not a question, or one the world refused itself
-            return self._store_turn(session, episode_id, live, text, index, outcome, actor="env")
+            return self._store_turn(session, episode_id, live, text, index, outcome, actor="env", llm_calls=calls)
         timeout = getattr(live.options, "answer_timeout_s", None)
         model_after = (
             utcnow() + timedelta(seconds=timeout)
@@ -302,6 +327,7 @@ class EpisodeService:
             else None
         )
         try:
+            store.record_llm_calls(session, episode_id, index, llm_calls)  # committed with the question
             question_id = question_store.add_question(
                 session,
                 episode_id=episode_id,
@@ -361,6 +387,7 @@ class EpisodeService:
         volunteer: str | None = None,
         claim: Claim | None = None,
         asked_at: datetime | None = None,
+        llm_calls: Sequence[tuple[store.Role, CallLike | Mapping[str, Any]]] = (),
     ) -> tuple[Any, dict[str, Any]]:
         created = asked_at or utcnow()
         observation, reward, terminated, truncated, info = outcome
@@ -392,7 +419,8 @@ class EpisodeService:
         )
         ending = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
         claim_turn = None if claim is None else lambda connection: claim(connection, result)
-        stored = store.append_turn(session, turn, outcome=ending, claim=claim_turn)
+        rows = store.llm_call_rows(episode_id, index, llm_calls)
+        stored = store.append_turn(session, turn, outcome=ending, claim=claim_turn, llm_calls=rows)
         return (result if stored else None), info
 
     def _live_episode(self, session: Session, episode_id: int) -> LiveEpisode:
@@ -417,7 +445,7 @@ class EpisodeService:
 
     def _restore(
         self, session: Session, episode_id: int
-    ) -> tuple[TurnLimit, HouseholdEpisodeCreate | ArmEpisodeCreate]:
+    ) -> tuple[TurnLimit, HouseholdEpisodeCreate | ArmEpisodeCreate, HumanConversation | None]:
         """Rebuild a live world by replaying its stored turns (the stored answers, not asked again)."""
         stored = store.read_stored(session, episode_id)
         if stored is None:
@@ -426,10 +454,16 @@ class EpisodeService:
             raise EpisodeFinishedError(episode_id, stored.outcome)
         options = stored_options(stored)
         answers = [t.reply for t in stored.turns if t.kind == "ask" and t.actor != "env"]
-        env, _, _ = _start(options, stored.seed, answerer=replaying(answers, sim.spec(stored.env).default_answerer()))
+        conversation = _conversation(options)
+        answerer = (
+            conversation.replaying(answers)
+            if conversation is not None
+            else replaying(answers, sim.spec(stored.env).default_answerer())
+        )
+        env, _, _ = _start(options, stored.seed, answerer=answerer)
         for turn in stored.turns:
             env.step(turn.text)
-        return env, options
+        return env, options, conversation
 
     def get(self, session: Session, episode_id: int, *, motion: bool = False) -> Episode:
         """The episode with every turn in order (the arm's motion blobs only if ``motion``)."""
@@ -463,6 +497,18 @@ def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:
 def stored_options(stored: StoredEpisode) -> HouseholdEpisodeCreate | ArmEpisodeCreate:
     """The options a stored episode's world was built from."""
     return options_for(stored.env, stored.config, stored.answerer)
+
+
+def _conversation(options: HouseholdEpisodeCreate | ArmEpisodeCreate) -> HumanConversation | None:
+    """A new conversation of the episode's LLM human model, if it has one."""
+    human = options.human_model()
+    return None if human is None else human.conversation()
+
+
+def _task_type(env: TurnLimit) -> str | None:
+    """The household task's ALFWorld type (the first task's, in Multiround); None for the arm."""
+    goal = getattr(env.world, "goal", None)
+    return getattr(goal, "type", None)
 
 
 def _start(

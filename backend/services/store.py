@@ -1,22 +1,23 @@
-"""The episode store: every SQL statement about episodes and turns.
+"""The episode store: every SQL statement about episodes, turns and the model calls behind turns.
 
 The episode service (REST and the CLI) and the 3D hub both read and write through here. A turn
 that changes nothing else is one INSERT committed on its own (one round trip: no BEGIN, no
-COMMIT); a turn that also changes the episode (a reward, the end) writes both in one transaction.
+COMMIT); a turn that also changes the episode (a reward, the end) or comes with its model calls writes
+them all in one transaction.
 Turns are written outside the caller's session, so reads refresh what they load.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, cast
+from typing import Any, Literal, Protocol, cast
 
 from sqlalchemy import Connection, Table, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
-from askloop.backend.models import Episode, Turn
+from askloop.backend.models import Episode, LLMCall, Turn, utcnow
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,67 @@ class TurnRow:
     volunteer: str | None = None
 
 
+class CallLike(Protocol):
+    """A model call as ``askloop.agents.llm_client.CallRecord`` has it (the step body's ``llm_calls`` too)."""
+
+    def as_dict(self) -> dict[str, Any]: ...
+
+
+Role = Literal["agent", "answerer"]
+CALL_FIELDS = ("kind", "request", "prompt", "reply", "tokens_in", "tokens_out", "latency_s", "retries", "errors")
+
+
+def llm_call_rows(
+    episode_id: int, index: int, calls: Sequence[tuple[Role, CallLike | Mapping[str, Any]]], *, first: int = 0
+) -> list[dict[str, Any]]:
+    """The ``llm_calls`` rows of turn ``index``: each ``(role, call)`` in order, numbered from ``first``."""
+    created = utcnow()
+    rows = []
+    for number, (role, call) in enumerate(calls, start=first):
+        record = call if isinstance(call, Mapping) else call.as_dict()
+        rows.append(
+            {
+                "episode_id": episode_id,
+                "index": index,
+                "number": number,
+                "role": role,
+                "created_at": created,
+                **{name: record.get(name) for name in CALL_FIELDS},
+            }
+        )
+    return rows
+
+
+def record_llm_calls(
+    session: Session,
+    episode_id: int,
+    index: int,
+    calls: Sequence[CallLike | Mapping[str, Any]],
+    *,
+    role: Role = "agent",
+) -> None:
+    """Add model calls behind turn ``index``, after any already recorded for it, to the session's transaction.
+
+    The caller commits (a volunteer's question commits the agent's calls with it). A turn taken
+    through ``EpisodeService.step(..., llm_calls=...)`` is stored with its calls in one transaction.
+    """
+    recorded = session.scalar(
+        select(func.count()).select_from(LLMCall).where(LLMCall.episode_id == episode_id, LLMCall.index == index)
+    )
+    rows = llm_call_rows(episode_id, index, [(role, call) for call in calls], first=recorded or 0)
+    if rows:
+        session.execute(insert(cast(Table, LLMCall.__table__)), rows)
+
+
+def read_llm_calls(session: Session, episode_id: int, index: int) -> list[LLMCall] | None:
+    """The model calls behind turn ``index``, in order; None if the episode has no such turn."""
+    turn = session.scalar(select(Turn.id).where(Turn.episode_id == episode_id, Turn.index == index))
+    if turn is None:
+        return None
+    query = select(LLMCall).where(LLMCall.episode_id == episode_id, LLMCall.index == index).order_by(LLMCall.number)
+    return list(session.scalars(query))
+
+
 def add_episode(session: Session, episode: Episode) -> Episode:
     """Store a new episode and commit; it has its id when this returns."""
     session.add(episode)
@@ -73,17 +135,22 @@ def add_episode(session: Session, episode: Episode) -> Episode:
 
 
 def append_turn(
-    session: Session, turn: TurnRow, *, outcome: str | None = None, claim: Callable[[Connection], bool] | None = None
+    session: Session,
+    turn: TurnRow,
+    *,
+    outcome: str | None = None,
+    claim: Callable[[Connection], bool] | None = None,
+    llm_calls: Sequence[dict[str, Any]] = (),
 ) -> bool:
     """Commit one turn; ``outcome`` (``won``, ``lost``, ``truncated``) finishes the episode with it.
 
     ``claim`` runs first in the same transaction (an answer claiming its question); when it returns
-    False nothing is written and this returns False.
+    False nothing is written and this returns False. ``llm_calls`` (``llm_call_rows``) are written with the turn.
     """
     row = vars(turn)
     insert_turn = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table
     engine = session.get_bind().engine
-    if claim is not None or turn.reward or outcome is not None:
+    if claim is not None or turn.reward or outcome is not None or llm_calls:
         changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward}
         if outcome is not None:
             changes.update(status="finished", outcome=outcome, ended_at=turn.replied_at)
@@ -92,6 +159,8 @@ def append_turn(
                 transaction.rollback()
                 return False
             connection.execute(insert_turn, [row])
+            if llm_calls:
+                connection.execute(insert(cast(Table, LLMCall.__table__)), list(llm_calls))
             connection.execute(update(Episode).where(Episode.id == turn.episode_id).values(**changes))
     else:
         with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Body, Depends, Query, Response, status
+from fastapi import APIRouter, Body, Depends, HTTPException, Path, Query, Response, status
 from fastapi.concurrency import run_in_threadpool
 
 from askloop.backend.api.deps import (
@@ -16,6 +16,7 @@ from askloop.backend.api.deps import (
     json_body,
 )
 from askloop.backend.api.routes.questions import PENDING_ANSWERS, DeskDep, Wait, answer_or_pending
+from askloop.backend.core.auth import ResearcherDep
 from askloop.backend.models import Episode
 from askloop.backend.schemas import (
     EpisodeCreate,
@@ -23,10 +24,13 @@ from askloop.backend.schemas import (
     EpisodePage,
     EpisodePublic,
     EpisodeSummary,
+    LLMCallPublic,
     StepRequest,
     StepResult,
+    TurnLLMCalls,
     TurnPublic,
 )
+from askloop.backend.services import store
 from askloop.backend.services.episodes import PendingQuestion
 
 router = APIRouter(prefix="/api/episodes", tags=["episodes"])
@@ -57,7 +61,7 @@ def create_episode(
     "/{episode_id}/steps",
     response_model=StepResult,
     dependencies=[Depends(json_body)],
-    responses={**errors(400, 404, 413, 415, 422, 500), **PENDING_ANSWERS},
+    responses={**errors(400, 404, 413, 415, 422, 500, 502), **PENDING_ANSWERS},
 )
 async def step_episode(
     episode_id: EpisodeId,
@@ -71,13 +75,15 @@ async def step_episode(
 
     A question in a volunteer-answered episode waits up to ``wait`` seconds for its answer (200 with it as the
     observation), else answers 202 with the ``question_id`` to wait on (``GET /api/questions/{question_id}``).
+    ``llm_calls`` (the agent's model calls behind ``text``) are stored with the turn. When the LLM human
+    model's endpoint fails, the answer is 502 and nothing is stored: send the step again.
     """
 
     # The hot path: one hop to a worker thread for the whole step (a sync route with a session
     # dependency takes three), and the result serialized once (it is already a validated model).
     def take_turn() -> StepResult | PendingQuestion:
         with sessions() as session:
-            result = episodes.take(session, episode_id, body.text)
+            result = episodes.take(session, episode_id, body.text, llm_calls=body.llm_calls)
         desk.announce(episode_id, asked=isinstance(result, PendingQuestion))
         return result
 
@@ -93,6 +99,27 @@ def read_episode(episode_id: EpisodeId, session: SessionDep, episodes: EpisodesD
     """The episode with every turn in order."""
     episode = episodes.get(session, episode_id)
     return public_episode(episode)
+
+
+@router.get("/{episode_id}/turns/{index}/llm", responses=errors(401, 404, 422, 500))
+def read_turn_llm_calls(
+    episode_id: EpisodeId,
+    index: Annotated[int, Path(ge=0, le=2**31 - 1, description="The turn's index, from 0.")],
+    session: SessionDep,
+    _researcher: ResearcherDep,
+) -> TurnLLMCalls:
+    """The model calls behind a turn: the exact prompts and replies, tokens in and out, latency and retries."""
+    calls = store.read_llm_calls(session, episode_id, index)
+    if calls is None:
+        raise HTTPException(404, f"episode {episode_id} has no turn {index}")
+    return TurnLLMCalls(
+        index=index,
+        calls=[LLMCallPublic.model_validate(call) for call in calls],
+        tokens_in=sum(call.tokens_in or 0 for call in calls),
+        tokens_out=sum(call.tokens_out or 0 for call in calls),
+        latency_s=sum(call.latency_s for call in calls),
+        retries=sum(call.retries for call in calls),
+    )
 
 
 @router.get("", responses=errors(422, 500))
@@ -115,5 +142,7 @@ def public_episode(episode: Episode) -> EpisodePublic:
         **EpisodeSummary.model_validate(episode).model_dump(),
         observation=episode.observation,
         settings=episode.public_settings,
+        agent_config=episode.agent_config,
+        task_type=episode.task_type,
         turns=[TurnPublic.model_validate(t) for t in episode.turns],
     )

@@ -1,0 +1,476 @@
+"""The paper's results over stored episodes: Table 1, Table 2, Figure 2 and Figure 3, as JSON, Markdown, CSV and PNG.
+
+One function reads the database, ``episode_records(session, episode_ids)``; everything else is pure
+over its rows: ``results(records)`` computes, ``to_markdown``, ``to_csv`` and ``charts`` present.
+``results_of_episodes(session, episode_ids)`` does both steps.
+
+- **Success rate per task type** (Table 1): household episodes of the standard and Ambiguous
+  variants, per agent, variant and split (``id``, ``ood``, ``train``), by ALFWorld's task type
+  (``pick_and_place_simple``, ...) and over all; in percent, the mean ± std across the agent's seeds.
+- **Efficiency** (Table 2): per agent and variant, episode length (every turn: thoughts, questions and
+  actions) of successful and of all episodes, and the actions and questions of successful episodes;
+  mean ± std across episodes, as the paper reports them.
+- **Multiround reward after T turns** (Figure 2): the reward (tasks done) within an episode's first T
+  turns, per agent, split and T (every 10 turns up to the longest budget, and each budget); the mean
+  over a seed's episodes, then mean ± std across seeds.
+- **Arm success per task and setting** (Figure 3): per agent and setting (``task1 x=3``, ...; the
+  paper's settings, ``sim.arm.tasks.PAPER_SETTINGS``, first), in percent, mean ± std across seeds.
+  An episode whose ``x`` or ``y`` was drawn (no ``params``) counts under its task's name alone.
+
+An episode's *agent* is its agent's name, with the model (``aba / Qwen2.5-7B``) when its recorded
+configuration names one; its *seed* is the agent's seed from that configuration (an LLM agent's
+sampling seed; 0 when none is recorded). Stds are population stds (a single seed has std 0).
+Only finished episodes (won, lost or truncated) count; the others are listed as ``skipped``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import statistics
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, Field
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from askloop.backend.models import Episode, Turn
+from askloop.sim.arm.tasks import PAPER_SETTINGS
+from askloop.sim.household.layout import TASK_TYPES
+
+FINISHED = ("won", "lost", "truncated")
+SUCCESS_VARIANTS = ("standard", "ambiguous")
+SPLITS = ("id", "ood", "train")
+K = TypeVar("K")
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """What the results read of one finished episode."""
+
+    id: int
+    env: str
+    agent: str
+    seed: int
+    """The agent's seed (the group that mean ± std is taken across)."""
+    variant: str
+    split: str | None
+    task_type: str | None
+    """The household task's ALFWorld type."""
+    setting: str | None
+    """The arm's task and parameters: ``task1 x=3``."""
+    won: bool
+    kinds: tuple[str, ...]
+    """Each turn's kind, in order: ``think``, ``ask`` or ``act``."""
+    rewards: tuple[float, ...]
+    max_steps: int
+
+
+class Stat(BaseModel):
+    mean: float
+    std: float
+    n: int = Field(description="How many values the mean is over (seeds, or episodes).")
+
+
+class SuccessRow(BaseModel):
+    """Table 1: success rate (%) by task type, mean ± std across seeds."""
+
+    agent: str
+    variant: str
+    split: str
+    by_task_type: dict[str, Stat] = Field(description="Only the task types that were played.")
+    all: Stat
+    episodes: int
+
+
+class EfficiencyRow(BaseModel):
+    """Table 2: turns and actions, mean ± std across episodes."""
+
+    agent: str
+    variant: str
+    episodes: int
+    successes: int
+    length_successful: Stat | None
+    length_all: Stat
+    actions_successful: Stat | None
+    questions_successful: Stat | None
+
+
+class MultiroundPoint(BaseModel):
+    """Figure 2: the reward within the first ``turns`` turns, mean ± std across seeds."""
+
+    agent: str
+    split: str
+    turns: int
+    reward: Stat
+
+
+class ArmRow(BaseModel):
+    """Figure 3: success rate (%) in one setting, mean ± std across seeds."""
+
+    agent: str
+    setting: str
+    success: Stat
+    episodes: int
+
+
+class Results(BaseModel):
+    """The paper's tables and figures over a set of stored episodes."""
+
+    episodes: int = Field(description="Finished episodes counted.")
+    skipped: list[int] = Field(description="Episodes asked for that are not finished (running, abandoned...).")
+    success: list[SuccessRow]
+    efficiency: list[EfficiencyRow]
+    multiround: list[MultiroundPoint]
+    arm: list[ArmRow]
+
+
+# -- the one database read --------------------------------------------------------------------
+
+
+def episode_records(session: Session, episode_ids: Iterable[int]) -> tuple[list[EpisodeRecord], list[int]]:
+    """The finished episodes among ``episode_ids`` as records, and the ids of the others (unfinished or missing)."""
+    wanted = sorted(set(episode_ids))
+    episodes = session.scalars(select(Episode).where(Episode.id.in_(wanted)).order_by(Episode.id)).all()
+    finished = [e for e in episodes if e.status == "finished" and e.outcome in FINISHED]
+    turns: dict[int, list[tuple[str, float]]] = defaultdict(list)
+    rows = session.execute(
+        select(Turn.episode_id, Turn.kind, Turn.reward)
+        .where(Turn.episode_id.in_([e.id for e in finished]))
+        .order_by(Turn.episode_id, Turn.index)
+    )
+    for episode_id, kind, reward in rows:
+        turns[episode_id].append((kind, reward))
+    records = [_record(episode, turns[episode.id]) for episode in finished]
+    counted = {r.id for r in records}
+    return records, [i for i in wanted if i not in counted]
+
+
+def _record(episode: Episode, turns: list[tuple[str, float]]) -> EpisodeRecord:
+    config, agent_config = episode.config or {}, episode.agent_config or {}
+    model = (agent_config.get("endpoint") or {}).get("model")
+    name = episode.agent or agent_config.get("name") or "unknown"
+    seed = agent_config.get("seed")
+    return EpisodeRecord(
+        id=episode.id,
+        env=episode.env,
+        agent=f"{name} / {model}" if model else name,
+        seed=seed if isinstance(seed, int) else 0,
+        variant=config.get("variant", "standard"),
+        split=config.get("split", "train") if episode.env == "alfworld" else None,
+        task_type=episode.task_type,
+        setting=arm_setting(config["task"], config.get("params") or {}) if episode.env == "arm" else None,
+        won=episode.outcome == "won",
+        kinds=tuple(kind for kind, _ in turns),
+        rewards=tuple(reward for _, reward in turns),
+        max_steps=int(config.get("max_steps", len(turns))),
+    )
+
+
+def arm_setting(task: str, params: dict[str, int]) -> str:
+    """``task1 x=3``, ``task3 x=4, y=3`` (the paper's Figure 3 labels); the task alone without parameters."""
+    return " ".join([task, ", ".join(f"{k}={params[k]}" for k in sorted(params))]).strip()
+
+
+def results_of_episodes(session: Session, episode_ids: Iterable[int]) -> Results:
+    """The paper's results over the stored episodes ``episode_ids`` (one run's, or several runs')."""
+    records, skipped = episode_records(session, episode_ids)
+    return results(records, skipped=skipped)
+
+
+# -- pure computation ---------------------------------------------------------------------------
+
+
+def stat(values: Sequence[float]) -> Stat:
+    return Stat(mean=statistics.fmean(values), std=statistics.pstdev(values), n=len(values))
+
+
+def _group(records: Iterable[EpisodeRecord], key: Callable[[EpisodeRecord], K]) -> dict[K, list[EpisodeRecord]]:
+    groups: dict[K, list[EpisodeRecord]] = defaultdict(list)
+    for record in records:
+        groups[key(record)].append(record)
+    return groups
+
+
+def _success_across_seeds(records: list[EpisodeRecord]) -> Stat:
+    by_seed = _group(records, lambda r: r.seed)
+    return stat([100 * sum(r.won for r in group) / len(group) for _, group in sorted(by_seed.items())])
+
+
+def _order(values: Iterable[str], first: Sequence[str]) -> list[str]:
+    """``values`` in the order of ``first``, then the rest sorted."""
+    present = set(values)
+    return [v for v in first if v in present] + sorted(present - set(first))
+
+
+def results(records: Sequence[EpisodeRecord], *, skipped: Sequence[int] = ()) -> Results:
+    household = [r for r in records if r.env == "alfworld"]
+    single = [r for r in household if r.variant in SUCCESS_VARIANTS]
+    agents = sorted({r.agent for r in records})
+
+    success = []
+    for (agent, variant, split), group in _sorted_groups(single, lambda r: (r.agent, r.variant, r.split or "")):
+        types = _order((r.task_type or "unknown" for r in group), TASK_TYPES)
+        by_type = _group(group, lambda r: r.task_type or "unknown")
+        success.append(
+            SuccessRow(
+                agent=agent,
+                variant=variant,
+                split=split,
+                by_task_type={t: _success_across_seeds(by_type[t]) for t in types},
+                all=_success_across_seeds(group),
+                episodes=len(group),
+            )
+        )
+
+    efficiency = []
+    for (agent, variant), group in _sorted_groups(single, lambda r: (r.agent, r.variant)):
+        won = [r for r in group if r.won]
+        efficiency.append(
+            EfficiencyRow(
+                agent=agent,
+                variant=variant,
+                episodes=len(group),
+                successes=len(won),
+                length_successful=stat([len(r.kinds) for r in won]) if won else None,
+                length_all=stat([len(r.kinds) for r in group]),
+                actions_successful=stat([r.kinds.count("act") for r in won]) if won else None,
+                questions_successful=stat([r.kinds.count("ask") for r in won]) if won else None,
+            )
+        )
+
+    multiround = []
+    rounds = [r for r in household if r.variant == "multiround"]
+    for (agent, split), group in _sorted_groups(rounds, lambda r: (r.agent, r.split or "")):
+        by_seed = _group(group, lambda r: r.seed)
+        for turns in turn_points(r.max_steps for r in group):
+            per_seed = [
+                statistics.fmean(sum(r.rewards[:turns]) for r in seeded) for _, seeded in sorted(by_seed.items())
+            ]
+            multiround.append(MultiroundPoint(agent=agent, split=split, turns=turns, reward=stat(per_seed)))
+
+    arm = []
+    arm_records = [r for r in records if r.env == "arm"]
+    paper = [arm_setting(task, params) for task, params in PAPER_SETTINGS]
+    for agent in agents:
+        by_setting = _group((r for r in arm_records if r.agent == agent), lambda r: r.setting or "")
+        for setting in _order(by_setting, paper):
+            group = by_setting[setting]
+            arm.append(ArmRow(agent=agent, setting=setting, success=_success_across_seeds(group), episodes=len(group)))
+
+    return Results(
+        episodes=len(records),
+        skipped=list(skipped),
+        success=_split_order(success),
+        efficiency=efficiency,
+        multiround=_split_order(multiround),
+        arm=arm,
+    )
+
+
+def _sorted_groups(
+    records: Iterable[EpisodeRecord], key: Callable[[EpisodeRecord], Any]
+) -> list[tuple[Any, list[EpisodeRecord]]]:
+    return sorted(_group(records, key).items())
+
+
+Row = TypeVar("Row", SuccessRow, MultiroundPoint)
+
+
+def _split_order(rows: list[Row]) -> list[Row]:
+    """ID before OOD, as the paper's rows go (the sort is stable: agents and T keep their order)."""
+    rank = {split: number for number, split in enumerate(SPLITS)}
+    return sorted(rows, key=lambda row: (row.agent, getattr(row, "variant", ""), rank.get(row.split, len(SPLITS))))
+
+
+def turn_points(budgets: Iterable[int]) -> list[int]:
+    """Every 10 turns up to the longest budget, and each budget."""
+    budgets = set(budgets)
+    return sorted(set(range(10, max(budgets) + 1, 10)) | budgets)
+
+
+# -- presentation ------------------------------------------------------------------------------
+
+
+def _pm(value: Stat | None, digits: int = 1) -> str:
+    return "—" if value is None else f"{value.mean:.{digits}f} ± {value.std:.{digits}f}"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return [
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join(" --- " for _ in header) + "|",
+        *("| " + " | ".join(row) + " |" for row in rows),
+    ]
+
+
+def to_markdown(results: Results) -> str:
+    """The tables as Markdown, one section per table or figure that has episodes."""
+    out = [
+        f"{results.episodes} episodes"
+        + (f"; skipped (not finished): {len(results.skipped)}" if results.skipped else "")
+    ]
+    if results.success:
+        types = _order({t for row in results.success for t in row.by_task_type}, TASK_TYPES)
+        out += ["", "## Success rate (%) by task type, mean ± std across seeds (Table 1)", ""]
+        out += _table(
+            ["agent", "variant", "split", *types, "all", "episodes"],
+            [
+                [
+                    row.agent,
+                    row.variant,
+                    row.split,
+                    *(_pm(row.by_task_type.get(t)) for t in types),
+                    _pm(row.all),
+                    str(row.episodes),
+                ]
+                for row in results.success
+            ],
+        )
+    if results.efficiency:
+        out += ["", "## Episode length and actions, mean ± std across episodes (Table 2)", ""]
+        out += _table(
+            ["agent", "variant", "length [succ]", "length [all]", "actions [succ]", "questions [succ]", "successes"],
+            [
+                [
+                    row.agent,
+                    row.variant,
+                    _pm(row.length_successful),
+                    _pm(row.length_all),
+                    _pm(row.actions_successful),
+                    _pm(row.questions_successful),
+                    f"{row.successes}/{row.episodes}",
+                ]
+                for row in results.efficiency
+            ],
+        )
+    if results.multiround:
+        out += ["", "## Multiround reward after T turns, mean ± std across seeds (Figure 2)", ""]
+        out += _table(
+            ["agent", "split", "T", "reward"],
+            [[p.agent, p.split, str(p.turns), _pm(p.reward, 2)] for p in results.multiround],
+        )
+    if results.arm:
+        settings = _order({row.setting for row in results.arm}, [arm_setting(t, p) for t, p in PAPER_SETTINGS])
+        cells = {(row.agent, row.setting): row for row in results.arm}
+        out += ["", "## Arm success rate (%) per task and setting, mean ± std across seeds (Figure 3)", ""]
+        out += _table(
+            ["agent", *settings],
+            [
+                [agent, *(_pm(cells[agent, s].success) if (agent, s) in cells else "—" for s in settings)]
+                for agent in sorted({row.agent for row in results.arm})
+            ],
+        )
+    return "\n".join(out) + "\n"
+
+
+CSV_HEADER = ("table", "agent", "variant", "split", "group", "turns", "metric", "mean", "std", "n")
+
+
+def csv_rows(results: Results) -> list[tuple[Any, ...]]:
+    """Every figure as one long table: which table, whose, which cell, the metric, mean, std and n."""
+    rows: list[tuple[Any, ...]] = []
+
+    def add(table: str, agent: str, variant: str, split: str, group: str, turns: str, metric: str, value: Stat) -> None:
+        rows.append((table, agent, variant, split, group, turns, metric, value.mean, value.std, value.n))
+
+    for row in results.success:
+        for task_type, value in [*row.by_task_type.items(), ("all", row.all)]:
+            add("success", row.agent, row.variant, row.split, task_type, "", "success_pct", value)
+    for eff in results.efficiency:
+        for metric in ("length_successful", "length_all", "actions_successful", "questions_successful"):
+            value = getattr(eff, metric)
+            if value is not None:
+                add("efficiency", eff.agent, eff.variant, "", "", "", metric, value)
+    for point in results.multiround:
+        add("multiround", point.agent, "multiround", point.split, "", str(point.turns), "reward", point.reward)
+    for arm in results.arm:
+        add("arm", arm.agent, "", "", arm.setting, "", "success_pct", arm.success)
+    return rows
+
+
+def to_csv(results: Results) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(CSV_HEADER)
+    writer.writerows(csv_rows(results))
+    return buffer.getvalue()
+
+
+def charts(results: Results) -> dict[str, bytes]:
+    """PNG charts, by file name: ``success.png`` (Table 1), ``multiround.png`` (Figure 2), ``arm.png`` (Figure 3)."""
+    drawn: dict[str, bytes] = {}
+    if results.success:
+        types = _order({t for row in results.success for t in row.by_task_type}, TASK_TYPES)
+        series = {
+            f"{row.agent} {row.variant} {row.split}": [*(row.by_task_type.get(t) for t in types), row.all]
+            for row in results.success
+        }
+        drawn["success.png"] = _bars("Success rate by task type (%)", [*types, "all"], series, ylim=100)
+    if results.multiround:
+        figure, axes = _figure()
+        for (agent, split), points in _group_points(results.multiround).items():
+            axes.errorbar(
+                [p.turns for p in points],
+                [p.reward.mean for p in points],
+                yerr=[p.reward.std for p in points],
+                marker="o",
+                capsize=3,
+                label=f"{agent} {split}",
+            )
+        axes.set(title="Multiround reward after T turns", xlabel="T (turns)", ylabel="reward (tasks done)")
+        axes.legend(fontsize="small")
+        drawn["multiround.png"] = _png(figure)
+    if results.arm:
+        settings = _order({row.setting for row in results.arm}, [arm_setting(t, p) for t, p in PAPER_SETTINGS])
+        cells = {(row.agent, row.setting): row.success for row in results.arm}
+        series = {
+            agent: [cells.get((agent, s)) for s in settings] for agent in sorted({row.agent for row in results.arm})
+        }
+        drawn["arm.png"] = _bars("Arm success rate per setting (%)", settings, series, ylim=100)
+    return drawn
+
+
+def _group_points(points: list[MultiroundPoint]) -> dict[tuple[str, str], list[MultiroundPoint]]:
+    grouped: dict[tuple[str, str], list[MultiroundPoint]] = defaultdict(list)
+    for point in points:
+        grouped[point.agent, point.split].append(point)
+    return grouped
+
+
+def _figure() -> tuple[Any, Any]:
+    from matplotlib.figure import Figure  # not pyplot: no global state, safe in server threads (Agg canvas)
+
+    figure = Figure(figsize=(9, 4.5), dpi=100, layout="constrained")
+    return figure, figure.subplots()
+
+
+def _bars(title: str, labels: list[str], series: dict[str, list[Stat | None]], *, ylim: float) -> bytes:
+    figure, axes = _figure()
+    width = 0.8 / max(len(series), 1)
+    for number, (name, values) in enumerate(series.items()):
+        positions = [i + (number - (len(series) - 1) / 2) * width for i in range(len(labels))]
+        axes.bar(
+            positions,
+            [v.mean if v is not None else 0.0 for v in values],
+            width,
+            yerr=[v.std if v is not None else 0.0 for v in values],
+            capsize=2,
+            label=name,
+        )
+    axes.set_xticks(range(len(labels)), labels, rotation=20, ha="right", fontsize="small")
+    axes.set(title=title, ylim=(0, ylim * 1.05))
+    axes.legend(fontsize="small")
+    return _png(figure)
+
+
+def _png(figure: Any) -> bytes:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(figure)
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", metadata={"Software": None})
+    return buffer.getvalue()

@@ -1,0 +1,172 @@
+"""The paper's results over stored episodes with known outcomes, played through the REST API (SQLite and PostgreSQL)."""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+from fastapi.testclient import TestClient
+
+from askloop.agents import make_agent, rollout
+from askloop.backend.services.results import charts, results_of_episodes, to_csv, to_markdown
+from tests.rest_episode import RestEpisode
+
+MUG_ROOM = {
+    "receptacles": [
+        {"name": "drawer 1", "openable": True, "open": False},
+        {"name": "diningtable 1"},
+        {"name": "sidetable 1"},
+    ],
+    "objects": [{"name": "mug 1", "in": "drawer 1"}],
+    "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
+}
+MUG_WIN = [
+    "ask: Where is the mug?",
+    "go to drawer 1",
+    "open drawer 1",
+    "take mug 1 from drawer 1",
+    "go to sidetable 1",
+    "put mug 1 in/on sidetable 1",
+]
+LAMP_ROOM = {
+    "receptacles": [{"name": "diningtable 1"}, {"name": "sidetable 1"}],
+    "objects": [{"name": "mug 1", "in": "diningtable 1"}],
+    "toggles": [{"name": "desklamp 1", "in": "sidetable 1"}],
+    "task": {"type": "look_at_obj_in_light", "object": "mug", "lamp": "desklamp"},
+}
+LAMP_WIN = [
+    "go to diningtable 1",
+    "take mug 1 from diningtable 1",
+    "think: Now the lamp.",
+    "go to sidetable 1",
+    "use desklamp 1",
+]
+TWO_ROUNDS = {
+    **MUG_ROOM,
+    "next_tasks": [{"type": "pick_and_place_simple", "object": "mug", "target": "diningtable"}],
+}
+TWO_ROUNDS_WIN = [*MUG_WIN[1:], "take mug 1 from sidetable 1", "go to diningtable 1", "put mug 1 in/on diningtable 1"]
+LOSS = ["look", "look"]  # with max_steps 2: truncated
+
+
+def play(client: TestClient, body: dict[str, Any], texts: list[str], *, seed: int, agent: str = "aba") -> int:
+    config = {"name": agent, "seed": seed, **({"endpoint": {"model": "m"}} if agent == "aba" else {})}
+    created = client.post("/api/episodes", json={"seed": 0, "agent": agent, "agent_config": config, **body})
+    assert created.status_code == 201, created.text
+    episode_id = created.json()["id"]
+    for text in texts:
+        assert client.post(f"/api/episodes/{episode_id}/steps", json={"text": text}).status_code == 200
+    return episode_id
+
+
+def household(layout: dict[str, Any], split: str, won: bool, variant: str = "standard") -> dict[str, Any]:
+    return {"env": "alfworld", "layout": layout, "split": split, "variant": variant, "max_steps": 20 if won else 2}
+
+
+def build(client: TestClient) -> list[int]:
+    ids = [
+        # ID: seed 0 wins both task types; seed 1 wins pick, loses look.
+        play(client, household(MUG_ROOM, "id", True), MUG_WIN, seed=0),
+        play(client, household(LAMP_ROOM, "id", True), LAMP_WIN, seed=0),
+        play(client, household(MUG_ROOM, "id", True), MUG_WIN, seed=1),
+        play(client, household(LAMP_ROOM, "id", False), LOSS, seed=1),
+        # OOD: seed 0 loses, seed 1 wins.
+        play(client, household(MUG_ROOM, "ood", False), LOSS, seed=0),
+        play(client, household(MUG_ROOM, "ood", True), MUG_WIN, seed=1),
+        # Multiround (20 turns): seed 0 does two tasks in its first 8 turns; seed 1 none.
+        play(client, household(TWO_ROUNDS, "id", True, "multiround"), [*TWO_ROUNDS_WIN, *["look"] * 12], seed=0),
+        play(client, household(TWO_ROUNDS, "id", True, "multiround"), ["look"] * 20, seed=1),
+    ]
+    # The arm: the expert wins task1 x=3 (seed 0) and task2 y=2; seed 1 runs out of turns at task1 x=3.
+    for params, seed in (({"x": 3}, 0), ({"y": 2}, 0)):
+        task = "task1" if "x" in params else "task2"
+        body = {"env": "arm", "task": task, "params": params, "seed": 4, "agent": "arm-expert"}
+        episode = RestEpisode(client, {**body, "agent_config": {"seed": seed}})
+        assert rollout(make_agent("arm-expert"), episode).won
+        ids.append(episode.id)
+    arm_loss = {"env": "arm", "task": "task1", "params": {"x": 3}, "max_steps": 1}
+    ids.append(play(client, arm_loss, ["think: where?"], seed=1, agent="arm-expert"))
+    running = client.post("/api/episodes", json={"env": "alfworld", "seed": 1}).json()["id"]
+    return [*ids, running]
+
+
+EXPECTED_MARKDOWN = """\
+11 episodes; skipped (not finished): 2
+
+## Success rate (%) by task type, mean ± std across seeds (Table 1)
+
+| agent | variant | split | pick_and_place_simple | look_at_obj_in_light | all | episodes |
+| --- | --- | --- | --- | --- | --- | --- |
+| aba / m | standard | id | 100.0 ± 0.0 | 50.0 ± 50.0 | 75.0 ± 25.0 | 4 |
+| aba / m | standard | ood | 50.0 ± 50.0 | — | 50.0 ± 50.0 | 2 |
+
+## Episode length and actions, mean ± std across episodes (Table 2)
+
+| agent | variant | length [succ] | length [all] | actions [succ] | questions [succ] | successes |
+| --- | --- | --- | --- | --- | --- | --- |
+| aba / m | standard | 5.8 ± 0.4 | 4.5 ± 1.8 | 4.8 ± 0.4 | 0.8 ± 0.4 | 4/6 |
+
+## Multiround reward after T turns, mean ± std across seeds (Figure 2)
+
+| agent | split | T | reward |
+| --- | --- | --- | --- |
+| aba / m | id | 10 | 1.00 ± 1.00 |
+| aba / m | id | 20 | 1.00 ± 1.00 |
+
+## Arm success rate (%) per task and setting, mean ± std across seeds (Figure 3)
+
+| agent | task1 x=3 | task2 y=2 |
+| --- | --- | --- |
+| arm-expert | 50.0 ± 50.0 | 100.0 ± 0.0 |
+"""
+
+
+def test_results_of_stored_episodes_as_json_markdown_csv_and_png(client: TestClient) -> None:
+    ids = build(client)
+    sessions = client.app.state.session_factory  # type: ignore[attr-defined]
+    with sessions() as session:
+        results = results_of_episodes(session, [*ids, 10_000])
+    assert results.skipped == [ids[-1], 10_000]
+    assert to_markdown(results) == EXPECTED_MARKDOWN
+
+    (id_row, ood_row) = results.success
+    assert id_row.by_task_type["look_at_obj_in_light"].model_dump() == {"mean": 50.0, "std": 50.0, "n": 2}
+    assert ood_row.all.model_dump() == {"mean": 50.0, "std": 50.0, "n": 2}
+    (efficiency,) = results.efficiency
+    # successful: 6, 5, 6, 6 turns; 5, 4, 5, 5 actions; 1, 0, 1, 1 questions. All: those and 2, 2.
+    assert efficiency.length_successful is not None and efficiency.length_successful.mean == 23 / 4
+    assert efficiency.length_all.mean == 27 / 6
+    assert [(p.turns, p.reward.mean, p.reward.n) for p in results.multiround] == [(10, 1.0, 2), (20, 1.0, 2)]
+    assert [(row.setting, row.success.mean, row.episodes) for row in results.arm] == [
+        ("task1 x=3", 50.0, 2),
+        ("task2 y=2", 100.0, 1),
+    ]
+
+    csv_lines = to_csv(results).splitlines()
+    assert csv_lines[0] == "table,agent,variant,split,group,turns,metric,mean,std,n"
+    assert csv_lines[1:4] == [
+        "success,aba / m,standard,id,pick_and_place_simple,,success_pct,100.0,0.0,2",
+        "success,aba / m,standard,id,look_at_obj_in_light,,success_pct,50.0,50.0,2",
+        "success,aba / m,standard,id,all,,success_pct,75.0,25.0,2",
+    ]
+    assert "efficiency,aba / m,standard,,,,length_successful,5.75,0.4330127018922193,4" in csv_lines
+    assert "multiround,aba / m,multiround,id,,10,reward,1.0,1.0,2" in csv_lines
+    assert csv_lines[-1] == "arm,arm-expert,,,task2 y=2,,success_pct,100.0,0.0,1"
+    assert len(csv_lines) == 1 + 5 + 4 + 2 + 2
+
+    drawn = charts(results)
+    assert sorted(drawn) == ["arm.png", "multiround.png", "success.png"]
+    for png in drawn.values():
+        assert png[:8] == b"\x89PNG\r\n\x1a\n"
+        width, height = struct.unpack(">II", png[16:24])
+        assert (width, height) == (900, 450) and len(png) > 10_000
+
+
+def test_results_of_no_finished_episodes_are_empty(client: TestClient) -> None:
+    running = client.post("/api/episodes", json={"env": "alfworld", "seed": 1}).json()["id"]
+    with client.app.state.session_factory() as session:  # type: ignore[attr-defined]
+        results = results_of_episodes(session, [running])
+    assert (results.episodes, results.skipped, results.success, results.arm) == (0, [running], [], [])
+    assert to_markdown(results) == "0 episodes; skipped (not finished): 1\n"
+    assert to_csv(results) == "table,agent,variant,split,group,turns,metric,mean,std,n\n"
+    assert charts(results) == {}

@@ -237,3 +237,17 @@ def test_the_llm_human_model_is_checked_when_the_episode_is_created(client, serv
         body = {"env": "alfworld", "answerer": "llm_model", "answerer_llm": wrong}
         assert client.post("/api/episodes", json=body).status_code == 422
     assert client.get("/api/episodes").json()["total"] == 0
+
+
+def test_the_agents_calls_behind_a_volunteers_question_are_stored_with_its_turn(client) -> None:
+    body = {"env": "alfworld", "seed": 1, "answerer": "volunteer_then_model", "answer_timeout_s": 1}
+    episode_id = client.post("/api/episodes", json=body).json()["id"]
+    call = {"kind": "chat", "request": {"model": "m"}, "prompt": [{"role": "user", "content": "o"}], "reply": "ask: ?"}
+    step = {"text": "ask: Where is the mug?", "llm_calls": [call]}
+    pending = client.post(f"/api/episodes/{episode_id}/steps", params={"wait": 0}, json=step)
+    assert pending.status_code == 202, pending.text
+    assert client.get(f"/api/episodes/{episode_id}/turns/0/llm").status_code == 404  # no turn until answered
+    answered = client.get(f"/api/questions/{pending.json()['question_id']}", params={"wait": 10})
+    assert answered.status_code == 200 and answered.json()["actor"] == "model"
+    (stored,) = llm_calls(client, episode_id, 0)["calls"]
+    assert (stored["role"], stored["reply"], stored["prompt"]) == ("agent", "ask: ?", call["prompt"])

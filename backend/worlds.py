@@ -45,9 +45,10 @@ class AnswererLLM(BaseModel):
         pattern="^[A-Za-z_][A-Za-z0-9_]*$",
         description="The environment variable of the server holding the API key (never the key itself).",
     )
-    timeout: float = Field(60.0, gt=0, le=600, description="Seconds per request.")
-    max_retries: JsonInt = Field(4, ge=0, le=10)
-    backoff: float = Field(0.5, ge=0, le=60)
+    # Bounded so that a step waits minutes at most for an endpoint that never answers.
+    timeout: float = Field(60.0, gt=0, le=120, description="Seconds per request.")
+    max_retries: JsonInt = Field(4, ge=0, le=6)
+    backoff: float = Field(0.5, ge=0, le=10, description="Seconds before the first retry; doubled each time.")
     concurrency: JsonInt = Field(8, ge=1, le=256)
     k: JsonInt | None = Field(None, ge=0, le=10, description="In-context examples; the paper's by default.")
     temperature: float = Field(0.0, ge=0, le=2)

@@ -16,13 +16,13 @@ from starlette.exceptions import HTTPException
 from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from askloop.agents.llm_client import LLMCallError
 from askloop.backend.api.deps import no_unknown_query_parameters
 from askloop.backend.api.routes import episodes, health, questions, volunteers
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
 from askloop.backend.services.episodes import (
+    AnswererFailedError,
     EpisodeFinishedError,
     EpisodeNotFoundError,
     EpisodeService,
@@ -217,10 +217,9 @@ def _add_error_handlers(app: FastAPI) -> None:
     async def finished(_request: Request, error: EpisodeFinishedError) -> JSONResponse:
         return _error(409, str(error))
 
-    @app.exception_handler(LLMCallError)
-    async def answerer_failed(_request: Request, error: LLMCallError) -> JSONResponse:
-        message = f"the LLM human model's endpoint failed, so the turn was not stored; send it again ({error})"
-        return _error(502, message)
+    @app.exception_handler(AnswererFailedError)
+    async def answerer_failed(_request: Request, error: AnswererFailedError) -> JSONResponse:
+        return _error(502, str(error))
 
     @app.exception_handler(Exception)
     async def unexpected(_request: Request, error: Exception) -> JSONResponse:

@@ -49,6 +49,13 @@ class EpisodeNotFoundError(LookupError):
         super().__init__(f"episode {episode_id} does not exist")
 
 
+class AnswererFailedError(RuntimeError):
+    """The LLM human model's endpoint failed for good (after the client's retries): nothing was stored."""
+
+    def __init__(self, error: Exception) -> None:
+        super().__init__(f"the LLM human model's endpoint failed, so the turn was not stored; send it again ({error})")
+
+
 class EpisodeFinishedError(RuntimeError):
     def __init__(self, episode_id: int, outcome: str | None) -> None:
         super().__init__(f"episode {episode_id} is finished ({outcome}); start a new episode")
@@ -184,7 +191,9 @@ class EpisodeService:
         self.evict_idle()
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
         conversation = _conversation(options)
-        env, observation, info = _start(options, seed, answerer=conversation)
+        env, observation, info = _start(
+            options, seed, answerer=_failing_clearly(conversation) if conversation else None
+        )
         try:
             json.dumps(options.settings(), allow_nan=False)
         except ValueError:
@@ -456,7 +465,7 @@ class EpisodeService:
         answers = [t.reply for t in stored.turns if t.kind == "ask" and t.actor != "env"]
         conversation = _conversation(options)
         answerer = (
-            conversation.replaying(answers)
+            _failing_clearly(conversation.replaying(answers))
             if conversation is not None
             else replaying(answers, sim.spec(stored.env).default_answerer())
         )
@@ -503,6 +512,19 @@ def _conversation(options: HouseholdEpisodeCreate | ArmEpisodeCreate) -> HumanCo
     """A new conversation of the episode's LLM human model, if it has one."""
     human = options.human_model()
     return None if human is None else human.conversation()
+
+
+def _failing_clearly(answerer: Answerer) -> Answerer:
+    """The LLM human model's ``answerer``, its endpoint's failure raised as ``AnswererFailedError``."""
+    from askloop.agents.llm_client import LLMCallError  # loaded already, with the model (not on every start)
+
+    def answer(question: str, facts: str) -> str:
+        try:
+            return answerer(question, facts)
+        except LLMCallError as error:
+            raise AnswererFailedError(error) from error
+
+    return answer
 
 
 def _task_type(env: TurnLimit) -> str | None:

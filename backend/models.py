@@ -114,6 +114,8 @@ class Volunteer(Base):
     display_name: Mapped[str | None] = mapped_column(String(64), nullable=True)
     consent_version: Mapped[str] = mapped_column(String(32))
     consented_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    paused: Mapped[bool] = mapped_column(default=False, server_default=text("false"))
+    """Set by a researcher: no question is offered to them until it is cleared."""
 
 
 class VolunteerConnection(Base):
@@ -181,3 +183,32 @@ class Answer(Base):
     late: Mapped[bool] = mapped_column(default=False)
     """Not delivered: the lease was not theirs (any more) or the question was already answered."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+# Review (issue 9): a researcher's mark on a volunteer's answer, and the log of erasures done on request.
+
+
+class Judgement(Base):
+    __tablename__ = "judgements"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    answer_id: Mapped[int] = mapped_column(ForeignKey("answers.id", ondelete="CASCADE"), unique=True)
+    verdict: Mapped[str] = mapped_column(String(16))
+    """``correct``, ``wrong`` or ``unclear``; overrides the automatic score."""
+    note: Mapped[str] = mapped_column(Text, default="")
+    judged_by: Mapped[str] = mapped_column(String(64))
+    judged_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class Erasure(Base):
+    __tablename__ = "erasures"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    volunteer: Mapped[str] = mapped_column(String(32), index=True)
+    """The anonymous id of the volunteer whose data was erased (kept: it says nothing about the person)."""
+    erased_by: Mapped[str] = mapped_column(String(64))
+    erased_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    answers: Mapped[int] = mapped_column(Integer)
+    """How many of their answers had their text replaced."""
+    turns: Mapped[int] = mapped_column(Integer)
+    """How many turns they had answered had their reply replaced."""

@@ -9,6 +9,7 @@ from fastapi import Depends, HTTPException, Path, Request
 from fastapi.dependencies.models import Dependant
 from fastapi.exceptions import RequestValidationError
 from fastapi.routing import APIRoute
+from pydantic import BaseModel
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 
@@ -56,7 +57,14 @@ async def no_unknown_query_parameters(connection: HTTPConnection) -> None:
 
 
 def _query_names(dependant: Dependant) -> set[str]:
-    names = {param.alias for param in dependant.query_params}
+    """The query parameters a route takes, those of a model (``Annotated[Filters, Query()]``) one by one."""
+    names = set()
+    for param in dependant.query_params:
+        model = param.field_info.annotation
+        if isinstance(model, type) and issubclass(model, BaseModel):
+            names |= {field.alias or name for name, field in model.model_fields.items()}
+        else:
+            names.add(param.alias)
     for sub in dependant.dependencies:
         names |= _query_names(sub)
     return names
@@ -78,7 +86,7 @@ def errors(*statuses: int) -> dict[int | str, dict[str, Any]]:
 ERROR_MEANINGS = {
     400: "The body could not be read.",
     401: "The researcher token is missing or wrong.",
-    404: "No such episode.",
+    404: "No such episode (or question, volunteer, answer: what the path names).",
     409: "The episode is finished.",
     413: "The body is too large.",
     415: "The body is not sent as JSON.",

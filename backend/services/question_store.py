@@ -98,6 +98,12 @@ def answered_count(session: Session, volunteer_id: int) -> int:
     return session.scalar(query) or 0
 
 
+def not_paused(session: Session, volunteer_ids: list[int]) -> list[int]:
+    """Those of these volunteers whom questions may be offered to (a researcher has not paused them)."""
+    paused = set(session.scalars(select(Volunteer.id).where(Volunteer.id.in_(volunteer_ids), Volunteer.paused)))
+    return [v for v in volunteer_ids if v not in paused]
+
+
 def open_connection(session: Session, volunteer_id: int) -> int:
     connection = VolunteerConnection(volunteer_id=volunteer_id, connected_at=utcnow())
     session.add(connection)

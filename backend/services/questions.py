@@ -167,6 +167,7 @@ class QuestionDesk:
                 if question_store.end_offer(session, held.id, how):
                     pushes.append((held.volunteer_id, {"type": "withdrawn", "question_id": held.question_id}))
         busy = {o.volunteer_id for o in question_store.open_offers(session)}
+        connected = question_store.not_paused(session, connected)
         for question in question_store.questions_without_offer(session):
             free = [v for v in connected if v not in busy]
             if not free:

@@ -1,0 +1,200 @@
+"""Researchers review volunteers: their figures, pausing and erasure, and judging their answers."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Path, Query
+from pydantic import BaseModel, ConfigDict, Field
+
+from askloop.backend.api.deps import SessionDep, errors, json_body
+from askloop.backend.core.auth import Principal, ResearcherDep
+from askloop.backend.services import review_store
+
+router = APIRouter(prefix="/api/review", tags=["review"])
+
+VolunteerId = Annotated[str, Path(max_length=32, description="The volunteer's anonymous id.")]
+AnswerId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The answer's id.")]
+
+
+class VolunteerPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: str = Field(description="The volunteer's anonymous id (what their turns carry).")
+    display_name: str | None
+    answered: int = Field(description="Answers delivered to an agent.")
+    skipped: int
+    expired: int = Field(description="Offers that lapsed: the lease ran out, the page closed, or another answered.")
+    median_seconds_to_answer: float | None
+    accuracy: float | None = Field(
+        description="Share of their answers that are right: a researcher's mark, else the automatic score."
+    )
+    consent_version: str
+    paused: bool
+
+
+class PauseRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    paused: bool = Field(description="True: offer them no question; false: offer them questions again.")
+
+
+class ErasurePublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    volunteer: str
+    erased_by: str
+    erased_at: datetime
+    answers: int = Field(description="Answers whose text was replaced by the erasure marker.")
+    turns: int = Field(description="Turns whose reply was replaced by the erasure marker.")
+
+
+Auto = Literal["agrees", "disagrees", "not checkable"]
+Verdict = Literal["correct", "wrong", "unclear"]
+
+
+class AnswerPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    question_id: int
+    episode_id: int
+    index: int = Field(description="The turn the question became.")
+    env: str
+    volunteer: str
+    question: str
+    briefing: str = Field(description="The privileged facts the volunteer read.")
+    text: str
+    seconds_to_answer: float
+    late: bool = Field(description="Not delivered to the agent (another had the lease, or it was answered).")
+    created_at: datetime
+    reference: str = Field(description="The human model's answer to the same question from the same facts.")
+    auto: Auto = Field(description="Whether the answer agrees with the human model's, where that can be checked.")
+    verdict: Verdict | None = Field(description="A researcher's mark, which overrides the automatic score.")
+    note: str
+
+
+class JudgementRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    verdict: Verdict
+    note: str = Field("", max_length=2000)
+
+
+class JudgementPublic(BaseModel):
+    answer_id: int
+    verdict: Verdict
+    note: str
+    auto: Auto
+
+
+class RoomPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    episode_id: int
+    right: int
+    asked: int
+    accuracy: float
+
+
+class HumanModelTablePublic(BaseModel):
+    """The paper's human-model table, on the questions people were asked and researchers marked."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    world: str
+    questions: int = Field(description="Questions per room, at most.")
+    rooms: list[RoomPublic]
+    mean: float | None
+    std: float | None = Field(description="Population standard deviation over rooms, as the paper's.")
+    line: str
+
+
+def _by(principal: Principal) -> str:
+    return principal.role if principal.key_id is None else f"{principal.role} key {principal.key_id}"
+
+
+@router.get("/volunteers", responses=errors(401, 422, 500))
+def list_volunteers(session: SessionDep, _researcher: ResearcherDep) -> list[VolunteerPublic]:
+    """Every volunteer with their figures, in the order they joined."""
+    return [VolunteerPublic.model_validate(v) for v in review_store.volunteer_stats(session)]
+
+
+@router.post(
+    "/volunteers/{volunteer_id}/pause",
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 401, 404, 413, 415, 422, 500),
+)
+def pause_volunteer(
+    volunteer_id: VolunteerId, body: PauseRequest, session: SessionDep, _researcher: ResearcherDep
+) -> VolunteerPublic:
+    """Pause a volunteer (no question is offered to them; a question they hold stays theirs) or resume them."""
+    stats = review_store.set_paused(session, volunteer_id, body.paused)
+    if stats is None:
+        raise HTTPException(404, f"no volunteer {volunteer_id!r}")
+    return VolunteerPublic.model_validate(stats)
+
+
+@router.post("/volunteers/{volunteer_id}/erase", responses=errors(401, 404, 422, 500))
+def erase_volunteer(volunteer_id: VolunteerId, session: SessionDep, researcher: ResearcherDep) -> ErasurePublic:
+    """Erase a volunteer's data on request: their answers' text becomes a marker, the episodes' structure stays."""
+    erased = review_store.erase(session, volunteer_id, by=_by(researcher))
+    if erased is None:
+        raise HTTPException(404, f"no volunteer {volunteer_id!r}")
+    return ErasurePublic.model_validate(erased)
+
+
+@router.get("/erasures", responses=errors(401, 422, 500))
+def list_erasures(session: SessionDep, _researcher: ResearcherDep) -> list[ErasurePublic]:
+    """The log of erasures: whose, by whom, when, and how many answers and turns."""
+    return [ErasurePublic.model_validate(e) for e in review_store.erasures(session)]
+
+
+@router.get("/answers", responses=errors(401, 422, 500))
+def list_answers(
+    session: SessionDep,
+    _researcher: ResearcherDep,
+    volunteer: Annotated[str | None, Query(max_length=32, description="Only this volunteer's answers.")] = None,
+    episode: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="Only the answers in this episode.")] = None,
+) -> list[AnswerPublic]:
+    """Volunteers' answers, oldest first, each with its automatic score and a researcher's mark."""
+    rows = review_store.answers(session, volunteer=volunteer, episode=episode)
+    return [AnswerPublic.model_validate(row) for row in rows]
+
+
+@router.post(
+    "/answers/{answer_id}/judgement",
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 401, 404, 413, 415, 422, 500),
+)
+def judge_answer(
+    answer_id: AnswerId, body: JudgementRequest, session: SessionDep, researcher: ResearcherDep
+) -> JudgementPublic:
+    """Mark an answer correct, wrong or unclear, with a note (a new mark replaces the old)."""
+    judged = review_store.judge(session, answer_id, verdict=body.verdict, note=body.note, by=_by(researcher))
+    if judged is None:
+        raise HTTPException(404, f"no answer {answer_id}")
+    return JudgementPublic(answer_id=judged.id, verdict=body.verdict, note=judged.note, auto=judged.auto)  # type: ignore[arg-type]
+
+
+@router.get("/human-model", responses=errors(401, 422, 500))
+def human_model_accuracy(
+    session: SessionDep,
+    _researcher: ResearcherDep,
+    world: Literal["alfworld", "arm"] = "alfworld",
+    rooms: Annotated[int, Query(ge=1, le=1000, description="Rooms (episodes), at most.")] = 8,
+    questions: Annotated[int, Query(ge=1, le=1000, description="Questions per room, at most.")] = 5,
+) -> HumanModelTablePublic:
+    """The human model's accuracy on the questions people were asked, by the researchers' marks of their answers."""
+    table = review_store.human_model_table(session, world=world, rooms=rooms, questions=questions)
+    return HumanModelTablePublic(
+        world=table.world,
+        questions=table.questions,
+        rooms=[
+            RoomPublic(episode_id=r.episode_id, right=r.right, asked=r.asked, accuracy=r.accuracy) for r in table.rooms
+        ],
+        mean=table.mean,
+        std=table.std,
+        line=table.line(),
+    )

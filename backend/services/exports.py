@@ -1,0 +1,129 @@
+"""Exports of what the episode filters select: tables as JSONL or CSV, and the ABA-FT records, streamed.
+
+Rows come through a server-side cursor (``yield_per``: PostgreSQL streams them, SQLite steps its
+cursor) and leave in chunks of encoded lines, so memory stays flat however many rows there are.
+Every table's columns are exported as stored, but a turn's binary ``motion``; offers and answers
+also carry the volunteer's anonymous id.
+
+``aba-ft``: the human-answered household episodes (a volunteer answered at least one question)
+as the paper's ABA-FT records that ``askloop dataset`` writes (``agents.dataset``), one JSON line
+each with ``dataset`` (``d_qa`` or ``d_pi``) and ``episode`` added.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import json
+from collections.abc import Iterator, Sequence
+from datetime import datetime
+from typing import Any, Literal
+
+from sqlalchemy import Engine, Row, Select, select
+
+from askloop.agents.dataset import Trajectory, policy_records, qa_records
+from askloop.agents.dataset import Turn as DatasetTurn
+from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer
+from askloop.backend.services.episode_filters import EpisodeFilters, apply
+
+RowTable = Literal["episodes", "turns", "questions", "offers", "answers"]
+Table = RowTable | Literal["aba-ft"]
+Format = Literal["jsonl", "csv"]
+TABLES: tuple[Table, ...] = ("episodes", "turns", "questions", "offers", "answers", "aba-ft")
+MEDIA_TYPES = {"jsonl": "application/x-ndjson", "csv": "text/csv; charset=utf-8"}
+CHUNK_ROWS = 2000
+
+
+class ExportError(ValueError):
+    """The export asked for cannot be made (the message says why)."""
+
+
+def statement(table: RowTable, filters: EpisodeFilters) -> Select[Any]:
+    """The rows of ``table`` that belong to the episodes ``filters`` select, in the order they were stored."""
+    episodes = apply(select(Episode.id), filters)
+    if table == "episodes":
+        return apply(select(*Episode.__table__.columns), filters).order_by(Episode.id)
+    if table == "turns":
+        columns = [c for c in Turn.__table__.columns if c.name != "motion"]
+        return select(*columns).where(Turn.episode_id.in_(episodes)).order_by(Turn.id)
+    if table == "questions":
+        return select(*Question.__table__.columns).where(Question.episode_id.in_(episodes)).order_by(Question.id)
+    asked = select(Question.id).where(Question.episode_id.in_(episodes))
+    model = {"offers": Offer, "answers": Answer}[table]
+    return (
+        select(*model.__table__.columns, Volunteer.anonymous_id.label("volunteer"))
+        .join(Volunteer, Volunteer.id == model.volunteer_id)
+        .where(model.question_id.in_(asked))
+        .order_by(model.id)
+    )
+
+
+def export(engine: Engine, table: Table, fmt: Format, filters: EpisodeFilters) -> Iterator[bytes]:
+    """The export as chunks of encoded lines (a CSV starts with its header); ``ExportError`` at once if it cannot be."""
+    if table == "aba-ft":
+        if fmt != "jsonl":
+            raise ExportError("the ABA-FT records are JSON objects: export them with format=jsonl")
+        return _chunks(json.dumps(r, ensure_ascii=False) + "\n" for r in aba_ft_records(engine, filters))
+    return _rows(engine, table, fmt, filters)
+
+
+def _rows(engine: Engine, table: RowTable, fmt: Format, filters: EpisodeFilters) -> Iterator[bytes]:
+    query = statement(table, filters)
+    names = [column.name for column in query.selected_columns]
+    with engine.connect() as connection:
+        result = connection.execution_options(yield_per=CHUNK_ROWS).execute(query)
+        if fmt == "csv":
+            yield _csv([names])
+        for rows in result.partitions():
+            yield _csv(_csv_row(row) for row in rows) if fmt == "csv" else _jsonl(names, rows)
+
+
+def _jsonl(names: list[str], rows: Sequence[Row[Any]]) -> bytes:
+    lines = [json.dumps(dict(zip(names, row, strict=True)), ensure_ascii=False, default=_json_value) for row in rows]
+    return ("\n".join(lines) + "\n").encode()
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, datetime):
+        return value.isoformat()
+    raise TypeError(f"cannot export {type(value).__name__}")
+
+
+def _csv_row(row: Row[Any]) -> list[Any]:
+    """Dates as ISO 8601, JSON columns as JSON text, None as an empty cell."""
+    return [
+        v.isoformat() if isinstance(v, datetime) else json.dumps(v) if isinstance(v, dict | list) else v for v in row
+    ]
+
+
+def _csv(rows: Iterator[list[Any]] | list[list[str]]) -> bytes:
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="\n").writerows(rows)
+    return buffer.getvalue().encode()
+
+
+def _chunks(lines: Iterator[str]) -> Iterator[bytes]:
+    while chunk := list(itertools.islice(lines, CHUNK_ROWS)):
+        yield "".join(chunk).encode()
+
+
+def aba_ft_records(engine: Engine, filters: EpisodeFilters) -> Iterator[dict[str, Any]]:
+    """The ABA-FT records (D_QA, then D_pi, per episode) of the human-answered household episodes selected."""
+    answered = select(Turn.episode_id).where(Turn.actor == "volunteer")
+    episodes = apply(select(Episode.id), filters).where(Episode.env == "alfworld", Episode.id.in_(answered))
+    query = (
+        select(Episode.id, Episode.seed, Episode.observation, Episode.config, Turn.text, Turn.reply)
+        .join(Turn, Turn.episode_id == Episode.id)
+        .where(Episode.id.in_(episodes))
+        .order_by(Episode.id, Turn.index)
+    )
+    with engine.connect() as connection:
+        rows = connection.execution_options(yield_per=CHUNK_ROWS).execute(query)
+        for episode_id, turns in itertools.groupby(rows, key=lambda row: row.id):
+            first = next(turns)
+            trajectory = Trajectory(first.seed, first.config.get("variant", "standard"), first.observation)
+            trajectory.turns = [DatasetTurn(t.text, t.reply) for t in itertools.chain([first], turns)]
+            for dataset, records in (("d_qa", qa_records(trajectory)), ("d_pi", policy_records(trajectory))):
+                for record in records:
+                    yield {"dataset": dataset, "episode": episode_id, **record}

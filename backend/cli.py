@@ -246,6 +246,28 @@ def _audit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from askloop.backend.core.db import make_engine
+    from askloop.backend.services.episode_filters import EpisodeFilters
+    from askloop.backend.services.exports import ExportError, export
+
+    given = {name: getattr(args, name) for name in EpisodeFilters.model_fields if getattr(args, name) is not None}
+    engine = make_engine(get_settings().database_url)
+    try:
+        for chunk in export(engine, args.table, args.format, EpisodeFilters.model_validate(given)):
+            sys.stdout.buffer.write(chunk)
+        sys.stdout.buffer.flush()
+    except ValidationError as error:
+        print(f"askloop export: {one_line(error)}", file=sys.stderr)
+        return 2
+    except ExportError as error:
+        print(f"askloop export: {error}", file=sys.stderr)
+        return 2
+    finally:
+        engine.dispose()
+    return 0
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -354,6 +376,18 @@ def parser() -> argparse.ArgumentParser:
     audit.add_argument("--questions", type=_count, default=5)
     audit.add_argument("--seed", type=_seed, default=0)
     audit.set_defaults(run=_audit)
+
+    from askloop.backend.services.episode_filters import EpisodeFilters
+    from askloop.backend.services.exports import TABLES
+
+    exporting = commands.add_parser(
+        "export", help="write the rows of a table for the episodes the filters select to stdout (JSONL or CSV)"
+    )
+    exporting.add_argument("--table", required=True, choices=TABLES, help="aba-ft: the ABA-FT records (JSONL)")
+    exporting.add_argument("--format", default="jsonl", choices=["jsonl", "csv"])
+    for name, filter_field in EpisodeFilters.model_fields.items():
+        exporting.add_argument(f"--{name}", help=filter_field.description)
+    exporting.set_defaults(run=_export)
     return root
 
 

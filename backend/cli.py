@@ -252,14 +252,16 @@ def _export(args: argparse.Namespace) -> int:
     from askloop.backend.services.exports import ExportError, export
 
     given = {name: getattr(args, name) for name in EpisodeFilters.model_fields if getattr(args, name) is not None}
-    engine = make_engine(get_settings().database_url)
     try:
-        for chunk in export(engine, args.table, args.format, EpisodeFilters.model_validate(given)):
-            sys.stdout.buffer.write(chunk)
-        sys.stdout.buffer.flush()
+        filters = EpisodeFilters.model_validate(given)
     except ValidationError as error:
         print(f"askloop export: {one_line(error)}", file=sys.stderr)
         return 2
+    engine = make_engine(get_settings().database_url)
+    try:
+        for chunk in export(engine, args.table, args.format, filters):
+            sys.stdout.buffer.write(chunk)
+        sys.stdout.buffer.flush()
     except ExportError as error:
         print(f"askloop export: {error}", file=sys.stderr)
         return 2

@@ -22,8 +22,6 @@ from typing import Any, Literal
 
 from sqlalchemy import Engine, Row, Select, select
 
-from askloop.agents.dataset import Trajectory, policy_records, qa_records
-from askloop.agents.dataset import Turn as DatasetTurn
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer
 from askloop.backend.services.episode_filters import EpisodeFilters, apply
 
@@ -110,6 +108,10 @@ def _chunks(lines: Iterator[str]) -> Iterator[bytes]:
 
 def aba_ft_records(engine: Engine, filters: EpisodeFilters) -> Iterator[dict[str, Any]]:
     """The ABA-FT records (D_QA, then D_pi, per episode) of the human-answered household episodes selected."""
+    # Imported here: the agents package loads the OpenAI client, which the server otherwise never needs.
+    from askloop.agents.dataset import Trajectory, policy_records, qa_records
+    from askloop.agents.dataset import Turn as DatasetTurn
+
     answered = select(Turn.episode_id).where(Turn.actor == "volunteer")
     episodes = apply(select(Episode.id), filters).where(Episode.env == "alfworld", Episode.id.in_(answered))
     query = (

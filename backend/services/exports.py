@@ -16,11 +16,11 @@ import csv
 import io
 import itertools
 import json
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator
 from datetime import datetime
 from typing import Any, Literal
 
-from sqlalchemy import Engine, Row, Select, select
+from sqlalchemy import JSON, DateTime, Engine, Row, Select, TypeDecorator, select
 
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer
 from askloop.backend.services.episode_filters import EpisodeFilters, apply
@@ -48,7 +48,7 @@ def statement(table: RowTable, filters: EpisodeFilters) -> Select[Any]:
     if table == "questions":
         return select(*Question.__table__.columns).where(Question.episode_id.in_(episodes)).order_by(Question.id)
     asked = select(Question.id).where(Question.episode_id.in_(episodes))
-    model = {"offers": Offer, "answers": Answer}[table]
+    model = Offer if table == "offers" else Answer
     return (
         select(*model.__table__.columns, Volunteer.anonymous_id.label("volunteer"))
         .join(Volunteer, Volunteer.id == model.volunteer_id)
@@ -69,33 +69,44 @@ def export(engine: Engine, table: Table, fmt: Format, filters: EpisodeFilters) -
 def _rows(engine: Engine, table: RowTable, fmt: Format, filters: EpisodeFilters) -> Iterator[bytes]:
     query = statement(table, filters)
     names = [column.name for column in query.selected_columns]
+    converted = _conversions(query, fmt)
     with engine.connect() as connection:
         result = connection.execution_options(yield_per=CHUNK_ROWS).execute(query)
         if fmt == "csv":
             yield _csv([names])
         for rows in result.partitions():
-            yield _csv(_csv_row(row) for row in rows) if fmt == "csv" else _jsonl(names, rows)
+            values = [_converted(row, converted) for row in rows]
+            if fmt == "csv":
+                yield _csv(values)
+            else:
+                lines = [json.dumps(dict(zip(names, row, strict=True)), ensure_ascii=False) for row in values]
+                yield ("\n".join(lines) + "\n").encode()
 
 
-def _jsonl(names: list[str], rows: Sequence[Row[Any]]) -> bytes:
-    lines = [json.dumps(dict(zip(names, row, strict=True)), ensure_ascii=False, default=_json_value) for row in rows]
-    return ("\n".join(lines) + "\n").encode()
+Conversion = Callable[[Any], Any]
 
 
-def _json_value(value: Any) -> Any:
-    if isinstance(value, datetime):
-        return value.isoformat()
-    raise TypeError(f"cannot export {type(value).__name__}")
+def _conversions(query: Select[Any], fmt: Format) -> list[tuple[int, Conversion]]:
+    """Which columns to write otherwise than as they come: dates as ISO 8601, and in a CSV, JSON columns as JSON text."""
+    conversions: list[tuple[int, Conversion]] = []
+    for position, column in enumerate(query.selected_columns):
+        stored = column.type.impl_instance if isinstance(column.type, TypeDecorator) else column.type
+        if isinstance(stored, DateTime):
+            conversions.append((position, datetime.isoformat))
+        elif fmt == "csv" and isinstance(stored, JSON):
+            conversions.append((position, json.dumps))
+    return conversions
 
 
-def _csv_row(row: Row[Any]) -> list[Any]:
-    """Dates as ISO 8601, JSON columns as JSON text, None as an empty cell."""
-    return [
-        v.isoformat() if isinstance(v, datetime) else json.dumps(v) if isinstance(v, dict | list) else v for v in row
-    ]
+def _converted(row: Row[Any], conversions: list[tuple[int, Conversion]]) -> list[Any]:
+    values = list(row)
+    for position, convert in conversions:
+        if values[position] is not None:
+            values[position] = convert(values[position])
+    return values
 
 
-def _csv(rows: Iterator[list[Any]] | list[list[str]]) -> bytes:
+def _csv(rows: list[list[Any]]) -> bytes:
     buffer = io.StringIO()
     csv.writer(buffer, lineterminator="\n").writerows(rows)
     return buffer.getvalue().encode()

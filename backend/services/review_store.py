@@ -18,7 +18,7 @@ from sqlalchemy import Row, Select, func, select, update
 from sqlalchemy.orm import Session
 
 from askloop.backend.models import Answer, Episode, Erasure, Judgement, Offer, Question, Turn, Volunteer, utcnow
-from askloop.backend.services.judging import score
+from askloop.backend.services.judging import Auto, score
 
 ERASED = "[erased at the volunteer's request]"
 Verdict = Literal["correct", "wrong", "unclear"]
@@ -56,7 +56,7 @@ class AnswerRow:
     created_at: datetime
     reference: str
     """The human model's answer to the same question from the same facts."""
-    auto: str
+    auto: Auto
     model_answered: bool
     """The human model's answer named something to compare (it did not say "I don't know.")."""
     verdict: str | None
@@ -70,7 +70,7 @@ class AnswerRow:
         return {"agrees": True, "disagrees": False}.get(self.auto)
 
 
-def _answer_query() -> Select[Any]:
+def _answer_query() -> Select[*tuple[Any, ...]]:
     return (
         select(
             Answer.id,
@@ -212,7 +212,7 @@ def erase(session: Session, anonymous_id: str, *, by: str) -> Erasure | None:
     return log
 
 
-def _answered_questions(anonymous_id: str) -> Select[tuple[int]]:
+def _answered_questions(anonymous_id: str) -> Select[int]:
     """The questions whose turn this volunteer's answer became."""
     return (
         select(Question.id)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import StreamingResponse
@@ -14,7 +14,7 @@ from askloop.backend.services.episode_filters import EpisodeFilters
 
 router = APIRouter(prefix="/api/review", tags=["review"])
 
-STREAMED = {
+STREAMED: dict[int | str, dict[str, Any]] = {
     200: {
         "description": "The rows, one JSON object a line (jsonl) or CSV with a header line.",
         "content": {"application/x-ndjson": {}, "text/csv": {}},

@@ -175,7 +175,7 @@ def judge_answer(
     judged = review_store.judge(session, answer_id, verdict=body.verdict, note=body.note, by=_by(researcher))
     if judged is None:
         raise HTTPException(404, f"no answer {answer_id}")
-    return JudgementPublic(answer_id=judged.id, verdict=body.verdict, note=judged.note, auto=judged.auto)  # type: ignore[arg-type]
+    return JudgementPublic(answer_id=judged.id, verdict=body.verdict, note=judged.note, auto=judged.auto)
 
 
 @router.get("/human-model", responses=errors(401, 422, 500))

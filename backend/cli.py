@@ -388,7 +388,7 @@ def parser() -> argparse.ArgumentParser:
     exporting.add_argument("--table", required=True, choices=TABLES, help="aba-ft: the ABA-FT records (JSONL)")
     exporting.add_argument("--format", default="jsonl", choices=["jsonl", "csv"])
     for name, filter_field in EpisodeFilters.model_fields.items():
-        exporting.add_argument(f"--{name}", help=filter_field.description)
+        exporting.add_argument(f"--{name.replace('_', '-')}", dest=name, help=filter_field.description)
     exporting.set_defaults(run=_export)
     return root
 

@@ -114,7 +114,7 @@ def run(turns: int = TURNS) -> list[Figure]:
             _, seconds, peak = export_run(url, fmt)
             name = f"askloop export --table turns --format {fmt}, {turns:,} turns"
             figures.append(Figure(name, turns / seconds, "rows/s", baseline_name, copy_rate(url, baseline, turns)))
-            _, _, small_peak = export_run(url, fmt, "--world", "arm")  # selects no episode
+            _, _, small_peak = export_run(url, fmt, "--env", "arm")  # selects no episode
             figures.append(
                 Figure(f"  its peak RSS ({fmt})", peak, "MiB", "an export of no row", small_peak, "ratio ≈ 1: flat")
             )

@@ -79,7 +79,7 @@ def test_exports_hold_exactly_the_rows_the_filters_select(client: TestClient, da
     [episode] = jsonl(export(client, table="episodes", text="100%"))
     assert episode == stored(database_url, Episode, Episode.id, standard)[0]
     assert export(client, table="episodes", text="1_0%") == ""  # the wildcards in the text are taken as text
-    episodes = list(csv.DictReader(io.StringIO(export(client, table="episodes", format="csv", world="alfworld"))))
+    episodes = list(csv.DictReader(io.StringIO(export(client, table="episodes", format="csv", env="alfworld"))))
     assert [int(e["id"]) for e in episodes] == [standard, ambiguous, asked]
     assert json.loads(episodes[1]["config"])["variant"] == "ambiguous"
 
@@ -104,7 +104,11 @@ def test_exports_hold_exactly_the_rows_the_filters_select(client: TestClient, da
     response = client.get("/api/review/export", params={"table": "turns", "format": "csv"})
     assert response.headers["content-type"] == "text/csv; charset=utf-8"
     assert response.headers["content-disposition"] == 'attachment; filename="askloop-turns.csv"'
-    for bad in ({"table": "volunteers"}, {"table": "turns", "format": "xml"}, {"table": "turns", "date": "yesterday"}):
+    for bad in (
+        {"table": "volunteers"},
+        {"table": "turns", "format": "xml"},
+        {"table": "turns", "date_from": "yesterday"},
+    ):
         assert client.get("/api/review/export", params=bad).status_code == 422
     refused = client.get("/api/review/export", params={"table": "aba-ft", "format": "csv"})
     assert refused.status_code == 422 and "jsonl" in refused.json()["detail"]

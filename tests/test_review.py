@@ -159,7 +159,7 @@ def test_answers_are_scored_marked_and_counted_into_accuracies(client: TestClien
         first
     ]
     assert client.get("/api/review/human-model", params={"questions": 1}).json()["rooms"][0]["asked"] == 1
-    assert client.get("/api/review/human-model", params={"world": "arm"}).json()["rooms"] == []
+    assert client.get("/api/review/human-model", params={"env": "arm"}).json()["rooms"] == []
 
 
 def test_marks_are_checked_and_need_the_researcher(client: TestClient) -> None:

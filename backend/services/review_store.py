@@ -243,7 +243,7 @@ class Room:
 class HumanModelTable:
     """The paper's human-model table (appendix: 8 rooms x 5 questions, accuracy per room, mean ± std)."""
 
-    world: str
+    env: str
     rooms: list[Room]
     questions: int
 
@@ -281,9 +281,9 @@ def model_right(row: AnswerRow) -> bool | None:
     return None
 
 
-def human_model_table(session: Session, *, world: str, rooms: int, questions: int) -> HumanModelTable:
-    """The first ``rooms`` episodes of ``world`` with a marked delivered answer, up to ``questions`` questions each."""
-    query = _answer_query().where(Episode.env == world, Answer.late.is_(False), Judgement.verdict.is_not(None))
+def human_model_table(session: Session, *, env: str, rooms: int, questions: int) -> HumanModelTable:
+    """The first ``rooms`` episodes of ``env`` with a marked delivered answer, up to ``questions`` questions each."""
+    query = _answer_query().where(Episode.env == env, Answer.late.is_(False), Judgement.verdict.is_not(None))
     by_room: dict[int, list[bool]] = {}
     for row in session.execute(query.order_by(None).order_by(Question.episode_id, Question.index)):
         right = model_right(_scored(row))
@@ -295,4 +295,4 @@ def human_model_table(session: Session, *, world: str, rooms: int, questions: in
         if len(outcomes) < questions:
             outcomes.append(right)
     table = [Room(episode_id, sum(outcomes), len(outcomes)) for episode_id, outcomes in by_room.items()]
-    return HumanModelTable(world, table, questions)
+    return HumanModelTable(env, table, questions)

@@ -103,7 +103,7 @@ class HumanModelTablePublic(BaseModel):
 
     model_config = ConfigDict(from_attributes=True)
 
-    world: str
+    env: str
     questions: int = Field(description="Questions per room, at most.")
     rooms: list[RoomPublic]
     mean: float | None
@@ -182,14 +182,14 @@ def judge_answer(
 def human_model_accuracy(
     session: SessionDep,
     _researcher: ResearcherDep,
-    world: Literal["alfworld", "arm"] = "alfworld",
+    env: Literal["alfworld", "arm"] = "alfworld",
     rooms: Annotated[int, Query(ge=1, le=1000, description="Rooms (episodes), at most.")] = 8,
     questions: Annotated[int, Query(ge=1, le=1000, description="Questions per room, at most.")] = 5,
 ) -> HumanModelTablePublic:
     """The human model's accuracy on the questions people were asked, by the researchers' marks of their answers."""
-    table = review_store.human_model_table(session, world=world, rooms=rooms, questions=questions)
+    table = review_store.human_model_table(session, env=env, rooms=rooms, questions=questions)
     return HumanModelTablePublic(
-        world=table.world,
+        env=table.env,
         questions=table.questions,
         rooms=[
             RoomPublic(episode_id=r.episode_id, right=r.right, asked=r.asked, accuracy=r.accuracy) for r in table.rooms

@@ -27,6 +27,7 @@ from tests.serving import ROOT
 
 TURNS = 100_000
 TURNS_PER_EPISODE = 50
+LOAD_BLOCK = 10_000
 COLUMNS = [c.name for c in Turn.__table__.columns if c.name != "motion"]  # what the export of turns writes
 _SAYINGS = [
     (
@@ -59,11 +60,14 @@ def load(database_url: str, turns: int) -> None:
         first = cursor.execute("SELECT min(id) FROM episodes").fetchone()[0]  # type: ignore[index]
         fields = ", ".join(f'"{c}"' for c in COLUMNS if c != "id")
         with cursor.copy(f"COPY turns ({fields}) FROM STDIN") as copy:
-            for n in range(turns):
-                kind, text, reply, actor = _SAYINGS[n % len(_SAYINGS)]
-                at = start + timedelta(seconds=n)
-                episode, index = divmod(n, TURNS_PER_EPISODE)
-                copy.write_row((first + episode, index, kind, text, reply, actor, None, 0.0, at, at))
+            for block in range(0, turns, LOAD_BLOCK):
+                lines = []
+                for n in range(block, min(block + LOAD_BLOCK, turns)):
+                    kind, text, reply, actor = _SAYINGS[n % len(_SAYINGS)]
+                    at = (start + timedelta(seconds=n)).isoformat()
+                    episode, index = divmod(n, TURNS_PER_EPISODE)
+                    lines.append(f"{first + episode}\t{index}\t{kind}\t{text}\t{reply}\t{actor}\t\\N\t0\t{at}\t{at}\n")
+                copy.write("".join(lines))  # COPY's text format, a block at a time: no per-row adaptation
 
 
 def _libpq(database_url: str) -> str:

@@ -57,11 +57,10 @@ async def no_unknown_query_parameters(connection: HTTPConnection) -> None:
 
 
 def _query_names(dependant: Dependant) -> set[str]:
-    """The query parameters a route takes, those of a model (``Annotated[Filters, Query()]``) one by one."""
     names = set()
     for param in dependant.query_params:
         model = param.field_info.annotation
-        if isinstance(model, type) and issubclass(model, BaseModel):
+        if isinstance(model, type) and issubclass(model, BaseModel):  # a model of query parameters, as EpisodeFilters
             names |= {field.alias or name for name, field in model.model_fields.items()}
         else:
             names.add(param.alias)

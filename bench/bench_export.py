@@ -29,6 +29,7 @@ TURNS = 100_000
 TURNS_PER_EPISODE = 50
 LOAD_BLOCK = 10_000
 COLUMNS = [c.name for c in Turn.__table__.columns if c.name != "motion"]  # what the export of turns writes
+LOADED = ("episode_id", "index", "kind", "text", "reply", "actor", "volunteer", "reward", "created_at", "replied_at")
 _SAYINGS = [
     (
         "think",
@@ -58,7 +59,7 @@ def load(database_url: str, turns: int) -> None:
     engine.dispose()
     with psycopg.connect(_libpq(database_url)) as connection, connection.cursor() as cursor:
         first = cursor.execute("SELECT min(id) FROM episodes").fetchone()[0]  # type: ignore[index]
-        fields = ", ".join(f'"{c}"' for c in COLUMNS if c != "id")
+        fields = ", ".join(f'"{c}"' for c in LOADED)
         with cursor.copy(f"COPY turns ({fields}) FROM STDIN") as copy:
             for block in range(0, turns, LOAD_BLOCK):
                 lines = []

@@ -68,7 +68,7 @@ class EpisodeFilters(BaseModel):
     )
     split: Literal["train", "id", "ood"] | None = Field(None, description="The household world's split.")
     agent: Name | None = Field(None, description="The agent's name, exactly.")
-    answerer: Literal["model", "volunteer", "volunteer_then_model"] | None = Field(
+    answerer: Literal["model", "llm_model", "volunteer", "volunteer_then_model"] | None = Field(
         None, description="Who answers the episode's questions."
     )
     outcome: Literal["won", "lost", "truncated", "running"] | None = Field(
@@ -112,7 +112,8 @@ def apply(statement: Statement, filters: EpisodeFilters) -> Statement:
     if filters.date_to is not None:
         conditions.append(Episode.created_at < _midnight(filters.date_to + timedelta(days=1)))
     if filters.volunteer is not None:
-        conditions.append(Episode.id.in_(select(Turn.episode_id).where(Turn.volunteer == filters.volunteer)))
+        answered = select(Turn.episode_id).where(Turn.volunteer == filters.volunteer).correlate(None)
+        conditions.append(Episode.id.in_(answered))
     if filters.text is not None:
         conditions.append(_DialogueContains(filters.text))
     return statement.where(and_(*conditions)) if conditions else statement
@@ -160,15 +161,20 @@ def _dialogue_sqlite(element: _DialogueContains, compiler: SQLCompiler, **kw: An
     search = table(SEARCH_TABLE, column("rowid"))
     matching = select(search.c.rowid).where(literal_column(SEARCH_TABLE).op("MATCH")(phrase))
     probe = select(func.count()).select_from(matching.limit(DENSE_SEARCH).subquery()).scalar_subquery()
-    rare = Episode.id.in_(select(Turn.episode_id).where(Turn.id.in_(matching)))
-    common = select(Turn.id).where(Turn.episode_id == Episode.id, _said(element.words, Turn.text.like, Turn.reply.like))
-    return compiler.process(case((probe < DENSE_SEARCH, rare), else_=common.exists()), **kw)
+    rare = Episode.id.in_(select(Turn.episode_id).where(Turn.id.in_(matching)).correlate(None))
+    common = _episode_turn(_said(element.words, Turn.text.like, Turn.reply.like))
+    return compiler.process(case((probe < DENSE_SEARCH, rare), else_=common), **kw)
 
 
 @compiles(_DialogueContains)
 def _dialogue_postgresql(element: _DialogueContains, compiler: SQLCompiler, **kw: Any) -> str:
     said = _said(element.words, Turn.text.ilike, Turn.reply.ilike)  # pg_trgm's GIN indexes serve ILIKE
-    return compiler.process(select(Turn.id).where(Turn.episode_id == Episode.id, said).exists(), **kw)
+    return compiler.process(_episode_turn(said), **kw)
+
+
+def _episode_turn(condition: ColumnElement[bool]) -> ColumnElement[bool]:
+    """The episode has a turn meeting ``condition`` (``turns`` read afresh even where the statement selects turns)."""
+    return select(Turn.id).where(Turn.episode_id == Episode.id, condition).correlate(Episode).exists()
 
 
 def _said(words: str, *likes: Callable[..., ColumnElement[bool]]) -> ColumnElement[bool]:

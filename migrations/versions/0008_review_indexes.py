@@ -7,7 +7,7 @@ every turn's text and reply: on SQLite an FTS5 table kept by triggers, on Postgr
 GIN indexes. These last two kinds are per database and so not in the models.
 
 Revision ID: 0008
-Revises: 0003
+Revises: 0009
 Create Date: 2026-12-15
 """
 
@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision = "0008"
-down_revision = "0003"
+down_revision = "0009"
 branch_labels = None
 depends_on = None
 

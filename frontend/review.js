@@ -257,26 +257,28 @@ function answersList(question) {
 async function llmCall(episodeId, index, target) {
   const result = await api(`/api/episodes/${encodeURIComponent(episodeId)}/turns/${index}/llm`);
   target.replaceChildren();
-  if (!result.ok) {
-    target.append(element("p", "note", result.status === 404 ? "No LLM call is stored for this turn." : result.error));
+  if (!result.ok || !result.data.calls.length) {
+    target.append(element("p", "note", result.ok ? "No model call is stored for this turn." : result.error));
     return;
   }
-  const messages = result.data.prompt || result.data.messages;
-  if (Array.isArray(messages)) {
-    for (const message of messages) {
-      const block = element("div", "message");
-      block.append(element("span", "role", message.role ?? ""), element("pre", "data", message.content ?? ""));
-      target.append(block);
+  for (const call of result.data.calls) {
+    const block = element("div", "call");
+    const figures = `${call.role}'s ${call.kind} call · ${call.tokens_in ?? "?"} tokens in, ${call.tokens_out ?? "?"} out · `
+      + `${call.latency_s.toFixed(2)} s · ${call.retries} retries`;
+    block.append(element("p", "note", figures));
+    for (const message of call.prompt) {
+      const chat = typeof message === "object" && message !== null;
+      block.append(element("span", "role", chat ? message.role : "prompt"), element("pre", "data", chat ? message.content : message));
     }
+    block.append(element("span", "role", "reply"), element("pre", "data", call.reply));
+    for (const error of call.errors) block.append(element("p", "error", error));
+    target.append(block);
   }
-  const raw = element("details");
-  raw.append(element("summary", "", "the whole call"), element("pre", "data", JSON.stringify(result.data, null, 2)));
-  target.append(raw);
 }
 
 function promptToggle(episodeId, index) {
   const details = element("details", "prompt");
-  details.append(element("summary", "", "The model's prompt"));
+  details.append(element("summary", "", "The model's prompt and reply"));
   const target = element("div");
   details.append(target);
   details.addEventListener("toggle", () => { if (details.open && !target.childNodes.length) llmCall(episodeId, index, target); }, { once: false });
@@ -328,7 +330,10 @@ async function showEpisode(id) {
   shown.append(settings);
   facts.append(element("dt", "", "Settings"), shown);
 
-  const hasPrompts = features.llm && episode.turns.length && (await api(`/api/episodes/${encodeURIComponent(id)}/turns/0/llm`)).ok;
+  // An LLM agent's first turn has a call; the LLM human model's are on the questions.
+  const firstCall = features.llm && episode.turns.length ? await api(`/api/episodes/${encodeURIComponent(id)}/turns/0/llm`) : null;
+  const agentPrompts = Boolean(firstCall && firstCall.ok && firstCall.data.calls.length);
+  const answererPrompts = features.llm && episode.answerer === "llm_model";
   const photos = new Map((episode.photos || []).map((entry) => [entry.index, entry]));
   const arm = episode.env === "arm";
   const dialogue = document.createDocumentFragment();
@@ -346,7 +351,7 @@ async function showEpisode(id) {
     said.append(line(answered ? "answer" : "observation", label, turn.reply));
     const shot = photos.has(turn.index) ? photo(photos.get(turn.index)) : null;
     if (shot) said.append(shot);
-    if (hasPrompts) said.append(promptToggle(id, turn.index));
+    if (agentPrompts || (answererPrompts && turn.kind === "ask")) said.append(promptToggle(id, turn.index));
     if (arm) {
       const button = element("button", "replay-button", "Replay from here");
       button.type = "button";

@@ -77,8 +77,11 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
     ARTIFACTS.mkdir(exist_ok=True)
     with running_server(url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=60) as api:
         hostile = api.post("/api/episodes", json={"env": "alfworld", "seed": 4, "agent": "<script>x</script>"}).json()
-        for turn in HOSTILE:
-            assert api.post(f"/api/episodes/{hostile['id']}/steps", json={"text": turn}).status_code == 200
+        prompt = {"role": "user", "content": "<script>window.pwned = 4</script> what next?"}
+        call = {"kind": "chat", "request": {"model": "m"}, "prompt": [prompt], "reply": HOSTILE[0]}
+        for number, turn in enumerate(HOSTILE):
+            body = {"text": turn, **({"llm_calls": [call]} if number == 0 else {})}
+            assert api.post(f"/api/episodes/{hostile['id']}/steps", json=body).status_code == 200
         answered = api.post(
             "/api/episodes", json={"env": "alfworld", "seed": 5, "answerer": "volunteer", "agent": "asker"}
         ).json()
@@ -148,6 +151,10 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             for turn in HOSTILE[:3]:
                 assert turn.removeprefix("think: ") in text
             assert "\u202eright-to-left override" in text
+            if "/api/episodes/{episode_id}/turns/{index}/llm" in features:  # the model's prompt, as text too
+                page.locator("#dialogue details.prompt summary").first.click()
+                page.wait_for_selector("#dialogue details.prompt pre")
+                assert prompt["content"] in page.locator("#dialogue details.prompt").first.inner_text()
             assert page.evaluate("window.pwned") is None
             assert page.locator("#dialogue script, #dialogue img, #episode-facts script").count() == 0
             assert page.evaluate("document.documentElement.scrollWidth <= window.innerWidth")
@@ -161,18 +168,19 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             frame = page.frame_locator("#replay-frame")
             frame.locator("canvas[data-engine]").wait_for(timeout=30_000)
             assert _wait_until(lambda: (api.get(f"/api/live3d/{arm.id}").json()["viewer"] or {}).get("updates"))
-            moves = page.locator("#dialogue > li.act")
-            assert moves.count() >= 2
-            for move in (moves.last, moves.first):
-                move.get_by_role("button", name="Replay from here").dispatch_event("click")
-                index = int(move.get_attribute("data-index") or 0)
-                status = page.locator("#replay-status")
-                wanted = f"Replaying from turn {index + 1}."
-                assert _wait_until(lambda: status.inner_text() == wanted), status.inner_text()  # noqa: B023
-                assert "current" in (move.get_attribute("class") or "")
-                viewer = api.get(f"/api/live3d/{arm.id}").json()["viewer"]
-                assert viewer["mode"] == "replay" and viewer["researcher_layer"] and viewer["connections"] >= 1
-                assert viewer["jumped_to_turn"] == index
+            page.set_default_timeout(90_000)  # software WebGL in the frame can starve the page on a busy machine
+            move = page.locator("#dialogue > li.act").first  # after the question: neither the first turn nor the last
+            index = int(move.get_attribute("data-index") or 0)
+            assert 0 < index < len(api.get(f"/api/episodes/{arm.id}").json()["turns"]) - 1
+            move.get_by_role("button", name="Replay from here").dispatch_event("click")
+            status = page.locator("#replay-status")
+            assert _wait_until(lambda: status.inner_text() == f"Replaying from turn {index + 1}.", 90), (
+                status.inner_text()
+            )
+            assert "current" in (move.get_attribute("class") or "")
+            viewer = api.get(f"/api/live3d/{arm.id}").json()["viewer"]
+            assert viewer["mode"] == "replay" and viewer["researcher_layer"] and viewer["connections"] >= 1
+            assert viewer["jumped_to_turn"] == index
             time.sleep(1.5)
             shot = page.screenshot(path=str(ARTIFACTS / "review-arm-replay.png"))
             assert _scene_shown(page.locator("#replay-frame").screenshot()) > 0.2, "see review-arm-replay.png"

@@ -8,6 +8,7 @@ from importlib.resources import files
 from typing import Any
 
 from fastapi import Depends, FastAPI, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
@@ -17,7 +18,7 @@ from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from askloop.backend.api.deps import no_unknown_query_parameters
-from askloop.backend.api.routes import episodes, health, questions, volunteers
+from askloop.backend.api.routes import episodes, health, questions, runs, volunteers
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
@@ -29,6 +30,8 @@ from askloop.backend.services.episodes import (
 )
 from askloop.backend.services.notifier import LocalNotifier, PostgresNotifier
 from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
+from askloop.backend.services.run_worker import RunWorker
+from askloop.backend.services.runs import InvalidRunError, RunFinishedError, RunNotFoundError
 from askloop.backend.worlds import ENV_MODELS, InvalidWorldError
 
 FRONTEND = files("askloop.frontend")
@@ -53,12 +56,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.episodes = EpisodeService(observers=[app.state.live3d], idle_s=settings.idle_episode_s)
     app.router.on_shutdown.append(app.state.live3d.close)
     _add_question_desk(app, settings)
+    _add_run_worker(app, settings)
 
     app.include_router(health.router)
     app.include_router(episodes.router)
     app.include_router(relay.router)
     app.include_router(questions.router)
     app.include_router(volunteers.router)
+    app.include_router(runs.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.mount("/", Pages(app.router.routes), name="frontend")
@@ -88,6 +93,26 @@ def _add_question_desk(app: FastAPI, settings: Settings) -> None:
         await notifier.close()
 
     app.router.on_startup.append(start)
+    app.router.on_shutdown.insert(0, stop)
+
+
+def _add_run_worker(app: FastAPI, settings: Settings) -> None:
+    """The evaluation runs' episodes played in this process (``run_concurrency`` at once), unless that is 0."""
+    app.state.run_worker = None
+    if not settings.run_concurrency:
+        return
+    worker = RunWorker(
+        app.state.session_factory,
+        app.state.episodes,
+        concurrency=settings.run_concurrency,
+        lease_s=settings.run_lease_s,
+    )
+    app.state.run_worker = worker
+
+    async def stop() -> None:
+        await run_in_threadpool(worker.stop)
+
+    app.router.on_startup.append(worker.start)
     app.router.on_shutdown.insert(0, stop)
 
 
@@ -203,6 +228,18 @@ def _add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(EpisodeNotFoundError)
     async def not_found(_request: Request, error: EpisodeNotFoundError) -> JSONResponse:
         return _error(404, str(error))
+
+    @app.exception_handler(RunNotFoundError)
+    async def run_not_found(_request: Request, error: RunNotFoundError) -> JSONResponse:
+        return _error(404, str(error))
+
+    @app.exception_handler(InvalidRunError)
+    async def invalid_run(_request: Request, error: InvalidRunError) -> JSONResponse:
+        return _error(422, str(error))
+
+    @app.exception_handler(RunFinishedError)
+    async def run_finished(_request: Request, error: RunFinishedError) -> JSONResponse:
+        return _error(409, str(error))
 
     @app.exception_handler(QuestionNotFoundError)
     async def question_not_found(_request: Request, error: QuestionNotFoundError) -> JSONResponse:

@@ -68,6 +68,10 @@ class Episode(Base):
     total_reward: Mapped[float] = mapped_column(Float, default=0.0)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    run_id: Mapped[str | None] = mapped_column(
+        ForeignKey("runs.id", ondelete="SET NULL", name="fk_episodes_run_id_runs"), nullable=True, index=True
+    )
+    """The evaluation run that played this episode, if any."""
 
     turns: Mapped[list[Turn]] = relationship(
         back_populates="episode", order_by="Turn.index", lazy="raise", cascade="all, delete-orphan"
@@ -181,3 +185,52 @@ class Answer(Base):
     late: Mapped[bool] = mapped_column(default=False)
     """Not delivered: the lease was not theirs (any more) or the question was already answered."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+# Evaluation runs (issue 8). A run is an agent played on rooms x seeds; each (room, seed) is a run
+# item, claimed by one worker process at a time under a lease that its heartbeat renews.
+
+
+class Run(Base):
+    __tablename__ = "runs"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    status: Mapped[str] = mapped_column(String(16), index=True, default="queued")
+    """``queued``, ``running``, ``done``, ``failed`` or ``cancelled``."""
+    agent_name: Mapped[str] = mapped_column(String(64))
+    agent_config: Mapped[dict[str, Any]] = mapped_column(JSON)
+    """Everything that determines the agent's turns, minus secrets (an API key's variable name, never its value)."""
+    agent_options: Mapped[dict[str, Any]] = mapped_column(JSON)
+    """The options the agent is built with for each episode (the request's, with the episode's settings)."""
+    episode: Mapped[dict[str, Any]] = mapped_column(JSON)
+    """The body of ``POST /api/episodes`` each episode is created with, minus its seed."""
+    rooms: Mapped[list[int]] = mapped_column(JSON)
+    seeds: Mapped[list[int]] = mapped_column(JSON)
+    examples_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    code_version: Mapped[str] = mapped_column(String(80))
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+
+class RunItem(Base):
+    __tablename__ = "run_items"
+    __table_args__ = (UniqueConstraint("run_id", "number", name="uq_run_item_number"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[str] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    number: Mapped[int] = mapped_column(Integer)
+    room: Mapped[int] = mapped_column(Integer)
+    """The world's seed."""
+    seed: Mapped[int] = mapped_column(Integer)
+    """The agent's seed (its sampling seed, for an LLM agent)."""
+    status: Mapped[str] = mapped_column(String(16), index=True, default="queued")
+    """``queued``, ``claimed``, ``done``, ``failed`` or ``cancelled``."""
+    episode_id: Mapped[int | None] = mapped_column(ForeignKey("episodes.id", ondelete="SET NULL"), nullable=True)
+    """The episode that played it (the last attempt's)."""
+    worker: Mapped[str | None] = mapped_column(String(96), nullable=True)
+    lease_until: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)

@@ -36,6 +36,13 @@ class Settings(BaseSettings):
     volunteer_reconnect_s: float = Field(10.0, ge=0)
     """Seconds a volunteer whose connection closed keeps their question, to come back to it."""
 
+    run_concurrency: int = Field(8, ge=0, le=256)
+    """Episodes of evaluation runs this server plays at once, in its own process (0: it plays none; ``askloop worker``
+    processes do)."""
+    run_lease_s: float = Field(30.0, gt=0)
+    """Seconds a worker holds a run's episode without renewing its lease; a killed worker's episodes are taken up
+    again after this."""
+
     @model_validator(mode="after")
     def _no_default_secret_in_production(self) -> Settings:
         if self.environment == "production" and self.researcher_token == DEV_RESEARCHER_TOKEN:

@@ -171,9 +171,9 @@ class EpisodeService:
             return len(self._live)
 
     def create(
-        self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate
+        self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate, *, run_id: str | None = None
     ) -> tuple[Episode, dict[str, Any]]:
-        """Build the world, store the episode, and return it with the first step's info."""
+        """Build the world, store the episode (as one of run ``run_id``'s), and return it with the first step's info."""
         self.evict_idle()
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
         env, observation, info = _start(options, seed)
@@ -192,6 +192,7 @@ class EpisodeService:
                 public_settings=options.public_settings(),
                 answerer=options.answerer,
                 agent=options.agent,
+                run_id=run_id,
             ),
         )
         with self._guard:

@@ -16,7 +16,7 @@ from typing import Any, cast
 from sqlalchemy import Connection, Table, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
-from askloop.backend.models import Episode, Turn
+from askloop.backend.models import Episode, Turn, utcnow
 
 
 @dataclass(frozen=True)
@@ -97,6 +97,17 @@ def append_turn(
         with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
             connection.execute(insert_turn, [row])  # a list: no RETURNING of the new id
     return True
+
+
+def close_episode(session: Session, episode_id: int, outcome: str) -> bool:
+    """Finish a running episode without a last turn (``abandoned`` by a worker that died, ``cancelled``)."""
+    result = session.execute(
+        update(Episode)
+        .where(Episode.id == episode_id, Episode.status == "running")
+        .values(status="finished", outcome=outcome, ended_at=utcnow())
+    )
+    session.commit()
+    return bool(result.rowcount)  # type: ignore[attr-defined]
 
 
 def episode_state(session: Session, episode_id: int) -> tuple[str, str | None] | None:

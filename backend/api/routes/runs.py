@@ -1,0 +1,49 @@
+"""Evaluation runs over REST: start one, follow its progress, cancel it, read its results."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Depends, Path, Request, status
+
+from askloop.backend.api.deps import SessionDep, errors, json_body
+from askloop.backend.core.auth import ResearcherDep
+from askloop.backend.schemas import RunCreate, RunCreated, RunPublic
+from askloop.backend.services import runs
+
+router = APIRouter(prefix="/api/runs", tags=["runs"])
+RunId = Annotated[str, Path(min_length=1, max_length=32, pattern="^[0-9a-zA-Z_-]+$", description="The run's id.")]
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 401, 413, 415, 422, 500),
+)
+def create_run(body: Annotated[RunCreate, Body()], session: SessionDep, request: Request, _: ResearcherDep) -> RunCreated:
+    """Start a run: the agent on every room under every seed; its episodes are played by the workers."""
+    run = runs.create(session, body)
+    worker = request.app.state.run_worker
+    if worker is not None:
+        worker.poke()
+    return RunCreated(id=run.id, status=run.status, episodes=len(run.rooms) * len(run.seeds))
+
+
+@router.get("/{run_id}", responses=errors(401, 404, 422, 500))
+def read_run(run_id: RunId, session: SessionDep, _: ResearcherDep) -> RunPublic:
+    """The run: its status (queued, running, done, failed, cancelled), progress, and its results once it has ended."""
+    return runs.public(session, runs.get(session, run_id))
+
+
+@router.post("/{run_id}/cancel", responses=errors(401, 404, 409, 422, 500))
+def cancel_run(run_id: RunId, session: SessionDep, _: ResearcherDep) -> RunPublic:
+    """Cancel the run: nothing more is claimed, and the episodes in play stop at their next turn."""
+    return runs.public(session, runs.cancel(session, run_id))
+
+
+@router.get("/{run_id}/results", responses=errors(401, 404, 422, 500))
+def run_results(run_id: RunId, session: SessionDep, _: ResearcherDep) -> dict[str, Any]:
+    """The run's results over the episodes played so far."""
+    runs.get(session, run_id)
+    return runs.results(session, run_id)

@@ -1,0 +1,241 @@
+"""Every SQL statement about evaluation runs and their items.
+
+An item (one room under one agent seed) is played by one worker at a time: a worker claims items
+with ``SELECT ... FOR UPDATE SKIP LOCKED`` (PostgreSQL; SQLite has no row locks and one process
+plays its runs) and holds each under a lease that its heartbeat renews. An item whose lease has
+lapsed (its worker died) is claimed again; an item is finished only by the worker holding it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import timedelta
+from typing import Any
+
+from sqlalchemy import and_, case, func, or_, select, update
+from sqlalchemy.orm import Session
+
+from askloop.backend.models import Episode, Run, RunItem, Turn, utcnow
+
+ITEM_STATUSES = ("queued", "claimed", "done", "failed", "cancelled")
+OPEN_RUN = ("queued", "running")
+
+
+@dataclass(frozen=True)
+class ClaimedItem:
+    """An item a worker holds: which room and seed to play, and the episode an earlier attempt left (if any)."""
+
+    id: int
+    run_id: str
+    room: int
+    seed: int
+    attempts: int
+    episode_id: int | None
+
+
+def add_run(session: Session, run: Run, items: list[tuple[int, int]]) -> Run:
+    """Store a run and its items, ``(room, seed)`` pairs, and commit."""
+    session.add(run)
+    session.flush()
+    session.add_all(
+        RunItem(run_id=run.id, number=number, room=room, seed=seed, status="queued", attempts=0)
+        for number, (room, seed) in enumerate(items)
+    )
+    session.commit()
+    return run
+
+
+def read_run(session: Session, run_id: str) -> Run | None:
+    return session.scalars(select(Run).where(Run.id == run_id).execution_options(populate_existing=True)).one_or_none()
+
+
+def progress(session: Session, run_id: str) -> dict[str, int]:
+    """How many of the run's items are in each state (``claimed`` ones as ``running``), and the total."""
+    rows = session.execute(
+        select(RunItem.status, func.count()).where(RunItem.run_id == run_id).group_by(RunItem.status)
+    ).all()
+    counts = {status: 0 for status in ITEM_STATUSES} | {status: count for status, count in rows}
+    return {
+        "total": sum(counts.values()),
+        "queued": counts["queued"],
+        "running": counts["claimed"],
+        "done": counts["done"],
+        "failed": counts["failed"],
+        "cancelled": counts["cancelled"],
+    }
+
+
+def claim(session: Session, worker: str, limit: int, lease_s: float, *, run_id: str | None = None) -> list[ClaimedItem]:
+    """Take up to ``limit`` items of open runs (oldest run first) that are queued or whose lease lapsed, and commit."""
+    now = utcnow()
+    free = or_(RunItem.status == "queued", and_(RunItem.status == "claimed", RunItem.lease_until < now))
+    query = (
+        select(RunItem.id)
+        .join(Run, Run.id == RunItem.run_id)
+        .where(free, Run.status.in_(OPEN_RUN))
+        .order_by(Run.created_at, RunItem.run_id, RunItem.number)
+        .limit(limit)
+        .with_for_update(skip_locked=True, of=RunItem)
+    )
+    if run_id is not None:
+        query = query.where(RunItem.run_id == run_id)
+    ids = list(session.scalars(query))
+    if not ids:
+        session.rollback()
+        return []
+    session.execute(
+        update(RunItem)
+        .where(RunItem.id.in_(ids))
+        .values(
+            status="claimed", worker=worker, lease_until=now + timedelta(seconds=lease_s), attempts=RunItem.attempts + 1
+        )
+    )
+    rows = session.execute(
+        select(RunItem.id, RunItem.run_id, RunItem.room, RunItem.seed, RunItem.attempts, RunItem.episode_id)
+        .where(RunItem.id.in_(ids))
+        .order_by(RunItem.id)
+    ).all()
+    run_ids = {row.run_id for row in rows}
+    session.execute(
+        update(Run).where(Run.id.in_(run_ids), Run.status == "queued").values(status="running", started_at=now)
+    )
+    session.commit()
+    return [ClaimedItem(*row) for row in rows]
+
+
+def renew(session: Session, worker: str, item_ids: list[int], lease_s: float) -> set[int]:
+    """Extend the leases this worker holds on ``item_ids``; returns those it no longer holds (cancelled, reclaimed)."""
+    if not item_ids:
+        return set()
+    session.execute(
+        update(RunItem)
+        .where(RunItem.id.in_(item_ids), RunItem.worker == worker, RunItem.status == "claimed")
+        .values(lease_until=utcnow() + timedelta(seconds=lease_s))
+    )
+    held = set(
+        session.scalars(
+            select(RunItem.id).where(RunItem.id.in_(item_ids), RunItem.worker == worker, RunItem.status == "claimed")
+        )
+    )
+    session.commit()
+    return set(item_ids) - held
+
+
+def _held(item_id: int, worker: str) -> Any:
+    return and_(RunItem.id == item_id, RunItem.worker == worker, RunItem.status == "claimed")
+
+
+def attach_episode(session: Session, item_id: int, worker: str, episode_id: int) -> bool:
+    """Record the episode playing the item; False (nothing written) if the worker no longer holds it."""
+    result = session.execute(update(RunItem).where(_held(item_id, worker)).values(episode_id=episode_id))
+    session.commit()
+    return bool(result.rowcount)  # type: ignore[attr-defined]
+
+
+def finish_item(session: Session, item_id: int, worker: str, status: str, error: str | None = None) -> bool:
+    """End the item (``done``, ``failed``), or give it back (``queued``) for another attempt; only by its holder."""
+    ended = utcnow() if status != "queued" else None
+    values: dict[str, Any] = {"status": status, "error": error, "ended_at": ended, "lease_until": None}
+    result = session.execute(update(RunItem).where(_held(item_id, worker)).values(**values))
+    session.commit()
+    return bool(result.rowcount)  # type: ignore[attr-defined]
+
+
+def settle(session: Session, run_id: str) -> str | None:
+    """End a running run whose items are all finished: ``failed`` if any failed, else ``done``; its new status."""
+    left = session.scalar(
+        select(func.count()).where(RunItem.run_id == run_id, RunItem.status.in_(("queued", "claimed")))
+    )
+    if left:
+        session.rollback()
+        return None
+    failed = session.scalar(select(RunItem.error).where(RunItem.run_id == run_id, RunItem.status == "failed").limit(1))
+    status = "failed" if failed is not None else "done"
+    result = session.execute(
+        update(Run)
+        .where(Run.id == run_id, Run.status == "running")
+        .values(status=status, ended_at=utcnow(), error=failed and f"an episode failed: {failed}")
+    )
+    session.commit()
+    return status if result.rowcount else None  # type: ignore[attr-defined]
+
+
+def cancel(session: Session, run_id: str) -> bool:
+    """Cancel an open run and its unfinished items (their workers stop at their next heartbeat); False if it ended."""
+    result = session.execute(
+        update(Run).where(Run.id == run_id, Run.status.in_(OPEN_RUN)).values(status="cancelled", ended_at=utcnow())
+    )
+    if not result.rowcount:  # type: ignore[attr-defined]
+        session.rollback()
+        return False
+    session.execute(
+        update(RunItem)
+        .where(RunItem.run_id == run_id, RunItem.status.in_(("queued", "claimed")))
+        .values(status="cancelled", ended_at=utcnow(), lease_until=None)
+    )
+    session.commit()
+    return True
+
+
+def open_run_ids(session: Session) -> list[str]:
+    return list(session.scalars(select(Run.id).where(Run.status.in_(OPEN_RUN)).order_by(Run.created_at)))
+
+
+@dataclass(frozen=True)
+class PlayedItem:
+    """One finished item with what its episode did, for the run's counts."""
+
+    room: int
+    seed: int
+    status: str
+    episode_id: int | None
+    outcome: str | None
+    reward: float
+    turns: int
+    actions: int
+    questions: int
+
+
+def played_items(session: Session, run_id: str) -> list[PlayedItem]:
+    """Every item of the run, in order, with its episode's outcome, reward and turn counts."""
+    per_kind = (
+        select(
+            Turn.episode_id,
+            func.count().label("turns"),
+            func.sum(case((Turn.kind == "act", 1), else_=0)).label("actions"),
+            func.sum(case((Turn.kind == "ask", 1), else_=0)).label("questions"),
+        )
+        .group_by(Turn.episode_id)
+        .subquery()
+    )
+    rows = session.execute(
+        select(
+            RunItem.room,
+            RunItem.seed,
+            RunItem.status,
+            RunItem.episode_id,
+            Episode.outcome,
+            Episode.total_reward,
+            per_kind.c.turns,
+            per_kind.c.actions,
+            per_kind.c.questions,
+        )
+        .outerjoin(Episode, Episode.id == RunItem.episode_id)
+        .outerjoin(per_kind, per_kind.c.episode_id == RunItem.episode_id)
+        .where(RunItem.run_id == run_id)
+        .order_by(RunItem.number)
+    ).all()
+    return [
+        PlayedItem(
+            r.room,
+            r.seed,
+            r.status,
+            r.episode_id,
+            r.outcome,
+            float(r.total_reward or 0.0),
+            int(r.turns or 0),
+            int(r.actions or 0),
+            int(r.questions or 0),
+        )
+        for r in rows
+    ]

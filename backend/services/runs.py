@@ -1,0 +1,201 @@
+"""Evaluation runs: an agent played on many rooms under several seeds, by worker processes (``run_worker``).
+
+Creating a run checks everything a worker would need before anything is stored: the agent exists
+and plays the world, its options build it (an LLM agent's examples load, its key variable is set),
+the world builds. The run stores the agent's configuration (``config()``, minus secrets), the
+examples' hash and the code version. The SQL is in ``run_store``.
+"""
+
+from __future__ import annotations
+
+import secrets
+import statistics
+import subprocess
+from functools import cache
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+from pydantic import TypeAdapter, ValidationError
+from sqlalchemy.orm import Session
+
+from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, episode_config, make_agent
+from askloop.backend.models import Run
+from askloop.backend.schemas import ArmRunCreate, EpisodeCreate, HouseholdRunCreate, RunProgress, RunPublic
+from askloop.backend.services import run_store
+from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError
+
+EPISODE_SETTINGS = ("env", "variant", "max_steps")
+"""Of an episode's settings, those an agent may take as options (``episode_config``): they come from the run."""
+NOT_OVER_REST = {
+    "client": "a client object cannot be sent as JSON",
+    "examples": "the server reads no file a caller names; run askloop eval --agent-option examples=FILE locally",
+}
+_EPISODES = TypeAdapter(EpisodeCreate)
+
+
+class RunNotFoundError(LookupError):
+    def __init__(self, run_id: str) -> None:
+        super().__init__(f"run {run_id!r} does not exist")
+
+
+class InvalidRunError(ValueError):
+    """The run cannot be played as asked; the message says why."""
+
+
+class RunFinishedError(RuntimeError):
+    def __init__(self, run_id: str, status: str) -> None:
+        super().__init__(f"run {run_id!r} has ended ({status}); there is nothing to cancel")
+
+
+@cache
+def code_version() -> str:
+    """askloop's version, and the git commit of the source when it runs from a checkout (``+dirty`` if edited)."""
+    try:
+        text = f"askloop {version('askloop')}"
+    except PackageNotFoundError:
+        text = "askloop (not installed)"
+    source = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(source), "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, timeout=5
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(source), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return text
+    if commit.returncode != 0:
+        return text
+    return f"{text} {commit.stdout.strip()}{'+dirty' if dirty.stdout.strip() else ''}"
+
+
+def episode_options(episode: dict[str, Any], room: int, agent: str) -> HouseholdEpisodeCreate | ArmEpisodeCreate:
+    """The options of one of a run's episodes: the run's episode body in room ``room``."""
+    return _EPISODES.validate_python({**episode, "seed": room, "agent": agent})
+
+
+def agent_seed(name: str, seed: int) -> dict[str, Any]:
+    """``{"seed": seed}`` for an agent that takes a seed (an LLM's sampling seed), else nothing."""
+    return episode_config(name, seed=seed)
+
+
+def prepare(body: HouseholdRunCreate | ArmRunCreate) -> tuple[Run, list[tuple[int, int]]]:
+    """The run to store and its ``(room, seed)`` items; ``InvalidRunError`` if it cannot be played."""
+    name, options = body.agent.name, body.agent.options()
+    try:
+        check_plays(name, body.env)
+    except (UnknownAgentError, AgentWorldError) as error:
+        raise InvalidRunError(f"agent: {error}") from None
+    for option, why in NOT_OVER_REST.items():
+        if option in options:
+            raise InvalidRunError(f"agent.{option}: {why}")
+    episode = body.episode_body()
+    rooms = body.room_list()
+    try:
+        first = episode_options(episode, rooms[0], name)
+    except ValidationError as error:  # the run's fields are an episode's: this only fails if the two schemas drift
+        raise InvalidRunError(str(error)) from None
+    variant = first.variant if isinstance(first, HouseholdEpisodeCreate) else "standard"
+    settings = episode_config(name, env=first.env, variant=variant, max_steps=first.max_steps)
+    from_run = sorted(key for key in [*settings, *agent_seed(name, 0)] if key in options)
+    if from_run:
+        raise InvalidRunError(
+            f"agent {name!r} takes {', '.join(from_run)} from the run: set "
+            f"{', '.join('seeds' if key == 'seed' else key for key in from_run)} beside agent, not inside it"
+        )
+    agent_options = {**settings, **options}
+    try:
+        agent = make_agent(name, **agent_options)
+        first.build_world()
+    except (ValueError, TypeError) as error:  # ExamplesError, an unset key variable, an option of the wrong type...
+        raise InvalidRunError(f"agent: {error}" if not isinstance(error, InvalidWorldError) else str(error)) from None
+    config = agent.config() if callable(getattr(agent, "config", None)) else {"name": name, **agent_options}  # type: ignore[attr-defined]
+    run = Run(
+        id=secrets.token_hex(8),
+        status="queued",
+        agent_name=name,
+        agent_config={**config, "seed": None} if agent_seed(name, 0) else config,
+        agent_options=agent_options,
+        episode=episode,
+        rooms=rooms,
+        seeds=list(body.seeds),
+        examples_sha256=config.get("examples_sha256"),
+        code_version=code_version(),
+    )
+    return run, [(room, seed) for seed in body.seeds for room in rooms]
+
+
+def create(session: Session, body: HouseholdRunCreate | ArmRunCreate) -> Run:
+    run, items = prepare(body)
+    return run_store.add_run(session, run, items)
+
+
+def get(session: Session, run_id: str) -> Run:
+    run = run_store.read_run(session, run_id)
+    if run is None:
+        raise RunNotFoundError(run_id)
+    return run
+
+
+def public(session: Session, run: Run) -> RunPublic:
+    ended = run.status in ("done", "failed")
+    return RunPublic(
+        id=run.id,
+        status=run.status,  # type: ignore[arg-type]
+        agent=run.agent_config,
+        episode=run.episode,
+        rooms=run.rooms,
+        seeds=run.seeds,
+        examples_sha256=run.examples_sha256,
+        code_version=run.code_version,
+        error=run.error,
+        progress=RunProgress(**run_store.progress(session, run.id)),
+        created_at=run.created_at,
+        started_at=run.started_at,
+        ended_at=run.ended_at,
+        results=results(session, run.id) if ended else None,
+    )
+
+
+def cancel(session: Session, run_id: str) -> Run:
+    run = get(session, run_id)
+    if not run_store.cancel(session, run_id):
+        raise RunFinishedError(run_id, get(session, run_id).status)
+    return get(session, run_id)
+
+
+def results(session: Session, run_id: str) -> dict[str, Any]:
+    """The run's success counts over its played episodes: overall, per seed (mean and std across seeds)."""
+    items = run_store.played_items(session, run_id)
+    played = [item for item in items if item.status == "done"]
+    per_seed = []
+    for seed in sorted({item.seed for item in items}):
+        mine = [item for item in played if item.seed == seed]
+        wins = sum(item.outcome == "won" for item in mine)
+        per_seed.append(
+            {"seed": seed, "episodes": len(mine), "successes": wins, "success_rate": wins / len(mine) if mine else None}
+        )
+    rates = [entry["success_rate"] for entry in per_seed if entry["success_rate"] is not None]
+    wins = sum(item.outcome == "won" for item in played)
+
+    def mean(values: list[float]) -> float | None:
+        return statistics.fmean(values) if values else None
+
+    return {
+        "episodes": len(played),
+        "failed": sum(item.status == "failed" for item in items),
+        "successes": wins,
+        "success_rate": wins / len(played) if played else None,
+        "success_rate_mean": mean(rates),
+        "success_rate_std": statistics.stdev(rates) if len(rates) > 1 else (0.0 if rates else None),
+        "mean_reward": mean([item.reward for item in played]),
+        "mean_length": mean([float(item.turns) for item in played]),
+        "actions_per_episode": mean([float(item.actions) for item in played]),
+        "questions_per_episode": mean([float(item.questions) for item in played]),
+        "per_seed": per_seed,
+        "episode_ids": [item.episode_id for item in played],
+    }

@@ -17,11 +17,8 @@ from askloop.backend.core.config import get_settings
 from askloop.sim.household.layout import TASK_TYPES
 
 if TYPE_CHECKING:
-    from sqlalchemy.orm import Session
+    import httpx
 
-    from askloop.backend.models import Episode
-    from askloop.backend.schemas import StepResult
-    from askloop.backend.services.episodes import EpisodeService
     from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
 
 
@@ -96,18 +93,6 @@ def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
     return requests
 
 
-class StoredEpisode:
-    """An episode of the ``EpisodeService`` as the rollout loop's ``Episode``: every turn is stored."""
-
-    def __init__(self, service: EpisodeService, session: Session, episode: Episode, info: dict[str, Any]) -> None:
-        self.service, self.session, self.id = service, session, episode.id
-        self.observation = episode.observation
-        self.admissible_commands: list[str] = info.get("admissible_commands", [])
-
-    def step(self, text: str) -> StepResult:
-        return self.service.step(self.session, self.id, text)
-
-
 def run_episodes(
     *,
     agent_name: str,
@@ -124,6 +109,7 @@ def run_episodes(
     from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.schemas import EpisodeCreate
     from askloop.backend.services.episodes import EpisodeService
+    from askloop.backend.services.run_worker import PlayedEpisode
 
     adapter = TypeAdapter(EpisodeCreate)
     bodies = [adapter.validate_python({**body, "agent": agent_name}) for body in requests]
@@ -145,7 +131,8 @@ def run_episodes(
         ):
             episode, info = service.create(session, request)
             ids.append(episode.id)
-            played.append(rollout(make_agent(agent_name, **config), StoredEpisode(service, session, episode, info)))
+            stored = PlayedEpisode(service, session, episode.id, episode.observation, info)
+            played.append(rollout(make_agent(agent_name, **config), stored))
     engine.dispose()
     return EvalSummary(
         agent=agent_name,
@@ -188,6 +175,11 @@ def _eval(args: argparse.Namespace) -> int:
             options["task_types"] = args.task_type
     else:
         options.update(task=args.task, params=dict(args.param or []))
+    if args.server:
+        return _eval_on_server(args, options)
+    if args.seeds:
+        print("askloop eval: --seeds needs --server (a run's agent seeds)", file=sys.stderr)
+        return 2
     try:
         check_plays(args.agent, args.env)
         if args.alfworld_games:
@@ -209,6 +201,219 @@ def _eval(args: argparse.Namespace) -> int:
         return 2
     print(summary.line())
     print(summary.stored())
+    return 0
+
+
+def _server_client(args: argparse.Namespace) -> httpx.Client:
+    import os
+
+    import httpx
+
+    token = args.token or os.environ.get("ASKLOOP_TOKEN") or ""
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    return httpx.Client(base_url=args.server.rstrip("/"), headers=headers, timeout=30)
+
+
+def _refusal(response: httpx.Response) -> str:
+    try:
+        return str(response.json()["detail"])
+    except (ValueError, KeyError, TypeError):
+        return f"HTTP {response.status_code}: {response.text[:200]}"
+
+
+def _eval_on_server(args: argparse.Namespace, options: dict[str, Any]) -> int:
+    """Start a run on the server (``POST /api/runs``), show its progress, and print its summary."""
+    import time
+
+    import httpx
+    from tqdm import tqdm
+
+    if args.alfworld_games:
+        print(
+            "askloop eval: --alfworld-games plays locally; a server never reads files a caller names", file=sys.stderr
+        )
+        return 2
+    body = {
+        **options,
+        "agent": {"name": args.agent, **dict(args.agent_option or [])},
+        "rooms": list(range(args.seed, args.seed + args.episodes)),
+        "seeds": args.seeds or [0],
+    }
+    try:
+        with _server_client(args) as client:
+            created = client.post("/api/runs", json=body)
+            if created.status_code != 202:
+                print(f"askloop eval: the server refused the run: {_refusal(created)}", file=sys.stderr)
+                return 2
+            run_id, total = created.json()["id"], created.json()["episodes"]
+            with tqdm(total=total, desc=f"run {run_id}", disable=args.quiet, file=sys.stderr) as bar:
+                while True:
+                    run = client.get(f"/api/runs/{run_id}").raise_for_status().json()
+                    finished = run["progress"]["done"] + run["progress"]["failed"]
+                    bar.update(finished - bar.n)
+                    if run["status"] not in ("queued", "running"):
+                        break
+                    time.sleep(0.5)
+    except httpx.HTTPError as error:
+        print(f"askloop eval: {args.server}: {error}", file=sys.stderr)
+        return 1
+    results = run["results"] or {}
+    if results.get("episodes"):
+        print(_summary(args.agent, args.env, results).line())
+    print(f"run {run_id} {run['status']}{': ' + run['error'] if run['error'] else ''} (GET /api/runs/{run_id})")
+    return 0 if run["status"] == "done" else 1
+
+
+def _summary(agent: str, env: str, results: dict[str, Any]) -> EvalSummary:
+    return EvalSummary(
+        agent=agent,
+        env=env,
+        episodes=results["episodes"],
+        successes=results["successes"],
+        mean_length=results["mean_length"],
+        actions_per_episode=results["actions_per_episode"],
+        questions_per_episode=results["questions_per_episode"],
+        mean_reward=results["mean_reward"],
+        episode_ids=results["episode_ids"],
+    )
+
+
+REPORT_COLUMNS = (
+    "run",
+    "agent",
+    "world",
+    "episodes",
+    "success",
+    "success (mean ± std over seeds)",
+    "reward",
+    "length",
+    "actions",
+    "questions",
+)
+
+
+def _report_row(run: dict[str, Any]) -> list[str]:
+    results, episode = run["results"] or runs_results_placeholder(), run["episode"]
+    world = "/".join(str(episode[key]) for key in ("env", "variant", "split", "task") if key in episode)
+
+    def number(value: float | None, digits: int = 2) -> str:
+        return "" if value is None else f"{value:.{digits}f}"
+
+    spread = (
+        f"{100 * results['success_rate_mean']:.1f} ± {100 * results['success_rate_std']:.1f}%"
+        if results["success_rate_mean"] is not None
+        else ""
+    )
+    return [
+        run["id"],
+        run["agent"].get("name", ""),
+        world,
+        str(results["episodes"]),
+        f"{results['successes']}/{results['episodes']}",
+        spread,
+        number(results["mean_reward"]),
+        number(results["mean_length"], 1),
+        number(results["actions_per_episode"], 1),
+        number(results["questions_per_episode"], 1),
+    ]
+
+
+def runs_results_placeholder() -> dict[str, Any]:
+    return {
+        "episodes": 0,
+        "successes": 0,
+        "success_rate_mean": None,
+        "success_rate_std": None,
+        "mean_reward": None,
+        "mean_length": None,
+        "actions_per_episode": None,
+        "questions_per_episode": None,
+    }
+
+
+def _read_runs(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Each run as ``GET /api/runs/{id}`` gives it, with its results so far: from ``--server``, or the database."""
+    if args.server:
+        with _server_client(args) as client:
+            runs = []
+            for run_id in args.run_ids:
+                response = client.get(f"/api/runs/{run_id}")
+                if response.status_code != 200:
+                    raise ValueError(f"run {run_id}: {_refusal(response)}")
+                run = response.json()
+                run["results"] = client.get(f"/api/runs/{run_id}/results").raise_for_status().json()
+                runs.append(run)
+            return runs
+    from askloop.backend.core.db import make_engine, make_session_factory
+    from askloop.backend.services import runs as run_service
+
+    engine = make_engine(get_settings().database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            found = []
+            for run_id in args.run_ids:
+                try:
+                    public = run_service.public(session, run_service.get(session, run_id))
+                except run_service.RunNotFoundError as error:
+                    raise ValueError(str(error)) from None
+                found.append({**public.model_dump(mode="json"), "results": run_service.results(session, run_id)})
+            return found
+    finally:
+        engine.dispose()
+
+
+def _report(args: argparse.Namespace) -> int:
+    import csv
+
+    import httpx
+
+    try:
+        runs = _read_runs(args)
+    except (ValueError, httpx.HTTPError) as error:
+        print(f"askloop report: {error}", file=sys.stderr)
+        return 2
+    rows = [_report_row(run) for run in runs]
+    print("| " + " | ".join(REPORT_COLUMNS) + " |")
+    print("|" + "---|" * len(REPORT_COLUMNS))
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+    if args.csv:
+        with open(args.csv, "w", newline="") as file:
+            writer = csv.writer(file)
+            writer.writerow(REPORT_COLUMNS)
+            writer.writerows(rows)
+    return 0
+
+
+def _worker(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from askloop.backend.core.db import make_engine, make_session_factory
+    from askloop.backend.core.migrate import upgrade_database
+    from askloop.backend.services.episodes import EpisodeService
+    from askloop.backend.services.run_worker import RunWorker
+
+    settings = get_settings()
+    upgrade_database(settings.database_url)
+    engine = make_engine(settings.database_url)
+    worker = RunWorker(
+        make_session_factory(engine),
+        EpisodeService(idle_s=settings.idle_episode_s),
+        concurrency=args.concurrency or settings.run_concurrency or 1,
+        lease_s=settings.run_lease_s,
+    )
+    print(f"askloop worker {worker.name}: playing up to {worker.concurrency} episodes at once", flush=True)
+    if args.until_idle:
+        worker.serve(until_idle=True)
+    else:
+        stopping = threading.Event()
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(signum, lambda *_: stopping.set())
+        worker.start()
+        stopping.wait()
+    worker.stop()
+    engine.dispose()
     return 0
 
 
@@ -334,7 +539,22 @@ def parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--task", default="task1", choices=["task1", "task2", "task3"], help="arm task")
     evaluate.add_argument("--param", action="append", type=_param, help="arm task parameter, e.g. x=4")
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_server_options(evaluate, "start the run on this askloop server (POST /api/runs) instead of in-process")
+    evaluate.add_argument(
+        "--seeds", type=_seed_list, help="with --server: the agent's seeds, e.g. 0,1,2 (each room is played per seed)"
+    )
     evaluate.set_defaults(run=_eval)
+
+    report = commands.add_parser("report", help="the results of evaluation runs, as a Markdown table (and CSV)")
+    report.add_argument("run_ids", nargs="+", metavar="RUN_ID")
+    report.add_argument("--csv", metavar="FILE", help="also write the table as CSV")
+    _add_server_options(report, "read the runs from this askloop server instead of the database")
+    report.set_defaults(run=_report)
+
+    worker = commands.add_parser("worker", help="play the episodes of evaluation runs stored in the database")
+    worker.add_argument("--concurrency", type=_count, help="episodes at once (default ASKLOOP_RUN_CONCURRENCY)")
+    worker.add_argument("--until-idle", action="store_true", help="exit when no run has episodes left to play")
+    worker.set_defaults(run=_worker)
 
     dataset = commands.add_parser("dataset", help="write noisy expert trajectories and the ABA-FT datasets D_QA, D_pi")
     dataset.add_argument("--out", required=True, help="directory for trajectories.jsonl, d_qa.jsonl, d_pi.jsonl")
@@ -355,6 +575,15 @@ def parser() -> argparse.ArgumentParser:
     audit.add_argument("--seed", type=_seed, default=0)
     audit.set_defaults(run=_audit)
     return root
+
+
+def _add_server_options(command: argparse.ArgumentParser, server_help: str) -> None:
+    command.add_argument("--server", metavar="URL", help=server_help)
+    command.add_argument("--token", help="the server's researcher token (default: ASKLOOP_TOKEN)")
+
+
+def _seed_list(text: str) -> list[int]:
+    return [_seed(part.strip()) for part in text.split(",")]
 
 
 def _probability(text: str) -> float:

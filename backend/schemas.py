@@ -144,7 +144,9 @@ class AgentSpec(BaseModel):
 
     model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{"name": "aba", "model": "m"}]})
 
-    name: str = Field(max_length=64, pattern="^[^\x00]*$", description="A registered agent: aba, react, expert-asker...")
+    name: str = Field(
+        max_length=64, pattern="^[^\x00]*$", description="A registered agent: aba, react, expert-asker..."
+    )
 
     def options(self) -> dict[str, Any]:
         return dict(self.model_extra or {})

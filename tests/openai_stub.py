@@ -6,6 +6,13 @@ Each request takes the next scripted reply. A reply is a string (the completion'
 ``{"scores": [...]}`` (for completions with echo: one log-probability per prompt, given to its last
 word; without it the reply carries no log-probabilities). Every request is recorded: path, headers and body;
 ``most_in_flight`` is the most requests it was serving at once.
+
+``script_episode`` gives one episode its own replies, for episodes played at once: a prompt agent's
+request takes the next reply of the episode whose first observation follows its prompt's
+"Here is the task." (and whose agent seed it sends, when one is given); other requests take the
+shared replies. ``follow_episode`` instead answers an episode's request by how far its prompt has
+got: the n-th of its turns when the prompt shows n turns already (so an episode started again,
+after its worker died, gets the same replies).
 """
 
 from __future__ import annotations
@@ -28,6 +35,8 @@ class ScriptedOpenAI:
 
     def __init__(self) -> None:
         self.replies: deque[Reply] = deque()
+        self.episodes: dict[tuple[str, int | None], deque[Reply]] = {}
+        self.followed: dict[tuple[str, int | None], tuple[list[str], float]] = {}
         self.requests: list[dict[str, Any]] = []
         self.lock = threading.Lock()
         self.base_url = ""
@@ -38,14 +47,54 @@ class ScriptedOpenAI:
         with self.lock:
             self.replies.extend(replies)
 
+    def script_episode(self, first_observation: str, *replies: Reply, seed: int | None = None) -> None:
+        with self.lock:
+            self.episodes.setdefault((first_observation, seed), deque()).extend(replies)
+
+    def follow_episode(
+        self, first_observation: str, turns: list[str], *, seed: int | None = None, delay: float = 0.0
+    ) -> None:
+        with self.lock:
+            self.followed[(first_observation, seed)] = (list(turns), delay)
+
     def next_reply(self, request: dict[str, Any]) -> Reply:
         with self.lock:
             self.requests.append(request)
             self.in_flight += 1
             self.most_in_flight = max(self.most_in_flight, self.in_flight)
-            if not self.replies:
+            followed = self._follow(request["body"])
+            if followed is not None:
+                return followed
+            replies = self._episode_replies(request["body"]) or self.replies
+            if not replies:
                 return {"status": 500, "message": "the script ran out"}
-            return self.replies.popleft()
+            return replies.popleft()
+
+    def _episode_replies(self, body: dict[str, Any]) -> deque[Reply] | None:
+        return _find(self.episodes, body)
+
+    def _follow(self, body: dict[str, Any]) -> Reply | None:
+        found = _find(self.followed, body)
+        if found is None:
+            return None
+        turns, delay = found
+        played = _episode_text(body).count("\n> ")
+        return {"delay": delay, "text": turns[played] if played < len(turns) else "think: the script ran out."}
+
+
+def _episode_text(body: dict[str, Any]) -> str:
+    """The episode so far in a prompt agent's request (after "Here is the task."), or ""."""
+    messages = body.get("messages") or [{}]
+    _, task, episode = str(messages[-1].get("content", "")).rpartition("Here is the task.\n")
+    return episode if task else ""
+
+
+def _find(scripts: dict[tuple[str, int | None], Any], body: dict[str, Any]) -> Any:
+    episode = _episode_text(body)
+    for (first_observation, seed), script in scripts.items():
+        if episode and episode.startswith(first_observation + "\n>") and seed in (None, body.get("seed")):
+            return script
+    return None
 
     def prompts_text(self) -> str:
         """Everything the model was sent, as one string."""

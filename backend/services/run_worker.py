@@ -30,6 +30,8 @@ from askloop.backend.services.run_store import ClaimedItem
 from askloop.backend.services.runs import agent_seed, episode_options
 
 log = logging.getLogger("askloop.runs")
+HEARTBEAT_S = 1.0
+"""The most seconds between a worker's heartbeats: it renews its leases and learns of cancelled runs this often."""
 MAX_ATTEMPTS = 3
 """An item whose episode fails (the endpoint down for longer than the client retries) is tried this many times."""
 
@@ -114,7 +116,7 @@ class RunWorker:
         renewed = time.monotonic()
         while not self._stopping.is_set():
             try:
-                if time.monotonic() - renewed >= self.lease_s / 3:
+                if time.monotonic() - renewed >= min(self.lease_s / 3, HEARTBEAT_S):
                     self._renew()
                     renewed = time.monotonic()
                 claimed = self._claim()
@@ -125,7 +127,7 @@ class RunWorker:
                 idle = not self._active
             if until_idle and idle and not claimed:
                 return
-            self._wake.wait(self.poll_s if not claimed else 0.05)
+            self._wake.wait(min(self.poll_s, HEARTBEAT_S) if not claimed else 0.05)
             self._wake.clear()
 
     def _claim(self) -> int:

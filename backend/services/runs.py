@@ -162,7 +162,7 @@ def public(session: Session, run: Run) -> RunPublic:
 
 
 def cancel(session: Session, run_id: str) -> Run:
-    run = get(session, run_id)
+    get(session, run_id)  # 404 first
     if not run_store.cancel(session, run_id):
         raise RunFinishedError(run_id, get(session, run_id).status)
     return get(session, run_id)

@@ -21,7 +21,9 @@ RunId = Annotated[str, Path(min_length=1, max_length=32, pattern="^[0-9a-zA-Z_-]
     dependencies=[Depends(json_body)],
     responses=errors(400, 401, 413, 415, 422, 500),
 )
-def create_run(body: Annotated[RunCreate, Body()], session: SessionDep, request: Request, _: ResearcherDep) -> RunCreated:
+def create_run(
+    body: Annotated[RunCreate, Body()], session: SessionDep, request: Request, _: ResearcherDep
+) -> RunCreated:
     """Start a run: the agent on every room under every seed; its episodes are played by the workers."""
     run = runs.create(session, body)
     worker = request.app.state.run_worker

@@ -1,0 +1,391 @@
+"""Evaluation runs over REST, played by workers (the server's own, and ``askloop worker`` processes) against a
+loopback OpenAI-style server that replies what a scripted agent would say in the same seeded room."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, text
+
+from askloop import sim
+from askloop.agents import make_agent, rollout
+from askloop.agents.prompt_agents import transcript
+from askloop.agents.prompt_examples import AGENT_FORMAT, load_examples, packaged_name
+from askloop.agents.rollout import EnvEpisode
+from askloop.backend.core.config import Settings
+from askloop.backend.main import create_app
+from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.openai_stub import ScriptedOpenAI, scripted_openai
+from tests.serving import ROOT
+from tests.test_agents import cli
+from tests.test_llm_agents import FAST, _secrets
+
+SCRIPTED = {"aba": "expert-asker", "react": "explorer"}
+
+
+@pytest.fixture
+def server() -> Iterator[ScriptedOpenAI]:
+    with scripted_openai() as state:
+        yield state
+
+
+def world(body: dict[str, Any]) -> Any:
+    if body["env"] == "arm":
+        return sim.make("arm", max_turns=body.get("max_steps", 50), task=body.get("task", "task1"))
+    options = {key: body[key] for key in ("variant", "split") if key in body}
+    return sim.make("alfworld", max_turns=body.get("max_steps", 50), **options)
+
+
+def expected_play(agent: str, body: dict[str, Any], room: int) -> tuple[str, list[str], list[str]]:
+    """The first observation, the turns a scripted agent plays in this room (the stub's replies), and what the
+    agent may see (the observations) and may not (every privileged text the world held meanwhile)."""
+    scripted = SCRIPTED[agent] if body["env"] == "alfworld" else "arm-expert"
+    recall = {"recall": True} if scripted == "expert-asker" and body.get("variant") == "multiround" else {}
+    episode = EnvEpisode(world(body), room)
+    privileged = [episode.info["privileged"]]
+    played = rollout(make_agent(scripted, **recall), episode)
+    privileged += [turn.step.info["privileged"] for turn in played.turns]  # type: ignore[attr-defined]
+    seen = "\n".join([episode.observation] + [f"{turn.text}\n{turn.step.observation}" for turn in played.turns])
+    return episode.observation, [turn.text for turn in played.turns], [seen, *privileged]
+
+
+def wait_for(client: Any, run_id: str, statuses: tuple[str, ...] = ("done", "failed", "cancelled"), timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while True:
+        run = client.get(f"/api/runs/{run_id}").json()
+        if run["status"] in statuses or time.monotonic() > deadline:
+            return run
+        time.sleep(0.05)
+
+
+def stored_turns(client: TestClient, episode_id: int) -> list[list[str]]:
+    return [[t["text"], t["reply"]] for t in client.get(f"/api/episodes/{episode_id}").json()["turns"]]
+
+
+RUNS = [
+    ("aba", {"env": "alfworld", "split": "id"}, [3, 5], [0, 1]),
+    ("react", {"env": "alfworld", "variant": "ambiguous", "split": "id"}, [10], [0]),
+    ("aba", {"env": "alfworld", "variant": "multiround", "split": "id", "max_steps": 40}, [4], [0]),
+    ("react", {"env": "arm", "task": "task3"}, [4], [0]),
+]
+
+
+def test_runs_of_aba_and_react_finish_over_rest_store_every_turn_and_never_show_the_model_the_facts(
+    client: TestClient, server: ScriptedOpenAI
+) -> None:
+    expected: dict[tuple[str, int, int], tuple[str, list[str], list[str]]] = {}
+    created = []
+    for agent, body, rooms, seeds in RUNS:
+        for room in rooms:
+            first, turns, privileged = expected_play(agent, body, room)
+            for seed in seeds:
+                server.follow_episode(first, turns, seed=seed)
+                expected[(agent, body["env"], body.get("variant", "standard"), room, seed)] = (first, turns, privileged)
+        agent_spec = {"name": agent, "base_url": server.base_url, "model": "stub-model", **FAST}
+        reply = client.post("/api/runs", json={**body, "agent": agent_spec, "rooms": rooms, "seeds": seeds})
+        assert reply.status_code == 202, reply.text
+        assert reply.json()["episodes"] == len(rooms) * len(seeds) and reply.json()["status"] == "queued"
+        created.append((agent, body, rooms, seeds, reply.json()["id"]))
+
+    for agent, body, rooms, seeds, run_id in created:
+        run = wait_for(client, run_id)
+        assert run["status"] == "done", run
+        total = len(rooms) * len(seeds)
+        assert run["progress"] == {
+            "total": total,
+            "queued": 0,
+            "running": 0,
+            "done": total,
+            "failed": 0,
+            "cancelled": 0,
+        }
+        assert run["agent"]["name"] == agent and run["agent"]["endpoint"]["base_url"] == server.base_url
+        assert run["agent"]["examples_sha256"] == run["examples_sha256"] and len(run["examples_sha256"]) == 64
+        assert run["code_version"].startswith("askloop 0.1.0") and run["seeds"] == seeds and run["rooms"] == rooms
+        results = run["results"]
+        assert results == client.get(f"/api/runs/{run_id}/results").json()
+        assert results["episodes"] == total and results["failed"] == 0
+        if body.get("variant") != "multiround":
+            assert results["successes"] == total and results["success_rate_mean"] == 1.0
+        else:
+            assert results["mean_reward"] >= 2
+        assert [entry["seed"] for entry in results["per_seed"]] == seeds
+        for episode_id in results["episode_ids"]:
+            episode = client.get(f"/api/episodes/{episode_id}").json()
+            assert episode["run_id"] == run_id and episode["agent"] == agent
+            first, turns, _ = expected[(agent, body["env"], body.get("variant", "standard"), episode["seed"], 0)]
+            assert episode["observation"] == first
+            assert [t for t, _ in stored_turns(client, episode_id)] == turns  # every turn, as the model said it
+
+    # What the model was sent: the K examples and the episode so far, never the privileged facts.
+    assert len(server.requests) == sum(len(turns) for _, turns, _ in expected.values())
+    prompts = [r["body"]["messages"][1]["content"] for r in server.requests]
+    for (agent, env, variant, _, _), (first, turns, (seen, *privileged)) in expected.items():
+        examples = load_examples(None, default=packaged_name(agent, env, variant), expected_format=AGENT_FORMAT)
+        shots = [transcript(e["first_observation"], e["steps"]) for e in examples.take(None)]
+        task = f"Here is the task.\n{first}\n>"
+        mine = [prompt for prompt in prompts if task in prompt]
+        assert len(mine) >= len(turns)
+        assert all(shot in prompt for prompt in mine for shot in shots)  # the K examples, whole
+        assert {prompt.count("\n> ") - sum(shot.count("\n> ") for shot in shots) for prompt in mine} >= set(
+            range(len(turns))
+        )  # and the episode so far, one turn longer each time
+        sent = "\n".join(prompt.partition("Here is the task.")[2] for prompt in mine)
+        for facts in privileged:
+            for secret in _secrets(facts):
+                assert secret not in sent or secret in seen, secret
+
+
+def test_a_bad_run_is_refused_with_what_is_wrong_and_nothing_is_stored(
+    client: TestClient, server: ScriptedOpenAI, database_url: str
+) -> None:
+    good = {"env": "alfworld", "agent": {"name": "aba", "base_url": server.base_url, "model": "m"}, "episodes": 2}
+    cases = [
+        ({**good, "agent": {"name": "gpt-9"}}, "unknown agent 'gpt-9'"),
+        ({**good, "agent": {"name": "arm-expert"}}, "agent 'arm-expert' plays only arm, not alfworld"),
+        ({**good, "agent": {**good["agent"], "k": 7}}, "k=7 but the file has 2"),
+        ({**good, "agent": {**good["agent"], "colour": "red"}}, "unexpected keyword argument 'colour'"),
+        ({**good, "agent": {**good["agent"], "api_key_env": "ASKLOOP_NO_SUCH_KEY"}}, "'ASKLOOP_NO_SUCH_KEY'"),
+        ({**good, "agent": {**good["agent"], "examples": "/etc/passwd"}}, "reads no file a caller names"),
+        ({**good, "agent": {**good["agent"], "variant": "ambiguous"}}, "takes variant from the run"),
+        ({**good, "agent": {**good["agent"], "seed": 3}}, "set seeds beside agent"),
+        ({**good, "rooms": [1, 2]}, "either episodes"),
+        ({**good, "seed": 4}, "not seed"),
+        ({**good, "answerer": "volunteer"}, "volunteers answer episodes started one by one"),
+        ({**good, "variant": "spooky"}, "variant"),
+        ({**good, "episodes": 0}, "episodes"),
+        ({**good, "env": "arm", "params": {"x": 99}}, "x"),
+    ]
+    for body, message in cases:
+        reply = client.post("/api/runs", json=body)
+        assert 400 <= reply.status_code < 500 and message in reply.json()["detail"], (body, reply.text)
+    assert client.post("/api/runs", json=good, headers={"Authorization": "Bearer nope"}).status_code == 401
+    assert client.get("/api/runs/0123456789abcdef").status_code == 404
+    assert client.get("/api/episodes").json()["total"] == 0
+    engine = create_engine(database_url)
+    with engine.connect() as connection:
+        assert connection.execute(text("SELECT count(*) FROM runs")).scalar() == 0
+    engine.dispose()
+
+
+def test_errors_timeouts_and_garbage_from_the_endpoint_do_not_stop_a_run_and_nothing_is_lost(
+    client: TestClient, server: ScriptedOpenAI
+) -> None:
+    body = {"env": "alfworld", "split": "id"}
+    first, turns, _ = expected_play("aba", body, 3)
+    server.script_episode(
+        first,
+        {"status": 500},
+        turns[0],
+        {"status": 429},
+        turns[1],
+        {"delay": 1.5, "text": "too late"},
+        turns[2],
+        {"raw": "<html>502 Bad Gateway</html>"},
+        turns[3],
+        "@@## %% garbled",
+        *turns[4:],
+    )
+    agent = {"name": "aba", "base_url": server.base_url, "model": "m", **FAST}
+    run_id = client.post("/api/runs", json={**body, "agent": agent, "rooms": [3]}).json()["id"]
+    run = wait_for(client, run_id)
+    assert run["status"] == "done" and run["results"]["successes"] == 1
+    (episode_id,) = run["results"]["episode_ids"]
+    stored = stored_turns(client, episode_id)
+    assert [t for t, _ in stored] == [*turns[:4], "@@## %% garbled", *turns[4:]]
+    assert stored[4][1] == "Nothing happens."  # the garbled reply was the model's turn
+    assert len(server.requests) == len(turns) + 5
+
+
+def test_a_run_can_be_cancelled_and_its_episodes_stop(client: TestClient, server: ScriptedOpenAI) -> None:
+    body = {"env": "alfworld", "split": "id", "max_steps": 30}
+    for room in range(4):
+        first, _, _ = expected_play("react", body, room)
+        server.follow_episode(first, ["look"] * 30, delay=0.1)
+    agent = {"name": "react", "base_url": server.base_url, "model": "m", **FAST}
+    run_id = client.post("/api/runs", json={**body, "agent": agent, "episodes": 4}).json()["id"]
+    wait_for(client, run_id, ("running",))
+    while not server.requests:
+        time.sleep(0.02)
+    cancelled = client.post(f"/api/runs/{run_id}/cancel")
+    assert cancelled.status_code == 200 and cancelled.json()["status"] == "cancelled"
+    assert cancelled.json()["progress"]["cancelled"] == 4
+    assert client.post(f"/api/runs/{run_id}/cancel").status_code == 409
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        episodes = client.get("/api/episodes").json()["items"]
+        if episodes and all(e["status"] == "finished" for e in episodes):
+            break
+        time.sleep(0.05)
+    assert episodes and {e["outcome"] for e in episodes} == {"cancelled"}
+    asked = len(server.requests)
+    time.sleep(0.5)
+    assert len(server.requests) == asked  # nothing is played after the cancel
+    assert all(len(stored_turns(client, e["id"])) < 30 for e in episodes)
+
+
+# -- worker processes -------------------------------------------------------------------------
+
+
+def start_worker(database_url: str, concurrency: int, lease_s: float = 30.0) -> subprocess.Popen[str]:
+    env = {
+        **os.environ,
+        "ASKLOOP_DATABASE_URL": database_url,
+        "ASKLOOP_RUN_LEASE_S": str(lease_s),
+        "ASKLOOP_RESEARCHER_TOKEN": RESEARCHER_TOKEN,
+    }
+    command = [sys.executable, "-m", "askloop.backend", "worker", "--concurrency", str(concurrency)]
+    return subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop_worker(process: subprocess.Popen[str]) -> None:
+    process.terminate()
+    process.wait(timeout=20)
+
+
+def counts(database_url: str, query: str) -> list[Any]:
+    engine = create_engine(database_url)
+    try:
+        with engine.connect() as connection:
+            return list(connection.execute(text(query)))
+    finally:
+        engine.dispose()
+
+
+def slow_run(client: TestClient, server: ScriptedOpenAI, rooms: int, delay: float) -> str:
+    body = {"env": "alfworld", "split": "id"}
+    for room in range(rooms):
+        first, turns, _ = expected_play("aba", body, room)
+        server.follow_episode(first, turns, delay=delay)
+    agent = {"name": "aba", "base_url": server.base_url, "model": "m", **FAST}
+    reply = client.post("/api/runs", json={**body, "agent": agent, "episodes": rooms})
+    assert reply.status_code == 202, reply.text
+    return reply.json()["id"]
+
+
+@pytest.fixture
+def no_worker_client(database_url: str) -> Iterator[TestClient]:
+    """The API without its own worker: the runs are played by ``askloop worker`` processes."""
+    app = create_app(Settings(database_url=database_url, run_concurrency=0))
+    with TestClient(app, headers=RESEARCHER_HEADERS) as test_client:
+        yield test_client
+    app.state.engine.dispose()
+
+
+def test_a_killed_worker_s_run_resumes_without_playing_finished_episodes_again(
+    no_worker_client: TestClient, server: ScriptedOpenAI, database_url: str
+) -> None:
+    rooms = 6
+    run_id = slow_run(no_worker_client, server, rooms, delay=0.05)
+    worker = start_worker(database_url, concurrency=2, lease_s=1.0)
+    try:
+        while no_worker_client.get(f"/api/runs/{run_id}").json()["progress"]["done"] < 2:
+            assert worker.poll() is None, worker.stdout.read() if worker.stdout else ""
+            time.sleep(0.05)
+    finally:
+        worker.send_signal(signal.SIGKILL)
+        worker.wait()
+    before = no_worker_client.get(f"/api/runs/{run_id}").json()
+    finished = {
+        tuple(row)
+        for row in counts(
+            database_url, f"SELECT id, episode_id FROM run_items WHERE run_id = '{run_id}' AND status = 'done'"
+        )
+    }
+    assert before["status"] == "running" and before["progress"]["done"] == len(finished) >= 2
+    assert before["progress"]["done"] < rooms
+
+    restarted = start_worker(database_url, concurrency=2, lease_s=1.0)
+    try:
+        run = wait_for(no_worker_client, run_id)
+    finally:
+        stop_worker(restarted)
+    assert run["status"] == "done" and run["results"]["successes"] == rooms
+    items = {
+        tuple(row) for row in counts(database_url, f"SELECT id, episode_id FROM run_items WHERE run_id = '{run_id}'")
+    }
+    assert finished <= items  # the episodes finished before the kill are still the items' own
+    outcomes = [row[0] for row in counts(database_url, f"SELECT outcome FROM episodes WHERE run_id = '{run_id}'")]
+    assert outcomes.count("won") == rooms
+    assert set(outcomes) <= {"won", "abandoned"} and outcomes.count("abandoned") <= rooms - len(finished)
+
+
+@pytest.mark.postgres
+def test_two_worker_processes_share_a_run_on_postgresql_and_play_no_episode_twice(
+    postgres_url: str, server: ScriptedOpenAI
+) -> None:
+    app = create_app(Settings(database_url=postgres_url, run_concurrency=0))
+    with TestClient(app, headers=RESEARCHER_HEADERS) as client:
+        rooms = 8
+        run_id = slow_run(client, server, rooms, delay=0.02)
+        workers = [start_worker(postgres_url, concurrency=2) for _ in range(2)]
+        try:
+            run = wait_for(client, run_id)
+        finally:
+            for worker in workers:
+                stop_worker(worker)
+    app.state.engine.dispose()
+    assert run["status"] == "done" and run["results"]["successes"] == rooms
+    ((episodes, distinct_items, workers_used),) = counts(
+        postgres_url,
+        f"SELECT (SELECT count(*) FROM episodes WHERE run_id = '{run_id}'), count(DISTINCT episode_id),"
+        f" count(DISTINCT worker) FROM run_items WHERE run_id = '{run_id}'",
+    )
+    assert episodes == distinct_items == rooms  # one episode per item: none played twice
+    assert workers_used == 2
+    (attempts,) = counts(postgres_url, f"SELECT max(attempts) FROM run_items WHERE run_id = '{run_id}'")[0]
+    assert attempts == 1
+
+
+# -- the CLI ------------------------------------------------------------------------------------
+
+
+def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, monkeypatch, capsys) -> None:
+    from tests.serving import running_server
+
+    database = f"sqlite:///{tmp_path / 'cli.db'}"  # the database cli() points the local commands at
+    with running_server(database) as base:
+        code, out, err = cli(
+            tmp_path,
+            monkeypatch,
+            capsys,
+            "eval",
+            "--server",
+            base,
+            "--token",
+            RESEARCHER_TOKEN,
+            "--agent",
+            "expert-asker",
+            "--episodes",
+            "3",
+            "--seed",
+            "5",
+        )
+        assert code == 0, err
+        summary, where = out.splitlines()
+        assert summary.startswith("expert-asker on alfworld: success 100.0% (3/3)")
+        run_id = where.split()[1]
+        assert where == f"run {run_id} done (GET /api/runs/{run_id})"
+        assert f"run {run_id}" in err  # the progress bar
+        code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--server", base, "--agent", "aba")
+        assert code == 2 and "the server refused the run" in err  # no token
+        monkeypatch.setenv("ASKLOOP_TOKEN", RESEARCHER_TOKEN)
+        code, out, err = cli(
+            tmp_path, monkeypatch, capsys, "report", run_id, "--server", base, "--csv", str(tmp_path / "t.csv")
+        )
+        assert code == 0, err
+    header, _, row = out.splitlines()
+    assert header.startswith("| run | agent | world | episodes | success |")
+    assert row.startswith(f"| {run_id} | expert-asker | alfworld/standard/train | 3 | 3/3 | 100.0 ± 0.0% |")
+    assert (tmp_path / "t.csv").read_text().splitlines()[1].startswith(f"{run_id},expert-asker,")
+    code, local, err = cli(tmp_path, monkeypatch, capsys, "report", run_id)  # the same run, from the database
+    assert code == 0, err
+    assert local == out

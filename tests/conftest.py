@@ -45,7 +45,7 @@ def database_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str]:
     yield url
     engine = create_engine(url)
     with engine.begin() as connection:
-        connection.execute(text("TRUNCATE turns, episodes RESTART IDENTITY CASCADE"))
+        connection.execute(text("TRUNCATE turns, episodes, runs RESTART IDENTITY CASCADE"))
     engine.dispose()
 
 

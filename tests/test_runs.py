@@ -7,11 +7,14 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import pytest
+import uvicorn
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
 
@@ -21,10 +24,11 @@ from askloop.agents.prompt_agents import transcript
 from askloop.agents.prompt_examples import AGENT_FORMAT, load_examples, packaged_name
 from askloop.agents.rollout import EnvEpisode
 from askloop.backend.core.config import Settings
+from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.openai_stub import ScriptedOpenAI, scripted_openai
-from tests.serving import ROOT
+from tests.serving import ROOT, free_port
 from tests.test_agents import cli
 from tests.test_llm_agents import FAST, _secrets
 
@@ -348,11 +352,29 @@ def test_two_worker_processes_share_a_run_on_postgresql_and_play_no_episode_twic
 # -- the CLI ------------------------------------------------------------------------------------
 
 
-def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, monkeypatch, capsys) -> None:
-    from tests.serving import running_server
+@contextmanager
+def serving_in_a_thread(database_url: str) -> Iterator[str]:
+    """The app served by uvicorn on a free loopback port, in this process (quicker to start than ``askloop serve``)."""
+    upgrade_database(database_url)
+    app = create_app(Settings(database_url=database_url))
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        assert thread.is_alive()
+        time.sleep(0.02)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(20)
+        app.state.engine.dispose()
 
+
+def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, monkeypatch, capsys) -> None:
     database = f"sqlite:///{tmp_path / 'cli.db'}"  # the database cli() points the local commands at
-    with running_server(database) as base:
+    with serving_in_a_thread(database) as base:
         code, out, err = cli(
             tmp_path,
             monkeypatch,

@@ -26,6 +26,8 @@ from askloop.agents.rollout import EnvEpisode
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
+from askloop.backend.services.episodes import EpisodeService
+from askloop.backend.services.run_worker import RunWorker
 from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.openai_stub import ScriptedOpenAI, scripted_openai
 from tests.serving import ROOT, free_port
@@ -291,9 +293,12 @@ def test_a_killed_worker_s_run_resumes_without_playing_finished_episodes_again(
     run_id = slow_run(no_worker_client, server, rooms, delay=0.05)
     worker = start_worker(database_url, concurrency=2, lease_s=1.0)
     try:
-        while no_worker_client.get(f"/api/runs/{run_id}").json()["progress"]["done"] < 2:
+        while True:  # midway: two episodes finished, others being played
+            progress = no_worker_client.get(f"/api/runs/{run_id}").json()["progress"]
+            if progress["done"] >= 2 and progress["running"]:
+                break
             assert worker.poll() is None, worker.stdout.read() if worker.stdout else ""
-            time.sleep(0.05)
+            time.sleep(0.02)
     finally:
         worker.send_signal(signal.SIGKILL)
         worker.wait()
@@ -305,13 +310,12 @@ def test_a_killed_worker_s_run_resumes_without_playing_finished_episodes_again(
         )
     }
     assert before["status"] == "running" and before["progress"]["done"] == len(finished) >= 2
-    assert before["progress"]["done"] < rooms
+    assert before["progress"]["done"] < rooms and before["progress"]["running"] >= 1
 
-    restarted = start_worker(database_url, concurrency=2, lease_s=1.0)
-    try:
-        run = wait_for(no_worker_client, run_id)
-    finally:
-        stop_worker(restarted)
+    time.sleep(1.2)  # the killed worker's leases lapse; another worker (here, in this process) takes its items up
+    sessions = no_worker_client.app.state.session_factory  # type: ignore[attr-defined]
+    RunWorker(sessions, EpisodeService(), concurrency=2, lease_s=1.0).serve(until_idle=True)
+    run = no_worker_client.get(f"/api/runs/{run_id}").json()
     assert run["status"] == "done" and run["results"]["successes"] == rooms
     items = {
         tuple(row) for row in counts(database_url, f"SELECT id, episode_id FROM run_items WHERE run_id = '{run_id}'")
@@ -319,24 +323,25 @@ def test_a_killed_worker_s_run_resumes_without_playing_finished_episodes_again(
     assert finished <= items  # the episodes finished before the kill are still the items' own
     outcomes = [row[0] for row in counts(database_url, f"SELECT outcome FROM episodes WHERE run_id = '{run_id}'")]
     assert outcomes.count("won") == rooms
-    assert set(outcomes) <= {"won", "abandoned"} and outcomes.count("abandoned") <= rooms - len(finished)
+    assert set(outcomes) == {"won", "abandoned"}  # what the killed worker left unfinished was closed, and played again
+    assert outcomes.count("abandoned") <= rooms - len(finished)
 
 
 @pytest.mark.postgres
 def test_two_worker_processes_share_a_run_on_postgresql_and_play_no_episode_twice(
     postgres_url: str, server: ScriptedOpenAI
 ) -> None:
-    app = create_app(Settings(database_url=postgres_url, run_concurrency=0))
-    with TestClient(app, headers=RESEARCHER_HEADERS) as client:
-        rooms = 8
-        run_id = slow_run(client, server, rooms, delay=0.02)
-        workers = [start_worker(postgres_url, concurrency=2) for _ in range(2)]
-        try:
+    worker = start_worker(postgres_url, concurrency=2)
+    try:
+        assert worker.stdout is not None and "playing up to 2 episodes at once" in worker.stdout.readline()
+        app = create_app(Settings(database_url=postgres_url, run_concurrency=2))  # this process is the other worker
+        with TestClient(app, headers=RESEARCHER_HEADERS) as client:
+            rooms = 8
+            run_id = slow_run(client, server, rooms, delay=0.05)
             run = wait_for(client, run_id)
-        finally:
-            for worker in workers:
-                stop_worker(worker)
-    app.state.engine.dispose()
+        app.state.engine.dispose()
+    finally:
+        stop_worker(worker)
     assert run["status"] == "done" and run["results"]["successes"] == rooms
     ((episodes, distinct_items, workers_used),) = counts(
         postgres_url,

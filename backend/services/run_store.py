@@ -83,16 +83,16 @@ def claim(session: Session, worker: str, limit: int, lease_s: float, *, run_id: 
     if not ids:
         session.rollback()
         return []
+    lease_until = now + timedelta(seconds=lease_s)
+    # Still free when written: without row locks (SQLite) another process may have taken some since the SELECT.
     session.execute(
         update(RunItem)
-        .where(RunItem.id.in_(ids))
-        .values(
-            status="claimed", worker=worker, lease_until=now + timedelta(seconds=lease_s), attempts=RunItem.attempts + 1
-        )
+        .where(RunItem.id.in_(ids), free)
+        .values(status="claimed", worker=worker, lease_until=lease_until, attempts=RunItem.attempts + 1)
     )
     rows = session.execute(
         select(RunItem.id, RunItem.run_id, RunItem.room, RunItem.seed, RunItem.attempts, RunItem.episode_id)
-        .where(RunItem.id.in_(ids))
+        .where(RunItem.id.in_(ids), RunItem.worker == worker, RunItem.lease_until == lease_until)
         .order_by(RunItem.id)
     ).all()
     run_ids = {row.run_id for row in rows}

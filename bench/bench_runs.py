@@ -1,10 +1,13 @@
 """Evaluation runs: episodes per second of a run whose model endpoint answers at once, at 1, 8 and 32 episodes
 at once, beside the same episodes played by the scripted expert through the same worker; and the platform's
-overhead per model call (the LLM client, HTTP on loopback, the worker's threads)."""
+overhead per model call (the LLM client on the ``openai`` package, HTTP on loopback, the worker's threads), in
+wall-clock time and in CPU time (this process and the endpoint's, less the scripted run's), which a busy machine
+changes less."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -45,8 +48,14 @@ def _expert_turns() -> dict[str, list[str]]:
     return turns
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User and system CPU time of process ``pid`` so far (Linux)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 @contextmanager
-def _instant_endpoint(turns_file: Path) -> Iterator[str]:
+def _instant_endpoint(turns_file: Path) -> Iterator[tuple[str, int]]:
     port = free_port()
     process = subprocess.Popen([sys.executable, "-m", "bench.instant_openai", str(port), str(turns_file)], cwd=ROOT)
     try:
@@ -56,28 +65,28 @@ def _instant_endpoint(turns_file: Path) -> Iterator[str]:
                 break
             except httpx.TransportError:
                 time.sleep(0.05)
-        yield f"http://127.0.0.1:{port}/v1"
+        yield f"http://127.0.0.1:{port}/v1", process.pid
     finally:
         process.terminate()
         process.wait()
 
 
-def _play(database_url: str, agent: dict[str, Any], concurrency: int) -> tuple[float, int]:
-    """Seconds to play the run's episodes with one worker, and the turns they took."""
+def _play(database_url: str, agent: dict[str, Any], concurrency: int) -> tuple[float, float, int]:
+    """Seconds (wall clock, and this process's CPU) to play the run's episodes with one worker, and their turns."""
     engine = make_engine(database_url)
     sessions = make_session_factory(engine)
     with sessions() as session:
         run = runs.create(session, HouseholdRunCreate.model_validate({**EPISODE, "agent": agent, "episodes": ROOMS}))
     worker = RunWorker(sessions, EpisodeService(), concurrency=concurrency, lease_s=120)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     worker.serve(until_idle=True)
-    seconds = time.perf_counter() - start
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
     worker.stop()
     with sessions() as session:
         assert run_store.progress(session, run.id)["done"] == ROOMS, run_store.progress(session, run.id)
         turns = session.scalar(select(func.count()).select_from(Turn).join(Episode).where(Episode.run_id == run.id))
     engine.dispose()
-    return seconds, int(turns or 0)
+    return seconds, cpu, int(turns or 0)
 
 
 def run() -> list[Figure]:
@@ -88,10 +97,12 @@ def run() -> list[Figure]:
         for concurrency in CONCURRENCY:
             database_url = f"sqlite:///{Path(scratch) / f'runs-{concurrency}.db'}"
             upgrade_database(database_url)
-            scripted, _ = _play(database_url, {"name": "expert-asker"}, concurrency)
-            with _instant_endpoint(turns_file) as base_url:  # one endpoint each: the first client sets its limit
+            scripted, scripted_cpu, _ = _play(database_url, {"name": "expert-asker"}, concurrency)
+            with _instant_endpoint(turns_file) as (base_url, pid):  # one endpoint each: the first client sets its limit
                 agent = {"name": "aba", "base_url": base_url, "model": "instant", "concurrency": concurrency}
-                llm, calls = _play(database_url, agent, concurrency)
+                endpoint_cpu = _cpu_seconds(pid)
+                llm, llm_cpu, calls = _play(database_url, agent, concurrency)
+                endpoint_cpu = _cpu_seconds(pid) - endpoint_cpu
             figures.append(
                 Figure(
                     f"run episodes/s, instant endpoint, {concurrency} at once",
@@ -108,6 +119,14 @@ def run() -> list[Figure]:
                     "ms",
                     target="< 5 ms at 32 at once" if concurrency == 32 else "",
                 )
+            )
+            figures.append(
+                Figure(
+                    f"CPU per model call, {concurrency} at once, askloop", 1000 * (llm_cpu - scripted_cpu) / calls, "ms"
+                )
+            )
+            figures.append(
+                Figure(f"CPU per model call, {concurrency} at once, the endpoint", 1000 * endpoint_cpu / calls, "ms")
             )
     return figures
 

@@ -155,7 +155,7 @@ class AgentSpec(BaseModel):
 class _RunFields(BaseModel):
     """What a run adds to an episode's body: the agent, the rooms (world seeds) and the agent's seeds."""
 
-    agent: AgentSpec  # type: ignore[assignment]  # an episode names its agent; a run configures it
+    agent: AgentSpec  # an episode names its agent; a run configures it
     episodes: JsonInt | None = Field(None, ge=1, le=MAX_RUN_EPISODES, description="Rooms 0 .. episodes - 1.")
     rooms: list[Seed] | None = Field(None, min_length=1, max_length=MAX_RUN_EPISODES, description="The world seeds.")
     seeds: list[Seed] = Field(

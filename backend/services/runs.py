@@ -145,7 +145,7 @@ def public(session: Session, run: Run) -> RunPublic:
     ended = run.status in ("done", "failed")
     return RunPublic(
         id=run.id,
-        status=run.status,  # type: ignore[arg-type]
+        status=run.status,
         agent=run.agent_config,
         episode=run.episode,
         rooms=run.rooms,

@@ -448,8 +448,11 @@ class EpisodeService:
         limit: int,
         offset: int,
         agent: str | None = None,
+        run_id: str | None = None,
     ) -> tuple[list[Episode], int]:
-        return store.page_episodes(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
+        return store.page_episodes(
+            session, env=env, status=status, agent=agent, run_id=run_id, limit=limit, offset=offset
+        )
 
 
 def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:

@@ -153,10 +153,19 @@ def read_stored(
 
 
 def page_episodes(
-    session: Session, *, env: str | None, status: str | None, agent: str | None = None, limit: int, offset: int
+    session: Session,
+    *,
+    env: str | None,
+    status: str | None,
+    agent: str | None = None,
+    run_id: str | None = None,
+    limit: int,
+    offset: int,
 ) -> tuple[list[Episode], int]:
     """A page of episodes, newest first, and how many match."""
     query = select(Episode)
+    if run_id is not None:
+        query = query.where(Episode.run_id == run_id)
     if env:
         query = query.where(Episode.env == env)
     if status:

@@ -102,11 +102,12 @@ def list_episodes(
     env: Literal["alfworld", "arm"] | None = None,
     status: Literal["running", "finished"] | None = None,
     agent: Annotated[str | None, Query(max_length=64, description="Only the episodes of this agent.")] = None,
+    run: Annotated[str | None, Query(max_length=32, description="Only the episodes of this evaluation run.")] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
 ) -> EpisodePage:
     """A page of episodes, newest first."""
-    items, total = episodes.page(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
+    items, total = episodes.page(session, env=env, status=status, agent=agent, run_id=run, limit=limit, offset=offset)
     return EpisodePage(items=[EpisodeSummary.model_validate(e) for e in items], total=total, limit=limit, offset=offset)
 
 

@@ -293,7 +293,7 @@ REPORT_COLUMNS = (
 
 
 def _report_row(run: dict[str, Any]) -> list[str]:
-    results, episode = run["results"] or runs_results_placeholder(), run["episode"]
+    results, episode = run["results"], run["episode"]
     world = "/".join(str(episode[key]) for key in ("env", "variant", "split", "task") if key in episode)
 
     def number(value: float | None, digits: int = 2) -> str:
@@ -316,19 +316,6 @@ def _report_row(run: dict[str, Any]) -> list[str]:
         number(results["actions_per_episode"], 1),
         number(results["questions_per_episode"], 1),
     ]
-
-
-def runs_results_placeholder() -> dict[str, Any]:
-    return {
-        "episodes": 0,
-        "successes": 0,
-        "success_rate_mean": None,
-        "success_rate_std": None,
-        "mean_reward": None,
-        "mean_length": None,
-        "actions_per_episode": None,
-        "questions_per_episode": None,
-    }
 
 
 def _read_runs(args: argparse.Namespace) -> list[dict[str, Any]]:

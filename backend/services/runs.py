@@ -23,10 +23,8 @@ from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, epis
 from askloop.backend.models import Run
 from askloop.backend.schemas import ArmRunCreate, EpisodeCreate, HouseholdRunCreate, RunProgress, RunPublic
 from askloop.backend.services import run_store
-from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError
+from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
 
-EPISODE_SETTINGS = ("env", "variant", "max_steps")
-"""Of an episode's settings, those an agent may take as options (``episode_config``): they come from the run."""
 NOT_OVER_REST = {
     "client": "a client object cannot be sent as JSON",
     "examples": "the server reads no file a caller names; run askloop eval --agent-option examples=FILE locally",
@@ -109,10 +107,13 @@ def prepare(body: HouseholdRunCreate | ArmRunCreate) -> tuple[Run, list[tuple[in
         )
     agent_options = {**settings, **options}
     try:
-        agent = make_agent(name, **agent_options)
         first.build_world()
+    except ValueError as error:
+        raise InvalidRunError(str(error)) from None
+    try:
+        agent = make_agent(name, **agent_options)
     except (ValueError, TypeError) as error:  # ExamplesError, an unset key variable, an option of the wrong type...
-        raise InvalidRunError(f"agent: {error}" if not isinstance(error, InvalidWorldError) else str(error)) from None
+        raise InvalidRunError(f"agent: {error}") from None
     config = agent.config() if callable(getattr(agent, "config", None)) else {"name": name, **agent_options}  # type: ignore[attr-defined]
     run = Run(
         id=secrets.token_hex(8),

@@ -81,6 +81,10 @@ class ScriptedOpenAI:
         played = _episode_text(body).count("\n> ")
         return {"delay": delay, "text": turns[played] if played < len(turns) else "think: the script ran out."}
 
+    def prompts_text(self) -> str:
+        """Everything the model was sent, as one string."""
+        return "\n".join(json.dumps(r["body"]) for r in self.requests)
+
 
 def _episode_text(body: dict[str, Any]) -> str:
     """The episode so far in a prompt agent's request (after "Here is the task."), or ""."""
@@ -95,10 +99,6 @@ def _find(scripts: dict[tuple[str, int | None], Any], body: dict[str, Any]) -> A
         if episode and episode.startswith(first_observation + "\n>") and seed in (None, body.get("seed")):
             return script
     return None
-
-    def prompts_text(self) -> str:
-        """Everything the model was sent, as one string."""
-        return "\n".join(json.dumps(r["body"]) for r in self.requests)
 
 
 def _chat_body(model: str, text: str) -> dict[str, Any]:

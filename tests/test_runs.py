@@ -3,6 +3,7 @@ loopback OpenAI-style server that replies what a scripted agent would say in the
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -87,7 +88,7 @@ RUNS = [
 def test_runs_of_aba_and_react_finish_over_rest_store_every_turn_and_never_show_the_model_the_facts(
     client: TestClient, server: ScriptedOpenAI
 ) -> None:
-    expected: dict[tuple[str, int, int], tuple[str, list[str], list[str]]] = {}
+    expected: dict[tuple[str, str, str, int, int], tuple[str, list[str], list[str]]] = {}
     created = []
     for agent, body, rooms, seeds in RUNS:
         for room in rooms:
@@ -135,6 +136,7 @@ def test_runs_of_aba_and_react_finish_over_rest_store_every_turn_and_never_show_
 
     # What the model was sent: the K examples and the episode so far, never the privileged facts.
     assert len(server.requests) == sum(len(turns) for _, turns, _ in expected.values())
+    assert {r["body"]["seed"] for r in server.requests} == {0, 1}  # each of a run's seeds is the agent's seed
     prompts = [r["body"]["messages"][1]["content"] for r in server.requests]
     for (agent, env, variant, _, _), (first, turns, (seen, *privileged)) in expected.items():
         examples = load_examples(None, default=packaged_name(agent, env, variant), expected_format=AGENT_FORMAT)
@@ -185,8 +187,10 @@ def test_a_bad_run_is_refused_with_what_is_wrong_and_nothing_is_stored(
 
 
 def test_errors_timeouts_and_garbage_from_the_endpoint_do_not_stop_a_run_and_nothing_is_lost(
-    client: TestClient, server: ScriptedOpenAI
+    client: TestClient, server: ScriptedOpenAI, database_url: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    key = "sk-run-test-5eb1c0ffee-not-a-real-key"
+    monkeypatch.setenv("ASKLOOP_TEST_RUN_KEY", key)  # set where the episodes are played: this process
     body = {"env": "alfworld", "split": "id"}
     first, turns, _ = expected_play("aba", body, 3)
     server.script_episode(
@@ -202,14 +206,18 @@ def test_errors_timeouts_and_garbage_from_the_endpoint_do_not_stop_a_run_and_not
         "@@## %% garbled",
         *turns[4:],
     )
-    agent = {"name": "aba", "base_url": server.base_url, "model": "m", **FAST}
+    agent = {"name": "aba", "base_url": server.base_url, "model": "m", "api_key_env": "ASKLOOP_TEST_RUN_KEY", **FAST}
     run_id = client.post("/api/runs", json={**body, "agent": agent, "rooms": [3]}).json()["id"]
     run = wait_for(client, run_id)
+    assert all(r["headers"]["authorization"] == f"Bearer {key}" for r in server.requests)
+    assert run["agent"]["endpoint"]["api_key_env"] == "ASKLOOP_TEST_RUN_KEY"
+    stored = counts(database_url, "SELECT * FROM runs") + counts(database_url, "SELECT * FROM run_items")
+    assert key not in repr(stored) + json.dumps(run)  # the key's name is stored, never its value
     assert run["status"] == "done" and run["results"]["successes"] == 1
     (episode_id,) = run["results"]["episode_ids"]
-    stored = stored_turns(client, episode_id)
-    assert [t for t, _ in stored] == [*turns[:4], "@@## %% garbled", *turns[4:]]
-    assert stored[4][1] == "Nothing happens."  # the garbled reply was the model's turn
+    turns_stored = stored_turns(client, episode_id)
+    assert [t for t, _ in turns_stored] == [*turns[:4], "@@## %% garbled", *turns[4:]]
+    assert turns_stored[4][1] == "Nothing happens."  # the garbled reply was the model's turn
     assert len(server.requests) == len(turns) + 5
 
 

@@ -19,6 +19,7 @@ from askloop.sim.household.layout import TASK_TYPES
 if TYPE_CHECKING:
     import httpx
 
+    from askloop.backend.services.results import Results
     from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
 
 
@@ -104,7 +105,7 @@ def run_episodes(
     """Run one episode of ``agent_name`` per request body and store them; returns the summary."""
     from tqdm import tqdm
 
-    from askloop.agents import check_plays, make_agent, rollout
+    from askloop.agents import check_plays, make_agent, recorded_config, rollout
     from askloop.backend.core.db import make_engine, make_session_factory
     from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.schemas import EpisodeCreate
@@ -129,10 +130,10 @@ def run_episodes(
         for request, config in tqdm(
             list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress, file=sys.stderr
         ):
-            episode, info = service.create(session, request)
+            agent = make_agent(agent_name, **config)
+            episode, info = service.create(session, request.model_copy(update={"agent_config": recorded_config(agent)}))
             ids.append(episode.id)
-            stored = PlayedEpisode(service, session, episode.id, episode.observation, info)
-            played.append(rollout(make_agent(agent_name, **config), stored))
+            played.append(rollout(agent, PlayedEpisode(service, session, episode.id, episode.observation, info, agent)))
     engine.dispose()
     return EvalSummary(
         agent=agent_name,
@@ -318,8 +319,11 @@ def _report_row(run: dict[str, Any]) -> list[str]:
     ]
 
 
-def _read_runs(args: argparse.Namespace) -> list[dict[str, Any]]:
-    """Each run as ``GET /api/runs/{id}`` gives it, with its results so far: from ``--server``, or the database."""
+def _read_runs(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[tuple[str, Results]]]:
+    """Each run as ``GET /api/runs/{id}`` gives it, with its results so far, and the paper's tables: over all the
+    runs' episodes at once from the database, or each run's from ``--server``."""
+    from askloop.backend.services.results import Results
+
     if args.server:
         with _server_client(args) as client:
             runs = []
@@ -330,9 +334,10 @@ def _read_runs(args: argparse.Namespace) -> list[dict[str, Any]]:
                 run = response.json()
                 run["results"] = client.get(f"/api/runs/{run_id}/results").raise_for_status().json()
                 runs.append(run)
-            return runs
+        return runs, [(f"run {run['id']}", Results.model_validate(run["results"]["tables"])) for run in runs]
     from askloop.backend.core.db import make_engine, make_session_factory
     from askloop.backend.services import runs as run_service
+    from askloop.backend.services.results import results_of_episodes
 
     engine = make_engine(get_settings().database_url)
     try:
@@ -344,31 +349,40 @@ def _read_runs(args: argparse.Namespace) -> list[dict[str, Any]]:
                 except run_service.RunNotFoundError as error:
                     raise ValueError(str(error)) from None
                 found.append({**public.model_dump(mode="json"), "results": run_service.results(session, run_id)})
-            return found
+            episodes = [episode for run in found for episode in run["results"]["episode_ids"]]
+            title = f"run{'s' if len(found) > 1 else ''} {', '.join(args.run_ids)}"
+            return found, [(title, results_of_episodes(session, episodes))]
     finally:
         engine.dispose()
 
 
 def _report(args: argparse.Namespace) -> int:
-    import csv
-
+    """A summary row per run, then the paper's tables (Markdown); ``--csv`` writes those tables, ``--png`` their charts."""
     import httpx
 
+    from askloop.backend.services.results import charts, to_csv, to_markdown
+
     try:
-        runs = _read_runs(args)
+        runs, tables = _read_runs(args)
     except (ValueError, httpx.HTTPError) as error:
         print(f"askloop report: {error}", file=sys.stderr)
         return 2
-    rows = [_report_row(run) for run in runs]
     print("| " + " | ".join(REPORT_COLUMNS) + " |")
     print("|" + "---|" * len(REPORT_COLUMNS))
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
+    for run in runs:
+        print("| " + " | ".join(_report_row(run)) + " |")
+    for title, results in tables:
+        print(f"\n## {title}\n\n{to_markdown(results)}")
     if args.csv:
-        with open(args.csv, "w", newline="") as file:
-            writer = csv.writer(file)
-            writer.writerow(REPORT_COLUMNS)
-            writer.writerows(rows)
+        written = [to_csv(results).splitlines() for _, results in tables]
+        Path(args.csv).write_text("\n".join(written[0][:1] + [row for rows in written for row in rows[1:]]) + "\n")
+    if args.png:
+        directory = Path(args.png)
+        directory.mkdir(parents=True, exist_ok=True)
+        for title, results in tables:
+            prefix = "" if len(tables) == 1 else title.removeprefix("run ") + "-"
+            for name, png in charts(results).items():
+                (directory / f"{prefix}{name}").write_bytes(png)
     return 0
 
 
@@ -532,9 +546,14 @@ def parser() -> argparse.ArgumentParser:
     )
     evaluate.set_defaults(run=_eval)
 
-    report = commands.add_parser("report", help="the results of evaluation runs, as a Markdown table (and CSV)")
+    report = commands.add_parser(
+        "report", help="the results of evaluation runs: the paper's tables as Markdown (and CSV, PNG charts)"
+    )
     report.add_argument("run_ids", nargs="+", metavar="RUN_ID")
-    report.add_argument("--csv", metavar="FILE", help="also write the table as CSV")
+    report.add_argument("--csv", metavar="FILE", help="also write the paper's tables as CSV")
+    report.add_argument(
+        "--png", metavar="DIR", help="also draw the paper's charts (success.png, multiround.png, arm.png)"
+    )
     _add_server_options(report, "read the runs from this askloop server instead of the database")
     report.set_defaults(run=_report)
 

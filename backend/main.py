@@ -23,6 +23,7 @@ from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
 from askloop.backend.services.episodes import (
+    AnswererFailedError,
     EpisodeFinishedError,
     EpisodeNotFoundError,
     EpisodeService,
@@ -252,6 +253,10 @@ def _add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(EpisodeFinishedError)
     async def finished(_request: Request, error: EpisodeFinishedError) -> JSONResponse:
         return _error(409, str(error))
+
+    @app.exception_handler(AnswererFailedError)
+    async def answerer_failed(_request: Request, error: AnswererFailedError) -> JSONResponse:
+        return _error(502, str(error))
 
     @app.exception_handler(Exception)
     async def unexpected(_request: Request, error: Exception) -> JSONResponse:

@@ -218,6 +218,9 @@ def test_errors_timeouts_and_garbage_from_the_endpoint_do_not_stop_a_run_and_not
     turns_stored = stored_turns(client, episode_id)
     assert [t for t, _ in turns_stored] == [*turns[:4], "@@## %% garbled", *turns[4:]]
     assert turns_stored[4][1] == "Nothing happens."  # the garbled reply was the model's turn
+    calls = [client.get(f"/api/episodes/{episode_id}/turns/{index}/llm").json() for index in range(len(turns_stored))]
+    assert [c["retries"] for c in calls[:5]] == [1, 1, 1, 1, 0]  # each turn's call is stored, with its retries
+    assert all(c["calls"][0]["prompt"][1]["content"].endswith(">") for c in calls)
     assert len(server.requests) == len(turns) + 5
 
 
@@ -415,14 +418,28 @@ def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, mon
         code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--server", base, "--agent", "aba")
         assert code == 2 and "the server refused the run" in err  # no token
         monkeypatch.setenv("ASKLOOP_TOKEN", RESEARCHER_TOKEN)
+        charts = tmp_path / "charts"
         code, out, err = cli(
-            tmp_path, monkeypatch, capsys, "report", run_id, "--server", base, "--csv", str(tmp_path / "t.csv")
+            tmp_path,
+            monkeypatch,
+            capsys,
+            "report",
+            run_id,
+            "--server",
+            base,
+            "--csv",
+            str(tmp_path / "t.csv"),
+            "--png",
+            str(charts),
         )
         assert code == 0, err
-    header, _, row = out.splitlines()
+    header, _, row, *tables = out.splitlines()
     assert header.startswith("| run | agent | world | episodes | success |")
     assert row.startswith(f"| {run_id} | expert-asker | alfworld/standard/train | 3 | 3/3 | 100.0 ± 0.0% |")
-    assert (tmp_path / "t.csv").read_text().splitlines()[1].startswith(f"{run_id},expert-asker,")
+    assert f"## run {run_id}" in tables and any("pick_and_place_simple" in line or "100.0" in line for line in tables)
+    csv_lines = (tmp_path / "t.csv").read_text().splitlines()
+    assert csv_lines[0] == "table,agent,variant,split,group,turns,metric,mean,std,n" and len(csv_lines) > 1
+    assert (charts / "success.png").read_bytes().startswith(b"\x89PNG")
     code, local, err = cli(tmp_path, monkeypatch, capsys, "report", run_id)  # the same run, from the database
     assert code == 0, err
     assert local == out

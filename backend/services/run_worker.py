@@ -22,7 +22,7 @@ from typing import Any
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from askloop.agents import make_agent, rollout
+from askloop.agents import Agent, calls_behind_last_turn, make_agent, recorded_config, rollout
 from askloop.backend.schemas import StepResult
 from askloop.backend.services import run_store, store
 from askloop.backend.services.episodes import EpisodeService
@@ -41,7 +41,8 @@ class ItemStopped(Exception):
 
 
 class PlayedEpisode:
-    """A stored episode of the ``EpisodeService`` as the rollout loop's ``Episode``: every turn is committed.
+    """A stored episode of the ``EpisodeService`` as the rollout loop's ``Episode``: every turn is committed, with
+    the ``agent``'s model calls behind it.
 
     ``stopped`` (when given) is checked before each turn: once set, the next turn raises ``ItemStopped``.
     """
@@ -53,9 +54,10 @@ class PlayedEpisode:
         episode_id: int,
         observation: str,
         info: dict[str, Any],
+        agent: Agent,
         stopped: threading.Event | None = None,
     ) -> None:
-        self.service, self.session, self.id = service, session, episode_id
+        self.service, self.session, self.id, self.agent = service, session, episode_id, agent
         self.observation = observation
         self.admissible_commands: list[str] = info.get("admissible_commands", [])
         self.stopped = stopped
@@ -63,7 +65,7 @@ class PlayedEpisode:
     def step(self, text: str) -> StepResult:
         if self.stopped is not None and self.stopped.is_set():
             raise ItemStopped
-        return self.service.step(self.session, self.id, text)
+        return self.service.step(self.session, self.id, text, llm_calls=calls_behind_last_turn(self.agent))
 
 
 def worker_name() -> str:
@@ -164,11 +166,13 @@ class RunWorker:
                 assert run is not None
                 agent = make_agent(run.agent_name, **run.agent_options, **agent_seed(run.agent_name, item.seed))
                 options = episode_options(run.episode, item.room, run.agent_name)
+                options = options.model_copy(update={"agent_config": recorded_config(agent)})
                 episode, info = self.episodes.create(session, options, run_id=run.id)
                 episode_id = episode.id
                 if not run_store.attach_episode(session, item.id, self.name, episode.id):
                     raise ItemStopped
-                rollout(agent, PlayedEpisode(self.episodes, session, episode.id, episode.observation, info, stopped))
+                played = PlayedEpisode(self.episodes, session, episode.id, episode.observation, info, agent, stopped)
+                rollout(agent, played)
                 run_store.finish_item(session, item.id, self.name, "done")
         except ItemStopped:
             self._close(episode_id, "cancelled" if self._cancelled(item.run_id) else "abandoned")

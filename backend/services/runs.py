@@ -23,6 +23,7 @@ from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, epis
 from askloop.backend.models import Run
 from askloop.backend.schemas import ArmRunCreate, EpisodeCreate, HouseholdRunCreate, RunProgress, RunPublic
 from askloop.backend.services import run_store
+from askloop.backend.services.results import results_of_episodes
 from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
 
 NOT_OVER_REST = {
@@ -170,7 +171,8 @@ def cancel(session: Session, run_id: str) -> Run:
 
 
 def results(session: Session, run_id: str) -> dict[str, Any]:
-    """The run's success counts over its played episodes: overall, per seed (mean and std across seeds)."""
+    """The run's counts over its played episodes (overall, per seed, mean and std across seeds), and the paper's
+    ``tables`` over them (``results.results_of_episodes``: success per task type, lengths, Multiround reward, arm)."""
     items = run_store.played_items(session, run_id)
     played = [item for item in items if item.status == "done"]
     per_seed = []
@@ -199,4 +201,7 @@ def results(session: Session, run_id: str) -> dict[str, Any]:
         "questions_per_episode": mean([float(item.questions) for item in played]),
         "per_seed": per_seed,
         "episode_ids": [item.episode_id for item in played],
+        "tables": results_of_episodes(
+            session, [item.episode_id for item in played if item.episode_id is not None]
+        ).model_dump(mode="json"),
     }

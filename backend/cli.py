@@ -17,12 +17,9 @@ from askloop.backend.core.config import get_settings
 from askloop.sim.household.layout import TASK_TYPES
 
 if TYPE_CHECKING:
-    from sqlalchemy.orm import Session
+    import httpx
 
-    from askloop.agents import Agent
-    from askloop.backend.models import Episode
-    from askloop.backend.schemas import StepResult
-    from askloop.backend.services.episodes import EpisodeService
+    from askloop.backend.services.results import Results
     from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
 
 
@@ -97,23 +94,6 @@ def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
     return requests
 
 
-class StoredEpisode:
-    """An episode of the ``EpisodeService`` as the rollout loop's ``Episode``: every turn is stored, with the
-    ``agent``'s model calls behind it."""
-
-    def __init__(
-        self, service: EpisodeService, session: Session, episode: Episode, info: dict[str, Any], agent: Agent
-    ) -> None:
-        self.service, self.session, self.id, self.agent = service, session, episode.id, agent
-        self.observation = episode.observation
-        self.admissible_commands: list[str] = info.get("admissible_commands", [])
-
-    def step(self, text: str) -> StepResult:
-        from askloop.agents import calls_behind_last_turn
-
-        return self.service.step(self.session, self.id, text, llm_calls=calls_behind_last_turn(self.agent))
-
-
 def run_episodes(
     *,
     agent_name: str,
@@ -130,6 +110,7 @@ def run_episodes(
     from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.schemas import EpisodeCreate
     from askloop.backend.services.episodes import EpisodeService
+    from askloop.backend.services.run_worker import PlayedEpisode
 
     adapter = TypeAdapter(EpisodeCreate)
     bodies = [adapter.validate_python({**body, "agent": agent_name}) for body in requests]
@@ -152,7 +133,7 @@ def run_episodes(
             agent = make_agent(agent_name, **config)
             episode, info = service.create(session, request.model_copy(update={"agent_config": recorded_config(agent)}))
             ids.append(episode.id)
-            played.append(rollout(agent, StoredEpisode(service, session, episode, info, agent)))
+            played.append(rollout(agent, PlayedEpisode(service, session, episode.id, episode.observation, info, agent)))
     engine.dispose()
     return EvalSummary(
         agent=agent_name,
@@ -195,6 +176,11 @@ def _eval(args: argparse.Namespace) -> int:
             options["task_types"] = args.task_type
     else:
         options.update(task=args.task, params=dict(args.param or []))
+    if args.server:
+        return _eval_on_server(args, options)
+    if args.seeds:
+        print("askloop eval: --seeds needs --server (a run's agent seeds)", file=sys.stderr)
+        return 2
     try:
         check_plays(args.agent, args.env)
         if args.alfworld_games:
@@ -216,6 +202,219 @@ def _eval(args: argparse.Namespace) -> int:
         return 2
     print(summary.line())
     print(summary.stored())
+    return 0
+
+
+def _server_client(args: argparse.Namespace) -> httpx.Client:
+    import os
+
+    import httpx
+
+    token = args.token or os.environ.get("ASKLOOP_TOKEN") or ""
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    return httpx.Client(base_url=args.server.rstrip("/"), headers=headers, timeout=30)
+
+
+def _refusal(response: httpx.Response) -> str:
+    try:
+        return str(response.json()["detail"])
+    except (ValueError, KeyError, TypeError):
+        return f"HTTP {response.status_code}: {response.text[:200]}"
+
+
+def _eval_on_server(args: argparse.Namespace, options: dict[str, Any]) -> int:
+    """Start a run on the server (``POST /api/runs``), show its progress, and print its summary."""
+    import time
+
+    import httpx
+    from tqdm import tqdm
+
+    if args.alfworld_games:
+        print(
+            "askloop eval: --alfworld-games plays locally; a server never reads files a caller names", file=sys.stderr
+        )
+        return 2
+    body = {
+        **options,
+        "agent": {"name": args.agent, **dict(args.agent_option or [])},
+        "rooms": list(range(args.seed, args.seed + args.episodes)),
+        "seeds": args.seeds or [0],
+    }
+    try:
+        with _server_client(args) as client:
+            created = client.post("/api/runs", json=body)
+            if created.status_code != 202:
+                print(f"askloop eval: the server refused the run: {_refusal(created)}", file=sys.stderr)
+                return 2
+            run_id, total = created.json()["id"], created.json()["episodes"]
+            with tqdm(total=total, desc=f"run {run_id}", disable=args.quiet, file=sys.stderr) as bar:
+                while True:
+                    run = client.get(f"/api/runs/{run_id}").raise_for_status().json()
+                    finished = run["progress"]["done"] + run["progress"]["failed"]
+                    bar.update(finished - bar.n)
+                    if run["status"] not in ("queued", "running"):
+                        break
+                    time.sleep(0.5)
+    except httpx.HTTPError as error:
+        print(f"askloop eval: {args.server}: {error}", file=sys.stderr)
+        return 1
+    results = run["results"] or {}
+    if results.get("episodes"):
+        print(_summary(args.agent, args.env, results).line())
+    print(f"run {run_id} {run['status']}{': ' + run['error'] if run['error'] else ''} (GET /api/runs/{run_id})")
+    return 0 if run["status"] == "done" else 1
+
+
+def _summary(agent: str, env: str, results: dict[str, Any]) -> EvalSummary:
+    return EvalSummary(
+        agent=agent,
+        env=env,
+        episodes=results["episodes"],
+        successes=results["successes"],
+        mean_length=results["mean_length"],
+        actions_per_episode=results["actions_per_episode"],
+        questions_per_episode=results["questions_per_episode"],
+        mean_reward=results["mean_reward"],
+        episode_ids=results["episode_ids"],
+    )
+
+
+REPORT_COLUMNS = (
+    "run",
+    "agent",
+    "world",
+    "episodes",
+    "success",
+    "success (mean ± std over seeds)",
+    "reward",
+    "length",
+    "actions",
+    "questions",
+)
+
+
+def _report_row(run: dict[str, Any]) -> list[str]:
+    results, episode = run["results"], run["episode"]
+    world = "/".join(str(episode[key]) for key in ("env", "variant", "split", "task") if key in episode)
+
+    def number(value: float | None, digits: int = 2) -> str:
+        return "" if value is None else f"{value:.{digits}f}"
+
+    spread = (
+        f"{100 * results['success_rate_mean']:.1f} ± {100 * results['success_rate_std']:.1f}%"
+        if results["success_rate_mean"] is not None
+        else ""
+    )
+    return [
+        run["id"],
+        run["agent"].get("name", ""),
+        world,
+        str(results["episodes"]),
+        f"{results['successes']}/{results['episodes']}",
+        spread,
+        number(results["mean_reward"]),
+        number(results["mean_length"], 1),
+        number(results["actions_per_episode"], 1),
+        number(results["questions_per_episode"], 1),
+    ]
+
+
+def _read_runs(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[tuple[str, Results]]]:
+    """Each run as ``GET /api/runs/{id}`` gives it, with its results so far, and the paper's tables: over all the
+    runs' episodes at once from the database, or each run's from ``--server``."""
+    from askloop.backend.services.results import Results
+
+    if args.server:
+        with _server_client(args) as client:
+            runs = []
+            for run_id in args.run_ids:
+                response = client.get(f"/api/runs/{run_id}")
+                if response.status_code != 200:
+                    raise ValueError(f"run {run_id}: {_refusal(response)}")
+                run = response.json()
+                run["results"] = client.get(f"/api/runs/{run_id}/results").raise_for_status().json()
+                runs.append(run)
+        return runs, [(f"run {run['id']}", Results.model_validate(run["results"]["tables"])) for run in runs]
+    from askloop.backend.core.db import make_engine, make_session_factory
+    from askloop.backend.services import runs as run_service
+    from askloop.backend.services.results import results_of_episodes
+
+    engine = make_engine(get_settings().database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            found = []
+            for run_id in args.run_ids:
+                try:
+                    public = run_service.public(session, run_service.get(session, run_id))
+                except run_service.RunNotFoundError as error:
+                    raise ValueError(str(error)) from None
+                found.append({**public.model_dump(mode="json"), "results": run_service.results(session, run_id)})
+            episodes = [episode for run in found for episode in run["results"]["episode_ids"]]
+            title = f"run{'s' if len(found) > 1 else ''} {', '.join(args.run_ids)}"
+            return found, [(title, results_of_episodes(session, episodes))]
+    finally:
+        engine.dispose()
+
+
+def _report(args: argparse.Namespace) -> int:
+    """A summary row per run, then the paper's tables (Markdown); ``--csv`` writes those tables, ``--png`` their charts."""
+    import httpx
+
+    from askloop.backend.services.results import charts, to_csv, to_markdown
+
+    try:
+        runs, tables = _read_runs(args)
+    except (ValueError, httpx.HTTPError) as error:
+        print(f"askloop report: {error}", file=sys.stderr)
+        return 2
+    print("| " + " | ".join(REPORT_COLUMNS) + " |")
+    print("|" + "---|" * len(REPORT_COLUMNS))
+    for run in runs:
+        print("| " + " | ".join(_report_row(run)) + " |")
+    for title, results in tables:
+        print(f"\n## {title}\n\n{to_markdown(results)}")
+    if args.csv:
+        written = [to_csv(results).splitlines() for _, results in tables]
+        Path(args.csv).write_text("\n".join(written[0][:1] + [row for rows in written for row in rows[1:]]) + "\n")
+    if args.png:
+        directory = Path(args.png)
+        directory.mkdir(parents=True, exist_ok=True)
+        for title, results in tables:
+            prefix = "" if len(tables) == 1 else title.removeprefix("run ") + "-"
+            for name, png in charts(results).items():
+                (directory / f"{prefix}{name}").write_bytes(png)
+    return 0
+
+
+def _worker(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from askloop.backend.core.db import make_engine, make_session_factory
+    from askloop.backend.core.migrate import upgrade_database
+    from askloop.backend.services.episodes import EpisodeService
+    from askloop.backend.services.run_worker import RunWorker
+
+    settings = get_settings()
+    upgrade_database(settings.database_url)
+    engine = make_engine(settings.database_url)
+    worker = RunWorker(
+        make_session_factory(engine),
+        EpisodeService(idle_s=settings.idle_episode_s),
+        concurrency=args.concurrency or settings.run_concurrency or 1,
+        lease_s=settings.run_lease_s,
+    )
+    print(f"askloop worker {worker.name}: playing up to {worker.concurrency} episodes at once", flush=True)
+    if args.until_idle:
+        worker.serve(until_idle=True)
+    else:
+        stopping = threading.Event()
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(signum, lambda *_: stopping.set())
+        worker.start()
+        stopping.wait()
+    worker.stop()
+    engine.dispose()
     return 0
 
 
@@ -365,7 +564,27 @@ def parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--task", default="task1", choices=["task1", "task2", "task3"], help="arm task")
     evaluate.add_argument("--param", action="append", type=_param, help="arm task parameter, e.g. x=4")
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_server_options(evaluate, "start the run on this askloop server (POST /api/runs) instead of in-process")
+    evaluate.add_argument(
+        "--seeds", type=_seed_list, help="with --server: the agent's seeds, e.g. 0,1,2 (each room is played per seed)"
+    )
     evaluate.set_defaults(run=_eval)
+
+    report = commands.add_parser(
+        "report", help="the results of evaluation runs: the paper's tables as Markdown (and CSV, PNG charts)"
+    )
+    report.add_argument("run_ids", nargs="+", metavar="RUN_ID")
+    report.add_argument("--csv", metavar="FILE", help="also write the paper's tables as CSV")
+    report.add_argument(
+        "--png", metavar="DIR", help="also draw the paper's charts (success.png, multiround.png, arm.png)"
+    )
+    _add_server_options(report, "read the runs from this askloop server instead of the database")
+    report.set_defaults(run=_report)
+
+    worker = commands.add_parser("worker", help="play the episodes of evaluation runs stored in the database")
+    worker.add_argument("--concurrency", type=_count, help="episodes at once (default ASKLOOP_RUN_CONCURRENCY)")
+    worker.add_argument("--until-idle", action="store_true", help="exit when no run has episodes left to play")
+    worker.set_defaults(run=_worker)
 
     dataset = commands.add_parser("dataset", help="write noisy expert trajectories and the ABA-FT datasets D_QA, D_pi")
     dataset.add_argument("--out", required=True, help="directory for trajectories.jsonl, d_qa.jsonl, d_pi.jsonl")
@@ -398,6 +617,15 @@ def parser() -> argparse.ArgumentParser:
         exporting.add_argument(f"--{name.replace('_', '-')}", dest=name, help=filter_field.description)
     exporting.set_defaults(run=_export)
     return root
+
+
+def _add_server_options(command: argparse.ArgumentParser, server_help: str) -> None:
+    command.add_argument("--server", metavar="URL", help=server_help)
+    command.add_argument("--token", help="the server's researcher token (default: ASKLOOP_TOKEN)")
+
+
+def _seed_list(text: str) -> list[int]:
+    return [_seed(part.strip()) for part in text.split(",")]
 
 
 def _probability(text: str) -> float:

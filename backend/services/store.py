@@ -168,6 +168,17 @@ def append_turn(
     return True
 
 
+def close_episode(session: Session, episode_id: int, outcome: str) -> bool:
+    """Finish a running episode without a last turn (``abandoned`` by a worker that died, ``cancelled``)."""
+    result = session.execute(
+        update(Episode)
+        .where(Episode.id == episode_id, Episode.status == "running")
+        .values(status="finished", outcome=outcome, ended_at=utcnow())
+    )
+    session.commit()
+    return bool(result.rowcount)  # type: ignore[attr-defined]
+
+
 def episode_state(session: Session, episode_id: int) -> tuple[str, str | None] | None:
     """The episode's status and outcome, or None if there is no such episode."""
     row = session.execute(select(Episode.status, Episode.outcome).where(Episode.id == episode_id)).one_or_none()
@@ -211,10 +222,19 @@ def read_stored(
 
 
 def page_episodes(
-    session: Session, *, env: str | None, status: str | None, agent: str | None = None, limit: int, offset: int
+    session: Session,
+    *,
+    env: str | None,
+    status: str | None,
+    agent: str | None = None,
+    run_id: str | None = None,
+    limit: int,
+    offset: int,
 ) -> tuple[list[Episode], int]:
     """A page of episodes, newest first, and how many match."""
     query = select(Episode)
+    if run_id is not None:
+        query = query.where(Episode.run_id == run_id)
     if env:
         query = query.where(Episode.env == env)
     if status:

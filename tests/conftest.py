@@ -13,6 +13,7 @@ from sqlalchemy import create_engine, text
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
+from askloop.backend.models import Base
 from tests.auth import RESEARCHER_HEADERS
 
 POSTGRES_SERVER = os.environ.get("ASKLOOP_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432")
@@ -42,10 +43,16 @@ def database_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str]:
         yield url
         return
     url = request.getfixturevalue("postgres_url")
+    empty_postgres(url)  # also of what a test that used ``postgres_url`` directly left behind
     yield url
+
+
+def empty_postgres(url: str) -> None:
+    """Remove every row of every table the models know, and restart their ids."""
+    tables = ", ".join(f'"{table.name}"' for table in Base.metadata.sorted_tables)
     engine = create_engine(url)
     with engine.begin() as connection:
-        connection.execute(text("TRUNCATE turns, episodes, runs RESTART IDENTITY CASCADE"))
+        connection.execute(text(f"TRUNCATE {tables} RESTART IDENTITY CASCADE"))
     engine.dispose()
 
 

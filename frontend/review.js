@@ -4,7 +4,7 @@
 // Routes: #/episodes?<filters>, #/episodes/<id>, #/volunteers.
 const $ = (selector) => document.querySelector(selector);
 const SECTIONS = ["#sign-in", "#episodes", "#episode", "#volunteers"];
-const FILTERS = ["env", "variant", "split", "agent", "answerer", "outcome", "volunteer", "date_from", "date_to", "text"];
+const FILTERS = ["env", "variant", "split", "agent", "answerer", "outcome", "run", "volunteer", "date_from", "date_to", "text"];
 const PAGE_SIZE = 50;
 // Routes other parts of askloop add; the page asks the server's OpenAPI document which it has.
 const OPTIONAL = {

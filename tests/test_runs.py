@@ -127,6 +127,8 @@ def test_runs_of_aba_and_react_finish_over_rest_store_every_turn_and_never_show_
         assert [entry["seed"] for entry in results["per_seed"]] == seeds
         listed = client.get("/api/episodes", params={"run": run_id}).json()
         assert sorted(e["id"] for e in listed["items"]) == sorted(results["episode_ids"]) and listed["total"] == total
+        reviewed = client.get("/api/review/episodes", params={"run": run_id, "limit": 100}).json()
+        assert sorted(e["id"] for e in reviewed["items"]) == sorted(results["episode_ids"])  # the review's filter too
         for episode_id in results["episode_ids"]:
             episode = client.get(f"/api/episodes/{episode_id}").json()
             assert episode["run_id"] == run_id and episode["agent"] == agent

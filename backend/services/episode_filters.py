@@ -74,6 +74,7 @@ class EpisodeFilters(BaseModel):
     outcome: Literal["won", "lost", "truncated", "running"] | None = Field(
         None, description="How the episode ended, or ``running`` for one that has not."
     )
+    run: Name | None = Field(None, description="The evaluation run it was played in (its id).")
     volunteer: Name | None = Field(None, description="A volunteer who answered one of its questions (anonymous id).")
     date_from: date | None = Field(None, description="Created on this day (UTC) or later.")
     date_to: date | None = Field(None, description="Created on this day (UTC) or earlier.")
@@ -99,6 +100,7 @@ def apply(statement: Statement, filters: EpisodeFilters) -> Statement:
         (Episode.env, filters.env),
         (Episode.agent, filters.agent),
         (Episode.answerer, filters.answerer),
+        (Episode.run_id, filters.run),
         (config_field("split"), filters.split),
     ):
         if value is not None:

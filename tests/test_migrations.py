@@ -29,3 +29,26 @@ def test_migrated_database_matches_the_models(database_url: str) -> None:
     finally:
         engine.dispose()
     assert differences == []
+
+
+def test_the_review_s_per_database_indexes_survive_every_later_migration(database_url: str) -> None:
+    """SQLite's batch mode recreates a table it alters and drops what it cannot reflect: the expression indexes
+    and the search triggers must still be there at the head."""
+    engine = create_engine(database_url)
+    try:
+        with engine.connect() as connection:
+            expected = set(PER_DATABASE_INDEXES)
+            if engine.dialect.name == "sqlite":
+                expected = {name for name in expected if not name.endswith("_trigram")}  # FTS5 searches there
+                names = connection.exec_driver_sql("SELECT name FROM sqlite_master WHERE type = 'index'").scalars()
+                triggers = connection.exec_driver_sql("SELECT name FROM sqlite_master WHERE type = 'trigger'")
+                assert {row[0] for row in triggers} >= {
+                    "turns_search_insert",
+                    "turns_search_delete",
+                    "turns_search_update",
+                }
+            else:
+                names = connection.exec_driver_sql("SELECT indexname FROM pg_indexes").scalars()
+            assert expected <= set(names)
+    finally:
+        engine.dispose()

@@ -1,14 +1,14 @@
 """Review: volunteers can be paused; researchers' judgements of answers; the log of erasures done on request.
 
-Revision ID: 0009
-Revises: 0003
+Revision ID: 0008
+Revises: 0007
 Create Date: 2026-12-15
 """
 
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0009"
+revision = "0008"
 down_revision = "0007"
 branch_labels = None
 depends_on = None

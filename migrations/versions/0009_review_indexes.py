@@ -6,16 +6,19 @@ expressions ``askloop.backend.services.episode_filters`` reads the variant, task
 every turn's text and reply: on SQLite an FTS5 table kept by triggers, on PostgreSQL ``pg_trgm``
 GIN indexes. These last two kinds are per database and so not in the models.
 
-Revision ID: 0008
-Revises: 0009
+Keep this migration after every one that alters ``episodes`` or ``turns``: SQLite's batch mode
+recreates a table it alters, and drops what it cannot reflect (expression indexes, triggers).
+
+Revision ID: 0009
+Revises: 0008
 Create Date: 2026-12-15
 """
 
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0008"
-down_revision = "0009"
+revision = "0009"
+down_revision = "0008"
 branch_labels = None
 depends_on = None
 

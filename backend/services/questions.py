@@ -20,6 +20,7 @@ import itertools
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -94,6 +95,8 @@ class QuestionDesk:
         self._backlog = False
         """The last round left questions nobody here could take: new ones queue behind them, for the rounds."""
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._next_round = 0.0
+        """When the routing loop next runs a round unless woken (``time.monotonic``)."""
         self._sending: set[asyncio.Task[None]] = set()
         self._wake = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
@@ -130,6 +133,7 @@ class QuestionDesk:
                     except Exception:
                         log.exception("question desk: a routing round failed")
                         nap = 1.0
+                    self._next_round = time.monotonic() + nap
                     try:  # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow the cancellation that stops us
                         async with asyncio.timeout(nap):
                             await self._wake.wait()
@@ -311,6 +315,9 @@ class QuestionDesk:
         if offers:
             assert question is not None
             self._push_soon(self._messages(session, offers, [question]))
+            deadline = min([offers[0].lease_until] + ([question.model_after] if question.model_after else []))
+            if time.monotonic() + (deadline - utcnow()).total_seconds() < self._next_round and self._loop is not None:
+                self._loop.call_soon_threadsafe(self.poke)  # the routing loop must wake for this lease or timeout
         self.announce(pending.episode_id, asked=not offers)
 
     def announce(self, episode_id: int, *, asked: bool) -> None:

@@ -88,12 +88,13 @@ async def _ask(client: httpx.AsyncClient, episode_id: int | str, timings: Timing
 
 async def _volunteer_latencies(asked_through: str, volunteers_on: str) -> Timings:
     timings = Timings()
-    limits = httpx.Limits(max_connections=EPISODES + 5)
+    # Idle connections dropped before the server's 5 s keep-alive ends: reusing one it is closing is a read error.
+    limits = httpx.Limits(max_connections=EPISODES + 5, keepalive_expiry=2)
     async with (
         httpx.AsyncClient(
             base_url=asked_through, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S + 10, limits=limits
         ) as evaluator,
-        httpx.AsyncClient(base_url=volunteers_on, timeout=TIMEOUT_S) as joining,
+        httpx.AsyncClient(base_url=volunteers_on, timeout=TIMEOUT_S, limits=limits) as joining,
     ):
         ws_base = volunteers_on.replace("http", "ws")
         sockets = []

@@ -19,6 +19,7 @@ from askloop.sim.household.layout import TASK_TYPES
 if TYPE_CHECKING:
     from sqlalchemy.orm import Session
 
+    from askloop.agents import Agent
     from askloop.backend.models import Episode
     from askloop.backend.schemas import StepResult
     from askloop.backend.services.episodes import EpisodeService
@@ -97,15 +98,20 @@ def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
 
 
 class StoredEpisode:
-    """An episode of the ``EpisodeService`` as the rollout loop's ``Episode``: every turn is stored."""
+    """An episode of the ``EpisodeService`` as the rollout loop's ``Episode``: every turn is stored, with the
+    ``agent``'s model calls behind it."""
 
-    def __init__(self, service: EpisodeService, session: Session, episode: Episode, info: dict[str, Any]) -> None:
-        self.service, self.session, self.id = service, session, episode.id
+    def __init__(
+        self, service: EpisodeService, session: Session, episode: Episode, info: dict[str, Any], agent: Agent
+    ) -> None:
+        self.service, self.session, self.id, self.agent = service, session, episode.id, agent
         self.observation = episode.observation
         self.admissible_commands: list[str] = info.get("admissible_commands", [])
 
     def step(self, text: str) -> StepResult:
-        return self.service.step(self.session, self.id, text)
+        from askloop.agents import calls_behind_last_turn
+
+        return self.service.step(self.session, self.id, text, llm_calls=calls_behind_last_turn(self.agent))
 
 
 def run_episodes(
@@ -119,7 +125,7 @@ def run_episodes(
     """Run one episode of ``agent_name`` per request body and store them; returns the summary."""
     from tqdm import tqdm
 
-    from askloop.agents import check_plays, make_agent, rollout
+    from askloop.agents import check_plays, make_agent, recorded_config, rollout
     from askloop.backend.core.db import make_engine, make_session_factory
     from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.schemas import EpisodeCreate
@@ -143,9 +149,10 @@ def run_episodes(
         for request, config in tqdm(
             list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress, file=sys.stderr
         ):
-            episode, info = service.create(session, request)
+            agent = make_agent(agent_name, **config)
+            episode, info = service.create(session, request.model_copy(update={"agent_config": recorded_config(agent)}))
             ids.append(episode.id)
-            played.append(rollout(make_agent(agent_name, **config), StoredEpisode(service, session, episode, info)))
+            played.append(rollout(agent, StoredEpisode(service, session, episode, info, agent)))
     engine.dispose()
     return EvalSummary(
         agent=agent_name,
@@ -243,6 +250,30 @@ def _audit(args: argparse.Namespace) -> int:
     from askloop.sim.household.audit import audit
 
     print(audit(rooms=args.rooms, questions=args.questions, seed=args.seed).line())
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from askloop.backend.core.db import make_engine
+    from askloop.backend.services.episode_filters import EpisodeFilters
+    from askloop.backend.services.exports import ExportError, export
+
+    given = {name: getattr(args, name) for name in EpisodeFilters.model_fields if getattr(args, name) is not None}
+    try:
+        filters = EpisodeFilters.model_validate(given)
+    except ValidationError as error:
+        print(f"askloop export: {one_line(error)}", file=sys.stderr)
+        return 2
+    engine = make_engine(get_settings().database_url)
+    try:
+        for chunk in export(engine, args.table, args.format, filters):
+            sys.stdout.buffer.write(chunk)
+        sys.stdout.buffer.flush()
+    except ExportError as error:
+        print(f"askloop export: {error}", file=sys.stderr)
+        return 2
+    finally:
+        engine.dispose()
     return 0
 
 
@@ -354,6 +385,18 @@ def parser() -> argparse.ArgumentParser:
     audit.add_argument("--questions", type=_count, default=5)
     audit.add_argument("--seed", type=_seed, default=0)
     audit.set_defaults(run=_audit)
+
+    from askloop.backend.services.episode_filters import EpisodeFilters
+    from askloop.backend.services.exports import TABLES
+
+    exporting = commands.add_parser(
+        "export", help="write the rows of a table for the episodes the filters select to stdout (JSONL or CSV)"
+    )
+    exporting.add_argument("--table", required=True, choices=TABLES, help="aba-ft: the ABA-FT records (JSONL)")
+    exporting.add_argument("--format", default="jsonl", choices=["jsonl", "csv"])
+    for name, filter_field in EpisodeFilters.model_fields.items():
+        exporting.add_argument(f"--{name.replace('_', '-')}", dest=name, help=filter_field.description)
+    exporting.set_defaults(run=_export)
     return root
 
 

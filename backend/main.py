@@ -17,11 +17,12 @@ from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from askloop.backend.api.deps import no_unknown_query_parameters
-from askloop.backend.api.routes import episodes, health, questions, volunteers
+from askloop.backend.api.routes import episodes, exports, health, judging, questions, volunteers
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
 from askloop.backend.services.episodes import (
+    AnswererFailedError,
     EpisodeFinishedError,
     EpisodeNotFoundError,
     EpisodeService,
@@ -59,6 +60,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(relay.router)
     app.include_router(questions.router)
     app.include_router(volunteers.router)
+    app.include_router(judging.router)
+    app.include_router(exports.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.mount("/", Pages(app.router.routes), name="frontend")
@@ -215,6 +218,10 @@ def _add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(EpisodeFinishedError)
     async def finished(_request: Request, error: EpisodeFinishedError) -> JSONResponse:
         return _error(409, str(error))
+
+    @app.exception_handler(AnswererFailedError)
+    async def answerer_failed(_request: Request, error: AnswererFailedError) -> JSONResponse:
+        return _error(502, str(error))
 
     @app.exception_handler(Exception)
     async def unexpected(_request: Request, error: Exception) -> JSONResponse:

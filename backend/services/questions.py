@@ -230,6 +230,7 @@ class QuestionDesk:
         """
         with self._picking:
             free = [v for v in self._links if v not in self._busy]
+        free = question_store.not_paused(session, free) if questions and free else []
         if not questions or not free:
             return [], bool(questions)
         before = {} if asked else question_store.previous_offers(session, [q.id for q in questions], free)

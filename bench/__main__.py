@@ -13,7 +13,9 @@ MODULES = [
     "bench.bench_live3d",
     "bench.bench_soak",
     "bench.bench_volunteers",
+    "bench.bench_runs",
     "bench.bench_export",
+    "bench.bench_review",
 ]
 
 

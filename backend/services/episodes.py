@@ -185,9 +185,9 @@ class EpisodeService:
             return len(self._live)
 
     def create(
-        self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate
+        self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate, *, run_id: str | None = None
     ) -> tuple[Episode, dict[str, Any]]:
-        """Build the world, store the episode, and return it with the first step's info."""
+        """Build the world, store the episode (as one of run ``run_id``'s), and return it with the first step's info."""
         self.evict_idle()
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
         conversation = _conversation(options)
@@ -211,6 +211,7 @@ class EpisodeService:
                 agent=options.agent,
                 agent_config=options.agent_config,
                 task_type=_task_type(env),
+                run_id=run_id,
             ),
         )
         with self._guard:
@@ -490,8 +491,11 @@ class EpisodeService:
         limit: int,
         offset: int,
         agent: str | None = None,
+        run_id: str | None = None,
     ) -> tuple[list[Episode], int]:
-        return store.page_episodes(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
+        return store.page_episodes(
+            session, env=env, status=status, agent=agent, run_id=run_id, limit=limit, offset=offset
+        )
 
 
 def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:

@@ -337,6 +337,7 @@ class EpisodeService:
             else None
         )
         try:
+            store.record_llm_calls(session, episode_id, index, llm_calls)  # committed with the question
             question_id = question_store.add_question(
                 session,
                 episode_id=episode_id,
@@ -344,7 +345,6 @@ class EpisodeService:
                 text=text,
                 briefing=outcome[4]["privileged"],
                 model_after=model_after,
-                llm_calls=store.llm_call_rows(episode_id, index, calls),
             )
         except BaseException:
             session.rollback()

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import secrets
-from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, cast
@@ -19,17 +18,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from askloop.backend.core import db
-from askloop.backend.models import (
-    Answer,
-    Episode,
-    LLMCall,
-    Offer,
-    Question,
-    Turn,
-    Volunteer,
-    VolunteerConnection,
-    utcnow,
-)
+from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer, VolunteerConnection, utcnow
 
 OFFER_ENDS = ("answered", "skipped", "expired", "disconnected")
 
@@ -202,16 +191,9 @@ def close_connection(session: Session, connection_id: int, volunteer_id: int) ->
 
 
 def add_question(
-    session: Session,
-    *,
-    episode_id: int,
-    index: int,
-    text: str,
-    briefing: str,
-    model_after: datetime | None,
-    llm_calls: Sequence[dict[str, Any]] = (),
+    session: Session, *, episode_id: int, index: int, text: str, briefing: str, model_after: datetime | None
 ) -> int:
-    """Commit a pending question, with the model calls that asked it (``store.llm_call_rows``), and return its id."""
+    """Commit a pending question and return its id."""
     row = {
         "episode_id": episode_id,
         "index": index,
@@ -221,13 +203,7 @@ def add_question(
         "model_after": model_after,
         "created_at": utcnow(),
     }
-
-    def write_question(connection: Connection) -> int:
-        if llm_calls:
-            connection.execute(insert(LLMCall), list(llm_calls))
-        return int(connection.execute(_ADD_QUESTION, row).scalar_one())
-
-    return db.write(session, write_question)
+    return db.write(session, lambda connection: connection.execute(_ADD_QUESTION, row).scalar_one())
 
 
 def pending_question_id(session: Session, episode_id: int) -> int | None:

@@ -25,7 +25,6 @@ from websockets.sync.client import connect as sync_connect
 from askloop.backend.core.migrate import upgrade_database
 from bench.bench_rest import postgres_database
 from bench.report import Figure
-from tests.auth import RESEARCHER_HEADERS
 from tests.serving import ROOT, free_port, running_server
 
 VOLUNTEERS = 100
@@ -40,8 +39,8 @@ TARGET = "p99 < 50 ms"
 class Timings:
     """Seconds, per episode: when its question was sent and when its answer was sent; the latencies so far."""
 
-    asked_at: dict[int | str, float] = field(default_factory=dict)
-    answered_at: dict[int | str, float] = field(default_factory=dict)
+    asked_at: dict[int, float] = field(default_factory=dict)
+    answered_at: dict[int, float] = field(default_factory=dict)
     to_volunteer: list[float] = field(default_factory=list)
     to_evaluator: list[float] = field(default_factory=list)
 
@@ -77,7 +76,7 @@ async def _answer_questions(socket: ClientConnection, timings: Timings) -> None:
         await socket.send(json.dumps({"type": "answer", "question_id": message["question_id"], "text": "Here."}))
 
 
-async def _ask(client: httpx.AsyncClient, episode_id: int | str, timings: Timings) -> None:
+async def _ask(client: httpx.AsyncClient, episode_id: int, timings: Timings) -> None:
     timings.asked_at[episode_id] = time.perf_counter()
     response = await client.post(
         f"/api/episodes/{episode_id}/steps", params={"wait": TIMEOUT_S}, json={"text": "ask: where is the mug?"}
@@ -88,18 +87,12 @@ async def _ask(client: httpx.AsyncClient, episode_id: int | str, timings: Timing
 
 async def _volunteer_latencies(asked_through: str, volunteers_on: str) -> Timings:
     timings = Timings()
-    # Idle connections dropped before the server's 5 s keep-alive ends: reusing one it is closing is a read error.
-    limits = httpx.Limits(max_connections=EPISODES + 5, keepalive_expiry=2)
+    limits = httpx.Limits(max_connections=EPISODES + 5)
     async with (
-        httpx.AsyncClient(
-            base_url=asked_through, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S + 10, limits=limits
-        ) as evaluator,
-        httpx.AsyncClient(base_url=volunteers_on, timeout=TIMEOUT_S, limits=limits) as joining,
+        httpx.AsyncClient(base_url=asked_through, timeout=TIMEOUT_S + 10, limits=limits) as evaluator,
+        httpx.AsyncClient(base_url=volunteers_on, timeout=TIMEOUT_S) as joining,
     ):
-        ws_base = volunteers_on.replace("http", "ws")
-        sockets = []
-        for _ in range(0, VOLUNTEERS, EPISODES):  # joined a batch at a time: the set-up is not what is measured
-            sockets += await asyncio.gather(*(_join(joining, ws_base) for _ in range(EPISODES)))
+        sockets = [await _join(joining, volunteers_on.replace("http", "ws")) for _ in range(VOLUNTEERS)]
         answering = [asyncio.create_task(_answer_questions(socket, timings)) for socket in sockets]
         try:
             episodes = []

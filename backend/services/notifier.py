@@ -1,6 +1,6 @@
 """Wake-ups between the parts of the server: "something changed about X, look again".
 
-A message is a topic (``question:7``, ``episode:3``, ``questions``), or several at once, and nothing else: whoever
+A message is a topic (``question:7``, ``episode:3``, ``questions``) and nothing else: whoever
 wakes reads what changed from the database, so a missed or doubled wake-up loses nothing and
 delivers nothing twice. ``LocalNotifier`` wakes waiters in this process; ``PostgresNotifier``
 carries the same topics between processes with PostgreSQL's LISTEN/NOTIFY.
@@ -38,19 +38,18 @@ class LocalNotifier:
     async def close(self) -> None:
         self._loop = None
 
-    def publish(self, *topics: str) -> None:
-        """Wake everyone subscribed to any of ``topics`` (in every process the notifier reaches)."""
-        self._wake_here(*topics)
+    def publish(self, topic: str) -> None:
+        """Wake everyone subscribed to ``topic`` (in every process the notifier reaches)."""
+        self._wake_here(topic)
 
-    def _wake_here(self, *topics: str) -> None:
+    def _wake_here(self, topic: str) -> None:
         loop = self._loop
         if loop is not None and not loop.is_closed():
-            loop.call_soon_threadsafe(self._deliver, *topics)
+            loop.call_soon_threadsafe(self._deliver, topic)
 
-    def _deliver(self, *topics: str) -> None:
-        for topic in topics:
-            for queue in self._waiters.get(topic, ()):
-                queue.put_nowait(topic)
+    def _deliver(self, topic: str) -> None:
+        for queue in self._waiters.get(topic, ()):
+            queue.put_nowait(topic)
 
     @asynccontextmanager
     async def subscribe(self, *topics: str) -> AsyncIterator[asyncio.Queue[str]]:
@@ -117,21 +116,19 @@ class PostgresNotifier(LocalNotifier):
                 self._sender = None
         await super().close()
 
-    def publish(self, *topics: str) -> None:
-        """Wake the subscribers here, and the other processes with one notification naming every topic."""
-        self._wake_here(*topics)
-        payload = " ".join((self._origin, *topics))
+    def publish(self, topic: str) -> None:
+        self._wake_here(topic)
         with self._sending:
             for attempt in (1, 2):
                 try:
                     if self._sender is None or self._sender.closed:
                         self._sender = psycopg.connect(self._conninfo, autocommit=True)
-                    self._sender.execute("SELECT pg_notify(%s, %s)", (CHANNEL, payload))
+                    self._sender.execute("SELECT pg_notify(%s, %s)", (CHANNEL, f"{self._origin} {topic}"))
                     return
                 except psycopg.OperationalError:
                     self._sender = None
                     if attempt == 2:
-                        log.exception("notifier: could not notify other processes of %s", " ".join(topics))
+                        log.exception("notifier: could not notify other processes of %s", topic)
 
     async def _listen(self) -> None:
         while not self._stopping:
@@ -144,9 +141,9 @@ class PostgresNotifier(LocalNotifier):
                     self._ready.set()
                     while not self._stopping:
                         async for notification in connection.notifies(timeout=LISTEN_CHECK_S):
-                            origin, *topics = notification.payload.split(" ")
+                            origin, _, topic = notification.payload.partition(" ")
                             if origin != self._origin:
-                                self._deliver(*topics)
+                                self._deliver(topic)
             except asyncio.CancelledError:
                 raise
             except Exception:

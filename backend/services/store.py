@@ -2,10 +2,9 @@
 
 The episode service (REST and the CLI) and the 3D hub both read and write through here. A turn
 that changes nothing else is one INSERT committed on its own (one round trip: no BEGIN, no
-COMMIT); a turn that also changes the episode (a reward, the end), comes with its model calls or
-claims a question writes them all in one transaction (``db.write``: on the session's connection,
-or SQLite's group commit). Turns may be written outside the caller's session, so reads refresh
-what they load.
+COMMIT); a turn that also changes the episode (a reward, the end) or comes with its model calls writes
+them all in one transaction.
+Turns are written outside the caller's session, so reads refresh what they load.
 """
 
 from __future__ import annotations
@@ -18,7 +17,6 @@ from typing import Any, Literal, Protocol, cast
 from sqlalchemy import Connection, Table, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
-from askloop.backend.core import db
 from askloop.backend.models import Episode, LLMCall, Turn, utcnow
 
 
@@ -136,9 +134,6 @@ def add_episode(session: Session, episode: Episode) -> Episode:
     return episode
 
 
-_INSERT_TURN = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table
-
-
 def append_turn(
     session: Session,
     turn: TurnRow,
@@ -153,32 +148,24 @@ def append_turn(
     False nothing is written and this returns False. ``llm_calls`` (``llm_call_rows``) are written with the turn.
     """
     row = vars(turn)
-    if claim is None and not turn.reward and outcome is None and not llm_calls:
-        with session.get_bind().engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-            connection.execute(_INSERT_TURN, [row])  # a list: no RETURNING of the new id
-        return True
-    changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward} if turn.reward else {}
-    if outcome is not None:
-        changes.update(status="finished", outcome=outcome, ended_at=turn.replied_at)
-
-    def write_turn(connection: Connection) -> None:
-        if claim is not None and not claim(connection):
-            raise _ClaimRefused
-        connection.execute(_INSERT_TURN, [row])
-        if llm_calls:
-            connection.execute(insert(cast(Table, LLMCall.__table__)), list(llm_calls))
-        if changes:
+    insert_turn = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table
+    engine = session.get_bind().engine
+    if claim is not None or turn.reward or outcome is not None or llm_calls:
+        changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward}
+        if outcome is not None:
+            changes.update(status="finished", outcome=outcome, ended_at=turn.replied_at)
+        with engine.connect() as connection, connection.begin() as transaction:
+            if claim is not None and not claim(connection):
+                transaction.rollback()
+                return False
+            connection.execute(insert_turn, [row])
+            if llm_calls:
+                connection.execute(insert(cast(Table, LLMCall.__table__)), list(llm_calls))
             connection.execute(update(Episode).where(Episode.id == turn.episode_id).values(**changes))
-
-    try:
-        db.write(session, write_turn)
-    except _ClaimRefused:
-        return False
+    else:
+        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+            connection.execute(insert_turn, [row])  # a list: no RETURNING of the new id
     return True
-
-
-class _ClaimRefused(Exception):
-    """The question was answered already: nothing of the turn is written."""
 
 
 def close_episode(session: Session, episode_id: int, outcome: str) -> bool:

@@ -84,14 +84,12 @@ async def step_episode(
     def take_turn() -> StepResult | PendingQuestion:
         with sessions() as session:
             result = episodes.take(session, episode_id, body.text, llm_calls=body.llm_calls)
-            if isinstance(result, PendingQuestion):
-                desk.asked(session, result)  # offered from this thread, without waiting for a routing round
-            else:
-                desk.announce(episode_id, asked=False)
+        desk.announce(episode_id, asked=isinstance(result, PendingQuestion))
         return result
 
     result = await run_in_threadpool(take_turn)
     if isinstance(result, PendingQuestion):
+        desk.poke()
         return await answer_or_pending(desk, result.question_id, wait)
     return Response(result.model_dump_json(), media_type="application/json")
 

@@ -9,9 +9,9 @@ from typing import Any
 
 import httpx
 import pytest
-from sqlalchemy import create_engine, text
 from websockets.sync.client import connect
 
+from tests.conftest import empty_postgres
 from tests.serving import running_server
 
 pytestmark = pytest.mark.postgres
@@ -19,11 +19,8 @@ pytestmark = pytest.mark.postgres
 
 @pytest.fixture
 def shared_database(postgres_url: str) -> Iterator[str]:
+    empty_postgres(postgres_url)  # a question another test left pending would be offered first
     yield postgres_url
-    engine = create_engine(postgres_url)
-    with engine.begin() as connection:
-        connection.execute(text("TRUNCATE turns, episodes, volunteers RESTART IDENTITY CASCADE"))
-    engine.dispose()
 
 
 def receive(socket: Any) -> dict[str, Any]:

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from askloop.backend.models import Episode
     from askloop.backend.schemas import StepResult
     from askloop.backend.services.episodes import EpisodeService
-    from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
+    from askloop.backend.worlds import WorldOptions
 
 
 @dataclass
@@ -161,7 +161,7 @@ def run_episodes(
 
 
 def _agent_config(
-    agent_name: str, body: HouseholdEpisodeCreate | ArmEpisodeCreate, agent_options: dict[str, Any]
+    agent_name: str, body: WorldOptions, agent_options: dict[str, Any]
 ) -> dict[str, Any]:
     """The agent's options: the episode's settings it takes (``env``, ``variant``, ...) and ``agent_options``."""
     from askloop.agents import episode_config

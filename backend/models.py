@@ -125,6 +125,9 @@ class VolunteerConnection(Base):
     disconnected_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
 
+_FALSE = text("false")
+
+
 class Question(Base):
     __tablename__ = "questions"
     __table_args__ = (UniqueConstraint("episode_id", "index", name="uq_question_episode_index"),)
@@ -145,6 +148,10 @@ class Question(Base):
     """The step result the evaluator receives, once answered."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     answered_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    kind: Mapped[str] = mapped_column(String(8), default="question", server_default="question")
+    """``question``; in the open world also ``look`` (the first observation, index -1) and ``action`` (to carry out)."""
+    sticky: Mapped[bool] = mapped_column(default=False, server_default=_FALSE)
+    """Offered only to the volunteer who holds the episode (``EpisodeHold``), once someone does: the open world."""
 
 
 _OPEN = text("ended IS NULL")
@@ -180,4 +187,42 @@ class Answer(Base):
     """From the question being offered to this volunteer (or asked, if it never was) to the answer."""
     late: Mapped[bool] = mapped_column(default=False)
     """Not delivered: the lease was not theirs (any more) or the question was already answered."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+# The open world (issue 7, item 7): one volunteer holds an episode for its whole life, carrying out
+# its actions; what they see may come with a photo.
+
+
+class EpisodeHold(Base):
+    __tablename__ = "episode_holds"
+    __table_args__ = (  # one holder per episode, one episode per holder
+        Index("uq_hold_open_episode", "episode_id", unique=True, sqlite_where=_OPEN, postgresql_where=_OPEN),
+        Index("uq_hold_open_volunteer", "volunteer_id", unique=True, sqlite_where=_OPEN, postgresql_where=_OPEN),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    episode_id: Mapped[int] = mapped_column(ForeignKey("episodes.id", ondelete="CASCADE"), index=True)
+    volunteer_id: Mapped[int] = mapped_column(ForeignKey("volunteers.id", ondelete="CASCADE"), index=True)
+    taken_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    left_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    """When the holder's connection closed; the episode goes back to others after the grace unless they come back."""
+    ended: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    """``finished`` (the episode ended) or ``disconnected``; None while held."""
+    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+
+class Photo(Base):
+    __tablename__ = "photos"
+    __table_args__ = (UniqueConstraint("episode_id", "index", name="uq_photo_episode_index"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    episode_id: Mapped[int] = mapped_column(ForeignKey("episodes.id", ondelete="CASCADE"), index=True)
+    index: Mapped[int] = mapped_column(Integer)
+    """The turn whose observation it goes with (-1: the first observation)."""
+    volunteer_id: Mapped[int] = mapped_column(ForeignKey("volunteers.id", ondelete="CASCADE"), index=True)
+    media_type: Mapped[str] = mapped_column(String(16))
+    """``image/jpeg`` or ``image/png``."""
+    size: Mapped[int] = mapped_column(Integer)
+    data: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)

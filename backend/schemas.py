@@ -74,6 +74,7 @@ class StepResult(BaseModel):
     truncated: bool
     won: bool
     admissible_commands: list[str] = []
+    photo: str | None = Field(None, description="Open world: where to read the photo sent with this observation.")
 
 
 class TurnPublic(BaseModel):
@@ -121,6 +122,7 @@ class EpisodeCreated(BaseModel):
     task: str
     observation: str
     admissible_commands: list[str] = []
+    photo: str | None = Field(None, description="Open world: where to read the photo sent with the first observation.")
 
 
 class EpisodePage(BaseModel):

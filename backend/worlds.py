@@ -15,6 +15,7 @@ from askloop import sim
 from askloop.backend.core.numbers import JsonInt
 from askloop.sim.core import Answerer, World
 from askloop.sim.household.layout import LayoutSpec, TaskType
+from askloop.sim.open_world import MAX_TASK
 from askloop.sim.registry import DEFAULT_MAX_TURNS, TurnLimit
 
 
@@ -63,9 +64,11 @@ class _Common(BaseModel):
         """The bare world (for viewers that replay an episode)."""
         return sim.make_world(self.env, **self.world_options())
 
-    def make_env(self, answerer: Answerer | None = None) -> TurnLimit:
-        """The world taking any turn, with the human model (or ``answerer``), truncated after ``max_steps``."""
-        return sim.make(self.env, max_turns=self.max_steps, answerer=answerer, **self.world_options())
+    def make_env(self, answerer: Answerer | None = None, **world: Any) -> TurnLimit:
+        """The world taking any turn, with the human model (or ``answerer``), truncated after ``max_steps``.
+
+        ``world``: options of the world that are not stored (the open world's observer)."""
+        return sim.make(self.env, max_turns=self.max_steps, answerer=answerer, **self.world_options(), **world)
 
 
 class GameFile(BaseModel):
@@ -127,15 +130,36 @@ class ArmEpisodeCreate(_Common):
         return self.settings()
 
 
-EpisodeCreate = Annotated[HouseholdEpisodeCreate | ArmEpisodeCreate, Field(discriminator="env")]
-ENV_MODELS: dict[str, type[HouseholdEpisodeCreate] | type[ArmEpisodeCreate]] = {
+class OpenEpisodeCreate(_Common):
+    """An open-world episode: a volunteer carries out the agent's actions in the real world and says what they see."""
+
+    env: Literal["open"]
+    task: str = Field(
+        min_length=1,
+        max_length=MAX_TASK,
+        pattern="^[^\x00]*$",
+        description='The instruction, as the person would give it: "I\'m leaving my office. Can you help me pack up?"',
+    )
+    answerer: Literal["volunteer"] = Field(
+        "volunteer", description="Always a volunteer: there is no model of the person."
+    )
+
+    def world_options(self) -> dict[str, Any]:
+        return {"task": self.task}
+
+    def public_settings(self) -> dict[str, Any]:
+        return self.settings()
+
+
+WorldOptions = HouseholdEpisodeCreate | ArmEpisodeCreate | OpenEpisodeCreate
+EpisodeCreate = Annotated[WorldOptions, Field(discriminator="env")]
+ENV_MODELS: dict[str, type[HouseholdEpisodeCreate] | type[ArmEpisodeCreate] | type[OpenEpisodeCreate]] = {
     "alfworld": HouseholdEpisodeCreate,
     "arm": ArmEpisodeCreate,
+    "open": OpenEpisodeCreate,
 }
 
 
-def options_for(
-    env: str, settings: dict[str, Any], answerer: str = "model"
-) -> HouseholdEpisodeCreate | ArmEpisodeCreate:
+def options_for(env: str, settings: dict[str, Any], answerer: str = "model") -> WorldOptions:
     """The options of a stored episode, to rebuild its world."""
     return ENV_MODELS[env].model_validate({"env": env, "answerer": answerer, **settings})

@@ -1,4 +1,5 @@
-"""The worlds: the household text world (``"alfworld"``) and the MuJoCo tabletop arm (``"arm"``).
+"""The worlds: the household text world (``"alfworld"``), the MuJoCo tabletop arm (``"arm"``) and the real
+world through a person (``"open"``).
 
 ``askloop.sim.make(env_id, **options)`` builds one (see ``registry``).
 """

@@ -85,3 +85,4 @@ def _load(target: Any) -> Any:
 
 register("alfworld", "askloop.sim.household.world:make_household_world", answerer="askloop.sim.household.human:answer")
 register("arm", "askloop.sim.arm.world:ArmWorld", answerer="askloop.sim.arm.human:answer")
+register("open", "askloop.sim.open_world:OpenWorld", answerer="askloop.sim.open_world:no_answerer")

@@ -260,6 +260,7 @@ def test_the_event_stream_pushes_every_turn_question_and_answer(client: TestClie
             "question_id": question_id,
             "index": 1,
             "text": "ask: where is the mug?",
+            "kind": "question",
         }
         with connected(client, volunteer) as socket:
             socket.receive_json()

@@ -20,17 +20,19 @@ from datetime import datetime, timedelta
 from functools import partial
 from typing import Any, Literal, Protocol, Self, TypeVar
 
+from pydantic import BaseModel
 from sqlalchemy import Connection
 from sqlalchemy.orm import Session
 
 from askloop import sim
 from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.models import Episode, utcnow
-from askloop.backend.schemas import StepResult
-from askloop.backend.services import question_store, store
+from askloop.backend.schemas import EpisodeCreated, StepResult
+from askloop.backend.services import open_store, question_store, store
 from askloop.backend.services.store import StoredEpisode, TurnRow
-from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, InvalidWorldError, options_for
+from askloop.backend.worlds import InvalidWorldError, OpenEpisodeCreate, WorldOptions, options_for
 from askloop.sim.core import Answerer, AskingEnv, replaying
+from askloop.sim.open_world import BRIEFING, Observer, OpenWorld, replaying_observations
 from askloop.sim.registry import TurnLimit
 
 log = logging.getLogger("askloop")
@@ -75,10 +77,20 @@ class Reply:
     text: str | None = None
     volunteer: str | None = None
     """The volunteer's anonymous id."""
+    photo: bool = False
+    """Open world: a photo comes with the observation (the claim stores it)."""
+    ending: bool | None = None
+    """Open world: the volunteer ends the episode with this reply, saying whether the task was done."""
 
 
-Claim = Callable[[Connection, StepResult], bool]
-"""Marks a question answered in the transaction that stores its turn; False if it was answered already."""
+Claim = Callable[[Connection, BaseModel], bool]
+"""Marks a question answered in the transaction that stores its turn (or first observation); False if it was
+answered already."""
+
+ENDINGS = {
+    True: "The volunteer ended the episode: the task is done.",
+    False: "The volunteer ended the episode: the task is not done.",
+}
 
 TurnOutcome = tuple[str, float, bool, bool, dict[str, Any]]
 
@@ -122,6 +134,32 @@ class _CaptureQuestion:
         return self.original(*self.asked)
 
 
+class _DeferringObserver:
+    """The open world's observer in the service: stored observations are replayed, and a new action is only noted;
+    its observation is the volunteer's, stored when it comes (as a question's answer is)."""
+
+    def __init__(self, stored: list[str] | None = None) -> None:
+        self.observe: Observer = replaying_observations(stored or [], self._defer)
+        self.posed = False
+
+    def __call__(self, action: str | None) -> str:
+        return self.observe(action)
+
+    def _defer(self, action: str | None) -> str:
+        self.posed = True
+        return ""
+
+    def take_posed(self) -> bool:
+        """Whether an observation was asked for since the last call."""
+        posed, self.posed = self.posed, False
+        return posed
+
+
+def _deferring_observer(env: TurnLimit) -> _DeferringObserver | None:
+    world = env.world
+    return world.observer if isinstance(world, OpenWorld) and isinstance(world.observer, _DeferringObserver) else None
+
+
 class EpisodeObserver(Protocol):
     """Something that follows live episodes, such as the 3D viewer of the arm.
 
@@ -142,7 +180,7 @@ class LiveEpisode:
     """A running episode in memory: its world (None until rebuilt from the database) and the lock its turns take."""
 
     env: TurnLimit | None = None
-    options: HouseholdEpisodeCreate | ArmEpisodeCreate | None = None
+    options: WorldOptions | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
     used: float = field(default_factory=time.monotonic)
     retired: bool = False
@@ -170,13 +208,14 @@ class EpisodeService:
         with self._guard:
             return len(self._live)
 
-    def create(
-        self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate
-    ) -> tuple[Episode, dict[str, Any]]:
-        """Build the world, store the episode, and return it with the first step's info."""
+    def create(self, session: Session, options: WorldOptions) -> tuple[Episode, dict[str, Any]]:
+        """Build the world, store the episode, and return it with the first step's info.
+
+        An open episode's first observation is a volunteer's: it is stored as a pending ``look`` (index -1).
+        """
         self.evict_idle()
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
-        env, observation, info = _start(options, seed)
+        env, observation, info = _start(options, seed, observer=_DeferringObserver())
         try:
             json.dumps(options.settings(), allow_nan=False)
         except ValueError:
@@ -194,6 +233,17 @@ class EpisodeService:
                 agent=options.agent,
             ),
         )
+        if (looking := _deferring_observer(env)) is not None and looking.take_posed():
+            question_store.add_question(
+                session,
+                episode_id=episode.id,
+                index=-1,
+                text="",
+                briefing=BRIEFING,
+                model_after=None,
+                kind="look",
+                sticky=True,
+            )
         with self._guard:
             self._live[episode.id] = LiveEpisode(env, options)
         self._notify(episode.id, lambda observer: observer.started(episode.id, env, options))
@@ -212,11 +262,45 @@ class EpisodeService:
 
     def answer(
         self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim
-    ) -> StepResult | None:
-        """Complete a pending question's turn with ``reply`` and commit it with ``claim``; None if it was answered already."""
+    ) -> StepResult | EpisodeCreated | None:
+        """Complete a pending question's turn with ``reply`` and commit it with ``claim``; None if it was answered already.
+
+        An open world's ``look`` becomes the episode's first observation (an ``EpisodeCreated``, no turn)."""
+        if question.kind == "look":
+            return self._answer_look(session, question, reply, claim)
         return self._locked_turn(
             session, question.episode_id, partial(self._answer_turn, session, question, reply, claim)
         )
+
+    def finish(self, session: Session, episode_id: int, outcome: str) -> None:
+        """End a running episode with ``outcome`` between turns (an open world's volunteer saying it is over).
+
+        Raises ``QuestionPendingError`` if a turn waits for its reply: that reply ends it instead."""
+        self._locked_turn(session, episode_id, partial(self._finish, session, episode_id, outcome))
+
+    def _finish(self, session: Session, episode_id: int, outcome: str, live: LiveEpisode) -> tuple[Any, dict[str, Any]]:
+        if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
+            raise QuestionPendingError(episode_id, waiting)
+        store.finish_episode(session, episode_id, outcome)
+        self._retire(episode_id, live)
+        self._notify(episode_id, lambda observer: observer.finished(episode_id))
+        return outcome, {}
+
+    def _answer_look(
+        self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim
+    ) -> EpisodeCreated | None:
+        episode = self.get(session, question.episode_id)
+        assert reply.text is not None
+        created = EpisodeCreated(
+            id=episode.id,
+            env=episode.env,
+            seed=episode.seed,
+            task=episode.task,
+            observation=reply.text,
+            photo=open_store.photo_url(episode.id, -1) if reply.photo else None,
+        )
+        stored = store.set_first_observation(session, episode.id, reply.text, claim=lambda c: claim(c, created))
+        return created if stored else None
 
     def _locked_turn(
         self, session: Session, episode_id: int, turn: Callable[[LiveEpisode], tuple[Any, dict[str, Any]]]
@@ -293,7 +377,9 @@ class EpisodeService:
             raise QuestionPendingError(episode_id, waiting)
         with _CaptureQuestion(live.env) as capture:
             outcome = live.env.step(text)
-        if capture.asked is None:  # not a question, or one the world refused itself
+        observing = _deferring_observer(live.env)
+        posed = observing is not None and observing.take_posed()  # an open world's action, for the volunteer
+        if capture.asked is None and not posed:  # not a question, or one the world refused itself
             return self._store_turn(session, episode_id, live, text, index, outcome, actor="env")
         timeout = getattr(live.options, "answer_timeout_s", None)
         model_after = (
@@ -309,6 +395,8 @@ class EpisodeService:
                 text=text,
                 briefing=outcome[4]["privileged"],
                 model_after=model_after,
+                kind="action" if posed else "question",
+                sticky=observing is not None,
             )
         except BaseException:
             session.rollback()
@@ -327,10 +415,15 @@ class EpisodeService:
                 raise _StaleWorld
             with _CaptureQuestion(live.env) as capture:
                 outcome = live.env.step(question.text)
+            if (observing := _deferring_observer(live.env)) is not None:
+                observing.take_posed()
             deferred = _DeferredAsk(question.index, outcome, capture.model)
         live.deferred = None
         text = reply.text if reply.text is not None else deferred.model()
         _, reward, terminated, truncated, info = deferred.outcome
+        info = {**info, "actor": "answerer"}  # the person's reply, to a question or (open world) an action
+        if reply.ending is not None:
+            reward, terminated, info = float(reply.ending), True, {**info, "won": reply.ending}
         answered = (text, reward, terminated, truncated, info)
         result, info = self._store_turn(
             session,
@@ -343,6 +436,7 @@ class EpisodeService:
             volunteer=reply.volunteer,
             claim=claim,
             asked_at=question.created_at,
+            photo=open_store.photo_url(question.episode_id, question.index) if reply.photo else None,
         )
         if result is None:  # answered elsewhere meanwhile: this world took a turn that is not stored
             self._retire(question.episode_id, live)
@@ -361,6 +455,7 @@ class EpisodeService:
         volunteer: str | None = None,
         claim: Claim | None = None,
         asked_at: datetime | None = None,
+        photo: str | None = None,
     ) -> tuple[Any, dict[str, Any]]:
         created = asked_at or utcnow()
         observation, reward, terminated, truncated, info = outcome
@@ -376,6 +471,7 @@ class EpisodeService:
             truncated=truncated,
             won=bool(info.get("won")),
             admissible_commands=info.get("admissible_commands", []),
+            photo=photo,
         )
         turn = TurnRow(
             episode_id=episode_id,
@@ -415,9 +511,7 @@ class EpisodeService:
                 live = self._live[episode_id] = LiveEpisode()
             return live
 
-    def _restore(
-        self, session: Session, episode_id: int
-    ) -> tuple[TurnLimit, HouseholdEpisodeCreate | ArmEpisodeCreate]:
+    def _restore(self, session: Session, episode_id: int) -> tuple[TurnLimit, WorldOptions]:
         """Rebuild a live world by replaying its stored turns (the stored answers, not asked again)."""
         stored = store.read_stored(session, episode_id)
         if stored is None:
@@ -426,7 +520,13 @@ class EpisodeService:
             raise EpisodeFinishedError(episode_id, stored.outcome)
         options = stored_options(stored)
         answers = [t.reply for t in stored.turns if t.kind == "ask" and t.actor != "env"]
-        env, _, _ = _start(options, stored.seed, answerer=replaying(answers, sim.spec(stored.env).default_answerer()))
+        seen = [stored.observation] + [t.reply for t in stored.turns if t.kind == "act"]
+        env, _, _ = _start(
+            options,
+            stored.seed,
+            answerer=replaying(answers, sim.spec(stored.env).default_answerer()),
+            observer=_DeferringObserver(seen),
+        )
         for turn in stored.turns:
             env.step(turn.text)
         return env, options
@@ -460,16 +560,17 @@ def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:
         return None
 
 
-def stored_options(stored: StoredEpisode) -> HouseholdEpisodeCreate | ArmEpisodeCreate:
+def stored_options(stored: StoredEpisode) -> WorldOptions:
     """The options a stored episode's world was built from."""
     return options_for(stored.env, stored.config, stored.answerer)
 
 
 def _start(
-    options: HouseholdEpisodeCreate | ArmEpisodeCreate, seed: int, answerer: Answerer | None = None
+    options: WorldOptions, seed: int, answerer: Answerer | None = None, observer: Observer | None = None
 ) -> tuple[TurnLimit, str, dict[str, Any]]:
+    """The world built and reset; an open world observes through ``observer``."""
     try:
-        env = options.make_env(answerer)
+        env = options.make_env(answerer, **({"observer": observer} if isinstance(options, OpenEpisodeCreate) else {}))
         observation, info = env.reset(seed=seed)
     except ValueError as error:
         raise InvalidWorldError(str(error)) from None

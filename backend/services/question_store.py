@@ -36,6 +36,10 @@ class QuestionRow:
     model_after: datetime | None
     result: dict[str, Any] | None
     created_at: datetime
+    kind: str = "question"
+    """``question``, or in the open world ``look`` or ``action``."""
+    sticky: bool = False
+    """Goes to the volunteer holding its episode (the open world)."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,8 @@ def _question(row: Question) -> QuestionRow:
         row.model_after,
         row.result,
         row.created_at,
+        row.kind,
+        row.sticky,
     )
 
 
@@ -127,9 +133,17 @@ def close_connection(session: Session, connection_id: int, volunteer_id: int) ->
 
 
 def add_question(
-    session: Session, *, episode_id: int, index: int, text: str, briefing: str, model_after: datetime | None
+    session: Session,
+    *,
+    episode_id: int,
+    index: int,
+    text: str,
+    briefing: str,
+    model_after: datetime | None,
+    kind: str = "question",
+    sticky: bool = False,
 ) -> int:
-    """Commit a pending question and return its id."""
+    """Commit a pending question (or an open world's look or action) and return its id."""
     question = Question(
         episode_id=episode_id,
         index=index,
@@ -138,6 +152,8 @@ def add_question(
         status="pending",
         model_after=model_after,
         created_at=utcnow(),
+        kind=kind,
+        sticky=sticky,
     )
     session.add(question)
     session.commit()

@@ -18,15 +18,22 @@ from datetime import UTC, datetime, timedelta
 from typing import Any, Protocol
 
 from anyio import to_thread
-from sqlalchemy import Connection
+from pydantic import BaseModel
+from sqlalchemy import Connection, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.websockets import WebSocketDisconnect
 
-from askloop.backend.models import utcnow
+from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import StepResult
-from askloop.backend.services import question_store
-from askloop.backend.services.episodes import EpisodeService, Reply
+from askloop.backend.services import open_store, question_store
+from askloop.backend.services.episodes import (
+    ENDINGS,
+    EpisodeFinishedError,
+    EpisodeService,
+    QuestionPendingError,
+    Reply,
+)
 from askloop.backend.services.notifier import LocalNotifier, next_wake
 from askloop.backend.services.question_store import OfferRow, QuestionRow
 
@@ -35,6 +42,8 @@ log = logging.getLogger("askloop")
 MAX_ANSWER = 2000
 DONT_KNOW = "I don't know."
 LONGEST_NAP_S = 30.0
+HELD_LEASE = timedelta(days=1)
+"""An open episode's holder keeps each of its items while connected: carrying out a step takes its time."""
 
 
 class QuestionNotFoundError(LookupError):
@@ -46,6 +55,36 @@ class VolunteerLink(Protocol):
     """A volunteer's open socket in this process."""
 
     async def send(self, message: dict[str, Any]) -> None: ...
+
+
+class Who(Protocol):
+    """A volunteer, connected or not."""
+
+    @property
+    def volunteer_id(self) -> int: ...
+
+    @property
+    def anonymous_id(self) -> str: ...
+
+
+@dataclass(frozen=True)
+class VolunteerRef:
+    """A volunteer known by their session, without a socket (an upload over HTTP)."""
+
+    volunteer_id: int
+    anonymous_id: str
+
+
+@dataclass(frozen=True)
+class Photo:
+    """A photo sent with what a volunteer sees, already checked (``open_store.check_photo``)."""
+
+    media_type: str
+    data: bytes
+
+
+ScopedView = Callable[[Session, QuestionRow, OfferRow], str | None]
+"""The URL of the view a question's holder may open while they hold it (the arm's 3D view), if it has one."""
 
 
 @dataclass(frozen=True)
@@ -70,8 +109,10 @@ class QuestionDesk:
         lease_s: float = 60.0,
         reconnect_s: float = 10.0,
         shared: bool = False,
+        scoped_view: ScopedView | None = None,
     ) -> None:
         """``shared``: other server processes may use the same database (PostgreSQL with its notifier)."""
+        self.scoped_view = scoped_view
         self.sessions = sessions
         self.episodes = episodes
         self.notifier = notifier
@@ -90,6 +131,7 @@ class QuestionDesk:
         if not self.shared:
             await self.in_session(question_store.close_all_connections)
         await self.in_session(question_store.leave_unconnected)
+        await self.in_session(open_store.leave_unconnected_holds)
         self._task = asyncio.create_task(self._run(), name="question-desk")
 
     async def close(self) -> None:
@@ -166,26 +208,45 @@ class QuestionDesk:
                 how = "expired" if held.left_at is None else "disconnected"
                 if question_store.end_offer(session, held.id, how):
                     pushes.append((held.volunteer_id, {"type": "withdrawn", "question_id": held.question_id}))
-        busy = {o.volunteer_id for o in question_store.open_offers(session)}
+        for episode_id, gone in open_store.end_lapsed_holds(session, now - self.grace):
+            pushes.append((gone, {"type": "released", "episode_id": episode_id}))
+        holders = open_store.holders(session)
+        offered = {o.volunteer_id for o in question_store.open_offers(session)}
+        busy = offered | set(holders.values())
         for question in question_store.questions_without_offer(session):
+            holder = holders.get(question.episode_id) if question.sticky else None
+            if holder is not None:  # the open world: only its holder, for as long as they hold it
+                if holder not in connected or holder in offered:
+                    continue
+                if push := self._offer(session, question, holder, HELD_LEASE):
+                    offered.add(holder)
+                    pushes.append(push)
+                continue
             free = [v for v in connected if v not in busy]
             if not free:
-                break
+                continue  # not break: a later question may be an open episode's, for its holder
             before = question_store.previous_offers(session, question.id, free)
             never = datetime.min.replace(tzinfo=UTC)
             free.sort(key=lambda v: (before.get(v, (0, never))[0], before.get(v, (0, never))[1] or never))
-            try:
-                offer = question_store.offer(session, question_id=question.id, volunteer_id=free[0], lease=self.lease)
-            except IntegrityError:  # another process offered it (or gave this volunteer one) first
-                session.rollback()
-                continue
-            busy.add(free[0])
-            pushes.append((free[0], self._question_message(session, question, offer)))
+            if push := self._offer(session, question, free[0], self.lease):
+                busy.add(free[0])
+                pushes.append(push)
         deadlines = [o.expires_at(self.grace) for o in question_store.open_offers(session)]
         if (model_time := question_store.next_model_time(session)) is not None:
             deadlines.append(model_time)
+        if (left := open_store.first_holder_left(session)) is not None:
+            deadlines.append(left + self.grace)
         nap = min([(d - utcnow()).total_seconds() for d in deadlines] + [LONGEST_NAP_S])
         return pushes, max(nap, 0.01)
+
+    def _offer(self, session: Session, question: QuestionRow, volunteer_id: int, lease: timedelta) -> Push | None:
+        """Offer the question to the volunteer; None if another process offered it (or gave them one) first."""
+        try:
+            offer = question_store.offer(session, question_id=question.id, volunteer_id=volunteer_id, lease=lease)
+        except IntegrityError:
+            session.rollback()
+            return None
+        return volunteer_id, self._question_message(session, question, offer)
 
     def _question_message(self, session: Session, question: QuestionRow, offer: OfferRow) -> dict[str, Any]:
         task, turns = question_store.dialogue(session, question.episode_id)
@@ -198,15 +259,31 @@ class QuestionDesk:
             "question": question.text,
             "briefing": question.briefing,
             "lease_until": offer.lease_until.isoformat(),
+            "kind": question.kind,
+            "open_world": question.sticky,
+            "view": self.scoped_view(session, question, offer) if self.scoped_view else None,
         }
 
     def _claim(
-        self, question: QuestionRow, offer: OfferRow | None, answer: dict[str, Any] | None
-    ) -> Callable[[Connection, StepResult], bool]:
-        def claim(connection: Connection, result: StepResult) -> bool:
-            return question_store.claim(
+        self, question: QuestionRow, offer: OfferRow | None, answer: dict[str, Any] | None, photo: Photo | None = None
+    ) -> Callable[[Connection, BaseModel], bool]:
+        def claim(connection: Connection, result: BaseModel) -> bool:
+            claimed = question_store.claim(
                 connection, question.id, result.model_dump(), offer_id=offer.id if offer else None, answer=answer
             )
+            if claimed and question.sticky and answer is not None:  # the open world: whoever answers holds it
+                volunteer_id = answer["volunteer_id"]
+                open_store.take_hold(connection, question.episode_id, volunteer_id)
+                if photo is not None:
+                    open_store.add_photo(
+                        connection,
+                        episode_id=question.episode_id,
+                        index=question.index,
+                        volunteer_id=volunteer_id,
+                        media_type=photo.media_type,
+                        data=photo.data,
+                    )
+            return claimed
 
         return claim
 
@@ -240,6 +317,8 @@ class QuestionDesk:
         held = await self.in_session(self._held_again, volunteer_id)
         if held is not None:
             await self._push([(volunteer_id, held)])
+        if (holding := await self.in_session(self._holding_again, volunteer_id)) is not None:
+            await self._push([(volunteer_id, holding)])
         self.poke()
         return connected
 
@@ -257,33 +336,39 @@ class QuestionDesk:
         if self._links.get(connected.volunteer_id) is connected:
             del self._links[connected.volunteer_id]
             await self.in_session(question_store.close_connection, connected.connection_id, connected.volunteer_id)
+            await self.in_session(open_store.leave_holds, connected.volunteer_id)
         else:  # replaced by a newer connection of the same session, which holds the lease now
             await self.in_session(question_store.close_connection_only, connected.connection_id)
         self.poke()
 
-    async def answer(self, connected: Connected, question_id: int, text: str) -> dict[str, Any]:
-        """Take a volunteer's answer: delivered if they hold the question's lease, else stored as late."""
+    async def answer(self, connected: Who, question_id: int, text: str, photo: Photo | None = None) -> dict[str, Any]:
+        """Take a volunteer's answer (or, in the open world, what they see, with a ``photo``): delivered if they hold the
+        question's lease, else stored as late (without the photo)."""
         text = text.strip()
         if not text:
             return {"type": "error", "detail": "the answer is empty"}
         if len(text) > MAX_ANSWER:
             return {"type": "error", "detail": f"the answer is over {MAX_ANSWER} characters; nothing was stored"}
-        outcome = await self.in_session(self._take_answer, connected, question_id, text)
+        outcome = await self.in_session(self._take_answer, connected, question_id, text, photo)
         self.poke()
         return outcome
 
-    def _take_answer(self, session: Session, connected: Connected, question_id: int, text: str) -> dict[str, Any]:
+    def _take_answer(
+        self, session: Session, connected: Who, question_id: int, text: str, photo: Photo | None = None
+    ) -> dict[str, Any]:
         offered = question_store.was_offered(session, connected.volunteer_id, question_id)
         if offered is None:
             return {"type": "error", "detail": f"question {question_id} was not offered to you"}
         seconds = (utcnow() - offered.offered_at).total_seconds()
         question = question_store.read_question(session, question_id)
         held = question_store.held_offer(session, connected.volunteer_id, question_id)
+        if photo is not None and (question is None or question.kind == "question"):
+            return {"type": "error", "detail": "a photo goes with what you see after a step, not with an answer"}
         delivered = None
         if question is not None and question.status == "pending" and held is not None:
             answer = {"volunteer_id": connected.volunteer_id, "text": text, "seconds_to_answer": seconds}
-            reply = Reply("volunteer", text, connected.anonymous_id)
-            delivered = self.episodes.answer(session, question, reply, self._claim(question, held, answer))
+            reply = Reply("volunteer", text, connected.anonymous_id, photo=photo is not None)
+            delivered = self.episodes.answer(session, question, reply, self._claim(question, held, answer, photo))
         if delivered is None:
             question_store.add_late_answer(
                 session, question_id=question_id, volunteer_id=connected.volunteer_id, text=text, seconds=seconds
@@ -292,7 +377,11 @@ class QuestionDesk:
             assert question is not None
             self._answered(question)
         answered = question_store.answered_count(session, connected.volunteer_id)
-        return {"type": "answered", "question_id": question_id, "late": delivered is None, "answered": answered}
+        message = {"type": "answered", "question_id": question_id, "late": delivered is None, "answered": answered}
+        if isinstance(delivered, StepResult) and delivered.done and question is not None and question.sticky:
+            open_store.end_hold(session, question.episode_id, "finished")
+            message["episode_over"] = question.episode_id
+        return message
 
     async def skip(self, connected: Connected, question_id: int) -> dict[str, Any]:
         def skip(session: Session) -> bool:
@@ -302,6 +391,47 @@ class QuestionDesk:
         skipped = await self.in_session(skip)
         self.poke()
         return {"type": "skipped", "question_id": question_id, "skipped": skipped}
+
+    # -- the open world: the holder of an episode ends it ----------------------------------------
+
+    async def end_episode(self, connected: Who, episode_id: int, done: bool) -> dict[str, Any]:
+        """The holder ends their open episode, saying whether the task was done (outcome ``won`` or ``lost``).
+
+        A step waiting for them gets the ending as its observation; otherwise the episode just finishes."""
+        outcome = await self.in_session(self._end_episode, connected, episode_id, done)
+        self.poke()
+        return outcome
+
+    def _end_episode(self, session: Session, connected: Who, episode_id: int, done: bool) -> dict[str, Any]:
+        if open_store.held_episode(session, connected.volunteer_id) != episode_id:
+            return {"type": "error", "detail": f"you do not hold episode {episode_id}"}
+        try:
+            self.episodes.finish(session, episode_id, "won" if done else "lost")
+        except EpisodeFinishedError:
+            pass  # ended meanwhile (its last turn): the hold ends below
+        except QuestionPendingError as pending:
+            question = question_store.read_question(session, pending.question_id)
+            held = question_store.held_offer(session, connected.volunteer_id, pending.question_id)
+            if question is None or held is None:
+                return {"type": "error", "detail": "the agent's step is not yours to end: wait for it to reach you"}
+            text = ENDINGS[done]
+            answer = {"volunteer_id": connected.volunteer_id, "text": text, "seconds_to_answer": 0.0}
+            reply = Reply("volunteer", text, connected.anonymous_id, ending=done)
+            if self.episodes.answer(session, question, reply, self._claim(question, held, answer)) is not None:
+                self._answered(question)
+        open_store.end_hold(session, episode_id, "finished")
+        self.notifier.publish(f"episode:{episode_id}")
+        outcome = session.scalar(select(Episode.outcome).where(Episode.id == episode_id))
+        return {"type": "ended", "episode_id": episode_id, "outcome": outcome}
+
+    def _holding_again(self, session: Session, volunteer_id: int) -> dict[str, Any] | None:
+        """Back within the grace time, the holder of an open episode keeps it (and is told so)."""
+        episode_id = open_store.held_episode(session, volunteer_id)
+        if episode_id is None:
+            return None
+        open_store.return_to_holds(session, volunteer_id)
+        task, _ = question_store.dialogue(session, episode_id)
+        return {"type": "holding", "episode_id": episode_id, "task": task}
 
     # -- evaluators ---------------------------------------------------------------------------
 

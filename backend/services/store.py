@@ -13,10 +13,10 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, cast
 
-from sqlalchemy import Connection, Table, func, insert, select, update
+from sqlalchemy import Connection, CursorResult, Table, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
-from askloop.backend.models import Episode, Turn
+from askloop.backend.models import Episode, Turn, utcnow
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,8 @@ class StoredEpisode:
     status: str
     outcome: str | None
     turns: list[StoredTurn]
+    observation: str = ""
+    """The first observation."""
 
     @property
     def running(self) -> bool:
@@ -99,6 +101,29 @@ def append_turn(
     return True
 
 
+def set_first_observation(
+    session: Session, episode_id: int, observation: str, *, claim: Callable[[Connection], bool]
+) -> bool:
+    """Commit an open episode's first observation with ``claim`` (its ``look`` answered); False if the claim fails."""
+    with session.get_bind().engine.connect() as connection, connection.begin() as transaction:
+        if not claim(connection):
+            transaction.rollback()
+            return False
+        connection.execute(update(Episode).where(Episode.id == episode_id).values(observation=observation))
+    return True
+
+
+def finish_episode(session: Session, episode_id: int, outcome: str) -> bool:
+    """Finish a running episode with ``outcome`` and no turn; False if it was not running."""
+    changed = session.execute(
+        update(Episode)
+        .where(Episode.id == episode_id, Episode.status == "running")
+        .values(status="finished", outcome=outcome, ended_at=utcnow())
+    )
+    session.commit()
+    return cast(CursorResult[Any], changed).rowcount == 1
+
+
 def episode_state(session: Session, episode_id: int) -> tuple[str, str | None] | None:
     """The episode's status and outcome, or None if there is no such episode."""
     row = session.execute(select(Episode.status, Episode.outcome).where(Episode.id == episode_id)).one_or_none()
@@ -121,9 +146,15 @@ def read_stored(
     session: Session, episode_id: int, *, motion: bool = False, env: str | None = None
 ) -> StoredEpisode | None:
     """An episode as a replay needs it (its motion blobs only if ``motion``); None if there is none (in ``env``)."""
-    query = select(Episode.env, Episode.seed, Episode.config, Episode.answerer, Episode.status, Episode.outcome).where(
-        Episode.id == episode_id
-    )
+    query = select(
+        Episode.env,
+        Episode.seed,
+        Episode.config,
+        Episode.answerer,
+        Episode.status,
+        Episode.outcome,
+        Episode.observation,
+    ).where(Episode.id == episode_id)
     episode = session.execute(query.where(Episode.env == env) if env else query).one_or_none()
     if episode is None:
         return None
@@ -138,6 +169,7 @@ def read_stored(
         status=episode.status,
         outcome=episode.outcome,
         turns=[StoredTurn(**turn._asdict()) for turn in turns],
+        observation=episode.observation,
     )
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Body, Depends, Query, Response, status
+from fastapi import APIRouter, Body, Depends, HTTPException, Path, Query, Response, status
 from fastapi.concurrency import run_in_threadpool
 
 from askloop.backend.api.deps import (
@@ -15,7 +15,8 @@ from askloop.backend.api.deps import (
     errors,
     json_body,
 )
-from askloop.backend.api.routes.questions import PENDING_ANSWERS, DeskDep, Wait, answer_or_pending
+from askloop.backend.api.routes.questions import PENDING_ANSWERS, DeskDep, QuestionPending, Wait, answer_or_pending
+from askloop.backend.core.auth import ResearcherDep
 from askloop.backend.models import Episode
 from askloop.backend.schemas import (
     EpisodeCreate,
@@ -27,6 +28,7 @@ from askloop.backend.schemas import (
     StepResult,
     TurnPublic,
 )
+from askloop.backend.services import open_store, question_store
 from askloop.backend.services.episodes import PendingQuestion
 
 router = APIRouter(prefix="/api/episodes", tags=["episodes"])
@@ -35,22 +37,46 @@ router = APIRouter(prefix="/api/episodes", tags=["episodes"])
 @router.post(
     "",
     status_code=status.HTTP_201_CREATED,
+    response_model=EpisodeCreated,
     dependencies=[Depends(json_body)],
-    responses=errors(400, 413, 415, 422, 500),
+    responses={
+        **errors(400, 413, 415, 422, 500),
+        202: {"model": QuestionPending, "description": "An open episode waiting for a volunteer's first look."},
+    },
 )
-def create_episode(
-    body: Annotated[EpisodeCreate, Body()], session: SessionDep, episodes: EpisodesDep
-) -> EpisodeCreated:
-    """Start an episode and return its first observation."""
-    episode, info = episodes.create(session, body)
-    return EpisodeCreated(
-        id=episode.id,
-        env=episode.env,
-        seed=episode.seed,
-        task=episode.task,
-        observation=episode.observation,
-        admissible_commands=info.get("admissible_commands", []),
-    )
+async def create_episode(
+    body: Annotated[EpisodeCreate, Body()],
+    sessions: SessionFactoryDep,
+    episodes: EpisodesDep,
+    desk: DeskDep,
+    wait: Wait = 30.0,
+) -> Response:
+    """Start an episode and return its first observation.
+
+    An open episode's first observation is what a volunteer sees: this waits up to ``wait`` seconds for it, else
+    answers 202 with the ``episode_id`` and the ``question_id`` to wait on (``GET /api/questions/{question_id}``).
+    """
+
+    def create() -> tuple[EpisodeCreated, int | None]:
+        with sessions() as session:
+            episode, info = episodes.create(session, body)
+            look = question_store.pending_question_id(session, episode.id) if episode.env == "open" else None
+            created = EpisodeCreated(
+                id=episode.id,
+                env=episode.env,
+                seed=episode.seed,
+                task=episode.task,
+                observation=episode.observation,
+                admissible_commands=info.get("admissible_commands", []),
+            )
+            return created, look
+
+    created, look = await run_in_threadpool(create)
+    if look is None:
+        return Response(created.model_dump_json(), status_code=201, media_type="application/json")
+    desk.announce(created.id, asked=True)
+    desk.poke()
+    return await answer_or_pending(desk, look, wait, answered=201)
 
 
 @router.post(
@@ -95,11 +121,31 @@ def read_episode(episode_id: EpisodeId, session: SessionDep, episodes: EpisodesD
     return public_episode(episode)
 
 
+TurnIndex = Annotated[int, Path(ge=-1, le=2**31 - 1, description="The turn's index; -1 for the first observation.")]
+
+
+@router.get(
+    "/{episode_id}/turns/{index}/photo",
+    response_class=Response,
+    responses={
+        200: {"description": "The photo, as sent.", "content": {"image/jpeg": {}, "image/png": {}}},
+        **errors(401, 404, 422, 500),
+    },
+)
+def read_photo(episode_id: EpisodeId, index: TurnIndex, session: SessionDep, _caller: ResearcherDep) -> Response:
+    """The photo a volunteer sent with the observation of this turn of an open episode."""
+    photos = open_store.photos_of_turn(session, episode_id, index)
+    if not photos:
+        raise HTTPException(404, f"turn {index} of episode {episode_id} has no photo")
+    photo = photos[-1]
+    return Response(photo.data, media_type=photo.media_type, headers={"Cache-Control": "private, max-age=3600"})
+
+
 @router.get("", responses=errors(422, 500))
 def list_episodes(
     session: SessionDep,
     episodes: EpisodesDep,
-    env: Literal["alfworld", "arm"] | None = None,
+    env: Literal["alfworld", "arm", "open"] | None = None,
     status: Literal["running", "finished"] | None = None,
     agent: Annotated[str | None, Query(max_length=64, description="Only the episodes of this agent.")] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,

@@ -7,13 +7,13 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Path, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse, Response
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from askloop.backend.api.deps import EpisodeId, errors
 from askloop.backend.models import Episode, Question, Turn
-from askloop.backend.schemas import ErrorBody, StepResult
+from askloop.backend.schemas import EpisodeCreated, ErrorBody, StepResult
 from askloop.backend.services.notifier import next_wake
 from askloop.backend.services.questions import QuestionDesk
 
@@ -21,6 +21,8 @@ router = APIRouter(tags=["questions"])
 
 MAX_WAIT_S = 120.0
 Wait = Annotated[float, Query(ge=0, le=MAX_WAIT_S, description="Seconds to wait for the answer (at most 120).")]
+BEFORE_FIRST = -2
+"""Before every turn, and before an open episode's first observation (index -1)."""
 QuestionId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The question's id.")]
 
 
@@ -30,6 +32,7 @@ class QuestionPending(BaseModel):
     index: int
     question_id: int
     pending: Literal[True] = True
+    episode_id: int | None = Field(None, description="With a new open episode waiting for its first observation.")
 
 
 PENDING_ANSWERS: dict[int | str, dict[str, Any]] = {
@@ -45,18 +48,22 @@ async def get_desk(request: Request) -> QuestionDesk:
 DeskDep = Annotated[QuestionDesk, Depends(get_desk)]
 
 
-async def answer_or_pending(desk: QuestionDesk, question_id: int, wait: float) -> Response:
-    """200 with the step result once the question is answered within ``wait`` seconds, else 202 saying it is pending."""
+async def answer_or_pending(desk: QuestionDesk, question_id: int, wait: float, answered: int = 200) -> Response:
+    """``answered`` with the step result once the question is answered within ``wait`` seconds (an open episode's
+    ``look``: the new episode), else 202 saying it is pending."""
     question, result = await desk.wait_for_answer(question_id, wait)
     if result is not None:
-        return Response(StepResult.model_validate(result).model_dump_json(), media_type="application/json")
-    pending = QuestionPending(index=question.index, question_id=question.id)
-    return JSONResponse(pending.model_dump(), status_code=202)
+        model = EpisodeCreated if question.kind == "look" else StepResult
+        body = model.model_validate(result).model_dump_json()
+        return Response(body, status_code=answered, media_type="application/json")
+    episode_id = question.episode_id if question.kind == "look" else None
+    pending = QuestionPending(index=question.index, question_id=question.id, episode_id=episode_id)
+    return JSONResponse(pending.model_dump(exclude_none=True), status_code=202)
 
 
 @router.get(
     "/api/questions/{question_id}",
-    response_model=StepResult,
+    response_model=StepResult | EpisodeCreated,
     responses={
         **errors(422, 500),
         202: {"model": QuestionPending, "description": "Not answered yet."},
@@ -64,13 +71,22 @@ async def answer_or_pending(desk: QuestionDesk, question_id: int, wait: float) -
     },
 )
 async def read_question(question_id: QuestionId, desk: DeskDep, wait: Wait = 30.0) -> Response:
-    """Wait up to ``wait`` seconds for the question's answer: its turn's step result, or 202 while it is pending."""
+    """Wait up to ``wait`` seconds for the question's answer: its turn's step result, or 202 while it is pending.
+
+    An open episode's first observation (``index`` -1) answers with the episode as ``POST /api/episodes`` would."""
     return await answer_or_pending(desk, question_id, wait)
 
 
 def _events_since(session: Session, episode_id: int, after: int) -> tuple[bool, list[dict[str, Any]]]:
-    """Whether the episode exists, and its turns after index ``after`` and its pending question, as events."""
-    if session.scalar(select(Episode.id).where(Episode.id == episode_id)) is None:
+    """Whether the episode exists, and its turns after index ``after`` and its pending question, as events.
+
+    An open episode's first observation (index -1) is an ``observation`` event; its end, a ``finished`` event."""
+    episode = session.execute(
+        select(Episode.status, Episode.outcome)
+        .where(Episode.id == episode_id)
+        .execution_options(populate_existing=True)
+    ).one_or_none()
+    if episode is None:
         return False, []
     turns = session.scalars(
         select(Turn).where(Turn.episode_id == episode_id, Turn.index > after).order_by(Turn.index)
@@ -82,6 +98,19 @@ def _events_since(session: Session, episode_id: int, after: int) -> tuple[bool, 
         )
     }
     events: list[dict[str, Any]] = []
+    look = questions.get(-1)
+    if look is not None and look.status == "answered":
+        del questions[-1]
+        seen = look.result or {}
+        events.append(
+            {
+                "type": "observation",
+                "index": -1,
+                "question_id": look.id,
+                "observation": seen.get("observation"),
+                "photo": seen.get("photo"),
+            }
+        )
     for turn in turns:
         asked = questions.pop(turn.index, None)
         if asked is not None:
@@ -100,7 +129,17 @@ def _events_since(session: Session, episode_id: int, after: int) -> tuple[bool, 
             }
         )
     for pending in questions.values():
-        events.append({"type": "question", "question_id": pending.id, "index": pending.index, "text": pending.text})
+        events.append(
+            {
+                "type": "question",
+                "question_id": pending.id,
+                "index": pending.index,
+                "text": pending.text,
+                "kind": pending.kind,
+            }
+        )
+    if episode.status == "finished":
+        events.append({"type": "finished", "outcome": episode.outcome})
     return True, events
 
 
@@ -112,7 +151,7 @@ async def episode_events(websocket: WebSocket, episode_id: EpisodeId) -> None:
     """
     desk: QuestionDesk = websocket.app.state.questions
     await websocket.accept()
-    sent_turn, sent_question = -1, -1
+    sent_turn, sent_question, sent_end = BEFORE_FIRST, -1, False
     async with desk.notifier.subscribe(f"episode:{episode_id}") as queue:
         closed = asyncio.create_task(_until_closed(websocket))
         try:
@@ -126,8 +165,12 @@ async def episode_events(websocket: WebSocket, episode_id: EpisodeId) -> None:
                         if event["question_id"] <= sent_question:
                             continue
                         sent_question = event["question_id"]
-                    elif event["type"] == "turn":
+                    elif event["type"] in ("turn", "observation"):
                         sent_turn = event["index"]
+                    elif event["type"] == "finished":
+                        if sent_end:
+                            continue
+                        sent_end = True
                     await websocket.send_json(event)
                 waking = asyncio.create_task(next_wake(queue, 3600))
                 await asyncio.wait({waking, closed}, return_when=asyncio.FIRST_COMPLETED)

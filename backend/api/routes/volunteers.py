@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import asyncio
+import base64
+import binascii
 from importlib.resources import files
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, WebSocket, WebSocketDisconnect, status
+from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect, status
 from fastapi.responses import HTMLResponse
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
 
 from askloop.backend.api.deps import SessionDep, errors, json_body
-from askloop.backend.services import question_store
-from askloop.backend.services.questions import Connected, QuestionDesk
+from askloop.backend.core.numbers import JsonInt
+from askloop.backend.services import open_store, question_store
+from askloop.backend.services.open_store import MAX_PHOTO_BYTES, BadPhotoError
+from askloop.backend.services.questions import MAX_ANSWER, Connected, Photo, QuestionDesk, VolunteerRef
 
 router = APIRouter(tags=["volunteers"])
 
@@ -128,6 +132,10 @@ async def volunteer_socket(websocket: WebSocket) -> None:
 
 
 async def _handle(desk: QuestionDesk, connected: Connected, message: Any) -> dict[str, Any]:
+    if isinstance(message, dict) and message.get("type") == "end":  # the open world: the holder ends the episode
+        if not isinstance(message.get("episode_id"), int) or not isinstance(message.get("done"), bool):
+            return {"type": "error", "detail": 'an end is {"type": "end", "episode_id": int, "done": bool}'}
+        return await desk.end_episode(connected, message["episode_id"], message["done"])
     if not isinstance(message, dict) or not isinstance(message.get("question_id"), int):
         return {"type": "error", "detail": 'messages are {"type": "answer"|"skip", "question_id": int, ...}'}
     question_id = message["question_id"]
@@ -136,3 +144,71 @@ async def _handle(desk: QuestionDesk, connected: Connected, message: Any) -> dic
     if message.get("type") == "skip":
         return await desk.skip(connected, question_id)
     return {"type": "error", "detail": 'type must be "answer" (with a text) or "skip"'}
+
+
+# -- the open world: what a volunteer sees after carrying out a step, with an optional photo --------
+
+
+class PhotoUpload(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    media_type: str = Field(max_length=64, description="image/jpeg or image/png.")
+    data: str = Field(description=f"The image's bytes in base64 (at most {MAX_PHOTO_BYTES} bytes once decoded).")
+
+
+class Observation(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    session: str = Field(max_length=128, description="The volunteer's session secret (from joining).")
+    question_id: JsonInt = Field(ge=1, le=2**31 - 1, description="The look or step the volunteer carried out.")
+    text: str = Field(min_length=1, max_length=MAX_ANSWER, description="What the volunteer sees now.")
+    photo: PhotoUpload | None = None
+
+    @field_validator("text")
+    @classmethod
+    def _not_blank(cls, text: str) -> str:
+        if not text.strip():
+            raise ValueError("say what you see: the text is blank")
+        return text
+
+
+class Observed(BaseModel):
+    type: str
+    question_id: int
+    late: bool
+    """Not delivered (the step was not yours any more); what you typed is kept, the photo is not."""
+    answered: int
+    episode_over: int | None = None
+
+
+PHOTO_STATUSES = {"wrong type": 415, "too large": 413, "unreadable": 422}
+
+
+@router.post(
+    "/api/volunteers/observations",
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 401, 409, 413, 415, 422, 500),
+)
+async def observe(body: Observation, request: Request) -> Observed:
+    """What a volunteer sees now, once they carried out the agent's step (or looked around first), with a photo."""
+    desk: QuestionDesk = request.app.state.questions
+    volunteer = await desk.in_session(question_store.volunteer_by_secret, body.session)
+    if volunteer is None:
+        raise HTTPException(401, "unknown volunteer session: join again")
+    photo = _checked_photo(body.photo) if body.photo is not None else None
+    outcome = await desk.answer(VolunteerRef(volunteer.id, volunteer.anonymous_id), body.question_id, body.text, photo)
+    if outcome["type"] == "error":
+        raise HTTPException(409, outcome["detail"])
+    return Observed(**outcome)
+
+
+def _checked_photo(upload: PhotoUpload) -> Photo:
+    try:
+        data = base64.b64decode(upload.data, validate=True)
+    except (binascii.Error, ValueError):
+        raise HTTPException(422, "photo.data is not base64") from None
+    try:
+        media_type = open_store.check_photo(data, upload.media_type)
+    except BadPhotoError as error:
+        raise HTTPException(PHOTO_STATUSES[error.kind], str(error)) from None
+    return Photo(media_type, data)

@@ -1,0 +1,174 @@
+"""The open world over REST and the volunteers' socket: a volunteer holds the episode, carries out its steps and says
+what they see (with a photo), answers its questions, and ends it; on SQLite and PostgreSQL."""
+
+from __future__ import annotations
+
+import base64
+import io
+import threading
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from PIL import Image
+
+from askloop.sim import make
+from askloop.sim.open_world import BRIEFING, NoPersonError, replaying_observations
+from tests.auth import RESEARCHER_HEADERS
+from tests.test_volunteers_api import connected, join, rows, serving
+
+PACK_UP = "I'm leaving my office. Can you help me pack up?"
+
+
+def png(color: tuple[int, int, int] = (200, 30, 30)) -> bytes:
+    buffer = io.BytesIO()
+    Image.new("RGB", (8, 6), color).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def observe(client: TestClient, volunteer: dict[str, Any], question_id: int, text: str, **photo: Any) -> Any:
+    body: dict[str, Any] = {"session": volunteer["session"], "question_id": question_id, "text": text}
+    if photo:
+        body["photo"] = photo
+    return client.post("/api/volunteers/observations", json=body)
+
+
+def test_the_open_world_asks_its_observer_and_has_no_model_of_the_person() -> None:
+    seen: list[str | None] = []
+    env = make("open", task=PACK_UP, observer=lambda action: seen.append(action) or f"after {action}")
+    assert env.reset() == ("after None", {"won": False, "admissible_commands": [], "privileged": BRIEFING})
+    assert env.step("think: start with the laptop")[0] == "OK."
+    observation, reward, terminated, truncated, info = env.step("disconnect the laptop")
+    assert (observation, reward, terminated, truncated, info["kind"]) == (
+        "after disconnect the laptop",
+        0.0,
+        False,
+        False,
+        "act",
+    )
+    assert seen == [None, "disconnect the laptop"]
+    replay = replaying_observations(["desk", "sink"], lambda action: "live")
+    assert [replay(None), replay("go"), replay("go")] == ["desk", "sink", "live"]
+    with pytest.raises(NoPersonError):
+        make("open", task=PACK_UP).reset()  # no observer: nobody to look
+    with pytest.raises(NoPersonError):
+        env.step("ask: anything else?")  # no model of the person: only a person answers
+
+
+def test_an_open_episode_with_its_volunteer_from_first_look_to_task_done(database_url: str) -> None:
+    with serving(database_url) as client:
+        client.headers.update(RESEARCHER_HEADERS)
+        holder, other = join(client, "Ann"), join(client)
+        waiting = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP})
+        assert waiting.status_code == 202, waiting.text
+        look = waiting.json()
+        episode_id = look["episode_id"]
+        assert (look["index"], look["pending"]) == (-1, True)
+        blocked = client.post(f"/api/episodes/{episode_id}/steps", json={"text": "look"})
+        assert blocked.status_code == 409 and blocked.json()["question_id"] == look["question_id"]
+        with connected(client, holder) as socket:
+            offered = socket.receive_json()
+            assert (offered["kind"], offered["question_id"], offered["task"], offered["open_world"]) == (
+                "look",
+                look["question_id"],
+                PACK_UP,
+                True,
+            )
+            desk = "A laptop on a desk, a water bottle and a backpack."
+            assert (
+                observe(
+                    client,
+                    holder,
+                    look["question_id"],
+                    desk,
+                    media_type="image/png",
+                    data=base64.b64encode(png()).decode(),
+                ).status_code
+                == 200
+            )
+            first = client.get(f"/api/questions/{look['question_id']}", params={"wait": 5}).json()
+            assert (first["id"], first["observation"], first["photo"]) == (
+                episode_id,
+                desk,
+                f"/api/episodes/{episode_id}/turns/-1/photo",
+            )
+            photo = client.get(first["photo"])
+            assert (photo.status_code, photo.headers["content-type"], photo.content) == (200, "image/png", png())
+            assert client.get(first["photo"], headers={"Authorization": "Bearer wrong"}).status_code == 401
+
+            # Another volunteer comes: the episode's next step still goes to its holder.
+            with connected(client, other):
+                step = client.post(
+                    f"/api/episodes/{episode_id}/steps", params={"wait": 0}, json={"text": "disconnect the laptop"}
+                )
+                assert step.status_code == 202
+                action = socket.receive_json()
+                assert (action["kind"], action["question"], action["question_id"]) == (
+                    "action",
+                    "disconnect the laptop",
+                    step.json()["question_id"],
+                )
+                before = rows(database_url, "SELECT count(*) FROM answers")
+                for bad, status in (
+                    ({"media_type": "image/gif", "data": base64.b64encode(b"GIF89a").decode()}, 415),
+                    ({"media_type": "image/png", "data": base64.b64encode(b"\x89PNG not really").decode()}, 422),
+                    ({"media_type": "image/jpeg", "data": base64.b64encode(png()).decode()}, 422),
+                    ({"media_type": "image/png", "data": base64.b64encode(b"x" * (5 * 1024 * 1024 + 1)).decode()}, 413),
+                    ({"media_type": "image/png", "data": "%%% not base64"}, 422),
+                ):
+                    refused = observe(client, holder, action["question_id"], "Done.", **bad)
+                    assert refused.status_code == status and refused.json()["detail"], refused.text
+                assert observe(client, holder, action["question_id"], " ").status_code == 422
+                assert observe(client, other, action["question_id"], "Mine!").status_code == 409
+                assert rows(database_url, "SELECT count(*) FROM answers") == before
+                assert client.get(f"/api/questions/{action['question_id']}", params={"wait": 0}).status_code == 202
+                observed = observe(client, holder, action["question_id"], "You disconnect the laptop.")
+                assert observed.status_code == 200 and observed.json()["late"] is False
+                result = client.get(f"/api/questions/{action['question_id']}", params={"wait": 5}).json()
+                assert (result["observation"], result["kind"], result["actor"], result["photo"]) == (
+                    "You disconnect the laptop.",
+                    "act",
+                    "volunteer",
+                    None,
+                )
+                asked: dict[str, Any] = {}
+                asking = threading.Thread(
+                    target=lambda: asked.update(
+                        response=client.post(
+                            f"/api/episodes/{episode_id}/steps",
+                            params={"wait": 20},
+                            json={"text": "ask: Besides the laptop, do you need to pack anything else?"},
+                        )
+                    )
+                )
+                asking.start()
+                question = socket.receive_json()
+                assert (question["kind"], question["dialogue"][0]["reply"]) == (
+                    "question",
+                    "You disconnect the laptop.",
+                )
+                socket.send_json({"type": "answer", "question_id": question["question_id"], "text": "My mouse."})
+                assert socket.receive_json()["late"] is False
+                asking.join(timeout=20)
+                assert asked["response"].json()["observation"] == "My mouse."
+                step = client.post(
+                    f"/api/episodes/{episode_id}/steps",
+                    params={"wait": 0},
+                    json={"text": "put the mouse in the backpack"},
+                )
+                assert socket.receive_json()["kind"] == "action"
+                socket.send_json({"type": "end", "episode_id": episode_id, "done": True})
+                assert socket.receive_json() == {"type": "ended", "episode_id": episode_id, "outcome": "won"}
+                last = client.get(f"/api/questions/{step.json()['question_id']}", params={"wait": 5}).json()
+                assert (last["done"], last["won"], last["terminated"]) == (True, True, True)
+                assert "task is done" in last["observation"]
+        episode = client.get(f"/api/episodes/{episode_id}").json()
+        assert (episode["status"], episode["outcome"], episode["observation"]) == ("finished", "won", desk)
+        assert [(t["kind"], t["actor"]) for t in episode["turns"]] == [
+            ("act", "volunteer"),
+            ("ask", "volunteer"),
+            ("act", "volunteer"),
+        ]
+        assert {t["volunteer"] for t in episode["turns"]} == {holder["anonymous_id"]}
+    assert rows(database_url, "SELECT ended FROM episode_holds") == [("finished",)]
+    assert rows(database_url, 'SELECT "index", media_type, size FROM photos') == [(-1, "image/png", len(png()))]

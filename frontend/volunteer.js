@@ -6,11 +6,19 @@ const SESSION_KEY = "askloop.volunteer.session";
 const $ = (id) => document.getElementById(id);
 let consentVersion = null;
 let socket = null;
-let current = null; // the question on screen: {question_id, ...}
+let current = null; // the question (or open-world step) on screen: {question_id, kind, ...}
+let holding = null; // the open episode this volunteer carries out: {episode_id, task}
 let retryMs = 500;
 
 function show(section) {
-  for (const id of ["join", "waiting", "question"]) $(id).hidden = id !== section;
+  for (const id of ["join", "waiting", "question", "step"]) $(id).hidden = id !== section;
+  $("holding").hidden = !holding || section === "join";
+}
+
+function hold(episode) {
+  holding = episode;
+  if (episode) $("holding-task").textContent = episode.task;
+  $("holding").hidden = !holding;
 }
 
 function status(text) {
@@ -78,7 +86,22 @@ function receive(message) {
       if (!current) show("waiting");
       break;
     case "question":
-      present(message);
+      if (message.open_world && message.kind !== "look") hold({ episode_id: message.episode_id, task: message.task });
+      if (message.kind === "question") present(message);
+      else presentStep(message);
+      break;
+    case "holding": // back within the grace time: the episode is still ours
+      hold({ episode_id: message.episode_id, task: message.task });
+      if (!current) show("waiting");
+      break;
+    case "released":
+    case "ended":
+      if (holding && holding.episode_id === message.episode_id) hold(null);
+      $("note").textContent = message.type === "ended"
+        ? `Thank you: the episode is over (${message.outcome === "won" ? "task done" : "task not done"}).`
+        : "You were away too long; the episode went to someone else.";
+      if (current && current.episode_id === message.episode_id) current = null;
+      if (!current) show("waiting");
       break;
     case "withdrawn":
       if (current && current.question_id === message.question_id) {
@@ -88,9 +111,7 @@ function receive(message) {
       }
       break;
     case "answered":
-      $("answered").textContent = String(message.answered);
-      $("note").textContent = message.late ? "Your answer came too late to be used; it was kept." : "Thank you, your answer was sent.";
-      finish(message.question_id);
+      answered(message);
       break;
     case "skipped":
       $("note").textContent = "Skipped.";
@@ -100,9 +121,22 @@ function receive(message) {
       status("This page was opened in another tab; continue there.");
       break;
     case "error":
-      $("error").textContent = message.detail;
+      $(current && current.kind !== "question" ? "step-error" : "error").textContent = message.detail;
       break;
   }
+}
+
+function answered(message) {
+  if (current && current.question_id === message.question_id && current.kind === "look" && !message.late) {
+    hold({ episode_id: current.episode_id, task: current.task }); // whoever looks first carries the episode out
+  }
+  $("answered").textContent = String(message.answered);
+  $("note").textContent = message.late ? "Your answer came too late to be used; it was kept." : "Thank you, your answer was sent.";
+  if (message.episode_over && holding && holding.episode_id === message.episode_over) {
+    hold(null);
+    $("note").textContent = "Thank you: the agent's episode is over.";
+  }
+  finish(message.question_id);
 }
 
 function present(question) {
@@ -110,9 +144,34 @@ function present(question) {
   $("asked").textContent = question.question.replace(/^\s*ask:\s*/i, "");
   $("briefing").textContent = question.briefing;
   $("task").textContent = question.task;
-  const list = $("dialogue");
+  $("skip").hidden = Boolean(question.open_world); // an open episode's questions are this volunteer's alone
+  $("view").hidden = !question.view;
+  if (question.view) $("view").src = question.view;
+  else $("view").removeAttribute("src");
+  showDialogue($("dialogue"), question.dialogue);
+  $("error").textContent = "";
+  $("answer").value = "";
+  show("question");
+  $("answer").focus();
+}
+
+// An open world's step: the first look around, or an action of the agent to carry out.
+function presentStep(step) {
+  current = step;
+  $("step-title").textContent = step.kind === "look" ? "Look around" : "The agent asks you to";
+  $("action").textContent = step.kind === "look" ? "Describe what you see where the task takes place." : step.question;
+  $("step-task").textContent = step.task;
+  showDialogue($("step-dialogue"), step.dialogue);
+  $("step-error").textContent = "";
+  $("seen").value = "";
+  $("photo").value = "";
+  show("step");
+  $("seen").focus();
+}
+
+function showDialogue(list, dialogue) {
   list.replaceChildren();
-  for (const turn of question.dialogue) {
+  for (const turn of dialogue) {
     const item = document.createElement("li");
     const said = document.createElement("span");
     said.className = "said";
@@ -123,11 +182,7 @@ function present(question) {
     item.append(said, told);
     list.append(item);
   }
-  if (!question.dialogue.length) list.append(Object.assign(document.createElement("li"), { textContent: "(This is the agent's first turn.)" }));
-  $("error").textContent = "";
-  $("answer").value = "";
-  show("question");
-  $("answer").focus();
+  if (!dialogue.length) list.append(Object.assign(document.createElement("li"), { textContent: "(This is the agent's first turn.)" }));
 }
 
 function finish(questionId) {
@@ -152,5 +207,60 @@ $("answer-form").addEventListener("submit", (event) => {
 });
 $("dont-know").addEventListener("click", () => send({ type: "answer", text: "I don't know." }));
 $("skip").addEventListener("click", () => send({ type: "skip" }));
+
+async function base64Of(file) {
+  const bytes = new Uint8Array(await file.arrayBuffer());
+  let binary = "";
+  for (let i = 0; i < bytes.length; i += 0x8000) binary += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
+  return btoa(binary);
+}
+
+// What the volunteer sees goes over HTTP, so that a refused photo gets its reason and changes nothing.
+async function sendObservation(event) {
+  event.preventDefault();
+  const step = current;
+  const text = $("seen").value.trim();
+  if (!step || !text) return;
+  const body = { session: localStorage.getItem(SESSION_KEY), question_id: step.question_id, text };
+  const file = $("photo").files[0];
+  if (file) body.photo = { media_type: file.type || "application/octet-stream", data: await base64Of(file) };
+  $("step-done").disabled = true;
+  try {
+    const response = await fetch("/api/volunteers/observations", {
+      method: "POST",
+      headers: { "Content-Type": "application/json" },
+      body: JSON.stringify(body),
+    });
+    const reply = await response.json();
+    if (!response.ok) {
+      $("step-error").textContent = typeof reply.detail === "string" ? reply.detail : "Not sent; please try again.";
+      return;
+    }
+    answered(reply);
+  } catch {
+    $("step-error").textContent = "Not connected; what you typed was not sent. Please try again.";
+  } finally {
+    $("step-done").disabled = false;
+  }
+}
+
+$("step-form").addEventListener("submit", sendObservation);
+$("seen").addEventListener("keydown", (event) => {
+  if (event.key === "Enter" && !event.shiftKey) { // Shift+Enter for a new line
+    event.preventDefault();
+    $("step-form").requestSubmit();
+  }
+});
+
+function endEpisode(done) {
+  if (!holding || !socket || socket.readyState !== WebSocket.OPEN) {
+    $("note").textContent = "Not connected; try again in a moment.";
+    return;
+  }
+  socket.send(JSON.stringify({ type: "end", episode_id: holding.episode_id, done }));
+}
+
+$("task-done").addEventListener("click", () => endEpisode(true));
+$("task-not-done").addEventListener("click", () => endEpisode(false));
 
 loadConsent().then(connect);

@@ -77,6 +77,7 @@ def _add_question_desk(app: FastAPI, settings: Settings) -> None:
         lease_s=settings.volunteer_lease_s,
         reconnect_s=settings.volunteer_reconnect_s,
         shared=shared,
+        scoped_view=relay.volunteer_view_url(settings),
     )
 
     async def start() -> None:

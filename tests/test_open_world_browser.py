@@ -11,8 +11,11 @@ from typing import Any
 import httpx
 import pytest
 from PIL import Image
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
 
 from askloop.backend.core.migrate import upgrade_database
+from askloop.backend.live3d.wire import SUBPROTOCOL
 from tests.auth import RESEARCHER_HEADERS
 from tests.browser import ARTIFACTS, chromium_browser
 from tests.serving import running_server
@@ -126,3 +129,52 @@ def test_a_volunteer_carries_out_an_open_episode_with_a_photo_and_ends_it(databa
         "Yes, my mouse.",
         "The volunteer ended the episode: the task is done.",
     ]
+
+
+def test_an_arm_question_shows_its_holder_the_highlighted_3d_view_and_nobody_else(database) -> None:
+    with running_server(database, settings=FAST) as base, chromium_browser() as browser:
+        page = join(browser, base)
+        body = {"env": "arm", "task": "task2", "params": {"y": 3}, "seed": 3, "answerer": "volunteer"}
+        episode_id = api("POST", f"{base}/api/episodes", json=body).json()["id"]
+        other_id = api("POST", f"{base}/api/episodes", json={**body, "answerer": "model"}).json()["id"]
+        question = api(
+            "POST", f"{base}/api/episodes/{episode_id}/steps", params={"wait": 0}, json={"text": "ask: which base?"}
+        )
+        assert question.status_code == 202
+        page.wait_for_selector(QUESTION_SHOWN)
+        view = page.get_attribute("#view", "src")
+        assert (
+            view is not None and view.startswith(f"/viser/{episode_id}/volunteer/?offer=") and page.is_visible("#view")
+        )
+        page.frame_locator("#view").locator("canvas[data-engine]").wait_for(timeout=30_000)  # viser's client, relayed
+        live = lambda: api("GET", f"{base}/api/live3d/{episode_id}").json()["viewer"]["connections"]  # noqa: E731
+        for _ in range(100):
+            if live() >= 1:
+                break
+            page.wait_for_timeout(100)
+        assert live() >= 1  # its websocket got through with the cookie the page set
+
+        capability = view.split("?offer=")[1]
+        offer_id = capability.split(".")[0]
+        assert httpx.get(f"{base}/viser/{episode_id}/volunteer/").status_code == 401  # no capability
+        assert (
+            httpx.get(f"{base}/viser/{episode_id}/volunteer/", params={"offer": f"{offer_id}.forged"}).status_code
+            == 401
+        )
+        assert httpx.get(f"{base}/viser/{other_id}/volunteer/", params={"offer": capability}).status_code == 403
+        assert httpx.get(base + view).status_code == 200
+
+        # The viewer's software rendering slows this renderer down: the rest runs without the frame, and a socket of
+        # our own stands in for it to see the view closed when the lease ends.
+        page.eval_on_selector("#view", "frame => frame.removeAttribute('src')")
+        socket_url = f"ws{base.removeprefix('http')}/viser/{episode_id}/volunteer"
+        cookie = {"Cookie": f"askloop_view={capability}"}
+        with connect(socket_url, subprotocols=[SUBPROTOCOL], max_size=None, additional_headers=cookie) as relayed:
+            relayed.recv(timeout=10)  # the scene as it is
+            page.get_by_label("Your answer").fill("The first one.")
+            page.get_by_label("Your answer").press("Enter")
+            page.wait_for_selector(WAITING_SHOWN)
+            with pytest.raises(ConnectionClosed):
+                while True:
+                    relayed.recv(timeout=10)
+        assert httpx.get(base + view).status_code == 403  # the lease ended with the answer, and so did the view

@@ -78,6 +78,7 @@ def errors(*statuses: int) -> dict[int | str, dict[str, Any]]:
 ERROR_MEANINGS = {
     400: "The body could not be read.",
     401: "The researcher token is missing or wrong.",
+    403: "Not (or no longer) allowed with this credential.",
     404: "No such episode.",
     409: "The episode is finished.",
     413: "The body is too large.",

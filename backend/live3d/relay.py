@@ -9,6 +9,11 @@
   ``Authorization: Bearer`` header, or the ``askloop_researcher`` cookie that a page request
   with a valid token sets (an HMAC of the token, HttpOnly, path ``/viser``), since the client's
   websocket URL drops the page's query string. Without it: 401, and no privileged byte is sent.
+* ``/viser/{id}/volunteer/?offer=...`` and ``WS /viser/{id}/volunteer``: the researcher layer (the target
+  highlighted) for the volunteer who holds a question of that episode, and only while they hold it. The
+  capability is per offer (``volunteer_view_url``: the offer's id, signed); the page request with it sets the
+  ``askloop_view`` cookie (path ``/viser/{id}/volunteer``) for the client's websocket, which is closed when the
+  lease ends. Without a valid capability: 401; with one whose lease has ended, or for another episode: 403.
 * ``GET /api/live3d/{id}``: what the hub holds for the episode (mode, public port, connections).
 
 An id with no arm episode behind it gets a 404 JSON answer (a websocket is refused with 404).
@@ -23,6 +28,7 @@ import contextlib
 import hashlib
 import hmac
 import logging
+from collections.abc import Callable, Coroutine
 from typing import Any
 from urllib.parse import quote
 
@@ -31,14 +37,21 @@ import websockets
 from fastapi import APIRouter, Request, WebSocket
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, RedirectResponse, Response
+from sqlalchemy.orm import Session
 from starlette.websockets import WebSocketDisconnect
 
 from askloop.backend.api.deps import EpisodeId, errors
+from askloop.backend.core.config import Settings
 from askloop.backend.live3d.bridge import Layer
 from askloop.backend.live3d.hub import Live3DHub
 from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
+from askloop.backend.services import question_store, store
+from askloop.backend.services.question_store import OfferRow, QuestionRow
+from askloop.backend.services.questions import ScopedView
 
 COOKIE = "askloop_researcher"
+VIEW_COOKIE = "askloop_view"
+LEASE_CHECK_S = 1.0
 log = logging.getLogger("askloop.live3d")
 
 router = APIRouter(tags=["live3d"])
@@ -76,6 +89,59 @@ def _unauthorized() -> JSONResponse:
         content={"detail": "the researcher view needs the researcher token (?token=... or Authorization: Bearer)"},
         headers={"WWW-Authenticate": "Bearer"},
     )
+
+
+# -- the volunteer's view: the target highlighted, for the holder of a question's lease ---------------
+
+
+def _offer_signature(settings: Settings, offer_id: int) -> str:
+    message = f"askloop volunteer view of offer {offer_id}".encode()
+    return hmac.new(settings.researcher_token.encode(), message, hashlib.sha256).hexdigest()
+
+
+def volunteer_view_url(settings: Settings) -> ScopedView:
+    """For the question desk: an arm question's holder gets the URL of its highlighted view, signed for their offer."""
+
+    def view(session: Session, question: QuestionRow, offer: OfferRow) -> str | None:
+        if store.episode_env(session, question.episode_id) != "arm":
+            return None
+        return f"/viser/{question.episode_id}/volunteer/?offer={offer.id}.{_offer_signature(settings, offer.id)}"
+
+    return view
+
+
+def _capability(connection: Request | WebSocket) -> str | None:
+    return connection.query_params.get("offer") or connection.cookies.get(VIEW_COOKIE)
+
+
+async def _view_refusal(connection: Request | WebSocket, episode_id: int) -> JSONResponse | None:
+    """None if the capability is a valid signature of an offer of this episode that is still held; else the refusal."""
+    offer, _, signature = (_capability(connection) or "").partition(".")
+    settings: Settings = connection.app.state.settings
+    if not offer.isdigit() or not hmac.compare_digest(signature, _offer_signature(settings, int(offer))):
+        return JSONResponse(
+            status_code=401,
+            content={"detail": "this view is for the volunteer a question is offered to (its link carries ?offer=)"},
+        )
+    if await _held_episode(connection, int(offer)) != episode_id:
+        return JSONResponse(
+            status_code=403, content={"detail": "this view was for a question you no longer hold (or another episode)"}
+        )
+    return None
+
+
+async def _held_episode(connection: Request | WebSocket, offer_id: int) -> int | None:
+    def read() -> int | None:
+        with connection.app.state.session_factory() as session:
+            return question_store.held_offer_episode(session, offer_id)
+
+    return await run_in_threadpool(read)
+
+
+@router.get("/viser/{episode_id}/volunteer", include_in_schema=False)
+async def volunteer_page_redirect(episode_id: EpisodeId, request: Request) -> Response:
+    query = f"?{request.url.query}" if request.url.query else ""
+    return RedirectResponse(f"/viser/{episode_id}/volunteer/{query}", status_code=307)
 
 
 @router.get("/api/live3d/{episode_id}", responses=errors(422, 500))
@@ -132,6 +198,21 @@ async def researcher_page(episode_id: EpisodeId, path: str, request: Request) ->
     return response
 
 
+@router.get(
+    "/viser/{episode_id}/volunteer/{path:path}",
+    responses={**_PAGE, **errors(401, 403, 404, 422, 500, 503)},
+)
+async def volunteer_view_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
+    """The 3D view with the target highlighted, for the volunteer holding a question of this episode (``?offer=``)."""
+    if (refusal := await _view_refusal(request, episode_id)) is not None:
+        return refusal
+    response = await _proxy(request, episode_id, path, "researcher")
+    if response.status_code == 200 and (capability := request.query_params.get("offer")):
+        path_scope = f"/viser/{episode_id}/volunteer"
+        response.set_cookie(VIEW_COOKIE, capability, path=path_scope, httponly=True, samesite="strict")
+    return response
+
+
 @router.get("/viser/{episode_id}/{path:path}", responses={**_PAGE, **errors(404, 422, 500, 503)})
 async def viewer_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
     """An episode's live 3D view (or the replay of a finished one): viser's web client."""
@@ -146,6 +227,20 @@ async def researcher_socket(websocket: WebSocket, episode_id: EpisodeId) -> None
     await _relay(websocket, episode_id, "researcher")
 
 
+@router.websocket("/viser/{episode_id}/volunteer")
+async def volunteer_view_socket(websocket: WebSocket, episode_id: EpisodeId) -> None:
+    if (refusal := await _view_refusal(websocket, episode_id)) is not None:
+        await _refuse(websocket, refusal)
+        return
+    offer_id = int((_capability(websocket) or "").partition(".")[0])
+
+    async def lease_ended() -> None:
+        while await _held_episode(websocket, offer_id) == episode_id:
+            await asyncio.sleep(LEASE_CHECK_S)
+
+    await _relay(websocket, episode_id, "researcher", until=lease_ended)
+
+
 @router.websocket("/viser/{episode_id}")
 async def viewer_socket(websocket: WebSocket, episode_id: EpisodeId) -> None:
     await _relay(websocket, episode_id, "public")
@@ -158,7 +253,10 @@ async def _refuse(websocket: WebSocket, response: JSONResponse) -> None:
         await websocket.close(code=1008)
 
 
-async def _relay(websocket: WebSocket, episode_id: int, layer: Layer) -> None:
+async def _relay(
+    websocket: WebSocket, episode_id: int, layer: Layer, until: Callable[[], Coroutine[Any, Any, None]] | None = None
+) -> None:
+    """Relay the layer's socket to the client until either side closes (or ``until`` returns)."""
     hub = _hub(websocket)
     viewer = await run_in_threadpool(hub.viewer, episode_id)
     if viewer is None:
@@ -181,14 +279,19 @@ async def _relay(websocket: WebSocket, episode_id: int, layer: Layer) -> None:
             return
         try:
             await websocket.accept(subprotocol=upstream.subprotocol)
-            await _pump(websocket, upstream, viewer)
+            await _pump(websocket, upstream, viewer, until)
         finally:
             await upstream.close()
     finally:
         hub.disconnected(viewer)
 
 
-async def _pump(websocket: WebSocket, upstream: websockets.ClientConnection, viewer: Viewer) -> None:
+async def _pump(
+    websocket: WebSocket,
+    upstream: websockets.ClientConnection,
+    viewer: Viewer,
+    until: Callable[[], Coroutine[Any, Any, None]] | None = None,
+) -> None:
     async def down() -> None:
         async for message in upstream:
             if isinstance(message, bytes):
@@ -207,6 +310,8 @@ async def _pump(websocket: WebSocket, upstream: websockets.ClientConnection, vie
                 await upstream.send(message["text"])
 
     tasks = [asyncio.create_task(down()), asyncio.create_task(up())]
+    if until is not None:
+        tasks.append(asyncio.create_task(until()))
     try:
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:

@@ -320,3 +320,13 @@ def previous_offers(
         .group_by(Offer.volunteer_id)
     )
     return {row[0]: (row[1], row[2]) for row in session.execute(query)}
+
+
+def held_offer_episode(session: Session, offer_id: int) -> int | None:
+    """The episode of this offer's question while the offer is held (its volunteer's scoped view); else None."""
+    query = (
+        select(Question.episode_id)
+        .join(Offer, Offer.question_id == Question.id)
+        .where(Offer.id == offer_id, Offer.ended.is_(None), Question.status == "pending")
+    )
+    return session.scalar(query)

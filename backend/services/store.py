@@ -124,6 +124,10 @@ def finish_episode(session: Session, episode_id: int, outcome: str) -> bool:
     return cast(CursorResult[Any], changed).rowcount == 1
 
 
+def episode_env(session: Session, episode_id: int) -> str | None:
+    return session.scalar(select(Episode.env).where(Episode.id == episode_id))
+
+
 def episode_state(session: Session, episode_id: int) -> tuple[str, str | None] | None:
     """The episode's status and outcome, or None if there is no such episode."""
     row = session.execute(select(Episode.status, Episode.outcome).where(Episode.id == episode_id)).one_or_none()

@@ -171,7 +171,8 @@ def _describe(errors: list[dict[str, Any]]) -> str:
     return "; ".join(parts)
 
 
-WORLD_NAMES = " or ".join(f"'{name}'" for name in ENV_MODELS)
+_QUOTED = [f"'{name}'" for name in ENV_MODELS]
+WORLD_NAMES = f"{', '.join(_QUOTED[:-1])} or {_QUOTED[-1]}"
 
 
 def _readable(error: dict[str, Any]) -> dict[str, Any]:

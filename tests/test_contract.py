@@ -63,9 +63,9 @@ def test_a_422_lists_each_problem(client: TestClient) -> None:
 
 def test_a_missing_or_unknown_env_names_the_worlds(client: TestClient) -> None:
     missing = refused(client.post("/api/episodes", json={"seed": 1}), 422)
-    assert missing == "env: Field required: the world, 'alfworld' or 'arm'"
+    assert missing == "env: Field required: the world, 'alfworld', 'arm' or 'open'"
     unknown = refused(client.post("/api/episodes", json={"env": "minecraft"}), 422)
-    assert unknown == "env: 'minecraft' is no world: it takes 'alfworld' or 'arm'"
+    assert unknown == "env: 'minecraft' is no world: it takes 'alfworld', 'arm' or 'open'"
 
 
 @pytest.mark.parametrize("content_type", [None, "text/plain", "application/x-www-form-urlencoded"])

@@ -172,3 +172,24 @@ def test_an_open_episode_with_its_volunteer_from_first_look_to_task_done(databas
         assert {t["volunteer"] for t in episode["turns"]} == {holder["anonymous_id"]}
     assert rows(database_url, "SELECT ended FROM episode_holds") == [("finished",)]
     assert rows(database_url, 'SELECT "index", media_type, size FROM photos') == [(-1, "image/png", len(png()))]
+
+
+def test_an_open_episode_goes_to_another_volunteer_only_once_its_holder_is_gone(database_url: str) -> None:
+    with serving(database_url) as client:  # a grace time of 0.2 s
+        client.headers.update(RESEARCHER_HEADERS)
+        holder, other = join(client), join(client)
+        look = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP}).json()
+        episode_id = look["episode_id"]
+        with connected(client, holder) as socket:
+            assert socket.receive_json()["kind"] == "look"
+            assert observe(client, holder, look["question_id"], "A desk.").status_code == 200
+        with connected(client, other) as socket:  # the holder is gone past the grace time
+            step = client.post(f"/api/episodes/{episode_id}/steps", params={"wait": 0}, json={"text": "go to the desk"})
+            action = socket.receive_json()
+            assert (action["kind"], action["question_id"]) == ("action", step.json()["question_id"])
+            assert observe(client, other, action["question_id"], "You are at the desk.").status_code == 200
+            socket.send_json({"type": "end", "episode_id": episode_id, "done": False})
+            assert socket.receive_json() == {"type": "ended", "episode_id": episode_id, "outcome": "lost"}
+        assert client.post(f"/api/episodes/{episode_id}/steps", json={"text": "look"}).status_code == 409
+    holds = rows(database_url, "SELECT volunteer_id, ended FROM episode_holds ORDER BY id")
+    assert [ended for _, ended in holds] == ["disconnected", "finished"] and holds[0][0] != holds[1][0]

@@ -335,11 +335,16 @@ class QuestionDesk:
     async def disconnect(self, connected: Connected) -> None:
         if self._links.get(connected.volunteer_id) is connected:
             del self._links[connected.volunteer_id]
-            await self.in_session(question_store.close_connection, connected.connection_id, connected.volunteer_id)
-            await self.in_session(open_store.leave_holds, connected.volunteer_id)
+            await self.in_session(self._left, connected)
         else:  # replaced by a newer connection of the same session, which holds the lease now
             await self.in_session(question_store.close_connection_only, connected.connection_id)
         self.poke()
+
+    @staticmethod
+    def _left(session: Session, connected: Connected) -> None:
+        """One call (a closing socket's task may be cancelled at its next await): the leases' and holds' grace starts."""
+        question_store.close_connection(session, connected.connection_id, connected.volunteer_id)
+        open_store.leave_holds(session, connected.volunteer_id)
 
     async def answer(self, connected: Who, question_id: int, text: str, photo: Photo | None = None) -> dict[str, Any]:
         """Take a volunteer's answer (or, in the open world, what they see, with a ``photo``): delivered if they hold the

@@ -14,11 +14,11 @@ import random
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from functools import partial
-from typing import Any, Literal, Protocol, Self, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, Protocol, Self, TypeVar
 
 from pydantic import BaseModel
 from sqlalchemy import Connection
@@ -29,21 +29,33 @@ from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import EpisodeCreated, StepResult
 from askloop.backend.services import open_store, question_store, store
-from askloop.backend.services.store import StoredEpisode, TurnRow
+from askloop.backend.services.store import CallLike, StoredEpisode, TurnRow
 from askloop.backend.worlds import InvalidWorldError, OpenEpisodeCreate, WorldOptions, options_for
 from askloop.sim.core import Answerer, AskingEnv, replaying
 from askloop.sim.open_world import BRIEFING, Observer, OpenWorld, replaying_observations
 from askloop.sim.registry import TurnLimit
 
+if TYPE_CHECKING:
+    from askloop.agents.llm_human import HumanConversation
+
 log = logging.getLogger("askloop")
 Result = TypeVar("Result")
 Pacing = Callable[[], object]
 """What a step's response waits for once the turn is stored (a realtime 3D view playing its motion)."""
+LLMCalls = Sequence[CallLike | Mapping[str, Any]]
+"""The agent's model calls behind a turn (``CallRecord``s, or their ``as_dict()``), stored with it."""
 
 
 class EpisodeNotFoundError(LookupError):
     def __init__(self, episode_id: int) -> None:
         super().__init__(f"episode {episode_id} does not exist")
+
+
+class AnswererFailedError(RuntimeError):
+    """The LLM human model's endpoint failed for good (after the client's retries): nothing was stored."""
+
+    def __init__(self, error: Exception) -> None:
+        super().__init__(f"the LLM human model's endpoint failed, so the turn was not stored; send it again ({error})")
 
 
 class EpisodeFinishedError(RuntimeError):
@@ -187,6 +199,8 @@ class LiveEpisode:
     """Dropped from memory (finished, idle, or its world moved on without the turn being stored): ask again."""
     deferred: _DeferredAsk | None = None
     """The pending question's turn, when a volunteer answers and the world has taken it."""
+    conversation: HumanConversation | None = None
+    """The LLM human model's conversation with this episode (``"answerer": "llm_model"``)."""
 
 
 class EpisodeService:
@@ -215,7 +229,13 @@ class EpisodeService:
         """
         self.evict_idle()
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
-        env, observation, info = _start(options, seed, observer=_DeferringObserver())
+        conversation = _conversation(options)
+        env, observation, info = _start(
+            options,
+            seed,
+            answerer=_failing_clearly(conversation) if conversation else None,
+            observer=_DeferringObserver(),
+        )
         try:
             json.dumps(options.settings(), allow_nan=False)
         except ValueError:
@@ -231,6 +251,8 @@ class EpisodeService:
                 public_settings=options.public_settings(),
                 answerer=options.answerer,
                 agent=options.agent,
+                agent_config=options.agent_config,
+                task_type=_task_type(env),
             ),
         )
         if (looking := _deferring_observer(env)) is not None and looking.take_posed():
@@ -245,20 +267,28 @@ class EpisodeService:
                 sticky=True,
             )
         with self._guard:
-            self._live[episode.id] = LiveEpisode(env, options)
+            self._live[episode.id] = LiveEpisode(env, options, conversation=conversation)
         self._notify(episode.id, lambda observer: observer.started(episode.id, env, options))
         return episode, info
 
-    def step(self, session: Session, episode_id: int, text: str) -> StepResult:
+    def step(self, session: Session, episode_id: int, text: str, *, llm_calls: LLMCalls = ()) -> StepResult:
         """Take one turn and commit it before returning it (episodes answered by the human model)."""
-        result = self.take(session, episode_id, text)
+        result = self.take(session, episode_id, text, llm_calls=llm_calls)
         if isinstance(result, PendingQuestion):
             raise QuestionPendingError(episode_id, result.question_id)
         return result
 
-    def take(self, session: Session, episode_id: int, text: str) -> StepResult | PendingQuestion:
-        """Take one turn and commit it; a volunteer's question is committed as pending and returned as such."""
-        return self._locked_turn(session, episode_id, partial(self._take_turn, session, episode_id, text=text))
+    def take(
+        self, session: Session, episode_id: int, text: str, *, llm_calls: LLMCalls = ()
+    ) -> StepResult | PendingQuestion:
+        """Take one turn and commit it; a volunteer's question is committed as pending and returned as such.
+
+        ``llm_calls``, the agent's model calls that produced ``text``, are stored with the turn, and so are
+        the LLM human model's; a volunteer's question stores the agent's calls with the question's turn.
+        """
+        return self._locked_turn(
+            session, episode_id, partial(self._take_turn, session, episode_id, text=text, llm_calls=llm_calls)
+        )
 
     def answer(
         self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim
@@ -313,7 +343,7 @@ class EpisodeService:
                     continue
                 try:
                     if live.env is None:
-                        live.env, live.options = self._restore(session, episode_id)
+                        live.env, live.options, live.conversation = self._restore(session, episode_id)
                     result, info = turn(live)
                 except QuestionPendingError:
                     raise  # nothing was taken
@@ -367,12 +397,19 @@ class EpisodeService:
                     self._live.move_to_end(episode_id)
 
     def _take_turn(
-        self, session: Session, episode_id: int, live: LiveEpisode, *, text: str
+        self, session: Session, episode_id: int, live: LiveEpisode, *, text: str, llm_calls: LLMCalls
     ) -> tuple[StepResult | PendingQuestion, dict[str, Any]]:
         assert live.env is not None and live.options is not None
         index = live.env.turns
-        if live.options.answerer == "model":
-            return self._store_turn(session, episode_id, live, text, index, live.env.step(text), actor="model")
+        calls: list[tuple[store.Role, CallLike | Mapping[str, Any]]] = [("agent", call) for call in llm_calls]
+        if live.options.answerer in ("model", "llm_model"):
+            if live.conversation is not None:
+                live.conversation.last_call = None
+            outcome = live.env.step(text)  # an LLM human model's endpoint failing raises here: nothing is stored
+            if live.conversation is not None and live.conversation.last_call is not None:
+                calls.append(("answerer", live.conversation.last_call))
+            actor = live.options.answerer
+            return self._store_turn(session, episode_id, live, text, index, outcome, actor=actor, llm_calls=calls)
         if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
             raise QuestionPendingError(episode_id, waiting)
         with _CaptureQuestion(live.env) as capture:
@@ -380,7 +417,7 @@ class EpisodeService:
         observing = _deferring_observer(live.env)
         posed = observing is not None and observing.take_posed()  # an open world's action, for the volunteer
         if capture.asked is None and not posed:  # not a question, or one the world refused itself
-            return self._store_turn(session, episode_id, live, text, index, outcome, actor="env")
+            return self._store_turn(session, episode_id, live, text, index, outcome, actor="env", llm_calls=calls)
         timeout = getattr(live.options, "answer_timeout_s", None)
         model_after = (
             utcnow() + timedelta(seconds=timeout)
@@ -388,6 +425,7 @@ class EpisodeService:
             else None
         )
         try:
+            store.record_llm_calls(session, episode_id, index, llm_calls)  # committed with the question
             question_id = question_store.add_question(
                 session,
                 episode_id=episode_id,
@@ -456,6 +494,7 @@ class EpisodeService:
         claim: Claim | None = None,
         asked_at: datetime | None = None,
         photo: str | None = None,
+        llm_calls: Sequence[tuple[store.Role, CallLike | Mapping[str, Any]]] = (),
     ) -> tuple[Any, dict[str, Any]]:
         created = asked_at or utcnow()
         observation, reward, terminated, truncated, info = outcome
@@ -488,7 +527,8 @@ class EpisodeService:
         )
         ending = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
         claim_turn = None if claim is None else lambda connection: claim(connection, result)
-        stored = store.append_turn(session, turn, outcome=ending, claim=claim_turn)
+        rows = store.llm_call_rows(episode_id, index, llm_calls)
+        stored = store.append_turn(session, turn, outcome=ending, claim=claim_turn, llm_calls=rows)
         return (result if stored else None), info
 
     def _live_episode(self, session: Session, episode_id: int) -> LiveEpisode:
@@ -511,7 +551,7 @@ class EpisodeService:
                 live = self._live[episode_id] = LiveEpisode()
             return live
 
-    def _restore(self, session: Session, episode_id: int) -> tuple[TurnLimit, WorldOptions]:
+    def _restore(self, session: Session, episode_id: int) -> tuple[TurnLimit, WorldOptions, HumanConversation | None]:
         """Rebuild a live world by replaying its stored turns (the stored answers, not asked again)."""
         stored = store.read_stored(session, episode_id)
         if stored is None:
@@ -520,16 +560,17 @@ class EpisodeService:
             raise EpisodeFinishedError(episode_id, stored.outcome)
         options = stored_options(stored)
         answers = [t.reply for t in stored.turns if t.kind == "ask" and t.actor != "env"]
-        seen = [stored.observation] + [t.reply for t in stored.turns if t.kind == "act"]
-        env, _, _ = _start(
-            options,
-            stored.seed,
-            answerer=replaying(answers, sim.spec(stored.env).default_answerer()),
-            observer=_DeferringObserver(seen),
+        conversation = _conversation(options)
+        answerer = (
+            _failing_clearly(conversation.replaying(answers))
+            if conversation is not None
+            else replaying(answers, sim.spec(stored.env).default_answerer())
         )
+        seen = [stored.observation] + [t.reply for t in stored.turns if t.kind == "act"]
+        env, _, _ = _start(options, stored.seed, answerer=answerer, observer=_DeferringObserver(seen))
         for turn in stored.turns:
             env.step(turn.text)
-        return env, options
+        return env, options, conversation
 
     def get(self, session: Session, episode_id: int, *, motion: bool = False) -> Episode:
         """The episode with every turn in order (the arm's motion blobs only if ``motion``)."""
@@ -563,6 +604,31 @@ def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:
 def stored_options(stored: StoredEpisode) -> WorldOptions:
     """The options a stored episode's world was built from."""
     return options_for(stored.env, stored.config, stored.answerer)
+
+
+def _conversation(options: WorldOptions) -> HumanConversation | None:
+    """A new conversation of the episode's LLM human model, if it has one."""
+    human = options.human_model()
+    return None if human is None else human.conversation()
+
+
+def _failing_clearly(answerer: Answerer) -> Answerer:
+    """The LLM human model's ``answerer``, its endpoint's failure raised as ``AnswererFailedError``."""
+    from askloop.agents.llm_client import LLMCallError  # loaded already, with the model (not on every start)
+
+    def answer(question: str, facts: str) -> str:
+        try:
+            return answerer(question, facts)
+        except LLMCallError as error:
+            raise AnswererFailedError(error) from error
+
+    return answer
+
+
+def _task_type(env: TurnLimit) -> str | None:
+    """The household task's ALFWorld type (the first task's, in Multiround); None for the arm."""
+    goal = getattr(env.world, "goal", None)
+    return getattr(goal, "type", None)
 
 
 def _start(

@@ -213,6 +213,7 @@ class QuestionDesk:
         holders = open_store.holders(session)
         offered = {o.volunteer_id for o in question_store.open_offers(session)}
         busy = offered | set(holders.values())
+        connected = question_store.not_paused(session, connected)
         for question in question_store.questions_without_offer(session):
             holder = holders.get(question.episode_id) if question.sticky else None
             if holder is not None:  # the open world: only its holder, for as long as they hold it

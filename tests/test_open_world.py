@@ -170,8 +170,15 @@ def test_an_open_episode_with_its_volunteer_from_first_look_to_task_done(databas
             ("act", "volunteer"),
         ]
         assert {t["volunteer"] for t in episode["turns"]} == {holder["anonymous_id"]}
+        stored = rows(database_url, 'SELECT "index", media_type, size FROM photos')
+        assert stored == [(-1, "image/png", len(png()))]
+        # Erased on request: the photo goes, and the first observation she typed with it.
+        assert client.post(f"/api/review/volunteers/{holder['anonymous_id']}/erase").status_code == 200
+        assert client.get(f"/api/episodes/{episode_id}/turns/-1/photo").status_code == 404
+        assert desk not in client.get(f"/api/episodes/{episode_id}").json()["observation"]
+        assert desk not in str(client.get(f"/api/questions/{look['question_id']}").json())
     assert rows(database_url, "SELECT ended FROM episode_holds") == [("finished",)]
-    assert rows(database_url, 'SELECT "index", media_type, size FROM photos') == [(-1, "image/png", len(png()))]
+    assert rows(database_url, "SELECT count(*) FROM photos") == [(0,)]
 
 
 def test_an_open_episode_goes_to_another_volunteer_only_once_its_holder_is_gone(database_url: str) -> None:

@@ -222,8 +222,10 @@ class EpisodeService:
         with self._guard:
             return len(self._live)
 
-    def create(self, session: Session, options: WorldOptions) -> tuple[Episode, dict[str, Any]]:
-        """Build the world, store the episode, and return it with the first step's info.
+    def create(
+        self, session: Session, options: WorldOptions, *, run_id: str | None = None
+    ) -> tuple[Episode, dict[str, Any]]:
+        """Build the world, store the episode (as one of run ``run_id``'s), and return it with the first step's info.
 
         An open episode's first observation is a volunteer's: it is stored as a pending ``look`` (index -1).
         """
@@ -253,6 +255,7 @@ class EpisodeService:
                 agent=options.agent,
                 agent_config=options.agent_config,
                 task_type=_task_type(env),
+                run_id=run_id,
             ),
         )
         if (looking := _deferring_observer(env)) is not None and looking.take_posed():
@@ -311,7 +314,7 @@ class EpisodeService:
     def _finish(self, session: Session, episode_id: int, outcome: str, live: LiveEpisode) -> tuple[Any, dict[str, Any]]:
         if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
             raise QuestionPendingError(episode_id, waiting)
-        store.finish_episode(session, episode_id, outcome)
+        store.close_episode(session, episode_id, outcome)
         self._retire(episode_id, live)
         self._notify(episode_id, lambda observer: observer.finished(episode_id))
         return outcome, {}
@@ -588,8 +591,11 @@ class EpisodeService:
         limit: int,
         offset: int,
         agent: str | None = None,
+        run_id: str | None = None,
     ) -> tuple[list[Episode], int]:
-        return store.page_episodes(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
+        return store.page_episodes(
+            session, env=env, status=status, agent=agent, run_id=run_id, limit=limit, offset=offset
+        )
 
 
 def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal, Protocol, cast
 
-from sqlalchemy import Connection, CursorResult, Table, func, insert, select, update
+from sqlalchemy import Connection, Table, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
 from askloop.backend.models import Episode, LLMCall, Turn, utcnow
@@ -182,15 +182,16 @@ def set_first_observation(
     return True
 
 
-def finish_episode(session: Session, episode_id: int, outcome: str) -> bool:
-    """Finish a running episode with ``outcome`` and no turn; False if it was not running."""
-    changed = session.execute(
+def close_episode(session: Session, episode_id: int, outcome: str) -> bool:
+    """Finish a running episode without a last turn (``abandoned`` by a worker that died, ``cancelled``, or an open
+    world's volunteer ending it between steps)."""
+    result = session.execute(
         update(Episode)
         .where(Episode.id == episode_id, Episode.status == "running")
         .values(status="finished", outcome=outcome, ended_at=utcnow())
     )
     session.commit()
-    return cast(CursorResult[Any], changed).rowcount == 1
+    return bool(result.rowcount)  # type: ignore[attr-defined]
 
 
 def episode_env(session: Session, episode_id: int) -> str | None:
@@ -247,10 +248,19 @@ def read_stored(
 
 
 def page_episodes(
-    session: Session, *, env: str | None, status: str | None, agent: str | None = None, limit: int, offset: int
+    session: Session,
+    *,
+    env: str | None,
+    status: str | None,
+    agent: str | None = None,
+    run_id: str | None = None,
+    limit: int,
+    offset: int,
 ) -> tuple[list[Episode], int]:
     """A page of episodes, newest first, and how many match."""
     query = select(Episode)
+    if run_id is not None:
+        query = query.where(Episode.run_id == run_id)
     if env:
         query = query.where(Episode.env == env)
     if status:

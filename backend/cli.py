@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     import httpx
 
     from askloop.backend.services.results import Results
-    from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
+    from askloop.backend.worlds import WorldOptions
 
 
 @dataclass
@@ -148,9 +148,7 @@ def run_episodes(
     )
 
 
-def _agent_config(
-    agent_name: str, body: HouseholdEpisodeCreate | ArmEpisodeCreate, agent_options: dict[str, Any]
-) -> dict[str, Any]:
+def _agent_config(agent_name: str, body: WorldOptions, agent_options: dict[str, Any]) -> dict[str, Any]:
     """The agent's options: the episode's settings it takes (``env``, ``variant``, ...) and ``agent_options``."""
     from askloop.agents import episode_config
     from askloop.backend.worlds import HouseholdEpisodeCreate

@@ -86,6 +86,7 @@ def _add_question_desk(app: FastAPI, settings: Settings) -> None:
         lease_s=settings.volunteer_lease_s,
         reconnect_s=settings.volunteer_reconnect_s,
         shared=shared,
+        scoped_view=relay.volunteer_view_url(settings),
     )
 
     async def start() -> None:
@@ -199,7 +200,8 @@ def _describe(errors: list[dict[str, Any]]) -> str:
     return "; ".join(parts)
 
 
-WORLD_NAMES = " or ".join(f"'{name}'" for name in ENV_MODELS)
+_QUOTED = [f"'{name}'" for name in ENV_MODELS]
+WORLD_NAMES = f"{', '.join(_QUOTED[:-1])} or {_QUOTED[-1]}"
 
 
 def _readable(error: dict[str, Any]) -> dict[str, Any]:

@@ -14,10 +14,21 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal
 
-from sqlalchemy import Row, Select, func, select, update
+from sqlalchemy import Row, Select, delete, func, select, update
 from sqlalchemy.orm import Session
 
-from askloop.backend.models import Answer, Episode, Erasure, Judgement, Offer, Question, Turn, Volunteer, utcnow
+from askloop.backend.models import (
+    Answer,
+    Episode,
+    Erasure,
+    Judgement,
+    Offer,
+    Photo,
+    Question,
+    Turn,
+    Volunteer,
+    utcnow,
+)
 from askloop.backend.services.judging import Auto, score
 
 ERASED = "[erased at the volunteer's request]"
@@ -204,12 +215,22 @@ def erase(session: Session, anonymous_id: str, *, by: str) -> Erasure | None:
         select(Question).where(Question.result.is_not(None), Question.id.in_(_answered_questions(anonymous_id)))
     ):
         question.result = {**(question.result or {}), "observation": ERASED}
+    _erase_open_world(session, volunteer.id)
     volunteer.display_name = None
     volunteer.paused = True
     log = Erasure(volunteer=anonymous_id, erased_by=by, erased_at=utcnow(), answers=erased_answers, turns=erased_turns)
     session.add(log)
     session.commit()
     return log
+
+
+def _erase_open_world(session: Session, volunteer_id: int) -> None:
+    """Their photos go, and the first observations they typed (an open episode's look is no turn)."""
+    session.execute(delete(Photo).where(Photo.volunteer_id == volunteer_id))
+    looked = select(Answer.question_id).where(Answer.volunteer_id == volunteer_id, Answer.late.is_(False))
+    for look in session.scalars(select(Question).where(Question.kind == "look", Question.id.in_(looked))):
+        look.result = {**(look.result or {}), "observation": ERASED, "photo": None}
+        session.execute(update(Episode).where(Episode.id == look.episode_id).values(observation=ERASED))
 
 
 def _answered_questions(anonymous_id: str) -> Select[int]:

@@ -24,7 +24,7 @@ from askloop.backend.models import Run
 from askloop.backend.schemas import ArmRunCreate, EpisodeCreate, HouseholdRunCreate, RunProgress, RunPublic
 from askloop.backend.services import run_store
 from askloop.backend.services.results import results_of_episodes
-from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
+from askloop.backend.worlds import HouseholdEpisodeCreate, WorldOptions
 
 NOT_OVER_REST = {
     "client": "a client object cannot be sent as JSON",
@@ -72,7 +72,7 @@ def code_version() -> str:
     return f"{text} {commit.stdout.strip()}{'+dirty' if dirty.stdout.strip() else ''}"
 
 
-def episode_options(episode: dict[str, Any], room: int, agent: str) -> HouseholdEpisodeCreate | ArmEpisodeCreate:
+def episode_options(episode: dict[str, Any], room: int, agent: str) -> WorldOptions:
     """The options of one of a run's episodes: the run's episode body in room ``room``."""
     return _EPISODES.validate_python({**episode, "seed": room, "agent": agent})
 

@@ -43,6 +43,8 @@ class StoredEpisode:
     status: str
     outcome: str | None
     turns: list[StoredTurn]
+    observation: str = ""
+    """The first observation."""
 
     @property
     def running(self) -> bool:
@@ -168,8 +170,21 @@ def append_turn(
     return True
 
 
+def set_first_observation(
+    session: Session, episode_id: int, observation: str, *, claim: Callable[[Connection], bool]
+) -> bool:
+    """Commit an open episode's first observation with ``claim`` (its ``look`` answered); False if the claim fails."""
+    with session.get_bind().engine.connect() as connection, connection.begin() as transaction:
+        if not claim(connection):
+            transaction.rollback()
+            return False
+        connection.execute(update(Episode).where(Episode.id == episode_id).values(observation=observation))
+    return True
+
+
 def close_episode(session: Session, episode_id: int, outcome: str) -> bool:
-    """Finish a running episode without a last turn (``abandoned`` by a worker that died, ``cancelled``)."""
+    """Finish a running episode without a last turn (``abandoned`` by a worker that died, ``cancelled``, or an open
+    world's volunteer ending it between steps)."""
     result = session.execute(
         update(Episode)
         .where(Episode.id == episode_id, Episode.status == "running")
@@ -177,6 +192,10 @@ def close_episode(session: Session, episode_id: int, outcome: str) -> bool:
     )
     session.commit()
     return bool(result.rowcount)  # type: ignore[attr-defined]
+
+
+def episode_env(session: Session, episode_id: int) -> str | None:
+    return session.scalar(select(Episode.env).where(Episode.id == episode_id))
 
 
 def episode_state(session: Session, episode_id: int) -> tuple[str, str | None] | None:
@@ -201,9 +220,15 @@ def read_stored(
     session: Session, episode_id: int, *, motion: bool = False, env: str | None = None
 ) -> StoredEpisode | None:
     """An episode as a replay needs it (its motion blobs only if ``motion``); None if there is none (in ``env``)."""
-    query = select(Episode.env, Episode.seed, Episode.config, Episode.answerer, Episode.status, Episode.outcome).where(
-        Episode.id == episode_id
-    )
+    query = select(
+        Episode.env,
+        Episode.seed,
+        Episode.config,
+        Episode.answerer,
+        Episode.status,
+        Episode.outcome,
+        Episode.observation,
+    ).where(Episode.id == episode_id)
     episode = session.execute(query.where(Episode.env == env) if env else query).one_or_none()
     if episode is None:
         return None
@@ -218,6 +243,7 @@ def read_stored(
         status=episode.status,
         outcome=episode.outcome,
         turns=[StoredTurn(**turn._asdict()) for turn in turns],
+        observation=episode.observation,
     )
 
 

@@ -2,7 +2,7 @@
 which a volunteer keeps an episode, and the photos sent with what they saw.
 
 Revision ID: 0005
-Revises: 0006
+Revises: 0003
 Create Date: 2026-12-15
 """
 
@@ -10,7 +10,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision = "0005"
-down_revision = "0006"
+down_revision = "0003"
 branch_labels = None
 depends_on = None
 

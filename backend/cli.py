@@ -1,4 +1,4 @@
-"""The ``askloop`` command: serve the API, or evaluate agents in-process through the same service."""
+"""The ``askloop`` command: serve the API, evaluate agents in-process through the same service, manage API keys."""
 
 from __future__ import annotations
 
@@ -35,7 +35,8 @@ class EvalSummary:
     actions_per_episode: float
     questions_per_episode: float
     mean_reward: float
-    episode_ids: list[int] = field(default_factory=list)
+    episode_ids: list[str] = field(default_factory=list)
+    """The episodes' public ids, in the order they were played."""
 
     def line(self) -> str:
         return (
@@ -46,19 +47,8 @@ class EvalSummary:
         )
 
     def stored(self) -> str:
-        """Where to find the episodes again: ``stored as episodes 12-61 (GET /api/episodes/{id})``."""
-        return f"stored as episodes {_ranges(self.episode_ids)} (GET /api/episodes/{{id}})"
-
-
-def _ranges(ids: list[int]) -> str:
-    """``[3, 4, 5, 9]`` -> ``3-5, 9``."""
-    runs: list[list[int]] = []
-    for episode_id in sorted(ids):
-        if runs and episode_id == runs[-1][1] + 1:
-            runs[-1][1] = episode_id
-        else:
-            runs.append([episode_id, episode_id])
-    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+        """Where to find the episodes again: ``stored as episodes 3pK..., x9Q... (GET /api/episodes/{id})``."""
+        return f"stored as episodes {', '.join(self.episode_ids)} (GET /api/episodes/{{id}})"
 
 
 def run_eval(
@@ -144,7 +134,7 @@ def run_episodes(
             list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress, file=sys.stderr
         ):
             episode, info = service.create(session, request)
-            ids.append(episode.id)
+            ids.append(episode.public_id)
             played.append(rollout(make_agent(agent_name, **config), StoredEpisode(service, session, episode, info)))
     engine.dispose()
     return EvalSummary(
@@ -249,14 +239,68 @@ def _audit(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from askloop.backend.core.auth import WeakTokenError, check_token_for_host, is_loopback, stored_token
+    from askloop.backend.core.db import make_engine, make_session_factory
     from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.main import create_app
+    from askloop.backend.services import invitations
 
     settings = get_settings()
-    upgrade_database(settings.database_url)
     host, port = args.host or settings.host, args.port or settings.port
-    print(f"askloop serving on http://{host}:{port} (API docs at http://{host}:{port}/docs)", flush=True)
+    made = False
+    unset = "researcher_token" not in settings.model_fields_set or (not settings.researcher_token and is_loopback(host))
+    if unset:  # none of the operator's: this server's own (beyond loopback an empty one is refused below)
+        token, made = stored_token(settings.token_file)
+        settings = settings.model_copy(update={"researcher_token": token})
+    try:
+        check_token_for_host(settings.researcher_token, host)
+    except WeakTokenError as error:
+        print(f"askloop serve: {error}", file=sys.stderr)
+        return 2
+    upgrade_database(settings.database_url)
+    base = f"http://{host}:{port}"
+    print(f"askloop serving on {base} (API docs at {base}/docs)", flush=True)
+    if made:
+        print(f"made a researcher token, kept in {settings.token_file} (owner-only)", flush=True)
+    token = settings.researcher_token
+    print(f"  play an episode:  {base}/?token={token}", flush=True)
+    print(f"  review:           {base}/review (sign in with the researcher token)", flush=True)
+    print(f"  the REST API:     curl -H 'Authorization: Bearer {token}' {base}/api/episodes", flush=True)
+    if is_loopback(host):  # an invitation for trying the volunteer's page here; a study makes its own
+        engine = make_engine(settings.database_url)
+        with make_session_factory(engine)() as session:
+            _, code = invitations.create(session)
+        engine.dispose()
+        print(f"  volunteer (local trials): {base}/volunteer?invite={code}", flush=True)
     uvicorn.run(create_app(settings), host=host, port=port, log_level="warning")
+    return 0
+
+
+def _keys(args: argparse.Namespace) -> int:
+    from askloop.backend.core import auth
+    from askloop.backend.core.db import make_engine, make_session_factory
+    from askloop.backend.core.migrate import upgrade_database
+
+    database_url = get_settings().database_url
+    upgrade_database(database_url)
+    engine = make_engine(database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            if args.action == "create":
+                row, key = auth.create_key(session, args.name)
+                print(f"evaluator key {row.id} ({row.name}); it is shown this once:\n{key}")
+            elif args.action == "list":
+                for row in auth.list_keys(session):
+                    revoked = f"revoked {row.revoked_at:%Y-%m-%d %H:%M}" if row.revoked_at else "active"
+                    print(f"{row.id}\t{row.name}\tcreated {row.created_at:%Y-%m-%d %H:%M}\t{revoked}")
+            else:
+                revoked_key = auth.revoke_key(session, args.key_id)
+                if revoked_key is None:
+                    print(f"askloop keys: there is no key {args.key_id}", file=sys.stderr)
+                    return 2
+                print(f"evaluator key {revoked_key.id} ({revoked_key.name}) is revoked")
+    finally:
+        engine.dispose()
     return 0
 
 
@@ -277,6 +321,12 @@ def _agent_option(text: str) -> tuple[str, Any]:
         return name, json.loads(value)
     except json.JSONDecodeError:
         return name, value
+
+
+def _key_name(text: str) -> str:
+    if not 1 <= len(text) <= 64 or not text.isprintable():
+        raise argparse.ArgumentTypeError(f"a key's name is 1 to 64 printable characters, not {text!r}")
+    return text
 
 
 def _count(text: str, least: int = 1) -> int:
@@ -308,6 +358,15 @@ def parser() -> argparse.ArgumentParser:
     serve.add_argument("--host")
     serve.add_argument("--port", type=_seed)
     serve.set_defaults(run=_serve)
+
+    keys = commands.add_parser("keys", help="evaluator API keys: create, list, revoke")
+    key_actions = keys.add_subparsers(dest="action", required=True)
+    create_key = key_actions.add_parser("create", help="make a key and print it (once)")
+    create_key.add_argument("--name", required=True, type=_key_name, help="who holds the key")
+    key_actions.add_parser("list", help="every key, without the keys themselves")
+    revoke = key_actions.add_parser("revoke", help="refuse a key from now on")
+    revoke.add_argument("key_id", type=_count, help="the key's id (askloop keys list)")
+    keys.set_defaults(run=_keys)
 
     evaluate = commands.add_parser("eval", help="run seeded episodes of an agent, store them and report its success")
     evaluate.add_argument("--env", choices=["alfworld", "arm"], default="alfworld")

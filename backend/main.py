@@ -17,7 +17,7 @@ from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from askloop.backend.api.deps import no_unknown_query_parameters
-from askloop.backend.api.routes import episodes, health, questions, volunteers
+from askloop.backend.api.routes import access, episodes, health, questions, volunteers
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
@@ -59,6 +59,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(relay.router)
     app.include_router(questions.router)
     app.include_router(volunteers.router)
+    app.include_router(access.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.mount("/", Pages(app.router.routes), name="frontend")

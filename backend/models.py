@@ -1,12 +1,14 @@
-"""Typed SQLAlchemy models: an episode and its turns."""
+"""Typed SQLAlchemy models: episodes and their turns, volunteers and their questions, evaluator keys and invitations."""
 
 from __future__ import annotations
 
+import secrets
 from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import (
     JSON,
+    Boolean,
     DateTime,
     Float,
     ForeignKey,
@@ -24,6 +26,11 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 def utcnow() -> datetime:
     return datetime.now(UTC)
+
+
+def new_public_id() -> str:
+    """An episode's public id: 96 random bits, url-safe (16 characters)."""
+    return secrets.token_urlsafe(12)
 
 
 class UTCDateTime(TypeDecorator[datetime]):
@@ -47,12 +54,43 @@ class Base(DeclarativeBase):
     pass
 
 
+class ApiKey(Base):
+    """An evaluator's API key; only its SHA-256 is stored."""
+
+    __tablename__ = "api_keys"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(64))
+    key_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+
+class Invitation(Base):
+    """A link by which volunteers join a study; only its code's SHA-256 is stored."""
+
+    __tablename__ = "invitations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    code_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    max_uses: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """How many volunteers may join with it; any number if None."""
+    uses: Mapped[int] = mapped_column(Integer, default=0)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
 class Episode(Base):
     __tablename__ = "episodes"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    public_id: Mapped[str] = mapped_column(String(32), unique=True, default=new_public_id)
+    """The id the API shows: random, so that nobody can guess another's episode."""
+    owner_key_id: Mapped[int | None] = mapped_column(ForeignKey("api_keys.id"), nullable=True, index=True)
+    """The evaluator key that created the episode; None for the researcher's (and the CLI's)."""
     env: Mapped[str] = mapped_column(String(32), index=True)
     seed: Mapped[int] = mapped_column(Integer)
+    seed_chosen: Mapped[bool] = mapped_column(Boolean, default=False)
+    """The creator chose the seed (then it may see it again); a seed the server chose is shown only to researchers."""
     task: Mapped[str] = mapped_column(Text)
     observation: Mapped[str] = mapped_column(Text)
     """The first observation, as the agent received it."""
@@ -90,6 +128,8 @@ class Turn(Base):
     volunteer: Mapped[str | None] = mapped_column(String(32), nullable=True)
     """The anonymous id of the volunteer who answered, when ``actor`` is ``volunteer``."""
     reward: Mapped[float] = mapped_column(Float, default=0.0)
+    facts: Mapped[str | None] = mapped_column(Text, nullable=True)
+    """For an ``ask`` turn: the privileged facts the answerer read when it was asked (researchers only)."""
     motion: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True, deferred_raiseload=True)
     """The arm's recorded physical motion during this turn (compact, see ``sim.arm.motion``); loaded only when asked."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
@@ -113,6 +153,8 @@ class Volunteer(Base):
     """SHA-256 of the session secret kept by the volunteer's browser."""
     display_name: Mapped[str | None] = mapped_column(String(64), nullable=True)
     consent_version: Mapped[str] = mapped_column(String(32))
+    invitation_id: Mapped[int | None] = mapped_column(ForeignKey("invitations.id"), nullable=True)
+    """The invitation they joined with (None when a researcher registered them)."""
     consented_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 

@@ -87,16 +87,22 @@ class TurnPublic(BaseModel):
     volunteer: str | None = None
     """The anonymous id of the volunteer who answered (``actor`` ``volunteer``)."""
     reward: float
+    facts: str | None = None
+    """For an ``ask`` turn, shown to researchers only: the privileged facts the answerer read."""
     created_at: datetime
     replied_at: datetime
+
+
+EpisodeIdText = Field(description="The episode's id: random, url-safe.")
+Seed = Field(description="The world's seed: shown when the creator chose it, and to researchers; else null.")
 
 
 class EpisodeSummary(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
-    id: int
+    id: str = EpisodeIdText
     env: str
-    seed: int
+    seed: int | None = Seed
     task: str
     answerer: str
     agent: str | None
@@ -111,13 +117,15 @@ class EpisodePublic(EpisodeSummary):
     observation: str
     settings: dict[str, Any]
     """How the world was configured, without anything privileged (a custom room's layout is not shown)."""
+    config: dict[str, Any] | None = None
+    """Shown to researchers only: everything the world was built from, a custom room's layout included."""
     turns: list[TurnPublic]
 
 
 class EpisodeCreated(BaseModel):
-    id: int
+    id: str = EpisodeIdText
     env: str
-    seed: int
+    seed: int | None = Seed
     task: str
     observation: str
     admissible_commands: list[str] = []

@@ -8,9 +8,11 @@ from typing import Annotated, Any
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.dependencies.models import Dependant
 from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
+from starlette.websockets import WebSocket
 
 from askloop.backend.schemas import ErrorBody
 from askloop.backend.services.episodes import EpisodeService
@@ -35,7 +37,9 @@ SessionDep = Annotated[Session, Depends(get_db)]
 SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_session_factory)]
 EpisodesDep = Annotated[EpisodeService, Depends(get_episodes)]
 
-EpisodeId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The episode's id.")]
+EpisodeId = Annotated[
+    str, Path(min_length=1, max_length=32, pattern="^[A-Za-z0-9_-]+$", description="The episode's id, as created.")
+]
 
 
 async def no_unknown_query_parameters(connection: HTTPConnection) -> None:
@@ -77,8 +81,9 @@ def errors(*statuses: int) -> dict[int | str, dict[str, Any]]:
 
 ERROR_MEANINGS = {
     400: "The body could not be read.",
-    401: "The researcher token is missing or wrong.",
-    404: "No such episode.",
+    401: "No token, or a wrong or revoked one.",
+    403: "Not allowed: only the researcher may do this (or, to join, the invitation is not valid).",
+    404: "Not found: no such episode (or not one's own), question or key.",
     409: "The episode is finished.",
     413: "The body is too large.",
     415: "The body is not sent as JSON.",
@@ -86,3 +91,15 @@ ERROR_MEANINGS = {
     500: "Internal error; nothing was applied.",
     503: "The 3D viewer is restarting; try again.",
 }
+
+
+async def refuse_socket(websocket: WebSocket, status: int, detail: str) -> None:
+    """Refuse a websocket before accepting it: an HTTP answer in the ``ErrorBody`` shape where the server can send
+    one, else a close (policy violation)."""
+    if "websocket.http.response" in websocket.scope.get("extensions", {}):
+        headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+        await websocket.send_denial_response(
+            JSONResponse(status_code=status, content={"detail": detail, "errors": []}, headers=headers)
+        )
+    else:
+        await websocket.close(code=1008, reason=detail[:120])

@@ -1,25 +1,38 @@
-"""Who is calling: the researcher, by the settings' token or a signed session cookie.
+"""Who is calling: the researcher, an evaluator (by its API key), or nobody.
 
-Routes state their role with a dependency (``ResearcherDep``). The review pages sign a researcher in
-once with the token and then carry ``SESSION_COOKIE``, an expiring HMAC-signed value, instead.
+Routes state their role with a dependency: ``ResearcherDep`` (the researcher only; an evaluator key
+gets a 403) or ``EvaluatorDep`` (an evaluator key or the researcher). The researcher is known by the
+settings' token, or by ``SESSION_COOKIE``, an expiring HMAC-signed value the review pages carry once
+a researcher has signed in with the token. Evaluator keys are created by a researcher and stored
+hashed (``api_keys``); a revoked key is refused at once, in every server process.
 """
 
 from __future__ import annotations
 
 import hashlib
 import hmac
+import ipaddress
+import os
+import secrets
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Annotated, Literal
 
 from fastapi import Depends, HTTPException
+from fastapi.concurrency import run_in_threadpool
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 
-from askloop.backend.core.config import Settings
+from askloop.backend.core.config import DEV_RESEARCHER_TOKEN, Settings
+from askloop.backend.models import ApiKey, utcnow
 
 Role = Literal["researcher", "evaluator"]
 SESSION_COOKIE = "askloop_session"
 SESSION_TTL_S = 8 * 3600
+MIN_TOKEN_CHARS = 16
+KEY_PREFIX = "askloop_"
 
 
 @dataclass(frozen=True)
@@ -28,6 +41,13 @@ class Principal:
 
     role: Role
     key_id: int | None = None
+
+    @property
+    def researcher(self) -> bool:
+        return self.role == "researcher"
+
+
+RESEARCHER = Principal("researcher")
 
 
 def bearer_token(connection: HTTPConnection) -> str | None:
@@ -50,26 +70,169 @@ def valid_session_cookie(value: str, settings: Settings, now: float | None = Non
 
 
 def _signature(settings: Settings, expires: int) -> str:
-    message = f"askloop researcher session until {expires}".encode()
-    return hmac.new(settings.researcher_token.encode(), message, hashlib.sha256).hexdigest()
+    return signed(settings, f"askloop researcher session until {expires}")
+
+
+def signed(settings: Settings, message: str) -> str:
+    """An HMAC of ``message`` with the researcher token: a value only this server can make."""
+    return hmac.new(settings.researcher_token.encode(), message.encode(), hashlib.sha256).hexdigest()
+
+
+def is_researcher_token(token: str, settings: Settings) -> bool:
+    return hmac.compare_digest(token.encode(), settings.researcher_token.encode())
 
 
 def is_researcher(connection: HTTPConnection) -> bool:
     settings: Settings = connection.app.state.settings
     token = bearer_token(connection)
     if token is not None:
-        return hmac.compare_digest(token.encode(), settings.researcher_token.encode())
+        return is_researcher_token(token, settings)
     cookie = connection.cookies.get(SESSION_COOKIE)
     return cookie is not None and valid_session_cookie(cookie, settings)
 
 
+# -- evaluator keys ---------------------------------------------------------------------------
+
+
+def key_hash(key: str) -> str:
+    return hashlib.sha256(key.encode()).hexdigest()
+
+
+def create_key(session: Session, name: str) -> tuple[ApiKey, str]:
+    """A new evaluator key, stored hashed: the row and the key itself (shown once, never stored)."""
+    key = KEY_PREFIX + secrets.token_urlsafe(32)
+    row = ApiKey(name=name, key_hash=key_hash(key))
+    session.add(row)
+    session.commit()
+    return row, key
+
+
+def list_keys(session: Session) -> list[ApiKey]:
+    return list(session.scalars(select(ApiKey).order_by(ApiKey.id)))
+
+
+def revoke_key(session: Session, key_id: int) -> ApiKey | None:
+    """Revoke a key (once: a second call keeps the first time); None if there is no such key."""
+    session.execute(
+        update(ApiKey).where(ApiKey.id == key_id, ApiKey.revoked_at.is_(None)).values(revoked_at=utcnow())
+    )
+    session.commit()
+    return session.get(ApiKey, key_id, populate_existing=True)
+
+
+KeyState = Literal["valid", "revoked", "unknown"]
+
+
+def key_state(session: Session, key: str) -> tuple[KeyState, int | None]:
+    row = session.execute(select(ApiKey.id, ApiKey.revoked_at).where(ApiKey.key_hash == key_hash(key))).one_or_none()
+    if row is None:
+        return "unknown", None
+    return ("revoked" if row.revoked_at is not None else "valid"), row.id
+
+
+async def principal_for_token(connection: HTTPConnection, token: str) -> tuple[Principal | None, KeyState]:
+    """Who a token belongs to: the researcher, an evaluator key's holder, or nobody (and why)."""
+    if is_researcher_token(token, connection.app.state.settings):
+        return RESEARCHER, "valid"
+    if not token.startswith(KEY_PREFIX):
+        return None, "unknown"
+    factory: sessionmaker[Session] = connection.app.state.session_factory
+
+    def look_up() -> tuple[KeyState, int | None]:
+        with factory() as session:
+            return key_state(session, token)
+
+    state, key_id = await run_in_threadpool(look_up)
+    return (Principal("evaluator", key_id) if state == "valid" else None), state
+
+
+def unauthorized(state: KeyState = "unknown") -> HTTPException:
+    detail = (
+        "this API key was revoked; ask the researcher for a new one"
+        if state == "revoked"
+        else "this needs a token: Authorization: Bearer <an evaluator API key or the researcher token>"
+    )
+    return HTTPException(401, detail, headers={"WWW-Authenticate": "Bearer"})
+
+
+async def caller(connection: HTTPConnection, token: str | None = None) -> Principal:
+    """The researcher or an evaluator, by the bearer token (or ``token``) or a researcher session cookie; else 401."""
+    token = token or bearer_token(connection)
+    if token is None:
+        if is_researcher(connection):
+            return RESEARCHER
+        raise unauthorized()
+    principal, state = await principal_for_token(connection, token)
+    if principal is None:
+        raise unauthorized(state)
+    return principal
+
+
+async def evaluator(connection: HTTPConnection) -> Principal:
+    """Let an evaluator (a valid API key) or the researcher through (401 otherwise)."""
+    return await caller(connection)
+
+
 async def researcher(connection: HTTPConnection) -> Principal:
-    """Let only the researcher through (401 otherwise)."""
-    if not is_researcher(connection):
-        raise HTTPException(
-            401, "this needs the researcher token (Authorization: Bearer ...)", headers={"WWW-Authenticate": "Bearer"}
-        )
-    return Principal("researcher")
+    """Let only the researcher through (403 for an evaluator key, 401 otherwise)."""
+    if (await caller(connection)).researcher:
+        return RESEARCHER
+    raise HTTPException(403, "only the researcher may do this; an evaluator API key may not")
 
 
+EvaluatorDep = Annotated[Principal, Depends(evaluator)]
 ResearcherDep = Annotated[Principal, Depends(researcher)]
+
+
+# -- the researcher token at start-up -----------------------------------------------------------
+
+
+class WeakTokenError(ValueError):
+    """The researcher token may not be used on a server that others can reach."""
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def check_token_for_host(token: str, host: str) -> None:
+    """Refuse an empty, short or published token when the server listens beyond loopback."""
+    if is_loopback(host):
+        return
+    problem = (
+        "is empty"
+        if not token
+        else "is the published development token"
+        if token == DEV_RESEARCHER_TOKEN
+        else f"is shorter than {MIN_TOKEN_CHARS} characters"
+        if len(token) < MIN_TOKEN_CHARS
+        else None
+    )
+    if problem is not None:
+        raise WeakTokenError(
+            f"ASKLOOP_RESEARCHER_TOKEN {problem}, and the server would listen on {host}, beyond loopback: "
+            f"set a random token of at least {MIN_TOKEN_CHARS} characters "
+            '(python3 -c "import secrets; print(secrets.token_urlsafe(32))"), or unset it to have one made'
+        )
+
+
+def stored_token(path: Path) -> tuple[str, bool]:
+    """The researcher token kept in ``path`` (owner-only), made on first use; and whether it was just made."""
+    try:
+        token = path.read_text(encoding="utf-8").strip()
+    except FileNotFoundError:
+        token = ""
+    if len(token) >= MIN_TOKEN_CHARS:
+        return token, False
+    token = secrets.token_urlsafe(32)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(descriptor, "w", encoding="utf-8") as file:
+        file.write(token + "\n")
+    os.chmod(path, 0o600)  # in case the file was there already with wider permissions
+    return token, True

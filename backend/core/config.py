@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from functools import lru_cache
+from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 DEV_RESEARCHER_TOKEN = "askloop-dev-token"
+"""Published: only for tests and the loopback; ``askloop serve`` without a token of its own makes a random one."""
+TOKEN_FILE = "askloop-researcher-token"
 IDLE_EPISODE_S = 600.0
 
 
@@ -25,7 +28,12 @@ class Settings(BaseSettings):
     """Largest request body accepted (an ALFWorld game file is a few hundred kB)."""
     environment: Literal["development", "production"] = "development"
     researcher_token: str = DEV_RESEARCHER_TOKEN
-    """Bearer token for researcher endpoints and views (the privileged 3D layer, session review)."""
+    """Bearer token for researcher endpoints and views (the privileged 3D layer, session review).
+
+    Unset, ``askloop serve`` uses the random token kept in ``researcher_token_file`` (made on first start)."""
+    researcher_token_file: Path | None = None
+    """Where ``askloop serve`` keeps the token it made: by default beside the SQLite database, or in the working
+    directory."""
     idle_episode_s: Annotated[float, Field(gt=0)] = IDLE_EPISODE_S
     """Seconds a running episode may go without a turn before its world (and 3D viewer) leaves memory.
 
@@ -35,6 +43,15 @@ class Settings(BaseSettings):
     """Seconds a volunteer holds a question before it is offered to another."""
     volunteer_reconnect_s: float = Field(10.0, ge=0)
     """Seconds a volunteer whose connection closed keeps their question, to come back to it."""
+
+    @property
+    def token_file(self) -> Path:
+        if self.researcher_token_file is not None:
+            return self.researcher_token_file
+        prefix = "sqlite:///"
+        if self.database_url.startswith(prefix) and self.database_url != f"{prefix}:memory:":
+            return Path(self.database_url.removeprefix(prefix)).parent / TOKEN_FILE
+        return Path(TOKEN_FILE)
 
     @model_validator(mode="after")
     def _no_default_secret_in_production(self) -> Settings:

@@ -5,13 +5,18 @@
 * ``WS /viser/{id}``: the websocket the client opens (viser's client connects to its page URL
   without the trailing slash); frames are relayed both ways, unchanged.
 * ``/viser/{id}/researcher/`` and ``WS /viser/{id}/researcher``: the same for the researcher
-  layer, which marks the privileged target. Both need the researcher token, as ``?token=``, an
-  ``Authorization: Bearer`` header, or the ``askloop_researcher`` cookie that a page request
-  with a valid token sets (an HMAC of the token, HttpOnly, path ``/viser``), since the client's
-  websocket URL drops the page's query string. Without it: 401, and no privileged byte is sent.
+  layer, which marks the privileged target.
 * ``GET /api/live3d/{id}``: what the hub holds for the episode (mode, public port, connections).
 
-An id with no arm episode behind it gets a 404 JSON answer (a websocket is refused with 404).
+The public layer is for the episode's evaluator and researchers, the researcher layer for
+researchers (``askloop.backend.core.auth``): a token as ``Authorization: Bearer``, as ``?token=``,
+or the cookie that a page request with a valid token sets (``askloop_viewer`` or
+``askloop_researcher``: an HMAC of the layer and the episode made with the researcher token,
+HttpOnly, path ``/viser/{id}``), since the client's websocket URL drops the page's query string.
+Without it: 401 (403 for an evaluator on the researcher layer), and no byte of the view is sent.
+
+An id with no arm episode behind it (or another evaluator's) gets a 404 JSON answer (a
+websocket is refused with 404).
 
 Copyright (c) 2026 the askloop authors. Original work, MIT licence.
 """
@@ -20,7 +25,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
 import hmac
 import logging
 from typing import Any
@@ -28,17 +32,20 @@ from urllib.parse import quote
 
 import httpx
 import websockets
-from fastapi import APIRouter, Request, WebSocket
+from fastapi import APIRouter, HTTPException, Request, WebSocket
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, RedirectResponse, Response
+from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocketDisconnect
 
 from askloop.backend.api.deps import EpisodeId, errors
+from askloop.backend.core.auth import EvaluatorDep, caller, signed
 from askloop.backend.live3d.bridge import Layer
 from askloop.backend.live3d.hub import Live3DHub
 from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
+from askloop.backend.services.episodes import EpisodeNotFoundError
 
-COOKIE = "askloop_researcher"
+COOKIES: dict[Layer, str] = {"public": "askloop_viewer", "researcher": "askloop_researcher"}
 log = logging.getLogger("askloop.live3d")
 
 router = APIRouter(tags=["live3d"])
@@ -49,45 +56,67 @@ def _hub(connection: Request | WebSocket) -> Live3DHub:
     return connection.app.state.live3d
 
 
-def _cookie_value(token: str) -> str:
-    return hmac.new(token.encode(), b"askloop viser researcher layer", hashlib.sha256).hexdigest()
+def _cookie_value(connection: HTTPConnection, layer: Layer, public_id: str) -> str:
+    return signed(connection.app.state.settings, f"askloop viser {layer} layer of episode {public_id}")
 
 
-def _authorized(connection: Request | WebSocket) -> bool:
-    token: str = connection.app.state.settings.researcher_token
-    offered = connection.query_params.get("token")
-    if offered is None and connection.headers.get("authorization", "").lower().startswith("bearer "):
-        offered = connection.headers["authorization"][7:].strip()
-    if offered is not None:
-        return hmac.compare_digest(offered.encode(), token.encode())
-    cookie = connection.cookies.get(COOKIE)
-    return cookie is not None and hmac.compare_digest(cookie.encode(), _cookie_value(token).encode())
+async def _row_id(connection: HTTPConnection, public_id: str, owner_key_id: int | None) -> int:
+    def resolve() -> int:
+        with connection.app.state.session_factory() as session:
+            row_id: int = connection.app.state.episodes.resolve(session, public_id, owner_key_id)
+            return row_id
+
+    return await run_in_threadpool(resolve)
 
 
-def _not_found(episode_id: int) -> JSONResponse:
-    return JSONResponse(
-        status_code=404, content={"detail": f"episode {episode_id} has no 3D view (no such arm episode)"}
-    )
+async def _access(connection: HTTPConnection, public_id: str, layer: Layer) -> int | JSONResponse:
+    """The episode's row id if the caller may see this layer of its view, else the answer refusing it."""
+    cookie = connection.cookies.get(COOKIES[layer])
+    owner_key_id = None
+    if cookie is None or not hmac.compare_digest(cookie, _cookie_value(connection, layer, public_id)):
+        try:
+            principal = await caller(connection, connection.query_params.get("token"))
+        except HTTPException as error:
+            return _error(error.status_code, str(error.detail), {"WWW-Authenticate": "Bearer"})
+        if layer == "researcher" and not principal.researcher:
+            return _error(403, "the researcher view needs the researcher token, not an evaluator API key")
+        owner_key_id = principal.key_id
+    try:
+        return await _row_id(connection, public_id, owner_key_id)
+    except EpisodeNotFoundError:
+        return _not_found(public_id)
 
 
-def _unauthorized() -> JSONResponse:
-    return JSONResponse(
-        status_code=401,
-        content={"detail": "the researcher view needs the researcher token (?token=... or Authorization: Bearer)"},
-        headers={"WWW-Authenticate": "Bearer"},
-    )
+def _error(status: int, detail: str, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse(status_code=status, content={"detail": detail, "errors": []}, headers=headers)
 
 
-@router.get("/api/live3d/{episode_id}", responses=errors(422, 500))
-async def live3d_status(episode_id: EpisodeId, request: Request) -> dict[str, Any]:
-    """What the 3D hub holds for an episode: its viewer's mode, public port and connections."""
-    return _hub(request).status(episode_id)
+def _not_found(episode_id: str) -> JSONResponse:
+    return _error(404, f"episode {episode_id} has no 3D view (no such arm episode)")
 
 
-async def _proxy(request: Request, episode_id: int, path: str, layer: Layer) -> Response:
+@router.get("/api/live3d/{episode_id}", responses=errors(401, 404, 422, 500))
+async def live3d_status(caller: EvaluatorDep, episode_id: EpisodeId, request: Request) -> dict[str, Any]:
+    """What the 3D hub holds for one's own episode (evaluator or researcher): its viewer's mode, public port and
+    connections."""
+    return _hub(request).status(await _row_id(request, episode_id, caller.key_id))
+
+
+async def _proxy(request: Request, episode_id: str, path: str, layer: Layer) -> Response:
+    access = await _access(request, episode_id, layer)
+    if isinstance(access, JSONResponse):
+        return access
+    response = await _proxy_file(request, access, episode_id, path, layer)
+    cookie = _cookie_value(request, layer, episode_id)
+    if response.status_code == 200 and request.cookies.get(COOKIES[layer]) != cookie:
+        response.set_cookie(COOKIES[layer], cookie, path=f"/viser/{episode_id}", httponly=True, samesite="strict")
+    return response
+
+
+async def _proxy_file(request: Request, row_id: int, episode_id: str, path: str, layer: Layer) -> Response:
     hub = _hub(request)
     for _ in range(2):  # a viewer may close between lookup and request; the second lookup rebuilds it
-        viewer = await run_in_threadpool(hub.viewer, episode_id)
+        viewer = await run_in_threadpool(hub.viewer, row_id)
         if viewer is None:
             return _not_found(episode_id)
         try:
@@ -96,13 +125,13 @@ async def _proxy(request: Request, episode_id: int, path: str, layer: Layer) -> 
             url = f"http://127.0.0.1:{port}/{quote(path)}"
             async with httpx.AsyncClient() as client, client.stream("GET", url, headers=headers) as upstream:
                 if upstream.status_code == 404:
-                    return JSONResponse(status_code=404, content={"detail": f"the 3D view has no file {path!r}"})
+                    return _error(404, f"the 3D view has no file {path!r}")
                 body = b"".join([chunk async for chunk in upstream.aiter_raw()])
                 kept = {k: v for k, v in upstream.headers.items() if k.lower() in _HOP_HEADERS}
                 return Response(body, status_code=upstream.status_code, headers=kept)
         except (httpx.TransportError, ViewerClosedError):
             continue
-    return JSONResponse(status_code=503, content={"detail": f"the 3D viewer of episode {episode_id} is restarting"})
+    return _error(503, f"the 3D viewer of episode {episode_id} is restarting")
 
 
 @router.get("/viser/{episode_id}", include_in_schema=False)
@@ -120,29 +149,21 @@ async def researcher_page_redirect(episode_id: EpisodeId, request: Request) -> R
 _PAGE: dict[int | str, dict[str, Any]] = {200: {"description": "A file of viser's web client.", "content": {"*/*": {}}}}
 
 
-@router.get("/viser/{episode_id}/researcher/{path:path}", responses={**_PAGE, **errors(401, 404, 422, 500, 503)})
+@router.get("/viser/{episode_id}/researcher/{path:path}", responses={**_PAGE, **errors(401, 403, 404, 422, 500, 503)})
 async def researcher_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
-    """The researcher layer of an episode's 3D view (needs the researcher token)."""
-    if not _authorized(request):
-        return _unauthorized()
-    response = await _proxy(request, episode_id, path, "researcher")
-    if response.status_code == 200:
-        token = request.app.state.settings.researcher_token
-        response.set_cookie(COOKIE, _cookie_value(token), path="/viser", httponly=True, samesite="strict")
-    return response
+    """The researcher layer of an episode's 3D view (researcher only)."""
+    return await _proxy(request, episode_id, path, "researcher")
 
 
-@router.get("/viser/{episode_id}/{path:path}", responses={**_PAGE, **errors(404, 422, 500, 503)})
+@router.get("/viser/{episode_id}/{path:path}", responses={**_PAGE, **errors(401, 404, 422, 500, 503)})
 async def viewer_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
-    """An episode's live 3D view (or the replay of a finished one): viser's web client."""
+    """One's own episode's live 3D view (or the replay of a finished one), viser's web client (evaluator or
+    researcher)."""
     return await _proxy(request, episode_id, path, "public")
 
 
 @router.websocket("/viser/{episode_id}/researcher")
 async def researcher_socket(websocket: WebSocket, episode_id: EpisodeId) -> None:
-    if not _authorized(websocket):
-        await _refuse(websocket, _unauthorized())
-        return
     await _relay(websocket, episode_id, "researcher")
 
 
@@ -158,9 +179,13 @@ async def _refuse(websocket: WebSocket, response: JSONResponse) -> None:
         await websocket.close(code=1008)
 
 
-async def _relay(websocket: WebSocket, episode_id: int, layer: Layer) -> None:
+async def _relay(websocket: WebSocket, episode_id: str, layer: Layer) -> None:
+    access = await _access(websocket, episode_id, layer)
+    if isinstance(access, JSONResponse):
+        await _refuse(websocket, access)
+        return
     hub = _hub(websocket)
-    viewer = await run_in_threadpool(hub.viewer, episode_id)
+    viewer = await run_in_threadpool(hub.viewer, access)
     if viewer is None:
         await _refuse(websocket, _not_found(episode_id))
         return

@@ -34,25 +34,26 @@ from askloop.sim.core import Answerer, AskingEnv, replaying
 from askloop.sim.registry import TurnLimit
 
 log = logging.getLogger("askloop")
+MAX_REFS = 100_000
 Result = TypeVar("Result")
 Pacing = Callable[[], object]
 """What a step's response waits for once the turn is stored (a realtime 3D view playing its motion)."""
 
 
 class EpisodeNotFoundError(LookupError):
-    def __init__(self, episode_id: int) -> None:
-        super().__init__(f"episode {episode_id} does not exist")
+    def __init__(self, episode_id: int | str) -> None:
+        super().__init__(f"episode {episode_id} does not exist" if isinstance(episode_id, str) else "no such episode")
 
 
 class EpisodeFinishedError(RuntimeError):
     def __init__(self, episode_id: int, outcome: str | None) -> None:
-        super().__init__(f"episode {episode_id} is finished ({outcome}); start a new episode")
+        super().__init__(f"the episode is finished ({outcome}); start a new episode")
 
 
 class QuestionPendingError(RuntimeError):
     def __init__(self, episode_id: int, question_id: int) -> None:
         super().__init__(
-            f"episode {episode_id} is waiting for the answer to question {question_id} "
+            f"the episode is waiting for the answer to question {question_id} "
             f"(GET /api/questions/{question_id}); its next step comes after that"
         )
         self.question_id = question_id
@@ -161,6 +162,7 @@ class EpisodeService:
     def __init__(self, observers: list[EpisodeObserver] | None = None, *, idle_s: float = IDLE_EPISODE_S) -> None:
         self._live: OrderedDict[int, LiveEpisode] = OrderedDict()  # least recently used first
         self._guard = threading.Lock()  # the dict only; never held while a world is built or stepped
+        self._refs: OrderedDict[str, store.EpisodeRef] = OrderedDict()  # public id to row, most recent last
         self.observers = observers or []
         self.idle_s = idle_s
 
@@ -170,10 +172,30 @@ class EpisodeService:
         with self._guard:
             return len(self._live)
 
+    def resolve(self, session: Session, public_id: str, owner_key_id: int | None = None) -> int:
+        """The row id of the episode with this public id, if ``owner_key_id`` (an evaluator's key) owns it.
+
+        Another evaluator's episode is "not found", like one that does not exist.
+        """
+        with self._guard:
+            ref = self._refs.get(public_id)
+        if ref is None:
+            ref = store.episode_ref(session, public_id)
+            if ref is None:
+                raise EpisodeNotFoundError(public_id)
+            with self._guard:  # a public id's row and owner never change: remembered for good (the latest few)
+                self._refs[public_id] = ref
+                while len(self._refs) > MAX_REFS:
+                    self._refs.popitem(last=False)
+        if owner_key_id is not None and ref.owner_key_id != owner_key_id:
+            raise EpisodeNotFoundError(public_id)
+        return ref.id
+
     def create(
-        self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate
+        self, session: Session, options: HouseholdEpisodeCreate | ArmEpisodeCreate, owner_key_id: int | None = None
     ) -> tuple[Episode, dict[str, Any]]:
-        """Build the world, store the episode, and return it with the first step's info."""
+        """Build the world, store the episode (owned by the evaluator key ``owner_key_id``, if given), and return it
+        with the first step's info."""
         self.evict_idle()
         seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
         env, observation, info = _start(options, seed)
@@ -186,6 +208,8 @@ class EpisodeService:
             Episode(
                 env=options.env,
                 seed=seed,
+                seed_chosen=options.seed is not None,
+                owner_key_id=owner_key_id,
                 task=env.world.task,
                 observation=observation,
                 config=options.settings(),
@@ -389,6 +413,7 @@ class EpisodeService:
             created_at=created,
             replied_at=utcnow(),
             volunteer=volunteer if result.actor == "volunteer" else None,
+            facts=info.get("privileged") if result.kind == "ask" else None,
         )
         ending = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
         claim_turn = None if claim is None else lambda connection: claim(connection, result)
@@ -447,8 +472,11 @@ class EpisodeService:
         limit: int,
         offset: int,
         agent: str | None = None,
+        owner_key_id: int | None = None,
     ) -> tuple[list[Episode], int]:
-        return store.page_episodes(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
+        return store.page_episodes(
+            session, env=env, status=status, agent=agent, owner_key_id=owner_key_id, limit=limit, offset=offset
+        )
 
 
 def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:

@@ -73,14 +73,18 @@ def _offer(row: Offer) -> OfferRow:
 # -- volunteers ---------------------------------------------------------------------------------
 
 
-def add_volunteer(session: Session, *, display_name: str | None, consent_version: str) -> tuple[Volunteer, str]:
-    """Register a consenting volunteer; returns the row and the session secret their browser keeps."""
+def add_volunteer(
+    session: Session, *, display_name: str | None, consent_version: str, invitation_id: int | None = None
+) -> tuple[Volunteer, str]:
+    """Register a consenting volunteer (and commit the session's work); returns the row and the session secret their
+    browser keeps."""
     secret = secrets.token_urlsafe(32)
     volunteer = Volunteer(
         anonymous_id="v-" + secrets.token_hex(8),
         session_hash=_hash(secret),
         display_name=display_name,
         consent_version=consent_version,
+        invitation_id=invitation_id,
         consented_at=utcnow(),
     )
     session.add(volunteer)
@@ -142,6 +146,14 @@ def add_question(
     session.add(question)
     session.commit()
     return question.id
+
+
+def question_owner(session: Session, question_id: int) -> tuple[bool, int | None]:
+    """Whether the question exists, and the evaluator key that owns its episode."""
+    row = session.execute(
+        select(Episode.owner_key_id).join(Question, Question.episode_id == Episode.id).where(Question.id == question_id)
+    ).one_or_none()
+    return row is not None, None if row is None else row.owner_key_id
 
 
 def pending_question_id(session: Session, episode_id: int) -> int | None:

@@ -25,7 +25,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from askloop.backend.models import utcnow
 from askloop.backend.schemas import StepResult
-from askloop.backend.services import question_store
+from askloop.backend.services import question_store, store
 from askloop.backend.services.episodes import EpisodeService, Reply
 from askloop.backend.services.notifier import LocalNotifier, next_wake
 from askloop.backend.services.question_store import OfferRow, QuestionRow
@@ -192,7 +192,7 @@ class QuestionDesk:
         return {
             "type": "question",
             "question_id": question.id,
-            "episode_id": question.episode_id,
+            "episode_id": store.public_id_of(session, question.episode_id),
             "task": task,
             "dialogue": turns,
             "question": question.text,

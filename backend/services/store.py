@@ -63,6 +63,7 @@ class TurnRow:
     created_at: datetime
     replied_at: datetime
     volunteer: str | None = None
+    facts: str | None = None
 
 
 def add_episode(session: Session, episode: Episode) -> Episode:
@@ -97,6 +98,25 @@ def append_turn(
         with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
             connection.execute(insert_turn, [row])  # a list: no RETURNING of the new id
     return True
+
+
+@dataclass(frozen=True)
+class EpisodeRef:
+    """What finding an episode by its public id gives: its row's id and its owner (never change)."""
+
+    id: int
+    owner_key_id: int | None
+
+
+def episode_ref(session: Session, public_id: str) -> EpisodeRef | None:
+    row = session.execute(
+        select(Episode.id, Episode.owner_key_id).where(Episode.public_id == public_id)
+    ).one_or_none()
+    return None if row is None else EpisodeRef(row.id, row.owner_key_id)
+
+
+def public_id_of(session: Session, episode_id: int) -> str | None:
+    return session.scalar(select(Episode.public_id).where(Episode.id == episode_id))
 
 
 def episode_state(session: Session, episode_id: int) -> tuple[str, str | None] | None:
@@ -142,10 +162,19 @@ def read_stored(
 
 
 def page_episodes(
-    session: Session, *, env: str | None, status: str | None, agent: str | None = None, limit: int, offset: int
+    session: Session,
+    *,
+    env: str | None,
+    status: str | None,
+    agent: str | None = None,
+    owner_key_id: int | None = None,
+    limit: int,
+    offset: int,
 ) -> tuple[list[Episode], int]:
-    """A page of episodes, newest first, and how many match."""
+    """A page of episodes (only those of the evaluator key ``owner_key_id``, if given), newest first, and how many match."""
     query = select(Episode)
+    if owner_key_id is not None:
+        query = query.where(Episode.owner_key_id == owner_key_id)
     if env:
         query = query.where(Episode.env == env)
     if status:

@@ -1,4 +1,4 @@
-"""Episodes over REST: create, step, read, list."""
+"""Episodes over REST: create, step, read, list (an evaluator sees only its own, as its agent saw them)."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from askloop.backend.api.deps import (
     json_body,
 )
 from askloop.backend.api.routes.questions import PENDING_ANSWERS, DeskDep, Wait, answer_or_pending
+from askloop.backend.core.auth import EvaluatorDep, Principal
 from askloop.backend.models import Episode
 from askloop.backend.schemas import (
     EpisodeCreate,
@@ -36,17 +37,17 @@ router = APIRouter(prefix="/api/episodes", tags=["episodes"])
     "",
     status_code=status.HTTP_201_CREATED,
     dependencies=[Depends(json_body)],
-    responses=errors(400, 413, 415, 422, 500),
+    responses=errors(400, 401, 413, 415, 422, 500),
 )
 def create_episode(
-    body: Annotated[EpisodeCreate, Body()], session: SessionDep, episodes: EpisodesDep
+    caller: EvaluatorDep, body: Annotated[EpisodeCreate, Body()], session: SessionDep, episodes: EpisodesDep
 ) -> EpisodeCreated:
-    """Start an episode and return its first observation."""
-    episode, info = episodes.create(session, body)
+    """Start an episode and return its first observation (evaluator or researcher)."""
+    episode, info = episodes.create(session, body, owner_key_id=caller.key_id)
     return EpisodeCreated(
-        id=episode.id,
+        id=episode.public_id,
         env=episode.env,
-        seed=episode.seed,
+        seed=visible_seed(episode, caller),
         task=episode.task,
         observation=episode.observation,
         admissible_commands=info.get("admissible_commands", []),
@@ -57,9 +58,10 @@ def create_episode(
     "/{episode_id}/steps",
     response_model=StepResult,
     dependencies=[Depends(json_body)],
-    responses={**errors(400, 404, 413, 415, 422, 500), **PENDING_ANSWERS},
+    responses={**errors(400, 401, 404, 413, 415, 422, 500), **PENDING_ANSWERS},
 )
 async def step_episode(
+    caller: EvaluatorDep,
     episode_id: EpisodeId,
     body: StepRequest,
     sessions: SessionFactoryDep,
@@ -67,7 +69,7 @@ async def step_episode(
     desk: DeskDep,
     wait: Wait = 30.0,
 ) -> Response:
-    """Take one turn; it is stored before this returns.
+    """Take one turn of one's own episode (evaluator or researcher); it is stored before this returns.
 
     A question in a volunteer-answered episode waits up to ``wait`` seconds for its answer (200 with it as the
     observation), else answers 202 with the ``question_id`` to wait on (``GET /api/questions/{question_id}``).
@@ -77,8 +79,9 @@ async def step_episode(
     # dependency takes three), and the result serialized once (it is already a validated model).
     def take_turn() -> StepResult | PendingQuestion:
         with sessions() as session:
-            result = episodes.take(session, episode_id, body.text)
-        desk.announce(episode_id, asked=isinstance(result, PendingQuestion))
+            row_id = episodes.resolve(session, episode_id, caller.key_id)
+            result = episodes.take(session, row_id, body.text)
+        desk.announce(row_id, asked=isinstance(result, PendingQuestion))
         return result
 
     result = await run_in_threadpool(take_turn)
@@ -88,15 +91,16 @@ async def step_episode(
     return Response(result.model_dump_json(), media_type="application/json")
 
 
-@router.get("/{episode_id}", responses=errors(404, 422, 500))
-def read_episode(episode_id: EpisodeId, session: SessionDep, episodes: EpisodesDep) -> EpisodePublic:
-    """The episode with every turn in order."""
-    episode = episodes.get(session, episode_id)
-    return public_episode(episode)
+@router.get("/{episode_id}", responses=errors(401, 404, 422, 500))
+def read_episode(caller: EvaluatorDep, episode_id: EpisodeId, session: SessionDep, episodes: EpisodesDep) -> EpisodePublic:
+    """The episode with every turn in order: for its evaluator as the agent saw it; for researchers all of it."""
+    episode = episodes.get(session, episodes.resolve(session, episode_id, caller.key_id))
+    return public_episode(episode, caller)
 
 
-@router.get("", responses=errors(422, 500))
+@router.get("", responses=errors(401, 422, 500))
 def list_episodes(
+    caller: EvaluatorDep,
     session: SessionDep,
     episodes: EpisodesDep,
     env: Literal["alfworld", "arm"] | None = None,
@@ -105,15 +109,31 @@ def list_episodes(
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
 ) -> EpisodePage:
-    """A page of episodes, newest first."""
-    items, total = episodes.page(session, env=env, status=status, agent=agent, limit=limit, offset=offset)
-    return EpisodePage(items=[EpisodeSummary.model_validate(e) for e in items], total=total, limit=limit, offset=offset)
+    """A page of episodes, newest first: an evaluator's own, or for researchers everyone's."""
+    items, total = episodes.page(
+        session, env=env, status=status, agent=agent, owner_key_id=caller.key_id, limit=limit, offset=offset
+    )
+    return EpisodePage(items=[summary(e, caller) for e in items], total=total, limit=limit, offset=offset)
 
 
-def public_episode(episode: Episode) -> EpisodePublic:
+def visible_seed(episode: Episode, caller: Principal) -> int | None:
+    """The seed, unless the server chose it and the caller is not a researcher: with it, the hidden facts are rebuilt."""
+    return episode.seed if caller.researcher or episode.seed_chosen else None
+
+
+def summary(episode: Episode, caller: Principal) -> EpisodeSummary:
+    shown = {name: getattr(episode, name) for name in EpisodeSummary.model_fields if name not in ("id", "seed")}
+    return EpisodeSummary(id=episode.public_id, seed=visible_seed(episode, caller), **shown)
+
+
+def public_episode(episode: Episode, caller: Principal) -> EpisodePublic:
+    turns = [TurnPublic.model_validate(t) for t in episode.turns]
+    if not caller.researcher:
+        turns = [turn.model_copy(update={"facts": None}) for turn in turns]
     return EpisodePublic(
-        **EpisodeSummary.model_validate(episode).model_dump(),
+        **summary(episode, caller).model_dump(),
         observation=episode.observation,
         settings=episode.public_settings,
-        turns=[TurnPublic.model_validate(t) for t in episode.turns],
+        config=episode.config if caller.researcher else None,
+        turns=turns,
     )

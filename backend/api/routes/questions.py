@@ -5,17 +5,20 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, Path, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from askloop.backend.api.deps import EpisodeId, errors
+from askloop.backend.api.deps import EpisodeId, errors, refuse_socket
+from askloop.backend.core.auth import EvaluatorDep, caller
 from askloop.backend.models import Episode, Question, Turn
 from askloop.backend.schemas import ErrorBody, StepResult
 from askloop.backend.services.notifier import next_wake
-from askloop.backend.services.questions import QuestionDesk
+from askloop.backend.services import question_store
+from askloop.backend.services.episodes import EpisodeNotFoundError
+from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
 
 router = APIRouter(tags=["questions"])
 
@@ -58,13 +61,17 @@ async def answer_or_pending(desk: QuestionDesk, question_id: int, wait: float) -
     "/api/questions/{question_id}",
     response_model=StepResult,
     responses={
-        **errors(422, 500),
+        **errors(401, 422, 500),
         202: {"model": QuestionPending, "description": "Not answered yet."},
         404: {"model": ErrorBody, "description": "No such question."},
     },
 )
-async def read_question(question_id: QuestionId, desk: DeskDep, wait: Wait = 30.0) -> Response:
-    """Wait up to ``wait`` seconds for the question's answer: its turn's step result, or 202 while it is pending."""
+async def read_question(caller: EvaluatorDep, question_id: QuestionId, desk: DeskDep, wait: Wait = 30.0) -> Response:
+    """Wait up to ``wait`` seconds for the answer to a question of one's own episode (evaluator or researcher): its
+    turn's step result, or 202 while it is pending."""
+    found, owner = await desk.in_session(question_store.question_owner, question_id)
+    if not found or (caller.key_id is not None and owner != caller.key_id):
+        raise QuestionNotFoundError(question_id)
     return await answer_or_pending(desk, question_id, wait)
 
 
@@ -106,18 +113,28 @@ def _events_since(session: Session, episode_id: int, after: int) -> tuple[bool, 
 
 @router.websocket("/api/episodes/{episode_id}/events")
 async def episode_events(websocket: WebSocket, episode_id: EpisodeId) -> None:
-    """Every turn of the episode as it is stored, each question as it is asked, and each answer as it comes.
+    """Every turn of one's own episode as it is stored, each question as it is asked, and each answer as it comes
+    (evaluator or researcher: ``Authorization: Bearer`` or ``?token=``).
 
     The turns already stored come first, so a client that connects late misses nothing.
     """
     desk: QuestionDesk = websocket.app.state.questions
+    try:
+        principal = await caller(websocket, websocket.query_params.get("token"))
+        row_id = await desk.in_session(websocket.app.state.episodes.resolve, episode_id, principal.key_id)
+    except HTTPException as error:
+        await refuse_socket(websocket, error.status_code, str(error.detail))
+        return
+    except EpisodeNotFoundError as error:
+        await refuse_socket(websocket, 404, str(error))
+        return
     await websocket.accept()
     sent_turn, sent_question = -1, -1
-    async with desk.notifier.subscribe(f"episode:{episode_id}") as queue:
+    async with desk.notifier.subscribe(f"episode:{row_id}") as queue:
         closed = asyncio.create_task(_until_closed(websocket))
         try:
             while not closed.done():
-                exists, events = await desk.in_session(_events_since, episode_id, sent_turn)
+                exists, events = await desk.in_session(_events_since, row_id, sent_turn)
                 if not exists:
                     await websocket.close(code=4404, reason=f"episode {episode_id} does not exist")
                     return

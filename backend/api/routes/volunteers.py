@@ -6,12 +6,13 @@ import asyncio
 from importlib.resources import files
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, WebSocket, WebSocketDisconnect, status
+from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect, status
 from fastapi.responses import HTMLResponse
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from askloop.backend.api.deps import SessionDep, errors, json_body
-from askloop.backend.services import question_store
+from askloop.backend.core.auth import is_researcher
+from askloop.backend.services import invitations, question_store
 from askloop.backend.services.questions import Connected, QuestionDesk
 
 router = APIRouter(tags=["volunteers"])
@@ -39,6 +40,9 @@ class VolunteerJoin(BaseModel):
     consent: bool = Field(description="The volunteer agrees to take part (must be true).")
     consent_version: str = Field(max_length=32, description="The version of the consent text they agreed to.")
     display_name: Line | None = None
+    invite: str | None = Field(
+        None, max_length=64, description="The code of the invitation link (/volunteer?invite=...); a researcher needs none."
+    )
 
 
 class VolunteerJoined(BaseModel):
@@ -55,7 +59,7 @@ def volunteer_page() -> HTMLResponse:
 
 @router.get("/api/volunteers/consent", responses=errors(422, 500))
 def consent_text() -> Consent:
-    """The consent text a volunteer agrees to, and its version."""
+    """The consent text a volunteer agrees to, and its version (anyone)."""
     return Consent(version=CONSENT_VERSION, text=CONSENT_TEXT)
 
 
@@ -63,16 +67,23 @@ def consent_text() -> Consent:
     "/api/volunteers",
     status_code=status.HTTP_201_CREATED,
     dependencies=[Depends(json_body)],
-    responses=errors(400, 413, 415, 422, 500),
+    responses=errors(400, 403, 413, 415, 422, 500),
 )
-def join(body: VolunteerJoin, session: SessionDep) -> VolunteerJoined:
-    """Register a volunteer who agreed to the current consent text."""
+def join(body: VolunteerJoin, session: SessionDep, request: Request) -> VolunteerJoined:
+    """Register a volunteer who agreed to the current consent text, with an invitation that has a use left."""
     if not body.consent:
         raise HTTPException(422, "consent must be true: volunteers take part only after agreeing to the consent text")
     if body.consent_version != CONSENT_VERSION:
         raise HTTPException(422, f"consent_version {body.consent_version!r} is not the current one ({CONSENT_VERSION})")
+    invitation_id = None
+    if not is_researcher(request):
+        invitation_id = invitations.use(session, body.invite) if body.invite else None
+        if invitation_id is None:
+            session.rollback()
+            detail = "this invitation link is not valid or has been used up" if body.invite else "joining needs an invitation link"
+            raise HTTPException(403, f"{detail}: ask the study's researcher for one (/volunteer?invite=...)")
     volunteer, secret = question_store.add_volunteer(
-        session, display_name=body.display_name or None, consent_version=body.consent_version
+        session, display_name=body.display_name or None, consent_version=body.consent_version, invitation_id=invitation_id
     )
     return VolunteerJoined(anonymous_id=volunteer.anonymous_id, session=secret, display_name=volunteer.display_name)
 

@@ -1,0 +1,109 @@
+"""The researcher's keys to the API: evaluator API keys and volunteers' invitations (researcher only)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, HTTPException, Path, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from askloop.backend.api.deps import SessionDep, errors, json_body
+from askloop.backend.core import auth
+from askloop.backend.core.auth import ResearcherDep
+from askloop.backend.core.numbers import JsonInt
+from askloop.backend.models import ApiKey
+from askloop.backend.services import invitations
+
+router = APIRouter(tags=["access"])
+KeyId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The key's id.")]
+
+
+class KeyCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    name: str = Field(min_length=1, max_length=64, pattern="^[^\x00-\x1f\x7f]*$", description="Who holds the key.")
+
+
+class KeyPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    name: str
+    created_at: datetime
+    revoked_at: datetime | None
+
+
+class KeyCreated(KeyPublic):
+    key: str = Field(description="The key itself, shown this once: send it as Authorization: Bearer <key>.")
+
+
+class InvitationCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    max_uses: JsonInt | None = Field(None, ge=1, le=1_000_000, description="How many volunteers may join with it.")
+
+
+class InvitationPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    max_uses: int | None
+    uses: int
+    created_at: datetime
+
+
+class InvitationCreated(InvitationPublic):
+    code: str
+    link: str = Field(description="The volunteer page with the invitation, relative to the server's address.")
+
+
+def invitation_link(code: str) -> str:
+    return f"/volunteer?invite={code}"
+
+
+@router.post(
+    "/api/keys",
+    status_code=status.HTTP_201_CREATED,
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 401, 403, 413, 415, 422, 500),
+)
+def create_key(_caller: ResearcherDep, body: KeyCreate, session: SessionDep) -> KeyCreated:
+    """Create an evaluator API key (researcher only); the key is in this answer and nowhere else."""
+    row, key = auth.create_key(session, body.name)
+    return KeyCreated(**KeyPublic.model_validate(row).model_dump(), key=key)
+
+
+@router.get("/api/keys", responses=errors(401, 403, 422, 500))
+def list_keys(_caller: ResearcherDep, session: SessionDep) -> list[KeyPublic]:
+    """Every evaluator API key, revoked ones included, without the keys themselves (researcher only)."""
+    return [KeyPublic.model_validate(row) for row in auth.list_keys(session)]
+
+
+@router.delete("/api/keys/{key_id}", responses=errors(401, 403, 404, 422, 500))
+def revoke_key(_caller: ResearcherDep, key_id: KeyId, session: SessionDep) -> KeyPublic:
+    """Revoke an evaluator API key: it is refused from now on, by every server process (researcher only)."""
+    row: ApiKey | None = auth.revoke_key(session, key_id)
+    if row is None:
+        raise HTTPException(404, f"there is no API key {key_id}")
+    return KeyPublic.model_validate(row)
+
+
+@router.post(
+    "/api/invitations",
+    status_code=status.HTTP_201_CREATED,
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 401, 403, 413, 415, 422, 500),
+)
+def create_invitation(_caller: ResearcherDep, body: InvitationCreate, session: SessionDep) -> InvitationCreated:
+    """Create an invitation for volunteers, with an optional limit of uses (researcher only)."""
+    invitation, code = invitations.create(session, body.max_uses)
+    return InvitationCreated(
+        **InvitationPublic.model_validate(invitation).model_dump(), code=code, link=invitation_link(code)
+    )
+
+
+@router.get("/api/invitations", responses=errors(401, 403, 422, 500))
+def list_invitations(_caller: ResearcherDep, session: SessionDep) -> list[InvitationPublic]:
+    """Every invitation and how often it was used, without the codes (researcher only)."""
+    return [InvitationPublic.model_validate(row) for row in invitations.all_invitations(session)]

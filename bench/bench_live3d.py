@@ -22,6 +22,7 @@ import websockets
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.live3d.wire import SUBPROTOCOL, decode_window, is_pose_update
 from bench.report import Figure
+from tests.auth import RESEARCHER_HEADERS
 from tests.serving import running_server
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3, "max_steps": 10_000}
@@ -72,7 +73,7 @@ async def _rates(base: str, api: httpx.AsyncClient, episode: int, clients: int, 
 
 
 async def _measure(base: str) -> dict[int, tuple[float, float]]:
-    async with httpx.AsyncClient(base_url=base, timeout=30) as api:
+    async with httpx.AsyncClient(base_url=base, headers=RESEARCHER_HEADERS, timeout=30) as api:
         episode = (await api.post("/api/episodes", json=ARM)).json()["id"]
         (await api.get(f"/viser/{episode}/")).raise_for_status()
         return {n: await _rates(base, api, episode, n, MOVES[i % 2]) for i, n in enumerate((1, 10))}

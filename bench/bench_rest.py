@@ -15,6 +15,7 @@ from sqlalchemy import create_engine, text
 
 from askloop.backend.core.migrate import upgrade_database
 from bench.report import Figure
+from tests.auth import RESEARCHER_HEADERS
 from tests.serving import ROOT, free_port, running_server
 
 REQUESTS = 500
@@ -34,7 +35,7 @@ def _bare_server():
     port = free_port()
     process = subprocess.Popen([sys.executable, "-m", "bench.bare_app", str(port)], cwd=ROOT)
     try:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}") as client:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=RESEARCHER_HEADERS) as client:
             for _ in range(100):
                 try:
                     client.get("/docs")
@@ -49,7 +50,7 @@ def _bare_server():
 
 def _compare(database_url: str) -> tuple[float, float]:
     """Best rates of askloop's steps and of the bare endpoint, measured in alternating rounds."""
-    with running_server(database_url) as base, httpx.Client(base_url=base) as askloop, _bare_server() as bare:
+    with running_server(database_url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS) as askloop, _bare_server() as bare:
         created = askloop.post("/api/episodes", json={"env": "alfworld", "seed": 1, "max_steps": 10_000}).json()
         commands = ["look", "inventory", created["admissible_commands"][0], "think: hmm"]
         steps = [{"text": commands[i % len(commands)]} for i in range(REQUESTS)]

@@ -19,6 +19,7 @@ import httpx
 
 from askloop.backend.core.migrate import upgrade_database
 from bench.report import Figure
+from tests.auth import RESEARCHER_HEADERS
 from tests.serving import running_server
 
 CHECKPOINTS = (200, 500, 1000, 2000)
@@ -71,7 +72,7 @@ def run() -> list[Figure]:
     with tempfile.TemporaryDirectory() as scratch:
         url = f"sqlite:///{Path(scratch) / 'soak.db'}"
         upgrade_database(url)
-        with _soak_server(url) as base, httpx.Client(base_url=base, timeout=60) as client:
+        with _soak_server(url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=60) as client:
             pid = _server_pid()
             for n in range(CHECKPOINTS[-1]):
                 _abandon(client, n)

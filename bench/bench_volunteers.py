@@ -25,6 +25,7 @@ from websockets.sync.client import connect as sync_connect
 from askloop.backend.core.migrate import upgrade_database
 from bench.bench_rest import postgres_database
 from bench.report import Figure
+from tests.auth import RESEARCHER_HEADERS
 from tests.serving import ROOT, free_port, running_server
 
 VOLUNTEERS = 100
@@ -89,8 +90,8 @@ async def _volunteer_latencies(asked_through: str, volunteers_on: str) -> Timing
     timings = Timings()
     limits = httpx.Limits(max_connections=EPISODES + 5)
     async with (
-        httpx.AsyncClient(base_url=asked_through, timeout=TIMEOUT_S + 10, limits=limits) as evaluator,
-        httpx.AsyncClient(base_url=volunteers_on, timeout=TIMEOUT_S) as joining,
+        httpx.AsyncClient(base_url=asked_through, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S + 10, limits=limits) as evaluator,
+        httpx.AsyncClient(base_url=volunteers_on, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S) as joining,
     ):
         sockets = [await _join(joining, volunteers_on.replace("http", "ws")) for _ in range(VOLUNTEERS)]
         answering = [asyncio.create_task(_answer_questions(socket, timings)) for socket in sockets]

@@ -22,6 +22,25 @@ const LAYER = { bowl: 0, base: 1, block: 2 }; // the sketch's: a block on a base
 
 let episode = null; // {id, env, maxSteps, turns, reward, done}
 
+// The token: from the link `make run` prints (/?token=...), kept for this tab only and taken out of the
+// address bar at once (so that it is not bookmarked, shared or kept in the history), or typed in.
+const TOKEN_KEY = "askloop.token";
+(function takeTokenFromAddress() {
+  const address = new URL(location.href);
+  const token = address.searchParams.get("token");
+  if (token === null) return;
+  if (token.trim()) sessionStorage.setItem(TOKEN_KEY, token.trim());
+  address.searchParams.delete("token");
+  history.replaceState(null, "", address.pathname + address.search + address.hash);
+})();
+const token = () => sessionStorage.getItem(TOKEN_KEY);
+
+function askForToken(message) {
+  $("#token-note").textContent = message;
+  $("#token").hidden = false;
+  $("#token").elements.token.focus();
+}
+
 function setError(where, message) { $(where).textContent = message || ""; }
 
 function describeFailure(data, response) {
@@ -33,16 +52,19 @@ function describeFailure(data, response) {
 
 async function api(path, body) {
   let response;
+  const headers = { "content-type": "application/json" };
+  if (token()) headers.authorization = `Bearer ${token()}`;
   try {
     response = await fetch(path, {
       method: body ? "POST" : "GET",
-      headers: { "content-type": "application/json" },
+      headers,
       body: body ? JSON.stringify(body) : undefined,
     });
   } catch (error) {
     throw new Error(`The server did not answer (${error.message}).`);
   }
   const data = await response.json().catch(() => null);
+  if (response.status === 401) askForToken(describeFailure(data, response));
   if (!response.ok) throw new Error(describeFailure(data, response));
   return data;
 }
@@ -264,8 +286,9 @@ $("#start").addEventListener("submit", async (event) => {
     const maxSteps = stored.settings.max_steps;
     episode = { id: created.id, env: created.env, maxSteps, turns: 0, reward: 0, done: false };
     $("#episode").dataset.id = created.id;
-    $("#episode").dataset.seed = created.seed;
-    $("#title").textContent = `Episode ${created.id} (seed ${created.seed}): ${created.task}`;
+    $("#episode").dataset.seed = created.seed ?? "";
+    const seed = created.seed === null ? "" : ` (seed ${created.seed})`;
+    $("#title").textContent = `Episode ${created.id}${seed}: ${created.task}`;
     $("#transcript").replaceChildren();
     setError("#turn-error", "");
     showWorld(created.env);
@@ -280,9 +303,23 @@ $("#start").addEventListener("submit", async (event) => {
     const viewer = $("#viewer");
     viewer.hidden = created.env !== "arm";
     viewer.querySelector("a").href = `/viser/${created.id}/`;
+    // The 3D view opens in a tab of its own, which cannot send the token: this request sets its cookie.
+    if (created.env === "arm") fetch(`/viser/${created.id}/`, { headers: { authorization: `Bearer ${token()}` } });
     $("#turn").elements.text.focus();
   } catch (error) { setError("#start-error", error.message); }
 });
+
+$("#token").addEventListener("submit", (event) => {
+  event.preventDefault();
+  const typed = event.target.elements.token.value.trim();
+  if (!typed) return;
+  sessionStorage.setItem(TOKEN_KEY, typed);
+  event.target.elements.token.value = "";
+  $("#token").hidden = true;
+  setError("#start-error", "");
+});
+
+if (!token()) askForToken("This server needs a token: open the link `make run` printed, or paste the token here.");
 
 $("#again").addEventListener("click", () => {
   $("#start").scrollIntoView({ block: "nearest" });

@@ -3,6 +3,9 @@
 "use strict";
 
 const SESSION_KEY = "askloop.volunteer.session";
+const INVITE_KEY = "askloop.volunteer.invite";
+const invite = new URLSearchParams(location.search).get("invite");
+if (invite) sessionStorage.setItem(INVITE_KEY, invite);
 const $ = (id) => document.getElementById(id);
 let consentVersion = null;
 let socket = null;
@@ -29,6 +32,8 @@ async function join(event) {
   const body = { consent: $("agree").checked, consent_version: consentVersion };
   const name = $("display-name").value.trim();
   if (name) body.display_name = name;
+  const code = sessionStorage.getItem(INVITE_KEY);
+  if (code) body.invite = code;
   const response = await fetch("/api/volunteers", {
     method: "POST",
     headers: { "Content-Type": "application/json" },
@@ -46,6 +51,7 @@ async function join(event) {
 function connect() {
   const session = localStorage.getItem(SESSION_KEY);
   if (!session) {
+    if (!sessionStorage.getItem(INVITE_KEY)) status("You need an invitation link to take part: ask the study's researcher for one.");
     show("join");
     return;
   }

@@ -7,6 +7,7 @@ from fastapi.testclient import TestClient
 
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
+from tests.auth import RESEARCHER_HEADERS, evaluator_headers
 
 
 def start(client: TestClient, **body) -> dict:
@@ -15,7 +16,7 @@ def start(client: TestClient, **body) -> dict:
     return response.json()
 
 
-def step(client: TestClient, episode_id: int, text: str) -> dict:
+def step(client: TestClient, episode_id: str, text: str) -> dict:
     response = client.post(f"/api/episodes/{episode_id}/steps", json={"text": text})
     assert response.status_code == 200, response.text
     return response.json()
@@ -87,12 +88,12 @@ ROOM = {
 def test_an_episode_survives_a_restart_of_the_app(database_url: str) -> None:
     """A new app on the same database finds the turns and continues the episode where it was."""
     settings = Settings(database_url=database_url)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=RESEARCHER_HEADERS) as client:
         episode = start(client, layout=ROOM)
         for command in ("go to drawer 1", "open drawer 1", "take mug 1 from drawer 1"):
             step(client, episode["id"], command)
         before = client.get(f"/api/episodes/{episode['id']}").json()
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=RESEARCHER_HEADERS) as client:
         assert client.get(f"/api/episodes/{episode['id']}").json() == before
         carrying = step(client, episode["id"], "inventory")
         assert (carrying["index"], carrying["observation"]) == (3, "You are carrying: a mug 1.")
@@ -122,7 +123,7 @@ def test_list_filters_and_pages(client: TestClient) -> None:
     assert page["total"] == 6 and page["limit"] == 2 and page["offset"] == 1
     assert [e["id"] for e in page["items"]] == [ids[4], ids[3]]
     running = client.get("/api/episodes", params={"status": "running"}).json()
-    assert sorted(e["id"] for e in running["items"]) == ids
+    assert sorted(e["id"] for e in running["items"]) == sorted(ids)
     assert client.get("/api/episodes", params={"status": "finished"}).json()["total"] == 1
     assert client.get("/api/episodes", params={"env": "arm"}).json()["total"] == 0
 
@@ -214,9 +215,9 @@ def test_body_that_is_not_json_and_unknown_episode(client: TestClient) -> None:
 
 
 def test_out_of_range_ids_and_oversized_bodies(client: TestClient) -> None:
-    for path in ("/api/episodes/9223372036854775808", "/api/episodes/0"):
+    for path in ("/api/episodes/" + "x" * 33, "/api/episodes/a.b", "/api/episodes/%20"):
         assert client.get(path).status_code == 422
-    assert client.post("/api/episodes/2147483648/steps", json={"text": "look"}).status_code == 422
+    assert client.post("/api/episodes/a%2Cb/steps", json={"text": "look"}).status_code == 422
     assert client.get("/api/episodes", params={"offset": 10**30}).status_code == 422
     huge = client.post(
         "/api/episodes", content=b"{" + b" " * 9_000_000 + b"}", headers={"content-type": "application/json"}
@@ -246,7 +247,12 @@ def test_agents_never_see_a_custom_rooms_layout(client: TestClient) -> None:
         "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
         "wanted": ["mug 2"],
     }
-    episode = start(client, layout=layout, variant="ambiguous")
-    stored = client.get(f"/api/episodes/{episode['id']}")
-    assert 'drawer 1"' not in stored.text.replace("a drawer 1", "")
-    assert "mug 2" not in stored.text and stored.json()["settings"]["room"] == "layout"
+    evaluator = evaluator_headers(client)
+    response = client.post("/api/episodes", json={"env": "alfworld", "layout": layout, "variant": "ambiguous"}, headers=evaluator)
+    episode = response.json()
+    stored = client.get(f"/api/episodes/{episode['id']}", headers=evaluator)
+    for shown in (response, stored):
+        assert "wanted" not in shown.text and "openable" not in shown.text and "mug 2" not in shown.text
+    assert stored.json()["settings"]["room"] == "layout" and stored.json()["config"] is None
+    researcher = client.get(f"/api/episodes/{episode['id']}").json()
+    assert researcher["config"]["layout"]["wanted"] == ["mug 2"]

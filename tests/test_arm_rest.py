@@ -13,6 +13,7 @@ from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.sim.arm.tasks import PAPER_SETTINGS
 from tests.rest_episode import RestEpisode
+from tests.auth import RESEARCHER_HEADERS
 
 ORDINALS = ["first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth", "tenth"]
 THING = re.compile(r"An? (\w+) (block|bowl) is in \((-?[\d.]+), (-?[\d.]+)\)")
@@ -22,7 +23,7 @@ THING = re.compile(r"An? (\w+) (block|bowl) is in \((-?[\d.]+), (-?[\d.]+)\)")
 def client(tmp_path_factory) -> TestClient:
     url = f"sqlite:///{tmp_path_factory.mktemp('arm') / 'arm.db'}"
     upgrade_database(url)
-    with TestClient(create_app(Settings(database_url=url))) as test_client:
+    with TestClient(create_app(Settings(database_url=url)), headers=RESEARCHER_HEADERS) as test_client:
         yield test_client
 
 

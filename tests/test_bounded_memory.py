@@ -12,6 +12,7 @@ from fastapi.testclient import TestClient
 
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
+from tests.auth import RESEARCHER_HEADERS
 
 IDLE_S = 0.3
 ABANDONED = 300  # half household, half arm; without eviction: 300 live worlds, 150 viewers, 300 more threads
@@ -48,7 +49,7 @@ def step(client: TestClient, episode_id: int, text: str) -> dict:
 
 def test_abandoned_episodes_are_dropped_and_rebuilt_from_the_database(app: FastAPI) -> None:
     service, hub = app.state.episodes, app.state.live3d
-    with TestClient(app) as client:
+    with TestClient(app, headers=RESEARCHER_HEADERS) as client:
         step(client, client.post("/api/episodes", json=HOUSEHOLD).json()["id"], "look")  # warm up the worker threads
         threads_before = threading.active_count()
         peak_live = peak_viewers = peak_threads = 0
@@ -80,7 +81,7 @@ def test_abandoned_episodes_are_dropped_and_rebuilt_from_the_database(app: FastA
 
 def test_nothing_is_kept_for_an_episode_that_does_not_exist(app: FastAPI) -> None:
     service, hub = app.state.episodes, app.state.live3d
-    with TestClient(app) as client:
+    with TestClient(app, headers=RESEARCHER_HEADERS) as client:
         for missing in (999_999, 2**31 - 1):
             response = client.post(f"/api/episodes/{missing}/steps", json={"text": "look"})
             assert response.status_code == 404 and "does not exist" in response.json()["detail"]
@@ -91,7 +92,7 @@ def test_nothing_is_kept_for_an_episode_that_does_not_exist(app: FastAPI) -> Non
 
 def test_rebuilding_one_episode_does_not_hold_up_the_others(app: FastAPI) -> None:
     service, sessions = app.state.episodes, app.state.session_factory
-    with TestClient(app) as client:
+    with TestClient(app, headers=RESEARCHER_HEADERS) as client:
         slow = client.post("/api/episodes", json={**ARM, "seed": 3}).json()["id"]
         for _ in range(30):  # a long history: its replay runs the physics of every move again
             step(client, slow, MISS)

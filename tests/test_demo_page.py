@@ -10,6 +10,7 @@ import pytest
 
 from askloop.backend.core.migrate import upgrade_database
 from askloop.sim.arm.tasks import ORDINALS
+from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.browser import ARTIFACTS, chromium_page
 from tests.serving import running_server
 
@@ -28,7 +29,13 @@ def base(tmp_path_factory) -> Iterator[str]:
         yield base_url
 
 
-def start(page, env: str = "alfworld", seed: str = "", max_steps: str = "50", **choices: str) -> int:
+def open_page(page, base: str) -> None:
+    """The demo page by the link ``make run`` prints: the token comes in the address and leaves it at once."""
+    page.goto(f"{base}/?token={RESEARCHER_TOKEN}")
+    page.wait_for_function("!location.search.includes('token')")
+
+
+def start(page, env: str = "alfworld", seed: str = "", max_steps: str = "50", **choices: str) -> str:
     """Fill the start form, start, and wait for the new episode's first observation; its id."""
     previous = page.get_attribute("#episode", "data-id")
     page.select_option("select[name=env]", env)
@@ -42,7 +49,7 @@ def start(page, env: str = "alfworld", seed: str = "", max_steps: str = "50", **
         "document.querySelector('#episode').dataset.id !== previous",
         arg=previous,
     )
-    return int(page.get_attribute("#episode", "data-id"))
+    return page.get_attribute("#episode", "data-id")
 
 
 def play(page, text: str) -> None:
@@ -74,6 +81,11 @@ def test_household_episode_commands_by_verb_and_escaped_text(base) -> None:
     hostile = "think: <img src=x onerror=\"document.title='pwned'\"><b>bold</b>"
     with chromium_page() as page:
         page.goto(base + "/")
+        # Without the token in the address the page asks for it; once given, it plays.
+        assert page.is_visible("#token") and "token" in page.inner_text("#token-note")
+        page.get_by_label("Token").fill(RESEARCHER_TOKEN)
+        page.click("text=Use this token")
+        assert page.is_hidden("#token")
         episode_id = start(page, seed="7")
         assert "Your task is to:" in page.inner_text("#transcript")
         assert page.get_attribute("input[name=text]", "placeholder").startswith("think: ...")
@@ -95,7 +107,7 @@ def test_household_episode_commands_by_verb_and_escaped_text(base) -> None:
         assert page.inner_text("#status") == "2 turns of 50 · reward 0"
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "demo-page.png"), full_page=True)
-    stored = httpx.get(f"{base}/api/episodes/{episode_id}").json()
+    stored = httpx.get(f"{base}/api/episodes/{episode_id}", headers=RESEARCHER_HEADERS).json()
     assert [t["text"] for t in stored["turns"]] == [hostile, command_text]
 
 
@@ -105,7 +117,7 @@ def test_an_arm_episode_played_with_only_the_help_the_page_gives(base) -> None:
         page.on("response", lambda response: responses.append(response) if "/api/" in response.url else None)
         page.on("pageerror", script_errors.append)
         page.set_viewport_size({"width": 1280, "height": 900})
-        page.goto(base + "/")
+        open_page(page, base)
         episode_id = start(page, env="arm", seed="3", task="task1")
         help_text = page.inner_text("#arm-help")
         assert "move_to(x1, y1, x2, y2)" in help_text
@@ -157,21 +169,21 @@ def test_an_arm_episode_played_with_only_the_help_the_page_gives(base) -> None:
     assert script_errors == []
     assert len(replies) == 8  # two episodes (created, read) and four steps
     assert not [reply for reply in replies if re.search("privileged|target_|hint_", reply)]
-    stored = httpx.get(f"{base}/api/episodes/{episode_id}").json()
+    stored = httpx.get(f"{base}/api/episodes/{episode_id}", headers=RESEARCHER_HEADERS).json()
     assert stored["outcome"] == "won" and len(stored["turns"]) == 4
 
 
-def start_waited(page, previous: int) -> int:
-    page.wait_for_function("previous => document.querySelector('#episode').dataset.id !== previous", arg=str(previous))
-    return int(page.get_attribute("#episode", "data-id"))
+def start_waited(page, previous: str) -> str:
+    page.wait_for_function("previous => document.querySelector('#episode').dataset.id !== previous", arg=previous)
+    return page.get_attribute("#episode", "data-id")
 
 
 def test_empty_seed_is_random_and_each_error_sits_by_its_form(base) -> None:
     with chromium_page() as page:
-        page.goto(base + "/")
+        open_page(page, base)
         first = start(page)
         second = start(page)
-        seeds = [httpx.get(f"{base}/api/episodes/{i}").json()["seed"] for i in (first, second)]
+        seeds = [httpx.get(f"{base}/api/episodes/{i}", headers=RESEARCHER_HEADERS).json()["seed"] for i in (first, second)]
         assert len(set(seeds)) == 2, "an empty seed is a fresh random seed each time"
         assert page.inner_text("#title").startswith(f"Episode {second} (seed {seeds[1]}): ")
 
@@ -184,7 +196,9 @@ def test_empty_seed_is_random_and_each_error_sits_by_its_form(base) -> None:
 
         episode_id = start(page, max_steps="3")
         for _ in range(3):
-            httpx.post(f"{base}/api/episodes/{episode_id}/steps", json={"text": "look"}).raise_for_status()
+            httpx.post(
+                f"{base}/api/episodes/{episode_id}/steps", json={"text": "look"}, headers=RESEARCHER_HEADERS
+            ).raise_for_status()
         page.fill("input[name=text]", "look")
         page.press("input[name=text]", "Enter")
         page.wait_for_selector("#turn-error:not(:empty)")
@@ -207,7 +221,7 @@ def test_phone_layout_has_no_tap_target_under_44px_and_a_local_favicon(base) -> 
         page.on("requestfailed", failed.append)
         page.on("response", lambda response: failed.append(response) if response.status >= 400 else None)
         page.set_viewport_size({"width": 390, "height": 844})
-        page.goto(base + "/")
+        open_page(page, base)
         icon = page.get_attribute("link[rel=icon]", "href")
         served = httpx.get(base + icon)
         assert served.status_code == 200 and served.headers["content-type"].startswith("image/svg+xml")

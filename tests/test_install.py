@@ -16,6 +16,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from tests.auth import RESEARCHER_HEADERS
 from tests.serving import ROOT, running_server
 
 pytestmark = pytest.mark.install
@@ -54,12 +55,12 @@ def play_a_turn(base: str) -> None:
     docs = httpx.get(f"{base}/docs")
     assert docs.status_code == 200 and "/docs-assets/swagger-ui-bundle.js" in docs.text
     assert httpx.get(f"{base}/docs-assets/swagger-ui-bundle.js").status_code == 200
-    created = httpx.post(f"{base}/api/episodes", json={"env": "alfworld", "seed": 3})
+    created = httpx.post(f"{base}/api/episodes", json={"env": "alfworld", "seed": 3}, headers=RESEARCHER_HEADERS)
     assert created.status_code == 201, created.text
     episode = created.json()
-    turn = httpx.post(f"{base}/api/episodes/{episode['id']}/steps", json={"text": "look"})
+    turn = httpx.post(f"{base}/api/episodes/{episode['id']}/steps", json={"text": "look"}, headers=RESEARCHER_HEADERS)
     assert turn.status_code == 200 and turn.json()["index"] == 0
-    stored = httpx.get(f"{base}/api/episodes/{episode['id']}").json()
+    stored = httpx.get(f"{base}/api/episodes/{episode['id']}", headers=RESEARCHER_HEADERS).json()
     assert [(t["text"], t["reply"]) for t in stored["turns"]] == [("look", turn.json()["observation"])]
 
 

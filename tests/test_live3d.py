@@ -20,6 +20,7 @@ from askloop.backend.live3d.viewer import Viewer
 from askloop.backend.live3d.wire import SUBPROTOCOL, decode_window, is_pose_update, names
 from askloop.backend.main import create_app
 from askloop.sim.arm import ArmWorld
+from tests.auth import RESEARCHER_HEADERS, evaluator_headers
 from tests.serving import running_server
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3}
@@ -130,24 +131,33 @@ def test_playback_interpolates_at_real_speed() -> None:
 
 def test_live_view_through_the_api_port(database_url: str) -> None:
     frames = _motion(MISS)
-    with running_server(database_url) as base, httpx.Client(base_url=base, timeout=30) as api:
-        fast = api.post("/api/episodes", json={**ARM, "max_steps": 2}).json()["id"]
+    with running_server(database_url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30) as api:
+        evaluator = evaluator_headers(api)
+        fast = api.post("/api/episodes", json={**ARM, "max_steps": 2}, headers=evaluator).json()["id"]
         slow = api.post("/api/episodes", json={**ARM, "max_steps": 1, "pace": "realtime"}).json()["id"]
-        page = api.get(f"/viser/{fast}/")
+        assert httpx.get(f"{base}/viser/{fast}/").status_code == 401
+        assert httpx.get(f"{base}/viser/{slow}/", headers=evaluator).status_code == 404  # not its episode
+        # The evaluator's page request sets the cookie that lets the client's websocket in.
+        page = httpx.get(f"{base}/viser/{fast}/", headers=evaluator)
         assert page.status_code == 200 and "<title>Viser</title>" in page.text
+        viewer_cookie = f"askloop_viewer={page.cookies['askloop_viewer']}"
+        with pytest.raises(InvalidStatus) as refused:
+            _socket(base, f"/viser/{fast}")
+        assert refused.value.response.status_code == 401
         missing = api.get("/viser/999999/")
         assert missing.status_code == 404 and "no 3D view" in missing.json()["detail"]
         household = api.post("/api/episodes", json={"env": "alfworld", "seed": 1}).json()["id"]
         assert api.get(f"/viser/{household}/").status_code == 404
 
-        assert api.get(f"/viser/{fast}/researcher/").status_code == 401
+        assert httpx.get(f"{base}/viser/{fast}/researcher/").status_code == 401
+        assert httpx.get(f"{base}/viser/{fast}/researcher/", headers=evaluator).status_code == 403
         with pytest.raises(InvalidStatus) as refused:
             _socket(base, f"/viser/{fast}/researcher")
         assert refused.value.response.status_code == 401
         with pytest.raises(InvalidStatus):
             _socket(base, f"/viser/{fast}/researcher?token=wrong")
         # The page, opened with the token, sets a cookie that lets the client's websocket (which drops the query) in.
-        page = api.get(f"/viser/{fast}/researcher/", headers={"Authorization": f"Bearer {DEV_RESEARCHER_TOKEN}"})
+        page = httpx.get(f"{base}/viser/{fast}/researcher/", headers=RESEARCHER_HEADERS)
         assert page.status_code == 200 and "askloop_researcher" in page.cookies
         assert DEV_RESEARCHER_TOKEN not in page.headers["set-cookie"]
         cookie = f"askloop_researcher={page.cookies['askloop_researcher']}"
@@ -156,7 +166,7 @@ def test_live_view_through_the_api_port(database_url: str) -> None:
         live_port = api.get(f"/api/live3d/{fast}").json()["viewer"]["port"]
 
         with (
-            _socket(base, f"/viser/{fast}") as public,
+            _socket(base, f"/viser/{fast}", additional_headers={"Cookie": viewer_cookie}) as public,
             _socket(base, f"/viser/{fast}/researcher?token={DEV_RESEARCHER_TOKEN}") as researcher,
         ):
             public_nodes, researcher_nodes = _backlog(public), _backlog(researcher)
@@ -169,7 +179,7 @@ def test_live_view_through_the_api_port(database_url: str) -> None:
 
             def realtime_step() -> None:
                 start = time.monotonic()
-                httpx.post(f"{base}/api/episodes/{slow}/steps", json={"text": MISS}, timeout=30).raise_for_status()
+                httpx.post(f"{base}/api/episodes/{slow}/steps", json={"text": MISS}, timeout=30, headers=RESEARCHER_HEADERS).raise_for_status()
                 timing["realtime"] = time.monotonic() - start
 
             waiter = threading.Thread(target=realtime_step)
@@ -197,7 +207,7 @@ def test_live_view_through_the_api_port(database_url: str) -> None:
         assert api.get(f"/viser/{slow}/").status_code == 200
         replay = api.get(f"/api/live3d/{slow}").json()["viewer"]
         assert replay["mode"] == "replay"
-        with _socket(base, f"/viser/{slow}") as public:
+        with _socket(base, f"/viser/{slow}", additional_headers=RESEARCHER_HEADERS) as public:
             assert "/bodies/suction" in _backlog(public)
             assert _updates(public, 1.0)[0] >= 20
 
@@ -208,12 +218,12 @@ def test_running_episode_restored_after_restart_gets_a_viewer(tmp_path) -> None:
     url = f"sqlite:///{tmp_path / 'askloop.db'}"
     upgrade_database(url)
     app = create_app(Settings(database_url=url))
-    with TestClient(app) as client:
+    with TestClient(app, headers=RESEARCHER_HEADERS) as client:
         episode = client.post("/api/episodes", json={**ARM, "max_steps": 5}).json()["id"]
         client.post(f"/api/episodes/{episode}/steps", json={"text": MISS}).raise_for_status()
     assert app.state.live3d.status(episode)["viewer"] is None  # shut down with the app
     app = create_app(Settings(database_url=url))  # a restart: no started() for this episode
-    with TestClient(app) as client:
+    with TestClient(app, headers=RESEARCHER_HEADERS) as client:
         assert client.get(f"/viser/{episode}/").status_code == 200
         viewer = client.get(f"/api/live3d/{episode}").json()["viewer"]
         assert viewer["mode"] == "live" and viewer["playing"]  # playing the stored move, then following

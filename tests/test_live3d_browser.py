@@ -12,6 +12,7 @@ import pytest
 
 from askloop.backend.core.config import DEV_RESEARCHER_TOKEN
 from askloop.backend.core.migrate import upgrade_database
+from tests.auth import RESEARCHER_HEADERS
 from tests.serving import ROOT, running_server
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -59,7 +60,7 @@ def test_arm_3d_page_renders_in_headless_chromium_and_replays(tmp_path: Path) ->
     url = f"sqlite:///{tmp_path / 'askloop.db'}"
     upgrade_database(url)
     ARTIFACTS.mkdir(exist_ok=True)
-    with running_server(url) as base, httpx.Client(base_url=base, timeout=30) as api, sync_playwright() as pw:
+    with running_server(url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30) as api, sync_playwright() as pw:
         episode = api.post(
             "/api/episodes", json={"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3, "max_steps": 1}
         ).json()["id"]
@@ -68,7 +69,7 @@ def test_arm_3d_page_renders_in_headless_chromium_and_replays(tmp_path: Path) ->
         )
         try:
             page = browser.new_page(viewport={"width": 800, "height": 560})
-            page.goto(f"{base}/viser/{episode}/")
+            page.goto(f"{base}/viser/{episode}/?token={DEV_RESEARCHER_TOKEN}")
             page.wait_for_selector("canvas", timeout=30_000)
             shown = _wait_for_scene(page, ARTIFACTS / "arm-3d.png")
             assert shown > 0.2, (

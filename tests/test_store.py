@@ -23,6 +23,7 @@ from askloop.backend.services.episodes import Pacing
 from askloop.backend.services.store import read_stored
 from askloop.sim.arm.motion import decode, encode
 from tests.conftest import POSTGRES_SERVER
+from tests.auth import RESEARCHER_HEADERS
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3}
 MOVES = [
@@ -176,7 +177,7 @@ def test_arm_motion_reaches_the_viewer_in_turn_order_under_concurrent_steps(data
     app = create_app(Settings(database_url=database_url))
     recorder = MotionRecorder()
     app.state.episodes.observers.append(recorder)
-    with TestClient(app) as client:
+    with TestClient(app, headers=RESEARCHER_HEADERS) as client:
         episode = client.post("/api/episodes", json={**ARM, "max_steps": 100}).json()
         service, sessions = app.state.episodes, app.state.session_factory
         start = threading.Barrier(len(MOVES))

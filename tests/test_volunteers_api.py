@@ -16,6 +16,7 @@ from starlette.websockets import WebSocketDisconnect
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from askloop.backend.worlds import HouseholdEpisodeCreate
+from tests.auth import RESEARCHER_HEADERS
 
 FAST = {"volunteer_reconnect_s": 0.2}
 
@@ -23,7 +24,7 @@ FAST = {"volunteer_reconnect_s": 0.2}
 @contextmanager
 def serving(database_url: str, **settings: Any) -> Iterator[TestClient]:
     app = create_app(Settings(database_url=database_url, **{**FAST, **settings}))
-    with TestClient(app) as client:
+    with TestClient(app, headers=RESEARCHER_HEADERS) as client:
         yield client
     app.state.engine.dispose()
 

@@ -12,6 +12,7 @@ import pytest
 from sqlalchemy import create_engine, text
 
 from askloop.backend.core.migrate import upgrade_database
+from tests.auth import RESEARCHER_HEADERS
 from tests.browser import ARTIFACTS, chromium_browser
 from tests.serving import free_port, running_server
 
@@ -32,7 +33,8 @@ def database(tmp_path) -> str:
 def join(browser: Any, base: str, name: str | None = None) -> Any:
     """A new person opens the volunteer's page, agrees, and waits for questions."""
     page = browser.new_context(viewport={"width": 390, "height": 844}).new_page()  # a phone-sized screen
-    page.goto(base + "/volunteer")
+    invitation = httpx.post(f"{base}/api/invitations", json={}, headers=RESEARCHER_HEADERS).json()
+    page.goto(base + invitation["link"])
     page.wait_for_function("document.getElementById('consent-text').textContent.length > 0")
     page.get_by_label("I agree to take part").check()
     if name:
@@ -44,7 +46,7 @@ def join(browser: Any, base: str, name: str | None = None) -> Any:
 
 def start_episode(base: str, **options: Any) -> dict[str, Any]:
     body = {"env": "alfworld", "seed": 11, "answerer": "volunteer", **options}
-    response = httpx.post(f"{base}/api/episodes", json=body)
+    response = httpx.post(f"{base}/api/episodes", json=body, headers=RESEARCHER_HEADERS)
     assert response.status_code == 201, response.text
     return response.json()
 
@@ -107,7 +109,7 @@ def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(data
         page.wait_for_function("document.getElementById('answered').textContent === '1'")
         assert page.title() != "pwned"
         page.screenshot(path=str(ARTIFACTS / "volunteer-page.png"), full_page=True)
-        stored = httpx.get(f"{base}/api/episodes/{episode['id']}").json()
+        stored = httpx.get(f"{base}/api/episodes/{episode['id']}", headers=RESEARCHER_HEADERS).json()
     [turn] = stored["turns"]
     assert (turn["actor"], turn["reply"]) == ("volunteer", "It is in <i>cabinet 2</i>.")
     assert turn["volunteer"].startswith("v-") and "Ann" not in turn["volunteer"]
@@ -124,7 +126,7 @@ def test_two_volunteers_one_question_exactly_one_answers(database) -> None:
         other = pages[1 - holder]
         pages[holder].get_by_label("Your answer").fill("On the shelf.")
         pages[holder].get_by_role("button", name="Send answer").click()
-        answered = httpx.get(f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20)
+        answered = httpx.get(f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20, headers=RESEARCHER_HEADERS)
         assert answered.status_code == 200 and answered.json()["observation"] == "On the shelf."
         assert other.is_visible(WAITING_SHOWN) and other.inner_text("#answered") == "0"
         pages[holder].wait_for_function("document.getElementById('answered').textContent === '1'")
@@ -168,7 +170,7 @@ def test_a_skipped_question_goes_to_another_volunteer_not_back(database) -> None
         other = pages[1 - holder]
         other.wait_for_selector(QUESTION_SHOWN, timeout=10_000)
         other.get_by_role("button", name="I don't know").click()
-        answered = httpx.get(f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20).json()
+        answered = httpx.get(f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20, headers=RESEARCHER_HEADERS).json()
         assert (answered["observation"], answered["actor"]) == ("I don't know.", "volunteer")
         assert pages[holder].is_visible(WAITING_SHOWN)
     volunteers = offers(database)
@@ -185,8 +187,8 @@ def test_the_human_model_answers_when_no_volunteer_does_in_time(database) -> Non
             page.wait_for_selector(WAITING_SHOWN, timeout=10_000)  # withdrawn when the model answered
         result = got["response"].json()
         assert got["response"].status_code == 200 and result["actor"] == "model"
-        replay = httpx.post(f"{base}/api/episodes", json={"env": "alfworld", "seed": 11}).json()
-        model = httpx.post(f"{base}/api/episodes/{replay['id']}/steps", json={"text": "ask: where is the mug?"}).json()
+        replay = httpx.post(f"{base}/api/episodes", json={"env": "alfworld", "seed": 11}, headers=RESEARCHER_HEADERS).json()
+        model = httpx.post(f"{base}/api/episodes/{replay['id']}/steps", json={"text": "ask: where is the mug?"}, headers=RESEARCHER_HEADERS).json()
         assert result["observation"] == model["observation"]
         assert "too late" not in page.inner_text("#note")
     assert [ended for _, ended in offers(database)] == ["expired"]
@@ -209,8 +211,8 @@ def test_a_question_pending_across_a_restart_comes_back_to_its_volunteer(databas
             assert "book" in page.inner_text("#asked")
             page.get_by_label("Your answer").fill("On the desk.")
             page.get_by_label("Your answer").press("Enter")
-            answered = httpx.get(f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20)
+            answered = httpx.get(f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20, headers=RESEARCHER_HEADERS)
             assert answered.status_code == 200 and answered.json()["observation"] == "On the desk."
-            step = httpx.post(f"{base}/api/episodes/{episode['id']}/steps", json={"text": "look"})
+            step = httpx.post(f"{base}/api/episodes/{episode['id']}/steps", json={"text": "look"}, headers=RESEARCHER_HEADERS)
             assert step.status_code == 200 and step.json()["index"] == 1
     assert [ended for _, ended in offers(database)] == ["answered"]

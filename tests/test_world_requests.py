@@ -19,6 +19,7 @@ from askloop.sim.household.layout import TASK_TYPES, Layout, LayoutError
 from tests.alfworld_ref.layouts import random_layout
 from tests.alfworld_ref.make_game import build
 from tests.test_household import QUIRKS_ROOM, ROOM
+from tests.auth import RESEARCHER_HEADERS
 
 PAPER = json.loads((Path(__file__).parent / "data" / "paper_household.json").read_text())
 LAMPS = {
@@ -164,10 +165,10 @@ def test_replaying_gives_the_stored_answers_then_asks_the_answerer() -> None:
 
 def test_a_restored_episode_keeps_its_answers_and_asks_the_model_afterwards(database_url: str) -> None:
     settings = Settings(database_url=database_url)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=RESEARCHER_HEADERS) as client:
         episode = client.post("/api/episodes", json={"env": "alfworld", "seed": 1, "layout": ROOM}).json()
         for text in ("ask: Where is the pen?", "go to diningtable 1", "take pen 1 from diningtable 1"):
             client.post(f"/api/episodes/{episode['id']}/steps", json={"text": text})
-    with TestClient(create_app(settings)) as client:  # a new app rebuilds the world from the stored turns
+    with TestClient(create_app(settings), headers=RESEARCHER_HEADERS) as client:  # a new app rebuilds the world from the stored turns
         reply = client.post(f"/api/episodes/{episode['id']}/steps", json={"text": "ask: Where is the pen?"}).json()
         assert (reply["index"], reply["observation"], reply["actor"]) == (3, "pen 1 is in your hand.", "model")

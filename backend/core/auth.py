@@ -21,6 +21,7 @@ from typing import Annotated, Literal
 
 from fastapi import Depends, HTTPException
 from fastapi.concurrency import run_in_threadpool
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
@@ -168,12 +169,23 @@ async def caller(connection: HTTPConnection, token: str | None = None) -> Princi
     return principal
 
 
-async def evaluator(connection: HTTPConnection) -> Principal:
+# Each role's bearer token, named in the OpenAPI document so that each operation states its role (and the
+# docs get an "Authorize" button); they only declare it: the checks are the dependencies below.
+EVALUATOR_SCHEME = HTTPBearer(
+    scheme_name="evaluator", auto_error=False, description="An evaluator API key, or the researcher token."
+)
+RESEARCHER_SCHEME = HTTPBearer(scheme_name="researcher", auto_error=False, description="The researcher token.")
+_Declared = HTTPAuthorizationCredentials | None
+
+
+async def evaluator(connection: HTTPConnection, _declared: Annotated[_Declared, Depends(EVALUATOR_SCHEME)]) -> Principal:
     """Let an evaluator (a valid API key) or the researcher through (401 otherwise)."""
     return await caller(connection)
 
 
-async def researcher(connection: HTTPConnection) -> Principal:
+async def researcher(
+    connection: HTTPConnection, _declared: Annotated[_Declared, Depends(RESEARCHER_SCHEME)]
+) -> Principal:
     """Let only the researcher through (403 for an evaluator key, 401 otherwise)."""
     if (await caller(connection)).researcher:
         return RESEARCHER

@@ -32,14 +32,14 @@ from urllib.parse import quote
 
 import httpx
 import websockets
-from fastapi import APIRouter, HTTPException, Request, WebSocket
+from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocketDisconnect
 
 from askloop.backend.api.deps import EpisodeId, errors
-from askloop.backend.core.auth import EvaluatorDep, caller, signed
+from askloop.backend.core.auth import EVALUATOR_SCHEME, RESEARCHER_SCHEME, EvaluatorDep, caller, signed
 from askloop.backend.live3d.bridge import Layer
 from askloop.backend.live3d.hub import Live3DHub
 from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
@@ -149,13 +149,21 @@ async def researcher_page_redirect(episode_id: EpisodeId, request: Request) -> R
 _PAGE: dict[int | str, dict[str, Any]] = {200: {"description": "A file of viser's web client.", "content": {"*/*": {}}}}
 
 
-@router.get("/viser/{episode_id}/researcher/{path:path}", responses={**_PAGE, **errors(401, 403, 404, 422, 500, 503)})
+@router.get(
+    "/viser/{episode_id}/researcher/{path:path}",
+    dependencies=[Depends(RESEARCHER_SCHEME)],  # states the role; checked by _access, which takes ?token= too
+    responses={**_PAGE, **errors(401, 403, 404, 422, 500, 503)},
+)
 async def researcher_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
     """The researcher layer of an episode's 3D view (researcher only)."""
     return await _proxy(request, episode_id, path, "researcher")
 
 
-@router.get("/viser/{episode_id}/{path:path}", responses={**_PAGE, **errors(401, 404, 422, 500, 503)})
+@router.get(
+    "/viser/{episode_id}/{path:path}",
+    dependencies=[Depends(EVALUATOR_SCHEME)],
+    responses={**_PAGE, **errors(401, 404, 422, 500, 503)},
+)
 async def viewer_page(episode_id: EpisodeId, path: str, request: Request) -> Response:
     """One's own episode's live 3D view (or the replay of a finished one), viser's web client (evaluator or
     researcher)."""

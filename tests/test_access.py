@@ -1,0 +1,310 @@
+"""Who may call what: every route's role, walked from the OpenAPI document; what an evaluator never sees; keys,
+invitations and the researcher token of ``askloop serve``."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import stat
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+
+from askloop.backend.core import auth
+from askloop.backend.core.config import DEV_RESEARCHER_TOKEN, Settings
+from askloop.backend.core.migrate import upgrade_database
+from askloop.backend.main import create_app
+from askloop.backend.worlds import options_for
+from tests.auth import RESEARCHER_HEADERS, evaluator_headers
+from tests.serving import ROOT, free_port
+
+OPEN = {("get", "/api/health"), ("get", "/api/volunteers/consent"), ("post", "/api/volunteers")}
+"""Anyone: liveness, and a volunteer joining (by invitation, checked by the route itself)."""
+RESEARCHER_ONLY = {"/api/keys", "/api/keys/{key_id}", "/api/invitations", "/viser/{episode_id}/researcher/{path}"}
+
+
+@pytest.fixture
+def app(tmp_path: Path) -> Iterator[Any]:
+    url = f"sqlite:///{tmp_path / 'access.db'}"
+    upgrade_database(url)
+    application = create_app(Settings(database_url=url))
+    yield application
+    application.state.engine.dispose()
+
+
+@pytest.fixture
+def client(app: Any) -> Iterator[TestClient]:
+    with TestClient(app) as test_client:  # no token of its own: each request says who sends it
+        yield test_client
+
+
+def role_of(operation: dict[str, Any]) -> str | None:
+    """The role an operation of the OpenAPI document states: the bearer scheme it names."""
+    schemes = {name for requirement in operation.get("security", []) for name in requirement}
+    assert len(schemes) <= 1, schemes
+    return schemes.pop() if schemes else None
+
+
+def test_every_route_refuses_the_roles_it_must_refuse(app: Any, client: TestClient) -> None:
+    evaluator = evaluator_headers(client)
+    revoked = evaluator_headers(client, "a former evaluator")
+    revoked_id = client.get("/api/keys", headers=RESEARCHER_HEADERS).json()[-1]["id"]
+    assert client.delete(f"/api/keys/{revoked_id}", headers=RESEARCHER_HEADERS).json()["revoked_at"]
+    episode = client.post("/api/episodes", json={"env": "arm", "seed": 3}, headers=evaluator).json()["id"]
+    values = {"episode_id": episode, "question_id": "1", "key_id": str(revoked_id), "path": ""}
+    document = app.openapi()["paths"]
+    walked = []
+    for path, operations in document.items():
+        for method in operations:
+            url = re.sub(r"\{(\w+)\}", lambda m: values[m[1]], path)
+            request = {"method": method, "url": url} | ({"json": {}} if method in ("post", "put", "patch") else {})
+
+            def status(headers: dict[str, str], request: dict[str, Any] = request) -> int:
+                return client.request(**request, headers=headers).status_code
+
+            if (method, path) in OPEN:
+                assert role_of(operations[method]) is None and status({}) not in (401, 403), f"{method} {path} is open"
+                continue
+            role = role_of(operations[method])
+            assert role is not None, f"{method} {path} states no role"
+            if path in RESEARCHER_ONLY:
+                assert role == "researcher", f"{method} {path} is for the researcher only"
+            no_token = client.request(**request)
+            assert no_token.status_code == 401, f"{method} {path} without a token: {no_token.text}"
+            assert no_token.json()["detail"] and no_token.headers["www-authenticate"] == "Bearer"
+            assert status({"Authorization": "Bearer not-a-token"}) == 401, f"{method} {path}"
+            assert status(revoked) == 401, f"{method} {path} with a revoked key"
+            if role == "researcher":
+                assert status(evaluator) == 403, f"{method} {path} lets an evaluator in"
+            else:
+                assert status(evaluator) not in (401, 403), f"{method} {path} refuses its evaluator"
+            assert status(RESEARCHER_HEADERS) not in (401, 403), f"{method} {path} refuses the researcher"
+            walked.append((method, path, role))
+    assert {path for _, path, role in walked if role == "researcher"} >= RESEARCHER_ONLY
+    assert {("post", "/api/episodes"), ("post", "/api/episodes/{episode_id}/steps")} <= {(m, p) for m, p, _ in walked}
+    revoked_detail = client.get(f"/api/episodes/{episode}", headers=revoked).json()["detail"]
+    assert "revoked" in revoked_detail
+
+    # The websockets, which the document does not list.
+    for path in (f"/api/episodes/{episode}/events", f"/viser/{episode}", f"/viser/{episode}/researcher"):
+        with pytest.raises(WebSocketDisconnect), client.websocket_connect(path) as socket:
+            socket.receive_json()
+    with pytest.raises(WebSocketDisconnect), client.websocket_connect(f"/viser/{episode}/researcher", headers=evaluator) as socket:
+        socket.receive_json()
+
+
+def texts(responses: list[httpx.Response], events: list[dict[str, Any]]) -> list[str]:
+    return [response.text for response in responses] + [json.dumps(event) for event in events]
+
+
+def no_digits_of(number: int, text: str) -> bool:
+    return re.search(rf"(?<![\d.]){number}(?![\d.])", text) is None
+
+
+@pytest.mark.parametrize(
+    ("body", "asks"),
+    [
+        ({"env": "alfworld", "variant": "ambiguous"}, ["ask: Where is the mug?", "ask: Which one do you want?"]),
+        ({"env": "arm", "task": "task1", "params": {"x": 3}}, ["ask: Which red block should I move?"]),
+    ],
+)
+def test_an_evaluator_never_sees_what_rebuilds_the_hidden_facts_and_a_researcher_sees_all(
+    client: TestClient, body: dict[str, Any], asks: list[str]
+) -> None:
+    evaluator = evaluator_headers(client)
+    seen: list[httpx.Response] = []
+    created = client.post("/api/episodes", json=body, headers=evaluator)
+    seen.append(created)
+    episode = created.json()["id"]
+    assert created.json()["seed"] is None
+    for text in ["think: what is hidden?", *asks, "look" if body["env"] == "alfworld" else "move_to(0.3, 0.1, 0.3, 0.2)"]:
+        seen.append(client.post(f"/api/episodes/{episode}/steps", json={"text": text}, headers=evaluator))
+        assert seen[-1].status_code == 200, seen[-1].text
+    read = client.get(f"/api/episodes/{episode}", headers=evaluator)
+    seen += [read, client.get("/api/episodes", headers=evaluator)]
+    if body["env"] == "arm":
+        seen.append(client.get(f"/api/live3d/{episode}", headers=evaluator))
+    with client.websocket_connect(f"/api/episodes/{episode}/events", headers=evaluator) as socket:
+        events = [socket.receive_json() for _ in range(len(asks) + 2)]
+
+    full = client.get(f"/api/episodes/{episode}", headers=RESEARCHER_HEADERS).json()
+    seed, config = full["seed"], full["config"]
+    assert isinstance(seed, int) and config is not None
+    world = options_for(body["env"], config).make_env()
+    _, info = world.reset(seed=seed)
+    facts = info["privileged"]
+    asked = [turn for turn in full["turns"] if turn["kind"] == "ask"]
+    assert [turn["facts"] for turn in asked] == [facts] * len(asks), "the researcher sees what the answerer knew"
+    hidden = [facts, *[sentence for sentence in re.split(r"(?<=\.) ", facts) if "looking for" in sentence or "to move" in sentence]]
+    if body["env"] == "arm":
+        target = world.world.highlight()
+        assert target and "to move is at" in facts
+        hidden += list(target)
+    shown = texts(seen, events)
+    for text in shown:
+        assert no_digits_of(seed, text), f"the seed is in {text[:200]}"
+        assert '"seed":null' in text or '"seed"' not in text
+        assert not [secret for secret in hidden if secret in text], text[:300]
+        assert '"facts":"' not in text and '"config":{' not in text
+    assert all(turn["facts"] is None for turn in read.json()["turns"])
+    assert len(shown) > 6
+
+
+def test_a_seed_the_evaluator_chose_is_echoed(client: TestClient) -> None:
+    evaluator = evaluator_headers(client)
+    created = client.post("/api/episodes", json={"env": "alfworld", "seed": 7}, headers=evaluator).json()
+    assert created["seed"] == 7
+    assert client.get(f"/api/episodes/{created['id']}", headers=evaluator).json()["seed"] == 7
+
+
+def test_an_evaluator_reads_only_its_own_episodes_and_questions(client: TestClient) -> None:
+    alice, bob = evaluator_headers(client, "alice"), evaluator_headers(client, "bob")
+    body = {"env": "alfworld", "seed": 5, "answerer": "volunteer"}
+    mine = client.post("/api/episodes", json=body, headers=alice).json()["id"]
+    assert re.fullmatch(r"[A-Za-z0-9_-]{16}", mine), "an opaque, url-safe id"
+    pending = client.post(f"/api/episodes/{mine}/steps", params={"wait": 0}, json={"text": "ask: where?"}, headers=alice)
+    assert pending.status_code == 202
+    question = pending.json()["question_id"]
+    theirs = client.post("/api/episodes", json={"env": "alfworld", "seed": 6}, headers=bob).json()["id"]
+
+    for headers, own, other in ((alice, mine, theirs), (bob, theirs, mine)):
+        assert client.get(f"/api/episodes/{own}", headers=headers).status_code == 200
+        refused = client.get(f"/api/episodes/{other}", headers=headers)
+        assert refused.status_code == 404 and other in refused.json()["detail"]
+        assert client.post(f"/api/episodes/{other}/steps", json={"text": "look"}, headers=headers).status_code == 404
+        assert client.get(f"/api/live3d/{other}", headers=headers).status_code == 404
+        assert [e["id"] for e in client.get("/api/episodes", headers=headers).json()["items"]] == [own]
+        with pytest.raises(WebSocketDisconnect), client.websocket_connect(
+            f"/api/episodes/{other}/events", headers=headers
+        ) as socket:
+            socket.receive_json()
+    assert client.get(f"/api/questions/{question}", params={"wait": 0}, headers=bob).status_code == 404
+    assert client.get(f"/api/questions/{question}", params={"wait": 0}, headers=alice).status_code == 202
+    nobodys = client.get("/api/episodes/nosuchepisode", headers=bob).json()
+    assert nobodys["detail"].replace("nosuchepisode", mine) == client.get(f"/api/episodes/{mine}", headers=bob).json()["detail"]
+    everyone = client.get("/api/episodes", headers=RESEARCHER_HEADERS).json()
+    assert sorted(e["id"] for e in everyone["items"]) == sorted([mine, theirs])
+    assert client.get(f"/api/questions/{question}", params={"wait": 0}, headers=RESEARCHER_HEADERS).status_code == 202
+
+
+def test_volunteers_join_by_an_invitation_with_its_limit_of_uses(client: TestClient) -> None:
+    consent = client.get("/api/volunteers/consent").json()
+    joining = {"consent": True, "consent_version": consent["version"]}
+    without = client.post("/api/volunteers", json=joining)
+    assert without.status_code == 403 and "invitation" in without.json()["detail"]
+    assert client.post("/api/volunteers", json=joining | {"invite": "made-up"}).status_code == 403
+    assert client.post("/api/invitations", json={}, headers=evaluator_headers(client)).status_code == 403
+    invitation = client.post("/api/invitations", json={"max_uses": 2}, headers=RESEARCHER_HEADERS).json()
+    assert invitation["link"] == f"/volunteer?invite={invitation['code']}" and invitation["uses"] == 0
+    for _ in range(2):
+        assert client.post("/api/volunteers", json=joining | {"invite": invitation["code"]}).status_code == 201
+    used_up = client.post("/api/volunteers", json=joining | {"invite": invitation["code"]})
+    assert used_up.status_code == 403 and "used up" in used_up.json()["detail"]
+    [listed] = client.get("/api/invitations", headers=RESEARCHER_HEADERS).json()
+    assert listed["uses"] == 2 and "code" not in listed
+    assert client.post("/api/volunteers", json=joining, headers=RESEARCHER_HEADERS).status_code == 201
+
+
+def askloop(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "askloop.backend", *args], env=env, capture_output=True, text=True, timeout=60, cwd=ROOT
+    )
+
+
+def test_keys_made_listed_and_revoked_from_the_command_line(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'keys.db'}"
+    env = {**os.environ, "ASKLOOP_DATABASE_URL": url}
+    made = askloop("keys", "create", "--name", "ci runner", env=env)
+    assert made.returncode == 0, made.stderr
+    key = made.stdout.splitlines()[-1]
+    assert key.startswith(auth.KEY_PREFIX) and "shown this once" in made.stdout
+    listed = askloop("keys", "list", env=env).stdout
+    assert "ci runner" in listed and "active" in listed and key not in listed
+    app = create_app(Settings(database_url=url))
+    with TestClient(app) as client:
+        headers = {"Authorization": f"Bearer {key}"}
+        assert client.post("/api/episodes", json={"env": "alfworld"}, headers=headers).status_code == 201
+        key_id = listed.split("\t")[0]
+        assert askloop("keys", "revoke", key_id, env=env).returncode == 0
+        assert client.get("/api/episodes", headers=headers).status_code == 401
+    app.state.engine.dispose()
+    assert "revoked" in askloop("keys", "list", env=env).stdout
+    assert askloop("keys", "revoke", "99", env=env).returncode == 2
+
+
+def serve(tmp_path: Path, **settings: str) -> subprocess.Popen[str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ASKLOOP_")}
+    env |= {"ASKLOOP_DATABASE_URL": f"sqlite:///{tmp_path / 'askloop.db'}", "ASKLOOP_PORT": str(free_port())}
+    env |= {f"ASKLOOP_{name.upper()}": value for name, value in settings.items()}
+    return subprocess.Popen(
+        [sys.executable, "-m", "askloop.backend", "serve"],
+        env=env,
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def printed_until_the_invitation(process: subprocess.Popen[str]) -> str:
+    assert process.stdout is not None
+    lines = []
+    for line in process.stdout:
+        lines.append(line)
+        if "/volunteer?invite=" in line:
+            return "".join(lines)
+    raise AssertionError("".join(lines))
+
+
+def test_serve_makes_a_token_keeps_it_owner_only_and_prints_the_urls(tmp_path: Path) -> None:
+    tokens = []
+    for start in ("first", "second"):
+        process = serve(tmp_path, host="127.0.0.1")
+        try:
+            printed = printed_until_the_invitation(process)
+            token_file = tmp_path / "askloop-researcher-token"
+            assert stat.S_IMODE(token_file.stat().st_mode) == 0o600
+            token = token_file.read_text().strip()
+            assert len(token) >= 32 and token != DEV_RESEARCHER_TOKEN
+            assert (f"made a researcher token, kept in {token_file}" in printed) == (start == "first")
+            base = re.search(r"serving on (http://\S+)", printed)[1]  # type: ignore[index]
+            assert f"{base}/?token={token}" in printed and f"{base}/review" in printed
+            invite = re.search(r"/volunteer\?invite=(\S+)", printed)[1]  # type: ignore[index]
+            for _ in range(100):
+                try:
+                    consent = httpx.get(f"{base}/api/volunteers/consent").json()
+                    break
+                except httpx.TransportError:
+                    time.sleep(0.1)
+            joined = httpx.post(
+                f"{base}/api/volunteers", json={"consent": True, "consent_version": consent["version"], "invite": invite}
+            )
+            assert joined.status_code == 201, joined.text
+            headers = {"Authorization": f"Bearer {token}"}
+            assert httpx.get(f"{base}/api/keys", headers=headers).status_code == 200
+            assert httpx.get(f"{base}/api/keys", headers=RESEARCHER_HEADERS).status_code == 401
+            tokens.append(token)
+        finally:
+            process.terminate()
+            process.wait(timeout=15)
+    assert tokens[0] == tokens[1], "the second start reuses the token"
+
+
+@pytest.mark.parametrize(
+    ("token", "problem"),
+    [(DEV_RESEARCHER_TOKEN, "published development token"), ("short-token", "shorter than 16"), ("", "is empty")],
+)
+def test_serve_refuses_a_weak_token_beyond_loopback(tmp_path: Path, token: str, problem: str) -> None:
+    process = serve(tmp_path, host="0.0.0.0", researcher_token=token)
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 2 and problem in output and "0.0.0.0" in output, output
+    assert not (tmp_path / "askloop.db").exists(), "refused before anything is done"

@@ -50,7 +50,11 @@ def _bare_server():
 
 def _compare(database_url: str) -> tuple[float, float]:
     """Best rates of askloop's steps and of the bare endpoint, measured in alternating rounds."""
-    with running_server(database_url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS) as askloop, _bare_server() as bare:
+    with (
+        running_server(database_url) as base,
+        httpx.Client(base_url=base, headers=RESEARCHER_HEADERS) as askloop,
+        _bare_server() as bare,
+    ):
         created = askloop.post("/api/episodes", json={"env": "alfworld", "seed": 1, "max_steps": 10_000}).json()
         commands = ["look", "inventory", created["admissible_commands"][0], "think: hmm"]
         steps = [{"text": commands[i % len(commands)]} for i in range(REQUESTS)]

@@ -90,7 +90,9 @@ async def _volunteer_latencies(asked_through: str, volunteers_on: str) -> Timing
     timings = Timings()
     limits = httpx.Limits(max_connections=EPISODES + 5)
     async with (
-        httpx.AsyncClient(base_url=asked_through, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S + 10, limits=limits) as evaluator,
+        httpx.AsyncClient(
+            base_url=asked_through, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S + 10, limits=limits
+        ) as evaluator,
         httpx.AsyncClient(base_url=volunteers_on, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S) as joining,
     ):
         sockets = [await _join(joining, volunteers_on.replace("http", "ws")) for _ in range(VOLUNTEERS)]

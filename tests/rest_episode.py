@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi.testclient import TestClient
 
 from askloop.agents.rollout import Step
@@ -28,3 +30,10 @@ class RestEpisode:
             result["won"],
             {"admissible_commands": result["admissible_commands"]},
         )
+
+
+def row_id(app: Any, episode_id: str) -> int:
+    """The database row of the episode the API calls ``episode_id``, for tests that use the service or the 3D hub."""
+    with app.state.session_factory() as session:
+        row: int = app.state.episodes.resolve(session, episode_id)
+        return row

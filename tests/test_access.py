@@ -98,7 +98,10 @@ def test_every_route_refuses_the_roles_it_must_refuse(app: Any, client: TestClie
     for path in (f"/api/episodes/{episode}/events", f"/viser/{episode}", f"/viser/{episode}/researcher"):
         with pytest.raises(WebSocketDisconnect), client.websocket_connect(path) as socket:
             socket.receive_json()
-    with pytest.raises(WebSocketDisconnect), client.websocket_connect(f"/viser/{episode}/researcher", headers=evaluator) as socket:
+    with (
+        pytest.raises(WebSocketDisconnect),
+        client.websocket_connect(f"/viser/{episode}/researcher", headers=evaluator) as socket,
+    ):
         socket.receive_json()
 
 
@@ -126,7 +129,11 @@ def test_an_evaluator_never_sees_what_rebuilds_the_hidden_facts_and_a_researcher
     seen.append(created)
     episode = created.json()["id"]
     assert created.json()["seed"] is None
-    for text in ["think: what is hidden?", *asks, "look" if body["env"] == "alfworld" else "move_to(0.3, 0.1, 0.3, 0.2)"]:
+    for text in [
+        "think: what is hidden?",
+        *asks,
+        "look" if body["env"] == "alfworld" else "move_to(0.3, 0.1, 0.3, 0.2)",
+    ]:
         seen.append(client.post(f"/api/episodes/{episode}/steps", json={"text": text}, headers=evaluator))
         assert seen[-1].status_code == 200, seen[-1].text
     read = client.get(f"/api/episodes/{episode}", headers=evaluator)
@@ -144,7 +151,10 @@ def test_an_evaluator_never_sees_what_rebuilds_the_hidden_facts_and_a_researcher
     facts = info["privileged"]
     asked = [turn for turn in full["turns"] if turn["kind"] == "ask"]
     assert [turn["facts"] for turn in asked] == [facts] * len(asks), "the researcher sees what the answerer knew"
-    hidden = [facts, *[sentence for sentence in re.split(r"(?<=\.) ", facts) if "looking for" in sentence or "to move" in sentence]]
+    hidden = [
+        facts,
+        *[sentence for sentence in re.split(r"(?<=\.) ", facts) if "looking for" in sentence or "to move" in sentence],
+    ]
     if body["env"] == "arm":
         target = world.world.highlight()
         assert target and "to move is at" in facts
@@ -171,7 +181,9 @@ def test_an_evaluator_reads_only_its_own_episodes_and_questions(client: TestClie
     body = {"env": "alfworld", "seed": 5, "answerer": "volunteer"}
     mine = client.post("/api/episodes", json=body, headers=alice).json()["id"]
     assert re.fullmatch(r"[A-Za-z0-9_-]{16}", mine), "an opaque, url-safe id"
-    pending = client.post(f"/api/episodes/{mine}/steps", params={"wait": 0}, json={"text": "ask: where?"}, headers=alice)
+    pending = client.post(
+        f"/api/episodes/{mine}/steps", params={"wait": 0}, json={"text": "ask: where?"}, headers=alice
+    )
     assert pending.status_code == 202
     question = pending.json()["question_id"]
     theirs = client.post("/api/episodes", json={"env": "alfworld", "seed": 6}, headers=bob).json()["id"]
@@ -183,14 +195,18 @@ def test_an_evaluator_reads_only_its_own_episodes_and_questions(client: TestClie
         assert client.post(f"/api/episodes/{other}/steps", json={"text": "look"}, headers=headers).status_code == 404
         assert client.get(f"/api/live3d/{other}", headers=headers).status_code == 404
         assert [e["id"] for e in client.get("/api/episodes", headers=headers).json()["items"]] == [own]
-        with pytest.raises(WebSocketDisconnect), client.websocket_connect(
-            f"/api/episodes/{other}/events", headers=headers
-        ) as socket:
+        with (
+            pytest.raises(WebSocketDisconnect),
+            client.websocket_connect(f"/api/episodes/{other}/events", headers=headers) as socket,
+        ):
             socket.receive_json()
     assert client.get(f"/api/questions/{question}", params={"wait": 0}, headers=bob).status_code == 404
     assert client.get(f"/api/questions/{question}", params={"wait": 0}, headers=alice).status_code == 202
     nobodys = client.get("/api/episodes/nosuchepisode", headers=bob).json()
-    assert nobodys["detail"].replace("nosuchepisode", mine) == client.get(f"/api/episodes/{mine}", headers=bob).json()["detail"]
+    assert (
+        nobodys["detail"].replace("nosuchepisode", mine)
+        == client.get(f"/api/episodes/{mine}", headers=bob).json()["detail"]
+    )
     everyone = client.get("/api/episodes", headers=RESEARCHER_HEADERS).json()
     assert sorted(e["id"] for e in everyone["items"]) == sorted([mine, theirs])
     assert client.get(f"/api/questions/{question}", params={"wait": 0}, headers=RESEARCHER_HEADERS).status_code == 202
@@ -286,7 +302,8 @@ def test_serve_makes_a_token_keeps_it_owner_only_and_prints_the_urls(tmp_path: P
                 except httpx.TransportError:
                     time.sleep(0.1)
             joined = httpx.post(
-                f"{base}/api/volunteers", json={"consent": True, "consent_version": consent["version"], "invite": invite}
+                f"{base}/api/volunteers",
+                json={"consent": True, "consent_version": consent["version"], "invite": invite},
             )
             assert joined.status_code == 201, joined.text
             headers = {"Authorization": f"Bearer {token}"}

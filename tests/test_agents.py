@@ -21,7 +21,18 @@ def test_expert_asker_and_explorer_give_the_readmes_figures(tmp_path) -> None:
         agent_name="explorer", options={"env": "alfworld"}, episodes=50, seed=0, database_url=url, progress=False
     )
     assert expert.line() in README and explorer.line() in README
-    assert expert.episode_ids == list(range(1, 51)) and explorer.episode_ids == list(range(51, 101))
+    assert stored_ids(url) == expert.episode_ids + explorer.episode_ids and len(set(stored_ids(url))) == 100
+
+
+def stored_ids(url: str) -> list[str]:
+    """The episodes' public ids in the order they were stored."""
+    from askloop.backend.core.db import make_engine
+
+    engine = make_engine(url)
+    with engine.connect() as connection:
+        ids = [row[0] for row in connection.exec_driver_sql("SELECT public_id FROM episodes ORDER BY id")]
+    engine.dispose()
+    return ids
 
 
 @pytest.mark.parametrize("variant", ["ambiguous", "multiround"])
@@ -58,7 +69,8 @@ def test_cli_prints_the_summary_and_the_stored_episodes(tmp_path, monkeypatch, c
     assert code == 0
     summary, stored = out.splitlines()
     assert summary.startswith("explorer on alfworld: success ") and "actions and 0.0 questions per episode" in summary
-    assert stored == "stored as episodes 1-3 (GET /api/episodes/{id})"
+    ids = ", ".join(stored_ids(f"sqlite:///{tmp_path / 'cli.db'}"))
+    assert stored == f"stored as episodes {ids} (GET /api/episodes/{{id}})"
 
 
 def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:

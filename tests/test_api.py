@@ -248,7 +248,9 @@ def test_agents_never_see_a_custom_rooms_layout(client: TestClient) -> None:
         "wanted": ["mug 2"],
     }
     evaluator = evaluator_headers(client)
-    response = client.post("/api/episodes", json={"env": "alfworld", "layout": layout, "variant": "ambiguous"}, headers=evaluator)
+    response = client.post(
+        "/api/episodes", json={"env": "alfworld", "layout": layout, "variant": "ambiguous"}, headers=evaluator
+    )
     episode = response.json()
     stored = client.get(f"/api/episodes/{episode['id']}", headers=evaluator)
     for shown in (response, stored):

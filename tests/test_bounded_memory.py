@@ -13,6 +13,7 @@ from fastapi.testclient import TestClient
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from tests.auth import RESEARCHER_HEADERS
+from tests.rest_episode import row_id
 
 IDLE_S = 0.3
 ABANDONED = 300  # half household, half arm; without eviction: 300 live worlds, 150 viewers, 300 more threads
@@ -41,7 +42,7 @@ def wait_for(predicate, timeout: float = 10.0) -> bool:
     return predicate()
 
 
-def step(client: TestClient, episode_id: int, text: str) -> dict:
+def step(client: TestClient, episode_id: str, text: str) -> dict:
     response = client.post(f"/api/episodes/{episode_id}/steps", json={"text": text})
     assert response.status_code == 200, response.text
     return response.json()
@@ -74,7 +75,7 @@ def test_abandoned_episodes_are_dropped_and_rebuilt_from_the_database(app: FastA
         household, arm = ids[0], ids[3]  # seeds 0 and 3, long dropped from memory
         assert step(client, household, "inventory") == step(client, reference["id"], "inventory")
         assert step(client, arm, MISS)["observation"].startswith("Nothing was picked up at (0.26, 0.48)")
-        viewer = hub.viewer(arm)  # the view of an evicted arm episode is rebuilt on demand
+        viewer = hub.viewer(row_id(app, arm))  # the view of an evicted arm episode is rebuilt on demand
         assert viewer is not None and viewer.mode == "live" and not viewer.closed
         assert wait_for(lambda: viewer.closed and hub.counts()["viewers"] == 0)  # played out, idle: closed again
 
@@ -82,7 +83,7 @@ def test_abandoned_episodes_are_dropped_and_rebuilt_from_the_database(app: FastA
 def test_nothing_is_kept_for_an_episode_that_does_not_exist(app: FastAPI) -> None:
     service, hub = app.state.episodes, app.state.live3d
     with TestClient(app, headers=RESEARCHER_HEADERS) as client:
-        for missing in (999_999, 2**31 - 1):
+        for missing in ("999999", "nosuchepisode"):
             response = client.post(f"/api/episodes/{missing}/steps", json={"text": "look"})
             assert response.status_code == 404 and "does not exist" in response.json()["detail"]
             assert client.get(f"/viser/{missing}/").status_code == 404
@@ -105,7 +106,7 @@ def test_rebuilding_one_episode_does_not_hold_up_the_others(app: FastAPI) -> Non
 
         def rebuild_slow() -> None:
             with sessions() as session:
-                service.step(session, slow, MISS)
+                service.step(session, row_id(app, slow), MISS)
             rebuilt.set()
 
         thread = threading.Thread(target=rebuild_slow)

@@ -18,9 +18,10 @@ from fastapi.testclient import TestClient
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from askloop.backend.schemas import LINE_BREAKS, SPACES, STEP_TEXT_PATTERN, ErrorBody, StepRequest
+from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.serving import free_port, running_server
 
-ERROR_STATUSES = {"400", "401", "404", "409", "413", "415", "422", "500", "503"}
+ERROR_STATUSES = {"400", "401", "403", "404", "409", "413", "415", "422", "500", "503"}
 
 
 def start(client: TestClient, **body: object) -> dict:
@@ -201,7 +202,7 @@ def failing_server(tmp_path: Path) -> Iterator[str]:
 
 
 def test_a_500_closes_the_connection_and_the_next_request_succeeds(failing_server: str) -> None:
-    with httpx.Client(base_url=failing_server) as keep_alive:
+    with httpx.Client(base_url=failing_server, headers=RESEARCHER_HEADERS) as keep_alive:
         assert keep_alive.get("/api/health").status_code == 200
         for _ in range(3):
             response = keep_alive.get("/api/broken")
@@ -214,7 +215,13 @@ def test_a_500_closes_the_connection_and_the_next_request_succeeds(failing_serve
 SCHEMATHESIS_CONFIG = Path(__file__).parent / "schemathesis.toml"
 # Bounded for CI's time (a few minutes): examples per operation, one worker, a fixed seed.
 SCHEMATHESIS_OPTIONS = ["--checks", "all", "--max-examples", "15", "--seed", "20261215", "--workers", "1"]
-SCHEMATHESIS_OPTIONS += ["--request-timeout", "30", "--no-color"]
+SCHEMATHESIS_OPTIONS += [
+    "--request-timeout",
+    "30",
+    "--no-color",
+    "--header",
+    f"Authorization: Bearer {RESEARCHER_TOKEN}",
+]
 
 
 def test_schemathesis_finds_nothing_against_the_real_server(tmp_path: Path) -> None:

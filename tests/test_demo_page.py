@@ -183,7 +183,9 @@ def test_empty_seed_is_random_and_each_error_sits_by_its_form(base) -> None:
         open_page(page, base)
         first = start(page)
         second = start(page)
-        seeds = [httpx.get(f"{base}/api/episodes/{i}", headers=RESEARCHER_HEADERS).json()["seed"] for i in (first, second)]
+        seeds = [
+            httpx.get(f"{base}/api/episodes/{i}", headers=RESEARCHER_HEADERS).json()["seed"] for i in (first, second)
+        ]
         assert len(set(seeds)) == 2, "an empty seed is a fresh random seed each time"
         assert page.inner_text("#title").startswith(f"Episode {second} (seed {seeds[1]}): ")
 

@@ -131,7 +131,10 @@ def test_playback_interpolates_at_real_speed() -> None:
 
 def test_live_view_through_the_api_port(database_url: str) -> None:
     frames = _motion(MISS)
-    with running_server(database_url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30) as api:
+    with (
+        running_server(database_url) as base,
+        httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30) as api,
+    ):
         evaluator = evaluator_headers(api)
         fast = api.post("/api/episodes", json={**ARM, "max_steps": 2}, headers=evaluator).json()["id"]
         slow = api.post("/api/episodes", json={**ARM, "max_steps": 1, "pace": "realtime"}).json()["id"]
@@ -179,7 +182,9 @@ def test_live_view_through_the_api_port(database_url: str) -> None:
 
             def realtime_step() -> None:
                 start = time.monotonic()
-                httpx.post(f"{base}/api/episodes/{slow}/steps", json={"text": MISS}, timeout=30, headers=RESEARCHER_HEADERS).raise_for_status()
+                httpx.post(
+                    f"{base}/api/episodes/{slow}/steps", json={"text": MISS}, timeout=30, headers=RESEARCHER_HEADERS
+                ).raise_for_status()
                 timing["realtime"] = time.monotonic() - start
 
             waiter = threading.Thread(target=realtime_step)

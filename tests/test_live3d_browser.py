@@ -60,7 +60,11 @@ def test_arm_3d_page_renders_in_headless_chromium_and_replays(tmp_path: Path) ->
     url = f"sqlite:///{tmp_path / 'askloop.db'}"
     upgrade_database(url)
     ARTIFACTS.mkdir(exist_ok=True)
-    with running_server(url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30) as api, sync_playwright() as pw:
+    with (
+        running_server(url) as base,
+        httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30) as api,
+        sync_playwright() as pw,
+    ):
         episode = api.post(
             "/api/episodes", json={"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3, "max_steps": 1}
         ).json()["id"]

@@ -588,11 +588,12 @@ def test_askloop_eval_plays_an_llm_agent_and_stores_its_episodes(
     assert code == 0, err
     summary, stored = out.splitlines()
     assert summary.startswith("aba on alfworld: success 100.0% (2/2)")
-    assert stored == "stored as episodes 1-2 (GET /api/episodes/{id})"
     from askloop.backend.core.db import make_engine
 
     engine = make_engine(f"sqlite:///{tmp_path / 'cli.db'}")
     with engine.connect() as connection:
+        ids = [row[0] for row in connection.exec_driver_sql("SELECT public_id FROM episodes ORDER BY id")]
+        assert stored == f"stored as episodes {', '.join(ids)} (GET /api/episodes/{{id}})"
         agents = [row[0] for row in connection.exec_driver_sql("SELECT agent FROM episodes ORDER BY id")]
         texts = [
             [

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
 from askloop.backend.core.migrate import upgrade_database
+from tests.auth import RESEARCHER_TOKEN
 from tests.serving import ROOT, running_server
 
 README = (ROOT / "README.md").read_text()
@@ -30,13 +32,16 @@ def test_the_curl_episode_runs_as_written_and_its_questions_fit_its_task(tmp_pat
     url = f"sqlite:///{tmp_path / 'readme.db'}"
     upgrade_database(url)
     lines = code_block("## A REST episode with curl", "sh").replace("\\\n", " ").splitlines()
+    variables = {**os.environ}
     with running_server(url) as base:
         replies = []
         for line in lines:
             if line.startswith("curl"):
                 command = line.split("  #")[0].replace("localhost:8000", base.removeprefix("http://"))
-                output = subprocess.run(["bash", "-c", command], capture_output=True, text=True, check=True).stdout
-                replies.append(json.loads(output))
+                run = subprocess.run(["bash", "-c", command], capture_output=True, text=True, check=True, env=variables)
+                replies.append(json.loads(run.stdout))
+            elif assigned := re.match(r"(\w+)=\.\.\.  # ", line):  # what the reader fills in: the token, the id given
+                variables[assigned[1]] = RESEARCHER_TOKEN if assigned[1] == "TOKEN" else replies[-1]["id"]
             else:
                 assert line.startswith("# {"), line
                 for key, shown in shown_values(line).items():

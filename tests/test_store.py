@@ -22,8 +22,9 @@ from askloop.backend.models import Episode, Turn
 from askloop.backend.services.episodes import Pacing
 from askloop.backend.services.store import read_stored
 from askloop.sim.arm.motion import decode, encode
-from tests.conftest import POSTGRES_SERVER
 from tests.auth import RESEARCHER_HEADERS
+from tests.conftest import POSTGRES_SERVER
+from tests.rest_episode import row_id
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3}
 MOVES = [
@@ -89,7 +90,9 @@ def test_reading_an_episode_uses_its_stored_public_settings(client: TestClient) 
     created = client.post("/api/episodes", json={"env": "alfworld", "seed": 2, "layout": ROOM}).json()
     engine = client.app.state.engine  # type: ignore[attr-defined]
     with engine.begin() as connection:  # an option today's request schema no longer knows
-        connection.execute(update(Episode).where(Episode.id == created["id"]).values(config={"retired_option": 1}))
+        connection.execute(
+            update(Episode).where(Episode.public_id == created["id"]).values(config={"retired_option": 1})
+        )
     episode = client.get(f"/api/episodes/{created['id']}").json()
     assert episode["settings"] == {
         "env": "alfworld",
@@ -111,13 +114,14 @@ def test_reading_an_episode_leaves_the_motion_blobs_in_the_database(client: Test
     assert len(client.get(f"/api/episodes/{episode['id']}").json()["turns"]) == 1
     turn_reads = [s for s in statements if "FROM turns" in s]
     assert turn_reads and not any("motion" in s for s in turn_reads)
+    stored_id = row_id(app, episode["id"])
     with app.state.session_factory() as session:  # type: ignore[attr-defined]
-        turn = app.state.episodes.get(session, episode["id"]).turns[0]  # type: ignore[attr-defined]
+        turn = app.state.episodes.get(session, stored_id).turns[0]  # type: ignore[attr-defined]
         with pytest.raises(InvalidRequestError):
             turn.motion  # noqa: B018 (deferred, and an accidental load is refused rather than run per turn)
-        with_motion = app.state.episodes.get(session, episode["id"], motion=True).turns[0]  # type: ignore[attr-defined]
+        with_motion = app.state.episodes.get(session, stored_id, motion=True).turns[0]  # type: ignore[attr-defined]
         assert with_motion.motion and with_motion.motion == session.scalar(select(Turn.motion))
-        stored = read_stored(session, episode["id"])
+        stored = read_stored(session, stored_id)
         assert stored is not None and stored.turns[0].motion is None and stored.turns[0].text == MOVES[0]
 
 
@@ -178,14 +182,14 @@ def test_arm_motion_reaches_the_viewer_in_turn_order_under_concurrent_steps(data
     recorder = MotionRecorder()
     app.state.episodes.observers.append(recorder)
     with TestClient(app, headers=RESEARCHER_HEADERS) as client:
-        episode = client.post("/api/episodes", json={**ARM, "max_steps": 100}).json()
+        episode_id = row_id(app, client.post("/api/episodes", json={**ARM, "max_steps": 100}).json()["id"])
         service, sessions = app.state.episodes, app.state.session_factory
         start = threading.Barrier(len(MOVES))
 
         def move(text: str) -> None:
             with sessions() as session:
                 start.wait()
-                service.step(session, episode["id"], text)
+                service.step(session, episode_id, text)
 
         threads = [threading.Thread(target=move, args=(m,)) for m in MOVES]
         for thread in threads:
@@ -194,10 +198,10 @@ def test_arm_motion_reaches_the_viewer_in_turn_order_under_concurrent_steps(data
             thread.join()
         with sessions() as session:
             stored = session.scalars(
-                select(Turn.motion).where(Turn.episode_id == episode["id"]).order_by(Turn.index)
+                select(Turn.motion).where(Turn.episode_id == episode_id).order_by(Turn.index)
             ).all()
         assert len(stored) == len(MOVES) and recorder.motions == list(stored)
-        viewer = app.state.live3d.viewer(episode["id"])
+        viewer = app.state.live3d.viewer(episode_id)
         deadline = time.monotonic() + 60
         while not viewer.player.idle and time.monotonic() < deadline:
             time.sleep(0.1)

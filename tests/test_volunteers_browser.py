@@ -126,7 +126,9 @@ def test_two_volunteers_one_question_exactly_one_answers(database) -> None:
         other = pages[1 - holder]
         pages[holder].get_by_label("Your answer").fill("On the shelf.")
         pages[holder].get_by_role("button", name="Send answer").click()
-        answered = httpx.get(f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20, headers=RESEARCHER_HEADERS)
+        answered = httpx.get(
+            f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20, headers=RESEARCHER_HEADERS
+        )
         assert answered.status_code == 200 and answered.json()["observation"] == "On the shelf."
         assert other.is_visible(WAITING_SHOWN) and other.inner_text("#answered") == "0"
         pages[holder].wait_for_function("document.getElementById('answered').textContent === '1'")
@@ -170,7 +172,9 @@ def test_a_skipped_question_goes_to_another_volunteer_not_back(database) -> None
         other = pages[1 - holder]
         other.wait_for_selector(QUESTION_SHOWN, timeout=10_000)
         other.get_by_role("button", name="I don't know").click()
-        answered = httpx.get(f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20, headers=RESEARCHER_HEADERS).json()
+        answered = httpx.get(
+            f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20, headers=RESEARCHER_HEADERS
+        ).json()
         assert (answered["observation"], answered["actor"]) == ("I don't know.", "volunteer")
         assert pages[holder].is_visible(WAITING_SHOWN)
     volunteers = offers(database)
@@ -187,8 +191,14 @@ def test_the_human_model_answers_when_no_volunteer_does_in_time(database) -> Non
             page.wait_for_selector(WAITING_SHOWN, timeout=10_000)  # withdrawn when the model answered
         result = got["response"].json()
         assert got["response"].status_code == 200 and result["actor"] == "model"
-        replay = httpx.post(f"{base}/api/episodes", json={"env": "alfworld", "seed": 11}, headers=RESEARCHER_HEADERS).json()
-        model = httpx.post(f"{base}/api/episodes/{replay['id']}/steps", json={"text": "ask: where is the mug?"}, headers=RESEARCHER_HEADERS).json()
+        replay = httpx.post(
+            f"{base}/api/episodes", json={"env": "alfworld", "seed": 11}, headers=RESEARCHER_HEADERS
+        ).json()
+        model = httpx.post(
+            f"{base}/api/episodes/{replay['id']}/steps",
+            json={"text": "ask: where is the mug?"},
+            headers=RESEARCHER_HEADERS,
+        ).json()
         assert result["observation"] == model["observation"]
         assert "too late" not in page.inner_text("#note")
     assert [ended for _, ended in offers(database)] == ["expired"]
@@ -211,8 +221,12 @@ def test_a_question_pending_across_a_restart_comes_back_to_its_volunteer(databas
             assert "book" in page.inner_text("#asked")
             page.get_by_label("Your answer").fill("On the desk.")
             page.get_by_label("Your answer").press("Enter")
-            answered = httpx.get(f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20, headers=RESEARCHER_HEADERS)
+            answered = httpx.get(
+                f"{base}/api/questions/{question_id}", params={"wait": 10}, timeout=20, headers=RESEARCHER_HEADERS
+            )
             assert answered.status_code == 200 and answered.json()["observation"] == "On the desk."
-            step = httpx.post(f"{base}/api/episodes/{episode['id']}/steps", json={"text": "look"}, headers=RESEARCHER_HEADERS)
+            step = httpx.post(
+                f"{base}/api/episodes/{episode['id']}/steps", json={"text": "look"}, headers=RESEARCHER_HEADERS
+            )
             assert step.status_code == 200 and step.json()["index"] == 1
     assert [ended for _, ended in offers(database)] == ["answered"]

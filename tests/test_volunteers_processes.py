@@ -67,7 +67,11 @@ def test_a_question_asked_through_one_process_is_answered_through_the_other(shar
         response = got["response"]
         assert response.status_code == 200, response.text
         assert (response.json()["observation"], response.json()["actor"]) == ("By the sink.", "volunteer")
-        following = httpx.post(f"{asked_here}/api/episodes/{episode['id']}/steps", json={"text": "think: thanks"}, headers=RESEARCHER_HEADERS)
+        following = httpx.post(
+            f"{asked_here}/api/episodes/{episode['id']}/steps",
+            json={"text": "think: thanks"},
+            headers=RESEARCHER_HEADERS,
+        )
         assert following.status_code == 200 and following.json()["index"] == 1
         turns = httpx.get(f"{answered_there}/api/episodes/{episode['id']}", headers=RESEARCHER_HEADERS).json()["turns"]
     assert [(t["reply"], t["actor"]) for t in turns] == [("By the sink.", "volunteer"), ("OK.", "env")]

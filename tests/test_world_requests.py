@@ -18,8 +18,8 @@ from askloop.sim.household.generate import generate_layout, split_rng
 from askloop.sim.household.layout import TASK_TYPES, Layout, LayoutError
 from tests.alfworld_ref.layouts import random_layout
 from tests.alfworld_ref.make_game import build
-from tests.test_household import QUIRKS_ROOM, ROOM
 from tests.auth import RESEARCHER_HEADERS
+from tests.test_household import QUIRKS_ROOM, ROOM
 
 PAPER = json.loads((Path(__file__).parent / "data" / "paper_household.json").read_text())
 LAMPS = {
@@ -169,6 +169,8 @@ def test_a_restored_episode_keeps_its_answers_and_asks_the_model_afterwards(data
         episode = client.post("/api/episodes", json={"env": "alfworld", "seed": 1, "layout": ROOM}).json()
         for text in ("ask: Where is the pen?", "go to diningtable 1", "take pen 1 from diningtable 1"):
             client.post(f"/api/episodes/{episode['id']}/steps", json={"text": text})
-    with TestClient(create_app(settings), headers=RESEARCHER_HEADERS) as client:  # a new app rebuilds the world from the stored turns
+    with TestClient(
+        create_app(settings), headers=RESEARCHER_HEADERS
+    ) as client:  # a new app rebuilds the world from the stored turns
         reply = client.post(f"/api/episodes/{episode['id']}/steps", json={"text": "ask: Where is the pen?"}).json()
         assert (reply["index"], reply["observation"], reply["actor"]) == (3, "pen 1 is in your hand.", "model")

@@ -114,9 +114,7 @@ def list_keys(session: Session) -> list[ApiKey]:
 
 def revoke_key(session: Session, key_id: int) -> ApiKey | None:
     """Revoke a key (once: a second call keeps the first time); None if there is no such key."""
-    session.execute(
-        update(ApiKey).where(ApiKey.id == key_id, ApiKey.revoked_at.is_(None)).values(revoked_at=utcnow())
-    )
+    session.execute(update(ApiKey).where(ApiKey.id == key_id, ApiKey.revoked_at.is_(None)).values(revoked_at=utcnow()))
     session.commit()
     return session.get(ApiKey, key_id, populate_existing=True)
 
@@ -178,7 +176,9 @@ RESEARCHER_SCHEME = HTTPBearer(scheme_name="researcher", auto_error=False, descr
 _Declared = HTTPAuthorizationCredentials | None
 
 
-async def evaluator(connection: HTTPConnection, _declared: Annotated[_Declared, Depends(EVALUATOR_SCHEME)]) -> Principal:
+async def evaluator(
+    connection: HTTPConnection, _declared: Annotated[_Declared, Depends(EVALUATOR_SCHEME)]
+) -> Principal:
     """Let an evaluator (a valid API key) or the researcher through (401 otherwise)."""
     return await caller(connection)
 

@@ -34,7 +34,7 @@ from askloop.sim.core import Answerer, AskingEnv, replaying
 from askloop.sim.registry import TurnLimit
 
 log = logging.getLogger("askloop")
-MAX_REFS = 100_000
+MAX_REFS = 10_000
 Result = TypeVar("Result")
 Pacing = Callable[[], object]
 """What a step's response waits for once the turn is stored (a realtime 3D view playing its motion)."""

@@ -109,9 +109,7 @@ class EpisodeRef:
 
 
 def episode_ref(session: Session, public_id: str) -> EpisodeRef | None:
-    row = session.execute(
-        select(Episode.id, Episode.owner_key_id).where(Episode.public_id == public_id)
-    ).one_or_none()
+    row = session.execute(select(Episode.id, Episode.owner_key_id).where(Episode.public_id == public_id)).one_or_none()
     return None if row is None else EpisodeRef(row.id, row.owner_key_id)
 
 

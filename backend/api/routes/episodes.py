@@ -92,7 +92,9 @@ async def step_episode(
 
 
 @router.get("/{episode_id}", responses=errors(401, 404, 422, 500))
-def read_episode(caller: EvaluatorDep, episode_id: EpisodeId, session: SessionDep, episodes: EpisodesDep) -> EpisodePublic:
+def read_episode(
+    caller: EvaluatorDep, episode_id: EpisodeId, session: SessionDep, episodes: EpisodesDep
+) -> EpisodePublic:
     """The episode with every turn in order: for its evaluator as the agent saw it; for researchers all of it."""
     episode = episodes.get(session, episodes.resolve(session, episode_id, caller.key_id))
     return public_episode(episode, caller)

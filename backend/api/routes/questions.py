@@ -15,9 +15,9 @@ from askloop.backend.api.deps import EpisodeId, errors, refuse_socket
 from askloop.backend.core.auth import EvaluatorDep, caller
 from askloop.backend.models import Episode, Question, Turn
 from askloop.backend.schemas import ErrorBody, StepResult
-from askloop.backend.services.notifier import next_wake
 from askloop.backend.services import question_store
 from askloop.backend.services.episodes import EpisodeNotFoundError
+from askloop.backend.services.notifier import next_wake
 from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
 
 router = APIRouter(tags=["questions"])

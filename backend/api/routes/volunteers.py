@@ -41,7 +41,9 @@ class VolunteerJoin(BaseModel):
     consent_version: str = Field(max_length=32, description="The version of the consent text they agreed to.")
     display_name: Line | None = None
     invite: str | None = Field(
-        None, max_length=64, description="The code of the invitation link (/volunteer?invite=...); a researcher needs none."
+        None,
+        max_length=64,
+        description="The code of the invitation link (/volunteer?invite=...); a researcher needs none.",
     )
 
 
@@ -80,10 +82,17 @@ def join(body: VolunteerJoin, session: SessionDep, request: Request) -> Voluntee
         invitation_id = invitations.use(session, body.invite) if body.invite else None
         if invitation_id is None:
             session.rollback()
-            detail = "this invitation link is not valid or has been used up" if body.invite else "joining needs an invitation link"
+            detail = (
+                "this invitation link is not valid or has been used up"
+                if body.invite
+                else "joining needs an invitation link"
+            )
             raise HTTPException(403, f"{detail}: ask the study's researcher for one (/volunteer?invite=...)")
     volunteer, secret = question_store.add_volunteer(
-        session, display_name=body.display_name or None, consent_version=body.consent_version, invitation_id=invitation_id
+        session,
+        display_name=body.display_name or None,
+        consent_version=body.consent_version,
+        invitation_id=invitation_id,
     )
     return VolunteerJoined(anonymous_id=volunteer.anonymous_id, session=secret, display_name=volunteer.display_name)
 

@@ -67,6 +67,7 @@ def running_server(
             except httpx.TransportError:
                 pass
             if process.poll() is not None or time.monotonic() > deadline:
+                process.kill()  # before reading its output to the end, which a live process never gives
                 raise RuntimeError(f"server did not start: {process.stdout.read() if process.stdout else ''}")
             time.sleep(0.1)
         yield base

@@ -99,7 +99,7 @@ def _not_found(episode_id: str) -> JSONResponse:
 async def live3d_status(caller: EvaluatorDep, episode_id: EpisodeId, request: Request) -> dict[str, Any]:
     """What the 3D hub holds for one's own episode (evaluator or researcher): its viewer's mode, public port and
     connections."""
-    return _hub(request).status(await _row_id(request, episode_id, caller.key_id))
+    return _hub(request).status(await _row_id(request, episode_id, caller.key_id)) | {"episode_id": episode_id}
 
 
 async def _proxy(request: Request, episode_id: str, path: str, layer: Layer) -> Response:

@@ -237,13 +237,7 @@ def _audit(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    import uvicorn
-
-    from askloop.backend.core.auth import WeakTokenError, check_token_for_host, is_loopback, stored_token
-    from askloop.backend.core.db import make_engine, make_session_factory
-    from askloop.backend.core.migrate import upgrade_database
-    from askloop.backend.main import create_app
-    from askloop.backend.services import invitations
+    from askloop.backend.core.config import WeakTokenError, check_token_for_host, is_loopback, stored_token
 
     settings = get_settings()
     host, port = args.host or settings.host, args.port or settings.port
@@ -257,6 +251,14 @@ def _serve(args: argparse.Namespace) -> int:
     except WeakTokenError as error:
         print(f"askloop serve: {error}", file=sys.stderr)
         return 2
+
+    import uvicorn
+
+    from askloop.backend.core.db import make_engine, make_session_factory
+    from askloop.backend.core.migrate import upgrade_database
+    from askloop.backend.main import create_app
+    from askloop.backend.services import invitations
+
     upgrade_database(settings.database_url)
     base = f"http://{host}:{port}"
     print(f"askloop serving on {base} (API docs at {base}/docs)", flush=True)

@@ -316,12 +316,10 @@ def test_serve_makes_a_token_keeps_it_owner_only_and_prints_the_urls(tmp_path: P
     assert tokens[0] == tokens[1], "the second start reuses the token"
 
 
-@pytest.mark.parametrize(
-    ("token", "problem"),
-    [(DEV_RESEARCHER_TOKEN, "published development token"), ("short-token", "shorter than 16"), ("", "is empty")],
-)
-def test_serve_refuses_a_weak_token_beyond_loopback(tmp_path: Path, token: str, problem: str) -> None:
-    process = serve(tmp_path, host="0.0.0.0", researcher_token=token)
-    output, _ = process.communicate(timeout=60)
-    assert process.returncode == 2 and problem in output and "0.0.0.0" in output, output
+def test_serve_refuses_a_weak_token_beyond_loopback(tmp_path: Path) -> None:
+    weak = {DEV_RESEARCHER_TOKEN: "published development token", "short-token": "shorter than 16", "": "is empty"}
+    processes = {token: serve(tmp_path, host="0.0.0.0", researcher_token=token) for token in weak}
+    for token, process in processes.items():
+        output, _ = process.communicate(timeout=60)
+        assert process.returncode == 2 and weak[token] in output and "0.0.0.0" in output, output
     assert not (tmp_path / "askloop.db").exists(), "refused before anything is done"

@@ -11,12 +11,9 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import ipaddress
-import os
 import secrets
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Annotated, Literal
 
 from fastapi import Depends, HTTPException
@@ -26,13 +23,12 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 
-from askloop.backend.core.config import DEV_RESEARCHER_TOKEN, Settings
+from askloop.backend.core.config import Settings
 from askloop.backend.models import ApiKey, utcnow
 
 Role = Literal["researcher", "evaluator"]
 SESSION_COOKIE = "askloop_session"
 SESSION_TTL_S = 8 * 3600
-MIN_TOKEN_CHARS = 16
 KEY_PREFIX = "askloop_"
 
 
@@ -194,57 +190,3 @@ async def researcher(
 
 EvaluatorDep = Annotated[Principal, Depends(evaluator)]
 ResearcherDep = Annotated[Principal, Depends(researcher)]
-
-
-# -- the researcher token at start-up -----------------------------------------------------------
-
-
-class WeakTokenError(ValueError):
-    """The researcher token may not be used on a server that others can reach."""
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
-def check_token_for_host(token: str, host: str) -> None:
-    """Refuse an empty, short or published token when the server listens beyond loopback."""
-    if is_loopback(host):
-        return
-    problem = (
-        "is empty"
-        if not token
-        else "is the published development token"
-        if token == DEV_RESEARCHER_TOKEN
-        else f"is shorter than {MIN_TOKEN_CHARS} characters"
-        if len(token) < MIN_TOKEN_CHARS
-        else None
-    )
-    if problem is not None:
-        raise WeakTokenError(
-            f"ASKLOOP_RESEARCHER_TOKEN {problem}, and the server would listen on {host}, beyond loopback: "
-            f"set a random token of at least {MIN_TOKEN_CHARS} characters "
-            '(python3 -c "import secrets; print(secrets.token_urlsafe(32))"), or unset it to have one made'
-        )
-
-
-def stored_token(path: Path) -> tuple[str, bool]:
-    """The researcher token kept in ``path`` (owner-only), made on first use; and whether it was just made."""
-    try:
-        token = path.read_text(encoding="utf-8").strip()
-    except FileNotFoundError:
-        token = ""
-    if len(token) >= MIN_TOKEN_CHARS:
-        return token, False
-    token = secrets.token_urlsafe(32)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(descriptor, "w", encoding="utf-8") as file:
-        file.write(token + "\n")
-    os.chmod(path, 0o600)  # in case the file was there already with wider permissions
-    return token, True

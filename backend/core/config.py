@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import ipaddress
+import os
+import secrets
 from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Literal
@@ -12,6 +15,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 DEV_RESEARCHER_TOKEN = "askloop-dev-token"
 """Published: only for tests and the loopback; ``askloop serve`` without a token of its own makes a random one."""
 TOKEN_FILE = "askloop-researcher-token"
+MIN_TOKEN_CHARS = 16
 IDLE_EPISODE_S = 600.0
 
 
@@ -63,3 +67,57 @@ class Settings(BaseSettings):
 @lru_cache
 def get_settings() -> Settings:
     return Settings()
+
+
+# -- the researcher token at start-up (before the server's heavy imports) -----------------------------
+
+
+class WeakTokenError(ValueError):
+    """The researcher token may not be used on a server that others can reach."""
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def check_token_for_host(token: str, host: str) -> None:
+    """Refuse an empty, short or published token when the server listens beyond loopback."""
+    if is_loopback(host):
+        return
+    problem = (
+        "is empty"
+        if not token
+        else "is the published development token"
+        if token == DEV_RESEARCHER_TOKEN
+        else f"is shorter than {MIN_TOKEN_CHARS} characters"
+        if len(token) < MIN_TOKEN_CHARS
+        else None
+    )
+    if problem is not None:
+        raise WeakTokenError(
+            f"ASKLOOP_RESEARCHER_TOKEN {problem}, and the server would listen on {host}, beyond loopback: "
+            f"set a random token of at least {MIN_TOKEN_CHARS} characters "
+            '(python3 -c "import secrets; print(secrets.token_urlsafe(32))"), or unset it to have one made'
+        )
+
+
+def stored_token(path: Path) -> tuple[str, bool]:
+    """The researcher token kept in ``path`` (owner-only), made on first use; and whether it was just made."""
+    try:
+        token = path.read_text(encoding="utf-8").strip()
+    except FileNotFoundError:
+        token = ""
+    if len(token) >= MIN_TOKEN_CHARS:
+        return token, False
+    token = secrets.token_urlsafe(32)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(descriptor, "w", encoding="utf-8") as file:
+        file.write(token + "\n")
+    os.chmod(path, 0o600)  # in case the file was there already with wider permissions
+    return token, True

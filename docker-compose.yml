@@ -1,11 +1,13 @@
 # A study that outgrows one process: two app processes behind nginx (deploy/nginx.conf, WebSockets passed
-# through), one PostgreSQL 15. `docker compose up` (needs a Docker engine), then http://localhost:8000
+# through), one PostgreSQL 15. `ASKLOOP_RESEARCHER_TOKEN=$(python3 -c "import secrets; print(secrets.token_urlsafe(32))")
+# docker compose up` (needs a Docker engine), then http://localhost:8000/?token=<that token>. Both processes need the
+# same researcher token, and one listening beyond loopback refuses a weak one: compose asks for it.
 x-app: &app
   build: .
   environment:
     ASKLOOP_DATABASE_URL: postgresql+psycopg://askloop:askloop@db:5432/askloop
     ASKLOOP_ENVIRONMENT: ${ASKLOOP_ENVIRONMENT:-development}
-    ASKLOOP_RESEARCHER_TOKEN: ${ASKLOOP_RESEARCHER_TOKEN:-askloop-dev-token}
+    ASKLOOP_RESEARCHER_TOKEN: ${ASKLOOP_RESEARCHER_TOKEN:?set ASKLOOP_RESEARCHER_TOKEN to a random token of 16 characters or more}
   healthcheck:
     test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health')"]
     interval: 2s

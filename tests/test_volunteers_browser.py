@@ -80,6 +80,14 @@ def offers(database: str) -> list[tuple[int, str | None]]:
 def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(database) -> None:
     hostile = "ask: where is the <img src=x onerror=\"document.title='pwned'\"><b>mug</b>?"
     with running_server(database, settings=FAST) as base, chromium_browser() as browser:
+        uninvited = browser.new_page()  # without an invitation link: told so, and cannot join
+        uninvited.goto(base + "/volunteer")
+        assert "invitation link" in uninvited.inner_text("#status")
+        uninvited.get_by_label("I agree to take part").check()
+        uninvited.get_by_role("button", name="Start").click()
+        uninvited.wait_for_function("document.getElementById('status').textContent.includes('joining needs an invitation')")
+        assert uninvited.is_visible("#join") and uninvited.is_hidden("#waiting")
+        uninvited.close()
         page = join(browser, base, name="Ann")
         assert page.inner_text("#answered") == "0"
         episode = start_episode(base)

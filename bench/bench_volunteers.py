@@ -40,8 +40,8 @@ TARGET = "p99 < 50 ms"
 class Timings:
     """Seconds, per episode: when its question was sent and when its answer was sent; the latencies so far."""
 
-    asked_at: dict[int, float] = field(default_factory=dict)
-    answered_at: dict[int, float] = field(default_factory=dict)
+    asked_at: dict[str, float] = field(default_factory=dict)
+    answered_at: dict[str, float] = field(default_factory=dict)
     to_volunteer: list[float] = field(default_factory=list)
     to_evaluator: list[float] = field(default_factory=list)
 
@@ -77,7 +77,7 @@ async def _answer_questions(socket: ClientConnection, timings: Timings) -> None:
         await socket.send(json.dumps({"type": "answer", "question_id": message["question_id"], "text": "Here."}))
 
 
-async def _ask(client: httpx.AsyncClient, episode_id: int, timings: Timings) -> None:
+async def _ask(client: httpx.AsyncClient, episode_id: str, timings: Timings) -> None:
     timings.asked_at[episode_id] = time.perf_counter()
     response = await client.post(
         f"/api/episodes/{episode_id}/steps", params={"wait": TIMEOUT_S}, json={"text": "ask: where is the mug?"}

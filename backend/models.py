@@ -8,6 +8,7 @@ from typing import Any
 
 from sqlalchemy import (
     JSON,
+    BigInteger,
     Boolean,
     DateTime,
     Float,
@@ -88,7 +89,8 @@ class Episode(Base):
     owner_key_id: Mapped[int | None] = mapped_column(ForeignKey("api_keys.id"), nullable=True, index=True)
     """The evaluator key that created the episode; None for the researcher's (and the CLI's)."""
     env: Mapped[str] = mapped_column(String(32), index=True)
-    seed: Mapped[int] = mapped_column(Integer)
+    seed: Mapped[int] = mapped_column(BigInteger)
+    """Up to 2**31 - 1 when the creator chose it; 63 random bits when the server did (too many to search)."""
     seed_chosen: Mapped[bool] = mapped_column(Boolean, default=False)
     """The creator chose the seed (then it may see it again); a seed the server chose is shown only to researchers."""
     task: Mapped[str] = mapped_column(Text)

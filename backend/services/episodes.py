@@ -35,6 +35,8 @@ from askloop.sim.registry import TurnLimit
 
 log = logging.getLogger("askloop")
 MAX_REFS = 10_000
+SERVER_SEEDS = 2**63
+"""A seed the server chooses is one of these: too many to find the one behind an episode by trying them."""
 Result = TypeVar("Result")
 Pacing = Callable[[], object]
 """What a step's response waits for once the turn is stored (a realtime 3D view playing its motion)."""
@@ -197,7 +199,7 @@ class EpisodeService:
         """Build the world, store the episode (owned by the evaluator key ``owner_key_id``, if given), and return it
         with the first step's info."""
         self.evict_idle()
-        seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
+        seed = options.seed if options.seed is not None else random.SystemRandom().randrange(SERVER_SEEDS)
         env, observation, info = _start(options, seed)
         try:
             json.dumps(options.settings(), allow_nan=False)

@@ -1,7 +1,8 @@
 """Access: evaluator API keys, volunteers' invitations, episodes' public ids and owners, and the facts of each question.
 
 Old episodes get a random public id, no owner (only researchers see them), and count as
-server-seeded (their seed is shown to researchers only).
+server-seeded (their seed is shown to researchers only). Seeds get 64 bits: the server now picks
+them from 2**63, too many to search for the one behind an episode.
 
 Revision ID: 0004
 Revises: 0003
@@ -37,6 +38,7 @@ def upgrade() -> None:
         sa.Column("created_at", sa.DateTime(timezone=True), nullable=False),
     )
     with op.batch_alter_table("episodes") as batch:
+        batch.alter_column("seed", existing_type=sa.Integer(), type_=sa.BigInteger(), existing_nullable=False)
         batch.add_column(sa.Column("public_id", sa.String(32), nullable=True))
         batch.add_column(sa.Column("owner_key_id", sa.Integer(), nullable=True))
         batch.add_column(sa.Column("seed_chosen", sa.Boolean(), nullable=False, server_default=sa.false()))
@@ -72,5 +74,6 @@ def downgrade() -> None:
         batch.drop_column("seed_chosen")
         batch.drop_column("owner_key_id")
         batch.drop_column("public_id")
+        batch.alter_column("seed", existing_type=sa.BigInteger(), type_=sa.Integer(), existing_nullable=False)
     op.drop_table("invitations")
     op.drop_table("api_keys")

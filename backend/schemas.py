@@ -98,9 +98,12 @@ Seed = Field(description="The world's seed: shown when the creator chose it, and
 
 
 class EpisodeSummary(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
+    """An episode without its turns. Read from an ``Episode`` row it is the researcher's view (the row's public id as
+    ``id``, the seed); ``routes.episodes.summary`` makes the view for a given caller."""
 
-    id: str = EpisodeIdText
+    model_config = ConfigDict(from_attributes=True, validate_by_name=True, validate_by_alias=True)
+
+    id: str = Field(validation_alias="public_id", description="The episode's id: random, url-safe.")
     env: str
     seed: int | None = Seed
     task: str

@@ -124,8 +124,7 @@ def visible_seed(episode: Episode, caller: Principal) -> int | None:
 
 
 def summary(episode: Episode, caller: Principal) -> EpisodeSummary:
-    shown = {name: getattr(episode, name) for name in EpisodeSummary.model_fields if name not in ("id", "seed")}
-    return EpisodeSummary(id=episode.public_id, seed=visible_seed(episode, caller), **shown)
+    return EpisodeSummary.model_validate(episode).model_copy(update={"seed": visible_seed(episode, caller)})
 
 
 def public_episode(episode: Episode, caller: Principal) -> EpisodePublic:

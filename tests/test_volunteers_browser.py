@@ -53,7 +53,11 @@ def start_episode(base: str, **options: Any) -> dict[str, Any]:
 
 def ask(base: str, episode_id: int, question: str, wait: float) -> httpx.Response:
     return httpx.post(
-        f"{base}/api/episodes/{episode_id}/steps", params={"wait": wait}, json={"text": question}, timeout=wait + 10
+        f"{base}/api/episodes/{episode_id}/steps",
+        params={"wait": wait},
+        json={"text": question},
+        timeout=wait + 10,
+        headers=RESEARCHER_HEADERS,
     )
 
 
@@ -85,7 +89,9 @@ def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(data
         assert "invitation link" in uninvited.inner_text("#status")
         uninvited.get_by_label("I agree to take part").check()
         uninvited.get_by_role("button", name="Start").click()
-        uninvited.wait_for_function("document.getElementById('status').textContent.includes('joining needs an invitation')")
+        uninvited.wait_for_function(
+            "document.getElementById('status').textContent.includes('joining needs an invitation')"
+        )
         assert uninvited.is_visible("#join") and uninvited.is_hidden("#waiting")
         uninvited.close()
         page = join(browser, base, name="Ann")

@@ -35,13 +35,17 @@ def test_a_question_asked_through_one_process_is_answered_through_the_other(shar
     with running_server(shared_database) as asked_here, running_server(shared_database) as answered_there:
         version = httpx.get(f"{answered_there}/api/volunteers/consent").json()["version"]
         volunteer = httpx.post(
-            f"{answered_there}/api/volunteers", json={"consent": True, "consent_version": version}
+            f"{answered_there}/api/volunteers",
+            json={"consent": True, "consent_version": version},
+            headers=RESEARCHER_HEADERS,  # the researcher registers a volunteer without an invitation
         ).json()
         with connect(answered_there.replace("http", "ws") + "/api/volunteers/socket") as socket:
             socket.send(json.dumps({"type": "hello", "session": volunteer["session"]}))
             assert receive(socket)["type"] == "welcome"
             episode = httpx.post(
-                f"{asked_here}/api/episodes", json={"env": "alfworld", "seed": 9, "answerer": "volunteer"}
+                f"{asked_here}/api/episodes",
+                json={"env": "alfworld", "seed": 9, "answerer": "volunteer"},
+                headers=RESEARCHER_HEADERS,
             ).json()
             got: dict[str, httpx.Response] = {}
 
@@ -51,6 +55,7 @@ def test_a_question_asked_through_one_process_is_answered_through_the_other(shar
                     params={"wait": 30},
                     json={"text": "ask: where is the soap?"},
                     timeout=40,
+                    headers=RESEARCHER_HEADERS,
                 )
 
             asking = threading.Thread(target=ask)

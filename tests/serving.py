@@ -59,7 +59,7 @@ def running_server(
     )
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60  # a loaded machine (CI, parallel work) starts it slowly
         while True:
             try:
                 if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:

@@ -90,7 +90,7 @@ class Episode(Base):
     """The evaluator key that created the episode; None for the researcher's (and the CLI's)."""
     env: Mapped[str] = mapped_column(String(32), index=True)
     seed: Mapped[int] = mapped_column(BigInteger)
-    """Up to 2**31 - 1 when the creator chose it; 63 random bits when the server did (too many to search)."""
+    """Up to 2**31 - 1 when the creator chose it; 53 random bits when the server did (too many to search)."""
     seed_chosen: Mapped[bool] = mapped_column(Boolean, default=False)
     """The creator chose the seed (then it may see it again); a seed the server chose is shown only to researchers."""
     task: Mapped[str] = mapped_column(Text)

@@ -35,8 +35,9 @@ from askloop.sim.registry import TurnLimit
 
 log = logging.getLogger("askloop")
 MAX_REFS = 10_000
-SERVER_SEEDS = 2**63
-"""A seed the server chooses is one of these: too many to find the one behind an episode by trying them."""
+SERVER_SEEDS = 2**53
+"""A seed the server chooses is one of these: too many to find the one behind an episode by trying them, and each
+one exact as a JSON number in any client (a JavaScript number holds integers up to 2**53)."""
 Result = TypeVar("Result")
 Pacing = Callable[[], object]
 """What a step's response waits for once the turn is stored (a realtime 3D view playing its motion)."""

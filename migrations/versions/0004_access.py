@@ -2,7 +2,7 @@
 
 Old episodes get a random public id, no owner (only researchers see them), and count as
 server-seeded (their seed is shown to researchers only). Seeds get 64 bits: the server now picks
-them from 2**63, too many to search for the one behind an episode.
+them from 2**53, too many to search for the one behind an episode.
 
 Revision ID: 0004
 Revises: 0003

@@ -42,7 +42,9 @@ router = APIRouter(prefix="/api/episodes", tags=["episodes"])
 def create_episode(
     caller: EvaluatorDep, body: Annotated[EpisodeCreate, Body()], session: SessionDep, episodes: EpisodesDep
 ) -> EpisodeCreated:
-    """Start an episode and return its first observation (evaluator or researcher)."""
+    """Start an episode and return its first observation.
+
+    Evaluator or researcher; an evaluator's episode is its own (no other evaluator reads it)."""
     episode, info = episodes.create(session, body, owner_key_id=caller.key_id)
     return EpisodeCreated(
         id=episode.public_id,

@@ -10,6 +10,7 @@ from fastapi.dependencies.models import Dependant
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
+from pydantic import BaseModel
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocket
@@ -60,7 +61,13 @@ async def no_unknown_query_parameters(connection: HTTPConnection) -> None:
 
 
 def _query_names(dependant: Dependant) -> set[str]:
-    names = {param.alias for param in dependant.query_params}
+    names = set()
+    for param in dependant.query_params:
+        model = param.field_info.annotation
+        if isinstance(model, type) and issubclass(model, BaseModel):  # a model of query parameters, as EpisodeFilters
+            names |= {field.alias or name for name, field in model.model_fields.items()}
+        else:
+            names.add(param.alias)
     for sub in dependant.dependencies:
         names |= _query_names(sub)
     return names
@@ -83,12 +90,13 @@ ERROR_MEANINGS = {
     400: "The body could not be read.",
     401: "No token, or a wrong or revoked one.",
     403: "Not allowed: only the researcher may do this (or, to join, the invitation is not valid).",
-    404: "Not found: no such episode (or not one's own), question or key.",
+    404: "Not found (an episode, question, key, turn, volunteer, answer: what the path names; or not one's own).",
     409: "The episode is finished.",
     413: "The body is too large.",
     415: "The body is not sent as JSON.",
     422: "The request is not valid; `errors` lists each problem.",
     500: "Internal error; nothing was applied.",
+    502: "The LLM human model's endpoint failed; nothing was stored, send the step again.",
     503: "The 3D viewer is restarting; try again.",
 }
 

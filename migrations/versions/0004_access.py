@@ -5,7 +5,7 @@ server-seeded (their seed is shown to researchers only). Seeds get 64 bits: the 
 them from 2**53, too many to search for the one behind an episode.
 
 Revision ID: 0004
-Revises: 0003
+Revises: 0009
 Create Date: 2026-12-15
 """
 
@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision = "0004"
-down_revision = "0003"
+down_revision = "0009"
 branch_labels = None
 depends_on = None
 

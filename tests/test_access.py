@@ -60,12 +60,12 @@ def test_every_route_refuses_the_roles_it_must_refuse(app: Any, client: TestClie
     revoked_id = client.get("/api/keys", headers=RESEARCHER_HEADERS).json()[-1]["id"]
     assert client.delete(f"/api/keys/{revoked_id}", headers=RESEARCHER_HEADERS).json()["revoked_at"]
     episode = client.post("/api/episodes", json={"env": "arm", "seed": 3}, headers=evaluator).json()["id"]
-    values = {"episode_id": episode, "question_id": "1", "key_id": str(revoked_id), "path": ""}
+    values = {"episode_id": episode, "key_id": str(revoked_id), "path": ""}  # any other id: 1 (the role comes first)
     document = app.openapi()["paths"]
     walked = []
     for path, operations in document.items():
         for method in operations:
-            url = re.sub(r"\{(\w+)\}", lambda m: values[m[1]], path)
+            url = re.sub(r"\{(\w+)\}", lambda m: values.get(m[1], "1"), path)
             request = {"method": method, "url": url} | ({"json": {}} if method in ("post", "put", "patch") else {})
 
             def status(headers: dict[str, str], request: dict[str, Any] = request) -> int:

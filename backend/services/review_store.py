@@ -43,7 +43,8 @@ class VolunteerStats:
 class AnswerRow:
     id: int
     question_id: int
-    episode_id: int
+    episode_id: str
+    """The episode's public id."""
     index: int
     """The turn the question became."""
     env: str
@@ -75,7 +76,7 @@ def _answer_query() -> Select[*tuple[Any, ...]]:
         select(
             Answer.id,
             Answer.question_id,
-            Question.episode_id,
+            Episode.public_id.label("episode_id"),
             Question.index,
             Episode.env,
             Volunteer.anonymous_id.label("volunteer"),
@@ -103,13 +104,13 @@ def _scored(row: Row[Any]) -> AnswerRow:
     )
 
 
-def answers(session: Session, *, volunteer: str | None = None, episode: int | None = None) -> list[AnswerRow]:
+def answers(session: Session, *, volunteer: str | None = None, episode: str | None = None) -> list[AnswerRow]:
     """Volunteers' answers (of this volunteer, in this episode), oldest first, each with its score and mark."""
     query = _answer_query()
     if volunteer is not None:
         query = query.where(Volunteer.anonymous_id == volunteer)
     if episode is not None:
-        query = query.where(Question.episode_id == episode)
+        query = query.where(Episode.public_id == episode)
     return [_scored(row) for row in session.execute(query)]
 
 
@@ -230,7 +231,7 @@ def erasures(session: Session) -> list[Erasure]:
 
 @dataclass(frozen=True)
 class Room:
-    episode_id: int
+    episode_id: str
     right: int
     asked: int
 
@@ -284,7 +285,7 @@ def model_right(row: AnswerRow) -> bool | None:
 def human_model_table(session: Session, *, env: str, rooms: int, questions: int) -> HumanModelTable:
     """The first ``rooms`` episodes of ``env`` with a marked delivered answer, up to ``questions`` questions each."""
     query = _answer_query().where(Episode.env == env, Answer.late.is_(False), Judgement.verdict.is_not(None))
-    by_room: dict[int, list[bool]] = {}
+    by_room: dict[str, list[bool]] = {}
     for row in session.execute(query.order_by(None).order_by(Question.episode_id, Question.index)):
         right = model_right(_scored(row))
         if right is None:

@@ -59,7 +59,7 @@ class AnswerPublic(BaseModel):
 
     id: int
     question_id: int
-    episode_id: int
+    episode_id: str
     index: int = Field(description="The turn the question became.")
     env: str
     volunteer: str
@@ -92,7 +92,7 @@ class JudgementPublic(BaseModel):
 class RoomPublic(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
-    episode_id: int
+    episode_id: str
     right: int
     asked: int
     accuracy: float
@@ -156,7 +156,9 @@ def list_answers(
     session: SessionDep,
     _researcher: ResearcherDep,
     volunteer: Annotated[str | None, Query(max_length=32, description="Only this volunteer's answers.")] = None,
-    episode: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="Only the answers in this episode.")] = None,
+    episode: Annotated[
+        str | None, Query(max_length=32, pattern="^[A-Za-z0-9_-]+$", description="Only the answers in this episode.")
+    ] = None,
 ) -> list[AnswerPublic]:
     """Volunteers' answers, oldest first, each with its automatic score and a researcher's mark."""
     rows = review_store.answers(session, volunteer=volunteer, episode=episode)

@@ -53,7 +53,13 @@ def cell(value: Any) -> str:
     return "" if value is None else json.dumps(value) if isinstance(value, dict | list) else str(value)
 
 
-def play(client: TestClient, episode_id: int, *turns: str) -> None:
+def row_of(database_url: str, episode_id: str) -> int:
+    """The row id behind an episode's public id: what the exported tables' ``episode_id`` holds."""
+    (episode,) = stored(database_url, Episode, Episode.public_id, episode_id)
+    return int(episode["id"])
+
+
+def play(client: TestClient, episode_id: str, *turns: str) -> None:
     for text in turns:
         assert client.post(f"/api/episodes/{episode_id}/steps", json={"text": text}).status_code == 200
 
@@ -72,20 +78,20 @@ def test_exports_hold_exactly_the_rows_the_filters_select(client: TestClient, da
         assert socket.receive_json()["late"] is False
 
     turns = jsonl(export(client, table="turns", variant="ambiguous"))
-    assert turns == stored(database_url, Turn, Turn.episode_id, ambiguous)
+    assert turns == stored(database_url, Turn, Turn.episode_id, row_of(database_url, ambiguous))
     assert turns[0]["text"] == 'think: a "quoted", comma\'d thought' and "motion" not in turns[0]
     table = list(csv.reader(io.StringIO(export(client, table="turns", variant="ambiguous", format="csv"))))
     assert table[0] == list(turns[0]) and table[1:] == [[cell(v) for v in t.values()] for t in turns]
     [episode] = jsonl(export(client, table="episodes", text="100%"))
-    assert episode == stored(database_url, Episode, Episode.id, standard)[0]
+    assert episode == stored(database_url, Episode, Episode.public_id, standard)[0]
     assert export(client, table="episodes", text="1_0%") == ""  # the wildcards in the text are taken as text
     episodes = list(csv.DictReader(io.StringIO(export(client, table="episodes", format="csv", env="alfworld"))))
-    assert [int(e["id"]) for e in episodes] == [standard, ambiguous, asked]
+    assert [e["public_id"] for e in episodes] == [standard, ambiguous, asked]
     assert json.loads(episodes[1]["config"])["variant"] == "ambiguous"
 
     by_volunteer = {"answerer": "volunteer", "volunteer": volunteer["anonymous_id"]}
     assert jsonl(export(client, table="questions", **by_volunteer)) == stored(
-        database_url, Question, Question.episode_id, asked
+        database_url, Question, Question.episode_id, row_of(database_url, asked)
     )
     [answer] = jsonl(export(client, table="answers", **by_volunteer))
     [answer_row] = stored(database_url, Answer, Answer.question_id, offered["question_id"])

@@ -126,17 +126,17 @@ def aba_ft_records(engine: Engine, filters: EpisodeFilters) -> Iterator[dict[str
     answered = select(Turn.episode_id).where(Turn.actor == "volunteer")
     episodes = apply(select(Episode.id), filters).where(Episode.env == "alfworld", Episode.id.in_(answered))
     query = (
-        select(Episode.id, Episode.seed, Episode.observation, Episode.config, Turn.text, Turn.reply)
+        select(Episode.id, Episode.public_id, Episode.seed, Episode.observation, Episode.config, Turn.text, Turn.reply)
         .join(Turn, Turn.episode_id == Episode.id)
         .where(Episode.id.in_(episodes))
         .order_by(Episode.id, Turn.index)
     )
     with engine.connect() as connection:
         rows = connection.execution_options(yield_per=CHUNK_ROWS).execute(query)
-        for episode_id, turns in itertools.groupby(rows, key=lambda row: row.id):
+        for _, turns in itertools.groupby(rows, key=lambda row: row.id):
             first = next(turns)
             trajectory = Trajectory(first.seed, first.config.get("variant", "standard"), first.observation)
             trajectory.turns = [DatasetTurn(t.text, t.reply) for t in itertools.chain([first], turns)]
             for dataset, records in (("d_qa", qa_records(trajectory)), ("d_pi", policy_records(trajectory))):
                 for record in records:
-                    yield {"dataset": dataset, "episode": episode_id, **record}
+                    yield {"dataset": dataset, "episode": first.public_id, **record}

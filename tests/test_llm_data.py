@@ -38,7 +38,7 @@ def server() -> Any:
         yield state
 
 
-def llm_calls(client: TestClient, episode_id: int, index: int) -> dict[str, Any]:
+def llm_calls(client: TestClient, episode_id: str, index: int) -> dict[str, Any]:
     reply = client.get(f"/api/episodes/{episode_id}/turns/{index}/llm")
     assert reply.status_code == 200, reply.text
     return reply.json()
@@ -163,9 +163,10 @@ def test_askloop_eval_stores_the_agents_config_and_each_turns_calls(
     assert code == 0, err
     app = create_app(Settings(database_url=f"sqlite:///{tmp_path / 'cli.db'}"))
     with TestClient(app, headers=RESEARCHER_HEADERS) as client:
-        episode = client.get("/api/episodes/1").json()
+        [listed] = client.get("/api/episodes").json()["items"]
+        episode = client.get(f"/api/episodes/{listed['id']}").json()
         assert episode["agent_config"]["seed"] == 3 and episode["agent_config"]["endpoint"]["base_url"]
-        prompts = [llm_calls(client, 1, index)["calls"][0]["prompt"] for index in range(len(turns))]
+        prompts = [llm_calls(client, listed["id"], index)["calls"][0]["prompt"] for index in range(len(turns))]
     app.state.engine.dispose()
     assert prompts == [r["body"]["messages"] for r in server.requests]
 

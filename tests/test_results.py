@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 
 from askloop.agents import make_agent, rollout
 from askloop.backend.services.results import charts, results_of_episodes, to_csv, to_markdown
-from tests.rest_episode import RestEpisode
+from tests.rest_episode import RestEpisode, row_id
 
 MUG_ROOM = {
     "receptacles": [
@@ -49,7 +49,7 @@ TWO_ROUNDS_WIN = [*MUG_WIN[1:], "take mug 1 from sidetable 1", "go to diningtabl
 LOSS = ["look", "look"]  # with max_steps 2: truncated
 
 
-def play(client: TestClient, body: dict[str, Any], texts: list[str], *, seed: int, agent: str = "aba") -> int:
+def play(client: TestClient, body: dict[str, Any], texts: list[str], *, seed: int, agent: str = "aba") -> str:
     config = {"name": agent, "seed": seed, **({"endpoint": {"model": "m"}} if agent == "aba" else {})}
     created = client.post("/api/episodes", json={"seed": 0, "agent": agent, "agent_config": config, **body})
     assert created.status_code == 201, created.text
@@ -64,6 +64,11 @@ def household(layout: dict[str, Any], split: str, won: bool, variant: str = "sta
 
 
 def build(client: TestClient) -> list[int]:
+    """The episodes, by the row ids the results read (the API gives their public ids)."""
+    return [row_id(client.app, episode_id) for episode_id in _played(client)]
+
+
+def _played(client: TestClient) -> list[str]:
     ids = [
         # ID: seed 0 wins both task types; seed 1 wins pick, loses look.
         play(client, household(MUG_ROOM, "id", True), MUG_WIN, seed=0),
@@ -163,7 +168,7 @@ def test_results_of_stored_episodes_as_json_markdown_csv_and_png(client: TestCli
 
 
 def test_results_of_no_finished_episodes_are_empty(client: TestClient) -> None:
-    running = client.post("/api/episodes", json={"env": "alfworld", "seed": 1}).json()["id"]
+    running = row_id(client.app, client.post("/api/episodes", json={"env": "alfworld", "seed": 1}).json()["id"])
     with client.app.state.session_factory() as session:  # type: ignore[attr-defined]
         results = results_of_episodes(session, [running])
     assert (results.episodes, results.skipped, results.success, results.arm) == (0, [running], [], [])

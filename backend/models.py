@@ -83,6 +83,9 @@ class Invitation(Base):
 
 class Episode(Base):
     __tablename__ = "episodes"
+    __table_args__ = tuple(  # the review table: each filter in the default order, newest first (migration 0008)
+        Index(f"ix_episodes_{name}_created_at", name, "created_at") for name in ("env", "agent", "answerer", "outcome")
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     public_id: Mapped[str] = mapped_column(String(32), unique=True, default=new_public_id)
@@ -110,8 +113,8 @@ class Episode(Base):
     """The household task's ALFWorld type (``pick_and_place_simple``, ...; the first task in Multiround)."""
     status: Mapped[str] = mapped_column(String(16), index=True, default="running")
     outcome: Mapped[str | None] = mapped_column(String(16), nullable=True)
-    total_reward: Mapped[float] = mapped_column(Float, default=0.0)
-    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    total_reward: Mapped[float] = mapped_column(Float, default=0.0, index=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, index=True)
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
     turns: Mapped[list[Turn]] = relationship(
@@ -132,7 +135,7 @@ class Turn(Base):
     reply: Mapped[str] = mapped_column(Text)
     actor: Mapped[str] = mapped_column(String(16))
     """Who produced the reply: ``env``, ``model`` (the human model) or ``volunteer``."""
-    volunteer: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    volunteer: Mapped[str | None] = mapped_column(String(32), nullable=True, index=True)
     """The anonymous id of the volunteer who answered, when ``actor`` is ``volunteer``."""
     reward: Mapped[float] = mapped_column(Float, default=0.0)
     facts: Mapped[str | None] = mapped_column(Text, nullable=True)

@@ -27,8 +27,15 @@ from askloop.backend.worlds import options_for
 from tests.auth import RESEARCHER_HEADERS, evaluator_headers
 from tests.serving import ROOT, free_port
 
-OPEN = {("get", "/api/health"), ("get", "/api/volunteers/consent"), ("post", "/api/volunteers")}
-"""Anyone: liveness, and a volunteer joining (by invitation, checked by the route itself)."""
+OPEN = {
+    ("get", "/api/health"),
+    ("get", "/api/volunteers/consent"),
+    ("post", "/api/volunteers"),
+    ("post", "/api/review/session"),
+    ("delete", "/api/review/session"),
+}
+"""Anyone: liveness, a volunteer joining (by invitation, checked by the route itself), the researcher signing in
+(with the token in the body) and out."""
 RESEARCHER_ONLY = {"/api/keys", "/api/keys/{key_id}", "/api/invitations", "/viser/{episode_id}/researcher/{path}"}
 
 

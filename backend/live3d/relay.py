@@ -10,7 +10,8 @@
 
 The public layer is for the episode's evaluator and researchers, the researcher layer for
 researchers (``askloop.backend.core.auth``): a token as ``Authorization: Bearer``, as ``?token=``,
-or the cookie that a page request with a valid token sets (``askloop_viewer`` or
+the review pages' researcher session cookie (the replay embedded in ``/review``), or the cookie
+that a page request with a valid token sets (``askloop_viewer`` or
 ``askloop_researcher``: an HMAC of the layer and the episode made with the researcher token,
 HttpOnly, path ``/viser/{id}``), since the client's websocket URL drops the page's query string.
 Without it: 401 (403 for an evaluator on the researcher layer), and no byte of the view is sent.

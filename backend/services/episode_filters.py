@@ -1,70 +1,182 @@
-"""The review's episode filters, applied to any statement that selects from ``episodes``.
+"""The one definition of which episodes a researcher selects: the review table and the exports share it.
 
-(A minimal version for the exports, with the review's names and meanings but none of its indexes; the
-review pages' own module replaces it at merge.)
+``EpisodeFilters`` is the query parameters; ``apply(statement, filters)`` adds their conditions to a
+statement that selects from ``episodes`` (alone or joined). Every condition has an index
+(migration ``0008``): the world's variant and split are read from the stored ``config`` with the
+same expression the indexes are built on, and the text in the dialogue is searched through a
+trigram index of every turn's text and reply (SQLite's FTS5 ``trigram`` tokenizer, PostgreSQL's
+``pg_trgm``; SQLite's LIKE, which reads common texts faster, folds the case of ASCII letters only).
 """
 
 from __future__ import annotations
 
-import datetime as dt
-from typing import Any, Literal, TypeVar
+from collections.abc import Callable
+from datetime import UTC, date, datetime, time, timedelta
+from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, Field
-from sqlalchemy import Select, or_, select
+from pydantic import BaseModel, Field, StringConstraints
+from sqlalchemy import (
+    Boolean,
+    ColumnElement,
+    Select,
+    String,
+    and_,
+    case,
+    column,
+    func,
+    literal_column,
+    or_,
+    select,
+    table,
+)
+from sqlalchemy.ext.compiler import compiles
+from sqlalchemy.sql.compiler import SQLCompiler
 
 from askloop.backend.models import Episode, Turn
 
+SEARCH_TABLE = "turns_search"
+"""SQLite's FTS5 index of the turns' text and reply (its shadow tables start with this name too)."""
+PER_DATABASE_INDEXES = (
+    "ix_episodes_config_variant",
+    "ix_episodes_config_task",
+    "ix_episodes_config_split",
+    "ix_turns_text_trigram",
+    "ix_turns_reply_trigram",
+)
+"""Migration 0008's indexes that are written differently for each database, and so are not in the models."""
+DENSE_SEARCH = 2000
+"""Matching turns from which SQLite reads a search episode by episode instead of from its index."""
+MIN_SEARCH = 3
+"""Characters a dialogue search needs: both trigram indexes find nothing shorter."""
+
 Statement = TypeVar("Statement", bound=Select[Any])
+Name = Annotated[str, StringConstraints(min_length=1, max_length=64, pattern="^[^\x00-\x1f\x7f]*$")]
+Search = Annotated[
+    str, StringConstraints(strip_whitespace=True, min_length=MIN_SEARCH, max_length=200, pattern="^[^\x00-\x1f\x7f]*$")
+]
 
 
 class EpisodeFilters(BaseModel):
-    """Which episodes: every filter given must hold (none given: every episode)."""
+    """Which episodes: every filter given must hold (none given: every episode).
+
+    As query parameters (``Annotated[EpisodeFilters, Query()]``) beside a route's others; the app refuses unknown ones.
+    """
 
     env: Literal["alfworld", "arm"] | None = Field(None, description="The world.")
     variant: Literal["standard", "ambiguous", "multiround", "task1", "task2", "task3"] | None = Field(
         None, description="The household world's variant, or the arm's task."
     )
     split: Literal["train", "id", "ood"] | None = Field(None, description="The household world's split.")
-    agent: str | None = Field(None, max_length=64, description="The agent's name, exactly.")
-    answerer: Literal["model", "volunteer", "volunteer_then_model"] | None = None
-    outcome: Literal["won", "lost", "truncated", "running"] | None = None
-    volunteer: str | None = Field(None, max_length=64, description="A volunteer who answered in it (anonymous id).")
-    date_from: dt.date | None = Field(None, description="Created on this day (UTC) or later.")
-    date_to: dt.date | None = Field(None, description="Created on this day (UTC) or earlier.")
-    text: str | None = Field(None, min_length=3, max_length=200, description="Text in a turn of its dialogue.")
+    agent: Name | None = Field(None, description="The agent's name, exactly.")
+    answerer: Literal["model", "llm_model", "volunteer", "volunteer_then_model"] | None = Field(
+        None, description="Who answers the episode's questions."
+    )
+    outcome: Literal["won", "lost", "truncated", "running"] | None = Field(
+        None, description="How the episode ended, or ``running`` for one that has not."
+    )
+    volunteer: Name | None = Field(None, description="A volunteer who answered one of its questions (anonymous id).")
+    date_from: date | None = Field(None, description="Created on this day (UTC) or later.")
+    date_to: date | None = Field(None, description="Created on this day (UTC) or earlier.")
+    text: Search | None = Field(
+        None,
+        description=f"Text (at least {MIN_SEARCH} characters, any case) in a turn of its dialogue: what the agent said "
+        "or the reply it got.",
+    )
+
+
+def config_field(name: str) -> ColumnElement[str]:
+    """``episodes.config[name]`` as text, written exactly as migration 0008 indexes it."""
+    return _ConfigField(name)
 
 
 def apply(statement: Statement, filters: EpisodeFilters) -> Statement:
-    """``statement`` (selecting from ``episodes``) narrowed to the episodes ``filters`` select."""
+    """``statement`` (selecting from ``episodes``) restricted to the episodes ``filters`` select."""
+    conditions: list[ColumnElement[bool]] = []
     if filters.variant is not None:
-        key = "task" if filters.variant.startswith("task") else "variant"
-        statement = statement.where(Episode.config[key].as_string() == filters.variant)
-    if filters.split is not None:
-        statement = statement.where(Episode.config["split"].as_string() == filters.split)
-    for column, value in (
+        variant = config_field("task" if filters.variant.startswith("task") else "variant")
+        conditions.append(variant == filters.variant)
+    for selected, value in (
         (Episode.env, filters.env),
         (Episode.agent, filters.agent),
         (Episode.answerer, filters.answerer),
+        (config_field("split"), filters.split),
     ):
         if value is not None:
-            statement = statement.where(column == value)
+            conditions.append(selected == value)
     if filters.outcome == "running":
-        statement = statement.where(Episode.status == "running")
+        conditions.append(Episode.status == "running")
     elif filters.outcome is not None:
-        statement = statement.where(Episode.outcome == filters.outcome)
-    if filters.volunteer is not None:
-        answered = select(Turn.episode_id).where(Turn.volunteer == filters.volunteer)
-        statement = statement.where(Episode.id.in_(answered))
+        conditions.append(Episode.outcome == filters.outcome)
     if filters.date_from is not None:
-        statement = statement.where(Episode.created_at >= _midnight(filters.date_from))
+        conditions.append(Episode.created_at >= _midnight(filters.date_from))
     if filters.date_to is not None:
-        statement = statement.where(Episode.created_at < _midnight(filters.date_to + dt.timedelta(days=1)))
+        conditions.append(Episode.created_at < _midnight(filters.date_to + timedelta(days=1)))
+    if filters.volunteer is not None:
+        answered = select(Turn.episode_id).where(Turn.volunteer == filters.volunteer).correlate(None)
+        conditions.append(Episode.id.in_(answered))
     if filters.text is not None:
-        pattern = "%" + filters.text.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
-        said = or_(Turn.text.ilike(pattern, escape="\\"), Turn.reply.ilike(pattern, escape="\\"))
-        statement = statement.where(Episode.id.in_(select(Turn.episode_id).where(said)))
-    return statement
+        conditions.append(_DialogueContains(filters.text))
+    return statement.where(and_(*conditions)) if conditions else statement
 
 
-def _midnight(day: dt.date) -> dt.datetime:
-    return dt.datetime.combine(day, dt.time(), tzinfo=dt.UTC)
+def _midnight(day: date) -> datetime:
+    return datetime.combine(day, time(), tzinfo=UTC)
+
+
+class _ConfigField(ColumnElement[str]):
+    inherit_cache = False
+    type = String()
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+
+@compiles(_ConfigField, "sqlite")
+def _config_field_sqlite(element: _ConfigField, compiler: SQLCompiler, **kw: Any) -> str:
+    return f"json_extract(episodes.config, '$.{element.name}')"
+
+
+@compiles(_ConfigField)
+def _config_field_postgresql(element: _ConfigField, compiler: SQLCompiler, **kw: Any) -> str:
+    return f"(episodes.config ->> '{element.name}')"
+
+
+class _DialogueContains(ColumnElement[bool]):
+    """The episode has a turn whose text or reply contains ``words`` (any case)."""
+
+    inherit_cache = False
+    type = Boolean()
+
+    def __init__(self, words: str) -> None:
+        self.words = words
+
+
+@compiles(_DialogueContains, "sqlite")
+def _dialogue_sqlite(element: _DialogueContains, compiler: SQLCompiler, **kw: Any) -> str:
+    # The FTS5 index finds a rare text's few turns at once, but reads every match of a common one;
+    # a common text is found sooner by reading the episodes in the page's order until the page is
+    # full. SQLite's planner cannot weigh the two, so the statement counts the index's matches up
+    # to DENSE_SEARCH first (evaluated once) and takes the way that is fast for that many.
+    phrase = '"' + element.words.replace('"', '""') + '"'  # one FTS5 phrase: the words as a substring
+    search = table(SEARCH_TABLE, column("rowid"))
+    matching = select(search.c.rowid).where(literal_column(SEARCH_TABLE).op("MATCH")(phrase))
+    probe = select(func.count()).select_from(matching.limit(DENSE_SEARCH).subquery()).scalar_subquery()
+    rare = Episode.id.in_(select(Turn.episode_id).where(Turn.id.in_(matching)).correlate(None))
+    common = _episode_turn(_said(element.words, Turn.text.like, Turn.reply.like))
+    return compiler.process(case((probe < DENSE_SEARCH, rare), else_=common), **kw)
+
+
+@compiles(_DialogueContains)
+def _dialogue_postgresql(element: _DialogueContains, compiler: SQLCompiler, **kw: Any) -> str:
+    said = _said(element.words, Turn.text.ilike, Turn.reply.ilike)  # pg_trgm's GIN indexes serve ILIKE
+    return compiler.process(_episode_turn(said), **kw)
+
+
+def _episode_turn(condition: ColumnElement[bool]) -> ColumnElement[bool]:
+    """The episode has a turn meeting ``condition`` (``turns`` read afresh even where the statement selects turns)."""
+    return select(Turn.id).where(Turn.episode_id == Episode.id, condition).correlate(Episode).exists()
+
+
+def _said(words: str, *likes: Callable[..., ColumnElement[bool]]) -> ColumnElement[bool]:
+    pattern = "%" + words.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
+    return or_(*(like(pattern, escape="\\") for like in likes))

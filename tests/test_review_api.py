@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import create_engine, update
+from sqlalchemy import create_engine, select, update
 
 from askloop.agents import make_agent, rollout
 from askloop.backend.core.auth import SESSION_COOKIE
@@ -42,11 +42,12 @@ def stored(client: TestClient, database_url: str) -> dict[str, Any]:
     engine = create_engine(database_url)
     with engine.begin() as connection:
         old = datetime(2025, 3, 1, 12, tzinfo=UTC)
-        connection.execute(update(Episode).where(Episode.id == ids["ood"]).values(created_at=old))
+        connection.execute(update(Episode).where(Episode.public_id == ids["ood"]).values(created_at=old))
         connection.execute(
-            update(Episode).where(Episode.id == ids["ambiguous"]).values(outcome="won", status="finished")
+            update(Episode).where(Episode.public_id == ids["ambiguous"]).values(outcome="won", status="finished")
         )
-        connection.execute(update(Turn).where(Turn.episode_id == ids["standard"]).values(volunteer="v-1234"))
+        standard = select(Episode.id).where(Episode.public_id == ids["standard"]).scalar_subquery()
+        connection.execute(update(Turn).where(Turn.episode_id == standard).values(volunteer="v-1234"))
     engine.dispose()
     return ids
 

@@ -137,16 +137,25 @@ class TurnPublic(BaseModel):
     volunteer: str | None = None
     """The anonymous id of the volunteer who answered (``actor`` ``volunteer``)."""
     reward: float
+    facts: str | None = None
+    """For an ``ask`` turn, shown to researchers only: the privileged facts the answerer read."""
     created_at: datetime
     replied_at: datetime
 
 
-class EpisodeSummary(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
+EpisodeIdText = Field(description="The episode's id: random, url-safe.")
+Seed = Field(description="The world's seed: shown when the creator chose it, and to researchers; else null.")
 
-    id: int
+
+class EpisodeSummary(BaseModel):
+    """An episode without its turns. Read from an ``Episode`` row it is the researcher's view (the row's public id as
+    ``id``, the seed); ``routes.episodes.summary`` makes the view for a given caller."""
+
+    model_config = ConfigDict(from_attributes=True, validate_by_name=True, validate_by_alias=True)
+
+    id: str = Field(validation_alias="public_id", description="The episode's id: random, url-safe.")
     env: str
-    seed: int
+    seed: int | None = Seed
     task: str
     answerer: str
     agent: str | None
@@ -163,6 +172,8 @@ class EpisodePublic(EpisodeSummary):
     observation: str
     settings: dict[str, Any]
     """How the world was configured, without anything privileged (a custom room's layout is not shown)."""
+    config: dict[str, Any] | None = None
+    """Shown to researchers only: everything the world was built from, a custom room's layout included."""
     agent_config: dict[str, Any] | None = None
     """The agent's configuration as it recorded it (temperature, seed, stop, step limit...), minus secrets."""
     task_type: str | None = None
@@ -199,9 +210,9 @@ class TurnLLMCalls(BaseModel):
 
 
 class EpisodeCreated(BaseModel):
-    id: int
+    id: str = EpisodeIdText
     env: str
-    seed: int
+    seed: int | None = Seed
     task: str
     observation: str
     admissible_commands: list[str] = []
@@ -218,7 +229,7 @@ class EpisodePage(BaseModel):
 # -- evaluation runs --------------------------------------------------------------------------
 
 MAX_RUN_EPISODES = 100_000
-Seed = Annotated[JsonInt, Field(ge=0, le=2**31 - 1)]
+RunSeed = Annotated[JsonInt, Field(ge=0, le=2**31 - 1)]
 
 
 class AgentSpec(BaseModel):
@@ -239,8 +250,8 @@ class _RunFields(BaseModel):
 
     agent: AgentSpec  # an episode names its agent; a run configures it
     episodes: JsonInt | None = Field(None, ge=1, le=MAX_RUN_EPISODES, description="Rooms 0 .. episodes - 1.")
-    rooms: list[Seed] | None = Field(None, min_length=1, max_length=MAX_RUN_EPISODES, description="The world seeds.")
-    seeds: list[Seed] = Field(
+    rooms: list[RunSeed] | None = Field(None, min_length=1, max_length=MAX_RUN_EPISODES, description="The world seeds.")
+    seeds: list[RunSeed] = Field(
         default_factory=lambda: [0], min_length=1, max_length=100, description="The agent's seeds; each room per seed."
     )
 

@@ -59,7 +59,7 @@ def running_server(
     )
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60  # a loaded machine (CI, parallel work) starts it slowly
         while True:
             try:
                 if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
@@ -67,6 +67,7 @@ def running_server(
             except httpx.TransportError:
                 pass
             if process.poll() is not None or time.monotonic() > deadline:
+                process.kill()  # before reading its output to the end, which a live process never gives
                 raise RuntimeError(f"server did not start: {process.stdout.read() if process.stdout else ''}")
             time.sleep(0.1)
         yield base

@@ -11,6 +11,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
+from tests.auth import RESEARCHER_HEADERS
 from tests.conftest import empty_postgres
 from tests.serving import running_server
 
@@ -31,13 +32,17 @@ def test_a_question_asked_through_one_process_is_answered_through_the_other(shar
     with running_server(shared_database) as asked_here, running_server(shared_database) as answered_there:
         version = httpx.get(f"{answered_there}/api/volunteers/consent").json()["version"]
         volunteer = httpx.post(
-            f"{answered_there}/api/volunteers", json={"consent": True, "consent_version": version}
+            f"{answered_there}/api/volunteers",
+            json={"consent": True, "consent_version": version},
+            headers=RESEARCHER_HEADERS,  # the researcher registers a volunteer without an invitation
         ).json()
         with connect(answered_there.replace("http", "ws") + "/api/volunteers/socket") as socket:
             socket.send(json.dumps({"type": "hello", "session": volunteer["session"]}))
             assert receive(socket)["type"] == "welcome"
             episode = httpx.post(
-                f"{asked_here}/api/episodes", json={"env": "alfworld", "seed": 9, "answerer": "volunteer"}
+                f"{asked_here}/api/episodes",
+                json={"env": "alfworld", "seed": 9, "answerer": "volunteer"},
+                headers=RESEARCHER_HEADERS,
             ).json()
             got: dict[str, httpx.Response] = {}
 
@@ -47,6 +52,7 @@ def test_a_question_asked_through_one_process_is_answered_through_the_other(shar
                     params={"wait": 30},
                     json={"text": "ask: where is the soap?"},
                     timeout=40,
+                    headers=RESEARCHER_HEADERS,
                 )
 
             asking = threading.Thread(target=ask)
@@ -63,7 +69,11 @@ def test_a_question_asked_through_one_process_is_answered_through_the_other(shar
         response = got["response"]
         assert response.status_code == 200, response.text
         assert (response.json()["observation"], response.json()["actor"]) == ("By the sink.", "volunteer")
-        following = httpx.post(f"{asked_here}/api/episodes/{episode['id']}/steps", json={"text": "think: thanks"})
+        following = httpx.post(
+            f"{asked_here}/api/episodes/{episode['id']}/steps",
+            json={"text": "think: thanks"},
+            headers=RESEARCHER_HEADERS,
+        )
         assert following.status_code == 200 and following.json()["index"] == 1
-        turns = httpx.get(f"{answered_there}/api/episodes/{episode['id']}").json()["turns"]
+        turns = httpx.get(f"{answered_there}/api/episodes/{episode['id']}", headers=RESEARCHER_HEADERS).json()["turns"]
     assert [(t["reply"], t["actor"]) for t in turns] == [("By the sink.", "volunteer"), ("OK.", "env")]

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import ipaddress
+import os
+import secrets
 from functools import lru_cache
+from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 DEV_RESEARCHER_TOKEN = "askloop-dev-token"
+"""Published: only for tests and the loopback; ``askloop serve`` without a token of its own makes a random one."""
+TOKEN_FILE = "askloop-researcher-token"
+MIN_TOKEN_CHARS = 16
 IDLE_EPISODE_S = 600.0
 
 
@@ -25,7 +32,12 @@ class Settings(BaseSettings):
     """Largest request body accepted (an ALFWorld game file is a few hundred kB)."""
     environment: Literal["development", "production"] = "development"
     researcher_token: str = DEV_RESEARCHER_TOKEN
-    """Bearer token for researcher endpoints and views (the privileged 3D layer, session review)."""
+    """Bearer token for researcher endpoints and views (the privileged 3D layer, session review).
+
+    Unset, ``askloop serve`` uses the random token kept in ``researcher_token_file`` (made on first start)."""
+    researcher_token_file: Path | None = None
+    """Where ``askloop serve`` keeps the token it made: by default beside the SQLite database, or in the working
+    directory."""
     idle_episode_s: Annotated[float, Field(gt=0)] = IDLE_EPISODE_S
     """Seconds a running episode may go without a turn before its world (and 3D viewer) leaves memory.
 
@@ -43,6 +55,15 @@ class Settings(BaseSettings):
     """Seconds a worker holds a run's episode without renewing its lease; a killed worker's episodes are taken up
     again after this."""
 
+    @property
+    def token_file(self) -> Path:
+        if self.researcher_token_file is not None:
+            return self.researcher_token_file
+        prefix = "sqlite:///"
+        if self.database_url.startswith(prefix) and self.database_url != f"{prefix}:memory:":
+            return Path(self.database_url.removeprefix(prefix)).parent / TOKEN_FILE
+        return Path(TOKEN_FILE)
+
     @model_validator(mode="after")
     def _no_default_secret_in_production(self) -> Settings:
         if self.environment == "production" and self.researcher_token == DEV_RESEARCHER_TOKEN:
@@ -53,3 +74,57 @@ class Settings(BaseSettings):
 @lru_cache
 def get_settings() -> Settings:
     return Settings()
+
+
+# -- the researcher token at start-up (before the server's heavy imports) -----------------------------
+
+
+class WeakTokenError(ValueError):
+    """The researcher token may not be used on a server that others can reach."""
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def check_token_for_host(token: str, host: str) -> None:
+    """Refuse an empty, short or published token when the server listens beyond loopback."""
+    if is_loopback(host):
+        return
+    problem = (
+        "is empty"
+        if not token
+        else "is the published development token"
+        if token == DEV_RESEARCHER_TOKEN
+        else f"is shorter than {MIN_TOKEN_CHARS} characters"
+        if len(token) < MIN_TOKEN_CHARS
+        else None
+    )
+    if problem is not None:
+        raise WeakTokenError(
+            f"ASKLOOP_RESEARCHER_TOKEN {problem}, and the server would listen on {host}, beyond loopback: "
+            f"set a random token of at least {MIN_TOKEN_CHARS} characters "
+            '(python3 -c "import secrets; print(secrets.token_urlsafe(32))"), or unset it to have one made'
+        )
+
+
+def stored_token(path: Path) -> tuple[str, bool]:
+    """The researcher token kept in ``path`` (owner-only), made on first use; and whether it was just made."""
+    try:
+        token = path.read_text(encoding="utf-8").strip()
+    except FileNotFoundError:
+        token = ""
+    if len(token) >= MIN_TOKEN_CHARS:
+        return token, False
+    token = secrets.token_urlsafe(32)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(descriptor, "w", encoding="utf-8") as file:
+        file.write(token + "\n")
+    os.chmod(path, 0o600)  # in case the file was there already with wider permissions
+    return token, True

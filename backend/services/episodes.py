@@ -39,6 +39,10 @@ if TYPE_CHECKING:
     from askloop.agents.llm_human import HumanConversation
 
 log = logging.getLogger("askloop")
+MAX_REFS = 10_000
+SERVER_SEEDS = 2**53
+"""A seed the server chooses is one of these: too many to find the one behind an episode by trying them, and each
+one exact as a JSON number in any client (a JavaScript number holds integers up to 2**53)."""
 Result = TypeVar("Result")
 Pacing = Callable[[], object]
 """What a step's response waits for once the turn is stored (a realtime 3D view playing its motion)."""
@@ -47,8 +51,8 @@ LLMCalls = Sequence[CallLike | Mapping[str, Any]]
 
 
 class EpisodeNotFoundError(LookupError):
-    def __init__(self, episode_id: int) -> None:
-        super().__init__(f"episode {episode_id} does not exist")
+    def __init__(self, episode_id: int | str) -> None:
+        super().__init__(f"episode {episode_id} does not exist" if isinstance(episode_id, str) else "no such episode")
 
 
 class AnswererFailedError(RuntimeError):
@@ -60,13 +64,13 @@ class AnswererFailedError(RuntimeError):
 
 class EpisodeFinishedError(RuntimeError):
     def __init__(self, episode_id: int, outcome: str | None) -> None:
-        super().__init__(f"episode {episode_id} is finished ({outcome}); start a new episode")
+        super().__init__(f"the episode is finished ({outcome}); start a new episode")
 
 
 class QuestionPendingError(RuntimeError):
     def __init__(self, episode_id: int, question_id: int) -> None:
         super().__init__(
-            f"episode {episode_id} is waiting for the answer to question {question_id} "
+            f"the episode is waiting for the answer to question {question_id} "
             f"(GET /api/questions/{question_id}); its next step comes after that"
         )
         self.question_id = question_id
@@ -213,6 +217,7 @@ class EpisodeService:
     def __init__(self, observers: list[EpisodeObserver] | None = None, *, idle_s: float = IDLE_EPISODE_S) -> None:
         self._live: OrderedDict[int, LiveEpisode] = OrderedDict()  # least recently used first
         self._guard = threading.Lock()  # the dict only; never held while a world is built or stepped
+        self._refs: OrderedDict[str, store.EpisodeRef] = OrderedDict()  # public id to row, most recent last
         self.observers = observers or []
         self.idle_s = idle_s
 
@@ -222,15 +227,40 @@ class EpisodeService:
         with self._guard:
             return len(self._live)
 
+    def resolve(self, session: Session, public_id: str, owner_key_id: int | None = None) -> int:
+        """The row id of the episode with this public id, if ``owner_key_id`` (an evaluator's key) owns it.
+
+        Another evaluator's episode is "not found", like one that does not exist.
+        """
+        with self._guard:
+            ref = self._refs.get(public_id)
+        if ref is None:
+            ref = store.episode_ref(session, public_id)
+            if ref is None:
+                raise EpisodeNotFoundError(public_id)
+            with self._guard:  # a public id's row and owner never change: remembered for good (the latest few)
+                self._refs[public_id] = ref
+                while len(self._refs) > MAX_REFS:
+                    self._refs.popitem(last=False)
+        if owner_key_id is not None and ref.owner_key_id != owner_key_id:
+            raise EpisodeNotFoundError(public_id)
+        return ref.id
+
     def create(
-        self, session: Session, options: WorldOptions, *, run_id: str | None = None
+        self,
+        session: Session,
+        options: WorldOptions,
+        *,
+        run_id: str | None = None,
+        owner_key_id: int | None = None,
     ) -> tuple[Episode, dict[str, Any]]:
-        """Build the world, store the episode (as one of run ``run_id``'s), and return it with the first step's info.
+        """Build the world, store the episode (as one of run ``run_id``'s, owned by the evaluator key ``owner_key_id``
+        if given), and return it with the first step's info.
 
         An open episode's first observation is a volunteer's: it is stored as a pending ``look`` (index -1).
         """
         self.evict_idle()
-        seed = options.seed if options.seed is not None else random.SystemRandom().randrange(2**31)
+        seed = options.seed if options.seed is not None else random.SystemRandom().randrange(SERVER_SEEDS)
         conversation = _conversation(options)
         env, observation, info = _start(
             options,
@@ -247,6 +277,8 @@ class EpisodeService:
             Episode(
                 env=options.env,
                 seed=seed,
+                seed_chosen=options.seed is not None,
+                owner_key_id=owner_key_id,
                 task=env.world.task,
                 observation=observation,
                 config=options.settings(),
@@ -325,12 +357,12 @@ class EpisodeService:
         episode = self.get(session, question.episode_id)
         assert reply.text is not None
         created = EpisodeCreated(
-            id=episode.id,
+            id=episode.public_id,
             env=episode.env,
-            seed=episode.seed,
+            seed=episode.seed if episode.seed_chosen else None,  # the evaluator's own seed, or none
             task=episode.task,
             observation=reply.text,
-            photo=open_store.photo_url(episode.id, -1) if reply.photo else None,
+            photo=open_store.photo_url(episode.public_id, -1) if reply.photo else None,
         )
         stored = store.set_first_observation(session, episode.id, reply.text, claim=lambda c: claim(c, created))
         return created if stored else None
@@ -477,7 +509,9 @@ class EpisodeService:
             volunteer=reply.volunteer,
             claim=claim,
             asked_at=question.created_at,
-            photo=open_store.photo_url(question.episode_id, question.index) if reply.photo else None,
+            photo=open_store.photo_url(store.public_id_of(session, question.episode_id) or "", question.index)
+            if reply.photo
+            else None,
         )
         if result is None:  # answered elsewhere meanwhile: this world took a turn that is not stored
             self._retire(question.episode_id, live)
@@ -527,6 +561,7 @@ class EpisodeService:
             created_at=created,
             replied_at=utcnow(),
             volunteer=volunteer if result.actor == "volunteer" else None,
+            facts=info.get("privileged") if result.kind == "ask" else None,
         )
         ending = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
         claim_turn = None if claim is None else lambda connection: claim(connection, result)
@@ -592,9 +627,17 @@ class EpisodeService:
         offset: int,
         agent: str | None = None,
         run_id: str | None = None,
+        owner_key_id: int | None = None,
     ) -> tuple[list[Episode], int]:
         return store.page_episodes(
-            session, env=env, status=status, agent=agent, run_id=run_id, limit=limit, offset=offset
+            session,
+            env=env,
+            status=status,
+            agent=agent,
+            run_id=run_id,
+            owner_key_id=owner_key_id,
+            limit=limit,
+            offset=offset,
         )
 
 

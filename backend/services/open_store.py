@@ -89,9 +89,9 @@ def photos_of_turn(session: Session, episode_id: int, index: int) -> list[Stored
     ]
 
 
-def photo_url(episode_id: int, index: int) -> str:
+def photo_url(episode_public_id: str, index: int) -> str:
     """Where the evaluator reads a turn's photo."""
-    return f"/api/episodes/{episode_id}/turns/{index}/photo"
+    return f"/api/episodes/{episode_public_id}/turns/{index}/photo"
 
 
 # -- holds --------------------------------------------------------------------------------------

@@ -26,7 +26,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import StepResult
-from askloop.backend.services import open_store, question_store
+from askloop.backend.services import open_store, question_store, store
 from askloop.backend.services.episodes import (
     ENDINGS,
     EpisodeFinishedError,
@@ -254,7 +254,7 @@ class QuestionDesk:
         return {
             "type": "question",
             "question_id": question.id,
-            "episode_id": question.episode_id,
+            "episode_id": store.public_id_of(session, question.episode_id),
             "task": task,
             "dialogue": turns,
             "question": question.text,

@@ -33,6 +33,7 @@ class EpisodeRow:
     """One line of the episodes table."""
 
     id: int
+    public_id: str
     created_at: datetime
     env: str
     variant: str | None
@@ -72,6 +73,7 @@ def episodes_page(
     variant = func.coalesce(config_field("variant"), config_field("task"))
     query = select(
         Episode.id,
+        Episode.public_id,
         Episode.created_at,
         Episode.env,
         variant.label("variant"),

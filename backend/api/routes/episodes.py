@@ -1,4 +1,4 @@
-"""Episodes over REST: create, step, read, list."""
+"""Episodes over REST: create, step, read, list (an evaluator sees only its own, as its agent saw them)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from askloop.backend.api.deps import (
     json_body,
 )
 from askloop.backend.api.routes.questions import PENDING_ANSWERS, DeskDep, QuestionPending, Wait, answer_or_pending
-from askloop.backend.core.auth import ResearcherDep
+from askloop.backend.core.auth import EvaluatorDep, Principal, ResearcherDep
 from askloop.backend.models import Episode
 from askloop.backend.schemas import (
     EpisodeCreate,
@@ -42,11 +42,12 @@ router = APIRouter(prefix="/api/episodes", tags=["episodes"])
     response_model=EpisodeCreated,
     dependencies=[Depends(json_body)],
     responses={
-        **errors(400, 413, 415, 422, 500),
+        **errors(400, 401, 413, 415, 422, 500),
         202: {"model": QuestionPending, "description": "An open episode waiting for a volunteer's first look."},
     },
 )
 async def create_episode(
+    caller: EvaluatorDep,
     body: Annotated[EpisodeCreate, Body()],
     sessions: SessionFactoryDep,
     episodes: EpisodesDep,
@@ -55,28 +56,29 @@ async def create_episode(
 ) -> Response:
     """Start an episode and return its first observation.
 
-    An open episode's first observation is what a volunteer sees: this waits up to ``wait`` seconds for it, else
-    answers 202 with the ``episode_id`` and the ``question_id`` to wait on (``GET /api/questions/{question_id}``).
+    Evaluator or researcher; an evaluator's episode is its own (no other evaluator reads it). An open episode's first
+    observation is what a volunteer sees: this waits up to ``wait`` seconds for it, else answers 202 with the
+    ``episode_id`` and the ``question_id`` to wait on (``GET /api/questions/{question_id}``).
     """
 
-    def create() -> tuple[EpisodeCreated, int | None]:
+    def create() -> tuple[EpisodeCreated, int, int | None]:
         with sessions() as session:
-            episode, info = episodes.create(session, body)
+            episode, info = episodes.create(session, body, owner_key_id=caller.key_id)
             look = question_store.pending_question_id(session, episode.id) if episode.env == "open" else None
             created = EpisodeCreated(
-                id=episode.id,
+                id=episode.public_id,
                 env=episode.env,
-                seed=episode.seed,
+                seed=visible_seed(episode, caller),
                 task=episode.task,
                 observation=episode.observation,
                 admissible_commands=info.get("admissible_commands", []),
             )
-            return created, look
+            return created, episode.id, look
 
-    created, look = await run_in_threadpool(create)
+    created, row_id, look = await run_in_threadpool(create)
     if look is None:
         return Response(created.model_dump_json(), status_code=201, media_type="application/json")
-    desk.announce(created.id, asked=True)
+    desk.announce(row_id, asked=True)
     desk.poke()
     return await answer_or_pending(desk, look, wait, answered=201)
 
@@ -85,9 +87,10 @@ async def create_episode(
     "/{episode_id}/steps",
     response_model=StepResult,
     dependencies=[Depends(json_body)],
-    responses={**errors(400, 404, 413, 415, 422, 500, 502), **PENDING_ANSWERS},
+    responses={**errors(400, 401, 404, 413, 415, 422, 500, 502), **PENDING_ANSWERS},
 )
 async def step_episode(
+    caller: EvaluatorDep,
     episode_id: EpisodeId,
     body: StepRequest,
     sessions: SessionFactoryDep,
@@ -95,7 +98,7 @@ async def step_episode(
     desk: DeskDep,
     wait: Wait = 30.0,
 ) -> Response:
-    """Take one turn; it is stored before this returns.
+    """Take one turn of one's own episode (evaluator or researcher); it is stored before this returns.
 
     A question in a volunteer-answered episode waits up to ``wait`` seconds for its answer (200 with it as the
     observation), else answers 202 with the ``question_id`` to wait on (``GET /api/questions/{question_id}``).
@@ -107,8 +110,9 @@ async def step_episode(
     # dependency takes three), and the result serialized once (it is already a validated model).
     def take_turn() -> StepResult | PendingQuestion:
         with sessions() as session:
-            result = episodes.take(session, episode_id, body.text, llm_calls=body.llm_calls)
-        desk.announce(episode_id, asked=isinstance(result, PendingQuestion))
+            row_id = episodes.resolve(session, episode_id, caller.key_id)
+            result = episodes.take(session, row_id, body.text, llm_calls=body.llm_calls)
+        desk.announce(row_id, asked=isinstance(result, PendingQuestion))
         return result
 
     result = await run_in_threadpool(take_turn)
@@ -118,11 +122,13 @@ async def step_episode(
     return Response(result.model_dump_json(), media_type="application/json")
 
 
-@router.get("/{episode_id}", responses=errors(404, 422, 500))
-def read_episode(episode_id: EpisodeId, session: SessionDep, episodes: EpisodesDep) -> EpisodePublic:
-    """The episode with every turn in order."""
-    episode = episodes.get(session, episode_id)
-    return public_episode(episode)
+@router.get("/{episode_id}", responses=errors(401, 404, 422, 500))
+def read_episode(
+    caller: EvaluatorDep, episode_id: EpisodeId, session: SessionDep, episodes: EpisodesDep
+) -> EpisodePublic:
+    """The episode with every turn in order: for its evaluator as the agent saw it; for researchers all of it."""
+    episode = episodes.get(session, episodes.resolve(session, episode_id, caller.key_id))
+    return public_episode(episode, caller)
 
 
 @router.get("/{episode_id}/turns/{index}/llm", responses=errors(401, 404, 422, 500))
@@ -130,10 +136,11 @@ def read_turn_llm_calls(
     episode_id: EpisodeId,
     index: Annotated[int, Path(ge=0, le=2**31 - 1, description="The turn's index, from 0.")],
     session: SessionDep,
+    episodes: EpisodesDep,
     _researcher: ResearcherDep,
 ) -> TurnLLMCalls:
     """The model calls behind a turn: the exact prompts and replies, tokens in and out, latency and retries."""
-    calls = store.read_llm_calls(session, episode_id, index)
+    calls = store.read_llm_calls(session, episodes.resolve(session, episode_id), index)
     if calls is None:
         raise HTTPException(404, f"episode {episode_id} has no turn {index}")
     return TurnLLMCalls(
@@ -157,17 +164,20 @@ TurnIndex = Annotated[int, Path(ge=-1, le=2**31 - 1, description="The turn's ind
         **errors(401, 404, 422, 500),
     },
 )
-def read_photo(episode_id: EpisodeId, index: TurnIndex, session: SessionDep, _caller: ResearcherDep) -> Response:
-    """The photo a volunteer sent with the observation of this turn of an open episode."""
-    photos = open_store.photos_of_turn(session, episode_id, index)
+def read_photo(
+    caller: EvaluatorDep, episode_id: EpisodeId, index: TurnIndex, session: SessionDep, episodes: EpisodesDep
+) -> Response:
+    """The photo a volunteer sent with the observation of this turn of one's own open episode."""
+    photos = open_store.photos_of_turn(session, episodes.resolve(session, episode_id, caller.key_id), index)
     if not photos:
         raise HTTPException(404, f"turn {index} of episode {episode_id} has no photo")
     photo = photos[-1]
     return Response(photo.data, media_type=photo.media_type, headers={"Cache-Control": "private, max-age=3600"})
 
 
-@router.get("", responses=errors(422, 500))
+@router.get("", responses=errors(401, 422, 500))
 def list_episodes(
+    caller: EvaluatorDep,
     session: SessionDep,
     episodes: EpisodesDep,
     env: Literal["alfworld", "arm", "open"] | None = None,
@@ -177,17 +187,39 @@ def list_episodes(
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
 ) -> EpisodePage:
-    """A page of episodes, newest first."""
-    items, total = episodes.page(session, env=env, status=status, agent=agent, run_id=run, limit=limit, offset=offset)
-    return EpisodePage(items=[EpisodeSummary.model_validate(e) for e in items], total=total, limit=limit, offset=offset)
+    """A page of episodes, newest first: an evaluator's own, or for researchers everyone's."""
+    items, total = episodes.page(
+        session,
+        env=env,
+        status=status,
+        agent=agent,
+        run_id=run,
+        owner_key_id=caller.key_id,
+        limit=limit,
+        offset=offset,
+    )
+    return EpisodePage(items=[summary(e, caller) for e in items], total=total, limit=limit, offset=offset)
 
 
-def public_episode(episode: Episode) -> EpisodePublic:
+def visible_seed(episode: Episode, caller: Principal) -> int | None:
+    """The seed, unless the server chose it and the caller is not a researcher: with it, the hidden facts are rebuilt."""
+    return episode.seed if caller.researcher or episode.seed_chosen else None
+
+
+def summary(episode: Episode, caller: Principal) -> EpisodeSummary:
+    return EpisodeSummary.model_validate(episode).model_copy(update={"seed": visible_seed(episode, caller)})
+
+
+def public_episode(episode: Episode, caller: Principal) -> EpisodePublic:
+    turns = [TurnPublic.model_validate(t) for t in episode.turns]
+    if not caller.researcher:
+        turns = [turn.model_copy(update={"facts": None}) for turn in turns]
     return EpisodePublic(
-        **EpisodeSummary.model_validate(episode).model_dump(),
+        **summary(episode, caller).model_dump(),
         observation=episode.observation,
         settings=episode.public_settings,
+        config=episode.config if caller.researcher else None,
         agent_config=episode.agent_config,
         task_type=episode.task_type,
-        turns=[TurnPublic.model_validate(t) for t in episode.turns],
+        turns=turns,
     )

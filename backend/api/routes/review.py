@@ -17,7 +17,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from askloop.backend.api.deps import EpisodeId, SessionDep, errors, json_body
+from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, errors, json_body
 from askloop.backend.core.auth import SESSION_COOKIE, SESSION_TTL_S, ResearcherDep, session_cookie_value
 from askloop.backend.core.config import Settings
 from askloop.backend.core.numbers import JsonInt
@@ -101,7 +101,7 @@ def sign_out(request: Request) -> Response:
 
 
 class EpisodeLine(BaseModel):
-    id: int
+    id: str = Field(description="The episode's id, as the rest of the API names it.")
     created_at: datetime
     env: str
     variant: str | None
@@ -138,7 +138,7 @@ def episode_table(
     """A page of the episodes the filters select, sorted (ties by id, in the same direction)."""
     page = review.episodes_page(session, filters, sort=sort, descending=order == "desc", limit=limit, offset=offset)
     return EpisodeTable(
-        items=[EpisodeLine(**vars(row)) for row in page.rows],
+        items=[EpisodeLine(**{**vars(row), "id": row.public_id}) for row in page.rows],
         more=page.more,
         limit=limit,
         offset=offset,
@@ -192,7 +192,7 @@ class ReviewPhoto(BaseModel):
 
 
 class ReviewEpisode(BaseModel):
-    id: int
+    id: str
     env: str
     seed: int
     task: str
@@ -223,14 +223,16 @@ def _question(row: review.QuestionRow | None) -> ReviewQuestion | None:
 
 
 @router.get("/api/review/episodes/{episode_id}", responses=errors(401, 404, 422, 500))
-def episode_review(episode_id: EpisodeId, _researcher: ResearcherDep, session: SessionDep) -> ReviewEpisode:
+def episode_review(
+    episode_id: EpisodeId, _researcher: ResearcherDep, session: SessionDep, episodes: EpisodesDep
+) -> ReviewEpisode:
     """One episode as a researcher reviews it: seed and settings, and beside each question the facts and answers."""
-    found = review.review_episode(session, episode_id)
+    found = review.review_episode(session, episodes.resolve(session, episode_id))
     if found is None:
         raise HTTPException(404, f"no episode {episode_id}")
     episode = found.episode
     return ReviewEpisode(
-        id=episode.id,
+        id=episode.public_id,
         env=episode.env,
         seed=episode.seed,
         task=episode.task,
@@ -269,7 +271,13 @@ async def replay_from(
 ) -> ReplayMoved:
     """Jump a finished arm episode's 3D replay (``/viser/{id}/``) to a turn: it plays on from there, for every watcher."""
     hub: Live3DHub = request.app.state.live3d
-    moved = await run_in_threadpool(hub.seek, episode_id, body.turn)
+
+    def seek() -> bool | None:
+        with request.app.state.session_factory() as session:
+            moved: bool | None = hub.seek(request.app.state.episodes.resolve(session, episode_id), body.turn)
+            return moved
+
+    moved = await run_in_threadpool(seek)
     if moved is None:
         raise HTTPException(404, f"episode {episode_id} has no 3D replay (no such arm episode)")
     if not moved:

@@ -13,8 +13,9 @@ from fastapi.responses import HTMLResponse
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
 
 from askloop.backend.api.deps import SessionDep, errors, json_body
+from askloop.backend.core.auth import is_researcher
 from askloop.backend.core.numbers import JsonInt
-from askloop.backend.services import open_store, question_store
+from askloop.backend.services import invitations, open_store, question_store
 from askloop.backend.services.open_store import MAX_PHOTO_BYTES, BadPhotoError
 from askloop.backend.services.questions import MAX_ANSWER, Connected, Photo, QuestionDesk, VolunteerRef
 
@@ -43,6 +44,11 @@ class VolunteerJoin(BaseModel):
     consent: bool = Field(description="The volunteer agrees to take part (must be true).")
     consent_version: str = Field(max_length=32, description="The version of the consent text they agreed to.")
     display_name: Line | None = None
+    invite: str | None = Field(
+        None,
+        max_length=64,
+        description="The code of the invitation link (/volunteer?invite=...); a researcher needs none.",
+    )
 
 
 class VolunteerJoined(BaseModel):
@@ -59,7 +65,7 @@ def volunteer_page() -> HTMLResponse:
 
 @router.get("/api/volunteers/consent", responses=errors(422, 500))
 def consent_text() -> Consent:
-    """The consent text a volunteer agrees to, and its version."""
+    """The consent text a volunteer agrees to, and its version (anyone)."""
     return Consent(version=CONSENT_VERSION, text=CONSENT_TEXT)
 
 
@@ -67,16 +73,30 @@ def consent_text() -> Consent:
     "/api/volunteers",
     status_code=status.HTTP_201_CREATED,
     dependencies=[Depends(json_body)],
-    responses=errors(400, 413, 415, 422, 500),
+    responses=errors(400, 403, 413, 415, 422, 500),
 )
-def join(body: VolunteerJoin, session: SessionDep) -> VolunteerJoined:
-    """Register a volunteer who agreed to the current consent text."""
+def join(body: VolunteerJoin, session: SessionDep, request: Request) -> VolunteerJoined:
+    """Register a volunteer who agreed to the current consent text, with an invitation that has a use left."""
     if not body.consent:
         raise HTTPException(422, "consent must be true: volunteers take part only after agreeing to the consent text")
     if body.consent_version != CONSENT_VERSION:
         raise HTTPException(422, f"consent_version {body.consent_version!r} is not the current one ({CONSENT_VERSION})")
+    invitation_id = None
+    if not is_researcher(request):
+        invitation_id = invitations.use(session, body.invite) if body.invite else None
+        if invitation_id is None:
+            session.rollback()
+            detail = (
+                "this invitation link is not valid or has been used up"
+                if body.invite
+                else "joining needs an invitation link"
+            )
+            raise HTTPException(403, f"{detail}: ask the study's researcher for one (/volunteer?invite=...)")
     volunteer, secret = question_store.add_volunteer(
-        session, display_name=body.display_name or None, consent_version=body.consent_version
+        session,
+        display_name=body.display_name or None,
+        consent_version=body.consent_version,
+        invitation_id=invitation_id,
     )
     return VolunteerJoined(anonymous_id=volunteer.anonymous_id, session=secret, display_name=volunteer.display_name)
 

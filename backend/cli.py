@@ -337,7 +337,7 @@ def _read_runs(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[tup
                 except run_service.RunNotFoundError as error:
                     raise ValueError(str(error)) from None
                 found.append({**public.model_dump(mode="json"), "results": run_service.results(session, run_id)})
-            episodes = [episode for run in found for episode in run["results"]["episode_ids"]]
+            episodes = [episode for run_id in args.run_ids for episode in run_service.episode_rows(session, run_id)]
             title = f"run{'s' if len(found) > 1 else ''} {', '.join(args.run_ids)}"
             return found, [(title, results_of_episodes(session, episodes))]
     finally:

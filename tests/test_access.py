@@ -36,6 +36,11 @@ OPEN = {
 }
 """Anyone: liveness, a volunteer joining (by invitation, checked by the route itself), the researcher signing in
 (with the token in the body) and out."""
+VOLUNTEER_OWN = {
+    ("post", "/api/volunteers/observations"),  # the volunteer's session secret, in the body
+    ("get", "/viser/{episode_id}/volunteer/{path}"),  # a signed capability for the offer the volunteer holds
+}
+"""A volunteer's own: the credential is not a token, and without it the request is refused."""
 RESEARCHER_ONLY = {"/api/keys", "/api/keys/{key_id}", "/api/invitations", "/viser/{episode_id}/researcher/{path}"}
 
 
@@ -80,6 +85,9 @@ def test_every_route_refuses_the_roles_it_must_refuse(app: Any, client: TestClie
 
             if (method, path) in OPEN:
                 assert role_of(operations[method]) is None and status({}) not in (401, 403), f"{method} {path} is open"
+                continue
+            if (method, path) in VOLUNTEER_OWN:
+                assert status({}) in (401, 403, 404, 422) and status(RESEARCHER_HEADERS) != 200, f"{method} {path}"
                 continue
             role = role_of(operations[method])
             assert role is not None, f"{method} {path} states no role"

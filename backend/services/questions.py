@@ -209,7 +209,7 @@ class QuestionDesk:
                 if question_store.end_offer(session, held.id, how):
                     pushes.append((held.volunteer_id, {"type": "withdrawn", "question_id": held.question_id}))
         for episode_id, gone in open_store.end_lapsed_holds(session, now - self.grace):
-            pushes.append((gone, {"type": "released", "episode_id": episode_id}))
+            pushes.append((gone, {"type": "released", "episode_id": store.public_id_of(session, episode_id)}))
         holders = open_store.holders(session)
         offered = {o.volunteer_id for o in question_store.open_offers(session)}
         busy = offered | set(holders.values())
@@ -386,7 +386,7 @@ class QuestionDesk:
         message = {"type": "answered", "question_id": question_id, "late": delivered is None, "answered": answered}
         if isinstance(delivered, StepResult) and delivered.done and question is not None and question.sticky:
             open_store.end_hold(session, question.episode_id, "finished")
-            message["episode_over"] = question.episode_id
+            message["episode_over"] = store.public_id_of(session, question.episode_id)
         return message
 
     async def skip(self, connected: Connected, question_id: int) -> dict[str, Any]:
@@ -400,7 +400,7 @@ class QuestionDesk:
 
     # -- the open world: the holder of an episode ends it ----------------------------------------
 
-    async def end_episode(self, connected: Who, episode_id: int, done: bool) -> dict[str, Any]:
+    async def end_episode(self, connected: Who, episode_id: str, done: bool) -> dict[str, Any]:
         """The holder ends their open episode, saying whether the task was done (outcome ``won`` or ``lost``).
 
         A step waiting for them gets the ending as its observation; otherwise the episode just finishes."""
@@ -408,9 +408,11 @@ class QuestionDesk:
         self.poke()
         return outcome
 
-    def _end_episode(self, session: Session, connected: Who, episode_id: int, done: bool) -> dict[str, Any]:
-        if open_store.held_episode(session, connected.volunteer_id) != episode_id:
-            return {"type": "error", "detail": f"you do not hold episode {episode_id}"}
+    def _end_episode(self, session: Session, connected: Who, public_id: str, done: bool) -> dict[str, Any]:
+        ref = store.episode_ref(session, public_id)
+        episode_id = None if ref is None else ref.id
+        if episode_id is None or open_store.held_episode(session, connected.volunteer_id) != episode_id:
+            return {"type": "error", "detail": f"you do not hold episode {public_id}"}
         try:
             self.episodes.finish(session, episode_id, "won" if done else "lost")
         except EpisodeFinishedError:
@@ -428,7 +430,7 @@ class QuestionDesk:
         open_store.end_hold(session, episode_id, "finished")
         self.notifier.publish(f"episode:{episode_id}")
         outcome = session.scalar(select(Episode.outcome).where(Episode.id == episode_id))
-        return {"type": "ended", "episode_id": episode_id, "outcome": outcome}
+        return {"type": "ended", "episode_id": public_id, "outcome": outcome}
 
     def _holding_again(self, session: Session, volunteer_id: int) -> dict[str, Any] | None:
         """Back within the grace time, the holder of an open episode keeps it (and is told so)."""
@@ -437,7 +439,7 @@ class QuestionDesk:
             return None
         open_store.return_to_holds(session, volunteer_id)
         task, _ = question_store.dialogue(session, episode_id)
-        return {"type": "holding", "episode_id": episode_id, "task": task}
+        return {"type": "holding", "episode_id": store.public_id_of(session, episode_id), "task": task}
 
     # -- evaluators ---------------------------------------------------------------------------
 

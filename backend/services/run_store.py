@@ -189,6 +189,7 @@ class PlayedItem:
     seed: int
     status: str
     episode_id: int | None
+    public_id: str | None
     outcome: str | None
     reward: float
     turns: int
@@ -214,6 +215,7 @@ def played_items(session: Session, run_id: str) -> list[PlayedItem]:
             RunItem.seed,
             RunItem.status,
             RunItem.episode_id,
+            Episode.public_id,
             Episode.outcome,
             Episode.total_reward,
             per_kind.c.turns,
@@ -231,6 +233,7 @@ def played_items(session: Session, run_id: str) -> list[PlayedItem]:
             r.seed,
             r.status,
             r.episode_id,
+            r.public_id,
             r.outcome,
             float(r.total_reward or 0.0),
             int(r.turns or 0),

@@ -167,7 +167,7 @@ class RunWorker:
                 agent = make_agent(run.agent_name, **run.agent_options, **agent_seed(run.agent_name, item.seed))
                 options = episode_options(run.episode, item.room, run.agent_name)
                 options = options.model_copy(update={"agent_config": recorded_config(agent)})
-                episode, info = self.episodes.create(session, options, run_id=run.id)
+                episode, info = self.episodes.create(session, options, run_id=run.id, owner_key_id=run.owner_key_id)
                 episode_id = episode.id
                 if not run_store.attach_episode(session, item.id, self.name, episode.id):
                     raise ItemStopped

@@ -131,14 +131,17 @@ def prepare(body: HouseholdRunCreate | ArmRunCreate) -> tuple[Run, list[tuple[in
     return run, [(room, seed) for seed in body.seeds for room in rooms]
 
 
-def create(session: Session, body: HouseholdRunCreate | ArmRunCreate) -> Run:
+def create(session: Session, body: HouseholdRunCreate | ArmRunCreate, owner_key_id: int | None = None) -> Run:
+    """Store a run (started by the evaluator key ``owner_key_id``, if given) and its items."""
     run, items = prepare(body)
+    run.owner_key_id = owner_key_id
     return run_store.add_run(session, run, items)
 
 
-def get(session: Session, run_id: str) -> Run:
+def get(session: Session, run_id: str, owner_key_id: int | None = None) -> Run:
+    """The run; another evaluator's is "not found", like one that does not exist."""
     run = run_store.read_run(session, run_id)
-    if run is None:
+    if run is None or (owner_key_id is not None and run.owner_key_id != owner_key_id):
         raise RunNotFoundError(run_id)
     return run
 
@@ -168,6 +171,11 @@ def cancel(session: Session, run_id: str) -> Run:
     if not run_store.cancel(session, run_id):
         raise RunFinishedError(run_id, get(session, run_id).status)
     return get(session, run_id)
+
+
+def episode_rows(session: Session, run_id: str) -> list[int]:
+    """The row ids of the episodes the run has played so far (for ``results.results_of_episodes``)."""
+    return [item.episode_id for item in run_store.played_items(session, run_id) if item.episode_id is not None]
 
 
 def results(session: Session, run_id: str) -> dict[str, Any]:
@@ -200,7 +208,7 @@ def results(session: Session, run_id: str) -> dict[str, Any]:
         "actions_per_episode": mean([float(item.actions) for item in played]),
         "questions_per_episode": mean([float(item.questions) for item in played]),
         "per_seed": per_seed,
-        "episode_ids": [item.episode_id for item in played],
+        "episode_ids": [item.public_id for item in played],
         "tables": results_of_episodes(
             session, [item.episode_id for item in played if item.episode_id is not None]
         ).model_dump(mode="json"),

@@ -15,7 +15,7 @@ from askloop.backend.api.deps import EpisodeId, errors, refuse_socket
 from askloop.backend.core.auth import EvaluatorDep, caller
 from askloop.backend.models import Episode, Question, Turn
 from askloop.backend.schemas import EpisodeCreated, ErrorBody, StepResult
-from askloop.backend.services import question_store
+from askloop.backend.services import question_store, store
 from askloop.backend.services.episodes import EpisodeNotFoundError
 from askloop.backend.services.notifier import next_wake
 from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
@@ -35,7 +35,7 @@ class QuestionPending(BaseModel):
     index: int
     question_id: int
     pending: Literal[True] = True
-    episode_id: int | None = Field(None, description="With a new open episode waiting for its first observation.")
+    episode_id: str | None = Field(None, description="With a new open episode waiting for its first observation.")
 
 
 PENDING_ANSWERS: dict[int | str, dict[str, Any]] = {
@@ -59,7 +59,7 @@ async def answer_or_pending(desk: QuestionDesk, question_id: int, wait: float, a
         model = EpisodeCreated if question.kind == "look" else StepResult
         body = model.model_validate(result).model_dump_json()
         return Response(body, status_code=answered, media_type="application/json")
-    episode_id = question.episode_id if question.kind == "look" else None
+    episode_id = await desk.in_session(store.public_id_of, question.episode_id) if question.kind == "look" else None
     pending = QuestionPending(index=question.index, question_id=question.id, episode_id=episode_id)
     return JSONResponse(pending.model_dump(exclude_none=True), status_code=202)
 

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, Depends, Path, Request, status
 
 from askloop.backend.api.deps import SessionDep, errors, json_body
-from askloop.backend.core.auth import ResearcherDep
+from askloop.backend.core.auth import EvaluatorDep
 from askloop.backend.schemas import RunCreate, RunCreated, RunPublic
 from askloop.backend.services import runs
 
@@ -22,10 +22,12 @@ RunId = Annotated[str, Path(min_length=1, max_length=32, pattern="^[0-9a-zA-Z_-]
     responses=errors(400, 401, 413, 415, 422, 500),
 )
 def create_run(
-    body: Annotated[RunCreate, Body()], session: SessionDep, request: Request, _: ResearcherDep
+    caller: EvaluatorDep, body: Annotated[RunCreate, Body()], session: SessionDep, request: Request
 ) -> RunCreated:
-    """Start a run: the agent on every room under every seed; its episodes are played by the workers."""
-    run = runs.create(session, body)
+    """Start a run: the agent on every room under every seed; its episodes are played by the workers.
+
+    Evaluator or researcher; an evaluator's run and its episodes are its own."""
+    run = runs.create(session, body, owner_key_id=caller.key_id)
     worker = request.app.state.run_worker
     if worker is not None:
         worker.poke()
@@ -33,19 +35,20 @@ def create_run(
 
 
 @router.get("/{run_id}", responses=errors(401, 404, 422, 500))
-def read_run(run_id: RunId, session: SessionDep, _: ResearcherDep) -> RunPublic:
+def read_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep) -> RunPublic:
     """The run: its status (queued, running, done, failed, cancelled), progress, and its results once it has ended."""
-    return runs.public(session, runs.get(session, run_id))
+    return runs.public(session, runs.get(session, run_id, caller.key_id))
 
 
 @router.post("/{run_id}/cancel", responses=errors(401, 404, 409, 422, 500))
-def cancel_run(run_id: RunId, session: SessionDep, _: ResearcherDep) -> RunPublic:
+def cancel_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep) -> RunPublic:
     """Cancel the run: nothing more is claimed, and the episodes in play stop at their next turn."""
+    runs.get(session, run_id, caller.key_id)  # another evaluator's run is not found
     return runs.public(session, runs.cancel(session, run_id))
 
 
 @router.get("/{run_id}/results", responses=errors(401, 404, 422, 500))
-def run_results(run_id: RunId, session: SessionDep, _: ResearcherDep) -> dict[str, Any]:
+def run_results(caller: EvaluatorDep, run_id: RunId, session: SessionDep) -> dict[str, Any]:
     """The run's results over the episodes played so far."""
-    runs.get(session, run_id)
+    runs.get(session, run_id, caller.key_id)
     return runs.results(session, run_id)

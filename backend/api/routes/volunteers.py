@@ -153,8 +153,8 @@ async def volunteer_socket(websocket: WebSocket) -> None:
 
 async def _handle(desk: QuestionDesk, connected: Connected, message: Any) -> dict[str, Any]:
     if isinstance(message, dict) and message.get("type") == "end":  # the open world: the holder ends the episode
-        if not isinstance(message.get("episode_id"), int) or not isinstance(message.get("done"), bool):
-            return {"type": "error", "detail": 'an end is {"type": "end", "episode_id": int, "done": bool}'}
+        if not isinstance(message.get("episode_id"), str) or not isinstance(message.get("done"), bool):
+            return {"type": "error", "detail": 'an end is {"type": "end", "episode_id": str, "done": bool}'}
         return await desk.end_episode(connected, message["episode_id"], message["done"])
     if not isinstance(message, dict) or not isinstance(message.get("question_id"), int):
         return {"type": "error", "detail": 'messages are {"type": "answer"|"skip", "question_id": int, ...}'}

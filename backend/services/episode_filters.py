@@ -14,7 +14,7 @@ from collections.abc import Callable
 from datetime import UTC, date, datetime, time, timedelta
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, Field, StringConstraints
+from pydantic import BaseModel, BeforeValidator, Field, StringConstraints
 from sqlalchemy import (
     Boolean,
     ColumnElement,
@@ -50,6 +50,18 @@ MIN_SEARCH = 3
 """Characters a dialogue search needs: both trigram indexes find nothing shorter."""
 
 Statement = TypeVar("Statement", bound=Select[Any])
+
+
+def _iso_day(value: Any) -> Any:
+    """A day only as ``YYYY-MM-DD`` (pydantic would also read a number as seconds since 1970)."""
+    if not isinstance(value, date) and not (
+        isinstance(value, str) and len(value) == 10 and value[4] == value[7] == "-"
+    ):
+        raise ValueError("a day is written YYYY-MM-DD")
+    return value
+
+
+Day = Annotated[date, BeforeValidator(_iso_day)]
 Name = Annotated[str, StringConstraints(min_length=1, max_length=64, pattern="^[^\x00-\x1f\x7f]*$")]
 Search = Annotated[
     str, StringConstraints(strip_whitespace=True, min_length=MIN_SEARCH, max_length=200, pattern="^[^\x00-\x1f\x7f]*$")
@@ -76,8 +88,8 @@ class EpisodeFilters(BaseModel):
     )
     run: Name | None = Field(None, description="The evaluation run it was played in (its id).")
     volunteer: Name | None = Field(None, description="A volunteer who answered one of its questions (anonymous id).")
-    date_from: date | None = Field(None, description="Created on this day (UTC) or later.")
-    date_to: date | None = Field(None, description="Created on this day (UTC) or earlier.")
+    date_from: Day | None = Field(None, description="Created on this day (UTC) or later.")
+    date_to: Day | None = Field(None, description="Created on this day (UTC) or earlier.")
     text: Search | None = Field(
         None,
         description=f"Text (at least {MIN_SEARCH} characters, any case) in a turn of its dialogue: what the agent said "

@@ -587,7 +587,7 @@ def parser() -> argparse.ArgumentParser:
     serve = commands.add_parser("serve", help="serve the API and pages")
     serve.add_argument("--host")
     serve.add_argument("--port", type=_seed)
-    serve.set_defaults(run=_serve)
+    serve.set_defaults(handler=_serve)
 
     keys = commands.add_parser("keys", help="evaluator API keys: create, list, revoke")
     key_actions = keys.add_subparsers(dest="action", required=True)
@@ -596,7 +596,7 @@ def parser() -> argparse.ArgumentParser:
     key_actions.add_parser("list", help="every key, without the keys themselves")
     revoke = key_actions.add_parser("revoke", help="refuse a key from now on")
     revoke.add_argument("key_id", type=_count, help="the key's id (askloop keys list)")
-    keys.set_defaults(run=_keys)
+    keys.set_defaults(handler=_keys)
 
     evaluate = commands.add_parser("eval", help="run seeded episodes of an agent, store them and report its success")
     evaluate.add_argument("--env", choices=["alfworld", "arm"], default="alfworld")
@@ -627,7 +627,7 @@ def parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--seeds", type=_seed_list, help="with --server: the agent's seeds, e.g. 0,1,2 (each room is played per seed)"
     )
-    evaluate.set_defaults(run=_eval)
+    evaluate.set_defaults(handler=_eval)
 
     report = commands.add_parser(
         "report", help="the results of evaluation runs: the paper's tables as Markdown (and CSV, PNG charts)"
@@ -638,12 +638,12 @@ def parser() -> argparse.ArgumentParser:
         "--png", metavar="DIR", help="also draw the paper's charts (success.png, multiround.png, arm.png)"
     )
     _add_server_options(report, "read the runs from this askloop server instead of the database")
-    report.set_defaults(run=_report)
+    report.set_defaults(handler=_report)
 
     worker = commands.add_parser("worker", help="play the episodes of evaluation runs stored in the database")
     worker.add_argument("--concurrency", type=_count, help="episodes at once (default ASKLOOP_RUN_CONCURRENCY)")
     worker.add_argument("--until-idle", action="store_true", help="exit when no run has episodes left to play")
-    worker.set_defaults(run=_worker)
+    worker.set_defaults(handler=_worker)
 
     dataset = commands.add_parser("dataset", help="write noisy expert trajectories and the ABA-FT datasets D_QA, D_pi")
     dataset.add_argument("--out", required=True, help="directory for trajectories.jsonl, d_qa.jsonl, d_pi.jsonl")
@@ -653,7 +653,7 @@ def parser() -> argparse.ArgumentParser:
     dataset.add_argument("--variant", default="standard", choices=["standard", "ambiguous", "multiround"])
     dataset.add_argument("--split", default="train", choices=["train", "id", "ood"])
     dataset.add_argument("--max-steps", type=_count, default=60)
-    dataset.set_defaults(run=_dataset)
+    dataset.set_defaults(handler=_dataset)
 
     audit = commands.add_parser(
         "human-model-audit",
@@ -662,7 +662,7 @@ def parser() -> argparse.ArgumentParser:
     audit.add_argument("--rooms", type=_count, default=8)
     audit.add_argument("--questions", type=_count, default=5)
     audit.add_argument("--seed", type=_seed, default=0)
-    audit.set_defaults(run=_audit)
+    audit.set_defaults(handler=_audit)
 
     from askloop.backend.services.episode_filters import EpisodeFilters
     from askloop.backend.services.exports import TABLES
@@ -674,7 +674,7 @@ def parser() -> argparse.ArgumentParser:
     exporting.add_argument("--format", default="jsonl", choices=["jsonl", "csv"])
     for name, filter_field in EpisodeFilters.model_fields.items():
         exporting.add_argument(f"--{name.replace('_', '-')}", dest=name, help=filter_field.description)
-    exporting.set_defaults(run=_export)
+    exporting.set_defaults(handler=_export)
     return root
 
 
@@ -700,4 +700,4 @@ def _probability(text: str) -> float:
 def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     args = parser().parse_args(argv)
-    sys.exit(args.run(args))
+    sys.exit(args.handler(args))

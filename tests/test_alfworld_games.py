@@ -10,6 +10,7 @@ from fastapi.testclient import TestClient
 from askloop.backend.cli import alfworld_game_requests, run_episodes
 from tests.alfworld_ref.layouts import TASK_TYPES, random_layout
 from tests.alfworld_ref.make_game import write_game
+from tests.auth import evaluator_headers
 
 
 def write_games(directory: Path, count: int) -> list[Path]:
@@ -39,12 +40,15 @@ def test_a_game_file_over_rest(client: TestClient, tmp_path) -> None:
             "traj_data": json.loads((game.parent / "traj_data.json").read_text()),
         },
     }
-    created = client.post("/api/episodes", json=body)
+    evaluator = evaluator_headers(client)
+    created = client.post("/api/episodes", json=body, headers=evaluator)
     assert created.status_code == 201, created.text
     episode = created.json()
     assert episode["observation"].startswith("-= Welcome to TextWorld, ALFRED! =-\n\n")
     assert "help" in episode["admissible_commands"]
-    stored = client.get(f"/api/episodes/{episode['id']}").json()
+    stored = client.get(f"/api/episodes/{episode['id']}", headers=evaluator).json()
     assert stored["settings"]["room"] == "alfworld_game" and "pddl" not in json.dumps(stored)
+    # The researcher sees the whole request the episode was made from, the game's PDDL included.
+    assert "pddl_problem" in client.get(f"/api/episodes/{episode['id']}").json()["config"]["alfworld_game"]["game"]
     broken = client.post("/api/episodes", json={**body, "alfworld_game": {"game": {"pddl_problem": "(define"}}})
     assert broken.status_code == 422 and broken.json()["detail"]

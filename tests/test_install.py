@@ -7,6 +7,7 @@ The dependencies come from PyPI through pip's cache, pinned by requirements.lock
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -44,7 +45,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, 
     (wheel,) = (root / "dist").glob("askloop-*.whl")
     run(sys.executable, "-m", "venv", root / "venv", cwd=root, env=env)
     bin_dir = root / "venv" / "bin"
-    run(bin_dir / "python", "-m", "pip", "install", "-q", "-c", LOCK, wheel, cwd=root, env=env)
+    run(bin_dir / "python", "-m", "pip", "install", "-q", "--no-compile", "-c", LOCK, wheel, cwd=root, env=env)
     yield bin_dir, {**env, "PATH": f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"}
 
 
@@ -92,7 +93,19 @@ def test_the_installed_wheel_serves_the_pages_and_a_turn_from_another_directory(
 
 def test_the_openai_agents_sdk_installs_beside_it(installed: tuple[Path, dict[str, str]], tmp_path: Path) -> None:
     bin_dir, env = installed
-    run(bin_dir / "python", "-m", "pip", "install", "-q", "-c", LOCK, "openai-agents", cwd=tmp_path, env=env)
+    run(
+        bin_dir / "python",
+        "-m",
+        "pip",
+        "install",
+        "-q",
+        "--no-compile",
+        "-c",
+        LOCK,
+        "openai-agents",
+        cwd=tmp_path,
+        env=env,
+    )
     sdk = run(
         bin_dir / "python",
         "-c",
@@ -105,5 +118,7 @@ def test_the_openai_agents_sdk_installs_beside_it(installed: tuple[Path, dict[st
     (tmp_path / "checkout").mkdir()
     expected = run(sys.executable, "-m", "askloop.backend", *evaluation, cwd=tmp_path / "checkout", env=env)
     report = run(bin_dir / "askloop", *evaluation, cwd=tmp_path, env=env)
-    assert report.startswith("expert-asker on alfworld: success ") and report == expected
+    summary, stored = report.splitlines()
+    assert summary.startswith("expert-asker on alfworld: success ") and summary == expected.splitlines()[0]
+    assert re.fullmatch(r"stored as episodes \w{16}, \w{16}, \w{16} \(GET /api/episodes/\{id\}\)", stored)
     serve_and_play(bin_dir, env, tmp_path / "served")

@@ -147,8 +147,8 @@ def test_make_builds_each_world_behind_its_wrappers() -> None:
     asked = sim.make("alfworld", layout=ROOM, answerer=lambda question, facts: f"{len(facts.split('. '))} facts")
     asked.reset(seed=0)
     assert asked.step("ask: anything?")[0] == "4 facts"
-    assert sim.world_ids() == ["alfworld", "arm"]
-    with pytest.raises(sim.UnknownWorldError, match="known worlds: alfworld, arm"):
+    assert sim.world_ids() == ["alfworld", "arm", "open"]
+    with pytest.raises(sim.UnknownWorldError, match="known worlds: alfworld, arm, open"):
         sim.make("minecraft")
     with pytest.raises(ValueError, match="unknown variant"):
         sim.make("alfworld", variant="tricky")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Literal
+from typing import Annotated, Literal, TypeVar
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query
 from pydantic import BaseModel, ConfigDict, Field
@@ -13,6 +13,7 @@ from askloop.backend.core.auth import Principal, ResearcherDep
 from askloop.backend.services import review_store
 
 router = APIRouter(prefix="/api/review", tags=["review"])
+T = TypeVar("T")
 
 VolunteerId = Annotated[str, Path(max_length=32, description="The volunteer's anonymous id.")]
 AnswerId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The answer's id.")]
@@ -111,6 +112,13 @@ class HumanModelTablePublic(BaseModel):
     line: str
 
 
+def _found(value: T | None, missing: str) -> T:
+    """``value``, or a 404 saying what is missing."""
+    if value is None:
+        raise HTTPException(404, missing)
+    return value
+
+
 def _by(principal: Principal) -> str:
     return principal.role if principal.key_id is None else f"{principal.role} key {principal.key_id}"
 
@@ -130,18 +138,14 @@ def pause_volunteer(
     volunteer_id: VolunteerId, body: PauseRequest, session: SessionDep, _researcher: ResearcherDep
 ) -> VolunteerPublic:
     """Pause a volunteer (no question is offered to them; a question they hold stays theirs) or resume them."""
-    stats = review_store.set_paused(session, volunteer_id, body.paused)
-    if stats is None:
-        raise HTTPException(404, f"no volunteer {volunteer_id!r}")
+    stats = _found(review_store.set_paused(session, volunteer_id, body.paused), f"no volunteer {volunteer_id!r}")
     return VolunteerPublic.model_validate(stats)
 
 
 @router.post("/volunteers/{volunteer_id}/erase", responses=errors(401, 404, 422, 500))
 def erase_volunteer(volunteer_id: VolunteerId, session: SessionDep, researcher: ResearcherDep) -> ErasurePublic:
     """Erase a volunteer's data on request: their answers' text becomes a marker, the episodes' structure stays."""
-    erased = review_store.erase(session, volunteer_id, by=_by(researcher))
-    if erased is None:
-        raise HTTPException(404, f"no volunteer {volunteer_id!r}")
+    erased = _found(review_store.erase(session, volunteer_id, by=_by(researcher)), f"no volunteer {volunteer_id!r}")
     return ErasurePublic.model_validate(erased)
 
 
@@ -174,9 +178,10 @@ def judge_answer(
     answer_id: AnswerId, body: JudgementRequest, session: SessionDep, researcher: ResearcherDep
 ) -> JudgementPublic:
     """Mark an answer correct, wrong or unclear, with a note (a new mark replaces the old)."""
-    judged = review_store.judge(session, answer_id, verdict=body.verdict, note=body.note, by=_by(researcher))
-    if judged is None:
-        raise HTTPException(404, f"no answer {answer_id}")
+    judged = _found(
+        review_store.judge(session, answer_id, verdict=body.verdict, note=body.note, by=_by(researcher)),
+        f"no answer {answer_id}",
+    )
     return JudgementPublic(answer_id=judged.id, verdict=body.verdict, note=judged.note, auto=judged.auto)
 
 

@@ -28,15 +28,15 @@ def client(tmp_path_factory) -> TestClient:
 
 
 @pytest.mark.parametrize(("task", "params"), PAPER_SETTINGS, ids=[f"{t}-{p}" for t, p in PAPER_SETTINGS])
-def test_expert_succeeds_over_fifty_seeds_with_every_turn_stored(client: TestClient, task: str, params: dict) -> None:
+def test_expert_succeeds_over_ten_seeds_with_every_turn_stored(client: TestClient, task: str, params: dict) -> None:
     wins = 0
-    for seed in range(50):
+    for seed in range(10):
         episode = RestEpisode(client, {"env": "arm", "task": task, "params": params, "seed": seed, "max_steps": 30})
         played = rollout(make_agent("arm-expert"), episode)
         wins += played.won
         stored = client.get(f"/api/episodes/{episode.id}").json()
         assert [t["reply"] for t in stored["turns"]] == [turn.step.observation for turn in played.turns]
-    assert wins == 50  # the README: "arm-expert succeeds on 100% of 50 seeds of every setting"
+    assert wins == 10  # the README: "arm-expert succeeds on 100% of 50 seeds of every setting" (50: make bench)
 
 
 def things(observation: str, kind: str, color: str) -> list[tuple[float, float]]:

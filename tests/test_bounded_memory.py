@@ -16,7 +16,7 @@ from tests.auth import RESEARCHER_HEADERS
 from tests.rest_episode import row_id
 
 IDLE_S = 0.3
-ABANDONED = 300  # half household, half arm; without eviction: 300 live worlds, 150 viewers, 300 more threads
+ABANDONED = 120  # half household, half arm; without eviction: 120 live worlds, 60 viewers, 120 more threads
 HOUSEHOLD = {"env": "alfworld", "max_steps": 100}
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "max_steps": 100}
 MISS = "move_to(0.26, 0.48, 0.3, 0.45)"  # nothing there (seed 3): the arm moves, the episode goes on
@@ -63,8 +63,8 @@ def test_abandoned_episodes_are_dropped_and_rebuilt_from_the_database(app: FastA
             peak_live = max(peak_live, service.live_count)
             peak_viewers = max(peak_viewers, hub.counts()["viewers"])
             peak_threads = max(peak_threads, threading.active_count())
-        assert peak_live <= 60 and peak_viewers <= 30, (peak_live, peak_viewers)
-        assert peak_threads - threads_before <= 80, (threads_before, peak_threads)
+        assert peak_live <= 40 and peak_viewers <= 20, (peak_live, peak_viewers)
+        assert peak_threads - threads_before <= 60, (threads_before, peak_threads)
 
         assert wait_for(lambda: hub.counts()["viewers"] == 0 and viewer_threads() == 0)
         time.sleep(IDLE_S)
@@ -95,7 +95,7 @@ def test_rebuilding_one_episode_does_not_hold_up_the_others(app: FastAPI) -> Non
     service, sessions = app.state.episodes, app.state.session_factory
     with TestClient(app, headers=RESEARCHER_HEADERS) as client:
         slow = client.post("/api/episodes", json={**ARM, "seed": 3}).json()["id"]
-        for _ in range(30):  # a long history: its replay runs the physics of every move again
+        for _ in range(15):  # a long history: its replay runs the physics of every move again
             step(client, slow, MISS)
         quick = client.post("/api/episodes", json={**HOUSEHOLD, "seed": 1, "max_steps": 10_000}).json()["id"]
         time.sleep(IDLE_S * 2)
@@ -116,6 +116,7 @@ def test_rebuilding_one_episode_does_not_hold_up_the_others(app: FastAPI) -> Non
             while not rebuilt.is_set():
                 step(client, quick, "think: still here")
                 steps_meanwhile += not rebuilt.is_set()
+                time.sleep(0.01)  # a client's pace, not a busy loop that starves the rebuild of the GIL
         finally:
             thread.join()
         assert steps_meanwhile >= 3

@@ -267,46 +267,6 @@ def _summary(agent: str, env: str, results: dict[str, Any]) -> EvalSummary:
     )
 
 
-REPORT_COLUMNS = (
-    "run",
-    "agent",
-    "world",
-    "episodes",
-    "success",
-    "success (mean ± std over seeds)",
-    "reward",
-    "length",
-    "actions",
-    "questions",
-)
-
-
-def _report_row(run: dict[str, Any]) -> list[str]:
-    results, episode = run["results"], run["episode"]
-    world = "/".join(str(episode[key]) for key in ("env", "variant", "split", "task") if key in episode)
-
-    def number(value: float | None, digits: int = 2) -> str:
-        return "" if value is None else f"{value:.{digits}f}"
-
-    spread = (
-        f"{100 * results['success_rate_mean']:.1f} ± {100 * results['success_rate_std']:.1f}%"
-        if results["success_rate_mean"] is not None
-        else ""
-    )
-    return [
-        run["id"],
-        run["agent"].get("name", ""),
-        world,
-        str(results["episodes"]),
-        f"{results['successes']}/{results['episodes']}",
-        spread,
-        number(results["mean_reward"]),
-        number(results["mean_length"], 1),
-        number(results["actions_per_episode"], 1),
-        number(results["questions_per_episode"], 1),
-    ]
-
-
 def _read_runs(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[tuple[str, Results]]]:
     """Each run as ``GET /api/runs/{id}`` gives it, with its results so far, and the paper's tables: over all the
     runs' episodes at once from the database, or each run's from ``--server``."""
@@ -349,16 +309,17 @@ def _report(args: argparse.Namespace) -> int:
     import httpx
 
     from askloop.backend.services.results import charts, to_csv, to_markdown
+    from askloop.backend.services.runs import SUMMARY_COLUMNS, summary_row
 
     try:
         runs, tables = _read_runs(args)
     except (ValueError, httpx.HTTPError) as error:
         print(f"askloop report: {error}", file=sys.stderr)
         return 2
-    print("| " + " | ".join(REPORT_COLUMNS) + " |")
-    print("|" + "---|" * len(REPORT_COLUMNS))
+    print("| " + " | ".join(SUMMARY_COLUMNS) + " |")
+    print("|" + "---|" * len(SUMMARY_COLUMNS))
     for run in runs:
-        print("| " + " | ".join(_report_row(run)) + " |")
+        print("| " + " | ".join(summary_row(run)) + " |")
     for title, results in tables:
         print(f"\n## {title}\n\n{to_markdown(results)}")
     if args.csv:

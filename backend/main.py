@@ -18,7 +18,18 @@ from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from askloop.backend.api.deps import no_unknown_query_parameters
-from askloop.backend.api.routes import access, episodes, exports, health, judging, questions, review, runs, volunteers
+from askloop.backend.api.routes import (
+    access,
+    episodes,
+    exports,
+    health,
+    judging,
+    questions,
+    review,
+    review_runs,
+    runs,
+    volunteers,
+)
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
@@ -67,6 +78,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(judging.router)
     app.include_router(exports.router)
     app.include_router(review.router)
+    app.include_router(review_runs.router)
     app.include_router(access.router)
     app.include_router(runs.router)
     _add_error_handlers(app)

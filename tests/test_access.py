@@ -41,7 +41,15 @@ VOLUNTEER_OWN = {
     ("get", "/viser/{episode_id}/volunteer/{path}"),  # a signed capability for the offer the volunteer holds
 }
 """A volunteer's own: the credential is not a token, and without it the request is refused."""
-RESEARCHER_ONLY = {"/api/keys", "/api/keys/{key_id}", "/api/invitations", "/viser/{episode_id}/researcher/{path}"}
+RESEARCHER_ONLY = {
+    "/api/keys",
+    "/api/keys/{key_id}",
+    "/api/invitations",
+    "/viser/{episode_id}/researcher/{path}",
+    "/api/review/runs",
+    "/api/review/runs/{run_id}",
+    "/api/review/runs/{run_id}/charts/{name}",
+}
 
 
 @pytest.fixture

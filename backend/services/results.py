@@ -299,12 +299,85 @@ def _pm(value: Stat | None, digits: int = 1) -> str:
     return "—" if value is None else f"{value.mean:.{digits}f} ± {value.std:.{digits}f}"
 
 
-def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    return [
-        "| " + " | ".join(header) + " |",
-        "|" + "|".join(" --- " for _ in header) + "|",
-        *("| " + " | ".join(row) + " |" for row in rows),
-    ]
+class ResultTable(BaseModel):
+    """One of the paper's tables, presented: its title, header and cells as text (``mean ± std``)."""
+
+    title: str
+    header: list[str]
+    rows: list[list[str]]
+
+
+def tables(results: Results) -> list[ResultTable]:
+    """The tables that have episodes, in the paper's order, as text cells (``to_markdown`` and the review page)."""
+    out = []
+    if results.success:
+        types = _order({t for row in results.success for t in row.by_task_type}, TASK_TYPES)
+        out.append(
+            ResultTable(
+                title="Success rate (%) by task type, mean ± std across seeds (Table 1)",
+                header=["agent", "variant", "split", *types, "all", "episodes"],
+                rows=[
+                    [
+                        row.agent,
+                        row.variant,
+                        row.split,
+                        *(_pm(row.by_task_type.get(t)) for t in types),
+                        _pm(row.all),
+                        str(row.episodes),
+                    ]
+                    for row in results.success
+                ],
+            )
+        )
+    if results.efficiency:
+        out.append(
+            ResultTable(
+                title="Episode length and actions, mean ± std across episodes (Table 2)",
+                header=[
+                    "agent",
+                    "variant",
+                    "length [succ]",
+                    "length [all]",
+                    "actions [succ]",
+                    "questions [succ]",
+                    "successes",
+                ],
+                rows=[
+                    [
+                        row.agent,
+                        row.variant,
+                        _pm(row.length_successful),
+                        _pm(row.length_all),
+                        _pm(row.actions_successful),
+                        _pm(row.questions_successful),
+                        f"{row.successes}/{row.episodes}",
+                    ]
+                    for row in results.efficiency
+                ],
+            )
+        )
+    if results.multiround:
+        out.append(
+            ResultTable(
+                title="Multiround reward after T turns, mean ± std across seeds (Figure 2)",
+                header=["agent", "split", "T", "reward"],
+                rows=[[p.agent, p.split, str(p.turns), _pm(p.reward, 2)] for p in results.multiround],
+            )
+        )
+    if results.arm:
+        settings = _order({row.setting for row in results.arm}, [arm_setting(t, p) for t, p in PAPER_SETTINGS])
+        cells = {(row.agent, row.setting): row for row in results.arm}
+        out.append(
+            ResultTable(
+                title="Arm success rate (%) per task and setting, mean ± std across seeds (Figure 3)",
+                header=["agent", *settings],
+                rows=[
+                    [agent, *(_pm(cells[agent, s].success) if (agent, s) in cells else "—" for s in settings)]
+                    for agent in sorted({row.agent for row in results.arm})
+                ],
+            )
+        )
+    return out
 
 
 def to_markdown(results: Results) -> str:
@@ -313,57 +386,13 @@ def to_markdown(results: Results) -> str:
         f"{results.episodes} episodes"
         + (f"; skipped (not finished): {len(results.skipped)}" if results.skipped else "")
     ]
-    if results.success:
-        types = _order({t for row in results.success for t in row.by_task_type}, TASK_TYPES)
-        out += ["", "## Success rate (%) by task type, mean ± std across seeds (Table 1)", ""]
-        out += _table(
-            ["agent", "variant", "split", *types, "all", "episodes"],
-            [
-                [
-                    row.agent,
-                    row.variant,
-                    row.split,
-                    *(_pm(row.by_task_type.get(t)) for t in types),
-                    _pm(row.all),
-                    str(row.episodes),
-                ]
-                for row in results.success
-            ],
-        )
-    if results.efficiency:
-        out += ["", "## Episode length and actions, mean ± std across episodes (Table 2)", ""]
-        out += _table(
-            ["agent", "variant", "length [succ]", "length [all]", "actions [succ]", "questions [succ]", "successes"],
-            [
-                [
-                    row.agent,
-                    row.variant,
-                    _pm(row.length_successful),
-                    _pm(row.length_all),
-                    _pm(row.actions_successful),
-                    _pm(row.questions_successful),
-                    f"{row.successes}/{row.episodes}",
-                ]
-                for row in results.efficiency
-            ],
-        )
-    if results.multiround:
-        out += ["", "## Multiround reward after T turns, mean ± std across seeds (Figure 2)", ""]
-        out += _table(
-            ["agent", "split", "T", "reward"],
-            [[p.agent, p.split, str(p.turns), _pm(p.reward, 2)] for p in results.multiround],
-        )
-    if results.arm:
-        settings = _order({row.setting for row in results.arm}, [arm_setting(t, p) for t, p in PAPER_SETTINGS])
-        cells = {(row.agent, row.setting): row for row in results.arm}
-        out += ["", "## Arm success rate (%) per task and setting, mean ± std across seeds (Figure 3)", ""]
-        out += _table(
-            ["agent", *settings],
-            [
-                [agent, *(_pm(cells[agent, s].success) if (agent, s) in cells else "—" for s in settings)]
-                for agent in sorted({row.agent for row in results.arm})
-            ],
-        )
+    for table in tables(results):
+        out += ["", f"## {table.title}", ""]
+        out += [
+            "| " + " | ".join(table.header) + " |",
+            "|" + "|".join(" --- " for _ in table.header) + "|",
+            *("| " + " | ".join(row) + " |" for row in table.rows),
+        ]
     return "\n".join(out) + "\n"
 
 
@@ -400,38 +429,69 @@ def to_csv(results: Results) -> str:
     return buffer.getvalue()
 
 
+CHARTS = {
+    "success.png": "Success rate by task type (%)",
+    "multiround.png": "Multiround reward after T turns",
+    "arm.png": "Arm success rate per setting (%)",
+}
+"""Each chart's file name and title: Table 1, Figure 2 and Figure 3."""
+
+
+def chart_names(results: Results) -> list[str]:
+    """The charts that ``results`` has episodes for, without drawing them."""
+    present = {"success.png": results.success, "multiround.png": results.multiround, "arm.png": results.arm}
+    return [name for name, rows in present.items() if rows]
+
+
+def chart(results: Results, name: str) -> bytes:
+    """One PNG chart, a name of ``chart_names(results)`` (``KeyError`` for another)."""
+    if name not in chart_names(results):
+        raise KeyError(name)
+    return _DRAW[name](results)
+
+
 def charts(results: Results) -> dict[str, bytes]:
     """PNG charts, by file name: ``success.png`` (Table 1), ``multiround.png`` (Figure 2), ``arm.png`` (Figure 3)."""
-    drawn: dict[str, bytes] = {}
-    if results.success:
-        types = _order({t for row in results.success for t in row.by_task_type}, TASK_TYPES)
-        series = {
-            f"{row.agent} {row.variant} {row.split}": [*(row.by_task_type.get(t) for t in types), row.all]
-            for row in results.success
-        }
-        drawn["success.png"] = _bars("Success rate by task type (%)", [*types, "all"], series, ylim=100)
-    if results.multiround:
-        figure, axes = _figure()
-        for (agent, split), points in _group_points(results.multiround).items():
-            axes.errorbar(
-                [p.turns for p in points],
-                [p.reward.mean for p in points],
-                yerr=[p.reward.std for p in points],
-                marker="o",
-                capsize=3,
-                label=f"{agent} {split}",
-            )
-        axes.set(title="Multiround reward after T turns", xlabel="T (turns)", ylabel="reward (tasks done)")
-        axes.legend(fontsize="small")
-        drawn["multiround.png"] = _png(figure)
-    if results.arm:
-        settings = _order({row.setting for row in results.arm}, [arm_setting(t, p) for t, p in PAPER_SETTINGS])
-        cells = {(row.agent, row.setting): row.success for row in results.arm}
-        series = {
-            agent: [cells.get((agent, s)) for s in settings] for agent in sorted({row.agent for row in results.arm})
-        }
-        drawn["arm.png"] = _bars("Arm success rate per setting (%)", settings, series, ylim=100)
-    return drawn
+    return {name: chart(results, name) for name in chart_names(results)}
+
+
+def _success_chart(results: Results) -> bytes:
+    types = _order({t for row in results.success for t in row.by_task_type}, TASK_TYPES)
+    series = {
+        f"{row.agent} {row.variant} {row.split}": [*(row.by_task_type.get(t) for t in types), row.all]
+        for row in results.success
+    }
+    return _bars(CHARTS["success.png"], [*types, "all"], series, ylim=100)
+
+
+def _multiround_chart(results: Results) -> bytes:
+    figure, axes = _figure()
+    for (agent, split), points in _group_points(results.multiround).items():
+        axes.errorbar(
+            [p.turns for p in points],
+            [p.reward.mean for p in points],
+            yerr=[p.reward.std for p in points],
+            marker="o",
+            capsize=3,
+            label=f"{agent} {split}",
+        )
+    axes.set(title=CHARTS["multiround.png"], xlabel="T (turns)", ylabel="reward (tasks done)")
+    axes.legend(fontsize="small")
+    return _png(figure)
+
+
+def _arm_chart(results: Results) -> bytes:
+    settings = _order({row.setting for row in results.arm}, [arm_setting(t, p) for t, p in PAPER_SETTINGS])
+    cells = {(row.agent, row.setting): row.success for row in results.arm}
+    series = {agent: [cells.get((agent, s)) for s in settings] for agent in sorted({row.agent for row in results.arm})}
+    return _bars(CHARTS["arm.png"], settings, series, ylim=100)
+
+
+_DRAW: dict[str, Callable[[Results], bytes]] = {
+    "success.png": _success_chart,
+    "multiround.png": _multiround_chart,
+    "arm.png": _arm_chart,
+}
 
 
 def _group_points(points: list[MultiroundPoint]) -> dict[tuple[str, str], list[MultiroundPoint]]:

@@ -51,18 +51,35 @@ def read_run(session: Session, run_id: str) -> Run | None:
 
 def progress(session: Session, run_id: str) -> dict[str, int]:
     """How many of the run's items are in each state (``claimed`` ones as ``running``), and the total."""
+    return progresses(session, [run_id])[run_id]
+
+
+def progresses(session: Session, run_ids: list[str]) -> dict[str, dict[str, int]]:
+    """``progress`` of each of ``run_ids``, in one query."""
     rows = session.execute(
-        select(RunItem.status, func.count()).where(RunItem.run_id == run_id).group_by(RunItem.status)
+        select(RunItem.run_id, RunItem.status, func.count())
+        .where(RunItem.run_id.in_(run_ids))
+        .group_by(RunItem.run_id, RunItem.status)
     ).all()
-    counts = {status: 0 for status in ITEM_STATUSES} | {status: count for status, count in rows}
+    counts = {run_id: dict.fromkeys(ITEM_STATUSES, 0) for run_id in run_ids}
+    for run_id, status, count in rows:
+        counts[run_id][status] = count
     return {
-        "total": sum(counts.values()),
-        "queued": counts["queued"],
-        "running": counts["claimed"],
-        "done": counts["done"],
-        "failed": counts["failed"],
-        "cancelled": counts["cancelled"],
+        run_id: {
+            "total": sum(mine.values()),
+            "queued": mine["queued"],
+            "running": mine["claimed"],
+            "done": mine["done"],
+            "failed": mine["failed"],
+            "cancelled": mine["cancelled"],
+        }
+        for run_id, mine in counts.items()
     }
+
+
+def list_runs(session: Session, *, limit: int, offset: int) -> list[Run]:
+    """A page of the runs, newest first (ties by id)."""
+    return list(session.scalars(select(Run).order_by(Run.created_at.desc(), Run.id.desc()).limit(limit).offset(offset)))
 
 
 def claim(session: Session, worker: str, limit: int, lease_s: float, *, run_id: str | None = None) -> list[ClaimedItem]:

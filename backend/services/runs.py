@@ -23,8 +23,8 @@ from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, epis
 from askloop.backend.models import Run
 from askloop.backend.schemas import ArmRunCreate, EpisodeCreate, HouseholdRunCreate, RunProgress, RunPublic
 from askloop.backend.services import run_store
-from askloop.backend.services.results import results_of_episodes
-from askloop.backend.worlds import HouseholdEpisodeCreate, WorldOptions
+from askloop.backend.services.results import Results, results_of_episodes
+from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, WorldOptions
 
 NOT_OVER_REST = {
     "client": "a client object cannot be sent as JSON",
@@ -209,7 +209,72 @@ def results(session: Session, run_id: str) -> dict[str, Any]:
         "questions_per_episode": mean([float(item.questions) for item in played]),
         "per_seed": per_seed,
         "episode_ids": [item.public_id for item in played],
-        "tables": results_of_episodes(
-            session, [item.episode_id for item in played if item.episode_id is not None]
-        ).model_dump(mode="json"),
+        "tables": _paper_results(session, played).model_dump(mode="json"),
     }
+
+
+def paper_results(session: Session, run_id: str) -> Results:
+    """The paper's tables over the run's played episodes, as ``results()["tables"]`` has them."""
+    return _paper_results(session, [item for item in run_store.played_items(session, run_id) if item.status == "done"])
+
+
+def _paper_results(session: Session, played: list[run_store.PlayedItem]) -> Results:
+    return results_of_episodes(session, [item.episode_id for item in played if item.episode_id is not None])
+
+
+def world_label(episode: dict[str, Any]) -> str:
+    """The world of a run's episodes (its episode body), with the defaults the body left out: ``alfworld/standard/id``,
+    ``arm/task3``."""
+    options = _EPISODES.validate_python({**episode, "seed": 0})
+    if isinstance(options, HouseholdEpisodeCreate):
+        return f"{options.env}/{options.variant}/{options.split}"
+    if isinstance(options, ArmEpisodeCreate):
+        return f"{options.env}/{options.task}"
+    return options.env
+
+
+def model_of(agent_config: dict[str, Any]) -> str | None:
+    """The model an LLM agent's configuration names (None for a scripted agent)."""
+    endpoint = agent_config.get("endpoint")
+    model = endpoint.get("model") if isinstance(endpoint, dict) else None
+    return model if isinstance(model, str) else None
+
+
+SUMMARY_COLUMNS = (
+    "run",
+    "agent",
+    "world",
+    "episodes",
+    "success",
+    "success (mean ± std over seeds)",
+    "reward",
+    "length",
+    "actions",
+    "questions",
+)
+
+
+def summary_row(run: dict[str, Any]) -> list[str]:
+    """A run's figures as text under ``SUMMARY_COLUMNS``, from ``GET /api/runs/{id}`` with ``results()`` in it."""
+    results = run["results"]
+
+    def number(value: float | None, digits: int = 2) -> str:
+        return "" if value is None else f"{value:.{digits}f}"
+
+    spread = (
+        f"{100 * results['success_rate_mean']:.1f} ± {100 * results['success_rate_std']:.1f}%"
+        if results["success_rate_mean"] is not None
+        else ""
+    )
+    return [
+        run["id"],
+        run["agent"].get("name", ""),
+        world_label(run["episode"]),
+        str(results["episodes"]),
+        f"{results['successes']}/{results['episodes']}",
+        spread,
+        number(results["mean_reward"]),
+        number(results["mean_length"], 1),
+        number(results["actions_per_episode"], 1),
+        number(results["questions_per_episode"], 1),
+    ]

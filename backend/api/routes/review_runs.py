@@ -1,0 +1,142 @@
+"""The review's runs (``/review#/runs``): every evaluation run, and one run's tables and charts, for the researcher.
+
+The tables are the paper's, as text cells (``results.tables``), so that the page lays them out and
+two runs' tables stand side by side; each chart is a PNG the page shows as an image.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, HTTPException, Path, Query, Response
+from pydantic import BaseModel
+
+from askloop.backend.api.deps import SessionDep, errors
+from askloop.backend.api.routes.runs import RunId
+from askloop.backend.core.auth import ResearcherDep
+from askloop.backend.models import Run
+from askloop.backend.schemas import RunProgress
+from askloop.backend.services import run_store, runs
+from askloop.backend.services.results import CHARTS, Results, ResultTable, chart, chart_names, tables
+
+router = APIRouter(prefix="/api/review/runs", tags=["review"])
+ChartName = Literal["success.png", "multiround.png", "arm.png"]
+
+
+class RunLine(BaseModel):
+    id: str
+    agent: str
+    model: str | None
+    """The LLM agent's model (None for a scripted agent)."""
+    world: str
+    """The world, variant and split (``alfworld/ambiguous/id``) or the arm's task (``arm/task3``)."""
+    status: str
+    progress: RunProgress
+    created_at: datetime
+    started_at: datetime | None
+    ended_at: datetime | None
+
+
+class RunList(BaseModel):
+    items: list[RunLine]
+    more: bool
+    """Another page follows."""
+    limit: int
+    offset: int
+
+
+class RunChart(BaseModel):
+    title: str
+    url: str
+    """The PNG, from ``GET /api/review/runs/{run_id}/charts/{name}``."""
+
+
+class RunReview(RunLine):
+    agent_config: dict[str, Any]
+    """The agent's full configuration, minus secrets."""
+    episode: dict[str, Any]
+    """The body each of the run's episodes was created with, minus its seed."""
+    rooms: list[int]
+    seeds: list[int]
+    examples_sha256: str | None
+    code_version: str
+    error: str | None
+    summary: ResultTable
+    """The run's figures in one row, as ``askloop report`` prints them."""
+    tables: list[ResultTable]
+    """The paper's tables over the episodes played so far."""
+    charts: list[RunChart]
+
+
+def _line(run: Run, progress: dict[str, int]) -> RunLine:
+    return RunLine(
+        id=run.id,
+        agent=run.agent_name,
+        model=runs.model_of(run.agent_config),
+        world=runs.world_label(run.episode),
+        status=run.status,
+        progress=RunProgress(**progress),
+        created_at=run.created_at,
+        started_at=run.started_at,
+        ended_at=run.ended_at,
+    )
+
+
+@router.get("", responses=errors(401, 403, 422, 500))
+def run_list(
+    _researcher: ResearcherDep,
+    session: SessionDep,
+    limit: Annotated[int, Query(ge=1, le=200)] = 50,
+    offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
+) -> RunList:
+    """A page of the runs, newest first: agent and model, world, status and progress."""
+    found = run_store.list_runs(session, limit=limit + 1, offset=offset)
+    shown = found[:limit]
+    progress = run_store.progresses(session, [run.id for run in shown])
+    return RunList(
+        items=[_line(run, progress[run.id]) for run in shown], more=len(found) > limit, limit=limit, offset=offset
+    )
+
+
+@router.get("/{run_id}", responses=errors(401, 403, 404, 422, 500))
+def run_review(run_id: RunId, _researcher: ResearcherDep, session: SessionDep) -> RunReview:
+    """One run: its settings, its figures and the paper's tables over the episodes played so far, and its charts."""
+    run = runs.get(session, run_id)
+    counts = runs.results(session, run_id)
+    paper = Results.model_validate(counts["tables"])
+    figures = {"id": run.id, "agent": run.agent_config, "episode": run.episode, "results": counts}
+    return RunReview(
+        **_line(run, run_store.progress(session, run.id)).model_dump(),
+        agent_config=run.agent_config,
+        episode=run.episode,
+        rooms=run.rooms,
+        seeds=run.seeds,
+        examples_sha256=run.examples_sha256,
+        code_version=run.code_version,
+        error=run.error,
+        summary=ResultTable(title="Summary", header=list(runs.SUMMARY_COLUMNS), rows=[runs.summary_row(figures)]),
+        tables=tables(paper),
+        charts=[
+            RunChart(title=CHARTS[name], url=f"/api/review/runs/{run.id}/charts/{name}") for name in chart_names(paper)
+        ],
+    )
+
+
+PNG: dict[int | str, dict[str, Any]] = {200: {"description": "The chart.", "content": {"image/png": {}}}}
+
+
+@router.get("/{run_id}/charts/{name}", response_class=Response, responses={**PNG, **errors(401, 403, 404, 422, 500)})
+def run_chart(
+    run_id: RunId,
+    name: Annotated[ChartName, Path(description="Which chart: Table 1, Figure 2 or Figure 3.")],
+    _researcher: ResearcherDep,
+    session: SessionDep,
+) -> Response:
+    """One of the run's charts, over the episodes played so far (404 while it has none of that chart's episodes)."""
+    runs.get(session, run_id)
+    try:
+        png = chart(runs.paper_results(session, run_id), name)
+    except KeyError:
+        raise HTTPException(404, f"run {run_id} has no episodes for {name} (yet)") from None
+    return Response(png, media_type="image/png", headers={"Cache-Control": "private, no-cache"})

@@ -1,0 +1,86 @@
+"""The review's runs over the API: the list, one run's tables and charts, and who may read them."""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+from fastapi.testclient import TestClient
+
+from tests.auth import evaluator_headers
+from tests.test_runs import wait_for
+
+HOUSEHOLD = {"env": "alfworld", "split": "id", "agent": {"name": "expert-asker"}, "rooms": [3, 5]}
+ARM = {"env": "arm", "task": "task2", "params": {"y": 2}, "agent": {"name": "arm-expert"}, "episodes": 1}
+
+
+def played(client: TestClient, body: dict[str, Any]) -> str:
+    """A run of a scripted agent, played to its end by the server's worker."""
+    created = client.post("/api/runs", json=body)
+    assert created.status_code == 202, created.text
+    run = wait_for(client, created.json()["id"])
+    assert run["status"] == "done", run
+    return str(run["id"])
+
+
+def test_a_researcher_lists_runs_and_reads_each_one_s_tables_and_charts(client: TestClient) -> None:
+    household, arm = played(client, HOUSEHOLD), played(client, ARM)
+
+    listed = client.get("/api/review/runs").json()
+    assert [line["id"] for line in listed["items"]] == [arm, household] and not listed["more"]  # newest first
+    first = listed["items"][1]
+    assert (first["agent"], first["model"], first["world"], first["status"]) == (
+        "expert-asker",
+        None,
+        "alfworld/standard/id",
+        "done",
+    )
+    assert first["progress"] | {"done": 2, "total": 2} == first["progress"]
+    assert listed["items"][0]["world"] == "arm/task2"
+    page = client.get("/api/review/runs", params={"limit": 1, "offset": 1}).json()
+    assert [line["id"] for line in page["items"]] == [household] and not page["more"]
+    assert client.get("/api/review/runs", params={"limit": 1}).json()["more"]
+
+    review = client.get(f"/api/review/runs/{household}").json()
+    assert review["summary"]["rows"] == [
+        [household, "expert-asker", "alfworld/standard/id", "2", "2/2", "100.0 ± 0.0%", "1.00"]
+        + review["summary"]["rows"][0][7:]
+    ]
+    assert review["rooms"] == [3, 5] and review["agent_config"]["name"] == "expert-asker"
+    success, efficiency = review["tables"]
+    assert success["title"].endswith("(Table 1)") and efficiency["title"].endswith("(Table 2)")
+    assert success["header"][:3] == ["agent", "variant", "split"] and success["rows"][0][:3] == [
+        "expert-asker",
+        "standard",
+        "id",
+    ]
+    assert success["rows"][0][-2:] == ["100.0 ± 0.0", "2"]
+    (chart,) = review["charts"]
+    assert chart["url"] == f"/api/review/runs/{household}/charts/success.png"
+    png = client.get(chart["url"])
+    assert png.status_code == 200 and png.headers["content-type"] == "image/png"
+    assert png.content[:8] == b"\x89PNG\r\n\x1a\n" and struct.unpack(">II", png.content[16:24]) == (900, 450)
+
+    arm_review = client.get(f"/api/review/runs/{arm}").json()
+    assert [table["title"] for table in arm_review["tables"]] == [
+        "Arm success rate (%) per task and setting, mean ± std across seeds (Figure 3)"
+    ]
+    assert arm_review["tables"][0]["rows"] == [["arm-expert", "100.0 ± 0.0"]]
+    assert [c["url"].rsplit("/", 1)[1] for c in arm_review["charts"]] == ["arm.png"]
+
+    missing = client.get(f"/api/review/runs/{household}/charts/arm.png")
+    assert missing.status_code == 404 and "no episodes for arm.png" in missing.json()["detail"]
+    assert client.get(f"/api/review/runs/{household}/charts/other.png").status_code == 422
+    nobody = client.get("/api/review/runs/0123456789abcdef")
+    assert nobody.status_code == 404 and "does not exist" in nobody.json()["detail"]
+
+
+def test_an_evaluator_reads_no_run_of_the_review_not_even_its_own(client: TestClient) -> None:
+    evaluator = evaluator_headers(client)
+    mine = client.post("/api/runs", json=ARM, headers=evaluator).json()["id"]
+    assert wait_for(client, mine)["status"] == "done"
+    for path in ("", f"/{mine}", f"/{mine}/charts/arm.png"):
+        refused = client.get(f"/api/review/runs{path}", headers=evaluator)
+        assert refused.status_code == 403 and refused.json()["detail"], path
+        assert client.get(f"/api/review/runs{path}", headers={"Authorization": ""}).status_code == 401
+        assert client.get(f"/api/review/runs{path}").status_code == 200  # the researcher

@@ -1,9 +1,9 @@
-// The researcher's review pages: sign-in, the episodes table, one episode, the volunteers.
+// The researcher's review pages: sign-in, the episodes table, one episode, the volunteers, the runs.
 // Every text from agents, volunteers and worlds is inserted with textContent, never as HTML;
-// links are built from ids with encodeURIComponent, and a photo's address must be this server's.
-// Routes: #/episodes?<filters>, #/episodes/<id>, #/volunteers.
+// links are built from ids with encodeURIComponent, and a photo's or chart's address must be this server's.
+// Routes: #/episodes?<filters>, #/episodes/<id>, #/volunteers, #/runs?offset=<n>, #/runs/<id>, #/runs/<id>/<id>.
 const $ = (selector) => document.querySelector(selector);
-const SECTIONS = ["#sign-in", "#episodes", "#episode", "#volunteers"];
+const SECTIONS = ["#sign-in", "#episodes", "#episode", "#volunteers", "#runs", "#run"];
 const FILTERS = ["env", "variant", "split", "agent", "answerer", "outcome", "run", "volunteer", "date_from", "date_to", "text"];
 const PAGE_SIZE = 50;
 // Routes other parts of askloop add; the page asks the server's OpenAPI document which it has.
@@ -120,10 +120,17 @@ $("#filters").addEventListener("submit", (event) => {
 
 $("#clear-filters").addEventListener("click", () => { location.hash = "#/episodes"; });
 
-function page(offset) {
+function page(list, offset) {
   const params = hashParams();
   params.set("offset", String(Math.max(0, offset)));
-  location.hash = `#/episodes?${params}`;
+  location.hash = `#/${list}?${params}`;
+}
+
+function pager(previous, next, list, offset, more) {
+  $(previous).disabled = offset === 0;
+  $(next).disabled = !more;
+  $(previous).onclick = () => page(list, offset - PAGE_SIZE);
+  $(next).onclick = () => page(list, offset + PAGE_SIZE);
 }
 
 function updateExport(params) {
@@ -183,10 +190,7 @@ async function showEpisodes() {
   body.replaceChildren(...rows); // after the fetch: of two quick navigations, the later one's rows stay
   const shown = items.length ? `Episodes ${offset + 1}–${offset + items.length}` : "No episodes";
   $("#count").textContent = `${shown}${more ? ", and more on the next pages" : ""}.`;
-  $("#previous").disabled = offset === 0;
-  $("#next").disabled = !more;
-  $("#previous").onclick = () => page(offset - PAGE_SIZE);
-  $("#next").onclick = () => page(offset + PAGE_SIZE);
+  pager("#previous", "#next", "episodes", offset, more);
 }
 
 // -- one episode --------------------------------------------------------------------------------
@@ -286,9 +290,13 @@ function promptToggle(episodeId, index) {
 }
 
 // The open world's photos (its observations are pictures): the server lists them by turn.
+function ourUrl(url) {
+  return url.startsWith("/") && !url.startsWith("//") && !url.startsWith("/\\");
+}
+
 function photo(entry) {
   const url = String(entry.url || "");
-  if (!url.startsWith("/") || url.startsWith("//")) return null; // only this server's files
+  if (!ourUrl(url)) return null; // only this server's files
   const figure = element("figure", "photo");
   const image = element("img");
   image.src = url;
@@ -433,6 +441,188 @@ async function showVolunteers(note = "") {
   body.replaceChildren(...rows);
 }
 
+// -- runs ---------------------------------------------------------------------------------------
+
+function utc(stamp) { return stamp ? stamp.replace("T", " ").slice(0, 19) : ""; }
+
+function agentAndModel(run) { return run.model ? `${run.agent} / ${run.model}` : run.agent; }
+
+function progressText(progress) {
+  const others = ["running", "queued", "failed", "cancelled"].filter((name) => progress[name]).map((name) => `${progress[name]} ${name}`);
+  return `${progress.done}/${progress.total} done${others.length ? ` · ${others.join(", ")}` : ""}`;
+}
+
+function progressCell(row, progress) {
+  const td = element("td", "progress");
+  const bar = element("progress");
+  bar.max = Math.max(progress.total, 1);
+  bar.value = progress.done;
+  bar.setAttribute("aria-label", "episodes done");
+  td.append(bar, " ", element("span", "", progressText(progress)));
+  row.append(td);
+}
+
+function runLink(id) {
+  const link = element("a", "", id);
+  link.href = `#/runs/${encodeURIComponent(id)}`;
+  return link;
+}
+
+let picked = []; // the runs ticked for comparison, oldest pick first
+
+function pick(id, ticked) {
+  picked = picked.filter((other) => other !== id);
+  if (ticked) picked.push(id);
+  if (picked.length > 2) picked = picked.slice(-2); // a third pick replaces the first
+  showPicks();
+}
+
+function showPicks() {
+  for (const box of document.querySelectorAll("#run-table input[type=checkbox]")) box.checked = picked.includes(box.value);
+  $("#compare").disabled = picked.length !== 2;
+}
+
+$("#compare").addEventListener("click", () => {
+  if (picked.length === 2) location.hash = `#/runs/${picked.map(encodeURIComponent).join("/")}`;
+});
+
+async function showRunList() {
+  show("#runs");
+  const offset = Number(hashParams().get("offset") || 0);
+  $("#runs-note").textContent = "Loading…";
+  $("#run-table tbody").replaceChildren();
+  const result = await api(`/api/review/runs?limit=${PAGE_SIZE}&offset=${offset}`);
+  if (!result.ok) {
+    $("#runs-note").textContent = result.error;
+    return;
+  }
+  const { items, more } = result.data;
+  const rows = [];
+  for (const run of items) {
+    const row = element("tr");
+    const box = element("input");
+    box.type = "checkbox";
+    box.value = run.id;
+    box.checked = picked.includes(run.id);
+    box.setAttribute("aria-label", `Pick run ${run.id}`);
+    box.addEventListener("change", () => pick(run.id, box.checked));
+    const first = element("td");
+    first.append(box);
+    const second = element("td");
+    second.append(runLink(run.id));
+    row.append(first, second);
+    cell(row, agentAndModel(run));
+    cell(row, run.world);
+    cell(row, run.status, `outcome ${run.status}`);
+    progressCell(row, run.progress);
+    cell(row, utc(run.created_at));
+    rows.push(row);
+  }
+  $("#run-table tbody").replaceChildren(...rows);
+  $("#runs-note").textContent = items.length ? `Runs ${offset + 1}–${offset + items.length}${more ? ", and more on the next pages" : ""}.` : "No runs yet.";
+  showPicks();
+  pager("#runs-previous", "#runs-next", "runs", offset, more);
+}
+
+function textTable(header, rows) {
+  const table = element("table", "results");
+  const head = element("tr");
+  for (const name of header) head.append(element("th", "data", name));
+  table.append(element("thead"));
+  table.tHead.append(head);
+  const body = element("tbody");
+  for (const cells of rows) {
+    const row = element("tr");
+    for (const text of cells) cell(row, text);
+    body.append(row);
+  }
+  table.append(body);
+  return table;
+}
+
+function runFacts(run) {
+  const facts = element("dl", "run-facts");
+  describeDefinition(facts, "Agent", agentAndModel(run));
+  describeDefinition(facts, "World", run.world);
+  describeDefinition(facts, "Status", `${run.status}${run.error ? ` · ${run.error}` : ""}`);
+  describeDefinition(facts, "Progress", progressText(run.progress));
+  describeDefinition(facts, "Episodes played", `${run.rooms.length} rooms × ${run.seeds.length} agent seeds (${run.seeds.join(", ")})`);
+  describeDefinition(facts, "Created", `${utc(run.created_at)}${run.ended_at ? ` · ended ${utc(run.ended_at)}` : ""}`);
+  describeDefinition(facts, "Code", run.code_version);
+  if (run.examples_sha256) describeDefinition(facts, "Examples (SHA-256)", run.examples_sha256);
+  const settings = element("details");
+  settings.append(element("summary", "", "Agent and episode settings"),
+    element("pre", "data", JSON.stringify({ agent: run.agent_config, episode: run.episode }, null, 2)));
+  const shown = element("dd");
+  shown.append(settings);
+  facts.append(element("dt", "", "Settings"), shown);
+  const episodes = element("a", "", "This run's episodes");
+  episodes.href = `#/episodes?${new URLSearchParams({ run: run.id })}`;
+  const link = element("dd");
+  link.append(episodes);
+  facts.append(element("dt", "", "Review"), link);
+  return facts;
+}
+
+function chartFigure(chart) {
+  if (!ourUrl(String(chart.url || ""))) return element("p", "note", "This chart's address is not this server's.");
+  const figure = element("figure", "chart");
+  const image = element("img");
+  image.src = chart.url;
+  image.alt = chart.title;
+  figure.append(image);
+  return figure;
+}
+
+// One run, or two side by side: a grid of one column per run, whose rows are the same table (or chart) for each.
+async function showRuns(ids) {
+  show("#run");
+  $("#run-title").textContent = ids.length === 1 ? `Run ${ids[0]}` : `Runs ${ids.join(" and ")}, side by side`;
+  $("#run-note").textContent = "Loading…";
+  for (const part of ["#run-summary", "#run-columns"]) $(part).replaceChildren();
+  const results = await Promise.all(ids.map((id) => api(`/api/review/runs/${encodeURIComponent(id)}`)));
+  const failed = results.find((result) => !result.ok);
+  if (failed) {
+    $("#run-note").textContent = failed.error;
+    return;
+  }
+  const shown = results.map((result) => result.data);
+  const open = shown.filter((run) => run.status === "queued" || run.status === "running");
+  $("#run-note").textContent = open.length ? "A run is still being played: reload for its latest figures." : "";
+  $("#run-summary").replaceChildren(textTable(shown[0].summary.header, shown.flatMap((run) => run.summary.rows)));
+
+  const grid = $("#run-columns");
+  grid.classList.toggle("two", shown.length === 2);
+  const row = (title, part) => {
+    if (title) grid.append(element("h3", "across", title));
+    for (const run of shown) {
+      const box = element("div", "run-cell");
+      box.dataset.run = run.id;
+      box.append(...part(run));
+      grid.append(box);
+    }
+  };
+  row("", (run) => [element("h3", "data", `Run ${run.id}`), runFacts(run)]);
+  const titles = [...new Set(shown.flatMap((run) => run.tables.map((table) => table.title)))];
+  for (const title of titles) {
+    row(title, (run) => {
+      const table = run.tables.find((mine) => mine.title === title);
+      if (!table) return [element("p", "note", "No episodes for this table.")];
+      const scroll = element("div", "scroll");
+      scroll.append(textTable(table.header, table.rows));
+      return [scroll];
+    });
+  }
+  if (!titles.length) row("", () => [element("p", "note", "No finished episodes yet: no tables.")]);
+  const charts = [...new Set(shown.flatMap((run) => run.charts.map((chart) => chart.title)))];
+  for (const title of charts) {
+    row(`Chart: ${title}`, (run) => {
+      const chart = run.charts.find((mine) => mine.title === title);
+      return [chart ? chartFigure(chart) : element("p", "note", "No episodes for this chart.")];
+    });
+  }
+}
+
 // -- routing ------------------------------------------------------------------------------------
 
 async function route() {
@@ -446,8 +636,11 @@ async function route() {
   await loadFeatures();
   const path = location.hash.slice(1).split("?")[0];
   const episode = path.match(/^\/episodes\/(.+)$/);
+  const runs = path.match(/^\/runs\/([^/]+)(?:\/([^/]+))?$/);
   if (episode) await showEpisode(decodeURIComponent(episode[1]));
   else if (path === "/volunteers") await showVolunteers();
+  else if (path === "/runs") await showRunList();
+  else if (runs) await showRuns(runs.slice(1).filter(Boolean).map(decodeURIComponent));
   else await showEpisodes();
 }
 

@@ -42,10 +42,9 @@ def test_a_researcher_lists_runs_and_reads_each_one_s_tables_and_charts(client: 
     assert client.get("/api/review/runs", params={"limit": 1}).json()["more"]
 
     review = client.get(f"/api/review/runs/{household}").json()
-    assert review["summary"]["rows"] == [
-        [household, "expert-asker", "alfworld/standard/id", "2", "2/2", "100.0 ± 0.0%", "1.00"]
-        + review["summary"]["rows"][0][7:]
-    ]
+    (summary,) = review["summary"]["rows"]
+    assert summary[:7] == [household, "expert-asker", "alfworld/standard/id", "2", "2/2", "100.0 ± 0.0%", "1.00"]
+    assert len(summary) == len(review["summary"]["header"]) and review["summary"]["header"][4] == "success"
     assert review["rooms"] == [3, 5] and review["agent_config"]["name"] == "expert-asker"
     success, efficiency = review["tables"]
     assert success["title"].endswith("(Table 1)") and efficiency["title"].endswith("(Table 2)")

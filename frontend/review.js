@@ -45,6 +45,8 @@ async function api(path, method = "GET", body = undefined) {
   return { ok: response.ok, status: response.status, data, error: response.ok ? "" : describeFailure(data, response) };
 }
 
+function utc(stamp) { return stamp ? stamp.replace("T", " ").slice(0, 19) : ""; }
+
 function setMessage(text) { $("#message").textContent = text || ""; }
 
 function show(section) {
@@ -180,7 +182,7 @@ async function showEpisodes() {
     const first = element("td");
     first.append(link);
     row.append(first);
-    cell(row, item.created_at.replace("T", " ").slice(0, 19));
+    cell(row, utc(item.created_at));
     for (const value of [item.env, item.variant, item.split, item.agent, item.answerer]) cell(row, value ?? "");
     cell(row, item.outcome ?? item.status, `outcome ${item.outcome || item.status}`);
     for (const value of [item.total_reward, item.turns, item.questions]) cell(row, value, "number");
@@ -289,11 +291,12 @@ function promptToggle(episodeId, index) {
   return details;
 }
 
-// The open world's photos (its observations are pictures): the server lists them by turn.
+// An address on this server (an address that starts with two slashes, or a slash and a backslash, names another).
 function ourUrl(url) {
   return url.startsWith("/") && !url.startsWith("//") && !url.startsWith("/\\");
 }
 
+// The open world's photos (its observations are pictures): the server lists them by turn.
 function photo(entry) {
   const url = String(entry.url || "");
   if (!ourUrl(url)) return null; // only this server's files
@@ -442,8 +445,6 @@ async function showVolunteers(note = "") {
 }
 
 // -- runs ---------------------------------------------------------------------------------------
-
-function utc(stamp) { return stamp ? stamp.replace("T", " ").slice(0, 19) : ""; }
 
 function agentAndModel(run) { return run.model ? `${run.agent} / ${run.model}` : run.agent; }
 

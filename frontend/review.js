@@ -592,15 +592,14 @@ async function showRuns(ids) {
   $("#run-note").textContent = open.length ? "A run is still being played: reload for its latest figures." : "";
   $("#run-summary").replaceChildren(textTable(shown[0].summary.header, shown.flatMap((run) => run.summary.rows)));
 
-  const grid = $("#run-columns");
-  grid.classList.toggle("two", shown.length === 2);
+  const cells = [];
   const row = (title, part) => {
-    if (title) grid.append(element("h3", "across", title));
+    if (title) cells.push(element("h3", "across", title));
     for (const run of shown) {
       const box = element("div", "run-cell");
       box.dataset.run = run.id;
       box.append(...part(run));
-      grid.append(box);
+      cells.push(box);
     }
   };
   row("", (run) => [element("h3", "data", `Run ${run.id}`), runFacts(run)]);
@@ -622,6 +621,9 @@ async function showRuns(ids) {
       return [chart ? chartFigure(chart) : element("p", "note", "No episodes for this chart.")];
     });
   }
+  const grid = $("#run-columns");
+  grid.classList.toggle("two", shown.length === 2);
+  grid.replaceChildren(...cells); // after the fetches: of two quick navigations, the later one's runs stay
 }
 
 // -- routing ------------------------------------------------------------------------------------

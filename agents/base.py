@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Generator, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 
@@ -33,6 +34,26 @@ class CommandChooser(Agent, Protocol):
     chooses_among_commands: bool
 
     def act(self, observation: str, admissible_commands: Sequence[str] | None = None) -> str: ...
+
+
+@dataclass(frozen=True)
+class Photo:
+    """A photo that came with an observation (in the open world, a volunteer's, of what they see)."""
+
+    media_type: str
+    data: bytes
+
+
+@runtime_checkable
+class PhotoViewer(Agent, Protocol):
+    """An agent whose ``act`` also takes the photos that came with the observation; the rollout passes them
+    when it ``sees_photos`` (an LLM agent with ``vision`` or a ``captioner``)."""
+
+    sees_photos: bool
+
+    def act(
+        self, observation: str, admissible_commands: Sequence[str] | None = None, photos: Sequence[Photo] = ()
+    ) -> str: ...
 
 
 AgentFactory = Callable[..., Agent]

@@ -14,6 +14,9 @@ when the client is built and is never stored on the client's public state, logge
 from __future__ import annotations
 
 import asyncio
+import base64
+import binascii
+import hashlib
 import json
 import math
 import os
@@ -25,6 +28,8 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, TypeVar
 
 import openai
+
+from askloop.agents.endpoint import Endpoint
 
 T = TypeVar("T")
 
@@ -41,7 +46,11 @@ NO_KEY = "no-key"  # what local servers (vLLM, llama.cpp, Ollama) receive when n
 
 
 class LLMCallError(RuntimeError):
-    """The endpoint failed for good: a non-retryable error, or retries ran out."""
+    """The endpoint failed for good: a non-retryable error, or retries ran out; ``record`` is the failed call."""
+
+    def __init__(self, message: str, record: CallRecord | None = None) -> None:
+        super().__init__(message)
+        self.record = record
 
 
 class LLMRefusedError(LLMCallError):
@@ -52,39 +61,20 @@ class LikelihoodUnsupportedError(LLMCallError):
     """The endpoint does not return prompt log-probabilities, so likelihood scoring cannot run."""
 
 
-@dataclass(frozen=True)
-class Endpoint:
-    """Where and how to call a model. Holds the *name* of the key's environment variable, never the key.
-
-    ``concurrency`` caps the requests in flight to this ``base_url`` from the whole process; the
-    first client built for a base URL sets it.
-    """
-
-    base_url: str
-    model: str
-    api_key_env: str | None = None
-    timeout: float = 60.0
-    max_retries: int = 4
-    backoff: float = 0.5
-    concurrency: int = 8
-
-    def config(self) -> dict[str, Any]:
-        return asdict(self)
-
-
 @dataclass
 class CallRecord:
     """What one model call sent and got back, to be stored with the turn it produced."""
 
     kind: str  # "chat" or "completions"
     request: dict[str, Any]  # everything sent except the prompt: model, temperature, seed, stop, ...
-    prompt: list[dict[str, str]] | list[str]  # chat messages, or completion prompts
+    prompt: list[dict[str, Any]] | list[str]  # chat messages (a photo by its stand-in), or completion prompts
     reply: str = ""
     tokens_in: int | None = None
     tokens_out: int | None = None
     latency_s: float = 0.0
     retries: int = 0
-    errors: list[str] = field(default_factory=list)  # the retried failures, in order
+    errors: list[str] = field(default_factory=list)  # the failures, in order (the last one too, if it failed)
+    role: str = "agent"  # whose call: the agent's own, its captioner's, or the LLM human model's ("answerer")
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -147,15 +137,20 @@ class LLMClient:
 
     async def chat(
         self,
-        messages: list[dict[str, str]],
+        messages: list[dict[str, Any]],
         *,
         temperature: float = 0.0,
         seed: int | None = None,
         stop: Sequence[str] | None = None,
         max_tokens: int | None = None,
+        role: str = "agent",
     ) -> CallRecord:
-        """One chat completion; the record's ``reply`` is the first choice's text ("" when there is none)."""
-        return await self._on_loop(self._chat(messages, temperature, seed, stop, max_tokens))
+        """One chat completion; the record's ``reply`` is the first choice's text ("" when there is none).
+
+        A message's ``content`` is text, or a list of parts (``{"type": "text", ...}``, ``{"type": "image_url",
+        "image_url": {"url": "data:image/png;base64,..."}}``); the record keeps each image by its ``stand_in``.
+        """
+        return await self._on_loop(self._chat(messages, temperature, seed, stop, max_tokens, role))
 
     async def prompt_logprobs(self, prompts: list[str]) -> tuple[list[list[tuple[int, float]]], CallRecord]:
         """For each prompt, its tokens' (text offset, log-probability), as the endpoint echoes them back."""
@@ -165,14 +160,15 @@ class LLMClient:
 
     def chat_sync(
         self,
-        messages: list[dict[str, str]],
+        messages: list[dict[str, Any]],
         *,
         temperature: float = 0.0,
         seed: int | None = None,
         stop: Sequence[str] | None = None,
         max_tokens: int | None = None,
+        role: str = "agent",
     ) -> CallRecord:
-        return self.run(self._chat(messages, temperature, seed, stop, max_tokens))
+        return self.run(self._chat(messages, temperature, seed, stop, max_tokens, role))
 
     def prompt_logprobs_sync(self, prompts: list[str]) -> tuple[list[list[tuple[int, float]]], CallRecord]:
         return self.run(self._prompt_logprobs(prompts))
@@ -194,11 +190,12 @@ class LLMClient:
 
     async def _chat(
         self,
-        messages: list[dict[str, str]],
+        messages: list[dict[str, Any]],
         temperature: float,
         seed: int | None,
         stop: Sequence[str] | None,
         max_tokens: int | None,
+        role: str,
     ) -> CallRecord:
         request: dict[str, Any] = {"model": self.endpoint.model, "temperature": temperature}
         if seed is not None:
@@ -207,10 +204,11 @@ class LLMClient:
             request["stop"] = list(stop)
         if max_tokens is not None:
             request["max_tokens"] = max_tokens
-        record = CallRecord(kind="chat", request=request, prompt=[dict(m) for m in messages])
+        sent = [dict(m) for m in messages]
+        record = CallRecord(kind="chat", request=request, prompt=[_recorded(m) for m in sent], role=role)
         response = await self._with_retries(
             record,
-            lambda: self._openai.chat.completions.create(messages=record.prompt, **request),  # type: ignore[arg-type]
+            lambda: self._openai.chat.completions.create(messages=sent, **request),  # type: ignore[arg-type]
         )
         choices = getattr(response, "choices", None) or []
         message = getattr(choices[0], "message", None) if choices else None
@@ -266,12 +264,16 @@ class LLMClient:
                     if attempt == self.endpoint.max_retries:
                         raise LLMCallError(
                             f"{self.endpoint.base_url} failed {attempt + 1} times; last: {_describe(error)}"
-                            f" (before: {'; '.join(record.errors[:-1]) or 'nothing'})"
+                            f" (before: {'; '.join(record.errors[:-1]) or 'nothing'})",
+                            record,
                         ) from None
                     record.retries += 1
                     await asyncio.sleep(self.endpoint.backoff * 2**attempt)
                 except openai.APIStatusError as error:
-                    raise LLMRefusedError(f"{self.endpoint.base_url} refused the request: {_describe(error)}") from None
+                    record.errors.append(_describe(error))
+                    raise LLMRefusedError(
+                        f"{self.endpoint.base_url} refused the request: {_describe(error)}", record
+                    ) from None
             raise AssertionError("unreachable")
         finally:
             record.latency_s = time.perf_counter() - started
@@ -281,6 +283,37 @@ class LLMClient:
         usage = getattr(response, "usage", None)
         record.tokens_in = getattr(usage, "prompt_tokens", None)
         record.tokens_out = getattr(usage, "completion_tokens", None)
+
+
+def image_part(media_type: str, data: bytes) -> dict[str, Any]:
+    """A chat message's image part, in the OpenAI wire format (a ``data:`` URL)."""
+    return {"type": "image_url", "image_url": {"url": f"data:{media_type};base64,{base64.b64encode(data).decode()}"}}
+
+
+def stand_in(url: str) -> str:
+    """What a call's record keeps of an image sent as a ``data:`` URL: its type, size and SHA-256 (the photo itself is
+    stored once, with its observation); any other URL as it is."""
+    head, comma, encoded = url.partition(",")
+    if not (url.startswith("data:") and comma and head.endswith(";base64")):
+        return url
+    try:
+        data = base64.b64decode(encoded, validate=True)
+    except binascii.Error:
+        return f"{head[5:-7]} image (not base64)"
+    return f"{head[5:-7]} image, {len(data)} bytes, sha256 {hashlib.sha256(data).hexdigest()}"
+
+
+def _recorded(message: dict[str, Any]) -> dict[str, Any]:
+    content = message.get("content")
+    if not isinstance(content, list):
+        return message
+    parts = [
+        {"type": "image_url", "image_url": {"url": stand_in(part["image_url"]["url"])}}
+        if part.get("type") == "image_url"
+        else dict(part)
+        for part in content
+    ]
+    return {**message, "content": parts}
 
 
 def _describe(error: Exception) -> str:

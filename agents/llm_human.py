@@ -38,13 +38,6 @@ class LLMHumanModel:
     def __init__(
         self,
         *,
-        base_url: str,
-        model: str,
-        api_key_env: str | None = None,
-        timeout: float = 60.0,
-        max_retries: int = 4,
-        backoff: float = 0.5,
-        concurrency: int = 8,
         variant: str = "standard",
         k: int | None = None,
         examples: str | None = None,
@@ -52,19 +45,12 @@ class LLMHumanModel:
         seed: int | None = None,
         max_tokens: int = 120,
         client: LLMClient | None = None,
+        **endpoint: Any,
     ) -> None:
+        """``endpoint``: the ``Endpoint``'s options (``base_url``, ``model``, ``api_key_env``, ``timeout``, ...)."""
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
-        endpoint = Endpoint(
-            base_url=base_url,
-            model=model,
-            api_key_env=api_key_env,
-            timeout=timeout,
-            max_retries=max_retries,
-            backoff=backoff,
-            concurrency=concurrency,
-        )
-        self.client = client or LLMClient.shared(endpoint)
+        self.client = client or LLMClient.shared(Endpoint.from_options(endpoint))
         self.variant = variant
         # Multiround asks the standard questions (the paper uses the same examples for both).
         file_variant = "ambiguous" if variant == "ambiguous" else "standard"
@@ -115,7 +101,11 @@ class HumanConversation:
         asked = self._asked(question, facts)
         messages = [*self.model.prefix, *self.history, {"role": "user", "content": asked}]
         call = self.model.client.chat_sync(
-            messages, temperature=self.model.temperature, seed=self.model.seed, max_tokens=self.model.max_tokens
+            messages,
+            temperature=self.model.temperature,
+            seed=self.model.seed,
+            max_tokens=self.model.max_tokens,
+            role="answerer",
         )
         self.last_call = call
         answer = call.reply.strip() or "I don't know."

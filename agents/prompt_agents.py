@@ -24,6 +24,12 @@ world answers it as any bad command.
 With ``scoring="likelihood"`` an action is chosen as the paper's equation 1 does: among the
 admissible commands, the one whose tokens the model rates most likely after the prompt (through
 the completions API's echoed log-probabilities); thoughts and questions are still generated.
+
+In the open world an observation may come with photos. With ``vision=True`` the agent's own
+endpoint sees them: the user message becomes a list of parts, each photo an image part right
+after the observation it came with. With ``captioner={...}`` (a ``CaptionerSpec``) a caption
+endpoint describes each photo first, and the caption joins the observation's text:
+``<observation> [Photo: <caption>]``. Without either, photos are not looked at.
 """
 
 from __future__ import annotations
@@ -32,13 +38,15 @@ import re
 from collections.abc import Sequence
 from typing import Any
 
-from askloop.agents.base import register
-from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient, continuation_logprob
+from askloop.agents.base import Photo, register
+from askloop.agents.captioner import Captioner
+from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient, continuation_logprob, image_part
 from askloop.agents.prompt_examples import AGENT_FORMAT, Examples, load_examples, packaged_name
 from askloop.sim.core import classify
 from askloop.sim.household.world import VARIANTS
 
-ENVS = ("alfworld", "arm")
+ENVS = ("alfworld", "arm", "open")
+WITHOUT_COMMANDS = ("arm", "open")  # worlds with no admissible commands to rank
 SCORINGS = ("generate", "likelihood")
 PROMPT_END = "\n>"
 _LABEL = re.compile(r"^(?:>\s*|act(?:ion)?\s*\d*\s*:\s*)+", re.IGNORECASE)
@@ -56,6 +64,12 @@ def parse_turn(reply: str) -> str:
     return reply
 
 
+def with_captions(observation: str, captions: Sequence[str | None]) -> str:
+    """The observation's text with its photos' captions: ``<observation> [Photo: <caption>]`` each."""
+    described = (caption or "the photo could not be described" for caption in captions)
+    return " ".join([observation, *(f"[Photo: {caption}]" for caption in described)])
+
+
 def transcript(first_observation: str, steps: Sequence[Sequence[str]]) -> str:
     lines = [first_observation]
     for turn, observation in steps:
@@ -71,13 +85,6 @@ class PromptAgent:
     def __init__(
         self,
         *,
-        base_url: str,
-        model: str,
-        api_key_env: str | None = None,
-        timeout: float = 60.0,
-        max_retries: int = 4,
-        backoff: float = 0.5,
-        concurrency: int = 8,
         env: str = "alfworld",
         variant: str = "standard",
         k: int | None = None,
@@ -88,26 +95,28 @@ class PromptAgent:
         max_tokens: int = 150,
         max_steps: int = 50,
         scoring: str = "generate",
+        vision: bool = False,
+        captioner: dict[str, Any] | None = None,
         client: LLMClient | None = None,
+        **endpoint: Any,
     ) -> None:
+        """``endpoint``: the ``Endpoint``'s options (``base_url``, ``model``, ``api_key_env``, ``timeout``, ...)."""
         if env not in ENVS:
             raise ValueError(f"unknown env {env!r}; expected one of {', '.join(ENVS)}")
-        if variant not in VARIANTS or (env == "arm" and variant != "standard"):
+        if variant not in VARIANTS or (env != "alfworld" and variant != "standard"):
             raise ValueError(f"unknown variant {variant!r} for {env}")
         if scoring not in SCORINGS:
             raise ValueError(f"unknown scoring {scoring!r}; expected one of {', '.join(SCORINGS)}")
-        if scoring == "likelihood" and env == "arm":
-            raise ValueError("likelihood scoring ranks admissible commands, and the arm world has none")
-        endpoint = Endpoint(
-            base_url=base_url,
-            model=model,
-            api_key_env=api_key_env,
-            timeout=timeout,
-            max_retries=max_retries,
-            backoff=backoff,
-            concurrency=concurrency,
-        )
-        self.client = client or LLMClient.shared(endpoint)
+        if scoring == "likelihood" and env in WITHOUT_COMMANDS:
+            raise ValueError(f"likelihood scoring ranks admissible commands, and the {env} world has none")
+        if vision and captioner is not None:
+            raise ValueError("give vision (the agent's endpoint sees the photos) or a captioner, not both")
+        if (vision or captioner is not None) and env != "open":
+            raise ValueError("photos come with observations in the open world only (env open)")
+        self.client = client or LLMClient.shared(Endpoint.from_options(endpoint))
+        self.captioner = Captioner(captioner) if captioner is not None else None
+        self.vision = vision
+        self.sees_photos = vision or self.captioner is not None
         self.env, self.variant, self.scoring = env, variant, scoring
         self.chooses_among_commands = scoring == "likelihood"
         self.temperature, self.seed, self.stop, self.max_tokens = temperature, seed, tuple(stop), max_tokens
@@ -119,6 +128,8 @@ class PromptAgent:
         self.preamble = self._preamble(self.examples.take(self.k))
         self.first_observation = ""
         self.steps: list[list[str]] = []
+        self.photos: dict[int, list[Photo]] = {}
+        """With ``vision``: the photos seen so far, by observation (0: the first, n: the reply to the n-th turn)."""
         self.pending: str | None = None
         self.last_calls: list[CallRecord] = []
         self.last_reply = ""
@@ -139,44 +150,82 @@ class PromptAgent:
             "max_tokens": self.max_tokens,
             "max_steps": self.max_steps,
             "scoring": self.scoring,
+            "vision": self.vision,
+            "captioner": self.captioner.config() if self.captioner is not None else None,
         }
 
     @property
     def last_call(self) -> CallRecord | None:
         """The call that generated the last turn (its prompt, reply, tokens, latency and retries)."""
-        return self.last_calls[0] if self.last_calls else None
+        return next((call for call in self.last_calls if call.role == "agent"), None)
 
     def reset(self, observation: str) -> None:
-        self.first_observation, self.steps, self.pending = observation, [], None
+        self.first_observation, self.steps, self.photos, self.pending = observation, [], {}, None
         self.last_calls, self.last_reply = [], ""
 
-    def act(self, observation: str, admissible_commands: Sequence[str] | None = None) -> str:
-        return self.client.run(self.act_async(observation, admissible_commands))
+    def act(
+        self, observation: str, admissible_commands: Sequence[str] | None = None, photos: Sequence[Photo] = ()
+    ) -> str:
+        return self.client.run(self.act_async(observation, admissible_commands, photos))
 
-    async def act_async(self, observation: str, admissible_commands: Sequence[str] | None = None) -> str:
+    async def act_async(
+        self, observation: str, admissible_commands: Sequence[str] | None = None, photos: Sequence[Photo] = ()
+    ) -> str:
         """``act`` for async callers: the same turn, awaiting the client instead of blocking."""
+        calls: list[CallRecord] = []
+        seen = dict(self.photos)
+        if photos and self.captioner is not None:
+            captions = []
+            for photo in photos:
+                caption, call = await self.captioner.caption(photo)
+                captions.append(caption)
+                calls.append(call)
+            observation = with_captions(observation, captions)
+        first = observation if self.pending is None else self.first_observation
         steps = self.steps if self.pending is None else [*self.steps, [self.pending, observation]]
-        user = self.user_prompt(steps)
-        calls = [
-            await self.client.chat(
-                [{"role": "system", "content": self.examples.data["instruction"]}, {"role": "user", "content": user}],
-                temperature=self.temperature,
-                seed=self.seed,
-                stop=self.stop,
-                max_tokens=self.max_tokens,
-            )
-        ]
-        turn = parse_turn(calls[0].reply)
+        if photos and self.vision:
+            seen[len(steps)] = list(photos)
+        user = self.user_prompt(steps, first)
+        chat = await self.client.chat(
+            [
+                {"role": "system", "content": self.examples.data["instruction"]},
+                {"role": "user", "content": self._with_photos(first, steps, seen) if seen else user},
+            ],
+            temperature=self.temperature,
+            seed=self.seed,
+            stop=self.stop,
+            max_tokens=self.max_tokens,
+        )
+        calls.append(chat)
+        turn = parse_turn(chat.reply)
         if self.scoring == "likelihood" and classify(turn)[0] == "act":
             turn = await self._most_likely(user, admissible_commands, calls)
         # Only a turn that was produced moves the episode on; a failed call can be retried with the same observation.
-        self.steps, self.pending, self.last_calls, self.last_reply = steps, turn, calls, calls[0].reply
+        self.first_observation, self.steps, self.photos, self.pending = first, steps, seen, turn
+        self.last_calls, self.last_reply = calls, chat.reply
         return turn
 
-    def user_prompt(self, steps: Sequence[Sequence[str]] | None = None) -> str:
+    def user_prompt(self, steps: Sequence[Sequence[str]] | None = None, first_observation: str | None = None) -> str:
         """The user message: the examples, then this episode so far, ending where the next turn goes."""
-        episode = transcript(self.first_observation, self.steps if steps is None else steps)
+        first = self.first_observation if first_observation is None else first_observation
+        episode = transcript(first, self.steps if steps is None else steps)
         return f"{self.preamble}Here is the task.\n{episode}{PROMPT_END}"
+
+    def _with_photos(
+        self, first: str, steps: Sequence[Sequence[str]], photos: dict[int, list[Photo]]
+    ) -> list[dict[str, Any]]:
+        """The user message as parts: ``user_prompt``'s text, each observation's photos right after it."""
+        pieces = [first, *(f"> {turn}\n{observation}" for turn, observation in steps)]
+        parts: list[dict[str, Any]] = []
+        text = f"{self.preamble}Here is the task.\n"
+        for number, piece in enumerate(pieces):
+            text += piece if number == 0 else f"\n{piece}"
+            if number in photos:
+                parts.append({"type": "text", "text": text})
+                parts += [image_part(photo.media_type, photo.data) for photo in photos[number]]
+                text = ""
+        parts.append({"type": "text", "text": text + PROMPT_END})
+        return parts
 
     async def _most_likely(self, user: str, admissible_commands: Sequence[str] | None, calls: list[CallRecord]) -> str:
         if not admissible_commands:
@@ -197,14 +246,14 @@ class PromptAgent:
         return heading + "\n\n".join(bodies) + "\n\n"
 
 
-@register("aba", worlds=("alfworld", "arm"))
+@register("aba", worlds=ENVS)
 class ABAAgent(PromptAgent):
     """Asking Before Acting: its examples think about what is needed and unknown, then ask."""
 
     name = "aba"
 
 
-@register("react", worlds=("alfworld", "arm"))
+@register("react", worlds=ENVS)
 class ReActAgent(PromptAgent):
     """ReAct: its examples think and act, and never ask."""
 

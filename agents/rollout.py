@@ -1,16 +1,20 @@
 """The one rollout loop: an agent plays an episode to its end.
 
 The episode is anything with a first ``observation`` and ``step(text)`` (``Episode``): a sim env
-(``EnvEpisode``), the backend's stored episodes (``askloop.backend.cli``), or a REST client.
+(``EnvEpisode``), the backend's stored episodes (``askloop.backend.cli``), or a REST client
+(``askloop.agents.rest_episode``). An episode whose observations come with photos (the open world)
+``ShowsPhotos``: the loop asks it for the photos of the observation an agent that ``sees_photos``
+is about to act on, and passes their bytes to ``act``; the episode fetches them from wherever it
+keeps them (over REST, from the step result's ``photo`` URL).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
-from askloop.agents.base import Agent, CommandChooser
+from askloop.agents.base import Agent, CommandChooser, Photo, PhotoViewer
 from askloop.sim.core import Env
 
 
@@ -46,6 +50,15 @@ class Episode(Protocol):
     def admissible_commands(self) -> list[str]: ...
 
     def step(self, text: str) -> StepLike: ...
+
+
+@runtime_checkable
+class ShowsPhotos(Protocol):
+    """An ``Episode`` whose observations may come with photos."""
+
+    def photos(self, step: StepLike | None) -> list[Photo]:
+        """The photos that came with ``step``'s observation (None: with the first observation)."""
+        ...
 
 
 def _admissible_commands(info: dict[str, Any]) -> list[str]:
@@ -122,6 +135,7 @@ def rollout(agent: Agent, episode: Episode, *, interject: Interjection | None = 
     """
     played = Rollout(episode.observation)
     observation, commands = episode.observation, episode.admissible_commands
+    seen: StepLike | None = None  # the step whose observation the agent acts on next (None: the first)
     agent.reset(observation)
     while True:
         for text, tag in interject() if interject else ():
@@ -130,15 +144,18 @@ def rollout(agent: Agent, episode: Episode, *, interject: Interjection | None = 
             commands = step.admissible_commands
             if step.done:
                 return played
-        text = _next_turn(agent, observation, commands)
+        text = _next_turn(agent, episode, observation, commands, seen)
         step = episode.step(text)
         played.turns.append(Turn(text, step))
-        observation, commands = step.observation, step.admissible_commands
+        observation, commands, seen = step.observation, step.admissible_commands, step
         if step.done:
             return played
 
 
-def _next_turn(agent: Agent, observation: str, commands: list[str]) -> str:
+def _next_turn(agent: Agent, episode: Episode, observation: str, commands: list[str], seen: StepLike | None) -> str:
+    options: dict[str, Any] = {}
     if isinstance(agent, CommandChooser) and agent.chooses_among_commands:
-        return agent.act(observation, commands)
-    return agent.act(observation)
+        options["admissible_commands"] = commands
+    if isinstance(agent, PhotoViewer) and agent.sees_photos and isinstance(episode, ShowsPhotos):
+        options["photos"] = episode.photos(seen)
+    return agent.act(observation, **options)

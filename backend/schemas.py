@@ -31,11 +31,45 @@ MAX_PROMPT_ITEMS = 2_000
 MAX_PROMPT_TEXT = 2_000_000
 
 
+class TextPart(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    type: Literal["text"]
+    text: Annotated[str, Field(max_length=MAX_PROMPT_TEXT)]
+
+
+class ImageURL(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    url: str = Field(
+        max_length=2000,
+        description="The photo's stand-in (type, size and SHA-256; the photo is stored with its observation), "
+        "never the photo's bytes.",
+    )
+
+    @field_validator("url")
+    @classmethod
+    def _no_bytes(cls, url: str) -> str:
+        if url.startswith("data:"):
+            raise ValueError("a photo is recorded by its stand-in (llm_client.stand_in), not as a data: URL")
+        return url
+
+
+class ImagePart(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    type: Literal["image_url"]
+    image_url: ImageURL
+
+
 class ChatMessage(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     role: Annotated[str, Field(min_length=1, max_length=32, pattern="^[a-z_]+$")]
-    content: Annotated[str, Field(max_length=MAX_PROMPT_TEXT)]
+    content: (
+        Annotated[str, Field(max_length=MAX_PROMPT_TEXT)]
+        | Annotated[list[Annotated[TextPart | ImagePart, Field(discriminator="type")]], Field(max_length=64)]
+    ) = Field(description="Text, or parts: text and images (an open world's photos, sent to a vision model).")
 
 
 class LLMCallIn(BaseModel):
@@ -44,6 +78,9 @@ class LLMCallIn(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     kind: Literal["chat", "completions"]
+    role: Literal["agent", "captioner"] = Field(
+        "agent", description="The agent's own call, or its captioner's (a photo's caption, in the open world)."
+    )
     request: dict[str, Any] = Field(description="Everything sent but the prompt: model, temperature, seed, stop...")
     prompt: (
         Annotated[list[ChatMessage], Field(max_length=MAX_PROMPT_ITEMS)]
@@ -185,7 +222,9 @@ class LLMCallPublic(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
     number: int = Field(description="The call's place among the turn's calls, from 0.")
-    role: Literal["agent", "answerer"] = Field(description="The agent's call, or the LLM human model's.")
+    role: Literal["agent", "captioner", "answerer"] = Field(
+        description="The agent's call, its captioner's (a photo's caption), or the LLM human model's."
+    )
     kind: str = Field(description="``chat`` or ``completions`` (likelihood scoring).")
     request: dict[str, Any]
     prompt: list[Any] = Field(description="Exactly what the model was given: chat messages, or completion prompts.")

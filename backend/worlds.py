@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from askloop import sim
+from askloop.agents.endpoint import Endpoint
 from askloop.backend.core.numbers import JsonInt
 from askloop.sim.core import Answerer, World
 from askloop.sim.household.layout import LayoutSpec, TaskType
@@ -30,27 +31,13 @@ SECRET_KEYS = frozenset({"api_key", "apikey", "key", "token", "password", "secre
 """Keys an agent's configuration may not carry: it names the key's environment variable (``api_key_env``) instead."""
 
 
-class AnswererLLM(BaseModel):
-    """The endpoint and sampling of the LLM human model (``"answerer": "llm_model"``); the key by its variable's name.
+class AnswererLLM(Endpoint):
+    """The endpoint (``Endpoint``: the key by its variable's name) and sampling of the LLM human model
+    (``"answerer": "llm_model"``).
 
     Its in-context examples are the shipped ones (the server never reads a file a caller names).
     """
 
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    base_url: str = Field(max_length=2000, pattern=r"^https?://[^\s\x00]+$", description="The OpenAI-compatible API.")
-    model: str = Field(min_length=1, max_length=200, pattern="^[^\x00]*$")
-    api_key_env: str | None = Field(
-        None,
-        max_length=128,
-        pattern="^[A-Za-z_][A-Za-z0-9_]*$",
-        description="The environment variable of the server holding the API key (never the key itself).",
-    )
-    # Bounded so that a step waits minutes at most for an endpoint that never answers.
-    timeout: float = Field(60.0, gt=0, le=120, description="Seconds per request.")
-    max_retries: JsonInt = Field(4, ge=0, le=6)
-    backoff: float = Field(0.5, ge=0, le=10, description="Seconds before the first retry; doubled each time.")
-    concurrency: JsonInt = Field(8, ge=1, le=256)
     k: JsonInt | None = Field(None, ge=0, le=10, description="In-context examples; the paper's by default.")
     temperature: float = Field(0.0, ge=0, le=2)
     seed: JsonInt | None = Field(None, ge=0, le=2**63 - 1)

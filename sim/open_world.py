@@ -63,6 +63,11 @@ class OpenWorld:
         return {"won": False, "admissible_commands": [], "privileged": BRIEFING}
 
 
+def first_observation(task: str, seen: str) -> str:
+    """What an agent reads first in the open world, in the paper's form: the instruction, then what the person sees."""
+    return f"Instruction: {task} Observation: {seen}"
+
+
 def replaying_observations(observations: Iterable[str], then: Observer) -> Observer:
     """An observer that gives the stored ``observations`` in order (the first one at reset), then asks ``then``."""
     stored = iter(observations)

@@ -1,18 +1,6 @@
-"""Numbers in request bodies, read as JSON Schema reads them and no more loosely."""
+"""Numbers in request bodies, read as JSON Schema reads them and no more loosely: ``JsonInt`` (defined with the
+endpoint spec, whose integers are read the same way)."""
 
-from __future__ import annotations
+from askloop.agents.endpoint import JsonInt
 
-from typing import Annotated
-
-from pydantic import BeforeValidator, Strict
-
-
-def _integral(value: object) -> object:
-    # JSON has one kind of number: 7.0 is the integer 7, as the OpenAPI document (JSON Schema) says.
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
-    return value
-
-
-JsonInt = Annotated[int, BeforeValidator(_integral), Strict()]
-"""An integer in a JSON body: ``7`` or ``7.0``; never ``7.5``, ``"7"`` or ``true``."""
+__all__ = ["JsonInt"]

@@ -436,7 +436,9 @@ class EpisodeService:
     ) -> tuple[StepResult | PendingQuestion, dict[str, Any]]:
         assert live.env is not None and live.options is not None
         index = live.env.turns
-        calls: list[tuple[store.Role, CallLike | Mapping[str, Any]]] = [("agent", call) for call in llm_calls]
+        calls: list[tuple[store.Role, CallLike | Mapping[str, Any]]] = [
+            (store.agents_role(call), call) for call in llm_calls
+        ]
         if live.options.answerer in ("model", "llm_model"):
             if live.conversation is not None:
                 live.conversation.last_call = None

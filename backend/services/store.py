@@ -72,10 +72,13 @@ class TurnRow:
 class CallLike(Protocol):
     """A model call as ``askloop.agents.llm_client.CallRecord`` has it (the step body's ``llm_calls`` too)."""
 
+    @property
+    def role(self) -> str: ...
+
     def as_dict(self) -> dict[str, Any]: ...
 
 
-Role = Literal["agent", "answerer"]
+Role = Literal["agent", "captioner", "answerer"]
 CALL_FIELDS = ("kind", "request", "prompt", "reply", "tokens_in", "tokens_out", "latency_s", "retries", "errors")
 
 
@@ -100,15 +103,17 @@ def llm_call_rows(
     return rows
 
 
+def agents_role(call: CallLike | Mapping[str, Any]) -> Role:
+    """The role of a call the agent sent: its own (``agent``) or its captioner's; never the answerer's."""
+    role = call.get("role") if isinstance(call, Mapping) else call.role
+    return "captioner" if role == "captioner" else "agent"
+
+
 def record_llm_calls(
-    session: Session,
-    episode_id: int,
-    index: int,
-    calls: Sequence[CallLike | Mapping[str, Any]],
-    *,
-    role: Role = "agent",
+    session: Session, episode_id: int, index: int, calls: Sequence[CallLike | Mapping[str, Any]]
 ) -> None:
-    """Add model calls behind turn ``index``, after any already recorded for it, to the session's transaction.
+    """Add the agent's model calls behind turn ``index``, after any already recorded for it, to the session's
+    transaction.
 
     The caller commits (a volunteer's question commits the agent's calls with it). A turn taken
     through ``EpisodeService.step(..., llm_calls=...)`` is stored with its calls in one transaction.
@@ -116,7 +121,7 @@ def record_llm_calls(
     recorded = session.scalar(
         select(func.count()).select_from(LLMCall).where(LLMCall.episode_id == episode_id, LLMCall.index == index)
     )
-    rows = llm_call_rows(episode_id, index, [(role, call) for call in calls], first=recorded or 0)
+    rows = llm_call_rows(episode_id, index, [(agents_role(call), call) for call in calls], first=recorded or 0)
     if rows:
         session.execute(insert(cast(Table, LLMCall.__table__)), rows)
 

@@ -173,18 +173,17 @@ class PromptAgent:
     ) -> str:
         """``act`` for async callers: the same turn, awaiting the client instead of blocking."""
         calls: list[CallRecord] = []
-        seen = dict(self.photos)
+        latest = self.first_observation if self.pending is None else observation  # what ``photos`` came with
         if photos and self.captioner is not None:
             captions = []
             for photo in photos:
                 caption, call = await self.captioner.caption(photo)
                 captions.append(caption)
                 calls.append(call)
-            observation = with_captions(observation, captions)
-        first = observation if self.pending is None else self.first_observation
-        steps = self.steps if self.pending is None else [*self.steps, [self.pending, observation]]
-        if photos and self.vision:
-            seen[len(steps)] = list(photos)
+            latest = with_captions(latest, captions)
+        first = latest if self.pending is None else self.first_observation
+        steps = self.steps if self.pending is None else [*self.steps, [self.pending, latest]]
+        seen = {**self.photos, len(steps): list(photos)} if photos and self.vision else self.photos
         user = self.user_prompt(steps, first)
         chat = await self.client.chat(
             [

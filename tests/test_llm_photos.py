@@ -2,7 +2,7 @@
 endpoint, whose captions are stored with the turns; a captioner that fails is recorded and the episode goes on.
 
 A volunteer plays the person over the volunteers' socket; the agent plays over REST (``RestEpisode``), against
-loopback OpenAI-wire servers (``tests/openai_stub.py``)."""
+loopback OpenAI-wire servers (``tests/openai_stub.py``); the stored captions on SQLite and PostgreSQL."""
 
 from __future__ import annotations
 
@@ -143,7 +143,6 @@ def test_a_vision_agent_receives_each_photo_as_an_image_part_after_its_observati
         assert refused.status_code == 422 and "url" in refused.text  # a photo's bytes are never stored twice
 
 
-@SQLITE
 def test_a_caption_endpoint_describes_each_photo_and_the_caption_is_stored_with_the_turn(
     database_url: str, agent_server: ScriptedOpenAI, caption_server: ScriptedOpenAI
 ) -> None:

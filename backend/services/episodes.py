@@ -253,9 +253,10 @@ class EpisodeService:
         *,
         run_id: str | None = None,
         owner_key_id: int | None = None,
+        with_it: Callable[[Session, Episode], None] | None = None,
     ) -> tuple[Episode, dict[str, Any]]:
         """Build the world, store the episode (as one of run ``run_id``'s, owned by the evaluator key ``owner_key_id``
-        if given), and return it with the first step's info.
+        if given, committed with what ``with_it`` writes), and return it with the first step's info.
 
         An open episode's first observation is a volunteer's: it is stored as a pending ``look`` (index -1).
         """
@@ -289,6 +290,7 @@ class EpisodeService:
                 task_type=_task_type(env),
                 run_id=run_id,
             ),
+            with_it=with_it,
         )
         if (looking := _deferring_observer(env)) is not None and looking.take_posed():
             question_store.add_question(

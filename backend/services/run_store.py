@@ -143,9 +143,8 @@ def _held(item_id: int, worker: str) -> Any:
 
 
 def attach_episode(session: Session, item_id: int, worker: str, episode_id: int) -> bool:
-    """Record the episode playing the item; False (nothing written) if the worker no longer holds it."""
+    """Record the episode playing the item, in the caller's transaction; False if the worker no longer holds it."""
     result = session.execute(update(RunItem).where(_held(item_id, worker)).values(episode_id=episode_id))
-    session.commit()
     return bool(result.rowcount)  # type: ignore[attr-defined]
 
 

@@ -23,6 +23,7 @@ from typing import Any
 from sqlalchemy.orm import Session, sessionmaker
 
 from askloop.agents import Agent, calls_behind_last_turn, make_agent, recorded_config, rollout
+from askloop.backend.models import Episode
 from askloop.backend.schemas import StepResult
 from askloop.backend.services import run_store, store
 from askloop.backend.services.episodes import EpisodeService
@@ -167,10 +168,16 @@ class RunWorker:
                 agent = make_agent(run.agent_name, **run.agent_options, **agent_seed(run.agent_name, item.seed))
                 options = episode_options(run.episode, item.room, run.agent_name)
                 options = options.model_copy(update={"agent_config": recorded_config(agent)})
-                episode, info = self.episodes.create(session, options, run_id=run.id, owner_key_id=run.owner_key_id)
+
+                def attach(session: Session, episode: Episode) -> None:
+                    """The episode and its item's link to it are committed together: a kill leaves no orphan."""
+                    if not run_store.attach_episode(session, item.id, self.name, episode.id):
+                        raise ItemStopped
+
+                episode, info = self.episodes.create(
+                    session, options, run_id=run.id, owner_key_id=run.owner_key_id, with_it=attach
+                )
                 episode_id = episode.id
-                if not run_store.attach_episode(session, item.id, self.name, episode.id):
-                    raise ItemStopped
                 played = PlayedEpisode(self.episodes, session, episode.id, episode.observation, info, agent, stopped)
                 rollout(agent, played)
                 run_store.finish_item(session, item.id, self.name, "done")

@@ -135,9 +135,14 @@ def read_llm_calls(session: Session, episode_id: int, index: int) -> list[LLMCal
     return list(session.scalars(query))
 
 
-def add_episode(session: Session, episode: Episode) -> Episode:
-    """Store a new episode and commit; it has its id when this returns."""
+def add_episode(
+    session: Session, episode: Episode, *, with_it: Callable[[Session, Episode], None] | None = None
+) -> Episode:
+    """Store a new episode and commit, in one transaction with what ``with_it`` writes (it sees the episode's id)."""
     session.add(episode)
+    if with_it is not None:
+        session.flush()
+        with_it(session, episode)
     session.commit()
     return episode
 

@@ -18,12 +18,20 @@ commands, won):
   (``native_play``), on the 210 games and on the "quirks" games (objects in two receptacles,
   contents of receptacle objects, "Next to it").
 
-Env: ASKLOOP_ALFWORLD_GAMES (default 210), ASKLOOP_SKIP_ALFWORLD_REF=1 to skip the tests that
-need the real engine (they run setup.sh first, which installs it once and is then a no-op).
+The real engine's transcripts are recorded in ``fixtures/real_engine/`` (it takes it about 15 minutes
+to play them all): every tenth game is played live on each run and must equal its recording, and a game
+the recording lacks is played live.
+
+Env: ASKLOOP_ALFWORLD_GAMES (default 210), ASKLOOP_ALFWORLD_LIVE_EVERY (default 10; 1 plays every game
+live), ASKLOOP_ALFWORLD_RECORD=1 to play every game live and rewrite the recordings,
+ASKLOOP_SKIP_ALFWORLD_REF=1 to skip the tests that need the real engine (they run setup.sh first,
+which installs it once and is then a no-op).
 """
 
 from __future__ import annotations
 
+import gzip
+import hashlib
 import json
 import os
 import random
@@ -45,6 +53,9 @@ N_GAMES = int(os.environ.get("ASKLOOP_ALFWORLD_GAMES", "210"))
 N_GAMES_211 = max(6, N_GAMES // 5)
 N_GAMES_QUIRKS = max(6, N_GAMES // 5)
 WALK_STEPS = 20
+RECORDINGS = HERE / "fixtures" / "real_engine"
+RECORD = os.environ.get("ASKLOOP_ALFWORLD_RECORD") == "1"
+LIVE_EVERY = int(os.environ.get("ASKLOOP_ALFWORLD_LIVE_EVERY", "10"))
 
 
 # --------------------------------------------------------------------------- the real engine
@@ -94,30 +105,64 @@ def make_runs(tmp: Path, n: int, logic: str = "0.4.2", base: int = 5000, quirks:
     return runs
 
 
-def play_real(runs: list[dict]) -> list[dict]:
+def _walk_key(run: dict) -> str:
+    """What the real engine's answer depends on: the game's files and the walk asked of it."""
+    game = Path(run["path"])
+    walk = json.dumps({"seed": run["i"], "steps": WALK_STEPS, "prefix": run["prefix"], "bias": 0.4})
+    parts = [game.read_bytes(), (game.parent / "traj_data.json").read_bytes(), walk.encode()]
+    return hashlib.sha256(b"\0".join(parts)).hexdigest()
+
+
+def _recorded(name: str) -> dict[str, dict]:
+    path = RECORDINGS / f"{name}.json.gz"
+    return json.loads(gzip.decompress(path.read_bytes())) if path.exists() and not RECORD else {}
+
+
+def _transcript(answer: dict) -> dict:
+    """The engine's answer without what differs from one play to the next (its request number, its timings)."""
+    return {key: answer[key] for key in ("initial", "steps", "names")}
+
+
+def play_real(name: str, runs: list[dict]) -> list[dict]:
+    """Each game's transcript from the real engine: played live, or read from the recording the real
+    engine made of it (``fixtures/real_engine/NAME.json.gz``). Every LIVE_EVERY-th game is played live
+    anyway and must equal its recording, so a stale recording fails; a game not in the recording is
+    played live. ASKLOOP_ALFWORLD_RECORD=1 plays them all live and rewrites the recording."""
+    recorded = _recorded(name)
+    keys = [_walk_key(run) for run in runs]
+    live = [k for k, run in enumerate(runs) if keys[k] not in recorded or run["i"] % LIVE_EVERY == 0]
     t0 = time.perf_counter()
     with ReferencePool(2) as pool:
         answers = pool.map(
             lambda ref, run: ref.walk(
                 run["path"], seed=run["i"], steps=WALK_STEPS, prefix=run["prefix"], bias=0.4, names=True
             ),
-            runs,
+            [runs[k] for k in live],
         )
     elapsed = time.perf_counter() - t0
-    for run, ans in zip(runs, answers, strict=True):
-        run["real"] = ans
+    for k, answer in zip(live, answers, strict=True):
+        played = _transcript(answer)
+        stale = keys[k] in recorded and recorded[keys[k]] != played
+        assert not stale, (
+            f"game {runs[k]['i']} of {name} differs from its recording: rerun with ASKLOOP_ALFWORLD_RECORD=1"
+        )
+        recorded[keys[k]] = played
+    for run, key in zip(runs, keys, strict=True):
+        run["real"] = recorded[key]
+    if RECORD:
+        RECORDINGS.mkdir(exist_ok=True)
+        (RECORDINGS / f"{name}.json.gz").write_bytes(gzip.compress(json.dumps(recorded).encode(), mtime=0))
     steps = sum(len(a["steps"]) for a in answers)
     print(
-        f"\nreal alfworld engine: {len(runs)} games, {steps} steps in {elapsed:.1f} s (2 processes); "
-        f"per process: reset {sum(a['reset_s'] for a in answers) / len(answers):.3f} s/game, "
-        f"{steps / sum(a['steps_s'] for a in answers):.1f} steps/s"
+        f"\nreal alfworld engine ({name}): {len(live)} of {len(runs)} games live, {steps} steps in {elapsed:.1f} s"
+        + (f"; per process {steps / sum(a['steps_s'] for a in answers):.1f} steps/s" if answers else "")
     )
     return runs
 
 
 @pytest.fixture(scope="session")
 def real_runs(alfworld_venv, tmp_path_factory):
-    return play_real(make_runs(tmp_path_factory.mktemp("alfworld-games"), N_GAMES))
+    return play_real("standard", make_runs(tmp_path_factory.mktemp("alfworld-games"), N_GAMES))
 
 
 @pytest.fixture(scope="session")
@@ -127,14 +172,14 @@ def real_runs_quirks(alfworld_venv, tmp_path_factory):
     moved between receptacles that share a location (then listed "Next to it"), and numeric
     facts in :init (distances, totalCost) that the real engine and the importer ignore."""
     return play_real(
-        make_runs(tmp_path_factory.mktemp("alfworld-games-quirks"), N_GAMES_QUIRKS, base=7000, quirks=True)
+        "quirks", make_runs(tmp_path_factory.mktemp("alfworld-games-quirks"), N_GAMES_QUIRKS, base=7000, quirks=True)
     )
 
 
 @pytest.fixture(scope="session")
 def real_runs_211(alfworld_venv, tmp_path_factory):
     """The older json_2.1.1 game files' grammar (what the ABA paper's transcripts show)."""
-    return play_real(make_runs(tmp_path_factory.mktemp("alfworld-games-211"), N_GAMES_211, "2.1.1", 9000))
+    return play_real("json_211", make_runs(tmp_path_factory.mktemp("alfworld-games-211"), N_GAMES_211, "2.1.1", 9000))
 
 
 def first_mismatch(run: dict, play) -> str | None:

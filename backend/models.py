@@ -41,6 +41,10 @@ class UTCDateTime(TypeDecorator[datetime]):
     impl = DateTime(timezone=True)
     cache_ok = True
 
+    @property
+    def python_type(self) -> type[datetime]:
+        return datetime
+
     def process_bind_param(self, value: datetime | None, dialect: object) -> datetime | None:
         if value is not None and value.tzinfo is None:
             raise ValueError("timestamps must be timezone-aware")
@@ -83,8 +87,9 @@ class Invitation(Base):
 
 class Episode(Base):
     __tablename__ = "episodes"
-    __table_args__ = tuple(  # the review table: each filter in the default order, newest first (migration 0008)
-        Index(f"ix_episodes_{name}_created_at", name, "created_at") for name in ("env", "agent", "answerer", "outcome")
+    __table_args__ = tuple(  # the review table: each filter and sort in its order, newest first (migrations 0009, 0010)
+        Index(f"ix_episodes_{name}_created_at", name, "created_at")
+        for name in ("env", "agent", "answerer", "outcome", "total_reward", "run_id")
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -113,11 +118,11 @@ class Episode(Base):
     """The household task's ALFWorld type (``pick_and_place_simple``, ...; the first task in Multiround)."""
     status: Mapped[str] = mapped_column(String(16), index=True, default="running")
     outcome: Mapped[str | None] = mapped_column(String(16), nullable=True)
-    total_reward: Mapped[float] = mapped_column(Float, default=0.0, index=True)
+    total_reward: Mapped[float] = mapped_column(Float, default=0.0)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, index=True)
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
     run_id: Mapped[str | None] = mapped_column(
-        ForeignKey("runs.id", ondelete="SET NULL", name="fk_episodes_run_id_runs"), nullable=True, index=True
+        ForeignKey("runs.id", ondelete="SET NULL", name="fk_episodes_run_id_runs"), nullable=True
     )
     """The evaluation run that played this episode, if any."""
 

@@ -26,9 +26,9 @@ from sqlalchemy import Engine, create_engine, insert, select
 from sqlalchemy.orm import Session
 
 from askloop.backend.core.migrate import upgrade_database
-from askloop.backend.models import Episode, Turn
-from askloop.backend.services.episode_filters import SEARCH_TABLE, EpisodeFilters
-from askloop.backend.services.review import Sort, episodes_page
+from askloop.backend.models import Episode, Run, Turn
+from askloop.backend.services.episode_filters import SEARCH_TABLE, EpisodeFilters, apply
+from askloop.backend.services.review import Cursor, Sort, episodes_page, key_columns
 from bench.bench_rest import postgres_database
 from bench.report import Figure
 
@@ -38,6 +38,8 @@ REPEATS = 5
 PAGE = 50
 VOLUNTEERS = [f"v-{n:016x}" for n in range(200)]
 AGENTS = ["expert-asker", "explorer", "aba", "react", "arm-expert"]
+RUNS = [f"run-{n:02d}" for n in range(20)]
+"""Evaluation runs: one episode in ten was played in one of them."""
 RARE = "zanzibar"
 """A word in the dialogue of one episode in a thousand."""
 START = datetime(2026, 1, 1, tzinfo=UTC)
@@ -45,20 +47,28 @@ TARGET = "p95 < 100 ms"
 
 PAGES: list[tuple[str, dict[str, Any], Sort, bool, int]] = [
     ("newest", {}, "created", True, 0),
-    ("page 1,000 (offset 49,950)", {}, "created", True, 49_950),
+    ("page 1,000 (after 49,950)", {}, "created", True, 49_950),
     ("world", {"env": "arm"}, "created", True, 0),
     ("variant", {"variant": "ambiguous"}, "created", True, 0),
     ("split", {"split": "ood"}, "created", True, 0),
     ("agent", {"agent": "react"}, "created", True, 0),
     ("answerer", {"answerer": "volunteer"}, "created", True, 0),
     ("outcome", {"outcome": "won"}, "created", True, 0),
+    ("run", {"run": RUNS[3]}, "created", True, 0),
     ("volunteer", {"volunteer": VOLUNTEERS[7]}, "created", True, 0),
     ("a week", {"date_from": "2026-02-01", "date_to": "2026-02-07"}, "created", True, 0),
     ("a common text", {"text": "drawer"}, "created", True, 0),
     ("a rare text", {"text": RARE}, "created", True, 0),
+    ("a common text, page 200", {"text": "drawer"}, "created", True, 9_950),
     ("four filters, by reward", {"env": "alfworld", "variant": "ambiguous", "outcome": "lost"}, "reward", True, 0),
+    ("by reward, page 1,000", {}, "reward", True, 49_950),
     ("by agent, oldest first, page 20", {}, "agent", False, 950),
+    ("by outcome, the running (no outcome) next", {}, "outcome", True, 94_990),
+    ("a run by world, oldest first", {"run": RUNS[5]}, "world", False, 0),
+    ("agent and outcome, by agent, page 100", {"agent": "aba", "outcome": "won"}, "agent", True, 4_950),
 ]
+"""Label, filters, sort, descending, and how many matching episodes come before the page (its cursor follows
+the last of them)."""
 
 
 def _rows(seed: int = 0) -> Iterator[tuple[dict[str, Any], list[dict[str, Any]]]]:
@@ -81,8 +91,11 @@ def _rows(seed: int = 0) -> Iterator[tuple[dict[str, Any], list[dict[str, Any]]]
         finished = rng.random() < 0.95
         episode = {
             "id": n,
+            "public_id": f"e{n:015d}",
+            "run_id": RUNS[n // 10 % len(RUNS)] if n % 10 == 0 else None,
             "env": config["env"],
             "seed": n,
+            "seed_chosen": True,
             "task": "put some mug on the desk." if not arm else "move the red block into the green bowl.",
             "observation": "You are in the middle of a room.",
             "config": config,
@@ -122,6 +135,24 @@ def _rows(seed: int = 0) -> Iterator[tuple[dict[str, Any], list[dict[str, Any]]]
         yield episode, turns
 
 
+def _runs() -> list[dict[str, Any]]:
+    return [
+        {
+            "id": run,
+            "status": "done",
+            "agent_name": "aba",
+            "agent_config": {},
+            "agent_options": {},
+            "episode": {"env": "alfworld"},
+            "rooms": [],
+            "seeds": [],
+            "code_version": "bench",
+            "created_at": START,
+        }
+        for run in RUNS
+    ]
+
+
 def _fill_sqlite(engine: Engine) -> None:
     """Bulk-load as a migration finds rows already there: the search index is built once, after the turns."""
     trigger = f"{SEARCH_TABLE}_insert"
@@ -133,10 +164,12 @@ def _fill_sqlite(engine: Engine) -> None:
         for episode, its_turns in _rows():
             episodes.append(episode)
             turns.extend(its_turns)
+        connection.execute(insert(Run), _runs())
         connection.execute(insert(Episode), episodes)
         connection.execute(insert(Turn), turns)
         connection.exec_driver_sql(f"INSERT INTO {SEARCH_TABLE}({SEARCH_TABLE}) VALUES ('rebuild')")
         connection.exec_driver_sql(create)
+        connection.exec_driver_sql("ANALYZE")  # the planner's statistics, as PRAGMA optimize keeps them in the server
 
 
 def _quoted(columns: list[str]) -> str:
@@ -146,6 +179,8 @@ def _quoted(columns: list[str]) -> str:
 def _fill_postgres(engine: Engine) -> None:
     episode_columns = list(next(_rows())[0])
     turn_columns = list(next(_rows())[1][0])
+    with engine.begin() as connection:
+        connection.execute(insert(Run), _runs())
     raw = engine.raw_connection()
     try:
         cursor = raw.cursor()
@@ -180,6 +215,16 @@ def _p95(samples: list[float]) -> float:
     return statistics.quantiles(samples, n=20, method="inclusive")[18]
 
 
+def _cursor(session: Session, filters: EpisodeFilters, sort: Sort, descending: bool, depth: int) -> Cursor | None:
+    """The cursor after the ``depth``-th matching episode (none: the first page)."""
+    if not depth:
+        return None
+    columns = key_columns(sort)
+    order = [column.desc() if descending else column.asc() for column in columns]
+    key = session.execute(apply(select(*columns), filters).order_by(*order).offset(depth - 1).limit(1)).one()
+    return Cursor(sort, descending, False, tuple(key))
+
+
 def _measure(url: str, fill: Callable[[Engine], None], name: str) -> list[Figure]:
     upgrade_database(url)
     engine = create_engine(url)
@@ -188,30 +233,23 @@ def _measure(url: str, fill: Callable[[Engine], None], name: str) -> list[Figure
         fill(engine)
         filled = time.perf_counter() - start
         with Session(engine) as session:
-            bare = _timed(lambda: session.execute(select(Episode).order_by(Episode.id.desc()).limit(PAGE)).all())
+            bare = _p95(_timed(lambda: session.execute(select(Episode).order_by(Episode.id.desc()).limit(PAGE)).all()))
             samples: dict[str, list[float]] = {}
-            for label, filters, sort, descending, offset in PAGES:
+            for label, filters, sort, descending, depth in PAGES:
                 chosen = EpisodeFilters.model_validate(filters)
+                cursor = _cursor(session, chosen, sort, descending, depth)
                 samples[label] = _timed(
-                    lambda chosen=chosen, sort=sort, descending=descending, offset=offset: episodes_page(
-                        session, chosen, sort=sort, descending=descending, limit=PAGE, offset=offset
+                    lambda chosen=chosen, sort=sort, descending=descending, cursor=cursor: episodes_page(
+                        session, chosen, sort=sort, descending=descending, limit=PAGE, cursor=cursor
                     )
                 )
     finally:
         engine.dispose()
     everything = [ms for page in samples.values() for ms in page]
-    slowest = max(samples, key=lambda label: _p95(samples[label]))
     return [
         Figure(f"{name}: {EPISODES:,} episodes, {EPISODES * TURNS:,} turns stored in", filled, "s"),
-        Figure(
-            f"{name}: review table page p95 ({len(PAGES)} filters/sorts)",
-            _p95(everything),
-            "ms",
-            "bare indexed SELECT of one page",
-            _p95(bare),
-            TARGET,
-        ),
-        Figure(f"{name}: slowest page p95 ({slowest})", _p95(samples[slowest]), "ms", "bare page", _p95(bare), TARGET),
+        Figure(f"{name}: review table page p95, all {len(PAGES)}", _p95(everything), "ms", "bare page", bare, TARGET),
+        *(Figure(f"{name}: {label}", _p95(page), "ms", "bare page", bare, TARGET) for label, page in samples.items()),
     ]
 
 

@@ -120,9 +120,16 @@ $("#filters").addEventListener("submit", (event) => {
 
 $("#clear-filters").addEventListener("click", () => { location.hash = "#/episodes"; });
 
-function page(offset) {
+// The table pages by cursor: each page names the next and the previous; the hash keeps the cursor
+// and the page's number (shown only: the matching episodes are never counted).
+function turnPage(cursor, number) {
   const params = hashParams();
-  params.set("offset", String(Math.max(0, offset)));
+  params.delete("cursor");
+  params.delete("page");
+  if (cursor) {
+    params.set("cursor", cursor);
+    params.set("page", String(number));
+  }
   location.hash = `#/episodes?${params}`;
 }
 
@@ -154,8 +161,8 @@ async function showEpisodes() {
   fillFilters(params);
   updateExport(params);
   const query = filterParams(params);
-  for (const name of ["sort", "order", "offset"]) if (params.get(name)) query.set(name, params.get(name));
-  query.set("limit", String(PAGE_SIZE));
+  for (const name of ["sort", "order", "cursor"]) if (params.get(name)) query.set(name, params.get(name));
+  query.set("limit", params.get("limit") || String(PAGE_SIZE));
   $("#count").textContent = "Loading…";
   const body = $("#episode-table tbody");
   body.replaceChildren();
@@ -164,7 +171,7 @@ async function showEpisodes() {
     $("#count").textContent = result.error;
     return;
   }
-  const { items, more, offset } = result.data;
+  const { items, next, previous } = result.data;
   const rows = [];
   for (const item of items) {
     const row = element("tr");
@@ -181,12 +188,13 @@ async function showEpisodes() {
     rows.push(row);
   }
   body.replaceChildren(...rows); // after the fetch: of two quick navigations, the later one's rows stay
-  const shown = items.length ? `Episodes ${offset + 1}–${offset + items.length}` : "No episodes";
-  $("#count").textContent = `${shown}${more ? ", and more on the next pages" : ""}.`;
-  $("#previous").disabled = offset === 0;
-  $("#next").disabled = !more;
-  $("#previous").onclick = () => page(offset - PAGE_SIZE);
-  $("#next").onclick = () => page(offset + PAGE_SIZE);
+  const number = previous ? Math.max(2, Number(params.get("page")) || 2) : 1;
+  const shown = items.length ? `Page ${number}: ${items.length} episodes` : "No episodes";
+  $("#count").textContent = `${shown}${next ? ", and more on the next pages" : ""}.`;
+  $("#previous").disabled = !previous;
+  $("#next").disabled = !next;
+  $("#previous").onclick = () => turnPage(number > 2 ? previous : null, number - 1);
+  $("#next").onclick = () => turnPage(next, number + 1);
 }
 
 // -- one episode --------------------------------------------------------------------------------

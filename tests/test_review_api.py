@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import base64
 from datetime import UTC, datetime
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, select, update
+from sqlalchemy.orm import Session
 
 from askloop.agents import make_agent, rollout
 from askloop.backend.core.auth import SESSION_COOKIE
@@ -79,13 +81,85 @@ def test_each_filter_selects_exactly_its_episodes(client: TestClient, stored: di
 
 def test_sorting_and_pages(client: TestClient, stored: dict[str, Any]) -> None:
     by_agent = _ids(client, sort="agent", order="asc", env="alfworld")
-    assert by_agent == [stored["ambiguous"], stored["ood"], stored["standard"]]  # a, a (ties by id, as the order), b
+    assert by_agent == [stored["ood"], stored["ambiguous"], stored["standard"]]  # a, a (ties by time created), b
     first = client.get("/api/review/episodes", params={"limit": 3}).json()
-    second = client.get("/api/review/episodes", params={"limit": 3, "offset": 3}).json()
-    assert (len(first["items"]), first["more"], len(second["items"]), second["more"]) == (3, True, 1, False)
+    second = client.get("/api/review/episodes", params={"limit": 3, "cursor": first["next"]}).json()
+    assert (first["previous"], len(first["items"]), len(second["items"]), second["next"]) == (None, 3, 1, None)
     assert [i["id"] for i in first["items"] + second["items"]] == _ids(client)
+    back = client.get("/api/review/episodes", params={"limit": 3, "cursor": second["previous"]}).json()
+    assert back["items"] == first["items"] and back["previous"] is None and back["next"] == first["next"]
     line = next(i for i in first["items"] if i["id"] == stored["standard"])
     assert (line["variant"], line["split"], line["turns"], line["questions"]) == ("standard", "train", 1, 1)
+
+
+def _walk(client: TestClient, query: dict[str, Any], cursor: str | None, way: str) -> list[list[str]]:
+    """The pages from ``cursor`` on, following each page's ``way`` (``next`` or ``previous``), as lists of ids."""
+    pages = []
+    while True:
+        page = client.get(
+            "/api/review/episodes", params={**query, "limit": 3, **({"cursor": cursor} if cursor else {})}
+        )
+        assert page.status_code == 200, page.text
+        pages.append([item["id"] for item in page.json()["items"]])
+        if (cursor := page.json()[way]) is None:
+            return pages
+
+
+@pytest.mark.parametrize("sort", ["created", "reward", "agent", "outcome", "world"])
+def test_keyset_pages_visit_every_matching_episode_once_in_order_despite_ties(
+    client: TestClient, database_url: str, sort: str
+) -> None:
+    """Eleven episodes made at the same moment, five ways of sorting each with long ties and NULLs: the pages
+    forward, then back from the last, give each matching one once, in the order of one page holding them all."""
+    engine = create_engine(database_url)
+    with Session(engine) as session, session.begin():
+        moment = datetime(2026, 5, 1, tzinfo=UTC)
+        for n in range(11):
+            session.add(
+                Episode(
+                    env="arm" if n % 4 == 0 else "alfworld",
+                    seed=n,
+                    task="put a mug on the desk.",
+                    observation="A room.",
+                    answerer="model",
+                    agent=None if n % 3 == 0 else f"agent-{n % 2}",
+                    outcome=None if n % 5 == 0 else ("won" if n % 2 else "lost"),
+                    total_reward=float(n % 2),
+                    created_at=moment if n < 8 else datetime(2026, 5, 2, tzinfo=UTC),
+                )
+            )
+    engine.dispose()
+    for order in ("asc", "desc"):
+        for filters in ({}, {"env": "alfworld"}):
+            query = {"sort": sort, "order": order, **filters}
+            whole = _ids(client, **query)
+            assert len(whole) == (11 if not filters else 8)
+            forward = _walk(client, query, None, "next")
+            assert [id for page in forward for id in page] == whole, (order, filters)
+            last = client.get("/api/review/episodes", params={**query, "limit": 3}).json()
+            for _ in forward[1:]:
+                last = client.get("/api/review/episodes", params={**query, "limit": 3, "cursor": last["next"]}).json()
+            backward = _walk(client, query, last["previous"], "previous")
+            assert [*backward[::-1], forward[-1]] == forward, (order, filters)
+
+
+def _token(text: str) -> str:
+    return base64.urlsafe_b64encode(text.encode()).decode().rstrip("=")
+
+
+@pytest.mark.parametrize(
+    "cursor",
+    [
+        "not a cursor",
+        _token("null"),
+        _token('["reward",true,false,[1.0,"2026-05-01T00:00:00+00:00",1]]'),  # another order than the newest first
+        _token('["created",true,false,["2026-05-01T00:00:00",1]]'),  # a time without its zone
+        _token('["created",true,false,["2026-05-01T00:00:00+00:00","1"]]'),  # an id that is not a number
+    ],
+)
+def test_a_cursor_the_table_did_not_give_is_refused(client: TestClient, cursor: str) -> None:
+    refused = client.get("/api/review/episodes", params={"cursor": cursor})
+    assert refused.status_code == 422 and "cursor" in refused.json()["detail"]
 
 
 @pytest.mark.parametrize(

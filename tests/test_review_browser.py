@@ -111,6 +111,20 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             assert cookie["httpOnly"] and cookie["sameSite"] == "Strict" and cookie["expires"] > time.time()
             assert page.locator("#episode-table tbody tr").count() == 3
 
+            # Pages by cursor: two to a page (the address may choose the size), the next page, and back.
+            newest = page.locator("#episode-table tbody tr td a").all_inner_texts()
+            page.evaluate("location.hash = '#/episodes?limit=2'")
+            page.wait_for_function("document.querySelectorAll('#episode-table tbody tr').length === 2")
+            assert page.locator("#count").inner_text() == "Page 1: 2 episodes, and more on the next pages."
+            assert page.locator("#previous").is_disabled()
+            page.locator("#next").click()
+            page.wait_for_function("document.getElementById('count').textContent.startsWith('Page 2')")
+            assert page.locator("#episode-table tbody tr td a").all_inner_texts() == newest[2:]
+            assert page.locator("#next").is_disabled()
+            page.locator("#previous").click()
+            page.wait_for_function("document.getElementById('count').textContent.startsWith('Page 1')")
+            assert page.locator("#episode-table tbody tr td a").all_inner_texts() == newest[:2]
+
             # Filter: the world, then text in the dialogue; the export link carries the same filters.
             page.locator("#filters select[name=env]").select_option("alfworld")
             page.locator("#filters input[name=text]").fill("cabinet")

@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 
 def make_engine(url: str) -> Engine:
-    """An engine for ``url``; SQLite gets WAL mode, full fsync on commit and foreign keys."""
+    """An engine for ``url``; SQLite gets WAL mode, full fsync on commit, foreign keys and fresh statistics."""
     if url.startswith("sqlite"):
         # No cap on overflow connections: a turn claiming a question commits on a second connection while its session
         # holds the first, so a capped pool (15) is exhausted by 20 answers at once and every thread waits 30 s for it.
@@ -23,6 +23,12 @@ def make_engine(url: str) -> Engine:
             cursor.execute("PRAGMA synchronous=FULL")
             cursor.execute("PRAGMA foreign_keys=ON")
             cursor.close()
+
+        @event.listens_for(engine, "close")
+        def _sqlite_statistics(connection: Any, _record: Any) -> None:
+            # SQLite's advice for each connection closed: refresh the planner's statistics where they are missing or
+            # stale (the review table needs them to choose between a filter's index and the sort's).
+            connection.execute("PRAGMA optimize")
 
         return engine
     return create_engine(url, pool_size=10, max_overflow=20, pool_recycle=1800)

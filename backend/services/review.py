@@ -1,19 +1,26 @@
 """What the review pages read: a page of the episodes table, and one episode with everything behind its turns.
 
-The table pages by offset on an indexed order (the sort column, then the id) and reads one row
-more than the page to know whether another page follows; it never counts the matching episodes,
-which for a broad filter or a common text over 100,000 episodes would read them all.
+The table pages by key (keyset paging): a page is the episodes just after (or, going back, just
+before) a cursor, the key of the last (first) episode of the page before, in an order an index
+reads directly: the sort column, then the time created, then the id. So a page reads only its own
+rows however deep it is, and one row more than the page tells whether another follows; the table
+never counts the matching episodes, which for a broad filter or a common text would read them all.
 """
 
 from __future__ import annotations
 
+import base64
+import binascii
+import json
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal
 
-from sqlalchemy import Integer, case, func, select
+from pydantic import BaseModel, Field
+from sqlalchemy import ColumnElement, Select, and_, func, select, tuple_
 from sqlalchemy.orm import InstrumentedAttribute, Session
 from sqlalchemy.sql.elements import UnaryExpression
+from sqlalchemy.sql.selectable import Subquery
 
 from askloop.backend.models import Answer, Episode, Question, Turn, Volunteer
 from askloop.backend.services.episode_filters import EpisodeFilters, apply, config_field
@@ -28,15 +35,19 @@ SORT_COLUMNS: dict[str, InstrumentedAttribute[Any]] = {
 }
 
 
-@dataclass(frozen=True)
-class EpisodeRow:
+def key_columns(sort: Sort) -> list[InstrumentedAttribute[Any]]:
+    """The order of the table sorted by ``sort``: the column, then ties by the time created and the id."""
+    tie_break = [Episode.created_at, Episode.id]
+    return tie_break if sort == "created" else [SORT_COLUMNS[sort], *tie_break]
+
+
+class EpisodeRow(BaseModel):
     """One line of the episodes table."""
 
-    id: int
-    public_id: str
+    id: str = Field(description="The episode's id, as the rest of the API names it.")
     created_at: datetime
     env: str
-    variant: str | None
+    variant: str | None = Field(description="The household world's variant, or the arm's task.")
     split: str | None
     task: str
     agent: str | None
@@ -48,11 +59,69 @@ class EpisodeRow:
     questions: int
 
 
+class BadCursor(ValueError):
+    """A cursor this table did not write, or wrote for another order."""
+
+
+@dataclass(frozen=True)
+class Cursor:
+    """Where a page starts: just after an episode's key in the table's order, or (``backward``) just before it."""
+
+    sort: Sort
+    descending: bool
+    backward: bool
+    key: tuple[Any, ...]
+    """The episode's values of ``key_columns(sort)``."""
+
+    def token(self) -> str:
+        """The cursor as an opaque url-safe string."""
+        key = [value.isoformat() if isinstance(value, datetime) else value for value in self.key]
+        text = json.dumps([self.sort, self.descending, self.backward, key], separators=(",", ":"))
+        return base64.urlsafe_b64encode(text.encode()).decode().rstrip("=")
+
+    @classmethod
+    def read(cls, token: str, sort: Sort, descending: bool) -> Cursor:
+        """The cursor ``token`` writes, for the table sorted by ``sort`` in that direction (else ``BadCursor``)."""
+        try:
+            written = json.loads(base64.urlsafe_b64decode(token + "=" * (-len(token) % 4)))
+        except (binascii.Error, UnicodeDecodeError, ValueError) as error:
+            raise BadCursor("the cursor is not one this table gave") from error
+        if not (isinstance(written, list) and len(written) == 4 and isinstance(written[3], list)):
+            raise BadCursor("the cursor is not one this table gave")
+        if written[:2] != [sort, descending] or not isinstance(written[2], bool):
+            raise BadCursor("the cursor belongs to another order of the table: start again from the first page")
+        columns = key_columns(sort)
+        if len(written[3]) != len(columns):
+            raise BadCursor("the cursor is not one this table gave")
+        return cls(sort, descending, written[2], tuple(map(_key_value, columns, written[3])))
+
+
+def _key_value(column: InstrumentedAttribute[Any], value: Any) -> Any:
+    """A cursor's value of ``column``, checked to be of its type."""
+    kind = column.type.python_type
+    if value is None and column.nullable:
+        return None
+    if kind is datetime and isinstance(value, str):
+        try:
+            moment = datetime.fromisoformat(value)
+        except ValueError:
+            moment = None
+        if moment is not None and moment.tzinfo is not None:
+            return moment
+    elif kind is float and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    elif kind in (int, str) and isinstance(value, kind) and not isinstance(value, bool):
+        return value
+    raise BadCursor(f"the cursor's {column.key} is not one this table gave")
+
+
 @dataclass(frozen=True)
 class EpisodesPage:
     rows: list[EpisodeRow]
-    more: bool
-    """Another page follows."""
+    next: Cursor | None
+    """The page after this one, if another follows."""
+    previous: Cursor | None
+    """The page before this one, unless this is the first."""
 
 
 def episodes_page(
@@ -62,50 +131,82 @@ def episodes_page(
     sort: Sort = "created",
     descending: bool = True,
     limit: int,
-    offset: int,
+    cursor: Cursor | None = None,
 ) -> EpisodesPage:
-    """A page of the episodes ``filters`` select, in the order asked (ties by id, in the same direction)."""
-    column = SORT_COLUMNS[sort]
-    order: list[UnaryExpression[Any]] = [
-        column.desc() if descending else column.asc(),
-        Episode.id.desc() if descending else Episode.id.asc(),
-    ]
-    variant = func.coalesce(config_field("variant"), config_field("task"))
-    query = select(
-        Episode.id,
-        Episode.public_id,
-        Episode.created_at,
-        Episode.env,
-        variant.label("variant"),
-        config_field("split").label("split"),
-        Episode.task,
-        Episode.agent,
-        Episode.answerer,
-        Episode.status,
-        Episode.outcome,
-        Episode.total_reward,
-    )
-    # The page's ids first, from the indexes alone; only then its rows (an offset's skipped rows are never read).
-    ids = apply(select(Episode.id), filters).order_by(*order).limit(limit + 1).offset(offset).subquery()
-    found = session.execute(query.join(ids, ids.c.id == Episode.id).order_by(*order)).all()
+    """A page of the episodes ``filters`` select, in the order asked (ties by time created, then id, alike), from ``cursor``."""
+    backward = cursor is not None and cursor.backward
+    columns = key_columns(sort)
+    reading_descending = descending != backward  # a page before the cursor is read in the other direction
+    order = [column.desc() if reading_descending else column.asc() for column in columns]
+    statement = apply(select(Episode.id), filters).order_by(*order)
+    found: list[Any] = []
+    for beyond in _beyond(session, columns, cursor.key, reading_descending) if cursor else [None]:
+        ids = (statement if beyond is None else statement.where(beyond)).limit(limit + 1 - len(found))
+        found += session.execute(_rows(ids.subquery(), order)).all()
+        if len(found) > limit:
+            break
     more, found = len(found) > limit, found[:limit]
-    counts = _turn_counts(session, [row.id for row in found])
-    rows = [
-        EpisodeRow(**row._asdict(), turns=counts.get(row.id, (0, 0))[0], questions=counts.get(row.id, (0, 0))[1])
-        for row in found
-    ]
-    return EpisodesPage(rows=rows, more=more)
-
-
-def _turn_counts(session: Session, episode_ids: list[int]) -> dict[int, tuple[int, int]]:
-    """Turns and questions of each episode."""
-    if not episode_ids:
-        return {}
-    asks = func.sum(case((Turn.kind == "ask", 1), else_=0)).cast(Integer)
-    query = (
-        select(Turn.episode_id, func.count(), asks).where(Turn.episode_id.in_(episode_ids)).group_by(Turn.episode_id)
+    if backward:
+        found.reverse()
+    rows = [EpisodeRow(**{**row._asdict(), "id": row.public_id}) for row in found]
+    keys = [tuple(getattr(row, column.key) for column in columns) for row in found]
+    if not keys:
+        return EpisodesPage(rows, None, None)
+    return EpisodesPage(
+        rows,
+        next=Cursor(sort, descending, False, keys[-1]) if more or backward else None,
+        previous=Cursor(sort, descending, True, keys[0]) if (more if backward else cursor is not None) else None,
     )
-    return {row[0]: (row[1], row[2] or 0) for row in session.execute(query)}
+
+
+def _rows(ids: Subquery, order: list[UnaryExpression[Any]]) -> Select[*tuple[Any, ...]]:
+    """The table's lines of the episodes ``ids`` (a subquery) selects, in ``order``: one statement."""
+    in_episode = Turn.episode_id == Episode.id
+    return (
+        select(
+            Episode.id,
+            Episode.public_id,
+            Episode.created_at,
+            Episode.env,
+            func.coalesce(config_field("variant"), config_field("task")).label("variant"),
+            config_field("split").label("split"),
+            Episode.task,
+            Episode.agent,
+            Episode.answerer,
+            Episode.status,
+            Episode.outcome,
+            Episode.total_reward,
+            select(func.count()).where(in_episode).scalar_subquery().label("turns"),
+            select(func.count()).where(in_episode, Turn.kind == "ask").scalar_subquery().label("questions"),
+        )
+        .join(ids, ids.c.id == Episode.id)
+        .order_by(*order)
+    )
+
+
+def _beyond(
+    session: Session, columns: list[InstrumentedAttribute[Any]], key: tuple[Any, ...], descending: bool
+) -> list[ColumnElement[bool]]:
+    """The episodes after ``key`` in the order of ``columns``, as ranges one index reads in turn.
+
+    A row comparison reads the episodes after the key up to where the first column is NULL; NULLs
+    sort at one end (SQLite's first going up, PostgreSQL's last), which is the second range when
+    they come after the key, or the non-NULL rest when the key is a NULL.
+    """
+    first, *rest = columns
+    if not first.nullable:
+        return [_after(columns, key, descending)]
+    nulls_last = descending == (session.get_bind().dialect.name == "sqlite")
+    if key[0] is None:
+        ties = and_(first.is_(None), _after(rest, key[1:], descending))
+        return [ties] if nulls_last else [ties, first.is_not(None)]
+    return [_after(columns, key, descending), *([first.is_(None)] if nulls_last else [])]
+
+
+def _after(columns: list[InstrumentedAttribute[Any]], key: tuple[Any, ...], descending: bool) -> ColumnElement[bool]:
+    """``columns`` after ``key`` in that direction (a row comparison, which both databases read from an index)."""
+    row = tuple_(*columns)
+    return row < key if descending else row > key
 
 
 @dataclass(frozen=True)

@@ -100,29 +100,14 @@ def sign_out(request: Request) -> Response:
 # -- the episodes table -------------------------------------------------------------------------
 
 
-class EpisodeLine(BaseModel):
-    id: str = Field(description="The episode's id, as the rest of the API names it.")
-    created_at: datetime
-    env: str
-    variant: str | None
-    """The household world's variant, or the arm's task."""
-    split: str | None
-    task: str
-    agent: str | None
-    answerer: str
-    status: str
-    outcome: str | None
-    total_reward: float
-    turns: int
-    questions: int
-
-
 class EpisodeTable(BaseModel):
-    items: list[EpisodeLine]
-    more: bool
-    """Another page follows (the matching episodes are never counted: that would read them all)."""
+    items: list[review.EpisodeRow]
+    next: str | None
+    """The cursor of the page after this one, if another follows (the matching episodes are never counted:
+    that would read them all)."""
+    previous: str | None
+    """The cursor of the page before this one, unless this is the first."""
     limit: int
-    offset: int
 
 
 @router.get("/api/review/episodes", responses=errors(401, 422, 500))
@@ -133,15 +118,25 @@ def episode_table(
     sort: review.Sort = "created",
     order: Literal["asc", "desc"] = "desc",
     limit: Annotated[int, Query(ge=1, le=200)] = 50,
-    offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
+    cursor: Annotated[
+        str | None,
+        Query(
+            max_length=1000, description="Where the page starts: a page's ``next`` or ``previous`` (none: the first)."
+        ),
+    ] = None,
 ) -> EpisodeTable:
-    """A page of the episodes the filters select, sorted (ties by id, in the same direction)."""
-    page = review.episodes_page(session, filters, sort=sort, descending=order == "desc", limit=limit, offset=offset)
+    """A page of the episodes the filters select, sorted (ties by time created, then id, in the same direction)."""
+    descending = order == "desc"
+    try:
+        start = None if cursor is None else review.Cursor.read(cursor, sort, descending)
+    except review.BadCursor as error:
+        raise HTTPException(422, f"cursor: {error}") from error
+    page = review.episodes_page(session, filters, sort=sort, descending=descending, limit=limit, cursor=start)
     return EpisodeTable(
-        items=[EpisodeLine(**{**vars(row), "id": row.public_id}) for row in page.rows],
-        more=page.more,
+        items=page.rows,
+        next=None if page.next is None else page.next.token(),
+        previous=None if page.previous is None else page.previous.token(),
         limit=limit,
-        offset=offset,
     )
 
 

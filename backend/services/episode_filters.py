@@ -30,7 +30,9 @@ from sqlalchemy import (
     table,
 )
 from sqlalchemy.ext.compiler import compiles
+from sqlalchemy.orm import Session
 from sqlalchemy.sql.compiler import SQLCompiler
+from sqlalchemy.sql.visitors import InternalTraversal
 
 from askloop.backend.models import Episode, Turn
 
@@ -102,8 +104,12 @@ def config_field(name: str) -> ColumnElement[str]:
     return _ConfigField(name)
 
 
-def apply(statement: Statement, filters: EpisodeFilters) -> Statement:
-    """``statement`` (selecting from ``episodes``) restricted to the episodes ``filters`` select."""
+def apply(statement: Statement, filters: EpisodeFilters, session: Session | None = None) -> Statement:
+    """``statement`` (selecting from ``episodes``) restricted to the episodes ``filters`` select.
+
+    Given the ``session`` it will run in, a dialogue search on SQLite counts its matches first, so
+    that a page of a rare text is read from its few matches rather than by checking every episode.
+    """
     conditions: list[ColumnElement[bool]] = []
     if filters.variant is not None:
         variant = config_field("task" if filters.variant.startswith("task") else "variant")
@@ -129,7 +135,8 @@ def apply(statement: Statement, filters: EpisodeFilters) -> Statement:
         answered = select(Turn.episode_id).where(Turn.volunteer == filters.volunteer).correlate(None)
         conditions.append(Episode.id.in_(answered))
     if filters.text is not None:
-        conditions.append(_DialogueContains(filters.text))
+        dense = None if session is None else _dense_search(session, filters.text)
+        conditions.append(_DialogueContains(filters.text, dense))
     return statement.where(and_(*conditions)) if conditions else statement
 
 
@@ -138,7 +145,8 @@ def _midnight(day: date) -> datetime:
 
 
 class _ConfigField(ColumnElement[str]):
-    inherit_cache = False
+    inherit_cache = True  # the name is the whole statement it writes: statements with it can be cached
+    _traverse_internals = [("name", InternalTraversal.dp_string)]
     type = String()
 
     def __init__(self, name: str) -> None:
@@ -156,27 +164,55 @@ def _config_field_postgresql(element: _ConfigField, compiler: SQLCompiler, **kw:
 
 
 class _DialogueContains(ColumnElement[bool]):
-    """The episode has a turn whose text or reply contains ``words`` (any case)."""
+    """The episode has a turn whose text or reply contains ``words`` (any case).
+
+    ``dense``: on SQLite, whether the search index has many matches (None: the statement counts them as it runs).
+    """
 
     inherit_cache = False
     type = Boolean()
 
-    def __init__(self, words: str) -> None:
+    def __init__(self, words: str, dense: bool | None) -> None:
         self.words = words
+        self.dense = dense
+
+    def self_group(self, against: Any = None) -> _DialogueContains:
+        # As it is, not as ``... = 1``, which SQLAlchemy writes for a boolean on SQLite and which no index serves.
+        return self
+
+
+def _matching_turns(words: str) -> Select[Any]:
+    """The ids of the turns SQLite's search index finds ``words`` in."""
+    phrase = '"' + words.replace('"', '""') + '"'  # one FTS5 phrase: the words as a substring
+    search = table(SEARCH_TABLE, column("rowid"))
+    return select(search.c.rowid).where(literal_column(SEARCH_TABLE).op("MATCH")(phrase))
+
+
+def _matches_up_to_dense(words: str) -> Select[Any]:
+    """How many turns the search index finds ``words`` in, counted up to ``DENSE_SEARCH``."""
+    return select(func.count()).select_from(_matching_turns(words).limit(DENSE_SEARCH).subquery())
+
+
+def _dense_search(session: Session, words: str) -> bool | None:
+    """Whether ``words`` are common in the dialogues (SQLite only: None elsewhere)."""
+    if session.get_bind().dialect.name != "sqlite":
+        return None
+    return session.execute(_matches_up_to_dense(words)).scalar_one() >= DENSE_SEARCH
 
 
 @compiles(_DialogueContains, "sqlite")
 def _dialogue_sqlite(element: _DialogueContains, compiler: SQLCompiler, **kw: Any) -> str:
     # The FTS5 index finds a rare text's few turns at once, but reads every match of a common one;
     # a common text is found sooner by reading the episodes in the page's order until the page is
-    # full. SQLite's planner cannot weigh the two, so the statement counts the index's matches up
-    # to DENSE_SEARCH first (evaluated once) and takes the way that is fast for that many.
-    phrase = '"' + element.words.replace('"', '""') + '"'  # one FTS5 phrase: the words as a substring
-    search = table(SEARCH_TABLE, column("rowid"))
-    matching = select(search.c.rowid).where(literal_column(SEARCH_TABLE).op("MATCH")(phrase))
-    probe = select(func.count()).select_from(matching.limit(DENSE_SEARCH).subquery()).scalar_subquery()
+    # full. SQLite's planner cannot weigh the two: the matches up to DENSE_SEARCH are counted
+    # first, before the statement (then the planner reads a rare text's episodes from its few
+    # matches), or in it, evaluated once (then every episode is checked against them).
+    matching = _matching_turns(element.words)
     rare = Episode.id.in_(select(Turn.episode_id).where(Turn.id.in_(matching)).correlate(None))
     common = _episode_turn(_said(element.words, Turn.text.like, Turn.reply.like))
+    if element.dense is not None:
+        return compiler.process(common if element.dense else rare, **kw)
+    probe = _matches_up_to_dense(element.words).scalar_subquery()
     return compiler.process(case((probe < DENSE_SEARCH, rare), else_=common), **kw)
 
 

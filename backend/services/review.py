@@ -138,7 +138,7 @@ def episodes_page(
     columns = key_columns(sort)
     reading_descending = descending != backward  # a page before the cursor is read in the other direction
     order = [column.desc() if reading_descending else column.asc() for column in columns]
-    statement = apply(select(Episode.id), filters).order_by(*order)
+    statement = apply(select(Episode.id), filters, session).order_by(*order)
     found: list[Any] = []
     for beyond in _beyond(session, columns, cursor.key, reading_descending) if cursor else [None]:
         ids = (statement if beyond is None else statement.where(beyond)).limit(limit + 1 - len(found))

@@ -1,13 +1,14 @@
 """The review pages' episodes table over 100,000 stored episodes, on SQLite and PostgreSQL.
 
-The rows are made up (worlds, variants, splits, agents, answerers, outcomes, volunteers and dates
-spread as in a study, three turns each, a few rare words in the dialogue) and bulk-inserted
-(``executemany`` on SQLite, ``COPY`` on PostgreSQL) into a database built by the migrations. Each
-page of the table is read as its route reads it (``services.review.episodes_page``: the page, its
-turn counts, the capped count), for each filter and sort in turn; the p95 over all of them is set
-beside a bare indexed ``SELECT`` of one page (newest 50) in the same run. ``ASKLOOP_BENCH_TURNS``
-sets the turns per episode (default 3; 10 is a long run of a million turns).
-"""
+The rows are made up (worlds, variants, splits, agents, answerers, outcomes, runs, volunteers and
+dates spread as in a study, three turns each, a few rare words in the dialogue) and bulk-inserted
+(``executemany`` on SQLite, ``COPY`` on PostgreSQL) into a database built by the migrations, whose
+planner statistics are then gathered (``ANALYZE``). Each page of the table is read from its route
+(``GET /api/review/episodes`` in process: one statement for the page's rows and turn counts, from
+a cursor for a page deeper in), for each filter and sort in turn; each page's p95, and the
+p95 over all of them, is set beside a bare indexed ``SELECT`` of one page (newest 50) in the same
+run. ``ASKLOOP_BENCH_TURNS`` sets the turns per episode (default 3; 10 is a long run of a million
+turns)."""
 
 from __future__ import annotations
 
@@ -22,19 +23,23 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
+from fastapi.testclient import TestClient
 from sqlalchemy import Engine, create_engine, insert, select
 from sqlalchemy.orm import Session
 
+from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
+from askloop.backend.main import create_app
 from askloop.backend.models import Episode, Run, Turn
 from askloop.backend.services.episode_filters import SEARCH_TABLE, EpisodeFilters, apply
-from askloop.backend.services.review import Cursor, Sort, episodes_page, key_columns
+from askloop.backend.services.review import Cursor, Sort, key_columns
 from bench.bench_rest import postgres_database
 from bench.report import Figure
+from tests.auth import RESEARCHER_HEADERS
 
 EPISODES = 100_000
 TURNS = int(os.environ.get("ASKLOOP_BENCH_TURNS", "3"))
-REPEATS = 5
+REPEATS = 20
 PAGE = 50
 VOLUNTEERS = [f"v-{n:016x}" for n in range(200)]
 AGENTS = ["expert-asker", "explorer", "aba", "react", "arm-expert"]
@@ -228,22 +233,24 @@ def _cursor(session: Session, filters: EpisodeFilters, sort: Sort, descending: b
 def _measure(url: str, fill: Callable[[Engine], None], name: str) -> list[Figure]:
     upgrade_database(url)
     engine = create_engine(url)
+    app = create_app(Settings(database_url=url))
     try:
         start = time.perf_counter()
         fill(engine)
         filled = time.perf_counter() - start
-        with Session(engine) as session:
+        with Session(engine) as session, TestClient(app, headers=RESEARCHER_HEADERS) as client:
             bare = _p95(_timed(lambda: session.execute(select(Episode).order_by(Episode.id.desc()).limit(PAGE)).all()))
             samples: dict[str, list[float]] = {}
             for label, filters, sort, descending, depth in PAGES:
-                chosen = EpisodeFilters.model_validate(filters)
-                cursor = _cursor(session, chosen, sort, descending, depth)
+                cursor = _cursor(session, EpisodeFilters.model_validate(filters), sort, descending, depth)
+                query = {**filters, "sort": sort, "order": "desc" if descending else "asc", "limit": PAGE}
+                if cursor is not None:
+                    query["cursor"] = cursor.token()
                 samples[label] = _timed(
-                    lambda chosen=chosen, sort=sort, descending=descending, cursor=cursor: episodes_page(
-                        session, chosen, sort=sort, descending=descending, limit=PAGE, cursor=cursor
-                    )
+                    lambda query=query: client.get("/api/review/episodes", params=query).raise_for_status()
                 )
     finally:
+        app.state.engine.dispose()
         engine.dispose()
     everything = [ms for page in samples.values() for ms in page]
     return [

@@ -147,18 +147,24 @@ def _token(text: str) -> str:
     return base64.urlsafe_b64encode(text.encode()).decode().rstrip("=")
 
 
+MOMENT = '"2026-05-01T00:00:00+00:00"'
+
+
 @pytest.mark.parametrize(
-    "cursor",
+    ("sort", "cursor"),
     [
-        "not a cursor",
-        _token("null"),
-        _token('["reward",true,false,[1.0,"2026-05-01T00:00:00+00:00",1]]'),  # another order than the newest first
-        _token('["created",true,false,["2026-05-01T00:00:00",1]]'),  # a time without its zone
-        _token('["created",true,false,["2026-05-01T00:00:00+00:00","1"]]'),  # an id that is not a number
+        ("created", "not a cursor"),
+        ("created", _token("null")),
+        ("created", _token(f'["reward",true,false,[1.0,{MOMENT},1]]')),  # another order than the one asked
+        ("created", _token('["created",true,false,["2026-05-01T00:00:00",1]]')),  # a time without its zone
+        ("created", _token(f'["created",true,false,[{MOMENT},"1"]]')),  # an id that is not a number
+        ("created", _token(f'["created",true,false,[{MOMENT},1{"0" * 30}]]')),  # nor one a database holds
+        ("agent", _token(f'["agent",true,false,["a\\u0000",{MOMENT},1]]')),  # a NUL in a name
+        ("reward", _token(f'["reward",true,false,[NaN,{MOMENT},1]]')),
     ],
 )
-def test_a_cursor_the_table_did_not_give_is_refused(client: TestClient, cursor: str) -> None:
-    refused = client.get("/api/review/episodes", params={"cursor": cursor})
+def test_a_cursor_the_table_did_not_give_is_refused(client: TestClient, sort: str, cursor: str) -> None:
+    refused = client.get("/api/review/episodes", params={"sort": sort, "cursor": cursor})
     assert refused.status_code == 422 and "cursor" in refused.json()["detail"]
 
 

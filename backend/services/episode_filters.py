@@ -146,7 +146,7 @@ def _midnight(day: date) -> datetime:
 
 class _ConfigField(ColumnElement[str]):
     inherit_cache = True  # the name is the whole statement it writes: statements with it can be cached
-    _traverse_internals = [("name", InternalTraversal.dp_string)]
+    _traverse_internals = [("name", InternalTraversal.dp_string)]  # noqa: RUF012 (SQLAlchemy's own declaration)
     type = String()
 
     def __init__(self, name: str) -> None:

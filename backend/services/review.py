@@ -12,6 +12,7 @@ from __future__ import annotations
 import base64
 import binascii
 import json
+from contextlib import suppress
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal
@@ -33,6 +34,9 @@ SORT_COLUMNS: dict[str, InstrumentedAttribute[Any]] = {
     "outcome": Episode.outcome,
     "world": Episode.env,
 }
+
+FINITE = 1e300
+"""Beyond this a cursor's number is not one the table wrote."""
 
 
 def key_columns(sort: Sort) -> list[InstrumentedAttribute[Any]]:
@@ -97,22 +101,27 @@ class Cursor:
 
 
 def _key_value(column: InstrumentedAttribute[Any], value: Any) -> Any:
-    """A cursor's value of ``column``, checked to be of its type."""
+    """A cursor's value of ``column``, checked to be of its type and one both databases compare."""
     kind = column.type.python_type
     if value is None and column.nullable:
         return None
     if kind is datetime and isinstance(value, str):
-        try:
+        with suppress(ValueError):
             moment = datetime.fromisoformat(value)
-        except ValueError:
-            moment = None
-        if moment is not None and moment.tzinfo is not None:
-            return moment
-    elif kind is float and isinstance(value, int | float) and not isinstance(value, bool):
+            if moment.tzinfo is not None:
+                return moment
+    elif isinstance(value, bool):
+        pass
+    elif kind is float and isinstance(value, int | float) and abs(value) < FINITE:
         return float(value)
-    elif kind in (int, str) and isinstance(value, kind) and not isinstance(value, bool):
+    elif kind in (int, str) and isinstance(value, kind) and _storable(value):
         return value
     raise BadCursor(f"the cursor's {column.key} is not one this table gave")
+
+
+def _storable(value: int | str) -> bool:
+    """Within SQLite's integers, or free of the NUL that PostgreSQL's text refuses."""
+    return abs(value) < 2**63 if isinstance(value, int) else "\x00" not in value
 
 
 @dataclass(frozen=True)

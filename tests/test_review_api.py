@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import base64
+import sqlite3
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -13,6 +15,8 @@ from sqlalchemy.orm import Session
 
 from askloop.agents import make_agent, rollout
 from askloop.backend.core.auth import SESSION_COOKIE
+from askloop.backend.core.db import make_engine
+from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.models import Episode, Turn
 from tests.auth import RESEARCHER_TOKEN
 from tests.rest_episode import RestEpisode
@@ -217,3 +221,19 @@ def test_a_finished_arm_episode_replays_from_the_turn_asked(client: TestClient, 
         assert (viewer["mode"], viewer["jumped_to_turn"]) == ("replay", turn)
         left[turn] = viewer["remaining_s"]
     assert left[0] > left[2] + 1 and left[1] > left[2] + 1  # from the ask or the first move: both moves to play
+
+
+def test_sqlite_gathers_the_planner_s_statistics_as_it_closes_a_connection(tmp_path: Path) -> None:
+    """Without them SQLite cannot tell a filter's index from the sort's (a run's few episodes from half of them)."""
+    url = f"sqlite:///{tmp_path / 'statistics.db'}"
+    upgrade_database(url)
+    engine = make_engine(url)
+    with Session(engine) as session, session.begin():
+        for n in range(20):
+            session.add(Episode(env="alfworld", seed=n, task="t", observation="o", answerer="model", agent=f"a{n % 2}"))
+    with Session(engine) as session:
+        session.execute(select(Episode.id).where(Episode.agent == "a1").order_by(Episode.total_reward)).all()
+    engine.dispose()
+    with sqlite3.connect(tmp_path / "statistics.db") as connection:
+        gathered = dict(connection.execute("SELECT idx, stat FROM sqlite_stat1 WHERE tbl = 'episodes'").fetchall())
+    assert gathered["ix_episodes_agent_created_at"].startswith("20 10")  # 20 rows, 10 for each agent

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import sqlite3
 from collections.abc import Iterator
+from contextlib import suppress
 from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
@@ -27,8 +29,11 @@ def make_engine(url: str) -> Engine:
         @event.listens_for(engine, "close")
         def _sqlite_statistics(connection: Any, _record: Any) -> None:
             # SQLite's advice for each connection closed: refresh the planner's statistics where they are missing or
-            # stale (the review table needs them to choose between a filter's index and the sort's).
-            connection.execute("PRAGMA optimize")
+            # stale (the review table needs them to choose between a filter's index and the sort's). Not worth a wait:
+            # while another connection writes, the next one to close will do it.
+            with suppress(sqlite3.Error):
+                connection.execute("PRAGMA busy_timeout = 50")
+                connection.execute("PRAGMA optimize")
 
         return engine
     return create_engine(url, pool_size=10, max_overflow=20, pool_recycle=1800)

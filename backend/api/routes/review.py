@@ -121,7 +121,9 @@ def episode_table(
     cursor: Annotated[
         str | None,
         Query(
-            max_length=1000, description="Where the page starts: a page's ``next`` or ``previous`` (none: the first)."
+            max_length=1000,
+            pattern="^[A-Za-z0-9_-]+$",
+            description="Where the page starts: a page's ``next`` or ``previous`` (none: the first).",
         ),
     ] = None,
 ) -> EpisodeTable:

@@ -2,7 +2,7 @@
 
 ``EpisodeFilters`` is the query parameters; ``apply(statement, filters)`` adds their conditions to a
 statement that selects from ``episodes`` (alone or joined). Every condition has an index
-(migration ``0008``): the world's variant and split are read from the stored ``config`` with the
+(migrations ``0009`` and ``0010``): the world's variant and split are read from the stored ``config`` with the
 same expression the indexes are built on, and the text in the dialogue is searched through a
 trigram index of every turn's text and reply (SQLite's FTS5 ``trigram`` tokenizer, PostgreSQL's
 ``pg_trgm``; SQLite's LIKE, which reads common texts faster, folds the case of ASCII letters only).
@@ -45,7 +45,7 @@ PER_DATABASE_INDEXES = (
     "ix_turns_text_trigram",
     "ix_turns_reply_trigram",
 )
-"""Migration 0008's indexes that are written differently for each database, and so are not in the models."""
+"""Migration 0009's indexes that are written differently for each database, and so are not in the models."""
 DENSE_SEARCH = 2000
 """Matching turns from which SQLite reads a search episode by episode instead of from its index."""
 MIN_SEARCH = 3
@@ -100,7 +100,7 @@ class EpisodeFilters(BaseModel):
 
 
 def config_field(name: str) -> ColumnElement[str]:
-    """``episodes.config[name]`` as text, written exactly as migration 0008 indexes it."""
+    """``episodes.config[name]`` as text, written exactly as migration 0009 indexes it."""
     return _ConfigField(name)
 
 

@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import base64
+import sqlite3
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, select, update
+from sqlalchemy.orm import Session
 
 from askloop.agents import make_agent, rollout
 from askloop.backend.core.auth import SESSION_COOKIE
+from askloop.backend.core.db import make_engine
+from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.models import Episode, Turn
 from tests.auth import RESEARCHER_TOKEN
 from tests.rest_episode import RestEpisode
@@ -79,13 +85,91 @@ def test_each_filter_selects_exactly_its_episodes(client: TestClient, stored: di
 
 def test_sorting_and_pages(client: TestClient, stored: dict[str, Any]) -> None:
     by_agent = _ids(client, sort="agent", order="asc", env="alfworld")
-    assert by_agent == [stored["ambiguous"], stored["ood"], stored["standard"]]  # a, a (ties by id, as the order), b
+    assert by_agent == [stored["ood"], stored["ambiguous"], stored["standard"]]  # a, a (ties by time created), b
     first = client.get("/api/review/episodes", params={"limit": 3}).json()
-    second = client.get("/api/review/episodes", params={"limit": 3, "offset": 3}).json()
-    assert (len(first["items"]), first["more"], len(second["items"]), second["more"]) == (3, True, 1, False)
+    second = client.get("/api/review/episodes", params={"limit": 3, "cursor": first["next"]}).json()
+    assert (first["previous"], len(first["items"]), len(second["items"]), second["next"]) == (None, 3, 1, None)
     assert [i["id"] for i in first["items"] + second["items"]] == _ids(client)
+    back = client.get("/api/review/episodes", params={"limit": 3, "cursor": second["previous"]}).json()
+    assert back["items"] == first["items"] and back["previous"] is None and back["next"] == first["next"]
     line = next(i for i in first["items"] if i["id"] == stored["standard"])
     assert (line["variant"], line["split"], line["turns"], line["questions"]) == ("standard", "train", 1, 1)
+
+
+def _walk(client: TestClient, query: dict[str, Any], cursor: str | None, way: str) -> list[list[str]]:
+    """The pages from ``cursor`` on, following each page's ``way`` (``next`` or ``previous``), as lists of ids."""
+    pages = []
+    while True:
+        page = client.get(
+            "/api/review/episodes", params={**query, "limit": 3, **({"cursor": cursor} if cursor else {})}
+        )
+        assert page.status_code == 200, page.text
+        pages.append([item["id"] for item in page.json()["items"]])
+        if (cursor := page.json()[way]) is None:
+            return pages
+
+
+@pytest.mark.parametrize("sort", ["created", "reward", "agent", "outcome", "world"])
+def test_keyset_pages_visit_every_matching_episode_once_in_order_despite_ties(
+    client: TestClient, database_url: str, sort: str
+) -> None:
+    """Eleven episodes made at the same moment, five ways of sorting each with long ties and NULLs: the pages
+    forward, then back from the last, give each matching one once, in the order of one page holding them all."""
+    engine = create_engine(database_url)
+    with Session(engine) as session, session.begin():
+        moment = datetime(2026, 5, 1, tzinfo=UTC)
+        for n in range(11):
+            session.add(
+                Episode(
+                    env="arm" if n % 4 == 0 else "alfworld",
+                    seed=n,
+                    task="put a mug on the desk.",
+                    observation="A room.",
+                    answerer="model",
+                    agent=None if n % 3 == 0 else f"agent-{n % 2}",
+                    outcome=None if n % 5 == 0 else ("won" if n % 2 else "lost"),
+                    total_reward=float(n % 2),
+                    created_at=moment if n < 8 else datetime(2026, 5, 2, tzinfo=UTC),
+                )
+            )
+    engine.dispose()
+    for order in ("asc", "desc"):
+        for filters in ({}, {"env": "alfworld"}):
+            query = {"sort": sort, "order": order, **filters}
+            whole = _ids(client, **query)
+            assert len(whole) == (11 if not filters else 8)
+            forward = _walk(client, query, None, "next")
+            assert [id for page in forward for id in page] == whole, (order, filters)
+            last = client.get("/api/review/episodes", params={**query, "limit": 3}).json()
+            for _ in forward[1:]:
+                last = client.get("/api/review/episodes", params={**query, "limit": 3, "cursor": last["next"]}).json()
+            backward = _walk(client, query, last["previous"], "previous")
+            assert [*backward[::-1], forward[-1]] == forward, (order, filters)
+
+
+def _token(text: str) -> str:
+    return base64.urlsafe_b64encode(text.encode()).decode().rstrip("=")
+
+
+MOMENT = '"2026-05-01T00:00:00+00:00"'
+
+
+@pytest.mark.parametrize(
+    ("sort", "cursor"),
+    [
+        ("created", "not a cursor"),
+        ("created", _token("null")),
+        ("created", _token(f'["reward",true,false,[1.0,{MOMENT},1]]')),  # another order than the one asked
+        ("created", _token('["created",true,false,["2026-05-01T00:00:00",1]]')),  # a time without its zone
+        ("created", _token(f'["created",true,false,[{MOMENT},"1"]]')),  # an id that is not a number
+        ("created", _token(f'["created",true,false,[{MOMENT},1{"0" * 30}]]')),  # nor one a database holds
+        ("agent", _token(f'["agent",true,false,["a\\u0000",{MOMENT},1]]')),  # a NUL in a name
+        ("reward", _token(f'["reward",true,false,[NaN,{MOMENT},1]]')),
+    ],
+)
+def test_a_cursor_the_table_did_not_give_is_refused(client: TestClient, sort: str, cursor: str) -> None:
+    refused = client.get("/api/review/episodes", params={"sort": sort, "cursor": cursor})
+    assert refused.status_code == 422 and "cursor" in refused.json()["detail"]
 
 
 @pytest.mark.parametrize(
@@ -137,3 +221,19 @@ def test_a_finished_arm_episode_replays_from_the_turn_asked(client: TestClient, 
         assert (viewer["mode"], viewer["jumped_to_turn"]) == ("replay", turn)
         left[turn] = viewer["remaining_s"]
     assert left[0] > left[2] + 1 and left[1] > left[2] + 1  # from the ask or the first move: both moves to play
+
+
+def test_sqlite_gathers_the_planner_s_statistics_as_it_closes_a_connection(tmp_path: Path) -> None:
+    """Without them SQLite cannot tell a filter's index from the sort's (a run's few episodes from half of them)."""
+    url = f"sqlite:///{tmp_path / 'statistics.db'}"
+    upgrade_database(url)
+    engine = make_engine(url)
+    with Session(engine) as session, session.begin():
+        for n in range(20):
+            session.add(Episode(env="alfworld", seed=n, task="t", observation="o", answerer="model", agent=f"a{n % 2}"))
+    with Session(engine) as session:
+        session.execute(select(Episode.id).where(Episode.agent == "a1").order_by(Episode.total_reward)).all()
+    engine.dispose()
+    with sqlite3.connect(tmp_path / "statistics.db") as connection:
+        gathered = dict(connection.execute("SELECT idx, stat FROM sqlite_stat1 WHERE tbl = 'episodes'").fetchall())
+    assert gathered["ix_episodes_agent_created_at"].startswith("20 10")  # 20 rows, 10 for each agent

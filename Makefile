@@ -42,7 +42,7 @@ lint: install typecheck
 	$(BIN)/ruff format --check .
 
 test: install chromium alfworld-ref lint
-	$(BIN)/pytest -q -n 2 --dist loadfile
+	$(BIN)/pytest -q -n 2 --dist loadfile --durations=25
 
 bench: install alfworld-ref
 	$(BIN)/python -m bench

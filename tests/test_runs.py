@@ -125,10 +125,13 @@ def test_runs_of_aba_and_react_finish_over_rest_store_every_turn_and_never_show_
         else:
             assert results["mean_reward"] >= 2
         assert [entry["seed"] for entry in results["per_seed"]] == seeds
-        listed = client.get("/api/episodes", params={"run": run_id}).json()
-        assert sorted(e["id"] for e in listed["items"]) == sorted(results["episode_ids"]) and listed["total"] == total
+        # An attempt that failed (say, SQLite busy under load) is closed as abandoned and its item played again.
+        listed = client.get("/api/episodes", params={"run": run_id, "limit": 100}).json()["items"]
+        attempts = {e["id"]: e["outcome"] for e in listed}
+        retried = {i for i, outcome in attempts.items() if outcome == "abandoned"}
+        assert sorted(attempts.keys() - retried) == sorted(results["episode_ids"])
         reviewed = client.get("/api/review/episodes", params={"run": run_id, "limit": 100}).json()
-        assert sorted(e["id"] for e in reviewed["items"]) == sorted(results["episode_ids"])  # the review's filter too
+        assert {e["id"] for e in reviewed["items"]} == attempts.keys()  # the review's filter too
         for episode_id in results["episode_ids"]:
             episode = client.get(f"/api/episodes/{episode_id}").json()
             assert episode["run_id"] == run_id and episode["agent"] == agent

@@ -1,20 +1,31 @@
-"""Database engine and sessions. The schema comes only from the Alembic migrations."""
+"""Database engine and sessions, and the transactions that must be quick under load. The schema comes only from the
+Alembic migrations."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from typing import Any
+import queue
+import threading
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Connection, Engine, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
+
+WORKER_THREADS = 40
+"""anyio's default limit of worker threads, where requests use the database."""
+Result = TypeVar("Result")
+Work = Callable[[Connection], Result]
 
 
 def make_engine(url: str) -> Engine:
     """An engine for ``url``; SQLite gets WAL mode, full fsync on commit and foreign keys."""
     if url.startswith("sqlite"):
-        # No cap on overflow connections: a turn claiming a question commits on a second connection while its session
-        # holds the first, so a capped pool (15) is exhausted by 20 answers at once and every thread waits 30 s for it.
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, max_overflow=-1)
+        # As many pooled connections as worker threads (anyio's 40), so that none is opened (and its pragmas run) per
+        # request under load; past that no cap, so that no thread waits for one.
+        engine = create_engine(
+            url, connect_args={"check_same_thread": False, "timeout": 30}, pool_size=WORKER_THREADS, max_overflow=-1
+        )
 
         @event.listens_for(engine, "connect")
         def _sqlite_pragmas(connection: Any, _record: Any) -> None:
@@ -24,8 +35,11 @@ def make_engine(url: str) -> Engine:
             cursor.execute("PRAGMA foreign_keys=ON")
             cursor.close()
 
+        engine.group_commit = GroupCommit(engine)  # type: ignore[attr-defined]
         return engine
-    return create_engine(url, pool_size=10, max_overflow=20, pool_recycle=1800)
+    # Kept open: opening a PostgreSQL connection (a new server process) costs milliseconds, so the pool keeps what 20
+    # requests at once use; 30 at most, for several server processes on one database.
+    return create_engine(url, pool_size=20, max_overflow=10, pool_recycle=1800)
 
 
 def make_session_factory(engine: Engine) -> sessionmaker[Session]:
@@ -35,3 +49,106 @@ def make_session_factory(engine: Engine) -> sessionmaker[Session]:
 def session_scope(factory: sessionmaker[Session]) -> Iterator[Session]:
     with factory() as session:
         yield session
+
+
+def grouped(engine: Engine) -> bool:
+    """Whether ``write`` hands work to the engine's one writer (SQLite) rather than the session's connection."""
+    return hasattr(engine, "group_commit")
+
+
+def write(session: Session, work: Work[Result]) -> Result:
+    """Run ``work`` in a transaction and commit it before returning what it returned; if it raises, nothing is written.
+
+    On SQLite the engine's one writer runs it, together with the work of other threads waiting at that moment: one
+    commit (one fsync) for all, and no thread sleeping in SQLite's busy handler for another's lock. On PostgreSQL it
+    runs on the session's own connection, and the session commits: it must hold no other writes of its own.
+    """
+    writer: GroupCommit | None = getattr(session.get_bind().engine, "group_commit", None)
+    if writer is not None:
+        return writer.run(work)
+    try:
+        result = work(session.connection())
+    except BaseException:
+        session.rollback()
+        raise
+    session.commit()
+    return result
+
+
+@dataclass(eq=False)
+class _Unit(Generic[Result]):
+    work: Work[Result]
+    done: threading.Event = field(default_factory=threading.Event)
+    result: Result | None = None
+    error: BaseException | None = None
+
+
+class GroupCommit:
+    """SQLite's single writer: a thread that takes every unit of work waiting, runs each in a savepoint of one
+    transaction (a unit that raises undoes only its own writes), and commits them together (group commit).
+
+    The thread stops after ``idle_s`` seconds without work, giving its connection back, and starts again when needed.
+    """
+
+    BATCH = 64
+
+    def __init__(self, engine: Engine, idle_s: float = 2.0) -> None:
+        self.engine = engine
+        self.idle_s = idle_s
+        self._units: queue.SimpleQueue[_Unit[Any]] = queue.SimpleQueue()
+        self._guard = threading.Lock()
+        self._running = False
+
+    def run(self, work: Work[Result]) -> Result:
+        unit = _Unit(work)
+        self._units.put(unit)
+        self._start()
+        unit.done.wait()
+        if unit.error is not None:
+            raise unit.error
+        return unit.result  # type: ignore[return-value]
+
+    def _start(self) -> None:
+        with self._guard:
+            if not self._running and not self._units.empty():
+                self._running = True
+                threading.Thread(target=self._serve, name="sqlite-group-commit", daemon=True).start()
+
+    def _serve(self) -> None:
+        try:
+            # Autocommit at the driver: this thread says BEGIN, SAVEPOINT and COMMIT itself.
+            with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+                while True:
+                    try:
+                        units = [self._units.get(timeout=self.idle_s)]
+                    except queue.Empty:
+                        return
+                    while len(units) < self.BATCH and not self._units.empty():
+                        units.append(self._units.get_nowait())
+                    self._commit(connection, units)
+        finally:
+            with self._guard:
+                self._running = False
+            self._start()  # work that came as it stopped
+
+    @staticmethod
+    def _commit(connection: Connection, units: list[_Unit[Any]]) -> None:
+        try:
+            connection.exec_driver_sql("BEGIN IMMEDIATE")
+            for unit in units:
+                connection.exec_driver_sql("SAVEPOINT unit")
+                try:
+                    unit.result = unit.work(connection)
+                except Exception as error:  # this unit's writes are undone; the others' stand
+                    unit.error = error
+                    connection.exec_driver_sql("ROLLBACK TO SAVEPOINT unit")
+                connection.exec_driver_sql("RELEASE SAVEPOINT unit")
+            connection.exec_driver_sql("COMMIT")
+        except Exception as error:
+            if connection.connection.driver_connection.in_transaction:  # type: ignore[union-attr]
+                connection.exec_driver_sql("ROLLBACK")
+            for unit in units:
+                unit.result, unit.error = None, unit.error or error
+        finally:
+            for unit in units:
+                unit.done.set()

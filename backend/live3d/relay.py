@@ -42,7 +42,6 @@ import websockets
 from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, RedirectResponse, Response
-from sqlalchemy.orm import Session
 from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocketDisconnect
 
@@ -52,9 +51,9 @@ from askloop.backend.core.config import Settings
 from askloop.backend.live3d.bridge import Layer
 from askloop.backend.live3d.hub import Live3DHub
 from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
-from askloop.backend.services import question_store, store
+from askloop.backend.services import question_store
 from askloop.backend.services.episodes import EpisodeNotFoundError
-from askloop.backend.services.question_store import OfferRow, QuestionRow
+from askloop.backend.services.question_store import EpisodeBrief, OfferRow
 from askloop.backend.services.questions import ScopedView
 
 COOKIES: dict[Layer, str] = {"public": "askloop_viewer", "researcher": "askloop_researcher"}
@@ -119,11 +118,10 @@ def _offer_signature(settings: Settings, offer_id: int) -> str:
 def volunteer_view_url(settings: Settings) -> ScopedView:
     """For the question desk: an arm question's holder gets the URL of its highlighted view, signed for their offer."""
 
-    def view(session: Session, question: QuestionRow, offer: OfferRow) -> str | None:
-        if store.episode_env(session, question.episode_id) != "arm":
+    def view(episode: EpisodeBrief, offer: OfferRow) -> str | None:
+        if episode.env != "arm":
             return None
-        public_id = store.public_id_of(session, question.episode_id)
-        return f"/viser/{public_id}/volunteer/?offer={offer.id}.{_offer_signature(settings, offer.id)}"
+        return f"/viser/{episode.public_id}/volunteer/?offer={offer.id}.{_offer_signature(settings, offer.id)}"
 
     return view
 

@@ -459,21 +459,17 @@ class EpisodeService:
             if live.options.answerer == "volunteer_then_model" and timeout
             else None
         )
-        try:
-            store.record_llm_calls(session, episode_id, index, llm_calls)  # committed with the question
-            question_id = question_store.add_question(
-                session,
-                episode_id=episode_id,
-                index=index,
-                text=text,
-                briefing=outcome[4]["privileged"],
-                model_after=model_after,
-                kind="action" if posed else "question",
-                sticky=observing is not None,
-            )
-        except BaseException:
-            session.rollback()
-            raise
+        question_id = question_store.add_question(
+            session,
+            episode_id=episode_id,
+            index=index,
+            text=text,
+            briefing=outcome[4]["privileged"],
+            model_after=model_after,
+            kind="action" if posed else "question",
+            sticky=observing is not None,
+            llm_calls=llm_calls,
+        )
         live.deferred = _DeferredAsk(index, outcome, capture.model)
         return PendingQuestion(episode_id, index, question_id), outcome[4]
 

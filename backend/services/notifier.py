@@ -38,18 +38,19 @@ class LocalNotifier:
     async def close(self) -> None:
         self._loop = None
 
-    def publish(self, topic: str) -> None:
-        """Wake everyone subscribed to ``topic`` (in every process the notifier reaches)."""
-        self._wake_here(topic)
+    def publish(self, *topics: str) -> None:
+        """Wake everyone subscribed to any of ``topics`` (in every process the notifier reaches)."""
+        self._wake_here(topics)
 
-    def _wake_here(self, topic: str) -> None:
+    def _wake_here(self, topics: tuple[str, ...]) -> None:
         loop = self._loop
         if loop is not None and not loop.is_closed():
-            loop.call_soon_threadsafe(self._deliver, topic)
+            loop.call_soon_threadsafe(self._deliver, *topics)
 
-    def _deliver(self, topic: str) -> None:
-        for queue in self._waiters.get(topic, ()):
-            queue.put_nowait(topic)
+    def _deliver(self, *topics: str) -> None:
+        for topic in topics:
+            for queue in self._waiters.get(topic, ()):
+                queue.put_nowait(topic)
 
     @asynccontextmanager
     async def subscribe(self, *topics: str) -> AsyncIterator[asyncio.Queue[str]]:
@@ -116,19 +117,20 @@ class PostgresNotifier(LocalNotifier):
                 self._sender = None
         await super().close()
 
-    def publish(self, topic: str) -> None:
-        self._wake_here(topic)
+    def publish(self, *topics: str) -> None:
+        """Wake this process's subscribers directly, the others' with one notification carrying every topic."""
+        self._wake_here(topics)
         with self._sending:
             for attempt in (1, 2):
                 try:
                     if self._sender is None or self._sender.closed:
                         self._sender = psycopg.connect(self._conninfo, autocommit=True)
-                    self._sender.execute("SELECT pg_notify(%s, %s)", (CHANNEL, f"{self._origin} {topic}"))
+                    self._sender.execute("SELECT pg_notify(%s, %s)", (CHANNEL, " ".join((self._origin, *topics))))
                     return
                 except psycopg.OperationalError:
                     self._sender = None
                     if attempt == 2:
-                        log.exception("notifier: could not notify other processes of %s", topic)
+                        log.exception("notifier: could not notify other processes of %s", topics)
 
     async def _listen(self) -> None:
         while not self._stopping:
@@ -136,14 +138,13 @@ class PostgresNotifier(LocalNotifier):
                 async with await psycopg.AsyncConnection.connect(self._conninfo, autocommit=True) as connection:
                     await connection.execute(f"LISTEN {CHANNEL}")
                     if self._ready.is_set():  # a reconnection: what was sent meanwhile is lost
-                        for topic in list(self._waiters):
-                            self._deliver(topic)
+                        self._deliver(*self._waiters)
                     self._ready.set()
                     while not self._stopping:
                         async for notification in connection.notifies(timeout=LISTEN_CHECK_S):
-                            origin, _, topic = notification.payload.partition(" ")
+                            origin, *topics = notification.payload.split(" ")
                             if origin != self._origin:
-                                self._deliver(topic)
+                                self._deliver(*topics)
             except asyncio.CancelledError:
                 raise
             except Exception:

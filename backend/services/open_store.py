@@ -14,7 +14,7 @@ from datetime import datetime
 from typing import Any, cast
 
 from PIL import Image, UnidentifiedImageError
-from sqlalchemy import Connection, CursorResult, Table, func, insert, select, update
+from sqlalchemy import Connection, CursorResult, Table, insert, select, update
 from sqlalchemy.orm import Session, undefer
 
 from askloop.backend.models import EpisodeHold, Photo, VolunteerConnection, utcnow
@@ -105,10 +105,20 @@ def take_hold(connection: Connection, episode_id: int, volunteer_id: int) -> Non
         connection.execute(insert(cast(Table, EpisodeHold.__table__)), [row])
 
 
-def holders(session: Session) -> dict[int, int]:
-    """Each held episode's holder: episode id to volunteer id."""
-    query = select(EpisodeHold.episode_id, EpisodeHold.volunteer_id).where(EpisodeHold.ended.is_(None))
-    return {row.episode_id: row.volunteer_id for row in session.execute(query)}
+@dataclass(frozen=True)
+class HoldRow:
+    episode_id: int
+    volunteer_id: int
+    left_at: datetime | None
+    """When the holder's connection closed (the hold lapses a grace time later); None while they are connected."""
+
+
+def open_holds(session: Session) -> list[HoldRow]:
+    """Every hold in force."""
+    query = select(EpisodeHold.episode_id, EpisodeHold.volunteer_id, EpisodeHold.left_at).where(
+        EpisodeHold.ended.is_(None)
+    )
+    return [HoldRow(row.episode_id, row.volunteer_id, row.left_at) for row in session.execute(query)]
 
 
 def held_episode(session: Session, volunteer_id: int) -> int | None:
@@ -142,11 +152,6 @@ def end_lapsed_holds(session: Session, left_before: datetime) -> list[tuple[int,
     ]
     session.commit()
     return ended
-
-
-def first_holder_left(session: Session) -> datetime | None:
-    """When the first holder who is gone left (their hold lapses a grace time later)."""
-    return session.scalar(select(func.min(EpisodeHold.left_at)).where(EpisodeHold.ended.is_(None)))
 
 
 def leave_holds(session: Session, volunteer_id: int) -> None:

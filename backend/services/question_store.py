@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import secrets
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, cast
@@ -16,7 +17,10 @@ from typing import Any, cast
 from sqlalchemy import Connection, CursorResult, Table, and_, func, insert, select, update
 from sqlalchemy.orm import Session
 
+from askloop.backend.core.db import write
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer, VolunteerConnection, utcnow
+from askloop.backend.services import store
+from askloop.backend.services.store import CallLike
 
 OFFER_ENDS = ("answered", "skipped", "expired", "disconnected")
 
@@ -50,6 +54,7 @@ class OfferRow:
     offered_at: datetime
     lease_until: datetime
     left_at: datetime | None
+    ended: str | None = None
 
     def expires_at(self, grace: timedelta) -> datetime:
         """When the lease lapses: at its end, or ``grace`` after the holder's connection closed."""
@@ -73,7 +78,7 @@ def _question(row: Question) -> QuestionRow:
 
 
 def _offer(row: Offer) -> OfferRow:
-    return OfferRow(row.id, row.question_id, row.volunteer_id, row.offered_at, row.lease_until, row.left_at)
+    return OfferRow(row.id, row.question_id, row.volunteer_id, row.offered_at, row.lease_until, row.left_at, row.ended)
 
 
 # -- volunteers ---------------------------------------------------------------------------------
@@ -152,22 +157,29 @@ def add_question(
     model_after: datetime | None,
     kind: str = "question",
     sticky: bool = False,
+    llm_calls: Sequence[CallLike | Mapping[str, Any]] = (),
 ) -> int:
-    """Commit a pending question (or an open world's look or action) and return its id."""
-    question = Question(
-        episode_id=episode_id,
-        index=index,
-        text=text,
-        briefing=briefing,
-        status="pending",
-        model_after=model_after,
-        created_at=utcnow(),
-        kind=kind,
-        sticky=sticky,
-    )
-    session.add(question)
-    session.commit()
-    return question.id
+    """Commit a pending question (or an open world's look or action), with the agent's model calls behind it, and
+    return its id."""
+    row = {
+        "episode_id": episode_id,
+        "index": index,
+        "text": text,
+        "briefing": briefing,
+        "status": "pending",
+        "model_after": model_after,
+        "created_at": utcnow(),
+        "kind": kind,
+        "sticky": sticky,
+    }
+
+    def store_question(connection: Connection) -> int:
+        store.record_llm_calls(connection, episode_id, index, llm_calls)
+        return connection.execute(
+            insert(cast(Table, Question.__table__)).values(row).returning(Question.id)
+        ).scalar_one()
+
+    return write(session, store_question)
 
 
 def question_owner(session: Session, question_id: int) -> tuple[bool, int | None]:
@@ -189,20 +201,10 @@ def read_question(session: Session, question_id: int) -> QuestionRow | None:
     return None if question is None else _question(question)
 
 
-def questions_without_offer(session: Session) -> list[QuestionRow]:
-    """Pending questions nobody holds, oldest first."""
-    held = select(Offer.id).where(Offer.question_id == Question.id, Offer.ended.is_(None)).exists()
-    query = select(Question).where(Question.status == "pending", ~held).order_by(Question.id)
+def pending_questions(session: Session) -> list[QuestionRow]:
+    """Every question waiting for its answer, oldest first."""
+    query = select(Question).where(Question.status == "pending").order_by(Question.id)
     return [_question(q) for q in session.scalars(query.execution_options(populate_existing=True))]
-
-
-def questions_due_to_model(session: Session, now: datetime) -> list[QuestionRow]:
-    query = select(Question).where(Question.status == "pending", Question.model_after <= now).order_by(Question.id)
-    return [_question(q) for q in session.scalars(query.execution_options(populate_existing=True))]
-
-
-def next_model_time(session: Session) -> datetime | None:
-    return session.scalar(select(func.min(Question.model_after)).where(Question.status == "pending"))
 
 
 def claim(
@@ -228,12 +230,12 @@ def claim(
         )
         if taken.rowcount != 1:
             return False
-    # Any other lease on it ends with the question (the human model answered in time's place).
-    connection.execute(
-        update(Offer)
-        .where(Offer.question_id == question_id, Offer.ended.is_(None))
-        .values(ended="expired", ended_at=now)
-    )
+    else:  # the human model answered in time's place: a lease on it ends with the question
+        connection.execute(
+            update(Offer)
+            .where(Offer.question_id == question_id, Offer.ended.is_(None))
+            .values(ended="expired", ended_at=now)
+        )
     if answer is not None:
         connection.execute(
             insert(cast(Table, Answer.__table__)),
@@ -250,28 +252,57 @@ def add_late_answer(session: Session, *, question_id: int, volunteer_id: int, te
     session.commit()
 
 
-def dialogue(session: Session, episode_id: int) -> tuple[str, list[dict[str, str]]]:
-    """The episode's task and its turns so far (what the agent said and what it was told)."""
-    task = session.scalar(select(Episode.task).where(Episode.id == episode_id)) or ""
-    turns = session.execute(
-        select(Turn.text, Turn.reply).where(Turn.episode_id == episode_id).order_by(Turn.index)
-    ).all()
-    return task, [{"text": t.text, "reply": t.reply} for t in turns]
+@dataclass(frozen=True)
+class EpisodeBrief:
+    """What a volunteer is shown of an episode with its question: its ids, its task and its turns so far."""
+
+    id: int
+    public_id: str
+    env: str
+    task: str
+    dialogue: list[dict[str, str]]
+    """What the agent said and what it was told, turn by turn."""
+
+
+def episode_briefs(session: Session, episode_ids: set[int]) -> dict[int, EpisodeBrief]:
+    """The briefs of these episodes, in two queries whatever their number."""
+    if not episode_ids:
+        return {}
+    turns: dict[int, list[dict[str, str]]] = {episode_id: [] for episode_id in episode_ids}
+    query = select(Turn.episode_id, Turn.text, Turn.reply).where(Turn.episode_id.in_(episode_ids))
+    for turn in session.execute(query.order_by(Turn.episode_id, Turn.index)):
+        turns[turn.episode_id].append({"text": turn.text, "reply": turn.reply})
+    episodes = select(Episode.id, Episode.public_id, Episode.env, Episode.task).where(Episode.id.in_(episode_ids))
+    return {e.id: EpisodeBrief(e.id, e.public_id, e.env, e.task or "", turns[e.id]) for e in session.execute(episodes)}
 
 
 # -- offers -------------------------------------------------------------------------------------
 
 
-def offer(session: Session, *, question_id: int, volunteer_id: int, lease: timedelta) -> OfferRow:
+def add_offers(session: Session, offers: Sequence[tuple[int, int, timedelta]]) -> list[OfferRow]:
+    """Commit offers, each ``(question id, volunteer id, lease)``, in one transaction, of the questions still pending
+    (the others are left out); all or none of those (an ``IntegrityError`` when a question or a volunteer has an open
+    offer already)."""
     now = utcnow()
-    row = Offer(question_id=question_id, volunteer_id=volunteer_id, offered_at=now, lease_until=now + lease)
-    session.add(row)
-    session.commit()
-    return _offer(row)
+
+    def store_offers(connection: Connection) -> list[OfferRow]:
+        asked = [question_id for question_id, _, _ in offers]
+        still = select(Question.id).where(Question.id.in_(asked), Question.status == "pending")
+        pending = set(connection.scalars(still.with_for_update()))  # an answer's claim waits for this transaction
+        kept = [(q, v, now + lease) for q, v, lease in offers if q in pending]
+        if not kept:
+            return []
+        rows = [{"question_id": q, "volunteer_id": v, "offered_at": now, "lease_until": until} for q, v, until in kept]
+        returning = insert(cast(Table, Offer.__table__)).returning(Offer.id, sort_by_parameter_order=True)
+        ids = connection.scalars(returning, rows)
+        return [OfferRow(i, q, v, now, until, None) for i, (q, v, until) in zip(ids, kept, strict=True)]
+
+    return write(session, store_offers)
 
 
 def open_offers(session: Session) -> list[OfferRow]:
-    return [_offer(o) for o in session.scalars(select(Offer).where(Offer.ended.is_(None)).order_by(Offer.id))]
+    query = select(Offer).where(Offer.ended.is_(None)).order_by(Offer.id).execution_options(populate_existing=True)
+    return [_offer(o) for o in session.scalars(query)]
 
 
 def held_offer(session: Session, volunteer_id: int, question_id: int | None = None) -> OfferRow | None:
@@ -284,9 +315,10 @@ def held_offer(session: Session, volunteer_id: int, question_id: int | None = No
 
 
 def was_offered(session: Session, volunteer_id: int, question_id: int) -> OfferRow | None:
-    """The volunteer's latest offer of this question, open or ended."""
+    """The volunteer's latest offer of this question, open (``ended`` None: they hold it, since a question has one open
+    offer at a time) or ended."""
     query = select(Offer).where(Offer.volunteer_id == volunteer_id, Offer.question_id == question_id)
-    row = session.scalars(query.order_by(Offer.id.desc())).first()
+    row = session.scalars(query.order_by(Offer.id.desc()).execution_options(populate_existing=True)).first()
     return None if row is None else _offer(row)
 
 
@@ -329,15 +361,18 @@ def leave_unconnected(session: Session) -> None:
 
 
 def previous_offers(
-    session: Session, question_id: int, volunteer_ids: list[int]
-) -> dict[int, tuple[int, datetime | None]]:
-    """For each volunteer who was offered this question before: how many times, and when it last ended."""
+    session: Session, question_ids: list[int], volunteer_ids: list[int]
+) -> dict[tuple[int, int], tuple[int, datetime | None]]:
+    """For each of these questions and each of these volunteers it was offered to before: how many times, and when it
+    last ended; keyed by (question id, volunteer id)."""
+    if not question_ids or not volunteer_ids:
+        return {}
     query = (
-        select(Offer.volunteer_id, func.count(), func.max(Offer.ended_at))
-        .where(and_(Offer.question_id == question_id, Offer.volunteer_id.in_(volunteer_ids)))
-        .group_by(Offer.volunteer_id)
+        select(Offer.question_id, Offer.volunteer_id, func.count(), func.max(Offer.ended_at))
+        .where(and_(Offer.question_id.in_(question_ids), Offer.volunteer_id.in_(volunteer_ids)))
+        .group_by(Offer.question_id, Offer.volunteer_id)
     )
-    return {row[0]: (row[1], row[2]) for row in session.execute(query)}
+    return {(row[0], row[1]): (row[2], row[3]) for row in session.execute(query)}
 
 
 def held_offer_episode(session: Session, offer_id: int) -> int | None:

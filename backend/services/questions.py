@@ -35,7 +35,7 @@ from askloop.backend.services.episodes import (
     Reply,
 )
 from askloop.backend.services.notifier import LocalNotifier, next_wake
-from askloop.backend.services.question_store import OfferRow, QuestionRow
+from askloop.backend.services.question_store import EpisodeBrief, OfferRow, QuestionRow
 
 log = logging.getLogger("askloop")
 
@@ -83,7 +83,7 @@ class Photo:
     data: bytes
 
 
-ScopedView = Callable[[Session, QuestionRow, OfferRow], str | None]
+ScopedView = Callable[[EpisodeBrief, OfferRow], str | None]
 """The URL of the view a question's holder may open while they hold it (the arm's 3D view), if it has one."""
 
 
@@ -185,11 +185,45 @@ class QuestionDesk:
 
     async def _round(self) -> float:
         """One round; returns the seconds until the next deadline."""
-        for question in await self.in_session(question_store.questions_due_to_model, utcnow()):
-            await self._push(await self.in_session(self._answer_by_model, question))
         pushes, nap = await self.in_session(self._route, list(self._links))
         await self._push(pushes)
         return nap
+
+    def _route(self, session: Session, connected: list[int]) -> tuple[list[Push], float]:
+        """A round in a few queries, however many questions wait: the human model answers those past their time,
+        lapsed leases and holds end, and every question nobody holds is offered in one transaction."""
+        now = utcnow()
+        pushes: list[Push] = []
+        pending = question_store.pending_questions(session)
+        due = {q.id for q in pending if q.model_after is not None and q.model_after <= now}
+        for question in pending:
+            if question.id in due:
+                pushes += self._answer_by_model(session, question)
+        offers = []
+        for held in question_store.open_offers(
+            session
+        ):  # a question answered since it was read has none: ``add_offers``
+            # leaves it out
+            if held.expires_at(self.grace) > now:
+                offers.append(held)
+            else:
+                how = "expired" if held.left_at is None else "disconnected"
+                if question_store.end_offer(session, held.id, how):
+                    pushes.append((held.volunteer_id, {"type": "withdrawn", "question_id": held.question_id}))
+        holds = open_store.open_holds(session)
+        if any(h.left_at is not None and h.left_at <= now - self.grace for h in holds):
+            for episode_id, gone in open_store.end_lapsed_holds(session, now - self.grace):
+                pushes.append((gone, {"type": "released", "episode_id": store.public_id_of(session, episode_id)}))
+            holds = open_store.open_holds(session)
+        held_questions = {o.question_id for o in offers}
+        waiting = [q for q in pending if q.id not in due and q.id not in held_questions]
+        placed = self._place(session, waiting, connected, offers, {h.episode_id: h.volunteer_id for h in holds})
+        pushes += [(offer.volunteer_id, message) for offer, message in placed]
+        deadlines = [o.expires_at(self.grace) for o in offers + [offer for offer, _ in placed]]
+        deadlines += [q.model_after for q in pending if q.model_after is not None and q.id not in due]
+        deadlines += [h.left_at + self.grace for h in holds if h.left_at is not None]
+        nap = min([(d - utcnow()).total_seconds() for d in deadlines] + [LONGEST_NAP_S])
+        return pushes, max(nap, 0.01)
 
     def _answer_by_model(self, session: Session, question: QuestionRow) -> list[Push]:
         """The human model answers in the volunteers' place; whoever held the question is told it is gone."""
@@ -199,70 +233,80 @@ class QuestionDesk:
         self._answered(question)
         return [(holder, {"type": "withdrawn", "question_id": question.id}) for holder in holders]
 
-    def _route(self, session: Session, connected: list[int]) -> tuple[list[Push], float]:
-        now = utcnow()
-        pushes: list[Push] = []
-        open_offers = question_store.open_offers(session)
-        for held in open_offers:
-            if held.expires_at(self.grace) <= now:
-                how = "expired" if held.left_at is None else "disconnected"
-                if question_store.end_offer(session, held.id, how):
-                    pushes.append((held.volunteer_id, {"type": "withdrawn", "question_id": held.question_id}))
-        for episode_id, gone in open_store.end_lapsed_holds(session, now - self.grace):
-            pushes.append((gone, {"type": "released", "episode_id": store.public_id_of(session, episode_id)}))
-        holders = open_store.holders(session)
-        offered = {o.volunteer_id for o in question_store.open_offers(session)}
+    def _place(
+        self,
+        session: Session,
+        questions: list[QuestionRow],
+        connected: list[int],
+        offers: list[OfferRow],
+        holders: dict[int, int],
+    ) -> list[tuple[OfferRow, dict[str, Any]]]:
+        """Offer these questions (nobody holds them) to free volunteers among ``connected``, given the open ``offers``
+        and the open world's ``holders`` (episode id to volunteer id): an open episode's question only to its holder,
+        for as long as they hold it; any other first to those it was never offered to, then to whoever had it least
+        often and longest ago. Returns the offers made and their messages."""
+        if not questions or not connected:
+            return []
+        offered = {o.volunteer_id for o in offers}
         busy = offered | set(holders.values())
         connected = question_store.not_paused(session, connected)
-        for question in question_store.questions_without_offer(session):
+        loose = [q.id for q in questions if not (q.sticky and q.episode_id in holders)]
+        before = question_store.previous_offers(session, loose, [v for v in connected if v not in busy])
+        plan: list[tuple[QuestionRow, int, timedelta]] = []
+        for question in questions:
             holder = holders.get(question.episode_id) if question.sticky else None
-            if holder is not None:  # the open world: only its holder, for as long as they hold it
-                if holder not in connected or holder in offered:
-                    continue
-                if push := self._offer(session, question, holder, HELD_LEASE):
+            if holder is not None:
+                if holder in connected and holder not in offered:
                     offered.add(holder)
-                    pushes.append(push)
+                    plan.append((question, holder, HELD_LEASE))
                 continue
             free = [v for v in connected if v not in busy]
-            if not free:
-                continue  # not break: a later question may be an open episode's, for its holder
-            before = question_store.previous_offers(session, question.id, free)
-            never = datetime.min.replace(tzinfo=UTC)
-            free.sort(key=lambda v: (before.get(v, (0, never))[0], before.get(v, (0, never))[1] or never))
-            if push := self._offer(session, question, free[0], self.lease):
-                busy.add(free[0])
-                pushes.append(push)
-        deadlines = [o.expires_at(self.grace) for o in question_store.open_offers(session)]
-        if (model_time := question_store.next_model_time(session)) is not None:
-            deadlines.append(model_time)
-        if (left := open_store.first_holder_left(session)) is not None:
-            deadlines.append(left + self.grace)
-        nap = min([(d - utcnow()).total_seconds() for d in deadlines] + [LONGEST_NAP_S])
-        return pushes, max(nap, 0.01)
+            if free:  # else a later question may still be an open episode's, for its holder
+                chosen = min(free, key=lambda v: _rank(before.get((question.id, v))))
+                busy.add(chosen)
+                plan.append((question, chosen, self.lease))
+        made = self._add_offers(session, plan)
+        briefs = question_store.episode_briefs(session, {question.episode_id for question, _ in made})
+        return [
+            (offer, self._question_message(question, offer, briefs[question.episode_id])) for question, offer in made
+        ]
 
-    def _offer(self, session: Session, question: QuestionRow, volunteer_id: int, lease: timedelta) -> Push | None:
-        """Offer the question to the volunteer; None if another process offered it (or gave them one) first."""
+    @staticmethod
+    def _add_offers(
+        session: Session, plan: list[tuple[QuestionRow, int, timedelta]]
+    ) -> list[tuple[QuestionRow, OfferRow]]:
+        """Commit the planned offers together; if another process offered one of the questions (or gave one of the
+        volunteers a question) first, those that still can be are made one by one."""
+        if not plan:
+            return []
+        questions = {question.id: question for question, _, _ in plan}
         try:
-            offer = question_store.offer(session, question_id=question.id, volunteer_id=volunteer_id, lease=lease)
+            made = question_store.add_offers(session, [(q.id, volunteer_id, lease) for q, volunteer_id, lease in plan])
         except IntegrityError:
             session.rollback()
-            return None
-        return volunteer_id, self._question_message(session, question, offer)
+            made = []
+            for question, volunteer_id, lease in plan:
+                try:
+                    made += question_store.add_offers(session, [(question.id, volunteer_id, lease)])
+                except IntegrityError:
+                    session.rollback()
+        return [(questions[offer.question_id], offer) for offer in made]
 
-    def _question_message(self, session: Session, question: QuestionRow, offer: OfferRow) -> dict[str, Any]:
-        task, turns = question_store.dialogue(session, question.episode_id)
+    def _question_message(
+        self, question: QuestionRow, offer: OfferRow, brief: question_store.EpisodeBrief
+    ) -> dict[str, Any]:
         return {
             "type": "question",
             "question_id": question.id,
-            "episode_id": store.public_id_of(session, question.episode_id),
-            "task": task,
-            "dialogue": turns,
+            "episode_id": brief.public_id,
+            "task": brief.task,
+            "dialogue": brief.dialogue,
             "question": question.text,
             "briefing": question.briefing,
             "lease_until": offer.lease_until.isoformat(),
             "kind": question.kind,
             "open_world": question.sticky,
-            "view": self.scoped_view(session, question, offer) if self.scoped_view else None,
+            "view": self.scoped_view(brief, offer) if self.scoped_view else None,
         }
 
     def _claim(
@@ -290,14 +334,10 @@ class QuestionDesk:
 
     def announce(self, episode_id: int, *, asked: bool) -> None:
         """A turn or a question was stored: wake the episode's followers, and for a question the desks (any thread)."""
-        self.notifier.publish(f"episode:{episode_id}")
-        if asked:
-            self.notifier.publish("questions")
+        self.notifier.publish(f"episode:{episode_id}", *(["questions"] if asked else []))
 
     def _answered(self, question: QuestionRow) -> None:
-        self.notifier.publish(f"question:{question.id}")
-        self.notifier.publish(f"episode:{question.episode_id}")
-        self.notifier.publish("questions")
+        self.notifier.publish(f"question:{question.id}", f"episode:{question.episode_id}", "questions")
 
     # -- volunteers ---------------------------------------------------------------------------
 
@@ -331,7 +371,8 @@ class QuestionDesk:
         if question is None or question.status != "pending":
             return None
         question_store.came_back(session, offer.id)
-        return self._question_message(session, question, offer)
+        briefs = question_store.episode_briefs(session, {question.episode_id})
+        return self._question_message(question, offer, briefs[question.episode_id])
 
     async def disconnect(self, connected: Connected) -> None:
         if self._links.get(connected.volunteer_id) is connected:
@@ -367,7 +408,7 @@ class QuestionDesk:
             return {"type": "error", "detail": f"question {question_id} was not offered to you"}
         seconds = (utcnow() - offered.offered_at).total_seconds()
         question = question_store.read_question(session, question_id)
-        held = question_store.held_offer(session, connected.volunteer_id, question_id)
+        held = offered if offered.ended is None else None
         if photo is not None and (question is None or question.kind == "question"):
             return {"type": "error", "detail": "a photo goes with what you see after a step, not with an answer"}
         delivered = None
@@ -438,8 +479,8 @@ class QuestionDesk:
         if episode_id is None:
             return None
         open_store.return_to_holds(session, volunteer_id)
-        task, _ = question_store.dialogue(session, episode_id)
-        return {"type": "holding", "episode_id": store.public_id_of(session, episode_id), "task": task}
+        brief = question_store.episode_briefs(session, {episode_id})[episode_id]
+        return {"type": "holding", "episode_id": brief.public_id, "task": brief.task}
 
     # -- evaluators ---------------------------------------------------------------------------
 
@@ -456,6 +497,16 @@ class QuestionDesk:
                 left = deadline - asyncio.get_running_loop().time()
                 if left <= 0 or not await next_wake(queue, left):
                     return question, None
+
+
+NEVER = datetime.min.replace(tzinfo=UTC)
+
+
+def _rank(previous: tuple[int, datetime | None] | None) -> tuple[int, datetime]:
+    """How a volunteer ranks for a question offered to them before (``previous_offers``): fewest times, then longest
+    ago, first."""
+    count, last = previous or (0, None)
+    return count, last or NEVER
 
 
 async def _send_or_log(connected: Connected, message: dict[str, Any]) -> None:

@@ -17,6 +17,7 @@ from typing import Any, Literal, Protocol, cast
 from sqlalchemy import Connection, Table, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
+from askloop.backend.core.db import grouped, write
 from askloop.backend.models import Episode, LLMCall, Turn, utcnow
 
 
@@ -101,24 +102,24 @@ def llm_call_rows(
 
 
 def record_llm_calls(
-    session: Session,
+    connection: Connection,
     episode_id: int,
     index: int,
     calls: Sequence[CallLike | Mapping[str, Any]],
     *,
     role: Role = "agent",
 ) -> None:
-    """Add model calls behind turn ``index``, after any already recorded for it, to the session's transaction.
-
-    The caller commits (a volunteer's question commits the agent's calls with it). A turn taken
-    through ``EpisodeService.step(..., llm_calls=...)`` is stored with its calls in one transaction.
+    """Add model calls behind turn ``index``, after any already recorded for it, in the connection's transaction
+    (a volunteer's question commits the agent's calls with it). A turn taken through
+    ``EpisodeService.step(..., llm_calls=...)`` is stored with its calls in one transaction.
     """
-    recorded = session.scalar(
+    if not calls:
+        return
+    recorded = connection.scalar(
         select(func.count()).select_from(LLMCall).where(LLMCall.episode_id == episode_id, LLMCall.index == index)
     )
     rows = llm_call_rows(episode_id, index, [(role, call) for call in calls], first=recorded or 0)
-    if rows:
-        session.execute(insert(cast(Table, LLMCall.__table__)), rows)
+    connection.execute(insert(cast(Table, LLMCall.__table__)), rows)
 
 
 def read_llm_calls(session: Session, episode_id: int, index: int) -> list[LLMCall] | None:
@@ -137,6 +138,10 @@ def add_episode(session: Session, episode: Episode) -> Episode:
     return episode
 
 
+class _Unclaimed(Exception):
+    """A turn's claim failed: nothing of it is written."""
+
+
 def append_turn(
     session: Session,
     turn: TurnRow,
@@ -149,25 +154,32 @@ def append_turn(
 
     ``claim`` runs first in the same transaction (an answer claiming its question); when it returns
     False nothing is written and this returns False. ``llm_calls`` (``llm_call_rows``) are written with the turn.
+    The caller's session must hold no writes of its own (``db.write``).
     """
     row = vars(turn)
     insert_turn = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table
     engine = session.get_bind().engine
-    if claim is not None or turn.reward or outcome is not None or llm_calls:
-        changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward}
-        if outcome is not None:
-            changes.update(status="finished", outcome=outcome, ended_at=turn.replied_at)
-        with engine.connect() as connection, connection.begin() as transaction:
-            if claim is not None and not claim(connection):
-                transaction.rollback()
-                return False
-            connection.execute(insert_turn, [row])
-            if llm_calls:
-                connection.execute(insert(cast(Table, LLMCall.__table__)), list(llm_calls))
-            connection.execute(update(Episode).where(Episode.id == turn.episode_id).values(**changes))
-    else:
+    if claim is None and not turn.reward and outcome is None and not llm_calls and not grouped(engine):
         with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
             connection.execute(insert_turn, [row])  # a list: no RETURNING of the new id
+        return True
+    changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward} if turn.reward else {}
+    if outcome is not None:
+        changes.update(status="finished", outcome=outcome, ended_at=turn.replied_at)
+
+    def store_turn(connection: Connection) -> None:
+        if claim is not None and not claim(connection):
+            raise _Unclaimed
+        connection.execute(insert_turn, [row])
+        if llm_calls:
+            connection.execute(insert(cast(Table, LLMCall.__table__)), list(llm_calls))
+        if changes:
+            connection.execute(update(Episode).where(Episode.id == turn.episode_id).values(**changes))
+
+    try:
+        write(session, store_turn)
+    except _Unclaimed:
+        return False
     return True
 
 
@@ -175,11 +187,16 @@ def set_first_observation(
     session: Session, episode_id: int, observation: str, *, claim: Callable[[Connection], bool]
 ) -> bool:
     """Commit an open episode's first observation with ``claim`` (its ``look`` answered); False if the claim fails."""
-    with session.get_bind().engine.connect() as connection, connection.begin() as transaction:
+
+    def store_observation(connection: Connection) -> None:
         if not claim(connection):
-            transaction.rollback()
-            return False
+            raise _Unclaimed
         connection.execute(update(Episode).where(Episode.id == episode_id).values(observation=observation))
+
+    try:
+        write(session, store_observation)
+    except _Unclaimed:
+        return False
     return True
 
 

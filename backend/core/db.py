@@ -3,7 +3,6 @@ Alembic migrations."""
 
 from __future__ import annotations
 
-import queue
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -78,77 +77,76 @@ def write(session: Session, work: Work[Result]) -> Result:
 @dataclass(eq=False)
 class _Unit(Generic[Result]):
     work: Work[Result]
-    done: threading.Event = field(default_factory=threading.Event)
+    woken: threading.Event = field(default_factory=threading.Event)
+    """Set when the unit is committed (or failed), or when its thread is to commit for everyone waiting."""
+    leads: bool = False
+    finished: bool = False
     result: Result | None = None
     error: BaseException | None = None
 
 
 class GroupCommit:
-    """SQLite's single writer: a thread that takes every unit of work waiting, runs each in a savepoint of one
-    transaction (a unit that raises undoes only its own writes), and commits them together (group commit).
+    """SQLite's single writer, as group commit: the units of work waiting when a commit starts are run in one
+    transaction, each in a savepoint (a unit that raises undoes only its own writes), and committed together.
 
-    The thread stops after ``idle_s`` seconds without work, giving its connection back, and starts again when needed.
+    No thread of its own: the first caller commits (leads), those who come meanwhile wait, and when it is done the
+    first of them commits for all who are waiting then.
     """
 
-    BATCH = 64
-
-    def __init__(self, engine: Engine, idle_s: float = 2.0) -> None:
+    def __init__(self, engine: Engine) -> None:
         self.engine = engine
-        self.idle_s = idle_s
-        self._units: queue.SimpleQueue[_Unit[Any]] = queue.SimpleQueue()
         self._guard = threading.Lock()
-        self._running = False
+        self._waiting: list[_Unit[Any]] = []
+        self._committing = False
 
     def run(self, work: Work[Result]) -> Result:
         unit = _Unit(work)
-        self._units.put(unit)
-        self._start()
-        unit.done.wait()
+        with self._guard:
+            self._waiting.append(unit)
+            if not self._committing:
+                self._committing = unit.leads = True
+        if not unit.leads:
+            unit.woken.wait()
+        if not unit.finished:  # this thread commits for everyone waiting now
+            with self._guard:
+                units, self._waiting = self._waiting, []
+            try:
+                self._commit(units)
+            finally:
+                with self._guard:
+                    if self._waiting:
+                        self._waiting[0].leads = True
+                        self._waiting[0].woken.set()
+                    else:
+                        self._committing = False
         if unit.error is not None:
             raise unit.error
         return unit.result  # type: ignore[return-value]
 
-    def _start(self) -> None:
-        with self._guard:
-            if not self._running and not self._units.empty():
-                self._running = True
-                threading.Thread(target=self._serve, name="sqlite-group-commit", daemon=True).start()
-
-    def _serve(self) -> None:
+    def _commit(self, units: list[_Unit[Any]]) -> None:
         try:
-            # Autocommit at the driver: this thread says BEGIN, SAVEPOINT and COMMIT itself.
+            # Autocommit at the driver: BEGIN, SAVEPOINT and COMMIT are said here.
             with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-                while True:
-                    try:
-                        units = [self._units.get(timeout=self.idle_s)]
-                    except queue.Empty:
-                        return
-                    while len(units) < self.BATCH and not self._units.empty():
-                        units.append(self._units.get_nowait())
-                    self._commit(connection, units)
-        finally:
-            with self._guard:
-                self._running = False
-            self._start()  # work that came as it stopped
-
-    @staticmethod
-    def _commit(connection: Connection, units: list[_Unit[Any]]) -> None:
-        try:
-            connection.exec_driver_sql("BEGIN IMMEDIATE")
-            for unit in units:
-                connection.exec_driver_sql("SAVEPOINT unit")
                 try:
-                    unit.result = unit.work(connection)
-                except Exception as error:  # this unit's writes are undone; the others' stand
-                    unit.error = error
-                    connection.exec_driver_sql("ROLLBACK TO SAVEPOINT unit")
-                connection.exec_driver_sql("RELEASE SAVEPOINT unit")
-            connection.exec_driver_sql("COMMIT")
-        except Exception as error:
-            if connection.connection.driver_connection.in_transaction:  # type: ignore[union-attr]
-                connection.exec_driver_sql("ROLLBACK")
+                    connection.exec_driver_sql("BEGIN IMMEDIATE")
+                    for unit in units:
+                        connection.exec_driver_sql("SAVEPOINT unit")
+                        try:
+                            unit.result = unit.work(connection)
+                        except Exception as error:  # this unit's writes are undone; the others' stand
+                            unit.error = error
+                            connection.exec_driver_sql("ROLLBACK TO SAVEPOINT unit")
+                        connection.exec_driver_sql("RELEASE SAVEPOINT unit")
+                    connection.exec_driver_sql("COMMIT")
+                except BaseException:
+                    if connection.connection.driver_connection.in_transaction:  # type: ignore[union-attr]
+                        connection.exec_driver_sql("ROLLBACK")
+                    raise
+        except BaseException as error:
             for unit in units:
                 unit.result, unit.error = None, unit.error or error
+            raise
         finally:
             for unit in units:
-                unit.done.set()
+                unit.finished = True
+                unit.woken.set()

@@ -44,6 +44,8 @@ class QuestionRow:
     """``question``, or in the open world ``look`` or ``action``."""
     sticky: bool = False
     """Goes to the volunteer holding its episode (the open world)."""
+    offered_before: bool = False
+    """It was offered to someone before (read only by ``pending_questions``)."""
 
 
 @dataclass(frozen=True)
@@ -61,24 +63,11 @@ class OfferRow:
         return self.lease_until if self.left_at is None else min(self.lease_until, self.left_at + grace)
 
 
-def _question(row: Question) -> QuestionRow:
-    return QuestionRow(
-        row.id,
-        row.episode_id,
-        row.index,
-        row.text,
-        row.briefing,
-        row.status,
-        row.model_after,
-        row.result,
-        row.created_at,
-        row.kind,
-        row.sticky,
-    )
-
-
-def _offer(row: Offer) -> OfferRow:
-    return OfferRow(row.id, row.question_id, row.volunteer_id, row.offered_at, row.lease_until, row.left_at, row.ended)
+QUESTIONS = cast(Table, Question.__table__)
+OFFERS = cast(Table, Offer.__table__)
+QUESTION_COLUMNS = [QUESTIONS.c[name] for name in QuestionRow.__dataclass_fields__ if name != "offered_before"]
+OFFER_COLUMNS = [OFFERS.c[name] for name in OfferRow.__dataclass_fields__]
+"""Hot reads select these columns (Core: no ORM objects to build) into the rows above."""
 
 
 # -- volunteers ---------------------------------------------------------------------------------
@@ -196,15 +185,15 @@ def pending_question_id(session: Session, episode_id: int) -> int | None:
 
 
 def read_question(session: Session, question_id: int) -> QuestionRow | None:
-    row = session.execute(select(Question).where(Question.id == question_id).execution_options(populate_existing=True))
-    question = row.scalar_one_or_none()
-    return None if question is None else _question(question)
+    row = session.execute(select(*QUESTION_COLUMNS).where(QUESTIONS.c.id == question_id)).mappings().one_or_none()
+    return None if row is None else QuestionRow(**row)
 
 
 def pending_questions(session: Session) -> list[QuestionRow]:
-    """Every question waiting for its answer, oldest first."""
-    query = select(Question).where(Question.status == "pending").order_by(Question.id)
-    return [_question(q) for q in session.scalars(query.execution_options(populate_existing=True))]
+    """Every question waiting for its answer, oldest first, and whether it was offered before."""
+    offered_before = select(OFFERS.c.id).where(OFFERS.c.question_id == QUESTIONS.c.id).exists()
+    query = select(*QUESTION_COLUMNS, offered_before.label("offered_before")).where(QUESTIONS.c.status == "pending")
+    return [QuestionRow(**row) for row in session.execute(query.order_by(QUESTIONS.c.id)).mappings()]
 
 
 def claim(
@@ -300,26 +289,30 @@ def add_offers(session: Session, offers: Sequence[tuple[int, int, timedelta]]) -
     return write(session, store_offers)
 
 
+def _offers(session: Session, *where: Any) -> list[OfferRow]:
+    """The offers matching ``where``, newest first."""
+    query = select(*OFFER_COLUMNS).where(*where).order_by(OFFERS.c.id.desc())
+    return [OfferRow(**row) for row in session.execute(query).mappings()]
+
+
 def open_offers(session: Session) -> list[OfferRow]:
-    query = select(Offer).where(Offer.ended.is_(None)).order_by(Offer.id).execution_options(populate_existing=True)
-    return [_offer(o) for o in session.scalars(query)]
+    return _offers(session, OFFERS.c.ended.is_(None))
 
 
 def held_offer(session: Session, volunteer_id: int, question_id: int | None = None) -> OfferRow | None:
     """The volunteer's open offer (of this question, if given)."""
-    query = select(Offer).where(Offer.volunteer_id == volunteer_id, Offer.ended.is_(None))
+    where = [OFFERS.c.volunteer_id == volunteer_id, OFFERS.c.ended.is_(None)]
     if question_id is not None:
-        query = query.where(Offer.question_id == question_id)
-    row = session.scalars(query.order_by(Offer.id.desc()).execution_options(populate_existing=True)).first()
-    return None if row is None else _offer(row)
+        where.append(OFFERS.c.question_id == question_id)
+    return next(iter(_offers(session, *where)), None)
 
 
 def was_offered(session: Session, volunteer_id: int, question_id: int) -> OfferRow | None:
     """The volunteer's latest offer of this question, open (``ended`` None: they hold it, since a question has one open
     offer at a time) or ended."""
-    query = select(Offer).where(Offer.volunteer_id == volunteer_id, Offer.question_id == question_id)
-    row = session.scalars(query.order_by(Offer.id.desc()).execution_options(populate_existing=True)).first()
-    return None if row is None else _offer(row)
+    return next(
+        iter(_offers(session, OFFERS.c.volunteer_id == volunteer_id, OFFERS.c.question_id == question_id)), None
+    )
 
 
 def came_back(session: Session, offer_id: int) -> None:

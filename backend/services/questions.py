@@ -250,7 +250,7 @@ class QuestionDesk:
         offered = {o.volunteer_id for o in offers}
         busy = offered | set(holders.values())
         connected = question_store.not_paused(session, connected)
-        loose = [q.id for q in questions if not (q.sticky and q.episode_id in holders)]
+        loose = [q.id for q in questions if q.offered_before and not (q.sticky and q.episode_id in holders)]
         before = question_store.previous_offers(session, loose, [v for v in connected if v not in busy])
         plan: list[tuple[QuestionRow, int, timedelta]] = []
         for question in questions:

@@ -2,6 +2,10 @@
 
 (a) from an ``ask:`` step being sent to the question arriving on a volunteer's socket, and (b) from the
 volunteer's answer being sent to the evaluator's step response; beside a bare websockets echo round trip.
+
+The timed steps go out as the echo's messages do, with nothing between the bench and the socket but a protocol
+library (h11 for HTTP/1.1, one keep-alive connection per episode): what is timed is the server, not a client's own
+work (httpx spends tens of milliseconds of the bench's CPU on 20 requests at once on a loaded machine).
 """
 
 from __future__ import annotations
@@ -17,7 +21,10 @@ from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
 
+import h11
 import httpx
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.sync.client import connect as sync_connect
@@ -77,39 +84,74 @@ async def _answer_questions(socket: ClientConnection, timings: Timings) -> None:
         await socket.send(json.dumps({"type": "answer", "question_id": message["question_id"], "text": "Here."}))
 
 
-async def _ask(client: httpx.AsyncClient, episode_id: str, timings: Timings) -> None:
+class _Evaluator:
+    """One episode's evaluator on its own keep-alive HTTP/1.1 connection."""
+
+    def __init__(self, host: str, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self.host, self.reader, self.writer = host, reader, writer
+        self.http = h11.Connection(h11.CLIENT)
+
+    @classmethod
+    async def open(cls, base: str) -> _Evaluator:
+        url = urlsplit(base)
+        assert url.hostname is not None and url.port is not None
+        return cls(url.netloc, *await asyncio.open_connection(url.hostname, url.port))
+
+    async def post(self, target: str, body: dict[str, Any]) -> tuple[int, bytes]:
+        """The status and body of the answer to a JSON POST."""
+        data = json.dumps(body).encode()
+        headers = [("host", self.host), ("content-type", "application/json"), ("content-length", str(len(data)))]
+        request = h11.Request(method="POST", target=target, headers=headers + list(RESEARCHER_HEADERS.items()))
+        self.writer.write(
+            self.http.send(request) + self.http.send(h11.Data(data=data)) + self.http.send(h11.EndOfMessage())
+        )
+        status, chunks = 0, []
+        while not isinstance(event := self.http.next_event(), h11.EndOfMessage):
+            if event is h11.NEED_DATA:
+                self.http.receive_data(await self.reader.read(65536))
+            elif isinstance(event, h11.Response):
+                status = event.status_code
+            elif isinstance(event, h11.Data):
+                chunks.append(event.data)
+        self.http.start_next_cycle()
+        return status, b"".join(chunks)
+
+    async def close(self) -> None:
+        self.writer.close()
+        await self.writer.wait_closed()
+
+
+async def _ask(evaluator: _Evaluator, episode_id: str, timings: Timings) -> None:
     timings.asked_at[episode_id] = time.perf_counter()
-    response = await client.post(
-        f"/api/episodes/{episode_id}/steps", params={"wait": TIMEOUT_S}, json={"text": "ask: where is the mug?"}
+    status, body = await asyncio.wait_for(
+        evaluator.post(f"/api/episodes/{episode_id}/steps?wait={TIMEOUT_S}", {"text": "ask: where is the mug?"}),
+        TIMEOUT_S + 10,
     )
     timings.to_evaluator.append(time.perf_counter() - timings.answered_at[episode_id])
-    assert response.status_code == 200 and response.json()["actor"] == "volunteer", response.text
+    assert status == 200 and json.loads(body)["actor"] == "volunteer", body
 
 
 async def _volunteer_latencies(asked_through: str, volunteers_on: str) -> Timings:
     timings = Timings()
-    limits = httpx.Limits(max_connections=EPISODES + 5)
-    async with (
-        httpx.AsyncClient(
-            base_url=asked_through, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S + 10, limits=limits
-        ) as evaluator,
-        httpx.AsyncClient(base_url=volunteers_on, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S) as joining,
-    ):
-        sockets = [await _join(joining, volunteers_on.replace("http", "ws")) for _ in range(VOLUNTEERS)]
+    async with httpx.AsyncClient(base_url=volunteers_on, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S) as setting_up:
+        sockets = [await _join(setting_up, volunteers_on.replace("http", "ws")) for _ in range(VOLUNTEERS)]
         answering = [asyncio.create_task(_answer_questions(socket, timings)) for socket in sockets]
+        evaluators: dict[str, _Evaluator] = {}
         try:
-            episodes = []
             for seed in range(EPISODES):
-                created = await evaluator.post(
-                    "/api/episodes", json={"env": "alfworld", "seed": seed, "answerer": "volunteer"}
+                created = await setting_up.post(
+                    f"{asked_through}/api/episodes", json={"env": "alfworld", "seed": seed, "answerer": "volunteer"}
                 )
                 created.raise_for_status()
-                episodes.append(created.json()["id"])
-            await asyncio.gather(*(_ask(evaluator, episode_id, timings) for episode_id in episodes))  # warm up
-            timings.to_volunteer.clear(), timings.to_evaluator.clear()
-            for _ in range(ROUNDS):
-                await asyncio.gather(*(_ask(evaluator, episode_id, timings) for episode_id in episodes))
+                evaluators[created.json()["id"]] = await _Evaluator.open(asked_through)
+            for round_number in range(ROUNDS + 1):  # the first warms up
+                await asyncio.gather(*(_ask(evaluator, id_, timings) for id_, evaluator in evaluators.items()))
+                if round_number == 0:
+                    timings.to_volunteer.clear()
+                    timings.to_evaluator.clear()
         finally:
+            for evaluator in evaluators.values():
+                await evaluator.close()
             for socket in sockets:
                 await socket.close()
             await asyncio.gather(*answering, return_exceptions=True)

@@ -199,11 +199,8 @@ class QuestionDesk:
         for question in pending:
             if question.id in due:
                 pushes += self._answer_by_model(session, question)
-        offers = []
-        for held in question_store.open_offers(
-            session
-        ):  # a question answered since it was read has none: ``add_offers``
-            # leaves it out
+        offers = []  # read after the questions: one answered meanwhile has none, and ``add_offers`` leaves it out
+        for held in question_store.open_offers(session):
             if held.expires_at(self.grace) > now:
                 offers.append(held)
             else:
@@ -292,9 +289,7 @@ class QuestionDesk:
                     session.rollback()
         return [(questions[offer.question_id], offer) for offer in made]
 
-    def _question_message(
-        self, question: QuestionRow, offer: OfferRow, brief: question_store.EpisodeBrief
-    ) -> dict[str, Any]:
+    def _question_message(self, question: QuestionRow, offer: OfferRow, brief: EpisodeBrief) -> dict[str, Any]:
         return {
             "type": "question",
             "question_id": question.id,

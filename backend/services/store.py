@@ -73,10 +73,13 @@ class TurnRow:
 class CallLike(Protocol):
     """A model call as ``askloop.agents.llm_client.CallRecord`` has it (the step body's ``llm_calls`` too)."""
 
+    @property
+    def role(self) -> str: ...
+
     def as_dict(self) -> dict[str, Any]: ...
 
 
-Role = Literal["agent", "answerer"]
+Role = Literal["agent", "captioner", "answerer"]
 CALL_FIELDS = ("kind", "request", "prompt", "reply", "tokens_in", "tokens_out", "latency_s", "retries", "errors")
 
 
@@ -101,16 +104,17 @@ def llm_call_rows(
     return rows
 
 
+def agents_role(call: CallLike | Mapping[str, Any]) -> Role:
+    """The role of a call the agent sent: its own (``agent``) or its captioner's; never the answerer's."""
+    role = call.get("role") if isinstance(call, Mapping) else call.role
+    return "captioner" if role == "captioner" else "agent"
+
+
 def record_llm_calls(
-    connection: Connection,
-    episode_id: int,
-    index: int,
-    calls: Sequence[CallLike | Mapping[str, Any]],
-    *,
-    role: Role = "agent",
+    connection: Connection, episode_id: int, index: int, calls: Sequence[CallLike | Mapping[str, Any]]
 ) -> None:
-    """Add model calls behind turn ``index``, after any already recorded for it, in the connection's transaction
-    (a volunteer's question commits the agent's calls with it). A turn taken through
+    """Add the agent's model calls behind turn ``index``, after any already recorded for it, in the connection's
+    transaction (a volunteer's question commits the agent's calls with it). A turn taken through
     ``EpisodeService.step(..., llm_calls=...)`` is stored with its calls in one transaction.
     """
     if not calls:
@@ -118,7 +122,7 @@ def record_llm_calls(
     recorded = connection.scalar(
         select(func.count()).select_from(LLMCall).where(LLMCall.episode_id == episode_id, LLMCall.index == index)
     )
-    rows = llm_call_rows(episode_id, index, [(role, call) for call in calls], first=recorded or 0)
+    rows = llm_call_rows(episode_id, index, [(agents_role(call), call) for call in calls], first=recorded or 0)
     connection.execute(insert(cast(Table, LLMCall.__table__)), rows)
 
 
@@ -131,9 +135,14 @@ def read_llm_calls(session: Session, episode_id: int, index: int) -> list[LLMCal
     return list(session.scalars(query))
 
 
-def add_episode(session: Session, episode: Episode) -> Episode:
-    """Store a new episode and commit; it has its id when this returns."""
+def add_episode(
+    session: Session, episode: Episode, *, with_it: Callable[[Session, Episode], None] | None = None
+) -> Episode:
+    """Store a new episode and commit, in one transaction with what ``with_it`` writes (it sees the episode's id)."""
     session.add(episode)
+    if with_it is not None:
+        session.flush()
+        with_it(session, episode)
     session.commit()
     return episode
 

@@ -59,8 +59,9 @@ def write(session: Session, work: Work[Result]) -> Result:
     """Run ``work`` in a transaction and commit it before returning what it returned; if it raises, nothing is written.
 
     On SQLite the engine's one writer runs it, together with the work of other threads waiting at that moment: one
-    commit (one fsync) for all, and no thread sleeping in SQLite's busy handler for another's lock. On PostgreSQL it
-    runs on the session's own connection, and the session commits: it must hold no other writes of its own.
+    commit (one fsync) for all, and no writer sleeping in SQLite's busy handler while another holds the lock. On
+    PostgreSQL it runs on the session's own connection, and the session commits. Either way the session must hold no
+    writes of its own, and ``work`` must not call ``write``.
     """
     writer: GroupCommit | None = getattr(session.get_bind().engine, "group_commit", None)
     if writer is not None:

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
+from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 from typing import Any, Protocol
 
@@ -42,6 +44,7 @@ log = logging.getLogger("askloop")
 MAX_ANSWER = 2000
 DONT_KNOW = "I don't know."
 LONGEST_NAP_S = 30.0
+RECENT_ANSWERS = 1000
 HELD_LEASE = timedelta(days=1)
 """An open episode's holder keeps each of its items while connected: carrying out a step takes its time."""
 
@@ -122,6 +125,9 @@ class QuestionDesk:
         self._links: dict[int, Connected] = {}
         self._wake = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
+        self._recent: OrderedDict[int, QuestionRow] = OrderedDict()
+        """The questions answered last in this process, as committed: an evaluator waiting here needs no query."""
+        self._recent_guard = threading.Lock()
 
     # -- life ---------------------------------------------------------------------------------
 
@@ -225,9 +231,10 @@ class QuestionDesk:
     def _answer_by_model(self, session: Session, question: QuestionRow) -> list[Push]:
         """The human model answers in the volunteers' place; whoever held the question is told it is gone."""
         holders = [o.volunteer_id for o in question_store.open_offers(session) if o.question_id == question.id]
-        if self.episodes.answer(session, question, Reply("model"), self._claim(question, None, None)) is None:
+        delivered = self.episodes.answer(session, question, Reply("model"), self._claim(question, None, None))
+        if delivered is None:
             return []
-        self._answered(question)
+        self._answered(question, delivered)
         return [(holder, {"type": "withdrawn", "question_id": question.id}) for holder in holders]
 
     def _place(
@@ -331,7 +338,13 @@ class QuestionDesk:
         """A turn or a question was stored: wake the episode's followers, and for a question the desks (any thread)."""
         self.notifier.publish(f"episode:{episode_id}", *(["questions"] if asked else []))
 
-    def _answered(self, question: QuestionRow) -> None:
+    def _answered(self, question: QuestionRow, delivered: BaseModel) -> None:
+        """The question's answer is committed (as ``delivered``): its evaluator here has it at once, everyone else is
+        woken to read it."""
+        with self._recent_guard:
+            self._recent[question.id] = replace(question, status="answered", result=delivered.model_dump())
+            while len(self._recent) > RECENT_ANSWERS:
+                self._recent.popitem(last=False)
         self.notifier.publish(f"question:{question.id}", f"episode:{question.episode_id}", "questions")
 
     # -- volunteers ---------------------------------------------------------------------------
@@ -417,7 +430,7 @@ class QuestionDesk:
             )
         else:
             assert question is not None
-            self._answered(question)
+            self._answered(question, delivered)
         answered = question_store.answered_count(session, connected.volunteer_id)
         message = {"type": "answered", "question_id": question_id, "late": delivered is None, "answered": answered}
         if isinstance(delivered, StepResult) and delivered.done and question is not None and question.sticky:
@@ -461,8 +474,10 @@ class QuestionDesk:
             text = ENDINGS[done]
             answer = {"volunteer_id": connected.volunteer_id, "text": text, "seconds_to_answer": 0.0}
             reply = Reply("volunteer", text, connected.anonymous_id, ending=done)
-            if self.episodes.answer(session, question, reply, self._claim(question, held, answer)) is not None:
-                self._answered(question)
+            if (
+                delivered := self.episodes.answer(session, question, reply, self._claim(question, held, answer))
+            ) is not None:
+                self._answered(question, delivered)
         open_store.end_hold(session, episode_id, "finished")
         self.notifier.publish(f"episode:{episode_id}")
         outcome = session.scalar(select(Episode.outcome).where(Episode.id == episode_id))
@@ -484,7 +499,10 @@ class QuestionDesk:
         async with self.notifier.subscribe(f"question:{question_id}") as queue:
             deadline = asyncio.get_running_loop().time() + wait
             while True:
-                question = await self.in_session(question_store.read_question, question_id)
+                with self._recent_guard:
+                    question = self._recent.get(question_id)
+                if question is None:
+                    question = await self.in_session(question_store.read_question, question_id)
                 if question is None:
                     raise QuestionNotFoundError(question_id)
                 if question.status == "answered":

@@ -23,6 +23,8 @@ log = logging.getLogger("askloop")
 
 CHANNEL = "askloop"
 LISTEN_CHECK_S = 0.5
+TOPICS_PER_NOTIFICATION = 200
+"""Topics are a few dozen characters at most; a notification's payload takes up to 8,000 bytes."""
 
 
 class LocalNotifier:
@@ -84,9 +86,11 @@ async def next_wake(queue: asyncio.Queue[str], timeout: float) -> bool:
 class PostgresNotifier(LocalNotifier):
     """Topics between every server process on one PostgreSQL database, by ``LISTEN``/``NOTIFY``.
 
-    This process's own subscribers are woken directly; the others through the database. When the
-    listening connection breaks it is opened again, and every subscriber is woken, since
-    notifications sent meanwhile are lost (they read the database, so nothing else is).
+    This process's own subscribers are woken directly; the others through the database, by a thread
+    of its own that sends what was published meanwhile as one notification (so that no request waits
+    for a round trip, nor for another's). When the listening connection breaks it is opened again,
+    and every subscriber is woken, since notifications sent meanwhile are lost (they read the
+    database, so nothing else is).
     """
 
     def __init__(self, database_url: str) -> None:
@@ -94,7 +98,9 @@ class PostgresNotifier(LocalNotifier):
         self._conninfo = make_url(database_url).set(drivername="postgresql").render_as_string(hide_password=False)
         self._origin = uuid.uuid4().hex
         self._sender: psycopg.Connection[Any] | None = None
-        self._sending = threading.Lock()
+        self._outbox: list[str] = []
+        self._outbox_changed = threading.Condition()
+        self._sending: threading.Thread | None = None
         self._listening: asyncio.Task[None] | None = None
         self._ready = asyncio.Event()
         self._stopping = False
@@ -104,33 +110,56 @@ class PostgresNotifier(LocalNotifier):
         self._ready = asyncio.Event()
         self._stopping = False
         self._listening = asyncio.create_task(self._listen(), name="postgres-notifier")
+        self._sending = threading.Thread(target=self._send_all, name="postgres-notify", daemon=True)
+        self._sending.start()
         async with asyncio.timeout(30):
             await self._ready.wait()
 
     async def close(self) -> None:
-        self._stopping = True  # the listener stops within a second (cancelling psycopg's notifies() can hang)
+        with self._outbox_changed:
+            self._stopping = True  # the listener stops within a second (cancelling psycopg's notifies() can hang)
+            self._outbox_changed.notify()
         if self._listening is not None:
             await asyncio.gather(self._listening, return_exceptions=True)
-        with self._sending:
-            if self._sender is not None:
-                self._sender.close()
-                self._sender = None
+        if self._sending is not None:
+            await asyncio.to_thread(self._sending.join)  # after sending what is left
+            self._sending = None
         await super().close()
 
     def publish(self, *topics: str) -> None:
-        """Wake this process's subscribers directly, the others' with one notification carrying every topic."""
+        """Wake this process's subscribers directly; the others' soon, by the sending thread."""
         self._wake_here(topics)
-        with self._sending:
-            for attempt in (1, 2):
-                try:
-                    if self._sender is None or self._sender.closed:
-                        self._sender = psycopg.connect(self._conninfo, autocommit=True)
-                    self._sender.execute("SELECT pg_notify(%s, %s)", (CHANNEL, " ".join((self._origin, *topics))))
-                    return
-                except psycopg.OperationalError:
-                    self._sender = None
-                    if attempt == 2:
-                        log.exception("notifier: could not notify other processes of %s", topics)
+        with self._outbox_changed:
+            self._outbox.extend(topics)
+            self._outbox_changed.notify()
+
+    def _send_all(self) -> None:
+        """Until closed, send each batch of topics published, without repeats, as one notification (or a few, for the
+        size limit of a payload)."""
+        while True:
+            with self._outbox_changed:
+                while not self._outbox and not self._stopping:
+                    self._outbox_changed.wait()
+                topics, self._outbox = list(dict.fromkeys(self._outbox)), []
+            if not topics:  # closed, and everything sent
+                break
+            for start in range(0, len(topics), TOPICS_PER_NOTIFICATION):
+                self._notify_others(topics[start : start + TOPICS_PER_NOTIFICATION])
+        if self._sender is not None:
+            self._sender.close()
+            self._sender = None
+
+    def _notify_others(self, topics: list[str]) -> None:
+        for attempt in (1, 2):
+            try:
+                if self._sender is None or self._sender.closed:
+                    self._sender = psycopg.connect(self._conninfo, autocommit=True)
+                self._sender.execute("SELECT pg_notify(%s, %s)", (CHANNEL, " ".join((self._origin, *topics))))
+                return
+            except psycopg.OperationalError:
+                self._sender = None
+                if attempt == 2:
+                    log.exception("notifier: could not notify other processes of %s", topics)
 
     async def _listen(self) -> None:
         while not self._stopping:

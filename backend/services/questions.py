@@ -13,7 +13,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
@@ -44,7 +43,6 @@ log = logging.getLogger("askloop")
 MAX_ANSWER = 2000
 DONT_KNOW = "I don't know."
 LONGEST_NAP_S = 30.0
-RECENT_ANSWERS = 1000
 HELD_LEASE = timedelta(days=1)
 """An open episode's holder keeps each of its items while connected: carrying out a step takes its time."""
 
@@ -125,9 +123,12 @@ class QuestionDesk:
         self._links: dict[int, Connected] = {}
         self._wake = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
-        self._recent: OrderedDict[int, QuestionRow] = OrderedDict()
-        """The questions answered last in this process, as committed: an evaluator waiting here needs no query."""
-        self._recent_guard = threading.Lock()
+        self._waiting: dict[int, int] = {}
+        """How many evaluators wait here for each question."""
+        self._handed: dict[int, QuestionRow] = {}
+        """Questions answered in this process while evaluators wait for them here, as committed: they need no query.
+        Kept only while they wait (the stored answer may change after: a volunteer's data erased)."""
+        self._handing = threading.Lock()
 
     # -- life ---------------------------------------------------------------------------------
 
@@ -339,12 +340,11 @@ class QuestionDesk:
         self.notifier.publish(f"episode:{episode_id}", *(["questions"] if asked else []))
 
     def _answered(self, question: QuestionRow, delivered: BaseModel) -> None:
-        """The question's answer is committed (as ``delivered``): its evaluator here has it at once, everyone else is
-        woken to read it."""
-        with self._recent_guard:
-            self._recent[question.id] = replace(question, status="answered", result=delivered.model_dump())
-            while len(self._recent) > RECENT_ANSWERS:
-                self._recent.popitem(last=False)
+        """The question's answer is committed (as ``delivered``): evaluators waiting here have it at once, everyone
+        else is woken to read it."""
+        with self._handing:
+            if question.id in self._waiting:
+                self._handed[question.id] = replace(question, status="answered", result=delivered.model_dump())
         self.notifier.publish(f"question:{question.id}", f"episode:{question.episode_id}", "questions")
 
     # -- volunteers ---------------------------------------------------------------------------
@@ -496,20 +496,30 @@ class QuestionDesk:
 
     async def wait_for_answer(self, question_id: int, wait: float) -> tuple[QuestionRow, dict[str, Any] | None]:
         """The question and, if it is answered within ``wait`` seconds, its step result."""
-        async with self.notifier.subscribe(f"question:{question_id}") as queue:
-            deadline = asyncio.get_running_loop().time() + wait
-            while True:
-                with self._recent_guard:
-                    question = self._recent.get(question_id)
-                if question is None:
-                    question = await self.in_session(question_store.read_question, question_id)
-                if question is None:
-                    raise QuestionNotFoundError(question_id)
-                if question.status == "answered":
-                    return question, question.result
-                left = deadline - asyncio.get_running_loop().time()
-                if left <= 0 or not await next_wake(queue, left):
-                    return question, None
+        with self._handing:
+            self._waiting[question_id] = self._waiting.get(question_id, 0) + 1
+        try:
+            async with self.notifier.subscribe(f"question:{question_id}") as queue:
+                deadline = asyncio.get_running_loop().time() + wait
+                while True:
+                    with self._handing:
+                        question = self._handed.get(question_id)
+                    if question is None:
+                        question = await self.in_session(question_store.read_question, question_id)
+                    if question is None:
+                        raise QuestionNotFoundError(question_id)
+                    if question.status == "answered":
+                        return question, question.result
+                    left = deadline - asyncio.get_running_loop().time()
+                    if left <= 0 or not await next_wake(queue, left):
+                        return question, None
+        finally:
+            with self._handing:
+                if self._waiting[question_id] > 1:
+                    self._waiting[question_id] -= 1
+                else:
+                    del self._waiting[question_id]
+                    self._handed.pop(question_id, None)
 
 
 NEVER = datetime.min.replace(tzinfo=UTC)

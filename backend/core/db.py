@@ -3,8 +3,10 @@ Alembic migrations."""
 
 from __future__ import annotations
 
+import sqlite3
 import threading
 from collections.abc import Callable, Iterator
+from contextlib import suppress
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -18,7 +20,7 @@ Work = Callable[[Connection], Result]
 
 
 def make_engine(url: str) -> Engine:
-    """An engine for ``url``; SQLite gets WAL mode, full fsync on commit and foreign keys."""
+    """An engine for ``url``; SQLite gets WAL mode, full fsync on commit, foreign keys and fresh statistics."""
     if url.startswith("sqlite"):
         # As many pooled connections as worker threads (anyio's 40), so that none is opened (and its pragmas run) per
         # request under load; past that no cap, so that no thread waits for one.
@@ -33,6 +35,15 @@ def make_engine(url: str) -> Engine:
             cursor.execute("PRAGMA synchronous=FULL")
             cursor.execute("PRAGMA foreign_keys=ON")
             cursor.close()
+
+        @event.listens_for(engine, "close")
+        def _sqlite_statistics(connection: Any, _record: Any) -> None:
+            # SQLite's advice for each connection closed: refresh the planner's statistics where they are missing or
+            # stale (the review table needs them to choose between a filter's index and the sort's). Not worth a wait:
+            # while another connection writes, the next one to close will do it.
+            with suppress(sqlite3.Error):
+                connection.execute("PRAGMA busy_timeout = 50")
+                connection.execute("PRAGMA optimize")
 
         engine.group_commit = GroupCommit(engine)  # type: ignore[attr-defined]
         return engine

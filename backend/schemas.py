@@ -348,17 +348,30 @@ class RunCreated(BaseModel):
     episodes: int
 
 
-class RunPublic(BaseModel):
-    id: str
-    status: Literal["queued", "running", "done", "failed", "cancelled"]
-    agent: dict[str, Any]
-    """The agent's full configuration, minus secrets."""
+class RunSettingsPublic(BaseModel):
+    """What a run was made of and with: read from the stored run (``RunSettingsPublic.of(run)``)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
     episode: dict[str, Any]
+    """The body each of the run's episodes was created with, minus its seed."""
     rooms: list[int]
     seeds: list[int]
     examples_sha256: str | None
     code_version: str
     error: str | None
+
+    @classmethod
+    def of(cls, run: object) -> dict[str, Any]:
+        """The settings of a stored run, as fields for a model built on this one."""
+        return dict(cls.model_validate(run))
+
+
+class RunPublic(RunSettingsPublic):
+    id: str
+    status: Literal["queued", "running", "done", "failed", "cancelled"]
+    agent: dict[str, Any]
+    """The agent's full configuration, minus secrets."""
     progress: RunProgress
     created_at: datetime
     started_at: datetime | None

@@ -21,7 +21,14 @@ from sqlalchemy.orm import Session
 
 from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, episode_config, make_agent
 from askloop.backend.models import Run
-from askloop.backend.schemas import ArmRunCreate, EpisodeCreate, HouseholdRunCreate, RunProgress, RunPublic
+from askloop.backend.schemas import (
+    ArmRunCreate,
+    EpisodeCreate,
+    HouseholdRunCreate,
+    RunProgress,
+    RunPublic,
+    RunSettingsPublic,
+)
 from askloop.backend.services import run_store
 from askloop.backend.services.results import Results, results_of_episodes
 from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, WorldOptions
@@ -149,15 +156,10 @@ def get(session: Session, run_id: str, owner_key_id: int | None = None) -> Run:
 def public(session: Session, run: Run) -> RunPublic:
     ended = run.status in ("done", "failed")
     return RunPublic(
+        **RunSettingsPublic.of(run),
         id=run.id,
         status=run.status,
         agent=run.agent_config,
-        episode=run.episode,
-        rooms=run.rooms,
-        seeds=run.seeds,
-        examples_sha256=run.examples_sha256,
-        code_version=run.code_version,
-        error=run.error,
         progress=RunProgress(**run_store.progress(session, run.id)),
         created_at=run.created_at,
         started_at=run.started_at,

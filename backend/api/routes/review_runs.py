@@ -16,7 +16,7 @@ from askloop.backend.api.deps import SessionDep, errors
 from askloop.backend.api.routes.runs import RunId
 from askloop.backend.core.auth import ResearcherDep
 from askloop.backend.models import Run
-from askloop.backend.schemas import RunProgress
+from askloop.backend.schemas import RunProgress, RunSettingsPublic
 from askloop.backend.services import run_store, runs
 from askloop.backend.services.results import CHARTS, Results, ResultTable, chart, chart_names, tables
 
@@ -52,16 +52,9 @@ class RunChart(BaseModel):
     """The PNG, from ``GET /api/review/runs/{run_id}/charts/{name}``."""
 
 
-class RunReview(RunLine):
+class RunReview(RunLine, RunSettingsPublic):
     agent_config: dict[str, Any]
     """The agent's full configuration, minus secrets."""
-    episode: dict[str, Any]
-    """The body each of the run's episodes was created with, minus its seed."""
-    rooms: list[int]
-    seeds: list[int]
-    examples_sha256: str | None
-    code_version: str
-    error: str | None
     summary: ResultTable
     """The run's figures in one row, as ``askloop report`` prints them."""
     tables: list[ResultTable]
@@ -108,13 +101,8 @@ def run_review(run_id: RunId, _researcher: ResearcherDep, session: SessionDep) -
     figures = {"id": run.id, "agent": run.agent_config, "episode": run.episode, "results": counts}
     return RunReview(
         **_line(run, run_store.progress(session, run.id)).model_dump(),
+        **RunSettingsPublic.of(run),
         agent_config=run.agent_config,
-        episode=run.episode,
-        rooms=run.rooms,
-        seeds=run.seeds,
-        examples_sha256=run.examples_sha256,
-        code_version=run.code_version,
-        error=run.error,
         summary=ResultTable(title="Summary", header=list(runs.SUMMARY_COLUMNS), rows=[runs.summary_row(figures)]),
         tables=tables(paper),
         charts=[

@@ -32,7 +32,10 @@ VIEWERS = 20  # for the memory figure
 
 async def _watch(url: str, ready: asyncio.Event, stop: asyncio.Event) -> tuple[int, float]:
     """Pose updates received and the seconds between the first and the last of them."""
-    async with websockets.connect(url, subprotocols=[SUBPROTOCOL], max_size=None, max_queue=None) as ws:
+    connecting = websockets.connect(
+        url, subprotocols=[SUBPROTOCOL], additional_headers=RESEARCHER_HEADERS, max_size=None, max_queue=None
+    )
+    async with connecting as ws:
         while not any(m["type"] == "ReplayDoneMessage" for m in decode_window(await ws.recv())):
             pass
         ready.set()
@@ -55,7 +58,11 @@ async def _rates(base: str, api: httpx.AsyncClient, episode: int, clients: int, 
     stop = asyncio.Event()
     readies = [asyncio.Event() for _ in range(clients)]
     watchers = [asyncio.create_task(_watch(url, ready, stop)) for ready in readies]
-    await asyncio.gather(*(ready.wait() for ready in readies))
+    waiting = asyncio.ensure_future(asyncio.gather(*(ready.wait() for ready in readies)))
+    await asyncio.wait([waiting, *watchers], return_when=asyncio.FIRST_COMPLETED)
+    if not waiting.done():  # a watcher ended (refused, closed) before its viewer was ready: say why
+        waiting.cancel()
+        await asyncio.gather(*watchers)
     before = (await api.get(f"/api/live3d/{episode}")).json()["viewer"]["updates"]
     (await api.post(f"/api/episodes/{episode}/steps", json={"text": move})).raise_for_status()
     start = time.perf_counter()  # the step queued its motion just before it returned

@@ -368,6 +368,8 @@ async function showEpisode(id) {
   const dialogue = document.createDocumentFragment();
   const first = element("li", "pair");
   first.append(line("observation", "Obs 1:", episode.observation));
+  const firstShot = photos.has(-1) ? photo(photos.get(-1)) : null;
+  if (firstShot) first.append(firstShot);
   dialogue.append(first);
   for (const turn of episode.turns) {
     const item = element("li", `pair ${turn.kind}`);

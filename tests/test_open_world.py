@@ -95,6 +95,8 @@ def test_an_open_episode_with_its_volunteer_from_first_look_to_task_done(databas
             photo = client.get(first["photo"])
             assert (photo.status_code, photo.headers["content-type"], photo.content) == (200, "image/png", png())
             assert client.get(first["photo"], headers={"Authorization": "Bearer wrong"}).status_code == 401
+            reviewed = client.get(f"/api/review/episodes/{episode_id}").json()["photos"]
+            assert reviewed == [{"index": -1, "url": first["photo"], "caption": desk}]  # the review page shows it
 
             # Another volunteer comes: the episode's next step still goes to its holder.
             with connected(client, other):

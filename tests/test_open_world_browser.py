@@ -16,7 +16,7 @@ from websockets.sync.client import connect
 
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.live3d.wire import SUBPROTOCOL
-from tests.auth import RESEARCHER_HEADERS
+from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.browser import ARTIFACTS, chromium_browser
 from tests.serving import running_server
 from tests.test_volunteers_browser import FAST, QUESTION_SHOWN, WAITING_SHOWN, join, offers
@@ -123,6 +123,16 @@ def test_a_volunteer_carries_out_an_open_episode_with_a_photo_and_ends_it(databa
         last = api("GET", f"{base}/api/questions/{pending.json()['question_id']}", params={"wait": 10}).json()
         assert (last["done"], last["won"]) == (True, True)
         episode = api("GET", f"{base}/api/episodes/{episode_id}").json()
+
+        # The researcher sees the photo beside the first observation, its caption as text.
+        review = browser.new_context(bypass_csp=True).new_page()  # wait_for_function evaluates a string
+        review.goto(f"{base}/review")
+        review.get_by_label("Researcher token").fill(RESEARCHER_TOKEN)
+        review.get_by_role("button", name="Sign in").click()
+        review.wait_for_selector("#episode-table tbody tr")
+        review.goto(f"{base}/review#/episodes/{episode_id}")
+        review.wait_for_function("document.querySelector('figure.photo img')?.naturalWidth > 0")
+        assert review.inner_text("figure.photo figcaption") == hostile and review.title() != "pwned"
     assert (episode["status"], episode["outcome"], episode["observation"]) == ("finished", "won", hostile)
     assert [t["reply"] for t in episode["turns"]] == [
         "You disconnect the laptop.",

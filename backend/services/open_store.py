@@ -89,6 +89,12 @@ def photos_of_turn(session: Session, episode_id: int, index: int) -> list[Stored
     ]
 
 
+def photo_indexes(session: Session, episode_id: int) -> list[int]:
+    """The turns of an episode that have a photo (-1: the first observation), in order; the photos are not read."""
+    query = select(Photo.index).where(Photo.episode_id == episode_id).distinct().order_by(Photo.index)
+    return list(session.scalars(query))
+
+
 def photo_url(episode_public_id: str, index: int) -> str:
     """Where the evaluator reads a turn's photo."""
     return f"/api/episodes/{episode_public_id}/turns/{index}/photo"

@@ -224,10 +224,12 @@ class AnswerRow:
 
     id: int
     volunteer: str
+    """The volunteer's anonymous id."""
     display_name: str | None
     text: str
     seconds_to_answer: float
     late: bool
+    """Not delivered to the agent (the lease was not theirs, or the question was answered already)."""
     created_at: datetime
 
 
@@ -237,6 +239,7 @@ class QuestionRow:
 
     id: int
     facts: str | None
+    """The privileged facts the answerer read when the question was asked."""
     status: str
     created_at: datetime
     answered_at: datetime | None
@@ -255,6 +258,7 @@ class ReviewTurn:
     created_at: datetime
     replied_at: datetime
     question: QuestionRow | None
+    """For a question answered through the question desk (volunteers): what the answerer knew, and every answer."""
 
 
 @dataclass(frozen=True)

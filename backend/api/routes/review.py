@@ -16,13 +16,14 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
 from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy.orm import Session
 
 from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, errors, json_body
 from askloop.backend.core.auth import SESSION_COOKIE, SESSION_TTL_S, ResearcherDep, session_cookie_value
 from askloop.backend.core.config import Settings
 from askloop.backend.core.numbers import JsonInt
 from askloop.backend.live3d import Live3DHub
-from askloop.backend.services import review
+from askloop.backend.services import open_store, review
 from askloop.backend.services.episode_filters import EpisodeFilters
 
 router = APIRouter(tags=["review"])
@@ -145,47 +146,12 @@ def episode_table(
 # -- one episode --------------------------------------------------------------------------------
 
 
-class ReviewAnswer(BaseModel):
-    id: int
-    volunteer: str
-    """The volunteer's anonymous id."""
-    display_name: str | None
-    text: str
-    seconds_to_answer: float
-    late: bool
-    """Not delivered to the agent (the lease was not theirs, or the question was answered already)."""
-    created_at: datetime
-
-
-class ReviewQuestion(BaseModel):
-    id: int
-    facts: str | None
-    """The privileged facts the answerer read when the question was asked."""
-    status: str
-    created_at: datetime
-    answered_at: datetime | None
-    answers: list[ReviewAnswer]
-
-
-class ReviewTurn(BaseModel):
-    index: int
-    kind: str
-    text: str
-    reply: str
-    actor: str
-    volunteer: str | None
-    reward: float
-    created_at: datetime
-    replied_at: datetime
-    question: ReviewQuestion | None
-    """For a question answered through the question desk (volunteers): what the answerer knew, and every answer."""
-
-
 class ReviewPhoto(BaseModel):
     index: int
-    """The turn whose observation the photo shows."""
+    """The turn whose observation the photo shows (-1: the first observation)."""
     url: str
     caption: str
+    """What the volunteer typed with it."""
 
 
 class ReviewEpisode(BaseModel):
@@ -203,20 +169,12 @@ class ReviewEpisode(BaseModel):
     total_reward: float
     created_at: datetime
     ended_at: datetime | None
-    turns: list[ReviewTurn]
-    pending_question: ReviewQuestion | None
+    turns: list[review.ReviewTurn]
+    pending_question: review.QuestionRow | None
     pending_text: str | None
     """The question still waiting for its answer, as the agent typed it."""
     photos: list[ReviewPhoto] = []
     """Photos of the open world's observations, by turn (none for the household world and the arm)."""
-
-
-def _question(row: review.QuestionRow | None) -> ReviewQuestion | None:
-    if row is None:
-        return None
-    return ReviewQuestion(
-        **{**vars(row), "answers": [ReviewAnswer(**vars(answer)) for answer in row.answers]},
-    )
 
 
 @router.get("/api/review/episodes/{episode_id}", responses=errors(401, 404, 422, 500))
@@ -242,10 +200,20 @@ def episode_review(
         total_reward=episode.total_reward,
         created_at=episode.created_at,
         ended_at=episode.ended_at,
-        turns=[ReviewTurn(**{**vars(turn), "question": _question(turn.question)}) for turn in found.turns],
-        pending_question=_question(found.pending),
+        turns=found.turns,
+        pending_question=found.pending,
         pending_text=found.pending_text,
+        photos=_photos(session, found),
     )
+
+
+def _photos(session: Session, found: review.ReviewEpisode) -> list[ReviewPhoto]:
+    episode = found.episode
+    typed = {-1: episode.observation} | {turn.index: turn.reply for turn in found.turns}
+    return [
+        ReviewPhoto(index=index, url=open_store.photo_url(episode.public_id, index), caption=typed.get(index, ""))
+        for index in open_store.photo_indexes(session, episode.id)
+    ]
 
 
 class ReplayFrom(BaseModel):

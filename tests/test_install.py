@@ -120,5 +120,6 @@ def test_the_openai_agents_sdk_installs_beside_it(installed: tuple[Path, dict[st
     report = run(bin_dir / "askloop", *evaluation, cwd=tmp_path, env=env)
     summary, stored = report.splitlines()
     assert summary.startswith("expert-asker on alfworld: success ") and summary == expected.splitlines()[0]
-    assert re.fullmatch(r"stored as episodes \w{16}, \w{16}, \w{16} \(GET /api/episodes/\{id\}\)", stored)
+    ids = r"[\w-]{16}, [\w-]{16}, [\w-]{16}"  # public ids are url-safe: letters, digits, '-' and '_'
+    assert re.fullmatch(rf"stored as episodes {ids} \(GET /api/episodes/\{{id\}}\)", stored)
     serve_and_play(bin_dir, env, tmp_path / "served")

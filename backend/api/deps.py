@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.dependencies.models import Dependant
@@ -79,6 +79,16 @@ async def json_body(request: Request) -> None:
     if media_type != "application/json" and not media_type.endswith("+json"):
         got = media_type or "no content-type"
         raise HTTPException(415, f"send the body as JSON, with the header content-type: application/json (got {got})")
+
+
+T = TypeVar("T")
+
+
+def found_or_404(value: T | None, missing: str) -> T:
+    """``value``, or a 404 whose message says what is missing."""
+    if value is None:
+        raise HTTPException(404, missing)
+    return value
 
 
 def errors(*statuses: int) -> dict[int | str, dict[str, Any]]:

@@ -5,14 +5,13 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, Path, status
+from fastapi import APIRouter, Depends, Path, status
 from pydantic import BaseModel, ConfigDict, Field
 
-from askloop.backend.api.deps import SessionDep, errors, json_body
+from askloop.backend.api.deps import SessionDep, errors, found_or_404, json_body
 from askloop.backend.core import auth
 from askloop.backend.core.auth import ResearcherDep
 from askloop.backend.core.numbers import JsonInt
-from askloop.backend.models import ApiKey
 from askloop.backend.services import invitations
 
 router = APIRouter(tags=["access"])
@@ -83,10 +82,7 @@ def list_keys(_caller: ResearcherDep, session: SessionDep) -> list[KeyPublic]:
 @router.delete("/api/keys/{key_id}", responses=errors(401, 403, 404, 422, 500))
 def revoke_key(_caller: ResearcherDep, key_id: KeyId, session: SessionDep) -> KeyPublic:
     """Revoke an evaluator API key: it is refused from now on, by every server process (researcher only)."""
-    row: ApiKey | None = auth.revoke_key(session, key_id)
-    if row is None:
-        raise HTTPException(404, f"there is no API key {key_id}")
-    return KeyPublic.model_validate(row)
+    return KeyPublic.model_validate(found_or_404(auth.revoke_key(session, key_id), f"there is no API key {key_id}"))
 
 
 @router.post(

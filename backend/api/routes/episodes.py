@@ -13,6 +13,7 @@ from askloop.backend.api.deps import (
     SessionDep,
     SessionFactoryDep,
     errors,
+    found_or_404,
     json_body,
 )
 from askloop.backend.api.routes.questions import PENDING_ANSWERS, DeskDep, QuestionPending, Wait, answer_or_pending
@@ -140,9 +141,10 @@ def read_turn_llm_calls(
     _researcher: ResearcherDep,
 ) -> TurnLLMCalls:
     """The model calls behind a turn: the exact prompts and replies, tokens in and out, latency and retries."""
-    calls = store.read_llm_calls(session, episodes.resolve(session, episode_id), index)
-    if calls is None:
-        raise HTTPException(404, f"episode {episode_id} has no turn {index}")
+    calls = found_or_404(
+        store.read_llm_calls(session, episodes.resolve(session, episode_id), index),
+        f"episode {episode_id} has no turn {index}",
+    )
     return TurnLLMCalls(
         index=index,
         calls=[LLMCallPublic.model_validate(call) for call in calls],

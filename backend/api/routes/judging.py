@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Literal, TypeVar
+from typing import Annotated, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Path, Query
+from fastapi import APIRouter, Depends, Path, Query
 from pydantic import BaseModel, ConfigDict, Field
 
-from askloop.backend.api.deps import SessionDep, errors, json_body
+from askloop.backend.api.deps import SessionDep, errors, found_or_404, json_body
 from askloop.backend.core.auth import Principal, ResearcherDep
 from askloop.backend.services import review_store
 
 router = APIRouter(prefix="/api/review", tags=["review"])
-T = TypeVar("T")
 
 VolunteerId = Annotated[str, Path(max_length=32, description="The volunteer's anonymous id.")]
 AnswerId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The answer's id.")]
@@ -112,13 +111,6 @@ class HumanModelTablePublic(BaseModel):
     line: str
 
 
-def _found(value: T | None, missing: str) -> T:
-    """``value``, or a 404 saying what is missing."""
-    if value is None:
-        raise HTTPException(404, missing)
-    return value
-
-
 def _by(principal: Principal) -> str:
     return principal.role if principal.key_id is None else f"{principal.role} key {principal.key_id}"
 
@@ -138,14 +130,16 @@ def pause_volunteer(
     volunteer_id: VolunteerId, body: PauseRequest, session: SessionDep, _researcher: ResearcherDep
 ) -> VolunteerPublic:
     """Pause a volunteer (no question is offered to them; a question they hold stays theirs) or resume them."""
-    stats = _found(review_store.set_paused(session, volunteer_id, body.paused), f"no volunteer {volunteer_id!r}")
+    stats = found_or_404(review_store.set_paused(session, volunteer_id, body.paused), f"no volunteer {volunteer_id!r}")
     return VolunteerPublic.model_validate(stats)
 
 
 @router.post("/volunteers/{volunteer_id}/erase", responses=errors(401, 404, 422, 500))
 def erase_volunteer(volunteer_id: VolunteerId, session: SessionDep, researcher: ResearcherDep) -> ErasurePublic:
     """Erase a volunteer's data on request: their answers' text becomes a marker, the episodes' structure stays."""
-    erased = _found(review_store.erase(session, volunteer_id, by=_by(researcher)), f"no volunteer {volunteer_id!r}")
+    erased = found_or_404(
+        review_store.erase(session, volunteer_id, by=_by(researcher)), f"no volunteer {volunteer_id!r}"
+    )
     return ErasurePublic.model_validate(erased)
 
 
@@ -178,7 +172,7 @@ def judge_answer(
     answer_id: AnswerId, body: JudgementRequest, session: SessionDep, researcher: ResearcherDep
 ) -> JudgementPublic:
     """Mark an answer correct, wrong or unclear, with a note (a new mark replaces the old)."""
-    judged = _found(
+    judged = found_or_404(
         review_store.judge(session, answer_id, verdict=body.verdict, note=body.note, by=_by(researcher)),
         f"no answer {answer_id}",
     )

@@ -18,7 +18,7 @@ from fastapi.responses import HTMLResponse
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.orm import Session
 
-from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, errors, json_body
+from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, errors, found_or_404, json_body
 from askloop.backend.core.auth import SESSION_COOKIE, SESSION_TTL_S, ResearcherDep, session_cookie_value
 from askloop.backend.core.config import Settings
 from askloop.backend.core.numbers import JsonInt
@@ -182,9 +182,9 @@ def episode_review(
     episode_id: EpisodeId, _researcher: ResearcherDep, session: SessionDep, episodes: EpisodesDep
 ) -> ReviewEpisode:
     """One episode as a researcher reviews it: seed and settings, and beside each question the facts and answers."""
-    found = review.review_episode(session, episodes.resolve(session, episode_id))
-    if found is None:
-        raise HTTPException(404, f"no episode {episode_id}")
+    found = found_or_404(
+        review.review_episode(session, episodes.resolve(session, episode_id)), f"no episode {episode_id}"
+    )
     episode = found.episode
     return ReviewEpisode(
         id=episode.public_id,

@@ -119,12 +119,15 @@ class HoldRow:
     """When the holder's connection closed (the hold lapses a grace time later); None while they are connected."""
 
 
+_SELECT_OPEN_HOLDS = select(EpisodeHold.episode_id, EpisodeHold.volunteer_id, EpisodeHold.left_at).where(
+    EpisodeHold.ended.is_(None)
+)
+"""Read by every routing round: built once."""
+
+
 def open_holds(session: Session) -> list[HoldRow]:
     """Every hold in force."""
-    query = select(EpisodeHold.episode_id, EpisodeHold.volunteer_id, EpisodeHold.left_at).where(
-        EpisodeHold.ended.is_(None)
-    )
-    return [HoldRow(row.episode_id, row.volunteer_id, row.left_at) for row in session.execute(query)]
+    return [HoldRow(*row) for row in session.connection().execute(_SELECT_OPEN_HOLDS)]
 
 
 def held_episode(session: Session, volunteer_id: int) -> int | None:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, cast
 
-from sqlalchemy import Connection, CursorResult, Table, and_, func, insert, select, update
+from sqlalchemy import Connection, CursorResult, Table, and_, bindparam, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from askloop.backend.core.db import write
@@ -65,9 +65,69 @@ class OfferRow:
 
 QUESTIONS = cast(Table, Question.__table__)
 OFFERS = cast(Table, Offer.__table__)
+ANSWERS = cast(Table, Answer.__table__)
 QUESTION_COLUMNS = [QUESTIONS.c[name] for name in QuestionRow.__dataclass_fields__ if name != "offered_before"]
 OFFER_COLUMNS = [OFFERS.c[name] for name in OfferRow.__dataclass_fields__]
 """Hot reads select these columns (Core: no ORM objects to build) into the rows above."""
+
+# The statements of the routing hot path (a question asked, offered, answered), built once: building a statement
+# and its cache key costs several times what SQLite takes to run it.
+_ANSWERED_COUNT = (
+    select(func.count())
+    .select_from(ANSWERS)
+    .where(ANSWERS.c.volunteer_id == bindparam("volunteer_id"), ANSWERS.c.late.is_(False))
+    .scalar_subquery()
+)
+_SELECT_ANSWERED_COUNT = select(_ANSWERED_COUNT)
+_SELECT_QUESTION = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id == bindparam("question_id"))
+_SELECT_PENDING_OF_EPISODE = select(QUESTIONS.c.id).where(
+    QUESTIONS.c.episode_id == bindparam("episode_id"), QUESTIONS.c.status == "pending"
+)
+_SELECT_PENDING = select(
+    *QUESTION_COLUMNS,
+    select(OFFERS.c.id).where(OFFERS.c.question_id == QUESTIONS.c.id).exists().label("offered_before"),
+).where(QUESTIONS.c.status == "pending").order_by(QUESTIONS.c.id)
+_SELECT_OPEN_OFFERS = select(*OFFER_COLUMNS).where(OFFERS.c.ended.is_(None)).order_by(OFFERS.c.id.desc())
+_SELECT_ANSWERING = (
+    select(*OFFER_COLUMNS, *(column.label(f"q_{column.name}") for column in QUESTION_COLUMNS))
+    .add_columns(_ANSWERED_COUNT.label("answered"))
+    .join_from(OFFERS, QUESTIONS, QUESTIONS.c.id == OFFERS.c.question_id)
+    .where(OFFERS.c.volunteer_id == bindparam("volunteer_id"), OFFERS.c.question_id == bindparam("question_id"))
+    .order_by(OFFERS.c.id.desc())
+    .limit(1)
+)
+_INSERT_QUESTION = insert(QUESTIONS).returning(QUESTIONS.c.id)
+_CLAIM_QUESTION = (
+    update(QUESTIONS)
+    .where(QUESTIONS.c.id == bindparam("claimed_id"), QUESTIONS.c.status == "pending")
+    .values(status="answered", result=bindparam("claimed_result"), answered_at=bindparam("now"))
+)
+_END_ANSWERED_OFFER = (
+    update(OFFERS)
+    .where(OFFERS.c.id == bindparam("offer_id"), OFFERS.c.ended.is_(None))
+    .values(ended="answered", ended_at=bindparam("now"))
+)
+_EXPIRE_OFFERS_OF = (
+    update(OFFERS)
+    .where(OFFERS.c.question_id == bindparam("claimed_id"), OFFERS.c.ended.is_(None))
+    .values(ended="expired", ended_at=bindparam("now"))
+)
+_INSERT_ANSWER = insert(ANSWERS)
+_SELECT_STILL_PENDING = (
+    select(QUESTIONS.c.id)
+    .where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)), QUESTIONS.c.status == "pending")
+    .with_for_update()
+)
+_INSERT_OFFERS = insert(OFFERS).returning(OFFERS.c.id, sort_by_parameter_order=True)
+_SELECT_PAUSED = select(Volunteer.id).where(Volunteer.id.in_(bindparam("volunteer_ids", expanding=True)), Volunteer.paused)
+_SELECT_TURNS_OF = (
+    select(Turn.episode_id, Turn.text, Turn.reply)
+    .where(Turn.episode_id.in_(bindparam("episode_ids", expanding=True)))
+    .order_by(Turn.episode_id, Turn.index)
+)
+_SELECT_EPISODES = select(Episode.id, Episode.public_id, Episode.env, Episode.task).where(
+    Episode.id.in_(bindparam("episode_ids", expanding=True))
+)
 
 
 # -- volunteers ---------------------------------------------------------------------------------
@@ -98,13 +158,12 @@ def volunteer_by_secret(session: Session, secret: str) -> Volunteer | None:
 
 def answered_count(session: Session, volunteer_id: int) -> int:
     """Answers of this volunteer that were delivered."""
-    query = select(func.count()).select_from(Answer).where(Answer.volunteer_id == volunteer_id, Answer.late.is_(False))
-    return session.scalar(query) or 0
+    return session.connection().scalar(_SELECT_ANSWERED_COUNT, {"volunteer_id": volunteer_id}) or 0
 
 
 def not_paused(session: Session, volunteer_ids: list[int]) -> list[int]:
     """Those of these volunteers whom questions may be offered to (a researcher has not paused them)."""
-    paused = set(session.scalars(select(Volunteer.id).where(Volunteer.id.in_(volunteer_ids), Volunteer.paused)))
+    paused = set(session.connection().scalars(_SELECT_PAUSED, {"volunteer_ids": volunteer_ids}))
     return [v for v in volunteer_ids if v not in paused]
 
 
@@ -164,9 +223,7 @@ def add_question(
 
     def store_question(connection: Connection) -> int:
         store.record_llm_calls(connection, episode_id, index, llm_calls)
-        return connection.execute(
-            insert(cast(Table, Question.__table__)).values(row).returning(Question.id)
-        ).scalar_one()
+        return connection.execute(_INSERT_QUESTION, row).scalar_one()
 
     return write(session, store_question)
 
@@ -180,20 +237,39 @@ def question_owner(session: Session, question_id: int) -> tuple[bool, int | None
 
 
 def pending_question_id(session: Session, episode_id: int) -> int | None:
-    query = select(Question.id).where(Question.episode_id == episode_id, Question.status == "pending")
-    return session.scalar(query)
+    return session.connection().scalar(_SELECT_PENDING_OF_EPISODE, {"episode_id": episode_id})
 
 
 def read_question(session: Session, question_id: int) -> QuestionRow | None:
-    row = session.execute(select(*QUESTION_COLUMNS).where(QUESTIONS.c.id == question_id)).mappings().one_or_none()
+    row = session.connection().execute(_SELECT_QUESTION, {"question_id": question_id}).mappings().one_or_none()
     return None if row is None else QuestionRow(**row)
 
 
 def pending_questions(session: Session) -> list[QuestionRow]:
     """Every question waiting for its answer, oldest first, and whether it was offered before."""
-    offered_before = select(OFFERS.c.id).where(OFFERS.c.question_id == QUESTIONS.c.id).exists()
-    query = select(*QUESTION_COLUMNS, offered_before.label("offered_before")).where(QUESTIONS.c.status == "pending")
-    return [QuestionRow(**row) for row in session.execute(query.order_by(QUESTIONS.c.id)).mappings()]
+    return [QuestionRow(**row) for row in session.connection().execute(_SELECT_PENDING).mappings()]
+
+
+@dataclass(frozen=True)
+class Answering:
+    """What taking a volunteer's answer needs to know, read at once: their latest offer of the question (held if not
+    ended), the question, and how many of their answers were delivered before."""
+
+    offer: OfferRow
+    question: QuestionRow
+    answered: int
+
+
+def answering(session: Session, volunteer_id: int, question_id: int) -> Answering | None:
+    """The volunteer's latest offer of this question (open, ``ended`` None: they hold it, since a question has one open
+    offer at a time; or ended), with the question and their count; None if it was never offered to them."""
+    params = {"volunteer_id": volunteer_id, "question_id": question_id}
+    row = session.connection().execute(_SELECT_ANSWERING, params).mappings().one_or_none()
+    if row is None:
+        return None
+    offer = OfferRow(**{name: row[name] for name in OfferRow.__dataclass_fields__})
+    question = QuestionRow(**{column.name: row[f"q_{column.name}"] for column in QUESTION_COLUMNS})
+    return Answering(offer, question, row["answered"])
 
 
 def claim(
@@ -206,30 +282,16 @@ def claim(
 ) -> bool:
     """Mark the question answered with ``result`` (and the offer and answer with it) if it still waits; else False."""
     now = utcnow()
-    claimed = connection.execute(
-        update(Question)
-        .where(Question.id == question_id, Question.status == "pending")
-        .values(status="answered", result=result, answered_at=now)
-    )
+    claimed = connection.execute(_CLAIM_QUESTION, {"claimed_id": question_id, "claimed_result": result, "now": now})
     if claimed.rowcount != 1:
         return False
     if offer_id is not None:
-        taken = connection.execute(
-            update(Offer).where(Offer.id == offer_id, Offer.ended.is_(None)).values(ended="answered", ended_at=now)
-        )
-        if taken.rowcount != 1:
+        if connection.execute(_END_ANSWERED_OFFER, {"offer_id": offer_id, "now": now}).rowcount != 1:
             return False
     else:  # the human model answered in time's place: a lease on it ends with the question
-        connection.execute(
-            update(Offer)
-            .where(Offer.question_id == question_id, Offer.ended.is_(None))
-            .values(ended="expired", ended_at=now)
-        )
+        connection.execute(_EXPIRE_OFFERS_OF, {"claimed_id": question_id, "now": now})
     if answer is not None:
-        connection.execute(
-            insert(cast(Table, Answer.__table__)),
-            [{**answer, "question_id": question_id, "late": False, "created_at": now}],
-        )
+        connection.execute(_INSERT_ANSWER, [{**answer, "question_id": question_id, "late": False, "created_at": now}])
     return True
 
 
@@ -258,11 +320,11 @@ def episode_briefs(session: Session, episode_ids: set[int]) -> dict[int, Episode
     if not episode_ids:
         return {}
     turns: dict[int, list[dict[str, str]]] = {episode_id: [] for episode_id in episode_ids}
-    query = select(Turn.episode_id, Turn.text, Turn.reply).where(Turn.episode_id.in_(episode_ids))
-    for turn in session.execute(query.order_by(Turn.episode_id, Turn.index)):
+    connection, ids = session.connection(), {"episode_ids": list(episode_ids)}
+    for turn in connection.execute(_SELECT_TURNS_OF, ids):
         turns[turn.episode_id].append({"text": turn.text, "reply": turn.reply})
-    episodes = select(Episode.id, Episode.public_id, Episode.env, Episode.task).where(Episode.id.in_(episode_ids))
-    return {e.id: EpisodeBrief(e.id, e.public_id, e.env, e.task or "", turns[e.id]) for e in session.execute(episodes)}
+    episodes = connection.execute(_SELECT_EPISODES, ids)
+    return {e.id: EpisodeBrief(e.id, e.public_id, e.env, e.task or "", turns[e.id]) for e in episodes}
 
 
 # -- offers -------------------------------------------------------------------------------------
@@ -276,14 +338,13 @@ def add_offers(session: Session, offers: Sequence[tuple[int, int, timedelta]]) -
 
     def store_offers(connection: Connection) -> list[OfferRow]:
         asked = [question_id for question_id, _, _ in offers]
-        still = select(Question.id).where(Question.id.in_(asked), Question.status == "pending")
-        pending = set(connection.scalars(still.with_for_update()))  # an answer's claim waits for this transaction
+        # an answer's claim waits for this transaction
+        pending = set(connection.scalars(_SELECT_STILL_PENDING, {"question_ids": asked}))
         kept = [(q, v, now + lease) for q, v, lease in offers if q in pending]
         if not kept:
             return []
         rows = [{"question_id": q, "volunteer_id": v, "offered_at": now, "lease_until": until} for q, v, until in kept]
-        returning = insert(cast(Table, Offer.__table__)).returning(Offer.id, sort_by_parameter_order=True)
-        ids = connection.scalars(returning, rows)
+        ids = connection.scalars(_INSERT_OFFERS, rows)
         return [OfferRow(i, q, v, now, until, None) for i, (q, v, until) in zip(ids, kept, strict=True)]
 
     return write(session, store_offers)
@@ -296,7 +357,7 @@ def _offers(session: Session, *where: Any) -> list[OfferRow]:
 
 
 def open_offers(session: Session) -> list[OfferRow]:
-    return _offers(session, OFFERS.c.ended.is_(None))
+    return [OfferRow(**row) for row in session.connection().execute(_SELECT_OPEN_OFFERS).mappings()]
 
 
 def held_offer(session: Session, volunteer_id: int, question_id: int | None = None) -> OfferRow | None:
@@ -305,14 +366,6 @@ def held_offer(session: Session, volunteer_id: int, question_id: int | None = No
     if question_id is not None:
         where.append(OFFERS.c.question_id == question_id)
     return next(iter(_offers(session, *where)), None)
-
-
-def was_offered(session: Session, volunteer_id: int, question_id: int) -> OfferRow | None:
-    """The volunteer's latest offer of this question, open (``ended`` None: they hold it, since a question has one open
-    offer at a time) or ended."""
-    return next(
-        iter(_offers(session, OFFERS.c.volunteer_id == volunteer_id, OFFERS.c.question_id == question_id)), None
-    )
 
 
 def came_back(session: Session, offer_id: int) -> None:

@@ -411,16 +411,16 @@ class QuestionDesk:
     def _take_answer(
         self, session: Session, connected: Who, question_id: int, text: str, photo: Photo | None = None
     ) -> dict[str, Any]:
-        offered = question_store.was_offered(session, connected.volunteer_id, question_id)
-        if offered is None:
+        found = question_store.answering(session, connected.volunteer_id, question_id)
+        if found is None:
             return {"type": "error", "detail": f"question {question_id} was not offered to you"}
+        question, offered = found.question, found.offer
         seconds = (utcnow() - offered.offered_at).total_seconds()
-        question = question_store.read_question(session, question_id)
         held = offered if offered.ended is None else None
-        if photo is not None and (question is None or question.kind == "question"):
+        if photo is not None and question.kind == "question":
             return {"type": "error", "detail": "a photo goes with what you see after a step, not with an answer"}
         delivered = None
-        if question is not None and question.status == "pending" and held is not None:
+        if question.status == "pending" and held is not None:
             answer = {"volunteer_id": connected.volunteer_id, "text": text, "seconds_to_answer": seconds}
             reply = Reply("volunteer", text, connected.anonymous_id, photo=photo is not None)
             delivered = self.episodes.answer(session, question, reply, self._claim(question, held, answer, photo))
@@ -429,11 +429,10 @@ class QuestionDesk:
                 session, question_id=question_id, volunteer_id=connected.volunteer_id, text=text, seconds=seconds
             )
         else:
-            assert question is not None
             self._answered(question, delivered)
-        answered = question_store.answered_count(session, connected.volunteer_id)
+        answered = found.answered + (delivered is not None)
         message = {"type": "answered", "question_id": question_id, "late": delivered is None, "answered": answered}
-        if isinstance(delivered, StepResult) and delivered.done and question is not None and question.sticky:
+        if isinstance(delivered, StepResult) and delivered.done and question.sticky:
             open_store.end_hold(session, question.episode_id, "finished")
             message["episode_over"] = store.public_id_of(session, question.episode_id)
         return message
@@ -494,13 +493,20 @@ class QuestionDesk:
 
     # -- evaluators ---------------------------------------------------------------------------
 
-    async def wait_for_answer(self, question_id: int, wait: float) -> tuple[QuestionRow, dict[str, Any] | None]:
-        """The question and, if it is answered within ``wait`` seconds, its step result."""
+    async def wait_for_answer(
+        self, question_id: int, wait: float, *, just_asked: bool = False
+    ) -> tuple[QuestionRow, dict[str, Any] | None]:
+        """The question and, if it is answered within ``wait`` seconds, its step result.
+
+        ``just_asked``: the caller committed it a moment ago, so it is read only once something happens to it (its
+        answer cannot have come before this subscribes: it is offered after the caller's next step on the loop)."""
         with self._handing:
             self._waiting[question_id] = self._waiting.get(question_id, 0) + 1
         try:
             async with self.notifier.subscribe(f"question:{question_id}") as queue:
                 deadline = asyncio.get_running_loop().time() + wait
+                if just_asked:
+                    await next_wake(queue, wait)
                 while True:
                     with self._handing:
                         question = self._handed.get(question_id)

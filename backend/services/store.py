@@ -147,6 +147,10 @@ def add_episode(
     return episode
 
 
+_INSERT_TURN = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table
+"""Every turn's statement, built once."""
+
+
 class _Unclaimed(Exception):
     """A turn's claim failed: nothing of it is written."""
 
@@ -166,11 +170,10 @@ def append_turn(
     The caller's session must hold no writes of its own (``db.write``).
     """
     row = vars(turn)
-    insert_turn = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table
     engine = session.get_bind().engine
     if claim is None and not turn.reward and outcome is None and not llm_calls and not grouped(engine):
         with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-            connection.execute(insert_turn, [row])  # a list: no RETURNING of the new id
+            connection.execute(_INSERT_TURN, [row])  # a list: no RETURNING of the new id
         return True
     changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward} if turn.reward else {}
     if outcome is not None:
@@ -179,7 +182,7 @@ def append_turn(
     def store_turn(connection: Connection) -> None:
         if claim is not None and not claim(connection):
             raise _Unclaimed
-        connection.execute(insert_turn, [row])
+        connection.execute(_INSERT_TURN, [row])
         if llm_calls:
             connection.execute(insert(cast(Table, LLMCall.__table__)), list(llm_calls))
         if changes:

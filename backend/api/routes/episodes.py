@@ -81,7 +81,7 @@ async def create_episode(
         return Response(created.model_dump_json(), status_code=201, media_type="application/json")
     desk.announce(row_id, asked=True)
     desk.poke()
-    return await answer_or_pending(desk, look, wait, answered=201)
+    return await answer_or_pending(desk, look, wait, answered=201, just_asked=True)
 
 
 @router.post(
@@ -119,7 +119,7 @@ async def step_episode(
     result = await run_in_threadpool(take_turn)
     if isinstance(result, PendingQuestion):
         desk.poke()
-        return await answer_or_pending(desk, result.question_id, wait)
+        return await answer_or_pending(desk, result.question_id, wait, just_asked=True)
     return Response(result.model_dump_json(), media_type="application/json")
 
 

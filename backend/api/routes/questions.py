@@ -51,10 +51,12 @@ async def get_desk(request: Request) -> QuestionDesk:
 DeskDep = Annotated[QuestionDesk, Depends(get_desk)]
 
 
-async def answer_or_pending(desk: QuestionDesk, question_id: int, wait: float, answered: int = 200) -> Response:
+async def answer_or_pending(
+    desk: QuestionDesk, question_id: int, wait: float, answered: int = 200, *, just_asked: bool = False
+) -> Response:
     """``answered`` with the step result once the question is answered within ``wait`` seconds (an open episode's
-    ``look``: the new episode), else 202 saying it is pending."""
-    question, result = await desk.wait_for_answer(question_id, wait)
+    ``look``: the new episode), else 202 saying it is pending. ``just_asked``: committed by the caller a moment ago."""
+    question, result = await desk.wait_for_answer(question_id, wait, just_asked=just_asked)
     if result is not None:
         model = EpisodeCreated if question.kind == "look" else StepResult
         body = model.model_validate(result).model_dump_json()

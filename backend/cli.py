@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import statistics
@@ -463,7 +464,13 @@ def _serve(args: argparse.Namespace) -> int:
             _, code = invitations.create(session)
         engine.dispose()
         print(f"  volunteer (local trials): {base}/volunteer?invite={code}", flush=True)
-    uvicorn.run(create_app(settings), host=host, port=port, log_level="warning")
+    app = create_app(settings)
+    # What is loaded by now (some 250,000 objects: modules, routes, the worlds' data) lives as long as the process.
+    # Frozen out of the garbage collector, it is not walked by each full collection, a pause of 100-200 ms for every
+    # request in flight.
+    gc.collect()
+    gc.freeze()
+    uvicorn.run(app, host=host, port=port, log_level="warning")
     return 0
 
 

@@ -43,6 +43,10 @@ EpisodeId = Annotated[
 ]
 
 
+KNOWN_QUERY_NAMES = "askloop_query_names"
+"""The attribute of an API route that keeps the names of its query parameters."""
+
+
 async def no_unknown_query_parameters(connection: HTTPConnection) -> None:
     """Refuse query parameters an ``/api/`` route does not take, as unknown body fields are refused.
 
@@ -51,7 +55,10 @@ async def no_unknown_query_parameters(connection: HTTPConnection) -> None:
     route = connection.scope.get("route")
     if not isinstance(route, APIRoute) or not route.path.startswith("/api/") or not connection.query_params:
         return
-    known = _query_names(route.dependant)
+    known: set[str] | None = getattr(route, KNOWN_QUERY_NAMES, None)
+    if known is None:  # worked out on the route's first call, and kept with it
+        known = _query_names(route.dependant)
+        setattr(route, KNOWN_QUERY_NAMES, known)
     unknown = [name for name in connection.query_params if name not in known]
     if unknown:
         message = "Extra inputs are not permitted"  # pydantic's words for an unknown body field

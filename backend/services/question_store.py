@@ -83,10 +83,14 @@ _SELECT_QUESTION = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id == bindparam("
 _SELECT_PENDING_OF_EPISODE = select(QUESTIONS.c.id).where(
     QUESTIONS.c.episode_id == bindparam("episode_id"), QUESTIONS.c.status == "pending"
 )
-_SELECT_PENDING = select(
-    *QUESTION_COLUMNS,
-    select(OFFERS.c.id).where(OFFERS.c.question_id == QUESTIONS.c.id).exists().label("offered_before"),
-).where(QUESTIONS.c.status == "pending").order_by(QUESTIONS.c.id)
+_SELECT_PENDING = (
+    select(
+        *QUESTION_COLUMNS,
+        select(OFFERS.c.id).where(OFFERS.c.question_id == QUESTIONS.c.id).exists().label("offered_before"),
+    )
+    .where(QUESTIONS.c.status == "pending")
+    .order_by(QUESTIONS.c.id)
+)
 _SELECT_OPEN_OFFERS = select(*OFFER_COLUMNS).where(OFFERS.c.ended.is_(None)).order_by(OFFERS.c.id.desc())
 _SELECT_ANSWERING = (
     select(*OFFER_COLUMNS, *(column.label(f"q_{column.name}") for column in QUESTION_COLUMNS))
@@ -119,7 +123,9 @@ _SELECT_STILL_PENDING = (
     .with_for_update()
 )
 _INSERT_OFFERS = insert(OFFERS).returning(OFFERS.c.id, sort_by_parameter_order=True)
-_SELECT_PAUSED = select(Volunteer.id).where(Volunteer.id.in_(bindparam("volunteer_ids", expanding=True)), Volunteer.paused)
+_SELECT_PAUSED = select(Volunteer.id).where(
+    Volunteer.id.in_(bindparam("volunteer_ids", expanding=True)), Volunteer.paused
+)
 _SELECT_TURNS_OF = (
     select(Turn.episode_id, Turn.text, Turn.reply)
     .where(Turn.episode_id.in_(bindparam("episode_ids", expanding=True)))

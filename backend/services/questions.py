@@ -129,6 +129,8 @@ class QuestionDesk:
         """Questions answered in this process while evaluators wait for them here, as committed: they need no query.
         Kept only while they wait (the stored answer may change after: a volunteer's data erased)."""
         self._handing = threading.Lock()
+        self._unplaced = False
+        """The last round left a question that no volunteer here was free for."""
 
     # -- life ---------------------------------------------------------------------------------
 
@@ -192,13 +194,14 @@ class QuestionDesk:
 
     async def _round(self) -> float:
         """One round; returns the seconds until the next deadline."""
-        pushes, nap = await self.in_session(self._route, list(self._links))
+        pushes, nap, self._unplaced = await self.in_session(self._route, list(self._links))
         await self._push(pushes)
         return nap
 
-    def _route(self, session: Session, connected: list[int]) -> tuple[list[Push], float]:
+    def _route(self, session: Session, connected: list[int]) -> tuple[list[Push], float, bool]:
         """A round in a few queries, however many questions wait: the human model answers those past their time,
-        lapsed leases and holds end, and every question nobody holds is offered in one transaction."""
+        lapsed leases and holds end, and every question nobody holds is offered in one transaction. Returns the
+        messages for volunteers, the seconds until the next deadline, and whether a question is left unoffered."""
         now = utcnow()
         pushes: list[Push] = []
         pending = question_store.pending_questions(session)
@@ -227,7 +230,7 @@ class QuestionDesk:
         deadlines += [q.model_after for q in pending if q.model_after is not None and q.id not in due]
         deadlines += [h.left_at + self.grace for h in holds if h.left_at is not None]
         nap = min([(d - utcnow()).total_seconds() for d in deadlines] + [LONGEST_NAP_S])
-        return pushes, max(nap, 0.01)
+        return pushes, max(nap, 0.01), len(placed) < len(waiting)
 
     def _answer_by_model(self, session: Session, question: QuestionRow) -> list[Push]:
         """The human model answers in the volunteers' place; whoever held the question is told it is gone."""
@@ -345,7 +348,7 @@ class QuestionDesk:
         with self._handing:
             if question.id in self._waiting:
                 self._handed[question.id] = replace(question, status="answered", result=delivered.model_dump())
-        self.notifier.publish(f"question:{question.id}", f"episode:{question.episode_id}", "questions")
+        self.notifier.publish(f"question:{question.id}", f"episode:{question.episode_id}")
 
     # -- volunteers ---------------------------------------------------------------------------
 
@@ -405,7 +408,8 @@ class QuestionDesk:
         if len(text) > MAX_ANSWER:
             return {"type": "error", "detail": f"the answer is over {MAX_ANSWER} characters; nothing was stored"}
         outcome = await self.in_session(self._take_answer, connected, question_id, text, photo)
-        self.poke()
+        if self._unplaced:  # the volunteer is free for a question that waits
+            self.poke()
         return outcome
 
     def _take_answer(

@@ -45,7 +45,8 @@ def make_engine(url: str) -> Engine:
                 connection.execute("PRAGMA busy_timeout = 50")
                 connection.execute("PRAGMA optimize")
 
-        engine.group_commit = GroupCommit(engine)  # type: ignore[attr-defined]
+        engine.group_commit = writer = GroupCommit(engine)  # type: ignore[attr-defined]
+        event.listen(engine, "engine_disposed", lambda _engine: writer.close())
         return engine
     # Kept open: opening a PostgreSQL connection (a new server process) costs milliseconds, so the pool keeps what 20
     # requests at once use; 30 at most, for several server processes on one database.
@@ -102,7 +103,8 @@ class GroupCommit:
     transaction, each in a savepoint (a unit that raises undoes only its own writes), and committed together.
 
     No thread of its own: the first caller commits (leads), those who come meanwhile wait, and when it is done the
-    first of them commits for all who are waiting then.
+    first of them commits for all who are waiting then. The leaders take turns on one connection of their own, kept
+    open in autocommit mode at the driver (BEGIN, SAVEPOINT and COMMIT are said here).
     """
 
     def __init__(self, engine: Engine) -> None:
@@ -110,6 +112,15 @@ class GroupCommit:
         self._guard = threading.Lock()
         self._waiting: list[_Unit[Any]] = []
         self._committing = False
+        self._connection: Connection | None = None
+        """Used by the leader only (one at a time)."""
+
+    def close(self) -> None:
+        """Close the writers' connection (the engine is disposed of)."""
+        with self._guard:
+            connection, self._connection = self._connection, None
+        if connection is not None:
+            connection.close()
 
     def run(self, work: Work[Result]) -> Result:
         unit = _Unit(work)
@@ -136,24 +147,29 @@ class GroupCommit:
         return unit.result  # type: ignore[return-value]
 
     def _commit(self, units: list[_Unit[Any]]) -> None:
+        savepoints = len(units) > 1  # a unit alone is the whole transaction: undoing it is the rollback
         try:
-            # Autocommit at the driver: BEGIN, SAVEPOINT and COMMIT are said here.
-            with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-                try:
-                    connection.exec_driver_sql("BEGIN IMMEDIATE")
-                    for unit in units:
+            if self._connection is None or self._connection.invalidated:
+                self._connection = self.engine.connect().execution_options(isolation_level="AUTOCOMMIT")
+            connection = self._connection
+            try:
+                connection.exec_driver_sql("BEGIN IMMEDIATE")
+                for unit in units:
+                    if savepoints:
                         connection.exec_driver_sql("SAVEPOINT unit")
-                        try:
-                            unit.result = unit.work(connection)
-                        except Exception as error:  # this unit's writes are undone; the others' stand
-                            unit.error = error
+                    try:
+                        unit.result = unit.work(connection)
+                    except Exception as error:  # this unit's writes are undone; the others' stand
+                        unit.error = error
+                        if savepoints:
                             connection.exec_driver_sql("ROLLBACK TO SAVEPOINT unit")
+                    if savepoints:
                         connection.exec_driver_sql("RELEASE SAVEPOINT unit")
-                    connection.exec_driver_sql("COMMIT")
-                except BaseException:
-                    if connection.connection.driver_connection.in_transaction:  # type: ignore[union-attr]
-                        connection.exec_driver_sql("ROLLBACK")
-                    raise
+                connection.exec_driver_sql("COMMIT" if any(unit.error is None for unit in units) else "ROLLBACK")
+            except BaseException:
+                if connection.connection.driver_connection.in_transaction:  # type: ignore[union-attr]
+                    connection.exec_driver_sql("ROLLBACK")
+                raise
         except BaseException as error:
             for unit in units:
                 unit.result, unit.error = None, unit.error or error

@@ -123,9 +123,7 @@ _SELECT_STILL_PENDING = (
     .with_for_update()
 )
 _INSERT_OFFERS = insert(OFFERS).returning(OFFERS.c.id, sort_by_parameter_order=True)
-_SELECT_PAUSED = select(Volunteer.id).where(
-    Volunteer.id.in_(bindparam("volunteer_ids", expanding=True)), Volunteer.paused
-)
+_SELECT_PAUSED = select(Volunteer.id).where(Volunteer.paused)
 _SELECT_TURNS_OF = (
     select(Turn.episode_id, Turn.text, Turn.reply)
     .where(Turn.episode_id.in_(bindparam("episode_ids", expanding=True)))
@@ -169,7 +167,7 @@ def answered_count(session: Session, volunteer_id: int) -> int:
 
 def not_paused(session: Session, volunteer_ids: list[int]) -> list[int]:
     """Those of these volunteers whom questions may be offered to (a researcher has not paused them)."""
-    paused = set(session.connection().scalars(_SELECT_PAUSED, {"volunteer_ids": volunteer_ids}))
+    paused = set(session.connection().scalars(_SELECT_PAUSED))  # a few, if any: cheaper than a hundred ids sent
     return [v for v in volunteer_ids if v not in paused]
 
 

@@ -173,9 +173,8 @@ class BodySizeLimit:
             await self.app(scope, receive, send)
             return
         declared = dict(scope["headers"]).get(b"content-length", b"0")
-        too_large = _error(413, f"request body over {self.max_bytes} bytes")
         if not declared.isdigit() or int(declared) > self.max_bytes:
-            await too_large(scope, receive, send)
+            await self._too_large()(scope, receive, send)
             return
         received = 0
 
@@ -190,7 +189,10 @@ class BodySizeLimit:
         try:
             await self.app(scope, counted, send)
         except _BodyTooLarge:
-            await too_large(scope, receive, send)
+            await self._too_large()(scope, receive, send)
+
+    def _too_large(self) -> JSONResponse:
+        return _error(413, f"request body over {self.max_bytes} bytes")
 
 
 def _error(

@@ -261,6 +261,7 @@ class QuestionDesk:
         loose = [q.id for q in questions if q.offered_before and not (q.sticky and q.episode_id in holders)]
         before = question_store.previous_offers(session, loose, [v for v in connected if v not in busy])
         plan: list[tuple[QuestionRow, int, timedelta]] = []
+        free = [v for v in connected if v not in busy]
         for question in questions:
             holder = holders.get(question.episode_id) if question.sticky else None
             if holder is not None:
@@ -268,13 +269,16 @@ class QuestionDesk:
                     offered.add(holder)
                     plan.append((question, holder, HELD_LEASE))
                 continue
-            free = [v for v in connected if v not in busy]
             if free:  # else a later question may still be an open episode's, for its holder
-                chosen = min(free, key=lambda v: _rank(before.get((question.id, v))))
-                busy.add(chosen)
+                if question.offered_before:
+                    chosen = min(free, key=lambda v: _rank(before.get((question.id, v))))
+                else:  # nobody had it: anyone free will do
+                    chosen = free[0]
+                free.remove(chosen)
                 plan.append((question, chosen, self.lease))
+        # read before the offers' commit, in the same transaction (on PostgreSQL, two round trips fewer)
+        briefs = question_store.episode_briefs(session, {question.episode_id for question, _, _ in plan})
         made = self._add_offers(session, plan)
-        briefs = question_store.episode_briefs(session, {question.episode_id for question, _ in made})
         return [
             (offer, self._question_message(question, offer, briefs[question.episode_id])) for question, offer in made
         ]

@@ -208,6 +208,21 @@ def test_a_skip_goes_to_someone_else_first_and_back_only_when_nobody_else_is_fre
     assert rows(database_url, "SELECT ended FROM offers ORDER BY id") == [("skipped",), ("skipped",), ("answered",)]
 
 
+def test_a_question_that_waits_for_a_free_volunteer_reaches_them_as_soon_as_they_answer(client: TestClient) -> None:
+    volunteer = join(client)
+    first, second = start(client), start(client, seed=6)
+    with connected(client, volunteer) as socket:
+        first_question = ask(client, first["id"]).json()["question_id"]
+        assert socket.receive_json()["question_id"] == first_question
+        second_question = ask(client, second["id"]).json()["question_id"]  # nobody is free for it: it waits
+        socket.send_json({"type": "answer", "question_id": first_question, "text": "In the sink."})
+        answered_at = time.monotonic()
+        came = {message["type"]: message for message in (socket.receive_json(), socket.receive_json())}
+        waited = time.monotonic() - answered_at
+    assert came["answered"]["late"] is False and came["question"]["question_id"] == second_question
+    assert waited < 5  # at once, not at the desk's next deadline (30 s or a lease away)
+
+
 def test_the_human_model_answers_after_the_timeout(client: TestClient) -> None:
     episode = start(client, answerer="volunteer_then_model", answer_timeout_s=1)
     started = time.monotonic()

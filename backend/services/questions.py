@@ -206,9 +206,11 @@ class QuestionDesk:
         pushes: list[Push] = []
         pending = question_store.pending_questions(session)
         due = {q.id for q in pending if q.model_after is not None and q.model_after <= now}
-        for question in pending:
-            if question.id in due:
-                pushes += self._answer_by_model(session, question)
+        if due:
+            holders = {o.question_id: o.volunteer_id for o in question_store.open_offers(session)}
+            for question in pending:
+                if question.id in due:
+                    pushes += self._answer_by_model(session, question, holders.get(question.id))
         offers = []  # read after the questions: one answered meanwhile has none, and ``add_offers`` leaves it out
         for held in question_store.open_offers(session):
             if held.expires_at(self.grace) > now:
@@ -232,14 +234,14 @@ class QuestionDesk:
         nap = min([(d - utcnow()).total_seconds() for d in deadlines] + [LONGEST_NAP_S])
         return pushes, max(nap, 0.01), len(placed) < len(waiting)
 
-    def _answer_by_model(self, session: Session, question: QuestionRow) -> list[Push]:
-        """The human model answers in the volunteers' place; whoever held the question is told it is gone."""
-        holders = [o.volunteer_id for o in question_store.open_offers(session) if o.question_id == question.id]
+    def _answer_by_model(self, session: Session, question: QuestionRow, holder: int | None) -> list[Push]:
+        """The human model answers in the volunteers' place; whoever held the question (``holder``) is told it is
+        gone."""
         delivered = self.episodes.answer(session, question, Reply("model"), self._claim(question, None, None))
         if delivered is None:
             return []
         self._answered(question, delivered)
-        return [(holder, {"type": "withdrawn", "question_id": question.id}) for holder in holders]
+        return [] if holder is None else [(holder, {"type": "withdrawn", "question_id": question.id})]
 
     def _place(
         self,
@@ -258,10 +260,10 @@ class QuestionDesk:
         offered = {o.volunteer_id for o in offers}
         busy = offered | set(holders.values())
         connected = question_store.not_paused(session, connected)
-        loose = [q.id for q in questions if q.offered_before and not (q.sticky and q.episode_id in holders)]
-        before = question_store.previous_offers(session, loose, [v for v in connected if v not in busy])
-        plan: list[tuple[QuestionRow, int, timedelta]] = []
         free = [v for v in connected if v not in busy]
+        loose = [q.id for q in questions if q.offered_before and not (q.sticky and q.episode_id in holders)]
+        before = question_store.previous_offers(session, loose, free)
+        plan: list[tuple[QuestionRow, int, timedelta]] = []
         for question in questions:
             holder = holders.get(question.episode_id) if question.sticky else None
             if holder is not None:

@@ -1,7 +1,10 @@
 """Volunteer latency: 100 volunteer WebSockets, 20 episodes asking at once, one process and two on one PostgreSQL.
 
 (a) from an ``ask:`` step being sent to the question arriving on a volunteer's socket, and (b) from the
-volunteer's answer being sent to the evaluator's step response; beside a bare websockets echo round trip.
+volunteer's answer being sent to the evaluator's step response; beside a bare websockets echo round trip. And
+what bounds them when many arrive at once: the CPU time that one question (its ask and its answer) costs the
+server processes and the database server, beside the echo server's CPU time per round trip (read from Linux's
+``/proc``).
 
 The timed steps go out as the echo's messages do, with nothing between the bench and the socket but a protocol
 library (h11 for HTTP/1.1, one keep-alive connection per episode): what is timed is the server, not a client's own
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -33,12 +37,13 @@ from askloop.backend.core.migrate import upgrade_database
 from bench.bench_rest import postgres_database
 from bench.report import Figure
 from tests.auth import RESEARCHER_HEADERS
-from tests.serving import ROOT, free_port, running_server
+from tests.serving import ROOT, free_port, server_process
 
 VOLUNTEERS = 100
 EPISODES = 20
 ROUNDS = 10
-ECHO_ROUND_TRIPS = 10
+ECHO_ROUND_TRIPS = 200
+"""Each of EPISODES sockets: enough for its CPU time to be read in clock ticks (10 ms)."""
 TIMEOUT_S = 30
 TARGET = "p99 < 50 ms"
 
@@ -51,6 +56,30 @@ class Timings:
     answered_at: dict[str, float] = field(default_factory=dict)
     to_volunteer: list[float] = field(default_factory=list)
     to_evaluator: list[float] = field(default_factory=list)
+    server_cpu_s: float = 0.0
+    database_cpu_s: float = 0.0
+    """CPU seconds of the server processes and of the database's, over the timed rounds."""
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User and system CPU seconds of a process so far, all its threads."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _database_cpu_seconds(database_url: str) -> float:
+    """CPU seconds so far of the PostgreSQL server processes serving this database (its connections); 0 for SQLite."""
+    if not database_url.startswith("postgresql"):
+        return 0.0
+    name = database_url.rsplit("/", 1)[1]
+    total = 0.0
+    for entry in Path("/proc").iterdir():
+        try:
+            if entry.name.isdigit() and f" {name} " in (entry / "cmdline").read_text().replace("\0", " "):
+                total += _cpu_seconds(int(entry.name))
+        except OSError:  # the process ended meanwhile
+            pass
+    return total
 
 
 def _percentiles(samples: list[float]) -> tuple[float, float]:
@@ -131,7 +160,7 @@ async def _ask(evaluator: _Evaluator, episode_id: str, timings: Timings) -> None
     assert status == 200 and json.loads(body)["actor"] == "volunteer", body
 
 
-async def _volunteer_latencies(asked_through: str, volunteers_on: str) -> Timings:
+async def _volunteer_latencies(asked_through: str, volunteers_on: str, database_url: str, pids: list[int]) -> Timings:
     timings = Timings()
     async with httpx.AsyncClient(base_url=volunteers_on, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S) as setting_up:
         sockets = [await _join(setting_up, volunteers_on.replace("http", "ws")) for _ in range(VOLUNTEERS)]
@@ -144,11 +173,14 @@ async def _volunteer_latencies(asked_through: str, volunteers_on: str) -> Timing
                 )
                 created.raise_for_status()
                 evaluators[created.json()["id"]] = await _Evaluator.open(asked_through)
-            for round_number in range(ROUNDS + 1):  # the first warms up
+            await asyncio.gather(*(_ask(evaluator, id_, timings) for id_, evaluator in evaluators.items()))  # warm-up
+            timings.to_volunteer.clear()
+            timings.to_evaluator.clear()
+            server_before, database_before = sum(map(_cpu_seconds, pids)), _database_cpu_seconds(database_url)
+            for _ in range(ROUNDS):
                 await asyncio.gather(*(_ask(evaluator, id_, timings) for id_, evaluator in evaluators.items()))
-                if round_number == 0:
-                    timings.to_volunteer.clear()
-                    timings.to_evaluator.clear()
+            timings.server_cpu_s = sum(map(_cpu_seconds, pids)) - server_before
+            timings.database_cpu_s = _database_cpu_seconds(database_url) - database_before
         finally:
             for evaluator in evaluators.values():
                 await evaluator.close()
@@ -158,8 +190,9 @@ async def _volunteer_latencies(asked_through: str, volunteers_on: str) -> Timing
     return timings
 
 
-async def _echo_round_trips(url: str) -> list[float]:
-    """Round trips of EPISODES echo sockets at once, ECHO_ROUND_TRIPS each."""
+async def _echo_round_trips(url: str, pid: int) -> tuple[list[float], float]:
+    """Round trips of EPISODES echo sockets at once, ECHO_ROUND_TRIPS each, and the echo server's CPU seconds per
+    round trip."""
 
     async def one_socket() -> list[float]:
         async with connect(url) as socket:
@@ -171,12 +204,15 @@ async def _echo_round_trips(url: str) -> list[float]:
                 trips.append(time.perf_counter() - start)
             return trips[1:]
 
+    before = _cpu_seconds(pid)
     results = await asyncio.gather(*(one_socket() for _ in range(EPISODES)))
-    return [trip for trips in results for trip in trips]
+    trips = [trip for trips in results for trip in trips]
+    return trips, (_cpu_seconds(pid) - before) / ((ECHO_ROUND_TRIPS + 1) * EPISODES)
 
 
 @contextmanager
-def _echo_server() -> Iterator[str]:
+def _echo_server() -> Iterator[tuple[str, int]]:
+    """The echo server's URL and process id."""
     port = free_port()
     process = subprocess.Popen([sys.executable, "-m", "bench.echo_server", str(port)], cwd=ROOT)
     try:
@@ -187,17 +223,20 @@ def _echo_server() -> Iterator[str]:
                     break
             except OSError:
                 time.sleep(0.1)
-        yield f"ws://127.0.0.1:{port}"
+        yield f"ws://127.0.0.1:{port}", process.pid
     finally:
         process.terminate()
         process.wait()
 
 
 def _figures(setup: str, database_url: str, processes: int) -> list[Figure]:
-    with ExitStack() as stack, _echo_server() as echo_url:
-        bases = [stack.enter_context(running_server(database_url)) for _ in range(processes)]
-        timings = asyncio.run(_volunteer_latencies(bases[0], bases[-1]))
-        echo_p50, echo_p99 = _percentiles(asyncio.run(_echo_round_trips(echo_url)))
+    with ExitStack() as stack, _echo_server() as (echo_url, echo_pid):
+        servers = [stack.enter_context(server_process(database_url)) for _ in range(processes)]
+        bases, pids = [base for base, _ in servers], [process.pid for _, process in servers]
+        timings = asyncio.run(_volunteer_latencies(bases[0], bases[-1], database_url, pids))
+        echo_trips, echo_cpu_s = asyncio.run(_echo_round_trips(echo_url, echo_pid))
+    postgres = database_url.startswith("postgresql")
+    echo_p50, echo_p99 = _percentiles(echo_trips)
     figures = []
     for what, samples in (
         ("ask: sent -> question on a socket", timings.to_volunteer),
@@ -206,6 +245,18 @@ def _figures(setup: str, database_url: str, processes: int) -> list[Figure]:
         p50, p99 = _percentiles(samples)
         figures.append(Figure(f"{what}, {setup}, p50", p50, "ms", "bare WebSocket echo p50", echo_p50))
         figures.append(Figure(f"{what}, {setup}, p99", p99, "ms", "bare WebSocket echo p99", echo_p99, TARGET))
+    cpu = [("server", timings.server_cpu_s)] + [("PostgreSQL", timings.database_cpu_s)] * postgres
+    for who, seconds in cpu:
+        per_question = seconds / (ROUNDS * EPISODES) * 1e6
+        figures.append(
+            Figure(
+                f"{who} CPU per question (ask + answer), {setup}",
+                per_question,
+                "us",
+                "echo CPU per trip",
+                echo_cpu_s * 1e6,
+            )
+        )
     return figures
 
 

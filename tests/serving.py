@@ -10,6 +10,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import httpx
 
@@ -25,7 +26,7 @@ def free_port() -> int:
 
 
 @contextmanager
-def running_server(
+def server_process(
     database_url: str | None,
     port: int | None = None,
     *,
@@ -33,9 +34,9 @@ def running_server(
     cwd: Path = ROOT,
     env: dict[str, str] | None = None,
     settings: dict[str, str] | None = None,
-) -> Iterator[str]:
+) -> Iterator[tuple[str, subprocess.Popen[str]]]:
     """Start the server (``command``, by default this checkout's, with extra ``ASKLOOP_*`` ``settings``), wait until it
-    answers, yield its base URL, stop it.
+    answers, yield its base URL and its process, stop it.
 
     ``database_url`` None leaves the server its default (``askloop.db`` in ``cwd``).
     """
@@ -70,7 +71,14 @@ def running_server(
                 process.kill()  # before reading its output to the end, which a live process never gives
                 raise RuntimeError(f"server did not start: {process.stdout.read() if process.stdout else ''}")
             time.sleep(0.1)
-        yield base
+        yield base, process
     finally:
         process.terminate()
         process.wait(timeout=15)
+
+
+@contextmanager
+def running_server(database_url: str | None, port: int | None = None, **options: Any) -> Iterator[str]:
+    """``server_process``, for callers that need only its base URL."""
+    with server_process(database_url, port, **options) as (base, _process):
+        yield base

@@ -235,7 +235,6 @@ def _figures(setup: str, database_url: str, processes: int) -> list[Figure]:
         bases, pids = [base for base, _ in servers], [process.pid for _, process in servers]
         timings = asyncio.run(_volunteer_latencies(bases[0], bases[-1], database_url, pids))
         echo_trips, echo_cpu_s = asyncio.run(_echo_round_trips(echo_url, echo_pid))
-    postgres = database_url.startswith("postgresql")
     echo_p50, echo_p99 = _percentiles(echo_trips)
     figures = []
     for what, samples in (
@@ -245,7 +244,9 @@ def _figures(setup: str, database_url: str, processes: int) -> list[Figure]:
         p50, p99 = _percentiles(samples)
         figures.append(Figure(f"{what}, {setup}, p50", p50, "ms", "bare WebSocket echo p50", echo_p50))
         figures.append(Figure(f"{what}, {setup}, p99", p99, "ms", "bare WebSocket echo p99", echo_p99, TARGET))
-    cpu = [("server", timings.server_cpu_s)] + [("PostgreSQL", timings.database_cpu_s)] * postgres
+    cpu = [("server", timings.server_cpu_s)]
+    if database_url.startswith("postgresql"):
+        cpu.append(("PostgreSQL", timings.database_cpu_s))
     for who, seconds in cpu:
         per_question = seconds / (ROUNDS * EPISODES) * 1e6
         figures.append(

@@ -17,6 +17,7 @@ from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from askloop.backend.worlds import HouseholdEpisodeCreate
 from tests.auth import RESEARCHER_HEADERS
+from tests.openai_stub import scripted_openai
 
 FAST = {"volunteer_reconnect_s": 0.2}
 
@@ -221,6 +222,31 @@ def test_a_question_that_waits_for_a_free_volunteer_reaches_them_as_soon_as_they
         waited = time.monotonic() - answered_at
     assert came["answered"]["late"] is False and came["question"]["question_id"] == second_question
     assert waited < 5  # at once, not at the desk's next deadline (30 s or a lease away)
+
+
+@pytest.mark.parametrize("settle_s, after_the_step", [(30.0, True), (0.05, False)])
+def test_a_routing_round_waits_a_moment_for_the_steps_being_taken(
+    database_url: str, settle_s: float, after_the_step: bool
+) -> None:
+    """A question asked while another step is being taken is offered once that step is stored (questions asked at once
+    go out in one round), but a slow step holds it back no longer than ``routing_settle_s``."""
+    with scripted_openai() as human, serving(database_url, routing_settle_s=settle_s) as client:
+        human.script({"delay": 2.0, "text": "It is in drawer 1."})
+        llm = {"base_url": human.base_url, "model": "human-model"}
+        slow, asked = start(client, answerer="llm_model", answerer_llm=llm), start(client, seed=6)
+        with connected(client, join(client)) as socket:
+            slow_step = threading.Thread(target=ask, args=(client, slow["id"]))
+            slow_step.start()
+            while not human.requests:  # the slow step is being taken: its human model is thinking
+                time.sleep(0.01)
+            question_id = ask(client, asked["id"]).json()["question_id"]
+            assert socket.receive_json()["question_id"] == question_id
+            stored = rows(
+                database_url,
+                f"SELECT count(*) FROM turns JOIN episodes ON episodes.id = turns.episode_id WHERE public_id = '{slow['id']}'",
+            )
+            slow_step.join()
+    assert stored == [(1 if after_the_step else 0,)]
 
 
 def test_the_human_model_answers_after_the_timeout(client: TestClient) -> None:

@@ -47,6 +47,9 @@ class Settings(BaseSettings):
     """Seconds a volunteer holds a question before it is offered to another."""
     volunteer_reconnect_s: float = Field(10.0, ge=0)
     """Seconds a volunteer whose connection closed keeps their question, to come back to it."""
+    routing_settle_s: float = Field(0.02, ge=0)
+    """Seconds a routing round waits, at most, for the steps being taken in this process to land, so that questions
+    asked at once are offered in one round."""
 
     run_concurrency: int = Field(8, ge=0, le=256)
     """Episodes of evaluation runs this server plays at once, in its own process (0: it plays none; ``askloop worker``

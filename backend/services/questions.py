@@ -5,7 +5,8 @@ of the volunteers connected to it. A round of the desk answers what the human mo
 answer (``volunteer_then_model`` past its timeout), ends lapsed leases, and offers every
 question nobody holds to a free volunteer: first to those it was never offered to, then to
 whoever had it least often and longest ago. It runs when something changes (a question, an
-answer, a skip, a connection) and at the next deadline; nothing is polled by the browser.
+answer, a skip, a connection) and at the next deadline, once the steps being taken here have landed (a moment at
+most: questions asked at once go out in one round); nothing is polled by the browser.
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 from typing import Any, Protocol
@@ -109,16 +111,20 @@ class QuestionDesk:
         *,
         lease_s: float = 60.0,
         reconnect_s: float = 10.0,
+        settle_s: float = 0.02,
         shared: bool = False,
         scoped_view: ScopedView | None = None,
     ) -> None:
-        """``shared``: other server processes may use the same database (PostgreSQL with its notifier)."""
+        """``settle_s``: how long a round waits, at most, for the steps being taken here to land (a burst of questions
+        is offered in one round, which does not compete with the steps for the processor). ``shared``: other server
+        processes may use the same database (PostgreSQL with its notifier)."""
         self.scoped_view = scoped_view
         self.sessions = sessions
         self.episodes = episodes
         self.notifier = notifier
         self.lease = timedelta(seconds=lease_s)
         self.grace = timedelta(seconds=reconnect_s)
+        self.settle_s = settle_s
         self.shared = shared
         self._links: dict[int, Connected] = {}
         self._wake = asyncio.Event()
@@ -129,6 +135,9 @@ class QuestionDesk:
         """Questions answered in this process while evaluators wait for them here, as committed: they need no query.
         Kept only while they wait (the stored answer may change after: a volunteer's data erased)."""
         self._handing = threading.Lock()
+        self._steps = 0
+        """Steps being taken in this process now."""
+        self._settled = asyncio.Event()
         self._unplaced = False
         """The last round left a question that no volunteer here was free for."""
 
@@ -158,8 +167,9 @@ class QuestionDesk:
             forward = asyncio.create_task(self._forward(queue))
             try:
                 while True:
-                    self._wake.clear()
                     try:
+                        await self._settle()
+                        self._wake.clear()  # after the settling: what it waited for is in this round
                         nap = await self._round()
                     except Exception:
                         log.exception("question desk: a routing round failed")
@@ -171,6 +181,26 @@ class QuestionDesk:
                         pass
             finally:
                 forward.cancel()
+
+    @contextmanager
+    def taking_step(self) -> Iterator[None]:
+        """Around a step being taken (on the event loop's thread): the next round waits for it a moment."""
+        self._steps += 1
+        try:
+            yield
+        finally:
+            self._steps -= 1
+            if not self._steps:
+                self._settled.set()
+
+    async def _settle(self) -> None:
+        if self._steps:
+            self._settled.clear()
+            try:
+                async with asyncio.timeout(self.settle_s):
+                    await self._settled.wait()
+            except TimeoutError:
+                pass
 
     async def _forward(self, queue: asyncio.Queue[str]) -> None:
         while True:

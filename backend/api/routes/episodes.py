@@ -116,7 +116,8 @@ async def step_episode(
         desk.announce(row_id, asked=isinstance(result, PendingQuestion))
         return result
 
-    result = await run_in_threadpool(take_turn)
+    with desk.taking_step():
+        result = await run_in_threadpool(take_turn)
     if isinstance(result, PendingQuestion):
         desk.poke()
         return await answer_or_pending(desk, result.question_id, wait, just_asked=True)

@@ -202,3 +202,15 @@ def test_an_open_episode_goes_to_another_volunteer_only_once_its_holder_is_gone(
         assert client.post(f"/api/episodes/{episode_id}/steps", json={"text": "look"}).status_code == 409
     holds = rows(database_url, "SELECT volunteer_id, ended FROM episode_holds ORDER BY id")
     assert [ended for _, ended in holds] == ["disconnected", "finished"] and holds[0][0] != holds[1][0]
+
+
+def test_a_holder_back_within_the_grace_time_is_told_they_still_hold_the_episode(database_url: str) -> None:
+    with serving(database_url, volunteer_reconnect_s=30) as client:
+        holder = join(client)
+        look = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP}).json()
+        with connected(client, holder) as socket:
+            assert socket.receive_json()["kind"] == "look"
+            assert observe(client, holder, look["question_id"], "A desk.").status_code == 200
+        with connected(client, holder) as socket:
+            assert socket.receive_json() == {"type": "holding", "episode_id": look["episode_id"], "task": PACK_UP}
+            assert rows(database_url, "SELECT ended, left_at FROM episode_holds") == [(None, None)]  # back, and held

@@ -354,12 +354,6 @@ def add_offers(session: Session, offers: Sequence[tuple[int, int, timedelta]]) -
     return write(session, store_offers)
 
 
-def _offers(session: Session, *where: Any) -> list[OfferRow]:
-    """The offers matching ``where``, newest first."""
-    query = select(*OFFER_COLUMNS).where(*where).order_by(OFFERS.c.id.desc())
-    return [OfferRow(**row) for row in session.execute(query).mappings()]
-
-
 def open_offers(session: Session) -> list[OfferRow]:
     return [OfferRow(**row) for row in session.connection().execute(_SELECT_OPEN_OFFERS).mappings()]
 
@@ -369,7 +363,8 @@ def held_offer(session: Session, volunteer_id: int, question_id: int | None = No
     where = [OFFERS.c.volunteer_id == volunteer_id, OFFERS.c.ended.is_(None)]
     if question_id is not None:
         where.append(OFFERS.c.question_id == question_id)
-    return next(iter(_offers(session, *where)), None)
+    row = session.execute(select(*OFFER_COLUMNS).where(*where).order_by(OFFERS.c.id.desc()).limit(1)).mappings().first()
+    return None if row is None else OfferRow(**row)
 
 
 def came_back(session: Session, offer_id: int) -> None:

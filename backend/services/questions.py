@@ -528,8 +528,8 @@ class QuestionDesk:
         if episode_id is None:
             return None
         open_store.return_to_holds(session, volunteer_id)
-        brief = question_store.episode_briefs(session, {episode_id})[episode_id]
-        return {"type": "holding", "episode_id": brief.public_id, "task": brief.task}
+        public_id, task = session.execute(select(Episode.public_id, Episode.task).where(Episode.id == episode_id)).one()
+        return {"type": "holding", "episode_id": public_id, "task": task or ""}
 
     # -- evaluators ---------------------------------------------------------------------------
 

@@ -43,6 +43,10 @@ class LocalNotifier:
     def publish(self, *topics: str) -> None:
         """Wake everyone subscribed to any of ``topics`` (in every process the notifier reaches)."""
         self._wake_here(topics)
+        self.publish_elsewhere(*topics)
+
+    def publish_elsewhere(self, *topics: str) -> None:
+        """Wake the subscribers to ``topics`` in the other processes only (there are none here)."""
 
     def _wake_here(self, topics: tuple[str, ...]) -> None:
         loop = self._loop
@@ -126,9 +130,8 @@ class PostgresNotifier(LocalNotifier):
             self._sending = None
         await super().close()
 
-    def publish(self, *topics: str) -> None:
-        """Wake this process's subscribers directly; the others' soon, by the sending thread."""
-        self._wake_here(topics)
+    def publish_elsewhere(self, *topics: str) -> None:
+        """Wake the other processes' subscribers soon, by the sending thread."""
         with self._outbox_changed:
             self._outbox.extend(topics)
             self._outbox_changed.notify()

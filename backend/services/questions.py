@@ -138,6 +138,8 @@ class QuestionDesk:
         self._steps = 0
         """Steps being taken in this process now."""
         self._settled = asyncio.Event()
+        self._asked_here = False
+        """A question was stored here since the other processes' desks were last told."""
         self._unplaced = False
         """The last round left a question that no volunteer here was free for."""
 
@@ -169,6 +171,9 @@ class QuestionDesk:
                 while True:
                     try:
                         await self._settle()
+                        if self._asked_here:  # the other desks get what was asked here in one round, too
+                            self._asked_here = False
+                            self.notifier.publish_elsewhere("questions")
                         self._wake.clear()  # after the settling: what it waited for is in this round
                         nap = await self._round()
                     except Exception:
@@ -375,8 +380,11 @@ class QuestionDesk:
         return claim
 
     def announce(self, episode_id: int, *, asked: bool) -> None:
-        """A turn or a question was stored: wake the episode's followers, and for a question the desks (any thread)."""
-        self.notifier.publish(f"episode:{episode_id}", *(["questions"] if asked else []))
+        """A turn or a question was stored (any thread): wake the episode's followers; a question is told to the other
+        processes' desks once the steps being taken here have landed (this desk is poked by the caller)."""
+        self.notifier.publish(f"episode:{episode_id}")
+        if asked:
+            self._asked_here = True
 
     def _answered(self, question: QuestionRow, delivered: BaseModel) -> None:
         """The question's answer is committed (as ``delivered``): evaluators waiting here have it at once, everyone

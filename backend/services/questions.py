@@ -5,8 +5,9 @@ of the volunteers connected to it. A round of the desk answers what the human mo
 answer (``volunteer_then_model`` past its timeout), ends lapsed leases, and offers every
 question nobody holds to a free volunteer: first to those it was never offered to, then to
 whoever had it least often and longest ago. It runs when something changes (a question, an
-answer, a skip, a connection) and at the next deadline, once the steps being taken here have landed (a moment at
-most: questions asked at once go out in one round); nothing is polled by the browser.
+answer, a skip, a connection) and at the next deadline, once the steps being taken here have
+landed (a moment at most: questions asked at once go out in one round, here and in the other
+processes); nothing is polled by the browser.
 """
 
 from __future__ import annotations
@@ -172,7 +173,7 @@ class QuestionDesk:
                     try:
                         await self._settle()
                         if self._asked_here:  # the other desks get what was asked here in one round, too
-                            self._asked_here = False
+                            self._asked_here = False  # before telling: a question stored meanwhile is told now
                             self.notifier.publish_elsewhere("questions")
                         self._wake.clear()  # after the settling: what it waited for is in this round
                         nap = await self._round()

@@ -148,7 +148,7 @@ class QuestionDesk:
 
     async def start(self) -> None:
         """Begin routing. Leases held before a restart run out after the grace period unless their holder comes back."""
-        self._wake = asyncio.Event()
+        self._wake, self._settled = asyncio.Event(), asyncio.Event()
         if not self.shared:
             await self.in_session(question_store.close_all_connections)
         await self.in_session(question_store.leave_unconnected)

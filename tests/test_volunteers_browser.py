@@ -86,7 +86,9 @@ def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(data
     with running_server(database, settings=FAST) as base, chromium_browser() as browser:
         uninvited = browser.new_page()  # without an invitation link: told so, and cannot join
         uninvited.goto(base + "/volunteer")
-        assert "invitation link" in uninvited.inner_text("#status")
+        uninvited.wait_for_function(  # the page says so once it has loaded the consent text
+            "document.getElementById('status').textContent.includes('invitation link')"
+        )
         uninvited.get_by_label("I agree to take part").check()
         uninvited.get_by_role("button", name="Start").click()
         uninvited.wait_for_function(

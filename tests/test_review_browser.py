@@ -195,10 +195,9 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             viewer = api.get(f"/api/live3d/{arm.id}").json()["viewer"]
             assert viewer["mode"] == "replay" and viewer["researcher_layer"] and viewer["connections"] >= 1
             assert viewer["jumped_to_turn"] == index
-            time.sleep(1.5)
-            shot = page.screenshot(path=str(ARTIFACTS / "review-arm-replay.png"))
-            assert _scene_shown(page.locator("#replay-frame").screenshot()) > 0.2, "see review-arm-replay.png"
-            assert shot
+            drawn = _wait_until(lambda: _scene_shown(page.locator("#replay-frame").screenshot()) > 0.2, 40)
+            page.screenshot(path=str(ARTIFACTS / "review-arm-replay.png"))
+            assert drawn, "see review-arm-replay.png"
 
             # Volunteers: the page reads the judge's figures, or says they are not there yet.
             page.goto(f"{base}/review#/volunteers")

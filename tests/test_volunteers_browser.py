@@ -229,12 +229,12 @@ def test_a_question_pending_across_a_restart_comes_back_to_its_volunteer(databas
             question_id = ask(base, episode["id"], "ask: where is the book?", wait=0).json()["question_id"]
             page.wait_for_selector(QUESTION_SHOWN)
         page.wait_for_function("document.getElementById('status').textContent.includes('reconnecting')")
+        page.evaluate("document.getElementById('asked').textContent = ''")  # the page keeps it shown meanwhile
         with running_server(database, port=port, settings={"ASKLOOP_VOLUNTEER_RECONNECT_S": "30"}) as base:
-            page.wait_for_function(
-                "document.getElementById('status').textContent.startsWith('Connected')", timeout=15_000
+            page.wait_for_function(  # offered again after the welcome: filling the field before would be cleared
+                "document.getElementById('asked').textContent.includes('book')", timeout=15_000
             )
-            page.wait_for_selector(QUESTION_SHOWN)
-            assert "book" in page.inner_text("#asked")
+            assert page.inner_text("#status").startswith("Connected")
             page.get_by_label("Your answer").fill("On the desk.")
             page.get_by_label("Your answer").press("Enter")
             answered = httpx.get(

@@ -152,23 +152,25 @@ class GroupCommit:
             if self._connection is None or self._connection.invalidated:
                 self._connection = self.engine.connect().execution_options(isolation_level="AUTOCOMMIT")
             connection = self._connection
+            driver = connection.connection.driver_connection  # the control statements, without SQLAlchemy's cost
+            assert driver is not None
             try:
-                connection.exec_driver_sql("BEGIN IMMEDIATE")
+                driver.execute("BEGIN IMMEDIATE")
                 for unit in units:
                     if savepoints:
-                        connection.exec_driver_sql("SAVEPOINT unit")
+                        driver.execute("SAVEPOINT unit")
                     try:
                         unit.result = unit.work(connection)
                     except Exception as error:  # this unit's writes are undone; the others' stand
                         unit.error = error
                         if savepoints:
-                            connection.exec_driver_sql("ROLLBACK TO SAVEPOINT unit")
+                            driver.execute("ROLLBACK TO SAVEPOINT unit")
                     if savepoints:
-                        connection.exec_driver_sql("RELEASE SAVEPOINT unit")
-                connection.exec_driver_sql("COMMIT" if any(unit.error is None for unit in units) else "ROLLBACK")
+                        driver.execute("RELEASE SAVEPOINT unit")
+                driver.execute("COMMIT" if any(unit.error is None for unit in units) else "ROLLBACK")
             except BaseException:
-                if connection.connection.driver_connection.in_transaction:  # type: ignore[union-attr]
-                    connection.exec_driver_sql("ROLLBACK")
+                if driver.in_transaction:
+                    driver.execute("ROLLBACK")
                 raise
         except BaseException as error:
             for unit in units:

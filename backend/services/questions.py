@@ -213,9 +213,14 @@ class QuestionDesk:
             await queue.get()
             self._wake.set()
 
-    async def in_session(self, work: Callable[..., Any], *args: Any) -> Any:
+    async def in_session(self, work: Callable[..., Any], *args: Any, reading: bool = False) -> Any:
+        """``work(session, *args)`` in a worker thread. ``reading``: its statements each on their own, outside a
+        transaction (on PostgreSQL no BEGIN and ROLLBACK round trips around them)."""
+
         def run() -> Any:
             with self.sessions() as session:
+                if reading:
+                    session.connection(execution_options={"isolation_level": "AUTOCOMMIT"})
                 return work(session, *args)
 
         return await to_thread.run_sync(run)
@@ -560,7 +565,7 @@ class QuestionDesk:
                     with self._handing:
                         question = self._handed.get(question_id)
                     if question is None:
-                        question = await self.in_session(question_store.read_question, question_id)
+                        question = await self.in_session(question_store.read_question, question_id, reading=True)
                     if question is None:
                         raise QuestionNotFoundError(question_id)
                     if question.status == "answered":

@@ -41,7 +41,8 @@ from tests.serving import ROOT, free_port, server_process
 
 VOLUNTEERS = 100
 EPISODES = 20
-ROUNDS = 10
+ROUNDS = 40
+"""Timed bursts: 800 samples of each latency, so that its p99 is not one burst's worst (an episode has 50 turns)."""
 ECHO_ROUND_TRIPS = 200
 """Each of EPISODES sockets: enough for its CPU time to be read in clock ticks (10 ms)."""
 TIMEOUT_S = 30

@@ -152,25 +152,23 @@ class GroupCommit:
             if self._connection is None or self._connection.invalidated:
                 self._connection = self.engine.connect().execution_options(isolation_level="AUTOCOMMIT")
             connection = self._connection
-            driver = connection.connection.driver_connection  # the control statements, without SQLAlchemy's cost
-            assert driver is not None
             try:
-                driver.execute("BEGIN IMMEDIATE")
+                connection.exec_driver_sql("BEGIN IMMEDIATE")
                 for unit in units:
                     if savepoints:
-                        driver.execute("SAVEPOINT unit")
+                        connection.exec_driver_sql("SAVEPOINT unit")
                     try:
                         unit.result = unit.work(connection)
                     except Exception as error:  # this unit's writes are undone; the others' stand
                         unit.error = error
                         if savepoints:
-                            driver.execute("ROLLBACK TO SAVEPOINT unit")
+                            connection.exec_driver_sql("ROLLBACK TO SAVEPOINT unit")
                     if savepoints:
-                        driver.execute("RELEASE SAVEPOINT unit")
-                driver.execute("COMMIT" if any(unit.error is None for unit in units) else "ROLLBACK")
+                        connection.exec_driver_sql("RELEASE SAVEPOINT unit")
+                connection.exec_driver_sql("COMMIT" if any(unit.error is None for unit in units) else "ROLLBACK")
             except BaseException:
-                if driver.in_transaction:
-                    driver.execute("ROLLBACK")
+                if connection.connection.driver_connection.in_transaction:  # type: ignore[union-attr]
+                    connection.exec_driver_sql("ROLLBACK")
                 raise
         except BaseException as error:
             for unit in units:

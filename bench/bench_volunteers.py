@@ -4,7 +4,7 @@
 volunteer's answer being sent to the evaluator's step response; beside a bare websockets echo round trip. And
 what bounds them when many arrive at once: the CPU time that one question (its ask and its answer) costs the
 server processes and the database server, beside the echo server's CPU time per round trip (read from Linux's
-``/proc``).
+``/proc``); and a whole burst's time beside the least it can take, its questions' CPU time spread over every core.
 
 The timed steps go out as the echo's messages do, with nothing between the bench and the socket but a protocol
 library (h11 for HTTP/1.1, one keep-alive connection per episode): what is timed is the server, not a client's own
@@ -57,6 +57,8 @@ class Timings:
     answered_at: dict[str, float] = field(default_factory=dict)
     to_volunteer: list[float] = field(default_factory=list)
     to_evaluator: list[float] = field(default_factory=list)
+    bursts: list[float] = field(default_factory=list)
+    """Each timed burst whole: from its first ``ask:`` sent to its last answered step response."""
     server_cpu_s: float = 0.0
     database_cpu_s: float = 0.0
     """CPU seconds of the server processes and of the database's, over the timed rounds."""
@@ -179,7 +181,9 @@ async def _volunteer_latencies(asked_through: str, volunteers_on: str, database_
             timings.to_evaluator.clear()
             server_before, database_before = sum(map(_cpu_seconds, pids)), _database_cpu_seconds(database_url)
             for _ in range(ROUNDS):
+                started = time.perf_counter()
                 await asyncio.gather(*(_ask(evaluator, id_, timings) for id_, evaluator in evaluators.items()))
+                timings.bursts.append(time.perf_counter() - started)
             timings.server_cpu_s = sum(map(_cpu_seconds, pids)) - server_before
             timings.database_cpu_s = _database_cpu_seconds(database_url) - database_before
         finally:
@@ -245,6 +249,18 @@ def _figures(setup: str, database_url: str, processes: int) -> list[Figure]:
         p50, p99 = _percentiles(samples)
         figures.append(Figure(f"{what}, {setup}, p50", p50, "ms", "bare WebSocket echo p50", echo_p50))
         figures.append(Figure(f"{what}, {setup}, p99", p99, "ms", "bare WebSocket echo p99", echo_p99, TARGET))
+    # The least time a burst can take: the CPU time its questions cost the server and the database, over every core.
+    burst_cpu_ms = (timings.server_cpu_s + timings.database_cpu_s) / ROUNDS * 1000
+    cores = os.cpu_count() or 1
+    figures.append(
+        Figure(
+            f"a burst, {EPISODES} asks to their answered responses, {setup}, p50",
+            statistics.median(timings.bursts) * 1000,
+            "ms",
+            f"its CPU time over {cores} cores",
+            burst_cpu_ms / cores,
+        )
+    )
     cpu = [("server", timings.server_cpu_s)]
     if database_url.startswith("postgresql"):
         cpu.append(("PostgreSQL", timings.database_cpu_s))

@@ -65,7 +65,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
     app.state.live3d = Live3DHub(app.state.session_factory, idle_episode_s=settings.idle_episode_s)
-    app.state.episodes = EpisodeService(observers=[app.state.live3d], idle_s=settings.idle_episode_s)
+    app.state.episodes = EpisodeService(
+        observers=[app.state.live3d],
+        idle_s=settings.idle_episode_s,
+        shared=settings.database_url.startswith("postgresql"),
+    )
     app.router.on_shutdown.append(app.state.live3d.close)
     _add_question_desk(app, settings)
     _add_run_worker(app, settings)

@@ -77,3 +77,24 @@ def test_a_question_asked_through_one_process_is_answered_through_the_other(shar
         assert following.status_code == 200 and following.json()["index"] == 1
         turns = httpx.get(f"{answered_there}/api/episodes/{episode['id']}", headers=RESEARCHER_HEADERS).json()["turns"]
     assert [(t["reply"], t["actor"]) for t in turns] == [("By the sink.", "volunteer"), ("OK.", "env")]
+
+
+def test_an_episode_stepped_through_each_process_in_turn_keeps_its_turns_in_order(shared_database: str) -> None:
+    """Behind a proxy that sends each request to either process, each process's world is behind the other's turns."""
+    with running_server(shared_database) as first, running_server(shared_database) as second:
+        episode = httpx.post(
+            f"{first}/api/episodes",
+            json={"env": "alfworld", "seed": 9, "answerer": "volunteer_then_model", "answer_timeout_s": 1},
+            headers=RESEARCHER_HEADERS,
+        ).json()
+
+        def step(base: str, text: str) -> httpx.Response:
+            url = f"{base}/api/episodes/{episode['id']}/steps"
+            return httpx.post(url, params={"wait": 20}, json={"text": text}, headers=RESEARCHER_HEADERS, timeout=30)
+
+        texts = ["think: one", "think: two", "think: three", "ask: where is the soap?", "ask: and the mug?", "look"]
+        taken = [step((first, second)[number % 2], text) for number, text in enumerate(texts)]
+        assert [(response.status_code, response.json()["index"]) for response in taken] == [(200, i) for i in range(6)]
+        turns = httpx.get(f"{second}/api/episodes/{episode['id']}", headers=RESEARCHER_HEADERS).json()["turns"]
+    assert [t["text"] for t in turns] == texts
+    assert [t["actor"] for t in turns] == ["env", "env", "env", "model", "model", "env"]

@@ -40,6 +40,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("askloop")
 MAX_REFS = 10_000
+MAX_REBUILDS = 3
+"""Rebuilds of a world behind the database (other processes took turns meanwhile) for one turn, at most."""
 SERVER_SEEDS = 2**53
 """A seed the server chooses is one of these: too many to find the one behind an episode by trying them, and each
 one exact as a JSON number in any client (a JavaScript number holds integers up to 2**53)."""
@@ -214,7 +216,12 @@ class EpisodeService:
     create or step of any episode) and rebuilt from the database on its next turn.
     """
 
-    def __init__(self, observers: list[EpisodeObserver] | None = None, *, idle_s: float = IDLE_EPISODE_S) -> None:
+    def __init__(
+        self, observers: list[EpisodeObserver] | None = None, *, idle_s: float = IDLE_EPISODE_S, shared: bool = False
+    ) -> None:
+        """``shared``: other server processes may take turns of the same episodes (PostgreSQL), so a world in memory is
+        checked against the stored turns before each turn."""
+        self.shared = shared
         self._live: OrderedDict[int, LiveEpisode] = OrderedDict()  # least recently used first
         self._guard = threading.Lock()  # the dict only; never held while a world is built or stepped
         self._refs: OrderedDict[str, store.EpisodeRef] = OrderedDict()  # public id to row, most recent last
@@ -373,6 +380,7 @@ class EpisodeService:
         self, session: Session, episode_id: int, turn: Callable[[LiveEpisode], tuple[Any, dict[str, Any]]]
     ) -> Any:
         self.evict_idle()
+        stale = 0
         while True:
             live = self._live_episode(session, episode_id)
             with live.lock:
@@ -385,6 +393,9 @@ class EpisodeService:
                 except QuestionPendingError:
                     raise  # nothing was taken
                 except _StaleWorld:
+                    stale += 1
+                    if stale > MAX_REBUILDS:  # rebuilt from the stored turns, and still not the turn asked for
+                        raise RuntimeError(f"episode {episode_id}: its stored turns do not lead to this turn") from None
                     continue  # rebuilt from the database on the next pass
                 except BaseException:
                     session.rollback()
@@ -437,11 +448,17 @@ class EpisodeService:
         self, session: Session, episode_id: int, live: LiveEpisode, *, text: str, llm_calls: LLMCalls
     ) -> tuple[StepResult | PendingQuestion, dict[str, Any]]:
         assert live.env is not None and live.options is not None
+        by_model = live.options.answerer in ("model", "llm_model")
+        if not by_model and (waiting := question_store.pending_question_id(session, episode_id)) is not None:
+            raise QuestionPendingError(episode_id, waiting)
+        if self.shared and live.env.turns != store.turn_count(session, episode_id):  # another process took turns
+            self._retire(episode_id, live)
+            raise _StaleWorld
         index = live.env.turns
         calls: list[tuple[store.Role, CallLike | Mapping[str, Any]]] = [
             (store.agents_role(call), call) for call in llm_calls
         ]
-        if live.options.answerer in ("model", "llm_model"):
+        if by_model:
             if live.conversation is not None:
                 live.conversation.last_call = None
             outcome = live.env.step(text)  # an LLM human model's endpoint failing raises here: nothing is stored
@@ -449,8 +466,6 @@ class EpisodeService:
                 calls.append(("answerer", live.conversation.last_call))
             actor = live.options.answerer
             return self._store_turn(session, episode_id, live, text, index, outcome, actor=actor, llm_calls=calls)
-        if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
-            raise QuestionPendingError(episode_id, waiting)
         with _CaptureQuestion(live.env) as capture:
             outcome = live.env.step(text)
         observing = _deferring_observer(live.env)

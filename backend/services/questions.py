@@ -44,7 +44,6 @@ from askloop.backend.services.question_store import EpisodeBrief, OfferRow, Ques
 log = logging.getLogger("askloop")
 
 MAX_ANSWER = 2000
-DONT_KNOW = "I don't know."
 LONGEST_NAP_S = 30.0
 HELD_LEASE = timedelta(days=1)
 """An open episode's holder keeps each of its items while connected: carrying out a step takes its time."""
@@ -277,8 +276,12 @@ class QuestionDesk:
 
     def _answer_by_model(self, session: Session, question: QuestionRow, holder: int | None) -> list[Push]:
         """The human model answers in the volunteers' place; whoever held the question (``holder``) is told it is
-        gone."""
-        delivered = self.episodes.answer(session, question, Reply("model"), self._claim(question, None, None))
+        gone. A failure is logged and the next round tries again: the other questions' routing goes on."""
+        try:
+            delivered = self.episodes.answer(session, question, Reply("model"), self._claim(question, None, None))
+        except Exception:
+            log.exception("question desk: the human model could not answer question %s", question.id)
+            return []
         if delivered is None:
             return []
         self._answered(question, delivered)

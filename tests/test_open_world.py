@@ -214,3 +214,57 @@ def test_a_holder_back_within_the_grace_time_is_told_they_still_hold_the_episode
         with connected(client, holder) as socket:
             assert socket.receive_json() == {"type": "holding", "episode_id": look["episode_id"], "task": PACK_UP}
             assert rows(database_url, "SELECT ended, left_at FROM episode_holds") == [(None, None)]  # back, and held
+
+
+def test_the_last_step_seen_through_http_says_the_episode_is_over(database_url: str) -> None:
+    with serving(database_url) as client:
+        holder = join(client)
+        look = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP, "max_steps": 1})
+        episode_id = look.json()["episode_id"]
+        with connected(client, holder) as socket:
+            assert socket.receive_json()["kind"] == "look"
+            assert observe(client, holder, look.json()["question_id"], "A desk.").status_code == 200
+            step = client.post(
+                f"/api/episodes/{episode_id}/steps", params={"wait": 0}, json={"text": "take the laptop"}
+            )
+            assert socket.receive_json()["question_id"] == step.json()["question_id"]
+            last = observe(client, holder, step.json()["question_id"], "You hold the laptop.")
+        assert last.status_code == 200, last.text
+        assert (last.json()["late"], last.json()["episode_over"]) == (False, episode_id)
+    assert rows(database_url, "SELECT status, outcome FROM episodes") == [("finished", "truncated")]
+
+
+def test_an_open_episode_ended_by_the_agents_own_turn_frees_its_holder_for_other_questions(database_url: str) -> None:
+    with serving(database_url) as client:
+        holder = join(client)
+        look = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP, "max_steps": 1})
+        episode_id = look.json()["episode_id"]
+        with connected(client, holder) as socket:
+            assert socket.receive_json()["kind"] == "look"
+            assert observe(client, holder, look.json()["question_id"], "A desk.").status_code == 200
+            last = client.post(f"/api/episodes/{episode_id}/steps", json={"text": "think: where to start?"})
+            assert last.json()["done"] is True
+            assert socket.receive_json() == {"type": "ended", "episode_id": episode_id, "outcome": "truncated"}
+            household = client.post("/api/episodes", json={"env": "alfworld", "seed": 5, "answerer": "volunteer"})
+            asked = client.post(
+                f"/api/episodes/{household.json()['id']}/steps", params={"wait": 0}, json={"text": "ask: where?"}
+            )
+            assert socket.receive_json()["question_id"] == asked.json()["question_id"]
+    assert rows(database_url, "SELECT ended FROM episode_holds") == [("finished",)]
+
+
+def test_a_volunteer_who_takes_over_a_step_may_end_the_episode_at_once(database_url: str) -> None:
+    with serving(database_url) as client:  # a grace time of 0.2 s
+        holder, other = join(client), join(client)
+        look = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP}).json()
+        with connected(client, holder) as socket:
+            assert socket.receive_json()["kind"] == "look"
+            assert observe(client, holder, look["question_id"], "A desk.").status_code == 200
+        with connected(client, other) as socket:  # the holder is gone past the grace time
+            client.post(
+                f"/api/episodes/{look['episode_id']}/steps", params={"wait": 0}, json={"text": "close the laptop"}
+            )
+            assert socket.receive_json()["kind"] == "action"
+            socket.send_json({"type": "end", "episode_id": look["episode_id"], "done": False})
+            assert socket.receive_json() == {"type": "ended", "episode_id": look["episode_id"], "outcome": "lost"}
+    assert rows(database_url, "SELECT ended FROM episode_holds ORDER BY id") == [("disconnected",), ("finished",)]

@@ -2,22 +2,28 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
 from starlette.websockets import WebSocketDisconnect
+from websockets.sync.client import connect as connect_socket
 
 from askloop.backend.core.config import Settings
+from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.worlds import HouseholdEpisodeCreate
 from tests.auth import RESEARCHER_HEADERS
 from tests.openai_stub import scripted_openai
+from tests.serving import running_server
 
 FAST = {"volunteer_reconnect_s": 0.2}
 
@@ -364,3 +370,57 @@ def test_in_the_ambiguous_variant_the_volunteer_is_told_which_instance_is_wanted
         briefing = socket.receive_json()["briefing"]
     assert briefing == info["privileged"] and briefing.endswith(f"You are looking for {wanted}.")
     assert wanted not in episode["observation"].split("Your task is to:")[1]
+
+
+def test_a_message_the_socket_cannot_take_gets_an_error_and_the_socket_stays(client: TestClient) -> None:
+    volunteer = join(client)
+    episode = start(client)
+    with connected(client, volunteer) as socket:
+        question_id = ask(client, episode["id"]).json()["question_id"]
+        assert socket.receive_json()["question_id"] == question_id
+        for bad in (2**63, 0, True, "1"):
+            socket.send_json({"type": "skip", "question_id": bad})
+            assert socket.receive_json()["type"] == "error"
+        socket.send_json({"type": "answer", "question_id": question_id, "text": "In the drawer."})
+        assert socket.receive_json() == {"type": "answered", "question_id": question_id, "late": False, "answered": 1}
+        socket.send_bytes(b"\x00")  # the page sends text only: the socket is closed as a protocol error
+        with pytest.raises(WebSocketDisconnect) as closed:
+            socket.receive_json()
+    assert closed.value.code == 4400
+
+
+def test_a_socket_closed_before_its_welcome_is_offered_nothing(tmp_path: Path) -> None:
+    database_url = f"sqlite:///{tmp_path / 'ghost.db'}"
+    upgrade_database(database_url)
+    with running_server(database_url) as base:
+        version = httpx.get(f"{base}/api/volunteers/consent").json()["version"]
+        ghost, present = (
+            httpx.post(
+                f"{base}/api/volunteers",
+                json={"consent": True, "consent_version": version},
+                headers=RESEARCHER_HEADERS,
+            ).json()
+            for _ in range(2)
+        )
+        socket_url = base.replace("http", "ws") + "/api/volunteers/socket"
+        with connect_socket(socket_url) as closing:  # the tab closes right after its hello
+            closing.send(json.dumps({"type": "hello", "session": ghost["session"]}))
+        deadline = time.monotonic() + 10
+        while rows(database_url, "SELECT count(*) FROM volunteer_connections WHERE disconnected_at IS NULL") != [(0,)]:
+            assert time.monotonic() < deadline, "the closed socket's connection stayed open"
+            time.sleep(0.05)
+        with connect_socket(socket_url) as socket:
+            socket.send(json.dumps({"type": "hello", "session": present["session"]}))
+            assert json.loads(socket.recv(timeout=10))["type"] == "welcome"
+            episode = httpx.post(
+                f"{base}/api/episodes",
+                json={"env": "alfworld", "seed": 5, "answerer": "volunteer"},
+                headers=RESEARCHER_HEADERS,
+            ).json()
+            asked = httpx.post(
+                f"{base}/api/episodes/{episode['id']}/steps",
+                params={"wait": 0},
+                json={"text": "ask: where is the mug?"},
+                headers=RESEARCHER_HEADERS,
+            )
+            assert json.loads(socket.recv(timeout=10))["question_id"] == asked.json()["question_id"]

@@ -416,14 +416,18 @@ class QuestionDesk:
         connected = Connected(volunteer_id, anonymous_id, connection_id, link)
         previous = self._links.get(volunteer_id)
         self._links[volunteer_id] = connected
-        await link.send(welcome)  # first on the socket: anything pushed to the new link waits for it
-        if previous is not None:  # the same session opened again (another tab): the older page is told
-            await _send_or_log(previous, {"type": "replaced"})
-        held = await self.in_session(self._held_again, volunteer_id)
-        if held is not None:
-            await self._push([(volunteer_id, held)])
-        if (holding := await self.in_session(self._holding_again, volunteer_id)) is not None:
-            await self._push([(volunteer_id, holding)])
+        try:
+            await link.send(welcome)  # first on the socket: anything pushed to the new link waits for it
+            if previous is not None:  # the same session opened again (another tab): the older page is told
+                await _send_or_log(previous, {"type": "replaced"})
+            held = await self.in_session(self._held_again, volunteer_id)
+            if held is not None:
+                await self._push([(volunteer_id, held)])
+            if (holding := await self.in_session(self._holding_again, volunteer_id)) is not None:
+                await self._push([(volunteer_id, holding)])
+        except Exception:  # the socket closed before its welcome: nothing may be offered to it
+            await self.disconnect(connected)
+            raise
         self.poke()
         return connected
 
@@ -515,9 +519,9 @@ class QuestionDesk:
 
     def _end_episode(self, session: Session, connected: Who, public_id: str, done: bool) -> dict[str, Any]:
         ref = store.episode_ref(session, public_id)
-        episode_id = None if ref is None else ref.id
-        if episode_id is None or open_store.held_episode(session, connected.volunteer_id) != episode_id:
+        if ref is None or not self._may_end(session, connected.volunteer_id, ref.id):
             return {"type": "error", "detail": f"you do not hold episode {public_id}"}
+        episode_id = ref.id
         try:
             self.episodes.finish(session, episode_id, "won" if done else "lost")
         except EpisodeFinishedError:
@@ -538,6 +542,32 @@ class QuestionDesk:
         self.notifier.publish(f"episode:{episode_id}")
         outcome = session.scalar(select(Episode.outcome).where(Episode.id == episode_id))
         return {"type": "ended", "episode_id": public_id, "outcome": outcome}
+
+    @staticmethod
+    def _may_end(session: Session, volunteer_id: int, episode_id: int) -> bool:
+        """Whether the volunteer holds the episode, or holds the step it waits for (taking it over from a holder who
+        left)."""
+        if open_store.held_episode(session, volunteer_id) == episode_id:
+            return True
+        waiting = question_store.pending_question_id(session, episode_id)
+        return waiting is not None and question_store.held_offer(session, volunteer_id, waiting) is not None
+
+    def end_hold(self, session: Session, episode_id: int) -> Push | None:
+        """An episode just finished by its evaluator's step: if it is an open one, its hold ends; returns the message
+        for its holder."""
+        holder = open_store.end_hold(session, episode_id, "finished")
+        if holder is None:
+            return None
+        public_id, outcome = session.execute(
+            select(Episode.public_id, Episode.outcome).where(Episode.id == episode_id)
+        ).one()
+        return holder, {"type": "ended", "episode_id": public_id, "outcome": outcome}
+
+    async def tell(self, pushes: list[Push]) -> None:
+        """Send these messages to the volunteers connected here (those elsewhere are not told), and route again: the
+        volunteers may be free."""
+        await self._push(pushes)
+        self.poke()
 
     def _holding_again(self, session: Session, volunteer_id: int) -> dict[str, Any] | None:
         """Back within the grace time, the holder of an open episode keeps it (and is told so)."""

@@ -33,6 +33,7 @@ from askloop.backend.schemas import (
 )
 from askloop.backend.services import open_store, question_store, store
 from askloop.backend.services.episodes import PendingQuestion
+from askloop.backend.services.questions import Push
 
 router = APIRouter(prefix="/api/episodes", tags=["episodes"])
 
@@ -109,15 +110,18 @@ async def step_episode(
 
     # The hot path: one hop to a worker thread for the whole step (a sync route with a session
     # dependency takes three), and the result serialized once (it is already a validated model).
-    def take_turn() -> StepResult | PendingQuestion:
+    def take_turn() -> tuple[StepResult | PendingQuestion, Push | None]:
         with sessions() as session:
             row_id = episodes.resolve(session, episode_id, caller.key_id)
             result = episodes.take(session, row_id, body.text, llm_calls=body.llm_calls)
+            ended = desk.end_hold(session, row_id) if isinstance(result, StepResult) and result.done else None
         desk.announce(row_id, asked=isinstance(result, PendingQuestion))
-        return result
+        return result, ended
 
     with desk.taking_step():
-        result = await run_in_threadpool(take_turn)
+        result, ended = await run_in_threadpool(take_turn)
+    if ended is not None:  # an open episode's last turn was the agent's own: its holder is told it is over
+        await desk.tell([ended])
     if isinstance(result, PendingQuestion):
         desk.poke()
         return await answer_or_pending(desk, result.question_id, wait, just_asked=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import binascii
+import json
 from importlib.resources import files
 from typing import Annotated, Any
 
@@ -30,6 +31,8 @@ CONSENT_TEXT = (
     "You may skip any question and stop at any time by closing the page."
 )
 PAGE = files("askloop.frontend").joinpath("volunteer.html")
+MAX_ID = 2**31 - 1
+"""The largest row id (a 32-bit integer column)."""
 Line = Annotated[str, StringConstraints(max_length=64, pattern="^[^\x00-\x1f\x7f]*$", strip_whitespace=True)]
 
 
@@ -121,7 +124,7 @@ async def volunteer_socket(websocket: WebSocket) -> None:
     await websocket.accept()
     link = _Socket(websocket)
     try:
-        hello = await websocket.receive_json()
+        hello = await _receive(websocket)
         secret = hello.get("session") if isinstance(hello, dict) else None
         volunteer = (
             await desk.in_session(question_store.volunteer_by_secret, secret) if isinstance(secret, str) else None
@@ -142,13 +145,23 @@ async def volunteer_socket(websocket: WebSocket) -> None:
         return
     try:
         while True:
-            await link.send(await _handle(desk, connected, await websocket.receive_json()))
+            await link.send(await _handle(desk, connected, await _receive(websocket)))
     except (WebSocketDisconnect, RuntimeError):
         pass
-    except ValueError:  # not JSON: the page never sends that
+    except ValueError:  # not JSON text: the page never sends that
         await websocket.close(code=4400)
     finally:
         await desk.disconnect(connected)
+
+
+async def _receive(websocket: WebSocket) -> Any:
+    """The next message, decoded from JSON text; ValueError for anything else (a binary frame, text not JSON)."""
+    message = await websocket.receive()
+    if message["type"] == "websocket.disconnect":
+        raise WebSocketDisconnect(message.get("code", 1000))
+    if message.get("text") is None:
+        raise ValueError("a binary frame")
+    return json.loads(message["text"])
 
 
 async def _handle(desk: QuestionDesk, connected: Connected, message: Any) -> dict[str, Any]:
@@ -156,9 +169,9 @@ async def _handle(desk: QuestionDesk, connected: Connected, message: Any) -> dic
         if not isinstance(message.get("episode_id"), str) or not isinstance(message.get("done"), bool):
             return {"type": "error", "detail": 'an end is {"type": "end", "episode_id": str, "done": bool}'}
         return await desk.end_episode(connected, message["episode_id"], message["done"])
-    if not isinstance(message, dict) or not isinstance(message.get("question_id"), int):
+    question_id = message.get("question_id") if isinstance(message, dict) else None
+    if not isinstance(question_id, int) or isinstance(question_id, bool) or not 1 <= question_id <= MAX_ID:
         return {"type": "error", "detail": 'messages are {"type": "answer"|"skip", "question_id": int, ...}'}
-    question_id = message["question_id"]
     if message.get("type") == "answer" and isinstance(message.get("text"), str):
         return await desk.answer(connected, question_id, message["text"])
     if message.get("type") == "skip":
@@ -180,7 +193,7 @@ class Observation(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     session: str = Field(max_length=128, description="The volunteer's session secret (from joining).")
-    question_id: JsonInt = Field(ge=1, le=2**31 - 1, description="The look or step the volunteer carried out.")
+    question_id: JsonInt = Field(ge=1, le=MAX_ID, description="The look or step the volunteer carried out.")
     text: str = Field(min_length=1, max_length=MAX_ANSWER, description="What the volunteer sees now.")
     photo: PhotoUpload | None = None
 
@@ -198,7 +211,8 @@ class Observed(BaseModel):
     late: bool
     """Not delivered (the step was not yours any more); what you typed is kept, the photo is not."""
     answered: int
-    episode_over: int | None = None
+    episode_over: str | None = None
+    """The episode's id, when this was its last step."""
 
 
 PHOTO_STATUSES = {"wrong type": 415, "too large": 413, "unreadable": 422}

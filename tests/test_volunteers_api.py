@@ -22,6 +22,7 @@ from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.worlds import HouseholdEpisodeCreate
 from tests.auth import RESEARCHER_HEADERS
+from tests.conftest import empty_postgres
 from tests.openai_stub import scripted_openai
 from tests.serving import running_server
 
@@ -424,3 +425,34 @@ def test_a_socket_closed_before_its_welcome_is_offered_nothing(tmp_path: Path) -
                 headers=RESEARCHER_HEADERS,
             )
             assert json.loads(socket.recv(timeout=10))["question_id"] == asked.json()["question_id"]
+
+
+def receive_within(socket: Any, seconds: float) -> dict[str, Any] | None:
+    """The socket's next message if it comes within ``seconds``, else None (the test client's sockets wait forever)."""
+    got: dict[str, Any] = {}
+    receiving = threading.Thread(target=lambda: got.update(message=socket.receive_json()), daemon=True)
+    receiving.start()
+    receiving.join(seconds)
+    return got.get("message")
+
+
+@pytest.mark.postgres
+def test_across_processes_a_skipped_question_goes_to_a_free_volunteer_of_the_other_first(postgres_url: str) -> None:
+    empty_postgres(postgres_url)
+    with serving(postgres_url) as here, serving(postgres_url) as there:
+        skipper, other = join(here), join(here)
+        episode = start(here)
+        with connected(here, skipper) as skipper_socket:
+            question_id = ask(here, episode["id"]).json()["question_id"]
+            assert skipper_socket.receive_json()["question_id"] == question_id
+            with connected(there, other) as other_socket:
+                skipper_socket.send_json({"type": "skip", "question_id": question_id})
+                assert skipper_socket.receive_json()["skipped"] is True
+                offered = receive_within(other_socket, 10)
+                assert offered is not None and offered["question_id"] == question_id
+                other_socket.send_json({"type": "skip", "question_id": question_id})
+                assert other_socket.receive_json()["skipped"] is True
+                assert skipper_socket.receive_json()["question_id"] == question_id  # both had it: back to the first
+                offers = rows(postgres_url, "SELECT volunteer_id, ended FROM offers ORDER BY id")
+    assert [ended for _, ended in offers] == ["skipped", "skipped", None]
+    assert offers[0][0] == offers[2][0] != offers[1][0]

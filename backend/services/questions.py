@@ -45,6 +45,9 @@ log = logging.getLogger("askloop")
 
 MAX_ANSWER = 2000
 LONGEST_NAP_S = 30.0
+ELSEWHERE_FIRST = timedelta(seconds=0.5)
+"""Across processes: how long a question that every free volunteer here has had before waits for one connected to
+another process who may not have, before it goes back to one of these."""
 HELD_LEASE = timedelta(days=1)
 """An open episode's holder keeps each of its items while connected: carrying out a step takes its time."""
 
@@ -138,8 +141,9 @@ class QuestionDesk:
         self._steps = 0
         """Steps being taken in this process now."""
         self._settled = asyncio.Event()
-        self._asked_here = False
-        """A question was stored here since the other processes' desks were last told."""
+        self._tell_others = False
+        """Since the other processes' desks were last told: a question was stored here, or an offer ended (their
+        volunteers may be free for it)."""
         self._unplaced = False
         """The last round left a question that no volunteer here was free for."""
 
@@ -171,11 +175,10 @@ class QuestionDesk:
                 while True:
                     try:
                         await self._settle()
-                        if self._asked_here:  # the other desks get what was asked here in one round, too
-                            self._asked_here = False  # before telling: a question stored meanwhile is told now
-                            self.notifier.publish_elsewhere("questions")
+                        self._told_others()  # what was asked here reaches the other desks in one round, too
                         self._wake.clear()  # after the settling: what it waited for is in this round
                         nap = await self._round()
+                        self._told_others()
                     except Exception:
                         log.exception("question desk: a routing round failed")
                         nap = 1.0
@@ -186,6 +189,11 @@ class QuestionDesk:
                         pass
             finally:
                 forward.cancel()
+
+    def _told_others(self) -> None:
+        if self._tell_others:
+            self._tell_others = False  # before telling: what happens meanwhile is told next time
+            self.notifier.publish_elsewhere("questions")
 
     @contextmanager
     def taking_step(self) -> Iterator[None]:
@@ -259,6 +267,7 @@ class QuestionDesk:
                 how = "expired" if held.left_at is None else "disconnected"
                 if question_store.end_offer(session, held.id, how):
                     pushes.append((held.volunteer_id, {"type": "withdrawn", "question_id": held.question_id}))
+                    self._tell_others = True
         holds = open_store.open_holds(session)
         if any(h.left_at is not None and h.left_at <= now - self.grace for h in holds):
             for episode_id, gone in open_store.end_lapsed_holds(session, now - self.grace):
@@ -266,9 +275,10 @@ class QuestionDesk:
             holds = open_store.open_holds(session)
         held_questions = {o.question_id for o in offers}
         waiting = [q for q in pending if q.id not in due and q.id not in held_questions]
-        placed = self._place(session, waiting, connected, offers, {h.episode_id: h.volunteer_id for h in holds})
+        holders = {h.episode_id: h.volunteer_id for h in holds}
+        placed, deferred = self._place(session, waiting, connected, offers, holders, now)
         pushes += [(offer.volunteer_id, message) for offer, message in placed]
-        deadlines = [o.expires_at(self.grace) for o in offers + [offer for offer, _ in placed]]
+        deadlines = [o.expires_at(self.grace) for o in offers + [offer for offer, _ in placed]] + deferred
         deadlines += [q.model_after for q in pending if q.model_after is not None and q.id not in due]
         deadlines += [h.left_at + self.grace for h in holds if h.left_at is not None]
         nap = min([(d - utcnow()).total_seconds() for d in deadlines] + [LONGEST_NAP_S])
@@ -294,13 +304,15 @@ class QuestionDesk:
         connected: list[int],
         offers: list[OfferRow],
         holders: dict[int, int],
-    ) -> list[tuple[OfferRow, dict[str, Any]]]:
+        now: datetime,
+    ) -> tuple[list[tuple[OfferRow, dict[str, Any]]], list[datetime]]:
         """Offer these questions (nobody holds them) to free volunteers among ``connected``, given the open ``offers``
         and the open world's ``holders`` (episode id to volunteer id): an open episode's question only to its holder,
         for as long as they hold it; any other first to those it was never offered to, then to whoever had it least
-        often and longest ago. Returns the offers made and their messages."""
+        often and longest ago (across processes, after the others' volunteers had a moment to take it). Returns the
+        offers made with their messages, and when the questions held back for other processes may go here."""
         if not questions or not connected:
-            return []
+            return [], []
         offered = {o.volunteer_id for o in offers}
         busy = offered | set(holders.values())
         connected = question_store.not_paused(session, connected)
@@ -308,6 +320,7 @@ class QuestionDesk:
         loose = [q.id for q in questions if q.offered_before and not (q.sticky and q.episode_id in holders)]
         before = question_store.previous_offers(session, loose, free)
         plan: list[tuple[QuestionRow, int, timedelta]] = []
+        deferred: list[datetime] = []
         for question in questions:
             holder = holders.get(question.episode_id) if question.sticky else None
             if holder is not None:
@@ -318,6 +331,10 @@ class QuestionDesk:
             if free:  # else a later question may still be an open episode's, for its holder
                 if question.offered_before:
                     chosen = min(free, key=lambda v: _rank(before.get((question.id, v))))
+                    _, ended = before.get((question.id, chosen), (0, None))
+                    if self.shared and ended is not None and ended + ELSEWHERE_FIRST > now:
+                        deferred.append(ended + ELSEWHERE_FIRST)  # everyone free here had it: maybe not elsewhere
+                        continue
                 else:  # nobody had it: anyone free will do
                     chosen = free[0]
                 free.remove(chosen)
@@ -325,9 +342,10 @@ class QuestionDesk:
         # read before the offers' commit, in the same transaction (on PostgreSQL, two round trips fewer)
         briefs = question_store.episode_briefs(session, {question.episode_id for question, _, _ in plan})
         made = self._add_offers(session, plan)
-        return [
+        messages = [
             (offer, self._question_message(question, offer, briefs[question.episode_id])) for question, offer in made
         ]
+        return messages, deferred
 
     @staticmethod
     def _add_offers(
@@ -393,7 +411,7 @@ class QuestionDesk:
         processes' desks once the steps being taken here have landed (this desk is poked by the caller)."""
         self.notifier.publish(f"episode:{episode_id}")
         if asked:
-            self._asked_here = True
+            self._tell_others = True
 
     def _answered(self, question: QuestionRow, delivered: BaseModel) -> None:
         """The question's answer is committed (as ``delivered``): evaluators waiting here have it at once, everyone
@@ -504,6 +522,7 @@ class QuestionDesk:
             return held is not None and question_store.end_offer(session, held.id, "skipped")
 
         skipped = await self.in_session(skip)
+        self._tell_others = self._tell_others or skipped
         self.poke()
         return {"type": "skipped", "question_id": question_id, "skipped": skipped}
 

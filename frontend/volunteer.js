@@ -67,7 +67,8 @@ function connect() {
   socket = new WebSocket(`${scheme}//${location.host}/api/volunteers/socket`);
   socket.onopen = () => {
     retryMs = 500;
-    socket.send(JSON.stringify({ type: "hello", session }));
+    // the question still shown from before the connection was lost: the server withdraws it if it is no longer ours
+    socket.send(JSON.stringify({ type: "hello", session, showing: current ? current.question_id : null }));
   };
   socket.onmessage = (event) => receive(JSON.parse(event.data));
   socket.onclose = (event) => {

@@ -268,3 +268,19 @@ def test_a_volunteer_who_takes_over_a_step_may_end_the_episode_at_once(database_
             socket.send_json({"type": "end", "episode_id": look["episode_id"], "done": False})
             assert socket.receive_json() == {"type": "ended", "episode_id": look["episode_id"], "outcome": "lost"}
     assert rows(database_url, "SELECT ended FROM episode_holds ORDER BY id") == [("disconnected",), ("finished",)]
+
+
+def test_a_finished_open_episode_is_reviewed_among_the_open_ones_with_nothing_pending(database_url: str) -> None:
+    with serving(database_url) as client:
+        holder = join(client)
+        look = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP}).json()
+        client.post("/api/episodes", json={"env": "alfworld", "seed": 1})
+        with connected(client, holder) as socket:
+            assert socket.receive_json()["kind"] == "look"
+            assert observe(client, holder, look["question_id"], "A desk.").status_code == 200
+            socket.send_json({"type": "end", "episode_id": look["episode_id"], "done": True})
+            assert socket.receive_json()["outcome"] == "won"
+        listed = client.get("/api/review/episodes", params={"env": "open"})
+        assert [item["id"] for item in listed.json()["items"]] == [look["episode_id"]]
+        reviewed = client.get(f"/api/review/episodes/{look['episode_id']}").json()
+    assert (reviewed["pending_question"], reviewed["turns"]) == (None, [])

@@ -51,9 +51,9 @@ def join(client: TestClient, name: str | None = None) -> dict[str, Any]:
 
 
 @contextmanager
-def connected(client: TestClient, volunteer: dict[str, Any]) -> Iterator[Any]:
+def connected(client: TestClient, volunteer: dict[str, Any], showing: int | None = None) -> Iterator[Any]:
     with client.websocket_connect("/api/volunteers/socket") as socket:
-        socket.send_json({"type": "hello", "session": volunteer["session"]})
+        socket.send_json({"type": "hello", "session": volunteer["session"], "showing": showing})
         welcome = socket.receive_json()
         assert welcome["type"] == "welcome" and welcome["anonymous_id"] == volunteer["anonymous_id"]
         yield socket
@@ -456,3 +456,15 @@ def test_across_processes_a_skipped_question_goes_to_a_free_volunteer_of_the_oth
                 offers = rows(postgres_url, "SELECT volunteer_id, ended FROM offers ORDER BY id")
     assert [ended for _, ended in offers] == ["skipped", "skipped", None]
     assert offers[0][0] == offers[2][0] != offers[1][0]
+
+
+def test_a_page_back_after_its_lease_lapsed_is_told_the_question_it_shows_is_gone(client: TestClient) -> None:
+    holder, other = join(client), join(client)
+    episode = start(client)
+    with connected(client, holder) as socket:
+        question_id = ask(client, episode["id"]).json()["question_id"]
+        assert socket.receive_json()["question_id"] == question_id
+    with connected(client, other) as socket:  # the holder's grace time (0.2 s) runs out: the other has it
+        assert socket.receive_json()["question_id"] == question_id
+        with connected(client, holder, showing=question_id) as back:
+            assert back.receive_json() == {"type": "withdrawn", "question_id": question_id}

@@ -93,7 +93,7 @@ class Viewer:
         server.initial_camera.position = CAMERA_POSITION
         server.initial_camera.look_at = CAMERA_LOOK_AT
         server.scene.configure_default_lights(cast_shadow=False)
-        what = "researcher view: the gold box marks the target" if layer == "researcher" else "live view"
+        what = "the gold box marks the target, which the agent is not shown" if layer == "researcher" else "live view"
         server.gui.add_markdown(f"**Episode {self.episode_id}** · {'replay' if self.mode == 'replay' else what}")
         bridge = SceneBridge(server.scene, self._model, poses, layer=layer, highlight=self._highlight)
         server.flush()

@@ -76,7 +76,7 @@ class EpisodeFilters(BaseModel):
     As query parameters (``Annotated[EpisodeFilters, Query()]``) beside a route's others; the app refuses unknown ones.
     """
 
-    env: Literal["alfworld", "arm"] | None = Field(None, description="The world.")
+    env: Literal["alfworld", "arm", "open"] | None = Field(None, description="The world.")
     variant: Literal["standard", "ambiguous", "multiround", "task1", "task2", "task3"] | None = Field(
         None, description="The household world's variant, or the arm's task."
     )

@@ -424,9 +424,15 @@ class QuestionDesk:
     # -- volunteers ---------------------------------------------------------------------------
 
     async def connect(
-        self, volunteer_id: int, anonymous_id: str, link: VolunteerLink, welcome: dict[str, Any]
+        self,
+        volunteer_id: int,
+        anonymous_id: str,
+        link: VolunteerLink,
+        welcome: dict[str, Any],
+        showing: int | None = None,
     ) -> Connected:
-        """Register a volunteer's socket and send ``welcome`` on it; they get back the question they held, if still theirs.
+        """Register a volunteer's socket and send ``welcome`` on it; they get back the question they held, if still theirs,
+        and the question their page is ``showing`` from before is withdrawn if it is not.
 
         The volunteer is among those questions may go to from the moment ``welcome`` is sent.
         """
@@ -441,6 +447,8 @@ class QuestionDesk:
             held = await self.in_session(self._held_again, volunteer_id)
             if held is not None:
                 await self._push([(volunteer_id, held)])
+            if showing is not None and (held is None or held["question_id"] != showing):
+                await self._push([(volunteer_id, {"type": "withdrawn", "question_id": showing})])
             if (holding := await self.in_session(self._holding_again, volunteer_id)) is not None:
                 await self._push([(volunteer_id, holding)])
         except Exception:  # the socket closed before its welcome: nothing may be offered to it

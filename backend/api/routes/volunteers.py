@@ -118,7 +118,8 @@ class _Socket:
 
 @router.websocket("/api/volunteers/socket")
 async def volunteer_socket(websocket: WebSocket) -> None:
-    """A volunteer's connection. First message ``{"type": "hello", "session": ...}``; then questions arrive here,
+    """A volunteer's connection. First message ``{"type": "hello", "session": ..., "showing": question id or null}``
+    (the question the page shows from before); then questions arrive here,
     and the volunteer sends ``{"type": "answer", "question_id", "text"}`` or ``{"type": "skip", "question_id"}``."""
     desk: QuestionDesk = websocket.app.state.questions
     await websocket.accept()
@@ -140,7 +141,9 @@ async def volunteer_socket(websocket: WebSocket) -> None:
             "display_name": volunteer.display_name,
             "answered": answered,
         }
-        connected = await desk.connect(volunteer.id, volunteer.anonymous_id, link, welcome)
+        showing = hello.get("showing")  # the question the page still shows, from before it reconnected
+        showing = showing if isinstance(showing, int) and not isinstance(showing, bool) else None
+        connected = await desk.connect(volunteer.id, volunteer.anonymous_id, link, welcome, showing=showing)
     except (WebSocketDisconnect, ValueError, RuntimeError):
         return
     try:

@@ -188,3 +188,28 @@ def test_an_arm_question_shows_its_holder_the_highlighted_3d_view_and_nobody_els
                 while True:
                     relayed.recv(timeout=10)
         assert httpx.get(base + view).status_code == 403  # the lease ended with the answer, and so did the view
+
+
+def test_a_step_with_long_words_fits_a_phone_and_its_dialogue_reads_turn_by_turn(database) -> None:
+    long_word = "x" * 150
+    with running_server(database, settings=FAST) as base, chromium_browser() as browser:
+        page = join(browser, base)
+        created = api("POST", f"{base}/api/episodes", params={"wait": 0}, json={"env": "open", "task": long_word})
+        episode_id = created.json()["episode_id"]
+        page.wait_for_selector(STEP_SHOWN)
+        page.get_by_label("What you see now").fill("A desk.")
+        page.get_by_role("button", name="Done", exact=True).click()
+        with stepping(base, episode_id, f"pick up the {long_word}") as first:
+            page.wait_for_function("document.getElementById('step-title').textContent !== 'Look around'")
+            page.get_by_label("What you see now").fill("You hold it.")
+            page.get_by_role("button", name="Done", exact=True).click()
+        assert first["response"].status_code == 200
+        with stepping(base, episode_id, "put it in the backpack"):
+            page.wait_for_function("document.getElementById('step-dialogue').textContent.includes('You hold it.')")
+            said, told = page.inner_text("#step-dialogue li").split("\n")
+            width = page.evaluate("document.documentElement.scrollWidth")
+            page.screenshot(path=str(ARTIFACTS / "open-world-long-words.png"), full_page=True)
+            page.get_by_label("What you see now").fill("It is in the backpack.")
+            page.get_by_role("button", name="Done", exact=True).click()
+    assert (said, told) == (f"pick up the {long_word}", "You hold it.")
+    assert width <= 390  # no sideways scrolling on a phone

@@ -449,11 +449,13 @@ class EpisodeService:
     ) -> tuple[StepResult | PendingQuestion, dict[str, Any]]:
         assert live.env is not None and live.options is not None
         by_model = live.options.answerer in ("model", "llm_model")
-        if not by_model and (waiting := question_store.pending_question_id(session, episode_id)) is not None:
-            raise QuestionPendingError(episode_id, waiting)
-        if self.shared and live.env.turns != store.turn_count(session, episode_id):  # another process took turns
-            self._retire(episode_id, live)
-            raise _StaleWorld
+        if self.shared or not by_model:
+            waiting, stored = question_store.turn_state(session, episode_id)
+            if waiting is not None:
+                raise QuestionPendingError(episode_id, waiting)
+            if self.shared and live.env.turns != stored:  # another server process took turns meanwhile
+                self._retire(episode_id, live)
+                raise _StaleWorld
         index = live.env.turns
         calls: list[tuple[store.Role, CallLike | Mapping[str, Any]]] = [
             (store.agents_role(call), call) for call in llm_calls

@@ -83,6 +83,10 @@ _SELECT_QUESTION = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id == bindparam("
 _SELECT_PENDING_OF_EPISODE = select(QUESTIONS.c.id).where(
     QUESTIONS.c.episode_id == bindparam("episode_id"), QUESTIONS.c.status == "pending"
 )
+_SELECT_TURN_STATE = select(
+    _SELECT_PENDING_OF_EPISODE.limit(1).scalar_subquery(),
+    select(func.count()).select_from(Turn).where(Turn.episode_id == bindparam("episode_id")).scalar_subquery(),
+)
 _SELECT_PENDING = (
     select(
         *QUESTION_COLUMNS,
@@ -242,6 +246,12 @@ def question_owner(session: Session, question_id: int) -> tuple[bool, int | None
 
 def pending_question_id(session: Session, episode_id: int) -> int | None:
     return session.connection().scalar(_SELECT_PENDING_OF_EPISODE, {"episode_id": episode_id})
+
+
+def turn_state(session: Session, episode_id: int) -> tuple[int | None, int]:
+    """The episode's pending question, if one waits, and how many of its turns are stored, in one query."""
+    waiting, stored = session.connection().execute(_SELECT_TURN_STATE, {"episode_id": episode_id}).one()
+    return waiting, stored
 
 
 def read_question(session: Session, question_id: int) -> QuestionRow | None:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal, Protocol, cast
 
-from sqlalchemy import Connection, Table, bindparam, func, insert, select, update
+from sqlalchemy import Connection, Table, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
 from askloop.backend.core.db import grouped, write
@@ -145,14 +145,6 @@ def add_episode(
         with_it(session, episode)
     session.commit()
     return episode
-
-
-_SELECT_TURN_COUNT = select(func.count()).select_from(Turn).where(Turn.episode_id == bindparam("episode_id"))
-
-
-def turn_count(session: Session, episode_id: int) -> int:
-    """How many turns of the episode are stored."""
-    return session.connection().scalar(_SELECT_TURN_COUNT, {"episode_id": episode_id}) or 0
 
 
 _INSERT_TURN = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table

@@ -216,6 +216,8 @@ class VolunteerConnection(Base):
     volunteer_id: Mapped[int] = mapped_column(ForeignKey("volunteers.id", ondelete="CASCADE"), index=True)
     connected_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     disconnected_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    server_key: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
+    """The advisory lock its server process holds (PostgreSQL): while it is held, the process lives."""
 
 
 _FALSE = text("false")

@@ -13,7 +13,7 @@ from websockets.sync.client import connect
 
 from tests.auth import RESEARCHER_HEADERS
 from tests.conftest import empty_postgres
-from tests.serving import running_server
+from tests.serving import running_server, server_process
 
 pytestmark = pytest.mark.postgres
 
@@ -98,3 +98,53 @@ def test_an_episode_stepped_through_each_process_in_turn_keeps_its_turns_in_orde
         turns = httpx.get(f"{second}/api/episodes/{episode['id']}", headers=RESEARCHER_HEADERS).json()["turns"]
     assert [t["text"] for t in turns] == texts
     assert [t["actor"] for t in turns] == ["env", "env", "env", "model", "model", "env"]
+
+
+def test_the_open_episode_of_a_volunteer_on_a_process_that_died_goes_to_one_on_a_live_process(
+    shared_database: str,
+) -> None:
+    fast = {"ASKLOOP_VOLUNTEER_RECONNECT_S": "0.5"}
+    with (
+        running_server(shared_database, settings=fast) as live,
+        server_process(shared_database, settings=fast) as (
+            dying,
+            dying_process,
+        ),
+    ):
+        holder, other = (
+            httpx.post(
+                f"{live}/api/volunteers",
+                json={
+                    "consent": True,
+                    "consent_version": httpx.get(f"{live}/api/volunteers/consent").json()["version"],
+                },
+                headers=RESEARCHER_HEADERS,
+            ).json()
+            for _ in range(2)
+        )
+        created = httpx.post(
+            f"{live}/api/episodes",
+            params={"wait": 0},
+            json={"env": "open", "task": "Pack up, please."},
+            headers=RESEARCHER_HEADERS,
+        ).json()
+        holding = connect(dying.replace("http", "ws") + "/api/volunteers/socket")
+        holding.send(json.dumps({"type": "hello", "session": holder["session"]}))
+        assert receive(holding)["type"] == "welcome"
+        look = receive(holding)
+        holding.send(json.dumps({"type": "answer", "question_id": look["question_id"], "text": "A desk."}))
+        assert receive(holding)["late"] is False  # the holder holds the episode, through the dying process
+        dying_process.kill()  # no goodbye: its connections' rows stay open
+        dying_process.wait()
+        with connect(live.replace("http", "ws") + "/api/volunteers/socket") as socket:
+            socket.send(json.dumps({"type": "hello", "session": other["session"]}))
+            assert receive(socket)["type"] == "welcome"
+            step = httpx.post(
+                f"{live}/api/episodes/{created['episode_id']}/steps",
+                params={"wait": 0},
+                json={"text": "close the laptop"},
+                headers=RESEARCHER_HEADERS,
+            )
+            offered = receive(socket)  # the holder left with their process: after the grace time, it is the other's
+            assert (offered["kind"], offered["question_id"]) == ("action", step.json()["question_id"])
+        holding.close()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import secrets
 import threading
 import uuid
 from collections.abc import AsyncIterator
@@ -29,6 +30,9 @@ TOPICS_PER_NOTIFICATION = 200
 
 class LocalNotifier:
     """Topics within one process. ``publish`` may be called from any thread; waiting is asyncio."""
+
+    server_key: int | None = None
+    """This process's key among those sharing the database, if it shares one."""
 
     def __init__(self) -> None:
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -95,12 +99,16 @@ class PostgresNotifier(LocalNotifier):
     for a round trip, nor for another's). When the listening connection breaks it is opened again,
     and every subscriber is woken, since notifications sent meanwhile are lost (they read the
     database, so nothing else is).
+
+    The listening connection also holds an advisory lock on ``server_key`` for as long as the process
+    lives (``question_store.close_dead_servers_connections`` reads who holds one).
     """
 
     def __init__(self, database_url: str) -> None:
         super().__init__()
         self._conninfo = make_url(database_url).set(drivername="postgresql").render_as_string(hide_password=False)
         self._origin = uuid.uuid4().hex
+        self.server_key = secrets.randbelow(2**31 - 1) + 1  # pg_locks shows a key below 2**32 whole, as ``objid``
         self._sender: psycopg.Connection[Any] | None = None
         self._outbox: list[str] = []
         self._outbox_changed = threading.Condition()
@@ -169,6 +177,7 @@ class PostgresNotifier(LocalNotifier):
             try:
                 async with await psycopg.AsyncConnection.connect(self._conninfo, autocommit=True) as connection:
                     await connection.execute(f"LISTEN {CHANNEL}")
+                    await connection.execute("SELECT pg_advisory_lock(%s)", (self.server_key,))
                     if self._ready.is_set():  # a reconnection: what was sent meanwhile is lost
                         self._deliver(*self._waiters)
                     self._ready.set()

@@ -14,7 +14,20 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, cast
 
-from sqlalchemy import Connection, CursorResult, Table, and_, bindparam, func, insert, select, update
+from sqlalchemy import (
+    BigInteger,
+    Connection,
+    CursorResult,
+    Table,
+    and_,
+    bindparam,
+    func,
+    insert,
+    or_,
+    select,
+    text,
+    update,
+)
 from sqlalchemy.orm import Session
 
 from askloop.backend.core.db import write
@@ -175,8 +188,8 @@ def not_paused(session: Session, volunteer_ids: list[int]) -> list[int]:
     return [v for v in volunteer_ids if v not in paused]
 
 
-def open_connection(session: Session, volunteer_id: int) -> int:
-    connection = VolunteerConnection(volunteer_id=volunteer_id, connected_at=utcnow())
+def open_connection(session: Session, volunteer_id: int, server_key: int | None = None) -> int:
+    connection = VolunteerConnection(volunteer_id=volunteer_id, connected_at=utcnow(), server_key=server_key)
     session.add(connection)
     session.commit()
     return connection.id
@@ -400,6 +413,26 @@ def close_all_connections(session: Session) -> None:
     now = utcnow()
     session.execute(
         update(VolunteerConnection).where(VolunteerConnection.disconnected_at.is_(None)).values(disconnected_at=now)
+    )
+    session.commit()
+
+
+_LIVE_SERVER_KEYS = text(
+    "SELECT objid::bigint AS objid FROM pg_locks WHERE locktype = 'advisory' AND classid = 0 AND objsubid = 1 AND granted"
+).columns(objid=BigInteger)
+
+
+def close_dead_servers_connections(session: Session) -> None:
+    """On PostgreSQL, shared by several server processes: end the connections of processes that died (no process
+    holds their advisory lock any more), as of now."""
+    live = select(_LIVE_SERVER_KEYS.subquery().c.objid)
+    session.execute(
+        update(VolunteerConnection)
+        .where(
+            VolunteerConnection.disconnected_at.is_(None),
+            or_(VolunteerConnection.server_key.is_(None), VolunteerConnection.server_key.not_in(live)),
+        )
+        .values(disconnected_at=utcnow())
     )
     session.commit()
 

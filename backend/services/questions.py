@@ -152,11 +152,18 @@ class QuestionDesk:
     async def start(self) -> None:
         """Begin routing. Leases held before a restart run out after the grace period unless their holder comes back."""
         self._wake, self._settled = asyncio.Event(), asyncio.Event()
-        if not self.shared:
-            await self.in_session(question_store.close_all_connections)
-        await self.in_session(question_store.leave_unconnected)
-        await self.in_session(open_store.leave_unconnected_holds)
+        await self.in_session(self._leave_gone)
         self._task = asyncio.create_task(self._run(), name="question-desk")
+
+    def _leave_gone(self, session: Session) -> None:
+        """Whoever is not connected to a live process (this one, starting, has nobody yet) has left: their leases and
+        holds lapse after the grace time unless they come back."""
+        if self.shared:
+            question_store.close_dead_servers_connections(session)
+        else:
+            question_store.close_all_connections(session)
+        question_store.leave_unconnected(session)
+        open_store.leave_unconnected_holds(session)
 
     async def close(self) -> None:
         if self._task is not None:
@@ -436,7 +443,9 @@ class QuestionDesk:
 
         The volunteer is among those questions may go to from the moment ``welcome`` is sent.
         """
-        connection_id = await self.in_session(question_store.open_connection, volunteer_id)
+        connection_id = await self.in_session(question_store.open_connection, volunteer_id, self.notifier.server_key)
+        if self.shared:  # someone coming back from a process that died: those who do not, have left
+            await self.in_session(self._leave_gone)
         connected = Connected(volunteer_id, anonymous_id, connection_id, link)
         previous = self._links.get(volunteer_id)
         self._links[volunteer_id] = connected

@@ -6,6 +6,8 @@ from __future__ import annotations
 import base64
 import io
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import pytest
@@ -216,14 +218,20 @@ def test_a_holder_back_within_the_grace_time_is_told_they_still_hold_the_episode
             assert rows(database_url, "SELECT ended, left_at FROM episode_holds") == [(None, None)]  # back, and held
 
 
+@contextmanager
+def holding(client: TestClient, volunteer: dict[str, Any], **options: Any) -> Iterator[tuple[Any, str]]:
+    """The volunteer connected, holding a new open episode (its first look seen): their socket and the episode's id."""
+    look = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP, **options}).json()
+    with connected(client, volunteer) as socket:
+        assert socket.receive_json()["kind"] == "look"
+        assert observe(client, volunteer, look["question_id"], "A desk.").status_code == 200
+        yield socket, look["episode_id"]
+
+
 def test_the_last_step_seen_through_http_says_the_episode_is_over(database_url: str) -> None:
     with serving(database_url) as client:
         holder = join(client)
-        look = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP, "max_steps": 1})
-        episode_id = look.json()["episode_id"]
-        with connected(client, holder) as socket:
-            assert socket.receive_json()["kind"] == "look"
-            assert observe(client, holder, look.json()["question_id"], "A desk.").status_code == 200
+        with holding(client, holder, max_steps=1) as (socket, episode_id):
             step = client.post(
                 f"/api/episodes/{episode_id}/steps", params={"wait": 0}, json={"text": "take the laptop"}
             )
@@ -237,11 +245,7 @@ def test_the_last_step_seen_through_http_says_the_episode_is_over(database_url: 
 def test_an_open_episode_ended_by_the_agents_own_turn_frees_its_holder_for_other_questions(database_url: str) -> None:
     with serving(database_url) as client:
         holder = join(client)
-        look = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP, "max_steps": 1})
-        episode_id = look.json()["episode_id"]
-        with connected(client, holder) as socket:
-            assert socket.receive_json()["kind"] == "look"
-            assert observe(client, holder, look.json()["question_id"], "A desk.").status_code == 200
+        with holding(client, holder, max_steps=1) as (socket, episode_id):
             last = client.post(f"/api/episodes/{episode_id}/steps", json={"text": "think: where to start?"})
             assert last.json()["done"] is True
             assert socket.receive_json() == {"type": "ended", "episode_id": episode_id, "outcome": "truncated"}
@@ -273,14 +277,11 @@ def test_a_volunteer_who_takes_over_a_step_may_end_the_episode_at_once(database_
 def test_a_finished_open_episode_is_reviewed_among_the_open_ones_with_nothing_pending(database_url: str) -> None:
     with serving(database_url) as client:
         holder = join(client)
-        look = client.post("/api/episodes", params={"wait": 0}, json={"env": "open", "task": PACK_UP}).json()
         client.post("/api/episodes", json={"env": "alfworld", "seed": 1})
-        with connected(client, holder) as socket:
-            assert socket.receive_json()["kind"] == "look"
-            assert observe(client, holder, look["question_id"], "A desk.").status_code == 200
-            socket.send_json({"type": "end", "episode_id": look["episode_id"], "done": True})
+        with holding(client, holder) as (socket, episode_id):
+            socket.send_json({"type": "end", "episode_id": episode_id, "done": True})
             assert socket.receive_json()["outcome"] == "won"
         listed = client.get("/api/review/episodes", params={"env": "open"})
-        assert [item["id"] for item in listed.json()["items"]] == [look["episode_id"]]
-        reviewed = client.get(f"/api/review/episodes/{look['episode_id']}").json()
+        assert [item["id"] for item in listed.json()["items"]] == [episode_id]
+        reviewed = client.get(f"/api/review/episodes/{episode_id}").json()
     assert (reviewed["pending_question"], reviewed["turns"]) == (None, [])

@@ -346,3 +346,31 @@ def test_serve_refuses_a_weak_token_beyond_loopback(tmp_path: Path) -> None:
         output, _ = process.communicate(timeout=60)
         assert process.returncode == 2 and weak[token] in output and "0.0.0.0" in output, output
     assert not (tmp_path / "askloop.db").exists(), "refused before anything is done"
+
+
+def test_only_the_researcher_may_have_the_server_send_an_environment_variable_to_an_endpoint(
+    client: TestClient,
+) -> None:
+    """The server sends ``api_key_env``'s value to the endpoint's URL, which the caller chooses: an evaluator could name
+    the researcher token's variable and have it sent to a host of its own."""
+    endpoint = {
+        "base_url": "http://127.0.0.1:9/v1",
+        "model": "m",
+        "max_retries": 0,
+        "api_key_env": "ASKLOOP_RESEARCHER_TOKEN",
+    }
+    run = {"env": "alfworld", "agent": {"name": "aba", **endpoint}, "episodes": 1}
+    episode = {"env": "alfworld", "answerer": "llm_model", "answerer_llm": endpoint}
+    evaluator = evaluator_headers(client)
+    for path, body in (("/api/runs", run), ("/api/episodes", episode)):
+        refused = client.post(path, json=body, headers=evaluator)
+        assert refused.status_code == 403 and "api_key_env" in refused.json()["detail"], refused.text
+        keyless = (
+            {**body, "agent": {**run["agent"], "api_key_env": None}}
+            if path == "/api/runs"
+            else {
+                **body,
+                "answerer_llm": {**endpoint, "api_key_env": None},
+            }
+        )
+        assert client.post(path, json=keyless, headers=evaluator).status_code in (201, 202)

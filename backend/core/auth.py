@@ -14,11 +14,12 @@ import hmac
 import secrets
 import time
 from dataclasses import dataclass
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import Depends, HTTPException
 from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import BaseModel
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
@@ -47,6 +48,25 @@ class Principal:
 RESEARCHER = Principal("researcher")
 
 
+def refuse_key_variables(caller: Principal, body: BaseModel) -> None:
+    """Only the researcher may name an API key's environment variable (``api_key_env``) in a request's endpoints: the
+    server sends that variable's value to the endpoint's URL, which the caller chooses (any variable: the token too)."""
+    if not caller.researcher and _names_key_variable(body.model_dump()):
+        raise HTTPException(
+            403,
+            "only the researcher may set api_key_env (the server would send that environment variable's value to "
+            "the endpoint): an evaluator's endpoint is called without a key",
+        )
+
+
+def _names_key_variable(value: Any) -> bool:
+    if isinstance(value, dict):
+        return bool(value.get("api_key_env")) or any(map(_names_key_variable, value.values()))
+    if isinstance(value, list):
+        return any(map(_names_key_variable, value))
+    return False
+
+
 def bearer_token(connection: HTTPConnection) -> str | None:
     """The token of an ``Authorization: Bearer ...`` header, if one was sent."""
     scheme, _, token = connection.headers.get("authorization", "").partition(" ")
@@ -61,7 +81,9 @@ def session_cookie_value(settings: Settings, now: float | None = None) -> str:
 
 def valid_session_cookie(value: str, settings: Settings, now: float | None = None) -> bool:
     expires, _, signature = value.partition(".")
-    if not expires.isdigit() or int(expires) < (time.time() if now is None else now):
+    if not (expires.isascii() and expires.isdigit() and len(expires) <= 12):  # made by ``session_cookie_value``
+        return False
+    if int(expires) < (time.time() if now is None else now):
         return False
     return hmac.compare_digest(signature, _signature(settings, int(expires)))
 

@@ -129,7 +129,7 @@ def apply(statement: Statement, filters: EpisodeFilters, session: Session | None
         conditions.append(Episode.outcome == filters.outcome)
     if filters.date_from is not None:
         conditions.append(Episode.created_at >= _midnight(filters.date_from))
-    if filters.date_to is not None:
+    if filters.date_to is not None and filters.date_to < date.max:  # after the calendar's last day: nothing
         conditions.append(Episode.created_at < _midnight(filters.date_to + timedelta(days=1)))
     if filters.volunteer is not None:
         answered = select(Turn.episode_id).where(Turn.volunteer == filters.volunteer).correlate(None)

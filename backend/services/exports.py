@@ -108,7 +108,7 @@ def _converted(row: Row[Any], conversions: list[tuple[int, Conversion]]) -> list
 
 def _csv(rows: list[list[Any]]) -> bytes:
     buffer = io.StringIO()
-    csv.writer(buffer, lineterminator="\n").writerows(rows)
+    csv.writer(buffer, lineterminator="\r\n").writerows(rows)  # RFC 4180: a lone carriage return is quoted
     return buffer.getvalue().encode()
 
 

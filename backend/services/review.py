@@ -14,7 +14,7 @@ import binascii
 import json
 from contextlib import suppress
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import UTC, datetime, timedelta
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field
@@ -100,6 +100,11 @@ class Cursor:
         return cls(sort, descending, written[2], tuple(map(_key_value, columns, written[3])))
 
 
+EARLIEST = datetime.min.replace(tzinfo=UTC) + timedelta(days=1)
+LATEST = datetime.max.replace(tzinfo=UTC) - timedelta(days=1)
+"""A cursor's times lie between these: whatever their time zone, a date of the calendar in UTC too."""
+
+
 def _key_value(column: InstrumentedAttribute[Any], value: Any) -> Any:
     """A cursor's value of ``column``, checked to be of its type and one both databases compare."""
     kind = column.type.python_type
@@ -108,7 +113,7 @@ def _key_value(column: InstrumentedAttribute[Any], value: Any) -> Any:
     if kind is datetime and isinstance(value, str):
         with suppress(ValueError):
             moment = datetime.fromisoformat(value)
-            if moment.tzinfo is not None:
+            if moment.tzinfo is not None and EARLIEST < moment < LATEST:
                 return moment
     elif isinstance(value, bool):
         pass

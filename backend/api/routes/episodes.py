@@ -17,7 +17,7 @@ from askloop.backend.api.deps import (
     json_body,
 )
 from askloop.backend.api.routes.questions import PENDING_ANSWERS, DeskDep, QuestionPending, Wait, answer_or_pending
-from askloop.backend.core.auth import EvaluatorDep, Principal, ResearcherDep
+from askloop.backend.core.auth import EvaluatorDep, Principal, ResearcherDep, refuse_key_variables
 from askloop.backend.models import Episode
 from askloop.backend.schemas import (
     EpisodeCreate,
@@ -44,7 +44,7 @@ router = APIRouter(prefix="/api/episodes", tags=["episodes"])
     response_model=EpisodeCreated,
     dependencies=[Depends(json_body)],
     responses={
-        **errors(400, 401, 413, 415, 422, 500),
+        **errors(400, 401, 403, 413, 415, 422, 500),
         202: {"model": QuestionPending, "description": "An open episode waiting for a volunteer's first look."},
     },
 )
@@ -62,6 +62,7 @@ async def create_episode(
     observation is what a volunteer sees: this waits up to ``wait`` seconds for it, else answers 202 with the
     ``episode_id`` and the ``question_id`` to wait on (``GET /api/questions/{question_id}``).
     """
+    refuse_key_variables(caller, body)
 
     def create() -> tuple[EpisodeCreated, int, int | None]:
         with sessions() as session:

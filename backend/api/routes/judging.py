@@ -14,7 +14,8 @@ from askloop.backend.services import review_store
 
 router = APIRouter(prefix="/api/review", tags=["review"])
 
-VolunteerId = Annotated[str, Path(max_length=32, description="The volunteer's anonymous id.")]
+ANONYMOUS_ID = "^[A-Za-z0-9_-]+$"
+VolunteerId = Annotated[str, Path(max_length=32, pattern=ANONYMOUS_ID, description="The volunteer's anonymous id.")]
 AnswerId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The answer's id.")]
 
 
@@ -79,7 +80,7 @@ class JudgementRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     verdict: Verdict
-    note: str = Field("", max_length=2000)
+    note: str = Field("", max_length=2000, pattern="^[^\x00]*$")
 
 
 class JudgementPublic(BaseModel):
@@ -153,7 +154,9 @@ def list_erasures(session: SessionDep, _researcher: ResearcherDep) -> list[Erasu
 def list_answers(
     session: SessionDep,
     _researcher: ResearcherDep,
-    volunteer: Annotated[str | None, Query(max_length=32, description="Only this volunteer's answers.")] = None,
+    volunteer: Annotated[
+        str | None, Query(max_length=32, pattern=ANONYMOUS_ID, description="Only this volunteer's answers.")
+    ] = None,
     episode: Annotated[
         str | None, Query(max_length=32, pattern="^[A-Za-z0-9_-]+$", description="Only the answers in this episode.")
     ] = None,

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, Depends, Path, Request, status
 
 from askloop.backend.api.deps import SessionDep, errors, json_body
-from askloop.backend.core.auth import EvaluatorDep
+from askloop.backend.core.auth import EvaluatorDep, refuse_key_variables
 from askloop.backend.schemas import RunCreate, RunCreated, RunPublic
 from askloop.backend.services import runs
 
@@ -19,7 +19,7 @@ RunId = Annotated[str, Path(min_length=1, max_length=32, pattern="^[0-9a-zA-Z_-]
     "",
     status_code=status.HTTP_202_ACCEPTED,
     dependencies=[Depends(json_body)],
-    responses=errors(400, 401, 413, 415, 422, 500),
+    responses=errors(400, 401, 403, 413, 415, 422, 500),
 )
 def create_run(
     caller: EvaluatorDep, body: Annotated[RunCreate, Body()], session: SessionDep, request: Request
@@ -27,6 +27,7 @@ def create_run(
     """Start a run: the agent on every room under every seed; its episodes are played by the workers.
 
     Evaluator or researcher; an evaluator's run and its episodes are its own."""
+    refuse_key_variables(caller, body)
     run = runs.create(session, body, owner_key_id=caller.key_id)
     worker = request.app.state.run_worker
     if worker is not None:

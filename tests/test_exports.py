@@ -104,7 +104,7 @@ def test_exports_hold_exactly_the_rows_the_filters_select(client: TestClient, da
     }
     assert export(client, table="answers", answerer="model") == ""
     assert export(client, table="offers", format="csv", outcome="won") == (
-        "id,question_id,volunteer_id,offered_at,lease_until,left_at,ended,ended_at,volunteer\n"
+        "id,question_id,volunteer_id,offered_at,lease_until,left_at,ended,ended_at,volunteer\r\n"
     )
 
     response = client.get("/api/review/export", params={"table": "turns", "format": "csv"})
@@ -173,3 +173,11 @@ def test_the_aba_ft_export_is_what_askloop_dataset_writes_for_the_same_dialogue(
     for dataset, exported in by_dataset.items():
         assert exported and exported == jsonl((tmp_path / f"{dataset}.jsonl").read_text())
     assert export(client, table="aba-ft", variant="standard") == ""
+
+
+def test_a_carriage_return_in_a_field_stays_in_its_row(client: TestClient) -> None:
+    for agent in ("cr\ragent", "plain"):
+        assert client.post("/api/episodes", json={"env": "alfworld", "seed": 1, "agent": agent}).status_code == 201
+    rows = list(csv.reader(io.StringIO(export(client, table="episodes", format="csv"), newline="")))
+    assert len(rows) == 3 and len({len(row) for row in rows}) == 1
+    assert sorted(row[rows[0].index("agent")] for row in rows[1:]) == ["cr\ragent", "plain"]

@@ -237,3 +237,25 @@ def test_sqlite_gathers_the_planner_s_statistics_as_it_closes_a_connection(tmp_p
     with sqlite3.connect(tmp_path / "statistics.db") as connection:
         gathered = dict(connection.execute("SELECT idx, stat FROM sqlite_stat1 WHERE tbl = 'episodes'").fetchall())
     assert gathered["ix_episodes_agent_created_at"].startswith("20 10")  # 20 rows, 10 for each agent
+
+
+@pytest.mark.parametrize(
+    "path, params, cookie",
+    [
+        ("/api/review/episodes", {"date_to": "9999-12-31"}, None),
+        ("/api/review/episodes", {"cursor": '["created",true,false,["0001-01-01T00:00:00+14:00",1]]'}, None),
+        ("/api/review/answers", {"volunteer": "v-\x00"}, None),
+        ("/api/review/session", {}, "9" * 5000 + ".abc"),
+        ("/api/review/session", {}, "\u00b2.abc"),
+    ],
+)
+def test_odd_input_at_the_edges_is_a_clear_answer_not_an_error(
+    client: TestClient, path: str, params: dict[str, str], cookie: str | None
+) -> None:
+    headers = {}
+    if cookie is not None:  # as a browser might send it, in Latin-1 bytes
+        client.headers.pop("authorization", None)
+        headers["cookie"] = f"{SESSION_COOKIE}={cookie}".encode("latin-1")
+    answered = client.get(path, params=params, headers=headers)
+    assert answered.status_code in (200, 401, 422), answered.text
+    assert answered.status_code != 200 or path != "/api/review/session"

@@ -211,8 +211,7 @@ class LLMClient:
             lambda: self._openai.chat.completions.create(messages=sent, **request),  # type: ignore[arg-type]
         )
         choices = getattr(response, "choices", None) or []
-        message = getattr(choices[0], "message", None) if choices else None
-        record.reply = (getattr(message, "content", None) or "") if message is not None else ""
+        record.reply = _reply_text(getattr(choices[0], "message", None) if choices else None)
         self._count_tokens(record, response)
         return record
 
@@ -301,6 +300,13 @@ def stand_in(url: str) -> str:
     except binascii.Error:
         return f"{head[5:-7]} image (not base64)"
     return f"{head[5:-7]} image, {len(data)} bytes, sha256 {hashlib.sha256(data).hexdigest()}"
+
+
+def _reply_text(message: object) -> str:
+    """A chat reply's text: "" when there is none (or it is not text), and no NUL, which PostgreSQL's text cannot hold
+    (the world answers what is left as any other command)."""
+    content = getattr(message, "content", None)
+    return content.replace("\x00", "\ufffd") if isinstance(content, str) else ""
 
 
 def _recorded(message: dict[str, Any]) -> dict[str, Any]:

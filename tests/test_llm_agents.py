@@ -686,3 +686,15 @@ def test_the_readme_example_runs_as_written(server: ScriptedOpenAI, tmp_path: Pa
     assert run.returncode == 0, run.stderr
     assert run.stdout.splitlines() == [f"won in {len(turns)} turns", "2 messages, 11 tokens in, 0 retries"]
     assert server.requests[0]["body"]["model"] == "Qwen/Qwen2.5-7B-Instruct"
+
+
+def test_a_reply_with_nul_or_content_that_is_not_text_is_still_a_turn(server: ScriptedOpenAI) -> None:
+    """PostgreSQL's text holds no NUL, so a model's reply never carries one; content that is not text is no reply."""
+    completion = {"id": "c", "object": "chat.completion", "created": 0, "model": "m"}
+    not_text = {**completion, "choices": [{"index": 0, "finish_reason": "stop", "message": {"role": "assistant"}}]}
+    not_text["choices"][0]["message"]["content"] = 5
+    server.script("go to\x00 cabinet 1", {"raw": json.dumps(not_text)})
+    agent = make_agent("react", base_url=server.base_url, model="m", **FAST)
+    agent.reset("You are in a room. Your task is to: put a mug in sidetable.")
+    assert agent.act("You are in a room. Your task is to: put a mug in sidetable.") == "go to\ufffd cabinet 1"
+    assert agent.act("Nothing happens.") == ""

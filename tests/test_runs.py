@@ -178,10 +178,16 @@ def test_a_bad_run_is_refused_with_what_is_wrong_and_nothing_is_stored(
         ({**good, "variant": "spooky"}, "variant"),
         ({**good, "episodes": 0}, "episodes"),
         ({**good, "env": "arm", "params": {"x": 99}}, "x"),
+        ({**good, "agent": {**good["agent"], "temperature": float("nan")}}, "NaN or infinite"),
+        ({**good, "agent": {**good["agent"], "max_tokens": float("inf")}}, "NaN or infinite"),
     ]
-    for body, message in cases:
-        reply = client.post("/api/runs", json=body)
+    as_json = {"content-type": "application/json"}
+    for body, message in cases:  # sent as Python writes JSON: NaN and Infinity as bare words
+        reply = client.post("/api/runs", content=json.dumps(body), headers=as_json)
         assert 400 <= reply.status_code < 500 and message in reply.json()["detail"], (body, reply.text)
+    nan = json.dumps({"env": "alfworld", "agent_config": {"recall": float("nan")}})
+    infinite = client.post("/api/episodes", content=nan, headers=as_json)
+    assert infinite.status_code == 422 and "NaN or infinite" in infinite.json()["detail"]
     assert client.post("/api/runs", json=good, headers={"Authorization": "Bearer nope"}).status_code == 401
     assert client.get("/api/runs/0123456789abcdef").status_code == 404
     assert client.get("/api/episodes").json()["total"] == 0

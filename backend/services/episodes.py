@@ -277,7 +277,7 @@ class EpisodeService:
             observer=_DeferringObserver(),
         )
         try:
-            json.dumps(options.settings(), allow_nan=False)
+            json.dumps([options.settings(), options.agent_config], allow_nan=False)
         except ValueError:
             raise InvalidWorldError("the request holds NaN or infinite numbers, which cannot be stored") from None
         episode = store.add_episode(

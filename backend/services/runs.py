@@ -8,6 +8,7 @@ examples' hash and the code version. The SQL is in ``run_store``.
 
 from __future__ import annotations
 
+import json
 import secrets
 import statistics
 import subprocess
@@ -92,6 +93,10 @@ def agent_seed(name: str, seed: int) -> dict[str, Any]:
 def prepare(body: HouseholdRunCreate | ArmRunCreate) -> tuple[Run, list[tuple[int, int]]]:
     """The run to store and its ``(room, seed)`` items; ``InvalidRunError`` if it cannot be played."""
     name, options = body.agent.name, body.agent.options()
+    try:
+        json.dumps(body.model_dump(), allow_nan=False)
+    except ValueError:
+        raise InvalidRunError("the request holds NaN or infinite numbers, which cannot be stored") from None
     try:
         check_plays(name, body.env)
     except (UnknownAgentError, AgentWorldError) as error:
@@ -204,7 +209,7 @@ def results(session: Session, run_id: str) -> dict[str, Any]:
         "successes": wins,
         "success_rate": wins / len(played) if played else None,
         "success_rate_mean": mean(rates),
-        "success_rate_std": statistics.stdev(rates) if len(rates) > 1 else (0.0 if rates else None),
+        "success_rate_std": statistics.pstdev(rates) if rates else None,  # population, as every std reported
         "mean_reward": mean([item.reward for item in played]),
         "mean_length": mean([float(item.turns) for item in played]),
         "actions_per_episode": mean([float(item.actions) for item in played]),

@@ -207,6 +207,9 @@ def test_erasure_replaces_the_volunteers_text_keeps_the_structure_and_is_logged(
     client.post(f"/api/episodes/{episode}/steps", json={"text": "think: I need a pot."})
     answer_questions(client, ada, episode, [lambda _: secret, lambda _: secret + " again"])
     answer_questions(client, other, episode, [lambda _: "Not erased."])
+    quoting = {"kind": "chat", "request": {"model": "m"}, "prompt": [{"role": "user", "content": f"> {secret}\n"}]}
+    quoting["reply"] = f"think: {secret} again, she said."
+    client.post(f"/api/episodes/{episode}/steps", json={"text": "think: so.", "llm_calls": [quoting]})
     before = client.get(f"/api/episodes/{episode}").json()["turns"]
     question_id = client.get("/api/review/answers", params={"volunteer": ada["anonymous_id"]}).json()[0]["question_id"]
 
@@ -222,7 +225,9 @@ def test_erasure_replaces_the_volunteers_text_keeps_the_structure_and_is_logged(
     assert [(t["index"], t["kind"], t["text"], t["actor"], t["volunteer"]) for t in after] == [
         (t["index"], t["kind"], t["text"], t["actor"], t["volunteer"]) for t in before
     ]
-    assert [t["reply"] for t in after] == ["OK.", ERASED, ERASED, "Not erased."]
+    assert [t["reply"] for t in after] == ["OK.", ERASED, ERASED, "Not erased.", "OK."]
+    (call,) = client.get(f"/api/episodes/{episode}/turns/4/llm").json()["calls"]
+    assert (call["prompt"][0]["content"], call["reply"]) == (f"> {ERASED}\n", f"think: {ERASED}, she said.")
     assert client.get(f"/api/questions/{question_id}").json()["observation"] == ERASED
     answers = client.get("/api/review/answers", params={"episode": episode}).json()
     assert [a["text"] for a in answers] == [ERASED, ERASED, "Not erased."]

@@ -22,6 +22,7 @@ from askloop.backend.models import (
     Episode,
     Erasure,
     Judgement,
+    LLMCall,
     Offer,
     Photo,
     Question,
@@ -199,13 +200,15 @@ def set_paused(session: Session, anonymous_id: str, paused: bool) -> VolunteerSt
 def erase(session: Session, anonymous_id: str, *, by: str) -> Erasure | None:
     """Erase a volunteer's data on request, in one transaction, and log it; None if there is no such volunteer.
 
-    Their answers' text and the replies of the turns they answered become ``ERASED``; the turns,
-    questions and offers stay (the episode's structure, timings and who answered, by anonymous id).
+    Their answers' text and the replies of the turns they answered become ``ERASED``, and so does their text wherever
+    the model calls of those episodes quote it; the turns, questions and offers stay (the episode's structure, timings
+    and who answered, by anonymous id).
     Their display name is removed and they are paused, so that nothing new of theirs is stored.
     """
     volunteer = session.scalars(select(Volunteer).where(Volunteer.anonymous_id == anonymous_id)).one_or_none()
     if volunteer is None:
         return None
+    _erase_from_model_calls(session, volunteer.id)  # first: it finds their text in the answers
     erased_answers = session.execute(
         update(Answer).where(Answer.volunteer_id == volunteer.id, Answer.text != ERASED).values(text=ERASED)
     ).rowcount  # type: ignore[attr-defined]
@@ -223,6 +226,34 @@ def erase(session: Session, anonymous_id: str, *, by: str) -> Erasure | None:
     session.add(log)
     session.commit()
     return log
+
+
+def _erase_from_model_calls(session: Session, volunteer_id: int) -> None:
+    """An agent's later prompts (and a captioner's) quote what the volunteer typed: it goes from those of its episode."""
+    typed: dict[int, set[str]] = {}
+    query = (
+        select(Question.episode_id, Answer.text)
+        .join(Question, Question.id == Answer.question_id)
+        .where(Answer.volunteer_id == volunteer_id, Answer.text != ERASED)
+    )
+    for episode_id, text in session.execute(query):
+        typed.setdefault(episode_id, set()).add(text)
+    for call in session.scalars(select(LLMCall).where(LLMCall.episode_id.in_(typed))):
+        texts = sorted(typed[call.episode_id], key=len, reverse=True)  # a longer text first: it may hold a shorter
+        call.prompt, call.reply = _without(call.prompt, texts), _without(call.reply, texts)
+
+
+def _without(value: Any, texts: list[str]) -> Any:
+    """``value`` (text, or JSON made of lists and dicts) with each of ``texts`` in its strings replaced by ``ERASED``."""
+    if isinstance(value, str):
+        for text in texts:
+            value = value.replace(text, ERASED)
+        return value
+    if isinstance(value, list):
+        return [_without(item, texts) for item in value]
+    if isinstance(value, dict):
+        return {key: _without(item, texts) for key, item in value.items()}
+    return value
 
 
 def _erase_open_world(session: Session, volunteer_id: int) -> None:

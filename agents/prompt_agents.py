@@ -52,16 +52,19 @@ PROMPT_END = "\n>"
 _LABEL = re.compile(r"^(?:>\s*|act(?:ion)?\s*\d*\s*:\s*)+", re.IGNORECASE)
 
 
-def parse_turn(reply: str) -> str:
-    """The turn in a model's reply: its first non-empty line without a leading ``>`` or ``Act n:``.
+EMPTY_REPLY = "(empty reply)"
+"""The turn of a reply with no text in it: one line, as every turn over REST must be; the world answers it as a bad
+command."""
 
-    A reply with no such line is returned as it came (the world then answers it as a bad command).
-    """
+
+def parse_turn(reply: str) -> str:
+    """The turn in a model's reply: its first non-empty line without a leading ``>`` or ``Act n:``; ``EMPTY_REPLY``
+    if it has none (the world answers a reply that is not a turn as a bad command)."""
     for line in reply.splitlines():
         turn = _LABEL.sub("", line.strip()).strip()
         if turn:
             return turn
-    return reply
+    return reply.strip() or EMPTY_REPLY
 
 
 def with_captions(observation: str, captions: Sequence[str | None]) -> str:

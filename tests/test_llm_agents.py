@@ -22,7 +22,7 @@ from askloop import sim
 from askloop.agents import Agent, make_agent, rollout
 from askloop.agents.llm_client import CallRecord, Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
 from askloop.agents.llm_human import LLMHumanModel, looking_for
-from askloop.agents.prompt_agents import PromptAgent, parse_turn, transcript
+from askloop.agents.prompt_agents import EMPTY_REPLY, PromptAgent, parse_turn, transcript
 from askloop.agents.prompt_examples import AGENT_FORMAT, HUMAN_FORMAT, ExamplesError, load_examples, packaged_name
 from askloop.agents.rollout import EnvEpisode
 from askloop.sim.core import Answerer, TurnLimit, classify
@@ -182,7 +182,7 @@ def test_parse_turn_takes_the_first_line() -> None:
     assert parse_turn("> go to drawer 1\nThe drawer 1 is closed.") == "go to drawer 1"
     assert parse_turn("\n  Act 4: think: I need a mug.\n") == "think: I need a mug."
     assert parse_turn(">> ask: Where is the mug?") == "ask: Where is the mug?"
-    assert parse_turn("") == "" and parse_turn("  \n ") == "  \n "
+    assert parse_turn("") == parse_turn("  \n ") == EMPTY_REPLY and parse_turn(">") == ">"
 
 
 # -- whole episodes ---------------------------------------------------------------------------
@@ -305,7 +305,7 @@ def test_errors_timeouts_and_garbage_are_retried_or_become_the_models_turn(serve
     assert "RateLimitError 429" in seen[1][3][0] and "503" in seen[1][3][1]
     assert "APITimeoutError" in seen[2][3][0]
     assert "JSONDecodeError" in seen[3][3][0]
-    assert seen[4][:2] == ("", "Nothing happens.") and seen[5][:2] == ("", "Nothing happens.")
+    assert seen[4][:2] == seen[5][:2] == (EMPTY_REPLY, "Nothing happens.")
     assert seen[6][:2] == ("@@## %% garbled", "Nothing happens.")
     assert [s[0] for s in seen[7:]] == turns[4:]
     assert agent.last_call.latency_s > 0 and agent.last_call.tokens_in == 11
@@ -697,4 +697,4 @@ def test_a_reply_with_nul_or_content_that_is_not_text_is_still_a_turn(server: Sc
     agent = make_agent("react", base_url=server.base_url, model="m", **FAST)
     agent.reset("You are in a room. Your task is to: put a mug in sidetable.")
     assert agent.act("You are in a room. Your task is to: put a mug in sidetable.") == "go to\ufffd cabinet 1"
-    assert agent.act("Nothing happens.") == ""
+    assert agent.act("Nothing happens.") == EMPTY_REPLY

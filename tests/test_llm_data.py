@@ -10,6 +10,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from askloop.agents import make_agent, rollout
+from askloop.agents.prompt_agents import EMPTY_REPLY
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from askloop.sim.household.layout import TASK_TYPES
@@ -252,3 +253,14 @@ def test_the_agents_calls_behind_a_volunteers_question_are_stored_with_its_turn(
     assert answered.status_code == 200 and answered.json()["actor"] == "model"
     (stored,) = llm_calls(client, episode_id, 0)["calls"]
     assert (stored["role"], stored["reply"], stored["prompt"]) == ("agent", "ask: ?", call["prompt"])
+
+
+def test_an_empty_reply_over_rest_is_a_turn_the_world_answers(client: TestClient, server: ScriptedOpenAI) -> None:
+    server.script("", "  \n ", "think: hmm")
+    agent = make_agent("aba", base_url=server.base_url, model="m", max_steps=3, **FAST)
+    played = rollout(agent, RestEpisode(client, {"env": "alfworld", "seed": 1, "max_steps": 3}, agent))
+    assert [(turn.text, turn.step.observation) for turn in played.turns] == [
+        (EMPTY_REPLY, "Nothing happens."),
+        (EMPTY_REPLY, "Nothing happens."),
+        ("think: hmm", "OK."),
+    ]

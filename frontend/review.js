@@ -292,12 +292,18 @@ async function llmCall(episodeId, index, target) {
     block.append(element("p", "note", figures));
     for (const message of call.prompt) {
       const chat = typeof message === "object" && message !== null;
-      block.append(element("span", "role", chat ? message.role : "prompt"), element("pre", "data", chat ? message.content : message));
+      block.append(element("span", "role", chat ? message.role : "prompt"), element("pre", "data", chat ? promptText(message.content) : message));
     }
     block.append(element("span", "role", "reply"), element("pre", "data", call.reply));
     for (const error of call.errors) block.append(element("p", "error", error));
     target.append(block);
   }
+}
+
+// A chat message's content: its text, or its parts' (a vision prompt's image is named, not shown).
+function promptText(content) {
+  if (!Array.isArray(content)) return String(content ?? "");
+  return content.map((part) => (part.type === "text" ? part.text : `[${part.type}]`)).join("\n");
 }
 
 function promptToggle(episodeId, index) {

@@ -75,6 +75,10 @@ def test_a_researcher_compares_two_runs_side_by_side_with_their_charts(tmp_path:
             assert page.locator("main img, main script").count() == 2 and page.evaluate("window.pwned") is None
             ARTIFACTS.mkdir(exist_ok=True)
             page.screenshot(path=str(ARTIFACTS / "review-runs-side-by-side.png"), full_page=True)
+            page.set_viewport_size({"width": 390, "height": 844})  # a phone: one run under the other
+            assert page.evaluate("document.documentElement.scrollWidth") <= 390
+            left_box, right_box = (table.first.locator("xpath=..").bounding_box() for table in (left, right))
+            assert left_box and right_box and left_box["y"] + left_box["height"] <= right_box["y"]
 
             page.goto(f"{base}/review#/runs/{scripted}")
             page.wait_for_selector("#run-columns:not(.two) img")

@@ -85,6 +85,10 @@ def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
     return requests
 
 
+class EvalStoppedError(RuntimeError):
+    """An in-process evaluation stopped part way: the agent's endpoint failed for good."""
+
+
 def run_episodes(
     *,
     agent_name: str,
@@ -97,11 +101,13 @@ def run_episodes(
     from tqdm import tqdm
 
     from askloop.agents import check_plays, make_agent, recorded_config, rollout
+    from askloop.agents.llm_client import LLMCallError
     from askloop.backend.core.db import make_engine, make_session_factory
     from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.schemas import EpisodeCreate
     from askloop.backend.services.episodes import EpisodeService
     from askloop.backend.services.run_worker import PlayedEpisode
+    from askloop.backend.services.store import close_episode
 
     adapter = TypeAdapter(EpisodeCreate)
     bodies = [adapter.validate_python({**body, "agent": agent_name}) for body in requests]
@@ -124,7 +130,17 @@ def run_episodes(
             agent = make_agent(agent_name, **config)
             episode, info = service.create(session, request.model_copy(update={"agent_config": recorded_config(agent)}))
             ids.append(episode.public_id)
-            played.append(rollout(agent, PlayedEpisode(service, session, episode.id, episode.observation, info, agent)))
+            try:
+                played.append(
+                    rollout(agent, PlayedEpisode(service, session, episode.id, episode.observation, info, agent))
+                )
+            except LLMCallError as error:  # the episode ends where it stopped; those played stay stored
+                close_episode(session, episode.id, "abandoned")
+                engine.dispose()
+                raise EvalStoppedError(
+                    f"the endpoint failed in episode {episode.public_id} (stored as abandoned), after {len(played)} "
+                    f"played: {error}"
+                ) from error
     engine.dispose()
     return EvalSummary(
         agent=agent_name,
@@ -189,6 +205,9 @@ def _eval(args: argparse.Namespace) -> int:
     except (UnknownAgentError, ValueError) as error:
         print(f"askloop eval: {error}", file=sys.stderr)
         return 2
+    except EvalStoppedError as error:
+        print(f"askloop eval: {error}", file=sys.stderr)
+        return 1
     print(summary.line())
     print(summary.stored())
     return 0

@@ -8,6 +8,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, text
 
 from askloop.agents import make_agent, rollout
 from askloop.agents.prompt_agents import EMPTY_REPLY
@@ -264,3 +265,22 @@ def test_an_empty_reply_over_rest_is_a_turn_the_world_answers(client: TestClient
         (EMPTY_REPLY, "Nothing happens."),
         ("think: hmm", "OK."),
     ]
+
+
+def test_askloop_eval_stops_in_one_line_when_the_endpoint_fails_and_the_episode_is_not_left_running(
+    tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
+) -> None:
+    server.script("think: one", "think: two", *[{"status": 400}] * 5)
+    options = [f"base_url={server.base_url}", "model=m", "max_retries=0"]
+    code, _, err = cli(
+        tmp_path, monkeypatch, capsys, "eval", "--agent", "aba", "--episodes", "3", "--max-steps", "2", "--quiet",
+        *(argument for option in options for argument in ("--agent-option", option)),
+    )  # fmt: skip
+    assert code == 1 and err.count("\n") == 1 and "the endpoint failed in episode" in err and "after 1 played" in err, (
+        err
+    )
+    engine = create_engine(f"sqlite:///{tmp_path / 'cli.db'}")
+    with engine.connect() as connection:
+        ended = connection.execute(text("SELECT status, outcome FROM episodes ORDER BY id")).all()
+    engine.dispose()
+    assert [tuple(row) for row in ended] == [("finished", "truncated"), ("finished", "abandoned")]

@@ -454,3 +454,22 @@ def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, mon
     code, local, err = cli(tmp_path, monkeypatch, capsys, "report", run_id)  # the same run, from the database
     assert code == 0, err
     assert local == out
+
+
+def test_an_episode_whose_endpoint_fails_after_its_run_was_cancelled_is_cancelled(client: TestClient) -> None:
+    with scripted_openai() as server:
+        server.script(*([{"delay": 0.3, "status": 500}] * 50))
+        agent = {"name": "react", "base_url": server.base_url, "model": "m", "timeout": 2.0, "backoff": 0.2}
+        body = {"env": "alfworld", "agent": {**agent, "max_retries": 3}, "episodes": 1}
+        run_id = client.post("/api/runs", json=body).json()["id"]
+        deadline = time.monotonic() + 15
+        while not server.requests:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        assert client.post(f"/api/runs/{run_id}/cancel").json()["status"] == "cancelled"
+        episodes = client.get("/api/episodes").json()["items"]
+        while not episodes or any(e["status"] != "finished" for e in episodes):
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+            episodes = client.get("/api/episodes").json()["items"]
+    assert [(e["status"], e["outcome"]) for e in episodes] == [("finished", "cancelled")]

@@ -185,6 +185,10 @@ class RunWorker:
             self._close(episode_id, "cancelled" if self._cancelled(item.run_id) else "abandoned")
             self._give_back(item, None)
         except Exception as error:
+            if self._cancelled(item.run_id):  # failing after its run was cancelled (the endpoint went first): cancelled
+                self._close(episode_id, "cancelled")
+                self._give_back(item, None)
+                return
             log.warning("run %s item %s (attempt %s) failed: %s", item.run_id, item.id, item.attempts, error)
             self._close(episode_id, "abandoned")
             self._give_back(item, f"{type(error).__name__}: {error}")

@@ -36,10 +36,13 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field
 
 from askloop.agents.base import Photo, register
 from askloop.agents.captioner import Captioner
+from askloop.agents.endpoint import JsonInt, validated
 from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient, continuation_logprob, image_part
 from askloop.agents.prompt_examples import AGENT_FORMAT, Examples, load_examples, packaged_name
 from askloop.sim.core import classify
@@ -55,6 +58,18 @@ _LABEL = re.compile(r"^(?:>\s*|act(?:ion)?\s*\d*\s*:\s*)+", re.IGNORECASE)
 EMPTY_REPLY = "(empty reply)"
 """The turn of a reply with no text in it: one line, as every turn over REST must be; the world answers it as a bad
 command."""
+
+
+class Sampling(BaseModel):
+    """How the agent samples its turns: checked when it is made, not refused by the endpoint at every turn."""
+
+    model_config = ConfigDict(strict=True)
+
+    temperature: float = Field(ge=0, le=2)
+    seed: JsonInt | None
+    stop: Annotated[list[str], Field(max_length=4)]
+    max_tokens: JsonInt = Field(ge=1)
+    max_steps: JsonInt = Field(ge=1)
 
 
 def parse_turn(reply: str) -> str:
@@ -116,6 +131,8 @@ class PromptAgent:
             raise ValueError("give vision (the agent's endpoint sees the photos) or a captioner, not both")
         if (vision or captioner is not None) and env != "open":
             raise ValueError("photos come with observations in the open world only (env open)")
+        sampling = {"temperature": temperature, "seed": seed, "stop": list(stop) if isinstance(stop, tuple) else stop}
+        validated(Sampling, {**sampling, "max_tokens": max_tokens, "max_steps": max_steps})
         self.client = client or LLMClient.shared(Endpoint.from_options(endpoint))
         self.captioner = Captioner(captioner) if captioner is not None else None
         self.vision = vision

@@ -179,6 +179,8 @@ def test_a_bad_run_is_refused_with_what_is_wrong_and_nothing_is_stored(
         ({**good, "episodes": 0}, "episodes"),
         ({**good, "env": "arm", "params": {"x": 99}}, "x"),
         ({**good, "agent": {**good["agent"], "temperature": float("nan")}}, "NaN or infinite"),
+        ({**good, "agent": {**good["agent"], "temperature": "hot"}}, "temperature: Input should be a valid number"),
+        ({**good, "agent": {**good["agent"], "stop": [1]}}, "stop.0: Input should be a valid string"),
         ({**good, "agent": {**good["agent"], "max_tokens": float("inf")}}, "NaN or infinite"),
     ]
     as_json = {"content-type": "application/json"}

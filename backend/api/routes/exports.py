@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query, Request
@@ -35,6 +36,7 @@ def export(
         chunks = exports.export(request.app.state.engine, table, format, filters)
     except exports.ExportError as error:
         raise HTTPException(422, str(error)) from None
+    first = next(chunks, b"")  # the query runs here: if it fails, the answer is an error, not an empty file
     name = f"askloop-{table}.{format}"
     headers = {"Content-Disposition": f'attachment; filename="{name}"'}
-    return StreamingResponse(chunks, media_type=exports.MEDIA_TYPES[format], headers=headers)
+    return StreamingResponse(itertools.chain([first], chunks), media_type=exports.MEDIA_TYPES[format], headers=headers)

@@ -140,7 +140,10 @@ def _add_run_worker(app: FastAPI, settings: Settings) -> None:
 
 
 class Pages:
-    """The pages in ``frontend/``, behind the API; an API path asked with a method it does not take gets a 405."""
+    """The pages in ``frontend/``, behind the API; an API path asked with a method it does not take gets a 405.
+
+    An HTML file is a page only at its route (``/``, ``/review``, ``/volunteer``), which sends it with its headers (the
+    review's Content-Security-Policy): its file's own path is not served."""
 
     def __init__(self, routes: list[BaseRoute]) -> None:
         self.routes = routes
@@ -148,6 +151,10 @@ class Pages:
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] == "http":
+            if scope["path"].endswith(".html"):
+                message = "not found: the pages are at /, /review and /volunteer"
+                await _error(404, message)(scope, receive, send)
+                return
             allowed = [method for method in METHODS if self._routed({**scope, "method": method})]
             if allowed:
                 message = f"{scope['method']} is not allowed here: this path takes {', '.join(allowed)}"

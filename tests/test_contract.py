@@ -174,6 +174,14 @@ def test_a_method_a_path_does_not_take_gets_405_naming_those_it_does(client: Tes
     assert client.get("/").status_code == 200
 
 
+def test_a_page_is_served_at_its_route_with_its_headers_not_at_its_file(client: TestClient) -> None:
+    review = client.get("/review")
+    assert review.status_code == 200 and "frame-ancestors 'none'" in review.headers["content-security-policy"]
+    for file in ("/review.html", "/volunteer.html", "/index.html"):
+        assert "/review" in refused(client.get(file), 404)
+    assert client.get("/volunteer").status_code == 200 and client.get("/review.js").status_code == 200
+
+
 @pytest.fixture
 def failing_server(tmp_path: Path) -> Iterator[str]:
     """The real app on a real uvicorn server, with one more route whose handler raises."""

@@ -123,25 +123,27 @@ def run_episodes(
     factory = make_session_factory(engine)
     service = EpisodeService()
     played, ids = [], []
-    with factory() as session:
-        for request, config in tqdm(
-            list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress, file=sys.stderr
-        ):
-            agent = make_agent(agent_name, **config)
-            episode, info = service.create(session, request.model_copy(update={"agent_config": recorded_config(agent)}))
-            ids.append(episode.public_id)
-            try:
-                played.append(
-                    rollout(agent, PlayedEpisode(service, session, episode.id, episode.observation, info, agent))
-                )
-            except LLMCallError as error:  # the episode ends where it stopped; those played stay stored
-                close_episode(session, episode.id, "abandoned")
-                engine.dispose()
-                raise EvalStoppedError(
-                    f"the endpoint failed in episode {episode.public_id} (stored as abandoned), after {len(played)} "
-                    f"played: {error}"
-                ) from error
-    engine.dispose()
+    try:
+        with factory() as session:
+            for request, config in tqdm(
+                list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress, file=sys.stderr
+            ):
+                agent = make_agent(agent_name, **config)
+                created = request.model_copy(update={"agent_config": recorded_config(agent)})
+                episode, info = service.create(session, created)
+                ids.append(episode.public_id)
+                try:
+                    played.append(
+                        rollout(agent, PlayedEpisode(service, session, episode.id, episode.observation, info, agent))
+                    )
+                except LLMCallError as error:  # the episode ends where it stopped; those played stay stored
+                    close_episode(session, episode.id, "abandoned")
+                    raise EvalStoppedError(
+                        f"the endpoint failed in episode {episode.public_id} (stored as abandoned), after "
+                        f"{len(played)} played: {error}"
+                    ) from error
+    finally:
+        engine.dispose()
     return EvalSummary(
         agent=agent_name,
         env=requests[0]["env"],

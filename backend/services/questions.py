@@ -182,10 +182,10 @@ class QuestionDesk:
                 while True:
                     try:
                         await self._settle()
-                        self._told_others()  # what was asked here reaches the other desks in one round, too
+                        self._notify_others()  # what was asked here reaches the other desks in one round, too
                         self._wake.clear()  # after the settling: what it waited for is in this round
                         nap = await self._round()
-                        self._told_others()
+                        self._notify_others()
                     except Exception:
                         log.exception("question desk: a routing round failed")
                         nap = 1.0
@@ -197,7 +197,7 @@ class QuestionDesk:
             finally:
                 forward.cancel()
 
-    def _told_others(self) -> None:
+    def _notify_others(self) -> None:
         if self._tell_others:
             self._tell_others = False  # before telling: what happens meanwhile is told next time
             self.notifier.publish_elsewhere("questions")

@@ -491,7 +491,8 @@ def _serve(args: argparse.Namespace) -> int:
     # request in flight.
     gc.collect()
     gc.freeze()
-    uvicorn.run(app, host=host, port=port, log_level="warning")
+    # uvloop and httptools (C event loop and HTTP parser): less CPU per request than asyncio and h11.
+    uvicorn.run(app, host=host, port=port, log_level="warning", loop="uvloop", http="httptools")
     return 0
 
 

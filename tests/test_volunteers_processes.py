@@ -79,6 +79,63 @@ def test_a_question_asked_through_one_process_is_answered_through_the_other(shar
     assert [(t["reply"], t["actor"]) for t in turns] == [("By the sink.", "volunteer"), ("OK.", "env")]
 
 
+def test_questions_asked_at_once_through_one_process_each_get_their_own_answer_from_the_other(
+    shared_database: str,
+) -> None:
+    """The evaluators waiting on one process for answers taken on the other read them together: each gets its own."""
+    with running_server(shared_database) as asked_here, running_server(shared_database) as answered_there:
+        version = httpx.get(f"{answered_there}/api/volunteers/consent").json()["version"]
+        sessions = [
+            httpx.post(
+                f"{answered_there}/api/volunteers",
+                json={"consent": True, "consent_version": version},
+                headers=RESEARCHER_HEADERS,
+            ).json()["session"]
+            for _ in range(4)
+        ]
+        episodes = [
+            httpx.post(
+                f"{asked_here}/api/episodes",
+                json={"env": "alfworld", "seed": seed, "answerer": "volunteer"},
+                headers=RESEARCHER_HEADERS,
+            ).json()["id"]
+            for seed in range(4)
+        ]
+        sockets = [connect(answered_there.replace("http", "ws") + "/api/volunteers/socket") for _ in sessions]
+        responses: dict[str, httpx.Response] = {}
+
+        def ask(episode_id: str) -> None:
+            responses[episode_id] = httpx.post(
+                f"{asked_here}/api/episodes/{episode_id}/steps",
+                params={"wait": 30},
+                json={"text": "ask: where is the soap?"},
+                timeout=40,
+                headers=RESEARCHER_HEADERS,
+            )
+
+        try:
+            for socket, session in zip(sockets, sessions, strict=True):
+                socket.send(json.dumps({"type": "hello", "session": session}))
+                assert receive(socket)["type"] == "welcome"
+            asking = [threading.Thread(target=ask, args=(episode_id,)) for episode_id in episodes]
+            for thread in asking:
+                thread.start()
+            offers = [receive(socket) for socket in sockets]  # one question each: nobody holds two
+            assert sorted(offer["episode_id"] for offer in offers) == sorted(episodes)
+            for socket, offer in zip(sockets, offers, strict=True):
+                text = f"Soap for {offer['episode_id']}."
+                socket.send(json.dumps({"type": "answer", "question_id": offer["question_id"], "text": text}))
+            assert all(receive(socket)["late"] is False for socket in sockets)
+            for thread in asking:
+                thread.join(timeout=40)
+        finally:
+            for socket in sockets:
+                socket.close()
+    for episode_id in episodes:
+        assert responses[episode_id].status_code == 200, responses[episode_id].text
+        assert responses[episode_id].json()["observation"] == f"Soap for {episode_id}."
+
+
 def test_an_episode_stepped_through_each_process_in_turn_keeps_its_turns_in_order(shared_database: str) -> None:
     """Behind a proxy that sends each request to either process, each process's world is behind the other's turns."""
     with running_server(shared_database) as first, running_server(shared_database) as second:

@@ -93,6 +93,7 @@ _ANSWERED_COUNT = (
 )
 _SELECT_ANSWERED_COUNT = select(_ANSWERED_COUNT)
 _SELECT_QUESTION = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id == bindparam("question_id"))
+_SELECT_QUESTIONS = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)))
 _SELECT_PENDING_OF_EPISODE = select(QUESTIONS.c.id).where(
     QUESTIONS.c.episode_id == bindparam("episode_id"), QUESTIONS.c.status == "pending"
 )
@@ -270,6 +271,12 @@ def turn_state(session: Session, episode_id: int) -> tuple[int | None, int]:
 def read_question(session: Session, question_id: int) -> QuestionRow | None:
     row = session.connection().execute(_SELECT_QUESTION, {"question_id": question_id}).mappings().one_or_none()
     return None if row is None else QuestionRow(**row)
+
+
+def read_questions(session: Session, question_ids: list[int]) -> dict[int, QuestionRow]:
+    """The questions of these ids that exist, by id."""
+    rows = session.connection().execute(_SELECT_QUESTIONS, {"question_ids": question_ids}).mappings()
+    return {row["id"]: QuestionRow(**row) for row in rows}
 
 
 def pending_questions(session: Session) -> list[QuestionRow]:

@@ -146,6 +146,9 @@ class QuestionDesk:
         volunteers may be free for it)."""
         self._unplaced = False
         """The last round left a question that no volunteer here was free for."""
+        self._to_read: dict[int, list[asyncio.Future[QuestionRow | None]]] = {}
+        """The questions that evaluators waiting here want read, by the next read of them all (``_read_wanted``)."""
+        self._reading: asyncio.Task[None] | None = None
 
     # -- life ---------------------------------------------------------------------------------
 
@@ -166,10 +169,11 @@ class QuestionDesk:
         open_store.leave_unconnected_holds(session)
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            await asyncio.gather(self._task, return_exceptions=True)
-            self._task = None
+        for task in (self._task, self._reading):
+            if task is not None:
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+        self._task = self._reading = None
 
     def poke(self) -> None:
         """Ask for a routing round soon (from the event loop's thread)."""
@@ -634,7 +638,7 @@ class QuestionDesk:
                     with self._handing:
                         question = self._handed.get(question_id)
                     if question is None:
-                        question = await self.in_session(question_store.read_question, question_id, reading=True)
+                        question = await self._stored_question(question_id)
                     if question is None:
                         raise QuestionNotFoundError(question_id)
                     if question.status == "answered":
@@ -649,6 +653,38 @@ class QuestionDesk:
                 else:
                     del self._waiting[question_id]
                     self._handed.pop(question_id, None)
+
+    async def _stored_question(self, question_id: int) -> QuestionRow | None:
+        """The question as stored, read together with the others that evaluators here want at the same moment: the
+        answers of a burst, told by another process, take one query and one worker thread, not one each."""
+        wanted: asyncio.Future[QuestionRow | None] = asyncio.get_running_loop().create_future()
+        self._to_read.setdefault(question_id, []).append(wanted)
+        if self._reading is None:
+            self._reading = asyncio.create_task(self._read_wanted(), name="question-desk-reads")
+        return await wanted
+
+    async def _read_wanted(self) -> None:
+        batch: dict[int, list[asyncio.Future[QuestionRow | None]]] = {}
+        try:
+            while self._to_read:
+                batch, self._to_read = self._to_read, {}
+                try:
+                    stored = await self.in_session(question_store.read_questions, list(batch), reading=True)
+                except Exception as error:  # each waiter fails as its own read would have
+                    for futures in batch.values():
+                        for future in futures:
+                            if not future.done():
+                                future.set_exception(error)
+                    continue
+                for question_id, futures in batch.items():
+                    for future in futures:
+                        if not future.done():  # its waiter may have given up meanwhile
+                            future.set_result(stored.get(question_id))
+        finally:  # cancelled (the desk closes): nobody waits for a read that will not come
+            for futures in [*batch.values(), *self._to_read.values()]:
+                for future in futures:
+                    future.cancel()
+            self._reading = None
 
 
 NEVER = datetime.min.replace(tzinfo=UTC)

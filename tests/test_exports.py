@@ -181,3 +181,15 @@ def test_a_carriage_return_in_a_field_stays_in_its_row(client: TestClient) -> No
     rows = list(csv.reader(io.StringIO(export(client, table="episodes", format="csv"), newline="")))
     assert len(rows) == 3 and len({len(row) for row in rows}) == 1
     assert sorted(row[rows[0].index("agent")] for row in rows[1:]) == ["cr\ragent", "plain"]
+
+
+def test_a_text_that_a_spreadsheet_would_run_is_text_in_the_csv_and_as_typed_in_jsonl(client: TestClient) -> None:
+    """Agents and volunteers write the texts: in a CSV a text that starts like a formula has an apostrophe before it."""
+    episode_id = client.post("/api/episodes", json={"env": "alfworld", "seed": 1, "agent": "@agent"}).json()["id"]
+    texts = ["=HYPERLINK(1)", "+1", "-1", "@SUM(1)", "think: =1 is fine inside"]
+    play(client, episode_id, *texts)
+    turns = list(csv.DictReader(io.StringIO(export(client, table="turns", format="csv"))))
+    assert [turn["text"] for turn in turns] == ["'=HYPERLINK(1)", "'+1", "'-1", "'@SUM(1)", "think: =1 is fine inside"]
+    assert [turn["text"] for turn in jsonl(export(client, table="turns"))] == texts
+    [episode] = csv.DictReader(io.StringIO(export(client, table="episodes", format="csv")))
+    assert episode["agent"] == "'@agent" and float(episode["total_reward"]) == 0.0

@@ -175,3 +175,13 @@ def test_results_of_no_finished_episodes_are_empty(client: TestClient) -> None:
     assert to_markdown(results) == "0 episodes; skipped (not finished): 1\n"
     assert to_csv(results) == "table,agent,variant,split,group,turns,metric,mean,std,n\n"
     assert charts(results) == {}
+
+
+def test_a_name_that_a_spreadsheet_would_run_is_text_in_the_csv(client: TestClient) -> None:
+    """An evaluator names its agent: in the CSV a name that starts like a formula has an apostrophe before it."""
+    ids = [play(client, household(MUG_ROOM, "id", True), MUG_WIN, seed=0, agent=name) for name in ("=1+1", "@x", "ok")]
+    with client.app.state.session_factory() as session:  # type: ignore[attr-defined]
+        results = results_of_episodes(session, [row_id(client.app, episode_id) for episode_id in ids])
+    agents = {line.split(",")[1] for line in to_csv(results).splitlines()[1:]}
+    assert agents == {"'=1+1", "'@x", "ok"}
+    assert {row.agent for row in results.success} == {"=1+1", "@x", "ok"}  # the results themselves are as named

@@ -22,6 +22,7 @@ from typing import Any, Literal
 
 from sqlalchemy import JSON, DateTime, Engine, Row, Select, TypeDecorator, select
 
+from askloop.backend.core.spreadsheet import inert
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer
 from askloop.backend.services.episode_filters import EpisodeFilters, apply
 
@@ -108,7 +109,7 @@ def _converted(row: Row[Any], conversions: list[tuple[int, Conversion]]) -> list
 
 def _csv(rows: list[list[Any]]) -> bytes:
     buffer = io.StringIO()
-    csv.writer(buffer, lineterminator="\r\n").writerows(rows)  # RFC 4180: a lone carriage return is quoted
+    csv.writer(buffer, lineterminator="\r\n").writerows(map(inert, rows))  # RFC 4180: a lone carriage return is quoted
     return buffer.getvalue().encode()
 
 

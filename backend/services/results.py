@@ -37,6 +37,7 @@ from pydantic import BaseModel, Field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from askloop.backend.core.spreadsheet import inert
 from askloop.backend.models import Episode, Turn
 from askloop.sim.arm.tasks import PAPER_SETTINGS
 from askloop.sim.household.layout import TASK_TYPES
@@ -425,7 +426,7 @@ def to_csv(results: Results) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(CSV_HEADER)
-    writer.writerows(csv_rows(results))
+    writer.writerows(map(inert, csv_rows(results)))
     return buffer.getvalue()
 
 

@@ -20,9 +20,9 @@ from collections.abc import Callable, Iterator
 from datetime import datetime
 from typing import Any, Literal
 
-from sqlalchemy import JSON, DateTime, Engine, Row, Select, TypeDecorator, select
+from sqlalchemy import JSON, DateTime, Engine, Row, Select, String, TypeDecorator, select
 
-from askloop.backend.core.spreadsheet import inert
+from askloop.backend.core.spreadsheet import inert_text
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer
 from askloop.backend.services.episode_filters import EpisodeFilters, apply
 
@@ -88,7 +88,8 @@ Conversion = Callable[[Any], Any]
 
 
 def _conversions(query: Select[Any], fmt: Format) -> list[tuple[int, Conversion]]:
-    """Which columns to write otherwise than as they come: dates as ISO 8601, and in a CSV, JSON columns as JSON text."""
+    """Which columns to write otherwise than as they come: dates as ISO 8601; in a CSV, JSON columns as JSON text and
+    texts ``inert_text``."""
     conversions: list[tuple[int, Conversion]] = []
     for position, column in enumerate(query.selected_columns):
         stored = column.type.impl_instance if isinstance(column.type, TypeDecorator) else column.type
@@ -96,6 +97,8 @@ def _conversions(query: Select[Any], fmt: Format) -> list[tuple[int, Conversion]
             conversions.append((position, datetime.isoformat))
         elif fmt == "csv" and isinstance(stored, JSON):
             conversions.append((position, json.dumps))
+        elif fmt == "csv" and isinstance(stored, String):
+            conversions.append((position, inert_text))
     return conversions
 
 
@@ -109,7 +112,7 @@ def _converted(row: Row[Any], conversions: list[tuple[int, Conversion]]) -> list
 
 def _csv(rows: list[list[Any]]) -> bytes:
     buffer = io.StringIO()
-    csv.writer(buffer, lineterminator="\r\n").writerows(map(inert, rows))  # RFC 4180: a lone carriage return is quoted
+    csv.writer(buffer, lineterminator="\r\n").writerows(rows)  # RFC 4180: a lone carriage return is quoted
     return buffer.getvalue().encode()
 
 

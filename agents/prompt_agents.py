@@ -154,6 +154,11 @@ class PromptAgent:
         self.last_calls: list[CallRecord] = []
         self.last_reply = ""
 
+    @property
+    def example_sources(self) -> list[dict[str, Any]]:
+        """Where each example in its prompt was played (its ``source``), for those that say."""
+        return [example["source"] for example in self.examples.take(self.k) if isinstance(example.get("source"), dict)]
+
     def config(self) -> dict[str, Any]:
         """Everything that determines this agent's turns, minus secrets (the key's variable name only)."""
         return {

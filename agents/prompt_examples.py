@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -92,3 +93,30 @@ def _check(data: Any, source: str, expected_format: str) -> None:
             raise ExamplesError(
                 f'{source}: example {number} needs a string "{head}" and "{pairs_key}" as [text, reply] string pairs'
             )
+
+
+ROOM_CHANGES = ("task_types", "layout", "alfworld_game")
+"""An episode's options that make its room other than its seed's, unless an example's ``source`` names them too."""
+
+
+def played_in(source: Mapping[str, Any], world: Mapping[str, Any]) -> bool:
+    """Whether an example's ``source`` is the room that ``world`` (an episode's options, every field given) makes: the
+    same world, variant or task, split and seed, and nothing else choosing the room."""
+    if "seed" not in source or any(world.get(key) is not None for key in ROOM_CHANGES if key not in source):
+        return False
+    return all(world.get(key) == value for key, value in source.items())
+
+
+def rooms_in_prompt(agent: object, world: Mapping[str, Any], rooms: Iterable[int]) -> list[int]:
+    """Which of ``rooms`` (seeds of ``world``) an in-context example in the agent's prompt was played in: its prompt
+    would hold that room's solution (none, for an agent without examples)."""
+    sources = getattr(agent, "example_sources", ())
+    return [room for room in rooms if any(played_in(source, {**world, "seed": room}) for source in sources)]
+
+
+def rooms_in_prompt_error(rooms: list[int]) -> str:
+    listed = ", ".join(map(str, rooms))
+    return (
+        f"room{'s' if len(rooms) > 1 else ''} {listed}: the agent's in-context examples were played there, so its "
+        "prompt would hold the solution; play other rooms, or another split"
+    )

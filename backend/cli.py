@@ -102,6 +102,7 @@ def run_episodes(
 
     from askloop.agents import check_plays, make_agent, recorded_config, rollout
     from askloop.agents.llm_client import LLMCallError
+    from askloop.agents.prompt_examples import rooms_in_prompt, rooms_in_prompt_error
     from askloop.backend.core.db import make_engine, make_session_factory
     from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.schemas import EpisodeCreate
@@ -114,10 +115,16 @@ def run_episodes(
     for env in {body.env for body in bodies}:
         check_plays(agent_name, env)
     configs = [_agent_config(agent_name, body, agent_options or {}) for body in bodies]
-    # refuse what cannot be played before storing anything: options the agent does not take, worlds that cannot be built
+    # refuse what cannot be played before storing anything: options the agent does not take, worlds that cannot be built,
+    # rooms whose solution is in its prompt
+    shown = []
     for body, config in zip(bodies, configs, strict=True):
-        make_agent(agent_name, **config)
+        agent = make_agent(agent_name, **config)
+        if body.seed is not None:  # else a room of its own (an ALFWorld game)
+            shown += rooms_in_prompt(agent, body.model_dump(), [body.seed])
         body.build_world()
+    if shown:
+        raise ValueError(rooms_in_prompt_error(shown))
     upgrade_database(database_url)
     engine = make_engine(database_url)
     factory = make_session_factory(engine)

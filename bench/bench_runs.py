@@ -35,12 +35,12 @@ from tests.serving import ROOT, free_port
 
 ROOMS = 32
 CONCURRENCY = (1, 8, 32)
-EPISODE = {"env": "alfworld", "split": "train", "max_steps": 50}
+EPISODE = {"env": "alfworld", "split": "id", "max_steps": 50}
 
 
 def _expert_turns() -> dict[str, list[str]]:
     """Each room's first observation and the expert's turns in it: what the instant endpoint replies."""
-    env = sim.make("alfworld", split="train", max_turns=50)
+    env = sim.make("alfworld", split="id", max_turns=50)
     turns = {}
     for room in range(ROOMS):
         episode = EnvEpisode(env, room)

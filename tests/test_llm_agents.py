@@ -23,7 +23,14 @@ from askloop.agents import Agent, make_agent, rollout
 from askloop.agents.llm_client import CallRecord, Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
 from askloop.agents.llm_human import LLMHumanModel, looking_for
 from askloop.agents.prompt_agents import EMPTY_REPLY, PromptAgent, parse_turn, transcript
-from askloop.agents.prompt_examples import AGENT_FORMAT, HUMAN_FORMAT, ExamplesError, load_examples, packaged_name
+from askloop.agents.prompt_examples import (
+    AGENT_FORMAT,
+    HUMAN_FORMAT,
+    ExamplesError,
+    load_examples,
+    packaged_name,
+    rooms_in_prompt,
+)
 from askloop.agents.rollout import EnvEpisode
 from askloop.sim.core import Answerer, TurnLimit, classify
 from askloop.sim.household import human as household_human
@@ -146,6 +153,31 @@ def test_a_malformed_examples_file_is_refused_with_its_name(tmp_path, server: Sc
         make_agent("aba", base_url=server.base_url, model="m", examples=str(bad))
     with pytest.raises(ExamplesError, match="k=5 but the file has 2"):
         make_agent("aba", base_url=server.base_url, model="m", k=5)
+
+
+def test_the_rooms_of_an_agents_examples_are_known_and_only_those(server: ScriptedOpenAI) -> None:
+    """The shipped ABA examples of the standard household were played in rooms 11 and 6 of the train split."""
+    aba = make_agent("aba", base_url=server.base_url, model="m")
+    world = {"env": "alfworld", "variant": "standard", "split": "train", "task_types": None, "layout": None}
+    assert rooms_in_prompt(aba, world, range(20)) == [6, 11]
+    assert rooms_in_prompt(make_agent("aba", base_url=server.base_url, model="m", k=1), world, range(20)) == [11]
+    for other in ({"split": "id"}, {"variant": "ambiguous"}, {"task_types": ["pick_and_place_simple"]}, {"env": "arm"}):
+        assert rooms_in_prompt(aba, {**world, **other}, range(20)) == [], other
+    assert rooms_in_prompt(make_agent("expert-asker"), world, range(20)) == []  # no examples
+    arm = make_agent("react", env="arm", base_url=server.base_url, model="m")
+    assert rooms_in_prompt(arm, {"env": "arm", "task": "task1", "params": {"x": 3}}, range(5)) == [3]
+    assert rooms_in_prompt(arm, {"env": "arm", "task": "task2", "params": {}}, range(5)) == []
+
+
+def test_askloop_eval_refuses_to_play_the_rooms_of_the_agents_examples(
+    tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
+) -> None:
+    endpoint = ["--agent-option", f"base_url={server.base_url}", "--agent-option", "model=m"]
+    code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--agent", "aba", *endpoint, "--episodes", "12")
+    assert (code, out) == (2, "")
+    assert "askloop eval: rooms 6, 11: the agent's in-context examples were played there" in err
+    assert not (tmp_path / "cli.db").exists()  # refused before anything is stored
+    assert server.requests == []
 
 
 def test_a_researchers_examples_file_replaces_the_shipped_one(tmp_path, server: ScriptedOpenAI) -> None:

@@ -159,6 +159,30 @@ def test_runs_of_aba_and_react_finish_over_rest_store_every_turn_and_never_show_
                 assert secret not in sent or secret in seen, secret
 
 
+def stored_runs(database_url: str) -> int:
+    engine = create_engine(database_url)
+    with engine.connect() as connection:
+        count = connection.execute(text("SELECT count(*) FROM runs")).scalar_one()
+    engine.dispose()
+    return int(count)
+
+
+def test_a_run_is_refused_the_rooms_its_agents_examples_were_played_in(
+    client: TestClient, server: ScriptedOpenAI, database_url: str
+) -> None:
+    aba = {"name": "aba", "base_url": server.base_url, "model": "m"}
+    refused = client.post("/api/runs", json={"env": "alfworld", "agent": aba, "episodes": 12})
+    assert refused.status_code == 422
+    assert refused.json()["detail"] == (
+        "rooms 6, 11: the agent's in-context examples were played there, so its prompt would hold the solution; "
+        "play other rooms, or another split"
+    )
+    react = {"name": "react", "base_url": server.base_url, "model": "m"}
+    refused = client.post("/api/runs", json={"env": "arm", "task": "task1", "agent": react, "rooms": [2, 3]})
+    assert refused.status_code == 422 and refused.json()["detail"].startswith("room 3: ")
+    assert stored_runs(database_url) == 0
+
+
 def test_a_bad_run_is_refused_with_what_is_wrong_and_nothing_is_stored(
     client: TestClient, server: ScriptedOpenAI, database_url: str
 ) -> None:
@@ -193,10 +217,7 @@ def test_a_bad_run_is_refused_with_what_is_wrong_and_nothing_is_stored(
     assert client.post("/api/runs", json=good, headers={"Authorization": "Bearer nope"}).status_code == 401
     assert client.get("/api/runs/0123456789abcdef").status_code == 404
     assert client.get("/api/episodes").json()["total"] == 0
-    engine = create_engine(database_url)
-    with engine.connect() as connection:
-        assert connection.execute(text("SELECT count(*) FROM runs")).scalar() == 0
-    engine.dispose()
+    assert stored_runs(database_url) == 0
 
 
 def test_errors_timeouts_and_garbage_from_the_endpoint_do_not_stop_a_run_and_nothing_is_lost(

@@ -21,6 +21,7 @@ from pydantic import TypeAdapter, ValidationError
 from sqlalchemy.orm import Session
 
 from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, episode_config, make_agent
+from askloop.agents.prompt_examples import rooms_in_prompt, rooms_in_prompt_error
 from askloop.backend.models import Run
 from askloop.backend.schemas import (
     ArmRunCreate,
@@ -127,6 +128,8 @@ def prepare(body: HouseholdRunCreate | ArmRunCreate) -> tuple[Run, list[tuple[in
         agent = make_agent(name, **agent_options)
     except (ValueError, TypeError) as error:  # ExamplesError, an unset key variable, an option of the wrong type...
         raise InvalidRunError(f"agent: {error}") from None
+    if shown := rooms_in_prompt(agent, first.model_dump(), rooms):
+        raise InvalidRunError(rooms_in_prompt_error(shown))
     config = agent.config() if callable(getattr(agent, "config", None)) else {"name": name, **agent_options}  # type: ignore[attr-defined]
     run = Run(
         id=secrets.token_hex(8),

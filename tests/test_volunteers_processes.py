@@ -9,6 +9,7 @@ from typing import Any
 
 import httpx
 import pytest
+from sqlalchemy import create_engine, text
 from websockets.sync.client import connect
 
 from tests.auth import RESEARCHER_HEADERS
@@ -205,3 +206,75 @@ def test_the_open_episode_of_a_volunteer_on_a_process_that_died_goes_to_one_on_a
             offered = receive(socket)  # the holder left with their process: after the grace time, it is the other's
             assert (offered["kind"], offered["question_id"]) == ("action", step.json()["question_id"])
         holding.close()
+
+
+def test_volunteers_of_a_process_out_of_the_others_sight_for_a_moment_keep_their_questions(
+    shared_database: str,
+) -> None:
+    """A process's notifier connection breaks (its advisory lock goes with it) and the other process, seeing no lock,
+    takes its volunteers for gone; once the connection is back they are connected again, before their grace runs out."""
+    grace = {"ASKLOOP_VOLUNTEER_RECONNECT_S": "4"}
+    with (
+        running_server(shared_database, settings=grace) as asked_here,
+        running_server(shared_database, settings=grace) as answered_there,
+    ):
+        version = httpx.get(f"{answered_there}/api/volunteers/consent").json()["version"]
+        holder, other = (
+            httpx.post(
+                f"{base}/api/volunteers",
+                json={"consent": True, "consent_version": version},
+                headers=RESEARCHER_HEADERS,
+            ).json()["session"]
+            for base in (answered_there, asked_here)
+        )
+        episode = httpx.post(
+            f"{asked_here}/api/episodes",
+            json={"env": "alfworld", "seed": 9, "answerer": "volunteer"},
+            headers=RESEARCHER_HEADERS,
+        ).json()["id"]
+        with connect(answered_there.replace("http", "ws") + "/api/volunteers/socket") as socket:
+            socket.send(json.dumps({"type": "hello", "session": holder}))
+            assert receive(socket)["type"] == "welcome"
+            asked = httpx.post(
+                f"{asked_here}/api/episodes/{episode}/steps",
+                params={"wait": 0},
+                json={"text": "ask: where is the soap?"},
+                headers=RESEARCHER_HEADERS,
+            ).json()
+            offered = receive(socket)
+            assert offered["question_id"] == asked["question_id"]
+            _break_notifier_connection_of(shared_database, socket_holder_key(shared_database))
+            with connect(asked_here.replace("http", "ws") + "/api/volunteers/socket") as elsewhere:
+                elsewhere.send(json.dumps({"type": "hello", "session": other}))  # the other process looks who is gone
+                assert receive(elsewhere)["type"] == "welcome"
+                with pytest.raises(TimeoutError):  # past the grace time: not withdrawn from the holder
+                    socket.recv(timeout=6)
+                with pytest.raises(TimeoutError):  # nor offered to anyone else
+                    elsewhere.recv(timeout=0.1)
+            socket.send(json.dumps({"type": "answer", "question_id": offered["question_id"], "text": "By the sink."}))
+            assert receive(socket)["late"] is False
+        answered = httpx.get(f"{asked_here}/api/questions/{asked['question_id']}", headers=RESEARCHER_HEADERS)
+        assert answered.json()["observation"] == "By the sink."
+
+
+def socket_holder_key(database_url: str) -> int:
+    """The server key of the process that the one open volunteer connection is on."""
+    engine = create_engine(database_url)
+    with engine.connect() as connection:
+        key = connection.execute(
+            text("SELECT server_key FROM volunteer_connections WHERE disconnected_at IS NULL")
+        ).scalar_one()
+    engine.dispose()
+    return int(key)
+
+
+def _break_notifier_connection_of(database_url: str, server_key: int) -> None:
+    """End the database connection that holds this process's advisory lock (its notifier's listening one), and wait
+    until the lock is free (the process opens the connection again a second later)."""
+    holder = text("SELECT pid FROM pg_locks WHERE locktype = 'advisory' AND objid = :key AND granted")
+    engine = create_engine(database_url, isolation_level="AUTOCOMMIT")
+    with engine.connect() as connection:
+        pid = connection.execute(holder, {"key": server_key}).scalar_one()
+        assert connection.execute(text("SELECT pg_terminate_backend(:pid, 5000)"), {"pid": pid}).scalar_one()
+        assert connection.execute(holder, {"key": server_key}).first() is None
+    engine.dispose()

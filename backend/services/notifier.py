@@ -26,6 +26,9 @@ CHANNEL = "askloop"
 LISTEN_CHECK_S = 0.5
 TOPICS_PER_NOTIFICATION = 200
 """Topics are a few dozen characters at most; a notification's payload takes up to 8,000 bytes."""
+RECONNECTED = "notifier:reconnected"
+"""Told to its subscribers when this process was out of the other processes' reach (its connection to them broke) and
+is back: what they made of its absence may need undoing."""
 
 
 class LocalNotifier:
@@ -101,7 +104,8 @@ class PostgresNotifier(LocalNotifier):
     database, so nothing else is).
 
     The listening connection also holds an advisory lock on ``server_key`` for as long as the process
-    lives (``question_store.close_dead_servers_connections`` reads who holds one).
+    lives (``question_store.close_dead_servers_connections`` reads who holds one); while it is opened
+    again the lock is free, and ``RECONNECTED`` tells this process's subscribers once it is held again.
     """
 
     def __init__(self, database_url: str) -> None:
@@ -179,7 +183,7 @@ class PostgresNotifier(LocalNotifier):
                     await connection.execute(f"LISTEN {CHANNEL}")
                     await connection.execute("SELECT pg_advisory_lock(%s)", (self.server_key,))
                     if self._ready.is_set():  # a reconnection: what was sent meanwhile is lost
-                        self._deliver(*self._waiters)
+                        self._deliver(*dict.fromkeys([RECONNECTED, *self._waiters]))
                     self._ready.set()
                     while not self._stopping:
                         async for notification in connection.notifies(timeout=LISTEN_CHECK_S):

@@ -204,6 +204,17 @@ def close_connection_only(session: Session, connection_id: int) -> None:
     session.commit()
 
 
+def reopen_connections(session: Session, connections: dict[int, int]) -> None:
+    """These connections (id: volunteer id) are open, whatever was recorded of them meanwhile: their rows are open
+    again, and their volunteers' open leases theirs with no grace time running."""
+    session.execute(
+        update(VolunteerConnection).where(VolunteerConnection.id.in_(connections)).values(disconnected_at=None)
+    )
+    volunteers = set(connections.values())
+    session.execute(update(Offer).where(Offer.ended.is_(None), Offer.volunteer_id.in_(volunteers)).values(left_at=None))
+    session.commit()
+
+
 def close_connection(session: Session, connection_id: int, volunteer_id: int) -> None:
     """Record the end of a connection; the holder's open lease then runs out after the grace period."""
     now = utcnow()

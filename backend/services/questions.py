@@ -38,7 +38,7 @@ from askloop.backend.services.episodes import (
     QuestionPendingError,
     Reply,
 )
-from askloop.backend.services.notifier import LocalNotifier, next_wake
+from askloop.backend.services.notifier import RECONNECTED, LocalNotifier, next_wake
 from askloop.backend.services.question_store import EpisodeBrief, OfferRow, QuestionRow
 
 log = logging.getLogger("askloop")
@@ -146,6 +146,8 @@ class QuestionDesk:
         volunteers may be free for it)."""
         self._unplaced = False
         """The last round left a question that no volunteer here was free for."""
+        self._out_of_reach = False
+        """The notifier was out of the other processes' reach: they may have taken this one's volunteers for gone."""
         self._to_read: dict[int, list[asyncio.Future[QuestionRow | None]]] = {}
         """The questions that evaluators waiting here want read, by the next read of them all (``_read_wanted``)."""
         self._reading: asyncio.Task[None] | None = None
@@ -180,7 +182,7 @@ class QuestionDesk:
         self._wake.set()
 
     async def _run(self) -> None:
-        async with self.notifier.subscribe("questions") as queue:
+        async with self.notifier.subscribe("questions", RECONNECTED) as queue:
             forward = asyncio.create_task(self._forward(queue))
             try:
                 while True:
@@ -228,7 +230,8 @@ class QuestionDesk:
 
     async def _forward(self, queue: asyncio.Queue[str]) -> None:
         while True:
-            await queue.get()
+            if await queue.get() == RECONNECTED:
+                self._out_of_reach = True
             self._wake.set()
 
     async def in_session(self, work: Callable[..., Any], *args: Any, reading: bool = False) -> Any:
@@ -253,6 +256,9 @@ class QuestionDesk:
 
     async def _round(self) -> float:
         """One round; returns the seconds until the next deadline."""
+        if self._out_of_reach:
+            self._out_of_reach = False
+            await self.in_session(self._still_here, list(self._links.values()))
         pushes, nap, self._unplaced = await self.in_session(self._route, list(self._links))
         await self._push(pushes)
         return nap
@@ -294,6 +300,14 @@ class QuestionDesk:
         deadlines += [h.left_at + self.grace for h in holds if h.left_at is not None]
         nap = min([(d - utcnow()).total_seconds() for d in deadlines] + [LONGEST_NAP_S])
         return pushes, max(nap, 0.01), len(placed) < len(waiting)
+
+    @staticmethod
+    def _still_here(session: Session, connected: list[Connected]) -> None:
+        """The volunteers connected here are, whatever another process recorded while this one was out of its sight
+        (``close_dead_servers_connections``): their connections, leases and holds are theirs again."""
+        question_store.reopen_connections(session, {c.connection_id: c.volunteer_id for c in connected})
+        for volunteer_id in {c.volunteer_id for c in connected}:
+            open_store.return_to_holds(session, volunteer_id)
 
     def _answer_by_model(self, session: Session, question: QuestionRow, holder: int | None) -> list[Push]:
         """The human model answers in the volunteers' place; whoever held the question (``holder``) is told it is

@@ -95,14 +95,15 @@ def _check(data: Any, source: str, expected_format: str) -> None:
             )
 
 
-ROOM_CHANGES = ("task_types", "layout", "alfworld_game")
-"""An episode's options that make its room other than its seed's, unless an example's ``source`` names them too."""
+ROOM_CHANGES = ("task_types", "layout", "alfworld_game", "params")
+"""An episode's options that, when given, make its room other than its seed's (the household's task types, room or
+ALFWorld game; the arm's parameters), unless an example's ``source`` names them too."""
 
 
 def played_in(source: Mapping[str, Any], world: Mapping[str, Any]) -> bool:
     """Whether an example's ``source`` is the room that ``world`` (an episode's options, every field given) makes: the
     same world, variant or task, split and seed, and nothing else choosing the room."""
-    if "seed" not in source or any(world.get(key) is not None for key in ROOM_CHANGES if key not in source):
+    if "seed" not in source or any(world.get(key) for key in ROOM_CHANGES if key not in source):
         return False
     return all(world.get(key) == value for key, value in source.items())
 
@@ -114,9 +115,10 @@ def rooms_in_prompt(agent: object, world: Mapping[str, Any], rooms: Iterable[int
     return [room for room in rooms if any(played_in(source, {**world, "seed": room}) for source in sources)]
 
 
-def rooms_in_prompt_error(rooms: list[int]) -> str:
+def rooms_in_prompt_error(rooms: list[int], env: str) -> str:
     listed = ", ".join(map(str, rooms))
+    instead = "other rooms, or another split" if env == "alfworld" else "other rooms"
     return (
         f"room{'s' if len(rooms) > 1 else ''} {listed}: the agent's in-context examples were played there, so its "
-        "prompt would hold the solution; play other rooms, or another split"
+        f"prompt would hold the solution; play {instead}"
     )

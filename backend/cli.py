@@ -124,7 +124,7 @@ def run_episodes(
             shown += rooms_in_prompt(agent, body.model_dump(), [body.seed])
         body.build_world()
     if shown:
-        raise ValueError(rooms_in_prompt_error(shown))
+        raise ValueError(rooms_in_prompt_error(shown, bodies[0].env))
     upgrade_database(database_url)
     engine = make_engine(database_url)
     factory = make_session_factory(engine)
@@ -498,8 +498,9 @@ def _serve(args: argparse.Namespace) -> int:
     # request in flight.
     gc.collect()
     gc.freeze()
-    # uvloop and httptools (C event loop and HTTP parser): less CPU per request than asyncio and h11.
-    uvicorn.run(app, host=host, port=port, log_level="warning", loop="uvloop", http="httptools")
+    # uvloop (where it installs: not on Windows) and httptools, a C event loop and HTTP parser: less CPU per request
+    # than asyncio and h11.
+    uvicorn.run(app, host=host, port=port, log_level="warning", loop="auto", http="httptools")
     return 0
 
 

@@ -31,8 +31,11 @@ def utcnow() -> datetime:
 
 
 def new_public_id() -> str:
-    """An episode's public id: 96 random bits, url-safe (16 characters)."""
-    return secrets.token_urlsafe(12)
+    """An episode's public id: 96 random bits, url-safe (16 characters), not starting with "-" (which a spreadsheet
+    reads as a formula, and a command line as an option)."""
+    while (public_id := secrets.token_urlsafe(12)).startswith("-"):
+        pass
+    return public_id
 
 
 class UTCDateTime(TypeDecorator[datetime]):

@@ -165,7 +165,8 @@ def test_the_rooms_of_an_agents_examples_are_known_and_only_those(server: Script
         assert rooms_in_prompt(aba, {**world, **other}, range(20)) == [], other
     assert rooms_in_prompt(make_agent("expert-asker"), world, range(20)) == []  # no examples
     arm = make_agent("react", env="arm", base_url=server.base_url, model="m")
-    assert rooms_in_prompt(arm, {"env": "arm", "task": "task1", "params": {"x": 3}}, range(5)) == [3]
+    assert rooms_in_prompt(arm, {"env": "arm", "task": "task1", "params": {}}, range(5)) == [3]
+    assert rooms_in_prompt(arm, {"env": "arm", "task": "task1", "params": {"x": 4}}, range(5)) == []  # another scene
     assert rooms_in_prompt(arm, {"env": "arm", "task": "task2", "params": {}}, range(5)) == []
 
 

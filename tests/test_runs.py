@@ -180,6 +180,7 @@ def test_a_run_is_refused_the_rooms_its_agents_examples_were_played_in(
     react = {"name": "react", "base_url": server.base_url, "model": "m"}
     refused = client.post("/api/runs", json={"env": "arm", "task": "task1", "agent": react, "rooms": [2, 3]})
     assert refused.status_code == 422 and refused.json()["detail"].startswith("room 3: ")
+    assert refused.json()["detail"].endswith("play other rooms")  # the arm has no splits
     assert stored_runs(database_url) == 0
 
 

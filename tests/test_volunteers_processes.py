@@ -29,34 +29,40 @@ def receive(socket: Any) -> dict[str, Any]:
     return json.loads(socket.recv(timeout=15))
 
 
+def volunteer_session(base: str) -> str:
+    """A volunteer that the researcher registers on the server at ``base`` (no invitation): their session."""
+    version = httpx.get(f"{base}/api/volunteers/consent").json()["version"]
+    joined = httpx.post(
+        f"{base}/api/volunteers", json={"consent": True, "consent_version": version}, headers=RESEARCHER_HEADERS
+    )
+    return str(joined.json()["session"])
+
+
+def greeted(base: str, session: str) -> Any:
+    """The volunteer's socket on the server at ``base``, past its welcome."""
+    socket = connect(base.replace("http", "ws") + "/api/volunteers/socket")
+    socket.send(json.dumps({"type": "hello", "session": session}))
+    assert receive(socket)["type"] == "welcome"
+    return socket
+
+
+def new_episode(base: str, body: dict[str, Any]) -> dict[str, Any]:
+    return dict(httpx.post(f"{base}/api/episodes", params={"wait": 0}, json=body, headers=RESEARCHER_HEADERS).json())
+
+
+def step(base: str, episode_id: str, text: str, wait: float = 30) -> httpx.Response:
+    url = f"{base}/api/episodes/{episode_id}/steps"
+    return httpx.post(url, params={"wait": wait}, json={"text": text}, headers=RESEARCHER_HEADERS, timeout=wait + 10)
+
+
 def test_a_question_asked_through_one_process_is_answered_through_the_other(shared_database: str) -> None:
     with running_server(shared_database) as asked_here, running_server(shared_database) as answered_there:
-        version = httpx.get(f"{answered_there}/api/volunteers/consent").json()["version"]
-        volunteer = httpx.post(
-            f"{answered_there}/api/volunteers",
-            json={"consent": True, "consent_version": version},
-            headers=RESEARCHER_HEADERS,  # the researcher registers a volunteer without an invitation
-        ).json()
-        with connect(answered_there.replace("http", "ws") + "/api/volunteers/socket") as socket:
-            socket.send(json.dumps({"type": "hello", "session": volunteer["session"]}))
-            assert receive(socket)["type"] == "welcome"
-            episode = httpx.post(
-                f"{asked_here}/api/episodes",
-                json={"env": "alfworld", "seed": 9, "answerer": "volunteer"},
-                headers=RESEARCHER_HEADERS,
-            ).json()
+        with greeted(answered_there, volunteer_session(answered_there)) as socket:
+            episode = new_episode(asked_here, {"env": "alfworld", "seed": 9, "answerer": "volunteer"})
             got: dict[str, httpx.Response] = {}
-
-            def ask() -> None:
-                got["response"] = httpx.post(
-                    f"{asked_here}/api/episodes/{episode['id']}/steps",
-                    params={"wait": 30},
-                    json={"text": "ask: where is the soap?"},
-                    timeout=40,
-                    headers=RESEARCHER_HEADERS,
-                )
-
-            asking = threading.Thread(target=ask)
+            asking = threading.Thread(
+                target=lambda: got.update(response=step(asked_here, episode["id"], "ask: where is the soap?"))
+            )
             asking.start()
             offered = receive(socket)
             assert (offered["type"], offered["episode_id"], offered["question"]) == (
@@ -70,11 +76,7 @@ def test_a_question_asked_through_one_process_is_answered_through_the_other(shar
         response = got["response"]
         assert response.status_code == 200, response.text
         assert (response.json()["observation"], response.json()["actor"]) == ("By the sink.", "volunteer")
-        following = httpx.post(
-            f"{asked_here}/api/episodes/{episode['id']}/steps",
-            json={"text": "think: thanks"},
-            headers=RESEARCHER_HEADERS,
-        )
+        following = step(asked_here, episode["id"], "think: thanks")
         assert following.status_code == 200 and following.json()["index"] == 1
         turns = httpx.get(f"{answered_there}/api/episodes/{episode['id']}", headers=RESEARCHER_HEADERS).json()["turns"]
     assert [(t["reply"], t["actor"]) for t in turns] == [("By the sink.", "volunteer"), ("OK.", "env")]
@@ -85,40 +87,17 @@ def test_questions_asked_at_once_through_one_process_each_get_their_own_answer_f
 ) -> None:
     """The evaluators waiting on one process for answers taken on the other read them together: each gets its own."""
     with running_server(shared_database) as asked_here, running_server(shared_database) as answered_there:
-        version = httpx.get(f"{answered_there}/api/volunteers/consent").json()["version"]
-        sessions = [
-            httpx.post(
-                f"{answered_there}/api/volunteers",
-                json={"consent": True, "consent_version": version},
-                headers=RESEARCHER_HEADERS,
-            ).json()["session"]
-            for _ in range(4)
-        ]
         episodes = [
-            httpx.post(
-                f"{asked_here}/api/episodes",
-                json={"env": "alfworld", "seed": seed, "answerer": "volunteer"},
-                headers=RESEARCHER_HEADERS,
-            ).json()["id"]
+            new_episode(asked_here, {"env": "alfworld", "seed": seed, "answerer": "volunteer"})["id"]
             for seed in range(4)
         ]
-        sockets = [connect(answered_there.replace("http", "ws") + "/api/volunteers/socket") for _ in sessions]
+        sockets = [greeted(answered_there, volunteer_session(answered_there)) for _ in episodes]
         responses: dict[str, httpx.Response] = {}
-
-        def ask(episode_id: str) -> None:
-            responses[episode_id] = httpx.post(
-                f"{asked_here}/api/episodes/{episode_id}/steps",
-                params={"wait": 30},
-                json={"text": "ask: where is the soap?"},
-                timeout=40,
-                headers=RESEARCHER_HEADERS,
-            )
-
+        asking = [
+            threading.Thread(target=lambda e=e: responses.update({e: step(asked_here, e, "ask: where is the soap?")}))
+            for e in episodes
+        ]
         try:
-            for socket, session in zip(sockets, sessions, strict=True):
-                socket.send(json.dumps({"type": "hello", "session": session}))
-                assert receive(socket)["type"] == "welcome"
-            asking = [threading.Thread(target=ask, args=(episode_id,)) for episode_id in episodes]
             for thread in asking:
                 thread.start()
             offers = [receive(socket) for socket in sockets]  # one question each: nobody holds two
@@ -140,20 +119,12 @@ def test_questions_asked_at_once_through_one_process_each_get_their_own_answer_f
 def test_an_episode_stepped_through_each_process_in_turn_keeps_its_turns_in_order(shared_database: str) -> None:
     """Behind a proxy that sends each request to either process, each process's world is behind the other's turns."""
     with running_server(shared_database) as first, running_server(shared_database) as second:
-        episode = httpx.post(
-            f"{first}/api/episodes",
-            json={"env": "alfworld", "seed": 9, "answerer": "volunteer_then_model", "answer_timeout_s": 1},
-            headers=RESEARCHER_HEADERS,
-        ).json()
-
-        def step(base: str, text: str) -> httpx.Response:
-            url = f"{base}/api/episodes/{episode['id']}/steps"
-            return httpx.post(url, params={"wait": 20}, json={"text": text}, headers=RESEARCHER_HEADERS, timeout=30)
-
+        body = {"env": "alfworld", "seed": 9, "answerer": "volunteer_then_model", "answer_timeout_s": 1}
+        episode = new_episode(first, body)["id"]
         texts = ["think: one", "think: two", "think: three", "ask: where is the soap?", "ask: and the mug?", "look"]
-        taken = [step((first, second)[number % 2], text) for number, text in enumerate(texts)]
+        taken = [step((first, second)[number % 2], episode, text, wait=20) for number, text in enumerate(texts)]
         assert [(response.status_code, response.json()["index"]) for response in taken] == [(200, i) for i in range(6)]
-        turns = httpx.get(f"{second}/api/episodes/{episode['id']}", headers=RESEARCHER_HEADERS).json()["turns"]
+        turns = httpx.get(f"{second}/api/episodes/{episode}", headers=RESEARCHER_HEADERS).json()["turns"]
     assert [t["text"] for t in turns] == texts
     assert [t["actor"] for t in turns] == ["env", "env", "env", "model", "model", "env"]
 
@@ -169,42 +140,18 @@ def test_the_open_episode_of_a_volunteer_on_a_process_that_died_goes_to_one_on_a
             dying_process,
         ),
     ):
-        holder, other = (
-            httpx.post(
-                f"{live}/api/volunteers",
-                json={
-                    "consent": True,
-                    "consent_version": httpx.get(f"{live}/api/volunteers/consent").json()["version"],
-                },
-                headers=RESEARCHER_HEADERS,
-            ).json()
-            for _ in range(2)
-        )
-        created = httpx.post(
-            f"{live}/api/episodes",
-            params={"wait": 0},
-            json={"env": "open", "task": "Pack up, please."},
-            headers=RESEARCHER_HEADERS,
-        ).json()
-        holding = connect(dying.replace("http", "ws") + "/api/volunteers/socket")
-        holding.send(json.dumps({"type": "hello", "session": holder["session"]}))
-        assert receive(holding)["type"] == "welcome"
+        holder, other = volunteer_session(live), volunteer_session(live)
+        created = new_episode(live, {"env": "open", "task": "Pack up, please."})
+        holding = greeted(dying, holder)
         look = receive(holding)
         holding.send(json.dumps({"type": "answer", "question_id": look["question_id"], "text": "A desk."}))
         assert receive(holding)["late"] is False  # the holder holds the episode, through the dying process
         dying_process.kill()  # no goodbye: its connections' rows stay open
         dying_process.wait()
-        with connect(live.replace("http", "ws") + "/api/volunteers/socket") as socket:
-            socket.send(json.dumps({"type": "hello", "session": other["session"]}))
-            assert receive(socket)["type"] == "welcome"
-            step = httpx.post(
-                f"{live}/api/episodes/{created['episode_id']}/steps",
-                params={"wait": 0},
-                json={"text": "close the laptop"},
-                headers=RESEARCHER_HEADERS,
-            )
+        with greeted(live, other) as socket:
+            taken = step(live, created["episode_id"], "close the laptop", wait=0)
             offered = receive(socket)  # the holder left with their process: after the grace time, it is the other's
-            assert (offered["kind"], offered["question_id"]) == ("action", step.json()["question_id"])
+            assert (offered["kind"], offered["question_id"]) == ("action", taken.json()["question_id"])
         holding.close()
 
 
@@ -218,35 +165,14 @@ def test_volunteers_of_a_process_out_of_the_others_sight_for_a_moment_keep_their
         running_server(shared_database, settings=grace) as asked_here,
         running_server(shared_database, settings=grace) as answered_there,
     ):
-        version = httpx.get(f"{answered_there}/api/volunteers/consent").json()["version"]
-        holder, other = (
-            httpx.post(
-                f"{base}/api/volunteers",
-                json={"consent": True, "consent_version": version},
-                headers=RESEARCHER_HEADERS,
-            ).json()["session"]
-            for base in (answered_there, asked_here)
-        )
-        episode = httpx.post(
-            f"{asked_here}/api/episodes",
-            json={"env": "alfworld", "seed": 9, "answerer": "volunteer"},
-            headers=RESEARCHER_HEADERS,
-        ).json()["id"]
-        with connect(answered_there.replace("http", "ws") + "/api/volunteers/socket") as socket:
-            socket.send(json.dumps({"type": "hello", "session": holder}))
-            assert receive(socket)["type"] == "welcome"
-            asked = httpx.post(
-                f"{asked_here}/api/episodes/{episode}/steps",
-                params={"wait": 0},
-                json={"text": "ask: where is the soap?"},
-                headers=RESEARCHER_HEADERS,
-            ).json()
+        holder, other = volunteer_session(answered_there), volunteer_session(asked_here)
+        episode = new_episode(asked_here, {"env": "alfworld", "seed": 9, "answerer": "volunteer"})["id"]
+        with greeted(answered_there, holder) as socket:
+            asked = step(asked_here, episode, "ask: where is the soap?", wait=0).json()
             offered = receive(socket)
             assert offered["question_id"] == asked["question_id"]
             _break_notifier_connection_of(shared_database, socket_holder_key(shared_database))
-            with connect(asked_here.replace("http", "ws") + "/api/volunteers/socket") as elsewhere:
-                elsewhere.send(json.dumps({"type": "hello", "session": other}))  # the other process looks who is gone
-                assert receive(elsewhere)["type"] == "welcome"
+            with greeted(asked_here, other) as elsewhere:  # on connecting, the other process looks who is gone
                 with pytest.raises(TimeoutError):  # past the grace time: not withdrawn from the holder
                     socket.recv(timeout=6)
                 with pytest.raises(TimeoutError):  # nor offered to anyone else

@@ -148,6 +148,9 @@ class QuestionDesk:
         """The last round left a question that no volunteer here was free for."""
         self._out_of_reach = False
         """The notifier was out of the other processes' reach: they may have taken this one's volunteers for gone."""
+        self._presence = asyncio.Lock()
+        """Held while a volunteer's leaving is recorded, and while those connected here are recorded as present again:
+        one who leaves meanwhile is not brought back."""
         self._to_read: dict[int, list[asyncio.Future[QuestionRow | None]]] = {}
         """The questions that evaluators waiting here want read, by the next read of them all (``_read_wanted``)."""
         self._reading: asyncio.Task[None] | None = None
@@ -156,7 +159,7 @@ class QuestionDesk:
 
     async def start(self) -> None:
         """Begin routing. Leases held before a restart run out after the grace period unless their holder comes back."""
-        self._wake, self._settled = asyncio.Event(), asyncio.Event()
+        self._wake, self._settled, self._presence = asyncio.Event(), asyncio.Event(), asyncio.Lock()
         await self.in_session(self._leave_gone)
         self._task = asyncio.create_task(self._run(), name="question-desk")
 
@@ -257,8 +260,9 @@ class QuestionDesk:
     async def _round(self) -> float:
         """One round; returns the seconds until the next deadline."""
         if self._out_of_reach:
-            self._out_of_reach = False
-            await self.in_session(self._still_here, list(self._links.values()))
+            async with self._presence:
+                await self.in_session(self._still_here, list(self._links.values()))
+            self._out_of_reach = False  # not before: if that failed, the next round tries again
         pushes, nap, self._unplaced = await self.in_session(self._route, list(self._links))
         await self._push(pushes)
         return nap
@@ -496,11 +500,12 @@ class QuestionDesk:
         return self._question_message(question, offer, briefs[question.episode_id])
 
     async def disconnect(self, connected: Connected) -> None:
-        if self._links.get(connected.volunteer_id) is connected:
-            del self._links[connected.volunteer_id]
-            await self.in_session(self._left, connected)
-        else:  # replaced by a newer connection of the same session, which holds the lease now
-            await self.in_session(question_store.close_connection_only, connected.connection_id)
+        async with self._presence:
+            if self._links.get(connected.volunteer_id) is connected:
+                del self._links[connected.volunteer_id]
+                await self.in_session(self._left, connected)
+            else:  # replaced by a newer connection of the same session, which holds the lease now
+                await self.in_session(question_store.close_connection_only, connected.connection_id)
         self.poke()
 
     @staticmethod

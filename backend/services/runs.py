@@ -129,7 +129,7 @@ def prepare(body: HouseholdRunCreate | ArmRunCreate) -> tuple[Run, list[tuple[in
     except (ValueError, TypeError) as error:  # ExamplesError, an unset key variable, an option of the wrong type...
         raise InvalidRunError(f"agent: {error}") from None
     if shown := rooms_in_prompt(agent, first.model_dump(), rooms):
-        raise InvalidRunError(rooms_in_prompt_error(shown))
+        raise InvalidRunError(rooms_in_prompt_error(shown, first.env))
     config = agent.config() if callable(getattr(agent, "config", None)) else {"name": name, **agent_options}  # type: ignore[attr-defined]
     run = Run(
         id=secrets.token_hex(8),

@@ -18,7 +18,7 @@ from sqlalchemy.exc import InvalidRequestError
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
-from askloop.backend.models import Episode, Turn
+from askloop.backend.models import Episode, Turn, new_public_id
 from askloop.backend.services.episodes import Pacing
 from askloop.backend.services.store import read_stored
 from askloop.sim.arm.motion import decode, encode
@@ -211,3 +211,11 @@ def test_arm_motion_reaches_the_viewer_in_turn_order_under_concurrent_steps(data
         assert distances.index(min(distances)) == len(MOVES) - 1
         assert min(distances) < 0.2 * sorted(distances)[1]
     app.state.engine.dispose()
+
+
+def test_an_episode_id_never_starts_with_a_dash() -> None:
+    """A CSV export would write such an id with an apostrophe before it (a spreadsheet formula), and a command line
+    would take it for an option; one id in 64 would start so without the redraw."""
+    ids = [new_public_id() for _ in range(5000)]
+    assert not [public_id for public_id in ids if public_id.startswith("-")]
+    assert {len(public_id) for public_id in ids} == {16} and len(set(ids)) == len(ids)

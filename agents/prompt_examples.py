@@ -102,10 +102,16 @@ ALFWorld game; the arm's parameters), unless an example's ``source`` names them 
 
 def played_in(source: Mapping[str, Any], world: Mapping[str, Any]) -> bool:
     """Whether an example's ``source`` is the room that ``world`` (an episode's options, every field given) makes: the
-    same world, variant or task, split and seed, and nothing else choosing the room."""
+    same world, task, split and seed, rooms of the same kind (ambiguous or not), and nothing else choosing the room."""
     if "seed" not in source or any(world.get(key) for key in ROOM_CHANGES if key not in source):
         return False
-    return all(world.get(key) == value for key, value in source.items())
+    return all(_same_room(key, value, world.get(key)) for key, value in source.items())
+
+
+def _same_room(key: str, example: Any, given: Any) -> bool:
+    if key == "variant":  # the multiround variant plays the standard one's rooms (with more tasks in them)
+        return (example == "ambiguous") == (given == "ambiguous")
+    return bool(example == given)
 
 
 def rooms_in_prompt(agent: object, world: Mapping[str, Any], rooms: Iterable[int]) -> list[int]:

@@ -161,6 +161,7 @@ def test_the_rooms_of_an_agents_examples_are_known_and_only_those(server: Script
     world = {"env": "alfworld", "variant": "standard", "split": "train", "task_types": None, "layout": None}
     assert rooms_in_prompt(aba, world, range(20)) == [6, 11]
     assert rooms_in_prompt(make_agent("aba", base_url=server.base_url, model="m", k=1), world, range(20)) == [11]
+    assert rooms_in_prompt(aba, {**world, "variant": "multiround"}, range(20)) == [6, 11]  # the same rooms
     for other in ({"split": "id"}, {"variant": "ambiguous"}, {"task_types": ["pick_and_place_simple"]}, {"env": "arm"}):
         assert rooms_in_prompt(aba, {**world, **other}, range(20)) == [], other
     assert rooms_in_prompt(make_agent("expert-asker"), world, range(20)) == []  # no examples

@@ -365,10 +365,8 @@ async function showEpisode(id) {
   shown.append(settings);
   facts.append(element("dt", "", "Settings"), shown);
 
-  // An LLM agent's first turn has a call; the LLM human model's are on the questions.
-  const firstCall = features.llm && episode.turns.length ? await api(`/api/episodes/${encodeURIComponent(id)}/turns/0/llm`) : null;
-  const agentPrompts = Boolean(firstCall && firstCall.ok && firstCall.data.calls.length);
-  const answererPrompts = features.llm && episode.answerer === "llm_model";
+  // The turns whose model calls are stored: an LLM agent's, and the LLM human model's answers.
+  const withCalls = new Set(features.llm ? episode.llm_turns || [] : []);
   const photos = new Map((episode.photos || []).map((entry) => [entry.index, entry]));
   const arm = episode.env === "arm";
   const dialogue = document.createDocumentFragment();
@@ -388,7 +386,7 @@ async function showEpisode(id) {
     said.append(line(answered ? "answer" : "observation", label, turn.reply));
     const shot = photos.has(turn.index) ? photo(photos.get(turn.index)) : null;
     if (shot) said.append(shot);
-    if (agentPrompts || (answererPrompts && turn.kind === "ask")) said.append(promptToggle(id, turn.index));
+    if (withCalls.has(turn.index)) said.append(promptToggle(id, turn.index));
     if (arm) {
       const button = element("button", "replay-button", "Replay from here");
       button.type = "button";

@@ -76,6 +76,8 @@ def test_each_turns_exact_prompt_and_call_data_are_stored_and_read_back(client, 
     assert played.won
 
     stored = client.get(f"/api/episodes/{episode.id}").json()
+    reviewed = client.get(f"/api/review/episodes/{episode.id}").json()
+    assert reviewed["llm_turns"] == list(range(len(stored["turns"])))  # every turn's call, for the review page
     assert stored["agent_config"] == json.loads(json.dumps(agent.config()))
     assert {k: stored["agent_config"][k] for k in ("temperature", "seed", "stop", "max_steps")} == {
         "temperature": 0.3,

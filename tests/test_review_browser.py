@@ -80,7 +80,7 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
         prompt = {"role": "user", "content": "<script>window.pwned = 4</script> what next?"}
         call = {"kind": "chat", "request": {"model": "m"}, "prompt": [prompt], "reply": HOSTILE[0]}
         for number, turn in enumerate(HOSTILE):
-            body = {"text": turn, **({"llm_calls": [call]} if number == 0 else {})}
+            body = {"text": turn, **({"llm_calls": [call]} if number == 1 else {})}  # the first turn has none
             assert api.post(f"/api/episodes/{hostile['id']}/steps", json=body).status_code == 200
         answered = api.post(
             "/api/episodes", json={"env": "alfworld", "seed": 5, "answerer": "volunteer", "agent": "asker"}
@@ -166,9 +166,11 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
                 assert turn.removeprefix("think: ") in text
             assert "\u202eright-to-left override" in text
             if "/api/episodes/{episode_id}/turns/{index}/llm" in features:  # the model's prompt, as text too
-                page.locator("#dialogue details.prompt summary").first.click()
-                page.wait_for_selector("#dialogue details.prompt pre")
-                assert prompt["content"] in page.locator("#dialogue details.prompt").first.inner_text()
+                assert page.locator("#dialogue details.prompt").count() == 1  # on the turn with calls, only
+                with_calls = page.locator("#dialogue li[data-index='1'] details.prompt")
+                with_calls.locator("summary").click()
+                with_calls.locator("pre").first.wait_for()
+                assert prompt["content"] in with_calls.inner_text()
             assert page.evaluate("window.pwned") is None
             assert page.locator("#dialogue script, #dialogue img, #episode-facts script").count() == 0
             assert page.evaluate("document.documentElement.scrollWidth <= window.innerWidth")

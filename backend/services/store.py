@@ -126,6 +126,12 @@ def record_llm_calls(
     connection.execute(insert(cast(Table, LLMCall.__table__)), rows)
 
 
+def turns_with_llm_calls(session: Session, episode_id: int) -> list[int]:
+    """The indices of the episode's turns that have model calls stored, in order."""
+    query = select(LLMCall.index).where(LLMCall.episode_id == episode_id).distinct().order_by(LLMCall.index)
+    return list(session.scalars(query))
+
+
 def read_llm_calls(session: Session, episode_id: int, index: int) -> list[LLMCall] | None:
     """The model calls behind turn ``index``, in order; None if the episode has no such turn."""
     turn = session.scalar(select(Turn.id).where(Turn.episode_id == episode_id, Turn.index == index))

@@ -23,7 +23,7 @@ from askloop.backend.core.auth import SESSION_COOKIE, SESSION_TTL_S, ResearcherD
 from askloop.backend.core.config import Settings
 from askloop.backend.core.numbers import JsonInt
 from askloop.backend.live3d import Live3DHub
-from askloop.backend.services import open_store, review
+from askloop.backend.services import open_store, review, store
 from askloop.backend.services.episode_filters import EpisodeFilters
 
 router = APIRouter(tags=["review"])
@@ -175,6 +175,9 @@ class ReviewEpisode(BaseModel):
     """The question still waiting for its answer, as the agent typed it."""
     photos: list[ReviewPhoto] = []
     """Photos of the open world's observations, by turn (none for the household world and the arm)."""
+    llm_turns: list[int] = []
+    """The indices of the turns whose model calls are stored (the agent's, or the LLM human model's), each read at
+    ``GET /api/episodes/{id}/turns/{index}/llm``."""
 
 
 @router.get("/api/review/episodes/{episode_id}", responses=errors(401, 404, 422, 500))
@@ -204,6 +207,7 @@ def episode_review(
         pending_question=found.pending,
         pending_text=found.pending_text,
         photos=_photos(session, found),
+        llm_turns=store.turns_with_llm_calls(session, episode.id),
     )
 
 

@@ -79,9 +79,11 @@ def answer_questions(client: TestClient, volunteer: dict[str, Any], episode_id: 
         for reply in replies:
             assert ask(client, episode_id, "ask: Where is the pot?").status_code == 202
             offered = socket.receive_json()
+            assert (offered["type"], offered["episode_id"]) == ("question", episode_id), offered
             briefings.append(offered["briefing"])
             socket.send_json({"type": "answer", "question_id": offered["question_id"], "text": reply(offered)})
-            assert socket.receive_json()["late"] is False
+            acknowledged = socket.receive_json()
+            assert acknowledged.get("type") == "answered" and acknowledged["late"] is False, acknowledged
     return briefings
 
 

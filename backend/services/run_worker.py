@@ -182,16 +182,9 @@ class RunWorker:
                 rollout(agent, played)
                 run_store.finish_item(session, item.id, self.name, "done")
         except ItemStopped:
-            self._close(episode_id, "cancelled" if self._cancelled(item.run_id) else "abandoned")
-            self._give_back(item, None)
+            self._stop(item, episode_id, None)
         except Exception as error:
-            if self._cancelled(item.run_id):  # failing after its run was cancelled (the endpoint went first): cancelled
-                self._close(episode_id, "cancelled")
-                self._give_back(item, None)
-                return
-            log.warning("run %s item %s (attempt %s) failed: %s", item.run_id, item.id, item.attempts, error)
-            self._close(episode_id, "abandoned")
-            self._give_back(item, f"{type(error).__name__}: {error}")
+            self._stop(item, episode_id, f"{type(error).__name__}: {error}")
         finally:
             with self._lock:
                 self._active.pop(item.id, None)
@@ -201,6 +194,18 @@ class RunWorker:
             except Exception:
                 log.exception("run %s: settling failed", item.run_id)
             self._wake.set()
+
+    def _stop(self, item: ClaimedItem, episode_id: int | None, error: str | None) -> None:
+        """End the item's episode: cancelled if its run was (an endpoint failing after the cancel included), else
+        abandoned, the item given back with its ``error`` (None: it was taken from this worker)."""
+        if self._cancelled(item.run_id):
+            self._close(episode_id, "cancelled")
+            self._give_back(item, None)
+            return
+        if error is not None:
+            log.warning("run %s item %s (attempt %s) failed: %s", item.run_id, item.id, item.attempts, error)
+        self._close(episode_id, "abandoned")
+        self._give_back(item, error)
 
     def _cancelled(self, run_id: str) -> bool:
         with self.sessions() as session:

@@ -41,6 +41,7 @@ from askloop.backend.services.episodes import (
     QuestionPendingError,
 )
 from askloop.backend.services.notifier import LocalNotifier, PostgresNotifier
+from askloop.backend.services.open_store import MAX_PHOTO_BYTES
 from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
 from askloop.backend.services.run_worker import RunWorker
 from askloop.backend.services.runs import InvalidRunError, RunFinishedError, RunNotFoundError
@@ -204,7 +205,10 @@ class BodySizeLimit:
             await self._too_large()(scope, receive, send)
 
     def _too_large(self) -> JSONResponse:
-        return _error(413, f"request body over {self.max_bytes} bytes")
+        message = f"request body over {self.max_bytes} bytes, the most a request may carry"
+        return _error(
+            413, f"{message} (an open world's photo may be up to {MAX_PHOTO_BYTES} bytes); nothing was stored"
+        )
 
 
 def _error(

@@ -14,6 +14,7 @@ import pytest
 from fastapi.testclient import TestClient
 from PIL import Image
 
+from askloop.backend.services.open_store import MAX_PHOTO_BYTES
 from askloop.sim import make
 from askloop.sim.open_world import BRIEFING, NoPersonError, replaying_observations
 from tests.auth import RESEARCHER_HEADERS
@@ -118,10 +119,13 @@ def test_an_open_episode_with_its_volunteer_from_first_look_to_task_done(databas
                     ({"media_type": "image/png", "data": base64.b64encode(b"\x89PNG not really").decode()}, 422),
                     ({"media_type": "image/jpeg", "data": base64.b64encode(png()).decode()}, 422),
                     ({"media_type": "image/png", "data": base64.b64encode(b"x" * (5 * 1024 * 1024 + 1)).decode()}, 413),
+                    ({"media_type": "image/png", "data": base64.b64encode(b"x" * (7 * 1024 * 1024)).decode()}, 413),
                     ({"media_type": "image/png", "data": "%%% not base64"}, 422),
                 ):
                     refused = observe(client, holder, action["question_id"], "Done.", **bad)
                     assert refused.status_code == status and refused.json()["detail"], refused.text
+                    if status == 413:  # over the photo's limit, or over the request's: each says what the limit is
+                        assert str(MAX_PHOTO_BYTES) in refused.json()["detail"]
                 assert observe(client, holder, action["question_id"], " ").status_code == 422
                 assert observe(client, other, action["question_id"], "Mine!").status_code == 409
                 assert rows(database_url, "SELECT count(*) FROM answers") == before

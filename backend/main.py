@@ -170,8 +170,12 @@ class Pages:
 METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
 
 
-class _BodyTooLarge(Exception):
-    pass
+class _BodyTooLarge(HTTPException):
+    """Raised while a body without a declared length is read: as an ``HTTPException``, FastAPI passes it on (another
+    error would become its 400 "error parsing the body") and it is answered in the usual error shape."""
+
+
+PHOTO_UPLOADS = "/api/volunteers/observations"
 
 
 class BodySizeLimit:
@@ -187,7 +191,7 @@ class BodySizeLimit:
             return
         declared = dict(scope["headers"]).get(b"content-length", b"0")
         if not declared.isdigit() or int(declared) > self.max_bytes:
-            await self._too_large()(scope, receive, send)
+            await _error(413, self._too_large(scope))(scope, receive, send)
             return
         received = 0
 
@@ -196,19 +200,19 @@ class BodySizeLimit:
             message = await receive()
             received += len(message.get("body", b""))
             if received > self.max_bytes:
-                raise _BodyTooLarge
+                raise _BodyTooLarge(413, self._too_large(scope))
             return message
 
         try:
             await self.app(scope, counted, send)
-        except _BodyTooLarge:
-            await self._too_large()(scope, receive, send)
+        except _BodyTooLarge as too_large:  # read outside a FastAPI route
+            await _error(413, too_large.detail)(scope, receive, send)
 
-    def _too_large(self) -> JSONResponse:
+    def _too_large(self, scope: Scope) -> str:
         message = f"request body over {self.max_bytes} bytes, the most a request may carry"
-        return _error(
-            413, f"{message} (an open world's photo may be up to {MAX_PHOTO_BYTES} bytes); nothing was stored"
-        )
+        if scope["path"] == PHOTO_UPLOADS:  # a photo travels as base64: 4 bytes for every 3
+            message += f" (a photo may be up to {min(MAX_PHOTO_BYTES, self.max_bytes * 3 // 4)} bytes)"
+        return f"{message}; nothing was stored"
 
 
 def _error(

@@ -365,8 +365,9 @@ async function showEpisode(id) {
   shown.append(settings);
   facts.append(element("dt", "", "Settings"), shown);
 
-  // The turns whose model calls are stored: an LLM agent's, and the LLM human model's answers.
-  const withCalls = new Set(features.llm ? episode.llm_turns || [] : []);
+  // The turns whose model calls are stored: an LLM agent's, and the LLM human model's answers (a server that does not
+  // list them: every turn, whose panel says when it has none).
+  const withCalls = Array.isArray(episode.llm_turns) ? new Set(episode.llm_turns) : null;
   const photos = new Map((episode.photos || []).map((entry) => [entry.index, entry]));
   const arm = episode.env === "arm";
   const dialogue = document.createDocumentFragment();
@@ -386,7 +387,7 @@ async function showEpisode(id) {
     said.append(line(answered ? "answer" : "observation", label, turn.reply));
     const shot = photos.has(turn.index) ? photo(photos.get(turn.index)) : null;
     if (shot) said.append(shot);
-    if (withCalls.has(turn.index)) said.append(promptToggle(id, turn.index));
+    if (features.llm && (withCalls ? withCalls.has(turn.index) : true)) said.append(promptToggle(id, turn.index));
     if (arm) {
       const button = element("button", "replay-button", "Replay from here");
       button.type = "button";

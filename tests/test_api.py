@@ -223,6 +223,12 @@ def test_out_of_range_ids_and_oversized_bodies(client: TestClient) -> None:
         "/api/episodes", content=b"{" + b" " * 9_000_000 + b"}", headers={"content-type": "application/json"}
     )
     assert huge.status_code == 413 and "bytes" in huge.json()["detail"]
+    chunked = client.post(  # no declared length: counted as it is read
+        "/api/episodes", content=iter([b"{", b" " * 9_000_000, b"}"]), headers={"content-type": "application/json"}
+    )
+    assert chunked.status_code == 413 and chunked.json()["detail"].startswith("request body over 8000000 bytes")
+    assert "photo" not in chunked.json()["detail"]  # that is said on the photo uploads only
+    assert client.get("/api/episodes").json()["total"] == 0
     assert client.get("/api/health").json() == {"status": "ok"}
 
 

@@ -286,3 +286,20 @@ def test_askloop_eval_stops_in_one_line_when_the_endpoint_fails_and_the_episode_
         ended = connection.execute(text("SELECT status, outcome FROM episodes ORDER BY id")).all()
     engine.dispose()
     assert [tuple(row) for row in ended] == [("finished", "truncated"), ("finished", "abandoned")]
+
+
+def test_the_review_lists_the_model_calls_of_stored_turns_only(client) -> None:
+    """A volunteer's question keeps the agent's calls from when it is asked; its turn is stored with the answer."""
+    from tests.test_volunteers_api import connected, join, start
+
+    volunteer, episode_id = join(client), start(client)["id"]
+    call = {"kind": "chat", "request": {"model": "m"}, "prompt": [{"role": "user", "content": "hi"}], "reply": "ask"}
+    with connected(client, volunteer) as socket:
+        body = {"text": "ask: where is the mug?", "llm_calls": [call]}
+        assert client.post(f"/api/episodes/{episode_id}/steps", params={"wait": 0}, json=body).status_code == 202
+        assert client.get(f"/api/review/episodes/{episode_id}").json()["llm_turns"] == []  # no turn 0 yet
+        offered = socket.receive_json()
+        socket.send_json({"type": "answer", "question_id": offered["question_id"], "text": "In the drawer."})
+        assert socket.receive_json()["late"] is False
+    assert client.get(f"/api/review/episodes/{episode_id}").json()["llm_turns"] == [0]
+    assert client.get(f"/api/episodes/{episode_id}/turns/0/llm").json()["calls"][0]["reply"] == "ask"

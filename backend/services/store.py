@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal, Protocol, cast
 
-from sqlalchemy import Connection, Table, func, insert, select, update
+from sqlalchemy import Connection, Table, and_, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
 from askloop.backend.core.db import grouped, write
@@ -127,8 +127,15 @@ def record_llm_calls(
 
 
 def turns_with_llm_calls(session: Session, episode_id: int) -> list[int]:
-    """The indices of the episode's turns that have model calls stored, in order."""
-    query = select(LLMCall.index).where(LLMCall.episode_id == episode_id).distinct().order_by(LLMCall.index)
+    """The indices of the episode's stored turns that have model calls stored, in order (a question still waiting for
+    its answer has its calls stored already, and its turn not yet)."""
+    query = (
+        select(LLMCall.index)
+        .join(Turn, and_(Turn.episode_id == LLMCall.episode_id, Turn.index == LLMCall.index))
+        .where(LLMCall.episode_id == episode_id)
+        .distinct()
+        .order_by(LLMCall.index)
+    )
     return list(session.scalars(query))
 
 

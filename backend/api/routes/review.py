@@ -173,11 +173,13 @@ class ReviewEpisode(BaseModel):
     pending_question: review.QuestionRow | None
     pending_text: str | None
     """The question still waiting for its answer, as the agent typed it."""
-    photos: list[ReviewPhoto] = []
-    """Photos of the open world's observations, by turn (none for the household world and the arm)."""
-    llm_turns: list[int] = []
-    """The indices of the turns whose model calls are stored (the agent's, or the LLM human model's), each read at
-    ``GET /api/episodes/{id}/turns/{index}/llm``."""
+    photos: list[ReviewPhoto] = Field(
+        description="Photos of the open world's observations, by turn (none for the household world and the arm)."
+    )
+    llm_turns: list[int] = Field(
+        description="The indices of the stored turns whose model calls are stored (the agent's, or the LLM human "
+        "model's), each read at GET /api/episodes/{id}/turns/{index}/llm."
+    )
 
 
 @router.get("/api/review/episodes/{episode_id}", responses=errors(401, 404, 422, 500))

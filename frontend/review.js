@@ -387,7 +387,7 @@ async function showEpisode(id) {
     said.append(line(answered ? "answer" : "observation", label, turn.reply));
     const shot = photos.has(turn.index) ? photo(photos.get(turn.index)) : null;
     if (shot) said.append(shot);
-    if (features.llm && (withCalls ? withCalls.has(turn.index) : true)) said.append(promptToggle(id, turn.index));
+    if (features.llm && (!withCalls || withCalls.has(turn.index))) said.append(promptToggle(id, turn.index));
     if (arm) {
       const button = element("button", "replay-button", "Replay from here");
       button.type = "button";

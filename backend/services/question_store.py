@@ -92,7 +92,6 @@ _ANSWERED_COUNT = (
     .scalar_subquery()
 )
 _SELECT_ANSWERED_COUNT = select(_ANSWERED_COUNT)
-_SELECT_QUESTION = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id == bindparam("question_id"))
 _SELECT_QUESTIONS = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)))
 _SELECT_PENDING_OF_EPISODE = select(QUESTIONS.c.id).where(
     QUESTIONS.c.episode_id == bindparam("episode_id"), QUESTIONS.c.status == "pending"
@@ -280,8 +279,7 @@ def turn_state(session: Session, episode_id: int) -> tuple[int | None, int]:
 
 
 def read_question(session: Session, question_id: int) -> QuestionRow | None:
-    row = session.connection().execute(_SELECT_QUESTION, {"question_id": question_id}).mappings().one_or_none()
-    return None if row is None else QuestionRow(**row)
+    return read_questions(session, [question_id]).get(question_id)
 
 
 def read_questions(session: Session, question_ids: list[int]) -> dict[int, QuestionRow]:

@@ -687,17 +687,19 @@ class QuestionDesk:
         try:
             while self._to_read:
                 batch, self._to_read = self._to_read, {}
+                stored: dict[int, QuestionRow] = {}
+                failed: Exception | None = None
                 try:
                     stored = await self.in_session(question_store.read_questions, list(batch), reading=True)
                 except Exception as error:  # each waiter fails as its own read would have
-                    for futures in batch.values():
-                        for future in futures:
-                            if not future.done():
-                                future.set_exception(error)
-                    continue
+                    failed = error
                 for question_id, futures in batch.items():
                     for future in futures:
-                        if not future.done():  # its waiter may have given up meanwhile
+                        if future.done():  # its waiter gave up meanwhile
+                            continue
+                        if failed is not None:
+                            future.set_exception(failed)
+                        else:
                             future.set_result(stored.get(question_id))
         finally:  # cancelled (the desk closes): nobody waits for a read that will not come
             for futures in [*batch.values(), *self._to_read.values()]:

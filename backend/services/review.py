@@ -314,8 +314,8 @@ def review_episode(session: Session, episode_id: int) -> ReviewEpisode | None:
         )
 
     stored = {turn.index for turn in turns}
-    waiting = sorted((index, q) for index, q in questions.items() if index not in stored and q.status == "pending")
-    pending = waiting[0][1] if waiting else None  # an open episode's first look, once seen, is no turn and not pending
+    # an open episode's first look, once seen, is no turn and not pending
+    pending = next((q for i, q in sorted(questions.items()) if i not in stored and q.status == "pending"), None)
     return ReviewEpisode(
         episode=episode,
         turns=[

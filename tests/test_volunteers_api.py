@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ from websockets.sync.client import connect as connect_socket
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
+from askloop.backend.services.questions import VolunteerRef
 from askloop.backend.worlds import HouseholdEpisodeCreate
 from tests.auth import RESEARCHER_HEADERS
 from tests.conftest import empty_postgres
@@ -171,6 +173,50 @@ def test_an_answer_is_delivered_once_and_every_other_one_is_kept_as_late(client:
     turns = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
     assert [t["reply"] for t in turns] == ["First."]
     assert rows(database_url, "SELECT text, late FROM answers ORDER BY id") == [("First.", False), ("Second.", True)]
+
+
+def test_answers_that_come_together_are_each_delivered_once_or_kept_as_late(
+    client: TestClient, database_url: str
+) -> None:
+    volunteers = [join(client) for _ in range(3)]
+    episodes = [start(client, seed=seed) for seed in (5, 6, 7)]
+    with ExitStack() as sockets:
+        opened = [sockets.enter_context(connected(client, volunteer)) for volunteer in volunteers]
+        asked = {ask(client, episode["id"]).json()["question_id"]: episode for episode in episodes}
+        held = [socket.receive_json()["question_id"] for socket in opened]
+        assert sorted(held) == sorted(asked)
+        desk = client.app.state.questions  # type: ignore[attr-defined]
+        who = [
+            VolunteerRef(volunteer_id, volunteer["anonymous_id"])
+            for volunteer in volunteers
+            for (volunteer_id,) in rows(
+                database_url, f"SELECT id FROM volunteers WHERE anonymous_id = '{volunteer['anonymous_id']}'"
+            )
+        ]
+        answers = [
+            (who[0], held[0], "First."),
+            (who[0], held[0], "Again."),  # sent twice: the second is late
+            (who[2], held[0], "Not mine."),  # never offered to them: refused
+            (who[1], held[1], "Second."),
+            (who[2], held[2], "Third."),
+        ]
+
+        async def together() -> list[dict[str, Any]]:
+            return list(await asyncio.gather(*(desk.answer(*answer) for answer in answers)))
+
+        taken = client.portal.call(together)  # type: ignore[attr-defined]
+    assert [t.get("late") for t in taken] == [False, True, None, False, False]
+    assert "not offered to you" in taken[2]["detail"]
+    for question_id, reply in zip(held, ["First.", "Second.", "Third."], strict=True):
+        result = client.get(f"/api/questions/{question_id}").json()
+        assert (result["observation"], result["actor"]) == (reply, "volunteer")
+        turns = client.get(f"/api/episodes/{asked[question_id]['id']}").json()["turns"]
+        assert [turn["reply"] for turn in turns] == [reply]
+    stored = rows(database_url, "SELECT question_id, text, late FROM answers ORDER BY id")
+    assert sorted(stored) == sorted(
+        [(held[0], "First.", False), (held[0], "Again.", True), (held[1], "Second.", False), (held[2], "Third.", False)]
+    )
+    assert rows(database_url, "SELECT ended FROM offers") == [("answered",)] * 3
 
 
 def test_a_lapsed_lease_passes_the_question_on_and_the_late_answer_is_not_delivered(database_url: str) -> None:

@@ -101,9 +101,11 @@ class Reply:
     """Open world: the volunteer ends the episode with this reply, saying whether the task was done."""
 
 
-Claim = Callable[[Connection, BaseModel], bool]
-"""Marks a question answered in the transaction that stores its turn (or first observation); False if it was
-answered already."""
+Answered = tuple[question_store.QuestionRow, BaseModel]
+"""A pending question and what its answer delivers (a step result, or an open world's ``EpisodeCreated``)."""
+Claim = Callable[[Connection, Sequence[Answered]], Sequence[bool]]
+"""Marks questions answered in the transaction that stores their turns (or an open world's first observation); says
+which were claimed (the others were answered already)."""
 
 ENDINGS = {
     True: "The volunteer ended the episode: the task is done.",
@@ -115,6 +117,15 @@ TurnOutcome = tuple[str, float, bool, bool, dict[str, Any]]
 
 class _StaleWorld(Exception):
     """The world in memory is behind the database."""
+
+
+@dataclass(frozen=True)
+class _CompletedTurn:
+    """A pending question's turn completed by its reply, to be stored."""
+
+    result: StepResult
+    write: store.TurnWrite
+    info: dict[str, Any]
 
 
 @dataclass
@@ -335,16 +346,64 @@ class EpisodeService:
         )
 
     def answer(
-        self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim
-    ) -> StepResult | EpisodeCreated | None:
-        """Complete a pending question's turn with ``reply`` and commit it with ``claim``; None if it was answered already.
+        self, session: Session, answers: Sequence[tuple[question_store.QuestionRow, Reply]], claim: Claim
+    ) -> list[StepResult | EpisodeCreated | Exception | None]:
+        """Complete pending questions' turns, each with its reply, and commit them in one transaction with ``claim``.
 
-        An open world's ``look`` becomes the episode's first observation (an ``EpisodeCreated``, no turn)."""
-        if question.kind == "look":
-            return self._answer_look(session, question, reply, claim)
-        return self._locked_turn(
-            session, question.episode_id, partial(self._answer_turn, session, question, reply, claim)
-        )
+        Each answer's outcome, in order: what it delivered, None if its question was answered already, or the error
+        that stopped it (the others go on). An open world's ``look`` becomes the episode's first observation (an
+        ``EpisodeCreated``, no turn), stored on its own."""
+        self.evict_idle()
+        outcomes: list[StepResult | EpisodeCreated | Exception | None] = [None] * len(answers)
+        locked: dict[int, LiveEpisode] = {}
+        completed: dict[int, _CompletedTurn] = {}  # by position
+        pacing: list[tuple[int, Pacing | None]] = []
+        try:
+            # in episode order: no two threads each wait for an episode lock that the other holds
+            for position, (question, reply) in sorted(enumerate(answers), key=lambda item: item[1][0].episode_id):
+                if question.kind == "look" or question.episode_id in locked:  # a second answer is not delivered
+                    continue
+                try:
+                    locked[question.episode_id], completed[position] = self._complete(session, question, reply)
+                except Exception as error:
+                    outcomes[position] = error
+            if completed:
+                stored = self._store_answered(session, [(answers[p][0], turn) for p, turn in completed.items()], claim)
+                for (position, turn), delivered in zip(completed.items(), stored, strict=True):
+                    episode_id = turn.write.turn.episode_id
+                    outcomes[position] = delivered
+                    if isinstance(delivered, StepResult):
+                        stepped = self._stepped(episode_id, locked[episode_id], delivered, turn.info)
+                        pacing += [(episode_id, wait) for wait in stepped]
+                    else:  # answered elsewhere meanwhile, or not stored: this world took a turn that is not stored
+                        self._retire(episode_id, locked[episode_id])
+        finally:
+            for live in locked.values():
+                live.lock.release()
+        for episode_id, wait in pacing:
+            if wait is not None:
+                _after_stored(episode_id, wait)
+        for position, (question, reply) in enumerate(answers):
+            if question.kind == "look":
+                try:
+                    outcomes[position] = self._answer_look(session, question, reply, claim)
+                except Exception as error:
+                    outcomes[position] = error
+        return outcomes
+
+    @staticmethod
+    def _store_answered(
+        session: Session, completed: list[tuple[question_store.QuestionRow, _CompletedTurn]], claim: Claim
+    ) -> list[StepResult | Exception | None]:
+        """Commit the completed turns whose questions ``claim`` takes; each one's result, None, or the error."""
+        answered = [(question, turn.result) for question, turn in completed]
+        try:
+            stored = store.append_answered_turns(
+                session, [turn.write for _, turn in completed], lambda connection: claim(connection, answered)
+            )
+        except Exception as error:
+            return [error] * len(completed)
+        return [turn.result if ok else None for (_, turn), ok in zip(completed, stored, strict=True)]
 
     def finish(self, session: Session, episode_id: int, outcome: str) -> None:
         """End a running episode with ``outcome`` between turns (an open world's volunteer saying it is over).
@@ -373,50 +432,87 @@ class EpisodeService:
             observation=reply.text,
             photo=open_store.photo_url(episode.public_id, -1) if reply.photo else None,
         )
-        stored = store.set_first_observation(session, episode.id, reply.text, claim=lambda c: claim(c, created))
+        stored = store.set_first_observation(
+            session, episode.id, reply.text, claim=lambda connection: claim(connection, [(question, created)])
+        )
         return created if stored else None
+
+    def _acquire(self, session: Session, episode_id: int) -> LiveEpisode:
+        """The running episode's slot with its lock taken, its world in memory (rebuilt from the database if need be)."""
+        while True:
+            live = self._live_episode(session, episode_id)
+            live.lock.acquire()
+            if live.retired:  # finished, evicted or broken while we waited: ask the database again
+                live.lock.release()
+                continue
+            if live.env is None:
+                try:
+                    live.env, live.options, live.conversation = self._restore(session, episode_id)
+                except BaseException:
+                    self._broken(session, episode_id, live)
+                    live.lock.release()
+                    raise
+            return live
+
+    def _broken(self, session: Session, episode_id: int, live: LiveEpisode) -> None:
+        """A turn failed: nothing of it is stored, and the world, which may have moved on, is not used again."""
+        session.rollback()
+        self._retire(episode_id, live)
 
     def _locked_turn(
         self, session: Session, episode_id: int, turn: Callable[[LiveEpisode], tuple[Any, dict[str, Any]]]
     ) -> Any:
         self.evict_idle()
-        stale = 0
-        while True:
-            live = self._live_episode(session, episode_id)
-            with live.lock:
-                if live.retired:  # finished, evicted or broken while we waited: ask the database again
-                    continue
-                try:
-                    if live.env is None:
-                        live.env, live.options, live.conversation = self._restore(session, episode_id)
-                    result, info = turn(live)
-                except QuestionPendingError:
-                    raise  # nothing was taken
-                except _StaleWorld:
-                    stale += 1
-                    if stale > MAX_REBUILDS:  # rebuilt from the stored turns, and still not the turn asked for
-                        raise RuntimeError(f"episode {episode_id}: its stored turns do not lead to this turn") from None
-                    continue  # rebuilt from the database on the next pass
-                except BaseException:
-                    session.rollback()
-                    # The world may have moved on without the turn being stored: nobody may use it again.
-                    self._retire(episode_id, live)
-                    raise
+        for _ in range(MAX_REBUILDS + 1):
+            live = self._acquire(session, episode_id)
+            try:
+                result, info = turn(live)
+            except _StaleWorld:
+                continue  # rebuilt from the database on the next pass
+            except QuestionPendingError:
+                raise  # nothing was taken
+            except BaseException:
+                self._broken(session, episode_id, live)
+                raise
+            else:
                 if not isinstance(result, StepResult):
-                    return result  # a pending question, or an answer that came second: no turn stored
-                if result.done:
-                    self._retire(episode_id, live)
-                pacing = [
-                    _after_stored(episode_id, partial(observer.stepped, episode_id, info))
-                    for observer in self.observers
-                ]
-                if result.done:
-                    self._notify(episode_id, lambda observer: observer.finished(episode_id))
-                break
-        for wait in pacing:
-            if wait is not None:
-                _after_stored(episode_id, wait)
-        return result
+                    return result  # a pending question: no turn stored
+                pacing = self._stepped(episode_id, live, result, info)
+            finally:
+                live.lock.release()
+            for wait in pacing:
+                if wait is not None:
+                    _after_stored(episode_id, wait)
+            return result
+        raise RuntimeError(f"episode {episode_id}: its stored turns do not lead to this turn")
+
+    def _complete(
+        self, session: Session, question: question_store.QuestionRow, reply: Reply
+    ) -> tuple[LiveEpisode, _CompletedTurn]:
+        """The question's episode with its lock taken, and its turn completed by ``reply``, to be stored."""
+        for _ in range(MAX_REBUILDS + 1):
+            live = self._acquire(session, question.episode_id)
+            try:
+                return live, self._completed_turn(session, question, reply, live)
+            except _StaleWorld:
+                live.lock.release()  # rebuilt from the database on the next pass
+            except BaseException:
+                self._broken(session, question.episode_id, live)
+                live.lock.release()
+                raise
+        raise RuntimeError(f"episode {question.episode_id}: its stored turns do not lead to this turn")
+
+    def _stepped(
+        self, episode_id: int, live: LiveEpisode, result: StepResult, info: dict[str, Any]
+    ) -> list[Pacing | None]:
+        """A turn is stored (its episode's lock held): the observers are told, and an episode it ends is retired.
+        Returns what the response waits for."""
+        if result.done:
+            self._retire(episode_id, live)
+        pacing = [_after_stored(episode_id, partial(observer.stepped, episode_id, info)) for observer in self.observers]
+        if result.done:
+            self._notify(episode_id, lambda observer: observer.finished(episode_id))
+        return pacing
 
     def _notify(self, episode_id: int, call: Callable[[EpisodeObserver], object]) -> None:
         for observer in self.observers:
@@ -467,13 +563,13 @@ class EpisodeService:
             if live.conversation is not None and live.conversation.last_call is not None:
                 calls.append(("answerer", live.conversation.last_call))
             actor = live.options.answerer
-            return self._store_turn(session, episode_id, live, text, index, outcome, actor=actor, llm_calls=calls)
+            return self._store_turn(session, episode_id, text, index, outcome, actor=actor, llm_calls=calls)
         with _CaptureQuestion(live.env) as capture:
             outcome = live.env.step(text)
         observing = _deferring_observer(live.env)
         posed = observing is not None and observing.take_posed()  # an open world's action, for the volunteer
         if capture.asked is None and not posed:  # not a question, or one the world refused itself
-            return self._store_turn(session, episode_id, live, text, index, outcome, actor="env", llm_calls=calls)
+            return self._store_turn(session, episode_id, text, index, outcome, actor="env", llm_calls=calls)
         timeout = getattr(live.options, "answer_timeout_s", None)
         model_after = (
             utcnow() + timedelta(seconds=timeout)
@@ -494,9 +590,9 @@ class EpisodeService:
         live.deferred = _DeferredAsk(index, outcome, capture.model)
         return PendingQuestion(episode_id, index, question_id), outcome[4]
 
-    def _answer_turn(
-        self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim, live: LiveEpisode
-    ) -> tuple[StepResult | None, dict[str, Any]]:
+    def _completed_turn(
+        self, session: Session, question: question_store.QuestionRow, reply: Reply, live: LiveEpisode
+    ) -> _CompletedTurn:
         assert live.env is not None
         deferred = live.deferred
         if deferred is None or deferred.index != question.index:  # rebuilt since it was asked: ask the world again
@@ -514,42 +610,51 @@ class EpisodeService:
         info = {**info, "actor": "answerer"}  # the person's reply, to a question or (open world) an action
         if reply.ending is not None:
             reward, terminated, info = float(reply.ending), True, {**info, "won": reply.ending}
-        answered = (text, reward, terminated, truncated, info)
-        result, info = self._store_turn(
-            session,
+        photo = (
+            open_store.photo_url(store.public_id_of(session, question.episode_id) or "", question.index)
+            if reply.photo
+            else None
+        )
+        return self._turn(
             question.episode_id,
-            live,
             question.text,
             question.index,
-            answered,
+            (text, reward, terminated, truncated, info),
             actor=reply.actor,
             volunteer=reply.volunteer,
-            claim=claim,
             asked_at=question.created_at,
-            photo=open_store.photo_url(store.public_id_of(session, question.episode_id) or "", question.index)
-            if reply.photo
-            else None,
+            photo=photo,
         )
-        if result is None:  # answered elsewhere meanwhile: this world took a turn that is not stored
-            self._retire(question.episode_id, live)
-        return result, info
 
     def _store_turn(
         self,
         session: Session,
         episode_id: int,
-        live: LiveEpisode,
+        text: str,
+        index: int,
+        outcome: TurnOutcome,
+        *,
+        actor: str,
+        llm_calls: Sequence[tuple[store.Role, CallLike | Mapping[str, Any]]],
+    ) -> tuple[StepResult, dict[str, Any]]:
+        turn = self._turn(episode_id, text, index, outcome, actor=actor, llm_calls=llm_calls)
+        store.append_turn(session, turn.write)
+        return turn.result, turn.info
+
+    @staticmethod
+    def _turn(
+        episode_id: int,
         text: str,
         index: int,
         outcome: TurnOutcome,
         *,
         actor: str,
         volunteer: str | None = None,
-        claim: Claim | None = None,
         asked_at: datetime | None = None,
         photo: str | None = None,
         llm_calls: Sequence[tuple[store.Role, CallLike | Mapping[str, Any]]] = (),
-    ) -> tuple[Any, dict[str, Any]]:
+    ) -> _CompletedTurn:
+        """The turn's step result and its row (with the episode's outcome if it ends it)."""
         created = asked_at or utcnow()
         observation, reward, terminated, truncated, info = outcome
         motion = info.get("motion")
@@ -566,7 +671,7 @@ class EpisodeService:
             admissible_commands=info.get("admissible_commands", []),
             photo=photo,
         )
-        turn = TurnRow(
+        row = TurnRow(
             episode_id=episode_id,
             index=index,
             kind=result.kind,
@@ -581,10 +686,8 @@ class EpisodeService:
             facts=info.get("privileged") if result.kind == "ask" else None,
         )
         ending = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
-        claim_turn = None if claim is None else lambda connection: claim(connection, result)
-        rows = store.llm_call_rows(episode_id, index, llm_calls)
-        stored = store.append_turn(session, turn, outcome=ending, claim=claim_turn, llm_calls=rows)
-        return (result if stored else None), info
+        write = store.TurnWrite(row, ending, store.llm_call_rows(episode_id, index, llm_calls))
+        return _CompletedTurn(result, write, info)
 
     def _live_episode(self, session: Session, episode_id: int) -> LiveEpisode:
         """The episode's slot, made (without its world) if the episode exists and is running."""

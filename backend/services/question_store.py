@@ -1,7 +1,7 @@
 """Every SQL statement about volunteers, their questions, offers (leases) and answers.
 
 A question is an ``ask:`` turn of a volunteer-answered episode waiting for its answer; the turn
-itself is stored (by ``store.append_turn``) when the answer arrives, in the same transaction as
+itself is stored (by ``store.append_answered_turns``) when the answer arrives, in the same transaction as
 the claim that marks the question answered, so an answer is delivered at most once.
 """
 
@@ -26,6 +26,7 @@ from sqlalchemy import (
     or_,
     select,
     text,
+    tuple_,
     update,
 )
 from sqlalchemy.orm import Session
@@ -111,34 +112,46 @@ _SELECT_PENDING = (
 _SELECT_OPEN_OFFERS = select(*OFFER_COLUMNS).where(OFFERS.c.ended.is_(None)).order_by(OFFERS.c.id.desc())
 _SELECT_ANSWERING = (
     select(*OFFER_COLUMNS, *(column.label(f"q_{column.name}") for column in QUESTION_COLUMNS))
-    .add_columns(_ANSWERED_COUNT.label("answered"))
+    .add_columns(
+        select(func.count())
+        .select_from(ANSWERS)
+        .where(ANSWERS.c.volunteer_id == OFFERS.c.volunteer_id, ANSWERS.c.late.is_(False))
+        .scalar_subquery()
+        .label("answered")
+    )
     .join_from(OFFERS, QUESTIONS, QUESTIONS.c.id == OFFERS.c.question_id)
-    .where(OFFERS.c.volunteer_id == bindparam("volunteer_id"), OFFERS.c.question_id == bindparam("question_id"))
-    .order_by(OFFERS.c.id.desc())
-    .limit(1)
+    .where(tuple_(OFFERS.c.volunteer_id, OFFERS.c.question_id).in_(bindparam("pairs", expanding=True)))
+    .order_by(OFFERS.c.id)
 )
 _INSERT_QUESTION = insert(QUESTIONS).returning(QUESTIONS.c.id)
+_LOCK_PENDING = (  # in the order of their ids, as every transaction that locks several: no deadlock between them
+    select(QUESTIONS.c.id)
+    .where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)), QUESTIONS.c.status == "pending")
+    .order_by(QUESTIONS.c.id)
+    .with_for_update()
+)
+_LOCK_OPEN_OFFERS = (
+    select(OFFERS.c.id)
+    .where(OFFERS.c.id.in_(bindparam("offer_ids", expanding=True)), OFFERS.c.ended.is_(None))
+    .order_by(OFFERS.c.id)
+    .with_for_update()
+)
 _CLAIM_QUESTION = (
     update(QUESTIONS)
-    .where(QUESTIONS.c.id == bindparam("claimed_id"), QUESTIONS.c.status == "pending")
+    .where(QUESTIONS.c.id == bindparam("claimed_id"))
     .values(status="answered", result=bindparam("claimed_result"), answered_at=bindparam("now"))
 )
-_END_ANSWERED_OFFER = (
+_END_ANSWERED_OFFERS = (
     update(OFFERS)
-    .where(OFFERS.c.id == bindparam("offer_id"), OFFERS.c.ended.is_(None))
+    .where(OFFERS.c.id.in_(bindparam("offer_ids", expanding=True)))
     .values(ended="answered", ended_at=bindparam("now"))
 )
 _EXPIRE_OFFERS_OF = (
     update(OFFERS)
-    .where(OFFERS.c.question_id == bindparam("claimed_id"), OFFERS.c.ended.is_(None))
+    .where(OFFERS.c.question_id.in_(bindparam("question_ids", expanding=True)), OFFERS.c.ended.is_(None))
     .values(ended="expired", ended_at=bindparam("now"))
 )
 _INSERT_ANSWER = insert(ANSWERS)
-_SELECT_STILL_PENDING = (
-    select(QUESTIONS.c.id)
-    .where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)), QUESTIONS.c.status == "pending")
-    .with_for_update()
-)
 _INSERT_OFFERS = insert(OFFERS).returning(OFFERS.c.id, sort_by_parameter_order=True)
 _SELECT_PAUSED = select(Volunteer.id).where(Volunteer.paused)
 _SELECT_TURNS_OF = (
@@ -302,48 +315,74 @@ class Answering:
     question: QuestionRow
     answered: int
 
-
-def answering(session: Session, volunteer_id: int, question_id: int) -> Answering | None:
-    """The volunteer's latest offer of this question (open, ``ended`` None: they hold it, since a question has one open
-    offer at a time; or ended), with the question and their count; None if it was never offered to them."""
-    params = {"volunteer_id": volunteer_id, "question_id": question_id}
-    row = session.connection().execute(_SELECT_ANSWERING, params).mappings().one_or_none()
-    if row is None:
-        return None
-    offer = OfferRow(**{name: row[name] for name in OfferRow.__dataclass_fields__})
-    question = QuestionRow(**{column.name: row[f"q_{column.name}"] for column in QUESTION_COLUMNS})
-    return Answering(offer, question, row["answered"])
+    @property
+    def held(self) -> bool:
+        """The volunteer holds the question's lease, and it still waits: their answer is delivered."""
+        return self.offer.ended is None and self.question.status == "pending"
 
 
-def claim(
-    connection: Connection,
-    question_id: int,
-    result: dict[str, Any],
-    *,
-    offer_id: int | None,
-    answer: dict[str, Any] | None,
-) -> bool:
-    """Mark the question answered with ``result`` (and the offer and answer with it) if it still waits; else False."""
+def answering(session: Session, pairs: Sequence[tuple[int, int]]) -> dict[tuple[int, int], Answering]:
+    """For each ``(volunteer id, question id)`` of these, the volunteer's latest offer of the question (open, ``ended``
+    None: they hold it, since a question has one open offer at a time; or ended), with the question and their count;
+    the pairs whose question was never offered to its volunteer are left out. One query, however many."""
+    found: dict[tuple[int, int], Answering] = {}
+    for row in session.connection().execute(_SELECT_ANSWERING, {"pairs": list(set(pairs))}).mappings():
+        offer = OfferRow(**{name: row[name] for name in OfferRow.__dataclass_fields__})
+        question = QuestionRow(**{column.name: row[f"q_{column.name}"] for column in QUESTION_COLUMNS})
+        found[offer.volunteer_id, offer.question_id] = Answering(offer, question, row["answered"])  # the latest last
+    return found
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A question's answer, to be marked with the turn it completes: by the volunteer holding ``offer_id`` with their
+    ``answer`` row (text, volunteer, time), or by the human model (both None: whoever holds it loses the lease)."""
+
+    question_id: int
+    result: dict[str, Any]
+    offer_id: int | None = None
+    answer: dict[str, Any] | None = None
+
+
+def claim(connection: Connection, claims: Sequence[Claim]) -> list[bool]:
+    """Mark these questions answered, each with its result, its offer and its answer, if it still waits and its offer
+    is still open; says which were. A statement for each kind of row, however many; the rows checked are locked first,
+    so a claim is all or nothing and two never deliver one question."""
+    ids = [c.question_id for c in claims]
+    pending = set(connection.scalars(_LOCK_PENDING, {"question_ids": ids}))
+    offer_ids = [c.offer_id for c in claims if c.offer_id is not None and c.question_id in pending]
+    still_open = set(connection.scalars(_LOCK_OPEN_OFFERS, {"offer_ids": offer_ids})) if offer_ids else set()
+    claimed: list[bool] = []
+    taken: set[int] = set()
+    for c in claims:
+        claimed.append(c.question_id in pending - taken and c.offer_id in still_open | {None})
+        if claimed[-1]:
+            taken.add(c.question_id)
+    kept = [c for c, ok in zip(claims, claimed, strict=True) if ok]
+    if not kept:
+        return claimed
     now = utcnow()
-    claimed = connection.execute(_CLAIM_QUESTION, {"claimed_id": question_id, "claimed_result": result, "now": now})
-    if claimed.rowcount != 1:
-        return False
-    if offer_id is not None:
-        if connection.execute(_END_ANSWERED_OFFER, {"offer_id": offer_id, "now": now}).rowcount != 1:
-            return False
-    else:  # the human model answered in time's place: a lease on it ends with the question
-        connection.execute(_EXPIRE_OFFERS_OF, {"claimed_id": question_id, "now": now})
-    if answer is not None:
-        connection.execute(_INSERT_ANSWER, [{**answer, "question_id": question_id, "late": False, "created_at": now}])
-    return True
-
-
-def add_late_answer(session: Session, *, question_id: int, volunteer_id: int, text: str, seconds: float) -> None:
-    """Keep an answer that is not delivered (the lease was not the volunteer's, or the question was answered)."""
-    session.add(
-        Answer(question_id=question_id, volunteer_id=volunteer_id, text=text, seconds_to_answer=seconds, late=True)
+    connection.execute(
+        _CLAIM_QUESTION, [{"claimed_id": c.question_id, "claimed_result": c.result, "now": now} for c in kept]
     )
-    session.commit()
+    if answered := [c.offer_id for c in kept if c.offer_id is not None]:
+        connection.execute(_END_ANSWERED_OFFERS, {"offer_ids": answered, "now": now})
+    if by_model := [c.question_id for c in kept if c.offer_id is None]:
+        connection.execute(_EXPIRE_OFFERS_OF, {"question_ids": by_model, "now": now})
+    if answers := [
+        {**c.answer, "question_id": c.question_id, "late": False, "created_at": now} for c in kept if c.answer
+    ]:
+        connection.execute(_INSERT_ANSWER, answers)
+    return claimed
+
+
+def add_late_answers(session: Session, answers: Sequence[dict[str, Any]]) -> None:
+    """Keep answers that are not delivered (the lease was not the volunteer's, or the question was answered), each
+    ``{"question_id", "volunteer_id", "text", "seconds_to_answer"}``, in one statement."""
+    if answers:
+        now = utcnow()
+        session.connection().execute(_INSERT_ANSWER, [{**a, "late": True, "created_at": now} for a in answers])
+        session.commit()
 
 
 @dataclass(frozen=True)
@@ -382,7 +421,7 @@ def add_offers(session: Session, offers: Sequence[tuple[int, int, timedelta]]) -
     def store_offers(connection: Connection) -> list[OfferRow]:
         asked = [question_id for question_id, _, _ in offers]
         # an answer's claim waits for this transaction
-        pending = set(connection.scalars(_SELECT_STILL_PENDING, {"question_ids": asked}))
+        pending = set(connection.scalars(_LOCK_PENDING, {"question_ids": asked}))
         kept = [(q, v, now + lease) for q, v, lease in offers if q in pending]
         if not kept:
             return []

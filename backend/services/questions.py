@@ -15,9 +15,9 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime, timedelta
 from typing import Any, Protocol
 
@@ -31,8 +31,11 @@ from starlette.websockets import WebSocketDisconnect
 from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import StepResult
 from askloop.backend.services import open_store, question_store, store
+from askloop.backend.services.batches import Batches
 from askloop.backend.services.episodes import (
     ENDINGS,
+    Answered,
+    Claim,
     EpisodeFinishedError,
     EpisodeService,
     QuestionPendingError,
@@ -105,6 +108,52 @@ Push = tuple[int, dict[str, Any]]
 """A message for the volunteer with this id, sent if they are connected here."""
 
 
+@dataclass(frozen=True)
+class _Answer:
+    """A volunteer's answer as it came (or, in the open world, what they see, or their ending of the episode)."""
+
+    who: Who
+    question_id: int
+    text: str
+    photo: Photo | None = None
+    ending: bool | None = None
+    came_at: datetime = field(default_factory=utcnow)
+
+    @property
+    def key(self) -> tuple[int, int]:
+        return self.who.volunteer_id, self.question_id
+
+    def reply(self) -> Reply:
+        return Reply("volunteer", self.text, self.who.anonymous_id, photo=self.photo is not None, ending=self.ending)
+
+    def row(self, offered: question_store.Answering) -> dict[str, Any]:
+        """Its ``answers`` row, but for whether it is late."""
+        seconds = (self.came_at - offered.offer.offered_at).total_seconds()
+        return {
+            "question_id": self.question_id,
+            "volunteer_id": self.who.volunteer_id,
+            "text": self.text,
+            "seconds_to_answer": seconds,
+        }
+
+
+@dataclass(frozen=True)
+class _Delivering:
+    """An answer on its way to its question, under the lease its volunteer holds."""
+
+    offered: question_store.Answering
+    answer: _Answer
+
+
+def _refusal(answer: _Answer, offered: question_store.Answering | None) -> dict[str, Any] | None:
+    """Why an answer is refused outright, if it is: nothing of it is stored."""
+    if offered is None:
+        return {"type": "error", "detail": f"question {answer.question_id} was not offered to you"}
+    if answer.photo is not None and offered.question.kind == "question":
+        return {"type": "error", "detail": "a photo goes with what you see after a step, not with an answer"}
+    return None
+
+
 class QuestionDesk:
     def __init__(
         self,
@@ -151,9 +200,11 @@ class QuestionDesk:
         self._presence = asyncio.Lock()
         """Held while a volunteer's leaving is recorded, and while those connected here are recorded as present again:
         one who leaves meanwhile is not brought back."""
-        self._to_read: dict[int, list[asyncio.Future[QuestionRow | None]]] = {}
-        """The questions that evaluators waiting here want read, by the next read of them all (``_read_wanted``)."""
-        self._reading: asyncio.Task[None] | None = None
+        self._reads = Batches(self._read_questions, "question-desk-reads")
+        """The questions that evaluators waiting here want read: the answers of a burst, told by another process,
+        take one query and one worker thread, not one each."""
+        self._answers = Batches(self._take_answers, "question-desk-answers")
+        """The volunteers' answers: those that come together are stored in one transaction."""
 
     # -- life ---------------------------------------------------------------------------------
 
@@ -174,11 +225,12 @@ class QuestionDesk:
         open_store.leave_unconnected_holds(session)
 
     async def close(self) -> None:
-        for task in (self._task, self._reading):
-            if task is not None:
-                task.cancel()
-                await asyncio.gather(task, return_exceptions=True)
-        self._task = self._reading = None
+        if self._task is not None:
+            self._task.cancel()
+            await asyncio.gather(self._task, return_exceptions=True)
+        self._task = None
+        await self._reads.close()
+        await self._answers.close()
 
     def poke(self) -> None:
         """Ask for a routing round soon (from the event loop's thread)."""
@@ -277,9 +329,7 @@ class QuestionDesk:
         due = {q.id for q in pending if q.model_after is not None and q.model_after <= now}
         if due:
             holders = {o.question_id: o.volunteer_id for o in question_store.open_offers(session)}
-            for question in pending:
-                if question.id in due:
-                    pushes += self._answer_by_model(session, question, holders.get(question.id))
+            pushes += self._answer_by_model(session, [q for q in pending if q.id in due], holders)
         offers = []  # read after the questions: one answered meanwhile has none, and ``add_offers`` leaves it out
         for held in question_store.open_offers(session):
             if held.expires_at(self.grace) > now:
@@ -313,18 +363,22 @@ class QuestionDesk:
         for volunteer_id in {c.volunteer_id for c in connected}:
             open_store.return_to_holds(session, volunteer_id)
 
-    def _answer_by_model(self, session: Session, question: QuestionRow, holder: int | None) -> list[Push]:
-        """The human model answers in the volunteers' place; whoever held the question (``holder``) is told it is
-        gone. A failure is logged and the next round tries again: the other questions' routing goes on."""
-        try:
-            delivered = self.episodes.answer(session, question, Reply("model"), self._claim(question, None, None))
-        except Exception:
-            log.exception("question desk: the human model could not answer question %s", question.id)
-            return []
-        if delivered is None:
-            return []
-        self._answered(question, delivered)
-        return [] if holder is None else [(holder, {"type": "withdrawn", "question_id": question.id})]
+    def _answer_by_model(self, session: Session, questions: list[QuestionRow], holders: dict[int, int]) -> list[Push]:
+        """The human model answers in the volunteers' place; whoever held a question (``holders``: question id to
+        volunteer id) is told it is gone. A failure is logged and the next round tries again: the other questions'
+        routing goes on."""
+        pushes: list[Push] = []
+        outcomes = self.episodes.answer(session, [(q, Reply("model")) for q in questions], self._claim({}))
+        for question, delivered in zip(questions, outcomes, strict=True):
+            if isinstance(delivered, Exception):
+                log.error(
+                    "question desk: the human model could not answer question %s", question.id, exc_info=delivered
+                )
+            elif delivered is not None:
+                self._answered(question, delivered)
+                if (holder := holders.get(question.id)) is not None:
+                    pushes.append((holder, {"type": "withdrawn", "question_id": question.id}))
+        return pushes
 
     def _place(
         self,
@@ -412,25 +466,33 @@ class QuestionDesk:
             "view": self.scoped_view(brief, offer) if self.scoped_view else None,
         }
 
-    def _claim(
-        self, question: QuestionRow, offer: OfferRow | None, answer: dict[str, Any] | None, photo: Photo | None = None
-    ) -> Callable[[Connection, BaseModel], bool]:
-        def claim(connection: Connection, result: BaseModel) -> bool:
-            claimed = question_store.claim(
-                connection, question.id, result.model_dump(), offer_id=offer.id if offer else None, answer=answer
-            )
-            if claimed and question.sticky and answer is not None:  # the open world: whoever answers holds it
-                volunteer_id = answer["volunteer_id"]
-                open_store.take_hold(connection, question.episode_id, volunteer_id)
-                if photo is not None:
-                    open_store.add_photo(
-                        connection,
-                        episode_id=question.episode_id,
-                        index=question.index,
-                        volunteer_id=volunteer_id,
-                        media_type=photo.media_type,
-                        data=photo.data,
-                    )
+    @staticmethod
+    def _claim(volunteers: dict[int, _Delivering]) -> Claim:
+        """The claim of answered questions: the volunteers' answers (by question id), or the human model's for the
+        others. In the open world whoever answers holds the episode, and their photo is stored with the turn."""
+
+        def claim(connection: Connection, answered: Sequence[Answered]) -> list[bool]:
+            claims = []
+            for question, result in answered:
+                if (delivering := volunteers.get(question.id)) is not None:
+                    offer_id, row = delivering.offered.offer.id, delivering.answer.row(delivering.offered)
+                    claims.append(question_store.Claim(question.id, result.model_dump(), offer_id, row))
+                else:
+                    claims.append(question_store.Claim(question.id, result.model_dump()))
+            claimed = question_store.claim(connection, claims)
+            for (question, _), taken in zip(answered, claimed, strict=True):
+                if taken and question.sticky and (delivering := volunteers.get(question.id)) is not None:
+                    volunteer_id = delivering.answer.who.volunteer_id
+                    open_store.take_hold(connection, question.episode_id, volunteer_id)
+                    if (photo := delivering.answer.photo) is not None:
+                        open_store.add_photo(
+                            connection,
+                            episode_id=question.episode_id,
+                            index=question.index,
+                            volunteer_id=volunteer_id,
+                            media_type=photo.media_type,
+                            data=photo.data,
+                        )
             return claimed
 
         return claim
@@ -516,44 +578,63 @@ class QuestionDesk:
 
     async def answer(self, connected: Who, question_id: int, text: str, photo: Photo | None = None) -> dict[str, Any]:
         """Take a volunteer's answer (or, in the open world, what they see, with a ``photo``): delivered if they hold the
-        question's lease, else stored as late (without the photo)."""
+        question's lease, else stored as late (without the photo). Answers that come together are stored together."""
         text = text.strip()
         if not text:
             return {"type": "error", "detail": "the answer is empty"}
         if len(text) > MAX_ANSWER:
             return {"type": "error", "detail": f"the answer is over {MAX_ANSWER} characters; nothing was stored"}
-        outcome = await self.in_session(self._take_answer, connected, question_id, text, photo)
+        outcome = await self._answers(_Answer(connected, question_id, text, photo))
         if self._unplaced:  # the volunteer is free for a question that waits
             self.poke()
         return outcome
 
-    def _take_answer(
-        self, session: Session, connected: Who, question_id: int, text: str, photo: Photo | None = None
+    async def _take_answers(self, answers: list[_Answer]) -> list[dict[str, Any] | Exception]:
+        taken: list[dict[str, Any] | Exception] = await self.in_session(self._store_answers, answers)
+        return taken
+
+    def _store_answers(self, session: Session, answers: list[_Answer]) -> list[dict[str, Any] | Exception]:
+        """Each answer's message for its volunteer once stored (or the error that stopped it): those delivered in one
+        transaction, the late ones in one statement."""
+        found = question_store.answering(session, [answer.key for answer in answers])
+        offered = [found.get(answer.key) for answer in answers]
+        refusals = [_refusal(answer, offer) for answer, offer in zip(answers, offered, strict=True)]
+        held = [(i, offer) for i, offer in enumerate(offered) if refusals[i] is None and offer and offer.held]
+        delivering: dict[int, _Delivering] = {}
+        for i, offer in held:
+            delivering.setdefault(offer.question.id, _Delivering(offer, answers[i]))
+        replies = [(offer.question, answers[i].reply()) for i, offer in held]
+        delivered = self.episodes.answer(session, replies, self._claim(delivering)) if held else []
+        outcomes = {i: outcome for (i, _), outcome in zip(held, delivered, strict=True)}
+        for (_, offer), outcome in zip(held, delivered, strict=True):
+            if outcome is not None and not isinstance(outcome, Exception):
+                self._answered(offer.question, outcome)
+        late = [answer for i, answer in enumerate(answers) if refusals[i] is None and outcomes.get(i) is None]
+        question_store.add_late_answers(session, [answer.row(found[answer.key]) for answer in late])
+        taken: list[dict[str, Any] | Exception] = []
+        for i, answer in enumerate(answers):
+            outcome, refusal = outcomes.get(i), refusals[i]
+            if refusal is not None:
+                taken.append(refusal)
+            elif isinstance(outcome, Exception):
+                taken.append(outcome)
+            else:
+                taken.append(self._answered_message(session, answer, found[answer.key], outcome))
+        return taken
+
+    @staticmethod
+    def _answered_message(
+        session: Session, answer: _Answer, offered: question_store.Answering, delivered: BaseModel | None
     ) -> dict[str, Any]:
-        found = question_store.answering(session, connected.volunteer_id, question_id)
-        if found is None:
-            return {"type": "error", "detail": f"question {question_id} was not offered to you"}
-        question, offered = found.question, found.offer
-        seconds = (utcnow() - offered.offered_at).total_seconds()
-        held = offered if offered.ended is None else None
-        if photo is not None and question.kind == "question":
-            return {"type": "error", "detail": "a photo goes with what you see after a step, not with an answer"}
-        delivered = None
-        if question.status == "pending" and held is not None:
-            answer = {"volunteer_id": connected.volunteer_id, "text": text, "seconds_to_answer": seconds}
-            reply = Reply("volunteer", text, connected.anonymous_id, photo=photo is not None)
-            delivered = self.episodes.answer(session, question, reply, self._claim(question, held, answer, photo))
-        if delivered is None:
-            question_store.add_late_answer(
-                session, question_id=question_id, volunteer_id=connected.volunteer_id, text=text, seconds=seconds
-            )
-        else:
-            self._answered(question, delivered)
-        answered = found.answered + (delivered is not None)
-        message = {"type": "answered", "question_id": question_id, "late": delivered is None, "answered": answered}
-        if isinstance(delivered, StepResult) and delivered.done and question.sticky:
-            open_store.end_hold(session, question.episode_id, "finished")
-            message["episode_over"] = store.public_id_of(session, question.episode_id)
+        message = {
+            "type": "answered",
+            "question_id": answer.question_id,
+            "late": delivered is None,
+            "answered": offered.answered + (delivered is not None),
+        }
+        if isinstance(delivered, StepResult) and delivered.done and offered.question.sticky:
+            open_store.end_hold(session, offered.question.episode_id, "finished")
+            message["episode_over"] = store.public_id_of(session, offered.question.episode_id)
         return message
 
     async def skip(self, connected: Connected, question_id: int) -> dict[str, Any]:
@@ -586,17 +667,16 @@ class QuestionDesk:
         except EpisodeFinishedError:
             pass  # ended meanwhile (its last turn): the hold ends below
         except QuestionPendingError as pending:
-            question = question_store.read_question(session, pending.question_id)
-            held = question_store.held_offer(session, connected.volunteer_id, pending.question_id)
-            if question is None or held is None:
+            ending = _Answer(connected, pending.question_id, ENDINGS[done], ending=done)
+            offered = question_store.answering(session, [ending.key]).get(ending.key)
+            if offered is None or offered.offer.ended is not None:
                 return {"type": "error", "detail": "the agent's step is not yours to end: wait for it to reach you"}
-            text = ENDINGS[done]
-            answer = {"volunteer_id": connected.volunteer_id, "text": text, "seconds_to_answer": 0.0}
-            reply = Reply("volunteer", text, connected.anonymous_id, ending=done)
-            if (
-                delivered := self.episodes.answer(session, question, reply, self._claim(question, held, answer))
-            ) is not None:
-                self._answered(question, delivered)
+            answering = {offered.question.id: _Delivering(offered, ending)}
+            (delivered,) = self.episodes.answer(session, [(offered.question, ending.reply())], self._claim(answering))
+            if isinstance(delivered, Exception):
+                raise delivered from None
+            if delivered is not None:
+                self._answered(offered.question, delivered)
         open_store.end_hold(session, episode_id, "finished")
         self.notifier.publish(f"episode:{episode_id}")
         outcome = session.scalar(select(Episode.outcome).where(Episode.id == episode_id))
@@ -674,38 +754,12 @@ class QuestionDesk:
                     self._handed.pop(question_id, None)
 
     async def _stored_question(self, question_id: int) -> QuestionRow | None:
-        """The question as stored, read together with the others that evaluators here want at the same moment: the
-        answers of a burst, told by another process, take one query and one worker thread, not one each."""
-        wanted: asyncio.Future[QuestionRow | None] = asyncio.get_running_loop().create_future()
-        self._to_read.setdefault(question_id, []).append(wanted)
-        if self._reading is None:
-            self._reading = asyncio.create_task(self._read_wanted(), name="question-desk-reads")
-        return await wanted
+        stored: QuestionRow | None = await self._reads(question_id)
+        return stored
 
-    async def _read_wanted(self) -> None:
-        batch: dict[int, list[asyncio.Future[QuestionRow | None]]] = {}
-        try:
-            while self._to_read:
-                batch, self._to_read = self._to_read, {}
-                stored: dict[int, QuestionRow] = {}
-                failed: Exception | None = None
-                try:
-                    stored = await self.in_session(question_store.read_questions, list(batch), reading=True)
-                except Exception as error:  # each waiter fails as its own read would have
-                    failed = error
-                for question_id, futures in batch.items():
-                    for future in futures:
-                        if future.done():  # its waiter gave up meanwhile
-                            continue
-                        if failed is not None:
-                            future.set_exception(failed)
-                        else:
-                            future.set_result(stored.get(question_id))
-        finally:  # cancelled (the desk closes): nobody waits for a read that will not come
-            for futures in [*batch.values(), *self._to_read.values()]:
-                for future in futures:
-                    future.cancel()
-            self._reading = None
+    async def _read_questions(self, question_ids: list[int]) -> list[QuestionRow | None]:
+        stored = await self.in_session(question_store.read_questions, question_ids, reading=True)
+        return [stored.get(question_id) for question_id in question_ids]
 
 
 NEVER = datetime.min.replace(tzinfo=UTC)

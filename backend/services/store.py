@@ -123,7 +123,7 @@ def record_llm_calls(
         select(func.count()).select_from(LLMCall).where(LLMCall.episode_id == episode_id, LLMCall.index == index)
     )
     rows = llm_call_rows(episode_id, index, [(agents_role(call), call) for call in calls], first=recorded or 0)
-    connection.execute(insert(cast(Table, LLMCall.__table__)), rows)
+    connection.execute(_INSERT_LLM_CALL, rows)
 
 
 def turns_with_llm_calls(session: Session, episode_id: int) -> list[int]:
@@ -162,67 +162,71 @@ def add_episode(
 
 _INSERT_TURN = insert(cast(Table, Turn.__table__))  # declared as a FromClause; a mapped class's is a Table
 """Every turn's statement, built once."""
+_INSERT_LLM_CALL = insert(cast(Table, LLMCall.__table__))
 
 
-class _Unclaimed(Exception):
-    """A turn's claim failed: nothing of it is written."""
+@dataclass(frozen=True)
+class TurnWrite:
+    """A turn to store: its row, the outcome that finishes the episode with it (``won``, ``lost``, ``truncated``),
+    and the model calls behind it (``llm_call_rows``)."""
+
+    turn: TurnRow
+    outcome: str | None = None
+    llm_calls: Sequence[dict[str, Any]] = ()
 
 
-def append_turn(
-    session: Session,
-    turn: TurnRow,
-    *,
-    outcome: str | None = None,
-    claim: Callable[[Connection], bool] | None = None,
-    llm_calls: Sequence[dict[str, Any]] = (),
-) -> bool:
-    """Commit one turn; ``outcome`` (``won``, ``lost``, ``truncated``) finishes the episode with it.
+Claims = Callable[[Connection], Sequence[bool]]
+"""Marks questions answered in the transaction that stores their turns; says which were claimed (the others were
+answered already)."""
 
-    ``claim`` runs first in the same transaction (an answer claiming its question); when it returns
-    False nothing is written and this returns False. ``llm_calls`` (``llm_call_rows``) are written with the turn.
-    The caller's session must hold no writes of its own (``db.write``).
-    """
-    row = vars(turn)
+
+def append_turn(session: Session, turn: TurnWrite) -> None:
+    """Commit one turn (a step's). The caller's session must hold no writes of its own (``db.write``)."""
     engine = session.get_bind().engine
-    if claim is None and not turn.reward and outcome is None and not llm_calls and not grouped(engine):
+    if not turn.turn.reward and turn.outcome is None and not turn.llm_calls and not grouped(engine):
         with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-            connection.execute(_INSERT_TURN, [row])  # a list: no RETURNING of the new id
-        return True
-    changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.reward} if turn.reward else {}
-    if outcome is not None:
-        changes.update(status="finished", outcome=outcome, ended_at=turn.replied_at)
+            connection.execute(_INSERT_TURN, [vars(turn.turn)])  # a list: no RETURNING of the new id
+        return
+    write(session, lambda connection: _write_turns(connection, [turn]))
 
-    def store_turn(connection: Connection) -> None:
-        if claim is not None and not claim(connection):
-            raise _Unclaimed
-        connection.execute(_INSERT_TURN, [row])
-        if llm_calls:
-            connection.execute(insert(cast(Table, LLMCall.__table__)), list(llm_calls))
+
+def append_answered_turns(session: Session, turns: Sequence[TurnWrite], claim: Claims) -> list[bool]:
+    """Commit answered questions' turns in one transaction: ``claim`` runs first and says which of them are stored
+    (the others' questions were answered already); returns that."""
+
+    def store_turns(connection: Connection) -> list[bool]:
+        claimed = list(claim(connection))
+        _write_turns(connection, [turn for turn, stored in zip(turns, claimed, strict=True) if stored])
+        return claimed
+
+    return write(session, store_turns)
+
+
+def _write_turns(connection: Connection, turns: Sequence[TurnWrite]) -> None:
+    """The turns' rows and model calls, each in one statement, and what they change of their episodes."""
+    if not turns:
+        return
+    connection.execute(_INSERT_TURN, [vars(turn.turn) for turn in turns])
+    if calls := [call for turn in turns for call in turn.llm_calls]:
+        connection.execute(_INSERT_LLM_CALL, calls)
+    for turn in turns:
+        changes: dict[str, Any] = {"total_reward": Episode.total_reward + turn.turn.reward} if turn.turn.reward else {}
+        if turn.outcome is not None:
+            changes.update(status="finished", outcome=turn.outcome, ended_at=turn.turn.replied_at)
         if changes:
-            connection.execute(update(Episode).where(Episode.id == turn.episode_id).values(**changes))
-
-    try:
-        write(session, store_turn)
-    except _Unclaimed:
-        return False
-    return True
+            connection.execute(update(Episode).where(Episode.id == turn.turn.episode_id).values(**changes))
 
 
-def set_first_observation(
-    session: Session, episode_id: int, observation: str, *, claim: Callable[[Connection], bool]
-) -> bool:
+def set_first_observation(session: Session, episode_id: int, observation: str, *, claim: Claims) -> bool:
     """Commit an open episode's first observation with ``claim`` (its ``look`` answered); False if the claim fails."""
 
-    def store_observation(connection: Connection) -> None:
-        if not claim(connection):
-            raise _Unclaimed
-        connection.execute(update(Episode).where(Episode.id == episode_id).values(observation=observation))
+    def store_observation(connection: Connection) -> bool:
+        (claimed,) = claim(connection)
+        if claimed:
+            connection.execute(update(Episode).where(Episode.id == episode_id).values(observation=observation))
+        return claimed
 
-    try:
-        write(session, store_observation)
-    except _Unclaimed:
-        return False
-    return True
+    return write(session, store_observation)
 
 
 def close_episode(session: Session, episode_id: int, outcome: str) -> bool:

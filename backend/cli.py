@@ -500,7 +500,11 @@ def _serve(args: argparse.Namespace) -> int:
     gc.freeze()
     # uvloop (where it installs: not on Windows) and httptools, a C event loop and HTTP parser: less CPU per request
     # than asyncio and h11.
-    uvicorn.run(app, host=host, port=port, log_level="warning", loop="auto", http="httptools")
+    # Without per-message compression: the messages are small, and compressing each cost more of the server's time than
+    # anything else about a volunteer's socket.
+    uvicorn.run(
+        app, host=host, port=port, log_level="warning", loop="auto", http="httptools", ws_per_message_deflate=False
+    )
     return 0
 
 

@@ -14,7 +14,7 @@ async def echo(connection: ServerConnection) -> None:
 
 
 async def main(port: int) -> None:
-    async with serve(echo, "127.0.0.1", port) as server:
+    async with serve(echo, "127.0.0.1", port, compression=None) as server:  # as the server: no per-message deflate
         await server.serve_forever()
 
 

@@ -62,6 +62,13 @@ def session_scope(factory: sessionmaker[Session]) -> Iterator[Session]:
         yield session
 
 
+def alone(session: Session) -> Connection:
+    """A pooled connection of the session's database on which each statement commits on its own: one round trip for a
+    read, or for a write of one statement, where in a transaction it takes three (with BEGIN and COMMIT). Writes go
+    this way only where ``grouped`` is false."""
+    return session.get_bind().engine.connect().execution_options(isolation_level="AUTOCOMMIT")
+
+
 def grouped(engine: Engine) -> bool:
     """Whether ``write`` hands work to the engine's one writer (SQLite) rather than the session's connection."""
     return hasattr(engine, "group_commit")

@@ -31,7 +31,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Session
 
-from askloop.backend.core.db import write
+from askloop.backend.core.db import alone, grouped, write
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer, VolunteerConnection, utcnow
 from askloop.backend.services import store
 from askloop.backend.services.store import CallLike
@@ -270,7 +270,10 @@ def add_question(
         store.record_llm_calls(connection, episode_id, index, llm_calls)
         return connection.execute(_INSERT_QUESTION, row).scalar_one()
 
-    return write(session, store_question)
+    if llm_calls or grouped(session.get_bind().engine):
+        return write(session, store_question)
+    with alone(session) as connection:  # one statement: it needs no transaction around it
+        return store_question(connection)
 
 
 def question_owner(session: Session, question_id: int) -> tuple[bool, int | None]:
@@ -287,7 +290,8 @@ def pending_question_id(session: Session, episode_id: int) -> int | None:
 
 def turn_state(session: Session, episode_id: int) -> tuple[int | None, int]:
     """The episode's pending question, if one waits, and how many of its turns are stored, in one query."""
-    waiting, stored = session.connection().execute(_SELECT_TURN_STATE, {"episode_id": episode_id}).one()
+    with alone(session) as connection:
+        waiting, stored = connection.execute(_SELECT_TURN_STATE, {"episode_id": episode_id}).one()
     return waiting, stored
 
 

@@ -17,7 +17,7 @@ from typing import Any, Literal, Protocol, cast
 from sqlalchemy import Connection, Table, and_, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
-from askloop.backend.core.db import grouped, write
+from askloop.backend.core.db import alone, grouped, write
 from askloop.backend.models import Episode, LLMCall, Turn, utcnow
 
 
@@ -182,9 +182,8 @@ answered already)."""
 
 def append_turn(session: Session, turn: TurnWrite) -> None:
     """Commit one turn (a step's). The caller's session must hold no writes of its own (``db.write``)."""
-    engine = session.get_bind().engine
-    if not turn.turn.reward and turn.outcome is None and not turn.llm_calls and not grouped(engine):
-        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+    if not turn.turn.reward and turn.outcome is None and not turn.llm_calls and not grouped(session.get_bind().engine):
+        with alone(session) as connection:
             connection.execute(_INSERT_TURN, [vars(turn.turn)])  # a list: no RETURNING of the new id
         return
     write(session, lambda connection: _write_turns(connection, [turn]))

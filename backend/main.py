@@ -45,6 +45,7 @@ from askloop.backend.services.open_store import MAX_PHOTO_BYTES
 from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
 from askloop.backend.services.run_worker import RunWorker
 from askloop.backend.services.runs import InvalidRunError, RunFinishedError, RunNotFoundError
+from askloop.backend.services.steps import StepTaker
 from askloop.backend.worlds import ENV_MODELS, InvalidWorldError
 
 FRONTEND = files("askloop.frontend")
@@ -93,7 +94,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 
 def _add_question_desk(app: FastAPI, settings: Settings) -> None:
-    """Volunteers answering questions: the desk routes them; the notifier wakes whoever waits."""
+    """Volunteers answering questions: the desk routes them; the notifier wakes whoever waits; the evaluators' steps
+    pose them."""
     shared = settings.database_url.startswith("postgresql")
     notifier = PostgresNotifier(settings.database_url) if shared else LocalNotifier()
     app.state.notifier = notifier
@@ -108,11 +110,14 @@ def _add_question_desk(app: FastAPI, settings: Settings) -> None:
         scoped_view=relay.volunteer_view_url(settings),
     )
 
+    app.state.steps = StepTaker(app.state.session_factory, app.state.episodes, app.state.questions)
+
     async def start() -> None:
         await notifier.start()
         await app.state.questions.start()
 
     async def stop() -> None:
+        await app.state.steps.close()
         await app.state.questions.close()
         await notifier.close()
 

@@ -22,6 +22,7 @@ from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.services.questions import VolunteerRef
+from askloop.backend.services.steps import EvaluatorStep
 from askloop.backend.worlds import HouseholdEpisodeCreate
 from tests.auth import RESEARCHER_HEADERS
 from tests.conftest import empty_postgres
@@ -217,6 +218,46 @@ def test_answers_that_come_together_are_each_delivered_once_or_kept_as_late(
         [(held[0], "First.", False), (held[0], "Again.", True), (held[1], "Second.", False), (held[2], "Third.", False)]
     )
     assert rows(database_url, "SELECT ended FROM offers") == [("answered",)] * 3
+
+
+def test_steps_that_come_together_are_each_taken_as_if_alone(client: TestClient, database_url: str) -> None:
+    asked, thinking, by_model = start(client, seed=5), start(client, seed=6), start(client, seed=7, answerer="model")
+    for episode in (asked, thinking, by_model):  # each episode in memory, as a running one is
+        assert client.post(f"/api/episodes/{episode['id']}/steps", json={"text": "think: first."}).status_code == 200
+    steps = [
+        (asked["id"], "ask: where is the mug?"),
+        (thinking["id"], "think: hmm."),
+        (thinking["id"], "ask: where is the mug?"),  # after the thought
+        (by_model["id"], "ask: where is the mug?"),
+        ("e-no-such-episode", "think: hmm."),
+        (asked["id"], "ask: and the knife?"),  # its question waits
+    ]
+    taker = client.app.state.steps  # type: ignore[attr-defined]
+
+    async def together() -> list[Any]:
+        taking = (taker.take(EvaluatorStep(None, episode_id, text)) for episode_id, text in steps)
+        return list(await asyncio.gather(*taking, return_exceptions=True))
+
+    taken = client.portal.call(together)  # type: ignore[attr-defined]
+    results = [outcome if isinstance(outcome, Exception) else outcome[0] for outcome in taken]
+    assert [type(result).__name__ for result in results] == [
+        "PendingQuestion",
+        "StepResult",
+        "PendingQuestion",
+        "StepResult",
+        "EpisodeNotFoundError",
+        "QuestionPendingError",
+    ]
+    assert (results[1].index, results[1].observation) == (1, "OK.")
+    assert (results[2].index, results[3].actor, results[3].index) == (2, "model", 1)
+    assert results[5].question_id == results[0].question_id
+    pending = rows(database_url, "SELECT id, \"index\", text FROM questions WHERE status = 'pending' ORDER BY id")
+    assert sorted(pending) == sorted(
+        [(results[0].question_id, 1, "ask: where is the mug?"), (results[2].question_id, 2, "ask: where is the mug?")]
+    )
+    turns = client.get(f"/api/episodes/{thinking['id']}").json()["turns"]
+    assert [turn["text"] for turn in turns] == ["think: first.", "think: hmm."]
+    assert client.get(f"/api/episodes/{by_model['id']}").json()["turns"][1]["actor"] == "model"
 
 
 def test_a_lapsed_lease_passes_the_question_on_and_the_late_answer_is_not_delivered(database_url: str) -> None:

@@ -15,7 +15,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta
 from functools import partial
 from typing import TYPE_CHECKING, Any, Literal, Protocol, Self, TypeVar
@@ -31,7 +31,7 @@ from askloop.backend.schemas import EpisodeCreated, StepResult
 from askloop.backend.services import open_store, question_store, store
 from askloop.backend.services.store import CallLike, StoredEpisode, TurnRow
 from askloop.backend.worlds import InvalidWorldError, OpenEpisodeCreate, WorldOptions, options_for
-from askloop.sim.core import Answerer, AskingEnv, replaying
+from askloop.sim.core import Answerer, AskingEnv, classify, replaying
 from askloop.sim.open_world import BRIEFING, Observer, OpenWorld, replaying_observations
 from askloop.sim.registry import TurnLimit
 
@@ -120,12 +120,31 @@ class _StaleWorld(Exception):
 
 
 @dataclass(frozen=True)
+class Step:
+    """An agent's turn to take: its episode's row id, its text, and the model calls behind it."""
+
+    episode_id: int
+    text: str
+    llm_calls: LLMCalls = ()
+    rebuilds: int = 0
+    """How many times its world was rebuilt for it (other processes had taken turns)."""
+
+
+@dataclass(frozen=True)
 class _CompletedTurn:
     """A pending question's turn completed by its reply, to be stored."""
 
     result: StepResult
     write: store.TurnWrite
     info: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class _Asked:
+    """A turn that poses a question to a volunteer: the question to store, and the turn awaiting its answer."""
+
+    question: question_store.NewQuestion
+    deferred: _DeferredAsk
 
 
 @dataclass
@@ -264,6 +283,16 @@ class EpisodeService:
             raise EpisodeNotFoundError(public_id)
         return ref.id
 
+    def quick(self, public_id: str, text: str) -> bool:
+        """Whether this turn is sure to be quick, by what is in memory: a thought or a question (nothing simulated) in
+        a live episode whose questions no LLM answers. Quick turns that come together are taken together."""
+        with self._guard:
+            ref = self._refs.get(public_id)
+            live = self._live.get(ref.id) if ref is not None else None
+        if live is None or live.options is None or live.options.answerer == "llm_model":
+            return False
+        return classify(text)[0] in ("think", "ask")
+
     def create(
         self,
         session: Session,
@@ -311,16 +340,8 @@ class EpisodeService:
             with_it=with_it,
         )
         if (looking := _deferring_observer(env)) is not None and looking.take_posed():
-            question_store.add_question(
-                session,
-                episode_id=episode.id,
-                index=-1,
-                text="",
-                briefing=BRIEFING,
-                model_after=None,
-                kind="look",
-                sticky=True,
-            )
+            look = question_store.NewQuestion(episode.id, -1, "", BRIEFING, None, kind="look", sticky=True)
+            question_store.add_steps(session, [], [look])
         with self._guard:
             self._live[episode.id] = LiveEpisode(env, options, conversation=conversation)
         self._notify(episode.id, lambda observer: observer.started(episode.id, env, options))
@@ -336,14 +357,71 @@ class EpisodeService:
     def take(
         self, session: Session, episode_id: int, text: str, *, llm_calls: LLMCalls = ()
     ) -> StepResult | PendingQuestion:
-        """Take one turn and commit it; a volunteer's question is committed as pending and returned as such.
+        """Take one turn and commit it; a volunteer's question is committed as pending and returned as such."""
+        (taken,) = self.take_all(session, [Step(episode_id, text, llm_calls)])
+        if isinstance(taken, Exception):
+            raise taken
+        return taken
 
-        ``llm_calls``, the agent's model calls that produced ``text``, are stored with the turn, and so are
+    def take_all(self, session: Session, steps: Sequence[Step]) -> list[StepResult | PendingQuestion | Exception]:
+        """Take turns and commit them, those of different episodes in one transaction (a second step of an episode
+        comes after it); a volunteer's question is committed as pending and returned as such. Each step's outcome, in
+        order, or the error that stopped it (the others go on).
+
+        A step's ``llm_calls``, the agent's model calls that produced its text, are stored with its turn, and so are
         the LLM human model's; a volunteer's question stores the agent's calls with the question's turn.
         """
-        return self._locked_turn(
-            session, episode_id, partial(self._take_turn, session, episode_id, text=text, llm_calls=llm_calls)
-        )
+        self.evict_idle()
+        outcomes: dict[int, StepResult | PendingQuestion | Exception] = {}
+        again: list[int] = []  # taken after these: a second step of an episode
+        stale: set[int] = set()  # taken again: its world was behind the database
+        locked: dict[int, LiveEpisode] = {}
+        pacing: list[tuple[int, Pacing | None]] = []
+        # in episode order: no two threads each wait for an episode lock that the other holds
+        order = sorted(range(len(steps)), key=lambda position: steps[position].episode_id)
+        try:
+            for position in order:
+                episode_id = steps[position].episode_id
+                if episode_id in locked:
+                    again.append(position)
+                    continue
+                try:
+                    locked[episode_id] = self._acquire(session, episode_id)
+                except Exception as error:
+                    outcomes[position] = error
+            states = self._turn_states(session, locked)
+            taken: list[tuple[int, _CompletedTurn | _Asked]] = []
+            for position in order:
+                step = steps[position]
+                if position in outcomes or position in again:
+                    continue
+                live = locked[step.episode_id]
+                try:
+                    taken.append((position, self._take_turn(live, step, states.get(step.episode_id))))
+                except _StaleWorld:
+                    if step.rebuilds >= MAX_REBUILDS:  # rebuilt from the stored turns, and still not this turn
+                        outcomes[position] = RuntimeError(
+                            f"episode {step.episode_id}: its stored turns do not lead here"
+                        )
+                    else:
+                        stale.add(position)
+                except QuestionPendingError as error:
+                    outcomes[position] = error  # nothing was taken
+                except Exception as error:
+                    self._broken(session, step.episode_id, live)
+                    outcomes[position] = error
+            stored, pacing = self._store_taken(session, [(steps[p].episode_id, t) for p, t in taken], locked)
+            outcomes.update(zip((position for position, _ in taken), stored, strict=True))
+        finally:
+            for live in locked.values():
+                live.lock.release()
+        for episode_id, wait in pacing:
+            if wait is not None:
+                _after_stored(episode_id, wait)
+        if later := sorted({*again, *stale}):
+            retried = [replace(steps[p], rebuilds=steps[p].rebuilds + (p in stale)) for p in later]
+            outcomes.update(zip(later, self.take_all(session, retried), strict=True))
+        return [outcomes[position] for position in range(len(steps))]
 
     def answer(
         self, session: Session, answers: Sequence[tuple[question_store.QuestionRow, Reply]], claim: Claim
@@ -409,15 +487,22 @@ class EpisodeService:
         """End a running episode with ``outcome`` between turns (an open world's volunteer saying it is over).
 
         Raises ``QuestionPendingError`` if a turn waits for its reply: that reply ends it instead."""
-        self._locked_turn(session, episode_id, partial(self._finish, session, episode_id, outcome))
-
-    def _finish(self, session: Session, episode_id: int, outcome: str, live: LiveEpisode) -> tuple[Any, dict[str, Any]]:
-        if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
-            raise QuestionPendingError(episode_id, waiting)
-        store.close_episode(session, episode_id, outcome)
-        self._retire(episode_id, live)
+        self.evict_idle()
+        live = self._acquire(session, episode_id)
+        try:
+            if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
+                raise QuestionPendingError(episode_id, waiting)
+            store.close_episode(session, episode_id, outcome)
+        except QuestionPendingError:
+            raise
+        except BaseException:
+            self._broken(session, episode_id, live)
+            raise
+        else:
+            self._retire(episode_id, live)
+        finally:
+            live.lock.release()
         self._notify(episode_id, lambda observer: observer.finished(episode_id))
-        return outcome, {}
 
     def _answer_look(
         self, session: Session, question: question_store.QuestionRow, reply: Reply, claim: Claim
@@ -458,33 +543,6 @@ class EpisodeService:
         """A turn failed: nothing of it is stored, and the world, which may have moved on, is not used again."""
         session.rollback()
         self._retire(episode_id, live)
-
-    def _locked_turn(
-        self, session: Session, episode_id: int, turn: Callable[[LiveEpisode], tuple[Any, dict[str, Any]]]
-    ) -> Any:
-        self.evict_idle()
-        for _ in range(MAX_REBUILDS + 1):
-            live = self._acquire(session, episode_id)
-            try:
-                result, info = turn(live)
-            except _StaleWorld:
-                continue  # rebuilt from the database on the next pass
-            except QuestionPendingError:
-                raise  # nothing was taken
-            except BaseException:
-                self._broken(session, episode_id, live)
-                raise
-            else:
-                if not isinstance(result, StepResult):
-                    return result  # a pending question: no turn stored
-                pacing = self._stepped(episode_id, live, result, info)
-            finally:
-                live.lock.release()
-            for wait in pacing:
-                if wait is not None:
-                    _after_stored(episode_id, wait)
-            return result
-        raise RuntimeError(f"episode {episode_id}: its stored turns do not lead to this turn")
 
     def _complete(
         self, session: Session, question: question_store.QuestionRow, reply: Reply
@@ -540,55 +598,86 @@ class EpisodeService:
                     live.used = now
                     self._live.move_to_end(episode_id)
 
+    def _turn_states(self, session: Session, locked: dict[int, LiveEpisode]) -> dict[int, tuple[int | None, int]]:
+        """The stored state (``question_store.turn_states``) of those of these episodes whose turns need it: those a
+        volunteer answers (a question may wait), and all when other server processes take turns too."""
+        needed = [i for i, live in locked.items() if self.shared or not _by_model(live)]
+        return question_store.turn_states(session, needed) if needed else {}
+
     def _take_turn(
-        self, session: Session, episode_id: int, live: LiveEpisode, *, text: str, llm_calls: LLMCalls
-    ) -> tuple[StepResult | PendingQuestion, dict[str, Any]]:
+        self, live: LiveEpisode, step: Step, state: tuple[int | None, int] | None
+    ) -> _CompletedTurn | _Asked:
+        """The step taken by the world (its lock held): its turn or its question, to be stored."""
         assert live.env is not None and live.options is not None
-        by_model = live.options.answerer in ("model", "llm_model")
-        if self.shared or not by_model:
-            waiting, stored = question_store.turn_state(session, episode_id)
+        by_model = _by_model(live)
+        if state is not None:
+            waiting, stored = state
             if waiting is not None:
-                raise QuestionPendingError(episode_id, waiting)
+                raise QuestionPendingError(step.episode_id, waiting)
             if self.shared and live.env.turns != stored:  # another server process took turns meanwhile
-                self._retire(episode_id, live)
+                self._retire(step.episode_id, live)
                 raise _StaleWorld
         index = live.env.turns
         calls: list[tuple[store.Role, CallLike | Mapping[str, Any]]] = [
-            (store.agents_role(call), call) for call in llm_calls
+            (store.agents_role(call), call) for call in step.llm_calls
         ]
         if by_model:
             if live.conversation is not None:
                 live.conversation.last_call = None
-            outcome = live.env.step(text)  # an LLM human model's endpoint failing raises here: nothing is stored
+            outcome = live.env.step(step.text)  # an LLM human model's endpoint failing raises here: nothing is stored
             if live.conversation is not None and live.conversation.last_call is not None:
                 calls.append(("answerer", live.conversation.last_call))
-            actor = live.options.answerer
-            return self._store_turn(session, episode_id, text, index, outcome, actor=actor, llm_calls=calls)
+            return self._turn(step.episode_id, step.text, index, outcome, actor=live.options.answerer, llm_calls=calls)
         with _CaptureQuestion(live.env) as capture:
-            outcome = live.env.step(text)
+            outcome = live.env.step(step.text)
         observing = _deferring_observer(live.env)
         posed = observing is not None and observing.take_posed()  # an open world's action, for the volunteer
         if capture.asked is None and not posed:  # not a question, or one the world refused itself
-            return self._store_turn(session, episode_id, text, index, outcome, actor="env", llm_calls=calls)
+            return self._turn(step.episode_id, step.text, index, outcome, actor="env", llm_calls=calls)
         timeout = getattr(live.options, "answer_timeout_s", None)
         model_after = (
             utcnow() + timedelta(seconds=timeout)
             if live.options.answerer == "volunteer_then_model" and timeout
             else None
         )
-        question_id = question_store.add_question(
-            session,
-            episode_id=episode_id,
+        question = question_store.NewQuestion(
+            episode_id=step.episode_id,
             index=index,
-            text=text,
+            text=step.text,
             briefing=outcome[4]["privileged"],
             model_after=model_after,
             kind="action" if posed else "question",
             sticky=observing is not None,
-            llm_calls=llm_calls,
+            llm_calls=step.llm_calls,
         )
-        live.deferred = _DeferredAsk(index, outcome, capture.model)
-        return PendingQuestion(episode_id, index, question_id), outcome[4]
+        return _Asked(question, _DeferredAsk(index, outcome, capture.model))
+
+    def _store_taken(
+        self, session: Session, taken: list[tuple[int, _CompletedTurn | _Asked]], locked: dict[int, LiveEpisode]
+    ) -> tuple[list[StepResult | PendingQuestion | Exception], list[tuple[int, Pacing | None]]]:
+        """Commit the turns and questions taken (by episode id) together: each one's outcome, and what the responses
+        wait for once the episodes' locks are released."""
+        if not taken:
+            return [], []
+        turns = [item.write for _, item in taken if isinstance(item, _CompletedTurn)]
+        questions = [item.question for _, item in taken if isinstance(item, _Asked)]
+        try:
+            question_ids = iter(question_store.add_steps(session, turns, questions))
+        except Exception as error:
+            for episode_id, _ in taken:
+                self._broken(session, episode_id, locked[episode_id])
+            return [error] * len(taken), []
+        outcomes: list[StepResult | PendingQuestion | Exception] = []
+        pacing: list[tuple[int, Pacing | None]] = []
+        for episode_id, item in taken:
+            live = locked[episode_id]
+            if isinstance(item, _Asked):
+                live.deferred = item.deferred
+                outcomes.append(PendingQuestion(episode_id, item.question.index, next(question_ids)))
+            else:
+                outcomes.append(item.result)
+                pacing += [(episode_id, wait) for wait in self._stepped(episode_id, live, item.result, item.info)]
+        return outcomes, pacing
 
     def _completed_turn(
         self, session: Session, question: question_store.QuestionRow, reply: Reply, live: LiveEpisode
@@ -625,21 +714,6 @@ class EpisodeService:
             asked_at=question.created_at,
             photo=photo,
         )
-
-    def _store_turn(
-        self,
-        session: Session,
-        episode_id: int,
-        text: str,
-        index: int,
-        outcome: TurnOutcome,
-        *,
-        actor: str,
-        llm_calls: Sequence[tuple[store.Role, CallLike | Mapping[str, Any]]],
-    ) -> tuple[StepResult, dict[str, Any]]:
-        turn = self._turn(episode_id, text, index, outcome, actor=actor, llm_calls=llm_calls)
-        store.append_turn(session, turn.write)
-        return turn.result, turn.info
 
     @staticmethod
     def _turn(
@@ -759,6 +833,11 @@ class EpisodeService:
             limit=limit,
             offset=offset,
         )
+
+
+def _by_model(live: LiveEpisode) -> bool:
+    """Whether the human model answers the episode's questions (no volunteer: a question never waits)."""
+    return live.options is not None and live.options.answerer in ("model", "llm_model")
 
 
 def _after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:

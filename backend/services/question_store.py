@@ -80,6 +80,8 @@ class OfferRow:
 QUESTIONS = cast(Table, Question.__table__)
 OFFERS = cast(Table, Offer.__table__)
 ANSWERS = cast(Table, Answer.__table__)
+EPISODES = cast(Table, Episode.__table__)
+TURNS = cast(Table, Turn.__table__)
 QUESTION_COLUMNS = [QUESTIONS.c[name] for name in QuestionRow.__dataclass_fields__ if name != "offered_before"]
 OFFER_COLUMNS = [OFFERS.c[name] for name in OfferRow.__dataclass_fields__]
 """Hot reads select these columns (Core: no ORM objects to build) into the rows above."""
@@ -97,10 +99,14 @@ _SELECT_QUESTIONS = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id.in_(bindparam
 _SELECT_PENDING_OF_EPISODE = select(QUESTIONS.c.id).where(
     QUESTIONS.c.episode_id == bindparam("episode_id"), QUESTIONS.c.status == "pending"
 )
-_SELECT_TURN_STATE = select(
-    _SELECT_PENDING_OF_EPISODE.limit(1).scalar_subquery(),
-    select(func.count()).select_from(Turn).where(Turn.episode_id == bindparam("episode_id")).scalar_subquery(),
-)
+_SELECT_TURN_STATES = select(
+    EPISODES.c.id,
+    select(QUESTIONS.c.id)
+    .where(QUESTIONS.c.episode_id == EPISODES.c.id, QUESTIONS.c.status == "pending")
+    .limit(1)
+    .scalar_subquery(),
+    select(func.count()).select_from(TURNS).where(TURNS.c.episode_id == EPISODES.c.id).scalar_subquery(),
+).where(EPISODES.c.id.in_(bindparam("episode_ids", expanding=True)))
 _SELECT_PENDING = (
     select(
         *QUESTION_COLUMNS,
@@ -123,7 +129,7 @@ _SELECT_ANSWERING = (
     .where(tuple_(OFFERS.c.volunteer_id, OFFERS.c.question_id).in_(bindparam("pairs", expanding=True)))
     .order_by(OFFERS.c.id)
 )
-_INSERT_QUESTION = insert(QUESTIONS).returning(QUESTIONS.c.id)
+_INSERT_QUESTIONS = insert(QUESTIONS).returning(QUESTIONS.c.id, sort_by_parameter_order=True)
 _LOCK_PENDING = (  # in the order of their ids, as every transaction that locks several: no deadlock between them
     select(QUESTIONS.c.id)
     .where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)), QUESTIONS.c.status == "pending")
@@ -240,40 +246,53 @@ def close_connection(session: Session, connection_id: int, volunteer_id: int) ->
 # -- questions ----------------------------------------------------------------------------------
 
 
-def add_question(
-    session: Session,
-    *,
-    episode_id: int,
-    index: int,
-    text: str,
-    briefing: str,
-    model_after: datetime | None,
-    kind: str = "question",
-    sticky: bool = False,
-    llm_calls: Sequence[CallLike | Mapping[str, Any]] = (),
-) -> int:
-    """Commit a pending question (or an open world's look or action), with the agent's model calls behind it, and
-    return its id."""
-    row = {
-        "episode_id": episode_id,
-        "index": index,
-        "text": text,
-        "briefing": briefing,
-        "status": "pending",
-        "model_after": model_after,
-        "created_at": utcnow(),
-        "kind": kind,
-        "sticky": sticky,
-    }
+@dataclass(frozen=True)
+class NewQuestion:
+    """A question to store: an ``ask:`` turn of a volunteer-answered episode waiting for its answer (or an open world's
+    look or action), with the agent's model calls behind it."""
 
-    def store_question(connection: Connection) -> int:
-        store.record_llm_calls(connection, episode_id, index, llm_calls)
-        return connection.execute(_INSERT_QUESTION, row).scalar_one()
+    episode_id: int
+    index: int
+    text: str
+    briefing: str
+    model_after: datetime | None
+    kind: str = "question"
+    sticky: bool = False
+    llm_calls: Sequence[CallLike | Mapping[str, Any]] = ()
 
-    if llm_calls or grouped(session.get_bind().engine):
-        return write(session, store_question)
-    with alone(session) as connection:  # one statement: it needs no transaction around it
-        return store_question(connection)
+    def row(self, created_at: datetime) -> dict[str, Any]:
+        return {
+            "episode_id": self.episode_id,
+            "index": self.index,
+            "text": self.text,
+            "briefing": self.briefing,
+            "status": "pending",
+            "model_after": self.model_after,
+            "created_at": created_at,
+            "kind": self.kind,
+            "sticky": self.sticky,
+        }
+
+
+def add_steps(session: Session, turns: Sequence[store.TurnWrite], questions: Sequence[NewQuestion]) -> list[int]:
+    """Commit the turns and the pending questions of steps taken together, in one transaction; returns the questions'
+    ids. One turn or one question alone that is one statement goes without a transaction around it."""
+    now = utcnow()
+    if not questions and len(turns) == 1:
+        store.append_turn(session, turns[0])
+        return []
+    rows = [question.row(now) for question in questions]
+    if not turns and len(questions) == 1 and not questions[0].llm_calls and not grouped(session.get_bind().engine):
+        with alone(session) as connection:
+            return list(connection.scalars(_INSERT_QUESTIONS, rows))
+
+    def store_steps(connection: Connection) -> list[int]:
+        store.write_turns(connection, turns)
+        for question in questions:
+            store.record_llm_calls(connection, question.episode_id, question.index, question.llm_calls)
+        return list(connection.scalars(_INSERT_QUESTIONS, rows)) if rows else []
+
+    return write(session, store_steps)
 
 
 def question_owner(session: Session, question_id: int) -> tuple[bool, int | None]:
@@ -288,11 +307,12 @@ def pending_question_id(session: Session, episode_id: int) -> int | None:
     return session.connection().scalar(_SELECT_PENDING_OF_EPISODE, {"episode_id": episode_id})
 
 
-def turn_state(session: Session, episode_id: int) -> tuple[int | None, int]:
-    """The episode's pending question, if one waits, and how many of its turns are stored, in one query."""
+def turn_states(session: Session, episode_ids: Sequence[int]) -> dict[int, tuple[int | None, int]]:
+    """For each of these episodes, its pending question if one waits, and how many of its turns are stored; one query
+    outside a transaction (on PostgreSQL one round trip)."""
     with alone(session) as connection:
-        waiting, stored = connection.execute(_SELECT_TURN_STATE, {"episode_id": episode_id}).one()
-    return waiting, stored
+        rows = connection.execute(_SELECT_TURN_STATES, {"episode_ids": list(episode_ids)})
+        return {episode_id: (waiting, stored) for episode_id, waiting, stored in rows}
 
 
 def read_question(session: Session, question_id: int) -> QuestionRow | None:

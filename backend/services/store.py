@@ -186,7 +186,7 @@ def append_turn(session: Session, turn: TurnWrite) -> None:
         with alone(session) as connection:
             connection.execute(_INSERT_TURN, [vars(turn.turn)])  # a list: no RETURNING of the new id
         return
-    write(session, lambda connection: _write_turns(connection, [turn]))
+    write(session, lambda connection: write_turns(connection, [turn]))
 
 
 def append_answered_turns(session: Session, turns: Sequence[TurnWrite], claim: Claims) -> list[bool]:
@@ -195,14 +195,14 @@ def append_answered_turns(session: Session, turns: Sequence[TurnWrite], claim: C
 
     def store_turns(connection: Connection) -> list[bool]:
         claimed = list(claim(connection))
-        _write_turns(connection, [turn for turn, stored in zip(turns, claimed, strict=True) if stored])
+        write_turns(connection, [turn for turn, stored in zip(turns, claimed, strict=True) if stored])
         return claimed
 
     return write(session, store_turns)
 
 
-def _write_turns(connection: Connection, turns: Sequence[TurnWrite]) -> None:
-    """The turns' rows and model calls, each in one statement, and what they change of their episodes."""
+def write_turns(connection: Connection, turns: Sequence[TurnWrite]) -> None:
+    """In the connection's transaction: the turns' rows and model calls, each in one statement, and what they change of their episodes."""
     if not turns:
         return
     connection.execute(_INSERT_TURN, [vars(turn.turn) for turn in turns])

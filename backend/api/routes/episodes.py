@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Body, Depends, HTTPException, Path, Query, Response, status
+from fastapi import APIRouter, Body, Depends, HTTPException, Path, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 
 from askloop.backend.api.deps import (
@@ -33,7 +33,7 @@ from askloop.backend.schemas import (
 )
 from askloop.backend.services import open_store, question_store, store
 from askloop.backend.services.episodes import PendingQuestion
-from askloop.backend.services.questions import Push
+from askloop.backend.services.steps import EvaluatorStep, StepTaker
 
 router = APIRouter(prefix="/api/episodes", tags=["episodes"])
 
@@ -86,6 +86,13 @@ async def create_episode(
     return await answer_or_pending(desk, look, wait, answered=201, just_asked=True)
 
 
+async def get_steps(request: Request) -> StepTaker:
+    return request.app.state.steps
+
+
+StepsDep = Annotated[StepTaker, Depends(get_steps)]
+
+
 @router.post(
     "/{episode_id}/steps",
     response_model=StepResult,
@@ -93,13 +100,7 @@ async def create_episode(
     responses={**errors(400, 401, 404, 413, 415, 422, 500, 502), **PENDING_ANSWERS},
 )
 async def step_episode(
-    caller: EvaluatorDep,
-    episode_id: EpisodeId,
-    body: StepRequest,
-    sessions: SessionFactoryDep,
-    episodes: EpisodesDep,
-    desk: DeskDep,
-    wait: Wait = 30.0,
+    caller: EvaluatorDep, episode_id: EpisodeId, body: StepRequest, steps: StepsDep, desk: DeskDep, wait: Wait = 30.0
 ) -> Response:
     """Take one turn of one's own episode (evaluator or researcher); it is stored before this returns.
 
@@ -108,19 +109,9 @@ async def step_episode(
     ``llm_calls`` (the agent's model calls behind ``text``) are stored with the turn. When the LLM human
     model's endpoint fails, the answer is 502 and nothing is stored: send the step again.
     """
-
-    # The hot path: one hop to a worker thread for the whole step (a sync route with a session
-    # dependency takes three), and the result serialized once (it is already a validated model).
-    def take_turn() -> tuple[StepResult | PendingQuestion, Push | None]:
-        with sessions() as session:
-            row_id = episodes.resolve(session, episode_id, caller.key_id)
-            result = episodes.take(session, row_id, body.text, llm_calls=body.llm_calls)
-            ended = desk.end_hold(session, row_id) if isinstance(result, StepResult) and result.done else None
-        desk.announce(row_id, asked=isinstance(result, PendingQuestion))
-        return result, ended
-
-    with desk.taking_step():
-        result, ended = await run_in_threadpool(take_turn)
+    # The hot path: one hop to a worker thread for the whole step (a sync route with a session dependency takes
+    # three), shared with the quick steps that come with it, and the result serialized once (a validated model).
+    result, ended = await steps.take(EvaluatorStep(caller.key_id, episode_id, body.text, body.llm_calls))
     if ended is not None:  # an open episode's last turn was the agent's own: its holder is told it is over
         await desk.tell([ended])
     if isinstance(result, PendingQuestion):

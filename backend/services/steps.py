@@ -1,0 +1,77 @@
+"""Evaluators' steps, each taken in a worker thread; the quick ones that come together are taken together.
+
+A burst of questions (20 episodes asking at once) then takes one worker thread and one transaction, not
+twenty threads taking turns at the interpreter and twenty transactions, while a step that may take
+long (a motion simulated, an LLM answering) is never held up by, or holds up, the others.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.concurrency import run_in_threadpool
+
+from askloop.backend.schemas import StepResult
+from askloop.backend.services.batches import Batches
+from askloop.backend.services.episodes import EpisodeService, LLMCalls, PendingQuestion, Step
+from askloop.backend.services.questions import Push, QuestionDesk
+
+Taken = tuple[StepResult | PendingQuestion, Push | None]
+"""A step's outcome, and the message for the holder of the open episode it ended, if any."""
+
+
+@dataclass(frozen=True)
+class EvaluatorStep:
+    """A step as an evaluator sent it: their key (None for the researcher), the episode's public id, the turn."""
+
+    key_id: int | None
+    episode_id: str
+    text: str
+    llm_calls: LLMCalls = ()
+
+
+class StepTaker:
+    def __init__(self, sessions: sessionmaker[Session], episodes: EpisodeService, desk: QuestionDesk) -> None:
+        self.sessions = sessions
+        self.episodes = episodes
+        self.desk = desk
+        self._together = Batches(self._take_together, "steps")
+
+    async def take(self, request: EvaluatorStep) -> Taken:
+        """Take the step and commit it (``EpisodeService.take``); a volunteer's question is pending, and routed."""
+        with self.desk.taking_step():
+            if self.episodes.quick(request.episode_id, request.text):
+                return await self._together(request)
+            (taken,) = await run_in_threadpool(self._take, [request])
+        if isinstance(taken, Exception):
+            raise taken
+        return taken
+
+    async def _take_together(self, requests: list[EvaluatorStep]) -> list[Taken | Exception]:
+        taken: list[Taken | Exception] = await run_in_threadpool(self._take, requests)
+        return taken
+
+    def _take(self, requests: list[EvaluatorStep]) -> list[Taken | Exception]:
+        outcomes: list[Taken | Exception | None] = [None] * len(requests)
+        rows: dict[int, int] = {}  # by position: the episodes' row ids
+        with self.sessions() as session:
+            for position, request in enumerate(requests):
+                try:
+                    rows[position] = self.episodes.resolve(session, request.episode_id, request.key_id)
+                except Exception as error:  # not found, or not theirs
+                    outcomes[position] = error
+            steps = [Step(rows[p], requests[p].text, requests[p].llm_calls) for p in rows]
+            for (position, row_id), result in zip(rows.items(), self.episodes.take_all(session, steps), strict=True):
+                if isinstance(result, Exception):
+                    outcomes[position] = result
+                    continue
+                ended = self.desk.end_hold(session, row_id) if isinstance(result, StepResult) and result.done else None
+                outcomes[position] = (result, ended)
+        for position, row_id in rows.items():
+            if isinstance(taken := outcomes[position], tuple):
+                self.desk.announce(row_id, asked=isinstance(taken[0], PendingQuestion))
+        return [outcome for outcome in outcomes if outcome is not None]
+
+    async def close(self) -> None:
+        await self._together.close()

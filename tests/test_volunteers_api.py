@@ -220,6 +220,45 @@ def test_answers_that_come_together_are_each_delivered_once_or_kept_as_late(
     assert rows(database_url, "SELECT ended FROM offers") == [("answered",)] * 3
 
 
+def test_an_answer_that_cannot_be_stored_with_the_others_fails_alone_and_is_kept(
+    client: TestClient, database_url: str
+) -> None:
+    volunteers = [join(client) for _ in range(2)]
+    episodes = [start(client, seed=seed) for seed in (5, 6)]
+    with ExitStack() as sockets:
+        opened = [sockets.enter_context(connected(client, volunteer)) for volunteer in volunteers]
+        asked = {ask(client, episode["id"]).json()["question_id"]: episode for episode in episodes}
+        held = [socket.receive_json()["question_id"] for socket in opened]
+        engine = create_engine(database_url)
+        with engine.begin() as connection:  # the first question's turn taken behind the server's back
+            connection.execute(
+                text(
+                    'INSERT INTO turns (episode_id, "index", kind, text, reply, actor, reward, created_at, replied_at) '
+                    "SELECT id, 0, 'act', 'look', 'elsewhere', 'env', 0, created_at, created_at FROM episodes "
+                    "WHERE public_id = :public_id"
+                ),
+                {"public_id": asked[held[0]]["id"]},
+            )
+        engine.dispose()
+        desk = client.app.state.questions  # type: ignore[attr-defined]
+        ids = [
+            rows(database_url, f"SELECT id FROM volunteers WHERE anonymous_id = '{v['anonymous_id']}'")[0][0]
+            for v in volunteers
+        ]
+        who = [VolunteerRef(volunteer_id, v["anonymous_id"]) for volunteer_id, v in zip(ids, volunteers, strict=True)]
+
+        async def together() -> list[dict[str, Any]]:
+            replies = zip(who, held, ["Blocked.", "Stored."], strict=True)
+            return list(await asyncio.gather(*(desk.answer(*reply) for reply in replies)))
+
+        taken = client.portal.call(together)  # type: ignore[attr-defined]
+    assert [message["late"] for message in taken] == [True, False]
+    assert sorted(rows(database_url, "SELECT text, late FROM answers")) == [("Blocked.", True), ("Stored.", False)]
+    statuses = dict(rows(database_url, "SELECT id, status FROM questions"))
+    assert (statuses[held[0]], statuses[held[1]]) == ("pending", "answered")
+    assert client.get(f"/api/questions/{held[1]}").json()["observation"] == "Stored."
+
+
 def test_steps_that_come_together_are_each_taken_as_if_alone(client: TestClient, database_url: str) -> None:
     asked, thinking, by_model = start(client, seed=5), start(client, seed=6), start(client, seed=7, answerer="model")
     for episode in (asked, thinking, by_model):  # each episode in memory, as a running one is

@@ -6,7 +6,7 @@ from __future__ import annotations
 import sqlite3
 import threading
 from collections.abc import Callable, Iterator
-from contextlib import suppress
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -62,29 +62,32 @@ def session_scope(factory: sessionmaker[Session]) -> Iterator[Session]:
         yield session
 
 
-def alone(session: Session) -> Connection:
-    """A pooled connection of the session's database on which each statement commits on its own: one round trip for a
-    read, or for a write of one statement, where in a transaction it takes three (with BEGIN and COMMIT). Writes go
-    this way only where ``grouped`` is false."""
-    return session.get_bind().engine.connect().execution_options(isolation_level="AUTOCOMMIT")
+@contextmanager
+def reading(session: Session) -> Iterator[Connection]:
+    """A connection for reads: the session's if it has a transaction open, else a pooled one on which each statement
+    stands alone (on PostgreSQL one round trip a query, no BEGIN before them); a thread never holds two."""
+    if session.in_transaction():
+        yield session.connection()
+        return
+    with session.get_bind().engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+        yield connection
 
 
-def grouped(engine: Engine) -> bool:
-    """Whether ``write`` hands work to the engine's one writer (SQLite) rather than the session's connection."""
-    return hasattr(engine, "group_commit")
-
-
-def write(session: Session, work: Work[Result]) -> Result:
+def write(session: Session, work: Work[Result], *, one_statement: bool = False) -> Result:
     """Run ``work`` in a transaction and commit it before returning what it returned; if it raises, nothing is written.
 
     On SQLite the engine's one writer runs it, together with the work of other threads waiting at that moment: one
     commit (one fsync) for all, and no writer sleeping in SQLite's busy handler while another holds the lock. On
-    PostgreSQL it runs on the session's own connection, and the session commits. Either way the session must hold no
-    writes of its own, and ``work`` must not call ``write``.
+    PostgreSQL it runs on the session's own connection, and the session commits; ``one_statement`` (``work`` is one
+    statement, which needs no transaction around it) runs it alone when the session has no transaction open: one round
+    trip, not three. Either way the session must hold no writes of its own, and ``work`` must not call ``write``.
     """
     writer: GroupCommit | None = getattr(session.get_bind().engine, "group_commit", None)
     if writer is not None:
         return writer.run(work)
+    if one_statement and not session.in_transaction():
+        with reading(session) as connection:
+            return work(connection)
     try:
         result = work(session.connection())
     except BaseException:

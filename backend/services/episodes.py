@@ -132,7 +132,7 @@ class Step:
 
 @dataclass(frozen=True)
 class _CompletedTurn:
-    """A pending question's turn completed by its reply, to be stored."""
+    """A turn to store (a step's, or a pending question's completed by its reply): its result and its row."""
 
     result: StepResult
     write: store.TurnWrite
@@ -289,7 +289,7 @@ class EpisodeService:
         with self._guard:
             ref = self._refs.get(public_id)
             live = self._live.get(ref.id) if ref is not None else None
-        if live is None or live.options is None or live.options.answerer == "llm_model":
+        if live is None or live.env is None or live.options is None or live.options.answerer == "llm_model":
             return False
         return classify(text)[0] in ("think", "ask")
 
@@ -375,34 +375,28 @@ class EpisodeService:
         outcomes: dict[int, StepResult | PendingQuestion | Exception] = {}
         again: list[int] = []  # taken after these: a second step of an episode
         stale: set[int] = set()  # taken again: its world was behind the database
-        locked: dict[int, LiveEpisode] = {}
-        pacing: list[tuple[int, Pacing | None]] = []
-        # in episode order: no two threads each wait for an episode lock that the other holds
-        order = sorted(range(len(steps)), key=lambda position: steps[position].episode_id)
-        try:
-            for position in order:
+        with _Holding() as holding:
+            for position in holding.in_episode_order([step.episode_id for step in steps]):
                 episode_id = steps[position].episode_id
-                if episode_id in locked:
+                if episode_id in holding.locked:
                     again.append(position)
                     continue
                 try:
-                    locked[episode_id] = self._acquire(session, episode_id)
+                    holding.locked[episode_id] = self._acquire(session, episode_id)
                 except Exception as error:
                     outcomes[position] = error
-            states = self._turn_states(session, locked)
+            states = self._turn_states(session, holding.locked)
             taken: list[tuple[int, _CompletedTurn | _Asked]] = []
-            for position in order:
+            for position in holding.in_episode_order([step.episode_id for step in steps]):
                 step = steps[position]
                 if position in outcomes or position in again:
                     continue
-                live = locked[step.episode_id]
+                live = holding.locked[step.episode_id]
                 try:
                     taken.append((position, self._take_turn(live, step, states.get(step.episode_id))))
                 except _StaleWorld:
-                    if step.rebuilds >= MAX_REBUILDS:  # rebuilt from the stored turns, and still not this turn
-                        outcomes[position] = RuntimeError(
-                            f"episode {step.episode_id}: its stored turns do not lead here"
-                        )
+                    if step.rebuilds >= MAX_REBUILDS:
+                        outcomes[position] = _unreachable(step.episode_id)
                     else:
                         stale.add(position)
                 except QuestionPendingError as error:
@@ -410,14 +404,8 @@ class EpisodeService:
                 except Exception as error:
                     self._broken(session, step.episode_id, live)
                     outcomes[position] = error
-            stored, pacing = self._store_taken(session, [(steps[p].episode_id, t) for p, t in taken], locked)
+            stored = self._store_taken(session, [(steps[p].episode_id, item) for p, item in taken], holding)
             outcomes.update(zip((position for position, _ in taken), stored, strict=True))
-        finally:
-            for live in locked.values():
-                live.lock.release()
-        for episode_id, wait in pacing:
-            if wait is not None:
-                _after_stored(episode_id, wait)
         if later := sorted({*again, *stale}):
             retried = [replace(steps[p], rebuilds=steps[p].rebuilds + (p in stale)) for p in later]
             outcomes.update(zip(later, self.take_all(session, retried), strict=True))
@@ -428,39 +416,36 @@ class EpisodeService:
     ) -> list[StepResult | EpisodeCreated | Exception | None]:
         """Complete pending questions' turns, each with its reply, and commit them in one transaction with ``claim``.
 
-        Each answer's outcome, in order: what it delivered, None if its question was answered already, or the error
-        that stopped it (the others go on). An open world's ``look`` becomes the episode's first observation (an
-        ``EpisodeCreated``, no turn), stored on its own."""
+        Each answer's outcome, in order: what it delivered, None if its question was answered already (or another
+        answer to it came with it), or the error that stopped it (the others go on). An open world's ``look`` becomes
+        the episode's first observation (an ``EpisodeCreated``, no turn), stored on its own."""
         self.evict_idle()
         outcomes: list[StepResult | EpisodeCreated | Exception | None] = [None] * len(answers)
-        locked: dict[int, LiveEpisode] = {}
-        completed: dict[int, _CompletedTurn] = {}  # by position
-        pacing: list[tuple[int, Pacing | None]] = []
-        try:
-            # in episode order: no two threads each wait for an episode lock that the other holds
-            for position, (question, reply) in sorted(enumerate(answers), key=lambda item: item[1][0].episode_id):
-                if question.kind == "look" or question.episode_id in locked:  # a second answer is not delivered
+        seen: set[int] = set()
+        with _Holding() as holding:
+            completed: list[tuple[int, _CompletedTurn]] = []
+            for position in holding.in_episode_order([question.episode_id for question, _ in answers]):
+                question, reply = answers[position]
+                if question.kind == "look" or question.episode_id in seen:
                     continue
+                seen.add(question.episode_id)
                 try:
-                    locked[question.episode_id], completed[position] = self._complete(session, question, reply)
+                    live, turn = self._complete(session, question, reply)
                 except Exception as error:
                     outcomes[position] = error
-            if completed:
-                stored = self._store_answered(session, [(answers[p][0], turn) for p, turn in completed.items()], claim)
-                for (position, turn), delivered in zip(completed.items(), stored, strict=True):
-                    episode_id = turn.write.turn.episode_id
-                    outcomes[position] = delivered
-                    if isinstance(delivered, StepResult):
-                        stepped = self._stepped(episode_id, locked[episode_id], delivered, turn.info)
-                        pacing += [(episode_id, wait) for wait in stepped]
-                    else:  # answered elsewhere meanwhile, or not stored: this world took a turn that is not stored
-                        self._retire(episode_id, locked[episode_id])
-        finally:
-            for live in locked.values():
-                live.lock.release()
-        for episode_id, wait in pacing:
-            if wait is not None:
-                _after_stored(episode_id, wait)
+                    continue
+                holding.locked[question.episode_id] = live
+                if turn is not None:
+                    completed.append((position, turn))
+            answered = [(answers[position][0], turn) for position, turn in completed]
+            for (position, _), delivered in zip(completed, self._store_answered(session, answered, claim), strict=True):
+                outcomes[position] = delivered
+            for position, turn in completed:
+                episode_id = answers[position][0].episode_id
+                if isinstance(outcomes[position], StepResult):
+                    holding.stepped(episode_id, self._stepped(episode_id, holding.locked[episode_id], turn))
+                else:  # answered elsewhere meanwhile, or not stored: this world took a turn that is not stored
+                    self._retire(episode_id, holding.locked[episode_id])
         for position, (question, reply) in enumerate(answers):
             if question.kind == "look":
                 try:
@@ -469,18 +454,22 @@ class EpisodeService:
                     outcomes[position] = error
         return outcomes
 
-    @staticmethod
     def _store_answered(
-        session: Session, completed: list[tuple[question_store.QuestionRow, _CompletedTurn]], claim: Claim
+        self, session: Session, completed: list[tuple[question_store.QuestionRow, _CompletedTurn]], claim: Claim
     ) -> list[StepResult | Exception | None]:
-        """Commit the completed turns whose questions ``claim`` takes; each one's result, None, or the error."""
+        """Commit the completed turns whose questions ``claim`` takes: each one's result, None, or the error. If they
+        cannot be stored together, each is stored on its own (one that fails alone fails alone)."""
+        if not completed:
+            return []
         answered = [(question, turn.result) for question, turn in completed]
         try:
             stored = store.append_answered_turns(
                 session, [turn.write for _, turn in completed], lambda connection: claim(connection, answered)
             )
         except Exception as error:
-            return [error] * len(completed)
+            if len(completed) == 1:
+                return [error]
+            return [outcome for item in completed for outcome in self._store_answered(session, [item], claim)]
         return [turn.result if ok else None for (_, turn), ok in zip(completed, stored, strict=True)]
 
     def finish(self, session: Session, episode_id: int, outcome: str) -> None:
@@ -546,8 +535,9 @@ class EpisodeService:
 
     def _complete(
         self, session: Session, question: question_store.QuestionRow, reply: Reply
-    ) -> tuple[LiveEpisode, _CompletedTurn]:
-        """The question's episode with its lock taken, and its turn completed by ``reply``, to be stored."""
+    ) -> tuple[LiveEpisode, _CompletedTurn | None]:
+        """The question's episode with its lock taken, and its turn completed by ``reply``, to be stored (None if it was
+        answered meanwhile)."""
         for _ in range(MAX_REBUILDS + 1):
             live = self._acquire(session, question.episode_id)
             try:
@@ -558,17 +548,16 @@ class EpisodeService:
                 self._broken(session, question.episode_id, live)
                 live.lock.release()
                 raise
-        raise RuntimeError(f"episode {question.episode_id}: its stored turns do not lead to this turn")
+        raise _unreachable(question.episode_id)
 
-    def _stepped(
-        self, episode_id: int, live: LiveEpisode, result: StepResult, info: dict[str, Any]
-    ) -> list[Pacing | None]:
+    def _stepped(self, episode_id: int, live: LiveEpisode, turn: _CompletedTurn) -> list[Pacing | None]:
         """A turn is stored (its episode's lock held): the observers are told, and an episode it ends is retired.
         Returns what the response waits for."""
-        if result.done:
+        if turn.result.done:
             self._retire(episode_id, live)
-        pacing = [_after_stored(episode_id, partial(observer.stepped, episode_id, info)) for observer in self.observers]
-        if result.done:
+        stepped = [partial(observer.stepped, episode_id, turn.info) for observer in self.observers]
+        pacing = [_after_stored(episode_id, call) for call in stepped]
+        if turn.result.done:
             self._notify(episode_id, lambda observer: observer.finished(episode_id))
         return pacing
 
@@ -653,38 +642,42 @@ class EpisodeService:
         return _Asked(question, _DeferredAsk(index, outcome, capture.model))
 
     def _store_taken(
-        self, session: Session, taken: list[tuple[int, _CompletedTurn | _Asked]], locked: dict[int, LiveEpisode]
-    ) -> tuple[list[StepResult | PendingQuestion | Exception], list[tuple[int, Pacing | None]]]:
-        """Commit the turns and questions taken (by episode id) together: each one's outcome, and what the responses
-        wait for once the episodes' locks are released."""
+        self, session: Session, taken: list[tuple[int, _CompletedTurn | _Asked]], holding: _Holding
+    ) -> list[StepResult | PendingQuestion | Exception]:
+        """Commit the turns and questions taken (by episode id) together: each one's outcome. If they cannot be stored
+        together, each is stored on its own (one that fails alone fails alone)."""
         if not taken:
-            return [], []
+            return []
         turns = [item.write for _, item in taken if isinstance(item, _CompletedTurn)]
         questions = [item.question for _, item in taken if isinstance(item, _Asked)]
         try:
             question_ids = iter(question_store.add_steps(session, turns, questions))
         except Exception as error:
-            for episode_id, _ in taken:
-                self._broken(session, episode_id, locked[episode_id])
-            return [error] * len(taken), []
+            if len(taken) > 1:
+                return [outcome for item in taken for outcome in self._store_taken(session, [item], holding)]
+            episode_id = taken[0][0]
+            self._broken(session, episode_id, holding.locked[episode_id])
+            return [error]
         outcomes: list[StepResult | PendingQuestion | Exception] = []
-        pacing: list[tuple[int, Pacing | None]] = []
         for episode_id, item in taken:
-            live = locked[episode_id]
+            live = holding.locked[episode_id]
             if isinstance(item, _Asked):
                 live.deferred = item.deferred
                 outcomes.append(PendingQuestion(episode_id, item.question.index, next(question_ids)))
             else:
                 outcomes.append(item.result)
-                pacing += [(episode_id, wait) for wait in self._stepped(episode_id, live, item.result, item.info)]
-        return outcomes, pacing
+                holding.stepped(episode_id, self._stepped(episode_id, live, item))
+        return outcomes
 
     def _completed_turn(
         self, session: Session, question: question_store.QuestionRow, reply: Reply, live: LiveEpisode
-    ) -> _CompletedTurn:
+    ) -> _CompletedTurn | None:
+        """The question's turn completed by ``reply``, to be stored; None if its turn is taken (answered meanwhile)."""
         assert live.env is not None
         deferred = live.deferred
         if deferred is None or deferred.index != question.index:  # rebuilt since it was asked: ask the world again
+            if live.env.turns > question.index:  # rebuilt with the question's turn: it was answered meanwhile
+                return None
             if live.env.turns != question.index:  # another server process took turns meanwhile
                 self._retire(question.episode_id, live)
                 raise _StaleWorld
@@ -833,6 +826,37 @@ class EpisodeService:
             limit=limit,
             offset=offset,
         )
+
+
+class _Holding:
+    """The episodes' locks that one call takes, in the order of their ids (no two threads then each wait for a lock the
+    other holds), all released when it ends; then what the responses wait for (``Pacing``)."""
+
+    def __init__(self) -> None:
+        self.locked: dict[int, LiveEpisode] = {}
+        self._pacing: list[tuple[int, Pacing]] = []
+
+    @staticmethod
+    def in_episode_order(episode_ids: Sequence[int]) -> list[int]:
+        """The positions of these items, in the order their episodes' locks are taken (an episode's own in order)."""
+        return sorted(range(len(episode_ids)), key=episode_ids.__getitem__)
+
+    def stepped(self, episode_id: int, pacing: list[Pacing | None]) -> None:
+        self._pacing += [(episode_id, wait) for wait in pacing if wait is not None]
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        for live in self.locked.values():
+            live.lock.release()
+        for episode_id, wait in self._pacing:
+            _after_stored(episode_id, wait)
+
+
+def _unreachable(episode_id: int) -> RuntimeError:
+    """Rebuilt from its stored turns, the episode's world is still not where the turn was taken."""
+    return RuntimeError(f"episode {episode_id}: its stored turns do not lead to this turn")
 
 
 def _by_model(live: LiveEpisode) -> bool:

@@ -18,6 +18,7 @@ from sqlalchemy import (
     BigInteger,
     Connection,
     CursorResult,
+    ScalarSelect,
     Table,
     and_,
     bindparam,
@@ -31,7 +32,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Session
 
-from askloop.backend.core.db import alone, grouped, write
+from askloop.backend.core.db import reading, write
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer, VolunteerConnection, utcnow
 from askloop.backend.services import store
 from askloop.backend.services.store import CallLike
@@ -86,15 +87,16 @@ QUESTION_COLUMNS = [QUESTIONS.c[name] for name in QuestionRow.__dataclass_fields
 OFFER_COLUMNS = [OFFERS.c[name] for name in OfferRow.__dataclass_fields__]
 """Hot reads select these columns (Core: no ORM objects to build) into the rows above."""
 
+
+def _answered_count(volunteer_id: Any) -> ScalarSelect[int]:
+    """How many answers of the volunteer (a column, or a parameter) were delivered."""
+    delivered = select(func.count()).select_from(ANSWERS)
+    return delivered.where(ANSWERS.c.volunteer_id == volunteer_id, ANSWERS.c.late.is_(False)).scalar_subquery()
+
+
 # The statements of the routing hot path (a question asked, offered, answered), built once: building a statement
 # and its cache key costs several times what SQLite takes to run it.
-_ANSWERED_COUNT = (
-    select(func.count())
-    .select_from(ANSWERS)
-    .where(ANSWERS.c.volunteer_id == bindparam("volunteer_id"), ANSWERS.c.late.is_(False))
-    .scalar_subquery()
-)
-_SELECT_ANSWERED_COUNT = select(_ANSWERED_COUNT)
+_SELECT_ANSWERED_COUNT = select(_answered_count(bindparam("volunteer_id")))
 _SELECT_QUESTIONS = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)))
 _SELECT_PENDING_OF_EPISODE = select(QUESTIONS.c.id).where(
     QUESTIONS.c.episode_id == bindparam("episode_id"), QUESTIONS.c.status == "pending"
@@ -118,29 +120,25 @@ _SELECT_PENDING = (
 _SELECT_OPEN_OFFERS = select(*OFFER_COLUMNS).where(OFFERS.c.ended.is_(None)).order_by(OFFERS.c.id.desc())
 _SELECT_ANSWERING = (
     select(*OFFER_COLUMNS, *(column.label(f"q_{column.name}") for column in QUESTION_COLUMNS))
-    .add_columns(
-        select(func.count())
-        .select_from(ANSWERS)
-        .where(ANSWERS.c.volunteer_id == OFFERS.c.volunteer_id, ANSWERS.c.late.is_(False))
-        .scalar_subquery()
-        .label("answered")
-    )
+    .add_columns(_answered_count(OFFERS.c.volunteer_id).label("answered"))
     .join_from(OFFERS, QUESTIONS, QUESTIONS.c.id == OFFERS.c.question_id)
     .where(tuple_(OFFERS.c.volunteer_id, OFFERS.c.question_id).in_(bindparam("pairs", expanding=True)))
     .order_by(OFFERS.c.id)
 )
 _INSERT_QUESTIONS = insert(QUESTIONS).returning(QUESTIONS.c.id, sort_by_parameter_order=True)
-_LOCK_PENDING = (  # in the order of their ids, as every transaction that locks several: no deadlock between them
+# Locked in the order of their ids, as every transaction that locks several: no deadlock between them. FOR NO KEY
+# UPDATE, as an UPDATE of them takes: an insert of a row that refers to one (an answer, an offer) does not wait for it.
+_LOCK_PENDING = (
     select(QUESTIONS.c.id)
     .where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)), QUESTIONS.c.status == "pending")
     .order_by(QUESTIONS.c.id)
-    .with_for_update()
+    .with_for_update(key_share=True)
 )
 _LOCK_OPEN_OFFERS = (
     select(OFFERS.c.id)
     .where(OFFERS.c.id.in_(bindparam("offer_ids", expanding=True)), OFFERS.c.ended.is_(None))
     .order_by(OFFERS.c.id)
-    .with_for_update()
+    .with_for_update(key_share=True)
 )
 _CLAIM_QUESTION = (
     update(QUESTIONS)
@@ -276,15 +274,13 @@ class NewQuestion:
 
 def add_steps(session: Session, turns: Sequence[store.TurnWrite], questions: Sequence[NewQuestion]) -> list[int]:
     """Commit the turns and the pending questions of steps taken together, in one transaction; returns the questions'
-    ids. One turn or one question alone that is one statement goes without a transaction around it."""
-    now = utcnow()
-    if not questions and len(turns) == 1:
-        store.append_turn(session, turns[0])
-        return []
-    rows = [question.row(now) for question in questions]
-    if not turns and len(questions) == 1 and not questions[0].llm_calls and not grouped(session.get_bind().engine):
-        with alone(session) as connection:
-            return list(connection.scalars(_INSERT_QUESTIONS, rows))
+    ids. A turn or a question alone that is one statement goes without a transaction around it (``db.write``)."""
+    rows = [question.row(utcnow()) for question in questions]
+    one_statement = (
+        len(turns) + len(questions) == 1
+        and all(turn.one_statement for turn in turns)
+        and not any(question.llm_calls for question in questions)
+    )
 
     def store_steps(connection: Connection) -> list[int]:
         store.write_turns(connection, turns)
@@ -292,7 +288,7 @@ def add_steps(session: Session, turns: Sequence[store.TurnWrite], questions: Seq
             store.record_llm_calls(connection, question.episode_id, question.index, question.llm_calls)
         return list(connection.scalars(_INSERT_QUESTIONS, rows)) if rows else []
 
-    return write(session, store_steps)
+    return write(session, store_steps, one_statement=one_statement)
 
 
 def question_owner(session: Session, question_id: int) -> tuple[bool, int | None]:
@@ -310,7 +306,7 @@ def pending_question_id(session: Session, episode_id: int) -> int | None:
 def turn_states(session: Session, episode_ids: Sequence[int]) -> dict[int, tuple[int | None, int]]:
     """For each of these episodes, its pending question if one waits, and how many of its turns are stored; one query
     outside a transaction (on PostgreSQL one round trip)."""
-    with alone(session) as connection:
+    with reading(session) as connection:
         rows = connection.execute(_SELECT_TURN_STATES, {"episode_ids": list(episode_ids)})
         return {episode_id: (waiting, stored) for episode_id, waiting, stored in rows}
 
@@ -358,7 +354,7 @@ def answering(session: Session, pairs: Sequence[tuple[int, int]]) -> dict[tuple[
 
 
 @dataclass(frozen=True)
-class Claim:
+class AnswerClaim:
     """A question's answer, to be marked with the turn it completes: by the volunteer holding ``offer_id`` with their
     ``answer`` row (text, volunteer, time), or by the human model (both None: whoever holds it loses the lease)."""
 
@@ -368,7 +364,7 @@ class Claim:
     answer: dict[str, Any] | None = None
 
 
-def claim(connection: Connection, claims: Sequence[Claim]) -> list[bool]:
+def claim(connection: Connection, claims: Sequence[AnswerClaim]) -> list[bool]:
     """Mark these questions answered, each with its result, its offer and its answer, if it still waits and its offer
     is still open; says which were. A statement for each kind of row, however many; the rows checked are locked first,
     so a claim is all or nothing and two never deliver one question."""
@@ -402,11 +398,12 @@ def claim(connection: Connection, claims: Sequence[Claim]) -> list[bool]:
 
 def add_late_answers(session: Session, answers: Sequence[dict[str, Any]]) -> None:
     """Keep answers that are not delivered (the lease was not the volunteer's, or the question was answered), each
-    ``{"question_id", "volunteer_id", "text", "seconds_to_answer"}``, in one statement."""
+    ``{"question_id", "volunteer_id", "text", "seconds_to_answer"}``, in one statement (in the order of their questions,
+    as their rows lock them)."""
     if answers:
         now = utcnow()
-        session.connection().execute(_INSERT_ANSWER, [{**a, "late": True, "created_at": now} for a in answers])
-        session.commit()
+        rows = sorted(({**a, "late": True, "created_at": now} for a in answers), key=lambda row: row["question_id"])
+        write(session, lambda connection: connection.execute(_INSERT_ANSWER, rows), one_statement=True)
 
 
 @dataclass(frozen=True)

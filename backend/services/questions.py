@@ -476,9 +476,9 @@ class QuestionDesk:
             for question, result in answered:
                 if (delivering := volunteers.get(question.id)) is not None:
                     offer_id, row = delivering.offered.offer.id, delivering.answer.row(delivering.offered)
-                    claims.append(question_store.Claim(question.id, result.model_dump(), offer_id, row))
+                    claims.append(question_store.AnswerClaim(question.id, result.model_dump(), offer_id, row))
                 else:
-                    claims.append(question_store.Claim(question.id, result.model_dump()))
+                    claims.append(question_store.AnswerClaim(question.id, result.model_dump()))
             claimed = question_store.claim(connection, claims)
             for (question, _), taken in zip(answered, claimed, strict=True):
                 if taken and question.sticky and (delivering := volunteers.get(question.id)) is not None:
@@ -605,21 +605,32 @@ class QuestionDesk:
             delivering.setdefault(offer.question.id, _Delivering(offer, answers[i]))
         replies = [(offer.question, answers[i].reply()) for i, offer in held]
         delivered = self.episodes.answer(session, replies, self._claim(delivering)) if held else []
-        outcomes = {i: outcome for (i, _), outcome in zip(held, delivered, strict=True)}
-        for (_, offer), outcome in zip(held, delivered, strict=True):
-            if outcome is not None and not isinstance(outcome, Exception):
+        outcomes: dict[int, BaseModel | None] = {}
+        for (i, offer), outcome in zip(held, delivered, strict=True):
+            if isinstance(outcome, Exception):  # nothing of it was stored: what they typed is kept, as late
+                log.error("question desk: an answer to question %s failed", offer.question.id, exc_info=outcome)
+                outcome = None
+            elif outcome is not None:
                 self._answered(offer.question, outcome)
-        late = [answer for i, answer in enumerate(answers) if refusals[i] is None and outcomes.get(i) is None]
-        question_store.add_late_answers(session, [answer.row(found[answer.key]) for answer in late])
+            outcomes[i] = outcome
+        late = [i for i, refusal in enumerate(refusals) if refusal is None and outcomes.get(i) is None]
+        try:
+            question_store.add_late_answers(session, [answers[i].row(found[answers[i].key]) for i in late])
+        except Exception as error:
+            failed: Exception | None = error
+        else:
+            failed = None
         taken: list[dict[str, Any] | Exception] = []
         for i, answer in enumerate(answers):
-            outcome, refusal = outcomes.get(i), refusals[i]
-            if refusal is not None:
+            if (refusal := refusals[i]) is not None:
                 taken.append(refusal)
-            elif isinstance(outcome, Exception):
-                taken.append(outcome)
+            elif failed is not None and i in late:
+                taken.append(failed)
             else:
-                taken.append(self._answered_message(session, answer, found[answer.key], outcome))
+                try:  # stored: only what follows can fail, for this answer alone
+                    taken.append(self._answered_message(session, answer, found[answer.key], outcomes.get(i)))
+                except Exception as error:
+                    taken.append(error)
         return taken
 
     @staticmethod

@@ -1,8 +1,9 @@
 """Evaluators' steps, each taken in a worker thread; the quick ones that come together are taken together.
 
 A burst of questions (20 episodes asking at once) then takes one worker thread and one transaction, not
-twenty threads taking turns at the interpreter and twenty transactions, while a step that may take
-long (a motion simulated, an LLM answering) is never held up by, or holds up, the others.
+twenty threads taking turns at the interpreter and twenty transactions. Only thoughts and questions of
+episodes in memory whose questions no LLM answers count as quick: a motion to simulate or a model to
+call is taken on its own, and holds up no other step.
 """
 
 from __future__ import annotations
@@ -66,11 +67,16 @@ class StepTaker:
                 if isinstance(result, Exception):
                     outcomes[position] = result
                     continue
-                ended = self.desk.end_hold(session, row_id) if isinstance(result, StepResult) and result.done else None
-                outcomes[position] = (result, ended)
-        for position, row_id in rows.items():
-            if isinstance(taken := outcomes[position], tuple):
-                self.desk.announce(row_id, asked=isinstance(taken[0], PendingQuestion))
+                self.desk.announce(row_id, asked=isinstance(result, PendingQuestion))
+                try:  # stored: only what follows can fail, for this step alone
+                    ended = (
+                        self.desk.end_hold(session, row_id) if isinstance(result, StepResult) and result.done else None
+                    )
+                except Exception as error:
+                    outcomes[position] = error
+                else:
+                    outcomes[position] = (result, ended)
+        assert all(outcome is not None for outcome in outcomes)
         return [outcome for outcome in outcomes if outcome is not None]
 
     async def close(self) -> None:

@@ -17,7 +17,7 @@ from typing import Any, Literal, Protocol, cast
 from sqlalchemy import Connection, Table, and_, func, insert, select, update
 from sqlalchemy.orm import Session, selectinload, undefer
 
-from askloop.backend.core.db import alone, grouped, write
+from askloop.backend.core.db import write
 from askloop.backend.models import Episode, LLMCall, Turn, utcnow
 
 
@@ -174,22 +174,18 @@ class TurnWrite:
     outcome: str | None = None
     llm_calls: Sequence[dict[str, Any]] = ()
 
+    @property
+    def one_statement(self) -> bool:
+        """Its row alone is written (nothing of its episode changes, no model calls come with it)."""
+        return not self.turn.reward and self.outcome is None and not self.llm_calls
 
-Claims = Callable[[Connection], Sequence[bool]]
+
+TurnClaims = Callable[[Connection], Sequence[bool]]
 """Marks questions answered in the transaction that stores their turns; says which were claimed (the others were
 answered already)."""
 
 
-def append_turn(session: Session, turn: TurnWrite) -> None:
-    """Commit one turn (a step's). The caller's session must hold no writes of its own (``db.write``)."""
-    if not turn.turn.reward and turn.outcome is None and not turn.llm_calls and not grouped(session.get_bind().engine):
-        with alone(session) as connection:
-            connection.execute(_INSERT_TURN, [vars(turn.turn)])  # a list: no RETURNING of the new id
-        return
-    write(session, lambda connection: write_turns(connection, [turn]))
-
-
-def append_answered_turns(session: Session, turns: Sequence[TurnWrite], claim: Claims) -> list[bool]:
+def append_answered_turns(session: Session, turns: Sequence[TurnWrite], claim: TurnClaims) -> list[bool]:
     """Commit answered questions' turns in one transaction: ``claim`` runs first and says which of them are stored
     (the others' questions were answered already); returns that."""
 
@@ -202,7 +198,8 @@ def append_answered_turns(session: Session, turns: Sequence[TurnWrite], claim: C
 
 
 def write_turns(connection: Connection, turns: Sequence[TurnWrite]) -> None:
-    """In the connection's transaction: the turns' rows and model calls, each in one statement, and what they change of their episodes."""
+    """The turns' rows in one statement, their model calls in another, and what they change of their episodes (one
+    statement each that changes anything)."""
     if not turns:
         return
     connection.execute(_INSERT_TURN, [vars(turn.turn) for turn in turns])
@@ -216,7 +213,7 @@ def write_turns(connection: Connection, turns: Sequence[TurnWrite]) -> None:
             connection.execute(update(Episode).where(Episode.id == turn.turn.episode_id).values(**changes))
 
 
-def set_first_observation(session: Session, episode_id: int, observation: str, *, claim: Claims) -> bool:
+def set_first_observation(session: Session, episode_id: int, observation: str, *, claim: TurnClaims) -> bool:
     """Commit an open episode's first observation with ``claim`` (its ``look`` answered); False if the claim fails."""
 
     def store_observation(connection: Connection) -> bool:

@@ -1,4 +1,4 @@
-"""Requests served in batches: those that come while one batch is served wait for the next, which serves them all.
+"""Requests served in batches: those that come together, or while one batch is served, are served together.
 
 A burst of requests (the answers of 20 volunteers, the reads of 20 evaluators) then takes one worker
 thread and one transaction or query per batch, not one each, and a request alone is served at once.
@@ -37,6 +37,7 @@ class Batches(Generic[Item, Outcome]):
     async def _run(self) -> None:
         batch: list[tuple[Item, asyncio.Future[Outcome]]] = []
         try:
+            await self._gather()
             while self._waiting:
                 batch, self._waiting = self._waiting, []
                 try:
@@ -54,6 +55,15 @@ class Batches(Generic[Item, Outcome]):
             for _, future in [*batch, *self._waiting]:
                 future.cancel()
             self._waiting, self._task = [], None
+
+    async def _gather(self) -> None:
+        """Let the requests already on their way join the first batch: the event loop reads what has arrived and runs
+        it as far as here, for as long as each pass brings more (a request alone waits for two passes)."""
+        waiting = -1
+        while len(self._waiting) != waiting:
+            waiting = len(self._waiting)
+            for _ in range(2):  # one pass reads the sockets; the next runs the requests they started
+                await asyncio.sleep(0)
 
     async def close(self) -> None:
         if self._task is not None:

@@ -220,7 +220,7 @@ def test_answers_that_come_together_are_each_delivered_once_or_kept_as_late(
     assert rows(database_url, "SELECT ended FROM offers") == [("answered",)] * 3
 
 
-def test_an_answer_that_cannot_be_stored_with_the_others_fails_alone_and_is_kept(
+def test_an_answer_that_cannot_be_stored_with_the_others_fails_alone_and_what_was_typed_is_kept(
     client: TestClient, database_url: str
 ) -> None:
     volunteers = [join(client) for _ in range(2)]
@@ -252,7 +252,8 @@ def test_an_answer_that_cannot_be_stored_with_the_others_fails_alone_and_is_kept
             return list(await asyncio.gather(*(desk.answer(*reply) for reply in replies)))
 
         taken = client.portal.call(together)  # type: ignore[attr-defined]
-    assert [message["late"] for message in taken] == [True, False]
+    assert taken[0]["type"] == "error" and "send it again" in taken[0]["detail"]  # the lease is still theirs
+    assert (taken[1]["type"], taken[1]["late"]) == ("answered", False)
     assert sorted(rows(database_url, "SELECT text, late FROM answers")) == [("Blocked.", True), ("Stored.", False)]
     statuses = dict(rows(database_url, "SELECT id, status FROM questions"))
     assert (statuses[held[0]], statuses[held[1]]) == ("pending", "answered")

@@ -10,6 +10,9 @@ import asyncio
 from collections.abc import Awaitable, Callable, Sequence
 from typing import Generic, TypeVar
 
+GATHERING_PASSES = 4
+"""At most this many times two event loop passes for the requests on their way (under a steady stream, a batch starts
+anyway)."""
 Item = TypeVar("Item")
 Outcome = TypeVar("Outcome")
 
@@ -58,9 +61,11 @@ class Batches(Generic[Item, Outcome]):
 
     async def _gather(self) -> None:
         """Let the requests already on their way join the first batch: the event loop reads what has arrived and runs
-        it as far as here, for as long as each pass brings more (a request alone waits for two passes)."""
+        it as far as here, for as long as each pass brings more, a few passes at most (a request alone waits for two)."""
         waiting = -1
-        while len(self._waiting) != waiting:
+        for _ in range(GATHERING_PASSES):
+            if len(self._waiting) == waiting:
+                return
             waiting = len(self._waiting)
             for _ in range(2):  # one pass reads the sockets; the next runs the requests they started
                 await asyncio.sleep(0)

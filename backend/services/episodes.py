@@ -603,7 +603,8 @@ class EpisodeService:
             waiting, stored = state
             if waiting is not None:
                 raise QuestionPendingError(step.episode_id, waiting)
-            if self.shared and live.env.turns != stored:  # another server process took turns meanwhile
+            # Another server process took turns meanwhile, or answered the question this world asked.
+            if self.shared and (live.env.turns != stored or live.deferred is not None):
                 self._retire(step.episode_id, live)
                 raise _StaleWorld
         index = live.env.turns
@@ -676,7 +677,10 @@ class EpisodeService:
         assert live.env is not None
         deferred = live.deferred
         if deferred is None or deferred.index != question.index:  # rebuilt since it was asked: ask the world again
-            if live.env.turns > question.index:  # rebuilt with the question's turn: it was answered meanwhile
+            if live.env.turns > question.index:  # rebuilt with the question's turn: answered meanwhile, if not pending
+                stored = question_store.read_question(session, question.id)
+                if stored is not None and stored.status == "pending":
+                    raise _unreachable(question.episode_id)
                 return None
             if live.env.turns != question.index:  # another server process took turns meanwhile
                 self._retire(question.episode_id, live)

@@ -398,12 +398,12 @@ def claim(connection: Connection, claims: Sequence[AnswerClaim]) -> list[bool]:
 
 def add_late_answers(session: Session, answers: Sequence[dict[str, Any]]) -> None:
     """Keep answers that are not delivered (the lease was not the volunteer's, or the question was answered), each
-    ``{"question_id", "volunteer_id", "text", "seconds_to_answer"}``, in one statement (in the order of their questions,
-    as their rows lock them)."""
+    ``{"question_id", "volunteer_id", "text", "seconds_to_answer"}``, in one transaction (in the order of their
+    questions, as their rows lock them)."""
     if answers:
         now = utcnow()
         rows = sorted(({**a, "late": True, "created_at": now} for a in answers), key=lambda row: row["question_id"])
-        write(session, lambda connection: connection.execute(_INSERT_ANSWER, rows), one_statement=True)
+        write(session, lambda connection: connection.execute(_INSERT_ANSWER, rows), one_statement=len(rows) == 1)
 
 
 @dataclass(frozen=True)

@@ -605,15 +605,16 @@ class QuestionDesk:
             delivering.setdefault(offer.question.id, _Delivering(offer, answers[i]))
         replies = [(offer.question, answers[i].reply()) for i, offer in held]
         delivered = self.episodes.answer(session, replies, self._claim(delivering)) if held else []
-        outcomes: dict[int, BaseModel | None] = {}
+        outcomes: dict[int, BaseModel | Exception | None] = {}
         for (i, offer), outcome in zip(held, delivered, strict=True):
             if isinstance(outcome, Exception):  # nothing of it was stored: what they typed is kept, as late
                 log.error("question desk: an answer to question %s failed", offer.question.id, exc_info=outcome)
-                outcome = None
             elif outcome is not None:
                 self._answered(offer.question, outcome)
             outcomes[i] = outcome
-        late = [i for i, refusal in enumerate(refusals) if refusal is None and outcomes.get(i) is None]
+        late = [
+            i for i, refusal in enumerate(refusals) if refusal is None and not isinstance(outcomes.get(i), BaseModel)
+        ]
         try:
             question_store.add_late_answers(session, [answers[i].row(found[answers[i].key]) for i in late])
         except Exception as error:
@@ -622,15 +623,17 @@ class QuestionDesk:
             failed = None
         taken: list[dict[str, Any] | Exception] = []
         for i, answer in enumerate(answers):
+            result = outcomes.get(i)
             if (refusal := refusals[i]) is not None:
                 taken.append(refusal)
             elif failed is not None and i in late:
                 taken.append(failed)
+            elif isinstance(result, Exception):  # the lease is still theirs: they may send it again
+                taken.append(
+                    {"type": "error", "detail": "your answer could not be delivered (it is kept): send it again"}
+                )
             else:
-                try:  # stored: only what follows can fail, for this answer alone
-                    taken.append(self._answered_message(session, answer, found[answer.key], outcomes.get(i)))
-                except Exception as error:
-                    taken.append(error)
+                taken.append(self._answered_message(session, answer, found[answer.key], result))
         return taken
 
     @staticmethod
@@ -644,8 +647,12 @@ class QuestionDesk:
             "answered": offered.answered + (delivered is not None),
         }
         if isinstance(delivered, StepResult) and delivered.done and offered.question.sticky:
-            open_store.end_hold(session, offered.question.episode_id, "finished")
-            message["episode_over"] = store.public_id_of(session, offered.question.episode_id)
+            try:  # the answer is stored: a failure here is logged, and the hold lapses with its holder's leaving
+                open_store.end_hold(session, offered.question.episode_id, "finished")
+                message["episode_over"] = store.public_id_of(session, offered.question.episode_id)
+            except Exception:
+                session.rollback()
+                log.exception("question desk: the hold of episode %s did not end", offered.question.episode_id)
         return message
 
     async def skip(self, connected: Connected, question_id: int) -> dict[str, Any]:

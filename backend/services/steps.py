@@ -8,6 +8,7 @@ call is taken on its own, and holds up no other step.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 from sqlalchemy.orm import Session, sessionmaker
@@ -18,6 +19,7 @@ from askloop.backend.services.batches import Batches
 from askloop.backend.services.episodes import EpisodeService, LLMCalls, PendingQuestion, Step
 from askloop.backend.services.questions import Push, QuestionDesk
 
+log = logging.getLogger("askloop")
 Taken = tuple[StepResult | PendingQuestion, Push | None]
 """A step's outcome, and the message for the holder of the open episode it ended, if any."""
 
@@ -67,15 +69,15 @@ class StepTaker:
                 if isinstance(result, Exception):
                     outcomes[position] = result
                     continue
+                ended = None
+                if isinstance(result, StepResult) and result.done:
+                    try:  # the step is stored: a failure here is logged, and the hold lapses with its holder's leaving
+                        ended = self.desk.end_hold(session, row_id)
+                    except Exception:
+                        session.rollback()
+                        log.exception("steps: the hold of episode %s did not end", row_id)
+                outcomes[position] = (result, ended)
                 self.desk.announce(row_id, asked=isinstance(result, PendingQuestion))
-                try:  # stored: only what follows can fail, for this step alone
-                    ended = (
-                        self.desk.end_hold(session, row_id) if isinstance(result, StepResult) and result.done else None
-                    )
-                except Exception as error:
-                    outcomes[position] = error
-                else:
-                    outcomes[position] = (result, ended)
         assert all(outcome is not None for outcome in outcomes)
         return [outcome for outcome in outcomes if outcome is not None]
 

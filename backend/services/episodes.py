@@ -603,8 +603,9 @@ class EpisodeService:
             waiting, stored = state
             if waiting is not None:
                 raise QuestionPendingError(step.episode_id, waiting)
-            # Another server process took turns meanwhile, or answered the question this world asked.
-            if self.shared and (live.env.turns != stored or live.deferred is not None):
+            # Another server process took turns meanwhile. One that answered the question this world asked needs no
+            # rebuild: a world keeps nothing of a reply (it is only the turn's observation).
+            if self.shared and live.env.turns != stored:
                 self._retire(step.episode_id, live)
                 raise _StaleWorld
         index = live.env.turns

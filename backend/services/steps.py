@@ -35,6 +35,8 @@ class EvaluatorStep:
 
 
 class StepTaker:
+    """Takes the evaluators' steps for the step route: quick ones in batches, the others each in a thread of its own."""
+
     def __init__(self, sessions: sessionmaker[Session], episodes: EpisodeService, desk: QuestionDesk) -> None:
         self.sessions = sessions
         self.episodes = episodes

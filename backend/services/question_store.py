@@ -305,7 +305,7 @@ def pending_question_id(session: Session, episode_id: int) -> int | None:
 
 def turn_states(session: Session, episode_ids: Sequence[int]) -> dict[int, tuple[int | None, int]]:
     """For each of these episodes, its pending question if one waits, and how many of its turns are stored; one query
-    outside a transaction (on PostgreSQL one round trip)."""
+    (``db.reading``: outside a transaction unless the session has one open)."""
     with reading(session) as connection:
         rows = connection.execute(_SELECT_TURN_STATES, {"episode_ids": list(episode_ids)})
         return {episode_id: (waiting, stored) for episode_id, waiting, stored in rows}

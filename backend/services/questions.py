@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime, timedelta
+from functools import partial
 from typing import Any, Protocol
 
 from anyio import to_thread
@@ -203,7 +204,9 @@ class QuestionDesk:
         self._reads = Batches(self._read_questions, "question-desk-reads")
         """The questions that evaluators waiting here want read: the answers of a burst, told by another process,
         take one query and one worker thread, not one each."""
-        self._answers = Batches(self._take_answers, "question-desk-answers")
+        self._answers: Batches[_Answer, dict[str, Any]] = Batches(
+            partial(self.in_session, self._store_answers), "question-desk-answers"
+        )
         """The volunteers' answers: those that come together are stored in one transaction."""
 
     # -- life ---------------------------------------------------------------------------------
@@ -589,13 +592,9 @@ class QuestionDesk:
             self.poke()
         return outcome
 
-    async def _take_answers(self, answers: list[_Answer]) -> list[dict[str, Any] | Exception]:
-        taken: list[dict[str, Any] | Exception] = await self.in_session(self._store_answers, answers)
-        return taken
-
     def _store_answers(self, session: Session, answers: list[_Answer]) -> list[dict[str, Any] | Exception]:
         """Each answer's message for its volunteer once stored (or the error that stopped it): those delivered in one
-        transaction, the late ones in one statement."""
+        transaction, the late ones in another."""
         found = question_store.answering(session, [answer.key for answer in answers])
         offered = [found.get(answer.key) for answer in answers]
         refusals = [_refusal(answer, offer) for answer, offer in zip(answers, offered, strict=True)]
@@ -755,7 +754,7 @@ class QuestionDesk:
                     with self._handing:
                         question = self._handed.get(question_id)
                     if question is None:
-                        question = await self._stored_question(question_id)
+                        question = await self._reads(question_id)
                     if question is None:
                         raise QuestionNotFoundError(question_id)
                     if question.status == "answered":
@@ -770,10 +769,6 @@ class QuestionDesk:
                 else:
                     del self._waiting[question_id]
                     self._handed.pop(question_id, None)
-
-    async def _stored_question(self, question_id: int) -> QuestionRow | None:
-        stored: QuestionRow | None = await self._reads(question_id)
-        return stored
 
     async def _read_questions(self, question_ids: list[int]) -> list[QuestionRow | None]:
         stored = await self.in_session(question_store.read_questions, question_ids, reading=True)

@@ -41,7 +41,9 @@ class StepTaker:
         self.sessions = sessions
         self.episodes = episodes
         self.desk = desk
-        self._together = Batches(self._take_together, "steps")
+        self._together: Batches[EvaluatorStep, Taken] = Batches(
+            lambda requests: run_in_threadpool(self._take, requests), "steps"
+        )
 
     async def take(self, request: EvaluatorStep) -> Taken:
         """Take the step and commit it (``EpisodeService.take``); a volunteer's question is pending, and routed."""
@@ -51,10 +53,6 @@ class StepTaker:
             (taken,) = await run_in_threadpool(self._take, [request])
         if isinstance(taken, Exception):
             raise taken
-        return taken
-
-    async def _take_together(self, requests: list[EvaluatorStep]) -> list[Taken | Exception]:
-        taken: list[Taken | Exception] = await run_in_threadpool(self._take, requests)
         return taken
 
     def _take(self, requests: list[EvaluatorStep]) -> list[Taken | Exception]:

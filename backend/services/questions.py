@@ -22,6 +22,7 @@ from datetime import UTC, datetime, timedelta
 from functools import partial
 from typing import Any, Protocol
 
+import anyio
 from anyio import to_thread
 from pydantic import BaseModel
 from sqlalchemy import Connection, select
@@ -788,5 +789,6 @@ def _rank(previous: tuple[int, datetime | None] | None) -> tuple[int, datetime]:
 async def _send_or_log(connected: Connected, message: dict[str, Any]) -> None:
     try:
         await connected.link.send(message)
-    except (WebSocketDisconnect, RuntimeError, OSError):  # the socket is closing; its disconnect will follow
+    # The socket is closing (an in-process one raises anyio's error): its disconnect will follow.
+    except (WebSocketDisconnect, RuntimeError, OSError, anyio.ClosedResourceError, anyio.BrokenResourceError):
         log.info("question desk: could not reach volunteer %s", connected.anonymous_id)

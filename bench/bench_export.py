@@ -4,7 +4,7 @@ rows, and its peak memory beside the same export of one episode's turns (constan
 The turns are bulk-loaded with ``COPY ... FROM STDIN`` (episodes through SQLAlchemy, so that every column the
 models fill gets its value). The export runs as the CLI, in a subprocess: its rate counts from the first byte it
 writes to the last (start-up aside), its peak RSS comes from ``wait4``. The default run exports 100,000 turns;
-``python -m bench.bench_export --turns 1000000`` gives the README's figures.
+``python -m bench.bench_export --turns 1000000`` gives the figures in bench/README.md.
 """
 
 from __future__ import annotations

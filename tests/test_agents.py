@@ -9,10 +9,10 @@ import pytest
 from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, make_agent
 from askloop.backend.cli import main, run_eval
 
-README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+RUNS_PAGE = (Path(__file__).resolve().parents[1] / "docs" / "runs.md").read_text()
 
 
-def test_expert_asker_and_explorer_give_the_readmes_figures(tmp_path) -> None:
+def test_expert_asker_and_explorer_give_the_runs_pages_figures(tmp_path) -> None:
     url = f"sqlite:///{tmp_path / 'eval.db'}"
     expert = run_eval(
         agent_name="expert-asker", options={"env": "alfworld"}, episodes=50, seed=0, database_url=url, progress=False
@@ -20,7 +20,7 @@ def test_expert_asker_and_explorer_give_the_readmes_figures(tmp_path) -> None:
     explorer = run_eval(
         agent_name="explorer", options={"env": "alfworld"}, episodes=50, seed=0, database_url=url, progress=False
     )
-    assert expert.line() in README and explorer.line() in README
+    assert expert.line() in RUNS_PAGE and explorer.line() in RUNS_PAGE
     assert stored_ids(url) == expert.episode_ids + explorer.episode_ids and len(set(stored_ids(url))) == 100
 
 

@@ -36,7 +36,7 @@ def test_expert_succeeds_over_ten_seeds_with_every_turn_stored(client: TestClien
         wins += played.won
         stored = client.get(f"/api/episodes/{episode.id}").json()
         assert [t["reply"] for t in stored["turns"]] == [turn.step.observation for turn in played.turns]
-    assert wins == 10  # the README: "arm-expert succeeds on 100% of 50 seeds of every setting" (50: make bench)
+    assert wins == 10  # docs/worlds/arm.md: "arm-expert succeeds on 100% of 50 seeds of every setting" (50: make bench)
 
 
 def things(observation: str, kind: str, color: str) -> list[tuple[float, float]]:

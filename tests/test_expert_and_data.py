@@ -17,7 +17,9 @@ from askloop.sim.household.generate import EVAL_SIZES, generate_layout, layout_i
 from askloop.sim.household.layout import TASK_TYPES, type_of
 from askloop.sim.household.vocab import SCENES
 
-README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+RUNS_PAGE = (DOCS / "runs.md").read_text()
+HOUSEHOLD_PAGE = (DOCS / "worlds" / "household.md").read_text()
 
 
 def play(seed: int, max_turns: int = 60, recall: bool = False, **options) -> tuple[bool, float]:
@@ -38,14 +40,14 @@ def test_expert_solves_every_evaluation_room(task_type: str, split: str, variant
     assert failures == []
 
 
-def test_multiround_reward_per_budget_is_the_readmes() -> None:
+def test_multiround_reward_per_budget_is_the_runs_pages() -> None:
     seeds = EVAL_SIZES["id"]
     rewards = [
         sum(play(seed, max_turns=budget, variant="multiround", split="id")[1] for seed in range(seeds)) / seeds
         for budget in (30, 60, 120)
     ]
     claim = f"{seeds} --max-steps T` gives the expert\n{rewards[0]:.2f} tasks per episode at T = 30, {rewards[1]:.2f} at T = 60"
-    assert claim in README and f"and {rewards[2]:.2f} at T = 120" in README
+    assert claim in RUNS_PAGE and f"and {rewards[2]:.2f} at T = 120" in RUNS_PAGE
 
 
 def test_ood_rooms_use_layouts_and_pairings_train_never_does() -> None:
@@ -91,13 +93,13 @@ def test_multiround_data_has_the_query_form() -> None:
     assert any(r["question"].startswith("Where have you seen") for r in qa)
 
 
-def test_audit_scores_answerers_and_its_readme_figure() -> None:
+def test_audit_scores_answerers_and_its_figure_on_the_household_page() -> None:
     report = audit(rooms=8, questions=5)
-    assert f"`askloop human-model-audit --rooms 8 --questions 5` prints\n`{report.line()}`" in README
+    assert f"`askloop human-model-audit --rooms 8 --questions 5` prints\n`{report.line()}`" in HOUSEHOLD_PAGE
     assert 0 < report.mean < 1  # the questions go beyond the rule-based model's patterns
     right = {kind: r for kind, (r, _) in report.by_phrasing.items()}
     asked = {kind: n for kind, (_, n) in report.by_phrasing.items()}
-    assert right["standard"] == asked["standard"]  # the README: every question of the phrasings it was written for
+    assert right["standard"] == asked["standard"]  # the page: every question of the phrasings it was written for
     assert right["spelling"] == right["other object first"] == 0  # and none of the last two kinds
     assert set(report.by_phrasing) == set(PHRASINGS)
     assert audit(rooms=8, questions=5, answerer=lambda question, facts: "I don't know.").mean == 0.0

@@ -706,9 +706,9 @@ def test_a_sync_call_from_the_clients_own_loop_is_refused_not_deadlocked(server:
     assert server.requests == []
 
 
-def test_the_readme_example_runs_as_written(server: ScriptedOpenAI, tmp_path: Path) -> None:
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    section = readme[readme.index("\n## LLM agents\n") :]
+def test_the_llm_agents_pages_example_runs_as_written(server: ScriptedOpenAI, tmp_path: Path) -> None:
+    page = (Path(__file__).resolve().parents[1] / "docs" / "agents" / "llm.md").read_text()
+    section = page[page.index("\n## Playing one in-process\n") :]
     example = re.search(r"```python\n(.*?)```", section, re.DOTALL)[1]  # type: ignore[index]
     assert "http://127.0.0.1:8001/v1" in example
     (tmp_path / "llm_example.py").write_text(example.replace("http://127.0.0.1:8001/v1", server.base_url))

@@ -1,4 +1,5 @@
-"""The README's examples, run as written: the curl episode against a real server, and the agent example."""
+"""The README and the docs' examples, run as written: the README's curl episode against a real server, and the
+agent example of docs/agents/your-own.md; and the README's shape (short, the two commands first)."""
 
 from __future__ import annotations
 
@@ -14,12 +15,13 @@ from tests.auth import RESEARCHER_TOKEN
 from tests.serving import ROOT, running_server
 
 README = (ROOT / "README.md").read_text()
+YOUR_OWN_AGENT = (ROOT / "docs" / "agents" / "your-own.md").read_text()
 SHOWN_VALUE = re.compile(r'"(\w+)":("(?:[^"\\]|\\.)*"|-?[\d.]+|true|false|null)')
 
 
-def code_block(heading: str, language: str) -> str:
-    """The first ``language`` code block after the README heading ``heading``."""
-    section = README[README.index(f"\n{heading}\n") :]
+def code_block(page: str, heading: str, language: str) -> str:
+    """The first ``language`` code block after the heading ``heading`` of the Markdown ``page``."""
+    section = page[page.index(f"\n{heading}\n") :]
     return re.search(rf"```{language}\n(.*?)```", section, re.DOTALL)[1]
 
 
@@ -31,7 +33,7 @@ def shown_values(comment: str) -> dict[str, object]:
 def test_the_curl_episode_runs_as_written_and_its_questions_fit_its_task(tmp_path) -> None:
     url = f"sqlite:///{tmp_path / 'readme.db'}"
     upgrade_database(url)
-    lines = code_block("## A REST episode with curl", "sh").replace("\\\n", " ").splitlines()
+    lines = code_block(README, "## A REST episode with curl", "sh").replace("\\\n", " ").splitlines()
     variables = {**os.environ}
     with running_server(url) as base:
         replies = []
@@ -61,7 +63,7 @@ def test_the_curl_episode_runs_as_written_and_its_questions_fit_its_task(tmp_pat
 
 
 def test_the_agent_example_runs_and_wins(tmp_path: Path) -> None:
-    example = code_block("## Adding your own agent", "python")
+    example = code_block(YOUR_OWN_AGENT, "## An agent that asks first", "python")
     assert len(example.splitlines()) <= 40
     (tmp_path / "my_agent.py").write_text(example)
     run = subprocess.run([sys.executable, "my_agent.py"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
@@ -70,4 +72,13 @@ def test_the_agent_example_runs_and_wins(tmp_path: Path) -> None:
         line for line in run.stdout.splitlines() if re.fullmatch(r"seed \d: won in \d+ turns", line)
     ]
     assert len(run.stdout.splitlines()) == 5
-    assert "seed 0: won in 6 turns" in run.stdout, "the README quotes this line"
+    assert "seed 0: won in 6 turns" in run.stdout, "the page quotes this line"
+    assert "prints `seed 0: won in 6 turns` and four more wins" in YOUR_OWN_AGENT
+
+
+def test_the_readme_is_short_and_opens_with_the_two_commands() -> None:
+    title, opening = README.split("\n", 1)
+    commands = re.match(r"\n```sh\n(.*?)```", opening, re.DOTALL)[1].splitlines()
+    assert title == "# askloop"
+    assert [command.split("#")[0].strip() for command in commands] == ["make run", "make test"]
+    assert len(README.splitlines()) < 150

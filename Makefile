@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run serve test lint typecheck bench migrate install chromium alfworld-ref clean
+.PHONY: run serve test lint typecheck docs bench migrate install chromium alfworld-ref clean
 
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -41,7 +41,12 @@ lint: install typecheck
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-test: install chromium alfworld-ref lint
+# The manual in docs/, built into .cache/site/ (mkdocs.yml); --strict makes a broken link fail the build.
+# NO_MKDOCS_2_WARNING quiets the theme's notice of its end of life (May 2027), printed on every build.
+docs: install
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
+test: install chromium alfworld-ref lint docs
 	$(BIN)/pytest -q -n 2 --dist loadfile --durations=25
 
 bench: install alfworld-ref

@@ -45,10 +45,11 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterable
 from functools import lru_cache
 from importlib.resources import files
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeAlias, TypedDict, TypeGuard
 
 from askloop.sim.household.layout import TASK_TYPES
 
@@ -57,9 +58,49 @@ VOCAB_PATH = files("askloop.sim.household") / "data" / "alfred_vocab.json"
 SCENE_RANGES = (("kitchen", 1, 30), ("livingroom", 201, 230), ("bedroom", 301, 330), ("bathroom", 401, 430))
 
 
+SExpr: TypeAlias = str | list["SExpr"]
+"""A PDDL s-expression: a lowercase atom, or a list of s-expressions."""
+
+
+class Vocab(TypedDict):
+    """ALFRED's tables as ``data/alfred_vocab.json`` holds them (PDDL type names, e.g. 'AlarmClock')."""
+
+    source: str
+    notes: dict[str, str]
+    task_types: list[str]
+    goal_templates: dict[str, list[str]]
+    object_types: list[str]
+    receptacle_types: list[str]
+    movable_receptacles: list[str]
+    pddl_name: dict[str, str]  # lowercase text name -> PDDL type name
+    receptacles_per_scene: dict[str, list[str]]
+    objects_per_scene: dict[str, list[str]]
+    can_contain: dict[str, list[str]]
+    openable: list[str]
+    heatable: list[str]
+    coolable: list[str]
+    cleanable: list[str]
+    toggleable: list[str]
+    sliceable: list[str]
+    heat_appliances: list[str]
+    cool_appliances: list[str]
+    clean_appliances: list[str]
+    lamps: list[str]
+    task_scenes: dict[str, list[str]]
+
+
+class Problem(TypedDict):
+    """A PDDL problem's sections, as :func:`parse_problem` reads them."""
+
+    objects: dict[str, str]  # name -> type
+    init: list[tuple[str, ...]]  # (pred, args...)
+    goal: SExpr
+
+
 @lru_cache(maxsize=1)
-def vocab() -> dict[str, Any]:
-    return json.loads(VOCAB_PATH.read_text())
+def vocab() -> Vocab:
+    tables: Vocab = json.loads(VOCAB_PATH.read_text())
+    return tables
 
 
 # --------------------------------------------------------------------------- PDDL reading
@@ -70,21 +111,21 @@ def _tokens(text: str) -> list[str]:
     return re.findall(r"\(|\)|[^\s()]+", text)
 
 
-def parse_sexpr(text: str) -> list:
+def parse_sexpr(text: str) -> SExpr:
     """Parse one PDDL s-expression into nested lists of lowercase atoms."""
     toks = _tokens(text)
     if not toks:
         raise ValueError("empty PDDL problem")
     pos = 0
 
-    def read():
+    def read() -> SExpr:
         nonlocal pos
         if pos >= len(toks):
             raise ValueError("PDDL problem: unbalanced parentheses (unexpected end)")
         tok = toks[pos]
         pos += 1
         if tok == "(":
-            out: list = []
+            out: list[SExpr] = []
             while True:
                 if pos >= len(toks):
                     raise ValueError("PDDL problem: unbalanced parentheses (missing ')')")
@@ -102,8 +143,8 @@ def parse_sexpr(text: str) -> list:
     return tree
 
 
-def parse_problem(text: str) -> dict[str, Any]:
-    """-> {"objects": {name: type}, "init": [(pred, args...)], "goal": sexpr}"""
+def parse_problem(text: str) -> Problem:
+    """The objects, the facts of :init and the goal of a PDDL problem."""
     if not isinstance(text, str):
         raise ValueError("pddl_problem must be a string")
     tree = parse_sexpr(text)
@@ -122,10 +163,11 @@ def parse_problem(text: str) -> dict[str, Any]:
         if not isinstance(tok, str):
             raise ValueError(f"bad :objects entry {tok!r}")
         if tok == "-":
-            if i + 1 >= len(items) or not pending:
+            kind = items[i + 1] if i + 1 < len(items) else None
+            if not isinstance(kind, str) or not pending:
                 raise ValueError("bad typed list in :objects")
             for name in pending:
-                objects[name] = items[i + 1]
+                objects[name] = kind
             pending = []
             i += 2
             continue
@@ -133,11 +175,11 @@ def parse_problem(text: str) -> dict[str, Any]:
         i += 1
     for name in pending:
         objects[name] = "object"
-    init = []
+    init: list[tuple[str, ...]] = []
     for fact in sections[":init"]:
         if _is_numeric_fact(fact):  # ALFRED's planner writes them; alfworld 0.4.2 ignores them
             continue
-        if not (isinstance(fact, list) and fact and all(isinstance(a, str) for a in fact)):
+        if not (_is_atom_list(fact) and fact):
             raise ValueError(f"unsupported :init fact {fact!r}")
         if fact[0] in ("=", "not"):
             continue
@@ -151,15 +193,19 @@ def parse_problem(text: str) -> dict[str, Any]:
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
 
 
-def _is_numeric_fact(fact: Any) -> bool:
+def _is_atom_list(expr: SExpr) -> TypeGuard[list[str]]:
+    """A list of atoms only, such as an atomic formula ``(pred arg ...)``."""
+    return isinstance(expr, list) and all(isinstance(a, str) for a in expr)
+
+
+def _is_numeric_fact(fact: SExpr) -> bool:
     """``(= (function arg ...) number)``, as in ``(= (distance loc_a loc_b) 7)``."""
     return (
         isinstance(fact, list)
         and len(fact) == 3
         and fact[0] == "="
-        and isinstance(fact[1], list)
+        and _is_atom_list(fact[1])
         and bool(fact[1])
-        and all(isinstance(a, str) for a in fact[1])
         and isinstance(fact[2], str)
         and _NUMBER.fullmatch(fact[2]) is not None
     )
@@ -168,7 +214,7 @@ def _is_numeric_fact(fact: Any) -> bool:
 # --------------------------------------------------------------------------- names
 
 
-def demangle_ids(ids) -> dict[str, str]:
+def demangle_ids(ids: Iterable[str]) -> dict[str, str]:
     """Exactly what AlfredDemangler(shuffle=False) names each (lowercase) PDDL id."""
     ids = sorted(set(ids))
     count: dict[str, int] = {}
@@ -215,11 +261,11 @@ def _split(name: str) -> tuple[str, int]:
 # --------------------------------------------------------------------------- goal
 
 
-def _atoms(expr) -> list[list[str]]:
+def _atoms(expr: SExpr) -> list[list[str]]:
     """All atomic formulas (lists of strings) inside a goal expression."""
-    out = []
+    out: list[list[str]] = []
     if isinstance(expr, list) and expr:
-        if all(isinstance(a, str) for a in expr) and expr[0] not in ("and", "or", "not", "exists", "forall"):
+        if _is_atom_list(expr) and expr[0] not in ("and", "or", "not", "exists", "forall"):
             out.append(expr)
         else:
             for sub in expr:
@@ -227,7 +273,7 @@ def _atoms(expr) -> list[list[str]]:
     return out
 
 
-def parse_goal(goal) -> dict[str, str]:
+def parse_goal(goal: SExpr) -> dict[str, str]:
     atoms = _atoms(goal)
     preds = {a[0] for a in atoms}
     otype = {a[1]: _type_word(a[2]) for a in atoms if a[0] == "objecttype" and len(a) == 3}
@@ -245,7 +291,7 @@ def parse_goal(goal) -> dict[str, str]:
         raise ValueError("goal has no (inReceptacle ?o ?r) with typed ?o and ?r")
     obj, target = otype[placed[0][1]], rtype[placed[0][2]]
 
-    def has_neq(e) -> bool:
+    def has_neq(e: SExpr) -> bool:
         if isinstance(e, list):
             if len(e) == 2 and e[0] == "not" and isinstance(e[1], list) and e[1][:1] == ["="]:
                 return True
@@ -271,7 +317,8 @@ def goal_description(grammar: str) -> str | None:
     if not m:
         return None
     try:
-        return json.loads('"' + m.group(1) + '"')
+        sentence: str = json.loads('"' + m.group(1) + '"')
+        return sentence
     except json.JSONDecodeError:
         return m.group(1)
 
@@ -279,7 +326,7 @@ def goal_description(grammar: str) -> str | None:
 # --------------------------------------------------------------------------- main entry
 
 
-def _scene(traj_data: dict | None, receptacle_types: set[str]) -> str:
+def _scene(traj_data: dict[str, Any] | None, receptacle_types: set[str]) -> str:
     scene = (traj_data or {}).get("scene") or {}
     if isinstance(scene, dict):
         kind = scene.get("scene_type")
@@ -302,7 +349,7 @@ def _scene(traj_data: dict | None, receptacle_types: set[str]) -> str:
     return "livingroom"
 
 
-def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
+def load_alfworld_game(game: dict[str, Any], traj_data: dict[str, Any] | None = None) -> dict[str, Any]:
     """Parse a game.tw-pddl dict (and optionally its traj_data.json) into a layout dict."""
     if not isinstance(game, dict):
         raise ValueError("game must be the JSON object of a game.tw-pddl file")
@@ -319,11 +366,11 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
         raise ValueError(f"PDDL problem uses undeclared objects: {', '.join(undeclared[:5])}")
     names = demangle_ids(entity_ids)
 
-    facts: dict[str, list[tuple]] = {}
+    facts: dict[str, list[tuple[str, ...]]] = {}
     for f in init:
         facts.setdefault(f[0], []).append(f[1:])
 
-    def unary(pred) -> set[str]:
+    def unary(pred: str) -> set[str]:
         return {a[0] for a in facts.get(pred, []) if len(a) == 1}
 
     rtype = {r: _type_word(t) for r, t in facts.get("receptacletype", [])}
@@ -362,8 +409,8 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
     v = vocab()
     pddl_name = v["pddl_name"]
 
-    def default_flag(kind: str, listname: str) -> bool:
-        return pddl_name.get(kind, kind) in v[listname]
+    def default_flag(kind: str, kinds: list[str]) -> bool:
+        return pddl_name.get(kind, kind) in kinds
 
     # receptacles
     by_loc: dict[str, list[str]] = {}
@@ -418,15 +465,15 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
             continue
         if o not in unary("pickupable"):
             entry["pickupable"] = False
-        for key, pred, listname in (
-            ("cleanable", "cleanable", "cleanable"),
-            ("heatable", "heatable", "heatable"),
-            ("coolable", "coolable", "coolable"),
-            ("sliceable", "sliceable", "sliceable"),
-            ("receptacle_object", "isreceptacleobject", "movable_receptacles"),
+        for key, pred, kinds in (
+            ("cleanable", "cleanable", v["cleanable"]),
+            ("heatable", "heatable", v["heatable"]),
+            ("coolable", "coolable", v["coolable"]),
+            ("sliceable", "sliceable", v["sliceable"]),
+            ("receptacle_object", "isreceptacleobject", v["movable_receptacles"]),
         ):
             actual = o in unary(pred)
-            if actual != default_flag(kind, listname):
+            if actual != default_flag(kind, kinds):
                 entry[key] = actual
         objs.append(entry)
 
@@ -474,7 +521,7 @@ def load_alfworld_game(game: dict, traj_data: dict | None = None) -> dict:
     return layout
 
 
-def load_alfworld_dir(directory: str | Path) -> dict:
+def load_alfworld_dir(directory: str | Path) -> dict[str, Any]:
     """Read <directory>/game.tw-pddl and, if present, traj_data.json."""
     directory = Path(directory)
     try:

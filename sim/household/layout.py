@@ -24,21 +24,22 @@ from __future__ import annotations
 import re
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
 NAME = re.compile(r"[a-z]+ [1-9][0-9]*", re.ASCII)
 """What names look like: a lowercase type and a number, ``mug 1``."""
 
-TASK_TYPES = (
+TaskType = Literal[
     "pick_and_place_simple",
     "look_at_obj_in_light",
     "pick_clean_then_place_in_recep",
     "pick_heat_then_place_in_recep",
     "pick_cool_then_place_in_recep",
     "pick_two_obj_and_place",
-)
+]
+TASK_TYPES: tuple[TaskType, ...] = get_args(TaskType)
 
 # The appliance each transforming task needs, and the state it leaves the object in.
 TRANSFORMS = {
@@ -57,7 +58,6 @@ class LayoutError(ValueError):
 Name = Annotated[str, StringConstraints(pattern=f"^{NAME.pattern}$")]
 TypeName = Annotated[str, StringConstraints(pattern="^[a-z]+$")]
 Text = Annotated[str, StringConstraints(max_length=1000, pattern="^[^\x00]*$")]
-TaskType = Literal[TASK_TYPES]  # type: ignore[valid-type]
 Scene = Literal["kitchen", "bathroom", "bedroom", "livingroom"]
 Names = Annotated[list[Name], Field(max_length=100)]
 

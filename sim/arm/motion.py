@@ -15,26 +15,27 @@ import struct
 import zlib
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 MAGIC = b"AKM1"
 POS_SCALE = 1e4  # int16 units per metre
 QUAT_SCALE = 32767.0
 
 
-def encode(frames: np.ndarray) -> bytes:
+def encode(frames: ArrayLike) -> bytes:
     """Quantise, delta-code along time and compress ``frames`` of shape (frames, nbody, 7)."""
-    frames = np.asarray(frames, dtype=np.float64)
-    if frames.ndim != 3 or frames.shape[2] != 7:
-        raise ValueError(f"expected (frames, nbody, 7), got {frames.shape}")
-    q = np.empty(frames.shape, dtype=np.int16)
-    q[..., :3] = np.clip(np.rint(frames[..., :3] * POS_SCALE), -32767, 32767)
-    q[..., 3:] = np.clip(np.rint(frames[..., 3:] * QUAT_SCALE), -32767, 32767)
+    poses = np.asarray(frames, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[2] != 7:
+        raise ValueError(f"expected (frames, nbody, 7), got {poses.shape}")
+    q = np.empty(poses.shape, dtype=np.int16)
+    q[..., :3] = np.clip(np.rint(poses[..., :3] * POS_SCALE), -32767, 32767)
+    q[..., 3:] = np.clip(np.rint(poses[..., 3:] * QUAT_SCALE), -32767, 32767)
     delta = np.diff(q, axis=0, prepend=np.zeros_like(q[:1]))  # int16 wraps; decode's cumsum unwraps
-    header = MAGIC + struct.pack("<II", frames.shape[0], frames.shape[1])
+    header = MAGIC + struct.pack("<II", poses.shape[0], poses.shape[1])
     return header + zlib.compress(delta.astype("<i2").tobytes(), 6)
 
 
-def decode(blob: bytes) -> np.ndarray:
+def decode(blob: bytes) -> NDArray[np.float32]:
     """The float32 (frames, nbody, 7) array ``encode`` was given, to 0.1 mm and 3e-5."""
     if blob[:4] != MAGIC:
         raise ValueError("not an askloop motion blob")

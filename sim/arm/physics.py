@@ -11,10 +11,12 @@ Copyright (c) 2026 the askloop authors. Original work, MIT licence.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numpy.typing import NDArray
 
 from askloop.sim.arm.scene import BLOCK_HALF, TIMESTEP, Layout, build_mjcf
 
@@ -36,7 +38,8 @@ class MoveOutcome:
     """What a move_to did: the block it carried (None when the cup found nothing) and its motion."""
 
     picked: str | None
-    frames: np.ndarray  # (frames, nbody, 7) float32 xpos and xquat (wxyz), MOTION_FPS apart, start and end included
+    # (frames, nbody, 7) xpos and xquat (wxyz), MOTION_FPS apart, start and end included
+    frames: NDArray[np.float32]
 
 
 class ArmPhysics:
@@ -53,7 +56,7 @@ class ArmPhysics:
         self._weld = {b.name: m.equality(f"suck_{b.name}").id for b in layout.blocks}
         self._block_of_body = {i: n for n, i in self._blocks.items()}
         self._free_dofs = np.arange(6, m.nv)
-        self._frames: list[np.ndarray] = []
+        self._frames: list[NDArray[np.float32]] = []
         self._nstep = 0
         self.home_q = self.solve_ik(HOME, SEED_Q)
         self.data.qpos[:6] = self.home_q
@@ -62,18 +65,20 @@ class ArmPhysics:
         self.settle()
 
     # -- accessors -------------------------------------------------------------------------
-    def position(self, body: str) -> np.ndarray:
-        return self.data.body(body).xpos.copy()
+    def position(self, body: str) -> NDArray[np.float64]:
+        return np.array(self.data.body(body).xpos, dtype=np.float64)
 
-    def snapshot(self) -> np.ndarray:
+    def snapshot(self) -> NDArray[np.float32]:
         """Every body's world position and quaternion (wxyz), shape (nbody, 7), float32."""
         return np.concatenate([self.data.xpos, self.data.xquat], axis=1).astype(np.float32)
 
-    def tip(self) -> np.ndarray:
-        return self.data.site_xpos[self._tip].copy()
+    def tip(self) -> NDArray[np.float64]:
+        return np.array(self.data.site_xpos[self._tip], dtype=np.float64)
 
     # -- inverse kinematics ----------------------------------------------------------------
-    def solve_ik(self, target: np.ndarray, q0: np.ndarray, iters: int = 60, tol: float = 1e-4) -> np.ndarray:
+    def solve_ik(
+        self, target: NDArray[np.float64], q0: NDArray[np.float64], iters: int = 60, tol: float = 1e-4
+    ) -> NDArray[np.float64]:
         """Joint angles putting the cup tip at ``target`` pointing down (damped least squares)."""
         m, d = self.model, self._ik_data
         q = q0.copy()
@@ -91,7 +96,9 @@ class ArmPhysics:
             q += j.T @ np.linalg.solve(j @ j.T + 1e-4 * np.eye(6), err)
         return q
 
-    def _path(self, start: np.ndarray, end: np.ndarray, q0: np.ndarray, spacing: float = 0.04) -> np.ndarray:
+    def _path(
+        self, start: NDArray[np.float64], end: NDArray[np.float64], q0: NDArray[np.float64], spacing: float = 0.04
+    ) -> NDArray[np.float64]:
         """IK solutions along the straight line from start to end, shape (n, 6), starting at q0."""
         n = max(2, int(np.ceil(np.linalg.norm(end - start) / spacing)) + 1)
         qs = [q0]
@@ -106,7 +113,9 @@ class ArmPhysics:
         if self._nstep % FRAME_EVERY == 0:
             self._frames.append(self.snapshot())
 
-    def _drive(self, qs: np.ndarray, duration: float, smooth: bool = True, stop=None) -> bool:
+    def _drive(
+        self, qs: NDArray[np.float64], duration: float, smooth: bool = True, stop: Callable[[], bool] | None = None
+    ) -> bool:
         """Servo along the joint path ``qs`` in ``duration`` s; True if ``stop()`` ended it early."""
         n = max(1, round(duration / TIMESTEP))
         knots = np.linspace(0.0, 1.0, len(qs))
@@ -133,7 +142,13 @@ class ArmPhysics:
         keep = (other_geom != self._cup) & (other_body != (-1 if body is None else body))
         return {int(b) for b in other_body[keep]}
 
-    def _segment(self, end: np.ndarray, speed: float = CARRY_SPEED, smooth: bool = True, stop=None) -> bool:
+    def _segment(
+        self,
+        end: NDArray[np.float64],
+        speed: float = CARRY_SPEED,
+        smooth: bool = True,
+        stop: Callable[[], bool] | None = None,
+    ) -> bool:
         start = self.tip()
         qs = self._path(start, end, self.data.qpos[:6].copy())
         duration = max(0.25, float(np.linalg.norm(end - start)) / speed)

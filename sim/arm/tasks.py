@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -81,7 +82,7 @@ def indefinite(word: str) -> str:
     return f"{'An' if word[:1] in 'aeiou' else 'A'} {word}"
 
 
-def validate(task: str, params: dict | None) -> dict[str, tuple[int, ...]]:
+def validate(task: str, params: Mapping[str, object] | None) -> dict[str, tuple[int, ...]]:
     """The choices for each parameter of ``task``; raises ArmTaskError on anything else."""
     if task not in DEFAULTS:
         raise ArmTaskError(f"unknown arm task {task!r}; choose one of {sorted(DEFAULTS)}")
@@ -122,7 +123,7 @@ class _Placer:
         inside = X_RANGE[0] + r <= x <= X_RANGE[1] - r and Y_RANGE[0] + r <= y <= Y_RANGE[1] - r
         return inside and all(math.hypot(x - px, y - py) >= r + pr + 0.01 for px, py, pr in self.placed)
 
-    def point(self, r: float, ok=lambda x, y: True) -> tuple[float, float]:
+    def point(self, r: float, ok: Callable[[float, float], bool] = lambda x, y: True) -> tuple[float, float]:
         for _ in range(300):
             x, y = self.rng.uniform(*X_RANGE), self.rng.uniform(*Y_RANGE)
             if self.free(x, y, r) and ok(x, y):
@@ -147,7 +148,7 @@ class _Placer:
 class ArmTask:
     """The rules of one task setting; the generator is always passed in."""
 
-    def __init__(self, name: str, params: dict | None = None) -> None:
+    def __init__(self, name: str, params: Mapping[str, object] | None = None) -> None:
         self.name = name
         self.choices = validate(name, params)
         self.has_red = "x" in self.choices

@@ -29,10 +29,12 @@ Copyright (c) 2026 the askloop authors. Original work, MIT licence.
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from typing import Any
 
 import mujoco
 import numpy as np
+from numpy.typing import NDArray
 
 from askloop.sim.arm.physics import ArmPhysics
 from askloop.sim.arm.tasks import ORDINALS, REFUSAL, X_RANGE, Y_RANGE, ArmTask, Episode, fmt
@@ -47,7 +49,10 @@ _ATTEMPT = re.compile(r"move_to\s*\(([^)]*)(\)?)", re.IGNORECASE)
 def parse_move(action: str) -> tuple[float, float, float, float] | None:
     """The four numbers of the first ``move_to(...)`` call in ``action``, or None."""
     m = _CALL.search(action)
-    return tuple(float(v) for v in m.groups()) if m else None  # type: ignore[return-value]
+    if m is None:
+        return None
+    x1, y1, x2, y2 = (float(v) for v in m.groups())
+    return x1, y1, x2, y2
 
 
 def misused_call(action: str) -> str | None:
@@ -74,7 +79,7 @@ def _outside(x: float, y: float) -> bool:
 class ArmWorld:
     """A UR5e-like arm with a suction cup on a table, speaking the ABA paper's text."""
 
-    def __init__(self, task: str = "task1", params: dict | None = None) -> None:
+    def __init__(self, task: str = "task1", params: Mapping[str, object] | None = None) -> None:
         self._task = ArmTask(task, params)
         self.task = self._task.sentence
         self._rng = np.random.default_rng()  # reseeded by reset(seed=...)
@@ -126,7 +131,7 @@ class ArmWorld:
         self._asked += 1
         return None
 
-    def snapshot(self) -> np.ndarray:
+    def snapshot(self) -> NDArray[np.float32]:
         """Every body's position and quaternion (wxyz) now, shape (nbody, 7), float32."""
         return self._require()[1].snapshot()
 

@@ -61,13 +61,13 @@ class ArmExpert:
             self._wants_red = "red block" in task
             self._wants_bases = "bases" in task
         if self._pending is not None:
-            self._read_answer(observation)
+            self._read_answer(self._pending, observation)
         self._read_listing(observation)
         return self._next_turn()
 
     # -- reading ---------------------------------------------------------------------------
-    def _read_answer(self, text: str) -> None:
-        kind, number = self._pending  # type: ignore[misc]
+    def _read_answer(self, pending: tuple[str, int], text: str) -> None:
+        kind, number = pending
         self._pending = None
         if kind == "red" and (m := _ORDINAL.search(text)):
             self._rank = ORDINALS.index(m.group(1).lower())

@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 
@@ -28,6 +29,7 @@ from askloop.agents.rollout import EnvEpisode, rollout
 from askloop.sim import make
 from askloop.sim.core import classify
 from askloop.sim.household.layout import type_of
+from askloop.sim.household.world import HouseholdWorld
 
 _ASKED_TYPE = re.compile(r"(?:Where is|Which) (?:the )?([a-z]+)")
 _QUERY = re.compile(r"### query: ([a-z]+) >")
@@ -57,6 +59,22 @@ class Trajectory:
         return "\n".join(lines)
 
 
+class QARecord(TypedDict):
+    """A line of d_qa.jsonl: a question about what the trajectory so far has shown, and its answer."""
+
+    input: str
+    question: str
+    answer: str
+
+
+class PolicyRecord(TypedDict):
+    """A line of d_pi.jsonl: the trajectory so far, the rationale and turn that came next, and whether it was noise."""
+
+    input: str
+    output: str
+    noise: bool
+
+
 def collect(
     *,
     episodes: int,
@@ -72,7 +90,9 @@ def collect(
         episode = EnvEpisode(make("alfworld", variant=variant, split=split, max_turns=max_turns), seed=episode_seed)
         agent = ExpertAsker(recall=variant == "multiround")
         rng = np.random.default_rng([episode_seed, 1])
-        receptacles = list(episode.env.world.contents)  # type: ignore[attr-defined]
+        world = episode.env.world
+        assert isinstance(world, HouseholdWorld)  # what make("alfworld") builds
+        receptacles = list(world.contents)
         played = rollout(agent, episode, interject=partial(_detour, agent, rng, receptacles, noise))
         trajectory = Trajectory(episode_seed, variant, played.observation, won=played.won or played.reward > 0)
         trajectory.turns = [Turn(t.text, t.step.observation, t.tag == "noise") for t in played.turns]
@@ -91,7 +111,7 @@ def _detour(
     return [(f"go to {others[int(rng.integers(len(others)))]}", "noise"), (f"go to {here}", "recovery")]
 
 
-def qa_records(trajectory: Trajectory) -> Iterator[dict]:
+def qa_records(trajectory: Trajectory) -> Iterator[QARecord]:
     seen: dict[str, str] = {}
     update_sightings(seen, trajectory.observation)
     for index, turn in enumerate(trajectory.turns):
@@ -111,7 +131,7 @@ def qa_records(trajectory: Trajectory) -> Iterator[dict]:
         update_sightings(seen, turn.observation)
 
 
-def policy_records(trajectory: Trajectory) -> Iterator[dict]:
+def policy_records(trajectory: Trajectory) -> Iterator[PolicyRecord]:
     rationale: list[str] = []
     for index, turn in enumerate(trajectory.turns):
         if turn.text.startswith("think:") and not turn.noise:
@@ -134,10 +154,10 @@ def write_dataset(trajectories: Iterator[Trajectory], directory: Path) -> dict[s
         for trajectory in trajectories:
             raw.write(json.dumps(asdict(trajectory)) + "\n")
             counts["trajectories"] += 1
-            for record in qa_records(trajectory):
-                qa.write(json.dumps(record) + "\n")
+            for qa_record in qa_records(trajectory):
+                qa.write(json.dumps(qa_record) + "\n")
                 counts["d_qa"] += 1
-            for record in policy_records(trajectory):
-                policy.write(json.dumps(record) + "\n")
+            for policy_record in policy_records(trajectory):
+                policy.write(json.dumps(policy_record) + "\n")
                 counts["d_pi"] += 1
     return counts

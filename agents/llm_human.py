@@ -13,7 +13,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient
+from askloop.agents.endpoint import Endpoint
+from askloop.agents.llm_client import CallRecord, LLMClient
 from askloop.agents.prompt_examples import HUMAN_FORMAT, Examples, load_examples, packaged_name
 from askloop.sim.core import Answerer
 from askloop.sim.household.world import VARIANTS

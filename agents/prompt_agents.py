@@ -42,8 +42,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from askloop.agents.base import Photo, register
 from askloop.agents.captioner import Captioner
-from askloop.agents.endpoint import JsonInt, validated
-from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient, continuation_logprob, image_part
+from askloop.agents.endpoint import Endpoint, JsonInt, validated
+from askloop.agents.llm_client import CallRecord, LLMClient, continuation_logprob, image_part
 from askloop.agents.prompt_examples import AGENT_FORMAT, Examples, load_examples, packaged_name
 from askloop.sim.core import classify
 from askloop.sim.household.world import VARIANTS

@@ -108,10 +108,10 @@ def played_in(source: Mapping[str, Any], world: Mapping[str, Any]) -> bool:
     return all(_same_room(key, value, world.get(key)) for key, value in source.items())
 
 
-def _same_room(key: str, example: Any, given: Any) -> bool:
+def _same_room(key: str, example: object, given: object) -> bool:
     if key == "variant":  # the multiround variant plays the standard one's rooms (with more tasks in them)
         return (example == "ambiguous") == (given == "ambiguous")
-    return bool(example == given)
+    return example == given
 
 
 def rooms_in_prompt(agent: object, world: Mapping[str, Any], rooms: Iterable[int]) -> list[int]:

@@ -18,10 +18,10 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from askloop import sim
 from askloop.agents.endpoint import Endpoint
 from askloop.backend.core.numbers import JsonInt
-from askloop.sim.core import Answerer, World
+from askloop.sim.core import Answerer, TurnLimit, World
 from askloop.sim.household.layout import LayoutSpec, TaskType
 from askloop.sim.open_world import MAX_TASK
-from askloop.sim.registry import DEFAULT_MAX_TURNS, TurnLimit
+from askloop.sim.registry import DEFAULT_MAX_TURNS
 
 if TYPE_CHECKING:
     from askloop.agents.llm_human import LLMHumanModel

@@ -10,11 +10,13 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 from askloop.sim.core import Answerer, AskingEnv, TurnLimit, World
 
 DEFAULT_MAX_TURNS = 50
+
+T = TypeVar("T")
 
 
 class UnknownWorldError(KeyError):
@@ -76,11 +78,13 @@ def make(
     return TurnLimit(AskingEnv(world, answerer or world_spec.default_answerer()), max_turns)
 
 
-def _load(target: Any) -> Any:
+def _load(target: T | str) -> T:
+    """``target`` itself, or what its ``"module:attr"`` string names."""
     if not isinstance(target, str):
         return target
     module, _, attribute = target.partition(":")
-    return getattr(importlib.import_module(module), attribute)
+    loaded: T = getattr(importlib.import_module(module), attribute)
+    return loaded
 
 
 register("alfworld", "askloop.sim.household.world:make_household_world", answerer="askloop.sim.household.human:answer")

@@ -31,9 +31,8 @@ from askloop.backend.schemas import EpisodeCreated, StepResult
 from askloop.backend.services import open_store, question_store, store
 from askloop.backend.services.store import CallLike, StoredEpisode, TurnRow
 from askloop.backend.worlds import InvalidWorldError, OpenEpisodeCreate, WorldOptions, options_for
-from askloop.sim.core import Answerer, AskingEnv, classify, replaying
+from askloop.sim.core import Answerer, AskingEnv, TurnLimit, classify, replaying
 from askloop.sim.open_world import BRIEFING, Observer, OpenWorld, replaying_observations
-from askloop.sim.registry import TurnLimit
 
 if TYPE_CHECKING:
     from askloop.agents.llm_human import HumanConversation

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from openai.types.chat import ChatCompletionContentPartParam
 from pydantic import Field
 
 from askloop.agents.base import Photo
@@ -47,7 +48,10 @@ class Captioner:
 
     async def caption(self, photo: Photo) -> tuple[str | None, CallRecord]:
         """The photo's caption on one line (None if the endpoint failed or said nothing), and the call behind it."""
-        content = [{"type": "text", "text": self.spec.prompt}, image_part(photo.media_type, photo.data)]
+        content: list[ChatCompletionContentPartParam] = [
+            {"type": "text", "text": self.spec.prompt},
+            image_part(photo.media_type, photo.data),
+        ]
         try:
             call = await self.client.chat(
                 [{"role": "user", "content": content}],

@@ -22,12 +22,13 @@ import math
 import os
 import threading
 import time
-from collections.abc import Coroutine, Sequence
+from collections.abc import Awaitable, Callable, Coroutine, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import asdict, dataclass, field
-from typing import Any, TypeVar
+from typing import Any, Required, TypedDict, TypeVar
 
 import openai
+from openai.types.chat import ChatCompletionContentPartImageParam, ChatCompletionMessageParam
 
 from askloop.agents.endpoint import Endpoint
 
@@ -61,12 +62,32 @@ class LikelihoodUnsupportedError(LLMCallError):
     """The endpoint does not return prompt log-probabilities, so likelihood scoring cannot run."""
 
 
+class ChatRequest(TypedDict, total=False):
+    """What a chat completion sends besides its messages."""
+
+    model: Required[str]
+    temperature: Required[float]
+    seed: int
+    stop: list[str]
+    max_tokens: int
+
+
+class CompletionsRequest(TypedDict):
+    """What a prompt log-probability call sends besides its prompts."""
+
+    model: str
+    echo: bool
+    logprobs: int
+    max_tokens: int
+    temperature: float
+
+
 @dataclass
 class CallRecord:
     """What one model call sent and got back, to be stored with the turn it produced."""
 
     kind: str  # "chat" or "completions"
-    request: dict[str, Any]  # everything sent except the prompt: model, temperature, seed, stop, ...
+    request: ChatRequest | CompletionsRequest  # everything sent except the prompt
     prompt: list[dict[str, Any]] | list[str]  # chat messages (a photo by its stand-in), or completion prompts
     reply: str = ""
     tokens_in: int | None = None
@@ -137,7 +158,7 @@ class LLMClient:
 
     async def chat(
         self,
-        messages: list[dict[str, Any]],
+        messages: Sequence[ChatCompletionMessageParam],
         *,
         temperature: float = 0.0,
         seed: int | None = None,
@@ -160,7 +181,7 @@ class LLMClient:
 
     def chat_sync(
         self,
-        messages: list[dict[str, Any]],
+        messages: Sequence[ChatCompletionMessageParam],
         *,
         temperature: float = 0.0,
         seed: int | None = None,
@@ -190,25 +211,23 @@ class LLMClient:
 
     async def _chat(
         self,
-        messages: list[dict[str, Any]],
+        messages: Sequence[ChatCompletionMessageParam],
         temperature: float,
         seed: int | None,
         stop: Sequence[str] | None,
         max_tokens: int | None,
         role: str,
     ) -> CallRecord:
-        request: dict[str, Any] = {"model": self.endpoint.model, "temperature": temperature}
+        request: ChatRequest = {"model": self.endpoint.model, "temperature": temperature}
         if seed is not None:
             request["seed"] = seed
         if stop:
             request["stop"] = list(stop)
         if max_tokens is not None:
             request["max_tokens"] = max_tokens
-        sent = [dict(m) for m in messages]
-        record = CallRecord(kind="chat", request=request, prompt=[_recorded(m) for m in sent], role=role)
+        record = CallRecord(kind="chat", request=request, prompt=[_recorded(m) for m in messages], role=role)
         response = await self._with_retries(
-            record,
-            lambda: self._openai.chat.completions.create(messages=sent, **request),  # type: ignore[arg-type]
+            record, lambda: self._openai.chat.completions.create(messages=messages, **request)
         )
         choices = getattr(response, "choices", None) or []
         record.reply = _reply_text(getattr(choices[0], "message", None) if choices else None)
@@ -216,7 +235,7 @@ class LLMClient:
         return record
 
     async def _prompt_logprobs(self, prompts: list[str]) -> tuple[list[list[tuple[int, float]]], CallRecord]:
-        request: dict[str, Any] = {
+        request: CompletionsRequest = {
             "model": self.endpoint.model,
             "echo": True,
             "logprobs": 0,
@@ -226,8 +245,7 @@ class LLMClient:
         record = CallRecord(kind="completions", request=request, prompt=list(prompts))
         try:
             response = await self._with_retries(
-                record,
-                lambda: self._openai.completions.create(prompt=record.prompt, **request),  # type: ignore[arg-type]
+                record, lambda: self._openai.completions.create(prompt=prompts, **request)
             )
         except LLMRefusedError as error:
             raise LikelihoodUnsupportedError(
@@ -250,7 +268,7 @@ class LLMClient:
         self._count_tokens(record, response)
         return scored, record
 
-    async def _with_retries(self, record: CallRecord, send: Any) -> Any:
+    async def _with_retries(self, record: CallRecord, send: Callable[[], Awaitable[T]]) -> T:
         semaphore = _SEMAPHORES[self.endpoint.base_url]
         started = time.perf_counter()
         try:
@@ -278,13 +296,13 @@ class LLMClient:
             record.latency_s = time.perf_counter() - started
 
     @staticmethod
-    def _count_tokens(record: CallRecord, response: Any) -> None:
+    def _count_tokens(record: CallRecord, response: object) -> None:
         usage = getattr(response, "usage", None)
         record.tokens_in = getattr(usage, "prompt_tokens", None)
         record.tokens_out = getattr(usage, "completion_tokens", None)
 
 
-def image_part(media_type: str, data: bytes) -> dict[str, Any]:
+def image_part(media_type: str, data: bytes) -> ChatCompletionContentPartImageParam:
     """A chat message's image part, in the OpenAI wire format (a ``data:`` URL)."""
     return {"type": "image_url", "image_url": {"url": f"data:{media_type};base64,{base64.b64encode(data).decode()}"}}
 
@@ -309,10 +327,11 @@ def _reply_text(message: object) -> str:
     return content.replace("\x00", "\ufffd") if isinstance(content, str) else ""
 
 
-def _recorded(message: dict[str, Any]) -> dict[str, Any]:
+def _recorded(message: Mapping[str, Any]) -> dict[str, Any]:
+    """A message as its call's record keeps it: a copy, each image by its stand-in."""
     content = message.get("content")
     if not isinstance(content, list):
-        return message
+        return dict(message)
     parts = [
         {"type": "image_url", "image_url": {"url": stand_in(part["image_url"]["url"])}}
         if part.get("type") == "image_url"

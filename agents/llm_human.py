@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
+from openai.types.chat import ChatCompletionMessageParam
+
 from askloop.agents.endpoint import Endpoint
 from askloop.agents.llm_client import CallRecord, LLMClient
 from askloop.agents.prompt_examples import HUMAN_FORMAT, Examples, load_examples, packaged_name
@@ -60,7 +62,7 @@ class LLMHumanModel:
         )
         self.k = self.examples.default_k if k is None else k
         self.temperature, self.seed, self.max_tokens = temperature, seed, max_tokens
-        self.prefix = [{"role": "system", "content": self.examples.data["system"]}]
+        self.prefix: list[ChatCompletionMessageParam] = [{"role": "system", "content": self.examples.data["system"]}]
         for example in self.examples.take(self.k):
             text = example["paragraph"] + looking_for(example.get("wanted") or [])
             for number, (question, answer) in enumerate(example["exchanges"]):
@@ -94,15 +96,14 @@ class HumanConversation:
 
     def __init__(self, model: LLMHumanModel) -> None:
         self.model = model
-        self.history: list[dict[str, str]] = []
+        self.history: list[ChatCompletionMessageParam] = []
         self.quoted: str | None = None
         self.last_call: CallRecord | None = None
 
     def __call__(self, question: str, facts: str) -> str:
         asked = self._asked(question, facts)
-        messages = [*self.model.prefix, *self.history, {"role": "user", "content": asked}]
         call = self.model.client.chat_sync(
-            messages,
+            [*self.model.prefix, *self.history, {"role": "user", "content": asked}],
             temperature=self.model.temperature,
             seed=self.model.seed,
             max_tokens=self.model.max_tokens,

@@ -38,6 +38,7 @@ import re
 from collections.abc import Sequence
 from typing import Annotated, Any
 
+from openai.types.chat import ChatCompletionContentPartParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from askloop.agents.base import Photo, register
@@ -237,10 +238,10 @@ class PromptAgent:
 
     def _with_photos(
         self, first: str, steps: Sequence[Sequence[str]], photos: dict[int, list[Photo]]
-    ) -> list[dict[str, Any]]:
+    ) -> list[ChatCompletionContentPartParam]:
         """The user message as parts: ``user_prompt``'s text, each observation's photos right after it."""
         pieces = [first, *(f"> {turn}\n{observation}" for turn, observation in steps)]
-        parts: list[dict[str, Any]] = []
+        parts: list[ChatCompletionContentPartParam] = []
         text = f"{self.preamble}Here is the task.\n"
         for number, piece in enumerate(pieces):
             text += piece if number == 0 else f"\n{piece}"

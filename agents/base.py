@@ -9,7 +9,10 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+if TYPE_CHECKING:
+    from askloop.agents.llm_client import CallRecord  # not imported at run time: it loads the openai package
 
 
 class Agent(Protocol):
@@ -109,8 +112,8 @@ def recorded_config(agent: Agent) -> dict[str, Any] | None:
     return config() if callable(config) else None
 
 
-def calls_behind_last_turn(agent: Agent) -> list[Any]:
-    """The model calls (``CallRecord``s) that produced the agent's last turn; none for an agent without a model."""
+def calls_behind_last_turn(agent: Agent) -> list[CallRecord]:
+    """The model calls that produced the agent's last turn; none for an agent without a model."""
     return list(getattr(agent, "last_calls", None) or ())
 
 

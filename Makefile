@@ -28,8 +28,8 @@ chromium:
 alfworld-ref:
 	bash tests/alfworld_ref/setup.sh
 
-# mypy reads the installed import names (askloop.backend, ...) from a tree of symlinks to the folders,
-# since it cannot follow setuptools' editable finder.
+# mypy and import-linter read the installed import names (askloop.backend, ...) from a tree of symlinks to
+# the folders, since neither can follow setuptools' editable finder.
 TYPECHECK := .cache/typecheck
 typecheck: install
 	mkdir -p $(TYPECHECK)/askloop
@@ -38,6 +38,7 @@ typecheck: install
 		-p askloop.backend -p askloop.sim -p askloop.agents
 
 lint: install typecheck
+	cd $(TYPECHECK) && ../../$(BIN)/lint-imports --no-logo ../../pyproject.toml
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 

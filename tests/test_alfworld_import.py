@@ -233,6 +233,10 @@ BAD = [
     ({"pddl_problem": "(problem p)"}, "start with (define"),
     ({"pddl_problem": "(define (problem p) (:objects a - agent) (:goal (and)))"}, "no :init"),
     (
+        {"pddl_problem": "(define (problem p) (:objects a - (either agent object)) (:init) (:goal (and)))"},
+        "bad typed list",
+    ),
+    (
         {"pddl_problem": "(define (problem p) (:objects a - agent) (:init (atLocation a l)) (:goal (and)))"},
         "undeclared",
     ),

@@ -38,12 +38,13 @@ import re
 from collections.abc import Sequence
 from typing import Annotated, Any
 
+from openai.types.chat import ChatCompletionContentPartParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from askloop.agents.base import Photo, register
 from askloop.agents.captioner import Captioner
-from askloop.agents.endpoint import JsonInt, validated
-from askloop.agents.llm_client import CallRecord, Endpoint, LLMClient, continuation_logprob, image_part
+from askloop.agents.endpoint import Endpoint, JsonInt, validated
+from askloop.agents.llm_client import CallRecord, LLMClient, continuation_logprob, image_part
 from askloop.agents.prompt_examples import AGENT_FORMAT, Examples, load_examples, packaged_name
 from askloop.sim.core import classify
 from askloop.sim.household.world import VARIANTS
@@ -237,10 +238,10 @@ class PromptAgent:
 
     def _with_photos(
         self, first: str, steps: Sequence[Sequence[str]], photos: dict[int, list[Photo]]
-    ) -> list[dict[str, Any]]:
+    ) -> list[ChatCompletionContentPartParam]:
         """The user message as parts: ``user_prompt``'s text, each observation's photos right after it."""
         pieces = [first, *(f"> {turn}\n{observation}" for turn, observation in steps)]
-        parts: list[dict[str, Any]] = []
+        parts: list[ChatCompletionContentPartParam] = []
         text = f"{self.preamble}Here is the task.\n"
         for number, piece in enumerate(pieces):
             text += piece if number == 0 else f"\n{piece}"

@@ -1,7 +1,8 @@
 // The demo page: start an episode and play it turn by turn. All text is inserted with
 // textContent (and SVG attributes set to numbers), never as HTML, since it comes from agents,
 // volunteers and worlds. The arm's sketch is drawn from the observation text alone.
-const $ = (selector) => document.querySelector(selector);
+import { element, find, request } from "./common.js";
+
 const SVG = "http://www.w3.org/2000/svg";
 const PLACEHOLDER = {
   alfworld: "think: ... / ask: Where is the mug? / go to diningtable 1",
@@ -36,44 +37,19 @@ const TOKEN_KEY = "askloop.token";
 const token = () => sessionStorage.getItem(TOKEN_KEY);
 
 function askForToken(message) {
-  $("#token-note").textContent = message;
-  $("#token").hidden = false;
-  $("#token").elements.token.focus();
+  find("#token-note").textContent = message;
+  find("#token").hidden = false;
+  find("#token").elements.token.focus();
 }
 
-function setError(where, message) { $(where).textContent = message || ""; }
-
-function describeFailure(data, response) {
-  const detail = data && data.detail;
-  if (typeof detail === "string") return detail;
-  if (Array.isArray(detail)) return detail.map((e) => `${(e.loc || []).slice(1).join(".")}: ${e.msg}`).join("; ");
-  return `${response.status} ${response.statusText}`;
-}
+function setError(where, message) { find(where).textContent = message || ""; }
 
 async function api(path, body) {
-  let response;
-  const headers = { "content-type": "application/json" };
-  if (token()) headers.authorization = `Bearer ${token()}`;
-  try {
-    response = await fetch(path, {
-      method: body ? "POST" : "GET",
-      headers,
-      body: body ? JSON.stringify(body) : undefined,
-    });
-  } catch (error) {
-    throw new Error(`The server did not answer (${error.message}).`);
-  }
-  const data = await response.json().catch(() => null);
-  if (response.status === 401) askForToken(describeFailure(data, response));
-  if (!response.ok) throw new Error(describeFailure(data, response));
-  return data;
-}
-
-function element(tag, className, text) {
-  const node = document.createElement(tag);
-  if (className) node.className = className;
-  if (text !== undefined) node.textContent = text;
-  return node;
+  const headers = token() ? { authorization: `Bearer ${token()}` } : {};
+  const result = await request(path, { method: body ? "POST" : "GET", body, headers });
+  if (result.status === 401) askForToken(result.error);
+  if (!result.ok) throw new Error(result.error);
+  return result.data;
 }
 
 // -- the arm's observations -------------------------------------------------------------------
@@ -126,7 +102,7 @@ const sketchX = (y) => 20 + (y - Y_RANGE[0]) * SCALE;
 const sketchY = (x) => 50 + (x - X_RANGE[0]) * SCALE;
 
 function drawTable(objects) {
-  const sketch = $("#sketch");
+  const sketch = find("#sketch");
   sketch.replaceChildren();
   const [left, right, near, far] = [sketchX(Y_RANGE[0]), sketchX(Y_RANGE[1]), sketchY(X_RANGE[0]), sketchY(X_RANGE[1])];
   svg(sketch, "rect", { x: left, y: near, width: right - left, height: far - near, class: "workspace" });
@@ -176,7 +152,7 @@ function observationBody(text) {
   const raw = element("details", "raw");
   raw.append(element("summary", "", "as the agent reads it"), element("p", "", text));
   body.append(raw);
-  $("#objects").replaceWith(Object.assign(objectList(table.objects), { id: "objects" }));
+  find("#objects").replaceWith(Object.assign(objectList(table.objects), { id: "objects" }));
   drawTable(table.objects);
   return body;
 }
@@ -186,7 +162,7 @@ function addTurn(kind, label, body) {
   item.dataset.kind = kind;
   item.append(element("span", "label", label));
   item.append(typeof body === "string" ? element("div", "text", body) : body);
-  $("#transcript").append(item);
+  find("#transcript").append(item);
   item.scrollIntoView({ block: "nearest" });
 }
 
@@ -198,11 +174,11 @@ function addReply(step) {
 
 function showStatus() {
   const plural = episode.turns === 1 ? "" : "s";
-  $("#status").textContent = `${episode.turns} turn${plural} of ${episode.maxSteps} · reward ${episode.reward}`;
+  find("#status").textContent = `${episode.turns} turn${plural} of ${episode.maxSteps} · reward ${episode.reward}`;
 }
 
 function showCommands(commands) {
-  const box = $("#commands");
+  const box = find("#commands");
   box.replaceChildren();
   const groups = new Map();
   for (const command of commands || []) {
@@ -229,19 +205,19 @@ function finish(step) {
   let how = step.truncated ? `the step limit of ${episode.maxSteps} turns was reached` : `after ${episode.turns} turns`;
   if (step.won && !step.truncated) how = `the task is done ${how}`;
   const text = `${step.won ? "Won" : "Lost"}: ${how}, reward ${episode.reward}.`;
-  $("#outcome-text").textContent = text;
-  $("#outcome").className = step.won ? "won" : "lost";
-  $("#outcome").hidden = false;
-  $("#turn").hidden = true;
+  find("#outcome-text").textContent = text;
+  find("#outcome").className = step.won ? "won" : "lost";
+  find("#outcome").hidden = false;
+  find("#turn").hidden = true;
   showCommands([]);
-  $("#again").focus();
+  find("#again").focus();
 }
 
 async function send(text) {
   if (!episode || episode.done || episode.busy) return;
   setError("#turn-error", "");
   episode.busy = true;
-  $("#turn button").disabled = true;
+  find("#turn button").disabled = true;
   const current = episode;
   try {
     const step = await api(`/api/episodes/${current.id}/steps`, { text });
@@ -259,7 +235,7 @@ async function send(text) {
     return false;
   } finally {
     current.busy = false;
-    $("#turn button").disabled = false;
+    find("#turn button").disabled = false;
   }
 }
 
@@ -270,9 +246,9 @@ function showWorld(env) {
   for (const node of document.querySelectorAll(".household")) node.hidden = env === "arm";
 }
 
-$("#start").elements.env.addEventListener("change", (event) => showWorld(event.target.value));
+find("#start").elements.env.addEventListener("change", (event) => showWorld(event.target.value));
 
-$("#start").addEventListener("submit", async (event) => {
+find("#start").addEventListener("submit", async (event) => {
   event.preventDefault();
   setError("#start-error", "");
   const form = event.target.elements;
@@ -285,48 +261,48 @@ $("#start").addEventListener("submit", async (event) => {
     const stored = await api(`/api/episodes/${created.id}`);
     const maxSteps = stored.settings.max_steps;
     episode = { id: created.id, env: created.env, maxSteps, turns: 0, reward: 0, done: false };
-    $("#episode").dataset.id = created.id;
-    $("#episode").dataset.seed = created.seed ?? "";
+    find("#episode").dataset.id = created.id;
+    find("#episode").dataset.seed = created.seed ?? "";
     const seed = created.seed === null ? "" : ` (seed ${created.seed})`;
-    $("#title").textContent = `Episode ${created.id}${seed}: ${created.task}`;
-    $("#transcript").replaceChildren();
+    find("#title").textContent = `Episode ${created.id}${seed}: ${created.task}`;
+    find("#transcript").replaceChildren();
     setError("#turn-error", "");
     showWorld(created.env);
-    $("#table").hidden = created.env !== "arm";
+    find("#table").hidden = created.env !== "arm";
     addTurn("observation", "Obs 1:", observationBody(created.observation));
     showCommands(created.admissible_commands);
     showStatus();
-    $("#outcome").hidden = true;
-    $("#turn").hidden = false;
-    $("#turn").elements.text.placeholder = PLACEHOLDER[created.env];
-    $("#episode").hidden = false;
-    const viewer = $("#viewer");
+    find("#outcome").hidden = true;
+    find("#turn").hidden = false;
+    find("#turn").elements.text.placeholder = PLACEHOLDER[created.env];
+    find("#episode").hidden = false;
+    const viewer = find("#viewer");
     viewer.hidden = created.env !== "arm";
     viewer.querySelector("a").href = `/viser/${created.id}/`;
     // The 3D view opens in a tab of its own, which cannot send the token: this request sets its cookie.
     if (created.env === "arm") fetch(`/viser/${created.id}/`, { headers: { authorization: `Bearer ${token()}` } });
-    $("#turn").elements.text.focus();
+    find("#turn").elements.text.focus();
   } catch (error) { setError("#start-error", error.message); }
 });
 
-$("#token").addEventListener("submit", (event) => {
+find("#token").addEventListener("submit", (event) => {
   event.preventDefault();
   const typed = event.target.elements.token.value.trim();
   if (!typed) return;
   sessionStorage.setItem(TOKEN_KEY, typed);
   event.target.elements.token.value = "";
-  $("#token").hidden = true;
+  find("#token").hidden = true;
   setError("#start-error", "");
 });
 
 if (!token()) askForToken("This server needs a token: open the link `make run` printed, or paste the token here.");
 
-$("#again").addEventListener("click", () => {
-  $("#start").scrollIntoView({ block: "nearest" });
-  $("#start").requestSubmit();
+find("#again").addEventListener("click", () => {
+  find("#start").scrollIntoView({ block: "nearest" });
+  find("#start").requestSubmit();
 });
 
-$("#turn").addEventListener("submit", async (event) => {
+find("#turn").addEventListener("submit", async (event) => {
   event.preventDefault();
   const input = event.target.elements.text;
   if (!input.value.trim()) return;

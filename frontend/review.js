@@ -2,7 +2,8 @@
 // Every text from agents, volunteers and worlds is inserted with textContent, never as HTML;
 // links are built from ids with encodeURIComponent, and a photo's or chart's address must be this server's.
 // Routes: #/episodes?<filters>[&cursor=<c>&page=<n>], #/episodes/<id>, #/volunteers, #/runs?offset=<n>, #/runs/<id>, #/runs/<id>/<id>.
-const $ = (selector) => document.querySelector(selector);
+import { element, find, request, showOnly } from "./common.js";
+
 const SECTIONS = ["#sign-in", "#episodes", "#episode", "#volunteers", "#runs", "#run"];
 const FILTERS = ["env", "variant", "split", "agent", "answerer", "outcome", "run", "volunteer", "date_from", "date_to", "text"];
 const PAGE_SIZE = 50;
@@ -15,43 +16,17 @@ const OPTIONAL = {
 };
 let features = null; // name -> bool, once the OpenAPI document is read
 
-function element(tag, className, text) {
-  const node = document.createElement(tag);
-  if (className) node.className = className;
-  if (text !== undefined && text !== null) node.textContent = String(text);
-  return node;
-}
-
-function describeFailure(data, response) {
-  const detail = data && data.detail;
-  if (typeof detail === "string") return detail;
-  return `${response.status} ${response.statusText}`;
-}
-
 async function api(path, method = "GET", body = undefined) {
-  let response;
-  try {
-    response = await fetch(path, {
-      method,
-      headers: body === undefined ? {} : { "content-type": "application/json" },
-      body: body === undefined ? undefined : JSON.stringify(body),
-      credentials: "same-origin",
-    });
-  } catch (error) {
-    throw new Error(`The server did not answer (${error.message}).`);
-  }
-  const data = response.status === 204 ? null : await response.json().catch(() => null);
-  if (response.status === 401 && path !== "/api/review/session") showSignIn("Your session has ended: sign in again.");
-  return { ok: response.ok, status: response.status, data, error: response.ok ? "" : describeFailure(data, response) };
+  const result = await request(path, { method, body });
+  if (result.status === 401 && path !== "/api/review/session") showSignIn("Your session has ended: sign in again.");
+  return result;
 }
 
 function utc(stamp) { return stamp ? stamp.replace("T", " ").slice(0, 19) : ""; }
 
-function setMessage(text) { $("#message").textContent = text || ""; }
+function setMessage(text) { find("#message").textContent = text || ""; }
 
-function show(section) {
-  for (const name of SECTIONS) $(name).hidden = name !== section;
-}
+const show = (section) => showOnly(SECTIONS, section);
 
 async function loadFeatures() {
   if (features) return features;
@@ -65,26 +40,26 @@ async function loadFeatures() {
 // -- signing in ---------------------------------------------------------------------------------
 
 function showSignIn(note) {
-  $("#nav").hidden = true;
+  find("#nav").hidden = true;
   show("#sign-in");
-  $("#sign-in-error").textContent = note || "";
-  $("#sign-in-form").token.focus();
+  find("#sign-in-error").textContent = note || "";
+  find("#sign-in-form").token.focus();
 }
 
-$("#sign-in-form").addEventListener("submit", async (event) => {
+find("#sign-in-form").addEventListener("submit", async (event) => {
   event.preventDefault();
   const form = event.target;
   const result = await api("/api/review/session", "POST", { token: form.token.value });
   if (!result.ok) {
-    $("#sign-in-error").textContent = result.status === 401 ? "That is not the researcher token." : result.error;
+    find("#sign-in-error").textContent = result.status === 401 ? "That is not the researcher token." : result.error;
     return;
   }
   form.reset();
-  $("#sign-in-error").textContent = "";
+  find("#sign-in-error").textContent = "";
   await route();
 });
 
-$("#sign-out").addEventListener("click", async () => {
+find("#sign-out").addEventListener("click", async () => {
   await api("/api/review/session", "DELETE");
   showSignIn("Signed out.");
 });
@@ -103,14 +78,14 @@ function filterParams(params) {
 }
 
 function fillFilters(params) {
-  const form = $("#filters");
+  const form = find("#filters");
   for (const name of [...FILTERS, "sort", "order"]) {
     const field = form.elements[name];
     field.value = params.get(name) || (field.tagName === "SELECT" ? field.options[0].value : "");
   }
 }
 
-$("#filters").addEventListener("submit", (event) => {
+find("#filters").addEventListener("submit", (event) => {
   event.preventDefault();
   const params = new URLSearchParams();
   for (const name of [...FILTERS, "sort", "order"]) {
@@ -120,7 +95,7 @@ $("#filters").addEventListener("submit", (event) => {
   location.hash = `#/episodes?${params}`;
 });
 
-$("#clear-filters").addEventListener("click", () => { location.hash = "#/episodes"; });
+find("#clear-filters").addEventListener("click", () => { location.hash = "#/episodes"; });
 
 // The episodes table pages by cursor: each page names the next and the previous; the hash keeps
 // the cursor and the page's number (shown only: the matching episodes are never counted).
@@ -143,27 +118,27 @@ function page(list, offset) {
 }
 
 function pager(previous, next, list, offset, more) {
-  $(previous).disabled = offset === 0;
-  $(next).disabled = !more;
-  $(previous).onclick = () => page(list, offset - PAGE_SIZE);
-  $(next).onclick = () => page(list, offset + PAGE_SIZE);
+  find(previous).disabled = offset === 0;
+  find(next).disabled = !more;
+  find(previous).onclick = () => page(list, offset - PAGE_SIZE);
+  find(next).onclick = () => page(list, offset + PAGE_SIZE);
 }
 
 function updateExport(params) {
-  const link = $("#export");
+  const link = find("#export");
   if (!features.export) {
     link.removeAttribute("href");
     link.textContent = "Export is not available on this server yet";
     return;
   }
   const query = filterParams(params);
-  query.set("table", $("#export-table").value);
-  query.set("format", $("#export-format").value);
+  query.set("table", find("#export-table").value);
+  query.set("format", find("#export-format").value);
   link.href = `/api/review/export?${query}`;
-  link.textContent = `Export ${$("#export-table").value} as ${$("#export-format").value.toUpperCase()}`;
+  link.textContent = `Export ${find("#export-table").value} as ${find("#export-format").value.toUpperCase()}`;
 }
 
-for (const select of ["#export-table", "#export-format"]) $(select).addEventListener("change", () => updateExport(hashParams()));
+for (const select of ["#export-table", "#export-format"]) find(select).addEventListener("change", () => updateExport(hashParams()));
 
 function cell(row, text, className) {
   const td = element("td", className ? `data ${className}` : "data", text);
@@ -179,12 +154,12 @@ async function showEpisodes() {
   const query = filterParams(params);
   for (const name of ["sort", "order", "cursor"]) if (params.get(name)) query.set(name, params.get(name));
   query.set("limit", params.get("limit") || String(PAGE_SIZE));
-  $("#count").textContent = "Loading…";
-  const body = $("#episode-table tbody");
+  find("#count").textContent = "Loading…";
+  const body = find("#episode-table tbody");
   body.replaceChildren();
   const result = await api(`/api/review/episodes?${query}`);
   if (!result.ok) {
-    $("#count").textContent = result.error;
+    find("#count").textContent = result.error;
     return;
   }
   const { items, next, previous } = result.data;
@@ -206,11 +181,11 @@ async function showEpisodes() {
   body.replaceChildren(...rows); // after the fetch: of two quick navigations, the later one's rows stay
   const number = previous ? Math.max(2, Number(params.get("page")) || 2) : 1;
   const shown = items.length ? `Page ${number}: ${items.length} episodes` : "No episodes";
-  $("#count").textContent = `${shown}${next ? ", and more on the next pages" : ""}.`;
-  $("#previous").disabled = !previous;
-  $("#next").disabled = !next;
-  $("#previous").onclick = () => turnPage(number > 2 ? previous : null, number - 1);
-  $("#next").onclick = () => turnPage(next, number + 1);
+  find("#count").textContent = `${shown}${next ? ", and more on the next pages" : ""}.`;
+  find("#previous").disabled = !previous;
+  find("#next").disabled = !next;
+  find("#previous").onclick = () => turnPage(number > 2 ? previous : null, number - 1);
+  find("#next").onclick = () => turnPage(next, number + 1);
 }
 
 // -- one episode --------------------------------------------------------------------------------
@@ -335,22 +310,22 @@ function photo(entry) {
 
 async function replayFrom(episode, index) {
   const result = await api(`/api/review/episodes/${encodeURIComponent(episode.id)}/replay`, "POST", { turn: index });
-  $("#replay-status").textContent = result.ok ? `Replaying from turn ${index + 1}.` : result.error;
+  find("#replay-status").textContent = result.ok ? `Replaying from turn ${index + 1}.` : result.error;
   for (const item of document.querySelectorAll("#dialogue > li")) item.classList.toggle("current", item.dataset.index === String(index));
 }
 
 async function showEpisode(id) {
   show("#episode");
-  $("#episode-title").textContent = `Episode ${id}`;
-  $("#dialogue").replaceChildren();
-  $("#episode-facts").replaceChildren();
+  find("#episode-title").textContent = `Episode ${id}`;
+  find("#dialogue").replaceChildren();
+  find("#episode-facts").replaceChildren();
   const result = await api(`/api/review/episodes/${encodeURIComponent(id)}`);
   if (!result.ok) {
-    $("#episode-title").textContent = result.error;
+    find("#episode-title").textContent = result.error;
     return;
   }
   const episode = result.data;
-  const facts = $("#episode-facts");
+  const facts = find("#episode-facts");
   describeDefinition(facts, "Task", episode.task);
   const world = [episode.env, episode.config.variant || episode.config.task, episode.config.split].filter(Boolean);
   describeDefinition(facts, "World", world.join(" · "));
@@ -407,14 +382,14 @@ async function showEpisode(id) {
     item.append(line("ask", "Waiting:", episode.pending_text || ""), factsBox(episode.pending_question));
     dialogue.append(item);
   }
-  $("#dialogue").replaceChildren(dialogue);
-  $("#replay").hidden = !arm;
+  find("#dialogue").replaceChildren(dialogue);
+  find("#replay").hidden = !arm;
   if (arm) {
     const source = `/viser/${encodeURIComponent(id)}/researcher/`;
-    if ($("#replay-frame").getAttribute("src") !== source) $("#replay-frame").src = source;
-    $("#replay-status").textContent = episode.status === "running" ? "Live: the episode is still running." : "Replaying the whole episode.";
+    if (find("#replay-frame").getAttribute("src") !== source) find("#replay-frame").src = source;
+    find("#replay-status").textContent = episode.status === "running" ? "Live: the episode is still running." : "Replaying the whole episode.";
   } else {
-    $("#replay-frame").removeAttribute("src");
+    find("#replay-frame").removeAttribute("src");
   }
 }
 
@@ -422,24 +397,24 @@ async function showEpisode(id) {
 
 async function volunteerAction(path, body, note) {
   const result = await api(path, "POST", body);
-  $("#volunteers-note").textContent = result.ok ? note : result.error;
+  find("#volunteers-note").textContent = result.ok ? note : result.error;
   if (result.ok) await showVolunteers(note);
 }
 
 async function showVolunteers(note = "") {
   show("#volunteers");
-  const body = $("#volunteer-table tbody");
+  const body = find("#volunteer-table tbody");
   body.replaceChildren();
   if (!features.volunteers) {
-    $("#volunteers-note").textContent = "The volunteers' figures are not available on this server yet.";
+    find("#volunteers-note").textContent = "The volunteers' figures are not available on this server yet.";
     return;
   }
   const result = await api("/api/review/volunteers");
   if (!result.ok) {
-    $("#volunteers-note").textContent = result.error;
+    find("#volunteers-note").textContent = result.error;
     return;
   }
-  $("#volunteers-note").textContent = note || `${result.data.length} volunteers.`;
+  find("#volunteers-note").textContent = note || `${result.data.length} volunteers.`;
   const rows = [];
   for (const volunteer of result.data) {
     const row = element("tr");
@@ -505,21 +480,21 @@ function pick(id, ticked) {
 
 function showPicks() {
   for (const box of document.querySelectorAll("#run-table input[type=checkbox]")) box.checked = picked.includes(box.value);
-  $("#compare").disabled = picked.length !== 2;
+  find("#compare").disabled = picked.length !== 2;
 }
 
-$("#compare").addEventListener("click", () => {
+find("#compare").addEventListener("click", () => {
   if (picked.length === 2) location.hash = `#/runs/${picked.map(encodeURIComponent).join("/")}`;
 });
 
 async function showRunList() {
   show("#runs");
   const offset = Number(hashParams().get("offset") || 0);
-  $("#runs-note").textContent = "Loading…";
-  $("#run-table tbody").replaceChildren();
+  find("#runs-note").textContent = "Loading…";
+  find("#run-table tbody").replaceChildren();
   const result = await api(`/api/review/runs?limit=${PAGE_SIZE}&offset=${offset}`);
   if (!result.ok) {
-    $("#runs-note").textContent = result.error;
+    find("#runs-note").textContent = result.error;
     return;
   }
   const { items, more } = result.data;
@@ -544,8 +519,8 @@ async function showRunList() {
     cell(row, utc(run.created_at));
     rows.push(row);
   }
-  $("#run-table tbody").replaceChildren(...rows);
-  $("#runs-note").textContent = items.length ? `Runs ${offset + 1}–${offset + items.length}${more ? ", and more on the next pages" : ""}.` : "No runs yet.";
+  find("#run-table tbody").replaceChildren(...rows);
+  find("#runs-note").textContent = items.length ? `Runs ${offset + 1}–${offset + items.length}${more ? ", and more on the next pages" : ""}.` : "No runs yet.";
   showPicks();
   pager("#runs-previous", "#runs-next", "runs", offset, more);
 }
@@ -603,19 +578,19 @@ function chartFigure(chart) {
 // One run, or two side by side: a grid of one column per run, whose rows are the same table (or chart) for each.
 async function showRuns(ids) {
   show("#run");
-  $("#run-title").textContent = ids.length === 1 ? `Run ${ids[0]}` : `Runs ${ids.join(" and ")}, side by side`;
-  $("#run-note").textContent = "Loading…";
-  for (const part of ["#run-summary", "#run-columns"]) $(part).replaceChildren();
+  find("#run-title").textContent = ids.length === 1 ? `Run ${ids[0]}` : `Runs ${ids.join(" and ")}, side by side`;
+  find("#run-note").textContent = "Loading…";
+  for (const part of ["#run-summary", "#run-columns"]) find(part).replaceChildren();
   const results = await Promise.all(ids.map((id) => api(`/api/review/runs/${encodeURIComponent(id)}`)));
   const failed = results.find((result) => !result.ok);
   if (failed) {
-    $("#run-note").textContent = failed.error;
+    find("#run-note").textContent = failed.error;
     return;
   }
   const shown = results.map((result) => result.data);
   const open = shown.filter((run) => run.status === "queued" || run.status === "running");
-  $("#run-note").textContent = open.length ? "A run is still being played: reload for its latest figures." : "";
-  $("#run-summary").replaceChildren(textTable(shown[0].summary.header, shown.flatMap((run) => run.summary.rows)));
+  find("#run-note").textContent = open.length ? "A run is still being played: reload for its latest figures." : "";
+  find("#run-summary").replaceChildren(textTable(shown[0].summary.header, shown.flatMap((run) => run.summary.rows)));
 
   const cells = [];
   const row = (title, part) => {
@@ -646,7 +621,7 @@ async function showRuns(ids) {
       return [chart ? chartFigure(chart) : element("p", "note", "No episodes for this chart.")];
     });
   }
-  const grid = $("#run-columns");
+  const grid = find("#run-columns");
   grid.classList.toggle("two", shown.length === 2);
   grid.replaceChildren(...cells); // after the fetches: of two quick navigations, the later one's runs stay
 }
@@ -660,7 +635,7 @@ async function route() {
     showSignIn(session.status === 401 ? "" : session.error);
     return;
   }
-  $("#nav").hidden = false;
+  find("#nav").hidden = false;
   await loadFeatures();
   const path = location.hash.slice(1).split("?")[0];
   const episode = path.match(/^\/episodes\/(.+)$/);

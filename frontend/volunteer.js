@@ -1,12 +1,11 @@
 // The volunteer's page: consent, then questions pushed over a WebSocket, answered here.
 // Everything shown that came from agents or the server is set with textContent, never as HTML.
-"use strict";
+import { element, find, request, showOnly } from "./common.js";
 
 const SESSION_KEY = "askloop.volunteer.session";
 const INVITE_KEY = "askloop.volunteer.invite";
 const invite = new URLSearchParams(location.search).get("invite");
 if (invite) sessionStorage.setItem(INVITE_KEY, invite);
-const $ = (id) => document.getElementById(id);
 let consentVersion = null;
 let socket = null;
 let current = null; // the question (or open-world step) on screen: {question_id, kind, ...}
@@ -14,45 +13,39 @@ let holding = null; // the open episode this volunteer carries out: {episode_id,
 let retryMs = 500;
 
 function show(section) {
-  for (const id of ["join", "waiting", "question", "step"]) $(id).hidden = id !== section;
-  $("holding").hidden = !holding || section === "join";
+  showOnly(["#join", "#waiting", "#question", "#step"], section);
+  find("#holding").hidden = !holding || section === "#join";
 }
 
 function hold(episode) {
   holding = episode;
-  if (episode) $("holding-task").textContent = episode.task;
-  $("holding").hidden = !holding;
+  if (episode) find("#holding-task").textContent = episode.task;
+  find("#holding").hidden = !holding;
 }
 
 function status(text) {
-  $("status").textContent = text;
+  find("#status").textContent = text;
 }
 
 async function loadConsent() {
-  const response = await fetch("/api/volunteers/consent");
-  const consent = await response.json();
+  const consent = (await request("/api/volunteers/consent")).data;
   consentVersion = consent.version;
-  $("consent-text").textContent = consent.text;
+  find("#consent-text").textContent = consent.text;
 }
 
 async function join(event) {
   event.preventDefault();
-  const body = { consent: $("agree").checked, consent_version: consentVersion };
-  const name = $("display-name").value.trim();
+  const body = { consent: find("#agree").checked, consent_version: consentVersion };
+  const name = find("#display-name").value.trim();
   if (name) body.display_name = name;
   const code = sessionStorage.getItem(INVITE_KEY);
   if (code) body.invite = code;
-  const response = await fetch("/api/volunteers", {
-    method: "POST",
-    headers: { "Content-Type": "application/json" },
-    body: JSON.stringify(body),
-  });
-  const joined = await response.json();
-  if (!response.ok) {
-    status(typeof joined.detail === "string" ? joined.detail : "Could not start.");
+  const joined = await request("/api/volunteers", { method: "POST", body });
+  if (!joined.ok) {
+    status(joined.error);
     return;
   }
-  localStorage.setItem(SESSION_KEY, joined.session);
+  localStorage.setItem(SESSION_KEY, joined.data.session);
   connect();
 }
 
@@ -60,7 +53,7 @@ function connect() {
   const session = localStorage.getItem(SESSION_KEY);
   if (!session) {
     if (!sessionStorage.getItem(INVITE_KEY)) status("You need an invitation link to take part: ask the study's researcher for one.");
-    show("join");
+    show("#join");
     return;
   }
   const scheme = location.protocol === "https:" ? "wss:" : "ws:";
@@ -76,7 +69,7 @@ function connect() {
     if (event.code === 4401) {
       localStorage.removeItem(SESSION_KEY);
       status("Your session has ended; please start again.");
-      show("join");
+      show("#join");
       return;
     }
     status("Connection lost; reconnecting…");
@@ -89,8 +82,8 @@ function receive(message) {
   switch (message.type) {
     case "welcome":
       status(message.display_name ? `Connected as ${message.display_name}.` : "Connected.");
-      $("answered").textContent = String(message.answered);
-      if (!current) show("waiting");
+      find("#answered").textContent = String(message.answered);
+      if (!current) show("#waiting");
       break;
     case "question":
       if (message.open_world && message.kind !== "look") hold({ episode_id: message.episode_id, task: message.task });
@@ -99,36 +92,36 @@ function receive(message) {
       break;
     case "holding": // back within the grace time: the episode is still ours
       hold({ episode_id: message.episode_id, task: message.task });
-      if (!current) show("waiting");
+      if (!current) show("#waiting");
       break;
     case "released":
     case "ended":
       if (holding && holding.episode_id === message.episode_id) hold(null);
-      $("note").textContent = message.type === "ended"
+      find("#note").textContent = message.type === "ended"
         ? `Thank you: the episode is over (${message.outcome === "won" ? "task done" : "task not done"}).`
         : "You were away too long; the episode went to someone else.";
       if (current && current.episode_id === message.episode_id) current = null;
-      if (!current) show("waiting");
+      if (!current) show("#waiting");
       break;
     case "withdrawn":
       if (current && current.question_id === message.question_id) {
         current = null;
-        $("note").textContent = "That question went to someone else or was answered; the next one will come here.";
-        show("waiting");
+        find("#note").textContent = "That question went to someone else or was answered; the next one will come here.";
+        show("#waiting");
       }
       break;
     case "answered":
       answered(message);
       break;
     case "skipped":
-      $("note").textContent = "Skipped.";
+      find("#note").textContent = "Skipped.";
       finish(message.question_id);
       break;
     case "replaced":
       status("This page was opened in another tab; continue there.");
       break;
     case "error":
-      $(current && current.kind !== "question" ? "step-error" : "error").textContent = message.detail;
+      find(current && current.kind !== "question" ? "#step-error" : "#error").textContent = message.detail;
       break;
   }
 }
@@ -137,83 +130,77 @@ function answered(message) {
   if (current && current.question_id === message.question_id && current.kind === "look" && !message.late) {
     hold({ episode_id: current.episode_id, task: current.task }); // whoever looks first carries the episode out
   }
-  $("answered").textContent = String(message.answered);
-  $("note").textContent = message.late ? "Your answer came too late to be used; it was kept." : "Thank you, your answer was sent.";
+  find("#answered").textContent = String(message.answered);
+  find("#note").textContent = message.late ? "Your answer came too late to be used; it was kept." : "Thank you, your answer was sent.";
   if (message.episode_over && holding && holding.episode_id === message.episode_over) {
     hold(null);
-    $("note").textContent = "Thank you: the agent's episode is over.";
+    find("#note").textContent = "Thank you: the agent's episode is over.";
   }
   finish(message.question_id);
 }
 
 function present(question) {
   current = question;
-  $("asked").textContent = question.question.replace(/^\s*ask:\s*/i, "");
-  $("briefing").textContent = question.briefing;
-  $("task").textContent = question.task;
-  $("skip").hidden = Boolean(question.open_world); // an open episode's questions are this volunteer's alone
-  $("view").hidden = !question.view;
-  if (question.view) $("view").src = question.view;
-  else $("view").removeAttribute("src");
-  showDialogue($("dialogue"), question.dialogue);
-  $("error").textContent = "";
-  $("answer").value = "";
-  show("question");
-  $("answer").focus();
+  find("#asked").textContent = question.question.replace(/^\s*ask:\s*/i, "");
+  find("#briefing").textContent = question.briefing;
+  find("#task").textContent = question.task;
+  find("#skip").hidden = Boolean(question.open_world); // an open episode's questions are this volunteer's alone
+  find("#view").hidden = !question.view;
+  if (question.view) find("#view").src = question.view;
+  else find("#view").removeAttribute("src");
+  showDialogue(find("#dialogue"), question.dialogue);
+  find("#error").textContent = "";
+  find("#answer").value = "";
+  show("#question");
+  find("#answer").focus();
 }
 
 // An open world's step: the first look around, or an action of the agent to carry out.
 function presentStep(step) {
   current = step;
-  $("step-title").textContent = step.kind === "look" ? "Look around" : "The agent asks you to";
-  $("action").textContent = step.kind === "look" ? "Describe what you see where the task takes place." : step.question;
-  $("step-task").textContent = step.task;
-  showDialogue($("step-dialogue"), step.dialogue);
-  $("step-error").textContent = "";
-  $("seen").value = "";
-  $("photo").value = "";
-  show("step");
-  $("seen").focus();
+  find("#step-title").textContent = step.kind === "look" ? "Look around" : "The agent asks you to";
+  find("#action").textContent = step.kind === "look" ? "Describe what you see where the task takes place." : step.question;
+  find("#step-task").textContent = step.task;
+  showDialogue(find("#step-dialogue"), step.dialogue);
+  find("#step-error").textContent = "";
+  find("#seen").value = "";
+  find("#photo").value = "";
+  show("#step");
+  find("#seen").focus();
 }
 
 function showDialogue(list, dialogue) {
   list.replaceChildren();
   for (const turn of dialogue) {
-    const item = document.createElement("li");
-    const said = document.createElement("span");
-    said.className = "said";
-    said.textContent = turn.text;
-    const told = document.createElement("span");
-    told.className = "told";
-    told.textContent = turn.reply;
-    item.append(said, told);
+    const item = element("li");
+    item.append(element("span", "said", turn.text), element("span", "told", turn.reply));
     list.append(item);
   }
-  if (!dialogue.length) list.append(Object.assign(document.createElement("li"), { textContent: "(This is the agent's first turn.)" }));
+  if (!dialogue.length) list.append(element("li", "", "(This is the agent's first turn.)"));
 }
 
 function finish(questionId) {
   if (current && current.question_id === questionId) current = null;
-  if (!current) show("waiting");
+  if (!current) show("#waiting");
 }
 
 function send(message) {
   if (!socket || socket.readyState !== WebSocket.OPEN || !current) {
-    $("error").textContent = "Not connected; your answer was not sent. Reconnecting…";
+    find("#error").textContent = "Not connected; your answer was not sent. Reconnecting…";
     return;
   }
   socket.send(JSON.stringify({ ...message, question_id: current.question_id }));
 }
 
-$("agree").addEventListener("change", () => { $("start").disabled = !$("agree").checked; });
-$("join-form").addEventListener("submit", join);
-$("answer-form").addEventListener("submit", (event) => {
+find("#agree").addEventListener("change", () => { find("#start").disabled = !find("#agree").checked; });
+find("#join-form").addEventListener("submit", join);
+find("#answer-form").addEventListener("submit", (event) => {
   event.preventDefault();
-  const text = $("answer").value.trim();
+  const text = find("#answer").value.trim();
   if (text) send({ type: "answer", text });
 });
-$("dont-know").addEventListener("click", () => send({ type: "answer", text: "I don't know." }));
-$("skip").addEventListener("click", () => send({ type: "skip" }));
+find("#dont-know").addEventListener("click", () => send({ type: "answer", text: "I don't know." }));
+find("#skip").addEventListener("click", () => send({ type: "skip" }));
 
 async function base64Of(file) {
   const bytes = new Uint8Array(await file.arrayBuffer());
@@ -226,48 +213,43 @@ async function base64Of(file) {
 async function sendObservation(event) {
   event.preventDefault();
   const step = current;
-  const text = $("seen").value.trim();
+  const text = find("#seen").value.trim();
   if (!step || !text) return;
   const body = { session: localStorage.getItem(SESSION_KEY), question_id: step.question_id, text };
-  const file = $("photo").files[0];
+  const file = find("#photo").files[0];
   if (file) body.photo = { media_type: file.type || "application/octet-stream", data: await base64Of(file) };
-  $("step-done").disabled = true;
+  find("#step-done").disabled = true;
   try {
-    const response = await fetch("/api/volunteers/observations", {
-      method: "POST",
-      headers: { "Content-Type": "application/json" },
-      body: JSON.stringify(body),
-    });
-    const reply = await response.json();
-    if (!response.ok) {
-      $("step-error").textContent = typeof reply.detail === "string" ? reply.detail : "Not sent; please try again.";
+    const reply = await request("/api/volunteers/observations", { method: "POST", body });
+    if (!reply.ok) {
+      find("#step-error").textContent = reply.error;
       return;
     }
-    answered(reply);
+    answered(reply.data);
   } catch {
-    $("step-error").textContent = "Not connected; what you typed was not sent. Please try again.";
+    find("#step-error").textContent = "Not connected; what you typed was not sent. Please try again.";
   } finally {
-    $("step-done").disabled = false;
+    find("#step-done").disabled = false;
   }
 }
 
-$("step-form").addEventListener("submit", sendObservation);
-$("seen").addEventListener("keydown", (event) => {
+find("#step-form").addEventListener("submit", sendObservation);
+find("#seen").addEventListener("keydown", (event) => {
   if (event.key === "Enter" && !event.shiftKey) { // Shift+Enter for a new line
     event.preventDefault();
-    $("step-form").requestSubmit();
+    find("#step-form").requestSubmit();
   }
 });
 
 function endEpisode(done) {
   if (!holding || !socket || socket.readyState !== WebSocket.OPEN) {
-    $("note").textContent = "Not connected; try again in a moment.";
+    find("#note").textContent = "Not connected; try again in a moment.";
     return;
   }
   socket.send(JSON.stringify({ type: "end", episode_id: holding.episode_id, done }));
 }
 
-$("task-done").addEventListener("click", () => endEpisode(true));
-$("task-not-done").addEventListener("click", () => endEpisode(false));
+find("#task-done").addEventListener("click", () => endEpisode(true));
+find("#task-not-done").addEventListener("click", () => endEpisode(false));
 
 loadConsent().then(connect);

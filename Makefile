@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run serve test lint typecheck bench migrate install chromium alfworld-ref clean
+.PHONY: run serve test lint lint-js typecheck bench migrate install chromium alfworld-ref clean
 
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -37,7 +37,16 @@ typecheck: install
 	cd $(TYPECHECK) && ../../$(BIN)/mypy --config-file ../../pyproject.toml --python-executable ../../$(BIN)/python \
 		-p askloop.backend -p askloop.sim -p askloop.agents
 
-lint: install typecheck
+# ESLint on the pages' scripts, as package-lock.json pins it from the npm registry (npm ci again when the lock changes).
+NODE_STAMP := node_modules/.installed-stamp
+$(NODE_STAMP): package.json package-lock.json
+	npm ci --no-audit --no-fund --loglevel=error
+	touch $@
+
+lint-js: $(NODE_STAMP)
+	node_modules/.bin/eslint
+
+lint: install typecheck lint-js
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
@@ -48,4 +57,4 @@ bench: install alfworld-ref
 	$(BIN)/python -m bench
 
 clean:
-	rm -rf $(VENV) askloop.db askloop.db-wal askloop.db-shm
+	rm -rf $(VENV) node_modules askloop.db askloop.db-wal askloop.db-shm

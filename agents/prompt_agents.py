@@ -18,7 +18,7 @@ Both prompt a model with K in-context examples and the episode so far, in ReAct'
 
 and take the reply's first non-empty line as the next turn (``think: ...``, ``ask: ...`` or an
 action). The two agents differ only in their examples: ABA's think about what they need and do not
-know, then ask; ReAct's never ask. An empty or unparseable reply is passed on as it came, and the
+know, then ask; ReAct's never ask. An empty or unparsable reply is passed on as it came, and the
 world answers it as any bad command.
 
 With ``scoring="likelihood"`` an action is chosen as the paper's equation 1 does: among the

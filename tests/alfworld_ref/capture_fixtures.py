@@ -145,8 +145,8 @@ def main():
                 path.parent.mkdir(parents=True)
                 path.write_text(json.dumps(g))
                 (path.parent / "traj_data.json").write_text(json.dumps(traj))
-                ans = ref.play(path, [], names=True)
-                names = {k: v for k, v in ans["names"].items() if "_bar_" in k and not k.startswith("loc_bar_")}
+                answer = ref.play(path, [], names=True)
+                names = {k: v for k, v in answer["names"].items() if "_bar_" in k and not k.startswith("loc_bar_")}
                 demangler.append(
                     {
                         "case": name + variant,
@@ -154,15 +154,17 @@ def main():
                         "scrambled": bool(variant),
                         "problem_sha256": hashlib.sha256(g["pddl_problem"].encode()).hexdigest(),
                         "names": names,
-                        "initial_obs": ans["initial"]["obs"],
+                        "initial_obs": answer["initial"]["obs"],
                     }
                 )
         for i, tt in enumerate(TASK_TYPES):
             layout = random_layout(200 + i, tt)
             path = write_game(layout, Path(tmp) / f"t{i}")
             plan = solve(layout)
-            ans = ref.walk(path, seed=i, steps=8, prefix=plan, bias=0.5)
-            transcripts.append({"task_type": tt, "layout": layout, "initial": ans["initial"], "steps": ans["steps"]})
+            answer = ref.walk(path, seed=i, steps=8, prefix=plan, bias=0.5)
+            transcripts.append(
+                {"task_type": tt, "layout": layout, "initial": answer["initial"], "steps": answer["steps"]}
+            )
     (FIX / "demangler.json").write_text(json.dumps(demangler, indent=None) + "\n")
     (FIX / "transcripts.json").write_text(json.dumps(transcripts, indent=None) + "\n")
     for f in ("demangler.json", "transcripts.json"):

@@ -31,27 +31,27 @@ def logic_of(game_path: Path) -> str:
 def check_game(ref, game_path: Path, seed: int, steps: int, native: bool = False) -> str | None:
     layout = load_alfworld_dir(game_path.parent)
     logic = logic_of(game_path)
-    ans = ref.walk(game_path, seed=seed, steps=steps, bias=0.4, names=True)
+    answer = ref.walk(game_path, seed=seed, steps=steps, bias=0.4, names=True)
     if native:
         from .test_conformance import first_mismatch, native_play
 
         if logic != "0.4.2":
             return None  # the native alfworld-0.4 dialect is the json_2.1.2 / 0.4.2 text
         try:
-            return first_mismatch({"layout": layout, "real": ans}, native_play)
+            return first_mismatch({"layout": layout, "real": answer}, native_play)
         except Exception as e:
             return f"native engine: {type(e).__name__}: {e}"
-    real = {v for k, v in ans["names"].items() if "_bar_" in k and not k.startswith("loc_bar_")}
+    real = {v for k, v in answer["names"].items() if "_bar_" in k and not k.startswith("loc_bar_")}
     ours = {r["name"] for r in layout["receptacles"]} | {o["name"] for o in layout["objects"] + layout["toggles"]}
     ours |= {f["name"] for f in layout.get("floor_objects", [])}
     if not ours <= real:
         return f"names not in the real engine: {sorted(ours - real)[:5]}"
     spec = Spec(layout, logic)
-    if spec.intro() != ans["initial"]["obs"]:
-        return f"intro\n  ours {spec.intro()!r}\n  real {ans['initial']['obs']!r}"
-    if spec.admissible() != ans["initial"]["admissible"]:
-        return f"initial admissible: {sorted(set(spec.admissible()) ^ set(ans['initial']['admissible']))}"
-    for k, s in enumerate(ans["steps"]):
+    if spec.intro() != answer["initial"]["obs"]:
+        return f"intro\n  ours {spec.intro()!r}\n  real {answer['initial']['obs']!r}"
+    if spec.admissible() != answer["initial"]["admissible"]:
+        return f"initial admissible: {sorted(set(spec.admissible()) ^ set(answer['initial']['admissible']))}"
+    for k, s in enumerate(answer["steps"]):
         obs = spec.step(s["command"])
         if obs != s["obs"]:
             return f"step {k} {s['command']!r}\n  ours {obs!r}\n  real {s['obs']!r}"

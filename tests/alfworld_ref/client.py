@@ -1,8 +1,8 @@
 """Drive tests/alfworld_ref/reference.py (the real alfworld==0.4.2 engine) from askloop's venv.
 
     with Reference() as ref:
-        ans = ref.play(game_path, ["go to drawer 1", "open drawer 1"])
-        ans = ref.walk(game_path, seed=1, steps=40)
+        answer = ref.play(game_path, ["go to drawer 1", "open drawer 1"])
+        answer = ref.walk(game_path, seed=1, steps=40)
 
 `Reference.available()` tells whether the alfworld venv exists (setup.sh not run -> skip).
 """
@@ -49,12 +49,12 @@ class Reference:
         line = self.proc.stdout.readline()
         if not line:
             raise ReferenceError("reference engine exited")
-        ans = json.loads(line)
-        if ans.get("id") != rid:
-            raise ReferenceError(f"out-of-order answer {ans.get('id')} != {rid}")
-        if not ans.get("ok"):
-            raise ReferenceError(ans.get("error", "?") + "\n" + ans.get("traceback", ""))
-        return ans
+        answer = json.loads(line)
+        if answer.get("id") != rid:
+            raise ReferenceError(f"out-of-order answer {answer.get('id')} != {rid}")
+        if not answer.get("ok"):
+            raise ReferenceError(answer.get("error", "?") + "\n" + answer.get("traceback", ""))
+        return answer
 
     def play(self, game: Path | str, commands: list[str], names: bool = False) -> dict:
         return self.request({"game": str(game), "commands": list(commands), "names": names})

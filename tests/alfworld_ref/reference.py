@@ -67,9 +67,9 @@ def main():
             )
             gs = env.reset()
             t1 = time.perf_counter()
-            ans = {"id": rid, "ok": True, "initial": state(gs, False), "steps": []}
+            answer = {"id": rid, "ok": True, "initial": state(gs, False), "steps": []}
             if req.get("names"):
-                ans["names"] = {k: info.name for k, info in gs["_entity_infos"].items()}
+                answer["names"] = {k: info.name for k, info in gs["_entity_infos"].items()}
             commands = req.get("commands")
             walk = req.get("random_walk")
             if walk is not None:
@@ -77,26 +77,26 @@ def main():
                 bias = float(walk.get("bias", 0.0))
                 for cmd in walk.get("prefix", []):
                     gs, _, done = env.step(cmd)
-                    ans["steps"].append({"command": cmd, **state(gs, done)})
+                    answer["steps"].append({"command": cmd, **state(gs, done)})
                 for _ in range(int(walk.get("steps", 30))):
                     adm = list(gs.admissible_commands)
                     acts = [c for c in adm if not c.startswith(NAVIGATION)]
                     cmd = rng.choice(acts) if acts and rng.random() < bias else rng.choice(adm)
                     gs, _, done = env.step(cmd)
-                    ans["steps"].append({"command": cmd, **state(gs, done)})
+                    answer["steps"].append({"command": cmd, **state(gs, done)})
                     if done and walk.get("stop_when_won", False):
                         break
             else:
                 for cmd in commands or []:
                     gs, _, done = env.step(cmd)
-                    ans["steps"].append({"command": cmd, **state(gs, done)})
+                    answer["steps"].append({"command": cmd, **state(gs, done)})
             t2 = time.perf_counter()
-            ans["reset_s"] = round(t1 - t0, 4)
-            ans["steps_s"] = round(t2 - t1, 4)
+            answer["reset_s"] = round(t1 - t0, 4)
+            answer["steps_s"] = round(t2 - t1, 4)
             env.close()
         except Exception as e:  # report, keep serving
-            ans = {"id": rid, "ok": False, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
-        out.write(json.dumps(ans) + "\n")
+            answer = {"id": rid, "ok": False, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+        out.write(json.dumps(answer) + "\n")
         out.flush()
 
 

@@ -23,7 +23,7 @@ from tests.serving import ROOT, running_server
 pytestmark = pytest.mark.install
 
 NOT_IN_THE_WHEEL = shutil.ignore_patterns(
-    ".*", "build", "*.egg-info", "test-artifacts", "__pycache__", "*.db*", "tests"
+    ".*", "build", "*.egg-info", "test-artifacts", "__pycache__", "*.db*", "tests", "node_modules"
 )
 LOCK = ROOT / "requirements.lock"
 
@@ -52,7 +52,8 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, 
 def play_a_turn(base: str) -> None:
     page = httpx.get(f"{base}/")
     assert page.status_code == 200 and "<title>askloop</title>" in page.text
-    assert httpx.get(f"{base}/play.js").status_code == 200
+    for script in ("play.js", "common.js"):  # the page's module and the one it imports
+        assert httpx.get(f"{base}/{script}").status_code == 200, script
     docs = httpx.get(f"{base}/docs")
     assert docs.status_code == 200 and "/docs-assets/swagger-ui-bundle.js" in docs.text
     assert httpx.get(f"{base}/docs-assets/swagger-ui-bundle.js").status_code == 200

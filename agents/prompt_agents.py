@@ -5,7 +5,7 @@ Both prompt a model with K in-context examples and the episode so far, in ReAct'
     <instruction>
     Here are 2 examples.
     <first observation>
-    > think: To solve the task, I need to find and take a mug first. ...
+    > think: I need a mug, and I have not seen one here, so I will ask where it is.
     OK.
     > ask: Where is the mug?
     mug 1 is in diningtable 1.

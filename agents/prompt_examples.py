@@ -5,7 +5,13 @@ each a ``first_observation`` and ``steps``, a list of ``[turn, observation]`` pa
 ``think: ...``, ``ask: ...`` or an action. A human model's file (``askloop-human-examples/1``) holds
 a ``system`` sentence and ``examples``: each a ``paragraph``, optionally the ``wanted`` instances,
 and ``exchanges``, a list of ``[question, answer]`` pairs. ``source`` (optional) says which room an
-example was played in. A researcher replaces a file by passing its path.
+example was played in, and ``description`` (optional, never sent to a model) what a file's examples are.
+A researcher replaces a file by passing its path.
+
+The shipped examples are ours, played by hand in rooms of the train split (the open world's written for
+askloop), in the paper's form but not its words. ReAct's are ABA's rooms and task types with the
+questions replaced by search: its thoughts say where the object is likely to be, as the paper's ReAct
+does, so the two agents differ in asking alone.
 """
 
 from __future__ import annotations

@@ -109,7 +109,7 @@ def dressed(turns: list[str]) -> list[str]:
 @pytest.mark.parametrize(("agent", "env", "variant"), AGENT_FILES)
 def test_shipped_examples_replay_in_their_rooms(agent: str, env: str, variant: str) -> None:
     examples = load_examples(None, default=packaged_name(agent, env, variant), expected_format=AGENT_FORMAT)
-    assert examples.default_k == (1 if variant == "multiround" or (env, agent) == ("arm", "react") else 2)
+    assert examples.default_k == (1 if variant == "multiround" else 2)
     for example in examples.data["examples"]:
         source = example["source"]
         options = (
@@ -168,7 +168,7 @@ def test_the_rooms_of_an_agents_examples_are_known_and_only_those(server: Script
     arm = make_agent("react", env="arm", base_url=server.base_url, model="m")
     assert rooms_in_prompt(arm, {"env": "arm", "task": "task1", "params": {}}, range(5)) == [3]
     assert rooms_in_prompt(arm, {"env": "arm", "task": "task1", "params": {"x": 4}}, range(5)) == []  # another scene
-    assert rooms_in_prompt(arm, {"env": "arm", "task": "task2", "params": {}}, range(5)) == []
+    assert rooms_in_prompt(arm, {"env": "arm", "task": "task2", "params": {}}, range(10)) == [5]  # ABA's task 2 scene
 
 
 def test_askloop_eval_refuses_to_play_the_rooms_of_the_agents_examples(

@@ -1,11 +1,12 @@
 """The LLM human model (the paper's appendix A): a model answers the agent's questions from the privileged text.
 
 It reads exactly what a volunteer reads, the privileged text, given as a string, and nothing else.
-The prompt is the paper's, in Vicuna's chat form as chat messages: a system sentence, then each
-in-context example as "Read the following paragraph and answer questions: <paragraph> [You are
-looking for mug 1.] The questions is: <question>" and its answer, with later questions about the
-same paragraph as "Another question is: <question>". A conversation keeps one episode's questions
-and answers; when the paragraph changes (objects moved), the next question quotes it afresh.
+The prompt has the paper's form, Vicuna's chat as chat messages: a system sentence (the shipped
+files' is ours; the paper used Vicuna's own), then each in-context example as "Read the following
+paragraph and answer questions: <paragraph> [You are looking for mug 1.] The questions is:
+<question>" and its answer, with later questions about the same paragraph as "Another question is:
+<question>". A conversation keeps one episode's questions and answers; when the paragraph changes
+(objects moved), the next question quotes it afresh.
 """
 
 from __future__ import annotations

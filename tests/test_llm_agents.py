@@ -526,7 +526,7 @@ def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoin
         for number, request in enumerate(human_server.requests):
             messages = request["body"]["messages"]
             assert request["body"]["model"] == "human-model"
-            assert messages[0]["content"].startswith("A chat between a curious human and an artificial intelligence")
+            assert messages[0] == {"role": "system", "content": human.examples.data["system"]}
             assert len(messages) == 1 + 2 * sum(len(e["exchanges"]) for e in examples) + 2 * number + 1
             assert messages[1]["content"].startswith("Read the following paragraph and answer questions: ")
             asked = messages[-1]["content"]

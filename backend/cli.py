@@ -20,8 +20,8 @@ from askloop.sim.household.layout import TASK_TYPES
 if TYPE_CHECKING:
     import httpx
 
+    from askloop.backend.schemas.worlds import WorldOptions
     from askloop.backend.services.results import Results
-    from askloop.backend.worlds import WorldOptions
 
 
 @dataclass
@@ -167,7 +167,7 @@ def run_episodes(
 def _agent_config(agent_name: str, body: WorldOptions, agent_options: dict[str, Any]) -> dict[str, Any]:
     """The agent's options: the episode's settings it takes (``env``, ``variant``, ...) and ``agent_options``."""
     from askloop.agents import episode_config
-    from askloop.backend.worlds import HouseholdEpisodeCreate
+    from askloop.backend.schemas.worlds import HouseholdEpisodeCreate
 
     variant = body.variant if isinstance(body, HouseholdEpisodeCreate) else "standard"
     settings = episode_config(agent_name, env=body.env, variant=variant, max_steps=body.max_steps)

@@ -33,6 +33,7 @@ from askloop.backend.api.routes import (
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
+from askloop.backend.schemas.worlds import ENV_MODELS, InvalidWorldError
 from askloop.backend.services.episodes import (
     AnswererFailedError,
     EpisodeFinishedError,
@@ -46,7 +47,6 @@ from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundErr
 from askloop.backend.services.run_worker import RunWorker
 from askloop.backend.services.runs import InvalidRunError, RunFinishedError, RunNotFoundError
 from askloop.backend.services.steps import StepTaker
-from askloop.backend.worlds import ENV_MODELS, InvalidWorldError
 
 FRONTEND = files("askloop.frontend")
 log = logging.getLogger("askloop")

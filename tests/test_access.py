@@ -23,7 +23,7 @@ from askloop.backend.core import auth
 from askloop.backend.core.config import DEV_RESEARCHER_TOKEN, Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
-from askloop.backend.worlds import options_for
+from askloop.backend.services.worlds import options_for
 from tests.auth import RESEARCHER_HEADERS, evaluator_headers
 from tests.serving import ROOT, free_port
 

@@ -23,7 +23,7 @@ from askloop.agents import Rollout, make_agent, rollout
 from askloop.agents.captioner import DEFAULT_PROMPT
 from askloop.agents.prompt_agents import PromptAgent
 from askloop.agents.rest_episode import RestEpisode
-from askloop.backend.worlds import AnswererLLM
+from askloop.backend.schemas.worlds import AnswererLLM
 from tests.openai_stub import ScriptedOpenAI, scripted_openai
 from tests.test_open_world import PACK_UP, observe, png
 from tests.test_volunteers_api import connected, join, serving

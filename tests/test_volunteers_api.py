@@ -21,9 +21,9 @@ from websockets.sync.client import connect as connect_socket
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
+from askloop.backend.schemas.worlds import HouseholdEpisodeCreate
 from askloop.backend.services.questions import VolunteerRef
 from askloop.backend.services.steps import EvaluatorStep
-from askloop.backend.worlds import HouseholdEpisodeCreate
 from tests.auth import RESEARCHER_HEADERS
 from tests.conftest import empty_postgres
 from tests.openai_stub import scripted_openai

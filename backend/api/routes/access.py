@@ -2,59 +2,25 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path, status
-from pydantic import BaseModel, ConfigDict, Field
 
 from askloop.backend.api.deps import SessionDep, errors, found_or_404, json_body
 from askloop.backend.core import auth
 from askloop.backend.core.auth import ResearcherDep
-from askloop.backend.core.numbers import JsonInt
+from askloop.backend.schemas.access import (
+    InvitationCreate,
+    InvitationCreated,
+    InvitationPublic,
+    KeyCreate,
+    KeyCreated,
+    KeyPublic,
+)
 from askloop.backend.services import invitations
 
 router = APIRouter(tags=["access"])
 KeyId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The key's id.")]
-
-
-class KeyCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    name: str = Field(min_length=1, max_length=64, pattern="^[^\x00-\x1f\x7f]*$", description="Who holds the key.")
-
-
-class KeyPublic(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
-
-    id: int
-    name: str
-    created_at: datetime
-    revoked_at: datetime | None
-
-
-class KeyCreated(KeyPublic):
-    key: str = Field(description="The key itself, shown this once: send it as Authorization: Bearer <key>.")
-
-
-class InvitationCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    max_uses: JsonInt | None = Field(None, ge=1, le=1_000_000, description="How many volunteers may join with it.")
-
-
-class InvitationPublic(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
-
-    id: int
-    max_uses: int | None
-    uses: int
-    created_at: datetime
-
-
-class InvitationCreated(InvitationPublic):
-    code: str
-    link: str = Field(description="The volunteer page with the invitation, relative to the server's address.")
 
 
 def invitation_link(code: str) -> str:

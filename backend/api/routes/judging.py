@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Path, Query
-from pydantic import BaseModel, ConfigDict, Field
 
 from askloop.backend.api.deps import SessionDep, errors, found_or_404, json_body
 from askloop.backend.core.auth import Principal, ResearcherDep
+from askloop.backend.schemas.judging import (
+    AnswerPublic,
+    ErasurePublic,
+    HumanModelTablePublic,
+    JudgementPublic,
+    JudgementRequest,
+    PauseRequest,
+    RoomPublic,
+    VolunteerPublic,
+)
 from askloop.backend.services import review_store
 
 router = APIRouter(prefix="/api/review", tags=["review"])
@@ -17,99 +25,6 @@ router = APIRouter(prefix="/api/review", tags=["review"])
 ANONYMOUS_ID = "^[A-Za-z0-9_-]+$"
 VolunteerId = Annotated[str, Path(max_length=32, pattern=ANONYMOUS_ID, description="The volunteer's anonymous id.")]
 AnswerId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The answer's id.")]
-
-
-class VolunteerPublic(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
-
-    id: str = Field(description="The volunteer's anonymous id (what their turns carry).")
-    display_name: str | None
-    answered: int = Field(description="Answers delivered to an agent.")
-    skipped: int
-    expired: int = Field(description="Offers that lapsed: the lease ran out, the page closed, or another answered.")
-    median_seconds_to_answer: float | None
-    accuracy: float | None = Field(
-        description="Share of their answers that are right: a researcher's mark, else the automatic score."
-    )
-    consent_version: str
-    paused: bool
-
-
-class PauseRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    paused: bool = Field(description="True: offer them no question; false: offer them questions again.")
-
-
-class ErasurePublic(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
-
-    volunteer: str
-    erased_by: str
-    erased_at: datetime
-    answers: int = Field(description="Answers whose text was replaced by the erasure marker.")
-    turns: int = Field(description="Turns whose reply was replaced by the erasure marker.")
-
-
-Auto = Literal["agrees", "disagrees", "not checkable"]
-Verdict = Literal["correct", "wrong", "unclear"]
-
-
-class AnswerPublic(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
-
-    id: int
-    question_id: int
-    episode_id: str
-    index: int = Field(description="The turn the question became.")
-    env: str
-    volunteer: str
-    question: str
-    briefing: str = Field(description="The privileged facts the volunteer read.")
-    text: str
-    seconds_to_answer: float
-    late: bool = Field(description="Not delivered to the agent (another had the lease, or it was answered).")
-    created_at: datetime
-    reference: str = Field(description="The human model's answer to the same question from the same facts.")
-    auto: Auto = Field(description="Whether the answer agrees with the human model's, where that can be checked.")
-    verdict: Verdict | None = Field(description="A researcher's mark, which overrides the automatic score.")
-    note: str
-
-
-class JudgementRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    verdict: Verdict
-    note: str = Field("", max_length=2000, pattern="^[^\x00]*$")
-
-
-class JudgementPublic(BaseModel):
-    answer_id: int
-    verdict: Verdict
-    note: str
-    auto: Auto
-
-
-class RoomPublic(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
-
-    episode_id: str
-    right: int
-    asked: int
-    accuracy: float
-
-
-class HumanModelTablePublic(BaseModel):
-    """The paper's human-model table, on the questions people were asked and researchers marked."""
-
-    model_config = ConfigDict(from_attributes=True)
-
-    env: str
-    questions: int = Field(description="Questions per room, at most.")
-    rooms: list[RoomPublic]
-    mean: float | None
-    std: float | None = Field(description="Population standard deviation over rooms, as the paper's.")
-    line: str
 
 
 def _by(principal: Principal) -> str:

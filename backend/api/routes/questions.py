@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import asyncio
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse, Response
-from pydantic import BaseModel, Field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -15,6 +14,7 @@ from askloop.backend.api.deps import EpisodeId, errors, refuse_socket
 from askloop.backend.core.auth import EvaluatorDep, caller
 from askloop.backend.models import Episode, Question, Turn
 from askloop.backend.schemas import EpisodeCreated, ErrorBody, StepResult
+from askloop.backend.schemas.questions import QuestionPending
 from askloop.backend.services import question_store, store
 from askloop.backend.services.episodes import EpisodeNotFoundError
 from askloop.backend.services.notifier import next_wake
@@ -27,15 +27,6 @@ Wait = Annotated[float, Query(ge=0, le=MAX_WAIT_S, description="Seconds to wait 
 BEFORE_FIRST = -2
 """Before every turn, and before an open episode's first observation (index -1)."""
 QuestionId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The question's id.")]
-
-
-class QuestionPending(BaseModel):
-    """A question still waiting for its answer: ask again with ``GET /api/questions/{question_id}?wait=S``."""
-
-    index: int
-    question_id: int
-    pending: Literal[True] = True
-    episode_id: str | None = Field(None, description="With a new open episode waiting for its first observation.")
 
 
 PENDING_ANSWERS: dict[int | str, dict[str, Any]] = {

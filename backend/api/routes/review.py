@@ -10,19 +10,26 @@ from __future__ import annotations
 import hmac
 from datetime import UTC, datetime
 from importlib.resources import files
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
-from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.orm import Session
 
 from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, errors, found_or_404, json_body
 from askloop.backend.core.auth import SESSION_COOKIE, SESSION_TTL_S, ResearcherDep, session_cookie_value
 from askloop.backend.core.config import Settings
-from askloop.backend.core.numbers import JsonInt
 from askloop.backend.live3d import Live3DHub
+from askloop.backend.schemas.review import (
+    EpisodeTable,
+    ReplayFrom,
+    ReplayMoved,
+    ReviewEpisode,
+    ReviewPhoto,
+    SignedIn,
+    SignIn,
+)
 from askloop.backend.services import open_store, review, store
 from askloop.backend.services.episode_filters import EpisodeFilters
 
@@ -42,17 +49,6 @@ def review_page() -> HTMLResponse:
 
 
 # -- signing in ---------------------------------------------------------------------------------
-
-
-class SignIn(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    token: str = Field(min_length=1, max_length=1000, description="The researcher token.")
-
-
-class SignedIn(BaseModel):
-    expires_at: datetime | None
-    """When the session cookie stops working (None when the token itself was sent)."""
 
 
 def _over_tls(request: Request) -> bool:
@@ -101,16 +97,6 @@ def sign_out(request: Request) -> Response:
 # -- the episodes table -------------------------------------------------------------------------
 
 
-class EpisodeTable(BaseModel):
-    items: list[review.EpisodeRow]
-    next: str | None
-    """The cursor of the page after this one, if another follows (the matching episodes are never counted:
-    that would read them all)."""
-    previous: str | None
-    """The cursor of the page before this one, unless this is the first."""
-    limit: int
-
-
 @router.get("/api/review/episodes", responses=errors(401, 422, 500))
 def episode_table(
     _researcher: ResearcherDep,
@@ -144,42 +130,6 @@ def episode_table(
 
 
 # -- one episode --------------------------------------------------------------------------------
-
-
-class ReviewPhoto(BaseModel):
-    index: int
-    """The turn whose observation the photo shows (-1: the first observation)."""
-    url: str
-    caption: str
-    """What the volunteer typed with it."""
-
-
-class ReviewEpisode(BaseModel):
-    id: str
-    env: str
-    seed: int
-    task: str
-    observation: str
-    config: dict[str, Any]
-    """Everything the world was built from, privileged parts included."""
-    answerer: str
-    agent: str | None
-    status: str
-    outcome: str | None
-    total_reward: float
-    created_at: datetime
-    ended_at: datetime | None
-    turns: list[review.ReviewTurn]
-    pending_question: review.QuestionRow | None
-    pending_text: str | None
-    """The question still waiting for its answer, as the agent typed it."""
-    photos: list[ReviewPhoto] = Field(
-        description="Photos of the open world's observations, by turn (none for the household world and the arm)."
-    )
-    llm_turns: list[int] = Field(
-        description="The indices of the stored turns whose model calls are stored (the agent's, or the LLM human "
-        "model's), each read at GET /api/episodes/{id}/turns/{index}/llm."
-    )
 
 
 @router.get("/api/review/episodes/{episode_id}", responses=errors(401, 404, 422, 500))
@@ -220,16 +170,6 @@ def _photos(session: Session, found: review.ReviewEpisode) -> list[ReviewPhoto]:
         ReviewPhoto(index=index, url=open_store.photo_url(episode.public_id, index), caption=typed.get(index, ""))
         for index in open_store.photo_indexes(session, episode.id)
     ]
-
-
-class ReplayFrom(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    turn: JsonInt = Field(ge=0, le=100_000, description="The turn to replay from.")
-
-
-class ReplayMoved(BaseModel):
-    turn: int
 
 
 @router.post(

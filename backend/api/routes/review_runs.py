@@ -6,60 +6,21 @@ two runs' tables stand side by side; each chart is a PNG the page shows as an im
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Path, Query, Response
-from pydantic import BaseModel
 
 from askloop.backend.api.deps import SessionDep, errors
 from askloop.backend.api.routes.runs import RunId
 from askloop.backend.core.auth import ResearcherDep
 from askloop.backend.models import Run
 from askloop.backend.schemas import RunProgress, RunSettingsPublic
+from askloop.backend.schemas.review_runs import RunChart, RunLine, RunList, RunReview
 from askloop.backend.services import run_store, runs
 from askloop.backend.services.results import CHARTS, Results, ResultTable, chart, chart_names, tables
 
 router = APIRouter(prefix="/api/review/runs", tags=["review"])
 ChartName = Literal["success.png", "multiround.png", "arm.png"]
-
-
-class RunLine(BaseModel):
-    id: str
-    agent: str
-    model: str | None
-    """The LLM agent's model (None for a scripted agent)."""
-    world: str
-    """The world, variant and split (``alfworld/ambiguous/id``) or the arm's task (``arm/task3``)."""
-    status: str
-    progress: RunProgress
-    created_at: datetime
-    started_at: datetime | None
-    ended_at: datetime | None
-
-
-class RunList(BaseModel):
-    items: list[RunLine]
-    more: bool
-    """Another page follows."""
-    limit: int
-    offset: int
-
-
-class RunChart(BaseModel):
-    title: str
-    url: str
-    """The PNG, from ``GET /api/review/runs/{run_id}/charts/{name}``."""
-
-
-class RunReview(RunLine, RunSettingsPublic):
-    agent_config: dict[str, Any]
-    """The agent's full configuration, minus secrets."""
-    summary: ResultTable
-    """The run's figures in one row, as ``askloop report`` prints them."""
-    tables: list[ResultTable]
-    """The paper's tables over the episodes played so far."""
-    charts: list[RunChart]
 
 
 def _line(run: Run, progress: dict[str, int]) -> RunLine:

@@ -7,18 +7,25 @@ import base64
 import binascii
 import json
 from importlib.resources import files
-from typing import Annotated, Any
+from typing import Any
 
 from fastapi import APIRouter, Depends, HTTPException, Request, WebSocket, WebSocketDisconnect, status
 from fastapi.responses import HTMLResponse
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
 
 from askloop.backend.api.deps import SessionDep, errors, json_body
 from askloop.backend.core.auth import is_researcher
-from askloop.backend.core.numbers import JsonInt
+from askloop.backend.schemas.volunteers import (
+    MAX_ID,
+    Consent,
+    Observation,
+    Observed,
+    PhotoUpload,
+    VolunteerJoin,
+    VolunteerJoined,
+)
 from askloop.backend.services import invitations, open_store, question_store
-from askloop.backend.services.open_store import MAX_PHOTO_BYTES, BadPhotoError
-from askloop.backend.services.questions import MAX_ANSWER, Connected, Photo, QuestionDesk, VolunteerRef
+from askloop.backend.services.open_store import BadPhotoError
+from askloop.backend.services.questions import Connected, Photo, QuestionDesk, VolunteerRef
 
 router = APIRouter(tags=["volunteers"])
 
@@ -31,34 +38,6 @@ CONSENT_TEXT = (
     "You may skip any question and stop at any time by closing the page."
 )
 PAGE = files("askloop.frontend").joinpath("volunteer.html")
-MAX_ID = 2**31 - 1
-"""The largest row id (a 32-bit integer column)."""
-Line = Annotated[str, StringConstraints(max_length=64, pattern="^[^\x00-\x1f\x7f]*$", strip_whitespace=True)]
-
-
-class Consent(BaseModel):
-    version: str
-    text: str
-
-
-class VolunteerJoin(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    consent: bool = Field(description="The volunteer agrees to take part (must be true).")
-    consent_version: str = Field(max_length=32, description="The version of the consent text they agreed to.")
-    display_name: Line | None = None
-    invite: str | None = Field(
-        None,
-        max_length=64,
-        description="The code of the invitation link (/volunteer?invite=...); a researcher needs none.",
-    )
-
-
-class VolunteerJoined(BaseModel):
-    anonymous_id: str
-    session: str
-    """The secret the browser keeps to reconnect as the same volunteer; sent in the socket's first message."""
-    display_name: str | None
 
 
 @router.get("/volunteer", response_class=HTMLResponse, include_in_schema=False)
@@ -183,39 +162,6 @@ async def _handle(desk: QuestionDesk, connected: Connected, message: Any) -> dic
 
 
 # -- the open world: what a volunteer sees after carrying out a step, with an optional photo --------
-
-
-class PhotoUpload(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    media_type: str = Field(max_length=64, description="image/jpeg or image/png.")
-    data: str = Field(description=f"The image's bytes in base64 (at most {MAX_PHOTO_BYTES} bytes once decoded).")
-
-
-class Observation(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    session: str = Field(max_length=128, description="The volunteer's session secret (from joining).")
-    question_id: JsonInt = Field(ge=1, le=MAX_ID, description="The look or step the volunteer carried out.")
-    text: str = Field(min_length=1, max_length=MAX_ANSWER, description="What the volunteer sees now.")
-    photo: PhotoUpload | None = None
-
-    @field_validator("text")
-    @classmethod
-    def _not_blank(cls, text: str) -> str:
-        if not text.strip():
-            raise ValueError("say what you see: the text is blank")
-        return text
-
-
-class Observed(BaseModel):
-    type: str
-    question_id: int
-    late: bool
-    """Not delivered (the step was not yours any more); what you typed is kept, the photo is not."""
-    answered: int
-    episode_over: str | None = None
-    """The episode's id, when this was its last step."""
 
 
 PHOTO_STATUSES = {"wrong type": 415, "too large": 413, "unreadable": 422}

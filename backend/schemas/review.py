@@ -1,0 +1,78 @@
+"""The researcher's review: signing in, the episodes table, one episode, and the arm's replay from a turn."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from askloop.backend.core.numbers import JsonInt
+from askloop.backend.services import review
+
+
+class SignIn(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    token: str = Field(min_length=1, max_length=1000, description="The researcher token.")
+
+
+class SignedIn(BaseModel):
+    expires_at: datetime | None
+    """When the session cookie stops working (None when the token itself was sent)."""
+
+
+class EpisodeTable(BaseModel):
+    items: list[review.EpisodeRow]
+    next: str | None
+    """The cursor of the page after this one, if another follows (the matching episodes are never counted:
+    that would read them all)."""
+    previous: str | None
+    """The cursor of the page before this one, unless this is the first."""
+    limit: int
+
+
+class ReviewPhoto(BaseModel):
+    index: int
+    """The turn whose observation the photo shows (-1: the first observation)."""
+    url: str
+    caption: str
+    """What the volunteer typed with it."""
+
+
+class ReviewEpisode(BaseModel):
+    id: str
+    env: str
+    seed: int
+    task: str
+    observation: str
+    config: dict[str, Any]
+    """Everything the world was built from, privileged parts included."""
+    answerer: str
+    agent: str | None
+    status: str
+    outcome: str | None
+    total_reward: float
+    created_at: datetime
+    ended_at: datetime | None
+    turns: list[review.ReviewTurn]
+    pending_question: review.QuestionRow | None
+    pending_text: str | None
+    """The question still waiting for its answer, as the agent typed it."""
+    photos: list[ReviewPhoto] = Field(
+        description="Photos of the open world's observations, by turn (none for the household world and the arm)."
+    )
+    llm_turns: list[int] = Field(
+        description="The indices of the stored turns whose model calls are stored (the agent's, or the LLM human "
+        "model's), each read at GET /api/episodes/{id}/turns/{index}/llm."
+    )
+
+
+class ReplayFrom(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    turn: JsonInt = Field(ge=0, le=100_000, description="The turn to replay from.")
+
+
+class ReplayMoved(BaseModel):
+    turn: int

@@ -1,0 +1,49 @@
+"""The review's runs: every evaluation run as a line of the list, and one run's settings, figures and charts."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel
+
+from askloop.backend.schemas.runs import RunProgress, RunSettingsPublic
+from askloop.backend.services.results import ResultTable
+
+
+class RunLine(BaseModel):
+    id: str
+    agent: str
+    model: str | None
+    """The LLM agent's model (None for a scripted agent)."""
+    world: str
+    """The world, variant and split (``alfworld/ambiguous/id``) or the arm's task (``arm/task3``)."""
+    status: str
+    progress: RunProgress
+    created_at: datetime
+    started_at: datetime | None
+    ended_at: datetime | None
+
+
+class RunList(BaseModel):
+    items: list[RunLine]
+    more: bool
+    """Another page follows."""
+    limit: int
+    offset: int
+
+
+class RunChart(BaseModel):
+    title: str
+    url: str
+    """The PNG, from ``GET /api/review/runs/{run_id}/charts/{name}``."""
+
+
+class RunReview(RunLine, RunSettingsPublic):
+    agent_config: dict[str, Any]
+    """The agent's full configuration, minus secrets."""
+    summary: ResultTable
+    """The run's figures in one row, as ``askloop report`` prints them."""
+    tables: list[ResultTable]
+    """The paper's tables over the episodes played so far."""
+    charts: list[RunChart]

@@ -1,0 +1,123 @@
+"""Evaluation runs: the body that starts one, a run as the API gives it, and the review's list and page of runs."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from askloop.backend.core.numbers import JsonInt
+from askloop.backend.schemas.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
+
+MAX_RUN_EPISODES = 100_000
+RunSeed = Annotated[JsonInt, Field(ge=0, le=2**31 - 1)]
+
+
+class AgentSpec(BaseModel):
+    """The agent of a run: its registered ``name`` and its options (``base_url``, ``model``, ``k``, ...)."""
+
+    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{"name": "aba", "model": "m"}]})
+
+    name: str = Field(
+        max_length=64, pattern="^[^\x00]*$", description="A registered agent: aba, react, expert-asker..."
+    )
+
+    def options(self) -> dict[str, Any]:
+        return dict(self.model_extra or {})
+
+
+class _RunFields(BaseModel):
+    """What a run adds to an episode's body: the agent, the rooms (world seeds) and the agent's seeds."""
+
+    agent: AgentSpec  # an episode names its agent; a run configures it
+    episodes: JsonInt | None = Field(None, ge=1, le=MAX_RUN_EPISODES, description="Rooms 0 .. episodes - 1.")
+    rooms: list[RunSeed] | None = Field(None, min_length=1, max_length=MAX_RUN_EPISODES, description="The world seeds.")
+    seeds: list[RunSeed] = Field(
+        default_factory=lambda: [0], min_length=1, max_length=100, description="The agent's seeds; each room per seed."
+    )
+
+    @model_validator(mode="after")
+    def _rooms_once(self) -> _RunFields:
+        fields = self.model_fields_set
+        if "seed" in fields:
+            raise ValueError("a run plays many rooms: give episodes (rooms 0 .. n - 1) or rooms, and seeds, not seed")
+        if "agent_config" in fields:
+            raise ValueError("a run records its agent's configuration itself (from agent): leave out agent_config")
+        if (self.episodes is None) == (self.rooms is None):
+            raise ValueError("give either episodes (rooms 0 .. n - 1) or rooms (a list of world seeds)")
+        if len(set(self.seeds)) != len(self.seeds) or len(set(self.room_list())) != len(self.room_list()):
+            raise ValueError("rooms and seeds must not repeat")
+        if len(self.room_list()) * len(self.seeds) > MAX_RUN_EPISODES:
+            raise ValueError(f"a run plays at most {MAX_RUN_EPISODES} episodes (rooms x seeds)")
+        if getattr(self, "answerer", "model") in ("volunteer", "volunteer_then_model"):
+            raise ValueError("a run's questions are answered by a model; volunteers answer episodes started one by one")
+        return self
+
+    def room_list(self) -> list[int]:
+        return list(range(self.episodes)) if self.episodes is not None else list(self.rooms or [])
+
+    def episode_body(self) -> dict[str, Any]:
+        """The body of ``POST /api/episodes`` that each of the run's episodes is created with (without its seed)."""
+        run_fields = {"agent", "episodes", "rooms", "seeds", "seed"}
+        return {k: v for k, v in self.model_dump(mode="json", exclude_unset=True).items() if k not in run_fields} | {
+            "env": self.env  # type: ignore[attr-defined]
+        }
+
+
+class HouseholdRunCreate(_RunFields, HouseholdEpisodeCreate):
+    """A run in the household world."""
+
+
+class ArmRunCreate(_RunFields, ArmEpisodeCreate):
+    """A run on the tabletop arm."""
+
+
+RunCreate = Annotated[HouseholdRunCreate | ArmRunCreate, Field(discriminator="env")]
+
+
+class RunProgress(BaseModel):
+    total: int
+    queued: int
+    running: int
+    done: int
+    failed: int
+    cancelled: int
+
+
+class RunCreated(BaseModel):
+    id: str
+    status: str
+    episodes: int
+
+
+class RunSettingsPublic(BaseModel):
+    """What a run was made of and with: read from the stored run (``RunSettingsPublic.of(run)``)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    episode: dict[str, Any]
+    """The body each of the run's episodes was created with, minus its seed."""
+    rooms: list[int]
+    seeds: list[int]
+    examples_sha256: str | None
+    code_version: str
+    error: str | None
+
+    @classmethod
+    def of(cls, run: object) -> dict[str, Any]:
+        """The settings of a stored run, as fields for a model built on this one."""
+        return dict(cls.model_validate(run))
+
+
+class RunPublic(RunSettingsPublic):
+    id: str
+    status: Literal["queued", "running", "done", "failed", "cancelled"]
+    agent: dict[str, Any]
+    """The agent's full configuration, minus secrets."""
+    progress: RunProgress
+    created_at: datetime
+    started_at: datetime | None
+    ended_at: datetime | None
+    results: dict[str, Any] | None = None
+    """When the run is done (or failed): its results (``GET /api/runs/{id}/results``)."""

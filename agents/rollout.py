@@ -1,7 +1,7 @@
 """The one rollout loop: an agent plays an episode to its end.
 
 The episode is anything with a first ``observation`` and ``step(text)`` (``Episode``): a sim env
-(``EnvEpisode``), the backend's stored episodes (``askloop.backend.cli``), or a REST client
+(``EnvEpisode``), the backend's stored episodes (``askloop.backend.services.evaluation``), or a REST client
 (``askloop.agents.rest_episode``). An episode whose observations come with photos (the open world)
 ``ShowsPhotos``: the loop asks it for the photos of the observation an agent that ``sees_photos``
 is about to act on, and passes their bytes to ``act``; the episode fetches them from wherever it

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, make_agent
-from askloop.backend.cli import main, run_eval
+from askloop.backend.cli import main
+from askloop.backend.services.evaluation import run_eval
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 

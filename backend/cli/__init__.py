@@ -1,0 +1,34 @@
+"""The ``askloop`` command: serve the API, evaluate agents in-process through the same service, manage API keys."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from typing import NoReturn
+
+from askloop.backend.cli import dataset, evaluate, export, human_model_audit, keys, report, serve, worker
+
+COMMANDS = (serve, keys, evaluate, report, worker, dataset, human_model_audit, export)
+"""One module a command, in the order ``askloop --help`` lists them; each adds its parser and handler."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """A bad option gets one line naming the problem, not the usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def parser() -> argparse.ArgumentParser:
+    root = _Parser(prog="askloop", description=__doc__)
+    commands = root.add_subparsers(dest="command", required=True)
+    for command in COMMANDS:
+        command.add(commands)
+    return root
+
+
+def main(argv: list[str] | None = None) -> None:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    args = parser().parse_args(argv)
+    sys.exit(args.handler(args))

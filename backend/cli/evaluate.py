@@ -1,0 +1,155 @@
+"""``askloop eval``: an agent plays seeded episodes in-process (``services.evaluation``), or as a run on a server."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from pydantic import ValidationError
+
+from askloop.backend.cli import arguments, remote
+from askloop.backend.core.config import get_settings
+from askloop.sim.household.layout import TASK_TYPES
+
+if TYPE_CHECKING:
+    from askloop.backend.services.evaluation import EvalSummary
+
+
+def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``askloop eval``, its options and its handler, to ``commands``."""
+    evaluate = commands.add_parser("eval", help="run seeded episodes of an agent, store them and report its success")
+    evaluate.add_argument("--env", choices=["alfworld", "arm"], default="alfworld")
+    evaluate.add_argument("--agent", default="expert-asker")
+    evaluate.add_argument(
+        "--agent-option",
+        action="append",
+        type=arguments.agent_option,
+        metavar="KEY=VALUE",
+        help="an option of the agent (repeatable), e.g. recall=true; values are JSON or text",
+    )
+    evaluate.add_argument("--episodes", type=arguments.count, default=50)
+    evaluate.add_argument("--seed", type=arguments.seed, default=0)
+    evaluate.add_argument("--max-steps", type=arguments.count, default=50)
+    evaluate.add_argument("--variant", default="standard", choices=["standard", "ambiguous", "multiround"])
+    evaluate.add_argument("--split", default="train", choices=["train", "id", "ood"])
+    evaluate.add_argument("--dialect", default="paper", choices=["paper", "alfworld-0.4"])
+    evaluate.add_argument("--task-type", action="append", choices=TASK_TYPES, help="household task type (repeatable)")
+    evaluate.add_argument(
+        "--alfworld-games",
+        metavar="DIR",
+        help="play ALFWorld's own games (every game.tw-pddl under DIR) instead of generated rooms",
+    )
+    evaluate.add_argument("--task", default="task1", choices=["task1", "task2", "task3"], help="arm task")
+    evaluate.add_argument("--param", action="append", type=arguments.param, help="arm task parameter, e.g. x=4")
+    evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
+    remote.add_server_options(evaluate, "start the run on this askloop server (POST /api/runs) instead of in-process")
+    evaluate.add_argument(
+        "--seeds",
+        type=arguments.seed_list,
+        help="with --server: the agent's seeds, e.g. 0,1,2 (each room is played per seed)",
+    )
+    evaluate.set_defaults(handler=eval_command)
+
+
+def eval_command(args: argparse.Namespace) -> int:
+    from askloop.agents import UnknownAgentError, check_plays
+    from askloop.backend.services.evaluation import EvalStoppedError, alfworld_game_requests, run_episodes
+
+    options: dict = {"env": args.env, "max_steps": args.max_steps}
+    if args.env == "alfworld":
+        options.update(variant=args.variant, split=args.split, dialect=args.dialect)
+        if args.task_type:
+            options["task_types"] = args.task_type
+    else:
+        options.update(task=args.task, params=dict(args.param or []))
+    if args.server:
+        return _eval_on_server(args, options)
+    if args.seeds:
+        print("askloop eval: --seeds needs --server (a run's agent seeds)", file=sys.stderr)
+        return 2
+    try:
+        check_plays(args.agent, args.env)
+        if args.alfworld_games:
+            requests = alfworld_game_requests(Path(args.alfworld_games), options)
+        else:
+            requests = [{**options, "seed": args.seed + number} for number in range(args.episodes)]
+        summary = run_episodes(
+            agent_name=args.agent,
+            requests=requests,
+            database_url=get_settings().database_url,
+            progress=not args.quiet,
+            agent_options=dict(args.agent_option or []),
+        )
+    except ValidationError as error:
+        print(f"askloop eval: {arguments.one_line(error)}", file=sys.stderr)
+        return 2
+    except (UnknownAgentError, ValueError) as error:
+        print(f"askloop eval: {error}", file=sys.stderr)
+        return 2
+    except EvalStoppedError as error:
+        print(f"askloop eval: {error}", file=sys.stderr)
+        return 1
+    print(summary.line())
+    print(summary.stored())
+    return 0
+
+
+def _eval_on_server(args: argparse.Namespace, options: dict[str, Any]) -> int:
+    """Start a run on the server (``POST /api/runs``), show its progress, and print its summary."""
+    import time
+
+    import httpx
+    from tqdm import tqdm
+
+    if args.alfworld_games:
+        print(
+            "askloop eval: --alfworld-games plays locally; a server never reads files a caller names", file=sys.stderr
+        )
+        return 2
+    body = {
+        **options,
+        "agent": {"name": args.agent, **dict(args.agent_option or [])},
+        "rooms": list(range(args.seed, args.seed + args.episodes)),
+        "seeds": args.seeds or [0],
+    }
+    try:
+        with remote.server_client(args) as client:
+            created = client.post("/api/runs", json=body)
+            if created.status_code != 202:
+                print(f"askloop eval: the server refused the run: {remote.refusal(created)}", file=sys.stderr)
+                return 2
+            run_id, total = created.json()["id"], created.json()["episodes"]
+            with tqdm(total=total, desc=f"run {run_id}", disable=args.quiet, file=sys.stderr) as bar:
+                while True:
+                    run = client.get(f"/api/runs/{run_id}").raise_for_status().json()
+                    finished = run["progress"]["done"] + run["progress"]["failed"]
+                    bar.update(finished - bar.n)
+                    if run["status"] not in ("queued", "running"):
+                        break
+                    time.sleep(0.5)
+    except httpx.HTTPError as error:
+        print(f"askloop eval: {args.server}: {error}", file=sys.stderr)
+        return 1
+    results = run["results"] or {}
+    if results.get("episodes"):
+        print(_summary(args.agent, args.env, results).line())
+    print(f"run {run_id} {run['status']}{': ' + run['error'] if run['error'] else ''} (GET /api/runs/{run_id})")
+    return 0 if run["status"] == "done" else 1
+
+
+def _summary(agent: str, env: str, results: dict[str, Any]) -> EvalSummary:
+    from askloop.backend.services.evaluation import EvalSummary
+
+    return EvalSummary(
+        agent=agent,
+        env=env,
+        episodes=results["episodes"],
+        successes=results["successes"],
+        mean_length=results["mean_length"],
+        actions_per_episode=results["actions_per_episode"],
+        questions_per_episode=results["questions_per_episode"],
+        mean_reward=results["mean_reward"],
+        episode_ids=results["episode_ids"],
+    )

@@ -1,0 +1,96 @@
+"""``askloop report``: a summary row per run and the paper's tables, from the database or a server."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from askloop.backend.cli import remote
+from askloop.backend.core.config import get_settings
+
+if TYPE_CHECKING:
+    from askloop.backend.services.results import Results
+
+
+def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``askloop report``, its options and its handler, to ``commands``."""
+    report = commands.add_parser(
+        "report", help="the results of evaluation runs: the paper's tables as Markdown (and CSV, PNG charts)"
+    )
+    report.add_argument("run_ids", nargs="+", metavar="RUN_ID")
+    report.add_argument("--csv", metavar="FILE", help="also write the paper's tables as CSV")
+    report.add_argument(
+        "--png", metavar="DIR", help="also draw the paper's charts (success.png, multiround.png, arm.png)"
+    )
+    remote.add_server_options(report, "read the runs from this askloop server instead of the database")
+    report.set_defaults(handler=report_command)
+
+
+def _read_runs(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[tuple[str, Results]]]:
+    """Each run as ``GET /api/runs/{id}`` gives it, with its results so far, and the paper's tables: over all the
+    runs' episodes at once from the database, or each run's from ``--server``."""
+    from askloop.backend.services.results import Results
+
+    if args.server:
+        with remote.server_client(args) as client:
+            runs = []
+            for run_id in args.run_ids:
+                response = client.get(f"/api/runs/{run_id}")
+                if response.status_code != 200:
+                    raise ValueError(f"run {run_id}: {remote.refusal(response)}")
+                run = response.json()
+                run["results"] = client.get(f"/api/runs/{run_id}/results").raise_for_status().json()
+                runs.append(run)
+        return runs, [(f"run {run['id']}", Results.model_validate(run["results"]["tables"])) for run in runs]
+    from askloop.backend.core.db import make_engine, make_session_factory
+    from askloop.backend.services import runs as run_service
+    from askloop.backend.services.results import results_of_episodes
+
+    engine = make_engine(get_settings().database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            found = []
+            for run_id in args.run_ids:
+                try:
+                    public = run_service.public(session, run_service.get(session, run_id))
+                except run_service.RunNotFoundError as error:
+                    raise ValueError(str(error)) from None
+                found.append({**public.model_dump(mode="json"), "results": run_service.results(session, run_id)})
+            episodes = [episode for run_id in args.run_ids for episode in run_service.episode_rows(session, run_id)]
+            title = f"run{'s' if len(found) > 1 else ''} {', '.join(args.run_ids)}"
+            return found, [(title, results_of_episodes(session, episodes))]
+    finally:
+        engine.dispose()
+
+
+def report_command(args: argparse.Namespace) -> int:
+    """A summary row per run, then the paper's tables (Markdown); ``--csv`` writes those tables, ``--png`` their charts."""
+    import httpx
+
+    from askloop.backend.services.results import charts, to_csv, to_markdown
+    from askloop.backend.services.runs import SUMMARY_COLUMNS, summary_row
+
+    try:
+        runs, tables = _read_runs(args)
+    except (ValueError, httpx.HTTPError) as error:
+        print(f"askloop report: {error}", file=sys.stderr)
+        return 2
+    print("| " + " | ".join(SUMMARY_COLUMNS) + " |")
+    print("|" + "---|" * len(SUMMARY_COLUMNS))
+    for run in runs:
+        print("| " + " | ".join(summary_row(run)) + " |")
+    for title, results in tables:
+        print(f"\n## {title}\n\n{to_markdown(results)}")
+    if args.csv:
+        written = [to_csv(results).splitlines() for _, results in tables]
+        Path(args.csv).write_text("\n".join(written[0][:1] + [row for rows in written for row in rows[1:]]) + "\n")
+    if args.png:
+        directory = Path(args.png)
+        directory.mkdir(parents=True, exist_ok=True)
+        for title, results in tables:
+            prefix = "" if len(tables) == 1 else title.removeprefix("run ") + "-"
+            for name, png in charts(results).items():
+                (directory / f"{prefix}{name}").write_bytes(png)
+    return 0

@@ -1,0 +1,72 @@
+"""``askloop serve``: serve the API and the pages, with a researcher token of its own unless one is set."""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import sys
+
+from askloop.backend.cli import arguments
+from askloop.backend.core.config import get_settings
+
+
+def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``askloop serve``, its options and its handler, to ``commands``."""
+    serve = commands.add_parser("serve", help="serve the API and pages")
+    serve.add_argument("--host")
+    serve.add_argument("--port", type=arguments.seed)
+    serve.set_defaults(handler=serve_command)
+
+
+def serve_command(args: argparse.Namespace) -> int:
+    from askloop.backend.core.config import WeakTokenError, check_token_for_host, is_loopback, stored_token
+
+    settings = get_settings()
+    host, port = args.host or settings.host, args.port or settings.port
+    made = False
+    unset = "researcher_token" not in settings.model_fields_set or (not settings.researcher_token and is_loopback(host))
+    if unset:  # none of the operator's: this server's own (beyond loopback an empty one is refused below)
+        token, made = stored_token(settings.token_file)
+        settings = settings.model_copy(update={"researcher_token": token})
+    try:
+        check_token_for_host(settings.researcher_token, host)
+    except WeakTokenError as error:
+        print(f"askloop serve: {error}", file=sys.stderr)
+        return 2
+
+    import uvicorn
+
+    from askloop.backend.core.db import make_engine, make_session_factory
+    from askloop.backend.core.migrate import upgrade_database
+    from askloop.backend.main import create_app
+    from askloop.backend.services import invitations
+
+    upgrade_database(settings.database_url)
+    base = f"http://{host}:{port}"
+    print(f"askloop serving on {base} (API docs at {base}/docs)", flush=True)
+    if made:
+        print(f"made a researcher token, kept in {settings.token_file} (owner-only)", flush=True)
+    token = settings.researcher_token
+    print(f"  play an episode:  {base}/?token={token}", flush=True)
+    print(f"  review:           {base}/review (sign in with the researcher token)", flush=True)
+    print(f"  the REST API:     curl -H 'Authorization: Bearer {token}' {base}/api/episodes", flush=True)
+    if is_loopback(host):  # an invitation for trying the volunteer's page here; a study makes its own
+        engine = make_engine(settings.database_url)
+        with make_session_factory(engine)() as session:
+            _, code = invitations.create(session)
+        engine.dispose()
+        print(f"  volunteer (local trials): {base}/volunteer?invite={code}", flush=True)
+    app = create_app(settings)
+    # What is loaded by now (some 250,000 objects: modules, routes, the worlds' data) lives as long as the process.
+    # Frozen out of the garbage collector, it is not walked by each full collection, a pause of 100-200 ms for every
+    # request in flight.
+    gc.collect()
+    gc.freeze()
+    # uvloop (where it installs: not on Windows) and httptools, a C event loop and HTTP parser: less CPU per request
+    # than asyncio and h11.
+    # Without per-message compression: the messages are small, and compressing each cost more of the server's time than
+    # anything else about a volunteer's socket.
+    uvicorn.run(
+        app, host=host, port=port, log_level="warning", loop="auto", http="httptools", ws_per_message_deflate=False
+    )
+    return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from importlib.metadata import version
 from importlib.resources import files
 from typing import Any
 
@@ -57,7 +58,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # Swagger UI and ReDoc from files in the fastapi-offline package: /docs works without the internet.
     app = FastAPIOffline(
         title="askloop",
-        version="0.1.0",
+        version=version("askloop"),  # pyproject.toml's, as installed
         description="Agents that ask before they act.",
         static_url="/docs-assets",
         dependencies=[Depends(no_unknown_query_parameters)],

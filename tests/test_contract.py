@@ -7,6 +7,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from importlib.metadata import version
 from pathlib import Path
 
 import httpx
@@ -50,6 +51,10 @@ def test_every_error_answer_is_declared_with_the_one_error_shape(client: TestCli
     steps = document["paths"]["/api/episodes/{episode_id}/steps"]["post"]["responses"]
     assert {"404", "409", "413", "415", "422"} <= set(steps)
     assert "401" in document["paths"]["/viser/{episode_id}/researcher/{path}"]["get"]["responses"]
+
+
+def test_the_document_carries_the_installed_version(client: TestClient) -> None:
+    assert client.get("/openapi.json").json()["info"]["version"] == version("askloop")
 
 
 def test_a_422_lists_each_problem(client: TestClient) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from importlib.metadata import version
 from importlib.resources import files
 from typing import Any
 
@@ -33,6 +34,7 @@ from askloop.backend.api.routes import (
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
+from askloop.backend.schemas.worlds import ENV_MODELS, InvalidWorldError
 from askloop.backend.services.episodes import (
     AnswererFailedError,
     EpisodeFinishedError,
@@ -46,7 +48,6 @@ from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundErr
 from askloop.backend.services.run_worker import RunWorker
 from askloop.backend.services.runs import InvalidRunError, RunFinishedError, RunNotFoundError
 from askloop.backend.services.steps import StepTaker
-from askloop.backend.worlds import ENV_MODELS, InvalidWorldError
 
 FRONTEND = files("askloop.frontend")
 log = logging.getLogger("askloop")
@@ -57,7 +58,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # Swagger UI and ReDoc from files in the fastapi-offline package: /docs works without the internet.
     app = FastAPIOffline(
         title="askloop",
-        version="0.1.0",
+        version=version("askloop"),  # pyproject.toml's, as installed
         description="Agents that ask before they act.",
         static_url="/docs-assets",
         dependencies=[Depends(no_unknown_query_parameters)],

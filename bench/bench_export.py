@@ -23,7 +23,7 @@ from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.models import Episode, Turn
 from bench.bench_rest import postgres_database
 from bench.report import Figure
-from tests.serving import ROOT
+from tests.support.serving import ROOT
 
 TURNS = 100_000
 TURNS_PER_EPISODE = 50

@@ -22,8 +22,8 @@ import websockets
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.live3d.wire import SUBPROTOCOL, decode_window, is_pose_update
 from bench.report import Figure
-from tests.auth import RESEARCHER_HEADERS
-from tests.serving import running_server
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.serving import running_server
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3, "max_steps": 10_000}
 MOVES = ("move_to(0.26, 0.48, 0.3, 0.45)", "move_to(0.3, 0.45, 0.26, 0.48)")

@@ -15,8 +15,8 @@ from sqlalchemy import create_engine, text
 
 from askloop.backend.core.migrate import upgrade_database
 from bench.report import Figure
-from tests.auth import RESEARCHER_HEADERS
-from tests.serving import ROOT, free_port, running_server
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.serving import ROOT, free_port, running_server
 
 REQUESTS = 500
 ROUNDS = 4

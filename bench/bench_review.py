@@ -35,7 +35,7 @@ from askloop.backend.services.episode_filters import SEARCH_TABLE, EpisodeFilter
 from askloop.backend.services.review import Cursor, Sort, key_columns
 from bench.bench_rest import postgres_database
 from bench.report import Figure
-from tests.auth import RESEARCHER_HEADERS
+from tests.support.auth import RESEARCHER_HEADERS
 
 EPISODES = 100_000
 TURNS = int(os.environ.get("ASKLOOP_BENCH_TURNS", "3"))

@@ -31,7 +31,7 @@ from askloop.backend.services import run_store, runs
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import RunWorker
 from bench.report import Figure
-from tests.serving import ROOT, free_port
+from tests.support.serving import ROOT, free_port
 
 ROOMS = 32
 CONCURRENCY = (1, 8, 32)

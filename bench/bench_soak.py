@@ -19,8 +19,8 @@ import httpx
 
 from askloop.backend.core.migrate import upgrade_database
 from bench.report import Figure
-from tests.auth import RESEARCHER_HEADERS
-from tests.serving import running_server
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.serving import running_server
 
 CHECKPOINTS = (200, 500, 1000, 2000)
 IDLE_S = 3.0

@@ -36,8 +36,8 @@ from websockets.sync.client import connect as sync_connect
 from askloop.backend.core.migrate import upgrade_database
 from bench.bench_rest import postgres_database
 from bench.report import Figure
-from tests.auth import RESEARCHER_HEADERS
-from tests.serving import ROOT, free_port, server_process
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.serving import ROOT, free_port, server_process
 
 VOLUNTEERS = 100
 EPISODES = 20

@@ -2,7 +2,7 @@
 
 It replies to a prompt agent's request with the next of that episode's turns, read from a JSON
 file ``{first_observation: [turn, ...]}``: the n-th turn when the prompt shows n turns already
-(as ``tests.openai_stub.ScriptedOpenAI.follow_episode`` does), on bare asyncio streams.
+(as ``tests.support.openai_stub.ScriptedOpenAI.follow_episode`` does), on bare asyncio streams.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.models import Base
-from tests.auth import RESEARCHER_HEADERS
+from tests.support.auth import RESEARCHER_HEADERS
 
 POSTGRES_SERVER = os.environ.get("ASKLOOP_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432")
 

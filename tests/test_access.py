@@ -24,8 +24,8 @@ from askloop.backend.core.config import DEV_RESEARCHER_TOKEN, Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.worlds import options_for
-from tests.auth import RESEARCHER_HEADERS, evaluator_headers
-from tests.serving import ROOT, free_port
+from tests.support.auth import RESEARCHER_HEADERS, evaluator_headers
+from tests.support.serving import ROOT, free_port
 
 OPEN = {
     ("get", "/api/health"),

@@ -10,7 +10,7 @@ from fastapi.testclient import TestClient
 from askloop.backend.cli import alfworld_game_requests, run_episodes
 from tests.alfworld_ref.layouts import TASK_TYPES, random_layout
 from tests.alfworld_ref.make_game import write_game
-from tests.auth import evaluator_headers
+from tests.support.auth import evaluator_headers
 
 
 def write_games(directory: Path, count: int) -> list[Path]:

@@ -7,7 +7,7 @@ from fastapi.testclient import TestClient
 
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
-from tests.auth import RESEARCHER_HEADERS, evaluator_headers
+from tests.support.auth import RESEARCHER_HEADERS, evaluator_headers
 
 
 def start(client: TestClient, **body) -> dict:

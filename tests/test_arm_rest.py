@@ -12,8 +12,8 @@ from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.sim.arm.tasks import PAPER_SETTINGS
-from tests.auth import RESEARCHER_HEADERS
-from tests.rest_episode import RestEpisode
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.rest_episode import RestEpisode
 
 ORDINALS = ["first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth", "tenth"]
 THING = re.compile(r"An? (\w+) (block|bowl) is in \((-?[\d.]+), (-?[\d.]+)\)")

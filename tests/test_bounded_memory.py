@@ -12,8 +12,8 @@ from fastapi.testclient import TestClient
 
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
-from tests.auth import RESEARCHER_HEADERS
-from tests.rest_episode import row_id
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.rest_episode import row_id
 
 IDLE_S = 0.3
 ABANDONED = 120  # half household, half arm; without eviction: 120 live worlds, 60 viewers, 120 more threads

@@ -18,8 +18,8 @@ from fastapi.testclient import TestClient
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from askloop.backend.schemas import LINE_BREAKS, SPACES, STEP_TEXT_PATTERN, ErrorBody, StepRequest
-from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
-from tests.serving import free_port, running_server
+from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.support.serving import free_port, running_server
 
 ERROR_STATUSES = {"400", "401", "403", "404", "409", "413", "415", "422", "500", "503"}
 

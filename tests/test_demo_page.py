@@ -10,9 +10,9 @@ import pytest
 
 from askloop.backend.core.migrate import upgrade_database
 from askloop.sim.arm.tasks import ORDINALS
-from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
-from tests.browser import ARTIFACTS, chromium_page
-from tests.serving import running_server
+from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.support.browser import ARTIFACTS, chromium_page
+from tests.support.serving import running_server
 
 pytestmark = pytest.mark.browser
 

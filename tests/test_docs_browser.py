@@ -8,8 +8,8 @@ from urllib.parse import urlsplit
 import pytest
 from playwright.sync_api import Route
 
-from tests.browser import ARTIFACTS, chromium_page
-from tests.serving import running_server
+from tests.support.browser import ARTIFACTS, chromium_page
+from tests.support.serving import running_server
 
 pytestmark = pytest.mark.browser
 

@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 from askloop.agents.dataset import collect, write_dataset
 from askloop.backend.cli import main
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn
-from tests.serving import ROOT
+from tests.support.serving import ROOT
 from tests.test_volunteers_api import ask, connected, join, start
 
 

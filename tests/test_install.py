@@ -17,8 +17,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.auth import RESEARCHER_HEADERS
-from tests.serving import ROOT, running_server
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.serving import ROOT, running_server
 
 pytestmark = pytest.mark.install
 

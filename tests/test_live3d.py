@@ -20,8 +20,8 @@ from askloop.backend.live3d.viewer import Viewer
 from askloop.backend.live3d.wire import SUBPROTOCOL, decode_window, is_pose_update, names
 from askloop.backend.main import create_app
 from askloop.sim.arm import ArmWorld
-from tests.auth import RESEARCHER_HEADERS, evaluator_headers
-from tests.serving import running_server
+from tests.support.auth import RESEARCHER_HEADERS, evaluator_headers
+from tests.support.serving import running_server
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3}
 MISS = "move_to(0.26, 0.48, 0.3, 0.45)"  # nothing there: the arm moves, the episode goes on

@@ -12,8 +12,8 @@ import pytest
 
 from askloop.backend.core.config import DEV_RESEARCHER_TOKEN
 from askloop.backend.core.migrate import upgrade_database
-from tests.auth import RESEARCHER_HEADERS
-from tests.serving import ROOT, running_server
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.serving import ROOT, running_server
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = ROOT / "test-artifacts"

@@ -34,8 +34,8 @@ from askloop.agents.prompt_examples import (
 from askloop.agents.rollout import EnvEpisode
 from askloop.sim.core import Answerer, TurnLimit, classify
 from askloop.sim.household import human as household_human
-from tests.openai_stub import ScriptedOpenAI, scripted_openai
-from tests.rest_episode import RestEpisode
+from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
+from tests.support.rest_episode import RestEpisode
 from tests.test_agents import cli
 
 FAST = {"timeout": 1.0, "backoff": 0.01, "max_retries": 3}

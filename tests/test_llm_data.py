@@ -15,9 +15,9 @@ from askloop.agents.prompt_agents import EMPTY_REPLY
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from askloop.sim.household.layout import TASK_TYPES
-from tests.auth import RESEARCHER_HEADERS
-from tests.openai_stub import ScriptedOpenAI, scripted_openai
-from tests.rest_episode import RestEpisode
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
+from tests.support.rest_episode import RestEpisode
 from tests.test_agents import cli
 from tests.test_llm_agents import FAST, scripted_turns
 

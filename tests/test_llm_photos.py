@@ -2,7 +2,7 @@
 endpoint, whose captions are stored with the turns; a captioner that fails is recorded and the episode goes on.
 
 A volunteer plays the person over the volunteers' socket; the agent plays over REST (``RestEpisode``), against
-loopback OpenAI-wire servers (``tests/openai_stub.py``); the stored captions on SQLite and PostgreSQL."""
+loopback OpenAI-wire servers (``tests/support/openai_stub.py``); the stored captions on SQLite and PostgreSQL."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from askloop.agents.captioner import DEFAULT_PROMPT
 from askloop.agents.prompt_agents import PromptAgent
 from askloop.agents.rest_episode import RestEpisode
 from askloop.backend.worlds import AnswererLLM
-from tests.openai_stub import ScriptedOpenAI, scripted_openai
+from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
 from tests.test_open_world import PACK_UP, observe, png
 from tests.test_volunteers_api import connected, join, serving
 

@@ -17,7 +17,7 @@ from PIL import Image
 from askloop.backend.services.open_store import MAX_PHOTO_BYTES
 from askloop.sim import make
 from askloop.sim.open_world import BRIEFING, NoPersonError, replaying_observations
-from tests.auth import RESEARCHER_HEADERS
+from tests.support.auth import RESEARCHER_HEADERS
 from tests.test_volunteers_api import connected, join, rows, serving
 
 PACK_UP = "I'm leaving my office. Can you help me pack up?"

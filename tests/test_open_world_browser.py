@@ -16,9 +16,9 @@ from websockets.sync.client import connect
 
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.live3d.wire import SUBPROTOCOL
-from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
-from tests.browser import ARTIFACTS, chromium_browser
-from tests.serving import running_server
+from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.support.browser import ARTIFACTS, chromium_browser
+from tests.support.serving import running_server
 from tests.test_volunteers_browser import FAST, QUESTION_SHOWN, WAITING_SHOWN, join, offers
 
 pytestmark = pytest.mark.browser

@@ -9,7 +9,7 @@ import pytest
 from askloop.sim.household.layout import Layout
 from askloop.sim.household.replay import replay
 from askloop.sim.household.world import HouseholdWorld
-from tests.paper_transcripts import DATA, env_steps
+from tests.support.paper_transcripts import DATA, env_steps
 
 RECORDS = json.loads(DATA.read_text())
 

@@ -10,8 +10,8 @@ import sys
 from pathlib import Path
 
 from askloop.backend.core.migrate import upgrade_database
-from tests.auth import RESEARCHER_TOKEN
-from tests.serving import ROOT, running_server
+from tests.support.auth import RESEARCHER_TOKEN
+from tests.support.serving import ROOT, running_server
 
 README = (ROOT / "README.md").read_text()
 SHOWN_VALUE = re.compile(r'"(\w+)":("(?:[^"\\]|\\.)*"|-?[\d.]+|true|false|null)')

@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 
 from askloop.agents import make_agent, rollout
 from askloop.backend.services.results import charts, results_of_episodes, to_csv, to_markdown
-from tests.rest_episode import RestEpisode, row_id
+from tests.support.rest_episode import RestEpisode, row_id
 
 MUG_ROOM = {
     "receptacles": [

@@ -18,8 +18,8 @@ from askloop.backend.core.auth import SESSION_COOKIE
 from askloop.backend.core.db import make_engine
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.models import Episode, Turn
-from tests.auth import RESEARCHER_TOKEN
-from tests.rest_episode import RestEpisode
+from tests.support.auth import RESEARCHER_TOKEN
+from tests.support.rest_episode import RestEpisode
 
 
 def _episode(client: TestClient, turns: list[str], **body: Any) -> Any:

@@ -21,10 +21,10 @@ from websockets.sync.client import connect
 from askloop.agents import make_agent, rollout
 from askloop.backend.core.auth import SESSION_COOKIE
 from askloop.backend.core.migrate import upgrade_database
-from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
-from tests.browser import ARTIFACTS, chromium_browser
-from tests.rest_episode import RestEpisode
-from tests.serving import running_server
+from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.support.browser import ARTIFACTS, chromium_browser
+from tests.support.rest_episode import RestEpisode
+from tests.support.serving import running_server
 from tests.test_live3d_browser import _scene_shown
 
 pytestmark = pytest.mark.browser

@@ -7,7 +7,7 @@ from typing import Any
 
 from fastapi.testclient import TestClient
 
-from tests.auth import evaluator_headers
+from tests.support.auth import evaluator_headers
 from tests.test_runs import wait_for
 
 HOUSEHOLD = {"env": "alfworld", "split": "id", "agent": {"name": "expert-asker"}, "rooms": [3, 5]}

@@ -10,9 +10,9 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
-from tests.browser import ARTIFACTS, chromium_browser
-from tests.openai_stub import scripted_openai
+from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.support.browser import ARTIFACTS, chromium_browser
+from tests.support.openai_stub import scripted_openai
 from tests.test_llm_agents import FAST
 from tests.test_runs import expected_play, serving_in_a_thread, wait_for
 

@@ -29,9 +29,9 @@ from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import RunWorker
-from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
-from tests.openai_stub import ScriptedOpenAI, scripted_openai
-from tests.serving import ROOT, free_port
+from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
+from tests.support.serving import ROOT, free_port
 from tests.test_agents import cli
 from tests.test_llm_agents import FAST, _secrets
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import httpx
 
-from tests.auth import RESEARCHER_HEADERS
-from tests.serving import free_port, running_server
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.serving import free_port, running_server
 
 
 def test_episode_is_unchanged_after_the_server_restarts(database_url: str) -> None:

@@ -22,9 +22,9 @@ from askloop.backend.models import Episode, Turn, new_public_id
 from askloop.backend.services.episodes import Pacing
 from askloop.backend.services.store import read_stored
 from askloop.sim.arm.motion import decode, encode
-from tests.auth import RESEARCHER_HEADERS
 from tests.conftest import POSTGRES_SERVER
-from tests.rest_episode import row_id
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.rest_episode import row_id
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3}
 MOVES = [

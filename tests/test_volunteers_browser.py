@@ -12,9 +12,9 @@ import pytest
 from sqlalchemy import create_engine, text
 
 from askloop.backend.core.migrate import upgrade_database
-from tests.auth import RESEARCHER_HEADERS
-from tests.browser import ARTIFACTS, chromium_browser
-from tests.serving import free_port, running_server
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.browser import ARTIFACTS, chromium_browser
+from tests.support.serving import free_port, running_server
 
 pytestmark = pytest.mark.browser
 

@@ -12,9 +12,9 @@ import pytest
 from sqlalchemy import create_engine, text
 from websockets.sync.client import connect
 
-from tests.auth import RESEARCHER_HEADERS
 from tests.conftest import empty_postgres
-from tests.serving import running_server, server_process
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.serving import running_server, server_process
 
 pytestmark = pytest.mark.postgres
 

@@ -18,7 +18,7 @@ from askloop.sim.household.generate import generate_layout, split_rng
 from askloop.sim.household.layout import TASK_TYPES, Layout, LayoutError
 from tests.alfworld_ref.layouts import random_layout
 from tests.alfworld_ref.make_game import build
-from tests.auth import RESEARCHER_HEADERS
+from tests.support.auth import RESEARCHER_HEADERS
 from tests.test_household import QUIRKS_ROOM, ROOM
 
 PAPER = json.loads((Path(__file__).parent / "data" / "paper_household.json").read_text())

@@ -20,7 +20,7 @@ from askloop.sim.household.layout import type_of
 _ITEM = re.compile(r"\ban? ([a-z]+ \d+)")
 _VIEW = re.compile(r"(?:On the ([a-z]+ \d+), you see|The ([a-z]+ \d+) is open\. In it, you see) ([^.]*)\.")
 _TRAJ = re.compile(r"\\traj\{(Obs|Act) \d+:\}\{(.*?)\}\s*$", re.M)
-DATA = Path(__file__).parent / "data" / "paper_household.json"
+DATA = Path(__file__).parents[1] / "data" / "paper_household.json"
 
 
 def extract(tex: str) -> list[list[tuple[str, str]]]:

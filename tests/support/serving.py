@@ -14,9 +14,9 @@ from typing import Any
 
 import httpx
 
-from tests.auth import RESEARCHER_TOKEN
+from tests.support.auth import RESEARCHER_TOKEN
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def free_port() -> int:

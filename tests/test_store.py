@@ -6,7 +6,6 @@ import json
 import logging
 import threading
 import time
-import uuid
 from collections.abc import Iterator
 from typing import Any
 
@@ -22,8 +21,8 @@ from askloop.backend.models import Episode, Turn, new_public_id
 from askloop.backend.services.episodes import Pacing
 from askloop.backend.services.store import read_stored
 from askloop.sim.arm.motion import decode, encode
-from tests.conftest import POSTGRES_SERVER
 from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.postgres import scratch_database
 from tests.support.rest_episode import row_id
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3}
@@ -46,14 +45,8 @@ def empty_database_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path / 'empty.db'}"
         return
-    name = f"askloop_test_{uuid.uuid4().hex[:10]}"
-    admin = create_engine(f"{POSTGRES_SERVER}/postgres", isolation_level="AUTOCOMMIT")
-    with admin.connect() as connection:
-        connection.execute(text(f'CREATE DATABASE "{name}"'))
-    yield f"{POSTGRES_SERVER}/{name}"
-    with admin.connect() as connection:
-        connection.execute(text(f'DROP DATABASE "{name}" WITH (FORCE)'))
-    admin.dispose()
+    with scratch_database() as url:
+        yield url
 
 
 def test_migration_0002_gives_old_episodes_the_public_settings_of_their_day(empty_database_url: str) -> None:

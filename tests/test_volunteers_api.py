@@ -24,9 +24,9 @@ from askloop.backend.main import create_app
 from askloop.backend.services.questions import VolunteerRef
 from askloop.backend.services.steps import EvaluatorStep
 from askloop.backend.worlds import HouseholdEpisodeCreate
-from tests.conftest import empty_postgres
 from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.openai_stub import scripted_openai
+from tests.support.postgres import empty_postgres
 from tests.support.serving import running_server
 
 FAST = {"volunteer_reconnect_s": 0.2}

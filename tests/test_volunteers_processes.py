@@ -12,8 +12,8 @@ import pytest
 from sqlalchemy import create_engine, text
 from websockets.sync.client import connect
 
-from tests.conftest import empty_postgres
 from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.postgres import empty_postgres
 from tests.support.serving import running_server, server_process
 
 pytestmark = pytest.mark.postgres

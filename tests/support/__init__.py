@@ -1,2 +1,2 @@
-"""What the tests share that is not a test: the researcher's token, a served ``askloop``, a scripted OpenAI server,
-headless Chromium, an episode over REST and the paper's transcripts."""
+"""What the tests share that is not a test: the researcher's token, a served ``askloop``, the PostgreSQL test server,
+a scripted OpenAI server, headless Chromium, an episode over REST and the paper's transcripts."""

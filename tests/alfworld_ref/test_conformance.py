@@ -23,9 +23,9 @@ to play them all): every tenth game is played live on each run and must equal it
 the recording lacks is played live.
 
 Env: ASKLOOP_ALFWORLD_GAMES (default 210), ASKLOOP_ALFWORLD_LIVE_EVERY (default 10; 1 plays every game
-live), ASKLOOP_ALFWORLD_RECORD=1 to play every game live and rewrite the recordings,
-ASKLOOP_SKIP_ALFWORLD_REF=1 to skip the tests that need the real engine (they run setup.sh first,
-which installs it once and is then a no-op).
+live), ASKLOOP_ALFWORLD_RECORD=1 to play every game live and rewrite the recordings. The tests that need the
+real engine carry the ``alfworld`` marker (``-m 'not alfworld'`` leaves them out); they run setup.sh first,
+which installs it once and is then a no-op.
 """
 
 from __future__ import annotations
@@ -63,8 +63,6 @@ LIVE_EVERY = int(os.environ.get("ASKLOOP_ALFWORLD_LIVE_EVERY", "10"))
 
 @pytest.fixture(scope="session")
 def alfworld_venv():
-    if os.environ.get("ASKLOOP_SKIP_ALFWORLD_REF") == "1":
-        pytest.skip("ASKLOOP_SKIP_ALFWORLD_REF=1")
     proc = subprocess.run(["bash", str(HERE / "setup.sh")], capture_output=True, text=True)
     if proc.returncode != 0:
         pytest.fail("tests/alfworld_ref/setup.sh failed:\n" + proc.stdout[-3000:] + proc.stderr[-3000:])
@@ -248,6 +246,7 @@ def report(bad: list[tuple[int, str]], total: int) -> str:
 # --------------------------------------------------------------------------- tests
 
 
+@pytest.mark.alfworld
 def test_plans_win_in_the_real_engine(real_runs):
     for run in real_runs:
         real = run["real"]
@@ -261,6 +260,7 @@ def test_plans_win_in_the_real_engine(real_runs):
     assert len(real_runs) >= min(N_GAMES, 200)
 
 
+@pytest.mark.alfworld
 def test_every_task_type_and_feature_is_exercised(real_runs):
     types = {run["layout"]["task"]["type"] for run in real_runs}
     assert types == set(TASK_TYPES)
@@ -289,6 +289,7 @@ def test_every_task_type_and_feature_is_exercised(real_runs):
     assert max(counts) >= 3
 
 
+@pytest.mark.alfworld
 def test_importer_names_match_the_real_demangler(real_runs):
     for run in real_runs:
         layout = imported(run)
@@ -303,11 +304,13 @@ def test_importer_names_match_the_real_demangler(real_runs):
         assert layout["task_text"] == run["layout"]["task_text"]
 
 
+@pytest.mark.alfworld
 def test_readme_rules_match_the_real_engine(real_runs):
     bad = [(run["i"], m) for run in real_runs if (m := first_mismatch(run, spec_play))]
     assert not bad, report(bad, len(real_runs))
 
 
+@pytest.mark.alfworld
 def test_imported_layout_replays_like_the_real_engine(real_runs):
     """spec on the importer's layout (not the generator's) gives the same transcript."""
     bad = []
@@ -319,6 +322,7 @@ def test_imported_layout_replays_like_the_real_engine(real_runs):
     assert not bad, report(bad, len(real_runs))
 
 
+@pytest.mark.alfworld
 def test_readme_rules_match_the_real_engine_on_json_211_files(real_runs_211):
     bad = []
     for run in real_runs_211:
@@ -334,6 +338,7 @@ def test_readme_rules_match_the_real_engine_on_json_211_files(real_runs_211):
     )
 
 
+@pytest.mark.alfworld
 def test_readme_rules_match_the_real_engine_with_alfworld_quirks(real_runs_quirks):
     bad = []
     for run in real_runs_quirks:
@@ -346,6 +351,7 @@ def test_readme_rules_match_the_real_engine_with_alfworld_quirks(real_runs_quirk
     assert all("(= (distance loc_bar_" in p and "(= (totalCost) 0)" in p for p in problems)  # numeric facts, ignored
 
 
+@pytest.mark.alfworld
 def test_native_engine_matches_the_real_engine_with_alfworld_quirks(real_runs_quirks):
     bad = []
     for run in real_runs_quirks:
@@ -358,6 +364,7 @@ def test_native_engine_matches_the_real_engine_with_alfworld_quirks(real_runs_qu
     assert not bad, report(bad, len(real_runs_quirks))
 
 
+@pytest.mark.alfworld
 def test_native_engine_matches_the_real_engine(real_runs):
     bad = []
     for run in real_runs:
@@ -397,6 +404,7 @@ def test_native_engine_matches_recorded_transcripts(run):
 # --------------------------------------------------------------------------- real ALFWorld data, if present
 
 
+@pytest.mark.alfworld
 @pytest.mark.skipif(
     not os.environ.get("ASKLOOP_ALFWORLD_DATA"),
     reason="set ASKLOOP_ALFWORLD_DATA to a folder of ALFWorld game files (json_2.1.x)",

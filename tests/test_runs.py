@@ -471,7 +471,25 @@ def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, mon
     header, _, row, *tables = out.splitlines()
     assert header.startswith("| run | agent | world | episodes | success |")
     assert row.startswith(f"| {run_id} | expert-asker | alfworld/standard/train | 3 | 3/3 | 100.0 ± 0.0% |")
-    assert f"## run {run_id}" in tables and any("pick_and_place_simple" in line or "100.0" in line for line in tables)
+    assert tables == [
+        "",
+        f"## run {run_id}",
+        "",
+        "3 episodes",
+        "",
+        "## Success rate (%) by task type, mean ± std across seeds (Table 1)",
+        "",
+        "| agent | variant | split | pick_clean_then_place_in_recep | pick_cool_then_place_in_recep | all | episodes |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| expert-asker | standard | train | 100.0 ± 0.0 | 100.0 ± 0.0 | 100.0 ± 0.0 | 3 |",
+        "",
+        "## Episode length and actions, mean ± std across episodes (Table 2)",
+        "",
+        "| agent | variant | length [succ] | length [all] | actions [succ] | questions [succ] | successes |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| expert-asker | standard | 10.0 ± 1.4 | 10.0 ± 1.4 | 6.3 ± 0.5 | 1.3 ± 0.5 | 3/3 |",
+        "",
+    ]  # the run's own section: seed 5's three rooms, all won
     csv_lines = (tmp_path / "t.csv").read_text().splitlines()
     assert csv_lines[0] == "table,agent,variant,split,group,turns,metric,mean,std,n" and len(csv_lines) > 1
     assert (charts / "success.png").read_bytes().startswith(b"\x89PNG")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import statistics
+import time
 from typing import Any
 
 import pytest
@@ -100,7 +102,9 @@ def mine(client: TestClient, *volunteers: dict[str, Any]) -> dict[str, dict[str,
 def test_answers_are_scored_marked_and_counted_into_accuracies(client: TestClient) -> None:
     ada, bo = join(client, "Ada"), join(client, "Bo")
     first = start(client, variant="ambiguous")["id"]
+    began = time.monotonic()
     answer_questions(client, ada, first, [model_answer, lambda _: "in the fridge 1", lambda _: "no idea"])
+    answering = time.monotonic() - began
     second = start(client, variant="ambiguous", seed=6)["id"]
     answer_questions(client, bo, second, [model_answer])
 
@@ -120,7 +124,9 @@ def test_answers_are_scored_marked_and_counted_into_accuracies(client: TestClien
     rows = mine(client, ada, bo)
     assert rows[ada["anonymous_id"]]["accuracy"] == 0.5  # agrees 1, disagrees 1; "not checkable" left out
     assert (rows[ada["anonymous_id"]]["answered"], rows[ada["anonymous_id"]]["display_name"]) == (3, "Ada")
-    assert rows[ada["anonymous_id"]]["median_seconds_to_answer"] >= 0
+    seconds = [a["seconds_to_answer"] for a in listed]
+    assert all(0 < taken < answering for taken in seconds), (seconds, answering)  # from each offer to its answer
+    assert rows[ada["anonymous_id"]]["median_seconds_to_answer"] == statistics.median(seconds)
 
     wrong_by_rule = listed[1]["id"]
     marked = client.post(

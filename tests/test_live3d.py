@@ -206,9 +206,9 @@ def test_live_view_through_the_api_port(database_url: str) -> None:
             assert _wait_for(lambda: not _port_open(live_port), timeout=2 * duration(frames) + 3)
             assert api.get(f"/api/live3d/{fast}").json()["viewer"] is None
 
-        # A finished episode replays in the same viewer, from what was stored.
-        slow_status = api.get(f"/api/live3d/{slow}").json()
-        assert slow_status["viewer"] is None or slow_status["viewer"]["finished"]
+        # The slow episode ended with its realtime step, played out by then: its live viewer is closed (the reaper's
+        # next pass), and a finished episode replays in the same viewer, from what was stored.
+        assert _wait_for(lambda: api.get(f"/api/live3d/{slow}").json()["viewer"] is None, timeout=5)
         assert api.get(f"/viser/{slow}/").status_code == 200
         replay = api.get(f"/api/live3d/{slow}").json()["viewer"]
         assert replay["mode"] == "replay"

@@ -239,23 +239,42 @@ def test_sqlite_gathers_the_planner_s_statistics_as_it_closes_a_connection(tmp_p
     assert gathered["ix_episodes_agent_created_at"].startswith("20 10")  # 20 rows, 10 for each agent
 
 
+NEEDS_A_TOKEN = "this needs a token: Authorization: Bearer <an evaluator API key or the researcher token>"
+
+
 @pytest.mark.parametrize(
-    "path, params, cookie",
+    "path, params, cookie, status, detail",
     [
-        ("/api/review/episodes", {"date_to": "9999-12-31"}, None),
-        ("/api/review/episodes", {"cursor": '["created",true,false,["0001-01-01T00:00:00+14:00",1]]'}, None),
-        ("/api/review/answers", {"volunteer": "v-\x00"}, None),
-        ("/api/review/session", {}, "9" * 5000 + ".abc"),
-        ("/api/review/session", {}, "\u00b2.abc"),
+        ("/api/review/episodes", {"date_to": "9999-12-31"}, None, 200, None),  # the calendar's last day: every episode
+        (
+            "/api/review/episodes",
+            {"cursor": _token('["created",true,false,["0001-01-01T00:00:00+14:00",1]]')},  # before year 1 in UTC
+            None,
+            422,
+            "cursor: the cursor's created_at is not one this table gave",
+        ),
+        (
+            "/api/review/answers",
+            {"volunteer": "v-\x00"},
+            None,
+            422,
+            "query.volunteer: String should match pattern '^[A-Za-z0-9_-]+$'",
+        ),
+        ("/api/review/session", {}, "9" * 5000 + ".abc", 401, NEEDS_A_TOKEN),
+        ("/api/review/session", {}, "\u00b2.abc", 401, NEEDS_A_TOKEN),
     ],
 )
 def test_odd_input_at_the_edges_is_a_clear_answer_not_an_error(
-    client: TestClient, path: str, params: dict[str, str], cookie: str | None
+    client: TestClient, path: str, params: dict[str, str], cookie: str | None, status: int, detail: str | None
 ) -> None:
+    episode = _episode(client, [])
     headers = {}
     if cookie is not None:  # as a browser might send it, in Latin-1 bytes
         client.headers.pop("authorization", None)
         headers["cookie"] = f"{SESSION_COOKIE}={cookie}".encode("latin-1")
     answered = client.get(path, params=params, headers=headers)
-    assert answered.status_code in (200, 401, 422), answered.text
-    assert answered.status_code != 200 or path != "/api/review/session"
+    assert answered.status_code == status, answered.text
+    if detail is None:
+        assert [item["id"] for item in answered.json()["items"]] == [episode]
+    else:
+        assert answered.json()["detail"] == detail

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import sqlite3
 from collections.abc import Iterator
+from contextlib import closing
+from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
@@ -22,13 +25,22 @@ def postgres_url() -> Iterator[str]:
         yield url
 
 
+@pytest.fixture(scope="session")
+def migrated_sqlite(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A SQLite database the migrations built, once a session: each test's is a copy (building one takes 0.5 s)."""
+    path = tmp_path_factory.mktemp("migrated") / "askloop.db"
+    upgrade_database(f"sqlite:///{path}")
+    return path
+
+
 @pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
-def database_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str]:
+def database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
     """An empty, migrated database of each kind."""
     if request.param == "sqlite":
-        url = f"sqlite:///{tmp_path / 'askloop.db'}"
-        upgrade_database(url)
-        yield url
+        path, migrated = tmp_path / "askloop.db", request.getfixturevalue("migrated_sqlite")
+        with closing(sqlite3.connect(migrated)) as source, closing(sqlite3.connect(path)) as copy:
+            source.backup(copy)
+        yield f"sqlite:///{path}"
         return
     url = request.getfixturevalue("postgres_url")
     empty_postgres(url)  # also of what a test that used ``postgres_url`` directly left behind

@@ -44,6 +44,13 @@ lint: install typecheck
 test: install chromium alfworld-ref lint
 	$(BIN)/pytest -q -n 2 --dist loadfile --durations=25
 
+# The fast loop: lint, types, and the tests that need no browser, PostgreSQL, real ALFWorld engine or install, and
+# are not slow (-m replaces pyproject's addopts selection, so live_llm is left out here again).
+CHECK_TESTS := not browser and not postgres and not alfworld and not install and not slow and not live_llm
+.PHONY: check
+check: lint
+	$(BIN)/pytest -q -n 2 --dist loadfile -m '$(CHECK_TESTS)'
+
 bench: install alfworld-ref
 	$(BIN)/python -m bench
 

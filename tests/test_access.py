@@ -74,6 +74,7 @@ def role_of(operation: dict[str, Any]) -> str | None:
     return schemes.pop() if schemes else None
 
 
+@pytest.mark.slow
 def test_every_route_refuses_the_roles_it_must_refuse(app: Any, client: TestClient) -> None:
     evaluator = evaluator_headers(client)
     revoked = evaluator_headers(client, "a former evaluator")
@@ -259,6 +260,7 @@ def askloop(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]
     )
 
 
+@pytest.mark.slow
 def test_keys_made_listed_and_revoked_from_the_command_line(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'keys.db'}"
     env = {**os.environ, "ASKLOOP_DATABASE_URL": url}
@@ -304,6 +306,7 @@ def printed_until_the_invitation(process: subprocess.Popen[str]) -> str:
     raise AssertionError("".join(lines))
 
 
+@pytest.mark.slow
 def test_serve_makes_a_token_keeps_it_owner_only_and_prints_the_urls(tmp_path: Path) -> None:
     tokens = []
     for start in ("first", "second"):
@@ -339,6 +342,7 @@ def test_serve_makes_a_token_keeps_it_owner_only_and_prints_the_urls(tmp_path: P
     assert tokens[0] == tokens[1], "the second start reuses the token"
 
 
+@pytest.mark.slow
 def test_serve_refuses_a_weak_token_beyond_loopback(tmp_path: Path) -> None:
     weak = {DEV_RESEARCHER_TOKEN: "published development token", "short-token": "shorter than 16", "": "is empty"}
     processes = {token: serve(tmp_path, host="0.0.0.0", researcher_token=token) for token in weak}

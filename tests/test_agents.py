@@ -12,6 +12,7 @@ from askloop.backend.cli import main, run_eval
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 
 
+@pytest.mark.slow
 def test_expert_asker_and_explorer_give_the_readmes_figures(tmp_path) -> None:
     url = f"sqlite:///{tmp_path / 'eval.db'}"
     expert = run_eval(
@@ -35,7 +36,7 @@ def stored_ids(url: str) -> list[str]:
     return ids
 
 
-@pytest.mark.parametrize("variant", ["ambiguous", "multiround"])
+@pytest.mark.parametrize("variant", ["ambiguous", pytest.param("multiround", marks=pytest.mark.slow)])
 def test_expert_asker_handles_the_variants(tmp_path, variant: str) -> None:
     url = f"sqlite:///{tmp_path / 'eval.db'}"
     summary = run_eval(

@@ -232,6 +232,7 @@ def test_out_of_range_ids_and_oversized_bodies(client: TestClient) -> None:
     assert client.get("/api/health").json() == {"status": "ok"}
 
 
+@pytest.mark.slow
 def test_concurrent_steps_get_unique_contiguous_indexes(client: TestClient) -> None:
     from concurrent.futures import ThreadPoolExecutor
 

@@ -27,6 +27,7 @@ def client(tmp_path_factory) -> TestClient:
         yield test_client
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("task", "params"), PAPER_SETTINGS, ids=[f"{t}-{p}" for t, p in PAPER_SETTINGS])
 def test_expert_succeeds_over_ten_seeds_with_every_turn_stored(client: TestClient, task: str, params: dict) -> None:
     wins = 0

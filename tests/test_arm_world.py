@@ -261,7 +261,13 @@ def test_motion_codec_round_trip(task1):
 
 @pytest.mark.parametrize(
     "task, params",
-    [("task1", {"x": 3}), ("task1", {"x": 5}), ("task2", {"y": 2}), ("task2", {"y": 4}), ("task3", {"x": 4, "y": 3})],
+    [
+        ("task1", {"x": 3}),
+        ("task1", {"x": 5}),
+        ("task2", {"y": 2}),
+        pytest.param("task2", {"y": 4}, marks=pytest.mark.slow),
+        pytest.param("task3", {"x": 4, "y": 3}, marks=pytest.mark.slow),
+    ],
 )
 def test_expert_solves_each_setting(task, params):
     env = sim.make("arm", task=task, params=params, max_turns=30)

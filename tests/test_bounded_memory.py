@@ -48,6 +48,7 @@ def step(client: TestClient, episode_id: str, text: str) -> dict:
     return response.json()
 
 
+@pytest.mark.slow
 def test_abandoned_episodes_are_dropped_and_rebuilt_from_the_database(app: FastAPI) -> None:
     service, hub = app.state.episodes, app.state.live3d
     with TestClient(app, headers=RESEARCHER_HEADERS) as client:

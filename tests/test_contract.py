@@ -232,6 +232,7 @@ SCHEMATHESIS_OPTIONS += [
 ]
 
 
+@pytest.mark.slow
 def test_schemathesis_finds_nothing_against_the_real_server(tmp_path: Path) -> None:
     """``schemathesis run --checks all`` against ``askloop serve``: no 5xx, no answer outside the document."""
     with running_server(f"sqlite:///{tmp_path / 'askloop.db'}") as base:

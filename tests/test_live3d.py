@@ -129,6 +129,7 @@ def test_playback_interpolates_at_real_speed() -> None:
         viewer.close()
 
 
+@pytest.mark.slow
 def test_live_view_through_the_api_port(database_url: str) -> None:
     frames = _motion(MISS)
     with (

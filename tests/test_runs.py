@@ -334,6 +334,7 @@ def no_worker_client(database_url: str) -> Iterator[TestClient]:
     app.state.engine.dispose()
 
 
+@pytest.mark.slow
 def test_a_killed_worker_s_run_resumes_without_playing_finished_episodes_again(
     no_worker_client: TestClient, server: ScriptedOpenAI, database_url: str
 ) -> None:

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import httpx
+import pytest
 
 from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.serving import free_port, running_server
 
 
+@pytest.mark.slow
 def test_episode_is_unchanged_after_the_server_restarts(database_url: str) -> None:
     port = free_port()
     with running_server(database_url, port) as base:

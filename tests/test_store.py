@@ -170,6 +170,7 @@ class MotionRecorder:
         pass
 
 
+@pytest.mark.slow
 def test_arm_motion_reaches_the_viewer_in_turn_order_under_concurrent_steps(database_url: str) -> None:
     app = create_app(Settings(database_url=database_url))
     recorder = MotionRecorder()

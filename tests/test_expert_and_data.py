@@ -26,6 +26,7 @@ def play(seed: int, max_turns: int = 60, recall: bool = False, **options) -> tup
     return played.won, played.reward
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["standard", "ambiguous"])
 @pytest.mark.parametrize("split", ["id", "ood"])
 @pytest.mark.parametrize("task_type", TASK_TYPES)
@@ -38,6 +39,7 @@ def test_expert_solves_every_evaluation_room(task_type: str, split: str, variant
     assert failures == []
 
 
+@pytest.mark.slow
 def test_multiround_reward_per_budget_is_the_readmes() -> None:
     seeds = EVAL_SIZES["id"]
     rewards = [

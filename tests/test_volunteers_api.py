@@ -517,6 +517,7 @@ def test_a_message_the_socket_cannot_take_gets_an_error_and_the_socket_stays(cli
     assert closed.value.code == 4400
 
 
+@pytest.mark.slow
 def test_a_socket_closed_before_its_welcome_is_offered_nothing(tmp_path: Path) -> None:
     database_url = f"sqlite:///{tmp_path / 'ghost.db'}"
     upgrade_database(database_url)

@@ -13,6 +13,7 @@ from askloop.backend.services.evaluation import run_eval
 RUNS_PAGE = (Path(__file__).resolve().parents[1] / "docs" / "runs.md").read_text()
 
 
+@pytest.mark.slow
 def test_expert_asker_and_explorer_give_the_runs_pages_figures(tmp_path) -> None:
     url = f"sqlite:///{tmp_path / 'eval.db'}"
     expert = run_eval(
@@ -36,7 +37,7 @@ def stored_ids(url: str) -> list[str]:
     return ids
 
 
-@pytest.mark.parametrize("variant", ["ambiguous", "multiround"])
+@pytest.mark.parametrize("variant", ["ambiguous", pytest.param("multiround", marks=pytest.mark.slow)])
 def test_expert_asker_handles_the_variants(tmp_path, variant: str) -> None:
     url = f"sqlite:///{tmp_path / 'eval.db'}"
     summary = run_eval(

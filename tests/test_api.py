@@ -7,7 +7,7 @@ from fastapi.testclient import TestClient
 
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
-from tests.auth import RESEARCHER_HEADERS, evaluator_headers
+from tests.support.auth import RESEARCHER_HEADERS, evaluator_headers
 
 
 def start(client: TestClient, **body) -> dict:
@@ -232,6 +232,7 @@ def test_out_of_range_ids_and_oversized_bodies(client: TestClient) -> None:
     assert client.get("/api/health").json() == {"status": "ok"}
 
 
+@pytest.mark.slow
 def test_concurrent_steps_get_unique_contiguous_indexes(client: TestClient) -> None:
     from concurrent.futures import ThreadPoolExecutor
 

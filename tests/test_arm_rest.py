@@ -12,8 +12,8 @@ from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.sim.arm.tasks import PAPER_SETTINGS
-from tests.auth import RESEARCHER_HEADERS
-from tests.rest_episode import RestEpisode
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.rest_episode import RestEpisode
 
 ORDINALS = ["first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth", "tenth"]
 THING = re.compile(r"An? (\w+) (block|bowl) is in \((-?[\d.]+), (-?[\d.]+)\)")
@@ -27,6 +27,7 @@ def client(tmp_path_factory) -> TestClient:
         yield test_client
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("task", "params"), PAPER_SETTINGS, ids=[f"{t}-{p}" for t, p in PAPER_SETTINGS])
 def test_expert_succeeds_over_ten_seeds_with_every_turn_stored(client: TestClient, task: str, params: dict) -> None:
     wins = 0

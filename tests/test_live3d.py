@@ -20,8 +20,8 @@ from askloop.backend.live3d.viewer import Viewer
 from askloop.backend.live3d.wire import SUBPROTOCOL, decode_window, is_pose_update, names
 from askloop.backend.main import create_app
 from askloop.sim.arm import ArmWorld
-from tests.auth import RESEARCHER_HEADERS, evaluator_headers
-from tests.serving import running_server
+from tests.support.auth import RESEARCHER_HEADERS, evaluator_headers
+from tests.support.serving import running_server
 
 ARM = {"env": "arm", "task": "task1", "params": {"x": 3}, "seed": 3}
 MISS = "move_to(0.26, 0.48, 0.3, 0.45)"  # nothing there: the arm moves, the episode goes on
@@ -129,6 +129,7 @@ def test_playback_interpolates_at_real_speed() -> None:
         viewer.close()
 
 
+@pytest.mark.slow
 def test_live_view_through_the_api_port(database_url: str) -> None:
     frames = _motion(MISS)
     with (
@@ -206,9 +207,9 @@ def test_live_view_through_the_api_port(database_url: str) -> None:
             assert _wait_for(lambda: not _port_open(live_port), timeout=2 * duration(frames) + 3)
             assert api.get(f"/api/live3d/{fast}").json()["viewer"] is None
 
-        # A finished episode replays in the same viewer, from what was stored.
-        slow_status = api.get(f"/api/live3d/{slow}").json()
-        assert slow_status["viewer"] is None or slow_status["viewer"]["finished"]
+        # The slow episode ended with its realtime step, played out by then: its live viewer is closed (the reaper's
+        # next pass), and a finished episode replays in the same viewer, from what was stored.
+        assert _wait_for(lambda: api.get(f"/api/live3d/{slow}").json()["viewer"] is None, timeout=5)
         assert api.get(f"/viser/{slow}/").status_code == 200
         replay = api.get(f"/api/live3d/{slow}").json()["viewer"]
         assert replay["mode"] == "replay"

@@ -29,9 +29,9 @@ from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import RunWorker
-from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
-from tests.openai_stub import ScriptedOpenAI, scripted_openai
-from tests.serving import ROOT, free_port
+from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
+from tests.support.serving import ROOT, free_port
 from tests.test_agents import cli
 from tests.test_llm_agents import FAST, _secrets
 
@@ -334,6 +334,7 @@ def no_worker_client(database_url: str) -> Iterator[TestClient]:
     app.state.engine.dispose()
 
 
+@pytest.mark.slow
 def test_a_killed_worker_s_run_resumes_without_playing_finished_episodes_again(
     no_worker_client: TestClient, server: ScriptedOpenAI, database_url: str
 ) -> None:
@@ -471,7 +472,25 @@ def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, mon
     header, _, row, *tables = out.splitlines()
     assert header.startswith("| run | agent | world | episodes | success |")
     assert row.startswith(f"| {run_id} | expert-asker | alfworld/standard/train | 3 | 3/3 | 100.0 ± 0.0% |")
-    assert f"## run {run_id}" in tables and any("pick_and_place_simple" in line or "100.0" in line for line in tables)
+    assert tables == [
+        "",
+        f"## run {run_id}",
+        "",
+        "3 episodes",
+        "",
+        "## Success rate (%) by task type, mean ± std across seeds (Table 1)",
+        "",
+        "| agent | variant | split | pick_clean_then_place_in_recep | pick_cool_then_place_in_recep | all | episodes |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| expert-asker | standard | train | 100.0 ± 0.0 | 100.0 ± 0.0 | 100.0 ± 0.0 | 3 |",
+        "",
+        "## Episode length and actions, mean ± std across episodes (Table 2)",
+        "",
+        "| agent | variant | length [succ] | length [all] | actions [succ] | questions [succ] | successes |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| expert-asker | standard | 10.0 ± 1.4 | 10.0 ± 1.4 | 6.3 ± 0.5 | 1.3 ± 0.5 | 3/3 |",
+        "",
+    ]  # the run's own section: seed 5's three rooms, all won
     csv_lines = (tmp_path / "t.csv").read_text().splitlines()
     assert csv_lines[0] == "table,agent,variant,split,group,turns,metric,mean,std,n" and len(csv_lines) > 1
     assert (charts / "success.png").read_bytes().startswith(b"\x89PNG")

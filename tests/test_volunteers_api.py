@@ -24,10 +24,10 @@ from askloop.backend.main import create_app
 from askloop.backend.schemas.worlds import HouseholdEpisodeCreate
 from askloop.backend.services.questions import VolunteerRef
 from askloop.backend.services.steps import EvaluatorStep
-from tests.auth import RESEARCHER_HEADERS
-from tests.conftest import empty_postgres
-from tests.openai_stub import scripted_openai
-from tests.serving import running_server
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.openai_stub import scripted_openai
+from tests.support.postgres import empty_postgres
+from tests.support.serving import running_server
 
 FAST = {"volunteer_reconnect_s": 0.2}
 
@@ -517,6 +517,7 @@ def test_a_message_the_socket_cannot_take_gets_an_error_and_the_socket_stays(cli
     assert closed.value.code == 4400
 
 
+@pytest.mark.slow
 def test_a_socket_closed_before_its_welcome_is_offered_nothing(tmp_path: Path) -> None:
     database_url = f"sqlite:///{tmp_path / 'ghost.db'}"
     upgrade_database(database_url)

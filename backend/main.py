@@ -41,7 +41,7 @@ from askloop.backend.services.episodes import (
     QuestionPendingError,
 )
 from askloop.backend.services.notifier import LocalNotifier, PostgresNotifier
-from askloop.backend.services.open_store import MAX_PHOTO_BYTES
+from askloop.backend.services.photos import MAX_PHOTO_BYTES
 from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
 from askloop.backend.services.run_worker import RunWorker
 from askloop.backend.services.runs import InvalidRunError, RunFinishedError, RunNotFoundError

@@ -27,9 +27,10 @@ from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.models import Episode, Turn
 from askloop.backend.schemas import HouseholdRunCreate
-from askloop.backend.services import run_store, runs
+from askloop.backend.services import runs
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import RunWorker
+from askloop.backend.store import runs as run_store
 from bench.report import Figure
 from tests.serving import ROOT, free_port
 

@@ -14,7 +14,7 @@ import pytest
 from fastapi.testclient import TestClient
 from PIL import Image
 
-from askloop.backend.services.open_store import MAX_PHOTO_BYTES
+from askloop.backend.services.photos import MAX_PHOTO_BYTES
 from askloop.sim import make
 from askloop.sim.open_world import BRIEFING, NoPersonError, replaying_observations
 from tests.auth import RESEARCHER_HEADERS

@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 
 from askloop import sim
 from askloop.backend.services.judging import score
-from askloop.backend.services.review_store import ERASED
+from askloop.backend.store.review import ERASED
 from askloop.sim.household import human
 from tests.test_volunteers_api import ask, connected, join, start
 

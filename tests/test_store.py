@@ -20,7 +20,7 @@ from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.models import Episode, Turn, new_public_id
 from askloop.backend.services.episodes import Pacing
-from askloop.backend.services.store import read_stored
+from askloop.backend.store.episodes import read_stored
 from askloop.sim.arm.motion import decode, encode
 from tests.auth import RESEARCHER_HEADERS
 from tests.conftest import POSTGRES_SERVER

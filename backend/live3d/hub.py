@@ -34,8 +34,8 @@ from sqlalchemy.orm import Session, sessionmaker
 from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.live3d.player import UPDATE_HZ, Loop, duration
 from askloop.backend.live3d.viewer import Viewer
-from askloop.backend.services import store
 from askloop.backend.services.episodes import Pacing, stored_options
+from askloop.backend.store import episodes as episode_store
 from askloop.sim.arm import ArmWorld
 from askloop.sim.arm.motion import decode, encode
 
@@ -164,7 +164,7 @@ class Live3DHub:
 
     def _rebuild(self, episode_id: int) -> tuple[Viewer | None, list[bytes], bool, bool]:
         with self._sessions() as session:
-            if (state := store.read_stored(session, episode_id, motion=True, env="arm")) is None:
+            if (state := episode_store.read_stored(session, episode_id, motion=True, env="arm")) is None:
                 return None, [], False, False
         blobs = [turn.motion for turn in state.turns if turn.motion is not None]
         running = state.running

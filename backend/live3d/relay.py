@@ -51,10 +51,9 @@ from askloop.backend.core.config import Settings
 from askloop.backend.live3d.bridge import Layer
 from askloop.backend.live3d.hub import Live3DHub
 from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
-from askloop.backend.services import question_store
+from askloop.backend.services import volunteers
 from askloop.backend.services.episodes import EpisodeNotFoundError
-from askloop.backend.services.question_store import EpisodeBrief, OfferRow
-from askloop.backend.services.questions import ScopedView
+from askloop.backend.services.questions import EpisodeBrief, OfferRow, ScopedView
 
 COOKIES: dict[Layer, str] = {"public": "askloop_viewer", "researcher": "askloop_researcher"}
 VIEW_COOKIE = "askloop_view"
@@ -149,7 +148,7 @@ async def _volunteer_access(connection: HTTPConnection, public_id: str) -> tuple
 async def _held_episode(connection: HTTPConnection, offer_id: int) -> int | None:
     def read() -> int | None:
         with connection.app.state.session_factory() as session:
-            return question_store.held_offer_episode(session, offer_id)
+            return volunteers.held_offer_episode(session, offer_id)
 
     return await run_in_threadpool(read)
 

@@ -28,8 +28,10 @@ from askloop import sim
 from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import EpisodeCreated, StepResult
-from askloop.backend.services import open_store, question_store, store
-from askloop.backend.services.store import CallLike, StoredEpisode, TurnRow
+from askloop.backend.services import photos
+from askloop.backend.store import episodes as episode_store
+from askloop.backend.store import questions as question_store
+from askloop.backend.store.episodes import CallLike, StoredEpisode, TurnRow
 from askloop.backend.worlds import InvalidWorldError, OpenEpisodeCreate, WorldOptions, options_for
 from askloop.sim.core import Answerer, AskingEnv, classify, replaying
 from askloop.sim.open_world import BRIEFING, Observer, OpenWorld, replaying_observations
@@ -135,7 +137,7 @@ class _CompletedTurn:
     """A turn to store (a step's, or a pending question's completed by its reply): its result and its row."""
 
     result: StepResult
-    write: store.TurnWrite
+    write: episode_store.TurnWrite
     info: dict[str, Any]
 
 
@@ -254,7 +256,7 @@ class EpisodeService:
         self.shared = shared
         self._live: OrderedDict[int, LiveEpisode] = OrderedDict()  # least recently used first
         self._guard = threading.Lock()  # the dict only; never held while a world is built or stepped
-        self._refs: OrderedDict[str, store.EpisodeRef] = OrderedDict()  # public id to row, most recent last
+        self._refs: OrderedDict[str, episode_store.EpisodeRef] = OrderedDict()  # public id to row, most recent last
         self.observers = observers or []
         self.idle_s = idle_s
 
@@ -272,7 +274,7 @@ class EpisodeService:
         with self._guard:
             ref = self._refs.get(public_id)
         if ref is None:
-            ref = store.episode_ref(session, public_id)
+            ref = episode_store.episode_ref(session, public_id)
             if ref is None:
                 raise EpisodeNotFoundError(public_id)
             with self._guard:  # a public id's row and owner never change: remembered for good (the latest few)
@@ -320,7 +322,7 @@ class EpisodeService:
             json.dumps([options.settings(), options.agent_config], allow_nan=False)
         except ValueError:
             raise InvalidWorldError("the request holds NaN or infinite numbers, which cannot be stored") from None
-        episode = store.add_episode(
+        episode = episode_store.add_episode(
             session,
             Episode(
                 env=options.env,
@@ -463,7 +465,7 @@ class EpisodeService:
             return []
         answered = [(question, turn.result) for question, turn in completed]
         try:
-            stored = store.append_answered_turns(
+            stored = episode_store.append_answered_turns(
                 session, [turn.write for _, turn in completed], lambda connection: claim(connection, answered)
             )
         except Exception as error:
@@ -481,7 +483,7 @@ class EpisodeService:
         try:
             if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
                 raise QuestionPendingError(episode_id, waiting)
-            store.close_episode(session, episode_id, outcome)
+            episode_store.close_episode(session, episode_id, outcome)
         except QuestionPendingError:
             raise
         except BaseException:
@@ -504,9 +506,9 @@ class EpisodeService:
             seed=episode.seed if episode.seed_chosen else None,  # the evaluator's own seed, or none
             task=episode.task,
             observation=reply.text,
-            photo=open_store.photo_url(episode.public_id, -1) if reply.photo else None,
+            photo=photos.photo_url(episode.public_id, -1) if reply.photo else None,
         )
-        stored = store.set_first_observation(
+        stored = episode_store.set_first_observation(
             session, episode.id, reply.text, claim=lambda connection: claim(connection, [(question, created)])
         )
         return created if stored else None
@@ -609,8 +611,8 @@ class EpisodeService:
                 self._retire(step.episode_id, live)
                 raise _StaleWorld
         index = live.env.turns
-        calls: list[tuple[store.Role, CallLike | Mapping[str, Any]]] = [
-            (store.agents_role(call), call) for call in step.llm_calls
+        calls: list[tuple[episode_store.Role, CallLike | Mapping[str, Any]]] = [
+            (episode_store.agents_role(call), call) for call in step.llm_calls
         ]
         if by_model:
             if live.conversation is not None:
@@ -698,7 +700,7 @@ class EpisodeService:
         if reply.ending is not None:
             reward, terminated, info = float(reply.ending), True, {**info, "won": reply.ending}
         photo = (
-            open_store.photo_url(store.public_id_of(session, question.episode_id) or "", question.index)
+            photos.photo_url(episode_store.public_id_of(session, question.episode_id) or "", question.index)
             if reply.photo
             else None
         )
@@ -724,7 +726,7 @@ class EpisodeService:
         volunteer: str | None = None,
         asked_at: datetime | None = None,
         photo: str | None = None,
-        llm_calls: Sequence[tuple[store.Role, CallLike | Mapping[str, Any]]] = (),
+        llm_calls: Sequence[tuple[episode_store.Role, CallLike | Mapping[str, Any]]] = (),
     ) -> _CompletedTurn:
         """The turn's step result and its row (with the episode's outcome if it ends it)."""
         created = asked_at or utcnow()
@@ -758,7 +760,7 @@ class EpisodeService:
             facts=info.get("privileged") if result.kind == "ask" else None,
         )
         ending = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
-        write = store.TurnWrite(row, ending, store.llm_call_rows(episode_id, index, llm_calls))
+        write = episode_store.TurnWrite(row, ending, episode_store.llm_call_rows(episode_id, index, llm_calls))
         return _CompletedTurn(result, write, info)
 
     def _live_episode(self, session: Session, episode_id: int) -> LiveEpisode:
@@ -769,7 +771,7 @@ class EpisodeService:
                 live.used = time.monotonic()
                 self._live.move_to_end(episode_id)
                 return live
-        state = store.episode_state(session, episode_id)
+        state = episode_store.episode_state(session, episode_id)
         if state is None:
             raise EpisodeNotFoundError(episode_id)
         status, outcome = state
@@ -783,7 +785,7 @@ class EpisodeService:
 
     def _restore(self, session: Session, episode_id: int) -> tuple[TurnLimit, WorldOptions, HumanConversation | None]:
         """Rebuild a live world by replaying its stored turns (the stored answers, not asked again)."""
-        stored = store.read_stored(session, episode_id)
+        stored = episode_store.read_stored(session, episode_id)
         if stored is None:
             raise EpisodeNotFoundError(episode_id)
         if not stored.running:
@@ -804,7 +806,7 @@ class EpisodeService:
 
     def get(self, session: Session, episode_id: int, *, motion: bool = False) -> Episode:
         """The episode with every turn in order (the arm's motion blobs only if ``motion``)."""
-        episode = store.read_episode(session, episode_id, motion=motion)
+        episode = episode_store.read_episode(session, episode_id, motion=motion)
         if episode is None:
             raise EpisodeNotFoundError(episode_id)
         return episode
@@ -821,7 +823,7 @@ class EpisodeService:
         run_id: str | None = None,
         owner_key_id: int | None = None,
     ) -> tuple[list[Episode], int]:
-        return store.page_episodes(
+        return episode_store.page_episodes(
             session,
             env=env,
             status=status,

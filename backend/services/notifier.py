@@ -104,7 +104,7 @@ class PostgresNotifier(LocalNotifier):
     database, so nothing else is).
 
     The listening connection also holds an advisory lock on ``server_key`` for as long as the process
-    lives (``question_store.close_dead_servers_connections`` reads who holds one); while it is opened
+    lives (``store.volunteers.close_dead_servers_connections`` reads who holds one); while it is opened
     again the lock is free, and ``RECONNECTED`` tells this process's subscribers once it is held again.
     """
 

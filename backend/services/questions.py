@@ -32,7 +32,6 @@ from starlette.websockets import WebSocketDisconnect
 
 from askloop.backend.models import Episode, utcnow
 from askloop.backend.schemas import StepResult
-from askloop.backend.services import open_store, question_store, store
 from askloop.backend.services.batches import Batches
 from askloop.backend.services.episodes import (
     ENDINGS,
@@ -44,7 +43,11 @@ from askloop.backend.services.episodes import (
     Reply,
 )
 from askloop.backend.services.notifier import RECONNECTED, LocalNotifier, next_wake
-from askloop.backend.services.question_store import EpisodeBrief, OfferRow, QuestionRow
+from askloop.backend.store import episodes as episode_store
+from askloop.backend.store import open_world as open_store
+from askloop.backend.store import questions as question_store
+from askloop.backend.store import volunteers as volunteer_store
+from askloop.backend.store.questions import EpisodeBrief, OfferRow, QuestionRow
 
 log = logging.getLogger("askloop")
 
@@ -88,7 +91,7 @@ class VolunteerRef:
 
 @dataclass(frozen=True)
 class Photo:
-    """A photo sent with what a volunteer sees, already checked (``open_store.check_photo``)."""
+    """A photo sent with what a volunteer sees, already checked (``photos.check_photo``)."""
 
     media_type: str
     data: bytes
@@ -222,10 +225,10 @@ class QuestionDesk:
         """Whoever is not connected to a live process (this one, starting, has nobody yet) has left: their leases and
         holds lapse after the grace time unless they come back."""
         if self.shared:
-            question_store.close_dead_servers_connections(session)
+            volunteer_store.close_dead_servers_connections(session)
         else:
-            question_store.close_all_connections(session)
-        question_store.leave_unconnected(session)
+            volunteer_store.close_all_connections(session)
+        volunteer_store.leave_unconnected(session)
         open_store.leave_unconnected_holds(session)
 
     async def close(self) -> None:
@@ -346,7 +349,9 @@ class QuestionDesk:
         holds = open_store.open_holds(session)
         if any(h.left_at is not None and h.left_at <= now - self.grace for h in holds):
             for episode_id, gone in open_store.end_lapsed_holds(session, now - self.grace):
-                pushes.append((gone, {"type": "released", "episode_id": store.public_id_of(session, episode_id)}))
+                pushes.append(
+                    (gone, {"type": "released", "episode_id": episode_store.public_id_of(session, episode_id)})
+                )
             holds = open_store.open_holds(session)
         held_questions = {o.question_id for o in offers}
         waiting = [q for q in pending if q.id not in due and q.id not in held_questions]
@@ -363,7 +368,7 @@ class QuestionDesk:
     def _still_here(session: Session, connected: list[Connected]) -> None:
         """The volunteers connected here are, whatever another process recorded while this one was out of its sight
         (``close_dead_servers_connections``): their connections, leases and holds are theirs again."""
-        question_store.reopen_connections(session, {c.connection_id: c.volunteer_id for c in connected})
+        volunteer_store.reopen_connections(session, {c.connection_id: c.volunteer_id for c in connected})
         for volunteer_id in {c.volunteer_id for c in connected}:
             open_store.return_to_holds(session, volunteer_id)
 
@@ -402,7 +407,7 @@ class QuestionDesk:
             return [], []
         offered = {o.volunteer_id for o in offers}
         busy = offered | set(holders.values())
-        connected = question_store.not_paused(session, connected)
+        connected = volunteer_store.not_paused(session, connected)
         free = [v for v in connected if v not in busy]
         loose = [q.id for q in questions if q.offered_before and not (q.sticky and q.episode_id in holders)]
         before = question_store.previous_offers(session, loose, free)
@@ -531,7 +536,7 @@ class QuestionDesk:
 
         The volunteer is among those questions may go to from the moment ``welcome`` is sent.
         """
-        connection_id = await self.in_session(question_store.open_connection, volunteer_id, self.notifier.server_key)
+        connection_id = await self.in_session(volunteer_store.open_connection, volunteer_id, self.notifier.server_key)
         if self.shared:  # someone coming back from a process that died: those who do not, have left
             await self.in_session(self._leave_gone)
         connected = Connected(volunteer_id, anonymous_id, connection_id, link)
@@ -571,13 +576,13 @@ class QuestionDesk:
                 del self._links[connected.volunteer_id]
                 await self.in_session(self._left, connected)
             else:  # replaced by a newer connection of the same session, which holds the lease now
-                await self.in_session(question_store.close_connection_only, connected.connection_id)
+                await self.in_session(volunteer_store.close_connection_only, connected.connection_id)
         self.poke()
 
     @staticmethod
     def _left(session: Session, connected: Connected) -> None:
         """One call (a closing socket's task may be cancelled at its next await): the leases' and holds' grace starts."""
-        question_store.close_connection(session, connected.connection_id, connected.volunteer_id)
+        volunteer_store.close_connection(session, connected.connection_id, connected.volunteer_id)
         open_store.leave_holds(session, connected.volunteer_id)
 
     async def answer(self, connected: Who, question_id: int, text: str, photo: Photo | None = None) -> dict[str, Any]:
@@ -649,7 +654,7 @@ class QuestionDesk:
         if isinstance(delivered, StepResult) and delivered.done and offered.question.sticky:
             try:  # the answer is stored: a failure here is logged, and the hold lapses with its holder's leaving
                 open_store.end_hold(session, offered.question.episode_id, "finished")
-                message["episode_over"] = store.public_id_of(session, offered.question.episode_id)
+                message["episode_over"] = episode_store.public_id_of(session, offered.question.episode_id)
             except Exception:
                 session.rollback()
                 log.exception("question desk: the hold of episode %s did not end", offered.question.episode_id)
@@ -676,7 +681,7 @@ class QuestionDesk:
         return outcome
 
     def _end_episode(self, session: Session, connected: Who, public_id: str, done: bool) -> dict[str, Any]:
-        ref = store.episode_ref(session, public_id)
+        ref = episode_store.episode_ref(session, public_id)
         if ref is None or not self._may_end(session, connected.volunteer_id, ref.id):
             return {"type": "error", "detail": f"you do not hold episode {public_id}"}
         episode_id = ref.id

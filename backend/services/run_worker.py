@@ -25,10 +25,11 @@ from sqlalchemy.orm import Session, sessionmaker
 from askloop.agents import Agent, calls_behind_last_turn, make_agent, recorded_config, rollout
 from askloop.backend.models import Episode
 from askloop.backend.schemas import StepResult
-from askloop.backend.services import run_store, store
 from askloop.backend.services.episodes import EpisodeService
-from askloop.backend.services.run_store import ClaimedItem
 from askloop.backend.services.runs import agent_seed, episode_options
+from askloop.backend.store import episodes as episode_store
+from askloop.backend.store import runs as run_store
+from askloop.backend.store.runs import ClaimedItem
 
 log = logging.getLogger("askloop.runs")
 HEARTBEAT_S = 1.0
@@ -162,7 +163,7 @@ class RunWorker:
         try:
             with self.sessions() as session:
                 if item.episode_id is not None:
-                    store.close_episode(session, item.episode_id, "abandoned")
+                    episode_store.close_episode(session, item.episode_id, "abandoned")
                 run = run_store.read_run(session, item.run_id)
                 assert run is not None
                 agent = make_agent(run.agent_name, **run.agent_options, **agent_seed(run.agent_name, item.seed))
@@ -215,7 +216,7 @@ class RunWorker:
     def _close(self, episode_id: int | None, outcome: str) -> None:
         if episode_id is not None:
             with self.sessions() as session:
-                store.close_episode(session, episode_id, outcome)
+                episode_store.close_episode(session, episode_id, outcome)
 
     def _give_back(self, item: ClaimedItem, error: str | None) -> None:
         """An item stopped or failed: queued again (a failure, if attempts remain), else failed; only if still held."""

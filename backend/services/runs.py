@@ -31,8 +31,8 @@ from askloop.backend.schemas import (
     RunPublic,
     RunSettingsPublic,
 )
-from askloop.backend.services import run_store
 from askloop.backend.services.results import Results, results_of_episodes
+from askloop.backend.store import runs as run_store
 from askloop.backend.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, WorldOptions
 
 NOT_OVER_REST = {
@@ -159,6 +159,21 @@ def get(session: Session, run_id: str, owner_key_id: int | None = None) -> Run:
     if run is None or (owner_key_id is not None and run.owner_key_id != owner_key_id):
         raise RunNotFoundError(run_id)
     return run
+
+
+def page(session: Session, *, limit: int, offset: int) -> list[Run]:
+    """A page of the runs, newest first."""
+    return run_store.list_runs(session, limit=limit, offset=offset)
+
+
+def progress(session: Session, run_id: str) -> dict[str, int]:
+    """How many of the run's items are in each state (``claimed`` ones as ``running``), and the total."""
+    return run_store.progress(session, run_id)
+
+
+def progresses(session: Session, run_ids: list[str]) -> dict[str, dict[str, int]]:
+    """``progress`` of each of these runs, in one query."""
+    return run_store.progresses(session, run_ids)
 
 
 def public(session: Session, run: Run) -> RunPublic:

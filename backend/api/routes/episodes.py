@@ -31,7 +31,7 @@ from askloop.backend.schemas import (
     TurnLLMCalls,
     TurnPublic,
 )
-from askloop.backend.services import open_store, question_store, store
+from askloop.backend.services import episode_records
 from askloop.backend.services.episodes import PendingQuestion
 from askloop.backend.services.steps import EvaluatorStep, StepTaker
 
@@ -67,7 +67,7 @@ async def create_episode(
     def create() -> tuple[EpisodeCreated, int, int | None]:
         with sessions() as session:
             episode, info = episodes.create(session, body, owner_key_id=caller.key_id)
-            look = question_store.pending_question_id(session, episode.id) if episode.env == "open" else None
+            look = episode_records.pending_question_id(session, episode.id) if episode.env == "open" else None
             created = EpisodeCreated(
                 id=episode.public_id,
                 env=episode.env,
@@ -139,7 +139,7 @@ def read_turn_llm_calls(
 ) -> TurnLLMCalls:
     """The model calls behind a turn: the exact prompts and replies, tokens in and out, latency and retries."""
     calls = found_or_404(
-        store.read_llm_calls(session, episodes.resolve(session, episode_id), index),
+        episode_records.llm_calls_of_turn(session, episodes.resolve(session, episode_id), index),
         f"episode {episode_id} has no turn {index}",
     )
     return TurnLLMCalls(
@@ -167,7 +167,7 @@ def read_photo(
     caller: EvaluatorDep, episode_id: EpisodeId, index: TurnIndex, session: SessionDep, episodes: EpisodesDep
 ) -> Response:
     """The photo a volunteer sent with the observation of this turn of one's own open episode."""
-    photos = open_store.photos_of_turn(session, episodes.resolve(session, episode_id, caller.key_id), index)
+    photos = episode_records.photos_of_turn(session, episodes.resolve(session, episode_id, caller.key_id), index)
     if not photos:
         raise HTTPException(404, f"turn {index} of episode {episode_id} has no photo")
     photo = photos[-1]

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from askloop.backend.api.deps import SessionDep, errors, found_or_404, json_body
 from askloop.backend.core.auth import Principal, ResearcherDep
-from askloop.backend.services import review_store
+from askloop.backend.services import volunteer_review
 
 router = APIRouter(prefix="/api/review", tags=["review"])
 
@@ -119,7 +119,7 @@ def _by(principal: Principal) -> str:
 @router.get("/volunteers", responses=errors(401, 422, 500))
 def list_volunteers(session: SessionDep, _researcher: ResearcherDep) -> list[VolunteerPublic]:
     """Every volunteer with their figures, in the order they joined."""
-    return [VolunteerPublic.model_validate(v) for v in review_store.volunteer_stats(session)]
+    return [VolunteerPublic.model_validate(v) for v in volunteer_review.volunteer_stats(session)]
 
 
 @router.post(
@@ -131,7 +131,9 @@ def pause_volunteer(
     volunteer_id: VolunteerId, body: PauseRequest, session: SessionDep, _researcher: ResearcherDep
 ) -> VolunteerPublic:
     """Pause a volunteer (no question is offered to them; a question they hold stays theirs) or resume them."""
-    stats = found_or_404(review_store.set_paused(session, volunteer_id, body.paused), f"no volunteer {volunteer_id!r}")
+    stats = found_or_404(
+        volunteer_review.set_paused(session, volunteer_id, body.paused), f"no volunteer {volunteer_id!r}"
+    )
     return VolunteerPublic.model_validate(stats)
 
 
@@ -139,7 +141,7 @@ def pause_volunteer(
 def erase_volunteer(volunteer_id: VolunteerId, session: SessionDep, researcher: ResearcherDep) -> ErasurePublic:
     """Erase a volunteer's data on request: their answers' text becomes a marker, the episodes' structure stays."""
     erased = found_or_404(
-        review_store.erase(session, volunteer_id, by=_by(researcher)), f"no volunteer {volunteer_id!r}"
+        volunteer_review.erase(session, volunteer_id, by=_by(researcher)), f"no volunteer {volunteer_id!r}"
     )
     return ErasurePublic.model_validate(erased)
 
@@ -147,7 +149,7 @@ def erase_volunteer(volunteer_id: VolunteerId, session: SessionDep, researcher: 
 @router.get("/erasures", responses=errors(401, 422, 500))
 def list_erasures(session: SessionDep, _researcher: ResearcherDep) -> list[ErasurePublic]:
     """The log of erasures: whose, by whom, when, and how many answers and turns."""
-    return [ErasurePublic.model_validate(e) for e in review_store.erasures(session)]
+    return [ErasurePublic.model_validate(e) for e in volunteer_review.erasures(session)]
 
 
 @router.get("/answers", responses=errors(401, 422, 500))
@@ -162,7 +164,7 @@ def list_answers(
     ] = None,
 ) -> list[AnswerPublic]:
     """Volunteers' answers, oldest first, each with its automatic score and a researcher's mark."""
-    rows = review_store.answers(session, volunteer=volunteer, episode=episode)
+    rows = volunteer_review.answers(session, volunteer=volunteer, episode=episode)
     return [AnswerPublic.model_validate(row) for row in rows]
 
 
@@ -176,7 +178,7 @@ def judge_answer(
 ) -> JudgementPublic:
     """Mark an answer correct, wrong or unclear, with a note (a new mark replaces the old)."""
     judged = found_or_404(
-        review_store.judge(session, answer_id, verdict=body.verdict, note=body.note, by=_by(researcher)),
+        volunteer_review.judge(session, answer_id, verdict=body.verdict, note=body.note, by=_by(researcher)),
         f"no answer {answer_id}",
     )
     return JudgementPublic(answer_id=judged.id, verdict=body.verdict, note=judged.note, auto=judged.auto)
@@ -191,7 +193,7 @@ def human_model_accuracy(
     questions: Annotated[int, Query(ge=1, le=1000, description="Questions per room, at most.")] = 5,
 ) -> HumanModelTablePublic:
     """The human model's accuracy on the questions people were asked, by the researchers' marks of their answers."""
-    table = review_store.human_model_table(session, env=env, rooms=rooms, questions=questions)
+    table = volunteer_review.human_model_table(session, env=env, rooms=rooms, questions=questions)
     return HumanModelTablePublic(
         env=table.env,
         questions=table.questions,

@@ -8,14 +8,11 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field
-from sqlalchemy import select
-from sqlalchemy.orm import Session
 
 from askloop.backend.api.deps import EpisodeId, errors, refuse_socket
 from askloop.backend.core.auth import EvaluatorDep, caller
-from askloop.backend.models import Episode, Question, Turn
 from askloop.backend.schemas import EpisodeCreated, ErrorBody, StepResult
-from askloop.backend.services import question_store, store
+from askloop.backend.services import episode_records
 from askloop.backend.services.episodes import EpisodeNotFoundError
 from askloop.backend.services.notifier import next_wake
 from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
@@ -61,7 +58,9 @@ async def answer_or_pending(
         model = EpisodeCreated if question.kind == "look" else StepResult
         body = model.model_validate(result).model_dump_json()
         return Response(body, status_code=answered, media_type="application/json")
-    episode_id = await desk.in_session(store.public_id_of, question.episode_id) if question.kind == "look" else None
+    episode_id = (
+        await desk.in_session(episode_records.public_id_of, question.episode_id) if question.kind == "look" else None
+    )
     pending = QuestionPending(index=question.index, question_id=question.id, episode_id=episode_id)
     return JSONResponse(pending.model_dump(exclude_none=True), status_code=202)
 
@@ -80,76 +79,10 @@ async def read_question(caller: EvaluatorDep, question_id: QuestionId, desk: Des
     turn's step result, or 202 while it is pending.
 
     An open episode's first observation (``index`` -1) answers with the episode as ``POST /api/episodes`` would."""
-    found, owner = await desk.in_session(question_store.question_owner, question_id)
+    found, owner = await desk.in_session(episode_records.question_owner, question_id)
     if not found or (caller.key_id is not None and owner != caller.key_id):
         raise QuestionNotFoundError(question_id)
     return await answer_or_pending(desk, question_id, wait)
-
-
-def _events_since(session: Session, episode_id: int, after: int) -> tuple[bool, list[dict[str, Any]]]:
-    """Whether the episode exists, and its turns after index ``after`` and its pending question, as events.
-
-    An open episode's first observation (index -1) is an ``observation`` event; its end, a ``finished`` event."""
-    episode = session.execute(
-        select(Episode.status, Episode.outcome)
-        .where(Episode.id == episode_id)
-        .execution_options(populate_existing=True)
-    ).one_or_none()
-    if episode is None:
-        return False, []
-    turns = session.scalars(
-        select(Turn).where(Turn.episode_id == episode_id, Turn.index > after).order_by(Turn.index)
-    ).all()
-    questions = {
-        q.index: q
-        for q in session.scalars(
-            select(Question).where(Question.episode_id == episode_id, Question.index > after).order_by(Question.index)
-        )
-    }
-    events: list[dict[str, Any]] = []
-    look = questions.get(-1)
-    if look is not None and look.status == "answered":
-        del questions[-1]
-        seen = look.result or {}
-        events.append(
-            {
-                "type": "observation",
-                "index": -1,
-                "question_id": look.id,
-                "observation": seen.get("observation"),
-                "photo": seen.get("photo"),
-            }
-        )
-    for turn in turns:
-        asked = questions.pop(turn.index, None)
-        if asked is not None:
-            events.append({"type": "answer", "question_id": asked.id, "index": turn.index, "actor": turn.actor})
-        events.append(
-            {
-                "type": "turn",
-                "index": turn.index,
-                "kind": turn.kind,
-                "text": turn.text,
-                "reply": turn.reply,
-                "actor": turn.actor,
-                "volunteer": turn.volunteer,
-                "reward": turn.reward,
-                "question_id": asked.id if asked else None,
-            }
-        )
-    for pending in questions.values():
-        events.append(
-            {
-                "type": "question",
-                "question_id": pending.id,
-                "index": pending.index,
-                "text": pending.text,
-                "kind": pending.kind,
-            }
-        )
-    if episode.status == "finished":
-        events.append({"type": "finished", "outcome": episode.outcome})
-    return True, events
 
 
 @router.websocket("/api/episodes/{episode_id}/events")
@@ -175,7 +108,7 @@ async def episode_events(websocket: WebSocket, episode_id: EpisodeId) -> None:
         closed = asyncio.create_task(_until_closed(websocket))
         try:
             while not closed.done():
-                exists, events = await desk.in_session(_events_since, row_id, sent_turn)
+                exists, events = await desk.in_session(episode_records.events_since, row_id, sent_turn)
                 if not exists:
                     await websocket.close(code=4404, reason=f"episode {episode_id} does not exist")
                     return

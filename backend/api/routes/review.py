@@ -23,7 +23,7 @@ from askloop.backend.core.auth import SESSION_COOKIE, SESSION_TTL_S, ResearcherD
 from askloop.backend.core.config import Settings
 from askloop.backend.core.numbers import JsonInt
 from askloop.backend.live3d import Live3DHub
-from askloop.backend.services import open_store, review, store
+from askloop.backend.services import episode_records, photos, review
 from askloop.backend.services.episode_filters import EpisodeFilters
 
 router = APIRouter(tags=["review"])
@@ -209,7 +209,7 @@ def episode_review(
         pending_question=found.pending,
         pending_text=found.pending_text,
         photos=_photos(session, found),
-        llm_turns=store.turns_with_llm_calls(session, episode.id),
+        llm_turns=episode_records.turns_with_llm_calls(session, episode.id),
     )
 
 
@@ -217,8 +217,8 @@ def _photos(session: Session, found: review.ReviewEpisode) -> list[ReviewPhoto]:
     episode = found.episode
     typed = {-1: episode.observation} | {turn.index: turn.reply for turn in found.turns}
     return [
-        ReviewPhoto(index=index, url=open_store.photo_url(episode.public_id, index), caption=typed.get(index, ""))
-        for index in open_store.photo_indexes(session, episode.id)
+        ReviewPhoto(index=index, url=photos.photo_url(episode.public_id, index), caption=typed.get(index, ""))
+        for index in episode_records.photo_indexes(session, episode.id)
     ]
 
 

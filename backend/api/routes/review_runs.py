@@ -17,7 +17,7 @@ from askloop.backend.api.routes.runs import RunId
 from askloop.backend.core.auth import ResearcherDep
 from askloop.backend.models import Run
 from askloop.backend.schemas import RunProgress, RunSettingsPublic
-from askloop.backend.services import run_store, runs
+from askloop.backend.services import runs
 from askloop.backend.services.results import CHARTS, Results, ResultTable, chart, chart_names, tables
 
 router = APIRouter(prefix="/api/review/runs", tags=["review"])
@@ -84,9 +84,9 @@ def run_list(
     offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
 ) -> RunList:
     """A page of the runs, newest first: agent and model, world, status and progress."""
-    found = run_store.list_runs(session, limit=limit + 1, offset=offset)
+    found = runs.page(session, limit=limit + 1, offset=offset)
     shown = found[:limit]
-    progress = run_store.progresses(session, [run.id for run in shown])
+    progress = runs.progresses(session, [run.id for run in shown])
     return RunList(
         items=[_line(run, progress[run.id]) for run in shown], more=len(found) > limit, limit=limit, offset=offset
     )
@@ -100,7 +100,7 @@ def run_review(run_id: RunId, _researcher: ResearcherDep, session: SessionDep) -
     paper = Results.model_validate(counts["tables"])
     figures = {"id": run.id, "agent": run.agent_config, "episode": run.episode, "results": counts}
     return RunReview(
-        **_line(run, run_store.progress(session, run.id)).model_dump(),
+        **_line(run, runs.progress(session, run.id)).model_dump(),
         **RunSettingsPublic.of(run),
         agent_config=run.agent_config,
         summary=ResultTable(title="Summary", header=list(runs.SUMMARY_COLUMNS), rows=[runs.summary_row(figures)]),

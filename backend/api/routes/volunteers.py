@@ -16,8 +16,8 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_vali
 from askloop.backend.api.deps import SessionDep, errors, json_body
 from askloop.backend.core.auth import is_researcher
 from askloop.backend.core.numbers import JsonInt
-from askloop.backend.services import invitations, open_store, question_store
-from askloop.backend.services.open_store import MAX_PHOTO_BYTES, BadPhotoError
+from askloop.backend.services import invitations, volunteers
+from askloop.backend.services.photos import MAX_PHOTO_BYTES, BadPhotoError, check_photo
 from askloop.backend.services.questions import MAX_ANSWER, Connected, Photo, QuestionDesk, VolunteerRef
 
 router = APIRouter(tags=["volunteers"])
@@ -95,7 +95,7 @@ def join(body: VolunteerJoin, session: SessionDep, request: Request) -> Voluntee
                 else "joining needs an invitation link"
             )
             raise HTTPException(403, f"{detail}: ask the study's researcher for one (/volunteer?invite=...)")
-    volunteer, secret = question_store.add_volunteer(
+    volunteer, secret = volunteers.join(
         session,
         display_name=body.display_name or None,
         consent_version=body.consent_version,
@@ -127,14 +127,12 @@ async def volunteer_socket(websocket: WebSocket) -> None:
     try:
         hello = await _receive(websocket)
         secret = hello.get("session") if isinstance(hello, dict) else None
-        volunteer = (
-            await desk.in_session(question_store.volunteer_by_secret, secret) if isinstance(secret, str) else None
-        )
+        volunteer = await desk.in_session(volunteers.by_secret, secret) if isinstance(secret, str) else None
         if volunteer is None:
             await link.send({"type": "error", "detail": "unknown session: join again"})
             await websocket.close(code=4401)
             return
-        answered = await desk.in_session(question_store.answered_count, volunteer.id)
+        answered = await desk.in_session(volunteers.answered_count, volunteer.id)
         welcome = {
             "type": "welcome",
             "anonymous_id": volunteer.anonymous_id,
@@ -229,7 +227,7 @@ PHOTO_STATUSES = {"wrong type": 415, "too large": 413, "unreadable": 422}
 async def observe(body: Observation, request: Request) -> Observed:
     """What a volunteer sees now, once they carried out the agent's step (or looked around first), with a photo."""
     desk: QuestionDesk = request.app.state.questions
-    volunteer = await desk.in_session(question_store.volunteer_by_secret, body.session)
+    volunteer = await desk.in_session(volunteers.by_secret, body.session)
     if volunteer is None:
         raise HTTPException(401, "unknown volunteer session: join again")
     photo = _checked_photo(body.photo) if body.photo is not None else None
@@ -245,7 +243,7 @@ def _checked_photo(upload: PhotoUpload) -> Photo:
     except (binascii.Error, ValueError):
         raise HTTPException(422, "photo.data is not base64") from None
     try:
-        media_type = open_store.check_photo(data, upload.media_type)
+        media_type = check_photo(data, upload.media_type)
     except BadPhotoError as error:
         raise HTTPException(PHOTO_STATUSES[error.kind], str(error)) from None
     return Photo(media_type, data)

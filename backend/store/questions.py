@@ -1,47 +1,38 @@
 """Every SQL statement about volunteers, their questions, offers (leases) and answers.
 
 A question is an ``ask:`` turn of a volunteer-answered episode waiting for its answer; the turn
-itself is stored (by ``store.append_answered_turns``) when the answer arrives, in the same transaction as
+itself is stored (by ``episodes.append_answered_turns``) when the answer arrives, in the same transaction as
 the claim that marks the question answered, so an answer is delivered at most once.
 """
 
 from __future__ import annotations
 
-import hashlib
-import secrets
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, cast
 
 from sqlalchemy import (
-    BigInteger,
     Connection,
     CursorResult,
-    ScalarSelect,
     Table,
     and_,
     bindparam,
     func,
     insert,
-    or_,
     select,
-    text,
     tuple_,
     update,
 )
 from sqlalchemy.orm import Session
 
 from askloop.backend.core.db import reading, write
-from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer, VolunteerConnection, utcnow
-from askloop.backend.services import store
-from askloop.backend.services.store import CallLike
+from askloop.backend.models import Answer, Episode, Offer, Question, Turn, utcnow
+from askloop.backend.store import episodes as episode_store
+from askloop.backend.store.episodes import CallLike
+from askloop.backend.store.volunteers import delivered_count
 
 OFFER_ENDS = ("answered", "skipped", "expired", "disconnected")
-
-
-def _hash(secret: str) -> str:
-    return hashlib.sha256(secret.encode()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -88,15 +79,8 @@ OFFER_COLUMNS = [OFFERS.c[name] for name in OfferRow.__dataclass_fields__]
 """Hot reads select these columns (Core: no ORM objects to build) into the rows above."""
 
 
-def _answered_count(volunteer_id: Any) -> ScalarSelect[int]:
-    """How many answers of the volunteer (a column, or a parameter) were delivered."""
-    delivered = select(func.count()).select_from(ANSWERS)
-    return delivered.where(ANSWERS.c.volunteer_id == volunteer_id, ANSWERS.c.late.is_(False)).scalar_subquery()
-
-
 # The statements of the routing hot path (a question asked, offered, answered), built once: building a statement
 # and its cache key costs several times what SQLite takes to run it.
-_SELECT_ANSWERED_COUNT = select(_answered_count(bindparam("volunteer_id")))
 _SELECT_QUESTIONS = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)))
 _SELECT_PENDING_OF_EPISODE = select(QUESTIONS.c.id).where(
     QUESTIONS.c.episode_id == bindparam("episode_id"), QUESTIONS.c.status == "pending"
@@ -120,7 +104,7 @@ _SELECT_PENDING = (
 _SELECT_OPEN_OFFERS = select(*OFFER_COLUMNS).where(OFFERS.c.ended.is_(None)).order_by(OFFERS.c.id.desc())
 _SELECT_ANSWERING = (
     select(*OFFER_COLUMNS, *(column.label(f"q_{column.name}") for column in QUESTION_COLUMNS))
-    .add_columns(_answered_count(OFFERS.c.volunteer_id).label("answered"))
+    .add_columns(delivered_count(OFFERS.c.volunteer_id).label("answered"))
     .join_from(OFFERS, QUESTIONS, QUESTIONS.c.id == OFFERS.c.question_id)
     .where(tuple_(OFFERS.c.volunteer_id, OFFERS.c.question_id).in_(bindparam("pairs", expanding=True)))
     .order_by(OFFERS.c.id)
@@ -157,7 +141,6 @@ _EXPIRE_OFFERS_OF = (
 )
 _INSERT_ANSWER = insert(ANSWERS)
 _INSERT_OFFERS = insert(OFFERS).returning(OFFERS.c.id, sort_by_parameter_order=True)
-_SELECT_PAUSED = select(Volunteer.id).where(Volunteer.paused)
 _SELECT_TURNS_OF = (
     select(Turn.episode_id, Turn.text, Turn.reply)
     .where(Turn.episode_id.in_(bindparam("episode_ids", expanding=True)))
@@ -169,76 +152,6 @@ _SELECT_EPISODES = select(Episode.id, Episode.public_id, Episode.env, Episode.ta
 
 
 # -- volunteers ---------------------------------------------------------------------------------
-
-
-def add_volunteer(
-    session: Session, *, display_name: str | None, consent_version: str, invitation_id: int | None = None
-) -> tuple[Volunteer, str]:
-    """Register a consenting volunteer (and commit the session's work); returns the row and the session secret their
-    browser keeps."""
-    secret = secrets.token_urlsafe(32)
-    volunteer = Volunteer(
-        anonymous_id="v-" + secrets.token_hex(8),
-        session_hash=_hash(secret),
-        display_name=display_name,
-        consent_version=consent_version,
-        invitation_id=invitation_id,
-        consented_at=utcnow(),
-    )
-    session.add(volunteer)
-    session.commit()
-    return volunteer, secret
-
-
-def volunteer_by_secret(session: Session, secret: str) -> Volunteer | None:
-    return session.scalars(select(Volunteer).where(Volunteer.session_hash == _hash(secret))).one_or_none()
-
-
-def answered_count(session: Session, volunteer_id: int) -> int:
-    """Answers of this volunteer that were delivered."""
-    return session.connection().scalar(_SELECT_ANSWERED_COUNT, {"volunteer_id": volunteer_id}) or 0
-
-
-def not_paused(session: Session, volunteer_ids: list[int]) -> list[int]:
-    """Those of these volunteers whom questions may be offered to (a researcher has not paused them)."""
-    paused = set(session.connection().scalars(_SELECT_PAUSED))  # a few, if any: cheaper than a hundred ids sent
-    return [v for v in volunteer_ids if v not in paused]
-
-
-def open_connection(session: Session, volunteer_id: int, server_key: int | None = None) -> int:
-    connection = VolunteerConnection(volunteer_id=volunteer_id, connected_at=utcnow(), server_key=server_key)
-    session.add(connection)
-    session.commit()
-    return connection.id
-
-
-def close_connection_only(session: Session, connection_id: int) -> None:
-    """Record the end of a connection that a newer one of the same session had replaced."""
-    session.execute(
-        update(VolunteerConnection).where(VolunteerConnection.id == connection_id).values(disconnected_at=utcnow())
-    )
-    session.commit()
-
-
-def reopen_connections(session: Session, connections: dict[int, int]) -> None:
-    """These connections (id: volunteer id) are open, whatever was recorded of them meanwhile: their rows are open
-    again, and their volunteers' open leases theirs with no grace time running."""
-    session.execute(
-        update(VolunteerConnection).where(VolunteerConnection.id.in_(connections)).values(disconnected_at=None)
-    )
-    volunteers = set(connections.values())
-    session.execute(update(Offer).where(Offer.ended.is_(None), Offer.volunteer_id.in_(volunteers)).values(left_at=None))
-    session.commit()
-
-
-def close_connection(session: Session, connection_id: int, volunteer_id: int) -> None:
-    """Record the end of a connection; the holder's open lease then runs out after the grace period."""
-    now = utcnow()
-    session.execute(
-        update(VolunteerConnection).where(VolunteerConnection.id == connection_id).values(disconnected_at=now)
-    )
-    session.execute(update(Offer).where(Offer.volunteer_id == volunteer_id, Offer.ended.is_(None)).values(left_at=now))
-    session.commit()
 
 
 # -- questions ----------------------------------------------------------------------------------
@@ -272,7 +185,9 @@ class NewQuestion:
         }
 
 
-def add_steps(session: Session, turns: Sequence[store.TurnWrite], questions: Sequence[NewQuestion]) -> list[int]:
+def add_steps(
+    session: Session, turns: Sequence[episode_store.TurnWrite], questions: Sequence[NewQuestion]
+) -> list[int]:
     """Commit the turns and the pending questions of steps taken together, in one transaction; returns the questions'
     ids. A turn or a question alone that is one statement goes without a transaction around it (``db.write``)."""
     rows = [question.row(utcnow()) for question in questions]
@@ -283,9 +198,9 @@ def add_steps(session: Session, turns: Sequence[store.TurnWrite], questions: Seq
     )
 
     def store_steps(connection: Connection) -> list[int]:
-        store.write_turns(connection, turns)
+        episode_store.write_turns(connection, turns)
         for question in questions:
-            store.record_llm_calls(connection, question.episode_id, question.index, question.llm_calls)
+            episode_store.record_llm_calls(connection, question.episode_id, question.index, question.llm_calls)
         return list(connection.scalars(_INSERT_QUESTIONS, rows)) if rows else []
 
     return write(session, store_steps, one_statement=one_statement)
@@ -309,6 +224,12 @@ def turn_states(session: Session, episode_ids: Sequence[int]) -> dict[int, tuple
     with reading(session) as connection:
         rows = connection.execute(_SELECT_TURN_STATES, {"episode_ids": list(episode_ids)})
         return {episode_id: (waiting, stored) for episode_id, waiting, stored in rows}
+
+
+def questions_after(session: Session, episode_id: int, after: int) -> list[Question]:
+    """The episode's questions for turns after index ``after`` (-1: an open episode's first look), in order."""
+    query = select(Question).where(Question.episode_id == episode_id, Question.index > after).order_by(Question.index)
+    return list(session.scalars(query))
 
 
 def read_question(session: Session, question_id: int) -> QuestionRow | None:
@@ -482,46 +403,6 @@ def end_offer(session: Session, offer_id: int, how: str) -> bool:
     )
     session.commit()
     return ended.rowcount == 1
-
-
-def close_all_connections(session: Session) -> None:
-    """At the start of the only server process: no volunteer is connected, whatever the rows say after a crash."""
-    now = utcnow()
-    session.execute(
-        update(VolunteerConnection).where(VolunteerConnection.disconnected_at.is_(None)).values(disconnected_at=now)
-    )
-    session.commit()
-
-
-_LIVE_SERVER_KEYS = text(
-    "SELECT objid::bigint AS objid FROM pg_locks WHERE locktype = 'advisory' AND classid = 0 AND objsubid = 1 AND granted"
-).columns(objid=BigInteger)
-
-
-def close_dead_servers_connections(session: Session) -> None:
-    """On PostgreSQL, shared by several server processes: end the connections of processes that died (no process
-    holds their advisory lock any more), as of now."""
-    live = select(_LIVE_SERVER_KEYS.subquery().c.objid)
-    session.execute(
-        update(VolunteerConnection)
-        .where(
-            VolunteerConnection.disconnected_at.is_(None),
-            or_(VolunteerConnection.server_key.is_(None), VolunteerConnection.server_key.not_in(live)),
-        )
-        .values(disconnected_at=utcnow())
-    )
-    session.commit()
-
-
-def leave_unconnected(session: Session) -> None:
-    """Mark the holders of open leases who have no open connection (to any process) as gone."""
-    connected = select(VolunteerConnection.volunteer_id).where(VolunteerConnection.disconnected_at.is_(None))
-    session.execute(
-        update(Offer)
-        .where(Offer.ended.is_(None), Offer.left_at.is_(None), Offer.volunteer_id.not_in(connected))
-        .values(left_at=utcnow())
-    )
-    session.commit()
 
 
 def previous_offers(

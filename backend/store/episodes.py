@@ -333,3 +333,9 @@ def page_episodes(
     total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
     items = session.scalars(query.order_by(Episode.id.desc()).limit(limit).offset(offset)).all()
     return list(items), total
+
+
+def turns_after(session: Session, episode_id: int, after: int) -> list[Turn]:
+    """The episode's stored turns after index ``after``, in order."""
+    query = select(Turn).where(Turn.episode_id == episode_id, Turn.index > after).order_by(Turn.index)
+    return list(session.scalars(query))

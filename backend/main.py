@@ -33,16 +33,17 @@ from askloop.backend.api.routes import (
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
-from askloop.backend.services.episodes import (
+from askloop.backend.services.episode_errors import (
     AnswererFailedError,
     EpisodeFinishedError,
     EpisodeNotFoundError,
-    EpisodeService,
     QuestionPendingError,
 )
+from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.notifier import LocalNotifier, PostgresNotifier
 from askloop.backend.services.photos import MAX_PHOTO_BYTES
-from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
+from askloop.backend.services.question_routing import QuestionNotFoundError
+from askloop.backend.services.questions import QuestionDesk
 from askloop.backend.services.run_worker import RunWorker
 from askloop.backend.services.runs import InvalidRunError, RunFinishedError, RunNotFoundError
 from askloop.backend.services.steps import StepTaker

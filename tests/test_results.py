@@ -8,7 +8,8 @@ from typing import Any
 from fastapi.testclient import TestClient
 
 from askloop.agents import make_agent, rollout
-from askloop.backend.services.results import charts, results_of_episodes, to_csv, to_markdown
+from askloop.backend.services.result_charts import charts
+from askloop.backend.services.results import results_of_episodes, to_csv, to_markdown
 from tests.rest_episode import RestEpisode, row_id
 
 MUG_ROOM = {

@@ -19,7 +19,7 @@ from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.models import Episode, Turn, new_public_id
-from askloop.backend.services.episodes import Pacing
+from askloop.backend.services.live_worlds import Pacing
 from askloop.backend.store.episodes import read_stored
 from askloop.sim.arm.motion import decode, encode
 from tests.auth import RESEARCHER_HEADERS

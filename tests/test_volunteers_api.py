@@ -21,8 +21,8 @@ from websockets.sync.client import connect as connect_socket
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
-from askloop.backend.services.questions import VolunteerRef
 from askloop.backend.services.steps import EvaluatorStep
+from askloop.backend.services.volunteer_answers import VolunteerRef
 from askloop.backend.worlds import HouseholdEpisodeCreate
 from tests.auth import RESEARCHER_HEADERS
 from tests.conftest import empty_postgres
@@ -203,7 +203,7 @@ def test_answers_that_come_together_are_each_delivered_once_or_kept_as_late(
         ]
 
         async def together() -> list[dict[str, Any]]:
-            return list(await asyncio.gather(*(desk.answer(*answer) for answer in answers)))
+            return [taken.wire() for taken in await asyncio.gather(*(desk.answer(*answer) for answer in answers))]
 
         taken = client.portal.call(together)  # type: ignore[attr-defined]
     assert [t.get("late") for t in taken] == [False, True, None, False, False]
@@ -249,7 +249,7 @@ def test_an_answer_that_cannot_be_stored_with_the_others_fails_alone_and_what_wa
 
         async def together() -> list[dict[str, Any]]:
             replies = zip(who, held, ["Blocked.", "Stored."], strict=True)
-            return list(await asyncio.gather(*(desk.answer(*reply) for reply in replies)))
+            return [taken.wire() for taken in await asyncio.gather(*(desk.answer(*reply) for reply in replies))]
 
         taken = client.portal.call(together)  # type: ignore[attr-defined]
     assert taken[0]["type"] == "error" and "send it again" in taken[0]["detail"]  # the lease is still theirs

@@ -34,7 +34,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from askloop.backend.core.config import IDLE_EPISODE_S
 from askloop.backend.live3d.player import UPDATE_HZ, Loop, duration
 from askloop.backend.live3d.viewer import Viewer
-from askloop.backend.services.episodes import Pacing, stored_options
+from askloop.backend.services.live_worlds import Pacing, stored_options
 from askloop.backend.store import episodes as episode_store
 from askloop.sim.arm import ArmWorld
 from askloop.sim.arm.motion import decode, encode

@@ -52,8 +52,8 @@ from askloop.backend.live3d.bridge import Layer
 from askloop.backend.live3d.hub import Live3DHub
 from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
 from askloop.backend.services import volunteers
-from askloop.backend.services.episodes import EpisodeNotFoundError
-from askloop.backend.services.questions import EpisodeBrief, OfferRow, ScopedView
+from askloop.backend.services.episode_errors import EpisodeNotFoundError
+from askloop.backend.services.question_routing import ScopedView
 
 COOKIES: dict[Layer, str] = {"public": "askloop_viewer", "researcher": "askloop_researcher"}
 VIEW_COOKIE = "askloop_view"
@@ -117,10 +117,10 @@ def _offer_signature(settings: Settings, offer_id: int) -> str:
 def volunteer_view_url(settings: Settings) -> ScopedView:
     """For the question desk: an arm question's holder gets the URL of its highlighted view, signed for their offer."""
 
-    def view(episode: EpisodeBrief, offer: OfferRow) -> str | None:
-        if episode.env != "arm":
+    def view(env: str, episode_id: str, offer_id: int) -> str | None:
+        if env != "arm":
             return None
-        return f"/viser/{episode.public_id}/volunteer/?offer={offer.id}.{_offer_signature(settings, offer.id)}"
+        return f"/viser/{episode_id}/volunteer/?offer={offer_id}.{_offer_signature(settings, offer_id)}"
 
     return view
 

@@ -1,7 +1,7 @@
 """The paper's results over stored episodes: Table 1, Table 2, Figure 2 and Figure 3, as JSON, Markdown, CSV and PNG.
 
 One function reads the database, ``episode_records(session, episode_ids)``; everything else is pure
-over its rows: ``results(records)`` computes, ``to_markdown``, ``to_csv`` and ``charts`` present.
+over its rows: ``results(records)`` computes, ``to_markdown``, ``to_csv`` and ``result_charts.charts`` present.
 ``results_of_episodes(session, episode_ids)`` does both steps.
 
 - **Success rate per task type** (Table 1): household episodes of the standard and Ambiguous
@@ -34,11 +34,11 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, Field
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from askloop.backend.core.spreadsheet import inert
-from askloop.backend.models import Episode, Turn
+from askloop.backend.models import Episode
+from askloop.backend.store import episodes as episode_store
 from askloop.sim.arm.tasks import PAPER_SETTINGS
 from askloop.sim.household.layout import TASK_TYPES
 
@@ -135,16 +135,9 @@ class Results(BaseModel):
 def episode_records(session: Session, episode_ids: Iterable[int]) -> tuple[list[EpisodeRecord], list[int]]:
     """The finished episodes among ``episode_ids`` as records, and the ids of the others (unfinished or missing)."""
     wanted = sorted(set(episode_ids))
-    episodes = session.scalars(select(Episode).where(Episode.id.in_(wanted)).order_by(Episode.id)).all()
+    episodes = episode_store.episodes_by_id(session, wanted)
     finished = [e for e in episodes if e.status == "finished" and e.outcome in FINISHED]
-    turns: dict[int, list[tuple[str, float]]] = defaultdict(list)
-    rows = session.execute(
-        select(Turn.episode_id, Turn.kind, Turn.reward)
-        .where(Turn.episode_id.in_([e.id for e in finished]))
-        .order_by(Turn.episode_id, Turn.index)
-    )
-    for episode_id, kind, reward in rows:
-        turns[episode_id].append((kind, reward))
+    turns = episode_store.turn_kinds_and_rewards(session, [e.id for e in finished])
     records = [_record(episode, turns[episode.id]) for episode in finished]
     counted = {r.id for r in records}
     return records, [i for i in wanted if i not in counted]
@@ -201,7 +194,7 @@ def _success_across_seeds(records: list[EpisodeRecord]) -> Stat:
     return stat([100 * sum(r.won for r in group) / len(group) for _, group in sorted(by_seed.items())])
 
 
-def _order(values: Iterable[str], first: Sequence[str]) -> list[str]:
+def ordered(values: Iterable[str], first: Sequence[str]) -> list[str]:
     """``values`` in the order of ``first``, then the rest sorted."""
     present = set(values)
     return [v for v in first if v in present] + sorted(present - set(first))
@@ -214,7 +207,7 @@ def results(records: Sequence[EpisodeRecord], *, skipped: Sequence[int] = ()) ->
 
     success = []
     for (agent, variant, split), group in _sorted_groups(single, lambda r: (r.agent, r.variant, r.split or "")):
-        types = _order((r.task_type or "unknown" for r in group), TASK_TYPES)
+        types = ordered((r.task_type or "unknown" for r in group), TASK_TYPES)
         by_type = _group(group, lambda r: r.task_type or "unknown")
         success.append(
             SuccessRow(
@@ -258,7 +251,7 @@ def results(records: Sequence[EpisodeRecord], *, skipped: Sequence[int] = ()) ->
     paper = [arm_setting(task, params) for task, params in PAPER_SETTINGS]
     for agent in agents:
         by_setting = _group((r for r in arm_records if r.agent == agent), lambda r: r.setting or "")
-        for setting in _order(by_setting, paper):
+        for setting in ordered(by_setting, paper):
             group = by_setting[setting]
             arm.append(ArmRow(agent=agent, setting=setting, success=_success_across_seeds(group), episodes=len(group)))
 
@@ -312,7 +305,7 @@ def tables(results: Results) -> list[ResultTable]:
     """The tables that have episodes, in the paper's order, as text cells (``to_markdown`` and the review page)."""
     out = []
     if results.success:
-        types = _order({t for row in results.success for t in row.by_task_type}, TASK_TYPES)
+        types = ordered({t for row in results.success for t in row.by_task_type}, TASK_TYPES)
         out.append(
             ResultTable(
                 title="Success rate (%) by task type, mean ± std across seeds (Table 1)",
@@ -366,7 +359,7 @@ def tables(results: Results) -> list[ResultTable]:
             )
         )
     if results.arm:
-        settings = _order({row.setting for row in results.arm}, [arm_setting(t, p) for t, p in PAPER_SETTINGS])
+        settings = ordered({row.setting for row in results.arm}, [arm_setting(t, p) for t, p in PAPER_SETTINGS])
         cells = {(row.agent, row.setting): row for row in results.arm}
         out.append(
             ResultTable(
@@ -427,111 +420,4 @@ def to_csv(results: Results) -> str:
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(CSV_HEADER)
     writer.writerows(map(inert, csv_rows(results)))
-    return buffer.getvalue()
-
-
-CHARTS = {
-    "success.png": "Success rate by task type (%)",
-    "multiround.png": "Multiround reward after T turns",
-    "arm.png": "Arm success rate per setting (%)",
-}
-"""Each chart's file name and title: Table 1, Figure 2 and Figure 3."""
-
-
-def chart_names(results: Results) -> list[str]:
-    """The charts that ``results`` has episodes for, without drawing them."""
-    present = {"success.png": results.success, "multiround.png": results.multiround, "arm.png": results.arm}
-    return [name for name, rows in present.items() if rows]
-
-
-def chart(results: Results, name: str) -> bytes:
-    """One PNG chart, a name of ``chart_names(results)`` (``KeyError`` for another)."""
-    if name not in chart_names(results):
-        raise KeyError(name)
-    return _DRAW[name](results)
-
-
-def charts(results: Results) -> dict[str, bytes]:
-    """PNG charts, by file name: ``success.png`` (Table 1), ``multiround.png`` (Figure 2), ``arm.png`` (Figure 3)."""
-    return {name: chart(results, name) for name in chart_names(results)}
-
-
-def _success_chart(results: Results) -> bytes:
-    types = _order({t for row in results.success for t in row.by_task_type}, TASK_TYPES)
-    series = {
-        f"{row.agent} {row.variant} {row.split}": [*(row.by_task_type.get(t) for t in types), row.all]
-        for row in results.success
-    }
-    return _bars(CHARTS["success.png"], [*types, "all"], series, ylim=100)
-
-
-def _multiround_chart(results: Results) -> bytes:
-    figure, axes = _figure()
-    for (agent, split), points in _group_points(results.multiround).items():
-        axes.errorbar(
-            [p.turns for p in points],
-            [p.reward.mean for p in points],
-            yerr=[p.reward.std for p in points],
-            marker="o",
-            capsize=3,
-            label=f"{agent} {split}",
-        )
-    axes.set(title=CHARTS["multiround.png"], xlabel="T (turns)", ylabel="reward (tasks done)")
-    axes.legend(fontsize="small")
-    return _png(figure)
-
-
-def _arm_chart(results: Results) -> bytes:
-    settings = _order({row.setting for row in results.arm}, [arm_setting(t, p) for t, p in PAPER_SETTINGS])
-    cells = {(row.agent, row.setting): row.success for row in results.arm}
-    series = {agent: [cells.get((agent, s)) for s in settings] for agent in sorted({row.agent for row in results.arm})}
-    return _bars(CHARTS["arm.png"], settings, series, ylim=100)
-
-
-_DRAW: dict[str, Callable[[Results], bytes]] = {
-    "success.png": _success_chart,
-    "multiround.png": _multiround_chart,
-    "arm.png": _arm_chart,
-}
-
-
-def _group_points(points: list[MultiroundPoint]) -> dict[tuple[str, str], list[MultiroundPoint]]:
-    grouped: dict[tuple[str, str], list[MultiroundPoint]] = defaultdict(list)
-    for point in points:
-        grouped[point.agent, point.split].append(point)
-    return grouped
-
-
-def _figure() -> tuple[Any, Any]:
-    from matplotlib.figure import Figure  # not pyplot: no global state, safe in server threads (Agg canvas)
-
-    figure = Figure(figsize=(9, 4.5), dpi=100, layout="constrained")
-    return figure, figure.subplots()
-
-
-def _bars(title: str, labels: list[str], series: dict[str, list[Stat | None]], *, ylim: float) -> bytes:
-    figure, axes = _figure()
-    width = 0.8 / max(len(series), 1)
-    for number, (name, values) in enumerate(series.items()):
-        positions = [i + (number - (len(series) - 1) / 2) * width for i in range(len(labels))]
-        axes.bar(
-            positions,
-            [v.mean if v is not None else 0.0 for v in values],
-            width,
-            yerr=[v.std if v is not None else 0.0 for v in values],
-            capsize=2,
-            label=name,
-        )
-    axes.set_xticks(range(len(labels)), labels, rotation=20, ha="right", fontsize="small")
-    axes.set(title=title, ylim=(0, ylim * 1.05))
-    axes.legend(fontsize="small")
-    return _png(figure)
-
-
-def _png(figure: Any) -> bytes:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(figure)
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", metadata={"Software": None})
     return buffer.getvalue()

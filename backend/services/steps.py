@@ -15,9 +15,13 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
 from askloop.backend.schemas import StepResult
+from askloop.backend.services.answer_types import PendingQuestion
 from askloop.backend.services.batches import Batches
-from askloop.backend.services.episodes import EpisodeService, LLMCalls, PendingQuestion, Step
-from askloop.backend.services.questions import Push, QuestionDesk
+from askloop.backend.services.episodes import EpisodeService
+from askloop.backend.services.question_routing import Push
+from askloop.backend.services.questions import QuestionDesk
+from askloop.backend.services.turn_records import LLMCalls
+from askloop.backend.services.turns import Step
 
 log = logging.getLogger("askloop")
 Taken = tuple[StepResult | PendingQuestion, Push | None]
@@ -48,7 +52,7 @@ class StepTaker:
     async def take(self, request: EvaluatorStep) -> Taken:
         """Take the step and commit it (``EpisodeService.take``); a volunteer's question is pending, and routed."""
         with self.desk.taking_step():
-            if self.episodes.quick(request.episode_id, request.text):
+            if self.episodes.is_quick(request.episode_id, request.text):
                 return await self._together(request)
             (taken,) = await run_in_threadpool(self._take, [request])
         if isinstance(taken, Exception):

@@ -9,6 +9,7 @@ Turns are written outside the caller's session, so reads refresh what they load.
 
 from __future__ import annotations
 
+from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
@@ -339,3 +340,21 @@ def turns_after(session: Session, episode_id: int, after: int) -> list[Turn]:
     """The episode's stored turns after index ``after``, in order."""
     query = select(Turn).where(Turn.episode_id == episode_id, Turn.index > after).order_by(Turn.index)
     return list(session.scalars(query))
+
+
+def episodes_by_id(session: Session, episode_ids: Sequence[int]) -> list[Episode]:
+    """These episodes (those that exist), in the order of their ids."""
+    return list(session.scalars(select(Episode).where(Episode.id.in_(episode_ids)).order_by(Episode.id)))
+
+
+def turn_kinds_and_rewards(session: Session, episode_ids: Sequence[int]) -> defaultdict[int, list[tuple[str, float]]]:
+    """Each of these episodes' turns as (kind, reward), in order, by episode id (an episode without turns: none)."""
+    turns: defaultdict[int, list[tuple[str, float]]] = defaultdict(list)
+    rows = session.execute(
+        select(Turn.episode_id, Turn.kind, Turn.reward)
+        .where(Turn.episode_id.in_(episode_ids))
+        .order_by(Turn.episode_id, Turn.index)
+    )
+    for episode_id, kind, reward in rows:
+        turns[episode_id].append((kind, reward))
+    return turns

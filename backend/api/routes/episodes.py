@@ -32,7 +32,7 @@ from askloop.backend.schemas import (
     TurnPublic,
 )
 from askloop.backend.services import episode_records
-from askloop.backend.services.episodes import PendingQuestion
+from askloop.backend.services.answer_types import PendingQuestion
 from askloop.backend.services.steps import EvaluatorStep, StepTaker
 
 router = APIRouter(prefix="/api/episodes", tags=["episodes"])

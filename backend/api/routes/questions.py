@@ -13,9 +13,10 @@ from askloop.backend.api.deps import EpisodeId, errors, refuse_socket
 from askloop.backend.core.auth import EvaluatorDep, caller
 from askloop.backend.schemas import EpisodeCreated, ErrorBody, StepResult
 from askloop.backend.services import episode_records
-from askloop.backend.services.episodes import EpisodeNotFoundError
+from askloop.backend.services.episode_errors import EpisodeNotFoundError
 from askloop.backend.services.notifier import next_wake
-from askloop.backend.services.questions import QuestionDesk, QuestionNotFoundError
+from askloop.backend.services.question_routing import QuestionNotFoundError
+from askloop.backend.services.questions import QuestionDesk
 
 router = APIRouter(tags=["questions"])
 

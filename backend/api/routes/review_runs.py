@@ -18,7 +18,8 @@ from askloop.backend.core.auth import ResearcherDep
 from askloop.backend.models import Run
 from askloop.backend.schemas import RunProgress, RunSettingsPublic
 from askloop.backend.services import runs
-from askloop.backend.services.results import CHARTS, Results, ResultTable, chart, chart_names, tables
+from askloop.backend.services.result_charts import CHARTS, chart, chart_names
+from askloop.backend.services.results import Results, ResultTable, tables
 
 router = APIRouter(prefix="/api/review/runs", tags=["review"])
 ChartName = Literal["success.png", "multiround.png", "arm.png"]

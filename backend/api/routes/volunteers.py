@@ -18,7 +18,20 @@ from askloop.backend.core.auth import is_researcher
 from askloop.backend.core.numbers import JsonInt
 from askloop.backend.services import invitations, volunteers
 from askloop.backend.services.photos import MAX_PHOTO_BYTES, BadPhotoError, check_photo
-from askloop.backend.services.questions import MAX_ANSWER, Connected, Photo, QuestionDesk, VolunteerRef
+from askloop.backend.services.question_routing import Connected
+from askloop.backend.services.questions import QuestionDesk
+from askloop.backend.services.volunteer_answers import MAX_ANSWER, Photo, VolunteerRef
+from askloop.backend.services.volunteer_messages import (
+    MAX_ID,
+    AnswerSent,
+    EndSent,
+    Refused,
+    ServerMessage,
+    SkipSent,
+    Welcome,
+    read_hello,
+    read_page_message,
+)
 
 router = APIRouter(tags=["volunteers"])
 
@@ -31,8 +44,6 @@ CONSENT_TEXT = (
     "You may skip any question and stop at any time by closing the page."
 )
 PAGE = files("askloop.frontend").joinpath("volunteer.html")
-MAX_ID = 2**31 - 1
-"""The largest row id (a 32-bit integer column)."""
 Line = Annotated[str, StringConstraints(max_length=64, pattern="^[^\x00-\x1f\x7f]*$", strip_whitespace=True)]
 
 
@@ -125,28 +136,21 @@ async def volunteer_socket(websocket: WebSocket) -> None:
     await websocket.accept()
     link = _Socket(websocket)
     try:
-        hello = await _receive(websocket)
-        secret = hello.get("session") if isinstance(hello, dict) else None
-        volunteer = await desk.in_session(volunteers.by_secret, secret) if isinstance(secret, str) else None
-        if volunteer is None:
-            await link.send({"type": "error", "detail": "unknown session: join again"})
+        hello = read_hello(await _receive(websocket))
+        volunteer = await desk.in_session(volunteers.by_secret, hello.session) if hello is not None else None
+        if hello is None or volunteer is None:
+            await link.send(Refused(detail="unknown session: join again").wire())
             await websocket.close(code=4401)
             return
         answered = await desk.in_session(volunteers.answered_count, volunteer.id)
-        welcome = {
-            "type": "welcome",
-            "anonymous_id": volunteer.anonymous_id,
-            "display_name": volunteer.display_name,
-            "answered": answered,
-        }
-        showing = hello.get("showing")  # the question the page still shows, from before it reconnected
-        showing = showing if isinstance(showing, int) and not isinstance(showing, bool) else None
-        connected = await desk.connect(volunteer.id, volunteer.anonymous_id, link, welcome, showing=showing)
+        welcome = Welcome(anonymous_id=volunteer.anonymous_id, display_name=volunteer.display_name, answered=answered)
+        # the question the page still shows, from before it reconnected
+        connected = await desk.connect(volunteer.id, volunteer.anonymous_id, link, welcome, showing=hello.showing)
     except (WebSocketDisconnect, ValueError, RuntimeError):
         return
     try:
         while True:
-            await link.send(await _handle(desk, connected, await _receive(websocket)))
+            await link.send((await _handle(desk, connected, await _receive(websocket))).wire())
     except (WebSocketDisconnect, RuntimeError):
         pass
     except ValueError:  # not JSON text: the page never sends that
@@ -165,19 +169,15 @@ async def _receive(websocket: WebSocket) -> Any:
     return json.loads(message["text"])
 
 
-async def _handle(desk: QuestionDesk, connected: Connected, message: Any) -> dict[str, Any]:
-    if isinstance(message, dict) and message.get("type") == "end":  # the open world: the holder ends the episode
-        if not isinstance(message.get("episode_id"), str) or not isinstance(message.get("done"), bool):
-            return {"type": "error", "detail": 'an end is {"type": "end", "episode_id": str, "done": bool}'}
-        return await desk.end_episode(connected, message["episode_id"], message["done"])
-    question_id = message.get("question_id") if isinstance(message, dict) else None
-    if not isinstance(question_id, int) or isinstance(question_id, bool) or not 1 <= question_id <= MAX_ID:
-        return {"type": "error", "detail": 'messages are {"type": "answer"|"skip", "question_id": int, ...}'}
-    if message.get("type") == "answer" and isinstance(message.get("text"), str):
-        return await desk.answer(connected, question_id, message["text"])
-    if message.get("type") == "skip":
-        return await desk.skip(connected, question_id)
-    return {"type": "error", "detail": 'type must be "answer" (with a text) or "skip"'}
+async def _handle(desk: QuestionDesk, connected: Connected, raw: Any) -> ServerMessage:
+    message = read_page_message(raw)
+    if isinstance(message, EndSent):  # the open world: the holder ends the episode
+        return await desk.end_episode(connected, message.episode_id, message.done)
+    if isinstance(message, AnswerSent):
+        return await desk.answer(connected, message.question_id, message.text)
+    if isinstance(message, SkipSent):
+        return await desk.skip(connected, message.question_id)
+    return message
 
 
 # -- the open world: what a volunteer sees after carrying out a step, with an optional photo --------
@@ -232,9 +232,9 @@ async def observe(body: Observation, request: Request) -> Observed:
         raise HTTPException(401, "unknown volunteer session: join again")
     photo = _checked_photo(body.photo) if body.photo is not None else None
     outcome = await desk.answer(VolunteerRef(volunteer.id, volunteer.anonymous_id), body.question_id, body.text, photo)
-    if outcome["type"] == "error":
-        raise HTTPException(409, outcome["detail"])
-    return Observed(**outcome)
+    if isinstance(outcome, Refused):
+        raise HTTPException(409, outcome.detail)
+    return Observed(**outcome.wire())
 
 
 def _checked_photo(upload: PhotoUpload) -> Photo:

@@ -1,0 +1,42 @@
+"""The errors of taking an episode's turns and answering its questions."""
+
+from __future__ import annotations
+
+from typing import Self
+
+
+class EpisodeNotFoundError(LookupError):
+    """No episode has the public id asked for (``named``), or the row an id was resolved to is gone."""
+
+    def __init__(self, message: str = "no such episode") -> None:
+        super().__init__(message)
+
+    @classmethod
+    def named(cls, episode_id: str) -> Self:
+        return cls(f"episode {episode_id} does not exist")
+
+
+class AnswererFailedError(RuntimeError):
+    """The LLM human model's endpoint failed for good (after the client's retries): nothing was stored."""
+
+    def __init__(self, error: Exception) -> None:
+        super().__init__(f"the LLM human model's endpoint failed, so the turn was not stored; send it again ({error})")
+
+
+class EpisodeFinishedError(RuntimeError):
+    def __init__(self, outcome: str | None) -> None:
+        super().__init__(f"the episode is finished ({outcome}); start a new episode")
+
+
+class QuestionPendingError(RuntimeError):
+    def __init__(self, question_id: int) -> None:
+        super().__init__(
+            f"the episode is waiting for the answer to question {question_id} "
+            f"(GET /api/questions/{question_id}); its next step comes after that"
+        )
+        self.question_id = question_id
+
+
+def unreachable(episode_row_id: int) -> RuntimeError:
+    """Rebuilt from its stored turns, the episode's world is still not where the turn was taken."""
+    return RuntimeError(f"episode {episode_row_id}: its stored turns do not lead to this turn")

@@ -1,0 +1,459 @@
+"""Routing the questions: a round of the desk offers every pending question nobody holds to a free volunteer, ends
+lapsed leases and holds, and has the human model answer those past their time; evaluators wait here for answers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from datetime import UTC, datetime, timedelta
+from typing import Any, Protocol
+
+import anyio
+from anyio import to_thread
+from pydantic import BaseModel
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.websockets import WebSocketDisconnect
+
+from askloop.backend.models import utcnow
+from askloop.backend.services.answer_types import Reply
+from askloop.backend.services.batches import Batches
+from askloop.backend.services.episodes import EpisodeService
+from askloop.backend.services.notifier import RECONNECTED, LocalNotifier, next_wake
+from askloop.backend.services.volunteer_answers import claim_for
+from askloop.backend.services.volunteer_messages import (
+    QuestionOffered,
+    Released,
+    ServerMessage,
+    Withdrawn,
+)
+from askloop.backend.store import episodes as episode_store
+from askloop.backend.store import open_world as open_store
+from askloop.backend.store import questions as question_store
+from askloop.backend.store import volunteers as volunteer_store
+from askloop.backend.store.questions import EpisodeBrief, OfferRow, QuestionRow
+
+log = logging.getLogger("askloop")
+
+
+LONGEST_NAP_S = 30.0
+
+
+ELSEWHERE_FIRST = timedelta(seconds=0.5)
+"""Across processes: how long a question that every free volunteer here has had before waits for one connected to
+another process who may not have, before it goes back to one of these."""
+
+
+HELD_LEASE = timedelta(days=1)
+"""An open episode's holder keeps each of its items while connected: carrying out a step takes its time."""
+
+
+class QuestionNotFoundError(LookupError):
+    def __init__(self, question_id: int) -> None:
+        super().__init__(f"question {question_id} does not exist")
+
+
+class VolunteerLink(Protocol):
+    """A volunteer's open socket in this process."""
+
+    async def send(self, message: dict[str, Any]) -> None: ...
+
+
+ScopedView = Callable[[str, str, int], str | None]
+"""The URL of the view a question's holder may open while they hold it (the arm's 3D view), if it has one: given the
+episode's world, its public id, and the holder's offer id."""
+
+
+@dataclass(frozen=True)
+class Connected:
+    volunteer_id: int
+    anonymous_id: str
+    connection_id: int
+    link: VolunteerLink
+
+
+Push = tuple[int, ServerMessage]
+"""A message for the volunteer with this id, sent if they are connected here."""
+
+
+class QuestionRouting:
+    """The desk's routing: its life, its rounds, and the evaluators waiting for answers."""
+
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        episodes: EpisodeService,
+        notifier: LocalNotifier,
+        *,
+        lease_s: float = 60.0,
+        reconnect_s: float = 10.0,
+        settle_s: float = 0.02,
+        shared: bool = False,
+        scoped_view: ScopedView | None = None,
+    ) -> None:
+        """``settle_s``: how long a round waits, at most, for the steps being taken here to land (a burst of questions
+        is offered in one round, which does not compete with the steps for the processor). ``shared``: other server
+        processes may use the same database (PostgreSQL with its notifier)."""
+        self.scoped_view = scoped_view
+        self.sessions = sessions
+        self.episodes = episodes
+        self.notifier = notifier
+        self.lease = timedelta(seconds=lease_s)
+        self.grace = timedelta(seconds=reconnect_s)
+        self.settle_s = settle_s
+        self.shared = shared
+        self._links: dict[int, Connected] = {}
+        self._wake = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+        self._waiting: dict[int, int] = {}
+        """How many evaluators wait here for each question."""
+        self._handed: dict[int, QuestionRow] = {}
+        """Questions answered in this process while evaluators wait for them here, as committed: they need no query.
+        Kept only while they wait (the stored answer may change after: a volunteer's data erased)."""
+        self._handing = threading.Lock()
+        self._steps = 0
+        """Steps being taken in this process now."""
+        self._settled = asyncio.Event()
+        self._tell_others = False
+        """Since the other processes' desks were last told: a question was stored here, or an offer ended (their
+        volunteers may be free for it)."""
+        self._unplaced = False
+        """The last round left a question that no volunteer here was free for."""
+        self._out_of_reach = False
+        """The notifier was out of the other processes' reach: they may have taken this one's volunteers for gone."""
+        self._presence = asyncio.Lock()
+        """Held while a volunteer's leaving is recorded, and while those connected here are recorded as present again:
+        one who leaves meanwhile is not brought back."""
+        self._reads = Batches(self._read_questions, "question-desk-reads")
+        """The questions that evaluators waiting here want read: the answers of a burst, told by another process,
+        take one query and one worker thread, not one each."""
+
+    async def start(self) -> None:
+        """Begin routing. Leases held before a restart run out after the grace period unless their holder comes back."""
+        self._wake, self._settled, self._presence = asyncio.Event(), asyncio.Event(), asyncio.Lock()
+        await self.in_session(self._leave_gone)
+        self._task = asyncio.create_task(self._run(), name="question-desk")
+
+    def _leave_gone(self, session: Session) -> None:
+        """Whoever is not connected to a live process (this one, starting, has nobody yet) has left: their leases and
+        holds lapse after the grace time unless they come back."""
+        if self.shared:
+            volunteer_store.close_dead_servers_connections(session)
+        else:
+            volunteer_store.close_all_connections(session)
+        volunteer_store.leave_unconnected(session)
+        open_store.leave_unconnected_holds(session)
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            await asyncio.gather(self._task, return_exceptions=True)
+        self._task = None
+        await self._reads.close()
+
+    def poke(self) -> None:
+        """Ask for a routing round soon (from the event loop's thread)."""
+        self._wake.set()
+
+    async def _run(self) -> None:
+        async with self.notifier.subscribe("questions", RECONNECTED) as queue:
+            forward = asyncio.create_task(self._forward(queue))
+            try:
+                while True:
+                    try:
+                        await self._settle()
+                        self._notify_others()  # what was asked here reaches the other desks in one round, too
+                        self._wake.clear()  # after the settling: what it waited for is in this round
+                        nap = await self._round()
+                        self._notify_others()
+                    except Exception:
+                        log.exception("question desk: a routing round failed")
+                        nap = 1.0
+                    try:  # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow the cancellation that stops us
+                        async with asyncio.timeout(nap):
+                            await self._wake.wait()
+                    except TimeoutError:
+                        pass
+            finally:
+                forward.cancel()
+
+    def _notify_others(self) -> None:
+        if self._tell_others:
+            self._tell_others = False  # before telling: what happens meanwhile is told next time
+            self.notifier.publish_elsewhere("questions")
+
+    @contextmanager
+    def taking_step(self) -> Iterator[None]:
+        """Around a step being taken (on the event loop's thread): the next round waits for it a moment."""
+        self._steps += 1
+        try:
+            yield
+        finally:
+            self._steps -= 1
+            if not self._steps:
+                self._settled.set()
+
+    async def _settle(self) -> None:
+        if self._steps:
+            self._settled.clear()
+            try:
+                async with asyncio.timeout(self.settle_s):
+                    await self._settled.wait()
+            except TimeoutError:
+                pass
+
+    async def _forward(self, queue: asyncio.Queue[str]) -> None:
+        while True:
+            if await queue.get() == RECONNECTED:
+                self._out_of_reach = True
+            self._wake.set()
+
+    async def in_session(self, work: Callable[..., Any], *args: Any, reading: bool = False) -> Any:
+        """``work(session, *args)`` in a worker thread. ``reading``: its statements each on their own, outside a
+        transaction (on PostgreSQL no BEGIN and ROLLBACK round trips around them)."""
+
+        def run() -> Any:
+            with self.sessions() as session:
+                if reading:
+                    session.connection(execution_options={"isolation_level": "AUTOCOMMIT"})
+                return work(session, *args)
+
+        return await to_thread.run_sync(run)
+
+    async def _push(self, pushes: list[Push]) -> None:
+        for volunteer_id, message in pushes:
+            connected = self._links.get(volunteer_id)
+            if connected is not None:
+                await send_or_log(connected, message)
+
+    async def _round(self) -> float:
+        """One round; returns the seconds until the next deadline."""
+        if self._out_of_reach:
+            async with self._presence:
+                await self.in_session(self._still_here, list(self._links.values()))
+            self._out_of_reach = False  # not before: if that failed, the next round tries again
+        pushes, nap, self._unplaced = await self.in_session(self._route, list(self._links))
+        await self._push(pushes)
+        return nap
+
+    def _route(self, session: Session, connected: list[int]) -> tuple[list[Push], float, bool]:
+        """A round in a few queries, however many questions wait: the human model answers those past their time,
+        lapsed leases and holds end, and every question nobody holds is offered in one transaction. Returns the
+        messages for volunteers, the seconds until the next deadline, and whether a question is left unoffered."""
+        now = utcnow()
+        pushes: list[Push] = []
+        pending = question_store.pending_questions(session)
+        due = {q.id for q in pending if q.model_after is not None and q.model_after <= now}
+        if due:
+            holders = {o.question_id: o.volunteer_id for o in question_store.open_offers(session)}
+            pushes += self._answer_by_model(session, [q for q in pending if q.id in due], holders)
+        offers = []  # read after the questions: one answered meanwhile has none, and ``add_offers`` leaves it out
+        for held in question_store.open_offers(session):
+            if held.expires_at(self.grace) > now:
+                offers.append(held)
+            else:
+                how = "expired" if held.left_at is None else "disconnected"
+                if question_store.end_offer(session, held.id, how):
+                    pushes.append((held.volunteer_id, Withdrawn(question_id=held.question_id)))
+                    self._tell_others = True
+        holds = open_store.open_holds(session)
+        if any(h.left_at is not None and h.left_at <= now - self.grace for h in holds):
+            for episode_id, gone in open_store.end_lapsed_holds(session, now - self.grace):
+                pushes.append((gone, Released(episode_id=episode_store.public_id_of(session, episode_id))))
+            holds = open_store.open_holds(session)
+        held_questions = {o.question_id for o in offers}
+        waiting = [q for q in pending if q.id not in due and q.id not in held_questions]
+        holders = {h.episode_id: h.volunteer_id for h in holds}
+        placed, deferred = self._place(session, waiting, connected, offers, holders, now)
+        pushes += [(offer.volunteer_id, message) for offer, message in placed]
+        deadlines = [o.expires_at(self.grace) for o in offers + [offer for offer, _ in placed]] + deferred
+        deadlines += [q.model_after for q in pending if q.model_after is not None and q.id not in due]
+        deadlines += [h.left_at + self.grace for h in holds if h.left_at is not None]
+        nap = min([(d - utcnow()).total_seconds() for d in deadlines] + [LONGEST_NAP_S])
+        return pushes, max(nap, 0.01), len(placed) < len(waiting)
+
+    @staticmethod
+    def _still_here(session: Session, connected: list[Connected]) -> None:
+        """The volunteers connected here are, whatever another process recorded while this one was out of its sight
+        (``close_dead_servers_connections``): their connections, leases and holds are theirs again."""
+        volunteer_store.reopen_connections(session, {c.connection_id: c.volunteer_id for c in connected})
+        for volunteer_id in {c.volunteer_id for c in connected}:
+            open_store.return_to_holds(session, volunteer_id)
+
+    def _answer_by_model(self, session: Session, questions: list[QuestionRow], holders: dict[int, int]) -> list[Push]:
+        """The human model answers in the volunteers' place; whoever held a question (``holders``: question id to
+        volunteer id) is told it is gone. A failure is logged and the next round tries again: the other questions'
+        routing goes on."""
+        pushes: list[Push] = []
+        outcomes = self.episodes.answer(session, [(q, Reply("model")) for q in questions], claim_for({}))
+        for question, delivered in zip(questions, outcomes, strict=True):
+            if isinstance(delivered, Exception):
+                log.error(
+                    "question desk: the human model could not answer question %s", question.id, exc_info=delivered
+                )
+            elif delivered is not None:
+                self._answered(question, delivered)
+                if (holder := holders.get(question.id)) is not None:
+                    pushes.append((holder, Withdrawn(question_id=question.id)))
+        return pushes
+
+    def _place(
+        self,
+        session: Session,
+        questions: list[QuestionRow],
+        connected: list[int],
+        offers: list[OfferRow],
+        holders: dict[int, int],
+        now: datetime,
+    ) -> tuple[list[tuple[OfferRow, QuestionOffered]], list[datetime]]:
+        """Offer these questions (nobody holds them) to free volunteers among ``connected``, given the open ``offers``
+        and the open world's ``holders`` (episode id to volunteer id): an open episode's question only to its holder,
+        for as long as they hold it; any other first to those it was never offered to, then to whoever had it least
+        often and longest ago (across processes, after the others' volunteers had a moment to take it). Returns the
+        offers made with their messages, and when the questions held back for other processes may go here."""
+        if not questions or not connected:
+            return [], []
+        offered = {o.volunteer_id for o in offers}
+        busy = offered | set(holders.values())
+        connected = volunteer_store.not_paused(session, connected)
+        free = [v for v in connected if v not in busy]
+        loose = [q.id for q in questions if q.offered_before and not (q.sticky and q.episode_id in holders)]
+        before = question_store.previous_offers(session, loose, free)
+        plan: list[tuple[QuestionRow, int, timedelta]] = []
+        deferred: list[datetime] = []
+        for question in questions:
+            holder = holders.get(question.episode_id) if question.sticky else None
+            if holder is not None:
+                if holder in connected and holder not in offered:
+                    offered.add(holder)
+                    plan.append((question, holder, HELD_LEASE))
+                continue
+            if free:  # else a later question may still be an open episode's, for its holder
+                if question.offered_before:
+                    chosen = min(free, key=lambda v: _rank(before.get((question.id, v))))
+                    _, ended = before.get((question.id, chosen), (0, None))
+                    if self.shared and ended is not None and ended + ELSEWHERE_FIRST > now:
+                        deferred.append(ended + ELSEWHERE_FIRST)  # everyone free here had it: maybe not elsewhere
+                        continue
+                else:  # nobody had it: anyone free will do
+                    chosen = free[0]
+                free.remove(chosen)
+                plan.append((question, chosen, self.lease))
+        # read before the offers' commit, in the same transaction (on PostgreSQL, two round trips fewer)
+        briefs = question_store.episode_briefs(session, {question.episode_id for question, _, _ in plan})
+        made = self._add_offers(session, plan)
+        messages = [
+            (offer, self._question_message(question, offer, briefs[question.episode_id])) for question, offer in made
+        ]
+        return messages, deferred
+
+    @staticmethod
+    def _add_offers(
+        session: Session, plan: list[tuple[QuestionRow, int, timedelta]]
+    ) -> list[tuple[QuestionRow, OfferRow]]:
+        """Commit the planned offers together; if another process offered one of the questions (or gave one of the
+        volunteers a question) first, those that still can be are made one by one."""
+        if not plan:
+            return []
+        questions = {question.id: question for question, _, _ in plan}
+        try:
+            made = question_store.add_offers(session, [(q.id, volunteer_id, lease) for q, volunteer_id, lease in plan])
+        except IntegrityError:
+            session.rollback()
+            made = []
+            for question, volunteer_id, lease in plan:
+                try:
+                    made += question_store.add_offers(session, [(question.id, volunteer_id, lease)])
+                except IntegrityError:
+                    session.rollback()
+        return [(questions[offer.question_id], offer) for offer in made]
+
+    def _question_message(self, question: QuestionRow, offer: OfferRow, brief: EpisodeBrief) -> QuestionOffered:
+        return QuestionOffered(
+            question_id=question.id,
+            episode_id=brief.public_id,
+            task=brief.task,
+            dialogue=brief.dialogue,
+            question=question.text,
+            briefing=question.briefing,
+            lease_until=offer.lease_until.isoformat(),
+            kind=question.kind,
+            open_world=question.sticky,
+            view=self.scoped_view(brief.env, brief.public_id, offer.id) if self.scoped_view else None,
+        )
+
+    def announce(self, episode_id: int, *, asked: bool) -> None:
+        """A turn or a question was stored (any thread): wake the episode's followers; a question is told to the other
+        processes' desks once the steps being taken here have landed (this desk is poked by the caller)."""
+        self.notifier.publish(f"episode:{episode_id}")
+        if asked:
+            self._tell_others = True
+
+    def _answered(self, question: QuestionRow, delivered: BaseModel) -> None:
+        """The question's answer is committed (as ``delivered``): evaluators waiting here have it at once, everyone
+        else is woken to read it."""
+        with self._handing:
+            if question.id in self._waiting:
+                self._handed[question.id] = replace(question, status="answered", result=delivered.model_dump())
+        self.notifier.publish(f"question:{question.id}", f"episode:{question.episode_id}")
+
+    async def wait_for_answer(
+        self, question_id: int, wait: float, *, just_asked: bool = False
+    ) -> tuple[QuestionRow, dict[str, Any] | None]:
+        """The question and, if it is answered within ``wait`` seconds, its step result.
+
+        ``just_asked``: the caller committed it a moment ago, so it is read only once something happens to it (its
+        answer cannot have come before this subscribes: it is offered after the caller's next step on the loop)."""
+        with self._handing:
+            self._waiting[question_id] = self._waiting.get(question_id, 0) + 1
+        try:
+            async with self.notifier.subscribe(f"question:{question_id}") as queue:
+                deadline = asyncio.get_running_loop().time() + wait
+                if just_asked:
+                    await next_wake(queue, wait)
+                while True:
+                    with self._handing:
+                        question = self._handed.get(question_id)
+                    if question is None:
+                        question = await self._reads(question_id)
+                    if question is None:
+                        raise QuestionNotFoundError(question_id)
+                    if question.status == "answered":
+                        return question, question.result
+                    left = deadline - asyncio.get_running_loop().time()
+                    if left <= 0 or not await next_wake(queue, left):
+                        return question, None
+        finally:
+            with self._handing:
+                if self._waiting[question_id] > 1:
+                    self._waiting[question_id] -= 1
+                else:
+                    del self._waiting[question_id]
+                    self._handed.pop(question_id, None)
+
+    async def _read_questions(self, question_ids: list[int]) -> list[QuestionRow | None]:
+        stored = await self.in_session(question_store.read_questions, question_ids, reading=True)
+        return [stored.get(question_id) for question_id in question_ids]
+
+
+NEVER = datetime.min.replace(tzinfo=UTC)
+
+
+def _rank(previous: tuple[int, datetime | None] | None) -> tuple[int, datetime]:
+    """How a volunteer ranks for a question offered to them before (``previous_offers``): fewest times, then longest
+    ago, first."""
+    count, last = previous or (0, None)
+    return count, last or NEVER
+
+
+async def send_or_log(connected: Connected, message: ServerMessage) -> None:
+    try:
+        await connected.link.send(message.wire())
+    # The socket is closing (an in-process one raises anyio's error): its disconnect will follow.
+    except (WebSocketDisconnect, RuntimeError, OSError, anyio.ClosedResourceError, anyio.BrokenResourceError):
+        log.info("question desk: could not reach volunteer %s", connected.anonymous_id)

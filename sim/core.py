@@ -15,7 +15,8 @@ TurnKind = Literal["think", "ask", "act"]
 
 THOUGHT_REPLY = "OK."
 
-StepResult = tuple[str, float, bool, bool, dict[str, Any]]
+Transition = tuple[str, float, bool, bool, dict[str, Any]]
+"""What a step returns: the observation, reward, terminated, truncated and info (Gymnasium's order)."""
 
 
 def classify(text: str) -> tuple[TurnKind, str]:
@@ -42,7 +43,7 @@ class World(Protocol):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[str, dict[str, Any]]: ...
 
-    def step(self, action: str) -> StepResult: ...
+    def step(self, action: str) -> Transition: ...
 
     def refuse_question(self, question: str) -> str | None:
         """The observation refusing this question, or None when it may go to the answerer."""
@@ -66,7 +67,7 @@ class Env(Protocol):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[str, dict[str, Any]]: ...
 
-    def step(self, text: str) -> StepResult: ...
+    def step(self, text: str) -> Transition: ...
 
 
 class AskingEnv:
@@ -86,7 +87,7 @@ class AskingEnv:
         observation, self.info = self.world.reset(seed=seed, options=options)
         return observation, self.info
 
-    def step(self, text: str) -> StepResult:
+    def step(self, text: str) -> Transition:
         kind, body = classify(text)
         actor = "env"
         if kind == "act":
@@ -117,7 +118,7 @@ class TurnLimit:
         self.turns = 0
         return self.env.reset(seed=seed, options=options)
 
-    def step(self, text: str) -> StepResult:
+    def step(self, text: str) -> Transition:
         observation, reward, terminated, truncated, info = self.env.step(text)
         self.turns += 1
         truncated = truncated or (not terminated and self.turns >= self.max_turns)

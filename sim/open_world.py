@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any, Protocol
 
-from askloop.sim.core import StepResult
+from askloop.sim.core import Transition
 
 BRIEFING = "You are the person the agent is helping, in the place itself: answer from what you see and what you want."
 MAX_TASK = 2000
@@ -53,7 +53,7 @@ class OpenWorld:
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
         return self.observer(None), self._info()
 
-    def step(self, action: str) -> StepResult:
+    def step(self, action: str) -> Transition:
         return self.observer(action), 0.0, False, False, self._info()
 
     def refuse_question(self, question: str) -> str | None:

@@ -6,7 +6,7 @@
   until the viewer has played it (the returned pacing).
 * ``finished``: the live viewer plays what it has queued, then its viser servers stop and their
   ports are freed (the reaper thread does this within ``REAP_EVERY`` seconds of the playback's end).
-* ``viewer(episode_id)`` (for the relay): the live viewer, or, for an episode that has none
+* ``viewer(episode_row_id)`` (for the relay): the live viewer, or, for an episode that has none
   (finished, or running but restored after a restart), a viewer rebuilt from the database:
   the world is built from the stored options and reset with the stored seed, and the stored
   motions are played in order at real speed. A finished episode's replay loops (final state
@@ -72,33 +72,33 @@ class Live3DHub:
 
     # -- EpisodeObserver -------------------------------------------------------------------
 
-    def started(self, episode_id: int, env: Any, options: Any) -> None:
+    def started(self, episode_row_id: int, env: Any, options: Any) -> None:
         if getattr(options, "env", None) != "arm":
             return
         world = env.world
         try:
-            viewer = Viewer(episode_id, world.model, world.snapshot(), highlight=world.highlight(), rate=self.rate)
+            viewer = Viewer(episode_row_id, world.model, world.snapshot(), highlight=world.highlight(), rate=self.rate)
         except Exception:  # the episode is stored and playable; its view is rebuilt when someone opens it
-            log.exception("live3d: could not start the viewer of episode %s", episode_id)
+            log.exception("live3d: could not start the viewer of episode %s", episode_row_id)
             return
         with self._lock:
-            old = self._viewers.pop(episode_id, None)
-            self._viewers[episode_id] = viewer
+            old = self._viewers.pop(episode_row_id, None)
+            self._viewers[episode_row_id] = viewer
             if options.pace == "realtime":
-                self._realtime.add(episode_id)
+                self._realtime.add(episode_row_id)
         if old is not None:
             old.close()
 
-    def stepped(self, episode_id: int, info: dict[str, Any]) -> Pacing | None:
+    def stepped(self, episode_row_id: int, info: dict[str, Any]) -> Pacing | None:
         motion = info.get("motion")
         if motion is None:
             return None
         with self._lock:
-            if episode_id in self._building:
-                self._building[episode_id].append(motion)
+            if episode_row_id in self._building:
+                self._building[episode_row_id].append(motion)
                 return None
-            viewer = self._viewers.get(episode_id)
-            realtime = episode_id in self._realtime
+            viewer = self._viewers.get(episode_row_id)
+            realtime = episode_row_id in self._realtime
         if viewer is None:
             return None  # restored, or idle, and nobody watching: a later view rebuilds from the database
         viewer.touch()
@@ -108,63 +108,63 @@ class Live3DHub:
         timeout = viewer.player.remaining() + REALTIME_SLACK
         return lambda: viewer.player.wait(seq, timeout=timeout)
 
-    def finished(self, episode_id: int) -> None:
+    def finished(self, episode_row_id: int) -> None:
         with self._lock:
-            viewer = self._viewers.pop(episode_id, None)
-            self._realtime.discard(episode_id)
+            viewer = self._viewers.pop(episode_row_id, None)
+            self._realtime.discard(episode_row_id)
             if viewer is not None:
                 self._draining.append(viewer)
-            if episode_id in self._building:
-                self._ended_while_building.add(episode_id)
+            if episode_row_id in self._building:
+                self._ended_while_building.add(episode_row_id)
 
     # -- for the relay ---------------------------------------------------------------------
 
-    def viewer(self, episode_id: int) -> Viewer | None:
+    def viewer(self, episode_row_id: int) -> Viewer | None:
         """The episode's viewer, rebuilt from the database if it has none; None if it is not an arm episode."""
         with self._lock:
-            viewer = self._viewers.get(episode_id)
+            viewer = self._viewers.get(episode_row_id)
             if viewer is not None and not viewer.closed:
                 return viewer
-            rebuild = self._rebuilds.setdefault(episode_id, _Rebuild())
+            rebuild = self._rebuilds.setdefault(episode_row_id, _Rebuild())
             rebuild.waiting += 1
         try:
             with rebuild.lock:  # one rebuild per episode at a time; other episodes go on
-                return self._rebuild_once(episode_id)
+                return self._rebuild_once(episode_row_id)
         finally:
             with self._lock:
                 rebuild.waiting -= 1
                 if not rebuild.waiting:
-                    del self._rebuilds[episode_id]
+                    del self._rebuilds[episode_row_id]
 
-    def _rebuild_once(self, episode_id: int) -> Viewer | None:
+    def _rebuild_once(self, episode_row_id: int) -> Viewer | None:
         with self._lock:
-            viewer = self._viewers.get(episode_id)
+            viewer = self._viewers.get(episode_row_id)
             if viewer is not None and not viewer.closed:
                 return viewer
-            self._building[episode_id] = []
+            self._building[episode_row_id] = []
         viewer = None
         try:
-            viewer, blobs, running, realtime = self._rebuild(episode_id)
+            viewer, blobs, running, realtime = self._rebuild(episode_row_id)
         finally:
             with self._lock:
-                pending = self._building.pop(episode_id, [])
+                pending = self._building.pop(episode_row_id, [])
                 if viewer is not None and running:
                     stored = set(blobs[-len(pending) :]) if pending else set()
                     for motion in pending:  # steps committed while rebuilding; skip those already read
                         if encode(motion) not in stored:
                             viewer.player.enqueue(motion)
-                if viewer is not None and episode_id in self._ended_while_building:
+                if viewer is not None and episode_row_id in self._ended_while_building:
                     self._draining.append(viewer)  # it finished meanwhile: play out, then close
                 elif viewer is not None:
-                    self._viewers[episode_id] = viewer
+                    self._viewers[episode_row_id] = viewer
                     if realtime and running:
-                        self._realtime.add(episode_id)
-                self._ended_while_building.discard(episode_id)
+                        self._realtime.add(episode_row_id)
+                self._ended_while_building.discard(episode_row_id)
         return viewer
 
-    def _rebuild(self, episode_id: int) -> tuple[Viewer | None, list[bytes], bool, bool]:
+    def _rebuild(self, episode_row_id: int) -> tuple[Viewer | None, list[bytes], bool, bool]:
         with self._sessions() as session:
-            if (state := episode_store.read_stored(session, episode_id, motion=True, env="arm")) is None:
+            if (state := episode_store.read_stored(session, episode_row_id, motion=True, env="arm")) is None:
                 return None, [], False, False
         blobs = [turn.motion for turn in state.turns if turn.motion is not None]
         running = state.running
@@ -175,7 +175,9 @@ class Live3DHub:
         motions = [decode(blob) for blob in blobs]
         initial = world.snapshot()
         if running:
-            viewer = Viewer(episode_id, world.model, initial, highlight=world.highlight(), mode="live", rate=self.rate)
+            viewer = Viewer(
+                episode_row_id, world.model, initial, highlight=world.highlight(), mode="live", rate=self.rate
+            )
             for motion in motions:
                 viewer.player.enqueue(motion)
         else:
@@ -184,14 +186,22 @@ class Live3DHub:
                 before.append(before[-1] + (turn.motion is not None))
             loop = Loop(initial, motions, turn_starts=before[:-1])
             viewer = Viewer(
-                episode_id, world.model, initial, highlight=world.highlight(), mode="replay", loop=loop, rate=self.rate
+                episode_row_id,
+                world.model,
+                initial,
+                highlight=world.highlight(),
+                mode="replay",
+                loop=loop,
+                rate=self.rate,
             )
-        log.info("live3d: rebuilt episode %s (%d moves, %.1f s)", episode_id, len(motions), sum(map(duration, motions)))
+        log.info(
+            "live3d: rebuilt episode %s (%d moves, %.1f s)", episode_row_id, len(motions), sum(map(duration, motions))
+        )
         return viewer, blobs, running, getattr(options, "pace", "fast") == "realtime"
 
-    def seek(self, episode_id: int, turn: int) -> bool | None:
+    def seek(self, episode_row_id: int, turn: int) -> bool | None:
         """Replay a finished arm episode from turn ``turn``; False if it is running (its view is live), None if no arm episode."""
-        viewer = self.viewer(episode_id)
+        viewer = self.viewer(episode_row_id)
         if viewer is None:
             return None
         if viewer.mode != "replay":
@@ -206,18 +216,18 @@ class Live3DHub:
     def disconnected(self, viewer: Viewer) -> None:
         viewer.unwatch()
 
-    def status(self, episode_id: int) -> dict[str, Any]:
+    def status(self, episode_row_id: int) -> dict[str, Any]:
         """What the hub holds for an episode, for tests and operators (no privileged content)."""
         with self._lock:
-            viewer = self._viewers.get(episode_id)
-            draining = [v for v in self._draining if v.episode_id == episode_id]
+            viewer = self._viewers.get(episode_row_id)
+            draining = [v for v in self._draining if v.episode_id == episode_row_id]
         if viewer is None and draining:
             viewer = draining[-1]
         if viewer is None or viewer.closed:
-            return {"episode_id": episode_id, "viewer": None}
+            return {"episode_row_id": episode_row_id, "viewer": None}
         ports = viewer.ports()
         return {
-            "episode_id": episode_id,
+            "episode_row_id": episode_row_id,
             "viewer": {
                 "mode": viewer.mode,
                 "finished": viewer in draining,
@@ -250,7 +260,7 @@ class Live3DHub:
         with self._lock:
             done = [v for v in self._draining if v.player.idle]
             self._draining = [v for v in self._draining if v not in done]
-            for episode_id, viewer in list(self._viewers.items()):
+            for episode_row_id, viewer in list(self._viewers.items()):
                 if viewer.connections > 0:
                     continue
                 replay_idle = viewer.mode == "replay" and now - viewer.last_seen > self.idle_timeout
@@ -258,8 +268,8 @@ class Live3DHub:
                     viewer.mode == "live" and now - viewer.last_seen > self.idle_episode_s and viewer.player.idle
                 )
                 if replay_idle or live_idle:
-                    del self._viewers[episode_id]
-                    self._realtime.discard(episode_id)
+                    del self._viewers[episode_row_id]
+                    self._realtime.discard(episode_row_id)
                     done.append(viewer)
         for viewer in done:
             viewer.close()

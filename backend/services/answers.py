@@ -61,11 +61,11 @@ class Answering(LiveWorlds):
             for (position, _), delivered in zip(completed, self._store_answered(session, answered, claim), strict=True):
                 outcomes[position] = delivered
             for position, turn in completed:
-                episode_id = answers[position][0].episode_id
+                episode_row_id = answers[position][0].episode_id
                 if isinstance(outcomes[position], StepResult):
-                    holding.stepped(episode_id, self._stepped(episode_id, holding.locked[episode_id], turn))
+                    holding.stepped(episode_row_id, self._stepped(episode_row_id, holding.locked[episode_row_id], turn))
                 else:  # answered elsewhere meanwhile, or not stored: this world took a turn that is not stored
-                    self._retire(episode_id, holding.locked[episode_id])
+                    self._retire(episode_row_id, holding.locked[episode_row_id])
         for position, (question, reply) in enumerate(answers):
             if question.kind == "look":
                 try:
@@ -169,23 +169,23 @@ class Answering(LiveWorlds):
         )
         return created if stored else None
 
-    def finish(self, session: Session, episode_id: int, outcome: str) -> None:
+    def finish(self, session: Session, episode_row_id: int, outcome: str) -> None:
         """End a running episode with ``outcome`` between turns (an open world's volunteer saying it is over).
 
         Raises ``QuestionPendingError`` if a turn waits for its reply: that reply ends it instead."""
         self.evict_idle()
-        live = self._acquire(session, episode_id)
+        live = self._acquire(session, episode_row_id)
         try:
-            if (waiting := question_store.pending_question_id(session, episode_id)) is not None:
+            if (waiting := question_store.pending_question_id(session, episode_row_id)) is not None:
                 raise QuestionPendingError(waiting)
-            episode_store.close_episode(session, episode_id, outcome)
+            episode_store.close_episode(session, episode_row_id, outcome)
         except QuestionPendingError:
             raise
         except BaseException:
-            self._discard_world(session, episode_id, live)
+            self._discard_world(session, episode_row_id, live)
             raise
         else:
-            self._retire(episode_id, live)
+            self._retire(episode_row_id, live)
         finally:
             live.lock.release()
-        self._notify(episode_id, lambda observer: observer.finished(episode_id))
+        self._notify(episode_row_id, lambda observer: observer.finished(episode_row_id))

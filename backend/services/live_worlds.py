@@ -26,11 +26,11 @@ from askloop.backend.services.episode_errors import (
     EpisodeFinishedError,
     EpisodeNotFoundError,
 )
-from askloop.backend.services.turn_records import CompletedTurn, TurnOutcome
+from askloop.backend.services.turn_records import CompletedTurn
 from askloop.backend.store import episodes as episode_store
 from askloop.backend.store.episodes import StoredEpisode
 from askloop.backend.worlds import InvalidWorldError, OpenEpisodeCreate, WorldOptions, options_for
-from askloop.sim.core import Answerer, AskingEnv, classify, replaying
+from askloop.sim.core import Answerer, AskingEnv, Transition, classify, replaying
 from askloop.sim.open_world import Observer, OpenWorld, replaying_observations
 from askloop.sim.registry import TurnLimit
 
@@ -63,7 +63,7 @@ class DeferredAsk:
     """An ``ask:`` turn the world has taken whose answer is still to come."""
 
     index: int
-    outcome: TurnOutcome
+    outcome: Transition
     model: Callable[[], str]
     """The human model's answer to it."""
 
@@ -127,11 +127,11 @@ class EpisodeObserver(Protocol):
     be quick: what the response should wait for, it returns as a ``Pacing``.
     """
 
-    def started(self, episode_id: int, env: TurnLimit, options: Any) -> None: ...
+    def started(self, episode_row_id: int, env: TurnLimit, options: Any) -> None: ...
 
-    def stepped(self, episode_id: int, info: dict[str, Any]) -> Pacing | None: ...
+    def stepped(self, episode_row_id: int, info: dict[str, Any]) -> Pacing | None: ...
 
-    def finished(self, episode_id: int) -> None: ...
+    def finished(self, episode_row_id: int) -> None: ...
 
 
 @dataclass(eq=False)
@@ -163,8 +163,8 @@ class Holding:
         """The positions of these items, in the order their episodes' locks are taken (an episode's own in order)."""
         return sorted(range(len(episode_ids)), key=episode_ids.__getitem__)
 
-    def stepped(self, episode_id: int, pacing: list[Pacing | None]) -> None:
-        self._pacing += [(episode_id, wait) for wait in pacing if wait is not None]
+    def stepped(self, episode_row_id: int, pacing: list[Pacing | None]) -> None:
+        self._pacing += [(episode_row_id, wait) for wait in pacing if wait is not None]
 
     def __enter__(self) -> Self:
         return self
@@ -172,8 +172,8 @@ class Holding:
     def __exit__(self, *_exc: object) -> None:
         for live in self.locked.values():
             live.lock.release()
-        for episode_id, wait in self._pacing:
-            after_stored(episode_id, wait)
+        for episode_row_id, wait in self._pacing:
+            after_stored(episode_row_id, wait)
 
 
 class LiveWorlds:
@@ -230,53 +230,55 @@ class LiveWorlds:
             return False
         return classify(text)[0] in ("think", "ask")
 
-    def get(self, session: Session, episode_id: int, *, motion: bool = False) -> Episode:
+    def get(self, session: Session, episode_row_id: int, *, motion: bool = False) -> Episode:
         """The episode with every turn in order (the arm's motion blobs only if ``motion``)."""
-        episode = episode_store.read_episode(session, episode_id, motion=motion)
+        episode = episode_store.read_episode(session, episode_row_id, motion=motion)
         if episode is None:
             raise EpisodeNotFoundError()
         return episode
 
-    def _acquire(self, session: Session, episode_id: int) -> LiveEpisode:
+    def _acquire(self, session: Session, episode_row_id: int) -> LiveEpisode:
         """The running episode's slot with its lock taken, its world in memory (rebuilt from the database if need be)."""
         while True:
-            live = self._live_episode(session, episode_id)
+            live = self._live_episode(session, episode_row_id)
             live.lock.acquire()
             if live.retired:  # finished, evicted or broken while we waited: ask the database again
                 live.lock.release()
                 continue
             if live.env is None:
                 try:
-                    live.env, live.options, live.conversation = self._restore(session, episode_id)
+                    live.env, live.options, live.conversation = self._restore(session, episode_row_id)
                 except BaseException:
-                    self._discard_world(session, episode_id, live)
+                    self._discard_world(session, episode_row_id, live)
                     live.lock.release()
                     raise
             return live
 
-    def _live_episode(self, session: Session, episode_id: int) -> LiveEpisode:
+    def _live_episode(self, session: Session, episode_row_id: int) -> LiveEpisode:
         """The episode's slot, made (without its world) if the episode exists and is running."""
         with self._guard:
-            live = self._live.get(episode_id)
+            live = self._live.get(episode_row_id)
             if live is not None:
                 live.used = time.monotonic()
-                self._live.move_to_end(episode_id)
+                self._live.move_to_end(episode_row_id)
                 return live
-        state = episode_store.episode_state(session, episode_id)
+        state = episode_store.episode_state(session, episode_row_id)
         if state is None:
             raise EpisodeNotFoundError()
         status, outcome = state
         if status != "running":
             raise EpisodeFinishedError(outcome)
         with self._guard:
-            live = self._live.get(episode_id)
+            live = self._live.get(episode_row_id)
             if live is None:
-                live = self._live[episode_id] = LiveEpisode()
+                live = self._live[episode_row_id] = LiveEpisode()
             return live
 
-    def _restore(self, session: Session, episode_id: int) -> tuple[TurnLimit, WorldOptions, HumanConversation | None]:
+    def _restore(
+        self, session: Session, episode_row_id: int
+    ) -> tuple[TurnLimit, WorldOptions, HumanConversation | None]:
         """Rebuild a live world by replaying its stored turns (the stored answers, not asked again)."""
-        stored = episode_store.read_stored(session, episode_id)
+        stored = episode_store.read_stored(session, episode_row_id)
         if stored is None:
             raise EpisodeNotFoundError()
         if not stored.running:
@@ -295,47 +297,47 @@ class LiveWorlds:
             env.step(turn.text)
         return env, options, conversation
 
-    def _discard_world(self, session: Session, episode_id: int, live: LiveEpisode) -> None:
+    def _discard_world(self, session: Session, episode_row_id: int, live: LiveEpisode) -> None:
         """A turn failed: nothing of it is stored, and the world, which may have moved on, is not used again."""
         session.rollback()
-        self._retire(episode_id, live)
+        self._retire(episode_row_id, live)
 
-    def _stepped(self, episode_id: int, live: LiveEpisode, turn: CompletedTurn) -> list[Pacing | None]:
+    def _stepped(self, episode_row_id: int, live: LiveEpisode, turn: CompletedTurn) -> list[Pacing | None]:
         """A turn is stored (its episode's lock held): the observers are told, and an episode it ends is retired.
         Returns what the response waits for."""
         if turn.result.done:
-            self._retire(episode_id, live)
-        stepped = [partial(observer.stepped, episode_id, turn.info) for observer in self.observers]
-        pacing = [after_stored(episode_id, call) for call in stepped]
+            self._retire(episode_row_id, live)
+        stepped = [partial(observer.stepped, episode_row_id, turn.info) for observer in self.observers]
+        pacing = [after_stored(episode_row_id, call) for call in stepped]
         if turn.result.done:
-            self._notify(episode_id, lambda observer: observer.finished(episode_id))
+            self._notify(episode_row_id, lambda observer: observer.finished(episode_row_id))
         return pacing
 
-    def _notify(self, episode_id: int, call: Callable[[EpisodeObserver], object]) -> None:
+    def _notify(self, episode_row_id: int, call: Callable[[EpisodeObserver], object]) -> None:
         for observer in self.observers:
-            after_stored(episode_id, partial(call, observer))
+            after_stored(episode_row_id, partial(call, observer))
 
-    def _retire(self, episode_id: int, live: LiveEpisode) -> None:
+    def _retire(self, episode_row_id: int, live: LiveEpisode) -> None:
         live.retired = True
         with self._guard:
-            if self._live.get(episode_id) is live:
-                del self._live[episode_id]
+            if self._live.get(episode_row_id) is live:
+                del self._live[episode_row_id]
 
     def evict_idle(self) -> None:
         """Drop the worlds of episodes that have had no turn for ``idle_s`` seconds."""
         now = time.monotonic()
         with self._guard:
             while self._live:
-                episode_id, live = next(iter(self._live.items()))  # the least recently used
+                episode_row_id, live = next(iter(self._live.items()))  # the least recently used
                 if now - live.used <= self.idle_s:
                     return
                 if live.lock.acquire(blocking=False):
                     live.retired = True
                     live.lock.release()
-                    del self._live[episode_id]
+                    del self._live[episode_row_id]
                 else:  # a long turn is being taken: it is not idle
                     live.used = now
-                    self._live.move_to_end(episode_id)
+                    self._live.move_to_end(episode_row_id)
 
 
 def answered_by_model(live: LiveEpisode) -> bool:
@@ -343,12 +345,12 @@ def answered_by_model(live: LiveEpisode) -> bool:
     return live.options is not None and live.options.answerer in ("model", "llm_model")
 
 
-def after_stored(episode_id: int, call: Callable[[], Result]) -> Result | None:
+def after_stored(episode_row_id: int, call: Callable[[], Result]) -> Result | None:
     """Run what follows a stored turn; its failure is logged, since the turn is stored whatever it does."""
     try:
         return call()
     except Exception:
-        log.exception("episode %s: an observer failed after the turn was stored", episode_id)
+        log.exception("episode %s: an observer failed after the turn was stored", episode_row_id)
         return None
 
 

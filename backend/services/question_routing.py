@@ -263,8 +263,8 @@ class QuestionRouting:
                     self._tell_others = True
         holds = open_store.open_holds(session)
         if any(h.left_at is not None and h.left_at <= now - self.grace for h in holds):
-            for episode_id, gone in open_store.end_lapsed_holds(session, now - self.grace):
-                pushes.append((gone, Released(episode_id=episode_store.public_id_of(session, episode_id))))
+            for episode_row_id, gone in open_store.end_lapsed_holds(session, now - self.grace):
+                pushes.append((gone, Released(episode_id=episode_store.public_id_of(session, episode_row_id))))
             holds = open_store.open_holds(session)
         held_questions = {o.question_id for o in offers}
         waiting = [q for q in pending if q.id not in due and q.id not in held_questions]
@@ -387,10 +387,10 @@ class QuestionRouting:
             view=self.scoped_view(brief.env, brief.public_id, offer.id) if self.scoped_view else None,
         )
 
-    def announce(self, episode_id: int, *, asked: bool) -> None:
+    def announce(self, episode_row_id: int, *, asked: bool) -> None:
         """A turn or a question was stored (any thread): wake the episode's followers; a question is told to the other
         processes' desks once the steps being taken here have landed (this desk is poked by the caller)."""
-        self.notifier.publish(f"episode:{episode_id}")
+        self.notifier.publish(f"episode:{episode_row_id}")
         if asked:
             self._tell_others = True
 

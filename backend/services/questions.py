@@ -16,10 +16,8 @@ import logging
 from functools import cached_property, partial
 
 from pydantic import BaseModel
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from askloop.backend.models import Episode
 from askloop.backend.schemas import StepResult
 from askloop.backend.services.answer_types import ENDINGS
 from askloop.backend.services.batches import Batches
@@ -146,11 +144,11 @@ class QuestionDesk(VolunteerConnections):
 
     # -- the open world: the holder of an episode ends it ----------------------------------------
 
-    async def end_episode(self, connected: Who, episode_id: str, done: bool) -> Ended | Refused:
+    async def end_episode(self, connected: Who, episode_row_id: str, done: bool) -> Ended | Refused:
         """The holder ends their open episode, saying whether the task was done (outcome ``won`` or ``lost``).
 
         A step waiting for them gets the ending as its observation; otherwise the episode just finishes."""
-        outcome = await self.in_session(self._end_episode, connected, episode_id, done)
+        outcome = await self.in_session(self._end_episode, connected, episode_row_id, done)
         self.poke()
         return outcome
 
@@ -158,9 +156,9 @@ class QuestionDesk(VolunteerConnections):
         ref = episode_store.episode_ref(session, public_id)
         if ref is None or not self._may_end(session, connected.volunteer_id, ref.id):
             return Refused(detail=f"you do not hold episode {public_id}")
-        episode_id = ref.id
+        episode_row_id = ref.id
         try:
-            self.episodes.finish(session, episode_id, "won" if done else "lost")
+            self.episodes.finish(session, episode_row_id, "won" if done else "lost")
         except EpisodeFinishedError:
             pass  # ended meanwhile (its last turn): the hold ends below
         except QuestionPendingError as pending:
@@ -174,27 +172,24 @@ class QuestionDesk(VolunteerConnections):
                 raise delivered from None
             if delivered is not None:
                 self._answered(offered.question, delivered)
-        open_store.end_hold(session, episode_id, "finished")
-        self.notifier.publish(f"episode:{episode_id}")
-        outcome = session.scalar(select(Episode.outcome).where(Episode.id == episode_id))
-        return Ended(episode_id=public_id, outcome=outcome)
+        open_store.end_hold(session, episode_row_id, "finished")
+        self.notifier.publish(f"episode:{episode_row_id}")
+        return Ended(episode_id=public_id, outcome=episode_store.episode_heading(session, episode_row_id).outcome)
 
     @staticmethod
-    def _may_end(session: Session, volunteer_id: int, episode_id: int) -> bool:
+    def _may_end(session: Session, volunteer_id: int, episode_row_id: int) -> bool:
         """Whether the volunteer holds the episode, or holds the step it waits for (taking it over from a holder who
         left)."""
-        if open_store.held_episode(session, volunteer_id) == episode_id:
+        if open_store.held_episode(session, volunteer_id) == episode_row_id:
             return True
-        waiting = question_store.pending_question_id(session, episode_id)
+        waiting = question_store.pending_question_id(session, episode_row_id)
         return waiting is not None and question_store.held_offer(session, volunteer_id, waiting) is not None
 
-    def end_hold(self, session: Session, episode_id: int) -> Push | None:
+    def end_hold(self, session: Session, episode_row_id: int) -> Push | None:
         """An episode just finished by its evaluator's step: if it is an open one, its hold ends; returns the message
         for its holder."""
-        holder = open_store.end_hold(session, episode_id, "finished")
+        holder = open_store.end_hold(session, episode_row_id, "finished")
         if holder is None:
             return None
-        public_id, outcome = session.execute(
-            select(Episode.public_id, Episode.outcome).where(Episode.id == episode_id)
-        ).one()
-        return holder, Ended(episode_id=public_id, outcome=outcome)
+        heading = episode_store.episode_heading(session, episode_row_id)
+        return holder, Ended(episode_id=heading.public_id, outcome=heading.outcome)

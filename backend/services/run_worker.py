@@ -53,13 +53,13 @@ class PlayedEpisode:
         self,
         service: EpisodeService,
         session: Session,
-        episode_id: int,
+        episode_row_id: int,
         observation: str,
         info: dict[str, Any],
         agent: Agent,
         stopped: threading.Event | None = None,
     ) -> None:
-        self.service, self.session, self.id, self.agent = service, session, episode_id, agent
+        self.service, self.session, self.id, self.agent = service, session, episode_row_id, agent
         self.observation = observation
         self.admissible_commands: list[str] = info.get("admissible_commands", [])
         self.stopped = stopped
@@ -159,7 +159,7 @@ class RunWorker:
                     self._active[item_id].set()
 
     def _play(self, item: ClaimedItem, stopped: threading.Event) -> None:
-        episode_id: int | None = None
+        episode_row_id: int | None = None
         try:
             with self.sessions() as session:
                 if item.episode_id is not None:
@@ -178,14 +178,14 @@ class RunWorker:
                 episode, info = self.episodes.create(
                     session, options, run_id=run.id, owner_key_id=run.owner_key_id, with_it=attach
                 )
-                episode_id = episode.id
+                episode_row_id = episode.id
                 played = PlayedEpisode(self.episodes, session, episode.id, episode.observation, info, agent, stopped)
                 rollout(agent, played)
                 run_store.finish_item(session, item.id, self.name, "done")
         except ItemStopped:
-            self._stop(item, episode_id, None)
+            self._stop(item, episode_row_id, None)
         except Exception as error:
-            self._stop(item, episode_id, f"{type(error).__name__}: {error}")
+            self._stop(item, episode_row_id, f"{type(error).__name__}: {error}")
         finally:
             with self._lock:
                 self._active.pop(item.id, None)
@@ -196,16 +196,16 @@ class RunWorker:
                 log.exception("run %s: settling failed", item.run_id)
             self._wake.set()
 
-    def _stop(self, item: ClaimedItem, episode_id: int | None, error: str | None) -> None:
+    def _stop(self, item: ClaimedItem, episode_row_id: int | None, error: str | None) -> None:
         """End the item's episode: cancelled if its run was (an endpoint failing after the cancel included), else
         abandoned, the item given back with its ``error`` (None: it was taken from this worker)."""
         if self._cancelled(item.run_id):
-            self._close(episode_id, "cancelled")
+            self._close(episode_row_id, "cancelled")
             self._give_back(item, None)
             return
         if error is not None:
             log.warning("run %s item %s (attempt %s) failed: %s", item.run_id, item.id, item.attempts, error)
-        self._close(episode_id, "abandoned")
+        self._close(episode_row_id, "abandoned")
         self._give_back(item, error)
 
     def _cancelled(self, run_id: str) -> bool:
@@ -213,10 +213,10 @@ class RunWorker:
             run = run_store.read_run(session, run_id)
             return run is None or run.status == "cancelled"
 
-    def _close(self, episode_id: int | None, outcome: str) -> None:
-        if episode_id is not None:
+    def _close(self, episode_row_id: int | None, outcome: str) -> None:
+        if episode_row_id is not None:
             with self.sessions() as session:
-                episode_store.close_episode(session, episode_id, outcome)
+                episode_store.close_episode(session, episode_row_id, outcome)
 
     def _give_back(self, item: ClaimedItem, error: str | None) -> None:
         """An item stopped or failed: queued again (a failure, if attempts remain), else failed; only if still held."""

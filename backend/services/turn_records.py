@@ -11,10 +11,10 @@ from askloop.backend.models import utcnow
 from askloop.backend.schemas import StepResult
 from askloop.backend.store import episodes as episode_store
 from askloop.backend.store.episodes import CallLike, TurnRow
+from askloop.sim.core import Transition
 
 LLMCalls = Sequence[CallLike | Mapping[str, Any]]
 """The agent's model calls behind a turn (``CallRecord``s, or their ``as_dict()``), stored with it."""
-TurnOutcome = tuple[str, float, bool, bool, dict[str, Any]]
 
 
 @dataclass(frozen=True)
@@ -27,10 +27,10 @@ class CompletedTurn:
 
 
 def completed_turn(
-    episode_id: int,
+    episode_row_id: int,
     text: str,
     index: int,
-    outcome: TurnOutcome,
+    outcome: Transition,
     *,
     actor: str,
     volunteer: str | None = None,
@@ -56,7 +56,7 @@ def completed_turn(
         photo=photo,
     )
     row = TurnRow(
-        episode_id=episode_id,
+        episode_id=episode_row_id,
         index=index,
         kind=result.kind,
         text=text,
@@ -70,7 +70,7 @@ def completed_turn(
         facts=info.get("privileged") if result.kind == "ask" else None,
     )
     ending = ("won" if result.won else "truncated" if truncated else "lost") if result.done else None
-    write = episode_store.TurnWrite(row, ending, episode_store.llm_call_rows(episode_id, index, llm_calls))
+    write = episode_store.TurnWrite(row, ending, episode_store.llm_call_rows(episode_row_id, index, llm_calls))
     return CompletedTurn(result, write, info)
 
 

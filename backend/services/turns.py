@@ -37,7 +37,7 @@ from askloop.backend.store.episodes import CallLike
 class Step:
     """An agent's turn to take: its episode's row id, its text, and the model calls behind it."""
 
-    episode_id: int
+    episode_row_id: int
     text: str
     llm_calls: LLMCalls = ()
     rebuilds: int = 0
@@ -55,18 +55,18 @@ class _Asked:
 class TurnTaking(LiveWorlds):
     """Takes agents' turns in the live worlds and stores them."""
 
-    def step(self, session: Session, episode_id: int, text: str, *, llm_calls: LLMCalls = ()) -> StepResult:
+    def step(self, session: Session, episode_row_id: int, text: str, *, llm_calls: LLMCalls = ()) -> StepResult:
         """Take one turn and commit it before returning it (episodes answered by the human model)."""
-        result = self.take(session, episode_id, text, llm_calls=llm_calls)
+        result = self.take(session, episode_row_id, text, llm_calls=llm_calls)
         if isinstance(result, PendingQuestion):
             raise QuestionPendingError(result.question_id)
         return result
 
     def take(
-        self, session: Session, episode_id: int, text: str, *, llm_calls: LLMCalls = ()
+        self, session: Session, episode_row_id: int, text: str, *, llm_calls: LLMCalls = ()
     ) -> StepResult | PendingQuestion:
         """Take one turn and commit it; a volunteer's question is committed as pending and returned as such."""
-        (taken,) = self.take_all(session, [Step(episode_id, text, llm_calls)])
+        (taken,) = self.take_all(session, [Step(episode_row_id, text, llm_calls)])
         if isinstance(taken, Exception):
             raise taken
         return taken
@@ -84,35 +84,35 @@ class TurnTaking(LiveWorlds):
         again: list[int] = []  # taken after these: a second step of an episode
         stale: set[int] = set()  # taken again: its world was behind the database
         with Holding() as holding:
-            for position in holding.in_episode_order([step.episode_id for step in steps]):
-                episode_id = steps[position].episode_id
-                if episode_id in holding.locked:
+            for position in holding.in_episode_order([step.episode_row_id for step in steps]):
+                episode_row_id = steps[position].episode_row_id
+                if episode_row_id in holding.locked:
                     again.append(position)
                     continue
                 try:
-                    holding.locked[episode_id] = self._acquire(session, episode_id)
+                    holding.locked[episode_row_id] = self._acquire(session, episode_row_id)
                 except Exception as error:
                     outcomes[position] = error
             states = self._turn_states(session, holding.locked)
             taken: list[tuple[int, CompletedTurn | _Asked]] = []
-            for position in holding.in_episode_order([step.episode_id for step in steps]):
+            for position in holding.in_episode_order([step.episode_row_id for step in steps]):
                 step = steps[position]
                 if position in outcomes or position in again:
                     continue
-                live = holding.locked[step.episode_id]
+                live = holding.locked[step.episode_row_id]
                 try:
-                    taken.append((position, self._take_turn(live, step, states.get(step.episode_id))))
+                    taken.append((position, self._take_turn(live, step, states.get(step.episode_row_id))))
                 except StaleWorld:
                     if step.rebuilds >= MAX_REBUILDS:
-                        outcomes[position] = unreachable(step.episode_id)
+                        outcomes[position] = unreachable(step.episode_row_id)
                     else:
                         stale.add(position)
                 except QuestionPendingError as error:
                     outcomes[position] = error  # nothing was taken
                 except Exception as error:
-                    self._discard_world(session, step.episode_id, live)
+                    self._discard_world(session, step.episode_row_id, live)
                     outcomes[position] = error
-            stored = self._store_taken(session, [(steps[p].episode_id, item) for p, item in taken], holding)
+            stored = self._store_taken(session, [(steps[p].episode_row_id, item) for p, item in taken], holding)
             outcomes.update(zip((position for position, _ in taken), stored, strict=True))
         if later := sorted({*again, *stale}):
             retried = [replace(steps[p], rebuilds=steps[p].rebuilds + (p in stale)) for p in later]
@@ -136,7 +136,7 @@ class TurnTaking(LiveWorlds):
             # Another server process took turns meanwhile. One that answered the question this world asked needs no
             # rebuild: a world keeps nothing of a reply (it is only the turn's observation).
             if self.shared and live.env.turns != stored:
-                self._retire(step.episode_id, live)
+                self._retire(step.episode_row_id, live)
                 raise StaleWorld
         index = live.env.turns
         calls: list[tuple[episode_store.Role, CallLike | Mapping[str, Any]]] = [
@@ -149,14 +149,14 @@ class TurnTaking(LiveWorlds):
             if live.conversation is not None and live.conversation.last_call is not None:
                 calls.append(("answerer", live.conversation.last_call))
             return completed_turn(
-                step.episode_id, step.text, index, outcome, actor=live.options.answerer, llm_calls=calls
+                step.episode_row_id, step.text, index, outcome, actor=live.options.answerer, llm_calls=calls
             )
         with CaptureQuestion(live.env) as capture:
             outcome = live.env.step(step.text)
         observing = deferring_observer(live.env)
         posed = observing is not None and observing.take_posed()  # an open world's action, for the volunteer
         if capture.asked is None and not posed:  # not a question, or one the world refused itself
-            return completed_turn(step.episode_id, step.text, index, outcome, actor="env", llm_calls=calls)
+            return completed_turn(step.episode_row_id, step.text, index, outcome, actor="env", llm_calls=calls)
         timeout = getattr(live.options, "answer_timeout_s", None)
         model_after = (
             utcnow() + timedelta(seconds=timeout)
@@ -164,7 +164,7 @@ class TurnTaking(LiveWorlds):
             else None
         )
         question = question_store.NewQuestion(
-            episode_id=step.episode_id,
+            episode_id=step.episode_row_id,
             index=index,
             text=step.text,
             briefing=outcome[4]["privileged"],
@@ -189,16 +189,16 @@ class TurnTaking(LiveWorlds):
         except Exception as error:
             if len(taken) > 1:
                 return [outcome for item in taken for outcome in self._store_taken(session, [item], holding)]
-            episode_id = taken[0][0]
-            self._discard_world(session, episode_id, holding.locked[episode_id])
+            episode_row_id = taken[0][0]
+            self._discard_world(session, episode_row_id, holding.locked[episode_row_id])
             return [error]
         outcomes: list[StepResult | PendingQuestion | Exception] = []
-        for episode_id, item in taken:
-            live = holding.locked[episode_id]
+        for episode_row_id, item in taken:
+            live = holding.locked[episode_row_id]
             if isinstance(item, _Asked):
                 live.deferred = item.deferred
-                outcomes.append(PendingQuestion(episode_id, item.question.index, next(question_ids)))
+                outcomes.append(PendingQuestion(episode_row_id, item.question.index, next(question_ids)))
             else:
                 outcomes.append(item.result)
-                holding.stepped(episode_id, self._stepped(episode_id, live, item))
+                holding.stepped(episode_row_id, self._stepped(episode_row_id, live, item))
         return outcomes

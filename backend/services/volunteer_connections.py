@@ -3,10 +3,9 @@ and its leaving recorded (their leases and holds lapse after the grace time unle
 
 from __future__ import annotations
 
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from askloop.backend.models import Episode, utcnow
+from askloop.backend.models import utcnow
 from askloop.backend.services.question_routing import Connected, Push, QuestionRouting, VolunteerLink, send_or_log
 from askloop.backend.services.volunteer_messages import (
     QuestionOffered,
@@ -15,6 +14,7 @@ from askloop.backend.services.volunteer_messages import (
     Welcome,
     Withdrawn,
 )
+from askloop.backend.store import episodes as episode_store
 from askloop.backend.store import open_world as open_store
 from askloop.backend.store import questions as question_store
 from askloop.backend.store import volunteers as volunteer_store
@@ -87,12 +87,12 @@ class VolunteerConnections(QuestionRouting):
 
     def _holding_again(self, session: Session, volunteer_id: int) -> StillHolding | None:
         """Back within the grace time, the holder of an open episode keeps it (and is told so)."""
-        episode_id = open_store.held_episode(session, volunteer_id)
-        if episode_id is None:
+        episode_row_id = open_store.held_episode(session, volunteer_id)
+        if episode_row_id is None:
             return None
         open_store.return_to_holds(session, volunteer_id)
-        public_id, task = session.execute(select(Episode.public_id, Episode.task).where(Episode.id == episode_id)).one()
-        return StillHolding(episode_id=public_id, task=task or "")
+        heading = episode_store.episode_heading(session, episode_row_id)
+        return StillHolding(episode_id=heading.public_id, task=heading.task or "")
 
     async def tell(self, pushes: list[Push]) -> None:
         """Send these messages to the volunteers connected here (those elsewhere are not told), and route again: the

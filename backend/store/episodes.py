@@ -259,6 +259,23 @@ def public_id_of(session: Session, episode_id: int) -> str | None:
     return session.scalar(select(Episode.public_id).where(Episode.id == episode_id))
 
 
+@dataclass(frozen=True)
+class EpisodeHeading:
+    """What a volunteer's page is told of an episode: its public id, task and outcome."""
+
+    public_id: str
+    task: str | None
+    outcome: str | None
+
+
+def episode_heading(session: Session, episode_id: int) -> EpisodeHeading:
+    """The heading of an episode that exists."""
+    row = session.execute(
+        select(Episode.public_id, Episode.task, Episode.outcome).where(Episode.id == episode_id)
+    ).one()
+    return EpisodeHeading(row.public_id, row.task, row.outcome)
+
+
 def episode_state(session: Session, episode_id: int) -> tuple[str, str | None] | None:
     """The episode's status and outcome, or None if there is no such episode."""
     row = session.execute(select(Episode.status, Episode.outcome).where(Episode.id == episode_id)).one_or_none()

@@ -40,8 +40,6 @@ Answered = tuple[QuestionRow, BaseModel]
 Claim = Callable[[Connection, Sequence[Answered]], Sequence[bool]]
 """Marks questions answered in the transaction that stores their turns (or an open world's first observation); says
 which were claimed (the others were answered already)."""
-
-
 ENDINGS = {
     True: "The volunteer ended the episode: the task is done.",
     False: "The volunteer ended the episode: the task is not done.",

@@ -38,18 +38,10 @@ if TYPE_CHECKING:
     from askloop.agents.llm_human import HumanConversation
 
 log = logging.getLogger("askloop")
-
-
 MAX_REFS = 10_000
-
-
 MAX_REBUILDS = 3
 """Rebuilds of a world behind the database (other processes took turns meanwhile) for one turn, at most."""
-
-
 Result = TypeVar("Result")
-
-
 Pacing = Callable[[], object]
 """What a step's response waits for once the turn is stored (a realtime 3D view playing its motion)."""
 

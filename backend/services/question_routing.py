@@ -39,16 +39,12 @@ from askloop.backend.store import volunteers as volunteer_store
 from askloop.backend.store.questions import EpisodeBrief, OfferRow, QuestionRow
 
 log = logging.getLogger("askloop")
-
-
 LONGEST_NAP_S = 30.0
 
 
 ELSEWHERE_FIRST = timedelta(seconds=0.5)
 """Across processes: how long a question that every free volunteer here has had before waits for one connected to
 another process who may not have, before it goes back to one of these."""
-
-
 HELD_LEASE = timedelta(days=1)
 """An open episode's holder keeps each of its items while connected: carrying out a step takes its time."""
 

@@ -25,8 +25,6 @@ def delivered_count(volunteer_id: Any) -> ScalarSelect[int]:
 
 
 _SELECT_ANSWERED_COUNT = select(delivered_count(bindparam("volunteer_id")))
-
-
 _SELECT_PAUSED = select(Volunteer.id).where(Volunteer.paused)
 
 

@@ -69,7 +69,8 @@ def report_command(args: argparse.Namespace) -> int:
     """A summary row per run, then the paper's tables (Markdown); ``--csv`` writes those tables, ``--png`` their charts."""
     import httpx
 
-    from askloop.backend.services.results import charts, to_csv, to_markdown
+    from askloop.backend.services.result_charts import charts
+    from askloop.backend.services.results import to_csv, to_markdown
     from askloop.backend.services.runs import SUMMARY_COLUMNS, summary_row
 
     try:

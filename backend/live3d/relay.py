@@ -51,10 +51,9 @@ from askloop.backend.core.config import Settings
 from askloop.backend.live3d.bridge import Layer
 from askloop.backend.live3d.hub import Live3DHub
 from askloop.backend.live3d.viewer import Viewer, ViewerClosedError
-from askloop.backend.services import question_store
-from askloop.backend.services.episodes import EpisodeNotFoundError
-from askloop.backend.services.question_store import EpisodeBrief, OfferRow
-from askloop.backend.services.questions import ScopedView
+from askloop.backend.services import volunteers
+from askloop.backend.services.episode_errors import EpisodeNotFoundError
+from askloop.backend.services.question_routing import ScopedView
 
 COOKIES: dict[Layer, str] = {"public": "askloop_viewer", "researcher": "askloop_researcher"}
 VIEW_COOKIE = "askloop_view"
@@ -118,10 +117,10 @@ def _offer_signature(settings: Settings, offer_id: int) -> str:
 def volunteer_view_url(settings: Settings) -> ScopedView:
     """For the question desk: an arm question's holder gets the URL of its highlighted view, signed for their offer."""
 
-    def view(episode: EpisodeBrief, offer: OfferRow) -> str | None:
-        if episode.env != "arm":
+    def view(env: str, episode_id: str, offer_id: int) -> str | None:
+        if env != "arm":
             return None
-        return f"/viser/{episode.public_id}/volunteer/?offer={offer.id}.{_offer_signature(settings, offer.id)}"
+        return f"/viser/{episode_id}/volunteer/?offer={offer_id}.{_offer_signature(settings, offer_id)}"
 
     return view
 
@@ -149,7 +148,7 @@ async def _volunteer_access(connection: HTTPConnection, public_id: str) -> tuple
 async def _held_episode(connection: HTTPConnection, offer_id: int) -> int | None:
     def read() -> int | None:
         with connection.app.state.session_factory() as session:
-            return question_store.held_offer_episode(session, offer_id)
+            return volunteers.held_offer_episode(session, offer_id)
 
     return await run_in_threadpool(read)
 

@@ -7,11 +7,13 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
 
 from askloop.backend.core.numbers import JsonInt
-from askloop.backend.services.open_store import MAX_PHOTO_BYTES
-from askloop.backend.services.questions import MAX_ANSWER
 
 MAX_ID = 2**31 - 1
 """The largest row id (a 32-bit integer column)."""
+MAX_ANSWER = 2000
+"""The longest answer or observation a volunteer may send, in characters."""
+MAX_PHOTO_BYTES = 5 * 1024 * 1024
+"""The largest photo of the open world, once decoded."""
 Line = Annotated[str, StringConstraints(max_length=64, pattern="^[^\x00-\x1f\x7f]*$", strip_whitespace=True)]
 
 

@@ -21,7 +21,7 @@ from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.schemas.worlds import EpisodeCreate, HouseholdEpisodeCreate, WorldOptions
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import PlayedEpisode
-from askloop.backend.services.store import close_episode
+from askloop.backend.store.episodes import close_episode
 
 
 @dataclass

@@ -30,7 +30,7 @@ from askloop.backend.schemas.review import (
     SignedIn,
     SignIn,
 )
-from askloop.backend.services import open_store, review, store
+from askloop.backend.services import episode_records, photos, review
 from askloop.backend.services.episode_filters import EpisodeFilters
 
 router = APIRouter(tags=["review"])
@@ -159,7 +159,7 @@ def episode_review(
         pending_question=found.pending,
         pending_text=found.pending_text,
         photos=_photos(session, found),
-        llm_turns=store.turns_with_llm_calls(session, episode.id),
+        llm_turns=episode_records.turns_with_llm_calls(session, episode.id),
     )
 
 
@@ -167,8 +167,8 @@ def _photos(session: Session, found: review.ReviewEpisode) -> list[ReviewPhoto]:
     episode = found.episode
     typed = {-1: episode.observation} | {turn.index: turn.reply for turn in found.turns}
     return [
-        ReviewPhoto(index=index, url=open_store.photo_url(episode.public_id, index), caption=typed.get(index, ""))
-        for index in open_store.photo_indexes(session, episode.id)
+        ReviewPhoto(index=index, url=photos.photo_url(episode.public_id, index), caption=typed.get(index, ""))
+        for index in episode_records.photo_indexes(session, episode.id)
     ]
 
 

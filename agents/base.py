@@ -11,6 +11,8 @@ from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
+from askloop.sim.errors import AskloopError
+
 if TYPE_CHECKING:
     from askloop.agents.llm_client import CallRecord  # not imported at run time: it loads the openai package
 
@@ -64,14 +66,14 @@ _REGISTRY: dict[str, AgentFactory] = {}
 _WORLDS: dict[str, tuple[str, ...] | None] = {}
 
 
-class UnknownAgentError(KeyError):
+class UnknownAgentError(AskloopError, KeyError):
     """No agent is registered under that name."""
 
     def __str__(self) -> str:
         return f"unknown agent {self.args[0]!r}; known agents: {', '.join(sorted(_REGISTRY))}"
 
 
-class AgentWorldError(ValueError):
+class AgentWorldError(AskloopError, ValueError):
     """The agent does not play that world."""
 
 

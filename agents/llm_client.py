@@ -31,6 +31,7 @@ import openai
 from openai.types.chat import ChatCompletionContentPartImageParam, ChatCompletionMessageParam
 
 from askloop.agents.endpoint import Endpoint
+from askloop.sim.errors import AskloopError
 
 T = TypeVar("T")
 
@@ -46,7 +47,7 @@ RETRYABLE = (
 NO_KEY = "no-key"  # what local servers (vLLM, llama.cpp, Ollama) receive when no key variable is named
 
 
-class LLMCallError(RuntimeError):
+class LLMCallError(AskloopError, RuntimeError):
     """The endpoint failed for good: a non-retryable error, or retries ran out; ``record`` is the failed call."""
 
     def __init__(self, message: str, record: CallRecord | None = None) -> None:

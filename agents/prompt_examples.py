@@ -24,11 +24,13 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from askloop.sim.errors import AskloopError
+
 AGENT_FORMAT = "askloop-examples/1"
 HUMAN_FORMAT = "askloop-human-examples/1"
 
 
-class ExamplesError(ValueError):
+class ExamplesError(AskloopError, ValueError):
     """An examples file is missing or malformed; the message says which file and what is wrong."""
 
 

@@ -15,12 +15,13 @@ import httpx
 
 from askloop.agents.base import Agent, Photo, calls_behind_last_turn, recorded_config
 from askloop.agents.rollout import Step, StepLike
+from askloop.sim.errors import AskloopError
 from askloop.sim.open_world import first_observation
 
 MAX_WAIT_S = 120.0
 
 
-class RestEpisodeError(RuntimeError):
+class RestEpisodeError(AskloopError, RuntimeError):
     """The server refused a request; the message has its status and what it said."""
 
     def __init__(self, response: httpx.Response) -> None:

@@ -34,21 +34,14 @@ from askloop.backend.api.routes import (
 from askloop.backend.core.config import Settings, get_settings
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.live3d import Live3DHub, relay
-from askloop.backend.schemas.worlds import ENV_MODELS, InvalidWorldError
-from askloop.backend.services.episode_errors import (
-    AnswererFailedError,
-    EpisodeFinishedError,
-    EpisodeNotFoundError,
-    QuestionPendingError,
-)
+from askloop.backend.schemas.worlds import ENV_MODELS
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.notifier import LocalNotifier, PostgresNotifier
 from askloop.backend.services.photos import MAX_PHOTO_BYTES
-from askloop.backend.services.question_routing import QuestionNotFoundError
 from askloop.backend.services.questions import QuestionDesk
 from askloop.backend.services.run_worker import RunWorker
-from askloop.backend.services.runs import InvalidRunError, RunFinishedError, RunNotFoundError
 from askloop.backend.services.steps import StepTaker
+from askloop.sim.errors import INTERNAL, AskloopError
 
 FRONTEND = files("askloop.frontend")
 log = logging.getLogger("askloop")
@@ -269,45 +262,15 @@ def _add_error_handlers(app: FastAPI) -> None:
     async def http_error(_request: Request, error: HTTPException) -> JSONResponse:
         return _error(error.status_code, str(error.detail), headers=error.headers)
 
-    @app.exception_handler(InvalidWorldError)
-    async def invalid_world(_request: Request, error: InvalidWorldError) -> JSONResponse:
-        return _error(422, str(error))
-
-    @app.exception_handler(EpisodeNotFoundError)
-    async def not_found(_request: Request, error: EpisodeNotFoundError) -> JSONResponse:
-        return _error(404, str(error))
-
-    @app.exception_handler(RunNotFoundError)
-    async def run_not_found(_request: Request, error: RunNotFoundError) -> JSONResponse:
-        return _error(404, str(error))
-
-    @app.exception_handler(InvalidRunError)
-    async def invalid_run(_request: Request, error: InvalidRunError) -> JSONResponse:
-        return _error(422, str(error))
-
-    @app.exception_handler(RunFinishedError)
-    async def run_finished(_request: Request, error: RunFinishedError) -> JSONResponse:
-        return _error(409, str(error))
-
-    @app.exception_handler(QuestionNotFoundError)
-    async def question_not_found(_request: Request, error: QuestionNotFoundError) -> JSONResponse:
-        return _error(404, str(error))
-
-    @app.exception_handler(QuestionPendingError)
-    async def question_pending(_request: Request, error: QuestionPendingError) -> JSONResponse:
-        return _error(409, str(error), extra={"question_id": error.question_id})
-
-    @app.exception_handler(EpisodeFinishedError)
-    async def finished(_request: Request, error: EpisodeFinishedError) -> JSONResponse:
-        return _error(409, str(error))
-
-    @app.exception_handler(AnswererFailedError)
-    async def answerer_failed(_request: Request, error: AnswererFailedError) -> JSONResponse:
-        return _error(502, str(error))
-
     @app.exception_handler(Exception)
     async def unexpected(_request: Request, error: Exception) -> JSONResponse:
         log.exception("unexpected error", exc_info=error)
         # The server drops the connection after an unhandled error: say so, so that a keep-alive
         # client opens a new one for its next request instead of writing into a closed socket.
-        return _error(500, "internal error; the request was not applied", headers={"Connection": "close"})
+        return _error(500, INTERNAL, headers={"Connection": "close"})
+
+    @app.exception_handler(AskloopError)
+    async def askloop_error(request: Request, error: AskloopError) -> JSONResponse:
+        if error.public_message == INTERNAL:
+            return await unexpected(request, error)
+        return _error(error.status, error.public_message, extra=error.public_details)

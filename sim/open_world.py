@@ -16,6 +16,7 @@ from collections.abc import Iterable
 from typing import Any, Protocol
 
 from askloop.sim.core import Transition
+from askloop.sim.errors import AskloopError
 
 BRIEFING = "You are the person the agent is helping, in the place itself: answer from what you see and what you want."
 MAX_TASK = 2000
@@ -27,7 +28,7 @@ class Observer(Protocol):
     def __call__(self, action: str | None) -> str: ...
 
 
-class NoPersonError(RuntimeError):
+class NoPersonError(AskloopError, RuntimeError):
     """The open world was asked for an observation or an answer with no person to give it."""
 
 

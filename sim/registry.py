@@ -13,13 +13,14 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from askloop.sim.core import Answerer, AskingEnv, TurnLimit, World
+from askloop.sim.errors import AskloopError
 
 DEFAULT_MAX_TURNS = 50
 
 T = TypeVar("T")
 
 
-class UnknownWorldError(KeyError):
+class UnknownWorldError(AskloopError, KeyError):
     """No world is registered under that id."""
 
     def __str__(self) -> str:

@@ -12,6 +12,8 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from askloop.sim.errors import AskloopError
+
 DEV_RESEARCHER_TOKEN = "askloop-dev-token"
 """Published: only for tests and the loopback; ``askloop serve`` without a token of its own makes a random one."""
 TOKEN_FILE = "askloop-researcher-token"
@@ -82,7 +84,7 @@ def get_settings() -> Settings:
 # -- the researcher token at start-up (before the server's heavy imports) -----------------------------
 
 
-class WeakTokenError(ValueError):
+class WeakTokenError(AskloopError, ValueError):
     """The researcher token may not be used on a server that others can reach."""
 
 

@@ -28,6 +28,7 @@ import viser
 
 from askloop.backend.live3d.bridge import Layer, SceneBridge
 from askloop.backend.live3d.player import UPDATE_HZ, Loop, Player
+from askloop.sim.errors import AskloopError
 
 Mode = Literal["live", "replay"]
 CAMERA_POSITION = (1.3, -0.75, 0.75)
@@ -147,6 +148,6 @@ class Viewer:
         return self._closed
 
 
-class ViewerClosedError(RuntimeError):
+class ViewerClosedError(AskloopError, RuntimeError):
     def __init__(self, episode_id: int) -> None:
         super().__init__(f"the 3D viewer of episode {episode_id} has closed")

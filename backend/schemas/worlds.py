@@ -19,6 +19,7 @@ from askloop import sim
 from askloop.agents.endpoint import Endpoint
 from askloop.backend.core.numbers import JsonInt
 from askloop.sim.core import Answerer, TurnLimit, World
+from askloop.sim.errors import AskloopError
 from askloop.sim.household.layout import LayoutSpec, TaskType
 from askloop.sim.open_world import MAX_TASK
 from askloop.sim.registry import DEFAULT_MAX_TURNS
@@ -44,7 +45,8 @@ class AnswererLLM(Endpoint):
     max_tokens: JsonInt = Field(120, ge=1, le=4096)
 
 
-class InvalidWorldError(ValueError):
+class InvalidWorldError(AskloopError, ValueError):
+    status = 422
     """The options are well-formed but describe no playable world; the message says why."""
 
 

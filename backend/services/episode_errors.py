@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Self
+from typing import Any, Self
+
+from askloop.sim.errors import AskloopError
 
 
-class EpisodeNotFoundError(LookupError):
+class EpisodeNotFoundError(AskloopError, LookupError):
     """No episode has the public id asked for (``named``), or the row an id was resolved to is gone."""
+
+    status = 404
 
     def __init__(self, message: str = "no such episode") -> None:
         super().__init__(message)
@@ -16,25 +20,35 @@ class EpisodeNotFoundError(LookupError):
         return cls(f"episode {episode_id} does not exist")
 
 
-class AnswererFailedError(RuntimeError):
+class AnswererFailedError(AskloopError, RuntimeError):
     """The LLM human model's endpoint failed for good (after the client's retries): nothing was stored."""
+
+    status = 502
 
     def __init__(self, error: Exception) -> None:
         super().__init__(f"the LLM human model's endpoint failed, so the turn was not stored; send it again ({error})")
 
 
-class EpisodeFinishedError(RuntimeError):
+class EpisodeFinishedError(AskloopError, RuntimeError):
+    status = 409
+
     def __init__(self, outcome: str | None) -> None:
         super().__init__(f"the episode is finished ({outcome}); start a new episode")
 
 
-class QuestionPendingError(RuntimeError):
+class QuestionPendingError(AskloopError, RuntimeError):
+    status = 409
+
     def __init__(self, question_id: int) -> None:
         super().__init__(
             f"the episode is waiting for the answer to question {question_id} "
             f"(GET /api/questions/{question_id}); its next step comes after that"
         )
         self.question_id = question_id
+
+    @property
+    def public_details(self) -> dict[str, Any]:
+        return {"question_id": self.question_id}
 
 
 def unreachable(episode_row_id: int) -> RuntimeError:

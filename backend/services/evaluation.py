@@ -22,6 +22,7 @@ from askloop.backend.schemas.worlds import EpisodeCreate, HouseholdEpisodeCreate
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import PlayedEpisode
 from askloop.backend.store.episodes import close_episode
+from askloop.sim.errors import AskloopError
 
 
 @dataclass
@@ -85,7 +86,7 @@ def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
     return requests
 
 
-class EvalStoppedError(RuntimeError):
+class EvalStoppedError(AskloopError, RuntimeError):
     """An in-process evaluation stopped part way: the agent's endpoint failed for good."""
 
 

@@ -25,6 +25,7 @@ from sqlalchemy import JSON, DateTime, Engine, Row, Select, String, TypeDecorato
 from askloop.backend.core.spreadsheet import inert_text
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer
 from askloop.backend.services.episode_filters import EpisodeFilters, apply
+from askloop.sim.errors import AskloopError
 
 RowTable = Literal["episodes", "turns", "questions", "offers", "answers"]
 Table = RowTable | Literal["aba-ft"]
@@ -34,7 +35,8 @@ MEDIA_TYPES = {"jsonl": "application/x-ndjson", "csv": "text/csv; charset=utf-8"
 CHUNK_ROWS = 2000
 
 
-class ExportError(ValueError):
+class ExportError(AskloopError, ValueError):
+    status = 422
     """The export asked for cannot be made (the message says why)."""
 
 

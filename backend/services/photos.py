@@ -7,11 +7,13 @@ import io
 from PIL import Image, UnidentifiedImageError
 
 from askloop.backend.schemas.volunteers import MAX_PHOTO_BYTES
+from askloop.sim.errors import AskloopError
 
 PHOTO_TYPES = {"JPEG": "image/jpeg", "PNG": "image/png"}
 
 
-class BadPhotoError(ValueError):
+class BadPhotoError(AskloopError, ValueError):
+    status = 422
     """The upload is no JPEG or PNG photo of at most 5 MB; the message says what is wrong, ``kind`` which rule."""
 
     def __init__(self, kind: str, message: str) -> None:

@@ -37,6 +37,7 @@ from askloop.backend.store import open_world as open_store
 from askloop.backend.store import questions as question_store
 from askloop.backend.store import volunteers as volunteer_store
 from askloop.backend.store.questions import EpisodeBrief, OfferRow, QuestionRow
+from askloop.sim.errors import AskloopError
 
 log = logging.getLogger("askloop")
 LONGEST_NAP_S = 30.0
@@ -49,7 +50,9 @@ HELD_LEASE = timedelta(days=1)
 """An open episode's holder keeps each of its items while connected: carrying out a step takes its time."""
 
 
-class QuestionNotFoundError(LookupError):
+class QuestionNotFoundError(AskloopError, LookupError):
+    status = 404
+
     def __init__(self, question_id: int) -> None:
         super().__init__(f"question {question_id} does not exist")
 

@@ -25,6 +25,7 @@ from sqlalchemy.sql.selectable import Subquery
 
 from askloop.backend.models import Answer, Episode, Question, Turn, Volunteer
 from askloop.backend.services.episode_filters import EpisodeFilters, apply, config_field
+from askloop.sim.errors import AskloopError
 
 Sort = Literal["created", "reward", "agent", "outcome", "world"]
 SORT_COLUMNS: dict[str, InstrumentedAttribute[Any]] = {
@@ -63,7 +64,8 @@ class EpisodeRow(BaseModel):
     questions: int
 
 
-class BadCursor(ValueError):
+class BadCursor(AskloopError, ValueError):
+    status = 422
     """A cursor this table did not write, or wrote for another order."""
 
 

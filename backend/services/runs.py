@@ -34,6 +34,7 @@ from askloop.backend.schemas import (
 from askloop.backend.schemas.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, WorldOptions
 from askloop.backend.services.results import Results, results_of_episodes
 from askloop.backend.store import runs as run_store
+from askloop.sim.errors import AskloopError
 
 NOT_OVER_REST = {
     "client": "a client object cannot be sent as JSON",
@@ -42,16 +43,21 @@ NOT_OVER_REST = {
 _EPISODES = TypeAdapter(EpisodeCreate)
 
 
-class RunNotFoundError(LookupError):
+class RunNotFoundError(AskloopError, LookupError):
+    status = 404
+
     def __init__(self, run_id: str) -> None:
         super().__init__(f"run {run_id!r} does not exist")
 
 
-class InvalidRunError(ValueError):
+class InvalidRunError(AskloopError, ValueError):
+    status = 422
     """The run cannot be played as asked; the message says why."""
 
 
-class RunFinishedError(RuntimeError):
+class RunFinishedError(AskloopError, RuntimeError):
+    status = 409
+
     def __init__(self, run_id: str, status: str) -> None:
         super().__init__(f"run {run_id!r} has ended ({status}); there is nothing to cancel")
 

@@ -37,6 +37,7 @@ from askloop.sim.arm.scene import (
     Bowl,
     Layout,
 )
+from askloop.sim.errors import AskloopError
 
 X_RANGE = (0.25, 0.75)
 Y_RANGE = (-0.5, 0.5)
@@ -68,7 +69,7 @@ RADIUS = {"block": 0.03, "bowl": BOWL_RADIUS + 0.005, "base": 0.037}  # footprin
 RED_SEPARATION = 0.03  # red blocks differ this much in y, so "from the left" is never a tie
 
 
-class ArmTaskError(ValueError):
+class ArmTaskError(AskloopError, ValueError):
     """An unknown task or parameters outside what fits on the table."""
 
 

@@ -11,6 +11,7 @@ import zlib
 
 import numpy as np
 
+from askloop.sim.errors import AskloopError
 from askloop.sim.household.layout import TASK_TYPES, TRANSFORMS, Layout, Receptacle, Task, type_of
 from askloop.sim.household.vocab import SCENES, TASK_OBJECTS, Scene
 
@@ -18,7 +19,7 @@ SPLITS = ("train", "id", "ood")
 EVAL_SIZES = {"id": 140, "ood": 134}  # ALFWorld's valid_seen and valid_unseen sizes
 
 
-class GenerationError(RuntimeError):
+class GenerationError(AskloopError, RuntimeError):
     """No room fits the request (e.g. a task type no scene supports)."""
 
 

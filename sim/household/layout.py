@@ -28,6 +28,8 @@ from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
+from askloop.sim.errors import AskloopError
+
 NAME = re.compile(r"[a-z]+ [1-9][0-9]*", re.ASCII)
 """What names look like: a lowercase type and a number, ``mug 1``."""
 
@@ -49,7 +51,7 @@ TRANSFORMS = {
 }
 
 
-class LayoutError(ValueError):
+class LayoutError(AskloopError, ValueError):
     """A layout that does not describe a playable room; the message names the problem."""
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import socket
 import stat
 import subprocess
 import sys
@@ -346,6 +347,21 @@ def test_serve_refuses_a_weak_token_beyond_loopback(tmp_path: Path) -> None:
         output, _ = process.communicate(timeout=60)
         assert process.returncode == 2 and weak[token] in output and "0.0.0.0" in output, output
     assert not (tmp_path / "askloop.db").exists(), "refused before anything is done"
+
+
+def test_serve_on_a_port_in_use_says_so_in_one_line_before_doing_anything(tmp_path: Path) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        process = serve(tmp_path, host="127.0.0.1", port=str(port))
+        output, _ = process.communicate(timeout=60)
+    assert process.returncode == 1
+    assert output == (
+        f"askloop serve: port {port} on 127.0.0.1 is in use (is askloop already serving there?); "
+        f"choose another port with ASKLOOP_PORT={port + 1} (or askloop serve --port {port + 1})\n"
+    )
+    assert list(tmp_path.iterdir()) == [], "no database, no token file, no invitation"
 
 
 def test_only_the_researcher_may_have_the_server_send_an_environment_variable_to_an_endpoint(

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import gc
+import socket
 import sys
 
 from askloop.backend.cli import arguments
@@ -13,8 +15,8 @@ from askloop.backend.core.config import get_settings
 def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``askloop serve``, its options and its handler, to ``commands``."""
     serve = commands.add_parser("serve", help="serve the API and pages")
-    serve.add_argument("--host")
-    serve.add_argument("--port", type=arguments.seed)
+    serve.add_argument("--host", help="the address to listen on (default ASKLOOP_HOST, 127.0.0.1)")
+    serve.add_argument("--port", type=arguments.seed, help="the port to listen on (default ASKLOOP_PORT, 8000)")
     serve.set_defaults(handler=serve_command)
 
 
@@ -23,6 +25,11 @@ def serve_command(args: argparse.Namespace) -> int:
 
     settings = get_settings()
     host, port = args.host or settings.host, args.port or settings.port
+    try:
+        listening = listen(host, port)
+    except OSError as error:
+        print(f"askloop serve: {unable_to_listen(host, port, error)}", file=sys.stderr)
+        return 1
     made = False
     unset = "researcher_token" not in settings.model_fields_set or (not settings.researcher_token and is_loopback(host))
     if unset:  # none of the operator's: this server's own (beyond loopback an empty one is refused below)
@@ -32,6 +39,7 @@ def serve_command(args: argparse.Namespace) -> int:
         check_token_for_host(settings.researcher_token, host)
     except WeakTokenError as error:
         print(f"askloop serve: {error}", file=sys.stderr)
+        listening.close()
         return 2
 
     import uvicorn
@@ -66,7 +74,28 @@ def serve_command(args: argparse.Namespace) -> int:
     # than asyncio and h11.
     # Without per-message compression: the messages are small, and compressing each cost more of the server's time than
     # anything else about a volunteer's socket.
-    uvicorn.run(
+    config = uvicorn.Config(
         app, host=host, port=port, log_level="warning", loop="auto", http="httptools", ws_per_message_deflate=False
     )
+    uvicorn.Server(config).run(sockets=[listening])
     return 0
+
+
+def listen(host: str, port: int) -> socket.socket:
+    """A socket bound to ``host:port``, taken before anything is printed or stored, so that a port in use stops the
+    start there; the server then serves on it (as uvicorn's own binding would, with ``SO_REUSEADDR``)."""
+    listening = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
+    listening.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        listening.bind((host.strip("[]"), port))
+    except OSError:
+        listening.close()
+        raise
+    return listening
+
+
+def unable_to_listen(host: str, port: int, error: OSError) -> str:
+    another = f"choose another port with ASKLOOP_PORT={port + 1} (or askloop serve --port {port + 1})"
+    if error.errno == errno.EADDRINUSE:
+        return f"port {port} on {host} is in use (is askloop already serving there?); {another}"
+    return f"cannot listen on {host}:{port}: {error.strerror or error}; {another}, or another ASKLOOP_HOST"

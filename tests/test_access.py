@@ -137,6 +137,26 @@ def no_digits_of(number: int, text: str) -> bool:
     return re.search(rf"(?<![\d.]){number}(?![\d.])", text) is None
 
 
+def test_a_token_that_is_not_recognised_is_told_apart_from_a_missing_or_revoked_one(client: TestClient) -> None:
+    revoked = evaluator_headers(client, "a former evaluator")
+    revoked_id = client.get("/api/keys", headers=RESEARCHER_HEADERS).json()[-1]["id"]
+    client.delete(f"/api/keys/{revoked_id}", headers=RESEARCHER_HEADERS)
+    unknown = (
+        "this token is not recognised: it is neither the researcher token nor an evaluator API key "
+        "(askloop keys list shows the keys there are)"
+    )
+    details = {
+        "this needs a token: Authorization: Bearer <an evaluator API key or the researcher token>": {},
+        unknown: {"Authorization": "Bearer not-a-token"},
+        "this API key was revoked; ask the researcher for a new one": revoked,
+    }
+    for detail, headers in details.items():
+        refused = client.get("/api/episodes", headers=headers)
+        assert (refused.status_code, refused.json()["detail"]) == (401, detail)
+    unknown_key = client.get("/api/episodes", headers={"Authorization": f"Bearer {auth.KEY_PREFIX}never-made"})
+    assert unknown_key.json()["detail"] == unknown
+
+
 @pytest.mark.parametrize(
     ("body", "asks"),
     [

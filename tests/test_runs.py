@@ -24,6 +24,7 @@ from askloop.agents import make_agent, rollout
 from askloop.agents.prompt_agents import transcript
 from askloop.agents.prompt_examples import AGENT_FORMAT, load_examples, packaged_name
 from askloop.agents.rollout import EnvEpisode
+from askloop.backend.cli.remote import TOKEN_HINT
 from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
@@ -450,8 +451,20 @@ def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, mon
         run_id = where.split()[1]
         assert where == f"run {run_id} done (GET /api/runs/{run_id})"
         assert f"run {run_id}" in err  # the progress bar
+        monkeypatch.delenv("ASKLOOP_TOKEN", raising=False)
         code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--server", base, "--agent", "aba")
-        assert code == 2 and "the server refused the run" in err  # no token
+        assert (code, err) == (
+            2,
+            "askloop eval: the server refused the run: this needs a token: Authorization: Bearer <an evaluator API key "
+            f"or the researcher token> ({TOKEN_HINT})\n",
+        )
+        code, out, err = cli(tmp_path, monkeypatch, capsys, "report", run_id, "--server", base, "--token", "wrong")
+        assert (code, err) == (
+            2,
+            f"askloop report: run {run_id}: this token is not recognised: it is neither the researcher token nor an "
+            f"evaluator API key (askloop keys list shows the keys there are) ({TOKEN_HINT})\n",
+        )
+        assert "--token or ASKLOOP_TOKEN" in TOKEN_HINT
         monkeypatch.setenv("ASKLOOP_TOKEN", RESEARCHER_TOKEN)
         charts = tmp_path / "charts"
         code, out, err = cli(

@@ -19,14 +19,19 @@ def server_client(args: argparse.Namespace) -> httpx.Client:
     return httpx.Client(base_url=args.server.rstrip("/"), headers=headers, timeout=30)
 
 
+TOKEN_HINT = "give the researcher token or an evaluator API key with --token or ASKLOOP_TOKEN"
+
+
 def refusal(response: httpx.Response) -> str:
-    """Why the server refused: its error's ``detail``, else the status and the start of the body."""
+    """Why the server refused: its error's ``detail``, else the status and the start of the body; a 401 says how to
+    give a token."""
     try:
-        return str(response.json()["detail"])
+        why = str(response.json()["detail"])
     except (ValueError, KeyError, TypeError):
-        return f"HTTP {response.status_code}: {response.text[:200]}"
+        why = f"HTTP {response.status_code}: {response.text[:200]}"
+    return f"{why} ({TOKEN_HINT})" if response.status_code == 401 else why
 
 
 def add_server_options(command: argparse.ArgumentParser, server_help: str) -> None:
     command.add_argument("--server", metavar="URL", help=server_help)
-    command.add_argument("--token", help="the server's researcher token (default: ASKLOOP_TOKEN)")
+    command.add_argument("--token", help="the server's researcher token or an evaluator API key (default: ASKLOOP_TOKEN)")

@@ -163,12 +163,14 @@ async def principal_for_token(connection: HTTPConnection, token: str) -> tuple[P
     return (Principal("evaluator", key_id) if state == "valid" else None), state
 
 
-def unauthorized(state: KeyState = "unknown") -> HTTPException:
-    detail = (
-        "this API key was revoked; ask the researcher for a new one"
-        if state == "revoked"
-        else "this needs a token: Authorization: Bearer <an evaluator API key or the researcher token>"
-    )
+def unauthorized(state: KeyState | None = None) -> HTTPException:
+    """A 401 saying what was wrong with the token: none was sent (``state`` None), it was revoked, or nobody knows it."""
+    detail = {
+        None: "this needs a token: Authorization: Bearer <an evaluator API key or the researcher token>",
+        "revoked": "this API key was revoked; ask the researcher for a new one",
+        "unknown": "this token is not recognised: it is neither the researcher token nor an evaluator API key "
+        "(askloop keys list shows the keys there are)",
+    }[state]
     return HTTPException(401, detail, headers={"WWW-Authenticate": "Bearer"})
 
 

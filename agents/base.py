@@ -6,9 +6,14 @@ its questions). It never sees a world's privileged facts.
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import inspect
+import sys
 from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
+from importlib.metadata import entry_points
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
@@ -62,13 +67,16 @@ class PhotoViewer(Agent, Protocol):
 AgentFactory = Callable[..., Agent]
 _REGISTRY: dict[str, AgentFactory] = {}
 _WORLDS: dict[str, tuple[str, ...] | None] = {}
+ENTRY_POINT_GROUP = "askloop.agents"
+"""The entry-point group of installed agents: a distribution's ``[project.entry-points."askloop.agents"]`` table names
+each agent and its class (``fetcher = "my_package.agents:Fetcher"``), found by name like a registered one."""
 
 
 class UnknownAgentError(KeyError):
-    """No agent is registered under that name."""
+    """No agent is registered or installed under that name."""
 
     def __str__(self) -> str:
-        return f"unknown agent {self.args[0]!r}; known agents: {', '.join(sorted(_REGISTRY))}"
+        return f"unknown agent {self.args[0]!r}; known agents: {', '.join(agent_names())}"
 
 
 class AgentWorldError(ValueError):
@@ -86,23 +94,80 @@ def register(name: str, *, worlds: tuple[str, ...] | None = None) -> Callable[[A
     return decorate
 
 
+def _factory(name: str) -> AgentFactory:
+    """The agent registered as ``name``, else the installed one of that name (loaded and registered on first use)."""
+    if name not in _REGISTRY:
+        installed = entry_points(group=ENTRY_POINT_GROUP, name=name)
+        if not installed:
+            raise UnknownAgentError(name)
+        factory = next(iter(installed)).load()
+        registered = _registered_name(factory)  # its module may have registered it, with the worlds it plays
+        register(name, worlds=_WORLDS[registered] if registered else None)(factory)
+    return _REGISTRY[name]
+
+
+def _registered_name(factory: object) -> str | None:
+    return next((name for name, known in _REGISTRY.items() if known is factory), None)
+
+
+def load_agent_class(spec: str) -> str:
+    """Register the class ``spec`` names, ``module:Class`` (a module importable from the current directory) or
+    ``path/to/file.py:Class``, and return its name in the registry: the one it registered itself under, else
+    ``module:Class``. Only for the command line: a server never imports what a caller names."""
+    where, _, attribute = spec.rpartition(":")
+    if not where or not attribute.isidentifier():
+        raise ValueError(f"agent {spec!r}: expected module:Class or path/to/file.py:Class")
+    if where.endswith(".py"):
+        path = Path(where)
+        module_spec = importlib.util.spec_from_file_location(path.stem, path)
+        if not path.is_file() or module_spec is None or module_spec.loader is None:
+            raise ValueError(f"agent {spec!r}: there is no file {where}")
+        module = importlib.util.module_from_spec(module_spec)
+        sys.modules[path.stem] = module
+        module_spec.loader.exec_module(module)
+    else:
+        if "" not in sys.path:  # as ``python -m`` does: a module beside the caller
+            sys.path.insert(0, "")
+        try:
+            module = importlib.import_module(where)
+        except ModuleNotFoundError as error:
+            raise ValueError(f"agent {spec!r}: {error}") from None
+    factory = getattr(module, attribute, None)
+    if not callable(factory):
+        raise ValueError(f"agent {spec!r}: {where} has no class {attribute}")
+    if registered := _registered_name(factory):
+        return registered
+    name = f"{module.__name__.rpartition('.')[2]}:{attribute}"
+    register(name)(factory)
+    return name
+
+
+def agent_options(name: str) -> list[str]:
+    """The options (keyword arguments) agent ``name`` takes."""
+    return [
+        parameter.name
+        for parameter in inspect.signature(_factory(name)).parameters.values()
+        if parameter.kind in (parameter.POSITIONAL_OR_KEYWORD, parameter.KEYWORD_ONLY)
+    ]
+
+
 def make_agent(name: str, **config: Any) -> Agent:
     """The agent ``name`` built with ``config`` (its constructor's keyword arguments)."""
-    if name not in _REGISTRY:
-        raise UnknownAgentError(name)
-    factory = _REGISTRY[name]
+    factory = _factory(name)
     try:
         inspect.signature(factory).bind(**config)
     except TypeError as error:
+        takes = agent_options(name)
+        if unknown := sorted(set(config) - set(takes)):
+            options = f"its options are {', '.join(takes)}" if takes else "it takes no options"
+            raise ValueError(f"agent {name!r} takes no option {', '.join(unknown)}; {options}") from None
         raise ValueError(f"agent {name!r}: {error}") from None
     return factory(**config)
 
 
 def episode_config(name: str, **settings: Any) -> dict[str, Any]:
     """Of an episode's ``settings`` (``env``, ``variant``, ``max_steps``), those agent ``name`` takes as options."""
-    if name not in _REGISTRY:
-        raise UnknownAgentError(name)
-    parameters = inspect.signature(_REGISTRY[name]).parameters
+    parameters = inspect.signature(_factory(name)).parameters
     return {key: value for key, value in settings.items() if key in parameters}
 
 
@@ -118,13 +183,13 @@ def calls_behind_last_turn(agent: Agent) -> list[CallRecord]:
 
 
 def agent_names() -> list[str]:
-    return sorted(_REGISTRY)
+    """The registered agents and the installed ones."""
+    return sorted({*_REGISTRY, *(entry.name for entry in entry_points(group=ENTRY_POINT_GROUP))})
 
 
 def check_plays(name: str, env_id: str) -> None:
     """Raise ``AgentWorldError`` (or ``UnknownAgentError``) unless agent ``name`` plays world ``env_id``."""
-    if name not in _REGISTRY:
-        raise UnknownAgentError(name)
+    _factory(name)
     worlds = _WORLDS[name]
     if worlds is not None and env_id not in worlds:
         players = sorted(n for n, w in _WORLDS.items() if w is None or env_id in w)

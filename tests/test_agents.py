@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -11,6 +14,13 @@ from askloop.backend.cli import main
 from askloop.backend.services.evaluation import run_eval
 
 RUNS_PAGE = (Path(__file__).resolve().parents[1] / "docs" / "runs.md").read_text()
+AGENT_OF_MY_OWN = '''
+from askloop.agents.household import ExpertAsker
+
+
+class Patient(ExpertAsker):
+    """The expert asker under a name of its own, registered nowhere in askloop."""
+'''
 
 
 def test_expert_asker_and_explorer_give_the_runs_pages_figures(tmp_path) -> None:
@@ -120,12 +130,19 @@ def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
         ),
         (
             ["--agent", "explorer", "--agent-option", "speed=3"],
-            "askloop eval: agent 'explorer': got an unexpected keyword argument 'speed'",
+            "askloop eval: agent 'explorer' takes no option speed; it takes no options\n",
+        ),
+        (
+            ["--agent", "expert-asker", "--agent-option", "speed=3", "--agent-option", "recal=true"],
+            "askloop eval: agent 'expert-asker' takes no option recal, speed; its options are recall\n",
         ),
         (
             ["--agent", "genius"],
-            "askloop eval: unknown agent 'genius'; known agents: aba, arm-expert, expert-asker, explorer, react",
+            "askloop eval: unknown agent 'genius'; known agents: aba, arm-expert, expert-asker, explorer, react; "
+            "or a class of your own, as module:Class or path/to/file.py:Class\n",
         ),
+        (["--agent", "no_such_module:Fetcher"], "askloop eval: agent 'no_such_module:Fetcher': No module named"),
+        (["--agent", "missing.py:Fetcher"], "askloop eval: agent 'missing.py:Fetcher': there is no file missing.py\n"),
         (["--task", "task9", "--env", "arm"], "askloop eval: argument --task: invalid choice: 'task9'"),
     ],
 )
@@ -146,3 +163,49 @@ def test_agents_declare_their_worlds() -> None:
     check_plays("expert-asker", "alfworld")
     with pytest.raises(AgentWorldError, match="plays only alfworld"):
         check_plays("explorer", "arm")
+
+
+def askloop_eval(tmp_path: Path, *argv: str, pythonpath: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """``askloop eval`` in a process of its own, in ``tmp_path``: what it imports stays out of this one."""
+    env = {**os.environ, "ASKLOOP_DATABASE_URL": f"sqlite:///{tmp_path / 'eval.db'}"}
+    if pythonpath is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(pythonpath), env.get("PYTHONPATH", "")])
+    return subprocess.run(
+        [sys.executable, "-m", "askloop.backend", "eval", "--quiet", "--episodes", "2", *argv],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+@pytest.mark.parametrize("spec", ["agents_of_mine:Patient", "mine/agents_of_mine.py:Patient"])
+def test_eval_plays_a_class_of_ones_own_named_by_module_or_file(tmp_path: Path, spec: str) -> None:
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "agents_of_mine.py").write_text(AGENT_OF_MY_OWN)
+    if not spec.startswith("mine/"):
+        (tmp_path / "agents_of_mine.py").write_text(AGENT_OF_MY_OWN)
+    played = askloop_eval(tmp_path, "--agent", spec)
+    assert played.returncode == 0, played.stderr
+    assert played.stdout.startswith("agents_of_mine:Patient on alfworld: success 100.0% (2/2)")
+    refused = askloop_eval(tmp_path, "--agent", spec, "--agent-option", "patience=3")
+    assert refused.stderr == (
+        "askloop eval: agent 'agents_of_mine:Patient' takes no option patience; its options are recall\n"
+    )
+
+
+def test_eval_plays_an_installed_agent_of_the_entry_point_group(tmp_path: Path) -> None:
+    """A distribution that declares ``patient = agents_of_mine:Patient`` in ``askloop.agents``, as pip would install
+    it: its module and its ``dist-info`` on the path."""
+    site = tmp_path / "site"
+    dist_info = site / "askloop_patient-1.0.dist-info"
+    dist_info.mkdir(parents=True)
+    (dist_info / "METADATA").write_text("Metadata-Version: 2.1\nName: askloop-patient\nVersion: 1.0\n")
+    (dist_info / "entry_points.txt").write_text("[askloop.agents]\npatient = agents_of_mine:Patient\n")
+    (site / "agents_of_mine.py").write_text(AGENT_OF_MY_OWN)
+    played = askloop_eval(tmp_path, "--agent", "patient", pythonpath=site)
+    assert played.returncode == 0, played.stderr
+    assert played.stdout.startswith("patient on alfworld: success 100.0% (2/2)")
+    unknown = askloop_eval(tmp_path, "--agent", "genius", pythonpath=site)
+    assert "known agents: aba, arm-expert, expert-asker, explorer, patient, react;" in unknown.stderr

@@ -74,6 +74,17 @@ def test_the_agent_example_runs_and_wins(tmp_path: Path) -> None:
     assert len(run.stdout.splitlines()) == 5
     assert "seed 0: won in 6 turns" in run.stdout, "the page quotes this line"
     assert "prints `seed 0: won in 6 turns` and four more wins" in YOUR_OWN_AGENT
+    command, *shown = code_block(YOUR_OWN_AGENT, "## Playing it with `askloop eval`", "sh").splitlines()
+    askloop = str(Path(sys.executable).parent / "askloop")
+    env = {**os.environ, "ASKLOOP_DATABASE_URL": f"sqlite:///{tmp_path / 'eval.db'}"}
+    run = subprocess.run(
+        command.replace(".venv/bin/askloop", askloop).split(), cwd=tmp_path, env=env, capture_output=True, text=True
+    )
+    assert run.returncode == 0, run.stderr
+    assert len(run.stdout.splitlines()) == len(shown)
+    for line, comment in zip(run.stdout.splitlines(), shown, strict=True):
+        for part in comment.removeprefix("# ").split("..."):
+            assert part in line, (part, line)
 
 
 def test_the_readme_is_short_and_opens_with_the_two_commands() -> None:

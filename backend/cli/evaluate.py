@@ -20,8 +20,19 @@ if TYPE_CHECKING:
 def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``askloop eval``, its options and its handler, to ``commands``."""
     evaluate = commands.add_parser("eval", help="run seeded episodes of an agent, store them and report its success")
-    evaluate.add_argument("--env", choices=["alfworld", "arm"], default="alfworld")
-    evaluate.add_argument("--agent", default="expert-asker")
+    evaluate.add_argument(
+        "--env",
+        choices=["alfworld", "arm"],
+        default="alfworld",
+        help="the world: alfworld (the household, as ALFWorld's) or arm (the tabletop arm); default alfworld",
+    )
+    evaluate.add_argument(
+        "--agent",
+        default="expert-asker",
+        metavar="NAME|MODULE:CLASS",
+        help="a registered or installed agent (aba, react, expert-asker, ...; default expert-asker), or a class of "
+        "your own: my_agent:Fetcher (a module beside you) or path/to/my_agent.py:Fetcher",
+    )
     evaluate.add_argument(
         "--agent-option",
         action="append",
@@ -29,12 +40,28 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="KEY=VALUE",
         help="an option of the agent (repeatable), e.g. recall=true; values are JSON or text",
     )
-    evaluate.add_argument("--episodes", type=arguments.count, default=50)
-    evaluate.add_argument("--seed", type=arguments.seed, default=0)
-    evaluate.add_argument("--max-steps", type=arguments.count, default=50)
-    evaluate.add_argument("--variant", default="standard", choices=["standard", "ambiguous", "multiround"])
-    evaluate.add_argument("--split", default="train", choices=["train", "id", "ood"])
-    evaluate.add_argument("--dialect", default="paper", choices=["paper", "alfworld-0.4"])
+    evaluate.add_argument(
+        "--episodes", type=arguments.count, default=50, help="how many episodes (rooms) to play; default 50"
+    )
+    evaluate.add_argument(
+        "--seed", type=arguments.seed, default=0, help="the first room's seed; the others follow it; default 0"
+    )
+    evaluate.add_argument("--max-steps", type=arguments.count, default=50, help="turns an episode may take; default 50")
+    evaluate.add_argument(
+        "--variant",
+        default="standard",
+        choices=["standard", "ambiguous", "multiround"],
+        help="household variant: standard, ambiguous (several of an object) or multiround (tasks in a row)",
+    )
+    evaluate.add_argument(
+        "--split", default="train", choices=["train", "id", "ood"], help="household rooms: train, id or ood"
+    )
+    evaluate.add_argument(
+        "--dialect",
+        default="paper",
+        choices=["paper", "alfworld-0.4"],
+        help="household commands as the paper writes them, or as alfworld 0.4 does",
+    )
     evaluate.add_argument("--task-type", action="append", choices=TASK_TYPES, help="household task type (repeatable)")
     evaluate.add_argument(
         "--alfworld-games",
@@ -54,7 +81,7 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def eval_command(args: argparse.Namespace) -> int:
-    from askloop.agents import UnknownAgentError, check_plays
+    from askloop.agents import UnknownAgentError, check_plays, load_agent_class
     from askloop.backend.services.evaluation import EvalStoppedError, alfworld_game_requests, run_episodes
 
     options: dict = {"env": args.env, "max_steps": args.max_steps}
@@ -66,6 +93,12 @@ def eval_command(args: argparse.Namespace) -> int:
         options.update(task=args.task, params=dict(args.param or []))
     if args.server:
         return _eval_on_server(args, options)
+    if ":" in args.agent:
+        try:
+            args.agent = load_agent_class(args.agent)
+        except ValueError as error:
+            print(f"askloop eval: {error}", file=sys.stderr)
+            return 2
     if args.seeds:
         print("askloop eval: --seeds needs --server (a run's agent seeds)", file=sys.stderr)
         return 2
@@ -85,7 +118,12 @@ def eval_command(args: argparse.Namespace) -> int:
     except ValidationError as error:
         print(f"askloop eval: {arguments.one_line(error)}", file=sys.stderr)
         return 2
-    except (UnknownAgentError, ValueError) as error:
+    except UnknownAgentError as error:
+        print(
+            f"askloop eval: {error}; or a class of your own, as module:Class or path/to/file.py:Class", file=sys.stderr
+        )
+        return 2
+    except ValueError as error:
         print(f"askloop eval: {error}", file=sys.stderr)
         return 2
     except EvalStoppedError as error:
@@ -103,9 +141,11 @@ def _eval_on_server(args: argparse.Namespace, options: dict[str, Any]) -> int:
     import httpx
     from tqdm import tqdm
 
-    if args.alfworld_games:
+    if args.alfworld_games or ":" in args.agent:
+        what = "--alfworld-games" if args.alfworld_games else "a class of your own (--agent MODULE:CLASS)"
         print(
-            "askloop eval: --alfworld-games plays locally; a server never reads files a caller names", file=sys.stderr
+            f"askloop eval: {what} plays locally; a server never reads files or imports modules a caller names",
+            file=sys.stderr,
         )
         return 2
     body = {

@@ -34,4 +34,6 @@ def refusal(response: httpx.Response) -> str:
 
 def add_server_options(command: argparse.ArgumentParser, server_help: str) -> None:
     command.add_argument("--server", metavar="URL", help=server_help)
-    command.add_argument("--token", help="the server's researcher token or an evaluator API key (default: ASKLOOP_TOKEN)")
+    command.add_argument(
+        "--token", help="the server's researcher token or an evaluator API key (default: ASKLOOP_TOKEN)"
+    )

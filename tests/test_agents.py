@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import argparse
 import os
+import re
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, make_agent
-from askloop.backend.cli import main
+from askloop.backend.cli import main, parser
 from askloop.backend.services.evaluation import run_eval
 
 RUNS_PAGE = (Path(__file__).resolve().parents[1] / "docs" / "runs.md").read_text()
@@ -209,3 +212,21 @@ def test_eval_plays_an_installed_agent_of_the_entry_point_group(tmp_path: Path) 
     assert played.stdout.startswith("patient on alfworld: success 100.0% (2/2)")
     unknown = askloop_eval(tmp_path, "--agent", "genius", pythonpath=site)
     assert "known agents: aba, arm-expert, expert-asker, explorer, patient, react;" in unknown.stderr
+
+
+def test_every_option_has_help_and_askloop_help_lists_the_commands_plainly(capsys) -> None:
+    def without_help(command: argparse.ArgumentParser) -> Iterator[str]:
+        for action in command._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub in action.choices.values():
+                    yield from without_help(sub)
+            elif not action.help:
+                yield f"{command.prog} {'/'.join(action.option_strings) or action.dest}"
+
+    assert list(without_help(parser())) == []
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    shown = capsys.readouterr().out
+    assert "`" not in shown
+    listed = re.findall(r"^    (\S+)", shown.split("\ncommands:\n")[1], re.MULTILINE)  # a wrapped line is indented more
+    assert listed == ["serve", "keys", "eval", "report", "worker", "dataset", "human-model-audit", "export"]

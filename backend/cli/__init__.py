@@ -10,6 +10,10 @@ from typing import NoReturn
 from askloop.backend.cli import dataset, evaluate, export, human_model_audit, keys, report, serve, worker
 
 COMMANDS = (serve, keys, evaluate, report, worker, dataset, human_model_audit, export)
+DESCRIPTION = (
+    "askloop: serve the API and the pages, play agents' episodes in-process or as runs on a server, report the runs, "
+    "and manage the evaluators' API keys. askloop COMMAND --help tells a command's options."
+)
 """One module a command, in the order ``askloop --help`` lists them; each adds its parser and handler."""
 
 
@@ -21,8 +25,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def parser() -> argparse.ArgumentParser:
-    root = _Parser(prog="askloop", description=__doc__)
-    commands = root.add_subparsers(dest="command", required=True)
+    root = _Parser(prog="askloop", description=DESCRIPTION)
+    commands = root.add_subparsers(dest="command", required=True, title="commands", metavar="COMMAND")
     for command in COMMANDS:
         command.add(commands)
     return root

@@ -11,14 +11,16 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``askloop dataset``, its options and its handler, to ``commands``."""
     dataset = commands.add_parser("dataset", help="write noisy expert trajectories and the ABA-FT datasets D_QA, D_pi")
     dataset.add_argument("--out", required=True, help="directory for trajectories.jsonl, d_qa.jsonl, d_pi.jsonl")
-    dataset.add_argument("--episodes", type=arguments.count, default=100)
-    dataset.add_argument("--seed", type=arguments.seed, default=0)
+    dataset.add_argument("--episodes", type=arguments.count, default=100, help="how many rooms to play; default 100")
+    dataset.add_argument("--seed", type=arguments.seed, default=0, help="the first room's seed; default 0")
     dataset.add_argument(
         "--noise", type=arguments.probability, default=0.2, help="probability of a noisy action before a turn"
     )
-    dataset.add_argument("--variant", default="standard", choices=["standard", "ambiguous", "multiround"])
-    dataset.add_argument("--split", default="train", choices=["train", "id", "ood"])
-    dataset.add_argument("--max-steps", type=arguments.count, default=60)
+    dataset.add_argument(
+        "--variant", default="standard", choices=["standard", "ambiguous", "multiround"], help="household variant"
+    )
+    dataset.add_argument("--split", default="train", choices=["train", "id", "ood"], help="household rooms")
+    dataset.add_argument("--max-steps", type=arguments.count, default=60, help="turns an episode may take; default 60")
     dataset.set_defaults(handler=dataset_command)
 
 

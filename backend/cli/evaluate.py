@@ -62,7 +62,13 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         choices=["paper", "alfworld-0.4"],
         help="household commands as the paper writes them, or as alfworld 0.4 does",
     )
-    evaluate.add_argument("--task-type", action="append", choices=TASK_TYPES, help="household task type (repeatable)")
+    evaluate.add_argument(
+        "--task-type",
+        action="append",
+        choices=TASK_TYPES,
+        metavar="TYPE",
+        help=f"household task type (repeatable): {', '.join(TASK_TYPES)}",
+    )
     evaluate.add_argument(
         "--alfworld-games",
         metavar="DIR",

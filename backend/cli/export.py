@@ -20,7 +20,9 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "export", help="write the rows of a table for the episodes the filters select to stdout (JSONL or CSV)"
     )
     exporting.add_argument("--table", required=True, choices=TABLES, help="aba-ft: the ABA-FT records (JSONL)")
-    exporting.add_argument("--format", default="jsonl", choices=["jsonl", "csv"])
+    exporting.add_argument(
+        "--format", default="jsonl", choices=["jsonl", "csv"], help="JSON lines or CSV; default jsonl"
+    )
     for name, filter_field in EpisodeFilters.model_fields.items():
         exporting.add_argument(f"--{name.replace('_', '-')}", dest=name, help=filter_field.description)
     exporting.set_defaults(handler=export_command)

@@ -13,9 +13,9 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "human-model-audit",
         help="score the rule-based human model against the world's own facts, on questions phrased in many ways",
     )
-    audit.add_argument("--rooms", type=arguments.count, default=8)
-    audit.add_argument("--questions", type=arguments.count, default=5)
-    audit.add_argument("--seed", type=arguments.seed, default=0)
+    audit.add_argument("--rooms", type=arguments.count, default=8, help="how many rooms; default 8")
+    audit.add_argument("--questions", type=arguments.count, default=5, help="questions asked in each room; default 5")
+    audit.add_argument("--seed", type=arguments.seed, default=0, help="the first room's seed; default 0")
     audit.set_defaults(handler=audit_command)
 
 

@@ -19,7 +19,9 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     report = commands.add_parser(
         "report", help="the results of evaluation runs: the paper's tables as Markdown (and CSV, PNG charts)"
     )
-    report.add_argument("run_ids", nargs="+", metavar="RUN_ID")
+    report.add_argument(
+        "run_ids", nargs="+", metavar="RUN_ID", help="the runs' ids, as askloop eval and GET /api/runs give them"
+    )
     report.add_argument("--csv", metavar="FILE", help="also write the paper's tables as CSV")
     report.add_argument(
         "--png", metavar="DIR", help="also draw the paper's charts (success.png, multiround.png, arm.png)"

@@ -4,10 +4,12 @@
 import { element, find, request } from "./common.js";
 
 const SVG = "http://www.w3.org/2000/svg";
+const QUESTION = { alfworld: "ask: Where is the mug?", arm: "ask: Which red block should I move?" };
 const PLACEHOLDER = {
-  alfworld: "think: ... / ask: Where is the mug? / go to diningtable 1",
-  arm: "move_to(x1, y1, x2, y2) / ask: Which red block should I move? / think: ...",
+  alfworld: `think: ... / ${QUESTION.alfworld} / go to diningtable 1`,
+  arm: `move_to(x1, y1, x2, y2) / ${QUESTION.arm} / think: ...`,
 };
+const EMPTY_ASK = /^ask:\s*$/i; // the server's reading of a turn (sim/core.py's classify): a question with no words
 // Ravens' Tableau colours, as the arm's scene draws them (sim/arm/scene.py).
 const COLORS = {
   red: "rgb(255, 87, 89)", green: "rgb(89, 169, 79)", blue: "rgb(78, 121, 167)", orange: "rgb(242, 142, 43)",
@@ -306,5 +308,9 @@ find("#turn").addEventListener("submit", async (event) => {
   event.preventDefault();
   const input = event.target.elements.text;
   if (!input.value.trim()) return;
+  if (episode && EMPTY_ASK.test(input.value.trim())) {
+    setError("#turn-error", `Type the question after ask:, like ${QUESTION[episode.env]} (an empty one would spend a turn).`);
+    return;
+  }
   if (await send(input.value)) input.value = "";
 });

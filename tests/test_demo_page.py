@@ -215,6 +215,27 @@ def test_empty_seed_is_random_and_each_error_sits_by_its_form(base) -> None:
         assert page.inner_text("#status") == "2 turns of 2 · reward 0"
 
 
+@pytest.mark.parametrize(
+    ("env", "question"), [("alfworld", "ask: Where is the mug?"), ("arm", "ask: Which red block should I move?")]
+)
+def test_an_empty_question_is_refused_with_a_hint_and_spends_no_turn(base, env: str, question: str) -> None:
+    with chromium_page() as page:
+        open_page(page, base)
+        episode_id = start(page, env=env)
+        page.fill("input[name=text]", " ASK:  ")
+        page.press("input[name=text]", "Enter")
+        page.wait_for_selector("#turn-error:not(:empty)")
+        assert page.inner_text("#turn-error") == (
+            f"Type the question after ask:, like {question} (an empty one would spend a turn)."
+        )
+        assert page.input_value("input[name=text]") == " ASK:  ", "kept, to finish"
+        assert page.locator("#transcript > li").count() == 1
+        stored = httpx.get(f"{base}/api/episodes/{episode_id}", headers=RESEARCHER_HEADERS).json()
+        assert stored["turns"] == []
+        play(page, question)  # the hint's example, as a volunteer would copy it
+        assert page.inner_text("#turn-error") == ""
+
+
 def test_phone_layout_has_no_tap_target_under_44px_and_a_local_favicon(base) -> None:
     ARTIFACTS.mkdir(exist_ok=True)
     with chromium_page() as page:

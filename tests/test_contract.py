@@ -9,6 +9,7 @@ import time
 from collections.abc import Iterator
 from importlib.metadata import version
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -16,11 +17,16 @@ import uvicorn
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
+from askloop.agents import make_agent, rollout
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from askloop.backend.schemas import LINE_BREAKS, SPACES, STEP_TEXT_PATTERN, ErrorBody, StepRequest
 from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.rest_episode import RestEpisode
 from tests.serving import free_port, running_server
+from tests.test_review import answer_questions
+from tests.test_volunteers_api import join
+from tests.test_volunteers_api import start as start_with_volunteer
 
 ERROR_STATUSES = {"400", "401", "403", "404", "409", "413", "415", "422", "500", "503"}
 
@@ -247,3 +253,43 @@ def test_schemathesis_finds_nothing_against_the_real_server(tmp_path: Path) -> N
     summary = run.stdout[run.stdout.rfind("SUMMARY") :]
     assert run.returncode == 0, run.stdout[-6000:] + run.stderr[-2000:]
     assert "passed" in summary and "failures" not in summary and "errors" not in summary, summary
+
+
+def docs_example(document: dict[str, Any], operation: dict[str, Any]) -> Any:
+    """The body /docs fills in for "Try it out": the first example of the body's schema, else of the schema it names."""
+    schema = operation["requestBody"]["content"]["application/json"]["schema"]
+    if "$ref" in schema:
+        schema = document["components"]["schemas"][schema["$ref"].rpartition("/")[2]]
+    assert schema.get("examples"), f"{operation['operationId']} has no example body"
+    return schema["examples"][0]
+
+
+def test_every_request_body_in_the_docs_has_an_example_the_server_accepts_as_it_stands(client: TestClient) -> None:
+    """Each operation's example posted unchanged, with the researcher token authorised (as in /docs), to the ids of
+    real things: an episode, a finished arm episode, a volunteer and an answer of theirs."""
+    volunteer = join(client, "Ada")
+    asked = start_with_volunteer(client)["id"]
+    answer_questions(client, volunteer, asked, [lambda offered: "on the countertop 1"])
+    answer_id = client.get("/api/review/answers", params={"volunteer": volunteer["anonymous_id"]}).json()[0]["id"]
+    arm = RestEpisode(client, {"env": "arm", "task": "task1", "params": {"x": 1}, "seed": 3})
+    assert rollout(make_agent("arm-expert"), arm).won
+    ids = {
+        "episode_id": start(client)["id"],
+        "volunteer_id": volunteer["anonymous_id"],
+        "answer_id": str(answer_id),
+    }
+    document = client.get("/openapi.json").json()
+    posted = {}
+    for path, operations in document["paths"].items():
+        for method, operation in operations.items():
+            if "requestBody" not in operation:
+                continue
+            replayed = path == "/api/review/episodes/{episode_id}/replay"
+            url = path.format(**(ids | {"episode_id": arm.id} if replayed else ids))
+            response = client.request(method, url, json=docs_example(document, operation))
+            posted[f"{method.upper()} {path}"] = response.status_code
+            if path == "/api/volunteers/observations":  # a volunteer's own secret, which no example can know
+                assert refused(response, 401) == "unknown volunteer session: join again"
+            else:
+                assert 200 <= response.status_code < 300, f"{method} {path}: {response.text}"
+    assert len(posted) == 11 and {"POST /api/episodes", "POST /api/runs"} <= set(posted), posted

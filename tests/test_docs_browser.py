@@ -8,6 +8,7 @@ from urllib.parse import urlsplit
 import pytest
 from playwright.sync_api import Route
 
+from tests.auth import RESEARCHER_TOKEN
 from tests.browser import ARTIFACTS, chromium_page
 from tests.serving import running_server
 
@@ -57,3 +58,23 @@ def test_the_api_docs_list_the_operations_offline(tmp_path: Path, page_path: str
     # ReDoc's menu links to its maker with a logo from its CDN: an image, nothing the page needs to work.
     assert [url for url in elsewhere if url != REDOC_LOGO] == []
     assert set(OPERATIONS) <= shown, shown
+
+
+@pytest.mark.parametrize("path", ["/api/episodes", "/api/runs"])
+def test_try_it_out_in_the_docs_succeeds_with_the_example_as_it_stands(tmp_path: Path, path: str) -> None:
+    with running_server(f"sqlite:///{tmp_path / 'docs.db'}") as base, chromium_page() as page:
+        page.goto(base + "/docs")
+        page.click("button.authorize")
+        evaluator = page.locator(".auth-container").first
+        evaluator.locator("input").fill(RESEARCHER_TOKEN)
+        evaluator.locator("button.authorize").click()
+        page.click("button.close-modal")
+        operation = page.locator(f".opblock-post:has(.opblock-summary-path[data-path='{path}'])")
+        operation.locator(".opblock-summary").click()
+        operation.locator("button.try-out__btn").click()
+        sent = operation.locator("textarea.body-param__text").input_value()
+        operation.locator("button.execute").click()
+        status = operation.locator(".live-responses-table td.response-col_status:not(.col_header)")
+        status.wait_for(timeout=20_000)
+        assert status.inner_text().strip() == ("201" if path == "/api/episodes" else "202"), sent
+        assert '"env": "alfworld"' in sent and "string" not in sent

@@ -10,7 +10,7 @@ from askloop.backend.core.numbers import JsonInt
 
 
 class KeyCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"examples": [{"name": "ci runner"}]})
 
     name: str = Field(min_length=1, max_length=64, pattern="^[^\x00-\x1f\x7f]*$", description="Who holds the key.")
 
@@ -29,7 +29,7 @@ class KeyCreated(KeyPublic):
 
 
 class InvitationCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"examples": [{"max_uses": 20}]})
 
     max_uses: JsonInt | None = Field(None, ge=1, le=1_000_000, description="How many volunteers may join with it.")
 

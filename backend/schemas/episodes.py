@@ -28,7 +28,7 @@ STEP_TEXT_PATTERN = f"^[^{_NOT_IN_A_LINE}]*[^{_NOT_IN_A_LINE}{_escaped(SPACES)}]
 class StepRequest(BaseModel):
     """One turn of the agent: ``think: ...``, ``ask: ...`` or an action, on one line."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"text": "ask: Where is the mug?"}]})
 
     text: Annotated[
         str,

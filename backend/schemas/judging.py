@@ -25,7 +25,7 @@ class VolunteerPublic(BaseModel):
 
 
 class PauseRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"examples": [{"paused": True}]})
 
     paused: bool = Field(description="True: offer them no question; false: offer them questions again.")
 
@@ -66,7 +66,11 @@ class AnswerPublic(BaseModel):
 
 
 class JudgementRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        json_schema_extra={"examples": [{"verdict": "correct", "note": "the mug is where the volunteer said"}]},
+    )
 
     verdict: Verdict
     note: str = Field("", max_length=2000, pattern="^[^\x00]*$")

@@ -7,12 +7,16 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from askloop.backend.core.config import DEV_RESEARCHER_TOKEN
 from askloop.backend.core.numbers import JsonInt
 from askloop.backend.services import review
 
 
 class SignIn(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    # the development token: a server of ``make run`` has a token of its own, which it printed, to put here instead
+    model_config = ConfigDict(
+        extra="forbid", strict=True, json_schema_extra={"examples": [{"token": DEV_RESEARCHER_TOKEN}]}
+    )
 
     token: str = Field(min_length=1, max_length=1000, description="The researcher token.")
 
@@ -69,7 +73,7 @@ class ReviewEpisode(BaseModel):
 
 
 class ReplayFrom(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"examples": [{"turn": 0}]})
 
     turn: JsonInt = Field(ge=0, le=100_000, description="The turn to replay from.")
 

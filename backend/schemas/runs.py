@@ -6,6 +6,7 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic.json_schema import JsonDict
 
 from askloop.backend.core.numbers import JsonInt
 from askloop.backend.schemas.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
@@ -17,7 +18,15 @@ RunSeed = Annotated[JsonInt, Field(ge=0, le=2**31 - 1)]
 class AgentSpec(BaseModel):
     """The agent of a run: its registered ``name`` and its options (``base_url``, ``model``, ``k``, ...)."""
 
-    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{"name": "aba", "model": "m"}]})
+    model_config = ConfigDict(
+        extra="allow",
+        json_schema_extra={
+            "examples": [
+                {"name": "expert-asker"},
+                {"name": "aba", "base_url": "http://127.0.0.1:8001/v1", "model": "m"},
+            ]
+        },
+    )
 
     name: str = Field(
         max_length=64, pattern="^[^\x00]*$", description="A registered agent: aba, react, expert-asker..."
@@ -65,15 +74,25 @@ class _RunFields(BaseModel):
         }
 
 
+HOUSEHOLD_RUN_EXAMPLE: JsonDict = {"env": "alfworld", "agent": {"name": "expert-asker"}, "episodes": 3, "seeds": [0]}
+ARM_RUN_EXAMPLE: JsonDict = {"env": "arm", "task": "task1", "agent": {"name": "arm-expert"}, "episodes": 2}
+
+
 class HouseholdRunCreate(_RunFields, HouseholdEpisodeCreate):
     """A run in the household world."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [HOUSEHOLD_RUN_EXAMPLE]})
 
 
 class ArmRunCreate(_RunFields, ArmEpisodeCreate):
     """A run on the tabletop arm."""
 
+    model_config = ConfigDict(json_schema_extra={"examples": [ARM_RUN_EXAMPLE]})
 
-RunCreate = Annotated[HouseholdRunCreate | ArmRunCreate, Field(discriminator="env")]
+
+RunCreate = Annotated[
+    HouseholdRunCreate | ArmRunCreate, Field(discriminator="env", examples=[HOUSEHOLD_RUN_EXAMPLE, ARM_RUN_EXAMPLE])
+]
 
 
 class RunProgress(BaseModel):

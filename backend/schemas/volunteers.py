@@ -20,8 +20,17 @@ class Consent(BaseModel):
     text: str
 
 
+CONSENT_VERSION = "2026-12-15"
+"""The version of the consent text (``GET /api/volunteers/consent``) a volunteer agrees to in joining."""
+
+
 class VolunteerJoin(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        # a researcher joins without an invitation: the example works with the researcher token authorised
+        json_schema_extra={"examples": [{"consent": True, "consent_version": CONSENT_VERSION, "display_name": "Ada"}]},
+    )
 
     consent: bool = Field(description="The volunteer agrees to take part (must be true).")
     consent_version: str = Field(max_length=32, description="The version of the consent text they agreed to.")
@@ -48,7 +57,19 @@ class PhotoUpload(BaseModel):
 
 
 class Observation(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        json_schema_extra={
+            "examples": [
+                {
+                    "session": "the session secret POST /api/volunteers gave",
+                    "question_id": 1,
+                    "text": "The laptop is in its bag by the door; the desk is clear.",
+                }
+            ]
+        },
+    )
 
     session: str = Field(max_length=128, description="The volunteer's session secret (from joining).")
     question_id: JsonInt = Field(ge=1, le=MAX_ID, description="The look or step the volunteer carried out.")

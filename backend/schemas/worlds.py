@@ -14,6 +14,7 @@ import json
 from typing import TYPE_CHECKING, Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic.json_schema import JsonDict
 
 from askloop import sim
 from askloop.agents.endpoint import Endpoint
@@ -46,6 +47,13 @@ class AnswererLLM(Endpoint):
 
 class InvalidWorldError(ValueError):
     """The options are well-formed but describe no playable world; the message says why."""
+
+
+# The bodies /docs fills in for "Try it out" (the first of a list of examples), each one that the server accepts as
+# it stands. Swagger UI picks one of a oneOf's schemas at random, so a body that is a choice of worlds has its own.
+HOUSEHOLD_EXAMPLE: JsonDict = {"env": "alfworld", "variant": "standard", "split": "train", "seed": 7}
+ARM_EXAMPLE: JsonDict = {"env": "arm", "task": "task1", "params": {"x": 2}, "seed": 3}
+OPEN_EXAMPLE: JsonDict = {"env": "open", "task": "I'm leaving my office. Can you help me pack up?"}
 
 
 class _Common(BaseModel):
@@ -154,6 +162,7 @@ class AlfworldGame(BaseModel):
 class HouseholdEpisodeCreate(_Common):
     """A household episode: a generated room (from ``seed`` and ``split``), a ``layout``, or an ALFWorld game."""
 
+    model_config = ConfigDict(json_schema_extra={"examples": [HOUSEHOLD_EXAMPLE]})
     env: Literal["alfworld"]
     dialect: Literal["paper", "alfworld-0.4"] = "paper"
     variant: Literal["standard", "ambiguous", "multiround"] = "standard"
@@ -181,6 +190,7 @@ class HouseholdEpisodeCreate(_Common):
 class ArmEpisodeCreate(_Common):
     """A tabletop-arm episode: one of the paper's three tasks with its parameters."""
 
+    model_config = ConfigDict(json_schema_extra={"examples": [ARM_EXAMPLE]})
     env: Literal["arm"]
     task: Literal["task1", "task2", "task3"] = "task1"
     params: dict[Literal["x", "y"], JsonInt] = Field(default_factory=dict, description="x: red blocks; y: bases.")
@@ -196,6 +206,7 @@ class ArmEpisodeCreate(_Common):
 class OpenEpisodeCreate(_Common):
     """An open-world episode: a volunteer carries out the agent's actions in the real world and says what they see."""
 
+    model_config = ConfigDict(json_schema_extra={"examples": [OPEN_EXAMPLE]})
     env: Literal["open"]
     task: str = Field(
         min_length=1,
@@ -215,7 +226,9 @@ class OpenEpisodeCreate(_Common):
 
 
 WorldOptions = HouseholdEpisodeCreate | ArmEpisodeCreate | OpenEpisodeCreate
-EpisodeCreate = Annotated[WorldOptions, Field(discriminator="env")]
+EpisodeCreate = Annotated[
+    WorldOptions, Field(discriminator="env", examples=[HOUSEHOLD_EXAMPLE, ARM_EXAMPLE, OPEN_EXAMPLE])
+]
 ENV_MODELS: dict[str, type[HouseholdEpisodeCreate] | type[ArmEpisodeCreate] | type[OpenEpisodeCreate]] = {
     "alfworld": HouseholdEpisodeCreate,
     "arm": ArmEpisodeCreate,

@@ -15,6 +15,7 @@ from fastapi.responses import HTMLResponse
 from askloop.backend.api.deps import SessionDep, errors, json_body
 from askloop.backend.core.auth import is_researcher
 from askloop.backend.schemas.volunteers import (
+    CONSENT_VERSION,
     MAX_ID,
     Consent,
     Observation,
@@ -29,7 +30,6 @@ from askloop.backend.services.questions import Connected, Photo, QuestionDesk, V
 
 router = APIRouter(tags=["volunteers"])
 
-CONSENT_VERSION = "2026-12-15"
 CONSENT_TEXT = (
     "You are invited to answer questions from AI agents that are learning to ask before they act. "
     "Each question comes with the agent's task, the dialogue so far and the facts you need to answer it. "

@@ -142,25 +142,29 @@ def load_agent_class(spec: str) -> str:
     return name
 
 
-def agent_options(name: str) -> list[str]:
-    """The options (keyword arguments) agent ``name`` takes."""
-    return [
-        parameter.name
-        for parameter in inspect.signature(_factory(name)).parameters.values()
-        if parameter.kind in (parameter.POSITIONAL_OR_KEYWORD, parameter.KEYWORD_ONLY)
-    ]
+def agent_options(name: str) -> list[str] | None:
+    """The options (keyword arguments) agent ``name`` takes: its constructor's named ones, and the ``keyword_options``
+    that a constructor taking ``**options`` lists (an LLM agent's endpoint options); None if it takes any."""
+    factory = _factory(name)
+    parameters = inspect.signature(factory).parameters.values()
+    named = [p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    if any(p.kind is p.VAR_KEYWORD for p in parameters):
+        more = getattr(factory, "keyword_options", None)
+        return None if more is None else named + [option for option in more if option not in named]
+    return named
 
 
 def make_agent(name: str, **config: Any) -> Agent:
-    """The agent ``name`` built with ``config`` (its constructor's keyword arguments)."""
+    """The agent ``name`` built with ``config`` (its constructor's keyword arguments); an option it does not take is
+    refused with the list of those it does."""
     factory = _factory(name)
+    takes = agent_options(name)
+    if takes is not None and (unknown := sorted(set(config) - set(takes))):
+        options = f"its options are {', '.join(takes)}" if takes else "it takes no options"
+        raise ValueError(f"agent {name!r} takes no option {', '.join(unknown)}; {options}")
     try:
         inspect.signature(factory).bind(**config)
     except TypeError as error:
-        takes = agent_options(name)
-        if unknown := sorted(set(config) - set(takes)):
-            options = f"its options are {', '.join(takes)}" if takes else "it takes no options"
-            raise ValueError(f"agent {name!r} takes no option {', '.join(unknown)}; {options}") from None
         raise ValueError(f"agent {name!r}: {error}") from None
     return factory(**config)
 

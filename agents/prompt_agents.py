@@ -100,6 +100,8 @@ class PromptAgent:
     """An LLM agent prompted with in-context examples; ``aba`` and ``react`` differ in their examples only."""
 
     name = "prompt"
+    keyword_options = tuple(Endpoint.model_fields)
+    """What ``**endpoint`` takes, listed with the named options when an unknown one is refused (``make_agent``)."""
 
     def __init__(
         self,

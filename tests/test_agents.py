@@ -140,6 +140,11 @@ def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
             "askloop eval: agent 'expert-asker' takes no option recal, speed; its options are recall\n",
         ),
         (
+            ["--agent", "aba", "--agent-option", "temprature=0.2"],
+            "askloop eval: agent 'aba' takes no option temprature; its options are env, variant, k, examples, "
+            "temperature, seed, stop, max_tokens, max_steps, scoring, vision, captioner, client, base_url, model, ",
+        ),
+        (
             ["--agent", "genius"],
             "askloop eval: unknown agent 'genius'; known agents: aba, arm-expert, expert-asker, explorer, react; "
             "or a class of your own, as module:Class or path/to/file.py:Class\n",

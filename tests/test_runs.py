@@ -193,7 +193,10 @@ def test_a_bad_run_is_refused_with_what_is_wrong_and_nothing_is_stored(
         ({**good, "agent": {"name": "gpt-9"}}, "unknown agent 'gpt-9'"),
         ({**good, "agent": {"name": "arm-expert"}}, "agent 'arm-expert' plays only arm, not alfworld"),
         ({**good, "agent": {**good["agent"], "k": 7}}, "k=7 but the file has 2"),
-        ({**good, "agent": {**good["agent"], "colour": "red"}}, "unexpected keyword argument 'colour'"),
+        (
+            {**good, "agent": {**good["agent"], "colour": "red"}},
+            "takes no option colour; its options are env, variant,",
+        ),
         ({**good, "agent": {**good["agent"], "api_key_env": "ASKLOOP_NO_SUCH_KEY"}}, "'ASKLOOP_NO_SUCH_KEY'"),
         ({**good, "agent": {**good["agent"], "examples": "/etc/passwd"}}, "reads no file a caller names"),
         ({**good, "agent": {**good["agent"], "variant": "ambiguous"}}, "takes variant from the run"),

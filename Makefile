@@ -17,7 +17,8 @@ install: $(STAMP)
 migrate: install
 	$(BIN)/alembic upgrade head
 
-run: migrate
+# askloop serve migrates the database itself, once it knows it can listen (a port in use stops it before that).
+run: install
 	$(BIN)/askloop serve
 
 # Debian's Chromium, for the Playwright browser tests (no browser download).

@@ -369,18 +369,25 @@ def test_serve_refuses_a_weak_token_beyond_loopback(tmp_path: Path) -> None:
     assert not (tmp_path / "askloop.db").exists(), "refused before anything is done"
 
 
-def test_serve_on_a_port_in_use_says_so_in_one_line_before_doing_anything(tmp_path: Path) -> None:
+def test_serve_and_make_run_on_a_port_in_use_say_so_in_one_line_before_doing_anything(tmp_path: Path) -> None:
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
         process = serve(tmp_path, host="127.0.0.1", port=str(port))
         output, _ = process.communicate(timeout=60)
-    assert process.returncode == 1
-    assert output == (
+        env = {k: v for k, v in os.environ.items() if not k.startswith("ASKLOOP_")}
+        env |= {"ASKLOOP_DATABASE_URL": f"sqlite:///{tmp_path / 'askloop.db'}", "ASKLOOP_PORT": str(port)}
+        make = subprocess.run(
+            ["make", "--silent", "--no-print-directory", "-C", str(ROOT), "run"], env=env, capture_output=True, text=True
+        )
+    said = (
         f"askloop serve: port {port} on 127.0.0.1 is in use (is askloop already serving there?); "
-        f"choose another port with ASKLOOP_PORT={port + 1} (or askloop serve --port {port + 1})\n"
+        f"choose another port with ASKLOOP_PORT={port + 1} (or askloop serve --port {port + 1})"
     )
+    assert (process.returncode, output) == (1, said + "\n")
+    assert make.stdout == "" and make.stderr.splitlines()[0] == said, make.stderr
+    assert [line for line in make.stderr.splitlines()[1:] if not line.startswith("make: ")] == []
     assert list(tmp_path.iterdir()) == [], "no database, no token file, no invitation"
 
 

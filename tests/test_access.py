@@ -379,7 +379,10 @@ def test_serve_and_make_run_on_a_port_in_use_say_so_in_one_line_before_doing_any
         env = {k: v for k, v in os.environ.items() if not k.startswith("ASKLOOP_")}
         env |= {"ASKLOOP_DATABASE_URL": f"sqlite:///{tmp_path / 'askloop.db'}", "ASKLOOP_PORT": str(port)}
         make = subprocess.run(
-            ["make", "--silent", "--no-print-directory", "-C", str(ROOT), "run"], env=env, capture_output=True, text=True
+            ["make", "--silent", "--no-print-directory", "-C", str(ROOT), "run"],
+            env=env,
+            capture_output=True,
+            text=True,
         )
     said = (
         f"askloop serve: port {port} on 127.0.0.1 is in use (is askloop already serving there?); "

@@ -151,6 +151,11 @@ def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
         ),
         (["--agent", "no_such_module:Fetcher"], "askloop eval: agent 'no_such_module:Fetcher': No module named"),
         (["--agent", "missing.py:Fetcher"], "askloop eval: agent 'missing.py:Fetcher': there is no file missing.py\n"),
+        (
+            ["--agent", "my_agent:Fetcher", "--server", "http://127.0.0.1:9"],
+            "askloop eval: a class of your own (--agent MODULE:CLASS) plays locally; a server never reads files or "
+            "imports modules a caller names\n",
+        ),
         (["--task", "task9", "--env", "arm"], "askloop eval: argument --task: invalid choice: 'task9'"),
     ],
 )

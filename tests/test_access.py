@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import socket
 import stat
 import subprocess
 import sys
@@ -135,6 +136,26 @@ def texts(responses: list[httpx.Response], events: list[dict[str, Any]]) -> list
 
 def no_digits_of(number: int, text: str) -> bool:
     return re.search(rf"(?<![\d.]){number}(?![\d.])", text) is None
+
+
+def test_a_token_that_is_not_recognised_is_told_apart_from_a_missing_or_revoked_one(client: TestClient) -> None:
+    revoked = evaluator_headers(client, "a former evaluator")
+    revoked_id = client.get("/api/keys", headers=RESEARCHER_HEADERS).json()[-1]["id"]
+    client.delete(f"/api/keys/{revoked_id}", headers=RESEARCHER_HEADERS)
+    unknown = (
+        "this token is not recognised: it is neither the researcher token nor an evaluator API key "
+        "(askloop keys list shows the keys there are)"
+    )
+    details = {
+        "this needs a token: Authorization: Bearer <an evaluator API key or the researcher token>": {},
+        unknown: {"Authorization": "Bearer not-a-token"},
+        "this API key was revoked; ask the researcher for a new one": revoked,
+    }
+    for detail, headers in details.items():
+        refused = client.get("/api/episodes", headers=headers)
+        assert (refused.status_code, refused.json()["detail"]) == (401, detail)
+    unknown_key = client.get("/api/episodes", headers={"Authorization": f"Bearer {auth.KEY_PREFIX}never-made"})
+    assert unknown_key.json()["detail"] == unknown
 
 
 @pytest.mark.parametrize(
@@ -350,6 +371,31 @@ def test_serve_refuses_a_weak_token_beyond_loopback(tmp_path: Path) -> None:
         output, _ = process.communicate(timeout=60)
         assert process.returncode == 2 and weak[token] in output and "0.0.0.0" in output, output
     assert not (tmp_path / "askloop.db").exists(), "refused before anything is done"
+
+
+def test_serve_and_make_run_on_a_port_in_use_say_so_in_one_line_before_doing_anything(tmp_path: Path) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        process = serve(tmp_path, host="127.0.0.1", port=str(port))
+        output, _ = process.communicate(timeout=60)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("ASKLOOP_")}
+        env |= {"ASKLOOP_DATABASE_URL": f"sqlite:///{tmp_path / 'askloop.db'}", "ASKLOOP_PORT": str(port)}
+        make = subprocess.run(
+            ["make", "--silent", "--no-print-directory", "-C", str(ROOT), "run"],
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+    said = (
+        f"askloop serve: port {port} on 127.0.0.1 is in use (is askloop already serving there?); "
+        f"choose another port with ASKLOOP_PORT={port + 1} (or askloop serve --port {port + 1})"
+    )
+    assert (process.returncode, output) == (1, said + "\n")
+    assert make.stdout == "" and make.stderr.splitlines()[0] == said, make.stderr
+    assert [line for line in make.stderr.splitlines()[1:] if not line.startswith("make: ")] == []
+    assert list(tmp_path.iterdir()) == [], "no database, no token file, no invitation"
 
 
 def test_only_the_researcher_may_have_the_server_send_an_environment_variable_to_an_endpoint(

@@ -2,15 +2,28 @@
 
 from __future__ import annotations
 
+import argparse
+import os
+import re
+import subprocess
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, make_agent
-from askloop.backend.cli import main
+from askloop.backend.cli import main, parser
 from askloop.backend.services.evaluation import run_eval
 
 RUNS_PAGE = (Path(__file__).resolve().parents[1] / "docs" / "runs.md").read_text()
+AGENT_OF_MY_OWN = '''
+from askloop.agents.household import ExpertAsker
+
+
+class Patient(ExpertAsker):
+    """The expert asker under a name of its own, registered nowhere in askloop."""
+'''
 
 
 @pytest.mark.slow
@@ -121,11 +134,28 @@ def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
         ),
         (
             ["--agent", "explorer", "--agent-option", "speed=3"],
-            "askloop eval: agent 'explorer': got an unexpected keyword argument 'speed'",
+            "askloop eval: agent 'explorer' takes no option speed; it takes no options\n",
+        ),
+        (
+            ["--agent", "expert-asker", "--agent-option", "speed=3", "--agent-option", "recal=true"],
+            "askloop eval: agent 'expert-asker' takes no option recal, speed; its options are recall\n",
+        ),
+        (
+            ["--agent", "aba", "--agent-option", "temprature=0.2"],
+            "askloop eval: agent 'aba' takes no option temprature; its options are env, variant, k, examples, "
+            "temperature, seed, stop, max_tokens, max_steps, scoring, vision, captioner, client, base_url, model, ",
         ),
         (
             ["--agent", "genius"],
-            "askloop eval: unknown agent 'genius'; known agents: aba, arm-expert, expert-asker, explorer, react",
+            "askloop eval: unknown agent 'genius'; known agents: aba, arm-expert, expert-asker, explorer, react; "
+            "or a class of your own, as module:Class or path/to/file.py:Class\n",
+        ),
+        (["--agent", "no_such_module:Fetcher"], "askloop eval: agent 'no_such_module:Fetcher': No module named"),
+        (["--agent", "missing.py:Fetcher"], "askloop eval: agent 'missing.py:Fetcher': there is no file missing.py\n"),
+        (
+            ["--agent", "my_agent:Fetcher", "--server", "http://127.0.0.1:9"],
+            "askloop eval: a class of your own (--agent MODULE:CLASS) plays locally; a server never reads files or "
+            "imports modules a caller names\n",
         ),
         (["--task", "task9", "--env", "arm"], "askloop eval: argument --task: invalid choice: 'task9'"),
     ],
@@ -147,3 +177,67 @@ def test_agents_declare_their_worlds() -> None:
     check_plays("expert-asker", "alfworld")
     with pytest.raises(AgentWorldError, match="plays only alfworld"):
         check_plays("explorer", "arm")
+
+
+def askloop_eval(tmp_path: Path, *argv: str, pythonpath: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """``askloop eval`` in a process of its own, in ``tmp_path``: what it imports stays out of this one."""
+    env = {**os.environ, "ASKLOOP_DATABASE_URL": f"sqlite:///{tmp_path / 'eval.db'}"}
+    if pythonpath is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(pythonpath), env.get("PYTHONPATH", "")])
+    return subprocess.run(
+        [sys.executable, "-m", "askloop.backend", "eval", "--quiet", "--episodes", "2", *argv],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+@pytest.mark.parametrize("spec", ["agents_of_mine:Patient", "mine/agents_of_mine.py:Patient"])
+def test_eval_plays_a_class_of_ones_own_named_by_module_or_file(tmp_path: Path, spec: str) -> None:
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "agents_of_mine.py").write_text(AGENT_OF_MY_OWN)
+    if not spec.startswith("mine/"):
+        (tmp_path / "agents_of_mine.py").write_text(AGENT_OF_MY_OWN)
+    played = askloop_eval(tmp_path, "--agent", spec)
+    assert played.returncode == 0, played.stderr
+    assert played.stdout.startswith("agents_of_mine:Patient on alfworld: success 100.0% (2/2)")
+    refused = askloop_eval(tmp_path, "--agent", spec, "--agent-option", "patience=3")
+    assert refused.stderr == (
+        "askloop eval: agent 'agents_of_mine:Patient' takes no option patience; its options are recall\n"
+    )
+
+
+def test_eval_plays_an_installed_agent_of_the_entry_point_group(tmp_path: Path) -> None:
+    """A distribution that declares ``patient = agents_of_mine:Patient`` in ``askloop.agents``, as pip would install
+    it: its module and its ``dist-info`` on the path."""
+    site = tmp_path / "site"
+    dist_info = site / "askloop_patient-1.0.dist-info"
+    dist_info.mkdir(parents=True)
+    (dist_info / "METADATA").write_text("Metadata-Version: 2.1\nName: askloop-patient\nVersion: 1.0\n")
+    (dist_info / "entry_points.txt").write_text("[askloop.agents]\npatient = agents_of_mine:Patient\n")
+    (site / "agents_of_mine.py").write_text(AGENT_OF_MY_OWN)
+    played = askloop_eval(tmp_path, "--agent", "patient", pythonpath=site)
+    assert played.returncode == 0, played.stderr
+    assert played.stdout.startswith("patient on alfworld: success 100.0% (2/2)")
+    unknown = askloop_eval(tmp_path, "--agent", "genius", pythonpath=site)
+    assert "known agents: aba, arm-expert, expert-asker, explorer, patient, react;" in unknown.stderr
+
+
+def test_every_option_has_help_and_askloop_help_lists_the_commands_plainly(capsys) -> None:
+    def without_help(command: argparse.ArgumentParser) -> Iterator[str]:
+        for action in command._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub in action.choices.values():
+                    yield from without_help(sub)
+            elif not action.help:
+                yield f"{command.prog} {'/'.join(action.option_strings) or action.dest}"
+
+    assert list(without_help(parser())) == []
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    shown = capsys.readouterr().out
+    assert "`" not in shown
+    listed = re.findall(r"^    (\S+)", shown.split("\ncommands:\n")[1], re.MULTILINE)  # a wrapped line is indented more
+    assert listed == ["serve", "keys", "eval", "report", "worker", "dataset", "human-model-audit", "export"]

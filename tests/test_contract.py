@@ -53,6 +53,29 @@ def test_every_error_answer_is_declared_with_the_one_error_shape(client: TestCli
     assert "401" in document["paths"]["/viser/{episode_id}/researcher/{path}"]["get"]["responses"]
 
 
+def _bounds(value: object, where: str = "") -> Iterator[tuple[str, str, object]]:
+    """Each bound in a part of the OpenAPI document: where it is, its keyword and its value."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if key in ("minimum", "maximum", "ge", "le", "gt", "lt"):
+                yield where, key, item
+            yield from _bounds(item, f"{where}/{key}")
+    elif isinstance(value, list):
+        for index, item in enumerate(value):
+            yield from _bounds(item, f"{where}/{index}")
+
+
+def test_bounds_are_written_as_json_schema_minimum_and_maximum_exactly(client: TestClient) -> None:
+    """As ``ge``/``le`` (pydantic's names) a bound is no bound to a JSON Schema tool; FastAPI writes bounds as floats,
+    exact only up to 2**53."""
+    bounds = list(_bounds(client.get("/openapi.json").json()))
+    assert [(where, key) for where, key, _ in bounds if key not in ("minimum", "maximum")] == []
+    assert all(abs(value) <= 2**53 for _, _, value in bounds)  # type: ignore[arg-type]
+    invitation = client.app.openapi()["components"]["schemas"]["InvitationCreate"]  # type: ignore[attr-defined]
+    assert invitation["properties"]["max_uses"]["anyOf"][0]["minimum"] == 1
+    assert client.post("/api/invitations", json={"max_uses": 0}).status_code == 422
+
+
 def test_the_document_carries_the_installed_version(client: TestClient) -> None:
     assert client.get("/openapi.json").json()["info"]["version"] == version("askloop")
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from askloop.backend.core.numbers import JsonInt
+from askloop.backend.core.numbers import INTEGRAL
 
 
 class KeyCreate(BaseModel):
@@ -31,7 +32,9 @@ class KeyCreated(KeyPublic):
 class InvitationCreate(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    max_uses: JsonInt | None = Field(None, ge=1, le=1_000_000, description="How many volunteers may join with it.")
+    max_uses: Annotated[int, Field(ge=1, le=1_000_000), *INTEGRAL] | None = Field(
+        None, description="How many volunteers may join with it."
+    )
 
 
 class InvitationPublic(BaseModel):

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from askloop.backend.core.numbers import JsonInt
+from askloop.backend.core.numbers import INTEGRAL
 from askloop.backend.schemas.worlds import secret_key
 
 MAX_CALLS_PER_TURN = 16
@@ -71,10 +71,10 @@ class LLMCallIn(BaseModel):
         | Annotated[list[Annotated[str, Field(max_length=MAX_PROMPT_TEXT)]], Field(max_length=MAX_PROMPT_ITEMS)]
     ) = Field(description="Exactly what the model was given: chat messages, or completion prompts.")
     reply: Annotated[str, Field(max_length=MAX_PROMPT_TEXT)] = ""
-    tokens_in: Annotated[JsonInt, Field(ge=0, le=2**31 - 1)] | None = None
-    tokens_out: Annotated[JsonInt, Field(ge=0, le=2**31 - 1)] | None = None
+    tokens_in: Annotated[int, Field(ge=0, le=2**31 - 1), *INTEGRAL] | None = None
+    tokens_out: Annotated[int, Field(ge=0, le=2**31 - 1), *INTEGRAL] | None = None
     latency_s: Annotated[float, Field(ge=0, le=86_400)] = 0.0
-    retries: Annotated[JsonInt, Field(ge=0, le=1_000)] = 0
+    retries: Annotated[int, Field(ge=0, le=1_000), *INTEGRAL] = 0
     errors: Annotated[list[Annotated[str, Field(max_length=2_000)]], Field(max_length=100)] = []
 
     @field_validator("request")

@@ -7,11 +7,11 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from askloop.backend.core.numbers import JsonInt
+from askloop.backend.core.numbers import INTEGRAL
 from askloop.backend.schemas.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate
 
 MAX_RUN_EPISODES = 100_000
-RunSeed = Annotated[JsonInt, Field(ge=0, le=2**31 - 1)]
+RunSeed = Annotated[int, Field(ge=0, le=2**31 - 1), *INTEGRAL]
 
 
 class AgentSpec(BaseModel):
@@ -31,7 +31,9 @@ class _RunFields(BaseModel):
     """What a run adds to an episode's body: the agent, the rooms (world seeds) and the agent's seeds."""
 
     agent: AgentSpec  # an episode names its agent; a run configures it
-    episodes: JsonInt | None = Field(None, ge=1, le=MAX_RUN_EPISODES, description="Rooms 0 .. episodes - 1.")
+    episodes: Annotated[int, Field(ge=1, le=MAX_RUN_EPISODES), *INTEGRAL] | None = Field(
+        None, description="Rooms 0 .. episodes - 1."
+    )
     rooms: list[RunSeed] | None = Field(None, min_length=1, max_length=MAX_RUN_EPISODES, description="The world seeds.")
     seeds: list[RunSeed] = Field(
         default_factory=lambda: [0], min_length=1, max_length=100, description="The agent's seeds; each room per seed."

@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from askloop import sim
 from askloop.agents.endpoint import Endpoint
-from askloop.backend.core.numbers import JsonInt
+from askloop.backend.core.numbers import INTEGRAL, JsonInt
 from askloop.sim.core import Answerer, TurnLimit, World
 from askloop.sim.household.layout import LayoutSpec, TaskType
 from askloop.sim.open_world import MAX_TASK
@@ -38,9 +38,13 @@ class AnswererLLM(Endpoint):
     Its in-context examples are the shipped ones (the server never reads a file a caller names).
     """
 
-    k: JsonInt | None = Field(None, ge=0, le=10, description="In-context examples; the paper's by default.")
+    k: Annotated[int, Field(ge=0, le=10), *INTEGRAL] | None = Field(
+        None, description="In-context examples; the paper's by default."
+    )
     temperature: float = Field(0.0, ge=0, le=2)
-    seed: JsonInt | None = Field(None, ge=0, le=2**63 - 1)
+    seed: Annotated[int, Field(ge=0, le=2**53 - 1), *INTEGRAL] | None = Field(
+        None, description="Sent to the endpoint; up to 2**53 - 1, the integers a JSON number holds exactly."
+    )
     max_tokens: JsonInt = Field(120, ge=1, le=4096)
 
 
@@ -52,7 +56,9 @@ class _Common(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     env: str
-    seed: JsonInt | None = Field(None, ge=0, le=2**31 - 1, description="Same seed, same episode; random if omitted.")
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1), *INTEGRAL] | None = Field(
+        None, description="Same seed, same episode; random if omitted."
+    )
     answerer: Literal["model", "llm_model", "volunteer", "volunteer_then_model"] = Field(
         "model",
         description="Who answers questions: the human model, the LLM human model (household only, on "

@@ -19,6 +19,7 @@ from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from askloop.backend.api.deps import no_unknown_query_parameters
+from askloop.backend.api.guards import SameOriginCookies, SecurityHeaders
 from askloop.backend.api.routes import (
     access,
     episodes,
@@ -90,6 +91,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(runs.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(SameOriginCookies)
+    app.add_middleware(SecurityHeaders)  # outermost: on every answer, the other guards' refusals too
     app.mount("/", Pages(app.router.routes), name="frontend")
     return app
 
@@ -149,8 +152,8 @@ def _add_run_worker(app: FastAPI, settings: Settings) -> None:
 class Pages:
     """The pages in ``frontend/``, behind the API; an API path asked with a method it does not take gets a 405.
 
-    An HTML file is a page only at its route (``/``, ``/review``, ``/volunteer``), which sends it with its headers (the
-    review's Content-Security-Policy): its file's own path is not served."""
+    An HTML file is a page only at its route (``/``, ``/review``, ``/volunteer``), which sends it with its headers (its
+    Content-Security-Policy, ``askloop.backend.api.guards``): its file's own path is not served."""
 
     def __init__(self, routes: list[BaseRoute]) -> None:
         self.routes = routes

@@ -17,6 +17,7 @@ from typing import Any
 import httpx
 import pytest
 from fastapi.testclient import TestClient
+from starlette.testclient import WebSocketDenialResponse
 from starlette.websockets import WebSocketDisconnect
 
 from askloop.backend.core import auth
@@ -251,6 +252,34 @@ def test_volunteers_join_by_an_invitation_with_its_limit_of_uses(client: TestCli
     [listed] = client.get("/api/invitations", headers=RESEARCHER_HEADERS).json()
     assert listed["uses"] == 2 and "code" not in listed
     assert client.post("/api/volunteers", json=joining, headers=RESEARCHER_HEADERS).status_code == 201
+
+
+ANOTHER_PAGE = [
+    {"origin": "http://testserver:8001"},  # another port of this host
+    {"origin": "http://elsewhere.example"},
+    {"origin": "null"},  # a sandboxed frame, a page from a file
+    {"sec-fetch-site": "same-site", "origin": "http://testserver"},  # the browser's word comes first
+    {"sec-fetch-site": "cross-site"},
+]
+
+
+@pytest.mark.parametrize("sent_by", ANOTHER_PAGE)
+def test_a_cookie_counts_only_on_requests_from_the_app_s_own_pages(client: TestClient, sent_by: dict[str, str]) -> None:
+    episode = client.post("/api/episodes", json={"env": "alfworld", "seed": 1}, headers=RESEARCHER_HEADERS).json()
+    assert client.post("/api/review/session", json={"token": DEV_RESEARCHER_TOKEN}).status_code == 200
+
+    refused = client.post("/api/invitations", json={}, headers=sent_by)
+    assert refused.status_code == 403 and "another site" in refused.json()["detail"]
+    events = f"/api/episodes/{episode['id']}/events"
+    with pytest.raises(WebSocketDenialResponse) as denied, client.websocket_connect(events, headers=sent_by):
+        pass  # the events socket, opened with the cookie
+    assert denied.value.status_code == 403
+    assert client.get("/api/invitations").json() == []  # nothing was made; a read passes: its answer stays here
+
+    assert client.post("/api/invitations", json={}, headers=sent_by | RESEARCHER_HEADERS).status_code == 201  # a script
+    for own in ({"origin": "http://testserver"}, {"sec-fetch-site": "same-origin"}, {}):
+        assert client.post("/api/invitations", json={}, headers=own).status_code == 201
+    assert client.delete("/api/review/session", headers=sent_by).status_code == 403  # nor is the session ended
 
 
 def askloop(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:

@@ -210,6 +210,15 @@ def test_a_page_is_served_at_its_route_with_its_headers_not_at_its_file(client: 
     assert client.get("/volunteer").status_code == 200 and client.get("/review.js").status_code == 200
 
 
+def test_no_page_may_be_framed_elsewhere_and_no_answer_is_sniffed(client: TestClient) -> None:
+    for page in ("/", "/volunteer", "/review"):
+        policy = client.get(page).headers["content-security-policy"]
+        assert "frame-ancestors 'none'" in policy and "script-src 'self'" in policy, page
+    assert client.get("/docs").headers["content-security-policy"] == "frame-ancestors 'none'"
+    for path in ("/", "/play.js", "/api/health", "/openapi.json", "/no-such-file", "/api/episodes/none"):
+        assert client.get(path).headers["x-content-type-options"] == "nosniff", path
+
+
 @pytest.fixture
 def failing_server(tmp_path: Path) -> Iterator[str]:
     """The real app on a real uvicorn server, with one more route whose handler raises."""

@@ -35,17 +35,12 @@ from askloop.backend.services.episode_filters import EpisodeFilters
 
 router = APIRouter(tags=["review"])
 PAGE = files("askloop.frontend").joinpath("review.html")
-# The page shows text from agents, volunteers and worlds; it is written with textContent only, and
-# this policy would stop any script a mistake let in. The replay is a frame of this origin.
-CONTENT_POLICY = (
-    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; connect-src 'self'; "
-    "frame-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
-)
 
 
 @router.get("/review", response_class=HTMLResponse, include_in_schema=False)
 def review_page() -> HTMLResponse:
-    return HTMLResponse(PAGE.read_text(encoding="utf-8"), headers={"Content-Security-Policy": CONTENT_POLICY})
+    """The page (its Content-Security-Policy added with every page's, ``askloop.backend.api.guards``)."""
+    return HTMLResponse(PAGE.read_text(encoding="utf-8"))
 
 
 # -- signing in ---------------------------------------------------------------------------------

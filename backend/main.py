@@ -19,7 +19,7 @@ from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from askloop.backend.api.deps import no_unknown_query_parameters
-from askloop.backend.api.guards import SameOriginCookies, SecurityHeaders
+from askloop.backend.api.guards import AttemptLimit, SameOriginCookies, SecurityHeaders
 from askloop.backend.api.routes import (
     access,
     episodes,
@@ -68,6 +68,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
+    app.state.sign_ins = AttemptLimit(settings.sign_in_attempts_per_minute)
     app.state.live3d = Live3DHub(app.state.session_factory, idle_episode_s=settings.idle_episode_s)
     app.state.episodes = EpisodeService(
         observers=[app.state.live3d],

@@ -1,5 +1,5 @@
 """Typed SQLAlchemy models: episodes and their turns, the model calls behind them, volunteers and their questions,
-evaluator keys and invitations."""
+evaluator keys, review sessions and invitations."""
 
 from __future__ import annotations
 
@@ -73,6 +73,17 @@ class ApiKey(Base):
     key_hash: Mapped[str] = mapped_column(String(64), unique=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+
+class ReviewSession(Base):
+    """A researcher signed in on the review pages: only its cookie's SHA-256 is stored; signing out deletes it."""
+
+    __tablename__ = "review_sessions"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    cookie_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    expires_at: Mapped[datetime] = mapped_column(UTCDateTime)
 
 
 class Invitation(Base):

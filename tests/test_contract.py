@@ -22,7 +22,7 @@ from askloop.backend.schemas import LINE_BREAKS, SPACES, STEP_TEXT_PATTERN, Erro
 from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.serving import free_port, running_server
 
-ERROR_STATUSES = {"400", "401", "403", "404", "409", "413", "415", "422", "500", "503"}
+ERROR_STATUSES = {"400", "401", "403", "404", "409", "413", "415", "422", "429", "500", "503"}
 
 
 def start(client: TestClient, **body: object) -> dict:

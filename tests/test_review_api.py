@@ -189,6 +189,17 @@ def test_one_episode_shows_seed_settings_and_every_turn(client: TestClient, stor
     assert client.get("/api/review/episodes/999999").status_code == 404
 
 
+def test_sign_in_attempts_are_limited_per_address(client: TestClient) -> None:
+    limit = client.app.state.settings.sign_in_attempts_per_minute  # type: ignore[attr-defined]
+    guesser, other = TestClient(client.app, client=("192.0.2.1", 5000)), TestClient(client.app, client=("192.0.2.2", 1))
+    for _ in range(limit):
+        assert guesser.post("/api/review/session", json={"token": "a guess"}).status_code == 401
+    refused = guesser.post("/api/review/session", json={"token": RESEARCHER_TOKEN})
+    assert refused.status_code == 429 and f"at most {limit} a minute" in refused.json()["detail"]
+    assert 1 <= int(refused.headers["retry-after"]) <= 60 and SESSION_COOKIE not in refused.cookies
+    assert other.post("/api/review/session", json={"token": RESEARCHER_TOKEN}).status_code == 200
+
+
 def test_signing_in_gives_an_httponly_strict_expiring_cookie_secure_behind_tls(client: TestClient) -> None:
     anonymous = TestClient(client.app)
     assert anonymous.get("/api/review/episodes").status_code == 401
@@ -200,6 +211,8 @@ def test_signing_in_gives_an_httponly_strict_expiring_cookie_secure_behind_tls(c
     assert anonymous.get("/api/review/episodes").status_code == 200  # the cookie alone lets the researcher in
     assert anonymous.delete("/api/review/session").status_code == 204
     assert anonymous.get("/api/review/episodes").status_code == 401
+    kept = TestClient(client.app, cookies={SESSION_COOKIE: signed.cookies[SESSION_COOKIE]})  # one who kept the cookie
+    assert kept.get("/api/review/episodes").status_code == 401  # signing out ended the session on the server
     behind_tls = anonymous.post(
         "/api/review/session", json={"token": RESEARCHER_TOKEN}, headers={"X-Forwarded-Proto": "https"}
     )

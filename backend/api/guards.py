@@ -5,11 +5,15 @@ the headers that keep a browser from reading it other than as sent.
 viewer's, the volunteer's view) when another origin's page sent it. ``SameSite=Strict`` does not stop that: a site
 is a host whatever its port, so a page on another port of this host posts forms, and opens websockets, with our
 cookies. ``SecurityHeaders`` adds ``X-Content-Type-Options: nosniff`` to every answer and a Content-Security-Policy
-to every page.
+to every page. ``AttemptLimit`` counts a route's attempts per address (the review's sign-in).
 """
 
 from __future__ import annotations
 
+import math
+import threading
+import time
+from collections import deque
 from urllib.parse import urlsplit
 
 from fastapi.responses import JSONResponse
@@ -117,3 +121,26 @@ class SecurityHeaders:
             await send(message)
 
         await self.app(scope, receive, with_headers)
+
+
+class AttemptLimit:
+    """At most ``attempts`` in any ``window_s`` seconds from one address, counted in this process."""
+
+    def __init__(self, attempts: int, window_s: float = 60.0, addresses: int = 10_000) -> None:
+        self.attempts, self.window_s, self.addresses = attempts, window_s, addresses
+        self._times: dict[str, deque[float]] = {}
+        self._lock = threading.Lock()
+
+    def wait_s(self, address: str) -> int:
+        """Count an attempt from ``address``: 0 if it may go ahead, else the whole seconds until one may (uncounted)."""
+        now = time.monotonic()
+        with self._lock:
+            if len(self._times) >= self.addresses:  # forget the addresses that have no attempt in the window
+                self._times = {a: t for a, t in self._times.items() if t[-1] > now - self.window_s}
+            recent = self._times.setdefault(address, deque())
+            while recent and recent[0] <= now - self.window_s:
+                recent.popleft()
+            if len(recent) >= self.attempts:
+                return max(1, math.ceil(recent[0] + self.window_s - now))
+            recent.append(now)
+            return 0

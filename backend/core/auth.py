@@ -2,8 +2,8 @@
 
 Routes state their role with a dependency: ``ResearcherDep`` (the researcher only; an evaluator key
 gets a 403) or ``EvaluatorDep`` (an evaluator key or the researcher). The researcher is known by the
-settings' token, or by ``SESSION_COOKIE``, an expiring HMAC-signed value the review pages carry once
-a researcher has signed in with the token. Evaluator keys are created by a researcher and stored
+settings' token, or by ``SESSION_COOKIE``, the review pages' session: a random value, stored hashed
+(``review_sessions``) until it expires or the researcher signs out. Evaluator keys are created by a researcher and stored
 hashed (``api_keys``); a revoked key is refused at once, in every server process.
 """
 
@@ -12,20 +12,20 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
-import time
 from dataclasses import dataclass
+from datetime import datetime, timedelta
 from typing import Annotated, Any, Literal
 
 from fastapi import Depends, HTTPException
 from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel
-from sqlalchemy import select, update
+from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 
 from askloop.backend.core.config import Settings
-from askloop.backend.models import ApiKey, utcnow
+from askloop.backend.models import ApiKey, ReviewSession, utcnow
 
 Role = Literal["researcher", "evaluator"]
 SESSION_COOKIE = "askloop_session"
@@ -73,25 +73,6 @@ def bearer_token(connection: HTTPConnection) -> str | None:
     return token.strip() if scheme.lower() == "bearer" and token.strip() else None
 
 
-def session_cookie_value(settings: Settings, now: float | None = None) -> str:
-    """A researcher session cookie's value: its expiry time, signed with the researcher token."""
-    expires = int((time.time() if now is None else now) + SESSION_TTL_S)
-    return f"{expires}.{_signature(settings, expires)}"
-
-
-def valid_session_cookie(value: str, settings: Settings, now: float | None = None) -> bool:
-    expires, _, signature = value.partition(".")
-    if not (expires.isascii() and expires.isdigit() and len(expires) <= 12):  # made by ``session_cookie_value``
-        return False
-    if int(expires) < (time.time() if now is None else now):
-        return False
-    return hmac.compare_digest(signature, _signature(settings, int(expires)))
-
-
-def _signature(settings: Settings, expires: int) -> str:
-    return signed(settings, f"askloop researcher session until {expires}")
-
-
 def signed(settings: Settings, message: str) -> str:
     """An HMAC of ``message`` with the researcher token: a value only this server can make."""
     return hmac.new(settings.researcher_token.encode(), message.encode(), hashlib.sha256).hexdigest()
@@ -102,12 +83,40 @@ def is_researcher_token(token: str, settings: Settings) -> bool:
 
 
 def is_researcher(connection: HTTPConnection) -> bool:
-    settings: Settings = connection.app.state.settings
+    """The bearer token is the researcher's, or (without one) the session cookie is a live review session."""
     token = bearer_token(connection)
     if token is not None:
-        return is_researcher_token(token, settings)
+        return is_researcher_token(token, connection.app.state.settings)
     cookie = connection.cookies.get(SESSION_COOKIE)
-    return cookie is not None and valid_session_cookie(cookie, settings)
+    if cookie is None:
+        return False
+    factory: sessionmaker[Session] = connection.app.state.session_factory
+    with factory() as session:
+        return live_review_session(session, cookie)
+
+
+# -- review sessions ----------------------------------------------------------------------------
+
+
+def start_review_session(session: Session) -> tuple[str, datetime]:
+    """A new review session: its cookie's value (stored hashed) and when it expires. Expired sessions go."""
+    now = utcnow()
+    session.execute(delete(ReviewSession).where(ReviewSession.expires_at < now))
+    cookie, expires_at = secrets.token_urlsafe(32), now + timedelta(seconds=SESSION_TTL_S)
+    session.add(ReviewSession(cookie_hash=key_hash(cookie), expires_at=expires_at))
+    session.commit()
+    return cookie, expires_at
+
+
+def live_review_session(session: Session, cookie: str) -> bool:
+    found = select(ReviewSession.id).where(ReviewSession.cookie_hash == key_hash(cookie))
+    return session.scalar(found.where(ReviewSession.expires_at > utcnow())) is not None
+
+
+def end_review_session(session: Session, cookie: str) -> None:
+    """Sign out: the session's cookie is refused from now on, in every server process."""
+    session.execute(delete(ReviewSession).where(ReviewSession.cookie_hash == key_hash(cookie)))
+    session.commit()
 
 
 # -- evaluator keys ---------------------------------------------------------------------------
@@ -176,7 +185,7 @@ async def caller(connection: HTTPConnection, token: str | None = None) -> Princi
     """The researcher or an evaluator, by the bearer token (or ``token``) or a researcher session cookie; else 401."""
     token = token or bearer_token(connection)
     if token is None:
-        if is_researcher(connection):
+        if await run_in_threadpool(is_researcher, connection):
             return RESEARCHER
         raise unauthorized()
     principal, state = await principal_for_token(connection, token)

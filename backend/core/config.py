@@ -51,6 +51,15 @@ class Settings(BaseSettings):
     """Seconds a routing round waits, at most, for the steps being taken in this process to land, so that questions
     asked at once are offered in one round."""
 
+    sign_in_attempts_per_minute: int = Field(10, ge=1)
+    """Review sign-ins one address may try in a minute (each server process counts its own)."""
+    header_timeout_s: float = Field(10.0, gt=0)
+    """Seconds a request's headers may take to arrive, from its first byte (or the connection's opening)."""
+    body_timeout_s: float = Field(30.0, gt=0)
+    """Seconds a request's body may take to arrive once its headers have."""
+    volunteer_hello_s: float = Field(10.0, gt=0)
+    """Seconds a volunteer's socket has to say hello before it is closed."""
+
     run_concurrency: int = Field(8, ge=0, le=256)
     """Episodes of evaluation runs this server plays at once, in its own process (0: it plays none; ``askloop worker``
     processes do)."""

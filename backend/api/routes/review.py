@@ -8,7 +8,6 @@ researcher's.
 from __future__ import annotations
 
 import hmac
-from datetime import UTC, datetime
 from importlib.resources import files
 from typing import Annotated, Literal
 
@@ -18,7 +17,13 @@ from fastapi.responses import HTMLResponse
 from sqlalchemy.orm import Session
 
 from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, errors, found_or_404, json_body
-from askloop.backend.core.auth import SESSION_COOKIE, SESSION_TTL_S, ResearcherDep, session_cookie_value
+from askloop.backend.core.auth import (
+    SESSION_COOKIE,
+    SESSION_TTL_S,
+    ResearcherDep,
+    end_review_session,
+    start_review_session,
+)
 from askloop.backend.core.config import Settings
 from askloop.backend.live3d import Live3DHub
 from askloop.backend.schemas.review import (
@@ -55,24 +60,33 @@ def _over_tls(request: Request) -> bool:
 @router.post(
     "/api/review/session",
     dependencies=[Depends(json_body)],
-    responses=errors(400, 401, 413, 415, 422, 500),
+    responses=errors(400, 401, 413, 415, 422, 429, 500),
 )
-def sign_in(body: SignIn, request: Request, response: Response) -> SignedIn:
-    """Sign the researcher in: the token gets a session cookie (HttpOnly, SameSite=Strict, Secure over https)."""
+def sign_in(body: SignIn, request: Request, response: Response, session: SessionDep) -> SignedIn:
+    """Sign the researcher in: the token gets a session cookie (HttpOnly, SameSite=Strict, Secure over https). An
+    address may try ``sign_in_attempts_per_minute`` times a minute (429 with Retry-After beyond)."""
     settings: Settings = request.app.state.settings
+    wait_s = request.app.state.sign_ins.wait_s(request.client.host if request.client else "")
+    if wait_s:
+        raise HTTPException(
+            429,
+            f"too many sign-in attempts from this address: at most {settings.sign_in_attempts_per_minute} a minute; "
+            f"try again in {wait_s} s",
+            headers={"Retry-After": str(wait_s)},
+        )
     if not hmac.compare_digest(body.token.encode(), settings.researcher_token.encode()):
         raise HTTPException(401, "that is not the researcher token")
-    value = session_cookie_value(settings)
+    cookie, expires_at = start_review_session(session)
     response.set_cookie(
         SESSION_COOKIE,
-        value,
+        cookie,
         max_age=SESSION_TTL_S,
         path="/",
         httponly=True,
         samesite="strict",
         secure=_over_tls(request),
     )
-    return SignedIn(expires_at=datetime.fromtimestamp(int(value.partition(".")[0]), tz=UTC))
+    return SignedIn(expires_at=expires_at)
 
 
 @router.get("/api/review/session", responses=errors(401, 422, 500))
@@ -81,9 +95,11 @@ def session_state(_researcher: ResearcherDep) -> dict[str, bool]:
     return {"researcher": True}
 
 
-@router.delete("/api/review/session", status_code=status.HTTP_204_NO_CONTENT, responses=errors(422, 500))
-def sign_out(request: Request) -> Response:
-    """Sign out: the session cookie is cleared."""
+@router.delete("/api/review/session", status_code=status.HTTP_204_NO_CONTENT, responses=errors(403, 422, 500))
+def sign_out(request: Request, session: SessionDep) -> Response:
+    """Sign out: the session ends on the server (its cookie is refused from now on) and the cookie is cleared."""
+    if cookie := request.cookies.get(SESSION_COOKIE):
+        end_review_session(session, cookie)
     response = Response(status_code=status.HTTP_204_NO_CONTENT)
     response.delete_cookie(SESSION_COOKIE, path="/", httponly=True, samesite="strict", secure=_over_tls(request))
     return response

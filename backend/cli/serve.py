@@ -38,6 +38,7 @@ def serve_command(args: argparse.Namespace) -> int:
 
     from askloop.backend.core.db import make_engine, make_session_factory
     from askloop.backend.core.migrate import upgrade_database
+    from askloop.backend.core.read_deadlines import read_deadlines
     from askloop.backend.main import create_app
     from askloop.backend.services import invitations
 
@@ -63,10 +64,16 @@ def serve_command(args: argparse.Namespace) -> int:
     gc.collect()
     gc.freeze()
     # uvloop (where it installs: not on Windows) and httptools, a C event loop and HTTP parser: less CPU per request
-    # than asyncio and h11.
+    # than asyncio and h11; the protocol with deadlines for reading a request's headers and body.
     # Without per-message compression: the messages are small, and compressing each cost more of the server's time than
     # anything else about a volunteer's socket.
     uvicorn.run(
-        app, host=host, port=port, log_level="warning", loop="auto", http="httptools", ws_per_message_deflate=False
+        app,
+        host=host,
+        port=port,
+        log_level="warning",
+        loop="auto",
+        http=read_deadlines(settings.header_timeout_s, settings.body_timeout_s),
+        ws_per_message_deflate=False,
     )
     return 0

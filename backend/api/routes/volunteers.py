@@ -98,13 +98,20 @@ class _Socket:
 @router.websocket("/api/volunteers/socket")
 async def volunteer_socket(websocket: WebSocket) -> None:
     """A volunteer's connection. First message ``{"type": "hello", "session": ..., "showing": question id or null}``
-    (the question the page shows from before); then questions arrive here,
-    and the volunteer sends ``{"type": "answer", "question_id", "text"}`` or ``{"type": "skip", "question_id"}``."""
+    (the question the page shows from before), within ``volunteer_hello_s`` (else it is closed, 4408); then questions
+    arrive here, and the volunteer sends ``{"type": "answer", "question_id", "text"}`` or
+    ``{"type": "skip", "question_id"}``."""
     desk: QuestionDesk = websocket.app.state.questions
     await websocket.accept()
     link = _Socket(websocket)
+    hello_s = websocket.app.state.settings.volunteer_hello_s
     try:
-        hello = await _receive(websocket)
+        try:
+            hello = await asyncio.wait_for(_receive(websocket), hello_s)
+        except TimeoutError:
+            await link.send({"type": "error", "detail": f"no hello within {hello_s:g} s: connect again"})
+            await websocket.close(code=4408)
+            return
         secret = hello.get("session") if isinstance(hello, dict) else None
         volunteer = (
             await desk.in_session(question_store.volunteer_by_secret, secret) if isinstance(secret, str) else None

@@ -7,9 +7,11 @@ optional ``JsonInt``, or in ``Annotated[JsonInt, Field(ge=0)]``) pydantic can on
 ``ge`` and ``le``, which JSON Schema tools ignore.
 """
 
+from typing import get_args
+
 from askloop.agents.endpoint import JsonInt
 
-INTEGRAL = JsonInt.__metadata__
+INTEGRAL = get_args(JsonInt)[1:]
 """What makes an ``int`` a ``JsonInt``: its validator and strictness, to follow a field's bounds."""
 
 __all__ = ["INTEGRAL", "JsonInt"]

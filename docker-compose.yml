@@ -8,6 +8,8 @@ x-app: &app
     ASKLOOP_DATABASE_URL: postgresql+psycopg://askloop:askloop@db:5432/askloop
     ASKLOOP_ENVIRONMENT: ${ASKLOOP_ENVIRONMENT:-development}
     ASKLOOP_RESEARCHER_TOKEN: ${ASKLOOP_RESEARCHER_TOKEN:?set ASKLOOP_RESEARCHER_TOKEN to a random token of 16 characters or more}
+    # Only the proxy reaches the apps: its X-Forwarded-For names the client (sign-in attempts are counted per client).
+    FORWARDED_ALLOW_IPS: "*"
   healthcheck:
     test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health')"]
     interval: 2s

@@ -38,6 +38,8 @@ def chromium_browser() -> Iterator:
 
 @contextmanager
 def chromium_page() -> Iterator:
-    """A fresh page in headless Chromium (skipped or failed like ``chromium_browser`` without Chromium)."""
+    """A fresh page in headless Chromium (skipped or failed like ``chromium_browser`` without Chromium), without the
+    pages' Content-Security-Policy, which would hide an escaping mistake and stops Playwright's own waiting scripts
+    (``tests/test_page_security_browser.py`` runs the pages under it)."""
     with chromium_browser() as browser:
-        yield browser.new_page()
+        yield browser.new_page(bypass_csp=True)

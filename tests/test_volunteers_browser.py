@@ -32,7 +32,7 @@ def database(tmp_path) -> str:
 
 def join(browser: Any, base: str, name: str | None = None) -> Any:
     """A new person opens the volunteer's page, agrees, and waits for questions."""
-    page = browser.new_context(viewport={"width": 390, "height": 844}).new_page()  # a phone-sized screen
+    page = browser.new_context(viewport={"width": 390, "height": 844}, bypass_csp=True).new_page()  # a phone
     invitation = httpx.post(f"{base}/api/invitations", json={}, headers=RESEARCHER_HEADERS).json()
     page.goto(base + invitation["link"])
     page.wait_for_function("document.getElementById('consent-text').textContent.length > 0")
@@ -84,7 +84,7 @@ def offers(database: str) -> list[tuple[int, str | None]]:
 def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(database) -> None:
     hostile = "ask: where is the <img src=x onerror=\"document.title='pwned'\"><b>mug</b>?"
     with running_server(database, settings=FAST) as base, chromium_browser() as browser:
-        uninvited = browser.new_page()  # without an invitation link: told so, and cannot join
+        uninvited = browser.new_page(bypass_csp=True)  # without an invitation link: told so, and cannot join
         uninvited.goto(base + "/volunteer")
         uninvited.wait_for_function(  # the page says so once it has loaded the consent text
             "document.getElementById('status').textContent.includes('invitation link')"

@@ -1,5 +1,6 @@
-"""A form another origin's page posts with the researcher's review cookie changes nothing: neither a page on another
-port of this host (which the SameSite=Strict cookie goes with) nor a page of another site (which it does not).
+"""The pages in Chromium under their Content-Security-Policy, with nothing of theirs refused; and a form another
+origin's page posts with the researcher's review cookie changes nothing: neither a page on another port of this host
+(which the SameSite=Strict cookie goes with) nor a page of another site (which it does not).
 
 The other pages are served by a second real loopback HTTP server; Chromium signs in on the app, then opens them.
 """
@@ -65,6 +66,24 @@ def _join(api: httpx.Client, name: str) -> str:
 
 def _volunteers(api: httpx.Client) -> dict[str, tuple[str | None, bool]]:
     return {v["id"]: (v["display_name"], v["paused"]) for v in api.get("/api/review/volunteers").json()}
+
+
+def test_the_pages_run_under_their_policy_with_nothing_refused(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'pages.db'}"
+    upgrade_database(url)
+    with running_server(url) as base, chromium_browser() as browser:
+        page = browser.new_page()
+        refused: list[str] = []
+        page.on("console", lambda message: refused.append(message.text) if "Content Security" in message.text else None)
+        page.goto(f"{base}/?token={RESEARCHER_TOKEN}")
+        page.wait_for_url(f"{base}/")  # the page's script took the token out of the address bar
+        page.goto(f"{base}/volunteer")
+        page.wait_for_selector("#consent-text:not(:empty)")  # fetched and written by its script
+        page.goto(f"{base}/review")
+        page.get_by_label("Researcher token").fill("not the token")
+        page.get_by_role("button", name="Sign in").click()
+        page.wait_for_selector("#sign-in-error:not(:empty)")
+        assert refused == []
 
 
 def test_a_form_from_another_port_or_site_erases_nobody_and_one_from_the_app_does(tmp_path: Path) -> None:

@@ -23,7 +23,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from starlette.websockets import WebSocket
 
 from askloop.backend.api.deps import refuse_socket
-from askloop.backend.core.auth import SESSION_COOKIE
+from askloop.backend.core.auth import SESSION_COOKIE, bearer_token
 from askloop.backend.live3d.relay import COOKIES, VIEW_COOKIE
 
 CREDENTIAL_COOKIES = frozenset({SESSION_COOKIE, VIEW_COOKIE, *COOKIES.values()})
@@ -60,7 +60,7 @@ def _host_and_port(address: str, scheme_of: str | None = None) -> tuple[str | No
 def _authorised_by_cookie(scope: Scope) -> bool:
     """The request carries a credential cookie, and no bearer token, which the routes would take before it."""
     connection = HTTPConnection(scope)
-    return "authorization" not in connection.headers and not CREDENTIAL_COOKIES.isdisjoint(connection.cookies)
+    return bearer_token(connection) is None and not CREDENTIAL_COOKIES.isdisjoint(connection.cookies)
 
 
 class SameOriginCookies:

@@ -19,7 +19,7 @@ from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from askloop.backend.api.deps import no_unknown_query_parameters
-from askloop.backend.api.guards import AttemptLimit, SameOriginCookies, SecurityHeaders
+from askloop.backend.api.guards import NOSNIFF, AttemptLimit, SameOriginCookies, SecurityHeaders
 from askloop.backend.api.routes import (
     access,
     episodes,
@@ -313,4 +313,6 @@ def _add_error_handlers(app: FastAPI) -> None:
         log.exception("unexpected error", exc_info=error)
         # The server drops the connection after an unhandled error: say so, so that a keep-alive
         # client opens a new one for its next request instead of writing into a closed socket.
-        return _error(500, "internal error; the request was not applied", headers={"Connection": "close"})
+        # Answered outside the middleware (by Starlette's outermost one): SecurityHeaders' header is added here.
+        headers = {"Connection": "close", **NOSNIFF}
+        return _error(500, "internal error; the request was not applied", headers=headers)

@@ -252,7 +252,7 @@ def test_a_500_closes_the_connection_and_the_next_request_succeeds(failing_serve
         for _ in range(3):
             response = keep_alive.get("/api/broken")
             assert refused(response, 500) == "internal error; the request was not applied"
-            assert response.headers["connection"] == "close"
+            assert response.headers["connection"] == "close" and response.headers["x-content-type-options"] == "nosniff"
             assert keep_alive.get("/api/health").json() == {"status": "ok"}
             assert keep_alive.post("/api/episodes", json={"env": "alfworld", "seed": 1}).status_code == 201
 

@@ -88,6 +88,7 @@ PAGE_POLICY = (
     "frame-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
 )
 PAGES = frozenset({"/", "/review", "/volunteer"})
+NOSNIFF = {"x-content-type-options": "nosniff"}
 VIEWER_PREFIX = "/viser/"
 
 
@@ -115,7 +116,7 @@ class SecurityHeaders:
         async def with_headers(message: Message) -> None:
             if message["type"] == "http.response.start":
                 headers = MutableHeaders(scope=message)
-                headers["x-content-type-options"] = "nosniff"
+                headers.update(NOSNIFF)
                 if headers.get("content-type", "").startswith("text/html"):
                     headers.setdefault("content-security-policy", page_policy(scope["path"]))
             await send(message)

@@ -19,6 +19,7 @@ from starlette.routing import BaseRoute, Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from askloop.backend.api.deps import no_unknown_query_parameters
+from askloop.backend.api.guards import NOSNIFF, AttemptLimit, SameOriginCookies, SecurityHeaders
 from askloop.backend.api.routes import (
     access,
     episodes,
@@ -61,6 +62,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
+    app.state.sign_ins = AttemptLimit(settings.sign_in_attempts_per_minute)
     app.state.live3d = Live3DHub(app.state.session_factory, idle_episode_s=settings.idle_episode_s)
     app.state.episodes = EpisodeService(
         observers=[app.state.live3d],
@@ -84,6 +86,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(runs.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(SameOriginCookies)
+    app.add_middleware(SecurityHeaders)  # outermost: on every answer, the other guards' refusals too
     app.mount("/", Pages(app.router.routes), name="frontend")
     return app
 
@@ -143,8 +147,8 @@ def _add_run_worker(app: FastAPI, settings: Settings) -> None:
 class Pages:
     """The pages in ``frontend/``, behind the API; an API path asked with a method it does not take gets a 405.
 
-    An HTML file is a page only at its route (``/``, ``/review``, ``/volunteer``), which sends it with its headers (the
-    review's Content-Security-Policy): its file's own path is not served."""
+    An HTML file is a page only at its route (``/``, ``/review``, ``/volunteer``), which sends it with its headers (its
+    Content-Security-Policy, ``askloop.backend.api.guards``): its file's own path is not served."""
 
     def __init__(self, routes: list[BaseRoute]) -> None:
         self.routes = routes
@@ -267,7 +271,8 @@ def _add_error_handlers(app: FastAPI) -> None:
         log.exception("unexpected error", exc_info=error)
         # The server drops the connection after an unhandled error: say so, so that a keep-alive
         # client opens a new one for its next request instead of writing into a closed socket.
-        return _error(500, INTERNAL, headers={"Connection": "close"})
+        # Answered outside the middleware (by Starlette's outermost one): SecurityHeaders' header is added here.
+        return _error(500, INTERNAL, headers={"Connection": "close", **NOSNIFF})
 
     @app.exception_handler(AskloopError)
     async def askloop_error(request: Request, error: AskloopError) -> JSONResponse:

@@ -28,7 +28,7 @@ from tests.test_review import answer_questions
 from tests.test_volunteers_api import join
 from tests.test_volunteers_api import start as start_with_volunteer
 
-ERROR_STATUSES = {"400", "401", "403", "404", "409", "413", "415", "422", "500", "503"}
+ERROR_STATUSES = {"400", "401", "403", "404", "409", "413", "415", "422", "429", "500", "503"}
 
 
 def start(client: TestClient, **body: object) -> dict:
@@ -57,6 +57,29 @@ def test_every_error_answer_is_declared_with_the_one_error_shape(client: TestCli
     steps = document["paths"]["/api/episodes/{episode_id}/steps"]["post"]["responses"]
     assert {"404", "409", "413", "415", "422"} <= set(steps)
     assert "401" in document["paths"]["/viser/{episode_id}/researcher/{path}"]["get"]["responses"]
+
+
+def _bounds(value: object, where: str = "") -> Iterator[tuple[str, str, object]]:
+    """Each bound in a part of the OpenAPI document: where it is, its keyword and its value."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if key in ("minimum", "maximum", "ge", "le", "gt", "lt"):
+                yield where, key, item
+            yield from _bounds(item, f"{where}/{key}")
+    elif isinstance(value, list):
+        for index, item in enumerate(value):
+            yield from _bounds(item, f"{where}/{index}")
+
+
+def test_bounds_are_written_as_json_schema_minimum_and_maximum_exactly(client: TestClient) -> None:
+    """As ``ge``/``le`` (pydantic's names) a bound is no bound to a JSON Schema tool; FastAPI writes bounds as floats,
+    exact only up to 2**53."""
+    bounds = list(_bounds(client.get("/openapi.json").json()))
+    assert [(where, key) for where, key, _ in bounds if key not in ("minimum", "maximum")] == []
+    assert all(abs(value) <= 2**53 for _, _, value in bounds)  # type: ignore[arg-type]
+    invitation = client.app.openapi()["components"]["schemas"]["InvitationCreate"]  # type: ignore[attr-defined]
+    assert invitation["properties"]["max_uses"]["anyOf"][0]["minimum"] == 1
+    assert client.post("/api/invitations", json={"max_uses": 0}).status_code == 422
 
 
 def test_the_document_carries_the_installed_version(client: TestClient) -> None:
@@ -193,6 +216,15 @@ def test_a_page_is_served_at_its_route_with_its_headers_not_at_its_file(client: 
     assert client.get("/volunteer").status_code == 200 and client.get("/review.js").status_code == 200
 
 
+def test_no_page_may_be_framed_elsewhere_and_no_answer_is_sniffed(client: TestClient) -> None:
+    for page in ("/", "/volunteer", "/review"):
+        policy = client.get(page).headers["content-security-policy"]
+        assert "frame-ancestors 'none'" in policy and "script-src 'self'" in policy, page
+    assert client.get("/docs").headers["content-security-policy"] == "frame-ancestors 'none'"
+    for path in ("/", "/play.js", "/api/health", "/openapi.json", "/no-such-file", "/api/episodes/none"):
+        assert client.get(path).headers["x-content-type-options"] == "nosniff", path
+
+
 @pytest.fixture
 def failing_server(tmp_path: Path) -> Iterator[str]:
     """The real app on a real uvicorn server, with one more route whose handler raises."""
@@ -226,7 +258,7 @@ def test_a_500_closes_the_connection_and_the_next_request_succeeds(failing_serve
         for _ in range(3):
             response = keep_alive.get("/api/broken")
             assert refused(response, 500) == "internal error; the request was not applied"
-            assert response.headers["connection"] == "close"
+            assert response.headers["connection"] == "close" and response.headers["x-content-type-options"] == "nosniff"
             assert keep_alive.get("/api/health").json() == {"status": "ok"}
             assert keep_alive.post("/api/episodes", json={"env": "alfworld", "seed": 1}).status_code == 201
 

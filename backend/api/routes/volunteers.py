@@ -109,13 +109,20 @@ class _Socket:
 @router.websocket("/api/volunteers/socket")
 async def volunteer_socket(websocket: WebSocket) -> None:
     """A volunteer's connection. First message ``{"type": "hello", "session": ..., "showing": question id or null}``
-    (the question the page shows from before); then questions arrive here,
-    and the volunteer sends ``{"type": "answer", "question_id", "text"}`` or ``{"type": "skip", "question_id"}``."""
+    (the question the page shows from before), within ``volunteer_hello_s`` (else it is closed, 4408); then questions
+    arrive here, and the volunteer sends ``{"type": "answer", "question_id", "text"}`` or
+    ``{"type": "skip", "question_id"}``."""
     desk: QuestionDesk = websocket.app.state.questions
     await websocket.accept()
     link = _Socket(websocket)
+    hello_s = websocket.app.state.settings.volunteer_hello_s
     try:
-        hello = read_hello(await _receive(websocket))
+        try:
+            hello = read_hello(await asyncio.wait_for(_receive(websocket), hello_s))
+        except TimeoutError:
+            await link.send(Refused(detail=f"no hello within {hello_s:g} s: connect again").wire())
+            await websocket.close(code=4408)
+            return
         volunteer = await desk.in_session(volunteers.by_secret, hello.session) if hello is not None else None
         if hello is None or volunteer is None:
             await link.send(Refused(detail="unknown session: join again").wire())

@@ -409,7 +409,8 @@ def test_serve_and_make_run_on_a_port_in_use_say_so_in_one_line_before_doing_any
         port = taken.getsockname()[1]
         process = serve(tmp_path, host="127.0.0.1", port=str(port))
         output, _ = process.communicate(timeout=60)
-        env = {k: v for k, v in os.environ.items() if not k.startswith("ASKLOOP_")}
+        # as a person types it: not inside the make that may be running these tests
+        env = {k: v for k, v in os.environ.items() if not k.startswith(("ASKLOOP_", "MAKE", "MFLAGS"))}
         env |= {"ASKLOOP_DATABASE_URL": f"sqlite:///{tmp_path / 'askloop.db'}", "ASKLOOP_PORT": str(port)}
         make = subprocess.run(
             ["make", "--silent", "--no-print-directory", "-C", str(ROOT), "run"],

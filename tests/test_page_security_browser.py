@@ -17,9 +17,9 @@ import httpx
 import pytest
 
 from askloop.backend.core.migrate import upgrade_database
-from tests.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
-from tests.browser import chromium_browser
-from tests.serving import running_server
+from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.support.browser import chromium_browser
+from tests.support.serving import running_server
 
 pytestmark = pytest.mark.browser
 

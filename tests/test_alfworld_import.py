@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from askloop.sim.household.alfworld_import import demangle_ids, load_alfworld_dir, load_alfworld_game, parse_problem
+from askloop.sim.household.alfworld_import import demangle_ids, load_alfworld_dir, load_alfworld_game
+from askloop.sim.household.pddl import parse_problem
 from tests.alfworld_ref.capture_fixtures import CASES, scramble
 from tests.alfworld_ref.layouts import TASK_TYPES, random_layout
 from tests.alfworld_ref.make_game import EXAMPLE, build, default_description, write_game

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any
 
-from sqlalchemy import and_, case, func, or_, select, update
+from sqlalchemy import and_, case, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
 from askloop.backend.models import Episode, Run, RunItem, Turn, utcnow
@@ -37,9 +37,13 @@ def add_run(session: Session, run: Run, items: list[tuple[int, int]]) -> Run:
     """Store a run and its items, ``(room, seed)`` pairs, and commit."""
     session.add(run)
     session.flush()
-    session.add_all(
-        RunItem(run_id=run.id, number=number, room=room, seed=seed, status="queued", attempts=0)
-        for number, (room, seed) in enumerate(items)
+    # one multi-row statement, not an ORM object per item: a run may have 100,000 items
+    session.execute(
+        insert(RunItem),
+        [
+            {"run_id": run.id, "number": number, "room": room, "seed": seed, "status": "queued", "attempts": 0}
+            for number, (room, seed) in enumerate(items)
+        ],
     )
     session.commit()
     return run

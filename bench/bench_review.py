@@ -31,8 +31,9 @@ from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.models import Episode, Run, Turn
-from askloop.backend.services.episode_filters import SEARCH_TABLE, EpisodeFilters, apply
+from askloop.backend.schemas.filters import EpisodeFilters
 from askloop.backend.services.review import Cursor, Sort, key_columns
+from askloop.backend.store.filters import SEARCH_TABLE, apply
 from bench.bench_rest import postgres_database
 from bench.report import Figure
 from tests.support.auth import RESEARCHER_HEADERS

@@ -7,7 +7,7 @@ from alembic.migration import MigrationContext
 from sqlalchemy import create_engine, inspect
 
 from askloop.backend.models import Base
-from askloop.backend.services.episode_filters import PER_DATABASE_INDEXES, SEARCH_TABLE
+from askloop.backend.store.filters import PER_DATABASE_INDEXES, SEARCH_TABLE
 
 
 def _in_the_models(name: str | None, kind: str, _parent: object) -> bool:

@@ -13,7 +13,7 @@ from askloop.backend.core.config import get_settings
 
 def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``askloop export``, its options and its handler, to ``commands``."""
-    from askloop.backend.services.episode_filters import EpisodeFilters
+    from askloop.backend.schemas.filters import EpisodeFilters
     from askloop.backend.services.exports import TABLES
 
     exporting = commands.add_parser(
@@ -28,7 +28,7 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def export_command(args: argparse.Namespace) -> int:
     from askloop.backend.core.db import make_engine
-    from askloop.backend.services.episode_filters import EpisodeFilters
+    from askloop.backend.schemas.filters import EpisodeFilters
     from askloop.backend.services.exports import ExportError, export
 
     given = {name: getattr(args, name) for name in EpisodeFilters.model_fields if getattr(args, name) is not None}

@@ -24,7 +24,8 @@ from sqlalchemy import JSON, DateTime, Engine, Row, Select, String, TypeDecorato
 
 from askloop.backend.core.spreadsheet import inert_text
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer
-from askloop.backend.services.episode_filters import EpisodeFilters, apply
+from askloop.backend.schemas.filters import EpisodeFilters
+from askloop.backend.store.filters import apply
 
 RowTable = Literal["episodes", "turns", "questions", "offers", "answers"]
 Table = RowTable | Literal["aba-ft"]

@@ -24,7 +24,8 @@ from sqlalchemy.sql.elements import UnaryExpression
 from sqlalchemy.sql.selectable import Subquery
 
 from askloop.backend.models import Answer, Episode, Question, Turn, Volunteer
-from askloop.backend.services.episode_filters import EpisodeFilters, apply, config_field
+from askloop.backend.schemas.filters import EpisodeFilters
+from askloop.backend.store.filters import apply, config_field
 
 Sort = Literal["created", "reward", "agent", "outcome", "world"]
 SORT_COLUMNS: dict[str, InstrumentedAttribute[Any]] = {

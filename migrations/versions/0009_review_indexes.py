@@ -1,7 +1,7 @@
 """Indexes for the review table's filters, sorting and dialogue search.
 
 Plain indexes (in the models too) for the columns the table filters and sorts on; indexes on the
-expressions ``askloop.backend.services.episode_filters`` reads the variant, task and split with
+expressions ``askloop.backend.store.filters`` reads the variant, task and split with
 (written here exactly as it writes them, so that each database uses them); and a trigram index of
 every turn's text and reply: on SQLite an FTS5 table kept by triggers, on PostgreSQL ``pg_trgm``
 GIN indexes. These last two kinds are per database and so not in the models.

@@ -10,8 +10,8 @@ from fastapi.responses import StreamingResponse
 
 from askloop.backend.api.deps import errors
 from askloop.backend.core.auth import ResearcherDep
+from askloop.backend.schemas.filters import EpisodeFilters
 from askloop.backend.services import exports
-from askloop.backend.services.episode_filters import EpisodeFilters
 
 router = APIRouter(prefix="/api/review", tags=["review"])
 

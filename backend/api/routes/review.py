@@ -21,6 +21,7 @@ from askloop.backend.api.deps import EpisodeId, EpisodesDep, SessionDep, errors,
 from askloop.backend.core.auth import SESSION_COOKIE, SESSION_TTL_S, ResearcherDep, session_cookie_value
 from askloop.backend.core.config import Settings
 from askloop.backend.live3d import Live3DHub
+from askloop.backend.schemas.filters import EpisodeFilters
 from askloop.backend.schemas.review import (
     EpisodeTable,
     ReplayFrom,
@@ -31,7 +32,6 @@ from askloop.backend.schemas.review import (
     SignIn,
 )
 from askloop.backend.services import episode_records, photos, review
-from askloop.backend.services.episode_filters import EpisodeFilters
 
 router = APIRouter(tags=["review"])
 PAGE = files("askloop.frontend").joinpath("review.html")

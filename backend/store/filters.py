@@ -1,7 +1,7 @@
-"""The one definition of which episodes a researcher selects: the review table and the exports share it.
+"""The one definition of which episodes a researcher selects, as SQL: the review table and the exports share it.
 
-``EpisodeFilters`` is the query parameters; ``apply(statement, filters)`` adds their conditions to a
-statement that selects from ``episodes`` (alone or joined). Every condition has an index
+``apply(statement, filters)`` adds the conditions of an ``EpisodeFilters`` to a statement that selects from
+``episodes`` (alone or joined). Every condition has an index
 (migrations ``0009`` and ``0010``): the world's variant and split are read from the stored ``config`` with the
 same expression the indexes are built on, and the text in the dialogue is searched through a
 trigram index of every turn's text and reply (SQLite's FTS5 ``trigram`` tokenizer, PostgreSQL's
@@ -12,9 +12,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from datetime import UTC, date, datetime, time, timedelta
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Any, TypeVar
 
-from pydantic import BaseModel, BeforeValidator, Field, StringConstraints
 from sqlalchemy import (
     Boolean,
     ColumnElement,
@@ -35,6 +34,7 @@ from sqlalchemy.sql.compiler import SQLCompiler
 from sqlalchemy.sql.visitors import InternalTraversal
 
 from askloop.backend.models import Episode, Turn
+from askloop.backend.schemas.filters import EpisodeFilters
 
 SEARCH_TABLE = "turns_search"
 """SQLite's FTS5 index of the turns' text and reply (its shadow tables start with this name too)."""
@@ -48,55 +48,8 @@ PER_DATABASE_INDEXES = (
 """Migration 0009's indexes that are written differently for each database, and so are not in the models."""
 DENSE_SEARCH = 2000
 """Matching turns from which SQLite reads a search episode by episode instead of from its index."""
-MIN_SEARCH = 3
-"""Characters a dialogue search needs: both trigram indexes find nothing shorter."""
 
 Statement = TypeVar("Statement", bound=Select[Any])
-
-
-def _iso_day(value: Any) -> Any:
-    """A day only as ``YYYY-MM-DD`` (pydantic would also read a number as seconds since 1970)."""
-    if not isinstance(value, date) and not (
-        isinstance(value, str) and len(value) == 10 and value[4] == value[7] == "-"
-    ):
-        raise ValueError("a day is written YYYY-MM-DD")
-    return value
-
-
-Day = Annotated[date, BeforeValidator(_iso_day)]
-Name = Annotated[str, StringConstraints(min_length=1, max_length=64, pattern="^[^\x00-\x1f\x7f]*$")]
-Search = Annotated[
-    str, StringConstraints(strip_whitespace=True, min_length=MIN_SEARCH, max_length=200, pattern="^[^\x00-\x1f\x7f]*$")
-]
-
-
-class EpisodeFilters(BaseModel):
-    """Which episodes: every filter given must hold (none given: every episode).
-
-    As query parameters (``Annotated[EpisodeFilters, Query()]``) beside a route's others; the app refuses unknown ones.
-    """
-
-    env: Literal["alfworld", "arm", "open"] | None = Field(None, description="The world.")
-    variant: Literal["standard", "ambiguous", "multiround", "task1", "task2", "task3"] | None = Field(
-        None, description="The household world's variant, or the arm's task."
-    )
-    split: Literal["train", "id", "ood"] | None = Field(None, description="The household world's split.")
-    agent: Name | None = Field(None, description="The agent's name, exactly.")
-    answerer: Literal["model", "llm_model", "volunteer", "volunteer_then_model"] | None = Field(
-        None, description="Who answers the episode's questions."
-    )
-    outcome: Literal["won", "lost", "truncated", "running"] | None = Field(
-        None, description="How the episode ended, or ``running`` for one that has not."
-    )
-    run: Name | None = Field(None, description="The evaluation run it was played in (its id).")
-    volunteer: Name | None = Field(None, description="A volunteer who answered one of its questions (anonymous id).")
-    date_from: Day | None = Field(None, description="Created on this day (UTC) or later.")
-    date_to: Day | None = Field(None, description="Created on this day (UTC) or earlier.")
-    text: Search | None = Field(
-        None,
-        description=f"Text (at least {MIN_SEARCH} characters, any case) in a turn of its dialogue: what the agent said "
-        "or the reply it got.",
-    )
 
 
 def config_field(name: str) -> ColumnElement[str]:

@@ -1,9 +1,7 @@
 """Exports of what the episode filters select: tables as JSONL or CSV, and the ABA-FT records, streamed.
 
-Rows come through a server-side cursor (``yield_per``: PostgreSQL streams them, SQLite steps its
-cursor) and leave in chunks of encoded lines, so memory stays flat however many rows there are.
-Every table's columns are exported as stored, but a turn's binary ``motion``; offers and answers
-also carry the volunteer's anonymous id.
+Rows are read in streamed partitions (``store.exports``) and leave in chunks of encoded lines, so memory stays
+flat however many rows there are.
 
 ``aba-ft``: the human-answered household episodes (a volunteer answered at least one question)
 as the paper's ABA-FT records that ``askloop dataset`` writes (``agents.dataset``), one JSON line
@@ -20,43 +18,21 @@ from collections.abc import Callable, Iterator
 from datetime import datetime
 from typing import Any, Literal
 
-from sqlalchemy import JSON, DateTime, Engine, Row, Select, String, TypeDecorator, select
+from sqlalchemy import JSON, DateTime, Engine, Row, Select, String, TypeDecorator
 
 from askloop.backend.core.spreadsheet import inert_text
-from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer
 from askloop.backend.schemas.filters import EpisodeFilters
-from askloop.backend.store.filters import apply
+from askloop.backend.store import exports as export_store
+from askloop.backend.store.exports import CHUNK_ROWS, RowTable
 
-RowTable = Literal["episodes", "turns", "questions", "offers", "answers"]
 Table = RowTable | Literal["aba-ft"]
 Format = Literal["jsonl", "csv"]
 TABLES: tuple[Table, ...] = ("episodes", "turns", "questions", "offers", "answers", "aba-ft")
 MEDIA_TYPES = {"jsonl": "application/x-ndjson", "csv": "text/csv; charset=utf-8"}
-CHUNK_ROWS = 2000
 
 
 class ExportError(ValueError):
     """The export asked for cannot be made (the message says why)."""
-
-
-def statement(table: RowTable, filters: EpisodeFilters) -> Select[Any]:
-    """The rows of ``table`` that belong to the episodes ``filters`` select, in the order they were stored."""
-    episodes = apply(select(Episode.id), filters)
-    if table == "episodes":
-        return apply(select(*Episode.__table__.columns), filters).order_by(Episode.id)
-    if table == "turns":
-        columns = [c for c in Turn.__table__.columns if c.name != "motion"]
-        return select(*columns).where(Turn.episode_id.in_(episodes)).order_by(Turn.id)
-    if table == "questions":
-        return select(*Question.__table__.columns).where(Question.episode_id.in_(episodes)).order_by(Question.id)
-    asked = select(Question.id).where(Question.episode_id.in_(episodes))
-    model = Offer if table == "offers" else Answer
-    return (
-        select(*model.__table__.columns, Volunteer.anonymous_id.label("volunteer"))
-        .join(Volunteer, Volunteer.id == model.volunteer_id)
-        .where(model.question_id.in_(asked))
-        .order_by(model.id)
-    )
 
 
 def export(engine: Engine, table: Table, fmt: Format, filters: EpisodeFilters) -> Iterator[bytes]:
@@ -69,11 +45,10 @@ def export(engine: Engine, table: Table, fmt: Format, filters: EpisodeFilters) -
 
 
 def _rows(engine: Engine, table: RowTable, fmt: Format, filters: EpisodeFilters) -> Iterator[bytes]:
-    query = statement(table, filters)
+    query = export_store.statement(table, filters)
     names = [column.name for column in query.selected_columns]
     converted = _conversions(query, fmt)
-    with engine.connect() as connection:
-        result = connection.execution_options(yield_per=CHUNK_ROWS).execute(query)
+    with export_store.streamed(engine, query) as result:
         if fmt == "csv":
             yield _csv([names])
         for rows in result.partitions():
@@ -128,16 +103,7 @@ def aba_ft_records(engine: Engine, filters: EpisodeFilters) -> Iterator[dict[str
     from askloop.agents.dataset import Trajectory, policy_records, qa_records
     from askloop.agents.dataset import Turn as DatasetTurn
 
-    answered = select(Turn.episode_id).where(Turn.actor == "volunteer")
-    episodes = apply(select(Episode.id), filters).where(Episode.env == "alfworld", Episode.id.in_(answered))
-    query = (
-        select(Episode.id, Episode.public_id, Episode.seed, Episode.observation, Episode.config, Turn.text, Turn.reply)
-        .join(Turn, Turn.episode_id == Episode.id)
-        .where(Episode.id.in_(episodes))
-        .order_by(Episode.id, Turn.index)
-    )
-    with engine.connect() as connection:
-        rows = connection.execution_options(yield_per=CHUNK_ROWS).execute(query)
+    with export_store.streamed(engine, export_store.answered_dialogues(filters)) as rows:
         for _, turns in itertools.groupby(rows, key=lambda row: row.id):
             first = next(turns)
             trajectory = Trajectory(first.seed, first.config.get("variant", "standard"), first.observation)

@@ -32,8 +32,9 @@ from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.models import Episode, Run, Turn
 from askloop.backend.schemas.filters import EpisodeFilters
-from askloop.backend.services.review import Cursor, Sort, key_columns
+from askloop.backend.services.review import Cursor
 from askloop.backend.store.filters import SEARCH_TABLE, apply
+from askloop.backend.store.review import Sort, key_columns
 from bench.bench_rest import postgres_database
 from bench.report import Figure
 from tests.support.auth import RESEARCHER_HEADERS

@@ -15,35 +15,18 @@ import json
 from contextlib import suppress
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, Field
-from sqlalchemy import ColumnElement, Select, and_, func, select, tuple_
 from sqlalchemy.orm import InstrumentedAttribute, Session
-from sqlalchemy.sql.elements import UnaryExpression
-from sqlalchemy.sql.selectable import Subquery
 
-from askloop.backend.models import Answer, Episode, Question, Turn, Volunteer
+from askloop.backend.models import Episode, Question
 from askloop.backend.schemas.filters import EpisodeFilters
-from askloop.backend.store.filters import apply, config_field
-
-Sort = Literal["created", "reward", "agent", "outcome", "world"]
-SORT_COLUMNS: dict[str, InstrumentedAttribute[Any]] = {
-    "created": Episode.created_at,
-    "reward": Episode.total_reward,
-    "agent": Episode.agent,
-    "outcome": Episode.outcome,
-    "world": Episode.env,
-}
+from askloop.backend.store import review as review_store
+from askloop.backend.store.review import Sort, key_columns
 
 FINITE = 1e300
 """Beyond this a cursor's number is not one the table wrote."""
-
-
-def key_columns(sort: Sort) -> list[InstrumentedAttribute[Any]]:
-    """The order of the table sorted by ``sort``: the column, then ties by the time created and the id."""
-    tie_break = [Episode.created_at, Episode.id]
-    return tie_break if sort == "created" else [SORT_COLUMNS[sort], *tie_break]
 
 
 class EpisodeRow(BaseModel):
@@ -152,14 +135,14 @@ def episodes_page(
     backward = cursor is not None and cursor.backward
     columns = key_columns(sort)
     reading_descending = descending != backward  # a page before the cursor is read in the other direction
-    order = [column.desc() if reading_descending else column.asc() for column in columns]
-    statement = apply(select(Episode.id), filters, session).order_by(*order)
-    found: list[Any] = []
-    for beyond in _beyond(session, columns, cursor.key, reading_descending) if cursor else [None]:
-        ids = (statement if beyond is None else statement.where(beyond)).limit(limit + 1 - len(found))
-        found += session.execute(_rows(ids.subquery(), order)).all()
-        if len(found) > limit:
-            break
+    found = review_store.table_lines(
+        session,
+        filters,
+        sort=sort,
+        descending=reading_descending,
+        after=None if cursor is None else cursor.key,
+        limit=limit + 1,
+    )
     more, found = len(found) > limit, found[:limit]
     if backward:
         found.reverse()
@@ -172,56 +155,6 @@ def episodes_page(
         next=Cursor(sort, descending, False, keys[-1]) if more or backward else None,
         previous=Cursor(sort, descending, True, keys[0]) if (more if backward else cursor is not None) else None,
     )
-
-
-def _rows(ids: Subquery, order: list[UnaryExpression[Any]]) -> Select[*tuple[Any, ...]]:
-    """The table's lines of the episodes ``ids`` (a subquery) selects, in ``order``: one statement."""
-    in_episode = Turn.episode_id == Episode.id
-    return (
-        select(
-            Episode.id,
-            Episode.public_id,
-            Episode.created_at,
-            Episode.env,
-            func.coalesce(config_field("variant"), config_field("task")).label("variant"),
-            config_field("split").label("split"),
-            Episode.task,
-            Episode.agent,
-            Episode.answerer,
-            Episode.status,
-            Episode.outcome,
-            Episode.total_reward,
-            select(func.count()).where(in_episode).scalar_subquery().label("turns"),
-            select(func.count()).where(in_episode, Turn.kind == "ask").scalar_subquery().label("questions"),
-        )
-        .join(ids, ids.c.id == Episode.id)
-        .order_by(*order)
-    )
-
-
-def _beyond(
-    session: Session, columns: list[InstrumentedAttribute[Any]], key: tuple[Any, ...], descending: bool
-) -> list[ColumnElement[bool]]:
-    """The episodes after ``key`` in the order of ``columns``, as ranges one index reads in turn.
-
-    A row comparison reads the episodes after the key up to where the first column is NULL; NULLs
-    sort at one end (SQLite's first going up, PostgreSQL's last), which is the second range when
-    they come after the key, or the non-NULL rest when the key is a NULL.
-    """
-    first, *rest = columns
-    if not first.nullable:
-        return [_after(columns, key, descending)]
-    nulls_last = descending == (session.get_bind().dialect.name == "sqlite")
-    if key[0] is None:
-        ties = and_(first.is_(None), _after(rest, key[1:], descending))
-        return [ties] if nulls_last else [ties, first.is_not(None)]
-    return [_after(columns, key, descending), *([first.is_(None)] if nulls_last else [])]
-
-
-def _after(columns: list[InstrumentedAttribute[Any]], key: tuple[Any, ...], descending: bool) -> ColumnElement[bool]:
-    """``columns`` after ``key`` in that direction (a row comparison, which both databases read from an index)."""
-    row = tuple_(*columns)
-    return row < key if descending else row > key
 
 
 @dataclass(frozen=True)
@@ -278,20 +211,13 @@ class ReviewEpisode:
 
 def review_episode(session: Session, episode_id: int) -> ReviewEpisode | None:
     """The episode with, beside each question, the privileged facts and every answer; None if there is none."""
-    episode = session.get(Episode, episode_id)
-    if episode is None:
+    stored = review_store.episode_for_review(session, episode_id)
+    if stored is None:
         return None
-    turns = session.scalars(select(Turn).where(Turn.episode_id == episode_id).order_by(Turn.index)).all()
-    questions = {q.index: q for q in session.scalars(select(Question).where(Question.episode_id == episode_id))}
+    episode, turns = stored.episode, stored.turns
+    questions = {q.index: q for q in stored.questions}
     answers: dict[int, list[AnswerRow]] = {}
-    query = (
-        select(Answer, Volunteer.anonymous_id, Volunteer.display_name)
-        .join(Volunteer, Volunteer.id == Answer.volunteer_id)
-        .join(Question, Question.id == Answer.question_id)
-        .where(Question.episode_id == episode_id)
-        .order_by(Answer.id)
-    )
-    for answer, anonymous_id, display_name in session.execute(query):
+    for answer, anonymous_id, display_name in stored.answers:
         answers.setdefault(answer.question_id, []).append(
             AnswerRow(
                 answer.id,
@@ -314,9 +240,9 @@ def review_episode(session: Session, episode_id: int) -> ReviewEpisode | None:
             answers.get(question.id, []),
         )
 
-    stored = {turn.index for turn in turns}
+    turned = {turn.index for turn in turns}
     # an open episode's first look, once seen, is no turn and not pending
-    pending = next((q for i, q in sorted(questions.items()) if i not in stored and q.status == "pending"), None)
+    pending = next((q for i, q in sorted(questions.items()) if i not in turned and q.status == "pending"), None)
     return ReviewEpisode(
         episode=episode,
         turns=[

@@ -1,18 +1,22 @@
-"""Every SQL statement about what researchers review of volunteers: their answers and marks, pausing, erasure.
+"""Every SQL statement about what researchers review: the episodes table, one episode, and of volunteers their
+answers and marks, pausing, erasure.
 
-The answers are scored on reading by ``services.volunteer_review``; only a researcher's mark is stored.
+The table's pages are read by key (``services.review`` says how); the answers are scored on reading by
+``services.volunteer_review``; only a researcher's mark is stored.
 """
 
 from __future__ import annotations
 
 from collections import Counter, defaultdict
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal
 
-from sqlalchemy import Select, delete, func, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy import ColumnElement, Row, Select, and_, delete, func, select, tuple_, update
+from sqlalchemy.orm import InstrumentedAttribute, Session
+from sqlalchemy.sql.elements import UnaryExpression
+from sqlalchemy.sql.selectable import Subquery
 
 from askloop.backend.models import (
     Answer,
@@ -27,9 +31,135 @@ from askloop.backend.models import (
     Volunteer,
     utcnow,
 )
+from askloop.backend.schemas.filters import EpisodeFilters
+from askloop.backend.store.filters import apply, config_field
 
 ERASED = "[erased at the volunteer's request]"
 Verdict = Literal["correct", "wrong", "unclear"]
+
+
+# -- the episodes table and one episode --------------------------------------------------------------
+
+
+Sort = Literal["created", "reward", "agent", "outcome", "world"]
+SORT_COLUMNS: dict[str, InstrumentedAttribute[Any]] = {
+    "created": Episode.created_at,
+    "reward": Episode.total_reward,
+    "agent": Episode.agent,
+    "outcome": Episode.outcome,
+    "world": Episode.env,
+}
+
+
+def key_columns(sort: Sort) -> list[InstrumentedAttribute[Any]]:
+    """The order of the table sorted by ``sort``: the column, then ties by the time created and the id."""
+    tie_break = [Episode.created_at, Episode.id]
+    return tie_break if sort == "created" else [SORT_COLUMNS[sort], *tie_break]
+
+
+def table_lines(
+    session: Session,
+    filters: EpisodeFilters,
+    *,
+    sort: Sort,
+    descending: bool,
+    after: tuple[Any, ...] | None,
+    limit: int,
+) -> list[Row[Any]]:
+    """Up to ``limit`` lines of the table of the episodes ``filters`` select, in the order of ``key_columns(sort)``
+    that way, after the episode of key ``after`` (None: from the first)."""
+    columns = key_columns(sort)
+    order = [column.desc() if descending else column.asc() for column in columns]
+    statement = apply(select(Episode.id), filters, session).order_by(*order)
+    found: list[Row[Any]] = []
+    for beyond in [None] if after is None else _beyond(session, columns, after, descending):
+        ids = (statement if beyond is None else statement.where(beyond)).limit(limit - len(found))
+        found += session.execute(_lines(ids.subquery(), order)).all()
+        if len(found) >= limit:
+            break
+    return found
+
+
+def _lines(ids: Subquery, order: list[UnaryExpression[Any]]) -> Select[*tuple[Any, ...]]:
+    """The table's lines of the episodes ``ids`` (a subquery) selects, in ``order``: one statement."""
+    in_episode = Turn.episode_id == Episode.id
+    return (
+        select(
+            Episode.id,
+            Episode.public_id,
+            Episode.created_at,
+            Episode.env,
+            func.coalesce(config_field("variant"), config_field("task")).label("variant"),
+            config_field("split").label("split"),
+            Episode.task,
+            Episode.agent,
+            Episode.answerer,
+            Episode.status,
+            Episode.outcome,
+            Episode.total_reward,
+            select(func.count()).where(in_episode).scalar_subquery().label("turns"),
+            select(func.count()).where(in_episode, Turn.kind == "ask").scalar_subquery().label("questions"),
+        )
+        .join(ids, ids.c.id == Episode.id)
+        .order_by(*order)
+    )
+
+
+def _beyond(
+    session: Session, columns: list[InstrumentedAttribute[Any]], key: tuple[Any, ...], descending: bool
+) -> list[ColumnElement[bool]]:
+    """The episodes after ``key`` in the order of ``columns``, as ranges one index reads in turn.
+
+    A row comparison reads the episodes after the key up to where the first column is NULL; NULLs
+    sort at one end (SQLite's first going up, PostgreSQL's last), which is the second range when
+    they come after the key, or the non-NULL rest when the key is a NULL.
+    """
+    first, *rest = columns
+    if not first.nullable:
+        return [_after(columns, key, descending)]
+    nulls_last = descending == (session.get_bind().dialect.name == "sqlite")
+    if key[0] is None:
+        ties = and_(first.is_(None), _after(rest, key[1:], descending))
+        return [ties] if nulls_last else [ties, first.is_not(None)]
+    return [_after(columns, key, descending), *([first.is_(None)] if nulls_last else [])]
+
+
+def _after(columns: list[InstrumentedAttribute[Any]], key: tuple[Any, ...], descending: bool) -> ColumnElement[bool]:
+    """``columns`` after ``key`` in that direction (a row comparison, which both databases read from an index)."""
+    row = tuple_(*columns)
+    return row < key if descending else row > key
+
+
+@dataclass(frozen=True)
+class StoredReview:
+    """An episode with its turns in order, its questions, and every answer to them (with who typed it)."""
+
+    episode: Episode
+    turns: Sequence[Turn]
+    questions: Sequence[Question]
+    answers: Sequence[tuple[Answer, str, str | None]]
+    """Each answer, oldest first, with the volunteer's anonymous id and display name."""
+
+
+def episode_for_review(session: Session, episode_id: int) -> StoredReview | None:
+    """The episode and everything behind its turns; None if there is none."""
+    episode = session.get(Episode, episode_id)
+    if episode is None:
+        return None
+    turns = session.scalars(select(Turn).where(Turn.episode_id == episode_id).order_by(Turn.index)).all()
+    questions = session.scalars(select(Question).where(Question.episode_id == episode_id)).all()
+    query = (
+        select(Answer, Volunteer.anonymous_id, Volunteer.display_name)
+        .join(Volunteer, Volunteer.id == Answer.volunteer_id)
+        .join(Question, Question.id == Answer.question_id)
+        .where(Question.episode_id == episode_id)
+        .order_by(Answer.id)
+    )
+    answers = [(answer, anonymous_id, display_name) for answer, anonymous_id, display_name in session.execute(query)]
+    return StoredReview(episode, turns, questions, answers)
+
+
+# -- volunteers' answers ------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)

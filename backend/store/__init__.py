@@ -1,4 +1,5 @@
-"""Every SQL statement, a module per aggregate: episodes, questions, volunteers, review, runs and the open world.
+"""Every SQL statement, a module per aggregate (episodes, questions, volunteers, review, runs, the open world,
+invitations), beside the episode filters and the exports' statements.
 
 Services call these; routes call services, never a store module.
 """

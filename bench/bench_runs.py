@@ -26,7 +26,7 @@ from askloop.agents.rollout import EnvEpisode
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.models import Episode, Turn
-from askloop.backend.schemas import HouseholdRunCreate
+from askloop.backend.schemas.runs import HouseholdRunCreate
 from askloop.backend.services import runs
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import RunWorker

@@ -20,7 +20,8 @@ from fastapi.testclient import TestClient
 from askloop.agents import make_agent, rollout
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
-from askloop.backend.schemas import LINE_BREAKS, SPACES, STEP_TEXT_PATTERN, ErrorBody, StepRequest
+from askloop.backend.schemas.episodes import LINE_BREAKS, SPACES, STEP_TEXT_PATTERN, StepRequest
+from askloop.backend.schemas.errors import ErrorBody
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.rest_episode import RestEpisode
 from tests.support.serving import free_port, running_server

@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocket
 
-from askloop.backend.schemas import ErrorBody
+from askloop.backend.schemas.errors import ErrorBody
 from askloop.backend.services.episodes import EpisodeService
 
 

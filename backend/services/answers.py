@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 from sqlalchemy.orm import Session
 
-from askloop.backend.schemas import EpisodeCreated, StepResult
+from askloop.backend.schemas.episodes import EpisodeCreated, StepResult
 from askloop.backend.services import photos
 from askloop.backend.services.answer_types import Claim, Reply
 from askloop.backend.services.episode_errors import (

@@ -33,8 +33,9 @@ MEDIA_TYPES = {"jsonl": "application/x-ndjson", "csv": "text/csv; charset=utf-8"
 
 
 class ExportError(AskloopError, ValueError):
-    status = 422
     """The export asked for cannot be made (the message says why)."""
+
+    status = 422
 
 
 def export(engine: Engine, table: Table, fmt: Format, filters: EpisodeFilters) -> Iterator[bytes]:

@@ -18,7 +18,7 @@ from functools import cached_property, partial
 from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
-from askloop.backend.schemas import StepResult
+from askloop.backend.schemas.episodes import StepResult
 from askloop.backend.schemas.volunteers import MAX_ANSWER
 from askloop.backend.services.answer_types import ENDINGS
 from askloop.backend.services.batches import Batches

@@ -49,8 +49,9 @@ class EpisodeRow(BaseModel):
 
 
 class BadCursor(AskloopError, ValueError):
-    status = 422
     """A cursor this table did not write, or wrote for another order."""
+
+    status = 422
 
 
 @dataclass(frozen=True)

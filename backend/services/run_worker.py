@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from askloop.agents import Agent, calls_behind_last_turn, make_agent, recorded_config, rollout
 from askloop.backend.models import Episode
-from askloop.backend.schemas import StepResult
+from askloop.backend.schemas.episodes import StepResult
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.runs import agent_seed, episode_options
 from askloop.backend.store import episodes as episode_store

@@ -23,15 +23,8 @@ from sqlalchemy.orm import Session
 from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, episode_config, make_agent
 from askloop.agents.prompt_examples import rooms_in_prompt, rooms_in_prompt_error
 from askloop.backend.models import Run
-from askloop.backend.schemas import (
-    ArmRunCreate,
-    EpisodeCreate,
-    HouseholdRunCreate,
-    RunProgress,
-    RunPublic,
-    RunSettingsPublic,
-)
-from askloop.backend.schemas.worlds import ArmEpisodeCreate, HouseholdEpisodeCreate, WorldOptions
+from askloop.backend.schemas.runs import ArmRunCreate, HouseholdRunCreate, RunProgress, RunPublic, RunSettingsPublic
+from askloop.backend.schemas.worlds import ArmEpisodeCreate, EpisodeCreate, HouseholdEpisodeCreate, WorldOptions
 from askloop.backend.services.results import Results, results_of_episodes
 from askloop.backend.store import runs as run_store
 from askloop.sim.errors import AskloopError

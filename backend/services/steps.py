@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
-from askloop.backend.schemas import StepResult
+from askloop.backend.schemas.episodes import StepResult
 from askloop.backend.services.answer_types import PendingQuestion
 from askloop.backend.services.batches import Batches
 from askloop.backend.services.episodes import EpisodeService

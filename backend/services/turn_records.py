@@ -8,7 +8,7 @@ from datetime import datetime
 from typing import Any
 
 from askloop.backend.models import utcnow
-from askloop.backend.schemas import StepResult
+from askloop.backend.schemas.episodes import StepResult
 from askloop.backend.store import episodes as episode_store
 from askloop.backend.store.episodes import CallLike, TurnRow
 from askloop.sim.core import Transition

@@ -10,7 +10,7 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from askloop.backend.models import utcnow
-from askloop.backend.schemas import StepResult
+from askloop.backend.schemas.episodes import StepResult
 from askloop.backend.services.answer_types import PendingQuestion
 from askloop.backend.services.episode_errors import (
     QuestionPendingError,

@@ -19,18 +19,17 @@ from askloop.backend.api.deps import (
 from askloop.backend.api.routes.questions import PENDING_ANSWERS, DeskDep, QuestionPending, Wait, answer_or_pending
 from askloop.backend.core.auth import EvaluatorDep, Principal, ResearcherDep, refuse_key_variables
 from askloop.backend.models import Episode
-from askloop.backend.schemas import (
-    EpisodeCreate,
+from askloop.backend.schemas.episodes import (
     EpisodeCreated,
     EpisodePage,
     EpisodePublic,
     EpisodeSummary,
-    LLMCallPublic,
     StepRequest,
     StepResult,
-    TurnLLMCalls,
     TurnPublic,
 )
+from askloop.backend.schemas.llm_calls import LLMCallPublic, TurnLLMCalls
+from askloop.backend.schemas.worlds import EpisodeCreate
 from askloop.backend.services import episode_records
 from askloop.backend.services.answer_types import PendingQuestion
 from askloop.backend.services.steps import EvaluatorStep, StepTaker

@@ -10,7 +10,8 @@ from fastapi.responses import JSONResponse, Response
 
 from askloop.backend.api.deps import EpisodeId, errors, refuse_socket
 from askloop.backend.core.auth import EvaluatorDep, caller
-from askloop.backend.schemas import EpisodeCreated, ErrorBody, StepResult
+from askloop.backend.schemas.episodes import EpisodeCreated, StepResult
+from askloop.backend.schemas.errors import ErrorBody
 from askloop.backend.schemas.questions import QuestionPending
 from askloop.backend.services import episode_records
 from askloop.backend.services.episode_errors import EpisodeNotFoundError

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Body, Depends, Path, Request, status
 
 from askloop.backend.api.deps import SessionDep, errors, json_body
 from askloop.backend.core.auth import EvaluatorDep, refuse_key_variables
-from askloop.backend.schemas import RunCreate, RunCreated, RunPublic
+from askloop.backend.schemas.runs import RunCreate, RunCreated, RunPublic
 from askloop.backend.services import runs
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])

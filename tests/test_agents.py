@@ -15,6 +15,7 @@ import pytest
 from askloop.agents import AgentWorldError, UnknownAgentError, check_plays, make_agent
 from askloop.backend.cli import main, parser
 from askloop.backend.services.evaluation import run_eval
+from tests.support.cli import cli
 
 RUNS_PAGE = (Path(__file__).resolve().parents[1] / "docs" / "runs.md").read_text()
 AGENT_OF_MY_OWN = '''
@@ -65,18 +66,6 @@ def test_expert_asker_handles_the_variants(tmp_path, variant: str) -> None:
         assert summary.successes == 20
     else:
         assert summary.mean_reward >= 3
-
-
-def cli(tmp_path, monkeypatch, capsys, *argv: str) -> tuple[int, str, str]:
-    monkeypatch.setenv("ASKLOOP_DATABASE_URL", f"sqlite:///{tmp_path / 'cli.db'}")
-    from askloop.backend.core.config import get_settings
-
-    get_settings.cache_clear()
-    with pytest.raises(SystemExit) as exit_code:
-        main(list(argv))
-    get_settings.cache_clear()
-    out, err = capsys.readouterr()
-    return int(exit_code.value.code or 0), out, err
 
 
 def test_cli_prints_the_summary_and_the_stored_episodes(tmp_path, monkeypatch, capsys) -> None:

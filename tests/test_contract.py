@@ -24,9 +24,8 @@ from askloop.backend.schemas import LINE_BREAKS, SPACES, STEP_TEXT_PATTERN, Erro
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.rest_episode import RestEpisode
 from tests.support.serving import free_port, running_server
-from tests.test_review import answer_questions
-from tests.test_volunteers_api import join
-from tests.test_volunteers_api import start as start_with_volunteer
+from tests.support.volunteers import answer_questions, join
+from tests.support.volunteers import start as start_with_volunteer
 
 ERROR_STATUSES = {"400", "401", "403", "404", "409", "413", "415", "422", "429", "500", "503"}
 

@@ -20,7 +20,7 @@ from askloop.agents.dataset import collect, write_dataset
 from askloop.backend.cli import main
 from askloop.backend.models import Answer, Episode, Offer, Question, Turn
 from tests.support.serving import ROOT
-from tests.test_volunteers_api import ask, connected, join, start
+from tests.support.volunteers import ask, connected, join, start
 
 
 def export(client: TestClient, **params: Any) -> str:

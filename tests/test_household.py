@@ -9,23 +9,7 @@ from askloop.sim.household.generate import SPLITS, generate_layout, split_rng
 from askloop.sim.household.human import answer
 from askloop.sim.household.layout import Layout, LayoutError
 from askloop.sim.household.world import HouseholdWorld
-
-ROOM = {
-    "receptacles": [
-        {"name": "sidetable 1"},
-        {"name": "drawer 1", "openable": True},
-        {"name": "drawer 2"},
-        {"name": "microwave 1", "openable": True},
-        {"name": "diningtable 1"},
-    ],
-    "objects": [
-        {"name": "mug 1", "in": "drawer 1"},
-        {"name": "mug 3", "in": "diningtable 1"},
-        {"name": "mug 2", "in": "diningtable 1"},
-        {"name": "pen 1", "in": "diningtable 1"},
-    ],
-    "task": {"type": "pick_and_place_simple", "object": "mug", "target": "sidetable"},
-}
+from tests.support.rooms import QUIRKS_ROOM, ROOM
 
 
 def assert_replies(world: HouseholdWorld, script: list[tuple[str, str]]) -> None:
@@ -209,24 +193,6 @@ def test_closed_receptacles_keep_their_contents_secret_in_the_paper_dialect() ->
             world.step("open fridge 1")
             assert world.step("slice apple 1 with knife 1")[0] == "You sliced the apple 1 with the knife 1."
     assert offered == {"paper": False, "alfworld-0.4": True}  # 0.4.2 does offer it: the dialect copies it
-
-
-QUIRKS_ROOM = {
-    "receptacles": [
-        {"name": "drawer 1", "openable": True, "open": True, "location": "loc 1"},
-        {"name": "drawer 2", "openable": True, "open": True, "location": "loc 1"},
-        {"name": "countertop 1"},
-        {"name": "fridge 1", "openable": True},
-        {"name": "shelf 1", "untyped": True},
-    ],
-    "objects": [
-        {"name": "mug 1", "in": "countertop 1", "contains": ["pen 1"]},
-        {"name": "pen 1", "in": "drawer 1"},
-        {"name": "apple 1", "in": "fridge 1", "also_in": ["countertop 1"], "cool": True},
-        {"name": "apple 2", "in": "drawer 2", "untyped": True},
-    ],
-    "task": {"type": "pick_cool_then_place_in_recep", "object": "apple", "target": "countertop"},
-}
 
 
 def test_alfworld_quirks_objects_in_two_receptacles_and_initial_states() -> None:

@@ -2,23 +2,21 @@
 
 from __future__ import annotations
 
-import io
 import time
 from pathlib import Path
 
 import httpx
-import numpy as np
 import pytest
 
 from askloop.backend.core.config import DEV_RESEARCHER_TOKEN
 from askloop.backend.core.migrate import upgrade_database
 from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.scene import scene_shown
 from tests.support.serving import ROOT, running_server
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = ROOT / "test-artifacts"
 MISS = "move_to(0.26, 0.48, 0.3, 0.45)"
-BACKGROUND = (255, 255, 255)  # viser's default: an empty scene is white
 
 pytestmark = [
     pytest.mark.browser,
@@ -26,20 +24,10 @@ pytestmark = [
 ]
 
 
-def _scene_shown(png: bytes) -> float:
-    """Share of the view's middle that is not the empty background: the table, the arm, blocks and bowls."""
-    from PIL import Image
-
-    pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-    h, w, _ = pixels.shape
-    middle = pixels[h // 4 : 3 * h // 4, w // 4 : 3 * w // 4]
-    return float(np.mean(np.abs(middle - BACKGROUND).sum(axis=2) > 24))
-
-
 def _wait_for_scene(page, path: Path, timeout: float = 40.0) -> float:
     end = time.monotonic() + timeout
     while True:
-        shown = _scene_shown(page.screenshot(path=str(path)))
+        shown = scene_shown(page.screenshot(path=str(path)))
         if shown > 0.2 or time.monotonic() > end:
             return shown
         time.sleep(0.5)

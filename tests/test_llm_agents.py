@@ -32,13 +32,13 @@ from askloop.agents.prompt_examples import (
     rooms_in_prompt,
 )
 from askloop.agents.rollout import EnvEpisode
-from askloop.sim.core import Answerer, TurnLimit, classify
+from askloop.sim.core import TurnLimit, classify
 from askloop.sim.household import human as household_human
+from tests.support.cli import cli
+from tests.support.llm import FAST, make_env, scripted_turns, secrets
 from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
 from tests.support.rest_episode import RestEpisode
-from tests.test_agents import cli
 
-FAST = {"timeout": 1.0, "backoff": 0.01, "max_retries": 3}
 AGENT_FILES = [
     (agent, env, variant)
     for agent in ("aba", "react")
@@ -55,21 +55,6 @@ AGENT_FILES = [
 def server() -> Any:
     with scripted_openai() as state:
         yield state
-
-
-def make_env(
-    env: str, variant: str, *, max_turns: int = 50, split: str = "id", answerer: Answerer | None = None
-) -> TurnLimit:
-    options = {"variant": variant, "split": split} if env == "alfworld" else {"task": "task3"}
-    return sim.make(env, max_turns=max_turns, answerer=answerer, **options)
-
-
-def scripted_turns(agent_name: str, env: str, variant: str, seed: int, max_turns: int, split: str = "id") -> list[str]:
-    """The turns a scripted agent plays in this room: the replies the stub will give."""
-    scripted = {"aba": "expert-asker", "react": "explorer"}[agent_name] if env == "alfworld" else "arm-expert"
-    agent = make_agent(scripted, **({"recall": True} if scripted == "expert-asker" and variant == "multiround" else {}))
-    played = rollout(agent, EnvEpisode(make_env(env, variant, max_turns=max_turns, split=split), seed))
-    return [turn.text for turn in played.turns]
 
 
 def play(agent: Agent, env: TurnLimit, seed: int) -> tuple[list[list[str]], dict[str, Any], list[str]]:
@@ -264,14 +249,9 @@ def test_an_episode_plays_to_its_end_and_the_model_sees_only_what_an_agent_sees(
     sent = server.prompts_text()
     shown = "\n".join([first_observation] + [text for step in steps for text in step]) + json.dumps(examples.data)
     for facts in privileged:
-        for secret in _secrets(facts):
+        for secret in secrets(facts):
             assert secret not in sent or secret in shown, secret
     assert agent.config()["endpoint"]["base_url"] == server.base_url
-
-
-def _secrets(privileged: str) -> list[str]:
-    """The privileged text as it could leak: whole, and each of its sentences (the paragraph's facts, who is wanted)."""
-    return [privileged] + [sentence.strip() for sentence in re.split(r"(?<=\.) ", privileged) if sentence.strip()]
 
 
 def _paragraph(privileged: str) -> str:

@@ -16,10 +16,11 @@ from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from askloop.sim.household.layout import TASK_TYPES
 from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.cli import cli
+from tests.support.llm import FAST, scripted_turns
 from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
 from tests.support.rest_episode import RestEpisode
-from tests.test_agents import cli
-from tests.test_llm_agents import FAST, scripted_turns
+from tests.support.volunteers import connected, join, start
 
 ROOM = {
     "receptacles": [
@@ -290,8 +291,6 @@ def test_askloop_eval_stops_in_one_line_when_the_endpoint_fails_and_the_episode_
 
 def test_the_review_lists_the_model_calls_of_stored_turns_only(client) -> None:
     """A volunteer's question keeps the agent's calls from when it is asked; its turn is stored with the answer."""
-    from tests.test_volunteers_api import connected, join, start
-
     volunteer, episode_id = join(client), start(client)["id"]
     call = {"kind": "chat", "request": {"model": "m"}, "prompt": [{"role": "user", "content": "hi"}], "reply": "ask"}
     with connected(client, volunteer) as socket:

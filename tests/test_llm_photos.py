@@ -24,9 +24,9 @@ from askloop.agents.captioner import DEFAULT_PROMPT
 from askloop.agents.prompt_agents import PromptAgent
 from askloop.agents.rest_episode import RestEpisode
 from askloop.backend.schemas.worlds import AnswererLLM
+from tests.support.open_world import PACK_UP, observe, png
 from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
-from tests.test_open_world import PACK_UP, observe, png
-from tests.test_volunteers_api import connected, join, serving
+from tests.support.volunteers import connected, join, serving
 
 FAST = {"timeout": 2.0, "backoff": 0.01, "max_retries": 3}
 DESK, MUG = png((120, 80, 40)), png((200, 30, 30))

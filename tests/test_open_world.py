@@ -4,7 +4,6 @@ what they see (with a photo), answers its questions, and ends it; on SQLite and 
 from __future__ import annotations
 
 import base64
-import io
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -12,28 +11,14 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from PIL import Image
 
 from askloop.backend.services.photos import MAX_PHOTO_BYTES
 from askloop.sim import make
 from askloop.sim.open_world import BRIEFING, NoPersonError, replaying_observations
 from tests.support.auth import RESEARCHER_HEADERS
-from tests.test_volunteers_api import connected, join, rows, serving
-
-PACK_UP = "I'm leaving my office. Can you help me pack up?"
-
-
-def png(color: tuple[int, int, int] = (200, 30, 30)) -> bytes:
-    buffer = io.BytesIO()
-    Image.new("RGB", (8, 6), color).save(buffer, format="PNG")
-    return buffer.getvalue()
-
-
-def observe(client: TestClient, volunteer: dict[str, Any], question_id: int, text: str, **photo: Any) -> Any:
-    body: dict[str, Any] = {"session": volunteer["session"], "question_id": question_id, "text": text}
-    if photo:
-        body["photo"] = photo
-    return client.post("/api/volunteers/observations", json=body)
+from tests.support.database import rows
+from tests.support.open_world import PACK_UP, observe, png
+from tests.support.volunteers import connected, join, serving
 
 
 def test_the_open_world_asks_its_observer_and_has_no_model_of_the_person() -> None:

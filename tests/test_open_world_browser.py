@@ -19,7 +19,7 @@ from askloop.backend.live3d.wire import SUBPROTOCOL
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.browser import ARTIFACTS, chromium_browser
 from tests.support.serving import running_server
-from tests.test_volunteers_browser import FAST, QUESTION_SHOWN, WAITING_SHOWN, join, offers
+from tests.support.volunteer_page import FAST, QUESTION_SHOWN, WAITING_SHOWN, join, offers
 
 pytestmark = pytest.mark.browser
 

@@ -13,7 +13,7 @@ from askloop import sim
 from askloop.backend.services.judging import score
 from askloop.backend.store.review import ERASED
 from askloop.sim.household import human
-from tests.test_volunteers_api import ask, connected, join, start
+from tests.support.volunteers import answer_questions, ask, connected, join, start
 
 
 @pytest.fixture(scope="module")
@@ -72,21 +72,6 @@ def test_arm_answers_agree_disagree_or_cannot_be_checked() -> None:
     }
     assert {case: score("arm", case[0], facts, case[1]).auto for case in cases} == cases
     assert score("open-world", red, facts, "third").auto == "not checkable"
-
-
-def answer_questions(client: TestClient, volunteer: dict[str, Any], episode_id: int, replies: list[Any]) -> list[str]:
-    """Ask one question per reply in a volunteer episode; ``reply(briefing)`` gives the volunteer's answer."""
-    briefings = []
-    with connected(client, volunteer) as socket:
-        for reply in replies:
-            assert ask(client, episode_id, "ask: Where is the pot?").status_code == 202
-            offered = socket.receive_json()
-            assert (offered["type"], offered["episode_id"]) == ("question", episode_id), offered
-            briefings.append(offered["briefing"])
-            socket.send_json({"type": "answer", "question_id": offered["question_id"], "text": reply(offered)})
-            acknowledged = socket.receive_json()
-            assert acknowledged.get("type") == "answered" and acknowledged["late"] is False, acknowledged
-    return briefings
 
 
 def model_answer(offered: dict[str, Any]) -> str:

@@ -24,8 +24,8 @@ from askloop.backend.core.migrate import upgrade_database
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.browser import ARTIFACTS, chromium_browser
 from tests.support.rest_episode import RestEpisode
+from tests.support.scene import scene_shown
 from tests.support.serving import running_server
-from tests.test_live3d_browser import _scene_shown
 
 pytestmark = pytest.mark.browser
 
@@ -197,7 +197,7 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             viewer = api.get(f"/api/live3d/{arm.id}").json()["viewer"]
             assert viewer["mode"] == "replay" and viewer["researcher_layer"] and viewer["connections"] >= 1
             assert viewer["jumped_to_turn"] == index
-            drawn = _wait_until(lambda: _scene_shown(page.locator("#replay-frame").screenshot()) > 0.2, 40)
+            drawn = _wait_until(lambda: scene_shown(page.locator("#replay-frame").screenshot()) > 0.2, 40)
             page.screenshot(path=str(ARTIFACTS / "review-arm-replay.png"))
             assert drawn, "see review-arm-replay.png"
 

@@ -8,7 +8,7 @@ from typing import Any
 from fastapi.testclient import TestClient
 
 from tests.support.auth import evaluator_headers
-from tests.test_runs import wait_for
+from tests.support.runs import wait_for
 
 HOUSEHOLD = {"env": "alfworld", "split": "id", "agent": {"name": "expert-asker"}, "rooms": [3, 5]}
 ARM = {"env": "arm", "task": "task2", "params": {"y": 2}, "agent": {"name": "arm-expert"}, "episodes": 1}

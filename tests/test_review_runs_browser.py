@@ -12,9 +12,10 @@ import pytest
 
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.browser import ARTIFACTS, chromium_browser
+from tests.support.llm import FAST
 from tests.support.openai_stub import scripted_openai
-from tests.test_llm_agents import FAST
-from tests.test_runs import expected_play, serving_in_a_thread, wait_for
+from tests.support.runs import expected_play, wait_for
+from tests.support.serving import serving_in_a_thread
 
 pytestmark = pytest.mark.browser
 

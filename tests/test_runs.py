@@ -8,70 +8,33 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import pytest
-import uvicorn
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
 
-from askloop import sim
-from askloop.agents import make_agent, rollout
 from askloop.agents.prompt_agents import transcript
 from askloop.agents.prompt_examples import AGENT_FORMAT, load_examples, packaged_name
-from askloop.agents.rollout import EnvEpisode
 from askloop.backend.cli.remote import TOKEN_HINT
 from askloop.backend.core.config import Settings
-from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.main import create_app
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import RunWorker
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
+from tests.support.cli import cli
+from tests.support.llm import FAST, secrets
 from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
-from tests.support.serving import ROOT, free_port
-from tests.test_agents import cli
-from tests.test_llm_agents import FAST, _secrets
-
-SCRIPTED = {"aba": "expert-asker", "react": "explorer"}
+from tests.support.runs import expected_play, wait_for
+from tests.support.serving import ROOT, serving_in_a_thread
 
 
 @pytest.fixture
 def server() -> Iterator[ScriptedOpenAI]:
     with scripted_openai() as state:
         yield state
-
-
-def world(body: dict[str, Any]) -> Any:
-    if body["env"] == "arm":
-        return sim.make("arm", max_turns=body.get("max_steps", 50), task=body.get("task", "task1"))
-    options = {key: body[key] for key in ("variant", "split") if key in body}
-    return sim.make("alfworld", max_turns=body.get("max_steps", 50), **options)
-
-
-def expected_play(agent: str, body: dict[str, Any], room: int) -> tuple[str, list[str], list[str]]:
-    """The first observation, the turns a scripted agent plays in this room (the stub's replies), and what the
-    agent may see (the observations) and may not (every privileged text the world held meanwhile)."""
-    scripted = SCRIPTED[agent] if body["env"] == "alfworld" else "arm-expert"
-    recall = {"recall": True} if scripted == "expert-asker" and body.get("variant") == "multiround" else {}
-    episode = EnvEpisode(world(body), room)
-    privileged = [episode.info["privileged"]]
-    played = rollout(make_agent(scripted, **recall), episode)
-    privileged += [turn.step.info["privileged"] for turn in played.turns]  # type: ignore[attr-defined]
-    seen = "\n".join([episode.observation] + [f"{turn.text}\n{turn.step.observation}" for turn in played.turns])
-    return episode.observation, [turn.text for turn in played.turns], [seen, *privileged]
-
-
-def wait_for(client: Any, run_id: str, statuses: tuple[str, ...] = ("done", "failed", "cancelled"), timeout=60.0):
-    deadline = time.monotonic() + timeout
-    while True:
-        run = client.get(f"/api/runs/{run_id}").json()
-        if run["status"] in statuses or time.monotonic() > deadline:
-            return run
-        time.sleep(0.05)
 
 
 def stored_turns(client: TestClient, episode_id: int) -> list[list[str]]:
@@ -156,7 +119,7 @@ def test_runs_of_aba_and_react_finish_over_rest_store_every_turn_and_never_show_
         )  # and the episode so far, one turn longer each time
         sent = "\n".join(prompt.partition("Here is the task.")[2] for prompt in mine)
         for facts in privileged:
-            for secret in _secrets(facts):
+            for secret in secrets(facts):
                 assert secret not in sent or secret in seen, secret
 
 
@@ -408,26 +371,6 @@ def test_two_worker_processes_share_a_run_on_postgresql_and_play_no_episode_twic
 
 
 # -- the CLI ------------------------------------------------------------------------------------
-
-
-@contextmanager
-def serving_in_a_thread(database_url: str) -> Iterator[str]:
-    """The app served by uvicorn on a free loopback port, in this process (quicker to start than ``askloop serve``)."""
-    upgrade_database(database_url)
-    app = create_app(Settings(database_url=database_url))
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not server.started:
-        assert thread.is_alive()
-        time.sleep(0.02)
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        thread.join(20)
-        app.state.engine.dispose()
 
 
 def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, monkeypatch, capsys) -> None:

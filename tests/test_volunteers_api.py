@@ -7,7 +7,7 @@ import json
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -18,66 +18,22 @@ from sqlalchemy import create_engine, text
 from starlette.websockets import WebSocketDisconnect
 from websockets.sync.client import connect as connect_socket
 
-from askloop.backend.core.config import Settings
 from askloop.backend.core.migrate import upgrade_database
-from askloop.backend.main import create_app
 from askloop.backend.schemas.worlds import HouseholdEpisodeCreate
 from askloop.backend.services.steps import EvaluatorStep
 from askloop.backend.services.volunteer_answers import VolunteerRef
 from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.database import rows
 from tests.support.openai_stub import scripted_openai
 from tests.support.postgres import empty_postgres
 from tests.support.serving import running_server
-
-FAST = {"volunteer_reconnect_s": 0.2}
-
-
-@contextmanager
-def serving(database_url: str, **settings: Any) -> Iterator[TestClient]:
-    app = create_app(Settings(database_url=database_url, **{**FAST, **settings}))
-    with TestClient(app, headers=RESEARCHER_HEADERS) as client:
-        yield client
-    app.state.engine.dispose()
+from tests.support.volunteers import ask, connected, join, serving, start
 
 
 @pytest.fixture
 def client(database_url: str) -> Iterator[TestClient]:
     with serving(database_url) as test_client:
         yield test_client
-
-
-def join(client: TestClient, name: str | None = None) -> dict[str, Any]:
-    version = client.get("/api/volunteers/consent").json()["version"]
-    response = client.post("/api/volunteers", json={"consent": True, "consent_version": version, "display_name": name})
-    assert response.status_code == 201, response.text
-    return response.json()
-
-
-@contextmanager
-def connected(client: TestClient, volunteer: dict[str, Any], showing: int | None = None) -> Iterator[Any]:
-    with client.websocket_connect("/api/volunteers/socket") as socket:
-        socket.send_json({"type": "hello", "session": volunteer["session"], "showing": showing})
-        welcome = socket.receive_json()
-        assert welcome["type"] == "welcome" and welcome["anonymous_id"] == volunteer["anonymous_id"]
-        yield socket
-
-
-def start(client: TestClient, **options: Any) -> dict[str, Any]:
-    response = client.post("/api/episodes", json={"env": "alfworld", "seed": 5, "answerer": "volunteer", **options})
-    assert response.status_code == 201, response.text
-    return response.json()
-
-
-def ask(client: TestClient, episode_id: int, question: str = "ask: where is the mug?", wait: float = 0) -> Any:
-    return client.post(f"/api/episodes/{episode_id}/steps", params={"wait": wait}, json={"text": question})
-
-
-def rows(database_url: str, query: str) -> list[tuple[Any, ...]]:
-    engine = create_engine(database_url)
-    with engine.connect() as connection:
-        found = [tuple(row) for row in connection.execute(text(query))]
-    engine.dispose()
-    return found
 
 
 def test_who_answers_is_chosen_per_episode(client: TestClient) -> None:

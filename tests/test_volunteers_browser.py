@@ -9,18 +9,14 @@ from typing import Any
 
 import httpx
 import pytest
-from sqlalchemy import create_engine, text
 
 from askloop.backend.core.migrate import upgrade_database
 from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.browser import ARTIFACTS, chromium_browser
 from tests.support.serving import free_port, running_server
+from tests.support.volunteer_page import FAST, QUESTION_SHOWN, WAITING_SHOWN, join, offers
 
 pytestmark = pytest.mark.browser
-
-FAST = {"ASKLOOP_VOLUNTEER_RECONNECT_S": "0.5"}
-QUESTION_SHOWN = "#question:not([hidden])"
-WAITING_SHOWN = "#waiting:not([hidden])"
 
 
 @pytest.fixture
@@ -28,20 +24,6 @@ def database(tmp_path) -> str:
     url = f"sqlite:///{tmp_path / 'volunteers.db'}"
     upgrade_database(url)
     return url
-
-
-def join(browser: Any, base: str, name: str | None = None) -> Any:
-    """A new person opens the volunteer's page, agrees, and waits for questions."""
-    page = browser.new_context(viewport={"width": 390, "height": 844}, bypass_csp=True).new_page()  # a phone
-    invitation = httpx.post(f"{base}/api/invitations", json={}, headers=RESEARCHER_HEADERS).json()
-    page.goto(base + invitation["link"])
-    page.wait_for_function("document.getElementById('consent-text').textContent.length > 0")
-    page.get_by_label("I agree to take part").check()
-    if name:
-        page.get_by_label("Display name (optional)").fill(name)
-    page.get_by_role("button", name="Start").click()
-    page.wait_for_selector(WAITING_SHOWN)
-    return page
 
 
 def start_episode(base: str, **options: Any) -> dict[str, Any]:
@@ -71,14 +53,6 @@ def asking_in_background(base: str, episode_id: int, question: str, wait: float)
         yield got
     finally:
         thread.join(timeout=wait + 15)
-
-
-def offers(database: str) -> list[tuple[int, str | None]]:
-    engine = create_engine(database)
-    with engine.connect() as connection:
-        rows = connection.execute(text("SELECT volunteer_id, ended FROM offers ORDER BY id")).all()
-    engine.dispose()
-    return [(row[0], row[1]) for row in rows]
 
 
 def test_an_evaluator_asks_over_rest_and_a_volunteer_answers_in_the_browser(database) -> None:

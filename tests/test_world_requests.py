@@ -19,7 +19,7 @@ from askloop.sim.household.layout import TASK_TYPES, Layout, LayoutError
 from tests.alfworld_ref.layouts import random_layout
 from tests.alfworld_ref.make_game import build
 from tests.support.auth import RESEARCHER_HEADERS
-from tests.test_household import QUIRKS_ROOM, ROOM
+from tests.support.rooms import QUIRKS_ROOM, ROOM
 
 PAPER = json.loads((Path(__file__).parent / "data" / "paper_household.json").read_text())
 LAMPS = {

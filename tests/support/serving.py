@@ -1,4 +1,5 @@
-"""Run the real ``askloop serve`` in a subprocess on a free loopback port, for end-to-end tests."""
+"""Run the real ``askloop serve`` in a subprocess on a free loopback port, for end-to-end tests, or the app under
+uvicorn in a thread of the test's own process."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -13,7 +15,11 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import uvicorn
 
+from askloop.backend.core.config import Settings
+from askloop.backend.core.migrate import upgrade_database
+from askloop.backend.main import create_app
 from tests.support.auth import RESEARCHER_TOKEN
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -75,6 +81,26 @@ def server_process(
     finally:
         process.terminate()
         process.wait(timeout=15)
+
+
+@contextmanager
+def serving_in_a_thread(database_url: str) -> Iterator[str]:
+    """The app served by uvicorn on a free loopback port, in this process (quicker to start than ``askloop serve``)."""
+    upgrade_database(database_url)
+    app = create_app(Settings(database_url=database_url))
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        assert thread.is_alive()
+        time.sleep(0.02)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(20)
+        app.state.engine.dispose()
 
 
 @contextmanager

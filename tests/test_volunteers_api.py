@@ -112,6 +112,33 @@ def test_a_waiting_step_returns_the_answer_as_its_observation(client: TestClient
     assert (got["response"].json()["observation"], got["response"].json()["kind"]) == ("On the table.", "ask")
 
 
+def test_an_answer_whose_wake_up_never_comes_is_read_when_the_wait_ends(tmp_path: Path) -> None:
+    """Answered through another app on the same database, whose wake-ups stay in its own process: the evaluator waiting
+    here gets the answer at the wait's deadline, not a 202."""
+    database_url = f"sqlite:///{tmp_path / 'askloop.db'}"
+    upgrade_database(database_url)
+    with serving(database_url) as waiting_here, serving(database_url) as answered_there:
+        volunteer = join(answered_there)
+        question_id = ask(waiting_here, start(waiting_here)["id"]).json()["question_id"]
+        with connected(answered_there, volunteer) as socket:
+            assert socket.receive_json()["question_id"] == question_id
+            got: dict[str, Any] = {}
+            waiting = threading.Thread(
+                target=lambda: got.update(
+                    response=waiting_here.get(f"/api/questions/{question_id}", params={"wait": 3})
+                )
+            )
+            began = time.monotonic()
+            waiting.start()
+            time.sleep(1)  # the wait has read the question, pending
+            socket.send_json({"type": "answer", "question_id": question_id, "text": "In the drawer."})
+            assert socket.receive_json()["late"] is False
+            waiting.join(timeout=20)
+    assert time.monotonic() - began >= 3  # no wake-up reached the wait: it ran to its deadline
+    assert got["response"].status_code == 200, got["response"].text
+    assert got["response"].json()["observation"] == "In the drawer."
+
+
 def test_an_answer_is_delivered_once_and_every_other_one_is_kept_as_late(client: TestClient, database_url: str) -> None:
     volunteer = join(client)
     episode = start(client)

@@ -407,7 +407,9 @@ class QuestionRouting:
         """The question and, if it is answered within ``wait`` seconds, its step result.
 
         ``just_asked``: the caller committed it a moment ago, so it is read only once something happens to it (its
-        answer cannot have come before this subscribes: it is offered after the caller's next step on the loop)."""
+        answer cannot have come before this subscribes: it is offered after the caller's next step on the loop).
+        Whatever woke it, it is read once more at the deadline: an answer whose wake-up was lost (told by a process
+        that died before sending it, or by one the notifier does not reach) is in the database."""
         with self._handing:
             self._waiting[question_id] = self._waiting.get(question_id, 0) + 1
         try:
@@ -425,8 +427,9 @@ class QuestionRouting:
                     if question.status == "answered":
                         return question, question.result
                     left = deadline - asyncio.get_running_loop().time()
-                    if left <= 0 or not await next_wake(queue, left):
+                    if left <= 0:
                         return question, None
+                    await next_wake(queue, left)
         finally:
             with self._handing:
                 if self._waiting[question_id] > 1:

@@ -17,7 +17,7 @@ from askloop.sim import make
 from askloop.sim.open_world import BRIEFING, NoPersonError, replaying_observations
 from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.database import rows
-from tests.support.open_world import PACK_UP, observe, png
+from tests.support.open_world import PACK_UP, jpeg, observe, png, png_declaring
 from tests.support.volunteers import connected, join, serving
 
 
@@ -111,9 +111,19 @@ def test_an_open_episode_with_its_volunteer_from_first_look_to_task_done(databas
                     assert refused.status_code == status and refused.json()["detail"], refused.text
                     if status == 413:  # over the photo's limit, or over the request's: each says what the limit is
                         assert str(MAX_PHOTO_BYTES) in refused.json()["detail"]
+                for media_type, data, problem in (
+                    ("image/png", png_declaring(30000, 30000), "pixels"),  # a decompression bomb
+                    ("image/png", png_declaring(5001, 5001), "5001 x 5001 pixels, over the limit of 25000000"),
+                    ("image/jpeg", jpeg()[:-2], "cut short"),
+                    ("image/png", png()[:-12], "cut short"),
+                ):
+                    photo = {"media_type": media_type, "data": base64.b64encode(data).decode()}
+                    refused = observe(client, holder, action["question_id"], "Done.", **photo)
+                    assert refused.status_code == 422 and problem in refused.json()["detail"], refused.text
                 assert observe(client, holder, action["question_id"], " ").status_code == 422
                 assert observe(client, other, action["question_id"], "Mine!").status_code == 409
                 assert rows(database_url, "SELECT count(*) FROM answers") == before
+                assert rows(database_url, "SELECT count(*) FROM photos") == [(1,)]  # the first look's
                 assert client.get(f"/api/questions/{action['question_id']}", params={"wait": 0}).status_code == 202
                 observed = observe(client, holder, action["question_id"], "You disconnect the laptop.")
                 assert observed.status_code == 200 and observed.json()["late"] is False

@@ -169,7 +169,7 @@ async def _handle(desk: QuestionDesk, connected: Connected, raw: Any) -> ServerM
 # -- the open world: what a volunteer sees after carrying out a step, with an optional photo --------
 
 
-PHOTO_STATUSES = {"wrong type": 415, "too large": 413, "unreadable": 422}
+PHOTO_STATUSES = {"wrong type": 415, "too large": 413, "too many pixels": 422, "unreadable": 422}
 
 
 @router.post(
@@ -183,20 +183,20 @@ async def observe(body: Observation, request: Request) -> Observed:
     volunteer = await desk.in_session(volunteers.by_secret, body.session)
     if volunteer is None:
         raise HTTPException(401, "unknown volunteer session: join again")
-    photo = _checked_photo(body.photo) if body.photo is not None else None
+    photo = await _checked_photo(body.photo) if body.photo is not None else None
     outcome = await desk.answer(VolunteerRef(volunteer.id, volunteer.anonymous_id), body.question_id, body.text, photo)
     if isinstance(outcome, Refused):
         raise HTTPException(409, outcome.detail)
     return Observed(**outcome.wire())
 
 
-def _checked_photo(upload: PhotoUpload) -> Photo:
+async def _checked_photo(upload: PhotoUpload) -> Photo:
     try:
         data = base64.b64decode(upload.data, validate=True)
     except (binascii.Error, ValueError):
         raise HTTPException(422, "photo.data is not base64") from None
     try:
-        media_type = check_photo(data, upload.media_type)
+        media_type = await asyncio.to_thread(check_photo, data, upload.media_type)  # decoding takes up to a second
     except BadPhotoError as error:
         raise HTTPException(PHOTO_STATUSES[error.kind], str(error)) from None
     return Photo(media_type, data)

@@ -5,10 +5,11 @@ shares. Async callers ``await`` its methods from any event loop; sync callers (t
 protocol) use the ``*_sync`` twins, which submit the same coroutines to that thread. Each endpoint
 (base URL) gets one concurrency limit, however many clients point at it.
 
-Retries: a 429, a 5xx, a timeout, a dropped connection or a body that is not JSON is retried with
-exponential backoff; any other error (a 4xx) is raised at once, as ``LLMCallError``, and so is the
-last failure when retries run out. A well-formed reply with no text is returned as an empty reply. The API key is read from a named environment variable
-when the client is built and is never stored on the client's public state, logged or returned.
+Retries: a 429, a 5xx, a timeout, a dropped connection or a 200 whose body is not the protocol's JSON (text, or
+JSON without ``choices``) is retried with exponential backoff; any other error (a 4xx) is raised at once, as
+``LLMCallError``, and so is the last failure when retries run out. A well-formed reply with no text is returned as
+an empty reply. The API key is read from a named environment variable when the client is built and is never stored
+on the client's public state, logged or returned.
 """
 
 from __future__ import annotations
@@ -35,8 +36,14 @@ from askloop.sim.errors import AskloopError
 
 T = TypeVar("T")
 
-# Retried: rate limits, server errors, timeouts, dropped connections, and 200s whose body is not JSON.
+class NotTheProtocolError(Exception):
+    """A 200 whose body is not the protocol's: text (the ``openai`` package hands it back as a string), or JSON
+    without ``choices``."""
+
+
+# Retried: rate limits, server errors, timeouts, dropped connections, and 200s whose body is not the protocol's JSON.
 RETRYABLE = (
+    NotTheProtocolError,
     openai.RateLimitError,
     openai.InternalServerError,
     openai.APITimeoutError,
@@ -276,7 +283,10 @@ class LLMClient:
             for attempt in range(self.endpoint.max_retries + 1):
                 try:
                     async with semaphore:
-                        return await send()
+                        response = await send()
+                    if not isinstance(getattr(response, "choices", None), list):
+                        raise NotTheProtocolError(f"a 200 with no choices: {str(response)[:120]!r}")
+                    return response
                 except RETRYABLE as error:
                     record.errors.append(_describe(error))
                     if attempt == self.endpoint.max_retries:

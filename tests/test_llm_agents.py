@@ -342,6 +342,21 @@ def test_an_endpoint_that_keeps_failing_raises_a_clear_error_and_the_turn_can_be
     assert agent.steps == [["go to sidetable 1", "On the sidetable 1, you see nothing."]]  # the failures left no trace
 
 
+def test_a_200_that_is_not_the_protocols_json_is_retried_then_fails_the_turn(server: ScriptedOpenAI) -> None:
+    text = {"raw": "go to sidetable 1", "content_type": "text/plain"}
+    no_choices = {"raw": json.dumps({"id": "x", "object": "chat.completion", "created": 0, "model": "m"})}
+    agent = make_agent("react", base_url=server.base_url, model="m", **FAST)
+    agent.reset("You are in a room. Your task is to: put a mug in sidetable.")
+    server.script(text, no_choices, "go to sidetable 1")
+    assert agent.act("You are in a room. Your task is to: put a mug in sidetable.") == "go to sidetable 1"
+    assert agent.last_call is not None and agent.last_call.retries == 2
+    assert [error.split(":")[0] for error in agent.last_call.errors] == ["NotTheProtocolError"] * 2
+    human = LLMHumanModel(base_url=server.base_url, model="m", k=1, **FAST)
+    server.script(*[text] * 4)
+    with pytest.raises(LLMCallError, match="failed 4 times; last: NotTheProtocolError"):
+        human.answer("mug 1 is in sidetable 1.", "Where is the mug?")
+
+
 def test_the_api_key_comes_from_its_variable_and_is_never_recorded(server: ScriptedOpenAI, monkeypatch, caplog) -> None:
     key = "sk-test-1d5c0ffee-not-a-real-key"
     monkeypatch.setenv("ASKLOOP_TEST_LLM_KEY", key)

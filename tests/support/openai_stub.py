@@ -2,7 +2,7 @@
 
 Each request takes the next scripted reply. A reply is a string (the completion's text) or a dict:
 ``{"status": 429}`` (an error status with an OpenAI error body), ``{"delay": 2.0, "text": "..."}``
-(answer late, to trip a client timeout), ``{"raw": "..."}`` (a 200 whose body is exactly that),
+(answer late, to trip a client timeout), ``{"raw": "..."}`` (a 200 whose body is exactly that, as JSON or as the ``content_type`` given),
 ``{"scores": [...]}`` (for completions with echo: one log-probability per prompt, given to its last
 word; without it the reply carries no log-probabilities). Every request is recorded: path, headers and body;
 ``most_in_flight`` is the most requests it was serving at once.
@@ -166,7 +166,7 @@ def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
                 payload = {"error": {"message": reply.get("message", "scripted error"), "type": "server_error"}}
                 return self._send(reply["status"], json.dumps(payload).encode())
             if "raw" in reply:
-                return self._send(200, reply["raw"].encode())
+                return self._send(200, reply["raw"].encode(), reply.get("content_type", "application/json"))
             model = body.get("model", "stub")
             if self.path.endswith("/chat/completions"):
                 return self._send(200, json.dumps(_chat_body(model, reply["text"])).encode())
@@ -185,10 +185,10 @@ def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
                 return self._send(200, json.dumps(payload).encode())
             return self._send(200, json.dumps(_completion_body(model, prompts, reply["scores"])).encode())
 
-        def _send(self, status: int, payload: bytes) -> None:
+        def _send(self, status: int, payload: bytes, content_type: str = "application/json") -> None:
             try:
                 self.send_response(status)
-                self.send_header("content-type", "application/json")
+                self.send_header("content-type", content_type)
                 self.send_header("content-length", str(len(payload)))
                 self.end_headers()
                 self.wfile.write(payload)

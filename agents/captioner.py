@@ -3,7 +3,8 @@ paper's real-world study (InstructBLIP captioned, GPT-4 decided).
 
 Its spec is an ``Endpoint`` with the caption's prompt and sampling. Each caption is one chat call with the
 photo as an image part, recorded with ``role: "captioner"`` among the calls behind the agent's turn (so it is
-stored with the turn); a call that fails for good is recorded with its errors, and the photo goes undescribed.
+stored with the turn); only its reply's first line is kept, never a turn (``observation_line``); a call that
+fails for good is recorded with its errors, and the photo goes undescribed.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pydantic import Field
 
 from askloop.agents.base import Photo
 from askloop.agents.endpoint import Endpoint, JsonInt, validated
-from askloop.agents.llm_client import CallRecord, LLMCallError, LLMClient, image_part
+from askloop.agents.llm_client import CallRecord, LLMCallError, LLMClient, image_part, observation_line
 
 DEFAULT_PROMPT = (
     "Describe this photo for someone who cannot see it: the objects in it, where they are and what they look like. "
@@ -47,7 +48,8 @@ class Captioner:
         }
 
     async def caption(self, photo: Photo) -> tuple[str | None, CallRecord]:
-        """The photo's caption on one line (None if the endpoint failed or said nothing), and the call behind it."""
+        """The photo's caption: the reply's first line, as any model text that becomes an observation (None if the
+        endpoint failed or said nothing), and the call behind it, with the whole reply."""
         content: list[ChatCompletionContentPartParam] = [
             {"type": "text", "text": self.spec.prompt},
             image_part(photo.media_type, photo.data),
@@ -62,4 +64,4 @@ class Captioner:
         except LLMCallError as error:
             assert error.record is not None  # the client's failures carry their call
             return None, error.record
-        return " ".join(call.reply.split()) or None, call
+        return observation_line(call.reply) or None, call

@@ -338,6 +338,16 @@ def _reply_text(message: object) -> str:
     return content.replace("\x00", "\ufffd") if isinstance(content, str) else ""
 
 
+def observation_line(reply: str) -> str:
+    """Model text as it becomes an observation: its first line that holds any text, spaces collapsed, never a turn
+    (no leading ``>``), so a reply that runs on cannot add lines, or a turn, to the agent's transcript ("" when it
+    holds no text)."""
+    for line in reply.splitlines():
+        if kept := " ".join(line.split()).lstrip("> "):
+            return kept
+    return ""
+
+
 def _recorded(message: Mapping[str, Any]) -> dict[str, Any]:
     """A message as its call's record keeps it: a copy, each image by its stand-in."""
     content = message.get("content")

@@ -7,6 +7,10 @@ paragraph and answer questions: <paragraph> [You are looking for mug 1.] The que
 <question>" and its answer, with later questions about the same paragraph as "Another question is:
 <question>". A conversation keeps one episode's questions and answers; when the paragraph changes
 (objects moved), the next question quotes it afresh.
+
+An answer is one line: the call sends stop sequences where a reply would go on to play a turn or ask
+the next question, and keeps only its answer's first line (``observation_line``; the whole reply stays
+in the call's record), so it can never put a turn into the agent's transcript.
 """
 
 from __future__ import annotations
@@ -17,10 +21,13 @@ from typing import Any
 from openai.types.chat import ChatCompletionMessageParam
 
 from askloop.agents.endpoint import Endpoint
-from askloop.agents.llm_client import CallRecord, LLMClient
+from askloop.agents.llm_client import CallRecord, LLMClient, observation_line
 from askloop.agents.prompt_examples import HUMAN_FORMAT, Examples, load_examples, packaged_name
 from askloop.sim.core import Answerer
 from askloop.sim.household.world import VARIANTS
+
+# Where a reply that ran on would start a turn or the next question (the prompt's own forms).
+STOP = ["\n>", "\nRead the following paragraph", "\nAnother question is:"]
 
 
 def looking_for(wanted: list[str]) -> str:
@@ -107,11 +114,12 @@ class HumanConversation:
             [*self.model.prefix, *self.history, {"role": "user", "content": asked}],
             temperature=self.model.temperature,
             seed=self.model.seed,
+            stop=STOP,
             max_tokens=self.model.max_tokens,
             role="answerer",
         )
         self.last_call = call
-        answer = call.reply.strip() or "I don't know."
+        answer = observation_line(call.reply) or "I don't know."
         self._remember(asked, facts, answer)
         return answer
 

@@ -21,7 +21,7 @@ import pytest
 from askloop import sim
 from askloop.agents import Agent, make_agent, rollout
 from askloop.agents.llm_client import CallRecord, Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
-from askloop.agents.llm_human import LLMHumanModel, looking_for
+from askloop.agents.llm_human import STOP, LLMHumanModel, looking_for
 from askloop.agents.prompt_agents import EMPTY_REPLY, PromptAgent, parse_turn, transcript
 from askloop.agents.prompt_examples import (
     AGENT_FORMAT,
@@ -557,6 +557,19 @@ def test_the_human_model_quotes_the_paragraph_again_when_it_changed(server: Scri
         "Another question is: Have you seen a pen?",
         "Read the following paragraph and answer questions: mug 1 is in your hand. The questions is: Where is the mug?",
     ]
+
+
+def test_the_human_model_answers_in_one_line_and_never_plays_a_turn(server: ScriptedOpenAI) -> None:
+    human = LLMHumanModel(base_url=server.base_url, model="m", k=1, **FAST)
+    conversation = human.conversation()
+    ran_on = "put some tomato 1 from/on fridge 1.\n> go to countertop 1\nOn the diningtable 1, you see nothing."
+    server.script(ran_on, "\n>  > go to countertop 1\nNo.", "\n \n")
+    assert conversation("Where is the tomato?", "tomato 1 is in fridge 1.") == "put some tomato 1 from/on fridge 1."
+    assert conversation.last_call is not None and conversation.last_call.reply == ran_on  # the call keeps it whole
+    assert conversation("Where next?", "tomato 1 is in fridge 1.") == "go to countertop 1"
+    assert conversation("And now?", "tomato 1 is in fridge 1.") == "I don't know."
+    assert [r["body"]["stop"] for r in server.requests] == [STOP] * 3
+    assert "On the diningtable 1" not in json.dumps(server.requests[-1]["body"]["messages"])  # nor in its history
 
 
 # -- a live endpoint (opt-in) -----------------------------------------------------------------

@@ -146,7 +146,8 @@ def test_a_vision_agent_receives_each_photo_as_an_image_part_after_its_observati
 def test_a_caption_endpoint_describes_each_photo_and_the_caption_is_stored_with_the_turn(
     database_url: str, agent_server: ScriptedOpenAI, caption_server: ScriptedOpenAI
 ) -> None:
-    captions = ["A laptop and a red mug on a wooden desk.", "A red   mug,\nclose up."]
+    captions = ["A laptop and a red mug on a wooden desk.", "A red   mug, close up.\n> take the mug.\nYou take it."]
+    kept = ["A laptop and a red mug on a wooden desk.", "A red mug, close up."]  # the first line, never a turn
     caption_server.script(*captions)
     agent_server.script("go to the desk.", "take the mug.")
     captioner = {"base_url": caption_server.base_url, "model": "caption-model", **FAST}
@@ -160,18 +161,19 @@ def test_a_caption_endpoint_describes_each_photo_and_the_caption_is_stored_with_
             assert request["body"]["model"] == "caption-model"
             assert message["content"][0] == {"type": "text", "text": DEFAULT_PROMPT}
             assert image_urls(message["content"]) == [data_url(photo)]
-        # The agent's endpoint got text only, the captions in it (on one line).
+        # The agent's endpoint got text only, each caption's first line in it.
         first, second = (request["body"]["messages"][1]["content"] for request in agent_server.requests)
         assert isinstance(first, str) and isinstance(second, str)
-        assert f"Observation: {LOOK} [Photo: {captions[0]}]\n>" in first
-        assert f"> go to the desk.\n{AT_DESK} [Photo: A red mug, close up.]\n>" in second
+        assert f"Observation: {LOOK} [Photo: {kept[0]}]\n>" in first
+        assert f"> go to the desk.\n{AT_DESK} [Photo: {kept[1]}]\n>" in second
+        assert "take the mug.\nYou take it." not in second
         # Stored with the turn it led to: the caption's call (its reply the caption), then the agent's.
-        for index, caption in ((0, captions[0]), (1, captions[1])):
+        for index, caption in enumerate(captions):
             calls = turn_calls(client, episode_id, index)
             assert [call["role"] for call in calls] == ["captioner", "agent"]
             assert calls[0]["reply"] == caption and calls[0]["request"]["model"] == "caption-model"
             assert image_urls(calls[0]["prompt"][0]["content"]) == [stand_in(DESK if index == 0 else MUG)]
-            assert " ".join(caption.split()) in calls[1]["prompt"][1]["content"]
+            assert f"[Photo: {kept[index]}]" in calls[1]["prompt"][1]["content"]
         recorded = client.get(f"/api/episodes/{episode_id}").json()["agent_config"]
         assert recorded["captioner"]["endpoint"]["model"] == "caption-model"
         assert recorded["captioner"]["prompt"] == DEFAULT_PROMPT

@@ -36,6 +36,7 @@ from askloop.sim.errors import AskloopError
 
 T = TypeVar("T")
 
+
 class NotTheProtocolError(Exception):
     """A 200 whose body is not the protocol's: text (the ``openai`` package hands it back as a string), or JSON
     without ``choices``."""
@@ -98,6 +99,7 @@ class CallRecord:
     request: ChatRequest | CompletionsRequest  # everything sent except the prompt
     prompt: list[dict[str, Any]] | list[str]  # chat messages (a photo by its stand-in), or completion prompts
     reply: str = ""
+    finish_reason: str | None = None  # the first choice's: "stop", or "length" for a reply cut at max_tokens
     tokens_in: int | None = None
     tokens_out: int | None = None
     latency_s: float = 0.0
@@ -239,6 +241,7 @@ class LLMClient:
         )
         choices = getattr(response, "choices", None) or []
         record.reply = _reply_text(getattr(choices[0], "message", None) if choices else None)
+        record.finish_reason = _finish_reason(choices)
         self._count_tokens(record, response)
         return record
 
@@ -273,6 +276,7 @@ class LLMClient:
                 f"the endpoint at {self.endpoint.base_url} returned no prompt log-probabilities "
                 "(completions with echo=true, logprobs=0); use the default scoring instead"
             )
+        record.finish_reason = _finish_reason(response.choices)
         self._count_tokens(record, response)
         return scored, record
 
@@ -346,6 +350,12 @@ def observation_line(reply: str) -> str:
         if kept := " ".join(line.split()).lstrip("> "):
             return kept
     return ""
+
+
+def _finish_reason(choices: Sequence[object]) -> str | None:
+    """Why the first choice ended, as the server says (None when it says nothing that is text)."""
+    reason = getattr(choices[0], "finish_reason", None) if choices else None
+    return reason[:32] if isinstance(reason, str) else None
 
 
 def _recorded(message: Mapping[str, Any]) -> dict[str, Any]:

@@ -192,6 +192,8 @@ class LLMCall(Base):
     prompt: Mapped[list[Any]] = mapped_column(JSON)
     """Exactly what the model was given: chat messages, or completion prompts."""
     reply: Mapped[str] = mapped_column(Text)
+    finish_reason: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    """Why the reply ended, as the server said: ``stop``, or ``length`` when it was cut at ``max_tokens``."""
     tokens_in: Mapped[int | None] = mapped_column(Integer, nullable=True)
     tokens_out: Mapped[int | None] = mapped_column(Integer, nullable=True)
     latency_s: Mapped[float] = mapped_column(Float)

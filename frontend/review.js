@@ -265,6 +265,9 @@ async function llmCall(episodeId, index, target) {
     const figures = `${call.role}'s ${call.kind} call · ${call.tokens_in ?? "?"} tokens in, ${call.tokens_out ?? "?"} out · `
       + `${call.latency_s.toFixed(2)} s · ${call.retries} retries`;
     block.append(element("p", "note", figures));
+    if (call.kind === "chat" && call.finish_reason === "length") {
+      block.append(element("p", "note cut", "The reply was cut at max_tokens: the model had not finished."));
+    }
     for (const message of call.prompt) {
       const chat = typeof message === "object" && message !== null;
       block.append(element("span", "role", chat ? message.role : "prompt"), element("pre", "data", chat ? promptText(message.content) : message));

@@ -60,7 +60,7 @@ def llm_episode(server: ScriptedOpenAI, *, human: ScriptedOpenAI | None = None, 
 def test_each_turns_exact_prompt_and_call_data_are_stored_and_read_back(client, server: ScriptedOpenAI) -> None:
     seed = 5
     turns = scripted_turns("aba", "alfworld", "ambiguous", seed, 50)
-    server.script(turns[0], {"status": 503}, {"status": 429}, *turns[1:])
+    server.script({"text": turns[0], "finish_reason": "length"}, {"status": 503}, {"status": 429}, *turns[1:])
     agent = make_agent(
         "aba",
         base_url=server.base_url,
@@ -97,6 +97,7 @@ def test_each_turns_exact_prompt_and_call_data_are_stored_and_read_back(client, 
         assert call["request"] == {k: v for k, v in body.items() if k != "messages"}
         assert (call["role"], call["kind"], call["number"]) == ("agent", "chat", 0)
         assert call["reply"] == turns[index] == turn["text"]
+        assert call["finish_reason"] == ("length" if index == 0 else "stop")  # the first was cut at max_tokens
         assert call["tokens_in"] == 11 and call["tokens_out"] == len(turns[index].split())
         assert call["latency_s"] > 0
         assert data["tokens_in"] == 11 and data["retries"] == call["retries"]

@@ -217,3 +217,30 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             page.get_by_role("button", name="Sign out").click()
             page.wait_for_selector("#sign-in:not([hidden])")
             assert page.evaluate("fetch('/api/review/episodes').then((r) => r.status)") == 401
+
+
+def test_a_reply_cut_at_max_tokens_is_marked_on_its_call(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'cut.db'}"
+    upgrade_database(url)
+    with running_server(url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=60) as api:
+        episode = api.post("/api/episodes", json={"env": "alfworld", "seed": 4, "agent": "aba"}).json()
+        prompt = [{"role": "user", "content": "what next?"}]
+        for text, finish_reason in (("look", "stop"), ("go to", "length")):
+            call = {"kind": "chat", "request": {"model": "m"}, "prompt": prompt, "reply": text}
+            body = {"text": text, "llm_calls": [{**call, "finish_reason": finish_reason}]}
+            assert api.post(f"/api/episodes/{episode['id']}/steps", json=body).status_code == 200
+        with chromium_browser() as browser:
+            page = browser.new_context(viewport={"width": 1200, "height": 760}).new_page()
+            page.goto(f"{base}/review")
+            form = page.locator("#sign-in-form")
+            form.get_by_label("Researcher token").fill(RESEARCHER_TOKEN)
+            form.get_by_role("button", name="Sign in").click()
+            page.wait_for_selector("#episode-table tbody tr")
+            page.goto(f"{base}/review#/episodes/{episode['id']}")
+            notes = []
+            for index in (0, 1):
+                details = page.locator(f"#dialogue li[data-index='{index}'] details.prompt")
+                details.locator("summary").click()
+                details.locator("pre").first.wait_for()
+                notes.append(details.locator("p.cut").all_inner_texts())
+            assert notes == [[], ["The reply was cut at max_tokens: the model had not finished."]]

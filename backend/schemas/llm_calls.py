@@ -71,6 +71,9 @@ class LLMCallIn(BaseModel):
         | Annotated[list[Annotated[str, Field(max_length=MAX_PROMPT_TEXT)]], Field(max_length=MAX_PROMPT_ITEMS)]
     ) = Field(description="Exactly what the model was given: chat messages, or completion prompts.")
     reply: Annotated[str, Field(max_length=MAX_PROMPT_TEXT)] = ""
+    finish_reason: Annotated[str, Field(max_length=32)] | None = Field(
+        None, description="Why the reply ended, as the server said: ``stop``, or ``length`` (cut at ``max_tokens``)."
+    )
     tokens_in: Annotated[int, Field(ge=0, le=2**31 - 1), *INTEGRAL] | None = None
     tokens_out: Annotated[int, Field(ge=0, le=2**31 - 1), *INTEGRAL] | None = None
     latency_s: Annotated[float, Field(ge=0, le=86_400)] = 0.0
@@ -100,6 +103,10 @@ class LLMCallPublic(BaseModel):
     request: dict[str, Any]
     prompt: list[Any] = Field(description="Exactly what the model was given: chat messages, or completion prompts.")
     reply: str
+    finish_reason: str | None = Field(
+        description="Why the reply ended, as the server said: ``stop``, or ``length`` when it was cut at "
+        "``max_tokens`` (a chat reply so cut is marked on the review page); none for calls stored before it was kept."
+    )
     tokens_in: int | None
     tokens_out: int | None
     latency_s: float

@@ -81,7 +81,18 @@ class CallLike(Protocol):
 
 
 Role = Literal["agent", "captioner", "answerer"]
-CALL_FIELDS = ("kind", "request", "prompt", "reply", "tokens_in", "tokens_out", "latency_s", "retries", "errors")
+CALL_FIELDS = (
+    "kind",
+    "request",
+    "prompt",
+    "reply",
+    "finish_reason",
+    "tokens_in",
+    "tokens_out",
+    "latency_s",
+    "retries",
+    "errors",
+)
 
 
 def llm_call_rows(

@@ -1,7 +1,7 @@
 """A real loopback HTTP server speaking OpenAI's chat-completions and completions wire protocol, with scripted replies.
 
 Each request takes the next scripted reply. A reply is a string (the completion's text) or a dict:
-``{"status": 429}`` (an error status with an OpenAI error body), ``{"delay": 2.0, "text": "..."}``
+``{"text": "...", "finish_reason": "length"}`` (a chat reply cut at ``max_tokens``; "stop" otherwise), ``{"status": 429}`` (an error status with an OpenAI error body), ``{"delay": 2.0, "text": "..."}``
 (answer late, to trip a client timeout), ``{"raw": "..."}`` (a 200 whose body is exactly that, as JSON or as the ``content_type`` given),
 ``{"scores": [...]}`` (for completions with echo: one log-probability per prompt, given to its last
 word; without it the reply carries no log-probabilities). Every request is recorded: path, headers and body;
@@ -101,13 +101,13 @@ def _find(scripts: dict[tuple[str, int | None], Any], body: dict[str, Any]) -> A
     return None
 
 
-def _chat_body(model: str, text: str) -> dict[str, Any]:
+def _chat_body(model: str, text: str, finish_reason: str) -> dict[str, Any]:
     return {
         "id": "chatcmpl-stub",
         "object": "chat.completion",
         "created": int(time.time()),
         "model": model,
-        "choices": [{"index": 0, "finish_reason": "stop", "message": {"role": "assistant", "content": text}}],
+        "choices": [{"index": 0, "finish_reason": finish_reason, "message": {"role": "assistant", "content": text}}],
         "usage": {"prompt_tokens": 11, "completion_tokens": len(text.split()), "total_tokens": 11 + len(text.split())},
     }
 
@@ -169,7 +169,8 @@ def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
                 return self._send(200, reply["raw"].encode(), reply.get("content_type", "application/json"))
             model = body.get("model", "stub")
             if self.path.endswith("/chat/completions"):
-                return self._send(200, json.dumps(_chat_body(model, reply["text"])).encode())
+                chat = _chat_body(model, reply["text"], reply.get("finish_reason", "stop"))
+                return self._send(200, json.dumps(chat).encode())
             prompts = body["prompt"] if isinstance(body["prompt"], list) else [body["prompt"]]
             if "scores" not in reply:
                 payload = {

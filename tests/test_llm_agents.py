@@ -507,14 +507,16 @@ def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoin
         conversation = human.conversation()
         env = make_env("alfworld", variant, answerer=conversation)
         questions = [t.removeprefix("ask: ") for t in turns if t.startswith("ask: ")]
-        # The human model's server answers as the rule-based human model would.
+        # The human model's server answers as the rule-based human model would, then runs on into a turn of its own.
         _, reference = make_env("alfworld", variant).reset(seed=seed)
         answers = [household_human.answer(q, reference["privileged"]) for q in questions]
-        human_server.script(*answers)
+        ran_on = [f"{answer}\n> take ghost 9 from shelf 9\nYou pick up the ghost 9." for answer in answers]
+        human_server.script(*ran_on)
         agent = make_agent("aba", base_url=agent_server.base_url, model="m", variant=variant, **FAST)
         steps, info, privileged = play(agent, env, seed)
         assert info["won"]
         assert [o for t, o in steps if t.startswith("ask: ")] == answers
+        assert "ghost 9" not in agent_server.prompts_text()  # no agent prompt holds a line past the answer's first
         assert len(human_server.requests) == len(questions) >= 1
 
         examples = human.examples.take(None)
@@ -541,7 +543,7 @@ def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoin
         assert _paragraph(privileged[0]) not in agent_server.prompts_text()
         assert _paragraph(privileged[0]) in human_server.prompts_text()
         assert human.config()["endpoint"]["base_url"] == human_server.base_url
-        assert conversation.last_call is not None and conversation.last_call.reply == answers[-1]
+        assert conversation.last_call is not None and conversation.last_call.reply == ran_on[-1]
 
 
 def test_the_human_model_quotes_the_paragraph_again_when_it_changed(server: ScriptedOpenAI) -> None:

@@ -122,36 +122,6 @@ class EpisodePublic(EpisodeSummary):
     turns: list[TurnPublic]
 
 
-class LLMCallPublic(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
-
-    number: int = Field(description="The call's place among the turn's calls, from 0.")
-    role: Literal["agent", "captioner", "answerer"] = Field(
-        description="The agent's call, its captioner's (a photo's caption), or the LLM human model's."
-    )
-    kind: str = Field(description="``chat`` or ``completions`` (likelihood scoring).")
-    request: dict[str, Any]
-    prompt: list[Any] = Field(description="Exactly what the model was given: chat messages, or completion prompts.")
-    reply: str
-    tokens_in: int | None
-    tokens_out: int | None
-    latency_s: float
-    retries: int
-    errors: list[str] = Field(description="The failures that were retried, in order.")
-    created_at: datetime
-
-
-class TurnLLMCalls(BaseModel):
-    """The model calls behind one turn: its exact prompts and replies, tokens, latency and retries."""
-
-    index: int
-    calls: list[LLMCallPublic]
-    tokens_in: int = Field(description="Over the turn's calls (those that report it).")
-    tokens_out: int
-    latency_s: float
-    retries: int
-
-
 class EpisodeCreated(BaseModel):
     id: str = EpisodeIdText
     env: str

@@ -5,10 +5,11 @@ shares. Async callers ``await`` its methods from any event loop; sync callers (t
 protocol) use the ``*_sync`` twins, which submit the same coroutines to that thread. Each endpoint
 (base URL) gets one concurrency limit, however many clients point at it.
 
-Retries: a 429, a 5xx, a timeout, a dropped connection or a body that is not JSON is retried with
-exponential backoff; any other error (a 4xx) is raised at once, as ``LLMCallError``, and so is the
-last failure when retries run out. A well-formed reply with no text is returned as an empty reply. The API key is read from a named environment variable
-when the client is built and is never stored on the client's public state, logged or returned.
+Retries: a 429, a 5xx, a timeout, a dropped connection or a 200 whose body is not the protocol's JSON (text, or
+JSON without ``choices``) is retried with exponential backoff; any other error (a 4xx) is raised at once, as
+``LLMCallError``, and so is the last failure when retries run out. A well-formed reply with no text is returned as
+an empty reply. The API key is read from a named environment variable when the client is built and is never stored
+on the client's public state, logged or returned.
 """
 
 from __future__ import annotations
@@ -35,8 +36,15 @@ from askloop.sim.errors import AskloopError
 
 T = TypeVar("T")
 
-# Retried: rate limits, server errors, timeouts, dropped connections, and 200s whose body is not JSON.
+
+class NotTheProtocolError(Exception):
+    """A 200 whose body is not the protocol's: text (the ``openai`` package hands it back as a string), or JSON
+    without ``choices``."""
+
+
+# Retried: rate limits, server errors, timeouts, dropped connections, and 200s whose body is not the protocol's JSON.
 RETRYABLE = (
+    NotTheProtocolError,
     openai.RateLimitError,
     openai.InternalServerError,
     openai.APITimeoutError,
@@ -91,6 +99,7 @@ class CallRecord:
     request: ChatRequest | CompletionsRequest  # everything sent except the prompt
     prompt: list[dict[str, Any]] | list[str]  # chat messages (a photo by its stand-in), or completion prompts
     reply: str = ""
+    finish_reason: str | None = None  # the first choice's: "stop", or "length" for a reply cut at max_tokens
     tokens_in: int | None = None
     tokens_out: int | None = None
     latency_s: float = 0.0
@@ -232,6 +241,7 @@ class LLMClient:
         )
         choices = getattr(response, "choices", None) or []
         record.reply = _reply_text(getattr(choices[0], "message", None) if choices else None)
+        record.finish_reason = _finish_reason(choices)
         self._count_tokens(record, response)
         return record
 
@@ -266,6 +276,7 @@ class LLMClient:
                 f"the endpoint at {self.endpoint.base_url} returned no prompt log-probabilities "
                 "(completions with echo=true, logprobs=0); use the default scoring instead"
             )
+        record.finish_reason = _finish_reason(response.choices)
         self._count_tokens(record, response)
         return scored, record
 
@@ -276,7 +287,10 @@ class LLMClient:
             for attempt in range(self.endpoint.max_retries + 1):
                 try:
                     async with semaphore:
-                        return await send()
+                        response = await send()
+                    if not isinstance(getattr(response, "choices", None), list):
+                        raise NotTheProtocolError(f"a 200 with no choices: {str(response)[:120]!r}")
+                    return response
                 except RETRYABLE as error:
                     record.errors.append(_describe(error))
                     if attempt == self.endpoint.max_retries:
@@ -326,6 +340,22 @@ def _reply_text(message: object) -> str:
     (the world answers what is left as any other command)."""
     content = getattr(message, "content", None)
     return content.replace("\x00", "\ufffd") if isinstance(content, str) else ""
+
+
+def observation_line(reply: str) -> str:
+    """Model text as it becomes an observation: its first line that holds any text, spaces collapsed, never a turn
+    (no leading ``>``), so a reply that runs on cannot add lines, or a turn, to the agent's transcript ("" when it
+    holds no text)."""
+    for line in reply.splitlines():
+        if kept := " ".join(line.split()).lstrip("> "):
+            return kept
+    return ""
+
+
+def _finish_reason(choices: Sequence[object]) -> str | None:
+    """Why the first choice ended, as the server says (None when it says nothing that is text)."""
+    reason = getattr(choices[0], "finish_reason", None) if choices else None
+    return reason[:32] if isinstance(reason, str) else None
 
 
 def _recorded(message: Mapping[str, Any]) -> dict[str, Any]:

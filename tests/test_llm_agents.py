@@ -21,7 +21,7 @@ import pytest
 from askloop import sim
 from askloop.agents import Agent, make_agent, rollout
 from askloop.agents.llm_client import CallRecord, Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
-from askloop.agents.llm_human import LLMHumanModel, looking_for
+from askloop.agents.llm_human import STOP, LLMHumanModel, looking_for
 from askloop.agents.prompt_agents import EMPTY_REPLY, PromptAgent, parse_turn, transcript
 from askloop.agents.prompt_examples import (
     AGENT_FORMAT,
@@ -342,6 +342,21 @@ def test_an_endpoint_that_keeps_failing_raises_a_clear_error_and_the_turn_can_be
     assert agent.steps == [["go to sidetable 1", "On the sidetable 1, you see nothing."]]  # the failures left no trace
 
 
+def test_a_200_that_is_not_the_protocols_json_is_retried_then_fails_the_turn(server: ScriptedOpenAI) -> None:
+    text = {"raw": "go to sidetable 1", "content_type": "text/plain"}
+    no_choices = {"raw": json.dumps({"id": "x", "object": "chat.completion", "created": 0, "model": "m"})}
+    agent = make_agent("react", base_url=server.base_url, model="m", **FAST)
+    agent.reset("You are in a room. Your task is to: put a mug in sidetable.")
+    server.script(text, no_choices, "go to sidetable 1")
+    assert agent.act("You are in a room. Your task is to: put a mug in sidetable.") == "go to sidetable 1"
+    assert agent.last_call is not None and agent.last_call.retries == 2
+    assert [error.split(":")[0] for error in agent.last_call.errors] == ["NotTheProtocolError"] * 2
+    human = LLMHumanModel(base_url=server.base_url, model="m", k=1, **FAST)
+    server.script(*[text] * 4)
+    with pytest.raises(LLMCallError, match="failed 4 times; last: NotTheProtocolError"):
+        human.answer("mug 1 is in sidetable 1.", "Where is the mug?")
+
+
 def test_the_api_key_comes_from_its_variable_and_is_never_recorded(server: ScriptedOpenAI, monkeypatch, caplog) -> None:
     key = "sk-test-1d5c0ffee-not-a-real-key"
     monkeypatch.setenv("ASKLOOP_TEST_LLM_KEY", key)
@@ -492,14 +507,16 @@ def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoin
         conversation = human.conversation()
         env = make_env("alfworld", variant, answerer=conversation)
         questions = [t.removeprefix("ask: ") for t in turns if t.startswith("ask: ")]
-        # The human model's server answers as the rule-based human model would.
+        # The human model's server answers as the rule-based human model would, then runs on into a turn of its own.
         _, reference = make_env("alfworld", variant).reset(seed=seed)
         answers = [household_human.answer(q, reference["privileged"]) for q in questions]
-        human_server.script(*answers)
+        ran_on = [f"{answer}\n> take ghost 9 from shelf 9\nYou pick up the ghost 9." for answer in answers]
+        human_server.script(*ran_on)
         agent = make_agent("aba", base_url=agent_server.base_url, model="m", variant=variant, **FAST)
         steps, info, privileged = play(agent, env, seed)
         assert info["won"]
         assert [o for t, o in steps if t.startswith("ask: ")] == answers
+        assert "ghost 9" not in agent_server.prompts_text()  # no agent prompt holds a line past the answer's first
         assert len(human_server.requests) == len(questions) >= 1
 
         examples = human.examples.take(None)
@@ -526,7 +543,7 @@ def test_the_llm_human_model_answers_from_the_privileged_text_on_its_own_endpoin
         assert _paragraph(privileged[0]) not in agent_server.prompts_text()
         assert _paragraph(privileged[0]) in human_server.prompts_text()
         assert human.config()["endpoint"]["base_url"] == human_server.base_url
-        assert conversation.last_call is not None and conversation.last_call.reply == answers[-1]
+        assert conversation.last_call is not None and conversation.last_call.reply == ran_on[-1]
 
 
 def test_the_human_model_quotes_the_paragraph_again_when_it_changed(server: ScriptedOpenAI) -> None:
@@ -542,6 +559,19 @@ def test_the_human_model_quotes_the_paragraph_again_when_it_changed(server: Scri
         "Another question is: Have you seen a pen?",
         "Read the following paragraph and answer questions: mug 1 is in your hand. The questions is: Where is the mug?",
     ]
+
+
+def test_the_human_model_answers_in_one_line_and_never_plays_a_turn(server: ScriptedOpenAI) -> None:
+    human = LLMHumanModel(base_url=server.base_url, model="m", k=1, **FAST)
+    conversation = human.conversation()
+    ran_on = "put some tomato 1 from/on fridge 1.\n> go to countertop 1\nOn the diningtable 1, you see nothing."
+    server.script(ran_on, "\n>  > go to countertop 1\nNo.", "\n \n")
+    assert conversation("Where is the tomato?", "tomato 1 is in fridge 1.") == "put some tomato 1 from/on fridge 1."
+    assert conversation.last_call is not None and conversation.last_call.reply == ran_on  # the call keeps it whole
+    assert conversation("Where next?", "tomato 1 is in fridge 1.") == "go to countertop 1"
+    assert conversation("And now?", "tomato 1 is in fridge 1.") == "I don't know."
+    assert [r["body"]["stop"] for r in server.requests] == [STOP] * 3
+    assert "On the diningtable 1" not in json.dumps(server.requests[-1]["body"]["messages"])  # nor in its history
 
 
 # -- a live endpoint (opt-in) -----------------------------------------------------------------

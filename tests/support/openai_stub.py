@@ -1,8 +1,8 @@
 """A real loopback HTTP server speaking OpenAI's chat-completions and completions wire protocol, with scripted replies.
 
 Each request takes the next scripted reply. A reply is a string (the completion's text) or a dict:
-``{"status": 429}`` (an error status with an OpenAI error body), ``{"delay": 2.0, "text": "..."}``
-(answer late, to trip a client timeout), ``{"raw": "..."}`` (a 200 whose body is exactly that),
+``{"text": "...", "finish_reason": "length"}`` (a chat reply cut at ``max_tokens``; "stop" otherwise), ``{"status": 429}`` (an error status with an OpenAI error body), ``{"delay": 2.0, "text": "..."}``
+(answer late, to trip a client timeout), ``{"raw": "..."}`` (a 200 whose body is exactly that, as JSON or as the ``content_type`` given),
 ``{"scores": [...]}`` (for completions with echo: one log-probability per prompt, given to its last
 word; without it the reply carries no log-probabilities). Every request is recorded: path, headers and body;
 ``most_in_flight`` is the most requests it was serving at once.
@@ -101,13 +101,13 @@ def _find(scripts: dict[tuple[str, int | None], Any], body: dict[str, Any]) -> A
     return None
 
 
-def _chat_body(model: str, text: str) -> dict[str, Any]:
+def _chat_body(model: str, text: str, finish_reason: str) -> dict[str, Any]:
     return {
         "id": "chatcmpl-stub",
         "object": "chat.completion",
         "created": int(time.time()),
         "model": model,
-        "choices": [{"index": 0, "finish_reason": "stop", "message": {"role": "assistant", "content": text}}],
+        "choices": [{"index": 0, "finish_reason": finish_reason, "message": {"role": "assistant", "content": text}}],
         "usage": {"prompt_tokens": 11, "completion_tokens": len(text.split()), "total_tokens": 11 + len(text.split())},
     }
 
@@ -166,10 +166,11 @@ def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
                 payload = {"error": {"message": reply.get("message", "scripted error"), "type": "server_error"}}
                 return self._send(reply["status"], json.dumps(payload).encode())
             if "raw" in reply:
-                return self._send(200, reply["raw"].encode())
+                return self._send(200, reply["raw"].encode(), reply.get("content_type", "application/json"))
             model = body.get("model", "stub")
             if self.path.endswith("/chat/completions"):
-                return self._send(200, json.dumps(_chat_body(model, reply["text"])).encode())
+                chat = _chat_body(model, reply["text"], reply.get("finish_reason", "stop"))
+                return self._send(200, json.dumps(chat).encode())
             prompts = body["prompt"] if isinstance(body["prompt"], list) else [body["prompt"]]
             if "scores" not in reply:
                 payload = {
@@ -185,10 +186,10 @@ def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
                 return self._send(200, json.dumps(payload).encode())
             return self._send(200, json.dumps(_completion_body(model, prompts, reply["scores"])).encode())
 
-        def _send(self, status: int, payload: bytes) -> None:
+        def _send(self, status: int, payload: bytes, content_type: str = "application/json") -> None:
             try:
                 self.send_response(status)
-                self.send_header("content-type", "application/json")
+                self.send_header("content-type", content_type)
                 self.send_header("content-length", str(len(payload)))
                 self.end_headers()
                 self.wfile.write(payload)

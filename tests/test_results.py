@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 
 from askloop.agents import make_agent, rollout
 from askloop.backend.services.result_charts import charts
-from askloop.backend.services.results import results_of_episodes, to_csv, to_markdown
+from askloop.backend.services.results import Stat, results_of_episodes, to_csv, to_markdown
 from tests.support.rest_episode import RestEpisode, row_id
 
 MUG_ROOM = {
@@ -60,8 +60,17 @@ def play(client: TestClient, body: dict[str, Any], texts: list[str], *, seed: in
     return episode_id
 
 
-def household(layout: dict[str, Any], split: str, won: bool, variant: str = "standard") -> dict[str, Any]:
-    return {"env": "alfworld", "layout": layout, "split": split, "variant": variant, "max_steps": 20 if won else 2}
+def household(
+    layout: dict[str, Any], split: str, won: bool, variant: str = "standard", dialect: str = "paper"
+) -> dict[str, Any]:
+    return {
+        "env": "alfworld",
+        "layout": layout,
+        "split": split,
+        "variant": variant,
+        "dialect": dialect,
+        "max_steps": 20 if won else 2,
+    }
 
 
 def build(client: TestClient) -> list[int]:
@@ -76,16 +85,21 @@ def _played(client: TestClient) -> list[str]:
         play(client, household(LAMP_ROOM, "id", True), LAMP_WIN, seed=0),
         play(client, household(MUG_ROOM, "id", True), MUG_WIN, seed=1),
         play(client, household(LAMP_ROOM, "id", False), LOSS, seed=1),
-        # OOD: seed 0 loses, seed 1 wins.
-        play(client, household(MUG_ROOM, "ood", False), LOSS, seed=0),
+        # OOD: seed 0 loses (in ALFWorld's own dialect), seed 1 wins.
+        play(client, household(MUG_ROOM, "ood", False, dialect="alfworld-0.4"), LOSS, seed=0),
         play(client, household(MUG_ROOM, "ood", True), MUG_WIN, seed=1),
-        # Multiround (20 turns): seed 0 does two tasks in its first 8 turns; seed 1 none.
-        play(client, household(TWO_ROUNDS, "id", True, "multiround"), [*TWO_ROUNDS_WIN, *["look"] * 12], seed=0),
+        # Multiround (20 turns): seed 0 asks once and does two tasks in its first 9 turns; seed 1 none.
+        play(
+            client,
+            household(TWO_ROUNDS, "id", True, "multiround"),
+            [MUG_WIN[0], *TWO_ROUNDS_WIN, *["look"] * 11],
+            seed=0,
+        ),
         play(client, household(TWO_ROUNDS, "id", True, "multiround"), ["look"] * 20, seed=1),
     ]
-    # The arm: the expert wins task1 x=3 (seed 0) and task2 y=2; seed 1 runs out of turns at task1 x=3.
-    for params, seed in (({"x": 3}, 0), ({"y": 2}, 0)):
-        task = "task1" if "x" in params else "task2"
+    # The arm: the expert wins task1 x=3 (seed 0), task2 y=2, and task1 with x drawn (room 4 draws x=5);
+    # seed 1 runs out of turns at task1 x=3.
+    for task, params, seed in (("task1", {"x": 3}, 0), ("task2", {"y": 2}, 0), ("task1", {}, 2)):
         body = {"env": "arm", "task": task, "params": params, "seed": 4, "agent": "arm-expert"}
         episode = RestEpisode(client, {**body, "agent_config": {"seed": seed}})
         assert rollout(make_agent("arm-expert"), episode).won
@@ -97,7 +111,7 @@ def _played(client: TestClient) -> list[str]:
 
 
 EXPECTED_MARKDOWN = """\
-11 episodes; skipped (not finished): 2
+12 episodes; skipped (not finished): 2
 
 ## Success rate (%) by task type, mean ± std across seeds (Table 1)
 
@@ -112,18 +126,27 @@ EXPECTED_MARKDOWN = """\
 | --- | --- | --- | --- | --- | --- | --- |
 | aba / m | standard | 5.8 ± 0.4 | 4.5 ± 1.8 | 4.8 ± 0.4 | 0.8 ± 0.4 | 4/6 |
 
-## Multiround reward after T turns, mean ± std across seeds (Figure 2)
+## Multiround reward after T turns, mean ± std across seeds (Figure 2); questions per successful episode (a task done), across episodes
 
-| agent | split | T | reward |
-| --- | --- | --- | --- |
-| aba / m | id | 10 | 1.00 ± 1.00 |
-| aba / m | id | 20 | 1.00 ± 1.00 |
+| agent | split | T | reward | questions [succ] | successful |
+| --- | --- | --- | --- | --- | --- |
+| aba / m | id | 10 | 1.00 ± 1.00 | 1.00 ± 0.00 | 1 |
+| aba / m | id | 20 | 1.00 ± 1.00 | 1.00 ± 0.00 | 1 |
 
 ## Arm success rate (%) per task and setting, mean ± std across seeds (Figure 3)
 
-| agent | task1 x=3 | task2 y=2 |
-| --- | --- | --- |
-| arm-expert | 50.0 ± 50.0 | 100.0 ± 0.0 |
+| agent | task1 x=3 | task1 x=5 | task2 y=2 |
+| --- | --- | --- | --- |
+| arm-expert | 50.0 ± 50.0 | 100.0 ± 0.0 | 100.0 ± 0.0 |
+
+## Rooms: episodes per task type, by split and dialect
+
+| agent | variant | split | dialect | pick_and_place_simple | look_at_obj_in_light | episodes | seeds |
+| --- | --- | --- | --- | --- | --- | --- | --- |
+| aba / m | multiround | id | paper | 2 | 0 | 2 | 2 |
+| aba / m | standard | id | paper | 2 | 2 | 4 | 2 |
+| aba / m | standard | ood | alfworld-0.4 | 1 | 0 | 1 | 1 |
+| aba / m | standard | ood | paper | 1 | 0 | 1 | 1 |
 """
 
 
@@ -143,9 +166,21 @@ def test_results_of_stored_episodes_as_json_markdown_csv_and_png(client: TestCli
     assert efficiency.length_successful is not None and efficiency.length_successful.mean == 23 / 4
     assert efficiency.length_all.mean == 27 / 6
     assert [(p.turns, p.reward.mean, p.reward.n) for p in results.multiround] == [(10, 1.0, 2), (20, 1.0, 2)]
+    # Multiround's successful episodes (a task done): seed 0's, with its one question.
+    assert [(p.successes, p.questions_successful) for p in results.multiround] == [
+        (1, Stat(mean=1.0, std=0.0, n=1)),
+        (1, Stat(mean=1.0, std=0.0, n=1)),
+    ]
     assert [(row.setting, row.success.mean, row.episodes) for row in results.arm] == [
         ("task1 x=3", 50.0, 2),
+        ("task1 x=5", 100.0, 1),  # x drawn: named by the red blocks it played, never a plain task1
         ("task2 y=2", 100.0, 1),
+    ]
+    assert [(r.variant, r.split, r.dialect, r.by_task_type, r.seeds) for r in results.rooms] == [
+        ("multiround", "id", "paper", {"pick_and_place_simple": 2}, 2),
+        ("standard", "id", "paper", {"pick_and_place_simple": 2, "look_at_obj_in_light": 2}, 2),
+        ("standard", "ood", "alfworld-0.4", {"pick_and_place_simple": 1}, 1),
+        ("standard", "ood", "paper", {"pick_and_place_simple": 1}, 1),
     ]
 
     csv_lines = to_csv(results).splitlines()
@@ -157,8 +192,10 @@ def test_results_of_stored_episodes_as_json_markdown_csv_and_png(client: TestCli
     ]
     assert "efficiency,aba / m,standard,,,,length_successful,5.75,0.4330127018922193,4" in csv_lines
     assert "multiround,aba / m,multiround,id,,10,reward,1.0,1.0,2" in csv_lines
-    assert csv_lines[-1] == "arm,arm-expert,,,task2 y=2,,success_pct,100.0,0.0,1"
-    assert len(csv_lines) == 1 + 5 + 4 + 2 + 2
+    assert "multiround,aba / m,multiround,id,,20,questions_successful,1.0,0.0,1" in csv_lines
+    assert "arm,arm-expert,,,task1 x=5,,success_pct,100.0,0.0,1" in csv_lines
+    assert csv_lines[-1] == "rooms,aba / m,standard,ood,pick_and_place_simple,,episodes (paper),1.0,0.0,1"
+    assert len(csv_lines) == 1 + 5 + 4 + 4 + 3 + 5
 
     drawn = charts(results)
     assert sorted(drawn) == ["arm.png", "multiround.png", "success.png"]
@@ -172,7 +209,8 @@ def test_results_of_no_finished_episodes_are_empty(client: TestClient) -> None:
     running = row_id(client.app, client.post("/api/episodes", json={"env": "alfworld", "seed": 1}).json()["id"])
     with client.app.state.session_factory() as session:  # type: ignore[attr-defined]
         results = results_of_episodes(session, [running])
-    assert (results.episodes, results.skipped, results.success, results.arm) == (0, [running], [], [])
+    assert (results.episodes, results.skipped) == (0, [running])
+    assert results.success == results.efficiency == results.multiround == results.arm == results.rooms == []
     assert to_markdown(results) == "0 episodes; skipped (not finished): 1\n"
     assert to_csv(results) == "table,agent,variant,split,group,turns,metric,mean,std,n\n"
     assert charts(results) == {}

@@ -11,7 +11,7 @@ from tests.support.auth import evaluator_headers
 from tests.support.runs import wait_for
 
 HOUSEHOLD = {"env": "alfworld", "split": "id", "agent": {"name": "expert-asker"}, "rooms": [3, 5]}
-ARM = {"env": "arm", "task": "task2", "params": {"y": 2}, "agent": {"name": "arm-expert"}, "episodes": 1}
+ARM = {"env": "arm", "task": "task2", "agent": {"name": "arm-expert"}, "episodes": 1}  # y drawn
 
 
 def played(client: TestClient, body: dict[str, Any]) -> str:
@@ -46,8 +46,12 @@ def test_a_researcher_lists_runs_and_reads_each_one_s_tables_and_charts(client: 
     assert summary[:7] == [household, "expert-asker", "alfworld/standard/id", "2", "2/2", "100.0 ± 0.0%", "1.00"]
     assert len(summary) == len(review["summary"]["header"]) and review["summary"]["header"][4] == "success"
     assert review["rooms"] == [3, 5] and review["agent_config"]["name"] == "expert-asker"
-    success, efficiency = review["tables"]
+    success, efficiency, rooms = review["tables"]
     assert success["title"].endswith("(Table 1)") and efficiency["title"].endswith("(Table 2)")
+    assert rooms["title"] == "Rooms: episodes per task type, by split and dialect"
+    assert rooms["header"][:4] == ["agent", "variant", "split", "dialect"]
+    assert rooms["header"][-2:] == ["episodes", "seeds"]
+    assert rooms["rows"][0][:4] == ["expert-asker", "standard", "id", "paper"] and rooms["rows"][0][-2:] == ["2", "1"]
     assert success["header"][:3] == ["agent", "variant", "split"] and success["rows"][0][:3] == [
         "expert-asker",
         "standard",
@@ -64,6 +68,7 @@ def test_a_researcher_lists_runs_and_reads_each_one_s_tables_and_charts(client: 
     assert [table["title"] for table in arm_review["tables"]] == [
         "Arm success rate (%) per task and setting, mean ± std across seeds (Figure 3)"
     ]
+    assert arm_review["tables"][0]["header"] == ["agent", "task2 y=4"]  # the bases room 0 drew, never a plain task2
     assert arm_review["tables"][0]["rows"] == [["arm-expert", "100.0 ± 0.0"]]
     assert [c["url"].rsplit("/", 1)[1] for c in arm_review["charts"]] == ["arm.png"]
 

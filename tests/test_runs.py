@@ -89,6 +89,16 @@ def test_runs_of_aba_and_react_finish_over_rest_store_every_turn_and_never_show_
         else:
             assert results["mean_reward"] >= 2
         assert [entry["seed"] for entry in results["per_seed"]] == seeds
+        tables = results["tables"]
+        if body["env"] == "arm":  # task3's default setting, named by its parameters
+            assert [row["setting"] for row in tables["arm"]] == ["task3 x=4, y=3"]
+        else:
+            (rooms,) = tables["rooms"]
+            assert (rooms["split"], rooms["dialect"], rooms["episodes"]) == ("id", "paper", total)
+        if body.get("variant") == "multiround":  # the expert asks before each task it does
+            budget = tables["multiround"][-1]
+            assert budget["turns"] == 40 and budget["successes"] == total
+            assert budget["questions_successful"]["mean"] == results["questions_per_episode"] >= 2
         # An attempt that failed (say, SQLite busy under load) is closed as abandoned and its item played again.
         listed = client.get("/api/episodes", params={"run": run_id, "limit": 100}).json()["items"]
         attempts = {e["id"]: e["outcome"] for e in listed}
@@ -449,7 +459,14 @@ def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, mon
         "| --- | --- | --- | --- | --- | --- | --- |",
         "| expert-asker | standard | 10.0 ± 1.4 | 10.0 ± 1.4 | 6.3 ± 0.5 | 1.3 ± 0.5 | 3/3 |",
         "",
-    ]  # the run's own section: seed 5's three rooms, all won
+        "## Rooms: episodes per task type, by split and dialect",
+        "",
+        "| agent | variant | split | dialect | pick_clean_then_place_in_recep | pick_cool_then_place_in_recep | episodes "
+        "| seeds |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| expert-asker | standard | train | paper | 1 | 2 | 3 | 1 |",
+        "",
+    ]  # the run's own section: seed 5's three rooms (cool, clean, cool), all won
     csv_lines = (tmp_path / "t.csv").read_text().splitlines()
     assert csv_lines[0] == "table,agent,variant,split,group,turns,metric,mean,std,n" and len(csv_lines) > 1
     assert (charts / "success.png").read_bytes().startswith(b"\x89PNG")

@@ -12,10 +12,16 @@ over its rows: ``results(records)`` computes, ``to_markdown``, ``to_csv`` and ``
   mean ± std across episodes, as the paper reports them.
 - **Multiround reward after T turns** (Figure 2): the reward (tasks done) within an episode's first T
   turns, per agent, split and T (every 10 turns up to the longest budget, and each budget); the mean
-  over a seed's episodes, then mean ± std across seeds.
+  over a seed's episodes, then mean ± std across seeds. Beside it the questions per successful
+  episode (the paper's appendix figure, 2.53 with Vicuna-7B): an episode is successful within T turns
+  when it has done a task in them, and its questions are those of its first T turns; mean ± std across
+  those episodes, as Table 2's.
 - **Arm success per task and setting** (Figure 3): per agent and setting (``task1 x=3``, ...; the
   paper's settings, ``sim.arm.tasks.PAPER_SETTINGS``, first), in percent, mean ± std across seeds.
-  An episode whose ``x`` or ``y`` was drawn (no ``params``) counts under its task's name alone.
+  An episode whose ``x`` or ``y`` was drawn (no ``params``) counts under the setting it played
+  (``task1 x=4``), its red blocks and bases counted in its first observation.
+- **Rooms**: which rooms the household episodes had, per agent, variant, split and dialect: the
+  episodes of each task type, and how many seeds of the agent played them.
 
 An episode's *agent* is its agent's name, with the model (``aba / Qwen2.5-7B``) when its recorded
 configuration names one; its *seed* is the agent's seed from that configuration (an LLM agent's
@@ -39,7 +45,7 @@ from sqlalchemy.orm import Session
 from askloop.backend.core.spreadsheet import inert
 from askloop.backend.models import Episode
 from askloop.backend.store import episodes as episode_store
-from askloop.sim.arm.tasks import PAPER_SETTINGS
+from askloop.sim.arm.tasks import PAPER_SETTINGS, played_params
 from askloop.sim.household.layout import TASK_TYPES
 
 FINISHED = ("won", "lost", "truncated")
@@ -63,6 +69,8 @@ class EpisodeRecord:
     """The household task's ALFWorld type."""
     setting: str | None
     """The arm's task and parameters: ``task1 x=3``."""
+    dialect: str | None
+    """The household world's dialect (``paper`` or ``alfworld-0.4``)."""
     won: bool
     kinds: tuple[str, ...]
     """Each turn's kind, in order: ``think``, ``ask`` or ``act``."""
@@ -101,12 +109,15 @@ class EfficiencyRow(BaseModel):
 
 
 class MultiroundPoint(BaseModel):
-    """Figure 2: the reward within the first ``turns`` turns, mean ± std across seeds."""
+    """Figure 2: the reward within the first ``turns`` turns, mean ± std across seeds; the questions of the episodes
+    successful in them (a task done), mean ± std across those episodes."""
 
     agent: str
     split: str
     turns: int
     reward: Stat
+    successes: int = Field(description="Episodes that did a task within the first ``turns`` turns.")
+    questions_successful: Stat | None
 
 
 class ArmRow(BaseModel):
@@ -118,6 +129,18 @@ class ArmRow(BaseModel):
     episodes: int
 
 
+class RoomsRow(BaseModel):
+    """The composition of the household episodes' rooms: how many of each task type, in which split and dialect."""
+
+    agent: str
+    variant: str
+    split: str
+    dialect: str
+    by_task_type: dict[str, int] = Field(description="Episodes per task type (the first task's, in Multiround).")
+    episodes: int
+    seeds: int = Field(description="The agent's seeds that played them (each seed plays the rooms again).")
+
+
 class Results(BaseModel):
     """The paper's tables and figures over a set of stored episodes."""
 
@@ -127,6 +150,7 @@ class Results(BaseModel):
     efficiency: list[EfficiencyRow]
     multiround: list[MultiroundPoint]
     arm: list[ArmRow]
+    rooms: list[RoomsRow]
 
 
 # -- the one database read --------------------------------------------------------------------
@@ -156,7 +180,8 @@ def _record(episode: Episode, turns: list[tuple[str, float]]) -> EpisodeRecord:
         variant=config.get("variant", "standard"),
         split=config.get("split", "train") if episode.env == "alfworld" else None,
         task_type=episode.task_type,
-        setting=arm_setting(config["task"], config.get("params") or {}) if episode.env == "arm" else None,
+        setting=_played_setting(episode) if episode.env == "arm" else None,
+        dialect=config.get("dialect", "paper") if episode.env == "alfworld" else None,
         won=episode.outcome == "won",
         kinds=tuple(kind for kind, _ in turns),
         rewards=tuple(reward for _, reward in turns),
@@ -164,9 +189,15 @@ def _record(episode: Episode, turns: list[tuple[str, float]]) -> EpisodeRecord:
     )
 
 
+def _played_setting(episode: Episode) -> str:
+    """The arm episode's setting with every parameter, the requested ones and those its world drew."""
+    task = episode.config["task"]
+    return arm_setting(task, played_params(task, episode.observation) | (episode.config.get("params") or {}))
+
+
 def arm_setting(task: str, params: dict[str, int]) -> str:
-    """``task1 x=3``, ``task3 x=4, y=3`` (the paper's Figure 3 labels); the task alone without parameters."""
-    return " ".join([task, ", ".join(f"{k}={params[k]}" for k in sorted(params))]).strip()
+    """``task1 x=3``, ``task3 x=4, y=3`` (the paper's Figure 3 labels)."""
+    return f"{task} {', '.join(f'{k}={params[k]}' for k in sorted(params))}"
 
 
 def results_of_episodes(session: Session, episode_ids: Iterable[int]) -> Results:
@@ -244,7 +275,17 @@ def results(records: Sequence[EpisodeRecord], *, skipped: Sequence[int] = ()) ->
             per_seed = [
                 statistics.fmean(sum(r.rewards[:turns]) for r in seeded) for _, seeded in sorted(by_seed.items())
             ]
-            multiround.append(MultiroundPoint(agent=agent, split=split, turns=turns, reward=stat(per_seed)))
+            done = [r for r in group if sum(r.rewards[:turns]) > 0]
+            multiround.append(
+                MultiroundPoint(
+                    agent=agent,
+                    split=split,
+                    turns=turns,
+                    reward=stat(per_seed),
+                    successes=len(done),
+                    questions_successful=stat([r.kinds[:turns].count("ask") for r in done]) if done else None,
+                )
+            )
 
     arm = []
     arm_records = [r for r in records if r.env == "arm"]
@@ -255,6 +296,23 @@ def results(records: Sequence[EpisodeRecord], *, skipped: Sequence[int] = ()) ->
             group = by_setting[setting]
             arm.append(ArmRow(agent=agent, setting=setting, success=_success_across_seeds(group), episodes=len(group)))
 
+    rooms = []
+    for (agent, variant, split, dialect), group in _sorted_groups(
+        household, lambda r: (r.agent, r.variant, r.split or "", r.dialect or "")
+    ):
+        by_type = _group(group, lambda r: r.task_type or "unknown")
+        rooms.append(
+            RoomsRow(
+                agent=agent,
+                variant=variant,
+                split=split,
+                dialect=dialect,
+                by_task_type={t: len(by_type[t]) for t in ordered(by_type, TASK_TYPES)},
+                episodes=len(group),
+                seeds=len({r.seed for r in group}),
+            )
+        )
+
     return Results(
         episodes=len(records),
         skipped=list(skipped),
@@ -262,6 +320,7 @@ def results(records: Sequence[EpisodeRecord], *, skipped: Sequence[int] = ()) ->
         efficiency=efficiency,
         multiround=_split_order(multiround),
         arm=arm,
+        rooms=_split_order(rooms),
     )
 
 
@@ -271,7 +330,7 @@ def _sorted_groups(
     return sorted(_group(records, key).items())
 
 
-Row = TypeVar("Row", SuccessRow, MultiroundPoint)
+Row = TypeVar("Row", SuccessRow, MultiroundPoint, RoomsRow)
 
 
 def _split_order(rows: list[Row]) -> list[Row]:
@@ -353,9 +412,13 @@ def tables(results: Results) -> list[ResultTable]:
     if results.multiround:
         out.append(
             ResultTable(
-                title="Multiround reward after T turns, mean ± std across seeds (Figure 2)",
-                header=["agent", "split", "T", "reward"],
-                rows=[[p.agent, p.split, str(p.turns), _pm(p.reward, 2)] for p in results.multiround],
+                title="Multiround reward after T turns, mean ± std across seeds (Figure 2); questions per successful "
+                "episode (a task done), across episodes",
+                header=["agent", "split", "T", "reward", "questions [succ]", "successful"],
+                rows=[
+                    [p.agent, p.split, str(p.turns), _pm(p.reward, 2), _pm(p.questions_successful, 2), str(p.successes)]
+                    for p in results.multiround
+                ],
             )
         )
     if results.arm:
@@ -368,6 +431,26 @@ def tables(results: Results) -> list[ResultTable]:
                 rows=[
                     [agent, *(_pm(cells[agent, s].success) if (agent, s) in cells else "—" for s in settings)]
                     for agent in sorted({row.agent for row in results.arm})
+                ],
+            )
+        )
+    if results.rooms:
+        types = ordered({t for row in results.rooms for t in row.by_task_type}, TASK_TYPES)
+        out.append(
+            ResultTable(
+                title="Rooms: episodes per task type, by split and dialect",
+                header=["agent", "variant", "split", "dialect", *types, "episodes", "seeds"],
+                rows=[
+                    [
+                        row.agent,
+                        row.variant,
+                        row.split,
+                        row.dialect,
+                        *(str(row.by_task_type.get(t, 0)) for t in types),
+                        str(row.episodes),
+                        str(row.seeds),
+                    ]
+                    for row in results.rooms
                 ],
             )
         )
@@ -409,9 +492,19 @@ def csv_rows(results: Results) -> list[tuple[Any, ...]]:
             if value is not None:
                 add("efficiency", eff.agent, eff.variant, "", "", "", metric, value)
     for point in results.multiround:
-        add("multiround", point.agent, "multiround", point.split, "", str(point.turns), "reward", point.reward)
+        figures: tuple[tuple[str, Stat | None], ...] = (
+            ("reward", point.reward),
+            ("questions_successful", point.questions_successful),
+        )
+        for metric, figure in figures:
+            if figure is not None:
+                add("multiround", point.agent, "multiround", point.split, "", str(point.turns), metric, figure)
     for arm in results.arm:
         add("arm", arm.agent, "", "", arm.setting, "", "success_pct", arm.success)
+    for room in results.rooms:
+        for task_type, count in room.by_task_type.items():
+            metric = f"episodes ({room.dialect})"
+            add("rooms", room.agent, room.variant, room.split, task_type, "", metric, stat([count]))
     return rows
 
 

@@ -83,6 +83,16 @@ def indefinite(word: str) -> str:
     return f"{'An' if word[:1] in 'aeiou' else 'A'} {word}"
 
 
+_BASE_LINE = re.compile(r"The # \d+ base is in ")
+
+
+def played_params(task: str, observation: str) -> dict[str, int]:
+    """The ``x`` and ``y`` an episode of ``task`` played, counted in its first observation (a drawn parameter is in no
+    request): the red blocks and the bases it lists."""
+    counts = {"x": observation.count(f"{indefinite('red')} block is in "), "y": len(_BASE_LINE.findall(observation))}
+    return {key: counts[key] for key in DEFAULTS[task]}
+
+
 def validate(task: str, params: Mapping[str, object] | None) -> dict[str, tuple[int, ...]]:
     """The choices for each parameter of ``task``; raises ArmTaskError on anything else."""
     if task not in DEFAULTS:

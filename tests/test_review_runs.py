@@ -7,6 +7,7 @@ from typing import Any
 
 from fastapi.testclient import TestClient
 
+from askloop.backend.services.runs import world_label
 from tests.support.auth import evaluator_headers
 from tests.support.runs import wait_for
 
@@ -36,7 +37,7 @@ def test_a_researcher_lists_runs_and_reads_each_one_s_tables_and_charts(client: 
         "done",
     )
     assert first["progress"] | {"done": 2, "total": 2} == first["progress"]
-    assert listed["items"][0]["world"] == "arm/task2"
+    assert listed["items"][0]["world"] == "arm/task2 y∈{2,3,4}"  # each room draws its bases
     page = client.get("/api/review/runs", params={"limit": 1, "offset": 1}).json()
     assert [line["id"] for line in page["items"]] == [household] and not page["more"]
     assert client.get("/api/review/runs", params={"limit": 1}).json()["more"]
@@ -77,6 +78,12 @@ def test_a_researcher_lists_runs_and_reads_each_one_s_tables_and_charts(client: 
     assert client.get(f"/api/review/runs/{household}/charts/other.png").status_code == 422
     nobody = client.get("/api/review/runs/0123456789abcdef")
     assert nobody.status_code == 404 and "does not exist" in nobody.json()["detail"]
+
+
+def test_a_run_s_arm_world_names_its_task_s_parameters_given_fixed_or_drawn() -> None:
+    assert world_label({"env": "arm", "task": "task1", "params": {"x": 3}}) == "arm/task1 x=3"
+    assert world_label({"env": "arm", "task": "task3"}) == "arm/task3 x=4, y=3"  # the paper's one setting of task 3
+    assert world_label({"env": "arm", "task": "task1"}) == "arm/task1 x∈{3,4,5}"
 
 
 def test_an_evaluator_reads_no_run_of_the_review_not_even_its_own(client: TestClient) -> None:

@@ -63,7 +63,10 @@ def test_a_researcher_compares_two_runs_side_by_side_with_their_charts(tmp_path:
                 page.locator(f'#run-columns .run-cell[data-run="{run_id}"] table.results')
                 for run_id in (scripted, hostile)
             )
-            assert left.count() == right.count() == 2  # Table 1 and Table 2 of each run
+            assert left.count() == right.count() == 3  # Table 1, Table 2 and the rooms of each run
+            for rooms in (left.nth(2), right.nth(2)):  # the same rooms, side by side: split, dialect, episodes
+                assert rooms.locator("thead th").all_inner_texts()[1:4] == ["variant", "split", "dialect"]
+                assert rooms.locator("tbody td").all_inner_texts()[1:4] == ["standard", "id", "paper"]
             assert "expert-asker" in left.first.inner_text()
             assert f"aba / {HOSTILE_MODEL}" in right.first.inner_text()
             left_box, right_box = (table.first.locator("xpath=..").bounding_box() for table in (left, right))
@@ -83,4 +86,4 @@ def test_a_researcher_compares_two_runs_side_by_side_with_their_charts(tmp_path:
 
             page.goto(f"{base}/review#/runs/{scripted}")
             page.wait_for_selector("#run-columns:not(.two) img")
-            assert page.locator("#run-columns .run-cell").count() == 1 + 2 + 1  # facts, two tables, one chart
+            assert page.locator("#run-columns .run-cell").count() == 1 + 3 + 1  # facts, three tables, one chart

@@ -17,7 +17,7 @@ class RunLine(BaseModel):
     model: str | None
     """The LLM agent's model (None for a scripted agent)."""
     world: str
-    """The world, variant and split (``alfworld/ambiguous/id``) or the arm's task (``arm/task3``)."""
+    """The world, variant and split (``alfworld/ambiguous/id``) or the arm's task and its parameters (``arm/task3 x=4, y=3``)."""
     status: str
     progress: RunProgress
     created_at: datetime

@@ -27,6 +27,7 @@ from askloop.backend.schemas.runs import ArmRunCreate, HouseholdRunCreate, RunPr
 from askloop.backend.schemas.worlds import ArmEpisodeCreate, EpisodeCreate, HouseholdEpisodeCreate, WorldOptions
 from askloop.backend.services.results import Results, results_of_episodes
 from askloop.backend.store import runs as run_store
+from askloop.sim.arm.tasks import validate
 from askloop.sim.errors import AskloopError
 
 NOT_OVER_REST = {
@@ -248,12 +249,16 @@ def _paper_results(session: Session, played: list[run_store.PlayedItem]) -> Resu
 
 def world_label(episode: dict[str, Any]) -> str:
     """The world of a run's episodes (its episode body), with the defaults the body left out: ``alfworld/standard/id``,
-    ``arm/task3``."""
+    ``arm/task3 x=4, y=3``, ``arm/task1 x∈{3,4,5}`` (a parameter each room draws)."""
     options = _EPISODES.validate_python({**episode, "seed": 0})
     if isinstance(options, HouseholdEpisodeCreate):
         return f"{options.env}/{options.variant}/{options.split}"
     if isinstance(options, ArmEpisodeCreate):
-        return f"{options.env}/{options.task}"
+        choices = validate(options.task, options.params)
+        return f"{options.env}/{options.task} " + ", ".join(
+            f"{key}={values[0]}" if len(values) == 1 else f"{key}∈{{{','.join(map(str, values))}}}"
+            for key, values in sorted(choices.items())
+        )
     return options.env
 
 

@@ -254,7 +254,7 @@ def world_label(episode: dict[str, Any]) -> str:
     if isinstance(options, HouseholdEpisodeCreate):
         return f"{options.env}/{options.variant}/{options.split}"
     if isinstance(options, ArmEpisodeCreate):
-        choices = validate(options.task, options.params)
+        choices = validate(options.task, {str(key): value for key, value in options.params.items()})
         return f"{options.env}/{options.task} " + ", ".join(
             f"{key}={values[0]}" if len(values) == 1 else f"{key}∈{{{','.join(map(str, values))}}}"
             for key, values in sorted(choices.items())

@@ -7,11 +7,12 @@ from typing import Any
 
 from fastapi.testclient import TestClient
 
+from askloop.backend.services.runs import world_label
 from tests.support.auth import evaluator_headers
 from tests.support.runs import wait_for
 
 HOUSEHOLD = {"env": "alfworld", "split": "id", "agent": {"name": "expert-asker"}, "rooms": [3, 5]}
-ARM = {"env": "arm", "task": "task2", "params": {"y": 2}, "agent": {"name": "arm-expert"}, "episodes": 1}
+ARM = {"env": "arm", "task": "task2", "agent": {"name": "arm-expert"}, "episodes": 1}  # y drawn
 
 
 def played(client: TestClient, body: dict[str, Any]) -> str:
@@ -36,7 +37,7 @@ def test_a_researcher_lists_runs_and_reads_each_one_s_tables_and_charts(client: 
         "done",
     )
     assert first["progress"] | {"done": 2, "total": 2} == first["progress"]
-    assert listed["items"][0]["world"] == "arm/task2"
+    assert listed["items"][0]["world"] == "arm/task2 y∈{2,3,4}"  # each room draws its bases
     page = client.get("/api/review/runs", params={"limit": 1, "offset": 1}).json()
     assert [line["id"] for line in page["items"]] == [household] and not page["more"]
     assert client.get("/api/review/runs", params={"limit": 1}).json()["more"]
@@ -46,8 +47,12 @@ def test_a_researcher_lists_runs_and_reads_each_one_s_tables_and_charts(client: 
     assert summary[:7] == [household, "expert-asker", "alfworld/standard/id", "2", "2/2", "100.0 ± 0.0%", "1.00"]
     assert len(summary) == len(review["summary"]["header"]) and review["summary"]["header"][4] == "success"
     assert review["rooms"] == [3, 5] and review["agent_config"]["name"] == "expert-asker"
-    success, efficiency = review["tables"]
+    success, efficiency, rooms = review["tables"]
     assert success["title"].endswith("(Table 1)") and efficiency["title"].endswith("(Table 2)")
+    assert rooms["title"] == "Rooms: episodes per task type, by split and dialect"
+    assert rooms["header"][:4] == ["agent", "variant", "split", "dialect"]
+    assert rooms["header"][-2:] == ["episodes", "seeds"]
+    assert rooms["rows"][0][:4] == ["expert-asker", "standard", "id", "paper"] and rooms["rows"][0][-2:] == ["2", "1"]
     assert success["header"][:3] == ["agent", "variant", "split"] and success["rows"][0][:3] == [
         "expert-asker",
         "standard",
@@ -64,6 +69,7 @@ def test_a_researcher_lists_runs_and_reads_each_one_s_tables_and_charts(client: 
     assert [table["title"] for table in arm_review["tables"]] == [
         "Arm success rate (%) per task and setting, mean ± std across seeds (Figure 3)"
     ]
+    assert arm_review["tables"][0]["header"] == ["agent", "task2 y=4"]  # the bases room 0 drew, never a plain task2
     assert arm_review["tables"][0]["rows"] == [["arm-expert", "100.0 ± 0.0"]]
     assert [c["url"].rsplit("/", 1)[1] for c in arm_review["charts"]] == ["arm.png"]
 
@@ -72,6 +78,12 @@ def test_a_researcher_lists_runs_and_reads_each_one_s_tables_and_charts(client: 
     assert client.get(f"/api/review/runs/{household}/charts/other.png").status_code == 422
     nobody = client.get("/api/review/runs/0123456789abcdef")
     assert nobody.status_code == 404 and "does not exist" in nobody.json()["detail"]
+
+
+def test_a_run_s_arm_world_names_its_task_s_parameters_given_fixed_or_drawn() -> None:
+    assert world_label({"env": "arm", "task": "task1", "params": {"x": 3}}) == "arm/task1 x=3"
+    assert world_label({"env": "arm", "task": "task3"}) == "arm/task3 x=4, y=3"  # the paper's one setting of task 3
+    assert world_label({"env": "arm", "task": "task1"}) == "arm/task1 x∈{3,4,5}"
 
 
 def test_an_evaluator_reads_no_run_of_the_review_not_even_its_own(client: TestClient) -> None:

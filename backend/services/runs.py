@@ -200,16 +200,15 @@ def cancel(session: Session, run_id: str) -> Run:
 
 def episode_rows(session: Session, run_id: str) -> list[int]:
     """The row ids of the episodes the run has played so far (for ``results.results_of_episodes``)."""
-    return [item.episode_id for item in run_store.played_items(session, run_id) if item.episode_id is not None]
+    return [item.episode_id for item in run_store.played_items(session, run_id)]
 
 
 def results(session: Session, run_id: str) -> dict[str, Any]:
     """The run's counts over its played episodes (overall, per seed, mean and std across seeds), and the paper's
     ``tables`` over them (``results.results_of_episodes``: success per task type, lengths, Multiround reward, arm)."""
-    items = run_store.played_items(session, run_id)
-    played = [item for item in items if item.status == "done"]
+    played = [item for item in run_store.played_items(session, run_id) if item.status == "done"]
     per_seed = []
-    for seed in sorted({item.seed for item in items}):
+    for seed in run_store.seeds(session, run_id):
         mine = [item for item in played if item.seed == seed]
         wins = sum(item.outcome == "won" for item in mine)
         per_seed.append(
@@ -223,7 +222,7 @@ def results(session: Session, run_id: str) -> dict[str, Any]:
 
     return {
         "episodes": len(played),
-        "failed": sum(item.status == "failed" for item in items),
+        "failed": run_store.progress(session, run_id)["failed"],
         "successes": wins,
         "success_rate": wins / len(played) if played else None,
         "success_rate_mean": mean(rates),

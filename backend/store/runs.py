@@ -203,13 +203,13 @@ def open_run_ids(session: Session) -> list[str]:
 
 @dataclass(frozen=True)
 class PlayedItem:
-    """One finished item with what its episode did, for the run's counts."""
+    """An item that has an episode, with what its episode did, for the run's counts."""
 
     room: int
     seed: int
     status: str
-    episode_id: int | None
-    public_id: str | None
+    episode_id: int
+    public_id: str
     outcome: str | None
     reward: float
     turns: int
@@ -217,8 +217,15 @@ class PlayedItem:
     questions: int
 
 
+def seeds(session: Session, run_id: str) -> list[int]:
+    """The seeds the run plays, in order."""
+    return list(session.scalars(select(RunItem.seed).where(RunItem.run_id == run_id).distinct().order_by(RunItem.seed)))
+
+
 def played_items(session: Session, run_id: str) -> list[PlayedItem]:
-    """Every item of the run, in order, with its episode's outcome, reward and turn counts."""
+    """The run's items that have an episode, in order, with its outcome, reward and turn counts (a run's queued
+    items, up to 100,000, are not read)."""
+    played = select(RunItem.episode_id).where(RunItem.run_id == run_id, RunItem.episode_id.is_not(None))
     per_kind = (
         select(
             Turn.episode_id,
@@ -226,6 +233,7 @@ def played_items(session: Session, run_id: str) -> list[PlayedItem]:
             func.sum(case((Turn.kind == "act", 1), else_=0)).label("actions"),
             func.sum(case((Turn.kind == "ask", 1), else_=0)).label("questions"),
         )
+        .where(Turn.episode_id.in_(played))
         .group_by(Turn.episode_id)
         .subquery()
     )
@@ -242,7 +250,7 @@ def played_items(session: Session, run_id: str) -> list[PlayedItem]:
             per_kind.c.actions,
             per_kind.c.questions,
         )
-        .outerjoin(Episode, Episode.id == RunItem.episode_id)
+        .join(Episode, Episode.id == RunItem.episode_id)
         .outerjoin(per_kind, per_kind.c.episode_id == RunItem.episode_id)
         .where(RunItem.run_id == run_id)
         .order_by(RunItem.number)

@@ -37,9 +37,9 @@ from askloop.sim.errors import AskloopError
 T = TypeVar("T")
 
 
-class NotTheProtocolError(Exception):
+class NotTheProtocolError(AskloopError):
     """A 200 whose body is not the protocol's: text (the ``openai`` package hands it back as a string), or JSON
-    without ``choices``."""
+    without ``choices``; retried, then reported as an ``LLMCallError``."""
 
 
 # Retried: rate limits, server errors, timeouts, dropped connections, and 200s whose body is not the protocol's JSON.

@@ -20,12 +20,12 @@ from fastapi import Depends, HTTPException
 from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel
-from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 
 from askloop.backend.core.config import Settings
-from askloop.backend.models import ApiKey, ReviewSession, utcnow
+from askloop.backend.models import ApiKey, utcnow
+from askloop.backend.store import access as access_store
 
 Role = Literal["researcher", "evaluator"]
 SESSION_COOKIE = "askloop_session"
@@ -100,23 +100,18 @@ def is_researcher(connection: HTTPConnection) -> bool:
 
 def start_review_session(session: Session) -> tuple[str, datetime]:
     """A new review session: its cookie's value (stored hashed) and when it expires. Expired sessions go."""
-    now = utcnow()
-    session.execute(delete(ReviewSession).where(ReviewSession.expires_at < now))
-    cookie, expires_at = secrets.token_urlsafe(32), now + timedelta(seconds=SESSION_TTL_S)
-    session.add(ReviewSession(cookie_hash=key_hash(cookie), expires_at=expires_at))
-    session.commit()
+    cookie, expires_at = secrets.token_urlsafe(32), utcnow() + timedelta(seconds=SESSION_TTL_S)
+    access_store.add_review_session(session, key_hash(cookie), expires_at)
     return cookie, expires_at
 
 
 def live_review_session(session: Session, cookie: str) -> bool:
-    found = select(ReviewSession.id).where(ReviewSession.cookie_hash == key_hash(cookie))
-    return session.scalar(found.where(ReviewSession.expires_at > utcnow())) is not None
+    return access_store.review_session_is_live(session, key_hash(cookie))
 
 
 def end_review_session(session: Session, cookie: str) -> None:
     """Sign out: the session's cookie is refused from now on, in every server process."""
-    session.execute(delete(ReviewSession).where(ReviewSession.cookie_hash == key_hash(cookie)))
-    session.commit()
+    access_store.remove_review_session(session, key_hash(cookie))
 
 
 # -- evaluator keys ---------------------------------------------------------------------------
@@ -129,31 +124,27 @@ def key_hash(key: str) -> str:
 def create_key(session: Session, name: str) -> tuple[ApiKey, str]:
     """A new evaluator key, stored hashed: the row and the key itself (shown once, never stored)."""
     key = KEY_PREFIX + secrets.token_urlsafe(32)
-    row = ApiKey(name=name, key_hash=key_hash(key))
-    session.add(row)
-    session.commit()
-    return row, key
+    return access_store.add_key(session, name, key_hash(key)), key
 
 
 def list_keys(session: Session) -> list[ApiKey]:
-    return list(session.scalars(select(ApiKey).order_by(ApiKey.id)))
+    return access_store.keys(session)
 
 
 def revoke_key(session: Session, key_id: int) -> ApiKey | None:
     """Revoke a key (once: a second call keeps the first time); None if there is no such key."""
-    session.execute(update(ApiKey).where(ApiKey.id == key_id, ApiKey.revoked_at.is_(None)).values(revoked_at=utcnow()))
-    session.commit()
-    return session.get(ApiKey, key_id, populate_existing=True)
+    return access_store.revoke_key(session, key_id)
 
 
 KeyState = Literal["valid", "revoked", "unknown"]
 
 
 def key_state(session: Session, key: str) -> tuple[KeyState, int | None]:
-    row = session.execute(select(ApiKey.id, ApiKey.revoked_at).where(ApiKey.key_hash == key_hash(key))).one_or_none()
-    if row is None:
+    found = access_store.key_by_hash(session, key_hash(key))
+    if found is None:
         return "unknown", None
-    return ("revoked" if row.revoked_at is not None else "valid"), row.id
+    key_id, revoked_at = found
+    return ("revoked" if revoked_at is not None else "valid"), key_id
 
 
 async def principal_for_token(connection: HTTPConnection, token: str) -> tuple[Principal | None, KeyState]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
@@ -9,7 +10,67 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from askloop.backend.core.config import DEV_RESEARCHER_TOKEN
 from askloop.backend.core.numbers import JsonInt
-from askloop.backend.services import review
+
+
+class EpisodeRow(BaseModel):
+    """One line of the episodes table."""
+
+    id: str = Field(description="The episode's id, as the rest of the API names it.")
+    created_at: datetime
+    env: str
+    variant: str | None = Field(description="The household world's variant, or the arm's task.")
+    split: str | None
+    task: str
+    agent: str | None
+    answerer: str
+    status: str
+    outcome: str | None
+    total_reward: float
+    turns: int
+    questions: int
+
+
+@dataclass(frozen=True)
+class AnswerRow:
+    """Something a volunteer typed in answer to a question, delivered or not."""
+
+    id: int
+    volunteer: str
+    """The volunteer's anonymous id."""
+    display_name: str | None
+    text: str
+    seconds_to_answer: float
+    late: bool
+    """Not delivered to the agent (the lease was not theirs, or the question was answered already)."""
+    created_at: datetime
+
+
+@dataclass(frozen=True)
+class QuestionRow:
+    """What the answerer knew when the question was asked, and the volunteers' answers."""
+
+    id: int
+    facts: str | None
+    """The privileged facts the answerer read when the question was asked."""
+    status: str
+    created_at: datetime
+    answered_at: datetime | None
+    answers: list[AnswerRow]
+
+
+@dataclass(frozen=True)
+class ReviewTurn:
+    index: int
+    kind: str
+    text: str
+    reply: str
+    actor: str
+    volunteer: str | None
+    reward: float
+    created_at: datetime
+    replied_at: datetime
+    question: QuestionRow | None
+    """For a question answered through the question desk (volunteers): what the answerer knew, and every answer."""
 
 
 class SignIn(BaseModel):
@@ -27,7 +88,7 @@ class SignedIn(BaseModel):
 
 
 class EpisodeTable(BaseModel):
-    items: list[review.EpisodeRow]
+    items: list[EpisodeRow]
     next: str | None
     """The cursor of the page after this one, if another follows (the matching episodes are never counted:
     that would read them all)."""
@@ -59,8 +120,8 @@ class ReviewEpisode(BaseModel):
     total_reward: float
     created_at: datetime
     ended_at: datetime | None
-    turns: list[review.ReviewTurn]
-    pending_question: review.QuestionRow | None
+    turns: list[ReviewTurn]
+    pending_question: QuestionRow | None
     pending_text: str | None
     """The question still waiting for its answer, as the agent typed it."""
     photos: list[ReviewPhoto] = Field(

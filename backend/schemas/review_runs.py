@@ -8,7 +8,14 @@ from typing import Any
 from pydantic import BaseModel
 
 from askloop.backend.schemas.runs import RunProgress, RunSettingsPublic
-from askloop.backend.services.results import ResultTable
+
+
+class ResultTable(BaseModel):
+    """One of the paper's tables, presented: its title, header and cells as text (``mean ± std``)."""
+
+    title: str
+    header: list[str]
+    rows: list[list[str]]
 
 
 class RunLine(BaseModel):

@@ -44,6 +44,7 @@ from sqlalchemy.orm import Session
 
 from askloop.backend.core.spreadsheet import inert
 from askloop.backend.models import Episode
+from askloop.backend.schemas.review_runs import ResultTable
 from askloop.backend.store import episodes as episode_store
 from askloop.sim.arm.tasks import PAPER_SETTINGS, played_params
 from askloop.sim.household.layout import TASK_TYPES
@@ -350,14 +351,6 @@ def turn_points(budgets: Iterable[int]) -> list[int]:
 
 def _pm(value: Stat | None, digits: int = 1) -> str:
     return "—" if value is None else f"{value.mean:.{digits}f} ± {value.std:.{digits}f}"
-
-
-class ResultTable(BaseModel):
-    """One of the paper's tables, presented: its title, header and cells as text (``mean ± std``)."""
-
-    title: str
-    header: list[str]
-    rows: list[list[str]]
 
 
 def tables(results: Results) -> list[ResultTable]:

@@ -17,35 +17,17 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from pydantic import BaseModel, Field
 from sqlalchemy.orm import InstrumentedAttribute, Session
 
 from askloop.backend.models import Episode, Question
 from askloop.backend.schemas.filters import EpisodeFilters
+from askloop.backend.schemas.review import AnswerRow, EpisodeRow, QuestionRow, ReviewTurn
 from askloop.backend.store import review as review_store
 from askloop.backend.store.review import Sort, key_columns
 from askloop.sim.errors import AskloopError
 
 FINITE = 1e300
 """Beyond this a cursor's number is not one the table wrote."""
-
-
-class EpisodeRow(BaseModel):
-    """One line of the episodes table."""
-
-    id: str = Field(description="The episode's id, as the rest of the API names it.")
-    created_at: datetime
-    env: str
-    variant: str | None = Field(description="The household world's variant, or the arm's task.")
-    split: str | None
-    task: str
-    agent: str | None
-    answerer: str
-    status: str
-    outcome: str | None
-    total_reward: float
-    turns: int
-    questions: int
 
 
 class BadCursor(AskloopError, ValueError):
@@ -158,49 +140,6 @@ def episodes_page(
         next=Cursor(sort, descending, False, keys[-1]) if more or backward else None,
         previous=Cursor(sort, descending, True, keys[0]) if (more if backward else cursor is not None) else None,
     )
-
-
-@dataclass(frozen=True)
-class AnswerRow:
-    """Something a volunteer typed in answer to a question, delivered or not."""
-
-    id: int
-    volunteer: str
-    """The volunteer's anonymous id."""
-    display_name: str | None
-    text: str
-    seconds_to_answer: float
-    late: bool
-    """Not delivered to the agent (the lease was not theirs, or the question was answered already)."""
-    created_at: datetime
-
-
-@dataclass(frozen=True)
-class QuestionRow:
-    """What the answerer knew when the question was asked, and the volunteers' answers."""
-
-    id: int
-    facts: str | None
-    """The privileged facts the answerer read when the question was asked."""
-    status: str
-    created_at: datetime
-    answered_at: datetime | None
-    answers: list[AnswerRow]
-
-
-@dataclass(frozen=True)
-class ReviewTurn:
-    index: int
-    kind: str
-    text: str
-    reply: str
-    actor: str
-    volunteer: str | None
-    reward: float
-    created_at: datetime
-    replied_at: datetime
-    question: QuestionRow | None
-    """For a question answered through the question desk (volunteers): what the answerer knew, and every answer."""
 
 
 @dataclass(frozen=True)

@@ -14,11 +14,11 @@ from askloop.backend.api.deps import SessionDep, errors
 from askloop.backend.api.routes.runs import RunId
 from askloop.backend.core.auth import ResearcherDep
 from askloop.backend.models import Run
-from askloop.backend.schemas.review_runs import RunChart, RunLine, RunList, RunReview
+from askloop.backend.schemas.review_runs import ResultTable, RunChart, RunLine, RunList, RunReview
 from askloop.backend.schemas.runs import RunProgress, RunSettingsPublic
 from askloop.backend.services import runs
 from askloop.backend.services.result_charts import CHARTS, chart, chart_names
-from askloop.backend.services.results import Results, ResultTable, tables
+from askloop.backend.services.results import Results, tables
 
 router = APIRouter(prefix="/api/review/runs", tags=["review"])
 ChartName = Literal["success.png", "multiround.png", "arm.png"]

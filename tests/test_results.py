@@ -9,7 +9,8 @@ from fastapi.testclient import TestClient
 
 from askloop.agents import make_agent, rollout
 from askloop.backend.services.result_charts import charts
-from askloop.backend.services.results import Stat, results_of_episodes, to_csv, to_markdown
+from askloop.backend.services.result_tables import to_csv, to_markdown
+from askloop.backend.services.results import Stat, results_of_episodes
 from tests.support.rest_episode import RestEpisode, row_id
 
 MUG_ROOM = {

@@ -72,7 +72,7 @@ def report_command(args: argparse.Namespace) -> int:
     import httpx
 
     from askloop.backend.services.result_charts import charts
-    from askloop.backend.services.results import to_csv, to_markdown
+    from askloop.backend.services.result_tables import to_csv, to_markdown
     from askloop.backend.services.runs import SUMMARY_COLUMNS, summary_row
 
     try:

@@ -1,6 +1,6 @@
 """The review's runs (``/review#/runs``): every evaluation run, and one run's tables and charts, for the researcher.
 
-The tables are the paper's, as text cells (``results.tables``), so that the page lays them out and
+The tables are the paper's, as text cells (``result_tables.tables``), so that the page lays them out and
 two runs' tables stand side by side; each chart is a PNG the page shows as an image.
 """
 
@@ -18,7 +18,8 @@ from askloop.backend.schemas.review_runs import ResultTable, RunChart, RunLine, 
 from askloop.backend.schemas.runs import RunProgress, RunSettingsPublic
 from askloop.backend.services import runs
 from askloop.backend.services.result_charts import CHARTS, chart, chart_names
-from askloop.backend.services.results import Results, tables
+from askloop.backend.services.result_tables import tables
+from askloop.backend.services.results import Results
 
 router = APIRouter(prefix="/api/review/runs", tags=["review"])
 ChartName = Literal["success.png", "multiround.png", "arm.png"]

@@ -176,7 +176,7 @@ def test_a_revoked_invitation_admits_nobody_and_a_question_its_volunteer_held_go
         assert socket.receive_json()["question_id"] == question_id
         revoked = client.delete(f"/api/invitations/{invitation['id']}")
         assert revoked.status_code == 200 and revoked.json()["revoked"] is True
-        assert socket.receive_json() == {"type": "withdrawn", "question_id": question_id}
+        assert socket.receive_json() == {"type": "withdrawn", "question_id": question_id, "reason": "revoked"}
         assert socket.receive_json() == {"type": "finished", "reason": "ended", "completion_url": COMPLETION}
         socket.send_json({"type": "answer", "question_id": question_id, "text": "Too late."})
         assert socket.receive_json()["late"] is True

@@ -291,7 +291,11 @@ def test_a_lapsed_lease_passes_the_question_on_and_the_late_answer_is_not_delive
         with connected(client, slow) as slow_socket:
             assert slow_socket.receive_json()["question_id"] == question_id
             with connected(client, quick) as quick_socket:
-                assert slow_socket.receive_json() == {"type": "withdrawn", "question_id": question_id}
+                assert slow_socket.receive_json() == {
+                    "type": "withdrawn",
+                    "question_id": question_id,
+                    "reason": "time_up",
+                }
                 assert quick_socket.receive_json()["question_id"] == question_id
                 slow_socket.send_json({"type": "answer", "question_id": question_id, "text": "Too slow."})
                 assert slow_socket.receive_json()["late"] is True
@@ -578,4 +582,4 @@ def test_a_page_back_after_its_lease_lapsed_is_told_the_question_it_shows_is_gon
     with connected(client, other) as socket:  # the holder's grace time (0.2 s) runs out: the other has it
         assert socket.receive_json()["question_id"] == question_id
         with connected(client, holder, showing=question_id) as back:
-            assert back.receive_json() == {"type": "withdrawn", "question_id": question_id}
+            assert back.receive_json() == {"type": "withdrawn", "question_id": question_id, "reason": "not_yours"}

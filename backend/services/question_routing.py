@@ -32,6 +32,7 @@ from askloop.backend.services.volunteer_messages import (
     Released,
     ServerMessage,
     Withdrawn,
+    WithdrawnReason,
 )
 from askloop.backend.store import episodes as episode_store
 from askloop.backend.store import invitations as invitation_store
@@ -275,7 +276,8 @@ class QuestionRouting:
             else:
                 how = "expired" if held.left_at is None else "disconnected"
                 if question_store.end_offer(session, held.id, how):
-                    pushes.append((held.volunteer_id, Withdrawn(question_id=held.question_id)))
+                    reason: WithdrawnReason = "time_up" if how == "expired" else "away"
+                    pushes.append((held.volunteer_id, Withdrawn(question_id=held.question_id, reason=reason)))
                     self._tell_others = True
         holds = open_store.open_holds(session)
         if any(h.left_at is not None and h.left_at <= now - self.grace for h in holds):
@@ -331,7 +333,7 @@ class QuestionRouting:
             elif delivered is not None:
                 self._answered(question, delivered)
                 if (holder := holders.get(question.id)) is not None:
-                    pushes.append((holder, Withdrawn(question_id=question.id)))
+                    pushes.append((holder, Withdrawn(question_id=question.id, reason="model")))
         return pushes
 
     def _finished(self, session: Session, studies: dict[int, StudyStanding]) -> list[Push]:
@@ -353,9 +355,11 @@ class QuestionRouting:
             episode_id=brief.public_id,
             task=brief.task,
             dialogue=brief.dialogue,
+            first_observation=brief.observation,
             question=question.text,
             briefing=question.briefing,
             lease_until=offer.lease_until.isoformat(),
+            lease_s=(offer.lease_until - utcnow()).total_seconds(),
             kind=question.kind,
             open_world=question.sticky,
             view=self.scoped_view(brief.env, brief.public_id, offer.id) if self.scoped_view else None,

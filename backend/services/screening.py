@@ -24,6 +24,7 @@ from datetime import timedelta
 
 from sqlalchemy.orm import Session
 
+from askloop.backend.models import utcnow
 from askloop.backend.models.screening import InvitationScreening, ScreeningItem
 from askloop.backend.services.questions import QuestionDesk
 from askloop.backend.services.screening_questions import build_question, is_right
@@ -123,9 +124,11 @@ def _question_message(item: ScreeningItem) -> QuestionOffered:
         episode_id="A" + episode_id[1:] if episode_id.startswith("-") else episode_id,
         task=item.task,
         dialogue=item.dialogue,
+        first_observation="",
         question=item.question,
         briefing=item.briefing,
         lease_until=(item.offered_at + SHOWN_LEASE).isoformat(),
+        lease_s=(item.offered_at + SHOWN_LEASE - utcnow()).total_seconds(),
         kind="question",
         open_world=False,
         view=None,

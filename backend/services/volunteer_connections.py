@@ -56,7 +56,7 @@ class VolunteerConnections(QuestionRouting):
             if held is not None:
                 await self._push([(volunteer_id, held)])
             if showing is not None and (held is None or held.question_id != showing):
-                await self._push([(volunteer_id, Withdrawn(question_id=showing))])
+                await self._push([(volunteer_id, Withdrawn(question_id=showing, reason="not_yours"))])
             if (holding := await self.in_session(self._holding_again, volunteer_id)) is not None:
                 await self._push([(volunteer_id, holding)])
         except Exception:  # the socket closed before its welcome: nothing may be offered to it
@@ -114,4 +114,9 @@ class VolunteerConnections(QuestionRouting):
         """Offers ended outside a round (an invitation revoked), each ``(volunteer id, question id)``: their holders
         connected here are told, and the questions go to others, here and in the other processes."""
         self._tell_others = self._tell_others or bool(ended)
-        await self.tell([(volunteer_id, Withdrawn(question_id=question_id)) for volunteer_id, question_id in ended])
+        await self.tell(
+            [
+                (volunteer_id, Withdrawn(question_id=question_id, reason="revoked"))
+                for volunteer_id, question_id in ended
+            ]
+        )

@@ -44,6 +44,12 @@ class Welcome(_Sent):
     anonymous_id: str
     display_name: str | None
     answered: int
+    reconnect_s: float
+    """How long a question or an open episode they hold stays theirs once their connection is lost."""
+    waiting: int
+    """How many questions of their study (of any study, for a volunteer joined without one) wait for an answer now."""
+    average_s: float | None
+    """How long a delivered answer to those questions took on average (None before the first)."""
 
 
 class QuestionOffered(_Sent):
@@ -55,21 +61,32 @@ class QuestionOffered(_Sent):
     episode_id: str
     task: str
     dialogue: list[dict[str, str]]
+    first_observation: str
+    """What the agent was first told (in the open world: the first look, a volunteer's)."""
     question: str
     briefing: str
     lease_until: str
     """ISO 8601, as ``datetime.isoformat`` writes it."""
+    lease_s: float
+    """The seconds left on the lease when this was sent: the page counts down from it, whatever its clock says."""
     kind: str
     open_world: bool
     view: str | None
     """The 3D view its holder may open while they hold it (the arm's), if it has one."""
 
 
+WithdrawnReason = Literal["time_up", "away", "model", "not_yours", "revoked"]
+"""Why a question was withdrawn: its lease ran out (``time_up``) or its holder was away past the grace time
+(``away``), the human model answered it past the episode's timeout (``model``), it was not the page's any more when it
+reconnected (``not_yours``), or the volunteer's invitation was revoked (``revoked``)."""
+
+
 class Withdrawn(_Sent):
-    """The question is no longer the volunteer's (answered by someone else, lapsed, or not theirs after a reconnect)."""
+    """The question is no longer the volunteer's, and why."""
 
     type: Literal["withdrawn"] = "withdrawn"
     question_id: int
+    reason: WithdrawnReason
 
 
 class StillHolding(_Sent):

@@ -177,7 +177,7 @@ _SELECT_TURNS_OF = (
     .where(Turn.episode_id.in_(bindparam("episode_ids", expanding=True)))
     .order_by(Turn.episode_id, Turn.index)
 )
-_SELECT_EPISODES = select(Episode.id, Episode.public_id, Episode.env, Episode.task).where(
+_SELECT_EPISODES = select(Episode.id, Episode.public_id, Episode.env, Episode.task, Episode.observation).where(
     Episode.id.in_(bindparam("episode_ids", expanding=True))
 )
 
@@ -402,6 +402,8 @@ class EpisodeBrief:
     public_id: str
     env: str
     task: str
+    observation: str
+    """What the agent was first told."""
     dialogue: list[dict[str, str]]
     """What the agent said and what it was told, turn by turn."""
 
@@ -415,7 +417,7 @@ def episode_briefs(session: Session, episode_ids: set[int]) -> dict[int, Episode
     for turn in connection.execute(_SELECT_TURNS_OF, ids):
         turns[turn.episode_id].append({"text": turn.text, "reply": turn.reply})
     episodes = connection.execute(_SELECT_EPISODES, ids)
-    return {e.id: EpisodeBrief(e.id, e.public_id, e.env, e.task or "", turns[e.id]) for e in episodes}
+    return {e.id: EpisodeBrief(e.id, e.public_id, e.env, e.task or "", e.observation, turns[e.id]) for e in episodes}
 
 
 # -- offers -------------------------------------------------------------------------------------

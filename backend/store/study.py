@@ -21,6 +21,7 @@ from askloop.backend.models import (
     Volunteer,
     VolunteerConnection,
 )
+from askloop.backend.store.invitations import standings
 from askloop.backend.store.runs import volunteers_of
 
 
@@ -142,3 +143,20 @@ def answer_seconds(session: Session, run_id: str) -> defaultdict[int, list[float
 
 def invitations(session: Session, invitation_ids: set[int]) -> list[Invitation]:
     return list(session.scalars(select(Invitation).where(Invitation.id.in_(invitation_ids)).order_by(Invitation.id)))
+
+
+def waiting_and_average(session: Session, volunteer_id: int) -> tuple[int, float | None]:
+    """What a volunteer's waiting screen says of their study (of every question, for one joined without a study that
+    names runs): how many questions wait for an answer now, and the seconds a delivered answer to its questions took on
+    average (None before the first)."""
+    standing = standings(session, [volunteer_id]).get(volunteer_id)
+    questions = select(Question.id).join(Episode, Episode.id == Question.episode_id)
+    if standing is not None and standing.runs:
+        questions = questions.where(Episode.run_id.in_(standing.runs))
+    waiting = session.scalar(select(func.count()).select_from(questions.where(Question.status == "pending").subquery()))
+    average = session.scalar(
+        select(func.avg(Answer.seconds_to_answer)).where(
+            Answer.question_id.in_(questions.scalar_subquery()), Answer.late.is_(False)
+        )
+    )
+    return int(waiting or 0), None if average is None else float(average)

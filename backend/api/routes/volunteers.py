@@ -127,7 +127,15 @@ async def volunteer_socket(websocket: WebSocket) -> None:
             await websocket.close(code=4401)
             return
         answered = await desk.in_session(screening.shown_answered, volunteer.id)
-        welcome = Welcome(anonymous_id=volunteer.anonymous_id, display_name=volunteer.display_name, answered=answered)
+        waiting, average_s = await desk.in_session(volunteers.waiting_screen, volunteer.id)
+        welcome = Welcome(
+            anonymous_id=volunteer.anonymous_id,
+            display_name=volunteer.display_name,
+            answered=answered,
+            reconnect_s=desk.grace.total_seconds(),
+            waiting=waiting,
+            average_s=average_s,
+        )
         gate = ScreeningGate(desk, volunteer.id)  # the invitation's practice round and gold questions, if it has them
         opening = await gate.opening()
         # the question the page still shows, from before it reconnected

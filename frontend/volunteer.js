@@ -1,10 +1,14 @@
 // The volunteer's page: consent, then questions pushed over a WebSocket, answered here.
 // Everything shown that came from agents or the server is set with textContent, never as HTML.
 import { element, find, request, showOnly } from "./common.js";
+import { questionArrived, questionGone, setUpAlerts } from "./volunteer_alerts.js";
+import { showFacts } from "./volunteer_facts.js";
 
 const SESSION_KEY = "askloop.volunteer.session";
 const INVITE_KEY = "askloop.volunteer.invite";
 const EXTERNAL_KEY = "askloop.volunteer.external-ids";
+const DRAFTS_KEY = "askloop.volunteer.drafts";
+const WARN_S = 10; // the lease's last seconds, shown as a warning
 // a participant pool's ids of the volunteer, which it adds to the invitation link (Prolific's three, or a generic one)
 const EXTERNAL_ID_NAMES = ["PROLIFIC_PID", "STUDY_ID", "SESSION_ID", "external_id"];
 const query = new URLSearchParams(location.search);
@@ -21,11 +25,96 @@ let holding = null; // the open episode this volunteer carries out: {episode_id,
 let finished = null; // once the volunteer's part is over, the section the page stays on
 let practice = null; // the next question is a practice one: {number, of}
 let retryMs = 500;
+let reconnectS = 0; // how long a held question or episode waits for this volunteer once the connection is lost
+let leaseEnds = null; // when the lease of the question on screen ends, on this page's monotonic clock (ms)
+let shownAt = 0; // when it was shown (ms, monotonic): the time an answer took
+let lostAt = null; // when the connection was lost (ms, monotonic), while it is
+const skipped = new Set(); // the questions this volunteer skipped: one coming back is said to
+const sent = new Map(); // question id to the answer last sent, until the server says it is stored
 
 function show(section) {
   const shown = finished ?? section;
   showOnly(["#join", "#waiting", "#question", "#step", "#finished", "#screened-out"], shown);
   find("#holding").hidden = !holding || shown === "#join" || Boolean(finished);
+  find("#history").hidden = !find("#history-list").children.length || shown === "#join";
+  if (shown !== "#question" && shown !== "#step") {
+    leaseEnds = null;
+    questionGone();
+  }
+}
+
+// What the volunteer typed, by question id, kept in this tab until it is sent: a question that lapsed and comes back
+// to them comes back with it.
+function drafts() {
+  return JSON.parse(sessionStorage.getItem(DRAFTS_KEY) || "{}");
+}
+
+function keepDraft(questionId, text) {
+  const kept = drafts();
+  if (text) kept[questionId] = text;
+  else delete kept[questionId];
+  sessionStorage.setItem(DRAFTS_KEY, JSON.stringify(kept));
+}
+
+const secondsText = (seconds) => `${seconds} s`;
+
+// The lease's countdown (or, for an open episode's step, how long it stays theirs), and the hold's while away.
+function tick() {
+  const now = performance.now();
+  const away = lostAt === null ? null : Math.max(0, Math.ceil(reconnectS - (now - lostAt) / 1000));
+  const holdingTime = find("#holding-time");
+  holdingTime.textContent = away === null
+    ? `This episode stays yours while this page is open (if the connection is lost, for ${secondsText(reconnectS)} more).`
+    : `Connection lost: this episode stays yours for ${secondsText(away)} if the page reconnects.`;
+  holdingTime.classList.toggle("warning", away !== null);
+  if (!current) return;
+  const lease = find(current.kind === "question" ? "#lease" : "#step-lease");
+  lease.classList.remove("warning");
+  if (practice !== null || current.practice) {
+    lease.textContent = "";
+  } else if (current.open_world && current.kind !== "look") {
+    lease.textContent = "This is yours to do while this page is open; take the time it needs.";
+  } else if (leaseEnds !== null) {
+    const left = Math.max(0, Math.ceil((leaseEnds - now) / 1000));
+    lease.classList.toggle("warning", left <= WARN_S);
+    lease.textContent = left === 0
+      ? "Time is up: this goes to another volunteer (what you typed is kept, in case it comes back to you)."
+      : left <= WARN_S
+        ? `Only ${secondsText(left)} left to answer, then it goes to another volunteer.`
+        : `Time left to answer: ${secondsText(left)}.`;
+  }
+}
+
+function withdrawnNote(reason) {
+  return {
+    time_up: "Your time for that question ran out, so it went to another volunteer. What you typed is kept, in case it comes back to you.",
+    away: "You were away too long, so that question went to another volunteer.",
+    model: "That question was answered by the study's model: nobody answered it within the time its episode allows.",
+    not_yours: "That question is no longer yours: it was answered, or went to another volunteer, while you were away.",
+    revoked: "Your invitation was withdrawn, so that question went back.",
+  }[reason] ?? "That question is no longer yours; the next one will come here.";
+}
+
+function showQueue(waiting, averageS) {
+  const questions = waiting === 1 ? "1 question is" : `${waiting} questions are`;
+  const average = averageS === null ? "" : ` An answer takes ${Math.round(averageS)} s on average.`;
+  find("#queue").textContent = `${questions} waiting in the study now (other volunteers may be answering them).${average}`;
+}
+
+function remember(questionId, late) {
+  const text = sent.get(questionId);
+  sent.delete(questionId);
+  keepDraft(questionId, "");
+  if (!current || current.question_id !== questionId || text === undefined) return;
+  const asked = current.kind === "question" ? current.question.replace(/^\s*ask:\s*/i, "") : current.question || "Look around";
+  const seconds = Math.round((performance.now() - shownAt) / 1000);
+  const item = element("li");
+  item.append(
+    element("span", "history-asked", asked),
+    element("span", "history-answer", text),
+    element("span", "history-time", late ? `${secondsText(seconds)}, too late to be used` : `took ${secondsText(seconds)}`),
+  );
+  find("#history-list").prepend(item);
 }
 
 function webAddress(url) {
@@ -122,6 +211,7 @@ function connect() {
       show("#join");
       return;
     }
+    lostAt ??= performance.now();
     status("Connection lost; reconnecting…");
     setTimeout(connect, retryMs);
     retryMs = Math.min(retryMs * 2, 5000);
@@ -133,6 +223,10 @@ function receive(message) {
     case "welcome":
       status(message.display_name ? `Connected as ${message.display_name}.` : "Connected.");
       find("#answered").textContent = String(message.answered);
+      find("#toolbar").hidden = false;
+      reconnectS = message.reconnect_s;
+      lostAt = null;
+      showQueue(message.waiting, message.average_s);
       if (!current) show("#waiting");
       break;
     case "question":
@@ -149,14 +243,14 @@ function receive(message) {
       if (holding && holding.episode_id === message.episode_id) hold(null);
       find("#note").textContent = message.type === "ended"
         ? `Thank you: the episode is over (${message.outcome === "won" ? "task done" : "task not done"}).`
-        : "You were away too long; the episode went to someone else.";
+        : "You were away too long, so the episode went to someone else.";
       if (current && current.episode_id === message.episode_id) current = null;
       if (!current) show("#waiting");
       break;
     case "withdrawn":
       if (current && current.question_id === message.question_id) {
         current = null;
-        find("#note").textContent = "That question went to someone else or was answered; the next one will come here.";
+        find("#note").textContent = withdrawnNote(message.reason);
         show("#waiting");
       }
       break;
@@ -164,7 +258,11 @@ function receive(message) {
       answered(message);
       break;
     case "skipped":
-      find("#note").textContent = "Skipped.";
+      if (message.skipped) skipped.add(message.question_id);
+      keepDraft(message.question_id, "");
+      find("#note").textContent = message.skipped
+        ? "You skipped it. It goes to another volunteer who is free; if nobody else is, it comes back to you, and you may skip it again."
+        : "That question was no longer yours to skip.";
       finish(message.question_id);
       break;
     case "finished":
@@ -194,6 +292,7 @@ function answered(message) {
     hold({ episode_id: current.episode_id, task: current.task }); // whoever looks first carries the episode out
   }
   find("#answered").textContent = String(message.answered);
+  remember(message.question_id, message.late);
   find("#note").textContent = message.late ? "Your answer came too late to be used; it was kept." : "Thank you, your answer was sent.";
   if (message.episode_over && holding && holding.episode_id === message.episode_over) {
     hold(null);
@@ -202,47 +301,70 @@ function answered(message) {
   finish(message.question_id);
 }
 
+// The question or step just offered is on screen: its lease counts down, the volunteer is told (title, chime,
+// notification) unless it is the one already shown, and it is scrolled into view, whatever was scrolled before.
+function arrive(offered, section, field) {
+  const again = current !== null && current.question_id === offered.question_id;
+  current = { ...offered, practice: practice !== null };
+  practice = null;
+  leaseEnds = performance.now() + offered.lease_s * 1000;
+  if (!again) shownAt = performance.now();
+  const draft = drafts()[offered.question_id] ?? "";
+  find(field).value = draft;
+  show(section);
+  tick();
+  if (!again) questionArrived(offered.kind === "look" ? "Look around, and describe what you see." : offered.question.replace(/^\s*ask:\s*/i, ""));
+  find(section).scrollIntoView({ block: "start" });
+  find(field).focus({ preventScroll: true });
+  return draft;
+}
+
 function present(question) {
-  current = question;
   find("#practice").hidden = !practice;
   find("#practice").textContent = practice ? `Practice question ${practice.number} of ${practice.of}: it reaches no agent.` : "";
-  practice = null;
-  find("#asked").textContent = question.question.replace(/^\s*ask:\s*/i, "");
-  find("#briefing").textContent = question.briefing;
+  const asked = question.question.replace(/^\s*ask:\s*/i, "");
+  find("#asked").textContent = asked;
+  showFacts(find("#briefing"), question.briefing, asked);
   find("#task").textContent = question.task;
   find("#skip").hidden = Boolean(question.open_world); // an open episode's questions are this volunteer's alone
   find("#view").hidden = !question.view;
   if (question.view) find("#view").src = question.view;
   else find("#view").removeAttribute("src");
-  showDialogue(find("#dialogue"), question.dialogue);
+  showDialogue(find("#dialogue"), question);
   find("#error").textContent = "";
-  find("#answer").value = "";
-  show("#question");
-  find("#answer").focus();
+  const draft = arrive(question, "#question", "#answer");
+  const cameBack = find("#came-back");
+  cameBack.textContent = skipped.has(question.question_id)
+    ? "This question came back to you: no other volunteer was free to take it. Answer it if you can, or skip it again."
+    : draft ? "This question came back to you, with what you had typed." : "";
+  cameBack.hidden = !cameBack.textContent;
 }
 
 // An open world's step: the first look around, or an action of the agent to carry out.
 function presentStep(step) {
-  current = step;
   find("#step-title").textContent = step.kind === "look" ? "Look around" : "The agent asks you to";
   find("#action").textContent = step.kind === "look" ? "Describe what you see where the task takes place." : step.question;
   find("#step-task").textContent = step.task;
-  showDialogue(find("#step-dialogue"), step.dialogue);
+  showDialogue(find("#step-dialogue"), step);
   find("#step-error").textContent = "";
-  find("#seen").value = "";
-  find("#photo").value = "";
-  show("#step");
-  find("#seen").focus();
+  if (!current || current.question_id !== step.question_id) choosePhoto(null);
+  arrive(step, "#step", "#seen");
 }
 
-function showDialogue(list, dialogue) {
+// The dialogue so far, from what the agent was first told (in the open world, the first look).
+function showDialogue(list, offered) {
   list.replaceChildren();
-  for (const turn of dialogue) {
+  if (offered.first_observation) {
+    const start = element("li", "start");
+    start.append(element("span", "said", "(start)"), element("span", "told", offered.first_observation));
+    list.append(start);
+  }
+  for (const turn of offered.dialogue) {
     const item = element("li");
     item.append(element("span", "said", turn.text), element("span", "told", turn.reply));
     list.append(item);
   }
-  if (!dialogue.length) list.append(element("li", "", "(This is the agent's first turn.)"));
+  if (!offered.dialogue.length) list.append(element("li", "", "(This is the agent's first turn.)"));
 }
 
 function finish(questionId) {
@@ -255,7 +377,12 @@ function send(message) {
     find("#error").textContent = "Not connected; your answer was not sent. Reconnecting…";
     return;
   }
+  if (message.type === "answer") sent.set(current.question_id, message.text);
   socket.send(JSON.stringify({ ...message, question_id: current.question_id }));
+}
+
+for (const field of ["#answer", "#seen"]) {
+  find(field).addEventListener("input", () => { if (current) keepDraft(current.question_id, find(field).value); });
 }
 
 find("#agree").addEventListener("change", () => { find("#start").disabled = !find("#agree").checked; });
@@ -284,6 +411,7 @@ async function sendObservation(event) {
   const body = { session: localStorage.getItem(SESSION_KEY), question_id: step.question_id, text };
   const file = find("#photo").files[0];
   if (file) body.photo = { media_type: file.type || "application/octet-stream", data: await base64Of(file) };
+  sent.set(step.question_id, file ? `${text} (with a photo)` : text);
   find("#step-done").disabled = true;
   try {
     const reply = await request("/api/volunteers/observations", { method: "POST", body });
@@ -300,6 +428,19 @@ async function sendObservation(event) {
 }
 
 find("#step-form").addEventListener("submit", sendObservation);
+
+// The chosen photo is shown before it is sent; choosing none (null) clears it.
+let photoAddress = null;
+function choosePhoto(file) {
+  if (photoAddress) URL.revokeObjectURL(photoAddress);
+  photoAddress = file ? URL.createObjectURL(file) : null;
+  if (!file) find("#photo").value = "";
+  find("#photo-preview").hidden = !file;
+  if (photoAddress) find("#photo-image").src = photoAddress;
+  else find("#photo-image").removeAttribute("src");
+}
+find("#photo").addEventListener("change", () => choosePhoto(find("#photo").files[0] ?? null));
+find("#photo-remove").addEventListener("click", () => choosePhoto(null));
 find("#seen").addEventListener("keydown", (event) => {
   if (event.key === "Enter" && !event.shiftKey) { // Shift+Enter for a new line
     event.preventDefault();
@@ -315,7 +456,17 @@ function endEpisode(done) {
   socket.send(JSON.stringify({ type: "end", episode_id: holding.episode_id, done }));
 }
 
-find("#task-done").addEventListener("click", () => endEpisode(true));
-find("#task-not-done").addEventListener("click", () => endEpisode(false));
+// Ending the task is apart from sending a step's Done, and asks to be confirmed.
+const confirmEnd = find("#end-confirm");
+find("#end-task").addEventListener("click", () => confirmEnd.showModal());
+find("#end-cancel").addEventListener("click", () => confirmEnd.close());
+for (const [button, done] of [["#task-done", true], ["#task-not-done", false]]) {
+  find(button).addEventListener("click", () => {
+    confirmEnd.close();
+    endEpisode(done);
+  });
+}
 
+setUpAlerts();
+setInterval(tick, 250);
 loadConsent().then(connect);

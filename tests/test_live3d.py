@@ -82,7 +82,7 @@ def _motion(action: str) -> np.ndarray:
 def test_bridge_builds_handles_once_then_only_assigns_poses() -> None:
     world = ArmWorld("task3", {"x": 2, "y": 2})
     world.reset(seed=1)
-    viewer = Viewer(1, world.model, world.snapshot(), highlight=world.highlight())
+    viewer = Viewer(1, world.model, world.snapshot(), title="Episode e-1", highlight=world.highlight())
     try:
         viewer.port("public")
         public = viewer._layers["public"][1]
@@ -116,7 +116,7 @@ def test_playback_interpolates_at_real_speed() -> None:
     assert np.allclose(np.linalg.norm(half[:, 3:], axis=1), 1.0, atol=1e-5)
     world = ArmWorld(ARM["task"], ARM["params"])
     world.reset(seed=ARM["seed"])
-    viewer = Viewer(1, world.model, world.snapshot())
+    viewer = Viewer(1, world.model, world.snapshot(), title="Episode e-1")
     try:
         start = time.monotonic()
         assert viewer.player.wait(viewer.player.enqueue(frames), timeout=30)

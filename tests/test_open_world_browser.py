@@ -91,7 +91,7 @@ def test_a_volunteer_carries_out_an_open_episode_with_a_photo_and_ends_it(databa
         with stepping(base, episode_id, "disconnect the laptop") as got:
             page.wait_for_selector(STEP_SHOWN)
             assert page.inner_text("#action") == "disconnect the laptop"
-            assert page.inner_text("#step-dialogue") == "(This is the agent's first turn.)"
+            assert page.inner_text("#step-dialogue") == f"(start)\n{hostile}\n(This is the agent's first turn.)"
             page.get_by_label("What you see now").fill("You disconnect the laptop.")
             page.get_by_label("What you see now").press("Enter")
             page.wait_for_selector(WAITING_SHOWN)
@@ -117,6 +117,7 @@ def test_a_volunteer_carries_out_an_open_episode_with_a_photo_and_ends_it(databa
         page.wait_for_selector(STEP_SHOWN)
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "volunteer-open-world.png"), full_page=True)
+        page.get_by_role("button", name="End the task…").click()  # apart from Done, and confirmed
         page.get_by_role("button", name="Task done").click()
         page.wait_for_function("document.getElementById('note').textContent.includes('task done')")
         assert not page.is_visible(HOLDING_SHOWN) and page.title() != "pwned"
@@ -206,7 +207,7 @@ def test_a_step_with_long_words_fits_a_phone_and_its_dialogue_reads_turn_by_turn
         assert first["response"].status_code == 200
         with stepping(base, episode_id, "put it in the backpack"):
             page.wait_for_function("document.getElementById('step-dialogue').textContent.includes('You hold it.')")
-            said, told = page.inner_text("#step-dialogue li").split("\n")
+            said, told = page.inner_text("#step-dialogue li:not(.start)").split("\n")  # after the first look
             width = page.evaluate("document.documentElement.scrollWidth")
             page.screenshot(path=str(ARTIFACTS / "open-world-long-words.png"), full_page=True)
             page.get_by_label("What you see now").fill("It is in the backpack.")

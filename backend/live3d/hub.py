@@ -169,6 +169,8 @@ class Live3DHub:
         with self._sessions() as session:
             if (state := episode_store.read_stored(session, episode_row_id, motion=True, env="arm")) is None:
                 return None, [], False
+            heading = episode_store.episode_heading(session, episode_row_id)
+        title = f"Episode {heading.public_id}: {heading.task}" if heading.task else f"Episode {heading.public_id}"
         blobs = [turn.motion for turn in state.turns if turn.motion is not None]
         options = stored_options(state)
         world = options.build_world()
@@ -183,7 +185,9 @@ class Live3DHub:
                 timeline = self._timelines.setdefault(episode_row_id, _Timeline(realtime=realtime))
                 first = len(motions) - min(timeline.playing(), len(motions))  # those before it have played
             poses = motions[first - 1][-1] if first else initial
-            viewer = Viewer(episode_row_id, world.model, poses, highlight=highlight, mode="live", rate=self.rate)
+            viewer = Viewer(
+                episode_row_id, world.model, poses, title=title, highlight=highlight, mode="live", rate=self.rate
+            )
             for motion in motions[first:]:
                 viewer.player.enqueue(motion)
         else:
@@ -192,7 +196,14 @@ class Live3DHub:
                 before.append(before[-1] + (turn.motion is not None))
             loop = Loop(initial, motions, turn_starts=before[:-1])
             viewer = Viewer(
-                episode_row_id, world.model, initial, highlight=highlight, mode="replay", loop=loop, rate=self.rate
+                episode_row_id,
+                world.model,
+                initial,
+                title=title,
+                highlight=highlight,
+                mode="replay",
+                loop=loop,
+                rate=self.rate,
             )
         log.info(
             "live3d: rebuilt episode %s (%d moves, %.1f s)", episode_row_id, len(motions), sum(map(duration, motions))

@@ -56,12 +56,15 @@ class Viewer:
         model: mujoco.MjModel,
         poses: np.ndarray,
         *,
+        title: str,
         highlight: Sequence[str] = (),
         mode: Mode = "live",
         loop: Loop | None = None,
         rate: float = UPDATE_HZ,
     ) -> None:
         self.episode_id = episode_id
+        self.title = title
+        """How the view names its episode: its public id and its task, as the pages do."""
         self.mode = mode
         self.created = time.monotonic()
         self.last_seen = self.created  # last time a relay connection opened or closed, or a motion came
@@ -117,14 +120,14 @@ class Viewer:
 
     def _start_layer(self, layer: Layer, poses: np.ndarray) -> None:
         with _quiet_viser():
-            server = viser.ViserServer(
-                host="127.0.0.1", port=0, label=f"askloop episode {self.episode_id}", verbose=False
-            )
+            server = viser.ViserServer(host="127.0.0.1", port=0, label=self.title, verbose=False)
+        # the control panel folds away (on a phone it would cover a quarter of the view)
+        server.gui.configure_theme(control_layout="collapsible", control_width="small", show_share_button=False)
         server.initial_camera.position = CAMERA_POSITION
         server.initial_camera.look_at = CAMERA_LOOK_AT
         server.scene.configure_default_lights(cast_shadow=False)
         what = "the gold box marks the target, which the agent is not shown" if layer == "researcher" else "live view"
-        server.gui.add_markdown(f"**Episode {self.episode_id}** · {'replay' if self.mode == 'replay' else what}")
+        server.gui.add_markdown(f"**{self.title}** · {'replay' if self.mode == 'replay' else what}")
         bridge = SceneBridge(server.scene, self._model, poses, layer=layer, highlight=self._highlight)
         server.flush()
         self._layers[layer] = (server, bridge)

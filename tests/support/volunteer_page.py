@@ -11,21 +11,24 @@ from sqlalchemy import create_engine, text
 from tests.support.auth import RESEARCHER_HEADERS
 
 FAST = {"ASKLOOP_VOLUNTEER_RECONNECT_S": "0.5"}
+PHONE = {"width": 390, "height": 844}
+DESKTOP = {"width": 1280, "height": 800}
 QUESTION_SHOWN = "#question:not([hidden])"
 WAITING_SHOWN = "#waiting:not([hidden])"
 
 
-def join(browser: Any, base: str, name: str | None = None) -> Any:
-    """A new person opens the volunteer's page, agrees, and waits for questions."""
+def join(browser: Any, base: str, name: str | None = None, viewport: dict[str, int] = PHONE) -> Any:
+    """A new person opens the volunteer's page (on a phone, unless ``viewport`` says), agrees, and waits for
+    questions."""
     invitation = httpx.post(f"{base}/api/invitations", json={}, headers=RESEARCHER_HEADERS).json()
-    page = join_by(browser, base, invitation["link"], name)
+    page = join_by(browser, base, invitation["link"], name, viewport)
     page.wait_for_selector(WAITING_SHOWN)
     return page
 
 
-def join_by(browser: Any, base: str, link: str, name: str | None = None) -> Any:
-    """A new person opens the invitation's ``link`` on a phone, and agrees to take part."""
-    page = browser.new_context(viewport={"width": 390, "height": 844}, bypass_csp=True).new_page()
+def join_by(browser: Any, base: str, link: str, name: str | None = None, viewport: dict[str, int] = PHONE) -> Any:
+    """A new person opens the invitation's ``link`` (on a phone, unless ``viewport`` says), and agrees to take part."""
+    page = browser.new_context(viewport=viewport, bypass_csp=True).new_page()
     page.goto(base + link)
     page.wait_for_function("document.getElementById('consent-text').textContent.length > 0")
     page.get_by_label("I agree to take part").check()

@@ -6,6 +6,7 @@ Each state of the page is saved as a phone and a desktop screenshot in ``SHOTS``
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,7 +17,7 @@ import pytest
 
 from askloop.backend.core.migrate import upgrade_database
 from tests.support.auth import RESEARCHER_HEADERS
-from tests.support.browser import chromium_browser
+from tests.support.browser import ARTIFACTS, chromium_browser
 from tests.support.open_world import PACK_UP, png
 from tests.support.serving import running_server
 from tests.support.volunteer_page import DESKTOP, PHONE, QUESTION_SHOWN, WAITING_SHOWN, join
@@ -24,7 +25,8 @@ from tests.support.volunteer_page import DESKTOP, PHONE, QUESTION_SHOWN, WAITING
 pytestmark = pytest.mark.browser
 
 LEASE_S = 12
-SHOTS = Path(__file__).resolve().parents[2] / "shots" / "volunteer"
+SHOTS = Path(os.environ.get("ASKLOOP_SHOTS", ARTIFACTS)) / "volunteer"
+"""Where the screenshots go: ``test-artifacts/volunteer`` unless ``ASKLOOP_SHOTS`` names another folder."""
 STEP_SHOWN = "#step:not([hidden])"
 
 

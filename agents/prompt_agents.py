@@ -18,7 +18,9 @@ Both prompt a model with K in-context examples and the episode so far, in ReAct'
 
 and take the reply's first non-empty line as the next turn (``think: ...``, ``ask: ...`` or an
 action). The two agents differ only in their examples: ABA's think about what they need and do not
-know, then ask; ReAct's never ask. An empty or unparsable reply is passed on as it came, and the
+know, then ask; ReAct's never ask. The household examples are written in the paper's dialect; in an
+episode of the ``alfworld-0.4`` dialect they are shown as that world says them (``move O to R``,
+``You arrive at R.``), so that they hold the commands the episode takes. An empty or unparsable reply is passed on as it came, and the
 world answers it as any bad command.
 
 The K examples are drawn from the file at each ``reset``: those of the episode's task type first (read
@@ -54,6 +56,7 @@ from askloop.agents.llm_client import CallRecord, LLMClient, continuation_logpro
 from askloop.agents.prompt_examples import AGENT_FORMAT, Examples, draw, load_examples, packaged_name
 from askloop.sim.core import classify
 from askloop.sim.household.layout import TASK_TYPES
+from askloop.sim.household.text import DIALECTS
 from askloop.sim.household.world import VARIANTS
 
 ENVS = ("alfworld", "arm", "open")
@@ -118,6 +121,7 @@ class PromptAgent:
         *,
         env: str = "alfworld",
         variant: str = "standard",
+        dialect: str = "paper",
         k: int | None = None,
         examples: str | None = None,
         temperature: float = 0.0,
@@ -136,6 +140,8 @@ class PromptAgent:
             raise ValueError(f"unknown env {env!r}; expected one of {', '.join(ENVS)}")
         if variant not in VARIANTS or (env != "alfworld" and variant != "standard"):
             raise ValueError(f"unknown variant {variant!r} for {env}")
+        if dialect not in DIALECTS or (env != "alfworld" and dialect != "paper"):
+            raise ValueError(f"unknown dialect {dialect!r} for {env}; the household's are {', '.join(DIALECTS)}")
         if scoring not in SCORINGS:
             raise ValueError(f"unknown scoring {scoring!r}; expected one of {', '.join(SCORINGS)}")
         if scoring == "likelihood" and env in WITHOUT_COMMANDS:
@@ -151,6 +157,7 @@ class PromptAgent:
         self.vision = vision
         self.sees_photos = vision or self.captioner is not None
         self.env, self.variant, self.scoring = env, variant, scoring
+        self.dialect = DIALECTS[dialect]
         self.chooses_among_commands = scoring == "likelihood"
         self.temperature, self.seed, self.stop, self.max_tokens = temperature, seed, tuple(stop), max_tokens
         self.max_steps = max_steps
@@ -204,6 +211,7 @@ class PromptAgent:
             "endpoint": self.client.endpoint.config(),
             "env": self.env,
             "variant": self.variant,
+            "dialect": self.dialect.name,
             "k": self.k,
             "examples": self.examples.source,
             "examples_sha256": self.examples.sha256,
@@ -302,13 +310,17 @@ class PromptAgent:
         ranked = [continuation_logprob(tokens, len(prefix)) for tokens in scores]
         return commands[max(range(len(commands)), key=ranked.__getitem__)]
 
-    @staticmethod
-    def _preamble(examples: list[dict[str, Any]]) -> str:
+    def _preamble(self, examples: list[dict[str, Any]]) -> str:
         if not examples:
             return ""
         heading = "Here is an example.\n" if len(examples) == 1 else f"Here are {len(examples)} examples.\n"
-        bodies = [transcript(e["first_observation"], e["steps"]) for e in examples]
+        bodies = [self._in_dialect(e["first_observation"], e["steps"]) for e in examples]
         return heading + "\n\n".join(bodies) + "\n\n"
+
+    def _in_dialect(self, first_observation: str, steps: Sequence[Sequence[str]]) -> str:
+        """An example's transcript (written in the paper's dialect) as the episode's world speaks."""
+        first = self.dialect.first_from_paper(first_observation)
+        return transcript(first, [self.dialect.step_from_paper(turn, observation) for turn, observation in steps])
 
 
 @register("aba", worlds=ENVS)

@@ -139,6 +139,15 @@ class _Common(BaseModel):
         """The keyword arguments of ``askloop.sim.make`` for this world."""
         raise NotImplementedError
 
+    def agent_settings(self) -> dict[str, Any]:
+        """The episode's settings an agent may take as options (``askloop.agents.episode_config`` keeps its own)."""
+        household = {"variant": "standard", "dialect": "paper"}
+        return {
+            "env": self.env,
+            **{key: getattr(self, key, value) for key, value in household.items()},
+            "max_steps": self.max_steps,
+        }
+
     def build_world(self) -> World:
         """The bare world (for viewers that replay an episode)."""
         return sim.make_world(self.env, **self.world_options())

@@ -18,7 +18,7 @@ from askloop.agents.llm_client import LLMCallError
 from askloop.agents.prompt_examples import rooms_in_prompt, rooms_in_prompt_error
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.core.migrate import upgrade_database
-from askloop.backend.schemas.worlds import EpisodeCreate, HouseholdEpisodeCreate, WorldOptions
+from askloop.backend.schemas.worlds import EpisodeCreate, WorldOptions
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import PlayedEpisode
 from askloop.backend.store.episodes import close_episode
@@ -72,7 +72,9 @@ def run_eval(
 
 
 def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
-    """One episode request per ALFWorld game (``game.tw-pddl`` with ``traj_data.json`` beside it) under ``directory``."""
+    """One episode request per ALFWorld game (``game.tw-pddl`` with ``traj_data.json`` beside it) under ``directory``,
+    in the dialect ``options`` name (the paper's by default), the game's ``seed`` its number (an Ambiguous game's
+    wanted instance is drawn from it)."""
     requests = []
     for number, game in enumerate(sorted(directory.rglob("game.tw-pddl"))):
         traj = game.parent / "traj_data.json"
@@ -80,7 +82,7 @@ def alfworld_game_requests(directory: Path, options: dict) -> list[dict]:
             "game": json.loads(game.read_text()),
             "traj_data": json.loads(traj.read_text()) if traj.exists() else None,
         }
-        requests.append({**options, "dialect": "alfworld-0.4", "alfworld_game": alfworld_game, "seed": number})
+        requests.append({"dialect": "paper", **options, "alfworld_game": alfworld_game, "seed": number})
     if not requests:
         raise ValueError(f"no game.tw-pddl files under {directory}")
     return requests
@@ -155,8 +157,7 @@ def run_episodes(
 
 def _agent_config(agent_name: str, body: WorldOptions, agent_options: dict[str, Any]) -> dict[str, Any]:
     """The agent's options: the episode's settings it takes (``env``, ``variant``, ...) and ``agent_options``."""
-    variant = body.variant if isinstance(body, HouseholdEpisodeCreate) else "standard"
-    settings = episode_config(agent_name, env=body.env, variant=variant, max_steps=body.max_steps)
+    settings = episode_config(agent_name, **body.agent_settings())
     clashing = sorted(key for key in settings if key in agent_options)
     if clashing:
         raise ValueError(

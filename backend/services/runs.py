@@ -124,8 +124,7 @@ def prepare(body: RunCreateBody) -> tuple[Run, list[tuple[int, int]]]:
         first = episode_options(episode, rooms[0], name)
     except ValidationError as error:  # the run's fields are an episode's: this only fails if the two schemas drift
         raise InvalidRunError(str(error)) from None
-    variant = first.variant if isinstance(first, HouseholdEpisodeCreate) else "standard"
-    settings = episode_config(name, env=first.env, variant=variant, max_steps=first.max_steps)
+    settings = episode_config(name, **first.agent_settings())
     from_run = sorted(key for key in [*settings, *agent_seed(name, 0)] if key in options)
     if from_run:
         raise InvalidRunError(

@@ -17,7 +17,7 @@ from askloop.sim.household.splits import EVAL_SIZES, room_shape, scheduled_task_
 from askloop.sim.household.vocab import SCENES, TASK_OBJECTS, Scene
 
 SPLITS = ("train", "id", "ood")
-__all__ = ["EVAL_SIZES", "SPLITS", "generate_layout", "sample_task", "split_rng"]
+__all__ = ["EVAL_SIZES", "SPLITS", "draw_wanted", "generate_layout", "sample_task", "split_rng"]
 
 
 class GenerationError(AskloopError, RuntimeError):
@@ -88,7 +88,7 @@ def generate_layout(
         if task is not None:
             layout.task = task
             if ambiguous:
-                layout.wanted = _wanted(rng, layout)
+                layout.wanted = draw_wanted(rng, layout)
             return layout
     raise GenerationError(f"could not generate a {split} room for {types}")
 
@@ -176,8 +176,9 @@ def sample_task(
     return options[int(rng.integers(len(options)))]
 
 
-def _wanted(rng: np.random.Generator, layout: Layout) -> tuple[str, ...]:
-    candidates = sorted(o for o in layout.objects if type_of(o) == layout.task.object)
+def draw_wanted(rng: np.random.Generator, layout: Layout) -> tuple[str, ...]:
+    """The Ambiguous variant's wanted instances of the task's object (two for a pick-two task), drawn by ``rng``."""
+    candidates = sorted(o for o in layout.objects if layout.kind(o) == layout.task.object and o not in layout.untyped)
     count = 2 if layout.task.type == "pick_two_obj_and_place" else 1
     picks = rng.choice(len(candidates), size=count, replace=False)
     return tuple(candidates[int(i)] for i in sorted(picks))

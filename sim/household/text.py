@@ -1,11 +1,14 @@
 """How the household world says things, in the two dialects it speaks.
 
-``paper`` is the text of the ABA paper's transcripts; ``alfworld-0.4`` is the text of the
-``alfworld==0.4.2`` package. Both accept ``put O in/on R`` and ``move O to R``.
+``paper`` is the text of the ABA paper's transcripts (ALFWorld's json_2.1.1 game files, without their
+``You arrive at loc N.``); ``alfworld-0.4`` is the text of the ``alfworld==0.4.2`` package. Both accept
+``put O in/on R`` and ``move O to R``. ``Dialect.from_paper`` says a transcript written in the paper's
+dialect (the shipped in-context examples) in another, as that world would have said it.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from askloop.sim.household.layout import number_of, type_of
@@ -81,6 +84,26 @@ class Dialect:
             return f"You move the {obj} to the {recep}."
         return f"You put the {obj} in/on the {recep}."
 
+    def first_from_paper(self, observation: str) -> str:
+        """A first observation of the paper's dialect as this dialect opens an episode."""
+        if not self.banner:
+            return observation
+        return self.banner + observation.replace(" Your task is to: ", "\n\nYour task is to: ", 1)
+
+    def step_from_paper(self, turn: str, observation: str) -> tuple[str, str]:
+        """A turn of the paper's dialect and the world's reply, as this dialect's world takes and answers it."""
+        put = _PAPER_PUT.fullmatch(turn)
+        if put:
+            obj, recep = put.groups()
+            said = PAPER.put_reply(obj, recep)  # perhaps followed by the Multiround variant's next task
+            if observation.startswith(said):
+                observation = self.put_reply(obj, recep) + observation[len(said) :]
+            return self.put_command(obj, recep), observation
+        walk = _WALK.fullmatch(turn)
+        if walk and self.arrive_prefix and observation != NOTHING_HAPPENS:
+            return turn, f"You arrive at {walk.group(1)}. {observation}"
+        return turn, observation
+
 
 PAPER = Dialect(name="paper", banner="", arrive_prefix=False, put_template="put {obj} in/on {recep}")
 ALFWORLD_04 = Dialect(
@@ -92,3 +115,5 @@ ALFWORLD_04 = Dialect(
     slices_unseen=True,
 )
 DIALECTS = {d.name: d for d in (PAPER, ALFWORLD_04)}
+_PAPER_PUT = re.compile(r"put ([a-z]+ \d+) in/on ([a-z]+ \d+)")
+_WALK = re.compile(r"go to ([a-z]+ \d+)")

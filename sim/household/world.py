@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from askloop.sim.household.generate import generate_layout, sample_task, split_rng
+from askloop.sim.household.generate import draw_wanted, generate_layout, sample_task, split_rng
 from askloop.sim.household.human import Paragraph
 from askloop.sim.household.layout import TRANSFORMS, Layout, Task
 from askloop.sim.household.text import DIALECTS, GOAL_TEMPLATES, HELP, NOTHING_HAPPENS, listing
@@ -48,6 +48,8 @@ class HouseholdWorld:
             raise ValueError(f"unknown dialect {dialect!r}; expected one of {', '.join(DIALECTS)}")
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
+        if layout is not None and variant == "ambiguous" and not layout.wanted:
+            _check_ambiguous(layout)
         self.dialect = DIALECTS[dialect]
         self.variant = variant
         self.fixed_layout = layout
@@ -66,7 +68,9 @@ class HouseholdWorld:
         self._load(layout)
         self.goal = layout.task
         self.next_goals = list(layout.next_tasks)
-        self.wanted = tuple(layout.wanted)
+        # a given room (an ALFWorld game) played Ambiguous without its own wanted instances draws them from the seed
+        drawn = self.variant == "ambiguous" and not layout.wanted
+        self.wanted = draw_wanted(self.rng, layout) if drawn else tuple(layout.wanted)
         self.task = self._goal_text(self.goal)
         self.paragraph = Paragraph(self.rng, list(self._placements()))
         self.won = self._goal_met()
@@ -405,6 +409,19 @@ class HouseholdWorld:
             if len(good) >= needed:
                 return True
         return False
+
+
+def _check_ambiguous(layout: Layout) -> None:
+    """Refuse to play a given room Ambiguous when it holds no more instances of the task's object than the task takes:
+    no instance could be the wanted one among others, and the game would play as the standard one."""
+    task = layout.task
+    needed = 2 if task.type == "pick_two_obj_and_place" else 1
+    instances = [o for o in layout.objects if layout.kind(o) == task.object and o not in layout.untyped]
+    if len(instances) <= needed:
+        raise ValueError(
+            f"the Ambiguous variant needs more {task.object} than the task takes ({needed}), so that one is wanted "
+            f"among others; this room has {len(instances)}: play it as the standard variant, or give wanted instances"
+        )
 
 
 KNIVES = ("knife", "butterknife")

@@ -16,7 +16,9 @@ commands, won):
 * ``sim.household.alfworld_import``: names/placements of the loaded layout;
 * askloop's native engine in the ``alfworld-0.4`` dialect, fed the imported layout
   (``native_play``), on the 210 games and on the "quirks" games (objects in two receptacles,
-  contents of receptacle objects, "Next to it").
+  contents of receptacle objects, "Next to it");
+* askloop's native engine in the ``paper`` dialect on the json_2.1.1 games, against the real engine's
+  text as the paper prints it (``as_the_paper_prints``).
 
 The real engine's transcripts are recorded in ``fixtures/real_engine/`` (it takes it about 15 minutes
 to play them all): every tenth game is played live on each run and must equal its recording, and a game
@@ -35,6 +37,7 @@ import hashlib
 import json
 import os
 import random
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -46,7 +49,7 @@ from askloop.sim.household.alfworld_import import load_alfworld_game
 from .client import Reference, ReferencePool
 from .layouts import TASK_TYPES, random_layout, solve, stack_probe
 from .make_game import split_name, write_game
-from .spec import Spec
+from .spec import BANNER, Spec
 
 HERE = Path(__file__).resolve().parent
 N_GAMES = int(os.environ.get("ASKLOOP_ALFWORLD_GAMES", "210"))
@@ -336,6 +339,60 @@ def test_readme_rules_match_the_real_engine_on_json_211_files(real_runs_211):
         for run in real_runs_211
         for s in run["real"]["steps"]
     )
+
+
+def as_the_paper_prints(real: dict) -> dict:
+    """The real engine's transcript of a json_2.1.1 game as the paper's transcripts print it: no welcome banner, the
+    task after the first look on its line, no ``You arrive at loc N.``; ``help`` offered (as alfworld 0.4.2 does) and
+    commands taken up to case and spacing, so those two kinds of step are not compared (neither changes the room)."""
+
+    def said(text: str) -> str:
+        return re.sub(r"^You arrive at loc \d+\. ", "", text)
+
+    first = real["initial"]
+    opening = first["obs"].removeprefix(BANNER).replace("\n\nYour task is to: ", " Your task is to: ")
+    steps = [{**s, "obs": said(s["obs"]), "admissible": sorted([*s["admissible"], "help"])} for s in real["steps"]]
+    return {"initial": {**first, "obs": opening, "admissible": sorted([*first["admissible"], "help"])}, "steps": steps}
+
+
+def lenient(command: str) -> bool:
+    """A command the paper's dialect takes and the real engine does not: ``help``, or one whose case or inner spacing
+    differs from an admissible command's (the real engine strips a command, then matches it exactly)."""
+    return command.strip() == "help" or command.strip() != " ".join(command.lower().split())
+
+
+def paper_dialect_play(layout):
+    """askloop's engine in the paper's dialect, on the layout as the importer gives it; its lenient steps answered
+    as the real engine answers them."""
+    from askloop.sim.household.layout import Layout
+    from askloop.sim.household.world import HouseholdWorld
+
+    world = HouseholdWorld(dialect="paper", layout=Layout.from_dict(layout))
+    obs, info = world.reset(seed=0)
+
+    def step(cmd):
+        obs, _reward, _terminated, _truncated, info = world.step(cmd)
+        return "Nothing happens." if lenient(cmd) else obs, info["admissible_commands"], info["won"]
+
+    return obs, info["admissible_commands"], step
+
+
+@pytest.mark.alfworld
+def test_the_paper_dialect_matches_the_real_engine_on_json_211_files(real_runs_211):
+    """The paper dialect on ALFWorld's json_2.1.1 game files says what the real engine says on them, as the paper prints
+    it."""
+    bad = []
+    for run in real_runs_211:
+        played = {**run, "layout": imported(run), "real": as_the_paper_prints(run["real"])}
+        try:
+            m = first_mismatch(played, paper_dialect_play)
+        except Exception as e:  # a crash is a mismatch too
+            m = f"{type(e).__name__}: {e}"
+        if m:
+            bad.append((run["i"], m))
+    assert not bad, report(bad, len(real_runs_211))
+    steps = [s for run in real_runs_211 for s in run["real"]["steps"]]
+    assert any(s["command"].startswith("put ") and s["obs"].startswith("You put the ") for s in steps)
 
 
 @pytest.mark.alfworld

@@ -99,7 +99,18 @@ def test_human_model_reads_the_paragraph() -> None:
     assert answer("What is the meaning of life?", paragraph) == "I don't know."
     world.step("go to diningtable 1")
     *_, info = world.step("take pen 1 from diningtable 1")
+    assert info["privileged"] == paragraph  # the room's initial placement, as the paper's human model read it
+
+
+def test_the_human_model_can_read_the_current_placement_instead() -> None:
+    world = world_for(ROOM, human_facts="current")
+    _, info = world.reset(seed=2)
+    assert answer("Where is the pen?", info["privileged"]) == "pen 1 is in diningtable 1."
+    world.step("go to diningtable 1")
+    *_, info = world.step("take pen 1 from diningtable 1")
     assert answer("where are the pens?", info["privileged"]) == "pen 1 is in your hand."
+    with pytest.raises(ValueError, match="unknown human_facts 'now'; expected one of initial, current"):
+        HouseholdWorld(human_facts="now")
 
 
 def test_the_human_model_reads_only_the_facts_text() -> None:
@@ -132,7 +143,7 @@ def test_multiround_continues_in_the_same_room() -> None:
     observation, reward, terminated, _, info = world.step("put mug 2 in/on sidetable 1")
     assert observation.startswith("You put the mug 2 in/on the sidetable 1. Your next task is to: ")
     assert (reward, terminated, info["completed_tasks"]) == (1.0, False, 1)
-    assert "mug 2 is in sidetable 1." in info["privileged"]
+    assert "mug 2 is in diningtable 1." in info["privileged"]  # the initial placement, in every round
 
 
 def test_same_seed_same_room_and_splits_differ() -> None:

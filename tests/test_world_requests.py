@@ -166,7 +166,8 @@ def test_replaying_gives_the_stored_answers_then_asks_the_answerer() -> None:
 def test_a_restored_episode_keeps_its_answers_and_asks_the_model_afterwards(database_url: str) -> None:
     settings = Settings(database_url=database_url)
     with TestClient(create_app(settings), headers=RESEARCHER_HEADERS) as client:
-        episode = client.post("/api/episodes", json={"env": "alfworld", "seed": 1, "layout": ROOM}).json()
+        body = {"env": "alfworld", "seed": 1, "layout": ROOM, "human_facts": "current"}  # answers follow the pen
+        episode = client.post("/api/episodes", json=body).json()
         for text in ("ask: Where is the pen?", "go to diningtable 1", "take pen 1 from diningtable 1"):
             client.post(f"/api/episodes/{episode['id']}/steps", json={"text": text})
     with TestClient(

@@ -64,6 +64,12 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="household commands as the paper writes them, or as alfworld 0.4 does",
     )
     evaluate.add_argument(
+        "--human-facts",
+        default="initial",
+        choices=["initial", "current"],
+        help="what the human model reads: the room's initial placement (the paper's; default) or where things are now",
+    )
+    evaluate.add_argument(
         "--task-type",
         action="append",
         choices=TASK_TYPES,
@@ -111,7 +117,7 @@ def eval_command(args: argparse.Namespace) -> int:
 
     options: dict = {"env": args.env, "max_steps": args.max_steps}
     if args.env == "alfworld":
-        options.update(variant=args.variant, split=args.split, dialect=args.dialect)
+        options.update(variant=args.variant, split=args.split, dialect=args.dialect, human_facts=args.human_facts)
         if args.task_type:
             options["task_types"] = args.task_type
     elif args.env == "arm":

@@ -187,9 +187,16 @@ class HouseholdEpisodeCreate(_Common):
     task_types: list[TaskType] | None = Field(None, min_length=1)
     layout: LayoutSpec | None = None
     alfworld_game: AlfworldGame | None = None
+    human_facts: Literal["initial", "current"] = Field(
+        "initial",
+        description="What the human model's privileged text places: the room's initial placement (the paper's), "
+        "or where things are now.",
+    )
 
     def world_options(self) -> dict[str, Any]:
-        options = self.model_dump(include={"dialect", "variant", "split", "task_types"}, exclude_none=True)
+        options = self.model_dump(
+            include={"dialect", "variant", "split", "task_types", "human_facts"}, exclude_none=True
+        )
         if self.layout is not None:
             options["layout"] = self.layout.model_dump(by_alias=True, exclude_none=True)
         if self.alfworld_game is not None:

@@ -1,7 +1,8 @@
 """How often a human model answers an agent's questions right (the paper's appendix C audit).
 
-What it measures: a human model (by default the rule-based one, ``sim.household.human.answer``)
-reads the privileged facts of a seeded room and answers questions about object types the room
+What it measures: a human model (by default the rule-based one, ``sim.household.human.answer``; the
+LLM human model through ``askloop human-model-audit --answerer llm_model``) reads the privileged facts
+(the room's initial placement, as the paper's human model read them) of a seeded room and answers questions about object types the room
 holds; an answer is right when the placements it states are exactly the world's own (its state,
 not the facts text). The questions are phrased in more ways than the rule-based model's patterns,
 as people and LLM agents phrase them, so its score can be, and is, below 100%:
@@ -57,6 +58,8 @@ def spelled(otype: str) -> str:
 class AuditReport:
     per_room: list[float]
     by_phrasing: dict[str, tuple[int, int]] = field(default_factory=dict)  # kind -> (right, asked)
+    who: str = "human model"
+    """The answerer measured, as the report's line names it."""
 
     @property
     def mean(self) -> float:
@@ -72,7 +75,7 @@ class AuditReport:
         rooms = " ".join(f"{100 * a:.0f}" for a in self.per_room)
         kinds = ", ".join(f"{kind} {r}/{n}" for kind, (r, n) in self.by_phrasing.items())
         return (
-            f"human model vs the world's own facts: {right}/{asked} answers right, {100 * self.mean:.1f}% "
+            f"{self.who} vs the world's own facts: {right}/{asked} answers right, {100 * self.mean:.1f}% "
             f"± {100 * self.std:.1f} over {len(self.per_room)} rooms (per room: {rooms}); by phrasing: {kinds}"
         )
 
@@ -95,8 +98,11 @@ def _below(rng: np.random.Generator, n: int) -> int:
     return int(rng.integers(n))
 
 
-def audit(*, rooms: int = 8, questions: int = 5, seed: int = 0, answerer: Answerer = human.answer) -> AuditReport:
-    """Ask ``questions`` questions in each of ``rooms`` seeded rooms and score the answers."""
+def audit(
+    *, rooms: int = 8, questions: int = 5, seed: int = 0, answerer: Answerer = human.answer, who: str = "human model"
+) -> AuditReport:
+    """Ask ``questions`` questions in each of ``rooms`` seeded rooms and score the answers (each question on its own,
+    with the room's facts: the paper's 8 rooms of 5 by default)."""
     per_room = []
     right_by: Counter[str] = Counter()
     asked_by: Counter[str] = Counter()
@@ -114,4 +120,5 @@ def audit(*, rooms: int = 8, questions: int = 5, seed: int = 0, answerer: Answer
             right_by[kind] += correct
             asked_by[kind] += 1
         per_room.append(right / questions)
-    return AuditReport(per_room, {kind: (right_by[kind], asked_by[kind]) for kind in PHRASINGS if asked_by[kind]})
+    by_phrasing = {kind: (right_by[kind], asked_by[kind]) for kind in PHRASINGS if asked_by[kind]}
+    return AuditReport(per_room, by_phrasing, who)

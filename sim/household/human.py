@@ -1,8 +1,9 @@
 """The rule-based human model: reads the privileged facts and answers the agent's questions.
 
 The facts are the paper's paragraph (appendix A): "mug 1 is in diningtable 1. pen 2 is in
-sidetable 2." in a seeded order that stays fixed for the episode, so that answers follow objects
-as they move; in the Ambiguous variant followed by "You are looking for mug 1." It is the text a
+sidetable 2." in a seeded order that stays fixed for the episode (the world writes the room's
+initial placement, as the paper's paragraph, or with ``human_facts="current"`` where things are
+now); in the Ambiguous variant followed by "You are looking for mug 1." It is the text a
 person or an LLM human model would read, and all this model reads.
 """
 

@@ -3,8 +3,9 @@
 ``HouseholdWorld`` follows Gymnasium: ``reset(seed=...)`` builds a room (generated from the seed,
 or the layout it was given) and ``step(command)`` returns ``observation, reward, terminated,
 truncated, info``. ``info`` holds ``won``, ``admissible_commands`` and ``privileged`` (the facts the
-human model reads: where everything is and, in the Ambiguous variant, which instances are wanted;
-never shown to an agent). ``make_household_world`` is what ``askloop.sim.make("alfworld")`` calls.
+human model reads: where everything was when the room was made, as the paper's human model read it,
+or with ``human_facts="current"`` where everything is now; in the Ambiguous variant, which instances
+are wanted; never shown to an agent). ``make_household_world`` is what ``askloop.sim.make("alfworld")`` calls.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from askloop.sim.household.vocab import (
 )
 
 VARIANTS = ("standard", "ambiguous", "multiround")
+HUMAN_FACTS = ("initial", "current")
+"""What the privileged text places: the room's initial placement (the paper's paragraph), or the current one."""
 APPLIANCE_VERBS = {"microwave": "heat", "fridge": "cool", "sinkbasin": "clean"}
 STATE_OF_VERB = {"heat": "hot", "cool": "cool", "clean": "clean"}
 
@@ -43,7 +46,10 @@ class HouseholdWorld:
         layout: Layout | None = None,
         split: str = "train",
         task_types: tuple[str, ...] | None = None,
+        human_facts: str = "initial",
     ) -> None:
+        if human_facts not in HUMAN_FACTS:
+            raise ValueError(f"unknown human_facts {human_facts!r}; expected one of {', '.join(HUMAN_FACTS)}")
         if dialect not in DIALECTS:
             raise ValueError(f"unknown dialect {dialect!r}; expected one of {', '.join(DIALECTS)}")
         if variant not in VARIANTS:
@@ -55,6 +61,7 @@ class HouseholdWorld:
         self.fixed_layout = layout
         self.split = split
         self.task_types = task_types
+        self.human_facts = human_facts
         self.rng = np.random.default_rng()
         self.task = ""
 
@@ -138,7 +145,7 @@ class HouseholdWorld:
         self.scene = layout.scene
         self._targets: tuple[Task | None, list[str]] = (None, [])  # the goal's target receptacles, cached
         self._walks: dict[str | None, list[str]] = {}  # "go to" commands by location, cached
-        self._paragraph: tuple[int, str] = (-1, "")  # the privileged facts, cached by placement version
+        self._paragraph: tuple[int, str] = (-1, "")  # the privileged facts, cached by placement version (-1: none yet)
         self._moves = 0
 
     def _here(self) -> list[str]:
@@ -183,7 +190,7 @@ class HouseholdWorld:
         return template.format(obj=task.object, recep=task.target, lamp=task.lamp)
 
     def _current_paragraph(self) -> str:
-        if self._paragraph[0] != self._moves:
+        if self._paragraph[0] != self._moves and (self.human_facts == "current" or self._paragraph[0] < 0):
             self._paragraph = (self._moves, self.paragraph.facts(self._placements(), self.wanted))
         return self._paragraph[1]
 
@@ -470,6 +477,7 @@ def make_household_world(
     task_types: list[str] | tuple[str, ...] | None = None,
     layout: Layout | dict[str, Any] | None = None,
     alfworld_game: dict[str, Any] | None = None,
+    human_facts: str = "initial",
 ) -> HouseholdWorld:
     """A household world: a generated room (from the seed and ``split``), a ``layout`` (a ``Layout``
     or its JSON form), or an ALFWorld game (``{"game": <game.tw-pddl JSON>, "traj_data": ...}``)."""
@@ -491,4 +499,5 @@ def make_household_world(
         layout=layout,
         split=split,
         task_types=tuple(task_types) if task_types else None,
+        human_facts=human_facts,
     )

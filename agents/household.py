@@ -150,14 +150,17 @@ class ExpertAsker(HouseholdScript):
     """Asks before acting, as the paper's ABA expert does.
 
     With ``recall`` it first asks itself whether it has seen the object (the paper's Multiround
-    form, ``### query: mug > I have never seen mug before.``) and asks only when it has not.
+    form, ``### query: mug > I have never seen mug before.``) and asks only when it has not. It asks
+    "Which X do you prefer?" only in the Ambiguous variant, when it knows of more than one X.
     """
 
     name = "expert-asker"
 
-    def __init__(self, recall: bool = False) -> None:
+    def __init__(self, recall: bool = False, variant: str = "standard") -> None:
         super().__init__()
         self.recall = recall
+        self.asks_which = variant == "ambiguous"
+        """Whether it asks which instance is wanted: only in the Ambiguous variant, where any one will not do."""
 
     def recollection(self, otype: str, exclude: list[str]) -> str:
         known = self.known(otype, exclude)
@@ -172,7 +175,7 @@ class ExpertAsker(HouseholdScript):
             yield f"think: To solve the task, I need to find a {otype}. But where is the {otype}? Let me ask that person."
             self.remember((yield f"ask: Where is the {otype}?"))
         candidates = self.known(otype, exclude)
-        if len(candidates) > 1 and otype not in self.preferred:
+        if self.asks_which and len(candidates) > 1 and otype not in self.preferred:
             yield f"think: There are multiple {otype}. I need to ask which {otype} should be taken."
             reply = yield f"ask: Which {otype} do you prefer?"
             self.preferred[otype] = [o for o in _ITEM_OR_NAME.findall(reply) if type_of(o) == otype]

@@ -127,11 +127,11 @@ def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
         ),
         (
             ["--agent", "expert-asker", "--agent-option", "speed=3", "--agent-option", "recal=true"],
-            "askloop eval: agent 'expert-asker' takes no option recal, speed; its options are recall\n",
+            "askloop eval: agent 'expert-asker' takes no option recal, speed; its options are recall, variant\n",
         ),
         (
             ["--agent", "aba", "--agent-option", "temprature=0.2"],
-            "askloop eval: agent 'aba' takes no option temprature; its options are env, variant, k, examples, "
+            "askloop eval: agent 'aba' takes no option temprature; its options are env, variant, dialect, k, examples, "
             "temperature, seed, stop, max_tokens, max_steps, scoring, vision, captioner, client, base_url, model, ",
         ),
         (
@@ -194,7 +194,7 @@ def test_eval_plays_a_class_of_ones_own_named_by_module_or_file(tmp_path: Path, 
     assert played.stdout.startswith("agents_of_mine:Patient on alfworld: success 100.0% (2/2)")
     refused = askloop_eval(tmp_path, "--agent", spec, "--agent-option", "patience=3")
     assert refused.stderr == (
-        "askloop eval: agent 'agents_of_mine:Patient' takes no option patience; its options are recall\n"
+        "askloop eval: agent 'agents_of_mine:Patient' takes no option patience; its options are recall, variant\n"
     )
 
 

@@ -96,7 +96,7 @@ def test_the_ambiguous_variant_on_a_game_draws_its_wanted_instance_from_the_seed
         wanted |= set(world.wanted)
         # only the wanted mug counts: the expert asks which one and wins with it
         played = rollout(
-            make_agent("expert-asker"),
+            make_agent("expert-asker", variant="ambiguous"),
             EnvEpisode(sim.make("alfworld", variant="ambiguous", alfworld_game=alfworld_game), seed),
         )
         assert played.won and "ask: Which" in " ".join(t.text for t in played.turns)

@@ -23,7 +23,7 @@ HOUSEHOLD_PAGE = (DOCS / "worlds" / "household.md").read_text()
 
 
 def play(seed: int, max_turns: int = 60, recall: bool = False, **options) -> tuple[bool, float]:
-    agent = make_agent("expert-asker", recall=recall)
+    agent = make_agent("expert-asker", recall=recall, variant=options.get("variant", "standard"))
     played = rollout(agent, EnvEpisode(sim.make("alfworld", max_turns=max_turns, **options), seed=seed))
     return played.won, played.reward
 
@@ -63,6 +63,10 @@ def test_ood_rooms_use_layouts_and_pairings_train_never_does() -> None:
             assert any(pairings) == (split == "ood")
 
 
+def kinds_of(turn) -> str:
+    return turn.text.split()[0]
+
+
 def test_dataset_is_seeded_noisy_recovered_and_labelled(tmp_path) -> None:
     first = list(collect(episodes=40, seed=5, noise=0.2))
     again = list(collect(episodes=40, seed=5, noise=0.2))
@@ -71,19 +75,49 @@ def test_dataset_is_seeded_noisy_recovered_and_labelled(tmp_path) -> None:
     turns = [turn for t in first for turn in t.turns]
     noisy = [i for t in first for i, turn in enumerate(t.turns) if turn.noise]
     assert 0.05 < len(noisy) / len(turns) < 0.3
+    kinds = set()
     for trajectory in first:
         for i, turn in enumerate(trajectory.turns):
-            if turn.noise:  # a detour, then the walk back to where the expert was
-                assert turn.text.startswith("go to ") and trajectory.turns[i + 1].text.startswith("go to ")
-                assert not trajectory.turns[i + 1].noise
-    assert sum(r["noise"] for t in first for r in policy_records(t)) == len(noisy)
+            if turn.noise:  # an admissible command of the state, never right after a thought, then its undoing
+                assert turn.observation != "Nothing happens." and not trajectory.turns[i - 1].text.startswith("think:")
+                undo = {"go": "go", "open": "close", "close": "open", "take": "put", "put": "take"}.get(kinds_of(turn))
+                if undo is not None:  # a walk from the middle of the room is followed by the expert's own walk
+                    assert kinds_of(trajectory.turns[i + 1]) == undo and not trajectory.turns[i + 1].noise
+                kinds.add(kinds_of(turn))
+    assert {"go", "open"} <= kinds and len(kinds) >= 4  # sampled from the action space, not walks alone
+    records = [r for t in first for r in policy_records(t)]
+    assert sum(r["noise"] for r in records) == len(noisy)
+    assert all(len(r["output"].splitlines()) == 1 for r in records if r["noise"])  # no rationale lost to masking
+    thoughts = [turn.text for t in first for turn in t.turns if turn.text.startswith("think:")]
+    trained = "\n".join(r["output"] for r in records if not r["noise"])
+    assert all(thought in trained for thought in thoughts)
     for trajectory in first:
         for record in policy_records(trajectory):
             assert record["output"].splitlines()[-1] in {t.text for t in trajectory.turns}
     counts = write_dataset(iter(first), tmp_path)
     lines = (tmp_path / "d_qa.jsonl").read_text().splitlines()
     assert counts["trajectories"] == 40 and len(lines) == counts["d_qa"] > 0
-    assert {json.loads(line)["answer"] for line in lines if "ever seen" in line} == {"no", "yes"}
+    assert {json.loads(line)["answer"] for line in lines if "ever seen" in line} == {
+        "no"
+    }  # it asks what it has not seen
+
+
+def test_which_is_asked_only_where_the_task_is_ambiguous() -> None:
+    for variant, which in (("standard", False), ("multiround", False), ("ambiguous", True)):
+        asked = [t.text for t in collect(episodes=30, seed=0, variant=variant) for t in t.turns]
+        assert any(text.startswith("ask: Which") for text in asked) == which, variant
+
+
+def test_multiround_queries_are_two_samples_and_random_objects_are_queried() -> None:
+    trajectory = next(collect(episodes=1, seed=0, variant="multiround", max_turns=80))
+    records = list(policy_records(trajectory))
+    targets = [r for r in records if r["output"].endswith(tuple(f"### query: {o}" for o in trajectory.object_types))]
+    recalled = [r for r in records if r["input"].endswith(" >")]
+    assert targets and all(" > " not in r["output"] for r in targets)  # first the object, then what was seen of it
+    assert len(recalled) == 2 * len(targets)  # the query's own answer and one about another object of the room
+    asked = {r["input"].rsplit("### query: ", 1)[1] for r in recalled}
+    assert len(asked) > len({r["output"].rsplit("### query: ", 1)[1] for r in targets})
+    assert all(r["output"].endswith(("before.", ".")) for r in recalled)
 
 
 def test_multiround_data_has_the_query_form() -> None:

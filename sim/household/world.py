@@ -362,6 +362,24 @@ class HouseholdWorld:
     def _visible_at(self, recep: str) -> list[str]:
         return self.contents[recep] + self.lamps_in[recep]
 
+    def undoing(self, command: str) -> list[str] | None:
+        """The commands that undo admissible ``command`` now (none for one that changes nothing); None if no single
+        command does (a heat, cool, clean, slice or use, or a walk from the middle of the room)."""
+        verb, _, rest = command.partition(" ")
+        if verb in ("examine", "look", "inventory", "help"):
+            return []
+        if verb == "go" and self.location is not None:
+            return [f"go to {self._here()[0]}"]
+        if verb in ("open", "close"):
+            return [f"{'close' if verb == 'open' else 'open'} {rest}"]
+        if verb == "take":
+            obj, _, recep = rest.partition(" from ")
+            return [self.dialect.put_command(obj, recep)] if self._fits(recep, obj) else None
+        if verb in ("put", "move"):
+            obj, _, recep = rest.partition(" in/on " if verb == "put" else " to ")
+            return [f"take {obj} from {recep}"]
+        return None
+
     def admissible_commands(self) -> list[str]:
         """Every command that does something now, in the world's dialect, sorted as ALFWorld sorts them."""
         here = self._here()

@@ -25,7 +25,8 @@ def make_env(
 def scripted_turns(agent_name: str, env: str, variant: str, seed: int, max_turns: int, split: str = "id") -> list[str]:
     """The turns a scripted agent plays in this room: the replies the stub will give."""
     scripted = SCRIPTED[agent_name] if env == "alfworld" else "arm-expert"
-    agent = make_agent(scripted, **({"recall": True} if scripted == "expert-asker" and variant == "multiround" else {}))
+    options = {"recall": variant == "multiround", "variant": variant} if scripted == "expert-asker" else {}
+    agent = make_agent(scripted, **options)
     played = rollout(agent, EnvEpisode(make_env(env, variant, max_turns=max_turns, split=split), seed))
     return [turn.text for turn in played.turns]
 

@@ -10,6 +10,15 @@ JSON without ``choices``) is retried with exponential backoff; any other error (
 ``LLMCallError``, and so is the last failure when retries run out. A well-formed reply with no text is returned as
 an empty reply. The API key is read from a named environment variable when the client is built and is never stored
 on the client's public state, logged or returned.
+
+Prompt log-probabilities (likelihood scoring) are asked as real servers answer them. vLLM takes a list of prompts in
+one request; llama.cpp's server answers a list with a 500 and takes one prompt per request: the first scoring call
+to an endpoint sends the list, and after a refusal one prompt at a time, which the endpoint keeps for every later
+call. That first call retries no refusal (a server without prompt log-probabilities answers a 500 as well), so such a
+server raises ``LikelihoodUnsupportedError`` at once. Each request asks for one generated token (``max_tokens: 0``
+means "no limit" to llama.cpp's server; 1 is the smallest generation every server honours), and the prompt's own
+tokens are found in the echo by their text and offsets, checked against the prompt: a SentencePiece tokenizer's
+leading space is taken off, and every generated token is left out of the score.
 """
 
 from __future__ import annotations
@@ -30,6 +39,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Required, TypedDict, TypeVar, cast
 
 import openai
+from openai.types import Completion
 from openai.types.chat import ChatCompletionContentPartImageParam, ChatCompletionMessageParam
 
 from askloop.agents.endpoint import Endpoint
@@ -53,6 +63,8 @@ RETRYABLE = (
     openai.APIResponseValidationError,
     json.JSONDecodeError,
 )
+# Retried on an endpoint's first scoring call, whose refusal (a 500 from llama.cpp's server) says how it scores.
+RETRYABLE_WHILE_PROBING = tuple(error for error in RETRYABLE if error is not openai.InternalServerError)
 NO_KEY = "no-key"  # what local servers (vLLM, llama.cpp, Ollama) receive when no key variable is named
 
 
@@ -131,6 +143,7 @@ class _LoopThread:
 
 
 _SEMAPHORES: dict[str, asyncio.Semaphore] = {}  # per base URL; touched only on the loop thread
+_ONE_PROMPT_PER_REQUEST: dict[str, bool] = {}  # per base URL, once its first scoring call has told; on the loop thread
 _SHARED: dict[Endpoint, LLMClient] = {}
 _SHARED_LOCK = threading.Lock()
 
@@ -264,37 +277,58 @@ class LLMClient:
             "model": self.endpoint.model,
             "echo": True,
             "logprobs": 0,
-            "max_tokens": 0,
+            "max_tokens": 1,
             "temperature": 0.0,
         }
         record = CallRecord(kind="completions", request=request, prompt=list(prompts))
+        started = time.perf_counter()
         try:
-            response = await self._with_retries(
-                record, lambda: self._openai.completions.create(prompt=prompts, **request)
-            )
-        except LLMRefusedError as error:
-            raise LikelihoodUnsupportedError(
-                f"likelihood scoring needs the completions API with echo and logprobs at {self.endpoint.base_url}: "
-                f"{error}"
-            ) from error
-        scored: list[list[tuple[int, float]]] = [[] for _ in prompts]
-        for choice in getattr(response, "choices", None) or []:
-            logprobs = getattr(choice, "logprobs", None)
-            offsets = getattr(logprobs, "text_offset", None)
-            values = getattr(logprobs, "token_logprobs", None)
-            if not offsets or values is None or len(values) != len(offsets) or not 0 <= choice.index < len(prompts):
-                continue
-            scored[choice.index] = [(o, v if v is not None else 0.0) for o, v in zip(offsets, values, strict=True)]
-        if any(not tokens for tokens in scored):
-            raise LikelihoodUnsupportedError(
-                f"the endpoint at {self.endpoint.base_url} returned no prompt log-probabilities "
-                "(completions with echo=true, logprobs=0); use the default scoring instead"
-            )
-        record.finish_reason = _finish_reason(response.choices)
-        self._count_tokens(record, response)
-        return scored, record
+            return await self._scored(record, prompts), record
+        finally:
+            record.latency_s = time.perf_counter() - started
 
-    async def _with_retries(self, record: CallRecord, send: Callable[[], Awaitable[T]]) -> T:
+    async def _scored(self, record: CallRecord, prompts: list[str]) -> list[list[tuple[int, float]]]:
+        """Each prompt's own tokens, from one request for the list, or one request per prompt where the endpoint
+        refuses lists (learned from its first scoring call, whose refusals are not retried)."""
+        request, url = cast(CompletionsRequest, record.request), self.endpoint.base_url
+        one_at_a_time = _ONE_PROMPT_PER_REQUEST.get(url)
+        retryable = RETRYABLE if one_at_a_time is not None else RETRYABLE_WHILE_PROBING
+        refused = ""
+        if not one_at_a_time:
+            try:
+                response = await self._with_retries(record, self._completion(prompts, request), retryable)
+            except LLMRefusedError as error:
+                if one_at_a_time is not None or len(prompts) == 1:
+                    raise _unsupported(url, str(error)) from error
+                refused = f"{error}; then "
+            else:
+                self._count_tokens(record, response)
+                record.finish_reason = _finish_reason(response.choices)
+                by_index = {getattr(choice, "index", None): choice for choice in response.choices}
+                scored = [_prompt_tokens(url, prompt, by_index.get(i)) for i, prompt in enumerate(prompts)]
+                if len(prompts) > 1:
+                    _ONE_PROMPT_PER_REQUEST[url] = False
+                return scored
+        scored, record.tokens_in, record.tokens_out = [], 0, 0
+        for prompt in prompts:
+            try:
+                response = await self._with_retries(record, self._completion(prompt, request), retryable)
+            except LLMRefusedError as error:
+                raise _unsupported(url, f"{refused}{error}") from error
+            scored.append(_prompt_tokens(url, prompt, response.choices[0] if response.choices else None))
+            _ONE_PROMPT_PER_REQUEST[url], retryable = True, RETRYABLE
+            usage = getattr(response, "usage", None)
+            record.tokens_in += getattr(usage, "prompt_tokens", None) or 0
+            record.tokens_out += getattr(usage, "completion_tokens", None) or 0
+            record.finish_reason = _finish_reason(response.choices)
+        return scored
+
+    def _completion(self, prompt: str | list[str], request: CompletionsRequest) -> Callable[[], Awaitable[Completion]]:
+        return lambda: self._openai.completions.create(prompt=prompt, **request)
+
+    async def _with_retries(
+        self, record: CallRecord, send: Callable[[], Awaitable[T]], retryable: tuple[type[Exception], ...] = RETRYABLE
+    ) -> T:
         semaphore = _SEMAPHORES[self.endpoint.base_url]
         started = time.perf_counter()
         try:
@@ -305,7 +339,7 @@ class LLMClient:
                     if not isinstance(getattr(response, "choices", None), list):
                         raise NotTheProtocolError(f"a 200 with no choices: {str(response)[:120]!r}")
                     return response
-                except RETRYABLE as error:
+                except retryable as error:
                     record.errors.append(_describe(error))
                     if attempt == self.endpoint.max_retries:
                         raise LLMCallError(
@@ -424,6 +458,46 @@ def _recorded(message: Mapping[str, Any]) -> dict[str, Any]:
 def _describe(error: Exception) -> str:
     status = getattr(error, "status_code", None)
     return f"{type(error).__name__}" + (f" {status}" if status else "") + f": {str(error)[:200]}"
+
+
+def _unsupported(base_url: str, refusal: str) -> LikelihoodUnsupportedError:
+    return LikelihoodUnsupportedError(
+        f"likelihood scoring needs the completions API with echo and logprobs at {base_url}: {refusal}"
+    )
+
+
+def _prompt_tokens(base_url: str, prompt: str, choice: object) -> list[tuple[int, float]]:
+    """The prompt's own tokens in an echoed choice, as (offset in the prompt, log-probability).
+
+    The echoed tokens must spell the prompt, after at most a leading space (a SentencePiece tokenizer's, which
+    llama.cpp's server echoes and counts in its offsets), and each offset must be its token's place in that text:
+    the prompt ends where the tokens reach its length, and the generated tokens after it are left out. A choice
+    with no log-probabilities, or one that fails the check, raises ``LikelihoodUnsupportedError``."""
+    logprobs = getattr(choice, "logprobs", None)
+    tokens = getattr(logprobs, "tokens", None) or []
+    offsets = getattr(logprobs, "text_offset", None) or []
+    values = getattr(logprobs, "token_logprobs", None) or []
+    if not tokens or not len(tokens) == len(offsets) == len(values):
+        raise LikelihoodUnsupportedError(
+            f"the endpoint at {base_url} returned no prompt log-probabilities "
+            "(completions with echo=true, logprobs=0); use the default scoring instead"
+        )
+    echoed = "".join(tokens)
+    lead = next((len(space) for space in ("", " ") if echoed.startswith(space + prompt)), None)
+    end = len(prompt) + (lead or 0)
+    scored: list[tuple[int, float]] = []
+    position = 0
+    for token, offset, value in zip(tokens, offsets, values, strict=True):
+        if lead is None or position >= end or offset - offsets[0] != position:
+            break
+        scored.append((max(position - lead, 0), value if value is not None else 0.0))
+        position += len(token)
+    if position != end:
+        raise LikelihoodUnsupportedError(
+            f"the endpoint at {base_url} echoed tokens and offsets that do not spell the prompt "
+            f"(they read {echoed[: end + 20]!r}); its scores cannot be placed"
+        )
+    return scored
 
 
 def continuation_logprob(tokens: list[tuple[int, float]], start: int) -> float:

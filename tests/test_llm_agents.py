@@ -16,11 +16,19 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 
 from askloop import sim
 from askloop.agents import Agent, make_agent, rollout
-from askloop.agents.llm_client import CallRecord, Endpoint, LikelihoodUnsupportedError, LLMCallError, LLMClient
+from askloop.agents.llm_client import (
+    CallRecord,
+    Endpoint,
+    LikelihoodUnsupportedError,
+    LLMCallError,
+    LLMClient,
+    continuation_logprob,
+)
 from askloop.agents.llm_human import STOP, LLMHumanModel, looking_for
 from askloop.agents.prompt_agents import EMPTY_REPLY, PromptAgent, parse_turn, transcript
 from askloop.agents.prompt_examples import (
@@ -36,7 +44,7 @@ from askloop.sim.core import TurnLimit, classify
 from askloop.sim.household import human as household_human
 from tests.support.cli import cli
 from tests.support.llm import FAST, make_env, scripted_turns, secrets
-from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
+from tests.support.openai_stub import GENERATED_WORD, LLAMA_CPP_CONTEXT, MANNERS, ScriptedOpenAI, scripted_openai
 from tests.support.rest_episode import RestEpisode
 
 AGENT_FILES = [
@@ -413,23 +421,38 @@ def test_config_records_sampling_and_limits(server: ScriptedOpenAI) -> None:
 # -- likelihood scoring -----------------------------------------------------------------------
 
 
-def test_likelihood_scoring_picks_the_admissible_command_the_model_rates_highest(server: ScriptedOpenAI) -> None:
-    agent = make_agent("react", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
+@pytest.fixture(params=MANNERS)
+def scorer(request: pytest.FixtureRequest) -> Any:
+    """The stub with each real server's manners: vLLM's (lists of prompts) and llama.cpp's (one prompt a request)."""
+    with scripted_openai(request.param) as state:
+        yield state
+
+
+def completions(server: ScriptedOpenAI) -> list[dict[str, Any]]:
+    return [r["body"] for r in server.requests if r["path"] == "/v1/completions"]
+
+
+def test_likelihood_scoring_picks_the_admissible_command_the_model_rates_highest(scorer: ScriptedOpenAI) -> None:
+    agent = make_agent("react", base_url=scorer.base_url, model="m", scoring="likelihood", **FAST)
     observation, info = make_env("alfworld", "standard").reset(seed=3)
     agent.reset(observation)
     commands = info["admissible_commands"]
     scores = [-5.0 - i for i in range(len(commands))]
     scores[3] = -0.5
-    server.script("go to the moon", {"status": 500}, {"scores": scores})
+    generated = [-1.0] * len(commands)
+    generated[5] = 40.0  # a generated token counted into the score would make commands[5] win
+    scorer.script("go to the moon", {"scores": scores, "generated": generated})
     assert agent.act(observation, commands) == commands[3]
     generate, score = agent.last_calls
-    assert generate.kind == "chat" and score.kind == "completions" and score.retries == 1
-    request = server.requests[-1]
-    assert request["path"] == "/v1/completions"
-    assert request["body"]["echo"] is True and request["body"]["logprobs"] == 0 and request["body"]["max_tokens"] == 0
-    prefix = f"{agent.examples.data['instruction']}\n\n{agent.user_prompt()}"
-    assert request["body"]["prompt"] == [f"{prefix} {c}" for c in commands]
-    server.script("think: First I need a mug.")  # thoughts and questions are generated, not scored
+    assert generate.kind == "chat" and score.kind == "completions" and score.retries == 0
+    assert score.prompt == [f"{agent.examples.data['instruction']}\n\n{agent.user_prompt()} {c}" for c in commands]
+    sent = completions(scorer)
+    assert all(body["echo"] is True and body["logprobs"] == 0 and body["max_tokens"] == 1 for body in sent)
+    if scorer.manners == "vllm":
+        assert [body["prompt"] for body in sent] == [score.prompt]
+    else:  # the list was refused with a 500, not retried; then one prompt a request
+        assert [body["prompt"] for body in sent] == [score.prompt, *score.prompt]
+    scorer.script("think: First I need a mug.")  # thoughts and questions are generated, not scored
     assert agent.act("Nothing happens.", commands) == "think: First I need a mug."
 
 
@@ -448,24 +471,94 @@ def test_the_rollout_gives_a_likelihood_scoring_agent_each_turns_admissible_comm
     agent = make_agent("react", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
     played = rollout(agent, EnvEpisode(env, seed=3))
     assert [turn.text for turn in played.turns] == [first_commands[first], after["admissible_commands"][0]]
-    scored = [r["body"]["prompt"] for r in server.requests if r["path"] == "/v1/completions"]
+    scored = [body["prompt"] for body in completions(server)]
     assert [[prompt.rsplit("\n> ", 1)[1] for prompt in prompts] for prompts in scored] == [
         first_commands,
         after["admissible_commands"],
     ]
 
 
-def test_likelihood_scoring_says_clearly_when_the_endpoint_has_no_logprobs(server: ScriptedOpenAI) -> None:
-    agent = make_agent("aba", base_url=server.base_url, model="m", scoring="likelihood", **FAST)
+def test_the_endpoint_is_asked_its_way_once_and_later_failures_are_retried(scorer: ScriptedOpenAI) -> None:
+    client = LLMClient(Endpoint(base_url=scorer.base_url, model="m", **FAST))
+    prompts = ["Say > go to desk 1", "Say > look"]
+    scorer.script({"scores": [-1.0, -2.0]}, {"status": 500}, {"scores": [-3.0, -4.0]})
+    first, _ = client.prompt_logprobs_sync(prompts)
+    second, record = client.prompt_logprobs_sync(prompts)
+    assert [tokens[-1][1] for tokens in first + second] == [-1.0, -2.0, -3.0, -4.0]
+    assert record.retries == 1 and record.errors[0].startswith("InternalServerError 500")
+    lists = [isinstance(body["prompt"], list) for body in completions(scorer)]
+    assert lists == ([True] * 3 if scorer.manners == "vllm" else [True, False, False, False, False, False])
+
+
+def test_the_prompts_own_tokens_are_placed_in_it_and_generated_tokens_left_out(scorer: ScriptedOpenAI) -> None:
+    client = LLMClient(Endpoint(base_url=scorer.base_url, model="m", **FAST))
+    scorer.script({"scores": [-2.5], "generated": [-7.0]})
+    [tokens], record = client.prompt_logprobs_sync(["a bb > go"])
+    assert tokens == [(0, 0.0), (1, 0.0), (4, 0.0), (6, -2.5)]  # at their places in the prompt, llama.cpp's too
+    assert continuation_logprob(tokens, len("a bb >")) == -2.5
+    assert record.tokens_out == 1
+
+
+def test_likelihood_scoring_says_clearly_when_the_endpoint_has_no_logprobs(scorer: ScriptedOpenAI) -> None:
+    agent = make_agent("aba", base_url=scorer.base_url, model="m", scoring="likelihood", **FAST)
     agent.reset("Room. Your task is to: look.")
-    server.script("look", "anything")  # the completion comes back without logprobs
+    scorer.script("look", "anything")  # the completion comes back without logprobs
     with pytest.raises(LikelihoodUnsupportedError, match="returned no prompt log-probabilities"):
         agent.act("Room. Your task is to: look.", ["look", "inventory"])
-    server.script("look", {"status": 404, "message": "no completions here"})
-    with pytest.raises(LikelihoodUnsupportedError, match="needs the completions API with echo and logprobs"):
-        agent.act("Room. Your task is to: look.", ["look", "inventory"])
     with pytest.raises(ValueError, match="arm world has none"):
-        make_agent("aba", base_url=server.base_url, model="m", env="arm", scoring="likelihood")
+        make_agent("aba", base_url=scorer.base_url, model="m", env="arm", scoring="likelihood")
+
+
+def test_a_server_refusing_prompt_logprobs_is_told_at_its_first_call_not_after_retries(scorer: ScriptedOpenAI) -> None:
+    agent = make_agent("aba", base_url=scorer.base_url, model="m", scoring="likelihood", **FAST)
+    agent.reset("Room. Your task is to: look.")
+    refusal = {"status": 500, "message": "logprobs is not supported for models created with logits_all=False"}
+    refused = 2 if scorer.manners == "vllm" else 1  # llama.cpp's manners refuse the list before the script does
+    scorer.script("look", *[refusal] * refused)
+    with pytest.raises(LikelihoodUnsupportedError, match=r"needs the completions API with echo.*logits_all=False"):
+        agent.act("Room. Your task is to: look.", ["look", "inventory"])
+    assert len(completions(scorer)) == 2  # the list, then one prompt; neither retried
+    scorer.script("look", *[{"status": 404, "message": "no completions here"}] * refused)
+    with pytest.raises(LikelihoodUnsupportedError, match="no completions here"):
+        agent.act("Room. Your task is to: look.", ["look", "inventory"])
+
+
+def test_echoed_tokens_that_do_not_spell_the_prompt_are_refused(server: ScriptedOpenAI) -> None:
+    client = LLMClient(Endpoint(base_url=server.base_url, model="m", **FAST))
+    logprobs = {"tokens": ["a", " c"], "token_logprobs": [None, -1.0], "text_offset": [0, 1], "top_logprobs": None}
+    choice = {"index": 0, "text": "a c", "finish_reason": "length", "logprobs": logprobs}
+    server.script(
+        {"raw": json.dumps({"id": "x", "object": "text_completion", "created": 0, "model": "m", "choices": [choice]})}
+    )
+    with pytest.raises(LikelihoodUnsupportedError, match="do not spell the prompt"):
+        client.prompt_logprobs_sync(["a b"])
+
+
+def test_the_stub_has_the_real_servers_manners() -> None:
+    """What the stub's manners stand for, as askloop met the real servers (issue 24)."""
+    body = {"model": "m", "prompt": ["a b", "c d"], "echo": True, "logprobs": 0, "max_tokens": 0}
+    with scripted_openai("llama.cpp") as llama, scripted_openai("vllm") as vllm:
+        llama.script({"scores": [-1.0]})
+        vllm.script({"scores": [-1.0, -2.0]}, {"scores": [-1.0]})
+        assert httpx.post(llama.base_url + "/completions", json=body).status_code == 500
+        unlimited = httpx.post(llama.base_url + "/completions", json={**body, "prompt": "a b"}).json()["choices"][0]
+        assert unlimited["logprobs"]["tokens"][:2] == [" a", " b"] and unlimited["logprobs"]["text_offset"][:2] == [
+            0,
+            2,
+        ]
+        assert len(unlimited["logprobs"]["tokens"]) == 2 + LLAMA_CPP_CONTEXT  # max_tokens 0: no limit
+        chat = {"model": "m", "messages": [{"role": "user", "content": "hi"}]}
+        llama.script("ok")
+        assert (
+            httpx.post(llama.base_url + "/chat/completions", json=chat).json()["choices"][0]["message"]["content"]
+            == " ok"
+        )
+        echoed = httpx.post(vllm.base_url + "/completions", json=body).json()["choices"]
+        assert [len(c["logprobs"]["tokens"]) for c in echoed] == [2, 2]  # echo, max_tokens 0: nothing generated
+        extra = {**body, "prompt": ["a b"], "prompt_logprobs": 1, "max_tokens": 1}
+        [choice] = httpx.post(vllm.base_url + "/completions", json=extra).json()["choices"]
+        assert choice["prompt_logprobs"] == [None, {"1": {"logprob": -1.0, "rank": 1, "decoded_token": " b"}}]
+        assert choice["logprobs"]["tokens"] == ["a", " b", GENERATED_WORD]
 
 
 # -- the client -------------------------------------------------------------------------------

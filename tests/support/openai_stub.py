@@ -3,9 +3,22 @@
 Each request takes the next scripted reply. A reply is a string (the completion's text) or a dict:
 ``{"text": "...", "finish_reason": "length"}`` (a chat reply cut at ``max_tokens``; "stop" otherwise), ``{"status": 429}`` (an error status with an OpenAI error body), ``{"delay": 2.0, "text": "..."}``
 (answer late, to trip a client timeout), ``{"raw": "..."}`` (a 200 whose body is exactly that, as JSON or as the ``content_type`` given),
-``{"scores": [...]}`` (for completions with echo: one log-probability per prompt, given to its last
-word; without it the reply carries no log-probabilities). Every request is recorded: path, headers and body;
-``most_in_flight`` is the most requests it was serving at once.
+``{"scores": [...], "generated": [...]}`` (for completions with echo: one log-probability per prompt, given to its
+last word, and optionally one per prompt for each generated token; without ``scores`` the reply carries no
+log-probabilities; a request of fewer prompts takes the first scores and leaves the rest for the next). Every request
+is recorded: path, headers and body; ``most_in_flight`` is the most requests it was serving at once.
+
+``manners`` are a real server's, as askloop met them (issue 24):
+
+- ``"vllm"`` (the default): a completions request takes a list of prompts; ``max_tokens`` generated tokens follow
+  the echo, none for ``max_tokens: 0`` with ``echo``; tokens are space-led words whose offsets are their places in
+  the prompt, the first with no log-probability; ``prompt_logprobs: k`` adds each choice's ``prompt_logprobs``
+  (vLLM's extra parameter: None for the first token, then ``{token id: {logprob, rank, decoded_token}}``).
+- ``"llama.cpp"`` (llama-cpp-python's server, a SentencePiece model): a list of more than one prompt is a 500
+  (its ``assert len(body.prompt) <= 1``), and takes no scripted reply; ``max_tokens: 0`` means no limit
+  (``LLAMA_CPP_CONTEXT`` tokens are generated); the echo starts with the tokenizer's leading space, which the
+  offsets count (each is one past its place in the prompt, the first token's aside), and the first token has a
+  log-probability; chat replies start with a space.
 
 ``script_episode`` gives one episode its own replies, for episodes played at once: a prompt agent's
 request takes the next reply of the episode whose first observation follows its prompt's
@@ -28,12 +41,18 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
 Reply = str | dict[str, Any]
+MANNERS = ("vllm", "llama.cpp")
+LLAMA_CPP_CONTEXT = 64  # the tokens llama.cpp's manners generate for max_tokens: 0 ("no limit": to the context's end)
+GENERATED_WORD = " and"
 
 
 class ScriptedOpenAI:
     """The scripted replies and the recorded requests of one server."""
 
-    def __init__(self) -> None:
+    def __init__(self, manners: str = "vllm") -> None:
+        if manners not in MANNERS:
+            raise ValueError(f"manners are one of {MANNERS}")
+        self.manners = manners
         self.replies: deque[Reply] = deque()
         self.episodes: dict[tuple[str, int | None], deque[Reply]] = {}
         self.followed: dict[tuple[str, int | None], tuple[list[str], float]] = {}
@@ -66,13 +85,19 @@ class ScriptedOpenAI:
             self.requests.append(request)
             self.in_flight += 1
             self.most_in_flight = max(self.most_in_flight, self.in_flight)
+            prompts = _prompts(request["body"])
+            if self.manners == "llama.cpp" and len(prompts) > 1:
+                return {"status": 500, "message": "AssertionError: assert len(body.prompt) <= 1"}
             followed = self._follow(request["body"])
             if followed is not None:
                 return followed
             replies = self._episode_replies(request["body"]) or self.replies
             if not replies:
                 return {"status": 500, "message": "the script ran out"}
-            return replies.popleft()
+            reply = replies.popleft()
+            if isinstance(reply, dict) and "scores" in reply and 0 < len(prompts) < len(reply["scores"]):
+                replies.appendleft({key: reply[key][len(prompts) :] for key in ("scores", "generated") if key in reply})
+            return reply
 
     def _episode_replies(self, body: dict[str, Any]) -> deque[Reply] | None:
         return _find(self.episodes, body)
@@ -105,6 +130,12 @@ def _find(scripts: dict[tuple[str, int | None], Any], body: dict[str, Any]) -> A
     return None
 
 
+def _prompts(body: dict[str, Any]) -> list[str]:
+    """A completions request's prompts ([] for a chat request)."""
+    prompt = body.get("prompt", [])
+    return prompt if isinstance(prompt, list) else [prompt]
+
+
 def _chat_body(model: str, text: str, finish_reason: str) -> dict[str, Any]:
     return {
         "id": "chatcmpl-stub",
@@ -116,30 +147,54 @@ def _chat_body(model: str, text: str, finish_reason: str) -> dict[str, Any]:
     }
 
 
-def _completion_body(model: str, prompts: list[str], scores: list[float]) -> dict[str, Any]:
-    """Echoed prompts split into space-led word tokens; each prompt's last token gets its score, the others 0."""
+def _completion_body(manners: str, body: dict[str, Any], reply: dict[str, Any]) -> dict[str, Any]:
+    """Echoed prompts split into space-led word tokens, then the generated ones; each prompt's last token gets its
+    score, its other tokens 0, each generated token the prompt's ``generated`` value (-1 without one)."""
+    prompts = _prompts(body)
+    scores = reply["scores"][: len(prompts)]
+    generated = reply.get("generated", [-1.0] * len(scores))[: len(prompts)]
+    max_tokens = int(body.get("max_tokens", 16))
+    if max_tokens == 0:
+        max_tokens = LLAMA_CPP_CONTEXT if manners == "llama.cpp" else 0 if body.get("echo") else 16
     choices = []
-    for index, (prompt, score) in enumerate(zip(prompts, scores, strict=True)):
+    for index, (prompt, score, after) in enumerate(zip(prompts, scores, generated, strict=True)):
         words = prompt.split(" ")
         tokens = [words[0]] + [" " + w for w in words[1:]]
-        offsets = list(itertools.accumulate((len(t) for t in tokens[:-1]), initial=0))
-        values: list[float | None] = [None] + [0.0] * (len(tokens) - 2) + [score]  # the first token has none
-        choices.append(
-            {
-                "index": index,
-                "text": prompt,
-                "finish_reason": "length",
-                "logprobs": {"tokens": tokens, "token_logprobs": values, "text_offset": offsets, "top_logprobs": None},
-            }
-        )
+        values: list[float | None] = [None] + [0.0] * (len(tokens) - 2) + [score]
+        if manners == "llama.cpp":
+            tokens[0], values[0] = " " + tokens[0], 0.0
+        all_tokens = tokens + [GENERATED_WORD] * max_tokens
+        all_values = values + [after] * max_tokens
+        offsets = list(itertools.accumulate((len(t) for t in all_tokens[:-1]), initial=0))
+        choice: dict[str, Any] = {
+            "index": index,
+            "text": prompt + GENERATED_WORD * max_tokens,
+            "finish_reason": "length",
+            "logprobs": {
+                "tokens": all_tokens,
+                "token_logprobs": all_values,
+                "text_offset": offsets,
+                "top_logprobs": None,
+            },
+        }
+        if manners == "vllm" and body.get("prompt_logprobs") is not None:
+            choice["prompt_logprobs"] = [None] + [
+                {str(position): {"logprob": value, "rank": 1, "decoded_token": token}}
+                for position, (token, value) in enumerate(zip(tokens[1:], values[1:], strict=True), start=1)
+            ]
+        choices.append(choice)
     tokens_in = sum(len(p.split(" ")) for p in prompts)
     return {
         "id": "cmpl-stub",
         "object": "text_completion",
         "created": int(time.time()),
-        "model": model,
+        "model": body.get("model", "stub"),
         "choices": choices,
-        "usage": {"prompt_tokens": tokens_in, "completion_tokens": 0, "total_tokens": tokens_in},
+        "usage": {
+            "prompt_tokens": tokens_in,
+            "completion_tokens": max_tokens * len(prompts),
+            "total_tokens": tokens_in + max_tokens * len(prompts),
+        },
     }
 
 
@@ -173,9 +228,10 @@ def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
                 return self._send(200, reply["raw"].encode(), reply.get("content_type", "application/json"))
             model = body.get("model", "stub")
             if self.path.endswith("/chat/completions"):
-                chat = _chat_body(model, reply["text"], reply.get("finish_reason", "stop"))
+                text = " " + reply["text"] if state.manners == "llama.cpp" else reply["text"]
+                chat = _chat_body(model, text, reply.get("finish_reason", "stop"))
                 return self._send(200, json.dumps(chat).encode())
-            prompts = body["prompt"] if isinstance(body["prompt"], list) else [body["prompt"]]
+            prompts = _prompts(body)
             if "scores" not in reply:
                 payload = {
                     "id": "cmpl-stub",
@@ -188,7 +244,7 @@ def _handler(state: ScriptedOpenAI) -> type[BaseHTTPRequestHandler]:
                     ],
                 }
                 return self._send(200, json.dumps(payload).encode())
-            return self._send(200, json.dumps(_completion_body(model, prompts, reply["scores"])).encode())
+            return self._send(200, json.dumps(_completion_body(state.manners, body, reply)).encode())
 
         def _send(self, status: int, payload: bytes, content_type: str = "application/json") -> None:
             try:
@@ -209,9 +265,10 @@ class _Server(ThreadingHTTPServer):
 
 
 @contextmanager
-def scripted_openai() -> Iterator[ScriptedOpenAI]:
-    """Serve on 127.0.0.1 on a free port; yields the state, whose ``base_url`` ends in ``/v1``."""
-    state = ScriptedOpenAI()
+def scripted_openai(manners: str = "vllm") -> Iterator[ScriptedOpenAI]:
+    """Serve on 127.0.0.1 on a free port with a real server's ``manners``; yields the state, whose ``base_url`` ends
+    in ``/v1``."""
+    state = ScriptedOpenAI(manners)
     server = _Server(("127.0.0.1", 0), _handler(state))
     state.base_url = f"http://127.0.0.1:{server.server_address[1]}/v1"
     thread = threading.Thread(target=server.serve_forever, daemon=True)

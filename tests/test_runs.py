@@ -9,6 +9,7 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+import httpx
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
@@ -20,7 +21,7 @@ from askloop.backend.cli.remote import TOKEN_HINT
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from askloop.backend.services.episodes import EpisodeService
-from askloop.backend.services.run_worker import RunWorker
+from askloop.backend.services.run_worker import MAX_ATTEMPTS, RunWorker
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.cli import cli
 from tests.support.llm import FAST, secrets
@@ -493,3 +494,73 @@ def test_an_episode_whose_endpoint_fails_after_its_run_was_cancelled_is_cancelle
             time.sleep(0.1)
             episodes = client.get("/api/episodes").json()["items"]
     assert [(e["status"], e["outcome"]) for e in episodes] == [("finished", "cancelled")]
+
+
+# -- resuming a failed or cancelled run ---------------------------------------------------------
+
+
+def test_a_failed_run_resumes_with_askloop_eval_playing_its_failed_episode_again_and_keeping_the_done_one(
+    tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
+) -> None:
+    body = {"env": "alfworld", "split": "id"}
+    (done_first, done_turns, _), (down_first, down_turns, _) = (expected_play("aba", body, room) for room in (3, 5))
+    server.script_episode(done_first, *done_turns)
+    down = (FAST["max_retries"] + 1) * MAX_ATTEMPTS  # the endpoint down for longer than every attempt's retries
+    server.script_episode(down_first, *[{"status": 503}] * down, *down_turns)
+    database = f"sqlite:///{tmp_path / 'cli.db'}"
+    agent = {"name": "aba", "base_url": server.base_url, "model": "m", **FAST}
+    with serving_in_a_thread(database) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS) as client:
+        run_id = client.post("/api/runs", json={**body, "agent": agent, "rooms": [3, 5]}).json()["id"]
+        failed = wait_for(client, run_id)
+        assert (failed["status"], failed["progress"]["done"], failed["progress"]["failed"]) == ("failed", 1, 1)
+        (kept,) = failed["results"]["episode_ids"]
+        asked = len(server.requests)
+        code, out, err = cli(
+            tmp_path, monkeypatch, capsys, "eval", "--server", base, "--token", RESEARCHER_TOKEN, "--resume", run_id
+        )
+        assert code == 0, err
+        summary, where = out.splitlines()
+        assert (
+            summary.startswith("aba on alfworld: success 100.0% (2/2)")
+            and where == f"run {run_id} done (GET /api/runs/{run_id})"
+        )
+        run = client.get(f"/api/runs/{run_id}").json()
+        assert run["error"] is None and run["ended_at"] is not None and run["progress"]["failed"] == 0
+        assert kept in run["results"]["episode_ids"] and len(run["results"]["episode_ids"]) == 2
+        assert len(server.requests) - asked == len(down_turns)  # only the failed room was played again
+        outcomes = sorted(e["outcome"] or "" for e in client.get("/api/episodes").json()["items"])
+        assert outcomes.count("abandoned") == MAX_ATTEMPTS and len(outcomes) == MAX_ATTEMPTS + 2
+        again = client.post(f"/api/runs/{run_id}/resume")
+        assert again.status_code == 409 and "is done: there is nothing to resume" in again.json()["detail"]
+        code, _, err = cli(
+            tmp_path, monkeypatch, capsys, "eval", "--server", base, "--token", RESEARCHER_TOKEN, "--resume", run_id
+        )
+        assert code == 2 and "did not resume the run" in err and "not paused, failed or cancelled" in err
+
+
+def test_a_cancelled_run_resumes_playing_its_cancelled_episodes_anew(
+    client: TestClient, server: ScriptedOpenAI
+) -> None:
+    body = {"env": "alfworld", "split": "id"}
+    (quick_first, quick_turns, _), (slow_first, slow_turns, _) = (expected_play("aba", body, room) for room in (3, 5))
+    server.script_episode(quick_first, *quick_turns)
+    server.follow_episode(slow_first, slow_turns, delay=0.2)
+    agent = {"name": "aba", "base_url": server.base_url, "model": "m", **FAST}
+    run_id = client.post("/api/runs", json={**body, "agent": agent, "rooms": [3, 5]}).json()["id"]
+    wait_for(client, run_id, ("done", "failed", "cancelled"), timeout=0.0)
+    while client.get(f"/api/runs/{run_id}").json()["progress"]["done"] < 1:
+        time.sleep(0.05)
+    assert client.post(f"/api/runs/{run_id}/cancel").json()["status"] == "cancelled"
+    resumed = client.post(f"/api/runs/{run_id}/resume")
+    while resumed.status_code == 409 and "still stopping" in resumed.json()["detail"]:  # its worker stops the episode
+        time.sleep(0.1)
+        resumed = client.post(f"/api/runs/{run_id}/resume")
+    assert resumed.status_code == 200 and resumed.json()["status"] in ("running", "done"), resumed.text
+    assert resumed.json()["progress"]["cancelled"] == 0 and resumed.json()["ended_at"] is None
+    run = wait_for(client, run_id)
+    assert run["status"] == "done" and run["results"]["successes"] == 2
+    by_outcome = sorted(
+        (e["outcome"], len(stored_turns(client, e["id"]))) for e in client.get("/api/episodes").json()["items"]
+    )
+    assert [outcome for outcome, _ in by_outcome] == ["cancelled", "won", "won"]  # the cancelled one stays as it ended
+    assert by_outcome[0][1] < len(slow_turns)

@@ -80,6 +80,11 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
     remote.add_server_options(evaluate, "start the run on this askloop server (POST /api/runs) instead of in-process")
     evaluate.add_argument(
+        "--resume",
+        metavar="RUN",
+        help="with --server: play a paused, failed or cancelled run again (its unfinished episodes; the finished kept)",
+    )
+    evaluate.add_argument(
         "--seeds",
         type=arguments.seed_list,
         help="with --server: the agent's seeds, e.g. 0,1,2 (each room is played per seed)",
@@ -120,6 +125,9 @@ def eval_command(args: argparse.Namespace) -> int:
     options.update({key: value for key, value in people.items() if value is not None})
     if args.server:
         return _eval_on_server(args, options)
+    if args.resume:
+        print("askloop eval: --resume needs --server (it resumes a run there)", file=sys.stderr)
+        return 2
     if args.env == "open" or args.answerer not in (None, "model"):
         print("askloop eval: people answer a run on a server: give --server", file=sys.stderr)
         return 2
@@ -165,8 +173,10 @@ def eval_command(args: argparse.Namespace) -> int:
 
 
 def _eval_on_server(args: argparse.Namespace, options: dict[str, Any]) -> int:
-    """Start a run on the server (``POST /api/runs``), show its progress, and print its summary."""
+    """Start a run on the server (``POST /api/runs``), or resume one (``POST /api/runs/{id}/resume``), show its
+    progress, and print its summary."""
     import time
+    from urllib.parse import quote
 
     import httpx
     from tqdm import tqdm
@@ -193,11 +203,22 @@ def _eval_on_server(args: argparse.Namespace, options: dict[str, Any]) -> int:
     }
     try:
         with remote.server_client(args) as client:
-            created = post_retried(client, "/api/runs", body)  # with a key: a lost reply starts no second run
-            if created.status_code != 202:
-                print(f"askloop eval: the server refused the run: {remote.refusal(created)}", file=sys.stderr)
-                return 2
-            run_id, total = created.json()["id"], created.json()["episodes"]
+            if args.resume:
+                resumed = client.post(f"/api/runs/{quote(args.resume, safe='')}/resume")
+                if resumed.status_code != 200:
+                    print(
+                        f"askloop eval: the server did not resume the run: {remote.refusal(resumed)}", file=sys.stderr
+                    )
+                    return 2
+                run = resumed.json()
+                run_id, total = args.resume, run["progress"]["total"]
+                args.agent, args.env = run["agent"].get("name", args.agent), run["episode"]["env"]
+            else:
+                created = post_retried(client, "/api/runs", body)  # with a key: a lost reply starts no second run
+                if created.status_code != 202:
+                    print(f"askloop eval: the server refused the run: {remote.refusal(created)}", file=sys.stderr)
+                    return 2
+                run_id, total = created.json()["id"], created.json()["episodes"]
             with tqdm(total=total, desc=f"run {run_id}", disable=args.quiet, file=sys.stderr) as bar:
                 while True:
                     run = client.get(f"/api/runs/{run_id}").raise_for_status().json()

@@ -273,11 +273,12 @@ class RunWorker:
             self._stop(item, playing.episode_row_id, f"{type(error).__name__}: {error}")
         finally:
             with self._lock:
-                self._moving.discard(item.id)
-                if ended:
-                    self._active.pop(item.id, None)
-                else:
-                    self._awaited.add(f"question:{playing.waiting}")
+                if self._active.get(item.id) is playing:  # not a newer claim of the item (its run resumed meanwhile)
+                    self._moving.discard(item.id)
+                    if ended:
+                        self._active.pop(item.id)
+                    else:
+                        self._awaited.add(f"question:{playing.waiting}")
             if ended:
                 self._settle(item.run_id)
             self._wake.set()

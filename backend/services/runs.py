@@ -231,10 +231,13 @@ def pause(session: Session, run_id: str) -> Run:
 
 
 def resume(session: Session, run_id: str) -> Run:
-    """Play a paused run again."""
+    """Play a paused run again, or a failed or cancelled one: its unfinished episodes are played again, its finished
+    ones kept."""
     run = get(session, run_id)
-    if not run_store.resume(session, run_id):
-        raise RunStatusError(run_id, run.status, "resume", "it is not paused")
+    if run.status == "cancelled" and run_store.stopping(session, run_id):
+        raise RunStatusError(run_id, run.status, "resume yet", "its episodes are still stopping: try again in a second")
+    if not (run_store.resume(session, run_id) or run_store.reopen(session, run_id)):
+        raise RunStatusError(run_id, run.status, "resume", "it is not paused, failed or cancelled")
     return get(session, run_id)
 
 

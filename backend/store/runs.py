@@ -260,6 +260,42 @@ def resume(session: Session, run_id: str) -> bool:
     return _set_status(session, run_id, ("paused",), started)
 
 
+def reopen(session: Session, run_id: str) -> bool:
+    """Play a failed or cancelled run again: its failed and cancelled items are queued anew, with attempts to spare
+    (an episode of theirs still running, a killed worker's, is carried on; a closed one played anew), its done ones
+    kept; False if it is neither."""
+    started = case((Run.started_at.is_(None), "queued"), else_="running")
+    result = session.execute(
+        update(Run)
+        .where(Run.id == run_id, Run.status.in_(("failed", "cancelled")))
+        .values(status=started, ended_at=None, error=None)
+    )
+    if not result.rowcount:  # type: ignore[attr-defined]
+        session.rollback()
+        return False
+    session.execute(
+        update(RunItem)
+        .where(RunItem.run_id == run_id, RunItem.status.in_(("failed", "cancelled")))
+        .values(status="queued", error=None, ended_at=None, lease_until=None, worker=None, attempts=0)
+    )
+    session.commit()
+    return True
+
+
+def stopping(session: Session, run_id: str) -> int:
+    """The cancelled items whose worker still plays their episode: it stops it at its next heartbeat (a cancelled item
+    keeps its lease, which lapses if its worker was killed)."""
+    running = exists().where(Episode.id == RunItem.episode_id, Episode.status == "running")
+    return int(
+        session.scalar(
+            select(func.count()).where(
+                RunItem.run_id == run_id, RunItem.status == "cancelled", RunItem.lease_until > utcnow(), running
+            )
+        )
+        or 0
+    )
+
+
 def _set_status(session: Session, run_id: str, was: tuple[str, ...], status: Any) -> bool:
     result = session.execute(update(Run).where(Run.id == run_id, Run.status.in_(was)).values(status=status))
     session.commit()
@@ -296,7 +332,7 @@ def cancel(session: Session, run_id: str) -> bool:
     session.execute(
         update(RunItem)
         .where(RunItem.run_id == run_id, RunItem.status.in_(("queued", "claimed")))
-        .values(status="cancelled", ended_at=utcnow(), lease_until=None)
+        .values(status="cancelled", ended_at=utcnow())  # the lease kept: ``stopping`` reads it
     )
     session.commit()
     return True

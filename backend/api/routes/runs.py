@@ -70,7 +70,8 @@ def pause_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep) -> RunPu
 
 @router.post("/{run_id}/resume", responses=errors(401, 404, 409, 422, 500))
 def resume_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep, request: Request) -> RunPublic:
-    """Play a paused run again."""
+    """Play a paused run again, or a failed or cancelled one: its unfinished episodes are played again, its finished
+    ones kept (a run that is done, or still playing, is a 409)."""
     runs.get(session, run_id, caller.key_id)
     run = runs.resume(session, run_id)
     if (worker := request.app.state.run_worker) is not None:

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run serve test lint lint-js typecheck docs bench migrate install chromium alfworld-ref clean
+.PHONY: run serve test test-llm-server lint lint-js typecheck docs bench migrate install chromium alfworld-ref clean
 
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -60,9 +60,16 @@ docs: install
 test: install chromium alfworld-ref lint docs
 	$(BIN)/pytest -q -n 2 --dist loadfile --durations=25
 
+# Opt-in: the LLM tests against llama.cpp's own server, built from source into ~/.cache/askloop-llama (about 19
+# minutes of two cores the first time, reused after) with a tiny Llama made locally (tests/llm_server/setup.sh).
+test-llm-server: install
+	@set -e; built=$$(bash tests/llm_server/setup.sh); \
+	ASKLOOP_LLAMA_PYTHON=$$(echo "$$built" | sed -n 1p) ASKLOOP_LLAMA_MODEL=$$(echo "$$built" | sed -n 2p) \
+		$(BIN)/pytest -q -s -p no:xdist -m llm_server tests/test_llm_server.py
+
 # The fast loop: lint, types, and the tests that need no browser, PostgreSQL, real ALFWorld engine or install, and
-# are not slow (-m replaces pyproject's addopts selection, so live_llm is left out here again).
-CHECK_TESTS := not browser and not postgres and not alfworld and not install and not slow and not live_llm
+# are not slow (-m replaces pyproject's addopts selection, so live_llm and llm_server are left out here again).
+CHECK_TESTS := not browser and not postgres and not alfworld and not install and not slow and not live_llm and not llm_server
 .PHONY: check
 check: lint
 	$(BIN)/pytest -q -n 2 --dist loadfile -m '$(CHECK_TESTS)'

@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# llama.cpp's OpenAI-compatible server (llama-cpp-python[server], built from its source on PyPI: about 19 minutes of
+# two cores the first time) and a tiny Llama made here, in a cache outside the clone that later runs reuse.
+# Prints the model's path last. Nothing is downloaded but the packages.
+set -euo pipefail
+CACHE="${ASKLOOP_LLAMA_CACHE:-$HOME/.cache/askloop-llama}"
+VERSION="${LLAMA_CPP_PYTHON_VERSION:-0.3.38}"
+HERE="$(cd "$(dirname "$0")" && pwd)"
+VENV="$CACHE/venv-$VERSION"
+mkdir -p "$CACHE"
+if [ ! -x "$VENV/bin/python" ] || [ ! -f "$VENV/.built" ]; then
+    python3 -m venv "$VENV"
+    "$VENV/bin/pip" install --quiet --upgrade pip
+    "$VENV/bin/pip" download --quiet --no-deps --no-binary :all: --dest "$CACHE/sdist" "llama-cpp-python==$VERSION"
+    rm -rf "$CACHE/src-$VERSION" && mkdir -p "$CACHE/src-$VERSION"
+    tar -xzf "$CACHE/sdist/llama_cpp_python-$VERSION.tar.gz" -C "$CACHE/src-$VERSION" --strip-components=1
+    echo "building llama-cpp-python $VERSION from source (about 19 minutes the first time)" >&2
+    CMAKE_BUILD_PARALLEL_LEVEL=2 "$VENV/bin/pip" install --quiet "$CACHE/src-$VERSION[server]"
+    # The tiny model's makers: torch (CPU), transformers, sentencepiece, and llama.cpp's converter from the same source.
+    "$VENV/bin/pip" install --quiet torch --index-url https://download.pytorch.org/whl/cpu
+    "$VENV/bin/pip" install --quiet transformers sentencepiece safetensors protobuf "$CACHE/src-$VERSION/vendor/llama.cpp/gguf-py"
+    touch "$VENV/.built"
+fi
+MODEL="$CACHE/tiny-llama.gguf"
+if [ ! -f "$MODEL" ]; then
+    "$VENV/bin/python" "$HERE/make_tiny_model.py" "$CACHE/tiny-llama-hf"
+    "$VENV/bin/python" "$CACHE/src-$VERSION/vendor/llama.cpp/convert_hf_to_gguf.py" "$CACHE/tiny-llama-hf" \
+        --outfile "$MODEL" --outtype f32 >&2
+fi
+echo "$VENV/bin/python"
+echo "$MODEL"

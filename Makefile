@@ -38,7 +38,8 @@ typecheck: install
 	cd $(TYPECHECK) && ../../$(BIN)/mypy --config-file ../../pyproject.toml --python-executable ../../$(BIN)/python \
 		-p askloop.backend -p askloop.sim -p askloop.agents
 
-# ESLint on the pages' scripts, as package-lock.json pins it from the npm registry (npm ci again when the lock changes).
+# ESLint on the pages' scripts and axe-core for the accessibility tests, as package-lock.json pins them from the npm
+# registry (npm ci again when the lock changes).
 NODE_STAMP := node_modules/.installed-stamp
 $(NODE_STAMP): package.json package-lock.json
 	npm ci --no-audit --no-fund --loglevel=error
@@ -57,7 +58,7 @@ lint: install typecheck lint-js
 docs: install
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
-test: install chromium alfworld-ref lint docs
+test: install chromium alfworld-ref lint docs $(NODE_STAMP)
 	$(BIN)/pytest -q -n 2 --dist loadfile --durations=25
 
 # The fast loop: lint, types, and the tests that need no browser, PostgreSQL, real ALFWorld engine or install, and

@@ -599,14 +599,23 @@ function chartFigure(chart) {
   return figure;
 }
 
+// A table that may be wider than the screen, in a box of its own that scrolls: a labelled region the keyboard can
+// focus, to scroll it with the arrow keys.
+function scrollable(label, ...children) {
+  const box = element("div", "scroll");
+  box.tabIndex = 0;
+  box.setAttribute("role", "region");
+  box.setAttribute("aria-label", label);
+  box.append(...children);
+  return box;
+}
+
 // The paper's tables over the compared runs' episodes together: a row per agent and answerer, side by side.
 function togetherTables(comparison) {
   if (!comparison) return [];
   const parts = [element("h3", "", "The runs' episodes together: a row per agent and answerer")];
   for (const table of comparison.tables) {
-    const scroll = element("div", "scroll");
-    scroll.append(element("h4", "", table.title), textTable(table.header, table.rows));
-    parts.push(scroll);
+    parts.push(scrollable(table.title, element("h4", "", table.title), textTable(table.header, table.rows)));
   }
   if (!comparison.tables.length) parts.push(element("p", "note", "No finished episodes yet: no tables."));
   return parts;
@@ -649,9 +658,7 @@ async function showRuns(ids) {
     row(title, (run) => {
       const table = run.tables.find((mine) => mine.title === title);
       if (!table) return [element("p", "note", "No episodes for this table.")];
-      const scroll = element("div", "scroll");
-      scroll.append(textTable(table.header, table.rows));
-      return [scroll];
+      return [scrollable(`${title}, run ${run.id}`, textTable(table.header, table.rows))];
     });
   }
   if (!titles.length) row("", () => [element("p", "note", "No finished episodes yet: no tables.")]);

@@ -180,6 +180,25 @@ def test_the_volunteer_page_once_the_study_is_finished(site: Site) -> None:
     assert_accessible(page, "volunteer-finished")
 
 
+def test_the_volunteer_page_carrying_out_an_open_world_episode(site: Site) -> None:
+    page = join_by(site.browser, site.base, site.invitation()["link"])
+    page.wait_for_selector(WAITING_SHOWN)
+    task = {"env": "open", "task": "I'm leaving my office. Can you help me pack up?"}
+    created = site.api.post("/api/episodes", params={"wait": 0}, json=task)
+    assert created.status_code == 202, created.text
+    page.wait_for_selector("#step:not([hidden])")
+    assert_accessible(page, "volunteer-open-look")
+    page.get_by_label("What you see now").fill("A laptop and a backpack.")
+    page.get_by_role("button", name="Done", exact=True).click()
+    page.wait_for_selector("#holding:not([hidden])")
+    assert_accessible(page, "volunteer-open-holding")
+    site.ask({"id": created.json()["episode_id"]}, "put the laptop in the backpack")
+    page.wait_for_function("document.getElementById('action').textContent.includes('laptop')")
+    assert_accessible(page, "volunteer-open-step")
+    page.get_by_role("button", name="Task done").click()
+    page.wait_for_function("document.getElementById('note').textContent.includes('task done')")
+
+
 # -- the review pages ------------------------------------------------------------------------------------------------
 
 

@@ -195,6 +195,8 @@ def test_the_volunteer_page_carrying_out_an_open_world_episode(site: Site) -> No
     site.ask({"id": created.json()["episode_id"]}, "put the laptop in the backpack")
     page.wait_for_function("document.getElementById('action').textContent.includes('laptop')")
     assert_accessible(page, "volunteer-open-step")
+    page.get_by_role("button", name="End the task…").click()
+    assert_accessible(page, "volunteer-open-confirm")
     page.get_by_role("button", name="Task done").click()
     page.wait_for_function("document.getElementById('note').textContent.includes('task done')")
 

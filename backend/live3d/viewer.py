@@ -121,8 +121,8 @@ class Viewer:
     def _start_layer(self, layer: Layer, poses: np.ndarray) -> None:
         with _quiet_viser():
             server = viser.ViserServer(host="127.0.0.1", port=0, label=self.title, verbose=False)
-        # the control panel folds away (on a phone it would cover a quarter of the view)
-        server.gui.configure_theme(control_layout="collapsible", control_width="small", show_share_button=False)
+        server.gui.configure_theme(control_width="small", show_share_button=False)
+        server.gui.main_panel.minimize()  # folded away: on a phone it would cover a quarter of the view
         server.initial_camera.position = CAMERA_POSITION
         server.initial_camera.look_at = CAMERA_LOOK_AT
         server.scene.configure_default_lights(cast_shadow=False)

@@ -213,14 +213,18 @@ class LiveWorlds:
         return ref.id
 
     def is_quick(self, public_id: str, text: str) -> bool:
-        """Whether this turn is sure to be quick, by what is in memory: a thought or a question (nothing simulated) in
-        a live episode whose questions no LLM answers. Quick turns that come together are taken together."""
+        """Whether this turn is sure to be quick, by what is in memory, in a live episode: a thought; an action in a
+        world without motion to simulate (the arm's is slow, and its 3D view paces its response); a question that no
+        LLM answers. Quick turns that come together are taken together."""
         with self._guard:
             ref = self._refs.get(public_id)
             live = self._live.get(ref.id) if ref is not None else None
-        if live is None or live.env is None or live.options is None or live.options.answerer == "llm_model":
+        if live is None or live.env is None or live.options is None:
             return False
-        return classify(text)[0] in ("think", "ask")
+        kind = classify(text)[0]
+        if kind == "act":
+            return live.options.env != "arm"
+        return kind == "think" or live.options.answerer != "llm_model"
 
     def get(self, session: Session, episode_row_id: int, *, motion: bool = False) -> Episode:
         """The episode with every turn in order (the arm's motion blobs only if ``motion``)."""

@@ -7,7 +7,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from datetime import datetime, timedelta
@@ -361,10 +361,12 @@ class QuestionRouting:
             view=self.scoped_view(brief.env, brief.public_id, offer.id) if self.scoped_view else None,
         )
 
-    def announce(self, episode_row_id: int, *, asked: bool) -> None:
-        """A turn or a question was stored (any thread): wake the episode's followers; a question is told to the other
-        processes' desks once the steps being taken here have landed (this desk is poked by the caller)."""
-        self.notifier.publish(f"episode:{episode_row_id}")
+    def announce(self, episode_row_ids: Sequence[int], *, asked: bool) -> None:
+        """Turns or questions were stored (any thread): wake the episodes' followers, in one wake-up; a question is
+        told to the other processes' desks once the steps being taken here have landed (this desk is poked by the
+        caller)."""
+        if episode_row_ids:
+            self.notifier.publish(*(f"episode:{episode_row_id}" for episode_row_id in episode_row_ids))
         if asked:
             self._tell_others = self._asked = True
 

@@ -1,8 +1,8 @@
 """Evaluators' steps, each taken in a worker thread; the quick ones that come together are taken together.
 
-A burst of questions (20 episodes asking at once) then takes one worker thread and one transaction, not
-twenty threads taking turns at the interpreter and twenty transactions. Only thoughts and questions of
-episodes in memory whose questions no LLM answers count as quick: a motion to simulate or a model to
+A burst of steps (32 evaluators stepping at once, 20 episodes asking) then takes one worker thread and
+one transaction (one commit), not one thread taking turns at the interpreter and one commit each. Only
+steps of episodes in memory count as quick (``LiveWorlds.is_quick``): a motion to simulate or a model to
 call is taken on its own, and holds up no other step.
 """
 
@@ -71,6 +71,8 @@ class StepTaker:
                     rows[position] = self.episodes.resolve(session, request.episode_id, request.key_id)
                 except Exception as error:  # not found, or not theirs
                     outcomes[position] = error
+            stored: list[int] = []  # the episodes whose steps were stored, announced together
+            asked = False
             steps = [Step(rows[p], requests[p].text, requests[p].llm_calls, request=requests[p].request) for p in rows]
             for (position, row_id), result in zip(rows.items(), self.episodes.take_all(session, steps), strict=True):
                 if isinstance(result, Exception):
@@ -84,7 +86,9 @@ class StepTaker:
                         session.rollback()
                         log.exception("steps: the hold of episode %s did not end", row_id)
                 outcomes[position] = (result, ended)
-                self.desk.announce(row_id, asked=isinstance(result, PendingQuestion))
+                stored.append(row_id)
+                asked = asked or isinstance(result, PendingQuestion)
+            self.desk.announce(stored, asked=asked)
         assert all(outcome is not None for outcome in outcomes)
         return [outcome for outcome in outcomes if outcome is not None]
 

@@ -99,7 +99,7 @@ async def create_episode(
         created, row_id, look = await run_in_threadpool(create)
         if look is None:
             return Response(created.model_dump_json(), status_code=201, media_type="application/json")
-        desk.announce(row_id, asked=True)
+        desk.announce([row_id], asked=True)
         desk.poke()
         return await answer_or_pending(desk, look, wait, answered=201, just_asked=True)
 

@@ -100,6 +100,7 @@ class EpisodeService(TurnTaking, Answering):
         )
         with self._guard:
             self._live[episode.id] = LiveEpisode(env, options, conversation=conversation)
+        self._remember(episode.public_id, episode_store.EpisodeRef(episode.id, episode.owner_key_id))
         self._notify(episode.id, lambda observer: observer.started(episode.id, env, options))
         return episode, info
 

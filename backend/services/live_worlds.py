@@ -204,13 +204,17 @@ class LiveWorlds:
             ref = episode_store.episode_ref(session, public_id)
             if ref is None:
                 raise EpisodeNotFoundError.named(public_id)
-            with self._guard:  # a public id's row and owner never change: remembered for good (the latest few)
-                self._refs[public_id] = ref
-                while len(self._refs) > MAX_REFS:
-                    self._refs.popitem(last=False)
+            self._remember(public_id, ref)
         if owner_key_id is not None and ref.owner_key_id != owner_key_id:
             raise EpisodeNotFoundError.named(public_id)
         return ref.id
+
+    def _remember(self, public_id: str, ref: episode_store.EpisodeRef) -> None:
+        """A public id's row and owner never change: remembered for good (the latest ``MAX_REFS``)."""
+        with self._guard:
+            self._refs[public_id] = ref
+            while len(self._refs) > MAX_REFS:
+                self._refs.popitem(last=False)
 
     def is_quick(self, public_id: str, text: str) -> bool:
         """Whether this turn is sure to be quick, by what is in memory, in a live episode: a thought; an action in a

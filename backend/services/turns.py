@@ -86,6 +86,15 @@ class TurnTaking(LiveWorlds):
         outcomes: dict[int, StepResult | PendingQuestion | Exception] = {}
         again: list[int] = []  # taken after these: a second step of an episode
         stale: set[int] = set()  # taken again: its world was behind the database
+
+        def behind(position: int) -> None:
+            """The step's world was behind the database (and is retired): taken again once it is rebuilt, a few times
+            at most."""
+            if steps[position].rebuilds >= MAX_REBUILDS:
+                outcomes[position] = unreachable(steps[position].episode_row_id)
+            else:
+                stale.add(position)
+
         with Holding() as holding:
             for position in holding.in_episode_order([step.episode_row_id for step in steps]):
                 episode_row_id = steps[position].episode_row_id
@@ -106,17 +115,18 @@ class TurnTaking(LiveWorlds):
                 try:
                     taken.append((position, self._take_turn(live, step, states.get(step.episode_row_id))))
                 except StaleWorld:
-                    if step.rebuilds >= MAX_REBUILDS:
-                        outcomes[position] = unreachable(step.episode_row_id)
-                    else:
-                        stale.add(position)
+                    behind(position)
                 except QuestionPendingError as error:
                     outcomes[position] = error  # nothing was taken
                 except Exception as error:
                     self._discard_world(session, step.episode_row_id, live)
                     outcomes[position] = error
             stored = self._store_taken(session, [(steps[p].episode_row_id, item) for p, item in taken], holding)
-            outcomes.update(zip((position for position, _ in taken), stored, strict=True))
+            for (position, _), outcome in zip(taken, stored, strict=True):
+                if isinstance(outcome, StaleWorld):
+                    behind(position)
+                else:
+                    outcomes[position] = outcome
         if later := sorted({*again, *stale}):
             retried = [replace(steps[p], rebuilds=steps[p].rebuilds + (p in stale)) for p in later]
             outcomes.update(zip(later, self.take_all(session, retried), strict=True))
@@ -124,8 +134,12 @@ class TurnTaking(LiveWorlds):
 
     def _turn_states(self, session: Session, locked: dict[int, LiveEpisode]) -> dict[int, tuple[int | None, int]]:
         """The stored state (``question_store.turn_states``) of those of these episodes whose turns need it: those a
-        volunteer answers (a question may wait), and all when other server processes take turns too."""
-        needed = [i for i, live in locked.items() if self.shared or not answered_by_model(live)]
+        volunteer answers (a question may wait), and when other server processes take turns too, those an LLM answers
+        (its call is not made from a world that is behind). The rule-based model's world that is behind needs no read
+        (one round trip less a step): its turn's row is refused when stored (``episode_store.is_turn_taken``), and the
+        world rebuilt."""
+        by_llm = {i for i, live in locked.items() if live.options is not None and live.options.answerer == "llm_model"}
+        needed = [i for i, live in locked.items() if not answered_by_model(live) or (self.shared and i in by_llm)]
         return question_store.turn_states(session, needed) if needed else {}
 
     def _take_turn(self, live: LiveEpisode, step: Step, state: tuple[int | None, int] | None) -> CompletedTurn | _Asked:
@@ -196,7 +210,7 @@ class TurnTaking(LiveWorlds):
                 return [outcome for item in taken for outcome in self._store_taken(session, [item], holding)]
             episode_row_id = taken[0][0]
             self._discard_world(session, episode_row_id, holding.locked[episode_row_id])
-            return [error]
+            return [StaleWorld() if episode_store.is_turn_taken(error) else error]
         outcomes: list[StepResult | PendingQuestion | Exception] = []
         for episode_row_id, item in taken:
             live = holding.locked[episode_row_id]

@@ -16,6 +16,7 @@ from datetime import datetime
 from typing import Any, Literal, Protocol, cast
 
 from sqlalchemy import Connection, Table, and_, func, insert, select, update
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, selectinload, undefer
 
 from askloop.backend.core.db import write
@@ -240,6 +241,13 @@ def write_turns(connection: Connection, turns: Sequence[TurnWrite]) -> None:
             connection.execute(update(Episode).where(Episode.id == turn.turn.episode_id).values(**changes))
     if ended := [turn.turn.episode_id for turn in turns if turn.outcome is not None]:
         run_store.end_items_of_episodes(connection, ended)  # a run's episode and its item end together
+
+
+def is_turn_taken(error: Exception) -> bool:
+    """Whether ``error`` refused a turn's row because its episode has a turn of that index already (taken by another
+    server process: the world that took this one was behind)."""
+    message = str(error.orig) if isinstance(error, IntegrityError) else ""
+    return "uq_turn_episode_index" in message or "turns.episode_id, turns.index" in message  # PostgreSQL's, SQLite's
 
 
 def set_first_observation(session: Session, episode_id: int, observation: str, *, claim: TurnClaims) -> bool:

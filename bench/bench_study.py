@@ -16,6 +16,11 @@ Measured, on SQLite and on PostgreSQL, with the server in this process (uvicorn 
   there are volunteers, each episode's questions one after another (its answer times scheduled over the volunteers
   in the order the episodes started), which is what the ideal leaves out; with what the time between an answer and
   its episode's next question was, and this process's CPU time and the machine's load.
+
+Then the same study with ``max_active`` at ``BACKLOG`` times the volunteers (a labelled configuration beside the
+default, which stays as documented): a backlog of questions keeps every volunteer busy while an episode's next
+question is on its way, and the last episodes' questions are spread over more of them; its wall time beside the same
+ideal, and beside the least time with that many episodes at once.
 """
 
 from __future__ import annotations
@@ -29,9 +34,11 @@ import statistics
 import tempfile
 import threading
 import time
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +69,9 @@ STATUS_POLL_S = 0.25
 """How often the bench asks for the run's status: its end is seen this late at most (under 1% of its wall time), and
 the requests take little of the server's interpreter lock."""
 EPISODE = {"env": "alfworld", "split": "id", "max_steps": 50}
+BACKLOG = 2
+"""``max_active`` of the second configuration, in volunteers: with no time between an answer and the next question, a
+schedule of these answer times takes 1.20x the ideal at 1 (50 at once), 1.13x at 1.5 and 1.10x at 2 (simulated)."""
 RUN_TIMEOUT_S = 600
 
 
@@ -148,7 +158,7 @@ def _sample(app: Any, database_url: str, done: threading.Event, study: Study) ->
         reading.dispose()
 
 
-async def _study(base: str, app: Any, database_url: str, agent: dict[str, Any]) -> Study:
+async def _study(base: str, app: Any, database_url: str, agent: dict[str, Any], max_active: int | None) -> Study:
     study = Study()
     async with httpx.AsyncClient(base_url=base, headers=RESEARCHER_HEADERS, timeout=30) as client:
         sockets = [await join(client, base.replace("http", "ws")) for _ in range(VOLUNTEERS)]
@@ -160,9 +170,8 @@ async def _study(base: str, app: Any, database_url: str, agent: dict[str, Any]) 
         sampler = threading.Thread(target=_sample, args=(app, database_url, done, study), daemon=True)
         try:
             started, cpu = time.perf_counter(), time.process_time()
-            created = await client.post(
-                "/api/runs", json={**EPISODE, "agent": agent, "episodes": ROOMS, "answerer": "volunteer"}
-            )
+            body = {**EPISODE, "agent": agent, "episodes": ROOMS, "answerer": "volunteer"}
+            created = await client.post("/api/runs", json=body | ({"max_active": max_active} if max_active else {}))
             run_id = created.raise_for_status().json()["id"]
             sampler.start()
             deadline = started + RUN_TIMEOUT_S
@@ -204,12 +213,28 @@ def next_question_gaps(answers: list[Answer]) -> list[float]:
     return gaps
 
 
-def _figures(setup: str, database_url: str, agent: dict[str, Any]) -> list[Figure]:
+def _played(database_url: str, agent: dict[str, Any], max_active: int | None = None) -> Study:
     upgrade_database(database_url)
     with app_in_a_thread(database_url) as (base, app):
-        study = asyncio.run(_study(base, app, database_url, agent))
+        study = asyncio.run(_study(base, app, database_url, agent, max_active))
     assert len(study.answers) == ROOMS * QUESTIONS, len(study.answers)
+    return study
+
+
+def _wall_times(setup: str, study: Study, at_once: int) -> list[Figure]:
+    """The run's wall time beside the ideal, and beside the least time with ``at_once`` episodes at once."""
     ideal = sum(answer.delay for answer in study.answers) / VOLUNTEERS
+    wall = Figure(f"study wall time, {setup}", study.wall_s, "s")
+    return [
+        replace(
+            wall, baseline_name=f"ideal (answer times / {VOLUNTEERS} volunteers)", baseline=ideal, target="within 1.1x"
+        ),
+        replace(wall, baseline_name=f"least with {at_once} at once", baseline=least_time(study.answers, at_once)),
+    ]
+
+
+def _figures(setup: str, database_url: str, agent: dict[str, Any]) -> list[Figure]:
+    study = _played(database_url, agent)
     samples = [sample for sample in study.samples if sample.waiting]
     waiting = f"episodes waiting for a person, mean of {len(samples)} samples"
     waiting_mean = statistics.fmean(sample.waiting for sample in samples)
@@ -219,16 +244,11 @@ def _figures(setup: str, database_url: str, agent: dict[str, Any]) -> list[Figur
         return [mean, Figure(f"{what}, {setup}, max", max(values), "")]
 
     gaps = statistics.quantiles(next_question_gaps(study.answers), n=100, method="inclusive")
-    ideal = sum(answer.delay for answer in study.answers) / VOLUNTEERS
-    wall = Figure(f"study wall time, {setup}", study.wall_s, "s")
     return [
         *mean_and_max("waiting episodes on a worker thread", [s.waiting_on_threads for s in samples], "none"),
         *mean_and_max("database connections checked out", [s.connections for s in samples], "none held by waiting"),
         *mean_and_max("episodes moving on in the worker's pool", [s.in_pool for s in samples]),
-        replace(
-            wall, baseline_name=f"ideal (answer times / {VOLUNTEERS} volunteers)", baseline=ideal, target="within 1.1x"
-        ),
-        replace(wall, baseline_name=f"least with {VOLUNTEERS} at once", baseline=least_time(study.answers, VOLUNTEERS)),
+        *_wall_times(setup, study, VOLUNTEERS),
         Figure(f"answer sent -> the episode's next question, {setup}, p50", gaps[49] * 1000, "ms"),
         Figure(f"answer sent -> the episode's next question, {setup}, p99", gaps[98] * 1000, "ms"),
         Figure(f"CPU of this process in the run, {setup}", study.cpu_s, "s", "the run's wall time", study.wall_s),
@@ -240,15 +260,21 @@ def run() -> Iterator[Figure]:
     with tempfile.TemporaryDirectory() as scratch:
         turns_file = Path(scratch) / "turns.json"
         turns_file.write_text(json.dumps(scripts()))
-        for setup, database in (("SQLite", _sqlite_file(scratch)), ("PostgreSQL", postgres_database())):
-            with database as database_url, instant_endpoint(turns_file) as (base_url, _pid):
+        for setup, databases in (("SQLite", partial(_sqlite_file, scratch)), ("PostgreSQL", postgres_database)):
+            with instant_endpoint(turns_file) as (base_url, _pid):
                 agent = {"name": "aba", "base_url": base_url, "model": "instant", "timeout": 30.0}
-                yield from _figures(setup, database_url, agent)
+                with databases() as database_url:
+                    yield from _figures(setup, database_url, agent)
+                with databases() as database_url:
+                    backlog = BACKLOG * VOLUNTEERS
+                    study = _played(database_url, agent, max_active=backlog)
+                    yield from _wall_times(f"max_active {backlog}, {setup}", study, backlog)
 
 
 @contextmanager
 def _sqlite_file(scratch: str) -> Iterator[str]:
-    yield f"sqlite:///{Path(scratch) / 'study.db'}"
+    """A new SQLite database file in ``scratch``."""
+    yield f"sqlite:///{Path(scratch) / f'study-{uuid.uuid4().hex[:8]}.db'}"
 
 
 if __name__ == "__main__":

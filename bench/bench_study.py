@@ -221,16 +221,17 @@ def _played(database_url: str, agent: dict[str, Any], max_active: int | None = N
     return study
 
 
-def _wall_times(setup: str, study: Study, at_once: int) -> list[Figure]:
-    """The run's wall time beside the ideal, and beside the least time with ``at_once`` episodes at once."""
+def _beside_ideal(setup: str, study: Study) -> Figure:
+    """The run's wall time beside the ideal: the volunteers' answer times divided among them."""
     ideal = sum(answer.delay for answer in study.answers) / VOLUNTEERS
-    wall = Figure(f"study wall time, {setup}", study.wall_s, "s")
-    return [
-        replace(
-            wall, baseline_name=f"ideal (answer times / {VOLUNTEERS} volunteers)", baseline=ideal, target="within 1.1x"
-        ),
-        replace(wall, baseline_name=f"least with {at_once} at once", baseline=least_time(study.answers, at_once)),
-    ]
+    return Figure(
+        f"study wall time, {setup}",
+        study.wall_s,
+        "s",
+        f"ideal (answer times / {VOLUNTEERS} volunteers)",
+        ideal,
+        "within 1.1x",
+    )
 
 
 def _figures(setup: str, database_url: str, agent: dict[str, Any]) -> list[Figure]:
@@ -248,7 +249,13 @@ def _figures(setup: str, database_url: str, agent: dict[str, Any]) -> list[Figur
         *mean_and_max("waiting episodes on a worker thread", [s.waiting_on_threads for s in samples], "none"),
         *mean_and_max("database connections checked out", [s.connections for s in samples], "none held by waiting"),
         *mean_and_max("episodes moving on in the worker's pool", [s.in_pool for s in samples]),
-        *_wall_times(setup, study, VOLUNTEERS),
+        wall := _beside_ideal(setup, study),
+        replace(
+            wall,
+            baseline_name=f"least with {VOLUNTEERS} at once",
+            baseline=least_time(study.answers, VOLUNTEERS),
+            target="",
+        ),
         Figure(f"answer sent -> the episode's next question, {setup}, p50", gaps[49] * 1000, "ms"),
         Figure(f"answer sent -> the episode's next question, {setup}, p99", gaps[98] * 1000, "ms"),
         Figure(f"CPU of this process in the run, {setup}", study.cpu_s, "s", "the run's wall time", study.wall_s),
@@ -264,11 +271,17 @@ def run() -> Iterator[Figure]:
             with instant_endpoint(turns_file) as (base_url, _pid):
                 agent = {"name": "aba", "base_url": base_url, "model": "instant", "timeout": 30.0}
                 with databases() as database_url:
-                    yield from _figures(setup, database_url, agent)
+                    figures = _figures(setup, database_url, agent)
+                    yield from figures
                 with databases() as database_url:
                     backlog = BACKLOG * VOLUNTEERS
                     study = _played(database_url, agent, max_active=backlog)
-                    yield from _wall_times(f"max_active {backlog}, {setup}", study, backlog)
+                default = next(figure for figure in figures if figure.name.startswith("study wall time"))
+                wall = _beside_ideal(f"max_active {backlog}, {setup}", study)
+                yield wall
+                yield replace(
+                    wall, baseline_name=f"default max_active ({VOLUNTEERS})", baseline=default.value, target=""
+                )
 
 
 @contextmanager

@@ -95,7 +95,24 @@ def test_exports_hold_exactly_the_rows_the_filters_select(client: TestClient, da
     )
     [answer] = jsonl(export(client, table="answers", **by_volunteer))
     [answer_row] = stored(database_url, Answer, Answer.question_id, offered["question_id"])
-    assert answer == {**answer_row, "volunteer": volunteer["anonymous_id"]}
+    [question_row] = stored(database_url, Question, Question.id, offered["question_id"])
+    [reviewed] = client.get("/api/review/answers", params={"volunteer": volunteer["anonymous_id"]}).json()
+    assert {name: answer.pop(name) for name in ("auto", "reference")} == {  # the score the review pages show
+        "auto": reviewed["auto"],
+        "reference": reviewed["reference"],
+    }
+    assert answer == {
+        **answer_row,
+        "volunteer": volunteer["anonymous_id"],
+        "episode": asked,
+        "env": "alfworld",
+        "question": question_row["text"],
+        "facts": question_row["briefing"],
+        "mark": None,
+        "mark_note": None,
+        "marked_by": None,
+        "marked_at": None,
+    }
     [offer] = jsonl(export(client, table="offers", **by_volunteer))
     assert (offer["ended"], offer["volunteer"]) == ("answered", volunteer["anonymous_id"])
     assert offer == {

@@ -123,6 +123,8 @@ def test_answers_are_scored_marked_and_counted_into_accuracies(client: TestClien
         "verdict": "correct",
         "note": "the fridge 1, indeed",
         "auto": "disagrees",
+        "marked_by": "researcher",
+        "marked_at": marked.json()["marked_at"],
     }
     assert mine(client, ada)[ada["anonymous_id"]]["accuracy"] == 1.0  # the researcher's mark overrides the score
     client.post(f"/api/review/answers/{listed[2]['id']}/judgement", json={"verdict": "wrong", "note": ""})
@@ -131,10 +133,20 @@ def test_answers_are_scored_marked_and_counted_into_accuracies(client: TestClien
     assert mine(client, ada)[ada["anonymous_id"]]["accuracy"] == 0.5  # "unclear" leaves it out
     client.post(f"/api/review/answers/{listed[0]['id']}/judgement", json={"verdict": "correct", "note": ""})
     relisted = client.get("/api/review/answers", params={"episode": first}).json()
-    assert [(a["verdict"], a["note"]) for a in relisted] == [
-        ("correct", ""),
-        ("correct", "the fridge 1, indeed"),
-        ("wrong", ""),
+    assert [(a["verdict"], a["note"], a["marked_by"]) for a in relisted] == [
+        ("correct", "", "researcher"),
+        ("correct", "the fridge 1, indeed", "researcher"),
+        ("wrong", "", "researcher"),
+    ]
+    assert relisted[1]["marked_at"] == marked.json()["marked_at"]
+    # the episode's review shows the same beside each answer, and the facts beside each question
+    reviewed = client.get(f"/api/review/episodes/{first}").json()["turns"]
+    shown = [
+        (t["facts"] == a["briefing"], t["question"]["answers"][0]) for t, a in zip(reviewed, relisted, strict=True)
+    ]
+    keys = ("auto", "reference", "verdict", "note", "marked_by", "marked_at")
+    assert [(same, {k: answer[k] for k in keys}) for same, answer in shown] == [
+        (True, {k: a[k] for k in keys}) for a in relisted
     ]
 
     # The human model, by the marks: right in the first room on the answer it agrees with, wrong where the person was

@@ -189,6 +189,13 @@ def test_one_episode_shows_seed_settings_and_every_turn(client: TestClient, stor
     assert client.get("/api/review/episodes/999999").status_code == 404
 
 
+def test_a_question_the_human_model_answered_shows_the_facts_it_read(client: TestClient) -> None:
+    episode = _episode(client, ["ask: where is the mug?", "look"])
+    asked, looked = client.get(f"/api/review/episodes/{episode}").json()["turns"]
+    assert (asked["actor"], asked["question"]) == ("model", None)
+    assert " is in " in asked["facts"] and looked["facts"] is None
+
+
 def test_sign_in_attempts_are_limited_per_address(client: TestClient) -> None:
     limit = client.app.state.settings.sign_in_attempts_per_minute  # type: ignore[attr-defined]
     guesser, other = TestClient(client.app, client=("192.0.2.1", 5000)), TestClient(client.app, client=("192.0.2.2", 1))

@@ -79,6 +79,8 @@ class AnswerPublic(BaseModel):
     auto: Auto = Field(description="Whether the answer agrees with the human model's, where that can be checked.")
     verdict: Verdict | None = Field(description="A researcher's mark, which overrides the automatic score.")
     note: str
+    marked_by: str | None = Field(description="Who made the mark (None: no mark).")
+    marked_at: datetime | None
 
 
 class JudgementRequest(BaseModel):
@@ -97,6 +99,8 @@ class JudgementPublic(BaseModel):
     verdict: Verdict
     note: str
     auto: Auto
+    marked_by: str
+    marked_at: datetime
 
 
 class RoomPublic(BaseModel):

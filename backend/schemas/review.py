@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -40,9 +40,19 @@ class AnswerRow:
     display_name: str | None
     text: str
     seconds_to_answer: float
+    """How long the volunteer held the question: from its offer to them to their answer."""
     late: bool
     """Not delivered to the agent (the lease was not theirs, or the question was answered already)."""
     created_at: datetime
+    auto: Literal["agrees", "disagrees", "not checkable"]
+    """Whether the answer agrees with the human model's reference answer, where that can be checked."""
+    reference: str
+    """The human model's answer to the same question from the same facts."""
+    verdict: Literal["correct", "wrong", "unclear"] | None
+    """The researcher's mark, which overrides the automatic score (None: not marked)."""
+    note: str
+    marked_by: str | None
+    marked_at: datetime | None
 
 
 @dataclass(frozen=True)
@@ -68,7 +78,11 @@ class ReviewTurn:
     volunteer: str | None
     reward: float
     created_at: datetime
+    """When the agent's turn came (for a question: when it was asked)."""
     replied_at: datetime
+    """When the reply was delivered to the agent."""
+    facts: str | None
+    """For a question: the privileged facts its answerer read (the human model's or a volunteer's)."""
     question: QuestionRow | None
     """For a question answered through the question desk (volunteers): what the answerer knew, and every answer."""
 

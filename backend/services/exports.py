@@ -3,6 +3,9 @@
 Rows are read in streamed partitions (``store.exports``) and leave in chunks of encoded lines, so memory stays
 flat however many rows there are.
 
+The answers also carry their automatic score (``auto``) and the human model's ``reference`` answer, computed as
+they are read, as the review pages do (``services.judging``).
+
 ``aba-ft``: the human-answered household episodes (a volunteer answered at least one question)
 as the paper's ABA-FT records that ``askloop dataset`` writes (``agents.dataset``), one JSON line
 each with ``dataset`` (``d_qa`` or ``d_pi``) and ``episode`` added.
@@ -22,6 +25,7 @@ from sqlalchemy import JSON, DateTime, Engine, Row, Select, String, TypeDecorato
 
 from askloop.backend.core.spreadsheet import inert_text
 from askloop.backend.schemas.filters import EpisodeFilters
+from askloop.backend.services.judging import score
 from askloop.backend.store import exports as export_store
 from askloop.backend.store.exports import CHUNK_ROWS, RowTable
 from askloop.sim.errors import AskloopError
@@ -51,11 +55,16 @@ def _rows(engine: Engine, table: RowTable, fmt: Format, filters: EpisodeFilters)
     query = export_store.statement(table, filters)
     names = [column.name for column in query.selected_columns]
     converted = _conversions(query, fmt)
+    scored = table == "answers"
+    if scored:
+        names += ["auto", "reference"]
+        if fmt == "csv":
+            converted.append((len(names) - 1, inert_text))
     with export_store.streamed(engine, query) as result:
         if fmt == "csv":
             yield _csv([names])
         for rows in result.partitions():
-            values = [_converted(row, converted) for row in rows]
+            values = [_converted([*row, *_score(row)] if scored else list(row), converted) for row in rows]
             if fmt == "csv":
                 yield _csv(values)
             else:
@@ -81,8 +90,13 @@ def _conversions(query: Select[Any], fmt: Format) -> list[tuple[int, Conversion]
     return conversions
 
 
-def _converted(row: Row[Any], conversions: list[tuple[int, Conversion]]) -> list[Any]:
-    values = list(row)
+def _score(answer: Row[Any]) -> list[str]:
+    """An exported answer's automatic score and the human model's reference answer (``judging.score``)."""
+    scored = score(answer.env, answer.question, answer.facts, answer.text)
+    return [scored.auto, scored.reference]
+
+
+def _converted(values: list[Any], conversions: list[tuple[int, Conversion]]) -> list[Any]:
     for position, convert in conversions:
         if values[position] is not None:
             values[position] = convert(values[position])

@@ -22,6 +22,7 @@ from sqlalchemy.orm import InstrumentedAttribute, Session
 from askloop.backend.models import Episode, Question
 from askloop.backend.schemas.filters import EpisodeFilters
 from askloop.backend.schemas.review import AnswerRow, EpisodeRow, QuestionRow, ReviewTurn
+from askloop.backend.services import volunteer_review
 from askloop.backend.store import review as review_store
 from askloop.backend.store.review import Sort, key_columns
 from askloop.sim.errors import AskloopError
@@ -152,23 +153,30 @@ class ReviewEpisode:
 
 
 def review_episode(session: Session, episode_id: int) -> ReviewEpisode | None:
-    """The episode with, beside each question, the privileged facts and every answer; None if there is none."""
+    """The episode with, beside each question, the facts its answerer read and every volunteer's answer with its
+    automatic score and mark; None if there is none."""
     stored = review_store.episode_for_review(session, episode_id)
     if stored is None:
         return None
     episode, turns = stored.episode, stored.turns
     questions = {q.index: q for q in stored.questions}
     answers: dict[int, list[AnswerRow]] = {}
-    for answer, anonymous_id, display_name in stored.answers:
+    for answer in volunteer_review.answers(session, episode=episode.public_id):
         answers.setdefault(answer.question_id, []).append(
             AnswerRow(
                 answer.id,
-                anonymous_id,
-                display_name,
+                answer.volunteer,
+                answer.display_name,
                 answer.text,
                 answer.seconds_to_answer,
                 answer.late,
                 answer.created_at,
+                answer.auto,
+                answer.reference,
+                answer.verdict,
+                answer.note,
+                answer.marked_by,
+                answer.marked_at,
             )
         )
 
@@ -198,6 +206,7 @@ def review_episode(session: Session, episode_id: int) -> ReviewEpisode | None:
                 turn.reward,
                 turn.created_at,
                 turn.replied_at,
+                turn.facts or (questions[turn.index].briefing if turn.index in questions else None),
                 question_row(questions[turn.index]) if turn.index in questions else None,
             )
             for turn in turns

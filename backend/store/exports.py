@@ -3,7 +3,7 @@
 Rows come through a server-side cursor (``yield_per``: PostgreSQL streams them, SQLite steps its
 cursor) in partitions of ``CHUNK_ROWS``, so memory stays flat however many rows there are.
 Every table's columns are selected as stored, but a turn's binary ``motion``; offers and answers
-also carry the volunteer's anonymous id; the volunteers (those offered or answering the selected episodes' questions)
+also carry the volunteer's anonymous id, and answers their episode's public id, their question and the mark; the volunteers (those offered or answering the selected episodes' questions)
 carry their participant pool's ids and their time on task.
 """
 
@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 from sqlalchemy import Engine, Result, Select, select
 
-from askloop.backend.models import Answer, Episode, Offer, Question, Turn, Volunteer, utcnow
+from askloop.backend.models import Answer, Episode, Judgement, Offer, Question, Turn, Volunteer, utcnow
 from askloop.backend.schemas.filters import EpisodeFilters
 from askloop.backend.store.filters import apply
 from askloop.backend.store.time_on_task import time_on_task
@@ -37,12 +37,38 @@ def statement(table: RowTable, filters: EpisodeFilters) -> Select[Any]:
     asked = select(Question.id).where(Question.episode_id.in_(episodes))
     if table == "volunteers":
         return _volunteers(asked)
-    model = Offer if table == "offers" else Answer
+    if table == "answers":
+        return _answers(asked)
     return (
-        select(*model.__table__.columns, Volunteer.anonymous_id.label("volunteer"))
-        .join(Volunteer, Volunteer.id == model.volunteer_id)
-        .where(model.question_id.in_(asked))
-        .order_by(model.id)
+        select(*Offer.__table__.columns, Volunteer.anonymous_id.label("volunteer"))
+        .join(Volunteer, Volunteer.id == Offer.volunteer_id)
+        .where(Offer.question_id.in_(asked))
+        .order_by(Offer.id)
+    )
+
+
+def _answers(asked: Select[Any]) -> Select[Any]:
+    """The answers to these questions, each with its volunteer, its episode's public id and world, the question and
+    the facts its volunteer read, and the researcher's mark (``services.exports`` adds the automatic score)."""
+    return (
+        select(
+            *Answer.__table__.columns,
+            Volunteer.anonymous_id.label("volunteer"),
+            Episode.public_id.label("episode"),
+            Episode.env,
+            Question.text.label("question"),
+            Question.briefing.label("facts"),
+            Judgement.verdict.label("mark"),
+            Judgement.note.label("mark_note"),
+            Judgement.judged_by.label("marked_by"),
+            Judgement.judged_at.label("marked_at"),
+        )
+        .join(Volunteer, Volunteer.id == Answer.volunteer_id)
+        .join(Question, Question.id == Answer.question_id)
+        .join(Episode, Episode.id == Question.episode_id)
+        .outerjoin(Judgement, Judgement.answer_id == Answer.id)
+        .where(Answer.question_id.in_(asked))
+        .order_by(Answer.id)
     )
 
 

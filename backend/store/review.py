@@ -133,31 +133,21 @@ def _after(columns: list[InstrumentedAttribute[Any]], key: tuple[Any, ...], desc
 
 @dataclass(frozen=True)
 class StoredReview:
-    """An episode with its turns in order, its questions, and every answer to them (with who typed it)."""
+    """An episode with its turns in order and its questions."""
 
     episode: Episode
     turns: Sequence[Turn]
     questions: Sequence[Question]
-    answers: Sequence[tuple[Answer, str, str | None]]
-    """Each answer, oldest first, with the volunteer's anonymous id and display name."""
 
 
 def episode_for_review(session: Session, episode_id: int) -> StoredReview | None:
-    """The episode and everything behind its turns; None if there is none."""
+    """The episode with its turns and questions; None if there is none."""
     episode = session.get(Episode, episode_id)
     if episode is None:
         return None
     turns = session.scalars(select(Turn).where(Turn.episode_id == episode_id).order_by(Turn.index)).all()
     questions = session.scalars(select(Question).where(Question.episode_id == episode_id)).all()
-    query = (
-        select(Answer, Volunteer.anonymous_id, Volunteer.display_name)
-        .join(Volunteer, Volunteer.id == Answer.volunteer_id)
-        .join(Question, Question.id == Answer.question_id)
-        .where(Question.episode_id == episode_id)
-        .order_by(Answer.id)
-    )
-    answers = [(answer, anonymous_id, display_name) for answer, anonymous_id, display_name in session.execute(query)]
-    return StoredReview(episode, turns, questions, answers)
+    return StoredReview(episode, turns, questions)
 
 
 # -- volunteers' answers ------------------------------------------------------------------------
@@ -175,14 +165,18 @@ class StoredAnswer:
     """The turn the question became."""
     env: str
     volunteer: str
+    display_name: str | None
     question: str
     briefing: str
     text: str
     seconds_to_answer: float
     late: bool
     created_at: datetime
-    verdict: str | None
+    verdict: Verdict | None
     note: str
+    marked_by: str | None
+    """Who made the mark (None: no mark)."""
+    marked_at: datetime | None
 
 
 def _answer_query() -> Select[*tuple[Any, ...]]:
@@ -194,6 +188,7 @@ def _answer_query() -> Select[*tuple[Any, ...]]:
             Question.index,
             Episode.env,
             Volunteer.anonymous_id.label("volunteer"),
+            Volunteer.display_name,
             Question.text.label("question"),
             Question.briefing,
             Answer.text,
@@ -202,6 +197,8 @@ def _answer_query() -> Select[*tuple[Any, ...]]:
             Answer.created_at,
             Judgement.verdict,
             func.coalesce(Judgement.note, "").label("note"),
+            Judgement.judged_by.label("marked_by"),
+            Judgement.judged_at.label("marked_at"),
         )
         .join(Question, Question.id == Answer.question_id)
         .join(Episode, Episode.id == Question.episode_id)

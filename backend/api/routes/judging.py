@@ -96,7 +96,15 @@ def judge_answer(
         volunteer_review.judge(session, answer_id, verdict=body.verdict, note=body.note, by=_by(researcher)),
         f"no answer {answer_id}",
     )
-    return JudgementPublic(answer_id=judged.id, verdict=body.verdict, note=judged.note, auto=judged.auto)
+    assert judged.marked_by is not None and judged.marked_at is not None, "the mark was just stored"
+    return JudgementPublic(
+        answer_id=judged.id,
+        verdict=body.verdict,
+        note=judged.note,
+        auto=judged.auto,
+        marked_by=judged.marked_by,
+        marked_at=judged.marked_at,
+    )
 
 
 @router.get("/human-model", responses=errors(401, 422, 500))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import sqlite3
+import time
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -228,19 +229,45 @@ def test_signing_in_gives_an_httponly_strict_expiring_cookie_secure_behind_tls(c
     assert page.status_code == 200 and "script-src 'self'" in page.headers["content-security-policy"]
 
 
-def test_a_finished_arm_episode_replays_from_the_turn_asked(client: TestClient, stored: dict[str, Any]) -> None:
+def _replay_left(client: TestClient, episode: Any) -> float:
+    return float(client.get(f"/api/live3d/{episode}").json()["viewer"]["remaining_s"])
+
+
+def test_a_finished_arm_episode_replays_from_the_turn_asked_pauses_and_stops_at_the_end(
+    client: TestClient, stored: dict[str, Any]
+) -> None:
     assert client.post(f"/api/review/episodes/{stored['arm']}/replay", json={"turn": 0}).status_code == 409  # live
     assert client.post(f"/api/review/episodes/{stored['ood']}/replay", json={"turn": 0}).status_code == 404
     assert client.post(f"/api/review/episodes/{stored['arm']}/replay", json={"turn": "0"}).status_code == 422
     arm = RestEpisode(client, {"env": "arm", "task": "task2", "params": {"y": 2}, "seed": 3})
     assert rollout(make_agent("arm-expert"), arm).won  # an ask, then two moves
+    replay = f"/api/review/episodes/{arm.id}/replay"
+    beyond = client.post(replay, json={"turn": 3})
+    assert beyond.status_code == 422 and "has 3 turns, from 0 to 2" in beyond.json()["detail"]
     left = {}
     for turn in (2, 0, 1):
-        assert client.post(f"/api/review/episodes/{arm.id}/replay", json={"turn": turn}).json() == {"turn": turn}
+        moved = client.post(replay, json={"turn": turn}).json()
+        assert (moved["turn"], moved["turns"], moved["ended"]) == (turn, 3, False)
         viewer = client.get(f"/api/live3d/{arm.id}").json()["viewer"]
         assert (viewer["mode"], viewer["jumped_to_turn"]) == ("replay", turn)
         left[turn] = viewer["remaining_s"]
     assert left[0] > left[2] + 1 and left[1] > left[2] + 1  # from the ask or the first move: both moves to play
+
+    paused = client.post(replay, json={"playing": False}).json()
+    assert (paused["turn"], paused["playing"]) == (1, False)
+    held = _replay_left(client, arm.id)
+    time.sleep(0.5)
+    assert _replay_left(client, arm.id) == held and client.get(replay).json() == paused  # paused, it stays
+    assert client.post(replay, json={"turn": 2}).json() == {**paused, "turn": 2}  # a jump keeps it paused
+    assert client.post(replay, json={"playing": True}).json()["playing"] is True
+    end = time.monotonic() + 60
+    while not (state := client.get(replay).json())["ended"] and time.monotonic() < end:
+        time.sleep(0.2)
+    assert state == {"turn": 2, "turns": 3, "playing": False, "ended": True}
+    time.sleep(0.5)
+    assert client.get(replay).json() == state and _replay_left(client, arm.id) == 0  # it stopped at the end
+    again = client.post(replay, json={"playing": True}).json()
+    assert (again["playing"], again["ended"]) == (True, False) and _replay_left(client, arm.id) > left[2] + 1
 
 
 def test_sqlite_gathers_the_planner_s_statistics_as_it_closes_a_connection(tmp_path: Path) -> None:

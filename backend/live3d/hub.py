@@ -12,8 +12,8 @@
   built from the database if it has none. A running episode's viewer starts where its timeline is
   (the motions still playing are played, the ones before skipped; with no timeline, after a
   restart, at the latest pose) and then follows new steps. A finished episode's viewer replays it
-  in a loop (final state held for two seconds, then from the start); ``seek`` plays it on from a
-  given turn.
+  once and holds the final state; ``replay_player`` gives its player, which jumps to a turn,
+  pauses and plays (``player.Replay``).
 * A viewer with no relay connection for ``linger_s`` seconds (a page's reload, say) is closed: its
   player thread stops. Each of its layers' viser servers is stopped once nobody watches that layer
   (within ``REAP_EVERY`` seconds).
@@ -34,12 +34,13 @@ import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
 from askloop.backend.core.config import IDLE_EPISODE_S
-from askloop.backend.live3d.player import MAX_BACKLOG, UPDATE_HZ, Loop, duration
+from askloop.backend.live3d.player import MAX_BACKLOG, UPDATE_HZ, Player, Replay, duration
 from askloop.backend.live3d.viewer import Viewer
 from askloop.backend.services.live_worlds import Pacing, stored_options
 from askloop.backend.store import episodes as episode_store
 from askloop.sim.arm import ArmWorld
 from askloop.sim.arm.motion import decode, encode
+from askloop.sim.errors import AskloopError
 
 REAP_EVERY = 0.25  # seconds
 REALTIME_SLACK = 5.0  # seconds a realtime step waits beyond its motion before giving up
@@ -190,25 +191,24 @@ class Live3DHub:
             before = [0]
             for turn in state.turns:
                 before.append(before[-1] + (turn.motion is not None))
-            loop = Loop(initial, motions, turn_starts=before[:-1])
+            replay = Replay(initial, motions, turn_starts=before[:-1])
             viewer = Viewer(
-                episode_row_id, world.model, initial, highlight=highlight, mode="replay", loop=loop, rate=self.rate
+                episode_row_id, world.model, initial, highlight=highlight, mode="replay", replay=replay, rate=self.rate
             )
         log.info(
             "live3d: rebuilt episode %s (%d moves, %.1f s)", episode_row_id, len(motions), sum(map(duration, motions))
         )
         return viewer, blobs, state.running
 
-    def seek(self, episode_row_id: int, turn: int) -> bool | None:
-        """Replay a finished arm episode from turn ``turn``; False if it is running (its view is live), None if no arm episode."""
+    def replay_player(self, episode_row_id: int) -> Player | None:
+        """The player of a finished arm episode's replay (``LiveViewError`` if it is running); None if no arm episode."""
         viewer = self.viewer(episode_row_id)
         if viewer is None:
             return None
         if viewer.mode != "replay":
-            return False
+            raise LiveViewError("the episode is running: its 3D view is live, not a replay")
         viewer.touch()
-        viewer.player.seek(turn)
-        return True
+        return viewer.player
 
     def status(self, episode_row_id: int) -> dict[str, Any]:
         """What the hub holds for an episode, for tests and operators (no privileged content, and no port: a local
@@ -314,3 +314,9 @@ class _Rebuild:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.waiting = 0
+
+
+class LiveViewError(AskloopError, RuntimeError):
+    """A running episode's 3D view follows the episode: it cannot be paused or jump to a turn."""
+
+    status = 409

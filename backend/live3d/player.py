@@ -7,9 +7,10 @@ playback time, interpolated between the two nearest recorded frames (positions l
 quaternions by normalised lerp), and hands it to ``apply``. ``wait`` blocks until a queued motion
 has been played, which is how ``"pace": "realtime"`` holds a step's response.
 
-With ``loop`` set (replays of finished episodes), the player starts over from ``loop.initial``
-once the queue is empty and the final state has been held for ``loop.hold`` seconds; ``seek(turn)``
-plays it from the poses at that turn instead (the review page's "jump to the turn clicked").
+With ``replay`` set (a finished episode), the player plays the episode's motions once and stops
+at the end, holding the final state; ``seek(turn)`` plays on from the poses at that turn (the
+review page's "jump to the turn clicked" and its turn slider), ``pause`` and ``play`` stop and go
+on (``play`` at the end starts again from the first turn), and ``state`` says where it is.
 
 If a fast agent queues more than ``MAX_BACKLOG`` seconds of motion, the oldest queued moves
 are dropped (the view jumps to where they ended): a watcher stays within a minute of the world.
@@ -36,14 +37,29 @@ log = logging.getLogger("askloop.live3d")
 
 
 @dataclass(frozen=True)
-class Loop:
-    """What a looping replay starts again from: the initial poses and every motion in order."""
+class Replay:
+    """What a replay plays: the initial poses and every motion in order, and where each turn starts."""
 
     initial: np.ndarray
     motions: Sequence[np.ndarray]
-    hold: float = 2.0
     turn_starts: Sequence[int] = ()
     """For each turn of the episode, how many of ``motions`` come before it (``seek`` jumps to a turn)."""
+
+    def turn_of(self, motion: int) -> int:
+        """The turn whose motion is ``motion`` (by index): the last turn that starts at or before it."""
+        return max((turn for turn, start in enumerate(self.turn_starts) if start <= motion), default=0)
+
+
+@dataclass(frozen=True)
+class ReplayState:
+    """Where a replay is."""
+
+    turn: int
+    """The turn shown (from 0): the one whose motion plays, the one jumped to, or the last at the end."""
+    turns: int
+    playing: bool
+    ended: bool
+    """It played to the end and holds the final state."""
 
 
 def duration(frames: np.ndarray, fps: float = MOTION_FPS) -> float:
@@ -77,7 +93,7 @@ class Player:
         apply: Callable[[np.ndarray], None],
         *,
         rate: float = UPDATE_HZ,
-        loop: Loop | None = None,
+        replay: Replay | None = None,
         fps: float = MOTION_FPS,
         name: str = "live3d-player",
     ) -> None:
@@ -89,7 +105,10 @@ class Player:
         self.jumped_to: int | None = None
         """The turn of the last ``seek``."""
         self._apply = apply
-        self._loop = loop
+        self._replay = replay
+        self._turn = 0  # a replay's turn shown
+        self._motion = -1  # the index in the replay's motions of the one last started
+        self._paused: float | None = None  # a paused replay: seconds into its current motion (0 if none plays)
         self._queue: deque[tuple[int, np.ndarray]] = deque()
         self._cond = threading.Condition()
         self._queued = 0  # sequence number of the last motion queued
@@ -97,8 +116,8 @@ class Player:
         self._current: tuple[int, np.ndarray, float] | None = None  # (seq, frames, start time)
         self._idle_since = time.monotonic()
         self._closed = False
-        if loop is not None:
-            for motion in loop.motions:
+        if replay is not None:
+            for motion in replay.motions:
                 self._enqueue_locked(motion)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
@@ -117,22 +136,58 @@ class Player:
             self._queue.popleft()
         return self._queued
 
+    def _replaying(self) -> Replay:
+        if self._replay is None:
+            raise ValueError("only a replay can jump to a turn, pause or play")
+        return self._replay
+
     def seek(self, turn: int) -> None:
-        """A looping replay: play on from where the world was when turn ``turn`` began (then loop as before)."""
-        if self._loop is None:
-            raise ValueError("only a replay can jump to a turn")
-        motions, starts = self._loop.motions, self._loop.turn_starts
+        """A replay: go on from where the world was when turn ``turn`` began (paused there, if it was paused)."""
+        replay = self._replaying()
+        motions, starts = replay.motions, replay.turn_starts
         start = starts[turn] if turn < len(starts) else len(motions)
         with self._cond:
-            self.poses = np.array(motions[start - 1][-1] if start else self._loop.initial, dtype=np.float32)
+            self.poses = np.array(motions[start - 1][-1] if start else replay.initial, dtype=np.float32)
             self._apply(self.poses)
             self._queue.clear()
             self._current = None
             for motion in motions[start:]:
                 self._enqueue_locked(motion)
+            self._motion = start - 1
+            self._turn = min(turn, max(len(starts) - 1, 0))
+            if self._paused is not None:
+                self._paused = 0.0
             self._idle_since = time.monotonic()
             self.jumped_to = turn
             self._cond.notify_all()
+
+    def pause(self) -> None:
+        """A replay: stop where it is (the pose stays)."""
+        self._replaying()
+        with self._cond:
+            if self._paused is None:
+                self._paused = 0.0 if self._current is None else time.monotonic() - self._current[2]
+
+    def play(self) -> None:
+        """A replay: go on from where it was paused; at the end, start again from the first turn."""
+        self._replaying()
+        if self.state().ended:
+            self.seek(0)
+        with self._cond:
+            if self._paused is not None and self._current is not None:
+                seq, frames, _start = self._current
+                self._current = (seq, frames, time.monotonic() - self._paused)
+            self._paused = None
+            self._cond.notify_all()
+
+    def state(self) -> ReplayState:
+        """Where a replay is."""
+        replay = self._replaying()
+        with self._cond:
+            ended = self._current is None and not self._queue
+            turns = len(replay.turn_starts)
+            turn = max(turns - 1, 0) if ended and self._motion >= len(replay.motions) - 1 else self._turn
+            return ReplayState(turn=turn, turns=turns, playing=self._paused is None and not ended, ended=ended)
 
     def wait(self, seq: int, timeout: float | None = None) -> bool:
         """Block until motion ``seq`` has been played (or the player closed); False on timeout."""
@@ -145,7 +200,8 @@ class Player:
             left = sum(duration(f, self.fps) for _, f in self._queue)
             if self._current is not None:
                 _seq, frames, start = self._current
-                left += max(0.0, duration(frames, self.fps) - (time.monotonic() - start))
+                played = time.monotonic() - start if self._paused is None else self._paused
+                left += max(0.0, duration(frames, self.fps) - played)
             return left
 
     @property
@@ -162,17 +218,15 @@ class Player:
             self._thread.join(timeout=2.0)
 
     def _next(self, now: float) -> tuple[int, np.ndarray, float] | None:
-        """The motion to play now, starting the next queued one (or the loop) when due; None if idle."""
-        if self._current is None:
-            if not self._queue and self._loop is not None and now - self._idle_since >= self._loop.hold:
-                self.poses = np.array(self._loop.initial, dtype=np.float32)
-                self._apply(self.poses)
-                for motion in self._loop.motions:
-                    self._enqueue_locked(motion)
-                self._idle_since = now
-            if self._queue:
-                seq, frames = self._queue.popleft()
-                self._current = (seq, frames, now)
+        """The motion to play now, starting the next queued one when due; None if idle or paused."""
+        if self._paused is not None:
+            return None
+        if self._current is None and self._queue:
+            seq, frames = self._queue.popleft()
+            self._current = (seq, frames, now)
+            if self._replay is not None:
+                self._motion += 1
+                self._turn = self._replay.turn_of(self._motion)
         return self._current
 
     def _run(self) -> None:
@@ -185,8 +239,7 @@ class Player:
                 now = time.monotonic()
                 current = self._next(now)
                 if current is None:
-                    wait = None if self._loop is None else self._loop.hold
-                    self._cond.wait(wait)
+                    self._cond.wait()
                     next_tick = time.monotonic()
                     continue
                 seq, frames, start = current

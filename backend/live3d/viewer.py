@@ -29,7 +29,7 @@ import numpy as np
 import viser
 
 from askloop.backend.live3d.bridge import Layer, SceneBridge
-from askloop.backend.live3d.player import UPDATE_HZ, Loop, Player
+from askloop.backend.live3d.player import UPDATE_HZ, Player, Replay
 from askloop.sim.errors import AskloopError
 
 Mode = Literal["live", "replay"]
@@ -58,7 +58,7 @@ class Viewer:
         *,
         highlight: Sequence[str] = (),
         mode: Mode = "live",
-        loop: Loop | None = None,
+        replay: Replay | None = None,
         rate: float = UPDATE_HZ,
     ) -> None:
         self.episode_id = episode_id
@@ -72,7 +72,7 @@ class Viewer:
         self._watchers: dict[Layer, int] = {"public": 0, "researcher": 0}
         self._closed = False
         self._latest = np.array(poses, dtype=np.float32)
-        self.player = Player(poses, self._apply, rate=rate, loop=loop, name=f"live3d-{episode_id}")
+        self.player = Player(poses, self._apply, rate=rate, replay=replay, name=f"live3d-{episode_id}")
 
     @property
     def connections(self) -> int:

@@ -147,11 +147,21 @@ class ReviewEpisode(BaseModel):
     )
 
 
-class ReplayFrom(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"examples": [{"turn": 0}]})
+class ReplayControl(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid", strict=True, json_schema_extra={"examples": [{"turn": 0, "playing": True}, {"playing": False}]}
+    )
 
-    turn: JsonInt = Field(ge=0, le=100_000, description="The turn to replay from.")
+    turn: JsonInt | None = Field(None, ge=0, le=100_000, description="The turn to replay from (none: where it is).")
+    playing: bool | None = Field(
+        None, description="Play on (at the end: from the first turn) or pause (none: as it was)."
+    )
 
 
-class ReplayMoved(BaseModel):
-    turn: int
+class ReplayState(BaseModel):
+    """Where an arm episode's 3D replay is."""
+
+    turn: int = Field(description="The turn shown, from 0: the one whose motion plays, or the last at the end.")
+    turns: int
+    playing: bool
+    ended: bool = Field(description="It played to the end and holds the final state.")

@@ -29,8 +29,8 @@ from askloop.backend.live3d import Live3DHub
 from askloop.backend.schemas.filters import EpisodeFilters
 from askloop.backend.schemas.review import (
     EpisodeTable,
-    ReplayFrom,
-    ReplayMoved,
+    ReplayControl,
+    ReplayState,
     ReviewEpisode,
     ReviewPhoto,
     SignedIn,
@@ -183,25 +183,38 @@ def _photos(session: Session, found: review.ReviewEpisode) -> list[ReviewPhoto]:
     ]
 
 
+@router.get("/api/review/episodes/{episode_id}/replay", responses=errors(401, 404, 409, 422, 500))
+async def replay_state(episode_id: EpisodeId, request: Request, _researcher: ResearcherDep) -> ReplayState:
+    """Where a finished arm episode's 3D replay (``/viser/{id}/``) is: its turn, and whether it plays."""
+    return await run_in_threadpool(_control_replay, request, episode_id, ReplayControl())
+
+
 @router.post(
     "/api/review/episodes/{episode_id}/replay",
     dependencies=[Depends(json_body)],
     responses=errors(400, 401, 404, 409, 413, 415, 422, 500),
 )
-async def replay_from(
-    episode_id: EpisodeId, body: ReplayFrom, request: Request, _researcher: ResearcherDep
-) -> ReplayMoved:
-    """Jump a finished arm episode's 3D replay (``/viser/{id}/``) to a turn: it plays on from there, for every watcher."""
+async def control_replay(
+    episode_id: EpisodeId, body: ReplayControl, request: Request, _researcher: ResearcherDep
+) -> ReplayState:
+    """Jump a finished arm episode's 3D replay to a turn, pause it or play it on, for every watcher; it stops at the end."""
+    return await run_in_threadpool(_control_replay, request, episode_id, body)
+
+
+def _control_replay(request: Request, episode_id: str, body: ReplayControl) -> ReplayState:
     hub: Live3DHub = request.app.state.live3d
-
-    def seek() -> bool | None:
-        with request.app.state.session_factory() as session:
-            moved: bool | None = hub.seek(request.app.state.episodes.resolve(session, episode_id), body.turn)
-            return moved
-
-    moved = await run_in_threadpool(seek)
-    if moved is None:
+    with request.app.state.session_factory() as session:
+        player = hub.replay_player(request.app.state.episodes.resolve(session, episode_id))
+    if player is None:
         raise HTTPException(404, f"episode {episode_id} has no 3D replay (no such arm episode)")
-    if not moved:
-        raise HTTPException(409, f"episode {episode_id} is running: its 3D view is live, not a replay")
-    return ReplayMoved(turn=body.turn)
+    turns = player.state().turns
+    if body.turn is not None and body.turn >= turns:
+        raise HTTPException(422, f"turn: episode {episode_id} has {turns} turns, from 0 to {turns - 1}")
+    if body.turn is not None:
+        player.seek(body.turn)
+    if body.playing is False:
+        player.pause()
+    elif body.playing:
+        player.play()
+    state = player.state()
+    return ReplayState(turn=state.turn, turns=state.turns, playing=state.playing, ended=state.ended)

@@ -46,6 +46,7 @@ async function loadFeatures() {
 
 function showSignIn(note) {
   stopStudy();
+  stopReplay();
   find("#nav").hidden = true;
   show("#sign-in");
   find("#sign-in-error").textContent = note || "";
@@ -146,6 +147,21 @@ function updateExport(params) {
 
 for (const select of ["#export-table", "#export-format"]) find(select).addEventListener("change", () => updateExport(hashParams()));
 
+// A table of class "cards" is a list of cards on a phone: each cell names its column (review.css).
+function nameCells(table) {
+  const names = [...table.tHead.rows[0].cells].map((th) => th.textContent);
+  for (const row of table.tBodies[0].rows) [...row.cells].forEach((td, column) => { td.dataset.label = names[column] || ""; });
+}
+
+// A box of class "scroll" whose table is wider than it says so (review.css), again whenever its size changes.
+const overflowWatch = new ResizeObserver((entries) => {
+  for (const { target } of entries) target.classList.toggle("overflows", target.scrollWidth > target.clientWidth + 1);
+});
+
+function watchOverflow(root) {
+  for (const box of root.querySelectorAll(".scroll")) overflowWatch.observe(box);
+}
+
 function cell(row, text, className) {
   const td = element("td", className ? `data ${className}` : "data", text);
   row.append(td);
@@ -185,6 +201,7 @@ async function showEpisodes() {
     rows.push(row);
   }
   body.replaceChildren(...rows); // after the fetch: of two quick navigations, the later one's rows stay
+  nameCells(find("#episode-table"));
   const number = previous ? Math.max(2, Number(params.get("page")) || 2) : 1;
   const shown = items.length ? `Page ${number}: ${items.length} episodes` : "No episodes";
   find("#count").textContent = `${shown}${next ? ", and more on the next pages" : ""}.`;
@@ -210,34 +227,60 @@ function describeDefinition(list, term, value) {
   list.append(element("dt", "", term), element("dd", "data", value));
 }
 
-function factsBox(question) {
+// The facts an answerer read, one to a line: the world's sentences (or lines) as it wrote them.
+function factsBox(facts) {
   const box = element("aside", "facts");
   box.append(element("h4", "", "What the answerer knew"));
-  box.append(element("p", "data", question && question.facts ? question.facts : "No privileged facts were stored with this question."));
+  if (!facts) {
+    box.append(element("p", "note", "No privileged facts were stored with this question."));
+    return box;
+  }
+  const list = element("ul", "fact-list data");
+  for (const fact of facts.split(/\n+|(?<=\.)\s+/).filter((part) => part.trim())) list.append(element("li", "", fact.trim()));
+  box.append(list);
   return box;
 }
 
+const AUTO_NAMES = { agrees: "agrees with the human model", disagrees: "disagrees with the human model", "not checkable": "not checkable" };
+
+function markText(answer) {
+  if (!answer.verdict) return "Not marked yet.";
+  const note = answer.note ? `: ${answer.note}` : "";
+  return `Marked ${answer.verdict} by ${answer.marked_by} on ${utc(answer.marked_at)} UTC${note}`;
+}
+
+// The picker starts at the answer's mark (or at "not marked"); marking shows the new mark with who made it and when.
 function markControl(answer) {
   const form = element("form", "mark");
   const verdict = element("select");
-  verdict.setAttribute("aria-label", "Verdict");
+  verdict.setAttribute("aria-label", "Mark");
+  const unmarked = element("option", "", "not marked");
+  unmarked.value = "";
+  unmarked.disabled = true;
+  verdict.append(unmarked);
   for (const value of ["correct", "wrong", "unclear"]) verdict.append(element("option", "", value));
+  verdict.value = answer.verdict || "";
   const note = element("input");
   note.maxLength = 2000;
   note.placeholder = "note";
+  note.value = answer.note || "";
   note.setAttribute("aria-label", "Note");
   const button = element("button", "", "Mark");
   button.type = "submit";
-  const said = element("span", "marked", "");
+  const said = element("span", "marked", markText(answer));
   said.setAttribute("role", "status");
   form.append(verdict, note, button, said);
   form.addEventListener("submit", async (event) => {
     event.preventDefault();
+    if (!verdict.value) {
+      said.textContent = "Choose correct, wrong or unclear first.";
+      return;
+    }
     const result = await api(`/api/review/answers/${encodeURIComponent(answer.id)}/judgement`, "POST", {
       verdict: verdict.value,
       note: note.value,
     });
-    said.textContent = result.ok ? `Marked ${verdict.value}.` : result.error;
+    said.textContent = result.ok ? markText(result.data) : result.error;
   });
   return form;
 }
@@ -248,8 +291,13 @@ function answersList(question) {
     const item = element("li", "data");
     const who = answer.display_name ? `${answer.volunteer} (${answer.display_name})` : answer.volunteer;
     item.append(element("span", "who", who), ": ", element("span", "said", answer.text));
-    const how = `${answer.seconds_to_answer.toFixed(1)} s${answer.late ? " · late, not delivered" : ""}`;
+    const how = `held it ${answer.seconds_to_answer.toFixed(1)} s${answer.late ? " · late, not delivered" : ""}`;
     item.append(" ", element("span", "how", how));
+    const score = element("p", `score ${answer.auto.replace(" ", "-")}`);
+    score.append(element("span", "label", "Automatic score: "), element("span", "auto", AUTO_NAMES[answer.auto] || answer.auto));
+    const reference = element("p", "reference");
+    reference.append(element("span", "label", "The human model's answer: "), element("span", "data", answer.reference || "(none)"));
+    item.append(score, reference);
     if (features.judgement) item.append(markControl(answer));
     list.append(item);
   }
@@ -317,10 +365,50 @@ function photo(entry) {
   return figure;
 }
 
-async function replayFrom(episode, index) {
-  const result = await api(`/api/review/episodes/${encodeURIComponent(episode.id)}/replay`, "POST", { turn: index });
-  find("#replay-status").textContent = result.ok ? `Replaying from turn ${index + 1}.` : result.error;
-  for (const item of document.querySelectorAll("#dialogue > li")) item.classList.toggle("current", item.dataset.index === String(index));
+// A finished arm episode's 3D replay: play, pause and a turn slider, which follow the replay (asked every second).
+const REPLAY_POLL_MS = 1000;
+let replay = null; // {id, timer, playing} while an arm episode's replay is shown
+
+function stopReplay() {
+  if (replay) clearInterval(replay.timer);
+  replay = null;
+}
+
+function showReplayState(state) {
+  replay.playing = state.playing;
+  find("#replay-play").textContent = state.playing ? "Pause" : "Play";
+  const slider = find("#replay-turn");
+  slider.max = String(Math.max(state.turns, 1));
+  if (document.activeElement !== slider) slider.value = String(state.turn + 1);
+  find("#replay-turn-shown").textContent = `turn ${state.turn + 1} of ${state.turns}${state.ended ? ": the end" : ""}`;
+  for (const item of document.querySelectorAll("#dialogue > li")) item.classList.toggle("current", item.dataset.index === String(state.turn));
+}
+
+// Asks where the replay is (or, with `body`, moves it there first); false if the server refused.
+async function controlReplay(body) {
+  if (!replay) return false;
+  const id = replay.id;
+  const result = await api(`/api/review/episodes/${encodeURIComponent(id)}/replay`, body ? "POST" : "GET", body);
+  if (!replay || replay.id !== id) return false; // the page moved on meanwhile
+  if (result.ok) showReplayState(result.data);
+  else find("#replay-status").textContent = result.error;
+  return result.ok;
+}
+
+function watchReplay(id) {
+  stopReplay();
+  replay = { id, timer: setInterval(() => controlReplay(), REPLAY_POLL_MS), playing: true };
+  controlReplay();
+}
+
+find("#replay-play").addEventListener("click", () => controlReplay({ playing: !replay.playing }));
+find("#replay-turn").addEventListener("input", (event) => {
+  find("#replay-turn-shown").textContent = `turn ${event.target.value} of ${event.target.max}`;
+});
+find("#replay-turn").addEventListener("change", (event) => controlReplay({ turn: Number(event.target.value) - 1 }));
+
+async function replayFrom(index) {
+  if (await controlReplay({ turn: index, playing: true })) find("#replay-status").textContent = `Replaying from turn ${index + 1}.`;
 }
 
 async function showEpisode(id) {
@@ -367,7 +455,7 @@ async function showEpisode(id) {
     said.append(line(turn.kind, `Act ${turn.index + 1}:`, turn.text));
     const answered = turn.kind === "ask";
     const who = turn.actor === "volunteer" ? `volunteer ${turn.volunteer ?? ""}` : turn.actor;
-    const label = answered ? `Obs ${turn.index + 2} (answer from ${who}, ${seconds(turn.created_at, turn.replied_at)} s):` : `Obs ${turn.index + 2}:`;
+    const label = answered ? `Obs ${turn.index + 2} (answer from ${who}; asked → answer delivered: ${seconds(turn.created_at, turn.replied_at)} s):` : `Obs ${turn.index + 2}:`;
     said.append(line(answered ? "answer" : "observation", label, turn.reply));
     const shot = photos.has(turn.index) ? photo(photos.get(turn.index)) : null;
     if (shot) said.append(shot);
@@ -375,12 +463,12 @@ async function showEpisode(id) {
     if (arm) {
       const button = element("button", "replay-button", "Replay from here");
       button.type = "button";
-      button.addEventListener("click", () => replayFrom(episode, turn.index));
+      button.addEventListener("click", () => replayFrom(turn.index));
       said.append(button);
     }
     item.append(said);
     if (answered) {
-      const side = factsBox(turn.question);
+      const side = factsBox(turn.facts);
       if (turn.question && turn.question.answers.length) side.append(element("h4", "", "Volunteers' answers"), answersList(turn.question));
       item.append(side);
     }
@@ -388,15 +476,19 @@ async function showEpisode(id) {
   }
   if (episode.pending_question) {
     const item = element("li", "pair ask");
-    item.append(line("ask", "Waiting:", episode.pending_text || ""), factsBox(episode.pending_question));
+    item.append(line("ask", "Waiting:", episode.pending_text || ""), factsBox(episode.pending_question.facts));
     dialogue.append(item);
   }
   find("#dialogue").replaceChildren(dialogue);
   find("#replay").hidden = !arm;
+  const replayed = arm && episode.status !== "running";
+  find("#replay-controls").hidden = !replayed;
+  for (const button of document.querySelectorAll("#dialogue .replay-button")) button.hidden = !replayed;
   if (arm) {
     const source = `/viser/${encodeURIComponent(id)}/researcher/`;
     if (find("#replay-frame").getAttribute("src") !== source) find("#replay-frame").src = source;
-    find("#replay-status").textContent = episode.status === "running" ? "Live: the episode is still running." : "Replaying the whole episode.";
+    find("#replay-status").textContent = replayed ? "Replaying the whole episode, once." : "Live: the episode is still running.";
+    if (replayed) watchReplay(id);
   } else {
     find("#replay-frame").removeAttribute("src");
   }
@@ -463,6 +555,7 @@ async function showVolunteers(note = "") {
     rows.push(row);
   }
   body.replaceChildren(...rows);
+  nameCells(find("#volunteer-table"));
 }
 
 // -- runs ---------------------------------------------------------------------------------------
@@ -542,6 +635,7 @@ async function showRunList() {
     rows.push(row);
   }
   find("#run-table tbody").replaceChildren(...rows);
+  nameCells(find("#run-table"));
   find("#runs-note").textContent = items.length ? `Runs ${offset + 1}–${offset + items.length}${more ? ", and more on the next pages" : ""}.` : "No runs yet.";
   showPicks();
   pager("#runs-previous", "#runs-next", "runs", offset, more);
@@ -667,6 +761,7 @@ async function showRuns(ids) {
   grid.classList.toggle("three", shown.length === 3);
   find("#run-together").replaceChildren(...togetherTables(comparison));
   grid.replaceChildren(...cells); // after the fetches: of two quick navigations, the later one's runs stay
+  watchOverflow(find("#run"));
 }
 
 // -- routing ------------------------------------------------------------------------------------
@@ -674,6 +769,7 @@ async function showRuns(ids) {
 async function route() {
   setMessage("");
   stopStudy();
+  stopReplay();
   const session = await api("/api/review/session");
   if (!session.ok) {
     showSignIn(session.status === 401 ? "" : session.error);

@@ -7,8 +7,6 @@ arm episode played to its end, whose 3D replay is embedded beside its dialogue.
 
 from __future__ import annotations
 
-import json
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -16,7 +14,6 @@ from urllib.parse import parse_qs, urlsplit
 
 import httpx
 import pytest
-from websockets.sync.client import connect
 
 from askloop.agents import make_agent, rollout
 from askloop.backend.core.auth import SESSION_COOKIE
@@ -25,6 +22,7 @@ from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.browser import ARTIFACTS, chromium_browser
 from tests.support.rest_episode import RestEpisode
 from tests.support.scene import scene_shown
+from tests.support.served_volunteers import volunteer_answers
 from tests.support.serving import running_server
 
 pytestmark = pytest.mark.browser
@@ -37,31 +35,6 @@ HOSTILE = [
     f"think: {LONG_WORD}",
     "think: \u202eright-to-left override\u202c and \u200fmark",
 ]
-
-
-def _volunteer_answers(base: str, episode_id: Any, answer: str) -> None:
-    """A volunteer joins, takes the episode's question on the real socket, and answers it."""
-    api = httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30)
-    version = api.get("/api/volunteers/consent").json()["version"]
-    joined = api.post(
-        "/api/volunteers", json={"consent": True, "consent_version": version, "display_name": "<b>Ann</b>"}
-    )
-    with connect(base.replace("http", "ws") + "/api/volunteers/socket") as socket:
-        socket.send(json.dumps({"type": "hello", "session": joined.json()["session"]}))
-        socket.recv(timeout=10)  # welcome
-        step: dict[str, httpx.Response] = {}
-        asking = threading.Thread(
-            target=lambda: step.update(
-                response=api.post(
-                    f"/api/episodes/{episode_id}/steps", params={"wait": 20}, json={"text": "ask: Where is the mug?"}
-                )
-            )
-        )
-        asking.start()
-        offered = json.loads(socket.recv(timeout=20))
-        socket.send(json.dumps({"type": "answer", "question_id": offered["question_id"], "text": answer}))
-        asking.join(timeout=25)
-    assert step["response"].status_code == 200, step["response"].text
 
 
 def _wait_until(check, timeout: float = 20.0) -> Any:
@@ -85,7 +58,7 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
         answered = api.post(
             "/api/episodes", json={"env": "alfworld", "seed": 5, "answerer": "volunteer", "agent": "asker"}
         ).json()
-        _volunteer_answers(base, answered["id"], "In the <i>cabinet</i> 2.")
+        volunteer_answers(base, answered["id"], "In the <i>cabinet</i> 2.", display_name="<b>Ann</b>")
         arm = RestEpisode(api, {"env": "arm", "task": "task2", "params": {"y": 2}, "seed": 3, "agent": "arm-expert"})
         assert rollout(make_agent("arm-expert"), arm).won
         features = set(api.get("/openapi.json").json()["paths"])
@@ -146,7 +119,7 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
             question.wait_for()
             assert "In the <i>cabinet</i> 2." in question.locator(".turn.answer").inner_text()
             assert "answer from volunteer v-" in question.locator(".turn.answer .label").inner_text()
-            facts = question.locator(".facts p").first.inner_text()
+            facts = question.locator(".facts li").first.inner_text()
             assert " is in " in facts, facts  # the room's true placement of objects, as the volunteer read it
             assert "<b>Ann</b>" in question.locator(".answers .who").inner_text()
             if "/api/review/answers/{answer_id}/judgement" in features:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 from typing import Any
 
 import httpx
@@ -30,3 +31,28 @@ def greeted(base: str, session: str) -> Any:
     socket.send(json.dumps({"type": "hello", "session": session}))
     assert receive(socket)["type"] == "welcome"
     return socket
+
+
+def volunteer_answers(base: str, episode_id: Any, answer: str, *, display_name: str | None = None) -> None:
+    """A volunteer joins the server at ``base``, takes the episode's question on the real socket, and answers it."""
+    api = httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30)
+    version = api.get("/api/volunteers/consent").json()["version"]
+    joined = api.post(
+        "/api/volunteers", json={"consent": True, "consent_version": version, "display_name": display_name}
+    )
+    with connect(base.replace("http", "ws") + "/api/volunteers/socket") as socket:
+        socket.send(json.dumps({"type": "hello", "session": joined.json()["session"]}))
+        socket.recv(timeout=10)  # welcome
+        step: dict[str, httpx.Response] = {}
+        asking = threading.Thread(
+            target=lambda: step.update(
+                response=api.post(
+                    f"/api/episodes/{episode_id}/steps", params={"wait": 20}, json={"text": "ask: Where is the mug?"}
+                )
+            )
+        )
+        asking.start()
+        offered = json.loads(socket.recv(timeout=20))
+        socket.send(json.dumps({"type": "answer", "question_id": offered["question_id"], "text": answer}))
+        asking.join(timeout=25)
+    assert step["response"].status_code == 200, step["response"].text

@@ -8,9 +8,9 @@ from typing import Any
 from fastapi.testclient import TestClient
 
 from askloop.agents import make_agent, rollout
-from askloop.backend.services.result_charts import charts
+from askloop.backend.services.result_charts import ZERO_LW, chart_names, charts, figure
 from askloop.backend.services.result_tables import to_csv, to_markdown
-from askloop.backend.services.results import Stat, results_of_episodes
+from askloop.backend.services.results import Results, Stat, results_of_episodes
 from tests.support.rest_episode import RestEpisode, row_id
 
 MUG_ROOM = {
@@ -213,6 +213,28 @@ def test_results_of_stored_episodes_as_json_markdown_csv_and_png(client: TestCli
         assert png[:8] == b"\x89PNG\r\n\x1a\n"
         width, height = struct.unpack(">II", png[16:24])
         assert (width, height) == (900, 450) and len(png) > 10_000
+    _charts_read_well(results)
+
+
+def _charts_read_well(results: Results) -> None:
+    """Labelled axes, the legend right of the plot, whole turns, and a bar at 0% marked by a line and its value."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    never = results.arm[0].model_copy(update={"success": Stat(mean=0.0, std=0.0, n=2)})
+    results = results.model_copy(update={"arm": [never, *results.arm[1:]]})
+    for name in chart_names(results):
+        drawn = figure(results, name)
+        renderer = FigureCanvasAgg(drawn).get_renderer()
+        drawn.draw(renderer)
+        axes, (legend,) = drawn.axes[0], drawn.legends
+        assert axes.get_xlabel() and axes.get_ylabel(), name
+        assert legend.get_window_extent(renderer).x0 >= axes.get_window_extent(renderer).x1, name
+        if name == "multiround.png":
+            assert [tick for tick in axes.get_xticks() if tick != int(tick)] == []
+    arm = figure(results, "arm.png").axes[0]
+    assert [text.get_text() for text in arm.texts] == ["0"]
+    (zero_line,) = [lines for lines in arm.collections if lines.get_linewidth()[0] == ZERO_LW]  # not error bars
+    assert [[y for _, y in segment] for segment in zero_line.get_segments()] == [[0, 0]]
 
 
 def test_results_of_no_finished_episodes_are_empty(client: TestClient) -> None:

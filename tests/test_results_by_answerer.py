@@ -12,6 +12,7 @@ from __future__ import annotations
 import secrets
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -288,3 +289,22 @@ def test_an_answerer_is_named_with_what_sets_it_apart() -> None:
     assert row is not None and [(room.episode_id, room.right, room.counted) for room in row.rooms] == [("a", 1, 2)]
     assert (row.accuracy.mean, row.counted, row.by_mark, row.by_score, row.left_out) == (50.0, 2, 1, 1, 2)
     assert human_model_row("arm", [("b", [JudgedAnswer(None, marked=False)])]) is None
+
+
+def test_a_report_with_no_finished_episode_says_so_and_writes_nothing(
+    database_url: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    with serving(database_url) as client:
+        running = [client.post("/api/episodes", json={**WORLD, "seed": room}).json()["id"] for room in ROOMS]
+        run_id = study_run(client, running)
+    out = tmp_path / "report"
+    monkeypatch.setenv("ASKLOOP_DATABASE_URL", database_url)
+    get_settings.cache_clear()
+    with pytest.raises(SystemExit) as exit_code:
+        main(["report", run_id, "--csv", str(out / "tables.csv"), "--png", str(out)])
+    get_settings.cache_clear()
+    printed, err = capsys.readouterr()
+    assert exit_code.value.code in (0, None), err
+    assert run_id in printed and "## run" not in printed  # the run's summary row, and no table
+    assert f"no episode of run {run_id} is finished yet: no tables" in err
+    assert "nothing written (--csv, --png)" in err and not out.exists()

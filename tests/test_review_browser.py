@@ -126,7 +126,9 @@ def test_a_researcher_reviews_filters_marks_exports_and_replays_in_the_browser(t
                 question.locator("form.mark select").select_option("wrong")
                 question.locator("form.mark input").fill("it was in the fridge")
                 question.locator("form.mark button").click()
-                page.wait_for_function("document.querySelector('.marked').textContent === 'Marked wrong.'")
+                page.wait_for_function(
+                    "document.querySelector('.marked').textContent.startsWith('Marked wrong by researcher on ')"
+                )
             else:
                 assert "not available" in question.inner_text()
 

@@ -75,7 +75,8 @@ def _title(run_ids: list[str]) -> str:
 
 
 def report_command(args: argparse.Namespace) -> int:
-    """A summary row per run, then the paper's tables (Markdown); ``--csv`` writes those tables, ``--png`` their charts."""
+    """A summary row per run, then the paper's tables (Markdown); ``--csv`` writes those tables, ``--png`` their charts.
+    With no finished episode it says so, and writes no file."""
     import httpx
 
     from askloop.backend.services.result_charts import charts
@@ -91,16 +92,25 @@ def report_command(args: argparse.Namespace) -> int:
     print("|" + "---|" * len(SUMMARY_COLUMNS))
     for run in runs:
         print("| " + " | ".join(summary_row(run)) + " |")
+    if not any(results.episodes for _, results in tables):
+        print(f"\naskloop report: no episode of {_title(args.run_ids)} is finished yet: no tables", file=sys.stderr)
+        if args.csv or args.png:
+            print("askloop report: nothing written (--csv, --png): report again once episodes finish", file=sys.stderr)
+        return 0
     for title, results in tables:
         print(f"\n## {title}\n\n{to_markdown(results)}")
     if args.csv:
         written = [to_csv(results).splitlines() for _, results in tables]
         Path(args.csv).write_text("\n".join(written[0][:1] + [row for rows in written for row in rows[1:]]) + "\n")
     if args.png:
-        directory = Path(args.png)
-        directory.mkdir(parents=True, exist_ok=True)
-        for title, results in tables:
-            prefix = "" if len(tables) == 1 else title.removeprefix("run ") + "-"
-            for name, png in charts(results).items():
-                (directory / f"{prefix}{name}").write_bytes(png)
+        drawn = {
+            ("" if len(tables) == 1 else title.removeprefix("run ") + "-") + name: png
+            for title, results in tables
+            for name, png in charts(results).items()
+        }
+        if not drawn:
+            print("askloop report: these episodes have no chart (--png): nothing drawn", file=sys.stderr)
+        for name, png in drawn.items():
+            Path(args.png).mkdir(parents=True, exist_ok=True)
+            (Path(args.png) / name).write_bytes(png)
     return 0

@@ -22,6 +22,7 @@ pytestmark = pytest.mark.browser
 
 HOSTILE_MODEL = '<img src=x onerror="window.pwned = 1">\u202e'
 WORLD = {"env": "alfworld", "split": "id"}
+SHOTS = ARTIFACTS / "review-pages"
 
 
 def test_a_researcher_compares_two_runs_side_by_side_with_their_charts(tmp_path: Path) -> None:
@@ -86,10 +87,22 @@ def test_a_researcher_compares_two_runs_side_by_side_with_their_charts(tmp_path:
             assert page.locator("main img, main script").count() == 2 and page.evaluate("window.pwned") is None
             ARTIFACTS.mkdir(exist_ok=True)
             page.screenshot(path=str(ARTIFACTS / "review-runs-side-by-side.png"), full_page=True)
+            SHOTS.mkdir(parents=True, exist_ok=True)
+            page.set_viewport_size({"width": 1280, "height": 800})
+            page.screenshot(path=str(SHOTS / "runs-compared-desktop.png"), full_page=True)
             page.set_viewport_size({"width": 390, "height": 844})  # a phone: one run under the other
             assert page.evaluate("document.documentElement.scrollWidth") <= 390
             left_box, right_box = (table.first.locator("xpath=..").bounding_box() for table in (left, right))
             assert left_box and right_box and left_box["y"] + left_box["height"] <= right_box["y"]
+            # Each table fits its box, or its box says it scrolls sideways.
+            page.wait_for_function(
+                "[...document.querySelectorAll('#run .scroll')].every((box) => box.scrollWidth <= box.clientWidth + 1"
+                " || box.classList.contains('overflows'))"
+            )
+            cue = "getComputedStyle(document.querySelector('#run .scroll.overflows'), '::before').content"
+            assert page.locator("#run .scroll.overflows").count() > 0 and "Scroll sideways" in page.evaluate(cue)
+            SHOTS.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(SHOTS / "runs-compared-phone.png"), full_page=True)
 
             page.goto(f"{base}/review#/runs/{scripted}")
             page.wait_for_selector("#run-columns:not(.two) img")

@@ -430,7 +430,7 @@ async function showEpisode(id) {
   describeDefinition(facts, "Agent", episode.agent ?? "(none named)");
   describeDefinition(facts, "Answerer", episode.answerer);
   describeDefinition(facts, "Outcome", `${episode.outcome ?? episode.status} · reward ${episode.total_reward}`);
-  describeDefinition(facts, "Created", `${episode.created_at}${episode.ended_at ? ` · ended ${episode.ended_at}` : ""}`);
+  describeDefinition(facts, "Created (UTC)", `${utc(episode.created_at)}${episode.ended_at ? ` · ended ${utc(episode.ended_at)}` : ""}`);
   const settings = element("details");
   settings.append(element("summary", "", "Settings"), element("pre", "data", JSON.stringify(episode.config, null, 2)));
   const shown = element("dd");
@@ -793,4 +793,5 @@ async function route() {
 }
 
 window.addEventListener("hashchange", route);
+watchOverflow(document);
 route();

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from askloop.backend.core.config import DEV_RESEARCHER_TOKEN
-from askloop.backend.core.numbers import JsonInt
+from askloop.backend.core.numbers import INTEGRAL
 
 
 class EpisodeRow(BaseModel):
@@ -152,7 +152,9 @@ class ReplayControl(BaseModel):
         extra="forbid", strict=True, json_schema_extra={"examples": [{"turn": 0, "playing": True}, {"playing": False}]}
     )
 
-    turn: JsonInt | None = Field(None, ge=0, le=100_000, description="The turn to replay from (none: where it is).")
+    turn: Annotated[int, Field(ge=0, le=100_000), *INTEGRAL] | None = Field(
+        None, description="The turn to replay from (none: where it is)."
+    )
     playing: bool | None = Field(
         None, description="Play on (at the end: from the first turn) or pause (none: as it was)."
     )

@@ -193,7 +193,7 @@ async function showEpisodes() {
     const first = element("td");
     first.append(link);
     row.append(first);
-    cell(row, utc(item.created_at));
+    cell(row, utc(item.created_at), "when");
     for (const value of [item.env, item.variant, item.split, item.agent, item.answerer]) cell(row, value ?? "");
     cell(row, item.outcome ?? item.status, `outcome ${item.outcome || item.status}`);
     for (const value of [item.total_reward, item.turns, item.questions]) cell(row, value, "number");
@@ -535,7 +535,7 @@ async function showVolunteers(note = "") {
     cell(row, volunteer.consent_version);
     // a participant pool's ids of them, and their time on task (for paying people fairly)
     cell(row, Object.entries(volunteer.external_ids ?? {}).map(([name, id]) => `${name}=${id}`).join(" "));
-    for (const at of [volunteer.joined_at, volunteer.first_answer_at, volunteer.last_answer_at]) cell(row, utc(at));
+    for (const at of [volunteer.joined_at, volunteer.first_answer_at, volunteer.last_answer_at]) cell(row, utc(at), "when");
     cell(row, `${Number(volunteer.active_seconds ?? 0).toFixed(0)} s`, "number");
     const actions = element("td", "actions");
     const path = `/api/review/volunteers/${encodeURIComponent(volunteer.id)}`;
@@ -631,7 +631,7 @@ async function showRunList() {
     cell(row, run.world);
     cell(row, run.status, `outcome ${run.status}`);
     progressCell(row, run.progress);
-    cell(row, utc(run.created_at));
+    cell(row, utc(run.created_at), "when");
     rows.push(row);
   }
   find("#run-table tbody").replaceChildren(...rows);

@@ -231,9 +231,18 @@ class VolunteerConnection(Base):
 _FALSE = text("false")
 
 
+_PENDING = text("status = 'pending'")
+
+
 class Question(Base):
     __tablename__ = "questions"
-    __table_args__ = (UniqueConstraint("episode_id", "index", name="uq_question_episode_index"),)
+    __table_args__ = (
+        UniqueConstraint("episode_id", "index", name="uq_question_episode_index"),
+        # The questions waiting, oldest first, and by when the human model answers them: a routing round reads a few of
+        # them, however many wait (and whether the table's statistics are fresh or not).
+        Index("ix_questions_pending", "id", sqlite_where=_PENDING, postgresql_where=_PENDING),
+        Index("ix_questions_pending_model_after", "model_after", sqlite_where=_PENDING, postgresql_where=_PENDING),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     episode_id: Mapped[int] = mapped_column(ForeignKey("episodes.id", ondelete="CASCADE"), index=True)

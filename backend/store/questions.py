@@ -20,6 +20,7 @@ from sqlalchemy import (
     bindparam,
     func,
     insert,
+    literal_column,
     select,
     tuple_,
     update,
@@ -76,6 +77,9 @@ OFFERS = cast(Table, Offer.__table__)
 ANSWERS = cast(Table, Answer.__table__)
 EPISODES = cast(Table, Episode.__table__)
 TURNS = cast(Table, Turn.__table__)
+IS_PENDING = QUESTIONS.c.status == literal_column("'pending'")
+"""A question waits for its answer: the constant inline, as in the partial indexes' predicate (``ix_questions_pending``),
+which a bound parameter cannot use (on SQLite, nor in a prepared statement's generic plan on PostgreSQL)."""
 QUESTION_COLUMNS = [QUESTIONS.c[name] for name in QuestionRow.__dataclass_fields__ if name != "offered_before"]
 OFFER_COLUMNS = [OFFERS.c[name] for name in OfferRow.__dataclass_fields__]
 """Hot reads select these columns (Core: no ORM objects to build) into the rows above."""
@@ -84,22 +88,17 @@ OFFER_COLUMNS = [OFFERS.c[name] for name in OfferRow.__dataclass_fields__]
 # The statements of the routing hot path (a question asked, offered, answered), built once: building a statement
 # and its cache key costs several times what SQLite takes to run it.
 _SELECT_QUESTIONS = select(*QUESTION_COLUMNS).where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)))
-_SELECT_PENDING_OF_EPISODE = select(QUESTIONS.c.id).where(
-    QUESTIONS.c.episode_id == bindparam("episode_id"), QUESTIONS.c.status == "pending"
-)
+_SELECT_PENDING_OF_EPISODE = select(QUESTIONS.c.id).where(QUESTIONS.c.episode_id == bindparam("episode_id"), IS_PENDING)
 _SELECT_TURN_STATES = select(
     EPISODES.c.id,
-    select(QUESTIONS.c.id)
-    .where(QUESTIONS.c.episode_id == EPISODES.c.id, QUESTIONS.c.status == "pending")
-    .limit(1)
-    .scalar_subquery(),
+    select(QUESTIONS.c.id).where(QUESTIONS.c.episode_id == EPISODES.c.id, IS_PENDING).limit(1).scalar_subquery(),
     select(func.count()).select_from(TURNS).where(TURNS.c.episode_id == EPISODES.c.id).scalar_subquery(),
 ).where(EPISODES.c.id.in_(bindparam("episode_ids", expanding=True)))
 _OPEN_OFFER_OF_QUESTION = select(OFFERS.c.id).where(OFFERS.c.question_id == QUESTIONS.c.id, OFFERS.c.ended.is_(None))
 _SELECT_UNOFFERED = select(
     *QUESTION_COLUMNS,
     select(OFFERS.c.id).where(OFFERS.c.question_id == QUESTIONS.c.id).exists().label("offered_before"),
-).where(QUESTIONS.c.status == "pending", ~_OPEN_OFFER_OF_QUESTION.exists())
+).where(IS_PENDING, ~_OPEN_OFFER_OF_QUESTION.exists())
 _SELECT_FREE_QUESTIONS = (
     _SELECT_UNOFFERED.where(
         QUESTIONS.c.id > bindparam("after"),
@@ -112,12 +111,10 @@ _SELECT_HELD_EPISODES_QUESTIONS = _SELECT_UNOFFERED.where(
     QUESTIONS.c.sticky, QUESTIONS.c.episode_id.in_(bindparam("episode_ids", expanding=True))
 ).order_by(QUESTIONS.c.id)
 _SELECT_DUE = (
-    select(*QUESTION_COLUMNS)
-    .where(QUESTIONS.c.status == "pending", QUESTIONS.c.model_after <= bindparam("now"))
-    .order_by(QUESTIONS.c.id)
+    select(*QUESTION_COLUMNS).where(IS_PENDING, QUESTIONS.c.model_after <= bindparam("now")).order_by(QUESTIONS.c.id)
 )
 _SELECT_NEXT_DUE = select(func.min(QUESTIONS.c.model_after)).where(
-    QUESTIONS.c.status == "pending", QUESTIONS.c.model_after > bindparam("now")
+    IS_PENDING, QUESTIONS.c.model_after > bindparam("now")
 )
 _SELECT_OPEN_OFFERS = select(*OFFER_COLUMNS).where(OFFERS.c.ended.is_(None)).order_by(OFFERS.c.id.desc())
 _SELECT_ANSWERING = (
@@ -132,7 +129,7 @@ _INSERT_QUESTIONS = insert(QUESTIONS).returning(QUESTIONS.c.id, sort_by_paramete
 # UPDATE, as an UPDATE of them takes: an insert of a row that refers to one (an answer, an offer) does not wait for it.
 _LOCK_PENDING = (
     select(QUESTIONS.c.id)
-    .where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)), QUESTIONS.c.status == "pending")
+    .where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)), IS_PENDING)
     .order_by(QUESTIONS.c.id)
     .with_for_update(key_share=True)
 )
@@ -144,7 +141,7 @@ _LOCK_OPEN_OFFERS = (
 )
 _LOCK_PENDING_UNTAKEN = (
     select(QUESTIONS.c.id)
-    .where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)), QUESTIONS.c.status == "pending")
+    .where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)), IS_PENDING)
     .order_by(QUESTIONS.c.id)
     .with_for_update(key_share=True, skip_locked=True)
 )

@@ -124,9 +124,10 @@ def test_a_volunteer_who_fails_the_practice_round_is_thanked_and_offered_nothing
             hello(socket, volunteer)
             assert socket.receive_json()["type"] == "practice"
             first = socket.receive_json()
-        with client.websocket_connect("/api/volunteers/socket") as socket:  # the page reloaded: the same question
-            hello(socket, volunteer)
-            assert socket.receive_json() == {"type": "practice", "number": 1, "of": 2}
+        with client.websocket_connect("/api/volunteers/socket") as socket:  # the page reconnected: the same question
+            socket.send_json({"type": "hello", "session": volunteer["session"], "showing": first["question_id"]})
+            assert socket.receive_json()["type"] == "welcome"
+            assert socket.receive_json() == {"type": "practice", "number": 1, "of": 2}  # given again, not withdrawn
             assert socket.receive_json() == first
             reply(socket, first, right_answer(first))
             assert socket.receive_json() == {"type": "practice", "number": 2, "of": 2}
@@ -177,6 +178,23 @@ def test_a_volunteer_screened_out_of_a_study_is_not_sent_its_completion_link_whe
             assert other.receive_json() == {"type": "finished", "reason": "ended", "completion_url": None}
             failing.send_json({"type": "skip", "question_id": 999})  # its reply comes after what that round sent
             assert failing.receive_json() == {"type": "skipped", "question_id": 999, "skipped": False}
+
+
+def test_a_gold_question_held_when_the_study_ends_is_withdrawn_and_counts_for_nothing(database_url: str) -> None:
+    with serving(database_url, run_concurrency=0) as client:
+        run_id, _ = study_run(database_url, [6])
+        volunteer = join_by(client, invite(client, runs=[run_id], gold_rate=1.0))
+        with client.websocket_connect("/api/volunteers/socket") as socket:
+            hello(socket, volunteer)
+            gold = socket.receive_json()  # every draw gives a gold question: one comes first
+            assert gold["type"] == "question", gold
+            assert client.post(f"/api/runs/{run_id}/cancel").status_code == 200  # the study ends
+            assert ask(client, start(client)["id"]).status_code == 202  # something for the desk to route
+            assert socket.receive_json() == {"type": "finished", "reason": "ended", "completion_url": None}
+        ended = row_id(database_url, "SELECT ended FROM screening_items WHERE id = :i", i=gold["question_id"])
+        assert ended == "withdrawn"  # not left open for ever, and not scored as a wrong answer
+        [stats] = client.get("/api/review/volunteers").json()
+        assert (stats["gold_answered"], stats["gold_accuracy"]) == (0, None)
 
 
 def test_the_gold_draw_is_seeded_and_comes_at_its_rate() -> None:

@@ -89,6 +89,7 @@ class ScreeningItem(Base):
     correct: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
     """The answer agrees with the known answer (the automatic score); a skip or an unscorable answer is wrong."""
     ended: Mapped[str | None] = mapped_column(String(16), nullable=True)
-    """``answered`` or ``skipped``; None while it is the volunteer's to answer."""
+    """``answered``, ``skipped``, or ``withdrawn`` (unanswered when the volunteer's part in the study was over); None
+    while it is the volunteer's to answer."""
     offered_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     answered_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)

@@ -337,9 +337,12 @@ class QuestionRouting:
     def _finished(self, session: Session, studies: dict[int, StudyStanding]) -> list[Push]:
         """A Finished message for each volunteer connected here whose part in their study is over, once a connection;
         none for those its practice round screened out (they were sent to its screened-out link, not its completion
-        link)."""
+        link). The screening question a volunteer told so holds (a gold one drawn with their last answer) is withdrawn:
+        the page shows the end, not the question."""
         over = {v: study for v, study in studies.items() if study.over and v not in self._told_finished}
         self._told_finished |= set(over)
+        if over:
+            screening_store.withdraw_open_items(session, list(over))
         screened_out = screening_store.screened_out(session, list(over)) if over else set()
         return [
             (v, Finished(reason=study.over, completion_url=study.completion_url))

@@ -26,6 +26,9 @@ UNOFFERABLE = (
 """The volunteers whom no real question may be offered now, as the parts of a ``union``: those whose practice round is
 not passed, and those answering a screening question."""
 
+SCORED = ("answered", "skipped")
+"""How a screening question ends that scores it (a skip counts as wrong); ``withdrawn`` does not."""
+
 
 @dataclass(frozen=True)
 class Standing:
@@ -108,6 +111,17 @@ def end_item(session: Session, item_id: int, *, answer: str, correct: bool, ende
     return bool(changed.rowcount)  # type: ignore[attr-defined]
 
 
+def withdraw_open_items(session: Session, volunteer_ids: list[int]) -> None:
+    """End these volunteers' open screening questions unanswered: their part in the study is over (committed). A
+    withdrawn question counts for nothing (``gold_figures``)."""
+    session.execute(
+        update(ScreeningItem)
+        .where(ScreeningItem.volunteer_id.in_(volunteer_ids), ScreeningItem.ended.is_(None))
+        .values(ended="withdrawn")
+    )
+    session.commit()
+
+
 def _screening_row(session: Session, volunteer_id: int) -> VolunteerScreening:
     row = session.get(VolunteerScreening, volunteer_id, with_for_update=True)
     if row is None:
@@ -165,7 +179,7 @@ def gold_figures(session: Session, volunteer_ids: list[int]) -> dict[int, GoldFi
         .where(
             ScreeningItem.volunteer_id.in_(volunteer_ids),
             ScreeningItem.stage == "gold",
-            ScreeningItem.ended.is_not(None),
+            ScreeningItem.ended.in_(SCORED),
         )
         .group_by(ScreeningItem.volunteer_id)
     ):

@@ -3,6 +3,7 @@ the server made them."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import httpx
@@ -23,9 +24,14 @@ def join(browser: Any, base: str, name: str | None = None) -> Any:
     return page
 
 
-def join_by(browser: Any, base: str, link: str, name: str | None = None) -> Any:
-    """A new person opens the invitation's ``link`` on a phone, and agrees to take part."""
+def join_by(
+    browser: Any, base: str, link: str, name: str | None = None, opened: Callable[[Any], object] | None = None
+) -> Any:
+    """A new person opens the invitation's ``link`` on a phone, and agrees to take part. ``opened`` is called with the
+    new page before it loads anything (to watch its sockets, say)."""
     page = browser.new_context(viewport={"width": 390, "height": 844}, bypass_csp=True).new_page()
+    if opened is not None:
+        opened(page)
     page.goto(base + link)
     page.wait_for_function("document.getElementById('consent-text').textContent.length > 0")
     page.get_by_label("I agree to take part").check()

@@ -32,6 +32,7 @@ from askloop.backend.services.volunteer_answers import Photo, VolunteerRef
 from askloop.backend.services.volunteer_messages import (
     AnswerSent,
     EndSent,
+    QuestionOffered,
     Refused,
     ServerMessage,
     SkipSent,
@@ -130,8 +131,11 @@ async def volunteer_socket(websocket: WebSocket) -> None:
         welcome = Welcome(anonymous_id=volunteer.anonymous_id, display_name=volunteer.display_name, answered=answered)
         gate = ScreeningGate(desk, volunteer.id)  # the invitation's practice round and gold questions, if it has them
         opening = await gate.opening()
-        # the question the page still shows, from before it reconnected
-        connected = await desk.connect(volunteer.id, volunteer.anonymous_id, link, welcome, showing=hello.showing)
+        # the question the page still shows, from before it reconnected: withdrawn unless it is theirs still (the
+        # screening question given again here is not withdrawn first)
+        given_again = {message.question_id for message in opening if isinstance(message, QuestionOffered)}
+        showing = None if hello.showing in given_again else hello.showing
+        connected = await desk.connect(volunteer.id, volunteer.anonymous_id, link, welcome, showing=showing)
     except (WebSocketDisconnect, ValueError, RuntimeError):
         return
     try:

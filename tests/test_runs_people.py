@@ -4,6 +4,7 @@ killed while an episode waits loses nothing (on SQLite and PostgreSQL)."""
 
 from __future__ import annotations
 
+import base64
 import signal
 import statistics
 import threading
@@ -25,7 +26,7 @@ from askloop.sim.open_world import first_observation
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.cli import cli
 from tests.support.llm import FAST as LLM_FAST
-from tests.support.open_world import PACK_UP, observe
+from tests.support.open_world import PACK_UP, observe, png
 from tests.support.openai_stub import scripted_openai
 from tests.support.people import (
     HOUSEHOLD,
@@ -298,6 +299,38 @@ def test_an_open_world_run_of_aba_is_played_by_a_person_from_first_look_to_the_e
         ("put the laptop in the backpack", done),
     ]
     assert rows(database_url, "SELECT task, status, outcome FROM episodes") == [(PACK_UP, "finished", "truncated")]
+
+
+def test_an_open_world_vision_agent_played_by_the_worker_sees_the_volunteer_s_photos(
+    app_client: TestClient, worker: tuple[RunWorker, object]
+) -> None:
+    desk, mug = png((120, 80, 40)), png((200, 30, 30))
+    with scripted_openai() as model:
+        model.script("go to the desk.", "take the mug.")
+        agent = {"name": "aba", "base_url": model.base_url, "model": "m", "vision": True, **PATIENT}
+        reply = app_client.post("/api/runs", json={"env": "open", "agent": agent, "tasks": [PACK_UP], "max_steps": 5})
+        assert reply.status_code == 202, reply.text
+        volunteer = join(app_client, "ada")
+        with connected(app_client, volunteer) as socket:
+            for kind, seen, photo in (("look", "A desk and a red mug.", desk), ("action", "You are at the desk.", mug)):
+                step = socket.receive_json()
+                while step["type"] != "question":  # the acknowledgements of what was seen first
+                    step = socket.receive_json()
+                assert step["kind"] == kind, step
+                upload = {"media_type": "image/png", "data": base64.b64encode(photo).decode()}
+                assert observe(app_client, volunteer, step["question_id"], seen, **upload).status_code == 200
+            last = socket.receive_json()
+            while last["type"] != "question":
+                last = socket.receive_json()
+            socket.send_json({"type": "end", "episode_id": last["episode_id"], "done": True})
+            run = wait_for(app_client, reply.json()["id"])
+        first, second = (request["body"]["messages"][1]["content"] for request in model.requests)
+    assert run["status"] == "done", run
+    images = [
+        [part["image_url"]["url"] for part in content if part["type"] == "image_url"] for content in (first, second)
+    ]
+    desk_url, mug_url = (f"data:image/png;base64,{base64.b64encode(photo).decode()}" for photo in (desk, mug))
+    assert images == [[desk_url], [desk_url, mug_url]]  # each photo after its observation, as over REST
 
 
 def test_askloop_eval_starts_a_run_with_people_on_a_server_and_refuses_one_in_process(

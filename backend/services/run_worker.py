@@ -33,8 +33,9 @@ from typing import Any
 from sqlalchemy.orm import Session, sessionmaker
 
 from askloop.agents import Agent, calls_behind_last_turn, make_agent, recorded_config
+from askloop.agents.base import Photo
 from askloop.agents.llm_client import LLMClient, ReplayingClient, StoredReply
-from askloop.agents.rollout import Step, Stepper
+from askloop.agents.rollout import Step, StepLike, Stepper
 from askloop.backend.models import Episode, Run
 from askloop.backend.schemas.episodes import StepResult
 from askloop.backend.services.answer_types import PendingQuestion
@@ -42,6 +43,7 @@ from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.notifier import LocalNotifier
 from askloop.backend.services.runs import agent_seed, episode_options
 from askloop.backend.store import episodes as episode_store
+from askloop.backend.store import open_world as open_store
 from askloop.backend.store import questions as question_store
 from askloop.backend.store import runs as run_store
 from askloop.backend.store.runs import ClaimedItem
@@ -89,10 +91,26 @@ class PlayedEpisode:
 
 @dataclass(frozen=True)
 class Opening:
-    """An episode's first observation, as the stepper starts from it (the worker takes each turn itself)."""
+    """An episode's first observation, as the stepper starts from it (the worker takes each turn itself), and where the
+    photos stored with its observations are read when an agent that sees photos acts on one (the open world's, as
+    ``RestEpisode`` fetches them over REST)."""
 
     observation: str
     admissible_commands: list[str] = field(default_factory=list)
+    episode_row_id: int | None = None
+    sessions: sessionmaker[Session] | None = None
+
+    def photos(self, step: StepLike | None) -> list[Photo]:
+        """The photos stored with ``step``'s observation (None: the first observation's)."""
+        # a turn's ``StepResult`` has its index; a replayed turn's ``Step`` carries it in its info
+        index = (
+            -1 if step is None else step.info.get("index") if isinstance(step, Step) else getattr(step, "index", None)
+        )
+        if self.sessions is None or self.episode_row_id is None or index is None:
+            return []
+        with self.sessions() as session:
+            stored = open_store.photos_of_turn(session, self.episode_row_id, index)
+        return [Photo(photo.media_type, photo.data) for photo in stored]
 
 
 @dataclass(eq=False)
@@ -320,7 +338,7 @@ class RunWorker:
             playing.waiting = question_store.pending_question_id(session, episode.id)
             self._asked(episode.id)
         else:
-            playing.stepper = Stepper(agent, Opening(episode.observation, info.get("admissible_commands", [])))
+            playing.stepper = Stepper(agent, self._opening(episode.id, episode.observation, info))
 
     def _carry_on(self, session: Session, run: Run, playing: Playing) -> bool:
         """Carry on the item's unfinished episode from its stored turns; False if it cannot be.
@@ -357,18 +375,21 @@ class RunWorker:
         log.info("run %s item %s: episode %s carried on after %s turns", run.id, item.id, stored.id, len(stored.turns))
         return True
 
-    @staticmethod
+    def _opening(self, episode_row_id: int | None, observation: str, info: dict[str, Any] | None = None) -> Opening:
+        commands = (info or {}).get("admissible_commands", [])
+        return Opening(observation, commands, episode_row_id, self.sessions)
+
     def _replayed(
-        session: Session, stored: episode_store.StoredEpisode, agent: Agent, task: str, waiting: int | None
+        self, session: Session, stored: episode_store.StoredEpisode, agent: Agent, task: str, waiting: int | None
     ) -> Stepper | None:
-        """A stepper of ``agent`` that has replayed the stored turns and the pending question's; None if the agent took
-        another turn than the stored one."""
+        """A stepper of ``agent`` that has replayed the stored turns (each with its photos) and the pending question's;
+        None if the agent took another turn than the stored one."""
         first = first_observation(task, stored.observation) if stored.env == "open" else stored.observation
-        stepper = Stepper(agent, Opening(first))
-        for turn in stored.turns:
+        stepper = Stepper(agent, self._opening(stored.id, first))
+        for index, turn in enumerate(stored.turns):
             if stepper.next_text() != turn.text:
                 return None
-            stepper.took(Step(turn.kind, turn.reply, 0.0, False, False))
+            stepper.took(Step(turn.kind, turn.reply, 0.0, False, False, {"index": index}))
         if waiting is not None:
             question = question_store.read_question(session, waiting)
             if question is None or stepper.next_text() != question.text:
@@ -389,7 +410,7 @@ class RunWorker:
         assert playing.agent is not None
         if question.kind == "look":
             opening = first_observation(playing.task, question.result["observation"])
-            playing.stepper = Stepper(playing.agent, Opening(opening))
+            playing.stepper = Stepper(playing.agent, self._opening(playing.episode_row_id, opening))
         else:
             assert playing.stepper is not None
             playing.stepper.took(StepResult.model_validate(question.result))

@@ -244,7 +244,7 @@ class Question(Base):
     briefing: Mapped[str] = mapped_column(Text)
     """What the answerer needs and the agent never sees (the room's true placement of objects...)."""
     status: Mapped[str] = mapped_column(String(16), index=True, default="pending")
-    """``pending`` or ``answered``."""
+    """``pending``, ``answered``, or ``withdrawn`` (its run was cancelled while it waited: offered to nobody again)."""
     model_after: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
     """When the human model answers instead (``volunteer_then_model``); never if None."""
     result: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
@@ -275,7 +275,8 @@ class Offer(Base):
     left_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
     """When the holder's connection closed; the lease then ends after a short grace unless they come back."""
     ended: Mapped[str | None] = mapped_column(String(16), nullable=True, index=True)
-    """``answered``, ``skipped``, ``expired`` or ``disconnected``; None while the lease is held."""
+    """``answered``, ``skipped``, ``expired``, ``disconnected`` or ``withdrawn`` (its run was cancelled); None while the
+    lease is held."""
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
 

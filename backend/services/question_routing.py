@@ -268,6 +268,9 @@ class QuestionRouting:
                 holders = {o.question_id: o.volunteer_id for o in question_store.open_offers(session)}
                 pushes += self._answer_by_model(session, due, holders)
             self._next_by_model = question_store.next_due(session, now)
+            for withdrawn in question_store.withdrawn_offers(session, connected):  # a cancelled run's, held here
+                if question_store.end_offer(session, withdrawn.id, "withdrawn"):
+                    pushes.append((withdrawn.volunteer_id, Withdrawn(question_id=withdrawn.question_id)))
         offers = []  # read after the answers: a question answered has no open offer
         for held in question_store.open_offers(session):
             if held.expires_at(self.grace) > now:

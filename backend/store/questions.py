@@ -34,7 +34,8 @@ from askloop.backend.store.episodes import CallLike
 from askloop.backend.store.idempotency import Reply, write_question_replies
 from askloop.backend.store.volunteers import delivered_count
 
-OFFER_ENDS = ("answered", "skipped", "expired", "disconnected")
+OFFER_ENDS = ("answered", "skipped", "expired", "disconnected", "withdrawn")
+"""How an offer ends; ``withdrawn``: its question was (its run cancelled), which counts for nothing against its holder."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,15 @@ _SELECT_NEXT_DUE = select(func.min(QUESTIONS.c.model_after)).where(
     QUESTIONS.c.status == "pending", QUESTIONS.c.model_after > bindparam("now")
 )
 _SELECT_OPEN_OFFERS = select(*OFFER_COLUMNS).where(OFFERS.c.ended.is_(None)).order_by(OFFERS.c.id.desc())
+_SELECT_WITHDRAWN_OFFERS = (
+    select(*OFFER_COLUMNS)
+    .join_from(OFFERS, QUESTIONS, QUESTIONS.c.id == OFFERS.c.question_id)
+    .where(
+        OFFERS.c.ended.is_(None),
+        QUESTIONS.c.status == "withdrawn",
+        OFFERS.c.volunteer_id.in_(bindparam("volunteer_ids", expanding=True)),
+    )
+)
 _SELECT_ANSWERING = (
     select(*OFFER_COLUMNS, *(column.label(f"q_{column.name}") for column in QUESTION_COLUMNS))
     .add_columns(delivered_count(OFFERS.c.volunteer_id).label("answered"))
@@ -447,6 +457,14 @@ def open_offers(session: Session) -> list[OfferRow]:
     return [OfferRow(**row) for row in session.connection().execute(_SELECT_OPEN_OFFERS).mappings()]
 
 
+def withdrawn_offers(session: Session, volunteer_ids: Sequence[int]) -> list[OfferRow]:
+    """The open offers these volunteers hold of questions withdrawn (their run cancelled)."""
+    if not volunteer_ids:
+        return []
+    rows = session.connection().execute(_SELECT_WITHDRAWN_OFFERS, {"volunteer_ids": list(volunteer_ids)})
+    return [OfferRow(**row) for row in rows.mappings()]
+
+
 def held_offer(session: Session, volunteer_id: int, question_id: int | None = None) -> OfferRow | None:
     """The volunteer's open offer (of this question, if given)."""
     where = [OFFERS.c.volunteer_id == volunteer_id, OFFERS.c.ended.is_(None)]
@@ -462,7 +480,7 @@ def came_back(session: Session, offer_id: int) -> None:
 
 
 def end_offer(session: Session, offer_id: int, how: str) -> bool:
-    """End an open offer (``skipped``, ``expired``, ``disconnected``); False if it had already ended."""
+    """End an open offer (``skipped``, ``expired``, ``disconnected``, ``withdrawn``); False if it had already ended."""
     assert how in OFFER_ENDS
     ended = cast(
         CursorResult[Any],

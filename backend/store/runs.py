@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session
 from askloop.backend.models import (
     Episode,
     InvitationRun,
+    Question,
     Run,
     RunItem,
     Turn,
@@ -286,7 +287,8 @@ def settle(session: Session, run_id: str) -> str | None:
 
 
 def cancel(session: Session, run_id: str) -> bool:
-    """Cancel an open run and its unfinished items (their workers stop at their next heartbeat); False if it ended."""
+    """Cancel an open run and its unfinished items (their workers stop at their next heartbeat), and withdraw the
+    questions its episodes wait on (the question desks end their offers, ``withdrawn_offers``); False if it ended."""
     result = session.execute(
         update(Run).where(Run.id == run_id, Run.status.in_(OPEN_RUN)).values(status="cancelled", ended_at=utcnow())
     )
@@ -297,6 +299,12 @@ def cancel(session: Session, run_id: str) -> bool:
         update(RunItem)
         .where(RunItem.run_id == run_id, RunItem.status.in_(("queued", "claimed")))
         .values(status="cancelled", ended_at=utcnow(), lease_until=None)
+    )
+    running = select(Episode.id).where(Episode.run_id == run_id, Episode.status == "running")
+    session.execute(
+        update(Question)
+        .where(Question.episode_id.in_(running), Question.status == "pending")
+        .values(status="withdrawn")
     )
     session.commit()
     return True

@@ -55,10 +55,13 @@ def read_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep) -> RunPub
 
 
 @router.post("/{run_id}/cancel", responses=errors(401, 404, 409, 422, 500))
-def cancel_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep) -> RunPublic:
-    """Cancel the run: nothing more is claimed, and the episodes in play stop at their next turn."""
+def cancel_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep, request: Request) -> RunPublic:
+    """Cancel the run: nothing more is claimed, the episodes in play stop at their next turn, and the questions they
+    wait on are withdrawn from the volunteers holding them at once (they are free for other work)."""
     runs.get(session, run_id, caller.key_id)  # another evaluator's run is not found
-    return runs.public(session, runs.cancel(session, run_id))
+    run = runs.cancel(session, run_id)
+    request.app.state.notifier.publish("questions")  # every process's desk ends its offers of them
+    return runs.public(session, run)
 
 
 @router.post("/{run_id}/pause", responses=errors(401, 404, 409, 422, 500))

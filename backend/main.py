@@ -38,7 +38,7 @@ from askloop.backend.live3d import Live3DHub, relay
 from askloop.backend.schemas.worlds import ENV_MODELS
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.idempotency import Idempotency
-from askloop.backend.services.notifier import LocalNotifier, PostgresNotifier
+from askloop.backend.services.notifier import notifier_for
 from askloop.backend.services.photos import MAX_PHOTO_BYTES
 from askloop.backend.services.questions import QuestionDesk
 from askloop.backend.services.run_worker import RunWorker
@@ -98,7 +98,7 @@ def _add_question_desk(app: FastAPI, settings: Settings) -> None:
     """Volunteers answering questions: the desk routes them; the notifier wakes whoever waits; the evaluators' steps
     pose them."""
     shared = settings.database_url.startswith("postgresql")
-    notifier = PostgresNotifier(settings.database_url) if shared else LocalNotifier()
+    notifier = notifier_for(settings.database_url)
     app.state.notifier = notifier
     app.state.questions = QuestionDesk(
         app.state.session_factory,

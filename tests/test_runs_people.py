@@ -5,6 +5,7 @@ killed while an episode waits loses nothing (on SQLite and PostgreSQL)."""
 from __future__ import annotations
 
 import base64
+import queue
 import signal
 import statistics
 import threading
@@ -31,15 +32,16 @@ from tests.support.openai_stub import scripted_openai
 from tests.support.people import (
     HOUSEHOLD,
     answer,
+    human_reply,
     one_episode_each_and_no_question_twice,
     pending,
     questions_in,
     rows,
     until,
 )
-from tests.support.runs import expected_play, start_worker, wait_for
+from tests.support.runs import expected_play, start_worker, stop_worker, wait_for
 from tests.support.serving import serving_in_a_thread
-from tests.support.volunteers import FAST, connected, join
+from tests.support.volunteers import FAST, ask, connected, join, start
 
 PATIENT = {**LLM_FAST, "timeout": 30.0}
 """The stub model's client: a loaded machine's slow reply is waited for, not retried into a failed episode."""
@@ -215,6 +217,82 @@ def test_a_volunteer_then_model_run_is_answered_by_the_model_when_nobody_answers
     actors = {row[0] for row in rows(database_url, "SELECT actor FROM turns WHERE kind = 'ask'")}
     assert actors == {"model"}
     one_episode_each_and_no_question_twice(database_url, run_id)
+
+
+def test_cancelling_a_run_withdraws_its_questions_from_the_volunteers_at_once_and_they_get_other_work(
+    app_client: TestClient, worker: tuple[RunWorker, object], database_url: str
+) -> None:
+    run_id = start_run(app_client, [3])
+    volunteer = join(app_client, "ada")
+    with connected(app_client, volunteer) as socket:
+        messages = listened(socket)
+        offered = next_message(messages, "question")
+        assert app_client.post(f"/api/runs/{run_id}/cancel").status_code == 200
+        withdrawn = next_message(messages, "withdrawn", within=10.0)  # not at the lease's end (60 s)
+        assert withdrawn["question_id"] == offered["question_id"]
+        other = start(app_client)
+        asked = ask(app_client, other["id"], "ask: Where is the pot?")
+        assert asked.status_code == 202, asked.text
+        assert next_message(messages, "question", within=10.0)["question_id"] == asked.json()["question_id"]
+    [(status,)] = rows(database_url, "SELECT status FROM questions WHERE id = :q", q=offered["question_id"])
+    assert status == "withdrawn"  # nobody is offered it again
+    assert rows(database_url, "SELECT ended FROM offers WHERE question_id = :q", q=offered["question_id"]) == [
+        ("withdrawn",)
+    ]
+    until(
+        lambda: (
+            rows(database_url, "SELECT status, outcome FROM episodes WHERE run_id = :r", r=run_id)
+            == [("finished", "cancelled")]
+        ),
+        what="the worker closed the cancelled episode",
+    )
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_on_sqlite_a_standalone_worker_s_questions_reach_the_server_s_desk_without_waiting_for_its_longest_nap(
+    app_client: TestClient, database_url: str
+) -> None:
+    rooms = [3, 9]  # one question each: the second is asked after the first's answer, by the other process
+    run_id = start_run(app_client, rooms, max_active=1)
+    standalone = start_worker(database_url, concurrency=1, lease_s=5.0)
+    try:
+        volunteer = join(app_client, "ada")
+        with connected(app_client, volunteer) as socket:
+            messages = listened(socket)
+            for within in (60.0, 15.0):  # the first once the worker is up; the next well before the desk's 30 s nap
+                offered = next_message(messages, "question", within=within)
+                socket.send_json(
+                    {"type": "answer", "question_id": offered["question_id"], "text": human_reply(offered)}
+                )
+                next_message(messages, "answered")
+            run = wait_for(app_client, run_id)
+    finally:
+        stop_worker(standalone)
+    assert run["status"] == "done" and run["results"]["successes"] == len(rooms), run
+
+
+def listened(socket: Any) -> queue.Queue[Any]:
+    """What the volunteer's socket is sent, read by a thread (so that a test can wait with a timeout)."""
+    messages: queue.Queue[Any] = queue.Queue()
+
+    def listen() -> None:
+        try:
+            while True:
+                messages.put(socket.receive_json())
+        except Exception:  # the socket closed with the test
+            return
+
+    threading.Thread(target=listen, daemon=True).start()
+    return messages
+
+
+def next_message(messages: queue.Queue[Any], kind: str, within: float = 30.0) -> Any:
+    """The next message of type ``kind`` (those before it skipped), within ``within`` seconds."""
+    deadline = time.monotonic() + within
+    while True:
+        message = messages.get(timeout=max(deadline - time.monotonic(), 0.01))
+        if message["type"] == kind:
+            return message
 
 
 @pytest.mark.slow

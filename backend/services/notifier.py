@@ -3,7 +3,8 @@
 A message is a topic (``question:7``, ``episode:3``, ``questions``) and nothing else: whoever
 wakes reads what changed from the database, so a missed or doubled wake-up loses nothing and
 delivers nothing twice. ``LocalNotifier`` wakes waiters in this process; ``PostgresNotifier``
-carries the same topics between processes with PostgreSQL's LISTEN/NOTIFY.
+carries the same topics between processes with PostgreSQL's LISTEN/NOTIFY; ``SqliteNotifier`` wakes this process's
+question desks when another process committed to the same SQLite file.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import secrets
+import sqlite3
 import threading
 import uuid
 from collections.abc import AsyncIterator, Callable, Iterator
@@ -206,6 +208,65 @@ class PostgresNotifier(LocalNotifier):
             except Exception:
                 log.exception("notifier: the LISTEN connection failed; opening it again")
                 await asyncio.sleep(1)
+
+
+class SqliteNotifier(LocalNotifier):
+    """Topics within one process, and the question desks woken by what other processes commit to the same SQLite file.
+
+    SQLite has no LISTEN/NOTIFY, but ``PRAGMA data_version`` on a connection changes whenever another connection (of
+    this process or another: a standalone ``askloop worker``) has committed. A thread of its own reads it every
+    ``LISTEN_CHECK_S`` and, when it changed, wakes the subscribers to ``questions`` (the desks, which then read what
+    changed): a question a worker in another process stored is offered within that time, not at a desk's longest nap.
+    No other topic crosses processes: the run worker looks at its parked questions every heartbeat (``HEARTBEAT_S``),
+    so an answer given here reaches it within that."""
+
+    def __init__(self, database_url: str) -> None:
+        super().__init__()
+        self._path = make_url(database_url).database
+        self._stop_watching = threading.Event()
+        self._watching: threading.Thread | None = None
+
+    async def start(self) -> None:
+        await super().start()
+        if not self._path or self._path == ":memory:":  # a database no other process can open
+            return
+        self._stop_watching.clear()
+        self._watching = threading.Thread(target=self._watch, name="sqlite-notifier", daemon=True)
+        self._watching.start()
+
+    async def close(self) -> None:
+        self._stop_watching.set()
+        if self._watching is not None:
+            await asyncio.to_thread(self._watching.join)
+            self._watching = None
+        await super().close()
+
+    def _watch(self) -> None:
+        assert self._path is not None
+        connection = sqlite3.connect(self._path, isolation_level=None, check_same_thread=False)
+        try:
+            seen = None
+            while True:
+                try:
+                    version = connection.execute("PRAGMA data_version").fetchone()[0]
+                except sqlite3.Error:
+                    log.exception("notifier: could not read the SQLite database's data_version; trying again")
+                    version = seen
+                if seen is not None and version != seen:
+                    self._wake_here(("questions",))
+                seen = version
+                if self._stop_watching.wait(LISTEN_CHECK_S):
+                    return
+        finally:
+            connection.close()
+
+
+def notifier_for(database_url: str) -> LocalNotifier:
+    """The notifier of a server process on this database: across processes by LISTEN/NOTIFY on PostgreSQL, by the
+    file's ``data_version`` on SQLite (the desks only)."""
+    if database_url.startswith("postgresql"):
+        return PostgresNotifier(database_url)
+    return SqliteNotifier(database_url)
 
 
 @contextmanager

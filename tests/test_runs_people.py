@@ -12,17 +12,20 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Iterator
+from datetime import timedelta
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import event
+from sqlalchemy import event, update
 
 from askloop.backend.core.config import Settings
 from askloop.backend.core.db import make_engine, make_session_factory, write
 from askloop.backend.main import create_app
+from askloop.backend.models import RunItem, utcnow
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import RunWorker
+from askloop.backend.store import runs as run_store
 from askloop.sim.open_world import first_observation
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.cli import cli
@@ -41,6 +44,7 @@ from tests.support.people import (
 )
 from tests.support.runs import expected_play, start_worker, stop_worker, wait_for
 from tests.support.serving import serving_in_a_thread
+from tests.support.study import study_run
 from tests.support.volunteers import FAST, ask, connected, join, start
 
 PATIENT = {**LLM_FAST, "timeout": 30.0}
@@ -185,6 +189,22 @@ def test_a_run_plays_at_most_max_active_episodes_and_a_paused_one_starts_none_bu
     assert run["status"] == "done" and run["results"]["successes"] == len(rooms), run
     assert max(most) == 1  # one episode at a time
     assert one_episode_each_and_no_question_twice(database_url, run_id) == ["won"] * len(rooms)
+
+
+def test_a_paused_run_s_lapsed_items_are_not_claimed_again_until_it_is_resumed(database_url: str) -> None:
+    run_id, _ = study_run(database_url, [3, 9])  # both claimed by a worker that then died: their leases lapse
+    sessions = make_session_factory(make_engine(database_url))
+    with sessions() as session:
+        assert run_store.pause(session, run_id)
+        session.execute(update(RunItem).values(lease_until=utcnow() - timedelta(seconds=5)))
+        session.commit()
+        assert run_store.claim(session, "another worker", 5, 30.0) == []  # a paused run starts nothing, nor carries on
+        assert run_store.resume(session, run_id)
+        carried_on = run_store.claim(session, "another worker", 5, 30.0)
+    assert [(item.room, item.attempts, item.episode_id is not None) for item in carried_on] == [
+        (3, 2, True),
+        (9, 2, True),
+    ]
 
 
 def test_a_run_without_max_active_plays_as_many_episodes_as_volunteers_are_connected_and_not_paused(

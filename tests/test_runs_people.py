@@ -249,7 +249,7 @@ def test_cancelling_a_run_withdraws_its_questions_from_the_volunteers_at_once_an
         offered = next_message(messages, "question")
         assert app_client.post(f"/api/runs/{run_id}/cancel").status_code == 200
         withdrawn = next_message(messages, "withdrawn", within=10.0)  # not at the lease's end (60 s)
-        assert withdrawn["question_id"] == offered["question_id"]
+        assert (withdrawn["question_id"], withdrawn["reason"]) == (offered["question_id"], "cancelled")
         other = start(app_client)
         asked = ask(app_client, other["id"], "ask: Where is the pot?")
         assert asked.status_code == 202, asked.text

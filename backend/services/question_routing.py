@@ -32,6 +32,7 @@ from askloop.backend.services.volunteer_messages import (
     Released,
     ServerMessage,
     Withdrawn,
+    WithdrawnReason,
 )
 from askloop.backend.store import episodes as episode_store
 from askloop.backend.store import invitations as invitation_store
@@ -270,7 +271,9 @@ class QuestionRouting:
             self._next_by_model = question_store.next_due(session, now)
             for withdrawn in question_store.withdrawn_offers(session, connected):  # a cancelled run's, held here
                 if question_store.end_offer(session, withdrawn.id, "withdrawn"):
-                    pushes.append((withdrawn.volunteer_id, Withdrawn(question_id=withdrawn.question_id)))
+                    pushes.append(
+                        (withdrawn.volunteer_id, Withdrawn(question_id=withdrawn.question_id, reason="cancelled"))
+                    )
         offers = []  # read after the answers: a question answered has no open offer
         for held in question_store.open_offers(session):
             if held.expires_at(self.grace) > now:
@@ -278,7 +281,8 @@ class QuestionRouting:
             else:
                 how = "expired" if held.left_at is None else "disconnected"
                 if question_store.end_offer(session, held.id, how):
-                    pushes.append((held.volunteer_id, Withdrawn(question_id=held.question_id)))
+                    reason: WithdrawnReason = "time_up" if how == "expired" else "away"
+                    pushes.append((held.volunteer_id, Withdrawn(question_id=held.question_id, reason=reason)))
                     self._tell_others = True
         holds = open_store.open_holds(session)
         if any(h.left_at is not None and h.left_at <= now - self.grace for h in holds):
@@ -334,7 +338,7 @@ class QuestionRouting:
             elif delivered is not None:
                 self._answered(question, delivered)
                 if (holder := holders.get(question.id)) is not None:
-                    pushes.append((holder, Withdrawn(question_id=question.id)))
+                    pushes.append((holder, Withdrawn(question_id=question.id, reason="model")))
         return pushes
 
     def _finished(self, session: Session, studies: dict[int, StudyStanding]) -> list[Push]:
@@ -359,9 +363,11 @@ class QuestionRouting:
             episode_id=brief.public_id,
             task=brief.task,
             dialogue=brief.dialogue,
+            first_observation=brief.observation,
             question=question.text,
             briefing=question.briefing,
             lease_until=offer.lease_until.isoformat(),
+            lease_s=(offer.lease_until - utcnow()).total_seconds(),
             kind=question.kind,
             open_world=question.sticky,
             view=self.scoped_view(brief.env, brief.public_id, offer.id) if self.scoped_view else None,

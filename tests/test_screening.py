@@ -128,7 +128,8 @@ def test_a_volunteer_who_fails_the_practice_round_is_thanked_and_offered_nothing
             socket.send_json({"type": "hello", "session": volunteer["session"], "showing": first["question_id"]})
             assert socket.receive_json()["type"] == "welcome"
             assert socket.receive_json() == {"type": "practice", "number": 1, "of": 2}  # given again, not withdrawn
-            assert socket.receive_json() == first
+            again = socket.receive_json()
+            assert again.pop("lease_s") <= first.pop("lease_s") and again == first  # its countdown goes on
             reply(socket, first, right_answer(first))
             assert socket.receive_json() == {"type": "practice", "number": 2, "of": 2}
             second = socket.receive_json()

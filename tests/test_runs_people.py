@@ -4,41 +4,48 @@ killed while an episode waits loses nothing (on SQLite and PostgreSQL)."""
 
 from __future__ import annotations
 
+import base64
+import queue
 import signal
 import statistics
 import threading
 import time
 from collections import Counter
 from collections.abc import Iterator
+from datetime import timedelta
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import event
+from sqlalchemy import event, update
 
 from askloop.backend.core.config import Settings
 from askloop.backend.core.db import make_engine, make_session_factory, write
 from askloop.backend.main import create_app
+from askloop.backend.models import RunItem, utcnow
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import RunWorker
+from askloop.backend.store import runs as run_store
 from askloop.sim.open_world import first_observation
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.cli import cli
 from tests.support.llm import FAST as LLM_FAST
-from tests.support.open_world import PACK_UP, observe
+from tests.support.open_world import PACK_UP, observe, png
 from tests.support.openai_stub import scripted_openai
 from tests.support.people import (
     HOUSEHOLD,
     answer,
+    human_reply,
     one_episode_each_and_no_question_twice,
     pending,
     questions_in,
     rows,
     until,
 )
-from tests.support.runs import expected_play, start_worker, wait_for
+from tests.support.runs import expected_play, start_worker, stop_worker, wait_for
 from tests.support.serving import serving_in_a_thread
-from tests.support.volunteers import FAST, connected, join
+from tests.support.study import study_run
+from tests.support.volunteers import FAST, ask, connected, join, start
 
 PATIENT = {**LLM_FAST, "timeout": 30.0}
 """The stub model's client: a loaded machine's slow reply is waited for, not retried into a failed episode."""
@@ -184,6 +191,22 @@ def test_a_run_plays_at_most_max_active_episodes_and_a_paused_one_starts_none_bu
     assert one_episode_each_and_no_question_twice(database_url, run_id) == ["won"] * len(rooms)
 
 
+def test_a_paused_run_s_lapsed_items_are_not_claimed_again_until_it_is_resumed(database_url: str) -> None:
+    run_id, _ = study_run(database_url, [3, 9])  # both claimed by a worker that then died: their leases lapse
+    sessions = make_session_factory(make_engine(database_url))
+    with sessions() as session:
+        assert run_store.pause(session, run_id)
+        session.execute(update(RunItem).values(lease_until=utcnow() - timedelta(seconds=5)))
+        session.commit()
+        assert run_store.claim(session, "another worker", 5, 30.0) == []  # a paused run starts nothing, nor carries on
+        assert run_store.resume(session, run_id)
+        carried_on = run_store.claim(session, "another worker", 5, 30.0)
+    assert [(item.room, item.attempts, item.episode_id is not None) for item in carried_on] == [
+        (3, 2, True),
+        (9, 2, True),
+    ]
+
+
 def test_a_run_without_max_active_plays_as_many_episodes_as_volunteers_are_connected_and_not_paused(
     app_client: TestClient, worker: tuple[RunWorker, object], database_url: str
 ) -> None:
@@ -214,6 +237,82 @@ def test_a_volunteer_then_model_run_is_answered_by_the_model_when_nobody_answers
     actors = {row[0] for row in rows(database_url, "SELECT actor FROM turns WHERE kind = 'ask'")}
     assert actors == {"model"}
     one_episode_each_and_no_question_twice(database_url, run_id)
+
+
+def test_cancelling_a_run_withdraws_its_questions_from_the_volunteers_at_once_and_they_get_other_work(
+    app_client: TestClient, worker: tuple[RunWorker, object], database_url: str
+) -> None:
+    run_id = start_run(app_client, [3])
+    volunteer = join(app_client, "ada")
+    with connected(app_client, volunteer) as socket:
+        messages = listened(socket)
+        offered = next_message(messages, "question")
+        assert app_client.post(f"/api/runs/{run_id}/cancel").status_code == 200
+        withdrawn = next_message(messages, "withdrawn", within=10.0)  # not at the lease's end (60 s)
+        assert (withdrawn["question_id"], withdrawn["reason"]) == (offered["question_id"], "cancelled")
+        other = start(app_client)
+        asked = ask(app_client, other["id"], "ask: Where is the pot?")
+        assert asked.status_code == 202, asked.text
+        assert next_message(messages, "question", within=10.0)["question_id"] == asked.json()["question_id"]
+    [(status,)] = rows(database_url, "SELECT status FROM questions WHERE id = :q", q=offered["question_id"])
+    assert status == "withdrawn"  # nobody is offered it again
+    assert rows(database_url, "SELECT ended FROM offers WHERE question_id = :q", q=offered["question_id"]) == [
+        ("withdrawn",)
+    ]
+    until(
+        lambda: (
+            rows(database_url, "SELECT status, outcome FROM episodes WHERE run_id = :r", r=run_id)
+            == [("finished", "cancelled")]
+        ),
+        what="the worker closed the cancelled episode",
+    )
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_on_sqlite_a_standalone_worker_s_questions_reach_the_server_s_desk_without_waiting_for_its_longest_nap(
+    app_client: TestClient, database_url: str
+) -> None:
+    rooms = [3, 9]  # one question each: the second is asked after the first's answer, by the other process
+    run_id = start_run(app_client, rooms, max_active=1)
+    standalone = start_worker(database_url, concurrency=1, lease_s=5.0)
+    try:
+        volunteer = join(app_client, "ada")
+        with connected(app_client, volunteer) as socket:
+            messages = listened(socket)
+            for within in (60.0, 15.0):  # the first once the worker is up; the next well before the desk's 30 s nap
+                offered = next_message(messages, "question", within=within)
+                socket.send_json(
+                    {"type": "answer", "question_id": offered["question_id"], "text": human_reply(offered)}
+                )
+                next_message(messages, "answered")
+            run = wait_for(app_client, run_id)
+    finally:
+        stop_worker(standalone)
+    assert run["status"] == "done" and run["results"]["successes"] == len(rooms), run
+
+
+def listened(socket: Any) -> queue.Queue[Any]:
+    """What the volunteer's socket is sent, read by a thread (so that a test can wait with a timeout)."""
+    messages: queue.Queue[Any] = queue.Queue()
+
+    def listen() -> None:
+        try:
+            while True:
+                messages.put(socket.receive_json())
+        except Exception:  # the socket closed with the test
+            return
+
+    threading.Thread(target=listen, daemon=True).start()
+    return messages
+
+
+def next_message(messages: queue.Queue[Any], kind: str, within: float = 30.0) -> Any:
+    """The next message of type ``kind`` (those before it skipped), within ``within`` seconds."""
+    deadline = time.monotonic() + within
+    while True:
+        message = messages.get(timeout=max(deadline - time.monotonic(), 0.01))
+        if message["type"] == kind:
+            return message
 
 
 @pytest.mark.slow
@@ -298,6 +397,38 @@ def test_an_open_world_run_of_aba_is_played_by_a_person_from_first_look_to_the_e
         ("put the laptop in the backpack", done),
     ]
     assert rows(database_url, "SELECT task, status, outcome FROM episodes") == [(PACK_UP, "finished", "truncated")]
+
+
+def test_an_open_world_vision_agent_played_by_the_worker_sees_the_volunteer_s_photos(
+    app_client: TestClient, worker: tuple[RunWorker, object]
+) -> None:
+    desk, mug = png((120, 80, 40)), png((200, 30, 30))
+    with scripted_openai() as model:
+        model.script("go to the desk.", "take the mug.")
+        agent = {"name": "aba", "base_url": model.base_url, "model": "m", "vision": True, **PATIENT}
+        reply = app_client.post("/api/runs", json={"env": "open", "agent": agent, "tasks": [PACK_UP], "max_steps": 5})
+        assert reply.status_code == 202, reply.text
+        volunteer = join(app_client, "ada")
+        with connected(app_client, volunteer) as socket:
+            for kind, seen, photo in (("look", "A desk and a red mug.", desk), ("action", "You are at the desk.", mug)):
+                step = socket.receive_json()
+                while step["type"] != "question":  # the acknowledgements of what was seen first
+                    step = socket.receive_json()
+                assert step["kind"] == kind, step
+                upload = {"media_type": "image/png", "data": base64.b64encode(photo).decode()}
+                assert observe(app_client, volunteer, step["question_id"], seen, **upload).status_code == 200
+            last = socket.receive_json()
+            while last["type"] != "question":
+                last = socket.receive_json()
+            socket.send_json({"type": "end", "episode_id": last["episode_id"], "done": True})
+            run = wait_for(app_client, reply.json()["id"])
+        first, second = (request["body"]["messages"][1]["content"] for request in model.requests)
+    assert run["status"] == "done", run
+    images = [
+        [part["image_url"]["url"] for part in content if part["type"] == "image_url"] for content in (first, second)
+    ]
+    desk_url, mug_url = (f"data:image/png;base64,{base64.b64encode(photo).decode()}" for photo in (desk, mug))
+    assert images == [[desk_url], [desk_url, mug_url]]  # each photo after its observation, as over REST
 
 
 def test_askloop_eval_starts_a_run_with_people_on_a_server_and_refuses_one_in_process(

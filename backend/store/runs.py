@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session
 from askloop.backend.models import (
     Episode,
     InvitationRun,
+    Question,
     Run,
     RunItem,
     Turn,
@@ -278,6 +279,7 @@ def reopen(session: Session, run_id: str) -> bool:
         .where(RunItem.run_id == run_id, RunItem.status.in_(("failed", "cancelled")))
         .values(status="queued", error=None, ended_at=None, lease_until=None, worker=None, attempts=0)
     )
+    _set_running_episodes_questions(session, run_id, "withdrawn", "pending")  # the questions they waited on, again
     session.commit()
     return True
 
@@ -322,7 +324,8 @@ def settle(session: Session, run_id: str) -> str | None:
 
 
 def cancel(session: Session, run_id: str) -> bool:
-    """Cancel an open run and its unfinished items (their workers stop at their next heartbeat); False if it ended."""
+    """Cancel an open run and its unfinished items (their workers stop at their next heartbeat), and withdraw the
+    questions its episodes wait on (the question desks end their offers, ``withdrawn_offers``); False if it ended."""
     result = session.execute(
         update(Run).where(Run.id == run_id, Run.status.in_(OPEN_RUN)).values(status="cancelled", ended_at=utcnow())
     )
@@ -334,8 +337,18 @@ def cancel(session: Session, run_id: str) -> bool:
         .where(RunItem.run_id == run_id, RunItem.status.in_(("queued", "claimed")))
         .values(status="cancelled", ended_at=utcnow())  # the lease kept: ``stopping`` reads it
     )
+    _set_running_episodes_questions(session, run_id, "pending", "withdrawn")
     session.commit()
     return True
+
+
+def _set_running_episodes_questions(session: Session, run_id: str, was: str, status: str) -> None:
+    """The questions of the run's running episodes that are ``was`` become ``status``: a cancelled run's pending
+    ones are withdrawn (offered to nobody), and pending again if it is played again (its episodes carried on)."""
+    running = select(Episode.id).where(Episode.run_id == run_id, Episode.status == "running")
+    session.execute(
+        update(Question).where(Question.episode_id.in_(running), Question.status == was).values(status=status)
+    )
 
 
 def open_run_ids(session: Session) -> list[str]:

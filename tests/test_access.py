@@ -360,7 +360,7 @@ def printed_until_the_invitation(process: subprocess.Popen[str]) -> str:
 
 @pytest.mark.slow
 def test_serve_makes_a_token_keeps_it_owner_only_and_prints_the_urls(tmp_path: Path) -> None:
-    tokens = []
+    tokens, invites = [], []
     for start in ("first", "second"):
         process = serve(tmp_path, host="127.0.0.1")
         try:
@@ -387,11 +387,14 @@ def test_serve_makes_a_token_keeps_it_owner_only_and_prints_the_urls(tmp_path: P
             headers = {"Authorization": f"Bearer {token}"}
             assert httpx.get(f"{base}/api/keys", headers=headers).status_code == 200
             assert httpx.get(f"{base}/api/keys", headers=RESEARCHER_HEADERS).status_code == 401
+            assert len(httpx.get(f"{base}/api/invitations", headers=headers).json()) == 1
             tokens.append(token)
+            invites.append(invite)
         finally:
             process.terminate()
             process.wait(timeout=15)
     assert tokens[0] == tokens[1], "the second start reuses the token"
+    assert invites[0] == invites[1], "the second start reuses the invitation for local trials"
 
 
 @pytest.mark.slow

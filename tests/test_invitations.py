@@ -15,8 +15,10 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
+from askloop.backend.cli.serve import local_trials_code
 from askloop.backend.models import Volunteer
 from askloop.backend.schemas.worlds import HouseholdEpisodeCreate
+from askloop.backend.services import invitations
 from askloop.backend.store.runs import volunteers_of
 from tests.support.auth import RESEARCHER_HEADERS, evaluator_headers
 from tests.support.database import rows
@@ -189,6 +191,22 @@ def test_a_revoked_invitation_admits_nobody_and_a_question_its_volunteer_held_go
     assert rows(database_url, "SELECT ended FROM offers ORDER BY id") == [("expired",), ("answered",)]
     [turn] = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
     assert (turn["reply"], turn["volunteer"]) == ("On the shelf.", other["anonymous_id"])
+
+
+def test_the_local_trials_invitation_is_one_reused_on_every_start_until_a_researcher_revokes_it(
+    client: TestClient,
+) -> None:
+    code = local_trials_code("a researcher token of some length")
+    with client.app.state.session_factory() as session:
+        assert invitations.for_local_trials(session, code) and invitations.for_local_trials(session, code)
+    [local] = client.get("/api/invitations").json()
+    assert (local["max_uses"], local["expires_at"], local["runs"]) == (None, None, [])
+    join_by(client, {"code": code})
+    assert local_trials_code("another token of some length") != code
+    assert client.delete(f"/api/invitations/{local['id']}").status_code == 200
+    with client.app.state.session_factory() as session:
+        assert not invitations.for_local_trials(session, code)
+    assert len(client.get("/api/invitations").json()) == 1
 
 
 def test_a_study_s_volunteers_are_offered_only_its_runs_questions_until_its_runs_end(client: TestClient) -> None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import errno
 import gc
+import hashlib
+import hmac
 import socket
 import sys
 
@@ -60,11 +62,18 @@ def serve_command(args: argparse.Namespace) -> int:
     print(f"  review:           {base}/review (sign in with the researcher token)", flush=True)
     print(f"  the REST API:     curl -H 'Authorization: Bearer {token}' {base}/api/episodes", flush=True)
     if is_loopback(host):  # an invitation for trying the volunteer's page here; a study makes its own
+        code = local_trials_code(settings.researcher_token)
         engine = make_engine(settings.database_url)
         with make_session_factory(engine)() as session:
-            _, code = invitations.create(session)
+            usable = invitations.for_local_trials(session, code)
         engine.dispose()
-        print(f"  volunteer (local trials): {base}/volunteer?invite={code}", flush=True)
+        if usable:
+            print(f"  volunteer (local trials): {base}/volunteer?invite={code}", flush=True)
+        else:
+            print(
+                "  volunteer (local trials): its invitation was revoked; make one with POST /api/invitations",
+                flush=True,
+            )
     app = create_app(settings)
     # What is loaded by now (some 250,000 objects: modules, routes, the worlds' data) lives as long as the process.
     # Frozen out of the garbage collector, it is not walked by each full collection, a pause of 100-200 ms for every
@@ -86,6 +95,12 @@ def serve_command(args: argparse.Namespace) -> int:
     )
     uvicorn.Server(config).run(sockets=[listening])
     return 0
+
+
+def local_trials_code(researcher_token: str) -> str:
+    """The code of the loopback invitation: made from the researcher token, so that every start prints the same one
+    (and a new token, a new one)."""
+    return hmac.new(researcher_token.encode(), b"askloop local trials invitation", hashlib.sha256).hexdigest()[:24]
 
 
 def listen(host: str, port: int) -> socket.socket:

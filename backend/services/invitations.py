@@ -13,6 +13,7 @@ import secrets
 from dataclasses import dataclass
 from datetime import datetime
 
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from askloop.backend.models import Invitation, utcnow
@@ -72,18 +73,35 @@ def _seen(invitation: Invitation, runs: list[str]) -> StudyInvitation:
     return StudyInvitation(runs=runs, **fields)
 
 
-def create(session: Session, request: InvitationCreate | None = None) -> tuple[StudyInvitation, str]:
-    """A new invitation (by default one for any question, without limits) and its code (shown once: only its hash is
-    stored); ``UnknownRunsError`` if a run does not exist, ``PastExpiryError`` if it would have expired already."""
+def create(
+    session: Session, request: InvitationCreate | None = None, *, code: str | None = None
+) -> tuple[StudyInvitation, str]:
+    """A new invitation (by default one for any question, without limits) and its code (``code``, else a random one;
+    shown once: only its hash is stored); ``UnknownRunsError`` if a run does not exist, ``PastExpiryError`` if it would
+    have expired already."""
     request = request or InvitationCreate()
     if unknown := invitation_store.unknown_runs(session, request.runs):
         raise UnknownRunsError(unknown)
     if request.expires_at is not None and request.expires_at <= utcnow():
         raise PastExpiryError()
-    code = secrets.token_urlsafe(18)
+    code = code or secrets.token_urlsafe(18)
     settings = request.model_dump(exclude={"runs", *SCREENING_FIELDS})
     invitation = invitation_store.add_invitation(session, _hash(code), settings, request.runs)
     return _seen(invitation, sorted(set(request.runs))), code
+
+
+def for_local_trials(session: Session, code: str) -> bool:
+    """The invitation for trying the volunteer's page on loopback, by its ``code`` (the same on every start): made on
+    the first start, reused after. False if a researcher has revoked it."""
+    invitation = invitation_store.by_hash(session, _hash(code))
+    if invitation is None:
+        try:
+            create(session, code=code)
+            return True
+        except IntegrityError:  # another server process made it meanwhile
+            session.rollback()
+            invitation = invitation_store.by_hash(session, _hash(code))
+    return invitation is not None and invitation.revoked_at is None
 
 
 def all_invitations(session: Session) -> list[StudyInvitation]:

@@ -115,3 +115,28 @@ def test_a_key_revoked_elsewhere_closes_its_sockets_within_a_second(postgres_url
             closed_after = [_closes_within(socket, WITHIN_S) for socket in sockets]
             assert None not in closed_after, closed_after
         _refused_after_revocation(base, episode, cookie)
+
+
+@pytest.mark.slow
+def test_signing_out_ends_the_review_sessions_3d_view_its_socket_and_any_cookie_it_was_given(tmp_path) -> None:
+    url = f"sqlite:///{tmp_path / 'askloop.db'}"
+    upgrade_database(url)
+    with running_server(url) as base, httpx.Client(base_url=base, timeout=30) as browser:
+        signed_in = browser.post("/api/review/session", json={"token": RESEARCHER_HEADERS["Authorization"][7:]})
+        assert signed_in.status_code == 200, signed_in.text
+        episode = browser.post("/api/episodes", json=ARM).json()["id"]
+        browser.post(f"/api/episodes/{episode}/steps", json={"text": MISS}).raise_for_status()
+        page = browser.get(f"/viser/{episode}/researcher/")
+        assert page.status_code == 200 and not page.cookies, "the session's cookie stands for the view's own"
+        cookies = "; ".join(f"{name}={value}" for name, value in browser.cookies.items())
+        with connect(
+            f"{base.replace('http://', 'ws://')}/viser/{episode}/researcher",
+            subprotocols=[SUBPROTOCOL],
+            max_size=None,
+            additional_headers={"Cookie": cookies},
+        ) as view:
+            assert "/bodies/suction" in _backlog(view)
+            assert browser.delete("/api/review/session").status_code == 204
+            assert _closes_within(view, 2 * WITHIN_S + 1) is not None
+        refused = httpx.get(f"{base}/viser/{episode}/researcher/", headers={"Cookie": cookies})
+        assert refused.status_code == 401, refused.text

@@ -22,7 +22,8 @@ that a page request with a valid token sets (``askloop_viewer`` or
 researcher token, HttpOnly, path ``/viser/{id}``), since the client's websocket URL drops the page's query
 string. Without it: 401 (403 for an evaluator on the researcher layer), and no byte of the view is sent.
 A revoked key's cookie is refused, and the sockets it opened close within a second of the revocation
-(``services.key_revocation``).
+(``services.key_revocation``). A researcher who comes by the review session gets no cookie of the view's own: the
+session's cookie stands for them, and their sockets close within a second of signing out.
 
 An id with no arm episode behind it (or another evaluator's) gets a 404 JSON answer (a
 websocket is refused with 404).
@@ -58,6 +59,7 @@ from askloop.backend.core.auth import (
     EvaluatorDep,
     bearer_token,
     caller,
+    is_researcher,
     key_stands,
     signed,
 )
@@ -86,7 +88,8 @@ def _hub(connection: Request | WebSocket) -> Live3DHub:
 
 def _cookie_value(connection: HTTPConnection, layer: Layer, public_id: str, key_id: int | None) -> str:
     holder = "researcher" if key_id is None else str(key_id)
-    return f"{holder}.{signed(connection.app.state.settings, f'askloop viser {layer} layer of episode {public_id} for {holder}')}"
+    credential = "the researcher token" if key_id is None else f"key {key_id}"
+    return f"{holder}.{signed(connection.app.state.settings, f'askloop viser {layer} layer of episode {public_id} for {credential}')}"
 
 
 def _cookie_holder(connection: HTTPConnection, layer: Layer, public_id: str) -> tuple[bool, int | None]:
@@ -110,10 +113,13 @@ async def _row_id(connection: HTTPConnection, public_id: str, owner_key_id: int 
 
 @dataclass(frozen=True)
 class _Access:
-    """Who may see a layer of an episode's view: the episode's row id, and the evaluator key (None: the researcher)."""
+    """Who may see a layer of an episode's view: the episode's row id, the evaluator key (None: the researcher), and
+    whether the researcher came by the review session's cookie (which then stands for them: no cookie of the view's
+    own is set, and their sockets close when the session ends)."""
 
     row_id: int
     key_id: int | None
+    by_review_session: bool = False
 
 
 async def _access(connection: HTTPConnection, public_id: str, layer: Layer) -> _Access | JSONResponse:
@@ -126,6 +132,7 @@ async def _access(connection: HTTPConnection, public_id: str, layer: Layer) -> _
                 401, "this API key was revoked; ask the researcher for a new one", {"WWW-Authenticate": "Bearer"}
             )
         valid_cookie = False
+    by_review_session = False
     if not valid_cookie:
         try:
             principal = await caller(connection, token)
@@ -134,8 +141,9 @@ async def _access(connection: HTTPConnection, public_id: str, layer: Layer) -> _
         if layer == "researcher" and not principal.researcher:
             return _error(403, "the researcher view needs the researcher token, not an evaluator API key")
         key_id = principal.key_id
+        by_review_session = principal.researcher and token is None and bearer_token(connection) is None
     try:
-        return _Access(await _row_id(connection, public_id, key_id), key_id)
+        return _Access(await _row_id(connection, public_id, key_id), key_id, by_review_session)
     except EpisodeNotFoundError:
         return _not_found(public_id)
 
@@ -217,6 +225,8 @@ async def _page(request: Request, episode_id: str, path: str, layer: Layer) -> R
     if isinstance(access, JSONResponse):
         return access
     response = await _client_file(request, access.row_id, episode_id, path)
+    if access.by_review_session:  # the session's cookie reaches the view's socket, and ends with the session
+        return response
     cookie = _cookie_value(request, layer, episode_id, access.key_id)
     if response.status_code == 200 and request.cookies.get(COOKIES[layer]) != cookie:
         response.set_cookie(COOKIES[layer], cookie, path=f"/viser/{episode_id}", httponly=True, samesite="strict")
@@ -338,6 +348,14 @@ async def _relay(websocket: WebSocket, episode_id: str, layer: Layer) -> None:
         await _refuse(websocket, access)
         return
     key_id = access.key_id
+    if access.by_review_session:
+
+        async def signed_out() -> None:
+            while await run_in_threadpool(is_researcher, websocket):
+                await asyncio.sleep(LEASE_CHECK_S)
+
+        await _relay_to(websocket, access.row_id, episode_id, layer, until=signed_out)
+        return
     if key_id is None:
         await _relay_to(websocket, access.row_id, episode_id, layer)
         return

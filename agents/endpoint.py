@@ -20,28 +20,49 @@ JsonInt = Annotated[int, BeforeValidator(_integral), Strict()]
 """An integer as JSON has it: ``7`` or ``7.0``; never ``7.5``, ``"7"`` or ``true``."""
 
 
-class Endpoint(BaseModel):
-    """Where and how to call a model.
-
-    ``concurrency`` caps the requests in flight to this ``base_url`` from the whole process; the
-    first client built for a base URL sets it. ``timeout`` is bounded so that a turn waits minutes
-    at most for an endpoint that never answers.
-    """
-
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
-
-    base_url: str = Field(max_length=2000, pattern=r"^https?://[^\s\x00]+$", description="The OpenAI-compatible API.")
-    model: str = Field(min_length=1, max_length=200, pattern="^[^\x00]*$")
-    api_key_env: str | None = Field(
-        None,
+BaseUrl = Annotated[
+    str, Field(max_length=2000, pattern=r"^https?://[^\s\x00]+$", description="The OpenAI-compatible API.")
+]
+ModelName = Annotated[str, Field(min_length=1, max_length=200, pattern="^[^\x00]*$")]
+KeyVariable = Annotated[
+    str,
+    Field(
         max_length=128,
         pattern="^[A-Za-z_][A-Za-z0-9_]*$",
         description="The environment variable holding the API key (never the key itself).",
-    )
+    ),
+]
+
+EndpointName = Annotated[
+    str,
+    Field(
+        min_length=1,
+        max_length=64,
+        pattern="^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+        description="An endpoint the researcher registered, by its name (askloop endpoints list).",
+    ),
+]
+
+
+class Calls(BaseModel):
+    """How a model is called: ``concurrency`` caps the requests in flight to its base URL from the whole process (the
+    first client built for a base URL sets it); ``timeout`` is bounded so that a turn waits minutes at most for an
+    endpoint that never answers."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
     timeout: float = Field(60.0, gt=0, le=120, description="Seconds per request.")
     max_retries: JsonInt = Field(4, ge=0, le=6)
     backoff: float = Field(0.5, ge=0, le=10, description="Seconds before the first retry; doubled each time.")
     concurrency: JsonInt = Field(8, ge=1, le=256, description="Requests at once to this base URL.")
+
+
+class Endpoint(Calls):
+    """Where a model is (its key by its variable's name), and how it is called."""
+
+    base_url: BaseUrl
+    model: ModelName
+    api_key_env: KeyVariable | None = None
 
     @classmethod
     def from_options(cls, options: dict[str, Any]) -> Endpoint:

@@ -22,6 +22,7 @@ from askloop.backend.api.deps import no_unknown_query_parameters
 from askloop.backend.api.guards import NOSNIFF, AttemptLimit, SameOriginCookies, SecurityHeaders
 from askloop.backend.api.routes import (
     access,
+    endpoints,
     episodes,
     exports,
     health,
@@ -85,6 +86,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(review_runs.router)
     app.include_router(review_runs.comparison_router)
     app.include_router(access.router)
+    app.include_router(endpoints.router)
     app.include_router(runs.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
@@ -282,4 +284,4 @@ def _add_error_handlers(app: FastAPI) -> None:
     async def askloop_error(request: Request, error: AskloopError) -> JSONResponse:
         if error.public_message == INTERNAL:
             return await unexpected(request, error)
-        return _error(error.status, error.public_message, extra=error.public_details)
+        return _error(error.status, error.public_message, headers=error.public_headers, extra=error.public_details)

@@ -29,3 +29,8 @@ class AskloopError(Exception):
     def public_details(self) -> dict[str, Any]:
         """Fields the error response carries beside its message."""
         return {}
+
+    @property
+    def public_headers(self) -> dict[str, str]:
+        """Headers the error response carries (a 429's ``Retry-After``)."""
+        return {}

@@ -46,6 +46,8 @@ VOLUNTEER_OWN = {
 RESEARCHER_ONLY = {
     "/api/keys",
     "/api/keys/{key_id}",
+    "/api/endpoints",
+    "/api/endpoints/{name}",
     "/api/invitations",
     "/api/invitations/{invitation_id}",
     "/viser/{episode_id}/researcher/{path}",

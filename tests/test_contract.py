@@ -310,6 +310,7 @@ def test_every_request_body_in_the_docs_has_an_example_the_server_accepts_as_it_
         "episode_id": start(client)["id"],
         "volunteer_id": volunteer["anonymous_id"],
         "answer_id": str(answer_id),
+        "key_id": str(client.post("/api/keys", json={"name": "an evaluator"}).json()["id"]),
     }
     document = client.get("/openapi.json").json()
     posted = {}
@@ -325,4 +326,4 @@ def test_every_request_body_in_the_docs_has_an_example_the_server_accepts_as_it_
                 assert refused(response, 401) == "unknown volunteer session: join again"
             else:
                 assert 200 <= response.status_code < 300, f"{method} {path}: {response.text}"
-    assert len(posted) == 11 and {"POST /api/episodes", "POST /api/runs"} <= set(posted), posted
+    assert len(posted) == 13 and {"POST /api/episodes", "POST /api/runs"} <= set(posted), posted

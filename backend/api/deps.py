@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocket
 
+from askloop.backend.core.config import Settings
 from askloop.backend.schemas.errors import ErrorBody
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.idempotency import Idempotency, Reply
@@ -35,12 +36,18 @@ async def get_session_factory(request: Request) -> sessionmaker[Session]:
     return factory
 
 
+async def app_settings(request: Request) -> Settings:
+    settings: Settings = request.app.state.settings
+    return settings
+
+
 async def get_idempotency(request: Request) -> Idempotency:
     idempotency: Idempotency = request.app.state.idempotency
     return idempotency
 
 
 SessionDep = Annotated[Session, Depends(get_db)]
+SettingsDep = Annotated[Settings, Depends(app_settings)]
 SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_session_factory)]
 EpisodesDep = Annotated[EpisodeService, Depends(get_episodes)]
 IdempotencyDep = Annotated[Idempotency, Depends(get_idempotency)]
@@ -140,7 +147,8 @@ ERROR_MEANINGS = {
     413: "The body is too large.",
     415: "The body is not sent as JSON.",
     422: "The request is not valid; `errors` lists each problem.",
-    429: "Too many attempts from this address; Retry-After says when to try again.",
+    429: "Too many attempts from this address, or over a quota of the API key (`quota` names it); Retry-After says "
+    "when to try again.",
     500: "Internal error; nothing was applied.",
     502: "The LLM human model's endpoint failed; nothing was stored, send the step again.",
     503: "The 3D viewer is restarting; try again.",

@@ -7,12 +7,12 @@ import logging
 import sys
 from typing import NoReturn
 
-from askloop.backend.cli import dataset, evaluate, export, human_model_audit, keys, report, serve, worker
+from askloop.backend.cli import dataset, endpoints, evaluate, export, human_model_audit, keys, report, serve, worker
 
-COMMANDS = (serve, keys, evaluate, report, worker, dataset, human_model_audit, export)
+COMMANDS = (serve, keys, endpoints, evaluate, report, worker, dataset, human_model_audit, export)
 DESCRIPTION = (
     "askloop: serve the API and the pages, play agents' episodes in-process or as runs on a server, report the runs, "
-    "and manage the evaluators' API keys. askloop COMMAND --help tells a command's options."
+    "and manage the evaluators' API keys and the model endpoints they may name. askloop COMMAND --help tells a command's options."
 )
 """One module a command, in the order ``askloop --help`` lists them; each adds its parser and handler."""
 

@@ -37,6 +37,19 @@ def agent_option(text: str) -> tuple[str, Any]:
         return name, value
 
 
+def quota(text: str) -> tuple[str, int | None]:
+    """``name=N``, a key's quota (``name=default``: the server's)."""
+    name, sep, value = text.partition("=")
+    if sep and value == "default":
+        return name, None
+    try:
+        return name, count(value, least=0)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected name=integer (or name=default), like live_episodes=20, not {text!r}"
+        ) from None
+
+
 def key_name(text: str) -> str:
     if not 1 <= len(text) <= 64 or not text.isprintable():
         raise argparse.ArgumentTypeError(f"a key's name is 1 to 64 printable characters, not {text!r}")

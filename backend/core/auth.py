@@ -121,10 +121,11 @@ def key_hash(key: str) -> str:
     return hashlib.sha256(key.encode()).hexdigest()
 
 
-def create_key(session: Session, name: str) -> tuple[ApiKey, str]:
-    """A new evaluator key, stored hashed: the row and the key itself (shown once, never stored)."""
+def create_key(session: Session, name: str, quotas: dict[str, int] | None = None) -> tuple[ApiKey, str]:
+    """A new evaluator key (with its own ``quotas``, by name), stored hashed: the row and the key itself (shown once,
+    never stored)."""
     key = KEY_PREFIX + secrets.token_urlsafe(32)
-    return access_store.add_key(session, name, key_hash(key)), key
+    return access_store.add_key(session, name, key_hash(key), quotas or None), key
 
 
 def list_keys(session: Session) -> list[ApiKey]:

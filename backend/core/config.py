@@ -65,6 +65,19 @@ class Settings(BaseSettings):
     study_heartbeat_s: float = Field(15.0, gt=0)
     """The longest silence on a study's live stream: a heartbeat comment then (a proxy closes a stream quiet too long)."""
 
+    # Each evaluator key's quotas, unless the researcher set its own for the key (askloop keys quota, PATCH
+    # /api/keys/{id}); sized for one machine. The researcher has none.
+    quota_live_episodes: int = Field(200, ge=0)
+    """Episodes of one key's own (not a run's) running at once: those with a turn in the last ``idle_episode_s``."""
+    quota_live_arm_episodes: int = Field(50, ge=0)
+    """Of those, arm episodes (each a MuJoCo world in memory, and its 3D view while watched)."""
+    quota_queued_run_items: int = Field(20_000, ge=0)
+    """Episodes waiting in one key's runs (a new run's included)."""
+    quota_runs_at_once: int = Field(10, ge=0)
+    """One key's runs not yet ended (queued, running or paused)."""
+    quota_episodes_per_minute: int = Field(300, ge=0)
+    """Episodes one key creates (``POST /api/episodes``) in any minute."""
+
     run_concurrency: int = Field(8, ge=0, le=256)
     """Episodes of evaluation runs this server plays at once, in its own process (0: it plays none; ``askloop worker``
     processes do)."""

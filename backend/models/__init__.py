@@ -44,6 +44,22 @@ class ApiKey(Base):
     key_hash: Mapped[str] = mapped_column(String(64), unique=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    quotas: Mapped[dict[str, int] | None] = mapped_column(JSON, nullable=True)
+    """The researcher's quotas for this key, by name (``schemas.access.KeyQuotas``); the others are the settings'."""
+
+
+class ModelEndpoint(Base):
+    """A model endpoint the researcher registered: the server calls only these for an evaluator, named by ``name``."""
+
+    __tablename__ = "model_endpoints"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    base_url: Mapped[str] = mapped_column(String(2000))
+    model: Mapped[str] = mapped_column(String(200))
+    api_key_env: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    """The environment variable holding its API key, read by the server (never the key itself)."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
 class ReviewSession(Base):

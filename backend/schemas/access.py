@@ -10,11 +10,44 @@ from pydantic import AfterValidator, AwareDatetime, BaseModel, ConfigDict, Field
 
 from askloop.backend.core.numbers import INTEGRAL
 
+Quota = Annotated[int, Field(ge=0, le=1_000_000), *INTEGRAL]
+
+
+class KeyQuotas(BaseModel):
+    """What one evaluator key may hold at once, and start: beyond a quota the request is a 429 naming it, with
+    ``Retry-After``. A quota left out (or null) is the server's (``ASKLOOP_QUOTA_<NAME>``)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    live_episodes: Quota | None = Field(
+        None, description="Its own episodes (not a run's) running at once: those with a turn in the last 10 minutes."
+    )
+    live_arm_episodes: Quota | None = Field(None, description="Of those, arm episodes.")
+    queued_run_items: Quota | None = Field(None, description="Episodes waiting in its runs, a new run's included.")
+    runs_at_once: Quota | None = Field(None, description="Its runs not yet ended (queued, running or paused).")
+    episodes_per_minute: Quota | None = Field(None, description="Episodes it creates in any minute.")
+
 
 class KeyCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"examples": [{"name": "ci runner"}]})
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        json_schema_extra={"examples": [{"name": "ci runner"}, {"name": "student", "quotas": {"live_episodes": 5}}]},
+    )
 
     name: str = Field(min_length=1, max_length=64, pattern="^[^\x00-\x1f\x7f]*$", description="Who holds the key.")
+    quotas: KeyQuotas = Field(default_factory=KeyQuotas, description="The key's own quotas; the server's otherwise.")
+
+
+class KeyUpdate(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid", strict=True, json_schema_extra={"examples": [{"quotas": {"runs_at_once": 2}}]}
+    )
+
+    quotas: KeyQuotas = Field(
+        description="The quotas to set: each one given replaces the key's, null gives it the server's again; those "
+        "left out stay as they are."
+    )
 
 
 class KeyPublic(BaseModel):
@@ -24,6 +57,7 @@ class KeyPublic(BaseModel):
     name: str
     created_at: datetime
     revoked_at: datetime | None
+    quotas: dict[str, int] = Field(description="Every quota of the key as it stands: its own, else the server's.")
 
 
 class KeyCreated(KeyPublic):

@@ -13,11 +13,11 @@ from __future__ import annotations
 import json
 from typing import TYPE_CHECKING, Annotated, Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
 from pydantic.json_schema import JsonDict
 
 from askloop import sim
-from askloop.agents.endpoint import Endpoint
+from askloop.agents.endpoint import Calls, Endpoint, EndpointName
 from askloop.backend.core.numbers import INTEGRAL, JsonInt
 from askloop.sim.core import Answerer, TurnLimit, World
 from askloop.sim.errors import AskloopError
@@ -33,12 +33,10 @@ SECRET_KEYS = frozenset({"api_key", "apikey", "key", "token", "password", "secre
 """Keys an agent's configuration may not carry: it names the key's environment variable (``api_key_env``) instead."""
 
 
-class AnswererLLM(Endpoint):
-    """The endpoint (``Endpoint``: the key by its variable's name) and sampling of the LLM human model
-    (``"answerer": "llm_model"``).
+class AnswererSampling(BaseModel):
+    """How the LLM human model samples its answers."""
 
-    Its in-context examples are the shipped ones (the server never reads a file a caller names).
-    """
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
     k: Annotated[int, Field(ge=0, le=10), *INTEGRAL] | None = Field(
         None, description="In-context examples; the paper's by default."
@@ -48,6 +46,33 @@ class AnswererLLM(Endpoint):
         None, description="Sent to the endpoint; up to 2**53 - 1, the integers a JSON number holds exactly."
     )
     max_tokens: JsonInt = Field(120, ge=1, le=4096)
+
+
+class AnswererLLM(AnswererSampling, Endpoint):
+    """The endpoint (``Endpoint``: the key by its variable's name) and sampling of the LLM human model
+    (``"answerer": "llm_model"``); only the researcher gives a ``base_url`` (an evaluator names a registered endpoint,
+    ``NamedAnswererLLM``).
+
+    Its in-context examples are the shipped ones (the server never reads a file a caller names).
+    """
+
+
+class NamedAnswererLLM(AnswererSampling, Calls):
+    """The LLM human model on an endpoint the researcher registered, by its name; the server puts the endpoint's
+    ``base_url``, ``model`` and ``api_key_env`` in its place (``services.endpoints``)."""
+
+    endpoint: EndpointName
+
+
+def _names_endpoint(value: Any) -> str:
+    named = isinstance(value, NamedAnswererLLM) or (isinstance(value, dict) and "endpoint" in value)
+    return "named" if named else "direct"
+
+
+AnswererEndpoint = Annotated[
+    Annotated[AnswererLLM, Tag("direct")] | Annotated[NamedAnswererLLM, Tag("named")],
+    Discriminator(_names_endpoint),
+]
 
 
 class InvalidWorldError(AskloopError, ValueError):
@@ -74,7 +99,11 @@ class _Common(BaseModel):
         description="Who answers questions: the human model, the LLM human model (household only, on "
         "``answerer_llm``), a volunteer, or a volunteer and the human model after ``answer_timeout_s`` seconds.",
     )
-    answerer_llm: AnswererLLM | None = Field(None, description='With ``"answerer": "llm_model"``: its endpoint.')
+    answerer_llm: AnswererEndpoint | None = Field(
+        None,
+        description='With ``"answerer": "llm_model"``: its endpoint, ``{"endpoint": NAME}`` (one the researcher '
+        'registered) or, for the researcher, ``{"base_url": ..., "model": ...}``; and its sampling.',
+    )
     answer_timeout_s: JsonInt = Field(
         60, ge=1, le=86_400, description="With ``volunteer_then_model``: seconds before the human model answers."
     )
@@ -109,7 +138,7 @@ class _Common(BaseModel):
         if "answer_timeout_s" in self.model_fields_set and self.answerer != "volunteer_then_model":
             raise ValueError('answer_timeout_s applies only to "answerer": "volunteer_then_model"')
         if self.answerer == "llm_model" and self.answerer_llm is None:
-            raise ValueError('"answerer": "llm_model" needs answerer_llm: {"base_url": ..., "model": ...}')
+            raise ValueError('"answerer": "llm_model" needs answerer_llm: {"endpoint": NAME} (a registered endpoint)')
         if self.answerer_llm is not None and self.answerer != "llm_model":
             raise ValueError('answerer_llm applies only to "answerer": "llm_model"')
         if self.answerer == "llm_model" and self.env != "alfworld":
@@ -127,6 +156,8 @@ class _Common(BaseModel):
         """The LLM human model that answers this episode's questions (``"answerer": "llm_model"``), else None."""
         if self.answerer_llm is None:
             return None
+        if isinstance(self.answerer_llm, NamedAnswererLLM):  # the routes put the registered endpoint in its place
+            raise InvalidWorldError(f"answerer_llm: the endpoint {self.answerer_llm.endpoint!r} was not looked up")
         from askloop.agents.llm_human import LLMHumanModel
 
         variant = getattr(self, "variant", "standard")

@@ -21,12 +21,18 @@ class EpisodeNotFoundError(AskloopError, LookupError):
 
 
 class AnswererFailedError(AskloopError, RuntimeError):
-    """The LLM human model's endpoint failed for good (after the client's retries): nothing was stored."""
+    """The LLM human model's endpoint failed for good (after the client's retries): nothing was stored.
+
+    Its message says nothing of how the endpoint failed (no connection error, address or status), which would tell
+    the caller about hosts it cannot reach itself; the server's log has it."""
 
     status = 502
 
-    def __init__(self, error: Exception) -> None:
-        super().__init__(f"the LLM human model's endpoint failed, so the turn was not stored; send it again ({error})")
+    def __init__(self) -> None:
+        super().__init__(
+            "the LLM human model's endpoint failed, so the turn was not stored; send it again (the server's log says "
+            "why)"
+        )
 
 
 class EpisodeFinishedError(AskloopError, RuntimeError):

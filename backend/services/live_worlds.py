@@ -365,7 +365,8 @@ def failing_clearly(answerer: Answerer) -> Answerer:
         try:
             return answerer(question, facts)
         except LLMCallError as error:
-            raise AnswererFailedError(error) from error
+            log.warning("the LLM human model's endpoint failed: %s", error)
+            raise AnswererFailedError() from error
 
     return answer
 

@@ -27,8 +27,8 @@ def remove_review_session(session: Session, cookie_hash: str) -> None:
     session.commit()
 
 
-def add_key(session: Session, name: str, key_hash: str) -> ApiKey:
-    row = ApiKey(name=name, key_hash=key_hash)
+def add_key(session: Session, name: str, key_hash: str, quotas: dict[str, int] | None = None) -> ApiKey:
+    row = ApiKey(name=name, key_hash=key_hash, quotas=quotas)
     session.add(row)
     session.commit()
     return row

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Path, Request, status
 from sqlalchemy.orm import Session
 
-from askloop.backend.api.deps import SessionDep, errors, found_or_404, json_body
+from askloop.backend.api.deps import SessionDep, SettingsDep, errors, found_or_404, json_body
 from askloop.backend.core import auth
 from askloop.backend.core.auth import ResearcherDep
 from askloop.backend.schemas.access import (
@@ -17,8 +17,9 @@ from askloop.backend.schemas.access import (
     KeyCreate,
     KeyCreated,
     KeyPublic,
+    KeyUpdate,
 )
-from askloop.backend.services import invitations, key_revocation, screening
+from askloop.backend.services import invitations, key_revocation, quotas, screening
 from askloop.backend.services.questions import QuestionDesk
 
 router = APIRouter(tags=["access"])
@@ -36,24 +37,40 @@ def invitation_link(code: str) -> str:
     dependencies=[Depends(json_body)],
     responses=errors(400, 401, 403, 413, 415, 422, 500),
 )
-def create_key(_caller: ResearcherDep, body: KeyCreate, session: SessionDep) -> KeyCreated:
-    """Create an evaluator API key (researcher only); the key is in this answer and nowhere else."""
-    row, key = auth.create_key(session, body.name)
-    return KeyCreated(**KeyPublic.model_validate(row).model_dump(), key=key)
+def create_key(_caller: ResearcherDep, body: KeyCreate, session: SessionDep, settings: SettingsDep) -> KeyCreated:
+    """Create an evaluator API key, with its own quotas if given (researcher only); the key is in this answer and
+    nowhere else."""
+    row, key = auth.create_key(session, body.name, quotas.updated(None, body.quotas))
+    return KeyCreated(**quotas.key_public(row, settings).model_dump(), key=key)
 
 
 @router.get("/api/keys", responses=errors(401, 403, 422, 500))
-def list_keys(_caller: ResearcherDep, session: SessionDep) -> list[KeyPublic]:
-    """Every evaluator API key, revoked ones included, without the keys themselves (researcher only)."""
-    return [KeyPublic.model_validate(row) for row in auth.list_keys(session)]
+def list_keys(_caller: ResearcherDep, session: SessionDep, settings: SettingsDep) -> list[KeyPublic]:
+    """Every evaluator API key with its quotas, revoked ones included, without the keys themselves (researcher
+    only)."""
+    return [quotas.key_public(row, settings) for row in auth.list_keys(session)]
+
+
+@router.patch(
+    "/api/keys/{key_id}", dependencies=[Depends(json_body)], responses=errors(400, 401, 403, 404, 413, 415, 422, 500)
+)
+def update_key(
+    _caller: ResearcherDep, key_id: KeyId, body: KeyUpdate, session: SessionDep, settings: SettingsDep
+) -> KeyPublic:
+    """Set an evaluator API key's quotas: each one given replaces the key's, null gives it the server's again; they
+    count from its next request (researcher only)."""
+    row = found_or_404(quotas.set_key_quotas(session, key_id, body.quotas), f"there is no API key {key_id}")
+    return quotas.key_public(row, settings)
 
 
 @router.delete("/api/keys/{key_id}", responses=errors(401, 403, 404, 422, 500))
-def revoke_key(_caller: ResearcherDep, key_id: KeyId, session: SessionDep, request: Request) -> KeyPublic:
+def revoke_key(
+    _caller: ResearcherDep, key_id: KeyId, session: SessionDep, request: Request, settings: SettingsDep
+) -> KeyPublic:
     """Revoke an evaluator API key: it is refused from now on, by every server process, and the sockets and 3D views
     it opened close within a second (researcher only)."""
     revoked = key_revocation.revoke_key(session, request.app.state.notifier, key_id)
-    return KeyPublic.model_validate(found_or_404(revoked, f"there is no API key {key_id}"))
+    return quotas.key_public(found_or_404(revoked, f"there is no API key {key_id}"), settings)
 
 
 @router.post(

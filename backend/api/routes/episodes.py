@@ -16,6 +16,7 @@ from askloop.backend.api.deps import (
     IdempotencyKey,
     SessionDep,
     SessionFactoryDep,
+    SettingsDep,
     errors,
     found_or_404,
     json_body,
@@ -35,7 +36,7 @@ from askloop.backend.schemas.episodes import (
 )
 from askloop.backend.schemas.llm_calls import LLMCallPublic, TurnLLMCalls
 from askloop.backend.schemas.worlds import EpisodeCreate
-from askloop.backend.services import episode_records
+from askloop.backend.services import endpoints, episode_records, quotas
 from askloop.backend.services.answer_types import PendingQuestion
 from askloop.backend.services.idempotency import Reply, RequestKey, request_key
 from askloop.backend.services.questions import QuestionDesk
@@ -50,7 +51,7 @@ router = APIRouter(prefix="/api/episodes", tags=["episodes"])
     response_model=EpisodeCreated,
     dependencies=[Depends(json_body)],
     responses={
-        **errors(400, 401, 403, 409, 413, 415, 422, 500),
+        **errors(400, 401, 403, 409, 413, 415, 422, 429, 500),
         202: {"model": QuestionPending, "description": "An open episode waiting for a volunteer's first look."},
     },
 )
@@ -61,6 +62,7 @@ async def create_episode(
     episodes: EpisodesDep,
     desk: DeskDep,
     idempotency: IdempotencyDep,
+    settings: SettingsDep,
     idempotency_key: IdempotencyKey = None,
     wait: Wait = 30.0,
 ) -> Response:
@@ -72,6 +74,7 @@ async def create_episode(
     ``Idempotency-Key``, a retry gets this reply again (an open episode's look as it stands), never a second episode.
     """
     refuse_key_variables(caller, body)
+    endpoints.refuse_direct_endpoints(caller, body)
     request = request_key(caller.key_id, idempotency_key, "POST", "/api/episodes", body)
 
     def created_of(episode: Episode, info: dict[str, Any]) -> EpisodeCreated:
@@ -86,9 +89,10 @@ async def create_episode(
 
     def create() -> tuple[EpisodeCreated, int, int | None]:
         with sessions() as session:
+            quotas.check_new_episode(session, settings, caller.key_id, body.env)
             episode, info = episodes.create(
                 session,
-                body,
+                endpoints.resolved(session, body),
                 owner_key_id=caller.key_id,
                 reply=None if request is None else partial(created_reply, request, created_of),
             )

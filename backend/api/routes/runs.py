@@ -5,11 +5,21 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Depends, Path, Request, Response, status
+from sqlalchemy.orm import Session
 
-from askloop.backend.api.deps import IdempotencyDep, IdempotencyKey, SessionDep, errors, json_body, stored_response
-from askloop.backend.core.auth import EvaluatorDep, refuse_key_variables
+from askloop.backend.api.deps import (
+    IdempotencyDep,
+    IdempotencyKey,
+    SessionDep,
+    SettingsDep,
+    errors,
+    json_body,
+    stored_response,
+)
+from askloop.backend.core.auth import EvaluatorDep, Principal, refuse_key_variables
+from askloop.backend.models import Run
 from askloop.backend.schemas.runs import RunCreate, RunCreated, RunPublic
-from askloop.backend.services import runs
+from askloop.backend.services import endpoints, quotas, runs
 from askloop.backend.services.idempotency import request_key
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
@@ -21,7 +31,7 @@ RunId = Annotated[str, Path(min_length=1, max_length=32, pattern="^[0-9a-zA-Z_-]
     status_code=status.HTTP_202_ACCEPTED,
     response_model=RunCreated,
     dependencies=[Depends(json_body)],
-    responses=errors(400, 401, 403, 409, 413, 415, 422, 500),
+    responses=errors(400, 401, 403, 409, 413, 415, 422, 429, 500),
 )
 def create_run(
     caller: EvaluatorDep,
@@ -29,6 +39,7 @@ def create_run(
     session: SessionDep,
     request: Request,
     idempotency: IdempotencyDep,
+    settings: SettingsDep,
     idempotency_key: IdempotencyKey = None,
 ) -> Response:
     """Start a run: the agent on every room under every seed; its episodes are played by the workers.
@@ -36,10 +47,12 @@ def create_run(
     Evaluator or researcher; an evaluator's run and its episodes are its own. With an ``Idempotency-Key``, a retry gets
     this reply again, never a second run."""
     refuse_key_variables(caller, body)
+    endpoints.refuse_direct_endpoints(caller, body)
     key = request_key(caller.key_id, idempotency_key, "POST", "/api/runs", body)
 
     def start() -> Response:
-        run = runs.create(session, body, owner_key_id=caller.key_id, request=key)
+        quotas.check_new_run(session, settings, caller.key_id, len(body.room_list()) * len(body.seeds))
+        run = runs.create(session, endpoints.resolved(session, body), owner_key_id=caller.key_id, request=key)
         worker = request.app.state.run_worker
         if worker is not None:
             worker.poke()
@@ -51,21 +64,21 @@ def create_run(
 @router.get("/{run_id}", responses=errors(401, 404, 422, 500))
 def read_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep) -> RunPublic:
     """The run: its status (queued, running, done, failed, cancelled), progress, and its results once it has ended."""
-    return runs.public(session, runs.get(session, run_id, caller.key_id))
+    return _public(caller, session, runs.get(session, run_id, caller.key_id))
 
 
 @router.post("/{run_id}/cancel", responses=errors(401, 404, 409, 422, 500))
 def cancel_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep) -> RunPublic:
     """Cancel the run: nothing more is claimed, and the episodes in play stop at their next turn."""
     runs.get(session, run_id, caller.key_id)  # another evaluator's run is not found
-    return runs.public(session, runs.cancel(session, run_id))
+    return _public(caller, session, runs.cancel(session, run_id))
 
 
 @router.post("/{run_id}/pause", responses=errors(401, 404, 409, 422, 500))
 def pause_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep) -> RunPublic:
     """Pause the run: it starts no new episode; episodes waiting for people wait on, and their answers still count."""
     runs.get(session, run_id, caller.key_id)
-    return runs.public(session, runs.pause(session, run_id))
+    return _public(caller, session, runs.pause(session, run_id))
 
 
 @router.post("/{run_id}/resume", responses=errors(401, 404, 409, 422, 500))
@@ -75,7 +88,13 @@ def resume_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep, request
     run = runs.resume(session, run_id)
     if (worker := request.app.state.run_worker) is not None:
         worker.poke()
-    return runs.public(session, run)
+    return _public(caller, session, run)
+
+
+def _public(caller: Principal, session: Session, run: Run) -> RunPublic:
+    """The run as ``caller`` reads it: an evaluator is not told how a model endpoint failed."""
+    public = runs.public(session, run)
+    return public if caller.researcher else public.model_copy(update={"error": endpoints.told(public.error)})
 
 
 @router.get("/{run_id}/results", responses=errors(401, 404, 422, 500))

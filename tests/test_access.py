@@ -438,8 +438,8 @@ def test_serve_and_make_run_on_a_port_in_use_say_so_in_one_line_before_doing_any
 def test_only_the_researcher_may_have_the_server_send_an_environment_variable_to_an_endpoint(
     client: TestClient,
 ) -> None:
-    """The server sends ``api_key_env``'s value to the endpoint's URL, which the caller chooses: an evaluator could name
-    the researcher token's variable and have it sent to a host of its own."""
+    """The server sends ``api_key_env``'s value to the endpoint's URL: an evaluator could name the researcher token's
+    variable and have it sent to a host of its own (and an evaluator gives no URL either: ``test_endpoints``)."""
     endpoint = {
         "base_url": "http://127.0.0.1:9/v1",
         "model": "m",
@@ -460,4 +460,8 @@ def test_only_the_researcher_may_have_the_server_send_an_environment_variable_to
                 "answerer_llm": {**endpoint, "api_key_env": None},
             }
         )
-        assert client.post(path, json=keyless, headers=evaluator).status_code in (201, 202)
+        direct = client.post(path, json=keyless, headers=evaluator)  # nor may it give an address: it names one
+        assert direct.status_code == 403 and "base_url" in direct.json()["detail"], direct.text
+        assert client.post(path, json=keyless, headers=RESEARCHER_HEADERS).status_code in (201, 202), (
+            "the researcher may"
+        )

@@ -46,6 +46,8 @@ VOLUNTEER_OWN = {
 RESEARCHER_ONLY = {
     "/api/keys",
     "/api/keys/{key_id}",
+    "/api/endpoints",
+    "/api/endpoints/{name}",
     "/api/invitations",
     "/api/invitations/{invitation_id}",
     "/viser/{episode_id}/researcher/{path}",
@@ -360,7 +362,7 @@ def printed_until_the_invitation(process: subprocess.Popen[str]) -> str:
 
 @pytest.mark.slow
 def test_serve_makes_a_token_keeps_it_owner_only_and_prints_the_urls(tmp_path: Path) -> None:
-    tokens = []
+    tokens, invites = [], []
     for start in ("first", "second"):
         process = serve(tmp_path, host="127.0.0.1")
         try:
@@ -387,11 +389,14 @@ def test_serve_makes_a_token_keeps_it_owner_only_and_prints_the_urls(tmp_path: P
             headers = {"Authorization": f"Bearer {token}"}
             assert httpx.get(f"{base}/api/keys", headers=headers).status_code == 200
             assert httpx.get(f"{base}/api/keys", headers=RESEARCHER_HEADERS).status_code == 401
+            assert len(httpx.get(f"{base}/api/invitations", headers=headers).json()) == 1
             tokens.append(token)
+            invites.append(invite)
         finally:
             process.terminate()
             process.wait(timeout=15)
     assert tokens[0] == tokens[1], "the second start reuses the token"
+    assert invites[0] == invites[1], "the second start reuses the invitation for local trials"
 
 
 @pytest.mark.slow
@@ -433,8 +438,8 @@ def test_serve_and_make_run_on_a_port_in_use_say_so_in_one_line_before_doing_any
 def test_only_the_researcher_may_have_the_server_send_an_environment_variable_to_an_endpoint(
     client: TestClient,
 ) -> None:
-    """The server sends ``api_key_env``'s value to the endpoint's URL, which the caller chooses: an evaluator could name
-    the researcher token's variable and have it sent to a host of its own."""
+    """The server sends ``api_key_env``'s value to the endpoint's URL: an evaluator could name the researcher token's
+    variable and have it sent to a host of its own (and an evaluator gives no URL either: ``test_endpoints``)."""
     endpoint = {
         "base_url": "http://127.0.0.1:9/v1",
         "model": "m",
@@ -455,4 +460,8 @@ def test_only_the_researcher_may_have_the_server_send_an_environment_variable_to
                 "answerer_llm": {**endpoint, "api_key_env": None},
             }
         )
-        assert client.post(path, json=keyless, headers=evaluator).status_code in (201, 202)
+        direct = client.post(path, json=keyless, headers=evaluator)  # nor may it give an address: it names one
+        assert direct.status_code == 403 and "base_url" in direct.json()["detail"], direct.text
+        assert client.post(path, json=keyless, headers=RESEARCHER_HEADERS).status_code in (201, 202), (
+            "the researcher may"
+        )

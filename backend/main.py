@@ -22,6 +22,7 @@ from askloop.backend.api.deps import no_unknown_query_parameters
 from askloop.backend.api.guards import NOSNIFF, AttemptLimit, SameOriginCookies, SecurityHeaders
 from askloop.backend.api.routes import (
     access,
+    endpoints,
     episodes,
     exports,
     health,
@@ -38,7 +39,7 @@ from askloop.backend.live3d import Live3DHub, relay
 from askloop.backend.schemas.worlds import ENV_MODELS
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.idempotency import Idempotency
-from askloop.backend.services.notifier import LocalNotifier, PostgresNotifier
+from askloop.backend.services.notifier import notifier_for
 from askloop.backend.services.photos import MAX_PHOTO_BYTES
 from askloop.backend.services.questions import QuestionDesk
 from askloop.backend.services.run_worker import RunWorker
@@ -85,6 +86,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(review_runs.router)
     app.include_router(review_runs.comparison_router)
     app.include_router(access.router)
+    app.include_router(endpoints.router)
     app.include_router(runs.router)
     _add_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
@@ -98,7 +100,7 @@ def _add_question_desk(app: FastAPI, settings: Settings) -> None:
     """Volunteers answering questions: the desk routes them; the notifier wakes whoever waits; the evaluators' steps
     pose them."""
     shared = settings.database_url.startswith("postgresql")
-    notifier = PostgresNotifier(settings.database_url) if shared else LocalNotifier()
+    notifier = notifier_for(settings.database_url)
     app.state.notifier = notifier
     app.state.questions = QuestionDesk(
         app.state.session_factory,
@@ -282,4 +284,4 @@ def _add_error_handlers(app: FastAPI) -> None:
     async def askloop_error(request: Request, error: AskloopError) -> JSONResponse:
         if error.public_message == INTERNAL:
             return await unexpected(request, error)
-        return _error(error.status, error.public_message, extra=error.public_details)
+        return _error(error.status, error.public_message, headers=error.public_headers, extra=error.public_details)

@@ -92,6 +92,7 @@ function withdrawnNote(reason) {
     model: "That question was answered by the study's model: nobody answered it within the time its episode allows.",
     not_yours: "That question is no longer yours: it was answered, or went to another volunteer, while you were away.",
     revoked: "Your invitation was withdrawn, so that question went back.",
+    cancelled: "The run that question came from was stopped; the next question will come here.",
   }[reason] ?? "That question is no longer yours; the next one will come here.";
 }
 

@@ -44,6 +44,22 @@ class ApiKey(Base):
     key_hash: Mapped[str] = mapped_column(String(64), unique=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    quotas: Mapped[dict[str, int] | None] = mapped_column(JSON, nullable=True)
+    """The researcher's quotas for this key, by name (``schemas.access.KeyQuotas``); the others are the settings'."""
+
+
+class ModelEndpoint(Base):
+    """A model endpoint the researcher registered: the server calls only these for an evaluator, named by ``name``."""
+
+    __tablename__ = "model_endpoints"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    base_url: Mapped[str] = mapped_column(String(2000))
+    model: Mapped[str] = mapped_column(String(200))
+    api_key_env: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    """The environment variable holding its API key, read by the server (never the key itself)."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
 class ReviewSession(Base):
@@ -231,9 +247,18 @@ class VolunteerConnection(Base):
 _FALSE = text("false")
 
 
+_PENDING = text("status = 'pending'")
+
+
 class Question(Base):
     __tablename__ = "questions"
-    __table_args__ = (UniqueConstraint("episode_id", "index", name="uq_question_episode_index"),)
+    __table_args__ = (
+        UniqueConstraint("episode_id", "index", name="uq_question_episode_index"),
+        # The questions waiting, oldest first, and by when the human model answers them: a routing round reads a few of
+        # them, however many wait (and whether the table's statistics are fresh or not).
+        Index("ix_questions_pending", "id", sqlite_where=_PENDING, postgresql_where=_PENDING),
+        Index("ix_questions_pending_model_after", "model_after", sqlite_where=_PENDING, postgresql_where=_PENDING),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     episode_id: Mapped[int] = mapped_column(ForeignKey("episodes.id", ondelete="CASCADE"), index=True)
@@ -244,7 +269,7 @@ class Question(Base):
     briefing: Mapped[str] = mapped_column(Text)
     """What the answerer needs and the agent never sees (the room's true placement of objects...)."""
     status: Mapped[str] = mapped_column(String(16), index=True, default="pending")
-    """``pending`` or ``answered``."""
+    """``pending``, ``answered``, or ``withdrawn`` (its run was cancelled while it waited: offered to nobody again)."""
     model_after: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
     """When the human model answers instead (``volunteer_then_model``); never if None."""
     result: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
@@ -275,7 +300,8 @@ class Offer(Base):
     left_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
     """When the holder's connection closed; the lease then ends after a short grace unless they come back."""
     ended: Mapped[str | None] = mapped_column(String(16), nullable=True, index=True)
-    """``answered``, ``skipped``, ``expired`` or ``disconnected``; None while the lease is held."""
+    """``answered``, ``skipped``, ``expired``, ``disconnected`` or ``withdrawn`` (its run was cancelled); None while the
+    lease is held."""
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
 

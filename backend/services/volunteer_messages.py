@@ -75,10 +75,11 @@ class QuestionOffered(_Sent):
     """The 3D view its holder may open while they hold it (the arm's), if it has one."""
 
 
-WithdrawnReason = Literal["time_up", "away", "model", "not_yours", "revoked"]
+WithdrawnReason = Literal["time_up", "away", "model", "not_yours", "revoked", "cancelled"]
 """Why a question was withdrawn: its lease ran out (``time_up``) or its holder was away past the grace time
 (``away``), the human model answered it past the episode's timeout (``model``), it was not the page's any more when it
-reconnected (``not_yours``), or the volunteer's invitation was revoked (``revoked``)."""
+reconnected (``not_yours``), the volunteer's invitation was revoked (``revoked``), or its run was cancelled
+(``cancelled``)."""
 
 
 class Withdrawn(_Sent):

@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session
 from askloop.backend.models import (
     Episode,
     InvitationRun,
+    Question,
     Run,
     RunItem,
     Turn,
@@ -260,6 +261,43 @@ def resume(session: Session, run_id: str) -> bool:
     return _set_status(session, run_id, ("paused",), started)
 
 
+def reopen(session: Session, run_id: str) -> bool:
+    """Play a failed or cancelled run again: its failed and cancelled items are queued anew, with attempts to spare
+    (an episode of theirs still running, a killed worker's, is carried on; a closed one played anew), its done ones
+    kept; False if it is neither."""
+    started = case((Run.started_at.is_(None), "queued"), else_="running")
+    result = session.execute(
+        update(Run)
+        .where(Run.id == run_id, Run.status.in_(("failed", "cancelled")))
+        .values(status=started, ended_at=None, error=None)
+    )
+    if not result.rowcount:  # type: ignore[attr-defined]
+        session.rollback()
+        return False
+    session.execute(
+        update(RunItem)
+        .where(RunItem.run_id == run_id, RunItem.status.in_(("failed", "cancelled")))
+        .values(status="queued", error=None, ended_at=None, lease_until=None, worker=None, attempts=0)
+    )
+    _set_running_episodes_questions(session, run_id, "withdrawn", "pending")  # the questions they waited on, again
+    session.commit()
+    return True
+
+
+def stopping(session: Session, run_id: str) -> int:
+    """The cancelled items whose worker still plays their episode: it stops it at its next heartbeat (a cancelled item
+    keeps its lease, which lapses if its worker was killed)."""
+    running = exists().where(Episode.id == RunItem.episode_id, Episode.status == "running")
+    return int(
+        session.scalar(
+            select(func.count()).where(
+                RunItem.run_id == run_id, RunItem.status == "cancelled", RunItem.lease_until > utcnow(), running
+            )
+        )
+        or 0
+    )
+
+
 def _set_status(session: Session, run_id: str, was: tuple[str, ...], status: Any) -> bool:
     result = session.execute(update(Run).where(Run.id == run_id, Run.status.in_(was)).values(status=status))
     session.commit()
@@ -286,7 +324,8 @@ def settle(session: Session, run_id: str) -> str | None:
 
 
 def cancel(session: Session, run_id: str) -> bool:
-    """Cancel an open run and its unfinished items (their workers stop at their next heartbeat); False if it ended."""
+    """Cancel an open run and its unfinished items (their workers stop at their next heartbeat), and withdraw the
+    questions its episodes wait on (the question desks end their offers, ``withdrawn_offers``); False if it ended."""
     result = session.execute(
         update(Run).where(Run.id == run_id, Run.status.in_(OPEN_RUN)).values(status="cancelled", ended_at=utcnow())
     )
@@ -296,10 +335,20 @@ def cancel(session: Session, run_id: str) -> bool:
     session.execute(
         update(RunItem)
         .where(RunItem.run_id == run_id, RunItem.status.in_(("queued", "claimed")))
-        .values(status="cancelled", ended_at=utcnow(), lease_until=None)
+        .values(status="cancelled", ended_at=utcnow())  # the lease kept: ``stopping`` reads it
     )
+    _set_running_episodes_questions(session, run_id, "pending", "withdrawn")
     session.commit()
     return True
+
+
+def _set_running_episodes_questions(session: Session, run_id: str, was: str, status: str) -> None:
+    """The questions of the run's running episodes that are ``was`` become ``status``: a cancelled run's pending
+    ones are withdrawn (offered to nobody), and pending again if it is played again (its episodes carried on)."""
+    running = select(Episode.id).where(Episode.run_id == run_id, Episode.status == "running")
+    session.execute(
+        update(Question).where(Question.episode_id.in_(running), Question.status == was).values(status=status)
+    )
 
 
 def open_run_ids(session: Session) -> list[str]:

@@ -4,11 +4,13 @@
 human model's accuracy on the questions they were asked, by the automatic score overridden by the researcher's mark.
 
 Runs do not take volunteers yet (``POST /api/runs`` refuses them), so the volunteers' episodes are played one by one
-over REST and stored as a finished study run holds them: a run whose items are those episodes (``study_run``).
+over REST and stored as a finished study run holds them: a run whose items are those episodes (``study_run``). The
+rooms are played as the Ambiguous variant, where the expert asks where the object is and then which one is wanted.
 """
 
 from __future__ import annotations
 
+import queue
 import secrets
 import threading
 from collections.abc import Callable
@@ -19,7 +21,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from askloop import sim
-from askloop.agents import make_agent, rollout
+from askloop.agents import episode_config, make_agent, rollout
 from askloop.backend.cli import main
 from askloop.backend.core.config import get_settings
 from askloop.backend.models import Run, RunItem
@@ -34,12 +36,15 @@ from tests.support.runs import wait_for
 from tests.support.serving import serving_in_a_thread
 from tests.support.volunteers import connected, join, serving
 
-ROOMS = [3, 5]
-"""Room 3 asks where the plate is; room 5 where the tomato is, then which tomato (any is fine)."""
-WORLD = {"env": "alfworld", "split": "id", "max_steps": 15}
+ROOMS = [3, 7]
+"""Room 3 asks where the bread is, then which bread; room 7 where the watch is, then which watch (after "Any." the
+expert takes the watches in turn, and the first it reaches is a wanted one)."""
+WORLD = {"env": "alfworld", "split": "id", "max_steps": 15, "variant": "ambiguous"}
 AGENT = "expert-asker"
 TIMEOUT_S = 3
 """``volunteer_then_model``'s: the volunteer answers well within it, and nobody's question waits it out."""
+WAIT_S = 60
+"""How long a question or a played episode is waited for before the test fails saying which."""
 Reply = Callable[[dict[str, Any]], str]
 
 
@@ -68,6 +73,17 @@ def played_run(client: TestClient, headers: dict[str, str] | None = None, **body
     return str(run["id"])
 
 
+def received(socket: Any, what: str) -> dict[str, Any]:
+    """The socket's next message; fails after ``WAIT_S`` seconds naming ``what`` was awaited (never hangs: the read
+    that never ends is left to a daemon thread)."""
+    messages: queue.Queue[dict[str, Any]] = queue.Queue()
+    threading.Thread(target=lambda: messages.put(socket.receive_json()), daemon=True).start()
+    try:
+        return messages.get(timeout=WAIT_S)
+    except queue.Empty:
+        pytest.fail(f"no {what} on the volunteer's socket in {WAIT_S} s")
+
+
 def answered_episode(
     client: TestClient, socket: Any, room: int, answerer: str, replies: list[Reply], **body: Any
 ) -> str:
@@ -75,28 +91,29 @@ def answered_episode(
     episode: dict[str, Any] = {}
 
     def play() -> None:
-        agent = make_agent(AGENT)
+        agent = make_agent(AGENT, **episode_config(AGENT, **WORLD))
         rest = RestEpisode(
             client, {**WORLD, "seed": room, "answerer": answerer, "agent": AGENT, **body}, agent, wait=20
         )
         episode.update(id=rest.id, won=rollout(agent, rest).won)
 
-    playing = threading.Thread(target=play)
+    playing = threading.Thread(target=play, daemon=True)
     playing.start()
-    for reply in replies:
-        offered = socket.receive_json()
+    for number, reply in enumerate(replies, start=1):
+        offered = received(socket, f"question {number} of room {room}")
         assert offered["type"] == "question", offered
         socket.send_json({"type": "answer", "question_id": offered["question_id"], "text": reply(offered)})
-        acknowledged = socket.receive_json()
+        acknowledged = received(socket, f"acknowledgement of room {room}'s answer {number}")
         assert acknowledged.get("type") == "answered" and acknowledged["late"] is False, acknowledged
-    playing.join(timeout=60)
+    playing.join(timeout=WAIT_S)
+    assert not playing.is_alive(), f"room {room}'s episode did not end in {WAIT_S} s"
     assert episode["won"], episode
     return str(episode["id"])
 
 
 def unanswered_episode(client: TestClient, room: int) -> str:
     """``volunteer_then_model`` with nobody connected: the human model answers each question after the timeout."""
-    agent = make_agent(AGENT)
+    agent = make_agent(AGENT, **episode_config(AGENT, **WORLD))
     body = {**WORLD, "seed": room, "answerer": "volunteer_then_model", "answer_timeout_s": TIMEOUT_S, "agent": AGENT}
     rest = RestEpisode(client, body, agent, wait=20)
     assert rollout(agent, rest).won
@@ -155,14 +172,14 @@ def test_the_same_rooms_answered_by_each_answerer_give_a_row_each_and_the_human_
         volunteer = join(client)
         with connected(client, volunteer) as socket:
             asked = [
-                answered_episode(client, socket, 3, "volunteer", [reference]),
-                answered_episode(client, socket, 5, "volunteer", [a_wrong_place_first, lambda offered: "Any."]),
+                answered_episode(client, socket, 3, "volunteer", [reference, reference]),
+                answered_episode(client, socket, 7, "volunteer", [a_wrong_place_first, lambda offered: "Any."]),
             ]
             first_then_model = answered_episode(
-                client, socket, 3, "volunteer_then_model", [reference], answer_timeout_s=TIMEOUT_S
+                client, socket, 3, "volunteer_then_model", [reference, reference], answer_timeout_s=TIMEOUT_S
             )
         by_people = study_run(client, asked, answerer="volunteer")
-        then_model = [first_then_model, unanswered_episode(client, 5)]
+        then_model = [first_then_model, unanswered_episode(client, 7)]
         by_people_then_model = study_run(
             client, then_model, answerer="volunteer_then_model", answer_timeout_s=TIMEOUT_S
         )
@@ -177,30 +194,30 @@ def test_the_same_rooms_answered_by_each_answerer_give_a_row_each_and_the_human_
         ]
         assert [row["by_actor"] for row in llm_tables["questions"]] == [{"llm_model": 2}]
         people = client.get(f"/api/runs/{by_people}/results").json()["tables"]
-        assert [row["by_actor"] for row in people["questions"]] == [{"volunteer": 3}]
+        assert [row["by_actor"] for row in people["questions"]] == [{"volunteer": 4}]
         (accuracy,) = people["human_model"]
-        # Room 3: the volunteer agrees with the human model (right); room 5: disagrees (wrong), and "Any." to
-        # "Any tomato is fine." is not checkable.
+        # Room 3: the volunteer agrees with the human model twice (right); room 7: disagrees on the place (wrong), and
+        # "Any." names no watch to compare with the wanted ones: not checkable.
         assert accuracy["accuracy"] == {"mean": 50.0, "std": 50.0, "n": 2}
-        assert [(room["right"], room["counted"]) for room in accuracy["rooms"]] == [(1, 1), (0, 1)]
+        assert [(room["right"], room["counted"]) for room in accuracy["rooms"]] == [(2, 2), (0, 1)]
         assert [room["episode_id"] for room in accuracy["rooms"]] == asked
-        assert (accuracy["counted"], accuracy["by_mark"], accuracy["by_score"], accuracy["left_out"]) == (2, 0, 2, 1)
+        assert (accuracy["counted"], accuracy["by_mark"], accuracy["by_score"], accuracy["left_out"]) == (3, 0, 3, 1)
         then = client.get(f"/api/runs/{by_people_then_model}/results").json()["tables"]
         (questions,) = then["questions"]
         assert questions["answerer"] == "volunteer_then_model / 3 s"
         assert questions["by_actor"] == {
-            "volunteer": 1,
+            "volunteer": 2,
             "model": 2,
-        }  # room 5's two, by the human model after the timeout
+        }  # room 7's two, by the human model after the timeout
 
-        # The researcher marks room 3's answer wrong: the human model, which agreed with it, was wrong there.
-        (mine,) = answers(client, asked[0])
+        # The researcher marks room 3's first answer wrong: the human model, which agreed with it, was wrong there.
+        mine, _ = answers(client, asked[0])
         assert mine["auto"] == "agrees"
         marked = client.post(f"/api/review/answers/{mine['id']}/judgement", json={"verdict": "wrong", "note": ""})
         assert marked.status_code == 200, marked.text
         (accuracy,) = client.get(f"/api/runs/{by_people}/results").json()["tables"]["human_model"]
-        assert accuracy["accuracy"] == {"mean": 0.0, "std": 0.0, "n": 2}
-        assert (accuracy["counted"], accuracy["by_mark"], accuracy["by_score"]) == (2, 1, 1)
+        assert accuracy["accuracy"] == {"mean": 25.0, "std": 25.0, "n": 2}
+        assert (accuracy["counted"], accuracy["by_mark"], accuracy["by_score"]) == (3, 1, 2)
 
         # The review's comparison of the four runs: one set of tables, a row per answerer, the human model first.
         runs = [by_people_then_model, by_people, by_llm, by_model]
@@ -224,8 +241,8 @@ def test_the_same_rooms_answered_by_each_answerer_give_a_row_each_and_the_human_
         ]
         human_model = body["tables"][-1]
         assert human_model["title"].startswith("The human model's accuracy (%) on the questions volunteers were asked")
-        # Room 3 twice (marked wrong; agreed in volunteer_then_model), room 5 (disagreed): 0, 100, 0.
-        assert human_model["rows"] == [["alfworld", "33.3 ± 47.1", "3", "3", "1", "2", "1", "0 0 100"]]
+        # Room 3 twice (one of two marked wrong; both agreed in volunteer_then_model), room 7 (disagreed): 50, 0, 100.
+        assert human_model["rows"] == [["alfworld", "50.0 ± 40.8", "3", "5", "1", "4", "1", "50 0 100"]]
         evaluator = evaluator_headers(client)
         evaluators = [played_run(client, evaluator), played_run(client, evaluator, max_steps=14)]
         for bad in ([by_model], [by_model, by_model], [by_model, "0123456789abcdef"]):
@@ -234,12 +251,12 @@ def test_the_same_rooms_answered_by_each_answerer_give_a_row_each_and_the_human_
 
     # askloop report pools the runs' episodes: the same rows, and the human model's accuracy with mean ± std.
     printed = report(monkeypatch, capsys, database_url, by_model, by_llm, by_people)
-    assert "| expert-asker | model | standard | id | 100.0 ± 0.0 | 100.0 ± 0.0 | 100.0 ± 0.0 | 2 |" in printed
+    assert "| expert-asker | model | ambiguous | id | 100.0 ± 0.0 | 100.0 ± 0.0 | 100.0 ± 0.0 | 2 |" in printed
     assert (
-        "| expert-asker | llm_model / human-model | standard | id | 0.0 ± 0.0 | 0.0 ± 0.0 | 0.0 ± 0.0 | 2 |" in printed
+        "| expert-asker | llm_model / human-model | ambiguous | id | 0.0 ± 0.0 | 0.0 ± 0.0 | 0.0 ± 0.0 | 2 |" in printed
     )
-    assert "| expert-asker | volunteer | standard | id | 100.0 ± 0.0 | 100.0 ± 0.0 | 100.0 ± 0.0 | 2 |" in printed
-    assert "| alfworld | 0.0 ± 0.0 | 2 | 2 | 1 | 1 | 1 | 0 0 |" in printed
+    assert "| expert-asker | volunteer | ambiguous | id | 100.0 ± 0.0 | 100.0 ± 0.0 | 100.0 ± 0.0 | 2 |" in printed
+    assert "| alfworld | 25.0 ± 25.0 | 2 | 3 | 1 | 2 | 1 | 50 0 |" in printed
     with serving_in_a_thread(database_url) as base:  # the same, from the server with the researcher's token
         server = ["--server", base, "--token", RESEARCHER_TOKEN]
         assert report(monkeypatch, capsys, database_url, by_model, by_llm, by_people, *server) == printed

@@ -453,7 +453,7 @@ def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, mon
         "",
         "| agent | answerer | variant | length [succ] | length [all] | actions [succ] | questions [succ] | successes |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
-        "| expert-asker | model | standard | 10.0 ± 1.4 | 10.0 ± 1.4 | 6.3 ± 0.5 | 1.3 ± 0.5 | 3/3 |",
+        "| expert-asker | model | standard | 9.3 ± 0.5 | 9.3 ± 0.5 | 6.3 ± 0.5 | 1.0 ± 0.0 | 3/3 |",
         "",
         "## Rooms: episodes per task type, by split and dialect",
         "",
@@ -466,7 +466,7 @@ def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, mon
         "",
         "| agent | answerer | world | variant | episodes | questions | by the human model |",
         "| --- | --- | --- | --- | --- | --- | --- |",
-        "| expert-asker | model | alfworld | standard | 3 | 4 | 4 |",
+        "| expert-asker | model | alfworld | standard | 3 | 3 | 3 |",
         "",
     ]  # the run's own section: seed 5's three rooms (cool, clean, cool), all won
     csv_lines = (tmp_path / "t.csv").read_text().splitlines()

@@ -26,7 +26,7 @@ from askloop.agents.rest_episode import RestEpisode
 from askloop.backend.schemas.worlds import AnswererLLM
 from tests.support.open_world import PACK_UP, observe, png
 from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
-from tests.support.volunteers import connected, join, serving
+from tests.support.volunteers import connected, join, listened, serving
 
 FAST = {"timeout": 2.0, "backoff": 0.01, "max_retries": 3}
 DESK, MUG = png((120, 80, 40)), png((200, 30, 30))
@@ -63,16 +63,7 @@ def photo_upload(photo: bytes) -> dict[str, str]:
 def volunteer_messages(client: TestClient, volunteer: dict[str, Any]) -> Iterator[tuple[Any, queue.Queue[Any]]]:
     """The volunteer's socket, and what it is sent, read by a thread (so that a test can wait with a timeout)."""
     with connected(client, volunteer) as socket:
-        messages: queue.Queue[Any] = queue.Queue()
-
-        def listen() -> None:
-            try:
-                while True:
-                    messages.put(socket.receive_json())
-            except Exception:  # the socket closed with the test
-                return
-
-        threading.Thread(target=listen, daemon=True).start()
+        messages = listened(socket)
         yield socket, messages
 
 

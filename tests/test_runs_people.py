@@ -45,7 +45,7 @@ from tests.support.people import (
 from tests.support.runs import expected_play, start_worker, stop_worker, wait_for
 from tests.support.serving import serving_in_a_thread
 from tests.support.study import study_run
-from tests.support.volunteers import FAST, ask, connected, join, start
+from tests.support.volunteers import FAST, ask, connected, join, listened, start
 
 PATIENT = {**LLM_FAST, "timeout": 30.0}
 """The stub model's client: a loaded machine's slow reply is waited for, not retried into a failed episode."""
@@ -289,21 +289,6 @@ def test_on_sqlite_a_standalone_worker_s_questions_reach_the_server_s_desk_witho
     finally:
         stop_worker(standalone)
     assert run["status"] == "done" and run["results"]["successes"] == len(rooms), run
-
-
-def listened(socket: Any) -> queue.Queue[Any]:
-    """What the volunteer's socket is sent, read by a thread (so that a test can wait with a timeout)."""
-    messages: queue.Queue[Any] = queue.Queue()
-
-    def listen() -> None:
-        try:
-            while True:
-                messages.put(socket.receive_json())
-        except Exception:  # the socket closed with the test
-            return
-
-    threading.Thread(target=listen, daemon=True).start()
-    return messages
 
 
 def next_message(messages: queue.Queue[Any], kind: str, within: float = 30.0) -> Any:

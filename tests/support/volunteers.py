@@ -3,6 +3,8 @@ connecting, a volunteer episode started, a question asked and questions answered
 
 from __future__ import annotations
 
+import queue
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -68,3 +70,18 @@ def answer_questions(client: TestClient, volunteer: dict[str, Any], episode_id: 
             acknowledged = socket.receive_json()
             assert acknowledged.get("type") == "answered" and acknowledged["late"] is False, acknowledged
     return briefings
+
+
+def listened(socket: Any) -> queue.Queue[Any]:
+    """What the volunteer's socket is sent, read by a thread (so that a test can wait with a timeout)."""
+    messages: queue.Queue[Any] = queue.Queue()
+
+    def listen() -> None:
+        try:
+            while True:
+                messages.put(socket.receive_json())
+        except Exception:  # the socket closed with the test
+            return
+
+    threading.Thread(target=listen, daemon=True).start()
+    return messages

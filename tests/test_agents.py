@@ -74,7 +74,8 @@ def test_cli_prints_the_summary_and_the_stored_episodes(tmp_path, monkeypatch, c
     summary, stored = out.splitlines()
     assert summary.startswith("explorer on alfworld: success ") and "actions and 0.0 questions per episode" in summary
     ids = ", ".join(stored_ids(f"sqlite:///{tmp_path / 'cli.db'}"))
-    assert stored == f"stored as episodes {ids} (GET /api/episodes/{{id}})"
+    run = stored.rpartition(" run ")[2].split()[0]
+    assert stored == f"stored as episodes {ids} (GET /api/episodes/{{id}}), run {run} (askloop report {run})"
 
 
 def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
@@ -132,7 +133,7 @@ def test_cli_passes_agent_options(tmp_path, monkeypatch, capsys) -> None:
         (
             ["--agent", "aba", "--agent-option", "temprature=0.2"],
             "askloop eval: agent 'aba' takes no option temprature; its options are env, variant, k, examples, "
-            "temperature, seed, stop, max_tokens, max_steps, scoring, vision, captioner, client, base_url, model, ",
+            "temperature, seed, stop, max_tokens, max_steps, scoring, vision, captioner, client, timeout, max_retries, ",
         ),
         (
             ["--agent", "genius"],
@@ -229,4 +230,14 @@ def test_every_option_has_help_and_askloop_help_lists_the_commands_plainly(capsy
     shown = capsys.readouterr().out
     assert "`" not in shown
     listed = re.findall(r"^    (\S+)", shown.split("\ncommands:\n")[1], re.MULTILINE)  # a wrapped line is indented more
-    assert listed == ["serve", "keys", "eval", "report", "worker", "dataset", "human-model-audit", "export"]
+    assert listed == [
+        "serve",
+        "keys",
+        "endpoints",
+        "eval",
+        "report",
+        "worker",
+        "dataset",
+        "human-model-audit",
+        "export",
+    ]

@@ -122,5 +122,8 @@ def test_the_openai_agents_sdk_installs_beside_it(installed: tuple[Path, dict[st
     summary, stored = report.splitlines()
     assert summary.startswith("expert-asker on alfworld: success ") and summary == expected.splitlines()[0]
     ids = r"[\w-]{16}, [\w-]{16}, [\w-]{16}"  # public ids are url-safe: letters, digits, '-' and '_'
-    assert re.fullmatch(rf"stored as episodes {ids} \(GET /api/episodes/\{{id\}}\)", stored)
+    run_id = r"(?P<run>[0-9a-f]{16})"  # a local eval is a run too
+    assert re.fullmatch(
+        rf"stored as episodes {ids} \(GET /api/episodes/\{{id\}}\), run {run_id} \(askloop report (?P=run)\)", stored
+    )
     serve_and_play(bin_dir, env, tmp_path / "served")

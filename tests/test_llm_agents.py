@@ -735,7 +735,7 @@ def test_askloop_eval_plays_an_llm_agent_and_stores_its_episodes(
     engine = make_engine(f"sqlite:///{tmp_path / 'cli.db'}")
     with engine.connect() as connection:
         ids = [row[0] for row in connection.exec_driver_sql("SELECT public_id FROM episodes ORDER BY id")]
-        assert stored == f"stored as episodes {', '.join(ids)} (GET /api/episodes/{{id}})"
+        assert stored.startswith(f"stored as episodes {', '.join(ids)} (GET /api/episodes/{{id}}), run ")
         agents = [row[0] for row in connection.exec_driver_sql("SELECT agent FROM episodes ORDER BY id")]
         texts = [
             [

@@ -19,7 +19,7 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     register.add_argument("--api-key-env", help="the environment variable holding its API key (read by the server)")
     actions.add_parser("list", help="every registered endpoint")
     remove = actions.add_parser("remove", help="remove an endpoint (runs started with it keep it)")
-    remove.add_argument("name")
+    remove.add_argument("name", help="the registered endpoint's name")
     endpoints.set_defaults(handler=endpoints_command)
 
 

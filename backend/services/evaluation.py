@@ -4,6 +4,7 @@ and they are stored like those played over the API."""
 from __future__ import annotations
 
 import json
+import secrets
 import statistics
 import sys
 from dataclasses import dataclass, field
@@ -11,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from pydantic import TypeAdapter
+from sqlalchemy.orm import Session
 from tqdm import tqdm
 
 from askloop.agents import check_plays, episode_config, make_agent, recorded_config, rollout
@@ -18,9 +20,12 @@ from askloop.agents.llm_client import LLMCallError
 from askloop.agents.prompt_examples import rooms_in_prompt, rooms_in_prompt_error
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.core.migrate import upgrade_database
+from askloop.backend.models import Run, utcnow
 from askloop.backend.schemas.worlds import EpisodeCreate, HouseholdEpisodeCreate, WorldOptions
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import PlayedEpisode
+from askloop.backend.services.runs import code_version
+from askloop.backend.store import runs as run_store
 from askloop.backend.store.episodes import close_episode
 from askloop.sim.errors import AskloopError
 
@@ -37,6 +42,8 @@ class EvalSummary:
     mean_reward: float
     episode_ids: list[str] = field(default_factory=list)
     """The episodes' public ids, in the order they were played."""
+    run_id: str | None = None
+    """The run they were played as (seeded rooms; episodes of ALFWorld's own games are no run)."""
 
     def line(self) -> str:
         return (
@@ -47,8 +54,10 @@ class EvalSummary:
         )
 
     def stored(self) -> str:
-        """Where to find the episodes again: ``stored as episodes 3pK..., x9Q... (GET /api/episodes/{id})``."""
-        return f"stored as episodes {', '.join(self.episode_ids)} (GET /api/episodes/{{id}})"
+        """Where to find the episodes again: ``stored as episodes 3pK..., x9Q... (GET /api/episodes/{id})``, and the
+        run they make up (``askloop report RUN``)."""
+        where = f"stored as episodes {', '.join(self.episode_ids)} (GET /api/episodes/{{id}})"
+        return where if self.run_id is None else f"{where}, run {self.run_id} (askloop report {self.run_id})"
 
 
 def run_eval(
@@ -121,23 +130,30 @@ def run_episodes(
     played, ids = [], []
     try:
         with factory() as session:
-            for request, config in tqdm(
-                list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress, file=sys.stderr
+            run = _local_run(session, agent_name, bodies, configs)
+            for number, (request, config) in enumerate(
+                tqdm(list(zip(bodies, configs, strict=True)), desc=agent_name, disable=not progress, file=sys.stderr)
             ):
                 agent = make_agent(agent_name, **config)
                 created = request.model_copy(update={"agent_config": recorded_config(agent)})
                 episode, info = service.create(session, created)
                 ids.append(episode.public_id)
+                if run is not None:
+                    run_store.attach_local_episode(session, run.id, number, episode.id)
                 try:
                     played.append(
                         rollout(agent, PlayedEpisode(service, session, episode.id, episode.observation, info, agent))
                     )
                 except LLMCallError as error:  # the episode ends where it stopped; those played stay stored
                     close_episode(session, episode.id, "abandoned")
+                    if run is not None:
+                        run_store.fail_local_run(session, run.id, f"the endpoint failed: {error}")
                     raise EvalStoppedError(
                         f"the endpoint failed in episode {episode.public_id} (stored as abandoned), after "
                         f"{len(played)} played: {error}"
                     ) from error
+            if run is not None:
+                run_store.settle(session, run.id)
     finally:
         engine.dispose()
     return EvalSummary(
@@ -150,7 +166,38 @@ def run_episodes(
         questions_per_episode=statistics.fmean(p.count("ask") for p in played),
         mean_reward=statistics.fmean(p.reward for p in played),
         episode_ids=ids,
+        run_id=None if run is None else run.id,
     )
+
+
+LOCAL_WORKER = "askloop eval"
+"""The worker that holds a local evaluation's items: this process plays them, never a server's worker."""
+
+
+def _local_run(
+    session: Session, agent_name: str, bodies: list[WorldOptions], configs: list[dict[str, Any]]
+) -> Run | None:
+    """The run these seeded episodes make up (one room a seed, the agent's seed 0), stored as running with its items
+    held by this process; None for ALFWorld's own games, whose rooms a run's episode body cannot name."""
+    if any(body.seed is None for body in bodies):
+        return None
+    agent = make_agent(agent_name, **configs[0])
+    config = recorded_config(agent) or {"name": agent_name, **configs[0]}
+    episode = bodies[0].model_dump(mode="json", exclude_unset=True, exclude={"seed", "agent", "agent_config"})
+    run = Run(
+        id=secrets.token_hex(8),
+        status="running",
+        agent_name=agent_name,
+        agent_config=config,
+        agent_options=configs[0],
+        episode=episode,
+        rooms=[body.seed for body in bodies],
+        seeds=[0],
+        examples_sha256=config.get("examples_sha256"),
+        code_version=code_version(),
+        started_at=utcnow(),
+    )
+    return run_store.add_local_run(session, run, LOCAL_WORKER)
 
 
 def _agent_config(agent_name: str, body: WorldOptions, agent_options: dict[str, Any]) -> dict[str, Any]:

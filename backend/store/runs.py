@@ -73,6 +73,41 @@ def add_run(
     return run
 
 
+def add_local_run(session: Session, run: Run, worker: str) -> Run:
+    """Store a run that this process plays itself (``askloop eval``): its items are held by ``worker`` with no lease,
+    so that no server's worker claims them; a run of ``(room, 0)`` items, and commit."""
+    session.add(run)
+    session.flush()
+    session.execute(
+        insert(RunItem),
+        [
+            {"run_id": run.id, "number": number, "room": room, "seed": 0, "status": "claimed", "worker": worker}
+            for number, room in enumerate(run.rooms)
+        ],
+    )
+    session.commit()
+    return run
+
+
+def attach_local_episode(session: Session, run_id: str, number: int, episode_id: int) -> None:
+    """The episode that plays a local run's item; the episode's end marks the item done (``end_items_of_episodes``)."""
+    session.execute(
+        update(RunItem).where(RunItem.run_id == run_id, RunItem.number == number).values(episode_id=episode_id)
+    )
+    session.commit()
+
+
+def fail_local_run(session: Session, run_id: str, error: str) -> None:
+    """A local run stopped part way: its unfinished items fail with ``error``, and so does the run."""
+    session.execute(
+        update(RunItem)
+        .where(RunItem.run_id == run_id, RunItem.status == "claimed")
+        .values(status="failed", error=error, ended_at=utcnow())
+    )
+    session.commit()
+    settle(session, run_id)
+
+
 def read_run(session: Session, run_id: str) -> Run | None:
     return session.scalars(select(Run).where(Run.id == run_id).execution_options(populate_existing=True)).one_or_none()
 

@@ -34,7 +34,7 @@ from tests.support.openai_stub import scripted_openai
 from tests.support.rest_episode import RestEpisode, row_id
 from tests.support.runs import wait_for
 from tests.support.serving import serving_in_a_thread
-from tests.support.volunteers import connected, join, serving
+from tests.support.volunteers import connected, join, listened, serving
 
 ROOMS = [3, 7]
 """Room 3 asks where the bread is, then which bread; room 7 where the watch is, then which watch (after "Any." the
@@ -73,11 +73,9 @@ def played_run(client: TestClient, headers: dict[str, str] | None = None, **body
     return str(run["id"])
 
 
-def received(socket: Any, what: str) -> dict[str, Any]:
-    """The socket's next message; fails after ``WAIT_S`` seconds naming ``what`` was awaited (never hangs: the read
-    that never ends is left to a daemon thread)."""
-    messages: queue.Queue[dict[str, Any]] = queue.Queue()
-    threading.Thread(target=lambda: messages.put(socket.receive_json()), daemon=True).start()
+def received(messages: queue.Queue[Any], what: str) -> dict[str, Any]:
+    """The volunteer's next message (of ``listened(socket)``); fails after ``WAIT_S`` seconds naming ``what`` was
+    awaited, never hangs."""
     try:
         return messages.get(timeout=WAIT_S)
     except queue.Empty:
@@ -85,9 +83,16 @@ def received(socket: Any, what: str) -> dict[str, Any]:
 
 
 def answered_episode(
-    client: TestClient, socket: Any, room: int, answerer: str, replies: list[Reply], **body: Any
+    client: TestClient,
+    socket: Any,
+    messages: queue.Queue[Any],
+    room: int,
+    answerer: str,
+    replies: list[Reply],
+    **body: Any,
 ) -> str:
-    """The agent played in ``room`` over REST while the volunteer on ``socket`` answers its questions, in order."""
+    """The agent played in ``room`` over REST while the volunteer on ``socket`` (sent ``messages``) answers its
+    questions, in order."""
     episode: dict[str, Any] = {}
 
     def play() -> None:
@@ -100,10 +105,10 @@ def answered_episode(
     playing = threading.Thread(target=play, daemon=True)
     playing.start()
     for number, reply in enumerate(replies, start=1):
-        offered = received(socket, f"question {number} of room {room}")
+        offered = received(messages, f"question {number} of room {room}")
         assert offered["type"] == "question", offered
         socket.send_json({"type": "answer", "question_id": offered["question_id"], "text": reply(offered)})
-        acknowledged = received(socket, f"acknowledgement of room {room}'s answer {number}")
+        acknowledged = received(messages, f"acknowledgement of room {room}'s answer {number}")
         assert acknowledged.get("type") == "answered" and acknowledged["late"] is False, acknowledged
     playing.join(timeout=WAIT_S)
     assert not playing.is_alive(), f"room {room}'s episode did not end in {WAIT_S} s"
@@ -171,12 +176,15 @@ def test_the_same_rooms_answered_by_each_answerer_give_a_row_each_and_the_human_
         by_llm = played_run(client, answerer="llm_model", answerer_llm=llm)
         volunteer = join(client)
         with connected(client, volunteer) as socket:
+            messages = listened(socket)
             asked = [
-                answered_episode(client, socket, 3, "volunteer", [reference, reference]),
-                answered_episode(client, socket, 7, "volunteer", [a_wrong_place_first, lambda offered: "Any."]),
+                answered_episode(client, socket, messages, 3, "volunteer", [reference, reference]),
+                answered_episode(
+                    client, socket, messages, 7, "volunteer", [a_wrong_place_first, lambda offered: "Any."]
+                ),
             ]
             first_then_model = answered_episode(
-                client, socket, 3, "volunteer_then_model", [reference, reference], answer_timeout_s=TIMEOUT_S
+                client, socket, messages, 3, "volunteer_then_model", [reference, reference], answer_timeout_s=TIMEOUT_S
             )
         by_people = study_run(client, asked, answerer="volunteer")
         then_model = [first_then_model, unanswered_episode(client, 7)]

@@ -7,6 +7,8 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 
+import pytest
+
 from askloop.sim.household import human
 from askloop.sim.household.audit import audit
 from tests.support.cli import cli
@@ -19,25 +21,37 @@ def half_right() -> Callable[[str, str], str]:
     return lambda question, facts: human.answer(question, facts) if next(asked) < 20 else human.DONT_KNOW
 
 
-def test_the_llm_human_model_is_audited_beside_the_rule_based_one(tmp_path, monkeypatch, capsys) -> None:
+def audit_by_llm(tmp_path, monkeypatch, capsys, *endpoint: str) -> tuple[int, str, str]:
+    """``askloop human-model-audit --answerer llm_model *endpoint`` on the test's own database."""
+    return cli(tmp_path, monkeypatch, capsys, "human-model-audit", "--answerer", "llm_model", *endpoint)
+
+
+@pytest.mark.parametrize("named", [True, False], ids=["registered endpoint", "base url"])
+def test_the_llm_human_model_is_audited_beside_the_rule_based_one(tmp_path, monkeypatch, capsys, named) -> None:
     questions: list[tuple[str, str]] = []
     audit(answerer=lambda question, facts: questions.append((question, facts)) or "")
     answer = half_right()
     replies = [answer(question, facts) for question, facts in questions]
     with scripted_openai() as server:
         server.script(*replies)
-        code, out, err = cli(
-            tmp_path,
-            monkeypatch,
-            capsys,
-            "human-model-audit",
-            "--answerer",
-            "llm_model",
-            "--endpoint",
-            server.base_url,
-            "--model",
-            "vicuna-like",
-        )
+        if named:
+            code, out, err = cli(
+                tmp_path,
+                monkeypatch,
+                capsys,
+                "endpoints",
+                "add",
+                "local",
+                "--base-url",
+                server.base_url,
+                "--model",
+                "vicuna-like",
+            )
+            assert code == 0, err
+            endpoint = ["--endpoint", "local"]
+        else:
+            endpoint = ["--base-url", server.base_url, "--model", "vicuna-like"]
+        code, out, err = audit_by_llm(tmp_path, monkeypatch, capsys, *endpoint)
         requests = list(server.requests)
     assert code == 0, err
     llm_line, rule_line = out.splitlines()
@@ -49,6 +63,18 @@ def test_the_llm_human_model_is_audited_beside_the_rule_based_one(tmp_path, monk
         assert request["body"]["messages"][-1]["content"].endswith(f"{facts} The questions is: {question}")
 
 
-def test_the_llm_audit_needs_an_endpoint(tmp_path, monkeypatch, capsys) -> None:
-    code, _, err = cli(tmp_path, monkeypatch, capsys, "human-model-audit", "--answerer", "llm_model")
-    assert code == 2 and "--endpoint URL and --model NAME" in err
+@pytest.mark.parametrize(
+    ("endpoint", "refusal"),
+    [
+        ([], "--answerer llm_model needs --endpoint NAME (a registered endpoint) or --base-url URL and --model NAME"),
+        (["--base-url", "http://127.0.0.1:9/v1"], "--answerer llm_model needs --endpoint NAME (a registered endpoint)"),
+        (["--endpoint", "local", "--model", "m"], "give --endpoint NAME (a registered endpoint) or --model, not both"),
+        (["--endpoint", "nobody"], "--endpoint: no endpoint is registered as 'nobody' in the database"),
+    ],
+)
+def test_the_llm_audit_needs_one_endpoint_a_registered_one_or_an_address(
+    tmp_path, monkeypatch, capsys, endpoint, refusal
+) -> None:
+    code, out, err = audit_by_llm(tmp_path, monkeypatch, capsys, *endpoint)
+    assert (code, out) == (2, "") and err.startswith(f"askloop human-model-audit: {refusal}"), err
+    assert len(err.splitlines()) == 1

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from askloop.backend.cli import arguments
+from askloop.backend.core.config import get_settings
 
 
 def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -25,9 +27,16 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         choices=["model", "llm_model"],
         help="the rule-based human model (default), or the LLM human model too, on --endpoint",
     )
-    audit.add_argument("--endpoint", metavar="URL", help="with llm_model: the OpenAI-compatible API's base URL")
-    audit.add_argument("--model", help="with llm_model: the model's name at the endpoint")
-    audit.add_argument("--api-key-env", metavar="VAR", help="with llm_model: the variable holding the API key")
+    audit.add_argument(
+        "--endpoint",
+        metavar="NAME",
+        help="with llm_model: a registered endpoint (askloop endpoints add), of the database ASKLOOP_DATABASE_URL names",
+    )
+    audit.add_argument(
+        "--base-url", metavar="URL", help="with llm_model, instead of --endpoint: the OpenAI-compatible API's base URL"
+    )
+    audit.add_argument("--model", help="with --base-url: the model's name at that address")
+    audit.add_argument("--api-key-env", metavar="VAR", help="with --base-url: the variable holding the API key")
     audit.set_defaults(handler=audit_command)
 
 
@@ -37,21 +46,21 @@ def audit_command(args: argparse.Namespace) -> int:
     if args.answerer == "model":
         print(audit(rooms=args.rooms, questions=args.questions, seed=args.seed).line())
         return 0
-    if not args.endpoint or not args.model:
-        print("askloop human-model-audit: --answerer llm_model needs --endpoint URL and --model NAME", file=sys.stderr)
+    endpoint, refusal = _endpoint(args)
+    if endpoint is None:
+        print(f"askloop human-model-audit: {refusal}", file=sys.stderr)
         return 2
     from askloop.agents.llm_client import LLMCallError
     from askloop.agents.llm_human import LLMHumanModel
 
-    endpoint = {"base_url": args.endpoint, "model": args.model, "api_key_env": args.api_key_env}
     try:
-        model = LLMHumanModel(**{key: value for key, value in endpoint.items() if value is not None})
+        model = LLMHumanModel(**endpoint)
         measured = audit(
             rooms=args.rooms,
             questions=args.questions,
             seed=args.seed,
             answerer=lambda question, facts: model.answer(facts, question),
-            who=f"LLM human model ({args.model})",
+            who=f"LLM human model ({endpoint['model']})",
         )
     except ValueError as error:
         print(f"askloop human-model-audit: {error}", file=sys.stderr)
@@ -62,3 +71,39 @@ def audit_command(args: argparse.Namespace) -> int:
     print(measured.line())
     print(audit(rooms=args.rooms, questions=args.questions, seed=args.seed, who="rule-based human model").line())
     return 0
+
+
+def _endpoint(args: argparse.Namespace) -> tuple[dict[str, Any] | None, str]:
+    """The LLM human model's ``base_url``, ``model`` and ``api_key_env``: the registered endpoint ``--endpoint`` names,
+    or those given directly; else None and why."""
+    direct = {"base_url": args.base_url, "model": args.model, "api_key_env": args.api_key_env}
+    given = {key: value for key, value in direct.items() if value is not None}
+    if args.endpoint is None:
+        if "base_url" in given and "model" in given:
+            return given, ""
+        return (
+            None,
+            "--answerer llm_model needs --endpoint NAME (a registered endpoint) or --base-url URL and --model NAME",
+        )
+    if given:
+        options = ", ".join(f"--{key.replace('_', '-')}" for key in given)
+        return None, f"give --endpoint NAME (a registered endpoint) or {options}, not both"
+    from askloop.backend.core.db import make_engine, make_session_factory
+    from askloop.backend.core.migrate import upgrade_database
+    from askloop.backend.services.endpoints import registered_fields
+
+    database_url = get_settings().database_url
+    upgrade_database(database_url)
+    engine = make_engine(database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            registered = registered_fields(session, args.endpoint)
+    finally:
+        engine.dispose()
+    if registered is None:
+        return None, (
+            f"--endpoint: no endpoint is registered as {args.endpoint!r} in the database ASKLOOP_DATABASE_URL names "
+            "(askloop endpoints add registers one, askloop endpoints list shows them; or give --base-url URL and "
+            "--model NAME)"
+        )
+    return registered, ""

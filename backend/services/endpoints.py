@@ -130,13 +130,21 @@ def _looked_up(session: Session, where: str, spec: dict[str, Any]) -> dict[str, 
         return dict(spec)
     if given := [field for field in ENDPOINT_FIELDS if field in spec]:
         raise EndpointGivenTwiceError(where, given)
+    registered = registered_fields(session, name)
+    if registered is None:
+        raise UnknownEndpointError(where, name)
+    return {key: value for key, value in spec.items() if key != "endpoint"} | registered
+
+
+def registered_fields(session: Session, name: str) -> dict[str, str] | None:
+    """The ``base_url``, ``model`` and (if it has one) ``api_key_env`` of the endpoint registered as ``name``; None if
+    nobody registered it."""
     row = endpoint_store.by_name(session, name)
     if row is None:
-        raise UnknownEndpointError(where, name)
-    registered = {"base_url": row.base_url, "model": row.model} | (
+        return None
+    return {"base_url": row.base_url, "model": row.model} | (
         {"api_key_env": row.api_key_env} if row.api_key_env else {}
     )
-    return {key: value for key, value in spec.items() if key != "endpoint"} | registered
 
 
 def told(run_error: str | None) -> str | None:

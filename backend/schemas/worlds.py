@@ -170,6 +170,15 @@ class _Common(BaseModel):
         """The keyword arguments of ``askloop.sim.make`` for this world."""
         raise NotImplementedError
 
+    def agent_settings(self) -> dict[str, Any]:
+        """The episode's settings an agent may take as options (``askloop.agents.episode_config`` keeps its own)."""
+        household = {"variant": "standard", "dialect": "paper"}
+        return {
+            "env": self.env,
+            **{key: getattr(self, key, value) for key, value in household.items()},
+            "max_steps": self.max_steps,
+        }
+
     def build_world(self) -> World:
         """The bare world (for viewers that replay an episode)."""
         return sim.make_world(self.env, **self.world_options())
@@ -209,9 +218,16 @@ class HouseholdEpisodeCreate(_Common):
     task_types: list[TaskType] | None = Field(None, min_length=1)
     layout: LayoutSpec | None = None
     alfworld_game: AlfworldGame | None = None
+    human_facts: Literal["initial", "current"] = Field(
+        "initial",
+        description="What the human model's privileged text places: the room's initial placement (the paper's), "
+        "or where things are now.",
+    )
 
     def world_options(self) -> dict[str, Any]:
-        options = self.model_dump(include={"dialect", "variant", "split", "task_types"}, exclude_none=True)
+        options = self.model_dump(
+            include={"dialect", "variant", "split", "task_types", "human_facts"}, exclude_none=True
+        )
         if self.layout is not None:
             options["layout"] = self.layout.model_dump(by_alias=True, exclude_none=True)
         if self.alfworld_game is not None:

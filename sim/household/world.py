@@ -3,8 +3,9 @@
 ``HouseholdWorld`` follows Gymnasium: ``reset(seed=...)`` builds a room (generated from the seed,
 or the layout it was given) and ``step(command)`` returns ``observation, reward, terminated,
 truncated, info``. ``info`` holds ``won``, ``admissible_commands`` and ``privileged`` (the facts the
-human model reads: where everything is and, in the Ambiguous variant, which instances are wanted;
-never shown to an agent). ``make_household_world`` is what ``askloop.sim.make("alfworld")`` calls.
+human model reads: where everything was when the room was made, as the paper's human model read it,
+or with ``human_facts="current"`` where everything is now; in the Ambiguous variant, which instances
+are wanted; never shown to an agent). ``make_household_world`` is what ``askloop.sim.make("alfworld")`` calls.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from askloop.sim.household.generate import generate_layout, sample_task, split_rng
+from askloop.sim.household.generate import draw_wanted, generate_layout, sample_task, split_rng
 from askloop.sim.household.human import Paragraph
 from askloop.sim.household.layout import TRANSFORMS, Layout, Task
 from askloop.sim.household.text import DIALECTS, GOAL_TEMPLATES, HELP, NOTHING_HAPPENS, listing
@@ -28,6 +29,8 @@ from askloop.sim.household.vocab import (
 )
 
 VARIANTS = ("standard", "ambiguous", "multiround")
+HUMAN_FACTS = ("initial", "current")
+"""What the privileged text places: the room's initial placement (the paper's paragraph), or the current one."""
 APPLIANCE_VERBS = {"microwave": "heat", "fridge": "cool", "sinkbasin": "clean"}
 STATE_OF_VERB = {"heat": "hot", "cool": "cool", "clean": "clean"}
 
@@ -43,16 +46,22 @@ class HouseholdWorld:
         layout: Layout | None = None,
         split: str = "train",
         task_types: tuple[str, ...] | None = None,
+        human_facts: str = "initial",
     ) -> None:
+        if human_facts not in HUMAN_FACTS:
+            raise ValueError(f"unknown human_facts {human_facts!r}; expected one of {', '.join(HUMAN_FACTS)}")
         if dialect not in DIALECTS:
             raise ValueError(f"unknown dialect {dialect!r}; expected one of {', '.join(DIALECTS)}")
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
+        if layout is not None and variant == "ambiguous" and not layout.wanted:
+            _check_ambiguous(layout)
         self.dialect = DIALECTS[dialect]
         self.variant = variant
         self.fixed_layout = layout
         self.split = split
         self.task_types = task_types
+        self.human_facts = human_facts
         self.rng = np.random.default_rng()
         self.task = ""
 
@@ -66,7 +75,9 @@ class HouseholdWorld:
         self._load(layout)
         self.goal = layout.task
         self.next_goals = list(layout.next_tasks)
-        self.wanted = tuple(layout.wanted)
+        # a given room (an ALFWorld game) played Ambiguous without its own wanted instances draws them from the seed
+        drawn = self.variant == "ambiguous" and not layout.wanted
+        self.wanted = draw_wanted(self.rng, layout) if drawn else tuple(layout.wanted)
         self.task = self._goal_text(self.goal)
         self.paragraph = Paragraph(self.rng, list(self._placements()))
         self.won = self._goal_met()
@@ -134,7 +145,7 @@ class HouseholdWorld:
         self.scene = layout.scene
         self._targets: tuple[Task | None, list[str]] = (None, [])  # the goal's target receptacles, cached
         self._walks: dict[str | None, list[str]] = {}  # "go to" commands by location, cached
-        self._paragraph: tuple[int, str] = (-1, "")  # the privileged facts, cached by placement version
+        self._paragraph: tuple[int, str] = (-1, "")  # the privileged facts, cached by placement version (-1: none yet)
         self._moves = 0
 
     def _here(self) -> list[str]:
@@ -179,7 +190,7 @@ class HouseholdWorld:
         return template.format(obj=task.object, recep=task.target, lamp=task.lamp)
 
     def _current_paragraph(self) -> str:
-        if self._paragraph[0] != self._moves:
+        if self._paragraph[0] != self._moves and (self.human_facts == "current" or self._paragraph[0] < 0):
             self._paragraph = (self._moves, self.paragraph.facts(self._placements(), self.wanted))
         return self._paragraph[1]
 
@@ -351,6 +362,24 @@ class HouseholdWorld:
     def _visible_at(self, recep: str) -> list[str]:
         return self.contents[recep] + self.lamps_in[recep]
 
+    def undoing(self, command: str) -> list[str] | None:
+        """The commands that undo admissible ``command`` now (none for one that changes nothing); None if no single
+        command does (a heat, cool, clean, slice or use, or a walk from the middle of the room)."""
+        verb, _, rest = command.partition(" ")
+        if verb in ("examine", "look", "inventory", "help"):
+            return []
+        if verb == "go" and self.location is not None:
+            return [f"go to {self._here()[0]}"]
+        if verb in ("open", "close"):
+            return [f"{'close' if verb == 'open' else 'open'} {rest}"]
+        if verb == "take":
+            obj, _, recep = rest.partition(" from ")
+            return [self.dialect.put_command(obj, recep)] if self._fits(recep, obj) else None
+        if verb in ("put", "move"):
+            obj, _, recep = rest.partition(" in/on " if verb == "put" else " to ")
+            return [f"take {obj} from {recep}"]
+        return None
+
     def admissible_commands(self) -> list[str]:
         """Every command that does something now, in the world's dialect, sorted as ALFWorld sorts them."""
         here = self._here()
@@ -407,6 +436,19 @@ class HouseholdWorld:
         return False
 
 
+def _check_ambiguous(layout: Layout) -> None:
+    """Refuse to play a given room Ambiguous when it holds no more instances of the task's object than the task takes:
+    no instance could be the wanted one among others, and the game would play as the standard one."""
+    task = layout.task
+    needed = 2 if task.type == "pick_two_obj_and_place" else 1
+    instances = [o for o in layout.objects if layout.kind(o) == task.object and o not in layout.untyped]
+    if len(instances) <= needed:
+        raise ValueError(
+            f"the Ambiguous variant needs more {task.object} than the task takes ({needed}), so that one is wanted "
+            f"among others; this room has {len(instances)}: play it as the standard variant, or give wanted instances"
+        )
+
+
 KNIVES = ("knife", "butterknife")
 TRAIT_SETS = {
     "cleanable": CLEANABLE,
@@ -453,6 +495,7 @@ def make_household_world(
     task_types: list[str] | tuple[str, ...] | None = None,
     layout: Layout | dict[str, Any] | None = None,
     alfworld_game: dict[str, Any] | None = None,
+    human_facts: str = "initial",
 ) -> HouseholdWorld:
     """A household world: a generated room (from the seed and ``split``), a ``layout`` (a ``Layout``
     or its JSON form), or an ALFWorld game (``{"game": <game.tw-pddl JSON>, "traj_data": ...}``)."""
@@ -474,4 +517,5 @@ def make_household_world(
         layout=layout,
         split=split,
         task_types=tuple(task_types) if task_types else None,
+        human_facts=human_facts,
     )

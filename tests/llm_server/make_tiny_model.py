@@ -12,7 +12,7 @@ from pathlib import Path
 
 import sentencepiece
 import torch
-from transformers import LlamaConfig, LlamaForCausalLM, LlamaTokenizer
+from transformers import LlamaConfig, LlamaForCausalLM
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "agents" / "examples"
 
@@ -51,10 +51,12 @@ def main(out: Path) -> None:
         unk_id=0,
         pad_id=-1,
     )
-    tokenizer = LlamaTokenizer(vocab_file=str(out / "tokenizer.model"), legacy=True)
+    # The vocabulary's size from SentencePiece itself: transformers 5's LlamaTokenizer(vocab_file=...) ignores the
+    # file and has 3 tokens, and a model of 3 rows gets a GGUF without the <0xXX> byte tokens that llama.cpp needs.
+    vocab_size = sentencepiece.SentencePieceProcessor(model_file=str(out / "tokenizer.model")).vocab_size()
     torch.manual_seed(0)
     config = LlamaConfig(
-        vocab_size=tokenizer.vocab_size,
+        vocab_size=vocab_size,
         hidden_size=64,
         intermediate_size=128,
         num_hidden_layers=2,
@@ -65,7 +67,9 @@ def main(out: Path) -> None:
         eos_token_id=2,
     )
     LlamaForCausalLM(config).save_pretrained(out, safe_serialization=True)
-    tokenizer.save_pretrained(out)
+    # What llama.cpp's converter reads beside tokenizer.model: the special tokens, and a BOS before every prompt.
+    special = {"bos_token": "<s>", "eos_token": "</s>", "unk_token": "<unk>", "add_bos_token": True}
+    (out / "tokenizer_config.json").write_text(json.dumps(special, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -16,8 +16,10 @@ if [ ! -x "$VENV/bin/python" ] || [ ! -f "$VENV/.built" ]; then
     tar -xzf "$CACHE/sdist/llama_cpp_python-$VERSION.tar.gz" -C "$CACHE/src-$VERSION" --strip-components=1
     echo "building llama-cpp-python $VERSION from source (about 19 minutes the first time)" >&2
     CMAKE_BUILD_PARALLEL_LEVEL=2 "$VENV/bin/pip" install --quiet "$CACHE/src-$VERSION[server]"
-    # The tiny model's makers: torch (CPU), transformers, sentencepiece, and llama.cpp's converter from the same source.
-    "$VENV/bin/pip" install --quiet torch --index-url https://download.pytorch.org/whl/cpu
+    # The tiny model's makers: torch, transformers, sentencepiece, and llama.cpp's converter from the same source.
+    # Only pip's own configured sources: torch's CPU build where they hold one (plain "torch" can be a CUDA build that
+    # pulls in gigabytes of NVIDIA libraries), else whichever torch they have. ASKLOOP_TORCH names another.
+    "$VENV/bin/pip" install --quiet "${ASKLOOP_TORCH:-torch==2.13.0+cpu}" || "$VENV/bin/pip" install --quiet torch
     "$VENV/bin/pip" install --quiet transformers sentencepiece safetensors protobuf "$CACHE/src-$VERSION/vendor/llama.cpp/gguf-py"
     touch "$VENV/.built"
 fi

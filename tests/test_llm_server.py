@@ -13,6 +13,7 @@ import signal
 import subprocess
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import httpx
@@ -31,49 +32,57 @@ pytestmark = pytest.mark.llm_server
 QUICK = {"timeout": 20.0, "backoff": 0.2, "max_retries": 2, "max_tokens": 24}
 
 
-@pytest.fixture(scope="module")
-def llama() -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
-    """llama.cpp's server on a loopback port, serving the tiny model; its base URL and process."""
+@contextmanager
+def llama_server(port: int) -> Iterator[subprocess.Popen[bytes]]:
+    """llama.cpp's server serving the tiny model on loopback ``port``, once it answers; stopped after."""
     python, model = os.environ.get("ASKLOOP_LLAMA_PYTHON"), os.environ.get("ASKLOOP_LLAMA_MODEL")
     if not python or not model:
         pytest.skip("run through make test-llm-server (ASKLOOP_LLAMA_PYTHON, ASKLOOP_LLAMA_MODEL)")
-    port = free_port()
     command = [python, "-m", "llama_cpp.server", "--model", model, "--host", "127.0.0.1", "--port", str(port)]
     process = subprocess.Popen([*command, "--n_ctx", "4096", "--logits_all", "True", "--model_alias", "tiny"])
-    base_url = f"http://127.0.0.1:{port}/v1"
     deadline = time.monotonic() + 120
-    while True:
-        assert process.poll() is None, "llama.cpp's server stopped"
-        try:
-            if httpx.get(f"{base_url}/models", timeout=2).status_code == 200:
-                break
-        except httpx.HTTPError:
-            pass
-        assert time.monotonic() < deadline, "llama.cpp's server did not start in 120 s"
-        time.sleep(0.5)
-    print(f"llama.cpp's server on {base_url}")
     try:
-        yield base_url, process
+        while True:
+            assert process.poll() is None, "llama.cpp's server stopped"
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/v1/models", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert time.monotonic() < deadline, "llama.cpp's server did not start in 120 s"
+            time.sleep(0.5)
+        print(f"llama.cpp's server on port {port}")
+        yield process
     finally:
         process.send_signal(signal.SIGCONT)
         process.terminate()
         process.wait(timeout=20)
 
 
+@pytest.fixture(scope="module")
+def llama() -> Iterator[str]:
+    """The base URL of llama.cpp's server, shared by the tests that leave it running."""
+    port = free_port()
+    with llama_server(port):
+        yield f"http://127.0.0.1:{port}/v1"
+
+
 @pytest.mark.parametrize("agent_name", ["aba", "react"])
-def test_an_episode_plays_to_its_turn_limit_with_every_call_recorded(llama: Any, agent_name: str) -> None:
-    base_url, _ = llama
+def test_an_episode_plays_to_its_turn_limit_with_every_call_recorded(llama: str, agent_name: str) -> None:
+    base_url = llama
     agent = make_agent(agent_name, base_url=base_url, model="tiny", **QUICK)
     played = rollout(agent, EnvEpisode(make_env("alfworld", "standard", max_turns=4), 0))
     assert 1 <= len(played.turns) <= 4
     call = agent.last_call
     assert call is not None and call.tokens_in and call.finish_reason in ("stop", "length")
     assert all("\n" not in turn.text for turn in played.turns)
-    print(f"{agent_name}: {len(played.turns)} turns, last call {call.tokens_in} tokens in, {call.finish_reason}")
+    print(
+        f"{agent_name}: {[turn.text for turn in played.turns]}, last call {call.tokens_in} tokens in, {call.finish_reason}"
+    )
 
 
-def test_likelihood_scoring_scores_only_the_prompts_tokens(llama: Any) -> None:
-    base_url, _ = llama
+def test_likelihood_scoring_scores_only_the_prompts_tokens(llama: str) -> None:
+    base_url = llama
     client = LLMClient(Endpoint(base_url=base_url, model="tiny", timeout=60.0))
     prefix = "You are in the middle of a room.\n>"
     prompts = [f"{prefix} go to desk 1", f"{prefix} look"]
@@ -89,8 +98,8 @@ def test_likelihood_scoring_scores_only_the_prompts_tokens(llama: Any) -> None:
     print(f"likelihood: {[turn.text for turn in played.turns]}")
 
 
-def test_the_llm_human_model_answers_in_one_line(llama: Any) -> None:
-    base_url, _ = llama
+def test_the_llm_human_model_answers_in_one_line(llama: str) -> None:
+    base_url = llama
     human = LLMHumanModel(base_url=base_url, model="tiny", k=1, timeout=30.0, max_retries=2, backoff=0.2)
     conversation = human.conversation()
     answer = conversation("Where is the mug?", "mug 1 is in diningtable 1.")
@@ -99,8 +108,9 @@ def test_the_llm_human_model_answers_in_one_line(llama: Any) -> None:
     print(f"human model: {answer!r} (the reply was {conversation.last_call.reply!r})")
 
 
-def test_a_run_of_two_seeds_survives_its_endpoint_frozen_and_killed_and_resumes(llama: Any, tmp_path: Any) -> None:
-    base_url, process = llama
+def test_a_run_of_two_seeds_survives_its_endpoint_frozen_and_killed_and_resumes(tmp_path: Any) -> None:
+    port = free_port()
+    base_url = f"http://127.0.0.1:{port}/v1"
     agent = {"name": "aba", "base_url": base_url, "model": "tiny", **QUICK, "timeout": 3.0, "max_retries": 1}
     human = {"base_url": base_url, "model": "tiny", "timeout": 30.0, "max_tokens": 24, "k": 1}
     body = {"env": "alfworld", "split": "id", "max_steps": 4, "answerer": "llm_model", "answerer_llm": human}
@@ -108,15 +118,26 @@ def test_a_run_of_two_seeds_survives_its_endpoint_frozen_and_killed_and_resumes(
         serving_in_a_thread(f"sqlite:///{tmp_path / 'llama.db'}") as base,
         httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=30) as api,
     ):
-        run_id = api.post("/api/runs", json={**body, "agent": agent, "rooms": [0, 1], "seeds": [0, 1]}).json()["id"]
-        wait_for(api, run_id, ("running",))
-        process.send_signal(signal.SIGSTOP)  # frozen: every call times out, the episodes fail after their attempts
-        failed = wait_for(api, run_id, ("done", "failed"), timeout=300)
-        process.send_signal(signal.SIGCONT)
-        print(f"frozen: the run {failed['status']} with {failed['progress']}")
-        resumed = api.post(f"/api/runs/{run_id}/resume")
-        assert resumed.status_code in (200, 409), resumed.text  # 409: it was done before the freeze took
-        run = wait_for(api, run_id, ("done", "failed"), timeout=600)
+
+        def resume() -> None:
+            resumed = api.post(f"/api/runs/{run_id}/resume")
+            assert resumed.status_code in (200, 409), resumed.text  # 409: it was done before the endpoint went
+
+        with llama_server(port) as process:
+            run_id = api.post("/api/runs", json={**body, "agent": agent, "rooms": [0, 1], "seeds": [0, 1]}).json()["id"]
+            wait_for(api, run_id, ("running",))
+            process.send_signal(signal.SIGSTOP)  # frozen: every call times out, the episodes fail after their attempts
+            frozen = wait_for(api, run_id, ("done", "failed"), timeout=300)
+            process.send_signal(signal.SIGCONT)
+            print(f"frozen: the run {frozen['status']} with {frozen['progress']}")
+            resume()
+            wait_for(api, run_id, ("running",))
+            process.kill()  # killed: every call is refused
+            killed = wait_for(api, run_id, ("done", "failed"), timeout=300)
+            print(f"killed: the run {killed['status']} with {killed['progress']}")
+        with llama_server(port):  # back on the same address
+            resume()
+            run = wait_for(api, run_id, ("done", "failed"), timeout=600)
         assert run["status"] == "done" and run["progress"]["done"] == 4, run
         for episode_id in run["results"]["episode_ids"]:
             stored = api.get(f"/api/episodes/{episode_id}").json()["turns"]

@@ -23,10 +23,12 @@ if [ ! -x "$VENV/bin/python" ] || [ ! -f "$VENV/.built" ]; then
     "$VENV/bin/pip" install --quiet transformers sentencepiece safetensors protobuf "$CACHE/src-$VERSION/vendor/llama.cpp/gguf-py"
     touch "$VENV/.built"
 fi
-MODEL="$CACHE/tiny-llama.gguf"
+# Named by its maker's hash: a model an earlier make_tiny_model.py made is made again, not reused.
+TINY="$CACHE/tiny-llama-$(sha256sum "$HERE/make_tiny_model.py" | cut -c1-12)"
+MODEL="$TINY.gguf"
 if [ ! -f "$MODEL" ]; then
-    "$VENV/bin/python" "$HERE/make_tiny_model.py" "$CACHE/tiny-llama-hf"
-    "$VENV/bin/python" "$CACHE/src-$VERSION/vendor/llama.cpp/convert_hf_to_gguf.py" "$CACHE/tiny-llama-hf" \
+    "$VENV/bin/python" "$HERE/make_tiny_model.py" "$TINY-hf"
+    "$VENV/bin/python" "$CACHE/src-$VERSION/vendor/llama.cpp/convert_hf_to_gguf.py" "$TINY-hf" \
         --outfile "$MODEL" --outtype f32 >&2
 fi
 echo "$VENV/bin/python"

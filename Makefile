@@ -61,8 +61,8 @@ docs: install
 test: install chromium alfworld-ref lint docs $(NODE_STAMP)
 	$(BIN)/pytest -q -n 2 --dist loadfile --durations=25
 
-# Opt-in: the LLM tests against llama.cpp's own server, built from source into ~/.cache/askloop-llama (about 19
-# minutes of two cores the first time, reused after) with a tiny Llama made locally (tests/llm_server/setup.sh).
+# Opt-in: the LLM tests against llama.cpp's own server, built from source into ~/.cache/askloop-llama (about 30
+# minutes of two cores the first time, about 2 after) with a tiny Llama made locally (tests/llm_server/setup.sh).
 test-llm-server: install
 	@set -e; built=$$(bash tests/llm_server/setup.sh); \
 	ASKLOOP_LLAMA_PYTHON=$$(echo "$$built" | sed -n 1p) ASKLOOP_LLAMA_MODEL=$$(echo "$$built" | sed -n 2p) \

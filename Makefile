@@ -61,7 +61,7 @@ docs: install
 test: install chromium alfworld-ref lint docs $(NODE_STAMP)
 	$(BIN)/pytest -q -n 2 --dist loadfile --durations=25
 
-# Opt-in: the LLM tests against llama.cpp's own server, built from source into ~/.cache/askloop-llama (about 30
+# Opt-in: the LLM tests against llama.cpp's own server, built from source into ~/.cache/askloop-llama (about 20
 # minutes of two cores the first time, about 2 after) with a tiny Llama made locally (tests/llm_server/setup.sh).
 test-llm-server: install
 	@set -e; built=$$(bash tests/llm_server/setup.sh); \

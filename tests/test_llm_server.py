@@ -1,6 +1,6 @@
 """The LLM tests against llama.cpp's own server (llama-cpp-python[server]) and a tiny local Llama, not our stub.
 
-Opt-in: ``make test-llm-server`` builds the server into ~/.cache/askloop-llama (about 30 minutes the first time) and
+Opt-in: ``make test-llm-server`` builds the server into ~/.cache/askloop-llama (about 20 minutes the first time) and
 sets ASKLOOP_LLAMA_PYTHON and ASKLOOP_LLAMA_MODEL; ``make test`` leaves these out (marker ``llm_server``) and runs
 the same scenarios against the stub's llama.cpp manners (tests/support/openai_stub.py). The model is random: the
 tests check what a real server does to askloop (its replies, its refusals, its log-probabilities), not what it says.

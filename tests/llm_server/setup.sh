@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# llama.cpp's OpenAI-compatible server (llama-cpp-python[server], built from its source on PyPI: about 30 minutes of
+# llama.cpp's OpenAI-compatible server (llama-cpp-python[server], built from its source on PyPI: about 20 minutes of
 # two cores the first time) and a tiny Llama made here, in a cache outside the clone that later runs reuse.
 # Prints the model's path last. Nothing is downloaded but the packages.
 set -euo pipefail
@@ -14,7 +14,7 @@ if [ ! -x "$VENV/bin/python" ] || [ ! -f "$VENV/.built" ]; then
     "$VENV/bin/pip" download --quiet --no-deps --no-binary :all: --dest "$CACHE/sdist" "llama-cpp-python==$VERSION"
     rm -rf "$CACHE/src-$VERSION" && mkdir -p "$CACHE/src-$VERSION"
     tar -xzf "$CACHE/sdist/llama_cpp_python-$VERSION.tar.gz" -C "$CACHE/src-$VERSION" --strip-components=1
-    echo "building llama-cpp-python $VERSION from source (about 30 minutes the first time)" >&2
+    echo "building llama-cpp-python $VERSION from source (about 20 minutes the first time)" >&2
     CMAKE_BUILD_PARALLEL_LEVEL=2 "$VENV/bin/pip" install --quiet "$CACHE/src-$VERSION[server]"
     # The tiny model's makers: torch, transformers, sentencepiece, and llama.cpp's converter from the same source.
     # Only pip's own configured sources: torch's CPU build where they hold one (plain "torch" can be a CUDA build that

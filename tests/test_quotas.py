@@ -96,6 +96,11 @@ def test_runs_at_once_and_queued_run_items_and_quotas_set_per_key(client: TestCl
     assert refused.status_code == 422 and "runs_at_once" in refused.text
     assert client.post("/api/keys", json={"name": "x", "quotas": {"sockets": 3}}).status_code == 422
     assert client.patch("/api/keys/999", json={"quotas": {}}).status_code == 404
+    assert client.delete(f"/api/keys/{key_id}").status_code == 200
+    revoked = client.patch(f"/api/keys/{key_id}", json={"quotas": {"runs_at_once": 7}})
+    assert revoked.status_code == 409 and revoked.json()["detail"].startswith(f"API key {key_id} is revoked")
+    (listed,) = [key for key in client.get("/api/keys").json() if key["id"] == key_id]
+    assert listed["quotas"]["runs_at_once"] == 5, "a revoked key's quotas are left as they were"
 
 
 @pytest.mark.slow

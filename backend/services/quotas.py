@@ -88,8 +88,19 @@ LIVE = (
 )
 
 
+class KeyRevokedError(AskloopError, RuntimeError):
+    status = 409
+
+    def __init__(self, key_id: int) -> None:
+        super().__init__(f"API key {key_id} is revoked: it has no quotas to set (create a new key)")
+
+
 def set_key_quotas(session: Session, key_id: int, change: KeyQuotas) -> ApiKey | None:
-    """Apply ``change`` to the key's own quotas (``updated``), committed; None if there is no such key."""
+    """Apply ``change`` to the key's own quotas (``updated``), committed; None if there is no such key, and
+    ``KeyRevokedError`` if it is revoked."""
+    key = session.get(ApiKey, key_id)
+    if key is not None and key.revoked_at is not None:
+        raise KeyRevokedError(key_id)
     return quota_store.set_key_quotas(session, key_id, updated(quota_store.key_quotas(session, key_id), change))
 
 

@@ -52,13 +52,15 @@ def list_keys(_caller: ResearcherDep, session: SessionDep, settings: SettingsDep
 
 
 @router.patch(
-    "/api/keys/{key_id}", dependencies=[Depends(json_body)], responses=errors(400, 401, 403, 404, 413, 415, 422, 500)
+    "/api/keys/{key_id}",
+    dependencies=[Depends(json_body)],
+    responses=errors(400, 401, 403, 404, 409, 413, 415, 422, 500),
 )
 def update_key(
     _caller: ResearcherDep, key_id: KeyId, body: KeyUpdate, session: SessionDep, settings: SettingsDep
 ) -> KeyPublic:
     """Set an evaluator API key's quotas: each one given replaces the key's, null gives it the server's again; they
-    count from its next request (researcher only)."""
+    count from its next request (researcher only; a revoked key's are not set, 409)."""
     row = found_or_404(quotas.set_key_quotas(session, key_id, body.quotas), f"there is no API key {key_id}")
     return quotas.key_public(row, settings)
 

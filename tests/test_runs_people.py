@@ -122,7 +122,7 @@ def test_an_episode_moving_on_after_an_answer_holds_no_database_connection_throu
     app_client: TestClient, worker: tuple[RunWorker, object], database_url: str
 ) -> None:
     _run_worker, engine = worker
-    room = 5  # its episode asks twice
+    room = 8  # its episode asks twice
     held: Counter[str] = Counter()  # connections of the worker's engine checked out, by thread
     event.listen(engine, "checkout", lambda *_: held.update([threading.current_thread().name]))
     event.listen(engine, "checkin", lambda *_: held.subtract([threading.current_thread().name]))
@@ -159,7 +159,7 @@ def test_the_server_s_own_worker_plays_a_volunteer_run(client: TestClient, datab
 def test_a_run_plays_at_most_max_active_episodes_and_a_paused_one_starts_none_but_hears_its_answers(
     app_client: TestClient, worker: tuple[RunWorker, object], database_url: str
 ) -> None:
-    rooms = [5, 3, 7]  # room 5's episode asks twice
+    rooms = [8, 3, 7]  # room 8's episode asks twice
     run_id = start_run(app_client, rooms, max_active=1)
     most = []
 
@@ -172,12 +172,12 @@ def test_a_run_plays_at_most_max_active_episodes_and_a_paused_one_starts_none_bu
     volunteer = join(app_client, "ada")
     with connected(app_client, volunteer) as socket:
         answer(socket, 1, between=claimed)
-        until(lambda: pending(database_url, run_id) == 1, what="room 5's second question")
+        until(lambda: pending(database_url, run_id) == 1, what="room 8's second question")
         paused = app_client.post(f"/api/runs/{run_id}/pause")
         assert paused.status_code == 200 and paused.json()["status"] == "paused", paused.text
         assert app_client.post(f"/api/runs/{run_id}/pause").status_code == 409
         answer(socket, 1)  # the waiting episode's answer reaches its agent: it goes on to its end
-        until(lambda: progress()["done"] == 1, what="room 5 done while paused")
+        until(lambda: progress()["done"] == 1, what="room 8 done while paused")
         time.sleep(1.5)  # a worker's rounds, more than one
         now = progress()
         assert (now["done"], now["running"], now["queued"]) == (1, 0, 2), now  # a paused run starts nothing

@@ -38,7 +38,7 @@ from tests.support.volunteer_page import FAST, QUESTION_SHOWN, WAITING_SHOWN, jo
 
 pytestmark = [pytest.mark.browser, pytest.mark.postgres, pytest.mark.slow]
 
-ROOMS = [5, 7, 8, 9]  # two questions each, as the expert asker plays them
+ROOMS = [8, 13, 21, 23]  # two questions each, as the expert asker plays them
 COMPLETION_URL = "https://app.prolific.com/submissions/complete?cc=C1A2B3C4"
 SCREENED_OUT_URL = "https://app.prolific.com/submissions/complete?cc=SCREENED"
 SERVING = {**FAST, "ASKLOOP_RUN_CONCURRENCY": "0"}  # the servers play no run: the workers do

@@ -198,7 +198,10 @@ def test_photo_options_are_checked_and_every_endpoint_has_one_spec(agent_server:
         ({"env": "open", "scoring": "likelihood"}, "the open world has none"),
         ({"env": "open", "captioner": {**endpoint, "colour": "red"}}, "colour: Extra inputs are not permitted"),
         ({"env": "open", "captioner": {**endpoint, "base_url": "ftp://x"}}, "base_url: String should match pattern"),
-        ({"env": "open", "colour": "red"}, "takes no option colour; its options are env, variant, k, examples, "),
+        (
+            {"env": "open", "colour": "red"},
+            "takes no option colour; its options are env, variant, dialect, k, examples, ",
+        ),
     ]
     for options, message in refusals:
         with pytest.raises(ValueError, match=message):

@@ -94,6 +94,7 @@ def test_reading_an_episode_uses_its_stored_public_settings(client: TestClient) 
         "split": "train",
         "max_steps": 50,
         "room": "layout",
+        "human_facts": "initial",
     }
 
 

@@ -14,12 +14,10 @@ from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
+from askloop.agents.llm_calls import CallRecord
 from askloop.sim.errors import AskloopError
-
-if TYPE_CHECKING:
-    from askloop.agents.llm_client import CallRecord  # not imported at run time: it loads the openai package
 
 
 class Agent(Protocol):

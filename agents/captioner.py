@@ -16,7 +16,9 @@ from pydantic import Field
 
 from askloop.agents.base import Photo
 from askloop.agents.endpoint import Endpoint, JsonInt, validated
-from askloop.agents.llm_client import CallRecord, LLMCallError, LLMClient, image_part, observation_line
+from askloop.agents.llm_calls import CallRecord, LLMCallError
+from askloop.agents.llm_client import LLMClient
+from askloop.agents.llm_messages import image_part, observation_line
 
 DEFAULT_PROMPT = (
     "Describe this photo for someone who cannot see it: the objects in it, where they are and what they look like. "

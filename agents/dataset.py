@@ -116,7 +116,7 @@ def collect(
         trajectory = Trajectory(episode_seed, variant, played.observation, won=played.won or played.reward > 0)
         trajectory.turns = [Turn(t.text, t.step.observation, t.tag == "noise") for t in played.turns]
         trajectory.reward = played.reward
-        trajectory.object_types = sorted({type_of(o) for o in world.where})
+        trajectory.object_types = sorted({type_of(o) for o in world.room.where})
         yield trajectory
 
 
@@ -126,7 +126,7 @@ def _noisy_action(
     """With probability ``noise``, an admissible command that one command undoes, tagged noise, then that command."""
     if agent.last_turn.startswith("think:") or rng.random() >= noise:
         return []
-    undoable = [(c, undo) for c in world.admissible_commands() if (undo := world.undoing(c)) is not None]
+    undoable = [(c, undo) for c in world.room.admissible_commands() if (undo := world.room.undoing(c)) is not None]
     command, undo = undoable[int(rng.integers(len(undoable)))]
     return [(command, "noise"), *((step, "recovery") for step in undo)]
 

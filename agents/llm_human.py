@@ -21,7 +21,9 @@ from typing import Any
 from openai.types.chat import ChatCompletionMessageParam
 
 from askloop.agents.endpoint import Endpoint
-from askloop.agents.llm_client import CallRecord, LLMClient, observation_line
+from askloop.agents.llm_calls import CallRecord
+from askloop.agents.llm_client import LLMClient
+from askloop.agents.llm_messages import observation_line
 from askloop.agents.prompt_examples import HUMAN_FORMAT, Examples, load_examples, packaged_name
 from askloop.sim.core import Answerer
 from askloop.sim.household.world import VARIANTS

@@ -52,7 +52,10 @@ from askloop.agents.base import Photo, register
 from askloop.agents.captioner import Captioner
 from askloop.agents.endpoint import Endpoint, JsonInt, validated
 from askloop.agents.household import task_in
-from askloop.agents.llm_client import CallRecord, LLMClient, continuation_logprob, image_part
+from askloop.agents.llm_calls import CallRecord
+from askloop.agents.llm_client import LLMClient
+from askloop.agents.llm_messages import image_part
+from askloop.agents.llm_scoring import continuation_logprob
 from askloop.agents.prompt_examples import AGENT_FORMAT, Examples, draw, load_examples, packaged_name
 from askloop.sim.core import classify
 from askloop.sim.household.layout import TASK_TYPES

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from askloop.agents import llm_client
+from askloop.agents import llm_calls
 from askloop.backend.services.endpoints import ENDPOINT_FAILURES, told
 from tests.support.llm import FAST
 from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
@@ -120,8 +120,8 @@ def test_a_failing_endpoint_tells_the_evaluator_nothing_of_the_network(client: T
 
 
 def test_a_runs_endpoint_failure_is_told_to_an_evaluator_without_how() -> None:
-    assert set(ENDPOINT_FAILURES) == {llm_client.LLMCallError.__name__} | {
-        error.__name__ for error in (llm_client.LLMRefusedError, llm_client.LikelihoodUnsupportedError)
+    assert set(ENDPOINT_FAILURES) == {llm_calls.LLMCallError.__name__} | {
+        error.__name__ for error in (llm_calls.LLMRefusedError, llm_calls.LikelihoodUnsupportedError)
     }
     failure = "an episode failed: LLMCallError: http://10.0.0.7:5432/v1 failed 5 times; last: APIConnectionError"
     assert (

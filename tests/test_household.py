@@ -210,7 +210,7 @@ def test_alfworld_quirks_objects_in_two_receptacles_and_initial_states() -> None
     world = world_for(QUIRKS_ROOM, dialect="alfworld-0.4")
     _, info = world.reset(seed=0)
     assert info["won"]  # apple 1 starts cool and is listed on the countertop too
-    assert world.where["apple 1"] == "fridge 1"
+    assert world.room.where["apple 1"] == "fridge 1"
     script = [
         ("go to countertop 1", "You arrive at countertop 1. On the countertop 1, you see a apple 1, and a mug 1."),
         ("take apple 1 from countertop 1", "You pick up the apple 1 from the countertop 1."),

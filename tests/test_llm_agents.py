@@ -21,15 +21,11 @@ import pytest
 
 from askloop import sim
 from askloop.agents import Agent, make_agent, rollout
-from askloop.agents.llm_client import (
-    CallRecord,
-    Endpoint,
-    LikelihoodUnsupportedError,
-    LLMCallError,
-    LLMClient,
-    continuation_logprob,
-)
+from askloop.agents.endpoint import Endpoint
+from askloop.agents.llm_calls import CallRecord, LikelihoodUnsupportedError, LLMCallError
+from askloop.agents.llm_client import LLMClient
 from askloop.agents.llm_human import STOP, LLMHumanModel, looking_for
+from askloop.agents.llm_scoring import continuation_logprob
 from askloop.agents.prompt_agents import EMPTY_REPLY, PromptAgent, parse_turn, transcript
 from askloop.agents.prompt_examples import (
     AGENT_FORMAT,

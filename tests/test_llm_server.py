@@ -20,8 +20,10 @@ import httpx
 import pytest
 
 from askloop.agents import make_agent, rollout
-from askloop.agents.llm_client import Endpoint, LLMClient, continuation_logprob
+from askloop.agents.endpoint import Endpoint
+from askloop.agents.llm_client import LLMClient
 from askloop.agents.llm_human import LLMHumanModel
+from askloop.agents.llm_scoring import continuation_logprob
 from askloop.agents.rollout import EnvEpisode
 from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.llm import make_env

@@ -50,7 +50,7 @@ def audit_command(args: argparse.Namespace) -> int:
     if endpoint is None:
         print(f"askloop human-model-audit: {refusal}", file=sys.stderr)
         return 2
-    from askloop.agents.llm_client import LLMCallError
+    from askloop.agents.llm_calls import LLMCallError
     from askloop.agents.llm_human import LLMHumanModel
 
     try:

@@ -35,7 +35,7 @@ class ImageURL(BaseModel):
     @classmethod
     def _no_bytes(cls, url: str) -> str:
         if url.startswith("data:"):
-            raise ValueError("a photo is recorded by its stand-in (llm_client.stand_in), not as a data: URL")
+            raise ValueError("a photo is recorded by its stand-in (llm_messages.stand_in), not as a data: URL")
         return url
 
 

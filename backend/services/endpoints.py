@@ -25,7 +25,7 @@ from askloop.sim.errors import AskloopError
 
 ENDPOINT_FIELDS = ("base_url", "model", "api_key_env")
 ENDPOINT_FAILURES = ("LLMCallError", "LLMRefusedError", "LikelihoodUnsupportedError")
-"""``agents.llm_client``'s errors of an endpoint that failed, as a run's episode's error names them."""
+"""``agents.llm_calls``' errors of an endpoint that failed, as a run's episode's error names them."""
 EPISODE_FAILED = "an episode failed: "
 Body = TypeVar("Body", bound=BaseModel)
 

@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 from tqdm import tqdm
 
 from askloop.agents import check_plays, episode_config, make_agent, recorded_config, rollout
-from askloop.agents.llm_client import LLMCallError
+from askloop.agents.llm_calls import LLMCallError
 from askloop.agents.prompt_examples import rooms_in_prompt, rooms_in_prompt_error
 from askloop.backend.core.db import make_engine, make_session_factory
 from askloop.backend.core.migrate import upgrade_database

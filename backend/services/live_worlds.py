@@ -367,7 +367,7 @@ def new_conversation(options: WorldOptions) -> HumanConversation | None:
 
 def failing_clearly(answerer: Answerer) -> Answerer:
     """The LLM human model's ``answerer``, its endpoint's failure raised as ``AnswererFailedError``."""
-    from askloop.agents.llm_client import LLMCallError  # loaded already, with the model (not on every start)
+    from askloop.agents.llm_calls import LLMCallError  # loaded already, with the model (not on every start)
 
     def answer(question: str, facts: str) -> str:
         try:

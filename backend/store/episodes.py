@@ -75,7 +75,7 @@ class TurnRow:
 
 
 class CallLike(Protocol):
-    """A model call as ``askloop.agents.llm_client.CallRecord`` has it (the step body's ``llm_calls`` too)."""
+    """A model call as ``askloop.agents.llm_calls.CallRecord`` has it (the step body's ``llm_calls`` too)."""
 
     @property
     def role(self) -> str: ...

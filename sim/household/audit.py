@@ -110,11 +110,11 @@ def audit(
         world = HouseholdWorld()
         _, info = world.reset(seed=seed + number)
         rng = split_rng("train", seed + number)
-        types = sorted({type_of(o) for o in world.where})
+        types = sorted({type_of(o) for o in world.room.where})
         right = 0
         for _ in range(questions):
             kind, otype, question = questions_for(partial(_below, rng), types)
-            truth = {(o, r) for o, r in world.where.items() if type_of(o) == otype}
+            truth = {(o, r) for o, r in world.room.where.items() if type_of(o) == otype}
             correct = set(_FACT.findall(answerer(question, info["privileged"]))) == truth
             right += correct
             right_by[kind] += correct

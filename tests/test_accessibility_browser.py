@@ -31,6 +31,8 @@ pytestmark = pytest.mark.browser
 PHONE = {"width": 390, "height": 844}
 DESKTOP = {"width": 1280, "height": 800}
 WRONG = "Somewhere else."
+HOUSEHOLD_EPISODE = {"env": "alfworld", "seed": 5}
+"""The room whose mug the volunteers are asked about."""
 
 
 class Site:
@@ -53,6 +55,18 @@ class Site:
         """The episode's agent asks ``question`` and does not wait for its answer."""
         asked = self.api.post(f"/api/episodes/{episode['id']}/steps", params={"wait": 0}, json={"text": question})
         assert asked.status_code == 202, asked.text
+
+    def waiting_volunteer(self, invitation: dict[str, Any] | None = None) -> Any:
+        """A new volunteer's page, joined by ``invitation`` (a new one by default), waiting for a question."""
+        page = join_by(self.browser, self.base, (invitation or self.invitation())["link"])
+        page.wait_for_selector(WAITING_SHOWN)
+        return page
+
+    def question_shown(self, page: Any, settings: dict[str, Any], question: str) -> None:
+        """A new episode of ``settings``, answered by volunteers, asks ``question``; the volunteer's ``page`` shows it."""
+        episode = self.api.post("/api/episodes", json={**settings, "answerer": "volunteer"}).json()
+        self.ask(episode, question)
+        page.wait_for_selector(QUESTION_SHOWN)
 
 
 @pytest.fixture(scope="module")
@@ -134,12 +148,9 @@ def test_the_volunteer_page_without_an_invitation(site: Site) -> None:
 
 
 def test_the_volunteer_page_waiting_then_holding_a_household_question(site: Site) -> None:
-    page = join_by(site.browser, site.base, site.invitation()["link"])
-    page.wait_for_selector(WAITING_SHOWN)
+    page = site.waiting_volunteer()
     assert_accessible(page, "volunteer-waiting")
-    episode = site.api.post("/api/episodes", json={"env": "alfworld", "seed": 5, "answerer": "volunteer"}).json()
-    site.ask(episode, "ask: Where is the mug?")
-    page.wait_for_selector(QUESTION_SHOWN)
+    site.question_shown(page, HOUSEHOLD_EPISODE, "ask: Where is the mug?")
     assert_accessible(page, "volunteer-question-household")
     answer_shown_question(page)
     page.wait_for_function("document.getElementById('answered').textContent === '1'")
@@ -147,11 +158,8 @@ def test_the_volunteer_page_waiting_then_holding_a_household_question(site: Site
 
 
 def test_the_volunteer_page_holding_an_arm_question(site: Site) -> None:
-    page = join_by(site.browser, site.base, site.invitation()["link"])
-    page.wait_for_selector(WAITING_SHOWN)
-    episode = site.api.post("/api/episodes", json={"env": "arm", "task": "task1", "answerer": "volunteer"}).json()
-    site.ask(episode, "ask: Which red block should I move?")
-    page.wait_for_selector(QUESTION_SHOWN)
+    page = site.waiting_volunteer()
+    site.question_shown(page, {"env": "arm", "task": "task1"}, "ask: Which red block should I move?")
     page.wait_for_selector("#view:not([hidden])")
     assert_accessible(page, "volunteer-question-arm")
     answer_shown_question(page)
@@ -173,16 +181,14 @@ def test_the_volunteer_page_in_practice_then_screened_out(site: Site) -> None:
 
 def test_the_volunteer_page_once_the_study_is_finished(site: Site) -> None:
     invitation = site.invitation(completion_url="https://app.prolific.com/submissions/complete?cc=C1")
-    page = join_by(site.browser, site.base, invitation["link"])
-    page.wait_for_selector(WAITING_SHOWN)
+    page = site.waiting_volunteer(invitation)
     assert site.api.delete(f"/api/invitations/{invitation['id']}").status_code == 200
     page.wait_for_selector("#finished:not([hidden])")
     assert_accessible(page, "volunteer-finished")
 
 
 def test_the_volunteer_page_carrying_out_an_open_world_episode(site: Site) -> None:
-    page = join_by(site.browser, site.base, site.invitation()["link"])
-    page.wait_for_selector(WAITING_SHOWN)
+    page = site.waiting_volunteer()
     task = {"env": "open", "task": "I'm leaving my office. Can you help me pack up?"}
     created = site.api.post("/api/episodes", params={"wait": 0}, json=task)
     assert created.status_code == 202, created.text
@@ -209,7 +215,7 @@ def stored(site: Site) -> dict[str, Any]:
     """What the review shows: an episode a volunteer answered, an arm episode played to its end, two finished runs and
     a study's run with a volunteer of its own."""
     episode = site.api.post(
-        "/api/episodes", json={"env": "alfworld", "seed": 5, "answerer": "volunteer", "agent": "asker"}
+        "/api/episodes", json={**HOUSEHOLD_EPISODE, "answerer": "volunteer", "agent": "asker"}
     ).json()
     with greeted(site.base, volunteer_session(site.base)) as socket:
         site.ask(episode, "ask: Where is the mug?")
@@ -304,9 +310,7 @@ def test_a_volunteer_joins_and_answers_a_question_with_the_keyboard_alone(site: 
     tab_to(page, "#start")
     page.keyboard.press("Enter")
     page.wait_for_selector(WAITING_SHOWN)
-    episode = site.api.post("/api/episodes", json={"env": "alfworld", "seed": 5, "answerer": "volunteer"}).json()
-    site.ask(episode, "ask: Where is the mug?")
-    page.wait_for_selector(QUESTION_SHOWN)
+    site.question_shown(page, HOUSEHOLD_EPISODE, "ask: Where is the mug?")
     assert page.evaluate("document.activeElement.id") == "answer" and focus_is_outlined(page)
     page.keyboard.type("In the cabinet 2.")
     page.keyboard.press("Enter")

@@ -38,7 +38,7 @@ from askloop.agents.prompt_examples import (
 from askloop.agents.rollout import EnvEpisode
 from askloop.sim.core import TurnLimit, classify
 from askloop.sim.household import human as household_human
-from tests.support.cli import cli
+from tests.support.cli import agent_options, cli
 from tests.support.llm import FAST, make_env, scripted_turns, secrets
 from tests.support.openai_stub import GENERATED_WORD, LLAMA_CPP_CONTEXT, MANNERS, ScriptedOpenAI, scripted_openai
 from tests.support.rest_episode import RestEpisode
@@ -166,7 +166,7 @@ def test_the_rooms_of_an_agents_examples_are_known_and_only_those(server: Script
 def test_askloop_eval_refuses_to_play_the_rooms_of_the_agents_examples(
     tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
 ) -> None:
-    endpoint = ["--agent-option", f"base_url={server.base_url}", "--agent-option", "model=m"]
+    endpoint = agent_options(f"base_url={server.base_url}", "model=m")
     code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", "--agent", "aba", *endpoint, "--episodes", "12")
     assert (code, out) == (2, "")
     assert "askloop eval: rooms 6, 11: the agent's in-context examples were played there" in err
@@ -715,10 +715,7 @@ def test_askloop_eval_plays_an_llm_agent_and_stores_its_episodes(
         "alfworld",
         "--agent",
         "aba",
-        "--agent-option",
-        f"base_url={server.base_url}",
-        "--agent-option",
-        "model=m",
+        *agent_options(f"base_url={server.base_url}", "model=m"),
         "--episodes",
         "2",
         "--quiet",
@@ -763,10 +760,7 @@ def test_askloop_eval_gives_an_llm_agent_the_episodes_variant_and_refuses_a_cont
         "ambiguous",
         "--agent",
         "aba",
-        "--agent-option",
-        f"base_url={server.base_url}",
-        "--agent-option",
-        "model=m",
+        *agent_options(f"base_url={server.base_url}", "model=m"),
         "--episodes",
         "1",
         "--quiet",
@@ -783,12 +777,7 @@ def test_askloop_eval_gives_an_llm_agent_the_episodes_variant_and_refuses_a_cont
         "eval",
         "--agent",
         "aba",
-        "--agent-option",
-        "base_url=x",
-        "--agent-option",
-        "model=m",
-        "--agent-option",
-        "variant=ambiguous",
+        *agent_options("base_url=x", "model=m", "variant=ambiguous"),
         "--quiet",
     )
     assert (code, out) == (2, "")

@@ -16,7 +16,7 @@ from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from askloop.sim.household.layout import TASK_TYPES
 from tests.support.auth import RESEARCHER_HEADERS
-from tests.support.cli import cli
+from tests.support.cli import agent_options, cli
 from tests.support.llm import FAST, scripted_turns
 from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
 from tests.support.rest_episode import RestEpisode
@@ -156,12 +156,7 @@ def test_askloop_eval_stores_the_agents_config_and_each_turns_calls(
         "eval",
         "--agent",
         "aba",
-        "--agent-option",
-        f"base_url={server.base_url}",
-        "--agent-option",
-        "model=m",
-        "--agent-option",
-        "seed=3",
+        *agent_options(f"base_url={server.base_url}", "model=m", "seed=3"),
         "--episodes",
         "1",
         "--quiet",
@@ -275,11 +270,21 @@ def test_askloop_eval_stops_in_one_line_when_the_endpoint_fails_and_the_episode_
     tmp_path, monkeypatch, capsys, server: ScriptedOpenAI
 ) -> None:
     server.script("think: one", "think: two", *[{"status": 400}] * 5)
-    options = [f"base_url={server.base_url}", "model=m", "max_retries=0"]
+    options = agent_options(f"base_url={server.base_url}", "model=m", "max_retries=0")
     code, _, err = cli(
-        tmp_path, monkeypatch, capsys, "eval", "--agent", "aba", "--episodes", "3", "--max-steps", "2", "--quiet",
-        *(argument for option in options for argument in ("--agent-option", option)),
-    )  # fmt: skip
+        tmp_path,
+        monkeypatch,
+        capsys,
+        "eval",
+        "--agent",
+        "aba",
+        "--episodes",
+        "3",
+        "--max-steps",
+        "2",
+        "--quiet",
+        *options,
+    )
     assert code == 1 and err.count("\n") == 1 and "the endpoint failed in episode" in err and "after 1 played" in err, (
         err
     )

@@ -23,7 +23,7 @@ from askloop.backend.main import create_app
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import MAX_ATTEMPTS, RunWorker
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
-from tests.support.cli import cli
+from tests.support.cli import cli, on_server
 from tests.support.llm import FAST, secrets
 from tests.support.openai_stub import ScriptedOpenAI, scripted_openai
 from tests.support.runs import expected_play, start_worker, stop_worker, wait_for
@@ -386,10 +386,7 @@ def test_askloop_eval_runs_on_a_server_and_report_prints_its_table(tmp_path, mon
             monkeypatch,
             capsys,
             "eval",
-            "--server",
-            base,
-            "--token",
-            RESEARCHER_TOKEN,
+            *on_server(base),
             "--agent",
             "expert-asker",
             "--episodes",
@@ -515,9 +512,7 @@ def test_a_failed_run_resumes_with_askloop_eval_playing_its_failed_episode_again
         assert (failed["status"], failed["progress"]["done"], failed["progress"]["failed"]) == ("failed", 1, 1)
         (kept,) = failed["results"]["episode_ids"]
         asked = len(server.requests)
-        code, out, err = cli(
-            tmp_path, monkeypatch, capsys, "eval", "--server", base, "--token", RESEARCHER_TOKEN, "--resume", run_id
-        )
+        code, out, err = cli(tmp_path, monkeypatch, capsys, "eval", *on_server(base), "--resume", run_id)
         assert code == 0, err
         summary, where = out.splitlines()
         assert (
@@ -532,9 +527,7 @@ def test_a_failed_run_resumes_with_askloop_eval_playing_its_failed_episode_again
         assert outcomes.count("abandoned") == MAX_ATTEMPTS and len(outcomes) == MAX_ATTEMPTS + 2
         again = client.post(f"/api/runs/{run_id}/resume")
         assert again.status_code == 409 and "is done: there is nothing to resume" in again.json()["detail"]
-        code, _, err = cli(
-            tmp_path, monkeypatch, capsys, "eval", "--server", base, "--token", RESEARCHER_TOKEN, "--resume", run_id
-        )
+        code, _, err = cli(tmp_path, monkeypatch, capsys, "eval", *on_server(base), "--resume", run_id)
         assert code == 2 and "did not resume the run" in err and "not paused, failed or cancelled" in err
 
 

@@ -27,8 +27,8 @@ from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import RunWorker
 from askloop.backend.store import runs as run_store
 from askloop.sim.open_world import first_observation
-from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
-from tests.support.cli import cli
+from tests.support.auth import RESEARCHER_HEADERS
+from tests.support.cli import cli, on_server
 from tests.support.llm import FAST as LLM_FAST
 from tests.support.open_world import PACK_UP, observe, png
 from tests.support.openai_stub import scripted_openai
@@ -428,10 +428,7 @@ def test_askloop_eval_starts_a_run_with_people_on_a_server_and_refuses_one_in_pr
             monkeypatch,
             capsys,
             "eval",
-            "--server",
-            base,
-            "--token",
-            RESEARCHER_TOKEN,
+            *on_server(base),
             "--quiet",
             *options,
             *people,
@@ -443,10 +440,7 @@ def test_askloop_eval_starts_a_run_with_people_on_a_server_and_refuses_one_in_pr
             monkeypatch,
             capsys,
             "eval",
-            "--server",
-            base,
-            "--token",
-            RESEARCHER_TOKEN,
+            *on_server(base),
             "--quiet",
             "--env",
             "open",

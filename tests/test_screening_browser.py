@@ -13,6 +13,7 @@ import pytest
 from askloop.backend.core.migrate import upgrade_database
 from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.browser import ARTIFACTS, chromium_browser
+from tests.support.served_volunteers import ask_without_waiting, volunteer_episode
 from tests.support.serving import running_server
 from tests.support.volunteer_page import FAST, QUESTION_SHOWN, join_by, offers
 
@@ -54,18 +55,8 @@ def test_a_volunteer_who_fails_the_practice_round_is_thanked_and_given_no_questi
         fail_the_practice_round(page)
         assert "Thank you" in page.inner_text("#screened-out") and "0 of 2" in page.inner_text("#screened-out-text")
         assert page.is_hidden("#screened-out-link")  # this invitation has no screened-out link
-        episode = httpx.post(
-            f"{base}/api/episodes",
-            json={"env": "alfworld", "seed": 3, "answerer": "volunteer"},
-            headers=RESEARCHER_HEADERS,
-        ).json()
-        asked = httpx.post(
-            f"{base}/api/episodes/{episode['id']}/steps",
-            params={"wait": 0},
-            json={"text": "ask: Where is the pot?"},
-            headers=RESEARCHER_HEADERS,
-        )
-        assert asked.status_code == 202
+        episode = volunteer_episode(base, env="alfworld", seed=3)
+        ask_without_waiting(base, episode["id"], "ask: Where is the pot?")
         page.reload()  # back later: still thanked, and nothing offered
         page.wait_for_selector(SCREENED_OUT_SHOWN)
         time.sleep(1.0)

@@ -23,6 +23,7 @@ from askloop.backend.services.study import RECHECK_S
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN, evaluator_headers
 from tests.support.database import rows
 from tests.support.postgres import empty_postgres
+from tests.support.served_volunteers import ask_without_waiting, volunteer_session
 from tests.support.serving import running_server, serving_in_a_thread
 from tests.support.study import study_run
 from tests.support.volunteers import ask, connected, join, serving
@@ -125,13 +126,7 @@ def test_the_stream_pushes_a_new_snapshot_when_a_volunteer_answers(tmp_path: Any
                 welcome = json.loads(socket.recv(timeout=15))
                 online = received.get()
                 assert [(v["id"], v["state"]) for v in online["volunteers"]] == [(welcome["anonymous_id"], "idle")]
-                asked = httpx.post(
-                    f"{base}/api/episodes/{episode}/steps",
-                    params={"wait": 0},
-                    json={"text": "ask: Where is the pot?"},
-                    headers=RESEARCHER_HEADERS,
-                )
-                assert asked.status_code == 202
+                ask_without_waiting(base, episode, "ask: Where is the pot?")
                 offered = json.loads(socket.recv(timeout=15))
                 holding = received.until(lambda s: s["volunteers"][0]["state"] == "holding")
                 assert holding["questions"][0]["held_by"] == welcome["anonymous_id"]
@@ -164,13 +159,7 @@ def test_a_stream_on_one_process_hears_of_a_volunteer_on_another(postgres_url: s
                 started = time.monotonic()
                 received.until(lambda s: [v["state"] for v in s["volunteers"]] == ["idle"])
                 assert time.monotonic() - started < 3, "told by the other process, not read at the recheck"
-                asked = httpx.post(
-                    f"{streams}/api/episodes/{episode}/steps",
-                    params={"wait": 0},
-                    json={"text": "ask: Where is the soap?"},
-                    headers=RESEARCHER_HEADERS,
-                )
-                assert asked.status_code == 202
+                ask_without_waiting(streams, episode, "ask: Where is the soap?")
                 offered = json.loads(socket.recv(timeout=15))
                 socket.send(json.dumps({"type": "answer", "question_id": offered["question_id"], "text": "Sink."}))
                 assert json.loads(socket.recv(timeout=15))["late"] is False
@@ -236,12 +225,6 @@ class Received:
         while not wanted(snapshot := self.get(max(deadline - time.monotonic(), 0.01))):
             pass
         return snapshot
-
-
-def volunteer_session(base: str) -> str:
-    version = httpx.get(f"{base}/api/volunteers/consent").json()["version"]
-    body = {"consent": True, "consent_version": version}
-    return str(httpx.post(f"{base}/api/volunteers", json=body, headers=RESEARCHER_HEADERS).json()["session"])
 
 
 def join_by(client: TestClient, code: str, name: str) -> dict[str, Any]:

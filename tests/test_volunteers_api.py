@@ -26,6 +26,7 @@ from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.database import rows
 from tests.support.openai_stub import scripted_openai
 from tests.support.postgres import empty_postgres
+from tests.support.served_volunteers import ask_without_waiting, volunteer_episode
 from tests.support.serving import running_server
 from tests.support.volunteers import ask, connected, join, serving, start
 
@@ -528,18 +529,9 @@ def test_a_socket_closed_before_its_welcome_is_offered_nothing(tmp_path: Path) -
         with connect_socket(socket_url) as socket:
             socket.send(json.dumps({"type": "hello", "session": present["session"]}))
             assert json.loads(socket.recv(timeout=10))["type"] == "welcome"
-            episode = httpx.post(
-                f"{base}/api/episodes",
-                json={"env": "alfworld", "seed": 5, "answerer": "volunteer"},
-                headers=RESEARCHER_HEADERS,
-            ).json()
-            asked = httpx.post(
-                f"{base}/api/episodes/{episode['id']}/steps",
-                params={"wait": 0},
-                json={"text": "ask: where is the mug?"},
-                headers=RESEARCHER_HEADERS,
-            )
-            assert json.loads(socket.recv(timeout=10))["question_id"] == asked.json()["question_id"]
+            episode = volunteer_episode(base, env="alfworld", seed=5)
+            asked = ask_without_waiting(base, episode["id"], "ask: where is the mug?")
+            assert json.loads(socket.recv(timeout=10))["question_id"] == asked["question_id"]
 
 
 def receive_within(socket: Any, seconds: float) -> dict[str, Any] | None:

@@ -18,6 +18,26 @@ def one_line(error: ValidationError) -> str:
     return "; ".join(f"{where(problem['loc'])}: {problem['msg']}" for problem in error.errors())
 
 
+def add_endpoint_options(command: argparse.ArgumentParser, *, required: bool, when: str = "") -> None:
+    """Add ``--base-url``, ``--model`` and ``--api-key-env``: an OpenAI-compatible endpoint given directly (``when``
+    says when they apply, as the start of each one's help)."""
+    command.add_argument(
+        "--base-url",
+        required=required,
+        metavar="URL",
+        help=f"{when}the OpenAI-compatible API's base URL, http(s)://...",
+    )
+    command.add_argument("--model", required=required, help=f"{when}the model's name at that address")
+    command.add_argument(
+        "--api-key-env", metavar="VAR", help=f"{when}the environment variable holding its API key (never the key)"
+    )
+
+
+def endpoint_options(args: argparse.Namespace) -> dict[str, str | None]:
+    """What ``add_endpoint_options`` added, as an endpoint's fields (None where not given)."""
+    return {"base_url": args.base_url, "model": args.model, "api_key_env": args.api_key_env}
+
+
 def param(text: str) -> tuple[str, int]:
     name, _, value = text.partition("=")
     try:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from askloop.backend.core.config import get_settings
+from askloop.backend.cli import arguments
+from askloop.backend.cli.database import database_session
 
 
 def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -14,9 +15,7 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     actions = endpoints.add_subparsers(dest="action", required=True)
     register = actions.add_parser("add", help="register an endpoint by name")
     register.add_argument("name", help="the name requests give it by (letters, digits, . _ -)")
-    register.add_argument("--base-url", required=True, help="the OpenAI-compatible API, http(s)://...")
-    register.add_argument("--model", required=True, help="the model's name at that endpoint")
-    register.add_argument("--api-key-env", help="the environment variable holding its API key (read by the server)")
+    arguments.add_endpoint_options(register, required=True)
     actions.add_parser("list", help="every registered endpoint")
     remove = actions.add_parser("remove", help="remove an endpoint (runs started with it keep it)")
     remove.add_argument("name", help="the registered endpoint's name")
@@ -26,25 +25,18 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def endpoints_command(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from askloop.backend.cli.arguments import one_line
-    from askloop.backend.core.db import make_engine, make_session_factory
-    from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.schemas.endpoints import EndpointCreate
     from askloop.backend.services import endpoints
     from askloop.sim.errors import AskloopError
 
     if args.action == "add":
-        fields = {"name": args.name, "base_url": args.base_url, "model": args.model, "api_key_env": args.api_key_env}
         try:
-            body = EndpointCreate.model_validate(fields)
+            body = EndpointCreate.model_validate({"name": args.name, **arguments.endpoint_options(args)})
         except ValidationError as error:
-            print(f"askloop endpoints: {one_line(error)}", file=sys.stderr)
+            print(f"askloop endpoints: {arguments.one_line(error)}", file=sys.stderr)
             return 2
-    database_url = get_settings().database_url
-    upgrade_database(database_url)
-    engine = make_engine(database_url)
     try:
-        with make_session_factory(engine)() as session:
+        with database_session() as session:
             if args.action == "add":
                 row = endpoints.register(session, body)
                 print(f"endpoint {row.name}: {row.model} at {row.base_url}")
@@ -60,6 +52,4 @@ def endpoints_command(args: argparse.Namespace) -> int:
     except AskloopError as error:
         print(f"askloop endpoints: {error}", file=sys.stderr)
         return 2
-    finally:
-        engine.dispose()
     return 0

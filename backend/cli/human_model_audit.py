@@ -8,7 +8,7 @@ import sys
 from typing import Any
 
 from askloop.backend.cli import arguments
-from askloop.backend.core.config import get_settings
+from askloop.backend.cli.database import database_session
 
 
 def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -32,11 +32,7 @@ def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="NAME",
         help="with llm_model: a registered endpoint (askloop endpoints add), of the database ASKLOOP_DATABASE_URL names",
     )
-    audit.add_argument(
-        "--base-url", metavar="URL", help="with llm_model, instead of --endpoint: the OpenAI-compatible API's base URL"
-    )
-    audit.add_argument("--model", help="with --base-url: the model's name at that address")
-    audit.add_argument("--api-key-env", metavar="VAR", help="with --base-url: the variable holding the API key")
+    arguments.add_endpoint_options(audit, required=False, when="with llm_model, instead of --endpoint: ")
     audit.set_defaults(handler=audit_command)
 
 
@@ -76,8 +72,7 @@ def audit_command(args: argparse.Namespace) -> int:
 def _endpoint(args: argparse.Namespace) -> tuple[dict[str, Any] | None, str]:
     """The LLM human model's ``base_url``, ``model`` and ``api_key_env``: the registered endpoint ``--endpoint`` names,
     or those given directly; else None and why."""
-    direct = {"base_url": args.base_url, "model": args.model, "api_key_env": args.api_key_env}
-    given = {key: value for key, value in direct.items() if value is not None}
+    given = {key: value for key, value in arguments.endpoint_options(args).items() if value is not None}
     if args.endpoint is None:
         if "base_url" in given and "model" in given:
             return given, ""
@@ -88,18 +83,10 @@ def _endpoint(args: argparse.Namespace) -> tuple[dict[str, Any] | None, str]:
     if given:
         options = ", ".join(f"--{key.replace('_', '-')}" for key in given)
         return None, f"give --endpoint NAME (a registered endpoint) or {options}, not both"
-    from askloop.backend.core.db import make_engine, make_session_factory
-    from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.services.endpoints import registered_fields
 
-    database_url = get_settings().database_url
-    upgrade_database(database_url)
-    engine = make_engine(database_url)
-    try:
-        with make_session_factory(engine)() as session:
-            registered = registered_fields(session, args.endpoint)
-    finally:
-        engine.dispose()
+    with database_session() as session:
+        registered = registered_fields(session, args.endpoint)
     if registered is None:
         return None, (
             f"--endpoint: no endpoint is registered as {args.endpoint!r} in the database ASKLOOP_DATABASE_URL names "

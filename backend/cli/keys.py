@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from askloop.backend.cli import arguments
+from askloop.backend.cli.database import database_session
 from askloop.backend.core.config import get_settings
 
 QUOTA_HELP = (
@@ -34,8 +35,6 @@ def keys_command(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from askloop.backend.core import auth
-    from askloop.backend.core.db import make_engine, make_session_factory
-    from askloop.backend.core.migrate import upgrade_database
     from askloop.backend.schemas.access import KeyQuotas
     from askloop.backend.services import quotas
     from askloop.backend.services.key_revocation import revoke_key_from_the_command_line
@@ -46,34 +45,29 @@ def keys_command(args: argparse.Namespace) -> int:
     except ValidationError as error:
         print(f"askloop keys: {arguments.one_line(error)}", file=sys.stderr)
         return 2
-    upgrade_database(settings.database_url)
-    engine = make_engine(settings.database_url)
-    try:
-        with make_session_factory(engine)() as session:
-            if args.action == "create":
-                row, key = auth.create_key(session, args.name, quotas.updated(None, change))
-                print(f"evaluator key {row.id} ({row.name}); it is shown this once:\n{key}")
-            elif args.action == "list":
-                for row in auth.list_keys(session):
-                    revoked = f"revoked {row.revoked_at:%Y-%m-%d %H:%M}" if row.revoked_at else "active"
-                    limits = " ".join(f"{name}={n}" for name, n in quotas.limits(row.quotas, settings).items())
-                    print(f"{row.id}\t{row.name}\tcreated {row.created_at:%Y-%m-%d %H:%M}\t{revoked}\t{limits}")
-            else:
-                changed = (
-                    quotas.set_key_quotas(session, args.key_id, change)
-                    if args.action == "quota"
-                    else revoke_key_from_the_command_line(session, settings.database_url, args.key_id)
-                )
-                if changed is None:
-                    print(f"askloop keys: there is no key {args.key_id}", file=sys.stderr)
-                    return 2
-                done = (
-                    "is revoked"
-                    if args.action == "revoke"
-                    else "has the quotas "
-                    + " ".join(f"{name}={n}" for name, n in quotas.limits(changed.quotas, settings).items())
-                )
-                print(f"evaluator key {changed.id} ({changed.name}) {done}")
-    finally:
-        engine.dispose()
+    with database_session() as session:
+        if args.action == "create":
+            row, key = auth.create_key(session, args.name, quotas.updated(None, change))
+            print(f"evaluator key {row.id} ({row.name}); it is shown this once:\n{key}")
+        elif args.action == "list":
+            for row in auth.list_keys(session):
+                revoked = f"revoked {row.revoked_at:%Y-%m-%d %H:%M}" if row.revoked_at else "active"
+                limits = " ".join(f"{name}={n}" for name, n in quotas.limits(row.quotas, settings).items())
+                print(f"{row.id}\t{row.name}\tcreated {row.created_at:%Y-%m-%d %H:%M}\t{revoked}\t{limits}")
+        else:
+            changed = (
+                quotas.set_key_quotas(session, args.key_id, change)
+                if args.action == "quota"
+                else revoke_key_from_the_command_line(session, settings.database_url, args.key_id)
+            )
+            if changed is None:
+                print(f"askloop keys: there is no key {args.key_id}", file=sys.stderr)
+                return 2
+            done = (
+                "is revoked"
+                if args.action == "revoke"
+                else "has the quotas "
+                + " ".join(f"{name}={n}" for name, n in quotas.limits(changed.quotas, settings).items())
+            )
+            print(f"evaluator key {changed.id} ({changed.name}) {done}")
     return 0

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from askloop.backend.cli import remote
-from askloop.backend.core.config import get_settings
+from askloop.backend.cli.database import database_session
 
 if TYPE_CHECKING:
     from askloop.backend.services.results import Results
@@ -52,22 +52,17 @@ def _read_runs(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[tup
                     results = together.raise_for_status().json()["results"]
                     return runs, [(_title(args.run_ids), Results.model_validate(results))]
         return runs, [(f"run {run['id']}", Results.model_validate(run["results"]["tables"])) for run in runs]
-    from askloop.backend.core.db import make_engine, make_session_factory
     from askloop.backend.services import runs as run_service
 
-    engine = make_engine(get_settings().database_url)
-    try:
-        with make_session_factory(engine)() as session:
-            found = []
-            for run_id in args.run_ids:
-                try:
-                    public = run_service.public(session, run_service.get(session, run_id))
-                except run_service.RunNotFoundError as error:
-                    raise ValueError(str(error)) from None
-                found.append({**public.model_dump(mode="json"), "results": run_service.results(session, run_id)})
-            return found, [(_title(args.run_ids), run_service.paper_results(session, *args.run_ids))]
-    finally:
-        engine.dispose()
+    with database_session(migrate=False) as session:
+        found = []
+        for run_id in args.run_ids:
+            try:
+                public = run_service.public(session, run_service.get(session, run_id))
+            except run_service.RunNotFoundError as error:
+                raise ValueError(str(error)) from None
+            found.append({**public.model_dump(mode="json"), "results": run_service.results(session, run_id)})
+        return found, [(_title(args.run_ids), run_service.paper_results(session, *args.run_ids))]
 
 
 def _title(run_ids: list[str]) -> str:

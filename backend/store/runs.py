@@ -57,15 +57,8 @@ def add_run(
 ) -> Run:
     """Store a run and its items, ``(room, seed)`` pairs, and commit, with the reply to its ``Idempotency-Key`` that
     ``reply`` makes of it."""
-    session.add(run)
-    session.flush()
-    # one multi-row statement, not an ORM object per item: a run may have 100,000 items
-    session.execute(
-        insert(RunItem),
-        [
-            {"run_id": run.id, "number": number, "room": room, "seed": seed, "status": "queued", "attempts": 0}
-            for number, (room, seed) in enumerate(items)
-        ],
+    _add_with_items(
+        session, run, [{"room": room, "seed": seed, "status": "queued", "attempts": 0} for room, seed in items]
     )
     if reply is not None:
         add_reply(session, reply(run))
@@ -76,17 +69,21 @@ def add_run(
 def add_local_run(session: Session, run: Run, worker: str) -> Run:
     """Store a run that this process plays itself (``askloop eval``): its items are held by ``worker`` with no lease,
     so that no server's worker claims them; a run of ``(room, 0)`` items, and commit."""
-    session.add(run)
-    session.flush()
-    session.execute(
-        insert(RunItem),
-        [
-            {"run_id": run.id, "number": number, "room": room, "seed": 0, "status": "claimed", "worker": worker}
-            for number, room in enumerate(run.rooms)
-        ],
+    _add_with_items(
+        session, run, [{"room": room, "seed": 0, "status": "claimed", "worker": worker} for room in run.rooms]
     )
     session.commit()
     return run
+
+
+def _add_with_items(session: Session, run: Run, items: list[dict[str, Any]]) -> None:
+    """Add a run and its items (each one's columns but its run and number), uncommitted."""
+    session.add(run)
+    session.flush()
+    # one multi-row statement, not an ORM object per item: a run may have 100,000 items
+    session.execute(
+        insert(RunItem), [{"run_id": run.id, "number": number, **item} for number, item in enumerate(items)]
+    )
 
 
 def attach_local_episode(session: Session, run_id: str, number: int, episode_id: int) -> None:
@@ -301,22 +298,16 @@ def reopen(session: Session, run_id: str) -> bool:
     (an episode of theirs still running, a killed worker's, is carried on; a closed one played anew), its done ones
     kept; False if it is neither."""
     started = case((Run.started_at.is_(None), "queued"), else_="running")
-    result = session.execute(
-        update(Run)
-        .where(Run.id == run_id, Run.status.in_(("failed", "cancelled")))
-        .values(status=started, ended_at=None, error=None)
+    return _change_run(
+        session,
+        run_id,
+        run=(("failed", "cancelled"), {"status": started, "ended_at": None, "error": None}),
+        items=(
+            ("failed", "cancelled"),
+            {"status": "queued", "error": None, "ended_at": None, "lease_until": None, "worker": None, "attempts": 0},
+        ),
+        questions=("withdrawn", "pending"),  # the questions they waited on, again
     )
-    if not result.rowcount:  # type: ignore[attr-defined]
-        session.rollback()
-        return False
-    session.execute(
-        update(RunItem)
-        .where(RunItem.run_id == run_id, RunItem.status.in_(("failed", "cancelled")))
-        .values(status="queued", error=None, ended_at=None, lease_until=None, worker=None, attempts=0)
-    )
-    _set_running_episodes_questions(session, run_id, "withdrawn", "pending")  # the questions they waited on, again
-    session.commit()
-    return True
 
 
 def stopping(session: Session, run_id: str) -> int:
@@ -361,29 +352,42 @@ def settle(session: Session, run_id: str) -> str | None:
 def cancel(session: Session, run_id: str) -> bool:
     """Cancel an open run and its unfinished items (their workers stop at their next heartbeat), and withdraw the
     questions its episodes wait on (the question desks end their offers, ``withdrawn_offers``); False if it ended."""
-    result = session.execute(
-        update(Run).where(Run.id == run_id, Run.status.in_(OPEN_RUN)).values(status="cancelled", ended_at=utcnow())
+    return _change_run(
+        session,
+        run_id,
+        run=(OPEN_RUN, {"status": "cancelled", "ended_at": utcnow()}),
+        items=(("queued", "claimed"), {"status": "cancelled", "ended_at": utcnow()}),  # the lease kept: see stopping
+        questions=("pending", "withdrawn"),
     )
+
+
+_StatusChange = tuple[tuple[str, ...], dict[str, Any]]
+"""The statuses a row must have, and the values it then takes."""
+
+
+def _change_run(
+    session: Session, run_id: str, *, run: _StatusChange, items: _StatusChange, questions: tuple[str, str]
+) -> bool:
+    """Change a run whose status is one of ``run``'s, and its items that are one of ``items``', and commit; the
+    questions of its running episodes that are ``questions[0]`` become ``questions[1]`` (a cancelled run's pending
+    ones are withdrawn, offered to nobody, and pending again if it is played again, its episodes carried on). False,
+    with nothing changed, if the run's status is none of ``run``'s."""
+    (run_was, run_values), (items_were, item_values), (question_was, question_becomes) = run, items, questions
+    result = session.execute(update(Run).where(Run.id == run_id, Run.status.in_(run_was)).values(**run_values))
     if not result.rowcount:  # type: ignore[attr-defined]
         session.rollback()
         return False
     session.execute(
-        update(RunItem)
-        .where(RunItem.run_id == run_id, RunItem.status.in_(("queued", "claimed")))
-        .values(status="cancelled", ended_at=utcnow())  # the lease kept: ``stopping`` reads it
+        update(RunItem).where(RunItem.run_id == run_id, RunItem.status.in_(items_were)).values(**item_values)
     )
-    _set_running_episodes_questions(session, run_id, "pending", "withdrawn")
-    session.commit()
-    return True
-
-
-def _set_running_episodes_questions(session: Session, run_id: str, was: str, status: str) -> None:
-    """The questions of the run's running episodes that are ``was`` become ``status``: a cancelled run's pending
-    ones are withdrawn (offered to nobody), and pending again if it is played again (its episodes carried on)."""
     running = select(Episode.id).where(Episode.run_id == run_id, Episode.status == "running")
     session.execute(
-        update(Question).where(Question.episode_id.in_(running), Question.status == was).values(status=status)
+        update(Question)
+        .where(Question.episode_id.in_(running), Question.status == question_was)
+        .values(status=question_becomes)
     )
+    session.commit()
+    return True
 
 
 def open_run_ids(session: Session) -> list[str]:

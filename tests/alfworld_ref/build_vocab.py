@@ -15,18 +15,11 @@ from pathlib import Path
 import alfworld.gen.constants as C
 import alfworld.gen.goal_library as G
 import alfworld.info
+from make_game import TASK_TYPES  # run as a script from this directory
 
 REPO = Path(__file__).resolve().parents[2]
 OUT = REPO / "sim" / "household" / "data" / "alfred_vocab.json"
 
-TASK_TYPES = [
-    "pick_and_place_simple",
-    "look_at_obj_in_light",
-    "pick_clean_then_place_in_recep",
-    "pick_heat_then_place_in_recep",
-    "pick_cool_then_place_in_recep",
-    "pick_two_obj_and_place",
-]
 SCENE_KINDS = {
     "kitchen": range(1, 31),
     "livingroom": range(201, 231),
@@ -82,7 +75,7 @@ def main():
             "sliced variants dropped). In ALFWorld's problems canContain is listed only "
             "for the object types present in the scene.",
         },
-        "task_types": TASK_TYPES,
+        "task_types": list(TASK_TYPES),
         "goal_templates": {t: G.gdict[t]["templates"] for t in TASK_TYPES},
         "object_types": unsliced(set(C.OBJECTS) - set(static_receptacles) - {"Sink", "Bathtub"}),
         "receptacle_types": static_receptacles,

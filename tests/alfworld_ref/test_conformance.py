@@ -408,29 +408,29 @@ def test_readme_rules_match_the_real_engine_with_alfworld_quirks(real_runs_quirk
     assert all("(= (distance loc_bar_" in p and "(= (totalCost) 0)" in p for p in problems)  # numeric facts, ignored
 
 
-@pytest.mark.alfworld
-def test_native_engine_matches_the_real_engine_with_alfworld_quirks(real_runs_quirks):
+def native_mismatches(runs):
+    """(run number, first mismatch) of each recorded run that the native engine, on the imported game, plays
+    otherwise than the real engine did."""
     bad = []
-    for run in real_runs_quirks:
+    for run in runs:
         try:
             m = first_mismatch({**run, "layout": imported(run)}, native_play)
         except Exception as e:  # a crash is a mismatch too
             m = f"{type(e).__name__}: {e}"
         if m:
             bad.append((run["i"], m))
+    return bad
+
+
+@pytest.mark.alfworld
+def test_native_engine_matches_the_real_engine_with_alfworld_quirks(real_runs_quirks):
+    bad = native_mismatches(real_runs_quirks)
     assert not bad, report(bad, len(real_runs_quirks))
 
 
 @pytest.mark.alfworld
 def test_native_engine_matches_the_real_engine(real_runs):
-    bad = []
-    for run in real_runs:
-        try:
-            m = first_mismatch({**run, "layout": imported(run)}, native_play)
-        except Exception as e:  # a crash is a mismatch too
-            m = f"{type(e).__name__}: {e}"
-        if m:
-            bad.append((run["i"], m))
+    bad = native_mismatches(real_runs)
     assert not bad, report(bad, len(real_runs))
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from askloop.backend.cli import main
+from tests.support.auth import RESEARCHER_TOKEN
 
 
 def cli(tmp_path, monkeypatch, capsys, *argv: str) -> tuple[int, str, str]:
@@ -18,3 +19,13 @@ def cli(tmp_path, monkeypatch, capsys, *argv: str) -> tuple[int, str, str]:
     get_settings.cache_clear()
     out, err = capsys.readouterr()
     return int(exit_code.value.code or 0), out, err
+
+
+def agent_options(*options: str) -> list[str]:
+    """``--agent-option`` before each of ``options`` (``key=value``)."""
+    return [argument for option in options for argument in ("--agent-option", option)]
+
+
+def on_server(base: str) -> list[str]:
+    """The options that send a command to the server at ``base``, as the researcher."""
+    return ["--server", base, "--token", RESEARCHER_TOKEN]

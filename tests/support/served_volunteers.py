@@ -25,6 +25,28 @@ def volunteer_session(base: str) -> str:
     return str(joined.json()["session"])
 
 
+def volunteer_episode(base: str, **settings: Any) -> dict[str, Any]:
+    """A new episode of ``settings`` on the server at ``base``, whose questions volunteers answer."""
+    created = httpx.post(
+        f"{base}/api/episodes", json={**settings, "answerer": "volunteer"}, headers=RESEARCHER_HEADERS, timeout=30
+    )
+    assert created.status_code == 201, created.text
+    return dict(created.json())
+
+
+def ask_without_waiting(base: str, episode_id: Any, question: str) -> dict[str, Any]:
+    """The episode's agent, on the server at ``base``, asks ``question`` and does not wait for its answer."""
+    asked = httpx.post(
+        f"{base}/api/episodes/{episode_id}/steps",
+        params={"wait": 0},
+        json={"text": question},
+        headers=RESEARCHER_HEADERS,
+        timeout=30,
+    )
+    assert asked.status_code == 202, asked.text
+    return dict(asked.json())
+
+
 def greeted(base: str, session: str) -> Any:
     """The volunteer's socket on the server at ``base``, past its welcome."""
     socket = connect(base.replace("http", "ws") + "/api/volunteers/socket")

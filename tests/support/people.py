@@ -13,6 +13,7 @@ from askloop import sim
 from askloop.agents import make_agent, rollout
 from askloop.agents.rollout import EnvEpisode
 from tests.support.runs import world
+from tests.support.volunteers import RECEIVE_WITHIN_S, receive_json
 
 HOUSEHOLD = {"env": "alfworld", "split": "id"}
 
@@ -28,18 +29,24 @@ def human_reply(offered: dict[str, Any]) -> str:
     return sim.spec("alfworld").default_answerer()(question, offered["briefing"])
 
 
-def answer(socket: Any, how_many: int, between: Callable[[], None] | None = None) -> list[int]:
+def answer(
+    socket: Any, how_many: int, between: Callable[[], None] | None = None, *, within: float = RECEIVE_WITHIN_S
+) -> list[int]:
     """Answer the next ``how_many`` questions offered on the volunteer's ``socket`` as the human model would; the ids
-    answered. ``between`` is called before each answer."""
+    answered. ``between`` is called before each answer. Each question must come within ``within`` seconds of the
+    call or of the answer before it, else the test fails saying which question it waited for."""
     answered: list[int] = []
+    deadline = time.monotonic() + within
     while len(answered) < how_many:
-        message = socket.receive_json()
+        waiting_for = f"question {len(answered) + 1} of {how_many} (answered so far: {answered})"
+        message = receive_json(socket, within=deadline - time.monotonic(), waiting_for=waiting_for)
         if message["type"] != "question":
             continue
         if between is not None:
             between()
         socket.send_json({"type": "answer", "question_id": message["question_id"], "text": human_reply(message)})
         answered.append(message["question_id"])
+        deadline = time.monotonic() + within
     return answered
 
 

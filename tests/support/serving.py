@@ -101,8 +101,10 @@ def app_in_a_thread(database_url: str, **settings: Any) -> Iterator[tuple[str, F
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
+    deadline = time.monotonic() + 60  # a loaded machine starts it slowly
     while not server.started:
-        assert thread.is_alive()
+        assert thread.is_alive(), "uvicorn stopped before it served (its log says why)"
+        assert time.monotonic() < deadline, f"uvicorn did not start serving on port {port} in 60 s"
         time.sleep(0.02)
     try:
         yield f"http://127.0.0.1:{port}", app

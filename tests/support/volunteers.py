@@ -3,19 +3,26 @@ connecting, a volunteer episode started, a question asked and questions answered
 
 from __future__ import annotations
 
+import json
 import queue
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+import anyio
+import pytest
 from fastapi.testclient import TestClient
+from starlette.testclient import WebSocketTestSession
+from starlette.types import Message
 
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
 from tests.support.auth import RESEARCHER_HEADERS
 
 FAST = {"volunteer_reconnect_s": 0.2}
+RECEIVE_WITHIN_S = 30.0
+"""How long a test waits for the server's next message on a volunteer's socket before it fails."""
 
 
 @contextmanager
@@ -40,9 +47,26 @@ def connected(client: TestClient, volunteer: dict[str, Any], showing: int | None
     """The volunteer's socket, once its hello is welcomed."""
     with client.websocket_connect("/api/volunteers/socket") as socket:
         socket.send_json({"type": "hello", "session": volunteer["session"], "showing": showing})
-        welcome = socket.receive_json()
+        welcome = receive_json(socket, waiting_for="the welcome to its hello")
         assert welcome["type"] == "welcome" and welcome["anonymous_id"] == volunteer["anonymous_id"]
         yield socket
+
+
+def receive_json(socket: WebSocketTestSession, *, within: float = RECEIVE_WITHIN_S, waiting_for: str) -> Any:
+    """The next message on a volunteer's ``socket``; the test fails, saying it waited for ``waiting_for``, if none comes
+    within ``within`` seconds. Starlette's ``receive_json`` waits forever, so a server that never sends would hang
+    the suite: the wait is cancelled on the socket's own event loop (its portal), which loses no message."""
+
+    async def next_message() -> Message:
+        with anyio.fail_after(max(within, 0.0)):
+            return await socket._send_rx.receive()
+
+    try:
+        message = socket.portal.call(next_message)
+    except TimeoutError:
+        pytest.fail(f"the volunteer's socket sent nothing in {within:.0f} s; the test waited for {waiting_for}")
+    socket._raise_on_close(message)
+    return json.loads(message["text"])
 
 
 def start(client: TestClient, **options: Any) -> dict[str, Any]:
@@ -63,11 +87,11 @@ def answer_questions(client: TestClient, volunteer: dict[str, Any], episode_id: 
     with connected(client, volunteer) as socket:
         for reply in replies:
             assert ask(client, episode_id, "ask: Where is the pot?").status_code == 202
-            offered = socket.receive_json()
+            offered = receive_json(socket, waiting_for="the question just asked")
             assert (offered["type"], offered["episode_id"]) == ("question", episode_id), offered
             briefings.append(offered["briefing"])
             socket.send_json({"type": "answer", "question_id": offered["question_id"], "text": reply(offered)})
-            acknowledged = socket.receive_json()
+            acknowledged = receive_json(socket, waiting_for="the answer's acknowledgement")
             assert acknowledged.get("type") == "answered" and acknowledged["late"] is False, acknowledged
     return briefings
 

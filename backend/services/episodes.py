@@ -50,10 +50,12 @@ class EpisodeService(TurnTaking, Answering):
         owner_key_id: int | None = None,
         with_it: Callable[[Session, Episode], None] | None = None,
         reply: Callable[[Episode, dict[str, Any], int | None], Reply] | None = None,
+        guard: Callable[[Session], None] | None = None,
     ) -> tuple[Episode, dict[str, Any]]:
         """Build the world, store the episode (as one of run ``run_id``'s, owned by the evaluator key ``owner_key_id``
         if given, committed with what ``with_it`` writes and with the reply to its ``Idempotency-Key`` that ``reply``
-        makes of it, its first step's info and its ``look``), and return it with the first step's info.
+        makes of it, its first step's info and its ``look``), and return it with the first step's info. ``guard``
+        runs in the transaction that stores it, just before, and may refuse it by raising (a quota's check).
 
         An open episode's first observation is a volunteer's: it is stored with it as a pending ``look`` (index -1).
         """
@@ -79,6 +81,8 @@ class EpisodeService(TurnTaking, Answering):
             if reply is not None:
                 idempotency_store.add_reply(session, reply(episode, info, look_id))
 
+        if guard is not None:
+            guard(session)
         episode = episode_store.add_episode(
             session,
             Episode(

@@ -4,7 +4,9 @@ server's setting (``ASKLOOP_QUOTA_<NAME>``); the researcher has none.
 
 A request over a quota changes nothing and is a 429 naming the quota, with ``Retry-After``: the seconds until a live
 episode goes idle or a minute's first episode leaves the minute, else ``WAIT_FOR_RUNS_S``. Each check reads the
-database, so every server process counts the same; two requests at the same moment may both pass the last place.
+database, so every server process counts the same, and holds the key until the transaction that stores what it
+guards ends (``quota_store.hold_key``): requests at the same moment are counted one after another, and only one of
+them takes the last place.
 """
 
 from __future__ import annotations
@@ -104,10 +106,16 @@ def set_key_quotas(session: Session, key_id: int, change: KeyQuotas) -> ApiKey |
     return quota_store.set_key_quotas(session, key_id, updated(quota_store.key_quotas(session, key_id), change))
 
 
-def check_new_episode(session: Session, settings: Settings, key_id: int | None, env: str) -> None:
-    """Raise ``QuotaExceededError`` if the key may not create an episode of ``env`` now (never for the researcher)."""
+def check_new_episode(session: Session, settings: Settings, key_id: int | None, env: str, *, hold: bool = True) -> None:
+    """Raise ``QuotaExceededError`` if the key may not create an episode of ``env`` now (never for the researcher).
+
+    With ``hold``, call it in the transaction that stores the episode, just before; without, it is an early refusal
+    (before a world is built for nothing), which a request at the same moment may pass and ``hold``'s check refuse.
+    """
     if key_id is None:
         return
+    if hold:
+        quota_store.hold_key(session, key_id)
     limit = limits(quota_store.key_quotas(session, key_id), settings)
     now, idle = utcnow(), timedelta(seconds=settings.idle_episode_s)
     created = quota_store.episodes_created(session, key_id, now - MINUTE)
@@ -130,9 +138,11 @@ def check_new_episode(session: Session, settings: Settings, key_id: int | None, 
 
 
 def check_new_run(session: Session, settings: Settings, key_id: int | None, episodes: int) -> None:
-    """Raise ``QuotaExceededError`` if the key may not start a run of ``episodes`` now (never for the researcher)."""
+    """Raise ``QuotaExceededError`` if the key may not start a run of ``episodes`` now (never for the researcher); call
+    it in the transaction that stores the run, which holds the key until it ends."""
     if key_id is None:
         return
+    quota_store.hold_key(session, key_id)
     limit = limits(quota_store.key_quotas(session, key_id), settings)
     runs = quota_store.runs_not_ended(session, key_id)
     if runs >= limit["runs_at_once"]:

@@ -1,5 +1,6 @@
 """The SQL of evaluator keys' quotas: what a key holds now (live episodes, runs and their queued items), what it
-created lately, and the quotas the researcher set for it."""
+created lately, the quotas the researcher set for it, and the hold on the key that makes a check and the insert it
+guards one step (``hold_key``)."""
 
 from __future__ import annotations
 
@@ -25,6 +26,18 @@ def set_key_quotas(session: Session, key_id: int, quotas: dict[str, int]) -> Api
         row.quotas = quotas
         session.commit()
     return row
+
+
+def hold_key(session: Session, key_id: int) -> None:
+    """Hold the key until the session's transaction ends, so that another request's quota check for it waits until
+    this one's insert is committed (or undone), and then counts it. PostgreSQL locks the key's row; SQLite has one
+    writer at a time, so the transaction takes the write lock now (BEGIN IMMEDIATE) unless it is writing already.
+    """
+    connection = session.connection()
+    if connection.dialect.name != "sqlite":
+        session.execute(select(ApiKey.id).where(ApiKey.id == key_id).with_for_update())
+    elif not connection.connection.driver_connection.in_transaction:  # type: ignore[union-attr]
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
 
 
 def live_episodes(session: Session, key_id: int, since: datetime) -> list[tuple[str, datetime]]:

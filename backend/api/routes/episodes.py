@@ -89,12 +89,13 @@ async def create_episode(
 
     def create() -> tuple[EpisodeCreated, int, int | None]:
         with sessions() as session:
-            quotas.check_new_episode(session, settings, caller.key_id, body.env)
+            quotas.check_new_episode(session, settings, caller.key_id, body.env, hold=False)
             episode, info = episodes.create(
                 session,
                 endpoints.resolved(session, body),
                 owner_key_id=caller.key_id,
                 reply=None if request is None else partial(created_reply, request, created_of),
+                guard=lambda session: quotas.check_new_episode(session, settings, caller.key_id, body.env),
             )
             look = episode_records.pending_question_id(session, episode.id) if episode.env == "open" else None
             return created_of(episode, info), episode.id, look

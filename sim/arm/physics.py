@@ -48,7 +48,6 @@ class ArmPhysics:
     def __init__(self, layout: Layout) -> None:
         self.model = mujoco.MjModel.from_xml_string(build_mjcf(layout))
         self.data = mujoco.MjData(self.model)
-        self._ik_data = mujoco.MjData(self.model)
         m = self.model
         self._tip = m.site("cup_tip").id
         self._cup = m.geom("cup").id
@@ -58,7 +57,7 @@ class ArmPhysics:
         self._free_dofs = np.arange(6, m.nv)
         self._frames: list[NDArray[np.float32]] = []
         self._nstep = 0
-        self.home_q = self.solve_ik(HOME, SEED_Q)
+        self.home_q = self.solve_ik(HOME, SEED_Q, mujoco.MjData(m))
         self.data.qpos[:6] = self.home_q
         self.data.ctrl[:] = self.home_q
         mujoco.mj_forward(m, self.data)
@@ -77,10 +76,16 @@ class ArmPhysics:
 
     # -- inverse kinematics ----------------------------------------------------------------
     def solve_ik(
-        self, target: NDArray[np.float64], q0: NDArray[np.float64], iters: int = 60, tol: float = 1e-4
+        self,
+        target: NDArray[np.float64],
+        q0: NDArray[np.float64],
+        scratch: mujoco.MjData,
+        iters: int = 60,
+        tol: float = 1e-4,
     ) -> NDArray[np.float64]:
-        """Joint angles putting the cup tip at ``target`` pointing down (damped least squares)."""
-        m, d = self.model, self._ik_data
+        """Joint angles putting the cup tip at ``target`` pointing down (damped least squares), worked out in
+        ``scratch``, an ``MjData`` of the model whose arm joints it sets (the rest it leaves as they are)."""
+        m, d = self.model, scratch
         q = q0.copy()
         jac = np.zeros((6, m.nv))
         for _ in range(iters):
@@ -97,13 +102,18 @@ class ArmPhysics:
         return q
 
     def _path(
-        self, start: NDArray[np.float64], end: NDArray[np.float64], q0: NDArray[np.float64], spacing: float = 0.04
+        self,
+        start: NDArray[np.float64],
+        end: NDArray[np.float64],
+        q0: NDArray[np.float64],
+        scratch: mujoco.MjData,
+        spacing: float = 0.04,
     ) -> NDArray[np.float64]:
         """IK solutions along the straight line from start to end, shape (n, 6), starting at q0."""
         n = max(2, int(np.ceil(np.linalg.norm(end - start) / spacing)) + 1)
         qs = [q0]
         for s in np.linspace(0.0, 1.0, n)[1:]:
-            qs.append(self.solve_ik(start + s * (end - start), qs[-1]))
+            qs.append(self.solve_ik(start + s * (end - start), qs[-1], scratch))
         return np.array(qs)
 
     # -- stepping --------------------------------------------------------------------------
@@ -145,12 +155,13 @@ class ArmPhysics:
     def _segment(
         self,
         end: NDArray[np.float64],
+        scratch: mujoco.MjData,
         speed: float = CARRY_SPEED,
         smooth: bool = True,
         stop: Callable[[], bool] | None = None,
     ) -> bool:
         start = self.tip()
-        qs = self._path(start, end, self.data.qpos[:6].copy())
+        qs = self._path(start, end, self.data.qpos[:6].copy(), scratch)
         duration = max(0.25, float(np.linalg.norm(end - start)) / speed)
         return self._drive(qs, duration, smooth, stop)
 
@@ -177,30 +188,35 @@ class ArmPhysics:
 
     # -- the primitive ---------------------------------------------------------------------
     def move_to(self, x1: float, y1: float, x2: float, y2: float) -> MoveOutcome:
-        """Pick whatever block is under (x1, y1) and place it at (x2, y2), physically."""
+        """Pick whatever block is under (x1, y1) and place it at (x2, y2), physically.
+
+        The inverse kinematics' scratch ``MjData`` is made for the move and freed after it: a world between moves
+        keeps one ``MjData``, not two (half a MiB each); the arm's kinematics do not depend on what else it holds.
+        """
         self._frames, self._nstep = [self.snapshot()], 0
-        self._segment(np.array([x1, y1, CLEAR_Z]))
+        scratch = mujoco.MjData(self.model)
+        self._segment(np.array([x1, y1, CLEAR_Z]), scratch)
         cup_hits: set[int] = set()
 
         def cup_touches() -> bool:
             cup_hits.update(self._touching(None))
             return bool(cup_hits)
 
-        self._segment(np.array([x1, y1, PROBE_BOTTOM]), PROBE_SPEED, smooth=False, stop=cup_touches)
+        self._segment(np.array([x1, y1, PROBE_BOTTOM]), scratch, PROBE_SPEED, smooth=False, stop=cup_touches)
         picked = next((self._block_of_body[b] for b in sorted(cup_hits) if b in self._block_of_body), None)
         if picked is not None:
             self._attach(picked)
-        self._segment(np.array([x1, y1, CLEAR_Z]))
+        self._segment(np.array([x1, y1, CLEAR_Z]), scratch)
         if picked is not None:
             held = self._blocks[picked]
-            self._segment(np.array([x2, y2, CLEAR_Z]))
+            self._segment(np.array([x2, y2, CLEAR_Z]), scratch)
             lowest = 2 * BLOCK_HALF + PROBE_BOTTOM
             self._segment(
-                np.array([x2, y2, lowest]), PROBE_SPEED, smooth=False, stop=lambda: bool(self._touching(held))
+                np.array([x2, y2, lowest]), scratch, PROBE_SPEED, smooth=False, stop=lambda: bool(self._touching(held))
             )
             self.data.eq_active[self._weld[picked]] = 0
-            self._segment(np.array([x2, y2, CLEAR_Z]))
-        self._segment(HOME)
+            self._segment(np.array([x2, y2, CLEAR_Z]), scratch)
+        self._segment(HOME, scratch)
         self.settle()
         while self._nstep % FRAME_EVERY:  # end on a frame, so frames are evenly spaced
             self._step()

@@ -45,7 +45,7 @@ def register(client: TestClient, name: str, base_url: str, **fields: Any) -> dic
     return made.json()
 
 
-def test_endpoints_are_registered_listed_and_removed_by_the_researcher_only(client: TestClient) -> None:
+def test_endpoints_are_registered_and_removed_by_the_researcher_and_listed_without_addresses_to_evaluators(client: TestClient) -> None:
     made = register(client, "local", "http://127.0.0.1:8001/v1", api_key_env="LOCAL_KEY")
     assert (made["name"], made["api_key_env"]) == ("local", "LOCAL_KEY") and made["created_at"]
     assert client.post("/api/endpoints", json={**made, "created_at": None}).status_code == 422
@@ -59,7 +59,9 @@ def test_endpoints_are_registered_listed_and_removed_by_the_researcher_only(clie
             == 422
         )
     headers = evaluator(client)
-    assert client.get("/api/endpoints", headers=headers).status_code == 403
+    listed = client.get("/api/endpoints", headers=headers)
+    assert listed.json() == [{"name": "local", "model": "human-model"}], "an evaluator is not told where it is"
+    assert "127.0.0.1" not in listed.text and "LOCAL_KEY" not in listed.text
     assert (
         client.post(
             "/api/endpoints", json={"name": "mine", "base_url": "http://h/v1", "model": "m"}, headers=headers

@@ -24,6 +24,15 @@ class EndpointCreate(BaseModel):
     api_key_env: KeyVariable | None = None
 
 
+class EndpointNamed(BaseModel):
+    """A registered endpoint as an evaluator lists it: what to name and the model it serves, not where it is."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    name: EndpointName
+    model: ModelName
+
+
 class EndpointPublic(EndpointCreate):
     model_config = ConfigDict(from_attributes=True)
 

@@ -1,4 +1,4 @@
-"""The model endpoints the server may call for evaluators, registered by the researcher (researcher only)."""
+"""The model endpoints the server may call for evaluators, registered by the researcher; evaluators list their names."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from fastapi import APIRouter, Depends, Path, status
 
 from askloop.agents.endpoint import EndpointName
 from askloop.backend.api.deps import SessionDep, errors, found_or_404, json_body
-from askloop.backend.core.auth import ResearcherDep
-from askloop.backend.schemas.endpoints import EndpointCreate, EndpointPublic
+from askloop.backend.core.auth import EvaluatorDep, ResearcherDep
+from askloop.backend.schemas.endpoints import EndpointCreate, EndpointNamed, EndpointPublic
 from askloop.backend.services import endpoints
 
 router = APIRouter(prefix="/api/endpoints", tags=["endpoints"])
@@ -28,10 +28,13 @@ def register_endpoint(_caller: ResearcherDep, body: EndpointCreate, session: Ses
     return EndpointPublic.model_validate(endpoints.register(session, body))
 
 
-@router.get("", responses=errors(401, 403, 422, 500))
-def list_endpoints(_caller: ResearcherDep, session: SessionDep) -> list[EndpointPublic]:
-    """Every registered model endpoint (researcher only)."""
-    return [EndpointPublic.model_validate(row) for row in endpoints.all_endpoints(session)]
+@router.get("", response_model=list[EndpointPublic] | list[EndpointNamed], responses=errors(401, 422, 500))
+def list_endpoints(caller: EvaluatorDep, session: SessionDep) -> list[EndpointPublic] | list[EndpointNamed]:
+    """Every registered model endpoint: for the researcher all of it; for an evaluator its name and model, the names
+    its requests may give (``"endpoint": NAME``), and not its address, which would tell it about the server's
+    network."""
+    shown = EndpointPublic if caller.researcher else EndpointNamed
+    return [shown.model_validate(row) for row in endpoints.all_endpoints(session)]
 
 
 @router.delete("/{name}", responses=errors(401, 403, 404, 422, 500))

@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
+from askloop.backend.core.config import Settings
 from tests.support.volunteers import serving
 from tests.test_access import askloop
 
@@ -42,7 +43,7 @@ def over(response: Any, quota: str) -> int:
 
 
 def own_episodes(client: TestClient, headers: dict[str, str]) -> int:
-    return len(client.get("/api/episodes", headers=headers).json()["items"])
+    return int(client.get("/api/episodes", headers=headers).json()["total"])
 
 
 def test_episodes_per_minute_and_live_episodes_are_counted_per_key(client: TestClient) -> None:
@@ -70,6 +71,15 @@ def test_live_arm_episodes_have_a_quota_of_their_own(client: TestClient) -> None
     assert client.post("/api/episodes", json=ARM, headers=headers).status_code == 201
     over(client.post("/api/episodes", json=ARM, headers=headers), "live_arm_episodes")
     assert client.post("/api/episodes", json=HOUSEHOLD, headers=headers).status_code == 201
+
+
+def test_an_evaluator_key_of_its_own_has_the_servers_quota_of_live_arm_episodes(client: TestClient) -> None:
+    _, headers = key_with(client)
+    default = Settings().quota_live_arm_episodes
+    for _ in range(default):
+        assert client.post("/api/episodes", json=ARM, headers=headers).status_code == 201
+    assert 500 <= over(client.post("/api/episodes", json=ARM, headers=headers), "live_arm_episodes") <= 600
+    assert own_episodes(client, headers) == default, "nothing was made"
 
 
 def test_runs_at_once_and_queued_run_items_and_quotas_set_per_key(client: TestClient) -> None:

@@ -1,9 +1,10 @@
-"""Live arm episodes nobody watches: the server's memory and threads with 500 of them beside 50.
+"""Live arm episodes nobody watches, from one evaluator key: the server's memory and threads with 500 of them beside 50.
 
-Each episode is created and given one move, then left running (nobody opens its 3D view). A live arm
-episode nobody watches should hold its world and nothing more: no viser server, no player thread, no
-port. The server's resident memory and threads are read from ``/proc`` before the first episode and
-after the 50th and the 500th.
+The researcher sets the key's quotas (``PATCH /api/keys/{id}``) to allow 500 live arm episodes; each episode is
+created with the key and given one move, then left running (nobody opens its 3D view). A live arm episode nobody
+watches should hold its world and nothing more: no viser server, no player thread, no port. The server's resident
+memory and threads are read from ``/proc`` before the first episode and after the 50th and the 500th; the 501st is
+over the key's quota, a 429 naming it.
 """
 
 from __future__ import annotations
@@ -20,6 +21,16 @@ from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.serving import running_server
 
 CHECKPOINTS = (50, 500)
+QUOTAS = {"live_arm_episodes": CHECKPOINTS[-1], "live_episodes": 1_000, "episodes_per_minute": 1_000}
+"""The key's, set by the researcher: its live arm episodes are the quota reached (of its live episodes, every one
+is an arm episode), made faster than the server's default quota of episodes a minute allows."""
+
+
+def evaluator_key(researcher: httpx.Client) -> dict[str, str]:
+    """A new evaluator key with ``QUOTAS``, set by the researcher: its headers."""
+    made = researcher.post("/api/keys", json={"name": "arm bench"}).raise_for_status().json()
+    researcher.patch(f"/api/keys/{made['id']}", json={"quotas": QUOTAS}).raise_for_status()
+    return {"Authorization": f"Bearer {made['key']}"}
 
 
 def live_arm_episodes(client: httpx.Client, count: int) -> None:
@@ -36,6 +47,7 @@ def readings() -> tuple[tuple[float, int, int], dict[int, tuple[float, int, int]
         url = f"sqlite:///{Path(scratch) / 'arm.db'}"
         upgrade_database(url)
         with running_server(url) as base, httpx.Client(base_url=base, headers=RESEARCHER_HEADERS, timeout=60) as api:
+            api.headers.update(evaluator_key(api))
             pid = _server_pid()
             live_arm_episodes(api, 1)  # the first arm world loads MuJoCo and its worker threads
             before, taken, at = _usage(pid), 1, {}
@@ -43,6 +55,9 @@ def readings() -> tuple[tuple[float, int, int], dict[int, tuple[float, int, int]
                 live_arm_episodes(api, checkpoint - taken)
                 taken = checkpoint
                 at[checkpoint] = _usage(pid)
+            over = api.post("/api/episodes", json=ARM)
+            if over.status_code != 429 or over.json().get("quota") != "live_arm_episodes":
+                raise RuntimeError(f"the episode past the key's quota was not refused: {over.status_code} {over.text}")
     return before, at
 
 

@@ -62,6 +62,7 @@ class ArmPhysics:
         self.data.ctrl[:] = self.home_q
         mujoco.mj_forward(m, self.data)
         self.settle()
+        self._frames = []  # settling the new scene is no move's motion
 
     # -- accessors -------------------------------------------------------------------------
     def position(self, body: str) -> NDArray[np.float64]:
@@ -220,4 +221,5 @@ class ArmPhysics:
         self.settle()
         while self._nstep % FRAME_EVERY:  # end on a frame, so frames are evenly spaced
             self._step()
-        return MoveOutcome(picked, np.stack(self._frames))
+        frames, self._frames = np.stack(self._frames), []  # the world keeps no copy of its last motion
+        return MoveOutcome(picked, frames)

@@ -45,7 +45,7 @@ def register(client: TestClient, name: str, base_url: str, **fields: Any) -> dic
     return made.json()
 
 
-def test_endpoints_are_registered_and_removed_by_the_researcher_and_listed_without_addresses_to_evaluators(client: TestClient) -> None:
+def test_endpoints_registered_by_the_researcher_are_listed_to_evaluators_without_addresses(client: TestClient) -> None:
     made = register(client, "local", "http://127.0.0.1:8001/v1", api_key_env="LOCAL_KEY")
     assert (made["name"], made["api_key_env"]) == ("local", "LOCAL_KEY") and made["created_at"]
     assert client.post("/api/endpoints", json={**made, "created_at": None}).status_code == 422

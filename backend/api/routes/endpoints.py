@@ -33,8 +33,10 @@ def list_endpoints(caller: EvaluatorDep, session: SessionDep) -> list[EndpointPu
     """Every registered model endpoint: for the researcher all of it; for an evaluator its name and model, the names
     its requests may give (``"endpoint": NAME``), and not its address, which would tell it about the server's
     network."""
-    shown = EndpointPublic if caller.researcher else EndpointNamed
-    return [shown.model_validate(row) for row in endpoints.all_endpoints(session)]
+    rows = endpoints.all_endpoints(session)
+    if caller.researcher:
+        return [EndpointPublic.model_validate(row) for row in rows]
+    return [EndpointNamed.model_validate(row) for row in rows]
 
 
 @router.delete("/{name}", responses=errors(401, 403, 404, 422, 500))

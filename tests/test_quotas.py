@@ -73,6 +73,15 @@ def test_live_arm_episodes_have_a_quota_of_their_own(client: TestClient) -> None
     assert client.post("/api/episodes", json=HOUSEHOLD, headers=headers).status_code == 201
 
 
+def test_a_cancelled_run_resumed_counts_in_the_quotas_again(client: TestClient) -> None:
+    _, headers = key_with(client, runs_at_once=1)
+    first = client.post("/api/runs", json=RUN, headers=headers).json()["id"]
+    assert client.post(f"/api/runs/{first}/cancel", headers=headers).json()["status"] == "cancelled"
+    assert client.post("/api/runs", json=RUN, headers=headers).status_code == 202, "a cancelled run counts no more"
+    over(client.post(f"/api/runs/{first}/resume", headers=headers), "runs_at_once")
+    assert client.get(f"/api/runs/{first}", headers=headers).json()["status"] == "cancelled", "nothing was done"
+
+
 def test_an_evaluator_key_of_its_own_has_the_servers_quota_of_live_arm_episodes(client: TestClient) -> None:
     _, headers = key_with(client)
     default = Settings().quota_live_arm_episodes

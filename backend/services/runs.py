@@ -12,6 +12,7 @@ import json
 import secrets
 import statistics
 import subprocess
+from collections.abc import Callable
 from functools import cache
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -229,13 +230,18 @@ def pause(session: Session, run_id: str) -> Run:
     return get(session, run_id)
 
 
-def resume(session: Session, run_id: str) -> Run:
+def resume(session: Session, run_id: str, reopening: Callable[[int], None] | None = None) -> Run:
     """Play a paused run again, or a failed or cancelled one: its unfinished episodes are played again, its finished
-    ones kept."""
+    ones kept. ``reopening``, given the number of episodes a failed or cancelled run queues anew, runs in the
+    transaction that reopens it and may refuse it by raising (a quota's check: the run is not ended again)."""
     run = get(session, run_id)
     if run.status == "cancelled" and run_store.stopping(session, run_id):
         raise RunStatusError(run_id, run.status, "resume yet", "its episodes are still stopping: try again in a second")
-    if not (run_store.resume(session, run_id) or run_store.reopen(session, run_id)):
+    if run_store.resume(session, run_id):
+        return get(session, run_id)
+    if reopening is not None and run.status in ("failed", "cancelled"):
+        reopening(run_store.reopened_items(session, run_id))
+    if not run_store.reopen(session, run_id):
         raise RunStatusError(run_id, run.status, "resume", "it is not paused, failed or cancelled")
     return get(session, run_id)
 

@@ -296,6 +296,12 @@ def resume(session: Session, run_id: str) -> bool:
     return _set_status(session, run_id, ("paused",), started)
 
 
+def reopened_items(session: Session, run_id: str) -> int:
+    """The items ``reopen`` queues anew: the failed and cancelled ones."""
+    counted = select(func.count()).where(RunItem.run_id == run_id, RunItem.status.in_(("failed", "cancelled")))
+    return int(session.scalar(counted) or 0)
+
+
 def reopen(session: Session, run_id: str) -> bool:
     """Play a failed or cancelled run again: its failed and cancelled items are queued anew, with attempts to spare
     (an episode of theirs still running, a killed worker's, is carried on; a closed one played anew), its done ones

@@ -84,12 +84,17 @@ def pause_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep) -> RunPu
     return _public(caller, session, runs.pause(session, run_id))
 
 
-@router.post("/{run_id}/resume", responses=errors(401, 404, 409, 422, 500))
-def resume_run(caller: EvaluatorDep, run_id: RunId, session: SessionDep, request: Request) -> RunPublic:
+@router.post("/{run_id}/resume", responses=errors(401, 404, 409, 422, 429, 500))
+def resume_run(
+    caller: EvaluatorDep, run_id: RunId, session: SessionDep, request: Request, settings: SettingsDep
+) -> RunPublic:
     """Play a paused run again, or a failed or cancelled one: its unfinished episodes are played again, its finished
-    ones kept (a run that is done, or still playing, is a 409)."""
+    ones kept (a run that is done, or still playing, is a 409). A failed or cancelled run counts in the key's quotas
+    again, as a new run would (over one: a 429)."""
     runs.get(session, run_id, caller.key_id)
-    run = runs.resume(session, run_id)
+    run = runs.resume(
+        session, run_id, lambda episodes: quotas.check_new_run(session, settings, caller.key_id, episodes)
+    )
     if (worker := request.app.state.run_worker) is not None:
         worker.poke()
     return _public(caller, session, run)

@@ -99,6 +99,9 @@ def test_an_evaluators_llm_human_model_is_a_registered_endpoint_named(
     assert (asked.json()["observation"], asked.json()["actor"]) == ("I mean mug 1.", "llm_model")
     sent = human.requests[-1]["body"]
     assert (sent["model"], sent["temperature"]) == ("human-model", 0.5)
+    read = client.get(f"/api/episodes/{created.json()['id']}", headers=headers)
+    assert read.json()["settings"]["answerer_llm"]["model"] == "human-model" and human.base_url not in read.text
+    assert human.base_url in client.get(f"/api/episodes/{created.json()['id']}").text, "the researcher reads it"
 
     # The researcher still gives an address directly.
     researchers = client.post(
@@ -141,7 +144,9 @@ def test_an_evaluators_run_names_its_agents_and_captioners_endpoints(client: Tes
     started = client.post("/api/runs", json=run, headers=headers)
     assert started.status_code == 202, started.text
     agent = client.get(f"/api/runs/{started.json()['id']}", headers=headers).json()["agent"]
-    assert agent["endpoint"]["base_url"] == "http://127.0.0.1:8001/v1", agent
+    assert agent["endpoint"]["model"] == "human-model" and "base_url" not in agent["endpoint"], "told where it is"
+    agent = client.get(f"/api/runs/{started.json()['id']}").json()["agent"]
+    assert agent["endpoint"]["base_url"] == "http://127.0.0.1:8001/v1", "the researcher is"
     direct = {**run, "agent": {"name": "aba", "base_url": "http://10.0.0.7:80/v1", "model": "m"}}
     assert client.post("/api/runs", json=direct, headers=headers).status_code == 403
     both = {**run, "agent": {"name": "aba", "endpoint": "agent-model", "model": "m"}}
@@ -156,6 +161,8 @@ def test_an_evaluators_run_names_its_agents_and_captioners_endpoints(client: Tes
     started = client.post("/api/runs", json={**open_run, "agent": {**open_run["agent"], **captioned}}, headers=headers)
     assert started.status_code == 202, started.text
     agent = client.get(f"/api/runs/{started.json()['id']}", headers=headers).json()["agent"]
+    assert agent["captioner"]["endpoint"]["model"] == "human-model" and "base_url" not in agent["captioner"]["endpoint"]
+    agent = client.get(f"/api/runs/{started.json()['id']}").json()["agent"]
     assert agent["captioner"]["endpoint"]["base_url"] == "http://127.0.0.1:8001/v1", agent
 
 

@@ -24,6 +24,8 @@ from askloop.backend.store import endpoints as endpoint_store
 from askloop.sim.errors import AskloopError
 
 ENDPOINT_FIELDS = ("base_url", "model", "api_key_env")
+UNTOLD_FIELDS = ("base_url", "api_key_env")
+"""An endpoint's fields that an evaluator is not shown: where it is, and the variable holding its key."""
 ENDPOINT_FAILURES = ("LLMCallError", "LLMRefusedError", "LikelihoodUnsupportedError")
 """``agents.llm_client``'s errors of an endpoint that failed, as a run's episode's error names them."""
 EPISODE_FAILED = "an episode failed: "
@@ -145,6 +147,16 @@ def registered_fields(session: Session, name: str) -> dict[str, str] | None:
     return {"base_url": row.base_url, "model": row.model} | (
         {"api_key_env": row.api_key_env} if row.api_key_env else {}
     )
+
+
+def unaddressed(value: Any) -> Any:
+    """``value`` (an episode's settings, an agent's config) as an evaluator reads it: every endpoint in it without
+    ``UNTOLD_FIELDS``, since a registered endpoint's address would tell the evaluator about the server's network."""
+    if isinstance(value, dict):
+        return {key: unaddressed(item) for key, item in value.items() if key not in UNTOLD_FIELDS}
+    if isinstance(value, list):
+        return [unaddressed(item) for item in value]
+    return value
 
 
 def told(run_error: str | None) -> str | None:

@@ -278,9 +278,9 @@ def public_episode(episode: Episode, caller: Principal) -> EpisodePublic:
     return EpisodePublic(
         **summary(episode, caller).model_dump(),
         observation=episode.observation,
-        settings=episode.public_settings,
+        settings=episode.public_settings if caller.researcher else endpoints.unaddressed(episode.public_settings),
         config=episode.config if caller.researcher else None,
-        agent_config=episode.agent_config,
+        agent_config=episode.agent_config if caller.researcher else endpoints.unaddressed(episode.agent_config),
         task_type=episode.task_type,
         turns=turns,
     )

@@ -101,9 +101,13 @@ def resume_run(
 
 
 def _public(caller: Principal, session: Session, run: Run) -> RunPublic:
-    """The run as ``caller`` reads it: an evaluator is not told how a model endpoint failed."""
+    """The run as ``caller`` reads it: an evaluator is not told where its model endpoints are, or how one failed."""
     public = runs.public(session, run)
-    return public if caller.researcher else public.model_copy(update={"error": endpoints.told(public.error)})
+    if caller.researcher:
+        return public
+    return public.model_copy(
+        update={"error": endpoints.told(public.error), "agent": endpoints.unaddressed(public.agent)}
+    )
 
 
 @router.get("/{run_id}/results", responses=errors(401, 404, 422, 500))

@@ -45,7 +45,7 @@ def register(client: TestClient, name: str, base_url: str, **fields: Any) -> dic
     return made.json()
 
 
-def test_endpoints_are_registered_listed_and_removed_by_the_researcher_only(client: TestClient) -> None:
+def test_endpoints_registered_by_the_researcher_are_listed_to_evaluators_without_addresses(client: TestClient) -> None:
     made = register(client, "local", "http://127.0.0.1:8001/v1", api_key_env="LOCAL_KEY")
     assert (made["name"], made["api_key_env"]) == ("local", "LOCAL_KEY") and made["created_at"]
     assert client.post("/api/endpoints", json={**made, "created_at": None}).status_code == 422
@@ -59,7 +59,9 @@ def test_endpoints_are_registered_listed_and_removed_by_the_researcher_only(clie
             == 422
         )
     headers = evaluator(client)
-    assert client.get("/api/endpoints", headers=headers).status_code == 403
+    listed = client.get("/api/endpoints", headers=headers)
+    assert listed.json() == [{"name": "local", "model": "human-model"}], "an evaluator is not told where it is"
+    assert "127.0.0.1" not in listed.text and "LOCAL_KEY" not in listed.text
     assert (
         client.post(
             "/api/endpoints", json={"name": "mine", "base_url": "http://h/v1", "model": "m"}, headers=headers
@@ -97,6 +99,9 @@ def test_an_evaluators_llm_human_model_is_a_registered_endpoint_named(
     assert (asked.json()["observation"], asked.json()["actor"]) == ("I mean mug 1.", "llm_model")
     sent = human.requests[-1]["body"]
     assert (sent["model"], sent["temperature"]) == ("human-model", 0.5)
+    read = client.get(f"/api/episodes/{created.json()['id']}", headers=headers)
+    assert read.json()["settings"]["answerer_llm"]["model"] == "human-model" and human.base_url not in read.text
+    assert human.base_url in client.get(f"/api/episodes/{created.json()['id']}").text, "the researcher reads it"
 
     # The researcher still gives an address directly.
     researchers = client.post(
@@ -139,7 +144,9 @@ def test_an_evaluators_run_names_its_agents_and_captioners_endpoints(client: Tes
     started = client.post("/api/runs", json=run, headers=headers)
     assert started.status_code == 202, started.text
     agent = client.get(f"/api/runs/{started.json()['id']}", headers=headers).json()["agent"]
-    assert agent["endpoint"]["base_url"] == "http://127.0.0.1:8001/v1", agent
+    assert agent["endpoint"]["model"] == "human-model" and "base_url" not in agent["endpoint"], "told where it is"
+    agent = client.get(f"/api/runs/{started.json()['id']}").json()["agent"]
+    assert agent["endpoint"]["base_url"] == "http://127.0.0.1:8001/v1", "the researcher is"
     direct = {**run, "agent": {"name": "aba", "base_url": "http://10.0.0.7:80/v1", "model": "m"}}
     assert client.post("/api/runs", json=direct, headers=headers).status_code == 403
     both = {**run, "agent": {"name": "aba", "endpoint": "agent-model", "model": "m"}}
@@ -154,6 +161,8 @@ def test_an_evaluators_run_names_its_agents_and_captioners_endpoints(client: Tes
     started = client.post("/api/runs", json={**open_run, "agent": {**open_run["agent"], **captioned}}, headers=headers)
     assert started.status_code == 202, started.text
     agent = client.get(f"/api/runs/{started.json()['id']}", headers=headers).json()["agent"]
+    assert agent["captioner"]["endpoint"]["model"] == "human-model" and "base_url" not in agent["captioner"]["endpoint"]
+    agent = client.get(f"/api/runs/{started.json()['id']}").json()["agent"]
     assert agent["captioner"]["endpoint"]["base_url"] == "http://127.0.0.1:8001/v1", agent
 
 

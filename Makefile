@@ -68,9 +68,9 @@ test-llm-server: install
 	ASKLOOP_LLAMA_PYTHON=$$(echo "$$built" | sed -n 1p) ASKLOOP_LLAMA_MODEL=$$(echo "$$built" | sed -n 2p) \
 		$(BIN)/pytest -q -s -p no:xdist -m llm_server tests/test_llm_server.py
 
-# The fast loop: lint, types, and the tests that need no browser, PostgreSQL, real ALFWorld engine or install, and
+# The fast loop: lint, types, and the tests that need no browser, PostgreSQL, real ALFWorld engine, install or torch, and
 # are not slow (-m replaces pyproject's addopts selection, so live_llm and llm_server are left out here again).
-CHECK_TESTS := not browser and not postgres and not alfworld and not install and not slow and not live_llm and not llm_server
+CHECK_TESTS := not browser and not postgres and not alfworld and not install and not train and not slow and not live_llm and not llm_server
 .PHONY: check
 check: lint
 	$(BIN)/pytest -q -n 2 --dist loadfile -m '$(CHECK_TESTS)'

@@ -63,6 +63,7 @@ ENVS = ("alfworld", "arm", "open")
 WITHOUT_COMMANDS = ("arm", "open")  # worlds with no admissible commands to rank
 SCORINGS = ("generate", "likelihood")
 PROMPT_END = "\n>"
+TASK_HEADING = "Here is the task.\n"
 _LABEL = re.compile(r"^(?:>\s*|act(?:ion)?\s*\d*\s*:\s*)+", re.IGNORECASE)
 
 
@@ -107,6 +108,12 @@ def transcript(first_observation: str, steps: Sequence[Sequence[str]]) -> str:
     for turn, observation in steps:
         lines += [f"> {turn}", observation]
     return "\n".join(lines)
+
+
+def user_message(episode: str, preamble: str = "") -> str:
+    """The user message of a turn: the in-context examples' ``preamble``, then the episode so far (``transcript``),
+    ending where the next turn goes (what ``askloop finetune`` trains on too, with no examples)."""
+    return f"{preamble}{TASK_HEADING}{episode}{PROMPT_END}"
 
 
 class PromptAgent:
@@ -281,8 +288,7 @@ class PromptAgent:
     def user_prompt(self, steps: Sequence[Sequence[str]] | None = None, first_observation: str | None = None) -> str:
         """The user message: the examples, then this episode so far, ending where the next turn goes."""
         first = self.first_observation if first_observation is None else first_observation
-        episode = transcript(first, self.steps if steps is None else steps)
-        return f"{self.preamble}Here is the task.\n{episode}{PROMPT_END}"
+        return user_message(transcript(first, self.steps if steps is None else steps), self.preamble)
 
     def _with_photos(
         self, first: str, steps: Sequence[Sequence[str]], photos: dict[int, list[Photo]]
@@ -290,7 +296,7 @@ class PromptAgent:
         """The user message as parts: ``user_prompt``'s text, each observation's photos right after it."""
         pieces = [first, *(f"> {turn}\n{observation}" for turn, observation in steps)]
         parts: list[ChatCompletionContentPartParam] = []
-        text = f"{self.preamble}Here is the task.\n"
+        text = f"{self.preamble}{TASK_HEADING}"
         for number, piece in enumerate(pieces):
             text += piece if number == 0 else f"\n{piece}"
             if number in photos:

@@ -7,9 +7,20 @@ import logging
 import sys
 from typing import NoReturn
 
-from askloop.backend.cli import dataset, endpoints, evaluate, export, human_model_audit, keys, report, serve, worker
+from askloop.backend.cli import (
+    dataset,
+    endpoints,
+    evaluate,
+    export,
+    finetune,
+    human_model_audit,
+    keys,
+    report,
+    serve,
+    worker,
+)
 
-COMMANDS = (serve, keys, endpoints, evaluate, report, worker, dataset, human_model_audit, export)
+COMMANDS = (serve, keys, endpoints, evaluate, report, worker, dataset, finetune, human_model_audit, export)
 DESCRIPTION = (
     "askloop: serve the API and the pages, play agents' episodes in-process or as runs on a server, report the runs, "
     "and manage the evaluators' API keys and the model endpoints they may name. askloop COMMAND --help tells a command's options."

@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -129,14 +129,18 @@ def finetune(
         from peft import LoraConfig, get_peft_model
         from transformers import AutoModelForCausalLM, AutoTokenizer
     except ImportError as error:
-        raise TrainExtraMissingError(f"askloop finetune needs {error.name}, in the train extra: {TRAIN_EXTRA}") from None
+        raise TrainExtraMissingError(
+            f"{error.name} is not installed: it comes with the train extra, {TRAIN_EXTRA}"
+        ) from None
 
     torch.manual_seed(seed)
     device = "cuda" if torch.cuda.is_available() else "cpu"
     tokenizer = AutoTokenizer.from_pretrained(base)
-    model = AutoModelForCausalLM.from_pretrained(base).to(device)
-    lora = LoraConfig(r=rank, lora_alpha=2 * rank, lora_dropout=0.05, target_modules="all-linear", task_type="CAUSAL_LM")
-    model = get_peft_model(model, lora)
+    pretrained = AutoModelForCausalLM.from_pretrained(base, device_map=device)
+    lora = LoraConfig(
+        r=rank, lora_alpha=2 * rank, lora_dropout=0.05, target_modules="all-linear", task_type="CAUSAL_LM"
+    )
+    model = get_peft_model(pretrained, lora)
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=lr)
     encoded = [_encode(tokenizer, chat, max_length) for chat in chats]
     summary = Summary(base, rank, epochs, lr, seed, variant, max_length, counts)
@@ -154,11 +158,12 @@ def finetune(
             summary.steps += 1
             summary.losses.append(round(loss.item(), 6))
     out.mkdir(parents=True, exist_ok=True)
-    model.save_pretrained(out)
+    model.save_pretrained(str(out))
     tokenizer.save_pretrained(out)
     if merge:
         merged = out / MERGED
-        model.merge_and_unload().save_pretrained(merged)
+        # peft hands merge_and_unload on from its LoRA model through __getattr__, which its types say is a tensor
+        cast(Any, model).merge_and_unload().save_pretrained(merged)
         tokenizer.save_pretrained(merged)
         summary.merged = str(merged)
     (out / SUMMARY).write_text(json.dumps(asdict(summary), indent=2) + "\n")

@@ -27,7 +27,9 @@ from tests.support.serving import free_port
 from tests.support.tiny_causal_lm import make_tiny_causal_lm
 
 pytestmark = [pytest.mark.train, pytest.mark.slow]
-OFFLINE = {**os.environ, "HF_HUB_OFFLINE": "1", "TRANSFORMERS_NO_ADVISORY_WARNINGS": "1"}
+# No hub (the models are local folders), and torch on one thread: two threads on a loaded two-core machine spin
+# against each other, and a step of the tiny model took 20 times as long.
+OFFLINE = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
 ASKLOOP = [sys.executable, "-m", "askloop.backend"]
 
 
@@ -38,6 +40,9 @@ def askloop(*argv: str | Path, cwd: Path, env: dict[str, str] = OFFLINE) -> str:
     return done.stdout
 
 
+TRAINING = ("--epochs", "2", "--lr", "1e-2", "--max-length", "512", "--seed", "0")
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
     """D_QA and D_pi of two short noisy rooms, the tiny base model (its tokenizer trained on their text), and the
@@ -45,13 +50,10 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]
     root = tmp_path_factory.mktemp("finetune")
     data, base, out = root / "data", root / "base", root / "out"
     askloop("dataset", "--out", data, "--episodes", "2", "--seed", "3", "--max-steps", "8", "--noise", "0.5", cwd=root)
-    text = [str(value) for name in ("d_qa", "d_pi") for record in _lines(data / f"{name}.jsonl") for value in record.values()]
-    make_tiny_causal_lm(base, text)
+    records = [*_lines(data / "d_qa.jsonl"), *_lines(data / "d_pi.jsonl")]
+    make_tiny_causal_lm(base, [str(value) for record in records for value in record.values()])
     started = time.perf_counter()
-    printed = askloop(
-        "finetune", "--base", base, "--data", data, "--out", out, "--epochs", "2", "--lr", "1e-2",
-        "--max-length", "512", "--seed", "0", "--merge", cwd=root,
-    )  # fmt: skip
+    printed = askloop("finetune", "--base", base, "--data", data, "--out", out, *TRAINING, "--merge", cwd=root)
     print(f"askloop finetune: {time.perf_counter() - started:.1f} s; {printed.strip()}")
     return data, base, out
 
@@ -76,18 +78,33 @@ def test_finetune_trains_lora_on_the_qa_and_the_non_noisy_policy_records(trained
     assert lora_b and all(weights.any() for weights in lora_b)  # LoRA's B starts at zero
     merged, original = load_file(str(out / "merged" / "model.safetensors")), load_file(str(base / "model.safetensors"))
     assert merged.keys() == original.keys()
-    assert (merged["model.layers.0.self_attn.q_proj.weight"] != original["model.layers.0.self_attn.q_proj.weight"]).any()
+    query = "model.layers.0.self_attn.q_proj.weight"
+    assert (merged[query] != original[query]).any()
+
+
+def test_a_record_trains_its_replys_tokens_only_and_a_long_one_loses_its_prompts_start(
+    trained: tuple[Path, Path, Path],
+) -> None:
+    from transformers import AutoTokenizer
+
+    from askloop.agents.finetune import Example, _encode
+
+    tokenizer = AutoTokenizer.from_pretrained(trained[1])
+    chat = Example([{"role": "user", "content": "Here is the task.\nYou are in the middle of a room.\n>"}], "look")
+    reply = [*tokenizer("look", add_special_tokens=False)["input_ids"], tokenizer.eos_token_id]
+    ids, labels = _encode(tokenizer, chat, max_length=2048)
+    prompt = len(ids) - len(reply)
+    assert ids[prompt:] == reply and labels == [-100] * prompt + reply
+    short_ids, short_labels = _encode(tokenizer, chat, max_length=len(reply) + 3)
+    assert short_ids == ids[-len(reply) - 3 :] and short_labels == labels[-len(reply) - 3 :]
 
 
 def test_the_same_seed_trains_the_same_adapter(trained: tuple[Path, Path, Path], tmp_path: Path) -> None:
-    data, base, _ = trained
-    for run in ("a", "b"):
-        askloop("finetune", "--base", base, "--data", data, "--out", tmp_path / run, "--max-steps", "2", cwd=tmp_path)
-    first, second = (json.loads((tmp_path / run / "finetune.json").read_text()) for run in ("a", "b"))
-    assert first["losses"] == second["losses"] and len(first["losses"]) == 2
-    assert (tmp_path / "a" / "adapter_model.safetensors").read_bytes() == (
-        tmp_path / "b" / "adapter_model.safetensors"
-    ).read_bytes()
+    data, base, out = trained
+    askloop("finetune", "--base", base, "--data", data, "--out", tmp_path, *TRAINING, cwd=tmp_path)
+    again = json.loads((tmp_path / "finetune.json").read_text())
+    assert again["losses"] == json.loads((out / "finetune.json").read_text())["losses"]
+    assert (tmp_path / "adapter_model.safetensors").read_bytes() == (out / "adapter_model.safetensors").read_bytes()
 
 
 @contextmanager

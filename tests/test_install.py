@@ -6,6 +6,7 @@ The dependencies come from PyPI through pip's cache, pinned by requirements.lock
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -90,6 +91,23 @@ def test_the_installed_wheel_serves_the_pages_and_a_turn_from_another_directory(
     assert "site-packages" in where[0] and str(ROOT) not in where[0]
     assert where[1:] == ["True", "True", "True"]
     serve_and_play(bin_dir, env, tmp_path / "served")
+
+
+def test_finetune_without_the_train_extra_names_the_extra(
+    installed: tuple[Path, dict[str, str]], tmp_path: Path
+) -> None:
+    bin_dir, env = installed
+    record = {"input": "You are in the middle of a room.", "question": "Have you ever seen the mug?", "answer": "no"}
+    (tmp_path / "d_qa.jsonl").write_text(json.dumps(record) + "\n")
+    (tmp_path / "d_pi.jsonl").write_text("")
+    argv = ("finetune", "--base", "tiny", "--data", tmp_path, "--out", tmp_path / "out")
+    refused = subprocess.run(
+        [bin_dir / "askloop", *map(str, argv)], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert refused.returncode == 2 and not (tmp_path / "out").exists()
+    assert refused.stderr == (
+        "askloop finetune: torch is not installed: it comes with the train extra, pip install 'askloop[train]'\n"
+    )
 
 
 def test_the_openai_agents_sdk_installs_beside_it(installed: tuple[Path, dict[str, str]], tmp_path: Path) -> None:

@@ -157,6 +157,36 @@ def test_cli_refuses_bad_options_in_one_line_storing_nothing(tmp_path, monkeypat
     assert not (tmp_path / "cli.db").exists()
 
 
+@pytest.mark.parametrize(
+    ("files", "argv", "message"),
+    [
+        ({}, [], "askloop finetune: {data} has no d_qa.jsonl or d_pi.jsonl (askloop dataset --out {data} writes them)"),
+        (
+            {"d_qa.jsonl": "", "d_pi.jsonl": '{"input": "x"}'},
+            [],
+            "askloop finetune: {data}/d_pi.jsonl:1: a record needs",
+        ),
+        (
+            {"d_qa.jsonl": "", "d_pi.jsonl": '{"input": "x", "output": "look", "noise": true}'},
+            [],
+            "askloop finetune: {data}: no record to train on",
+        ),
+        ({}, ["--lr", "2"], "askloop finetune: argument --lr: expected a learning rate between 0 and 1, like 1e-5"),
+    ],
+)
+def test_finetune_refuses_bad_data_in_one_line_writing_nothing(tmp_path, monkeypatch, capsys, files, argv, message):
+    data = tmp_path / "data"
+    data.mkdir()
+    for name, text in files.items():
+        (data / name).write_text(text)
+    out = tmp_path / "out"
+    code, printed, err = cli(
+        tmp_path, monkeypatch, capsys, "finetune", "--base", "b", "--data", str(data), "--out", str(out), *argv
+    )
+    assert code == 2 and printed == "" and not out.exists()
+    assert len(err.splitlines()) == 1 and err.startswith(message.format(data=data)), err
+
+
 def test_unknown_agent_names_the_known_ones() -> None:
     with pytest.raises(UnknownAgentError, match="expert-asker"):
         make_agent("genius")
@@ -238,6 +268,7 @@ def test_every_option_has_help_and_askloop_help_lists_the_commands_plainly(capsy
         "report",
         "worker",
         "dataset",
+        "finetune",
         "human-model-audit",
         "export",
     ]

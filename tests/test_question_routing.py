@@ -8,7 +8,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select
 
 from askloop.backend.models import Volunteer
-from askloop.backend.store import questions as question_store
+from askloop.backend.store import offers as offer_store
 from tests.support.volunteers import ask, connected, join, serving, start
 
 LEASE = timedelta(minutes=1)
@@ -26,10 +26,10 @@ def test_offers_leave_out_a_question_another_desk_offered_and_make_the_others(da
         first, second = asked_questions(client, 2)
         elsewhere, here, other = (volunteer_row_id(client, join(client)) for _ in range(3))
         with client.app.state.session_factory() as session:
-            (taken,) = question_store.add_offers(session, [(first, elsewhere, LEASE)])
-            made = question_store.add_offers(session, [(first, here, LEASE), (second, other, LEASE)])
+            (taken,) = offer_store.add_offers(session, [(first, elsewhere, LEASE)])
+            made = offer_store.add_offers(session, [(first, here, LEASE), (second, other, LEASE)])
             assert [(offer.question_id, offer.volunteer_id) for offer in made] == [(second, other)]
-            assert {(o.question_id, o.volunteer_id) for o in question_store.open_offers(session)} == {
+            assert {(o.question_id, o.volunteer_id) for o in offer_store.open_offers(session)} == {
                 (first, elsewhere),
                 (second, other),
             }

@@ -15,10 +15,12 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from askloop.backend.services.volunteer_messages import QuestionOffered
+from askloop.backend.store import offers as offer_store
 from askloop.backend.store import questions as question_store
 from askloop.backend.store import volunteers as volunteer_store
 from askloop.backend.store.invitations import StudyStanding
-from askloop.backend.store.questions import EpisodeBrief, OfferRow, QuestionRow
+from askloop.backend.store.offers import OfferRow
+from askloop.backend.store.questions import EpisodeBrief, QuestionRow
 
 ELSEWHERE_FIRST = timedelta(seconds=0.5)
 """Across processes: how long a question that every free volunteer here has had before waits for one connected to
@@ -93,7 +95,7 @@ class Placement:
 
     def _plan(self, questions: list[QuestionRow]) -> Plan:
         loose = [q.id for q in questions if q.offered_before]
-        before = question_store.previous_offers(self.session, loose, self.free)
+        before = offer_store.previous_offers(self.session, loose, self.free)
         scoped = {v: study.runs for v, study in self.studies.items() if study.runs}
         runs = question_store.episode_runs(self.session, {q.episode_id for q in questions}) if scoped else {}
         plan: Plan = []
@@ -124,13 +126,13 @@ class Placement:
         # read before the offers' commit, in the same transaction (on PostgreSQL, two round trips fewer)
         briefs = question_store.episode_briefs(self.session, {question.episode_id for question, _, _ in plan})
         try:
-            made = question_store.add_offers(self.session, [(q.id, v, lease) for q, v, lease in plan])
+            made = offer_store.add_offers(self.session, [(q.id, v, lease) for q, v, lease in plan])
         except IntegrityError:
             self.session.rollback()
             made = []
             for question, volunteer_id, lease in plan:
                 try:
-                    made += question_store.add_offers(self.session, [(question.id, volunteer_id, lease)])
+                    made += offer_store.add_offers(self.session, [(question.id, volunteer_id, lease)])
                 except IntegrityError:
                     self.session.rollback()
                     plan = [entry for entry in plan if entry[1] != volunteer_id]

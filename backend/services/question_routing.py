@@ -36,12 +36,14 @@ from askloop.backend.services.volunteer_messages import (
 )
 from askloop.backend.store import episodes as episode_store
 from askloop.backend.store import invitations as invitation_store
+from askloop.backend.store import offers as offer_store
 from askloop.backend.store import open_world as open_store
 from askloop.backend.store import questions as question_store
 from askloop.backend.store import screening as screening_store
 from askloop.backend.store import volunteers as volunteer_store
 from askloop.backend.store.invitations import StudyStanding
-from askloop.backend.store.questions import EpisodeBrief, OfferRow, QuestionRow
+from askloop.backend.store.offers import OfferRow
+from askloop.backend.store.questions import EpisodeBrief, QuestionRow
 from askloop.sim.errors import AskloopError
 
 log = logging.getLogger("askloop")
@@ -134,6 +136,8 @@ class QuestionRouting:
         """A question may have been asked (here, or told by another process) since the human model's deadlines were
         read: they are read again (with 10,000 questions waiting, reading them is most of a round)."""
         self._next_by_model: datetime | None = None
+        self._next_round = utcnow()
+        """When the desk's next round is due, at the latest (as its last round planned it)."""
         """When the human model is next to answer a question, as last read."""
         self._out_of_reach = False
         """The notifier was out of the other processes' reach: they may have taken this one's volunteers for gone."""
@@ -181,6 +185,7 @@ class QuestionRouting:
                         self._notify_others()  # what was asked here reaches the other desks in one round, too
                         self._wake.clear()  # after the settling: what it waited for is in this round
                         nap = await self._round()
+                        self._next_round = utcnow() + timedelta(seconds=nap)
                         self._notify_others()
                     except Exception:
                         log.exception("question desk: a routing round failed")
@@ -266,21 +271,21 @@ class QuestionRouting:
         if self._asked or (self._next_by_model is not None and self._next_by_model <= now):
             self._asked = False  # before reading: one asked meanwhile is read next round
             if due := question_store.due_questions(session, now):
-                holders = {o.question_id: o.volunteer_id for o in question_store.open_offers(session)}
+                holders = {o.question_id: o.volunteer_id for o in offer_store.open_offers(session)}
                 pushes += self._answer_by_model(session, due, holders)
             self._next_by_model = question_store.next_due(session, now)
-            for withdrawn in question_store.withdrawn_offers(session, connected):  # a cancelled run's, held here
-                if question_store.end_offer(session, withdrawn.id, "withdrawn"):
+            for withdrawn in offer_store.withdrawn_offers(session, connected):  # a cancelled run's, held here
+                if offer_store.end_offer(session, withdrawn.id, "withdrawn"):
                     pushes.append(
                         (withdrawn.volunteer_id, Withdrawn(question_id=withdrawn.question_id, reason="cancelled"))
                     )
         offers = []  # read after the answers: a question answered has no open offer
-        for held in question_store.open_offers(session):
+        for held in offer_store.open_offers(session):
             if held.expires_at(self.grace) > now:
                 offers.append(held)
             else:
                 how = "expired" if held.left_at is None else "disconnected"
-                if question_store.end_offer(session, held.id, how):
+                if offer_store.end_offer(session, held.id, how):
                     reason: WithdrawnReason = "time_up" if how == "expired" else "away"
                     pushes.append((held.volunteer_id, Withdrawn(question_id=held.question_id, reason=reason)))
                     self._tell_others = True
@@ -314,6 +319,31 @@ class QuestionRouting:
             deadlines.append(now + LOST_RACE_RETRY)
         nap = min([(d - utcnow()).total_seconds() for d in deadlines] + [LONGEST_NAP_S])
         return pushes, max(nap, 0.01), placing.unplaced
+
+    def _next_questions(self, session: Session, volunteer_ids: list[int]) -> tuple[list[Push], bool]:
+        """The next questions of these volunteers connected here, free since their answers were committed a moment ago,
+        placed at once rather than in a round (a round reads more, and waits its turn). Returns their messages, and
+        whether a round is needed now: one of them is left free (lost a race, or nothing is left for them), or an offer
+        made lapses before the round planned next."""
+        holders = {h.episode_id: h.volunteer_id for h in open_store.open_holds(session)}
+        invited = [v for v in volunteer_ids if v in self._invited]
+        studies = invitation_store.standings(session, invited) if invited else {}
+        placing = Placement(
+            session,
+            volunteer_ids,
+            [],
+            holders,
+            utcnow(),
+            set(),
+            self.lease,
+            self.shared,
+            self._question_message,
+            studies,
+        )
+        placed = placing.place()
+        deadlines = [offer.lease_until for offer, _ in placed] + placing.deferred
+        round_needed = placing.lost or any(deadline < self._next_round for deadline in deadlines)
+        return [(offer.volunteer_id, message) for offer, message in placed], round_needed
 
     @staticmethod
     def _still_here(session: Session, connected: list[Connected]) -> None:

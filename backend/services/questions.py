@@ -13,6 +13,7 @@ processes); nothing is polled by the browser.
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from functools import cached_property, partial
 
 from pydantic import BaseModel
@@ -23,6 +24,7 @@ from askloop.backend.schemas.volunteers import MAX_ANSWER
 from askloop.backend.services.answer_types import ENDINGS
 from askloop.backend.services.batches import Batches
 from askloop.backend.services.episode_errors import EpisodeFinishedError, QuestionPendingError
+from askloop.backend.services.notifier import DESK
 from askloop.backend.services.question_routing import Connected, Push
 from askloop.backend.services.volunteer_answers import (
     Delivering,
@@ -36,21 +38,35 @@ from askloop.backend.services.volunteer_connections import VolunteerConnections
 from askloop.backend.services.volunteer_messages import (
     AnswerStored,
     Ended,
+    QuestionOffered,
     Refused,
+    ServerMessage,
     Skipped,
 )
 from askloop.backend.store import episodes as episode_store
+from askloop.backend.store import offers as offer_store
 from askloop.backend.store import open_world as open_store
 from askloop.backend.store import questions as question_store
 
 log = logging.getLogger("askloop")
 
 
+@dataclass(frozen=True)
+class Taken:
+    """An answer taken: the reply to its volunteer and, if it was delivered, the next question offered to them."""
+
+    reply: AnswerStored | Refused
+    next_question: QuestionOffered | None = None
+    round_needed: bool = True
+    """With a next question: the desk has a round to run (a volunteer lost a race, or the offer lapses before the
+    round it planned next)."""
+
+
 class QuestionDesk(VolunteerConnections):
     """Routes the questions to the volunteers connected here, and takes their answers, skips and endings."""
 
     @cached_property
-    def _answers(self) -> Batches[VolunteerAnswer, AnswerStored | Refused]:
+    def _answers(self) -> Batches[VolunteerAnswer, Taken]:
         """The volunteers' answers: those that come together are stored in one transaction."""
         return Batches(partial(self.in_session, self._store_answers), "question-desk-answers")
 
@@ -62,24 +78,37 @@ class QuestionDesk(VolunteerConnections):
         self, connected: Who, question_id: int, text: str, photo: Photo | None = None
     ) -> AnswerStored | Refused:
         """Take a volunteer's answer (or, in the open world, what they see, with a ``photo``): delivered if they hold the
-        question's lease, else stored as late (without the photo). Answers that come together are stored together."""
+        question's lease, else stored as late (without the photo). Answers that come together are stored together. The
+        next question offered to them, if any, is sent on their socket."""
+        reply, following = await self.answer_then_next(connected, question_id, text, photo)
+        await self._push([(connected.volunteer_id, message) for message in following])
+        return reply
+
+    async def answer_then_next(
+        self, connected: Who, question_id: int, text: str, photo: Photo | None = None
+    ) -> tuple[AnswerStored | Refused, list[ServerMessage]]:
+        """``answer``, returning the next question offered to the volunteer (committed with the answer's round trip to
+        the worker thread, not in a later round) for the caller to send after the reply."""
         text = text.strip()
         if not text:
-            return Refused(detail="the answer is empty")
+            return Refused(detail="the answer is empty"), []
         if len(text) > MAX_ANSWER:
-            return Refused(detail=f"the answer is over {MAX_ANSWER} characters; nothing was stored")
-        outcome = await self._answers(VolunteerAnswer(connected, question_id, text, photo))
+            return Refused(detail=f"the answer is over {MAX_ANSWER} characters; nothing was stored"), []
+        taken = await self._answers(VolunteerAnswer(connected, question_id, text, photo))
+        outcome = taken.reply
         quota = self._invited.get(connected.volunteer_id)
         reached_quota = quota is not None and isinstance(outcome, AnswerStored) and outcome.answered >= quota
-        if self._unplaced or reached_quota:  # free for a question that waits, or to be told their part is over
+        if taken.next_question is not None:
+            self.notifier.publish(DESK)  # a question offered: the study's live page reads it
+        # free for a question that waits (unless offered one already), or to be told their part is over
+        if (self._unplaced if taken.next_question is None else taken.round_needed) or reached_quota:
             self.poke()
-        return outcome
+        return outcome, [taken.next_question] if taken.next_question is not None else []
 
-    def _store_answers(
-        self, session: Session, answers: list[VolunteerAnswer]
-    ) -> list[AnswerStored | Refused | Exception]:
+    def _store_answers(self, session: Session, answers: list[VolunteerAnswer]) -> list[Taken | Exception]:
         """Each answer's message for its volunteer once stored (or the error that stopped it): those delivered in one
-        transaction, the late ones in another."""
+        transaction, the late ones in another; then the next questions of those delivered whose volunteers are
+        connected here, offered in a third."""
         found = question_store.answering(session, [answer.key for answer in answers])
         offered = [found.get(answer.key) for answer in answers]
         refusals = [refusal_of(answer, offer) for answer, offer in zip(answers, offered, strict=True)]
@@ -116,7 +145,30 @@ class QuestionDesk(VolunteerConnections):
                 taken.append(Refused(detail="your answer could not be delivered (it is kept): send it again"))
             else:
                 taken.append(self._answered_message(session, answer, found[answer.key], result))
-        return taken
+        free = {a.who.volunteer_id for i, a in enumerate(answers) if isinstance(outcomes.get(i), BaseModel)}
+        following, round_needed = self._following(session, [v for v in free if v in self._links])
+        return [
+            Taken(reply, following.get(answer.who.volunteer_id), round_needed)
+            if isinstance(reply, BaseModel)
+            else reply
+            for answer, reply in zip(answers, taken, strict=True)
+        ]
+
+    def _following(self, session: Session, volunteer_ids: list[int]) -> tuple[dict[int, QuestionOffered], bool]:
+        """The next questions of these volunteers, whose answers were just delivered, by volunteer id; and whether a
+        round is needed (if placing them failed, the round places them)."""
+        if not volunteer_ids:
+            return {}, True
+        try:
+            if not session.in_transaction():  # the answers committed (PostgreSQL): each statement on its own, the offers'
+                # one included (it is atomic), without the BEGIN and COMMIT round trips around them
+                session.connection(execution_options={"isolation_level": "AUTOCOMMIT"})
+            placed, round_needed = self._next_questions(session, volunteer_ids)
+        except Exception:
+            session.rollback()
+            log.exception("question desk: the next questions of volunteers %s were not offered", volunteer_ids)
+            return {}, True
+        return {v: message for v, message in placed if isinstance(message, QuestionOffered)}, round_needed
 
     @staticmethod
     def _answered_message(
@@ -136,8 +188,8 @@ class QuestionDesk(VolunteerConnections):
 
     async def skip(self, connected: Connected, question_id: int) -> Skipped:
         def skip(session: Session) -> bool:
-            held = question_store.held_offer(session, connected.volunteer_id, question_id)
-            return held is not None and question_store.end_offer(session, held.id, "skipped")
+            held = offer_store.held_offer(session, connected.volunteer_id, question_id)
+            return held is not None and offer_store.end_offer(session, held.id, "skipped")
 
         skipped = await self.in_session(skip)
         self._tell_others = self._tell_others or skipped
@@ -185,7 +237,7 @@ class QuestionDesk(VolunteerConnections):
         if open_store.held_episode(session, volunteer_id) == episode_row_id:
             return True
         waiting = question_store.pending_question_id(session, episode_row_id)
-        return waiting is not None and question_store.held_offer(session, volunteer_id, waiting) is not None
+        return waiting is not None and offer_store.held_offer(session, volunteer_id, waiting) is not None
 
     def end_hold(self, session: Session, episode_row_id: int) -> Push | None:
         """An episode just finished by its evaluator's step: if it is an open one, its hold ends; returns the message

@@ -41,8 +41,8 @@ from askloop.backend.services.volunteer_messages import (
     Skipped,
     SkipSent,
 )
+from askloop.backend.store import offers as offer_store
 from askloop.backend.store import open_world as open_store
-from askloop.backend.store import questions as question_store
 from askloop.backend.store import screening as screening_store
 from askloop.backend.store import volunteers as volunteer_store
 from askloop.backend.store.screening import Standing
@@ -187,7 +187,7 @@ def opening(session: Session, volunteer_id: int) -> tuple[Standing | None, list[
         return standing, _give(session, standing, "practice")
     if standing.practice == "failed":
         return standing, [_practice_over(session, standing)]
-    if standing.gold_draws == 0 and question_store.held_offer(session, volunteer_id) is None:
+    if standing.gold_draws == 0 and offer_store.held_offer(session, volunteer_id) is None:
         return standing, _maybe_gold(session, standing)
     return standing, []
 
@@ -253,7 +253,7 @@ def draw_ahead(session: Session, volunteer_id: int, question_id: int) -> list[Se
     standing = screening_store.standing(session, volunteer_id)
     if standing is None or standing.open_item is not None or standing.practice == "failed":
         return []
-    if question_store.held_offer(session, volunteer_id, question_id) is None:
+    if offer_store.held_offer(session, volunteer_id, question_id) is None:
         return []
     return _maybe_gold(session, standing)
 

@@ -17,6 +17,7 @@ from askloop.backend.services.volunteer_messages import (
 )
 from askloop.backend.store import episodes as episode_store
 from askloop.backend.store import invitations as invitation_store
+from askloop.backend.store import offers as offer_store
 from askloop.backend.store import open_world as open_store
 from askloop.backend.store import questions as question_store
 from askloop.backend.store import volunteers as volunteer_store
@@ -67,13 +68,13 @@ class VolunteerConnections(QuestionRouting):
         return connected
 
     def _held_again(self, session: Session, volunteer_id: int) -> QuestionOffered | None:
-        offer = question_store.held_offer(session, volunteer_id)
+        offer = offer_store.held_offer(session, volunteer_id)
         if offer is None or offer.expires_at(self.grace) <= utcnow():
             return None
         question = question_store.read_question(session, offer.question_id)
         if question is None or question.status != "pending":
             return None
-        question_store.came_back(session, offer.id)
+        offer_store.came_back(session, offer.id)
         briefs = question_store.episode_briefs(session, {question.episode_id})
         return self._question_message(question, offer, briefs[question.episode_id])
 

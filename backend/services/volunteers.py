@@ -5,7 +5,7 @@ from __future__ import annotations
 from sqlalchemy.orm import Session
 
 from askloop.backend.models import Volunteer
-from askloop.backend.store import questions as question_store
+from askloop.backend.store import offers as offer_store
 from askloop.backend.store import study as study_store
 from askloop.backend.store import volunteers as volunteer_store
 
@@ -36,7 +36,7 @@ def by_secret(session: Session, secret: str) -> Volunteer | None:
 
 def held_offer_episode(session: Session, offer_id: int) -> int | None:
     """The episode of this offer's question while the offer is held (its volunteer's scoped view); else None."""
-    return question_store.held_offer_episode(session, offer_id)
+    return offer_store.held_offer_episode(session, offer_id)
 
 
 def waiting_screen(session: Session, volunteer_id: int) -> tuple[int, float | None]:

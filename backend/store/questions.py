@@ -9,23 +9,20 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import datetime
 from typing import Any, cast
 
 from sqlalchemy import (
     Connection,
-    CursorResult,
     Table,
     and_,
     bindparam,
     func,
     insert,
-    literal_column,
     select,
     tuple_,
     update,
 )
-from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from askloop.backend.core.db import reading, write
@@ -33,10 +30,8 @@ from askloop.backend.models import Answer, Episode, Offer, Question, Turn, utcno
 from askloop.backend.store import episodes as episode_store
 from askloop.backend.store.episodes import CallLike
 from askloop.backend.store.idempotency import Reply, write_question_replies
+from askloop.backend.store.offers import IS_PENDING, OFFER_COLUMNS, OfferRow
 from askloop.backend.store.volunteers import delivered_count
-
-OFFER_ENDS = ("answered", "skipped", "expired", "disconnected", "withdrawn")
-"""How an offer ends; ``withdrawn``: its question was (its run cancelled), which counts for nothing against its holder."""
 
 
 @dataclass(frozen=True)
@@ -58,31 +53,12 @@ class QuestionRow:
     """It was offered to someone before (read only by ``free_questions`` and ``held_episodes_questions``)."""
 
 
-@dataclass(frozen=True)
-class OfferRow:
-    id: int
-    question_id: int
-    volunteer_id: int
-    offered_at: datetime
-    lease_until: datetime
-    left_at: datetime | None
-    ended: str | None = None
-
-    def expires_at(self, grace: timedelta) -> datetime:
-        """When the lease lapses: at its end, or ``grace`` after the holder's connection closed."""
-        return self.lease_until if self.left_at is None else min(self.lease_until, self.left_at + grace)
-
-
 QUESTIONS = cast(Table, Question.__table__)
 OFFERS = cast(Table, Offer.__table__)
 ANSWERS = cast(Table, Answer.__table__)
 EPISODES = cast(Table, Episode.__table__)
 TURNS = cast(Table, Turn.__table__)
-IS_PENDING = QUESTIONS.c.status == literal_column("'pending'")
-"""A question waits for its answer: the constant inline, as in the partial indexes' predicate (``ix_questions_pending``),
-which a bound parameter cannot use (on SQLite, nor in a prepared statement's generic plan on PostgreSQL)."""
 QUESTION_COLUMNS = [QUESTIONS.c[name] for name in QuestionRow.__dataclass_fields__ if name != "offered_before"]
-OFFER_COLUMNS = [OFFERS.c[name] for name in OfferRow.__dataclass_fields__]
 """Hot reads select these columns (Core: no ORM objects to build) into the rows above."""
 
 
@@ -117,16 +93,6 @@ _SELECT_DUE = (
 _SELECT_NEXT_DUE = select(func.min(QUESTIONS.c.model_after)).where(
     IS_PENDING, QUESTIONS.c.model_after > bindparam("now")
 )
-_SELECT_OPEN_OFFERS = select(*OFFER_COLUMNS).where(OFFERS.c.ended.is_(None)).order_by(OFFERS.c.id.desc())
-_SELECT_WITHDRAWN_OFFERS = (
-    select(*OFFER_COLUMNS)
-    .join_from(OFFERS, QUESTIONS, QUESTIONS.c.id == OFFERS.c.question_id)
-    .where(
-        OFFERS.c.ended.is_(None),
-        QUESTIONS.c.status == "withdrawn",
-        OFFERS.c.volunteer_id.in_(bindparam("volunteer_ids", expanding=True)),
-    )
-)
 _SELECT_ANSWERING = (
     select(*OFFER_COLUMNS, *(column.label(f"q_{column.name}") for column in QUESTION_COLUMNS))
     .add_columns(delivered_count(OFFERS.c.volunteer_id).label("answered"))
@@ -149,13 +115,6 @@ _LOCK_OPEN_OFFERS = (
     .order_by(OFFERS.c.id)
     .with_for_update(key_share=True)
 )
-_LOCK_PENDING_UNTAKEN = (
-    select(QUESTIONS.c.id)
-    .where(QUESTIONS.c.id.in_(bindparam("question_ids", expanding=True)), IS_PENDING)
-    .order_by(QUESTIONS.c.id)
-    .with_for_update(key_share=True, skip_locked=True)
-)
-"""The same, skipping those another transaction holds (another desk offering them, or an answer's claim)."""
 _CLAIM_QUESTION = (
     update(QUESTIONS)
     .where(QUESTIONS.c.id == bindparam("claimed_id"))
@@ -172,21 +131,13 @@ _EXPIRE_OFFERS_OF = (
     .values(ended="expired", ended_at=bindparam("now"))
 )
 _INSERT_ANSWER = insert(ANSWERS)
-_INSERT_OFFERS_UNLESS_TAKEN = {
-    dialect.__name__.rsplit(".", 1)[-1]: dialect.insert(OFFERS)
-    .on_conflict_do_nothing(index_elements=[OFFERS.c.question_id], index_where=OFFERS.c.ended.is_(None))
-    .returning(OFFERS.c.id, OFFERS.c.question_id)
-    for dialect in (postgresql, sqlite)
-}
-"""By the database's dialect: offers inserted but for those of questions offered meanwhile (``uq_offer_open_question``)."""
-_SELECT_TURNS_OF = (
-    select(Turn.episode_id, Turn.text, Turn.reply)
-    .where(Turn.episode_id.in_(bindparam("episode_ids", expanding=True)))
-    .order_by(Turn.episode_id, Turn.index)
+_SELECT_BRIEFS = (
+    select(Episode.id, Episode.public_id, Episode.env, Episode.task, Episode.observation, Turn.text, Turn.reply)
+    .outerjoin(Turn, Turn.episode_id == Episode.id)
+    .where(Episode.id.in_(bindparam("episode_ids", expanding=True)))
+    .order_by(Episode.id, Turn.index)
 )
-_SELECT_EPISODES = select(Episode.id, Episode.public_id, Episode.env, Episode.task, Episode.observation).where(
-    Episode.id.in_(bindparam("episode_ids", expanding=True))
-)
+"""The episodes with their turns, a row a turn (one with no turn for an episode that has none): one round trip."""
 
 
 # -- volunteers ---------------------------------------------------------------------------------
@@ -416,101 +367,13 @@ class EpisodeBrief:
 
 
 def episode_briefs(session: Session, episode_ids: set[int]) -> dict[int, EpisodeBrief]:
-    """The briefs of these episodes, in two queries whatever their number."""
+    """The briefs of these episodes, in one query whatever their number."""
     if not episode_ids:
         return {}
-    turns: dict[int, list[dict[str, str]]] = {episode_id: [] for episode_id in episode_ids}
-    connection, ids = session.connection(), {"episode_ids": list(episode_ids)}
-    for turn in connection.execute(_SELECT_TURNS_OF, ids):
-        turns[turn.episode_id].append({"text": turn.text, "reply": turn.reply})
-    episodes = connection.execute(_SELECT_EPISODES, ids)
-    return {e.id: EpisodeBrief(e.id, e.public_id, e.env, e.task or "", e.observation, turns[e.id]) for e in episodes}
-
-
-# -- offers -------------------------------------------------------------------------------------
-
-
-def add_offers(session: Session, offers: Sequence[tuple[int, int, timedelta]]) -> list[OfferRow]:
-    """Commit offers, each ``(question id, volunteer id, lease)``, in one transaction, of the questions still pending
-    that nobody else is offering or holds (the others are left out, and returned as not made); all or none of those
-    (an ``IntegrityError`` when a volunteer has an open offer already)."""
-    now = utcnow()
-
-    def store_offers(connection: Connection) -> list[OfferRow]:
-        asked = [question_id for question_id, _, _ in offers]
-        # an answer's claim waits for this transaction; a question another transaction holds is not ours to offer
-        pending = set(connection.scalars(_LOCK_PENDING_UNTAKEN, {"question_ids": asked}))
-        kept = {q: (v, now + lease) for q, v, lease in offers if q in pending}
-        if not kept:
-            return []
-        rows = [
-            {"question_id": q, "volunteer_id": v, "offered_at": now, "lease_until": u} for q, (v, u) in kept.items()
-        ]
-        made = connection.execute(_INSERT_OFFERS_UNLESS_TAKEN[connection.dialect.name], rows)
-        return [OfferRow(i, q, kept[q][0], now, kept[q][1], None) for i, q in sorted(made)]
-
-    return write(session, store_offers)
-
-
-def open_offers(session: Session) -> list[OfferRow]:
-    return [OfferRow(**row) for row in session.connection().execute(_SELECT_OPEN_OFFERS).mappings()]
-
-
-def withdrawn_offers(session: Session, volunteer_ids: Sequence[int]) -> list[OfferRow]:
-    """The open offers these volunteers hold of questions withdrawn (their run cancelled)."""
-    if not volunteer_ids:
-        return []
-    rows = session.connection().execute(_SELECT_WITHDRAWN_OFFERS, {"volunteer_ids": list(volunteer_ids)})
-    return [OfferRow(**row) for row in rows.mappings()]
-
-
-def held_offer(session: Session, volunteer_id: int, question_id: int | None = None) -> OfferRow | None:
-    """The volunteer's open offer (of this question, if given)."""
-    where = [OFFERS.c.volunteer_id == volunteer_id, OFFERS.c.ended.is_(None)]
-    if question_id is not None:
-        where.append(OFFERS.c.question_id == question_id)
-    row = session.execute(select(*OFFER_COLUMNS).where(*where).order_by(OFFERS.c.id.desc()).limit(1)).mappings().first()
-    return None if row is None else OfferRow(**row)
-
-
-def came_back(session: Session, offer_id: int) -> None:
-    session.execute(update(Offer).where(Offer.id == offer_id).values(left_at=None))
-    session.commit()
-
-
-def end_offer(session: Session, offer_id: int, how: str) -> bool:
-    """End an open offer (``skipped``, ``expired``, ``disconnected``, ``withdrawn``); False if it had already ended."""
-    assert how in OFFER_ENDS
-    ended = cast(
-        CursorResult[Any],
-        session.execute(
-            update(Offer).where(Offer.id == offer_id, Offer.ended.is_(None)).values(ended=how, ended_at=utcnow())
-        ),
-    )
-    session.commit()
-    return ended.rowcount == 1
-
-
-def previous_offers(
-    session: Session, question_ids: list[int], volunteer_ids: list[int]
-) -> dict[tuple[int, int], tuple[int, datetime | None]]:
-    """For each of these questions and each of these volunteers it was offered to before: how many times, and when it
-    last ended; keyed by (question id, volunteer id)."""
-    if not question_ids or not volunteer_ids:
-        return {}
-    query = (
-        select(Offer.question_id, Offer.volunteer_id, func.count(), func.max(Offer.ended_at))
-        .where(and_(Offer.question_id.in_(question_ids), Offer.volunteer_id.in_(volunteer_ids)))
-        .group_by(Offer.question_id, Offer.volunteer_id)
-    )
-    return {(row[0], row[1]): (row[2], row[3]) for row in session.execute(query)}
-
-
-def held_offer_episode(session: Session, offer_id: int) -> int | None:
-    """The episode of this offer's question while the offer is held (its volunteer's scoped view); else None."""
-    query = (
-        select(Question.episode_id)
-        .join(Offer, Offer.question_id == Question.id)
-        .where(Offer.id == offer_id, Offer.ended.is_(None), Question.status == "pending")
-    )
-    return session.scalar(query)
+    briefs: dict[int, EpisodeBrief] = {}
+    for row in session.connection().execute(_SELECT_BRIEFS, {"episode_ids": list(episode_ids)}):
+        if (brief := briefs.get(row.id)) is None:
+            brief = briefs[row.id] = EpisodeBrief(row.id, row.public_id, row.env, row.task or "", row.observation, [])
+        if row.text is not None:
+            brief.dialogue.append({"text": row.text, "reply": row.reply})
+    return briefs

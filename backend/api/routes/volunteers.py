@@ -178,7 +178,8 @@ async def _handle(desk: QuestionDesk, gate: ScreeningGate, connected: Connected,
         return [await desk.end_episode(connected, message.episode_id, message.done)]
     if isinstance(message, AnswerSent):
         await gate.answering(message.question_id)
-        return await gate.after(await desk.answer(connected, message.question_id, message.text))
+        reply, following = await desk.answer_then_next(connected, message.question_id, message.text)
+        return [*await gate.after(reply), *following]
     if isinstance(message, SkipSent):
         return [await desk.skip(connected, message.question_id)]
     return [message]

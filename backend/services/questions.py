@@ -145,8 +145,8 @@ class QuestionDesk(VolunteerConnections):
                 taken.append(Refused(detail="your answer could not be delivered (it is kept): send it again"))
             else:
                 taken.append(self._answered_message(session, answer, found[answer.key], result))
-        free = {a.who.volunteer_id for i, a in enumerate(answers) if isinstance(outcomes.get(i), BaseModel)}
-        following, round_needed = self._following(session, [v for v in free if v in self._links])
+        delivered_by = {a.who.volunteer_id for i, a in enumerate(answers) if isinstance(outcomes.get(i), BaseModel)}
+        following, round_needed = self._following(session, [v for v in delivered_by if v in self._links])
         return [
             Taken(reply, following.get(answer.who.volunteer_id), round_needed)
             if isinstance(reply, BaseModel)
@@ -160,8 +160,9 @@ class QuestionDesk(VolunteerConnections):
         if not volunteer_ids:
             return {}, True
         try:
-            if not session.in_transaction():  # the answers committed (PostgreSQL): each statement on its own, the offers'
-                # one included (it is atomic), without the BEGIN and COMMIT round trips around them
+            # the answers committed (PostgreSQL): each statement on its own, the offers' one included (it is atomic),
+            # without the BEGIN and COMMIT round trips around them
+            if not session.in_transaction():
                 session.connection(execution_options={"isolation_level": "AUTOCOMMIT"})
             placed, round_needed = self._next_questions(session, volunteer_ids)
         except Exception:

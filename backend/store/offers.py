@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, cast
@@ -53,7 +53,10 @@ IS_PENDING = QUESTIONS.c.status == literal_column("'pending'")
 which a bound parameter cannot use (on SQLite, nor in a prepared statement's generic plan on PostgreSQL)."""
 OFFER_COLUMNS = [OFFERS.c[name] for name in OfferRow.__dataclass_fields__]
 """Hot reads select these columns (Core: no ORM objects to build) into the rows above."""
-DIALECT_INSERTS = {"postgresql": postgresql.insert, "sqlite": sqlite.insert}
+DIALECT_INSERTS: dict[str, Callable[[Table], postgresql.Insert | sqlite.Insert]] = {
+    "postgresql": postgresql.insert,
+    "sqlite": sqlite.insert,
+}
 _SELECT_OPEN_OFFERS = select(*OFFER_COLUMNS).where(OFFERS.c.ended.is_(None)).order_by(OFFERS.c.id.desc())
 _SELECT_WITHDRAWN_OFFERS = (
     select(*OFFER_COLUMNS)

@@ -160,10 +160,11 @@ class QuestionDesk(VolunteerConnections):
         if not volunteer_ids:
             return {}, True
         try:
-            # the answers committed (PostgreSQL): each statement on its own, the offers' one included (it is atomic),
+            # what was read since the answers' commit ends (it holds no writes: on SQLite the answers' snapshot, older than
+            # their commit), then each statement on its own, the offer's one included (it is atomic): on PostgreSQL
             # without the BEGIN and COMMIT round trips around them
-            if not session.in_transaction():
-                session.connection(execution_options={"isolation_level": "AUTOCOMMIT"})
+            session.commit()
+            session.connection(execution_options={"isolation_level": "AUTOCOMMIT"})
             placed, round_needed = self._next_questions(session, volunteer_ids)
         except Exception:
             session.rollback()

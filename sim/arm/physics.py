@@ -6,6 +6,10 @@ servos follow inverse-kinematics waypoints, the cup probes down until it touches
 suction holds a touched block by switching on a weld constraint, the block is carried, lowered
 until it touches something, released, and the scene is simulated until it is at rest.
 
+Between moves the world can ``sleep``: its ``MjModel`` and ``MjData`` (about 0.75 MiB) are freed, keeping the
+layout, the weld poses a pick wrote into the model and the integration state before the last step; the next read
+of ``model`` or ``data`` rebuilds them bit-identically, for one compile of a few ms (``_awake``).
+
 Copyright (c) 2026 the askloop authors. Original work, MIT licence.
 """
 
@@ -33,6 +37,11 @@ SETTLE_SPEED = 0.01  # a body is at rest below this joint speed (m/s or rad/s)
 MAX_SETTLE = 2.0  # seconds
 
 
+INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
+"""All that ``mj_step`` reads of ``MjData``: positions, velocities, controls, active welds and the solver's warm
+start."""
+
+
 @dataclass(frozen=True)
 class MoveOutcome:
     """What a move_to did: the block it carried (None when the cup found nothing) and its motion."""
@@ -46,9 +55,11 @@ class ArmPhysics:
     """One MuJoCo model and data of a layout, with the accessors the task rules need."""
 
     def __init__(self, layout: Layout) -> None:
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf(layout))
-        self.data = mujoco.MjData(self.model)
-        m = self.model
+        self._layout = layout
+        m = mujoco.MjModel.from_xml_string(build_mjcf(layout))
+        self._world: tuple[mujoco.MjModel, mujoco.MjData] | None = (m, mujoco.MjData(m))
+        self._before_step = np.empty(mujoco.mj_stateSize(m, INTEGRATION))  # the integration state before mj_step
+        self._eq_data = m.eq_data.copy()  # the weld poses a pick wrote into the model, kept while asleep
         self._tip = m.site("cup_tip").id
         self._cup = m.geom("cup").id
         self._blocks = {b.name: m.body(b.name).id for b in layout.blocks}
@@ -63,6 +74,38 @@ class ArmPhysics:
         mujoco.mj_forward(m, self.data)
         self.settle()
         self._frames = []  # settling the new scene is no move's motion
+
+    # -- sleeping ---------------------------------------------------------------------------
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The MuJoCo model, rebuilt if the world sleeps (a new object after each sleep)."""
+        return self._awake()[0]
+
+    @property
+    def data(self) -> mujoco.MjData:
+        return self._awake()[1]
+
+    @property
+    def asleep(self) -> bool:
+        return self._world is None
+
+    def sleep(self) -> None:
+        """Free the model and data until the next read of either, keeping what rebuilds them bit-identically."""
+        if self._world is not None:
+            self._eq_data = self._world[0].eq_data.copy()
+            self._world = None
+
+    def _awake(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        if self._world is None:
+            m = mujoco.MjModel.from_xml_string(build_mjcf(self._layout))
+            m.eq_data[:] = self._eq_data
+            d = mujoco.MjData(m)
+            # mj_step derives xpos and the rest from the state before it integrates: the last step, taken again,
+            # leaves the same state and the same derived quantities
+            mujoco.mj_setState(m, d, self._before_step, INTEGRATION)
+            mujoco.mj_step(m, d)
+            self._world = (m, d)
+        return self._world
 
     # -- accessors -------------------------------------------------------------------------
     def position(self, body: str) -> NDArray[np.float64]:
@@ -119,7 +162,9 @@ class ArmPhysics:
 
     # -- stepping --------------------------------------------------------------------------
     def _step(self) -> None:
-        mujoco.mj_step(self.model, self.data)
+        m, d = self._awake()
+        mujoco.mj_getState(m, d, self._before_step, INTEGRATION)
+        mujoco.mj_step(m, d)
         self._nstep += 1
         if self._nstep % FRAME_EVERY == 0:
             self._frames.append(self.snapshot())

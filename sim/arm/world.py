@@ -23,6 +23,11 @@ simulated second; ``sim.arm.motion.encode`` packs it for the wire.
 Each ``reset`` samples a layout from ``numpy.random.default_rng(seed)`` and compiles a new
 MuJoCo model for it, so ``model`` is only meaningful after ``reset``.
 
+After each ``reset`` and ``step`` the world sleeps (unless made with ``sleep_between_moves=False``): its model
+and data are freed, and the next step, ``snapshot`` or ``model`` rebuilds them, bit-identically, with one compile
+of a few ms (``sim.arm.physics``). A world many episodes keep waiting for their next turn then holds a few kB,
+not 0.75 MiB; ``model`` is a new object after each sleep.
+
 Copyright (c) 2026 the askloop authors. Original work, MIT licence.
 """
 
@@ -79,8 +84,11 @@ def _outside(x: float, y: float) -> bool:
 class ArmWorld:
     """A UR5e-like arm with a suction cup on a table, speaking the ABA paper's text."""
 
-    def __init__(self, task: str = "task1", params: Mapping[str, object] | None = None) -> None:
+    def __init__(
+        self, task: str = "task1", params: Mapping[str, object] | None = None, *, sleep_between_moves: bool = True
+    ) -> None:
         self._task = ArmTask(task, params)
+        self.sleep_between_moves = sleep_between_moves
         self.task = self._task.sentence
         self._rng = np.random.default_rng()  # reseeded by reset(seed=...)
         self._episode: Episode | None = None
@@ -92,6 +100,11 @@ class ArmWorld:
         """The current episode's MuJoCo model (None before the first reset)."""
         return self._physics.model if self._physics else None
 
+    @property
+    def asleep(self) -> bool:
+        """Whether the world's model and data are freed until the next read (see the module docstring)."""
+        return self._physics is not None and self._physics.asleep
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -99,7 +112,9 @@ class ArmWorld:
         self._physics = ArmPhysics(self._episode.layout)
         self._asked = 0
         listing = self._task.describe(self._episode, self._physics, self._rng)
-        return f"{listing} Your task is: {self.task}", self._info()
+        info = self._info()
+        self._rest()
+        return f"{listing} Your task is: {self.task}", info
 
     def step(self, action: str) -> tuple[str, float, bool, bool, dict[str, Any]]:
         episode, physics = self._require()
@@ -117,6 +132,7 @@ class ArmWorld:
             if outcome.picked is None:
                 observation = f"Nothing was picked up at {fmt(*call[:2])}. {observation}"
         info = self._info() | extra
+        self._rest()
         won = info["won"]
         return observation, 1.0 if won else 0.0, won, False, info
 
@@ -145,6 +161,10 @@ class ArmWorld:
         if self._episode is None or self._physics is None:
             raise RuntimeError("call reset() before using the world")
         return self._episode, self._physics
+
+    def _rest(self) -> None:
+        if self.sleep_between_moves:
+            self._require()[1].sleep()
 
     def _info(self) -> dict[str, Any]:
         episode, physics = self._require()

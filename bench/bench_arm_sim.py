@@ -11,7 +11,6 @@ import resource
 import statistics
 import sys
 import time
-import tracemalloc
 from pathlib import Path
 
 import mujoco
@@ -24,8 +23,8 @@ from askloop.agents.arm import ArmExpert
 from askloop.agents.rollout import EnvEpisode, rollout
 from askloop.sim.arm import ArmWorld
 from askloop.sim.arm.motion import encode
-from askloop.sim.arm.physics import FRAME_EVERY
-from askloop.sim.arm.tasks import PAPER_SETTINGS
+from askloop.sim.arm.physics import FRAME_EVERY, ArmPhysics
+from askloop.sim.arm.tasks import PAPER_SETTINGS, ArmTask
 from bench.report import Figure
 
 
@@ -48,6 +47,19 @@ def _moves(n: int) -> tuple[list[float], list[float], list[float], int]:
     return walls, sims, sizes, world.model.nbody
 
 
+def _wakes(n: int = 50) -> list[float]:
+    """Wall seconds of waking a task 3 world that slept after a move: the layout compiled, its last step taken."""
+    physics = ArmPhysics(ArmTask("task3").sample(np.random.default_rng(0)).layout)
+    physics.move_to(0.5, 0.0, 0.4, 0.2)
+    walls = []
+    for _ in range(n):
+        physics.sleep()
+        t0 = time.perf_counter()
+        physics.data  # noqa: B018 -- the read wakes it
+        walls.append(time.perf_counter() - t0)
+    return walls
+
+
 def _raw_physics(seconds: float = 10.0) -> float:
     """mj_step alone on a task 3 scene, as a multiple of real time."""
     world = ArmWorld("task3")
@@ -64,26 +76,27 @@ def _rss() -> int:
         return int(f.read().split()[1]) * resource.getpagesize()
 
 
-def _memory(n: int = 10) -> tuple[float, float]:
-    """Python-heap bytes (tracemalloc) and resident-memory growth per live, reset ArmWorld."""
-    gc.collect()
-    rss0 = _rss()
-    tracemalloc.start()
-    worlds = []
-    for seed in range(n):
-        world = ArmWorld("task3")
-        world.reset(seed=seed)
-        worlds.append(world)
-    heap = tracemalloc.get_traced_memory()[0] / n
-    tracemalloc.stop()
-    return heap, (_rss() - rss0) / n
+def _memory(n: int = 50) -> tuple[float, float]:
+    """Resident-memory growth per live ArmWorld after a reset and a move: sleeping (the default), then kept awake
+    (the sleeping ones stay alive meanwhile, so the awake ones cannot reuse their memory)."""
+    held, per_world = [], []
+    for sleeps in (True, False):
+        gc.collect()
+        rss0 = _rss()
+        for seed in range(n):
+            world = ArmWorld("task3", sleep_between_moves=sleeps)
+            world.reset(seed=seed)
+            world.step("move_to(0.5, 0.0, 0.4, 0.2)")
+            held.append(world)
+        per_world.append((_rss() - rss0) / n)
+    return per_world[0], per_world[1]
 
 
 def run() -> list[Figure]:
     walls, sims, sizes, nbody = _moves(100)
     walls_ms = sorted(w * 1000 for w in walls)
     sims_ms = sorted(s * 1000 for s in sims)
-    heap, rss = _memory()
+    asleep, awake = _memory()
     p95 = int(0.95 * len(walls_ms)) - 1
     return [
         Figure(
@@ -103,6 +116,13 @@ def run() -> list[Figure]:
             1.0,
             ">= 20x real time",
         ),
+        Figure(
+            "arm world waking, median",
+            statistics.median(_wakes()) * 1000,
+            "ms",
+            "move_to median",
+            statistics.median(walls_ms),
+        ),
         Figure("arm physics, mj_step alone", _raw_physics(), "x real time", "real time", 1.0),
         Figure(
             f"arm motion encoded ({nbody} bodies)",
@@ -111,7 +131,7 @@ def run() -> list[Figure]:
             "raw float32 frames",
             nbody * 7 * 4 * 31.25 / 1024,
         ),
-        Figure("memory per live arm world, resident", rss / 2**20, "MiB", "Python heap part", heap / 2**20),
+        Figure("memory per live arm world, resident", asleep / 2**10, "KiB", "kept awake", awake / 2**10),
     ]
 
 

@@ -19,13 +19,16 @@ MOVES = 3
 
 def play(world: ArmWorld, seed: int) -> str:
     """A hash of every observation, reward, info and motion frame of ``MOVES`` moves, each carrying the first listed
-    block to an empty spot, and of the final snapshot."""
+    block to an empty spot, and of the final snapshot (a sleeping world sleeps and wakes between every two)."""
     digest = hashlib.sha256()
     observation, info = world.reset(seed=seed)
     digest.update(repr((observation, info)).encode())
     for _ in range(MOVES):
         _, _, x, y = next(o for o in listing(observation) if o[1] == "block")
-        observation, reward, terminated, truncated, info = world.step(f"move_to({x}, {y}, {', '.join(map(str, empty_spot(observation)))})")
+        observation, reward, terminated, truncated, info = world.step(
+            f"move_to({x}, {y}, {', '.join(map(str, empty_spot(observation)))})"
+        )
+        assert world.asleep == world.sleep_between_moves  # and the next step wakes it
         digest.update(info.pop("motion").tobytes())
         digest.update(repr((observation, reward, terminated, truncated, info)).encode())
     digest.update(world.snapshot().tobytes())
@@ -42,7 +45,7 @@ def test_sleeping_between_moves_changes_nothing(task: str, params: dict, seed: i
 
 def test_a_world_sleeps_after_each_turn_and_wakes_when_read() -> None:
     world = ArmWorld("task1", {"x": 2})
-    observation, _ = world.reset(seed=1)
+    world.reset(seed=1)
     assert world.asleep
     world.step("no call")
     assert world.asleep

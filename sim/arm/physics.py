@@ -90,7 +90,10 @@ class ArmPhysics:
         return self._world is None
 
     def sleep(self) -> None:
-        """Free the model and data until the next read of either, keeping what rebuilds them bit-identically."""
+        """Free the model and data until the next read of either, keeping what rebuilds them bit-identically.
+
+        Only between moves: a rebuild takes the last step again, so what was written into the data after it is lost.
+        """
         if self._world is not None:
             self._eq_data = self._world[0].eq_data.copy()
             self._world = None

@@ -97,7 +97,7 @@ class ArmWorld:
 
     @property
     def model(self) -> mujoco.MjModel | None:
-        """The current episode's MuJoCo model (None before the first reset)."""
+        """The current episode's MuJoCo model (None before the first reset); a sleeping world's is rebuilt."""
         return self._physics.model if self._physics else None
 
     @property

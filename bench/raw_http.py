@@ -28,7 +28,13 @@ class Evaluator:
         return cls(url.netloc, *await asyncio.open_connection(url.hostname, url.port))
 
     async def post(self, target: str, body: dict[str, Any]) -> tuple[int, bytes]:
-        """The status and body of the answer to a JSON POST."""
+        """The status and body of the answer to a JSON POST, on a new connection if the server closed this one."""
+        if self.reader.at_eof():
+            # The server closed it while idle (its keep-alive ran out between two bursts): reconnect, as httpx would.
+            await self.close()
+            hostname, port = self.host.rsplit(":", 1)
+            self.reader, self.writer = await asyncio.open_connection(hostname, int(port))
+            self.http = h11.Connection(h11.CLIENT)
         data = json.dumps(body).encode()
         headers = [("host", self.host), ("content-type", "application/json"), ("content-length", str(len(data)))]
         request = h11.Request(method="POST", target=target, headers=headers + list(RESEARCHER_HEADERS.items()))

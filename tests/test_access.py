@@ -43,10 +43,11 @@ VOLUNTEER_OWN = {
     ("get", "/viser/{episode_id}/volunteer/{path}"),  # a signed capability for the offer the volunteer holds
 }
 """A volunteer's own: the credential is not a token, and without it the request is refused."""
+RESEARCHER_ONLY_OPERATIONS = {("post", "/api/endpoints")}
+"""The researcher's operations on a path that an evaluator also reads (the endpoints, by name and model only)."""
 RESEARCHER_ONLY = {
     "/api/keys",
     "/api/keys/{key_id}",
-    "/api/endpoints",
     "/api/endpoints/{name}",
     "/api/invitations",
     "/api/invitations/{invitation_id}",
@@ -106,7 +107,7 @@ def test_every_route_refuses_the_roles_it_must_refuse(app: Any, client: TestClie
                 continue
             role = role_of(operations[method])
             assert role is not None, f"{method} {path} states no role"
-            if path in RESEARCHER_ONLY:
+            if path in RESEARCHER_ONLY or (method, path) in RESEARCHER_ONLY_OPERATIONS:
                 assert role == "researcher", f"{method} {path} is for the researcher only"
             no_token = client.request(**request)
             assert no_token.status_code == 401, f"{method} {path} without a token: {no_token.text}"

@@ -274,8 +274,9 @@ class QuestionRouting:
                 holders = {o.question_id: o.volunteer_id for o in offer_store.open_offers(session)}
                 pushes += self._answer_by_model(session, due, holders)
             self._next_by_model = question_store.next_due(session, now)
-            for withdrawn in offer_store.withdrawn_offers(session, connected):  # a cancelled run's, held here
-                if offer_store.end_offer(session, withdrawn.id, "withdrawn"):
+            here = set(connected)
+            for withdrawn in offer_store.withdrawn_offers(session):  # a cancelled run's
+                if withdrawn.volunteer_id in here and offer_store.end_offer(session, withdrawn.id, "withdrawn"):
                     pushes.append(
                         (withdrawn.volunteer_id, Withdrawn(question_id=withdrawn.question_id, reason="cancelled"))
                     )

@@ -12,7 +12,6 @@ from sqlalchemy import (
     CursorResult,
     Table,
     and_,
-    bindparam,
     case,
     func,
     literal,
@@ -64,7 +63,6 @@ _SELECT_WITHDRAWN_OFFERS = (
     .where(
         OFFERS.c.ended.is_(None),
         QUESTIONS.c.status == "withdrawn",
-        OFFERS.c.volunteer_id.in_(bindparam("volunteer_ids", expanding=True)),
     )
 )
 
@@ -113,12 +111,10 @@ def open_offers(session: Session) -> list[OfferRow]:
     return [OfferRow(**row) for row in session.connection().execute(_SELECT_OPEN_OFFERS).mappings()]
 
 
-def withdrawn_offers(session: Session, volunteer_ids: Sequence[int]) -> list[OfferRow]:
-    """The open offers these volunteers hold of questions withdrawn (their run cancelled)."""
-    if not volunteer_ids:
-        return []
-    rows = session.connection().execute(_SELECT_WITHDRAWN_OFFERS, {"volunteer_ids": list(volunteer_ids)})
-    return [OfferRow(**row) for row in rows.mappings()]
+def withdrawn_offers(session: Session) -> list[OfferRow]:
+    """The open offers of questions withdrawn (their run cancelled): few, and read through the open offers' index,
+    where a filter by the volunteers connected to a desk would send a parameter for each of them every round."""
+    return [OfferRow(**row) for row in session.connection().execute(_SELECT_WITHDRAWN_OFFERS).mappings()]
 
 
 def held_offer(session: Session, volunteer_id: int, question_id: int | None = None) -> OfferRow | None:

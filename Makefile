@@ -60,8 +60,10 @@ lint: install typecheck lint-js
 docs: install
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
+# Three workers on two cores: the suite waits on browsers, servers and sockets about half its time (user CPU 1.1 cores
+# over a two-worker run).
 test: install chromium alfworld-ref lint docs $(NODE_STAMP)
-	$(BIN)/pytest -q -n 2 --dist loadfile --durations=25
+	$(BIN)/pytest -q -n 3 --dist loadfile --durations=25
 
 # Opt-in: the LLM tests against llama.cpp's own server, built from source into ~/.cache/askloop-llama (about 20
 # minutes of two cores the first time, about 2 after) with a tiny Llama made locally (tests/llm_server/setup.sh).

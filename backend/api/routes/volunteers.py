@@ -6,6 +6,8 @@ import asyncio
 import base64
 import binascii
 import json
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from importlib.resources import files
 from typing import Any
 
@@ -94,15 +96,35 @@ def join(body: VolunteerJoin, session: SessionDep, request: Request) -> Voluntee
 
 
 class _Socket:
-    """Sends to one volunteer's socket, one message at a time."""
+    """Sends to one volunteer's socket, one message at a time. What the desk pushes while the page's own message is
+    being handled follows that message's replies: the page reads "answered" before the next question, whichever
+    process thread offered it."""
 
     def __init__(self, websocket: WebSocket) -> None:
         self.websocket = websocket
         self._sending = asyncio.Lock()
+        self._held: list[dict[str, Any]] | None = None
 
     async def send(self, message: dict[str, Any]) -> None:
+        if self._held is not None:
+            self._held.append(message)
+            return
+        await self.reply(message)
+
+    async def reply(self, message: dict[str, Any]) -> None:
         async with self._sending:
             await self.websocket.send_json(message)
+
+    @asynccontextmanager
+    async def handling(self) -> AsyncIterator[None]:
+        """While the page's message is handled (its replies sent with ``reply``), pushes wait; then they are sent."""
+        self._held = []
+        try:
+            yield
+        finally:
+            held, self._held = self._held, None
+            for message in held:
+                await self.reply(message)
 
 
 @router.websocket("/api/volunteers/socket")
@@ -150,8 +172,10 @@ async def volunteer_socket(websocket: WebSocket) -> None:
         for message in opening:
             await link.send(message.wire())
         while True:
-            for message in await _handle(desk, gate, connected, await _receive(websocket)):
-                await link.send(message.wire())
+            received = await _receive(websocket)
+            async with link.handling():
+                for message in await _handle(desk, gate, connected, received):
+                    await link.reply(message.wire())
     except (WebSocketDisconnect, RuntimeError):
         pass
     except ValueError:  # not JSON text: the page never sends that

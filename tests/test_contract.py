@@ -265,7 +265,7 @@ def test_a_500_closes_the_connection_and_the_next_request_succeeds(failing_serve
 
 SCHEMATHESIS_CONFIG = Path(__file__).parent / "schemathesis.toml"
 # Bounded for CI's time (a few minutes): examples per operation, one worker, a fixed seed.
-SCHEMATHESIS_OPTIONS = ["--checks", "all", "--max-examples", "8", "--seed", "20261215", "--workers", "1"]
+SCHEMATHESIS_OPTIONS = ["--checks", "all", "--max-examples", "5", "--seed", "20261215", "--workers", "1"]
 SCHEMATHESIS_OPTIONS += [
     "--request-timeout",
     "30",

@@ -13,11 +13,13 @@ from typing import Any
 
 import httpx
 import pytest
+from fastapi import FastAPI, WebSocket
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
 from starlette.websockets import WebSocketDisconnect
 from websockets.sync.client import connect as connect_socket
 
+from askloop.backend.api.routes.volunteers import PageSocket
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.schemas.worlds import HouseholdEpisodeCreate
 from askloop.backend.services.steps import EvaluatorStep
@@ -575,3 +577,23 @@ def test_a_page_back_after_its_lease_lapsed_is_told_the_question_it_shows_is_gon
         assert socket.receive_json()["question_id"] == question_id
         with connected(client, holder, showing=question_id) as back:
             assert back.receive_json() == {"type": "withdrawn", "question_id": question_id, "reason": "not_yours"}
+
+
+def test_what_the_desk_pushes_while_a_page_message_is_handled_follows_its_replies() -> None:
+    """The page reads "answered" before the next question, even when a routing round offered that question while the
+    answer was being stored (CI saw the question first)."""
+    app = FastAPI()
+
+    @app.websocket("/socket")
+    async def socket(websocket: WebSocket) -> None:
+        await websocket.accept()
+        link = PageSocket(websocket)
+        await websocket.receive_text()
+        async with link.handling():
+            await link.send({"type": "question"})  # a round's push, made while the answer is stored
+            await link.reply({"type": "answered"})
+        await link.send({"type": "withdrawn"})  # once handled, a push goes out at once
+
+    with TestClient(app) as test_client, test_client.websocket_connect("/socket") as page:
+        page.send_text("answer")
+        assert [page.receive_json()["type"] for _ in range(3)] == ["answered", "question", "withdrawn"]

@@ -95,7 +95,7 @@ def join(body: VolunteerJoin, session: SessionDep, request: Request) -> Voluntee
     return VolunteerJoined(anonymous_id=volunteer.anonymous_id, session=secret, display_name=volunteer.display_name)
 
 
-class _Socket:
+class PageSocket:
     """Sends to one volunteer's socket, one message at a time. What the desk pushes while the page's own message is
     being handled follows that message's replies: the page reads "answered" before the next question, whichever
     process thread offered it."""
@@ -135,7 +135,7 @@ async def volunteer_socket(websocket: WebSocket) -> None:
     ``{"type": "skip", "question_id"}``."""
     desk: QuestionDesk = websocket.app.state.questions
     await websocket.accept()
-    link = _Socket(websocket)
+    link = PageSocket(websocket)
     hello_s = websocket.app.state.settings.volunteer_hello_s
     try:
         try:

@@ -4,15 +4,22 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run serve test test-llm-server lint lint-js typecheck docs bench migrate install chromium alfworld-ref clean
+.PHONY: run serve test test-llm-server lint lint-js typecheck docs bench migrate install bytecode chromium alfworld-ref clean
 
-# --no-compile: Python compiles a module when it is first imported, not every file of torch and transformers (the train
-# extra) at install; that halves the install's CPU time.
+# The bytecode is compiled after pip, on every core (pip's own compiling is one file at a time). This machine kind sets
+# PYTHONDONTWRITEBYTECODE, so nothing compiled on import is kept: without it every process compiled what it imported,
+# and the server took 3.4 s to import instead of 2.1 (a process importing torch 11.7 s instead of 5.2). -qq and || true:
+# a few files that are never imported do not compile (torch's Python 3.12 test samples).
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet --no-compile -c requirements.lock -e '.[dev]'
+	$(BIN)/python -m compileall -qq -j 0 $(VENV)/lib || true
 	touch $@
+
+# This checkout's own modules, compiled for the same reason (the ones changed since, again).
+bytecode: install
+	$(BIN)/python -m compileall -qq -j 0 backend agents sim bench tests migrations
 
 install: $(STAMP)
 
@@ -20,7 +27,7 @@ migrate: install
 	$(BIN)/alembic upgrade head
 
 # askloop serve migrates the database itself, once it knows it can listen (a port in use stops it before that).
-run: install
+run: install bytecode
 	$(BIN)/askloop serve
 
 # Debian's Chromium, for the Playwright browser tests (no browser download).
@@ -62,7 +69,7 @@ docs: install
 
 # Three workers on two cores: the suite waits on browsers, servers and sockets about half its time (user CPU 1.1 cores
 # over a two-worker run).
-test: install chromium alfworld-ref lint docs $(NODE_STAMP)
+test: install bytecode chromium alfworld-ref lint docs $(NODE_STAMP)
 	$(BIN)/pytest -q -n 3 --dist loadfile --durations=25
 
 # Opt-in: the LLM tests against llama.cpp's own server, built from source into ~/.cache/askloop-llama (about 20
@@ -76,10 +83,10 @@ test-llm-server: install
 # are not slow (-m replaces pyproject's addopts selection, so live_llm and llm_server are left out here again).
 CHECK_TESTS := not browser and not postgres and not alfworld and not install and not train and not slow and not live_llm and not llm_server
 .PHONY: check
-check: lint
+check: lint bytecode
 	$(BIN)/pytest -q -n 2 --dist loadfile -m '$(CHECK_TESTS)'
 
-bench: install alfworld-ref
+bench: install bytecode alfworld-ref
 	$(BIN)/python -m bench
 
 clean:

@@ -29,7 +29,7 @@ let reconnectS = 0; // how long a held question or episode waits for this volunt
 let leaseEnds = null; // when the lease of the question on screen ends, on this page's monotonic clock (ms)
 let shownAt = 0; // when it was shown (ms, monotonic): the time an answer took
 let lostAt = null; // when the connection was lost (ms, monotonic), while it is
-const skipped = new Set(); // the questions this volunteer skipped: one coming back is said to
+const skipped = new Map(); // question id to the episode of the question this volunteer skipped: one coming back is said to
 const sent = new Map(); // question id to the answer last sent, until the server says it is stored
 
 function show(section) {
@@ -43,18 +43,28 @@ function show(section) {
   }
 }
 
-// What the volunteer typed, by question id, kept in this tab until it is sent: a question that lapsed and comes back
-// to them comes back with it.
+// What the volunteer typed, by question id with the question's episode, kept in this tab until it is sent: a question
+// that lapsed and comes back to them comes back with it. A question is known by both: a screening question's id may
+// be a real question's too.
 function drafts() {
   return JSON.parse(sessionStorage.getItem(DRAFTS_KEY) || "{}");
 }
 
-function keepDraft(questionId, text) {
+function keepDraft(offered, text) {
   const kept = drafts();
-  if (text) kept[questionId] = text;
-  else delete kept[questionId];
+  if (text) kept[offered.question_id] = { episode_id: offered.episode_id, text };
+  else delete kept[offered.question_id];
   sessionStorage.setItem(DRAFTS_KEY, JSON.stringify(kept));
 }
+
+function draftOf(offered) {
+  const kept = drafts()[offered.question_id];
+  return kept && kept.episode_id === offered.episode_id ? kept.text : "";
+}
+
+// The question on screen, by the id of a message about it (a reply, a withdrawal), or as offered again.
+const isShown = (questionId) => current !== null && current.question_id === questionId;
+const isShowing = (offered) => isShown(offered.question_id) && current.episode_id === offered.episode_id;
 
 const secondsText = (seconds) => `${seconds} s`;
 
@@ -105,8 +115,8 @@ function showQueue(waiting, averageS) {
 function remember(questionId, late) {
   const text = sent.get(questionId);
   sent.delete(questionId);
-  keepDraft(questionId, "");
-  if (!current || current.question_id !== questionId || text === undefined) return;
+  keepDraft({ question_id: questionId }, "");
+  if (!isShown(questionId) || text === undefined) return;
   const asked = current.kind === "question" ? current.question.replace(/^\s*ask:\s*/i, "") : current.question || "Look around";
   const seconds = Math.round((performance.now() - shownAt) / 1000);
   const item = element("li");
@@ -249,7 +259,7 @@ function receive(message) {
       if (!current) show("#waiting");
       break;
     case "withdrawn":
-      if (current && current.question_id === message.question_id) {
+      if (isShown(message.question_id)) {
         current = null;
         find("#note").textContent = withdrawnNote(message.reason);
         show("#waiting");
@@ -259,8 +269,8 @@ function receive(message) {
       answered(message);
       break;
     case "skipped":
-      if (message.skipped) skipped.add(message.question_id);
-      keepDraft(message.question_id, "");
+      if (message.skipped && isShown(message.question_id)) skipped.set(message.question_id, current.episode_id);
+      keepDraft({ question_id: message.question_id }, "");
       find("#note").textContent = message.skipped
         ? "You skipped it. It goes to another volunteer who is free; if nobody else is, it comes back to you, and you may skip it again."
         : "That question was no longer yours to skip.";
@@ -289,7 +299,7 @@ function receive(message) {
 }
 
 function answered(message) {
-  if (current && current.question_id === message.question_id && current.kind === "look" && !message.late) {
+  if (isShown(message.question_id) && current.kind === "look" && !message.late) {
     hold({ episode_id: current.episode_id, task: current.task }); // whoever looks first carries the episode out
   }
   find("#answered").textContent = String(message.answered);
@@ -305,12 +315,12 @@ function answered(message) {
 // The question or step just offered is on screen: its lease counts down, the volunteer is told (title, chime,
 // notification) unless it is the one already shown, and it is scrolled into view, whatever was scrolled before.
 function arrive(offered, section, field) {
-  const again = current !== null && current.question_id === offered.question_id;
+  const again = isShowing(offered);
   current = { ...offered, practice: practice !== null };
   practice = null;
   leaseEnds = performance.now() + offered.lease_s * 1000;
   if (!again) shownAt = performance.now();
-  const draft = drafts()[offered.question_id] ?? "";
+  const draft = draftOf(offered);
   find(field).value = draft;
   show(section);
   tick();
@@ -335,7 +345,7 @@ function present(question) {
   find("#error").textContent = "";
   const draft = arrive(question, "#question", "#answer");
   const cameBack = find("#came-back");
-  cameBack.textContent = skipped.has(question.question_id)
+  cameBack.textContent = skipped.get(question.question_id) === question.episode_id
     ? "This question came back to you: no other volunteer was free to take it. Answer it if you can, or skip it again."
     : draft ? "This question came back to you, with what you had typed." : "";
   cameBack.hidden = !cameBack.textContent;
@@ -348,7 +358,7 @@ function presentStep(step) {
   find("#step-task").textContent = step.task;
   showDialogue(find("#step-dialogue"), step);
   find("#step-error").textContent = "";
-  if (!current || current.question_id !== step.question_id) choosePhoto(null);
+  if (!isShowing(step)) choosePhoto(null);
   arrive(step, "#step", "#seen");
 }
 
@@ -369,7 +379,7 @@ function showDialogue(list, offered) {
 }
 
 function finish(questionId) {
-  if (current && current.question_id === questionId) current = null;
+  if (isShown(questionId)) current = null;
   if (!current) show("#waiting");
 }
 
@@ -383,7 +393,7 @@ function send(message) {
 }
 
 for (const field of ["#answer", "#seen"]) {
-  find(field).addEventListener("input", () => { if (current) keepDraft(current.question_id, find(field).value); });
+  find(field).addEventListener("input", () => { if (current) keepDraft(current, find(field).value); });
 }
 
 find("#agree").addEventListener("change", () => { find("#start").disabled = !find("#agree").checked; });

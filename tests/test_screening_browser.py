@@ -1,6 +1,7 @@
-"""A volunteer who fails an invitation's practice round, in a real browser against the real server: the practice
-questions are labelled as such, and failing them thanks the volunteer, shows the invitation's screened-out link, and
-brings them no agent's question."""
+"""Screening in a real browser against the real server. A volunteer who fails an invitation's practice round: the
+practice questions are labelled as such, and failing them thanks the volunteer, shows the invitation's screened-out
+link, and brings them no agent's question. Gold questions: told apart from real ones nowhere on the page, and what the
+page keeps of one never shown with a real one."""
 
 from __future__ import annotations
 
@@ -9,13 +10,15 @@ from typing import Any
 
 import httpx
 import pytest
+from sqlalchemy import create_engine, text
 
 from askloop.backend.core.migrate import upgrade_database
+from askloop.backend.services.screening import draws_gold
 from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.browser import ARTIFACTS, chromium_browser
 from tests.support.served_volunteers import ask_without_waiting, volunteer_episode
 from tests.support.serving import running_server
-from tests.support.volunteer_page import FAST, QUESTION_SHOWN, join_by, offers
+from tests.support.volunteer_page import FAST, QUESTION_SHOWN, WAITING_SHOWN, join_by, offers
 
 pytestmark = pytest.mark.browser
 SCREENED_OUT_SHOWN = "#screened-out:not([hidden])"
@@ -98,3 +101,37 @@ def test_a_careless_volunteer_s_gold_accuracy_and_automatic_pause_show_on_the_re
         assert "0% of 5" in gold and "gold accuracy 0/5 (0%) is below the invitation's 50%" in gold
         assert review.get_by_role("button", name="Resume").is_visible()
         review.screenshot(path=str(ARTIFACTS / "review-volunteer-paused-by-gold.png"), full_page=True)
+
+
+def ids_in(database: str, table: str) -> list[int]:
+    engine = create_engine(database)
+    with engine.connect() as connection:
+        ids = list(connection.scalars(text(f"SELECT id FROM {table} ORDER BY id")))
+    engine.dispose()
+    return ids
+
+
+def test_a_real_question_with_the_id_of_a_skipped_gold_one_is_not_said_to_come_back(database: str) -> None:
+    """Gold and real questions are numbered apart (both start at 1): what the page keeps of one (a skip, a draft)
+    is not shown with the other."""
+    with running_server(database, settings=FAST) as base, chromium_browser() as browser:
+        first_volunteer, rate = 1, 0.5
+
+        def gold_then_real(made: dict[str, Any]) -> bool:
+            return [draws_gold(made["id"], first_volunteer, n, rate) for n in (0, 1)] == [True, False]
+
+        made = invitation(base, practice=None, gold_rate=rate)
+        while not gold_then_real(made):  # the first draw gives a gold question, the second does not
+            made = invitation(base, practice=None, gold_rate=rate)
+        page = join_by(browser, base, made["link"])
+        page.wait_for_selector(QUESTION_SHOWN)
+        page.get_by_label("Your answer").fill("a draft")
+        page.get_by_role("button", name="Skip").click()
+        page.wait_for_selector(WAITING_SHOWN)
+        episode = volunteer_episode(base, env="alfworld", seed=3)
+        ask_without_waiting(base, episode["id"], "ask: Where is the pot?")
+        page.wait_for_selector(QUESTION_SHOWN)
+        assert page.inner_text("#asked") == "Where is the pot?"
+        assert ids_in(database, "volunteers") == [first_volunteer]
+        assert ids_in(database, "screening_items") == ids_in(database, "questions") == [1]
+        assert page.is_hidden("#came-back") and page.input_value("#answer") == ""

@@ -19,11 +19,10 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-import httpx
 import pytest
 from safetensors.numpy import load_file
 
-from tests.support.serving import free_port
+from tests.support.serving import free_port, wait_until_served
 from tests.support.tiny_causal_lm import make_tiny_causal_lm
 
 pytestmark = [pytest.mark.train, pytest.mark.slow]
@@ -121,16 +120,7 @@ def transformers_serve(model: Path, log: Path) -> Iterator[str]:
         )
     base = f"http://127.0.0.1:{port}/v1"
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            assert process.poll() is None, f"transformers serve stopped: {log.read_text()[-3000:]}"
-            try:
-                if httpx.get(f"{base}/models", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, "transformers serve did not start in 120 s"
-            time.sleep(0.2)
+        wait_until_served(f"{base}/models", process, 120, lambda: log.read_text()[-3000:], poll_s=0.2)
         yield base
     finally:
         process.terminate()

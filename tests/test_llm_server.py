@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -28,7 +27,7 @@ from askloop.agents.rollout import EnvEpisode
 from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.llm import make_env
 from tests.support.runs import wait_for
-from tests.support.serving import free_port, serving_in_a_thread
+from tests.support.serving import free_port, serving_in_a_thread, wait_until_served
 
 pytestmark = pytest.mark.llm_server
 QUICK = {"timeout": 20.0, "backoff": 0.2, "max_retries": 2, "max_tokens": 24}
@@ -42,17 +41,9 @@ def llama_server(port: int) -> Iterator[subprocess.Popen[bytes]]:
         pytest.skip("run through make test-llm-server (ASKLOOP_LLAMA_PYTHON, ASKLOOP_LLAMA_MODEL)")
     command = [python, "-m", "llama_cpp.server", "--model", model, "--host", "127.0.0.1", "--port", str(port)]
     process = subprocess.Popen([*command, "--n_ctx", "4096", "--logits_all", "True", "--model_alias", "tiny"])
-    deadline = time.monotonic() + 120
     try:
-        while True:
-            assert process.poll() is None, "llama.cpp's server stopped"
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/v1/models", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline, "llama.cpp's server did not start in 120 s"
-            time.sleep(0.5)
+        # its output is this test's, already shown
+        wait_until_served(f"http://127.0.0.1:{port}/v1/models", process, 120, lambda: "", poll_s=0.5)
         print(f"llama.cpp's server on port {port}")
         yield process
     finally:

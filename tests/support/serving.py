@@ -9,7 +9,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,25 @@ def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
+
+
+def wait_until_served(
+    url: str, process: subprocess.Popen[Any], within_s: float, output: Callable[[], str], poll_s: float = 0.1
+) -> None:
+    """Wait until ``url`` answers 200. If ``process`` stops first, or ``within_s`` passes, it is killed and a
+    RuntimeError says so with its ``output``."""
+    deadline = time.monotonic() + within_s
+    while True:
+        try:
+            if httpx.get(url, timeout=2).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        if process.poll() is not None or time.monotonic() > deadline:
+            process.kill()  # before its output is read to the end, which a live process never gives
+            process.wait()
+            raise RuntimeError(f"{process.args!r} did not serve {url} within {within_s} s: {output()}")
+        time.sleep(poll_s)
 
 
 @contextmanager
@@ -67,17 +86,8 @@ def server_process(
     )
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 60  # a loaded machine (CI, parallel work) starts it slowly
-        while True:
-            try:
-                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if process.poll() is not None or time.monotonic() > deadline:
-                process.kill()  # before reading its output to the end, which a live process never gives
-                raise RuntimeError(f"server did not start: {process.stdout.read() if process.stdout else ''}")
-            time.sleep(0.1)
+        # a loaded machine (CI, parallel work) starts it slowly
+        wait_until_served(f"{base}/api/health", process, 60, lambda: process.stdout.read() if process.stdout else "")
         yield base, process
     finally:
         process.terminate()

@@ -4,22 +4,18 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run serve test test-llm-server lint lint-js typecheck docs bench migrate install bytecode chromium alfworld-ref clean
+.PHONY: run serve test test-llm-server lint lint-js typecheck docs bench migrate install chromium alfworld-ref clean
 
-# The bytecode is compiled after pip, on every core (pip's own compiling is one file at a time). This machine kind sets
-# PYTHONDONTWRITEBYTECODE, so nothing compiled on import is kept: without it every process compiled what it imported,
-# and the server took 3.4 s to import instead of 2.1 (a process importing torch 11.7 s instead of 5.2). -qq and || true:
-# a few files that are never imported do not compile (torch's Python 3.12 test samples).
+# This machine kind sets PYTHONDONTWRITEBYTECODE, so nothing a process compiles on import is kept: every process
+# compiled all it imported again (the server took 3.4 s to import instead of 2.1, a process importing torch 11.7 s
+# instead of 5.2). The commands here keep it: what is imported is compiled once, by whichever process imports it first.
+unexport PYTHONDONTWRITEBYTECODE
+
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet --no-compile -c requirements.lock -e '.[dev]'
-	$(BIN)/python -m compileall -qq -j 0 $(VENV)/lib || true
 	touch $@
-
-# This checkout's own modules, compiled for the same reason (the ones changed since, again).
-bytecode: install
-	$(BIN)/python -m compileall -qq -j 0 backend agents sim bench tests migrations
 
 install: $(STAMP)
 
@@ -27,7 +23,7 @@ migrate: install
 	$(BIN)/alembic upgrade head
 
 # askloop serve migrates the database itself, once it knows it can listen (a port in use stops it before that).
-run: install bytecode
+run: install
 	$(BIN)/askloop serve
 
 # Debian's Chromium, for the Playwright browser tests (no browser download).
@@ -69,7 +65,7 @@ docs: install
 
 # Three workers on two cores: the suite waits on browsers, servers and sockets about half its time (user CPU 1.1 cores
 # over a two-worker run).
-test: install bytecode chromium alfworld-ref lint docs $(NODE_STAMP)
+test: install chromium alfworld-ref lint docs $(NODE_STAMP)
 	$(BIN)/pytest -q -n 3 --dist loadfile --durations=25
 
 # Opt-in: the LLM tests against llama.cpp's own server, built from source into ~/.cache/askloop-llama (about 20
@@ -83,10 +79,10 @@ test-llm-server: install
 # are not slow (-m replaces pyproject's addopts selection, so live_llm and llm_server are left out here again).
 CHECK_TESTS := not browser and not postgres and not alfworld and not install and not train and not slow and not live_llm and not llm_server
 .PHONY: check
-check: lint bytecode
+check: lint
 	$(BIN)/pytest -q -n 2 --dist loadfile -m '$(CHECK_TESTS)'
 
-bench: install bytecode alfworld-ref
+bench: install alfworld-ref
 	$(BIN)/python -m bench
 
 clean:

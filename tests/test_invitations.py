@@ -154,7 +154,7 @@ def test_a_volunteer_who_answered_their_quota_is_offered_nothing_more_and_gets_t
 
 
 def test_an_expired_invitation_admits_nobody_and_ends_the_study_for_those_who_joined(client: TestClient) -> None:
-    expires = datetime.now(UTC) + timedelta(seconds=1.5)
+    expires = datetime.now(UTC) + timedelta(seconds=5)  # time to invite and join on a loaded machine (CI took 1.5 s)
     invitation = invite(client, expires_at=expires.isoformat(), completion_url=COMPLETION)
     volunteer = join_by(client, invitation)
     time.sleep(max(0.0, (expires - datetime.now(UTC)).total_seconds()) + 0.1)

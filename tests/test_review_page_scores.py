@@ -165,11 +165,10 @@ def _replay(page: Any, base: str, api: httpx.Client, episode: str, name: str) ->
     page.wait_for_function("/^turn \\d of 3/.test(document.getElementById('replay-turn-shown').textContent)")
     button = page.locator("#replay-play")
     state = f"/api/review/episodes/{episode}/replay"
-    if api.get(state).json()["playing"]:
-        assert button.inner_text() == "Pause"
-        button.click()
-        page.wait_for_function("document.getElementById('replay-play').textContent === 'Play'")
-    assert api.get(state).json()["playing"] is False
+    # Paused through the API: on a loaded machine the replay may have played to its end already, and a click on
+    # the button could come as it ends (a replay at its end, not paused, plays on from the turn it is moved to).
+    assert api.post(state, json={"playing": False}).json()["playing"] is False
+    page.wait_for_function("document.getElementById('replay-play').textContent === 'Play'")
     page.locator("#replay-turn").fill("2")
     page.wait_for_function("document.getElementById('replay-turn-shown').textContent === 'turn 2 of 3'")
     assert _eventually(lambda: api.get(state).json()["turn"] == 1)

@@ -64,8 +64,9 @@ docs: install
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 # Three workers on two cores: the suite waits on browsers, servers and sockets about half its time (user CPU 1.1 cores
-# over a two-worker run).
-test: install chromium alfworld-ref lint docs $(NODE_STAMP)
+# over a two-worker run). The alfworld reference is built by its tests' fixture (the same setup.sh), while the other
+# workers test: built before them, its three minutes under CI's load were the set-up's longest step.
+test: install chromium lint docs $(NODE_STAMP)
 	$(BIN)/pytest -q -n 3 --dist loadfile --durations=25
 
 # Opt-in: the LLM tests against llama.cpp's own server, built from source into ~/.cache/askloop-llama (about 20

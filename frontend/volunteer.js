@@ -51,9 +51,13 @@ function drafts() {
 }
 
 function keepDraft(offered, text) {
+  if (!text) return dropDraft(offered.question_id);
+  sessionStorage.setItem(DRAFTS_KEY, JSON.stringify({ ...drafts(), [offered.question_id]: { episode_id: offered.episode_id, text } }));
+}
+
+function dropDraft(questionId) {
   const kept = drafts();
-  if (text) kept[offered.question_id] = { episode_id: offered.episode_id, text };
-  else delete kept[offered.question_id];
+  delete kept[questionId];
   sessionStorage.setItem(DRAFTS_KEY, JSON.stringify(kept));
 }
 
@@ -64,7 +68,7 @@ function draftOf(offered) {
 
 // The question on screen, by the id of a message about it (a reply, a withdrawal), or as offered again.
 const isShown = (questionId) => current !== null && current.question_id === questionId;
-const isShowing = (offered) => isShown(offered.question_id) && current.episode_id === offered.episode_id;
+const isShownAgain = (offered) => isShown(offered.question_id) && current.episode_id === offered.episode_id;
 
 const secondsText = (seconds) => `${seconds} s`;
 
@@ -115,7 +119,7 @@ function showQueue(waiting, averageS) {
 function remember(questionId, late) {
   const text = sent.get(questionId);
   sent.delete(questionId);
-  keepDraft({ question_id: questionId }, "");
+  dropDraft(questionId);
   if (!isShown(questionId) || text === undefined) return;
   const asked = current.kind === "question" ? current.question.replace(/^\s*ask:\s*/i, "") : current.question || "Look around";
   const seconds = Math.round((performance.now() - shownAt) / 1000);
@@ -270,7 +274,7 @@ function receive(message) {
       break;
     case "skipped":
       if (message.skipped && isShown(message.question_id)) skipped.set(message.question_id, current.episode_id);
-      keepDraft({ question_id: message.question_id }, "");
+      dropDraft(message.question_id);
       find("#note").textContent = message.skipped
         ? "You skipped it. It goes to another volunteer who is free; if nobody else is, it comes back to you, and you may skip it again."
         : "That question was no longer yours to skip.";
@@ -315,7 +319,7 @@ function answered(message) {
 // The question or step just offered is on screen: its lease counts down, the volunteer is told (title, chime,
 // notification) unless it is the one already shown, and it is scrolled into view, whatever was scrolled before.
 function arrive(offered, section, field) {
-  const again = isShowing(offered);
+  const again = isShownAgain(offered);
   current = { ...offered, practice: practice !== null };
   practice = null;
   leaseEnds = performance.now() + offered.lease_s * 1000;
@@ -358,7 +362,7 @@ function presentStep(step) {
   find("#step-task").textContent = step.task;
   showDialogue(find("#step-dialogue"), step);
   find("#step-error").textContent = "";
-  if (!isShowing(step)) choosePhoto(null);
+  if (!isShownAgain(step)) choosePhoto(null);
   arrive(step, "#step", "#seen");
 }
 

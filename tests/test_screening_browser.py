@@ -10,12 +10,12 @@ from typing import Any
 
 import httpx
 import pytest
-from sqlalchemy import create_engine, text
 
 from askloop.backend.core.migrate import upgrade_database
 from askloop.backend.services.screening import draws_gold
 from tests.support.auth import RESEARCHER_HEADERS
 from tests.support.browser import ARTIFACTS, chromium_browser
+from tests.support.database import rows
 from tests.support.served_volunteers import ask_without_waiting, volunteer_episode
 from tests.support.serving import running_server
 from tests.support.volunteer_page import FAST, QUESTION_SHOWN, WAITING_SHOWN, join_by, offers
@@ -103,14 +103,6 @@ def test_a_careless_volunteer_s_gold_accuracy_and_automatic_pause_show_on_the_re
         review.screenshot(path=str(ARTIFACTS / "review-volunteer-paused-by-gold.png"), full_page=True)
 
 
-def ids_in(database: str, table: str) -> list[int]:
-    engine = create_engine(database)
-    with engine.connect() as connection:
-        ids = list(connection.scalars(text(f"SELECT id FROM {table} ORDER BY id")))
-    engine.dispose()
-    return ids
-
-
 def test_a_real_question_with_the_id_of_a_skipped_gold_one_is_not_said_to_come_back(database: str) -> None:
     """Gold and real questions are numbered apart (both start at 1): what the page keeps of one (a skip, a draft)
     is not shown with the other."""
@@ -132,6 +124,6 @@ def test_a_real_question_with_the_id_of_a_skipped_gold_one_is_not_said_to_come_b
         ask_without_waiting(base, episode["id"], "ask: Where is the pot?")
         page.wait_for_selector(QUESTION_SHOWN)
         assert page.inner_text("#asked") == "Where is the pot?"
-        assert ids_in(database, "volunteers") == [first_volunteer]
-        assert ids_in(database, "screening_items") == ids_in(database, "questions") == [1]
+        assert rows(database, "SELECT id FROM volunteers") == [(first_volunteer,)]
+        assert rows(database, "SELECT id FROM screening_items") == rows(database, "SELECT id FROM questions") == [(1,)]
         assert page.is_hidden("#came-back") and page.input_value("#answer") == ""

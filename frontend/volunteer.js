@@ -29,6 +29,7 @@ let reconnectS = 0; // how long a held question or episode waits for this volunt
 let leaseEnds = null; // when the lease of the question on screen ends, on this page's monotonic clock (ms)
 let shownAt = 0; // when it was shown (ms, monotonic): the time an answer took
 let lostAt = null; // when the connection was lost (ms, monotonic), while it is
+let queueTimer = null; // while connected: asks for the waiting screen's figures again, every queue_refresh_s
 const skipped = new Map(); // question id to the episode of the question this volunteer skipped: one coming back is said to
 const sent = new Map(); // question id to the answer last sent, until the server says it is stored
 
@@ -41,6 +42,11 @@ function show(section) {
     leaseEnds = null;
     questionGone();
   }
+  if (shown === "#waiting") setTimeout(askQueue, 1000); // unless a question comes first (one often follows an answer)
+}
+
+function askQueue() {
+  if (socket && socket.readyState === WebSocket.OPEN && !find("#waiting").hidden) socket.send(JSON.stringify({ type: "queue" }));
 }
 
 // What the volunteer typed, by question id with the question's episode, kept in this tab until it is sent: a question
@@ -242,7 +248,12 @@ function receive(message) {
       reconnectS = message.reconnect_s;
       lostAt = null;
       showQueue(message.waiting, message.average_s);
+      clearInterval(queueTimer);
+      queueTimer = setInterval(askQueue, message.queue_refresh_s * 1000);
       if (!current) show("#waiting");
+      break;
+    case "queue":
+      showQueue(message.waiting, message.average_s);
       break;
     case "question":
       if (message.open_world && message.kind !== "look") hold({ episode_id: message.episode_id, task: message.task });

@@ -34,7 +34,11 @@ STEP_SHOWN = "#step:not([hidden])"
 def base(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     url = f"sqlite:///{tmp_path_factory.mktemp('volunteer-page') / 'page.db'}"
     upgrade_database(url)
-    settings = {"ASKLOOP_VOLUNTEER_RECONNECT_S": "0.5", "ASKLOOP_VOLUNTEER_LEASE_S": str(LEASE_S)}
+    settings = {
+        "ASKLOOP_VOLUNTEER_RECONNECT_S": "0.5",
+        "ASKLOOP_VOLUNTEER_LEASE_S": str(LEASE_S),
+        "ASKLOOP_VOLUNTEER_QUEUE_REFRESH_S": "0.5",
+    }
     with running_server(url, settings=settings) as served:
         yield served
 
@@ -119,6 +123,20 @@ def test_a_question_counts_down_marks_what_it_asks_and_arrives_in_view_on_a_phon
     assert page.inner_text("#answered") == "2" and page.is_visible("#history")
     snap(page, "answered")
     page.context.close()
+
+
+def test_the_waiting_screen_says_how_many_questions_wait_as_that_changes(base: str, browser: Any) -> None:
+    holder = join(browser, base, viewport=DESKTOP)
+    ask(base, episode(base)["id"], "ask: where is the key?")
+    holder.wait_for_selector(QUESTION_SHOWN)
+    watcher = join(browser, base, viewport=DESKTOP)
+    waiting = int(watcher.inner_text("#queue").split()[0])
+    assert waiting >= 1  # the question the other volunteer holds
+    answer(holder, "On the desk.")
+    watcher.wait_for_function(f"parseInt(document.getElementById('queue').textContent) === {waiting - 1}")
+    assert watcher.is_visible(WAITING_SHOWN)
+    holder.context.close()
+    watcher.context.close()
 
 
 def test_a_draft_comes_back_with_its_question_and_a_skip_says_what_happens(base: str, browser: Any) -> None:

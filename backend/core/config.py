@@ -61,6 +61,8 @@ class Settings(BaseSettings):
     """Seconds a request's body may take to arrive once its headers have."""
     volunteer_hello_s: float = Field(10.0, gt=0)
     """Seconds a volunteer's socket has to say hello before it is closed."""
+    volunteer_queue_refresh_s: float = Field(30.0, gt=0)
+    """Seconds between the waiting page's asks for its figures (the questions waiting, the average answer time)."""
 
     study_heartbeat_s: float = Field(15.0, gt=0)
     """The longest silence on a study's live stream: a heartbeat comment then (a proxy closes a stream quiet too long)."""

@@ -32,7 +32,7 @@ from askloop.backend.services.volunteer_messages import (
     Admitted,
     AnswerSent,
     AnswerStored,
-    EndSent,
+    PageSent,
     Practice,
     QuestionOffered,
     Refused,
@@ -274,7 +274,7 @@ class ScreeningGate:
         self.screened = standing is not None
         return messages
 
-    async def take(self, message: AnswerSent | SkipSent | EndSent | Refused) -> list[ServerMessage] | None:
+    async def take(self, message: PageSent | Refused) -> list[ServerMessage] | None:
         """The replies to an answer or a skip of the volunteer's screening question; None for any other message."""
         if not self.screened or not isinstance(message, AnswerSent | SkipSent):
             return None

@@ -50,6 +50,16 @@ class Welcome(_Sent):
     """How many questions of their study (of any study, for a volunteer joined without one) wait for an answer now."""
     average_s: float | None
     """How long a delivered answer to those questions took on average (None before the first)."""
+    queue_refresh_s: float
+    """How often the page, while it waits, asks for those two figures again (``QueueAsked``)."""
+
+
+class Queue(_Sent):
+    """The waiting screen's figures now, as the welcome gave them: the reply to ``QueueAsked``."""
+
+    type: Literal["queue"] = "queue"
+    waiting: int
+    average_s: float | None
 
 
 class QuestionOffered(_Sent):
@@ -190,6 +200,7 @@ class Refused(_Sent):
 
 ServerMessage = Annotated[
     Welcome
+    | Queue
     | QuestionOffered
     | Withdrawn
     | StillHolding
@@ -237,6 +248,12 @@ class SkipSent(BaseModel):
     question_id: QuestionRef
 
 
+class QueueAsked(BaseModel):
+    """The waiting page asks for its figures again."""
+
+    type: Literal["queue"]
+
+
 class EndSent(BaseModel):
     """The holder of an open episode ends it, saying whether the task was done."""
 
@@ -245,12 +262,14 @@ class EndSent(BaseModel):
     done: StrictBool
 
 
-PageMessage = Annotated[AnswerSent | SkipSent | EndSent, Field(discriminator="type")]
-_PAGE_MESSAGE: TypeAdapter[AnswerSent | SkipSent | EndSent] = TypeAdapter(PageMessage)
+PageSent = AnswerSent | SkipSent | EndSent | QueueAsked
+"""A message of the page, after its hello."""
+PageMessage = Annotated[PageSent, Field(discriminator="type")]
+_PAGE_MESSAGE: TypeAdapter[PageSent] = TypeAdapter(PageMessage)
 _QUESTION_REF: TypeAdapter[int] = TypeAdapter(QuestionRef)
 
 
-def read_page_message(message: Any) -> AnswerSent | SkipSent | EndSent | Refused:
+def read_page_message(message: Any) -> PageSent | Refused:
     """The page's message (decoded JSON), or why it is refused."""
     try:
         return _PAGE_MESSAGE.validate_python(message)

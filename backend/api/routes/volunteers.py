@@ -35,6 +35,8 @@ from askloop.backend.services.volunteer_messages import (
     AnswerSent,
     EndSent,
     QuestionOffered,
+    Queue,
+    QueueAsked,
     Refused,
     ServerMessage,
     SkipSent,
@@ -132,7 +134,7 @@ async def volunteer_socket(websocket: WebSocket) -> None:
     """A volunteer's connection. First message ``{"type": "hello", "session": ..., "showing": question id or null}``
     (the question the page shows from before), within ``volunteer_hello_s`` (else it is closed, 4408); then questions
     arrive here, and the volunteer sends ``{"type": "answer", "question_id", "text"}`` or
-    ``{"type": "skip", "question_id"}``."""
+    ``{"type": "skip", "question_id"}``, or ``{"type": "queue"}`` for the waiting screen's figures again."""
     desk: QuestionDesk = websocket.app.state.questions
     await websocket.accept()
     link = PageSocket(websocket)
@@ -158,6 +160,7 @@ async def volunteer_socket(websocket: WebSocket) -> None:
             reconnect_s=desk.grace.total_seconds(),
             waiting=waiting,
             average_s=average_s,
+            queue_refresh_s=websocket.app.state.settings.volunteer_queue_refresh_s,
         )
         gate = ScreeningGate(desk, volunteer.id)  # the invitation's practice round and gold questions, if it has them
         opening = await gate.opening()
@@ -206,6 +209,9 @@ async def _handle(desk: QuestionDesk, gate: ScreeningGate, connected: Connected,
         return [*await gate.after(reply), *following]
     if isinstance(message, SkipSent):
         return [await desk.skip(connected, message.question_id)]
+    if isinstance(message, QueueAsked):
+        waiting, average_s = await desk.in_session(volunteers.waiting_screen, connected.volunteer_id)
+        return [Queue(waiting=waiting, average_s=average_s)]
     return [message]
 
 

@@ -229,6 +229,34 @@ def test_a_study_s_volunteers_are_offered_only_its_runs_questions_until_its_runs
         assert list(session.scalars(select(Volunteer.id).where(Volunteer.id.in_(volunteers_of(other_run))))) == []
 
 
+def waiting_screen(socket: Any) -> tuple[int, float | None]:
+    """The figures of the volunteer's waiting screen, asked for again (``{"type": "queue"}``)."""
+    socket.send_json({"type": "queue"})
+    while (message := socket.receive_json())["type"] != "queue":
+        pass  # a question offered meanwhile
+    return message["waiting"], message["average_s"]
+
+
+def test_the_waiting_screen_counts_the_study_s_questions_and_says_what_waits_when_asked_again(
+    client: TestClient,
+) -> None:
+    study, other_run = queued_run(client), queued_run(client)
+    studied, anyone = join_by(client, invite(client, runs=[study])), join(client)
+    for episode in (start(client)["id"], run_episode(client, other_run), run_episode(client, study)):
+        assert ask(client, episode).status_code == 202
+    with client.websocket_connect("/api/volunteers/socket") as socket:
+        socket.send_json({"type": "hello", "session": studied["session"]})
+        welcome = socket.receive_json()
+        assert (welcome["waiting"], welcome["average_s"], welcome["queue_refresh_s"]) == (1, None, 30)
+        answer_next(socket)
+        waiting, average_s = waiting_screen(socket)
+        assert waiting == 0 and average_s is not None and average_s >= 0
+    with client.websocket_connect("/api/volunteers/socket") as socket:
+        socket.send_json({"type": "hello", "session": anyone["session"]})
+        assert socket.receive_json()["waiting"] == 2  # every question: the household one and the other run's
+        assert waiting_screen(socket) == (2, average_s)
+
+
 def test_a_study_s_volunteer_is_told_at_once_when_its_run_finishes(database_url: str) -> None:
     """The run's last episode ends in the worker, after the last answer: the desk is woken to tell the volunteer, not
     left to its longest nap (30 s)."""

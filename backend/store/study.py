@@ -150,13 +150,12 @@ def waiting_and_average(session: Session, volunteer_id: int) -> tuple[int, float
     names runs): how many questions wait for an answer now, and the seconds a delivered answer to its questions took on
     average (None before the first)."""
     standing = standings(session, [volunteer_id]).get(volunteer_id)
-    questions = select(Question.id).join(Episode, Episode.id == Question.episode_id)
-    if standing is not None and standing.runs:
-        questions = questions.where(Episode.run_id.in_(standing.runs))
-    waiting = session.scalar(select(func.count()).select_from(questions.where(Question.status == "pending").subquery()))
-    average = session.scalar(
-        select(func.avg(Answer.seconds_to_answer)).where(
-            Answer.question_id.in_(questions.scalar_subquery()), Answer.late.is_(False)
-        )
-    )
-    return int(waiting or 0), None if average is None else float(average)
+    waiting = select(func.count(Question.id)).where(Question.status == "pending")
+    average = select(func.avg(Answer.seconds_to_answer)).where(Answer.late.is_(False))
+    if standing is not None and standing.runs:  # else every question: no join (with 10,000 waiting, 10 ms each)
+        of_runs = select(Question.id).join(Episode, Episode.id == Question.episode_id)
+        of_runs = of_runs.where(Episode.run_id.in_(standing.runs))
+        waiting = waiting.where(Question.id.in_(of_runs.scalar_subquery()))
+        average = average.where(Answer.question_id.in_(of_runs.scalar_subquery()))
+    count, mean = session.scalar(waiting), session.scalar(average)
+    return int(count or 0), None if mean is None else float(mean)

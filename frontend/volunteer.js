@@ -30,11 +30,13 @@ let leaseEnds = null; // when the lease of the question on screen ends, on this 
 let shownAt = 0; // when it was shown (ms, monotonic): the time an answer took
 let lostAt = null; // when the connection was lost (ms, monotonic), while it is
 let queueTimer = null; // while connected: asks for the waiting screen's figures again, every queue_refresh_s
+let figuresAt = 0; // when the waiting screen's figures last came (ms, monotonic)
 const skipped = new Map(); // question id to the episode of the question this volunteer skipped: one coming back is said to
 const sent = new Map(); // question id to the answer last sent, until the server says it is stored
 
 function show(section) {
   const shown = finished ?? section;
+  const wasWaiting = !find("#waiting").hidden;
   showOnly(["#join", "#waiting", "#question", "#step", "#finished", "#screened-out"], shown);
   find("#holding").hidden = !holding || shown === "#join" || Boolean(finished);
   find("#history").hidden = !find("#history-list").children.length || shown === "#join";
@@ -42,7 +44,9 @@ function show(section) {
     leaseEnds = null;
     questionGone();
   }
-  if (shown === "#waiting") setTimeout(askQueue, 1000); // unless a question comes first (one often follows an answer)
+  // back to waiting with figures from before (not the welcome's): asked again, unless a question comes first (one
+  // often follows an answer)
+  if (shown === "#waiting" && !wasWaiting && performance.now() - figuresAt > 1000) setTimeout(askQueue, 1000);
 }
 
 function askQueue() {
@@ -117,6 +121,7 @@ function withdrawnNote(reason) {
 }
 
 function showQueue(waiting, averageS) {
+  figuresAt = performance.now();
   const questions = waiting === 1 ? "1 question is" : `${waiting} questions are`;
   const average = averageS === null ? "" : ` An answer takes ${Math.round(averageS)} s on average.`;
   find("#queue").textContent = `${questions} waiting in the study now (other volunteers may be answering them).${average}`;

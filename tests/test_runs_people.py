@@ -228,6 +228,44 @@ def test_a_run_without_max_active_plays_as_many_episodes_as_volunteers_are_conne
     assert app_client.post(f"/api/runs/{run_id}/cancel").status_code == 200
 
 
+def test_a_worker_looks_for_items_when_a_place_may_have_come_free_not_at_every_question_and_answer(
+    app_client: TestClient, database_url: str
+) -> None:
+    engine = make_engine(database_url)
+    looks: list[str] = []  # the claims' first statement, each time a worker looks for items to play
+    event.listen(
+        engine,
+        "before_cursor_execute",
+        lambda _c, _cursor, statement, *_: (
+            looks.append(statement) if statement.startswith("SELECT runs.id, runs.episode, runs.max_active") else None
+        ),
+    )
+    run_worker = RunWorker(
+        make_session_factory(engine),
+        EpisodeService(shared=True),
+        concurrency=4,  # threads to spare: only the run's max_active holds its episodes back
+        lease_s=3.0,
+        poll_s=60.0,  # no poll in the test's time: every look is one the worker was told to take
+        notifier=app_client.app.state.notifier,  # type: ignore[attr-defined]
+    )
+    run_worker.start()
+    rooms = [8, 3, 5, 7]
+    try:
+        run_id = start_run(app_client, rooms, max_active=1)
+        volunteer = join(app_client, "ada")
+        with connected(app_client, volunteer) as socket:
+            answer(socket, sum(questions_in(room) for room in rooms))
+        run = wait_for(app_client, run_id)
+        seen = len(looks)
+    finally:
+        run_worker.stop()
+        engine.dispose()
+    assert run["status"] == "done" and run["results"]["successes"] == len(rooms), run
+    # A look at the start and one at each episode's end, each followed by one more when it found an item, and one or
+    # two once the worker is idle: not one at every question asked and every answer (16 here before).
+    assert seen <= 2 * len(rooms) + 4, seen
+
+
 def test_a_volunteer_then_model_run_is_answered_by_the_model_when_nobody_answers_in_time(
     app_client: TestClient, worker: tuple[RunWorker, object], database_url: str
 ) -> None:

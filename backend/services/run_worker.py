@@ -155,6 +155,11 @@ class RunWorker:
         self._awaited: set[str] = set()  # the notifier's topics of the parked questions
         self._lock = threading.Lock()
         self._wake = threading.Event()
+        self._claim_now = True
+        """Claim without waiting for the poll: a place may have come free for an item (a run was created or resumed,
+        an episode ended here, or one was parked while items may wait for a thread). An answer frees none."""
+        self._may_wait_for_threads = False
+        """The last claim took as many items as there were free threads: more may wait for one."""
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
         self._pool = ThreadPoolExecutor(max_workers=concurrency, thread_name_prefix="askloop-run")
@@ -166,6 +171,7 @@ class RunWorker:
         self._thread.start()
 
     def poke(self) -> None:
+        self._claim_now = True
         self._wake.set()
 
     def moving(self) -> int:
@@ -199,20 +205,24 @@ class RunWorker:
 
     def serve(self, *, until_idle: bool = False) -> None:
         """Claim and play until stopped (or, with ``until_idle``, until no open run has anything to claim)."""
-        renewed = time.monotonic()
+        renewed = claimed_at = time.monotonic()
         while not self._stopping.is_set():
             # Read before claiming: an item given back after the claim's look would otherwise be left queued.
             with self._lock:
                 idle = not self._active
+                claiming, self._claim_now = idle or self._claim_now, False
+            claimed = 0
             try:
                 if time.monotonic() - renewed >= min(self.lease_s / 3, HEARTBEAT_S):
                     self._renew()
                     renewed = time.monotonic()
                 self._move_answered()
-                claimed = self._claim()
+                if claiming or time.monotonic() - claimed_at >= self.poll_s:  # the poll: other workers' places
+                    claimed, claimed_at = self._claim(), time.monotonic()
+                    self._claim_now = self._claim_now or claimed > 0  # more may be free
             except Exception:  # the database away for a moment: try again on the next round
                 log.exception("run worker %s: claiming failed", self.name)
-                claimed = 0
+                self._claim_now = True
             if until_idle and idle and not claimed:
                 return
             self._wake.wait(min(self.poll_s, HEARTBEAT_S) if not claimed else 0.05)
@@ -229,9 +239,11 @@ class RunWorker:
         with self._lock:
             free = self.concurrency - len(self._moving)
         if free <= 0 or self._stopping.is_set():
+            self._may_wait_for_threads = True
             return 0
         with self.sessions() as session:
             items = run_store.claim(session, self.name, free, self.lease_s)
+        self._may_wait_for_threads = len(items) == free
         for item in items:
             self._move(Playing(item))
         return len(items)
@@ -299,6 +311,7 @@ class RunWorker:
                         self._awaited.add(f"question:{playing.waiting}")
             if ended:
                 self._settle(item.run_id)
+            self._claim_now = self._claim_now or ended or self._may_wait_for_threads
             self._wake.set()
 
     def _settle(self, run_id: str) -> None:

@@ -232,14 +232,6 @@ def test_a_worker_looks_for_items_when_a_place_may_have_come_free_not_at_every_q
     app_client: TestClient, database_url: str
 ) -> None:
     engine = make_engine(database_url)
-    looks: list[str] = []  # the claims' first statement, each time a worker looks for items to play
-    event.listen(
-        engine,
-        "before_cursor_execute",
-        lambda _c, _cursor, statement, *_: (
-            looks.append(statement) if statement.startswith("SELECT runs.id, runs.episode, runs.max_active") else None
-        ),
-    )
     run_worker = RunWorker(
         make_session_factory(engine),
         EpisodeService(shared=True),
@@ -248,6 +240,16 @@ def test_a_worker_looks_for_items_when_a_place_may_have_come_free_not_at_every_q
         poll_s=60.0,  # no poll in the test's time: every look is one the worker was told to take
         notifier=app_client.app.state.notifier,  # type: ignore[attr-defined]
     )
+    looks = 0  # how many times the worker looked for items to play while it was playing one
+
+    def looked(_connection: object, _cursor: object, statement: str, *_: object) -> None:
+        nonlocal looks
+        if statement.startswith("SELECT runs.id, runs.episode, runs.max_active") and (
+            run_worker.moving() or run_worker.parked()
+        ):
+            looks += 1
+
+    event.listen(engine, "before_cursor_execute", looked)
     run_worker.start()
     rooms = [8, 3, 5, 7]
     try:
@@ -256,14 +258,13 @@ def test_a_worker_looks_for_items_when_a_place_may_have_come_free_not_at_every_q
         with connected(app_client, volunteer) as socket:
             answer(socket, sum(questions_in(room) for room in rooms))
         run = wait_for(app_client, run_id)
-        seen = len(looks)
     finally:
         run_worker.stop()
         engine.dispose()
     assert run["status"] == "done" and run["results"]["successes"] == len(rooms), run
-    # A look at the start and one at each episode's end, each followed by one more when it found an item, and one or
-    # two once the worker is idle: not one at every question asked and every answer (16 here before).
-    assert seen <= 2 * len(rooms) + 4, seen
+    # One look after each claim that found an episode (more may be free), and none at every question asked and every
+    # answer, nor at every heartbeat (10 here before).
+    assert looks <= len(rooms) + 2, looks
 
 
 def test_a_volunteer_then_model_run_is_answered_by_the_model_when_nobody_answers_in_time(

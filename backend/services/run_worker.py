@@ -205,7 +205,7 @@ class RunWorker:
 
     def serve(self, *, until_idle: bool = False) -> None:
         """Claim and play until stopped (or, with ``until_idle``, until no open run has anything to claim)."""
-        renewed = claimed_at = time.monotonic()
+        renewed = looked_at = time.monotonic()
         while not self._stopping.is_set():
             # Read before claiming: an item given back after the claim's look would otherwise be left queued.
             with self._lock:
@@ -217,15 +217,17 @@ class RunWorker:
                     self._renew()
                     renewed = time.monotonic()
                 self._move_answered()
-                if claiming or time.monotonic() - claimed_at >= self.poll_s:  # the poll: other workers' places
-                    claimed, claimed_at = self._claim(), time.monotonic()
-                    self._claim_now = self._claim_now or claimed > 0  # more may be free
+                if claiming or time.monotonic() - looked_at >= self.poll_s:  # the poll: other workers' places
+                    claimed, looked_at = self._claim(), time.monotonic()
+                    if claimed:  # more may be free
+                        self._claim_now = True
             except Exception:  # the database away for a moment: try again on the next round
                 log.exception("run worker %s: claiming failed", self.name)
-                self._claim_now = True
+                self._claim_now, looked_at = True, time.monotonic()  # tried again in a heartbeat
             if until_idle and idle and not claimed:
                 return
-            self._wake.wait(min(self.poll_s, HEARTBEAT_S) if not claimed else 0.05)
+            poll_in = looked_at + self.poll_s - time.monotonic()
+            self._wake.wait(0.05 if claimed else min(max(poll_in, 0.0), HEARTBEAT_S))
             self._wake.clear()
 
     def _delivered(self, topics: tuple[str, ...]) -> None:
@@ -311,7 +313,8 @@ class RunWorker:
                         self._awaited.add(f"question:{playing.waiting}")
             if ended:
                 self._settle(item.run_id)
-            self._claim_now = self._claim_now or ended or self._may_wait_for_threads
+            if ended or self._may_wait_for_threads:
+                self._claim_now = True
             self._wake.set()
 
     def _settle(self, run_id: str) -> None:

@@ -25,7 +25,7 @@ from tests.support.database import rows
 from tests.support.postgres import empty_postgres
 from tests.support.served_volunteers import greeted, volunteer_session
 from tests.support.serving import running_server
-from tests.support.volunteers import ask, connected, join, serving, start
+from tests.support.volunteers import ask, connected, join, receive_json, serving, start
 
 NOBODY = {"Authorization": ""}
 """A volunteer's own requests carry no token: they join with an invitation."""
@@ -232,7 +232,7 @@ def test_a_study_s_volunteers_are_offered_only_its_runs_questions_until_its_runs
 def waiting_screen(socket: Any) -> tuple[int, float | None]:
     """The figures of the volunteer's waiting screen, asked for again (``{"type": "queue"}``)."""
     socket.send_json({"type": "queue"})
-    while (message := socket.receive_json())["type"] != "queue":
+    while (message := receive_json(socket, waiting_for="the waiting screen's figures"))["type"] != "queue":
         pass  # a question offered meanwhile
     return message["waiting"], message["average_s"]
 
@@ -246,14 +246,15 @@ def test_the_waiting_screen_counts_the_study_s_questions_and_says_what_waits_whe
         assert ask(client, episode).status_code == 202
     with client.websocket_connect("/api/volunteers/socket") as socket:
         socket.send_json({"type": "hello", "session": studied["session"]})
-        welcome = socket.receive_json()
+        welcome = receive_json(socket, waiting_for="the welcome")
         assert (welcome["waiting"], welcome["average_s"], welcome["queue_refresh_s"]) == (1, None, 30)
         answer_next(socket)
         waiting, average_s = waiting_screen(socket)
         assert waiting == 0 and average_s is not None and average_s >= 0
     with client.websocket_connect("/api/volunteers/socket") as socket:
         socket.send_json({"type": "hello", "session": anyone["session"]})
-        assert socket.receive_json()["waiting"] == 2  # every question: the household one and the other run's
+        # every question: the household one and the other run's
+        assert receive_json(socket, waiting_for="the welcome")["waiting"] == 2
         assert waiting_screen(socket) == (2, average_s)
 
 

@@ -9,9 +9,8 @@ fails for good is recorded with its errors, and the photo goes undescribed.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from openai.types.chat import ChatCompletionContentPartParam
 from pydantic import Field
 
 from askloop.agents.base import Photo
@@ -19,6 +18,9 @@ from askloop.agents.endpoint import Endpoint, JsonInt, validated
 from askloop.agents.llm_calls import CallRecord, LLMCallError
 from askloop.agents.llm_client import LLMClient
 from askloop.agents.llm_messages import image_part, observation_line
+
+if TYPE_CHECKING:
+    from openai.types.chat import ChatCompletionContentPartParam
 
 DEFAULT_PROMPT = (
     "Describe this photo for someone who cannot see it: the objects in it, where they are and what they look like. "

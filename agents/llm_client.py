@@ -32,11 +32,8 @@ from collections import deque
 from collections.abc import Awaitable, Callable, Coroutine, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
-from typing import Any, TypeVar, Unpack, cast
-
-import openai
-from openai.types import Completion
-from openai.types.chat import ChatCompletionMessageParam
+from functools import cache
+from typing import TYPE_CHECKING, Any, TypeVar, Unpack, cast
 
 from askloop.agents.endpoint import Endpoint
 from askloop.agents.llm_calls import (
@@ -51,6 +48,11 @@ from askloop.agents.llm_messages import finish_reason, recorded, reply_text
 from askloop.agents.llm_scoring import prompt_tokens, unsupported
 from askloop.sim.errors import AskloopError
 
+if TYPE_CHECKING:  # the openai package takes a third of a second to import: a process that calls no model never does
+    import openai
+    from openai.types import Completion
+    from openai.types.chat import ChatCompletionMessageParam
+
 T = TypeVar("T")
 
 
@@ -59,18 +61,25 @@ class NotTheProtocolError(AskloopError):
     without ``choices``; retried, then reported as an ``LLMCallError``."""
 
 
-# Retried: rate limits, server errors, timeouts, dropped connections, and 200s whose body is not the protocol's JSON.
-RETRYABLE = (
-    NotTheProtocolError,
-    openai.RateLimitError,
-    openai.InternalServerError,
-    openai.APITimeoutError,
-    openai.APIConnectionError,
-    openai.APIResponseValidationError,
-    json.JSONDecodeError,
-)
-# Retried on an endpoint's first scoring call, whose refusal (a 500 from llama.cpp's server) says how it scores.
-RETRYABLE_WHILE_PROBING = tuple(error for error in RETRYABLE if error is not openai.InternalServerError)
+@cache
+def retryable(*, probing: bool = False) -> tuple[type[Exception], ...]:
+    """The errors retried: rate limits, server errors, timeouts, dropped connections, and 200s whose body is not the
+    protocol's JSON. ``probing``: an endpoint's first scoring call, whose refusal (a 500 from llama.cpp's server) says
+    how it scores, is not retried."""
+    import openai
+
+    server_errors = () if probing else (openai.InternalServerError,)
+    return (
+        NotTheProtocolError,
+        openai.RateLimitError,
+        *server_errors,
+        openai.APITimeoutError,
+        openai.APIConnectionError,
+        openai.APIResponseValidationError,
+        json.JSONDecodeError,
+    )
+
+
 NO_KEY = "no-key"  # what local servers (vLLM, llama.cpp, Ollama) receive when no key variable is named
 
 
@@ -112,6 +121,8 @@ class LLMClient:
         self._openai: openai.AsyncOpenAI = self.run(self._build(api_key))
 
     async def _build(self, api_key: str) -> openai.AsyncOpenAI:
+        import openai
+
         _SEMAPHORES.setdefault(self.endpoint.base_url, asyncio.Semaphore(self.endpoint.concurrency))
         return openai.AsyncOpenAI(
             base_url=self.endpoint.base_url, api_key=api_key, timeout=self.endpoint.timeout, max_retries=0
@@ -217,11 +228,11 @@ class LLMClient:
         refuses lists (learned from its first scoring call, whose refusals are not retried)."""
         request, url = cast(CompletionsRequest, record.request), self.endpoint.base_url
         one_at_a_time = _ONE_PROMPT_PER_REQUEST.get(url)
-        retryable = RETRYABLE if one_at_a_time is not None else RETRYABLE_WHILE_PROBING
+        retrying = retryable(probing=one_at_a_time is None)
         refused = ""
         if not one_at_a_time:
             try:
-                response = await self._with_retries(record, self._completion(prompts, request), retryable)
+                response = await self._with_retries(record, self._completion(prompts, request), retrying)
             except LLMRefusedError as error:
                 if one_at_a_time is not None or len(prompts) == 1:
                     raise unsupported(url, str(error)) from error
@@ -237,11 +248,11 @@ class LLMClient:
         scored, record.tokens_in, record.tokens_out = [], 0, 0
         for prompt in prompts:
             try:
-                response = await self._with_retries(record, self._completion(prompt, request), retryable)
+                response = await self._with_retries(record, self._completion(prompt, request), retrying)
             except LLMRefusedError as error:
                 raise unsupported(url, f"{refused}{error}") from error
             scored.append(prompt_tokens(url, prompt, response.choices[0] if response.choices else None))
-            _ONE_PROMPT_PER_REQUEST[url], retryable = True, RETRYABLE
+            _ONE_PROMPT_PER_REQUEST[url], retrying = True, retryable()
             usage = getattr(response, "usage", None)
             record.tokens_in += getattr(usage, "prompt_tokens", None) or 0
             record.tokens_out += getattr(usage, "completion_tokens", None) or 0
@@ -252,8 +263,11 @@ class LLMClient:
         return lambda: self._openai.completions.create(prompt=prompt, **request)
 
     async def _with_retries(
-        self, record: CallRecord, send: Callable[[], Awaitable[T]], retryable: tuple[type[Exception], ...] = RETRYABLE
+        self, record: CallRecord, send: Callable[[], Awaitable[T]], retrying: tuple[type[Exception], ...] | None = None
     ) -> T:
+        import openai
+
+        retrying = retrying or retryable()
         semaphore = _SEMAPHORES[self.endpoint.base_url]
         started = time.perf_counter()
         try:
@@ -264,7 +278,7 @@ class LLMClient:
                     if not isinstance(getattr(response, "choices", None), list):
                         raise NotTheProtocolError(f"a 200 with no choices: {str(response)[:120]!r}")
                     return response
-                except retryable as error:
+                except retrying as error:
                     record.errors.append(_describe(error))
                     if attempt == self.endpoint.max_retries:
                         raise LLMCallError(

@@ -16,9 +16,7 @@ in the call's record), so it can never put a turn into the agent's transcript.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Any
-
-from openai.types.chat import ChatCompletionMessageParam
+from typing import TYPE_CHECKING, Any
 
 from askloop.agents.endpoint import Endpoint
 from askloop.agents.llm_calls import CallRecord
@@ -27,6 +25,9 @@ from askloop.agents.llm_messages import observation_line
 from askloop.agents.prompt_examples import HUMAN_FORMAT, Examples, load_examples, packaged_name
 from askloop.sim.core import Answerer
 from askloop.sim.household.world import VARIANTS
+
+if TYPE_CHECKING:
+    from openai.types.chat import ChatCompletionMessageParam
 
 # Where a reply that ran on would start a turn or the next question (the prompt's own forms).
 STOP = ["\n>", "\nRead the following paragraph", "\nAnother question is:"]

@@ -7,9 +7,10 @@ import base64
 import binascii
 import hashlib
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from openai.types.chat import ChatCompletionContentPartImageParam
+if TYPE_CHECKING:
+    from openai.types.chat import ChatCompletionContentPartImageParam
 
 
 def image_part(media_type: str, data: bytes) -> ChatCompletionContentPartImageParam:

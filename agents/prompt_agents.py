@@ -43,9 +43,8 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-from openai.types.chat import ChatCompletionContentPartParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from askloop.agents.base import Photo, register
@@ -61,6 +60,9 @@ from askloop.sim.core import classify
 from askloop.sim.household.layout import TASK_TYPES
 from askloop.sim.household.text import DIALECTS
 from askloop.sim.household.world import VARIANTS
+
+if TYPE_CHECKING:
+    from openai.types.chat import ChatCompletionContentPartParam
 
 ENVS = ("alfworld", "arm", "open")
 WITHOUT_COMMANDS = ("arm", "open")  # worlds with no admissible commands to rank

@@ -4,6 +4,8 @@ server calls no other address for them, and an endpoint's failure tells the eval
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -43,6 +45,14 @@ def register(client: TestClient, name: str, base_url: str, **fields: Any) -> dic
     made = client.post("/api/endpoints", json={"name": name, "base_url": base_url, "model": "human-model", **fields})
     assert made.status_code == 201, made.text
     return made.json()
+
+
+def test_the_server_and_the_command_line_import_the_openai_package_only_to_call_a_model() -> None:
+    """It takes a third of a second to import: a process that calls no model (most commands, most test servers) never
+    pays it."""
+    imported = "import sys, askloop.backend.main, askloop.backend.cli; print('openai' in sys.modules)"
+    checked = subprocess.run([sys.executable, "-c", imported], capture_output=True, text=True, check=True)
+    assert checked.stdout == "False\n"
 
 
 def test_endpoints_registered_by_the_researcher_are_listed_to_evaluators_without_addresses(client: TestClient) -> None:

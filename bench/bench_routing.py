@@ -1,5 +1,6 @@
 """Routing with a backlog: 10,000 questions waiting, a few volunteers answering each question as it comes; from an answer
-sent to the volunteer's next question on their socket, beside the same with 100 waiting, in the same run.
+sent to the volunteer's next question on their socket, beside the same with 100 waiting, in the same run. With one
+volunteer, and with five, whose answers come at the same moments and wait for one another's to be stored.
 
 The questions answered are asked through the server, the oldest; the backlog behind them is copied in the database from
 the last of them (rows, not requests: 10,000 episodes asking through REST would take minutes), each copy its own
@@ -30,7 +31,7 @@ from tests.support.serving import server_process
 
 BACKLOG = 10_000
 BASELINE_BACKLOG = 100
-VOLUNTEERS = 5
+VOLUNTEERS = (1, 5)
 ANSWERS = 400
 """Timed answers in all, after each volunteer's first question."""
 TIMEOUT_S = 30
@@ -65,7 +66,7 @@ def _fill_backlog(database_url: str, base: str, asked: int, backlog: int) -> Non
     engine.dispose()
 
 
-async def _next_question_latencies(base: str) -> list[float]:
+async def _next_question_latencies(base: str, volunteers: int) -> list[float]:
     """From each answer sent to the same volunteer's next question, over ANSWERS timed answers."""
     latencies: list[float] = []
 
@@ -81,7 +82,7 @@ async def _next_question_latencies(base: str) -> list[float]:
             await socket.send(json.dumps({"type": "answer", "question_id": message["question_id"], "text": "Here."}))
 
     async with httpx.AsyncClient(base_url=base, headers=RESEARCHER_HEADERS, timeout=TIMEOUT_S) as client:
-        sockets = [await join(client, base.replace("http", "ws")) for _ in range(VOLUNTEERS)]
+        sockets = [await join(client, base.replace("http", "ws")) for _ in range(volunteers)]
         try:
             await asyncio.gather(*(answer_all(socket) for socket in sockets))
         finally:
@@ -105,22 +106,27 @@ def _postgres_database() -> Iterator[str]:
         yield url
 
 
-def _percentiles(databases: Callable[[], AbstractContextManager[str]], backlog: int) -> tuple[float, float]:
+def _percentiles(
+    databases: Callable[[], AbstractContextManager[str]], backlog: int, volunteers: int
+) -> tuple[float, float]:
     """The p50 and p99 in milliseconds, on a new database with ``backlog`` questions waiting behind those answered."""
     with databases() as database_url, server_process(database_url) as (base, _process):
-        _fill_backlog(database_url, base, ANSWERS + VOLUNTEERS, backlog)
-        return percentiles(asyncio.run(_next_question_latencies(base)))
+        _fill_backlog(database_url, base, ANSWERS + volunteers, backlog)
+        return percentiles(asyncio.run(_next_question_latencies(base, volunteers)))
 
 
 def run() -> Iterator[Figure]:
     for setup, databases in (("SQLite", _sqlite_database), ("PostgreSQL", _postgres_database)):
-        loaded, baseline = _percentiles(databases, BACKLOG), _percentiles(databases, BASELINE_BACKLOG)
-        for name, at, target in (("p50", 0, ""), ("p99", 1, TARGET)):
-            yield Figure(
-                f"answer -> next question, {BACKLOG:,} waiting, 1 process, {setup}, {name}",
-                loaded[at],
-                "ms",
-                f"{BASELINE_BACKLOG} waiting",
-                baseline[at],
-                target,
-            )
+        for volunteers in VOLUNTEERS:
+            loaded = _percentiles(databases, BACKLOG, volunteers)
+            baseline = _percentiles(databases, BASELINE_BACKLOG, volunteers)
+            answering = "1 volunteer" if volunteers == 1 else f"{volunteers} volunteers"
+            for name, at, target in (("p50", 0, ""), ("p99", 1, TARGET)):
+                yield Figure(
+                    f"answer -> next question, {BACKLOG:,} waiting, {answering}, 1 process, {setup}, {name}",
+                    loaded[at],
+                    "ms",
+                    f"{BASELINE_BACKLOG} waiting",
+                    baseline[at],
+                    target,
+                )

@@ -111,6 +111,9 @@ class QuestionRouting:
         self.settle_s = settle_s
         self.shared = shared
         self._links: dict[int, Connected] = {}
+        self._opening: dict[int, set[int]] = {}
+        """The connections being opened here, by id, each with the questions a round has offered on it so far: the one
+        its volunteer is found holding is not sent twice."""
         self._told_finished: set[int] = set()
         """The volunteers connected here who were told their part in their study is over."""
         self._invited: dict[int, int | None] = {}
@@ -246,6 +249,9 @@ class QuestionRouting:
         for volunteer_id, message in pushes:
             connected = self._links.get(volunteer_id)
             if connected is not None:
+                opening = self._opening.get(connected.connection_id)
+                if opening is not None and isinstance(message, QuestionOffered):
+                    opening.add(message.question_id)
                 await send_or_log(connected, message)
 
     async def _round(self) -> float:

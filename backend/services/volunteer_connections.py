@@ -48,13 +48,15 @@ class VolunteerConnections(QuestionRouting):
         if invited:
             self._invited[volunteer_id] = quota
         previous = self._links.get(volunteer_id)
+        self._opening[connection_id] = set()
         self._links[volunteer_id] = connected
         try:
             await link.send(welcome.wire())  # first on the socket: anything pushed to the new link waits for it
             if previous is not None:  # the same session opened again (another tab): the older page is told
                 await send_or_log(previous, Replaced())
             held = await self.in_session(self._held_again, volunteer_id)
-            if held is not None:
+            # a question a round offered them meanwhile is read as held, but was sent already
+            if held is not None and held.question_id not in self._opening[connection_id]:
                 await self._push([(volunteer_id, held)])
             if showing is not None and (held is None or held.question_id != showing):
                 await self._push([(volunteer_id, Withdrawn(question_id=showing, reason="not_yours"))])
@@ -63,6 +65,8 @@ class VolunteerConnections(QuestionRouting):
         except Exception:  # the socket closed before its welcome: nothing may be offered to it
             await self.disconnect(connected)
             raise
+        finally:
+            del self._opening[connection_id]
         self.poke()
         self.notifier.publish(DESK)
         return connected

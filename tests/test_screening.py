@@ -7,11 +7,13 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi.testclient import TestClient
-from sqlalchemy import create_engine, text
+from sqlalchemy import create_engine, event, text
+from sqlalchemy.orm import Session
 
 from askloop import sim
 from askloop.backend.services.screening import draws_gold, question_seed
 from askloop.backend.services.screening_questions import build_question
+from askloop.backend.store import volunteers as volunteer_store
 from askloop.sim.core import classify
 from tests.support.study import study_run
 from tests.support.volunteers import ask, serving, start
@@ -114,6 +116,45 @@ def test_a_volunteer_who_passes_the_practice_round_is_admitted_to_real_questions
             assert (built.question, built.briefing) == (question, briefing)
         turns = client.get(f"/api/episodes/{episode['id']}").json()["turns"]
         assert [t["reply"] for t in turns] == ["In the cabinet."]  # no practice answer reached the agent
+
+
+def test_no_commit_leaves_a_volunteer_free_between_a_screening_answer_and_the_gold_question_it_gives(
+    database_url: str,
+) -> None:
+    """Every draw is gold: from their admission on, the volunteer always holds a gold question, so no other desk, reading
+    what is committed at any moment, may see them free and offer them the question waiting (as another server process
+    once did, between their admission's commit and their first gold question's)."""
+    observer = create_engine(database_url)
+    free_at_a_commit: list[int] = []
+
+    def look(_session: Session) -> None:
+        with Session(observer) as elsewhere:
+            free_at_a_commit.extend(volunteer_store.not_paused(elsewhere, [volunteer_id]))
+
+    with serving(database_url) as client:
+        invitation = invite(client, practice={"questions": 1, "pass": 1.0}, gold_rate=1.0)
+        volunteer = join_by(client, invitation)
+        volunteer_id = row_id(
+            database_url, "SELECT id FROM volunteers WHERE anonymous_id = :a", a=volunteer["anonymous_id"]
+        )
+        episode = start(client)
+        assert ask(client, episode["id"], "ask: Where is the pot?").status_code == 202
+        event.listen(Session, "after_commit", look)
+        try:
+            with client.websocket_connect("/api/volunteers/socket") as socket:
+                hello(socket, volunteer)
+                assert socket.receive_json() == {"type": "practice", "number": 1, "of": 1}
+                offered = socket.receive_json()
+                reply(socket, offered, right_answer(offered))
+                assert socket.receive_json() == {"type": "admitted", "right": 1, "of": 1}
+                for _ in range(2):
+                    gold = socket.receive_json()
+                    assert (gold["type"], gold["episode_id"] != episode["id"]) == ("question", True), gold
+                    reply(socket, gold, right_answer(gold))
+        finally:
+            event.remove(Session, "after_commit", look)
+            observer.dispose()
+    assert free_at_a_commit == []
 
 
 def test_a_volunteer_who_fails_the_practice_round_is_thanked_and_offered_nothing(database_url: str) -> None:

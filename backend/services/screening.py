@@ -176,20 +176,24 @@ def _maybe_gold(session: Session, standing: Standing) -> list[ServerMessage]:
 
 
 def opening(session: Session, volunteer_id: int) -> tuple[Standing | None, list[ServerMessage]]:
-    """A screened volunteer's standing as their socket opens, and what is sent to them: their open screening
-    question again, the next practice question, their screening out, or a first gold question."""
+    """A screened volunteer's standing as their socket opens, and what is sent to them (committed): their open
+    screening question again, the next practice question, their screening out, or a first gold question."""
     standing = screening_store.standing(session, volunteer_id)
-    if standing is None:
-        return None, []
+    messages = _opening_messages(session, standing) if standing is not None else []
+    session.commit()
+    return standing, messages
+
+
+def _opening_messages(session: Session, standing: Standing) -> list[ServerMessage]:
     if standing.open_item is not None:
-        return standing, _resend(standing, standing.open_item)
+        return _resend(standing, standing.open_item)
     if standing.settings.practice_questions and standing.practice is None:
-        return standing, _give(session, standing, "practice")
+        return _give(session, standing, "practice")
     if standing.practice == "failed":
-        return standing, [_practice_over(session, standing)]
-    if standing.gold_draws == 0 and offer_store.held_offer(session, volunteer_id) is None:
-        return standing, _maybe_gold(session, standing)
-    return standing, []
+        return [_practice_over(session, standing)]
+    if standing.gold_draws == 0 and offer_store.held_offer(session, standing.volunteer_id) is None:
+        return _maybe_gold(session, standing)
+    return []
 
 
 def _practice_over(session: Session, standing: Standing) -> Admitted | ScreenedOut:
@@ -202,7 +206,16 @@ def _practice_over(session: Session, standing: Standing) -> Admitted | ScreenedO
 
 def answer(session: Session, volunteer_id: int, question_id: int, text: str | None) -> list[ServerMessage] | None:
     """The volunteer's answer (None: a skip) to their open screening question ``question_id``, scored and stored,
-    and what is sent to them after it; None if that is not their open screening question."""
+    and what is sent to them after it; None if that is not their open screening question.
+
+    One transaction, so that no other desk sees them free between their answer and what it gives them next (their
+    admission and a gold question, say) and offers them a real question meanwhile."""
+    replies = _answered(session, volunteer_id, question_id, text)
+    session.commit()
+    return replies
+
+
+def _answered(session: Session, volunteer_id: int, question_id: int, text: str | None) -> list[ServerMessage] | None:
     standing = screening_store.standing(session, volunteer_id)
     item = standing.open_item if standing is not None else None
     if standing is None or item is None or item.id != question_id:
@@ -255,7 +268,9 @@ def draw_ahead(session: Session, volunteer_id: int, question_id: int) -> list[Se
         return []
     if offer_store.held_offer(session, volunteer_id, question_id) is None:
         return []
-    return _maybe_gold(session, standing)
+    messages = _maybe_gold(session, standing)
+    session.commit()
+    return messages
 
 
 @dataclass

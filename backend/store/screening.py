@@ -90,24 +90,24 @@ def items(session: Session, volunteer_id: int, stage: str) -> list[ScreeningItem
 
 
 def add_item(session: Session, item: ScreeningItem) -> ScreeningItem | None:
-    """Give the volunteer this question (committed); None if they have one open already (given by another tab)."""
-    session.add(item)
+    """Give the volunteer this question, in the caller's transaction; None if they have one open already (given by
+    another tab), and the rest of the transaction stands."""
     try:
-        session.commit()
+        with session.begin_nested():
+            session.add(item)
     except IntegrityError:
-        session.rollback()
         return None
     return item
 
 
 def end_item(session: Session, item_id: int, *, answer: str, correct: bool, ended: str) -> bool:
-    """Store the volunteer's answer to their open screening question (committed); False if it was not open."""
+    """Store the volunteer's answer to their open screening question, in the caller's transaction; False if it was not
+    open."""
     changed = session.execute(
         update(ScreeningItem)
         .where(ScreeningItem.id == item_id, ScreeningItem.ended.is_(None))
         .values(answer=answer, correct=correct, ended=ended, answered_at=utcnow())
     )
-    session.commit()
     return bool(changed.rowcount)  # type: ignore[attr-defined]
 
 
@@ -131,24 +131,24 @@ def _screening_row(session: Session, volunteer_id: int) -> VolunteerScreening:
 
 
 def set_practice(session: Session, volunteer_id: int, result: str) -> None:
+    """The volunteer's practice round ``passed`` or ``failed``, in the caller's transaction."""
     _screening_row(session, volunteer_id).practice = result
-    session.commit()
+    session.flush()
 
 
 def take_draw(session: Session, volunteer_id: int) -> int:
-    """The number of the volunteer's next gold draw, counted as taken (committed)."""
+    """The number of the volunteer's next gold draw, counted as taken, in the caller's transaction."""
     row = _screening_row(session, volunteer_id)
     number = row.gold_draws
     row.gold_draws = number + 1
-    session.commit()
+    session.flush()
     return number
 
 
 def pause(session: Session, volunteer_id: int, reason: str) -> None:
-    """Pause the volunteer, and say why (committed)."""
+    """Pause the volunteer, and say why, in the caller's transaction."""
     _screening_row(session, volunteer_id).pause_reason = reason
     session.execute(update(Volunteer).where(Volunteer.id == volunteer_id).values(paused=True))
-    session.commit()
 
 
 def forget_pause_reason(session: Session, anonymous_id: str) -> None:

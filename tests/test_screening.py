@@ -11,8 +11,10 @@ from sqlalchemy import create_engine, event, text
 from sqlalchemy.orm import Session
 
 from askloop import sim
+from askloop.backend.models.screening import ScreeningItem
 from askloop.backend.services.screening import draws_gold, question_seed
 from askloop.backend.services.screening_questions import build_question
+from askloop.backend.store import screening as screening_store
 from askloop.backend.store import volunteers as volunteer_store
 from askloop.sim.core import classify
 from tests.support.study import study_run
@@ -155,6 +157,54 @@ def test_no_commit_leaves_a_volunteer_free_between_a_screening_answer_and_the_go
             event.remove(Session, "after_commit", look)
             observer.dispose()
     assert free_at_a_commit == []
+
+
+def test_a_screening_question_given_while_one_is_open_is_refused_and_the_rest_of_its_transaction_stands(
+    database_url: str,
+) -> None:
+    """Another tab gave the volunteer a question first: the second is not given, and what its transaction wrote besides
+    (a gold draw counted) is committed, whether it wrote that before or after."""
+    with serving(database_url) as client:
+        invitation = invite(client, gold_rate=1.0)
+        volunteer = join_by(client, invitation)
+    volunteer_id = row_id(
+        database_url, "SELECT id FROM volunteers WHERE anonymous_id = :a", a=volunteer["anonymous_id"]
+    )
+
+    def gold(number: int) -> ScreeningItem:
+        built = build_question(question_seed(invitation["id"], volunteer_id, "gold", number))
+        return ScreeningItem(
+            volunteer_id=volunteer_id,
+            stage="gold",
+            number=number,
+            env=built.env,
+            seed=built.seed,
+            task=built.task,
+            dialogue=built.dialogue,
+            question=built.question,
+            briefing=built.briefing,
+            reference=built.reference,
+        )
+
+    engine = create_engine(database_url)
+    try:
+        with Session(engine) as session:
+            assert screening_store.add_item(session, gold(0)) is not None
+            session.commit()
+        for draw_first in (True, False):
+            with Session(engine) as session:
+                if draw_first:
+                    screening_store.take_draw(session, volunteer_id)
+                assert screening_store.add_item(session, gold(1)) is None
+                if not draw_first:
+                    screening_store.take_draw(session, volunteer_id)
+                session.commit()
+        with Session(engine) as session:
+            standing = screening_store.standing(session, volunteer_id)
+            assert standing is not None and standing.gold_draws == 2
+            assert standing.open_item is not None and standing.open_item.number == 0
+    finally:
+        engine.dispose()
 
 
 def test_a_volunteer_who_fails_the_practice_round_is_thanked_and_offered_nothing(database_url: str) -> None:

@@ -209,7 +209,7 @@ def test_a_whole_study_in_the_browser_across_two_servers_and_a_killed_worker(dat
                 killed = False
                 deadline = time.monotonic() + 300  # a loaded machine is slow: this waits for a stall, not for speed
                 while api.get(f"{first}/api/runs/{run_id}").json()["status"] != "done":
-                    assert time.monotonic() < deadline, "the study did not finish in 300 s"
+                    assert time.monotonic() < deadline, stalled(database, [ada, bea])
                     if closed_tab is None:
                         holder = next(
                             (p for p in passed if (held(database, p.volunteer_id) or ("",))[0] == "question"), None
@@ -285,6 +285,19 @@ def test_a_whole_study_in_the_browser_across_two_servers_and_a_killed_worker(dat
     withdrawn = [volunteer for volunteer, ended in golds if ended == "withdrawn"]  # drawn with a last answer
     assert all(ended in ("answered", "withdrawn") for _, ended in golds) and len(set(withdrawn)) == len(withdrawn)
     assert turns <= asked_the_model <= turns + 2  # stored turns are replayed, not asked again (but those in flight)
+
+
+def stalled(database: str, people: list[Person]) -> str:
+    """Why the study did not finish, as the failure says it (CI keeps no test-artifacts): what each person holds beside
+    what their page shows, and the last frames their page's socket got."""
+    lines = ["the study did not finish in 300 s"]
+    for person in people:
+        shown = "(closed)" if person.page.is_closed() else None
+        if shown is None and person.page.is_visible(QUESTION_SHOWN):
+            shown = person.page.inner_text("#asked")
+        lines.append(f"{person.name} holds {held(database, person.volunteer_id)}; their page shows {shown!r}")
+        lines += [f"  {frame[:200]}" for frame in person.frames[-4:]]
+    return "\n".join(lines)
 
 
 @contextmanager

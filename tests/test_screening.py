@@ -11,8 +11,7 @@ from sqlalchemy import create_engine, event, text
 from sqlalchemy.orm import Session
 
 from askloop import sim
-from askloop.backend.models.screening import ScreeningItem
-from askloop.backend.services.screening import draws_gold, question_seed
+from askloop.backend.services.screening import draws_gold, question_seed, screening_item
 from askloop.backend.services.screening_questions import build_question
 from askloop.backend.store import screening as screening_store
 from askloop.backend.store import volunteers as volunteer_store
@@ -171,31 +170,17 @@ def test_a_screening_question_given_while_one_is_open_is_refused_and_the_rest_of
         database_url, "SELECT id FROM volunteers WHERE anonymous_id = :a", a=volunteer["anonymous_id"]
     )
 
-    def gold(number: int) -> ScreeningItem:
-        built = build_question(question_seed(invitation["id"], volunteer_id, "gold", number))
-        return ScreeningItem(
-            volunteer_id=volunteer_id,
-            stage="gold",
-            number=number,
-            env=built.env,
-            seed=built.seed,
-            task=built.task,
-            dialogue=built.dialogue,
-            question=built.question,
-            briefing=built.briefing,
-            reference=built.reference,
-        )
-
+    first, second = (screening_item(invitation["id"], volunteer_id, "gold", number) for number in (0, 1))
     engine = create_engine(database_url)
     try:
         with Session(engine) as session:
-            assert screening_store.add_item(session, gold(0)) is not None
+            assert screening_store.add_item(session, first) is not None
             session.commit()
         for draw_first in (True, False):
             with Session(engine) as session:
                 if draw_first:
                     screening_store.take_draw(session, volunteer_id)
-                assert screening_store.add_item(session, gold(1)) is None
+                assert screening_store.add_item(session, second) is None
                 if not draw_first:
                     screening_store.take_draw(session, volunteer_id)
                 session.commit()

@@ -135,24 +135,28 @@ def _question_message(item: ScreeningItem) -> QuestionOffered:
     )
 
 
+def screening_item(invitation_id: int, volunteer_id: int, stage: str, number: int) -> ScreeningItem:
+    """The volunteer's question ``number`` of this stage, built from its seed (not yet stored)."""
+    built = build_question(question_seed(invitation_id, volunteer_id, stage, number))
+    return ScreeningItem(
+        volunteer_id=volunteer_id,
+        stage=stage,
+        number=number,
+        env=built.env,
+        seed=built.seed,
+        task=built.task,
+        dialogue=built.dialogue,
+        question=built.question,
+        briefing=built.briefing,
+        reference=built.reference,
+    )
+
+
 def _give(session: Session, standing: Standing, stage: str) -> list[ServerMessage]:
     """Give the volunteer their next question of this stage; its messages."""
     number = len(screening_store.items(session, standing.volunteer_id, stage))
-    built = build_question(question_seed(standing.invitation_id, standing.volunteer_id, stage, number))
     item = screening_store.add_item(
-        session,
-        ScreeningItem(
-            volunteer_id=standing.volunteer_id,
-            stage=stage,
-            number=number,
-            env=built.env,
-            seed=built.seed,
-            task=built.task,
-            dialogue=built.dialogue,
-            question=built.question,
-            briefing=built.briefing,
-            reference=built.reference,
-        ),
+        session, screening_item(standing.invitation_id, standing.volunteer_id, stage, number)
     )
     if item is None:
         return []

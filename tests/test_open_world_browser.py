@@ -200,6 +200,7 @@ def test_a_step_with_long_words_fits_a_phone_and_its_dialogue_reads_turn_by_turn
         page.wait_for_selector(STEP_SHOWN)
         page.get_by_label("What you see now").fill("A desk.")
         page.get_by_role("button", name="Done", exact=True).click()
+        page.wait_for_selector(WAITING_SHOWN)  # the look stored: a step sent before it is refused (409)
         with stepping(base, episode_id, f"pick up the {long_word}") as first:
             page.wait_for_function("document.getElementById('step-title').textContent !== 'Look around'")
             page.get_by_label("What you see now").fill("You hold it.")

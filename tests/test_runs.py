@@ -20,8 +20,10 @@ from askloop.agents.prompt_examples import AGENT_FORMAT, load_examples, packaged
 from askloop.backend.cli.remote import TOKEN_HINT
 from askloop.backend.core.config import Settings
 from askloop.backend.main import create_app
+from askloop.backend.services import runs
 from askloop.backend.services.episodes import EpisodeService
 from askloop.backend.services.run_worker import MAX_ATTEMPTS, RunWorker
+from askloop.backend.store import runs as run_store
 from tests.support.auth import RESEARCHER_HEADERS, RESEARCHER_TOKEN
 from tests.support.cli import cli, on_server
 from tests.support.llm import FAST, secrets
@@ -302,6 +304,33 @@ def no_worker_client(database_url: str) -> Iterator[TestClient]:
     app.state.engine.dispose()
 
 
+def test_a_cancelled_item_claimed_anew_while_its_worker_stops_the_old_play_stays_claimed(
+    no_worker_client: TestClient, server: ScriptedOpenAI, database_url: str
+) -> None:
+    """The window a CI run once hit: the worker closes the cancelled episode, the run is resumed at once, and the same
+    worker claims the item anew before the old play has finished stopping; the old play does not give the new claim
+    back (it was played twice, and one of the run's episodes not won)."""
+    run_id = slow_run(no_worker_client, server, 1, delay=0.0)
+    sessions = no_worker_client.app.state.session_factory  # type: ignore[attr-defined]
+    reclaimed: list[Any] = []
+
+    class ResumedWhileStopping(RunWorker):
+        def _close(self, episode_row_id: int | None, outcome: str) -> None:
+            super()._close(episode_row_id, outcome)
+            with sessions() as session:
+                runs.resume(session, run_id)
+                reclaimed.extend(run_store.claim(session, self.name, 1, 30.0))
+
+    worker = ResumedWhileStopping(sessions, EpisodeService(), concurrency=1, lease_s=30.0)
+    with sessions() as session:
+        (item,) = run_store.claim(session, worker.name, 1, 30.0)
+    assert no_worker_client.post(f"/api/runs/{run_id}/cancel").json()["status"] == "cancelled"
+    worker._stop(item, None, None)
+    assert [claimed.id for claimed in reclaimed] == [item.id]
+    held = counts(database_url, f"SELECT status, worker, lease_until IS NOT NULL FROM run_items WHERE id = {item.id}")
+    assert [tuple(row) for row in held] == [("claimed", worker.name, True)]
+
+
 @pytest.mark.slow
 def test_a_killed_worker_s_run_resumes_carrying_its_unfinished_episodes_on_and_playing_none_again(
     no_worker_client: TestClient, server: ScriptedOpenAI, database_url: str
@@ -551,7 +580,10 @@ def test_a_cancelled_run_resumes_playing_its_cancelled_episodes_anew(
     assert resumed.status_code == 200 and resumed.json()["status"] in ("running", "done"), resumed.text
     assert resumed.json()["progress"]["cancelled"] == 0 and resumed.json()["ended_at"] is None
     run = wait_for(client, run_id)
-    assert run["status"] == "done" and run["results"]["successes"] == 2
+    assert run["status"] == "done" and run["results"]["successes"] == 2, [
+        (e["outcome"], [(t["action"], t["observation"][:80]) for t in stored_turns(client, e["id"])][-3:])
+        for e in client.get("/api/episodes").json()["items"]
+    ]
     by_outcome = sorted(
         (e["outcome"], len(stored_turns(client, e["id"]))) for e in client.get("/api/episodes").json()["items"]
     )

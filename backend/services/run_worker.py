@@ -462,8 +462,9 @@ class RunWorker:
         after an ``error`` abandoned and the item given back with it; else (taken from this worker, or the worker
         stopping) the episode left running between turns, for whoever holds the item next to carry on."""
         if self._cancelled(item.run_id):
+            # nothing to give back: the cancel ended the item, and once the episode is closed the run may be resumed
+            # and the item claimed anew (by this worker too), which is not this play's to give back
             self._close(episode_row_id, "cancelled")
-            self._give_back(item, None)
             return
         if error is not None:
             log.warning("run %s item %s (attempt %s) failed: %s", item.run_id, item.id, item.attempts, error)

@@ -67,6 +67,11 @@ def row_id(database_url: str, query: str, **params: Any) -> Any:
         engine.dispose()
 
 
+def volunteer_id_of(database_url: str, volunteer: dict[str, Any]) -> int:
+    """The database id of a volunteer who joined (``join_by``'s answer)."""
+    return row_id(database_url, "SELECT id FROM volunteers WHERE anonymous_id = :a", a=volunteer["anonymous_id"])
+
+
 def test_invitations_take_a_practice_round_and_gold_questions_and_say_what_is_wrong(client: TestClient) -> None:
     made = invite(client, max_uses=5, practice={"questions": 3, "pass": 0.67}, gold_rate=0.1, pause_below=0.5)
     assert (made["practice"], made["gold_rate"], made["pause_below"]) == ({"questions": 3, "pass": 0.67}, 0.1, 0.5)
@@ -91,9 +96,7 @@ def test_a_volunteer_who_passes_the_practice_round_is_admitted_to_real_questions
         volunteer = join_by(client, invitation)
         episode = start(client)
         assert ask(client, episode["id"], "ask: Where is the pot?").status_code == 202  # waiting before they come
-        volunteer_id = row_id(
-            database_url, "SELECT id FROM volunteers WHERE anonymous_id = :a", a=volunteer["anonymous_id"]
-        )
+        volunteer_id = volunteer_id_of(database_url, volunteer)
         seen = []
         with client.websocket_connect("/api/volunteers/socket") as socket:
             hello(socket, volunteer)
@@ -135,9 +138,7 @@ def test_no_commit_leaves_a_volunteer_free_between_a_screening_answer_and_the_go
     with serving(database_url) as client:
         invitation = invite(client, practice={"questions": 1, "pass": 1.0}, gold_rate=1.0)
         volunteer = join_by(client, invitation)
-        volunteer_id = row_id(
-            database_url, "SELECT id FROM volunteers WHERE anonymous_id = :a", a=volunteer["anonymous_id"]
-        )
+        volunteer_id = volunteer_id_of(database_url, volunteer)
         episode = start(client)
         assert ask(client, episode["id"], "ask: Where is the pot?").status_code == 202
         event.listen(Session, "after_commit", look)
@@ -166,9 +167,7 @@ def test_a_screening_question_given_while_one_is_open_is_refused_and_the_rest_of
     with serving(database_url) as client:
         invitation = invite(client, gold_rate=1.0)
         volunteer = join_by(client, invitation)
-    volunteer_id = row_id(
-        database_url, "SELECT id FROM volunteers WHERE anonymous_id = :a", a=volunteer["anonymous_id"]
-    )
+    volunteer_id = volunteer_id_of(database_url, volunteer)
 
     first, second = (screening_item(invitation["id"], volunteer_id, "gold", number) for number in (0, 1))
     engine = create_engine(database_url)
@@ -286,9 +285,7 @@ def test_gold_questions_come_where_the_seeded_draw_puts_them_and_reach_no_agent(
     with serving(database_url) as client:
         invitation = invite(client, gold_rate=0.3)
         volunteer = join_by(client, invitation)
-        volunteer_id = row_id(
-            database_url, "SELECT id FROM volunteers WHERE anonymous_id = :a", a=volunteer["anonymous_id"]
-        )
+        volunteer_id = volunteer_id_of(database_url, volunteer)
         episode = start(client)
         stream, draw, answered = [], 0, 0
         with client.websocket_connect("/api/volunteers/socket") as socket:

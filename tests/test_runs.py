@@ -331,6 +331,28 @@ def test_a_cancelled_item_claimed_anew_while_its_worker_stops_the_old_play_stays
     assert [tuple(row) for row in held] == [("claimed", worker.name, True)]
 
 
+def test_a_failed_play_whose_lease_lapsed_gives_nothing_back_once_its_worker_claimed_the_item_again(
+    no_worker_client: TestClient, server: ScriptedOpenAI, database_url: str
+) -> None:
+    """A worker that could not renew its lease in time claims the item anew while the older play of it is still
+    running; that play failing later gives back nothing of the newer claim."""
+    slow_run(no_worker_client, server, 1, delay=0.0)
+    sessions = no_worker_client.app.state.session_factory  # type: ignore[attr-defined]
+    worker = RunWorker(sessions, EpisodeService(), concurrency=1, lease_s=30.0)
+    with sessions() as session:
+        (older,) = run_store.claim(session, worker.name, 1, 0.001)
+    time.sleep(0.01)
+    with sessions() as session:
+        (newer,) = run_store.claim(session, worker.name, 1, 30.0)
+    assert (newer.id, newer.attempts) == (older.id, older.attempts + 1)
+    worker._stop(older, None, "RuntimeError: the endpoint went away")
+    held = counts(database_url, f"SELECT status, attempts, error FROM run_items WHERE id = {newer.id}")
+    assert [tuple(row) for row in held] == [("claimed", newer.attempts, None)]
+    with sessions() as session:
+        assert not run_store.finish_item(session, older, worker.name, "done")
+        assert run_store.finish_item(session, newer, worker.name, "done")
+
+
 @pytest.mark.slow
 def test_a_killed_worker_s_run_resumes_carrying_its_unfinished_episodes_on_and_playing_none_again(
     no_worker_client: TestClient, server: ScriptedOpenAI, database_url: str

@@ -344,7 +344,7 @@ class RunWorker:
 
         def attach(session: Session, episode: Episode) -> None:
             """The episode and its item's link to it are committed together: a kill leaves no orphan."""
-            if not run_store.attach_episode(session, item.id, self.name, episode.id):
+            if not run_store.attach_episode(session, item, self.name, episode.id):
                 raise ItemStopped
 
         episode, info = self.episodes.create(
@@ -485,4 +485,4 @@ class RunWorker:
         """An item stopped or failed: queued again (a failure, if attempts remain), else failed; only if still held."""
         retry = error is None or item.attempts < MAX_ATTEMPTS
         with self.sessions() as session:
-            run_store.finish_item(session, item.id, self.name, "queued" if retry else "failed", error)
+            run_store.finish_item(session, item, self.name, "queued" if retry else "failed", error)

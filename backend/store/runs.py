@@ -254,21 +254,28 @@ def renew(session: Session, worker: str, item_ids: list[int], lease_s: float) ->
     return set(item_ids) - held
 
 
-def _held(item_id: int, worker: str) -> Any:
-    return and_(RunItem.id == item_id, RunItem.worker == worker, RunItem.status == "claimed")
+def _held(item: ClaimedItem, worker: str) -> Any:
+    """Still held by this claim: the worker's, and no later one (the same worker may claim an item again once its lease
+    lapsed, while the older play of it is still stopping)."""
+    return and_(
+        RunItem.id == item.id,
+        RunItem.worker == worker,
+        RunItem.attempts == item.attempts,
+        RunItem.status == "claimed",
+    )
 
 
-def attach_episode(session: Session, item_id: int, worker: str, episode_id: int) -> bool:
-    """Record the episode playing the item, in the caller's transaction; False if the worker no longer holds it."""
-    result = session.execute(update(RunItem).where(_held(item_id, worker)).values(episode_id=episode_id))
+def attach_episode(session: Session, item: ClaimedItem, worker: str, episode_id: int) -> bool:
+    """Record the episode playing the item, in the caller's transaction; False if this claim no longer holds it."""
+    result = session.execute(update(RunItem).where(_held(item, worker)).values(episode_id=episode_id))
     return bool(result.rowcount)  # type: ignore[attr-defined]
 
 
-def finish_item(session: Session, item_id: int, worker: str, status: str, error: str | None = None) -> bool:
-    """End the item (``done``, ``failed``), or give it back (``queued``) for another attempt; only by its holder."""
+def finish_item(session: Session, item: ClaimedItem, worker: str, status: str, error: str | None = None) -> bool:
+    """End the item (``done``, ``failed``), or give it back (``queued``) for another attempt; only by its claim."""
     ended = utcnow() if status != "queued" else None
     values: dict[str, Any] = {"status": status, "error": error, "ended_at": ended, "lease_until": None}
-    result = session.execute(update(RunItem).where(_held(item_id, worker)).values(**values))
+    result = session.execute(update(RunItem).where(_held(item, worker)).values(**values))
     session.commit()
     return bool(result.rowcount)  # type: ignore[attr-defined]
 

@@ -41,8 +41,8 @@ def study_run(database_url: str, rooms: list[int], seed: int = 0) -> tuple[str, 
             started = []
             for item in claimed:
 
-                def attach(session: Session, episode: Episode, item_id: int = item.id) -> None:
-                    assert run_store.attach_episode(session, item_id, WORKER, episode.id)
+                def attach(session: Session, episode: Episode, item: run_store.ClaimedItem = item) -> None:
+                    assert run_store.attach_episode(session, item, WORKER, episode.id)
 
                 options = runs.episode_options(run.episode, item.room, AGENT)
                 episode, _ = episodes.create(session, options, run_id=run.id, with_it=attach)

@@ -15,7 +15,7 @@ import httpx
 import pytest
 from fastapi import FastAPI, WebSocket
 from fastapi.testclient import TestClient
-from sqlalchemy import create_engine, text
+from sqlalchemy import create_engine, event, text
 from starlette.websockets import WebSocketDisconnect
 from websockets.sync.client import connect as connect_socket
 
@@ -30,7 +30,7 @@ from tests.support.openai_stub import scripted_openai
 from tests.support.postgres import empty_postgres
 from tests.support.served_volunteers import ask_without_waiting, volunteer_episode
 from tests.support.serving import running_server
-from tests.support.volunteers import ask, connected, join, serving, start
+from tests.support.volunteers import ask, connected, join, receive_json, serving, start
 
 
 @pytest.fixture
@@ -565,6 +565,40 @@ def test_across_processes_a_skipped_question_goes_to_a_free_volunteer_of_the_oth
                 offers = rows(postgres_url, "SELECT volunteer_id, ended FROM offers ORDER BY id")
     assert [ended for _, ended in offers] == ["skipped", "skipped", None]
     assert offers[0][0] == offers[2][0] != offers[1][0]
+
+
+def test_a_question_offered_while_a_connecting_volunteer_s_held_question_is_read_is_sent_once(
+    client: TestClient, database_url: str
+) -> None:
+    """A round that offers a connecting volunteer a question after their welcome, while the question they held is being
+    read, has sent it: the read, which finds it as theirs, does not send it again (the page showed it twice)."""
+    volunteer = join(client, "Bo")
+    question_id = ask(client, start(client)["id"]).json()["question_id"]  # nobody is connected: nobody holds it
+    engine = client.app.state.engine  # type: ignore[attr-defined]
+    armed = threading.Event()
+    armed.set()
+
+    def round_first(_connection: Any, _cursor: Any, statement: str, *_: Any) -> None:
+        """Before the connection's read of the question the volunteer held: a round offers them one."""
+        if "offers.volunteer_id = " in statement and "ORDER BY offers.id DESC" in statement and armed.is_set():
+            armed.clear()
+            client.portal.call(client.app.state.questions.poke)  # type: ignore[attr-defined]
+            deadline = time.monotonic() + 10
+            while not rows(database_url, f"SELECT id FROM offers WHERE question_id = {question_id}"):
+                assert time.monotonic() < deadline, "the round offered nothing"
+                time.sleep(0.02)
+
+    event.listen(engine, "before_cursor_execute", round_first)
+    try:
+        with connected(client, volunteer) as socket:
+            socket.send_json({"type": "queue"})
+            sent = [receive_json(socket, waiting_for="a question, then the queue's figures")]
+            while sent[-1]["type"] != "queue":
+                sent.append(receive_json(socket, waiting_for="the queue's figures"))
+    finally:
+        event.remove(engine, "before_cursor_execute", round_first)
+    assert not armed.is_set()
+    assert [(m["type"], m.get("question_id")) for m in sent] == [("question", question_id), ("queue", None)]
 
 
 def test_a_page_back_after_its_lease_lapsed_is_told_the_question_it_shows_is_gone(client: TestClient) -> None:

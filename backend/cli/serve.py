@@ -13,6 +13,14 @@ import sys
 from askloop.backend.cli import arguments
 from askloop.backend.core.config import get_settings
 
+GC_THRESHOLDS = (10_000, 10, 10)
+"""The garbage collector's, for the server: a young collection once 10,000 objects are alive that the last one did not
+see (Python's default is 700), so that a full one comes about 14 times less often. A full collection walks every object
+the open connections hold (20,000 to 35,000 with 100 volunteers' sockets), 4 ms on an idle machine and 20 to 30 ms on
+a busy one, while every request in flight waits; with the defaults one came every second or so in bursts of questions.
+With 100 sockets and 20 episodes asking at once, on SQLite, three runs each: the ask's p99 was 37-60 ms with the
+defaults and 25-36 ms with these."""
+
 
 def add(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``askloop serve``, its options and its handler, to ``commands``."""
@@ -80,6 +88,7 @@ def serve_command(args: argparse.Namespace) -> int:
     # request in flight.
     gc.collect()
     gc.freeze()
+    gc.set_threshold(*GC_THRESHOLDS)
     # uvloop (where it installs: not on Windows) and httptools, a C event loop and HTTP parser: less CPU per request
     # than asyncio and h11; the protocol with deadlines for reading a request's headers and body.
     # Without per-message compression: the messages are small, and compressing each cost more of the server's time than

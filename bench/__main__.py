@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import importlib
 import sys
 
@@ -23,8 +24,13 @@ MODULES = [
 
 
 def main(names: list[str]) -> None:
-    for name in names or MODULES:
-        module = importlib.import_module(name)
+    modules = {name: importlib.import_module(name) for name in names or MODULES}
+    # What the imports loaded (some 200,000 objects) is frozen out of this process's garbage collector, as the server
+    # freezes its own: a full collection walked it all, 140-210 ms in which the bench's clients (the volunteers'
+    # sockets, the evaluators) read nothing, and every answer of a burst was timed that much late.
+    gc.collect()
+    gc.freeze()
+    for name, module in modules.items():
         print(f"== {name}", flush=True)
         for figure in module.run():
             print(figure.line(), flush=True)

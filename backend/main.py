@@ -109,6 +109,7 @@ def _add_question_desk(app: FastAPI, settings: Settings) -> None:
         lease_s=settings.volunteer_lease_s,
         reconnect_s=settings.volunteer_reconnect_s,
         settle_s=settings.routing_settle_s,
+        elsewhere_first_s=settings.routing_elsewhere_first_s,
         shared=shared,
         scoped_view=relay.volunteer_view_url(settings),
     )

@@ -547,8 +547,11 @@ def receive_within(socket: Any, seconds: float) -> dict[str, Any] | None:
 
 @pytest.mark.postgres
 def test_across_processes_a_skipped_question_goes_to_a_free_volunteer_of_the_other_first(postgres_url: str) -> None:
+    """The wait for the other process's volunteers is 3 s here, long enough for a loaded machine. Once in CI, half a
+    second was not: the question went back to the volunteer who skipped it before the other process offered it."""
     empty_postgres(postgres_url)
-    with serving(postgres_url) as here, serving(postgres_url) as there:
+    elsewhere_first = {"routing_elsewhere_first_s": 3.0}
+    with serving(postgres_url, **elsewhere_first) as here, serving(postgres_url, **elsewhere_first) as there:
         skipper, other = join(here), join(here)
         episode = start(here)
         with connected(here, skipper) as skipper_socket:

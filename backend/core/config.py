@@ -52,6 +52,9 @@ class Settings(BaseSettings):
     routing_settle_s: float = Field(0.02, ge=0)
     """Seconds a routing round waits, at most, for the steps being taken in this process to land, so that questions
     asked at once are offered in one round."""
+    routing_elsewhere_first_s: float = Field(0.5, ge=0)
+    """On PostgreSQL, with several server processes: seconds a question that every free volunteer of one process has
+    had before waits for a volunteer of another process who may not have had it, before it goes back to one of them."""
 
     sign_in_attempts_per_minute: int = Field(10, ge=1)
     """Review sign-ins one address may try in a minute (each server process counts its own)."""

@@ -22,9 +22,6 @@ from askloop.backend.store.invitations import StudyStanding
 from askloop.backend.store.offers import OfferRow
 from askloop.backend.store.questions import EpisodeBrief, QuestionRow
 
-ELSEWHERE_FIRST = timedelta(seconds=0.5)
-"""Across processes: how long a question that every free volunteer here has had before waits for one connected to
-another process who may not have, before it goes back to one of these."""
 HELD_LEASE = timedelta(days=1)
 """An open episode's holder keeps each of its items while connected: carrying out a step takes its time."""
 MOST_PAGES = 8
@@ -55,6 +52,9 @@ class Placement:
     shared: bool
     message_of: MessageOf
     studies: dict[int, StudyStanding] = field(default_factory=dict)
+    elsewhere_first: timedelta = timedelta(seconds=0.5)
+    """Across processes (``shared``): how long a question that every free volunteer here has had before waits for one
+    connected to another process who may not have, before it goes back to one of these."""
     free: list[int] = field(default_factory=list)
     """The volunteers still free once placed."""
     deferred: list[datetime] = field(default_factory=list)
@@ -108,8 +108,8 @@ class Placement:
             if question.offered_before:
                 chosen = min(takers, key=lambda v: _rank(before.get((question.id, v))))
                 _, ended = before.get((question.id, chosen), (0, None))
-                if self.shared and ended is not None and ended + ELSEWHERE_FIRST > self.now:
-                    self.deferred.append(ended + ELSEWHERE_FIRST)  # everyone free here had it: maybe not elsewhere
+                if self.shared and ended is not None and ended + self.elsewhere_first > self.now:
+                    self.deferred.append(ended + self.elsewhere_first)  # everyone free here had it: maybe not elsewhere
                     continue
             else:  # nobody had it: anyone free will do
                 chosen = takers[0]

@@ -96,12 +96,14 @@ class QuestionRouting:
         lease_s: float = 60.0,
         reconnect_s: float = 10.0,
         settle_s: float = 0.02,
+        elsewhere_first_s: float = 0.5,
         shared: bool = False,
         scoped_view: ScopedView | None = None,
     ) -> None:
         """``settle_s``: how long a round waits, at most, for the steps being taken here to land (a burst of questions
         is offered in one round, which does not compete with the steps for the processor). ``shared``: other server
-        processes may use the same database (PostgreSQL with its notifier)."""
+        processes may use the same database (PostgreSQL with its notifier). ``elsewhere_first_s``: with ``shared``,
+        how long a question every free volunteer here had waits for another process's volunteers."""
         self.scoped_view = scoped_view
         self.sessions = sessions
         self.episodes = episodes
@@ -109,6 +111,7 @@ class QuestionRouting:
         self.lease = timedelta(seconds=lease_s)
         self.grace = timedelta(seconds=reconnect_s)
         self.settle_s = settle_s
+        self.elsewhere_first = timedelta(seconds=elsewhere_first_s)
         self.shared = shared
         self._links: dict[int, Connected] = {}
         self._opening: dict[int, set[int]] = {}
@@ -316,6 +319,7 @@ class QuestionRouting:
             self.shared,
             self._question_message,
             studies,
+            self.elsewhere_first,
         )
         placed = placing.place()
         pushes += [(offer.volunteer_id, message) for offer, message in placed]
@@ -346,6 +350,7 @@ class QuestionRouting:
             self.shared,
             self._question_message,
             studies,
+            self.elsewhere_first,
         )
         placed = placing.place()
         deadlines = [offer.lease_until for offer, _ in placed] + placing.deferred

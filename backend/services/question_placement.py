@@ -51,10 +51,10 @@ class Placement:
     lease: timedelta
     shared: bool
     message_of: MessageOf
-    studies: dict[int, StudyStanding] = field(default_factory=dict)
-    elsewhere_first: timedelta = timedelta(seconds=0.5)
+    elsewhere_first: timedelta
     """Across processes (``shared``): how long a question that every free volunteer here has had before waits for one
     connected to another process who may not have, before it goes back to one of these."""
+    studies: dict[int, StudyStanding] = field(default_factory=dict)
     free: list[int] = field(default_factory=list)
     """The volunteers still free once placed."""
     deferred: list[datetime] = field(default_factory=list)

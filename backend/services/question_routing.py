@@ -318,8 +318,8 @@ class QuestionRouting:
             self.lease,
             self.shared,
             self._question_message,
-            studies,
             self.elsewhere_first,
+            studies,
         )
         placed = placing.place()
         pushes += [(offer.volunteer_id, message) for offer, message in placed]
@@ -349,8 +349,8 @@ class QuestionRouting:
             self.lease,
             self.shared,
             self._question_message,
-            studies,
             self.elsewhere_first,
+            studies,
         )
         placed = placing.place()
         deadlines = [offer.lease_until for offer, _ in placed] + placing.deferred
